@@ -1,0 +1,3 @@
+fn main() -> std::process::ExitCode {
+    isac_uav::cli::main()
+}

@@ -1,0 +1,43 @@
+//! The paper preset of MODEL.md §5: what `{}` expands to.
+
+use super::scenario::*;
+
+/// The fully expanded paper preset.
+pub fn paper_preset() -> Scenario {
+    Scenario {
+        uav: Uav {
+            start_m: [0.0, 0.0],
+            end_m: [60.0, 30.0],
+            altitude_m: 15.0,
+            max_speed_mps: 50.0,
+            tx_antennas: 16,
+            rx_antennas: 8,
+            antenna_spacing_wavelengths: 0.5,
+            tx_power_dbm: 30.0,
+        },
+        time: Time { slots: 50, slot_duration_s: 0.6 },
+        device: Node { position_m: Some([10.0, 20.0]), track_m: None, noise_dbm: -80.0, rician_k_db: 15.0 },
+        target: Node { position_m: Some([30.0, 30.0]), track_m: None, noise_dbm: -80.0, rician_k_db: 5.0 },
+        channel: Channel {
+            model: ChannelModel::Rician,
+            ref_path_loss_db: -30.0,
+            path_loss_exponent: 3.1,
+            seed: 1,
+        },
+        sensing: Sensing {
+            min_rate_bps_hz: Some(5.0),
+            min_snr_db: None,
+            path_loss_exponent: 1.5,
+            reflection_gain_db: 0.0,
+            noise_dbm: -110.0,
+        },
+        solver: SolverConfig {
+            algorithm: Algorithm::Joint,
+            beamforming: Beamforming::Exact,
+            max_iterations: 100,
+            tolerance: 1e-6,
+            time_limit_s: 60.0,
+            upper_bound: true,
+        },
+    }
+}

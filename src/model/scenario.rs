@@ -1,0 +1,311 @@
+//! The scenario JSON of MODEL.md §5.
+//!
+//! Two layers: [`ScenarioInput`] is what a client sends (every field optional, unknown
+//! fields rejected), [`Scenario`] is the fully expanded form with the paper preset filled in.
+//! `Scenario` serialises to the same field names, so an expanded scenario is itself a valid
+//! input and round-trips unchanged.
+
+use serde::{Deserialize, Serialize};
+use utoipa::ToSchema;
+
+/// A horizontal position `[x, y]` in metres.
+pub type Point2 = [f64; 2];
+
+/// Scenario as sent by a client. `{}` is the paper preset; every omitted field takes its
+/// preset value. Unknown fields are errors.
+#[derive(Debug, Clone, Default, Deserialize, Serialize, ToSchema)]
+#[serde(deny_unknown_fields)]
+#[schema(example = json!({"uav": {"tx_antennas": 16}, "channel": {"model": "los"}, "solver": {"algorithm": "joint"}}))]
+pub struct ScenarioInput {
+    #[serde(default)]
+    pub uav: UavInput,
+    #[serde(default)]
+    pub time: TimeInput,
+    /// The legitimate IoT device.
+    #[serde(default)]
+    pub device: NodeInput,
+    /// The untrusted target: sensed, and a potential eavesdropper.
+    #[serde(default)]
+    pub target: NodeInput,
+    #[serde(default)]
+    pub channel: ChannelInput,
+    #[serde(default)]
+    pub sensing: SensingInput,
+    #[serde(default)]
+    pub solver: SolverInput,
+}
+
+/// UAV platform and arrays.
+#[derive(Debug, Clone, Default, Deserialize, Serialize, ToSchema)]
+#[serde(deny_unknown_fields)]
+pub struct UavInput {
+    /// Horizontal start position `[x, y]` in m (slot 1 is here). Preset `[0, 0]`.
+    #[schema(value_type = Option<[f64; 2]>, example = json!([0.0, 0.0]))]
+    pub start_m: Option<Point2>,
+    /// Horizontal final position `[x, y]` in m (reached within one step after slot S). Preset `[60, 30]`.
+    #[schema(value_type = Option<[f64; 2]>, example = json!([60.0, 30.0]))]
+    pub end_m: Option<Point2>,
+    /// Flight altitude H in m, (0, 10000]. Preset 15.
+    #[schema(example = 15.0)]
+    pub altitude_m: Option<f64>,
+    /// Maximum horizontal speed in m/s, (0, 1000]. Preset 50.
+    #[schema(example = 50.0)]
+    pub max_speed_mps: Option<f64>,
+    /// Transmit ULA elements Nt, 1..=256. Preset 16.
+    #[schema(example = 16)]
+    pub tx_antennas: Option<i64>,
+    /// Receive ULA elements Nr, 1..=256. Preset 8.
+    #[schema(example = 8)]
+    pub rx_antennas: Option<i64>,
+    /// Element spacing δ in wavelengths, (0, 10]. Preset 0.5.
+    #[schema(example = 0.5)]
+    pub antenna_spacing_wavelengths: Option<f64>,
+    /// Maximum transmit power P in dBm, [-100, 100]. Preset 30.
+    #[schema(example = 30.0)]
+    pub tx_power_dbm: Option<f64>,
+}
+
+/// Time discretisation.
+#[derive(Debug, Clone, Default, Deserialize, Serialize, ToSchema)]
+#[serde(deny_unknown_fields)]
+pub struct TimeInput {
+    /// Number of slots S, 1..=5000. Preset 50.
+    #[schema(example = 50)]
+    pub slots: Option<i64>,
+    /// Slot length Δ in s, (0, 3600]. Preset 0.6.
+    #[schema(example = 0.6)]
+    pub slot_duration_s: Option<f64>,
+}
+
+/// A ground node: static (`position_m`) or moving (`track_m`, one point per slot).
+#[derive(Debug, Clone, Default, Deserialize, Serialize, ToSchema)]
+#[serde(deny_unknown_fields)]
+pub struct NodeInput {
+    /// Static horizontal position `[x, y]` in m. At most one of `position_m` and `track_m`.
+    #[schema(value_type = Option<[f64; 2]>, example = json!([10.0, 20.0]))]
+    pub position_m: Option<Point2>,
+    /// Horizontal position per slot, exactly `time.slots` points `[x, y]` in m.
+    #[schema(value_type = Option<Vec<[f64; 2]>>)]
+    pub track_m: Option<Vec<Point2>>,
+    /// Receiver noise power σ² in dBm, [-200, 50]. Preset −80.
+    #[schema(example = -80.0)]
+    pub noise_dbm: Option<f64>,
+    /// Rician factor K of this node's link in dB, [-100, 100]. Preset 15 (device) / 5 (target).
+    #[schema(example = 15.0)]
+    pub rician_k_db: Option<f64>,
+}
+
+/// Small-scale channel model.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Deserialize, Serialize, ToSchema)]
+#[serde(rename_all = "lowercase")]
+pub enum ChannelModel {
+    /// `h = sqrt(K/(1+K))·a(c) + sqrt(1/(1+K))·g`, `g ~ CN(0, I)` drawn per slot and link from `seed`.
+    Rician,
+    /// Pure line of sight: `h = a(c)`, no randomness.
+    Los,
+}
+
+/// Large- and small-scale channel.
+#[derive(Debug, Clone, Default, Deserialize, Serialize, ToSchema)]
+#[serde(deny_unknown_fields)]
+pub struct ChannelInput {
+    /// `"rician"` or `"los"`. Preset `"rician"`.
+    pub model: Option<ChannelModel>,
+    /// Channel power gain ρ at 1 m in dB, [-200, 0]. Preset −30.
+    #[schema(example = -30.0)]
+    pub ref_path_loss_db: Option<f64>,
+    /// Communication path-loss exponent κ, [1, 10]. Preset 3.1.
+    #[schema(example = 3.1)]
+    pub path_loss_exponent: Option<f64>,
+    /// Seed of the Rician draws (ChaCha20, see README). Preset 1.
+    #[schema(example = 1)]
+    pub seed: Option<u64>,
+}
+
+/// Sensing requirement and echo model.
+#[derive(Debug, Clone, Default, Deserialize, Serialize, ToSchema)]
+#[serde(deny_unknown_fields)]
+pub struct SensingInput {
+    /// Minimum sensing rate Γ in bps/Hz per slot, [0, 100]. At most one of this and `min_snr_db`; neither: 5.
+    #[schema(example = 5.0)]
+    pub min_rate_bps_hz: Option<f64>,
+    /// Minimum echo SNR in dB per slot, [-100, 300]. Alternative to `min_rate_bps_hz`.
+    pub min_snr_db: Option<f64>,
+    /// Sensing path-loss exponent α (round trip gain ∝ d^(−2α)), [0.5, 10]. Preset 1.5.
+    #[schema(example = 1.5)]
+    pub path_loss_exponent: Option<f64>,
+    /// Reflection gain ς of the target in dB, [-100, 100]. Preset 0.
+    #[schema(example = 0.0)]
+    pub reflection_gain_db: Option<f64>,
+    /// Echo receiver noise σ_r² in dBm, [-250, 50]. Preset −110.
+    #[schema(example = -110.0)]
+    pub noise_dbm: Option<f64>,
+}
+
+/// Which optimiser produces the trajectory and beams.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Deserialize, Serialize, ToSchema)]
+#[serde(rename_all = "lowercase")]
+pub enum Algorithm {
+    /// Proximal-gradient ascent on the reduced problem (MODEL.md fact 5), multi-start. Default.
+    Joint,
+    /// The paper's Algorithm 1: alternating beam / trajectory / receive steps.
+    Ao,
+    /// Baseline: straight line, exact beams.
+    Straight,
+    /// Baseline: sensing-constrained maximum-ratio beams (device gain only), trajectory optimised.
+    Mrt,
+    /// Baseline: fly to the best hover point, hover, fly to the end.
+    Hover,
+}
+
+impl Algorithm {
+    pub fn as_str(self) -> &'static str {
+        match self {
+            Algorithm::Joint => "joint",
+            Algorithm::Ao => "ao",
+            Algorithm::Straight => "straight",
+            Algorithm::Mrt => "mrt",
+            Algorithm::Hover => "hover",
+        }
+    }
+}
+
+/// Transmit beam step used by `ao`.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Deserialize, Serialize, ToSchema)]
+#[serde(rename_all = "lowercase")]
+pub enum Beamforming {
+    /// Globally optimal per-slot beam (MODEL.md fact 3).
+    Exact,
+    /// The paper's successive convex approximation (one conic program per slot).
+    Sca,
+}
+
+/// Solver selection and stopping rules.
+#[derive(Debug, Clone, Default, Deserialize, Serialize, ToSchema)]
+#[serde(deny_unknown_fields)]
+pub struct SolverInput {
+    /// Preset `"joint"`.
+    pub algorithm: Option<Algorithm>,
+    /// Preset `"exact"`.
+    pub beamforming: Option<Beamforming>,
+    /// Outer iterations, 1..=100000. Preset 100.
+    #[schema(example = 100)]
+    pub max_iterations: Option<i64>,
+    /// Relative objective change that stops the outer loop, (0, 1]. Preset 1e-6.
+    #[schema(example = 1e-6)]
+    pub tolerance: Option<f64>,
+    /// Wall-clock limit in s, (0, 86400]. Preset 60.
+    #[schema(example = 60.0)]
+    pub time_limit_s: Option<f64>,
+    /// Compute the hover upper bound and the gap (MODEL.md fact 6). Preset true.
+    pub upper_bound: Option<bool>,
+}
+
+/// Fully expanded scenario: every field present. Same JSON names as [`ScenarioInput`].
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, ToSchema)]
+#[serde(deny_unknown_fields)]
+pub struct Scenario {
+    pub uav: Uav,
+    pub time: Time,
+    pub device: Node,
+    pub target: Node,
+    pub channel: Channel,
+    pub sensing: Sensing,
+    pub solver: SolverConfig,
+}
+
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, ToSchema)]
+#[serde(deny_unknown_fields)]
+pub struct Uav {
+    #[schema(value_type = [f64; 2])]
+    pub start_m: Point2,
+    #[schema(value_type = [f64; 2])]
+    pub end_m: Point2,
+    pub altitude_m: f64,
+    pub max_speed_mps: f64,
+    pub tx_antennas: usize,
+    pub rx_antennas: usize,
+    pub antenna_spacing_wavelengths: f64,
+    pub tx_power_dbm: f64,
+}
+
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, ToSchema)]
+#[serde(deny_unknown_fields)]
+pub struct Time {
+    pub slots: usize,
+    pub slot_duration_s: f64,
+}
+
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, ToSchema)]
+#[serde(deny_unknown_fields)]
+pub struct Node {
+    /// Present for a static node.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    #[schema(value_type = Option<[f64; 2]>)]
+    pub position_m: Option<Point2>,
+    /// Present for a moving node: one point per slot.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    #[schema(value_type = Option<Vec<[f64; 2]>>)]
+    pub track_m: Option<Vec<Point2>>,
+    pub noise_dbm: f64,
+    pub rician_k_db: f64,
+}
+
+impl Node {
+    /// Position in slot `s` (0-based). Validation guarantees exactly one of the two forms.
+    pub fn at(&self, s: usize) -> Point2 {
+        match (&self.track_m, self.position_m) {
+            (Some(track), _) => track[s],
+            (None, Some(p)) => p,
+            (None, None) => unreachable!("validated node has a position or a track"),
+        }
+    }
+
+    pub fn is_static(&self) -> bool {
+        self.track_m.is_none()
+    }
+}
+
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, ToSchema)]
+#[serde(deny_unknown_fields)]
+pub struct Channel {
+    pub model: ChannelModel,
+    pub ref_path_loss_db: f64,
+    pub path_loss_exponent: f64,
+    pub seed: u64,
+}
+
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, ToSchema)]
+#[serde(deny_unknown_fields)]
+pub struct Sensing {
+    /// Exactly one of `min_rate_bps_hz` / `min_snr_db` is present.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub min_rate_bps_hz: Option<f64>,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub min_snr_db: Option<f64>,
+    pub path_loss_exponent: f64,
+    pub reflection_gain_db: f64,
+    pub noise_dbm: f64,
+}
+
+impl Sensing {
+    /// Required echo SNR (linear): `2^Γ − 1`, or `10^(snr_db/10)`.
+    pub fn min_snr_linear(&self) -> f64 {
+        match (self.min_rate_bps_hz, self.min_snr_db) {
+            (_, Some(db)) => 10f64.powf(db / 10.0),
+            (Some(rate), None) => rate.exp2() - 1.0,
+            (None, None) => unreachable!("validated sensing has a requirement"),
+        }
+    }
+}
+
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, ToSchema)]
+#[serde(deny_unknown_fields)]
+pub struct SolverConfig {
+    pub algorithm: Algorithm,
+    pub beamforming: Beamforming,
+    pub max_iterations: usize,
+    pub tolerance: f64,
+    pub time_limit_s: f64,
+    pub upper_bound: bool,
+}

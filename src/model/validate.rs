@@ -1,0 +1,370 @@
+//! Parsing and the one validation pass: defaults filled in, every problem collected with its
+//! JSON path. After this the solver trusts its input.
+
+use serde::Serialize;
+use utoipa::ToSchema;
+
+use super::defaults;
+use super::scenario::*;
+
+/// One problem with a scenario, located by its JSON path (`uav.tx_antennas`, `device.track_m[3]`).
+#[derive(Debug, Clone, PartialEq, Serialize, ToSchema)]
+pub struct FieldError {
+    /// Dotted JSON path of the offending field; empty for the document itself.
+    #[schema(example = "uav.tx_antennas")]
+    pub path: String,
+    /// What is wrong, with the allowed range.
+    #[schema(example = "must be 1..=256, got 0")]
+    pub message: String,
+}
+
+impl std::fmt::Display for FieldError {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        if self.path.is_empty() {
+            write!(f, "{}", self.message)
+        } else {
+            write!(f, "{}: {}", self.path, self.message)
+        }
+    }
+}
+
+/// Why a scenario document was refused.
+#[derive(Debug, Clone, PartialEq)]
+pub enum ScenarioError {
+    /// Not JSON at all (HTTP 400).
+    Malformed(String),
+    /// JSON, but not a scenario: wrong types, unknown fields, or out-of-range values (HTTP 422).
+    Invalid(Vec<FieldError>),
+}
+
+impl std::fmt::Display for ScenarioError {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        match self {
+            ScenarioError::Malformed(m) => write!(f, "malformed JSON: {m}"),
+            ScenarioError::Invalid(errs) => {
+                for (i, e) in errs.iter().enumerate() {
+                    if i > 0 {
+                        writeln!(f)?;
+                    }
+                    write!(f, "{e}")?;
+                }
+                Ok(())
+            }
+        }
+    }
+}
+
+impl std::error::Error for ScenarioError {}
+
+/// Parse a scenario document and expand it. Syntax errors are `Malformed`; type errors and
+/// unknown fields are `Invalid` with the path of the offending field.
+pub fn parse_scenario(text: &str) -> Result<Scenario, ScenarioError> {
+    let value: serde_json::Value =
+        serde_json::from_str(text).map_err(|e| ScenarioError::Malformed(e.to_string()))?;
+    parse_scenario_value(value)
+}
+
+/// As [`parse_scenario`], from an already parsed JSON value.
+pub fn parse_scenario_value(value: serde_json::Value) -> Result<Scenario, ScenarioError> {
+    let input: ScenarioInput = serde_path_to_error::deserialize(value)
+        .map_err(|e| ScenarioError::Invalid(vec![type_error(&e)]))?;
+    expand(&input).map_err(ScenarioError::Invalid)
+}
+
+fn type_error(err: &serde_path_to_error::Error<serde_json::Error>) -> FieldError {
+    let path = err.path().to_string();
+    let path = if path == "." { String::new() } else { path };
+    let inner = err.inner().to_string();
+    // serde_json appends " at line L column C"; the path is more useful than the position.
+    let inner = match inner.rfind(" at line ") {
+        Some(i) => inner[..i].to_string(),
+        None => inner,
+    };
+    let message = match unknown_field_hint(&inner) {
+        Some(hint) => format!("{inner}; did you mean `{hint}`?"),
+        None => inner,
+    };
+    FieldError { path, message }
+}
+
+/// From serde's "unknown field `x`, expected one of `a`, `b`" pick the closest expected name.
+fn unknown_field_hint(msg: &str) -> Option<String> {
+    let rest = msg.strip_prefix("unknown field `")?;
+    let (given, rest) = rest.split_once('`')?;
+    let candidates: Vec<&str> = rest.split('`').skip(1).step_by(2).collect();
+    candidates
+        .into_iter()
+        .map(|c| (edit_distance(given, c), c))
+        .filter(|(d, c)| *d <= (c.len().max(given.len()) / 3).max(2))
+        .min()
+        .map(|(_, c)| c.to_string())
+}
+
+fn edit_distance(a: &str, b: &str) -> usize {
+    let b: Vec<char> = b.chars().collect();
+    let mut prev: Vec<usize> = (0..=b.len()).collect();
+    for (i, ca) in a.chars().enumerate() {
+        let mut cur = vec![i + 1; b.len() + 1];
+        for (j, cb) in b.iter().enumerate() {
+            let cost = usize::from(ca != *cb);
+            cur[j + 1] = (prev[j] + cost).min(prev[j + 1] + 1).min(cur[j] + 1);
+        }
+        prev = cur;
+    }
+    prev[b.len()]
+}
+
+/// Collects problems; each check records at most one error for its path.
+struct Checker {
+    errors: Vec<FieldError>,
+}
+
+impl Checker {
+    fn push(&mut self, path: &str, message: String) {
+        self.errors.push(FieldError { path: path.to_string(), message });
+    }
+
+    /// A finite number in `[lo, hi]` (closed) or `(lo, hi]` when `open_lo`.
+    fn real(&mut self, path: &str, value: f64, lo: f64, hi: f64, open_lo: bool) -> f64 {
+        let lo_ok = if open_lo { value > lo } else { value >= lo };
+        if !value.is_finite() || !lo_ok || value > hi {
+            let range = if open_lo { format!("({lo}, {hi}]") } else { format!("[{lo}, {hi}]") };
+            self.push(path, format!("must be a finite number in {range}, got {value}"));
+        }
+        value
+    }
+
+    fn int(&mut self, path: &str, value: i64, lo: i64, hi: i64) -> usize {
+        if value < lo || value > hi {
+            self.push(path, format!("must be {lo}..={hi}, got {value}"));
+            return lo.max(0) as usize;
+        }
+        value as usize
+    }
+
+    fn point(&mut self, path: &str, p: Point2) -> Point2 {
+        for (i, v) in p.iter().enumerate() {
+            if !v.is_finite() || v.abs() > MAX_COORD_M {
+                self.push(
+                    &format!("{path}[{i}]"),
+                    format!("must be a finite coordinate with |x| <= {MAX_COORD_M} m, got {v}"),
+                );
+            }
+        }
+        p
+    }
+}
+
+/// Coordinates beyond this are surely a unit mistake (1000 km).
+pub const MAX_COORD_M: f64 = 1.0e6;
+pub const MAX_ANTENNAS: i64 = 256;
+pub const MAX_SLOTS: i64 = 5000;
+
+/// Fill in the preset and check every field. Returns all problems at once.
+pub fn expand(input: &ScenarioInput) -> Result<Scenario, Vec<FieldError>> {
+    let mut ck = Checker { errors: Vec::new() };
+    let p = defaults::paper_preset();
+
+    let u = &input.uav;
+    let uav = Uav {
+        start_m: ck.point("uav.start_m", u.start_m.unwrap_or(p.uav.start_m)),
+        end_m: ck.point("uav.end_m", u.end_m.unwrap_or(p.uav.end_m)),
+        altitude_m: ck.real("uav.altitude_m", u.altitude_m.unwrap_or(p.uav.altitude_m), 0.0, 1.0e4, true),
+        max_speed_mps: ck.real(
+            "uav.max_speed_mps",
+            u.max_speed_mps.unwrap_or(p.uav.max_speed_mps),
+            0.0,
+            1.0e3,
+            true,
+        ),
+        tx_antennas: ck.int(
+            "uav.tx_antennas",
+            u.tx_antennas.unwrap_or(p.uav.tx_antennas as i64),
+            1,
+            MAX_ANTENNAS,
+        ),
+        rx_antennas: ck.int(
+            "uav.rx_antennas",
+            u.rx_antennas.unwrap_or(p.uav.rx_antennas as i64),
+            1,
+            MAX_ANTENNAS,
+        ),
+        antenna_spacing_wavelengths: ck.real(
+            "uav.antenna_spacing_wavelengths",
+            u.antenna_spacing_wavelengths.unwrap_or(p.uav.antenna_spacing_wavelengths),
+            0.0,
+            10.0,
+            true,
+        ),
+        tx_power_dbm: ck.real(
+            "uav.tx_power_dbm",
+            u.tx_power_dbm.unwrap_or(p.uav.tx_power_dbm),
+            -100.0,
+            100.0,
+            false,
+        ),
+    };
+
+    let t = &input.time;
+    let time = Time {
+        slots: ck.int("time.slots", t.slots.unwrap_or(p.time.slots as i64), 1, MAX_SLOTS),
+        slot_duration_s: ck.real(
+            "time.slot_duration_s",
+            t.slot_duration_s.unwrap_or(p.time.slot_duration_s),
+            0.0,
+            3600.0,
+            true,
+        ),
+    };
+    let slots_ok = !ck.errors.iter().any(|e| e.path == "time.slots");
+
+    let device = node(&mut ck, "device", &input.device, &p.device, time.slots, slots_ok);
+    let target = node(&mut ck, "target", &input.target, &p.target, time.slots, slots_ok);
+
+    let c = &input.channel;
+    let channel = Channel {
+        model: c.model.unwrap_or(p.channel.model),
+        ref_path_loss_db: ck.real(
+            "channel.ref_path_loss_db",
+            c.ref_path_loss_db.unwrap_or(p.channel.ref_path_loss_db),
+            -200.0,
+            0.0,
+            false,
+        ),
+        path_loss_exponent: ck.real(
+            "channel.path_loss_exponent",
+            c.path_loss_exponent.unwrap_or(p.channel.path_loss_exponent),
+            1.0,
+            10.0,
+            false,
+        ),
+        seed: c.seed.unwrap_or(p.channel.seed),
+    };
+
+    let s = &input.sensing;
+    let (min_rate_bps_hz, min_snr_db) = match (s.min_rate_bps_hz, s.min_snr_db) {
+        (Some(_), Some(_)) => {
+            ck.push(
+                "sensing",
+                "give at most one of `min_rate_bps_hz` and `min_snr_db`".to_string(),
+            );
+            (s.min_rate_bps_hz, None)
+        }
+        (Some(r), None) => (Some(ck.real("sensing.min_rate_bps_hz", r, 0.0, 100.0, false)), None),
+        (None, Some(db)) => (None, Some(ck.real("sensing.min_snr_db", db, -100.0, 300.0, false))),
+        (None, None) => (p.sensing.min_rate_bps_hz, p.sensing.min_snr_db),
+    };
+    let sensing = Sensing {
+        min_rate_bps_hz,
+        min_snr_db,
+        path_loss_exponent: ck.real(
+            "sensing.path_loss_exponent",
+            s.path_loss_exponent.unwrap_or(p.sensing.path_loss_exponent),
+            0.5,
+            10.0,
+            false,
+        ),
+        reflection_gain_db: ck.real(
+            "sensing.reflection_gain_db",
+            s.reflection_gain_db.unwrap_or(p.sensing.reflection_gain_db),
+            -100.0,
+            100.0,
+            false,
+        ),
+        noise_dbm: ck.real(
+            "sensing.noise_dbm",
+            s.noise_dbm.unwrap_or(p.sensing.noise_dbm),
+            -250.0,
+            50.0,
+            false,
+        ),
+    };
+
+    let v = &input.solver;
+    let solver = SolverConfig {
+        algorithm: v.algorithm.unwrap_or(p.solver.algorithm),
+        beamforming: v.beamforming.unwrap_or(p.solver.beamforming),
+        max_iterations: ck.int(
+            "solver.max_iterations",
+            v.max_iterations.unwrap_or(p.solver.max_iterations as i64),
+            1,
+            100_000,
+        ),
+        tolerance: ck.real("solver.tolerance", v.tolerance.unwrap_or(p.solver.tolerance), 0.0, 1.0, true),
+        time_limit_s: ck.real(
+            "solver.time_limit_s",
+            v.time_limit_s.unwrap_or(p.solver.time_limit_s),
+            0.0,
+            86_400.0,
+            true,
+        ),
+        upper_bound: v.upper_bound.unwrap_or(p.solver.upper_bound),
+    };
+
+    if ck.errors.is_empty() {
+        Ok(Scenario { uav, time, device, target, channel, sensing, solver })
+    } else {
+        Err(ck.errors)
+    }
+}
+
+fn node(
+    ck: &mut Checker,
+    name: &str,
+    input: &NodeInput,
+    preset: &Node,
+    slots: usize,
+    slots_ok: bool,
+) -> Node {
+    let (position_m, track_m) = match (&input.position_m, &input.track_m) {
+        (Some(_), Some(_)) => {
+            ck.push(name, "give at most one of `position_m` and `track_m`".to_string());
+            (input.position_m, None)
+        }
+        (Some(p), None) => (Some(ck.point(&format!("{name}.position_m"), *p)), None),
+        (None, Some(track)) => {
+            if slots_ok && track.len() != slots {
+                ck.push(
+                    &format!("{name}.track_m"),
+                    format!("must have exactly time.slots = {slots} points, got {}", track.len()),
+                );
+            }
+            for (i, p) in track.iter().enumerate() {
+                ck.point(&format!("{name}.track_m[{i}]"), *p);
+            }
+            (None, Some(track.clone()))
+        }
+        (None, None) => (preset.position_m, preset.track_m.clone()),
+    };
+    Node {
+        position_m,
+        track_m,
+        noise_dbm: ck.real(
+            &format!("{name}.noise_dbm"),
+            input.noise_dbm.unwrap_or(preset.noise_dbm),
+            -200.0,
+            50.0,
+            false,
+        ),
+        rician_k_db: ck.real(
+            &format!("{name}.rician_k_db"),
+            input.rician_k_db.unwrap_or(preset.rician_k_db),
+            -100.0,
+            100.0,
+            false,
+        ),
+    }
+}
+
+impl Scenario {
+    /// Re-validate an expanded scenario (e.g. one deserialised directly as [`Scenario`]).
+    pub fn validate(&self) -> Result<(), Vec<FieldError>> {
+        expand(&self.to_input()).map(|_| ())
+    }
+
+    /// The same scenario in input form (all fields explicit).
+    pub fn to_input(&self) -> ScenarioInput {
+        let value = serde_json::to_value(self).expect("scenario serialises");
+        serde_json::from_value(value).expect("expanded scenario is a valid input document")
+    }
+}

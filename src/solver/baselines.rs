@@ -1,0 +1,109 @@
+//! Baselines of MODEL.md §4: `straight` (no trajectory design, exact beams), `mrt`
+//! (sensing-constrained maximum-ratio beams, trajectory optimised), `hover` (fly at full speed
+//! to the best hover point, hover, fly to the end).
+
+use crate::channel::{CVec, ChannelField};
+use crate::model::Point2;
+
+use super::bound::{default_spacing, envelope_radius, global_max, slot_set, DiscSet};
+use super::joint::{beams_for, run_with_rule, slot_value, BeamRule, Reduced};
+use super::region::FeasibleRegion;
+use super::{Control, IterationRecord, Observer, Solution, Status};
+
+/// Exact beams on a given trajectory; one "iteration" (the evaluation itself).
+pub fn fixed(
+    field: &ChannelField<'_>,
+    traj: Vec<Point2>,
+    control: &Control,
+    observer: &mut dyn Observer,
+) -> (Status, Vec<IterationRecord>, Solution) {
+    let sys = field.sys;
+    let reduced = Reduced { field, rule: BeamRule::Exact };
+    let objective = reduced.objective(&traj);
+    let (status, transmit) = match beams_for(field, BeamRule::Exact, &traj) {
+        Some(w) => (Status::Converged, w),
+        None => (Status::Infeasible, traj.iter().map(|_| CVec::zeros(sys.tx_antennas)).collect()),
+    };
+    let record = IterationRecord {
+        iteration: 0,
+        objective_bps_hz: if objective.is_finite() { objective } else { 0.0 },
+        elapsed_ms: control.elapsed_ms(),
+    };
+    observer.on_iteration(&record);
+    (status, vec![record], Solution { trajectory_m: traj, transmit })
+}
+
+/// `mrt`: the reduced-problem ascent of `joint` with maximum-ratio beams.
+pub fn mrt(
+    field: &ChannelField<'_>,
+    region: &FeasibleRegion,
+    line: Vec<Point2>,
+    control: &Control,
+    observer: &mut dyn Observer,
+) -> (Status, Vec<IterationRecord>, Solution) {
+    run_with_rule(field, region, BeamRule::MaxRatio, vec![line], control, observer)
+}
+
+/// Slots used to score a hover point when the nodes move (their average is maximised).
+const HOVER_SCORE_SLOTS: usize = 16;
+
+/// The best hover point: the maximiser of the slot value (static LoS: one function; otherwise
+/// the average over a few evenly spaced slots) within reach of both ends.
+pub fn best_hover_point(field: &ChannelField<'_>, seeds: &[Point2]) -> Option<Point2> {
+    let sys = field.sys;
+    let n = sys.slots;
+    let score_slots: Vec<usize> = if n <= HOVER_SCORE_SLOTS {
+        (0..n).collect()
+    } else {
+        (0..HOVER_SCORE_SLOTS).map(|i| i * (n - 1) / (HOVER_SCORE_SLOTS - 1)).collect()
+    };
+    let mid = score_slots[score_slots.len() / 2];
+    let mut set = slot_set(field, mid);
+    set.discs[0].1 = (n as f64 - 1.0) * sys.max_step_m;
+    set.discs[1].1 = n as f64 * sys.max_step_m;
+    let f = |q: Point2| -> Option<f64> {
+        let mut sum = 0.0;
+        for &s in &score_slots {
+            sum += slot_value(field, BeamRule::Exact, s, q)?;
+        }
+        Some(sum / score_slots.len() as f64)
+    };
+    // The envelope only bounds a single slot; for an average of moving slots it is not valid.
+    let radius = |lb: f64| if score_slots.len() == 1 || sys.static_nodes { envelope_radius(field, mid, lb) } else { f64::INFINITY };
+    let mut seed_pts: Vec<Point2> = seeds.to_vec();
+    seed_pts.push(sys.device_m[mid]);
+    let budget = 200_000 / score_slots.len().max(1);
+    global_max(&f, &DiscSet { discs: set.discs }, &seed_pts, sys.device_m[mid], &radius, default_spacing(field), budget)
+        .map(|r| r.point)
+}
+
+/// Fly at full speed from the start toward `p`, stay, and leave just in time to reach the end.
+pub fn hover_path(sys: &crate::model::System, p: Point2) -> Vec<Point2> {
+    let n = sys.slots;
+    let d = sys.max_step_m;
+    let toward = |from: Point2, steps: f64| -> Point2 {
+        let (dx, dy) = (p[0] - from[0], p[1] - from[1]);
+        let len = dx.hypot(dy);
+        let t = if len > 0.0 { (steps * d / len).min(1.0) } else { 1.0 };
+        [from[0] + t * dx, from[1] + t * dy]
+    };
+    (0..n)
+        .map(|s| {
+            let out = toward(sys.start_m, s as f64);
+            let back = toward(sys.end_m, (n - s) as f64);
+            if out != p {
+                out
+            } else {
+                back
+            }
+        })
+        .collect()
+}
+
+/// The `hover` trajectory, projected onto the feasible set so that sensing holds in transit.
+pub fn hover_trajectory(field: &ChannelField<'_>, region: &FeasibleRegion, control: &Control) -> Option<Vec<Point2>> {
+    let sys = field.sys;
+    let line = region.project(&super::region::straight_line(sys), control)?;
+    let p = best_hover_point(field, &line)?;
+    region.project(&hover_path(sys, p), control)
+}

@@ -1,0 +1,315 @@
+//! Hover upper bound (MODEL.md fact 6) and the global 2-D search it needs.
+//!
+//! Dropping all coupling between slots except reachability gives
+//! `UB = (1/S) Σ_s max { [F_s(q)]⁺ : ||q − start|| ≤ (s−1)D, ||q − end|| ≤ (S−s+1)D }`.
+//! Each maximum is found by a grid over the only region where it can lie, refined locally
+//! from the best cells by a compass search. The region is cut by the envelope
+//! `F_s(q) ≤ log2(1 + ρ d_d^−κ P G_d/σ_d²) − log2(1 + min b·c)` with `G_d ≥ ||h_d||²`: no point
+//! farther from the device than the envelope allows can beat the best value already seen.
+//! The grid spacing is a fraction of the beam's spatial period `H/(Nt·δ)` (a move of `dq`
+//! changes a direction cosine by at most `|dq|/H`).
+
+use crate::channel::{ChannelField, Link};
+use crate::model::{ChannelModel, Point2};
+
+use super::joint::{slot_value, BeamRule};
+use super::{BoundInfo, Control};
+
+/// Samples per beam lobe width along each axis.
+const SAMPLES_PER_LOBE: f64 = 8.0;
+/// Grid points of one search at most; beyond it the spacing grows (and is reported).
+const MAX_POINTS_PER_SEARCH: usize = 250_000;
+/// Grid points of one whole bound at most, shared among the per-slot searches.
+const MAX_POINTS_TOTAL: usize = 4_000_000;
+/// Best cells refined locally.
+const REFINE_STARTS: usize = 8;
+
+/// An intersection of discs `||q − centre|| ≤ radius`.
+#[derive(Debug, Clone)]
+pub struct DiscSet {
+    pub discs: Vec<(Point2, f64)>,
+}
+
+impl DiscSet {
+    pub fn contains(&self, q: Point2) -> bool {
+        self.discs.iter().all(|(c, r)| (q[0] - c[0]).hypot(q[1] - c[1]) <= *r)
+    }
+
+    /// A point of the set near `q`: alternating projections onto the violated discs (exact for
+    /// one disc). Lets the local search slide along a boundary instead of stalling on it.
+    pub fn pull_in(&self, mut q: Point2) -> Option<Point2> {
+        for _ in 0..64 {
+            let mut moved = false;
+            for (c, r) in &self.discs {
+                let d = (q[0] - c[0]).hypot(q[1] - c[1]);
+                if d > *r {
+                    if *r < 0.0 {
+                        return None;
+                    }
+                    let f = if d > 0.0 { r / d * (1.0 - 1e-15) } else { 0.0 };
+                    q = [c[0] + (q[0] - c[0]) * f, c[1] + (q[1] - c[1]) * f];
+                    moved = true;
+                }
+            }
+            if !moved {
+                return Some(q);
+            }
+        }
+        self.contains(q).then_some(q)
+    }
+
+    /// Axis-aligned box containing the set, `None` if two discs' boxes miss each other.
+    pub fn bounding_box(&self) -> Option<([f64; 2], [f64; 2])> {
+        let mut lo = [f64::NEG_INFINITY; 2];
+        let mut hi = [f64::INFINITY; 2];
+        for (c, r) in &self.discs {
+            for k in 0..2 {
+                lo[k] = lo[k].max(c[k] - r);
+                hi[k] = hi[k].min(c[k] + r);
+            }
+        }
+        (lo[0] <= hi[0] && lo[1] <= hi[1] && lo.iter().chain(&hi).all(|v| v.is_finite())).then_some((lo, hi))
+    }
+}
+
+/// Result of one global search.
+#[derive(Debug, Clone, Copy)]
+pub struct SearchResult {
+    pub point: Point2,
+    pub value: f64,
+    pub spacing_m: f64,
+    pub grid_points: usize,
+}
+
+/// Maximise `f` over `set`: grid with the requested spacing (coarsened to respect
+/// `max_points`), then compass search from the best cells. `seeds` are feasible points that
+/// give a first lower bound; `radius_for(lb)` bounds the distance from `centre` at which a
+/// value above `lb` can still exist.
+pub fn global_max(
+    f: &dyn Fn(Point2) -> Option<f64>,
+    set: &DiscSet,
+    seeds: &[Point2],
+    centre: Point2,
+    radius_for: &dyn Fn(f64) -> f64,
+    spacing_m: f64,
+    max_points: usize,
+) -> Option<SearchResult> {
+    let mut best: Option<(Point2, f64)> = None;
+    for &p in seeds {
+        if set.contains(p) {
+            if let Some(v) = f(p) {
+                if best.is_none_or(|(_, b)| v > b) {
+                    best = Some((p, v));
+                }
+            }
+        }
+    }
+    let mut cut = set.clone();
+    if let Some((_, lb)) = best {
+        let r = radius_for(lb);
+        if r.is_finite() {
+            cut.discs.push((centre, r));
+        }
+    }
+    let (lo, hi) = match cut.bounding_box() {
+        Some(b) => b,
+        None => return best.map(|(point, value)| SearchResult { point, value, spacing_m: spacing_m, grid_points: 0 }),
+    };
+    let area = ((hi[0] - lo[0]) * (hi[1] - lo[1])).max(0.0);
+    let mut h = spacing_m;
+    if area / (h * h) > max_points as f64 {
+        h = (area / max_points as f64).sqrt();
+    }
+    let nx = ((hi[0] - lo[0]) / h).ceil() as usize + 1;
+    let ny = ((hi[1] - lo[1]) / h).ceil() as usize + 1;
+    let mut cells: Vec<(f64, Point2)> = Vec::new();
+    let mut count = 0usize;
+    for i in 0..nx {
+        let x = (lo[0] + i as f64 * h).min(hi[0]);
+        for j in 0..ny {
+            let q = [x, (lo[1] + j as f64 * h).min(hi[1])];
+            if !cut.contains(q) {
+                continue;
+            }
+            count += 1;
+            if let Some(v) = f(q) {
+                cells.push((v, q));
+            }
+        }
+    }
+    cells.sort_by(|a, b| b.0.total_cmp(&a.0));
+    let mut starts: Vec<Point2> = Vec::new();
+    for &(_, q) in &cells {
+        if starts.len() >= REFINE_STARTS {
+            break;
+        }
+        if starts.iter().all(|s| (s[0] - q[0]).hypot(s[1] - q[1]) > 2.0 * h) {
+            starts.push(q);
+        }
+    }
+    if let Some((p, _)) = best {
+        starts.push(p);
+    }
+    for s in starts {
+        let (p, v) = compass(f, set, s, h);
+        if best.is_none_or(|(_, b)| v > b) {
+            best = Some((p, v));
+        }
+    }
+    best.map(|(point, value)| SearchResult { point, value, spacing_m: h, grid_points: count })
+}
+
+/// Derivative-free local ascent inside `set`: try ±step along x, y and the diagonals, halve on
+/// failure, stop when the step is negligible.
+fn compass(f: &dyn Fn(Point2) -> Option<f64>, set: &DiscSet, start: Point2, step0: f64) -> (Point2, f64) {
+    let mut p = start;
+    let mut v = f(p).unwrap_or(f64::NEG_INFINITY);
+    let mut step = step0;
+    let dirs = [[1.0, 0.0], [-1.0, 0.0], [0.0, 1.0], [0.0, -1.0], [0.7071, 0.7071], [-0.7071, 0.7071], [0.7071, -0.7071], [-0.7071, -0.7071]];
+    let floor = 1e-10 * (1.0 + p[0].abs().max(p[1].abs()));
+    let mut evals = 0;
+    while step > floor && evals < 4000 {
+        let mut moved = false;
+        for d in &dirs {
+            evals += 1;
+            let Some(q) = set.pull_in([p[0] + step * d[0], p[1] + step * d[1]]) else {
+                continue;
+            };
+            if let Some(w) = f(q) {
+                if w > v {
+                    p = q;
+                    v = w;
+                    moved = true;
+                    break;
+                }
+            }
+        }
+        if !moved {
+            step *= 0.5;
+        }
+    }
+    (p, v)
+}
+
+/// The set of slot `s` (0-based): reach discs and a superset of the sensing region.
+pub fn slot_set(field: &ChannelField<'_>, s: usize) -> DiscSet {
+    let sys = field.sys;
+    let d = sys.max_step_m;
+    let mut discs = vec![(sys.start_m, s as f64 * d), (sys.end_m, (sys.slots - s) as f64 * d)];
+    let gains = field.max_gain(s, Link::TargetRx) * field.max_gain(s, Link::TargetTx);
+    if let Some(r) = super::region::FeasibleRegion::sensing_radius(sys, gains) {
+        discs.push((sys.target_m[s], r * (1.0 + 1e-9)));
+    } else {
+        discs.push((sys.target_m[s], -1.0)); // empty
+    }
+    DiscSet { discs }
+}
+
+/// Grid spacing for this scenario.
+pub fn default_spacing(field: &ChannelField<'_>) -> f64 {
+    let sys = field.sys;
+    sys.altitude_m / (sys.tx_antennas as f64 * sys.spacing_wavelengths).max(0.5) / SAMPLES_PER_LOBE
+}
+
+/// Envelope radius: beyond this horizontal distance from the device, `F_s < lb`.
+pub fn envelope_radius(field: &ChannelField<'_>, s: usize, lb: f64) -> f64 {
+    let sys = field.sys;
+    // Eve's rate is at least log2(1 + b·c): with |h_eᴴw|² ≥ c, b·c = K·d_e^{2α−κ}.
+    let k = sys.ref_gain / sys.noise_eve_w * sys.min_echo_snr * sys.noise_echo_w
+        / (sys.reflection_gain * sys.ref_gain * sys.ref_gain * field.max_gain(s, Link::TargetRx));
+    let expo = 2.0 * sys.alpha - sys.kappa;
+    let eve_floor = if expo <= 0.0 {
+        0.0 // b·c grows without bound only as d_e → 0; at large d_e it vanishes, so no floor
+    } else {
+        (k * sys.altitude_m.powf(expo)).ln_1p() / std::f64::consts::LN_2
+    };
+    let need = lb + eve_floor;
+    if need <= 0.0 {
+        return f64::INFINITY;
+    }
+    let g_d = field.max_gain(s, Link::Device);
+    let d_max = (sys.ref_gain * sys.power_w * g_d / ((need.exp2() - 1.0) * sys.noise_device_w)).powf(1.0 / sys.kappa);
+    let h2 = sys.altitude_m * sys.altitude_m;
+    if d_max * d_max <= h2 {
+        0.0
+    } else {
+        (d_max * d_max - h2).sqrt()
+    }
+}
+
+/// The hover upper bound. `seeds[s]` are feasible points for slot `s` (e.g. a projected
+/// trajectory); they give each search its first lower bound.
+pub fn hover_bound_with_seeds(field: &ChannelField<'_>, seeds: &[Point2], control: &Control) -> BoundInfo {
+    let sys = field.sys;
+    let s_count = sys.slots;
+    let spacing = default_spacing(field);
+    let per_search = (MAX_POINTS_TOTAL / s_count.max(1)).clamp(5_000, MAX_POINTS_PER_SEARCH);
+    let mut per_slot = vec![f64::NEG_INFINITY; s_count];
+    let mut grid_points = 0;
+    let mut searches = 0;
+    let mut coarsest: f64 = 0.0;
+    let one_function = sys.model == ChannelModel::Los && sys.static_nodes;
+
+    let search_slot = |s: usize, set: &DiscSet, seed_pts: &[Point2], budget: usize| {
+        let f = |q: Point2| slot_value(field, BeamRule::Exact, s, q);
+        let radius = |lb: f64| envelope_radius(field, s, lb);
+        global_max(&f, set, seed_pts, sys.device_m[s], &radius, spacing, budget)
+    };
+
+    // Static LoS: one function; its maximum over the union of the slot sets serves every slot
+    // whose own set contains the maximiser.
+    let shared = if one_function {
+        let mut union = slot_set(field, 0);
+        union.discs[0].1 = (s_count as f64 - 1.0) * sys.max_step_m;
+        union.discs[1].1 = s_count as f64 * sys.max_step_m;
+        let mut seed_pts: Vec<Point2> = seeds.to_vec();
+        seed_pts.push(sys.device_m[0]);
+        searches += 1;
+        let r = search_slot(0, &union, &seed_pts, MAX_POINTS_PER_SEARCH);
+        if let Some(r) = r {
+            grid_points += r.grid_points;
+            coarsest = coarsest.max(r.spacing_m);
+        }
+        r
+    } else {
+        None
+    };
+
+    for s in 0..s_count {
+        if control.cancelled() {
+            break;
+        }
+        let set = slot_set(field, s);
+        if let Some(r) = shared {
+            if set.contains(r.point) {
+                per_slot[s] = r.value;
+                continue;
+            }
+        }
+        if s == 0 {
+            per_slot[0] = slot_value(field, BeamRule::Exact, 0, sys.start_m).unwrap_or(f64::NEG_INFINITY);
+            continue;
+        }
+        let mut seed_pts = vec![sys.device_m[s]];
+        if let Some(&p) = seeds.get(s) {
+            seed_pts.push(p);
+        }
+        searches += 1;
+        if let Some(r) = search_slot(s, &set, &seed_pts, per_search) {
+            grid_points += r.grid_points;
+            coarsest = coarsest.max(r.spacing_m);
+            per_slot[s] = r.value;
+        }
+    }
+    BoundInfo { grid_spacing_m: coarsest.max(if searches == 0 { 0.0 } else { spacing }), grid_points, searches, per_slot_bps_hz: per_slot }
+}
+
+/// The hover upper bound seeded with the projected straight line.
+pub fn hover_bound(field: &ChannelField<'_>, control: &Control) -> BoundInfo {
+    let sys = field.sys;
+    let seeds = match super::region::FeasibleRegion::new(field) {
+        Ok(region) => region.project(&super::region::straight_line(sys), control).unwrap_or_default(),
+        Err(_) => Vec::new(),
+    };
+    hover_bound_with_seeds(field, &seeds, control)
+}

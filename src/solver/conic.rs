@@ -1,0 +1,258 @@
+//! The one place where the solvers' problems become real Clarabel data.
+//!
+//! Clarabel solves
+//!
+//! ```text
+//!   minimize   ½ xᵀPx + qᵀx
+//!   subject to Ax + s = b,   s ∈ K = K₁ × … × K_m
+//! ```
+//!
+//! [`ConicProgram`] collects `P`, `q` and the cone blocks of `(A, b)` as sparse triplets, so each
+//! caller states its constraints in the form "this affine expression lies in that cone" and
+//! never touches `s`. Every [`clarabel::solver::SolverStatus`] maps to a [`ConicStatus`].
+
+use clarabel::algebra::CscMatrix;
+use clarabel::solver::{
+    DefaultSettings, DefaultSolver, IPSolver, SolverStatus, SupportedConeT,
+};
+
+/// An affine expression `Σ coefᵢ·x[indexᵢ] + constant`.
+#[derive(Debug, Clone, Default)]
+pub struct Affine {
+    pub terms: Vec<(usize, f64)>,
+    pub constant: f64,
+}
+
+impl Affine {
+    pub fn constant(c: f64) -> Self {
+        Affine { terms: Vec::new(), constant: c }
+    }
+    pub fn var(i: usize) -> Self {
+        Affine { terms: vec![(i, 1.0)], constant: 0.0 }
+    }
+    pub fn term(mut self, i: usize, coef: f64) -> Self {
+        self.terms.push((i, coef));
+        self
+    }
+    pub fn plus(mut self, c: f64) -> Self {
+        self.constant += c;
+        self
+    }
+}
+
+/// How a conic solve ended.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum ConicStatus {
+    /// Solved to full (`Solved`) or reduced (`AlmostSolved`) accuracy; `x` is usable.
+    Solved { reduced_accuracy: bool },
+    /// A primal infeasibility certificate (full or reduced accuracy).
+    Infeasible,
+    /// Dual infeasible: the objective is unbounded on the feasible set.
+    Unbounded,
+    /// Stopped by Clarabel's iteration or time limit, by lack of progress or a numerical error;
+    /// `x` is the last iterate and may be used only after the caller re-checks it.
+    Failed(&'static str),
+}
+
+/// Result of one conic program.
+#[derive(Debug, Clone)]
+pub struct ConicSolution {
+    pub status: ConicStatus,
+    pub x: Vec<f64>,
+    pub objective: f64,
+    pub iterations: u32,
+}
+
+impl ConicSolution {
+    pub fn usable(&self) -> bool {
+        matches!(self.status, ConicStatus::Solved { .. })
+    }
+}
+
+enum Cone {
+    Zero(usize),
+    Nonneg(usize),
+    Soc(usize),
+    Exp,
+}
+
+/// Builder for one conic program over `n` real variables.
+pub struct ConicProgram {
+    n: usize,
+    q: Vec<f64>,
+    p_triplets: Vec<(usize, usize, f64)>,
+    a_triplets: Vec<(usize, usize, f64)>,
+    b: Vec<f64>,
+    cones: Vec<Cone>,
+}
+
+impl ConicProgram {
+    pub fn new(n: usize) -> Self {
+        ConicProgram {
+            n,
+            q: vec![0.0; n],
+            p_triplets: Vec::new(),
+            a_triplets: Vec::new(),
+            b: Vec::new(),
+            cones: Vec::new(),
+        }
+    }
+
+    /// Adds `coef·x[i]` to the linear objective (minimised).
+    pub fn linear_cost(&mut self, i: usize, coef: f64) {
+        self.q[i] += coef;
+    }
+
+    /// Adds `½·coef·x[i]·x[j]` (and its symmetric twin) to the objective; stored upper-triangular.
+    pub fn quadratic_cost(&mut self, i: usize, j: usize, coef: f64) {
+        let (r, c) = if i <= j { (i, j) } else { (j, i) };
+        self.p_triplets.push((r, c, coef));
+    }
+
+    /// Appends rows `s = e(x)` for each expression, i.e. `A = −coefs`, `b = constant`.
+    fn rows(&mut self, exprs: &[Affine]) {
+        for e in exprs {
+            let row = self.b.len();
+            for &(i, c) in &e.terms {
+                debug_assert!(i < self.n);
+                self.a_triplets.push((row, i, -c));
+            }
+            self.b.push(e.constant);
+        }
+    }
+
+    /// `e = 0` for every expression.
+    pub fn equal_zero(&mut self, exprs: &[Affine]) {
+        self.rows(exprs);
+        self.cones.push(Cone::Zero(exprs.len()));
+    }
+
+    /// `e ≥ 0` for every expression.
+    pub fn nonneg(&mut self, exprs: &[Affine]) {
+        self.rows(exprs);
+        self.cones.push(Cone::Nonneg(exprs.len()));
+    }
+
+    /// `exprs[0] ≥ ||exprs[1..]||₂`.
+    pub fn second_order(&mut self, exprs: &[Affine]) {
+        self.rows(exprs);
+        self.cones.push(Cone::Soc(exprs.len()));
+    }
+
+    /// `(u, v, w) ∈ K_exp`, i.e. `v·exp(u/v) ≤ w`, `v > 0`.
+    pub fn exponential(&mut self, u: Affine, v: Affine, w: Affine) {
+        self.rows(&[u, v, w]);
+        self.cones.push(Cone::Exp);
+    }
+
+    /// Solve with Clarabel. `time_limit_s` bounds this one program.
+    pub fn solve(&self, time_limit_s: f64) -> ConicSolution {
+        let m = self.b.len();
+        let csc = |rows: usize, t: &[(usize, usize, f64)]| {
+            let (i, rest): (Vec<usize>, Vec<(usize, f64)>) =
+                t.iter().map(|&(r, c, v)| (r, (c, v))).unzip();
+            let (j, v): (Vec<usize>, Vec<f64>) = rest.into_iter().unzip();
+            CscMatrix::new_from_triplets(rows, self.n, i, j, v)
+        };
+        let p = csc(self.n, &self.p_triplets);
+        let a = csc(m, &self.a_triplets);
+        let cones: Vec<SupportedConeT<f64>> = self
+            .cones
+            .iter()
+            .map(|c| match *c {
+                Cone::Zero(k) => SupportedConeT::ZeroConeT(k),
+                Cone::Nonneg(k) => SupportedConeT::NonnegativeConeT(k),
+                Cone::Soc(k) => SupportedConeT::SecondOrderConeT(k),
+                Cone::Exp => SupportedConeT::ExponentialConeT(),
+            })
+            .collect();
+        let settings = DefaultSettings::<f64> {
+            verbose: false,
+            time_limit: time_limit_s.max(1e-3),
+            max_iter: 200,
+            ..DefaultSettings::default()
+        };
+        let mut solver = match DefaultSolver::new(&p, &self.q, &a, &self.b, &cones, settings) {
+            Ok(s) => s,
+            Err(_) => {
+                return ConicSolution {
+                    status: ConicStatus::Failed("rejected problem data"),
+                    x: vec![f64::NAN; self.n],
+                    objective: f64::NAN,
+                    iterations: 0,
+                }
+            }
+        };
+        solver.solve();
+        let sol = &solver.solution;
+        let status = match sol.status {
+            SolverStatus::Solved => ConicStatus::Solved { reduced_accuracy: false },
+            SolverStatus::AlmostSolved => ConicStatus::Solved { reduced_accuracy: true },
+            SolverStatus::PrimalInfeasible | SolverStatus::AlmostPrimalInfeasible => {
+                ConicStatus::Infeasible
+            }
+            SolverStatus::DualInfeasible | SolverStatus::AlmostDualInfeasible => {
+                ConicStatus::Unbounded
+            }
+            SolverStatus::MaxIterations => ConicStatus::Failed("iteration limit"),
+            SolverStatus::MaxTime => ConicStatus::Failed("time limit"),
+            SolverStatus::NumericalError => ConicStatus::Failed("numerical error"),
+            SolverStatus::InsufficientProgress => ConicStatus::Failed("insufficient progress"),
+            SolverStatus::CallbackTerminated => ConicStatus::Failed("terminated by callback"),
+            SolverStatus::Unsolved => ConicStatus::Failed("not run"),
+        };
+        ConicSolution { status, x: sol.x.clone(), objective: sol.obj_val, iterations: sol.iterations }
+    }
+}
+
+/// Complex vectors `w ∈ C^n` stored as `2n` real variables from `offset`:
+/// `x[offset + 2k] = Re w_k`, `x[offset + 2k + 1] = Im w_k`.
+#[derive(Debug, Clone, Copy)]
+pub struct ComplexBlock {
+    pub offset: usize,
+    pub len: usize,
+}
+
+impl ComplexBlock {
+    pub fn re(&self, k: usize) -> usize {
+        self.offset + 2 * k
+    }
+    pub fn im(&self, k: usize) -> usize {
+        self.offset + 2 * k + 1
+    }
+
+    /// `Re(cᴴw)` as an affine expression in the block's real variables.
+    pub fn re_inner(&self, c: &crate::channel::CVec) -> Affine {
+        let mut e = Affine::default();
+        for (k, ck) in c.iter().enumerate() {
+            e.terms.push((self.re(k), ck.re));
+            e.terms.push((self.im(k), ck.im));
+        }
+        e
+    }
+
+    /// `Im(cᴴw)` as an affine expression in the block's real variables.
+    pub fn im_inner(&self, c: &crate::channel::CVec) -> Affine {
+        let mut e = Affine::default();
+        for (k, ck) in c.iter().enumerate() {
+            e.terms.push((self.im(k), ck.re));
+            e.terms.push((self.re(k), -ck.im));
+        }
+        e
+    }
+
+    /// Read the block back from a solution vector.
+    pub fn read(&self, x: &[f64]) -> crate::channel::CVec {
+        crate::channel::CVec::from_iterator(
+            self.len,
+            (0..self.len).map(|k| crate::channel::C64::new(x[self.re(k)], x[self.im(k)])),
+        )
+    }
+
+    /// `√P ≥ ||w||₂` as second-order cone rows: `[√P; Re w; Im w]`.
+    pub fn norm_rows(&self, radius: f64) -> Vec<Affine> {
+        let mut rows = vec![Affine::constant(radius)];
+        rows.extend((0..2 * self.len).map(|i| Affine::var(self.offset + i)));
+        rows
+    }
+}

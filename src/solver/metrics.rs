@@ -1,0 +1,97 @@
+//! Per-slot performance metrics of MODEL.md §2, computed from positions and beams only.
+
+use serde::{Deserialize, Serialize};
+use utoipa::ToSchema;
+
+use crate::channel::{CVec, SlotChannel};
+use crate::model::units::{lin_to_db, w_to_dbm};
+use crate::model::System;
+
+/// Arrays of S numbers, one per slot.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, ToSchema)]
+pub struct PerSlot {
+    /// `[log2(1+γ_d) − log2(1+γ_e)]⁺`, bps/Hz.
+    pub secrecy_rate_bps_hz: Vec<f64>,
+    /// `log2(1+γ_d)`, bps/Hz.
+    pub device_rate_bps_hz: Vec<f64>,
+    /// `log2(1+γ_e)`, the eavesdropper's rate, bps/Hz.
+    pub eve_rate_bps_hz: Vec<f64>,
+    /// `log2(1+γ_s)`, bps/Hz.
+    pub sensing_rate_bps_hz: Vec<f64>,
+    /// Echo SNR `γ_s`, dB.
+    pub echo_snr_db: Vec<f64>,
+    /// `||w||²`, dBm.
+    pub tx_power_dbm: Vec<f64>,
+}
+
+/// Metrics of a trajectory with its beams.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, ToSchema)]
+pub struct Metrics {
+    /// The objective: average of the per-slot secrecy rates, bps/Hz.
+    pub avg_secrecy_rate_bps_hz: f64,
+    /// Smallest per-slot sensing rate, bps/Hz.
+    pub min_sensing_rate_bps_hz: f64,
+    pub per_slot: PerSlot,
+}
+
+/// Per-slot quantities of one slot.
+#[derive(Debug, Clone, Copy)]
+pub struct SlotMetrics {
+    pub device_snr: f64,
+    pub eve_snr: f64,
+    pub echo_snr: f64,
+    pub power_w: f64,
+}
+
+impl SlotMetrics {
+    pub fn device_rate(&self) -> f64 {
+        self.device_snr.ln_1p() / std::f64::consts::LN_2
+    }
+    pub fn eve_rate(&self) -> f64 {
+        self.eve_snr.ln_1p() / std::f64::consts::LN_2
+    }
+    pub fn secrecy_rate(&self) -> f64 {
+        (self.device_rate() - self.eve_rate()).max(0.0)
+    }
+    pub fn sensing_rate(&self) -> f64 {
+        self.echo_snr.ln_1p() / std::f64::consts::LN_2
+    }
+}
+
+/// `γ_d = a|h_dᴴw|²`, `γ_e = b|h_eᴴw|²`, `γ_s = |β|²|uᴴh_r|²|h_eᴴw|²/(σ_r²||u||²)`.
+pub fn slot(sys: &System, ch: &SlotChannel, w: &CVec, u: &CVec) -> SlotMetrics {
+    let eve_gain = ch.h_e.dotc(w).norm_sqr();
+    let u2 = u.norm_squared();
+    let echo = if u2 > 0.0 {
+        ch.beta2 * u.dotc(&ch.h_r).norm_sqr() * eve_gain / (sys.noise_echo_w * u2)
+    } else {
+        0.0
+    };
+    SlotMetrics {
+        device_snr: ch.a * ch.h_d.dotc(w).norm_sqr(),
+        eve_snr: ch.b * eve_gain,
+        echo_snr: echo,
+        power_w: w.norm_squared(),
+    }
+}
+
+/// Metrics over all slots.
+pub fn evaluate(sys: &System, channels: &[SlotChannel], transmit: &[CVec], receive: &[CVec]) -> Metrics {
+    let per: Vec<SlotMetrics> =
+        channels.iter().zip(transmit).zip(receive).map(|((ch, w), u)| slot(sys, ch, w, u)).collect();
+    let col = |f: &dyn Fn(&SlotMetrics) -> f64| per.iter().map(f).collect::<Vec<f64>>();
+    let secrecy = col(&|m| m.secrecy_rate());
+    let sensing = col(&|m| m.sensing_rate());
+    Metrics {
+        avg_secrecy_rate_bps_hz: secrecy.iter().sum::<f64>() / secrecy.len().max(1) as f64,
+        min_sensing_rate_bps_hz: sensing.iter().copied().fold(f64::INFINITY, f64::min),
+        per_slot: PerSlot {
+            device_rate_bps_hz: col(&|m| m.device_rate()),
+            eve_rate_bps_hz: col(&|m| m.eve_rate()),
+            echo_snr_db: col(&|m| lin_to_db(m.echo_snr)),
+            tx_power_dbm: col(&|m| w_to_dbm(m.power_w)),
+            secrecy_rate_bps_hz: secrecy,
+            sensing_rate_bps_hz: sensing,
+        },
+    }
+}

@@ -1,0 +1,383 @@
+//! Solvers of MODEL.md §3–4 and the result of §6.
+//!
+//! Entry point: [`solve`]. Every iterative algorithm is split argmin-style into a *step*
+//! (one outer iteration, [`Ascent::step`]), the *loop* ([`drive`]: stopping rules, cancellation,
+//! time limit) and the *observer* ([`Observer`]: progress reporting). The service drives jobs
+//! through exactly this API; nothing here depends on the service.
+
+pub mod ao;
+pub mod baselines;
+pub mod beam;
+pub mod bound;
+pub mod conic;
+pub mod joint;
+pub mod metrics;
+pub mod receive;
+pub mod region;
+pub mod sca;
+pub mod trajectory;
+
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::Arc;
+use std::time::Instant;
+
+use serde::{Deserialize, Serialize};
+use utoipa::ToSchema;
+
+use crate::channel::{CVec, ChannelField};
+use crate::model::{Point2, Scenario, System};
+pub use metrics::Metrics;
+
+/// How a solve ended (MODEL.md §6). Not converging is a status, not an error.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, ToSchema)]
+#[serde(rename_all = "snake_case")]
+pub enum Status {
+    /// Relative objective change fell below `solver.tolerance`.
+    Converged,
+    /// `solver.max_iterations` outer iterations ran.
+    MaxIterations,
+    /// `solver.time_limit_s` elapsed; the best solution so far is returned.
+    TimeLimit,
+    /// Cancelled by the caller; the best solution so far is returned.
+    Cancelled,
+    /// No trajectory meets mobility and sensing; see `infeasibility`.
+    Infeasible,
+}
+
+/// One outer iteration as reported to observers and in `convergence`.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize, ToSchema)]
+pub struct IterationRecord {
+    /// 0 is the initial point.
+    pub iteration: usize,
+    /// Average secrecy rate after this iteration, bps/Hz.
+    pub objective_bps_hz: f64,
+    /// Time since the solve started, ms.
+    pub elapsed_ms: f64,
+}
+
+/// Receives every outer iteration as it happens.
+pub trait Observer {
+    fn on_iteration(&mut self, record: &IterationRecord);
+}
+
+/// An observer that ignores everything.
+pub struct NoObserver;
+impl Observer for NoObserver {
+    fn on_iteration(&mut self, _: &IterationRecord) {}
+}
+
+impl<F: FnMut(&IterationRecord)> Observer for F {
+    fn on_iteration(&mut self, record: &IterationRecord) {
+        self(record)
+    }
+}
+
+/// Cooperative cancellation and the wall-clock deadline, checked once per outer iteration.
+#[derive(Debug, Clone)]
+pub struct Control {
+    pub cancel: Arc<AtomicBool>,
+    pub started: Instant,
+    pub time_limit_s: f64,
+}
+
+impl Control {
+    pub fn new(time_limit_s: f64) -> Self {
+        Control { cancel: Arc::new(AtomicBool::new(false)), started: Instant::now(), time_limit_s }
+    }
+    pub fn with_cancel(time_limit_s: f64, cancel: Arc<AtomicBool>) -> Self {
+        Control { cancel, started: Instant::now(), time_limit_s }
+    }
+    pub fn cancelled(&self) -> bool {
+        self.cancel.load(Ordering::Relaxed)
+    }
+    pub fn elapsed_s(&self) -> f64 {
+        self.started.elapsed().as_secs_f64()
+    }
+    pub fn elapsed_ms(&self) -> f64 {
+        self.elapsed_s() * 1e3
+    }
+    pub fn out_of_time(&self) -> bool {
+        self.elapsed_s() >= self.time_limit_s
+    }
+    /// Seconds left, for bounding one inner conic solve.
+    pub fn remaining_s(&self) -> f64 {
+        (self.time_limit_s - self.elapsed_s()).max(1e-3)
+    }
+}
+
+/// What one outer iteration achieved.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum StepOutcome {
+    /// The iterate moved (objective did not decrease).
+    Moved,
+    /// No ascent step could be found: a stationary point for this method.
+    Stalled,
+}
+
+/// An iterative method: a state with an objective and one step.
+pub trait Ascent {
+    /// Current objective (average secrecy rate, bps/Hz).
+    fn objective(&self) -> f64;
+    fn step(&mut self, control: &Control) -> StepOutcome;
+    /// Stopping rule after a step; by default the relative objective change.
+    fn converged(&self, previous: f64, current: f64, tolerance: f64) -> bool {
+        (current - previous).abs() / previous.abs().max(1e-12) <= tolerance
+    }
+}
+
+/// The outer loop: step until the relative change is below `tolerance`, the iteration budget or
+/// the deadline is spent, or the caller cancels. Records iteration 0 (the start) and every step.
+pub fn drive(
+    method: &mut dyn Ascent,
+    max_iterations: usize,
+    tolerance: f64,
+    control: &Control,
+    observer: &mut dyn Observer,
+) -> (Status, Vec<IterationRecord>) {
+    let mut history = Vec::new();
+    let record = |it: usize, obj: f64, history: &mut Vec<IterationRecord>, obs: &mut dyn Observer| {
+        let r = IterationRecord { iteration: it, objective_bps_hz: obj, elapsed_ms: control.elapsed_ms() };
+        obs.on_iteration(&r);
+        history.push(r);
+    };
+    let mut previous = method.objective();
+    record(0, previous, &mut history, observer);
+    for it in 1..=max_iterations {
+        if control.cancelled() {
+            return (Status::Cancelled, history);
+        }
+        if control.out_of_time() {
+            return (Status::TimeLimit, history);
+        }
+        let outcome = method.step(control);
+        let current = method.objective();
+        record(it, current, &mut history, observer);
+        let converged = method.converged(previous, current, tolerance);
+        previous = current;
+        if outcome == StepOutcome::Stalled || converged {
+            return (Status::Converged, history);
+        }
+    }
+    (Status::MaxIterations, history)
+}
+
+/// A full solution candidate: trajectory and transmit beams (receive beams follow by MRC).
+#[derive(Debug, Clone)]
+pub struct Solution {
+    pub trajectory_m: Vec<Point2>,
+    pub transmit: Vec<CVec>,
+}
+
+/// Why a scenario is infeasible.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, ToSchema)]
+pub struct Infeasibility {
+    pub reason: String,
+    /// 1-based slots where the sensing requirement cannot be met anywhere the UAV can be.
+    pub slots: Vec<usize>,
+    /// Best sensing rate reachable in each of those slots (full power toward the target), bps/Hz.
+    pub best_sensing_rate_bps_hz: Vec<f64>,
+    /// The requirement, bps/Hz (`log2(1 + γ_min)`).
+    pub required_sensing_rate_bps_hz: f64,
+}
+
+/// How the hover upper bound was computed (MODEL.md fact 6).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, ToSchema)]
+pub struct BoundInfo {
+    /// Grid spacing of the global search, m (the coarsest used over all slots).
+    pub grid_spacing_m: f64,
+    /// Grid points evaluated over all slots.
+    pub grid_points: usize,
+    /// Distinct per-slot searches run (static nodes share one).
+    pub searches: usize,
+    /// Per-slot maxima `max F_s`, bps/Hz.
+    pub per_slot_bps_hz: Vec<f64>,
+}
+
+/// Per-slot channel vectors, for re-checking every number (`--channels`).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, ToSchema)]
+pub struct SlotChannels {
+    #[schema(value_type = Vec<[f64; 2]>)]
+    pub h_d: Vec<[f64; 2]>,
+    #[schema(value_type = Vec<[f64; 2]>)]
+    pub h_e: Vec<[f64; 2]>,
+    #[schema(value_type = Vec<[f64; 2]>)]
+    pub h_r: Vec<[f64; 2]>,
+}
+
+/// The result document of MODEL.md §6.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, ToSchema)]
+pub struct SolveResult {
+    pub status: Status,
+    /// Algorithm that produced this result.
+    pub algorithm: crate::model::Algorithm,
+    /// Transmit beam step (`ao` only uses `sca`).
+    pub beamforming: crate::model::Beamforming,
+    /// S horizontal positions `[x, y]`, m.
+    #[schema(value_type = Vec<[f64; 2]>)]
+    pub trajectory_m: Vec<Point2>,
+    pub altitude_m: f64,
+    /// S arrays of Nt complex weights `[re, im]` (√W).
+    #[schema(value_type = Vec<Vec<[f64; 2]>>)]
+    pub transmit_beamformers: Vec<Vec<[f64; 2]>>,
+    /// S arrays of Nr complex weights `[re, im]`, unit norm (MRC).
+    #[schema(value_type = Vec<Vec<[f64; 2]>>)]
+    pub receive_beamformers: Vec<Vec<[f64; 2]>>,
+    pub metrics: Metrics,
+    /// Hover upper bound on the average secrecy rate, bps/Hz.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub upper_bound_bps_hz: Option<f64>,
+    /// `upper_bound_bps_hz − avg_secrecy_rate_bps_hz`, bps/Hz.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub gap_bps_hz: Option<f64>,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub bound: Option<BoundInfo>,
+    /// One entry per outer iteration (0 = start).
+    pub convergence: Vec<IterationRecord>,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub infeasibility: Option<Infeasibility>,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub channels: Option<Vec<SlotChannels>>,
+    /// Outer iterations run.
+    pub iterations: usize,
+    /// Wall-clock time of the solve, ms.
+    pub solve_ms: f64,
+}
+
+/// Options that change what is reported, not what is computed.
+#[derive(Debug, Clone, Copy, Default)]
+pub struct ReportOptions {
+    pub include_channels: bool,
+}
+
+pub(crate) fn to_pairs(v: &CVec) -> Vec<[f64; 2]> {
+    v.iter().map(|z| [z.re, z.im]).collect()
+}
+
+/// Solve a validated scenario.
+pub fn solve(
+    scenario: &Scenario,
+    control: &Control,
+    observer: &mut dyn Observer,
+    options: ReportOptions,
+) -> SolveResult {
+    let sys = System::new(scenario);
+    let field = ChannelField::new(&sys);
+    solve_system(&field, control, observer, options)
+}
+
+/// Solve on an already built channel field.
+pub fn solve_system(
+    field: &ChannelField<'_>,
+    control: &Control,
+    observer: &mut dyn Observer,
+    options: ReportOptions,
+) -> SolveResult {
+    use crate::model::Algorithm;
+    let sys = field.sys;
+    let region = match region::FeasibleRegion::new(field) {
+        Ok(r) => r,
+        Err(inf) => return infeasible_result(field, control, inf, options),
+    };
+    let line = match region.project(&region::straight_line(sys), control) {
+        Some(q) => q,
+        None => return infeasible_result(field, control, region.diagnose(control), options),
+    };
+    let needs_hover = matches!(sys.algorithm, Algorithm::Joint | Algorithm::Hover);
+    let hover = if needs_hover { baselines::hover_trajectory(field, &region, control) } else { None };
+
+    let (status, history, solution) = match sys.algorithm {
+        Algorithm::Joint => {
+            let mut starts = vec![line.clone()];
+            if let Some(h) = hover.clone() {
+                starts.push(h);
+            }
+            joint::run(field, &region, starts, control, observer)
+        }
+        Algorithm::Ao => ao::run(field, &region, line, control, observer),
+        Algorithm::Straight => baselines::fixed(field, region::straight_line(sys), control, observer),
+        Algorithm::Hover => baselines::fixed(field, hover.unwrap_or(line), control, observer),
+        Algorithm::Mrt => baselines::mrt(field, &region, line, control, observer),
+    };
+    let bound = if sys.upper_bound && status != Status::Cancelled {
+        Some(bound::hover_bound(field, control))
+    } else {
+        None
+    };
+    finish(field, control, status, history, solution, bound, options)
+}
+
+fn finish(
+    field: &ChannelField<'_>,
+    control: &Control,
+    status: Status,
+    history: Vec<IterationRecord>,
+    solution: Solution,
+    bound: Option<BoundInfo>,
+    options: ReportOptions,
+) -> SolveResult {
+    let sys = field.sys;
+    let channels: Vec<_> =
+        solution.trajectory_m.iter().enumerate().map(|(s, &q)| field.at(s, q)).collect();
+    let receive: Vec<CVec> = channels.iter().map(|ch| receive::mrc(&ch.h_r)).collect();
+    let metrics = metrics::evaluate(sys, &channels, &solution.transmit, &receive);
+    let upper = bound.as_ref().map(|b| b.per_slot_bps_hz.iter().map(|v| v.max(0.0)).sum::<f64>() / sys.slots as f64);
+    SolveResult {
+        status,
+        algorithm: sys.algorithm,
+        beamforming: sys.beamforming,
+        altitude_m: sys.altitude_m,
+        transmit_beamformers: solution.transmit.iter().map(to_pairs).collect(),
+        receive_beamformers: receive.iter().map(to_pairs).collect(),
+        gap_bps_hz: upper.map(|u| u - metrics.avg_secrecy_rate_bps_hz),
+        upper_bound_bps_hz: upper,
+        bound,
+        iterations: history.len().saturating_sub(1),
+        convergence: history,
+        infeasibility: None,
+        channels: options.include_channels.then(|| {
+            channels
+                .iter()
+                .map(|ch| SlotChannels { h_d: to_pairs(&ch.h_d), h_e: to_pairs(&ch.h_e), h_r: to_pairs(&ch.h_r) })
+                .collect()
+        }),
+        trajectory_m: solution.trajectory_m,
+        metrics,
+        solve_ms: control.elapsed_ms(),
+    }
+}
+
+fn infeasible_result(
+    field: &ChannelField<'_>,
+    control: &Control,
+    infeasibility: Infeasibility,
+    options: ReportOptions,
+) -> SolveResult {
+    // Report the straight line with beams pointed at the target, so clients still get every
+    // field; the metrics show how far sensing falls short.
+    let sys = field.sys;
+    let trajectory_m = region::straight_line(sys);
+    let transmit = trajectory_m
+        .iter()
+        .enumerate()
+        .map(|(s, &q)| {
+            let h_e = field.at(s, q).h_e;
+            let n = h_e.norm();
+            if n > 0.0 {
+                h_e * crate::channel::C64::from(sys.power_w.sqrt() / n)
+            } else {
+                h_e
+            }
+        })
+        .collect();
+    let mut r = finish(
+        field,
+        control,
+        Status::Infeasible,
+        Vec::new(),
+        Solution { trajectory_m, transmit },
+        None,
+        options,
+    );
+    r.infeasibility = Some(infeasibility);
+    r
+}

@@ -1,0 +1,250 @@
+//! The convex trajectory set of MODEL.md fact 5 and the projection onto it.
+//!
+//! ```text
+//!   C = { q ∈ R^{S×2} :  q₁ = start,  ||q_{s+1} − q_s|| ≤ D,  ||end − q_S|| ≤ D,
+//!                        ||q_s − p_e[s]|| ≤ r_s }
+//!   r_s² = (ς ρ² ||h_r||² ||h_e||² P / (σ_r² γ_min))^{1/α} − H²
+//! ```
+//!
+//! The last family is "sensing reachable at full power toward the target". With LoS the gains
+//! `||h_r||² = Nr`, `||h_e||² = Nt` are constant and `C` is exact. With Rician fading they vary
+//! with position; the region freezes them at a reference trajectory and tightens a slot's disc
+//! whenever a projected point turns out infeasible under the true channel.
+//! Every constraint couples at most two consecutive slots, so the SOCP is banded and Clarabel's
+//! sparse factorisation costs O(S).
+
+use crate::channel::ChannelField;
+use crate::model::{Point2, System};
+
+use super::conic::{Affine, ConicProgram, ConicStatus};
+use super::{Control, Infeasibility};
+
+/// Uniform straight line: `q_s = start + (s−1)/S·(end − start)`, so `end` is one step after `q_S`.
+pub fn straight_line(sys: &System) -> Vec<Point2> {
+    let n = sys.slots as f64;
+    (0..sys.slots)
+        .map(|s| {
+            let t = s as f64 / n;
+            [
+                sys.start_m[0] + t * (sys.end_m[0] - sys.start_m[0]),
+                sys.start_m[1] + t * (sys.end_m[1] - sys.start_m[1]),
+            ]
+        })
+        .collect()
+}
+
+fn dist(a: Point2, b: Point2) -> f64 {
+    ((a[0] - b[0]).powi(2) + (a[1] - b[1]).powi(2)).sqrt()
+}
+
+/// The set `C` with its per-slot sensing discs.
+#[derive(Debug, Clone)]
+pub struct FeasibleRegion {
+    pub sys: System,
+    /// Horizontal radius of slot `s`'s sensing disc around `p_e[s]`, m.
+    pub sensing_radius_m: Vec<f64>,
+}
+
+impl FeasibleRegion {
+    /// Horizontal sensing radius for gains `||h_r||²·||h_e||² = gain_product`; `None` if sensing
+    /// fails even directly above the target.
+    pub fn sensing_radius(sys: &System, gain_product: f64) -> Option<f64> {
+        let y_max = (sys.reflection_gain * sys.ref_gain * sys.ref_gain * gain_product * sys.power_w
+            / (sys.noise_echo_w * sys.min_echo_snr))
+            .powf(1.0 / sys.alpha);
+        let h2 = sys.altitude_m * sys.altitude_m;
+        (y_max >= h2).then(|| (y_max - h2).sqrt())
+    }
+
+    /// Build `C` with gains frozen on the straight line. Errors when some slot cannot sense the
+    /// target from anywhere at this altitude.
+    pub fn new(field: &ChannelField<'_>) -> Result<Self, Infeasibility> {
+        let sys = field.sys;
+        let line = straight_line(sys);
+        let mut radii = Vec::with_capacity(sys.slots);
+        let mut bad = Vec::new();
+        for (s, &q) in line.iter().enumerate() {
+            let ch = field.at(s, q);
+            match Self::sensing_radius(sys, ch.h_r.norm_squared() * ch.h_e.norm_squared()) {
+                Some(r) => radii.push(r),
+                None => {
+                    bad.push(s);
+                    radii.push(0.0);
+                }
+            }
+        }
+        let region = FeasibleRegion { sys: sys.clone(), sensing_radius_m: radii };
+        if bad.is_empty() {
+            Ok(region)
+        } else {
+            let rates = bad.iter().map(|&s| region.best_sensing_rate(field, s, sys.target_m[s])).collect();
+            Err(Infeasibility {
+                reason: "the sensing requirement cannot be met even directly above the target".into(),
+                slots: bad.iter().map(|s| s + 1).collect(),
+                best_sensing_rate_bps_hz: rates,
+                required_sensing_rate_bps_hz: required_rate(sys),
+            })
+        }
+    }
+
+    /// `log2(1 + γ_s)` with all power toward the target, the UAV at `q` in slot `s`.
+    pub fn best_sensing_rate(&self, field: &ChannelField<'_>, s: usize, q: Point2) -> f64 {
+        let ch = field.at(s, q);
+        let snr = ch.beta2 * ch.h_r.norm_squared() * ch.h_e.norm_squared() * self.sys.power_w / self.sys.noise_echo_w;
+        snr.ln_1p() / std::f64::consts::LN_2
+    }
+
+    /// Does `q` satisfy the disc of slot `s` (with relative slack `tol`)?
+    pub fn in_disc(&self, s: usize, q: Point2, tol: f64) -> bool {
+        let r = self.sensing_radius_m[s];
+        dist(q, self.sys.target_m[s]) <= r * (1.0 + tol) + tol
+    }
+
+    /// Euclidean projection onto `C`: `min ½||q − z||²` over `C`, one SOCP. `None` if `C` is empty
+    /// (or Clarabel fails to certify either way).
+    pub fn project(&self, z: &[Point2], control: &Control) -> Option<Vec<Point2>> {
+        let mut prog = self.program(z);
+        // Objective ½||q||² − zᵀq.
+        for (s, p) in z.iter().enumerate() {
+            for k in 0..2 {
+                prog.quadratic_cost(2 * s + k, 2 * s + k, 1.0);
+                prog.linear_cost(2 * s + k, -p[k]);
+            }
+        }
+        let sol = prog.solve(control.remaining_s());
+        match sol.status {
+            ConicStatus::Solved { .. } => Some(self.polish((0..z.len()).map(|s| [sol.x[2 * s], sol.x[2 * s + 1]]).collect())),
+            ConicStatus::Infeasible | ConicStatus::Unbounded | ConicStatus::Failed(_) => None,
+        }
+    }
+
+    /// Constraint rows of `C` over variables `x[2s], x[2s+1] = q_s`.
+    fn program(&self, z: &[Point2]) -> ConicProgram {
+        let sys = &self.sys;
+        let n = z.len();
+        let mut prog = ConicProgram::new(2 * n);
+        let (x, y) = (|s: usize| 2 * s, |s: usize| 2 * s + 1);
+        prog.equal_zero(&[
+            Affine::var(x(0)).plus(-sys.start_m[0]),
+            Affine::var(y(0)).plus(-sys.start_m[1]),
+        ]);
+        for s in 0..n.saturating_sub(1) {
+            prog.second_order(&[
+                Affine::constant(sys.max_step_m),
+                Affine::var(x(s + 1)).term(x(s), -1.0),
+                Affine::var(y(s + 1)).term(y(s), -1.0),
+            ]);
+        }
+        prog.second_order(&[
+            Affine::constant(sys.max_step_m),
+            Affine::constant(sys.end_m[0]).term(x(n - 1), -1.0),
+            Affine::constant(sys.end_m[1]).term(y(n - 1), -1.0),
+        ]);
+        for s in 0..n {
+            prog.second_order(&[
+                Affine::constant(self.sensing_radius_m[s]),
+                Affine::var(x(s)).plus(-sys.target_m[s][0]),
+                Affine::var(y(s)).plus(-sys.target_m[s][1]),
+            ]);
+        }
+        prog
+    }
+
+    /// Interior-point solutions sit a hair outside the cones; pull each point back so every
+    /// constraint holds to 1e-9 relative. `q₁` is set exactly.
+    fn polish(&self, mut q: Vec<Point2>) -> Vec<Point2> {
+        let sys = &self.sys;
+        q[0] = sys.start_m;
+        for s in 0..q.len() {
+            let e = sys.target_m[s];
+            let r = self.sensing_radius_m[s];
+            let d = dist(q[s], e);
+            if d > r {
+                let f = r / d * (1.0 - 1e-12);
+                q[s] = [e[0] + (q[s][0] - e[0]) * f, e[1] + (q[s][1] - e[1]) * f];
+            }
+        }
+        q
+    }
+
+    /// Names the slots that cannot meet sensing wherever the UAV can be in that slot, and the
+    /// best sensing rate reachable there.
+    pub fn diagnose(&self, control: &Control) -> Infeasibility {
+        let sys = &self.sys;
+        let field = ChannelField::new(sys);
+        let direct = dist(sys.start_m, sys.end_m);
+        if direct > sys.max_step_m * sys.slots as f64 * (1.0 + 1e-12) {
+            return Infeasibility {
+                reason: format!(
+                    "end_m is {direct:.3} m from start_m but the UAV covers at most S·D = {:.3} m",
+                    sys.max_step_m * sys.slots as f64
+                ),
+                slots: Vec::new(),
+                best_sensing_rate_bps_hz: Vec::new(),
+                required_sensing_rate_bps_hz: required_rate(sys),
+            };
+        }
+        let mut slots = Vec::new();
+        let mut rates = Vec::new();
+        for s in 0..sys.slots {
+            let closest = self.closest_reachable(s, sys.target_m[s], control);
+            if let Some(q) = closest {
+                if !self.in_disc(s, q, 1e-9) {
+                    slots.push(s + 1);
+                    rates.push(self.best_sensing_rate(&field, s, q));
+                }
+            }
+        }
+        let reason = if slots.is_empty() {
+            "each slot alone can meet sensing, but no single trajectory meets all of them within the speed limit".into()
+        } else {
+            "sensing cannot be met in some slots from any reachable position".into()
+        };
+        Infeasibility { reason, slots, best_sensing_rate_bps_hz: rates, required_sensing_rate_bps_hz: required_rate(sys) }
+    }
+
+    /// Point of the reach set of slot `s` (`||q − start|| ≤ (s−1)D`, `||q − end|| ≤ (S−s+1)D`)
+    /// closest to `p`.
+    fn closest_reachable(&self, s: usize, p: Point2, control: &Control) -> Option<Point2> {
+        let sys = &self.sys;
+        let d = sys.max_step_m;
+        let mut prog = ConicProgram::new(3);
+        prog.linear_cost(2, 1.0);
+        prog.second_order(&[Affine::var(2), Affine::var(0).plus(-p[0]), Affine::var(1).plus(-p[1])]);
+        prog.second_order(&[
+            Affine::constant(s as f64 * d),
+            Affine::var(0).plus(-sys.start_m[0]),
+            Affine::var(1).plus(-sys.start_m[1]),
+        ]);
+        prog.second_order(&[
+            Affine::constant((sys.slots - s) as f64 * d),
+            Affine::var(0).plus(-sys.end_m[0]),
+            Affine::var(1).plus(-sys.end_m[1]),
+        ]);
+        let sol = prog.solve(control.remaining_s());
+        sol.usable().then(|| [sol.x[0], sol.x[1]])
+    }
+
+    /// Tighten slot discs where the true channel at `q` misses sensing (Rician only); returns
+    /// whether anything changed.
+    pub fn tighten(&mut self, field: &ChannelField<'_>, q: &[Point2]) -> bool {
+        let mut changed = false;
+        for (s, &p) in q.iter().enumerate() {
+            let ch = field.at(s, p);
+            if ch.c > self.sys.power_w * ch.h_e.norm_squared() {
+                let r = Self::sensing_radius(&self.sys, ch.h_r.norm_squared() * ch.h_e.norm_squared()).unwrap_or(0.0);
+                let new_r = r.min(dist(p, self.sys.target_m[s]) * (1.0 - 1e-6));
+                if new_r < self.sensing_radius_m[s] {
+                    self.sensing_radius_m[s] = new_r;
+                    changed = true;
+                }
+            }
+        }
+        changed
+    }
+}
+
+/// `log2(1 + γ_min)`, bps/Hz.
+pub fn required_rate(sys: &System) -> f64 {
+    sys.min_echo_snr.ln_1p() / std::f64::consts::LN_2
+}
