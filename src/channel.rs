@@ -63,6 +63,46 @@ impl Scatter {
 pub struct ChannelField<'a> {
     pub sys: &'a System,
     scatter: Option<Scatter>,
+    /// Per slot `(||g_d||², ||g_e||², ||g_r||², g_eᴴg_d)`, for [`ChannelField::gains`].
+    scatter_products: Vec<(f64, f64, f64, C64)>,
+}
+
+/// The inner products of one slot's channels at one position, without forming the vectors.
+#[derive(Debug, Clone, Copy)]
+pub struct SlotGains {
+    pub hd2: f64,
+    pub he2: f64,
+    pub hr2: f64,
+    /// `h_eᴴh_d`.
+    pub cross: C64,
+    pub dist_device_m: f64,
+    pub dist_target_m: f64,
+}
+
+/// `Σₙ e^{−jθn}·g_n = a(θ)ᴴg` by a phasor recurrence (no allocation).
+fn steer_dot(theta: f64, g: &CVec) -> C64 {
+    let step = C64::from_polar(1.0, -theta);
+    let mut ph = C64::from(1.0);
+    let mut acc = C64::from(0.0);
+    for (n, gn) in g.iter().enumerate() {
+        if n % 32 == 0 {
+            ph = C64::from_polar(1.0, -theta * n as f64); // re-anchor against drift
+        }
+        acc += ph * gn;
+        ph *= step;
+    }
+    acc
+}
+
+/// `a_N(θ₁)ᴴa_N(θ₂) = Σₙ e^{j(θ₂−θ₁)n}` in closed form.
+fn steer_steer(n: usize, theta1: f64, theta2: f64) -> C64 {
+    let x = theta2 - theta1;
+    let half = 0.5 * x;
+    if half.sin().abs() < 1e-12 {
+        return C64::from(n as f64); // x ≡ 0 (mod 2π): every term is 1
+    }
+    // Σ e^{jxn} = e^{jx(N−1)/2} · sin(Nx/2)/sin(x/2)
+    C64::from_polar((n as f64 * half).sin() / half.sin(), half * (n as f64 - 1.0))
 }
 
 /// One slot's channels at one UAV position, with the scalars of MODEL.md §2–3.
@@ -94,7 +134,52 @@ pub fn geometry(q: Point2, node: Point2, altitude_m: f64) -> (f64, f64) {
 
 impl<'a> ChannelField<'a> {
     pub fn new(sys: &'a System) -> Self {
-        ChannelField { sys, scatter: Scatter::draw(sys) }
+        let scatter = Scatter::draw(sys);
+        let scatter_products = match &scatter {
+            None => Vec::new(),
+            Some(sc) => (0..sys.slots)
+                .map(|s| {
+                    (
+                        sc.device[s].norm_squared(),
+                        sc.target_tx[s].norm_squared(),
+                        sc.target_rx[s].norm_squared(),
+                        sc.target_tx[s].dotc(&sc.device[s]),
+                    )
+                })
+                .collect(),
+        };
+        ChannelField { sys, scatter, scatter_products }
+    }
+
+    /// `||h_d||², ||h_e||², ||h_r||², h_eᴴh_d` of slot `s` at `q` in O(N) without allocating:
+    /// with `h = α·a + β·g`, every product expands into steering–steering sums (closed form),
+    /// steering–scatter sums (one pass each) and scatter–scatter sums (precomputed per slot).
+    pub fn gains(&self, s: usize, q: Point2) -> SlotGains {
+        let sys = self.sys;
+        let (dd, cd) = geometry(q, sys.device_m[s], sys.altitude_m);
+        let (de, ce) = geometry(q, sys.target_m[s], sys.altitude_m);
+        let two_pi_delta = 2.0 * std::f64::consts::PI * sys.spacing_wavelengths;
+        let (td, te) = (two_pi_delta * cd, two_pi_delta * ce);
+        let nt = sys.tx_antennas as f64;
+        let nr = sys.rx_antennas as f64;
+        let Some(sc) = &self.scatter else {
+            return SlotGains { hd2: nt, he2: nt, hr2: nr, cross: steer_steer(sys.tx_antennas, te, td), dist_device_m: dd, dist_target_m: de };
+        };
+        let (gd2, ge2, gr2, ge_gd) = self.scatter_products[s];
+        let (kd, ke) = (sys.rician_k_device, sys.rician_k_target);
+        let (ad, bd) = ((kd / (1.0 + kd)).sqrt(), (1.0 / (1.0 + kd)).sqrt());
+        let (ae, be) = ((ke / (1.0 + ke)).sqrt(), (1.0 / (1.0 + ke)).sqrt());
+        let ad_gd = steer_dot(td, &sc.device[s]); // a_dᴴg_d
+        let ae_ge = steer_dot(te, &sc.target_tx[s]); // a_eᴴg_e
+        let ae_gd = steer_dot(te, &sc.device[s]); // a_eᴴg_d
+        let ad_ge = steer_dot(td, &sc.target_tx[s]); // a_dᴴg_e
+        let ar_gr = steer_dot(te, &sc.target_rx[s]);
+        let hd2 = ad * ad * nt + bd * bd * gd2 + 2.0 * ad * bd * ad_gd.re;
+        let he2 = ae * ae * nt + be * be * ge2 + 2.0 * ae * be * ae_ge.re;
+        let hr2 = ae * ae * nr + be * be * gr2 + 2.0 * ae * be * ar_gr.re;
+        // h_eᴴh_d = αeαd a_eᴴa_d + αeβd a_eᴴg_d + βeαd g_eᴴa_d + βeβd g_eᴴg_d
+        let cross = steer_steer(sys.tx_antennas, te, td) * (ae * ad) + ae_gd * (ae * bd) + ad_ge.conj() * (be * ad) + ge_gd * (be * bd);
+        SlotGains { hd2, he2, hr2, cross, dist_device_m: dd, dist_target_m: de }
     }
 
     fn mix(&self, los: CVec, k: f64, g: Option<&CVec>) -> CVec {

@@ -23,15 +23,30 @@ pub struct ArcGeometry {
     pub nu: f64,
 }
 
+/// `ν` below this fraction of `||h_d||` is rounding noise of `h_d − ρ·ê` (parallel channels);
+/// it is treated as 0 so that the noise direction is never used as `v̂`.
+const PARALLEL_TOLERANCE: f64 = 1e-10;
+
+/// `(ê, ρ = êᴴh_d, v = h_d − ρ·ê, ν)`, with `ν = 0` for parallel channels; `None` if `h_e = 0`.
+fn decompose(h_d: &CVec, h_e: &CVec) -> Option<(CVec, C64, CVec, f64)> {
+    let e = h_e.norm_squared();
+    if e <= 0.0 {
+        return None;
+    }
+    let e_hat = h_e / C64::from(e.sqrt());
+    let rho = e_hat.dotc(h_d);
+    let v = h_d - &e_hat * rho;
+    let nu = v.norm();
+    let nu = if nu > PARALLEL_TOLERANCE * h_d.norm() { nu } else { 0.0 };
+    Some((e_hat, rho, v, nu))
+}
+
 impl ArcGeometry {
     pub fn new(h_d: &CVec, h_e: &CVec) -> Self {
-        let e = h_e.norm_squared();
-        let hd2 = h_d.norm_squared();
-        if e <= 0.0 {
-            return ArcGeometry { eve_gain_max: 0.0, rho_abs: 0.0, nu: hd2.sqrt() };
+        match decompose(h_d, h_e) {
+            None => ArcGeometry { eve_gain_max: 0.0, rho_abs: 0.0, nu: h_d.norm() },
+            Some((_, rho, _, nu)) => ArcGeometry { eve_gain_max: h_e.norm_squared(), rho_abs: rho.norm(), nu },
         }
-        let rho2 = h_e.dotc(h_d).norm_sqr() / e;
-        ArcGeometry { eve_gain_max: e, rho_abs: rho2.sqrt(), nu: (hd2 - rho2).max(0.0).sqrt() }
     }
 
     /// `(|h_dᴴw(τ)|², |h_eᴴw(τ)|²)` on the arc.
@@ -134,15 +149,13 @@ pub fn mrt_optimum(g: &ArcGeometry, k: &BeamCoefficients) -> ArcOptimum {
 
 /// The beam vector `w(τ)` on the arc.
 pub fn arc_beam(h_d: &CVec, h_e: &CVec, tau: f64, power_w: f64) -> CVec {
-    let e = h_e.norm_squared();
-    let e_hat = h_e / C64::from(e.sqrt());
-    let rho = e_hat.dotc(h_d);
+    let Some((e_hat, rho, v, nu)) = decompose(h_d, h_e) else {
+        return CVec::zeros(h_d.len());
+    };
     let phase = if rho.norm() > 0.0 { rho / C64::from(rho.norm()) } else { C64::from(1.0) };
-    let v = h_d - &e_hat * rho;
-    let nu = v.norm();
     let mut w = &e_hat * (phase * tau.max(0.0).sqrt());
     // When h_d ∥ h_e there is no useful orthogonal direction: the leftover power is not spent.
-    if nu > 1e-12 * h_d.norm().max(1e-300) {
+    if nu > 0.0 {
         w += v * C64::from((power_w - tau).max(0.0).sqrt() / nu);
     }
     w

@@ -13,8 +13,8 @@
 //! is 0 at `q₀ ∈ C`, an accepted step never lowers `J`. `F_s` is multimodal in position
 //! (narrow beams have nulls), so several starts are stepped in lockstep and the best is kept.
 
-use crate::channel::{geometry, CVec, ChannelField};
-use crate::model::{ChannelModel, Point2};
+use crate::channel::{CVec, ChannelField};
+use crate::model::Point2;
 
 use super::beam::{arc_beam, arc_optimum, mrt_optimum, ArcGeometry, ArcOptimum, BeamCoefficients};
 use super::region::FeasibleRegion;
@@ -29,28 +29,18 @@ pub enum BeamRule {
     MaxRatio,
 }
 
-/// The arc invariants and coefficients of slot `s` at `q`. LoS has a closed form: `E = Nt`,
-/// `|ρ| = |Σₙ e^{j2πδn(c_d−c_e)}|/√Nt` (a Dirichlet kernel), `||h_r||² = Nr`; O(1) per point.
+/// The arc invariants and coefficients of slot `s` at `q`, from [`ChannelField::gains`]:
+/// O(1) per point for LoS (a Dirichlet kernel), O(N) without allocation for Rician.
 pub fn slot_arc(field: &ChannelField<'_>, s: usize, q: Point2) -> (ArcGeometry, BeamCoefficients) {
     let sys = field.sys;
-    if sys.model == ChannelModel::Los {
-        let (dd, cd) = geometry(q, sys.device_m[s], sys.altitude_m);
-        let (de, ce) = geometry(q, sys.target_m[s], sys.altitude_m);
-        let n = sys.tx_antennas as f64;
-        let x = std::f64::consts::PI * sys.spacing_wavelengths * (cd - ce);
-        let den = x.sin();
-        let kernel = if den.abs() < 1e-12 { n } else { ((n * x).sin() / den).abs() };
-        let rho_abs = (kernel / n.sqrt()).min(n.sqrt());
-        let nu = (n - rho_abs * rho_abs).max(0.0).sqrt();
-        let geo = ArcGeometry { eve_gain_max: n, rho_abs, nu };
-        let a = sys.ref_gain * dd.powf(-sys.kappa) / sys.noise_device_w;
-        let b = sys.ref_gain * de.powf(-sys.kappa) / sys.noise_eve_w;
-        let beta2 = sys.reflection_gain * sys.ref_gain * sys.ref_gain * de.powf(-2.0 * sys.alpha);
-        let c = sys.min_echo_snr * sys.noise_echo_w / (beta2 * sys.rx_antennas as f64);
-        return (geo, BeamCoefficients { a, b, c, power_w: sys.power_w });
-    }
-    let ch = field.at(s, q);
-    (ArcGeometry::new(&ch.h_d, &ch.h_e), BeamCoefficients { a: ch.a, b: ch.b, c: ch.c, power_w: sys.power_w })
+    let g = field.gains(s, q);
+    let rho2 = if g.he2 > 0.0 { g.cross.norm_sqr() / g.he2 } else { 0.0 };
+    let geo = ArcGeometry { eve_gain_max: g.he2, rho_abs: rho2.sqrt(), nu: (g.hd2 - rho2).max(0.0).sqrt() };
+    let a = sys.ref_gain * g.dist_device_m.powf(-sys.kappa) / sys.noise_device_w;
+    let b = sys.ref_gain * g.dist_target_m.powf(-sys.kappa) / sys.noise_eve_w;
+    let beta2 = sys.reflection_gain * sys.ref_gain * sys.ref_gain * g.dist_target_m.powf(-2.0 * sys.alpha);
+    let c = sys.min_echo_snr * sys.noise_echo_w / (beta2 * g.hr2);
+    (geo, BeamCoefficients { a, b, c, power_w: sys.power_w })
 }
 
 /// `F_s(q)` without `[·]⁺`; `None` where sensing cannot be met at `q`.

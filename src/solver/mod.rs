@@ -265,6 +265,9 @@ pub fn solve(
     solve_system(&field, control, observer, options)
 }
 
+/// Rounds of disc tightening before the start is declared infeasible.
+const MAX_TIGHTENING_ROUNDS: usize = 8;
+
 /// Solve on an already built channel field.
 pub fn solve_system(
     field: &ChannelField<'_>,
@@ -274,13 +277,31 @@ pub fn solve_system(
 ) -> SolveResult {
     use crate::model::Algorithm;
     let sys = field.sys;
-    let region = match region::FeasibleRegion::new(field) {
+    let mut region = match region::FeasibleRegion::new(field) {
         Ok(r) => r,
         Err(inf) => return infeasible_result(field, control, inf, options),
     };
-    let line = match region.project(&region::straight_line(sys), control) {
-        Some(q) => q,
-        None => return infeasible_result(field, control, region.diagnose(control), options),
+    // With Rician fading the discs use gains frozen on the straight line; tighten any disc
+    // whose projected point misses sensing under the true channel, and project again.
+    let mut line = None;
+    for _ in 0..MAX_TIGHTENING_ROUNDS {
+        match region.project(&region::straight_line(sys), control) {
+            Some(q) => {
+                let changed = region.tighten(field, &q);
+                line = Some(q);
+                if !changed {
+                    break;
+                }
+            }
+            None => {
+                line = None;
+                break;
+            }
+        }
+    }
+    let line = match line {
+        Some(q) if joint::beams_for(field, joint::BeamRule::Exact, &q).is_some() => q,
+        _ => return infeasible_result(field, control, region.diagnose(control), options),
     };
     let needs_hover = matches!(sys.algorithm, Algorithm::Joint | Algorithm::Hover);
     let hover = if needs_hover { baselines::hover_trajectory(field, &region, control) } else { None };

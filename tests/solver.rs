@@ -1,0 +1,368 @@
+//! Solver checks of MODEL.md §7: analytic cases, constraints re-checked on results,
+//! monotone convergence, the hover bound against a finer search, and property tests.
+
+use isac_uav::channel::{CVec, ChannelField, C64};
+use isac_uav::model::{parse_scenario, Scenario, System};
+use isac_uav::solver::beam::{exact_beam, BeamCoefficients};
+use isac_uav::solver::joint::{slot_value, BeamRule};
+use isac_uav::solver::{solve, Control, NoObserver, ReportOptions, SolveResult, Status};
+use nalgebra::DMatrix;
+use proptest::prelude::*;
+
+fn run(text: &str) -> (Scenario, SolveResult) {
+    let sc = parse_scenario(text).unwrap_or_else(|e| panic!("{text}: {e}"));
+    let r = solve(&sc, &Control::new(sc.solver.time_limit_s), &mut NoObserver, ReportOptions::default());
+    (sc, r)
+}
+
+fn cv(pairs: &[[f64; 2]]) -> CVec {
+    CVec::from_iterator(pairs.len(), pairs.iter().map(|z| C64::new(z[0], z[1])))
+}
+
+/// Recompute every metric from `trajectory_m` and the beams with the formulas of §1–2, and
+/// check every constraint of §2.
+fn check_result(sc: &Scenario, r: &SolveResult) {
+    let sys = System::new(sc);
+    let field = ChannelField::new(&sys);
+    let s_count = sys.slots;
+    assert_eq!(r.trajectory_m.len(), s_count);
+    assert_eq!(r.transmit_beamformers.len(), s_count);
+    assert_eq!(r.receive_beamformers.len(), s_count);
+    let tol = 1e-6;
+    let q = &r.trajectory_m;
+    let d = sys.max_step_m;
+    assert!((q[0][0] - sys.start_m[0]).abs() <= tol && (q[0][1] - sys.start_m[1]).abs() <= tol, "q1 = start");
+    for s in 0..s_count.saturating_sub(1) {
+        let step = (q[s + 1][0] - q[s][0]).hypot(q[s + 1][1] - q[s][1]);
+        assert!(step <= d * (1.0 + tol), "slot {s}: step {step} > D = {d}");
+    }
+    let last = (sys.end_m[0] - q[s_count - 1][0]).hypot(sys.end_m[1] - q[s_count - 1][1]);
+    assert!(last <= d * (1.0 + tol), "end not within D: {last}");
+    let mut sum = 0.0;
+    for s in 0..s_count {
+        let ch = field.at(s, q[s]);
+        let w = cv(&r.transmit_beamformers[s]);
+        let u = cv(&r.receive_beamformers[s]);
+        assert_eq!(w.len(), sys.tx_antennas);
+        assert_eq!(u.len(), sys.rx_antennas);
+        let power = w.norm_squared();
+        assert!(power <= sys.power_w * (1.0 + tol), "slot {s}: power {power}");
+        assert!((u.norm() - 1.0).abs() <= tol, "slot {s}: ||u|| = {}", u.norm());
+        let dd = ((q[s][0] - sys.device_m[s][0]).powi(2) + (q[s][1] - sys.device_m[s][1]).powi(2) + sys.altitude_m.powi(2)).sqrt();
+        let de = ((q[s][0] - sys.target_m[s][0]).powi(2) + (q[s][1] - sys.target_m[s][1]).powi(2) + sys.altitude_m.powi(2)).sqrt();
+        let gd = sys.ref_gain * dd.powf(-sys.kappa) * ch.h_d.dotc(&w).norm_sqr() / sys.noise_device_w;
+        let ge = sys.ref_gain * de.powf(-sys.kappa) * ch.h_e.dotc(&w).norm_sqr() / sys.noise_eve_w;
+        let beta2 = sys.reflection_gain * sys.ref_gain.powi(2) * de.powf(-2.0 * sys.alpha);
+        let gs = beta2 * u.dotc(&ch.h_r).norm_sqr() * ch.h_e.dotc(&w).norm_sqr() / (sys.noise_echo_w * u.norm_squared());
+        let rd = (1.0 + gd).log2();
+        let re = (1.0 + ge).log2();
+        let rs = (1.0 + gs).log2();
+        let sec = (rd - re).max(0.0);
+        sum += sec;
+        let m = &r.metrics.per_slot;
+        let close = |a: f64, b: f64| (a - b).abs() <= 1e-9 * b.abs().max(1e-9);
+        assert!(close(m.device_rate_bps_hz[s], rd), "slot {s}: device rate {} vs {rd}", m.device_rate_bps_hz[s]);
+        assert!(close(m.eve_rate_bps_hz[s], re), "slot {s}: eve rate");
+        assert!(close(m.secrecy_rate_bps_hz[s], sec), "slot {s}: secrecy");
+        assert!(close(m.sensing_rate_bps_hz[s], rs), "slot {s}: sensing");
+        if r.status != Status::Infeasible {
+            let need = sys.min_echo_snr;
+            assert!(gs >= need * (1.0 - tol), "slot {s}: echo SNR {gs} < {need}");
+        }
+    }
+    let avg = sum / s_count as f64;
+    assert!((r.metrics.avg_secrecy_rate_bps_hz - avg).abs() <= 1e-9 * avg.max(1e-9));
+}
+
+fn assert_monotone(r: &SolveResult) {
+    for w in r.convergence.windows(2) {
+        assert!(
+            w[1].objective_bps_hz >= w[0].objective_bps_hz - 1e-12,
+            "objective fell at iteration {}: {} -> {}",
+            w[1].iteration,
+            w[0].objective_bps_hz,
+            w[1].objective_bps_hz
+        );
+    }
+}
+
+const LOS_PRESET: &str = r#"{"channel":{"model":"los"}}"#;
+
+#[test]
+fn los_preset_joint_reaches_the_hover_bound_and_beats_baselines() {
+    let (sc, joint) = run(LOS_PRESET);
+    check_result(&sc, &joint);
+    assert_monotone(&joint);
+    assert_eq!(joint.status, Status::Converged);
+    let ub = joint.upper_bound_bps_hz.expect("bound on by default");
+    let obj = joint.metrics.avg_secrecy_rate_bps_hz;
+    assert!(ub >= obj * (1.0 - 1e-12), "bound {ub} below the solution {obj}");
+    assert!(obj >= 0.999 * ub, "joint {obj} not within 0.1% of the bound {ub}");
+    // MODEL.md §5: about 16.1–16.4 bps/Hz at Γ = 5.
+    assert!((16.0..16.6).contains(&obj), "{obj}");
+    for alg in ["straight", "mrt", "hover"] {
+        let (sc_b, b) = run(&format!(r#"{{"channel":{{"model":"los"}},"solver":{{"algorithm":"{alg}","upper_bound":false}}}}"#));
+        check_result(&sc_b, &b);
+        assert_monotone(&b);
+        assert!(b.metrics.avg_secrecy_rate_bps_hz <= obj + 1e-9, "{alg} {} above joint {obj}", b.metrics.avg_secrecy_rate_bps_hz);
+    }
+}
+
+#[test]
+fn los_secrecy_falls_as_sensing_demand_rises() {
+    let mut last = f64::INFINITY;
+    for (gamma, lo, hi) in [(5.0, 16.0, 16.6), (10.0, 11.4, 12.0), (15.0, 6.4, 7.0)] {
+        let (sc, r) = run(&format!(r#"{{"channel":{{"model":"los"}},"sensing":{{"min_rate_bps_hz":{gamma}}}}}"#));
+        check_result(&sc, &r);
+        let obj = r.metrics.avg_secrecy_rate_bps_hz;
+        assert!((lo..hi).contains(&obj), "Γ = {gamma}: {obj}");
+        assert!(obj < last);
+        assert!(obj >= 0.999 * r.upper_bound_bps_hz.unwrap());
+        last = obj;
+    }
+}
+
+#[test]
+fn hover_bound_is_not_beaten_by_a_much_finer_search() {
+    let (sc, r) = run(LOS_PRESET);
+    let sys = System::new(&sc);
+    let field = ChannelField::new(&sys);
+    let info = r.bound.as_ref().unwrap();
+    // All F_s are one function here; scan a box around the device at 1/10 of the bound's
+    // spacing. The envelope argument puts every better point within 25 m of the device.
+    let h = info.grid_spacing_m / 10.0;
+    let n = (50.0 / h) as usize;
+    let mut best = f64::NEG_INFINITY;
+    let mid = sys.slots / 2;
+    for i in 0..=n {
+        for j in 0..=n {
+            let q = [sys.device_m[0][0] - 25.0 + i as f64 * h, sys.device_m[0][1] - 25.0 + j as f64 * h];
+            if let Some(v) = slot_value(&field, BeamRule::Exact, mid, q) {
+                best = best.max(v);
+            }
+        }
+    }
+    let bound_mid = info.per_slot_bps_hz[mid];
+    assert!(bound_mid >= best - 1e-12, "bound {bound_mid} < finer grid {best}");
+    assert!(bound_mid - best < 1e-4, "finer grid {best} far below the bound {bound_mid}: suspicious");
+}
+
+#[test]
+fn rician_preset_is_feasible_monotone_and_below_its_bound() {
+    let (sc, r) = run(r#"{"time":{"slots":20}}"#);
+    check_result(&sc, &r);
+    assert_monotone(&r);
+    let ub = r.upper_bound_bps_hz.unwrap();
+    assert!(ub >= r.metrics.avg_secrecy_rate_bps_hz * (1.0 - 1e-12));
+}
+
+#[test]
+fn rician_draws_are_reproducible_and_seed_dependent() {
+    let a = run(r#"{"time":{"slots":5},"solver":{"algorithm":"straight","upper_bound":false}}"#).1;
+    let b = run(r#"{"time":{"slots":5},"solver":{"algorithm":"straight","upper_bound":false}}"#).1;
+    let c = run(r#"{"time":{"slots":5},"channel":{"seed":2},"solver":{"algorithm":"straight","upper_bound":false}}"#).1;
+    assert_eq!(a.metrics, b.metrics);
+    assert_ne!(a.metrics, c.metrics);
+}
+
+#[test]
+fn infeasible_sensing_is_a_status_naming_the_slots() {
+    let (_, r) = run(r#"{"channel":{"model":"los"},"sensing":{"min_rate_bps_hz":25}}"#);
+    assert_eq!(r.status, Status::Infeasible);
+    let inf = r.infeasibility.unwrap();
+    assert_eq!(inf.slots.len(), 50);
+    assert!(inf.best_sensing_rate_bps_hz.iter().all(|&v| v < 25.0));
+    // Only the far slots fail when the target sits near the end of the route.
+    let (_, r) = run(r#"{"channel":{"model":"los"},"time":{"slots":10},"uav":{"end_m":[200,0],"max_speed_mps":40},"target":{"position_m":[0,0]},"sensing":{"min_rate_bps_hz":14}}"#);
+    assert_eq!(r.status, Status::Infeasible, "{:?}", r.infeasibility);
+    let inf = r.infeasibility.unwrap();
+    assert!(!inf.slots.is_empty() && !inf.slots.contains(&1), "{inf:?}");
+    // Out of range of the end point.
+    let (_, r) = run(r#"{"channel":{"model":"los"},"uav":{"end_m":[5000,0]}}"#);
+    assert_eq!(r.status, Status::Infeasible);
+    assert!(r.infeasibility.unwrap().reason.contains("S·D"));
+}
+
+#[test]
+fn cancellation_before_start_returns_a_valid_cancelled_result() {
+    let sc = parse_scenario(LOS_PRESET).unwrap();
+    let control = Control::new(60.0);
+    control.cancel.store(true, std::sync::atomic::Ordering::Relaxed);
+    let r = solve(&sc, &control, &mut NoObserver, ReportOptions::default());
+    assert_eq!(r.status, Status::Cancelled);
+    check_result(&sc, &r);
+}
+
+#[test]
+fn time_limit_is_a_status() {
+    let sc = parse_scenario(r#"{"channel":{"model":"los"},"solver":{"time_limit_s":1e-9}}"#).unwrap();
+    let r = solve(&sc, &Control::new(sc.solver.time_limit_s), &mut NoObserver, ReportOptions::default());
+    assert_eq!(r.status, Status::TimeLimit);
+}
+
+#[test]
+fn observer_sees_every_iteration() {
+    let sc = parse_scenario(LOS_PRESET).unwrap();
+    let mut seen = Vec::new();
+    let mut obs = |r: &isac_uav::solver::IterationRecord| seen.push(*r);
+    let r = solve(&sc, &Control::new(60.0), &mut obs, ReportOptions { include_channels: true });
+    assert_eq!(seen, r.convergence);
+    let ch = r.channels.unwrap();
+    assert_eq!(ch.len(), 50);
+    assert_eq!(ch[0].h_d.len(), 16);
+    assert_eq!(ch[0].h_r.len(), 8);
+}
+
+/// Without a sensing demand the optimum is the generalised-eigenvalue secrecy rate:
+/// `log2 λ_max(I/P + a h_d h_dᴴ, I/P + b h_e h_eᴴ)`.
+#[test]
+fn no_sensing_demand_gives_the_generalised_eigenvalue_rate() {
+    let h_d = CVec::from_iterator(4, [C64::new(1.0, 0.2), C64::new(-0.3, 0.8), C64::new(0.5, -0.5), C64::new(0.1, 0.9)]);
+    let h_e = CVec::from_iterator(4, [C64::new(0.7, -0.1), C64::new(0.2, 0.4), C64::new(-0.6, 0.3), C64::new(0.9, 0.0)]);
+    let (a, b, p) = (300.0, 120.0, 0.8);
+    let k = BeamCoefficients { a, b, c: 1e-12, power_w: p };
+    let (_, value) = exact_beam(&h_d, &h_e, &k).unwrap();
+    let eye = DMatrix::<C64>::identity(4, 4) * C64::from(1.0 / p);
+    let ma = &eye + &h_d * h_d.adjoint() * C64::from(a);
+    let mb = &eye + &h_e * h_e.adjoint() * C64::from(b);
+    let chol = mb.cholesky().unwrap();
+    let linv = chol.l().try_inverse().unwrap();
+    let m = &linv * ma * linv.adjoint();
+    let lambda = m.symmetric_eigen().eigenvalues.max();
+    assert!((value - lambda.log2()).abs() < 1e-9, "{value} vs {}", lambda.log2());
+}
+
+fn arb_cvec(n: usize) -> impl Strategy<Value = CVec> {
+    proptest::collection::vec((-2.0f64..2.0, -2.0f64..2.0), n)
+        .prop_map(|v| CVec::from_iterator(v.len(), v.into_iter().map(|(r, i)| C64::new(r, i))))
+}
+
+fn arc_value(h_d: &CVec, h_e: &CVec, k: &BeamCoefficients, w: &CVec) -> f64 {
+    (1.0 + k.a * h_d.dotc(w).norm_sqr()).log2() - (1.0 + k.b * h_e.dotc(w).norm_sqr()).log2()
+}
+
+proptest! {
+    #![proptest_config(ProptestConfig::with_cases(200))]
+
+    /// The exact beam matches a dense search over the arc and beats random feasible beams.
+    #[test]
+    fn exact_beam_matches_dense_arc_search(
+        n in 1usize..9,
+        seed in any::<u64>(),
+        log_a in -1.0f64..5.0,
+        log_b in -1.0f64..5.0,
+        c_frac in 0.0f64..1.2,
+        p in 0.05f64..4.0,
+    ) {
+        use rand::{Rng, SeedableRng};
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(seed);
+        fn draw(rng: &mut rand_chacha::ChaCha8Rng, n: usize) -> CVec {
+            CVec::from_iterator(n, (0..n).map(|_| C64::new(rng.random_range(-2.0..2.0), rng.random_range(-2.0..2.0))))
+        }
+        let h_d = draw(&mut rng, n);
+        let h_e = draw(&mut rng, n);
+        let e = h_e.norm_squared();
+        let k = BeamCoefficients { a: 10f64.powf(log_a), b: 10f64.powf(log_b), c: c_frac * p * e, power_w: p };
+        let got = exact_beam(&h_d, &h_e, &k);
+        if c_frac > 1.0 {
+            prop_assert!(got.is_none());
+            return Ok(());
+        }
+        let (w, value) = got.unwrap();
+        prop_assert!((arc_value(&h_d, &h_e, &k, &w) - value).abs() < 1e-9 * value.abs().max(1.0));
+        // Dense search on the arc τ ∈ [c/E, P].
+        let e_hat = &h_e / C64::from(e.sqrt());
+        let rho = e_hat.dotc(&h_d);
+        let v = &h_d - &e_hat * rho;
+        let v_hat = if v.norm() > 1e-12 { &v / C64::from(v.norm()) } else { CVec::zeros(n) };
+        let phase = if rho.norm() > 0.0 { rho / C64::from(rho.norm()) } else { C64::from(1.0) };
+        let lo = k.c / e;
+        let mut dense = f64::NEG_INFINITY;
+        let steps = 20_000;
+        for i in 0..=steps {
+            let tau = lo + (p - lo) * i as f64 / steps as f64;
+            let wt = &e_hat * (phase * tau.sqrt()) + &v_hat * C64::from((p - tau).max(0.0).sqrt());
+            dense = dense.max(arc_value(&h_d, &h_e, &k, &wt));
+        }
+        prop_assert!(value >= dense - 1e-9, "exact {} < dense {}", value, dense);
+        prop_assert!(value <= dense + 1e-6 * dense.abs().max(1.0), "exact {} far above dense {}", value, dense);
+        // Random feasible beams anywhere in C^n never beat it.
+        for _ in 0..50 {
+            let mut wr = draw(&mut rng, n);
+            let scale = (p / wr.norm_squared()).sqrt() * rng.random_range(0.1..1.0);
+            wr *= C64::from(scale);
+            if h_e.dotc(&wr).norm_sqr() >= k.c {
+                prop_assert!(arc_value(&h_d, &h_e, &k, &wr) <= value + 1e-9);
+            }
+        }
+    }
+
+    /// The allocation-free gains agree with the channel vectors (Rician and LoS).
+    #[test]
+    fn fast_gains_match_channel_vectors(
+        nt in 1usize..40, nr in 1usize..10, seed in any::<u64>(), los in any::<bool>(),
+        qx in -80.0f64..80.0, qy in -80.0f64..80.0, spacing in 0.1f64..2.0,
+    ) {
+        let text = format!(
+            r#"{{"uav":{{"tx_antennas":{nt},"rx_antennas":{nr},"antenna_spacing_wavelengths":{spacing}}},"time":{{"slots":3}},"channel":{{"model":"{}","seed":{seed}}}}}"#,
+            if los { "los" } else { "rician" }
+        );
+        let sc = parse_scenario(&text).unwrap();
+        let sys = System::new(&sc);
+        let field = ChannelField::new(&sys);
+        for s in 0..3 {
+            let ch = field.at(s, [qx, qy]);
+            let g = field.gains(s, [qx, qy]);
+            let scale = ch.h_d.norm() * ch.h_e.norm();
+            prop_assert!((g.hd2 - ch.h_d.norm_squared()).abs() < 1e-9 * g.hd2.max(1.0));
+            prop_assert!((g.he2 - ch.h_e.norm_squared()).abs() < 1e-9 * g.he2.max(1.0));
+            prop_assert!((g.hr2 - ch.h_r.norm_squared()).abs() < 1e-9 * g.hr2.max(1.0));
+            prop_assert!((g.cross - ch.h_e.dotc(&ch.h_d)).norm() < 1e-9 * scale.max(1.0));
+        }
+    }
+}
+
+fn arb_scenario() -> impl Strategy<Value = String> {
+    (
+        (2usize..9, 1usize..9, 1usize..5, any::<bool>(), any::<u64>()),
+        (-40.0f64..40.0, -40.0f64..40.0, -40.0f64..40.0, -40.0f64..40.0),
+        (5.0f64..40.0, 0.0f64..12.0, 0usize..4, any::<bool>()),
+    )
+        .prop_map(|((slots, nt, nr, los, seed), (dx, dy, ex, ey), (alt, gamma, alg, moving))| {
+            let alg = ["joint", "straight", "mrt", "hover"][alg];
+            let target = if moving {
+                let track: Vec<String> = (0..slots).map(|s| format!("[{},{}]", ex + s as f64, ey)).collect();
+                format!(r#"{{"track_m":[{}]}}"#, track.join(","))
+            } else {
+                format!(r#"{{"position_m":[{ex},{ey}]}}"#)
+            };
+            format!(
+                r#"{{"uav":{{"tx_antennas":{nt},"rx_antennas":{nr},"altitude_m":{alt},"end_m":[30,10]}},
+                   "time":{{"slots":{slots}}},"device":{{"position_m":[{dx},{dy}]}},"target":{target},
+                   "channel":{{"model":"{}","seed":{seed}}},"sensing":{{"min_rate_bps_hz":{gamma}}},
+                   "solver":{{"algorithm":"{alg}","max_iterations":30}}}}"#,
+                if los { "los" } else { "rician" }
+            )
+        })
+}
+
+proptest! {
+    #![proptest_config(ProptestConfig::with_cases(40))]
+
+    /// Random valid scenarios: no panic; a feasible result meets every constraint, its metrics
+    /// are consistent, its objective never falls, and it stays below its hover bound.
+    #[test]
+    fn random_scenarios_hold_every_constraint(text in arb_scenario()) {
+        let (sc, r) = run(&text);
+        if r.status == Status::Infeasible {
+            prop_assert!(r.infeasibility.is_some());
+            return Ok(());
+        }
+        check_result(&sc, &r);
+        assert_monotone(&r);
+        if let Some(ub) = r.upper_bound_bps_hz {
+            prop_assert!(ub >= r.metrics.avg_secrecy_rate_bps_hz - 1e-9 * ub.abs().max(1.0),
+                "bound {} < objective {} for {}", ub, r.metrics.avg_secrecy_rate_bps_hz, text);
+        }
+    }
+}
