@@ -1,4 +1,101 @@
-//! `isac-uav bench`: placeholder.
+//! `isac-uav bench`: wall-clock timings of whole solves, printed as Markdown tables.
+//!
+//! Each case is solved `repeats` times after one warm-up; the median is reported together
+//! with the objective and iteration count, so a speed-up that changes the answer is visible.
+
+use std::process::ExitCode;
+use std::time::Instant;
+
+use crate::model::parse_scenario;
+use crate::solver::{solve, Control, NoObserver, ReportOptions, SolveResult};
+
 #[derive(Debug, Clone, clap::Args)]
-pub struct BenchArgs {}
-pub fn run(_a: BenchArgs) -> std::process::ExitCode { std::process::ExitCode::SUCCESS }
+pub struct BenchArgs {
+    /// Timed runs per case (after one warm-up); the median is reported.
+    #[arg(long, default_value_t = 11)]
+    pub repeats: usize,
+    /// Timed runs per cell of the scaling table.
+    #[arg(long, default_value_t = 3)]
+    pub table_repeats: usize,
+    /// Skip the S × Nt scaling table.
+    #[arg(long)]
+    pub no_table: bool,
+}
+
+struct Timing {
+    median_ms: f64,
+    min_ms: f64,
+    result: SolveResult,
+}
+
+fn time_case(text: &str, repeats: usize) -> Timing {
+    let sc = parse_scenario(text).expect("benchmark scenarios are valid");
+    let run = || {
+        let control = Control::new(sc.solver.time_limit_s);
+        let t = Instant::now();
+        let r = solve(&sc, &control, &mut NoObserver, ReportOptions::default());
+        (t.elapsed().as_secs_f64() * 1e3, r)
+    };
+    let (_, result) = run();
+    let mut ms: Vec<f64> = (0..repeats.max(1)).map(|_| run().0).collect();
+    ms.sort_by(f64::total_cmp);
+    Timing { median_ms: ms[ms.len() / 2], min_ms: ms[0], result }
+}
+
+fn row(name: &str, t: &Timing) {
+    let r = &t.result;
+    println!(
+        "| {name} | {:.1} | {:.1} | {:?} | {} | {:.4} | {} |",
+        t.median_ms,
+        t.min_ms,
+        r.status,
+        r.iterations,
+        r.metrics.avg_secrecy_rate_bps_hz,
+        r.upper_bound_bps_hz.map_or("-".to_string(), |u| format!("{u:.4}")),
+    );
+}
+
+pub fn run(args: BenchArgs) -> ExitCode {
+    println!("| case | median ms | min ms | status | iterations | objective bps/Hz | bound bps/Hz |");
+    println!("|---|---|---|---|---|---|---|");
+    let cases = [
+        ("LoS preset, joint, no bound", r#"{"channel":{"model":"los"},"solver":{"upper_bound":false}}"#, args.repeats),
+        ("LoS preset, joint, with bound", r#"{"channel":{"model":"los"}}"#, args.repeats),
+        ("Rician preset, joint, with bound", r#"{}"#, args.repeats.min(5)),
+        ("LoS preset, ao (exact beams)", r#"{"channel":{"model":"los"},"solver":{"algorithm":"ao","upper_bound":false}}"#, args.repeats.min(5)),
+        (
+            "LoS S=1000 Nt=64, joint, no bound",
+            r#"{"channel":{"model":"los"},"time":{"slots":1000},"uav":{"tx_antennas":64},"solver":{"upper_bound":false}}"#,
+            3,
+        ),
+        (
+            "Rician S=1000 Nt=64, joint, no bound",
+            r#"{"time":{"slots":1000},"uav":{"tx_antennas":64},"solver":{"upper_bound":false}}"#,
+            3,
+        ),
+    ];
+    for (name, text, repeats) in cases {
+        row(name, &time_case(text, repeats));
+    }
+    if !args.no_table {
+        println!();
+        println!("Scaling, LoS preset geometry, `joint`, no bound: median ms (iterations)");
+        println!();
+        println!("| S \\ Nt | 4 | 16 | 64 |");
+        println!("|---|---|---|---|");
+        for slots in [50, 200, 1000] {
+            let cells: Vec<String> = [4, 16, 64]
+                .iter()
+                .map(|nt| {
+                    let text = format!(
+                        r#"{{"channel":{{"model":"los"}},"time":{{"slots":{slots}}},"uav":{{"tx_antennas":{nt}}},"solver":{{"upper_bound":false}}}}"#
+                    );
+                    let t = time_case(&text, args.table_repeats);
+                    format!("{:.1} ({})", t.median_ms, t.result.iterations)
+                })
+                .collect();
+            println!("| {slots} | {} |", cells.join(" | "));
+        }
+    }
+    ExitCode::SUCCESS
+}

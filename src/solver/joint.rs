@@ -8,9 +8,13 @@
 //!   q⁺ = argmax_{q ∈ C}  gᵀ(q − q₀) − (L/2)||q − q₀||²  =  Proj_C(q₀ + g/L)
 //! ```
 //!
-//! (one SOCP), with `g` the central-difference gradient and backtracking on `L` until the
-//! sufficient-ascent test `J(q⁺) ≥ J(q₀) + gᵀ(q⁺−q₀) − (L/2)||q⁺−q₀||²` holds. Since the model
-//! is 0 at `q₀ ∈ C`, an accepted step never lowers `J`. `F_s` is multimodal in position
+//! (one SOCP), with `g` the central-difference gradient. `J` is a sum of per-slot terms, so `L`
+//! is per slot (a diagonal metric, `Σ_s (L_s/2)||q_s − q₀_s||²`): each slot backtracks on its
+//! own `L_s` until its sufficient-ascent test
+//! `φ_s(q⁺_s) ≥ φ_s(q₀_s) + g_sᵀ(q⁺_s−q₀_s) − (L_s/2)||q⁺_s−q₀_s||²` holds. Summed, these give
+//! `J(q⁺) ≥ J(q₀) + model(q⁺) ≥ J(q₀)` because the model is 0 at `q₀ ∈ C`: an accepted step
+//! never lowers `J`. Per-slot steps matter: slots far from the device have gradients orders of
+//! magnitude smaller than slots near it. `F_s` is multimodal in position
 //! (narrow beams have nulls), so several starts are stepped in lockstep and the best is kept.
 
 use crate::channel::{CVec, ChannelField};
@@ -133,7 +137,8 @@ struct Start {
     traj: Vec<Point2>,
     values: Vec<f64>,
     objective: f64,
-    lipschitz: f64,
+    /// Per-slot curvature estimates `L_s`.
+    lipschitz: Vec<f64>,
     done: bool,
 }
 
@@ -145,7 +150,9 @@ pub struct JointAscent<'f, 'a> {
     tolerance: f64,
 }
 
-const MAX_BACKTRACKS: usize = 30;
+const MAX_BACKTRACKS: usize = 40;
+/// Backtracking trials that require every slot's own sufficient-ascent test.
+const STRICT_ATTEMPTS: usize = 3;
 
 impl<'f, 'a> JointAscent<'f, 'a> {
     pub fn new(
@@ -165,7 +172,7 @@ impl<'f, 'a> JointAscent<'f, 'a> {
                 // First trial step: the largest gradient component moves about D/4.
                 let g = reduced.gradient(&traj, &values);
                 let gmax = g.iter().map(|p| p[0].hypot(p[1])).fold(0.0, f64::max);
-                let lipschitz = if gmax > 0.0 { 4.0 * gmax / d } else { 1.0 };
+                let lipschitz = vec![if gmax > 0.0 { 4.0 * gmax / d } else { 1.0 }; traj.len()];
                 Some(Start { traj, values, objective, lipschitz, done: false })
             })
             .collect();
@@ -188,33 +195,62 @@ impl<'f, 'a> JointAscent<'f, 'a> {
     }
 
     fn step_start(reduced: &Reduced<'_, '_>, region: &FeasibleRegion, st: &mut Start, tol: f64, control: &Control) {
+        let n = st.traj.len() as f64;
         let g = reduced.gradient(&st.traj, &st.values);
-        let mut lipschitz = st.lipschitz * 0.5;
-        for _ in 0..MAX_BACKTRACKS {
+        let mut lipschitz: Vec<f64> = st.lipschitz.iter().map(|l| l * 0.5).collect();
+        let phi = |v: f64| v.max(0.0) / n;
+        for attempt in 0..MAX_BACKTRACKS {
             if control.cancelled() || control.out_of_time() {
                 return;
             }
-            let z: Vec<Point2> =
-                st.traj.iter().zip(&g).map(|(q, gq)| [q[0] + gq[0] / lipschitz, q[1] + gq[1] / lipschitz]).collect();
-            let Some(cand) = region.project(&z, control) else {
-                lipschitz *= 2.0;
+            let z: Vec<Point2> = st
+                .traj
+                .iter()
+                .zip(&g)
+                .zip(&lipschitz)
+                .map(|((q, gq), l)| [q[0] + gq[0] / l, q[1] + gq[1] / l])
+                .collect();
+            let Some(cand) = region.project_weighted(&z, &lipschitz, control) else {
+                lipschitz.iter_mut().for_each(|l| *l *= 2.0);
                 continue;
             };
-            let mut lin = 0.0;
-            let mut sq = 0.0;
-            for ((c, q), gq) in cand.iter().zip(&st.traj).zip(&g) {
-                let dx = [c[0] - q[0], c[1] - q[1]];
-                lin += gq[0] * dx[0] + gq[1] * dx[1];
-                sq += dx[0] * dx[0] + dx[1] * dx[1];
-            }
-            if sq == 0.0 {
+            let moved: f64 = cand.iter().zip(&st.traj).map(|(c, q)| (c[0] - q[0]).hypot(c[1] - q[1])).sum();
+            if moved == 0.0 {
                 st.done = true;
                 return;
             }
-            if let Some(values) = reduced.values(&cand) {
-                let obj = values.iter().map(|x| x.max(0.0)).sum::<f64>() / values.len() as f64;
-                if obj >= st.objective + lin - 0.5 * lipschitz * sq && obj >= st.objective {
+            let values: Vec<Option<f64>> =
+                cand.iter().enumerate().map(|(s, &q)| slot_value(reduced.field, reduced.rule, s, q)).collect();
+            // Monotonicity needs only the summed test. The first few trials also ask every slot
+            // to pass its own test (that is what keeps each L_s honest); after that the summed
+            // test suffices, so one kinked slot cannot force dozens of re-solves at large S.
+            let mut failed = vec![false; cand.len()];
+            let mut total_model = 0.0;
+            let mut feasible = true;
+            for s in 0..cand.len() {
+                let dx = [cand[s][0] - st.traj[s][0], cand[s][1] - st.traj[s][1]];
+                let model = g[s][0] * dx[0] + g[s][1] * dx[1] - 0.5 * lipschitz[s] * (dx[0] * dx[0] + dx[1] * dx[1]);
+                total_model += model;
+                match values[s] {
+                    Some(v) => failed[s] = phi(v) < phi(st.values[s]) + model,
+                    None => {
+                        failed[s] = true;
+                        feasible = false;
+                    }
+                }
+            }
+            if feasible {
+                let values: Vec<f64> = values.into_iter().map(|v| v.expect("feasible")).collect();
+                let obj = values.iter().map(|x| x.max(0.0)).sum::<f64>() / n;
+                let strict = attempt < STRICT_ATTEMPTS;
+                let slots_ok = !strict || !failed.iter().any(|&f| f);
+                if slots_ok && obj >= st.objective && total_model >= 0.0 {
                     let change = (obj - st.objective).abs() / st.objective.abs().max(1e-12);
+                    for (l, f) in lipschitz.iter_mut().zip(&failed) {
+                        if *f {
+                            *l *= 2.0;
+                        }
+                    }
                     st.traj = cand;
                     st.values = values;
                     st.objective = obj;
@@ -223,7 +259,11 @@ impl<'f, 'a> JointAscent<'f, 'a> {
                     return;
                 }
             }
-            lipschitz *= 2.0;
+            for (l, f) in lipschitz.iter_mut().zip(&failed) {
+                if *f {
+                    *l *= 2.0;
+                }
+            }
         }
         st.done = true; // no ascent step at any step length: stationary for this method
     }

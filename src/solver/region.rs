@@ -103,12 +103,19 @@ impl FeasibleRegion {
     /// Euclidean projection onto `C`: `min ½||q − z||²` over `C`, one SOCP. `None` if `C` is empty
     /// (or Clarabel fails to certify either way).
     pub fn project(&self, z: &[Point2], control: &Control) -> Option<Vec<Point2>> {
+        self.project_weighted(z, &vec![1.0; z.len()], control)
+    }
+
+    /// Projection in the metric `Σ_s ω_s ||q_s − z_s||²` (per-slot weights `ω_s > 0`).
+    pub fn project_weighted(&self, z: &[Point2], weights: &[f64], control: &Control) -> Option<Vec<Point2>> {
         let mut prog = self.program(z);
-        // Objective ½||q||² − zᵀq.
+        // Scale so the mean weight is 1: the conditioning of the KKT system stays that of C.
+        let mean = weights.iter().sum::<f64>() / weights.len().max(1) as f64;
         for (s, p) in z.iter().enumerate() {
+            let w = weights[s] / mean;
             for k in 0..2 {
-                prog.quadratic_cost(2 * s + k, 2 * s + k, 1.0);
-                prog.linear_cost(2 * s + k, -p[k]);
+                prog.quadratic_cost(2 * s + k, 2 * s + k, w);
+                prog.linear_cost(2 * s + k, -w * p[k]);
             }
         }
         let sol = prog.solve(control.remaining_s());
