@@ -1,17 +1,336 @@
-//! `ao`: the paper's Algorithm 1 (placeholder: exact beams on the projected line).
+//! `ao`: the paper's Algorithm 1 (alternating optimisation), MODEL.md §4.
+//!
+//! State: trajectory `q` (m), transmit beams `w` (√W), and the true objective
+//! `J(q, w) = (1/S) Σ_s [log2(1 + a_s|h_dᴴw_s|²) − log2(1 + b_s|h_eᴴw_s|²)]⁺` (bps/Hz) with the
+//! channels evaluated at `q`. One outer iteration ([`Ao::step`]) is
+//!
+//! 1. **beam step** for fixed `q`, `u`: `exact` — the globally optimal per-slot beam of fact 3;
+//!    `sca` — one SCA program per slot ([`super::sca::step`]), each never worse than its start;
+//! 2. **trajectory step** for fixed beam gains: the conic surrogate of fact 4
+//!    ([`super::trajectory::TrajectoryStep`]) inside a trust region `||q_s − q₀_s|| ≤ δ`; the
+//!    candidate is accepted only if `J` with the beams re-optimised at the new positions does not
+//!    decrease, else `δ` is halved (at most [`MAX_HALVINGS`] times);
+//! 3. **receive step**: MRC `u = h_r/||h_r||` (fact 1), which is closed-form and already built
+//!    into the sensing threshold `c_s` and the reported metrics; it needs no state.
+//!
+//! "Beams re-optimised at the new positions" means: `exact` — fact 3 at `q'`; `sca` — the current
+//! beams *transported* to `q'` (same power split and phase relative to `ê = h_e/||h_e||` and the
+//! device direction `v̂` orthogonal to it, i.e. the same point of the arc of fact 3, with just
+//! enough power moved onto `ê` to keep sensing), or the untouched beam, or the
+//! sensing-constrained MRT beam at `q'`, whichever is best and feasible per slot; the next SCA
+//! beam step refines them (no conic solve inside the trust-region loop). Transport is continuous
+//! in `q'`, so a small enough trust region is not penalised by a jump in the beams. Both steps
+//! are monotone by acceptance test, so `J` never decreases from one outer iteration to the next.
+//!
+//! Cost per outer iteration: one trajectory program (6S variables, banded) per trust-region
+//! trial, plus for `sca` S programs of at most 7 variables (see [`super::sca::step`]).
+//!
+//! Starting beams: `exact` — fact 3 on the line; `sca` — the sensing-constrained MRT beam
+//! (`beam::mrt_optimum`), which is feasible and leaves SCA something to do (starting SCA from the
+//! exact beam would make every beam step a no-op, since that beam is globally optimal).
+//!
+//! Stops (via [`super::drive`]) when the relative change of `J` is below the tolerance, or when
+//! no trust-region step is accepted and the beam step no longer improves `J`.
 
-use crate::channel::ChannelField;
-use crate::model::Point2;
+use crate::channel::{CVec, ChannelField, SlotChannel, C64};
+use crate::model::{Beamforming, Point2};
 
+use super::beam::{arc_beam, mrt_optimum, ArcGeometry, ArcOptimum, BeamCoefficients};
+use super::joint::{beams_for, BeamRule};
 use super::region::FeasibleRegion;
-use super::{Control, IterationRecord, Observer, Solution, Status};
+use super::trajectory::TrajectoryStep;
+use super::{drive, sca, Ascent, Control, IterationRecord, Observer, Solution, Status, StepOutcome};
 
+/// Trust-region halvings per trajectory step before giving up (δ from `D` down to `D/2¹²`).
+pub const MAX_HALVINGS: usize = 12;
+
+/// Relative slack on `||w||² ≤ P` and `|h_eᴴw|² ≥ c` when judging candidate beams (rounding
+/// only; MODEL.md asks for 1e-6).
+const FEASIBILITY_TOL: f64 = 1e-12;
+
+/// Counters of what the iterations did (for tests and diagnostics).
+#[derive(Debug, Clone, Copy, Default)]
+pub struct AoStats {
+    pub sca_solves: usize,
+    pub sca_accepted: usize,
+    pub trajectory_solves: usize,
+    pub trajectory_accepted: usize,
+    pub trajectory_failed_solves: usize,
+}
+
+/// Algorithm 1's state.
+pub struct Ao<'f, 'a> {
+    field: &'f ChannelField<'a>,
+    step: TrajectoryStep<'f, 'a>,
+    mode: Beamforming,
+    q: Vec<Point2>,
+    w: Vec<CVec>,
+    /// Per-slot secrecy values without `[·]⁺`, bps/Hz.
+    values: Vec<f64>,
+    objective: f64,
+    /// Trust radius to try first in the next trajectory step, m.
+    delta_m: f64,
+    tolerance: f64,
+    pub stats: AoStats,
+}
+
+fn average(values: &[f64]) -> f64 {
+    values.iter().map(|v| v.max(0.0)).sum::<f64>() / values.len().max(1) as f64
+}
+
+fn coefficients(ch: &SlotChannel, power_w: f64) -> BeamCoefficients {
+    BeamCoefficients { a: ch.a, b: ch.b, c: ch.c, power_w }
+}
+
+/// The sensing-constrained MRT beam at this slot channel, if sensing can be met.
+fn mrt_beam(ch: &SlotChannel, power_w: f64) -> Option<CVec> {
+    match mrt_optimum(&ArcGeometry::new(&ch.h_d, &ch.h_e), &coefficients(ch, power_w)) {
+        ArcOptimum::Feasible { tau, .. } => Some(arc_beam(&ch.h_d, &ch.h_e, tau, power_w)),
+        ArcOptimum::Infeasible { .. } => None,
+    }
+}
+
+/// The frame `(ê, v̂, e^{jφ})` of fact 3's arc: `ê = h_e/||h_e||`, `v̂` the normalised part of
+/// `h_d` orthogonal to `ê` (zero if none), `φ = arg(êᴴh_d)`.
+fn frame(ch: &SlotChannel) -> Option<(CVec, CVec, C64)> {
+    let e = ch.h_e.norm();
+    if e <= 0.0 {
+        return None;
+    }
+    let e_hat = &ch.h_e / C64::from(e);
+    let rho = e_hat.dotc(&ch.h_d);
+    let phase = if rho.norm() > 0.0 { rho / C64::from(rho.norm()) } else { C64::from(1.0) };
+    let v = &ch.h_d - &e_hat * rho;
+    let nu = v.norm();
+    let v_hat = if nu > 1e-12 * ch.h_d.norm().max(1e-300) { v / C64::from(nu) } else { CVec::zeros(ch.h_d.len()) };
+    Some((e_hat, v_hat, phase))
+}
+
+/// Carry `w` from channel `from` to channel `to`, keeping its coordinates in the arc frame
+/// (the part outside span{h_d, h_e} only wastes power and is dropped). If the sensing bound of
+/// `to` is missed, power moves from `v̂` to `ê` just enough to meet it (continuous in the
+/// position, so small moves cost little); `None` if even all power toward `ê` misses it.
+fn transport(w: &CVec, from: &SlotChannel, to: &SlotChannel, power_w: f64) -> Option<CVec> {
+    let (e0, v0, p0) = frame(from)?;
+    let (e1, v1, p1) = frame(to)?;
+    let mut alpha = e0.dotc(w) * p0.conj();
+    let mut beta = v0.dotc(w);
+    let gain = to.h_e.norm_squared();
+    let need = to.c / gain * (1.0 + 1e-10);
+    if alpha.norm_sqr() * gain < to.c {
+        if need > power_w {
+            return None;
+        }
+        let unit = if alpha.norm() > 0.0 { alpha / C64::from(alpha.norm()) } else { C64::from(1.0) };
+        alpha = unit * need.sqrt();
+        let room = (power_w - need).max(0.0);
+        if beta.norm_sqr() > room {
+            beta *= (room / beta.norm_sqr()).sqrt();
+        }
+    }
+    let mut out = &e1 * (alpha * p1) + &v1 * beta;
+    // Rounding can put a full-power beam a few ulps above P.
+    let p = out.norm_squared();
+    if p > power_w {
+        out *= C64::from((power_w / p).sqrt());
+    }
+    Some(out)
+}
+
+impl<'f, 'a> Ao<'f, 'a> {
+    /// Initial state on the (feasible) trajectory `q`; `None` if some slot cannot meet sensing.
+    pub fn new(field: &'f ChannelField<'a>, region: &'f FeasibleRegion, mode: Beamforming, q: Vec<Point2>) -> Option<Self> {
+        let sys = field.sys;
+        let w = match mode {
+            Beamforming::Exact => beams_for(field, BeamRule::Exact, &q)?,
+            Beamforming::Sca => beams_for(field, BeamRule::MaxRatio, &q)?,
+        };
+        let values: Vec<f64> =
+            q.iter().zip(&w).enumerate().map(|(s, (&p, ws))| sca::slot_value(&field.at(s, p), ws)).collect();
+        let objective = average(&values);
+        Some(Ao {
+            field,
+            step: TrajectoryStep { field, region },
+            mode,
+            q,
+            w,
+            values,
+            objective,
+            delta_m: sys.max_step_m,
+            tolerance: sys.tolerance,
+            stats: AoStats::default(),
+        })
+    }
+
+    pub fn solution(&self) -> Solution {
+        Solution { trajectory_m: self.q.clone(), transmit: self.w.clone() }
+    }
+
+    pub fn trajectory(&self) -> &[Point2] {
+        &self.q
+    }
+
+    pub fn beams(&self) -> &[CVec] {
+        &self.w
+    }
+
+    /// Beam step for fixed `q`. Returns whether any beam changed.
+    fn beam_step(&mut self, control: &Control) -> bool {
+        let sys = self.field.sys;
+        match self.mode {
+            Beamforming::Exact => {
+                let Some(w) = beams_for(self.field, BeamRule::Exact, &self.q) else { return false };
+                let values: Vec<f64> = self
+                    .q
+                    .iter()
+                    .zip(&w)
+                    .enumerate()
+                    .map(|(s, (&p, ws))| sca::slot_value(&self.field.at(s, p), ws))
+                    .collect();
+                // Fact 3 is globally optimal per slot; keep the old beam wherever rounding says
+                // otherwise, so the objective cannot decrease.
+                let mut changed = false;
+                for (s, (ws, v)) in w.into_iter().zip(values).enumerate() {
+                    if v > self.values[s] {
+                        self.w[s] = ws;
+                        self.values[s] = v;
+                        changed = true;
+                    }
+                }
+                self.objective = average(&self.values);
+                changed
+            }
+            Beamforming::Sca => {
+                let mut changed = false;
+                for s in 0..self.q.len() {
+                    if control.cancelled() || control.out_of_time() {
+                        break;
+                    }
+                    let ch = self.field.at(s, self.q[s]);
+                    let r = sca::step(&ch, &self.w[s], sys.power_w, control.remaining_s());
+                    self.stats.sca_solves += 1;
+                    if r.accepted && r.value_bps_hz >= self.values[s] {
+                        self.stats.sca_accepted += 1;
+                        changed |= r.value_bps_hz > self.values[s];
+                        self.w[s] = r.w;
+                        self.values[s] = r.value_bps_hz;
+                    }
+                }
+                self.objective = average(&self.values);
+                changed
+            }
+        }
+    }
+
+    /// Beams at the candidate trajectory `q1` and their per-slot values; `None` if some slot has
+    /// no feasible beam.
+    fn candidate_beams(&self, q1: &[Point2]) -> Option<(Vec<CVec>, Vec<f64>)> {
+        let sys = self.field.sys;
+        match self.mode {
+            Beamforming::Exact => {
+                let w = beams_for(self.field, BeamRule::Exact, q1)?;
+                let v = q1.iter().zip(&w).enumerate().map(|(s, (&p, ws))| sca::slot_value(&self.field.at(s, p), ws)).collect();
+                Some((w, v))
+            }
+            Beamforming::Sca => {
+                let mut ws = Vec::with_capacity(q1.len());
+                let mut vs = Vec::with_capacity(q1.len());
+                for (s, &p) in q1.iter().enumerate() {
+                    let to = self.field.at(s, p);
+                    let from = self.field.at(s, self.q[s]);
+                    let mut best: Option<(CVec, f64)> = None;
+                    let mut consider = |w: CVec| {
+                        if sca::feasible(&to, &w, sys.power_w, FEASIBILITY_TOL) {
+                            let v = sca::slot_value(&to, &w);
+                            if best.as_ref().is_none_or(|b| v > b.1) {
+                                best = Some((w, v));
+                            }
+                        }
+                    };
+                    if let Some(w) = transport(&self.w[s], &from, &to, sys.power_w) {
+                        consider(w);
+                    }
+                    consider(self.w[s].clone());
+                    if let Some(w) = mrt_beam(&to, sys.power_w) {
+                        consider(w);
+                    }
+                    let (w, v) = best?;
+                    ws.push(w);
+                    vs.push(v);
+                }
+                Some((ws, vs))
+            }
+        }
+    }
+
+    /// Trajectory step with trust-region acceptance. Returns whether a step was accepted.
+    fn trajectory_step(&mut self, control: &Control) -> bool {
+        let d = self.field.sys.max_step_m;
+        let mut delta = self.delta_m;
+        for _ in 0..=MAX_HALVINGS {
+            if control.cancelled() || control.out_of_time() {
+                return false;
+            }
+            self.stats.trajectory_solves += 1;
+            match self.step.solve(&self.q, &self.w, delta, control.remaining_s()) {
+                Ok(q1) => {
+                    if let Some((w1, v1)) = self.candidate_beams(&q1) {
+                        let j1 = average(&v1);
+                        if j1 >= self.objective {
+                            self.q = q1;
+                            self.w = w1;
+                            self.values = v1;
+                            self.objective = j1;
+                            self.delta_m = (2.0 * delta).min(d);
+                            self.stats.trajectory_accepted += 1;
+                            return true;
+                        }
+                    }
+                }
+                Err(_) => self.stats.trajectory_failed_solves += 1,
+            }
+            delta *= 0.5;
+        }
+        false
+    }
+}
+
+impl Ascent for Ao<'_, '_> {
+    fn objective(&self) -> f64 {
+        self.objective
+    }
+
+    fn step(&mut self, control: &Control) -> StepOutcome {
+        let before = self.objective;
+        self.beam_step(control);
+        let beam_gain = self.objective - before;
+        let moved = self.trajectory_step(control);
+        // Receive step: MRC (fact 1), closed-form and implicit in `c_s` and the metrics.
+        if !moved && beam_gain <= self.tolerance * before.abs().max(1e-12) {
+            StepOutcome::Stalled
+        } else {
+            StepOutcome::Moved
+        }
+    }
+}
+
+/// Run `ao` from the projected straight line `line` (feasible for the region).
 pub fn run(
     field: &ChannelField<'_>,
-    _region: &FeasibleRegion,
+    region: &FeasibleRegion,
     line: Vec<Point2>,
     control: &Control,
     observer: &mut dyn Observer,
 ) -> (Status, Vec<IterationRecord>, Solution) {
-    super::baselines::fixed(field, line, control, observer)
+    let sys = field.sys;
+    match Ao::new(field, region, sys.beamforming, line.clone()) {
+        Some(mut ao) => {
+            let (status, history) = drive(&mut ao, sys.max_iterations, sys.tolerance, control, observer);
+            (status, history, ao.solution())
+        }
+        None => {
+            let transmit = line.iter().map(|_| CVec::zeros(sys.tx_antennas)).collect();
+            (Status::Infeasible, Vec::new(), Solution { trajectory_m: line, transmit })
+        }
+    }
 }

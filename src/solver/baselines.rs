@@ -101,9 +101,14 @@ pub fn hover_path(sys: &crate::model::System, p: Point2) -> Vec<Point2> {
 }
 
 /// The `hover` trajectory, projected onto the feasible set so that sensing holds in transit.
-pub fn hover_trajectory(field: &ChannelField<'_>, region: &FeasibleRegion, control: &Control) -> Option<Vec<Point2>> {
+/// `line` is the projected straight line (feasible; seeds the hover-point search).
+pub fn hover_trajectory(
+    field: &ChannelField<'_>,
+    region: &FeasibleRegion,
+    line: &[Point2],
+    control: &Control,
+) -> Option<Vec<Point2>> {
     let sys = field.sys;
-    let line = region.project(&super::region::straight_line(sys), control)?;
-    let p = best_hover_point(field, &line)?;
+    let p = best_hover_point(field, line)?;
     region.project(&hover_path(sys, p), control)
 }

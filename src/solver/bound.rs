@@ -303,13 +303,3 @@ pub fn hover_bound_with_seeds(field: &ChannelField<'_>, seeds: &[Point2], contro
     }
     BoundInfo { grid_spacing_m: coarsest.max(if searches == 0 { 0.0 } else { spacing }), grid_points, searches, per_slot_bps_hz: per_slot }
 }
-
-/// The hover upper bound seeded with the projected straight line.
-pub fn hover_bound(field: &ChannelField<'_>, control: &Control) -> BoundInfo {
-    let sys = field.sys;
-    let seeds = match super::region::FeasibleRegion::new(field) {
-        Ok(region) => region.project(&super::region::straight_line(sys), control).unwrap_or_default(),
-        Err(_) => Vec::new(),
-    };
-    hover_bound_with_seeds(field, &seeds, control)
-}

@@ -304,23 +304,21 @@ pub fn solve_system(
         _ => return infeasible_result(field, control, region.diagnose(control), options),
     };
     let needs_hover = matches!(sys.algorithm, Algorithm::Joint | Algorithm::Hover);
-    let hover = if needs_hover { baselines::hover_trajectory(field, &region, control) } else { None };
+    let hover = if needs_hover { baselines::hover_trajectory(field, &region, &line, control) } else { None };
 
     let (status, history, solution) = match sys.algorithm {
         Algorithm::Joint => {
             let mut starts = vec![line.clone()];
-            if let Some(h) = hover.clone() {
-                starts.push(h);
-            }
+            starts.extend(hover);
             joint::run(field, &region, starts, control, observer)
         }
-        Algorithm::Ao => ao::run(field, &region, line, control, observer),
+        Algorithm::Ao => ao::run(field, &region, line.clone(), control, observer),
         Algorithm::Straight => baselines::fixed(field, region::straight_line(sys), control, observer),
-        Algorithm::Hover => baselines::fixed(field, hover.unwrap_or(line), control, observer),
-        Algorithm::Mrt => baselines::mrt(field, &region, line, control, observer),
+        Algorithm::Hover => baselines::fixed(field, hover.unwrap_or_else(|| line.clone()), control, observer),
+        Algorithm::Mrt => baselines::mrt(field, &region, line.clone(), control, observer),
     };
     let bound = if sys.upper_bound && status != Status::Cancelled {
-        Some(bound::hover_bound(field, control))
+        Some(bound::hover_bound_with_seeds(field, &line, control))
     } else {
         None
     };

@@ -1,1 +1,172 @@
-//! placeholder
+//! The paper's trajectory step (Sec. III.B) in the form of MODEL.md fact 4: one conic program
+//! over all slots with the beam gains frozen at the current iterate.
+//!
+//! For slot `s` let `A_s = |h_dᴴw_s|²`, `B_s = |h_eᴴw_s|²` (W, at the current `q₀`, `w`),
+//! `a'_s = ρA_s/σ_d²`, `b'_s = ρB_s/σ_e²`, `k = κ/2`, and
+//! `x_s = ||q_s − p_d||² + H²`, `y_s = ||q_s − p_e||² + H²` (m²). The frozen secrecy value is
+//! `ln(1 + a'_s x_s^−k) − ln(1 + b'_s y_s^−k)` (nats). The program (all in nats, m) is
+//!
+//! ```text
+//!   minimize    Σ_s  |f'_s(x₀_s)|·||q_s − p_d||²  +  r_s
+//!   over        q_s ∈ R²,  v_s, r_s, z1_s, z2_s ∈ R           (6 variables per slot)
+//!   subject to  q_1 = start
+//!               ||q_{s+1} − q_s|| ≤ D,   ||end − q_S|| ≤ D                      (SOC)
+//!               ||q_s − q₀_s|| ≤ δ                                            (trust region, SOC)
+//!               ||q_s − p_e|| ≤ min(R_s, √(Y_s − H²))                          (sensing, SOC)
+//!               (v_s, 1, ȳ_s(q_s)) ∈ K_exp          ⇔  v_s ≤ ln ȳ_s
+//!               (−r_s, 1, z1_s) ∈ K_exp,  (ln b'_s − k v_s − r_s, 1, z2_s) ∈ K_exp,
+//!               z1_s + z2_s ≤ 1                      ⇔  ln(1 + b'_s e^{−k v_s}) ≤ r_s
+//! ```
+//!
+//! * Device term: `f(x) = ln(1 + a' x^−k)` is convex in `x`, so its tangent at `x₀` is a global
+//!   lower bound; its slope `f'(x₀) = −k a' x₀^{−k−1}/(1 + a' x₀^−k)` is negative, so
+//!   `f(x₀) + f'(x₀)(x − x₀)` is concave in `q`: up to a constant it is the convex quadratic cost
+//!   `|f'|·||q − p_d||²` (Clarabel's `P`, diagonal).
+//! * Eve term: `y` is convex in `q`, so `ȳ(q) = ||q₀−p_e||² + 2(q₀−p_e)ᵀ(q−q₀) + H² ≤ y(q)`;
+//!   `−ln(1 + b' ȳ^−k)` is increasing in `ȳ`, so using `ȳ` is a lower bound, and it is kept
+//!   exactly through `v = ln ȳ` and the two-cone log-sum-exp `ln(e⁰ + e^{ln b' − k v}) ≤ r`.
+//! * Sensing with frozen `B_s` (and MRC, `||h_r||²` at `q₀`): `y ≤ Y_s =
+//!   (ς ρ² ||h_r||² B_s/(σ_r² γ_min))^{1/α}`; `R_s` is the region's full-power disc.
+//!
+//! The program is a global lower bound of the frozen-gain objective, tight at `q₀`, and `q₀` is
+//! feasible. Every constraint couples at most two consecutive slots, so `A` is banded and the
+//! program is built from sparse rows only (O(S) nonzeros). The steering vectors move with `q`
+//! though, so the caller must accept the step only if the *true* objective does not decrease.
+
+use crate::channel::{CVec, ChannelField};
+use crate::model::Point2;
+
+use super::conic::{Affine, ConicProgram, ConicStatus};
+use super::region::FeasibleRegion;
+
+/// Relative tightening of the mobility constraints inside the program, so that the
+/// interior-point solution meets `||q_{s+1} − q_s|| ≤ D` after rounding.
+const MARGIN: f64 = 1e-7;
+
+/// Variables per slot: `q_x, q_y, v, r, z1, z2`.
+const VARS: usize = 6;
+
+/// The trajectory surrogate of fact 4 for one scenario.
+pub struct TrajectoryStep<'f, 'a> {
+    pub field: &'f ChannelField<'a>,
+    pub region: &'f FeasibleRegion,
+}
+
+impl TrajectoryStep<'_, '_> {
+    /// Solve the surrogate around `q0` with beams `w` and trust radius `delta_m`. Returns the new
+    /// trajectory (mobility constraints verified to 1e-9 relative, `q₁ = start` exactly), or the
+    /// conic status when the program gives no usable point.
+    pub fn solve(&self, q0: &[Point2], w: &[CVec], delta_m: f64, time_limit_s: f64) -> Result<Vec<Point2>, ConicStatus> {
+        let sys = self.field.sys;
+        let n = q0.len();
+        let h2 = sys.altitude_m * sys.altitude_m;
+        let k = 0.5 * sys.kappa;
+        let d_max = sys.max_step_m * (1.0 - MARGIN);
+        let mut prog = ConicProgram::new(VARS * n);
+        let (qx, qy) = (|s: usize| VARS * s, |s: usize| VARS * s + 1);
+        let (iv, ir, iz1, iz2) = (|s: usize| VARS * s + 2, |s: usize| VARS * s + 3, |s: usize| VARS * s + 4, |s: usize| VARS * s + 5);
+
+        prog.equal_zero(&[Affine::var(qx(0)).plus(-sys.start_m[0]), Affine::var(qy(0)).plus(-sys.start_m[1])]);
+        for s in 0..n {
+            let ch = self.field.at(s, q0[s]);
+            let gain_d = ch.h_d.dotc(&w[s]).norm_sqr();
+            let gain_e = ch.h_e.dotc(&w[s]).norm_sqr();
+            let pd = sys.device_m[s];
+            let pe = sys.target_m[s];
+            let q = q0[s];
+
+            // Device: cost |f'(x₀)|·||q − p_d||² = |f'|(qᵀq − 2p_dᵀq) + const.
+            let a1 = sys.ref_gain * gain_d / sys.noise_device_w;
+            let x0 = (q[0] - pd[0]).powi(2) + (q[1] - pd[1]).powi(2) + h2;
+            let snr = a1 * x0.powf(-k);
+            let slope = k * snr / (x0 * (1.0 + snr)); // = |f'(x₀)|
+            if slope > 0.0 && slope.is_finite() {
+                for (j, idx) in [qx(s), qy(s)].into_iter().enumerate() {
+                    prog.quadratic_cost(idx, idx, 2.0 * slope);
+                    prog.linear_cost(idx, -2.0 * slope * pd[j]);
+                }
+            }
+
+            // Eve: v ≤ ln ȳ(q),  ȳ = y₀ + 2(q₀ − p_e)ᵀ(q − q₀).
+            let y0 = (q[0] - pe[0]).powi(2) + (q[1] - pe[1]).powi(2) + h2;
+            let (gx, gy) = (2.0 * (q[0] - pe[0]), 2.0 * (q[1] - pe[1]));
+            let ybar = Affine { terms: vec![(qx(s), gx), (qy(s), gy)], constant: y0 - gx * q[0] - gy * q[1] };
+            prog.exponential(Affine::var(iv(s)), Affine::constant(1.0), ybar);
+            let b1 = sys.ref_gain * gain_e / sys.noise_eve_w;
+            if b1 > 0.0 {
+                // ln(1 + b' e^{−k v}) ≤ r.
+                prog.exponential(Affine { terms: vec![(ir(s), -1.0)], constant: 0.0 }, Affine::constant(1.0), Affine::var(iz1(s)));
+                prog.exponential(
+                    Affine { terms: vec![(iv(s), -k), (ir(s), -1.0)], constant: b1.ln() },
+                    Affine::constant(1.0),
+                    Affine::var(iz2(s)),
+                );
+                prog.nonneg(&[Affine { terms: vec![(iz1(s), -1.0), (iz2(s), -1.0)], constant: 1.0 }]);
+                prog.linear_cost(ir(s), 1.0);
+            } else {
+                // No leakage term: pin the unused slacks.
+                prog.equal_zero(&[Affine::var(ir(s)), Affine::var(iz1(s)), Affine::var(iz2(s))]);
+            }
+
+            // Sensing disc with frozen B_s, intersected with the region's disc.
+            let y_max = (sys.reflection_gain * sys.ref_gain * sys.ref_gain * ch.h_r.norm_squared() * gain_e
+                / (sys.noise_echo_w * sys.min_echo_snr))
+                .powf(1.0 / sys.alpha);
+            let radius = (y_max - h2).max(0.0).sqrt().min(self.region.sensing_radius_m[s]);
+            prog.second_order(&[
+                Affine::constant(radius),
+                Affine::var(qx(s)).plus(-pe[0]),
+                Affine::var(qy(s)).plus(-pe[1]),
+            ]);
+
+            // Trust region.
+            prog.second_order(&[
+                Affine::constant(delta_m),
+                Affine::var(qx(s)).plus(-q[0]),
+                Affine::var(qy(s)).plus(-q[1]),
+            ]);
+
+            // Mobility.
+            if s + 1 < n {
+                prog.second_order(&[
+                    Affine::constant(d_max),
+                    Affine::var(qx(s + 1)).term(qx(s), -1.0),
+                    Affine::var(qy(s + 1)).term(qy(s), -1.0),
+                ]);
+            } else {
+                prog.second_order(&[
+                    Affine::constant(d_max),
+                    Affine::constant(sys.end_m[0]).term(qx(s), -1.0),
+                    Affine::constant(sys.end_m[1]).term(qy(s), -1.0),
+                ]);
+            }
+        }
+
+        let sol = prog.solve(time_limit_s);
+        match sol.status {
+            ConicStatus::Solved { .. } => {}
+            ConicStatus::Infeasible | ConicStatus::Unbounded | ConicStatus::Failed(_) => return Err(sol.status),
+        }
+        let mut q: Vec<Point2> = (0..n).map(|s| [sol.x[qx(s)], sol.x[qy(s)]]).collect();
+        if q.iter().any(|p| !p[0].is_finite() || !p[1].is_finite()) {
+            return Err(ConicStatus::Failed("non-finite solution"));
+        }
+        q[0] = sys.start_m;
+        if !mobility_ok(sys, &q, 1e-9) {
+            return Err(ConicStatus::Failed("mobility constraints violated after rounding"));
+        }
+        Ok(q)
+    }
+}
+
+fn dist(a: Point2, b: Point2) -> f64 {
+    (a[0] - b[0]).hypot(a[1] - b[1])
+}
+
+/// `q₁ = start`, `||q_{s+1} − q_s|| ≤ D`, `||end − q_S|| ≤ D`, to relative slack `tol`.
+pub fn mobility_ok(sys: &crate::model::System, q: &[Point2], tol: f64) -> bool {
+    let d = sys.max_step_m * (1.0 + tol);
+    q.first() == Some(&sys.start_m)
+        && q.windows(2).all(|p| dist(p[0], p[1]) <= d)
+        && q.last().is_some_and(|&l| dist(l, sys.end_m) <= d)
+}
