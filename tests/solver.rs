@@ -89,7 +89,7 @@ fn assert_monotone(r: &SolveResult) {
 const LOS_PRESET: &str = r#"{"channel":{"model":"los"}}"#;
 
 #[test]
-fn los_preset_joint_reaches_the_hover_bound_and_beats_baselines() {
+fn los_preset_joint_reaches_the_hover_bound_and_beats_ao_and_baselines() {
     let (sc, joint) = run(LOS_PRESET);
     check_result(&sc, &joint);
     assert_monotone(&joint);
@@ -100,7 +100,7 @@ fn los_preset_joint_reaches_the_hover_bound_and_beats_baselines() {
     assert!(obj >= 0.999 * ub, "joint {obj} not within 0.1% of the bound {ub}");
     // MODEL.md §5: about 16.1–16.4 bps/Hz at Γ = 5.
     assert!((16.0..16.6).contains(&obj), "{obj}");
-    for alg in ["straight", "mrt", "hover"] {
+    for alg in ["ao", "straight", "mrt", "hover"] {
         let (sc_b, b) = run(&format!(r#"{{"channel":{{"model":"los"}},"solver":{{"algorithm":"{alg}","upper_bound":false}}}}"#));
         check_result(&sc_b, &b);
         assert_monotone(&b);

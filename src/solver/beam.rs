@@ -184,8 +184,8 @@ mod tests {
         let h_e = cv(&[(0.0, 0.0), (0.0, 2.0)]);
         let k = BeamCoefficients { a: 100.0, b: 50.0, c: 0.4, power_w: 1.0 };
         let (w, v) = exact_beam(&h_d, &h_e, &k).unwrap();
-        let tau = 0.4 / 4.0;
-        let expected = (1.0 + 100.0 * (1.0 - tau)).log2() - (1.0 + 50.0 * 0.4).log2();
+        let tau: f64 = 0.4 / 4.0;
+        let expected = (1.0f64 + 100.0 * (1.0 - tau)).log2() - (1.0f64 + 50.0 * 0.4).log2();
         assert!((v - expected).abs() < 1e-12, "{v} vs {expected}");
         assert!((w.norm_squared() - 1.0).abs() < 1e-12);
         assert!((h_e.dotc(&w).norm_sqr() - 0.4).abs() < 1e-12);
