@@ -1,0 +1,620 @@
+//! End-to-end tests of the HTTP service: a real server on 127.0.0.1:0, reqwest over loopback.
+//! Every loop is bounded in count and time.
+
+use std::collections::HashSet;
+use std::time::{Duration, Instant};
+
+use isac_uav::service::{self, Config, JobState, Server};
+use reqwest::header::CONTENT_TYPE;
+use reqwest::{Client, StatusCode};
+use serde_json::{json, Value};
+
+/// Small scenario: ~10 outer iterations, tens of ms.
+fn small() -> Value {
+    json!({"channel": {"model": "los"}, "time": {"slots": 10}, "solver": {"upper_bound": false}})
+}
+
+/// Medium scenario: ~90 iterations, well under a second.
+fn medium() -> Value {
+    json!({"solver": {"upper_bound": false}})
+}
+
+/// Slow scenario: runs until cancelled or its time limit.
+fn slow(time_limit_s: f64) -> Value {
+    json!({
+        "channel": {"model": "rician"}, "time": {"slots": 400}, "uav": {"tx_antennas": 64},
+        "solver": {"algorithm": "joint", "max_iterations": 100000, "tolerance": 1e-12,
+                   "upper_bound": false, "time_limit_s": time_limit_s}
+    })
+}
+
+fn config() -> Config {
+    Config { addr: "127.0.0.1:0".into(), workers: 2, queue_capacity: 64, ..Config::default() }
+}
+
+async fn start(cfg: Config) -> (Server, Client, String) {
+    let server = service::spawn(cfg).await.expect("server starts");
+    let base = server.url();
+    let client = Client::builder().timeout(Duration::from_secs(40)).build().unwrap();
+    (server, client, base)
+}
+
+async fn submit(client: &Client, base: &str, body: &Value) -> reqwest::Response {
+    client.post(format!("{base}/v1/jobs")).json(body).send().await.unwrap()
+}
+
+async fn submit_ok(client: &Client, base: &str, body: &Value) -> String {
+    let resp = submit(client, base, body).await;
+    assert_eq!(resp.status(), StatusCode::ACCEPTED);
+    let job: Value = resp.json().await.unwrap();
+    job["id"].as_str().unwrap().to_string()
+}
+
+async fn get_job(client: &Client, base: &str, id: &str, wait_ms: u64) -> Value {
+    let resp = client.get(format!("{base}/v1/jobs/{id}?wait_ms={wait_ms}")).send().await.unwrap();
+    assert_eq!(resp.status(), StatusCode::OK);
+    resp.json().await.unwrap()
+}
+
+fn is_terminal(job: &Value) -> bool {
+    matches!(job["state"].as_str(), Some("succeeded" | "failed" | "cancelled"))
+}
+
+/// Long-poll until the job is terminal; at most `limit`.
+async fn wait_done(client: &Client, base: &str, id: &str, limit: Duration) -> Value {
+    let deadline = Instant::now() + limit;
+    for _ in 0..1000 {
+        let job = get_job(client, base, id, 5_000).await;
+        if is_terminal(&job) {
+            return job;
+        }
+        assert!(Instant::now() < deadline, "job {id} not finished within {limit:?}: {job}");
+    }
+    panic!("job {id} did not finish");
+}
+
+/// Poll until `pred` holds on the job record; at most `limit`.
+async fn wait_until(client: &Client, base: &str, id: &str, limit: Duration, pred: impl Fn(&Value) -> bool) -> Value {
+    let deadline = Instant::now() + limit;
+    for _ in 0..2000 {
+        let job = get_job(client, base, id, 0).await;
+        if pred(&job) {
+            return job;
+        }
+        assert!(Instant::now() < deadline, "condition not reached within {limit:?}: {job}");
+        tokio::time::sleep(Duration::from_millis(25)).await;
+    }
+    panic!("condition not reached");
+}
+
+async fn assert_problem(resp: reqwest::Response, status: StatusCode) -> Value {
+    assert_eq!(resp.status(), status);
+    let ct = resp.headers().get(CONTENT_TYPE).unwrap().to_str().unwrap().to_string();
+    assert_eq!(ct, "application/problem+json");
+    let body: Value = resp.json().await.unwrap();
+    assert_eq!(body["status"], json!(status.as_u16()));
+    assert!(body["type"].is_string() && body["title"].is_string() && body["detail"].is_string(), "{body}");
+    body
+}
+
+#[derive(Debug, Clone)]
+struct SseEvent {
+    id: u64,
+    event: String,
+    data: Value,
+}
+
+fn parse_sse(text: &str) -> Vec<SseEvent> {
+    let mut out = Vec::new();
+    for block in text.split("\n\n") {
+        let (mut id, mut event, mut data) = (None, String::new(), String::new());
+        for line in block.lines() {
+            if let Some(v) = line.strip_prefix("id:") {
+                id = Some(v.trim().parse::<u64>().unwrap());
+            } else if let Some(v) = line.strip_prefix("event:") {
+                event = v.trim().to_string();
+            } else if let Some(v) = line.strip_prefix("data:") {
+                data.push_str(v.trim_start());
+            }
+        }
+        if let Some(id) = id {
+            out.push(SseEvent { id, event, data: serde_json::from_str(&data).unwrap() });
+        }
+    }
+    out
+}
+
+/// Read an SSE stream to its end (the server closes it after `done`).
+async fn read_events(client: &Client, base: &str, id: &str, last_event_id: Option<u64>) -> Vec<SseEvent> {
+    let mut req = client.get(format!("{base}/v1/jobs/{id}/events"));
+    if let Some(l) = last_event_id {
+        req = req.header("Last-Event-ID", l.to_string());
+    }
+    let resp = req.send().await.unwrap();
+    assert_eq!(resp.status(), StatusCode::OK);
+    assert!(resp.headers()[CONTENT_TYPE].to_str().unwrap().starts_with("text/event-stream"));
+    let text = tokio::time::timeout(Duration::from_secs(30), resp.text())
+        .await
+        .expect("SSE stream closes after the final event")
+        .unwrap();
+    parse_sse(&text)
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn submit_poll_long_poll_result() {
+    let (_server, client, base) = start(config()).await;
+    let resp = submit(&client, &base, &small()).await;
+    assert_eq!(resp.status(), StatusCode::ACCEPTED);
+    assert!(resp.headers().contains_key("x-request-id"));
+    let location = resp.headers()["location"].to_str().unwrap().to_string();
+    let job: Value = resp.json().await.unwrap();
+    let id = job["id"].as_str().unwrap().to_string();
+    assert_eq!(location, format!("/v1/jobs/{id}"));
+    assert!(job["created_at"].is_string());
+    assert!(["queued", "running"].contains(&job["state"].as_str().unwrap()));
+
+    // plain poll
+    let polled: Value = client.get(format!("{base}{location}")).send().await.unwrap().json().await.unwrap();
+    assert_eq!(polled["id"], job["id"]);
+
+    // long-poll to the end
+    let done = wait_done(&client, &base, &id, Duration::from_secs(30)).await;
+    assert_eq!(done["state"], "succeeded");
+    assert!(done["started_at"].is_string() && done["finished_at"].is_string());
+    assert!(done["progress"]["iteration"].as_u64().unwrap() >= 1);
+    assert!(done["progress"]["objective_bps_hz"].as_f64().unwrap() > 0.0);
+    assert_eq!(done["result"]["status"], "converged");
+
+    // long-poll of a finished job answers at once
+    let t = Instant::now();
+    get_job(&client, &base, &id, 10_000).await;
+    assert!(t.elapsed() < Duration::from_secs(2));
+
+    let resp = client.get(format!("{base}/v1/jobs/{id}/result")).send().await.unwrap();
+    assert_eq!(resp.status(), StatusCode::OK);
+    let result: Value = resp.json().await.unwrap();
+    assert_eq!(result["trajectory_m"].as_array().unwrap().len(), 10);
+    assert!(result["metrics"]["avg_secrecy_rate_bps_hz"].as_f64().unwrap() > 0.0);
+    assert_eq!(result, done["result"]);
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn sse_stream_in_order_and_resume() {
+    let (_server, client, base) = start(config()).await;
+    let id = submit_ok(&client, &base, &medium()).await;
+    let events = read_events(&client, &base, &id, None).await;
+    assert!(events.len() >= 5, "{events:?}");
+    for w in events.windows(2) {
+        assert_eq!(w[1].id, w[0].id + 1, "ids increase by one: {events:?}");
+    }
+    assert_eq!(events[0].id, 1);
+    let states: Vec<&str> =
+        events.iter().filter(|e| e.event == "state").map(|e| e.data["state"].as_str().unwrap()).collect();
+    assert_eq!(states, ["queued", "running", "succeeded"]);
+    let last = events.last().unwrap();
+    assert_eq!(last.event, "done");
+    assert_eq!(last.data["state"], "succeeded");
+    let progress: Vec<&SseEvent> = events.iter().filter(|e| e.event == "progress").collect();
+    assert!(progress.len() >= 2);
+    for (i, p) in progress.iter().enumerate() {
+        assert_eq!(p.data["iteration"].as_u64().unwrap(), i as u64);
+    }
+    // order: queued, running, progress..., succeeded, done
+    assert_eq!(events[1].event, "state");
+    assert_eq!(events[events.len() - 2].event, "state");
+
+    // resume in the middle
+    let mid = progress[progress.len() / 2].id;
+    let resumed = read_events(&client, &base, &id, Some(mid)).await;
+    assert_eq!(resumed.first().unwrap().id, mid + 1);
+    let tail: Vec<u64> = events.iter().filter(|e| e.id > mid).map(|e| e.id).collect();
+    assert_eq!(resumed.iter().map(|e| e.id).collect::<Vec<_>>(), tail);
+
+    // a finished job answers its final event at once
+    let again = read_events(&client, &base, &id, Some(last.id)).await;
+    assert_eq!(again.len(), 1);
+    assert_eq!(again[0].event, "done");
+    assert_eq!(again[0].id, last.id);
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn cancel_running_job_keeps_best_so_far() {
+    let (_server, client, base) = start(config()).await;
+    let id = submit_ok(&client, &base, &slow(60.0)).await;
+    let running = wait_until(&client, &base, &id, Duration::from_secs(30), |j| {
+        j["state"] == "running" && j["progress"]["iteration"].as_u64().unwrap_or(0) >= 1
+    })
+    .await;
+    assert_eq!(running["state"], "running");
+
+    // no result yet: 409 with the state
+    let resp = client.get(format!("{base}/v1/jobs/{id}/result")).send().await.unwrap();
+    let problem = assert_problem(resp, StatusCode::CONFLICT).await;
+    assert_eq!(problem["state"], "running");
+
+    let resp = client.delete(format!("{base}/v1/jobs/{id}")).send().await.unwrap();
+    assert_eq!(resp.status(), StatusCode::ACCEPTED);
+    let record: Value = resp.json().await.unwrap();
+    assert_eq!(record["state"], "running", "it was still running when cancelled");
+
+    let done = wait_done(&client, &base, &id, Duration::from_secs(20)).await;
+    assert_eq!(done["state"], "cancelled");
+    let result: Value = client.get(format!("{base}/v1/jobs/{id}/result")).send().await.unwrap().json().await.unwrap();
+    assert_eq!(result["status"], "cancelled");
+    assert_eq!(result["trajectory_m"].as_array().unwrap().len(), 400);
+    assert!(!result["convergence"].as_array().unwrap().is_empty());
+    assert!(result["metrics"]["avg_secrecy_rate_bps_hz"].as_f64().unwrap() > 0.0);
+    assert!(result["solve_ms"].as_f64().unwrap() < 59_000.0);
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn queue_full_answers_503_and_does_not_store() {
+    let cfg = Config { workers: 1, queue_capacity: 1, ..config() };
+    let (_server, client, base) = start(cfg).await;
+    let first = submit_ok(&client, &base, &slow(20.0)).await;
+    wait_until(&client, &base, &first, Duration::from_secs(20), |j| j["state"] == "running").await;
+
+    let burst = (0..6).map(|_| {
+        let (client, base) = (client.clone(), base.clone());
+        tokio::spawn(async move { submit(&client, &base, &small()).await })
+    });
+    let mut accepted = Vec::new();
+    let mut rejected = 0;
+    for h in burst {
+        let resp = h.await.unwrap();
+        if resp.status() == StatusCode::ACCEPTED {
+            let job: Value = resp.json().await.unwrap();
+            accepted.push(job["id"].as_str().unwrap().to_string());
+        } else {
+            assert!(resp.headers().contains_key("retry-after"), "503 carries Retry-After");
+            let p = assert_problem(resp, StatusCode::SERVICE_UNAVAILABLE).await;
+            assert!(p["type"].as_str().unwrap().ends_with("queue-full"));
+            rejected += 1;
+        }
+    }
+    assert_eq!(accepted.len(), 1, "exactly one fits in the queue");
+    assert_eq!(rejected, 5);
+
+    // readiness reports the full queue
+    let ready = client.get(format!("{base}/readyz")).send().await.unwrap();
+    assert_eq!(ready.status(), StatusCode::SERVICE_UNAVAILABLE);
+
+    // rejected jobs were not stored
+    let list: Value = client.get(format!("{base}/v1/jobs")).send().await.unwrap().json().await.unwrap();
+    let ids: HashSet<String> =
+        list["jobs"].as_array().unwrap().iter().map(|j| j["id"].as_str().unwrap().to_string()).collect();
+    assert_eq!(ids, HashSet::from([first.clone(), accepted[0].clone()]));
+
+    // cancelling the queued job frees the slot at once
+    let resp = client.delete(format!("{base}/v1/jobs/{}", accepted[0])).send().await.unwrap();
+    assert_eq!(resp.status(), StatusCode::OK);
+    let rec: Value = resp.json().await.unwrap();
+    assert_eq!(rec["state"], "cancelled");
+    let resp = client.get(format!("{base}/v1/jobs/{}/result", accepted[0])).send().await.unwrap();
+    assert_problem(resp, StatusCode::CONFLICT).await;
+    let ready = client.get(format!("{base}/readyz")).send().await.unwrap();
+    assert_eq!(ready.status(), StatusCode::OK);
+
+    client.delete(format!("{base}/v1/jobs/{first}")).send().await.unwrap();
+    let done = wait_done(&client, &base, &first, Duration::from_secs(20)).await;
+    assert_eq!(done["state"], "cancelled");
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn bad_input_is_problem_json() {
+    let cfg = Config { max_body_bytes: 64 * 1024, ..config() };
+    let (_server, client, base) = start(cfg).await;
+    for path in ["/v1/jobs", "/v1/solve", "/v1/scenarios/validate"] {
+        let url = format!("{base}{path}");
+        // 422 with the field path
+        let resp = client.post(&url).json(&json!({"uav": {"tx_antennas": 0}})).send().await.unwrap();
+        let p = assert_problem(resp, StatusCode::UNPROCESSABLE_ENTITY).await;
+        let errors = p["errors"].as_array().unwrap();
+        assert!(errors.iter().any(|e| e["path"] == "uav.tx_antennas" && e["message"].is_string()), "{p}");
+        // unknown field
+        let resp = client.post(&url).json(&json!({"uav": {"tx_antenas": 16}})).send().await.unwrap();
+        let p = assert_problem(resp, StatusCode::UNPROCESSABLE_ENTITY).await;
+        assert!(p["errors"][0]["path"].as_str().unwrap().starts_with("uav"), "{p}");
+        assert!(p["errors"][0]["message"].as_str().unwrap().contains("tx_antenas"), "{p}");
+        // wrong JSON type
+        let resp = client.post(&url).json(&json!({"time": {"slots": "many"}})).send().await.unwrap();
+        let p = assert_problem(resp, StatusCode::UNPROCESSABLE_ENTITY).await;
+        assert_eq!(p["errors"][0]["path"], "time.slots");
+        // 400 malformed
+        let resp =
+            client.post(&url).header(CONTENT_TYPE, "application/json").body("{\"uav\": ").send().await.unwrap();
+        assert_problem(resp, StatusCode::BAD_REQUEST).await;
+        // 415
+        let resp = client.post(&url).header(CONTENT_TYPE, "text/plain").body("{}").send().await.unwrap();
+        assert_problem(resp, StatusCode::UNSUPPORTED_MEDIA_TYPE).await;
+        let resp = client.post(&url).body("{}").send().await.unwrap();
+        assert_problem(resp, StatusCode::UNSUPPORTED_MEDIA_TYPE).await;
+        // 413
+        let big = format!("{{\"pad\": \"{}\"}}", "x".repeat(100 * 1024));
+        let resp = client.post(&url).header(CONTENT_TYPE, "application/json").body(big).send().await.unwrap();
+        assert_problem(resp, StatusCode::PAYLOAD_TOO_LARGE).await;
+    }
+    // nothing was queued by any of that
+    let list: Value = client.get(format!("{base}/v1/jobs")).send().await.unwrap().json().await.unwrap();
+    assert!(list["jobs"].as_array().unwrap().is_empty());
+
+    // 404s
+    let unknown = "00000000-0000-4000-8000-000000000000";
+    for path in [
+        format!("/v1/jobs/{unknown}"),
+        format!("/v1/jobs/{unknown}/result"),
+        format!("/v1/jobs/{unknown}/events"),
+        "/v1/jobs/not-a-uuid".to_string(),
+        "/no/such/route".to_string(),
+    ] {
+        let resp = client.get(format!("{base}{path}")).send().await.unwrap();
+        assert_problem(resp, StatusCode::NOT_FOUND).await;
+    }
+    let resp = client.delete(format!("{base}/v1/jobs/{unknown}")).send().await.unwrap();
+    assert_problem(resp, StatusCode::NOT_FOUND).await;
+    // bad query parameters are 400, not 500
+    let resp = client.get(format!("{base}/v1/jobs?limit=abc")).send().await.unwrap();
+    assert_problem(resp, StatusCode::BAD_REQUEST).await;
+    let resp = client.get(format!("{base}/v1/jobs?state=sleeping")).send().await.unwrap();
+    assert_problem(resp, StatusCode::BAD_REQUEST).await;
+    let resp = client.get(format!("{base}/v1/jobs?limit=0")).send().await.unwrap();
+    assert_problem(resp, StatusCode::BAD_REQUEST).await;
+    let resp = client.get(format!("{base}/v1/jobs/{unknown}?wait_ms=-1")).send().await.unwrap();
+    assert!(resp.status() == StatusCode::BAD_REQUEST || resp.status() == StatusCode::NOT_FOUND);
+    let resp = client.put(format!("{base}/v1/jobs")).send().await.unwrap();
+    assert_problem(resp, StatusCode::METHOD_NOT_ALLOWED).await;
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn idempotency_key() {
+    let (_server, client, base) = start(config()).await;
+    let post = |body: Value, key: &'static str| {
+        let (client, base) = (client.clone(), base.clone());
+        async move {
+            client.post(format!("{base}/v1/jobs")).header("Idempotency-Key", key).json(&body).send().await.unwrap()
+        }
+    };
+    let first = post(small(), "key-1").await;
+    assert_eq!(first.status(), StatusCode::ACCEPTED);
+    let first: Value = first.json().await.unwrap();
+    let again = post(small(), "key-1").await;
+    assert_eq!(again.status(), StatusCode::OK);
+    assert_eq!(again.headers()["location"].to_str().unwrap(), format!("/v1/jobs/{}", first["id"].as_str().unwrap()));
+    let again: Value = again.json().await.unwrap();
+    assert_eq!(again["id"], first["id"]);
+    assert_eq!(again["created_at"], first["created_at"]);
+
+    let other = post(medium(), "key-1").await;
+    let p = assert_problem(other, StatusCode::UNPROCESSABLE_ENTITY).await;
+    assert!(p["type"].as_str().unwrap().ends_with("idempotency-key-reused"));
+
+    let fresh = post(small(), "key-2").await;
+    assert_eq!(fresh.status(), StatusCode::ACCEPTED);
+    let fresh: Value = fresh.json().await.unwrap();
+    assert_ne!(fresh["id"], first["id"]);
+
+    let list: Value = client.get(format!("{base}/v1/jobs")).send().await.unwrap().json().await.unwrap();
+    assert_eq!(list["jobs"].as_array().unwrap().len(), 2);
+    for id in [&first["id"], &fresh["id"]] {
+        wait_done(&client, &base, id.as_str().unwrap(), Duration::from_secs(30)).await;
+    }
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn two_hundred_concurrent_submissions() {
+    let cfg = Config { queue_capacity: 256, ..config() };
+    let (_server, client, base) = start(cfg).await;
+    let handles: Vec<_> = (0..200)
+        .map(|_| {
+            let (client, base) = (client.clone(), base.clone());
+            tokio::spawn(async move { submit_ok(&client, &base, &small()).await })
+        })
+        .collect();
+    let mut submitted = HashSet::new();
+    for h in handles {
+        assert!(submitted.insert(h.await.unwrap()), "duplicate id");
+    }
+    assert_eq!(submitted.len(), 200);
+
+    // wait for all (bounded), then list every page
+    let deadline = Instant::now() + Duration::from_secs(45);
+    loop {
+        let list: Value =
+            client.get(format!("{base}/v1/jobs?state=succeeded&limit=1")).send().await.unwrap().json().await.unwrap();
+        let counts = client.get(format!("{base}/metrics")).send().await.unwrap().text().await.unwrap();
+        if counts.contains("isac_uav_jobs{state=\"succeeded\"} 200") {
+            assert_eq!(list["jobs"].as_array().unwrap().len(), 1);
+            break;
+        }
+        assert!(Instant::now() < deadline, "not all jobs finished:\n{counts}");
+        tokio::time::sleep(Duration::from_millis(100)).await;
+    }
+
+    let mut listed = Vec::new();
+    let mut cursor: Option<String> = None;
+    for _ in 0..10 {
+        let mut url = format!("{base}/v1/jobs?limit=64&state=succeeded");
+        if let Some(c) = &cursor {
+            url.push_str(&format!("&cursor={c}"));
+        }
+        let page: Value = client.get(url).send().await.unwrap().json().await.unwrap();
+        for j in page["jobs"].as_array().unwrap() {
+            assert!(j.get("result").is_none(), "list items omit the result");
+            assert_eq!(j["state"], "succeeded");
+            listed.push((j["id"].as_str().unwrap().to_string(), j["created_at"].as_str().unwrap().to_string()));
+        }
+        match page["next_cursor"].as_str() {
+            Some(c) => cursor = Some(c.to_string()),
+            None => break,
+        }
+    }
+    assert_eq!(listed.len(), 200, "none lost");
+    let ids: HashSet<String> = listed.iter().map(|(id, _)| id.clone()).collect();
+    assert_eq!(ids, submitted, "none duplicated, none foreign");
+    // newest first
+    for w in listed.windows(2) {
+        assert!(w[0].1 >= w[1].1, "newest first: {} then {}", w[0].1, w[1].1);
+    }
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn graceful_shutdown_finishes_running_job() {
+    let cfg = Config { workers: 1, shutdown_grace_s: 30.0, ..config() };
+    let (server, client, base) = start(cfg).await;
+    let running = submit_ok(&client, &base, &slow(2.0)).await;
+    wait_until(&client, &base, &running, Duration::from_secs(20), |j| j["state"] == "running").await;
+    let queued = submit_ok(&client, &base, &small()).await;
+    let state = server.state.clone();
+    tokio::time::timeout(Duration::from_secs(40), server.shutdown()).await.expect("shutdown within the grace period");
+
+    let job = state.store.get(running.parse().unwrap()).unwrap();
+    assert_eq!(job.state(), JobState::Succeeded, "running job finished");
+    assert_eq!(job.result().unwrap().status, isac_uav::solver::Status::TimeLimit);
+    let job = state.store.get(queued.parse().unwrap()).unwrap();
+    assert_eq!(job.state(), JobState::Cancelled, "queued job cancelled");
+    // no longer accepting
+    assert!(client.get(format!("{base}/healthz")).send().await.is_err());
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn graceful_shutdown_cancels_after_grace() {
+    let cfg = Config { workers: 1, shutdown_grace_s: 0.5, ..config() };
+    let (server, client, base) = start(cfg).await;
+    let id = submit_ok(&client, &base, &slow(60.0)).await;
+    wait_until(&client, &base, &id, Duration::from_secs(20), |j| j["state"] == "running").await;
+    let state = server.state.clone();
+    tokio::time::timeout(Duration::from_secs(20), server.shutdown()).await.expect("shutdown");
+    let job = state.store.get(id.parse().unwrap()).unwrap();
+    assert_eq!(job.state(), JobState::Cancelled);
+    assert_eq!(job.result().unwrap().status, isac_uav::solver::Status::Cancelled);
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn metrics_health_and_sync_endpoints() {
+    let (_server, client, base) = start(config()).await;
+    let health = client.get(format!("{base}/healthz")).send().await.unwrap();
+    assert_eq!(health.status(), StatusCode::OK);
+    let ready = client.get(format!("{base}/readyz")).send().await.unwrap();
+    assert_eq!(ready.status(), StatusCode::OK);
+
+    // synchronous solve
+    let resp = client.post(format!("{base}/v1/solve")).json(&small()).send().await.unwrap();
+    assert_eq!(resp.status(), StatusCode::OK);
+    let result: Value = resp.json().await.unwrap();
+    assert_eq!(result["status"], "converged");
+    assert_eq!(result["trajectory_m"].as_array().unwrap().len(), 10);
+
+    // validate expands; preset is the expanded preset
+    let resp = client.post(format!("{base}/v1/scenarios/validate")).json(&json!({})).send().await.unwrap();
+    assert_eq!(resp.status(), StatusCode::OK);
+    let expanded: Value = resp.json().await.unwrap();
+    let preset: Value =
+        client.get(format!("{base}/v1/scenarios/preset")).send().await.unwrap().json().await.unwrap();
+    assert_eq!(expanded, preset);
+    assert_eq!(preset, serde_json::to_value(isac_uav::model::paper_preset()).unwrap());
+    assert_eq!(preset["uav"]["tx_antennas"], 16);
+
+    let id = submit_ok(&client, &base, &small()).await;
+    wait_done(&client, &base, &id, Duration::from_secs(30)).await;
+
+    let resp = client.get(format!("{base}/metrics")).send().await.unwrap();
+    assert_eq!(resp.status(), StatusCode::OK);
+    assert!(resp.headers()[CONTENT_TYPE].to_str().unwrap().starts_with("text/plain"));
+    let text = resp.text().await.unwrap();
+    for needle in [
+        "isac_uav_jobs{state=\"succeeded\"} 1",
+        "isac_uav_jobs{state=\"queued\"} 0",
+        "isac_uav_queue_depth 0",
+        "isac_uav_workers_busy ",
+        "isac_uav_workers 2",
+        "# TYPE isac_uav_solve_duration_seconds histogram",
+        "isac_uav_solve_duration_seconds_bucket{le=\"+Inf\"} 2",
+        "isac_uav_solve_duration_seconds_count 2",
+        "isac_uav_http_requests_total{method=\"POST\",route=\"/v1/jobs\",status=\"202\"} 1",
+        "isac_uav_http_requests_total{method=\"GET\",route=\"/v1/jobs/{id}\",status=\"200\"}",
+        "isac_uav_http_requests_total{method=\"POST\",route=\"/v1/solve\",status=\"200\"} 1",
+    ] {
+        assert!(text.contains(needle), "missing `{needle}` in\n{text}");
+    }
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn request_ids_and_cors() {
+    let cfg = Config { cors_origins: vec!["https://ui.example".into()], ..config() };
+    let (_server, client, base) = start(cfg).await;
+    let resp = client.get(format!("{base}/healthz")).send().await.unwrap();
+    let rid = resp.headers()["x-request-id"].to_str().unwrap();
+    assert!(uuid::Uuid::parse_str(rid).is_ok(), "generated request id: {rid}");
+    let resp = client.get(format!("{base}/healthz")).header("x-request-id", "abc-123").send().await.unwrap();
+    assert_eq!(resp.headers()["x-request-id"], "abc-123", "a client's id is propagated");
+    let resp = client.get(format!("{base}/nope")).send().await.unwrap();
+    assert!(resp.headers().contains_key("x-request-id"), "errors carry the id too");
+
+    let preflight = client
+        .request(reqwest::Method::OPTIONS, format!("{base}/v1/jobs"))
+        .header("Origin", "https://ui.example")
+        .header("Access-Control-Request-Method", "POST")
+        .header("Access-Control-Request-Headers", "content-type,idempotency-key")
+        .send()
+        .await
+        .unwrap();
+    assert!(preflight.status().is_success());
+    let h = preflight.headers();
+    assert_eq!(h["access-control-allow-origin"], "https://ui.example");
+    assert!(h["access-control-allow-methods"].to_str().unwrap().contains("POST"));
+    assert!(h["access-control-allow-headers"].to_str().unwrap().contains("idempotency-key"));
+
+    let other = client
+        .request(reqwest::Method::OPTIONS, format!("{base}/v1/jobs"))
+        .header("Origin", "https://evil.example")
+        .header("Access-Control-Request-Method", "POST")
+        .send()
+        .await
+        .unwrap();
+    assert!(!other.headers().contains_key("access-control-allow-origin"));
+
+    let simple = client.get(format!("{base}/v1/jobs")).header("Origin", "https://ui.example").send().await.unwrap();
+    assert_eq!(simple.headers()["access-control-allow-origin"], "https://ui.example");
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn openapi_document_and_docs() {
+    let generated = service::openapi_json();
+    let committed = std::fs::read_to_string(concat!(env!("CARGO_MANIFEST_DIR"), "/openapi/openapi.json"))
+        .unwrap_or_default();
+    assert!(
+        committed.trim_end() == generated.trim_end(),
+        "openapi/openapi.json is out of date; regenerate it with `cargo run -q -- openapi > openapi/openapi.json`"
+    );
+    let doc: Value = serde_json::from_str(&generated).unwrap();
+    assert!(doc["openapi"].as_str().unwrap().starts_with("3.1"));
+    for path in [
+        "/v1/jobs",
+        "/v1/jobs/{id}",
+        "/v1/jobs/{id}/result",
+        "/v1/jobs/{id}/events",
+        "/v1/solve",
+        "/v1/scenarios/validate",
+        "/v1/scenarios/preset",
+        "/healthz",
+        "/readyz",
+        "/metrics",
+    ] {
+        assert!(doc["paths"][path].is_object(), "missing path {path}");
+    }
+    let preset = serde_json::to_value(isac_uav::model::paper_preset()).unwrap();
+    assert_eq!(doc["paths"]["/v1/jobs"]["post"]["requestBody"]["content"]["application/json"]["example"], preset);
+    let record = &doc["components"]["schemas"]["JobRecord"]["properties"];
+    assert!(record["created_at"]["description"].is_string());
+    assert!(doc["components"]["schemas"]["Progress"]["properties"]["objective_bps_hz"]["description"]
+        .as_str()
+        .unwrap()
+        .contains("bps/Hz"));
+
+    let (_server, client, base) = start(config()).await;
+    let served: Value = client.get(format!("{base}/openapi.json")).send().await.unwrap().json().await.unwrap();
+    assert_eq!(served, doc);
+    let docs = client.get(format!("{base}/docs/")).send().await.unwrap();
+    assert_eq!(docs.status(), StatusCode::OK);
+    assert!(docs.text().await.unwrap().contains("swagger"));
+}
