@@ -232,11 +232,6 @@ fn no_sensing_demand_gives_the_generalised_eigenvalue_rate() {
     assert!((value - lambda.log2()).abs() < 1e-9, "{value} vs {}", lambda.log2());
 }
 
-fn arb_cvec(n: usize) -> impl Strategy<Value = CVec> {
-    proptest::collection::vec((-2.0f64..2.0, -2.0f64..2.0), n)
-        .prop_map(|v| CVec::from_iterator(v.len(), v.into_iter().map(|(r, i)| C64::new(r, i))))
-}
-
 fn arc_value(h_d: &CVec, h_e: &CVec, k: &BeamCoefficients, w: &CVec) -> f64 {
     (1.0 + k.a * h_d.dotc(w).norm_sqr()).log2() - (1.0 + k.b * h_e.dotc(w).norm_sqr()).log2()
 }

@@ -46,7 +46,7 @@ impl DiscSet {
                     if *r < 0.0 {
                         return None;
                     }
-                    let f = if d > 0.0 { r / d * (1.0 - 1e-15) } else { 0.0 };
+                    let f = if d > 0.0 { r / d * (1.0 - 1e-12) } else { 0.0 };
                     q = [c[0] + (q[0] - c[0]) * f, c[1] + (q[1] - c[1]) * f];
                     moved = true;
                 }
@@ -165,7 +165,8 @@ fn compass(f: &dyn Fn(Point2) -> Option<f64>, set: &DiscSet, start: Point2, step
     let mut p = start;
     let mut v = f(p).unwrap_or(f64::NEG_INFINITY);
     let mut step = step0;
-    let dirs = [[1.0, 0.0], [-1.0, 0.0], [0.0, 1.0], [0.0, -1.0], [0.7071, 0.7071], [-0.7071, 0.7071], [0.7071, -0.7071], [-0.7071, -0.7071]];
+    let r = std::f64::consts::FRAC_1_SQRT_2;
+    let dirs = [[1.0, 0.0], [-1.0, 0.0], [0.0, 1.0], [0.0, -1.0], [r, r], [-r, r], [r, -r], [-r, -r]];
     let floor = 1e-10 * (1.0 + p[0].abs().max(p[1].abs()));
     let mut evals = 0;
     while step > floor && evals < 4000 {
@@ -198,7 +199,9 @@ pub fn slot_set(field: &ChannelField<'_>, s: usize) -> DiscSet {
     let mut discs = vec![(sys.start_m, s as f64 * d), (sys.end_m, (sys.slots - s) as f64 * d)];
     let gains = field.max_gain(s, Link::TargetRx) * field.max_gain(s, Link::TargetTx);
     if let Some(r) = super::region::FeasibleRegion::sensing_radius(sys, gains) {
-        discs.push((sys.target_m[s], r * (1.0 + 1e-9)));
+        // Exactly the full-power sensing disc (LoS) or a superset of it (Rician, maximal gains):
+        // no inflation, so that points pulled onto its boundary stay feasible for `F_s`.
+        discs.push((sys.target_m[s], r));
     } else {
         discs.push((sys.target_m[s], -1.0)); // empty
     }

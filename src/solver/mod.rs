@@ -313,7 +313,14 @@ pub fn solve_system(
             joint::run(field, &region, starts, control, observer)
         }
         Algorithm::Ao => ao::run(field, &region, line.clone(), control, observer),
-        Algorithm::Straight => baselines::fixed(field, region::straight_line(sys), control, observer),
+        Algorithm::Straight => {
+            // No trajectory design: the raw line may miss sensing where a designed path would not.
+            let straight = region::straight_line(sys);
+            if joint::beams_for(field, joint::BeamRule::Exact, &straight).is_none() {
+                return infeasible_result(field, control, region.diagnose_fixed(field, &straight), options);
+            }
+            baselines::fixed(field, straight, control, observer)
+        }
         Algorithm::Hover => baselines::fixed(field, hover.unwrap_or_else(|| line.clone()), control, observer),
         Algorithm::Mrt => baselines::mrt(field, &region, line.clone(), control, observer),
     };

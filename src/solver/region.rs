@@ -210,6 +210,26 @@ impl FeasibleRegion {
         Infeasibility { reason, slots, best_sensing_rate_bps_hz: rates, required_sensing_rate_bps_hz: required_rate(sys) }
     }
 
+    /// Names the slots of a fixed trajectory where sensing fails under the true channel.
+    pub fn diagnose_fixed(&self, field: &ChannelField<'_>, traj: &[Point2]) -> Infeasibility {
+        let sys = &self.sys;
+        let mut slots = Vec::new();
+        let mut rates = Vec::new();
+        for (s, &q) in traj.iter().enumerate() {
+            let ch = field.at(s, q);
+            if ch.c > sys.power_w * ch.h_e.norm_squared() {
+                slots.push(s + 1);
+                rates.push(self.best_sensing_rate(field, s, q));
+            }
+        }
+        Infeasibility {
+            reason: "the straight line misses the sensing requirement in these slots (a designed trajectory can meet it)".into(),
+            slots,
+            best_sensing_rate_bps_hz: rates,
+            required_sensing_rate_bps_hz: required_rate(sys),
+        }
+    }
+
     /// Point of the reach set of slot `s` (`||q − start|| ≤ (s−1)D`, `||q − end|| ≤ (S−s+1)D`)
     /// closest to `p`.
     fn closest_reachable(&self, s: usize, p: Point2, control: &Control) -> Option<Point2> {
