@@ -74,9 +74,7 @@ pub struct Ao<'f, 'a> {
     pub stats: AoStats,
 }
 
-fn average(values: &[f64]) -> f64 {
-    values.iter().map(|v| v.max(0.0)).sum::<f64>() / values.len().max(1) as f64
-}
+use super::metrics::average_secrecy as average;
 
 fn coefficients(ch: &SlotChannel, power_w: f64) -> BeamCoefficients {
     BeamCoefficients { a: ch.a, b: ch.b, c: ch.c, power_w }

@@ -21,6 +21,7 @@ use crate::channel::{CVec, ChannelField};
 use crate::model::Point2;
 
 use super::beam::{arc_beam, arc_optimum, mrt_optimum, ArcGeometry, ArcOptimum, BeamCoefficients};
+use super::metrics::average_secrecy;
 use super::region::FeasibleRegion;
 use super::{drive, Ascent, Control, IterationRecord, Observer, Solution, Status, StepOutcome};
 
@@ -31,6 +32,16 @@ pub enum BeamRule {
     Exact,
     /// Sensing-constrained maximum ratio (the `mrt` baseline).
     MaxRatio,
+}
+
+impl BeamRule {
+    /// This rule's optimum on the arc.
+    pub fn optimum(self, g: &ArcGeometry, k: &BeamCoefficients) -> ArcOptimum {
+        match self {
+            BeamRule::Exact => arc_optimum(g, k),
+            BeamRule::MaxRatio => mrt_optimum(g, k),
+        }
+    }
 }
 
 /// The arc invariants and coefficients of slot `s` at `q`, from [`ChannelField::gains`]:
@@ -50,11 +61,7 @@ pub fn slot_arc(field: &ChannelField<'_>, s: usize, q: Point2) -> (ArcGeometry, 
 /// `F_s(q)` without `[·]⁺`; `None` where sensing cannot be met at `q`.
 pub fn slot_value(field: &ChannelField<'_>, rule: BeamRule, s: usize, q: Point2) -> Option<f64> {
     let (g, k) = slot_arc(field, s, q);
-    let opt = match rule {
-        BeamRule::Exact => arc_optimum(&g, &k),
-        BeamRule::MaxRatio => mrt_optimum(&g, &k),
-    };
-    match opt {
+    match rule.optimum(&g, &k) {
         ArcOptimum::Feasible { value_bps_hz, .. } => Some(value_bps_hz),
         ArcOptimum::Infeasible { .. } => None,
     }
@@ -68,11 +75,7 @@ pub fn beams_for(field: &ChannelField<'_>, rule: BeamRule, traj: &[Point2]) -> O
             let ch = field.at(s, q);
             let g = ArcGeometry::new(&ch.h_d, &ch.h_e);
             let k = BeamCoefficients { a: ch.a, b: ch.b, c: ch.c, power_w: field.sys.power_w };
-            let opt = match rule {
-                BeamRule::Exact => arc_optimum(&g, &k),
-                BeamRule::MaxRatio => mrt_optimum(&g, &k),
-            };
-            match opt {
+            match rule.optimum(&g, &k) {
                 ArcOptimum::Feasible { tau, .. } => Some(arc_beam(&ch.h_d, &ch.h_e, tau, k.power_w)),
                 ArcOptimum::Infeasible { .. } => None,
             }
@@ -95,7 +98,7 @@ impl Reduced<'_, '_> {
     /// `J = (1/S) Σ [F_s]⁺`, `−∞` if infeasible.
     pub fn objective(&self, traj: &[Point2]) -> f64 {
         match self.values(traj) {
-            Some(v) => v.iter().map(|x| x.max(0.0)).sum::<f64>() / v.len() as f64,
+            Some(v) => average_secrecy(&v),
             None => f64::NEG_INFINITY,
         }
     }
@@ -168,7 +171,7 @@ impl<'f, 'a> JointAscent<'f, 'a> {
             .into_iter()
             .filter_map(|traj| {
                 let values = reduced.values(&traj)?;
-                let objective = values.iter().map(|x| x.max(0.0)).sum::<f64>() / values.len() as f64;
+                let objective = average_secrecy(&values);
                 // First trial step: the largest gradient component moves about D/4.
                 let g = reduced.gradient(&traj, &values);
                 let gmax = g.iter().map(|p| p[0].hypot(p[1])).fold(0.0, f64::max);
@@ -241,7 +244,7 @@ impl<'f, 'a> JointAscent<'f, 'a> {
             }
             if feasible {
                 let values: Vec<f64> = values.into_iter().map(|v| v.expect("feasible")).collect();
-                let obj = values.iter().map(|x| x.max(0.0)).sum::<f64>() / n;
+                let obj = average_secrecy(&values);
                 let strict = attempt < STRICT_ATTEMPTS;
                 let slots_ok = !strict || !failed.iter().any(|&f| f);
                 if slots_ok && obj >= st.objective && total_model >= 0.0 {

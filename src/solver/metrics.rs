@@ -34,6 +34,11 @@ pub struct Metrics {
     pub per_slot: PerSlot,
 }
 
+/// The objective from per-slot values: `(1/S) Σ [v_s]⁺`, bps/Hz.
+pub fn average_secrecy(values: &[f64]) -> f64 {
+    values.iter().map(|v| v.max(0.0)).sum::<f64>() / values.len().max(1) as f64
+}
+
 /// Per-slot quantities of one slot.
 #[derive(Debug, Clone, Copy)]
 pub struct SlotMetrics {

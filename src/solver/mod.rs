@@ -301,7 +301,7 @@ pub fn solve_system(
     }
     let line = match line {
         Some(q) if joint::beams_for(field, joint::BeamRule::Exact, &q).is_some() => q,
-        _ => return infeasible_result(field, control, region.diagnose(control), options),
+        _ => return infeasible_result(field, control, region.diagnose(field, control), options),
     };
     let needs_hover = matches!(sys.algorithm, Algorithm::Joint | Algorithm::Hover);
     let hover = if needs_hover { baselines::hover_trajectory(field, &region, &line, control) } else { None };
@@ -346,7 +346,7 @@ fn finish(
         solution.trajectory_m.iter().enumerate().map(|(s, &q)| field.at(s, q)).collect();
     let receive: Vec<CVec> = channels.iter().map(|ch| receive::mrc(&ch.h_r)).collect();
     let metrics = metrics::evaluate(sys, &channels, &solution.transmit, &receive);
-    let upper = bound.as_ref().map(|b| b.per_slot_bps_hz.iter().map(|v| v.max(0.0)).sum::<f64>() / sys.slots as f64);
+    let upper = bound.as_ref().map(|b| metrics::average_secrecy(&b.per_slot_bps_hz));
     SolveResult {
         status,
         algorithm: sys.algorithm,

@@ -176,9 +176,8 @@ impl FeasibleRegion {
 
     /// Names the slots that cannot meet sensing wherever the UAV can be in that slot, and the
     /// best sensing rate reachable there.
-    pub fn diagnose(&self, control: &Control) -> Infeasibility {
+    pub fn diagnose(&self, field: &ChannelField<'_>, control: &Control) -> Infeasibility {
         let sys = &self.sys;
-        let field = ChannelField::new(sys);
         let direct = dist(sys.start_m, sys.end_m);
         if direct > sys.max_step_m * sys.slots as f64 * (1.0 + 1e-12) {
             return Infeasibility {
@@ -198,7 +197,7 @@ impl FeasibleRegion {
             if let Some(q) = closest {
                 if !self.in_disc(s, q, 1e-9) {
                     slots.push(s + 1);
-                    rates.push(self.best_sensing_rate(&field, s, q));
+                    rates.push(self.best_sensing_rate(field, s, q));
                 }
             }
         }
