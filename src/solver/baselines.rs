@@ -48,11 +48,15 @@ pub fn mrt(
 const HOVER_SCORE_SLOTS: usize = 16;
 
 /// The best hover point: the maximiser of the slot value (static LoS: one function; otherwise
-/// the average over a few evenly spaced slots) within reach of both ends.
+/// the average over a few evenly spaced slots, since Rician draws differ per slot) within reach
+/// of both ends.
 pub fn best_hover_point(field: &ChannelField<'_>, seeds: &[Point2]) -> Option<Point2> {
     let sys = field.sys;
     let n = sys.slots;
-    let score_slots: Vec<usize> = if n <= HOVER_SCORE_SLOTS {
+    let one_function = sys.static_nodes && sys.model == crate::model::ChannelModel::Los;
+    let score_slots: Vec<usize> = if one_function {
+        vec![0] // static LoS: every slot has the same value function
+    } else if n <= HOVER_SCORE_SLOTS {
         (0..n).collect()
     } else {
         (0..HOVER_SCORE_SLOTS).map(|i| i * (n - 1) / (HOVER_SCORE_SLOTS - 1)).collect()

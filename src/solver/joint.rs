@@ -213,7 +213,8 @@ impl<'f, 'a> JointAscent<'f, 'a> {
                 .zip(&lipschitz)
                 .map(|((q, gq), l)| [q[0] + gq[0] / l, q[1] + gq[1] / l])
                 .collect();
-            let Some(cand) = region.project_weighted(&z, &lipschitz, control) else {
+            let metrics: Vec<[f64; 3]> = lipschitz.iter().map(|&l| [l, 0.0, l]).collect();
+            let Some(cand) = region.project_metric(&z, &metrics, control) else {
                 lipschitz.iter_mut().for_each(|l| *l *= 2.0);
                 continue;
             };

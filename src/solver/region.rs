@@ -103,20 +103,23 @@ impl FeasibleRegion {
     /// Euclidean projection onto `C`: `min ½||q − z||²` over `C`, one SOCP. `None` if `C` is empty
     /// (or Clarabel fails to certify either way).
     pub fn project(&self, z: &[Point2], control: &Control) -> Option<Vec<Point2>> {
-        self.project_weighted(z, &vec![1.0; z.len()], control)
+        self.project_metric(z, &vec![[1.0, 0.0, 1.0]; z.len()], control)
     }
 
-    /// Projection in the metric `Σ_s ω_s ||q_s − z_s||²` (per-slot weights `ω_s > 0`).
-    pub fn project_weighted(&self, z: &[Point2], weights: &[f64], control: &Control) -> Option<Vec<Point2>> {
+    /// Projection in a block-diagonal metric: `min Σ_s ½(q_s − z_s)ᵀM_s(q_s − z_s)` over `C`,
+    /// `M_s = [[m₀, m₁], [m₁, m₂]]` symmetric positive definite (2×2 per slot, so P stays banded).
+    pub fn project_metric(&self, z: &[Point2], metrics: &[[f64; 3]], control: &Control) -> Option<Vec<Point2>> {
         let mut prog = self.program(z);
-        // Scale so the mean weight is 1: the conditioning of the KKT system stays that of C.
-        let mean = weights.iter().sum::<f64>() / weights.len().max(1) as f64;
+        // Scale so the mean diagonal is 1: the conditioning of the KKT system stays that of C.
+        let mean = metrics.iter().map(|m| 0.5 * (m[0] + m[2])).sum::<f64>() / metrics.len().max(1) as f64;
         for (s, p) in z.iter().enumerate() {
-            let w = weights[s] / mean;
-            for k in 0..2 {
-                prog.quadratic_cost(2 * s + k, 2 * s + k, w);
-                prog.linear_cost(2 * s + k, -w * p[k]);
-            }
+            let m = metrics[s].map(|v| v / mean);
+            let (x, y) = (2 * s, 2 * s + 1);
+            prog.quadratic_cost(x, x, m[0]);
+            prog.quadratic_cost(x, y, m[1]);
+            prog.quadratic_cost(y, y, m[2]);
+            prog.linear_cost(x, -(m[0] * p[0] + m[1] * p[1]));
+            prog.linear_cost(y, -(m[1] * p[0] + m[2] * p[1]));
         }
         let sol = prog.solve(control.remaining_s());
         match sol.status {
