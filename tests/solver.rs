@@ -198,6 +198,8 @@ fn time_limit_is_a_status() {
     let sc = parse_scenario(r#"{"channel":{"model":"los"},"solver":{"time_limit_s":1e-9}}"#).unwrap();
     let r = solve(&sc, &Control::new(sc.solver.time_limit_s), &mut NoObserver, ReportOptions::default());
     assert_eq!(r.status, Status::TimeLimit);
+    // The bound is not computed past the deadline (a partial bound is no bound).
+    assert!(r.upper_bound_bps_hz.is_none() && r.bound.is_none());
 }
 
 #[test]

@@ -95,12 +95,12 @@ pub fn global_max(
     max_points: usize,
 ) -> Option<SearchResult> {
     let mut best: Option<(Point2, f64)> = None;
+    // Seeds are points of the slot's feasible set by construction (a projected trajectory);
+    // they count even when rounding puts them a hair outside a disc of `set`.
     for &p in seeds {
-        if set.contains(p) {
-            if let Some(v) = f(p) {
-                if best.is_none_or(|(_, b)| v > b) {
-                    best = Some((p, v));
-                }
+        if let Some(v) = f(p) {
+            if best.is_none_or(|(_, b)| v > b) {
+                best = Some((p, v));
             }
         }
     }
@@ -241,8 +241,9 @@ pub fn envelope_radius(field: &ChannelField<'_>, s: usize, lb: f64) -> f64 {
 }
 
 /// The hover upper bound. `seeds[s]` are feasible points for slot `s` (e.g. a projected
-/// trajectory); they give each search its first lower bound.
-pub fn hover_bound_with_seeds(field: &ChannelField<'_>, seeds: &[Point2], control: &Control) -> BoundInfo {
+/// trajectory); they give each search its first lower bound. `None` when cancelled or out of
+/// time: a bound over only some slots is no bound.
+pub fn hover_bound_with_seeds(field: &ChannelField<'_>, seeds: &[Point2], control: &Control) -> Option<BoundInfo> {
     let sys = field.sys;
     let s_count = sys.slots;
     let spacing = default_spacing(field);
@@ -279,8 +280,8 @@ pub fn hover_bound_with_seeds(field: &ChannelField<'_>, seeds: &[Point2], contro
     };
 
     for s in 0..s_count {
-        if control.cancelled() {
-            break;
+        if control.cancelled() || control.out_of_time() {
+            return None;
         }
         let set = slot_set(field, s);
         if let Some(r) = shared {
@@ -304,5 +305,10 @@ pub fn hover_bound_with_seeds(field: &ChannelField<'_>, seeds: &[Point2], contro
             per_slot[s] = r.value;
         }
     }
-    BoundInfo { grid_spacing_m: coarsest.max(if searches == 0 { 0.0 } else { spacing }), grid_points, searches, per_slot_bps_hz: per_slot }
+    Some(BoundInfo {
+        grid_spacing_m: coarsest.max(if searches == 0 { 0.0 } else { spacing }),
+        grid_points,
+        searches,
+        per_slot_bps_hz: per_slot,
+    })
 }

@@ -325,7 +325,7 @@ pub fn solve_system(
         Algorithm::Mrt => baselines::mrt(field, &region, line.clone(), control, observer),
     };
     let bound = if sys.upper_bound && status != Status::Cancelled {
-        Some(bound::hover_bound_with_seeds(field, &line, control))
+        bound::hover_bound_with_seeds(field, &line, control)
     } else {
         None
     };

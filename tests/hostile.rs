@@ -1,0 +1,212 @@
+//! Hostile input: random and mutated scenario documents never panic and always get a clear
+//! refusal naming the field — at the JSON layer (`parse_scenario`) and over HTTP (400/413/422,
+//! never 5xx). Every loop is bounded in count; the server is on loopback only.
+
+use std::time::Duration;
+
+use isac_uav::model::{paper_preset, parse_scenario, ScenarioError};
+use proptest::prelude::*;
+use serde_json::{json, Value};
+
+/// Leaf paths of the expanded preset, e.g. `["uav", "tx_antennas"]`.
+fn leaf_paths(v: &Value, prefix: &mut Vec<String>, out: &mut Vec<Vec<String>>) {
+    match v {
+        Value::Object(map) => {
+            for (k, child) in map {
+                prefix.push(k.clone());
+                leaf_paths(child, prefix, out);
+                prefix.pop();
+            }
+        }
+        _ => out.push(prefix.clone()),
+    }
+}
+
+fn preset_value() -> Value {
+    serde_json::to_value(paper_preset()).unwrap()
+}
+
+fn preset_leaves() -> Vec<Vec<String>> {
+    let mut out = Vec::new();
+    leaf_paths(&preset_value(), &mut Vec::new(), &mut out);
+    out
+}
+
+/// Replacement values: wrong types, huge and tiny numbers, negatives, long strings, nesting.
+fn arb_hostile_value() -> impl Strategy<Value = Value> {
+    prop_oneof![
+        Just(json!(null)),
+        Just(json!(true)),
+        Just(json!(-1)),
+        Just(json!(0)),
+        Just(json!(1e308)),
+        Just(json!(-1e308)),
+        Just(json!(5e-324)),
+        Just(json!(u64::MAX)),
+        Just(json!(i64::MIN)),
+        Just(json!("16")),
+        Just(json!("x".repeat(1 << 20))),
+        Just(json!([])),
+        Just(json!([1, 2, 3])),
+        Just(json!({"nested": {"deeper": [1]}})),
+        any::<f64>().prop_filter("finite", |x| x.is_finite()).prop_map(|x| json!(x)),
+        any::<i64>().prop_map(|x| json!(x)),
+        "[a-z_]{0,12}".prop_map(|s| json!(s)),
+    ]
+}
+
+fn set_path(doc: &mut Value, path: &[String], value: Value) {
+    let mut cur = doc;
+    for key in &path[..path.len() - 1] {
+        cur = cur.get_mut(key).expect("path exists");
+    }
+    cur[path.last().unwrap()] = value;
+}
+
+/// A refusal must name where: every validation error carries a non-empty path unless the
+/// document itself is at fault.
+fn assert_refusal_names_field(text: &str, mutated: &[String]) {
+    match parse_scenario(text) {
+        Ok(sc) => {
+            // Accepted: then it must be valid under the same rules again.
+            assert!(sc.validate().is_ok());
+        }
+        Err(ScenarioError::Malformed(m)) => assert!(!m.is_empty()),
+        Err(ScenarioError::Invalid(errs)) => {
+            assert!(!errs.is_empty());
+            let top = &mutated[0];
+            assert!(
+                errs.iter().all(|e| !e.message.is_empty()) && errs.iter().any(|e| e.path.starts_with(top.as_str())),
+                "mutation of {mutated:?} refused without naming it: {errs:?}"
+            );
+        }
+    }
+}
+
+proptest! {
+    #![proptest_config(ProptestConfig::with_cases(400))]
+
+    /// One leaf of the preset replaced by a hostile value.
+    #[test]
+    fn mutated_preset_never_panics_and_names_the_field(idx in any::<prop::sample::Index>(), value in arb_hostile_value()) {
+        let leaves = preset_leaves();
+        let path = idx.get(&leaves).clone();
+        let mut doc = preset_value();
+        set_path(&mut doc, &path, value);
+        assert_refusal_names_field(&doc.to_string(), &path);
+    }
+
+    /// An unknown key added anywhere is an error at that place.
+    #[test]
+    fn unknown_keys_are_errors_where_they_are(idx in any::<prop::sample::Index>(), key in "[a-z]{1,10}") {
+        let leaves = preset_leaves();
+        let path = idx.get(&leaves);
+        let mut doc = preset_value();
+        let section = &path[..path.len().saturating_sub(1)];
+        let mut cur = &mut doc;
+        for k in section {
+            cur = cur.get_mut(k).unwrap();
+        }
+        let key = format!("zz_{key}");
+        cur[&key] = json!(1);
+        match parse_scenario(&doc.to_string()) {
+            Err(ScenarioError::Invalid(errs)) => {
+                prop_assert!(errs[0].message.contains(&key), "{:?}", errs);
+            }
+            other => prop_assert!(false, "unknown key accepted: {:?}", other.map(|_| ())),
+        }
+    }
+
+    /// Arbitrary bytes and arbitrary JSON never panic the parser.
+    #[test]
+    fn arbitrary_text_never_panics(text in ".{0,200}") {
+        let _ = parse_scenario(&text);
+    }
+}
+
+#[test]
+fn deep_nesting_and_huge_documents_are_refused_cleanly() {
+    let deep = format!("{}{}", "[".repeat(100_000), "]".repeat(100_000));
+    assert!(matches!(parse_scenario(&deep), Err(ScenarioError::Malformed(_))));
+    let deep_obj = format!(r#"{{"uav":{}1{}}}"#, r#"{"a":"#.repeat(10_000), "}".repeat(10_000));
+    assert!(parse_scenario(&deep_obj).is_err());
+    let long_key = format!(r#"{{"{}":1}}"#, "k".repeat(1 << 20));
+    assert!(matches!(parse_scenario(&long_key), Err(ScenarioError::Invalid(_))));
+    assert!(matches!(parse_scenario("[1,2,3]"), Err(ScenarioError::Invalid(_))));
+    assert!(matches!(parse_scenario("null"), Err(ScenarioError::Invalid(_))));
+    assert!(matches!(parse_scenario(""), Err(ScenarioError::Malformed(_))));
+}
+
+/// The same mutations over HTTP: only 202, 400, 413, 415 or 422 come back, never a 5xx, and
+/// every 4xx is problem+json.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn server_answers_hostile_bodies_without_5xx() {
+    use isac_uav::service::{self, Config};
+    let server = service::spawn(Config {
+        addr: "127.0.0.1:0".into(),
+        workers: 1,
+        queue_capacity: 4,
+        max_body_bytes: 64 * 1024,
+        ..Config::default()
+    })
+    .await
+    .expect("server starts");
+    let base = server.url();
+    let client = reqwest::Client::builder().timeout(Duration::from_secs(20)).build().unwrap();
+    let leaves = preset_leaves();
+    let hostile = [
+        json!(-1),
+        json!(0),
+        json!(1e308),
+        json!("16"),
+        json!([]),
+        json!({"x": 1}),
+        json!(null),
+        json!(u64::MAX),
+    ];
+    let mut bodies: Vec<(String, &'static str)> = Vec::new();
+    for (i, path) in leaves.iter().enumerate() {
+        let mut doc = preset_value();
+        set_path(&mut doc, path, hostile[i % hostile.len()].clone());
+        // Keep valid ones cheap if they get through: the validate route never solves.
+        bodies.push((doc.to_string(), "application/json"));
+    }
+    bodies.push(("{\"uav\":".into(), "application/json"));
+    bodies.push(("[".repeat(200_000), "application/json"));
+    bodies.push(("x".repeat(200_000), "application/json"));
+    bodies.push(("{}".into(), "text/plain"));
+    bodies.push(("\u{0}\u{1}\u{2}".into(), "application/json"));
+    for (body, ctype) in &bodies {
+        let resp = client
+            .post(format!("{base}/v1/scenarios/validate"))
+            .header("content-type", *ctype)
+            .body(body.clone())
+            .send()
+            .await
+            .unwrap();
+        let status = resp.status().as_u16();
+        assert!([200, 400, 413, 415, 422].contains(&status), "status {status} for {}", &body[..body.len().min(120)]);
+        if status >= 400 {
+            let ct = resp.headers()["content-type"].to_str().unwrap().to_string();
+            assert!(ct.starts_with("application/problem+json"), "{ct}");
+            let problem: serde_json::Value = resp.json().await.unwrap();
+            assert_eq!(problem["status"], status);
+            if status == 422 {
+                let errs = problem["errors"].as_array().expect("422 lists errors");
+                assert!(!errs.is_empty() && errs.iter().all(|e| e["path"].is_string() && e["message"].is_string()));
+            }
+        }
+    }
+    // Hostile bodies on the job route too: refused, nothing queued.
+    for (body, ctype) in bodies.iter().take(20) {
+        let resp = client.post(format!("{base}/v1/jobs")).header("content-type", *ctype).body(body.clone()).send().await.unwrap();
+        let status = resp.status().as_u16();
+        assert!(status < 500, "status {status} on /v1/jobs");
+        if status == 202 {
+            let job: serde_json::Value = resp.json().await.unwrap();
+            let id = job["id"].as_str().unwrap();
+            client.delete(format!("{base}/v1/jobs/{id}")).send().await.unwrap();
+        }
+    }
+    server.shutdown().await;
+}
