@@ -95,9 +95,9 @@ pub fn global_max(
     max_points: usize,
 ) -> Option<SearchResult> {
     let mut best: Option<(Point2, f64)> = None;
-    // Seeds are points of the slot's feasible set by construction (a projected trajectory);
-    // they count even when rounding puts them a hair outside a disc of `set`.
-    for &p in seeds {
+    // Seeds are pulled into `set` first: a trajectory point that rounding put a hair outside a
+    // disc still counts, and a hint such as the device position becomes its nearest set point.
+    for p in seeds.iter().filter_map(|&p| set.pull_in(p)) {
         if let Some(v) = f(p) {
             if best.is_none_or(|(_, b)| v > b) {
                 best = Some((p, v));
