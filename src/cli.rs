@@ -34,6 +34,27 @@ pub enum Command {
     Serve(crate::service::ServeArgs),
     /// Print the OpenAPI document.
     Openapi,
+    /// Run a parameter sweep offline on all cores and print the sweep JSON (or CSV).
+    Sweep {
+        /// Base scenario file (`-` for stdin); omitted: the paper preset.
+        #[arg(long)]
+        base: Option<String>,
+        /// Dotted parameter path, e.g. `sensing.min_rate_bps_hz`.
+        #[arg(long = "param")]
+        parameter: String,
+        /// Comma-separated values (each parsed as JSON, e.g. `5,10,15` or `"los","rician"`).
+        #[arg(long, value_delimiter = ',', required = true)]
+        values: Vec<String>,
+        /// Comma-separated algorithms; default all five.
+        #[arg(long, value_delimiter = ',')]
+        algorithms: Vec<String>,
+        /// Print CSV instead of JSON.
+        #[arg(long)]
+        csv: bool,
+        /// Worker threads; default: number of cores.
+        #[arg(long)]
+        threads: Option<usize>,
+    },
     /// Time the solver on the benchmark scenarios and print a table.
     Bench(crate::bench::BenchArgs),
 }
@@ -52,7 +73,68 @@ pub fn main() -> ExitCode {
             ExitCode::SUCCESS
         }
         Command::Bench(args) => crate::bench::run(args),
+        Command::Sweep { base, parameter, values, algorithms, csv, threads } => {
+            sweep_command(base.as_deref(), parameter, &values, &algorithms, csv, threads)
+        }
     }
+}
+
+fn sweep_command(
+    base: Option<&str>,
+    parameter: String,
+    values: &[String],
+    algorithms: &[String],
+    csv: bool,
+    threads: Option<usize>,
+) -> ExitCode {
+    let fail = |msg: String| {
+        eprintln!("error: {msg}");
+        ExitCode::from(2)
+    };
+    let base_text = match read_input(base) {
+        Ok(t) => t,
+        Err(e) => return fail(e),
+    };
+    let base: serde_json::Value = match serde_json::from_str(&base_text) {
+        Ok(v) => v,
+        Err(e) => return fail(format!("malformed base JSON: {e}")),
+    };
+    let mut parsed = Vec::new();
+    for v in values {
+        // Bare words are strings (`--values los,rician`); everything else is JSON.
+        parsed.push(serde_json::from_str(v).unwrap_or_else(|_| serde_json::Value::String(v.clone())));
+    }
+    let algorithms = if algorithms.is_empty() {
+        crate::sweep::all_algorithms()
+    } else {
+        let mut out = Vec::new();
+        for a in algorithms {
+            match serde_json::from_value(serde_json::Value::String(a.clone())) {
+                Ok(alg) => out.push(alg),
+                Err(_) => return fail(format!("--algorithms: unknown algorithm `{a}` (joint, ao, straight, mrt, hover)")),
+            }
+        }
+        out
+    };
+    let request = crate::sweep::SweepRequest { base, parameter, values: parsed, algorithms };
+    let plan = match crate::sweep::plan(&request) {
+        Ok(p) => p,
+        Err(errors) => {
+            eprintln!("error: invalid sweep ({} problem{}):", errors.len(), if errors.len() == 1 { "" } else { "s" });
+            for e in errors {
+                eprintln!("  {e}");
+            }
+            return ExitCode::from(2);
+        }
+    };
+    let threads = threads.unwrap_or_else(|| std::thread::available_parallelism().map(|n| n.get()).unwrap_or(1));
+    let result = crate::sweep::run_offline(&plan, threads);
+    if csv {
+        print!("{}", crate::sweep::to_csv(&result));
+    } else {
+        print_json(&result, true);
+    }
+    ExitCode::SUCCESS
 }
 
 fn print_json<T: serde::Serialize>(value: &T, pretty: bool) {

@@ -11,3 +11,4 @@ pub mod cli;
 pub mod model;
 pub mod service;
 pub mod solver;
+pub mod sweep;
