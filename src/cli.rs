@@ -55,6 +55,30 @@ pub enum Command {
         #[arg(long)]
         threads: Option<usize>,
     },
+    /// Write SVG plots from a result (trajectory, convergence) or a sweep (metric vs parameter).
+    Plot {
+        /// A result JSON from `solve` (with `--scenario` for the trajectory plot).
+        #[arg(long, conflicts_with = "sweep")]
+        result: Option<String>,
+        /// The scenario the result was solved from (node positions for the trajectory plot).
+        #[arg(long)]
+        scenario: Option<String>,
+        /// A sweep JSON from `sweep`.
+        #[arg(long)]
+        sweep: Option<String>,
+        /// Sweep metric(s) to plot; default `avg_secrecy_rate_bps_hz`.
+        #[arg(long, value_delimiter = ',')]
+        metric: Vec<String>,
+        /// Output folder (created if missing).
+        #[arg(long, default_value = ".")]
+        out: String,
+    },
+    /// Regenerate docs/reproduction.md and its figures (the paper's Figs. 2, 6, 7, 8).
+    Reproduce {
+        /// Output folder for reproduction.md and figures/.
+        #[arg(long, default_value = "docs")]
+        out: String,
+    },
     /// Time the solver on the benchmark scenarios and print a table.
     Bench(crate::bench::BenchArgs),
 }
@@ -73,10 +97,76 @@ pub fn main() -> ExitCode {
             ExitCode::SUCCESS
         }
         Command::Bench(args) => crate::bench::run(args),
+        Command::Plot { result, scenario, sweep, metric, out } => {
+            match plot_command(result.as_deref(), scenario.as_deref(), sweep.as_deref(), &metric, &out) {
+                Ok(written) => {
+                    for w in written {
+                        println!("{w}");
+                    }
+                    ExitCode::SUCCESS
+                }
+                Err(e) => {
+                    eprintln!("error: {e}");
+                    ExitCode::from(2)
+                }
+            }
+        }
+        Command::Reproduce { out } => match crate::reproduce::run(std::path::Path::new(&out)) {
+            Ok(()) => ExitCode::SUCCESS,
+            Err(e) => {
+                eprintln!("error: {e}");
+                ExitCode::from(1)
+            }
+        },
         Command::Sweep { base, parameter, values, algorithms, csv, threads } => {
             sweep_command(base.as_deref(), parameter, &values, &algorithms, csv, threads)
         }
     }
+}
+
+fn read_json<T: serde::de::DeserializeOwned>(path: &str) -> Result<T, String> {
+    let text = read_input(Some(path))?;
+    serde_json::from_str(&text).map_err(|e| format!("{path}: {e}"))
+}
+
+fn plot_command(
+    result: Option<&str>,
+    scenario: Option<&str>,
+    sweep: Option<&str>,
+    metrics: &[String],
+    out: &str,
+) -> Result<Vec<String>, String> {
+    let dir = std::path::Path::new(out);
+    std::fs::create_dir_all(dir).map_err(|e| format!("creating {out}: {e}"))?;
+    let write = |name: &str, svg: String| -> Result<String, String> {
+        let path = dir.join(name);
+        std::fs::write(&path, svg).map_err(|e| format!("writing {}: {e}", path.display()))?;
+        Ok(path.display().to_string())
+    };
+    let mut written = Vec::new();
+    match (result, sweep) {
+        (Some(r), None) => {
+            let r: crate::solver::SolveResult = read_json(r)?;
+            let label = r.algorithm.as_str();
+            written.push(write("convergence.svg", crate::plot::convergence_svg(&[(label, &r.convergence)], "Convergence")?)?);
+            if let Some(sc) = scenario {
+                let text = read_input(Some(sc))?;
+                let sc = model::parse_scenario(&text).map_err(|e| format!("{sc}: {e}"))?;
+                written.push(write("trajectory.svg", crate::plot::trajectory_svg(&sc, &[(label, &r)], "UAV trajectory")?)?);
+            } else {
+                eprintln!("note: no --scenario given, so no trajectory.svg (it needs the node positions)");
+            }
+        }
+        (None, Some(w)) => {
+            let w: crate::sweep::SweepResult = read_json(w)?;
+            let metrics = if metrics.is_empty() { vec!["avg_secrecy_rate_bps_hz".to_string()] } else { metrics.to_vec() };
+            for m in metrics {
+                written.push(write(&format!("{m}.svg"), crate::plot::sweep_svg(&w, &m)?)?);
+            }
+        }
+        _ => return Err("give --result FILE (with --scenario FILE) or --sweep FILE".into()),
+    }
+    Ok(written)
 }
 
 fn sweep_command(

@@ -9,6 +9,8 @@ pub mod bench;
 pub mod channel;
 pub mod cli;
 pub mod model;
+pub mod plot;
+pub mod reproduce;
 pub mod service;
 pub mod solver;
 pub mod sweep;

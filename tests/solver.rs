@@ -123,6 +123,16 @@ fn los_secrecy_falls_as_sensing_demand_rises() {
 }
 
 #[test]
+fn no_sensing_demand_is_feasible_and_best() {
+    let (sc, free) = run(r#"{"channel":{"model":"los"},"sensing":{"min_rate_bps_hz":0}}"#);
+    check_result(&sc, &free);
+    assert_eq!(free.status, Status::Converged);
+    let (_, sensed) = run(LOS_PRESET);
+    assert!(free.metrics.avg_secrecy_rate_bps_hz > sensed.metrics.avg_secrecy_rate_bps_hz);
+    assert!(free.upper_bound_bps_hz.unwrap() >= free.metrics.avg_secrecy_rate_bps_hz * (1.0 - 1e-12));
+}
+
+#[test]
 fn hover_bound_is_not_beaten_by_a_much_finer_search() {
     let (sc, r) = run(LOS_PRESET);
     let sys = System::new(&sc);

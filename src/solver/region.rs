@@ -53,6 +53,9 @@ impl FeasibleRegion {
             / (sys.noise_echo_w * sys.min_echo_snr))
             .powf(1.0 / sys.alpha);
         let h2 = sys.altitude_m * sys.altitude_m;
+        if y_max.is_infinite() {
+            return Some(f64::INFINITY); // γ_min = 0: sensing holds everywhere
+        }
         (y_max >= h2).then(|| (y_max - h2).sqrt())
     }
 
@@ -151,6 +154,10 @@ impl FeasibleRegion {
             Affine::constant(sys.end_m[1]).term(y(n - 1), -1.0),
         ]);
         for s in 0..n {
+            // No sensing demand (Γ = 0) makes the disc the whole plane: no constraint at all.
+            if !self.sensing_radius_m[s].is_finite() {
+                continue;
+            }
             prog.second_order(&[
                 Affine::constant(self.sensing_radius_m[s]),
                 Affine::var(x(s)).plus(-sys.target_m[s][0]),

@@ -1,0 +1,214 @@
+//! SVG plots rendered with plotters' SVG backend (no system fonts, no network): the UAV
+//! trajectory, the convergence history, and a sweep metric against the swept parameter.
+
+use plotters::prelude::*;
+
+use crate::model::{Point2, Scenario};
+use crate::solver::{IterationRecord, SolveResult, Status};
+use crate::sweep::SweepResult;
+
+const SIZE: (u32, u32) = (800, 600);
+const PALETTE: [RGBColor; 6] = [
+    RGBColor(31, 119, 180),
+    RGBColor(255, 127, 14),
+    RGBColor(44, 160, 44),
+    RGBColor(214, 39, 40),
+    RGBColor(148, 103, 189),
+    RGBColor(140, 86, 75),
+];
+
+/// Metrics a sweep plot can show.
+pub const SWEEP_METRICS: [&str; 5] =
+    ["avg_secrecy_rate_bps_hz", "min_sensing_rate_bps_hz", "upper_bound_bps_hz", "iterations", "solve_ms"];
+
+fn err<E: std::fmt::Debug>(e: E) -> String {
+    format!("plot: {e:?}")
+}
+
+fn padded(lo: f64, hi: f64) -> (f64, f64) {
+    let span = (hi - lo).abs().max(1e-9);
+    (lo - 0.05 * span, hi + 0.05 * span)
+}
+
+/// UAV paths (one per labelled result) with device, target, start, end and slot markers.
+pub fn trajectory_svg(scenario: &Scenario, paths: &[(&str, &SolveResult)], title: &str) -> Result<String, String> {
+    let s_count = scenario.time.slots;
+    let device: Vec<Point2> = (0..s_count).map(|s| scenario.device.at(s)).collect();
+    let target: Vec<Point2> = (0..s_count).map(|s| scenario.target.at(s)).collect();
+    let mut all: Vec<Point2> = vec![scenario.uav.start_m, scenario.uav.end_m];
+    all.extend(&device);
+    all.extend(&target);
+    for (_, r) in paths {
+        all.extend(&r.trajectory_m);
+    }
+    let (x0, x1) = padded(all.iter().map(|p| p[0]).fold(f64::INFINITY, f64::min), all.iter().map(|p| p[0]).fold(f64::NEG_INFINITY, f64::max));
+    let (y0, y1) = padded(all.iter().map(|p| p[1]).fold(f64::INFINITY, f64::min), all.iter().map(|p| p[1]).fold(f64::NEG_INFINITY, f64::max));
+    let mut svg = String::new();
+    {
+        let root = SVGBackend::with_string(&mut svg, SIZE).into_drawing_area();
+        root.fill(&WHITE).map_err(err)?;
+        let mut chart = ChartBuilder::on(&root)
+            .caption(title, ("sans-serif", 20))
+            .margin(15)
+            .x_label_area_size(40)
+            .y_label_area_size(50)
+            .build_cartesian_2d(x0..x1, y0..y1)
+            .map_err(err)?;
+        chart.configure_mesh().x_desc("x (m)").y_desc("y (m)").draw().map_err(err)?;
+        for (i, (label, r)) in paths.iter().enumerate() {
+            let color = PALETTE[i % PALETTE.len()];
+            let pts: Vec<(f64, f64)> = r.trajectory_m.iter().map(|p| (p[0], p[1])).collect();
+            chart
+                .draw_series(LineSeries::new(pts.clone(), color.stroke_width(2)))
+                .map_err(err)?
+                .label(label.to_string())
+                .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], color.stroke_width(2)));
+            chart.draw_series(pts.iter().map(|&p| Circle::new(p, 2, color.filled()))).map_err(err)?;
+        }
+        let marker = |chart: &mut ChartContext<'_, _, _>, pts: Vec<(f64, f64)>, color: RGBColor, label: &str| -> Result<(), String> {
+            chart
+                .draw_series(pts.into_iter().map(|p| TriangleMarker::new(p, 7, color.filled())))
+                .map_err(err)?
+                .label(label.to_string())
+                .legend(move |(x, y)| TriangleMarker::new((x + 10, y), 6, color.filled()));
+            Ok(())
+        };
+        marker(&mut chart, device.iter().map(|p| (p[0], p[1])).collect(), RGBColor(0, 128, 0), "device")?;
+        marker(&mut chart, target.iter().map(|p| (p[0], p[1])).collect(), RGBColor(200, 0, 0), "target (Eve)")?;
+        chart
+            .draw_series([Cross::new((scenario.uav.start_m[0], scenario.uav.start_m[1]), 7, BLACK.stroke_width(2))])
+            .map_err(err)?
+            .label("start")
+            .legend(|(x, y)| Cross::new((x + 10, y), 6, BLACK.stroke_width(2)));
+        chart
+            .draw_series([Cross::new((scenario.uav.end_m[0], scenario.uav.end_m[1]), 7, RGBColor(120, 120, 120).stroke_width(2))])
+            .map_err(err)?
+            .label("end")
+            .legend(|(x, y)| Cross::new((x + 10, y), 6, RGBColor(120, 120, 120).stroke_width(2)));
+        chart.configure_series_labels().background_style(WHITE.mix(0.85)).border_style(BLACK).draw().map_err(err)?;
+        root.present().map_err(err)?;
+    }
+    Ok(svg)
+}
+
+/// Objective against outer iteration, one line per labelled history.
+pub fn convergence_svg(series: &[(&str, &[IterationRecord])], title: &str) -> Result<String, String> {
+    let points: Vec<&IterationRecord> = series.iter().flat_map(|(_, h)| h.iter()).collect();
+    let x1 = points.iter().map(|r| r.iteration).max().unwrap_or(1).max(1) as f64;
+    let (y0, y1) = padded(
+        points.iter().map(|r| r.objective_bps_hz).fold(f64::INFINITY, f64::min).min(f64::MAX),
+        points.iter().map(|r| r.objective_bps_hz).fold(f64::NEG_INFINITY, f64::max).max(f64::MIN),
+    );
+    let (y0, y1) = if points.is_empty() { (0.0, 1.0) } else { (y0, y1) };
+    let mut svg = String::new();
+    {
+        let root = SVGBackend::with_string(&mut svg, SIZE).into_drawing_area();
+        root.fill(&WHITE).map_err(err)?;
+        let mut chart = ChartBuilder::on(&root)
+            .caption(title, ("sans-serif", 20))
+            .margin(15)
+            .x_label_area_size(40)
+            .y_label_area_size(60)
+            .build_cartesian_2d(0.0..x1, y0..y1)
+            .map_err(err)?;
+        chart.configure_mesh().x_desc("outer iteration").y_desc("average secrecy rate (bps/Hz)").draw().map_err(err)?;
+        for (i, (label, history)) in series.iter().enumerate() {
+            let color = PALETTE[i % PALETTE.len()];
+            let pts: Vec<(f64, f64)> = history.iter().map(|r| (r.iteration as f64, r.objective_bps_hz)).collect();
+            chart
+                .draw_series(LineSeries::new(pts.clone(), color.stroke_width(2)))
+                .map_err(err)?
+                .label(label.to_string())
+                .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], color.stroke_width(2)));
+            chart.draw_series(pts.iter().map(|&p| Circle::new(p, 3, color.filled()))).map_err(err)?;
+        }
+        chart.configure_series_labels().background_style(WHITE.mix(0.85)).border_style(BLACK).draw().map_err(err)?;
+        root.present().map_err(err)?;
+    }
+    Ok(svg)
+}
+
+/// A sweep metric against the (numeric) swept parameter, one line per algorithm. Values where
+/// every algorithm is infeasible are shaded; infeasible points are drawn as crosses on zero.
+pub fn sweep_svg(result: &SweepResult, metric: &str) -> Result<String, String> {
+    if !SWEEP_METRICS.contains(&metric) {
+        return Err(format!("unknown metric `{metric}`; one of {}", SWEEP_METRICS.join(", ")));
+    }
+    let value_of = |p: &crate::sweep::SweepPoint| -> Option<f64> {
+        match metric {
+            "avg_secrecy_rate_bps_hz" => Some(p.avg_secrecy_rate_bps_hz),
+            "min_sensing_rate_bps_hz" => Some(p.min_sensing_rate_bps_hz),
+            "upper_bound_bps_hz" => p.upper_bound_bps_hz,
+            "iterations" => Some(p.iterations as f64),
+            _ => Some(p.solve_ms),
+        }
+    };
+    let xs: Vec<f64> = result.points.iter().filter_map(|p| p.value.as_f64()).collect();
+    if xs.len() != result.points.len() || xs.is_empty() {
+        return Err(format!("parameter `{}` has non-numeric values; only numeric sweeps can be plotted", result.parameter));
+    }
+    let (x0, x1) = padded(xs.iter().copied().fold(f64::INFINITY, f64::min), xs.iter().copied().fold(f64::NEG_INFINITY, f64::max));
+    let ys: Vec<f64> = result.points.iter().filter_map(|p| value_of(p)).filter(|v| v.is_finite()).collect();
+    let (y0, y1) = if ys.is_empty() { (0.0, 1.0) } else { padded(ys.iter().copied().fold(0.0, f64::min), ys.iter().copied().fold(f64::NEG_INFINITY, f64::max)) };
+    let mut algorithms: Vec<crate::model::Algorithm> = Vec::new();
+    for p in &result.points {
+        if !algorithms.contains(&p.algorithm) {
+            algorithms.push(p.algorithm);
+        }
+    }
+    let mut svg = String::new();
+    {
+        let root = SVGBackend::with_string(&mut svg, SIZE).into_drawing_area();
+        root.fill(&WHITE).map_err(err)?;
+        let mut chart = ChartBuilder::on(&root)
+            .caption(format!("{metric} vs {}", result.parameter), ("sans-serif", 20))
+            .margin(15)
+            .x_label_area_size(40)
+            .y_label_area_size(60)
+            .build_cartesian_2d(x0..x1, y0..y1)
+            .map_err(err)?;
+        chart.configure_mesh().x_desc(result.parameter.as_str()).y_desc(metric).draw().map_err(err)?;
+        // Shade values where no algorithm is feasible.
+        let mut distinct: Vec<f64> = xs.clone();
+        distinct.sort_by(f64::total_cmp);
+        distinct.dedup();
+        let step = distinct.windows(2).map(|w| w[1] - w[0]).fold(f64::INFINITY, f64::min);
+        let half = if step.is_finite() { 0.5 * step } else { 0.05 * (x1 - x0) };
+        let infeasible: Vec<f64> = distinct
+            .iter()
+            .copied()
+            .filter(|&x| result.points.iter().filter(|p| p.value.as_f64() == Some(x)).all(|p| p.status == Status::Infeasible))
+            .collect();
+        if !infeasible.is_empty() {
+            let shade = RGBColor(220, 220, 220);
+            chart
+                .draw_series(infeasible.iter().map(|&x| Rectangle::new([(x - half, y0), (x + half, y1)], shade.filled())))
+                .map_err(err)?
+                .label("infeasible")
+                .legend(move |(x, y)| Rectangle::new([(x, y - 5), (x + 20, y + 5)], shade.filled()));
+        }
+        for (i, alg) in algorithms.iter().enumerate() {
+            let color = PALETTE[i % PALETTE.len()];
+            let mut pts: Vec<(f64, f64, bool)> = result
+                .points
+                .iter()
+                .filter(|p| p.algorithm == *alg)
+                .filter_map(|p| Some((p.value.as_f64()?, value_of(p)?, p.status == Status::Infeasible)))
+                .collect();
+            pts.sort_by(|a, b| a.0.total_cmp(&b.0));
+            let feasible: Vec<(f64, f64)> = pts.iter().filter(|p| !p.2).map(|p| (p.0, p.1)).collect();
+            chart
+                .draw_series(LineSeries::new(feasible.clone(), color.stroke_width(2)))
+                .map_err(err)?
+                .label(alg.as_str())
+                .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], color.stroke_width(2)));
+            chart.draw_series(feasible.iter().map(|&p| Circle::new(p, 3, color.filled()))).map_err(err)?;
+            chart
+                .draw_series(pts.iter().filter(|p| p.2).map(|p| Cross::new((p.0, 0.0), 5, color.stroke_width(2))))
+                .map_err(err)?;
+        }
+        chart.configure_series_labels().background_style(WHITE.mix(0.85)).border_style(BLACK).draw().map_err(err)?;
+        root.present().map_err(err)?;
+    }
+    Ok(svg)
+}
