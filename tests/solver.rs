@@ -60,7 +60,8 @@ fn check_result(sc: &Scenario, r: &SolveResult) {
         let sec = (rd - re).max(0.0);
         sum += sec;
         let m = &r.metrics.per_slot;
-        let close = |a: f64, b: f64| (a - b).abs() <= 1e-9 * b.abs().max(1e-9);
+        // 1e-9 relative, with a 1e-12 bps/Hz floor for rates that are rounding noise around 0.
+        let close = |a: f64, b: f64| (a - b).abs() <= 1e-9 * b.abs() + 1e-12;
         assert!(close(m.device_rate_bps_hz[s], rd), "slot {s}: device rate {} vs {rd}", m.device_rate_bps_hz[s]);
         assert!(close(m.eve_rate_bps_hz[s], re), "slot {s}: eve rate");
         assert!(close(m.secrecy_rate_bps_hz[s], sec), "slot {s}: secrecy");
