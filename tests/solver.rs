@@ -131,6 +131,11 @@ fn no_sensing_demand_is_feasible_and_best() {
     let (_, sensed) = run(LOS_PRESET);
     assert!(free.metrics.avg_secrecy_rate_bps_hz > sensed.metrics.avg_secrecy_rate_bps_hz);
     assert!(free.upper_bound_bps_hz.unwrap() >= free.metrics.avg_secrecy_rate_bps_hz * (1.0 - 1e-12));
+    // ao's trajectory step must move too when the sensing discs are the whole plane.
+    let (sc_ao, ao) = run(r#"{"channel":{"model":"los"},"sensing":{"min_rate_bps_hz":0},"solver":{"algorithm":"ao","upper_bound":false}}"#);
+    check_result(&sc_ao, &ao);
+    let (_, line) = run(r#"{"channel":{"model":"los"},"sensing":{"min_rate_bps_hz":0},"solver":{"algorithm":"straight","upper_bound":false}}"#);
+    assert!(ao.metrics.avg_secrecy_rate_bps_hz > line.metrics.avg_secrecy_rate_bps_hz + 0.1);
 }
 
 #[test]

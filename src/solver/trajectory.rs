@@ -113,11 +113,14 @@ impl TrajectoryStep<'_, '_> {
                 / (sys.noise_echo_w * sys.min_echo_snr))
                 .powf(1.0 / sys.alpha);
             let radius = (y_max - h2).max(0.0).sqrt().min(self.region.sensing_radius_m[s]);
-            prog.second_order(&[
-                Affine::constant(radius),
-                Affine::var(qx(s)).plus(-pe[0]),
-                Affine::var(qy(s)).plus(-pe[1]),
-            ]);
+            // Γ = 0 (no sensing demand): the disc is the whole plane.
+            if radius.is_finite() {
+                prog.second_order(&[
+                    Affine::constant(radius),
+                    Affine::var(qx(s)).plus(-pe[0]),
+                    Affine::var(qy(s)).plus(-pe[1]),
+                ]);
+            }
 
             // Trust region.
             prog.second_order(&[
