@@ -98,14 +98,16 @@ pub fn run(out: &Path) -> Result<(), String> {
     }
     let paths: Vec<(&str, &SolveResult)> = fig6.iter().map(|(l, _, r)| (l.as_str(), r)).collect();
     write("fig6_trajectories.svg", plot::trajectory_svg(&fig6[0].1, &paths, "joint trajectories")?)?;
-    let los6: Vec<f64> = PAPER_FIG6
+    let los6: Vec<(String, Scenario, SolveResult)> = PAPER_FIG6
         .iter()
-        .map(|(g, _)| solve_one(json!({"channel": {"model": "los"}, "sensing": {"min_rate_bps_hz": g}})).map(|(_, r)| r.metrics.avg_secrecy_rate_bps_hz))
+        .map(|(g, _)| solve_one(json!({"channel": {"model": "los"}, "sensing": {"min_rate_bps_hz": g}})).map(|(sc, r)| (format!("Γ = {g}"), sc, r)))
         .collect::<Result<_, _>>()?;
+    let paths: Vec<(&str, &SolveResult)> = los6.iter().map(|(l, _, r)| (l.as_str(), r)).collect();
+    write("fig6_trajectories_los.svg", plot::trajectory_svg(&los6[0].1, &paths, "joint trajectories, LoS channel")?)?;
     let _ = writeln!(
         md,
-        "\nWith the LoS channel the same three cases give {:.3}, {:.3} and {:.3} bps/Hz (MODEL.md §5 expects about 16.1–16.4 / 11.5–11.8 / 6.5–6.8).",
-        los6[0], los6[1], los6[2]
+        "\nThe Rician small-scale fading is drawn independently in every slot, so every slot has its own best position, and with D = 30 m per slot the UAV can reach a different one each slot: the Rician paths above jump around the device. With the LoS channel every slot has the same value function and the paths are smooth (below); the same three cases give {:.3}, {:.3} and {:.3} bps/Hz (MODEL.md §5 expects about 16.1–16.4 / 11.5–11.8 / 6.5–6.8).\n\n![trajectories, LoS](figures/fig6_trajectories_los.svg)",
+        los6[0].2.metrics.avg_secrecy_rate_bps_hz, los6[1].2.metrics.avg_secrecy_rate_bps_hz, los6[2].2.metrics.avg_secrecy_rate_bps_hz
     );
 
     // Fig. 7: secrecy rate against the number of slots.

@@ -42,6 +42,8 @@ pub struct Problem {
 pub enum AppError {
     /// 400: body is not JSON, or a query parameter is malformed.
     BadRequest(String),
+    /// 401: `--api-key` is set and the request has no or a wrong bearer key.
+    Unauthorized(String),
     /// 404: unknown job or route.
     NotFound(String),
     /// 405.
@@ -79,6 +81,7 @@ impl AppError {
     pub fn status(&self) -> StatusCode {
         match self {
             AppError::BadRequest(_) => StatusCode::BAD_REQUEST,
+            AppError::Unauthorized(_) => StatusCode::UNAUTHORIZED,
             AppError::NotFound(_) => StatusCode::NOT_FOUND,
             AppError::MethodNotAllowed => StatusCode::METHOD_NOT_ALLOWED,
             AppError::Conflict { .. } => StatusCode::CONFLICT,
@@ -94,6 +97,7 @@ impl AppError {
     pub fn problem(&self) -> Problem {
         let (slug, title, detail, errors, state) = match self {
             AppError::BadRequest(d) => ("bad-request", "Bad request", d.clone(), None, None),
+            AppError::Unauthorized(d) => ("unauthorized", "Unauthorized", d.clone(), None, None),
             AppError::NotFound(d) => ("not-found", "Not found", d.clone(), None, None),
             AppError::MethodNotAllowed => {
                 ("method-not-allowed", "Method not allowed", "method not allowed on this route".into(), None, None)
@@ -162,6 +166,9 @@ impl IntoResponse for AppError {
         headers.insert(header::CONTENT_TYPE, HeaderValue::from_static("application/problem+json"));
         if let AppError::QueueFull { retry_after_s } = self {
             headers.insert(header::RETRY_AFTER, HeaderValue::from(retry_after_s));
+        }
+        if let AppError::Unauthorized(_) = self {
+            headers.insert(header::WWW_AUTHENTICATE, HeaderValue::from_static("Bearer realm=\"isac-uav\""));
         }
         resp
     }

@@ -9,7 +9,7 @@
 use std::collections::VecDeque;
 use std::panic::AssertUnwindSafe;
 use std::sync::atomic::{AtomicBool, AtomicUsize, Ordering};
-use std::sync::{Arc, Condvar, Mutex};
+use std::sync::{Arc, Condvar, Mutex, OnceLock, Weak};
 use std::thread::JoinHandle;
 use std::time::{Duration, Instant};
 
@@ -26,6 +26,10 @@ use super::telemetry::Metrics;
 
 /// Events kept per job for SSE replay; older ones are dropped first.
 pub const EVENT_LOG_CAPACITY: usize = 2048;
+
+/// Progress of a running job is written to the store at most this often (plus always the final
+/// progress with the terminal state), to bound write amplification.
+pub const PROGRESS_PERSIST_INTERVAL: Duration = Duration::from_millis(250);
 
 /// Lifecycle of a job.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize, ToSchema)]
@@ -104,6 +108,21 @@ pub struct JobRecord {
     pub finished_at: Option<OffsetDateTime>,
     /// Latest solver iteration; null before the first one.
     pub progress: Option<Progress>,
+    /// How many times a worker has started this job: 1 normally; a job that was running when
+    /// the server died is re-run from scratch after the restart and counts one more.
+    #[serde(default)]
+    pub attempts: u32,
+    /// When a finished job is deleted by the retention sweep (`finished_at` + `--result-ttl`,
+    /// default 7 days; the oldest finished jobs may also go earlier when more than
+    /// `--max-stored-jobs` exist, default 10000). Null while the job is unfinished or when the
+    /// store has no retention.
+    #[serde(default, with = "time::serde::rfc3339::option")]
+    #[schema(value_type = Option<String>, format = DateTime)]
+    pub expires_at: Option<OffsetDateTime>,
+    /// The expanded scenario as the server runs it (after server limits, e.g. the clamped
+    /// `solver.time_limit_s`); omitted in list items.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub scenario: Option<Scenario>,
     /// Why the job failed (state `failed` only).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub error: Option<String>,
@@ -153,6 +172,60 @@ struct JobInner {
     result: Option<Arc<SolveResult>>,
     events: VecDeque<JobEvent>,
     next_event_id: u64,
+    attempts: u32,
+    /// When progress was last written to the store.
+    last_persist: Option<Instant>,
+}
+
+/// A snapshot of a job's mutable state, handed to its [`JobSink`] on every state change and
+/// (throttled) on progress.
+#[derive(Debug)]
+pub struct JobSnapshot<'a> {
+    pub id: Uuid,
+    pub state: JobState,
+    pub started_at: Option<OffsetDateTime>,
+    pub finished_at: Option<OffsetDateTime>,
+    pub progress: Option<Progress>,
+    pub error: Option<&'a str>,
+    pub result: Option<&'a SolveResult>,
+    pub attempts: u32,
+    /// True when only `progress` changed since the last write.
+    pub progress_only: bool,
+}
+
+/// Where a job's changes are written (the durable store). Called with the job's lock held and
+/// before anyone waiting on the job is woken, so a woken reader finds the store up to date;
+/// implementations must not call back into the job.
+pub trait JobSink: Send + Sync {
+    fn persist(&self, snapshot: &JobSnapshot<'_>);
+}
+
+/// The sink a job writes to, and the retention of its result.
+struct Attachment {
+    sink: Weak<dyn JobSink>,
+    ttl: Option<Duration>,
+}
+
+impl std::fmt::Debug for Attachment {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("Attachment").field("ttl", &self.ttl).finish_non_exhaustive()
+    }
+}
+
+/// Everything needed to rebuild a job from storage.
+#[derive(Debug, Clone)]
+pub struct StoredJob {
+    pub id: Uuid,
+    pub scenario: Scenario,
+    pub request_id: Option<String>,
+    pub state: JobState,
+    pub created_at: OffsetDateTime,
+    pub started_at: Option<OffsetDateTime>,
+    pub finished_at: Option<OffsetDateTime>,
+    pub progress: Option<Progress>,
+    pub error: Option<String>,
+    pub result: Option<SolveResult>,
+    pub attempts: u32,
 }
 
 /// A submitted scenario and everything known about its solve.
@@ -166,6 +239,7 @@ pub struct Job {
     inner: Mutex<JobInner>,
     state_tx: watch::Sender<JobState>,
     events_tx: watch::Sender<u64>,
+    attachment: OnceLock<Attachment>,
 }
 
 impl Job {
@@ -192,15 +266,92 @@ impl Job {
                 result: None,
                 events: VecDeque::new(),
                 next_event_id: 1,
+                attempts: 0,
+                last_persist: None,
             }),
             state_tx,
             events_tx,
+            attachment: OnceLock::new(),
         };
         {
             let mut inner = job.lock();
             push_event(&mut inner, EventKind::State, state_data(JobState::Queued, now));
         }
         Arc::new(job)
+    }
+
+    /// Rebuild a job from storage. Its event log is synthesised: a queued job has its `queued`
+    /// state event; a finished one its final state event and `done`.
+    pub fn restore(stored: StoredJob) -> Arc<Job> {
+        let (state_tx, _) = watch::channel(stored.state);
+        let (events_tx, _) = watch::channel(0);
+        let job = Job {
+            id: stored.id,
+            scenario: stored.scenario,
+            cancel: Arc::new(AtomicBool::new(false)),
+            request_id: stored.request_id,
+            inner: Mutex::new(JobInner {
+                state: stored.state,
+                created_at: stored.created_at,
+                started_at: stored.started_at,
+                finished_at: stored.finished_at,
+                progress: stored.progress,
+                error: stored.error,
+                result: stored.result.map(Arc::new),
+                events: VecDeque::new(),
+                next_event_id: 1,
+                attempts: stored.attempts,
+                last_persist: None,
+            }),
+            state_tx,
+            events_tx,
+            attachment: OnceLock::new(),
+        };
+        {
+            let mut inner = job.lock();
+            let at = match stored.state {
+                JobState::Queued => inner.created_at,
+                JobState::Running => inner.started_at.unwrap_or(inner.created_at),
+                _ => inner.finished_at.unwrap_or(inner.created_at),
+            };
+            push_event(&mut inner, EventKind::State, state_data(stored.state, at));
+            if stored.state.is_terminal() {
+                push_event(
+                    &mut inner,
+                    EventKind::Done,
+                    serde_json::json!({ "state": stored.state.as_str() }).to_string(),
+                );
+            }
+            let id = inner.next_event_id;
+            job.events_tx.send_replace(id);
+        }
+        Arc::new(job)
+    }
+
+    /// Write every later change of this job to `sink`; `ttl` is the retention of its result
+    /// (shown as `expires_at`). Only the first call has an effect.
+    pub fn attach(&self, sink: Weak<dyn JobSink>, ttl: Option<Duration>) {
+        let _ = self.attachment.set(Attachment { sink, ttl });
+    }
+
+    fn persist(&self, inner: &JobInner, progress_only: bool) {
+        let Some(att) = self.attachment.get() else { return };
+        let Some(sink) = att.sink.upgrade() else { return };
+        sink.persist(&JobSnapshot {
+            id: self.id,
+            state: inner.state,
+            started_at: inner.started_at,
+            finished_at: inner.finished_at,
+            progress: inner.progress,
+            error: inner.error.as_deref(),
+            result: inner.result.as_deref(),
+            attempts: inner.attempts,
+            progress_only,
+        });
+    }
+
+    pub fn attempts(&self) -> u32 {
+        self.lock().attempts
     }
 
     fn lock(&self) -> std::sync::MutexGuard<'_, JobInner> {
@@ -230,6 +381,12 @@ impl Job {
             started_at: inner.started_at,
             finished_at: inner.finished_at,
             progress: inner.progress,
+            attempts: inner.attempts,
+            expires_at: match (inner.finished_at, self.attachment.get().and_then(|a| a.ttl)) {
+                (Some(f), Some(ttl)) => Some(f + ttl),
+                _ => None,
+            },
+            scenario: if with_result { Some(self.scenario.clone()) } else { None },
             error: inner.error.clone(),
             result: if with_result { inner.result.as_deref().cloned() } else { None },
         }
@@ -255,10 +412,16 @@ impl Job {
         let now = OffsetDateTime::now_utc();
         inner.state = state;
         match state {
-            JobState::Running => inner.started_at = Some(now),
+            JobState::Running => {
+                inner.started_at = Some(now);
+                inner.attempts += 1;
+            }
             s if s.is_terminal() => inner.finished_at = Some(now),
             _ => {}
         }
+        // Durable first, then wake the watchers.
+        self.persist(inner, false);
+        inner.last_persist = Some(Instant::now());
         push_event(inner, EventKind::State, state_data(state, now));
         if state.is_terminal() {
             push_event(inner, EventKind::Done, serde_json::json!({ "state": state.as_str() }).to_string());
@@ -282,6 +445,10 @@ impl Job {
         let mut inner = self.lock();
         let progress = Progress::from(record);
         inner.progress = Some(progress);
+        if inner.last_persist.is_none_or(|t| t.elapsed() >= PROGRESS_PERSIST_INTERVAL) {
+            self.persist(&inner, true);
+            inner.last_persist = Some(Instant::now());
+        }
         push_event(&mut inner, EventKind::Progress, serde_json::to_string(&progress).expect("progress serialises"));
         let id = inner.next_event_id;
         self.events_tx.send_replace(id);
@@ -393,6 +560,19 @@ impl WorkQueue {
 
     pub fn is_full(&self) -> bool {
         self.len() >= self.capacity
+    }
+
+    /// Queue a job recovered from storage at start-up: the capacity does not apply (every
+    /// recovered job must run), only a closed queue refuses.
+    pub fn push_recovered(&self, job: Arc<Job>) -> Result<(), EnqueueError> {
+        let mut inner = self.lock();
+        if inner.closed {
+            return Err(EnqueueError::Closed);
+        }
+        inner.items.push_back(job);
+        drop(inner);
+        self.ready.notify_one();
+        Ok(())
     }
 
     pub fn try_push(&self, job: Arc<Job>) -> Result<(), EnqueueError> {

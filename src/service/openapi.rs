@@ -14,7 +14,24 @@ use super::routes::{self, Health, JobList};
         title = "isac-uav",
         description = "Optimization service for secure ISAC-UAV systems: trajectory, transmit and receive \
             beamforming under a sensing constraint. Scenario JSON: MODEL.md §5; result JSON: MODEL.md §6. \
-            Errors are RFC 9457 `application/problem+json`.",
+            Errors are RFC 9457 `application/problem+json`.\n\n\
+            **Durability.** Jobs are kept in an embedded SQLite database (`--data-dir`, default `./data`). \
+            A 202 from `POST /v1/jobs` is sent only after the job is committed to disk, so it survives a crash; \
+            after a restart queued jobs run again in creation order and jobs that were running re-run from \
+            scratch (`attempts` counts the starts). Idempotency keys are stored with the job, so a retry after \
+            a crash returns the original job.\n\n\
+            **Retention.** A finished job (record, result, events, idempotency key) is deleted \
+            `--result-ttl` after it finished (default 7 days; `expires_at` in the record) and, when more than \
+            `--max-stored-jobs` finished jobs exist (default 10000), the oldest finished ones go first; a \
+            background sweep applies both every minute. A deleted job answers 404.\n\n\
+            **Limits** (422 problem naming the limit and its configured value): \
+            `time.slots × (uav.tx_antennas + uav.rx_antennas) ≤ --max-slot-antennas` (default 256000); with \
+            `solver.upper_bound = true`, `time.slots × uav.tx_antennas ≤ --max-bound-work` (default 65536). \
+            `solver.time_limit_s` above `--max-time-limit-s` (default 300) is clamped, visible in the job's \
+            `scenario`.\n\n\
+            **Authentication.** With `--api-key`, every `/v1/*` request needs `Authorization: Bearer <key>` \
+            (401 with `WWW-Authenticate: Bearer` otherwise); `/healthz`, `/readyz`, `/openapi.json` and `/docs` \
+            stay open, `/metrics` too unless `--metrics-require-key`.",
         license(name = "MIT OR Apache-2.0")
     ),
     paths(
@@ -42,7 +59,7 @@ use super::routes::{self, Health, JobList};
         (name = "scenarios", description = "Scenario validation and the paper preset"),
         (name = "ops", description = "Health, readiness and metrics")
     ),
-    modifiers(&PresetExample, &ExpandedDescriptions)
+    modifiers(&PresetExample, &ExpandedDescriptions, &BearerAuth)
 )]
 pub struct ApiDoc;
 
@@ -106,6 +123,58 @@ impl Modify for ExpandedDescriptions {
                 let Some(desc) = src_props.get(name).and_then(|p| p.get("description")) else { continue };
                 if let Some(obj) = dst.as_object_mut() {
                     obj.entry("description").or_insert_with(|| desc.clone());
+                }
+            }
+        }
+        if let Ok(updated) = serde_json::from_value::<OpenApiDoc>(doc) {
+            *openapi = updated;
+        }
+    }
+}
+
+/// The optional bearer key: a `bearerAuth` security scheme, required by every `/v1/*`
+/// operation (when the server has `--api-key`) and optional on `/metrics`, and the 401 answer.
+pub struct BearerAuth;
+
+impl Modify for BearerAuth {
+    fn modify(&self, openapi: &mut OpenApiDoc) {
+        let Ok(mut doc) = serde_json::to_value(&*openapi) else { return };
+        let scheme = serde_json::json!({
+            "type": "http",
+            "scheme": "bearer",
+            "description": "The server's `--api-key` (env ISAC_UAV_API_KEY). Only enforced when the server has one; \
+                then `/v1/*` needs it, and `/metrics` with `--metrics-require-key`."
+        });
+        if let Some(components) = doc.get_mut("components").and_then(|c| c.as_object_mut()) {
+            let schemes = components.entry("securitySchemes").or_insert_with(|| serde_json::json!({}));
+            if let Some(obj) = schemes.as_object_mut() {
+                obj.insert("bearerAuth".into(), scheme);
+            }
+        }
+        let unauthorized = serde_json::json!({
+            "description": "Missing or wrong `Authorization: Bearer <key>` (only when the server has `--api-key`).",
+            "headers": {"WWW-Authenticate": {"schema": {"type": "string"}, "description": "`Bearer realm=\"isac-uav\"`"}},
+            "content": {"application/problem+json": {"schema": {"$ref": "#/components/schemas/Problem"}}}
+        });
+        if let Some(paths) = doc.get_mut("paths").and_then(|p| p.as_object_mut()) {
+            for (path, item) in paths.iter_mut() {
+                let security = if path.starts_with("/v1/") {
+                    serde_json::json!([{"bearerAuth": []}])
+                } else if path == "/metrics" {
+                    serde_json::json!([{}, {"bearerAuth": []}])
+                } else {
+                    continue;
+                };
+                let Some(ops) = item.as_object_mut() else { continue };
+                for (method, op) in ops.iter_mut() {
+                    if !["get", "post", "put", "delete", "patch"].contains(&method.as_str()) {
+                        continue;
+                    }
+                    let Some(op) = op.as_object_mut() else { continue };
+                    op.insert("security".into(), security.clone());
+                    if let Some(responses) = op.get_mut("responses").and_then(|r| r.as_object_mut()) {
+                        responses.insert("401".into(), unauthorized.clone());
+                    }
                 }
             }
         }

@@ -21,7 +21,7 @@ use crate::solver::SolveResult;
 
 use super::error::{AppError, Problem};
 use super::jobs::{EnqueueError, EventKind, Job, JobEvent, JobRecord, JobState};
-use super::AppState;
+use super::{limits, AppState};
 
 /// Longest `wait_ms` honoured by the long-poll, ms.
 pub const MAX_WAIT_MS: u64 = 30_000;
@@ -99,20 +99,22 @@ fn enqueue_error(e: EnqueueError) -> AppError {
     path = "/v1/jobs",
     tag = "jobs",
     request_body(content = crate::model::ScenarioInput, content_type = "application/json",
-        description = "Scenario (MODEL.md §5); `{}` is the paper preset."),
+        description = "Scenario (MODEL.md §5); `{}` is the paper preset. `solver.time_limit_s` above \
+            `--max-time-limit-s` (default 300) is clamped; the record's `scenario` shows the value used."),
     params(
         ("Idempotency-Key" = Option<String>, Header,
             description = "Same key and same scenario return the original job; a different scenario is a 422.")
     ),
     responses(
-        (status = 202, description = "Job queued.", body = JobRecord,
+        (status = 202, description = "Job queued; sent only after the job is committed to the store.", body = JobRecord,
             headers(("Location" = String, description = "`/v1/jobs/{id}`"))),
         (status = 200, description = "Replay of an earlier submission with the same Idempotency-Key.", body = JobRecord,
             headers(("Location" = String, description = "`/v1/jobs/{id}`"))),
         (status = 400, description = "Malformed JSON.", body = Problem, content_type = "application/problem+json"),
         (status = 413, description = "Body too large.", body = Problem, content_type = "application/problem+json"),
         (status = 415, description = "Not application/json.", body = Problem, content_type = "application/problem+json"),
-        (status = 422, description = "Invalid scenario, or Idempotency-Key reused with another body.", body = Problem,
+        (status = 422, description = "Invalid scenario, a server cost limit exceeded (`--max-slot-antennas`, \
+            `--max-bound-work`; the error names the limit and its value), or Idempotency-Key reused with another body.", body = Problem,
             content_type = "application/problem+json"),
         (status = 503, description = "Queue full (see Retry-After) or shutting down.", body = Problem,
             content_type = "application/problem+json", headers(("Retry-After" = u64, description = "Seconds")))
@@ -133,10 +135,14 @@ pub async fn submit_job(
             Some(k.to_string())
         }
     };
+    // The fingerprint is of the scenario as submitted (expanded, before server limits).
     let fingerprint = serde_json::to_string(&body.scenario).expect("scenario serialises");
+    let mut scenario = body.scenario;
+    limits::apply(&state.config, &mut scenario)?;
 
-    // Check key, enqueue and insert under one lock so that concurrent retries with the same key
-    // create one job, and a job refused by a full queue is never stored.
+    // Check key, capacity, insert and enqueue under one lock so that concurrent retries with the
+    // same key create one job and a job refused by a full queue is never stored. Only
+    // submissions (all under this lock) fill the queue, so a free slot seen here stays free.
     let guard = state.submit_lock.lock().unwrap_or_else(|e| e.into_inner());
     if let Some(key) = &key {
         if let Some(entry) = state.store.idempotent(key) {
@@ -150,9 +156,22 @@ pub async fn submit_job(
             return Ok(job_created_response(StatusCode::OK, &entry.job));
         }
     }
-    let job = Job::with_request_id(body.scenario, request_id(&headers));
-    state.pool.submit(job.clone()).map_err(enqueue_error)?;
-    state.store.insert(job.clone(), key.map(|k| (k, fingerprint)));
+    if state.pool.is_shutting_down() {
+        return Err(enqueue_error(EnqueueError::Closed));
+    }
+    if state.pool.queue.is_full() {
+        return Err(enqueue_error(EnqueueError::Full));
+    }
+    let job = Job::with_request_id(scenario, request_id(&headers));
+    // Durable before it can run and before the 202.
+    state.store.insert(job.clone(), key.map(|k| (k, fingerprint))).map_err(|e| {
+        tracing::error!(error = %e, "cannot store job");
+        AppError::Unavailable("the job could not be stored; retry later".into())
+    })?;
+    if let Err(e) = state.pool.submit(job.clone()) {
+        state.store.remove(job.id);
+        return Err(enqueue_error(e));
+    }
     drop(guard);
     tracing::info!(job_id = %job.id, "job accepted");
     Ok(job_created_response(StatusCode::ACCEPTED, &job))
@@ -386,23 +405,28 @@ pub async fn list_jobs(
     path = "/v1/solve",
     tag = "solve",
     request_body(content = crate::model::ScenarioInput, content_type = "application/json",
-        description = "Scenario; `solver.time_limit_s` is clamped to the server's sync timeout."),
+        description = "Scenario; `solver.time_limit_s` is clamped to the server's sync timeout (and `--max-time-limit-s`)."),
     responses(
         (status = 200, description = "The result (MODEL.md §6).", body = SolveResult),
         (status = 400, description = "Malformed JSON.", body = Problem, content_type = "application/problem+json"),
         (status = 413, description = "Body too large.", body = Problem, content_type = "application/problem+json"),
         (status = 415, description = "Not application/json.", body = Problem, content_type = "application/problem+json"),
-        (status = 422, description = "Invalid scenario.", body = Problem, content_type = "application/problem+json"),
+        (status = 422, description = "Invalid scenario or a server cost limit exceeded.", body = Problem, content_type = "application/problem+json"),
         (status = 503, description = "Queue full or shutting down.", body = Problem, content_type = "application/problem+json"),
         (status = 504, description = "No result within the sync timeout.", body = Problem, content_type = "application/problem+json")
     )
 )]
 pub async fn solve_sync(State(state): State<AppState>, headers: HeaderMap, body: ScenarioBody) -> Result<Response, AppError> {
     let mut scenario = body.scenario;
+    limits::apply(&state.config, &mut scenario)?;
     let timeout_s = state.config.sync_timeout_s;
     scenario.solver.time_limit_s = scenario.solver.time_limit_s.min(timeout_s);
     let job = Job::with_request_id(scenario, request_id(&headers));
-    state.pool.submit(job.clone()).map_err(enqueue_error)?;
+    {
+        // Same lock as submissions, so that their capacity check stays valid.
+        let _guard = state.submit_lock.lock().unwrap_or_else(|e| e.into_inner());
+        state.pool.submit(job.clone()).map_err(enqueue_error)?;
+    }
     // The solver stops itself at the time limit; allow queueing and the final bookkeeping.
     let mut st = job.wait_terminal(Duration::from_secs_f64(timeout_s + 5.0)).await;
     if !st.is_terminal() {
@@ -426,16 +450,19 @@ pub async fn solve_sync(State(state): State<AppState>, headers: HeaderMap, body:
     tag = "scenarios",
     request_body(content = crate::model::ScenarioInput, content_type = "application/json"),
     responses(
-        (status = 200, description = "The expanded scenario (every field explicit).", body = Scenario),
+        (status = 200, description = "The expanded scenario (every field explicit) as a job would run it: server \
+            limits checked, `solver.time_limit_s` clamped to `--max-time-limit-s`.", body = Scenario),
         (status = 400, description = "Malformed JSON.", body = Problem, content_type = "application/problem+json"),
         (status = 413, description = "Body too large.", body = Problem, content_type = "application/problem+json"),
         (status = 415, description = "Not application/json.", body = Problem, content_type = "application/problem+json"),
-        (status = 422, description = "Every invalid field with its JSON path.", body = Problem,
+        (status = 422, description = "Every invalid field with its JSON path, and every server cost limit exceeded.", body = Problem,
             content_type = "application/problem+json")
     )
 )]
-pub async fn validate_scenario(body: ScenarioBody) -> Response {
-    json_response(StatusCode::OK, &body.scenario)
+pub async fn validate_scenario(State(state): State<AppState>, body: ScenarioBody) -> Result<Response, AppError> {
+    let mut scenario = body.scenario;
+    limits::apply(&state.config, &mut scenario)?;
+    Ok(json_response(StatusCode::OK, &scenario))
 }
 
 /// The fully expanded paper preset.

@@ -1,5 +1,6 @@
-//! Where jobs live. For now only in memory ([`MemoryStore`]); the [`JobStore`] trait is the seam
-//! for a durable store later.
+//! Where jobs live: the [`JobStore`] trait, the embedded SQLite store
+//! ([`super::sqlite::SqliteStore`], the default) and a plain in-memory one ([`MemoryStore`],
+//! lost on restart, no retention).
 
 use std::collections::HashMap;
 use std::sync::{Arc, Mutex};
@@ -26,7 +27,20 @@ pub struct Page {
 /// Storage of jobs, their order and idempotency keys.
 pub trait JobStore: Send + Sync + 'static {
     /// Store a new job, optionally bound to an idempotency key with its request fingerprint.
-    fn insert(&self, job: Arc<Job>, idempotency: Option<(String, String)>);
+    /// When this returns `Ok` the job is durable (for a durable store: committed to disk).
+    fn insert(&self, job: Arc<Job>, idempotency: Option<(String, String)>) -> Result<(), String>;
+    /// Forget a job that was inserted but could not be queued.
+    fn remove(&self, id: Uuid);
+    /// Jobs to run again after a restart (state `queued`, in creation order; jobs that were
+    /// `running` are reset to `queued` first). Called once, before the workers take jobs.
+    fn recover(&self) -> Result<Vec<Arc<Job>>, String> {
+        Ok(Vec::new())
+    }
+    /// Delete expired finished jobs and the oldest finished ones beyond the cap; returns how
+    /// many were deleted.
+    fn sweep(&self) -> Result<usize, String> {
+        Ok(0)
+    }
     fn get(&self, id: Uuid) -> Option<Arc<Job>>;
     fn idempotent(&self, key: &str) -> Option<IdempotencyEntry>;
     /// Newest first, optionally only one state; `cursor` is a `next_cursor` from a previous page.
@@ -34,6 +48,10 @@ pub trait JobStore: Send + Sync + 'static {
     /// Number of jobs in each state.
     fn count_by_state(&self) -> HashMap<JobState, usize>;
     fn len(&self) -> usize;
+    /// Jobs held in process memory (a durable store keeps only a bounded cache).
+    fn cached_jobs(&self) -> usize {
+        self.len()
+    }
     fn is_empty(&self) -> bool {
         self.len() == 0
     }
@@ -64,7 +82,7 @@ impl MemoryStore {
 }
 
 impl JobStore for MemoryStore {
-    fn insert(&self, job: Arc<Job>, idempotency: Option<(String, String)>) {
+    fn insert(&self, job: Arc<Job>, idempotency: Option<(String, String)>) -> Result<(), String> {
         let mut inner = self.lock();
         let seq = inner.order.len();
         inner.by_id.insert(job.id, seq);
@@ -72,6 +90,18 @@ impl JobStore for MemoryStore {
             inner.keys.insert(key, IdempotencyEntry { fingerprint, job: job.clone() });
         }
         inner.order.push(job);
+        Ok(())
+    }
+
+    fn remove(&self, id: Uuid) {
+        let mut inner = self.lock();
+        if let Some(seq) = inner.by_id.remove(&id) {
+            // Keep sequence numbers stable: only drop it when it is the newest one.
+            if seq + 1 == inner.order.len() {
+                inner.order.pop();
+            }
+            inner.keys.retain(|_, e| e.job.id != id);
+        }
     }
 
     fn get(&self, id: Uuid) -> Option<Arc<Job>> {

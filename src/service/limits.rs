@@ -1,0 +1,61 @@
+//! Per-job cost limits of the server (on top of the model's own ranges).
+//!
+//! * `time.slots × (uav.tx_antennas + uav.rx_antennas) ≤ --max-slot-antennas` (default
+//!   256 000: the preset is 50 × 24 = 1 200, `S = 1000, Nt = Nr = 64` is 128 000; the model alone
+//!   allows up to 5000 × 512 = 2 560 000). Memory and time per iteration grow with it.
+//! * With `solver.upper_bound = true`: `time.slots × uav.tx_antennas ≤ --max-bound-work`
+//!   (default 65 536: `S = 1000, Nt = 64` passes). The hover bound grid-searches every slot whose
+//!   channel differs (every slot for Rician or moving nodes) and each grid point costs `O(Nt)`,
+//!   so its work grows with `slots × Nt` on top of the optimisation itself.
+//! * `solver.time_limit_s` above `--max-time-limit-s` (default 300 s) is clamped to it; the
+//!   stored scenario (`scenario` in the job record) shows the clamped value.
+//!
+//! A violation is a 422 problem with `errors[]` naming the limit and its configured value.
+
+use crate::model::{FieldError, Scenario};
+
+use super::error::AppError;
+use super::Config;
+
+pub const DEFAULT_MAX_SLOT_ANTENNAS: usize = 256_000;
+pub const DEFAULT_MAX_BOUND_WORK: usize = 65_536;
+pub const DEFAULT_MAX_TIME_LIMIT_S: f64 = 300.0;
+
+/// Check the cost limits and clamp the time limit. `Err` is a 422 listing every violation.
+pub fn apply(config: &Config, scenario: &mut Scenario) -> Result<(), AppError> {
+    let mut errors = Vec::new();
+    let s = scenario.time.slots;
+    let (nt, nr) = (scenario.uav.tx_antennas, scenario.uav.rx_antennas);
+    let size = s.saturating_mul(nt.saturating_add(nr));
+    if size > config.max_slot_antennas {
+        errors.push(FieldError {
+            path: "time.slots".into(),
+            message: format!(
+                "time.slots × (uav.tx_antennas + uav.rx_antennas) = {s} × ({nt} + {nr}) = {size} exceeds the \
+                 server limit max_slot_antennas = {} (--max-slot-antennas)",
+                config.max_slot_antennas
+            ),
+        });
+    }
+    if scenario.solver.upper_bound {
+        let work = s.saturating_mul(nt);
+        if work > config.max_bound_work {
+            errors.push(FieldError {
+                path: "solver.upper_bound".into(),
+                message: format!(
+                    "with solver.upper_bound = true, time.slots × uav.tx_antennas = {s} × {nt} = {work} exceeds the \
+                     server limit max_bound_work = {} (--max-bound-work); set solver.upper_bound to false or use \
+                     fewer slots or antennas",
+                    config.max_bound_work
+                ),
+            });
+        }
+    }
+    if !errors.is_empty() {
+        return Err(AppError::InvalidScenario(errors));
+    }
+    if scenario.solver.time_limit_s > config.max_time_limit_s {
+        scenario.solver.time_limit_s = config.max_time_limit_s;
+    }
+    Ok(())
+}
