@@ -15,6 +15,10 @@ services:
       ISAC_UAV_SYNC_TIMEOUT_S: "30"
       ISAC_UAV_SHUTDOWN_GRACE_S: "20"
       ISAC_UAV_LOG_FORMAT: "json"
+      ISAC_UAV_DATA_DIR: "/var/lib/isac-uav"
+      ISAC_UAV_RESULT_TTL: "7d"
+      ISAC_UAV_MAX_STORED_JOBS: "10000"
+      # ISAC_UAV_API_KEY: "change-me"
       # ISAC_UAV_CORS_ORIGINS: "http://localhost:3000,https://ui.example"
       RUST_LOG: "info"
     healthcheck:
@@ -25,4 +29,9 @@ services:
       start_period: 5s
     # Longer than --shutdown-grace-s so running jobs can finish on `docker compose down`.
     stop_grace_period: 30s
+    volumes:
+      - isac-uav-data:/var/lib/isac-uav
     restart: unless-stopped
+
+volumes:
+  isac-uav-data:
