@@ -250,6 +250,34 @@ fn no_sensing_demand_gives_the_generalised_eigenvalue_rate() {
     assert!((value - lambda.log2()).abs() < 1e-9, "{value} vs {}", lambda.log2());
 }
 
+proptest! {
+    #![proptest_config(ProptestConfig::with_cases(40))]
+
+    /// The separable shortcut of the projection agrees with the SOCP wherever it applies, and
+    /// the SOCP's answer lies in the set.
+    #[test]
+    fn projection_shortcut_matches_the_conic_projection(seed in any::<u64>(), scale in 0.1f64..40.0, gamma in 5.0f64..16.0) {
+        use isac_uav::solver::region::{straight_line, FeasibleRegion};
+        use rand::{Rng, SeedableRng};
+        let sc = parse_scenario(&format!(r#"{{"channel":{{"model":"los"}},"time":{{"slots":12}},"sensing":{{"min_rate_bps_hz":{gamma}}}}}"#)).unwrap();
+        let sys = System::new(&sc);
+        let field = ChannelField::new(&sys);
+        let region = FeasibleRegion::new(&field).unwrap();
+        let c = Control::new(60.0);
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(seed);
+        let z: Vec<[f64; 2]> = straight_line(&sys).iter().map(|p| [p[0] + scale * rng.random_range(-1.0..1.0), p[1] + scale * rng.random_range(-1.0..1.0)]).collect();
+        let identity = vec![[1.0, 0.0, 1.0]; z.len()];
+        let conic = region.project_conic(&z, &identity, &c).expect("C is non-empty");
+        let fast = region.project(&z, &c).unwrap();
+        let cost = |q: &[[f64; 2]]| q.iter().zip(&z).map(|(a, b)| (a[0] - b[0]).powi(2) + (a[1] - b[1]).powi(2)).sum::<f64>();
+        // Both are (near-)minimisers of the same strictly convex problem.
+        prop_assert!((cost(&fast) - cost(&conic)).abs() <= 1e-6 * cost(&conic).max(1.0), "{} vs {}", cost(&fast), cost(&conic));
+        for (a, b) in fast.iter().zip(&conic) {
+            prop_assert!((a[0] - b[0]).hypot(a[1] - b[1]) <= 1e-3 * scale.max(1.0));
+        }
+    }
+}
+
 fn arc_value(h_d: &CVec, h_e: &CVec, k: &BeamCoefficients, w: &CVec) -> f64 {
     (1.0 + k.a * h_d.dotc(w).norm_sqr()).log2() - (1.0 + k.b * h_e.dotc(w).norm_sqr()).log2()
 }

@@ -112,6 +112,16 @@ impl FeasibleRegion {
     /// Projection in a block-diagonal metric: `min Σ_s ½(q_s − z_s)ᵀM_s(q_s − z_s)` over `C`,
     /// `M_s = [[m₀, m₁], [m₁, m₂]]` symmetric positive definite (2×2 per slot, so P stays banded).
     pub fn project_metric(&self, z: &[Point2], metrics: &[[f64; 3]], control: &Control) -> Option<Vec<Point2>> {
+        if metrics.iter().all(|m| m[1] == 0.0 && m[0] == m[2]) {
+            if let Some(q) = self.separable_projection(z) {
+                return Some(q);
+            }
+        }
+        self.project_conic(z, metrics, control)
+    }
+
+    /// [`FeasibleRegion::project_metric`] always through the SOCP (no separable shortcut).
+    pub fn project_conic(&self, z: &[Point2], metrics: &[[f64; 3]], control: &Control) -> Option<Vec<Point2>> {
         let mut prog = self.program(z);
         // Scale so the mean diagonal is 1: the conditioning of the KKT system stays that of C.
         let mean = metrics.iter().map(|m| 0.5 * (m[0] + m[2])).sum::<f64>() / metrics.len().max(1) as f64;
@@ -129,6 +139,29 @@ impl FeasibleRegion {
             ConicStatus::Solved { .. } => Some(self.polish((0..z.len()).map(|s| [sol.x[2 * s], sol.x[2 * s + 1]]).collect())),
             ConicStatus::Infeasible | ConicStatus::Unbounded | ConicStatus::Failed(_) => None,
         }
+    }
+
+    /// Exact projection without a conic solve when the speed limits are inactive. Dropping the
+    /// mobility constraints leaves `C' ⊇ C` = {q₁ = start, q_s in its sensing disc}, whose
+    /// projection in any per-slot isotropic metric is the per-slot clip onto the disc. If that
+    /// point already meets every speed limit it lies in `C`, and a minimiser over a superset that
+    /// lies in the set is the minimiser over the set. `None` when a speed limit would be violated.
+    fn separable_projection(&self, z: &[Point2]) -> Option<Vec<Point2>> {
+        let sys = &self.sys;
+        let mut q: Vec<Point2> = z.to_vec();
+        q[0] = sys.start_m;
+        for (s, p) in q.iter_mut().enumerate().skip(1) {
+            let e = sys.target_m[s];
+            let r = self.sensing_radius_m[s];
+            let d = dist(*p, e);
+            if d > r {
+                let f = r / d * (1.0 - 1e-12);
+                *p = [e[0] + (p[0] - e[0]) * f, e[1] + (p[1] - e[1]) * f];
+            }
+        }
+        let d_max = sys.max_step_m;
+        let steps_ok = q.windows(2).all(|w| dist(w[0], w[1]) <= d_max) && dist(q[q.len() - 1], sys.end_m) <= d_max;
+        steps_ok.then_some(q)
     }
 
     /// Constraint rows of `C` over variables `x[2s], x[2s+1] = q_s`.
