@@ -154,7 +154,9 @@ async fn main() {
                     }
                     assert_eq!(status, 503, "unexpected status");
                     rejected.fetch_add(1, Ordering::Relaxed);
-                    tokio::time::sleep(Duration::from_millis(20)).await;
+                    // Back off briefly (Retry-After is a whole second; this keeps the queue full
+                    // without a retry storm that would steal the workers' CPU).
+                    tokio::time::sleep(Duration::from_millis(50)).await;
                 }
             }
         }));
