@@ -593,6 +593,11 @@ async fn openapi_document_and_docs() {
         "/v1/jobs/{id}",
         "/v1/jobs/{id}/result",
         "/v1/jobs/{id}/events",
+        "/v1/jobs/{id}/plots/trajectory.svg",
+        "/v1/jobs/{id}/plots/convergence.svg",
+        "/v1/sweeps",
+        "/v1/sweeps/{id}",
+        "/v1/sweeps/{id}/plots/{metric}.svg",
         "/v1/solve",
         "/v1/scenarios/validate",
         "/v1/scenarios/preset",
@@ -604,6 +609,12 @@ async fn openapi_document_and_docs() {
     }
     let preset = serde_json::to_value(isac_uav::model::paper_preset()).unwrap();
     assert_eq!(doc["paths"]["/v1/jobs"]["post"]["requestBody"]["content"]["application/json"]["example"], preset);
+    // SSE events are described as the objects clients parse them into.
+    let sse = &doc["paths"]["/v1/jobs/{id}/events"]["get"]["responses"]["200"]["content"]["text/event-stream"]["schema"];
+    assert_eq!(sse["$ref"], "#/components/schemas/SseEvent");
+    for field in ["id", "event", "data", "retry"] {
+        assert!(doc["components"]["schemas"]["SseEvent"]["properties"][field].is_object(), "SseEvent.{field}");
+    }
     let record = &doc["components"]["schemas"]["JobRecord"]["properties"];
     assert!(record["created_at"]["description"].is_string());
     assert!(doc["components"]["schemas"]["Progress"]["properties"]["objective_bps_hz"]["description"]
@@ -617,4 +628,38 @@ async fn openapi_document_and_docs() {
     let docs = client.get(format!("{base}/docs/")).send().await.unwrap();
     assert_eq!(docs.status(), StatusCode::OK);
     assert!(docs.text().await.unwrap().contains("swagger"));
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn sync_solve_jumps_the_queue() {
+    let (_server, client, base) = start(Config { workers: 1, ..config() }).await;
+    // One running and three queued jobs of ~2 s each: behind them the solve would wait ~8 s.
+    let mut ids = Vec::new();
+    for _ in 0..4 {
+        ids.push(submit_ok(&client, &base, &slow(2.0)).await);
+    }
+    let started = Instant::now();
+    let resp = client.post(format!("{base}/v1/solve")).json(&small()).send().await.unwrap();
+    assert_eq!(resp.status(), StatusCode::OK);
+    let result: Value = resp.json().await.unwrap();
+    assert_eq!(result["status"], "converged");
+    assert!(started.elapsed() < Duration::from_secs(6), "sync solve took {:?}", started.elapsed());
+    for id in &ids {
+        let _ = client.delete(format!("{base}/v1/jobs/{id}")).send().await.unwrap();
+    }
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn sync_solve_that_waited_answers_best_so_far() {
+    // The only worker is busy for ~1.5 s, longer than the 1 s sync timeout: the solve still
+    // answers 200 with what it reached, `status: time_limit`.
+    let (_server, client, base) = start(Config { workers: 1, sync_timeout_s: 1.0, ..config() }).await;
+    let busy = submit_ok(&client, &base, &slow(1.5)).await;
+    wait_until(&client, &base, &busy, Duration::from_secs(20), |j| j["state"] == "running").await;
+    let started = Instant::now();
+    let resp = client.post(format!("{base}/v1/solve")).json(&medium()).send().await.unwrap();
+    assert_eq!(resp.status(), StatusCode::OK);
+    let result: Value = resp.json().await.unwrap();
+    assert_eq!(result["status"], "time_limit", "{}", result["status"]);
+    assert!(started.elapsed() < Duration::from_secs(15), "sync solve took {:?}", started.elapsed());
 }

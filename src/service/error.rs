@@ -58,6 +58,10 @@ pub enum AppError {
     InvalidScenario(Vec<FieldError>),
     /// 422: an `Idempotency-Key` reused with a different body.
     IdempotencyMismatch(String),
+    /// 422: the sweep request is invalid (every problem with its path).
+    InvalidSweep(Vec<FieldError>),
+    /// 422: a sweep whose values are not numbers cannot be plotted.
+    NotPlottable(String),
     /// 503: job queue full; retry after the given seconds.
     QueueFull { retry_after_s: u64 },
     /// 503: shutting down.
@@ -87,7 +91,10 @@ impl AppError {
             AppError::Conflict { .. } => StatusCode::CONFLICT,
             AppError::PayloadTooLarge(_) => StatusCode::PAYLOAD_TOO_LARGE,
             AppError::UnsupportedMediaType(_) => StatusCode::UNSUPPORTED_MEDIA_TYPE,
-            AppError::InvalidScenario(_) | AppError::IdempotencyMismatch(_) => StatusCode::UNPROCESSABLE_ENTITY,
+            AppError::InvalidScenario(_)
+            | AppError::IdempotencyMismatch(_)
+            | AppError::InvalidSweep(_)
+            | AppError::NotPlottable(_) => StatusCode::UNPROCESSABLE_ENTITY,
             AppError::QueueFull { .. } | AppError::Unavailable(_) => StatusCode::SERVICE_UNAVAILABLE,
             AppError::Timeout(_) => StatusCode::GATEWAY_TIMEOUT,
             AppError::Internal(_) => StatusCode::INTERNAL_SERVER_ERROR,
@@ -122,6 +129,14 @@ impl AppError {
                 Some(errors.clone()),
                 None,
             ),
+            AppError::InvalidSweep(errors) => (
+                "invalid-sweep",
+                "Invalid sweep",
+                format!("the sweep has {} problem{}", errors.len(), if errors.len() == 1 { "" } else { "s" }),
+                Some(errors.clone()),
+                None,
+            ),
+            AppError::NotPlottable(d) => ("not-plottable", "Sweep cannot be plotted", d.clone(), None, None),
             AppError::IdempotencyMismatch(d) => {
                 ("idempotency-key-reused", "Idempotency key reused with a different body", d.clone(), None, None)
             }

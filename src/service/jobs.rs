@@ -240,6 +240,10 @@ pub struct Job {
     state_tx: watch::Sender<JobState>,
     events_tx: watch::Sender<u64>,
     attachment: OnceLock<Attachment>,
+    /// A wall-clock deadline (synchronous solves): the solver's time limit is cut to the time
+    /// left when a worker starts the job, so a solve that waited in the queue still answers in
+    /// time with its best-so-far result (`status: time_limit`).
+    deadline: OnceLock<Instant>,
 }
 
 impl Job {
@@ -272,6 +276,7 @@ impl Job {
             state_tx,
             events_tx,
             attachment: OnceLock::new(),
+            deadline: OnceLock::new(),
         };
         {
             let mut inner = job.lock();
@@ -306,6 +311,7 @@ impl Job {
             state_tx,
             events_tx,
             attachment: OnceLock::new(),
+            deadline: OnceLock::new(),
         };
         {
             let mut inner = job.lock();
@@ -361,6 +367,20 @@ impl Job {
 
     pub fn state(&self) -> JobState {
         self.lock().state
+    }
+
+    /// Set the job's deadline (once; later calls are ignored).
+    pub fn set_deadline(&self, deadline: Instant) {
+        let _ = self.deadline.set(deadline);
+    }
+
+    /// The solver time limit if the job started now, s.
+    pub fn effective_time_limit_s(&self) -> f64 {
+        let limit = self.scenario.solver.time_limit_s;
+        match self.deadline.get() {
+            Some(d) => limit.min(d.saturating_duration_since(Instant::now()).as_secs_f64()),
+            None => limit,
+        }
     }
 
     pub fn result(&self) -> Option<Arc<SolveResult>> {
@@ -589,6 +609,22 @@ impl WorkQueue {
         Ok(())
     }
 
+    /// Like [`WorkQueue::try_push`], but ahead of every queued job (synchronous solves, whose
+    /// caller is waiting).
+    pub fn try_push_front(&self, job: Arc<Job>) -> Result<(), EnqueueError> {
+        let mut inner = self.lock();
+        if inner.closed {
+            return Err(EnqueueError::Closed);
+        }
+        if inner.items.len() >= self.capacity {
+            return Err(EnqueueError::Full);
+        }
+        inner.items.push_front(job);
+        drop(inner);
+        self.ready.notify_one();
+        Ok(())
+    }
+
     /// Remove a queued job (after it was cancelled), freeing its slot.
     pub fn remove(&self, id: Uuid) {
         self.lock().items.retain(|j| j.id != id);
@@ -704,6 +740,14 @@ impl WorkerPool {
         self.queue.try_push(job)
     }
 
+    /// Queue a job ahead of the others (see [`WorkQueue::try_push_front`]).
+    pub fn submit_priority(&self, job: Arc<Job>) -> Result<(), EnqueueError> {
+        if self.is_shutting_down() {
+            return Err(EnqueueError::Closed);
+        }
+        self.queue.try_push_front(job)
+    }
+
     /// Stop taking jobs and cancel everything queued or running, without waiting.
     pub fn abort(&self) {
         self.shutting_down.store(true, Ordering::SeqCst);
@@ -760,7 +804,7 @@ fn run_job(job: &Arc<Job>, metrics: &Metrics) {
         "job started"
     );
     let started = Instant::now();
-    let control = Control::with_cancel(job.scenario.solver.time_limit_s, job.cancel.clone());
+    let control = Control::with_cancel(job.effective_time_limit_s(), job.cancel.clone());
     let outcome = std::panic::catch_unwind(AssertUnwindSafe(|| {
         let mut observer = |r: &IterationRecord| job.on_iteration(r);
         solver::solve(&job.scenario, &control, &mut observer, ReportOptions::default())

@@ -19,6 +19,7 @@ pub mod openapi;
 pub mod routes;
 pub mod sqlite;
 pub mod store;
+pub mod sweeps;
 pub mod telemetry;
 
 use std::net::SocketAddr;
@@ -203,8 +204,10 @@ pub struct AppState {
     pub store: Arc<dyn JobStore>,
     pub pool: Arc<WorkerPool>,
     pub metrics: Arc<Metrics>,
-    /// Serialises (idempotency check, enqueue, insert) of submissions.
+    /// Serialises (idempotency check, enqueue, insert) of submissions and sweep feeding.
     pub submit_lock: Arc<Mutex<()>>,
+    /// Parameter sweeps ([`sweeps`]).
+    pub sweeps: Arc<sweeps::SweepManager>,
 }
 
 impl AppState {
@@ -224,6 +227,7 @@ impl AppState {
     /// capacity) before the workers start taking jobs.
     pub fn with_store(config: Config, store: Arc<dyn JobStore>) -> Result<Self, String> {
         let recovered = store.recover()?;
+        let sweeps = Arc::new(sweeps::SweepManager::open(&config)?);
         let metrics = Arc::new(Metrics::default());
         let pool = WorkerPool::start(config.workers, config.queue_capacity, metrics.clone());
         if !recovered.is_empty() {
@@ -234,7 +238,7 @@ impl AppState {
                 break;
             }
         }
-        Ok(AppState { config: Arc::new(config), store, pool, metrics, submit_lock: Arc::new(Mutex::new(())) })
+        Ok(AppState { config: Arc::new(config), store, pool, metrics, submit_lock: Arc::new(Mutex::new(())), sweeps })
     }
 }
 
@@ -246,6 +250,11 @@ pub fn app(state: AppState) -> Router {
         .route("/v1/jobs/{id}", get(routes::get_job).delete(routes::cancel_job))
         .route("/v1/jobs/{id}/result", get(routes::get_result))
         .route("/v1/jobs/{id}/events", get(routes::job_events))
+        .route("/v1/jobs/{id}/plots/trajectory.svg", get(routes::job_trajectory_plot))
+        .route("/v1/jobs/{id}/plots/convergence.svg", get(routes::job_convergence_plot))
+        .route("/v1/sweeps", post(sweeps::submit_sweep).get(sweeps::list_sweeps))
+        .route("/v1/sweeps/{id}", get(sweeps::get_sweep).delete(sweeps::cancel_sweep))
+        .route("/v1/sweeps/{id}/plots/{file}", get(sweeps::sweep_plot))
         .route("/v1/solve", post(routes::solve_sync))
         .route("/v1/scenarios/validate", post(routes::validate_scenario))
         .route("/v1/scenarios/preset", get(routes::preset))
@@ -370,15 +379,18 @@ pub async fn spawn(config: Config) -> std::io::Result<Server> {
     let grace = Duration::from_secs_f64(config.shutdown_grace_s);
     let sweep_interval = config.sweep_interval;
     let state = AppState::open(config).map_err(std::io::Error::other)?;
+    sweeps::SweepManager::resume(&state);
     let router = app(state.clone());
     let (tx, rx) = watch::channel(false);
     // Retention sweep: once now, then every interval, until shutdown.
     let store = state.store.clone();
+    let sweep_mgr = state.sweeps.clone();
     let mut sweep_rx = rx.clone();
     tokio::spawn(async move {
         loop {
             let s = store.clone();
-            match tokio::task::spawn_blocking(move || s.sweep()).await {
+            let m = sweep_mgr.clone();
+            match tokio::task::spawn_blocking(move || s.sweep().and_then(|n| Ok(n + m.retention()?))).await {
                 Ok(Err(e)) => tracing::error!(error = %e, "retention sweep failed"),
                 Err(e) => tracing::error!(error = %e, "retention sweep panicked"),
                 Ok(Ok(_)) => {}

@@ -5,7 +5,8 @@ use utoipa::{Modify, OpenApi};
 
 use super::error::Problem;
 use super::jobs::{JobRecord, JobState, Progress};
-use super::routes::{self, Health, JobList};
+use super::routes::{self, Health, JobList, SseEvent};
+use super::sweeps::{self, SweepList, SweepProgress, SweepRecord};
 
 /// The whole API.
 #[derive(OpenApi)]
@@ -29,6 +30,13 @@ use super::routes::{self, Health, JobList};
             `solver.upper_bound = true`, `time.slots × uav.tx_antennas ≤ --max-bound-work` (default 65536). \
             `solver.time_limit_s` above `--max-time-limit-s` (default 300) is clamped, visible in the job's \
             `scenario`.\n\n\
+            **Sweeps.** `POST /v1/sweeps` runs every (value, algorithm) point of a parameter sweep as a job on the \
+            same worker pool and queue: accepted when the queue is not full (else 503 + Retry-After), then fed in \
+            as slots free up (at most 2 × workers of its points queued or running at once), so a sweep of up to \
+            1000 points is never refused for its size. `GET /v1/sweeps/{id}` lists the finished points in plan \
+            order (`Accept: text/csv` for CSV); `DELETE` cancels the rest. Sweeps are stored in the same database \
+            and resume after a restart (points already finished are kept). Point jobs do not appear in \
+            `GET /v1/jobs`.\n\n\
             **Authentication.** With `--api-key`, every `/v1/*` request needs `Authorization: Bearer <key>` \
             (401 with `WWW-Authenticate: Bearer` otherwise); `/healthz`, `/readyz`, `/openapi.json` and `/docs` \
             stay open, `/metrics` too unless `--metrics-require-key`.",
@@ -41,6 +49,13 @@ use super::routes::{self, Health, JobList};
         routes::cancel_job,
         routes::get_result,
         routes::job_events,
+        routes::job_trajectory_plot,
+        routes::job_convergence_plot,
+        sweeps::submit_sweep,
+        sweeps::list_sweeps,
+        sweeps::get_sweep,
+        sweeps::cancel_sweep,
+        sweeps::sweep_plot,
         routes::solve_sync,
         routes::validate_scenario,
         routes::preset,
@@ -49,17 +64,19 @@ use super::routes::{self, Health, JobList};
         routes::metrics,
     ),
     components(schemas(
-        JobRecord, JobState, Progress, JobList, Problem, Health,
+        JobRecord, JobState, Progress, JobList, Problem, Health, SseEvent,
+        SweepRecord, SweepProgress, SweepList, crate::sweep::SweepRequest, crate::sweep::SweepPoint,
         crate::model::ScenarioInput, crate::model::Scenario, crate::model::FieldError,
         crate::solver::SolveResult, crate::solver::Status, crate::solver::IterationRecord
     )),
     tags(
         (name = "jobs", description = "Asynchronous solves"),
+        (name = "sweeps", description = "Parameter sweeps: one job per (value, algorithm) on the worker pool"),
         (name = "solve", description = "Synchronous solve"),
         (name = "scenarios", description = "Scenario validation and the paper preset"),
         (name = "ops", description = "Health, readiness and metrics")
     ),
-    modifiers(&PresetExample, &ExpandedDescriptions, &BearerAuth)
+    modifiers(&PresetExample, &ExpandedDescriptions, &AnyJsonValues, &BearerAuth)
 )]
 pub struct ApiDoc;
 
@@ -69,7 +86,10 @@ pub struct PresetExample;
 impl Modify for PresetExample {
     fn modify(&self, openapi: &mut OpenApiDoc) {
         let preset = serde_json::to_value(crate::model::paper_preset()).expect("preset serialises");
-        for item in openapi.paths.paths.values_mut() {
+        for (path, item) in openapi.paths.paths.iter_mut() {
+            if path.starts_with("/v1/sweeps") {
+                continue; // a sweep request, with its own example
+            }
             for op in [&mut item.post, &mut item.put].into_iter().flatten() {
                 if let Some(body) = op.request_body.as_mut() {
                     for content in body.content.values_mut() {
@@ -125,6 +145,32 @@ impl Modify for ExpandedDescriptions {
                     obj.entry("description").or_insert_with(|| desc.clone());
                 }
             }
+        }
+        if let Ok(updated) = serde_json::from_value::<OpenApiDoc>(doc) {
+            *openapi = updated;
+        }
+    }
+}
+
+/// A swept value is any JSON the field accepts (a number, a string, an object, ...), but
+/// `crate::sweep` declares it `Object`: make `SweepPoint.value` and `SweepRequest.values[]`
+/// any-type schemas so numeric values conform.
+pub struct AnyJsonValues;
+
+impl Modify for AnyJsonValues {
+    fn modify(&self, openapi: &mut OpenApiDoc) {
+        let Ok(mut doc) = serde_json::to_value(&*openapi) else { return };
+        let any = |description: &str| {
+            serde_json::json!({
+                "type": ["number", "string", "boolean", "object", "array", "null"],
+                "description": description
+            })
+        };
+        if let Some(v) = doc.pointer_mut("/components/schemas/SweepPoint/properties/value") {
+            *v = any("The parameter's value at this point (any JSON the field accepts).");
+        }
+        if let Some(v) = doc.pointer_mut("/components/schemas/SweepRequest/properties/values/items") {
+            *v = any("A value of the parameter (any JSON the field accepts).");
         }
         if let Ok(updated) = serde_json::from_value::<OpenApiDoc>(doc) {
             *openapi = updated;

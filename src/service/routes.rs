@@ -37,7 +37,7 @@ pub struct ScenarioBody {
     pub scenario: Scenario,
 }
 
-fn is_json_content_type(headers: &HeaderMap) -> Result<(), AppError> {
+pub(crate) fn is_json_content_type(headers: &HeaderMap) -> Result<(), AppError> {
     let Some(value) = headers.get(header::CONTENT_TYPE) else {
         return Err(AppError::UnsupportedMediaType("expected `Content-Type: application/json`".into()));
     };
@@ -77,7 +77,7 @@ fn parse_job_id(id: &str) -> Result<Uuid, AppError> {
     Uuid::parse_str(id).map_err(|_| AppError::NotFound(format!("no job `{id}`")))
 }
 
-fn find_job(state: &AppState, id: &str) -> Result<Arc<Job>, AppError> {
+pub(crate) fn find_job(state: &AppState, id: &str) -> Result<Arc<Job>, AppError> {
     let uuid = parse_job_id(id)?;
     state.store.get(uuid).ok_or_else(|| AppError::NotFound(format!("no job `{id}`")))
 }
@@ -252,6 +252,19 @@ pub async fn get_result(State(state): State<AppState>, Path(id): Path<String>) -
     }
 }
 
+/// One server-sent event as a client parses it (every field is a string on the wire).
+#[derive(Debug, Serialize, Deserialize, ToSchema)]
+pub struct SseEvent {
+    /// Event id: 1, 2, ... (send as `Last-Event-ID` to resume).
+    pub id: Option<String>,
+    /// `progress`, `state` or `done`.
+    pub event: Option<String>,
+    /// JSON text: a `Progress` for `progress`, `{state, at}` for `state`, `{state}` for `done`.
+    pub data: Option<String>,
+    /// Reconnection delay, ms (not sent by this server).
+    pub retry: Option<String>,
+}
+
 fn sse_event(e: &JobEvent) -> Event {
     Event::default().id(e.id.to_string()).event(e.kind.as_str()).data(e.data.clone())
 }
@@ -268,7 +281,7 @@ fn sse_event(e: &JobEvent) -> Event {
     responses(
         (status = 200, description = "`text/event-stream`. Events `progress` (data: {iteration, objective_bps_hz, elapsed_ms}), \
             `state` (data: {state, at}) and a final `done` (data: {state}); ids increase by one. The stream closes after `done`.",
-            content_type = "text/event-stream", body = String),
+            content_type = "text/event-stream", body = SseEvent),
         (status = 404, description = "Unknown job.", body = Problem, content_type = "application/problem+json")
     )
 )]
@@ -407,13 +420,17 @@ pub async fn list_jobs(
     request_body(content = crate::model::ScenarioInput, content_type = "application/json",
         description = "Scenario; `solver.time_limit_s` is clamped to the server's sync timeout (and `--max-time-limit-s`)."),
     responses(
-        (status = 200, description = "The result (MODEL.md §6).", body = SolveResult),
+        (status = 200, description = "The result (MODEL.md §6). The solve runs ahead of queued jobs and its time limit \
+            counts from the request, so a solve that cannot finish within the sync timeout answers its best-so-far \
+            result with `status: time_limit`.", body = SolveResult),
         (status = 400, description = "Malformed JSON.", body = Problem, content_type = "application/problem+json"),
         (status = 413, description = "Body too large.", body = Problem, content_type = "application/problem+json"),
         (status = 415, description = "Not application/json.", body = Problem, content_type = "application/problem+json"),
         (status = 422, description = "Invalid scenario or a server cost limit exceeded.", body = Problem, content_type = "application/problem+json"),
         (status = 503, description = "Queue full or shutting down.", body = Problem, content_type = "application/problem+json"),
-        (status = 504, description = "No result within the sync timeout.", body = Problem, content_type = "application/problem+json")
+        (status = 500, description = "The solver crashed (a bug).", body = Problem, content_type = "application/problem+json"),
+        (status = 504, description = "No worker became free within the sync timeout (every worker busy with long jobs).",
+            body = Problem, content_type = "application/problem+json")
     )
 )]
 pub async fn solve_sync(State(state): State<AppState>, headers: HeaderMap, body: ScenarioBody) -> Result<Response, AppError> {
@@ -422,12 +439,17 @@ pub async fn solve_sync(State(state): State<AppState>, headers: HeaderMap, body:
     let timeout_s = state.config.sync_timeout_s;
     scenario.solver.time_limit_s = scenario.solver.time_limit_s.min(timeout_s);
     let job = Job::with_request_id(scenario, request_id(&headers));
+    // The caller waits: the job goes ahead of queued jobs, and its time limit counts from now,
+    // so time spent waiting for a worker is taken off the solve and the answer still comes
+    // within the sync timeout (best so far, `status: time_limit`).
+    job.set_deadline(std::time::Instant::now() + Duration::from_secs_f64(timeout_s));
     {
         // Same lock as submissions, so that their capacity check stays valid.
         let _guard = state.submit_lock.lock().unwrap_or_else(|e| e.into_inner());
-        state.pool.submit(job.clone()).map_err(enqueue_error)?;
+        state.pool.submit_priority(job.clone()).map_err(enqueue_error)?;
     }
-    // The solver stops itself at the time limit; allow queueing and the final bookkeeping.
+    // The solver stops itself at the deadline; allow for a worker to free up and the final
+    // bookkeeping.
     let mut st = job.wait_terminal(Duration::from_secs_f64(timeout_s + 5.0)).await;
     if !st.is_terminal() {
         job.cancel();
@@ -537,6 +559,65 @@ pub async fn readyz(State(state): State<AppState>) -> Response {
 pub async fn metrics(State(state): State<AppState>) -> Response {
     let body = state.metrics.render(&state);
     ([(header::CONTENT_TYPE, "text/plain; version=0.0.4; charset=utf-8")], body).into_response()
+}
+
+fn svg_response(svg: String) -> Response {
+    ([(header::CONTENT_TYPE, "image/svg+xml")], svg).into_response()
+}
+
+fn finished_result(job: &Job) -> Result<Arc<SolveResult>, AppError> {
+    let st = job.state();
+    match job.result() {
+        Some(r) if st.is_terminal() => Ok(r),
+        _ => Err(AppError::Conflict {
+            detail: format!("job {} is {} and has no result to plot", job.id, st.as_str()),
+            state: Some(st.as_str().to_string()),
+        }),
+    }
+}
+
+/// The UAV trajectory of a finished job, with the device, target, start and end (SVG).
+#[utoipa::path(
+    get,
+    path = "/v1/jobs/{id}/plots/trajectory.svg",
+    tag = "jobs",
+    params(("id" = String, Path, description = "Job id (UUID)")),
+    responses(
+        (status = 200, description = "The plot.", content_type = "image/svg+xml", body = String),
+        (status = 404, description = "Unknown job.", body = Problem, content_type = "application/problem+json"),
+        (status = 409, description = "The job has no result (yet); `state` says where it is.", body = Problem,
+            content_type = "application/problem+json")
+    )
+)]
+pub async fn job_trajectory_plot(State(state): State<AppState>, Path(id): Path<String>) -> Result<Response, AppError> {
+    let job = find_job(&state, &id)?;
+    let result = finished_result(&job)?;
+    let label = result.algorithm.as_str();
+    let title = format!("UAV trajectory ({label}, {:?})", result.status);
+    let svg = crate::plot::trajectory_svg(&job.scenario, &[(label, &result)], &title).map_err(AppError::Internal)?;
+    Ok(svg_response(svg))
+}
+
+/// The convergence history (objective per outer iteration) of a finished job (SVG).
+#[utoipa::path(
+    get,
+    path = "/v1/jobs/{id}/plots/convergence.svg",
+    tag = "jobs",
+    params(("id" = String, Path, description = "Job id (UUID)")),
+    responses(
+        (status = 200, description = "The plot.", content_type = "image/svg+xml", body = String),
+        (status = 404, description = "Unknown job.", body = Problem, content_type = "application/problem+json"),
+        (status = 409, description = "The job has no result (yet); `state` says where it is.", body = Problem,
+            content_type = "application/problem+json")
+    )
+)]
+pub async fn job_convergence_plot(State(state): State<AppState>, Path(id): Path<String>) -> Result<Response, AppError> {
+    let job = find_job(&state, &id)?;
+    let result = finished_result(&job)?;
+    let label = result.algorithm.as_str();
+    let svg = crate::plot::convergence_svg(&[(label, &result.convergence)], &format!("Convergence ({label})"))
+        .map_err(AppError::Internal)?;
+    Ok(svg_response(svg))
 }
 
 pub async fn not_found() -> AppError {
