@@ -27,7 +27,6 @@ pub struct SweepRequest {
     /// Dotted path of the swept field, e.g. `sensing.min_rate_bps_hz` or `uav.tx_power_dbm`.
     pub parameter: String,
     /// Values the parameter takes, in order (any JSON the field accepts).
-    #[schema(value_type = Vec<Object>)]
     pub values: Vec<Value>,
     /// Algorithms run at every value. Default: all five.
     #[serde(default = "all_algorithms")]
@@ -60,7 +59,7 @@ pub struct SweepPlan {
 /// One point of a finished sweep.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize, ToSchema)]
 pub struct SweepPoint {
-    #[schema(value_type = Object)]
+    /// The parameter's value at this point (any JSON the field accepts).
     pub value: Value,
     pub algorithm: Algorithm,
     pub status: Status,
