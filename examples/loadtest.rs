@@ -1,7 +1,8 @@
 //! Bounded load test of the HTTP service (loopback only).
 //!
 //! ```sh
-//! cargo run --release --example loadtest -- [--jobs 400] [--concurrency 16] [--duration-s 60] [--workers 2] [--get-rate 200]
+//! cargo run --release --example loadtest -- [--jobs 400] [--concurrency 16] [--duration-s 60] [--workers 2]
+//!     [--get-rate 200] [--data-dir DIR]
 //! ```
 //!
 //! 1. Bare solve rate: the same small scenario solved `jobs` times directly on `workers`
@@ -81,12 +82,14 @@ async fn main() {
 
     let bare = tokio::task::spawn_blocking(move || bare_rate(jobs, workers)).await.unwrap();
 
-    let server = service::spawn(Config {
-        addr: "127.0.0.1:0".into(),
-        workers,
-        queue_capacity: 64,
-        ..Config::default()
-    })
+    // `--data-dir DIR` measures the durable SQLite store; the default is its in-memory mode.
+    let args: Vec<String> = std::env::args().collect();
+    let data_dir = args.iter().position(|a| a == "--data-dir").and_then(|i| args.get(i + 1)).cloned();
+    let mut config = Config { addr: "127.0.0.1:0".into(), workers, queue_capacity: 64, ..Config::default() };
+    if let Some(dir) = &data_dir {
+        config.data_dir = dir.into();
+    }
+    let server = service::spawn(config)
     .await
     .expect("server starts");
     let base = server.url();
