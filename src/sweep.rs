@@ -27,6 +27,7 @@ pub struct SweepRequest {
     /// Dotted path of the swept field, e.g. `sensing.min_rate_bps_hz` or `uav.tx_power_dbm`.
     pub parameter: String,
     /// Values the parameter takes, in order (any JSON the field accepts).
+    #[schema(value_type = Vec<Object>)]
     pub values: Vec<Value>,
     /// Algorithms run at every value. Default: all five.
     #[serde(default = "all_algorithms")]
@@ -59,7 +60,7 @@ pub struct SweepPlan {
 /// One point of a finished sweep.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize, ToSchema)]
 pub struct SweepPoint {
-    /// The parameter's value at this point (any JSON the field accepts).
+    #[schema(value_type = Object)]
     pub value: Value,
     pub algorithm: Algorithm,
     pub status: Status,

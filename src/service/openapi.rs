@@ -76,7 +76,7 @@ use super::sweeps::{self, SweepList, SweepProgress, SweepRecord};
         (name = "scenarios", description = "Scenario validation and the paper preset"),
         (name = "ops", description = "Health, readiness and metrics")
     ),
-    modifiers(&PresetExample, &ExpandedDescriptions, &BearerAuth)
+    modifiers(&PresetExample, &ExpandedDescriptions, &AnyJsonValues, &BearerAuth)
 )]
 pub struct ApiDoc;
 
@@ -145,6 +145,32 @@ impl Modify for ExpandedDescriptions {
                     obj.entry("description").or_insert_with(|| desc.clone());
                 }
             }
+        }
+        if let Ok(updated) = serde_json::from_value::<OpenApiDoc>(doc) {
+            *openapi = updated;
+        }
+    }
+}
+
+/// A swept value is any JSON the field accepts (a number, a string, an object, ...), but
+/// `crate::sweep` declares it `Object`: make `SweepPoint.value` and `SweepRequest.values[]`
+/// any-type schemas so numeric values conform.
+pub struct AnyJsonValues;
+
+impl Modify for AnyJsonValues {
+    fn modify(&self, openapi: &mut OpenApiDoc) {
+        let Ok(mut doc) = serde_json::to_value(&*openapi) else { return };
+        let any = |description: &str| {
+            serde_json::json!({
+                "type": ["number", "string", "boolean", "object", "array", "null"],
+                "description": description
+            })
+        };
+        if let Some(v) = doc.pointer_mut("/components/schemas/SweepPoint/properties/value") {
+            *v = any("The parameter's value at this point (any JSON the field accepts).");
+        }
+        if let Some(v) = doc.pointer_mut("/components/schemas/SweepRequest/properties/values/items") {
+            *v = any("A value of the parameter (any JSON the field accepts).");
         }
         if let Ok(updated) = serde_json::from_value::<OpenApiDoc>(doc) {
             *openapi = updated;
