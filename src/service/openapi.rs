@@ -80,6 +80,10 @@ use super::sweeps::{self, SweepList, SweepProgress, SweepRecord};
 )]
 pub struct ApiDoc;
 
+/// The JSON-editing modifiers below must never fail quietly: a schema utoipa cannot read back
+/// (such as `{}`) would otherwise drop every later modification without a trace.
+const ROUND_TRIP: &str = "the OpenAPI document round-trips through serde_json";
+
 /// Puts the expanded paper preset as the example of every scenario request body.
 pub struct PresetExample;
 
@@ -118,7 +122,7 @@ const EXPANDED_PAIRS: [(&str, &str); 7] = [
 
 impl Modify for ExpandedDescriptions {
     fn modify(&self, openapi: &mut OpenApiDoc) {
-        let Ok(mut doc) = serde_json::to_value(&*openapi) else { return };
+        let mut doc = serde_json::to_value(&*openapi).expect(ROUND_TRIP);
         let Some(schemas) = doc.pointer_mut("/components/schemas").and_then(|s| s.as_object_mut()) else { return };
         for (expanded, input) in EXPANDED_PAIRS {
             let Some(source) = schemas.get(input).cloned() else { continue };
@@ -146,9 +150,7 @@ impl Modify for ExpandedDescriptions {
                 }
             }
         }
-        if let Ok(updated) = serde_json::from_value::<OpenApiDoc>(doc) {
-            *openapi = updated;
-        }
+        *openapi = serde_json::from_value(doc).expect(ROUND_TRIP);
     }
 }
 
@@ -159,7 +161,7 @@ pub struct AnyJsonValues;
 
 impl Modify for AnyJsonValues {
     fn modify(&self, openapi: &mut OpenApiDoc) {
-        let Ok(mut doc) = serde_json::to_value(&*openapi) else { return };
+        let mut doc = serde_json::to_value(&*openapi).expect(ROUND_TRIP);
         let any = |description: &str| {
             serde_json::json!({
                 "type": ["number", "string", "boolean", "object", "array", "null"],
@@ -172,9 +174,7 @@ impl Modify for AnyJsonValues {
         if let Some(v) = doc.pointer_mut("/components/schemas/SweepRequest/properties/values/items") {
             *v = any("A value of the parameter (any JSON the field accepts).");
         }
-        if let Ok(updated) = serde_json::from_value::<OpenApiDoc>(doc) {
-            *openapi = updated;
-        }
+        *openapi = serde_json::from_value(doc).expect(ROUND_TRIP);
     }
 }
 
@@ -184,7 +184,7 @@ pub struct BearerAuth;
 
 impl Modify for BearerAuth {
     fn modify(&self, openapi: &mut OpenApiDoc) {
-        let Ok(mut doc) = serde_json::to_value(&*openapi) else { return };
+        let mut doc = serde_json::to_value(&*openapi).expect(ROUND_TRIP);
         let scheme = serde_json::json!({
             "type": "http",
             "scheme": "bearer",
@@ -224,9 +224,7 @@ impl Modify for BearerAuth {
                 }
             }
         }
-        if let Ok(updated) = serde_json::from_value::<OpenApiDoc>(doc) {
-            *openapi = updated;
-        }
+        *openapi = serde_json::from_value(doc).expect(ROUND_TRIP);
     }
 }
 
