@@ -32,7 +32,7 @@ pub const EVENT_LOG_CAPACITY: usize = 2048;
 pub const PROGRESS_PERSIST_INTERVAL: Duration = Duration::from_millis(250);
 
 /// Lifecycle of a job.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize, ToSchema)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, PartialOrd, Ord, Hash, Serialize, Deserialize, ToSchema)]
 #[serde(rename_all = "snake_case")]
 pub enum JobState {
     /// Waiting in the queue for a worker.

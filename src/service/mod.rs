@@ -16,6 +16,7 @@ pub mod error;
 pub mod jobs;
 pub mod limits;
 pub mod openapi;
+pub mod repo;
 pub mod routes;
 pub mod sqlite;
 pub mod store;
