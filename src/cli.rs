@@ -32,6 +32,9 @@ pub enum Command {
     Preset,
     /// Run the HTTP service.
     Serve(crate::service::ServeArgs),
+    /// Run solver workers only (no job API): they claim jobs from the shared store
+    /// (`--database-url`), with health endpoints on `--health-addr`.
+    Worker(crate::service::WorkerArgs),
     /// Print the OpenAPI document.
     Openapi,
     /// Run a parameter sweep offline on all cores and print the sweep JSON (or CSV).
@@ -92,6 +95,7 @@ pub fn main() -> ExitCode {
             ExitCode::SUCCESS
         }
         Command::Serve(args) => crate::service::run_serve(args),
+        Command::Worker(args) => crate::service::run_worker(args),
         Command::Openapi => {
             println!("{}", crate::service::openapi_json());
             ExitCode::SUCCESS

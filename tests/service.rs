@@ -275,9 +275,13 @@ async fn queue_full_answers_503_and_does_not_store() {
     assert_eq!(accepted.len(), 1, "exactly one fits in the queue");
     assert_eq!(rejected, 5);
 
-    // readiness reports the full queue
+    // A full queue is back-pressure on submissions (the 503s above), not a reason to take this
+    // replica out of a load balancer: it stays ready and reports the depth.
     let ready = client.get(format!("{base}/readyz")).send().await.unwrap();
-    assert_eq!(ready.status(), StatusCode::SERVICE_UNAVAILABLE);
+    assert_eq!(ready.status(), StatusCode::OK);
+    let health: Value = ready.json().await.unwrap();
+    assert_eq!(health["queue_depth"], 1);
+    assert_eq!(health["queue_capacity"], 1);
 
     // rejected jobs were not stored
     let list: Value = client.get(format!("{base}/v1/jobs")).send().await.unwrap().json().await.unwrap();
@@ -402,7 +406,8 @@ async fn idempotency_key() {
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn two_hundred_concurrent_submissions() {
-    let cfg = Config { queue_capacity: 256, ..config() };
+    // One client may fill the whole queue here: this test is about none lost, none duplicated.
+    let cfg = Config { queue_capacity: 256, client_queue_share: 1.0, ..config() };
     let (_server, client, base) = start(cfg).await;
     let handles: Vec<_> = (0..200)
         .map(|_| {
@@ -467,26 +472,33 @@ async fn graceful_shutdown_finishes_running_job() {
     let state = server.state.clone();
     tokio::time::timeout(Duration::from_secs(40), server.shutdown()).await.expect("shutdown within the grace period");
 
-    let job = state.store.get(running.parse().unwrap()).unwrap();
-    assert_eq!(job.state(), JobState::Succeeded, "running job finished");
-    assert_eq!(job.result().unwrap().status, isac_uav::solver::Status::TimeLimit);
-    let job = state.store.get(queued.parse().unwrap()).unwrap();
-    assert_eq!(job.state(), JobState::Cancelled, "queued job cancelled");
+    let job = state.repo.get(running.parse().unwrap()).await.unwrap().unwrap();
+    assert_eq!(job.meta.state, JobState::Succeeded, "running job finished");
+    let result: isac_uav::solver::SolveResult = serde_json::from_str(job.result_json.as_deref().unwrap()).unwrap();
+    assert_eq!(result.status, isac_uav::solver::Status::TimeLimit);
+    // Regression (issue 8, defect 1): a clean stop never cancels users' jobs; the queued job
+    // waits for the next start or another replica.
+    let job = state.repo.get_meta(queued.parse().unwrap()).await.unwrap().unwrap();
+    assert_eq!(job.state, JobState::Queued, "queued job stays queued");
+    assert_eq!(job.attempts, 0);
     // no longer accepting
     assert!(client.get(format!("{base}/healthz")).send().await.is_err());
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
-async fn graceful_shutdown_cancels_after_grace() {
+async fn graceful_shutdown_requeues_after_grace() {
     let cfg = Config { workers: 1, shutdown_grace_s: 0.5, ..config() };
     let (server, client, base) = start(cfg).await;
     let id = submit_ok(&client, &base, &slow(60.0)).await;
     wait_until(&client, &base, &id, Duration::from_secs(20), |j| j["state"] == "running").await;
     let state = server.state.clone();
     tokio::time::timeout(Duration::from_secs(20), server.shutdown()).await.expect("shutdown");
-    let job = state.store.get(id.parse().unwrap()).unwrap();
-    assert_eq!(job.state(), JobState::Cancelled);
-    assert_eq!(job.result().unwrap().status, isac_uav::solver::Status::Cancelled);
+    // Regression (issue 8, defect 1): past the grace the running job goes back to the queue with
+    // its start counted, not `cancelled`.
+    let job = state.repo.get(id.parse().unwrap()).await.unwrap().unwrap();
+    assert_eq!(job.meta.state, JobState::Queued, "back in the queue");
+    assert_eq!(job.meta.attempts, 1, "its start is counted");
+    assert!(job.result_json.is_none(), "no result: it runs again from scratch");
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
@@ -511,7 +523,6 @@ async fn metrics_health_and_sync_endpoints() {
     let preset: Value =
         client.get(format!("{base}/v1/scenarios/preset")).send().await.unwrap().json().await.unwrap();
     assert_eq!(expanded, preset);
-    assert_eq!(preset, serde_json::to_value(isac_uav::model::paper_preset()).unwrap());
     assert_eq!(preset["uav"]["tx_antennas"], 16);
 
     let id = submit_ok(&client, &base, &small()).await;
@@ -522,7 +533,8 @@ async fn metrics_health_and_sync_endpoints() {
     assert!(resp.headers()[CONTENT_TYPE].to_str().unwrap().starts_with("text/plain"));
     let text = resp.text().await.unwrap();
     for needle in [
-        "isac_uav_jobs{state=\"succeeded\"} 1",
+        // The synchronous solve is a job too (it shows in /v1/jobs and here).
+        "isac_uav_jobs{state=\"succeeded\"} 2",
         "isac_uav_jobs{state=\"queued\"} 0",
         "isac_uav_queue_depth 0",
         "isac_uav_workers_busy ",

@@ -66,9 +66,30 @@ pub fn parse_scenario(text: &str) -> Result<Scenario, ScenarioError> {
 
 /// As [`parse_scenario`], from an already parsed JSON value.
 pub fn parse_scenario_value(value: serde_json::Value) -> Result<Scenario, ScenarioError> {
+    // serde lets a struct be written as a sequence of its fields; a scenario and its sections
+    // are objects only (`[]` is not the preset, `[{}, [7, 0.6]]` is not 7 slots).
+    let arrays = arrays_in_place_of_objects(&value);
+    if !arrays.is_empty() {
+        return Err(ScenarioError::Invalid(arrays));
+    }
     let input: ScenarioInput = serde_path_to_error::deserialize(value)
         .map_err(|e| ScenarioError::Invalid(vec![type_error(&e)]))?;
     expand(&input).map_err(ScenarioError::Invalid)
+}
+
+/// Every place where an array stands for an object: the document itself and its sections.
+fn arrays_in_place_of_objects(value: &serde_json::Value) -> Vec<FieldError> {
+    match value {
+        serde_json::Value::Array(_) => {
+            vec![FieldError { path: String::new(), message: "a scenario must be a JSON object, got an array".into() }]
+        }
+        serde_json::Value::Object(sections) => sections
+            .iter()
+            .filter(|(_, v)| v.is_array())
+            .map(|(k, _)| FieldError { path: k.clone(), message: "must be an object, got an array".into() })
+            .collect(),
+        _ => Vec::new(),
+    }
 }
 
 fn type_error(err: &serde_path_to_error::Error<serde_json::Error>) -> FieldError {

@@ -66,6 +66,12 @@ pub enum AppError {
     QueueFull { retry_after_s: u64 },
     /// 503: shutting down.
     Unavailable(String),
+    /// 429: this client holds its share of the queue (`--client-queue-share`); retry later.
+    ClientShareFull { share: u64, retry_after_s: u64 },
+    /// 503: the job store cannot write or be reached right now (disk full, database down).
+    StoreUnavailable(String),
+    /// 500: the job store's data is damaged; the detail names the store.
+    StoreIntegrity(String),
     /// 504: `/v1/solve` did not finish within the sync timeout.
     Timeout(String),
     /// 500: a bug (never for bad input).
@@ -95,7 +101,11 @@ impl AppError {
             | AppError::IdempotencyMismatch(_)
             | AppError::InvalidSweep(_)
             | AppError::NotPlottable(_) => StatusCode::UNPROCESSABLE_ENTITY,
-            AppError::QueueFull { .. } | AppError::Unavailable(_) => StatusCode::SERVICE_UNAVAILABLE,
+            AppError::QueueFull { .. } | AppError::Unavailable(_) | AppError::StoreUnavailable(_) => {
+                StatusCode::SERVICE_UNAVAILABLE
+            }
+            AppError::ClientShareFull { .. } => StatusCode::TOO_MANY_REQUESTS,
+            AppError::StoreIntegrity(_) => StatusCode::INTERNAL_SERVER_ERROR,
             AppError::Timeout(_) => StatusCode::GATEWAY_TIMEOUT,
             AppError::Internal(_) => StatusCode::INTERNAL_SERVER_ERROR,
         }
@@ -148,6 +158,15 @@ impl AppError {
                 None,
             ),
             AppError::Unavailable(d) => ("unavailable", "Service unavailable", d.clone(), None, None),
+            AppError::ClientShareFull { share, .. } => (
+                "client-share-full",
+                "Too many queued jobs from this client",
+                format!("this client already has {share} jobs queued, its share of the queue (--client-queue-share); retry later"),
+                None,
+                None,
+            ),
+            AppError::StoreUnavailable(d) => ("store-unavailable", "Job store unavailable", d.clone(), None, None),
+            AppError::StoreIntegrity(d) => ("store-integrity", "Job store integrity error", d.clone(), None, None),
             AppError::Timeout(d) => ("timeout", "Solve timed out", d.clone(), None, None),
             AppError::Internal(d) => ("internal", "Internal error", d.clone(), None, None),
         };
@@ -158,6 +177,18 @@ impl AppError {
             detail,
             errors,
             state,
+        }
+    }
+}
+
+impl From<super::repo::StoreError> for AppError {
+    fn from(e: super::repo::StoreError) -> Self {
+        use super::repo::StoreError as E;
+        match e {
+            E::Unavailable { .. } => AppError::StoreUnavailable(format!("{e}; retry later")),
+            E::Corrupt { .. } => AppError::StoreIntegrity(e.to_string()),
+            E::BadCursor(_) => AppError::BadRequest(e.to_string()),
+            E::Locked(_) => AppError::Internal(e.to_string()),
         }
     }
 }
@@ -179,8 +210,14 @@ impl IntoResponse for AppError {
         let mut resp = (status, body).into_response();
         let headers = resp.headers_mut();
         headers.insert(header::CONTENT_TYPE, HeaderValue::from_static("application/problem+json"));
-        if let AppError::QueueFull { retry_after_s } = self {
-            headers.insert(header::RETRY_AFTER, HeaderValue::from(retry_after_s));
+        match &self {
+            AppError::QueueFull { retry_after_s } | AppError::ClientShareFull { retry_after_s, .. } => {
+                headers.insert(header::RETRY_AFTER, HeaderValue::from(*retry_after_s));
+            }
+            AppError::StoreUnavailable(_) => {
+                headers.insert(header::RETRY_AFTER, HeaderValue::from(1u64));
+            }
+            _ => {}
         }
         if let AppError::Unauthorized(_) = self {
             headers.insert(header::WWW_AUTHENTICATE, HeaderValue::from_static("Bearer realm=\"isac-uav\""));

@@ -1,12 +1,13 @@
 //! HTTP handlers. Every handler carries `#[utoipa::path]`; every rejection is problem+json.
 
 use std::convert::Infallible;
-use std::sync::Arc;
+use std::net::SocketAddr;
 use std::time::Duration;
 
 use axum::body::Bytes;
 use axum::extract::rejection::{BytesRejection, FailedToBufferBody, QueryRejection};
-use axum::extract::{FromRequest, Path, Query, Request, State};
+use axum::extract::{ConnectInfo, FromRequest, FromRequestParts, Path, Query, Request, State};
+use axum::http::request::Parts;
 use axum::http::{header, HeaderMap, HeaderValue, StatusCode};
 use axum::response::sse::{Event, KeepAlive, Sse};
 use axum::response::{IntoResponse, Response};
@@ -16,11 +17,16 @@ use tokio_stream::wrappers::ReceiverStream;
 use utoipa::{IntoParams, ToSchema};
 use uuid::Uuid;
 
+use time::OffsetDateTime;
+
 use crate::model::{self, Scenario};
 use crate::solver::SolveResult;
 
 use super::error::{AppError, Problem};
-use super::jobs::{EnqueueError, EventKind, Job, JobEvent, JobRecord, JobState};
+use super::jobs::{JobRecord, JobState};
+use super::repo::{
+    CancelOutcome, EventKind, Inserted, JobFilter, JobFull, JobMeta, NewJob, Notice, Priority, StoredEvent,
+};
 use super::{limits, AppState};
 
 /// Longest `wait_ms` honoured by the long-poll, ms.
@@ -30,6 +36,9 @@ pub const DEFAULT_LIMIT: usize = 20;
 pub const MAX_LIMIT: usize = 100;
 /// `Retry-After` sent with a 503 when the queue is full, seconds.
 pub const RETRY_AFTER_S: u64 = 1;
+/// Waiters (long-poll, SSE, `/v1/solve`) look at the store at least this often, in case a notice
+/// was lost (e.g. while a PostgreSQL LISTEN connection reconnects).
+pub const WAIT_POLL: Duration = Duration::from_secs(1);
 
 /// A scenario body: content type checked, size limited, JSON parsed and validated.
 /// Every rejection is an [`AppError`], so it answers problem+json.
@@ -77,19 +86,95 @@ fn parse_job_id(id: &str) -> Result<Uuid, AppError> {
     Uuid::parse_str(id).map_err(|_| AppError::NotFound(format!("no job `{id}`")))
 }
 
-pub(crate) fn find_job(state: &AppState, id: &str) -> Result<Arc<Job>, AppError> {
+fn no_job(id: &str) -> AppError {
+    AppError::NotFound(format!("no job `{id}`"))
+}
+
+/// The full stored job, or 404.
+pub(crate) async fn find_job(state: &AppState, id: &str) -> Result<JobFull, AppError> {
     let uuid = parse_job_id(id)?;
-    state.store.get(uuid).ok_or_else(|| AppError::NotFound(format!("no job `{id}`")))
+    let found = state.repo.get(uuid).await;
+    state.health.record(&found);
+    found?.ok_or_else(|| no_job(id))
+}
+
+async fn find_meta(state: &AppState, id: &str) -> Result<JobMeta, AppError> {
+    let uuid = parse_job_id(id)?;
+    let found = state.repo.get_meta(uuid).await;
+    state.health.record(&found);
+    found?.ok_or_else(|| no_job(id))
 }
 
 fn json_response<T: Serialize>(status: StatusCode, body: &T) -> Response {
     (status, Json(body)).into_response()
 }
 
-fn enqueue_error(e: EnqueueError) -> AppError {
-    match e {
-        EnqueueError::Full => AppError::QueueFull { retry_after_s: RETRY_AFTER_S },
-        EnqueueError::Closed => AppError::Unavailable("the service is shutting down".into()),
+fn record_response(status: StatusCode, job: &JobFull) -> Result<Response, AppError> {
+    let mut resp = json_response(status, &JobRecord::from_full(job)?);
+    let loc = format!("/v1/jobs/{}", job.meta.id);
+    resp.headers_mut().insert(header::LOCATION, HeaderValue::from_str(&loc).expect("ascii location"));
+    Ok(resp)
+}
+
+/// Who is submitting, for the per-client share of the queue: the peer's IP address, or with
+/// `--trust-forwarded-for` the first address of `X-Forwarded-For` (behind a proxy every peer is
+/// the proxy).
+#[derive(Debug, Clone)]
+pub struct ClientId(pub Option<String>);
+
+impl<S: Send + Sync> FromRequestParts<S> for ClientId {
+    type Rejection = Infallible;
+
+    async fn from_request_parts(parts: &mut Parts, _state: &S) -> Result<Self, Self::Rejection> {
+        let trust = parts.extensions.get::<TrustForwardedFor>().is_some();
+        if trust {
+            if let Some(first) = parts
+                .headers
+                .get("x-forwarded-for")
+                .and_then(|v| v.to_str().ok())
+                .and_then(|v| v.split(',').next())
+                .map(str::trim)
+                .filter(|v| !v.is_empty())
+            {
+                return Ok(ClientId(Some(first.to_string())));
+            }
+        }
+        Ok(ClientId(parts.extensions.get::<ConnectInfo<SocketAddr>>().map(|c| c.0.ip().to_string())))
+    }
+}
+
+/// Marker extension: the server was told to trust `X-Forwarded-For`.
+#[derive(Debug, Clone, Copy)]
+pub struct TrustForwardedFor;
+
+fn idempotency_key(headers: &HeaderMap) -> Result<Option<String>, AppError> {
+    match headers.get("idempotency-key") {
+        None => Ok(None),
+        Some(v) => {
+            let k = v.to_str().map_err(|_| AppError::BadRequest("Idempotency-Key must be ASCII".into()))?.trim();
+            if k.is_empty() || k.len() > 255 {
+                return Err(AppError::BadRequest("Idempotency-Key must be 1..=255 characters".into()));
+            }
+            Ok(Some(k.to_string()))
+        }
+    }
+}
+
+/// Store a job: 503 when shutting down, the queue is full or the store cannot write; 429 when
+/// the client holds its share.
+async fn admit(state: &AppState, job: NewJob) -> Result<Inserted, AppError> {
+    if state.shutdown.is_cancelled() {
+        return Err(AppError::Unavailable("the service is shutting down".into()));
+    }
+    let inserted = state.repo.insert(job, state.admission()).await;
+    state.health.record(&inserted);
+    match inserted.map_err(|e| {
+        tracing::warn!(error = %e, "cannot store job");
+        AppError::from(e)
+    })? {
+        Inserted::QueueFull => Err(AppError::QueueFull { retry_after_s: RETRY_AFTER_S }),
+        Inserted::ClientShareFull { share } => Err(AppError::ClientShareFull { share, retry_after_s: RETRY_AFTER_S }),
+        other => Ok(other),
     }
 }
 
@@ -116,72 +201,56 @@ fn enqueue_error(e: EnqueueError) -> AppError {
         (status = 422, description = "Invalid scenario, a server cost limit exceeded (`--max-slot-antennas`, \
             `--max-bound-work`; the error names the limit and its value), or Idempotency-Key reused with another body.", body = Problem,
             content_type = "application/problem+json"),
-        (status = 503, description = "Queue full (see Retry-After) or shutting down.", body = Problem,
+        (status = 429, description = "This client already holds its share of the queue (`--client-queue-share`).",
+            body = Problem, content_type = "application/problem+json",
+            headers(("Retry-After" = u64, description = "Seconds"))),
+        (status = 500, description = "The job store's data is damaged (the detail names the store).", body = Problem,
+            content_type = "application/problem+json"),
+        (status = 503, description = "Queue full, the store cannot write, or shutting down.", body = Problem,
             content_type = "application/problem+json", headers(("Retry-After" = u64, description = "Seconds")))
     )
 )]
 pub async fn submit_job(
     State(state): State<AppState>,
+    client: ClientId,
     headers: HeaderMap,
     body: ScenarioBody,
 ) -> Result<Response, AppError> {
-    let key = match headers.get("idempotency-key") {
-        None => None,
-        Some(v) => {
-            let k = v.to_str().map_err(|_| AppError::BadRequest("Idempotency-Key must be ASCII".into()))?.trim();
-            if k.is_empty() || k.len() > 255 {
-                return Err(AppError::BadRequest("Idempotency-Key must be 1..=255 characters".into()));
-            }
-            Some(k.to_string())
-        }
-    };
+    let key = idempotency_key(&headers)?;
     // The fingerprint is of the scenario as submitted (expanded, before server limits).
     let fingerprint = serde_json::to_string(&body.scenario).expect("scenario serialises");
     let mut scenario = body.scenario;
     limits::apply(&state.config, &mut scenario)?;
-
-    // Check key, capacity, insert and enqueue under one lock so that concurrent retries with the
-    // same key create one job and a job refused by a full queue is never stored. Only
-    // submissions (all under this lock) fill the queue, so a free slot seen here stays free.
-    let guard = state.submit_lock.lock().unwrap_or_else(|e| e.into_inner());
-    if let Some(key) = &key {
-        if let Some(entry) = state.store.idempotent(key) {
-            drop(guard);
-            if entry.fingerprint != fingerprint {
+    let job = NewJob {
+        id: Uuid::new_v4(),
+        scenario_json: serde_json::to_string(&scenario).expect("scenario serialises"),
+        created_at: OffsetDateTime::now_utc(),
+        priority: Priority::Normal,
+        request_id: request_id(&headers),
+        client: client.0,
+        idempotency: key.clone().map(|k| (k, fingerprint)),
+        sweep: None,
+        deadline: None,
+    };
+    let id = job.id;
+    match admit(&state, job).await? {
+        Inserted::Existing { job, same_request } => {
+            if !same_request {
                 return Err(AppError::IdempotencyMismatch(format!(
-                    "Idempotency-Key `{key}` was used with a different scenario (job {})",
-                    entry.job.id
+                    "Idempotency-Key `{}` was used with a different scenario (job {})",
+                    key.unwrap_or_default(),
+                    job.id
                 )));
             }
-            return Ok(job_created_response(StatusCode::OK, &entry.job));
+            let full = find_job(&state, &job.id.to_string()).await?;
+            record_response(StatusCode::OK, &full)
+        }
+        _ => {
+            tracing::info!(job_id = %id, "job accepted");
+            let full = find_job(&state, &id.to_string()).await?;
+            record_response(StatusCode::ACCEPTED, &full)
         }
     }
-    if state.pool.is_shutting_down() {
-        return Err(enqueue_error(EnqueueError::Closed));
-    }
-    if state.pool.queue.is_full() {
-        return Err(enqueue_error(EnqueueError::Full));
-    }
-    let job = Job::with_request_id(scenario, request_id(&headers));
-    // Durable before it can run and before the 202.
-    state.store.insert(job.clone(), key.map(|k| (k, fingerprint))).map_err(|e| {
-        tracing::error!(error = %e, "cannot store job");
-        AppError::Unavailable("the job could not be stored; retry later".into())
-    })?;
-    if let Err(e) = state.pool.submit(job.clone()) {
-        state.store.remove(job.id);
-        return Err(enqueue_error(e));
-    }
-    drop(guard);
-    tracing::info!(job_id = %job.id, "job accepted");
-    Ok(job_created_response(StatusCode::ACCEPTED, &job))
-}
-
-fn job_created_response(status: StatusCode, job: &Job) -> Response {
-    let mut resp = json_response(status, &job.record(true));
-    let loc = format!("/v1/jobs/{}", job.id);
-    resp.headers_mut().insert(header::LOCATION, HeaderValue::from_str(&loc).expect("ascii location"));
-    resp
 }
 
 /// Query of `GET /v1/jobs/{id}`.
@@ -190,6 +259,46 @@ fn job_created_response(status: StatusCode, job: &Job) -> Response {
 pub struct WaitParams {
     /// Long-poll: wait up to this many ms (capped at 30000) for the state to change.
     pub wait_ms: Option<u64>,
+}
+
+/// Wait until `id`'s state satisfies `done` or `timeout` passes (or the server shuts down);
+/// returns the last row seen. Notices of every replica wake it; a slow poll covers lost ones.
+pub(crate) async fn wait_for(
+    state: &AppState,
+    id: Uuid,
+    timeout: Duration,
+    done: impl Fn(&JobMeta) -> bool,
+) -> Result<Option<JobMeta>, AppError> {
+    let mut notices = state.repo.notices();
+    let deadline = tokio::time::Instant::now() + timeout;
+    loop {
+        let meta = state.repo.get_meta(id).await?;
+        match &meta {
+            None => return Ok(None),
+            Some(m) if done(m) => return Ok(meta),
+            _ => {}
+        }
+        if tokio::time::Instant::now() >= deadline {
+            return Ok(meta);
+        }
+        let woke = async {
+            loop {
+                match notices.recv().await {
+                    Ok(Notice::Job(j)) if j == id => return,
+                    Ok(_) => continue,
+                    Err(tokio::sync::broadcast::error::RecvError::Lagged(_)) => return,
+                    Err(tokio::sync::broadcast::error::RecvError::Closed) => {
+                        std::future::pending::<()>().await;
+                    }
+                }
+            }
+        };
+        tokio::select! {
+            _ = woke => {}
+            _ = tokio::time::sleep_until(deadline.min(tokio::time::Instant::now() + WAIT_POLL)) => {}
+            _ = state.shutdown.cancelled() => return Ok(meta),
+        }
+    }
 }
 
 /// Get a job record; `?wait_ms=` long-polls for a state change.
@@ -201,7 +310,9 @@ pub struct WaitParams {
     responses(
         (status = 200, description = "The job.", body = JobRecord),
         (status = 400, description = "Bad query.", body = Problem, content_type = "application/problem+json"),
-        (status = 404, description = "Unknown job.", body = Problem, content_type = "application/problem+json")
+        (status = 404, description = "Unknown job.", body = Problem, content_type = "application/problem+json"),
+        (status = 500, description = "The job store's data is damaged.", body = Problem, content_type = "application/problem+json"),
+        (status = 503, description = "The job store cannot be reached.", body = Problem, content_type = "application/problem+json")
     )
 )]
 pub async fn get_job(
@@ -210,16 +321,15 @@ pub async fn get_job(
     query: Result<Query<WaitParams>, QueryRejection>,
 ) -> Result<Response, AppError> {
     let Query(params) = query.map_err(|e| AppError::BadRequest(e.body_text()))?;
-    let job = find_job(&state, &id)?;
+    let meta = find_meta(&state, &id).await?;
     if let Some(ms) = params.wait_ms.filter(|&ms| ms > 0) {
-        let mut rx = job.subscribe_state();
-        let initial = *rx.borrow_and_update();
-        if !initial.is_terminal() {
-            let wait = Duration::from_millis(ms.min(MAX_WAIT_MS));
-            let _ = tokio::time::timeout(wait, rx.changed()).await;
+        if !meta.state.is_terminal() {
+            let initial = meta.state;
+            wait_for(&state, meta.id, Duration::from_millis(ms.min(MAX_WAIT_MS)), |m| m.state != initial).await?;
         }
     }
-    Ok(json_response(StatusCode::OK, &job.record(true)))
+    let full = find_job(&state, &id).await?;
+    Ok(json_response(StatusCode::OK, &JobRecord::from_full(&full)?))
 }
 
 /// Get the result of a finished job.
@@ -237,15 +347,15 @@ pub async fn get_job(
     )
 )]
 pub async fn get_result(State(state): State<AppState>, Path(id): Path<String>) -> Result<Response, AppError> {
-    let job = find_job(&state, &id)?;
-    let st = job.state();
-    match job.result() {
-        Some(result) if st.is_terminal() => Ok(json_response(StatusCode::OK, &*result)),
+    let job = find_job(&state, &id).await?;
+    let st = job.meta.state;
+    match job.result_json {
+        Some(result) if st.is_terminal() => Ok(([(header::CONTENT_TYPE, "application/json")], result).into_response()),
         _ => Err(AppError::Conflict {
             detail: match st {
-                JobState::Failed => format!("job {} failed and has no result", job.id),
-                JobState::Cancelled => format!("job {} was cancelled before it started and has no result", job.id),
-                _ => format!("job {} is {}; its result does not exist yet", job.id, st.as_str()),
+                JobState::Failed => format!("job {} failed and has no result", job.meta.id),
+                JobState::Cancelled => format!("job {} was cancelled before it started and has no result", job.meta.id),
+                _ => format!("job {} is {}; its result does not exist yet", job.meta.id, st.as_str()),
             },
             state: Some(st.as_str().to_string()),
         }),
@@ -265,8 +375,25 @@ pub struct SseEvent {
     pub retry: Option<String>,
 }
 
-fn sse_event(e: &JobEvent) -> Event {
+fn sse_event(e: &StoredEvent) -> Event {
     Event::default().id(e.id.to_string()).event(e.kind.as_str()).data(e.data.clone())
+}
+
+/// `Last-Event-ID`: absent or a non-negative integer; anything else is a 400 (a silent replay
+/// from the start would hand the client duplicate events).
+fn last_event_id(headers: &HeaderMap) -> Result<u64, AppError> {
+    match headers.get("last-event-id") {
+        None => Ok(0),
+        Some(v) => {
+            let text = v.to_str().unwrap_or("").trim();
+            if text.is_empty() {
+                return Ok(0);
+            }
+            text.parse::<u64>().map_err(|_| {
+                AppError::BadRequest(format!("Last-Event-ID must be a non-negative integer event id, got `{text}`"))
+            })
+        }
+    }
 }
 
 /// Server-sent events of a job: `progress` per iteration, `state` per state change, then `done`.
@@ -280,8 +407,10 @@ fn sse_event(e: &JobEvent) -> Event {
     ),
     responses(
         (status = 200, description = "`text/event-stream`. Events `progress` (data: {iteration, objective_bps_hz, elapsed_ms}), \
-            `state` (data: {state, at}) and a final `done` (data: {state}); ids increase by one. The stream closes after `done`.",
+            `state` (data: {state, at}) and a final `done` (data: {state}); ids increase by one. The stream closes after `done`. \
+            Any replica serves the events of a job running on any other.",
             content_type = "text/event-stream", body = SseEvent),
+        (status = 400, description = "`Last-Event-ID` is not an event id.", body = Problem, content_type = "application/problem+json"),
         (status = 404, description = "Unknown job.", body = Problem, content_type = "application/problem+json")
     )
 )]
@@ -290,20 +419,23 @@ pub async fn job_events(
     Path(id): Path<String>,
     headers: HeaderMap,
 ) -> Result<Response, AppError> {
-    let job = find_job(&state, &id)?;
-    let mut last: u64 = headers
-        .get("last-event-id")
-        .and_then(|v| v.to_str().ok())
-        .and_then(|s| s.trim().parse().ok())
-        .unwrap_or(0);
+    let mut last = last_event_id(&headers)?;
+    let meta = find_meta(&state, &id).await?;
+    let job_id = meta.id;
     let (tx, rx) = tokio::sync::mpsc::channel::<Result<Event, Infallible>>(64);
-    let span = tracing::info_span!("sse", job_id = %job.id);
-    tokio::spawn(tracing::Instrument::instrument(
+    let span = tracing::info_span!("sse", job_id = %job_id);
+    let st = state.clone();
+    state.tasks.spawn(tracing::Instrument::instrument(
         async move {
-            let mut changes = job.subscribe_events();
+            let mut notices = st.repo.notices();
             loop {
-                changes.borrow_and_update();
-                let (events, terminal) = job.events_after(last);
+                let events = match st.repo.events_after(job_id, last, 256).await {
+                    Ok(e) => e,
+                    Err(e) => {
+                        tracing::warn!(error = %e, "event stream stopped: store error");
+                        return;
+                    }
+                };
                 for e in &events {
                     last = e.id;
                     if tx.send(Ok(sse_event(e))).await.is_err() {
@@ -313,17 +445,39 @@ pub async fn job_events(
                         return;
                     }
                 }
-                if terminal {
-                    // Resumed past the end: answer the final event again and close.
-                    let (all, _) = job.events_after(0);
-                    if let Some(done) = all.iter().rev().find(|e| e.kind == EventKind::Done) {
-                        let _ = tx.send(Ok(sse_event(done))).await;
-                    }
-                    return;
+                if events.len() == 256 {
+                    continue;
                 }
+                if events.is_empty() {
+                    // Resumed past the end of a finished job: answer its final event again.
+                    if let Ok(Some(m)) = st.repo.get_meta(job_id).await {
+                        if m.state.is_terminal() {
+                            if let Ok(all) = st.repo.events_after(job_id, 0, usize::MAX >> 1).await {
+                                if let Some(done) = all.iter().rev().find(|e| e.kind == EventKind::Done) {
+                                    let _ = tx.send(Ok(sse_event(done))).await;
+                                }
+                            }
+                            return;
+                        }
+                    }
+                }
+                let woke = async {
+                    loop {
+                        match notices.recv().await {
+                            Ok(Notice::Job(j)) if j == job_id => return,
+                            Ok(_) => continue,
+                            Err(tokio::sync::broadcast::error::RecvError::Lagged(_)) => return,
+                            Err(tokio::sync::broadcast::error::RecvError::Closed) => {
+                                std::future::pending::<()>().await;
+                            }
+                        }
+                    }
+                };
                 tokio::select! {
-                    changed = changes.changed() => if changed.is_err() { return; },
+                    _ = woke => {}
+                    _ = tokio::time::sleep(WAIT_POLL) => {}
                     _ = tx.closed() => return,
+                    _ = st.shutdown.cancelled() => return,
                 }
             }
         },
@@ -339,24 +493,31 @@ pub async fn job_events(
     tag = "jobs",
     params(("id" = String, Path, description = "Job id (UUID)")),
     responses(
-        (status = 202, description = "Cancellation requested; the running job stops at its next iteration and keeps \
-            its best-so-far result.", body = JobRecord),
+        (status = 202, description = "Cancellation requested; the running job (on whichever replica) stops at its next \
+            iteration and keeps its best-so-far result.", body = JobRecord),
         (status = 200, description = "Already cancelled now (it was queued) or already finished.", body = JobRecord),
         (status = 404, description = "Unknown job.", body = Problem, content_type = "application/problem+json")
     )
 )]
 pub async fn cancel_job(State(state): State<AppState>, Path(id): Path<String>) -> Result<Response, AppError> {
-    let job = find_job(&state, &id)?;
-    if job.state().is_terminal() {
-        return Ok(json_response(StatusCode::OK, &job.record(true)));
-    }
-    if job.cancel() {
-        state.pool.queue.remove(job.id);
-        tracing::info!(job_id = %job.id, "queued job cancelled");
-        return Ok(json_response(StatusCode::OK, &job.record(true)));
-    }
-    tracing::info!(job_id = %job.id, "cancellation requested");
-    Ok(json_response(StatusCode::ACCEPTED, &job.record(true)))
+    let uuid = parse_job_id(&id)?;
+    let outcome = state.repo.request_cancel(uuid, state.config.result_ttl).await;
+    state.health.record(&outcome);
+    let status = match outcome?.ok_or_else(|| no_job(&id))? {
+        CancelOutcome::Cancelled(_) => {
+            tracing::info!(job_id = %uuid, "queued job cancelled");
+            StatusCode::OK
+        }
+        CancelOutcome::Requested(_) => {
+            // Running here: stop now rather than at the next notice.
+            state.pool.registry().cancel(uuid);
+            tracing::info!(job_id = %uuid, "cancellation requested");
+            StatusCode::ACCEPTED
+        }
+        CancelOutcome::Finished(_) => StatusCode::OK,
+    };
+    let full = find_job(&state, &id).await?;
+    Ok(json_response(status, &JobRecord::from_full(&full)?))
 }
 
 /// Query of `GET /v1/jobs`.
@@ -365,6 +526,8 @@ pub async fn cancel_job(State(state): State<AppState>, Path(id): Path<String>) -
 pub struct ListParams {
     /// Only jobs in this state (`queued`, `running`, `succeeded`, `failed`, `cancelled`).
     pub state: Option<String>,
+    /// Only the points of this sweep.
+    pub sweep_id: Option<String>,
     /// Page size, 1..=100 (default 20).
     pub limit: Option<usize>,
     /// `next_cursor` of the previous page.
@@ -374,10 +537,33 @@ pub struct ListParams {
 /// One page of jobs, newest first.
 #[derive(Debug, Serialize, Deserialize, ToSchema)]
 pub struct JobList {
-    /// Job records without `result`.
+    /// Job records without `scenario` and `result`.
     pub jobs: Vec<JobRecord>,
     /// Pass as `cursor` for the next page; null on the last page.
     pub next_cursor: Option<String>,
+}
+
+/// `?state=`: empty or absent is no filter; anything but a state name is a 400 (the same rule
+/// for jobs and sweeps).
+pub(crate) fn parse_state_filter(text: Option<&str>) -> Result<Option<JobState>, AppError> {
+    match text.map(str::trim).filter(|s| !s.is_empty()) {
+        None => Ok(None),
+        Some(s) => JobState::parse(s).map(Some).ok_or_else(|| {
+            AppError::BadRequest(format!(
+                "unknown state `{s}`; one of {}",
+                JobState::ALL.iter().map(|s| s.as_str()).collect::<Vec<_>>().join(", ")
+            ))
+        }),
+    }
+}
+
+/// `?limit=`: 1..=100, default 20.
+pub(crate) fn parse_limit(limit: Option<usize>) -> Result<usize, AppError> {
+    let limit = limit.unwrap_or(DEFAULT_LIMIT);
+    if !(1..=MAX_LIMIT).contains(&limit) {
+        return Err(AppError::BadRequest(format!("limit must be 1..={MAX_LIMIT}, got {limit}")));
+    }
+    Ok(limit)
 }
 
 /// List jobs, newest first, paginated.
@@ -388,7 +574,7 @@ pub struct JobList {
     params(ListParams),
     responses(
         (status = 200, description = "One page.", body = JobList),
-        (status = 400, description = "Bad state, limit or cursor.", body = Problem, content_type = "application/problem+json")
+        (status = 400, description = "Bad state, sweep id, limit or cursor.", body = Problem, content_type = "application/problem+json")
     )
 )]
 pub async fn list_jobs(
@@ -396,20 +582,45 @@ pub async fn list_jobs(
     query: Result<Query<ListParams>, QueryRejection>,
 ) -> Result<Response, AppError> {
     let Query(params) = query.map_err(|e| AppError::BadRequest(e.body_text()))?;
-    let filter = match params.state.as_deref().filter(|s| !s.is_empty()) {
-        None => None,
-        Some(s) => Some(JobState::parse(s).ok_or_else(|| AppError::BadRequest(format!("unknown state `{s}`")))?),
+    let filter = JobFilter {
+        state: parse_state_filter(params.state.as_deref())?,
+        sweep: match params.sweep_id.as_deref().map(str::trim).filter(|s| !s.is_empty()) {
+            None => None,
+            Some(s) => Some(Uuid::parse_str(s).map_err(|_| AppError::BadRequest(format!("invalid sweep_id `{s}`")))?),
+        },
     };
-    let limit = params.limit.unwrap_or(DEFAULT_LIMIT);
-    if !(1..=MAX_LIMIT).contains(&limit) {
-        return Err(AppError::BadRequest(format!("limit must be 1..={MAX_LIMIT}, got {limit}")));
-    }
-    let page = state
-        .store
-        .list(filter, limit, params.cursor.as_deref().filter(|c| !c.is_empty()))
-        .map_err(AppError::BadRequest)?;
-    let body = JobList { jobs: page.jobs.iter().map(|j| j.record(false)).collect(), next_cursor: page.next_cursor };
+    let limit = parse_limit(params.limit)?;
+    let page = state.repo.list(&filter, limit, params.cursor.as_deref().filter(|c| !c.is_empty())).await;
+    state.health.record(&page);
+    let page = page?;
+    let body = JobList { jobs: page.items.iter().map(JobRecord::from_meta).collect(), next_cursor: page.next_cursor };
     Ok(json_response(StatusCode::OK, &body))
+}
+
+/// Cancels its job when dropped armed: the client of `/v1/solve` went away, so nobody will read
+/// the answer.
+struct CancelOnDrop {
+    state: AppState,
+    id: Uuid,
+    armed: bool,
+}
+
+impl Drop for CancelOnDrop {
+    fn drop(&mut self) {
+        if !self.armed {
+            return;
+        }
+        let state = self.state.clone();
+        let id = self.id;
+        tracing::info!(job_id = %id, "client of /v1/solve went away; cancelling its job");
+        if let Ok(rt) = tokio::runtime::Handle::try_current() {
+            rt.spawn(async move {
+                if let Ok(Some(CancelOutcome::Requested(_))) = state.repo.request_cancel(id, state.config.result_ttl).await {
+                    state.pool.registry().cancel(id);
+                }
+            });
+        }
+    }
 }
 
 /// Solve synchronously on the worker pool, waiting up to the sync timeout.
@@ -422,44 +633,67 @@ pub async fn list_jobs(
     responses(
         (status = 200, description = "The result (MODEL.md §6). The solve runs ahead of queued jobs and its time limit \
             counts from the request, so a solve that cannot finish within the sync timeout answers its best-so-far \
-            result with `status: time_limit`.", body = SolveResult),
+            result with `status: time_limit`. A client that disconnects cancels its solve.", body = SolveResult),
         (status = 400, description = "Malformed JSON.", body = Problem, content_type = "application/problem+json"),
         (status = 413, description = "Body too large.", body = Problem, content_type = "application/problem+json"),
         (status = 415, description = "Not application/json.", body = Problem, content_type = "application/problem+json"),
         (status = 422, description = "Invalid scenario or a server cost limit exceeded.", body = Problem, content_type = "application/problem+json"),
-        (status = 503, description = "Queue full or shutting down.", body = Problem, content_type = "application/problem+json"),
-        (status = 500, description = "The solver crashed (a bug).", body = Problem, content_type = "application/problem+json"),
+        (status = 429, description = "This client already holds its share of the queue.", body = Problem,
+            content_type = "application/problem+json", headers(("Retry-After" = u64, description = "Seconds"))),
+        (status = 503, description = "Queue full, store unavailable or shutting down.", body = Problem,
+            content_type = "application/problem+json", headers(("Retry-After" = u64, description = "Seconds"))),
+        (status = 500, description = "The solver crashed (a bug), or the store's data is damaged.", body = Problem,
+            content_type = "application/problem+json"),
         (status = 504, description = "No worker became free within the sync timeout (every worker busy with long jobs).",
             body = Problem, content_type = "application/problem+json")
     )
 )]
-pub async fn solve_sync(State(state): State<AppState>, headers: HeaderMap, body: ScenarioBody) -> Result<Response, AppError> {
+pub async fn solve_sync(
+    State(state): State<AppState>,
+    client: ClientId,
+    headers: HeaderMap,
+    body: ScenarioBody,
+) -> Result<Response, AppError> {
     let mut scenario = body.scenario;
     limits::apply(&state.config, &mut scenario)?;
     let timeout_s = state.config.sync_timeout_s;
     scenario.solver.time_limit_s = scenario.solver.time_limit_s.min(timeout_s);
-    let job = Job::with_request_id(scenario, request_id(&headers));
+    let now = OffsetDateTime::now_utc();
     // The caller waits: the job goes ahead of queued jobs, and its time limit counts from now,
     // so time spent waiting for a worker is taken off the solve and the answer still comes
     // within the sync timeout (best so far, `status: time_limit`).
-    job.set_deadline(std::time::Instant::now() + Duration::from_secs_f64(timeout_s));
-    {
-        // Same lock as submissions, so that their capacity check stays valid.
-        let _guard = state.submit_lock.lock().unwrap_or_else(|e| e.into_inner());
-        state.pool.submit_priority(job.clone()).map_err(enqueue_error)?;
-    }
+    let job = NewJob {
+        id: Uuid::new_v4(),
+        scenario_json: serde_json::to_string(&scenario).expect("scenario serialises"),
+        created_at: now,
+        priority: Priority::Interactive,
+        request_id: request_id(&headers),
+        client: client.0,
+        idempotency: None,
+        sweep: None,
+        deadline: Some(now + Duration::from_secs_f64(timeout_s)),
+    };
+    let id = job.id;
+    admit(&state, job).await?;
+    let mut guard = CancelOnDrop { state: state.clone(), id, armed: true };
     // The solver stops itself at the deadline; allow for a worker to free up and the final
     // bookkeeping.
-    let mut st = job.wait_terminal(Duration::from_secs_f64(timeout_s + 5.0)).await;
-    if !st.is_terminal() {
-        job.cancel();
-        state.pool.queue.remove(job.id);
-        st = job.wait_terminal(Duration::from_secs(10)).await;
+    let mut meta = wait_for(&state, id, Duration::from_secs_f64(timeout_s + 5.0), |m| m.state.is_terminal()).await?;
+    if !meta.as_ref().is_some_and(|m| m.state.is_terminal()) {
+        if let Some(CancelOutcome::Requested(_)) = state.repo.request_cancel(id, state.config.result_ttl).await? {
+            state.pool.registry().cancel(id);
+        }
+        meta = wait_for(&state, id, Duration::from_secs(10), |m| m.state.is_terminal()).await?;
     }
-    match (st, job.result()) {
-        (s, Some(result)) if s.is_terminal() => Ok(json_response(StatusCode::OK, &*result)),
-        (JobState::Failed, _) => {
-            Err(AppError::Internal(job.record(false).error.unwrap_or_else(|| "solver failed".into())))
+    guard.armed = false;
+    let full = state.repo.get(id).await?;
+    match (meta.map(|m| m.state), full.and_then(|f| f.result_json)) {
+        (Some(s), Some(result)) if s.is_terminal() => {
+            Ok(([(header::CONTENT_TYPE, "application/json")], result).into_response())
+        }
+        (Some(JobState::Failed), _) => {
+            let error = state.repo.get_meta(id).await?.and_then(|m| m.error);
+            Err(AppError::Internal(error.unwrap_or_else(|| "solver failed".into())))
         }
         _ => Err(AppError::Timeout(format!("no result within the sync timeout of {timeout_s} s; use POST /v1/jobs"))),
     }
@@ -503,49 +737,80 @@ pub async fn preset() -> Response {
 pub struct Health {
     /// `ok`, `ready` or `not_ready`.
     pub status: String,
-    /// Worker threads alive.
+    /// Why not ready (`not_ready` only).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub reason: Option<String>,
+    /// `serve`, `api` (no workers) or `worker` (no API).
+    pub role: String,
+    /// This replica's lease-owner name.
+    pub replica: String,
+    /// `sqlite` or `postgres`.
+    pub store: String,
+    /// Whether the store accepted this replica's last write.
+    pub store_writable: bool,
+    /// Worker threads alive on this replica.
     pub workers_alive: usize,
-    /// Worker threads configured.
+    /// Worker threads configured on this replica.
     pub workers: usize,
-    /// Jobs waiting.
-    pub queue_depth: usize,
-    /// Queue capacity.
+    /// Jobs running on this replica.
+    pub workers_busy: usize,
+    /// Jobs waiting, across every replica (null when the store cannot be read).
+    pub queue_depth: Option<u64>,
+    /// Queue capacity (across every replica).
     pub queue_capacity: usize,
 }
 
-fn health(state: &AppState, status: &str) -> Health {
+async fn health(state: &AppState, status: &str, reason: Option<String>) -> Health {
+    let counts = state.repo.counts().await.ok();
     Health {
         status: status.to_string(),
+        reason,
+        role: state.config.role.as_str().to_string(),
+        replica: state.pool.owner().to_string(),
+        store: state.repo.backend().to_string(),
+        store_writable: state.health.ok(),
         workers_alive: state.pool.alive(),
         workers: state.pool.workers(),
-        queue_depth: state.pool.queue.len(),
-        queue_capacity: state.pool.queue.capacity(),
+        workers_busy: state.pool.busy(),
+        queue_depth: counts.map(|c| c.get(&JobState::Queued).copied().unwrap_or(0)),
+        queue_capacity: state.config.queue_capacity,
     }
 }
 
 /// Liveness.
 #[utoipa::path(get, path = "/healthz", tag = "ops", responses((status = 200, description = "Alive.", body = Health)))]
 pub async fn healthz(State(state): State<AppState>) -> Response {
-    json_response(StatusCode::OK, &health(&state, "ok"))
+    json_response(StatusCode::OK, &health(&state, "ok", None).await)
 }
 
-/// Readiness: all workers running and the queue not full.
+/// Why this replica should not get traffic, if it should not.
+pub(crate) fn not_ready_reason(state: &AppState) -> Option<String> {
+    if state.shutdown.is_cancelled() {
+        Some("shutting down".into())
+    } else if let Some(e) = state.health.last_error() {
+        Some(format!("the job store cannot write: {e}"))
+    } else if state.pool.alive() < state.pool.workers() {
+        Some(format!("{} of {} workers alive", state.pool.alive(), state.pool.workers()))
+    } else {
+        None
+    }
+}
+
+/// Readiness: the store can write, every worker runs, not shutting down.
 #[utoipa::path(
     get,
     path = "/readyz",
     tag = "ops",
     responses(
         (status = 200, description = "Ready.", body = Health),
-        (status = 503, description = "Not ready (workers down, queue full or shutting down).", body = Health)
+        (status = 503, description = "Not ready (the store cannot write, workers down, or shutting down); `reason` says why.",
+            body = Health)
     )
 )]
 pub async fn readyz(State(state): State<AppState>) -> Response {
-    let ready =
-        !state.pool.is_shutting_down() && state.pool.alive() == state.pool.workers() && !state.pool.queue.is_full();
-    if ready {
-        json_response(StatusCode::OK, &health(&state, "ready"))
-    } else {
-        json_response(StatusCode::SERVICE_UNAVAILABLE, &health(&state, "not_ready"))
+    match not_ready_reason(&state) {
+        None => json_response(StatusCode::OK, &health(&state, "ready", None).await),
+        Some(why) => json_response(StatusCode::SERVICE_UNAVAILABLE, &health(&state, "not_ready", Some(why)).await),
     }
 }
 
@@ -557,7 +822,7 @@ pub async fn readyz(State(state): State<AppState>) -> Response {
     responses((status = 200, description = "Prometheus text exposition format 0.0.4.", content_type = "text/plain", body = String))
 )]
 pub async fn metrics(State(state): State<AppState>) -> Response {
-    let body = state.metrics.render(&state);
+    let body = state.metrics.render(&state).await;
     ([(header::CONTENT_TYPE, "text/plain; version=0.0.4; charset=utf-8")], body).into_response()
 }
 
@@ -565,12 +830,21 @@ fn svg_response(svg: String) -> Response {
     ([(header::CONTENT_TYPE, "image/svg+xml")], svg).into_response()
 }
 
-fn finished_result(job: &Job) -> Result<Arc<SolveResult>, AppError> {
-    let st = job.state();
-    match job.result() {
-        Some(r) if st.is_terminal() => Ok(r),
+fn finished_result(job: &JobFull) -> Result<(Scenario, SolveResult), AppError> {
+    let st = job.meta.state;
+    let corrupt = |what: &str, e: serde_json::Error| {
+        AppError::from(super::repo::StoreError::Corrupt {
+            store: "job",
+            detail: format!("stored {what} of job {} does not decode: {e}", job.meta.id),
+        })
+    };
+    match &job.result_json {
+        Some(r) if st.is_terminal() => Ok((
+            serde_json::from_str(&job.scenario_json).map_err(|e| corrupt("scenario", e))?,
+            serde_json::from_str(r).map_err(|e| corrupt("result", e))?,
+        )),
         _ => Err(AppError::Conflict {
-            detail: format!("job {} is {} and has no result to plot", job.id, st.as_str()),
+            detail: format!("job {} is {} and has no result to plot", job.meta.id, st.as_str()),
             state: Some(st.as_str().to_string()),
         }),
     }
@@ -590,11 +864,11 @@ fn finished_result(job: &Job) -> Result<Arc<SolveResult>, AppError> {
     )
 )]
 pub async fn job_trajectory_plot(State(state): State<AppState>, Path(id): Path<String>) -> Result<Response, AppError> {
-    let job = find_job(&state, &id)?;
-    let result = finished_result(&job)?;
+    let job = find_job(&state, &id).await?;
+    let (scenario, result) = finished_result(&job)?;
     let label = result.algorithm.as_str();
     let title = format!("UAV trajectory ({label}, {:?})", result.status);
-    let svg = crate::plot::trajectory_svg(&job.scenario, &[(label, &result)], &title).map_err(AppError::Internal)?;
+    let svg = crate::plot::trajectory_svg(&scenario, &[(label, &result)], &title).map_err(AppError::Internal)?;
     Ok(svg_response(svg))
 }
 
@@ -612,8 +886,8 @@ pub async fn job_trajectory_plot(State(state): State<AppState>, Path(id): Path<S
     )
 )]
 pub async fn job_convergence_plot(State(state): State<AppState>, Path(id): Path<String>) -> Result<Response, AppError> {
-    let job = find_job(&state, &id)?;
-    let result = finished_result(&job)?;
+    let job = find_job(&state, &id).await?;
+    let (_, result) = finished_result(&job)?;
     let label = result.algorithm.as_str();
     let svg = crate::plot::convergence_svg(&[(label, &result.convergence)], &format!("Convergence ({label})"))
         .map_err(AppError::Internal)?;

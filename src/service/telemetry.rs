@@ -83,18 +83,22 @@ impl Metrics {
     }
 
     /// Render the Prometheus text exposition format (version 0.0.4).
-    pub fn render(&self, state: &AppState) -> String {
+    pub async fn render(&self, state: &AppState) -> String {
         let mut out = String::new();
-        let counts = state.store.count_by_state();
-        out.push_str("# HELP isac_uav_jobs Jobs in the store by state.\n# TYPE isac_uav_jobs gauge\n");
+        let counts = state.repo.counts().await;
+        state.health.record(&counts);
+        let counts = counts.unwrap_or_default();
+        out.push_str("# HELP isac_uav_jobs Jobs in the store by state (every replica's).\n# TYPE isac_uav_jobs gauge\n");
         for s in JobState::ALL {
             let _ = writeln!(out, "isac_uav_jobs{{state=\"{}\"}} {}", s.as_str(), counts.get(&s).copied().unwrap_or(0));
         }
         let pool = &state.pool;
         let _ = writeln!(out, "# HELP isac_uav_queue_depth Jobs waiting for a worker.\n# TYPE isac_uav_queue_depth gauge");
-        let _ = writeln!(out, "isac_uav_queue_depth {}", pool.queue.len());
+        let _ = writeln!(out, "isac_uav_queue_depth {}", counts.get(&JobState::Queued).copied().unwrap_or(0));
         let _ = writeln!(out, "# HELP isac_uav_queue_capacity Capacity of the job queue.\n# TYPE isac_uav_queue_capacity gauge");
-        let _ = writeln!(out, "isac_uav_queue_capacity {}", pool.queue.capacity());
+        let _ = writeln!(out, "isac_uav_queue_capacity {}", state.config.queue_capacity);
+        let _ = writeln!(out, "# HELP isac_uav_store_writable Whether the job store accepted this replica's last write.\n# TYPE isac_uav_store_writable gauge");
+        let _ = writeln!(out, "isac_uav_store_writable {}", u8::from(state.health.ok()));
         let _ = writeln!(out, "# HELP isac_uav_workers Worker threads configured.\n# TYPE isac_uav_workers gauge");
         let _ = writeln!(out, "isac_uav_workers {}", pool.workers());
         let _ = writeln!(out, "# HELP isac_uav_workers_busy Worker threads running a job.\n# TYPE isac_uav_workers_busy gauge");

@@ -134,6 +134,8 @@ pub struct NewJob {
     pub id: Uuid,
     /// The expanded scenario as it will run (JSON of [`crate::model::Scenario`]).
     pub scenario_json: String,
+    /// Acceptance time. A backend may take its own clock at commit instead (never earlier), so
+    /// that `created_at` never decreases in insertion order and "newest first" is one order.
     pub created_at: OffsetDateTime,
     pub priority: Priority,
     /// `x-request-id` of the submitting request.
@@ -389,8 +391,15 @@ impl SweepRow {
         self.counts.get(&s).copied().unwrap_or(0)
     }
 
+    /// Points in a terminal state (including cancelled ones).
     pub fn done(&self) -> u64 {
         JobState::ALL.iter().filter(|s| s.is_terminal()).map(|&s| self.count(s)).sum()
+    }
+
+    /// Points that ran to an outcome: succeeded or failed (a point cancelled with its sweep is
+    /// not a result).
+    pub fn completed(&self) -> u64 {
+        self.count(JobState::Succeeded) + self.count(JobState::Failed)
     }
 
     /// The sweep's state, a function of its points' states: `queued` until a point starts,

@@ -1053,6 +1053,9 @@ fn sweep_of(tx: &Connection, id: Uuid) -> StoreResult<Option<Uuid>> {
 }
 
 fn insert_row(tx: &Transaction<'_>, job: &NewJob) -> StoreResult<()> {
+    // The commit's clock, not the caller's: the writer lock orders inserts, so `created_at`
+    // never decreases along `seq` and "newest first" means the same by either.
+    let created_at = OffsetDateTime::now_utc().max(job.created_at);
     let (key, fingerprint) = match &job.idempotency {
         Some((k, f)) => (Some(k.as_str()), Some(f.as_str())),
         None => (None, None),
@@ -1064,7 +1067,7 @@ fn insert_row(tx: &Transaction<'_>, job: &NewJob) -> StoreResult<()> {
         params![
             job.id.to_string(),
             job.priority.as_i64(),
-            ns(job.created_at),
+            ns(created_at),
             job.request_id,
             job.client,
             key,
@@ -1076,5 +1079,5 @@ fn insert_row(tx: &Transaction<'_>, job: &NewJob) -> StoreResult<()> {
         ],
     )
     .map_err(map_err)?;
-    append_events(tx, job.id, &state_events(JobState::Queued, job.created_at))
+    append_events(tx, job.id, &state_events(JobState::Queued, created_at))
 }
