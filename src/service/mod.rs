@@ -13,6 +13,7 @@
 
 pub mod auth;
 pub mod error;
+pub mod http;
 pub mod jobs;
 pub mod limits;
 pub mod openapi;
