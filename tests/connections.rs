@@ -13,7 +13,7 @@ use axum::response::sse::{Event, Sse};
 use axum::routing::get;
 use axum::Router;
 use isac_uav::service::http::{serve, ConnectionLimits};
-use tokio::net::{TcpListener, TcpStream};
+use tokio::net::{TcpListener, TcpSocket, TcpStream};
 use tokio::sync::oneshot;
 use tokio::task::JoinHandle;
 use tokio::time::Instant;
@@ -93,7 +93,10 @@ struct TestServer {
 
 impl TestServer {
     async fn start(router: Router, limits: ConnectionLimits, grace: Duration) -> TestServer {
-        let listener = TcpListener::bind("127.0.0.1:0").await.unwrap();
+        // `TcpListener::bind` listens with a backlog of 128; the crowd test queues 150 clients.
+        let socket = TcpSocket::new_v4().unwrap();
+        socket.bind("127.0.0.1:0".parse().unwrap()).unwrap();
+        let listener: TcpListener = socket.listen(1024).unwrap();
         let addr = listener.local_addr().unwrap();
         let (tx, rx) = oneshot::channel::<()>();
         let task = tokio::spawn(serve(
