@@ -557,3 +557,135 @@ async fn connect_info_is_the_peer_address() {
     .await
     .expect("test bound");
 }
+
+/// A `MakeWriter` collecting log lines.
+#[derive(Clone, Default)]
+struct Captured(Arc<std::sync::Mutex<Vec<u8>>>);
+
+impl std::io::Write for Captured {
+    fn write(&mut self, buf: &[u8]) -> std::io::Result<usize> {
+        self.0.lock().unwrap().extend_from_slice(buf);
+        Ok(buf.len())
+    }
+    fn flush(&mut self) -> std::io::Result<()> {
+        Ok(())
+    }
+}
+
+/// Set this process's `RLIMIT_NOFILE` soft limit (with `prlimit`, to avoid a libc dependency).
+fn set_open_files_limit(soft: u64, hard: u64) {
+    let status = std::process::Command::new("prlimit")
+        .arg(format!("--pid={}", std::process::id()))
+        .arg(format!("--nofile={soft}:{hard}"))
+        .stdin(std::process::Stdio::null())
+        .stdout(std::process::Stdio::null())
+        .status()
+        .expect("run prlimit");
+    assert!(status.success(), "prlimit failed");
+}
+
+/// The highest descriptor number open in this process.
+fn max_fd() -> i32 {
+    std::fs::read_dir("/proc/self/fd")
+        .unwrap()
+        .filter_map(|e| e.ok()?.file_name().to_str()?.parse().ok())
+        .max()
+        .unwrap()
+}
+
+fn open_files_limit() -> (u64, u64) {
+    let limits = std::fs::read_to_string("/proc/self/limits").unwrap();
+    let line = limits.lines().find(|l| l.starts_with("Max open files")).unwrap();
+    let mut values = line["Max open files".len()..].split_whitespace().map(|v| v.parse().unwrap());
+    (values.next().unwrap(), values.next().unwrap())
+}
+
+/// 3c. Out of descriptors (`EMFILE`, the "accept error: Too many open files" of the issue):
+/// `accept` fails, the server logs one WARN per second, pauses between attempts instead of
+/// spinning, stays up, and serves the waiting clients once descriptors are free again.
+#[tokio::test]
+async fn accept_errors_are_rate_limited_and_recovered_from() {
+    if std::process::Command::new("prlimit").arg("--version").output().is_err() {
+        eprintln!("skipped: no prlimit");
+        return;
+    }
+    let _alone = FDS.write().unwrap_or_else(|e| e.into_inner());
+    let logs = Captured::default();
+    let writer = logs.clone();
+    let subscriber = tracing_subscriber::fmt()
+        .with_max_level(tracing::Level::WARN)
+        .with_ansi(false)
+        .with_writer(move || writer.clone())
+        .finish();
+    // The test runtime is single-threaded: the server logs on this thread.
+    let _log = tracing::subscriber::set_default(subscriber);
+    let (soft, hard) = open_files_limit();
+    // Restores the limit even if an assertion fails (after the spares were dropped).
+    struct Restore(u64, u64);
+    impl Drop for Restore {
+        fn drop(&mut self) {
+            set_open_files_limit(self.0, self.1);
+        }
+    }
+    let _restore = Restore(soft, hard);
+    tokio::time::timeout(TEST_BOUND, async {
+        let server = TestServer::start(router(Default::default()), limits(10_000, 10_000, 64), ms(1_000)).await;
+        let mut fresh = server.connect().await;
+        assert!(request(&mut fresh, "/").await.is_some());
+
+        // Without yielding to the server (blocking std calls): two clients queue in the backlog,
+        // every descriptor number below the new limit is taken (new descriptors take the lowest
+        // free number), with 16 spares to give back later.
+        let waiting: Vec<std::net::TcpStream> = (0..2)
+            .map(|_| {
+                let mut stream = std::net::TcpStream::connect(server.addr).unwrap();
+                std::io::Write::write_all(&mut stream, REQUEST).unwrap();
+                stream
+            })
+            .collect();
+        let highest = max_fd();
+        let mut spares = Vec::new();
+        loop {
+            let file = std::fs::File::open("/dev/null").unwrap();
+            let fd = std::os::fd::AsRawFd::as_raw_fd(&file);
+            spares.push(file);
+            if fd >= highest + 16 {
+                break;
+            }
+        }
+        set_open_files_limit(max_fd() as u64 + 1, hard);
+        tokio::time::sleep(ms(1_500)).await;
+        assert!(server.is_running(), "the server stopped on EMFILE");
+
+        // Restore: free the spares first so that `prlimit` can be spawned.
+        drop(spares);
+        set_open_files_limit(soft, hard);
+        let text = String::from_utf8(logs.0.lock().unwrap().clone()).unwrap();
+        eprintln!("{text}");
+        let warnings: Vec<&str> = text.lines().filter(|l| l.contains("accept error")).collect();
+        assert!(
+            (1..=2).contains(&warnings.len()),
+            "{} accept-error warnings in 1.5 s:\n{text}",
+            warnings.len()
+        );
+        assert!(warnings[0].contains("Too many open files"), "{}", warnings[0]);
+        if let Some(second) = warnings.get(1) {
+            let suppressed: u64 = second.split("suppressed=").nth(1).unwrap().trim().parse().unwrap();
+            assert!((3..=30).contains(&suppressed), "{suppressed} attempts in ~1 s: {second}");
+        }
+
+        for stream in waiting {
+            stream.set_nonblocking(true).unwrap();
+            let mut stream = TcpStream::from_std(stream).unwrap();
+            let response = tokio::time::timeout(ms(2_000), read_response(&mut stream))
+                .await
+                .expect("a waiting client was not served after the descriptors came back")
+                .expect("a waiting client was closed unserved");
+            assert!(response.starts_with("HTTP/1.1 200"), "{response}");
+        }
+        let response = reqwest::get(server.url("/")).await.unwrap();
+        assert_eq!(response.status(), 200);
+    })
+    .await
+    .expect("test bound");
+}
