@@ -166,6 +166,9 @@ pub async fn serve(
     }
 
     drop(listener);
+    while let Some(done) = connections.try_join_next() {
+        log_join(done);
+    }
     tracing::info!(connections = connections.len(), grace_ms = grace.as_millis() as u64, "closing connections");
     stopping_tx.send_replace(true);
     let drained = tokio::time::timeout(grace, async {
