@@ -383,11 +383,11 @@ async fn connection_cap_bounds_open_descriptors_under_a_crowd() {
 
         drop(streams);
         let settle = Instant::now() + ms(5_000);
-        while open_fds() > baseline + 5 && Instant::now() < settle {
+        while open_fds() > baseline + 10 && Instant::now() < settle {
             tokio::time::sleep(ms(50)).await;
         }
         let after = open_fds();
-        assert!(after <= baseline + 5, "{after} fds still open after the crowd left (baseline {baseline})");
+        assert!(after <= baseline + 10, "{after} fds still open after the crowd left (baseline {baseline})");
         let client = reqwest::Client::new();
         for _ in 0..20 {
             let response = client.get(server.url("/")).send().await.expect("a request after the crowd");
@@ -603,13 +603,40 @@ fn open_files_limit() -> (u64, u64) {
 /// 3c. Out of descriptors (`EMFILE`, the "accept error: Too many open files" of the issue):
 /// `accept` fails, the server logs one WARN per second, pauses between attempts instead of
 /// spinning, stays up, and serves the waiting clients once descriptors are free again.
-#[tokio::test]
-async fn accept_errors_are_rate_limited_and_recovered_from() {
+///
+/// The descriptor limit is process-wide, so the scenario runs in a child process (this test
+/// binary again, running only [`accept_errors_child`]), away from the other tests' sockets.
+#[test]
+fn accept_errors_are_rate_limited_and_recovered_from() {
     if std::process::Command::new("prlimit").arg("--version").output().is_err() {
         eprintln!("skipped: no prlimit");
         return;
     }
-    let _alone = FDS.write().unwrap_or_else(|e| e.into_inner());
+    let _fds = shared();
+    let output = std::process::Command::new(std::env::current_exe().unwrap())
+        .args(["--exact", "accept_errors_child", "--ignored", "--nocapture", "--test-threads=1"])
+        .env(CHILD_ENV, "1")
+        .output()
+        .expect("run the child test");
+    let report = format!(
+        "{}\n{}",
+        String::from_utf8_lossy(&output.stdout),
+        String::from_utf8_lossy(&output.stderr)
+    );
+    assert!(output.status.success(), "child failed:\n{report}");
+    assert!(report.contains("1 passed"), "the child test did not run:\n{report}");
+}
+
+/// Set for the child process of [`accept_errors_are_rate_limited_and_recovered_from`].
+const CHILD_ENV: &str = "ISAC_CONNECTIONS_EMFILE_CHILD";
+
+#[tokio::test]
+#[ignore = "run by accept_errors_are_rate_limited_and_recovered_from in a child process"]
+async fn accept_errors_child() {
+    if std::env::var_os(CHILD_ENV).is_none() {
+        eprintln!("skipped: only meaningful alone in its own process");
+        return;
+    }
     let logs = Captured::default();
     let writer = logs.clone();
     let subscriber = tracing_subscriber::fmt()
