@@ -202,6 +202,32 @@ fn open_fds() -> usize {
     std::fs::read_dir("/proc/self/fd").unwrap().count()
 }
 
+/// Connection sockets of this process with local port `port`: the server's accepted
+/// connections (clients still in the listen backlog have no descriptor yet; the listener itself
+/// is excluded). Read from `/proc/self/fd` and `/proc/net/tcp`, so other tests' descriptors do
+/// not blur it.
+fn server_side_sockets(port: u16) -> usize {
+    let inodes: std::collections::HashSet<u64> = std::fs::read_dir("/proc/self/fd")
+        .unwrap()
+        .filter_map(|e| {
+            let link = std::fs::read_link(e.ok()?.path()).ok()?;
+            link.to_str()?.strip_prefix("socket:[")?.strip_suffix(']')?.parse().ok()
+        })
+        .collect();
+    let table = std::fs::read_to_string("/proc/net/tcp").unwrap();
+    table
+        .lines()
+        .skip(1)
+        .filter(|line| {
+            let fields: Vec<&str> = line.split_whitespace().collect();
+            let local_port = u16::from_str_radix(fields[1].rsplit(':').next().unwrap(), 16).unwrap();
+            let listening = fields[3] == "0A";
+            let inode: u64 = fields[9].parse().unwrap();
+            local_port == port && !listening && inodes.contains(&inode)
+        })
+        .count()
+}
+
 /// 1. A client trickling a request header slower than the header timeout is cut at ≈ the
 /// timeout (not before it), and the server keeps serving.
 #[tokio::test]
@@ -340,8 +366,10 @@ async fn connection_cap_queues_the_next_client_until_one_closes() {
     .expect("test bound");
 }
 
-/// 3b. 200 clients at once against `max_connections = 50`: exactly 50 are served, the server's
-/// descriptors stay bounded by the cap, and after the crowd leaves normal requests succeed.
+/// 3b. 200 clients at once against `max_connections = 50`: exactly 50 are served, the server
+/// holds exactly 50 connection sockets (the rest wait in the backlog, without a descriptor), the
+/// process's descriptors stay bounded, all are released when the crowd leaves, and normal
+/// requests succeed afterwards.
 #[tokio::test]
 async fn connection_cap_bounds_open_descriptors_under_a_crowd() {
     let _alone = FDS.write().unwrap_or_else(|e| e.into_inner());
@@ -373,21 +401,26 @@ async fn connection_cap_bounds_open_descriptors_under_a_crowd() {
             streams.push(stream);
         }
         let during = open_fds();
+        let accepted = server_side_sockets(server.addr.port());
         assert_eq!(served, cap, "clients served while {crowd} were connected with a cap of {cap}");
-        // `crowd` client sockets are ours; the server side may hold at most `cap` more.
+        assert_eq!(accepted, cap, "server-side sockets open with {crowd} clients and a cap of {cap}");
+        // `crowd` client sockets are ours; the server side may hold at most `cap` more (slack
+        // for the runtimes of tests starting meanwhile; without the cap it would be 150 more).
         assert!(
-            during <= baseline + crowd + cap + 10,
+            during <= baseline + crowd + cap + 40,
             "{during} fds open with {crowd} clients and a cap of {cap} (baseline {baseline})"
         );
         assert!(server.is_running());
 
         drop(streams);
         let settle = Instant::now() + ms(5_000);
-        while open_fds() > baseline + 10 && Instant::now() < settle {
+        while server_side_sockets(server.addr.port()) > 0 && Instant::now() < settle {
             tokio::time::sleep(ms(50)).await;
         }
+        let accepted = server_side_sockets(server.addr.port());
+        assert_eq!(accepted, 0, "server-side sockets still open after the crowd left");
         let after = open_fds();
-        assert!(after <= baseline + 10, "{after} fds still open after the crowd left (baseline {baseline})");
+        assert!(after <= baseline + 40, "{after} fds still open after the crowd left (baseline {baseline})");
         let client = reqwest::Client::new();
         for _ in 0..20 {
             let response = client.get(server.url("/")).send().await.expect("a request after the crowd");
