@@ -18,6 +18,7 @@
 
 pub mod auth;
 pub mod error;
+pub mod http;
 pub mod jobs;
 pub mod limits;
 pub mod openapi;
