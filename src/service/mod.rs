@@ -132,7 +132,8 @@ pub struct ServeArgs {
     /// Longest time a client may take to send a request's header, s.
     #[arg(long, env = "ISAC_UAV_HEADER_TIMEOUT_S", default_value_t = 10.0)]
     pub header_timeout_s: f64,
-    /// A keep-alive connection with no request in flight is closed after this long, s.
+    /// A keep-alive connection with no request in flight is closed after this long, s (the
+    /// header timeout also runs between requests, so the shorter of the two applies).
     #[arg(long, env = "ISAC_UAV_IDLE_TIMEOUT_S", default_value_t = 60.0)]
     pub idle_timeout_s: f64,
     /// Most open HTTP connections; further clients wait to be accepted.
@@ -645,11 +646,16 @@ pub async fn spawn(config: Config) -> std::io::Result<Server> {
     let st = state.clone();
     let task = tokio::spawn(async move {
         let stop = st.shutdown.clone();
-        let http = axum::serve(listener, router.into_make_service_with_connect_info::<SocketAddr>())
-            .with_graceful_shutdown(async move {
-                stop.cancelled().await;
-                tracing::info!("no longer accepting connections");
-            });
+        let limits = http::ConnectionLimits {
+            header_read_timeout: st.config.header_timeout,
+            idle_timeout: st.config.idle_timeout,
+            max_connections: st.config.max_connections,
+        };
+        let shutdown = async move {
+            stop.cancelled().await;
+            tracing::info!("no longer accepting connections");
+        };
+        let http = http::serve(listener, router, limits, shutdown, grace);
         let pool = st.pool.clone();
         let stop = st.shutdown.clone();
         let workers = async move {
@@ -657,7 +663,7 @@ pub async fn spawn(config: Config) -> std::io::Result<Server> {
             let _ = tokio::task::spawn_blocking(move || pool.shutdown(grace)).await;
             tracing::info!("workers stopped");
         };
-        let (served, ()) = tokio::join!(std::future::IntoFuture::into_future(http), workers);
+        let (served, ()) = tokio::join!(http, workers);
         if let Err(e) = served {
             tracing::error!(error = %e, "server error");
         }
