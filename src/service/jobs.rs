@@ -558,7 +558,9 @@ impl WorkerPool {
     /// state meanwhile), until the lease is lost or the store answers.
     fn record_outcome(&self, rt: &Handle, running: &Arc<RunningJob>, finish: Option<Finish>) {
         let mut backoff = Duration::from_millis(50);
-        let deadline = Instant::now() + self.config.lease * 4;
+        // At shutdown keep trying only briefly: an outcome that cannot be written is not lost,
+        // the lease expires and the job runs again.
+        let mut stopping_since: Option<Instant> = None;
         loop {
             if running.lost.load(Ordering::SeqCst) {
                 tracing::warn!("lease lost; another replica runs this job, dropping this outcome");
@@ -589,7 +591,9 @@ impl WorkerPool {
                     return;
                 }
                 Err(e) => {
-                    if Instant::now() > deadline && self.stop_claiming.is_cancelled() {
+                    if self.stop_claiming.is_cancelled()
+                        && stopping_since.get_or_insert_with(Instant::now).elapsed() > Duration::from_secs(2)
+                    {
                         tracing::error!(error = %e, "giving up writing the outcome at shutdown; the lease will expire and the job run again");
                         return;
                     }
