@@ -21,6 +21,7 @@ pub mod sqlite;
 pub mod store;
 pub mod sweeps;
 pub mod telemetry;
+pub mod ui;
 
 use std::net::SocketAddr;
 use std::process::ExitCode;
@@ -262,6 +263,7 @@ pub fn app(state: AppState) -> Router {
         .route("/readyz", get(routes::readyz))
         .route("/metrics", get(routes::metrics))
         .merge(SwaggerUi::new("/docs").url("/openapi.json", openapi::document()))
+        .merge(ui::router())
         .fallback(routes::not_found)
         .method_not_allowed_fallback(routes::method_not_allowed)
         .layer(axum::middleware::from_fn_with_state(state.clone(), auth::require_key))

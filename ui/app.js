@@ -1,0 +1,904 @@
+// isac-uav dashboard. Plain ES modules, no build step; only the public HTTP API.
+import { api, ApiError, readEvents, getKey, setKey, onUnauthorized } from './api.js';
+import { lineChart, el, extent, ticks, PALETTE } from './charts.js';
+
+const $ = (sel) => document.querySelector(sel);
+const $$ = (sel) => Array.from(document.querySelectorAll(sel));
+const TERMINAL = new Set(['succeeded', 'failed', 'cancelled']);
+const ALG_COLOR = { joint: PALETTE[0], ao: PALETTE[1], straight: PALETTE[2], mrt: PALETTE[3], hover: PALETTE[4] };
+
+// ---------------------------------------------------------------- errors
+
+window.__isacErrors = [];
+function reportError(err) {
+  if (err && err.name === 'AbortError') return;
+  window.__isacErrors.push(String(err && (err.stack || err.message) || err));
+  showBanner(err);
+}
+window.addEventListener('error', (e) => reportError(e.error || e.message));
+window.addEventListener('unhandledrejection', (e) => { e.preventDefault(); reportError(e.reason); });
+
+function problemNode(err) {
+  const frag = document.createDocumentFragment();
+  const p = err instanceof ApiError ? err.problem : { title: 'Error', detail: String(err && err.message || err) };
+  const head = document.createElement('div');
+  const strong = document.createElement('strong');
+  strong.textContent = p.status ? `${p.status} ${p.title || ''}`.trim() : (p.title || 'Error');
+  head.append(strong);
+  if (p.detail) head.append(`: ${p.detail}`);
+  frag.append(head);
+  const fe = err instanceof ApiError ? err.fieldErrors : [];
+  if (fe.length) {
+    const ul = document.createElement('ul');
+    for (const e of fe) {
+      const li = document.createElement('li');
+      const code = document.createElement('code');
+      code.textContent = e.path || '(document)';
+      li.append(code, ` ${e.message}`);
+      ul.append(li);
+    }
+    frag.append(ul);
+  }
+  return frag;
+}
+
+function showBanner(err) {
+  const b = $('#banner');
+  b.replaceChildren(problemNode(err));
+  const close = document.createElement('button');
+  close.type = 'button';
+  close.textContent = 'Dismiss';
+  close.addEventListener('click', () => { b.hidden = true; });
+  b.append(close);
+  b.hidden = false;
+}
+function clearBanner() { $('#banner').hidden = true; }
+
+// ---------------------------------------------------------------- formatting
+
+const fmt = (v, d = 3) => (Number.isFinite(v) ? v.toFixed(d) : '–');
+const fmtMs = (ms) => (ms >= 1000 ? `${(ms / 1000).toFixed(2)} s` : `${ms.toFixed(0)} ms`);
+const shortId = (id) => id.slice(0, 8);
+
+const UNIT_SUFFIX = [['_bps_hz', 'bps/Hz'], ['_dbm', 'dBm'], ['_db', 'dB'], ['_mps', 'm/s'], ['_ms', 'ms'], ['_m', 'm'], ['_s', 's'], ['_wavelengths', 'λ']];
+function unitOf(name) {
+  for (const [suf, unit] of UNIT_SUFFIX) if (name.endsWith(suf)) return unit;
+  return '';
+}
+function labelWithUnit(name) {
+  const u = unitOf(name);
+  const last = name.split('.').pop();
+  const nice = { tx_antennas: 'transmit antennas Nt', rx_antennas: 'receive antennas Nr', slots: 'slots S', iterations: 'iterations', model: 'channel model' }[last];
+  return `${nice || name}${u ? ` (${u})` : nice && !u ? ' (count)' : ''}`;
+}
+
+function download(name, text, type) {
+  const url = URL.createObjectURL(new Blob([text], { type }));
+  const a = document.createElement('a');
+  a.href = url;
+  a.download = name;
+  document.body.append(a);
+  a.click();
+  a.remove();
+  setTimeout(() => URL.revokeObjectURL(url), 5000);
+}
+
+// ---------------------------------------------------------------- auth
+
+const keyDialog = $('#key-dialog');
+let keyRequired = false;
+let afterKey = null;
+
+function askKey(detail) {
+  keyRequired = true;
+  $('#key-button').hidden = false;
+  $('#key-error').textContent = detail || '';
+  if (!keyDialog.open) {
+    $('#key-input').value = '';
+    keyDialog.showModal();
+  }
+}
+onUnauthorized((err) => askKey(getKey() ? err.problem.detail : ''));
+$('#key-button').addEventListener('click', () => askKey(''));
+$('#key-form').addEventListener('submit', async (e) => {
+  e.preventDefault();
+  setKey($('#key-input').value.trim());
+  try {
+    await api('/v1/jobs?limit=1');
+    $('#key-error').textContent = '';
+    keyDialog.close();
+    if (afterKey) afterKey();
+  } catch (err) {
+    if (err instanceof ApiError && err.status === 401) {
+      setKey('');
+      $('#key-error').textContent = err.problem.detail || 'the key was refused';
+      if (!keyDialog.open) keyDialog.showModal();
+    } else {
+      $('#key-error').textContent = err.message;
+    }
+  }
+});
+keyDialog.addEventListener('cancel', (e) => { if (keyRequired && !getKey()) e.preventDefault(); });
+
+// ---------------------------------------------------------------- scenario editor
+
+let preset = null;
+const raw = $('#raw-json');
+const formFields = $$('#scenario-form [data-path]');
+
+function getPath(obj, path) {
+  return path.split('.').reduce((o, k) => (o && typeof o === 'object' ? o[k] : undefined), obj);
+}
+function setPath(obj, path, value) {
+  const keys = path.split('.');
+  let o = obj;
+  for (const k of keys.slice(0, -1)) {
+    if (!o[k] || typeof o[k] !== 'object' || Array.isArray(o[k])) o[k] = {};
+    o = o[k];
+  }
+  const last = keys[keys.length - 1];
+  if (value === undefined) delete o[last]; else o[last] = value;
+}
+
+/** JSON with short arrays of numbers kept on one line (a preset is ~60 lines, not 600). */
+export function prettyJson(v) {
+  return JSON.stringify(v, null, 2).replace(/\[\s+([^[\]{}]*?)\s+\]/g, (_, inner) => `[${inner.split(/,\s*/).join(', ')}]`);
+}
+
+function parseRaw() {
+  try {
+    const v = JSON.parse(raw.value || '{}');
+    if (!v || typeof v !== 'object' || Array.isArray(v)) throw new Error('a scenario is a JSON object');
+    $('#raw-error').textContent = '';
+    raw.removeAttribute('aria-invalid');
+    return v;
+  } catch (e) {
+    $('#raw-error').textContent = `JSON: ${e.message}`;
+    raw.setAttribute('aria-invalid', 'true');
+    return null;
+  }
+}
+
+function fieldValue(input) {
+  if (input.type === 'checkbox') return input.checked;
+  const v = input.value.trim();
+  if (input.tagName === 'SELECT') return v;
+  if (v === '') return undefined;
+  // Numbers stay numbers; anything else goes to the server as typed, which names the problem.
+  return /^[-+]?(\d+\.?\d*|\.\d+)([eE][-+]?\d+)?$/.test(v) ? Number(v) : v;
+}
+
+function formToJson(input) {
+  const doc = parseRaw();
+  if (!doc) return;
+  const path = input.dataset.path;
+  const v = fieldValue(input);
+  if (input.dataset.index !== undefined) {
+    let arr = getPath(doc, path);
+    if (!Array.isArray(arr)) arr = (getPath(preset, path) || [0, 0]).slice();
+    arr = arr.slice();
+    arr[Number(input.dataset.index)] = v === undefined ? 0 : v;
+    setPath(doc, path, arr);
+    if (path.endsWith('position_m')) setPath(doc, path.replace('position_m', 'track_m'), undefined);
+  } else {
+    setPath(doc, path, v);
+  }
+  raw.value = prettyJson(doc);
+  scheduleValidate();
+}
+
+function jsonToForm() {
+  const doc = parseRaw();
+  if (!doc) return;
+  for (const input of formFields) {
+    const path = input.dataset.path;
+    let v = getPath(doc, path);
+    if (v === undefined && path === 'sensing.min_rate_bps_hz' && getPath(doc, 'sensing.min_snr_db') !== undefined) v = '';
+    if (v === undefined && preset) v = getPath(preset, path);
+    if (input.dataset.index !== undefined) v = Array.isArray(v) ? v[Number(input.dataset.index)] : '';
+    if (input.type === 'checkbox') input.checked = v === undefined ? true : Boolean(v);
+    else input.value = v === undefined || v === null ? '' : String(v);
+  }
+  const multi = Array.isArray(doc.devices);
+  for (const id of ['#f-dev-x', '#f-dev-y']) $(id).disabled = multi;
+}
+
+function clearFieldErrors() {
+  for (const e of $$('#scenario-form .field-error')) e.remove();
+  for (const i of $$('#scenario-form [aria-invalid]')) i.removeAttribute('aria-invalid');
+  $('#other-errors').replaceChildren();
+}
+
+function showFieldErrors(errors) {
+  clearFieldErrors();
+  const other = [];
+  for (const e of errors) {
+    const m = /^(.*?)(?:\[(\d+)\])?$/.exec(e.path || '');
+    const matches = formFields.filter((f) => f.dataset.path === m[1] && (m[2] === undefined || f.dataset.index === m[2]));
+    if (!matches.length) { other.push(e); continue; }
+    matches.forEach((f) => f.setAttribute('aria-invalid', 'true'));
+    const first = matches[0];
+    const msg = document.createElement('div');
+    msg.className = 'field-error';
+    msg.id = `${first.id}-error`;
+    msg.dataset.errorPath = e.path;
+    msg.textContent = `${e.path}: ${e.message}`;
+    first.setAttribute('aria-describedby', msg.id);
+    (first.closest('.field') || first.parentElement).append(msg);
+  }
+  if (other.length) {
+    const ul = document.createElement('ul');
+    for (const e of other) {
+      const li = document.createElement('li');
+      li.dataset.errorPath = e.path;
+      const code = document.createElement('code');
+      code.textContent = e.path || '(scenario)';
+      li.append(code, `: ${e.message}`);
+      ul.append(li);
+    }
+    $('#other-errors').replaceChildren(ul);
+  }
+}
+
+let validateTimer = 0;
+let validateSeq = 0;
+function scheduleValidate() {
+  clearTimeout(validateTimer);
+  $('#validate-status').textContent = 'validating…';
+  validateTimer = setTimeout(validateNow, 350);
+}
+async function validateNow() {
+  const seq = ++validateSeq;
+  if (!parseRaw()) { $('#validate-status').textContent = 'the raw JSON does not parse'; return false; }
+  try {
+    const s = await api('/v1/scenarios/validate', { method: 'POST', body: raw.value });
+    if (seq !== validateSeq) return false;
+    clearFieldErrors();
+    $('#validate-status').textContent = `valid: ${s.time.slots} slots, Nt = ${s.uav.tx_antennas}, ${s.solver.algorithm}, ${s.channel.model}`;
+    return true;
+  } catch (err) {
+    if (seq !== validateSeq) return false;
+    if (err instanceof ApiError && (err.status === 422 || err.status === 400)) {
+      const errors = err.fieldErrors.length ? err.fieldErrors : [{ path: '', message: err.problem.detail }];
+      showFieldErrors(errors);
+      $('#validate-status').textContent = `${errors.length} problem${errors.length > 1 ? 's' : ''}`;
+    } else if (!(err instanceof ApiError && err.status === 401)) {
+      $('#validate-status').textContent = err.message;
+    }
+    return false;
+  }
+}
+
+async function loadPreset() {
+  preset = await api('/v1/scenarios/preset');
+  raw.value = prettyJson(preset);
+  jsonToForm();
+  scheduleValidate();
+}
+
+for (const f of formFields) f.addEventListener(f.tagName === 'SELECT' || f.type === 'checkbox' ? 'change' : 'input', () => formToJson(f));
+raw.addEventListener('input', () => { jsonToForm(); scheduleValidate(); });
+$('#btn-preset').addEventListener('click', () => loadPreset().catch(reportError));
+$('#file-input').addEventListener('change', async (e) => {
+  const file = e.target.files[0];
+  if (!file) return;
+  raw.value = await file.text();
+  const doc = parseRaw();
+  if (doc) raw.value = prettyJson(doc);
+  jsonToForm();
+  scheduleValidate();
+  e.target.value = '';
+});
+$('#scenario-form').addEventListener('submit', async (e) => {
+  e.preventDefault();
+  if (!parseRaw()) return;
+  const btn = $('#btn-submit');
+  btn.disabled = true;
+  try {
+    const job = await api('/v1/jobs', { method: 'POST', body: raw.value });
+    clearBanner();
+    location.hash = `#/job/${job.id}`;
+  } catch (err) {
+    if (err instanceof ApiError && err.status === 422) showFieldErrors(err.fieldErrors.length ? err.fieldErrors : [{ path: '', message: err.problem.detail }]);
+    if (!(err instanceof ApiError && err.status === 401)) showBanner(err);
+  } finally {
+    btn.disabled = false;
+  }
+});
+
+// ---------------------------------------------------------------- job view
+
+let jobCtl = null; // AbortController of the open job's watchers
+const dash = { reconnects: 0, events: 0, lastEventId: 0, dropStream: null };
+window.isacDashboard = dash; // read by the browser tests; dropStream() simulates a dropped connection
+
+function setState(badge, state) {
+  badge.textContent = state;
+  badge.dataset.state = state;
+}
+
+async function openJob(id) {
+  if (jobCtl) jobCtl.abort();
+  const ctl = new AbortController();
+  jobCtl = ctl;
+  $('#job-id').textContent = id;
+  $('#job-result').hidden = true;
+  $('#job-error').replaceChildren();
+  $('#job-conn').textContent = '';
+  Object.assign(dash, { reconnects: 0, events: 0, lastEventId: 0 });
+  const conv = [];
+  const drawConv = () => lineChart($('#chart-convergence'), {
+    series: [{ name: 'objective (average secrecy rate)', color: PALETTE[0], points: conv, markers: conv.length < 40 }],
+    xLabel: 'outer iteration', yLabel: 'objective (bps/Hz)', integerX: true, height: 260,
+    noData: 'waiting for the first iteration…',
+  });
+  drawConv();
+  let record;
+  try {
+    record = await api(`/v1/jobs/${id}`, { signal: ctl.signal });
+  } catch (err) {
+    if (err.name !== 'AbortError') { $('#job-error').replaceChildren(problemNode(err)); setState($('#job-state'), 'unknown'); }
+    return;
+  }
+  const maxIter = record.scenario?.solver?.max_iterations || 100;
+  const prog = $('#job-progress');
+  prog.max = maxIter;
+  const showProgress = (p, state) => {
+    if (!p) { $('#job-progress-text').textContent = state === 'queued' ? 'waiting for a worker' : ''; return; }
+    prog.value = Math.min(p.iteration, maxIter);
+    $('#job-progress-text').textContent = `iteration ${p.iteration} / ${maxIter} · ${fmtMs(p.elapsed_ms)} · ${fmt(p.objective_bps_hz, 4)} bps/Hz`;
+  };
+  const update = (rec) => {
+    setState($('#job-state'), rec.state);
+    $('#btn-cancel').hidden = TERMINAL.has(rec.state);
+    showProgress(rec.progress, rec.state);
+    if (TERMINAL.has(rec.state) && rec.state !== 'succeeded') prog.value = prog.value || 0;
+    if (rec.state === 'succeeded') prog.value = maxIter;
+    if (rec.error) $('#job-error').textContent = `failed: ${rec.error}`;
+  };
+  update(record);
+  const finish = (rec) => {
+    update(rec);
+    if (rec.result) {
+      conv.splice(0, conv.length, ...rec.result.convergence.map((c) => [c.iteration, c.objective_bps_hz]));
+      drawConv();
+      renderResult(rec);
+    }
+  };
+  if (TERMINAL.has(record.state)) { finish(record); $('#job-conn').textContent = 'finished'; return; }
+
+  // Live: SSE via fetch, resumed with Last-Event-ID after a drop.
+  let lastId = 0;
+  let done = false;
+  let frame = 0;
+  let lastState = record.state;
+  for (let attempt = 0; !done && !ctl.signal.aborted; attempt++) {
+    const streamCtl = new AbortController();
+    const onAbort = () => streamCtl.abort();
+    ctl.signal.addEventListener('abort', onAbort);
+    dash.dropStream = () => streamCtl.abort();
+    $('#job-conn').textContent = attempt ? `reconnected (Last-Event-ID: ${lastId})` : 'live';
+    try {
+      await readEvents(`/v1/jobs/${id}/events`, {
+        lastEventId: lastId,
+        signal: streamCtl.signal,
+        onEvent: (ev) => {
+          if (ev.id) { lastId = Number(ev.id); dash.lastEventId = lastId; }
+          dash.events++;
+          const data = JSON.parse(ev.data);
+          if (ev.event === 'progress') {
+            if (conv.length && data.iteration <= conv[conv.length - 1][0]) conv.length = 0; // re-run from scratch
+            conv.push([data.iteration, data.objective_bps_hz]);
+            showProgress(data, 'running');
+            if (!frame) frame = requestAnimationFrame(() => { frame = 0; drawConv(); });
+          } else if (ev.event === 'state') {
+            lastState = data.state;
+            setState($('#job-state'), data.state);
+            $('#btn-cancel').hidden = TERMINAL.has(data.state);
+          } else if (ev.event === 'done') {
+            done = true;
+          }
+        },
+      });
+    } catch (err) {
+      if (ctl.signal.aborted) return;
+      if (err instanceof ApiError && err.status !== 0 && err.status !== 503) { $('#job-error').replaceChildren(problemNode(err)); return; }
+    } finally {
+      ctl.signal.removeEventListener('abort', onAbort);
+    }
+    if (ctl.signal.aborted) return;
+    if (!done) {
+      dash.reconnects++;
+      $('#job-conn').textContent = `stream dropped; reconnecting with Last-Event-ID: ${lastId}…`;
+      await new Promise((r) => setTimeout(r, Math.min(500 * 2 ** Math.min(attempt, 3), 4000)));
+    }
+  }
+  if (ctl.signal.aborted) return;
+  dash.dropStream = null;
+  $('#job-conn').textContent = 'finished';
+  try {
+    finish(await api(`/v1/jobs/${id}`, { signal: ctl.signal }));
+  } catch (err) {
+    if (err.name !== 'AbortError') $('#job-error').replaceChildren(problemNode(err));
+  }
+  void lastState;
+}
+
+$('#btn-cancel').addEventListener('click', async () => {
+  const id = $('#job-id').textContent;
+  try {
+    const rec = await api(`/v1/jobs/${id}`, { method: 'DELETE' });
+    setState($('#job-state'), rec.state);
+    $('#job-conn').textContent = 'cancellation requested';
+  } catch (err) { showBanner(err); }
+});
+
+// ---------------------------------------------------------------- result rendering
+
+function viridis(t) {
+  const stops = [[68, 1, 84], [59, 82, 139], [33, 145, 140], [94, 201, 98], [253, 231, 37]];
+  t = Math.max(0, Math.min(1, t)) * (stops.length - 1);
+  const i = Math.min(stops.length - 2, Math.floor(t)), f = t - i;
+  const c = stops[i].map((v, k) => Math.round(v + (stops[i + 1][k] - v) * f));
+  return `rgb(${c[0]},${c[1]},${c[2]})`;
+}
+
+const dbToLin = (db) => 10 ** (db / 10);
+const dbmToW = (dbm) => 10 ** ((dbm - 30) / 10);
+
+/** Horizontal radius of MODEL.md fact 5's sensing disc at full power with mean channel gains (||h||² = N). */
+function sensingRadius(sc) {
+  const ref = dbToLin(sc.channel.ref_path_loss_db);
+  const refl = dbToLin(sc.sensing.reflection_gain_db);
+  const need = sc.sensing.min_snr_db !== undefined && sc.sensing.min_snr_db !== null
+    ? dbToLin(sc.sensing.min_snr_db) : 2 ** sc.sensing.min_rate_bps_hz - 1;
+  if (!(need > 0)) return Infinity;
+  const Y = ((refl * ref * ref * sc.uav.rx_antennas * sc.uav.tx_antennas * dbmToW(sc.uav.tx_power_dbm)) / (dbmToW(sc.sensing.noise_dbm) * need)) ** (1 / sc.sensing.path_loss_exponent);
+  const h2 = sc.uav.altitude_m ** 2;
+  return Y > h2 ? Math.sqrt(Y - h2) : 0;
+}
+
+function nodeAt(node, s) {
+  if (!node) return null;
+  if (Array.isArray(node.track_m) && node.track_m.length) return node.track_m[Math.min(s, node.track_m.length - 1)];
+  return node.position_m || null;
+}
+
+function devicesOf(sc) {
+  if (Array.isArray(sc.devices)) return sc.devices;
+  return sc.device ? [sc.device] : [];
+}
+
+let current = null; // {record, slot}
+
+function renderResult(rec) {
+  const r = rec.result;
+  const sc = rec.scenario;
+  current = { rec, slot: 0 };
+  $('#job-result').hidden = false;
+  const S = r.trajectory_m.length;
+  const gamma = sc.sensing.min_rate_bps_hz;
+  const items = [
+    ['status', r.status], ['algorithm', `${r.algorithm}${r.algorithm === 'ao' ? ` (${r.beamforming})` : ''}`],
+    ['avg secrecy rate', `${fmt(r.metrics.avg_secrecy_rate_bps_hz, 4)} bps/Hz`],
+    ['min sensing rate', `${fmt(r.metrics.min_sensing_rate_bps_hz, 3)} bps/Hz`],
+    ['hover upper bound', r.upper_bound_bps_hz !== undefined ? `${fmt(r.upper_bound_bps_hz, 4)} bps/Hz` : 'not computed'],
+    ['gap to bound', r.gap_bps_hz !== undefined ? `${fmt(r.gap_bps_hz, 4)} bps/Hz` : '–'],
+    ['iterations', String(r.iterations)], ['solve time', fmtMs(r.solve_ms)],
+  ];
+  if (r.metrics.objective_bps_hz !== undefined) items.splice(2, 0, ['objective', `${fmt(r.metrics.objective_bps_hz, 4)} bps/Hz`]);
+  const sum = $('#result-summary');
+  sum.replaceChildren(...items.map(([k, v]) => {
+    const d = document.createElement('div');
+    const a = document.createElement('span'); a.className = 'k'; a.textContent = k;
+    const b = document.createElement('span'); b.className = 'v'; b.textContent = v; b.dataset.key = k;
+    d.append(a, b);
+    return d;
+  }));
+  if (r.infeasibility) {
+    const d = document.createElement('div');
+    d.className = 'errors';
+    d.textContent = `infeasible: ${r.infeasibility.reason} (slots ${r.infeasibility.slots.join(', ')})`;
+    sum.append(d);
+  }
+  const slider = $('#slot-slider');
+  slider.max = String(S);
+  slider.value = '1';
+  renderMap();
+  renderRates(gamma);
+  renderSchedule();
+  selectSlot(0);
+  $('#dl-traj-svg').href = `/v1/jobs/${rec.id}/plots/trajectory.svg`;
+  $('#dl-traj-svg').hidden = Boolean(getKey()); // a plain link cannot send the bearer key
+}
+
+function renderMap() {
+  const { rec } = current;
+  const r = rec.result, sc = rec.scenario;
+  const S = r.trajectory_m.length;
+  const devs = devicesOf(sc);
+  const radius = sensingRadius(sc);
+  const tgt = nodeAt(sc.target, 0);
+  const pts = [...r.trajectory_m, sc.uav.start_m, sc.uav.end_m];
+  devs.forEach((d) => { for (let s = 0; s < S; s++) { const p = nodeAt(d, s); if (p) pts.push(p); if (!d.track_m) break; } });
+  if (sc.target.track_m) pts.push(...sc.target.track_m); else if (tgt) pts.push(tgt);
+  let [x0, x1] = extent(pts.map((p) => p[0]), { pad: 0.08 });
+  let [y0, y1] = extent(pts.map((p) => p[1]), { pad: 0.08 });
+  const span = Math.max(x1 - x0, y1 - y0);
+  if (tgt && radius < span * 1.5) { // show the whole disc when it is not much larger than the scene
+    x0 = Math.min(x0, tgt[0] - radius); x1 = Math.max(x1, tgt[0] + radius);
+    y0 = Math.min(y0, tgt[1] - radius); y1 = Math.max(y1, tgt[1] + radius);
+  }
+  const W = 560, H = 500, m = { l: 56, r: 16, t: 46, b: 48 };
+  const pw = W - m.l - m.r, ph = H - m.t - m.b;
+  const k = Math.min(pw / (x1 - x0), ph / (y1 - y0)); // equal aspect
+  const cx = (x0 + x1) / 2, cy = (y0 + y1) / 2;
+  const sx = (x) => m.l + pw / 2 + (x - cx) * k;
+  const sy = (y) => m.t + ph / 2 - (y - cy) * k;
+  const svg = el('svg', { viewBox: `0 0 ${W} ${H}`, role: 'img', 'aria-label': 'trajectory map', id: 'map-svg' });
+  const grid = el('g', { class: 'grid' });
+  const axes = el('g', { 'font-size': 12 });
+  const vx0 = cx - pw / 2 / k, vx1 = cx + pw / 2 / k, vy0 = cy - ph / 2 / k, vy1 = cy + ph / 2 / k;
+  const xt = ticks(vx0, vx1, 6), yt = ticks(vy0, vy1, 6);
+  for (const v of xt.values) {
+    grid.append(el('line', { x1: sx(v), x2: sx(v), y1: m.t, y2: m.t + ph }));
+    axes.append(el('text', { x: sx(v), y: m.t + ph + 17, 'text-anchor': 'middle' }, xt.fmt(v)));
+  }
+  for (const v of yt.values) {
+    grid.append(el('line', { x1: m.l, x2: m.l + pw, y1: sy(v), y2: sy(v) }));
+    axes.append(el('text', { x: m.l - 6, y: sy(v) + 4, 'text-anchor': 'end' }, yt.fmt(v)));
+  }
+  axes.append(el('rect', { x: m.l, y: m.t, width: pw, height: ph, fill: 'none', stroke: '#8a94a3' }));
+  axes.append(el('text', { class: 'axis-title', x: m.l + pw / 2, y: H - 8, 'text-anchor': 'middle', 'font-size': 13 }, 'x (m)'));
+  axes.append(el('text', { class: 'axis-title', transform: `translate(15 ${m.t + ph / 2}) rotate(-90)`, 'text-anchor': 'middle', 'font-size': 13 }, 'y (m)'));
+  svg.append(grid, axes);
+  const clip = el('clipPath', { id: 'map-clip' });
+  clip.append(el('rect', { x: m.l, y: m.t, width: pw, height: ph }));
+  svg.append(clip);
+  const g = el('g', { 'clip-path': 'url(#map-clip)' });
+  if (tgt && Number.isFinite(radius) && radius > 0) {
+    g.append(el('circle', { cx: sx(tgt[0]), cy: sy(tgt[1]), r: radius * k, fill: '#D55E00', 'fill-opacity': 0.07, stroke: '#D55E00', 'stroke-dasharray': '5 4', class: 'sensing-disc' }));
+  }
+  // The path: start, every slot, end (the last leg to the end marker is drawn too).
+  const path = [sc.uav.start_m, ...r.trajectory_m, sc.uav.end_m];
+  g.append(el('polyline', { points: path.map((p) => `${sx(p[0]).toFixed(1)},${sy(p[1]).toFixed(1)}`).join(' '), fill: 'none', stroke: '#8a94a3', 'stroke-width': 1.5 }));
+  const sec = r.metrics.per_slot.secrecy_rate_bps_hz;
+  const [s0, s1] = extent(sec, { pad: 0 });
+  const dots = el('g', { class: 'traj-points' });
+  r.trajectory_m.forEach((p, i) => {
+    const c = el('circle', { cx: sx(p[0]), cy: sy(p[1]), r: 4.2, fill: viridis((sec[i] - s0) / (s1 - s0 || 1)), stroke: '#fff', 'stroke-width': 0.8, 'data-slot': i + 1 });
+    c.append(el('title', {}, `slot ${i + 1}: (${fmt(p[0], 1)}, ${fmt(p[1], 1)}) m, secrecy ${fmt(sec[i], 3)} bps/Hz`));
+    dots.append(c);
+  });
+  g.append(dots);
+  const mark = (p, shape, color, label) => {
+    if (!p) return;
+    const x = sx(p[0]), y = sy(p[1]);
+    if (shape === 'square') g.append(el('rect', { x: x - 6, y: y - 6, width: 12, height: 12, fill: color }));
+    else if (shape === 'diamond') g.append(el('path', { d: `M${x},${y - 8}L${x + 8},${y}L${x},${y + 8}L${x - 8},${y}Z`, fill: color }));
+    else if (shape === 'triangle') g.append(el('path', { d: `M${x},${y - 8}L${x + 7},${y + 6}L${x - 7},${y + 6}Z`, fill: color }));
+    else g.append(el('circle', { cx: x, cy: y, r: 6, fill: 'none', stroke: color, 'stroke-width': 3 }));
+    g.append(el('text', { x: x + 9, y: y - 8, 'font-size': 12, fill: color, 'font-weight': 600 }, label));
+  };
+  mark(sc.uav.start_m, 'ring', '#1b2430', 'start');
+  mark(sc.uav.end_m, 'square', '#1b2430', 'end');
+  devs.forEach((d, i) => {
+    if (d.track_m) g.append(el('polyline', { points: d.track_m.map((p) => `${sx(p[0])},${sy(p[1])}`).join(' '), fill: 'none', stroke: PALETTE[2], 'stroke-dasharray': '2 3' }));
+    mark(nodeAt(d, 0), 'triangle', PALETTE[2], devs.length > 1 ? `device ${i + 1}` : 'device');
+  });
+  if (sc.target.track_m) g.append(el('polyline', { points: sc.target.track_m.map((p) => `${sx(p[0])},${sy(p[1])}`).join(' '), fill: 'none', stroke: '#D55E00', 'stroke-dasharray': '2 3' }));
+  mark(tgt, 'diamond', '#D55E00', 'target/Eve');
+  const marker = el('circle', { id: 'slot-marker', r: 9, fill: 'none', stroke: '#CC0000', 'stroke-width': 2.5 });
+  g.append(marker);
+  svg.append(g);
+  // Legend + colour bar above the plot.
+  const lg = el('g', { 'font-size': 12 });
+  const gradId = 'sec-grad';
+  const grad = el('linearGradient', { id: gradId });
+  for (let i = 0; i <= 4; i++) grad.append(el('stop', { offset: `${i * 25}%`, 'stop-color': viridis(i / 4) }));
+  const defs = el('defs');
+  defs.append(grad);
+  svg.append(defs);
+  lg.append(el('text', { x: m.l, y: 16 }, 'secrecy rate per slot (bps/Hz):'));
+  lg.append(el('text', { x: m.l + 200, y: 16, 'text-anchor': 'end' }, ''));
+  lg.append(el('text', { x: m.l + 196, y: 34, 'text-anchor': 'end' }, fmt(s0, 2)));
+  lg.append(el('rect', { x: m.l + 200, y: 24, width: 120, height: 12, fill: `url(#${gradId})` }));
+  lg.append(el('text', { x: m.l + 324, y: 34 }, fmt(s1, 2)));
+  lg.append(el('circle', { cx: m.l + 380, cy: 12, r: 6, fill: '#D55E00', 'fill-opacity': 0.15, stroke: '#D55E00', 'stroke-dasharray': '3 2' }));
+  lg.append(el('text', { x: m.l + 390, y: 16 }, Number.isFinite(radius) ? `sensing disc, r = ${fmt(radius, 0)} m` : 'no sensing demand'));
+  svg.append(lg);
+  current.map = { sx, sy };
+  $('#chart-map').replaceChildren(svg);
+}
+
+function renderRates(gamma) {
+  const r = current.rec.result;
+  const ps = r.metrics.per_slot;
+  const series = [
+    ['secrecy', ps.secrecy_rate_bps_hz, PALETTE[0]], ['device', ps.device_rate_bps_hz, PALETTE[2]],
+    ['Eve', ps.eve_rate_bps_hz, PALETTE[1]], ['sensing', ps.sensing_rate_bps_hz, PALETTE[3]],
+  ].filter(([, v]) => Array.isArray(v)).map(([name, v, color]) => ({ name: `${name} rate`, color, points: v.map((y, i) => [i + 1, y]) }));
+  current.ratesOpts = {
+    series, xLabel: 'slot', yLabel: 'rate (bps/Hz)', integerX: true, height: 300,
+    xDomain: [1, Math.max(2, ps.secrecy_rate_bps_hz.length)],
+    hlines: Number.isFinite(gamma) ? [{ y: gamma, label: `Γ = ${gamma} bps/Hz`, color: '#444' }] : [],
+  };
+}
+
+function renderSchedule() {
+  const r = current.rec.result;
+  const box = $('#schedule');
+  if (!Array.isArray(r.schedule)) { box.hidden = true; return; }
+  box.hidden = false;
+  const K = r.schedule[0]?.length || 0;
+  const series = Array.from({ length: K }, (_, k) => ({
+    name: `device ${k + 1}`, color: PALETTE[(k + 2) % PALETTE.length], markers: true,
+    points: r.schedule.map((row, s) => [s + 1, row[k]]),
+  }));
+  lineChart(box, { series, xLabel: 'slot', yLabel: 'time fraction a[k,s] (–)', integerX: true, yDomain: [0, 1.05], height: 200, title: 'schedule per slot' });
+}
+
+/** The transmit beam of slot s (with several devices: the beam of the device with the largest share). */
+function beamOf(r, s) {
+  const w = r.transmit_beamformers[s];
+  if (Array.isArray(w[0]) && Array.isArray(w[0][0])) {
+    const row = r.schedule ? r.schedule[s] : [1];
+    const k = row.indexOf(Math.max(...row));
+    return { w: w[k], k };
+  }
+  return { w, k: 0 };
+}
+
+function selectSlot(s) {
+  const { rec } = current;
+  const r = rec.result, sc = rec.scenario;
+  current.slot = s;
+  $('#slot-value').textContent = String(s + 1);
+  const q = r.trajectory_m[s];
+  const mk = $('#slot-marker');
+  if (mk) { mk.setAttribute('cx', current.map.sx(q[0])); mk.setAttribute('cy', current.map.sy(q[1])); }
+  const ps = r.metrics.per_slot;
+  $('#slot-info').textContent = `slot ${s + 1}: q = (${fmt(q[0], 2)}, ${fmt(q[1], 2)}) m · secrecy ${fmt(ps.secrecy_rate_bps_hz[s], 3)} · sensing ${fmt(ps.sensing_rate_bps_hz[s], 3)} bps/Hz${ps.tx_power_dbm ? ` · ${fmt(ps.tx_power_dbm[s], 2)} dBm` : ''}`;
+  lineChart($('#chart-rates'), { ...current.ratesOpts, vlines: [{ x: s + 1, label: `slot ${s + 1}`, color: '#CC0000' }] });
+  // Beam pattern |a(θ)^H w|², θ from the array (x) axis, c = cos θ.
+  const { w, k } = beamOf(r, s);
+  const delta = sc.uav.antenna_spacing_wavelengths;
+  const H = r.altitude_m;
+  const pts = [];
+  let peak = -Infinity;
+  for (let i = 0; i <= 360; i++) {
+    const th = i / 2, c = Math.cos((th * Math.PI) / 180);
+    let re = 0, im = 0;
+    for (let n = 0; n < w.length; n++) { // a^H w = Σ e^{-j2πδnc} w_n
+      const ph = -2 * Math.PI * delta * n * c, cr = Math.cos(ph), ci = Math.sin(ph);
+      re += cr * w[n][0] - ci * w[n][1];
+      im += cr * w[n][1] + ci * w[n][0];
+    }
+    const db = 10 * Math.log10(re * re + im * im + 1e-30);
+    peak = Math.max(peak, db);
+    pts.push([th, db]);
+  }
+  const floor = peak - 40;
+  const angle = (p) => {
+    const d = Math.hypot(p[0] - q[0], p[1] - q[1], H);
+    return (Math.acos((p[0] - q[0]) / d) * 180) / Math.PI;
+  };
+  const devs = devicesOf(sc);
+  const vlines = devs.map((d, i) => ({ x: angle(nodeAt(d, s)), color: PALETTE[2], label: devs.length > 1 ? `device ${i + 1}` : 'device', dash: i === k ? '6 3' : '2 3' }));
+  const tgt = nodeAt(sc.target, s);
+  vlines.push({ x: angle(tgt), color: PALETTE[1], label: 'Eve' });
+  lineChart($('#chart-beam'), {
+    series: [{ name: `slot ${s + 1} beam`, color: PALETTE[0], points: pts.map(([x, y]) => [x, Math.max(y, floor)]) }],
+    xLabel: 'angle θ from the array axis (°)', yLabel: '|a(θ)ᴴw|² (dBW)', xDomain: [0, 180], yDomain: [floor, peak + 3], height: 300, vlines,
+    title: 'transmit beam pattern',
+  });
+  $('#chart-beam').dataset.slot = String(s + 1);
+  $('#beam-caption').textContent = `slot ${s + 1}: device at ${fmt(vlines[0]?.x, 1)}°, Eve at ${fmt(angle(tgt), 1)}°, Nt = ${w.length}`;
+}
+
+$('#slot-slider').addEventListener('input', (e) => { if (current) selectSlot(Number(e.target.value) - 1); });
+
+$('#dl-json').addEventListener('click', () => {
+  if (current) download(`result-${shortId(current.rec.id)}.json`, JSON.stringify(current.rec.result, null, 1), 'application/json');
+});
+$('#dl-csv').addEventListener('click', () => {
+  if (!current) return;
+  const r = current.rec.result, ps = r.metrics.per_slot;
+  const cols = Object.keys(ps).filter((k) => Array.isArray(ps[k]) && typeof ps[k][0] === 'number');
+  const lines = [['slot', 'x_m', 'y_m', ...cols].join(',')];
+  r.trajectory_m.forEach((p, i) => lines.push([i + 1, p[0], p[1], ...cols.map((c) => ps[c][i])].join(',')));
+  download(`result-${shortId(current.rec.id)}.csv`, `${lines.join('\n')}\n`, 'text/csv');
+});
+
+// ---------------------------------------------------------------- jobs list
+
+const jobsNav = { cursor: '', next: null };
+let jobsTimer = 0;
+
+async function loadJobs() {
+  clearTimeout(jobsTimer);
+  const q = new URLSearchParams({ limit: '20' });
+  const st = $('#jobs-filter').value;
+  if (st) q.set('state', st);
+  if (jobsNav.cursor) q.set('cursor', jobsNav.cursor);
+  try {
+    const page = await api(`/v1/jobs?${q}`);
+    const tbody = $('#jobs-table tbody');
+    tbody.replaceChildren(...page.jobs.map((j) => {
+      const tr = document.createElement('tr');
+      tr.dataset.id = j.id;
+      const a = document.createElement('a'); a.href = `#/job/${j.id}`; a.textContent = shortId(j.id); a.title = j.id;
+      const badge = document.createElement('span'); badge.className = 'badge'; setState(badge, j.state);
+      const cells = [a, badge, new Date(j.created_at).toLocaleString(), j.progress ? String(j.progress.iteration) : '–', j.progress ? fmt(j.progress.objective_bps_hz, 4) : '–'];
+      for (const c of cells) { const td = document.createElement('td'); td.append(c); tr.append(td); }
+      return tr;
+    }));
+    if (!page.jobs.length) {
+      const tr = document.createElement('tr'); const td = document.createElement('td'); td.colSpan = 5; td.textContent = 'no jobs'; tr.append(td); tbody.append(tr);
+    }
+    jobsNav.next = page.next_cursor;
+    $('#jobs-next').disabled = !page.next_cursor;
+    $('#jobs-status').textContent = `${page.jobs.length} shown${jobsNav.cursor ? ' (later page)' : ''} · live`;
+  } catch (err) {
+    if (!(err instanceof ApiError && err.status === 401)) $('#jobs-status').textContent = err.message;
+  }
+  if (route().view === 'jobs') jobsTimer = setTimeout(loadJobs, 2000);
+}
+$('#jobs-filter').addEventListener('change', () => { jobsNav.cursor = ''; loadJobs(); });
+$('#jobs-first').addEventListener('click', () => { jobsNav.cursor = ''; loadJobs(); });
+$('#jobs-next').addEventListener('click', () => { if (jobsNav.next) { jobsNav.cursor = jobsNav.next; loadJobs(); } });
+
+// ---------------------------------------------------------------- sweeps
+
+let sweepsTimer = 0;
+let sweepCtl = null;
+let sweepRecord = null;
+
+async function loadSweeps() {
+  clearTimeout(sweepsTimer);
+  try {
+    const page = await api('/v1/sweeps?limit=10');
+    $('#sweeps-table tbody').replaceChildren(...page.sweeps.map((s) => {
+      const tr = document.createElement('tr');
+      const a = document.createElement('a'); a.href = `#/sweep/${s.id}`; a.textContent = shortId(s.id); a.title = s.id;
+      const badge = document.createElement('span'); badge.className = 'badge'; setState(badge, s.state);
+      for (const c of [a, s.parameter, badge, `${s.progress.done} / ${s.progress.total}`]) { const td = document.createElement('td'); td.append(c); tr.append(td); }
+      return tr;
+    }));
+  } catch (err) { if (!(err instanceof ApiError && err.status === 401)) reportError(err); }
+  if (route().view === 'sweeps' || route().view === 'sweep') sweepsTimer = setTimeout(loadSweeps, 3000);
+}
+
+export function parseValues(text) {
+  return text.split(',').map((t) => t.trim()).filter((t) => t !== '').map((t) => { try { return JSON.parse(t); } catch (_) { return t; } });
+}
+
+$('#sweep-form').addEventListener('submit', async (e) => {
+  e.preventDefault();
+  const errBox = $('#sweep-errors');
+  errBox.replaceChildren();
+  for (const i of $$('#sweep-form [aria-invalid]')) i.removeAttribute('aria-invalid');
+  const base = parseRaw();
+  if (!base) { errBox.textContent = 'the scenario editor holds invalid JSON'; return; }
+  const body = {
+    base, parameter: $('#sw-param').value.trim(), values: parseValues($('#sw-values').value),
+    algorithms: $$('#sweep-form input[name=alg]:checked').map((c) => c.value),
+  };
+  try {
+    const rec = await api('/v1/sweeps', { method: 'POST', body });
+    location.hash = `#/sweep/${rec.id}`;
+  } catch (err) {
+    errBox.replaceChildren(problemNode(err));
+    for (const fe of err.fieldErrors || []) {
+      const top = fe.path.split(/[.[]/)[0];
+      const input = $(`#sweep-form [data-sweep-path="${top}"]`);
+      if (input) input.setAttribute('aria-invalid', 'true');
+    }
+  }
+});
+
+async function openSweep(id) {
+  if (sweepCtl) sweepCtl.abort();
+  const ctl = new AbortController();
+  sweepCtl = ctl;
+  $('#sweep-detail').hidden = false;
+  $('#sweep-id').textContent = id;
+  sweepRecord = null;
+  for (let first = true; !ctl.signal.aborted; first = false) {
+    try {
+      const rec = await api(`/v1/sweeps/${id}${first ? '' : '?wait_ms=10000'}`, { signal: ctl.signal });
+      sweepRecord = rec;
+      renderSweep();
+      if (TERMINAL.has(rec.state)) return;
+    } catch (err) {
+      if (err.name === 'AbortError') return;
+      $('#sweep-detail').hidden = false;
+      showBanner(err);
+      return;
+    }
+  }
+}
+
+function renderSweep() {
+  const rec = sweepRecord;
+  if (!rec) return;
+  setState($('#sweep-state'), rec.state);
+  $('#btn-sweep-cancel').hidden = TERMINAL.has(rec.state);
+  const prog = $('#sweep-progress');
+  prog.max = rec.progress.total || 1;
+  prog.value = rec.progress.done;
+  $('#sweep-progress-text').textContent = `${rec.progress.done} / ${rec.progress.total} points`;
+  const metric = $('#sweep-metric').value;
+  const points = rec.points || [];
+  const numeric = points.every((p) => typeof p.value === 'number');
+  const cats = numeric ? null : [...new Set(points.map((p) => JSON.stringify(p.value)))];
+  const byAlg = new Map();
+  for (const p of points) {
+    const y = p[metric];
+    if (!Number.isFinite(y)) continue;
+    const x = numeric ? p.value : cats.indexOf(JSON.stringify(p.value));
+    if (!byAlg.has(p.algorithm)) byAlg.set(p.algorithm, []);
+    byAlg.get(p.algorithm).push([x, y]);
+  }
+  const series = [...byAlg.entries()].map(([alg, pts]) => ({ name: alg, color: ALG_COLOR[alg] || '#444', points: pts.sort((a, b) => a[0] - b[0]), markers: true }));
+  const metricLabel = { avg_secrecy_rate_bps_hz: 'average secrecy rate (bps/Hz)', min_sensing_rate_bps_hz: 'minimum sensing rate (bps/Hz)', upper_bound_bps_hz: 'hover upper bound (bps/Hz)', iterations: 'outer iterations (count)', solve_ms: 'solve time (ms)' }[metric];
+  const noData = points.length
+    ? (metric === 'upper_bound_bps_hz' ? 'no data: the bound was not computed (solver.upper_bound is false)' : `no data for ${metric}`)
+    : 'no point has finished yet';
+  lineChart($('#chart-sweep'), {
+    series, xLabel: labelWithUnit(rec.parameter), yLabel: metricLabel, height: 320, noData,
+    xCategories: cats ? cats.map((c) => JSON.parse(c)).map(String) : undefined,
+    xDomain: cats ? [-0.5, cats.length - 0.5] : undefined,
+    title: `${metricLabel} against ${rec.parameter}`,
+  });
+  $('#chart-sweep').dataset.series = String(series.length);
+}
+
+$('#sweep-metric').addEventListener('change', renderSweep);
+$('#btn-sweep-cancel').addEventListener('click', async () => {
+  try { await api(`/v1/sweeps/${$('#sweep-id').textContent}`, { method: 'DELETE' }); } catch (err) { showBanner(err); }
+});
+$('#dl-sweep-csv').addEventListener('click', async () => {
+  try {
+    const csv = await api(`/v1/sweeps/${$('#sweep-id').textContent}`, { accept: 'text/csv' });
+    download(`sweep-${shortId($('#sweep-id').textContent)}.csv`, csv, 'text/csv');
+  } catch (err) { showBanner(err); }
+});
+
+// ---------------------------------------------------------------- routing
+
+function route() {
+  const parts = location.hash.replace(/^#\/?/, '').split('/');
+  return { view: parts[0] || 'new', id: parts[1] };
+}
+
+function show() {
+  const { view, id } = route();
+  const section = { new: 'new', job: 'job', jobs: 'jobs', sweeps: 'sweeps', sweep: 'sweeps' }[view] || 'new';
+  for (const s of $$('.view')) s.hidden = s.id !== `view-${section}`;
+  for (const a of $$('[data-nav]')) {
+    const active = a.dataset.nav === section || (section === 'job' && a.dataset.nav === 'jobs');
+    a.classList.toggle('active', active);
+    if (active) a.setAttribute('aria-current', 'page'); else a.removeAttribute('aria-current');
+  }
+  if (view !== 'job' && jobCtl) { jobCtl.abort(); jobCtl = null; }
+  if (view !== 'sweep' && sweepCtl) { sweepCtl.abort(); sweepCtl = null; $('#sweep-detail').hidden = true; }
+  if (section === 'new' && !preset) loadPreset().catch((e) => { if (!(e instanceof ApiError && e.status === 401)) reportError(e); });
+  if (view === 'job' && id) openJob(id);
+  if (section === 'jobs') loadJobs();
+  if (section === 'sweeps') loadSweeps();
+  if (view === 'sweep' && id) openSweep(id);
+}
+window.addEventListener('hashchange', show);
+
+async function start() {
+  afterKey = show;
+  // Probe once: a server with --api-key answers 401 here, which opens the key prompt.
+  try {
+    await api('/v1/jobs?limit=1');
+  } catch (err) {
+    if (err instanceof ApiError && err.status === 401) { askKey(getKey() ? err.problem.detail : ''); return; }
+  }
+  show();
+}
+start();

@@ -1,0 +1,128 @@
+// Small SVG charts: labelled axes with units, distinct tick labels, legends outside the plot area.
+
+const NS = 'http://www.w3.org/2000/svg';
+
+/** Colour-blind-safe, pairwise distinct series colours (Okabe–Ito plus extras). */
+export const PALETTE = ['#0072B2', '#D55E00', '#009E73', '#CC79A7', '#E69F00', '#56B4E9', '#7A5195', '#000000', '#8C564B', '#B8860B'];
+
+export function el(name, attrs = {}, text) {
+  const e = document.createElementNS(NS, name);
+  for (const [k, v] of Object.entries(attrs)) if (v !== undefined && v !== null) e.setAttribute(k, String(v));
+  if (text !== undefined) e.textContent = text;
+  return e;
+}
+
+/** Nice ticks over [lo, hi]; labels are distinct (decimals follow the step). */
+export function ticks(lo, hi, count = 5) {
+  if (!(hi > lo)) { const pad = Math.abs(lo) * 0.05 || 1; lo -= pad; hi += pad; }
+  const raw = (hi - lo) / count;
+  const mag = 10 ** Math.floor(Math.log10(raw));
+  const f = raw / mag;
+  const step = (f >= 5 ? 10 : f >= 2 ? 5 : f >= 1 ? 2 : 1) * mag;
+  const start = Math.ceil(lo / step - 1e-9) * step;
+  const decimals = Math.max(0, -Math.floor(Math.log10(step) + 1e-9));
+  const out = [];
+  for (let v = start; v <= hi + step * 1e-9; v += step) out.push(v);
+  return { values: out, step, decimals, fmt: (v) => fmtTick(v, decimals) };
+}
+
+function fmtTick(v, decimals) {
+  if (Math.abs(v) < 1e-12) v = 0;
+  if (decimals > 6) return v.toExponential(2);
+  return v.toFixed(decimals);
+}
+
+/** Extent of numbers, padded, with a minimum span so flat data still gets an axis. */
+export function extent(values, { pad = 0.05, include = [] } = {}) {
+  let lo = Infinity, hi = -Infinity;
+  for (const v of values.concat(include)) if (Number.isFinite(v)) { lo = Math.min(lo, v); hi = Math.max(hi, v); }
+  if (!Number.isFinite(lo)) return [0, 1];
+  let span = hi - lo;
+  const minSpan = Math.max(Math.abs(hi), Math.abs(lo)) * 1e-3 || 1e-3;
+  if (span < minSpan) { const mid = (lo + hi) / 2; lo = mid - minSpan / 2; hi = mid + minSpan / 2; span = minSpan; }
+  return [lo - span * pad, hi + span * pad];
+}
+
+/**
+ * Line chart.
+ * opts: {series: [{name, color, points: [[x, y]], dash, markers}], xLabel, yLabel, xDomain, yDomain,
+ *        hlines: [{y, label, color}], vlines: [{x, label, color}], width, height, integerX, title,
+ *        xCategories: [labels] (x values are indices)}
+ */
+export function lineChart(box, opts) {
+  const W = opts.width || 760, H = opts.height || 300;
+  const series = opts.series.filter((s) => s.points.length);
+  const legendItems = opts.series.concat(opts.hlines || []).filter((s) => s.name || s.label);
+  const legendRows = legendItems.length ? Math.ceil(legendItems.length / Math.max(1, Math.floor((W - 80) / 170))) : 0;
+  const m = { l: 72, r: 18, t: 14 + legendRows * 18, b: 52 };
+  const svg = el('svg', { viewBox: `0 0 ${W} ${H}`, role: 'img', 'aria-label': opts.title || `${opts.yLabel} against ${opts.xLabel}` });
+  const pw = W - m.l - m.r, ph = H - m.t - m.b;
+  const xs = series.flatMap((s) => s.points.map((p) => p[0]));
+  const ys = series.flatMap((s) => s.points.map((p) => p[1]));
+  const [x0, x1] = opts.xDomain || extent(xs, { pad: 0 });
+  const [y0, y1] = opts.yDomain || extent(ys, { include: (opts.hlines || []).map((h) => h.y) });
+  const xt = ticks(x0, x1, Math.max(2, Math.floor(pw / 90)));
+  const yt = ticks(y0, y1, Math.max(2, Math.floor(ph / 45)));
+  const sx = (x) => m.l + ((x - x0) / (x1 - x0 || 1)) * pw;
+  const sy = (y) => m.t + ph - ((y - y0) / (y1 - y0 || 1)) * ph;
+  const grid = el('g', { class: 'grid' });
+  const axes = el('g', { 'font-size': 12 });
+  const xTickValues = opts.xCategories ? opts.xCategories.map((_, i) => i)
+    : opts.integerX ? xt.values.filter((v) => Math.abs(v - Math.round(v)) < 1e-9) : xt.values;
+  for (const v of xTickValues) {
+    if (v < x0 - 1e-9 || v > x1 + 1e-9) continue;
+    const x = sx(v);
+    grid.append(el('line', { x1: x, x2: x, y1: m.t, y2: m.t + ph }));
+    axes.append(el('line', { x1: x, x2: x, y1: m.t + ph, y2: m.t + ph + 5, stroke: '#556' }));
+    const label = opts.xCategories ? opts.xCategories[v] : opts.integerX ? String(Math.round(v)) : xt.fmt(v);
+    axes.append(el('text', { x, y: m.t + ph + 19, 'text-anchor': 'middle' }, label));
+  }
+  for (const v of yt.values) {
+    if (v < y0 - 1e-12 || v > y1 + 1e-12) continue;
+    const y = sy(v);
+    grid.append(el('line', { x1: m.l, x2: m.l + pw, y1: y, y2: y }));
+    axes.append(el('line', { x1: m.l - 5, x2: m.l, y1: y, y2: y, stroke: '#556' }));
+    axes.append(el('text', { x: m.l - 8, y: y + 4, 'text-anchor': 'end' }, yt.fmt(v)));
+  }
+  axes.append(el('rect', { x: m.l, y: m.t, width: pw, height: ph, fill: 'none', stroke: '#8a94a3' }));
+  axes.append(el('text', { class: 'axis-title', x: m.l + pw / 2, y: H - 10, 'text-anchor': 'middle', 'font-size': 13 }, opts.xLabel));
+  axes.append(el('text', { class: 'axis-title', transform: `translate(16 ${m.t + ph / 2}) rotate(-90)`, 'text-anchor': 'middle', 'font-size': 13 }, opts.yLabel));
+  svg.append(grid, axes);
+  const clipId = `clip${Math.random().toString(36).slice(2)}`;
+  const clip = el('clipPath', { id: clipId });
+  clip.append(el('rect', { x: m.l, y: m.t, width: pw, height: ph }));
+  svg.append(clip);
+  const plot = el('g', { 'clip-path': `url(#${clipId})` });
+  for (const h of opts.hlines || []) {
+    plot.append(el('line', { x1: m.l, x2: m.l + pw, y1: sy(h.y), y2: sy(h.y), stroke: h.color || '#444', 'stroke-dasharray': '6 4', 'stroke-width': 1.5 }));
+  }
+  for (const v of opts.vlines || []) {
+    plot.append(el('line', { x1: sx(v.x), x2: sx(v.x), y1: m.t, y2: m.t + ph, stroke: v.color || '#444', 'stroke-dasharray': v.dash || '4 3', 'stroke-width': 1.5 }));
+    if (v.label) plot.append(el('text', { x: sx(v.x) + 4, y: m.t + 14, 'font-size': 11, fill: v.color || '#444' }, v.label));
+  }
+  series.forEach((s) => {
+    const d = s.points.map((p, i) => `${i ? 'L' : 'M'}${sx(p[0]).toFixed(1)},${sy(p[1]).toFixed(1)}`).join('');
+    plot.append(el('path', { d, fill: 'none', stroke: s.color, 'stroke-width': s.width || 2, 'stroke-dasharray': s.dash, class: 'series', 'data-series': s.name }));
+    if (s.markers || s.points.length === 1) {
+      for (const p of s.points) plot.append(el('circle', { cx: sx(p[0]), cy: sy(p[1]), r: 3.2, fill: s.color, class: 'pt' }));
+    }
+  });
+  svg.append(plot);
+  // Legend above the plot area, never over the data.
+  if (legendItems.length) {
+    const lg = el('g', { class: 'legend', 'font-size': 12 });
+    const perRow = Math.max(1, Math.floor((W - 80) / 170));
+    legendItems.forEach((s, i) => {
+      const x = m.l + (i % perRow) * 170, y = 10 + Math.floor(i / perRow) * 18;
+      const color = s.color || '#444';
+      lg.append(el('line', { x1: x, x2: x + 22, y1: y, y2: y, stroke: color, 'stroke-width': s.label !== undefined && s.y !== undefined ? 1.5 : 2.5, 'stroke-dasharray': s.y !== undefined ? '6 4' : s.dash }));
+      lg.append(el('text', { x: x + 28, y: y + 4 }, s.name || s.label));
+    });
+    svg.append(lg);
+  }
+  if (!series.length) {
+    svg.append(el('text', { class: 'nodata', x: m.l + pw / 2, y: m.t + ph / 2, 'text-anchor': 'middle', 'font-size': 14 }, opts.noData || 'no data'));
+  }
+  box.replaceChildren(svg);
+  return { svg, sx, sy };
+}
