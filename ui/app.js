@@ -309,7 +309,7 @@ $('#scenario-form').addEventListener('submit', async (e) => {
 // ---------------------------------------------------------------- job view
 
 let jobCtl = null; // AbortController of the open job's watchers
-const dash = { reconnects: 0, events: 0, lastEventId: 0, dropStream: null };
+const dash = { reconnects: 0, events: 0, lastEventId: 0, iterations: [], dropStream: null };
 window.isacDashboard = dash; // read by the browser tests; dropStream() simulates a dropped connection
 
 function setState(badge, state) {
@@ -325,11 +325,11 @@ async function openJob(id) {
   $('#job-result').hidden = true;
   $('#job-error').replaceChildren();
   $('#job-conn').textContent = '';
-  Object.assign(dash, { reconnects: 0, events: 0, lastEventId: 0 });
+  Object.assign(dash, { reconnects: 0, events: 0, lastEventId: 0, iterations: [] });
   const conv = [];
   const drawConv = () => lineChart($('#chart-convergence'), {
     series: [{ name: 'objective (average secrecy rate)', color: PALETTE[0], points: conv, markers: conv.length < 40 }],
-    xLabel: 'outer iteration', yLabel: 'objective (bps/Hz)', integerX: true, height: 260,
+    xLabel: 'outer iteration (count)', yLabel: 'objective (bps/Hz)', integerX: true, height: 260,
     noData: 'waiting for the first iteration…',
   });
   drawConv();
@@ -389,6 +389,7 @@ async function openJob(id) {
           if (ev.event === 'progress') {
             if (conv.length && data.iteration <= conv[conv.length - 1][0]) conv.length = 0; // re-run from scratch
             conv.push([data.iteration, data.objective_bps_hz]);
+            dash.iterations.push(data.iteration);
             showProgress(data, 'running');
             if (!frame) frame = requestAnimationFrame(() => { frame = 0; drawConv(); });
           } else if (ev.event === 'state') {
@@ -529,7 +530,10 @@ function renderMap() {
     x0 = Math.min(x0, tgt[0] - radius); x1 = Math.max(x1, tgt[0] + radius);
     y0 = Math.min(y0, tgt[1] - radius); y1 = Math.max(y1, tgt[1] + radius);
   }
-  const W = 560, H = 500, m = { l: 56, r: 16, t: 46, b: 48 };
+  const box = $('#chart-map');
+  box._redraw = () => { renderMap(); if (current) selectSlot(current.slot); };
+  const W = Math.max(300, Math.round(box.clientWidth || 560)), H = Math.round(Math.min(W * 0.95, 560)) + (W < 460 ? 18 : 0);
+  const m = { l: 56, r: 16, t: W < 460 ? 64 : 46, b: 48 };
   const pw = W - m.l - m.r, ph = H - m.t - m.b;
   const k = Math.min(pw / (x1 - x0), ph / (y1 - y0)); // equal aspect
   const cx = (x0 + x1) / 2, cy = (y0 + y1) / 2;
@@ -578,7 +582,8 @@ function renderMap() {
     else if (shape === 'diamond') g.append(el('path', { d: `M${x},${y - 8}L${x + 8},${y}L${x},${y + 8}L${x - 8},${y}Z`, fill: color }));
     else if (shape === 'triangle') g.append(el('path', { d: `M${x},${y - 8}L${x + 7},${y + 6}L${x - 7},${y + 6}Z`, fill: color }));
     else g.append(el('circle', { cx: x, cy: y, r: 6, fill: 'none', stroke: color, 'stroke-width': 3 }));
-    g.append(el('text', { x: x + 9, y: y - 8, 'font-size': 12, fill: color, 'font-weight': 600 }, label));
+    const right = x > m.l + pw - 80;
+    g.append(el('text', { x: right ? x - 9 : x + 9, y: y - 9, 'font-size': 12, fill: color, 'font-weight': 600, 'text-anchor': right ? 'end' : 'start' }, label));
   };
   mark(sc.uav.start_m, 'ring', '#1b2430', 'start');
   mark(sc.uav.end_m, 'square', '#1b2430', 'end');
@@ -604,8 +609,9 @@ function renderMap() {
   lg.append(el('text', { x: m.l + 196, y: 34, 'text-anchor': 'end' }, fmt(s0, 2)));
   lg.append(el('rect', { x: m.l + 200, y: 24, width: 120, height: 12, fill: `url(#${gradId})` }));
   lg.append(el('text', { x: m.l + 324, y: 34 }, fmt(s1, 2)));
-  lg.append(el('circle', { cx: m.l + 380, cy: 12, r: 6, fill: '#D55E00', 'fill-opacity': 0.15, stroke: '#D55E00', 'stroke-dasharray': '3 2' }));
-  lg.append(el('text', { x: m.l + 390, y: 16 }, Number.isFinite(radius) ? `sensing disc, r = ${fmt(radius, 0)} m` : 'no sensing demand'));
+  const [dx, dy] = W < 460 ? [m.l + 6, 52] : [m.l + 350, 30];
+  lg.append(el('circle', { cx: dx, cy: dy - 4, r: 6, fill: '#D55E00', 'fill-opacity': 0.15, stroke: '#D55E00', 'stroke-dasharray': '3 2' }));
+  lg.append(el('text', { x: dx + 10, y: dy }, Number.isFinite(radius) ? `sensing-reachable disc, r = ${fmt(radius, 0)} m` : 'no sensing demand'));
   svg.append(lg);
   current.map = { sx, sy };
   $('#chart-map').replaceChildren(svg);
@@ -619,7 +625,7 @@ function renderRates(gamma) {
     ['Eve', ps.eve_rate_bps_hz, PALETTE[1]], ['sensing', ps.sensing_rate_bps_hz, PALETTE[3]],
   ].filter(([, v]) => Array.isArray(v)).map(([name, v, color]) => ({ name: `${name} rate`, color, points: v.map((y, i) => [i + 1, y]) }));
   current.ratesOpts = {
-    series, xLabel: 'slot', yLabel: 'rate (bps/Hz)', integerX: true, height: 300,
+    series, xLabel: `slot (index; ${current.rec.scenario.time.slot_duration_s} s each)`, yLabel: 'rate (bps/Hz)', integerX: true, height: 300,
     xDomain: [1, Math.max(2, ps.secrecy_rate_bps_hz.length)],
     hlines: Number.isFinite(gamma) ? [{ y: gamma, label: `Γ = ${gamma} bps/Hz`, color: '#444' }] : [],
   };
@@ -635,7 +641,7 @@ function renderSchedule() {
     name: `device ${k + 1}`, color: PALETTE[(k + 2) % PALETTE.length], markers: true,
     points: r.schedule.map((row, s) => [s + 1, row[k]]),
   }));
-  lineChart(box, { series, xLabel: 'slot', yLabel: 'time fraction a[k,s] (–)', integerX: true, yDomain: [0, 1.05], height: 200, title: 'schedule per slot' });
+  lineChart(box, { series, xLabel: 'slot (index)', yLabel: 'time fraction a[k,s] (–)', integerX: true, yDomain: [0, 1.05], height: 200, title: 'schedule per slot' });
 }
 
 /** The transmit beam of slot s (with several devices: the beam of the device with the largest share). */
@@ -689,7 +695,7 @@ function selectSlot(s) {
   vlines.push({ x: angle(tgt), color: PALETTE[1], label: 'Eve' });
   lineChart($('#chart-beam'), {
     series: [{ name: `slot ${s + 1} beam`, color: PALETTE[0], points: pts.map(([x, y]) => [x, Math.max(y, floor)]) }],
-    xLabel: 'angle θ from the array axis (°)', yLabel: '|a(θ)ᴴw|² (dBW)', xDomain: [0, 180], yDomain: [floor, peak + 3], height: 300, vlines,
+    xLabel: 'angle θ from the array axis (°)', yLabel: '|a(θ)ᴴw|² (dBW)', xDomain: [0, 180], yDomain: [floor, peak + 3], height: 270, vlines,
     title: 'transmit beam pattern',
   });
   $('#chart-beam').dataset.slot = String(s + 1);

@@ -50,11 +50,16 @@ export function extent(values, { pad = 0.05, include = [] } = {}) {
  *        xCategories: [labels] (x values are indices)}
  */
 export function lineChart(box, opts) {
-  const W = opts.width || 760, H = opts.height || 300;
+  box._redraw = () => lineChart(box, opts);
+  const W = opts.width || Math.max(300, Math.round(box.clientWidth || 760));
+  const H = opts.height || 300;
+  const narrow = W < 520;
   const series = opts.series.filter((s) => s.points.length);
   const legendItems = opts.series.concat(opts.hlines || []).filter((s) => s.name || s.label);
-  const legendRows = legendItems.length ? Math.ceil(legendItems.length / Math.max(1, Math.floor((W - 80) / 170))) : 0;
-  const m = { l: 72, r: 18, t: 14 + legendRows * 18, b: 52 };
+  const colW = narrow ? 150 : 175;
+  const perRow = Math.max(1, Math.floor((W - 80) / colW));
+  const legendRows = legendItems.length ? Math.ceil(legendItems.length / perRow) : 0;
+  const m = { l: 66, r: 18, t: 14 + legendRows * 18, b: 50 };
   const svg = el('svg', { viewBox: `0 0 ${W} ${H}`, role: 'img', 'aria-label': opts.title || `${opts.yLabel} against ${opts.xLabel}` });
   const pw = W - m.l - m.r, ph = H - m.t - m.b;
   const xs = series.flatMap((s) => s.points.map((p) => p[0]));
@@ -111,9 +116,8 @@ export function lineChart(box, opts) {
   // Legend above the plot area, never over the data.
   if (legendItems.length) {
     const lg = el('g', { class: 'legend', 'font-size': 12 });
-    const perRow = Math.max(1, Math.floor((W - 80) / 170));
     legendItems.forEach((s, i) => {
-      const x = m.l + (i % perRow) * 170, y = 10 + Math.floor(i / perRow) * 18;
+      const x = m.l + (i % perRow) * colW, y = 10 + Math.floor(i / perRow) * 18;
       const color = s.color || '#444';
       lg.append(el('line', { x1: x, x2: x + 22, y1: y, y2: y, stroke: color, 'stroke-width': s.label !== undefined && s.y !== undefined ? 1.5 : 2.5, 'stroke-dasharray': s.y !== undefined ? '6 4' : s.dash }));
       lg.append(el('text', { x: x + 28, y: y + 4 }, s.name || s.label));
@@ -126,3 +130,12 @@ export function lineChart(box, opts) {
   box.replaceChildren(svg);
   return { svg, sx, sy };
 }
+
+/** Redraw every chart at its container's new width (text stays at its CSS pixel size). */
+let resizeTimer = 0;
+window.addEventListener('resize', () => {
+  clearTimeout(resizeTimer);
+  resizeTimer = setTimeout(() => {
+    for (const box of document.querySelectorAll('.chart-box')) if (box._redraw && box.clientWidth) box._redraw();
+  }, 150);
+});

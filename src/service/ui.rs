@@ -64,7 +64,13 @@ fn serve(name: &str) -> Response {
         return with_security_headers(AppError::NotFound(format!("no dashboard file `{name}`")).into_response());
     };
     let cache = if a.name == "index.html" { "no-cache" } else { "public, max-age=300" };
-    let mut resp = (StatusCode::OK, a.body).into_response();
+    // Development only: `ISAC_UAV_UI_DIR=ui` serves the same files from disk, so the page can be
+    // edited without a rebuild. Only the embedded names are looked up, never a client's path.
+    let body: Vec<u8> = match std::env::var_os("ISAC_UAV_UI_DIR") {
+        Some(dir) => std::fs::read(std::path::Path::new(&dir).join(a.name)).unwrap_or_else(|_| a.body.to_vec()),
+        None => a.body.to_vec(),
+    };
+    let mut resp = (StatusCode::OK, body).into_response();
     let h = resp.headers_mut();
     h.insert(header::CONTENT_TYPE, HeaderValue::from_static(a.content_type));
     h.insert(header::CACHE_CONTROL, HeaderValue::from_static(cache));

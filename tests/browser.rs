@@ -1,0 +1,304 @@
+//! End-to-end tests of the dashboard in a real headless Chromium (issue 11), driven over W3C
+//! WebDriver by Debian's `chromedriver` against the real server on 127.0.0.1:0.
+//!
+//! Chromium and chromedriver are required: without them these tests fail and name the Debian
+//! packages (`chromium`, `chromium-driver`). Every wait is bounded.
+//!
+//! `ISAC_UAV_SCREENSHOTS=docs/screenshots cargo test --release --test browser` also saves the
+//! screenshots shown in README.md.
+
+#[path = "browser/webdriver.rs"]
+mod webdriver;
+
+use std::path::PathBuf;
+use std::time::{Duration, Instant};
+
+use isac_uav::service::{self, Config, Server};
+use serde_json::{json, Value};
+use webdriver::{Browser, KEY_END};
+
+const SEC: Duration = Duration::from_secs(1);
+
+fn config() -> Config {
+    Config { addr: "127.0.0.1:0".into(), workers: 2, queue_capacity: 64, ..Config::default() }
+}
+
+fn shots() -> Option<PathBuf> {
+    std::env::var_os("ISAC_UAV_SCREENSHOTS").map(PathBuf::from)
+}
+
+async fn shot(b: &Browser, name: &str) {
+    if let Some(dir) = shots() {
+        b.screenshot(&dir.join(format!("{name}.png"))).await;
+    }
+}
+
+/// Console entries that are errors, except network errors with one of the `expected` statuses
+/// (a 422 from validation, a 401 from a wrong key: Chromium logs every non-2xx fetch).
+async fn console_errors(b: &Browser, expected: &[u16]) -> Vec<String> {
+    let mut bad = Vec::new();
+    for e in b.console().await {
+        let level = e["level"].as_str().unwrap_or("");
+        let msg = e["message"].as_str().unwrap_or("").to_string();
+        if level != "SEVERE" {
+            continue;
+        }
+        let allowed = e["source"] == "network"
+            && expected.iter().any(|s| msg.contains(&format!("status of {s} ")));
+        if !allowed {
+            bad.push(msg);
+        }
+    }
+    let page = b.js("return window.__isacErrors || ['no dashboard']", json!([])).await;
+    for e in page.as_array().cloned().unwrap_or_default() {
+        bad.push(format!("page error: {e}"));
+    }
+    bad
+}
+
+async fn assert_clean(b: &Browser, step: &str, expected: &[u16]) {
+    let errs = console_errors(b, expected).await;
+    assert!(errs.is_empty(), "console errors after {step}: {errs:#?}");
+}
+
+/// Replace the scenario editor's JSON (as if pasted) and wait for the validation verdict.
+async fn set_scenario(b: &Browser, scenario: &Value) {
+    b.goto_hash("#/new").await;
+    b.js(
+        "const t = document.querySelector('#raw-json'); t.value = arguments[0]; t.dispatchEvent(new Event('input'));",
+        json!([scenario.to_string()]),
+    )
+    .await;
+    b.wait_for("document.querySelector('#validate-status').textContent.startsWith('valid:')", 20 * SEC, "valid scenario")
+        .await;
+}
+
+trait Hash {
+    async fn goto_hash(&self, hash: &str);
+}
+
+impl Hash for Browser {
+    async fn goto_hash(&self, hash: &str) {
+        self.js("location.hash = arguments[0];", json!([hash])).await;
+        let view = hash.trim_start_matches("#/").split('/').next().unwrap().to_string();
+        let section = if view == "sweep" { "sweeps".to_string() } else { view };
+        self.wait_for(&format!("!document.querySelector('#view-{section}').hidden"), 5 * SEC, "the view").await;
+    }
+}
+
+async fn job_id(b: &Browser) -> String {
+    let h = b.wait_for("location.hash.startsWith('#/job/') && location.hash", 20 * SEC, "the job page").await;
+    h.as_str().unwrap().trim_start_matches("#/job/").to_string()
+}
+
+async fn start_server(cfg: Config) -> Server {
+    service::spawn(cfg).await.expect("server starts")
+}
+
+/// Tests 1–5 and 7 of the issue on one server and one browser (one Chromium keeps the suite
+/// within about a minute on two cores).
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn dashboard_end_to_end() {
+    let t0 = Instant::now();
+    let server = start_server(config()).await;
+    let base = server.url();
+    let b = Browser::launch(1400, 900).await;
+
+    // The page itself: CSP header, embedded assets, no console errors.
+    let resp = reqwest::get(format!("{base}/")).await.unwrap();
+    let csp = resp.headers()["content-security-policy"].to_str().unwrap().to_string();
+    assert!(csp.contains("default-src 'self'") && csp.contains("connect-src 'self'") && !csp.contains("unsafe-inline"), "{csp}");
+    b.goto(&format!("{base}/")).await;
+    b.wait_for("document.querySelector('#validate-status').textContent.startsWith('valid:')", 20 * SEC, "the preset to load and validate")
+        .await;
+    assert_eq!(b.js("return document.querySelector('#f-nt').value", json!([])).await, json!("16"));
+    shot(&b, "scenario").await;
+    assert_clean(&b, "loading the page", &[]).await;
+
+    // 1. Submit the preset; progress and the convergence chart update from SSE.
+    b.click("#btn-submit").await;
+    let id = job_id(&b).await;
+    let mut seen_live = false;
+    let t1 = Instant::now();
+    loop {
+        let s = b
+            .js(
+                "return [document.querySelector('#job-state').dataset.state, \
+                 document.querySelector('#job-progress-text').textContent, \
+                 document.querySelectorAll('#chart-convergence path.series').length]",
+                json!([]),
+            )
+            .await;
+        if s[0] == "running" && s[1].as_str().unwrap().starts_with("iteration") && s[2] == 1 {
+            seen_live = true;
+        }
+        if s[0] == "succeeded" {
+            break;
+        }
+        assert!(t1.elapsed() < 90 * SEC, "preset job did not finish: {s}");
+        tokio::time::sleep(Duration::from_millis(15)).await;
+    }
+    b.wait_for("!document.querySelector('#job-result').hidden", 10 * SEC, "the result").await;
+    let result: Value = reqwest::get(format!("{base}/v1/jobs/{id}/result")).await.unwrap().json().await.unwrap();
+    let iterations = result["iterations"].as_u64().unwrap();
+    let dash = b.js("return window.isacDashboard", json!([])).await;
+    let live: Vec<u64> = dash["iterations"].as_array().unwrap().iter().map(|v| v.as_u64().unwrap()).collect();
+    assert!(seen_live, "never saw the running job's progress text and chart");
+    assert!(live.len() as u64 >= iterations, "SSE progress events {} < iterations {iterations}", live.len());
+    assert!(live.windows(2).all(|w| w[1] == w[0] + 1), "progress iterations not consecutive: {live:?}");
+    let prog = b.js("const p = document.querySelector('#job-progress'); return [p.value, p.max]", json!([])).await;
+    assert_eq!(prog[0], prog[1], "progress bar full at the end");
+    // The chart ends with one point per convergence entry.
+    let d = b.js("return document.querySelector('#chart-convergence path.series').getAttribute('d')", json!([])).await;
+    let n_points = d.as_str().unwrap().matches(['M', 'L']).count();
+    assert_eq!(n_points, result["convergence"].as_array().unwrap().len());
+    assert_clean(&b, "the preset job", &[]).await;
+
+    // 2. The map has S trajectory points; selecting a slot updates the beam pattern.
+    let s_points = b.js("return document.querySelectorAll('#map-svg .traj-points circle').length", json!([])).await;
+    assert_eq!(s_points, json!(50));
+    assert!(b.js("return !!document.querySelector('#map-svg .sensing-disc')", json!([])).await.as_bool().unwrap());
+    let beam_before = b.js("return document.querySelector('#chart-beam path.series').getAttribute('d')", json!([])).await;
+    let marker_before = b.js("return document.querySelector('#slot-marker').getAttribute('cx')", json!([])).await;
+    // Keyboard: focus the slider and press End (the last slot).
+    b.type_text("#slot-slider", KEY_END).await;
+    b.wait_for("document.querySelector('#chart-beam').dataset.slot === '50'", 5 * SEC, "slot 50 selected").await;
+    let beam_after = b.js("return document.querySelector('#chart-beam path.series').getAttribute('d')", json!([])).await;
+    let marker_after = b.js("return document.querySelector('#slot-marker').getAttribute('cx')", json!([])).await;
+    assert_ne!(beam_before, beam_after, "the beam pattern follows the slot");
+    assert_ne!(marker_before, marker_after, "the marker moves along the path");
+    assert_eq!(b.text("#slot-value").await, "50");
+    let axis_titles = b.js("return Array.from(document.querySelectorAll('#job-result .axis-title')).map(t => t.textContent)", json!([])).await;
+    for t in axis_titles.as_array().unwrap() {
+        assert!(t.as_str().unwrap().contains('('), "axis title without unit: {t}");
+    }
+    // Back to a middle slot for the screenshot.
+    b.js("const s = document.querySelector('#slot-slider'); s.value = 20; s.dispatchEvent(new Event('input'));", json!([])).await;
+    shot(&b, "job-top").await;
+    b.js("document.querySelector('#job-result').scrollIntoView()", json!([])).await;
+    shot(&b, "result").await;
+    b.js("window.scrollTo(0, 0)", json!([])).await;
+    assert_clean(&b, "the result view", &[]).await;
+
+    // 3. An invalid field shows its path inline, as the user types.
+    b.goto_hash("#/new").await;
+    b.clear("#f-nt").await;
+    b.type_text("#f-nt", "0").await;
+    let msg = b
+        .wait_for(
+            "(document.querySelector('#f-nt').closest('.field').querySelector('.field-error') || {}).textContent",
+            10 * SEC,
+            "the inline error at uav.tx_antennas",
+        )
+        .await;
+    assert!(msg.as_str().unwrap().starts_with("uav.tx_antennas: must be 1..=256"), "{msg}");
+    assert_eq!(b.js("return document.querySelector('#f-nt').getAttribute('aria-invalid')", json!([])).await, json!("true"));
+    shot(&b, "validation").await;
+    b.clear("#f-nt").await;
+    b.type_text("#f-nt", "16").await;
+    b.wait_for("!document.querySelector('#f-nt').hasAttribute('aria-invalid')", 10 * SEC, "the error to clear").await;
+    assert_clean(&b, "inline validation", &[422]).await;
+
+    // 4. A long job: drop its stream (resumed with Last-Event-ID), then cancel it; it ends
+    //    `cancelled` with its best-so-far result.
+    let slow = json!({
+        "channel": {"model": "rician"}, "time": {"slots": 400}, "uav": {"tx_antennas": 64},
+        "solver": {"max_iterations": 100000, "tolerance": 1e-12, "upper_bound": false, "time_limit_s": 120}
+    });
+    set_scenario(&b, &slow).await;
+    b.click("#btn-submit").await;
+    job_id(&b).await;
+    b.wait_for("window.isacDashboard.iterations.length >= 2", 60 * SEC, "two iterations of the long job").await;
+    b.js("window.isacDashboard.dropStream()", json!([])).await;
+    b.wait_for("window.isacDashboard.reconnects >= 1", 10 * SEC, "a reconnect").await;
+    let n = b.js("return window.isacDashboard.iterations.length", json!([])).await.as_u64().unwrap();
+    b.wait_for(&format!("window.isacDashboard.iterations.length > {n}"), 60 * SEC, "events after the reconnect").await;
+    assert!(b.text("#job-conn").await.contains("Last-Event-ID"), "the page says how it resumed");
+    b.click("#btn-cancel").await;
+    b.wait_for("document.querySelector('#job-state').dataset.state === 'cancelled'", 30 * SEC, "the cancelled state").await;
+    b.wait_for("!document.querySelector('#job-result').hidden", 10 * SEC, "the best-so-far result").await;
+    assert_eq!(b.text("#result-summary [data-key=status]").await, "cancelled");
+    let its: Vec<u64> = b.js("return window.isacDashboard.iterations", json!([])).await.as_array().unwrap().iter().map(|v| v.as_u64().unwrap()).collect();
+    assert!(its.windows(2).all(|w| w[1] == w[0] + 1), "a resumed stream neither repeats nor skips: {its:?}");
+    assert_eq!(b.js("return document.querySelectorAll('#map-svg .traj-points circle').length", json!([])).await, json!(400));
+    assert_clean(&b, "cancel", &[]).await;
+
+    // Jobs list: both jobs with their live states, each openable.
+    b.goto_hash("#/jobs").await;
+    b.wait_for("document.querySelectorAll('#jobs-table tbody tr[data-id]').length === 2", 10 * SEC, "two jobs listed").await;
+    let states = b.js("return Array.from(document.querySelectorAll('#jobs-table tbody .badge')).map(e => e.textContent)", json!([])).await;
+    assert_eq!(states, json!(["cancelled", "succeeded"]));
+    b.click("#jobs-filter").await;
+    b.js("const s = document.querySelector('#jobs-filter'); s.value = 'succeeded'; s.dispatchEvent(new Event('change'));", json!([])).await;
+    b.wait_for("document.querySelectorAll('#jobs-table tbody tr[data-id]').length === 1", 10 * SEC, "the state filter").await;
+    shot(&b, "jobs").await;
+    b.click("#jobs-table tbody tr[data-id] a").await;
+    b.wait_for(&format!("location.hash === '#/job/{id}' && !document.querySelector('#job-result').hidden"), 10 * SEC, "the opened job").await;
+    assert_clean(&b, "jobs list", &[]).await;
+
+    // 5. A sweep and its curves, one series per algorithm.
+    set_scenario(&b, &json!({"channel": {"model": "los"}, "time": {"slots": 10}, "solver": {"upper_bound": false}})).await;
+    b.goto_hash("#/sweeps").await;
+    b.clear("#sw-values").await;
+    b.type_text("#sw-values", "5, 10, 15").await;
+    b.click("#btn-sweep").await;
+    b.wait_for("location.hash.startsWith('#/sweep/')", 10 * SEC, "the sweep page").await;
+    b.wait_for("document.querySelector('#sweep-state').dataset.state === 'succeeded'", 60 * SEC, "the sweep to finish").await;
+    b.wait_for("document.querySelectorAll('#chart-sweep path.series').length === 2", 5 * SEC, "two curves").await;
+    assert_eq!(b.js("return document.querySelectorAll('#chart-sweep circle.pt').length", json!([])).await, json!(6));
+    assert_eq!(b.text("#sweep-progress-text").await, "6 / 6 points");
+    shot(&b, "sweep").await;
+    // A metric that was not computed says so instead of drawing empty axes.
+    b.js("const s = document.querySelector('#sweep-metric'); s.value = 'upper_bound_bps_hz'; s.dispatchEvent(new Event('change'));", json!([])).await;
+    assert!(b.text("#chart-sweep .nodata").await.contains("not computed"));
+    assert_clean(&b, "sweep", &[]).await;
+
+    // Phone width: nothing overflows horizontally.
+    b.set_window(390, 844).await;
+    b.goto_hash(&format!("#/job/{id}")).await;
+    b.wait_for("!document.querySelector('#job-result').hidden", 10 * SEC, "the result at phone width").await;
+    let overflow = b.js("return document.documentElement.scrollWidth - document.documentElement.clientWidth", json!([])).await;
+    assert!(overflow.as_i64().unwrap() <= 0, "horizontal overflow at phone width: {overflow}px");
+    shot(&b, "phone-result").await;
+    b.goto_hash("#/new").await;
+    shot(&b, "phone-scenario").await;
+    assert_clean(&b, "phone width", &[]).await;
+
+    b.quit().await;
+    eprintln!("dashboard_end_to_end took {:.1} s", t0.elapsed().as_secs_f64());
+}
+
+/// 6. With `--api-key`: the page asks for the key once, a wrong key shows the 401 detail, the
+/// right one is kept for the tab's session and sent as a bearer token.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn dashboard_api_key() {
+    let server = start_server(Config { api_key: Some("s3cret-key".into()), ..config() }).await;
+    let base = server.url();
+    let b = Browser::launch(1400, 900).await;
+    b.goto(&format!("{base}/")).await;
+    b.wait_for("document.querySelector('#key-dialog').open", 10 * SEC, "the key prompt").await;
+    b.type_text("#key-input", "wrong-key").await;
+    b.click("#key-submit").await;
+    let detail = b.wait_for("document.querySelector('#key-error').textContent", 10 * SEC, "the 401 detail").await;
+    assert_eq!(detail, json!("invalid API key"));
+    assert!(b.js("return document.querySelector('#key-dialog').open", json!([])).await.as_bool().unwrap());
+    shot(&b, "api-key").await;
+    b.clear("#key-input").await;
+    b.type_text("#key-input", "s3cret-key").await;
+    b.click("#key-submit").await;
+    b.wait_for("!document.querySelector('#key-dialog').open", 10 * SEC, "the prompt to close").await;
+    b.wait_for("document.querySelector('#validate-status').textContent.startsWith('valid:')", 20 * SEC, "the API answering with the key")
+        .await;
+    assert_eq!(b.js("return sessionStorage.getItem('isac-uav.api-key')", json!([])).await, json!("s3cret-key"));
+    // A job runs with the key, including its event stream.
+    set_scenario(&b, &json!({"channel": {"model": "los"}, "time": {"slots": 10}, "solver": {"upper_bound": false}})).await;
+    b.click("#btn-submit").await;
+    job_id(&b).await;
+    b.wait_for("document.querySelector('#job-state').dataset.state === 'succeeded' && !document.querySelector('#job-result').hidden", 30 * SEC, "the job with the key").await;
+    // Reloading the tab keeps the key (session storage): no second prompt.
+    b.goto(&format!("{base}/#/jobs")).await;
+    b.wait_for("document.querySelectorAll('#jobs-table tbody tr[data-id]').length === 1", 10 * SEC, "jobs after reload").await;
+    assert!(!b.js("return document.querySelector('#key-dialog').open", json!([])).await.as_bool().unwrap());
+    assert_clean(&b, "api key", &[401]).await;
+    b.quit().await;
+}
