@@ -19,7 +19,7 @@ pub struct Cli {
 pub enum Command {
     /// Solve a scenario and print the result JSON (MODEL.md §6) on stdout.
     Solve {
-        /// Scenario file, `-` for stdin; omitted: the paper preset.
+        /// Scenario JSON file, `-` for stdin; omitted: piped stdin if any, else the paper preset.
         file: Option<String>,
         /// Indent the JSON.
         #[arg(long)]
@@ -87,24 +87,13 @@ pub fn main() -> ExitCode {
     let cli = Cli::parse();
     match cli.command {
         Command::Solve { file, pretty, channels } => solve_command(file.as_deref(), pretty, channels),
-        Command::Preset => {
-            print_json(&model::paper_preset(), true);
-            ExitCode::SUCCESS
-        }
+        Command::Preset => print_json(&model::paper_preset(), true),
         Command::Serve(args) => crate::service::run_serve(args),
-        Command::Openapi => {
-            println!("{}", crate::service::openapi_json());
-            ExitCode::SUCCESS
-        }
+        Command::Openapi => emit(&format!("{}\n", crate::service::openapi_json())),
         Command::Bench(args) => crate::bench::run(args),
         Command::Plot { result, scenario, sweep, metric, out } => {
             match plot_command(result.as_deref(), scenario.as_deref(), sweep.as_deref(), &metric, &out) {
-                Ok(written) => {
-                    for w in written {
-                        println!("{w}");
-                    }
-                    ExitCode::SUCCESS
-                }
+                Ok(written) => emit(&written.iter().map(|w| format!("{w}\n")).collect::<String>()),
                 Err(e) => {
                     eprintln!("error: {e}");
                     ExitCode::from(2)
@@ -220,16 +209,126 @@ fn sweep_command(
     let threads = threads.unwrap_or_else(|| std::thread::available_parallelism().map(|n| n.get()).unwrap_or(1));
     let result = crate::sweep::run_offline(&plan, threads);
     if csv {
-        print!("{}", crate::sweep::to_csv(&result));
+        emit(&crate::sweep::to_csv(&result))
     } else {
-        print_json(&result, true);
+        print_json(&result, true)
     }
-    ExitCode::SUCCESS
 }
 
-fn print_json<T: serde::Serialize>(value: &T, pretty: bool) {
-    let text = if pretty { serde_json::to_string_pretty(value) } else { serde_json::to_string(value) };
-    println!("{}", text.expect("result serialises"));
+/// Write `text` to stdout. A closed pipe (`isac-uav solve | head -3`) ends the program quietly
+/// with status 0, as Unix tools do, instead of a "Broken pipe" panic.
+pub fn emit(text: &str) -> ExitCode {
+    use std::io::Write as _;
+    let mut out = std::io::stdout().lock();
+    match out.write_all(text.as_bytes()).and_then(|()| out.flush()) {
+        Ok(()) => ExitCode::SUCCESS,
+        Err(e) if e.kind() == std::io::ErrorKind::BrokenPipe => ExitCode::SUCCESS,
+        Err(e) => {
+            eprintln!("error: writing to stdout: {e}");
+            ExitCode::from(1)
+        }
+    }
+}
+
+fn print_json<T: serde::Serialize>(value: &T, pretty: bool) -> ExitCode {
+    let value = serde_json::to_value(value).expect("result serialises");
+    let mut text = if pretty { pretty_json(&value) } else { serde_json::to_string(&round_times(value)).expect("serialises") };
+    text.push('\n');
+    emit(&text)
+}
+
+/// Wall-clock fields (`elapsed_ms`, `solve_ms`) to the nanosecond: `118.473531`, not
+/// `118.47353100000001` (the sum of float seconds × 1000).
+fn round_times(mut v: serde_json::Value) -> serde_json::Value {
+    fn walk(v: &mut serde_json::Value) {
+        match v {
+            serde_json::Value::Object(m) => {
+                for (k, x) in m.iter_mut() {
+                    if k.ends_with("_ms") {
+                        if let Some(f) = x.as_f64() {
+                            let r = (f * 1e6).round() / 1e6;
+                            if let Some(n) = serde_json::Number::from_f64(r) {
+                                *x = serde_json::Value::Number(n);
+                            }
+                        }
+                    } else {
+                        walk(x);
+                    }
+                }
+            }
+            serde_json::Value::Array(a) => a.iter_mut().for_each(walk),
+            _ => {}
+        }
+    }
+    walk(&mut v);
+    v
+}
+
+/// Indented JSON that stays readable for results: arrays of numbers on one line, `[x, y]` points
+/// and `[re, im]` pairs one per line (a beam, i.e. a slot's Nt pairs, on one line), small
+/// objects inline. The preset's result is about 20 KB instead of 110 KB.
+pub fn pretty_json(value: &serde_json::Value) -> String {
+    use serde_json::Value;
+    fn depth(v: &Value) -> usize {
+        match v {
+            Value::Array(a) => 1 + a.iter().map(depth).max().unwrap_or(0),
+            Value::Object(_) => usize::MAX / 2,
+            _ => 0,
+        }
+    }
+    fn inline(v: &Value) -> String {
+        match v {
+            Value::Array(a) => format!("[{}]", a.iter().map(inline).collect::<Vec<_>>().join(", ")),
+            Value::Object(m) => format!(
+                "{{{}}}",
+                m.iter().map(|(k, x)| format!("{}: {}", Value::String(k.clone()), inline(x))).collect::<Vec<_>>().join(", ")
+            ),
+            other => other.to_string(),
+        }
+    }
+    fn small_object(v: &Value) -> bool {
+        matches!(v, Value::Object(m) if m.values().all(|x| !x.is_object() && !x.is_array())) && inline(v).len() <= 100
+    }
+    fn write(v: &Value, indent: usize, out: &mut String) {
+        let pad = "  ".repeat(indent + 1);
+        match v {
+            Value::Object(m) if !m.is_empty() => {
+                out.push_str("{\n");
+                for (i, (k, x)) in m.iter().enumerate() {
+                    out.push_str(&pad);
+                    out.push_str(&Value::String(k.clone()).to_string());
+                    out.push_str(": ");
+                    write(x, indent + 1, out);
+                    out.push_str(if i + 1 < m.len() { ",\n" } else { "\n" });
+                }
+                out.push_str(&"  ".repeat(indent));
+                out.push('}');
+            }
+            Value::Array(a) if !a.is_empty() => {
+                let d = depth(v);
+                if d <= 1 || (d == 2 && inline(v).len() <= 80) {
+                    out.push_str(&inline(v));
+                    return;
+                }
+                out.push_str("[\n");
+                for (i, x) in a.iter().enumerate() {
+                    out.push_str(&pad);
+                    if d == 3 || small_object(x) {
+                        out.push_str(&inline(x));
+                    } else {
+                        write(x, indent + 1, out);
+                    }
+                    out.push_str(if i + 1 < a.len() { ",\n" } else { "\n" });
+                }
+                out.push_str(&"  ".repeat(indent));
+                out.push(']');
+            }
+            other => out.push_str(&inline(other)),
+        }
+    }
+    let mut out = String::new();
+    write(&round_times(value.clone()), 0, &mut out);
+    out
 }
 
 fn read_input(file: Option<&str>) -> Result<String, String> {
@@ -244,18 +343,43 @@ fn read_input(file: Option<&str>) -> Result<String, String> {
     }
 }
 
+/// Whether stdin is a pipe or a redirected file (not a terminal, not `/dev/null`).
+fn stdin_is_piped() -> bool {
+    #[cfg(unix)]
+    {
+        use std::os::unix::fs::FileTypeExt as _;
+        std::fs::metadata("/dev/stdin").map(|m| m.file_type().is_fifo() || m.file_type().is_file()).unwrap_or(false)
+    }
+    #[cfg(not(unix))]
+    {
+        false
+    }
+}
+
 fn solve_command(file: Option<&str>, pretty: bool, channels: bool) -> ExitCode {
-    let text = match read_input(file) {
+    // `echo '{...}' | isac-uav solve` reads the pipe, as if `-` had been given; an empty pipe or
+    // a terminal means the preset.
+    let (file, name) = match file {
+        None if stdin_is_piped() => (Some("-"), "stdin"),
+        Some("-") => (Some("-"), "stdin"),
+        Some(f) => (Some(f), f),
+        None => (None, "the preset"),
+    };
+    let mut text = match read_input(file) {
         Ok(t) => t,
         Err(e) => {
             eprintln!("error: {e}");
             return ExitCode::from(2);
         }
     };
+    if file == Some("-") && text.trim().is_empty() {
+        eprintln!("note: stdin is empty and no scenario file was given: solving the paper preset");
+        text = "{}".into();
+    }
     let scenario = match model::parse_scenario(&text) {
         Ok(s) => s,
         Err(ScenarioError::Malformed(m)) => {
-            eprintln!("error: malformed JSON: {m}");
+            eprintln!("error: {name}: malformed JSON (scenarios are read as JSON only): {m}");
             return ExitCode::from(2);
         }
         Err(ScenarioError::Invalid(errors)) => {
@@ -268,6 +392,5 @@ fn solve_command(file: Option<&str>, pretty: bool, channels: bool) -> ExitCode {
     };
     let control = Control::new(scenario.solver.time_limit_s);
     let result = solver::solve(&scenario, &control, &mut solver::NoObserver, ReportOptions { include_channels: channels });
-    print_json(&result, pretty);
-    ExitCode::SUCCESS
+    print_json(&result, pretty)
 }

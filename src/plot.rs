@@ -7,15 +7,56 @@ use crate::model::{Point2, Scenario};
 use crate::solver::{IterationRecord, SolveResult, Status};
 use crate::sweep::SweepResult;
 
-const SIZE: (u32, u32) = (800, 600);
-const PALETTE: [RGBColor; 6] = [
-    RGBColor(31, 119, 180),
-    RGBColor(255, 127, 14),
-    RGBColor(44, 160, 44),
-    RGBColor(214, 39, 40),
-    RGBColor(148, 103, 189),
+const SIZE: (u32, u32) = (960, 600);
+/// Room right of the plot for the legend, so it never covers data.
+const LEGEND_W: u32 = 190;
+/// Ten pairwise distinct series colours (Okabe–Ito and four more); Fig. 2's eight series each get
+/// their own.
+const PALETTE: [RGBColor; 10] = [
+    RGBColor(0, 114, 178),
+    RGBColor(213, 94, 0),
+    RGBColor(0, 158, 115),
+    RGBColor(204, 121, 167),
+    RGBColor(230, 159, 0),
+    RGBColor(86, 180, 233),
+    RGBColor(122, 81, 149),
+    RGBColor(0, 0, 0),
     RGBColor(140, 86, 75),
+    RGBColor(184, 134, 11),
 ];
+
+/// The unit a field name carries (`_bps_hz`, `_dbm`, `_m`, ...), for axis titles.
+pub fn unit_of(name: &str) -> &'static str {
+    const SUFFIXES: [(&str, &str); 9] = [
+        ("_bps_hz", "bps/Hz"),
+        ("_dbm", "dBm"),
+        ("_db", "dB"),
+        ("_mps", "m/s"),
+        ("_ms", "ms"),
+        ("_wavelengths", "wavelengths"),
+        ("_m", "m"),
+        ("_s", "s"),
+        ("iterations", "count"),
+    ];
+    SUFFIXES.iter().find(|(suffix, _)| name.ends_with(suffix)).map_or_else(
+        || if name.ends_with("antennas") || name.ends_with("slots") { "count" } else { "–" },
+        |(_, unit)| unit,
+    )
+}
+
+/// `name (unit)` for an axis title.
+pub fn axis_title(name: &str) -> String {
+    format!("{name} ({})", unit_of(name))
+}
+
+/// Decimals that make every tick label over `lo..hi` distinct (about ten ticks), and the pixel
+/// width of the label area that holds them and the axis title without overlap.
+fn tick_format(lo: f64, hi: f64) -> (usize, u32) {
+    let step = ((hi - lo).abs() / 10.0).max(1e-12);
+    let decimals = (-step.log10()).ceil().clamp(0.0, 12.0) as usize;
+    let widest = [lo, hi].iter().map(|v| format!("{v:.decimals$}").len()).max().unwrap_or(4) as u32;
+    (decimals, 34 + 8 * widest)
+}
 
 /// Metrics a sweep plot can show.
 pub const SWEEP_METRICS: [&str; 5] =
@@ -26,7 +67,8 @@ fn err<E: std::fmt::Debug>(e: E) -> String {
 }
 
 fn padded(lo: f64, hi: f64) -> (f64, f64) {
-    let span = (hi - lo).abs().max(1e-9);
+    // A flat series still gets a readable span (relative 1e-6 of its level at least).
+    let span = (hi - lo).abs().max(1e-6 * lo.abs().max(hi.abs())).max(1e-9);
     (lo - 0.05 * span, hi + 0.05 * span)
 }
 
@@ -47,19 +89,32 @@ pub fn trajectory_svg(scenario: &Scenario, paths: &[(&str, &SolveResult)], title
     {
         let root = SVGBackend::with_string(&mut svg, SIZE).into_drawing_area();
         root.fill(&WHITE).map_err(err)?;
+        let (ydec, ywidth) = tick_format(y0, y1);
+        let (xdec, _) = tick_format(x0, x1);
         let mut chart = ChartBuilder::on(&root)
             .caption(title, ("sans-serif", 20))
             .margin(15)
-            .x_label_area_size(40)
-            .y_label_area_size(50)
+            .margin_right(LEGEND_W)
+            .x_label_area_size(44)
+            .y_label_area_size(ywidth)
             .build_cartesian_2d(x0..x1, y0..y1)
             .map_err(err)?;
-        chart.configure_mesh().x_desc("x (m)").y_desc("y (m)").draw().map_err(err)?;
+        chart
+            .configure_mesh()
+            .x_desc("x (m)")
+            .y_desc("y (m)")
+            .x_label_formatter(&|v| format!("{v:.xdec$}"))
+            .y_label_formatter(&|v| format!("{v:.ydec$}"))
+            .draw()
+            .map_err(err)?;
         for (i, (label, r)) in paths.iter().enumerate() {
             let color = PALETTE[i % PALETTE.len()];
             let pts: Vec<(f64, f64)> = r.trajectory_m.iter().map(|p| (p[0], p[1])).collect();
+            // The path flies on from the last slot to the end point: draw that leg too.
+            let mut line = pts.clone();
+            line.push((scenario.uav.end_m[0], scenario.uav.end_m[1]));
             chart
-                .draw_series(LineSeries::new(pts.clone(), color.stroke_width(2)))
+                .draw_series(LineSeries::new(line, color.stroke_width(2)))
                 .map_err(err)?
                 .label(label.to_string())
                 .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], color.stroke_width(2)));
@@ -85,7 +140,8 @@ pub fn trajectory_svg(scenario: &Scenario, paths: &[(&str, &SolveResult)], title
             .map_err(err)?
             .label("end")
             .legend(|(x, y)| Cross::new((x + 10, y), 6, RGBColor(120, 120, 120).stroke_width(2)));
-        chart.configure_series_labels().background_style(WHITE.mix(0.85)).border_style(BLACK).draw().map_err(err)?;
+        let beside = SeriesLabelPosition::Coordinate(chart.plotting_area().dim_in_pixel().0 as i32 + 12, 0);
+        chart.configure_series_labels().position(beside).background_style(WHITE).border_style(BLACK).draw().map_err(err)?;
         root.present().map_err(err)?;
     }
     Ok(svg)
@@ -104,14 +160,26 @@ pub fn convergence_svg(series: &[(&str, &[IterationRecord])], title: &str) -> Re
     {
         let root = SVGBackend::with_string(&mut svg, SIZE).into_drawing_area();
         root.fill(&WHITE).map_err(err)?;
+        let (ydec, ywidth) = tick_format(y0, y1);
         let mut chart = ChartBuilder::on(&root)
             .caption(title, ("sans-serif", 20))
             .margin(15)
-            .x_label_area_size(40)
-            .y_label_area_size(60)
+            .margin_right(LEGEND_W)
+            .x_label_area_size(44)
+            .y_label_area_size(ywidth)
             .build_cartesian_2d(0.0..x1, y0..y1)
             .map_err(err)?;
-        chart.configure_mesh().x_desc("outer iteration").y_desc("average secrecy rate (bps/Hz)").draw().map_err(err)?;
+        // Iterations are whole numbers: label only the integer ticks, without a decimal point.
+        let x_labels = (x1 as usize + 1).min(11);
+        chart
+            .configure_mesh()
+            .x_desc("outer iteration (count)")
+            .y_desc("average secrecy rate (bps/Hz)")
+            .x_labels(x_labels)
+            .x_label_formatter(&|v| if (v - v.round()).abs() < 1e-9 { format!("{v:.0}") } else { String::new() })
+            .y_label_formatter(&|v| format!("{v:.ydec$}"))
+            .draw()
+            .map_err(err)?;
         for (i, (label, history)) in series.iter().enumerate() {
             let color = PALETTE[i % PALETTE.len()];
             let pts: Vec<(f64, f64)> = history.iter().map(|r| (r.iteration as f64, r.objective_bps_hz)).collect();
@@ -122,7 +190,8 @@ pub fn convergence_svg(series: &[(&str, &[IterationRecord])], title: &str) -> Re
                 .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], color.stroke_width(2)));
             chart.draw_series(pts.iter().map(|&p| Circle::new(p, 3, color.filled()))).map_err(err)?;
         }
-        chart.configure_series_labels().background_style(WHITE.mix(0.85)).border_style(BLACK).draw().map_err(err)?;
+        let beside = SeriesLabelPosition::Coordinate(chart.plotting_area().dim_in_pixel().0 as i32 + 12, 0);
+        chart.configure_series_labels().position(beside).background_style(WHITE).border_style(BLACK).draw().map_err(err)?;
         root.present().map_err(err)?;
     }
     Ok(svg)
@@ -160,14 +229,29 @@ pub fn sweep_svg(result: &SweepResult, metric: &str) -> Result<String, String> {
     {
         let root = SVGBackend::with_string(&mut svg, SIZE).into_drawing_area();
         root.fill(&WHITE).map_err(err)?;
+        let (ydec, ywidth) = tick_format(y0, y1);
+        let (xdec, _) = tick_format(x0, x1);
         let mut chart = ChartBuilder::on(&root)
             .caption(format!("{metric} vs {}", result.parameter), ("sans-serif", 20))
             .margin(15)
-            .x_label_area_size(40)
-            .y_label_area_size(60)
+            .margin_right(LEGEND_W)
+            .x_label_area_size(44)
+            .y_label_area_size(ywidth)
             .build_cartesian_2d(x0..x1, y0..y1)
             .map_err(err)?;
-        chart.configure_mesh().x_desc(result.parameter.as_str()).y_desc(metric).draw().map_err(err)?;
+        chart
+            .configure_mesh()
+            .x_desc(axis_title(&result.parameter))
+            .y_desc(axis_title(metric))
+            .x_label_formatter(&|v| format!("{v:.xdec$}"))
+            .y_label_formatter(&|v| format!("{v:.ydec$}"))
+            .draw()
+            .map_err(err)?;
+        if ys.is_empty() {
+            // e.g. `upper_bound_bps_hz` of a sweep run without the bound: say so, not empty axes.
+            let note = format!("no data: no point has a value for {metric}");
+            chart.plotting_area().draw(&Text::new(note, (x0 + 0.05 * (x1 - x0), 0.5), ("sans-serif", 18))).map_err(err)?;
+        }
         // Shade values where no algorithm is feasible.
         let mut distinct: Vec<f64> = xs.clone();
         distinct.sort_by(f64::total_cmp);
@@ -207,7 +291,8 @@ pub fn sweep_svg(result: &SweepResult, metric: &str) -> Result<String, String> {
                 .draw_series(pts.iter().filter(|p| p.2).map(|p| Cross::new((p.0, 0.0), 5, color.stroke_width(2))))
                 .map_err(err)?;
         }
-        chart.configure_series_labels().background_style(WHITE.mix(0.85)).border_style(BLACK).draw().map_err(err)?;
+        let beside = SeriesLabelPosition::Coordinate(chart.plotting_area().dim_in_pixel().0 as i32 + 12, 0);
+        chart.configure_series_labels().position(beside).background_style(WHITE).border_style(BLACK).draw().map_err(err)?;
         root.present().map_err(err)?;
     }
     Ok(svg)

@@ -532,8 +532,8 @@ function renderMap() {
   }
   const box = $('#chart-map');
   box._redraw = () => { renderMap(); if (current) selectSlot(current.slot); };
-  const W = Math.max(300, Math.round(box.clientWidth || 560)), H = Math.round(Math.min(W * 0.95, 560)) + (W < 460 ? 18 : 0);
-  const m = { l: 56, r: 16, t: W < 460 ? 64 : 46, b: 48 };
+  const W = Math.max(300, Math.round(box.clientWidth || 560)), H = Math.round(Math.min(W * 0.95, 560));
+  const m = { l: 56, r: 16, t: 50, b: 48 };
   const pw = W - m.l - m.r, ph = H - m.t - m.b;
   const k = Math.min(pw / (x1 - x0), ph / (y1 - y0)); // equal aspect
   const cx = (x0 + x1) / 2, cy = (y0 + y1) / 2;
@@ -605,13 +605,11 @@ function renderMap() {
   defs.append(grad);
   svg.append(defs);
   lg.append(el('text', { x: m.l, y: 16 }, 'secrecy rate per slot (bps/Hz):'));
-  lg.append(el('text', { x: m.l + 200, y: 16, 'text-anchor': 'end' }, ''));
-  lg.append(el('text', { x: m.l + 196, y: 34, 'text-anchor': 'end' }, fmt(s0, 2)));
-  lg.append(el('rect', { x: m.l + 200, y: 24, width: 120, height: 12, fill: `url(#${gradId})` }));
-  lg.append(el('text', { x: m.l + 324, y: 34 }, fmt(s1, 2)));
-  const [dx, dy] = W < 460 ? [m.l + 6, 52] : [m.l + 350, 30];
-  lg.append(el('circle', { cx: dx, cy: dy - 4, r: 6, fill: '#D55E00', 'fill-opacity': 0.15, stroke: '#D55E00', 'stroke-dasharray': '3 2' }));
-  lg.append(el('text', { x: dx + 10, y: dy }, Number.isFinite(radius) ? `sensing-reachable disc, r = ${fmt(radius, 0)} m` : 'no sensing demand'));
+  lg.append(el('text', { x: m.l + 236, y: 16, 'text-anchor': 'end' }, fmt(s0, 2)));
+  lg.append(el('rect', { x: m.l + 240, y: 6, width: 110, height: 12, fill: `url(#${gradId})` }));
+  lg.append(el('text', { x: m.l + 354, y: 16 }, fmt(s1, 2)));
+  lg.append(el('circle', { cx: m.l + 6, cy: 32, r: 6, fill: '#D55E00', 'fill-opacity': 0.15, stroke: '#D55E00', 'stroke-dasharray': '3 2' }));
+  lg.append(el('text', { x: m.l + 16, y: 36 }, Number.isFinite(radius) ? `sensing-reachable disc around the target (full power), r = ${fmt(radius, 0)} m` : 'no sensing demand'));
   svg.append(lg);
   current.map = { sx, sy };
   $('#chart-map').replaceChildren(svg);

@@ -80,6 +80,7 @@ fn type_error(err: &serde_path_to_error::Error<serde_json::Error>) -> FieldError
         Some(i) => inner[..i].to_string(),
         None => inner,
     };
+    let inner = plain_type_names(&inner);
     let message = match unknown_field_hint(&inner) {
         Some(hint) => format!("{inner}; did you mean `{hint}`?"),
         None => inner,
@@ -87,17 +88,41 @@ fn type_error(err: &serde_path_to_error::Error<serde_json::Error>) -> FieldError
     FieldError { path, message }
 }
 
-/// From serde's "unknown field `x`, expected one of `a`, `b`" pick the closest expected name.
+/// serde names Rust types ("expected i64"); say what a JSON author knows ("an integer").
+fn plain_type_names(msg: &str) -> String {
+    let Some(i) = msg.rfind("expected ") else { return msg.to_string() };
+    let (head, tail) = msg.split_at(i + "expected ".len());
+    let word_end = tail.find(|c: char| !c.is_ascii_alphanumeric()).unwrap_or(tail.len());
+    let plain = match &tail[..word_end] {
+        "i8" | "i16" | "i32" | "i64" | "i128" | "isize" => "an integer",
+        "u8" | "u16" | "u32" | "u64" | "u128" | "usize" => "a non-negative integer",
+        "f32" | "f64" => "a number",
+        _ => return msg.to_string(),
+    };
+    format!("{head}{plain}{}", &tail[word_end..])
+}
+
+/// From serde's "unknown field `x`, expected one of `a`, `b`" pick the closest expected name:
+/// a small edit distance (`time.slot` → `slots`), or the only name it abbreviates
+/// (`sensing.min_rate` → `min_rate_bps_hz`).
 fn unknown_field_hint(msg: &str) -> Option<String> {
     let rest = msg.strip_prefix("unknown field `")?;
     let (given, rest) = rest.split_once('`')?;
     let candidates: Vec<&str> = rest.split('`').skip(1).step_by(2).collect();
-    candidates
-        .into_iter()
-        .map(|c| (edit_distance(given, c), c))
+    let close = candidates
+        .iter()
+        .map(|c| (edit_distance(given, c), *c))
         .filter(|(d, c)| *d <= (c.len().max(given.len()) / 3).max(2))
         .min()
-        .map(|(_, c)| c.to_string())
+        .map(|(_, c)| c.to_string());
+    if close.is_some() || given.len() < 3 {
+        return close;
+    }
+    let prefixed: Vec<&str> = candidates.iter().copied().filter(|c| c.starts_with(given)).collect();
+    match prefixed.as_slice() {
+        [only] => Some(only.to_string()),
+        _ => None,
+    }
 }
 
 fn edit_distance(a: &str, b: &str) -> usize {

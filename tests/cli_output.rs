@@ -1,0 +1,105 @@
+//! The command line as a new user meets it (issue 11): closed pipes, piped stdin without `-`,
+//! error wording, compact `--pretty` output.
+
+use std::io::{Read, Write};
+use std::process::{Command, Stdio};
+
+fn bin() -> Command {
+    Command::new(env!("CARGO_BIN_EXE_isac-uav"))
+}
+
+const SMALL: &str = r#"{"channel":{"model":"los"},"time":{"slots":8},"solver":{"upper_bound":false}}"#;
+
+/// `isac-uav ARGS | head -c 10`: read a little, close the pipe, expect a quiet exit 0.
+fn closed_pipe(args: &[&str], stdin: Option<&str>) -> std::process::Output {
+    let mut child = bin()
+        .args(args)
+        .stdin(if stdin.is_some() { Stdio::piped() } else { Stdio::null() })
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap();
+    if let Some(text) = stdin {
+        child.stdin.take().unwrap().write_all(text.as_bytes()).unwrap();
+    }
+    let mut out = child.stdout.take().unwrap();
+    let mut first = [0u8; 10];
+    out.read_exact(&mut first).unwrap();
+    drop(out);
+    child.wait_with_output().unwrap()
+}
+
+#[test]
+fn closed_stdout_is_a_quiet_exit() {
+    // Both outputs are far larger than a pipe's buffer, so the writes meet the closed pipe.
+    let big = r#"{"channel":{"model":"los"},"time":{"slots":1500},"solver":{"upper_bound":false}}"#;
+    for (args, stdin) in [(&["openapi"][..], None), (&["solve", "--pretty", "-"][..], Some(big))] {
+        let out = closed_pipe(args, stdin);
+        let err = String::from_utf8_lossy(&out.stderr);
+        assert_eq!(out.status.code(), Some(0), "{args:?}: {err}");
+        assert!(!err.contains("panicked") && !err.contains("Broken pipe"), "{args:?}: {err}");
+    }
+}
+
+#[test]
+fn piped_stdin_without_dash_is_read() {
+    let mut child = bin().arg("solve").stdin(Stdio::piped()).stdout(Stdio::piped()).stderr(Stdio::piped()).spawn().unwrap();
+    child.stdin.take().unwrap().write_all(SMALL.as_bytes()).unwrap();
+    let out = child.wait_with_output().unwrap();
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let r: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    assert_eq!(r["trajectory_m"].as_array().unwrap().len(), 8, "the piped scenario (8 slots), not the preset (50)");
+}
+
+fn stderr_of(input: &str, args: &[&str]) -> (Option<i32>, String) {
+    let mut child = bin().arg("solve").args(args).stdin(Stdio::piped()).stdout(Stdio::null()).stderr(Stdio::piped()).spawn().unwrap();
+    child.stdin.take().unwrap().write_all(input.as_bytes()).unwrap();
+    let out = child.wait_with_output().unwrap();
+    (out.status.code(), String::from_utf8_lossy(&out.stderr).into_owned())
+}
+
+#[test]
+fn errors_name_the_file_and_speak_json() {
+    let dir = std::env::temp_dir().join(format!("isac-cli-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let yaml = dir.join("scen.yaml");
+    std::fs::write(&yaml, "uav:\n  tx_antennas: 8\n").unwrap();
+    let out = bin().arg("solve").arg(&yaml).stdin(Stdio::null()).output().unwrap();
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert_eq!(out.status.code(), Some(2));
+    assert!(err.contains("scen.yaml") && err.contains("JSON only"), "{err}");
+
+    let (code, err) = stderr_of(r#"{"time":{"slots":"10"}}"#, &["-"]);
+    assert_eq!(code, Some(2));
+    assert!(err.contains("time.slots") && err.contains("expected an integer") && !err.contains("i64"), "{err}");
+
+    let (_, err) = stderr_of(r#"{"sensing":{"min_rate":10}}"#, &["-"]);
+    assert!(err.contains("did you mean `min_rate_bps_hz`"), "{err}");
+    let (_, err) = stderr_of(r#"{"time":{"slot":10}}"#, &["-"]);
+    assert!(err.contains("did you mean `slots`"), "{err}");
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+#[test]
+fn pretty_output_is_compact_and_round_trips() {
+    let run = |args: &[&str]| {
+        let mut child = bin().args(args).stdin(Stdio::piped()).stdout(Stdio::piped()).spawn().unwrap();
+        child.stdin.take().unwrap().write_all(SMALL.as_bytes()).unwrap();
+        child.wait_with_output().unwrap().stdout
+    };
+    let pretty = run(&["solve", "--pretty", "-"]);
+    let text = String::from_utf8(pretty.clone()).unwrap();
+    let v: serde_json::Value = serde_json::from_slice(&pretty).unwrap();
+    // One line per trajectory point and per slot's beam, not per coordinate.
+    let lines = text.lines().count();
+    assert!(lines < 120, "{lines} lines for 8 slots:\n{text}");
+    assert!(text.lines().any(|l| l.trim_start().starts_with('[') && l.matches('[').count() == 17), "a beam (16 pairs) on one line");
+    // Same numbers as the compact output (times aside).
+    let compact: serde_json::Value = serde_json::from_slice(&run(&["solve", "-"])).unwrap();
+    assert_eq!(v["trajectory_m"], compact["trajectory_m"]);
+    assert_eq!(v["metrics"], compact["metrics"]);
+    for c in v["convergence"].as_array().unwrap() {
+        let t = c["elapsed_ms"].to_string();
+        assert!(t.split('.').nth(1).map_or(0, str::len) <= 6, "elapsed_ms printed as {t}");
+    }
+}
