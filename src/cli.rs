@@ -266,7 +266,7 @@ fn round_times(mut v: serde_json::Value) -> serde_json::Value {
 
 /// Indented JSON that stays readable for results: arrays of numbers on one line, `[x, y]` points
 /// and `[re, im]` pairs one per line (a beam, i.e. a slot's Nt pairs, on one line), small
-/// objects inline. The preset's result is about 20 KB instead of 110 KB.
+/// objects inline. The preset's result is 250 lines (69 KB) instead of about 5,000 (110 KB).
 pub fn pretty_json(value: &serde_json::Value) -> String {
     use serde_json::Value;
     fn depth(v: &Value) -> usize {

@@ -59,8 +59,13 @@ fn trajectory_draws_the_last_leg_and_units() {
     let r = solver::solve(&sc, &Control::new(30.0), &mut solver::NoObserver, ReportOptions::default());
     let svg = trajectory_svg(&sc, &[("joint", &r)], "t").unwrap();
     let doc = roxmltree::Document::parse(&svg).unwrap();
-    let path = doc.descendants().filter(|n| n.has_tag_name("polyline")).find(|n| n.attribute("points").is_some()).unwrap();
-    let n = path.attribute("points").unwrap().split_whitespace().count();
+    let n = doc
+        .descendants()
+        .filter(|n| n.has_tag_name("polyline"))
+        .filter_map(|n| n.attribute("points"))
+        .map(|p| p.split_whitespace().count())
+        .max()
+        .unwrap();
     assert_eq!(n, 11, "S points and the end point");
     let t = texts(&svg);
     assert!(t.iter().any(|s| s == "x (m)") && t.iter().any(|s| s == "y (m)"));
