@@ -228,10 +228,9 @@ async fn dashboard_end_to_end() {
     b.wait_for("document.querySelectorAll('#jobs-table tbody tr[data-id]').length === 2", 10 * SEC, "two jobs listed").await;
     let states = b.js("return Array.from(document.querySelectorAll('#jobs-table tbody .badge')).map(e => e.textContent)", json!([])).await;
     assert_eq!(states, json!(["cancelled", "succeeded"]));
-    b.click("#jobs-filter").await;
+    shot(&b, "jobs").await;
     b.js("const s = document.querySelector('#jobs-filter'); s.value = 'succeeded'; s.dispatchEvent(new Event('change'));", json!([])).await;
     b.wait_for("document.querySelectorAll('#jobs-table tbody tr[data-id]').length === 1", 10 * SEC, "the state filter").await;
-    shot(&b, "jobs").await;
     b.click("#jobs-table tbody tr[data-id] a").await;
     b.wait_for(&format!("location.hash === '#/job/{id}' && !document.querySelector('#job-result').hidden"), 10 * SEC, "the opened job").await;
     assert_clean(&b, "jobs list", &[]).await;
@@ -247,6 +246,8 @@ async fn dashboard_end_to_end() {
     b.wait_for("document.querySelectorAll('#chart-sweep path.series').length === 2", 5 * SEC, "two curves").await;
     assert_eq!(b.js("return document.querySelectorAll('#chart-sweep circle.pt').length", json!([])).await, json!(6));
     assert_eq!(b.text("#sweep-progress-text").await, "6 / 6 points");
+    b.wait_for("document.querySelector('#sweeps-table tbody .badge')?.dataset.state === 'succeeded'", 10 * SEC, "the sweeps list").await;
+    b.js("document.querySelector('#sweep-detail').scrollIntoView()", json!([])).await;
     shot(&b, "sweep").await;
     // A metric that was not computed says so instead of drawing empty axes.
     b.js("const s = document.querySelector('#sweep-metric'); s.value = 'upper_bound_bps_hz'; s.dispatchEvent(new Event('change'));", json!([])).await;

@@ -746,6 +746,7 @@ async function loadJobs() {
   } catch (err) {
     if (!(err instanceof ApiError && err.status === 401)) $('#jobs-status').textContent = err.message;
   }
+  clearTimeout(jobsTimer);
   if (route().view === 'jobs') jobsTimer = setTimeout(loadJobs, 2000);
 }
 $('#jobs-filter').addEventListener('change', () => { jobsNav.cursor = ''; loadJobs(); });
@@ -770,6 +771,7 @@ async function loadSweeps() {
       return tr;
     }));
   } catch (err) { if (!(err instanceof ApiError && err.status === 401)) reportError(err); }
+  clearTimeout(sweepsTimer);
   if (route().view === 'sweeps' || route().view === 'sweep') sweepsTimer = setTimeout(loadSweeps, 3000);
 }
 
@@ -813,6 +815,7 @@ async function openSweep(id) {
       const rec = await api(`/v1/sweeps/${id}${first ? '' : '?wait_ms=10000'}`, { signal: ctl.signal });
       sweepRecord = rec;
       renderSweep();
+      if (first || TERMINAL.has(rec.state)) loadSweeps();
       if (TERMINAL.has(rec.state)) return;
     } catch (err) {
       if (err.name === 'AbortError') return;
