@@ -36,6 +36,15 @@ fn eight_series_get_eight_colours() {
     let svg = convergence_svg(&series, "eight").unwrap();
     let colours: HashSet<String> = line_colours(&svg).into_iter().collect();
     assert!(colours.len() >= 8, "{colours:?}");
+    // The legend sits right of the plot area (the SVG is 960 wide, the legend column 190).
+    let doc = roxmltree::Document::parse(&svg).unwrap();
+    let legend_x: Vec<f64> = doc
+        .descendants()
+        .filter(|n| n.has_tag_name("text") && n.text().is_some_and(|t| t.starts_with("series ")))
+        .map(|n| n.attribute("x").unwrap().parse().unwrap())
+        .collect();
+    assert_eq!(legend_x.len(), 8);
+    assert!(legend_x.iter().all(|&x| x >= 770.0), "legend inside the plot: {legend_x:?}");
 }
 
 #[test]

@@ -855,7 +855,7 @@ function renderSweep() {
   lineChart($('#chart-sweep'), {
     series, xLabel: labelWithUnit(rec.parameter), yLabel: metricLabel, height: 320, noData,
     xCategories: cats ? cats.map((c) => JSON.parse(c)).map(String) : undefined,
-    xDomain: cats ? [-0.5, cats.length - 0.5] : undefined,
+    xDomain: cats ? [-0.5, cats.length - 0.5] : extent(points.map((p) => p.value), { pad: 0.04 }),
     title: `${metricLabel} against ${rec.parameter}`,
   });
   $('#chart-sweep').dataset.series = String(series.length);
