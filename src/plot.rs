@@ -49,6 +49,38 @@ pub fn axis_title(name: &str) -> String {
     format!("{name} ({})", unit_of(name))
 }
 
+/// How a legend entry is drawn.
+#[derive(Clone, Copy)]
+enum Mark {
+    Line,
+    Triangle,
+    Cross,
+    Block,
+}
+
+/// The legend in the column right of the plot (plotters' own series labels are clamped to the
+/// plotting area, so they would cover the data).
+fn draw_legend(root: &DrawingArea<SVGBackend<'_>, plotters::coord::Shift>, items: &[(String, RGBColor, Mark)]) -> Result<(), String> {
+    let x = (SIZE.0 - LEGEND_W + 12) as i32;
+    let (y0, row) = (50, 20);
+    let h = row * items.len() as i32 + 10;
+    root.draw(&Rectangle::new([(x, y0), (x + LEGEND_W as i32 - 24, y0 + h)], WHITE.filled())).map_err(err)?;
+    root.draw(&Rectangle::new([(x, y0), (x + LEGEND_W as i32 - 24, y0 + h)], BLACK.stroke_width(1))).map_err(err)?;
+    for (i, (label, color, mark)) in items.iter().enumerate() {
+        let y = y0 + 15 + row * i as i32;
+        let (sx, color) = (x + 8, *color);
+        match mark {
+            Mark::Line => root.draw(&PathElement::new(vec![(sx, y), (sx + 22, y)], color.stroke_width(2))),
+            Mark::Triangle => root.draw(&TriangleMarker::new((sx + 11, y), 6, color.filled())),
+            Mark::Cross => root.draw(&Cross::new((sx + 11, y), 6, color.stroke_width(2))),
+            Mark::Block => root.draw(&Rectangle::new([(sx, y - 5), (sx + 22, y + 5)], color.filled())),
+        }
+        .map_err(err)?;
+        root.draw(&Text::new(label.clone(), (sx + 30, y - 7), ("sans-serif", 14))).map_err(err)?;
+    }
+    Ok(())
+}
+
 /// Decimals that make every tick label over `lo..hi` distinct (about ten ticks), and the pixel
 /// width of the label area that holds them and the axis title without overlap.
 fn tick_format(lo: f64, hi: f64) -> (usize, u32) {
@@ -140,8 +172,13 @@ pub fn trajectory_svg(scenario: &Scenario, paths: &[(&str, &SolveResult)], title
             .map_err(err)?
             .label("end")
             .legend(|(x, y)| Cross::new((x + 10, y), 6, RGBColor(120, 120, 120).stroke_width(2)));
-        let beside = SeriesLabelPosition::Coordinate(chart.plotting_area().dim_in_pixel().0 as i32 + 12, 0);
-        chart.configure_series_labels().position(beside).background_style(WHITE).border_style(BLACK).draw().map_err(err)?;
+        let mut items: Vec<(String, RGBColor, Mark)> =
+            paths.iter().enumerate().map(|(i, (l, _))| (l.to_string(), PALETTE[i % PALETTE.len()], Mark::Line)).collect();
+        items.push(("device".into(), RGBColor(0, 128, 0), Mark::Triangle));
+        items.push(("target (Eve)".into(), RGBColor(200, 0, 0), Mark::Triangle));
+        items.push(("start".into(), BLACK, Mark::Cross));
+        items.push(("end".into(), RGBColor(120, 120, 120), Mark::Cross));
+        draw_legend(&root, &items)?;
         root.present().map_err(err)?;
     }
     Ok(svg)
@@ -190,8 +227,9 @@ pub fn convergence_svg(series: &[(&str, &[IterationRecord])], title: &str) -> Re
                 .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], color.stroke_width(2)));
             chart.draw_series(pts.iter().map(|&p| Circle::new(p, 3, color.filled()))).map_err(err)?;
         }
-        let beside = SeriesLabelPosition::Coordinate(chart.plotting_area().dim_in_pixel().0 as i32 + 12, 0);
-        chart.configure_series_labels().position(beside).background_style(WHITE).border_style(BLACK).draw().map_err(err)?;
+        let items: Vec<(String, RGBColor, Mark)> =
+            series.iter().enumerate().map(|(i, (l, _))| (l.to_string(), PALETTE[i % PALETTE.len()], Mark::Line)).collect();
+        draw_legend(&root, &items)?;
         root.present().map_err(err)?;
     }
     Ok(svg)
@@ -291,8 +329,12 @@ pub fn sweep_svg(result: &SweepResult, metric: &str) -> Result<String, String> {
                 .draw_series(pts.iter().filter(|p| p.2).map(|p| Cross::new((p.0, 0.0), 5, color.stroke_width(2))))
                 .map_err(err)?;
         }
-        let beside = SeriesLabelPosition::Coordinate(chart.plotting_area().dim_in_pixel().0 as i32 + 12, 0);
-        chart.configure_series_labels().position(beside).background_style(WHITE).border_style(BLACK).draw().map_err(err)?;
+        let mut items: Vec<(String, RGBColor, Mark)> = Vec::new();
+        if !infeasible.is_empty() {
+            items.push(("infeasible".into(), RGBColor(220, 220, 220), Mark::Block));
+        }
+        items.extend(algorithms.iter().enumerate().map(|(i, a)| (a.as_str().to_string(), PALETTE[i % PALETTE.len()], Mark::Line)));
+        draw_legend(&root, &items)?;
         root.present().map_err(err)?;
     }
     Ok(svg)

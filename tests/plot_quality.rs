@@ -40,7 +40,7 @@ fn eight_series_get_eight_colours() {
     let doc = roxmltree::Document::parse(&svg).unwrap();
     let legend_x: Vec<f64> = doc
         .descendants()
-        .filter(|n| n.has_tag_name("text") && n.text().is_some_and(|t| t.starts_with("series ")))
+        .filter(|n| n.has_tag_name("text") && n.text().is_some_and(|t| t.trim().starts_with("series ")))
         .map(|n| n.attribute("x").unwrap().parse().unwrap())
         .collect();
     assert_eq!(legend_x.len(), 8);
