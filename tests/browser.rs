@@ -231,7 +231,25 @@ async fn dashboard_end_to_end() {
     shot(&b, "jobs").await;
     b.js("const s = document.querySelector('#jobs-filter'); s.value = 'succeeded'; s.dispatchEvent(new Event('change'));", json!([])).await;
     b.wait_for("document.querySelectorAll('#jobs-table tbody tr[data-id]').length === 1", 10 * SEC, "the state filter").await;
-    b.click("#jobs-table tbody tr[data-id] a").await;
+    // Paging with the cursor: 6 more small jobs, 5 per page.
+    let http = reqwest::Client::new();
+    for _ in 0..6 {
+        let r = http.post(format!("{base}/v1/jobs")).json(&json!({"channel": {"model": "los"}, "time": {"slots": 5}, "solver": {"upper_bound": false}})).send().await.unwrap();
+        assert_eq!(r.status(), reqwest::StatusCode::ACCEPTED);
+    }
+    b.js("const s = document.querySelector('#jobs-filter'); s.value = ''; s.dispatchEvent(new Event('change'));", json!([])).await;
+    b.js("const s = document.querySelector('#jobs-limit'); s.value = '5'; s.dispatchEvent(new Event('change'));", json!([])).await;
+    b.wait_for("document.querySelectorAll('#jobs-table tbody tr[data-id]').length === 5 && !document.querySelector('#jobs-next').disabled", 10 * SEC, "a first page of 5").await;
+    let first_page = b.js("return Array.from(document.querySelectorAll('#jobs-table tbody tr[data-id]')).map(r => r.dataset.id)", json!([])).await;
+    b.click("#jobs-next").await;
+    b.wait_for("document.querySelectorAll('#jobs-table tbody tr[data-id]').length === 3", 10 * SEC, "the second page of 3").await;
+    let second_page = b.js("return Array.from(document.querySelectorAll('#jobs-table tbody tr[data-id]')).map(r => r.dataset.id)", json!([])).await;
+    for id in second_page.as_array().unwrap() {
+        assert!(!first_page.as_array().unwrap().contains(id), "page 2 repeats {id}");
+    }
+    assert!(second_page.as_array().unwrap().contains(&json!(id)), "the oldest job is on the last page");
+    b.wait_for("document.querySelector('#jobs-next').disabled", 5 * SEC, "no page after the last").await;
+    b.click(&format!("#jobs-table tbody tr[data-id='{id}'] a")).await;
     b.wait_for(&format!("location.hash === '#/job/{id}' && !document.querySelector('#job-result').hidden"), 10 * SEC, "the opened job").await;
     assert_clean(&b, "jobs list", &[]).await;
 

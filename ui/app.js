@@ -665,6 +665,7 @@ function selectSlot(s) {
   $('#slot-info').textContent = `slot ${s + 1}: q = (${fmt(q[0], 2)}, ${fmt(q[1], 2)}) m · secrecy ${fmt(ps.secrecy_rate_bps_hz[s], 3)} · sensing ${fmt(ps.sensing_rate_bps_hz[s], 3)} bps/Hz${ps.tx_power_dbm ? ` · ${fmt(ps.tx_power_dbm[s], 2)} dBm` : ''}`;
   lineChart($('#chart-rates'), { ...current.ratesOpts, vlines: [{ x: s + 1, label: `slot ${s + 1}`, color: '#CC0000' }] });
   // Beam pattern |a(θ)^H w|², θ from the array (x) axis, c = cos θ.
+  if (!r.transmit_beamformers?.[s]?.length) { $('#chart-beam').replaceChildren(); $('#beam-caption').textContent = 'no beam in this slot'; return; }
   const { w, k } = beamOf(r, s);
   const delta = sc.uav.antenna_spacing_wavelengths;
   const H = r.altitude_m;
@@ -721,7 +722,7 @@ let jobsTimer = 0;
 
 async function loadJobs() {
   clearTimeout(jobsTimer);
-  const q = new URLSearchParams({ limit: '20' });
+  const q = new URLSearchParams({ limit: $('#jobs-limit').value });
   const st = $('#jobs-filter').value;
   if (st) q.set('state', st);
   if (jobsNav.cursor) q.set('cursor', jobsNav.cursor);
@@ -750,6 +751,7 @@ async function loadJobs() {
   if (route().view === 'jobs') jobsTimer = setTimeout(loadJobs, 2000);
 }
 $('#jobs-filter').addEventListener('change', () => { jobsNav.cursor = ''; loadJobs(); });
+$('#jobs-limit').addEventListener('change', () => { jobsNav.cursor = ''; loadJobs(); });
 $('#jobs-first').addEventListener('click', () => { jobsNav.cursor = ''; loadJobs(); });
 $('#jobs-next').addEventListener('click', () => { if (jobsNav.next) { jobsNav.cursor = jobsNav.next; loadJobs(); } });
 
