@@ -61,7 +61,9 @@ async fn ten_thousand_submissions_keep_memory_bounded() {
         let resp = client.post(format!("{base}/v1/jobs")).json(&body).send().await.unwrap();
         match resp.status().as_u16() {
             202 => accepted += 1,
-            503 => {
+            // 429: this one client holds its share of the queue; 503: the queue is full. Both are
+            // back-pressure with Retry-After.
+            429 | 503 => {
                 assert!(resp.headers().contains_key("retry-after"));
                 rejected += 1;
             }
