@@ -38,6 +38,7 @@
 //! Timestamps are Unix nanoseconds (`i64`, good to 2262) in both backends, so both compute the
 //! same expiry and ordering.
 
+pub mod postgres;
 pub mod sqlite;
 
 use std::collections::BTreeMap;
