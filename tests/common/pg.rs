@@ -38,15 +38,23 @@ pub struct PgCluster {
 }
 
 fn find_bin_dir() -> Option<PathBuf> {
-    let has = |d: &Path| d.join("initdb").is_file() && d.join("pg_ctl").is_file() && d.join("postgres").is_file();
+    let has = |d: &Path| {
+        ["initdb", "pg_ctl", "postgres", "createdb"].iter().all(|b| d.join(b).is_file())
+    };
+    // A PATH entry may hold symlinks to a few of the binaries: use the dir they point into.
+    let real = |d: &Path| -> Option<PathBuf> {
+        let target = std::fs::canonicalize(d.join("initdb")).ok()?;
+        let dir = target.parent()?.to_path_buf();
+        has(&dir).then_some(dir)
+    };
     if let Some(d) = std::env::var_os("PG_BIN").map(PathBuf::from) {
-        if has(&d) {
+        if let Some(d) = real(&d) {
             return Some(d);
         }
     }
     if let Some(path) = std::env::var_os("PATH") {
         for d in std::env::split_paths(&path) {
-            if has(&d) {
+            if let Some(d) = real(&d) {
                 return Some(d);
             }
         }
