@@ -206,6 +206,40 @@ async fn capacity(repo: Repo) {
     assert!(matches!(repo.insert(client_job("c"), adm).await.unwrap(), Inserted::QueueFull));
     let counts = repo.counts().await.unwrap();
     assert_eq!(counts[&JobState::Queued], 4, "3 jobs and a sweep point queued");
+    // Racing inserts never overfill the queue (the check is in the insert's transaction).
+    let adm = Admission { queue_capacity: 3 + 5, per_client: 100 };
+    let tasks: Vec<_> = (0..20)
+        .map(|i| {
+            let repo = repo.clone();
+            tokio::spawn(async move { repo.insert(client_job(&format!("racer{}", i % 3)), adm).await.unwrap() })
+        })
+        .collect();
+    let mut new = 0;
+    for t in tasks {
+        match t.await.unwrap() {
+            Inserted::New(_) => new += 1,
+            Inserted::QueueFull => {}
+            other => panic!("unexpected {other:?}"),
+        }
+    }
+    assert_eq!(new, 5, "exactly the free places were taken");
+    assert_eq!(repo.counts().await.unwrap()[&JobState::Queued], 4 + 5);
+    let adm = Admission { queue_capacity: 1000, per_client: 4 };
+    let tasks: Vec<_> = (0..12)
+        .map(|_| {
+            let repo = repo.clone();
+            tokio::spawn(async move { repo.insert(client_job("greedy"), adm).await.unwrap() })
+        })
+        .collect();
+    let mut new = 0;
+    for t in tasks {
+        match t.await.unwrap() {
+            Inserted::New(_) => new += 1,
+            Inserted::ClientShareFull { share: 4 } => {}
+            other => panic!("unexpected {other:?}"),
+        }
+    }
+    assert_eq!(new, 4, "one client's share holds under a race");
 }
 
 async fn idempotency(repo: Repo) {
@@ -840,8 +874,38 @@ async fn postgres_migrations_race_and_rerun() {
     a.request_cancel(id, HOUR).await.unwrap();
     wait_notice(&mut rx, Notice::Cancel(id)).await;
     assert_eq!(b.heartbeat(id, "r1", LEASE).await.unwrap(), Owned::Yes { cancel_requested: true });
+    // One LISTEN connection per repo, gone (no leaked task) once the repo is dropped.
+    let (admin, conn) = tokio_postgres::connect(&url, tokio_postgres::NoTls).await.expect("admin connection");
+    tokio::spawn(conn);
+    let listeners = || async {
+        let row = admin
+            .query_one(
+                "SELECT COUNT(*) FROM pg_stat_activity WHERE datname = current_database() AND query ILIKE 'LISTEN%'",
+                &[],
+            )
+            .await
+            .unwrap();
+        row.get::<_, i64>(0)
+    };
+    assert_eq!(listeners().await, 4);
+    drop((a, b));
     drop(repos);
+    let deadline = Instant::now() + Duration::from_secs(5);
+    while listeners().await != 0 {
+        assert!(Instant::now() < deadline, "LISTEN connections outlived their repos");
+        tokio::time::sleep(Duration::from_millis(50)).await;
+    }
     let again = PgRepo::connect(&url).await.expect("reconnect: migrations already applied");
+    assert_eq!(listeners().await, 1);
+    // A row that does not decode is Corrupt, naming the store; never a None.
+    admin.execute("UPDATE jobs SET state = 'exploded' WHERE id = $1", &[&id.to_string()]).await.unwrap();
+    match again.get_meta(id).await {
+        Err(StoreError::Corrupt { store: "postgres", detail }) => assert!(detail.contains("exploded"), "{detail}"),
+        other => panic!("expected Corrupt, got {other:?}"),
+    }
+    assert!(matches!(again.get(id).await, Err(StoreError::Corrupt { .. })));
+    assert!(matches!(again.list(&JobFilter::default(), 10, None).await, Err(StoreError::Corrupt { .. })));
+    admin.execute("UPDATE jobs SET state = 'running' WHERE id = $1", &[&id.to_string()]).await.unwrap();
     assert_eq!(again.get_meta(id).await.unwrap().unwrap().state, JobState::Running);
     // A bad URL and a closed port are errors, not hangs.
     assert!(matches!(PgRepo::connect("not a url ===").await, Err(StoreError::Unavailable { .. })));
