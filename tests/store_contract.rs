@@ -159,7 +159,8 @@ async fn round_trip(repo: Repo) {
     assert_eq!(m.id, id);
     assert_eq!(m.state, JobState::Queued);
     assert_eq!(m.attempts, 0);
-    assert_eq!(m.created_at.unix_timestamp_nanos(), created.unix_timestamp_nanos());
+    // A backend may take its own clock at commit, never earlier than the caller's.
+    assert!(m.created_at >= created && m.created_at < created + Duration::from_secs(5), "{} vs {created}", m.created_at);
     assert!(m.started_at.is_none() && m.finished_at.is_none() && m.expires_at.is_none());
     assert!(!m.cancel_requested && m.lease_owner.is_none() && m.progress.is_none());
     assert_eq!(m.request_id.as_deref(), Some(format!("req-{id}").as_str()));
@@ -504,6 +505,7 @@ async fn listing(repo: Repo) {
     let p3 = repo.list(&JobFilter::default(), 3, p2.next_cursor.as_deref()).await.unwrap();
     assert_eq!(p3.items.iter().map(|m| m.id).collect::<Vec<_>>(), newest[6..]);
     assert!(p3.next_cursor.is_none());
+    assert!(p1.items.iter().chain(&p2.items).chain(&p3.items).collect::<Vec<_>>().windows(2).all(|w| w[0].created_at >= w[1].created_at), "newest first by created_at too");
     // An exact multiple: no cursor to an empty page.
     let p = repo.list(&JobFilter::default(), 7, None).await.unwrap();
     assert_eq!((p.items.len(), p.next_cursor), (7, None));

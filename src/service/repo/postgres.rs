@@ -21,7 +21,8 @@
 //! * **Admission** (queue capacity, per-client share, idempotency) is serialized cluster-wide by
 //!   `pg_advisory_xact_lock` inside the insert's transaction; `INSERT … ON CONFLICT
 //!   (idempotency_key) DO NOTHING` guards the key even without the lock. `insert_sweep` (the
-//!   unfinished-sweep bound) and `retention` take their own advisory locks.
+//!   unfinished-sweep bound) takes the same lock, `retention` one of its own. Under that lock
+//!   `created_at` is at least the database clock and never decreases along `seq`.
 //! * **Events** are numbered from the row's `next_event_id` with the row locked `FOR UPDATE`.
 //! * **Notices**: every write that changes a job calls `pg_notify('isac_uav', …)` in its
 //!   transaction (delivered at commit, to every replica). Each [`PgRepo`] holds one dedicated
@@ -61,7 +62,6 @@ pub const CHANNEL: &str = "isac_uav";
 /// Advisory lock keys (an arbitrary constant prefix, "isac" in ASCII, then a number).
 const LOCK_MIGRATE: i64 = 0x6973_6163_0000_0001;
 const LOCK_ADMISSION: i64 = 0x6973_6163_0000_0002;
-const LOCK_SWEEPS: i64 = 0x6973_6163_0000_0003;
 const LOCK_RETENTION: i64 = 0x6973_6163_0000_0004;
 
 /// How long a call waits for a pooled connection, or for a new one to be made.
@@ -572,6 +572,10 @@ async fn sweep_row<C: GenericClient>(c: &C, id: Uuid) -> StoreResult<Option<(Swe
 }
 
 /// Insert a queued row and its `queued` event; false if the idempotency key already exists.
+///
+/// `created_at` is the latest of the caller's time, the database clock and the previous row's
+/// `created_at`: every insert holds [`LOCK_ADMISSION`], so `created_at` never decreases along
+/// `seq` across replicas (whatever their clocks) and "newest first" is one order.
 async fn insert_row<C: GenericClient>(c: &C, job: &NewJob) -> StoreResult<bool> {
     let (key, fingerprint) = match &job.idempotency {
         Some((k, f)) => (Some(k.as_str()), Some(f.as_str())),
@@ -581,8 +585,11 @@ async fn insert_row<C: GenericClient>(c: &C, job: &NewJob) -> StoreResult<bool> 
         c,
         "INSERT INTO jobs (id, state, priority, created_at, request_id, client, idempotency_key, fingerprint,
              sweep_id, sweep_index, deadline, scenario)
-         VALUES ($1, 'queued', $2, $3, $4, $5, $6, $7, $8, $9, $10, $11)
-         ON CONFLICT (idempotency_key) DO NOTHING RETURNING seq",
+         VALUES ($1, 'queued', $2,
+             GREATEST($3::bigint, (EXTRACT(EPOCH FROM clock_timestamp()) * 1000000000)::bigint,
+                      COALESCE((SELECT created_at FROM jobs ORDER BY seq DESC LIMIT 1), 0)),
+             $4, $5, $6, $7, $8, $9, $10, $11)
+         ON CONFLICT (idempotency_key) DO NOTHING RETURNING created_at",
         &[
             &job.id.to_string(),
             &job.priority.as_i64(),
@@ -598,10 +605,9 @@ async fn insert_row<C: GenericClient>(c: &C, job: &NewJob) -> StoreResult<bool> 
         ],
     )
     .await?;
-    if inserted.is_none() {
-        return Ok(false);
-    }
-    append_events(c, job.id, &state_events(JobState::Queued, job.created_at)).await?;
+    let Some(row) = inserted else { return Ok(false) };
+    let created_at = from_ns(col(&row, 0)?);
+    append_events(c, job.id, &state_events(JobState::Queued, created_at)).await?;
     Ok(true)
 }
 
@@ -948,7 +954,9 @@ impl Repository for PgRepo {
     async fn insert_sweep(&self, sweep: NewSweep, points: Vec<NewJob>, max_unfinished: u64) -> StoreResult<SweepInserted> {
         let mut client = self.client().await?;
         let tx = client.transaction().await.map_err(map_err)?;
-        advisory_xact_lock(&tx, LOCK_SWEEPS).await?;
+        // The same lock as `insert`: the unfinished-sweep bound holds across replicas, and
+        // `created_at` stays monotonic along `seq` (see `insert_row`).
+        advisory_xact_lock(&tx, LOCK_ADMISSION).await?;
         let row = query_one(
             &tx,
             "SELECT COUNT(DISTINCT sweep_id) FROM jobs WHERE sweep_id IS NOT NULL AND state IN ('queued', 'running')",
