@@ -512,7 +512,8 @@ pub trait Repository: Send + Sync + 'static {
     async fn list_sweeps(&self, filter: &SweepFilter, limit: usize, cursor: Option<&str>) -> StoreResult<Page<SweepRow>>;
 
     /// Flag the sweep cancelled, cancel its queued points and request cancel of running ones.
-    /// None if there is no such sweep.
+    /// A finished sweep (every point finished) is returned unchanged. None if there is no such
+    /// sweep.
     async fn cancel_sweep(&self, id: Uuid, ttl: Duration) -> StoreResult<Option<SweepRow>>;
 
     /// Apply the retention; returns how many jobs were deleted.

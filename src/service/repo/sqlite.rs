@@ -953,11 +953,13 @@ impl Repository for SqliteRepo {
 
     async fn cancel_sweep(&self, id: Uuid, ttl: Duration) -> StoreResult<Option<SweepRow>> {
         self.write(move |tx| {
-            let changed =
-                tx.execute("UPDATE sweeps SET cancel_requested = 1 WHERE id = ?1", params![id.to_string()]).map_err(map_err)?;
-            if changed == 0 {
-                return Ok((None, vec![]));
+            // A finished sweep is left as it is (like a finished job): flagging it would turn
+            // its derived state from succeeded into cancelled after the fact.
+            let Some((row, _)) = sweep_row(tx, id)? else { return Ok((None, vec![])) };
+            if row.done() == row.total() {
+                return Ok((Some(row), vec![]));
             }
+            tx.execute("UPDATE sweeps SET cancel_requested = 1 WHERE id = ?1", params![id.to_string()]).map_err(map_err)?;
             let queued: Vec<String> = {
                 let mut stmt = tx
                     .prepare_cached("SELECT id FROM jobs WHERE sweep_id = ?1 AND state = 'queued'")
