@@ -601,6 +601,10 @@ async fn sweeps(repo: Repo) {
     repo.finish(fpoints[1], "r1", finish(JobState::Succeeded, HOUR)).await.unwrap();
     let fs = repo.get_sweep(failing.id).await.unwrap().unwrap();
     assert_eq!(fs.state(), JobState::Failed);
+    // Cancelling a finished sweep changes nothing.
+    assert_eq!(repo.cancel_sweep(row.id, HOUR).await.unwrap().as_ref(), Some(&s));
+    assert_eq!(repo.get_sweep(row.id).await.unwrap().unwrap().state(), JobState::Succeeded);
+    assert_eq!(repo.cancel_sweep(failing.id, HOUR).await.unwrap().as_ref(), Some(&fs));
     assert_eq!(repo.sweep_points(failing.id, true).await.unwrap()[0].error.as_deref(), Some("boom"));
     // Cancel: queued points at once, running ones flagged.
     let (cs, cpoints) = new_sweep(&repo, 3).await;

@@ -1050,10 +1050,18 @@ impl Repository for PgRepo {
     async fn cancel_sweep(&self, id: Uuid, ttl: Duration) -> StoreResult<Option<SweepRow>> {
         let mut client = self.client().await?;
         let tx = client.transaction().await.map_err(map_err)?;
-        let changed = execute(&tx, "UPDATE sweeps SET cancel_requested = TRUE WHERE id = $1", &[&id.to_string()]).await?;
+        // Lock the sweep row first: concurrent cancels of one sweep take turns.
+        let changed =
+            execute(&tx, "UPDATE sweeps SET cancel_requested = cancel_requested WHERE id = $1", &[&id.to_string()]).await?;
         if changed == 0 {
             return Ok(None);
         }
+        // A finished sweep is left as it is (like a finished job).
+        let (before, _) = sweep_row(&tx, id).await?.ok_or_else(|| corrupt("sweep vanished"))?;
+        if before.done() == before.total() {
+            return Ok(Some(before));
+        }
+        execute(&tx, "UPDATE sweeps SET cancel_requested = TRUE WHERE id = $1", &[&id.to_string()]).await?;
         let mut notices = vec![Notice::Sweep(id)];
         let queued = query(
             &tx,
