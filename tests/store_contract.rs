@@ -880,6 +880,41 @@ async fn postgres_migrations_race_and_rerun() {
     a.request_cancel(id, HOUR).await.unwrap();
     wait_notice(&mut rx, Notice::Cancel(id)).await;
     assert_eq!(b.heartbeat(id, "r1", LEASE).await.unwrap(), Owned::Yes { cancel_requested: true });
+    // Admission and claims hold across replicas, not just across one pool's connections.
+    let adm = Admission { queue_capacity: 6, per_client: 100 }; // nothing queued yet
+    let tasks: Vec<_> = (0..24)
+        .map(|i| {
+            let r: Repo = repos[i % repos.len()].clone();
+            tokio::spawn(async move { r.insert(client_job("x"), adm).await.unwrap() })
+        })
+        .collect();
+    let mut new = 0;
+    for t in tasks {
+        new += matches!(t.await.unwrap(), Inserted::New(_)) as usize;
+    }
+    assert_eq!(new, 6, "queue capacity holds cluster-wide");
+    let tasks: Vec<_> = (0..8)
+        .map(|i| {
+            let r: Repo = repos[i % repos.len()].clone();
+            tokio::spawn(async move {
+                let mut mine = Vec::new();
+                while let Some(c) = r.claim(&format!("replica{i}"), LEASE).await.unwrap() {
+                    mine.push(c.id);
+                }
+                mine
+            })
+        })
+        .collect();
+    let mut claimed = Vec::new();
+    for t in tasks {
+        claimed.extend(t.await.unwrap());
+    }
+    assert_eq!(claimed.len(), 6);
+    assert_eq!(claimed.iter().collect::<HashSet<_>>().len(), 6, "no job claimed by two replicas");
+    // A key-value connection string over the unix socket works too.
+    let via_socket: Repo = PgRepo::connect(&cluster.socket_url_for(url.rsplit('/').next().unwrap())).await.expect("unix socket");
+    assert_eq!(meta(&via_socket, id).await.state, JobState::Running);
+    drop(via_socket);
     // One LISTEN connection per repo, gone (no leaked task) once the repo is dropped.
     let (admin, conn) = tokio_postgres::connect(&url, tokio_postgres::NoTls).await.expect("admin connection");
     tokio::spawn(conn);
