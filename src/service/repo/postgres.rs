@@ -1,18 +1,20 @@
 //! The shared backend: PostgreSQL, for any number of replicas (`--database-url`).
 //!
-//! **Why `tokio-postgres` + `deadpool-postgres`.** `tokio-postgres` is the async PostgreSQL
-//! driver underneath most of the Rust ecosystem; it gives direct access to what this store is
-//! built on (`FOR UPDATE SKIP LOCKED`, advisory locks, `LISTEN`/`NOTIFY` as a stream of
-//! `AsyncMessage::Notification` on the connection, and SQLSTATE codes for error mapping), and
-//! with `NoTls` and without default features it adds only the protocol crates to the build;
-//! `deadpool-postgres` is a small pool with wait/create timeouts and a per-connection statement
-//! cache. `sqlx` would bring a macro/compile-time-checking layer, its own migration runner and
-//! a larger dependency tree for what are a few dozen hand-written statements, and its
-//! `PgListener` hides the reconnect that we need to control (a `Queued` notice on reconnect).
-//! `apalis` + `apalis-postgres` is a whole job framework (its own job table, worker model,
-//! retries and serialization) that would replace the `Repository` contract instead of
-//! implementing it: our claim/lease/cancel/event/sweep semantics must match the SQLite backend
-//! exactly, which a thin driver makes easy to verify in one contract suite.
+//! **Why `tokio-postgres` + `deadpool-postgres`.** `tokio-postgres` is the async driver much
+//! of the Rust PostgreSQL ecosystem builds on; it exposes exactly what this store is made of
+//! (`FOR UPDATE SKIP LOCKED`, advisory locks, SQLSTATE codes for the error mapping, and
+//! `LISTEN`/`NOTIFY` as `AsyncMessage::Notification`s polled from the connection, so we decide
+//! how a lost listener reconnects and announce it), and with `NoTls` and no default features it
+//! adds only the wire-protocol crates; `deadpool-postgres` is a small pool with wait/create
+//! timeouts and a per-connection statement cache. `sqlx` would also do (its `PgListener`
+//! reconnects by itself, `try_recv` makes that visible), but it brings a larger tree (its
+//! runtime/TLS feature matrix, query macros that check SQL at build time against a live database or
+//! offline metadata, a migration runner) for a few dozen hand-written statements.
+//! `apalis` + `apalis-postgres` is a whole job framework with its own job table, worker loop
+//! and retry model: it would replace the `Repository` contract instead of implementing it,
+//! while ours (claim + lease, cancels in the row, numbered events, sweeps as parent rows) must
+//! match the SQLite backend case for case, which a thin driver makes easy to hold to one
+//! contract suite.
 //!
 //! Semantics are those of the SQLite backend ([`super::sqlite`], the reference); what differs:
 //!
