@@ -37,8 +37,11 @@
 //!   `cannot_connect_now`, disk full (`53100`), read-only transactions and every other failure
 //!   are [`StoreError::Unavailable`]; `data_corrupted` (`XX001`), `index_corrupted` (`XX002`)
 //!   and rows that do not decode are [`StoreError::Corrupt`].
-//! * Times are the writing replica's clock (Unix ns, as in SQLite); replicas are expected to
-//!   run NTP, leases being seconds long.
+//! * No TLS (`NoTls`): connect over loopback, a unix socket (`host=/run/postgresql`) or a
+//!   private network; a URL with `sslmode=require` fails to connect.
+//! * Times are Unix ns (as in SQLite) from the writing replica's clock, except `created_at`
+//!   (never earlier than the database clock, see `insert_row`); replicas are expected to run
+//!   NTP, leases being seconds long.
 
 use std::collections::BTreeMap;
 use std::sync::Arc;
@@ -225,6 +228,18 @@ fn pg_config(url: &str) -> StoreResult<tokio_postgres::Config> {
     }
     if config.get_application_name().is_none() {
         config.application_name("isac-uav");
+    }
+    // A peer that vanished without closing (a dead host, a dropped NAT entry) is noticed in
+    // about a minute rather than the OS default of hours; matters most for the idle LISTEN
+    // connection, which otherwise never writes.
+    if config.get_keepalives_idle() >= Duration::from_secs(3600) {
+        config.keepalives_idle(Duration::from_secs(30));
+    }
+    if config.get_keepalives_interval().is_none() {
+        config.keepalives_interval(Duration::from_secs(10));
+    }
+    if config.get_keepalives_retries().is_none() {
+        config.keepalives_retries(3);
     }
     Ok(config)
 }
