@@ -1057,7 +1057,12 @@ fn sweep_of(tx: &Connection, id: Uuid) -> StoreResult<Option<Uuid>> {
 fn insert_row(tx: &Transaction<'_>, job: &NewJob) -> StoreResult<()> {
     // The commit's clock, not the caller's: the writer lock orders inserts, so `created_at`
     // never decreases along `seq` and "newest first" means the same by either.
-    let created_at = OffsetDateTime::now_utc().max(job.created_at);
+    // The previous row's too: the wall clock may step back (NTP), and the order must not.
+    let last: Option<i64> = tx
+        .query_row("SELECT created_at FROM jobs ORDER BY seq DESC LIMIT 1", [], |r| r.get(0))
+        .optional()
+        .map_err(map_err)?;
+    let created_at = OffsetDateTime::now_utc().max(job.created_at).max(last.map(from_ns).unwrap_or(OffsetDateTime::UNIX_EPOCH));
     let (key, fingerprint) = match &job.idempotency {
         Some((k, f)) => (Some(k.as_str()), Some(f.as_str())),
         None => (None, None),
