@@ -953,11 +953,13 @@ impl Repository for SqliteRepo {
 
     async fn cancel_sweep(&self, id: Uuid, ttl: Duration) -> StoreResult<Option<SweepRow>> {
         self.write(move |tx| {
-            let changed =
-                tx.execute("UPDATE sweeps SET cancel_requested = 1 WHERE id = ?1", params![id.to_string()]).map_err(map_err)?;
-            if changed == 0 {
-                return Ok((None, vec![]));
+            // A finished sweep is left as it is (like a finished job): flagging it would turn
+            // its derived state from succeeded into cancelled after the fact.
+            let Some((row, _)) = sweep_row(tx, id)? else { return Ok((None, vec![])) };
+            if row.done() == row.total() {
+                return Ok((Some(row), vec![]));
             }
+            tx.execute("UPDATE sweeps SET cancel_requested = 1 WHERE id = ?1", params![id.to_string()]).map_err(map_err)?;
             let queued: Vec<String> = {
                 let mut stmt = tx
                     .prepare_cached("SELECT id FROM jobs WHERE sweep_id = ?1 AND state = 'queued'")
@@ -1055,7 +1057,12 @@ fn sweep_of(tx: &Connection, id: Uuid) -> StoreResult<Option<Uuid>> {
 fn insert_row(tx: &Transaction<'_>, job: &NewJob) -> StoreResult<()> {
     // The commit's clock, not the caller's: the writer lock orders inserts, so `created_at`
     // never decreases along `seq` and "newest first" means the same by either.
-    let created_at = OffsetDateTime::now_utc().max(job.created_at);
+    // The previous row's too: the wall clock may step back (NTP), and the order must not.
+    let last: Option<i64> = tx
+        .query_row("SELECT created_at FROM jobs ORDER BY seq DESC LIMIT 1", [], |r| r.get(0))
+        .optional()
+        .map_err(map_err)?;
+    let created_at = OffsetDateTime::now_utc().max(job.created_at).max(last.map(from_ns).unwrap_or(OffsetDateTime::UNIX_EPOCH));
     let (key, fingerprint) = match &job.idempotency {
         Some((k, f)) => (Some(k.as_str()), Some(f.as_str())),
         None => (None, None),
