@@ -336,8 +336,8 @@ pub async fn open_repo(config: &Config) -> Result<Arc<dyn Repository>, StoreErro
 }
 
 async fn open_postgres(url: &str) -> Result<Arc<dyn Repository>, StoreError> {
-    let _ = url;
-    Err(StoreError::Unavailable { store: "postgres", detail: "PostgreSQL support is not built in yet".into() })
+    let repo: Arc<dyn Repository> = repo::postgres::PgRepo::connect(url).await?;
+    Ok(repo)
 }
 
 impl AppState {
