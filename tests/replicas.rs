@@ -34,8 +34,13 @@ struct Replica {
 
 impl Replica {
     fn start(url: &str, extra: &[&str]) -> Replica {
+        Replica::start_as(&["serve", "--addr", "127.0.0.1:0"], url, extra)
+    }
+
+    fn start_as(command: &[&str], url: &str, extra: &[&str]) -> Replica {
         let mut child = Command::new(env!("CARGO_BIN_EXE_isac-uav"))
-            .args(["serve", "--addr", "127.0.0.1:0", "--database-url", url, "--lease-s", "2"])
+            .args(command)
+            .args(["--database-url", url, "--lease-s", "2"])
             .args(["--queue-capacity", "400", "--client-queue-share", "1", "--shutdown-grace-s", "0.5"])
             .args(extra)
             .env("RUST_LOG", "warn")
@@ -271,4 +276,36 @@ async fn postgres_outage_is_a_state_the_service_recovers_from() {
     assert!(j["result"].is_object());
     let after = submit_ok(&c, &r.base, &small()).await;
     wait_state(&c, &r.base, &after, Duration::from_secs(30), &["succeeded"]).await;
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn api_only_and_worker_roles_split_the_work() {
+    let pg = PgCluster::start();
+    let url = pg.url();
+    let api = Replica::start(&url, &["--api-only"]);
+    let worker = Replica::start_as(&["worker", "--health-addr", "127.0.0.1:0"], &url, &["--workers", "2"]);
+    let c = client();
+    let health: Value = c.get(format!("{}/healthz", worker.base)).send().await.unwrap().json().await.unwrap();
+    assert_eq!(health["role"], "worker");
+    assert_eq!(health["workers"], 2);
+    assert_eq!(health["store"], "postgres");
+    let ready = c.get(format!("{}/readyz", worker.base)).send().await.unwrap();
+    assert_eq!(ready.status(), StatusCode::OK);
+    // The worker serves no job API.
+    let resp = c.post(format!("{}/v1/jobs", worker.base)).json(&small()).send().await.unwrap();
+    assert_eq!(resp.status(), StatusCode::NOT_FOUND);
+    let ids: Vec<String> = {
+        let mut v = Vec::new();
+        for _ in 0..6 {
+            v.push(submit_ok(&c, &api.base, &small()).await);
+        }
+        v
+    };
+    for id in &ids {
+        wait_state(&c, &api.base, id, Duration::from_secs(60), &["succeeded"]).await;
+    }
+    let m = c.get(format!("{}/metrics", worker.base)).send().await.unwrap().text().await.unwrap();
+    assert_eq!(gauge(&m, "isac_uav_jobs_started_total"), 6, "the worker ran them all");
+    let m = c.get(format!("{}/metrics", api.base)).send().await.unwrap().text().await.unwrap();
+    assert_eq!(gauge(&m, "isac_uav_jobs_started_total"), 0, "the API replica ran none");
 }
