@@ -5,6 +5,9 @@
 # Every replica runs `isac-uav serve` (HTTP API and workers). Jobs live in PostgreSQL, so any
 # replica answers for any job, and the queue is shared. Change the password (or use a secret)
 # for anything but a local try-out. More replicas: `--scale isac-uav=5` or deploy.replicas.
+# To scale HTTP and solving separately, run these replicas with ISAC_UAV_API_ONLY=true and add a
+# service with `command: ["isac-uav", "worker", "--health-addr", "0.0.0.0:8081"]` (same
+# environment, healthcheck on :8081/healthz).
 name: isac-uav
 
 x-isac-uav-env: &isac-uav-env
