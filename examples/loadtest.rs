@@ -2,8 +2,14 @@
 //!
 //! ```sh
 //! cargo run --release --example loadtest -- [--jobs 400] [--concurrency 16] [--duration-s 60] [--workers 2]
-//!     [--get-rate 200] [--data-dir DIR]
+//!     [--get-rate 200] [--data-dir DIR] [--postgres | --database-url URL] [--replicas 1]
 //! ```
+//!
+//! `--postgres` starts a throwaway PostgreSQL cluster (the test harness, `tests/common/pg.rs`;
+//! needs Debian's `postgresql`), `--database-url` uses an existing one. `--replicas N` starts N
+//! servers on that database, each with `--workers` workers (separate pools, connections, leases
+//! and HTTP listeners; one OS process to keep the measurement simple). Clients submit to them
+//! round-robin, and the bare rate uses N × workers threads.
 //!
 //! 1. Bare solve rate: the same small scenario solved `jobs` times directly on `workers`
 //!    threads, no HTTP.
@@ -18,6 +24,10 @@
 use std::sync::atomic::{AtomicBool, AtomicUsize, Ordering};
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
+
+#[path = "../tests/common/pg.rs"]
+#[allow(dead_code)]
+mod pg;
 
 use isac_uav::model::parse_scenario;
 use isac_uav::service::{self, Config};
@@ -77,7 +87,9 @@ async fn main() {
     let jobs = arg("--jobs", 400.0) as usize;
     let concurrency = arg("--concurrency", 16.0) as usize;
     let duration = Duration::from_secs_f64(arg("--duration-s", 60.0));
-    let workers = arg("--workers", 2.0) as usize;
+    let per_replica = arg("--workers", 2.0) as usize;
+    let replicas = (arg("--replicas", 1.0) as usize).max(1);
+    let workers = per_replica * replicas;
     let poll_interval = Duration::from_secs_f64(1.0 / arg("--get-rate", 200.0));
 
     let bare = tokio::task::spawn_blocking(move || bare_rate(jobs, workers)).await.unwrap();
@@ -85,14 +97,28 @@ async fn main() {
     // `--data-dir DIR` measures the durable SQLite store; the default is its in-memory mode.
     let args: Vec<String> = std::env::args().collect();
     let data_dir = args.iter().position(|a| a == "--data-dir").and_then(|i| args.get(i + 1)).cloned();
-    let mut config = Config { addr: "127.0.0.1:0".into(), workers, queue_capacity: 64, ..Config::default() };
+    let mut cluster = None;
+    let database_url = if args.iter().any(|a| a == "--postgres") {
+        let c = pg::PgCluster::start();
+        let url = c.url();
+        cluster = Some(c);
+        Some(url)
+    } else {
+        args.iter().position(|a| a == "--database-url").and_then(|i| args.get(i + 1)).cloned()
+    };
+    // All clients come from one address here: give them the whole queue.
+    let mut config =
+        Config { addr: "127.0.0.1:0".into(), workers: per_replica, queue_capacity: 64, client_queue_share: 1.0, ..Config::default() };
     if let Some(dir) = &data_dir {
         config.data_dir = dir.into();
     }
-    let server = service::spawn(config)
-    .await
-    .expect("server starts");
-    let base = server.url();
+    config.database_url = database_url.clone();
+    let mut servers = Vec::new();
+    for _ in 0..replicas {
+        servers.push(service::spawn(config.clone()).await.expect("server starts"));
+    }
+    let bases: Vec<String> = servers.iter().map(|s| s.url()).collect();
+    let base = bases[0].clone();
     let client = reqwest::Client::builder().timeout(Duration::from_secs(30)).build().unwrap();
     let body: serde_json::Value = serde_json::from_str(SCENARIO).unwrap();
 
@@ -137,8 +163,8 @@ async fn main() {
     };
 
     let mut clients = Vec::new();
-    for _ in 0..concurrency {
-        let (client, base, body) = (client.clone(), base.clone(), body.clone());
+    for n in 0..concurrency {
+        let (client, base, body) = (client.clone(), bases[n % bases.len()].clone(), body.clone());
         let (submitted, rejected, ids, post_ms) = (submitted.clone(), rejected.clone(), ids.clone(), post_ms.clone());
         clients.push(tokio::spawn(async move {
             while submitted.fetch_add(1, Ordering::Relaxed) < jobs {
@@ -185,6 +211,12 @@ async fn main() {
 
     println!("| route | requests | per s | p50 ms | p90 ms | p99 ms | max ms |");
     println!("|---|---|---|---|---|---|---|");
+    let store = match &database_url {
+        Some(_) => format!("PostgreSQL, {replicas} replica(s) × {per_replica} worker(s)"),
+        None => format!("SQLite `{}`", data_dir.as_deref().unwrap_or(":memory:")),
+    };
+    println!("store: {store}");
+    println!();
     summary("POST /v1/jobs (incl. 503s)", post_ms.lock().unwrap().clone(), window);
     summary("GET /v1/jobs/{id}", get_ms.lock().unwrap().clone(), window);
     println!();
@@ -198,5 +230,8 @@ async fn main() {
         "solve rate: bare {bare:.1} jobs/s, through the service {service_rate:.1} jobs/s, overhead {:.1}%",
         100.0 * (1.0 - service_rate / bare)
     );
-    server.shutdown().await;
+    for server in servers {
+        server.shutdown().await;
+    }
+    drop(cluster);
 }
