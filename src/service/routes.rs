@@ -261,6 +261,20 @@ pub struct WaitParams {
     pub wait_ms: Option<u64>,
 }
 
+/// Resolves at the next notice that `hit` accepts, or when notices were dropped (the receiver
+/// lagged: the caller must look at the store again); never once the channel is closed.
+pub(crate) async fn next_notice(rx: &mut tokio::sync::broadcast::Receiver<Notice>, hit: impl Fn(&Notice) -> bool) {
+    use tokio::sync::broadcast::error::RecvError;
+    loop {
+        match rx.recv().await {
+            Ok(n) if hit(&n) => return,
+            Ok(_) => continue,
+            Err(RecvError::Lagged(_)) => return,
+            Err(RecvError::Closed) => std::future::pending::<()>().await,
+        }
+    }
+}
+
 /// Wait until `id`'s state satisfies `done` or `timeout` passes (or the server shuts down);
 /// returns the last row seen. Notices of every replica wake it; a slow poll covers lost ones.
 pub(crate) async fn wait_for(
@@ -281,20 +295,8 @@ pub(crate) async fn wait_for(
         if tokio::time::Instant::now() >= deadline {
             return Ok(meta);
         }
-        let woke = async {
-            loop {
-                match notices.recv().await {
-                    Ok(Notice::Job(j)) if j == id => return,
-                    Ok(_) => continue,
-                    Err(tokio::sync::broadcast::error::RecvError::Lagged(_)) => return,
-                    Err(tokio::sync::broadcast::error::RecvError::Closed) => {
-                        std::future::pending::<()>().await;
-                    }
-                }
-            }
-        };
         tokio::select! {
-            _ = woke => {}
+            _ = next_notice(&mut notices, |n| *n == Notice::Job(id)) => {}
             _ = tokio::time::sleep_until(deadline.min(tokio::time::Instant::now() + WAIT_POLL)) => {}
             _ = state.shutdown.cancelled() => return Ok(meta),
         }
@@ -461,20 +463,8 @@ pub async fn job_events(
                         }
                     }
                 }
-                let woke = async {
-                    loop {
-                        match notices.recv().await {
-                            Ok(Notice::Job(j)) if j == job_id => return,
-                            Ok(_) => continue,
-                            Err(tokio::sync::broadcast::error::RecvError::Lagged(_)) => return,
-                            Err(tokio::sync::broadcast::error::RecvError::Closed) => {
-                                std::future::pending::<()>().await;
-                            }
-                        }
-                    }
-                };
                 tokio::select! {
-                    _ = woke => {}
+                    _ = next_notice(&mut notices, |n| *n == Notice::Job(job_id)) => {}
                     _ = tokio::time::sleep(WAIT_POLL) => {}
                     _ = tx.closed() => return,
                     _ = st.shutdown.cancelled() => return,

@@ -34,7 +34,7 @@ use crate::sweep::{self, PlannedPoint, SweepPoint, SweepRequest, SweepResult};
 use super::error::{AppError, Problem};
 use super::jobs::JobState;
 use super::repo::{NewJob, NewSweep, Notice, Priority, SweepFilter, SweepInserted, SweepRow};
-use super::routes::{is_json_content_type, parse_limit, parse_state_filter, ClientId, MAX_WAIT_MS, RETRY_AFTER_S, WAIT_POLL};
+use super::routes::{is_json_content_type, next_notice, parse_limit, parse_state_filter, ClientId, MAX_WAIT_MS, RETRY_AFTER_S, WAIT_POLL};
 use super::{limits, AppState, Config};
 
 /// `{done, total}` of a sweep.
@@ -315,18 +315,9 @@ async fn wait_sweep(state: &AppState, row: SweepRow, timeout: Duration) -> Resul
     let initial = (row.state(), row.done());
     let mut row = row;
     while !row.state().is_terminal() && (row.state(), row.done()) == initial && tokio::time::Instant::now() < deadline {
-        let woke = async {
-            loop {
-                match notices.recv().await {
-                    Ok(Notice::Sweep(s)) if s == row.id => return,
-                    Ok(_) => continue,
-                    Err(tokio::sync::broadcast::error::RecvError::Lagged(_)) => return,
-                    Err(tokio::sync::broadcast::error::RecvError::Closed) => std::future::pending::<()>().await,
-                }
-            }
-        };
+        let id = row.id;
         tokio::select! {
-            _ = woke => {}
+            _ = next_notice(&mut notices, |n| *n == Notice::Sweep(id)) => {}
             _ = tokio::time::sleep_until(deadline.min(tokio::time::Instant::now() + WAIT_POLL)) => {}
             _ = state.shutdown.cancelled() => break,
         }
