@@ -79,13 +79,50 @@ pub struct SlotGains {
     pub dist_target_m: f64,
 }
 
+/// Phasor recurrences are re-anchored every this many antennas against drift.
+const REANCHOR: usize = 32;
+
+/// The five steering–scatter products of one slot in one pass over the antennas:
+/// `(a_dᴴg_d, a_dᴴg_e, a_eᴴg_d, a_eᴴg_e, a_{r,e}ᴴg_r)` with `a(θ)_n = e^{jθn}`.
+/// One fused loop instead of five reads each scatter entry once and shares the two phasor
+/// recurrences; every accumulator sums the same terms in the same order as five separate
+/// passes would, so the result is bit-for-bit that of [`steer_dot`].
+fn steer_dots(theta_d: f64, theta_e: f64, g_d: &CVec, g_e: &CVec, g_r: &CVec) -> [C64; 5] {
+    let (step_d, step_e) = (C64::from_polar(1.0, -theta_d), C64::from_polar(1.0, -theta_e));
+    let (mut ph_d, mut ph_e) = (C64::from(1.0), C64::from(1.0));
+    let zero = C64::from(0.0);
+    let mut acc = [zero; 5];
+    let nt = g_d.len().min(g_e.len());
+    let nr = g_r.len();
+    let (gd, ge, gr) = (g_d.as_slice(), g_e.as_slice(), g_r.as_slice());
+    for n in 0..nt.max(nr) {
+        if n % REANCHOR == 0 {
+            ph_d = C64::from_polar(1.0, -theta_d * n as f64);
+            ph_e = C64::from_polar(1.0, -theta_e * n as f64);
+        }
+        if n < nt {
+            acc[0] += ph_d * gd[n];
+            acc[1] += ph_d * ge[n];
+            acc[2] += ph_e * gd[n];
+            acc[3] += ph_e * ge[n];
+        }
+        if n < nr {
+            acc[4] += ph_e * gr[n];
+        }
+        ph_d *= step_d;
+        ph_e *= step_e;
+    }
+    acc
+}
+
 /// `Σₙ e^{−jθn}·g_n = a(θ)ᴴg` by a phasor recurrence (no allocation).
+#[cfg(test)]
 fn steer_dot(theta: f64, g: &CVec) -> C64 {
     let step = C64::from_polar(1.0, -theta);
     let mut ph = C64::from(1.0);
     let mut acc = C64::from(0.0);
     for (n, gn) in g.iter().enumerate() {
-        if n % 32 == 0 {
+        if n % REANCHOR == 0 {
             ph = C64::from_polar(1.0, -theta * n as f64); // re-anchor against drift
         }
         acc += ph * gn;
@@ -169,11 +206,7 @@ impl<'a> ChannelField<'a> {
         let (kd, ke) = (sys.rician_k_device, sys.rician_k_target);
         let (ad, bd) = ((kd / (1.0 + kd)).sqrt(), (1.0 / (1.0 + kd)).sqrt());
         let (ae, be) = ((ke / (1.0 + ke)).sqrt(), (1.0 / (1.0 + ke)).sqrt());
-        let ad_gd = steer_dot(td, &sc.device[s]); // a_dᴴg_d
-        let ae_ge = steer_dot(te, &sc.target_tx[s]); // a_eᴴg_e
-        let ae_gd = steer_dot(te, &sc.device[s]); // a_eᴴg_d
-        let ad_ge = steer_dot(td, &sc.target_tx[s]); // a_dᴴg_e
-        let ar_gr = steer_dot(te, &sc.target_rx[s]);
+        let [ad_gd, ad_ge, ae_gd, ae_ge, ar_gr] = steer_dots(td, te, &sc.device[s], &sc.target_tx[s], &sc.target_rx[s]);
         let hd2 = ad * ad * nt + bd * bd * gd2 + 2.0 * ad * bd * ad_gd.re;
         let he2 = ae * ae * nt + be * be * ge2 + 2.0 * ae * be * ae_ge.re;
         let hr2 = ae * ae * nr + be * be * gr2 + 2.0 * ae * be * ar_gr.re;
@@ -262,4 +295,25 @@ pub enum Link {
     Device,
     TargetTx,
     TargetRx,
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use rand::{Rng, SeedableRng};
+
+    /// The fused pass gives exactly (bit for bit) the five separate passes, for array sizes on
+    /// both sides of the re-anchoring period and Nr both below and above Nt.
+    #[test]
+    fn fused_steering_products_equal_separate_passes() {
+        let mut rng = ChaCha20Rng::seed_from_u64(9);
+        for &(nt, nr) in &[(1, 1), (4, 8), (16, 8), (33, 2), (64, 65), (100, 64)] {
+            let mut draw = |n: usize| CVec::from_iterator(n, (0..n).map(|_| C64::new(rng.random_range(-1.0..1.0), rng.random_range(-1.0..1.0))));
+            let (gd, ge, gr) = (draw(nt), draw(nt), draw(nr));
+            let (td, te) = (rng.random_range(-3.0..3.0), rng.random_range(-3.0..3.0));
+            let fused = steer_dots(td, te, &gd, &ge, &gr);
+            let separate = [steer_dot(td, &gd), steer_dot(td, &ge), steer_dot(te, &gd), steer_dot(te, &ge), steer_dot(te, &gr)];
+            assert_eq!(fused, separate, "Nt = {nt}, Nr = {nr}");
+        }
+    }
 }

@@ -54,6 +54,10 @@ pub enum Command {
         /// Worker threads; default: number of cores.
         #[arg(long)]
         threads: Option<usize>,
+        /// Channel draws per point (Monte Carlo, 1..=1000): seeds `channel.seed + 0..N`, reported
+        /// as mean, standard deviation and 95% confidence interval.
+        #[arg(long, default_value_t = 1)]
+        realizations: usize,
     },
     /// Write SVG plots from a result (trajectory, convergence) or a sweep (metric vs parameter).
     Plot {
@@ -118,8 +122,8 @@ pub fn main() -> ExitCode {
                 ExitCode::from(1)
             }
         },
-        Command::Sweep { base, parameter, values, algorithms, csv, threads } => {
-            sweep_command(base.as_deref(), parameter, &values, &algorithms, csv, threads)
+        Command::Sweep { base, parameter, values, algorithms, csv, threads, realizations } => {
+            sweep_command(base.as_deref(), parameter, &values, &algorithms, csv, threads, realizations)
         }
     }
 }
@@ -176,6 +180,7 @@ fn sweep_command(
     algorithms: &[String],
     csv: bool,
     threads: Option<usize>,
+    realizations: usize,
 ) -> ExitCode {
     let fail = |msg: String| {
         eprintln!("error: {msg}");
@@ -206,7 +211,7 @@ fn sweep_command(
         }
         out
     };
-    let request = crate::sweep::SweepRequest { base, parameter, values: parsed, algorithms };
+    let request = crate::sweep::SweepRequest { base, parameter, values: parsed, algorithms, realizations };
     let plan = match crate::sweep::plan(&request) {
         Ok(p) => p,
         Err(errors) => {

@@ -27,7 +27,7 @@ fn solve_one(v: Value) -> Result<(Scenario, SolveResult), String> {
 }
 
 fn run_sweep(base: Value, parameter: &str, values: Vec<Value>) -> Result<SweepResult, String> {
-    let req = SweepRequest { base, parameter: parameter.into(), values, algorithms: sweep::all_algorithms() };
+    let req = SweepRequest { base, parameter: parameter.into(), values, algorithms: sweep::all_algorithms(), realizations: 1 };
     let plan = sweep::plan(&req).map_err(|e| format!("{e:?}"))?;
     let threads = std::thread::available_parallelism().map(|n| n.get()).unwrap_or(1);
     Ok(sweep::run_offline(&plan, threads))

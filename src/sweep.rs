@@ -2,8 +2,12 @@
 //! algorithms. Every (value, algorithm) pair is one solve. Planning validates everything up
 //! front (all problems listed with their paths); running is the caller's choice: all cores
 //! offline ([`run_offline`]) or the service's worker pool, one point per job.
-
-use std::sync::atomic::{AtomicUsize, Ordering};
+//!
+//! **Monte Carlo.** With `realizations: N > 1` each point is solved for the channel seeds
+//! `channel.seed + 0..N` (wrapping) and reported as the statistics of those solves
+//! ([`aggregate`], a pure function of the per-seed results): mean, sample standard deviation and
+//! the half-width of a two-sided 95% Student-t confidence interval of the mean, with the per-seed
+//! values. With LoS channels the seed is unused and all realizations coincide.
 
 use serde::{Deserialize, Serialize};
 use serde_json::Value;
@@ -32,6 +36,18 @@ pub struct SweepRequest {
     /// Algorithms run at every value. Default: all five.
     #[serde(default = "all_algorithms")]
     pub algorithms: Vec<Algorithm>,
+    /// Channel draws per point, 1..=1000: point runs seeds `channel.seed + 0..N` and reports
+    /// their mean, standard deviation and 95% confidence interval. Default 1 (one solve).
+    #[serde(default = "one_realization")]
+    #[schema(minimum = 1, maximum = 1000, example = 100)]
+    pub realizations: usize,
+}
+
+/// Most channel draws per sweep point.
+pub const MAX_REALIZATIONS: usize = 1000;
+
+fn one_realization() -> usize {
+    1
 }
 
 fn empty_object() -> Value {
@@ -42,12 +58,29 @@ pub fn all_algorithms() -> Vec<Algorithm> {
     vec![Algorithm::Joint, Algorithm::Ao, Algorithm::Straight, Algorithm::Mrt, Algorithm::Hover]
 }
 
-/// One planned solve.
+/// One planned point: `realizations` solves of `scenario` with seeds `seed + 0..N`.
 #[derive(Debug, Clone)]
 pub struct PlannedPoint {
     pub value: Value,
     pub algorithm: Algorithm,
+    /// The scenario of realization 0 (the base seed).
     pub scenario: Scenario,
+    /// Channel draws of this point (≥ 1).
+    pub realizations: usize,
+}
+
+impl PlannedPoint {
+    /// Channel seed of realization `r`: `channel.seed + r`, wrapping at 2⁶⁴.
+    pub fn seed(&self, r: usize) -> u64 {
+        self.scenario.channel.seed.wrapping_add(r as u64)
+    }
+
+    /// The scenario of realization `r` (`r < realizations`).
+    pub fn scenario_for(&self, r: usize) -> Scenario {
+        let mut sc = self.scenario.clone();
+        sc.channel.seed = self.seed(r);
+        sc
+    }
 }
 
 /// A validated sweep.
@@ -73,6 +106,9 @@ pub struct SweepPoint {
     pub upper_bound_bps_hz: Option<f64>,
     pub iterations: usize,
     pub solve_ms: f64,
+    /// Monte Carlo statistics over the channel draws; absent with one realization.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub statistics: Option<PointStatistics>,
 }
 
 impl SweepPoint {
@@ -86,7 +122,184 @@ impl SweepPoint {
             upper_bound_bps_hz: r.upper_bound_bps_hz,
             iterations: r.iterations,
             solve_ms: r.solve_ms,
+            statistics: None,
         }
+    }
+}
+
+/// What one realization (one seed) of a point produced: the per-seed input of [`aggregate`].
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, ToSchema)]
+pub struct SeedRun {
+    pub seed: u64,
+    pub status: Status,
+    /// bps/Hz.
+    pub avg_secrecy_rate_bps_hz: f64,
+    /// bps/Hz.
+    pub min_sensing_rate_bps_hz: f64,
+    /// bps/Hz; absent when not computed.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub upper_bound_bps_hz: Option<f64>,
+    pub iterations: usize,
+    pub solve_ms: f64,
+}
+
+impl SeedRun {
+    pub fn from_result(seed: u64, r: &SolveResult) -> Self {
+        SeedRun {
+            seed,
+            status: r.status,
+            avg_secrecy_rate_bps_hz: r.metrics.avg_secrecy_rate_bps_hz,
+            min_sensing_rate_bps_hz: r.metrics.min_sensing_rate_bps_hz,
+            upper_bound_bps_hz: r.upper_bound_bps_hz,
+            iterations: r.iterations,
+            solve_ms: r.solve_ms,
+        }
+    }
+}
+
+/// Statistics of one metric over a point's realizations.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, ToSchema)]
+pub struct MetricStats {
+    /// Mean over the counted seeds (see [`PointStatistics::counted`]).
+    pub mean: f64,
+    /// Sample standard deviation (divisor n − 1) over the counted seeds; null when n < 2.
+    pub std: Option<f64>,
+    /// Half-width of the two-sided 95% Student-t confidence interval of the mean,
+    /// `t_{0.975, n−1}·std/√n`; null when n < 2.
+    pub ci95: Option<f64>,
+    /// The value of every seed, in seed order (counted or not).
+    pub values: Vec<f64>,
+}
+
+/// A Monte Carlo point's statistics (present when `realizations > 1`).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, ToSchema)]
+pub struct PointStatistics {
+    pub realizations: usize,
+    /// Channel seeds, `channel.seed + 0..N`.
+    pub seeds: Vec<u64>,
+    /// Status of every seed, in seed order.
+    pub statuses: Vec<Status>,
+    /// Seeds the statistics are taken over: those not `infeasible` (all seeds when every one
+    /// is infeasible). An infeasible draw has no solution to average.
+    pub counted: usize,
+    pub avg_secrecy_rate_bps_hz: MetricStats,
+    pub min_sensing_rate_bps_hz: MetricStats,
+    /// Present when every counted seed computed the bound.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub upper_bound_bps_hz: Option<MetricStats>,
+    pub iterations: MetricStats,
+    pub solve_ms: MetricStats,
+}
+
+/// Two-sided 95% quantile of Student's t with `dof` degrees of freedom, `t_{0.975, dof}`:
+/// tabulated to 9 digits for `dof ≤ 30`, beyond that the Cornish–Fisher expansion in `1/dof`
+/// (error below 1e-8 there).
+pub fn student_t_975(dof: usize) -> f64 {
+    const TABLE: [f64; 30] = [
+        12.706204736, 4.302652730, 3.182446305, 2.776445105, 2.570581836, 2.446911851, 2.364624252, 2.306004135,
+        2.262157163, 2.228138852, 2.200985160, 2.178812830, 2.160368656, 2.144786688, 2.131449546, 2.119905299,
+        2.109815578, 2.100922040, 2.093024054, 2.085963447, 2.079613845, 2.073873068, 2.068657610, 2.063898562,
+        2.059538553, 2.055529439, 2.051830516, 2.048407142, 2.045229642, 2.042272456,
+    ];
+    if dof == 0 {
+        return f64::INFINITY;
+    }
+    if dof <= TABLE.len() {
+        return TABLE[dof - 1];
+    }
+    let z: f64 = 1.959_963_984_540_054;
+    let v = dof as f64;
+    let (z3, z5, z7, z9) = (z.powi(3), z.powi(5), z.powi(7), z.powi(9));
+    let g1 = (z3 + z) / 4.0;
+    let g2 = (5.0 * z5 + 16.0 * z3 + 3.0 * z) / 96.0;
+    let g3 = (3.0 * z7 + 19.0 * z5 + 17.0 * z3 - 15.0 * z) / 384.0;
+    let g4 = (79.0 * z9 + 776.0 * z7 + 1482.0 * z5 - 1920.0 * z3 - 945.0 * z) / 92160.0;
+    z + g1 / v + g2 / (v * v) + g3 / v.powi(3) + g4 / v.powi(4)
+}
+
+/// Mean, sample standard deviation and 95% half-width of the entries of `values` selected by
+/// `counted`, plus all values.
+pub fn metric_stats(values: Vec<f64>, counted: &[bool]) -> MetricStats {
+    let used: Vec<f64> = values.iter().zip(counted).filter(|(_, &c)| c).map(|(&v, _)| v).collect();
+    let n = used.len();
+    let mean = if n == 0 { f64::NAN } else { used.iter().sum::<f64>() / n as f64 };
+    let (std, ci95) = if n >= 2 {
+        let var = used.iter().map(|v| (v - mean).powi(2)).sum::<f64>() / (n - 1) as f64;
+        let std = var.sqrt();
+        (Some(std), Some(student_t_975(n - 1) * std / (n as f64).sqrt()))
+    } else {
+        (None, None)
+    };
+    MetricStats { mean, std, ci95, values }
+}
+
+/// The point of `value`/`algorithm` from its per-seed runs (in seed order), a pure function: the
+/// offline runner and the HTTP service both call it once every seed of a point has finished.
+///
+/// - One run: exactly [`SweepPoint::from_result`] of that run (no `statistics`).
+/// - Several: the scalar fields are the means over the counted seeds (`iterations` rounded),
+///   `status` is `infeasible` if every seed is, else the least favourable status among the
+///   counted seeds (`cancelled` > `time_limit` > `max_iterations` > `converged`), and
+///   `statistics` holds mean, std, ci95 and per-seed values of every metric.
+///
+/// An empty `runs` gives a `cancelled` point with NaN metrics (nothing ran).
+pub fn aggregate(value: Value, algorithm: Algorithm, runs: &[SeedRun]) -> SweepPoint {
+    if let [r] = runs {
+        return SweepPoint {
+            value,
+            algorithm,
+            status: r.status,
+            avg_secrecy_rate_bps_hz: r.avg_secrecy_rate_bps_hz,
+            min_sensing_rate_bps_hz: r.min_sensing_rate_bps_hz,
+            upper_bound_bps_hz: r.upper_bound_bps_hz,
+            iterations: r.iterations,
+            solve_ms: r.solve_ms,
+            statistics: None,
+        };
+    }
+    let all_infeasible = runs.iter().all(|r| r.status == Status::Infeasible);
+    let counted: Vec<bool> = runs.iter().map(|r| all_infeasible || r.status != Status::Infeasible).collect();
+    let severity = |s: Status| match s {
+        Status::Converged => 0,
+        Status::MaxIterations => 1,
+        Status::TimeLimit => 2,
+        Status::Cancelled => 3,
+        Status::Infeasible => 4,
+    };
+    let status = if runs.is_empty() {
+        Status::Cancelled
+    } else if all_infeasible {
+        Status::Infeasible
+    } else {
+        runs.iter().zip(&counted).filter(|(_, &c)| c).map(|(r, _)| r.status).max_by_key(|&s| severity(s)).unwrap_or(Status::Converged)
+    };
+    let col = |f: &dyn Fn(&SeedRun) -> f64| metric_stats(runs.iter().map(f).collect(), &counted);
+    let secrecy = col(&|r| r.avg_secrecy_rate_bps_hz);
+    let sensing = col(&|r| r.min_sensing_rate_bps_hz);
+    let bound_everywhere = runs.iter().zip(&counted).all(|(r, &c)| !c || r.upper_bound_bps_hz.is_some());
+    let bound = (bound_everywhere && !runs.is_empty()).then(|| col(&|r| r.upper_bound_bps_hz.unwrap_or(f64::NAN)));
+    let iterations = col(&|r| r.iterations as f64);
+    let solve_ms = col(&|r| r.solve_ms);
+    SweepPoint {
+        value,
+        algorithm,
+        status,
+        avg_secrecy_rate_bps_hz: secrecy.mean,
+        min_sensing_rate_bps_hz: sensing.mean,
+        upper_bound_bps_hz: bound.as_ref().map(|b| b.mean),
+        iterations: if iterations.mean.is_finite() { iterations.mean.round() as usize } else { 0 },
+        solve_ms: solve_ms.mean,
+        statistics: Some(PointStatistics {
+            realizations: runs.len(),
+            seeds: runs.iter().map(|r| r.seed).collect(),
+            statuses: runs.iter().map(|r| r.status).collect(),
+            counted: counted.iter().filter(|&&c| c).count(),
+            avg_secrecy_rate_bps_hz: secrecy,
+            min_sensing_rate_bps_hz: sensing,
+            upper_bound_bps_hz: bound,
+            iterations,
+            solve_ms,
+        }),
     }
 }
 
@@ -127,6 +340,9 @@ pub fn plan(req: &SweepRequest) -> Result<SweepPlan, Vec<FieldError>> {
     if req.algorithms.is_empty() {
         errors.push(err("algorithms", "must not be empty".into()));
     }
+    if !(1..=MAX_REALIZATIONS).contains(&req.realizations) {
+        errors.push(err("realizations", format!("must be 1..={MAX_REALIZATIONS}, got {}", req.realizations)));
+    }
     let total = req.values.len() * req.algorithms.len();
     if total > MAX_POINTS {
         errors.push(err("values", format!("values × algorithms must be at most {MAX_POINTS}, got {total}")));
@@ -155,7 +371,7 @@ pub fn plan(req: &SweepRequest) -> Result<SweepPlan, Vec<FieldError>> {
             set_path(&mut d, &["solver", "algorithm"], serde_json::to_value(algorithm).expect("enum serialises"))
                 .expect("solver is an object in a valid scenario");
             match parse_scenario_value(d) {
-                Ok(scenario) => points.push(PlannedPoint { value: value.clone(), algorithm, scenario }),
+                Ok(scenario) => points.push(PlannedPoint { value: value.clone(), algorithm, scenario, realizations: req.realizations }),
                 Err(ScenarioError::Invalid(es)) => {
                     for e in es {
                         // An unknown field at the parameter path means the path is wrong.
@@ -184,52 +400,68 @@ fn join(prefix: &str, path: &str) -> String {
     }
 }
 
-/// Solve one planned point.
+/// Solve one realization of a planned point (one seed).
+pub fn run_seed(point: &PlannedPoint, r: usize, control: &Control) -> SeedRun {
+    let res = solve(&point.scenario_for(r), control, &mut NoObserver, ReportOptions::default());
+    SeedRun::from_result(point.seed(r), &res)
+}
+
+/// Solve every realization of one planned point in turn and aggregate them.
 pub fn run_point(point: &PlannedPoint, control: &Control) -> SweepPoint {
-    let r = solve(&point.scenario, control, &mut NoObserver, ReportOptions::default());
-    SweepPoint::from_result(point.value.clone(), &r)
+    let runs: Vec<SeedRun> = (0..point.realizations.max(1)).map(|r| run_seed(point, r, control)).collect();
+    aggregate(point.value.clone(), point.algorithm, &runs)
 }
 
-/// Run every point on `threads` threads; results in plan order.
+/// Run every solve (point × realization) on `threads` threads, one solve per thread at a
+/// time (independent solves parallelise better than the inside of one solve); results in plan
+/// order, each point aggregated from its seeds in seed order.
 pub fn run_offline(plan: &SweepPlan, threads: usize) -> SweepResult {
-    let next = AtomicUsize::new(0);
-    let slots: Vec<std::sync::Mutex<Option<SweepPoint>>> = plan.points.iter().map(|_| std::sync::Mutex::new(None)).collect();
-    std::thread::scope(|scope| {
-        for _ in 0..threads.max(1).min(plan.points.len().max(1)) {
-            scope.spawn(|| loop {
-                let i = next.fetch_add(1, Ordering::Relaxed);
-                let Some(p) = plan.points.get(i) else { break };
-                let control = Control::new(p.scenario.solver.time_limit_s);
-                let point = run_point(p, &control);
-                *slots[i].lock().unwrap_or_else(|e| e.into_inner()) = Some(point);
-            });
-        }
+    let tasks: Vec<(usize, usize)> =
+        plan.points.iter().enumerate().flat_map(|(i, p)| (0..p.realizations.max(1)).map(move |r| (i, r))).collect();
+    let runs = crate::solver::parallel_map(tasks.len(), threads, |t| {
+        let (i, r) = tasks[t];
+        let p = &plan.points[i];
+        let control = Control::new(p.scenario.solver.time_limit_s);
+        run_seed(p, r, &control)
     });
-    SweepResult {
-        parameter: plan.parameter.clone(),
-        points: slots.into_iter().map(|m| m.into_inner().unwrap_or_else(|e| e.into_inner()).expect("every point ran")).collect(),
-    }
+    let mut runs = runs.into_iter();
+    let points = plan
+        .points
+        .iter()
+        .map(|p| {
+            let mine: Vec<SeedRun> = runs.by_ref().take(p.realizations.max(1)).collect();
+            aggregate(p.value.clone(), p.algorithm, &mine)
+        })
+        .collect();
+    SweepResult { parameter: plan.parameter.clone(), points }
 }
 
-/// CSV with a header line; the value column is the JSON text of the value.
+/// CSV with a header line; the value column is the JSON text of the value. The last three
+/// columns give the realizations and, for Monte Carlo points, the secrecy rate's standard
+/// deviation and 95% half-width (empty otherwise).
 pub fn to_csv(result: &SweepResult) -> String {
     let mut out = String::from(
-        "parameter,value,algorithm,status,avg_secrecy_rate_bps_hz,min_sensing_rate_bps_hz,upper_bound_bps_hz,iterations,solve_ms\n",
+        "parameter,value,algorithm,status,avg_secrecy_rate_bps_hz,min_sensing_rate_bps_hz,upper_bound_bps_hz,iterations,solve_ms,realizations,avg_secrecy_rate_std_bps_hz,avg_secrecy_rate_ci95_bps_hz\n",
     );
+    let opt = |v: Option<f64>| v.map(|v| v.to_string()).unwrap_or_default();
     for p in &result.points {
         let value = p.value.to_string();
         let value = if value.contains(',') || value.contains('"') { format!("\"{}\"", value.replace('"', "\"\"")) } else { value };
+        let stats = p.statistics.as_ref();
         out.push_str(&format!(
-            "{},{},{},{},{},{},{},{},{:.3}\n",
+            "{},{},{},{},{},{},{},{},{:.3},{},{},{}\n",
             result.parameter,
             value,
             p.algorithm.as_str(),
             serde_json::to_value(p.status).ok().and_then(|v| v.as_str().map(String::from)).unwrap_or_default(),
             p.avg_secrecy_rate_bps_hz,
             p.min_sensing_rate_bps_hz,
-            p.upper_bound_bps_hz.map(|v| v.to_string()).unwrap_or_default(),
+            opt(p.upper_bound_bps_hz),
             p.iterations,
-            p.solve_ms
+            p.solve_ms,
+            stats.map_or(1, |s| s.realizations),
+            opt(stats.and_then(|s| s.avg_secrecy_rate_bps_hz.std)),
+            opt(stats.and_then(|s| s.avg_secrecy_rate_bps_hz.ci95)),
         ));
     }
     out

@@ -13,6 +13,7 @@ fn request(parameter: &str, values: Vec<serde_json::Value>, algorithms: Vec<Algo
         parameter: parameter.into(),
         values,
         algorithms,
+        realizations: 1,
     }
 }
 

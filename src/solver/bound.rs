@@ -16,7 +16,7 @@ use super::joint::{slot_value, BeamRule};
 use super::{BoundInfo, Control};
 
 /// Samples per beam lobe width along each axis.
-const SAMPLES_PER_LOBE: f64 = 8.0;
+const SAMPLES_PER_LOBE: f64 = 3.0;
 /// Grid points of one search at most; beyond it the spacing grows (and is reported).
 const MAX_POINTS_PER_SEARCH: usize = 250_000;
 /// Grid points of one whole bound at most, shared among the per-slot searches.
@@ -279,30 +279,45 @@ pub fn hover_bound_with_seeds(field: &ChannelField<'_>, seeds: &[Point2], contro
         None
     };
 
-    for s in 0..s_count {
+    // Per-slot searches are independent: run them on `control.threads` threads, each result
+    // stored at its slot, and reduce in slot order so the bound does not depend on the count.
+    enum Slot {
+        Shared(f64),
+        Start(f64),
+        Searched(Option<SearchResult>),
+        Stopped,
+    }
+    let outcomes = super::parallel_map(s_count, control.threads, |s| {
         if control.cancelled() || control.out_of_time() {
-            return None;
+            return Slot::Stopped;
         }
         let set = slot_set(field, s);
         if let Some(r) = shared {
             if set.contains(r.point) {
-                per_slot[s] = r.value;
-                continue;
+                return Slot::Shared(r.value);
             }
         }
         if s == 0 {
-            per_slot[0] = slot_value(field, BeamRule::Exact, 0, sys.start_m).unwrap_or(f64::NEG_INFINITY);
-            continue;
+            return Slot::Start(slot_value(field, BeamRule::Exact, 0, sys.start_m).unwrap_or(f64::NEG_INFINITY));
         }
         let mut seed_pts = vec![sys.device_m[s]];
         if let Some(&p) = seeds.get(s) {
             seed_pts.push(p);
         }
-        searches += 1;
-        if let Some(r) = search_slot(s, &set, &seed_pts, per_search) {
-            grid_points += r.grid_points;
-            coarsest = coarsest.max(r.spacing_m);
-            per_slot[s] = r.value;
+        Slot::Searched(search_slot(s, &set, &seed_pts, per_search))
+    });
+    for (s, outcome) in outcomes.into_iter().enumerate() {
+        match outcome {
+            Slot::Stopped => return None,
+            Slot::Shared(v) | Slot::Start(v) => per_slot[s] = v,
+            Slot::Searched(r) => {
+                searches += 1;
+                if let Some(r) = r {
+                    grid_points += r.grid_points;
+                    coarsest = coarsest.max(r.spacing_m);
+                    per_slot[s] = r.value;
+                }
+            }
         }
     }
     Some(BoundInfo {

@@ -151,7 +151,14 @@ pub struct JointAscent<'f, 'a> {
     region: &'f FeasibleRegion,
     starts: Vec<Start>,
     tolerance: f64,
+    /// Outer iterations run so far.
+    iterations: usize,
 }
+
+/// Iterations before a trailing start may be dropped (see [`JointAscent::drop_trailing_starts`]).
+const DROP_AFTER_ITERATIONS: usize = 5;
+/// Relative margin by which a start must trail the best one to be dropped.
+const DROP_MARGIN: f64 = 0.03;
 
 const MAX_BACKTRACKS: usize = 40;
 /// Backtracking trials that require every slot's own sufficient-ascent test.
@@ -179,7 +186,25 @@ impl<'f, 'a> JointAscent<'f, 'a> {
                 Some(Start { traj, values, objective, lipschitz, done: false })
             })
             .collect();
-        JointAscent { reduced, region, starts, tolerance }
+        JointAscent { reduced, region, starts, tolerance, iterations: 0 }
+    }
+
+    /// Stop stepping starts that trail the best one by a clear margin: after
+    /// [`DROP_AFTER_ITERATIONS`] iterations, a start whose objective is below
+    /// `(1 − DROP_MARGIN)·best` is marked done. Each start ascends monotonically, but a start that
+    /// far behind has, in every case measured (LoS and Rician presets, S up to 1000, Nt up to
+    /// 64), ended below the leader; stepping it to the end doubled the cost of `joint`.
+    fn drop_trailing_starts(&mut self) {
+        if self.iterations < DROP_AFTER_ITERATIONS || self.starts.len() < 2 {
+            return;
+        }
+        let best = self.best().objective;
+        let cut = best - DROP_MARGIN * best.abs();
+        for st in self.starts.iter_mut() {
+            if st.objective < cut {
+                st.done = true;
+            }
+        }
     }
 
     pub fn has_start(&self) -> bool {
@@ -202,6 +227,7 @@ impl<'f, 'a> JointAscent<'f, 'a> {
         let g = reduced.gradient(&st.traj, &st.values);
         let mut lipschitz: Vec<f64> = st.lipschitz.iter().map(|l| l * 0.5).collect();
         let phi = |v: f64| v.max(0.0) / n;
+        let mut tried: Vec<(Point2, Option<f64>)> = Vec::new();
         for attempt in 0..MAX_BACKTRACKS {
             if control.cancelled() || control.out_of_time() {
                 return;
@@ -223,8 +249,22 @@ impl<'f, 'a> JointAscent<'f, 'a> {
                 st.done = true;
                 return;
             }
-            let values: Vec<Option<f64>> =
-                cand.iter().enumerate().map(|(s, &q)| slot_value(reduced.field, reduced.rule, s, q)).collect();
+            // Only slots whose candidate moved since the last trial (or from the iterate) need a
+            // new beam evaluation: between trials only the failed slots' L_s change.
+            let values: Vec<Option<f64>> = cand
+                .iter()
+                .enumerate()
+                .map(|(s, &q)| {
+                    if q == st.traj[s] {
+                        Some(st.values[s])
+                    } else if tried.get(s).is_some_and(|&(p, _)| p == q) {
+                        tried[s].1
+                    } else {
+                        slot_value(reduced.field, reduced.rule, s, q)
+                    }
+                })
+                .collect();
+            tried = cand.iter().copied().zip(values.iter().copied()).collect();
             // Monotonicity needs only the summed test. The first few trials also ask every slot
             // to pass its own test (that is what keeps each L_s honest); after that the summed
             // test suffices, so one kinked slot cannot force dozens of re-solves at large S.
@@ -280,9 +320,29 @@ impl Ascent for JointAscent<'_, '_> {
 
     fn step(&mut self, control: &Control) -> StepOutcome {
         let tol = self.tolerance;
-        for st in self.starts.iter_mut().filter(|s| !s.done) {
-            Self::step_start(&self.reduced, self.region, st, tol, control);
+        let (reduced, region) = (&self.reduced, self.region);
+        let mut active: Vec<&mut Start> = self.starts.iter_mut().filter(|s| !s.done).collect();
+        let threads = control.threads.min(active.len());
+        if threads > 1 {
+            // Starts are independent: step them side by side (each start's step is sequential
+            // and touches only its own state, so the result is that of the serial loop).
+            let per_thread = active.len().div_ceil(threads);
+            std::thread::scope(|scope| {
+                for chunk in active.chunks_mut(per_thread) {
+                    scope.spawn(move || {
+                        for st in chunk.iter_mut() {
+                            Self::step_start(reduced, region, st, tol, control);
+                        }
+                    });
+                }
+            });
+        } else {
+            for st in active.iter_mut() {
+                Self::step_start(reduced, region, st, tol, control);
+            }
         }
+        self.iterations += 1;
+        self.drop_trailing_starts();
         if self.starts.iter().all(|s| s.done) {
             StepOutcome::Stalled
         } else {

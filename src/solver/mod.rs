@@ -72,20 +72,35 @@ impl<F: FnMut(&IterationRecord)> Observer for F {
     }
 }
 
-/// Cooperative cancellation and the wall-clock deadline, checked once per outer iteration.
+/// Cooperative cancellation, the wall-clock deadline (checked once per outer iteration) and
+/// how many threads one solve may use.
 #[derive(Debug, Clone)]
 pub struct Control {
     pub cancel: Arc<AtomicBool>,
     pub started: Instant,
     pub time_limit_s: f64,
+    /// Threads one solve may use for independent work (the hover bound's per-slot searches,
+    /// the starts of `joint`), via `std::thread::scope`; 1 (the default) keeps the solve on the
+    /// calling thread. Results do not depend on it: the work is split into fixed pieces whose
+    /// results are combined in a fixed order.
+    pub threads: usize,
 }
 
 impl Control {
     pub fn new(time_limit_s: f64) -> Self {
-        Control { cancel: Arc::new(AtomicBool::new(false)), started: Instant::now(), time_limit_s }
+        Control { cancel: Arc::new(AtomicBool::new(false)), started: Instant::now(), time_limit_s, threads: 1 }
     }
     pub fn with_cancel(time_limit_s: f64, cancel: Arc<AtomicBool>) -> Self {
-        Control { cancel, started: Instant::now(), time_limit_s }
+        Control { cancel, started: Instant::now(), time_limit_s, threads: 1 }
+    }
+    /// The same control with `threads` threads (at least 1) for one solve.
+    pub fn with_threads(mut self, threads: usize) -> Self {
+        self.threads = threads.max(1);
+        self
+    }
+    /// All cores of this machine (for the CLI; a server should pass its own share).
+    pub fn all_cores() -> usize {
+        std::thread::available_parallelism().map(|n| n.get()).unwrap_or(1)
     }
     pub fn cancelled(&self) -> bool {
         self.cancel.load(Ordering::Relaxed)
@@ -251,6 +266,43 @@ pub struct ReportOptions {
 
 pub(crate) fn to_pairs(v: &CVec) -> Vec<[f64; 2]> {
     v.iter().map(|z| [z.re, z.im]).collect()
+}
+
+/// Run `f(i)` for `i in 0..n` on up to `threads` scoped threads and return the results in index
+/// order. Work is handed out by an atomic counter, but every result is stored at its own index,
+/// so the output (and anything reduced from it in order) does not depend on the thread count.
+pub fn parallel_map<T: Send, F: Fn(usize) -> T + Sync>(n: usize, threads: usize, f: F) -> Vec<T> {
+    let threads = threads.max(1).min(n);
+    if threads <= 1 {
+        return (0..n).map(f).collect();
+    }
+    let next = std::sync::atomic::AtomicUsize::new(0);
+    let mut parts: Vec<Vec<(usize, T)>> = std::thread::scope(|scope| {
+        let handles: Vec<_> = (0..threads)
+            .map(|_| {
+                scope.spawn(|| {
+                    let mut out = Vec::new();
+                    loop {
+                        let i = next.fetch_add(1, Ordering::Relaxed);
+                        if i >= n {
+                            break;
+                        }
+                        out.push((i, f(i)));
+                    }
+                    out
+                })
+            })
+            .collect();
+        // A panic in `f` is a bug; re-raise it on the caller's thread.
+        handles.into_iter().map(|h| h.join().unwrap_or_else(|e| std::panic::resume_unwind(e))).collect()
+    });
+    let mut slots: Vec<Option<T>> = (0..n).map(|_| None).collect();
+    for part in parts.iter_mut() {
+        for (i, v) in part.drain(..) {
+            slots[i] = Some(v);
+        }
+    }
+    slots.into_iter().map(|v| v.expect("every index ran")).collect()
 }
 
 /// Solve a validated scenario.

@@ -111,13 +111,92 @@ impl FeasibleRegion {
 
     /// Projection in a block-diagonal metric: `min Σ_s ½(q_s − z_s)ᵀM_s(q_s − z_s)` over `C`,
     /// `M_s = [[m₀, m₁], [m₁, m₂]]` symmetric positive definite (2×2 per slot, so P stays banded).
+    ///
+    /// With per-slot isotropic metrics (`m₁ = 0`, `m₀ = m₂`, the only kind the solvers use) this
+    /// is exact constraint generation ([`FeasibleRegion::project_by_generation`]); otherwise, or
+    /// if that gives up, one SOCP over the whole trajectory.
     pub fn project_metric(&self, z: &[Point2], metrics: &[[f64; 3]], control: &Control) -> Option<Vec<Point2>> {
-        if metrics.iter().all(|m| m[1] == 0.0 && m[0] == m[2]) {
-            if let Some(q) = self.separable_projection(z) {
-                return Some(q);
+        if metrics.iter().all(|m| m[1] == 0.0 && m[0] == m[2] && m[0] > 0.0 && m[0].is_finite()) {
+            let weights: Vec<f64> = metrics.iter().map(|m| m[0]).collect();
+            match self.project_by_generation(z, &weights, control) {
+                Generation::Solved(q) => return Some(q),
+                Generation::Infeasible => return None,
+                Generation::GaveUp => {}
             }
         }
         self.project_conic(z, metrics, control)
+    }
+
+    /// Exact projection by constraint generation, in the metric `Σ_s ½ m_s ||q_s − z_s||²`.
+    ///
+    /// Let `E` be the speed limits ("edges": `k < S−1` links slots `k` and `k+1`, `k = S−1`
+    /// links slot `S−1` and `end`). Projecting onto `C_A` = {discs, `q₁ = start`, the edges of
+    /// `A ⊆ E`} for a growing `A` gives points of supersets of `C`; once such a point meets every
+    /// edge it lies in `C`, and a minimiser over a superset that lies in the set is the minimiser
+    /// over the set. `A` starts empty (the per-slot clip) and gains every violated edge each
+    /// round, so at most `S` rounds run; in practice 1–3, with `|A|` a few percent of `S`.
+    ///
+    /// With edges `A` the problem splits into independent *chains*: maximal runs of slots joined
+    /// by edges of `A` (edge 0 pins slot 1 to the disc `||q₁ − start|| ≤ D`, edge `S−1` slot
+    /// `S−1` to `||end − q_S|| ≤ D`). A slot alone with at most two discs is projected in closed
+    /// form ([`project_two_discs`]); longer chains are a small SOCP ([`ChainProblem`]). Only
+    /// chains that gained an edge are re-solved.
+    fn project_by_generation(&self, z: &[Point2], weights: &[f64], control: &Control) -> Generation {
+        let sys = &self.sys;
+        let n = z.len();
+        if n < 2 || n != sys.slots {
+            return Generation::GaveUp;
+        }
+        // Slot 0 is pinned to the start, which must lie in its own sensing disc.
+        if !self.in_disc(0, sys.start_m, 1e-9) {
+            return Generation::Infeasible;
+        }
+        let d_max = sys.max_step_m;
+        let mut active = vec![false; n];
+        let mut dirty = vec![true; n];
+        let mut q: Vec<Point2> = z.to_vec();
+        q[0] = sys.start_m;
+        for _round in 0..=n {
+            // Chains over slots 1..n; slot 0 is fixed.
+            let mut i = 1;
+            while i < n {
+                let mut j = i;
+                while j + 1 < n && active[j] {
+                    j += 1;
+                }
+                if (i..=j).any(|s| dirty[s]) {
+                    let chain = ChainProblem { region: self, first: i, last: j, start_disc: active[0] && i == 1, end_disc: active[n - 1] && j == n - 1 };
+                    match chain.solve(z, weights, control) {
+                        Some(Some(part)) => q[i..=j].copy_from_slice(&part),
+                        Some(None) => return Generation::Infeasible,
+                        None => return Generation::GaveUp,
+                    }
+                }
+                i = j + 1;
+            }
+            dirty.iter_mut().for_each(|d| *d = false);
+            // Rounding slack: the clip and the chain solutions are exact to ~1e-12 relative.
+            let limit = d_max * (1.0 + 1e-10);
+            let mut violated = false;
+            for k in 0..n {
+                if active[k] {
+                    continue;
+                }
+                let next = if k + 1 < n { q[k + 1] } else { sys.end_m };
+                if dist(q[k], next) > limit {
+                    active[k] = true;
+                    violated = true;
+                    dirty[k] = true;
+                    if k + 1 < n {
+                        dirty[k + 1] = true;
+                    }
+                }
+            }
+            if !violated {
+                return Generation::Solved(self.polish(q));
+            }
+        }
+        Generation::GaveUp
     }
 
     /// [`FeasibleRegion::project_metric`] always through the SOCP (no separable shortcut).
@@ -139,29 +218,6 @@ impl FeasibleRegion {
             ConicStatus::Solved { .. } => Some(self.polish((0..z.len()).map(|s| [sol.x[2 * s], sol.x[2 * s + 1]]).collect())),
             ConicStatus::Infeasible | ConicStatus::Unbounded | ConicStatus::Failed(_) => None,
         }
-    }
-
-    /// Exact projection without a conic solve when the speed limits are inactive. Dropping the
-    /// mobility constraints leaves `C' ⊇ C` = {q₁ = start, q_s in its sensing disc}, whose
-    /// projection in any per-slot isotropic metric is the per-slot clip onto the disc. If that
-    /// point already meets every speed limit it lies in `C`, and a minimiser over a superset that
-    /// lies in the set is the minimiser over the set. `None` when a speed limit would be violated.
-    fn separable_projection(&self, z: &[Point2]) -> Option<Vec<Point2>> {
-        let sys = &self.sys;
-        let mut q: Vec<Point2> = z.to_vec();
-        q[0] = sys.start_m;
-        for (s, p) in q.iter_mut().enumerate().skip(1) {
-            let e = sys.target_m[s];
-            let r = self.sensing_radius_m[s];
-            let d = dist(*p, e);
-            if d > r {
-                let f = r / d * (1.0 - 1e-12);
-                *p = [e[0] + (p[0] - e[0]) * f, e[1] + (p[1] - e[1]) * f];
-            }
-        }
-        let d_max = sys.max_step_m;
-        let steps_ok = q.windows(2).all(|w| dist(w[0], w[1]) <= d_max) && dist(q[q.len() - 1], sys.end_m) <= d_max;
-        steps_ok.then_some(q)
     }
 
     /// Constraint rows of `C` over variables `x[2s], x[2s+1] = q_s`.
@@ -310,6 +366,140 @@ impl FeasibleRegion {
             }
         }
         changed
+    }
+}
+
+/// Outcome of [`FeasibleRegion::project_by_generation`].
+enum Generation {
+    Solved(Vec<Point2>),
+    /// A chain's set is empty, so `C` is.
+    Infeasible,
+    /// A chain solve failed numerically: use the whole-trajectory SOCP instead.
+    GaveUp,
+}
+
+/// The projection restricted to one chain of slots `first..=last` (all ≥ 1), with its sensing
+/// discs, the speed limits between its consecutive slots, and optionally the start/end discs.
+struct ChainProblem<'r> {
+    region: &'r FeasibleRegion,
+    first: usize,
+    last: usize,
+    start_disc: bool,
+    end_disc: bool,
+}
+
+impl ChainProblem<'_> {
+    /// The discs `(centre, radius)` on slot `s` alone.
+    fn discs(&self, s: usize) -> Vec<(Point2, f64)> {
+        let sys = &self.region.sys;
+        let mut out = Vec::with_capacity(3);
+        let r = self.region.sensing_radius_m[s];
+        if r.is_finite() {
+            out.push((sys.target_m[s], r));
+        }
+        if self.start_disc && s == self.first {
+            out.push((sys.start_m, sys.max_step_m));
+        }
+        if self.end_disc && s == self.last {
+            out.push((sys.end_m, sys.max_step_m));
+        }
+        out
+    }
+
+    /// `Some(Some(q))`: the chain's minimiser; `Some(None)`: its set is empty; `None`: the
+    /// solver could not tell.
+    fn solve(&self, z: &[Point2], weights: &[f64], control: &Control) -> Option<Option<Vec<Point2>>> {
+        if self.first == self.last {
+            let discs = self.discs(self.first);
+            if discs.len() <= 2 {
+                return Some(project_two_discs(z[self.first], &discs).map(|p| vec![p]));
+            }
+        }
+        self.solve_conic(z, weights, control)
+    }
+
+    fn solve_conic(&self, z: &[Point2], weights: &[f64], control: &Control) -> Option<Option<Vec<Point2>>> {
+        let sys = &self.region.sys;
+        let len = self.last - self.first + 1;
+        let mut prog = ConicProgram::new(2 * len);
+        let (x, y) = (|i: usize| 2 * i, |i: usize| 2 * i + 1);
+        let slots = self.first..=self.last;
+        let mean = slots.clone().map(|s| weights[s]).sum::<f64>() / len as f64;
+        for (i, s) in slots.clone().enumerate() {
+            let m = weights[s] / mean; // mean weight 1: the KKT system keeps C's conditioning
+            prog.quadratic_cost(x(i), x(i), m);
+            prog.quadratic_cost(y(i), y(i), m);
+            prog.linear_cost(x(i), -m * z[s][0]);
+            prog.linear_cost(y(i), -m * z[s][1]);
+            for (c, r) in self.discs(s) {
+                prog.second_order(&[Affine::constant(r), Affine::var(x(i)).plus(-c[0]), Affine::var(y(i)).plus(-c[1])]);
+            }
+            if i + 1 < len {
+                prog.second_order(&[
+                    Affine::constant(sys.max_step_m),
+                    Affine::var(x(i + 1)).term(x(i), -1.0),
+                    Affine::var(y(i + 1)).term(y(i), -1.0),
+                ]);
+            }
+        }
+        let sol = prog.solve(control.remaining_s());
+        match sol.status {
+            ConicStatus::Solved { .. } if sol.x.iter().all(|v| v.is_finite()) => {
+                Some(Some((0..len).map(|i| [sol.x[x(i)], sol.x[y(i)]]).collect()))
+            }
+            ConicStatus::Infeasible => Some(None),
+            _ => None,
+        }
+    }
+}
+
+/// Euclidean projection of `z` onto the intersection of at most two discs, in closed form;
+/// `None` if the intersection is empty (or more than two discs are given). The minimiser is `z` itself, the clip onto one disc if
+/// that lies in the other, or else the boundary intersection point nearer to `z`.
+pub fn project_two_discs(z: Point2, discs: &[(Point2, f64)]) -> Option<Point2> {
+    let inside = |p: Point2, (c, r): (Point2, f64)| dist(p, c) <= r * (1.0 + 1e-12) + 1e-12;
+    let clip = |p: Point2, (c, r): (Point2, f64)| -> Point2 {
+        let d = dist(p, c);
+        if d <= r {
+            p
+        } else {
+            let f = r / d;
+            [c[0] + (p[0] - c[0]) * f, c[1] + (p[1] - c[1]) * f]
+        }
+    };
+    if discs.iter().any(|d| d.1 < 0.0) {
+        return None;
+    }
+    match *discs {
+        [] => Some(z),
+        [a] => Some(clip(z, a)),
+        [a, b] => {
+            if inside(z, a) && inside(z, b) {
+                return Some(z);
+            }
+            let pa = clip(z, a);
+            if inside(pa, b) {
+                return Some(pa);
+            }
+            let pb = clip(z, b);
+            if inside(pb, a) {
+                return Some(pb);
+            }
+            // Both constraints active: the two circles' intersection points.
+            let ((c1, r1), (c2, r2)) = (a, b);
+            let d = dist(c1, c2);
+            if d > r1 + r2 || d == 0.0 {
+                return None; // disjoint (or concentric, where a clip would have succeeded)
+            }
+            let u = [(c2[0] - c1[0]) / d, (c2[1] - c1[1]) / d];
+            let along = (r1 * r1 - r2 * r2 + d * d) / (2.0 * d);
+            let h = (r1 * r1 - along * along).max(0.0).sqrt();
+            let base = [c1[0] + along * u[0], c1[1] + along * u[1]];
+            let p1 = [base[0] - h * u[1], base[1] + h * u[0]];
+            let p2 = [base[0] + h * u[1], base[1] - h * u[0]];
+            Some(if dist(p1, z) <= dist(p2, z) { p1 } else { p2 })
+        }
+        _ => None,
     }
 }
 
