@@ -20,6 +20,12 @@ pub struct BenchArgs {
     /// Skip the S × Nt scaling table.
     #[arg(long)]
     pub no_table: bool,
+    /// Threads per solve (`solver::Control::threads`); default: all cores.
+    #[arg(long)]
+    pub threads: Option<usize>,
+    /// Solves in the Monte Carlo throughput sweep (0 skips it).
+    #[arg(long, default_value_t = 1000)]
+    pub monte_carlo_solves: usize,
 }
 
 struct Timing {
@@ -28,10 +34,10 @@ struct Timing {
     result: SolveResult,
 }
 
-fn time_case(text: &str, repeats: usize) -> Timing {
+fn time_case(text: &str, repeats: usize, threads: usize) -> Timing {
     let sc = parse_scenario(text).expect("benchmark scenarios are valid");
     let run = || {
-        let control = Control::new(sc.solver.time_limit_s);
+        let control = Control::new(sc.solver.time_limit_s).with_threads(threads);
         let t = Instant::now();
         let r = solve(&sc, &control, &mut NoObserver, ReportOptions::default());
         (t.elapsed().as_secs_f64() * 1e3, r)
@@ -56,26 +62,37 @@ fn row(name: &str, t: &Timing) {
 }
 
 pub fn run(args: BenchArgs) -> ExitCode {
+    let threads = args.threads.unwrap_or_else(Control::all_cores).max(1);
+    println!("Threads per solve: {threads}\n");
     println!("| case | median ms | min ms | status | iterations | objective bps/Hz | bound bps/Hz |");
     println!("|---|---|---|---|---|---|---|");
     let cases = [
+        ("Rician preset, joint, with bound (the main job)", r#"{}"#, args.repeats),
+        ("Rician preset, joint, no bound", r#"{"solver":{"upper_bound":false}}"#, args.repeats),
+        (
+            "Rician S=1000 Nt=64, joint, no bound",
+            r#"{"time":{"slots":1000},"uav":{"tx_antennas":64},"solver":{"upper_bound":false}}"#,
+            3,
+        ),
         ("LoS preset, joint, no bound", r#"{"channel":{"model":"los"},"solver":{"upper_bound":false}}"#, args.repeats),
+        (
+            "LoS preset, ao (SCA beams)",
+            r#"{"channel":{"model":"los"},"solver":{"algorithm":"ao","beamforming":"sca","upper_bound":false}}"#,
+            args.repeats.min(5),
+        ),
         ("LoS preset, joint, with bound", r#"{"channel":{"model":"los"}}"#, args.repeats),
-        ("Rician preset, joint, with bound", r#"{}"#, args.repeats.min(5)),
         ("LoS preset, ao (exact beams)", r#"{"channel":{"model":"los"},"solver":{"algorithm":"ao","upper_bound":false}}"#, args.repeats.min(5)),
         (
             "LoS S=1000 Nt=64, joint, no bound",
             r#"{"channel":{"model":"los"},"time":{"slots":1000},"uav":{"tx_antennas":64},"solver":{"upper_bound":false}}"#,
             3,
         ),
-        (
-            "Rician S=1000 Nt=64, joint, no bound",
-            r#"{"time":{"slots":1000},"uav":{"tx_antennas":64},"solver":{"upper_bound":false}}"#,
-            3,
-        ),
     ];
     for (name, text, repeats) in cases {
-        row(name, &time_case(text, repeats));
+        row(name, &time_case(text, repeats, threads));
+    }
+    if args.monte_carlo_solves > 0 {
+        monte_carlo_throughput(args.monte_carlo_solves);
     }
     if !args.no_table {
         println!();
@@ -90,7 +107,7 @@ pub fn run(args: BenchArgs) -> ExitCode {
                     let text = format!(
                         r#"{{"channel":{{"model":"los"}},"time":{{"slots":{slots}}},"uav":{{"tx_antennas":{nt}}},"solver":{{"upper_bound":false}}}}"#
                     );
-                    let t = time_case(&text, args.table_repeats);
+                    let t = time_case(&text, args.table_repeats, threads);
                     format!("{:.1} ({})", t.median_ms, t.result.iterations)
                 })
                 .collect();
@@ -98,4 +115,33 @@ pub fn run(args: BenchArgs) -> ExitCode {
         }
     }
     ExitCode::SUCCESS
+}
+
+/// A Monte Carlo sweep of `solves` Rician solves (`joint`, no bound; Γ = 5 and 10 bps/Hz,
+/// `solves/2` channel draws each) on all cores, one solve per thread at a time, as `sweep` runs
+/// it offline. Prints solves/s and the two means with their 95% intervals.
+fn monte_carlo_throughput(solves: usize) {
+    let realizations = (solves / 2).clamp(1, crate::sweep::MAX_REALIZATIONS);
+    let request = crate::sweep::SweepRequest {
+        base: serde_json::json!({"solver": {"upper_bound": false}}),
+        parameter: "sensing.min_rate_bps_hz".into(),
+        values: vec![serde_json::json!(5), serde_json::json!(10)],
+        algorithms: vec![crate::model::Algorithm::Joint],
+        realizations,
+    };
+    let plan = crate::sweep::plan(&request).expect("the benchmark sweep is valid");
+    let cores = Control::all_cores();
+    let t = Instant::now();
+    let result = crate::sweep::run_offline(&plan, cores);
+    let secs = t.elapsed().as_secs_f64();
+    let n = 2 * realizations;
+    println!();
+    println!(
+        "Monte Carlo sweep: {n} Rician solves (joint, no bound, Γ = 5 and 10, {realizations} draws each) on {cores} threads in {secs:.1} s: {:.1} solves/s",
+        n as f64 / secs
+    );
+    for p in &result.points {
+        let ci = p.statistics.as_ref().and_then(|s| s.avg_secrecy_rate_bps_hz.ci95).unwrap_or(0.0);
+        println!("  Γ = {}: {:.4} ± {:.4} bps/Hz (95% CI)", p.value, p.avg_secrecy_rate_bps_hz, ci);
+    }
 }

@@ -96,7 +96,7 @@ fn steer_dots(theta_d: f64, theta_e: f64, g_d: &CVec, g_e: &CVec, g_r: &CVec) ->
     let nr = g_r.len();
     let (gd, ge, gr) = (g_d.as_slice(), g_e.as_slice(), g_r.as_slice());
     for n in 0..nt.max(nr) {
-        if n % REANCHOR == 0 {
+        if n % REANCHOR == 0 && n > 0 {
             ph_d = C64::from_polar(1.0, -theta_d * n as f64);
             ph_e = C64::from_polar(1.0, -theta_e * n as f64);
         }
@@ -135,11 +135,12 @@ fn steer_dot(theta: f64, g: &CVec) -> C64 {
 fn steer_steer(n: usize, theta1: f64, theta2: f64) -> C64 {
     let x = theta2 - theta1;
     let half = 0.5 * x;
-    if half.sin().abs() < 1e-12 {
+    let sin_half = half.sin();
+    if sin_half.abs() < 1e-12 {
         return C64::from(n as f64); // x ≡ 0 (mod 2π): every term is 1
     }
     // Σ e^{jxn} = e^{jx(N−1)/2} · sin(Nx/2)/sin(x/2)
-    C64::from_polar((n as f64 * half).sin() / half.sin(), half * (n as f64 - 1.0))
+    C64::from_polar((n as f64 * half).sin() / sin_half, half * (n as f64 - 1.0))
 }
 
 /// One slot's channels at one UAV position, with the scalars of MODEL.md §2–3.

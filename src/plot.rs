@@ -130,6 +130,8 @@ pub fn convergence_svg(series: &[(&str, &[IterationRecord])], title: &str) -> Re
 
 /// A sweep metric against the (numeric) swept parameter, one line per algorithm. Values where
 /// every algorithm is infeasible are shaded; infeasible points are drawn as crosses on zero.
+/// Monte Carlo points (`realizations > 1`) carry error bars: the 95% confidence interval of the
+/// mean over the channel draws.
 pub fn sweep_svg(result: &SweepResult, metric: &str) -> Result<String, String> {
     if !SWEEP_METRICS.contains(&metric) {
         return Err(format!("unknown metric `{metric}`; one of {}", SWEEP_METRICS.join(", ")));
@@ -143,12 +145,30 @@ pub fn sweep_svg(result: &SweepResult, metric: &str) -> Result<String, String> {
             _ => Some(p.solve_ms),
         }
     };
+    // Monte Carlo points: the 95% confidence interval of the mean, drawn as an error bar.
+    let interval_of = |p: &crate::sweep::SweepPoint| -> Option<f64> {
+        let st = p.statistics.as_ref()?;
+        let m = match metric {
+            "avg_secrecy_rate_bps_hz" => &st.avg_secrecy_rate_bps_hz,
+            "min_sensing_rate_bps_hz" => &st.min_sensing_rate_bps_hz,
+            "upper_bound_bps_hz" => st.upper_bound_bps_hz.as_ref()?,
+            "iterations" => &st.iterations,
+            _ => &st.solve_ms,
+        };
+        m.ci95.filter(|c| c.is_finite())
+    };
     let xs: Vec<f64> = result.points.iter().filter_map(|p| p.value.as_f64()).collect();
     if xs.len() != result.points.len() || xs.is_empty() {
         return Err(format!("parameter `{}` has non-numeric values; only numeric sweeps can be plotted", result.parameter));
     }
     let (x0, x1) = padded(xs.iter().copied().fold(f64::INFINITY, f64::min), xs.iter().copied().fold(f64::NEG_INFINITY, f64::max));
-    let ys: Vec<f64> = result.points.iter().filter_map(|p| value_of(p)).filter(|v| v.is_finite()).collect();
+    let ys: Vec<f64> = result
+        .points
+        .iter()
+        .filter_map(|p| value_of(p).map(|v| (v, interval_of(p).unwrap_or(0.0))))
+        .flat_map(|(v, c)| [v - c, v + c])
+        .filter(|v| v.is_finite())
+        .collect();
     let (y0, y1) = if ys.is_empty() { (0.0, 1.0) } else { padded(ys.iter().copied().fold(0.0, f64::min), ys.iter().copied().fold(f64::NEG_INFINITY, f64::max)) };
     let mut algorithms: Vec<crate::model::Algorithm> = Vec::new();
     for p in &result.points {
@@ -203,6 +223,23 @@ pub fn sweep_svg(result: &SweepResult, metric: &str) -> Result<String, String> {
                 .label(alg.as_str())
                 .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], color.stroke_width(2)));
             chart.draw_series(feasible.iter().map(|&p| Circle::new(p, 3, color.filled()))).map_err(err)?;
+            let bars: Vec<(f64, f64, f64)> = result
+                .points
+                .iter()
+                .filter(|p| p.algorithm == *alg && p.status != Status::Infeasible)
+                .filter_map(|p| Some((p.value.as_f64()?, value_of(p)?, interval_of(p)?)))
+                .collect();
+            // Bar with caps a fiftieth of the x range wide (plotters' ErrorBar needs a feature).
+            let cap = 0.01 * (x1 - x0);
+            chart
+                .draw_series(bars.iter().flat_map(|&(x, y, c)| {
+                    [
+                        PathElement::new(vec![(x, y - c), (x, y + c)], color.stroke_width(1)),
+                        PathElement::new(vec![(x - cap, y - c), (x + cap, y - c)], color.stroke_width(1)),
+                        PathElement::new(vec![(x - cap, y + c), (x + cap, y + c)], color.stroke_width(1)),
+                    ]
+                }))
+                .map_err(err)?;
             chart
                 .draw_series(pts.iter().filter(|p| p.2).map(|p| Cross::new((p.0, 0.0), 5, color.stroke_width(2))))
                 .map_err(err)?;

@@ -5,7 +5,7 @@
 use crate::channel::{CVec, ChannelField};
 use crate::model::Point2;
 
-use super::bound::{default_spacing, envelope_radius, global_max, slot_set, DiscSet};
+use super::bound::{default_spacing, envelope_radius, global_max_threads, slot_set, DiscSet};
 use super::joint::{beams_for, run_with_rule, slot_value, BeamRule, Reduced};
 use super::region::FeasibleRegion;
 use super::{Control, IterationRecord, Observer, Solution, Status};
@@ -51,6 +51,11 @@ const HOVER_SCORE_SLOTS: usize = 16;
 /// the average over a few evenly spaced slots, since Rician draws differ per slot) within reach
 /// of both ends.
 pub fn best_hover_point(field: &ChannelField<'_>, seeds: &[Point2]) -> Option<Point2> {
+    best_hover_point_threads(field, seeds, 1)
+}
+
+/// [`best_hover_point`] with its grid on `threads` threads (same result for any count).
+pub fn best_hover_point_threads(field: &ChannelField<'_>, seeds: &[Point2], threads: usize) -> Option<Point2> {
     let sys = field.sys;
     let n = sys.slots;
     let one_function = sys.static_nodes && sys.model == crate::model::ChannelModel::Los;
@@ -77,7 +82,7 @@ pub fn best_hover_point(field: &ChannelField<'_>, seeds: &[Point2]) -> Option<Po
     let mut seed_pts: Vec<Point2> = seeds.to_vec();
     seed_pts.push(sys.device_m[mid]);
     let budget = 200_000 / score_slots.len().max(1);
-    global_max(&f, &DiscSet { discs: set.discs }, &seed_pts, sys.device_m[mid], &radius, default_spacing(field), budget)
+    global_max_threads(&f, &DiscSet { discs: set.discs }, &seed_pts, sys.device_m[mid], &radius, default_spacing(field), budget, threads)
         .map(|r| r.point)
 }
 
@@ -113,6 +118,6 @@ pub fn hover_trajectory(
     control: &Control,
 ) -> Option<Vec<Point2>> {
     let sys = field.sys;
-    let p = best_hover_point(field, line)?;
+    let p = best_hover_point_threads(field, line, control.threads)?;
     region.project(&hover_path(sys, p), control)
 }

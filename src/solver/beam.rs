@@ -114,15 +114,17 @@ pub fn arc_optimum(g: &ArcGeometry, k: &BeamCoefficients) -> ArcOptimum {
         return ArcOptimum::Infeasible { max_eve_gain: p * g.eve_gain_max };
     }
     let tau_lo = (k.c / g.eve_gain_max).min(p);
-    let value = |tau: f64| {
+    // Candidates are compared by `(1 + a·A)/(1 + b·B)` (log2 of it is the value) as a cross
+    // product, so only the winner pays for the two logarithms.
+    let ratio = |tau: f64| {
         let (dg, eg) = g.gains(tau, p);
-        secrecy_value(k.a, k.b, dg, eg)
+        (1.0 + k.a * dg, 1.0 + k.b * eg, dg, eg)
     };
-    let mut best = (p, value(p));
+    let mut best = (p, ratio(p));
     let mut consider = |tau: f64| {
-        let v = value(tau);
-        if v > best.1 {
-            best = (tau, v);
+        let r = ratio(tau);
+        if r.0 * best.1 .1 > best.1 .0 * r.1 {
+            best = (tau, r);
         }
     };
     consider(tau_lo);
@@ -130,7 +132,8 @@ pub fn arc_optimum(g: &ArcGeometry, k: &BeamCoefficients) -> ArcOptimum {
     if tau_star >= tau_lo && tau_star <= p {
         consider(tau_star);
     }
-    ArcOptimum::Feasible { tau: best.0, value_bps_hz: best.1 }
+    let (_, _, dg, eg) = best.1;
+    ArcOptimum::Feasible { tau: best.0, value_bps_hz: secrecy_value(k.a, k.b, dg, eg) }
 }
 
 /// Sensing-constrained maximum-ratio point (the `mrt` baseline): maximise `|h_dᴴw|²` alone.

@@ -86,13 +86,29 @@ pub struct SearchResult {
 /// give a first lower bound; `radius_for(lb)` bounds the distance from `centre` at which a
 /// value above `lb` can still exist.
 pub fn global_max(
-    f: &dyn Fn(Point2) -> Option<f64>,
+    f: &(dyn Fn(Point2) -> Option<f64> + Sync),
     set: &DiscSet,
     seeds: &[Point2],
     centre: Point2,
     radius_for: &dyn Fn(f64) -> f64,
     spacing_m: f64,
     max_points: usize,
+) -> Option<SearchResult> {
+    global_max_threads(f, set, seeds, centre, radius_for, spacing_m, max_points, 1)
+}
+
+/// [`global_max`] with the grid rows and the local refinements spread over `threads` threads;
+/// rows and starts are combined in index order, so the result does not depend on `threads`.
+#[allow(clippy::too_many_arguments)]
+pub fn global_max_threads(
+    f: &(dyn Fn(Point2) -> Option<f64> + Sync),
+    set: &DiscSet,
+    seeds: &[Point2],
+    centre: Point2,
+    radius_for: &dyn Fn(f64) -> f64,
+    spacing_m: f64,
+    max_points: usize,
+    threads: usize,
 ) -> Option<SearchResult> {
     let mut best: Option<(Point2, f64)> = None;
     // Seeds are pulled into `set` first: a trajectory point that rounding put a hair outside a
@@ -113,7 +129,7 @@ pub fn global_max(
     }
     let (lo, hi) = match cut.bounding_box() {
         Some(b) => b,
-        None => return best.map(|(point, value)| SearchResult { point, value, spacing_m: spacing_m, grid_points: 0 }),
+        None => return best.map(|(point, value)| SearchResult { point, value, spacing_m, grid_points: 0 }),
     };
     let area = ((hi[0] - lo[0]) * (hi[1] - lo[1])).max(0.0);
     let mut h = spacing_m;
@@ -122,10 +138,10 @@ pub fn global_max(
     }
     let nx = ((hi[0] - lo[0]) / h).ceil() as usize + 1;
     let ny = ((hi[1] - lo[1]) / h).ceil() as usize + 1;
-    let mut cells: Vec<(f64, Point2)> = Vec::new();
-    let mut count = 0usize;
-    for i in 0..nx {
+    let rows = super::parallel_map(nx, threads, |i| {
         let x = (lo[0] + i as f64 * h).min(hi[0]);
+        let mut cells = Vec::new();
+        let mut count = 0usize;
         for j in 0..ny {
             let q = [x, (lo[1] + j as f64 * h).min(hi[1])];
             if !cut.contains(q) {
@@ -136,22 +152,36 @@ pub fn global_max(
                 cells.push((v, q));
             }
         }
-    }
-    cells.sort_by(|a, b| b.0.total_cmp(&a.0));
-    let mut starts: Vec<Point2> = Vec::new();
-    for &(_, q) in &cells {
-        if starts.len() >= REFINE_STARTS {
-            break;
+        (count, cells)
+    });
+    let count: usize = rows.iter().map(|r| r.0).sum();
+    let mut cells: Vec<(f64, Point2)> = rows.into_iter().flat_map(|r| r.1).collect();
+    // Only the best few distinct cells are refined: order a prefix, not the whole grid (a
+    // stable sort of that prefix keeps grid order among equal values, as a full sort would).
+    let by_value = |a: &(f64, Point2), b: &(f64, Point2)| b.0.total_cmp(&a.0);
+    let mut prefix = (64 * REFINE_STARTS).min(cells.len());
+    let starts: Vec<Point2> = loop {
+        if prefix < cells.len() {
+            let mut head: Vec<(f64, Point2)> = cells.clone();
+            head.select_nth_unstable_by(prefix, by_value);
+            head.truncate(prefix + 1);
+            head.sort_by(|a, b| by_value(a, b).then(a.1[0].total_cmp(&b.1[0])).then(a.1[1].total_cmp(&b.1[1])));
+            let picked = distinct_starts(&head[..prefix], h);
+            if picked.len() >= REFINE_STARTS {
+                break picked;
+            }
+            prefix = (prefix * 4).min(cells.len());
+        } else {
+            cells.sort_by(|a, b| by_value(a, b).then(a.1[0].total_cmp(&b.1[0])).then(a.1[1].total_cmp(&b.1[1])));
+            break distinct_starts(&cells, h);
         }
-        if starts.iter().all(|s| (s[0] - q[0]).hypot(s[1] - q[1]) > 2.0 * h) {
-            starts.push(q);
-        }
-    }
+    };
+    let mut starts = starts;
     if let Some((p, _)) = best {
         starts.push(p);
     }
-    for s in starts {
-        let (p, v) = compass(f, set, s, h);
+    let refined = super::parallel_map(starts.len(), threads, |i| compass(f, set, starts[i], h));
+    for (p, v) in refined {
         if best.is_none_or(|(_, b)| v > b) {
             best = Some((p, v));
         }
@@ -159,15 +189,33 @@ pub fn global_max(
     best.map(|(point, value)| SearchResult { point, value, spacing_m: h, grid_points: count })
 }
 
+/// Up to [`REFINE_STARTS`] cells from `sorted` (best first), each more than two spacings from
+/// the ones already picked, so the refinements explore different peaks.
+fn distinct_starts(sorted: &[(f64, Point2)], h: f64) -> Vec<Point2> {
+    let mut starts: Vec<Point2> = Vec::new();
+    for &(_, q) in sorted {
+        if starts.len() >= REFINE_STARTS {
+            break;
+        }
+        if starts.iter().all(|s| (s[0] - q[0]).hypot(s[1] - q[1]) > 2.0 * h) {
+            starts.push(q);
+        }
+    }
+    starts
+}
+
 /// Derivative-free local ascent inside `set`: try ±step along x, y and the diagonals, halve on
 /// failure, stop when the step is negligible.
-fn compass(f: &dyn Fn(Point2) -> Option<f64>, set: &DiscSet, start: Point2, step0: f64) -> (Point2, f64) {
+fn compass(f: &(dyn Fn(Point2) -> Option<f64> + Sync), set: &DiscSet, start: Point2, step0: f64) -> (Point2, f64) {
     let mut p = start;
     let mut v = f(p).unwrap_or(f64::NEG_INFINITY);
     let mut step = step0;
     let r = std::f64::consts::FRAC_1_SQRT_2;
     let dirs = [[1.0, 0.0], [-1.0, 0.0], [0.0, 1.0], [0.0, -1.0], [r, r], [-r, r], [r, -r], [-r, -r]];
-    let floor = 1e-10 * (1.0 + p[0].abs().max(p[1].abs()));
+    // Stop at a millionth of the grid spacing: near a smooth maximum the value missed is
+    // ~ curvature·step², far below the 1e-12 relative the bound is compared at, and every
+    // further halving costs eight evaluations.
+    let floor = (1e-6 * step0).max(1e-10 * (1.0 + p[0].abs().max(p[1].abs())));
     let mut evals = 0;
     while step > floor && evals < 4000 {
         let mut moved = false;
@@ -243,7 +291,16 @@ pub fn envelope_radius(field: &ChannelField<'_>, s: usize, lb: f64) -> f64 {
 /// The hover upper bound. `seeds[s]` are feasible points for slot `s` (e.g. a projected
 /// trajectory); they give each search its first lower bound. `None` when cancelled or out of
 /// time: a bound over only some slots is no bound.
+///
+/// `extra_seeds` (e.g. the solution found) seed each slot's search too. A seed is a feasible
+/// point of its slot, so every per-slot maximum is at least the solution's value there and the
+/// bound is never below that solution; a better first lower bound also shrinks the envelope cut.
 pub fn hover_bound_with_seeds(field: &ChannelField<'_>, seeds: &[Point2], control: &Control) -> Option<BoundInfo> {
+    hover_bound_with_extra_seeds(field, seeds, &[], control)
+}
+
+/// [`hover_bound_with_seeds`] with a second trajectory of seeds.
+pub fn hover_bound_with_extra_seeds(field: &ChannelField<'_>, seeds: &[Point2], extra_seeds: &[Point2], control: &Control) -> Option<BoundInfo> {
     let sys = field.sys;
     let s_count = sys.slots;
     let spacing = default_spacing(field);
@@ -267,6 +324,7 @@ pub fn hover_bound_with_seeds(field: &ChannelField<'_>, seeds: &[Point2], contro
         union.discs[0].1 = (s_count as f64 - 1.0) * sys.max_step_m;
         union.discs[1].1 = s_count as f64 * sys.max_step_m;
         let mut seed_pts: Vec<Point2> = seeds.to_vec();
+        seed_pts.extend_from_slice(extra_seeds);
         seed_pts.push(sys.device_m[0]);
         searches += 1;
         let r = search_slot(0, &union, &seed_pts, MAX_POINTS_PER_SEARCH);
@@ -302,6 +360,9 @@ pub fn hover_bound_with_seeds(field: &ChannelField<'_>, seeds: &[Point2], contro
         }
         let mut seed_pts = vec![sys.device_m[s]];
         if let Some(&p) = seeds.get(s) {
+            seed_pts.push(p);
+        }
+        if let Some(&p) = extra_seeds.get(s) {
             seed_pts.push(p);
         }
         Slot::Searched(search_slot(s, &set, &seed_pts, per_search))

@@ -377,7 +377,8 @@ pub fn solve_system(
         Algorithm::Mrt => baselines::mrt(field, &region, line.clone(), control, observer),
     };
     let bound = if sys.upper_bound && status != Status::Cancelled {
-        bound::hover_bound_with_seeds(field, &line, control)
+        let found = if status == Status::Infeasible { &[][..] } else { &solution.trajectory_m[..] };
+        bound::hover_bound_with_extra_seeds(field, &line, found, control)
     } else {
         None
     };
