@@ -193,7 +193,7 @@ pub struct PointStatistics {
 
 /// Two-sided 95% quantile of Student's t with `dof` degrees of freedom, `t_{0.975, dof}`:
 /// tabulated to 9 digits for `dof ≤ 30`, beyond that the Cornish–Fisher expansion in `1/dof`
-/// (error below 1e-8 there).
+/// to fifth order (error below 1e-9 there).
 pub fn student_t_975(dof: usize) -> f64 {
     const TABLE: [f64; 30] = [
         12.706204736, 4.302652730, 3.182446305, 2.776445105, 2.570581836, 2.446911851, 2.364624252, 2.306004135,
@@ -214,7 +214,9 @@ pub fn student_t_975(dof: usize) -> f64 {
     let g2 = (5.0 * z5 + 16.0 * z3 + 3.0 * z) / 96.0;
     let g3 = (3.0 * z7 + 19.0 * z5 + 17.0 * z3 - 15.0 * z) / 384.0;
     let g4 = (79.0 * z9 + 776.0 * z7 + 1482.0 * z5 - 1920.0 * z3 - 945.0 * z) / 92160.0;
-    z + g1 / v + g2 / (v * v) + g3 / v.powi(3) + g4 / v.powi(4)
+    let z11 = z.powi(11);
+    let g5 = (27.0 * z11 + 339.0 * z9 + 930.0 * z7 - 1782.0 * z5 - 765.0 * z3 + 17955.0 * z) / 368640.0;
+    z + g1 / v + g2 / (v * v) + g3 / v.powi(3) + g4 / v.powi(4) + g5 / v.powi(5)
 }
 
 /// Mean, sample standard deviation and 95% half-width of the entries of `values` selected by

@@ -407,3 +407,223 @@ proptest! {
         }
     }
 }
+
+// ---- Issue 9: speed without loss of quality ----------------------------------------------
+
+/// Random projection instances: a Rician or LoS scenario with S slots and a random target `z`
+/// far enough from the line to break many speed limits.
+fn projection_instance(seed: u64, slots: usize, scale: f64, los: bool) -> (System, Vec<[f64; 2]>) {
+    use isac_uav::solver::region::straight_line;
+    use rand::{Rng, SeedableRng};
+    let model = if los { "los" } else { "rician" };
+    let sc = parse_scenario(&format!(r#"{{"channel":{{"model":"{model}","seed":{seed}}},"time":{{"slots":{slots}}}}}"#)).unwrap();
+    let sys = System::new(&sc);
+    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(seed);
+    let z = straight_line(&sys).iter().map(|p| [p[0] + scale * rng.random_range(-1.0..1.0), p[1] + scale * rng.random_range(-1.0..1.0)]).collect();
+    (sys, z)
+}
+
+fn assert_in_set(region: &isac_uav::solver::region::FeasibleRegion, q: &[[f64; 2]], rel: f64) {
+    let sys = &region.sys;
+    assert_eq!(q[0], sys.start_m);
+    let d = sys.max_step_m * (1.0 + rel);
+    for s in 0..q.len() {
+        let next = if s + 1 < q.len() { q[s + 1] } else { sys.end_m };
+        let step = (next[0] - q[s][0]).hypot(next[1] - q[s][1]);
+        assert!(step <= d, "slot {s}: step {step} > D");
+        assert!(region.in_disc(s, q[s], rel), "slot {s} outside its sensing disc");
+    }
+}
+
+/// The constraint-generation projection against Clarabel's SOCP over the whole trajectory, on
+/// 60 seeded random instances (LoS and Rician, S = 8..80, perturbations up to 60 m): the
+/// constraints hold, and with the identity metric the two give the same point to 1e-6 m. With
+/// per-slot weights spanning four decades the generated point must meet the constraints and
+/// cost no more than the SOCP's.
+#[test]
+fn projection_by_constraint_generation_matches_the_socp() {
+    use isac_uav::solver::region::FeasibleRegion;
+    use rand::{Rng, SeedableRng};
+    let c = Control::new(60.0);
+    let mut worst_m: f64 = 0.0;
+    let mut active_cases = 0;
+    for case in 0..60u64 {
+        let slots = [8, 12, 30, 50, 80][case as usize % 5];
+        let scale = [2.0, 10.0, 30.0, 60.0][case as usize % 4];
+        let (sys, z) = projection_instance(1000 + case, slots, scale, case % 2 == 0);
+        let field = ChannelField::new(&sys);
+        let Ok(region) = FeasibleRegion::new(&field) else { continue };
+        let identity = vec![[1.0, 0.0, 1.0]; z.len()];
+        // The reference: the whole-trajectory SOCP solved to 1e-11 (at Clarabel's default 1e-8
+        // it lands up to ~1 mm from the optimum, always at a higher cost than this projection).
+        let Some(conic) = region.project_conic_to(&z, &identity, &c, Some(1e-11)) else { continue };
+        let fast = region.project(&z, &c).expect("the SOCP found C non-empty");
+        assert_in_set(&region, &fast, 1e-9);
+        let clipped_differs = fast.iter().zip(&z).filter(|(a, b)| a != b).count();
+        if clipped_differs > 0 {
+            active_cases += 1;
+        }
+        let unit_cost = |q: &[[f64; 2]]| q.iter().zip(&z).map(|(a, b)| (a[0] - b[0]).powi(2) + (a[1] - b[1]).powi(2)).sum::<f64>();
+        let mut far = 0.0f64;
+        for (a, b) in fast.iter().zip(&conic) {
+            far = far.max((a[0] - b[0]).hypot(a[1] - b[1]));
+        }
+        if far > 1e-6 {
+            let viol = conic.windows(2).map(|w| (w[1][0] - w[0][0]).hypot(w[1][1] - w[0][1]) - sys.max_step_m).fold(f64::NEG_INFINITY, f64::max);
+            eprintln!("case {case} S={slots} scale={scale}: {far} m, cost gen {} conic {}, conic max step excess {viol}", unit_cost(&fast), unit_cost(&conic));
+        }
+        worst_m = worst_m.max(far);
+        // Weighted metric.
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(case);
+        let weights: Vec<[f64; 3]> = (0..z.len()).map(|_| {
+            let w = 10f64.powf(rng.random_range(-2.0..2.0));
+            [w, 0.0, w]
+        }).collect();
+        let cost = |q: &[[f64; 2]]| q.iter().zip(&z).zip(&weights).map(|((a, b), w)| w[0] * ((a[0] - b[0]).powi(2) + (a[1] - b[1]).powi(2))).sum::<f64>();
+        let fast_w = region.project_metric(&z, &weights, &c).expect("non-empty");
+        assert_in_set(&region, &fast_w, 1e-9);
+        if let Some(conic_w) = region.project_conic_to(&z, &weights, &c, Some(1e-11)) {
+            assert!(cost(&fast_w) <= cost(&conic_w) * (1.0 + 1e-7) + 1e-9, "case {case}: {} > {}", cost(&fast_w), cost(&conic_w));
+        }
+    }
+    assert!(active_cases >= 30, "too few instances exercise the constraints: {active_cases}");
+    assert!(worst_m <= 1e-6, "generated projection {worst_m} m from the SOCP's");
+}
+
+/// The two-disc closed form against a dense polar search of the intersection.
+#[test]
+fn two_disc_projection_is_the_nearest_point_of_the_intersection() {
+    use isac_uav::solver::region::project_two_discs;
+    use rand::{Rng, SeedableRng};
+    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(7);
+    let mut both_active = 0;
+    for _ in 0..300 {
+        let a = ([rng.random_range(-5.0..5.0), rng.random_range(-5.0..5.0)], rng.random_range(1.0..6.0));
+        let b = ([rng.random_range(-5.0..5.0), rng.random_range(-5.0..5.0)], rng.random_range(1.0..6.0));
+        let z = [rng.random_range(-15.0..15.0), rng.random_range(-15.0..15.0)];
+        let inside = |p: [f64; 2], (c, r): ([f64; 2], f64), tol: f64| (p[0] - c[0]).hypot(p[1] - c[1]) <= r + tol;
+        let dist = |p: [f64; 2]| (p[0] - z[0]).hypot(p[1] - z[1]);
+        // Dense search: the boundary of each disc inside the other, and z itself.
+        let mut best = if inside(z, a, 0.0) && inside(z, b, 0.0) { Some(0.0) } else { None };
+        for (d, other) in [(a, b), (b, a)] {
+            for k in 0..20000 {
+                let t = k as f64 / 20000.0 * std::f64::consts::TAU;
+                let p = [d.0[0] + d.1 * t.cos(), d.0[1] + d.1 * t.sin()];
+                if inside(p, other, 1e-12) {
+                    best = Some(best.map_or(dist(p), |v: f64| v.min(dist(p))));
+                }
+            }
+        }
+        let got = project_two_discs(z, &[a, b]);
+        match (got, best) {
+            (None, None) => {}
+            (Some(p), Some(v)) => {
+                assert!(inside(p, a, 1e-9) && inside(p, b, 1e-9), "{p:?} not in both discs");
+                assert!(dist(p) <= v + 1e-9, "closed form {} farther than search {v}", dist(p));
+                assert!(dist(p) >= v - 1e-2, "closed form {} nearer than the set allows ({v})", dist(p));
+                if !inside(z, a, 0.0) && !inside(z, b, 0.0) {
+                    both_active += 1;
+                }
+            }
+            (g, b) => panic!("closed form {g:?}, search {b:?}"),
+        }
+    }
+    assert!(both_active > 20);
+}
+
+/// The hover bound (3 grid samples per beam lobe, refined) against a grid 10× finer on seeded
+/// random Rician scenarios, including 64 transmit antennas: no slot's maximum is beaten. The
+/// fine grid covers the only region where a better value can lie: the slot's set cut by the
+/// envelope disc around the device for the bound's own value.
+#[test]
+fn hover_bound_is_not_beaten_by_a_10x_finer_grid_on_random_scenarios() {
+    use isac_uav::solver::bound::{default_spacing, envelope_radius, slot_set};
+    use rand::{Rng, SeedableRng};
+    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(2024);
+    let mut checked = 0;
+    for (case, &nt) in [8usize, 16, 32, 64, 64].iter().enumerate() {
+        let (dx, dy) = (rng.random_range(0.0..30.0), rng.random_range(0.0..30.0));
+        let (ex, ey) = (rng.random_range(10.0..40.0), rng.random_range(10.0..40.0));
+        let gamma = rng.random_range(8.0..12.0);
+        let text = format!(
+            r#"{{"uav":{{"tx_antennas":{nt}}},"time":{{"slots":4}},"device":{{"position_m":[{dx},{dy}]}},"target":{{"position_m":[{ex},{ey}]}},"channel":{{"seed":{}}},"sensing":{{"min_rate_bps_hz":{gamma}}}}}"#,
+            case + 11
+        );
+        let (sc, r) = run(&text);
+        if r.status == Status::Infeasible {
+            continue;
+        }
+        let ub = r.upper_bound_bps_hz.expect("bound on");
+        assert!(ub >= r.metrics.avg_secrecy_rate_bps_hz, "{text}: bound below the solution");
+        let sys = System::new(&sc);
+        let field = ChannelField::new(&sys);
+        let info = r.bound.as_ref().unwrap();
+        let h = default_spacing(&field) / 10.0;
+        for s in 1..sys.slots {
+            let set = slot_set(&field, s);
+            let bound_s = info.per_slot_bps_hz[s];
+            let mut cut = set.clone();
+            // A value above `floor` lies within the envelope for `floor`; below 1e-3 bps/Hz
+            // (slots with no secrecy) the envelope is unbounded and only that floor is checked.
+            let floor = bound_s.max(1e-3);
+            let rad = envelope_radius(&field, s, floor);
+            if rad.is_finite() {
+                cut.discs.push((sys.device_m[s], rad));
+            }
+            let Some((lo, hi)) = cut.bounding_box() else { continue };
+            let (nx, ny) = (((hi[0] - lo[0]) / h).ceil() as usize + 1, ((hi[1] - lo[1]) / h).ceil() as usize + 1);
+            assert!(nx * ny <= 8_000_000, "fine grid too large: {nx} × {ny}");
+            let mut best = f64::NEG_INFINITY;
+            for i in 0..nx {
+                for j in 0..ny {
+                    let q = [lo[0] + i as f64 * h, lo[1] + j as f64 * h];
+                    if cut.contains(q) {
+                        if let Some(v) = slot_value(&field, BeamRule::Exact, s, q) {
+                            best = best.max(v);
+                        }
+                    }
+                }
+            }
+            assert!(floor >= best - 1e-9, "{text}: slot {s}: bound {bound_s} < 10× finer grid {best}");
+            checked += 1;
+        }
+    }
+    assert!(checked >= 9, "only {checked} slots checked");
+}
+
+/// One solve gives identical results with 1 and 2 threads (the bound's per-slot searches, the
+/// hover grid and the starts all reduce in a fixed order), and the bound is above the solution.
+#[test]
+fn results_do_not_depend_on_the_thread_count() {
+    for text in [r#"{"time":{"slots":20}}"#, r#"{"channel":{"model":"los"}}"#, r#"{"uav":{"tx_antennas":32},"time":{"slots":12},"channel":{"seed":5}}"#] {
+        let sc = parse_scenario(text).unwrap();
+        let solve_with = |threads: usize| {
+            let c = Control::new(sc.solver.time_limit_s).with_threads(threads);
+            solve(&sc, &c, &mut NoObserver, ReportOptions::default())
+        };
+        let (one, two) = (solve_with(1), solve_with(2));
+        assert_eq!(one.trajectory_m, two.trajectory_m, "{text}");
+        assert_eq!(one.transmit_beamformers, two.transmit_beamformers, "{text}");
+        assert_eq!(one.metrics, two.metrics, "{text}");
+        assert_eq!(one.upper_bound_bps_hz, two.upper_bound_bps_hz, "{text}");
+        assert_eq!(one.bound, two.bound, "{text}");
+        assert_eq!(one.iterations, two.iterations, "{text}");
+        let objectives = |r: &SolveResult| r.convergence.iter().map(|c| c.objective_bps_hz).collect::<Vec<_>>();
+        assert_eq!(objectives(&one), objectives(&two), "{text}");
+        assert_monotone(&one);
+        assert!(one.upper_bound_bps_hz.unwrap() >= one.metrics.avg_secrecy_rate_bps_hz, "{text}");
+    }
+}
+
+/// Quality may not drop: `joint` on the LoS preset at Γ = 5, 10, 15 reaches at least the values
+/// of the solver before issue 9 (16.44, 11.82, 6.79 bps/Hz), monotonically.
+#[test]
+fn los_preset_quality_is_not_lower_than_before() {
+    for (gamma, before) in [(5.0, 16.44), (10.0, 11.82), (15.0, 6.79)] {
+        let (sc, r) = run(&format!(r#"{{"channel":{{"model":"los"}},"sensing":{{"min_rate_bps_hz":{gamma}}},"solver":{{"upper_bound":false}}}}"#));
+        check_result(&sc, &r);
+        assert_monotone(&r);
+        let obj = r.metrics.avg_secrecy_rate_bps_hz;
+        assert!(obj >= before - 1e-6, "Γ = {gamma}: {obj} < {before}");
+    }
+}

@@ -148,3 +148,110 @@ fn plots_are_valid_svg_with_their_series() {
     let words = run("channel.model", vec![json!("los"), json!("rician")], vec![Algorithm::Straight]);
     assert!(sweep_svg(&words, "avg_secrecy_rate_bps_hz").unwrap_err().contains("non-numeric"));
 }
+
+// ---- Monte Carlo over channel draws (issue 9) --------------------------------------------
+
+use isac_uav::sweep::{aggregate, student_t_975, SeedRun};
+
+fn seed_run(seed: u64, status: Status, secrecy: f64, bound: Option<f64>) -> SeedRun {
+    SeedRun { seed, status, avg_secrecy_rate_bps_hz: secrecy, min_sensing_rate_bps_hz: 5.0 + secrecy, upper_bound_bps_hz: bound, iterations: seed as usize, solve_ms: 10.0 * seed as f64 }
+}
+
+/// The aggregation against a hand computation: seeds 1..=5 with secrecy 1, 2, 3, 4 and one
+/// infeasible draw (excluded from the statistics but listed): mean 2.5, sample std √(5/3),
+/// 95% half-width t₀.₉₇₅,₃ · √(5/3)/2 with t₀.₉₇₅,₃ = 3.182446305.
+#[test]
+fn monte_carlo_aggregation_matches_a_hand_computation() {
+    let runs = vec![
+        seed_run(1, Status::Converged, 1.0, Some(2.0)),
+        seed_run(2, Status::Converged, 2.0, Some(3.0)),
+        seed_run(3, Status::Infeasible, 0.5, None),
+        seed_run(4, Status::MaxIterations, 3.0, Some(4.0)),
+        seed_run(5, Status::Converged, 4.0, Some(5.0)),
+    ];
+    let p = aggregate(json!(7), Algorithm::Joint, &runs);
+    let st = p.statistics.as_ref().expect("statistics with 5 runs");
+    assert_eq!(st.realizations, 5);
+    assert_eq!(st.counted, 4);
+    assert_eq!(st.seeds, vec![1, 2, 3, 4, 5]);
+    assert_eq!(st.statuses[2], Status::Infeasible);
+    assert_eq!(p.status, Status::MaxIterations, "least favourable counted status");
+    let std = (5.0f64 / 3.0).sqrt();
+    assert!((p.avg_secrecy_rate_bps_hz - 2.5).abs() < 1e-15);
+    assert!((st.avg_secrecy_rate_bps_hz.std.unwrap() - std).abs() < 1e-12);
+    assert!((st.avg_secrecy_rate_bps_hz.ci95.unwrap() - 3.182446305 * std / 2.0).abs() < 1e-9);
+    assert_eq!(st.avg_secrecy_rate_bps_hz.values, vec![1.0, 2.0, 0.5, 3.0, 4.0]);
+    assert!((p.min_sensing_rate_bps_hz - 7.5).abs() < 1e-12);
+    assert!((p.upper_bound_bps_hz.unwrap() - 3.5).abs() < 1e-12, "bound mean over counted seeds");
+    assert_eq!(p.iterations, 3, "mean of 1, 2, 4, 5 iterations is 3");
+    assert!((p.solve_ms - 30.0).abs() < 1e-12);
+    // JSON: the scalar fields stay, the statistics sit beside them.
+    let v = serde_json::to_value(&p).unwrap();
+    assert_eq!(v["avg_secrecy_rate_bps_hz"], json!(2.5));
+    assert_eq!(v["statistics"]["avg_secrecy_rate_bps_hz"]["values"].as_array().unwrap().len(), 5);
+    // One run: exactly the single-solve point, no statistics.
+    let one = aggregate(json!(7), Algorithm::Joint, &runs[..1]);
+    assert!(one.statistics.is_none());
+    assert_eq!(one.avg_secrecy_rate_bps_hz, 1.0);
+    assert!(serde_json::to_value(&one).unwrap().get("statistics").is_none());
+    // Every draw infeasible: the point is infeasible and the statistics cover all draws.
+    let bad = aggregate(json!(7), Algorithm::Joint, &[seed_run(1, Status::Infeasible, 1.0, None), seed_run(2, Status::Infeasible, 3.0, None)]);
+    assert_eq!(bad.status, Status::Infeasible);
+    assert_eq!(bad.statistics.as_ref().unwrap().counted, 2);
+    assert_eq!(bad.avg_secrecy_rate_bps_hz, 2.0);
+}
+
+/// Student-t quantiles: the table and the expansion beyond it against published values.
+#[test]
+fn student_t_quantiles_match_published_values() {
+    for (dof, t) in [(1, 12.706204736), (3, 3.182446305), (30, 2.042272456), (31, 2.039513446), (40, 2.021075390), (100, 1.983971519), (1000, 1.962339081)] {
+        assert!((student_t_975(dof) - t).abs() < 2e-9, "dof {dof}: {} vs {t}", student_t_975(dof));
+    }
+}
+
+/// A Monte Carlo sweep runs seeds `channel.seed + 0..N`; its per-seed values equal single solves
+/// with those seeds, and its mean is theirs. `realizations` is validated with its path.
+#[test]
+fn monte_carlo_sweep_runs_consecutive_seeds() {
+    let mut req = request("sensing.min_rate_bps_hz", vec![json!(5)], vec![Algorithm::Joint]);
+    req.base = json!({"time": {"slots": 10}, "channel": {"seed": 40}, "solver": {"upper_bound": false}});
+    req.realizations = 3;
+    let result = run_offline(&plan(&req).expect("valid"), 2);
+    let p = &result.points[0];
+    let st = p.statistics.as_ref().expect("three draws");
+    assert_eq!(st.seeds, vec![40, 41, 42]);
+    let mut sum = 0.0;
+    for (i, seed) in [40u64, 41, 42].iter().enumerate() {
+        let sc = parse_scenario(&format!(r#"{{"time":{{"slots":10}},"channel":{{"seed":{seed}}},"sensing":{{"min_rate_bps_hz":5}},"solver":{{"upper_bound":false}}}}"#)).unwrap();
+        let r = solve(&sc, &Control::new(60.0), &mut NoObserver, ReportOptions::default());
+        assert_eq!(st.avg_secrecy_rate_bps_hz.values[i], r.metrics.avg_secrecy_rate_bps_hz, "seed {seed}");
+        sum += r.metrics.avg_secrecy_rate_bps_hz;
+    }
+    assert!((p.avg_secrecy_rate_bps_hz - sum / 3.0).abs() < 1e-12);
+    assert!(st.avg_secrecy_rate_bps_hz.std.unwrap() > 0.0, "different draws differ");
+    let csv = to_csv(&result);
+    assert!(csv.lines().nth(1).unwrap().contains(",3,"), "{csv}");
+    for bad in [0, 1001] {
+        req.realizations = bad;
+        let errs = plan(&req).unwrap_err();
+        assert_eq!(errs[0].path, "realizations", "{errs:?}");
+    }
+    let parsed: SweepRequest = serde_json::from_value(json!({"parameter": "uav.tx_power_dbm", "values": [30]})).unwrap();
+    assert_eq!(parsed.realizations, 1, "default");
+}
+
+/// Monte Carlo sweep plots carry error bars (one vertical bar and two caps per point).
+#[test]
+fn monte_carlo_plot_has_error_bars() {
+    let mut req = request("uav.tx_power_dbm", vec![json!(30), json!(33)], vec![Algorithm::Joint]);
+    req.base = json!({"time": {"slots": 8}, "solver": {"upper_bound": false}});
+    req.realizations = 4;
+    let result = run_offline(&plan(&req).expect("valid"), 2);
+    let svg = isac_uav::plot::sweep_svg(&result, "avg_secrecy_rate_bps_hz").unwrap();
+    let single = {
+        req.realizations = 1;
+        isac_uav::plot::sweep_svg(&run_offline(&plan(&req).unwrap(), 2), "avg_secrecy_rate_bps_hz").unwrap()
+    };
+    let paths = |s: &str| s.matches("<polyline").count() + s.matches("<path").count() + s.matches("<line").count();
+    assert!(paths(&svg) >= paths(&single) + 6, "{} vs {}", paths(&svg), paths(&single));
+}

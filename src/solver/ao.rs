@@ -199,13 +199,18 @@ impl<'f, 'a> Ao<'f, 'a> {
                 changed
             }
             Beamforming::Sca => {
-                let mut changed = false;
-                for s in 0..self.q.len() {
+                // The S programs are independent (slots decouple for fixed q, fact 2): solve them
+                // on `control.threads` threads; results are applied in slot order.
+                let (field, q, w) = (self.field, &self.q, &self.w);
+                let steps = super::parallel_map(q.len(), control.threads, |s| {
                     if control.cancelled() || control.out_of_time() {
-                        break;
+                        return None;
                     }
-                    let ch = self.field.at(s, self.q[s]);
-                    let r = sca::step(&ch, &self.w[s], sys.power_w, control.remaining_s());
+                    Some(sca::step(&field.at(s, q[s]), &w[s], sys.power_w, control.remaining_s()))
+                });
+                let mut changed = false;
+                for (s, r) in steps.into_iter().enumerate() {
+                    let Some(r) = r else { continue };
                     self.stats.sca_solves += 1;
                     if r.accepted && r.value_bps_hz >= self.values[s] {
                         self.stats.sca_accepted += 1;

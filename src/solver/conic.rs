@@ -147,6 +147,17 @@ impl ConicProgram {
 
     /// Solve with Clarabel. `time_limit_s` bounds this one program.
     pub fn solve(&self, time_limit_s: f64) -> ConicSolution {
+        self.solve_to(time_limit_s, None)
+    }
+
+    /// [`ConicProgram::solve`] with gap and feasibility tolerances `tol` instead of Clarabel's
+    /// 1e-8 (small programs whose answer must be exact to far better than 1e-6, such as the
+    /// projection's chains).
+    pub fn solve_precise(&self, time_limit_s: f64, tol: f64) -> ConicSolution {
+        self.solve_to(time_limit_s, Some(tol))
+    }
+
+    fn solve_to(&self, time_limit_s: f64, tol: Option<f64>) -> ConicSolution {
         let m = self.b.len();
         let csc = |rows: usize, t: &[(usize, usize, f64)]| {
             let (i, rest): (Vec<usize>, Vec<(usize, f64)>) =
@@ -166,12 +177,18 @@ impl ConicProgram {
                 Cone::Exp => SupportedConeT::ExponentialConeT(),
             })
             .collect();
-        let settings = DefaultSettings::<f64> {
+        let mut settings = DefaultSettings::<f64> {
             verbose: false,
             time_limit: time_limit_s.max(1e-3),
             max_iter: 200,
             ..DefaultSettings::default()
         };
+        if let Some(t) = tol {
+            settings.tol_gap_abs = t;
+            settings.tol_gap_rel = t;
+            settings.tol_feas = t;
+            settings.tol_ktratio = t.sqrt().min(settings.tol_ktratio);
+        }
         let mut solver = match DefaultSolver::new(&p, &self.q, &a, &self.b, &cones, settings) {
             Ok(s) => s,
             Err(_) => {

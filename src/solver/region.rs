@@ -201,6 +201,12 @@ impl FeasibleRegion {
 
     /// [`FeasibleRegion::project_metric`] always through the SOCP (no separable shortcut).
     pub fn project_conic(&self, z: &[Point2], metrics: &[[f64; 3]], control: &Control) -> Option<Vec<Point2>> {
+        self.project_conic_to(z, metrics, control, None)
+    }
+
+    /// [`FeasibleRegion::project_conic`] with Clarabel's gap and feasibility tolerances set to
+    /// `tol` (`None`: its defaults, 1e-8, which leave the point up to millimetres off).
+    pub fn project_conic_to(&self, z: &[Point2], metrics: &[[f64; 3]], control: &Control, tol: Option<f64>) -> Option<Vec<Point2>> {
         let mut prog = self.program(z);
         // Scale so the mean diagonal is 1: the conditioning of the KKT system stays that of C.
         let mean = metrics.iter().map(|m| 0.5 * (m[0] + m[2])).sum::<f64>() / metrics.len().max(1) as f64;
@@ -213,7 +219,10 @@ impl FeasibleRegion {
             prog.linear_cost(x, -(m[0] * p[0] + m[1] * p[1]));
             prog.linear_cost(y, -(m[1] * p[0] + m[2] * p[1]));
         }
-        let sol = prog.solve(control.remaining_s());
+        let sol = match tol {
+            None => prog.solve(control.remaining_s()),
+            Some(t) => prog.solve_precise(control.remaining_s(), t),
+        };
         match sol.status {
             ConicStatus::Solved { .. } => Some(self.polish((0..z.len()).map(|s| [sol.x[2 * s], sol.x[2 * s + 1]]).collect())),
             ConicStatus::Infeasible | ConicStatus::Unbounded | ConicStatus::Failed(_) => None,
@@ -369,6 +378,9 @@ impl FeasibleRegion {
     }
 }
 
+/// Gap and feasibility tolerance of the chain SOCPs.
+const CHAIN_TOLERANCE: f64 = 1e-11;
+
 /// Outcome of [`FeasibleRegion::project_by_generation`].
 enum Generation {
     Solved(Vec<Point2>),
@@ -442,7 +454,9 @@ impl ChainProblem<'_> {
                 ]);
             }
         }
-        let sol = prog.solve(control.remaining_s());
+        // Chains are small, so a tight tolerance is cheap; weights of one chain can span
+        // decades, and the default 1e-8 gap would leave light slots centimetres off.
+        let sol = prog.solve_precise(control.remaining_s(), CHAIN_TOLERANCE);
         match sol.status {
             ConicStatus::Solved { .. } if sol.x.iter().all(|v| v.is_finite()) => {
                 Some(Some((0..len).map(|i| [sol.x[x(i)], sol.x[y(i)]]).collect()))
