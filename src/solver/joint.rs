@@ -143,7 +143,12 @@ struct Start {
     /// Per-slot curvature estimates `L_s`.
     lipschitz: Vec<f64>,
     done: bool,
+    /// Consecutive accepted steps with a relative change below the tolerance.
+    small_steps: usize,
 }
+
+/// Consecutive small steps that end a start.
+const SMALL_STEPS_TO_STOP: usize = 2;
 
 /// Proximal-gradient ascent from several starts in lockstep.
 pub struct JointAscent<'f, 'a> {
@@ -183,7 +188,7 @@ impl<'f, 'a> JointAscent<'f, 'a> {
                 let g = reduced.gradient(&traj, &values);
                 let gmax = g.iter().map(|p| p[0].hypot(p[1])).fold(0.0, f64::max);
                 let lipschitz = vec![if gmax > 0.0 { 4.0 * gmax / d } else { 1.0 }; traj.len()];
-                Some(Start { traj, values, objective, lipschitz, done: false })
+                Some(Start { traj, values, objective, lipschitz, done: false, small_steps: 0 })
             })
             .collect();
         JointAscent { reduced, region, starts, tolerance, iterations: 0 }
@@ -299,7 +304,10 @@ impl<'f, 'a> JointAscent<'f, 'a> {
                     st.values = values;
                     st.objective = obj;
                     st.lipschitz = lipschitz;
-                    st.done = change <= tol;
+                    // One tiny step can be a backtracking artefact (a kinked slot forced small
+                    // steps everywhere); stop only after SMALL_STEPS_TO_STOP in a row.
+                    st.small_steps = if change <= tol { st.small_steps + 1 } else { 0 };
+                    st.done = st.small_steps >= SMALL_STEPS_TO_STOP;
                     return;
                 }
             }
