@@ -399,7 +399,8 @@ fn solve_command(file: Option<&str>, pretty: bool, channels: bool) -> ExitCode {
             return ExitCode::from(2);
         }
     };
-    let control = Control::new(scenario.solver.time_limit_s);
+    // A command-line solve has the machine to itself: the bound and the starts use every core.
+    let control = Control::new(scenario.solver.time_limit_s).with_threads(Control::all_cores());
     let result = solver::solve(&scenario, &control, &mut solver::NoObserver, ReportOptions { include_channels: channels });
     print_json(&result, pretty)
 }

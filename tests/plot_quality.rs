@@ -84,6 +84,7 @@ fn trajectory_draws_the_last_leg_and_units() {
 #[test]
 fn sweep_axes_have_units_and_missing_metrics_say_so() {
     let point = |v: f64, alg: &str| SweepPoint {
+        statistics: None,
         value: serde_json::json!(v),
         algorithm: serde_json::from_value(serde_json::json!(alg)).unwrap(),
         status: isac_uav::solver::Status::Converged,

@@ -339,3 +339,44 @@ async fn unfinished_sweep_resumes_after_restart() {
     }
     server.shutdown().await;
 }
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn monte_carlo_sweep_runs_one_job_per_seed_and_matches_offline() {
+    let (_server, client, base) = start(config()).await;
+    let rician = json!({"channel": {"model": "rician", "seed": 7}, "time": {"slots": 10}, "solver": {"upper_bound": false}});
+    let request = json!({
+        "base": rician, "parameter": "uav.tx_power_dbm", "values": [27, 30], "algorithms": ["joint"], "realizations": 3
+    });
+    let id = post_sweep_ok(&client, &base, &request).await;
+    let rec = wait_sweep(&client, &base, &id, Duration::from_secs(120), is_terminal).await;
+    assert_eq!(rec["state"], "succeeded", "{rec}");
+    assert_eq!(rec["progress"], json!({"done": 6, "total": 6}), "2 points × 3 seeds");
+    // Each seed is an ordinary job of the sweep.
+    let jobs: Value = client.get(format!("{base}/v1/jobs?sweep_id={id}&limit=100")).send().await.unwrap().json().await.unwrap();
+    let jobs = jobs["jobs"].as_array().unwrap();
+    assert_eq!(jobs.len(), 6);
+    let mut indices: Vec<u64> = jobs.iter().map(|j| j["sweep_index"].as_u64().unwrap()).collect();
+    indices.sort();
+    assert_eq!(indices, vec![0, 1, 2, 3, 4, 5]);
+    // The same request planned and run offline gives the same statistics, seed by seed.
+    let req: isac_uav::sweep::SweepRequest = serde_json::from_value(request.clone()).unwrap();
+    let offline = isac_uav::sweep::run_offline(&isac_uav::sweep::plan(&req).unwrap(), 2);
+    let points = rec["points"].as_array().unwrap();
+    assert_eq!(points.len(), 2);
+    for (h, o) in points.iter().zip(&offline.points) {
+        let stats = &h["statistics"];
+        assert_eq!(stats["seeds"], json!([7, 8, 9]), "{h}");
+        let want = o.statistics.as_ref().unwrap();
+        let got: Vec<f64> = stats["avg_secrecy_rate_bps_hz"]["values"].as_array().unwrap().iter().map(|v| v.as_f64().unwrap()).collect();
+        assert_eq!(got, want.avg_secrecy_rate_bps_hz.values, "per-seed secrecy, HTTP vs offline");
+        assert_eq!(h["avg_secrecy_rate_bps_hz"].as_f64().unwrap(), o.avg_secrecy_rate_bps_hz);
+        assert!(stats["avg_secrecy_rate_bps_hz"]["ci95"].as_f64().unwrap() >= 0.0);
+    }
+    // Too many solves for one HTTP sweep is a 422 naming `realizations`.
+    let huge = json!({"base": small(), "parameter": "uav.tx_power_dbm", "values": (0..30).collect::<Vec<i32>>(),
+                      "algorithms": ["joint"], "realizations": 1000});
+    let resp = client.post(format!("{base}/v1/sweeps")).json(&huge).send().await.unwrap();
+    assert_eq!(resp.status(), StatusCode::UNPROCESSABLE_ENTITY);
+    let p: Value = resp.json().await.unwrap();
+    assert_eq!(p["errors"][0]["path"], "realizations", "{p}");
+}

@@ -333,6 +333,8 @@ pub struct PoolConfig {
     pub ttl: Duration,
     /// Longest time limit of any solve, s (server limit).
     pub max_time_limit_s: f64,
+    /// Cores of this machine (solves may use the idle ones).
+    pub cores: usize,
 }
 
 /// This replica's worker threads.
@@ -504,7 +506,11 @@ impl WorkerPool {
                     attempt = claimed.attempt,
                     "job started"
                 );
-                let control = Control::with_cancel(limit_s, running.cancel.clone());
+                // A solve uses the cores that this replica's other workers leave idle (the bound's
+                // searches and the starts run in parallel); with every worker busy it stays on
+                // its own thread, so the pool never oversubscribes the machine for long.
+                let threads = self.config.cores.saturating_sub(self.registry.len().saturating_sub(1)).max(1);
+                let control = Control::with_cancel(limit_s, running.cancel.clone()).with_threads(threads);
                 std::panic::catch_unwind(AssertUnwindSafe(|| {
                     let mut observer = |r: &IterationRecord| running.push(Progress::from(r));
                     solver::solve(&scenario, &control, &mut observer, ReportOptions::default())

@@ -367,6 +367,7 @@ impl AppState {
                 lease: config.lease,
                 ttl: config.result_ttl,
                 max_time_limit_s: config.max_time_limit_s,
+                cores: std::thread::available_parallelism().map(|n| n.get()).unwrap_or(1),
             },
             health.clone(),
             metrics.clone(),

@@ -9,6 +9,11 @@
 //!   against `--queue-capacity`. At most `--queue-capacity` sweeps may be unfinished at once.
 //! * **The state is a query.** A sweep's state, progress and finish time are computed from its
 //!   points' rows ([`super::repo::SweepRow::state`]); nothing else can drift.
+//! * **Monte Carlo.** With `realizations: N` every point is N jobs, one per channel seed
+//!   (`channel.seed + r`; job index `point × N + r`), spread over the workers of every replica
+//!   like any other job. A point is finished when all its seeds are, and its record is
+//!   [`crate::sweep::aggregate`] of them: means, std, 95% CI and the per-seed values.
+//!   `progress` counts solves (points × N). One HTTP sweep has at most [`MAX_SWEEP_SOLVES`].
 //! * **Records.** `points` lists the finished points only, in plan order (values outer,
 //!   algorithms inner); `progress.done / progress.total` counts finished points (a failed point
 //!   counts as done and is named in `error`). `DELETE` cancels the queued points and stops the
@@ -29,7 +34,7 @@ use uuid::Uuid;
 
 use crate::model::FieldError;
 use crate::solver::SolveResult;
-use crate::sweep::{self, PlannedPoint, SweepPoint, SweepRequest, SweepResult};
+use crate::sweep::{self, PlannedPoint, SeedRun, SweepPoint, SweepRequest, SweepResult};
 
 use super::error::{AppError, Problem};
 use super::jobs::JobState;
@@ -40,9 +45,9 @@ use super::{limits, AppState, Config};
 /// `{done, total}` of a sweep.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, ToSchema)]
 pub struct SweepProgress {
-    /// Points finished (including failed ones).
+    /// Solves finished (including failed ones): points × realizations in all.
     pub done: usize,
-    /// Points planned (values × algorithms).
+    /// Solves planned (values × algorithms × realizations).
     pub total: usize,
 }
 
@@ -140,6 +145,10 @@ impl FromRequest<AppState> for SweepBody {
     }
 }
 
+/// Most solves (points × realizations) one HTTP sweep may queue: they are inserted in one
+/// transaction. The offline `isac-uav sweep` has no such bound.
+pub const MAX_SWEEP_SOLVES: usize = 20_000;
+
 fn parse_sweep_id(id: &str) -> Result<Uuid, AppError> {
     Uuid::parse_str(id).map_err(|_| AppError::NotFound(format!("no sweep `{id}`")))
 }
@@ -170,38 +179,55 @@ fn stored_plan(row: &SweepRow) -> Result<(SweepRequest, Vec<PlannedPoint>), AppE
     Ok((request, plan.points))
 }
 
-/// The finished points in plan order, and the failures named.
+/// The finished points in plan order (a Monte Carlo point once all its seeds are), and the
+/// failures named.
 async fn collect_points(state: &AppState, row: &SweepRow) -> Result<(SweepResult, Option<String>), AppError> {
     let (_, plan) = stored_plan(row)?;
-    let points = state.repo.sweep_points(row.id, true).await?;
+    let jobs = state.repo.sweep_points(row.id, true).await?;
+    let corrupt = |detail: String| AppError::from(super::repo::StoreError::Corrupt { store: "sweep", detail });
+    // Job index = point × N + r.
+    let mut by_point: Vec<Vec<Option<&super::repo::SweepPointRow>>> =
+        plan.iter().map(|p| vec![None; p.realizations.max(1)]).collect();
+    for j in &jobs {
+        let n = plan.first().map_or(1, |p| p.realizations.max(1));
+        let (point, r) = (j.index as usize / n, j.index as usize % n);
+        if let Some(slot) = by_point.get_mut(point).and_then(|seeds| seeds.get_mut(r)) {
+            *slot = Some(j);
+        }
+    }
     let mut done = Vec::new();
     let mut failures = Vec::new();
-    for p in points {
-        let Some(planned) = plan.get(p.index as usize) else { continue };
-        match (p.state, &p.result_json) {
-            (JobState::Succeeded, Some(r)) => {
-                let result: SolveResult = serde_json::from_str(r).map_err(|e| {
-                    AppError::from(super::repo::StoreError::Corrupt {
-                        store: "sweep",
-                        detail: format!("result of point {} of sweep {}: {e}", p.index, row.id),
-                    })
-                })?;
-                done.push(SweepPoint::from_result(planned.value.clone(), &result));
+    for (i, (planned, seeds)) in plan.iter().zip(&by_point).enumerate() {
+        let mut runs = Vec::with_capacity(seeds.len());
+        let mut complete = true;
+        for (r, job) in seeds.iter().enumerate() {
+            match job.map(|j| (j.state, j.result_json.as_deref(), j.error.as_deref())) {
+                Some((JobState::Succeeded, Some(text), _)) => {
+                    let result: SolveResult = serde_json::from_str(text)
+                        .map_err(|e| corrupt(format!("result of point {i} seed {r} of sweep {}: {e}", row.id)))?;
+                    runs.push(SeedRun::from_result(planned.seed(r), &result));
+                }
+                Some((JobState::Failed, _, error)) => {
+                    failures.push(format!(
+                        "point {i} (value {}, {}, seed {}): {}",
+                        planned.value,
+                        planned.algorithm.as_str(),
+                        planned.seed(r),
+                        error.unwrap_or("failed")
+                    ));
+                    complete = false;
+                }
+                _ => complete = false,
             }
-            (JobState::Failed, _) => failures.push(format!(
-                "point {} (value {}, {}): {}",
-                p.index,
-                planned.value,
-                planned.algorithm.as_str(),
-                p.error.as_deref().unwrap_or("failed")
-            )),
-            _ => {}
+        }
+        if complete {
+            done.push(sweep::aggregate(planned.value.clone(), planned.algorithm, &runs));
         }
     }
     let error = match failures.len() {
         0 => None,
         1 => Some(failures[0].clone()),
-        n => Some(format!("{n} points failed; first: {}", failures[0])),
+        n => Some(format!("{n} solves failed; first: {}", failures[0])),
     };
     Ok((SweepResult { parameter: row.parameter.clone(), points: done }, error))
 }
@@ -256,23 +282,36 @@ pub async fn submit_sweep(State(state): State<AppState>, client: ClientId, body:
     if state.shutdown.is_cancelled() {
         return Err(AppError::Unavailable("the service is shutting down".into()));
     }
+    let solves: usize = plan.iter().map(|p| p.realizations.max(1)).sum();
+    if solves > MAX_SWEEP_SOLVES {
+        return Err(AppError::InvalidSweep(vec![FieldError {
+            path: "realizations".into(),
+            message: format!(
+                "values × algorithms × realizations must be at most {MAX_SWEEP_SOLVES} for one HTTP sweep, got {solves} \
+                 (split it, or run it offline with `isac-uav sweep`)"
+            ),
+        }]));
+    }
     let id = Uuid::new_v4();
     let now = OffsetDateTime::now_utc();
-    let points: Vec<NewJob> = plan
-        .iter()
-        .enumerate()
-        .map(|(i, p)| NewJob {
-            id: Uuid::new_v4(),
-            scenario_json: serde_json::to_string(&p.scenario).expect("scenario serialises"),
-            created_at: now,
-            priority: Priority::Background,
-            request_id: Some(format!("sweep:{id}#{i}")),
-            client: client.0.clone(),
-            idempotency: None,
-            sweep: Some((id, i as u32)),
-            deadline: None,
-        })
-        .collect();
+    let mut points: Vec<NewJob> = Vec::with_capacity(solves);
+    for (i, p) in plan.iter().enumerate() {
+        let n = p.realizations.max(1);
+        for r in 0..n {
+            let index = i * n + r;
+            points.push(NewJob {
+                id: Uuid::new_v4(),
+                scenario_json: serde_json::to_string(&p.scenario_for(r)).expect("scenario serialises"),
+                created_at: now,
+                priority: Priority::Background,
+                request_id: Some(format!("sweep:{id}#{index}")),
+                client: client.0.clone(),
+                idempotency: None,
+                sweep: Some((id, index as u32)),
+                deadline: None,
+            });
+        }
+    }
     let sweep = NewSweep {
         id,
         request_json: body.text.clone(),
