@@ -3,6 +3,19 @@
 //! Each case is solved `repeats` times after one warm-up; the median is reported together
 //! with the objective and iteration count, so a speed-up that changes the answer is visible.
 
+
+/// `println!` for a benchmark that streams its table: when stdout is closed
+/// (`isac-uav bench | head`) the run ends quietly, as Unix tools do, instead of panicking.
+macro_rules! out {
+    ($($arg:tt)*) => {{
+        use std::io::Write as _;
+        let mut stdout = std::io::stdout().lock();
+        if writeln!(stdout, $($arg)*).and_then(|()| stdout.flush()).is_err() {
+            std::process::exit(0);
+        }
+    }};
+}
+
 use std::process::ExitCode;
 use std::time::Instant;
 
@@ -50,7 +63,7 @@ fn time_case(text: &str, repeats: usize, threads: usize) -> Timing {
 
 fn row(name: &str, t: &Timing) {
     let r = &t.result;
-    println!(
+    out!(
         "| {name} | {:.1} | {:.1} | {:?} | {} | {:.4} | {} |",
         t.median_ms,
         t.min_ms,
@@ -63,9 +76,9 @@ fn row(name: &str, t: &Timing) {
 
 pub fn run(args: BenchArgs) -> ExitCode {
     let threads = args.threads.unwrap_or_else(Control::all_cores).max(1);
-    println!("Threads per solve: {threads}\n");
-    println!("| case | median ms | min ms | status | iterations | objective bps/Hz | bound bps/Hz |");
-    println!("|---|---|---|---|---|---|---|");
+    out!("Threads per solve: {threads}\n");
+    out!("| case | median ms | min ms | status | iterations | objective bps/Hz | bound bps/Hz |");
+    out!("|---|---|---|---|---|---|---|");
     let cases = [
         ("Rician preset, joint, with bound (the main job)", r#"{}"#, args.repeats),
         ("Rician preset, joint, no bound", r#"{"solver":{"upper_bound":false}}"#, args.repeats),
@@ -95,11 +108,11 @@ pub fn run(args: BenchArgs) -> ExitCode {
         monte_carlo_throughput(args.monte_carlo_solves);
     }
     if !args.no_table {
-        println!();
-        println!("Scaling, LoS preset geometry, `joint`, no bound: median ms (iterations)");
-        println!();
-        println!("| S \\ Nt | 4 | 16 | 64 |");
-        println!("|---|---|---|---|");
+        out!();
+        out!("Scaling, LoS preset geometry, `joint`, no bound: median ms (iterations)");
+        out!();
+        out!("| S \\ Nt | 4 | 16 | 64 |");
+        out!("|---|---|---|---|");
         for slots in [50, 200, 1000] {
             let cells: Vec<String> = [4, 16, 64]
                 .iter()
@@ -111,7 +124,7 @@ pub fn run(args: BenchArgs) -> ExitCode {
                     format!("{:.1} ({})", t.median_ms, t.result.iterations)
                 })
                 .collect();
-            println!("| {slots} | {} |", cells.join(" | "));
+            out!("| {slots} | {} |", cells.join(" | "));
         }
     }
     ExitCode::SUCCESS
@@ -135,13 +148,13 @@ fn monte_carlo_throughput(solves: usize) {
     let result = crate::sweep::run_offline(&plan, cores);
     let secs = t.elapsed().as_secs_f64();
     let n = 2 * realizations;
-    println!();
-    println!(
+    out!();
+    out!(
         "Monte Carlo sweep: {n} Rician solves (joint, no bound, Γ = 5 and 10, {realizations} draws each) on {cores} threads in {secs:.1} s: {:.1} solves/s",
         n as f64 / secs
     );
     for p in &result.points {
         let ci = p.statistics.as_ref().and_then(|s| s.avg_secrecy_rate_bps_hz.ci95).unwrap_or(0.0);
-        println!("  Γ = {}: {:.4} ± {:.4} bps/Hz (95% CI)", p.value, p.avg_secrecy_rate_bps_hz, ci);
+        out!("  Γ = {}: {:.4} ± {:.4} bps/Hz (95% CI)", p.value, p.avg_secrecy_rate_bps_hz, ci);
     }
 }

@@ -211,19 +211,6 @@ fn ao_step_statistics_los() {
 }
 
 #[test]
-#[ignore = "long: S = 1000"]
-fn ao_scales_to_1000_slots() {
-    for beam in ["exact", "sca"] {
-        let json = with_beam(
-            r#"{"channel":{"model":"los"},"time":{"slots":1000,"slot_duration_s":0.03},"solver":{"algorithm":"ao","upper_bound":false,"max_iterations":5}}"#,
-            beam,
-        );
-        let (stats, obj, it, secs) = ao_stats(&json);
-        eprintln!("S=1000 {beam}: {obj:.6} bps/Hz, {it} it, {secs:.3} s, {stats:?}");
-    }
-}
-
-#[test]
 fn sca_subspace_program_matches_full_space_program() {
     let sc = scenario(r#"{"channel":{"model":"rician","seed":5}}"#);
     let sys = System::new(&sc);
@@ -241,43 +228,3 @@ fn sca_subspace_program_matches_full_space_program() {
     }
 }
 
-#[test]
-#[ignore = "timing"]
-fn sca_step_timing() {
-    let sc = scenario(r#"{"channel":{"model":"los"}}"#);
-    let sys = System::new(&sc);
-    let field = ChannelField::new(&sys);
-    let ch = field.at(10, [20.0, 20.0]);
-    let k = BeamCoefficients { a: ch.a, b: ch.b, c: ch.c, power_w: sys.power_w };
-    let ArcOptimum::Feasible { tau, .. } = mrt_optimum(&ArcGeometry::new(&ch.h_d, &ch.h_e), &k) else { panic!() };
-    let w0 = arc_beam(&ch.h_d, &ch.h_e, tau, sys.power_w);
-    for full in [false, true] {
-        let t = Instant::now();
-        for _ in 0..200 {
-            let r = if full { sca::step_full_space(&ch, &w0, 1.0, 10.0) } else { sca::step(&ch, &w0, 1.0, 10.0) };
-            assert!(r.accepted);
-        }
-        eprintln!("full={full}: {:.3} ms/step", t.elapsed().as_secs_f64() * 1e3 / 200.0);
-    }
-}
-
-#[test]
-#[ignore = "diagnostics"]
-fn ao_rician_diagnostics() {
-    let base = r#"{"channel":{"model":"rician","seed":7},"time":{"slots":30},"solver":{"algorithm":"ao","upper_bound":false}}"#;
-    for beam in ["exact", "sca"] {
-        let (stats, obj, it, secs) = ao_stats(&with_beam(base, beam));
-        eprintln!("Rician {beam}: {obj:.6} bps/Hz, {it} it, {secs:.3} s, {stats:?}");
-        let (_, r, _) = run(&with_beam(base, beam));
-        eprintln!("{:?}", r.convergence.iter().map(|c| c.objective_bps_hz).collect::<Vec<_>>());
-        let sc = scenario(&with_beam(base, beam));
-        let sys = System::new(&sc);
-        let field = ChannelField::new(&sys);
-        let red = isac_uav::solver::joint::Reduced { field: &field, rule: isac_uav::solver::joint::BeamRule::Exact };
-        eprintln!("exact beams on this trajectory: {}", red.objective(&r.trajectory_m));
-        eprintln!("per-slot: {:?}", r.metrics.per_slot.secrecy_rate_bps_hz);
-        eprintln!("exact per-slot: {:?}", red.values(&r.trajectory_m));
-    }
-    let (_, j, _) = run(&base.replace(r#""algorithm":"ao""#, r#""algorithm":"joint""#));
-    eprintln!("joint {}", j.metrics.avg_secrecy_rate_bps_hz);
-}

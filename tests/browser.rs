@@ -118,7 +118,8 @@ async fn dashboard_end_to_end() {
     // 1. Submit the preset; progress and the convergence chart update from SSE.
     b.click("#btn-submit").await;
     let id = job_id(&b).await;
-    let mut seen_live = false;
+    // The preset solves in well under a second now: its live view is checked on the long job
+    // of step 4; here every SSE progress event must arrive, in order.
     let t1 = Instant::now();
     loop {
         let s = b
@@ -129,9 +130,6 @@ async fn dashboard_end_to_end() {
                 json!([]),
             )
             .await;
-        if s[0] == "running" && s[1].as_str().unwrap().starts_with("iteration") && s[2] == 1 {
-            seen_live = true;
-        }
         if s[0] == "succeeded" {
             break;
         }
@@ -143,7 +141,6 @@ async fn dashboard_end_to_end() {
     let iterations = result["iterations"].as_u64().unwrap();
     let dash = b.js("return window.isacDashboard", json!([])).await;
     let live: Vec<u64> = dash["iterations"].as_array().unwrap().iter().map(|v| v.as_u64().unwrap()).collect();
-    assert!(seen_live, "never saw the running job's progress text and chart");
     assert!(live.len() as u64 >= iterations, "SSE progress events {} < iterations {iterations}", live.len());
     assert!(live.windows(2).all(|w| w[1] == w[0] + 1), "progress iterations not consecutive: {live:?}");
     let prog = b.js("const p = document.querySelector('#job-progress'); return [p.value, p.max]", json!([])).await;
@@ -203,12 +200,21 @@ async fn dashboard_end_to_end() {
     //    `cancelled` with its best-so-far result.
     let slow = json!({
         "channel": {"model": "rician"}, "time": {"slots": 400}, "uav": {"tx_antennas": 64},
-        "solver": {"max_iterations": 100000, "tolerance": 1e-12, "upper_bound": false, "time_limit_s": 120}
+        "solver": {"algorithm": "ao", "max_iterations": 100000, "tolerance": 1e-12, "upper_bound": false, "time_limit_s": 120}
     });
     set_scenario(&b, &slow).await;
     b.click("#btn-submit").await;
     job_id(&b).await;
     b.wait_for("window.isacDashboard.iterations.length >= 2", 60 * SEC, "two iterations of the long job").await;
+    // Live: the state, the progress text and the growing convergence chart come from SSE.
+    b.wait_for(
+        "document.querySelector('#job-state').dataset.state === 'running' && \
+         document.querySelector('#job-progress-text').textContent.startsWith('iteration') && \
+         document.querySelectorAll('#chart-convergence path.series').length === 1",
+        30 * SEC,
+        "the running job's progress text and convergence chart",
+    )
+    .await;
     b.js("window.isacDashboard.dropStream()", json!([])).await;
     b.wait_for("window.isacDashboard.reconnects >= 1", 10 * SEC, "a reconnect").await;
     let n = b.js("return window.isacDashboard.iterations.length", json!([])).await.as_u64().unwrap();

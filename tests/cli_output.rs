@@ -33,7 +33,9 @@ fn closed_pipe(args: &[&str], stdin: Option<&str>) -> std::process::Output {
 fn closed_stdout_is_a_quiet_exit() {
     // Both outputs are far larger than a pipe's buffer, so the writes meet the closed pipe.
     let big = r#"{"channel":{"model":"los"},"time":{"slots":1500},"solver":{"upper_bound":false}}"#;
-    for (args, stdin) in [(&["openapi"][..], None), (&["solve", "--pretty", "-"][..], Some(big))] {
+    // `bench` streams its table: the write after the first case meets the closed pipe.
+    let cases = [(&["openapi"][..], None), (&["solve", "--pretty", "-"][..], Some(big)), (&["bench", "--repeats", "1"][..], None)];
+    for (args, stdin) in cases {
         let out = closed_pipe(args, stdin);
         let err = String::from_utf8_lossy(&out.stderr);
         assert_eq!(out.status.code(), Some(0), "{args:?}: {err}");

@@ -24,7 +24,7 @@ fn small() -> Value {
 fn slow(time_limit_s: f64) -> Value {
     json!({
         "channel": {"model": "los"}, "time": {"slots": 300}, "uav": {"tx_antennas": 32},
-        "solver": {"max_iterations": 100000, "tolerance": 1e-12, "upper_bound": false, "time_limit_s": time_limit_s}
+        "solver": {"algorithm": "ao", "max_iterations": 100000, "tolerance": 1e-12, "upper_bound": false, "time_limit_s": time_limit_s}
     })
 }
 

@@ -19,11 +19,12 @@ fn medium() -> Value {
     json!({"solver": {"upper_bound": false}})
 }
 
-/// Slow scenario: runs until cancelled or its time limit.
+/// Slow scenario: runs until cancelled or its time limit (`ao` with exact beams takes ~85 ms per
+/// iteration here and never meets a 1e-12 tolerance; `joint` became too fast to stay running).
 fn slow(time_limit_s: f64) -> Value {
     json!({
         "channel": {"model": "rician"}, "time": {"slots": 400}, "uav": {"tx_antennas": 64},
-        "solver": {"algorithm": "joint", "max_iterations": 100000, "tolerance": 1e-12,
+        "solver": {"algorithm": "ao", "max_iterations": 100000, "tolerance": 1e-12,
                    "upper_bound": false, "time_limit_s": time_limit_s}
     })
 }

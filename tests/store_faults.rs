@@ -16,7 +16,7 @@ fn small() -> Value {
 fn slow(time_limit_s: f64) -> Value {
     json!({
         "channel": {"model": "rician"}, "time": {"slots": 400}, "uav": {"tx_antennas": 64},
-        "solver": {"algorithm": "joint", "max_iterations": 100000, "tolerance": 1e-12,
+        "solver": {"algorithm": "ao", "max_iterations": 100000, "tolerance": 1e-12,
                    "upper_bound": false, "time_limit_s": time_limit_s}
     })
 }

@@ -20,7 +20,7 @@ fn small() -> Value {
 fn slow_base() -> Value {
     json!({
         "channel": {"model": "rician"}, "time": {"slots": 400}, "uav": {"tx_antennas": 64},
-        "solver": {"max_iterations": 100000, "tolerance": 1e-12, "upper_bound": false, "time_limit_s": 20}
+        "solver": {"algorithm": "ao", "max_iterations": 100000, "tolerance": 1e-12, "upper_bound": false, "time_limit_s": 20}
     })
 }
 
@@ -239,7 +239,7 @@ async fn cancelled_sweep_keeps_the_points_done() {
     let (server, client, base) = start(config()).await;
     // The first point stops at its 0.3 s time limit; the others would run 20 s each.
     let request = json!({
-        "base": slow_base(), "parameter": "solver.time_limit_s", "values": [0.3, 20, 20, 20, 20], "algorithms": ["joint"]
+        "base": slow_base(), "parameter": "solver.time_limit_s", "values": [0.3, 20, 20, 20, 20], "algorithms": ["ao"]
     });
     let id = post_sweep_ok(&client, &base, &request).await;
     let rec = wait_sweep(&client, &base, &id, Duration::from_secs(60), |r| r["progress"]["done"].as_u64() >= Some(1)).await;
@@ -290,7 +290,7 @@ async fn job_plots_are_svg_with_their_series() {
     // No result yet: 409 with the state.
     let slow = json!({
         "channel": {"model": "rician"}, "time": {"slots": 400}, "uav": {"tx_antennas": 64},
-        "solver": {"max_iterations": 100000, "tolerance": 1e-12, "upper_bound": false, "time_limit_s": 20}
+        "solver": {"algorithm": "ao", "max_iterations": 100000, "tolerance": 1e-12, "upper_bound": false, "time_limit_s": 20}
     });
     let job: Value = client.post(format!("{base}/v1/jobs")).json(&slow).send().await.unwrap().json().await.unwrap();
     let slow_id = job["id"].as_str().unwrap().to_string();
