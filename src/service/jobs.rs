@@ -535,7 +535,11 @@ impl WorkerPool {
             // Stopped by shutdown, not by the user: back to the queue, to run again.
             Ok(r) if preempted && r.status == Status::Cancelled => None,
             Ok(r) => Some(Finish {
-                state: if r.status == Status::Cancelled { JobState::Cancelled } else { JobState::Succeeded },
+                state: if r.status == Status::Cancelled || running.cancel.load(Ordering::SeqCst) {
+                    JobState::Cancelled
+                } else {
+                    JobState::Succeeded
+                },
                 result_json: Some(serde_json::to_string(r).unwrap_or_else(|_| "null".into())),
                 error: None,
                 progress: running.latest(),

@@ -167,6 +167,14 @@ pub fn drive(
         let outcome = method.step(control);
         let current = method.objective();
         record(it, current, &mut history, observer);
+        // A step cut short by a cancel or the deadline makes no progress; that is not
+        // convergence (it used to be reported as `converged`).
+        if control.cancelled() {
+            return (Status::Cancelled, history);
+        }
+        if control.out_of_time() {
+            return (Status::TimeLimit, history);
+        }
         let converged = method.converged(previous, current, tolerance);
         previous = current;
         if outcome == StepOutcome::Stalled || converged {
