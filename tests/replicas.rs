@@ -9,22 +9,10 @@ use std::io::{BufRead, BufReader};
 use std::process::{Child, Command, Stdio};
 use std::time::{Duration, Instant};
 
+use common::jobs::{client, job, slow, small, submit_ok, wait_state};
 use common::pg::PgCluster;
-use reqwest::{Client, StatusCode};
-use serde_json::{json, Value};
-
-fn small() -> Value {
-    json!({"channel": {"model": "los"}, "time": {"slots": 10}, "solver": {"upper_bound": false}})
-}
-
-/// Runs until cancelled or its time limit (s).
-fn slow(time_limit_s: f64) -> Value {
-    json!({
-        "channel": {"model": "rician"}, "time": {"slots": 400}, "uav": {"tx_antennas": 64},
-        "solver": {"algorithm": "ao", "max_iterations": 100000, "tolerance": 1e-12,
-                   "upper_bound": false, "time_limit_s": time_limit_s}
-    })
-}
+use reqwest::StatusCode;
+use serde_json::Value;
 
 /// One `isac-uav serve` process.
 struct Replica {
@@ -84,34 +72,6 @@ impl Replica {
 impl Drop for Replica {
     fn drop(&mut self) {
         self.kill9();
-    }
-}
-
-fn client() -> Client {
-    Client::builder().timeout(Duration::from_secs(40)).build().unwrap()
-}
-
-async fn submit_ok(c: &Client, base: &str, body: &Value) -> String {
-    let resp = c.post(format!("{base}/v1/jobs")).json(body).send().await.unwrap();
-    assert_eq!(resp.status(), StatusCode::ACCEPTED, "{}", resp.text().await.unwrap_or_default());
-    let job: Value = resp.json().await.unwrap();
-    job["id"].as_str().unwrap().to_string()
-}
-
-async fn job(c: &Client, base: &str, id: &str) -> Value {
-    let resp = c.get(format!("{base}/v1/jobs/{id}?wait_ms=1000")).send().await.unwrap();
-    assert_eq!(resp.status(), StatusCode::OK);
-    resp.json().await.unwrap()
-}
-
-async fn wait_state(c: &Client, base: &str, id: &str, limit: Duration, want: &[&str]) -> Value {
-    let deadline = Instant::now() + limit;
-    loop {
-        let j = job(c, base, id).await;
-        if want.contains(&j["state"].as_str().unwrap_or("")) {
-            return j;
-        }
-        assert!(Instant::now() < deadline, "job {id} not in {want:?} within {limit:?}: state {}", j["state"]);
     }
 }
 

@@ -1,25 +1,16 @@
 //! Regression tests of issue 8's defects on the embedded store: a real server on 127.0.0.1:0,
 //! real SQLite files, a real full disk (a 1 MiB tmpfs). Every loop is bounded in count and time.
 
+mod common;
+
 use std::process::Command;
 use std::time::{Duration, Instant};
 
+use common::jobs::{job, slow, small, submit, submit_ok, wait_state};
 use isac_uav::service::{self, Config, Server};
 use reqwest::header::{CONTENT_TYPE, RETRY_AFTER};
 use reqwest::{Client, StatusCode};
 use serde_json::{json, Value};
-
-fn small() -> Value {
-    json!({"channel": {"model": "los"}, "time": {"slots": 10}, "solver": {"upper_bound": false}})
-}
-
-fn slow(time_limit_s: f64) -> Value {
-    json!({
-        "channel": {"model": "rician"}, "time": {"slots": 400}, "uav": {"tx_antennas": 64},
-        "solver": {"algorithm": "ao", "max_iterations": 100000, "tolerance": 1e-12,
-                   "upper_bound": false, "time_limit_s": time_limit_s}
-    })
-}
 
 fn config(data_dir: &str) -> Config {
     Config { addr: "127.0.0.1:0".into(), workers: 1, queue_capacity: 16, data_dir: data_dir.into(), ..Config::default() }
@@ -30,34 +21,6 @@ async fn start(cfg: Config) -> (Server, Client, String) {
     let base = server.url();
     let client = Client::builder().timeout(Duration::from_secs(40)).build().unwrap();
     (server, client, base)
-}
-
-async fn submit(client: &Client, base: &str, body: &Value) -> reqwest::Response {
-    client.post(format!("{base}/v1/jobs")).json(body).send().await.unwrap()
-}
-
-async fn submit_ok(client: &Client, base: &str, body: &Value) -> String {
-    let resp = submit(client, base, body).await;
-    assert_eq!(resp.status(), StatusCode::ACCEPTED);
-    let job: Value = resp.json().await.unwrap();
-    job["id"].as_str().unwrap().to_string()
-}
-
-async fn job(client: &Client, base: &str, id: &str) -> Value {
-    let resp = client.get(format!("{base}/v1/jobs/{id}?wait_ms=2000")).send().await.unwrap();
-    assert_eq!(resp.status(), StatusCode::OK);
-    resp.json().await.unwrap()
-}
-
-async fn wait_state(client: &Client, base: &str, id: &str, limit: Duration, want: &[&str]) -> Value {
-    let deadline = Instant::now() + limit;
-    loop {
-        let j = job(client, base, id).await;
-        if want.contains(&j["state"].as_str().unwrap_or("")) {
-            return j;
-        }
-        assert!(Instant::now() < deadline, "job {id} not in {want:?} within {limit:?}: {}", j["state"]);
-    }
 }
 
 async fn problem(resp: reqwest::Response, status: StatusCode) -> Value {

@@ -188,8 +188,8 @@ async fn collect_points(state: &AppState, row: &SweepRow) -> Result<(SweepResult
     // Job index = point × N + r.
     let mut by_point: Vec<Vec<Option<&super::repo::SweepPointRow>>> =
         plan.iter().map(|p| vec![None; p.realizations.max(1)]).collect();
+    let n = plan.first().map_or(1, |p| p.realizations.max(1));
     for j in &jobs {
-        let n = plan.first().map_or(1, |p| p.realizations.max(1));
         let (point, r) = (j.index as usize / n, j.index as usize % n);
         if let Some(slot) = by_point.get_mut(point).and_then(|seeds| seeds.get_mut(r)) {
             *slot = Some(j);

@@ -1,3 +1,4 @@
 //! Shared test helpers.
 
+pub mod jobs;
 pub mod pg;

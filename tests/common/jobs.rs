@@ -1,0 +1,58 @@
+//! Scenarios and job helpers shared by the HTTP tests that talk to real servers.
+
+#![allow(dead_code)]
+
+use std::time::{Duration, Instant};
+
+use reqwest::{Client, StatusCode};
+use serde_json::{json, Value};
+
+/// Small scenario: tens of ms.
+pub fn small() -> Value {
+    json!({"channel": {"model": "los"}, "time": {"slots": 10}, "solver": {"upper_bound": false}})
+}
+
+/// Runs until cancelled or its time limit (s): `ao` with exact beams takes ~85 ms per iteration
+/// here and never meets a 1e-12 tolerance.
+pub fn slow(time_limit_s: f64) -> Value {
+    json!({
+        "channel": {"model": "rician"}, "time": {"slots": 400}, "uav": {"tx_antennas": 64},
+        "solver": {"algorithm": "ao", "max_iterations": 100000, "tolerance": 1e-12,
+                   "upper_bound": false, "time_limit_s": time_limit_s}
+    })
+}
+
+pub fn client() -> Client {
+    Client::builder().timeout(Duration::from_secs(40)).build().unwrap()
+}
+
+pub async fn submit(c: &Client, base: &str, body: &Value) -> reqwest::Response {
+    c.post(format!("{base}/v1/jobs")).json(body).send().await.unwrap()
+}
+
+/// Submit and expect a 202; the job's id.
+pub async fn submit_ok(c: &Client, base: &str, body: &Value) -> String {
+    let resp = submit(c, base, body).await;
+    assert_eq!(resp.status(), StatusCode::ACCEPTED, "{}", resp.text().await.unwrap_or_default());
+    let job: Value = resp.json().await.unwrap();
+    job["id"].as_str().unwrap().to_string()
+}
+
+/// The job record, long-polling up to 1 s for a state change.
+pub async fn job(c: &Client, base: &str, id: &str) -> Value {
+    let resp = c.get(format!("{base}/v1/jobs/{id}?wait_ms=1000")).send().await.unwrap();
+    assert_eq!(resp.status(), StatusCode::OK);
+    resp.json().await.unwrap()
+}
+
+/// Wait (bounded by `limit`) until the job is in one of `want`; its record then.
+pub async fn wait_state(c: &Client, base: &str, id: &str, limit: Duration, want: &[&str]) -> Value {
+    let deadline = Instant::now() + limit;
+    loop {
+        let j = job(c, base, id).await;
+        if want.contains(&j["state"].as_str().unwrap_or("")) {
+            return j;
+        }
+        assert!(Instant::now() < deadline, "job {id} not in {want:?} within {limit:?}: state {}", j["state"]);
+    }
+}
