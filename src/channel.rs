@@ -18,8 +18,8 @@ pub fn steering(n: usize, spacing_wavelengths: f64, cosine: f64) -> CVec {
 }
 
 /// The Rician scatter components `g ~ CN(0, I)` of every slot and link, drawn once from the
-/// seed. Each link has its own ChaCha20 stream (device 0, target-tx 1, target-rx 2) read slot
-/// by slot, each entry as `(re, im)` standard normals scaled by `1/√2`; so the draws do not
+/// seed. Each link has its own ChaCha20 stream (device 0, target-tx 1, target-rx 2; device
+/// `k ≥ 1` of several uses `2 + k`, [`System::device_stream`]) read slot by slot, each entry as `(re, im)` standard normals scaled by `1/√2`; so the draws do not
 /// depend on the trajectory and are identical on every machine.
 #[derive(Debug, Clone)]
 pub struct Scatter {
@@ -51,7 +51,7 @@ impl Scatter {
                 .collect()
         };
         Some(Scatter {
-            device: stream(0, sys.tx_antennas),
+            device: stream(sys.device_stream, sys.tx_antennas),
             target_tx: stream(1, sys.tx_antennas),
             target_rx: stream(2, sys.rx_antennas),
         })

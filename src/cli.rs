@@ -146,6 +146,9 @@ fn plot_command(
             let r: crate::solver::SolveResult = read_json(r)?;
             let label = r.algorithm.as_str();
             written.push(write("convergence.svg", crate::plot::convergence_svg(&[(label, &r.convergence)], "Convergence")?)?);
+            if r.schedule.is_some() {
+                written.push(write("schedule.svg", crate::plot::schedule_svg(&r, "TDMA schedule")?)?);
+            }
             if let Some(sc) = scenario {
                 let text = read_input(Some(sc))?;
                 let sc = model::parse_scenario(&text).map_err(|e| format!("{sc}: {e}"))?;

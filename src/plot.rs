@@ -91,8 +91,15 @@ fn tick_format(lo: f64, hi: f64) -> (usize, u32) {
 }
 
 /// Metrics a sweep plot can show.
-pub const SWEEP_METRICS: [&str; 5] =
-    ["avg_secrecy_rate_bps_hz", "min_sensing_rate_bps_hz", "upper_bound_bps_hz", "iterations", "solve_ms"];
+pub const SWEEP_METRICS: [&str; 7] = [
+    "objective_bps_hz",
+    "avg_secrecy_rate_bps_hz",
+    "min_device_secrecy_rate_bps_hz",
+    "min_sensing_rate_bps_hz",
+    "upper_bound_bps_hz",
+    "iterations",
+    "solve_ms",
+];
 
 fn err<E: std::fmt::Debug>(e: E) -> String {
     format!("plot: {e:?}")
@@ -107,7 +114,9 @@ fn padded(lo: f64, hi: f64) -> (f64, f64) {
 /// UAV paths (one per labelled result) with device, target, start, end and slot markers.
 pub fn trajectory_svg(scenario: &Scenario, paths: &[(&str, &SolveResult)], title: &str) -> Result<String, String> {
     let s_count = scenario.time.slots;
-    let device: Vec<Point2> = (0..s_count).map(|s| scenario.device.at(s)).collect();
+    let devices: Vec<Vec<Point2>> =
+        scenario.device_nodes().iter().map(|(node, _)| (0..s_count).map(|s| node.at(s)).collect()).collect();
+    let device: Vec<Point2> = devices.iter().flatten().copied().collect();
     let target: Vec<Point2> = (0..s_count).map(|s| scenario.target.at(s)).collect();
     let mut all: Vec<Point2> = vec![scenario.uav.start_m, scenario.uav.end_m];
     all.extend(&device);
@@ -160,7 +169,16 @@ pub fn trajectory_svg(scenario: &Scenario, paths: &[(&str, &SolveResult)], title
                 .legend(move |(x, y)| TriangleMarker::new((x + 10, y), 6, color.filled()));
             Ok(())
         };
-        marker(&mut chart, device.iter().map(|p| (p[0], p[1])).collect(), RGBColor(0, 128, 0), "device")?;
+        let device_label = if devices.len() > 1 { "devices" } else { "device" };
+        marker(&mut chart, device.iter().map(|p| (p[0], p[1])).collect(), RGBColor(0, 128, 0), device_label)?;
+        if devices.len() > 1 {
+            // Each device is named where it starts, as the schedule plot and the JSON number it.
+            chart
+                .draw_series(devices.iter().enumerate().map(|(k, track)| {
+                    Text::new(format!("d{}", k + 1), (track[0][0], track[0][1]), ("sans-serif", 14).into_font().color(&RGBColor(0, 100, 0)))
+                }))
+                .map_err(err)?;
+        }
         marker(&mut chart, target.iter().map(|p| (p[0], p[1])).collect(), RGBColor(200, 0, 0), "target (Eve)")?;
         chart
             .draw_series([Cross::new((scenario.uav.start_m[0], scenario.uav.start_m[1]), 7, BLACK.stroke_width(2))])
@@ -174,10 +192,54 @@ pub fn trajectory_svg(scenario: &Scenario, paths: &[(&str, &SolveResult)], title
             .legend(|(x, y)| Cross::new((x + 10, y), 6, RGBColor(120, 120, 120).stroke_width(2)));
         let mut items: Vec<(String, RGBColor, Mark)> =
             paths.iter().enumerate().map(|(i, (l, _))| (l.to_string(), PALETTE[i % PALETTE.len()], Mark::Line)).collect();
-        items.push(("device".into(), RGBColor(0, 128, 0), Mark::Triangle));
+        items.push((device_label.into(), RGBColor(0, 128, 0), Mark::Triangle));
         items.push(("target (Eve)".into(), RGBColor(200, 0, 0), Mark::Triangle));
         items.push(("start".into(), BLACK, Mark::Cross));
         items.push(("end".into(), RGBColor(120, 120, 120), Mark::Cross));
+        draw_legend(&root, &items)?;
+        root.present().map_err(err)?;
+    }
+    Ok(svg)
+}
+
+/// The TDMA schedule of a multi-device result (MODEL.md §8): per slot, the fractions of the
+/// devices stacked from 0 to 1, one colour per device (`d1` is `devices[0]`).
+pub fn schedule_svg(r: &SolveResult, title: &str) -> Result<String, String> {
+    let schedule = r.schedule.as_ref().ok_or("the result has no schedule (it is a one-device result)")?;
+    let k_count = schedule.first().map_or(0, Vec::len);
+    let slots = schedule.len();
+    let mut svg = String::new();
+    {
+        let root = SVGBackend::with_string(&mut svg, SIZE).into_drawing_area();
+        root.fill(&WHITE).map_err(err)?;
+        let mut chart = ChartBuilder::on(&root)
+            .caption(title, ("sans-serif", 20))
+            .margin(15)
+            .margin_right(LEGEND_W)
+            .x_label_area_size(44)
+            .y_label_area_size(54)
+            .build_cartesian_2d(0.5..(slots as f64 + 0.5), 0.0..1.0)
+            .map_err(err)?;
+        chart
+            .configure_mesh()
+            .x_desc("slot (index)")
+            .y_desc("fraction of the slot (share)")
+            .x_label_formatter(&|v| if (v - v.round()).abs() < 1e-9 { format!("{v:.0}") } else { String::new() })
+            .y_label_formatter(&|v| format!("{v:.1}"))
+            .draw()
+            .map_err(err)?;
+        for k in 0..k_count {
+            let color = PALETTE[k % PALETTE.len()];
+            chart
+                .draw_series(schedule.iter().enumerate().filter(|(_, row)| row[k] > 0.0).map(|(s, row)| {
+                    let below: f64 = row[..k].iter().sum();
+                    let x = s as f64 + 1.0;
+                    Rectangle::new([(x - 0.45, below), (x + 0.45, (below + row[k]).min(1.0))], color.filled())
+                }))
+                .map_err(err)?;
+        }
+        let items: Vec<(String, RGBColor, Mark)> =
+            (0..k_count).map(|k| (format!("d{}", k + 1), PALETTE[k % PALETTE.len()], Mark::Block)).collect();
         draw_legend(&root, &items)?;
         root.present().map_err(err)?;
     }
@@ -211,7 +273,7 @@ pub fn convergence_svg(series: &[(&str, &[IterationRecord])], title: &str) -> Re
         chart
             .configure_mesh()
             .x_desc("outer iteration (count)")
-            .y_desc("average secrecy rate (bps/Hz)")
+            .y_desc("objective (bps/Hz)")
             .x_labels(x_labels)
             .x_label_formatter(&|v| if (v - v.round()).abs() < 1e-9 { format!("{v:.0}") } else { String::new() })
             .y_label_formatter(&|v| format!("{v:.ydec$}"))
@@ -245,6 +307,8 @@ pub fn sweep_svg(result: &SweepResult, metric: &str) -> Result<String, String> {
     }
     let value_of = |p: &crate::sweep::SweepPoint| -> Option<f64> {
         match metric {
+            "objective_bps_hz" => Some(p.objective_bps_hz),
+            "min_device_secrecy_rate_bps_hz" => p.min_device_secrecy_rate_bps_hz,
             "avg_secrecy_rate_bps_hz" => Some(p.avg_secrecy_rate_bps_hz),
             "min_sensing_rate_bps_hz" => Some(p.min_sensing_rate_bps_hz),
             "upper_bound_bps_hz" => p.upper_bound_bps_hz,
@@ -256,6 +320,8 @@ pub fn sweep_svg(result: &SweepResult, metric: &str) -> Result<String, String> {
     let interval_of = |p: &crate::sweep::SweepPoint| -> Option<f64> {
         let st = p.statistics.as_ref()?;
         let m = match metric {
+            "objective_bps_hz" => &st.objective_bps_hz,
+            "min_device_secrecy_rate_bps_hz" => st.min_device_secrecy_rate_bps_hz.as_ref()?,
             "avg_secrecy_rate_bps_hz" => &st.avg_secrecy_rate_bps_hz,
             "min_sensing_rate_bps_hz" => &st.min_sensing_rate_bps_hz,
             "upper_bound_bps_hz" => st.upper_bound_bps_hz.as_ref()?,

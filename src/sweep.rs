@@ -97,11 +97,17 @@ pub struct SweepPoint {
     pub value: Value,
     pub algorithm: Algorithm,
     pub status: Status,
-    /// bps/Hz.
+    /// The objective (`metrics.objective_bps_hz`), bps/Hz: the average secrecy rate with one
+    /// device, fact 7's value with several.
+    pub objective_bps_hz: f64,
+    /// bps/Hz (with several devices the sum `Σ_k R̄_k`).
     pub avg_secrecy_rate_bps_hz: f64,
+    /// Several devices: `min_k R̄_k`, bps/Hz.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub min_device_secrecy_rate_bps_hz: Option<f64>,
     /// bps/Hz.
     pub min_sensing_rate_bps_hz: f64,
-    /// bps/Hz; absent when not computed.
+    /// Bound on the objective, bps/Hz; absent when not computed.
     #[serde(skip_serializing_if = "Option::is_none")]
     pub upper_bound_bps_hz: Option<f64>,
     pub iterations: usize,
@@ -117,6 +123,8 @@ impl SweepPoint {
             value,
             algorithm: r.algorithm,
             status: r.status,
+            objective_bps_hz: r.metrics.objective_bps_hz,
+            min_device_secrecy_rate_bps_hz: r.metrics.min_device_secrecy_rate_bps_hz,
             avg_secrecy_rate_bps_hz: r.metrics.avg_secrecy_rate_bps_hz,
             min_sensing_rate_bps_hz: r.metrics.min_sensing_rate_bps_hz,
             upper_bound_bps_hz: r.upper_bound_bps_hz,
@@ -132,8 +140,14 @@ impl SweepPoint {
 pub struct SeedRun {
     pub seed: u64,
     pub status: Status,
+    /// bps/Hz (absent in runs stored before several devices existed: then the average rate).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub objective_bps_hz: Option<f64>,
     /// bps/Hz.
     pub avg_secrecy_rate_bps_hz: f64,
+    /// Several devices: `min_k R̄_k`, bps/Hz.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub min_device_secrecy_rate_bps_hz: Option<f64>,
     /// bps/Hz.
     pub min_sensing_rate_bps_hz: f64,
     /// bps/Hz; absent when not computed.
@@ -144,10 +158,17 @@ pub struct SeedRun {
 }
 
 impl SeedRun {
+    /// The objective, bps/Hz.
+    pub fn objective(&self) -> f64 {
+        self.objective_bps_hz.unwrap_or(self.avg_secrecy_rate_bps_hz)
+    }
+
     pub fn from_result(seed: u64, r: &SolveResult) -> Self {
         SeedRun {
             seed,
             status: r.status,
+            objective_bps_hz: Some(r.metrics.objective_bps_hz),
+            min_device_secrecy_rate_bps_hz: r.metrics.min_device_secrecy_rate_bps_hz,
             avg_secrecy_rate_bps_hz: r.metrics.avg_secrecy_rate_bps_hz,
             min_sensing_rate_bps_hz: r.metrics.min_sensing_rate_bps_hz,
             upper_bound_bps_hz: r.upper_bound_bps_hz,
@@ -182,7 +203,11 @@ pub struct PointStatistics {
     /// Seeds the statistics are taken over: those not `infeasible` (all seeds when every one
     /// is infeasible). An infeasible draw has no solution to average.
     pub counted: usize,
+    pub objective_bps_hz: MetricStats,
     pub avg_secrecy_rate_bps_hz: MetricStats,
+    /// Several devices: `min_k R̄_k`.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub min_device_secrecy_rate_bps_hz: Option<MetricStats>,
     pub min_sensing_rate_bps_hz: MetricStats,
     /// Present when every counted seed computed the bound.
     #[serde(skip_serializing_if = "Option::is_none")]
@@ -251,6 +276,8 @@ pub fn aggregate(value: Value, algorithm: Algorithm, runs: &[SeedRun]) -> SweepP
             value,
             algorithm,
             status: r.status,
+            objective_bps_hz: r.objective(),
+            min_device_secrecy_rate_bps_hz: r.min_device_secrecy_rate_bps_hz,
             avg_secrecy_rate_bps_hz: r.avg_secrecy_rate_bps_hz,
             min_sensing_rate_bps_hz: r.min_sensing_rate_bps_hz,
             upper_bound_bps_hz: r.upper_bound_bps_hz,
@@ -277,6 +304,12 @@ pub fn aggregate(value: Value, algorithm: Algorithm, runs: &[SeedRun]) -> SweepP
     };
     let col = |f: &dyn Fn(&SeedRun) -> f64| metric_stats(runs.iter().map(f).collect(), &counted);
     let secrecy = col(&|r| r.avg_secrecy_rate_bps_hz);
+    let objective = col(&|r| r.objective());
+    let min_device = runs
+        .iter()
+        .all(|r| r.min_device_secrecy_rate_bps_hz.is_some())
+        .then(|| col(&|r| r.min_device_secrecy_rate_bps_hz.unwrap_or(f64::NAN)))
+        .filter(|_| !runs.is_empty());
     let sensing = col(&|r| r.min_sensing_rate_bps_hz);
     let bound_everywhere = runs.iter().zip(&counted).all(|(r, &c)| !c || r.upper_bound_bps_hz.is_some());
     let bound = (bound_everywhere && !runs.is_empty()).then(|| col(&|r| r.upper_bound_bps_hz.unwrap_or(f64::NAN)));
@@ -286,6 +319,8 @@ pub fn aggregate(value: Value, algorithm: Algorithm, runs: &[SeedRun]) -> SweepP
         value,
         algorithm,
         status,
+        objective_bps_hz: objective.mean,
+        min_device_secrecy_rate_bps_hz: min_device.as_ref().map(|m| m.mean),
         avg_secrecy_rate_bps_hz: secrecy.mean,
         min_sensing_rate_bps_hz: sensing.mean,
         upper_bound_bps_hz: bound.as_ref().map(|b| b.mean),
@@ -296,7 +331,9 @@ pub fn aggregate(value: Value, algorithm: Algorithm, runs: &[SeedRun]) -> SweepP
             seeds: runs.iter().map(|r| r.seed).collect(),
             statuses: runs.iter().map(|r| r.status).collect(),
             counted: counted.iter().filter(|&&c| c).count(),
+            objective_bps_hz: objective,
             avg_secrecy_rate_bps_hz: secrecy,
+            min_device_secrecy_rate_bps_hz: min_device,
             min_sensing_rate_bps_hz: sensing,
             upper_bound_bps_hz: bound,
             iterations,
@@ -313,26 +350,58 @@ pub struct SweepResult {
     pub points: Vec<SweepPoint>,
 }
 
+/// Set the field at a dotted path. A segment that is a number indexes an array
+/// (`devices.1.weight`); the array element must exist. Missing objects on the way are created.
 fn set_path(doc: &mut Value, path: &[&str], value: Value) -> Result<(), String> {
     let mut cur = doc;
     for (i, key) in path.iter().enumerate() {
-        let obj = cur.as_object_mut().ok_or_else(|| format!("`{}` is not an object", path[..i].join(".")))?;
-        if i + 1 == path.len() {
-            obj.insert(key.to_string(), value);
-            return Ok(());
-        }
-        cur = obj.entry(key.to_string()).or_insert_with(empty_object);
+        let last = i + 1 == path.len();
+        let here = || if i == 0 { "the scenario".to_string() } else { format!("`{}`", path[..i].join(".")) };
+        cur = match cur {
+            Value::Array(list) => {
+                let index: usize = key.parse().map_err(|_| format!("{} is an array: `{key}` must be an index", here()))?;
+                let len = list.len();
+                let slot = list.get_mut(index).ok_or_else(|| format!("{} has {len} entries, so index {index} does not exist", here()))?;
+                if last {
+                    *slot = value;
+                    return Ok(());
+                }
+                slot
+            }
+            Value::Object(obj) => {
+                if last {
+                    obj.insert(key.to_string(), value);
+                    return Ok(());
+                }
+                if path[i + 1].parse::<usize>().is_ok() && !obj.get(*key).is_some_and(Value::is_array) {
+                    return Err(format!("`{}` must be an array in the base scenario to index it", path[..=i].join(".")));
+                }
+                obj.entry(key.to_string()).or_insert_with(empty_object)
+            }
+            _ => return Err(format!("{} is not an object or an array", here())),
+        };
     }
     Ok(())
 }
+
+/// Top-level fields that are values themselves, so they can be swept by their bare name.
+const TOP_LEVEL_VALUES: [&str; 3] = ["objective", "devices", "device"];
 
 /// Validate a sweep: the base, the parameter path and every value, all problems at once.
 pub fn plan(req: &SweepRequest) -> Result<SweepPlan, Vec<FieldError>> {
     let mut errors = Vec::new();
     let err = |path: &str, message: String| FieldError { path: path.to_string(), message };
     let segments: Vec<&str> = req.parameter.split('.').collect();
-    if req.parameter.is_empty() || segments.iter().any(|s| s.is_empty()) || segments.len() < 2 {
-        errors.push(err("parameter", format!("must be a dotted field path such as `sensing.min_rate_bps_hz`, got `{}`", req.parameter)));
+    let bare_value = segments.len() == 1 && TOP_LEVEL_VALUES.contains(&segments[0]);
+    if req.parameter.is_empty() || segments.iter().any(|s| s.is_empty()) || (segments.len() < 2 && !bare_value) {
+        errors.push(err(
+            "parameter",
+            format!(
+                "must be a dotted field path such as `sensing.min_rate_bps_hz` or `devices.1.weight` (or one of {}), got `{}`",
+                TOP_LEVEL_VALUES.map(|v| format!("`{v}`")).join(", "),
+                req.parameter
+            ),
+        ));
     } else if segments[0] == "solver" && segments.get(1) == Some(&"algorithm") {
         errors.push(err("parameter", "sweep algorithms through `algorithms`, not the parameter".into()));
     }
@@ -438,12 +507,12 @@ pub fn run_offline(plan: &SweepPlan, threads: usize) -> SweepResult {
     SweepResult { parameter: plan.parameter.clone(), points }
 }
 
-/// CSV with a header line; the value column is the JSON text of the value. The last three
-/// columns give the realizations and, for Monte Carlo points, the secrecy rate's standard
-/// deviation and 95% half-width (empty otherwise).
+/// CSV with a header line; the value column is the JSON text of the value. Then the
+/// realizations and, for Monte Carlo points, the secrecy rate's standard deviation and 95%
+/// half-width (empty otherwise); last the objective and, with several devices, `min_k R̄_k`.
 pub fn to_csv(result: &SweepResult) -> String {
     let mut out = String::from(
-        "parameter,value,algorithm,status,avg_secrecy_rate_bps_hz,min_sensing_rate_bps_hz,upper_bound_bps_hz,iterations,solve_ms,realizations,avg_secrecy_rate_std_bps_hz,avg_secrecy_rate_ci95_bps_hz\n",
+        "parameter,value,algorithm,status,avg_secrecy_rate_bps_hz,min_sensing_rate_bps_hz,upper_bound_bps_hz,iterations,solve_ms,realizations,avg_secrecy_rate_std_bps_hz,avg_secrecy_rate_ci95_bps_hz,objective_bps_hz,min_device_secrecy_rate_bps_hz\n",
     );
     let opt = |v: Option<f64>| v.map(|v| v.to_string()).unwrap_or_default();
     for p in &result.points {
@@ -451,7 +520,7 @@ pub fn to_csv(result: &SweepResult) -> String {
         let value = if value.contains(',') || value.contains('"') { format!("\"{}\"", value.replace('"', "\"\"")) } else { value };
         let stats = p.statistics.as_ref();
         out.push_str(&format!(
-            "{},{},{},{},{},{},{},{},{:.3},{},{},{}\n",
+            "{},{},{},{},{},{},{},{},{:.3},{},{},{},{},{}\n",
             result.parameter,
             value,
             p.algorithm.as_str(),
@@ -464,6 +533,8 @@ pub fn to_csv(result: &SweepResult) -> String {
             stats.map_or(1, |s| s.realizations),
             opt(stats.and_then(|s| s.avg_secrecy_rate_bps_hz.std)),
             opt(stats.and_then(|s| s.avg_secrecy_rate_bps_hz.ci95)),
+            p.objective_bps_hz,
+            opt(p.min_device_secrecy_rate_bps_hz),
         ));
     }
     out

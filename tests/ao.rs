@@ -61,7 +61,7 @@ fn assert_feasible(sc: &Scenario, r: &SolveResult) {
     }
     assert!(dist(*q.last().unwrap(), sys.end_m) <= sys.max_step_m * (1.0 + tol));
     assert_eq!(r.transmit_beamformers.len(), sys.slots);
-    for w in &r.transmit_beamformers {
+    for w in (0..sys.slots).map(|s| r.transmit_beamformers.beam(s, 0)) {
         assert_eq!(w.len(), sys.tx_antennas);
         let p: f64 = w.iter().map(|z| z[0] * z[0] + z[1] * z[1]).sum();
         assert!(p <= sys.power_w * (1.0 + tol), "power {p} > {}", sys.power_w);

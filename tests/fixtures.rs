@@ -55,13 +55,14 @@ fn metrics_los_fixture_matches_to_1e9() {
     let m = metrics::evaluate(&sys, &channels, &beams, &receive);
     assert_rel(m.avg_secrecy_rate_bps_hz, exp["avg_secrecy_rate_bps_hz"].as_f64().unwrap(), 1e-9, "avg");
     let p = &m.per_slot;
+    let present = |v: &Option<Vec<f64>>| v.clone().expect("one-device metrics carry every per-slot array");
     for (name, got) in [
-        ("device_rate_bps_hz", &p.device_rate_bps_hz),
-        ("eve_rate_bps_hz", &p.eve_rate_bps_hz),
-        ("secrecy_rate_bps_hz", &p.secrecy_rate_bps_hz),
-        ("sensing_rate_bps_hz", &p.sensing_rate_bps_hz),
-        ("echo_snr_db", &p.echo_snr_db),
-        ("tx_power_dbm", &p.tx_power_dbm),
+        ("device_rate_bps_hz", present(&p.device_rate_bps_hz)),
+        ("eve_rate_bps_hz", present(&p.eve_rate_bps_hz)),
+        ("secrecy_rate_bps_hz", p.secrecy_rate_bps_hz.clone()),
+        ("sensing_rate_bps_hz", p.sensing_rate_bps_hz.clone()),
+        ("echo_snr_db", present(&p.echo_snr_db)),
+        ("tx_power_dbm", present(&p.tx_power_dbm)),
     ] {
         let want = nums(&exp[name]);
         assert_eq!(got.len(), want.len(), "{name} length");

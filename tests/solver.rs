@@ -41,7 +41,7 @@ fn check_result(sc: &Scenario, r: &SolveResult) {
     let mut sum = 0.0;
     for s in 0..s_count {
         let ch = field.at(s, q[s]);
-        let w = cv(&r.transmit_beamformers[s]);
+        let w = cv(r.transmit_beamformers.beam(s, 0));
         let u = cv(&r.receive_beamformers[s]);
         assert_eq!(w.len(), sys.tx_antennas);
         assert_eq!(u.len(), sys.rx_antennas);
@@ -62,8 +62,9 @@ fn check_result(sc: &Scenario, r: &SolveResult) {
         let m = &r.metrics.per_slot;
         // 1e-9 relative, with a 1e-12 bps/Hz floor for rates that are rounding noise around 0.
         let close = |a: f64, b: f64| (a - b).abs() <= 1e-9 * b.abs() + 1e-12;
-        assert!(close(m.device_rate_bps_hz[s], rd), "slot {s}: device rate {} vs {rd}", m.device_rate_bps_hz[s]);
-        assert!(close(m.eve_rate_bps_hz[s], re), "slot {s}: eve rate");
+        let (device_rate, eve_rate) = (m.device_rate_bps_hz.as_ref().unwrap(), m.eve_rate_bps_hz.as_ref().unwrap());
+        assert!(close(device_rate[s], rd), "slot {s}: device rate {} vs {rd}", device_rate[s]);
+        assert!(close(eve_rate[s], re), "slot {s}: eve rate");
         assert!(close(m.secrecy_rate_bps_hz[s], sec), "slot {s}: secrecy");
         assert!(close(m.sensing_rate_bps_hz[s], rs), "slot {s}: sensing");
         if r.status != Status::Infeasible {

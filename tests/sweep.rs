@@ -154,7 +154,7 @@ fn plots_are_valid_svg_with_their_series() {
 use isac_uav::sweep::{aggregate, student_t_975, SeedRun};
 
 fn seed_run(seed: u64, status: Status, secrecy: f64, bound: Option<f64>) -> SeedRun {
-    SeedRun { seed, status, avg_secrecy_rate_bps_hz: secrecy, min_sensing_rate_bps_hz: 5.0 + secrecy, upper_bound_bps_hz: bound, iterations: seed as usize, solve_ms: 10.0 * seed as f64 }
+    SeedRun { seed, status, objective_bps_hz: Some(secrecy), min_device_secrecy_rate_bps_hz: None, avg_secrecy_rate_bps_hz: secrecy, min_sensing_rate_bps_hz: 5.0 + secrecy, upper_bound_bps_hz: bound, iterations: seed as usize, solve_ms: 10.0 * seed as f64 }
 }
 
 /// The aggregation against a hand computation: seeds 1..=5 with secrecy 1, 2, 3, 4 and one

@@ -16,7 +16,9 @@ pub fn paper_preset() -> Scenario {
             tx_power_dbm: 30.0,
         },
         time: Time { slots: 50, slot_duration_s: 0.6 },
-        device: Node { position_m: Some([10.0, 20.0]), track_m: None, noise_dbm: -80.0, rician_k_db: 15.0 },
+        device: Some(Node { position_m: Some([10.0, 20.0]), track_m: None, noise_dbm: -80.0, rician_k_db: 15.0 }),
+        devices: None,
+        objective: Objective::MaxMin,
         target: Node { position_m: Some([30.0, 30.0]), track_m: None, noise_dbm: -80.0, rician_k_db: 5.0 },
         channel: Channel {
             model: ChannelModel::Rician,

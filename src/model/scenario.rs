@@ -21,9 +21,13 @@ pub struct ScenarioInput {
     pub uav: UavInput,
     #[serde(default)]
     pub time: TimeInput,
-    /// The legitimate IoT device.
-    #[serde(default)]
-    pub device: NodeInput,
+    /// The legitimate IoT device (one device). At most one of `device` and `devices`; neither:
+    /// the preset device.
+    pub device: Option<NodeInput>,
+    /// Several IoT devices served by TDMA inside each slot (MODEL.md §8), 1..=64 entries.
+    pub devices: Option<Vec<DeviceInput>>,
+    /// What to maximise with several devices: `"max_min"` (default) or `"weighted_sum"`.
+    pub objective: Option<Objective>,
     /// The untrusted target: sensed, and a potential eavesdropper.
     #[serde(default)]
     pub target: NodeInput,
@@ -93,6 +97,48 @@ pub struct NodeInput {
     /// Rician factor K of this node's link in dB, [-100, 100]. Preset 15 (device) / 5 (target).
     #[schema(example = 15.0)]
     pub rician_k_db: Option<f64>,
+}
+
+/// One of several devices: the fields of a node plus its weight.
+#[derive(Debug, Clone, Default, Deserialize, Serialize, ToSchema)]
+#[serde(deny_unknown_fields)]
+pub struct DeviceInput {
+    /// Static horizontal position `[x, y]` in m. At most one of `position_m` and `track_m`;
+    /// neither: the preset device position.
+    #[schema(value_type = Option<[f64; 2]>, example = json!([10.0, 20.0]))]
+    pub position_m: Option<Point2>,
+    /// Horizontal position per slot, exactly `time.slots` points `[x, y]` in m.
+    #[schema(value_type = Option<Vec<[f64; 2]>>)]
+    pub track_m: Option<Vec<Point2>>,
+    /// Receiver noise power σ² in dBm, [-200, 50]. Preset −80.
+    #[schema(example = -80.0)]
+    pub noise_dbm: Option<f64>,
+    /// Rician factor K of this device's link in dB, [-100, 100]. Preset 15.
+    #[schema(example = 15.0)]
+    pub rician_k_db: Option<f64>,
+    /// Weight `w_k > 0`, finite, at most 1e6. `max_min` maximises `min_k R̄_k / w_k`,
+    /// `weighted_sum` maximises `Σ_k w_k R̄_k`. Preset 1.
+    #[schema(example = 1.0)]
+    pub weight: Option<f64>,
+}
+
+/// The objective with several devices (MODEL.md §8).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Deserialize, Serialize, ToSchema)]
+#[serde(rename_all = "snake_case")]
+pub enum Objective {
+    /// Weighted fairness: maximise `min_k R̄_k / w_k`.
+    MaxMin,
+    /// Maximise `Σ_k w_k R̄_k`.
+    WeightedSum,
+}
+
+impl Objective {
+    pub fn as_str(self) -> &'static str {
+        match self {
+            Objective::MaxMin => "max_min",
+            Objective::WeightedSum => "weighted_sum",
+        }
+    }
 }
 
 /// Small-scale channel model.
@@ -207,7 +253,13 @@ pub struct SolverInput {
 pub struct Scenario {
     pub uav: Uav,
     pub time: Time,
-    pub device: Node,
+    /// Present for a one-device scenario.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub device: Option<Node>,
+    /// Present for a scenario written with `devices` (even with one entry).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub devices: Option<Vec<Device>>,
+    pub objective: Objective,
     pub target: Node,
     pub channel: Channel,
     pub sensing: Sensing,
@@ -263,6 +315,39 @@ impl Node {
 
     pub fn is_static(&self) -> bool {
         self.track_m.is_none()
+    }
+}
+
+/// One of several devices, expanded.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, ToSchema)]
+#[serde(deny_unknown_fields)]
+pub struct Device {
+    #[serde(skip_serializing_if = "Option::is_none")]
+    #[schema(value_type = Option<[f64; 2]>)]
+    pub position_m: Option<Point2>,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    #[schema(value_type = Option<Vec<[f64; 2]>>)]
+    pub track_m: Option<Vec<Point2>>,
+    pub noise_dbm: f64,
+    pub rician_k_db: f64,
+    pub weight: f64,
+}
+
+impl Device {
+    /// The device as a node (its weight aside).
+    pub fn node(&self) -> Node {
+        Node { position_m: self.position_m, track_m: self.track_m.clone(), noise_dbm: self.noise_dbm, rician_k_db: self.rician_k_db }
+    }
+}
+
+impl Scenario {
+    /// Every device with its weight: the one `device` (weight 1) or the `devices` array.
+    pub fn device_nodes(&self) -> Vec<(Node, f64)> {
+        match (&self.devices, &self.device) {
+            (Some(list), _) => list.iter().map(|d| (d.node(), d.weight)).collect(),
+            (None, Some(node)) => vec![(node.clone(), 1.0)],
+            (None, None) => unreachable!("validated scenario has a device"),
+        }
     }
 }
 

@@ -1,6 +1,6 @@
 //! A validated scenario in the solver's units: watts, linear gains, per-slot node positions.
 
-use super::scenario::{Algorithm, Beamforming, ChannelModel, Point2, Scenario};
+use super::scenario::{Algorithm, Beamforming, ChannelModel, Objective, Point2, Scenario};
 use super::units::{db_to_lin, dbm_to_w};
 
 /// Everything the solvers need, derived once from a validated [`Scenario`].
@@ -17,11 +17,14 @@ pub struct System {
     pub spacing_wavelengths: f64,
     /// Transmit power budget P in W (`||w||² ≤ P`).
     pub power_w: f64,
-    /// Device position per slot, length `slots`.
+    /// Position per slot (length `slots`) of the device this system's channels serve: device 0
+    /// as built, device `k` after [`System::for_device`].
     pub device_m: Vec<Point2>,
     /// Target (Eve) position per slot, length `slots`.
     pub target_m: Vec<Point2>,
+    /// The served device and the target are both static.
     pub static_nodes: bool,
+    pub target_static: bool,
     pub noise_device_w: f64,
     pub noise_eve_w: f64,
     pub noise_echo_w: f64,
@@ -30,6 +33,14 @@ pub struct System {
     pub rician_k_target: f64,
     pub model: ChannelModel,
     pub seed: u64,
+    /// ChaCha20 stream of the served device's scatter (MODEL.md §8: 0 for device 0, `2 + k`
+    /// for device `k ≥ 1`).
+    pub device_stream: u64,
+    /// Every device (one for a `device` scenario).
+    pub devices: Vec<DeviceLink>,
+    /// The scenario used `devices` (the result then has the shape of MODEL.md §8).
+    pub multi_device: bool,
+    pub objective: Objective,
     /// ρ: power gain at 1 m (linear).
     pub ref_gain: f64,
     /// κ: communication path-loss exponent.
@@ -48,9 +59,65 @@ pub struct System {
     pub upper_bound: bool,
 }
 
+/// One device's link parameters in solver units.
+#[derive(Debug, Clone)]
+pub struct DeviceLink {
+    /// Position per slot, length `slots`.
+    pub position_m: Vec<Point2>,
+    pub is_static: bool,
+    pub noise_w: f64,
+    /// Rician factor (linear).
+    pub rician_k: f64,
+    /// `w_k > 0`.
+    pub weight: f64,
+    /// Scatter stream (see [`System::device_stream`]).
+    pub stream: u64,
+}
+
+/// The scatter stream of device `k` (0-based): streams 1 and 2 belong to the target.
+pub fn device_stream(k: usize) -> u64 {
+    if k == 0 {
+        0
+    } else {
+        2 + k as u64
+    }
+}
+
 impl System {
+    /// The same system with its device-specific fields (`device_m`, noise, Rician factor,
+    /// scatter stream) set to device `k`'s: every single-device routine then serves device `k`.
+    pub fn for_device(&self, k: usize) -> System {
+        let d = &self.devices[k];
+        System {
+            device_m: d.position_m.clone(),
+            static_nodes: d.is_static && self.target_static,
+            noise_device_w: d.noise_w,
+            rician_k_device: d.rician_k,
+            device_stream: d.stream,
+            ..self.clone()
+        }
+    }
+
+    pub fn device_count(&self) -> usize {
+        self.devices.len()
+    }
+
     pub fn new(sc: &Scenario) -> Self {
         let slots = sc.time.slots;
+        let devices: Vec<DeviceLink> = sc
+            .device_nodes()
+            .into_iter()
+            .enumerate()
+            .map(|(k, (node, weight))| DeviceLink {
+                position_m: (0..slots).map(|s| node.at(s)).collect(),
+                is_static: node.is_static(),
+                noise_w: dbm_to_w(node.noise_dbm),
+                rician_k: db_to_lin(node.rician_k_db),
+                weight,
+                stream: device_stream(k),
+            })
+            .collect();
+        let first = devices[0].clone();
         System {
             slots,
             altitude_m: sc.uav.altitude_m,
@@ -61,16 +128,21 @@ impl System {
             rx_antennas: sc.uav.rx_antennas,
             spacing_wavelengths: sc.uav.antenna_spacing_wavelengths,
             power_w: dbm_to_w(sc.uav.tx_power_dbm),
-            device_m: (0..slots).map(|s| sc.device.at(s)).collect(),
+            device_m: first.position_m.clone(),
             target_m: (0..slots).map(|s| sc.target.at(s)).collect(),
-            static_nodes: sc.device.is_static() && sc.target.is_static(),
-            noise_device_w: dbm_to_w(sc.device.noise_dbm),
+            static_nodes: first.is_static && sc.target.is_static(),
+            target_static: sc.target.is_static(),
+            noise_device_w: first.noise_w,
             noise_eve_w: dbm_to_w(sc.target.noise_dbm),
             noise_echo_w: dbm_to_w(sc.sensing.noise_dbm),
-            rician_k_device: db_to_lin(sc.device.rician_k_db),
+            rician_k_device: first.rician_k,
             rician_k_target: db_to_lin(sc.target.rician_k_db),
             model: sc.channel.model,
             seed: sc.channel.seed,
+            device_stream: first.stream,
+            multi_device: sc.devices.is_some(),
+            objective: sc.objective,
+            devices,
             ref_gain: db_to_lin(sc.channel.ref_path_loss_db),
             kappa: sc.channel.path_loss_exponent,
             alpha: sc.sensing.path_loss_exponent,

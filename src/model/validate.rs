@@ -83,11 +83,20 @@ fn arrays_in_place_of_objects(value: &serde_json::Value) -> Vec<FieldError> {
         serde_json::Value::Array(_) => {
             vec![FieldError { path: String::new(), message: "a scenario must be a JSON object, got an array".into() }]
         }
-        serde_json::Value::Object(sections) => sections
-            .iter()
-            .filter(|(_, v)| v.is_array())
-            .map(|(k, _)| FieldError { path: k.clone(), message: "must be an object, got an array".into() })
-            .collect(),
+        serde_json::Value::Object(sections) => {
+            let mut errors: Vec<FieldError> = sections
+                .iter()
+                .filter(|(k, v)| v.is_array() && k.as_str() != "devices")
+                .map(|(k, _)| FieldError { path: k.clone(), message: "must be an object, got an array".into() })
+                .collect();
+            if let Some(serde_json::Value::Array(list)) = sections.get("devices") {
+                errors.extend(list.iter().enumerate().filter(|(_, v)| v.is_array()).map(|(i, _)| FieldError {
+                    path: format!("devices[{i}]"),
+                    message: "must be an object, got an array".into(),
+                }));
+            }
+            errors
+        }
         _ => Vec::new(),
     }
 }
@@ -205,6 +214,10 @@ impl Checker {
 pub const MAX_COORD_M: f64 = 1.0e6;
 pub const MAX_ANTENNAS: i64 = 256;
 pub const MAX_SLOTS: i64 = 5000;
+/// Devices of one scenario at most (MODEL.md §8).
+pub const MAX_DEVICES: usize = 64;
+/// Largest device weight: beyond it the weights' ratio, not the rates, decides everything.
+pub const MAX_WEIGHT: f64 = 1.0e6;
 
 /// Fill in the preset and check every field. Returns all problems at once.
 pub fn expand(input: &ScenarioInput) -> Result<Scenario, Vec<FieldError>> {
@@ -264,7 +277,38 @@ pub fn expand(input: &ScenarioInput) -> Result<Scenario, Vec<FieldError>> {
     };
     let slots_ok = !ck.errors.iter().any(|e| e.path == "time.slots");
 
-    let device = node(&mut ck, "device", &input.device, &p.device, time.slots, slots_ok);
+    let preset_device = p.device.clone().expect("the preset has one device");
+    let (device, devices) = match (&input.device, &input.devices) {
+        (Some(_), Some(_)) => {
+            ck.push("devices", "give at most one of `device` and `devices`".to_string());
+            (None, None)
+        }
+        (None, Some(list)) => {
+            if list.is_empty() || list.len() > MAX_DEVICES {
+                ck.push("devices", format!("must have 1..={MAX_DEVICES} devices, got {}", list.len()));
+            }
+            let expanded = list
+                .iter()
+                .enumerate()
+                .map(|(i, d)| {
+                    let path = format!("devices[{i}]");
+                    let as_node = NodeInput { position_m: d.position_m, track_m: d.track_m.clone(), noise_dbm: d.noise_dbm, rician_k_db: d.rician_k_db };
+                    let n = node(&mut ck, &path, &as_node, &preset_device, time.slots, slots_ok);
+                    let weight = d.weight.unwrap_or(1.0);
+                    if !weight.is_finite() || weight <= 0.0 || weight > MAX_WEIGHT {
+                        ck.push(&format!("{path}.weight"), format!("must be a finite number in (0, {MAX_WEIGHT}], got {weight}"));
+                    }
+                    Device { position_m: n.position_m, track_m: n.track_m, noise_dbm: n.noise_dbm, rician_k_db: n.rician_k_db, weight }
+                })
+                .collect();
+            (None, Some(expanded))
+        }
+        (given, None) => {
+            let input = given.clone().unwrap_or_default();
+            (Some(node(&mut ck, "device", &input, &preset_device, time.slots, slots_ok)), None)
+        }
+    };
+    let objective = input.objective.unwrap_or(p.objective);
     let target = node(&mut ck, "target", &input.target, &p.target, time.slots, slots_ok);
 
     let c = &input.channel;
@@ -348,7 +392,7 @@ pub fn expand(input: &ScenarioInput) -> Result<Scenario, Vec<FieldError>> {
     };
 
     if ck.errors.is_empty() {
-        Ok(Scenario { uav, time, device, target, channel, sensing, solver })
+        Ok(Scenario { uav, time, device, devices, objective, target, channel, sensing, solver })
     } else {
         Err(ck.errors)
     }

@@ -135,6 +135,32 @@ fn transport(w: &CVec, from: &SlotChannel, to: &SlotChannel, power_w: f64) -> Op
     Some(out)
 }
 
+/// The `sca` beam of slot `s` carried from `from` to `to`: the best feasible one of the
+/// transported beam, the untouched beam and the sensing-constrained MRT beam at `to`; `None`
+/// if none meets power and sensing there.
+pub fn sub_slot_candidate(field: &ChannelField<'_>, s: usize, from: Point2, to: Point2, w: &CVec) -> Option<CVec> {
+    let power_w = field.sys.power_w;
+    let ch_to = field.at(s, to);
+    let ch_from = field.at(s, from);
+    let mut best: Option<(CVec, f64)> = None;
+    let mut consider = |w: CVec| {
+        if sca::feasible(&ch_to, &w, power_w, FEASIBILITY_TOL) {
+            let v = sca::slot_value(&ch_to, &w);
+            if best.as_ref().is_none_or(|b| v > b.1) {
+                best = Some((w, v));
+            }
+        }
+    };
+    if let Some(t) = transport(w, &ch_from, &ch_to, power_w) {
+        consider(t);
+    }
+    consider(w.clone());
+    if let Some(m) = mrt_beam(&ch_to, power_w) {
+        consider(m);
+    }
+    best.map(|(w, _)| w)
+}
+
 impl<'f, 'a> Ao<'f, 'a> {
     /// Initial state on the (feasible) trajectory `q`; `None` if some slot cannot meet sensing.
     pub fn new(field: &'f ChannelField<'a>, region: &'f FeasibleRegion, mode: Beamforming, q: Vec<Point2>) -> Option<Self> {
@@ -228,7 +254,6 @@ impl<'f, 'a> Ao<'f, 'a> {
     /// Beams at the candidate trajectory `q1` and their per-slot values; `None` if some slot has
     /// no feasible beam.
     fn candidate_beams(&self, q1: &[Point2]) -> Option<(Vec<CVec>, Vec<f64>)> {
-        let sys = self.field.sys;
         match self.mode {
             Beamforming::Exact => {
                 let w = beams_for(self.field, BeamRule::Exact, q1)?;
@@ -239,27 +264,9 @@ impl<'f, 'a> Ao<'f, 'a> {
                 let mut ws = Vec::with_capacity(q1.len());
                 let mut vs = Vec::with_capacity(q1.len());
                 for (s, &p) in q1.iter().enumerate() {
-                    let to = self.field.at(s, p);
-                    let from = self.field.at(s, self.q[s]);
-                    let mut best: Option<(CVec, f64)> = None;
-                    let mut consider = |w: CVec| {
-                        if sca::feasible(&to, &w, sys.power_w, FEASIBILITY_TOL) {
-                            let v = sca::slot_value(&to, &w);
-                            if best.as_ref().is_none_or(|b| v > b.1) {
-                                best = Some((w, v));
-                            }
-                        }
-                    };
-                    if let Some(w) = transport(&self.w[s], &from, &to, sys.power_w) {
-                        consider(w);
-                    }
-                    consider(self.w[s].clone());
-                    if let Some(w) = mrt_beam(&to, sys.power_w) {
-                        consider(w);
-                    }
-                    let (w, v) = best?;
+                    let w = sub_slot_candidate(self.field, s, self.q[s], p, &self.w[s])?;
+                    vs.push(sca::slot_value(&self.field.at(s, p), &w));
                     ws.push(w);
-                    vs.push(v);
                 }
                 Some((ws, vs))
             }

@@ -386,5 +386,6 @@ pub fn hover_bound_with_extra_seeds(field: &ChannelField<'_>, seeds: &[Point2], 
         grid_points,
         searches,
         per_slot_bps_hz: per_slot,
+        per_device_slot_bps_hz: None,
     })
 }

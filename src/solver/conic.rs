@@ -59,6 +59,9 @@ pub enum ConicStatus {
 pub struct ConicSolution {
     pub status: ConicStatus,
     pub x: Vec<f64>,
+    /// Dual variables, one per constraint row in the order the rows were added (see
+    /// [`ConicProgram::rows_so_far`]); for an `e ≥ 0` row, the multiplier `≥ 0` of that row.
+    pub z: Vec<f64>,
     pub objective: f64,
     pub iterations: u32,
 }
@@ -96,6 +99,12 @@ impl ConicProgram {
             b: Vec::new(),
             cones: Vec::new(),
         }
+    }
+
+    /// Constraint rows added so far: the index of the next row, to find its dual in
+    /// [`ConicSolution::z`].
+    pub fn rows_so_far(&self) -> usize {
+        self.b.len()
     }
 
     /// Adds `coef·x[i]` to the linear objective (minimised).
@@ -195,6 +204,7 @@ impl ConicProgram {
                 return ConicSolution {
                     status: ConicStatus::Failed("rejected problem data"),
                     x: vec![f64::NAN; self.n],
+                    z: vec![f64::NAN; m],
                     objective: f64::NAN,
                     iterations: 0,
                 }
@@ -218,7 +228,7 @@ impl ConicProgram {
             SolverStatus::CallbackTerminated => ConicStatus::Failed("terminated by callback"),
             SolverStatus::Unsolved => ConicStatus::Failed("not run"),
         };
-        ConicSolution { status, x: sol.x.clone(), objective: sol.obj_val, iterations: sol.iterations }
+        ConicSolution { status, x: sol.x.clone(), z: sol.z.clone(), objective: sol.obj_val, iterations: sol.iterations }
     }
 }
 

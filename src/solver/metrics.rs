@@ -7,31 +7,56 @@ use crate::channel::{CVec, SlotChannel};
 use crate::model::units::{lin_to_db, w_to_dbm};
 use crate::model::System;
 
-/// Arrays of S numbers, one per slot.
+/// Arrays of S numbers, one per slot. With several devices (MODEL.md §8) the result's
+/// `metrics.per_slot` has only `secrecy_rate_bps_hz` (`Σ_k a[k,s]·R[k,s]`) and
+/// `sensing_rate_bps_hz` (the smallest over the slot's beams); each `metrics.per_device[k]`
+/// has all six, for device `k`'s sub-slot.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize, ToSchema)]
 pub struct PerSlot {
-    /// `[log2(1+γ_d) − log2(1+γ_e)]⁺`, bps/Hz.
+    /// `[log2(1+γ_d) − log2(1+γ_e)]⁺`, bps/Hz (per device: times its fraction `a[k,s]`).
     pub secrecy_rate_bps_hz: Vec<f64>,
     /// `log2(1+γ_d)`, bps/Hz.
-    pub device_rate_bps_hz: Vec<f64>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub device_rate_bps_hz: Option<Vec<f64>>,
     /// `log2(1+γ_e)`, the eavesdropper's rate, bps/Hz.
-    pub eve_rate_bps_hz: Vec<f64>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub eve_rate_bps_hz: Option<Vec<f64>>,
     /// `log2(1+γ_s)`, bps/Hz.
     pub sensing_rate_bps_hz: Vec<f64>,
     /// Echo SNR `γ_s`, dB.
-    pub echo_snr_db: Vec<f64>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub echo_snr_db: Option<Vec<f64>>,
     /// `||w||²`, dBm.
-    pub tx_power_dbm: Vec<f64>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub tx_power_dbm: Option<Vec<f64>>,
+}
+
+/// One device's metrics in a multi-device result.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, ToSchema)]
+pub struct DeviceMetrics {
+    /// `R̄_k = (1/S) Σ_s a[k,s]·R[k,s]`, bps/Hz.
+    pub avg_secrecy_rate_bps_hz: f64,
+    /// `secrecy_rate_bps_hz` is `a[k,s]·R[k,s]`; the other arrays hold during the sub-slot.
+    pub per_slot: PerSlot,
 }
 
 /// Metrics of a trajectory with its beams.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize, ToSchema)]
 pub struct Metrics {
-    /// The objective: average of the per-slot secrecy rates, bps/Hz.
+    /// The objective's value, bps/Hz: the average secrecy rate with one device; with several
+    /// `min_k R̄_k / w_k` (`max_min`) or `Σ_k w_k R̄_k` (`weighted_sum`).
+    pub objective_bps_hz: f64,
+    /// Average of the per-slot secrecy rates, bps/Hz (with several devices `Σ_k R̄_k`).
     pub avg_secrecy_rate_bps_hz: f64,
     /// Smallest per-slot sensing rate, bps/Hz.
     pub min_sensing_rate_bps_hz: f64,
+    /// Several devices: `min_k R̄_k`, bps/Hz.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub min_device_secrecy_rate_bps_hz: Option<f64>,
     pub per_slot: PerSlot,
+    /// Several devices: one entry per device, in the order of `devices`.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub per_device: Option<Vec<DeviceMetrics>>,
 }
 
 /// The objective from per-slot values: `(1/S) Σ [v_s]⁺`, bps/Hz.
@@ -87,16 +112,20 @@ pub fn evaluate(sys: &System, channels: &[SlotChannel], transmit: &[CVec], recei
     let col = |f: &dyn Fn(&SlotMetrics) -> f64| per.iter().map(f).collect::<Vec<f64>>();
     let secrecy = col(&|m| m.secrecy_rate());
     let sensing = col(&|m| m.sensing_rate());
+    let avg = secrecy.iter().sum::<f64>() / secrecy.len().max(1) as f64;
     Metrics {
-        avg_secrecy_rate_bps_hz: secrecy.iter().sum::<f64>() / secrecy.len().max(1) as f64,
+        objective_bps_hz: avg,
+        avg_secrecy_rate_bps_hz: avg,
         min_sensing_rate_bps_hz: sensing.iter().copied().fold(f64::INFINITY, f64::min),
+        min_device_secrecy_rate_bps_hz: None,
         per_slot: PerSlot {
-            device_rate_bps_hz: col(&|m| m.device_rate()),
-            eve_rate_bps_hz: col(&|m| m.eve_rate()),
-            echo_snr_db: col(&|m| lin_to_db(m.echo_snr)),
-            tx_power_dbm: col(&|m| w_to_dbm(m.power_w)),
+            device_rate_bps_hz: Some(col(&|m| m.device_rate())),
+            eve_rate_bps_hz: Some(col(&|m| m.eve_rate())),
+            echo_snr_db: Some(col(&|m| lin_to_db(m.echo_snr))),
+            tx_power_dbm: Some(col(&|m| w_to_dbm(m.power_w))),
             secrecy_rate_bps_hz: secrecy,
             sensing_rate_bps_hz: sensing,
         },
+        per_device: None,
     }
 }

@@ -6,15 +6,18 @@
 //! through exactly this API; nothing here depends on the service.
 
 pub mod ao;
+pub mod ao_multi;
 pub mod baselines;
 pub mod beam;
 pub mod bound;
 pub mod conic;
 pub mod joint;
 pub mod metrics;
+pub mod multi;
 pub mod receive;
 pub mod region;
 pub mod sca;
+pub mod schedule;
 pub mod trajectory;
 
 use std::sync::atomic::{AtomicBool, Ordering};
@@ -25,7 +28,7 @@ use serde::{Deserialize, Serialize};
 use utoipa::ToSchema;
 
 use crate::channel::{CVec, ChannelField};
-use crate::model::{Point2, Scenario, System};
+use crate::model::{Objective, Point2, Scenario, System};
 pub use metrics::Metrics;
 
 /// How a solve ended (MODEL.md §6). Not converging is a status, not an error.
@@ -212,8 +215,12 @@ pub struct BoundInfo {
     pub grid_points: usize,
     /// Distinct per-slot searches run (static nodes share one).
     pub searches: usize,
-    /// Per-slot maxima `max F_s`, bps/Hz.
+    /// Per-slot maxima `max F_s`, bps/Hz; with several devices the bound's per-slot terms
+    /// (`max_k w_k M_{k,s}`, or `max_k (λ_k/w_k) M_{k,s}` for `max_min`), whose mean is the bound.
     pub per_slot_bps_hz: Vec<f64>,
+    /// Several devices: `M_{k,s}` of MODEL.md fact 8, K arrays of S maxima, bps/Hz.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub per_device_slot_bps_hz: Option<Vec<Vec<f64>>>,
 }
 
 /// Per-slot channel vectors, for re-checking every number (`--channels`).
@@ -225,6 +232,46 @@ pub struct SlotChannels {
     pub h_e: Vec<[f64; 2]>,
     #[schema(value_type = Vec<[f64; 2]>)]
     pub h_r: Vec<[f64; 2]>,
+    /// Several devices: each device's `h_d` (K arrays of Nt); `h_d` is device 0's.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    #[schema(value_type = Option<Vec<Vec<[f64; 2]>>>)]
+    pub h_d_devices: Option<Vec<Vec<[f64; 2]>>>,
+}
+
+/// Transmit beams: S arrays of Nt `[re, im]` with one device; with several (MODEL.md §8) S
+/// arrays of K arrays of Nt `[re, im]`, the beam of each sub-slot.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, ToSchema)]
+#[serde(untagged)]
+pub enum TransmitBeamformers {
+    #[schema(value_type = Vec<Vec<[f64; 2]>>)]
+    PerSlot(Vec<Vec<[f64; 2]>>),
+    #[schema(value_type = Vec<Vec<Vec<[f64; 2]>>>)]
+    PerSubSlot(Vec<Vec<Vec<[f64; 2]>>>),
+}
+
+impl TransmitBeamformers {
+    /// Slots.
+    pub fn len(&self) -> usize {
+        match self {
+            TransmitBeamformers::PerSlot(v) => v.len(),
+            TransmitBeamformers::PerSubSlot(v) => v.len(),
+        }
+    }
+
+    pub fn is_empty(&self) -> bool {
+        self.len() == 0
+    }
+
+    /// Beam of slot `s` for device `k` (`k` must be 0 with one device).
+    pub fn beam(&self, s: usize, k: usize) -> &[[f64; 2]] {
+        match self {
+            TransmitBeamformers::PerSlot(v) => {
+                assert_eq!(k, 0, "a one-device result has one beam per slot");
+                &v[s]
+            }
+            TransmitBeamformers::PerSubSlot(v) => &v[s][k],
+        }
+    }
 }
 
 /// The result document of MODEL.md §6.
@@ -239,17 +286,22 @@ pub struct SolveResult {
     #[schema(value_type = Vec<[f64; 2]>)]
     pub trajectory_m: Vec<Point2>,
     pub altitude_m: f64,
-    /// S arrays of Nt complex weights `[re, im]` (√W).
-    #[schema(value_type = Vec<Vec<[f64; 2]>>)]
-    pub transmit_beamformers: Vec<Vec<[f64; 2]>>,
+    /// Several devices: the objective the schedule maximises.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub objective: Option<Objective>,
+    /// Several devices: S arrays of K fractions `a[k,s]` (each row sums to 1).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub schedule: Option<Vec<Vec<f64>>>,
+    /// Complex weights `[re, im]` (√W): S arrays of Nt, or with `devices` S arrays of K arrays of Nt.
+    pub transmit_beamformers: TransmitBeamformers,
     /// S arrays of Nr complex weights `[re, im]`, unit norm (MRC).
     #[schema(value_type = Vec<Vec<[f64; 2]>>)]
     pub receive_beamformers: Vec<Vec<[f64; 2]>>,
     pub metrics: Metrics,
-    /// Hover upper bound on the average secrecy rate, bps/Hz.
+    /// Upper bound on the objective (MODEL.md facts 6 and 8), bps/Hz.
     #[serde(skip_serializing_if = "Option::is_none")]
     pub upper_bound_bps_hz: Option<f64>,
-    /// `upper_bound_bps_hz − avg_secrecy_rate_bps_hz`, bps/Hz.
+    /// `upper_bound_bps_hz − metrics.objective_bps_hz`, bps/Hz.
     #[serde(skip_serializing_if = "Option::is_none")]
     pub gap_bps_hz: Option<f64>,
     #[serde(skip_serializing_if = "Option::is_none")]
@@ -321,31 +373,81 @@ pub fn solve(
     options: ReportOptions,
 ) -> SolveResult {
     let sys = System::new(scenario);
+    if sys.device_count() > 1 {
+        return solve_devices(&sys, control, observer, options);
+    }
     let field = ChannelField::new(&sys);
-    solve_system(&field, control, observer, options)
+    if !sys.multi_device {
+        return solve_system(&field, control, observer, options);
+    }
+    // One device written as `devices`: the one-device solve (MODEL.md §8 reduces to §1–7
+    // exactly), reported in the multi-device shape with the objective scaled by its weight.
+    let scale = objective_scale(&sys);
+    let mut scaled = |r: &IterationRecord| observer.on_iteration(&IterationRecord { objective_bps_hz: r.objective_bps_hz * scale, ..*r });
+    let r = solve_system(&field, control, &mut scaled, options);
+    as_devices(r, &sys)
+}
+
+/// With one device of weight `w`: `max_min` reports `R̄/w`, `weighted_sum` `w·R̄`.
+fn objective_scale(sys: &System) -> f64 {
+    let w = sys.devices[0].weight;
+    match sys.objective {
+        Objective::MaxMin => 1.0 / w,
+        Objective::WeightedSum => w,
+    }
+}
+
+/// A one-device result in the shape of MODEL.md §8 (`schedule`, per-sub-slot beams,
+/// `per_device`), for a scenario that used `devices` with one entry.
+fn as_devices(mut r: SolveResult, sys: &System) -> SolveResult {
+    let scale = objective_scale(sys);
+    let slots = r.trajectory_m.len();
+    r.objective = Some(sys.objective);
+    r.schedule = Some(vec![vec![1.0]; slots]);
+    if let TransmitBeamformers::PerSlot(beams) = r.transmit_beamformers {
+        r.transmit_beamformers = TransmitBeamformers::PerSubSlot(beams.into_iter().map(|w| vec![w]).collect());
+    }
+    let m = &mut r.metrics;
+    m.per_device = Some(vec![metrics::DeviceMetrics { avg_secrecy_rate_bps_hz: m.avg_secrecy_rate_bps_hz, per_slot: m.per_slot.clone() }]);
+    m.per_slot = metrics::PerSlot {
+        secrecy_rate_bps_hz: m.per_slot.secrecy_rate_bps_hz.clone(),
+        sensing_rate_bps_hz: m.per_slot.sensing_rate_bps_hz.clone(),
+        device_rate_bps_hz: None,
+        eve_rate_bps_hz: None,
+        echo_snr_db: None,
+        tx_power_dbm: None,
+    };
+    m.min_device_secrecy_rate_bps_hz = Some(m.avg_secrecy_rate_bps_hz);
+    m.objective_bps_hz = m.avg_secrecy_rate_bps_hz * scale;
+    r.upper_bound_bps_hz = r.upper_bound_bps_hz.map(|u| u * scale);
+    r.gap_bps_hz = r.upper_bound_bps_hz.map(|u| u - r.metrics.objective_bps_hz);
+    if let Some(b) = r.bound.as_mut() {
+        b.per_device_slot_bps_hz = Some(vec![b.per_slot_bps_hz.iter().map(|v| v.max(0.0)).collect()]);
+        b.per_slot_bps_hz = b.per_slot_bps_hz.iter().map(|v| v.max(0.0) * scale).collect();
+    }
+    for c in r.convergence.iter_mut() {
+        c.objective_bps_hz *= scale;
+    }
+    if let Some(ch) = r.channels.as_mut() {
+        for c in ch.iter_mut() {
+            c.h_d_devices = Some(vec![c.h_d.clone()]);
+        }
+    }
+    r
 }
 
 /// Rounds of disc tightening before the start is declared infeasible.
 const MAX_TIGHTENING_ROUNDS: usize = 8;
 
-/// Solve on an already built channel field.
-pub fn solve_system(
-    field: &ChannelField<'_>,
-    control: &Control,
-    observer: &mut dyn Observer,
-    options: ReportOptions,
-) -> SolveResult {
-    use crate::model::Algorithm;
-    let sys = field.sys;
-    let mut region = match region::FeasibleRegion::new(field) {
-        Ok(r) => r,
-        Err(inf) => return infeasible_result(field, control, inf, options),
-    };
+/// The feasible set and the projected straight line (the first start of every algorithm), or
+/// why there is none.
+fn feasible_start(field: &ChannelField<'_>, control: &Control) -> Result<(region::FeasibleRegion, Vec<Point2>), Infeasibility> {
+    let mut region = region::FeasibleRegion::new(field)?;
     // With Rician fading the discs use gains frozen on the straight line; tighten any disc
     // whose projected point misses sensing under the true channel, and project again.
     let mut line = None;
     for _ in 0..MAX_TIGHTENING_ROUNDS {
-        match region.project(&region::straight_line(sys), control) {
+        match region.project(&region::straight_line(field.sys), control) {
             Some(q) => {
                 let changed = region.tighten(field, &q);
                 line = Some(q);
@@ -359,9 +461,24 @@ pub fn solve_system(
             }
         }
     }
-    let line = match line {
-        Some(q) if joint::beams_for(field, joint::BeamRule::Exact, &q).is_some() => q,
-        _ => return infeasible_result(field, control, region.diagnose(field, control), options),
+    match line {
+        Some(q) if joint::beams_for(field, joint::BeamRule::Exact, &q).is_some() => Ok((region, q)),
+        _ => Err(region.diagnose(field, control)),
+    }
+}
+
+/// Solve on an already built channel field (one device).
+pub fn solve_system(
+    field: &ChannelField<'_>,
+    control: &Control,
+    observer: &mut dyn Observer,
+    options: ReportOptions,
+) -> SolveResult {
+    use crate::model::Algorithm;
+    let sys = field.sys;
+    let (region, line) = match feasible_start(field, control) {
+        Ok(x) => x,
+        Err(inf) => return infeasible_result(field, control, inf, options),
     };
     let needs_hover = matches!(sys.algorithm, Algorithm::Joint | Algorithm::Hover);
     let hover = if needs_hover { baselines::hover_trajectory(field, &region, &line, control) } else { None };
@@ -413,7 +530,9 @@ fn finish(
         algorithm: sys.algorithm,
         beamforming: sys.beamforming,
         altitude_m: sys.altitude_m,
-        transmit_beamformers: solution.transmit.iter().map(to_pairs).collect(),
+        objective: None,
+        schedule: None,
+        transmit_beamformers: TransmitBeamformers::PerSlot(solution.transmit.iter().map(to_pairs).collect()),
         receive_beamformers: receive.iter().map(to_pairs).collect(),
         gap_bps_hz: upper.map(|u| u - metrics.avg_secrecy_rate_bps_hz),
         upper_bound_bps_hz: upper,
@@ -424,7 +543,151 @@ fn finish(
         channels: options.include_channels.then(|| {
             channels
                 .iter()
-                .map(|ch| SlotChannels { h_d: to_pairs(&ch.h_d), h_e: to_pairs(&ch.h_e), h_r: to_pairs(&ch.h_r) })
+                .map(|ch| SlotChannels { h_d: to_pairs(&ch.h_d), h_e: to_pairs(&ch.h_e), h_r: to_pairs(&ch.h_r), h_d_devices: None })
+                .collect()
+        }),
+        trajectory_m: solution.trajectory_m,
+        metrics,
+        solve_ms: control.elapsed_ms(),
+    }
+}
+
+/// Several devices (MODEL.md §8): every algorithm with the schedule as one more block.
+fn solve_devices(sys: &System, control: &Control, observer: &mut dyn Observer, options: ReportOptions) -> SolveResult {
+    use crate::model::Algorithm;
+    let systems: Vec<System> = (0..sys.device_count()).map(|k| sys.for_device(k)).collect();
+    let fields: Vec<ChannelField<'_>> = systems.iter().map(ChannelField::new).collect();
+    let rule = if sys.algorithm == Algorithm::Mrt { joint::BeamRule::MaxRatio } else { joint::BeamRule::Exact };
+    let dev = multi::Devices::new(&fields, rule);
+    let exact = multi::Devices::new(&fields, joint::BeamRule::Exact);
+    let infeasible = |inf: Infeasibility, traj: Vec<Point2>| {
+        let mut r = finish_devices(&exact, control, Status::Infeasible, Vec::new(), multi::infeasible_solution(&exact, traj), None, options);
+        r.infeasibility = Some(inf);
+        r
+    };
+    let (region, line) = match feasible_start(&fields[0], control) {
+        Ok(x) => x,
+        Err(inf) => return infeasible(inf, region::straight_line(sys)),
+    };
+    let (status, history, solution) = match sys.algorithm {
+        Algorithm::Joint => {
+            let mut starts = vec![line.clone()];
+            starts.extend(multi::tours(&dev, &region, control));
+            starts.extend(multi::hover_trajectory(&dev, &region, &line, control));
+            multi::run_ascent(&dev, &region, starts, control, observer)
+        }
+        Algorithm::Mrt => multi::run_ascent(&dev, &region, vec![line.clone()], control, observer),
+        Algorithm::Ao => ao_multi::run(&dev, &region, line.clone(), control, observer),
+        Algorithm::Straight => {
+            let straight = region::straight_line(sys);
+            if joint::beams_for(&fields[0], joint::BeamRule::Exact, &straight).is_none() {
+                return infeasible(region.diagnose_fixed(&fields[0], &straight), straight);
+            }
+            multi::fixed(&dev, straight, control, observer)
+        }
+        Algorithm::Hover => {
+            let hover = multi::hover_trajectory(&dev, &region, &line, control).unwrap_or_else(|| line.clone());
+            multi::fixed(&dev, hover, control, observer)
+        }
+    };
+    let bound = if sys.upper_bound && status != Status::Cancelled {
+        let found = if status == Status::Infeasible { &[][..] } else { &solution.trajectory_m[..] };
+        multi::bound(&exact, &line, found, control)
+    } else {
+        None
+    };
+    finish_devices(&dev, control, status, history, solution, bound, options)
+}
+
+/// The multi-device result of MODEL.md §8, every metric computed from the trajectory, the
+/// schedule and the beams.
+fn finish_devices(
+    dev: &multi::Devices<'_, '_>,
+    control: &Control,
+    status: Status,
+    history: Vec<IterationRecord>,
+    solution: multi::MultiSolution,
+    bound: Option<multi::MultiBound>,
+    options: ReportOptions,
+) -> SolveResult {
+    let sys = dev.sys();
+    let k_count = dev.count();
+    let traj = &solution.trajectory_m;
+    let fractions = &solution.schedule.fractions;
+    let channels: Vec<Vec<crate::channel::SlotChannel>> =
+        dev.fields.iter().map(|f| traj.iter().enumerate().map(|(s, &q)| f.at(s, q)).collect()).collect();
+    // The receive side sees the target only: the same MRC beam for every sub-slot.
+    let receive: Vec<CVec> = channels[0].iter().map(|ch| receive::mrc(&ch.h_r)).collect();
+    let per_device_metrics: Vec<metrics::Metrics> = (0..k_count)
+        .map(|k| {
+            let beams: Vec<CVec> = solution.transmit.iter().map(|w| w[k].clone()).collect();
+            metrics::evaluate(dev.fields[k].sys, &channels[k], &beams, &receive)
+        })
+        .collect();
+    let slots = traj.len();
+    let per_device: Vec<metrics::DeviceMetrics> = per_device_metrics
+        .iter()
+        .enumerate()
+        .map(|(k, m)| {
+            let secrecy: Vec<f64> = (0..slots).map(|s| fractions[s][k] * m.per_slot.secrecy_rate_bps_hz[s]).collect();
+            metrics::DeviceMetrics {
+                avg_secrecy_rate_bps_hz: secrecy.iter().sum::<f64>() / slots.max(1) as f64,
+                per_slot: metrics::PerSlot { secrecy_rate_bps_hz: secrecy, ..m.per_slot.clone() },
+            }
+        })
+        .collect();
+    let rates: Vec<f64> = per_device.iter().map(|d| d.avg_secrecy_rate_bps_hz).collect();
+    let objective = schedule::objective_value(sys.objective, &dev.weights, &rates);
+    let slot_secrecy: Vec<f64> = (0..slots).map(|s| per_device.iter().map(|d| d.per_slot.secrecy_rate_bps_hz[s]).sum()).collect();
+    let slot_sensing: Vec<f64> =
+        (0..slots).map(|s| per_device_metrics.iter().map(|m| m.per_slot.sensing_rate_bps_hz[s]).fold(f64::INFINITY, f64::min)).collect();
+    let metrics = metrics::Metrics {
+        objective_bps_hz: objective,
+        avg_secrecy_rate_bps_hz: rates.iter().sum(),
+        min_sensing_rate_bps_hz: slot_sensing.iter().copied().fold(f64::INFINITY, f64::min),
+        min_device_secrecy_rate_bps_hz: Some(rates.iter().copied().fold(f64::INFINITY, f64::min)),
+        per_slot: metrics::PerSlot {
+            secrecy_rate_bps_hz: slot_secrecy,
+            sensing_rate_bps_hz: slot_sensing,
+            device_rate_bps_hz: None,
+            eve_rate_bps_hz: None,
+            echo_snr_db: None,
+            tx_power_dbm: None,
+        },
+        per_device: Some(per_device),
+    };
+    let upper = bound.as_ref().map(|b| b.value_bps_hz);
+    SolveResult {
+        status,
+        algorithm: sys.algorithm,
+        beamforming: sys.beamforming,
+        altitude_m: sys.altitude_m,
+        objective: Some(sys.objective),
+        schedule: Some(fractions.clone()),
+        transmit_beamformers: TransmitBeamformers::PerSubSlot(
+            solution.transmit.iter().map(|ws| ws.iter().map(to_pairs).collect()).collect(),
+        ),
+        receive_beamformers: receive.iter().map(to_pairs).collect(),
+        gap_bps_hz: upper.map(|u| u - objective),
+        upper_bound_bps_hz: upper,
+        bound: bound.map(|b| BoundInfo {
+            grid_spacing_m: b.grid_spacing_m,
+            grid_points: b.grid_points,
+            searches: b.searches,
+            per_slot_bps_hz: b.per_slot_bps_hz,
+            per_device_slot_bps_hz: Some(b.per_device_slot_bps_hz),
+        }),
+        iterations: history.len().saturating_sub(1),
+        convergence: history,
+        infeasibility: None,
+        channels: options.include_channels.then(|| {
+            (0..slots)
+                .map(|s| SlotChannels {
+                    h_d: to_pairs(&channels[0][s].h_d),
+                    h_e: to_pairs(&channels[0][s].h_e),
+                    h_r: to_pairs(&channels[0][s].h_r),
+                    h_d_devices: Some(channels.iter().map(|c| to_pairs(&c[s].h_d)).collect()),
+                })
                 .collect()
         }),
         trajectory_m: solution.trajectory_m,

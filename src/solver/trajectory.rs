@@ -43,13 +43,18 @@ use super::region::FeasibleRegion;
 /// interior-point solution meets `||q_{s+1} − q_s|| ≤ D` after rounding.
 const MARGIN: f64 = 1e-7;
 
-/// Variables per slot: `q_x, q_y, v, r, z1, z2`.
-const VARS: usize = 6;
-
 /// The trajectory surrogate of fact 4 for one scenario.
 pub struct TrajectoryStep<'f, 'a> {
     pub field: &'f ChannelField<'a>,
     pub region: &'f FeasibleRegion,
+}
+
+/// One objective term of a slot in [`TrajectoryStep::solve_terms`]: the secrecy surrogate of
+/// the device that `field` serves, with beam `w`, times `weight ≥ 0`.
+pub struct Term<'t, 'a> {
+    pub field: &'t ChannelField<'a>,
+    pub w: &'t CVec,
+    pub weight: f64,
 }
 
 impl TrajectoryStep<'_, '_> {
@@ -57,33 +62,67 @@ impl TrajectoryStep<'_, '_> {
     /// trajectory (mobility constraints verified to 1e-9 relative, `q₁ = start` exactly), or the
     /// conic status when the program gives no usable point.
     pub fn solve(&self, q0: &[Point2], w: &[CVec], delta_m: f64, time_limit_s: f64) -> Result<Vec<Point2>, ConicStatus> {
+        let terms: Vec<Vec<Term<'_, '_>>> = w.iter().map(|ws| vec![Term { field: self.field, w: ws, weight: 1.0 }]).collect();
+        self.solve_terms(q0, &terms, delta_m, time_limit_s)
+    }
+
+    /// The surrogate with several weighted terms per slot (MODEL.md §8: one per scheduled
+    /// device, weighted by its fraction and the objective's weights):
+    /// `Σ_s Σ_t weight_t·(device tangent_t − ln(1 + b'_t e^{−k v_s}))`, with one `v_s = ln ȳ_s`
+    /// per slot (the target is shared) and one `(r, z1, z2)` per term. The sensing disc is the
+    /// tightest over the slot's terms. With one term of weight 1 per slot this is exactly the
+    /// program of [`TrajectoryStep::solve`].
+    pub fn solve_terms(&self, q0: &[Point2], terms: &[Vec<Term<'_, '_>>], delta_m: f64, time_limit_s: f64) -> Result<Vec<Point2>, ConicStatus> {
         let sys = self.field.sys;
         let n = q0.len();
         let h2 = sys.altitude_m * sys.altitude_m;
         let k = 0.5 * sys.kappa;
         let d_max = sys.max_step_m * (1.0 - MARGIN);
-        let mut prog = ConicProgram::new(VARS * n);
-        let (qx, qy) = (|s: usize| VARS * s, |s: usize| VARS * s + 1);
-        let (iv, ir, iz1, iz2) = (|s: usize| VARS * s + 2, |s: usize| VARS * s + 3, |s: usize| VARS * s + 4, |s: usize| VARS * s + 5);
+        // Per slot: q_x, q_y, v, then (r, z1, z2) per term (at least one, pinned if unused).
+        let width = |s: usize| 3 + 3 * terms[s].len().max(1);
+        let offsets: Vec<usize> = (0..n).scan(0, |acc, s| {
+            let o = *acc;
+            *acc += width(s);
+            Some(o)
+        }).collect();
+        let total = offsets.last().map_or(0, |&o| o + width(n - 1));
+        let mut prog = ConicProgram::new(total);
+        let (qx, qy, iv) = (|s: usize| offsets[s], |s: usize| offsets[s] + 1, |s: usize| offsets[s] + 2);
+        let (ir, iz1, iz2) = (|s: usize, t: usize| offsets[s] + 3 + 3 * t, |s: usize, t: usize| offsets[s] + 4 + 3 * t, |s: usize, t: usize| offsets[s] + 5 + 3 * t);
 
         prog.equal_zero(&[Affine::var(qx(0)).plus(-sys.start_m[0]), Affine::var(qy(0)).plus(-sys.start_m[1])]);
         for s in 0..n {
-            let ch = self.field.at(s, q0[s]);
-            let gain_d = ch.h_d.dotc(&w[s]).norm_sqr();
-            let gain_e = ch.h_e.dotc(&w[s]).norm_sqr();
-            let pd = sys.device_m[s];
-            let pe = sys.target_m[s];
             let q = q0[s];
+            let pe = sys.target_m[s];
+            let mut radius = self.region.sensing_radius_m[s];
+            let mut leak = Vec::new();
+            let mut hr2 = None;
+            for term in &terms[s] {
+                let ch = term.field.at(s, q);
+                let gain_d = ch.h_d.dotc(term.w).norm_sqr();
+                let gain_e = ch.h_e.dotc(term.w).norm_sqr();
+                let tsys = term.field.sys;
+                let pd = tsys.device_m[s];
 
-            // Device: cost |f'(x₀)|·||q − p_d||² = |f'|(qᵀq − 2p_dᵀq) + const.
-            let a1 = sys.ref_gain * gain_d / sys.noise_device_w;
-            let x0 = (q[0] - pd[0]).powi(2) + (q[1] - pd[1]).powi(2) + h2;
-            let snr = a1 * x0.powf(-k);
-            let slope = k * snr / (x0 * (1.0 + snr)); // = |f'(x₀)|
-            if slope > 0.0 && slope.is_finite() {
-                for (j, idx) in [qx(s), qy(s)].into_iter().enumerate() {
-                    prog.quadratic_cost(idx, idx, 2.0 * slope);
-                    prog.linear_cost(idx, -2.0 * slope * pd[j]);
+                // Device: cost |f'(x₀)|·||q − p_d||² = |f'|(qᵀq − 2p_dᵀq) + const.
+                let a1 = tsys.ref_gain * gain_d / tsys.noise_device_w;
+                let x0 = (q[0] - pd[0]).powi(2) + (q[1] - pd[1]).powi(2) + h2;
+                let snr = a1 * x0.powf(-k);
+                let slope = term.weight * (k * snr / (x0 * (1.0 + snr))); // = weight·|f'(x₀)|
+                if slope > 0.0 && slope.is_finite() {
+                    for (j, idx) in [qx(s), qy(s)].into_iter().enumerate() {
+                        prog.quadratic_cost(idx, idx, 2.0 * slope);
+                        prog.linear_cost(idx, -2.0 * slope * pd[j]);
+                    }
+                }
+                leak.push((tsys.ref_gain * gain_e / tsys.noise_eve_w, term.weight));
+                if term.weight > 0.0 {
+                    let hr = *hr2.get_or_insert(ch.h_r.norm_squared());
+                    // Sensing disc with frozen B, intersected with the region's disc.
+                    let y_max = (sys.reflection_gain * sys.ref_gain * sys.ref_gain * hr * gain_e
+                        / (sys.noise_echo_w * sys.min_echo_snr))
+                        .powf(1.0 / sys.alpha);
+                    radius = radius.min((y_max - h2).max(0.0).sqrt());
                 }
             }
 
@@ -92,27 +131,26 @@ impl TrajectoryStep<'_, '_> {
             let (gx, gy) = (2.0 * (q[0] - pe[0]), 2.0 * (q[1] - pe[1]));
             let ybar = Affine { terms: vec![(qx(s), gx), (qy(s), gy)], constant: y0 - gx * q[0] - gy * q[1] };
             prog.exponential(Affine::var(iv(s)), Affine::constant(1.0), ybar);
-            let b1 = sys.ref_gain * gain_e / sys.noise_eve_w;
-            if b1 > 0.0 {
-                // ln(1 + b' e^{−k v}) ≤ r.
-                prog.exponential(Affine { terms: vec![(ir(s), -1.0)], constant: 0.0 }, Affine::constant(1.0), Affine::var(iz1(s)));
-                prog.exponential(
-                    Affine { terms: vec![(iv(s), -k), (ir(s), -1.0)], constant: b1.ln() },
-                    Affine::constant(1.0),
-                    Affine::var(iz2(s)),
-                );
-                prog.nonneg(&[Affine { terms: vec![(iz1(s), -1.0), (iz2(s), -1.0)], constant: 1.0 }]);
-                prog.linear_cost(ir(s), 1.0);
-            } else {
-                // No leakage term: pin the unused slacks.
-                prog.equal_zero(&[Affine::var(ir(s)), Affine::var(iz1(s)), Affine::var(iz2(s))]);
+            if leak.is_empty() {
+                prog.equal_zero(&[Affine::var(ir(s, 0)), Affine::var(iz1(s, 0)), Affine::var(iz2(s, 0))]);
+            }
+            for (t, &(b1, weight)) in leak.iter().enumerate() {
+                if b1 > 0.0 && weight > 0.0 {
+                    // ln(1 + b' e^{−k v}) ≤ r.
+                    prog.exponential(Affine { terms: vec![(ir(s, t), -1.0)], constant: 0.0 }, Affine::constant(1.0), Affine::var(iz1(s, t)));
+                    prog.exponential(
+                        Affine { terms: vec![(iv(s), -k), (ir(s, t), -1.0)], constant: b1.ln() },
+                        Affine::constant(1.0),
+                        Affine::var(iz2(s, t)),
+                    );
+                    prog.nonneg(&[Affine { terms: vec![(iz1(s, t), -1.0), (iz2(s, t), -1.0)], constant: 1.0 }]);
+                    prog.linear_cost(ir(s, t), weight);
+                } else {
+                    // No leakage term: pin the unused slacks.
+                    prog.equal_zero(&[Affine::var(ir(s, t)), Affine::var(iz1(s, t)), Affine::var(iz2(s, t))]);
+                }
             }
 
-            // Sensing disc with frozen B_s, intersected with the region's disc.
-            let y_max = (sys.reflection_gain * sys.ref_gain * sys.ref_gain * ch.h_r.norm_squared() * gain_e
-                / (sys.noise_echo_w * sys.min_echo_snr))
-                .powf(1.0 / sys.alpha);
-            let radius = (y_max - h2).max(0.0).sqrt().min(self.region.sensing_radius_m[s]);
             // Γ = 0 (no sensing demand): the disc is the whole plane.
             if radius.is_finite() {
                 prog.second_order(&[

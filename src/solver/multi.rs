@@ -1,0 +1,749 @@
+//! Several devices (MODEL.md §8): the TDMA schedule as one more block beside the trajectory.
+//!
+//! Device `k`'s channels are a [`ChannelField`] of their own (the system re-targeted with
+//! [`System::for_device`]); the UT and the feasible set are shared, since sensing and its discs
+//! depend on the target alone. For a trajectory `q`, `F[k][s] = [F_{k,s}(q_s)]⁺` is fact 3's
+//! value of device `k` (or the MRT value for `mrt`), and the objective is fact 7's optimum over
+//! schedules, `V(q)`.
+//!
+//! `joint` ([`MultiAscent`]) is a proximal-gradient ascent on the *fixed-schedule minorant*
+//!
+//! ```text
+//!   m_a(q) = min_j ℓ_j(q),   ℓ_j(q) = Σ_s Σ_{k ∈ j} c[k][s]·F_{k,s}(q_s)
+//! ```
+//!
+//! with one component per device and `c[k][s] = a[s][k]/(w_k S)` for `max_min`, or a single
+//! component with `c[k][s] = w_k a[s][k]/S` for `weighted_sum`. `m_a ≤ V` everywhere and
+//! `m_a(q₀) = V(q₀)` at the schedule `a` optimal for `q₀`, so a step that does not lower `m_a`
+//! does not lower `V` (fact 7); climbing the dual surrogate `G_λ` alone could. One step:
+//!
+//! 1. the component gradients `G_js` (central differences of each `F_{k,s}`);
+//! 2. their combination `λ` = the dual of the prox-linear step
+//!    `max_d min_j (ℓ_j + G_jᵀd) − ½ Σ_s L_s||d_s||²` ([`schedule::combine`], a K-variable QP);
+//! 3. the candidate `Proj_C(q₀ + Σ_j λ_j G_j / L)` (the same projection as one device);
+//! 4. backtracking on the per-slot `L_s` until the λ-combined per-slot sufficient-ascent tests
+//!    hold and `m_a(candidate) ≥ m_a(q₀)`; then the schedule is re-optimised at the candidate
+//!    (the LP's answer is kept only if it is at least `m_a(candidate)`).
+//!
+//! Starts: the projected line, tours through the devices' best points ([`tour`]) and the best
+//! hover point for the objective; they ascend in lockstep and the best is kept, as with one device.
+
+use crate::channel::{CVec, ChannelField, C64};
+use crate::model::{Objective, Point2, System};
+
+use super::baselines::hover_path;
+use super::bound::{default_spacing, global_max_threads, hover_bound_with_extra_seeds, slot_set, DiscSet};
+use super::joint::{beams_for, slot_value, BeamRule};
+use super::region::FeasibleRegion;
+use super::schedule::{self, Schedule};
+use super::{drive, Ascent, Control, IterationRecord, Observer, Status, StepOutcome};
+
+/// The devices of one scenario, each with its own channel field.
+pub struct Devices<'f, 'a> {
+    pub fields: &'f [ChannelField<'a>],
+    pub weights: Vec<f64>,
+    pub objective: Objective,
+    pub rule: BeamRule,
+}
+
+/// A multi-device solution: trajectory, schedule and one beam per (slot, device).
+#[derive(Debug, Clone)]
+pub struct MultiSolution {
+    pub trajectory_m: Vec<Point2>,
+    pub schedule: Schedule,
+    /// `transmit[s][k]`, √W.
+    pub transmit: Vec<Vec<CVec>>,
+}
+
+impl<'f, 'a> Devices<'f, 'a> {
+    pub fn new(fields: &'f [ChannelField<'a>], rule: BeamRule) -> Self {
+        let sys = fields[0].sys;
+        Devices { fields, weights: sys.devices.iter().map(|d| d.weight).collect(), objective: sys.objective, rule }
+    }
+
+    pub fn count(&self) -> usize {
+        self.fields.len()
+    }
+
+    pub fn sys(&self) -> &System {
+        self.fields[0].sys
+    }
+
+    /// `[F_{k,s}(q)]⁺`, `None` where sensing cannot be met at `q` (the same for every device).
+    pub fn value(&self, k: usize, s: usize, q: Point2) -> Option<f64> {
+        slot_value(&self.fields[k], self.rule, s, q).map(|v| v.max(0.0))
+    }
+
+    /// `F[k][s]` along a trajectory, `None` if some slot is infeasible.
+    pub fn values(&self, traj: &[Point2]) -> Option<Vec<Vec<f64>>> {
+        (0..self.count()).map(|k| traj.iter().enumerate().map(|(s, &q)| self.value(k, s, q)).collect()).collect()
+    }
+
+    pub fn schedule(&self, values: &[Vec<f64>], control: &Control) -> Schedule {
+        schedule::optimal(self.objective, &self.weights, values, control.remaining_s())
+    }
+
+    /// The objective of fixed fractions on values (entries with `a = 0` are not read).
+    fn fixed_value(&self, values: &[Vec<f64>], fractions: &[Vec<f64>]) -> f64 {
+        schedule::objective_value(self.objective, &self.weights, &schedule::device_rates(values, fractions))
+    }
+
+    /// Beams of every (slot, device) along a trajectory.
+    pub fn beams(&self, traj: &[Point2]) -> Option<Vec<Vec<CVec>>> {
+        let per_device: Vec<Vec<CVec>> =
+            self.fields.iter().map(|f| beams_for(f, self.rule, traj)).collect::<Option<_>>()?;
+        Some((0..traj.len()).map(|s| per_device.iter().map(|w| w[s].clone()).collect()).collect())
+    }
+
+    /// The components of the fixed-schedule minorant: device groups and `c[k][s]`.
+    fn components(&self, fractions: &[Vec<f64>]) -> (Vec<Vec<usize>>, Vec<Vec<f64>>) {
+        let k_count = self.count();
+        let inv_s = 1.0 / fractions.len().max(1) as f64;
+        let coef: Vec<Vec<f64>> = (0..k_count)
+            .map(|k| {
+                fractions
+                    .iter()
+                    .map(|a| match self.objective {
+                        Objective::MaxMin => a[k] * inv_s / self.weights[k],
+                        Objective::WeightedSum => a[k] * inv_s * self.weights[k],
+                    })
+                    .collect()
+            })
+            .collect();
+        let groups = match self.objective {
+            Objective::MaxMin => (0..k_count).map(|k| vec![k]).collect(),
+            Objective::WeightedSum => vec![(0..k_count).collect()],
+        };
+        (groups, coef)
+    }
+
+    /// Central-difference gradient of `F_{k,s}` at `q` (zero at `q₁`, which is fixed, and where
+    /// the clipped value is zero).
+    fn gradient(&self, k: usize, s: usize, q: Point2, value: f64) -> Point2 {
+        if s == 0 || value <= 0.0 {
+            return [0.0, 0.0];
+        }
+        let h = 1e-5 * self.sys().altitude_m.max(1.0);
+        let mut g = [0.0; 2];
+        for (i, gi) in g.iter_mut().enumerate() {
+            let (mut qp, mut qm) = (q, q);
+            qp[i] += h;
+            qm[i] -= h;
+            *gi = match (self.value(k, s, qp), self.value(k, s, qm)) {
+                (Some(p), Some(m)) => (p - m) / (2.0 * h),
+                (Some(p), None) => (p - value) / h,
+                (None, Some(m)) => (value - m) / h,
+                (None, None) => 0.0,
+            };
+        }
+        g
+    }
+}
+
+/// One start's iterate.
+struct Start {
+    traj: Vec<Point2>,
+    values: Vec<Vec<f64>>,
+    schedule: Schedule,
+    /// `V` of this iterate: the schedule's value.
+    objective: f64,
+    lipschitz: Vec<f64>,
+    done: bool,
+    small_steps: usize,
+}
+
+const MAX_BACKTRACKS: usize = 40;
+const STRICT_ATTEMPTS: usize = 3;
+const SMALL_STEPS_TO_STOP: usize = 2;
+const DROP_AFTER_ITERATIONS: usize = 5;
+const DROP_MARGIN: f64 = 0.03;
+
+/// `joint` for several devices: proximal-gradient ascent on the fixed-schedule minorant from
+/// several starts in lockstep.
+pub struct MultiAscent<'d, 'f, 'a> {
+    devices: &'d Devices<'f, 'a>,
+    region: &'d FeasibleRegion,
+    starts: Vec<Start>,
+    tolerance: f64,
+    iterations: usize,
+}
+
+impl<'d, 'f, 'a> MultiAscent<'d, 'f, 'a> {
+    pub fn new(devices: &'d Devices<'f, 'a>, region: &'d FeasibleRegion, starts: Vec<Vec<Point2>>, tolerance: f64, control: &Control) -> Self {
+        let d = devices.sys().max_step_m;
+        let starts = starts
+            .into_iter()
+            .filter_map(|traj| {
+                let values = devices.values(&traj)?;
+                let schedule = devices.schedule(&values, control);
+                let objective = schedule.value;
+                let mut gmax: f64 = 0.0;
+                let (_, coef) = devices.components(&schedule.fractions);
+                for (k, row) in coef.iter().enumerate() {
+                    for (s, &c) in row.iter().enumerate() {
+                        if c > 0.0 {
+                            let g = devices.gradient(k, s, traj[s], values[k][s]);
+                            gmax = gmax.max(c * g[0].hypot(g[1]));
+                        }
+                    }
+                }
+                let lipschitz = vec![if gmax > 0.0 { 4.0 * gmax / d } else { 1.0 }; traj.len()];
+                Some(Start { traj, values, schedule, objective, lipschitz, done: false, small_steps: 0 })
+            })
+            .collect();
+        MultiAscent { devices, region, starts, tolerance, iterations: 0 }
+    }
+
+    pub fn has_start(&self) -> bool {
+        !self.starts.is_empty()
+    }
+
+    fn best(&self) -> &Start {
+        self.starts.iter().max_by(|a, b| a.objective.total_cmp(&b.objective)).expect("at least one start")
+    }
+
+    /// The best start's trajectory and schedule.
+    pub fn best_point(&self) -> (Vec<Point2>, Schedule) {
+        let b = self.best();
+        (b.traj.clone(), b.schedule.clone())
+    }
+
+    /// Objectives of every start (for the quality check that the combination is at least as
+    /// good as each start alone).
+    pub fn start_objectives(&self) -> Vec<f64> {
+        self.starts.iter().map(|s| s.objective).collect()
+    }
+
+    fn drop_trailing_starts(&mut self) {
+        if self.iterations < DROP_AFTER_ITERATIONS || self.starts.len() < 2 {
+            return;
+        }
+        let best = self.best().objective;
+        let cut = best - DROP_MARGIN * best.abs();
+        for st in self.starts.iter_mut() {
+            if st.objective < cut {
+                st.done = true;
+            }
+        }
+    }
+
+    fn step_start(dev: &Devices<'_, '_>, region: &FeasibleRegion, st: &mut Start, tol: f64, control: &Control) {
+        let n = st.traj.len();
+        let k_count = dev.count();
+        let (groups, coef) = dev.components(&st.schedule.fractions);
+        // Gradients of the scheduled (k, s) only: the minorant reads nothing else.
+        let mut comp_grad: Vec<Vec<Point2>> = vec![vec![[0.0; 2]; n]; groups.len()];
+        let mut comp_value: Vec<f64> = vec![0.0; groups.len()];
+        for (j, group) in groups.iter().enumerate() {
+            for &k in group {
+                for s in 0..n {
+                    let c = coef[k][s];
+                    if c > 0.0 {
+                        comp_value[j] += c * st.values[k][s];
+                        let g = dev.gradient(k, s, st.traj[s], st.values[k][s]);
+                        comp_grad[j][s][0] += c * g[0];
+                        comp_grad[j][s][1] += c * g[1];
+                    }
+                }
+            }
+        }
+        let group_of: Vec<usize> = {
+            let mut v = vec![0; k_count];
+            for (j, g) in groups.iter().enumerate() {
+                for &k in g {
+                    v[k] = j;
+                }
+            }
+            v
+        };
+        let mut lipschitz: Vec<f64> = st.lipschitz.iter().map(|l| l * 0.5).collect();
+        // Cache of the last trial: per slot the point and the scheduled devices' values there.
+        let mut tried: Vec<Option<(Point2, Vec<Option<f64>>)>> = vec![None; n];
+        for attempt in 0..MAX_BACKTRACKS {
+            if control.cancelled() || control.out_of_time() {
+                return;
+            }
+            let gram: Vec<Vec<f64>> = (0..groups.len())
+                .map(|j| {
+                    (0..groups.len())
+                        .map(|i| (0..n).map(|s| (comp_grad[j][s][0] * comp_grad[i][s][0] + comp_grad[j][s][1] * comp_grad[i][s][1]) / lipschitz[s]).sum())
+                        .collect()
+                })
+                .collect();
+            let lambda = schedule::combine(&comp_value, &gram, control.remaining_s()).unwrap_or_else(|| {
+                // No usable QP answer: steepest ascent of the currently smallest component.
+                let lo = (0..groups.len()).min_by(|&a, &b| comp_value[a].total_cmp(&comp_value[b])).unwrap_or(0);
+                (0..groups.len()).map(|j| if j == lo { 1.0 } else { 0.0 }).collect()
+            });
+            let dir: Vec<Point2> = (0..n)
+                .map(|s| {
+                    let mut d = [0.0; 2];
+                    for (j, l) in lambda.iter().enumerate() {
+                        d[0] += l * comp_grad[j][s][0];
+                        d[1] += l * comp_grad[j][s][1];
+                    }
+                    d
+                })
+                .collect();
+            let z: Vec<Point2> = (0..n).map(|s| [st.traj[s][0] + dir[s][0] / lipschitz[s], st.traj[s][1] + dir[s][1] / lipschitz[s]]).collect();
+            let metrics: Vec<[f64; 3]> = lipschitz.iter().map(|&l| [l, 0.0, l]).collect();
+            let Some(cand) = region.project_metric(&z, &metrics, control) else {
+                lipschitz.iter_mut().for_each(|l| *l *= 2.0);
+                continue;
+            };
+            let moved: f64 = cand.iter().zip(&st.traj).map(|(c, q)| (c[0] - q[0]).hypot(c[1] - q[1])).sum();
+            if moved == 0.0 {
+                st.done = true;
+                return;
+            }
+            // Scheduled values at the candidate (the others are not needed for the test).
+            let mut cand_values: Vec<Vec<f64>> = vec![vec![0.0; n]; k_count];
+            let mut feasible = true;
+            let mut failed = vec![false; n];
+            for s in 0..n {
+                let q = cand[s];
+                let vals: Vec<Option<f64>> = if q == st.traj[s] {
+                    (0..k_count).map(|k| Some(st.values[k][s])).collect()
+                } else if let Some((p, v)) = tried[s].as_ref().filter(|(p, _)| *p == q) {
+                    debug_assert_eq!(*p, q);
+                    v.clone()
+                } else {
+                    (0..k_count).map(|k| if coef[k][s] > 0.0 { dev.value(k, s, q) } else { Some(0.0) }).collect()
+                };
+                tried[s] = Some((q, vals.clone()));
+                let dx = [q[0] - st.traj[s][0], q[1] - st.traj[s][1]];
+                let model = dir[s][0] * dx[0] + dir[s][1] * dx[1] - 0.5 * lipschitz[s] * (dx[0] * dx[0] + dx[1] * dx[1]);
+                let (mut phi_new, mut phi_old) = (0.0, 0.0);
+                for k in 0..k_count {
+                    let c = coef[k][s];
+                    if c <= 0.0 {
+                        continue;
+                    }
+                    match vals[k] {
+                        Some(v) => {
+                            cand_values[k][s] = v;
+                            phi_new += lambda[group_of[k]] * c * v;
+                            phi_old += lambda[group_of[k]] * c * st.values[k][s];
+                        }
+                        None => feasible = false,
+                    }
+                }
+                failed[s] = !feasible || phi_new < phi_old + model;
+            }
+            if feasible {
+                let minorant = dev.fixed_value(&cand_values, &st.schedule.fractions);
+                let strict = attempt < STRICT_ATTEMPTS;
+                if (!strict || !failed.iter().any(|&f| f)) && minorant >= st.objective {
+                    // Accepted: complete the values and re-optimise the schedule there.
+                    let mut full = cand_values;
+                    for k in 0..k_count {
+                        for s in 0..n {
+                            if coef[k][s] <= 0.0 {
+                                match dev.value(k, s, cand[s]) {
+                                    Some(v) => full[k][s] = v,
+                                    None => {
+                                        // Sensing is device-independent, so this cannot differ
+                                        // from the scheduled devices; treat it as a failed trial.
+                                        st.done = true;
+                                        return;
+                                    }
+                                }
+                            }
+                        }
+                    }
+                    let fresh = dev.schedule(&full, control);
+                    let schedule = if fresh.value >= minorant {
+                        fresh
+                    } else {
+                        Schedule { value: minorant, ..st.schedule.clone() }
+                    };
+                    let change = (schedule.value - st.objective).abs() / st.objective.abs().max(1e-12);
+                    for (l, f) in lipschitz.iter_mut().zip(&failed) {
+                        if *f {
+                            *l *= 2.0;
+                        }
+                    }
+                    st.traj = cand;
+                    st.values = full;
+                    st.objective = schedule.value;
+                    st.schedule = schedule;
+                    st.lipschitz = lipschitz;
+                    st.small_steps = if change <= tol { st.small_steps + 1 } else { 0 };
+                    st.done = st.small_steps >= SMALL_STEPS_TO_STOP;
+                    return;
+                }
+            }
+            if failed.iter().any(|&f| f) {
+                for (l, f) in lipschitz.iter_mut().zip(&failed) {
+                    if *f {
+                        *l *= 2.0;
+                    }
+                }
+            } else {
+                // Every slot passed its own test but the minimum fell: shorten every step.
+                lipschitz.iter_mut().for_each(|l| *l *= 2.0);
+            }
+        }
+        st.done = true;
+    }
+}
+
+impl Ascent for MultiAscent<'_, '_, '_> {
+    fn objective(&self) -> f64 {
+        self.best().objective
+    }
+
+    fn step(&mut self, control: &Control) -> StepOutcome {
+        let tol = self.tolerance;
+        let (dev, region) = (self.devices, self.region);
+        let mut active: Vec<&mut Start> = self.starts.iter_mut().filter(|s| !s.done).collect();
+        let threads = control.threads.min(active.len());
+        if threads > 1 {
+            let per_thread = active.len().div_ceil(threads);
+            std::thread::scope(|scope| {
+                for chunk in active.chunks_mut(per_thread) {
+                    scope.spawn(move || {
+                        for st in chunk.iter_mut() {
+                            Self::step_start(dev, region, st, tol, control);
+                        }
+                    });
+                }
+            });
+        } else {
+            for st in active.iter_mut() {
+                Self::step_start(dev, region, st, tol, control);
+            }
+        }
+        self.iterations += 1;
+        self.drop_trailing_starts();
+        if self.starts.iter().all(|s| s.done) {
+            StepOutcome::Stalled
+        } else {
+            StepOutcome::Moved
+        }
+    }
+
+    fn converged(&self, _previous: f64, _current: f64, _tolerance: f64) -> bool {
+        self.starts.iter().all(|s| s.done)
+    }
+}
+
+/// Run the multi-device ascent from the given starts (infeasible starts are dropped).
+pub fn run_ascent(
+    dev: &Devices<'_, '_>,
+    region: &FeasibleRegion,
+    starts: Vec<Vec<Point2>>,
+    control: &Control,
+    observer: &mut dyn Observer,
+) -> (Status, Vec<IterationRecord>, MultiSolution) {
+    let sys = dev.sys();
+    let fallback = starts.first().cloned().unwrap_or_else(|| super::region::straight_line(sys));
+    let mut method = MultiAscent::new(dev, region, starts, sys.tolerance, control);
+    if !method.has_start() {
+        return (Status::Infeasible, Vec::new(), placeholder(dev, fallback));
+    }
+    let (status, history) = drive(&mut method, sys.max_iterations, sys.tolerance, control, observer);
+    let (traj, schedule) = method.best_point();
+    let transmit = dev.beams(&traj).unwrap_or_else(|| zero_beams(sys, traj.len(), dev.count()));
+    (status, history, MultiSolution { trajectory_m: traj, schedule, transmit })
+}
+
+fn zero_beams(sys: &System, slots: usize, k_count: usize) -> Vec<Vec<CVec>> {
+    vec![vec![CVec::zeros(sys.tx_antennas); k_count]; slots]
+}
+
+/// A trajectory with the proportional schedule and zero beams, for results without a solution.
+fn placeholder(dev: &Devices<'_, '_>, traj: Vec<Point2>) -> MultiSolution {
+    let total: f64 = dev.weights.iter().sum();
+    let fractions = vec![dev.weights.iter().map(|w| w / total).collect(); traj.len()];
+    let k_count = dev.count();
+    MultiSolution {
+        transmit: zero_beams(dev.sys(), traj.len(), k_count),
+        schedule: Schedule { fractions, value: 0.0, lambda: vec![1.0 / k_count as f64; k_count], lp_status: None },
+        trajectory_m: traj,
+    }
+}
+
+/// A fixed trajectory with its optimal schedule and beams; one "iteration".
+pub fn fixed(dev: &Devices<'_, '_>, traj: Vec<Point2>, control: &Control, observer: &mut dyn Observer) -> (Status, Vec<IterationRecord>, MultiSolution) {
+    let (status, solution) = match (dev.values(&traj), dev.beams(&traj)) {
+        (Some(values), Some(transmit)) => {
+            let schedule = dev.schedule(&values, control);
+            (Status::Converged, MultiSolution { trajectory_m: traj, schedule, transmit })
+        }
+        _ => (Status::Infeasible, placeholder(dev, traj)),
+    };
+    let record = IterationRecord { iteration: 0, objective_bps_hz: solution.schedule.value, elapsed_ms: control.elapsed_ms() };
+    observer.on_iteration(&record);
+    (status, vec![record], solution)
+}
+
+/// Slots used to score a point when values differ per slot (Rician draws, moving nodes).
+const SCORE_SLOTS: usize = 8;
+
+fn score_slots(sys: &System) -> Vec<usize> {
+    let n = sys.slots;
+    let all_static = sys.target_static && sys.devices.iter().all(|d| d.is_static);
+    if all_static && sys.model == crate::model::ChannelModel::Los {
+        vec![0]
+    } else if n <= SCORE_SLOTS {
+        (0..n).collect()
+    } else {
+        (0..SCORE_SLOTS).map(|i| i * (n - 1) / (SCORE_SLOTS - 1)).collect()
+    }
+}
+
+/// The set a hover point must lie in: reachable from the start and able to reach the end, and
+/// inside the mid slot's sensing disc.
+fn hover_set(dev: &Devices<'_, '_>) -> (DiscSet, usize) {
+    let sys = dev.sys();
+    let n = sys.slots;
+    let mid = n / 2;
+    let mut set = slot_set(&dev.fields[0], mid);
+    set.discs[0].1 = (n as f64 - 1.0) * sys.max_step_m;
+    set.discs[1].1 = n as f64 * sys.max_step_m;
+    (set, mid)
+}
+
+/// The objective of hovering at `q` in every slot with `F_k` the average over the score
+/// slots: `max_min` has the closed form `1 / Σ_k (w_k / F_k)` (device `k` gets the share
+/// `∝ w_k/F_k` of each slot), `weighted_sum` is `max_k w_k F_k`.
+fn hover_value(dev: &Devices<'_, '_>, slots: &[usize], q: Point2) -> Option<f64> {
+    let mut inv_sum = 0.0;
+    let mut best: f64 = 0.0;
+    for k in 0..dev.count() {
+        let mut f = 0.0;
+        for &s in slots {
+            f += dev.value(k, s, q)?;
+        }
+        f /= slots.len() as f64;
+        match dev.objective {
+            Objective::MaxMin => {
+                if f <= 0.0 {
+                    return Some(0.0);
+                }
+                inv_sum += dev.weights[k] / f;
+            }
+            Objective::WeightedSum => best = best.max(dev.weights[k] * f),
+        }
+    }
+    Some(match dev.objective {
+        Objective::MaxMin => 1.0 / inv_sum,
+        Objective::WeightedSum => best,
+    })
+}
+
+/// Grid points one hover or best-point search may use (shared by all devices and score slots).
+const SEARCH_BUDGET: usize = 200_000;
+
+/// The best single hover point for the objective (the `hover` baseline of §8).
+pub fn best_hover_point(dev: &Devices<'_, '_>, seeds: &[Point2], threads: usize) -> Option<Point2> {
+    let sys = dev.sys();
+    let slots = score_slots(sys);
+    let (set, mid) = hover_set(dev);
+    let mut seed_pts = seeds.to_vec();
+    seed_pts.extend(sys.devices.iter().map(|d| d.position_m[mid]));
+    let f = |q: Point2| hover_value(dev, &slots, q);
+    let budget = SEARCH_BUDGET / (dev.count() * slots.len()).max(1);
+    global_max_threads(&f, &set, &seed_pts, sys.devices[0].position_m[mid], &|_| f64::INFINITY, default_spacing(&dev.fields[0]), budget, threads)
+        .map(|r| r.point)
+}
+
+/// Each device's best point within the hover set (its value averaged over the score slots).
+fn device_points(dev: &Devices<'_, '_>, threads: usize) -> Vec<(Point2, f64)> {
+    let sys = dev.sys();
+    let slots = score_slots(sys);
+    let (set, mid) = hover_set(dev);
+    let budget = (SEARCH_BUDGET / (dev.count() * slots.len()).max(1)).max(2_000);
+    (0..dev.count())
+        .filter_map(|k| {
+            let f = |q: Point2| -> Option<f64> {
+                let mut sum = 0.0;
+                for &s in &slots {
+                    sum += dev.value(k, s, q)?;
+                }
+                Some(sum / slots.len() as f64)
+            };
+            let centre = sys.devices[k].position_m[mid];
+            global_max_threads(&f, &set, &[centre], centre, &|_| f64::INFINITY, default_spacing(&dev.fields[k]), budget, threads)
+                .map(|r| (r.point, r.value))
+        })
+        .collect()
+}
+
+fn dist(a: Point2, b: Point2) -> f64 {
+    (a[0] - b[0]).hypot(a[1] - b[1])
+}
+
+/// A tour: fly at full speed to each waypoint in `order`, dwell there `dwell[i]` slots, then fly
+/// on to the end. `None` if the flying alone takes more than the mission's slots.
+fn tour_path(sys: &System, points: &[(Point2, f64)], order: &[usize], weights: &[f64]) -> Option<Vec<Point2>> {
+    let d = sys.max_step_m;
+    let mut legs = Vec::new();
+    let mut at = sys.start_m;
+    for &i in order {
+        legs.push(dist(at, points[i].0));
+        at = points[i].0;
+    }
+    let travel: usize = legs.iter().map(|l| (l / d - 1e-9).ceil().max(0.0) as usize).sum::<usize>()
+        + ((dist(at, sys.end_m) / d - 1e-9).ceil().max(1.0) as usize - 1);
+    let free = (sys.slots as i64) - 1 - travel as i64;
+    if free < 0 {
+        return None;
+    }
+    // Dwell in proportion to w_k / F_k: the split that equalises R̄_k / w_k when each device is
+    // served only while the UAV dwells at its point.
+    let need: Vec<f64> = order.iter().map(|&i| weights[i] / points[i].1.max(1e-9)).collect();
+    let total: f64 = need.iter().sum();
+    let mut dwell: Vec<usize> = need.iter().map(|v| (free as f64 * v / total).floor() as usize).collect();
+    let left = free as usize - dwell.iter().sum::<usize>();
+    let mut by_remainder: Vec<usize> = (0..order.len()).collect();
+    by_remainder.sort_by(|&a, &b| {
+        let ra = free as f64 * need[a] / total - dwell[a] as f64;
+        let rb = free as f64 * need[b] / total - dwell[b] as f64;
+        rb.total_cmp(&ra)
+    });
+    for &i in by_remainder.iter().cycle().take(left) {
+        dwell[i] += 1;
+    }
+    let mut traj = vec![sys.start_m];
+    let mut pos = sys.start_m;
+    let toward = |from: Point2, to: Point2| -> Point2 {
+        let l = dist(from, to);
+        if l <= d {
+            to
+        } else {
+            [from[0] + (to[0] - from[0]) * d / l, from[1] + (to[1] - from[1]) * d / l]
+        }
+    };
+    for (idx, &i) in order.iter().enumerate() {
+        let wp = points[i].0;
+        while pos != wp && traj.len() < sys.slots {
+            pos = toward(pos, wp);
+            traj.push(pos);
+        }
+        for _ in 0..dwell[idx] {
+            if traj.len() < sys.slots {
+                traj.push(pos);
+            }
+        }
+    }
+    while traj.len() < sys.slots {
+        pos = toward(pos, sys.end_m);
+        traj.push(pos);
+    }
+    traj.truncate(sys.slots);
+    Some(traj)
+}
+
+/// Tours through every device's best point: in nearest-neighbour order from the start, and in
+/// the order of the points along the start→end direction. Projected onto the feasible set.
+pub fn tours(dev: &Devices<'_, '_>, region: &FeasibleRegion, control: &Control) -> Vec<Vec<Point2>> {
+    let sys = dev.sys();
+    let points = device_points(dev, control.threads);
+    if points.len() != dev.count() {
+        return Vec::new();
+    }
+    let k_count = points.len();
+    let mut nearest = Vec::with_capacity(k_count);
+    let mut left: Vec<usize> = (0..k_count).collect();
+    let mut at = sys.start_m;
+    while !left.is_empty() {
+        let (pos, &next) = left
+            .iter()
+            .enumerate()
+            .min_by(|a, b| dist(at, points[*a.1].0).total_cmp(&dist(at, points[*b.1].0)))
+            .expect("non-empty");
+        nearest.push(next);
+        at = points[next].0;
+        left.remove(pos);
+    }
+    let axis = [sys.end_m[0] - sys.start_m[0], sys.end_m[1] - sys.start_m[1]];
+    let mut along: Vec<usize> = (0..k_count).collect();
+    along.sort_by(|&a, &b| {
+        let pa = (points[a].0[0] - sys.start_m[0]) * axis[0] + (points[a].0[1] - sys.start_m[1]) * axis[1];
+        let pb = (points[b].0[0] - sys.start_m[0]) * axis[0] + (points[b].0[1] - sys.start_m[1]) * axis[1];
+        pa.total_cmp(&pb)
+    });
+    let mut orders = vec![nearest];
+    if along != orders[0] {
+        orders.push(along);
+    }
+    orders
+        .iter()
+        .filter_map(|order| tour_path(sys, &points, order, &dev.weights))
+        .filter_map(|path| region.project(&path, control))
+        .collect()
+}
+
+/// The hover trajectory for the objective, projected onto the feasible set.
+pub fn hover_trajectory(dev: &Devices<'_, '_>, region: &FeasibleRegion, line: &[Point2], control: &Control) -> Option<Vec<Point2>> {
+    let p = best_hover_point(dev, line, control.threads)?;
+    region.project(&hover_path(dev.sys(), p), control)
+}
+
+/// Fact 8: `M[k][s]` = the fact-6 maximum of each device's `F_{k,s}` over slot `s`'s set, and
+/// the schedule problem on `M`. For `max_min` the bound is the dual value
+/// `(1/S) Σ_s max_k (λ_k/w_k) M[k][s]` at the LP's `λ`: an upper bound for *any* `λ` of the
+/// simplex (weak duality), so the LP's accuracy cannot make it too small.
+#[derive(Debug, Clone)]
+pub struct MultiBound {
+    pub value_bps_hz: f64,
+    /// The bound's per-slot terms (their mean is the bound).
+    pub per_slot_bps_hz: Vec<f64>,
+    /// `M[k][s]`.
+    pub per_device_slot_bps_hz: Vec<Vec<f64>>,
+    pub grid_spacing_m: f64,
+    pub grid_points: usize,
+    pub searches: usize,
+}
+
+pub fn bound(dev: &Devices<'_, '_>, line: &[Point2], found: &[Point2], control: &Control) -> Option<MultiBound> {
+    let mut maxima = Vec::with_capacity(dev.count());
+    let (mut spacing, mut points, mut searches): (f64, usize, usize) = (0.0, 0, 0);
+    for field in dev.fields {
+        let info = hover_bound_with_extra_seeds(field, line, found, control)?;
+        spacing = spacing.max(info.grid_spacing_m);
+        points += info.grid_points;
+        searches += info.searches;
+        maxima.push(info.per_slot_bps_hz.iter().map(|v| v.max(0.0)).collect::<Vec<f64>>());
+    }
+    let slots = maxima[0].len();
+    let per_slot: Vec<f64> = match dev.objective {
+        Objective::WeightedSum => (0..slots).map(|s| (0..dev.count()).map(|k| dev.weights[k] * maxima[k][s]).fold(0.0, f64::max)).collect(),
+        Objective::MaxMin => {
+            let lambda = dev.schedule(&maxima, control).lambda;
+            (0..slots).map(|s| (0..dev.count()).map(|k| lambda[k] / dev.weights[k] * maxima[k][s]).fold(0.0, f64::max)).collect()
+        }
+    };
+    Some(MultiBound {
+        value_bps_hz: per_slot.iter().sum::<f64>() / slots.max(1) as f64,
+        per_slot_bps_hz: per_slot,
+        per_device_slot_bps_hz: maxima,
+        grid_spacing_m: spacing,
+        grid_points: points,
+        searches,
+    })
+}
+
+/// Beams for a trajectory where sensing fails: full power toward the target for every device.
+pub fn target_beams(dev: &Devices<'_, '_>, traj: &[Point2]) -> Vec<Vec<CVec>> {
+    let sys = dev.sys();
+    traj.iter()
+        .enumerate()
+        .map(|(s, &q)| {
+            let h_e = dev.fields[0].at(s, q).h_e;
+            let n = h_e.norm();
+            let w = if n > 0.0 { h_e * C64::from(sys.power_w.sqrt() / n) } else { h_e };
+            vec![w; dev.count()]
+        })
+        .collect()
+}
+
+/// A placeholder solution on a trajectory (infeasible scenarios): proportional schedule,
+/// beams toward the target.
+pub fn infeasible_solution(dev: &Devices<'_, '_>, traj: Vec<Point2>) -> MultiSolution {
+    let mut sol = placeholder(dev, traj);
+    sol.transmit = target_beams(dev, &sol.trajectory_m);
+    sol
+}

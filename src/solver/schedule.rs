@@ -1,0 +1,253 @@
+//! The TDMA schedule of MODEL.md §8 for a fixed trajectory (fact 7), and the small simplex QP
+//! that combines several devices' gradients into one ascent direction.
+//!
+//! Input: per-device, per-slot values `F[k][s] ≥ 0` (bps/Hz, already clipped at zero) and
+//! weights `w_k > 0`. Output: fractions `a[s][k] ≥ 0` with `Σ_k a[s][k] = 1` and the objective
+//!
+//! ```text
+//!   weighted_sum:  Σ_k w_k R̄_k,         a[s][k] = 1 for k = argmax_k w_k F[k][s] (lowest k on ties)
+//!   max_min:       min_k R̄_k / w_k,     the LP  max t  s.t. (1/S) Σ_s a[s][k] F[k][s] ≥ w_k t,
+//!                                                         Σ_k a[s][k] = 1,  a ≥ 0
+//! ```
+//!
+//! with `R̄_k = (1/S) Σ_s a[s][k] F[k][s]`. The LP has `KS + 1` variables and goes to Clarabel.
+//! Its dual multipliers `μ_k` of the rate rows satisfy `Σ_k μ_k w_k = 1`, so `λ_k = μ_k w_k` is
+//! the simplex point of fact 7's dual form `V = min_λ (1/S) Σ_s max_k (λ_k/w_k) F[k][s]`.
+
+use crate::model::Objective;
+
+use super::conic::{Affine, ConicProgram, ConicStatus};
+
+/// A schedule and what it achieves.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Schedule {
+    /// `a[s][k]`: S rows of K fractions, each row summing to 1.
+    pub fractions: Vec<Vec<f64>>,
+    /// The objective of these fractions, recomputed from them (not the LP's `t`), bps/Hz.
+    pub value: f64,
+    /// Fact 7's dual point `λ` (simplex) for `max_min`; the weights normalised for `weighted_sum`.
+    pub lambda: Vec<f64>,
+    /// How the LP ended (`None` for `weighted_sum`, which needs no LP).
+    pub lp_status: Option<ConicStatus>,
+}
+
+/// `R̄_k = (1/S) Σ_s a[s][k] F[k][s]` for every device.
+pub fn device_rates(values: &[Vec<f64>], fractions: &[Vec<f64>]) -> Vec<f64> {
+    let slots = fractions.len().max(1) as f64;
+    (0..values.len())
+        .map(|k| values[k].iter().zip(fractions).map(|(f, a)| a[k] * f).sum::<f64>() / slots)
+        .collect()
+}
+
+/// The objective of device rates `R̄`.
+pub fn objective_value(objective: Objective, weights: &[f64], rates: &[f64]) -> f64 {
+    match objective {
+        Objective::MaxMin => rates.iter().zip(weights).map(|(r, w)| r / w).fold(f64::INFINITY, f64::min),
+        Objective::WeightedSum => rates.iter().zip(weights).map(|(r, w)| r * w).sum(),
+    }
+}
+
+/// The optimal schedule for values `F[k][s]` (K rows of S values, each ≥ 0).
+pub fn optimal(objective: Objective, weights: &[f64], values: &[Vec<f64>], time_limit_s: f64) -> Schedule {
+    match objective {
+        Objective::WeightedSum => weighted_sum(weights, values),
+        Objective::MaxMin => max_min(weights, values, time_limit_s),
+    }
+}
+
+fn weighted_sum(weights: &[f64], values: &[Vec<f64>]) -> Schedule {
+    let k_count = values.len();
+    let slots = values.first().map_or(0, Vec::len);
+    let fractions: Vec<Vec<f64>> = (0..slots)
+        .map(|s| {
+            let mut best = 0;
+            for k in 1..k_count {
+                if weights[k] * values[k][s] > weights[best] * values[best][s] {
+                    best = k;
+                }
+            }
+            let mut row = vec![0.0; k_count];
+            row[best] = 1.0;
+            row
+        })
+        .collect();
+    let rates = device_rates(values, &fractions);
+    let total: f64 = weights.iter().sum();
+    Schedule {
+        value: objective_value(Objective::WeightedSum, weights, &rates),
+        lambda: weights.iter().map(|w| w / total).collect(),
+        fractions,
+        lp_status: None,
+    }
+}
+
+/// The fractions of a schedule with every row made exactly a point of the simplex: negatives
+/// (interior-point rounding) set to zero, the row rescaled to sum to 1; an empty row (all
+/// zero) goes to `fallback`.
+fn normalise_rows(fractions: &mut [Vec<f64>], fallback: usize) {
+    for row in fractions.iter_mut() {
+        for a in row.iter_mut() {
+            if !a.is_finite() || *a < 0.0 {
+                *a = 0.0;
+            }
+        }
+        let sum: f64 = row.iter().sum();
+        if sum > 0.0 {
+            row.iter_mut().for_each(|a| *a /= sum);
+        } else {
+            row.iter_mut().for_each(|a| *a = 0.0);
+            row[fallback] = 1.0;
+        }
+    }
+}
+
+/// The schedule that gives device `k` the share `w_k / Σ w` of every slot: feasible for the LP,
+/// and what the LP falls back to when Clarabel gives no usable answer.
+fn proportional(weights: &[f64], slots: usize) -> Vec<Vec<f64>> {
+    let total: f64 = weights.iter().sum();
+    vec![weights.iter().map(|w| w / total).collect(); slots]
+}
+
+fn max_min(weights: &[f64], values: &[Vec<f64>], time_limit_s: f64) -> Schedule {
+    let k_count = values.len();
+    let slots = values.first().map_or(0, Vec::len);
+    let finish = |mut fractions: Vec<Vec<f64>>, lambda: Vec<f64>, status: Option<ConicStatus>| {
+        normalise_rows(&mut fractions, 0);
+        let rates = device_rates(values, &fractions);
+        Schedule { value: objective_value(Objective::MaxMin, weights, &rates), fractions, lambda, lp_status: status }
+    };
+    if k_count == 1 {
+        return finish(vec![vec![1.0]; slots], vec![1.0], None);
+    }
+    // Variables: a[s][k] at s·K + k, then t.
+    let t = slots * k_count;
+    let mut lp = ConicProgram::new(t + 1);
+    lp.linear_cost(t, -1.0);
+    let inv_s = 1.0 / slots.max(1) as f64;
+    // Scale each rate row by 1/w_k: the rows then read R̄_k/w_k − t ≥ 0, all of one magnitude
+    // whatever the weights (1 and 1e-6 in one scenario are allowed).
+    let rate_rows: Vec<Affine> = (0..k_count)
+        .map(|k| {
+            let mut e = Affine { terms: vec![(t, -1.0)], constant: 0.0 };
+            for s in 0..slots {
+                let f = values[k][s] * inv_s / weights[k];
+                if f != 0.0 {
+                    e.terms.push((s * k_count + k, f));
+                }
+            }
+            e
+        })
+        .collect();
+    let first_rate_row = lp.rows_so_far();
+    lp.nonneg(&rate_rows);
+    let simplex: Vec<Affine> = (0..slots)
+        .map(|s| Affine { terms: (0..k_count).map(|k| (s * k_count + k, 1.0)).collect(), constant: -1.0 })
+        .collect();
+    lp.equal_zero(&simplex);
+    let positive: Vec<Affine> = (0..t).map(Affine::var).collect();
+    lp.nonneg(&positive);
+    let sol = lp.solve(time_limit_s);
+    match sol.status {
+        ConicStatus::Solved { .. } => {
+            let fractions: Vec<Vec<f64>> =
+                (0..slots).map(|s| (0..k_count).map(|k| sol.x[s * k_count + k]).collect()).collect();
+            // Row k reads R̄_k/w_k − t ≥ 0; its multiplier ν_k satisfies Σ ν_k = 1 (stationarity
+            // in t), and ν_k is fact 7's λ_k.
+            let mut lambda: Vec<f64> = (0..k_count).map(|k| sol.z[first_rate_row + k].max(0.0)).collect();
+            let sum: f64 = lambda.iter().sum();
+            if sum > 0.0 && sum.is_finite() {
+                lambda.iter_mut().for_each(|l| *l /= sum);
+            } else {
+                lambda = vec![1.0 / k_count as f64; k_count];
+            }
+            let lp_schedule = finish(fractions, lambda.clone(), Some(sol.status));
+            // A reduced-accuracy answer must still beat the always-feasible proportional split.
+            let fallback = finish(proportional(weights, slots), lambda, Some(sol.status));
+            if lp_schedule.value >= fallback.value {
+                lp_schedule
+            } else {
+                fallback
+            }
+        }
+        // The LP is feasible (the proportional split) and bounded (t ≤ max F / w), so these
+        // mean numerical trouble: fall back to the proportional split, which is feasible.
+        ConicStatus::Infeasible | ConicStatus::Unbounded | ConicStatus::Failed(_) => {
+            finish(proportional(weights, slots), vec![1.0 / k_count as f64; k_count], Some(sol.status))
+        }
+    }
+}
+
+/// The weights `λ ∈ simplex` that combine component gradients into one prox-gradient step for
+/// `max min_j ℓ_j`: the dual of `max_d min_j (ℓ_j + G_jᵀd) − ½ Σ_s L_s ||d_s||²` is
+///
+/// ```text
+///   min_{λ ∈ simplex}  Σ_j λ_j ℓ_j + ½ Σ_s ||Σ_j λ_j G_js||² / L_s
+/// ```
+///
+/// and the step is `d_s = Σ_j λ_j G_js / L_s`. `values[j] = ℓ_j`, `gram[j][i] = Σ_s G_jsᵀG_is / L_s`.
+/// One component needs no solve. `None` when Clarabel gives no usable answer.
+pub fn combine(values: &[f64], gram: &[Vec<f64>], time_limit_s: f64) -> Option<Vec<f64>> {
+    let j_count = values.len();
+    if j_count == 1 {
+        return Some(vec![1.0]);
+    }
+    // Shift ℓ so the smallest is 0: the same minimiser, better scaled linear term.
+    let lo = values.iter().copied().fold(f64::INFINITY, f64::min);
+    let scale = gram.iter().flatten().map(|v| v.abs()).fold(0.0, f64::max).max(values.iter().map(|v| (v - lo).abs()).fold(0.0, f64::max)).max(1e-300);
+    let mut qp = ConicProgram::new(j_count);
+    for j in 0..j_count {
+        qp.linear_cost(j, (values[j] - lo) / scale);
+        for i in j..j_count {
+            let v = gram[j][i] / scale;
+            if v != 0.0 {
+                qp.quadratic_cost(j, i, v);
+            }
+        }
+    }
+    qp.equal_zero(&[Affine { terms: (0..j_count).map(|j| (j, 1.0)).collect(), constant: -1.0 }]);
+    qp.nonneg(&(0..j_count).map(Affine::var).collect::<Vec<_>>());
+    let sol = qp.solve(time_limit_s);
+    match sol.status {
+        ConicStatus::Solved { .. } => {
+            let mut lambda: Vec<f64> = sol.x.iter().map(|v| if v.is_finite() { v.max(0.0) } else { 0.0 }).collect();
+            let sum: f64 = lambda.iter().sum();
+            if sum <= 0.0 {
+                return None;
+            }
+            lambda.iter_mut().for_each(|l| *l /= sum);
+            Some(lambda)
+        }
+        ConicStatus::Infeasible | ConicStatus::Unbounded | ConicStatus::Failed(_) => None,
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// Two devices, two slots: device 0 is worth 4 in slot 0 and 1 in slot 1, device 1 the
+    /// reverse; equal weights. The fair schedule gives each its good slot: R̄ = (2, 2).
+    #[test]
+    fn max_min_gives_each_device_its_good_slot() {
+        let values = vec![vec![4.0, 1.0], vec![1.0, 4.0]];
+        let s = optimal(Objective::MaxMin, &[1.0, 1.0], &values, 10.0);
+        assert!((s.value - 2.0).abs() < 1e-7, "{s:?}");
+        assert!((s.fractions[0][0] - 1.0).abs() < 1e-6 && (s.fractions[1][1] - 1.0).abs() < 1e-6, "{s:?}");
+        assert!((s.lambda[0] - 0.5).abs() < 1e-6, "{s:?}");
+    }
+
+    #[test]
+    fn weighted_sum_picks_the_weighted_best_and_the_lowest_index_on_ties() {
+        let values = vec![vec![2.0, 1.0, 3.0], vec![1.0, 2.0, 1.5]];
+        let s = optimal(Objective::WeightedSum, &[1.0, 2.0], &values, 10.0);
+        assert_eq!(s.fractions, vec![vec![1.0, 0.0], vec![0.0, 1.0], vec![1.0, 0.0]]);
+        assert!((s.value - (2.0 + 4.0 + 3.0) / 3.0).abs() < 1e-12);
+    }
+
+    #[test]
+    fn combine_balances_two_opposed_gradients() {
+        // Equal values, gradients ±1 with unit metric: λ = (½, ½) (the min-norm combination).
+        let lambda = combine(&[1.0, 1.0], &[vec![1.0, -1.0], vec![-1.0, 1.0]], 10.0).unwrap();
+        assert!((lambda[0] - 0.5).abs() < 1e-6, "{lambda:?}");
+    }
+}
