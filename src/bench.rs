@@ -39,6 +39,9 @@ pub struct BenchArgs {
     /// Solves in the Monte Carlo throughput sweep (0 skips it).
     #[arg(long, default_value_t = 1000)]
     pub monte_carlo_solves: usize,
+    /// Random multi-device layouts per row of the bound-gap table (0 skips it).
+    #[arg(long, default_value_t = 30)]
+    pub gap_layouts: usize,
 }
 
 struct Timing {
@@ -69,7 +72,7 @@ fn row(name: &str, t: &Timing) {
         t.min_ms,
         r.status,
         r.iterations,
-        r.metrics.avg_secrecy_rate_bps_hz,
+        r.metrics.objective_bps_hz,
         r.upper_bound_bps_hz.map_or("-".to_string(), |u| format!("{u:.4}")),
     );
 }
@@ -104,6 +107,7 @@ pub fn run(args: BenchArgs) -> ExitCode {
     for (name, text, repeats) in cases {
         row(name, &time_case(text, repeats, threads));
     }
+    multi_device_cases(&args, threads);
     if args.monte_carlo_solves > 0 {
         monte_carlo_throughput(args.monte_carlo_solves);
     }
@@ -128,6 +132,78 @@ pub fn run(args: BenchArgs) -> ExitCode {
         }
     }
     ExitCode::SUCCESS
+}
+
+/// A multi-device scenario (MODEL.md §8): `k_count` devices on a 15 m ring around the preset
+/// device, LoS, `max_min`.
+fn ring_scenario(k_count: usize, slots: usize, bound: bool) -> String {
+    serde_json::json!({
+        "channel": {"model": "los"},
+        "time": {"slots": slots},
+        "devices": crate::model::defaults::device_ring(k_count, 15.0),
+        "solver": {"upper_bound": bound}
+    })
+    .to_string()
+}
+
+/// Seeded random layouts: `k_count` devices uniform in the box [−10, 70] × [−10, 50] m, random
+/// weights in [0.5, 2], LoS, the preset otherwise.
+fn random_layout(k_count: usize, seed: u64, objective: &str) -> String {
+    use rand::{Rng, SeedableRng};
+    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(seed);
+    let devices: Vec<serde_json::Value> = (0..k_count)
+        .map(|_| serde_json::json!({"position_m": [rng.random_range(-10.0..70.0), rng.random_range(-10.0..50.0)], "weight": rng.random_range(0.5..2.0)}))
+        .collect();
+    serde_json::json!({"channel": {"model": "los"}, "objective": objective, "devices": devices}).to_string()
+}
+
+/// Several devices: the two targets of issue 10, the K·S scaling, and the gap to the fact-8
+/// bound over seeded random layouts.
+fn multi_device_cases(args: &BenchArgs, threads: usize) {
+    row("LoS K=4 (ring) S=50 Nt=16, joint, with bound", &time_case(&ring_scenario(4, 50, true), args.repeats, threads));
+    row("LoS K=16 (ring) S=200 Nt=16, joint, no bound", &time_case(&ring_scenario(16, 200, false), 3, threads));
+    if !args.no_table {
+        out!();
+        out!("Scaling with devices, LoS, ring of 15 m, `joint` (`max_min`), no bound: median ms (iterations)");
+        out!();
+        out!("| S \\ K | 2 | 4 | 8 | 16 |");
+        out!("|---|---|---|---|---|");
+        for slots in [50, 200] {
+            let cells: Vec<String> = [2, 4, 8, 16]
+                .iter()
+                .map(|&k| {
+                    let t = time_case(&ring_scenario(k, slots, false), args.table_repeats, threads);
+                    format!("{:.1} ({})", t.median_ms, t.result.iterations)
+                })
+                .collect();
+            out!("| {slots} | {} |", cells.join(" | "));
+        }
+    }
+    if args.gap_layouts > 0 {
+        out!();
+        out!("Gap of `joint` to the fact-8 bound over {} seeded random layouts per row (LoS, weights in [0.5, 2]): relative gap (bound − objective)/bound", args.gap_layouts);
+        out!();
+        out!("| objective | K | min | median | 90th pct | max |");
+        out!("|---|---|---|---|---|---|");
+        for objective in ["max_min", "weighted_sum"] {
+            for k in 2..=4 {
+                let mut gaps: Vec<f64> = (0..args.gap_layouts as u64)
+                    .filter_map(|seed| {
+                        let sc = parse_scenario(&random_layout(k, 1000 * k as u64 + seed, objective)).expect("valid layout");
+                        let r = solve(&sc, &Control::new(60.0).with_threads(threads), &mut NoObserver, ReportOptions::default());
+                        let ub = r.upper_bound_bps_hz?;
+                        (ub > 0.0).then(|| (ub - r.metrics.objective_bps_hz) / ub)
+                    })
+                    .collect();
+                gaps.sort_by(f64::total_cmp);
+                if gaps.is_empty() {
+                    continue;
+                }
+                let q = |p: f64| gaps[((gaps.len() - 1) as f64 * p).round() as usize] * 100.0;
+                out!("| {objective} | {k} | {:.2}% | {:.2}% | {:.2}% | {:.2}% |", q(0.0), q(0.5), q(0.9), q(1.0));
+            }
+        }
+    }
 }
 
 /// A Monte Carlo sweep of `solves` Rician solves (`joint`, no bound; Γ = 5 and 10 bps/Hz,

@@ -43,3 +43,15 @@ pub fn paper_preset() -> Scenario {
         },
     }
 }
+
+/// `k_count` devices evenly spaced on a circle of `radius_m` around the preset device position
+/// `[10, 20]` (the first at angle 0, i.e. at `[10 + radius_m, 20]`), as `devices` JSON entries:
+/// the multi-device layout of the benchmarks and the reproduction.
+pub fn device_ring(k_count: usize, radius_m: f64) -> Vec<serde_json::Value> {
+    (0..k_count)
+        .map(|k| {
+            let angle = 2.0 * std::f64::consts::PI * k as f64 / k_count.max(1) as f64;
+            serde_json::json!({"position_m": [10.0 + radius_m * angle.cos(), 20.0 + radius_m * angle.sin()]})
+        })
+        .collect()
+}

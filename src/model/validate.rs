@@ -278,12 +278,12 @@ pub fn expand(input: &ScenarioInput) -> Result<Scenario, Vec<FieldError>> {
     let slots_ok = !ck.errors.iter().any(|e| e.path == "time.slots");
 
     let preset_device = p.device.clone().expect("the preset has one device");
+    if input.device.is_some() && input.devices.is_some() {
+        ck.push("devices", "give at most one of `device` and `devices`".to_string());
+    }
     let (device, devices) = match (&input.device, &input.devices) {
-        (Some(_), Some(_)) => {
-            ck.push("devices", "give at most one of `device` and `devices`".to_string());
-            (None, None)
-        }
-        (None, Some(list)) => {
+        // Both given: the error is recorded; the list is still checked so every problem shows.
+        (_, Some(list)) => {
             if list.is_empty() || list.len() > MAX_DEVICES {
                 ck.push("devices", format!("must have 1..={MAX_DEVICES} devices, got {}", list.len()));
             }

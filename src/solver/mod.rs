@@ -571,9 +571,7 @@ fn solve_devices(sys: &System, control: &Control, observer: &mut dyn Observer, o
     };
     let (status, history, solution) = match sys.algorithm {
         Algorithm::Joint => {
-            let mut starts = vec![line.clone()];
-            starts.extend(multi::tours(&dev, &region, control));
-            starts.extend(multi::hover_trajectory(&dev, &region, &line, control));
+            let starts = multi::joint_starts(&dev, &region, &line, control).into_iter().map(|(_, q)| q).collect();
             multi::run_ascent(&dev, &region, starts, control, observer)
         }
         Algorithm::Mrt => multi::run_ascent(&dev, &region, vec![line.clone()], control, observer),
@@ -597,6 +595,32 @@ fn solve_devices(sys: &System, control: &Control, observer: &mut dyn Observer, o
         None
     };
     finish_devices(&dev, control, status, history, solution, bound, options)
+}
+
+/// Several devices: multi-device `joint` from each of its starts alone, each with the full
+/// iteration budget of the scenario: `(start, objective of that run)`. `joint` itself runs
+/// them in lockstep and keeps the best, so it should end at least as high as every entry
+/// (tested; the reproduction reports where the tour beats the line). `None` with one device or
+/// an infeasible scenario.
+pub fn joint_starts_alone(scenario: &Scenario, control: &Control) -> Option<Vec<(&'static str, f64)>> {
+    let sys = System::new(scenario);
+    if sys.device_count() < 2 {
+        return None;
+    }
+    let systems: Vec<System> = (0..sys.device_count()).map(|k| sys.for_device(k)).collect();
+    let fields: Vec<ChannelField<'_>> = systems.iter().map(ChannelField::new).collect();
+    let dev = multi::Devices::new(&fields, joint::BeamRule::Exact);
+    let (region, line) = feasible_start(&fields[0], control).ok()?;
+    let starts = multi::joint_starts(&dev, &region, &line, control);
+    Some(
+        starts
+            .into_iter()
+            .map(|(label, q)| {
+                let (_, _, solution) = multi::run_ascent(&dev, &region, vec![q], control, &mut NoObserver);
+                (label, solution.schedule.value)
+            })
+            .collect(),
+    )
 }
 
 /// The multi-device result of MODEL.md §8, every metric computed from the trajectory, the

@@ -150,16 +150,19 @@ struct Start {
     lipschitz: Vec<f64>,
     done: bool,
     small_steps: usize,
+    /// Accepted steps since the schedule was last re-optimised.
+    steps_since_schedule: usize,
 }
 
 const MAX_BACKTRACKS: usize = 40;
 const STRICT_ATTEMPTS: usize = 3;
 const SMALL_STEPS_TO_STOP: usize = 2;
-const DROP_AFTER_ITERATIONS: usize = 5;
-const DROP_MARGIN: f64 = 0.03;
+/// Accepted steps between re-optimisations of the schedule (see `step_start`).
+const SCHEDULE_EVERY: usize = 4;
 
 /// `joint` for several devices: proximal-gradient ascent on the fixed-schedule minorant from
-/// several starts in lockstep.
+/// several starts in lockstep. Unlike one device, no trailing start is dropped: a start far
+/// behind after a few iterations (the line, typically) was seen to end ahead of the tours.
 pub struct MultiAscent<'d, 'f, 'a> {
     devices: &'d Devices<'f, 'a>,
     region: &'d FeasibleRegion,
@@ -188,7 +191,7 @@ impl<'d, 'f, 'a> MultiAscent<'d, 'f, 'a> {
                     }
                 }
                 let lipschitz = vec![if gmax > 0.0 { 4.0 * gmax / d } else { 1.0 }; traj.len()];
-                Some(Start { traj, values, schedule, objective, lipschitz, done: false, small_steps: 0 })
+                Some(Start { traj, values, schedule, objective, lipschitz, done: false, small_steps: 0, steps_since_schedule: 0 })
             })
             .collect();
         MultiAscent { devices, region, starts, tolerance, iterations: 0 }
@@ -212,19 +215,6 @@ impl<'d, 'f, 'a> MultiAscent<'d, 'f, 'a> {
     /// good as each start alone).
     pub fn start_objectives(&self) -> Vec<f64> {
         self.starts.iter().map(|s| s.objective).collect()
-    }
-
-    fn drop_trailing_starts(&mut self) {
-        if self.iterations < DROP_AFTER_ITERATIONS || self.starts.len() < 2 {
-            return;
-        }
-        let best = self.best().objective;
-        let cut = best - DROP_MARGIN * best.abs();
-        for st in self.starts.iter_mut() {
-            if st.objective < cut {
-                st.done = true;
-            }
-        }
     }
 
     fn step_start(dev: &Devices<'_, '_>, region: &FeasibleRegion, st: &mut Start, tol: f64, control: &Control) {
@@ -293,7 +283,7 @@ impl<'d, 'f, 'a> MultiAscent<'d, 'f, 'a> {
             };
             let moved: f64 = cand.iter().zip(&st.traj).map(|(c, q)| (c[0] - q[0]).hypot(c[1] - q[1])).sum();
             if moved == 0.0 {
-                st.done = true;
+                Self::finish_start(dev, st, control);
                 return;
             }
             // Scheduled values at the candidate (the others are not needed for the test).
@@ -351,12 +341,17 @@ impl<'d, 'f, 'a> MultiAscent<'d, 'f, 'a> {
                             }
                         }
                     }
-                    let fresh = dev.schedule(&full, control);
-                    let schedule = if fresh.value >= minorant {
-                        fresh
-                    } else {
-                        Schedule { value: minorant, ..st.schedule.clone() }
+                    let change_fixed = (minorant - st.objective).abs() / st.objective.abs().max(1e-12);
+                    // The schedule LP is most of the cost of a step: re-solve it every few steps,
+                    // and when the start would stop, so that it never stops on a stale schedule. In between the fixed schedule's value is the objective
+                    // (a feasible schedule, so still a true value, and never lower than before).
+                    let would_stop = change_fixed <= tol && st.small_steps + 1 >= SMALL_STEPS_TO_STOP;
+                    let refresh = st.steps_since_schedule + 1 >= SCHEDULE_EVERY || would_stop;
+                    let schedule = match refresh.then(|| dev.schedule(&full, control)) {
+                        Some(fresh) if fresh.value >= minorant => fresh,
+                        _ => Schedule { value: minorant, ..st.schedule.clone() },
                     };
+                    st.steps_since_schedule = if refresh { 0 } else { st.steps_since_schedule + 1 };
                     let change = (schedule.value - st.objective).abs() / st.objective.abs().max(1e-12);
                     for (l, f) in lipschitz.iter_mut().zip(&failed) {
                         if *f {
@@ -384,7 +379,24 @@ impl<'d, 'f, 'a> MultiAscent<'d, 'f, 'a> {
                 lipschitz.iter_mut().for_each(|l| *l *= 2.0);
             }
         }
+        Self::finish_start(dev, st, control);
+    }
+
+    /// A start that can no longer step: re-optimise its schedule once more (it may be stale);
+    /// if that gains more than the tolerance the start goes on from the new schedule.
+    fn finish_start(dev: &Devices<'_, '_>, st: &mut Start, control: &Control) {
         st.done = true;
+        if st.steps_since_schedule == 0 {
+            return;
+        }
+        let fresh = dev.schedule(&st.values, control);
+        st.steps_since_schedule = 0;
+        if fresh.value >= st.objective {
+            let gain = (fresh.value - st.objective) / st.objective.abs().max(1e-12);
+            st.objective = fresh.value;
+            st.schedule = fresh;
+            st.done = gain <= 1e-9;
+        }
     }
 }
 
@@ -415,7 +427,6 @@ impl Ascent for MultiAscent<'_, '_, '_> {
             }
         }
         self.iterations += 1;
-        self.drop_trailing_starts();
         if self.starts.iter().all(|s| s.done) {
             StepOutcome::Stalled
         } else {
@@ -638,7 +649,7 @@ fn tour_path(sys: &System, points: &[(Point2, f64)], order: &[usize], weights: &
 
 /// Tours through every device's best point: in nearest-neighbour order from the start, and in
 /// the order of the points along the start→end direction. Projected onto the feasible set.
-pub fn tours(dev: &Devices<'_, '_>, region: &FeasibleRegion, control: &Control) -> Vec<Vec<Point2>> {
+pub fn tours(dev: &Devices<'_, '_>, region: &FeasibleRegion, control: &Control) -> Vec<(&'static str, Vec<Point2>)> {
     let sys = dev.sys();
     let points = device_points(dev, control.threads);
     if points.len() != dev.count() {
@@ -665,15 +676,24 @@ pub fn tours(dev: &Devices<'_, '_>, region: &FeasibleRegion, control: &Control) 
         let pb = (points[b].0[0] - sys.start_m[0]) * axis[0] + (points[b].0[1] - sys.start_m[1]) * axis[1];
         pa.total_cmp(&pb)
     });
-    let mut orders = vec![nearest];
-    if along != orders[0] {
-        orders.push(along);
+    let mut orders = vec![("tour (nearest first)", nearest)];
+    if along != orders[0].1 {
+        orders.push(("tour (along start→end)", along));
     }
     orders
         .iter()
-        .filter_map(|order| tour_path(sys, &points, order, &dev.weights))
-        .filter_map(|path| region.project(&path, control))
+        .filter_map(|(label, order)| tour_path(sys, &points, order, &dev.weights).map(|p| (*label, p)))
+        .filter_map(|(label, path)| region.project(&path, control).map(|q| (label, q)))
         .collect()
+}
+
+/// The starts of multi-device `joint` (MODEL.md §8): the projected line, the tours and the
+/// hover trajectory for the objective, labelled.
+pub fn joint_starts(dev: &Devices<'_, '_>, region: &FeasibleRegion, line: &[Point2], control: &Control) -> Vec<(&'static str, Vec<Point2>)> {
+    let mut starts = vec![("line", line.to_vec())];
+    starts.extend(tours(dev, region, control));
+    starts.extend(hover_trajectory(dev, region, line, control).map(|h| ("hover", h)));
+    starts
 }
 
 /// The hover trajectory for the objective, projected onto the feasible set.

@@ -161,6 +161,13 @@ fn max_min(weights: &[f64], values: &[Vec<f64>], time_limit_s: f64) -> Schedule 
                 lambda = vec![1.0 / k_count as f64; k_count];
             }
             let lp_schedule = finish(fractions, lambda.clone(), Some(sol.status));
+            // The interior-point answer is the centre of the optimal face: where slots tie (a
+            // hover, or a symmetric layout) every device gets a share of every slot. A schedule
+            // that serves one device per slot in runs is as good and gives the trajectory step
+            // something to climb (a slot given wholly to k pulls toward k).
+            let purified = purify(values, &lp_schedule.fractions);
+            let purified = finish(purified, lambda.clone(), Some(sol.status));
+            let lp_schedule = if purified.value >= lp_schedule.value { purified } else { lp_schedule };
             // A reduced-accuracy answer must still beat the always-feasible proportional split.
             let fallback = finish(proportional(weights, slots), lambda, Some(sol.status));
             if lp_schedule.value >= fallback.value {
@@ -175,6 +182,45 @@ fn max_min(weights: &[f64], values: &[Vec<f64>], time_limit_s: f64) -> Schedule 
             finish(proportional(weights, slots), vec![1.0 / k_count as f64; k_count], Some(sol.status))
         }
     }
+}
+
+/// An optimal schedule with as few shared slots as possible, from any optimal `fractions`:
+/// each device is owed what it gets there, `need_k = Σ_s a[s][k] F[k][s]`; slots are dealt out
+/// in order, each to the device of its support (the devices with `a[s][k] > 0`, so that no
+/// slot goes where it is worth less) that served the previous slot while it is still owed,
+/// else to the one owed most relative to its need. A slot is split only where a device's need
+/// runs out inside it. The caller keeps the result only if it is worth as much as the input.
+fn purify(values: &[Vec<f64>], fractions: &[Vec<f64>]) -> Vec<Vec<f64>> {
+    let k_count = values.len();
+    let mut need: Vec<f64> = (0..k_count).map(|k| fractions.iter().zip(&values[k]).map(|(a, f)| a[k] * f).sum()).collect();
+    let total = need.clone();
+    let mut out = vec![vec![0.0; k_count]; fractions.len()];
+    let mut previous: Option<usize> = None;
+    for (s, row) in fractions.iter().enumerate() {
+        let support: Vec<usize> = (0..k_count).filter(|&k| row[k] > 1e-9).collect();
+        let mut left = 1.0;
+        while left > 1e-15 {
+            let owed = |k: usize| need[k] > 1e-15 * total[k].max(1e-300);
+            let pick = previous.filter(|&k| support.contains(&k) && owed(k)).or_else(|| {
+                support.iter().copied().filter(|&k| owed(k)).max_by(|&a, &b| (need[a] / total[a]).total_cmp(&(need[b] / total[b])))
+            });
+            let Some(k) = pick else {
+                // Every supported device has what it is owed: the rest goes by the LP's split.
+                let rest: f64 = support.iter().map(|&k| row[k]).sum();
+                for &k in &support {
+                    out[s][k] += left * row[k] / rest.max(1e-300);
+                }
+                break;
+            };
+            let f = values[k][s];
+            let share = if f > 0.0 { (need[k] / f).min(left) } else { left };
+            out[s][k] += share;
+            need[k] -= share * f;
+            left -= share;
+            previous = Some(k);
+        }
+    }
+    out
 }
 
 /// The weights `λ ∈ simplex` that combine component gradients into one prox-gradient step for
