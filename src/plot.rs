@@ -39,7 +39,7 @@ pub fn unit_of(name: &str) -> &'static str {
         ("iterations", "count"),
     ];
     SUFFIXES.iter().find(|(suffix, _)| name.ends_with(suffix)).map_or_else(
-        || if name.ends_with("antennas") || name.ends_with("slots") { "count" } else { "–" },
+        || if name.ends_with("antennas") || name.ends_with("slots") || name.ends_with("devices") { "count" } else { "–" },
         |(_, unit)| unit,
     )
 }

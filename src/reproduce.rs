@@ -88,6 +88,138 @@ fn mc_table(rician: &SweepResult, los: &SweepResult, unit: &str) -> String {
     s
 }
 
+/// Radius of the ring of devices around the preset device position, m.
+const RING_M: f64 = 15.0;
+
+/// The multi-device scenario of the reproduction: `k` devices on the ring, LoS (deterministic,
+/// so one solve per point), the preset otherwise.
+fn ring(k: usize, objective: &str, algorithm: &str) -> Value {
+    json!({"channel": {"model": "los"}, "objective": objective, "devices": crate::model::defaults::device_ring(k, RING_M), "solver": {"algorithm": algorithm}})
+}
+
+/// MODEL.md §8: secrecy against the number of devices for both objectives, the K = 3
+/// trajectories and schedule, `joint`'s starts alone, and what the numbers show.
+fn devices_section(md: &mut String, write: &dyn Fn(&str, String) -> Result<(), String>) -> Result<(), String> {
+    let algs = ["joint", "hover", "straight"];
+    let ks: Vec<usize> = (1..=6).collect();
+    let _ = write!(
+        md,
+        "\n## Several devices (MODEL.md §8)\n\nK = 1..6 devices on a ring of {RING_M} m around the preset device position [10, 20] (the first at [{}, 20], then evenly spaced), weights 1, LoS channel (deterministic, so one solve per point), the preset otherwise; bound on. With K = 1 this is the one-device problem with the device moved to [{}, 20].\n\n",
+        10.0 + RING_M,
+        10.0 + RING_M
+    );
+    let mut results: Vec<(String, usize, String, SolveResult)> = Vec::new();
+    for objective in ["max_min", "weighted_sum"] {
+        for &k in &ks {
+            for alg in algs {
+                let (_, r) = solve_one(ring(k, objective, alg))?;
+                results.push((objective.to_string(), k, alg.to_string(), r));
+            }
+        }
+    }
+    let get = |objective: &str, k: usize, alg: &str| results.iter().find(|(o, kk, a, _)| o == objective && *kk == k && a == alg).map(|x| &x.3).expect("solved");
+    for (objective, title, file) in [
+        ("max_min", "max–min secrecy `min_k R̄_k` (objective `max_min`)", "devices_max_min.svg"),
+        ("weighted_sum", "sum secrecy `Σ_k R̄_k` (objective `weighted_sum`, weights 1)", "devices_sum.svg"),
+    ] {
+        let _ = write!(md, "### {title}\n\n![{objective}](figures/{file})\n\n| K | joint | hover | straight | fact-8 bound | gap of joint | joint: Σ R̄ | joint: min R̄ |\n|---|---|---|---|---|---|---|---|\n");
+        let mut points = Vec::new();
+        for &k in &ks {
+            let (j, h, s) = (get(objective, k, "joint"), get(objective, k, "hover"), get(objective, k, "straight"));
+            let ub = j.upper_bound_bps_hz.unwrap_or(f64::NAN);
+            let _ = writeln!(
+                md,
+                "| {k} | {:.3} | {:.3} | {:.3} | {ub:.3} | {:.2}% | {:.3} | {:.3} |",
+                j.metrics.objective_bps_hz,
+                h.metrics.objective_bps_hz,
+                s.metrics.objective_bps_hz,
+                100.0 * (ub - j.metrics.objective_bps_hz) / ub,
+                j.metrics.avg_secrecy_rate_bps_hz,
+                j.metrics.min_device_secrecy_rate_bps_hz.unwrap_or(j.metrics.avg_secrecy_rate_bps_hz),
+            );
+            for alg in algs {
+                points.push(sweep::SweepPoint::from_result(json!(k), get(objective, k, alg)));
+            }
+        }
+        md.push('\n');
+        write(file, plot::sweep_svg(&SweepResult { parameter: "devices".into(), points }, "objective_bps_hz")?)?;
+    }
+
+    // The K = 3 case: paths and the schedule.
+    let k3: Vec<(String, Scenario, SolveResult)> = algs
+        .iter()
+        .map(|a| solve_one(ring(3, "max_min", a)).map(|(sc, r)| (a.to_string(), sc, r)))
+        .collect::<Result<_, _>>()?;
+    let paths: Vec<(&str, &SolveResult)> = k3.iter().map(|(l, _, r)| (l.as_str(), r)).collect();
+    write("devices_k3_trajectory.svg", plot::trajectory_svg(&k3[0].1, &paths, "K = 3, max–min: trajectories")?)?;
+    write("devices_k3_schedule.svg", plot::schedule_svg(&k3[0].2, "K = 3, max–min: joint's TDMA schedule")?)?;
+    let served: Vec<String> = (0..3)
+        .map(|k| {
+            let slots = k3[0].2.schedule.as_ref().map_or(0.0, |sch| sch.iter().map(|row| row[k]).sum::<f64>());
+            format!("d{} {:.1}", k + 1, slots)
+        })
+        .collect();
+    let _ = write!(
+        md,
+        "### K = 3: trajectories and schedule (`max_min`)\n\n![K = 3 trajectories](figures/devices_k3_trajectory.svg)\n\n![K = 3 schedule](figures/devices_k3_schedule.svg)\n\nSlots' worth of airtime per device in `joint`'s schedule: {}.\n\n",
+        served.join(", ")
+    );
+
+    // joint's starts, each alone with the full budget.
+    md.push_str("### `joint`'s starts alone (`max_min`, same budget each)\n\n| K | line | tour (nearest first) | tour (along start→end) | hover | joint |\n|---|---|---|---|---|---|\n");
+    let mut tour_wins = Vec::new();
+    for &k in ks.iter().filter(|&&k| k >= 2) {
+        let sc = scenario(ring(k, "max_min", "joint"))?;
+        let alone = crate::solver::joint_starts_alone(&sc, &Control::new(sc.solver.time_limit_s).with_threads(Control::all_cores())).unwrap_or_default();
+        let find = |label: &str| alone.iter().find(|(l, _)| *l == label).map(|(_, v)| *v);
+        let show = |v: Option<f64>| v.map_or("-".to_string(), |v| format!("{v:.4}"));
+        let line = find("line");
+        let tour = [find("tour (nearest first)"), find("tour (along start→end)")].into_iter().flatten().fold(f64::NEG_INFINITY, f64::max);
+        if line.is_some_and(|l| tour > l) {
+            tour_wins.push(k);
+        }
+        let _ = writeln!(
+            md,
+            "| {k} | {} | {} | {} | {} | {:.4} |",
+            show(line),
+            show(find("tour (nearest first)")),
+            show(find("tour (along start→end)")),
+            show(find("hover")),
+            get("max_min", k, "joint").metrics.objective_bps_hz
+        );
+    }
+
+    // What the numbers show.
+    let sum_mm = |k: usize| get("max_min", k, "joint").metrics.avg_secrecy_rate_bps_hz;
+    let sum_ws = |k: usize| get("weighted_sum", k, "joint").metrics.avg_secrecy_rate_bps_hz;
+    let min_ws = |k: usize| get("weighted_sum", k, "joint").metrics.min_device_secrecy_rate_bps_hz.unwrap_or(f64::NAN);
+    let min_mm = |k: usize| get("max_min", k, "joint").metrics.objective_bps_hz;
+    let cost: Vec<String> = ks.iter().filter(|&&k| k >= 2).map(|&k| format!("K = {k}: {:.1}%", 100.0 * (1.0 - sum_mm(k) / sum_ws(k)))).collect();
+    let gaps: Vec<f64> = ks
+        .iter()
+        .flat_map(|&k| ["max_min", "weighted_sum"].map(|o| get(o, k, "joint")))
+        .filter_map(|r| r.upper_bound_bps_hz.map(|u| 100.0 * (u - r.metrics.objective_bps_hz) / u))
+        .collect();
+    let _ = write!(
+        md,
+        "\n### What the numbers show\n\n- **Fairness costs sum rate.** Serving every device equally lowers the total: `joint`'s sum Σ R̄ under `max_min` is below its sum under `weighted_sum` by {}. Under `weighted_sum` (weights 1) the UAV instead serves whichever device is best in each slot, and the worst device gets {:.3} bps/Hz at K = 6 against {:.3} under `max_min`.\n- **Sharing the slots.** Under `max_min`, `min_k R̄_k` goes from {:.3} bps/Hz at K = 1 to {:.3} at K = 6; K·min R̄ is {:.3} at K = 6 against {:.3} at K = 1.\n\
+- **The tour against the line.** The best tour start alone beats the projected line start alone at K = {}. `hover` reaches {:.3} at K = 6 against `joint`'s {:.3}: one point cannot be close to every device.\n\
+- **The bound.** Fact 8 lets each device have its own best point in the same slot, so it ignores travel between devices; with D = 30 m per slot that travel is cheap here, and the largest gap of `joint` to it over every K and both objectives is {:.2}%.\n",
+        if cost.is_empty() { "nothing (one device)".to_string() } else { cost.join(", ") },
+        min_ws(6),
+        min_mm(6),
+        min_mm(1),
+        min_mm(6),
+        6.0 * min_mm(6),
+        min_mm(1),
+        if tour_wins.is_empty() { "no K here".to_string() } else { tour_wins.iter().map(|k| k.to_string()).collect::<Vec<_>>().join(", ") },
+        get("max_min", 6, "hover").metrics.objective_bps_hz,
+        get("max_min", 6, "joint").metrics.objective_bps_hz,
+        gaps.iter().copied().fold(0.0, f64::max),
+    );
+    Ok(())
+}
+
 /// Generate `out/reproduction.md` and `out/figures/*.svg`.
 pub fn run(out: &Path) -> Result<(), String> {
     let started = std::time::Instant::now();
@@ -217,6 +349,7 @@ pub fn run(out: &Path) -> Result<(), String> {
             "no (see the tables)"
         }
     );
+    devices_section(&mut md, &write)?;
     let wall = format!("{:.1} s on {} threads", started.elapsed().as_secs_f64(), crate::solver::Control::all_cores());
     let md = md.replace("WALL_TIME", &wall);
     std::fs::write(out.join("reproduction.md"), md).map_err(|e| format!("writing reproduction.md: {e}"))?;

@@ -293,6 +293,43 @@ async fn dashboard_end_to_end() {
     eprintln!("dashboard_end_to_end took {:.1} s", t0.elapsed().as_secs_f64());
 }
 
+/// Several devices (MODEL.md §8): the result view shows every device on the map, the schedule
+/// chart with one series per device, and the objective; no console errors.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn dashboard_multi_device() {
+    let server = start_server(config()).await;
+    let base = server.url();
+    let b = Browser::launch(1400, 900).await;
+    b.goto(&format!("{base}/")).await;
+    b.wait_for("document.querySelector('#validate-status').textContent.startsWith('valid:')", 20 * SEC, "the preset to load").await;
+    let scenario = json!({"channel": {"model": "los"}, "time": {"slots": 30}, "objective": "max_min",
+                          "devices": [{"position_m": [10, 20]}, {"position_m": [45, 8], "weight": 2}, {"position_m": [30, 45]}]});
+    set_scenario(&b, &scenario).await;
+    b.click("#btn-submit").await;
+    let id = job_id(&b).await;
+    b.wait_for(
+        "document.querySelector('#job-state').dataset.state === 'succeeded' && !document.querySelector('#job-result').hidden",
+        60 * SEC,
+        "the multi-device result",
+    )
+    .await;
+    let result: Value = reqwest::get(format!("{base}/v1/jobs/{id}/result")).await.unwrap().json().await.unwrap();
+    assert_eq!(result["schedule"].as_array().unwrap().len(), 30);
+    b.wait_for("!document.querySelector('#schedule').hidden", 10 * SEC, "the schedule chart").await;
+    assert_eq!(b.js("return document.querySelectorAll('#schedule path.series').length", json!([])).await, json!(3));
+    let labels = b.js("return Array.from(document.querySelectorAll('#map-svg text')).map(t => t.textContent)", json!([])).await;
+    for k in 1..=3 {
+        assert!(labels.as_array().unwrap().iter().any(|l| l == &json!(format!("device {k}"))), "device {k} on the map: {labels}");
+    }
+    let objective = b.text("#result-summary [data-key='objective (max_min)']").await;
+    let want = format!("{:.4}", result["metrics"]["objective_bps_hz"].as_f64().unwrap());
+    assert!(objective.starts_with(&want), "summary objective {objective} vs {want}");
+    b.js("document.querySelector('#job-result').scrollIntoView()", json!([])).await;
+    shot(&b, "multi-device").await;
+    assert_clean(&b, "the multi-device result", &[]).await;
+    b.quit().await;
+}
+
 /// 6. With `--api-key`: the page asks for the key once, a wrong key shows the 401 detail, the
 /// right one is kept for the tab's session and sent as a bearer token.
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]

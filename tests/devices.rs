@@ -423,5 +423,20 @@ async fn http_runs_a_multi_device_job_with_progress_and_rejects_bad_lists() {
     let job: Value = client.get(format!("{base}/v1/jobs/{id}?wait_ms=20000")).send().await.unwrap().json().await.unwrap();
     assert_eq!(job["state"], "succeeded", "{job}");
     assert!((job["result"]["metrics"]["objective_bps_hz"].as_f64().unwrap() - r.metrics.objective_bps_hz).abs() < 1e-9);
+    let plot = client.get(format!("{base}/v1/jobs/{id}/plots/schedule.svg")).send().await.unwrap();
+    assert_eq!(plot.status(), 200);
+    let svg = plot.text().await.unwrap();
+    assert!(svg.contains("<svg") && svg.contains("d3"), "schedule legend names every device");
+    let one: Value = client.post(format!("{base}/v1/jobs")).json(&json!({"channel": {"model": "los"}, "time": {"slots": 8}})).send().await.unwrap().json().await.unwrap();
+    let one_id = one["id"].as_str().unwrap();
+    // `wait_ms` returns at the next change of state; a few rounds reach the end.
+    for _ in 0..20 {
+        let j: Value = client.get(format!("{base}/v1/jobs/{one_id}?wait_ms=5000")).send().await.unwrap().json().await.unwrap();
+        if j["state"] == "succeeded" {
+            break;
+        }
+    }
+    let none = client.get(format!("{base}/v1/jobs/{one_id}/plots/schedule.svg")).send().await.unwrap();
+    assert_eq!(none.status(), 404);
     server.shutdown().await;
 }

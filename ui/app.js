@@ -487,7 +487,8 @@ function renderResult(rec) {
     ['gap to bound', r.gap_bps_hz !== undefined ? `${fmt(r.gap_bps_hz, 4)} bps/Hz` : '–'],
     ['iterations', String(r.iterations)], ['solve time', fmtMs(r.solve_ms)],
   ];
-  if (r.metrics.objective_bps_hz !== undefined) items.splice(2, 0, ['objective', `${fmt(r.metrics.objective_bps_hz, 4)} bps/Hz`]);
+  // Several devices: the objective (max–min or weighted sum) differs from the summed rate.
+  if (Array.isArray(r.schedule)) items.splice(2, 0, [`objective (${r.objective || 'max_min'})`, `${fmt(r.metrics.objective_bps_hz, 4)} bps/Hz`]);
   const sum = $('#result-summary');
   sum.replaceChildren(...items.map(([k, v]) => {
     const d = document.createElement('div');
@@ -850,7 +851,7 @@ function renderSweep() {
     byAlg.get(p.algorithm).push([x, y]);
   }
   const series = [...byAlg.entries()].map(([alg, pts]) => ({ name: alg, color: ALG_COLOR[alg] || '#444', points: pts.sort((a, b) => a[0] - b[0]), markers: true }));
-  const metricLabel = { avg_secrecy_rate_bps_hz: 'average secrecy rate (bps/Hz)', min_sensing_rate_bps_hz: 'minimum sensing rate (bps/Hz)', upper_bound_bps_hz: 'hover upper bound (bps/Hz)', iterations: 'outer iterations (count)', solve_ms: 'solve time (ms)' }[metric];
+  const metricLabel = { objective_bps_hz: 'objective (bps/Hz)', min_device_secrecy_rate_bps_hz: 'worst device secrecy rate (bps/Hz)', avg_secrecy_rate_bps_hz: 'average secrecy rate (bps/Hz)', min_sensing_rate_bps_hz: 'minimum sensing rate (bps/Hz)', upper_bound_bps_hz: 'hover upper bound (bps/Hz)', iterations: 'outer iterations (count)', solve_ms: 'solve time (ms)' }[metric];
   const noData = points.length
     ? (metric === 'upper_bound_bps_hz' ? 'no data: the bound was not computed (solver.upper_bound is false)' : `no data for ${metric}`)
     : 'no point has finished yet';

@@ -501,6 +501,7 @@ pub fn app(state: AppState) -> Router {
         .route("/v1/jobs/{id}/events", get(routes::job_events))
         .route("/v1/jobs/{id}/plots/trajectory.svg", get(routes::job_trajectory_plot))
         .route("/v1/jobs/{id}/plots/convergence.svg", get(routes::job_convergence_plot))
+        .route("/v1/jobs/{id}/plots/schedule.svg", get(routes::job_schedule_plot))
         .route("/v1/sweeps", post(sweeps::submit_sweep).get(sweeps::list_sweeps))
         .route("/v1/sweeps/{id}", get(sweeps::get_sweep).delete(sweeps::cancel_sweep))
         .route("/v1/sweeps/{id}/plots/{file}", get(sweeps::sweep_plot))

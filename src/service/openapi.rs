@@ -53,6 +53,7 @@ use super::sweeps::{self, SweepList, SweepProgress, SweepRecord};
         routes::job_events,
         routes::job_trajectory_plot,
         routes::job_convergence_plot,
+        routes::job_schedule_plot,
         sweeps::submit_sweep,
         sweeps::list_sweeps,
         sweeps::get_sweep,

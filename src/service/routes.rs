@@ -884,6 +884,32 @@ pub async fn job_convergence_plot(State(state): State<AppState>, Path(id): Path<
     Ok(svg_response(svg))
 }
 
+/// The TDMA schedule of a finished multi-device job (MODEL.md §8): per slot, the devices'
+/// fractions stacked (SVG). A one-device job has no schedule: 404.
+#[utoipa::path(
+    get,
+    path = "/v1/jobs/{id}/plots/schedule.svg",
+    tag = "jobs",
+    params(("id" = String, Path, description = "Job id (UUID)")),
+    responses(
+        (status = 200, description = "The plot.", content_type = "image/svg+xml", body = String),
+        (status = 404, description = "Unknown job, or a one-device job (no schedule).", body = Problem,
+            content_type = "application/problem+json"),
+        (status = 409, description = "The job has no result (yet); `state` says where it is.", body = Problem,
+            content_type = "application/problem+json")
+    )
+)]
+pub async fn job_schedule_plot(State(state): State<AppState>, Path(id): Path<String>) -> Result<Response, AppError> {
+    let job = find_job(&state, &id).await?;
+    let (_, result) = finished_result(&job)?;
+    if result.schedule.is_none() {
+        return Err(AppError::NotFound(format!("job {} has one device and so no schedule", job.meta.id)));
+    }
+    let label = result.algorithm.as_str();
+    let svg = crate::plot::schedule_svg(&result, &format!("TDMA schedule ({label})")).map_err(AppError::Internal)?;
+    Ok(svg_response(svg))
+}
+
 pub async fn not_found() -> AppError {
     AppError::NotFound("no such route".into())
 }

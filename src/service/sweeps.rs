@@ -481,8 +481,8 @@ fn svg_response(svg: String) -> Response {
     tag = "sweeps",
     params(
         ("id" = String, Path, description = "Sweep id (UUID)"),
-        ("metric" = String, Path, description = "One of `avg_secrecy_rate_bps_hz`, `min_sensing_rate_bps_hz`, \
-            `upper_bound_bps_hz`, `iterations`, `solve_ms`.")
+        ("metric" = String, Path, description = "One of `objective_bps_hz`, `avg_secrecy_rate_bps_hz`, \
+            `min_device_secrecy_rate_bps_hz`, `min_sensing_rate_bps_hz`, `upper_bound_bps_hz`, `iterations`, `solve_ms`.")
     ),
     responses(
         (status = 200, description = "The plot of the finished points.", content_type = "image/svg+xml", body = String),
