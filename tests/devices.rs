@@ -216,9 +216,19 @@ fn check_result(text: &str, r: &SolveResult) {
 fn random_scenario(seed: u64, algorithm: &str) -> String {
     let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(seed);
     let k_count = rng.random_range(2..5);
-    let devices: Vec<Value> = (0..k_count)
+    let slots: usize = rng.random_range(6..16);
+    let mut devices: Vec<Value> = (0..k_count)
         .map(|_| json!({"position_m": [rng.random_range(-10.0..70.0), rng.random_range(-10.0..50.0)], "weight": rng.random_range(0.3..3.0)}))
         .collect();
+    if rng.random_bool(0.3) {
+        // A moving device: a straight track across the area.
+        let (from, to) = ([rng.random_range(-10.0..70.0), rng.random_range(-10.0..50.0)], [rng.random_range(-10.0..70.0), rng.random_range(-10.0..50.0)]);
+        let track: Vec<[f64; 2]> = (0..slots).map(|s| {
+            let t = s as f64 / slots as f64;
+            [from[0] + t * (to[0] - from[0]), from[1] + t * (to[1] - from[1])]
+        }).collect();
+        devices[0] = json!({"track_m": track, "weight": 1.0});
+    }
     let model = if rng.random_bool(0.5) { "los" } else { "rician" };
     let objective = if rng.random_bool(0.5) { "max_min" } else { "weighted_sum" };
     let tx_antennas = [4, 8, 16][rng.random_range(0..3)];
@@ -226,7 +236,7 @@ fn random_scenario(seed: u64, algorithm: &str) -> String {
         "devices": devices, "objective": objective,
         "channel": {"model": model, "seed": rng.random_range(0..1000)},
         "uav": {"tx_antennas": tx_antennas},
-        "time": {"slots": rng.random_range(6..16)},
+        "time": {"slots": slots},
         "sensing": {"min_rate_bps_hz": rng.random_range(2.0..10.0)},
         "solver": {"algorithm": algorithm, "max_iterations": 30}
     })
