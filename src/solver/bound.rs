@@ -180,8 +180,19 @@ pub fn global_max_threads(
     if let Some((p, _)) = best {
         starts.push(p);
     }
-    let refined = super::parallel_map(starts.len(), threads, |i| compass(f, set, starts[i], h));
-    for (p, v) in refined {
+    // Two phases: every start climbs to a step of h/2⁸, where its value is within ~(1/256)² of
+    // the lobe's variation from its local maximum; only the starts that can still matter (within
+    // COARSE_MARGIN of the best) go on to the fine floor. Refining every start to the fine floor
+    // was 43% of the main job.
+    let coarse = super::parallel_map(starts.len(), threads, |i| compass(f, set, starts[i], h, h / 256.0));
+    let best_coarse = coarse.iter().map(|c| c.1).fold(f64::NEG_INFINITY, f64::max);
+    let cut_value = best_coarse - COARSE_MARGIN * best_coarse.abs() - 1e-12;
+    let go_on: Vec<usize> = (0..coarse.len()).filter(|&i| coarse[i].1 >= cut_value).collect();
+    let fine = super::parallel_map(go_on.len(), threads, |j| {
+        let (p, _, step) = coarse[go_on[j]];
+        compass(f, set, p, step, fine_floor(h, p))
+    });
+    for (p, v, _) in coarse.into_iter().chain(fine) {
         if best.is_none_or(|(_, b)| v > b) {
             best = Some((p, v));
         }
@@ -204,18 +215,27 @@ fn distinct_starts(sorted: &[(f64, Point2)], h: f64) -> Vec<Point2> {
     starts
 }
 
-/// Derivative-free local ascent inside `set`: try ±step along x, y and the diagonals, halve on
-/// failure, stop when the step is negligible.
-fn compass(f: &(dyn Fn(Point2) -> Option<f64> + Sync), set: &DiscSet, start: Point2, step0: f64) -> (Point2, f64) {
+/// Starts whose coarse value is below the best coarse value by more than this (relative) stop
+/// at the coarse step: a compass point whose eight neighbours at step `h/256` are all lower is
+/// within about `(1/256)²` of the lobe's variation from its local maximum, far below this margin.
+const COARSE_MARGIN: f64 = 1e-3;
+
+/// The finest compass step: a millionth of the grid spacing. Near a smooth maximum the value
+/// missed is ~ curvature·step², far below the 1e-12 relative the bound is compared at, and
+/// every further halving costs eight evaluations.
+fn fine_floor(step0: f64, p: Point2) -> f64 {
+    (1e-6 * step0).max(1e-10 * (1.0 + p[0].abs().max(p[1].abs())))
+}
+
+/// Derivative-free local ascent inside `set` from `start` with first step `step0`: try ±step
+/// along x, y and the diagonals, halve on failure, stop once the step is below `floor`.
+/// Returns the point, its value and the step reached.
+fn compass(f: &(dyn Fn(Point2) -> Option<f64> + Sync), set: &DiscSet, start: Point2, step0: f64, floor: f64) -> (Point2, f64, f64) {
     let mut p = start;
     let mut v = f(p).unwrap_or(f64::NEG_INFINITY);
     let mut step = step0;
     let r = std::f64::consts::FRAC_1_SQRT_2;
     let dirs = [[1.0, 0.0], [-1.0, 0.0], [0.0, 1.0], [0.0, -1.0], [r, r], [-r, r], [r, -r], [-r, -r]];
-    // Stop at a millionth of the grid spacing: near a smooth maximum the value missed is
-    // ~ curvature·step², far below the 1e-12 relative the bound is compared at, and every
-    // further halving costs eight evaluations.
-    let floor = (1e-6 * step0).max(1e-10 * (1.0 + p[0].abs().max(p[1].abs())));
     let mut evals = 0;
     while step > floor && evals < 4000 {
         let mut moved = false;
@@ -237,7 +257,7 @@ fn compass(f: &(dyn Fn(Point2) -> Option<f64> + Sync), set: &DiscSet, start: Poi
             step *= 0.5;
         }
     }
-    (p, v)
+    (p, v, step)
 }
 
 /// The set of slot `s` (0-based): reach discs and a superset of the sensing region.
