@@ -363,11 +363,23 @@ pub fn sweep_svg(result: &SweepResult, metric: &str) -> Result<String, String> {
             .y_label_area_size(ywidth)
             .build_cartesian_2d(x0..x1, y0..y1)
             .map_err(err)?;
+        // Integer parameters (slots, antennas, devices) get integer ticks only.
+        let integer_x = xs.iter().all(|x| x.fract() == 0.0);
+        let x_ticks = if integer_x { ((x1 - x0).floor() as usize + 1).clamp(2, 11) } else { 10 };
         chart
             .configure_mesh()
             .x_desc(axis_title(&result.parameter))
             .y_desc(axis_title(metric))
-            .x_label_formatter(&|v| format!("{v:.xdec$}"))
+            .x_labels(x_ticks)
+            .x_label_formatter(&|v| {
+                if !integer_x {
+                    format!("{v:.xdec$}")
+                } else if (v - v.round()).abs() < 1e-9 {
+                    format!("{v:.0}")
+                } else {
+                    String::new()
+                }
+            })
             .y_label_formatter(&|v| format!("{v:.ydec$}"))
             .draw()
             .map_err(err)?;

@@ -168,7 +168,6 @@ pub struct MultiAscent<'d, 'f, 'a> {
     region: &'d FeasibleRegion,
     starts: Vec<Start>,
     tolerance: f64,
-    iterations: usize,
 }
 
 impl<'d, 'f, 'a> MultiAscent<'d, 'f, 'a> {
@@ -194,7 +193,7 @@ impl<'d, 'f, 'a> MultiAscent<'d, 'f, 'a> {
                 Some(Start { traj, values, schedule, objective, lipschitz, done: false, small_steps: 0, steps_since_schedule: 0 })
             })
             .collect();
-        MultiAscent { devices, region, starts, tolerance, iterations: 0 }
+        MultiAscent { devices, region, starts, tolerance }
     }
 
     pub fn has_start(&self) -> bool {
@@ -209,12 +208,6 @@ impl<'d, 'f, 'a> MultiAscent<'d, 'f, 'a> {
     pub fn best_point(&self) -> (Vec<Point2>, Schedule) {
         let b = self.best();
         (b.traj.clone(), b.schedule.clone())
-    }
-
-    /// Objectives of every start (for the quality check that the combination is at least as
-    /// good as each start alone).
-    pub fn start_objectives(&self) -> Vec<f64> {
-        self.starts.iter().map(|s| s.objective).collect()
     }
 
     fn step_start(dev: &Devices<'_, '_>, region: &FeasibleRegion, st: &mut Start, tol: f64, control: &Control) {
@@ -294,8 +287,7 @@ impl<'d, 'f, 'a> MultiAscent<'d, 'f, 'a> {
                 let q = cand[s];
                 let vals: Vec<Option<f64>> = if q == st.traj[s] {
                     (0..k_count).map(|k| Some(st.values[k][s])).collect()
-                } else if let Some((p, v)) = tried[s].as_ref().filter(|(p, _)| *p == q) {
-                    debug_assert_eq!(*p, q);
+                } else if let Some((_, v)) = tried[s].as_ref().filter(|(p, _)| *p == q) {
                     v.clone()
                 } else {
                     (0..k_count).map(|k| if coef[k][s] > 0.0 { dev.value(k, s, q) } else { Some(0.0) }).collect()
@@ -426,7 +418,6 @@ impl Ascent for MultiAscent<'_, '_, '_> {
                 Self::step_start(dev, region, st, tol, control);
             }
         }
-        self.iterations += 1;
         if self.starts.iter().all(|s| s.done) {
             StepOutcome::Stalled
         } else {
