@@ -330,25 +330,8 @@ impl Ascent for JointAscent<'_, '_> {
         let tol = self.tolerance;
         let (reduced, region) = (&self.reduced, self.region);
         let mut active: Vec<&mut Start> = self.starts.iter_mut().filter(|s| !s.done).collect();
-        let threads = control.threads.min(active.len());
-        if threads > 1 {
-            // Starts are independent: step them side by side (each start's step is sequential
-            // and touches only its own state, so the result is that of the serial loop).
-            let per_thread = active.len().div_ceil(threads);
-            std::thread::scope(|scope| {
-                for chunk in active.chunks_mut(per_thread) {
-                    scope.spawn(move || {
-                        for st in chunk.iter_mut() {
-                            Self::step_start(reduced, region, st, tol, control);
-                        }
-                    });
-                }
-            });
-        } else {
-            for st in active.iter_mut() {
-                Self::step_start(reduced, region, st, tol, control);
-            }
-        }
+        // Starts are independent: step them side by side.
+        super::for_each_parallel(&mut active, control.threads, |st| Self::step_start(reduced, region, st, tol, control));
         self.iterations += 1;
         self.drop_trailing_starts();
         if self.starts.iter().all(|s| s.done) {

@@ -328,6 +328,24 @@ pub(crate) fn to_pairs(v: &CVec) -> Vec<[f64; 2]> {
     v.iter().map(|z| [z.re, z.im]).collect()
 }
 
+/// Apply `f` to every item on up to `threads` scoped threads, in contiguous chunks. Each item is
+/// touched by one thread only, so the outcome is that of the serial loop (the starts of `joint`
+/// step side by side this way).
+pub fn for_each_parallel<T: Send, F: Fn(&mut T) + Sync>(items: &mut [&mut T], threads: usize, f: F) {
+    let threads = threads.min(items.len());
+    if threads <= 1 {
+        items.iter_mut().for_each(|it| f(it));
+        return;
+    }
+    let per_thread = items.len().div_ceil(threads);
+    let f = &f;
+    std::thread::scope(|scope| {
+        for chunk in items.chunks_mut(per_thread) {
+            scope.spawn(move || chunk.iter_mut().for_each(|it| f(it)));
+        }
+    });
+}
+
 /// Run `f(i)` for `i in 0..n` on up to `threads` scoped threads and return the results in index
 /// order. Work is handed out by an atomic counter, but every result is stored at its own index,
 /// so the output (and anything reduced from it in order) does not depend on the thread count.

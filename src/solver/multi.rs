@@ -401,23 +401,7 @@ impl Ascent for MultiAscent<'_, '_, '_> {
         let tol = self.tolerance;
         let (dev, region) = (self.devices, self.region);
         let mut active: Vec<&mut Start> = self.starts.iter_mut().filter(|s| !s.done).collect();
-        let threads = control.threads.min(active.len());
-        if threads > 1 {
-            let per_thread = active.len().div_ceil(threads);
-            std::thread::scope(|scope| {
-                for chunk in active.chunks_mut(per_thread) {
-                    scope.spawn(move || {
-                        for st in chunk.iter_mut() {
-                            Self::step_start(dev, region, st, tol, control);
-                        }
-                    });
-                }
-            });
-        } else {
-            for st in active.iter_mut() {
-                Self::step_start(dev, region, st, tol, control);
-            }
-        }
+        super::for_each_parallel(&mut active, control.threads, |st| Self::step_start(dev, region, st, tol, control));
         if self.starts.iter().all(|s| s.done) {
             StepOutcome::Stalled
         } else {
