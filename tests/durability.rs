@@ -423,6 +423,14 @@ async fn cost_limits_are_422_and_time_limit_is_clamped() {
     let p = assert_problem(resp, StatusCode::UNPROCESSABLE_ENTITY).await;
     assert_eq!(p["errors"][0]["path"], "solver.upper_bound", "{p}");
     assert!(p["errors"][0]["message"].as_str().unwrap().contains("max_bound_work = 65536"), "{p}");
+    // Several devices multiply both costs: 64 devices × S = 300 × Nt = 16 is over both limits.
+    let devices: Vec<Value> = (0..64).map(|k| json!({"position_m": [k as f64, 10.0]})).collect();
+    let many = json!({"time": {"slots": 300}, "devices": devices, "solver": {"upper_bound": true}});
+    let resp = client.post(format!("{base}/v1/scenarios/validate")).json(&many).send().await.unwrap();
+    let p = assert_problem(resp, StatusCode::UNPROCESSABLE_ENTITY).await;
+    let messages: Vec<&str> = p["errors"].as_array().unwrap().iter().map(|e| e["message"].as_str().unwrap()).collect();
+    assert!(messages.iter().any(|m| m.contains("devices × uav.tx_antennas") && m.contains("309600")), "{p}");
+    assert!(messages.iter().any(|m| m.contains("64 × 300 × 16 = 307200")), "{p}");
     // the documented sizes pass: the preset and S = 1000, Nt = 64 (with the bound)
     for ok in [json!({}), json!({"time": {"slots": 1000}, "uav": {"tx_antennas": 64, "rx_antennas": 64}})] {
         let resp = client.post(format!("{base}/v1/scenarios/validate")).json(&ok).send().await.unwrap();

@@ -1,9 +1,11 @@
 //! Per-job cost limits of the server (on top of the model's own ranges).
 //!
-//! * `time.slots × (uav.tx_antennas + uav.rx_antennas) ≤ --max-slot-antennas` (default
-//!   256 000: the preset is 50 × 24 = 1 200, `S = 1000, Nt = Nr = 64` is 128 000; the model alone
-//!   allows up to 5000 × 512 = 2 560 000). Memory and time per iteration grow with it.
-//! * With `solver.upper_bound = true`: `time.slots × uav.tx_antennas ≤ --max-bound-work`
+//! * `time.slots × (K·uav.tx_antennas + uav.rx_antennas) ≤ --max-slot-antennas`, with K the
+//!   number of devices (1 without `devices`; default 256 000: the preset is 50 × 24 = 1 200,
+//!   `S = 1000, Nt = Nr = 64` is 128 000, 16 devices at `S = 200, Nt = 16` are 52 800; the model
+//!   alone allows up to 5000 × (64·256 + 256)). Memory and time per iteration grow with it: every
+//!   device has its own channel and beam in every slot.
+//! * With `solver.upper_bound = true`: `K × time.slots × uav.tx_antennas ≤ --max-bound-work`
 //!   (default 65 536: `S = 1000, Nt = 64` passes). The hover bound grid-searches every slot whose
 //!   channel differs (every slot for Rician or moving nodes) and each grid point costs `O(Nt)`,
 //!   so its work grows with `slots × Nt` on top of the optimisation itself.
@@ -26,26 +28,29 @@ pub fn apply(config: &Config, scenario: &mut Scenario) -> Result<(), AppError> {
     let mut errors = Vec::new();
     let s = scenario.time.slots;
     let (nt, nr) = (scenario.uav.tx_antennas, scenario.uav.rx_antennas);
-    let size = s.saturating_mul(nt.saturating_add(nr));
+    let k = scenario.devices.as_ref().map_or(1, Vec::len);
+    let size = s.saturating_mul(k.saturating_mul(nt).saturating_add(nr));
+    // Name the devices in the message only when there are several, as the one-device form stays.
+    let (k_text, k_factor) = if k > 1 { ("devices × ", format!("{k} × ")) } else { ("", String::new()) };
     if size > config.max_slot_antennas {
         errors.push(FieldError {
             path: "time.slots".into(),
             message: format!(
-                "time.slots × (uav.tx_antennas + uav.rx_antennas) = {s} × ({nt} + {nr}) = {size} exceeds the \
+                "time.slots × ({k_text}uav.tx_antennas + uav.rx_antennas) = {s} × ({k_factor}{nt} + {nr}) = {size} exceeds the \
                  server limit max_slot_antennas = {} (--max-slot-antennas)",
                 config.max_slot_antennas
             ),
         });
     }
     if scenario.solver.upper_bound {
-        let work = s.saturating_mul(nt);
+        let work = s.saturating_mul(nt).saturating_mul(k);
         if work > config.max_bound_work {
             errors.push(FieldError {
                 path: "solver.upper_bound".into(),
                 message: format!(
-                    "with solver.upper_bound = true, time.slots × uav.tx_antennas = {s} × {nt} = {work} exceeds the \
+                    "with solver.upper_bound = true, {k_text}time.slots × uav.tx_antennas = {k_factor}{s} × {nt} = {work} exceeds the \
                      server limit max_bound_work = {} (--max-bound-work); set solver.upper_bound to false or use \
-                     fewer slots or antennas",
+                     fewer slots, antennas or devices",
                     config.max_bound_work
                 ),
             });

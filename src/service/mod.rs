@@ -93,11 +93,11 @@ pub struct ServeArgs {
     /// Interval of the retention sweep, s (it also runs once at start).
     #[arg(long, env = "ISAC_UAV_SWEEP_INTERVAL_S", default_value_t = 60.0, hide = true)]
     pub sweep_interval_s: f64,
-    /// Largest `time.slots × (uav.tx_antennas + uav.rx_antennas)` accepted.
+    /// Largest `time.slots × (K·uav.tx_antennas + uav.rx_antennas)` accepted (K devices).
     #[arg(long, env = "ISAC_UAV_MAX_SLOT_ANTENNAS", default_value_t = limits::DEFAULT_MAX_SLOT_ANTENNAS)]
     pub max_slot_antennas: usize,
-    /// Largest `time.slots × uav.tx_antennas` accepted when `solver.upper_bound` is true (the
-    /// hover bound may grid-search every slot, O(Nt) per point).
+    /// Largest `K × time.slots × uav.tx_antennas` accepted when `solver.upper_bound` is true
+    /// (the bound may grid-search every slot of every device, O(Nt) per point).
     #[arg(long, env = "ISAC_UAV_MAX_BOUND_WORK", default_value_t = limits::DEFAULT_MAX_BOUND_WORK)]
     pub max_bound_work: usize,
     /// Largest `solver.time_limit_s`, s; larger values are clamped to it.

@@ -173,9 +173,13 @@ pub struct MultiAscent<'d, 'f, 'a> {
 impl<'d, 'f, 'a> MultiAscent<'d, 'f, 'a> {
     pub fn new(devices: &'d Devices<'f, 'a>, region: &'d FeasibleRegion, starts: Vec<Vec<Point2>>, tolerance: f64, control: &Control) -> Self {
         let d = devices.sys().max_step_m;
-        let starts = starts
+        let starts: Vec<Start> = starts
             .into_iter()
-            .filter_map(|traj| {
+            .enumerate()
+            // Every start costs a schedule LP over K·S fractions: past the deadline only the
+            // first is set up, so that a result still exists.
+            .take_while(|(i, _)| *i == 0 || !(control.out_of_time() || control.cancelled()))
+            .filter_map(|(_, traj)| {
                 let values = devices.values(&traj)?;
                 let schedule = devices.schedule(&values, control);
                 let objective = schedule.value;
@@ -665,9 +669,15 @@ pub fn tours(dev: &Devices<'_, '_>, region: &FeasibleRegion, control: &Control) 
 /// The starts of multi-device `joint` (MODEL.md §8): the projected line, the tours and the
 /// hover trajectory for the objective, labelled.
 pub fn joint_starts(dev: &Devices<'_, '_>, region: &FeasibleRegion, line: &[Point2], control: &Control) -> Vec<(&'static str, Vec<Point2>)> {
+    // Each further start costs a grid search per device: none once the deadline has passed
+    // (the line alone still gives a result).
     let mut starts = vec![("line", line.to_vec())];
-    starts.extend(tours(dev, region, control));
-    starts.extend(hover_trajectory(dev, region, line, control).map(|h| ("hover", h)));
+    if !control.out_of_time() && !control.cancelled() {
+        starts.extend(tours(dev, region, control));
+    }
+    if !control.out_of_time() && !control.cancelled() {
+        starts.extend(hover_trajectory(dev, region, line, control).map(|h| ("hover", h)));
+    }
     starts
 }
 
