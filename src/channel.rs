@@ -19,7 +19,8 @@ pub fn steering(n: usize, spacing_wavelengths: f64, cosine: f64) -> CVec {
 
 /// The Rician scatter components `g ~ CN(0, I)` of every slot and link, drawn once from the
 /// seed. Each link has its own ChaCha20 stream (device 0, target-tx 1, target-rx 2; device
-/// `k ≥ 1` of several uses `2 + k`, [`System::device_stream`]) read slot by slot, each entry as `(re, im)` standard normals scaled by `1/√2`; so the draws do not
+/// `k ≥ 1` of several uses `2 + k`, [`System::device_stream`]) read slot by slot, each entry
+/// as `(re, im)` standard normals scaled by `1/√2`; so the draws do not
 /// depend on the trajectory and are identical on every machine.
 #[derive(Debug, Clone)]
 pub struct Scatter {

@@ -481,9 +481,9 @@ function renderResult(rec) {
   const gamma = sc.sensing.min_rate_bps_hz;
   const items = [
     ['status', r.status], ['algorithm', `${r.algorithm}${r.algorithm === 'ao' ? ` (${r.beamforming})` : ''}`],
-    ['avg secrecy rate', `${fmt(r.metrics.avg_secrecy_rate_bps_hz, 4)} bps/Hz`],
+    [Array.isArray(r.schedule) ? 'sum of device rates' : 'avg secrecy rate', `${fmt(r.metrics.avg_secrecy_rate_bps_hz, 4)} bps/Hz`],
     ['min sensing rate', `${fmt(r.metrics.min_sensing_rate_bps_hz, 3)} bps/Hz`],
-    ['hover upper bound', r.upper_bound_bps_hz !== undefined ? `${fmt(r.upper_bound_bps_hz, 4)} bps/Hz` : 'not computed'],
+    [Array.isArray(r.schedule) ? 'upper bound (fact 8)' : 'hover upper bound', r.upper_bound_bps_hz !== undefined ? `${fmt(r.upper_bound_bps_hz, 4)} bps/Hz` : 'not computed'],
     ['gap to bound', r.gap_bps_hz !== undefined ? `${fmt(r.gap_bps_hz, 4)} bps/Hz` : '–'],
     ['iterations', String(r.iterations)], ['solve time', fmtMs(r.solve_ms)],
   ];

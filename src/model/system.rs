@@ -24,6 +24,7 @@ pub struct System {
     pub target_m: Vec<Point2>,
     /// The served device and the target are both static.
     pub static_nodes: bool,
+    /// The target is static (shared by every device's system).
     pub target_static: bool,
     pub noise_device_w: f64,
     pub noise_eve_w: f64,
