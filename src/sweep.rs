@@ -118,20 +118,10 @@ pub struct SweepPoint {
 }
 
 impl SweepPoint {
+    /// The point of one solve: [`aggregate`] of its single run (a one-run point reports no
+    /// seed, so the seed given to the run does not matter).
     pub fn from_result(value: Value, r: &SolveResult) -> Self {
-        SweepPoint {
-            value,
-            algorithm: r.algorithm,
-            status: r.status,
-            objective_bps_hz: r.metrics.objective_bps_hz,
-            min_device_secrecy_rate_bps_hz: r.metrics.min_device_secrecy_rate_bps_hz,
-            avg_secrecy_rate_bps_hz: r.metrics.avg_secrecy_rate_bps_hz,
-            min_sensing_rate_bps_hz: r.metrics.min_sensing_rate_bps_hz,
-            upper_bound_bps_hz: r.upper_bound_bps_hz,
-            iterations: r.iterations,
-            solve_ms: r.solve_ms,
-            statistics: None,
-        }
+        aggregate(value, r.algorithm, &[SeedRun::from_result(0, r)])
     }
 }
 
@@ -263,7 +253,7 @@ pub fn metric_stats(values: Vec<f64>, counted: &[bool]) -> MetricStats {
 /// The point of `value`/`algorithm` from its per-seed runs (in seed order), a pure function: the
 /// offline runner and the HTTP service both call it once every seed of a point has finished.
 ///
-/// - One run: exactly [`SweepPoint::from_result`] of that run (no `statistics`).
+/// - One run: that run's values (no `statistics`); this is [`SweepPoint::from_result`].
 /// - Several: the scalar fields are the means over the counted seeds (`iterations` rounded),
 ///   `status` is `infeasible` if every seed is, else the least favourable status among the
 ///   counted seeds (`cancelled` > `time_limit` > `max_iterations` > `converged`), and

@@ -5,7 +5,7 @@
 use crate::channel::{CVec, ChannelField};
 use crate::model::Point2;
 
-use super::bound::{default_spacing, envelope_radius, global_max_threads, slot_set, DiscSet};
+use super::bound::{default_spacing, envelope_radius, global_max_threads, mission_set};
 use super::joint::{beams_for, run_with_rule, slot_value, BeamRule, Reduced};
 use super::region::FeasibleRegion;
 use super::{Control, IterationRecord, Observer, Solution, Status};
@@ -67,9 +67,7 @@ pub fn best_hover_point_threads(field: &ChannelField<'_>, seeds: &[Point2], thre
         (0..HOVER_SCORE_SLOTS).map(|i| i * (n - 1) / (HOVER_SCORE_SLOTS - 1)).collect()
     };
     let mid = score_slots[score_slots.len() / 2];
-    let mut set = slot_set(field, mid);
-    set.discs[0].1 = (n as f64 - 1.0) * sys.max_step_m;
-    set.discs[1].1 = n as f64 * sys.max_step_m;
+    let set = mission_set(field, mid);
     let f = |q: Point2| -> Option<f64> {
         let mut sum = 0.0;
         for &s in &score_slots {
@@ -82,7 +80,7 @@ pub fn best_hover_point_threads(field: &ChannelField<'_>, seeds: &[Point2], thre
     let mut seed_pts: Vec<Point2> = seeds.to_vec();
     seed_pts.push(sys.device_m[mid]);
     let budget = 200_000 / score_slots.len().max(1);
-    global_max_threads(&f, &DiscSet { discs: set.discs }, &seed_pts, sys.device_m[mid], &radius, default_spacing(field), budget, threads)
+    global_max_threads(&f, &set, &seed_pts, sys.device_m[mid], &radius, default_spacing(field), budget, threads)
         .map(|r| r.point)
 }
 

@@ -276,6 +276,17 @@ pub fn slot_set(field: &ChannelField<'_>, s: usize) -> DiscSet {
     DiscSet { discs }
 }
 
+/// Slot `s`'s set with the reach discs widened to the whole mission: the points reachable from
+/// the start within `S−1` steps that can still reach the end, inside slot `s`'s sensing disc
+/// (where a hover point, or a maximum shared by every slot, must lie).
+pub fn mission_set(field: &ChannelField<'_>, s: usize) -> DiscSet {
+    let sys = field.sys;
+    let mut set = slot_set(field, s);
+    set.discs[0].1 = (sys.slots as f64 - 1.0) * sys.max_step_m;
+    set.discs[1].1 = sys.slots as f64 * sys.max_step_m;
+    set
+}
+
 /// Grid spacing for this scenario.
 pub fn default_spacing(field: &ChannelField<'_>) -> f64 {
     let sys = field.sys;
@@ -340,9 +351,7 @@ pub fn hover_bound_with_extra_seeds(field: &ChannelField<'_>, seeds: &[Point2], 
     // Static LoS: one function; its maximum over the union of the slot sets serves every slot
     // whose own set contains the maximiser.
     let shared = if one_function {
-        let mut union = slot_set(field, 0);
-        union.discs[0].1 = (s_count as f64 - 1.0) * sys.max_step_m;
-        union.discs[1].1 = s_count as f64 * sys.max_step_m;
+        let union = mission_set(field, 0);
         let mut seed_pts: Vec<Point2> = seeds.to_vec();
         seed_pts.extend_from_slice(extra_seeds);
         seed_pts.push(sys.device_m[0]);

@@ -107,32 +107,42 @@ impl Reduced<'_, '_> {
     /// zero where `F_s ≤ 0`).
     pub fn gradient(&self, traj: &[Point2], values: &[f64]) -> Vec<Point2> {
         let n = traj.len() as f64;
-        let h = 1e-5 * self.field.sys.altitude_m.max(1.0);
+        let h = difference_step_m(self.field.sys);
         traj.iter()
             .enumerate()
             .map(|(s, &q)| {
                 if s == 0 || values[s] <= 0.0 {
                     return [0.0, 0.0]; // q₁ is fixed; [·]⁺ is flat below zero
                 }
-                let mut g = [0.0; 2];
-                for (k, gk) in g.iter_mut().enumerate() {
-                    let mut qp = q;
-                    let mut qm = q;
-                    qp[k] += h;
-                    qm[k] -= h;
-                    let fp = slot_value(self.field, self.rule, s, qp);
-                    let fm = slot_value(self.field, self.rule, s, qm);
-                    *gk = match (fp, fm) {
-                        (Some(p), Some(m)) => (p - m) / (2.0 * h),
-                        (Some(p), None) => (p - values[s]) / h,
-                        (None, Some(m)) => (values[s] - m) / h,
-                        (None, None) => 0.0,
-                    } / n;
-                }
-                g
+                let g = central_difference(|p| slot_value(self.field, self.rule, s, p), q, values[s], h);
+                [g[0] / n, g[1] / n]
             })
             .collect()
     }
+}
+
+/// The step of the finite differences of `F_s`, m: small against the altitude, which sets the
+/// scale on which the direction cosines (and so the beam gains) change.
+pub fn difference_step_m(sys: &crate::model::System) -> f64 {
+    1e-5 * sys.altitude_m.max(1.0)
+}
+
+/// Central-difference gradient of `f` at `q` (where `f(q) = value`) with step `h`; a one-sided
+/// difference where one neighbour is infeasible, zero where both are.
+pub fn central_difference(f: impl Fn(Point2) -> Option<f64>, q: Point2, value: f64, h: f64) -> Point2 {
+    let mut g = [0.0; 2];
+    for (k, gk) in g.iter_mut().enumerate() {
+        let (mut qp, mut qm) = (q, q);
+        qp[k] += h;
+        qm[k] -= h;
+        *gk = match (f(qp), f(qm)) {
+            (Some(p), Some(m)) => (p - m) / (2.0 * h),
+            (Some(p), None) => (p - value) / h,
+            (None, Some(m)) => (value - m) / h,
+            (None, None) => 0.0,
+        };
+    }
+    g
 }
 
 /// One start's iterate.

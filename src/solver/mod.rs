@@ -738,6 +738,18 @@ fn finish_devices(
     }
 }
 
+/// Full power toward the target in slot `s` at `q` (`√P·h_e/||h_e||`): the beam an infeasible
+/// result reports, the one that comes closest to sensing.
+pub(crate) fn target_beam(field: &ChannelField<'_>, s: usize, q: Point2) -> CVec {
+    let h_e = field.at(s, q).h_e;
+    let n = h_e.norm();
+    if n > 0.0 {
+        h_e * crate::channel::C64::from(field.sys.power_w.sqrt() / n)
+    } else {
+        h_e
+    }
+}
+
 fn infeasible_result(
     field: &ChannelField<'_>,
     control: &Control,
@@ -746,21 +758,8 @@ fn infeasible_result(
 ) -> SolveResult {
     // Report the straight line with beams pointed at the target, so clients still get every
     // field; the metrics show how far sensing falls short.
-    let sys = field.sys;
-    let trajectory_m = region::straight_line(sys);
-    let transmit = trajectory_m
-        .iter()
-        .enumerate()
-        .map(|(s, &q)| {
-            let h_e = field.at(s, q).h_e;
-            let n = h_e.norm();
-            if n > 0.0 {
-                h_e * crate::channel::C64::from(sys.power_w.sqrt() / n)
-            } else {
-                h_e
-            }
-        })
-        .collect();
+    let trajectory_m = region::straight_line(field.sys);
+    let transmit = trajectory_m.iter().enumerate().map(|(s, &q)| target_beam(field, s, q)).collect();
     let mut r = finish(
         field,
         control,

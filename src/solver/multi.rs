@@ -28,12 +28,12 @@
 //! Starts: the projected line, tours through the devices' best points ([`tour`]) and the best
 //! hover point for the objective; they ascend in lockstep and the best is kept, as with one device.
 
-use crate::channel::{CVec, ChannelField, C64};
+use crate::channel::{CVec, ChannelField};
 use crate::model::{Objective, Point2, System};
 
 use super::baselines::hover_path;
-use super::bound::{default_spacing, global_max_threads, hover_bound_with_extra_seeds, slot_set, DiscSet};
-use super::joint::{beams_for, slot_value, BeamRule};
+use super::bound::{default_spacing, global_max_threads, hover_bound_with_extra_seeds, mission_set, DiscSet};
+use super::joint::{beams_for, central_difference, difference_step_m, slot_value, BeamRule};
 use super::region::FeasibleRegion;
 use super::schedule::{self, Schedule};
 use super::{drive, Ascent, Control, IterationRecord, Observer, Status, StepOutcome};
@@ -123,20 +123,7 @@ impl<'f, 'a> Devices<'f, 'a> {
         if s == 0 || value <= 0.0 {
             return [0.0, 0.0];
         }
-        let h = 1e-5 * self.sys().altitude_m.max(1.0);
-        let mut g = [0.0; 2];
-        for (i, gi) in g.iter_mut().enumerate() {
-            let (mut qp, mut qm) = (q, q);
-            qp[i] += h;
-            qm[i] -= h;
-            *gi = match (self.value(k, s, qp), self.value(k, s, qm)) {
-                (Some(p), Some(m)) => (p - m) / (2.0 * h),
-                (Some(p), None) => (p - value) / h,
-                (None, Some(m)) => (value - m) / h,
-                (None, None) => 0.0,
-            };
-        }
-        g
+        central_difference(|p| self.value(k, s, p), q, value, difference_step_m(self.sys()))
     }
 }
 
@@ -444,12 +431,11 @@ fn zero_beams(sys: &System, slots: usize, k_count: usize) -> Vec<Vec<CVec>> {
 
 /// A trajectory with the proportional schedule and zero beams, for results without a solution.
 fn placeholder(dev: &Devices<'_, '_>, traj: Vec<Point2>) -> MultiSolution {
-    let total: f64 = dev.weights.iter().sum();
-    let fractions = vec![dev.weights.iter().map(|w| w / total).collect(); traj.len()];
+    let fractions = schedule::proportional(&dev.weights, traj.len());
     let k_count = dev.count();
     MultiSolution {
         transmit: zero_beams(dev.sys(), traj.len(), k_count),
-        schedule: Schedule { fractions, value: 0.0, lambda: vec![1.0 / k_count as f64; k_count], lp_status: None },
+        schedule: Schedule { fractions, value: 0.0, lambda: vec![1.0 / k_count as f64; k_count] },
         trajectory_m: traj,
     }
 }
@@ -483,16 +469,10 @@ fn score_slots(sys: &System) -> Vec<usize> {
     }
 }
 
-/// The set a hover point must lie in: reachable from the start and able to reach the end, and
-/// inside the mid slot's sensing disc.
+/// The set a hover point must lie in (the mid slot's [`mission_set`]) and that slot.
 fn hover_set(dev: &Devices<'_, '_>) -> (DiscSet, usize) {
-    let sys = dev.sys();
-    let n = sys.slots;
-    let mid = n / 2;
-    let mut set = slot_set(&dev.fields[0], mid);
-    set.discs[0].1 = (n as f64 - 1.0) * sys.max_step_m;
-    set.discs[1].1 = n as f64 * sys.max_step_m;
-    (set, mid)
+    let mid = dev.sys().slots / 2;
+    (mission_set(&dev.fields[0], mid), mid)
 }
 
 /// The objective of hovering at `q` in every slot with `F_k` the average over the score
@@ -733,16 +713,7 @@ pub fn bound(dev: &Devices<'_, '_>, line: &[Point2], found: &[Point2], control: 
 
 /// Beams for a trajectory where sensing fails: full power toward the target for every device.
 pub fn target_beams(dev: &Devices<'_, '_>, traj: &[Point2]) -> Vec<Vec<CVec>> {
-    let sys = dev.sys();
-    traj.iter()
-        .enumerate()
-        .map(|(s, &q)| {
-            let h_e = dev.fields[0].at(s, q).h_e;
-            let n = h_e.norm();
-            let w = if n > 0.0 { h_e * C64::from(sys.power_w.sqrt() / n) } else { h_e };
-            vec![w; dev.count()]
-        })
-        .collect()
+    traj.iter().enumerate().map(|(s, &q)| vec![super::target_beam(&dev.fields[0], s, q); dev.count()]).collect()
 }
 
 /// A placeholder solution on a trajectory (infeasible scenarios): proportional schedule,

@@ -27,8 +27,6 @@ pub struct Schedule {
     pub value: f64,
     /// Fact 7's dual point `λ` (simplex) for `max_min`; the weights normalised for `weighted_sum`.
     pub lambda: Vec<f64>,
-    /// How the LP ended (`None` for `weighted_sum`, which needs no LP).
-    pub lp_status: Option<ConicStatus>,
 }
 
 /// `R̄_k = (1/S) Σ_s a[s][k] F[k][s]` for every device.
@@ -77,7 +75,6 @@ fn weighted_sum(weights: &[f64], values: &[Vec<f64>]) -> Schedule {
         value: objective_value(Objective::WeightedSum, weights, &rates),
         lambda: weights.iter().map(|w| w / total).collect(),
         fractions,
-        lp_status: None,
     }
 }
 
@@ -103,7 +100,7 @@ fn normalise_rows(fractions: &mut [Vec<f64>], fallback: usize) {
 
 /// The schedule that gives device `k` the share `w_k / Σ w` of every slot: feasible for the LP,
 /// and what the LP falls back to when Clarabel gives no usable answer.
-fn proportional(weights: &[f64], slots: usize) -> Vec<Vec<f64>> {
+pub fn proportional(weights: &[f64], slots: usize) -> Vec<Vec<f64>> {
     let total: f64 = weights.iter().sum();
     vec![weights.iter().map(|w| w / total).collect(); slots]
 }
@@ -111,13 +108,13 @@ fn proportional(weights: &[f64], slots: usize) -> Vec<Vec<f64>> {
 fn max_min(weights: &[f64], values: &[Vec<f64>], time_limit_s: f64) -> Schedule {
     let k_count = values.len();
     let slots = values.first().map_or(0, Vec::len);
-    let finish = |mut fractions: Vec<Vec<f64>>, lambda: Vec<f64>, status: Option<ConicStatus>| {
+    let finish = |mut fractions: Vec<Vec<f64>>, lambda: Vec<f64>| {
         normalise_rows(&mut fractions, 0);
         let rates = device_rates(values, &fractions);
-        Schedule { value: objective_value(Objective::MaxMin, weights, &rates), fractions, lambda, lp_status: status }
+        Schedule { value: objective_value(Objective::MaxMin, weights, &rates), fractions, lambda }
     };
     if k_count == 1 {
-        return finish(vec![vec![1.0]; slots], vec![1.0], None);
+        return finish(vec![vec![1.0]; slots], vec![1.0]);
     }
     // Variables: a[s][k] at s·K + k, then t.
     let t = slots * k_count;
@@ -160,16 +157,16 @@ fn max_min(weights: &[f64], values: &[Vec<f64>], time_limit_s: f64) -> Schedule 
             } else {
                 lambda = vec![1.0 / k_count as f64; k_count];
             }
-            let lp_schedule = finish(fractions, lambda.clone(), Some(sol.status));
+            let lp_schedule = finish(fractions, lambda.clone());
             // The interior-point answer is the centre of the optimal face: where slots tie (a
             // hover, or a symmetric layout) every device gets a share of every slot. A schedule
             // that serves one device per slot in runs is as good and gives the trajectory step
             // something to climb (a slot given wholly to k pulls toward k).
             let purified = purify(values, &lp_schedule.fractions);
-            let purified = finish(purified, lambda.clone(), Some(sol.status));
+            let purified = finish(purified, lambda.clone());
             let lp_schedule = if purified.value >= lp_schedule.value { purified } else { lp_schedule };
             // A reduced-accuracy answer must still beat the always-feasible proportional split.
-            let fallback = finish(proportional(weights, slots), lambda, Some(sol.status));
+            let fallback = finish(proportional(weights, slots), lambda);
             if lp_schedule.value >= fallback.value {
                 lp_schedule
             } else {
@@ -179,7 +176,7 @@ fn max_min(weights: &[f64], values: &[Vec<f64>], time_limit_s: f64) -> Schedule 
         // The LP is feasible (the proportional split) and bounded (t ≤ max F / w), so these
         // mean numerical trouble: fall back to the proportional split, which is feasible.
         ConicStatus::Infeasible | ConicStatus::Unbounded | ConicStatus::Failed(_) => {
-            finish(proportional(weights, slots), vec![1.0 / k_count as f64; k_count], Some(sol.status))
+            finish(proportional(weights, slots), vec![1.0 / k_count as f64; k_count])
         }
     }
 }
