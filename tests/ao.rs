@@ -8,6 +8,7 @@ use isac_uav::channel::{ChannelField, C64};
 use isac_uav::model::{parse_scenario, Point2, Scenario, System};
 use isac_uav::solver::beam::{arc_beam, mrt_optimum, ArcGeometry, ArcOptimum, BeamCoefficients};
 use isac_uav::solver::region::{required_rate, straight_line};
+use isac_uav::solver::conic::Budget;
 use isac_uav::solver::{sca, solve, Control, NoObserver, ReportOptions, SolveResult, Status};
 
 const LOS_AO: &str = r#"{"channel":{"model":"los"},"solver":{"algorithm":"ao","upper_bound":false}}"#;
@@ -154,7 +155,7 @@ fn sca_single_slot_step_never_lowers_the_objective() {
             let mut v = sca::slot_value(&ch, &w);
             let start = v;
             for _ in 0..8 {
-                let r = sca::step(&ch, &w, sys.power_w, 10.0);
+                let r = sca::step(&ch, &w, sys.power_w, &Budget::seconds(10.0));
                 assert!(r.value_bps_hz >= v, "slot {s}: {} < {v}", r.value_bps_hz);
                 assert!((sca::slot_value(&ch, &r.w) - r.value_bps_hz).abs() <= 1e-12 * r.value_bps_hz.abs().max(1.0));
                 assert!(sca::feasible(&ch, &r.w, sys.power_w, 0.0), "slot {s}: infeasible SCA beam");
@@ -221,8 +222,8 @@ fn sca_subspace_program_matches_full_space_program() {
         let k = BeamCoefficients { a: ch.a, b: ch.b, c: ch.c, power_w: sys.power_w };
         let ArcOptimum::Feasible { tau, .. } = mrt_optimum(&ArcGeometry::new(&ch.h_d, &ch.h_e), &k) else { continue };
         let w0 = arc_beam(&ch.h_d, &ch.h_e, tau, sys.power_w);
-        let a = sca::step(&ch, &w0, sys.power_w, 10.0);
-        let b = sca::step_full_space(&ch, &w0, sys.power_w, 10.0);
+        let a = sca::step(&ch, &w0, sys.power_w, &Budget::seconds(10.0));
+        let b = sca::step_full_space(&ch, &w0, sys.power_w, &Budget::seconds(10.0));
         assert!(a.accepted && b.accepted);
         assert!((a.value_bps_hz - b.value_bps_hz).abs() <= 1e-6 * a.value_bps_hz.abs().max(1.0), "{} vs {}", a.value_bps_hz, b.value_bps_hz);
     }

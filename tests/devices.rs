@@ -6,6 +6,7 @@ use std::time::Duration;
 
 use isac_uav::channel::{CVec, ChannelField, C64};
 use isac_uav::model::{parse_scenario, FieldError, Objective, ScenarioError, System};
+use isac_uav::solver::conic::Budget;
 use isac_uav::solver::{self, schedule, Control, NoObserver, ReportOptions, SolveResult, Status, TransmitBeamformers};
 use proptest::prelude::*;
 use rand::{Rng, SeedableRng};
@@ -98,7 +99,7 @@ fn max_min_lp_value_equals_the_dual_minimum() {
         let slots = rng.random_range(3..25);
         let values: Vec<Vec<f64>> = (0..k_count).map(|_| (0..slots).map(|_| rng.random_range(0.0..8.0)).collect()).collect();
         let weights: Vec<f64> = (0..k_count).map(|_| rng.random_range(0.3..3.0)).collect();
-        let lp = schedule::optimal(Objective::MaxMin, &weights, &values, 30.0);
+        let lp = schedule::optimal(Objective::MaxMin, &weights, &values, &Budget::seconds(30.0));
         for row in &lp.fractions {
             assert!((row.iter().sum::<f64>() - 1.0).abs() <= 1e-12 && row.iter().all(|&a| a >= 0.0));
         }

@@ -502,6 +502,29 @@ async fn graceful_shutdown_requeues_after_grace() {
     assert!(job.result_json.is_none(), "no result: it runs again from scratch");
 }
 
+/// Regression (CI, stop 13): a shutdown that came between a worker's claim and its registering
+/// the job found no running job to preempt and waited for the whole 60 s solve. The window is
+/// narrow on an idle machine (`jobs::tests` hits it on purpose); here the real server is shut
+/// down at several points right after a submit, and must always stop soon after the grace with
+/// the job back in the queue (claimed or not) and no result.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn shutdown_racing_a_claim_still_preempts() {
+    for delay_ms in [0u64, 2, 5, 10, 20, 40] {
+        let cfg = Config { workers: 1, shutdown_grace_s: 0.2, ..config() };
+        let (server, client, base) = start(cfg).await;
+        let id = submit_ok(&client, &base, &slow(60.0)).await;
+        tokio::time::sleep(Duration::from_millis(delay_ms)).await;
+        let state = server.state.clone();
+        tokio::time::timeout(Duration::from_secs(20), server.shutdown())
+            .await
+            .unwrap_or_else(|_| panic!("shutdown {delay_ms} ms after the submit hung"));
+        let job = state.repo.get(id.parse().unwrap()).await.unwrap().unwrap();
+        assert_eq!(job.meta.state, JobState::Queued, "{delay_ms} ms: back in (or still in) the queue");
+        assert!(job.meta.attempts <= 1, "{delay_ms} ms: attempts {}", job.meta.attempts);
+        assert!(job.result_json.is_none(), "{delay_ms} ms: no result");
+    }
+}
+
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn metrics_health_and_sync_endpoints() {
     let (_server, client, base) = start(config()).await;

@@ -200,23 +200,46 @@ fn infeasible_sensing_is_a_status_naming_the_slots() {
     assert!(r.infeasibility.unwrap().reason.contains("S·D"));
 }
 
+/// Cancelled at once, every iterative algorithm still reports its start: the start is found
+/// even then, so the trajectory is feasible.
 #[test]
 fn cancellation_before_start_returns_a_valid_cancelled_result() {
-    let sc = parse_scenario(LOS_PRESET).unwrap();
-    let control = Control::new(60.0);
-    control.cancel.store(true, std::sync::atomic::Ordering::Relaxed);
-    let r = solve(&sc, &control, &mut NoObserver, ReportOptions::default());
-    assert_eq!(r.status, Status::Cancelled);
-    check_result(&sc, &r);
+    for model in ["los", "rician"] {
+        for algorithm in ["joint", "ao", "mrt", "hover", "straight"] {
+            let text = format!(r#"{{"channel":{{"model":"{model}"}},"solver":{{"algorithm":"{algorithm}"}}}}"#);
+            let sc = parse_scenario(&text).unwrap();
+            let control = Control::new(60.0);
+            control.cancel.store(true, std::sync::atomic::Ordering::Relaxed);
+            let r = solve(&sc, &control, &mut NoObserver, ReportOptions::default());
+            // The fixed-trajectory baselines are closed forms with nothing a cancel could cut
+            // short: their result is complete, and says so.
+            let expected = if matches!(algorithm, "hover" | "straight") { Status::Converged } else { Status::Cancelled };
+            assert_eq!(r.status, expected, "{text}");
+            assert!(r.infeasibility.is_none(), "{text}");
+            if algorithm != "straight" {
+                check_result(&sc, &r);
+            }
+        }
+    }
 }
 
+/// Out of time before (or while) the start is found is `time_limit`, never a claim that the
+/// scenario is infeasible: a projection cut short proves nothing.
 #[test]
 fn time_limit_is_a_status() {
-    let sc = parse_scenario(r#"{"channel":{"model":"los"},"solver":{"time_limit_s":1e-9}}"#).unwrap();
-    let r = solve(&sc, &Control::new(sc.solver.time_limit_s), &mut NoObserver, ReportOptions::default());
-    assert_eq!(r.status, Status::TimeLimit);
-    // The bound is not computed past the deadline (a partial bound is no bound).
-    assert!(r.upper_bound_bps_hz.is_none() && r.bound.is_none());
+    for text in [
+        r#"{"channel":{"model":"los"},"solver":{"time_limit_s":1e-9}}"#,
+        r#"{"channel":{"model":"rician"},"solver":{"time_limit_s":1e-9}}"#,
+        r#"{"channel":{"model":"rician"},"time":{"slots":400},"solver":{"algorithm":"ao","time_limit_s":1e-9}}"#,
+        r#"{"devices":[{"position_m":[100,0]},{"position_m":[300,100]}],"solver":{"time_limit_s":1e-9}}"#,
+    ] {
+        let sc = parse_scenario(text).unwrap();
+        let r = solve(&sc, &Control::new(sc.solver.time_limit_s), &mut NoObserver, ReportOptions::default());
+        assert_eq!(r.status, Status::TimeLimit, "{text}: {:?}", r.infeasibility);
+        assert!(r.infeasibility.is_none(), "{text}");
+        // The bound is not computed past the deadline (a partial bound is no bound).
+        assert!(r.upper_bound_bps_hz.is_none() && r.bound.is_none(), "{text}");
+    }
 }
 
 #[test]

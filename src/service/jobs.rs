@@ -347,6 +347,9 @@ pub struct WorkerPool {
     metrics: Arc<Metrics>,
     wake: Arc<Notify>,
     stop_claiming: CancellationToken,
+    /// Set once the grace period is over: every running job, and any job a worker claimed in
+    /// the meantime but has not registered yet, goes back to the queue.
+    preempting: AtomicBool,
     alive: Arc<AtomicUsize>,
     handles: Mutex<Vec<JoinHandle<()>>>,
 }
@@ -376,6 +379,7 @@ impl WorkerPool {
             metrics,
             wake: Arc::new(Notify::new()),
             stop_claiming: CancellationToken::new(),
+            preempting: AtomicBool::new(false),
             alive: Arc::new(AtomicUsize::new(0)),
             handles: Mutex::new(Vec::new()),
         });
@@ -478,6 +482,12 @@ impl WorkerPool {
             running.cancel.store(true, Ordering::Relaxed);
         }
         self.registry.insert(running.clone());
+        // A claim that completed after the grace ran out: shutdown has already preempted the
+        // registered jobs and may not see this one (registering, then reading the flag, pairs
+        // with shutdown's raising it, then reading the registry).
+        if self.preempting.load(Ordering::SeqCst) {
+            preempt(&running);
+        }
         self.metrics.job_started();
 
         // Renew the lease, flush progress and watch for cancels while the solve runs.
@@ -615,23 +625,19 @@ impl WorkerPool {
         }
     }
 
-    /// Stop claiming; give running jobs `grace` to finish, then stop them and give them back to
-    /// the queue; wait for the worker threads. Blocking: call from a blocking context.
+    /// Stop claiming; give the workers `grace` to finish what they run, then stop their jobs
+    /// and give them back to the queue; wait for the worker threads. Blocking: call from a
+    /// blocking context.
     pub fn shutdown(&self, grace: Duration) {
         self.stop_claiming.cancel();
         self.wake.notify_waiters();
+        // Wait on the threads, not the registry: a worker between its claim and registering the
+        // job holds a running job the registry does not show yet.
         let deadline = Instant::now() + grace;
-        while !self.registry.is_empty() && Instant::now() < deadline {
+        while self.alive() > 0 && Instant::now() < deadline {
             std::thread::sleep(Duration::from_millis(20));
         }
-        let still = self.registry.all();
-        if !still.is_empty() {
-            tracing::info!(jobs = still.len(), "grace period over; returning running jobs to the queue");
-            for job in still {
-                job.preempted.store(true, Ordering::SeqCst);
-                job.cancel.store(true, Ordering::SeqCst);
-            }
-        }
+        self.preempt_all();
         let handles: Vec<JoinHandle<()>> = std::mem::take(&mut *lock(&self.handles));
         for h in handles {
             let _ = h.join();
@@ -643,11 +649,25 @@ impl WorkerPool {
     pub fn abort(&self) {
         self.stop_claiming.cancel();
         self.wake.notify_waiters();
-        for job in self.registry.all() {
-            job.preempted.store(true, Ordering::SeqCst);
-            job.cancel.store(true, Ordering::SeqCst);
+        self.preempt_all();
+    }
+
+    fn preempt_all(&self) {
+        self.preempting.store(true, Ordering::SeqCst);
+        let still = self.registry.all();
+        if !still.is_empty() {
+            tracing::info!(jobs = still.len(), "returning running jobs to the queue");
+        }
+        for job in still {
+            preempt(&job);
         }
     }
+}
+
+/// Stop a running job for this replica's sake, not its user's: it goes back to the queue.
+fn preempt(job: &RunningJob) {
+    job.preempted.store(true, Ordering::SeqCst);
+    job.cancel.store(true, Ordering::SeqCst);
 }
 
 /// The companion of a running job: lease, progress, cancel.
@@ -705,5 +725,63 @@ fn apply(job: &RunningJob, owned: Owned) {
             job.lost.store(true, Ordering::SeqCst);
             job.cancel.store(true, Ordering::SeqCst);
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::service::repo::sqlite::SqliteRepo;
+    use crate::service::repo::{Admission, NewJob, Priority};
+
+    /// Regression (CI, stop 13): a worker that claimed a job just before the grace ran out but
+    /// registered it just after was not preempted, and shutdown waited for the whole solve.
+    /// Here the claim lands after the preemption: the job must not run, and goes back to the
+    /// queue with its start counted.
+    #[test]
+    fn a_job_registered_after_the_preemption_goes_straight_back_to_the_queue() {
+        let rt = tokio::runtime::Builder::new_multi_thread().worker_threads(1).enable_all().build().unwrap();
+        let repo: Arc<dyn Repository> = SqliteRepo::open(":memory:").unwrap();
+        let config = PoolConfig {
+            workers: 0,
+            lease: Duration::from_secs(30),
+            ttl: Duration::from_secs(3600),
+            max_time_limit_s: 600.0,
+            cores: 1,
+        };
+        let health = Arc::new(StoreHealth::default());
+        let pool = rt.block_on(async {
+            WorkerPool::start(repo.clone(), "replica-a".into(), config, health, Arc::new(Metrics::default()))
+        });
+        // Long enough that running it instead of preempting it fails the state check below.
+        let scenario = crate::model::parse_scenario(
+            r#"{"time": {"slots": 200}, "uav": {"tx_antennas": 32}, "channel": {"model": "rician"},
+                "solver": {"algorithm": "ao", "max_iterations": 100000, "tolerance": 1e-12,
+                           "upper_bound": false, "time_limit_s": 3}}"#,
+        )
+        .unwrap();
+        let id = Uuid::new_v4();
+        let job = NewJob {
+            id,
+            scenario_json: serde_json::to_string(&scenario).unwrap(),
+            created_at: OffsetDateTime::now_utc(),
+            priority: Priority::Normal,
+            request_id: None,
+            client: None,
+            idempotency: None,
+            sweep: None,
+            deadline: None,
+        };
+        rt.block_on(repo.insert(job, Admission { queue_capacity: 8, per_client: 8 })).unwrap();
+        let claimed = rt.block_on(repo.claim("replica-a", Duration::from_secs(30))).unwrap().unwrap();
+
+        pool.preempt_all();
+        pool.run(rt.handle(), claimed);
+
+        let job = rt.block_on(repo.get(id)).unwrap().unwrap();
+        assert_eq!(job.meta.state, JobState::Queued, "back in the queue, not run");
+        assert_eq!(job.meta.attempts, 1, "its start is counted");
+        assert!(job.result_json.is_none());
+        assert!(pool.registry().is_empty());
     }
 }

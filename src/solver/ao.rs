@@ -232,7 +232,7 @@ impl<'f, 'a> Ao<'f, 'a> {
                     if control.cancelled() || control.out_of_time() {
                         return None;
                     }
-                    Some(sca::step(&field.at(s, q[s]), &w[s], sys.power_w, control.remaining_s()))
+                    Some(sca::step(&field.at(s, q[s]), &w[s], sys.power_w, &control.budget()))
                 });
                 let mut changed = false;
                 for (s, r) in steps.into_iter().enumerate() {
@@ -282,7 +282,7 @@ impl<'f, 'a> Ao<'f, 'a> {
                 return false;
             }
             self.stats.trajectory_solves += 1;
-            match self.step.solve(&self.q, &self.w, delta, control.remaining_s()) {
+            match self.step.solve(&self.q, &self.w, delta, &control.budget()) {
                 Ok(q1) => {
                     if let Some((w1, v1)) = self.candidate_beams(&q1) {
                         let j1 = average(&v1);

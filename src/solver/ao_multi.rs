@@ -106,7 +106,7 @@ impl<'d, 'f, 'a> AoDevices<'d, 'f, 'a> {
                     if control.cancelled() || control.out_of_time() {
                         return None;
                     }
-                    Some(sca::step(&dev.fields[k].at(s, q[s]), &w[k][s], sys.power_w, control.remaining_s()))
+                    Some(sca::step(&dev.fields[k].at(s, q[s]), &w[k][s], sys.power_w, &control.budget()))
                 });
                 for (i, r) in steps.into_iter().enumerate() {
                     let (k, s) = (i / n, i % n);
@@ -148,7 +148,7 @@ impl<'d, 'f, 'a> AoDevices<'d, 'f, 'a> {
                         .collect()
                 })
                 .collect();
-            if let Ok(q1) = self.step.solve_terms(&self.q, &terms, delta, control.remaining_s()) {
+            if let Ok(q1) = self.step.solve_terms(&self.q, &terms, delta, &control.budget()) {
                 if let Some((w1, v1)) = self.candidate(&q1) {
                     if self.fixed_value(&v1) >= self.schedule.value {
                         self.q = q1;

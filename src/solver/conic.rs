@@ -11,10 +11,29 @@
 //! caller states its constraints in the form "this affine expression lies in that cone" and
 //! never touches `s`. Every [`clarabel::solver::SolverStatus`] maps to a [`ConicStatus`].
 
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::Arc;
+
 use clarabel::algebra::CscMatrix;
 use clarabel::solver::{
     DefaultSettings, DefaultSolver, IPSolver, SolverStatus, SupportedConeT,
 };
+
+/// What one program may spend: at most `time_limit_s` seconds, and it stops at the next
+/// interior-point iteration once `cancel` is raised (a user's `DELETE`, a shutdown), so a
+/// large program never holds a worker past a cancel.
+#[derive(Debug, Clone)]
+pub struct Budget {
+    pub time_limit_s: f64,
+    pub cancel: Option<Arc<AtomicBool>>,
+}
+
+impl Budget {
+    /// `time_limit_s` seconds, not cancellable.
+    pub fn seconds(time_limit_s: f64) -> Self {
+        Budget { time_limit_s, cancel: None }
+    }
+}
 
 /// An affine expression `Σ coefᵢ·x[indexᵢ] + constant`.
 #[derive(Debug, Clone, Default)]
@@ -154,19 +173,19 @@ impl ConicProgram {
         self.cones.push(Cone::Exp);
     }
 
-    /// Solve with Clarabel. `time_limit_s` bounds this one program.
-    pub fn solve(&self, time_limit_s: f64) -> ConicSolution {
-        self.solve_to(time_limit_s, None)
+    /// Solve with Clarabel within `budget`.
+    pub fn solve(&self, budget: &Budget) -> ConicSolution {
+        self.solve_to(budget, None)
     }
 
     /// [`ConicProgram::solve`] with gap and feasibility tolerances `tol` instead of Clarabel's
     /// 1e-8 (small programs whose answer must be exact to far better than 1e-6, such as the
     /// projection's chains).
-    pub fn solve_precise(&self, time_limit_s: f64, tol: f64) -> ConicSolution {
-        self.solve_to(time_limit_s, Some(tol))
+    pub fn solve_precise(&self, budget: &Budget, tol: f64) -> ConicSolution {
+        self.solve_to(budget, Some(tol))
     }
 
-    fn solve_to(&self, time_limit_s: f64, tol: Option<f64>) -> ConicSolution {
+    fn solve_to(&self, budget: &Budget, tol: Option<f64>) -> ConicSolution {
         let m = self.b.len();
         let csc = |rows: usize, t: &[(usize, usize, f64)]| {
             let (i, rest): (Vec<usize>, Vec<(usize, f64)>) =
@@ -188,7 +207,7 @@ impl ConicProgram {
             .collect();
         let mut settings = DefaultSettings::<f64> {
             verbose: false,
-            time_limit: time_limit_s.max(1e-3),
+            time_limit: budget.time_limit_s.max(1e-3),
             max_iter: 200,
             ..DefaultSettings::default()
         };
@@ -210,6 +229,9 @@ impl ConicProgram {
                 }
             }
         };
+        if let Some(flag) = budget.cancel.clone() {
+            solver.set_termination_callback(move |_| flag.load(Ordering::Relaxed));
+        }
         solver.solve();
         let sol = &solver.solution;
         let status = match sol.status {
@@ -225,7 +247,7 @@ impl ConicProgram {
             SolverStatus::MaxTime => ConicStatus::Failed("time limit"),
             SolverStatus::NumericalError => ConicStatus::Failed("numerical error"),
             SolverStatus::InsufficientProgress => ConicStatus::Failed("insufficient progress"),
-            SolverStatus::CallbackTerminated => ConicStatus::Failed("terminated by callback"),
+            SolverStatus::CallbackTerminated => ConicStatus::Failed("cancelled"),
             SolverStatus::Unsolved => ConicStatus::Failed("not run"),
         };
         ConicSolution { status, x: sol.x.clone(), z: sol.z.clone(), objective: sol.obj_val, iterations: sol.iterations }
@@ -281,5 +303,31 @@ impl ComplexBlock {
         let mut rows = vec![Affine::constant(radius)];
         rows.extend((0..2 * self.len).map(|i| Affine::var(self.offset + i)));
         rows
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// `min x  s.t.  x ≥ 1`.
+    fn at_least_one() -> ConicProgram {
+        let mut prog = ConicProgram::new(1);
+        prog.q[0] = 1.0;
+        prog.nonneg(&[Affine { terms: vec![(0, 1.0)], constant: -1.0 }]);
+        prog
+    }
+
+    #[test]
+    fn a_raised_cancel_stops_the_program_at_its_first_iteration() {
+        let flag = Arc::new(AtomicBool::new(true));
+        let sol = at_least_one().solve(&Budget { time_limit_s: 10.0, cancel: Some(flag.clone()) });
+        assert_eq!(sol.status, ConicStatus::Failed("cancelled"));
+        assert_eq!(sol.iterations, 0);
+
+        flag.store(false, Ordering::Relaxed);
+        let sol = at_least_one().solve(&Budget { time_limit_s: 10.0, cancel: Some(flag) });
+        assert_eq!(sol.status, ConicStatus::Solved { reduced_accuracy: false });
+        assert!((sol.x[0] - 1.0).abs() < 1e-7, "x = {}", sol.x[0]);
     }
 }

@@ -75,8 +75,9 @@ impl<F: FnMut(&IterationRecord)> Observer for F {
     }
 }
 
-/// Cooperative cancellation, the wall-clock deadline (checked once per outer iteration) and
-/// how many threads one solve may use.
+/// Cooperative cancellation and the wall-clock deadline (checked once per outer iteration, and
+/// by Clarabel at every interior-point iteration of a program), and how many threads one solve
+/// may use.
 #[derive(Debug, Clone)]
 pub struct Control {
     pub cancel: Arc<AtomicBool>,
@@ -120,6 +121,14 @@ impl Control {
     /// Seconds left, for bounding one inner conic solve.
     pub fn remaining_s(&self) -> f64 {
         (self.time_limit_s - self.elapsed_s()).max(1e-3)
+    }
+    /// The same deadline, deaf to this solve's cancel (for work every result needs).
+    pub fn ignoring_cancel(&self) -> Self {
+        Control { cancel: Arc::new(AtomicBool::new(false)), ..self.clone() }
+    }
+    /// What one inner conic solve may spend: the time left, stopped by this solve's cancel.
+    pub fn budget(&self) -> conic::Budget {
+        conic::Budget { time_limit_s: self.remaining_s(), cancel: Some(self.cancel.clone()) }
     }
 }
 
@@ -457,10 +466,20 @@ fn as_devices(mut r: SolveResult, sys: &System) -> SolveResult {
 /// Rounds of disc tightening before the start is declared infeasible.
 const MAX_TIGHTENING_ROUNDS: usize = 8;
 
+/// Why a solve has no start.
+enum NoStart {
+    Infeasible(Infeasibility),
+    /// Out of time while looking for one: a failed projection then proves nothing.
+    OutOfTime,
+}
+
 /// The feasible set and the projected straight line (the first start of every algorithm), or
 /// why there is none.
-fn feasible_start(field: &ChannelField<'_>, control: &Control) -> Result<(region::FeasibleRegion, Vec<Point2>), Infeasibility> {
-    let mut region = region::FeasibleRegion::new(field)?;
+fn feasible_start(field: &ChannelField<'_>, control: &Control) -> Result<(region::FeasibleRegion, Vec<Point2>), NoStart> {
+    // The start is a projection (closed form and small chains, one SOCP at worst), and it makes
+    // even a result cancelled at once carry a feasible trajectory: a cancel waits for it.
+    let control = &control.ignoring_cancel();
+    let mut region = region::FeasibleRegion::new(field).map_err(NoStart::Infeasible)?;
     // With Rician fading the discs use gains frozen on the straight line; tighten any disc
     // whose projected point misses sensing under the true channel, and project again.
     let mut line = None;
@@ -479,9 +498,19 @@ fn feasible_start(field: &ChannelField<'_>, control: &Control) -> Result<(region
             }
         }
     }
-    match line {
-        Some(q) if joint::beams_for(field, joint::BeamRule::Exact, &q).is_some() => Ok((region, q)),
-        _ => Err(region.diagnose(field, control)),
+    if let Some(q) = line.filter(|q| joint::beams_for(field, joint::BeamRule::Exact, q).is_some()) {
+        return Ok((region, q));
+    }
+    // The projection and the diagnosis stop at the deadline, so their verdicts only count
+    // before it.
+    if control.out_of_time() {
+        return Err(NoStart::OutOfTime);
+    }
+    let diagnosis = region.diagnose(field, control);
+    if control.out_of_time() {
+        Err(NoStart::OutOfTime)
+    } else {
+        Err(NoStart::Infeasible(diagnosis))
     }
 }
 
@@ -496,7 +525,8 @@ pub fn solve_system(
     let sys = field.sys;
     let (region, line) = match feasible_start(field, control) {
         Ok(x) => x,
-        Err(inf) => return infeasible_result(field, control, inf, options),
+        Err(NoStart::Infeasible(inf)) => return unsolved_result(field, control, Status::Infeasible, Some(inf), options),
+        Err(NoStart::OutOfTime) => return unsolved_result(field, control, Status::TimeLimit, None, options),
     };
     let needs_hover = matches!(sys.algorithm, Algorithm::Joint | Algorithm::Hover);
     let hover = if needs_hover { baselines::hover_trajectory(field, &region, &line, control) } else { None };
@@ -512,7 +542,8 @@ pub fn solve_system(
             // No trajectory design: the raw line may miss sensing where a designed path would not.
             let straight = region::straight_line(sys);
             if joint::beams_for(field, joint::BeamRule::Exact, &straight).is_none() {
-                return infeasible_result(field, control, region.diagnose_fixed(field, &straight), options);
+                let inf = region.diagnose_fixed(field, &straight);
+                return unsolved_result(field, control, Status::Infeasible, Some(inf), options);
             }
             baselines::fixed(field, straight, control, observer)
         }
@@ -578,14 +609,15 @@ fn solve_devices(sys: &System, control: &Control, observer: &mut dyn Observer, o
     let rule = if sys.algorithm == Algorithm::Mrt { joint::BeamRule::MaxRatio } else { joint::BeamRule::Exact };
     let dev = multi::Devices::new(&fields, rule);
     let exact = multi::Devices::new(&fields, joint::BeamRule::Exact);
-    let infeasible = |inf: Infeasibility, traj: Vec<Point2>| {
-        let mut r = finish_devices(&exact, control, Status::Infeasible, Vec::new(), multi::infeasible_solution(&exact, traj), None, options);
-        r.infeasibility = Some(inf);
+    let unsolved = |status: Status, inf: Option<Infeasibility>, traj: Vec<Point2>| {
+        let mut r = finish_devices(&exact, control, status, Vec::new(), multi::infeasible_solution(&exact, traj), None, options);
+        r.infeasibility = inf;
         r
     };
     let (region, line) = match feasible_start(&fields[0], control) {
         Ok(x) => x,
-        Err(inf) => return infeasible(inf, region::straight_line(sys)),
+        Err(NoStart::Infeasible(inf)) => return unsolved(Status::Infeasible, Some(inf), region::straight_line(sys)),
+        Err(NoStart::OutOfTime) => return unsolved(Status::TimeLimit, None, region::straight_line(sys)),
     };
     let (status, history, solution) = match sys.algorithm {
         Algorithm::Joint => {
@@ -597,7 +629,7 @@ fn solve_devices(sys: &System, control: &Control, observer: &mut dyn Observer, o
         Algorithm::Straight => {
             let straight = region::straight_line(sys);
             if joint::beams_for(&fields[0], joint::BeamRule::Exact, &straight).is_none() {
-                return infeasible(region.diagnose_fixed(&fields[0], &straight), straight);
+                return unsolved(Status::Infeasible, Some(region.diagnose_fixed(&fields[0], &straight)), straight);
             }
             multi::fixed(&dev, straight, control, observer)
         }
@@ -750,25 +782,19 @@ pub(crate) fn target_beam(field: &ChannelField<'_>, s: usize, q: Point2) -> CVec
     }
 }
 
-fn infeasible_result(
+/// A result without a solution (infeasible, or stopped before a start was found): the straight
+/// line with beams pointed at the target, so clients still get every field; the metrics show
+/// how far sensing falls short.
+fn unsolved_result(
     field: &ChannelField<'_>,
     control: &Control,
-    infeasibility: Infeasibility,
+    status: Status,
+    infeasibility: Option<Infeasibility>,
     options: ReportOptions,
 ) -> SolveResult {
-    // Report the straight line with beams pointed at the target, so clients still get every
-    // field; the metrics show how far sensing falls short.
     let trajectory_m = region::straight_line(field.sys);
     let transmit = trajectory_m.iter().enumerate().map(|(s, &q)| target_beam(field, s, q)).collect();
-    let mut r = finish(
-        field,
-        control,
-        Status::Infeasible,
-        Vec::new(),
-        Solution { trajectory_m, transmit },
-        None,
-        options,
-    );
-    r.infeasibility = Some(infeasibility);
+    let mut r = finish(field, control, status, Vec::new(), Solution { trajectory_m, transmit }, None, options);
+    r.infeasibility = infeasibility;
     r
 }

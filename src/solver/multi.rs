@@ -80,7 +80,7 @@ impl<'f, 'a> Devices<'f, 'a> {
     }
 
     pub fn schedule(&self, values: &[Vec<f64>], control: &Control) -> Schedule {
-        schedule::optimal(self.objective, &self.weights, values, control.remaining_s())
+        schedule::optimal(self.objective, &self.weights, values, &control.budget())
     }
 
     /// The objective of fixed fractions on values (entries with `a = 0` are not read).
@@ -244,7 +244,7 @@ impl<'d, 'f, 'a> MultiAscent<'d, 'f, 'a> {
                         .collect()
                 })
                 .collect();
-            let lambda = schedule::combine(&comp_value, &gram, control.remaining_s()).unwrap_or_else(|| {
+            let lambda = schedule::combine(&comp_value, &gram, &control.budget()).unwrap_or_else(|| {
                 // No usable QP answer: steepest ascent of the currently smallest component.
                 let lo = (0..groups.len()).min_by(|&a, &b| comp_value[a].total_cmp(&comp_value[b])).unwrap_or(0);
                 (0..groups.len()).map(|j| if j == lo { 1.0 } else { 0.0 }).collect()

@@ -220,8 +220,8 @@ impl FeasibleRegion {
             prog.linear_cost(y, -(m[1] * p[0] + m[2] * p[1]));
         }
         let sol = match tol {
-            None => prog.solve(control.remaining_s()),
-            Some(t) => prog.solve_precise(control.remaining_s(), t),
+            None => prog.solve(&control.budget()),
+            Some(t) => prog.solve_precise(&control.budget(), t),
         };
         match sol.status {
             ConicStatus::Solved { .. } => Some(self.polish((0..z.len()).map(|s| [sol.x[2 * s], sol.x[2 * s + 1]]).collect())),
@@ -355,7 +355,7 @@ impl FeasibleRegion {
             Affine::var(0).plus(-sys.end_m[0]),
             Affine::var(1).plus(-sys.end_m[1]),
         ]);
-        let sol = prog.solve(control.remaining_s());
+        let sol = prog.solve(&control.budget());
         sol.usable().then(|| [sol.x[0], sol.x[1]])
     }
 
@@ -456,7 +456,7 @@ impl ChainProblem<'_> {
         }
         // Chains are small, so a tight tolerance is cheap; weights of one chain can span
         // decades, and the default 1e-8 gap would leave light slots centimetres off.
-        let sol = prog.solve_precise(control.remaining_s(), CHAIN_TOLERANCE);
+        let sol = prog.solve_precise(&control.budget(), CHAIN_TOLERANCE);
         match sol.status {
             ConicStatus::Solved { .. } if sol.x.iter().all(|v| v.is_finite()) => {
                 Some(Some((0..len).map(|i| [sol.x[x(i)], sol.x[y(i)]]).collect()))

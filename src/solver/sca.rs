@@ -40,7 +40,7 @@
 use crate::channel::{CVec, SlotChannel, C64};
 
 use super::beam::secrecy_value;
-use super::conic::{Affine, ComplexBlock, ConicProgram, ConicStatus};
+use super::conic::{Affine, Budget, ComplexBlock, ConicProgram, ConicStatus};
 
 /// Relative margin the program keeps inside the sensing and power constraints, so that the
 /// interior-point solution satisfies the true constraints after a tiny rescale.
@@ -79,10 +79,10 @@ pub fn feasible(ch: &SlotChannel, w: &CVec, power_w: f64, tol: f64) -> bool {
 /// does not increase the third, so an optimum lies in the span (MODEL.md fact 3 makes the same
 /// argument). It shrinks the program from `2Nt + 3` to at most 7 variables;
 /// [`step_full_space`] solves the same program over all of `C^Nt`.
-pub fn step(ch: &SlotChannel, w0: &CVec, power_w: f64, time_limit_s: f64) -> ScaStep {
+pub fn step(ch: &SlotChannel, w0: &CVec, power_w: f64, budget: &Budget) -> ScaStep {
     let e = ch.h_e.norm();
     if e <= 0.0 {
-        return step_full_space(ch, w0, power_w, time_limit_s);
+        return step_full_space(ch, w0, power_w, budget);
     }
     let e_hat = &ch.h_e / C64::from(e);
     let rho = e_hat.dotc(&ch.h_d);
@@ -99,7 +99,7 @@ pub fn step(ch: &SlotChannel, w0: &CVec, power_w: f64, time_limit_s: f64) -> Sca
     if !feasible(ch, w0, power_w, 1e-9) {
         return keep(ConicStatus::Infeasible);
     }
-    let (c, status) = match solve_program(&reduced, &coords(w0), power_w, time_limit_s) {
+    let (c, status) = match solve_program(&reduced, &coords(w0), power_w, budget) {
         Ok(ok) => ok,
         Err(st) => return keep(st),
     };
@@ -112,14 +112,14 @@ pub fn step(ch: &SlotChannel, w0: &CVec, power_w: f64, time_limit_s: f64) -> Sca
 
 /// [`step`] over all `2Nt` real coordinates of `w` (no subspace reduction); same optimum, for
 /// checking the reduction.
-pub fn step_full_space(ch: &SlotChannel, w0: &CVec, power_w: f64, time_limit_s: f64) -> ScaStep {
+pub fn step_full_space(ch: &SlotChannel, w0: &CVec, power_w: f64, budget: &Budget) -> ScaStep {
     let v0 = slot_value(ch, w0);
     let keep = |status| ScaStep { w: w0.clone(), value_bps_hz: v0, accepted: false, status };
     if !feasible(ch, w0, power_w, 1e-9) {
         return keep(ConicStatus::Infeasible);
     }
     let reduced = Reduced { h_d: ch.h_d.clone(), h_e: ch.h_e.clone(), a: ch.a, b: ch.b, c: ch.c };
-    match solve_program(&reduced, w0, power_w, time_limit_s) {
+    match solve_program(&reduced, w0, power_w, budget) {
         Ok((w, status)) => finish(ch, w0, v0, w, power_w, status),
         Err(st) => keep(st),
     }
@@ -153,7 +153,7 @@ struct Reduced {
 
 /// Build and solve the program of the module docs in the coordinates of `k`; returns `w`
 /// (same coordinates, √W) or the conic status when there is no usable point.
-fn solve_program(k: &Reduced, w0: &CVec, power_w: f64, time_limit_s: f64) -> Result<(CVec, ConicStatus), ConicStatus> {
+fn solve_program(k: &Reduced, w0: &CVec, power_w: f64, budget: &Budget) -> Result<(CVec, ConicStatus), ConicStatus> {
     let n = w0.len();
     let z_d = k.h_d.dotc(w0);
     let z_e = k.h_e.dotc(w0);
@@ -194,7 +194,7 @@ fn solve_program(k: &Reduced, w0: &CVec, power_w: f64, time_limit_s: f64) -> Res
     // r ≤ ln(1 + g).
     prog.exponential(Affine::var(ir), Affine::constant(1.0), Affine::var(ig).plus(1.0));
 
-    let sol = prog.solve(time_limit_s);
+    let sol = prog.solve(budget);
     match sol.status {
         ConicStatus::Solved { .. } => Ok((blk.read(&sol.x) * C64::from(sp), sol.status)),
         // Infeasible cannot happen in exact arithmetic (w₀ is feasible); unbounded cannot

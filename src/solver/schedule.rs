@@ -16,7 +16,7 @@
 
 use crate::model::Objective;
 
-use super::conic::{Affine, ConicProgram, ConicStatus};
+use super::conic::{Affine, Budget, ConicProgram, ConicStatus};
 
 /// A schedule and what it achieves.
 #[derive(Debug, Clone, PartialEq)]
@@ -46,10 +46,10 @@ pub fn objective_value(objective: Objective, weights: &[f64], rates: &[f64]) -> 
 }
 
 /// The optimal schedule for values `F[k][s]` (K rows of S values, each ≥ 0).
-pub fn optimal(objective: Objective, weights: &[f64], values: &[Vec<f64>], time_limit_s: f64) -> Schedule {
+pub fn optimal(objective: Objective, weights: &[f64], values: &[Vec<f64>], budget: &Budget) -> Schedule {
     match objective {
         Objective::WeightedSum => weighted_sum(weights, values),
-        Objective::MaxMin => max_min(weights, values, time_limit_s),
+        Objective::MaxMin => max_min(weights, values, budget),
     }
 }
 
@@ -105,7 +105,7 @@ pub fn proportional(weights: &[f64], slots: usize) -> Vec<Vec<f64>> {
     vec![weights.iter().map(|w| w / total).collect(); slots]
 }
 
-fn max_min(weights: &[f64], values: &[Vec<f64>], time_limit_s: f64) -> Schedule {
+fn max_min(weights: &[f64], values: &[Vec<f64>], budget: &Budget) -> Schedule {
     let k_count = values.len();
     let slots = values.first().map_or(0, Vec::len);
     let finish = |mut fractions: Vec<Vec<f64>>, lambda: Vec<f64>| {
@@ -143,7 +143,7 @@ fn max_min(weights: &[f64], values: &[Vec<f64>], time_limit_s: f64) -> Schedule 
     lp.equal_zero(&simplex);
     let positive: Vec<Affine> = (0..t).map(Affine::var).collect();
     lp.nonneg(&positive);
-    let sol = lp.solve(time_limit_s);
+    let sol = lp.solve(budget);
     match sol.status {
         ConicStatus::Solved { .. } => {
             let fractions: Vec<Vec<f64>> =
@@ -229,7 +229,7 @@ fn purify(values: &[Vec<f64>], fractions: &[Vec<f64>]) -> Vec<Vec<f64>> {
 ///
 /// and the step is `d_s = Σ_j λ_j G_js / L_s`. `values[j] = ℓ_j`, `gram[j][i] = Σ_s G_jsᵀG_is / L_s`.
 /// One component needs no solve. `None` when Clarabel gives no usable answer.
-pub fn combine(values: &[f64], gram: &[Vec<f64>], time_limit_s: f64) -> Option<Vec<f64>> {
+pub fn combine(values: &[f64], gram: &[Vec<f64>], budget: &Budget) -> Option<Vec<f64>> {
     let j_count = values.len();
     if j_count == 1 {
         return Some(vec![1.0]);
@@ -249,7 +249,7 @@ pub fn combine(values: &[f64], gram: &[Vec<f64>], time_limit_s: f64) -> Option<V
     }
     qp.equal_zero(&[Affine { terms: (0..j_count).map(|j| (j, 1.0)).collect(), constant: -1.0 }]);
     qp.nonneg(&(0..j_count).map(Affine::var).collect::<Vec<_>>());
-    let sol = qp.solve(time_limit_s);
+    let sol = qp.solve(budget);
     match sol.status {
         ConicStatus::Solved { .. } => {
             let mut lambda: Vec<f64> = sol.x.iter().map(|v| if v.is_finite() { v.max(0.0) } else { 0.0 }).collect();
@@ -273,7 +273,7 @@ mod tests {
     #[test]
     fn max_min_gives_each_device_its_good_slot() {
         let values = vec![vec![4.0, 1.0], vec![1.0, 4.0]];
-        let s = optimal(Objective::MaxMin, &[1.0, 1.0], &values, 10.0);
+        let s = optimal(Objective::MaxMin, &[1.0, 1.0], &values, &Budget::seconds(10.0));
         assert!((s.value - 2.0).abs() < 1e-7, "{s:?}");
         assert!((s.fractions[0][0] - 1.0).abs() < 1e-6 && (s.fractions[1][1] - 1.0).abs() < 1e-6, "{s:?}");
         assert!((s.lambda[0] - 0.5).abs() < 1e-6, "{s:?}");
@@ -282,7 +282,7 @@ mod tests {
     #[test]
     fn weighted_sum_picks_the_weighted_best_and_the_lowest_index_on_ties() {
         let values = vec![vec![2.0, 1.0, 3.0], vec![1.0, 2.0, 1.5]];
-        let s = optimal(Objective::WeightedSum, &[1.0, 2.0], &values, 10.0);
+        let s = optimal(Objective::WeightedSum, &[1.0, 2.0], &values, &Budget::seconds(10.0));
         assert_eq!(s.fractions, vec![vec![1.0, 0.0], vec![0.0, 1.0], vec![1.0, 0.0]]);
         assert!((s.value - (2.0 + 4.0 + 3.0) / 3.0).abs() < 1e-12);
     }
@@ -290,7 +290,7 @@ mod tests {
     #[test]
     fn combine_balances_two_opposed_gradients() {
         // Equal values, gradients ±1 with unit metric: λ = (½, ½) (the min-norm combination).
-        let lambda = combine(&[1.0, 1.0], &[vec![1.0, -1.0], vec![-1.0, 1.0]], 10.0).unwrap();
+        let lambda = combine(&[1.0, 1.0], &[vec![1.0, -1.0], vec![-1.0, 1.0]], &Budget::seconds(10.0)).unwrap();
         assert!((lambda[0] - 0.5).abs() < 1e-6, "{lambda:?}");
     }
 }

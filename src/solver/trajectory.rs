@@ -36,7 +36,7 @@
 use crate::channel::{CVec, ChannelField};
 use crate::model::Point2;
 
-use super::conic::{Affine, ConicProgram, ConicStatus};
+use super::conic::{Affine, Budget, ConicProgram, ConicStatus};
 use super::region::FeasibleRegion;
 
 /// Relative tightening of the mobility constraints inside the program, so that the
@@ -61,9 +61,9 @@ impl TrajectoryStep<'_, '_> {
     /// Solve the surrogate around `q0` with beams `w` and trust radius `delta_m`. Returns the new
     /// trajectory (mobility constraints verified to 1e-9 relative, `q₁ = start` exactly), or the
     /// conic status when the program gives no usable point.
-    pub fn solve(&self, q0: &[Point2], w: &[CVec], delta_m: f64, time_limit_s: f64) -> Result<Vec<Point2>, ConicStatus> {
+    pub fn solve(&self, q0: &[Point2], w: &[CVec], delta_m: f64, budget: &Budget) -> Result<Vec<Point2>, ConicStatus> {
         let terms: Vec<Vec<Term<'_, '_>>> = w.iter().map(|ws| vec![Term { field: self.field, w: ws, weight: 1.0 }]).collect();
-        self.solve_terms(q0, &terms, delta_m, time_limit_s)
+        self.solve_terms(q0, &terms, delta_m, budget)
     }
 
     /// The surrogate with several weighted terms per slot (MODEL.md §8: one per scheduled
@@ -72,7 +72,7 @@ impl TrajectoryStep<'_, '_> {
     /// per slot (the target is shared) and one `(r, z1, z2)` per term. The sensing disc is the
     /// tightest over the slot's terms. With one term of weight 1 per slot this is exactly the
     /// program of [`TrajectoryStep::solve`].
-    pub fn solve_terms(&self, q0: &[Point2], terms: &[Vec<Term<'_, '_>>], delta_m: f64, time_limit_s: f64) -> Result<Vec<Point2>, ConicStatus> {
+    pub fn solve_terms(&self, q0: &[Point2], terms: &[Vec<Term<'_, '_>>], delta_m: f64, budget: &Budget) -> Result<Vec<Point2>, ConicStatus> {
         let sys = self.field.sys;
         let n = q0.len();
         let h2 = sys.altitude_m * sys.altitude_m;
@@ -183,7 +183,7 @@ impl TrajectoryStep<'_, '_> {
             }
         }
 
-        let sol = prog.solve(time_limit_s);
+        let sol = prog.solve(budget);
         match sol.status {
             ConicStatus::Solved { .. } => {}
             ConicStatus::Infeasible | ConicStatus::Unbounded | ConicStatus::Failed(_) => return Err(sol.status),
