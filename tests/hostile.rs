@@ -2,6 +2,8 @@
 //! refusal naming the field — at the JSON layer (`parse_scenario`) and over HTTP (400/413/422,
 //! never 5xx). Every loop is bounded in count; the server is on loopback only.
 
+mod seeded;
+
 use std::time::Duration;
 
 use isac_uav::model::{paper_preset, parse_scenario, ScenarioError};
@@ -84,7 +86,7 @@ fn assert_refusal_names_field(text: &str, mutated: &[String]) {
 }
 
 proptest! {
-    #![proptest_config(ProptestConfig::with_cases(400))]
+    #![proptest_config(seeded::proptest_config(400))]
 
     /// One leaf of the preset replaced by a hostile value.
     #[test]

@@ -1,6 +1,8 @@
 //! Solver checks of MODEL.md §7: analytic cases, constraints re-checked on results,
 //! monotone convergence, the hover bound against a finer search, and property tests.
 
+mod seeded;
+
 use isac_uav::channel::{CVec, ChannelField, C64};
 use isac_uav::model::{parse_scenario, Scenario, System};
 use isac_uav::solver::beam::{exact_beam, BeamCoefficients};
@@ -275,7 +277,7 @@ fn no_sensing_demand_gives_the_generalised_eigenvalue_rate() {
 }
 
 proptest! {
-    #![proptest_config(ProptestConfig::with_cases(40))]
+    #![proptest_config(seeded::proptest_config(40))]
 
     /// The separable shortcut of the projection agrees with the SOCP wherever it applies, and
     /// the SOCP's answer lies in the set.
@@ -291,7 +293,9 @@ proptest! {
         let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(seed);
         let z: Vec<[f64; 2]> = straight_line(&sys).iter().map(|p| [p[0] + scale * rng.random_range(-1.0..1.0), p[1] + scale * rng.random_range(-1.0..1.0)]).collect();
         let identity = vec![[1.0, 0.0, 1.0]; z.len()];
-        let conic = region.project_conic(&z, &identity, &c).expect("C is non-empty");
+        // The reference at a tight tolerance: at Clarabel's default 1e-8 gap its cost can be
+        // 1e-6 above the exact minimiser's (seen under the proptest seeds of CI).
+        let conic = region.project_conic_to(&z, &identity, &c, Some(1e-10)).expect("C is non-empty");
         let fast = region.project(&z, &c).unwrap();
         let cost = |q: &[[f64; 2]]| q.iter().zip(&z).map(|(a, b)| (a[0] - b[0]).powi(2) + (a[1] - b[1]).powi(2)).sum::<f64>();
         // Both are (near-)minimisers of the same strictly convex problem.
@@ -307,7 +311,7 @@ fn arc_value(h_d: &CVec, h_e: &CVec, k: &BeamCoefficients, w: &CVec) -> f64 {
 }
 
 proptest! {
-    #![proptest_config(ProptestConfig::with_cases(200))]
+    #![proptest_config(seeded::proptest_config(200))]
 
     /// The exact beam matches a dense search over the arc and beats random feasible beams.
     #[test]
@@ -412,7 +416,7 @@ fn arb_scenario() -> impl Strategy<Value = String> {
 }
 
 proptest! {
-    #![proptest_config(ProptestConfig::with_cases(40))]
+    #![proptest_config(seeded::proptest_config(40))]
 
     /// Random valid scenarios: no panic; a feasible result meets every constraint, its metrics
     /// are consistent, its objective never falls, and it stays below its hover bound.
