@@ -202,13 +202,29 @@ fn infeasible_sensing_is_a_status_naming_the_slots() {
     assert!(r.infeasibility.unwrap().reason.contains("S·D"));
 }
 
+/// A target moving away from the straight line, a tight sensing disc and a slow UAV: the
+/// clipped line breaks the speed limit into the end, so the start needs a chain SOCP
+/// (the presets' starts are closed forms).
+fn start_needs_a_chain_socp() -> String {
+    let track: Vec<String> = (0..20).map(|s| format!("[0,{}]", 3 * s)).collect();
+    format!(
+        r#""time":{{"slots":20}},"uav":{{"max_speed_mps":8,"end_m":[25,57]}},"sensing":{{"min_rate_bps_hz":19.5}},"target":{{"track_m":[{}]}},"#,
+        track.join(",")
+    )
+}
+
 /// Cancelled at once, every iterative algorithm still reports its start: the start is found
-/// even then, so the trajectory is feasible.
+/// even then (a cancel used to cut its chain SOCP short and report `infeasible`), so the
+/// trajectory is feasible.
 #[test]
 fn cancellation_before_start_returns_a_valid_cancelled_result() {
-    for model in ["los", "rician"] {
+    let chain = start_needs_a_chain_socp();
+    for (extra, model) in [("", "los"), ("", "rician"), (chain.as_str(), "rician")] {
         for algorithm in ["joint", "ao", "mrt", "hover", "straight"] {
-            let text = format!(r#"{{"channel":{{"model":"{model}"}},"solver":{{"algorithm":"{algorithm}"}}}}"#);
+            if !extra.is_empty() && algorithm == "straight" {
+                continue; // the raw line misses sensing there: `straight` is infeasible
+            }
+            let text = format!(r#"{{{extra}"channel":{{"model":"{model}"}},"solver":{{"algorithm":"{algorithm}"}}}}"#);
             let sc = parse_scenario(&text).unwrap();
             let control = Control::new(60.0);
             control.cancel.store(true, std::sync::atomic::Ordering::Relaxed);
@@ -234,7 +250,12 @@ fn time_limit_is_a_status() {
         r#"{"channel":{"model":"rician"},"solver":{"time_limit_s":1e-9}}"#,
         r#"{"channel":{"model":"rician"},"time":{"slots":400},"solver":{"algorithm":"ao","time_limit_s":1e-9}}"#,
         r#"{"devices":[{"position_m":[100,0]},{"position_m":[300,100]}],"solver":{"time_limit_s":1e-9}}"#,
-    ] {
+    ]
+    .map(String::from)
+    .into_iter()
+    .chain([format!(r#"{{{}"channel":{{"model":"rician"}},"solver":{{"time_limit_s":1e-9}}}}"#, start_needs_a_chain_socp())])
+    {
+        let text = text.as_str();
         let sc = parse_scenario(text).unwrap();
         let r = solve(&sc, &Control::new(sc.solver.time_limit_s), &mut NoObserver, ReportOptions::default());
         assert_eq!(r.status, Status::TimeLimit, "{text}: {:?}", r.infeasibility);
