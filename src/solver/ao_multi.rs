@@ -136,25 +136,27 @@ impl<'d, 'f, 'a> AoDevices<'d, 'f, 'a> {
         let k_count = self.dev.count();
         let n = self.q.len();
         let mut delta = self.delta_m;
+        // The surrogate's terms do not depend on the trust radius: built once for all halvings.
+        let terms: Vec<Vec<Term<'_, '_>>> = (0..n)
+            .map(|s| {
+                (0..k_count)
+                    .filter(|&k| self.schedule.fractions[s][k] > 0.0)
+                    .map(|k| Term { field: &self.dev.fields[k], w: &self.w[k][s], weight: self.term_weight(k, s) })
+                    .collect()
+            })
+            .collect();
         for _ in 0..=MAX_HALVINGS {
             if control.cancelled() || control.out_of_time() {
                 return false;
             }
-            let terms: Vec<Vec<Term<'_, '_>>> = (0..n)
-                .map(|s| {
-                    (0..k_count)
-                        .filter(|&k| self.schedule.fractions[s][k] > 0.0)
-                        .map(|k| Term { field: &self.dev.fields[k], w: &self.w[k][s], weight: self.term_weight(k, s) })
-                        .collect()
-                })
-                .collect();
             if let Ok(q1) = self.step.solve_terms(&self.q, &terms, delta, &control.budget()) {
                 if let Some((w1, v1)) = self.candidate(&q1) {
-                    if self.fixed_value(&v1) >= self.schedule.value {
+                    let value = self.fixed_value(&v1);
+                    if value >= self.schedule.value {
                         self.q = q1;
                         self.w = w1;
                         self.values = v1;
-                        self.schedule.value = self.fixed_value(&self.values);
+                        self.schedule.value = value;
                         self.delta_m = (2.0 * delta).min(sys.max_step_m);
                         return true;
                     }
