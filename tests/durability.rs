@@ -312,7 +312,7 @@ async fn oldest_finished_jobs_beyond_max_stored_jobs_are_deleted() {
         assert_eq!(get_job(&client, &base, new, 0).await.0, StatusCode::OK);
     }
     // The store holds exactly what the API shows: no stale finished job lives on in memory.
-    let counts = server.state.repo.counts().await.unwrap();
+    let counts = server.state.store.counts().await.unwrap();
     assert_eq!(counts.values().sum::<u64>(), 2, "{counts:?}");
     let metrics = client.get(format!("{base}/metrics")).send().await.unwrap().text().await.unwrap();
     assert!(metrics.contains("isac_uav_jobs{state=\"succeeded\"} 2"), "{metrics}");

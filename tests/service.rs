@@ -473,13 +473,13 @@ async fn graceful_shutdown_finishes_running_job() {
     let state = server.state.clone();
     tokio::time::timeout(Duration::from_secs(40), server.shutdown()).await.expect("shutdown within the grace period");
 
-    let job = state.repo.get(running.parse().unwrap()).await.unwrap().unwrap();
+    let job = state.store.get(running.parse().unwrap()).await.unwrap().unwrap();
     assert_eq!(job.meta.state, JobState::Succeeded, "running job finished");
     let result: isac_uav::solver::SolveResult = serde_json::from_str(job.result_json.as_deref().unwrap()).unwrap();
     assert_eq!(result.status, isac_uav::solver::Status::TimeLimit);
     // Regression (issue 8, defect 1): a clean stop never cancels users' jobs; the queued job
     // waits for the next start or another replica.
-    let job = state.repo.get_meta(queued.parse().unwrap()).await.unwrap().unwrap();
+    let job = state.store.get_meta(queued.parse().unwrap()).await.unwrap().unwrap();
     assert_eq!(job.state, JobState::Queued, "queued job stays queued");
     assert_eq!(job.attempts, 0);
     // no longer accepting
@@ -494,11 +494,11 @@ async fn graceful_shutdown_requeues_after_grace() {
     wait_until(&client, &base, &id, Duration::from_secs(20), |j| j["state"] == "running").await;
     let state = server.state.clone();
     tokio::time::timeout(Duration::from_secs(20), server.shutdown()).await.expect("shutdown");
-    // Regression (issue 8, defect 1): past the grace the running job goes back to the queue with
-    // its start counted, not `cancelled`.
-    let job = state.repo.get(id.parse().unwrap()).await.unwrap().unwrap();
+    // Regression (issue 8, defect 1): past the grace the running job goes back to the queue, not
+    // `cancelled`; a graceful hand-back is not a crash, so its start does not count (issue 16).
+    let job = state.store.get(id.parse().unwrap()).await.unwrap().unwrap();
     assert_eq!(job.meta.state, JobState::Queued, "back in the queue");
-    assert_eq!(job.meta.attempts, 1, "its start is counted");
+    assert_eq!(job.meta.attempts, 0, "a hand-back does not count as an attempt");
     assert!(job.result_json.is_none(), "no result: it runs again from scratch");
 }
 
@@ -518,9 +518,9 @@ async fn shutdown_racing_a_claim_still_preempts() {
         tokio::time::timeout(Duration::from_secs(20), server.shutdown())
             .await
             .unwrap_or_else(|_| panic!("shutdown {delay_ms} ms after the submit hung"));
-        let job = state.repo.get(id.parse().unwrap()).await.unwrap().unwrap();
+        let job = state.store.get(id.parse().unwrap()).await.unwrap().unwrap();
         assert_eq!(job.meta.state, JobState::Queued, "{delay_ms} ms: back in (or still in) the queue");
-        assert!(job.meta.attempts <= 1, "{delay_ms} ms: attempts {}", job.meta.attempts);
+        assert_eq!(job.meta.attempts, 0, "{delay_ms} ms: a hand-back does not count");
         assert!(job.result_json.is_none(), "{delay_ms} ms: no result");
     }
 }

@@ -1,8 +1,10 @@
-//! The `Repository` contract: one suite of cases, run against every backend (SQLite in memory,
-//! SQLite in a data dir, PostgreSQL in a throwaway cluster with a fresh database per case).
+//! The store contract: one suite of cases, run against every backend (SQLite in memory, SQLite
+//! in a data dir, PostgreSQL in a throwaway cluster with a fresh database per case).
 //!
 //! Each case gets a fresh, empty store and is bounded in time; a backend's cases all run and the
-//! failures are reported together.
+//! failures are reported together. The cases name a run by (job, owner) as a worker would see
+//! it; [`Runs`] keeps the claim each owner got, so a non-owner's write carries a claim the store
+//! never handed out.
 
 mod common;
 
@@ -14,9 +16,10 @@ use std::sync::Arc;
 use std::time::{Duration, Instant};
 
 use isac_uav::service::jobs::{JobState, Progress};
-use isac_uav::service::repo::postgres::PgRepo;
-use isac_uav::service::repo::sqlite::SqliteRepo;
+use isac_uav::service::repo::postgres::PgDriver;
+use isac_uav::service::repo::sqlite::SqliteDriver;
 use isac_uav::service::repo::*;
+use isac_uav::solver::Status;
 use time::OffsetDateTime;
 use tokio::sync::broadcast;
 use uuid::Uuid;
@@ -29,7 +32,80 @@ const HOUR: Duration = Duration::from_secs(3600);
 const LEASE: Duration = Duration::from_secs(60);
 const OPEN: Admission = Admission { queue_capacity: 100_000, per_client: 100_000 };
 
-type Repo = Arc<dyn Repository>;
+type Repo = Arc<Runs>;
+
+/// Crashed starts after which the cases' claims fail a job: never, unless a case says so.
+const NO_LIMIT: u32 = 1000;
+
+/// A store and the claims its runs hold, by (job, owner).
+struct Runs {
+    store: Store,
+    claims: std::sync::Mutex<std::collections::HashMap<(Uuid, String), ClaimRef>>,
+}
+
+impl std::ops::Deref for Runs {
+    type Target = Store;
+    fn deref(&self) -> &Store {
+        &self.store
+    }
+}
+
+/// How a case ends a run: the state it means, with a result, error and the last progress.
+#[derive(Clone)]
+struct Finish {
+    state: JobState,
+    result_json: Option<String>,
+    error: Option<String>,
+    progress: Option<Progress>,
+    ttl: Duration,
+}
+
+impl Runs {
+    fn new(store: Store) -> Repo {
+        Arc::new(Runs { store, claims: Default::default() })
+    }
+
+    /// The claim `owner` holds on `id`, or one the store never handed out.
+    fn run_of(&self, id: Uuid, owner: &str) -> ClaimRef {
+        self.claims.lock().unwrap().get(&(id, owner.to_string())).copied().unwrap_or(ClaimRef {
+            job: id,
+            claim: Uuid::new_v4(),
+            sweep: None,
+        })
+    }
+
+    async fn claim(&self, owner: &str, lease: Duration) -> StoreResult<Option<Claimed>> {
+        let c = self.store.claim(owner, lease, NO_LIMIT, HOUR).await?;
+        if let Some(c) = &c {
+            self.claims.lock().unwrap().insert((c.claim.job, owner.to_string()), c.claim);
+        }
+        Ok(c)
+    }
+
+    async fn heartbeat(&self, id: Uuid, owner: &str, lease: Duration) -> StoreResult<Owned> {
+        self.store.heartbeat(self.run_of(id, owner), lease).await
+    }
+
+    async fn progress(&self, id: Uuid, owner: &str, progress: &[Progress]) -> StoreResult<Owned> {
+        self.store.progress(self.run_of(id, owner), progress.to_vec()).await
+    }
+
+    async fn release(&self, id: Uuid, owner: &str, progress: Option<Progress>) -> StoreResult<Ended> {
+        self.store.release(self.run_of(id, owner), progress.into_iter().collect(), HOUR).await
+    }
+
+    /// End a run the way a worker whose solver ended like `f.state` says would.
+    async fn finish(&self, id: Uuid, owner: &str, f: Finish) -> StoreResult<Ended> {
+        let outcome = match f.state {
+            JobState::Failed => Err(f.error.clone().unwrap_or_else(|| "boom".into())),
+            JobState::Cancelled => Ok((Status::Cancelled, f.result_json.clone())),
+            _ => Ok((Status::Converged, f.result_json.clone())),
+        };
+        let stop = (f.state == JobState::Cancelled).then_some(StopReason::UserCancel);
+        let end = RunEnd { outcome, stop, progress: f.progress.into_iter().collect(), ttl: f.ttl };
+        self.store.finish(self.run_of(id, owner), end).await
+    }
+}
 type CaseFuture = Pin<Box<dyn Future<Output = ()> + Send>>;
 type Case = fn(Repo) -> CaseFuture;
 
@@ -41,14 +117,18 @@ fn new_job(priority: Priority) -> NewJob {
     NewJob {
         id,
         scenario_json: format!("{{\"job\":\"{id}\"}}"),
-        created_at: OffsetDateTime::now_utc(),
         priority,
         request_id: Some(format!("req-{id}")),
         client: None,
         idempotency: None,
         sweep: None,
-        deadline: None,
+        deadline_in: None,
     }
+}
+
+/// An idempotency key of the anonymous client.
+fn key(k: &str, fingerprint: &str) -> IdempotencyKey {
+    IdempotencyKey { scope: idempotency_scope(None), key: k.into(), fingerprint: fingerprint.into() }
 }
 
 fn client_job(client: &str) -> NewJob {
@@ -124,7 +204,6 @@ async fn sweep(repo: &Repo, points: u32, max_unfinished: u64) -> StoreResult<(Sw
         id,
         request_json: format!("{{\"sweep\":\"{id}\"}}"),
         parameter: "power".into(),
-        created_at: OffsetDateTime::now_utc(),
         client: Some("c".into()),
     };
     Ok((repo.insert_sweep(s, jobs, max_unfinished).await?, ids))
@@ -141,7 +220,7 @@ async fn new_sweep(repo: &Repo, points: u32) -> (SweepRow, Vec<Uuid>) {
 /// only call this when `id` is next).
 async fn claim_exact(repo: &Repo, owner: &str, id: Uuid) -> Claimed {
     let c = claim(repo, owner).await;
-    assert_eq!(c.id, id, "claim order");
+    assert_eq!(c.claim.job, id, "claim order");
     c
 }
 
@@ -151,16 +230,16 @@ async fn claim_exact(repo: &Repo, owner: &str, id: Uuid) -> Claimed {
 async fn round_trip(repo: Repo) {
     let job = NewJob {
         client: Some("alice".into()),
-        deadline: Some(OffsetDateTime::now_utc() + Duration::from_secs(30)),
+        deadline_in: Some(Duration::from_secs(30)),
         ..new_job(Priority::Interactive)
     };
-    let (id, scenario, created) = (job.id, job.scenario_json.clone(), job.created_at);
+    let (id, scenario, created) = (job.id, job.scenario_json.clone(), OffsetDateTime::now_utc());
     let m = insert_new(&repo, job.clone()).await;
     assert_eq!(m.id, id);
     assert_eq!(m.state, JobState::Queued);
     assert_eq!(m.attempts, 0);
-    // A backend may take its own clock at commit, never earlier than the caller's.
-    assert!(m.created_at >= created && m.created_at < created + Duration::from_secs(5), "{} vs {created}", m.created_at);
+    // The database's clock (the same machine's here).
+    assert!(m.created_at >= created - Duration::from_secs(1) && m.created_at < created + Duration::from_secs(5), "{} vs {created}", m.created_at);
     assert!(m.started_at.is_none() && m.finished_at.is_none() && m.expires_at.is_none());
     assert!(!m.cancel_requested && m.lease_owner.is_none() && m.progress.is_none());
     assert_eq!(m.request_id.as_deref(), Some(format!("req-{id}").as_str()));
@@ -175,8 +254,9 @@ async fn round_trip(repo: Repo) {
     assert_eq!(ev.len(), 1);
     assert_eq!((ev[0].id, ev[0].kind, state_of(&ev[0]).as_str()), (1, EventKind::State, "queued"));
     let c = claim(&repo, "r1").await;
-    assert_eq!((c.id, c.attempt, c.scenario_json.as_str()), (id, 1, scenario.as_str()));
-    assert_eq!(c.deadline.map(|d| d.unix_timestamp_nanos()), job.deadline.map(|d| d.unix_timestamp_nanos()));
+    assert_eq!((c.claim.job, c.attempt, c.scenario_json.as_str()), (id, 1, scenario.as_str()));
+    let left = c.deadline_left.expect("the deadline");
+    assert!(left <= Duration::from_secs(30) && left > Duration::from_secs(20), "what is left of it: {left:?}");
     assert_eq!(c.request_id, m.request_id);
     assert!(!c.cancel_requested);
     let m = meta(&repo, id).await;
@@ -244,9 +324,9 @@ async fn capacity(repo: Repo) {
 }
 
 async fn idempotency(repo: Repo) {
-    let first = NewJob { idempotency: Some(("key-1".into(), "fp-1".into())), ..new_job(Priority::Normal) };
+    let first = NewJob { idempotency: Some(key("key-1", "fp-1")), ..new_job(Priority::Normal) };
     let first_id = insert_new(&repo, first).await.id;
-    let again = NewJob { idempotency: Some(("key-1".into(), "fp-1".into())), ..new_job(Priority::Normal) };
+    let again = NewJob { idempotency: Some(key("key-1", "fp-1")), ..new_job(Priority::Normal) };
     let again_id = again.id;
     match repo.insert(again, OPEN).await.unwrap() {
         Inserted::Existing { job, same_request } => {
@@ -255,7 +335,7 @@ async fn idempotency(repo: Repo) {
         }
         other => panic!("expected Existing, got {other:?}"),
     }
-    let other = NewJob { idempotency: Some(("key-1".into(), "fp-2".into())), ..new_job(Priority::Normal) };
+    let other = NewJob { idempotency: Some(key("key-1", "fp-2")), ..new_job(Priority::Normal) };
     match repo.insert(other, OPEN).await.unwrap() {
         Inserted::Existing { job, same_request } => {
             assert_eq!(job.id, first_id);
@@ -266,14 +346,14 @@ async fn idempotency(repo: Repo) {
     assert!(repo.get_meta(again_id).await.unwrap().is_none(), "no second row");
     // An existing key wins even over a full queue.
     let full = Admission { queue_capacity: 0, per_client: 0 };
-    let dup = NewJob { idempotency: Some(("key-1".into(), "fp-1".into())), ..new_job(Priority::Normal) };
+    let dup = NewJob { idempotency: Some(key("key-1", "fp-1")), ..new_job(Priority::Normal) };
     assert!(matches!(repo.insert(dup, full).await.unwrap(), Inserted::Existing { same_request: true, .. }));
     // Racing inserts of one key: exactly one row.
     let mut tasks = Vec::new();
     for _ in 0..8 {
         let repo = repo.clone();
         tasks.push(tokio::spawn(async move {
-            let j = NewJob { idempotency: Some(("key-race".into(), "fp".into())), ..new_job(Priority::Normal) };
+            let j = NewJob { idempotency: Some(key("key-race", "fp")), ..new_job(Priority::Normal) };
             repo.insert(j, OPEN).await.unwrap()
         }));
     }
@@ -306,7 +386,7 @@ async fn claim_order(repo: Repo) {
     let mut order = Vec::new();
     while let Some(c) = repo.claim("r1", LEASE).await.unwrap() {
         assert_eq!(c.attempt, 1);
-        order.push(c.id);
+        order.push(c.claim.job);
     }
     assert_eq!(order, vec![b, d, a, c, bg]);
     assert!(repo.claim("r1", LEASE).await.unwrap().is_none());
@@ -318,10 +398,10 @@ async fn lease_ownership(repo: Repo) {
     assert_eq!(repo.heartbeat(id, "r1", LEASE).await.unwrap(), Owned::Yes { cancel_requested: false });
     assert_eq!(repo.heartbeat(id, "r2", LEASE).await.unwrap(), Owned::Lost);
     assert_eq!(repo.progress(id, "r2", &[progress(1)]).await.unwrap(), Owned::Lost);
-    assert_eq!(repo.release(id, "r2", None).await.unwrap(), Owned::Lost);
+    assert_eq!(repo.release(id, "r2", None).await.unwrap(), Ended::Lost);
     let before_events = all_events(&repo, id).await;
     let before = meta(&repo, id).await;
-    assert_eq!(repo.finish(id, "r2", finish(JobState::Succeeded, HOUR)).await.unwrap(), Owned::Lost);
+    assert_eq!(repo.finish(id, "r2", finish(JobState::Succeeded, HOUR)).await.unwrap(), Ended::Lost);
     assert_eq!(meta(&repo, id).await, before, "a non-owner's finish changes nothing");
     assert_eq!(all_events(&repo, id).await, before_events);
     assert!(repo.get(id).await.unwrap().unwrap().result_json.is_none());
@@ -334,7 +414,7 @@ async fn reap_and_attempts(repo: Repo) {
     let keep = queued(&repo, 1, Priority::Background).await[0];
     for attempt in 1..=3u32 {
         let c = repo.claim("r1", Duration::from_millis(1)).await.unwrap().expect("claim");
-        assert_eq!((c.id, c.attempt), (id, attempt));
+        assert_eq!((c.claim.job, c.attempt), (id, attempt));
         tokio::time::sleep(Duration::from_millis(20)).await;
         assert_eq!(repo.heartbeat(id, "r2", LEASE).await.unwrap(), Owned::Lost);
         let reaped = repo.reap(3, HOUR, false).await.unwrap();
@@ -358,7 +438,7 @@ async fn reap_and_attempts(repo: Repo) {
     // A live lease is not reaped; `all_running` reaps it anyway.
     let c = claim_exact(&repo, "r1", keep).await;
     assert_eq!(repo.reap(3, HOUR, false).await.unwrap(), Reaped::default());
-    assert_eq!(repo.reap(3, HOUR, true).await.unwrap(), Reaped { requeued: vec![c.id], failed: vec![] });
+    assert_eq!(repo.reap(3, HOUR, true).await.unwrap(), Reaped { requeued: vec![c.claim.job], failed: vec![] });
     assert_eq!(claim(&repo, "r2").await.attempt, 2);
 }
 
@@ -369,7 +449,7 @@ async fn finish_writes_everything(repo: Repo) {
     assert_eq!(repo.progress(id, "r1", &ps).await.unwrap(), Owned::Yes { cancel_requested: false });
     assert_eq!(meta(&repo, id).await.progress, Some(progress(3)));
     let before = OffsetDateTime::now_utc();
-    assert!(matches!(repo.finish(id, "r1", finish(JobState::Succeeded, HOUR)).await.unwrap(), Owned::Yes { .. }));
+    assert_eq!(repo.finish(id, "r1", finish(JobState::Succeeded, HOUR)).await.unwrap(), Ended::Final(JobState::Succeeded));
     let full = repo.get(id).await.unwrap().unwrap();
     let m = &full.meta;
     assert_eq!(m.state, JobState::Succeeded);
@@ -380,18 +460,20 @@ async fn finish_writes_everything(repo: Repo) {
     assert!(finished >= before - Duration::from_secs(1));
     assert_eq!(m.expires_at, Some(finished + HOUR));
     let ev = all_events(&repo, id).await;
-    assert_eq!(ev.iter().map(|e| e.id).collect::<Vec<_>>(), (1..=7).collect::<Vec<u64>>(), "numbered 1..n");
+    // The progress still pending at the end (7) goes with the outcome.
+    assert_eq!(ev.iter().map(|e| e.id).collect::<Vec<_>>(), (1..=8).collect::<Vec<u64>>(), "numbered 1..n");
     let kinds: Vec<EventKind> = ev.iter().map(|e| e.kind).collect();
     use EventKind as K;
-    assert_eq!(kinds, vec![K::State, K::State, K::Progress, K::Progress, K::Progress, K::State, K::Done]);
+    assert_eq!(kinds, vec![K::State, K::State, K::Progress, K::Progress, K::Progress, K::Progress, K::State, K::Done]);
     assert_eq!(state_of(&ev[1]), "running");
-    assert_eq!(state_of(&ev[5]), "succeeded");
+    assert_eq!(serde_json::from_str::<Progress>(&ev[5].data).unwrap(), progress(7));
     assert_eq!(state_of(&ev[6]), "succeeded");
+    assert_eq!(state_of(&ev[7]), "succeeded");
     let p: Progress = serde_json::from_str(&ev[3].data).unwrap();
     assert_eq!(p, progress(2));
     // Finished: every owner write is refused.
     assert_eq!(repo.heartbeat(id, "r1", LEASE).await.unwrap(), Owned::Lost);
-    assert_eq!(repo.finish(id, "r1", finish(JobState::Failed, HOUR)).await.unwrap(), Owned::Lost);
+    assert_eq!(repo.finish(id, "r1", finish(JobState::Failed, HOUR)).await.unwrap(), Ended::Lost);
     assert_eq!(meta(&repo, id).await.state, JobState::Succeeded);
     // A failed finish keeps its error.
     let f = queued(&repo, 1, Priority::Normal).await[0];
@@ -404,13 +486,14 @@ async fn finish_writes_everything(repo: Repo) {
 async fn release_requeues(repo: Repo) {
     let id = queued(&repo, 1, Priority::Normal).await[0];
     claim_exact(&repo, "r1", id).await;
-    assert_eq!(repo.release(id, "r1", Some(progress(4))).await.unwrap(), Owned::Yes { cancel_requested: false });
+    assert_eq!(repo.release(id, "r1", Some(progress(4))).await.unwrap(), Ended::Released);
     let m = meta(&repo, id).await;
-    assert_eq!((m.state, m.attempts, m.lease_owner.clone(), m.progress), (JobState::Queued, 1, None, Some(progress(4))));
+    // A graceful hand-back is not a crash: its start does not count.
+    assert_eq!((m.state, m.attempts, m.lease_owner.clone(), m.progress), (JobState::Queued, 0, None, Some(progress(4))));
     assert_eq!(repo.heartbeat(id, "r1", LEASE).await.unwrap(), Owned::Lost);
     let ev = all_events(&repo, id).await;
     assert_eq!(state_of(ev.last().unwrap()), "queued");
-    assert_eq!(claim(&repo, "r2").await.attempt, 2);
+    assert_eq!(claim(&repo, "r2").await.attempt, 1);
 }
 
 async fn cancels(repo: Repo) {
@@ -465,7 +548,8 @@ async fn events_paging_and_trim(repo: Repo) {
     }
     repo.finish(id, "r1", finish(JobState::Succeeded, HOUR)).await.unwrap();
     let all = all_events(&repo, id).await;
-    let last_id = 2 + total as u64 + 2;
+    // queued, running, the progress, the final progress (7) with the outcome, succeeded, done.
+    let last_id = 2 + total as u64 + 1 + 2;
     assert_eq!(all.last().unwrap().id, last_id, "ids keep counting through trims");
     assert!(all.windows(2).all(|w| w[0].id < w[1].id), "oldest first");
     let n_progress = all.iter().filter(|e| e.kind == EventKind::Progress).count();
@@ -478,6 +562,7 @@ async fn events_paging_and_trim(repo: Repo) {
     let prog: Vec<u64> = all.iter().filter(|e| e.kind == EventKind::Progress).map(|e| e.id).collect();
     assert!(prog.windows(2).all(|w| w[1] == w[0] + 1));
     assert_eq!(*prog.last().unwrap(), last_id - 2);
+    assert_eq!(serde_json::from_str::<Progress>(&all[all.len() - 3].data).unwrap(), progress(7));
     // Paging reads the same events.
     let mut paged = Vec::new();
     let mut after = 0;
@@ -721,8 +806,8 @@ async fn concurrent_claims(repo: Repo) {
             let owner = format!("w{w}");
             let mut mine = Vec::new();
             while let Some(c) = repo.claim(&owner, LEASE).await.expect("claim") {
-                assert_eq!(c.attempt, 1, "claimed twice: {}", c.id);
-                mine.push(c.id);
+                assert_eq!(c.attempt, 1, "claimed twice: {}", c.claim.job);
+                mine.push(c.claim.job);
             }
             mine
         }));
@@ -817,7 +902,7 @@ impl Drop for TempDir {
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 4)]
 async fn contract_sqlite_memory() {
-    contract("sqlite-memory", |_| async { SqliteRepo::open(":memory:").expect("open :memory:") as Repo }).await;
+    contract("sqlite-memory", |_| async { Runs::new(SqliteDriver::store(":memory:").expect("open :memory:")) }).await;
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 4)]
@@ -826,7 +911,7 @@ async fn contract_sqlite_file() {
     let root_path = root.0.clone();
     contract("sqlite-file", move |name| {
         let dir = root_path.join(name);
-        async move { SqliteRepo::open(dir.to_str().unwrap()).expect("open data dir") as Repo }
+        async move { Runs::new(SqliteDriver::store(dir.to_str().unwrap()).expect("open data dir")) }
     })
     .await;
 }
@@ -837,7 +922,7 @@ async fn contract_postgres() {
     let c = cluster.clone();
     contract("postgres", move |_| {
         let url = c.url();
-        async move { PgRepo::connect(&url).await.expect("connect") as Repo }
+        async move { Runs::new(PgDriver::store(&url).await.expect("connect")) }
     })
     .await;
 }
@@ -845,8 +930,8 @@ async fn contract_postgres() {
 #[test]
 fn sqlite_data_dir_is_locked() {
     let dir = TempDir::new("lock");
-    let first = SqliteRepo::open(dir.path()).expect("first open");
-    match SqliteRepo::open(dir.path()) {
+    let first = SqliteDriver::open(dir.path()).expect("first open");
+    match SqliteDriver::open(dir.path()) {
         Err(StoreError::Locked(detail)) => {
             assert!(detail.contains(&format!("pid {}", std::process::id())), "names the holder: {detail}")
         }
@@ -854,7 +939,7 @@ fn sqlite_data_dir_is_locked() {
         Ok(_) => panic!("a second open of a locked data dir succeeded"),
     }
     drop(first);
-    SqliteRepo::open(dir.path()).expect("open again once released");
+    SqliteDriver::open(dir.path()).expect("open again once released");
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 4)]
@@ -864,22 +949,23 @@ async fn postgres_migrations_race_and_rerun() {
     // Replicas starting together: the advisory lock serializes the migrations.
     let tasks: Vec<_> = (0..4).map(|_| {
         let url = url.clone();
-        tokio::spawn(async move { PgRepo::connect(&url).await })
+        tokio::spawn(async move { PgDriver::store(&url).await })
     }).collect();
     let mut repos = Vec::new();
     for t in tasks {
         repos.push(t.await.unwrap().expect("connect while others migrate"));
     }
+    let repos: Vec<Repo> = repos.into_iter().map(Runs::new).collect();
     let a: Repo = repos[0].clone();
     let b: Repo = repos[1].clone();
     let id = insert_new(&a, new_job(Priority::Normal)).await.id;
     assert_eq!(meta(&b, id).await.state, JobState::Queued, "replicas share the store");
     // Notices cross replicas.
     let mut rx = b.notices();
-    claim_exact(&a, "r1", id).await;
+    let run = claim_exact(&a, "r1", id).await.claim;
     a.request_cancel(id, HOUR).await.unwrap();
     wait_notice(&mut rx, Notice::Cancel(id)).await;
-    assert_eq!(b.heartbeat(id, "r1", LEASE).await.unwrap(), Owned::Yes { cancel_requested: true });
+    assert_eq!(b.store.heartbeat(run, LEASE).await.unwrap(), Owned::Yes { cancel_requested: true });
     // Admission and claims hold across replicas, not just across one pool's connections.
     let adm = Admission { queue_capacity: 6, per_client: 100 }; // nothing queued yet
     let tasks: Vec<_> = (0..24)
@@ -899,7 +985,7 @@ async fn postgres_migrations_race_and_rerun() {
             tokio::spawn(async move {
                 let mut mine = Vec::new();
                 while let Some(c) = r.claim(&format!("replica{i}"), LEASE).await.unwrap() {
-                    mine.push(c.id);
+                    mine.push(c.claim.job);
                 }
                 mine
             })
@@ -912,8 +998,8 @@ async fn postgres_migrations_race_and_rerun() {
     assert_eq!(claimed.len(), 6);
     assert_eq!(claimed.iter().collect::<HashSet<_>>().len(), 6, "no job claimed by two replicas");
     // A key-value connection string over the unix socket works too.
-    let via_socket: Repo = PgRepo::connect(&cluster.socket_url_for(url.rsplit('/').next().unwrap())).await.expect("unix socket");
-    assert_eq!(meta(&via_socket, id).await.state, JobState::Running);
+    let via_socket = PgDriver::store(&cluster.socket_url_for(url.rsplit('/').next().unwrap())).await.expect("unix socket");
+    assert_eq!(via_socket.get_meta(id).await.unwrap().unwrap().state, JobState::Running);
     drop(via_socket);
     // One LISTEN connection per repo, gone (no leaked task) once the repo is dropped.
     let (admin, conn) = tokio_postgres::connect(&url, tokio_postgres::NoTls).await.expect("admin connection");
@@ -936,7 +1022,7 @@ async fn postgres_migrations_race_and_rerun() {
         assert!(Instant::now() < deadline, "LISTEN connections outlived their repos");
         tokio::time::sleep(Duration::from_millis(50)).await;
     }
-    let again = PgRepo::connect(&url).await.expect("reconnect: migrations already applied");
+    let again = PgDriver::store(&url).await.expect("reconnect: migrations already applied");
     assert_eq!(listeners().await, 1);
     // A row that does not decode is Corrupt, naming the store; never a None.
     admin.execute("UPDATE jobs SET state = 'exploded' WHERE id = $1", &[&id.to_string()]).await.unwrap();
@@ -949,13 +1035,13 @@ async fn postgres_migrations_race_and_rerun() {
     admin.execute("UPDATE jobs SET state = 'running' WHERE id = $1", &[&id.to_string()]).await.unwrap();
     assert_eq!(again.get_meta(id).await.unwrap().unwrap().state, JobState::Running);
     // A bad URL and a closed port are errors, not hangs.
-    assert!(matches!(PgRepo::connect("not a url ===").await, Err(StoreError::Unavailable { .. })));
+    assert!(matches!(PgDriver::store("not a url ===").await, Err(StoreError::Unavailable { .. })));
     let closed = {
         let l = std::net::TcpListener::bind("127.0.0.1:0").unwrap();
         l.local_addr().unwrap().port()
     };
     let t = Instant::now();
-    let r = PgRepo::connect(&format!("postgres://postgres@127.0.0.1:{closed}/x")).await;
+    let r = PgDriver::store(&format!("postgres://postgres@127.0.0.1:{closed}/x")).await;
     assert!(matches!(r, Err(StoreError::Unavailable { store: "postgres", .. })), "{:?}", r.err());
     assert!(t.elapsed() < Duration::from_secs(15));
 }
@@ -966,7 +1052,7 @@ async fn postgres_migrations_race_and_rerun() {
 async fn postgres_down_and_back() {
     let mut cluster = PgCluster::start();
     let url = cluster.url();
-    let repo: Repo = PgRepo::connect(&url).await.expect("connect");
+    let repo: Repo = Runs::new(PgDriver::store(&url).await.expect("connect"));
     let kept = insert_new(&repo, new_job(Priority::Normal)).await.id;
     let running = insert_new(&repo, new_job(Priority::Interactive)).await.id;
     claim_exact(&repo, "r1", running).await;
@@ -1022,8 +1108,20 @@ async fn postgres_down_and_back() {
             Err(e) => panic!("store not back after restart: {e:?}"),
         }
     }
-    // The LISTEN connection reconnected and said so.
-    wait_notice_within(&mut rx, Notice::Queued, Duration::from_secs(20)).await;
+    // The LISTEN connection reconnected and said so, in a notice that wakes a waiter on any
+    // job and idle workers (issue 16: it sent `Queued`, which woke the workers only, and
+    // SSE and long-poll waiters sat until their next poll).
+    let deadline = Instant::now() + Duration::from_secs(20);
+    loop {
+        match tokio::time::timeout(deadline.saturating_duration_since(Instant::now()), rx.recv()).await {
+            Ok(Ok(n)) if n.wakes_job(kept) => {
+                assert!(n.wakes_workers() && n.wakes_sweep(s.id), "{n:?}");
+                break;
+            }
+            Ok(_) => continue,
+            Err(_) => panic!("no notice waking the waiters of job {kept} within 20 s of the reconnect"),
+        }
+    }
     assert_eq!(meta(&repo, kept).await.state, JobState::Queued, "data intact");
     assert_eq!(meta(&repo, running).await.lease_owner.as_deref(), Some("r1"));
     assert_eq!(repo.heartbeat(running, "r1", LEASE).await.unwrap(), Owned::Yes { cancel_requested: false });
@@ -1032,15 +1130,4 @@ async fn postgres_down_and_back() {
     let id = insert_new(&repo, new_job(Priority::Normal)).await.id;
     wait_notice(&mut rx, Notice::Job(id)).await;
     assert_eq!(repo.counts().await.unwrap()[&JobState::Queued], 3);
-}
-
-async fn wait_notice_within(rx: &mut broadcast::Receiver<Notice>, want: Notice, within: Duration) {
-    let deadline = Instant::now() + within;
-    loop {
-        match tokio::time::timeout(deadline.saturating_duration_since(Instant::now()), rx.recv()).await {
-            Ok(Ok(n)) if n == want => return,
-            Ok(_) => continue,
-            Err(_) => panic!("no {want:?} within {within:?}"),
-        }
-    }
 }

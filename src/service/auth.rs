@@ -12,7 +12,7 @@ use axum::response::{IntoResponse, Response};
 use subtle::ConstantTimeEq;
 
 use super::error::AppError;
-use super::AppState;
+use super::state::AppState;
 
 /// Whether `path` needs the key under this configuration.
 pub fn is_protected(path: &str, metrics_require_key: bool) -> bool {
@@ -30,8 +30,9 @@ pub fn key_matches(expected: &[u8], presented: &[u8]) -> bool {
     bool::from(equal)
 }
 
-fn bearer(req: &Request) -> Option<&str> {
-    let value = req.headers().get(header::AUTHORIZATION)?.to_str().ok()?.trim();
+/// The token of `Authorization: Bearer <token>`, if the request has one.
+pub fn bearer_token(headers: &axum::http::HeaderMap) -> Option<&str> {
+    let value = headers.get(header::AUTHORIZATION)?.to_str().ok()?.trim();
     let (scheme, token) = value.split_once(' ')?;
     scheme.eq_ignore_ascii_case("bearer").then(|| token.trim())
 }
@@ -44,7 +45,7 @@ pub async fn require_key(State(state): State<AppState>, req: Request, next: Next
     if !is_protected(req.uri().path(), state.config.metrics_require_key) {
         return next.run(req).await;
     }
-    match bearer(&req) {
+    match bearer_token(req.headers()) {
         Some(token) if key_matches(key.as_bytes(), token.as_bytes()) => next.run(req).await,
         Some(_) => AppError::Unauthorized("invalid API key".into()).into_response(),
         None => AppError::Unauthorized("missing `Authorization: Bearer <key>`".into()).into_response(),

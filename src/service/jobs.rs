@@ -1,22 +1,24 @@
 //! Jobs and this replica's worker pool.
 //!
 //! The database is the queue ([`super::repo`]). A replica runs `workers` dedicated OS threads
-//! (the async runtime never runs a solve); each one claims a job under a lease, solves it, and
-//! writes the outcome with its owner name, so a job whose lease went to another replica is never
-//! finished twice. What this replica runs right now is in its [`Registry`]: the cancel flags that
-//! a `DELETE` on any replica reaches (a [`super::repo::Notice::Cancel`], or the next heartbeat)
-//! and the shutdown path uses.
+//! (the async runtime never runs a solve); each one claims a job, solves it, and ends the run
+//! with [`Store::finish`]. Every write of a run names its claim, so a run whose claim went to
+//! another run (on any replica, this one included) writes nothing. What this replica runs right
+//! now is in its [`Registry`], keyed by claim.
 //!
-//! Per running job a companion task on the runtime renews the lease every
-//! `lease / 3`, writes the buffered progress every [`PROGRESS_FLUSH_INTERVAL`] (one `progress`
-//! event per solver iteration), and raises the cancel flag when the row says so or the lease is
-//! lost. On shutdown the pool stops claiming, gives running jobs the grace period, then stops
-//! them cooperatively and gives them back to the queue ([`super::repo::Repository::release`]):
-//! only a user's `DELETE` makes `cancelled`.
+//! A run is stopped for one [`StopReason`]: a user's `DELETE` (a [`Notice::Cancel`], or the next
+//! heartbeat), the job's deadline, this replica's shutdown, or a lost claim. The reason and what
+//! the solver returned decide the job's fate in one place ([`super::repo::final_state`]): only
+//! a user's cancel makes `cancelled`, a solver that finished is recorded as finished, and a run
+//! stopped by a shutdown goes back to the queue without counting a start.
+//!
+//! Per running job a companion task on the runtime renews the lease every `lease / 3` and writes
+//! the buffered progress every [`PROGRESS_FLUSH_INTERVAL`] (all iterations since the last flush
+//! in one event row); progress still pending at the end goes with the outcome.
 
 use std::collections::HashMap;
 use std::panic::AssertUnwindSafe;
-use std::sync::atomic::{AtomicBool, AtomicUsize, Ordering};
+use std::sync::atomic::{AtomicBool, AtomicU8, AtomicUsize, Ordering};
 use std::sync::{Arc, Mutex};
 use std::thread::JoinHandle;
 use std::time::{Duration, Instant};
@@ -31,71 +33,24 @@ use utoipa::ToSchema;
 use uuid::Uuid;
 
 use crate::model::Scenario;
-use crate::solver::{self, Control, IterationRecord, ReportOptions, SolveResult, Status};
+use crate::solver::{self, Control, IterationRecord, ReportOptions, SolveResult};
 
-use super::repo::{Claimed, Finish, JobFull, JobMeta, Owned, Repository, StoreError};
+pub use super::repo::{JobState, Progress, StopReason};
+use super::repo::{ClaimRef, Claimed, Ended, JobFull, JobMeta, Notice, Owned, RunEnd, Store, StoreError};
 use super::telemetry::Metrics;
 
-/// Progress of a running job is written to the store at most this often (and always before
-/// its final state), batching one event per iteration into one transaction.
+/// Progress of a running job is written to the store at most this often (and always with its
+/// outcome), all iterations since the last write in one event row.
 pub const PROGRESS_FLUSH_INTERVAL: Duration = Duration::from_millis(200);
 
-/// How long an idle worker waits for a [`super::repo::Notice::Queued`] before it looks at the
-/// queue again anyway (a missed notice costs at most this much latency).
-const IDLE_POLL: Duration = Duration::from_millis(500);
+/// How long an idle worker waits for a [`Notice::Queued`] before it looks at the queue again
+/// anyway (a missed notice costs at most this much latency; a LISTEN reconnect sends
+/// [`Notice::Resync`], which wakes it at once).
+const IDLE_POLL: Duration = Duration::from_secs(1);
 
-/// Lifecycle of a job.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, PartialOrd, Ord, Hash, Serialize, Deserialize, ToSchema)]
-#[serde(rename_all = "snake_case")]
-pub enum JobState {
-    /// Waiting for a worker (on any replica).
-    Queued,
-    /// A worker is solving it.
-    Running,
-    /// The solver returned (its `status` may still be `infeasible`, `time_limit`, ...).
-    Succeeded,
-    /// The solver crashed, or the job was abandoned after `--max-attempts` starts; see `error`.
-    Failed,
-    /// Cancelled by `DELETE`; a running job keeps its best-so-far result.
-    Cancelled,
-}
-
-impl JobState {
-    pub const ALL: [JobState; 5] =
-        [JobState::Queued, JobState::Running, JobState::Succeeded, JobState::Failed, JobState::Cancelled];
-
-    pub fn as_str(self) -> &'static str {
-        match self {
-            JobState::Queued => "queued",
-            JobState::Running => "running",
-            JobState::Succeeded => "succeeded",
-            JobState::Failed => "failed",
-            JobState::Cancelled => "cancelled",
-        }
-    }
-
-    pub fn parse(s: &str) -> Option<JobState> {
-        JobState::ALL.into_iter().find(|st| st.as_str() == s)
-    }
-
-    pub fn is_terminal(self) -> bool {
-        matches!(self, JobState::Succeeded | JobState::Failed | JobState::Cancelled)
-    }
-}
-
-/// Latest outer iteration of a running (or finished) job.
-#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize, ToSchema)]
-pub struct Progress {
-    /// Outer iteration, 0 = the initial point.
-    #[schema(example = 12)]
-    pub iteration: usize,
-    /// Average secrecy rate after this iteration, bps/Hz.
-    #[schema(example = 16.44)]
-    pub objective_bps_hz: f64,
-    /// Time since the solve started, ms.
-    #[schema(example = 118.5)]
-    pub elapsed_ms: f64,
-}
+/// How long past a job's deadline its solver may run before the run is stopped (the solver
+/// stops itself at the deadline; this catches an iteration that overran it).
+const DEADLINE_SLACK: Duration = Duration::from_secs(1);
 
 impl From<&IterationRecord> for Progress {
     fn from(r: &IterationRecord) -> Self {
@@ -124,8 +79,9 @@ pub struct JobRecord {
     pub finished_at: Option<OffsetDateTime>,
     /// Latest solver iteration; null before the first one.
     pub progress: Option<Progress>,
-    /// How many times a worker has started this job: 1 normally; a job whose replica died or
-    /// shut down mid-run is run again from scratch and counts one more.
+    /// Starts of this job that count: 1 once it has started; one more each time the replica
+    /// running it died (or froze, or lost the store) and it ran again from scratch. A graceful
+    /// hand-back at shutdown does not count. After `--max-attempts` such starts it fails.
     #[serde(default)]
     #[schema(example = 1)]
     pub attempts: u32,
@@ -197,44 +153,59 @@ impl JobRecord {
     }
 }
 
-/// A job running on this replica.
+/// A run on this replica.
 #[derive(Debug)]
 pub struct RunningJob {
-    pub id: Uuid,
-    /// The solver's cancel flag (checked every outer iteration).
-    pub cancel: Arc<AtomicBool>,
-    /// Set with `cancel` at shutdown: give the job back to the queue instead of ending it.
-    pub preempted: AtomicBool,
-    /// Set when the lease went to another replica: write nothing more.
-    pub lost: AtomicBool,
+    pub claim: ClaimRef,
+    /// The solver's cancel flag (checked every outer iteration); raised with a reason.
+    flag: Arc<AtomicBool>,
+    /// Why the run was asked to stop ([`StopReason::to_u8`]).
+    stop: AtomicU8,
     /// Iterations not yet written.
     pending: Mutex<Vec<Progress>>,
-    latest: Mutex<Option<Progress>>,
 }
 
 impl RunningJob {
-    fn new(id: Uuid) -> Arc<RunningJob> {
+    fn new(claim: ClaimRef) -> Arc<RunningJob> {
         Arc::new(RunningJob {
-            id,
-            cancel: Arc::new(AtomicBool::new(false)),
-            preempted: AtomicBool::new(false),
-            lost: AtomicBool::new(false),
+            claim,
+            flag: Arc::new(AtomicBool::new(false)),
+            stop: AtomicU8::new(0),
             pending: Mutex::new(Vec::new()),
-            latest: Mutex::new(None),
         })
+    }
+
+    /// Ask the run to stop for `reason` (a weaker reason than one already given is ignored).
+    pub fn stop(&self, reason: StopReason) {
+        let mut cur = self.stop.load(Ordering::SeqCst);
+        loop {
+            let next = StopReason::to_u8(StopReason::combine(StopReason::from_u8(cur), Some(reason)));
+            match self.stop.compare_exchange(cur, next, Ordering::SeqCst, Ordering::SeqCst) {
+                Ok(_) => break,
+                Err(seen) => cur = seen,
+            }
+        }
+        self.flag.store(true, Ordering::SeqCst);
+    }
+
+    /// Why the run was asked to stop, if it was.
+    pub fn stop_reason(&self) -> Option<StopReason> {
+        StopReason::from_u8(self.stop.load(Ordering::SeqCst))
     }
 
     fn push(&self, p: Progress) {
         lock(&self.pending).push(p);
-        *lock(&self.latest) = Some(p);
     }
 
     fn take_pending(&self) -> Vec<Progress> {
         std::mem::take(&mut *lock(&self.pending))
     }
 
-    fn latest(&self) -> Option<Progress> {
-        *lock(&self.latest)
+    /// Put progress that could not be written back in front of what came since.
+    fn restore(&self, mut older: Vec<Progress>) {
+        let mut p = lock(&self.pending);
+        older.append(&mut p);
+        *p = older;
     }
 }
 
@@ -242,46 +213,46 @@ fn lock<T>(m: &Mutex<T>) -> std::sync::MutexGuard<'_, T> {
     m.lock().unwrap_or_else(|e| e.into_inner())
 }
 
-/// The jobs running on this replica, by id.
+/// The runs on this replica, by claim.
 #[derive(Debug, Default)]
 pub struct Registry {
-    jobs: Mutex<HashMap<Uuid, Arc<RunningJob>>>,
+    runs: Mutex<HashMap<Uuid, Arc<RunningJob>>>,
 }
 
 impl Registry {
-    pub fn get(&self, id: Uuid) -> Option<Arc<RunningJob>> {
-        lock(&self.jobs).get(&id).cloned()
+    pub fn all(&self) -> Vec<Arc<RunningJob>> {
+        lock(&self.runs).values().cloned().collect()
     }
 
-    pub fn all(&self) -> Vec<Arc<RunningJob>> {
-        lock(&self.jobs).values().cloned().collect()
+    /// The runs of job `id` here (two only while a stale run notices that it lost its claim).
+    pub fn runs_of(&self, id: Uuid) -> Vec<Arc<RunningJob>> {
+        lock(&self.runs).values().filter(|r| r.claim.job == id).cloned().collect()
     }
 
     pub fn len(&self) -> usize {
-        lock(&self.jobs).len()
+        lock(&self.runs).len()
     }
 
     pub fn is_empty(&self) -> bool {
         self.len() == 0
     }
 
-    /// Raise the cancel flag of a job running here (a `DELETE` seen through a notice).
+    /// A user's cancel of job `id` reached this replica (a `DELETE` here, or a notice): stop its
+    /// runs here. Whether it ends `cancelled` is the store's call when the run ends.
     pub fn cancel(&self, id: Uuid) -> bool {
-        match self.get(id) {
-            Some(j) => {
-                j.cancel.store(true, Ordering::Relaxed);
-                true
-            }
-            None => false,
+        let runs = self.runs_of(id);
+        for r in &runs {
+            r.stop(StopReason::UserCancel);
         }
+        !runs.is_empty()
     }
 
-    fn insert(&self, job: Arc<RunningJob>) {
-        lock(&self.jobs).insert(job.id, job);
+    fn insert(&self, run: Arc<RunningJob>) {
+        lock(&self.runs).insert(run.claim.claim, run);
     }
 
-    fn remove(&self, id: Uuid) {
-        lock(&self.jobs).remove(&id);
+    fn remove(&self, claim: Uuid) {
+        lock(&self.runs).remove(&claim);
     }
 }
 
@@ -331,6 +302,8 @@ pub struct PoolConfig {
     pub lease: Duration,
     /// Retention of finished jobs (their `expires_at`).
     pub ttl: Duration,
+    /// Crashed starts after which a job fails.
+    pub max_attempts: u32,
     /// Longest time limit of any solve, s (server limit).
     pub max_time_limit_s: f64,
     /// Cores of this machine (solves may use the idle ones).
@@ -339,7 +312,7 @@ pub struct PoolConfig {
 
 /// This replica's worker threads.
 pub struct WorkerPool {
-    repo: Arc<dyn Repository>,
+    store: Store,
     owner: String,
     config: PoolConfig,
     registry: Arc<Registry>,
@@ -361,17 +334,17 @@ impl std::fmt::Debug for WorkerPool {
 }
 
 impl WorkerPool {
-    /// Start `config.workers` threads claiming from `repo` as `owner` (0 workers: an API-only
+    /// Start `config.workers` threads claiming from `store` as `owner` (0 workers: an API-only
     /// replica). Must be called inside a tokio runtime.
     pub fn start(
-        repo: Arc<dyn Repository>,
+        store: Store,
         owner: String,
         config: PoolConfig,
         health: Arc<StoreHealth>,
         metrics: Arc<Metrics>,
     ) -> Arc<WorkerPool> {
         let pool = Arc::new(WorkerPool {
-            repo,
+            store,
             owner,
             config,
             registry: Arc::new(Registry::default()),
@@ -428,9 +401,19 @@ impl WorkerPool {
         &self.registry
     }
 
-    /// Wake idle workers (a job was queued somewhere).
+    /// Wake idle workers (a job was queued somewhere, or notices were missed).
     pub fn wake(&self) {
         self.wake.notify_waiters();
+    }
+
+    /// React to a notice of any replica: wake idle workers, stop runs cancelled elsewhere.
+    pub fn on_notice(&self, notice: Notice) {
+        if notice.wakes_workers() {
+            self.wake();
+        }
+        if let Notice::Cancel(id) = notice {
+            self.registry.cancel(id);
+        }
     }
 
     pub fn is_stopping(&self) -> bool {
@@ -440,7 +423,8 @@ impl WorkerPool {
     fn worker_loop(self: &Arc<Self>, rt: &Handle) {
         let mut backoff = Duration::from_millis(50);
         while !self.stop_claiming.is_cancelled() {
-            let claimed = rt.block_on(self.repo.claim(&self.owner, self.config.lease));
+            let claimed =
+                rt.block_on(self.store.claim(&self.owner, self.config.lease, self.config.max_attempts, self.config.ttl));
             self.health.record(&claimed);
             match claimed {
                 Ok(Some(job)) => {
@@ -473,42 +457,45 @@ impl WorkerPool {
         }
     }
 
-    /// Solve one claimed job on this thread and record its outcome.
-    fn run(self: &Arc<Self>, rt: &Handle, claimed: Claimed) {
-        let span = tracing::info_span!("job", job_id = %claimed.id, request_id = claimed.request_id.as_deref().unwrap_or("-"));
+    /// Solve one claimed job on this thread and end its run; what was written.
+    fn run(self: &Arc<Self>, rt: &Handle, claimed: Claimed) -> Ended {
+        let span = tracing::info_span!(
+            "job",
+            job_id = %claimed.claim.job,
+            request_id = claimed.request_id.as_deref().unwrap_or("-")
+        );
         let _enter = span.enter();
-        let running = RunningJob::new(claimed.id);
+        let running = RunningJob::new(claimed.claim);
         if claimed.cancel_requested {
-            running.cancel.store(true, Ordering::Relaxed);
+            running.stop(StopReason::UserCancel);
         }
         self.registry.insert(running.clone());
         // A claim that completed after the grace ran out: shutdown has already preempted the
-        // registered jobs and may not see this one (registering, then reading the flag, pairs
+        // registered runs and may not see this one (registering, then reading the flag, pairs
         // with shutdown's raising it, then reading the registry).
         if self.preempting.load(Ordering::SeqCst) {
-            preempt(&running);
+            running.stop(StopReason::Shutdown);
         }
         self.metrics.job_started();
+        let started = Instant::now();
 
-        // Renew the lease, flush progress and watch for cancels while the solve runs.
+        // Renew the lease, flush progress and watch the deadline while the solve runs.
         let companion_stop = CancellationToken::new();
         let companion = rt.spawn(companion(
-            self.repo.clone(),
-            self.owner.clone(),
+            self.store.clone(),
             running.clone(),
             self.config.lease,
+            claimed.deadline_left.map(|d| started + d + DEADLINE_SLACK),
             self.health.clone(),
             companion_stop.clone(),
         ));
 
-        let started = Instant::now();
         let outcome: Result<SolveResult, String> = match serde_json::from_str::<Scenario>(&claimed.scenario_json) {
             Err(e) => Err(format!("the stored scenario does not decode: {e}")),
             Ok(scenario) => {
                 let mut limit_s = scenario.solver.time_limit_s.min(self.config.max_time_limit_s);
-                if let Some(deadline) = claimed.deadline {
-                    let left = (deadline - OffsetDateTime::now_utc()).as_seconds_f64();
-                    limit_s = limit_s.min(left.max(0.0));
+                if let Some(left) = claimed.deadline_left {
+                    limit_s = limit_s.min(left.as_secs_f64());
                 }
                 tracing::info!(
                     algorithm = scenario.solver.algorithm.as_str(),
@@ -520,7 +507,7 @@ impl WorkerPool {
                 // searches and the starts run in parallel); with every worker busy it stays on
                 // its own thread, so the pool never oversubscribes the machine for long.
                 let threads = self.config.cores.saturating_sub(self.registry.len().saturating_sub(1)).max(1);
-                let control = Control::with_cancel(limit_s, running.cancel.clone()).with_threads(threads);
+                let control = Control::with_cancel(limit_s, running.flag.clone()).with_threads(threads);
                 std::panic::catch_unwind(AssertUnwindSafe(|| {
                     let mut observer = |r: &IterationRecord| running.push(Progress::from(r));
                     solver::solve(&scenario, &control, &mut observer, ReportOptions::default())
@@ -540,82 +527,51 @@ impl WorkerPool {
         companion_stop.cancel();
         let _ = rt.block_on(companion);
 
-        let preempted = running.preempted.load(Ordering::SeqCst);
-        let finish = match &outcome {
-            // Stopped by shutdown, not by the user: back to the queue, to run again.
-            Ok(r) if preempted && r.status == Status::Cancelled => None,
-            Ok(r) => Some(Finish {
-                state: if r.status == Status::Cancelled || running.cancel.load(Ordering::SeqCst) {
-                    JobState::Cancelled
-                } else {
-                    JobState::Succeeded
-                },
-                result_json: Some(serde_json::to_string(r).unwrap_or_else(|_| "null".into())),
-                error: None,
-                progress: running.latest(),
-                ttl: self.config.ttl,
+        let status = outcome.as_ref().map(|r| format!("{:?}", r.status)).unwrap_or_else(|_| "error".into());
+        let end = RunEnd {
+            outcome: outcome.map(|r| {
+                let json = serde_json::to_string(&r).unwrap_or_else(|_| "null".into());
+                (r.status, Some(json))
             }),
-            Err(msg) => Some(Finish {
-                state: JobState::Failed,
-                result_json: None,
-                error: Some(msg.clone()),
-                progress: running.latest(),
-                ttl: self.config.ttl,
-            }),
+            stop: running.stop_reason(),
+            progress: Vec::new(),
+            ttl: self.config.ttl,
         };
-        let state_name = finish.as_ref().map(|f| f.state.as_str()).unwrap_or("queued");
-        self.record_outcome(rt, &running, finish);
-        self.registry.remove(running.id);
-        tracing::info!(
-            state = state_name,
-            status = %outcome.as_ref().map(|r| format!("{:?}", r.status)).unwrap_or_else(|_| "error".into()),
-            elapsed_s,
-            "job finished"
-        );
+        let ended = self.record_outcome(rt, &running, end);
+        self.registry.remove(running.claim.claim);
+        match ended {
+            Ended::Final(state) => tracing::info!(state = state.as_str(), status = %status, elapsed_s, "job finished"),
+            Ended::Released => tracing::info!(status = %status, elapsed_s, "job given back to the queue"),
+            Ended::Lost => {
+                tracing::warn!(status = %status, elapsed_s, "run abandoned: its claim is gone (another run owns the job); nothing written")
+            }
+        }
+        ended
     }
 
-    /// Write the outcome; retry while the store cannot write (the row keeps its last visible
-    /// state meanwhile), until the lease is lost or the store answers.
-    fn record_outcome(&self, rt: &Handle, running: &Arc<RunningJob>, finish: Option<Finish>) {
+    /// End the run; retry while the store cannot write (the row keeps its last visible state
+    /// meanwhile), until the claim is lost or the store answers.
+    fn record_outcome(&self, rt: &Handle, running: &Arc<RunningJob>, mut end: RunEnd) -> Ended {
         let mut backoff = Duration::from_millis(50);
         // At shutdown keep trying only briefly: an outcome that cannot be written is not lost,
         // the lease expires and the job runs again.
         let mut stopping_since: Option<Instant> = None;
         loop {
-            if running.lost.load(Ordering::SeqCst) {
-                tracing::warn!("lease lost; another replica runs this job, dropping this outcome");
-                return;
-            }
-            let r = rt.block_on(async {
-                let pending = running.take_pending();
-                if !pending.is_empty() {
-                    if let Err(e) = self.repo.progress(running.id, &self.owner, &pending).await {
-                        // Put them back so a retry writes them.
-                        let mut p = lock(&running.pending);
-                        let mut all = pending;
-                        all.append(&mut p);
-                        *p = all;
-                        return Err(e);
-                    }
-                }
-                match &finish {
-                    Some(f) => self.repo.finish(running.id, &self.owner, f.clone()).await,
-                    None => self.repo.release(running.id, &self.owner, running.latest()).await,
-                }
-            });
+            end.stop = running.stop_reason();
+            let mut pending = running.take_pending();
+            let mut progress = std::mem::take(&mut end.progress);
+            progress.append(&mut pending);
+            end.progress = progress;
+            let r = rt.block_on(self.store.finish(running.claim, end.clone()));
             self.health.record(&r);
             match r {
-                Ok(Owned::Yes { .. }) => return,
-                Ok(Owned::Lost) => {
-                    tracing::warn!("lease lost before the outcome was written; another replica runs this job");
-                    return;
-                }
+                Ok(ended) => return ended,
                 Err(e) => {
                     if self.stop_claiming.is_cancelled()
                         && stopping_since.get_or_insert_with(Instant::now).elapsed() > Duration::from_secs(2)
                     {
                         tracing::error!(error = %e, "giving up writing the outcome at shutdown; the lease will expire and the job run again");
-                        return;
+                        return Ended::Lost;
                     }
                     tracing::warn!(error = %e, "cannot write the job's outcome; retrying");
                     std::thread::sleep(backoff);
@@ -625,7 +581,7 @@ impl WorkerPool {
         }
     }
 
-    /// Stop claiming; give the workers `grace` to finish what they run, then stop their jobs
+    /// Stop claiming; give the workers `grace` to finish what they run, then stop their runs
     /// and give them back to the queue; wait for the worker threads. Blocking: call from a
     /// blocking context.
     pub fn shutdown(&self, grace: Duration) {
@@ -658,24 +614,18 @@ impl WorkerPool {
         if !still.is_empty() {
             tracing::info!(jobs = still.len(), "returning running jobs to the queue");
         }
-        for job in still {
-            preempt(&job);
+        for run in still {
+            run.stop(StopReason::Shutdown);
         }
     }
 }
 
-/// Stop a running job for this replica's sake, not its user's: it goes back to the queue.
-fn preempt(job: &RunningJob) {
-    job.preempted.store(true, Ordering::SeqCst);
-    job.cancel.store(true, Ordering::SeqCst);
-}
-
-/// The companion of a running job: lease, progress, cancel.
+/// The companion of a run: lease, progress, deadline.
 async fn companion(
-    repo: Arc<dyn Repository>,
-    owner: String,
-    job: Arc<RunningJob>,
+    store: Store,
+    run: Arc<RunningJob>,
     lease: Duration,
+    deadline: Option<Instant>,
     health: Arc<StoreHealth>,
     stop: CancellationToken,
 ) {
@@ -683,33 +633,44 @@ async fn companion(
     let mut next_beat = tokio::time::Instant::now() + beat;
     let mut flush = tokio::time::interval(PROGRESS_FLUSH_INTERVAL);
     flush.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Delay);
+    flush.tick().await;
+    let deadline = async move {
+        match deadline {
+            Some(d) => tokio::time::sleep_until(d.into()).await,
+            None => std::future::pending().await,
+        }
+    };
+    tokio::pin!(deadline);
+    let mut deadline_done = false;
     loop {
         tokio::select! {
             _ = stop.cancelled() => return,
+            _ = &mut deadline, if !deadline_done => {
+                deadline_done = true;
+                tracing::warn!("the job's deadline passed while it ran; stopping it");
+                run.stop(StopReason::Deadline);
+            }
             _ = flush.tick() => {
-                let pending = job.take_pending();
+                let pending = run.take_pending();
                 if pending.is_empty() {
                     continue;
                 }
-                let r = repo.progress(job.id, &owner, &pending).await;
+                let r = store.progress(run.claim, pending.clone()).await;
                 health.record(&r);
                 match r {
-                    Ok(owned) => apply(&job, owned),
+                    Ok(owned) => apply(&run, owned),
                     Err(e) => {
                         tracing::debug!(error = %e, "progress not written; keeping it for the next try");
-                        let mut p = lock(&job.pending);
-                        let mut all = pending;
-                        all.append(&mut p);
-                        *p = all;
+                        run.restore(pending);
                     }
                 }
             }
             _ = tokio::time::sleep_until(next_beat) => {
                 next_beat = tokio::time::Instant::now() + beat;
-                let r = repo.heartbeat(job.id, &owner, lease).await;
+                let r = store.heartbeat(run.claim, lease).await;
                 health.record(&r);
                 match r {
-                    Ok(owned) => apply(&job, owned),
+                    Ok(owned) => apply(&run, owned),
                     Err(e) => tracing::warn!(error = %e, "lease not renewed"),
                 }
             }
@@ -717,13 +678,13 @@ async fn companion(
     }
 }
 
-fn apply(job: &RunningJob, owned: Owned) {
+fn apply(run: &RunningJob, owned: Owned) {
     match owned {
-        Owned::Yes { cancel_requested: true } => job.cancel.store(true, Ordering::Relaxed),
+        Owned::Yes { cancel_requested: true } => run.stop(StopReason::UserCancel),
         Owned::Yes { .. } => {}
         Owned::Lost => {
-            job.lost.store(true, Ordering::SeqCst);
-            job.cancel.store(true, Ordering::SeqCst);
+            tracing::warn!("claim lost: another run owns this job now; stopping without writing");
+            run.stop(StopReason::LeaseLost);
         }
     }
 }
@@ -731,57 +692,104 @@ fn apply(job: &RunningJob, owned: Owned) {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::service::repo::sqlite::SqliteRepo;
+    use crate::service::repo::sqlite::SqliteDriver;
     use crate::service::repo::{Admission, NewJob, Priority};
 
-    /// Regression (CI, stop 13): a worker that claimed a job just before the grace ran out but
-    /// registered it just after was not preempted, and shutdown waited for the whole solve.
-    /// Here the claim lands after the preemption: the job must not run, and goes back to the
-    /// queue with its start counted.
-    #[test]
-    fn a_job_registered_after_the_preemption_goes_straight_back_to_the_queue() {
-        let rt = tokio::runtime::Builder::new_multi_thread().worker_threads(1).enable_all().build().unwrap();
-        let repo: Arc<dyn Repository> = SqliteRepo::open(":memory:").unwrap();
+    fn pool(rt: &tokio::runtime::Runtime, store: &Store, lease: Duration) -> Arc<WorkerPool> {
         let config = PoolConfig {
             workers: 0,
-            lease: Duration::from_secs(30),
+            lease,
             ttl: Duration::from_secs(3600),
+            max_attempts: 3,
             max_time_limit_s: 600.0,
             cores: 1,
         };
         let health = Arc::new(StoreHealth::default());
-        let pool = rt.block_on(async {
-            WorkerPool::start(repo.clone(), "replica-a".into(), config, health, Arc::new(Metrics::default()))
-        });
-        // Long enough that running it instead of preempting it fails the state check below.
-        let scenario = crate::model::parse_scenario(
-            r#"{"time": {"slots": 200}, "uav": {"tx_antennas": 32}, "channel": {"model": "rician"},
-                "solver": {"algorithm": "ao", "max_iterations": 100000, "tolerance": 1e-12,
-                           "upper_bound": false, "time_limit_s": 3}}"#,
-        )
-        .unwrap();
-        let id = Uuid::new_v4();
-        let job = NewJob {
-            id,
+        rt.block_on(async { WorkerPool::start(store.clone(), "replica-a".into(), config, health, Arc::new(Metrics::default())) })
+    }
+
+    fn job(scenario: &str) -> NewJob {
+        let scenario = crate::model::parse_scenario(scenario).unwrap();
+        NewJob {
+            id: Uuid::new_v4(),
             scenario_json: serde_json::to_string(&scenario).unwrap(),
-            created_at: OffsetDateTime::now_utc(),
             priority: Priority::Normal,
             request_id: None,
             client: None,
             idempotency: None,
             sweep: None,
-            deadline: None,
-        };
-        rt.block_on(repo.insert(job, Admission { queue_capacity: 8, per_client: 8 })).unwrap();
-        let claimed = rt.block_on(repo.claim("replica-a", Duration::from_secs(30))).unwrap().unwrap();
+            deadline_in: None,
+        }
+    }
+
+    /// Long enough that running it instead of stopping it would take seconds.
+    const LONG: &str = r#"{"time": {"slots": 200}, "uav": {"tx_antennas": 32}, "channel": {"model": "rician"},
+        "solver": {"algorithm": "ao", "max_iterations": 100000, "tolerance": 1e-12,
+                   "upper_bound": false, "time_limit_s": 3}}"#;
+
+    /// Regression (CI, stop 13): a worker that claimed a job just before the grace ran out but
+    /// registered it just after was not preempted, and shutdown waited for the whole solve.
+    /// Here the claim lands after the preemption: the job must not run, and goes back to the
+    /// queue; a hand-back is not a crash, so its start does not count.
+    #[test]
+    fn a_job_registered_after_the_preemption_goes_straight_back_to_the_queue() {
+        let rt = tokio::runtime::Builder::new_multi_thread().worker_threads(1).enable_all().build().unwrap();
+        let store = SqliteDriver::store(":memory:").unwrap();
+        let pool = pool(&rt, &store, Duration::from_secs(30));
+        let j = job(LONG);
+        let id = j.id;
+        rt.block_on(store.insert(j, Admission { queue_capacity: 8, per_client: 8 })).unwrap();
+        let claimed = rt.block_on(store.claim("replica-a", Duration::from_secs(30), 3, Duration::from_secs(60))).unwrap().unwrap();
 
         pool.preempt_all();
-        pool.run(rt.handle(), claimed);
+        let t = Instant::now();
+        assert_eq!(pool.run(rt.handle(), claimed), Ended::Released);
+        assert!(t.elapsed() < Duration::from_secs(2), "it ran: {:?}", t.elapsed());
 
-        let job = rt.block_on(repo.get(id)).unwrap().unwrap();
+        let job = rt.block_on(store.get(id)).unwrap().unwrap();
         assert_eq!(job.meta.state, JobState::Queued, "back in the queue, not run");
-        assert_eq!(job.meta.attempts, 1, "its start is counted");
+        assert_eq!(job.meta.attempts, 0, "a graceful hand-back does not count as an attempt");
         assert!(job.result_json.is_none());
         assert!(pool.registry().is_empty());
+    }
+
+    /// Defects 2 and 6 (issue 16): the same replica re-claimed a job that was reaped from under
+    /// a run it still ran; both runs passed the owner check (the owner was the process), and
+    /// the stale one wrote progress and the result. Now every write names the claim: the stale
+    /// run writes nothing, and says so (it used to log `job finished state="cancelled"`).
+    #[test]
+    fn a_run_whose_claim_was_reaped_writes_nothing_and_says_so() {
+        let rt = tokio::runtime::Builder::new_multi_thread().worker_threads(1).enable_all().build().unwrap();
+        let store = SqliteDriver::store(":memory:").unwrap();
+        // A lease shorter than the solve, and no heartbeat before it expires.
+        let lease = Duration::from_millis(300);
+        let pool = pool(&rt, &store, lease);
+        let j = job(LONG);
+        let id = j.id;
+        rt.block_on(store.insert(j, Admission { queue_capacity: 8, per_client: 8 })).unwrap();
+        let claimed = rt.block_on(store.claim("replica-a", lease, 3, Duration::from_secs(60))).unwrap().unwrap();
+        // The job is reaped (as another replica would once the lease looked expired) and claimed
+        // again by this same replica, while the first run still solves.
+        let s = store.clone();
+        let thief = rt.spawn(async move {
+            tokio::time::sleep(Duration::from_millis(600)).await;
+            let reaped = s.reap(3, Duration::from_secs(60), true).await.unwrap();
+            assert_eq!(reaped.requeued, vec![id]);
+            s.claim("replica-a", Duration::from_secs(60), 3, Duration::from_secs(60)).await.unwrap().unwrap()
+        });
+        let t = Instant::now();
+        let ended = pool.run(rt.handle(), claimed);
+        assert_eq!(ended, Ended::Lost, "the stale run wrote nothing");
+        assert!(t.elapsed() < Duration::from_secs(2), "it stopped once it saw its claim gone: {:?}", t.elapsed());
+        let second = rt.block_on(thief).unwrap();
+        let full = rt.block_on(store.get(id)).unwrap().unwrap();
+        assert_eq!(full.meta.state, JobState::Running, "still the second run's");
+        assert_eq!(full.meta.lease_owner.as_deref(), Some("replica-a"), "the same replica holds it again");
+        assert_eq!(full.meta.attempts, 2, "the reaped start counts");
+        assert!(full.result_json.is_none(), "no result from the stale run");
+        let events = rt.block_on(store.events_after(id, 0, 1000)).unwrap();
+        let after_second_start = events.iter().rposition(|e| e.data.contains("running")).unwrap();
+        assert_eq!(after_second_start, events.len() - 1, "nothing after the second start: {events:?}");
+        assert_eq!(rt.block_on(store.heartbeat(second.claim, lease)).unwrap(), Owned::Yes { cancel_requested: false });
     }
 }

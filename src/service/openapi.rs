@@ -7,8 +7,9 @@ use utoipa::{Modify, OpenApi};
 
 use super::error::Problem;
 use super::jobs::{JobRecord, JobState, Progress};
-use super::routes::{self, Health, JobList, SseEvent};
-use super::sweeps::{self, SweepList, SweepProgress, SweepRecord};
+use super::routes::jobs::{self as routes, JobList, SseEvent};
+use super::routes::ops::{self, Health};
+use super::routes::sweeps::{self, SweepList, SweepProgress, SweepRecord};
 
 /// The whole API.
 #[derive(OpenApi)]
@@ -62,9 +63,9 @@ use super::sweeps::{self, SweepList, SweepProgress, SweepRecord};
         routes::solve_sync,
         routes::validate_scenario,
         routes::preset,
-        routes::healthz,
-        routes::readyz,
-        routes::metrics,
+        ops::healthz,
+        ops::readyz,
+        ops::metrics,
     ),
     components(schemas(
         JobRecord, JobState, Progress, JobList, Problem, Health, SseEvent,

@@ -10,8 +10,9 @@ use axum::extract::{MatchedPath, Request, State};
 use axum::middleware::Next;
 use axum::response::Response;
 
-use super::jobs::JobState;
-use super::AppState;
+use std::sync::Arc;
+
+use super::repo::JobState;
 
 /// Log line format.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
@@ -83,26 +84,23 @@ impl Metrics {
     }
 
     /// Render the Prometheus text exposition format (version 0.0.4).
-    pub async fn render(&self, state: &AppState) -> String {
+    pub fn render(&self, g: &Gauges) -> String {
         let mut out = String::new();
-        let counts = state.repo.counts().await;
-        state.health.record(&counts);
-        let counts = counts.unwrap_or_default();
+        let counts = g.counts.clone().unwrap_or_default();
         out.push_str("# HELP isac_uav_jobs Jobs in the store by state (every replica's).\n# TYPE isac_uav_jobs gauge\n");
         for s in JobState::ALL {
             let _ = writeln!(out, "isac_uav_jobs{{state=\"{}\"}} {}", s.as_str(), counts.get(&s).copied().unwrap_or(0));
         }
-        let pool = &state.pool;
         let _ = writeln!(out, "# HELP isac_uav_queue_depth Jobs waiting for a worker.\n# TYPE isac_uav_queue_depth gauge");
         let _ = writeln!(out, "isac_uav_queue_depth {}", counts.get(&JobState::Queued).copied().unwrap_or(0));
         let _ = writeln!(out, "# HELP isac_uav_queue_capacity Capacity of the job queue.\n# TYPE isac_uav_queue_capacity gauge");
-        let _ = writeln!(out, "isac_uav_queue_capacity {}", state.config.queue_capacity);
+        let _ = writeln!(out, "isac_uav_queue_capacity {}", g.queue_capacity);
         let _ = writeln!(out, "# HELP isac_uav_store_writable Whether the job store accepted this replica's last write.\n# TYPE isac_uav_store_writable gauge");
-        let _ = writeln!(out, "isac_uav_store_writable {}", u8::from(state.health.ok()));
+        let _ = writeln!(out, "isac_uav_store_writable {}", u8::from(g.store_writable));
         let _ = writeln!(out, "# HELP isac_uav_workers Worker threads configured.\n# TYPE isac_uav_workers gauge");
-        let _ = writeln!(out, "isac_uav_workers {}", pool.workers());
+        let _ = writeln!(out, "isac_uav_workers {}", g.workers);
         let _ = writeln!(out, "# HELP isac_uav_workers_busy Worker threads running a job.\n# TYPE isac_uav_workers_busy gauge");
-        let _ = writeln!(out, "isac_uav_workers_busy {}", pool.busy());
+        let _ = writeln!(out, "isac_uav_workers_busy {}", g.workers_busy);
         let _ = writeln!(out, "# HELP isac_uav_jobs_started_total Jobs a worker has started.\n# TYPE isac_uav_jobs_started_total counter");
         let _ = writeln!(out, "isac_uav_jobs_started_total {}", self.jobs_started.load(Ordering::Relaxed));
 
@@ -148,8 +146,19 @@ fn escape_label(s: &str) -> String {
     s.replace('\\', "\\\\").replace('"', "\\\"").replace('\n', "\\n")
 }
 
+/// What the metrics report besides their own counters, as the caller read it.
+#[derive(Debug, Clone, Default)]
+pub struct Gauges {
+    /// Jobs by state in the store (None when it cannot be read).
+    pub counts: Option<BTreeMap<JobState, u64>>,
+    pub queue_capacity: usize,
+    pub store_writable: bool,
+    pub workers: usize,
+    pub workers_busy: usize,
+}
+
 /// Middleware counting requests by route template (`/v1/jobs/{id}`, not the concrete path).
-pub async fn track_http(State(state): State<AppState>, req: Request, next: Next) -> Response {
+pub async fn track_http(State(metrics): State<Arc<Metrics>>, req: Request, next: Next) -> Response {
     let route = req
         .extensions()
         .get::<MatchedPath>()
@@ -157,6 +166,6 @@ pub async fn track_http(State(state): State<AppState>, req: Request, next: Next)
         .unwrap_or_else(|| "unmatched".to_string());
     let method = req.method().to_string();
     let resp = next.run(req).await;
-    state.metrics.observe_http(&method, &route, resp.status().as_u16());
+    metrics.observe_http(&method, &route, resp.status().as_u16());
     resp
 }

@@ -1,9 +1,13 @@
-//! The job repository: the one place jobs, their events, sweeps and idempotency keys live.
+//! The job store: the one place jobs, their events, sweeps and idempotency keys live.
 //!
-//! The database is the queue. Every replica talks to it through [`Repository`], a data-only,
-//! async trait with typed errors ([`StoreError`]) and two backends that pass one contract test
-//! suite (`tests/store_contract.rs`): embedded SQLite ([`sqlite::SqliteRepo`], the default, one
-//! process per data dir) and PostgreSQL (`postgres::PgRepo`, any number of replicas).
+//! The database is the queue. Every replica talks to it through one [`Store`], whose lifecycle
+//! ([`lifecycle`]: transitions, events, notices, reaping, attempt accounting, retention, sweep
+//! aggregation) is written once over a narrow per-transaction interface ([`driver::Tx`]: lock a
+//! job, patch it, append events, take the next queued one, find expired leases). Two drivers only
+//! translate that interface into SQL, each with its one schema: embedded SQLite
+//! ([`sqlite::SqliteDriver`], the default, one process per data dir) and PostgreSQL
+//! ([`postgres::PgDriver`], any number of replicas). One contract suite
+//! (`tests/store_contract.rs`) and one model-based test (`tests/store_model.rs`) run on both.
 //!
 //! The life of a job, as rows:
 //!
@@ -11,33 +15,39 @@
 //!  insert ──► queued ──claim(lease)──► running ──finish──► succeeded | failed | cancelled
 //!               ▲   │                    │  │
 //!               │   └─request_cancel─► cancelled (at once)
-//!               ├──────release───────────┘  │            (shutdown: back to the queue)
-//!               └──reap (lease expired)─────┘──► failed   (after max_attempts starts)
+//!               ├──────release───────────┘  │            (shutdown: back to the queue, not counted)
+//!               └──reap (lease expired)─────┘──► failed   (after max_attempts crashed starts)
 //! ```
 //!
-//! * **Claim plus lease.** [`Repository::claim`] moves the oldest queued job of the highest
-//!   priority to `running` under a lease owned by one replica and counts the start in
-//!   `attempts`. The owner renews the lease with [`Repository::heartbeat`]; every write of a
-//!   running job names its owner and is refused ([`Owned::Lost`]) once the lease went elsewhere,
-//!   so a job never ends twice. [`Repository::reap`] puts jobs whose lease expired back in the
-//!   queue (or fails them after `max_attempts` starts).
+//! * **Claim, lease and fencing.** [`Store::claim`] moves the oldest queued job of the highest
+//!   priority to `running` under a fresh random claim id ([`ClaimRef`]) and a lease, both in the
+//!   database's clock. Every later write of the run (heartbeat, progress, finish, release) names
+//!   that claim and is refused ([`Owned::Lost`]) once the claim is gone (reaped, or re-claimed),
+//!   so a stale run, even on the same replica, writes nothing and a job ends exactly once.
+//! * **Database time.** Leases, expiry, reaping and every timestamp use the database's clock
+//!   (`now()` in PostgreSQL, one clock function in SQLite), never a replica's.
+//! * **Attempts mean crashes.** A claim counts a start in `attempts`; a graceful hand-back
+//!   ([`Store::release`]) takes it back. A job whose lease expired `max_attempts` times fails with
+//!   the reason, and a claim never starts a job past `max_attempts`.
 //! * **Cancels are recorded in the row**: a queued job is cancelled at once; a running one gets
-//!   `cancel_requested`, which its owner sees at the next heartbeat or notice and stops within one
-//!   solver iteration, keeping its best-so-far result.
-//! * **Idempotency by a unique key**: [`Repository::insert`] with a key that exists returns the
-//!   existing job and whether the fingerprint matched; no second row is ever written.
-//! * **Capacity is checked in the insert's transaction**, so the queue bound (and the per-client
-//!   share of it) holds across replicas.
-//! * **Events** (`state`, `progress`, `done`) are rows too, numbered 1, 2, … per job in the
-//!   order they were written, so SSE and `Last-Event-ID` work from any replica. Writers
-//!   publish a [`Notice`]; [`Repository::notices`] delivers the notices of every replica
-//!   (in-process for SQLite, LISTEN/NOTIFY for PostgreSQL).
+//!   `cancel_requested`, which its owner sees at the next heartbeat or notice. A run that ends
+//!   after a cancel was requested ends `cancelled` with its result, whatever the solver said
+//!   ([`lifecycle::final_state`]).
+//! * **Idempotency** by a unique key scoped to the client (its API key, or none).
+//! * **Admission without a global lock.** The queue bound and the per-client share are places
+//!   (`queue_slot`, `client_slot`) under unique indexes: an insert takes a free place or is
+//!   refused, so the bounds hold across replicas while concurrent inserts never wait on each
+//!   other unless they pick the same place.
+//! * **Events** are rows numbered 1, 2, … per job; one row may carry several consecutive events
+//!   (a flush of progress, or a terminal `state` with its `done`), so a short job writes four rows
+//!   while SSE still sees one `progress` per iteration. Writers publish a [`Notice`];
+//!   [`Store::notices`] delivers the notices of every replica (in-process for SQLite,
+//!   LISTEN/NOTIFY for PostgreSQL).
 //! * **A sweep is a parent row**; its points are ordinary jobs with `sweep_id` and an index. The
 //!   sweep's state is a query over its children ([`SweepRow::state`]).
-//!
-//! Timestamps are Unix nanoseconds (`i64`, good to 2262) in both backends, so both compute the
-//! same expiry and ordering.
 
+pub mod driver;
+pub mod lifecycle;
 pub mod postgres;
 pub mod sqlite;
 
@@ -45,20 +55,72 @@ use std::collections::BTreeMap;
 use std::fmt;
 use std::time::Duration;
 
-use async_trait::async_trait;
 use serde::{Deserialize, Serialize};
 use time::OffsetDateTime;
-use tokio::sync::broadcast;
+use utoipa::ToSchema;
 use uuid::Uuid;
 
-use super::jobs::{JobState, Progress};
+pub use lifecycle::{final_state, Ending, Store, StopReason};
 
-/// Most progress events kept per job; older progress events are deleted as new ones arrive
-/// (state events are few and always kept), so a 100 000-iteration job keeps bounded storage.
+/// Most events kept per job; older progress events are deleted as new ones arrive (state events
+/// are few and always kept), so a 100 000-iteration job keeps bounded storage.
 pub const EVENT_LOG_CAPACITY: u64 = 2048;
 
 /// Longest retention honoured (100 years): expiry times stay well inside `i64` nanoseconds.
 pub const MAX_TTL: Duration = Duration::from_secs(100 * 365 * 86_400);
+
+/// Lifecycle of a job.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, PartialOrd, Ord, Hash, Serialize, Deserialize, ToSchema)]
+#[serde(rename_all = "snake_case")]
+pub enum JobState {
+    /// Waiting for a worker (on any replica).
+    Queued,
+    /// A worker is solving it.
+    Running,
+    /// The solver returned (its `status` may still be `infeasible`, `time_limit`, ...).
+    Succeeded,
+    /// The solver crashed, or the job was abandoned after `--max-attempts` starts; see `error`.
+    Failed,
+    /// Cancelled by `DELETE`; a running job keeps its best-so-far result.
+    Cancelled,
+}
+
+impl JobState {
+    pub const ALL: [JobState; 5] =
+        [JobState::Queued, JobState::Running, JobState::Succeeded, JobState::Failed, JobState::Cancelled];
+
+    pub fn as_str(self) -> &'static str {
+        match self {
+            JobState::Queued => "queued",
+            JobState::Running => "running",
+            JobState::Succeeded => "succeeded",
+            JobState::Failed => "failed",
+            JobState::Cancelled => "cancelled",
+        }
+    }
+
+    pub fn parse(s: &str) -> Option<JobState> {
+        JobState::ALL.into_iter().find(|st| st.as_str() == s)
+    }
+
+    pub fn is_terminal(self) -> bool {
+        matches!(self, JobState::Succeeded | JobState::Failed | JobState::Cancelled)
+    }
+}
+
+/// Latest outer iteration of a running (or finished) job.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize, ToSchema)]
+pub struct Progress {
+    /// Outer iteration, 0 = the initial point.
+    #[schema(example = 12)]
+    pub iteration: usize,
+    /// Average secrecy rate after this iteration, bps/Hz.
+    #[schema(example = 16.44)]
+    pub objective_bps_hz: f64,
+    /// Time since the solve started, ms.
+    #[schema(example = 118.5)]
+    pub elapsed_ms: f64,
+}
 
 /// Why the store could not do what was asked.
 #[derive(Debug, Clone, PartialEq, Eq)]
@@ -97,12 +159,7 @@ impl std::error::Error for StoreError {}
 
 pub type StoreResult<T> = Result<T, StoreError>;
 
-/// Unix nanoseconds of a time.
-pub fn ns(t: OffsetDateTime) -> i64 {
-    t.unix_timestamp_nanos().clamp(0, i64::MAX as i128) as i64
-}
-
-/// The time of Unix nanoseconds.
+/// The time of Unix nanoseconds (how both schemas store times).
 pub fn from_ns(v: i64) -> OffsetDateTime {
     OffsetDateTime::from_unix_timestamp_nanos(v as i128).unwrap_or(OffsetDateTime::UNIX_EPOCH)
 }
@@ -129,38 +186,64 @@ impl Priority {
     }
 }
 
-/// A job to store.
+/// An `Idempotency-Key` with the client it belongs to and the fingerprint of its request.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct IdempotencyKey {
+    /// Whose key it is: `anon` without an API key, else a hash of the key ([`idempotency_scope`]).
+    pub scope: String,
+    pub key: String,
+    pub fingerprint: String,
+}
+
+impl IdempotencyKey {
+    /// The stored form: the scope and the key, which cannot contain a newline.
+    pub(crate) fn stored(&self) -> String {
+        format!("{}\n{}", self.scope, self.key)
+    }
+}
+
+/// The idempotency scope of a request presenting `api_key` (a bearer token) or none.
+pub fn idempotency_scope(api_key: Option<&str>) -> String {
+    use sha2::Digest;
+    match api_key {
+        None => "anon".to_string(),
+        Some(k) => {
+            let digest = sha2::Sha256::digest(k.as_bytes());
+            let hex: String = digest[..16].iter().map(|b| format!("{b:02x}")).collect();
+            format!("key:{hex}")
+        }
+    }
+}
+
+/// A job to store. Its `created_at` is the database's clock at the insert.
 #[derive(Debug, Clone)]
 pub struct NewJob {
     pub id: Uuid,
     /// The expanded scenario as it will run (JSON of [`crate::model::Scenario`]).
     pub scenario_json: String,
-    /// Acceptance time. A backend may take its own clock at commit instead (never earlier), so
-    /// that `created_at` never decreases in insertion order and "newest first" is one order.
-    pub created_at: OffsetDateTime,
     pub priority: Priority,
     /// `x-request-id` of the submitting request.
     pub request_id: Option<String>,
-    /// Who submitted it (a hash of the API key, or the peer address), for the per-client share.
+    /// Who submitted it (the peer address, or the forwarded one), for the per-client share.
     pub client: Option<String>,
-    /// `Idempotency-Key` and the fingerprint of the request it came with.
-    pub idempotency: Option<(String, String)>,
+    pub idempotency: Option<IdempotencyKey>,
     /// The sweep this job is a point of, and its index there.
     pub sweep: Option<(Uuid, u32)>,
-    /// A wall-clock deadline (synchronous solves): the worker cuts the time limit to it.
-    pub deadline: Option<OffsetDateTime>,
+    /// A deadline, counted from the insert in the database's clock (synchronous solves): the
+    /// worker cuts the time limit to what is left of it.
+    pub deadline_in: Option<Duration>,
 }
 
-/// Queue bounds checked in the insert's transaction.
+/// Queue bounds checked by the insert itself.
 #[derive(Debug, Clone, Copy)]
 pub struct Admission {
-    /// Most jobs (outside sweeps) queued at once, across every replica.
+    /// Most jobs (outside sweeps) waiting for their first start at once, across every replica.
     pub queue_capacity: u64,
     /// Most of those from one client.
     pub per_client: u64,
 }
 
-/// What [`Repository::insert`] did.
+/// What [`Store::insert`] did.
 #[derive(Debug, Clone)]
 pub enum Inserted {
     /// Stored (committed) and queued.
@@ -183,6 +266,7 @@ pub struct JobMeta {
     pub finished_at: Option<OffsetDateTime>,
     pub expires_at: Option<OffsetDateTime>,
     pub progress: Option<Progress>,
+    /// Starts that count: the current one, and every earlier one that ended in a crash.
     pub attempts: u32,
     pub error: Option<String>,
     pub cancel_requested: bool,
@@ -200,16 +284,27 @@ pub struct JobFull {
     pub result_json: Option<String>,
 }
 
-/// A job handed to a worker by [`Repository::claim`].
+/// One run of a job: the job and the random id of the claim that started the run. Every owner
+/// write names it; none is applied once the claim is gone.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
+pub struct ClaimRef {
+    pub job: Uuid,
+    pub claim: Uuid,
+    /// The job's sweep (its notices go there too).
+    pub sweep: Option<Uuid>,
+}
+
+/// A job handed to a worker by [`Store::claim`].
 #[derive(Debug, Clone)]
 pub struct Claimed {
-    pub id: Uuid,
+    pub claim: ClaimRef,
     pub scenario_json: String,
-    /// This start's number (1 for the first).
+    /// `attempts` with this start counted (1 unless earlier starts crashed).
     pub attempt: u32,
     pub request_id: Option<String>,
-    pub deadline: Option<OffsetDateTime>,
-    /// A cancel requested before the claim (the worker stops at once and records `cancelled`).
+    /// What was left of the job's deadline at the claim, by the database's clock.
+    pub deadline_left: Option<Duration>,
+    /// A cancel requested before the claim (the run stops at once and ends `cancelled`).
     pub cancel_requested: bool,
 }
 
@@ -218,28 +313,42 @@ pub struct Claimed {
 pub enum Owned {
     /// Applied; `cancel_requested` is the row's flag after the write.
     Yes { cancel_requested: bool },
-    /// The lease is not ours (expired and taken, or the job was reaped): nothing was written.
+    /// The claim is gone (expired and reaped, re-claimed, or the job finished): nothing was
+    /// written.
     Lost,
 }
 
-/// How a running job ended.
+/// How a run ended, as its worker saw it: what the solver returned and why it was stopped.
 #[derive(Debug, Clone)]
-pub struct Finish {
-    /// `Succeeded`, `Failed` or `Cancelled`.
-    pub state: JobState,
-    pub result_json: Option<String>,
-    pub error: Option<String>,
-    pub progress: Option<Progress>,
-    /// Retention of the finished job (its `expires_at` is `now + ttl`).
+pub struct RunEnd {
+    /// The solver's status and result (JSON; None for a run stopped before it had one), or why
+    /// it crashed.
+    pub outcome: Result<(crate::solver::Status, Option<String>), String>,
+    /// Why the run was asked to stop, if it was.
+    pub stop: Option<StopReason>,
+    /// Progress not written yet, oldest first.
+    pub progress: Vec<Progress>,
+    /// Retention of the finished job (its `expires_at` is the database's now + `ttl`).
     pub ttl: Duration,
 }
 
-/// What [`Repository::request_cancel`] found and did.
+/// What [`Store::finish`] did.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Ended {
+    /// The job reached this final state.
+    Final(JobState),
+    /// The job went back to the queue (a shutdown stopped it); its start is not counted.
+    Released,
+    /// The claim was gone: nothing was written.
+    Lost,
+}
+
+/// What [`Store::request_cancel`] found and did.
 #[derive(Debug, Clone)]
 pub enum CancelOutcome {
     /// It was queued and is now `cancelled`.
     Cancelled(JobMeta),
-    /// It is running; the owner will stop it.
+    /// It is running; the owner will stop it, and it ends `cancelled`.
     Requested(JobMeta),
     /// It had already finished; nothing changed.
     Finished(JobMeta),
@@ -270,7 +379,7 @@ impl EventKind {
     }
 }
 
-/// A stored event; ids start at 1 and increase by one per job.
+/// An event as clients see it; ids start at 1 and increase by one per job.
 #[derive(Debug, Clone, PartialEq)]
 pub struct StoredEvent {
     pub id: u64,
@@ -278,23 +387,7 @@ pub struct StoredEvent {
     pub data: String,
 }
 
-/// `state` event data.
-pub fn state_event_data(state: JobState, at: OffsetDateTime) -> String {
-    let at = at.format(&time::format_description::well_known::Rfc3339).unwrap_or_default();
-    serde_json::json!({ "state": state.as_str(), "at": at }).to_string()
-}
-
-/// `done` event data.
-pub fn done_event_data(state: JobState) -> String {
-    serde_json::json!({ "state": state.as_str() }).to_string()
-}
-
-/// `progress` event data.
-pub fn progress_event_data(p: &Progress) -> String {
-    serde_json::to_string(p).unwrap_or_default()
-}
-
-/// Something changed in the store; delivered to every replica's [`Repository::notices`].
+/// Something changed in the store; delivered to every replica's [`Store::notices`].
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum Notice {
     /// A job was queued (workers may claim).
@@ -305,6 +398,9 @@ pub enum Notice {
     Cancel(Uuid),
     /// A sweep's children changed.
     Sweep(Uuid),
+    /// Notices may have been missed (a PostgreSQL LISTEN connection was re-made): every waiter
+    /// and idle worker looks at the store again.
+    Resync,
 }
 
 impl Notice {
@@ -312,6 +408,7 @@ impl Notice {
     pub fn encode(&self) -> String {
         match self {
             Notice::Queued => "q".into(),
+            Notice::Resync => "r".into(),
             Notice::Job(id) => format!("j:{id}"),
             Notice::Cancel(id) => format!("c:{id}"),
             Notice::Sweep(id) => format!("s:{id}"),
@@ -319,8 +416,10 @@ impl Notice {
     }
 
     pub fn decode(s: &str) -> Option<Notice> {
-        if s == "q" {
-            return Some(Notice::Queued);
+        match s {
+            "q" => return Some(Notice::Queued),
+            "r" => return Some(Notice::Resync),
+            _ => {}
         }
         let (tag, id) = s.split_once(':')?;
         let id = Uuid::parse_str(id).ok()?;
@@ -330,6 +429,21 @@ impl Notice {
             "s" => Some(Notice::Sweep(id)),
             _ => None,
         }
+    }
+
+    /// Whether a waiter on job `id` (long-poll, SSE, `/v1/solve`) should look again.
+    pub fn wakes_job(&self, id: Uuid) -> bool {
+        matches!(self, Notice::Job(j) if *j == id) || *self == Notice::Resync
+    }
+
+    /// Whether a waiter on sweep `id` should look again.
+    pub fn wakes_sweep(&self, id: Uuid) -> bool {
+        matches!(self, Notice::Sweep(s) if *s == id) || *self == Notice::Resync
+    }
+
+    /// Whether an idle worker should look at the queue.
+    pub fn wakes_workers(&self) -> bool {
+        matches!(self, Notice::Queued | Notice::Resync)
     }
 }
 
@@ -348,18 +462,17 @@ pub struct Page<T> {
     pub next_cursor: Option<String>,
 }
 
-/// A sweep to store with its points.
+/// A sweep to store with its points. Its `created_at` is the database's clock.
 #[derive(Debug, Clone)]
 pub struct NewSweep {
     pub id: Uuid,
     /// The request as submitted (JSON of [`crate::sweep::SweepRequest`]).
     pub request_json: String,
     pub parameter: String,
-    pub created_at: OffsetDateTime,
     pub client: Option<String>,
 }
 
-/// What [`Repository::insert_sweep`] did.
+/// What [`Store::insert_sweep`] did.
 #[derive(Debug, Clone)]
 pub enum SweepInserted {
     New(SweepRow),
@@ -440,12 +553,12 @@ pub struct SweepFilter {
     pub state: Option<JobState>,
 }
 
-/// What [`Repository::reap`] did.
+/// What [`Store::reap`] did.
 #[derive(Debug, Clone, Default, PartialEq, Eq)]
 pub struct Reaped {
     /// Back in the queue.
     pub requeued: Vec<Uuid>,
-    /// Ended `failed` after `max_attempts` starts.
+    /// Ended `failed` after `max_attempts` crashed starts.
     pub failed: Vec<Uuid>,
 }
 
@@ -455,84 +568,6 @@ pub struct Reaped {
 pub struct Retention {
     pub ttl: Duration,
     pub max_jobs: u64,
-}
-
-/// The data-only job repository; see the module docs for the semantics every backend keeps.
-///
-/// Every method is one transaction: it happens completely or (with an error) not at all, so a
-/// failed write never advances a state anyone can see.
-#[async_trait]
-pub trait Repository: Send + Sync + 'static {
-    /// Backend name used in errors and metrics (`sqlite`, `postgres`).
-    fn backend(&self) -> &'static str;
-
-    /// Store a queued job (and its `queued` state event), unless the key exists or the queue
-    /// is full. Sweep points (`job.sweep` set) do not count against `admission`.
-    async fn insert(&self, job: NewJob, admission: Admission) -> StoreResult<Inserted>;
-
-    /// Take the next queued job (highest priority, then oldest) under a lease of `lease` owned
-    /// by `owner`; counts the start in `attempts` and writes the `running` state event.
-    async fn claim(&self, owner: &str, lease: Duration) -> StoreResult<Option<Claimed>>;
-
-    /// Extend the lease of a running job we own.
-    async fn heartbeat(&self, id: Uuid, owner: &str, lease: Duration) -> StoreResult<Owned>;
-
-    /// Record progress (the latest on the row, and one `progress` event each) of a job we own.
-    async fn progress(&self, id: Uuid, owner: &str, progress: &[Progress]) -> StoreResult<Owned>;
-
-    /// End a job we own: terminal state, result, `state` and `done` events, `expires_at`.
-    async fn finish(&self, id: Uuid, owner: &str, finish: Finish) -> StoreResult<Owned>;
-
-    /// Give a job we own back to the queue (shutdown): state `queued`, lease cleared, the start
-    /// stays counted.
-    async fn release(&self, id: Uuid, owner: &str, progress: Option<Progress>) -> StoreResult<Owned>;
-
-    /// Cancel a queued job at once, or flag a running one; None if there is no such job.
-    async fn request_cancel(&self, id: Uuid, ttl: Duration) -> StoreResult<Option<CancelOutcome>>;
-
-    /// Jobs whose lease expired before now: back to `queued`, or `failed` once they have been
-    /// started `max_attempts` times. `all_running`: every running job, whatever its lease (SQLite
-    /// at start, when the data-dir lock proves no other process runs them).
-    async fn reap(&self, max_attempts: u32, ttl: Duration, all_running: bool) -> StoreResult<Reaped>;
-
-    async fn get(&self, id: Uuid) -> StoreResult<Option<JobFull>>;
-
-    async fn get_meta(&self, id: Uuid) -> StoreResult<Option<JobMeta>>;
-
-    /// Newest first; never reads results.
-    async fn list(&self, filter: &JobFilter, limit: usize, cursor: Option<&str>) -> StoreResult<Page<JobMeta>>;
-
-    /// Events of a job with id greater than `after`, oldest first, at most `limit`.
-    async fn events_after(&self, id: Uuid, after: u64, limit: usize) -> StoreResult<Vec<StoredEvent>>;
-
-    /// Jobs in each state (every state present, zero if none).
-    async fn counts(&self) -> StoreResult<BTreeMap<JobState, u64>>;
-
-    /// Store a sweep and all its points (queued, [`Priority::Background`]) in one transaction,
-    /// unless `max_unfinished` sweeps are unfinished.
-    async fn insert_sweep(&self, sweep: NewSweep, points: Vec<NewJob>, max_unfinished: u64) -> StoreResult<SweepInserted>;
-
-    async fn get_sweep(&self, id: Uuid) -> StoreResult<Option<SweepRow>>;
-
-    /// The sweep's points in index order, with results when `with_results`.
-    async fn sweep_points(&self, id: Uuid, with_results: bool) -> StoreResult<Vec<SweepPointRow>>;
-
-    /// Newest first.
-    async fn list_sweeps(&self, filter: &SweepFilter, limit: usize, cursor: Option<&str>) -> StoreResult<Page<SweepRow>>;
-
-    /// Flag the sweep cancelled, cancel its queued points and request cancel of running ones.
-    /// A finished sweep (every point finished) is returned unchanged. None if there is no such
-    /// sweep.
-    async fn cancel_sweep(&self, id: Uuid, ttl: Duration) -> StoreResult<Option<SweepRow>>;
-
-    /// Apply the retention; returns how many jobs were deleted.
-    async fn retention(&self, retention: Retention) -> StoreResult<u64>;
-
-    /// A cheap write that fails when the store cannot write (readiness).
-    async fn probe(&self) -> StoreResult<()>;
-
-    /// Notices of every replica's writes, from now on.
-    fn notices(&self) -> broadcast::Receiver<Notice>;
 }
 
 /// Cursor of a listing: the `seq` of the last item returned, as text.

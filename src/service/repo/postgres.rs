@@ -1,4 +1,5 @@
-//! The shared backend: PostgreSQL, for any number of replicas (`--database-url`).
+//! The shared driver: PostgreSQL, for any number of replicas (`--database-url`). It translates
+//! [`Tx`] into SQL; the rules are in [`super::lifecycle`].
 //!
 //! **Why `tokio-postgres` + `deadpool-postgres`.** `tokio-postgres` is the async driver much
 //! of the Rust PostgreSQL ecosystem builds on; it exposes exactly what this store is made of
@@ -16,21 +17,26 @@
 //! match the SQLite backend case for case, which a thin driver makes easy to hold to one
 //! contract suite.
 //!
-//! Semantics are those of the SQLite backend ([`super::sqlite`], the reference); what differs:
+//! How it translates the lifecycle:
 //!
-//! * **Claim** is `SELECT … FOR UPDATE SKIP LOCKED` then an `UPDATE`, in one transaction, so
-//!   replicas never take the same job and never wait on each other.
-//! * **Admission** (queue capacity, per-client share, idempotency) is serialized cluster-wide by
-//!   `pg_advisory_xact_lock` inside the insert's transaction; `INSERT … ON CONFLICT
-//!   (idempotency_key) DO NOTHING` guards the key even without the lock. `insert_sweep` (the
-//!   unfinished-sweep bound) takes the same lock, `retention` one of its own. Under that lock
-//!   `created_at` is at least the database clock and never decreases along `seq`.
-//! * **Events** are numbered from the row's `next_event_id` with the row locked `FOR UPDATE`.
-//! * **Notices**: every write that changes a job calls `pg_notify('isac_uav', …)` in its
-//!   transaction (delivered at commit, to every replica). Each [`PgRepo`] holds one dedicated
-//!   `LISTEN` connection (a background task, aborted when the repo is dropped) feeding a
-//!   `broadcast` channel; when that connection drops it reconnects with bounded backoff and then
-//!   sends [`Notice::Queued`] so waiters re-check what they may have missed.
+//! * **One statement per step.** Every [`Tx`] call is one statement: a patch, its events, its
+//!   result and its NOTIFYs are one data-modifying CTE. Single-statement transitions run in
+//!   autocommit, without BEGIN/COMMIT.
+//! * **Database time.** Every time is `now()` (the transaction's start) in Unix ns, plus an
+//!   offset; rows read back carry it. A replica's clock is never written.
+//! * **Claims** are `SELECT … FOR UPDATE SKIP LOCKED`, so replicas never take the same job and
+//!   never wait on each other; so are the reaper's expired leases.
+//! * **Admission** needs no lock: the places of the queue and of each client are unique
+//!   indexes, and an insert that finds its place taken does nothing (`ON CONFLICT DO NOTHING`).
+//!   Only sweep inserts (rare, up to 20 000 rows) take `pg_advisory_xact_lock`, for the bound on
+//!   unfinished sweeps.
+//! * **Notices**: `pg_notify('isac_uav', …)` in the writing statement (delivered at commit, to
+//!   every replica). Each [`PgDriver`] holds one dedicated `LISTEN` connection (a background
+//!   task, aborted when the driver is dropped) feeding a `broadcast` channel; when that
+//!   connection drops it reconnects with bounded backoff and then sends [`Notice::Resync`] so
+//!   every waiter looks again at what it may have missed.
+//! * **Transactions** run on a task of their own, so a caller that goes away (a client that
+//!   disconnects) never leaves a connection inside an open transaction.
 //! * **Migrations** are versioned (`schema_version`) and run under `pg_advisory_lock`, so
 //!   replicas starting together do not race.
 //! * **Errors**: connection refused/closed, pool timeouts (5 s), `admin_shutdown`,
@@ -39,25 +45,20 @@
 //!   and rows that do not decode are [`StoreError::Corrupt`].
 //! * No TLS (`NoTls`): connect over loopback, a unix socket (`host=/run/postgresql`) or a
 //!   private network; a URL with `sslmode=require` fails to connect.
-//! * Times are Unix ns (as in SQLite) from the writing replica's clock, except `created_at`
-//!   (never earlier than the database clock, see `insert_row`); replicas are expected to run
-//!   NTP, leases being seconds long.
 
-use std::collections::BTreeMap;
 use std::sync::Arc;
 use std::time::Duration;
 
 use async_trait::async_trait;
-use deadpool_postgres::{GenericClient, Manager, ManagerConfig, Pool, RecyclingMethod, Runtime};
+use deadpool_postgres::{GenericClient, Manager, ManagerConfig, Object, Pool, RecyclingMethod, Runtime};
 use futures_util::StreamExt;
-use time::OffsetDateTime;
 use tokio::sync::broadcast;
 use tokio_postgres::types::{FromSql, ToSql};
 use tokio_postgres::{AsyncMessage, NoTls, Row};
 use uuid::Uuid;
 
+use super::driver::*;
 use super::*;
-use crate::service::jobs::{JobState, Progress};
 
 const STORE: &str = "postgres";
 
@@ -66,8 +67,7 @@ pub const CHANNEL: &str = "isac_uav";
 
 /// Advisory lock keys (an arbitrary constant prefix, "isac" in ASCII, then a number).
 const LOCK_MIGRATE: i64 = 0x6973_6163_0000_0001;
-const LOCK_ADMISSION: i64 = 0x6973_6163_0000_0002;
-const LOCK_RETENTION: i64 = 0x6973_6163_0000_0004;
+const LOCK_SWEEPS: i64 = 0x6973_6163_0000_0003;
 
 /// How long a call waits for a pooled connection, or for a new one to be made.
 const POOL_TIMEOUT: Duration = Duration::from_secs(5);
@@ -77,8 +77,12 @@ const POOL_SIZE: usize = 16;
 const LISTEN_BACKOFF_MIN: Duration = Duration::from_millis(100);
 const LISTEN_BACKOFF_MAX: Duration = Duration::from_secs(5);
 
+/// The database clock, Unix ns: the transaction's start.
+const NOW: &str = "(EXTRACT(EPOCH FROM now()) * 1000000000)::bigint";
+
 /// Versioned migrations, applied in order inside one transaction each.
-const MIGRATIONS: &[(i64, &str)] = &[(
+const MIGRATIONS: &[(i64, &str)] = &[
+    (
     1,
     "
 CREATE TABLE jobs (
@@ -135,7 +139,23 @@ CREATE TABLE sweeps (
 );
 CREATE TABLE probe (id BIGINT PRIMARY KEY, at BIGINT NOT NULL);
 ",
-)];
+),
+    // Claims fence every write of a run; admission places replace the advisory lock; an event
+    // row may hold several consecutive events; idempotency keys carry their client.
+    (
+        2,
+        "
+ALTER TABLE jobs ADD COLUMN claim_id TEXT;
+ALTER TABLE jobs ADD COLUMN queue_slot BIGINT;
+ALTER TABLE jobs ADD COLUMN client_slot BIGINT;
+CREATE UNIQUE INDEX jobs_queue_slot ON jobs (queue_slot) WHERE queue_slot IS NOT NULL;
+CREATE UNIQUE INDEX jobs_client_slot ON jobs (client, client_slot) WHERE client_slot IS NOT NULL;
+ALTER TABLE job_events ADD COLUMN span BIGINT NOT NULL DEFAULT 1;
+ALTER TABLE job_events ADD COLUMN at BIGINT;
+UPDATE jobs SET idempotency_key = 'anon' || chr(10) || idempotency_key WHERE idempotency_key IS NOT NULL;
+",
+    ),
+];
 
 fn unavailable(detail: impl Into<String>) -> StoreError {
     StoreError::Unavailable { store: STORE, detail: detail.into() }
@@ -172,52 +192,26 @@ fn col<'a, T: FromSql<'a>>(row: &'a Row, i: usize) -> StoreResult<T> {
     row.try_get(i).map_err(|e| corrupt(format!("column {i} does not decode: {e}")))
 }
 
-type Params<'a> = &'a [&'a (dyn ToSql + Sync)];
+type Args<'a> = &'a [&'a (dyn ToSql + Sync)];
 
-async fn query<C: GenericClient>(c: &C, sql: &str, params: Params<'_>) -> StoreResult<Vec<Row>> {
+async fn query<C: GenericClient>(c: &C, sql: &str, params: Args<'_>) -> StoreResult<Vec<Row>> {
     let st = c.prepare_cached(sql).await.map_err(map_err)?;
     c.query(&st, params).await.map_err(map_err)
 }
 
-async fn query_opt<C: GenericClient>(c: &C, sql: &str, params: Params<'_>) -> StoreResult<Option<Row>> {
+async fn query_opt<C: GenericClient>(c: &C, sql: &str, params: Args<'_>) -> StoreResult<Option<Row>> {
     let st = c.prepare_cached(sql).await.map_err(map_err)?;
     c.query_opt(&st, params).await.map_err(map_err)
 }
 
-async fn query_one<C: GenericClient>(c: &C, sql: &str, params: Params<'_>) -> StoreResult<Row> {
+async fn query_one<C: GenericClient>(c: &C, sql: &str, params: Args<'_>) -> StoreResult<Row> {
     let st = c.prepare_cached(sql).await.map_err(map_err)?;
     c.query_one(&st, params).await.map_err(map_err)
 }
 
-async fn execute<C: GenericClient>(c: &C, sql: &str, params: Params<'_>) -> StoreResult<u64> {
+async fn execute<C: GenericClient>(c: &C, sql: &str, params: Args<'_>) -> StoreResult<u64> {
     let st = c.prepare_cached(sql).await.map_err(map_err)?;
     c.execute(&st, params).await.map_err(map_err)
-}
-
-async fn advisory_xact_lock<C: GenericClient>(c: &C, key: i64) -> StoreResult<()> {
-    query(c, "SELECT pg_advisory_xact_lock($1)", &[&key]).await.map(|_| ())
-}
-
-/// Queue notices for delivery at commit.
-async fn notify<C: GenericClient>(c: &C, notices: &[Notice]) -> StoreResult<()> {
-    if notices.is_empty() {
-        return Ok(());
-    }
-    let payloads: Vec<String> = notices.iter().map(Notice::encode).collect();
-    query(c, "SELECT pg_notify($1, p) FROM unnest($2::text[]) AS p", &[&CHANNEL, &payloads]).await.map(|_| ())
-}
-
-/// Jobs in a PostgreSQL database shared by any number of replicas.
-pub struct PgRepo {
-    pool: Pool,
-    notices: broadcast::Sender<Notice>,
-    listener: tokio::task::AbortHandle,
-}
-
-impl Drop for PgRepo {
-    fn drop(&mut self) {
-        self.listener.abort();
-    }
 }
 
 fn pg_config(url: &str) -> StoreResult<tokio_postgres::Config> {
@@ -301,7 +295,7 @@ async fn listen_once(
                 if reconnected {
                     tracing::info!("PostgreSQL LISTEN connection restored");
                     // Notices sent while we were away are lost: make every waiter look again.
-                    let _ = tx.send(Notice::Queued);
+                    let _ = tx.send(Notice::Resync);
                 }
             }
             m = messages.next() => match m {
@@ -321,7 +315,7 @@ async fn listen_once(
     }
 }
 
-/// The LISTEN task: reconnects with backoff until aborted (by [`PgRepo`]'s drop).
+/// The LISTEN task: reconnects with backoff until aborted (by [`PgDriver`]'s drop).
 async fn listen_loop(
     config: tokio_postgres::Config,
     tx: broadcast::Sender<Notice>,
@@ -350,17 +344,27 @@ async fn listen_loop(
     }
 }
 
-impl PgRepo {
+/// Jobs in a PostgreSQL database shared by any number of replicas.
+pub struct PgDriver {
+    pool: Pool,
+    notices: broadcast::Sender<Notice>,
+    listener: tokio::task::AbortHandle,
+}
+
+impl Drop for PgDriver {
+    fn drop(&mut self) {
+        self.listener.abort();
+    }
+}
+
+impl PgDriver {
     /// Connect (`postgres://user@host:port/db` or `host=/run/postgresql user=… dbname=…`), run
     /// the migrations and start the LISTEN task. Must be called inside a tokio runtime.
-    pub async fn connect(url: &str) -> StoreResult<Arc<PgRepo>> {
+    pub async fn connect(url: &str) -> StoreResult<Arc<PgDriver>> {
         let config = pg_config(url)?;
         migrate(&config).await?;
-        let manager = Manager::from_config(
-            config.clone(),
-            NoTls,
-            ManagerConfig { recycling_method: RecyclingMethod::Fast },
-        );
+        let manager =
+            Manager::from_config(config.clone(), NoTls, ManagerConfig { recycling_method: RecyclingMethod::Fast });
         let pool = Pool::builder(manager)
             .max_size(POOL_SIZE)
             .wait_timeout(Some(POOL_TIMEOUT))
@@ -373,32 +377,68 @@ impl PgRepo {
         let (ready_tx, ready_rx) = tokio::sync::oneshot::channel();
         let task = tokio::spawn(listen_loop(config, notices.clone(), ready_tx));
         let listener = task.abort_handle();
-        // From here on the repo owns the task: an early return drops it and aborts the task.
-        let repo = Arc::new(PgRepo { pool, notices, listener });
+        // From here on the driver owns the task: an early return drops it and aborts the task.
+        let driver = Arc::new(PgDriver { pool, notices, listener });
         match tokio::time::timeout(POOL_TIMEOUT * 2, ready_rx).await {
-            Ok(Ok(Ok(()))) => Ok(repo),
+            Ok(Ok(Ok(()))) => Ok(driver),
             Ok(Ok(Err(e))) => Err(e),
             Ok(Err(_)) => Err(unavailable("LISTEN task ended")),
             Err(_) => Err(unavailable("LISTEN connection timed out")),
         }
     }
 
-    async fn client(&self) -> StoreResult<deadpool_postgres::Object> {
-        self.pool.get().await.map_err(map_pool)
+    /// The store on `url` (see [`PgDriver::connect`]).
+    pub async fn store(url: &str) -> StoreResult<Store> {
+        Ok(Store::new(PgDriver::connect(url).await?))
     }
 }
 
-fn now_ns() -> i64 {
-    ns(OffsetDateTime::now_utc())
+#[async_trait]
+impl Driver for PgDriver {
+    fn name(&self) -> &'static str {
+        STORE
+    }
+
+    async fn run(&self, mode: Mode, work: Work) -> StoreResult<()> {
+        let pool = self.pool.clone();
+        // On a task of its own: a caller dropped mid-way cannot leave the connection inside
+        // an open transaction.
+        let task = tokio::spawn(async move {
+            let client = pool.get().await.map_err(map_pool)?;
+            if mode == Mode::Tx {
+                client.batch_execute("BEGIN").await.map_err(map_err)?;
+            }
+            let mut tx = PgTx { c: &client };
+            let out = work(&mut tx).await;
+            if mode == Mode::Tx {
+                let end = if out.is_ok() { "COMMIT" } else { "ROLLBACK" };
+                if let Err(e) = client.batch_execute(end).await {
+                    // A connection whose transaction did not end cleanly is not reused.
+                    let _ = Object::take(client);
+                    return Err(out.err().unwrap_or_else(|| map_err(e)));
+                }
+            }
+            out
+        });
+        task.await.map_err(|e| unavailable(format!("store task failed: {e}")))?
+    }
+
+    fn notices(&self) -> broadcast::Receiver<Notice> {
+        self.notices.subscribe()
+    }
+
+    fn exclusive(&self) -> bool {
+        false
+    }
 }
 
-fn expiry(now: OffsetDateTime, ttl: Duration) -> i64 {
-    ns(now).saturating_add(dur_ns(ttl.min(MAX_TTL)))
+struct PgTx<'a> {
+    c: &'a Object,
 }
 
 const META_COLUMNS: &str = "id, state, created_at, started_at, finished_at, expires_at, progress_iteration, \
     progress_objective, progress_elapsed_ms, attempts, error, cancel_requested, sweep_id, sweep_index, request_id, \
-    lease_owner, seq";
+    lease_owner, seq, claim_id, deadline";
 
 fn parse_uuid(s: &str) -> StoreResult<Uuid> {
     Uuid::parse_str(s).map_err(|_| corrupt(format!("bad job id `{s}`")))
@@ -408,8 +448,8 @@ fn parse_state(s: &str) -> StoreResult<JobState> {
     JobState::parse(s).ok_or_else(|| corrupt(format!("bad job state `{s}`")))
 }
 
-/// A [`JobMeta`] from the columns of [`META_COLUMNS`] (and its `seq`).
-fn meta_at(row: &Row) -> StoreResult<(JobMeta, i64)> {
+/// A [`JobRow`] from the columns of [`META_COLUMNS`] followed by [`NOW`].
+fn job_row(row: &Row) -> StoreResult<JobRow> {
     let id: String = col(row, 0)?;
     let state: String = col(row, 1)?;
     let it: Option<i64> = col(row, 6)?;
@@ -422,8 +462,9 @@ fn meta_at(row: &Row) -> StoreResult<(JobMeta, i64)> {
         _ => None,
     };
     let attempts: i64 = col(row, 9)?;
-    Ok((
-        JobMeta {
+    let claim: Option<String> = col(row, 17)?;
+    Ok(JobRow {
+        meta: JobMeta {
             id: parse_uuid(&id)?,
             state: parse_state(&state)?,
             created_at: from_ns(col(row, 2)?),
@@ -441,589 +482,458 @@ fn meta_at(row: &Row) -> StoreResult<(JobMeta, i64)> {
             request_id: col(row, 14)?,
             lease_owner: col(row, 15)?,
         },
-        col(row, 16)?,
-    ))
+        seq: col(row, 16)?,
+        claim: claim.as_deref().map(parse_uuid).transpose()?,
+        deadline_ns: col(row, 18)?,
+        now_ns: col(row, 19)?,
+    })
 }
 
-async fn get_meta_tx<C: GenericClient>(c: &C, id: Uuid) -> StoreResult<Option<JobMeta>> {
-    let sql = format!("SELECT {META_COLUMNS} FROM jobs WHERE id = $1");
-    match query_opt(c, &sql, &[&id.to_string()]).await? {
-        None => Ok(None),
-        Some(r) => Ok(Some(meta_at(&r)?.0)),
+/// Points of unfinished sweeps stay: the sweep's record needs them.
+const KEEP_LIVE_SWEEPS: &str = "(sweep_id IS NULL OR sweep_id NOT IN
+     (SELECT DISTINCT sweep_id FROM jobs WHERE sweep_id IS NOT NULL AND state IN ('queued', 'running')))";
+
+type Param = Box<dyn ToSql + Sync + Send>;
+
+/// Numbered parameters of a statement built piece by piece.
+#[derive(Default)]
+struct Params {
+    values: Vec<Param>,
+}
+
+impl Params {
+    /// Add a value; its placeholder (`$n`).
+    fn add(&mut self, v: impl ToSql + Sync + Send + 'static) -> String {
+        self.values.push(Box::new(v));
+        format!("${}", self.values.len())
+    }
+
+    fn refs(&self) -> Vec<&(dyn ToSql + Sync)> {
+        self.values.iter().map(|b| b.as_ref() as &(dyn ToSql + Sync)).collect()
     }
 }
 
-/// [`get_meta_tx`] with the row locked until the transaction ends.
-async fn lock_meta<C: GenericClient>(c: &C, id: Uuid) -> StoreResult<Option<JobMeta>> {
-    let sql = format!("SELECT {META_COLUMNS} FROM jobs WHERE id = $1 FOR UPDATE");
-    match query_opt(c, &sql, &[&id.to_string()]).await? {
-        None => Ok(None),
-        Some(r) => Ok(Some(meta_at(&r)?.0)),
+fn notice_payloads(notices: &[Notice]) -> Vec<String> {
+    notices.iter().map(Notice::encode).collect()
+}
+
+impl PgTx<'_> {
+    async fn rows(&self, sql: &str, params: &[&(dyn ToSql + Sync)]) -> StoreResult<Vec<JobRow>> {
+        query(self.c, sql, params).await?.iter().map(job_row).collect()
     }
-}
 
-/// Append events to a job's log, numbering them from the row's counter (the row locked), and
-/// trim old progress.
-async fn append_events<C: GenericClient>(c: &C, id: Uuid, events: &[(EventKind, String)]) -> StoreResult<()> {
-    if events.is_empty() {
-        return Ok(());
+    async fn ids(&self, sql: &str, params: &[&(dyn ToSql + Sync)]) -> StoreResult<Vec<Uuid>> {
+        query(self.c, sql, params).await?.iter().map(|r| parse_uuid(&col::<String>(r, 0)?)).collect()
     }
-    let key = id.to_string();
-    let row = query_one(c, "SELECT next_event_id FROM jobs WHERE id = $1 FOR UPDATE", &[&key]).await?;
-    let next: i64 = col(&row, 0)?;
-    let kinds: Vec<&str> = events.iter().map(|(k, _)| k.as_str()).collect();
-    let datas: Vec<&str> = events.iter().map(|(_, d)| d.as_str()).collect();
-    execute(
-        c,
-        "INSERT INTO job_events (job_id, event_id, kind, data)
-         SELECT $1, $2 + t.i - 1, t.k, t.d FROM unnest($3::text[], $4::text[]) WITH ORDINALITY AS t(k, d, i)",
-        &[&key, &next, &kinds, &datas],
-    )
-    .await?;
-    let new_next = next + events.len() as i64;
-    execute(c, "UPDATE jobs SET next_event_id = $2 WHERE id = $1", &[&key, &new_next]).await?;
-    if events.iter().any(|(k, _)| *k == EventKind::Progress) && new_next > EVENT_LOG_CAPACITY as i64 {
-        execute(
-            c,
-            "DELETE FROM job_events WHERE job_id = $1 AND kind = 'progress' AND event_id < $2",
-            &[&key, &(new_next - EVENT_LOG_CAPACITY as i64)],
-        )
-        .await?;
+
+    async fn count(&self, sql: &str, params: &[&(dyn ToSql + Sync)]) -> StoreResult<u64> {
+        let row = query_one(self.c, sql, params).await?;
+        Ok(col::<i64>(&row, 0)?.max(0) as u64)
     }
-    Ok(())
-}
-
-fn state_events(state: JobState, at: OffsetDateTime) -> Vec<(EventKind, String)> {
-    let mut v = vec![(EventKind::State, state_event_data(state, at))];
-    if state.is_terminal() {
-        v.push((EventKind::Done, done_event_data(state)));
-    }
-    v
-}
-
-/// Does `owner` hold the running job's lease? Locks the row. Some(cancel_requested) if so.
-async fn owns<C: GenericClient>(c: &C, id: Uuid, owner: &str) -> StoreResult<Option<(bool, Option<Uuid>)>> {
-    let row = query_opt(
-        c,
-        "SELECT state, lease_owner, cancel_requested, sweep_id FROM jobs WHERE id = $1 FOR UPDATE",
-        &[&id.to_string()],
-    )
-    .await?;
-    let Some(row) = row else { return Ok(None) };
-    let state: String = col(&row, 0)?;
-    let lease_owner: Option<String> = col(&row, 1)?;
-    let cancel: bool = col(&row, 2)?;
-    let sweep: Option<String> = col(&row, 3)?;
-    if state == "running" && lease_owner.as_deref() == Some(owner) {
-        Ok(Some((cancel, sweep.as_deref().map(parse_uuid).transpose()?)))
-    } else {
-        Ok(None)
-    }
-}
-
-async fn set_progress<C: GenericClient>(c: &C, id: Uuid, p: &Progress) -> StoreResult<()> {
-    execute(
-        c,
-        "UPDATE jobs SET progress_iteration = $2, progress_objective = $3, progress_elapsed_ms = $4 WHERE id = $1",
-        &[&id.to_string(), &(p.iteration.min(i64::MAX as usize) as i64), &p.objective_bps_hz, &p.elapsed_ms],
-    )
-    .await
-    .map(|_| ())
-}
-
-async fn cancel_queued<C: GenericClient>(c: &C, id: Uuid, ttl: Duration) -> StoreResult<()> {
-    let now = OffsetDateTime::now_utc();
-    execute(
-        c,
-        "UPDATE jobs SET state = 'cancelled', cancel_requested = TRUE, finished_at = $2, expires_at = $3 WHERE id = $1",
-        &[&id.to_string(), &ns(now), &expiry(now, ttl)],
-    )
-    .await?;
-    append_events(c, id, &state_events(JobState::Cancelled, now)).await
-}
-
-async fn sweep_row<C: GenericClient>(c: &C, id: Uuid) -> StoreResult<Option<(SweepRow, i64)>> {
-    let row = query_opt(
-        c,
-        "SELECT seq, request, parameter, created_at, cancel_requested FROM sweeps WHERE id = $1",
-        &[&id.to_string()],
-    )
-    .await?;
-    let Some(row) = row else { return Ok(None) };
-    let seq: i64 = col(&row, 0)?;
-    let mut sweep = SweepRow {
-        id,
-        request_json: col(&row, 1)?,
-        parameter: col(&row, 2)?,
-        created_at: from_ns(col(&row, 3)?),
-        cancel_requested: col(&row, 4)?,
-        counts: JobState::ALL.iter().map(|&s| (s, 0)).collect(),
-        finished_at: None,
-        expires_at: None,
-    };
-    let rows = query(
-        c,
-        "SELECT state, COUNT(*), MAX(finished_at), MIN(expires_at) FROM jobs WHERE sweep_id = $1 GROUP BY state",
-        &[&id.to_string()],
-    )
-    .await?;
-    let mut finished_max: Option<i64> = None;
-    let mut expires_min: Option<i64> = None;
-    for r in &rows {
-        let s: String = col(r, 0)?;
-        let n: i64 = col(r, 1)?;
-        let f: Option<i64> = col(r, 2)?;
-        let e: Option<i64> = col(r, 3)?;
-        *sweep.counts.entry(parse_state(&s)?).or_default() += n.max(0) as u64;
-        finished_max = finished_max.max(f);
-        expires_min = match (expires_min, e) {
-            (Some(a), Some(b)) => Some(a.min(b)),
-            (a, b) => a.or(b),
-        };
-    }
-    if sweep.done() == sweep.total() {
-        sweep.finished_at = finished_max.map(from_ns);
-        sweep.expires_at = expires_min.map(from_ns);
-    }
-    Ok(Some((sweep, seq)))
-}
-
-/// Insert a queued row and its `queued` event; false if the idempotency key already exists.
-///
-/// `created_at` is the latest of the caller's time, the database clock and the previous row's
-/// `created_at`: every insert holds [`LOCK_ADMISSION`], so `created_at` never decreases along
-/// `seq` across replicas (whatever their clocks) and "newest first" is one order.
-async fn insert_row<C: GenericClient>(c: &C, job: &NewJob) -> StoreResult<bool> {
-    let (key, fingerprint) = match &job.idempotency {
-        Some((k, f)) => (Some(k.as_str()), Some(f.as_str())),
-        None => (None, None),
-    };
-    let inserted = query_opt(
-        c,
-        "INSERT INTO jobs (id, state, priority, created_at, request_id, client, idempotency_key, fingerprint,
-             sweep_id, sweep_index, deadline, scenario)
-         VALUES ($1, 'queued', $2,
-             GREATEST($3::bigint, (EXTRACT(EPOCH FROM clock_timestamp()) * 1000000000)::bigint,
-                      COALESCE((SELECT created_at FROM jobs ORDER BY seq DESC LIMIT 1), 0)),
-             $4, $5, $6, $7, $8, $9, $10, $11)
-         ON CONFLICT (idempotency_key) DO NOTHING RETURNING created_at",
-        &[
-            &job.id.to_string(),
-            &job.priority.as_i64(),
-            &ns(job.created_at),
-            &job.request_id,
-            &job.client,
-            &key,
-            &fingerprint,
-            &job.sweep.map(|(s, _)| s.to_string()),
-            &job.sweep.map(|(_, i)| i as i64),
-            &job.deadline.map(ns),
-            &job.scenario_json,
-        ],
-    )
-    .await?;
-    let Some(row) = inserted else { return Ok(false) };
-    let created_at = from_ns(col(&row, 0)?);
-    append_events(c, job.id, &state_events(JobState::Queued, created_at)).await?;
-    Ok(true)
-}
-
-async fn existing_by_key<C: GenericClient>(c: &C, key: &str, fingerprint: &str) -> StoreResult<Option<Inserted>> {
-    let Some(row) = query_opt(c, "SELECT id, fingerprint FROM jobs WHERE idempotency_key = $1", &[&key]).await? else {
-        return Ok(None);
-    };
-    let id: String = col(&row, 0)?;
-    let fp: Option<String> = col(&row, 1)?;
-    let meta = get_meta_tx(c, parse_uuid(&id)?).await?.ok_or_else(|| corrupt("idempotency row vanished"))?;
-    Ok(Some(Inserted::Existing { job: meta, same_request: fp.as_deref() == Some(fingerprint) }))
-}
-
-fn ids_of(rows: &[Row]) -> StoreResult<Vec<Uuid>> {
-    rows.iter().map(|r| parse_uuid(&col::<String>(r, 0)?)).collect()
 }
 
 #[async_trait]
-impl Repository for PgRepo {
-    fn backend(&self) -> &'static str {
-        STORE
-    }
-
-    async fn insert(&self, job: NewJob, admission: Admission) -> StoreResult<Inserted> {
-        let mut client = self.client().await?;
-        let tx = client.transaction().await.map_err(map_err)?;
-        // One admission at a time across the cluster: the counts below stay true until commit.
-        advisory_xact_lock(&tx, LOCK_ADMISSION).await?;
-        if let Some((key, fingerprint)) = &job.idempotency {
-            if let Some(existing) = existing_by_key(&tx, key, fingerprint).await? {
-                return Ok(existing);
-            }
-        }
-        if job.sweep.is_none() {
-            let row = query_one(&tx, "SELECT COUNT(*) FROM jobs WHERE state = 'queued' AND sweep_id IS NULL", &[]).await?;
-            let queued: i64 = col(&row, 0)?;
-            if queued.max(0) as u64 >= admission.queue_capacity {
-                return Ok(Inserted::QueueFull);
-            }
-            if let Some(client) = &job.client {
-                let row = query_one(
-                    &tx,
-                    "SELECT COUNT(*) FROM jobs WHERE state = 'queued' AND sweep_id IS NULL AND client = $1",
-                    &[client],
-                )
-                .await?;
-                let mine: i64 = col(&row, 0)?;
-                if mine.max(0) as u64 >= admission.per_client {
-                    return Ok(Inserted::ClientShareFull { share: admission.per_client });
-                }
-            }
-        }
-        if !insert_row(&tx, &job).await? {
-            // The key was written by a transaction that committed after our check (only possible
-            // for a writer that skipped the admission lock): theirs is the job.
-            drop(tx);
-            let (key, fingerprint) = job.idempotency.as_ref().ok_or_else(|| corrupt("conflict without a key"))?;
-            return existing_by_key(&client, key, fingerprint)
-                .await?
-                .ok_or_else(|| unavailable("idempotency key conflicted, then vanished; retry"));
-        }
-        let meta = get_meta_tx(&tx, job.id).await?.ok_or_else(|| corrupt("inserted row vanished"))?;
-        notify(&tx, &[Notice::Queued, Notice::Job(job.id)]).await?;
-        tx.commit().await.map_err(map_err)?;
-        Ok(Inserted::New(meta))
-    }
-
-    async fn claim(&self, owner: &str, lease: Duration) -> StoreResult<Option<Claimed>> {
-        let mut client = self.client().await?;
-        let tx = client.transaction().await.map_err(map_err)?;
-        let row = query_opt(
-            &tx,
-            "SELECT id, scenario, attempts, request_id, deadline, cancel_requested, sweep_id FROM jobs
-             WHERE state = 'queued' ORDER BY priority DESC, seq ASC LIMIT 1 FOR UPDATE SKIP LOCKED",
-            &[],
-        )
-        .await?;
-        let Some(row) = row else { return Ok(None) };
-        let id: String = col(&row, 0)?;
-        let uuid = parse_uuid(&id)?;
-        let attempts: i64 = col(&row, 2)?;
-        let sweep: Option<String> = col(&row, 6)?;
-        let now = OffsetDateTime::now_utc();
-        let attempt = attempts.max(0) + 1;
-        execute(
-            &tx,
-            "UPDATE jobs SET state = 'running', started_at = $2, attempts = $3, lease_owner = $4,
-                 lease_expires_at = $5 WHERE id = $1",
-            &[&id, &ns(now), &attempt, &owner, &ns(now).saturating_add(dur_ns(lease))],
-        )
-        .await?;
-        append_events(&tx, uuid, &state_events(JobState::Running, now)).await?;
-        let mut notices = vec![Notice::Job(uuid)];
-        if let Some(s) = &sweep {
-            notices.push(Notice::Sweep(parse_uuid(s)?));
-        }
-        notify(&tx, &notices).await?;
-        let claimed = Claimed {
-            id: uuid,
-            scenario_json: col(&row, 1)?,
-            attempt: attempt.clamp(0, u32::MAX as i64) as u32,
-            request_id: col(&row, 3)?,
-            deadline: col::<Option<i64>>(&row, 4)?.map(from_ns),
-            cancel_requested: col(&row, 5)?,
+impl Tx for PgTx<'_> {
+    async fn insert_job(&mut self, row: &NewRow<'_>, notices: &[Notice]) -> StoreResult<Option<JobRow>> {
+        let job = row.job;
+        let (key, fingerprint) = match &job.idempotency {
+            Some(k) => (Some(k.stored()), Some(k.fingerprint.clone())),
+            None => (None, None),
         };
-        tx.commit().await.map_err(map_err)?;
-        Ok(Some(claimed))
-    }
-
-    async fn heartbeat(&self, id: Uuid, owner: &str, lease: Duration) -> StoreResult<Owned> {
-        let mut client = self.client().await?;
-        let tx = client.transaction().await.map_err(map_err)?;
-        let Some((cancel, _)) = owns(&tx, id, owner).await? else { return Ok(Owned::Lost) };
-        execute(
-            &tx,
-            "UPDATE jobs SET lease_expires_at = $2 WHERE id = $1",
-            &[&id.to_string(), &now_ns().saturating_add(dur_ns(lease))],
+        let sql = format!(
+            "WITH j AS (
+                 INSERT INTO jobs (id, state, priority, created_at, request_id, client, idempotency_key, fingerprint,
+                     sweep_id, sweep_index, deadline, scenario, queue_slot, client_slot, next_event_id)
+                 SELECT $1::text, 'queued', $2::bigint, {NOW}, $3::text, $4::text, $5::text, $6::text, $7::text, $8::bigint,
+                     {NOW} + $9::bigint, $10::text, $11::bigint, $12::bigint, 2
+                 WHERE ($13::bigint IS NULL OR (SELECT COUNT(*) FROM jobs WHERE queue_slot IS NOT NULL) < $13::bigint)
+                   AND ($14::bigint IS NULL OR $4::text IS NULL
+                        OR (SELECT COUNT(*) FROM jobs WHERE client = $4::text AND client_slot IS NOT NULL) < $14::bigint)
+                 ON CONFLICT DO NOTHING
+                 RETURNING *),
+             e AS (INSERT INTO job_events (job_id, event_id, span, kind, at, data)
+                   SELECT id, 1, 1, 'state', created_at, $15::text FROM j),
+             n AS (SELECT pg_notify($16::text, p) FROM j, unnest($17::text[]) AS p)
+             SELECT {META_COLUMNS}, {NOW}, (SELECT COUNT(*) FROM n) FROM j"
+        );
+        let rows = query(
+            self.c,
+            &sql,
+            &[
+                &job.id.to_string(),
+                &job.priority.as_i64(),
+                &job.request_id,
+                &job.client,
+                &key,
+                &fingerprint,
+                &job.sweep.map(|(s, _)| s.to_string()),
+                &job.sweep.map(|(_, i)| i as i64),
+                &job.deadline_in.map(dur_ns),
+                &job.scenario_json,
+                &row.queue_place,
+                &row.client_place,
+                &row.admission.map(|a| a.queue_capacity.min(i64::MAX as u64) as i64),
+                &row.admission.map(|a| a.per_client.min(i64::MAX as u64) as i64),
+                &NewEvent::State(JobState::Queued).data(),
+                &CHANNEL,
+                &notice_payloads(notices),
+            ],
         )
         .await?;
-        tx.commit().await.map_err(map_err)?;
-        Ok(Owned::Yes { cancel_requested: cancel })
+        rows.first().map(job_row).transpose()
     }
 
-    async fn progress(&self, id: Uuid, owner: &str, progress: &[Progress]) -> StoreResult<Owned> {
-        let mut client = self.client().await?;
-        let tx = client.transaction().await.map_err(map_err)?;
-        let Some((cancel, _)) = owns(&tx, id, owner).await? else { return Ok(Owned::Lost) };
-        let Some(last) = progress.last() else { return Ok(Owned::Yes { cancel_requested: cancel }) };
-        set_progress(&tx, id, last).await?;
-        let events: Vec<_> = progress.iter().map(|p| (EventKind::Progress, progress_event_data(p))).collect();
-        append_events(&tx, id, &events).await?;
-        notify(&tx, &[Notice::Job(id)]).await?;
-        tx.commit().await.map_err(map_err)?;
-        Ok(Owned::Yes { cancel_requested: cancel })
-    }
-
-    async fn finish(&self, id: Uuid, owner: &str, finish: Finish) -> StoreResult<Owned> {
-        let mut client = self.client().await?;
-        let tx = client.transaction().await.map_err(map_err)?;
-        let Some((_, sweep)) = owns(&tx, id, owner).await? else { return Ok(Owned::Lost) };
-        let now = OffsetDateTime::now_utc();
-        if let Some(p) = &finish.progress {
-            set_progress(&tx, id, p).await?;
-        }
+    async fn insert_sweep(&mut self, sweep: &NewSweep, points: &[NewJob]) -> StoreResult<()> {
         execute(
-            &tx,
-            "UPDATE jobs SET state = $2, finished_at = $3, expires_at = $4, error = $5, lease_owner = NULL,
-                 lease_expires_at = NULL WHERE id = $1",
-            &[&id.to_string(), &finish.state.as_str(), &ns(now), &expiry(now, finish.ttl), &finish.error],
+            self.c,
+            &format!("INSERT INTO sweeps (id, request, parameter, created_at, client) VALUES ($1, $2, $3, {NOW}, $4)"),
+            &[&sweep.id.to_string(), &sweep.request_json, &sweep.parameter, &sweep.client],
         )
         .await?;
-        if let Some(result) = &finish.result_json {
-            execute(
-                &tx,
-                "INSERT INTO job_results (job_id, result) VALUES ($1, $2)
-                 ON CONFLICT (job_id) DO UPDATE SET result = EXCLUDED.result",
-                &[&id.to_string(), result],
-            )
-            .await?;
-        }
-        append_events(&tx, id, &state_events(finish.state, now)).await?;
-        let mut notices = vec![Notice::Job(id)];
-        if let Some(s) = sweep {
-            notices.push(Notice::Sweep(s));
-        }
-        notify(&tx, &notices).await?;
-        tx.commit().await.map_err(map_err)?;
-        Ok(Owned::Yes { cancel_requested: false })
+        let ids: Vec<String> = points.iter().map(|p| p.id.to_string()).collect();
+        let priorities: Vec<i64> = points.iter().map(|p| p.priority.as_i64()).collect();
+        let requests: Vec<Option<String>> = points.iter().map(|p| p.request_id.clone()).collect();
+        let clients: Vec<Option<String>> = points.iter().map(|p| p.client.clone()).collect();
+        let sweeps: Vec<Option<String>> = points.iter().map(|p| p.sweep.map(|(s, _)| s.to_string())).collect();
+        let indexes: Vec<Option<i64>> = points.iter().map(|p| p.sweep.map(|(_, i)| i as i64)).collect();
+        let scenarios: Vec<&str> = points.iter().map(|p| p.scenario_json.as_str()).collect();
+        let sql = format!(
+            "WITH j AS (
+                 INSERT INTO jobs (id, state, priority, created_at, request_id, client, sweep_id, sweep_index, scenario,
+                     next_event_id)
+                 SELECT t.id, 'queued', t.pr, {NOW}, t.rq, t.cl, t.sw, t.ix, t.sc, 2
+                 FROM unnest($1::text[], $2::bigint[], $3::text[], $4::text[], $5::text[], $6::bigint[], $7::text[])
+                     AS t(id, pr, rq, cl, sw, ix, sc)
+                 RETURNING id, created_at)
+             INSERT INTO job_events (job_id, event_id, span, kind, at, data)
+             SELECT id, 1, 1, 'state', created_at, $8::text FROM j"
+        );
+        execute(
+            self.c,
+            &sql,
+            &[&ids, &priorities, &requests, &clients, &sweeps, &indexes, &scenarios, &NewEvent::State(JobState::Queued).data()],
+        )
+        .await?;
+        Ok(())
     }
 
-    async fn release(&self, id: Uuid, owner: &str, progress: Option<Progress>) -> StoreResult<Owned> {
-        let mut client = self.client().await?;
-        let tx = client.transaction().await.map_err(map_err)?;
-        let Some((cancel, _)) = owns(&tx, id, owner).await? else { return Ok(Owned::Lost) };
-        if let Some(p) = &progress {
-            set_progress(&tx, id, p).await?;
+    async fn lock_job(&mut self, id: Uuid) -> StoreResult<Option<JobRow>> {
+        let sql = format!("SELECT {META_COLUMNS}, {NOW} FROM jobs WHERE id = $1 FOR UPDATE");
+        Ok(self.rows(&sql, &[&id.to_string()]).await?.into_iter().next())
+    }
+
+    async fn lock_next_queued(&mut self) -> StoreResult<Option<(JobRow, String)>> {
+        let sql = format!(
+            "SELECT {META_COLUMNS}, {NOW}, scenario FROM jobs WHERE state = 'queued'
+             ORDER BY priority DESC, seq ASC LIMIT 1 FOR UPDATE SKIP LOCKED"
+        );
+        match query_opt(self.c, &sql, &[]).await? {
+            None => Ok(None),
+            Some(r) => Ok(Some((job_row(&r)?, col(&r, 20)?))),
         }
-        execute(
-            &tx,
-            "UPDATE jobs SET state = 'queued', lease_owner = NULL, lease_expires_at = NULL WHERE id = $1",
+    }
+
+    async fn lock_expired(&mut self, all: bool) -> StoreResult<Vec<JobRow>> {
+        // SKIP LOCKED: a run being finished (or reaped by another replica) is left alone.
+        let sql = format!(
+            "SELECT {META_COLUMNS}, {NOW} FROM jobs WHERE state = 'running' AND ($1 OR lease_expires_at < {NOW})
+             ORDER BY seq FOR UPDATE SKIP LOCKED"
+        );
+        self.rows(&sql, &[&all]).await
+    }
+
+    async fn lock_sweep_points(&mut self, sweep: Uuid, state: JobState) -> StoreResult<Vec<JobRow>> {
+        let sql = format!("SELECT {META_COLUMNS}, {NOW} FROM jobs WHERE sweep_id = $1 AND state = $2 ORDER BY seq FOR UPDATE");
+        self.rows(&sql, &[&sweep.to_string(), &state.as_str()]).await
+    }
+
+    async fn patch_job(
+        &mut self,
+        id: Uuid,
+        guard: Guard,
+        patch: &Patch,
+        events: &[NewEvent],
+        notices: &[Notice],
+    ) -> StoreResult<Option<JobRow>> {
+        let (offsets, total) = event_layout(events);
+        let mut p = Params::default();
+        let mut sets = vec![format!("next_event_id = next_event_id + {}", p.add(total))];
+        let at = |p: &mut Params, t: Ts| format!("{NOW} + {}", p.add(t.offset_ns()));
+        if let Some(s) = patch.state {
+            sets.push(format!("state = {}", p.add(s.as_str())));
+        }
+        if let Some(t) = patch.started_at {
+            sets.push(format!("started_at = {}", at(&mut p, t)));
+        }
+        if let Some(t) = patch.finished_at {
+            sets.push(format!("finished_at = {}", at(&mut p, t)));
+        }
+        if let Some(t) = patch.expires_at {
+            sets.push(format!("expires_at = {}", at(&mut p, t)));
+        }
+        if patch.attempts_delta != 0 {
+            sets.push(format!("attempts = GREATEST(0, attempts + {})", p.add(patch.attempts_delta)));
+        }
+        if let Some(e) = &patch.error {
+            sets.push(format!("error = {}", p.add(e.clone())));
+        }
+        if let Some(c) = patch.cancel_requested {
+            sets.push(format!("cancel_requested = {}", p.add(c)));
+        }
+        match &patch.lease {
+            None => {}
+            Some(Lease::Take { owner, claim, until }) => {
+                sets.push(format!("lease_owner = {}", p.add(owner.clone())));
+                sets.push(format!("claim_id = {}", p.add(claim.to_string())));
+                sets.push(format!("lease_expires_at = {}", at(&mut p, *until)));
+            }
+            Some(Lease::Renew(until)) => sets.push(format!("lease_expires_at = {}", at(&mut p, *until))),
+            Some(Lease::Clear) => sets.push("lease_owner = NULL, claim_id = NULL, lease_expires_at = NULL".into()),
+        }
+        if let Some(pr) = &patch.progress {
+            sets.push(format!("progress_iteration = {}", p.add(pr.iteration.min(i64::MAX as usize) as i64)));
+            sets.push(format!("progress_objective = {}", p.add(pr.objective_bps_hz)));
+            sets.push(format!("progress_elapsed_ms = {}", p.add(pr.elapsed_ms)));
+        }
+        if patch.free_places {
+            sets.push("queue_slot = NULL, client_slot = NULL".into());
+        }
+        let mut filter = format!("id = {}", p.add(id.to_string()));
+        if let Guard::Claim { claim, unless_cancel_requested } = guard {
+            filter.push_str(&format!(" AND state = 'running' AND claim_id = {}", p.add(claim.to_string())));
+            if unless_cancel_requested {
+                filter.push_str(" AND NOT cancel_requested");
+            }
+        }
+        let mut ctes = vec![format!("u AS (UPDATE jobs SET {} WHERE {filter} RETURNING *)", sets.join(", "))];
+        if !events.is_empty() {
+            let spans: Vec<i64> = events.iter().map(NewEvent::span).collect();
+            let kinds: Vec<&'static str> = events.iter().map(NewEvent::kind).collect();
+            let datas: Vec<String> = events.iter().map(NewEvent::data).collect();
+            let first = format!("u.next_event_id - {}", p.add(total));
+            ctes.push(format!(
+                "e AS (INSERT INTO job_events (job_id, event_id, span, kind, at, data)
+                       SELECT u.id, {first} + t.off, t.span, t.kind, {NOW}, t.data
+                       FROM u, unnest({}::bigint[], {}::bigint[], {}::text[], {}::text[]) AS t(off, span, kind, data))",
+                p.add(offsets),
+                p.add(spans),
+                p.add(kinds),
+                p.add(datas)
+            ));
+            if events.iter().any(|e| matches!(e, NewEvent::Progress(_))) {
+                ctes.push(format!(
+                    "d AS (DELETE FROM job_events WHERE job_id = (SELECT id FROM u) AND kind = 'progress'
+                           AND event_id < (SELECT next_event_id FROM u) - {})",
+                    p.add(EVENT_LOG_CAPACITY as i64)
+                ));
+            }
+        }
+        if let Some(result) = &patch.result {
+            ctes.push(format!(
+                "r AS (INSERT INTO job_results (job_id, result) SELECT u.id, {} FROM u
+                       ON CONFLICT (job_id) DO UPDATE SET result = EXCLUDED.result)",
+                p.add(result.clone())
+            ));
+        }
+        let mut tail = String::new();
+        if !notices.is_empty() {
+            ctes.push(format!(
+                "n AS (SELECT pg_notify({}, x) FROM u, unnest({}::text[]) AS x)",
+                p.add(CHANNEL),
+                p.add(notice_payloads(notices))
+            ));
+            tail.push_str(", (SELECT COUNT(*) FROM n)");
+        }
+        let sql = format!("WITH {} SELECT {META_COLUMNS}, {NOW}{tail} FROM u", ctes.join(",\n"));
+        let rows = query(self.c, &sql, &p.refs()).await?;
+        rows.first().map(job_row).transpose()
+    }
+
+    async fn notify(&mut self, notices: &[Notice]) -> StoreResult<()> {
+        if notices.is_empty() {
+            return Ok(());
+        }
+        query(self.c, "SELECT pg_notify($1, p) FROM unnest($2::text[]) AS p", &[&CHANNEL, &notice_payloads(notices)])
+            .await
+            .map(|_| ())
+    }
+
+    async fn serialize(&mut self, what: Serial) -> StoreResult<()> {
+        let key = match what {
+            Serial::SweepAdmission => LOCK_SWEEPS,
+        };
+        query(self.c, "SELECT pg_advisory_xact_lock($1)", &[&key]).await.map(|_| ())
+    }
+
+    async fn lock_sweep(&mut self, id: Uuid) -> StoreResult<Option<SweepBase>> {
+        let row = query_opt(
+            self.c,
+            "SELECT seq, request, parameter, created_at, cancel_requested FROM sweeps WHERE id = $1 FOR UPDATE",
             &[&id.to_string()],
         )
         .await?;
-        append_events(&tx, id, &state_events(JobState::Queued, OffsetDateTime::now_utc())).await?;
-        notify(&tx, &[Notice::Queued, Notice::Job(id)]).await?;
-        tx.commit().await.map_err(map_err)?;
-        Ok(Owned::Yes { cancel_requested: cancel })
+        row.map(|r| sweep_base(&r)).transpose()
     }
 
-    async fn request_cancel(&self, id: Uuid, ttl: Duration) -> StoreResult<Option<CancelOutcome>> {
-        let mut client = self.client().await?;
-        let tx = client.transaction().await.map_err(map_err)?;
-        let Some(meta) = lock_meta(&tx, id).await? else { return Ok(None) };
-        let mut notices = vec![];
-        if let Some((s, _)) = meta.sweep {
-            notices.push(Notice::Sweep(s));
+    async fn set_sweep_cancelled(&mut self, id: Uuid) -> StoreResult<()> {
+        execute(self.c, "UPDATE sweeps SET cancel_requested = TRUE WHERE id = $1", &[&id.to_string()]).await.map(|_| ())
+    }
+
+    async fn delete_jobs(&mut self, ids: &[Uuid]) -> StoreResult<()> {
+        let ids: Vec<String> = ids.iter().map(Uuid::to_string).collect();
+        execute(self.c, "DELETE FROM job_events WHERE job_id = ANY($1)", &[&ids]).await?;
+        execute(self.c, "DELETE FROM job_results WHERE job_id = ANY($1)", &[&ids]).await?;
+        execute(self.c, "DELETE FROM jobs WHERE id = ANY($1)", &[&ids]).await?;
+        Ok(())
+    }
+
+    async fn delete_orphan_sweeps(&mut self) -> StoreResult<()> {
+        execute(self.c, "DELETE FROM sweeps WHERE id NOT IN (SELECT DISTINCT sweep_id FROM jobs WHERE sweep_id IS NOT NULL)", &[])
+            .await
+            .map(|_| ())
+    }
+
+    async fn probe(&mut self) -> StoreResult<()> {
+        execute(
+            self.c,
+            &format!("INSERT INTO probe (id, at) VALUES (1, {NOW}) ON CONFLICT (id) DO UPDATE SET at = EXCLUDED.at"),
+            &[],
+        )
+        .await
+        .map(|_| ())
+    }
+
+    async fn job_by_key(&mut self, stored_key: &str) -> StoreResult<Option<(JobMeta, Option<String>)>> {
+        let sql = format!("SELECT {META_COLUMNS}, {NOW}, fingerprint FROM jobs WHERE idempotency_key = $1");
+        match query_opt(self.c, &sql, &[&stored_key]).await? {
+            None => Ok(None),
+            Some(r) => Ok(Some((job_row(&r)?.meta, col(&r, 20)?))),
         }
-        let outcome = match meta.state {
-            JobState::Queued => {
-                cancel_queued(&tx, id, ttl).await?;
-                notices.push(Notice::Job(id));
-                CancelOutcome::Cancelled(get_meta_tx(&tx, id).await?.ok_or_else(|| corrupt("row vanished"))?)
-            }
-            JobState::Running => {
-                execute(&tx, "UPDATE jobs SET cancel_requested = TRUE WHERE id = $1", &[&id.to_string()]).await?;
-                notices.push(Notice::Cancel(id));
-                CancelOutcome::Requested(get_meta_tx(&tx, id).await?.ok_or_else(|| corrupt("row vanished"))?)
-            }
-            _ => CancelOutcome::Finished(meta),
-        };
-        notify(&tx, &notices).await?;
-        tx.commit().await.map_err(map_err)?;
-        Ok(Some(outcome))
     }
 
-    async fn reap(&self, max_attempts: u32, ttl: Duration, all_running: bool) -> StoreResult<Reaped> {
-        let mut client = self.client().await?;
-        let tx = client.transaction().await.map_err(map_err)?;
-        let now = OffsetDateTime::now_utc();
-        // SKIP LOCKED: a row being heartbeaten (or reaped by another replica) is left alone.
-        let rows = query(
-            &tx,
-            "SELECT id, attempts, sweep_id FROM jobs WHERE state = 'running' AND ($1 OR lease_expires_at < $2)
-             ORDER BY seq FOR UPDATE SKIP LOCKED",
-            &[&all_running, &ns(now)],
+    async fn places_used(&mut self, client: Option<&str>) -> StoreResult<PlacesUsed> {
+        let row = query_one(
+            self.c,
+            "SELECT (SELECT COUNT(*) FROM jobs WHERE queue_slot IS NOT NULL),
+                    (SELECT COUNT(*) FROM jobs WHERE client = $1::text AND client_slot IS NOT NULL)",
+            &[&client],
         )
         .await?;
-        let mut reaped = Reaped::default();
-        let mut notices = vec![];
-        for row in &rows {
-            let id: String = col(row, 0)?;
-            let attempts: i64 = col(row, 1)?;
-            let sweep: Option<String> = col(row, 2)?;
-            let uuid = parse_uuid(&id)?;
-            if attempts >= max_attempts as i64 {
-                let reason = format!(
-                    "abandoned after {attempts} starts: the replica running it stopped (crashed or lost the \
-                     store) each time; --max-attempts is {max_attempts}"
-                );
-                execute(
-                    &tx,
-                    "UPDATE jobs SET state = 'failed', finished_at = $2, expires_at = $3, lease_owner = NULL,
-                         lease_expires_at = NULL, error = $4 WHERE id = $1",
-                    &[&id, &ns(now), &expiry(now, ttl), &reason],
-                )
-                .await?;
-                append_events(&tx, uuid, &state_events(JobState::Failed, now)).await?;
-                reaped.failed.push(uuid);
-            } else {
-                execute(
-                    &tx,
-                    "UPDATE jobs SET state = 'queued', lease_owner = NULL, lease_expires_at = NULL WHERE id = $1",
-                    &[&id],
-                )
-                .await?;
-                append_events(&tx, uuid, &state_events(JobState::Queued, now)).await?;
-                reaped.requeued.push(uuid);
-            }
-            notices.push(Notice::Job(uuid));
-            if let Some(s) = &sweep {
-                notices.push(Notice::Sweep(parse_uuid(s)?));
-            }
-        }
-        if !reaped.requeued.is_empty() {
-            notices.push(Notice::Queued);
-        }
-        notify(&tx, &notices).await?;
-        tx.commit().await.map_err(map_err)?;
-        Ok(reaped)
+        Ok(PlacesUsed { queue: col::<i64>(&row, 0)?.max(0) as u64, client: col::<i64>(&row, 1)?.max(0) as u64 })
     }
 
-    async fn get(&self, id: Uuid) -> StoreResult<Option<JobFull>> {
-        let client = self.client().await?;
+    async fn free_places(&mut self, admission: Admission, client: Option<&str>) -> StoreResult<(Option<i64>, Option<i64>)> {
+        let cap = admission.queue_capacity.min(i64::MAX as u64) as i64;
+        let per = admission.per_client.min(i64::MAX as u64) as i64;
+        let row = query_one(
+            self.c,
+            "SELECT (SELECT s FROM generate_series(0, $1::bigint - 1) AS s
+                     WHERE NOT EXISTS (SELECT 1 FROM jobs WHERE queue_slot = s) ORDER BY random() LIMIT 1),
+                    (SELECT s FROM generate_series(0, $2::bigint - 1) AS s
+                     WHERE $3::text IS NOT NULL
+                       AND NOT EXISTS (SELECT 1 FROM jobs WHERE client = $3::text AND client_slot = s)
+                     ORDER BY random() LIMIT 1)",
+            &[&cap, &per, &client],
+        )
+        .await?;
+        Ok((col(&row, 0)?, col(&row, 1)?))
+    }
+
+    async fn get_job(&mut self, id: Uuid) -> StoreResult<Option<JobFull>> {
         let sql = format!(
-            "SELECT {META_COLUMNS}, scenario, (SELECT result FROM job_results r WHERE r.job_id = jobs.id)
+            "SELECT {META_COLUMNS}, {NOW}, scenario, (SELECT result FROM job_results r WHERE r.job_id = jobs.id)
              FROM jobs WHERE id = $1"
         );
-        let Some(row) = query_opt(&client, &sql, &[&id.to_string()]).await? else { return Ok(None) };
-        let (meta, _) = meta_at(&row)?;
-        Ok(Some(JobFull { meta, scenario_json: col(&row, 17)?, result_json: col(&row, 18)? }))
+        let Some(row) = query_opt(self.c, &sql, &[&id.to_string()]).await? else { return Ok(None) };
+        Ok(Some(JobFull { meta: job_row(&row)?.meta, scenario_json: col(&row, 20)?, result_json: col(&row, 21)? }))
     }
 
-    async fn get_meta(&self, id: Uuid) -> StoreResult<Option<JobMeta>> {
-        let client = self.client().await?;
-        get_meta_tx(&client, id).await
+    async fn get_meta(&mut self, id: Uuid) -> StoreResult<Option<JobMeta>> {
+        let sql = format!("SELECT {META_COLUMNS}, {NOW} FROM jobs WHERE id = $1");
+        Ok(self.rows(&sql, &[&id.to_string()]).await?.into_iter().next().map(|r| r.meta))
     }
 
-    async fn list(&self, filter: &JobFilter, limit: usize, cursor: Option<&str>) -> StoreResult<Page<JobMeta>> {
-        let below = parse_cursor(cursor)?.unwrap_or(i64::MAX);
-        let state = filter.state.map(|s| s.as_str().to_string());
-        let sweep = filter.sweep.map(|s| s.to_string());
-        let limit = limit.max(1);
-        let client = self.client().await?;
+    async fn list_jobs(&mut self, filter: &JobFilter, below: i64, limit: usize) -> StoreResult<Vec<(JobMeta, i64)>> {
         let sql = format!(
-            "SELECT {META_COLUMNS} FROM jobs WHERE seq < $1 AND ($2::text IS NULL OR state = $2::text)
+            "SELECT {META_COLUMNS}, {NOW} FROM jobs WHERE seq < $1 AND ($2::text IS NULL OR state = $2::text)
              AND ($3::text IS NULL OR sweep_id = $3::text) ORDER BY seq DESC LIMIT $4"
         );
-        let rows = query(&client, &sql, &[&below, &state, &sweep, &(limit.min(i64::MAX as usize - 1) as i64 + 1)]).await?;
-        let mut items = Vec::new();
-        let mut last_seq = None;
-        let mut more = false;
-        for r in &rows {
-            let (meta, seq) = meta_at(r)?;
-            if items.len() == limit {
-                more = true;
-                break;
-            }
-            items.push(meta);
-            last_seq = Some(seq);
-        }
-        Ok(Page { items, next_cursor: if more { last_seq.map(|s| s.to_string()) } else { None } })
+        let state = filter.state.map(|s| s.as_str().to_string());
+        let sweep = filter.sweep.map(|s| s.to_string());
+        let rows = self.rows(&sql, &[&below, &state, &sweep, &(limit.min(i64::MAX as usize) as i64)]).await?;
+        Ok(rows.into_iter().map(|r| (r.meta, r.seq)).collect())
     }
 
-    async fn events_after(&self, id: Uuid, after: u64, limit: usize) -> StoreResult<Vec<StoredEvent>> {
-        let client = self.client().await?;
+    async fn event_rows(&mut self, id: Uuid, after: i64, limit: usize) -> StoreResult<Vec<EventRecord>> {
         let rows = query(
-            &client,
-            "SELECT event_id, kind, data FROM job_events WHERE job_id = $1 AND event_id > $2 ORDER BY event_id LIMIT $3",
-            &[&id.to_string(), &(after.min(i64::MAX as u64) as i64), &(limit.clamp(1, i64::MAX as usize) as i64)],
+            self.c,
+            "SELECT event_id, span, kind, at, data FROM job_events WHERE job_id = $1 AND event_id + span - 1 > $2
+             ORDER BY event_id LIMIT $3",
+            &[&id.to_string(), &after, &(limit.min(i64::MAX as usize) as i64)],
+        )
+        .await?;
+        rows.iter()
+            .map(|r| Ok(EventRecord { first_id: col(r, 0)?, span: col(r, 1)?, kind: col(r, 2)?, at_ns: col(r, 3)?, data: col(r, 4)? }))
+            .collect()
+    }
+
+    async fn counts(&mut self) -> StoreResult<Vec<(JobState, u64)>> {
+        let rows = query(self.c, "SELECT state, COUNT(*) FROM jobs GROUP BY state", &[]).await?;
+        rows.iter().map(|r| Ok((parse_state(&col::<String>(r, 0)?)?, col::<i64>(r, 1)?.max(0) as u64))).collect()
+    }
+
+    async fn unfinished_sweeps(&mut self) -> StoreResult<u64> {
+        self.count(
+            "SELECT COUNT(DISTINCT sweep_id) FROM jobs WHERE sweep_id IS NOT NULL AND state IN ('queued', 'running')",
+            &[],
+        )
+        .await
+    }
+
+    async fn sweep_base(&mut self, id: Uuid) -> StoreResult<Option<SweepBase>> {
+        let row = query_opt(
+            self.c,
+            "SELECT seq, request, parameter, created_at, cancel_requested FROM sweeps WHERE id = $1",
+            &[&id.to_string()],
+        )
+        .await?;
+        row.map(|r| sweep_base(&r)).transpose()
+    }
+
+    async fn sweep_stats(&mut self, id: Uuid) -> StoreResult<Vec<StateStats>> {
+        let rows = query(
+            self.c,
+            "SELECT state, COUNT(*), MAX(finished_at), MIN(expires_at) FROM jobs WHERE sweep_id = $1 GROUP BY state",
+            &[&id.to_string()],
         )
         .await?;
         rows.iter()
             .map(|r| {
-                let eid: i64 = col(r, 0)?;
-                let kind: String = col(r, 1)?;
-                let kind = EventKind::parse(&kind).ok_or_else(|| corrupt(format!("bad event kind `{kind}`")))?;
-                Ok(StoredEvent { id: eid.max(0) as u64, kind, data: col(r, 2)? })
+                Ok(StateStats {
+                    state: parse_state(&col::<String>(r, 0)?)?,
+                    count: col::<i64>(r, 1)?.max(0) as u64,
+                    max_finished_ns: col(r, 2)?,
+                    min_expires_ns: col(r, 3)?,
+                })
             })
             .collect()
     }
 
-    async fn counts(&self) -> StoreResult<BTreeMap<JobState, u64>> {
-        let client = self.client().await?;
-        let rows = query(&client, "SELECT state, COUNT(*) FROM jobs GROUP BY state", &[]).await?;
-        let mut counts: BTreeMap<JobState, u64> = JobState::ALL.iter().map(|&s| (s, 0)).collect();
-        for r in &rows {
-            let s: String = col(r, 0)?;
-            let n: i64 = col(r, 1)?;
-            *counts.entry(parse_state(&s)?).or_default() += n.max(0) as u64;
-        }
-        Ok(counts)
-    }
-
-    async fn insert_sweep(&self, sweep: NewSweep, points: Vec<NewJob>, max_unfinished: u64) -> StoreResult<SweepInserted> {
-        let mut client = self.client().await?;
-        let tx = client.transaction().await.map_err(map_err)?;
-        // The same lock as `insert`: the unfinished-sweep bound holds across replicas, and
-        // `created_at` stays monotonic along `seq` (see `insert_row`).
-        advisory_xact_lock(&tx, LOCK_ADMISSION).await?;
-        let row = query_one(
-            &tx,
-            "SELECT COUNT(DISTINCT sweep_id) FROM jobs WHERE sweep_id IS NOT NULL AND state IN ('queued', 'running')",
-            &[],
-        )
-        .await?;
-        let unfinished: i64 = col(&row, 0)?;
-        if unfinished.max(0) as u64 >= max_unfinished {
-            return Ok(SweepInserted::TooMany);
-        }
-        execute(
-            &tx,
-            "INSERT INTO sweeps (id, request, parameter, created_at, client) VALUES ($1, $2, $3, $4, $5)",
-            &[&sweep.id.to_string(), &sweep.request_json, &sweep.parameter, &ns(sweep.created_at), &sweep.client],
-        )
-        .await?;
-        for p in &points {
-            if !insert_row(&tx, p).await? {
-                return Err(unavailable(format!("sweep point {} reuses an idempotency key", p.id)));
-            }
-        }
-        let row = sweep_row(&tx, sweep.id).await?.ok_or_else(|| corrupt("inserted sweep vanished"))?.0;
-        notify(&tx, &[Notice::Queued, Notice::Sweep(sweep.id)]).await?;
-        tx.commit().await.map_err(map_err)?;
-        Ok(SweepInserted::New(row))
-    }
-
-    async fn get_sweep(&self, id: Uuid) -> StoreResult<Option<SweepRow>> {
-        let client = self.client().await?;
-        Ok(sweep_row(&client, id).await?.map(|(s, _)| s))
-    }
-
-    async fn sweep_points(&self, id: Uuid, with_results: bool) -> StoreResult<Vec<SweepPointRow>> {
-        let client = self.client().await?;
+    async fn sweep_points(&mut self, id: Uuid, with_results: bool) -> StoreResult<Vec<SweepPointRow>> {
         let sql = if with_results {
             "SELECT j.sweep_index, j.id, j.state, j.error, r.result FROM jobs j
              LEFT JOIN job_results r ON r.job_id = j.id WHERE j.sweep_id = $1 ORDER BY j.sweep_index"
         } else {
             "SELECT sweep_index, id, state, error, NULL::text FROM jobs WHERE sweep_id = $1 ORDER BY sweep_index"
         };
-        let rows = query(&client, sql, &[&id.to_string()]).await?;
+        let rows = query(self.c, sql, &[&id.to_string()]).await?;
         rows.iter()
             .map(|r| {
                 let index: Option<i64> = col(r, 0)?;
-                let job: String = col(r, 1)?;
-                let state: String = col(r, 2)?;
                 Ok(SweepPointRow {
                     index: index.unwrap_or(0).clamp(0, u32::MAX as i64) as u32,
-                    job_id: parse_uuid(&job)?,
-                    state: parse_state(&state)?,
+                    job_id: parse_uuid(&col::<String>(r, 1)?)?,
+                    state: parse_state(&col::<String>(r, 2)?)?,
                     error: col(r, 3)?,
                     result_json: col(r, 4)?,
                 })
@@ -1031,131 +941,51 @@ impl Repository for PgRepo {
             .collect()
     }
 
-    async fn list_sweeps(&self, filter: &SweepFilter, limit: usize, cursor: Option<&str>) -> StoreResult<Page<SweepRow>> {
-        let below = parse_cursor(cursor)?.unwrap_or(i64::MAX);
-        let want = filter.state;
-        let limit = limit.max(1);
-        let client = self.client().await?;
-        // The state is derived from the points, so the filter applies after the counts; scan in
-        // pages of ids to keep each step bounded.
-        let mut items = Vec::new();
-        let mut cursor = below;
-        let mut next_cursor = None;
-        'outer: loop {
-            let rows = query(&client, "SELECT seq, id FROM sweeps WHERE seq < $1 ORDER BY seq DESC LIMIT 256", &[&cursor]).await?;
-            if rows.is_empty() {
-                break;
-            }
-            for r in &rows {
-                let seq: i64 = col(r, 0)?;
-                let id: String = col(r, 1)?;
-                cursor = seq;
-                let Some((row, _)) = sweep_row(&client, parse_uuid(&id)?).await? else { continue };
-                if want.is_some_and(|w| row.state() != w) {
-                    continue;
-                }
-                if items.len() == limit {
-                    next_cursor = Some((seq + 1).to_string());
-                    break 'outer;
-                }
-                items.push(row);
-            }
-        }
-        Ok(Page { items, next_cursor })
-    }
-
-    async fn cancel_sweep(&self, id: Uuid, ttl: Duration) -> StoreResult<Option<SweepRow>> {
-        let mut client = self.client().await?;
-        let tx = client.transaction().await.map_err(map_err)?;
-        // Lock the sweep row first: concurrent cancels of one sweep take turns.
-        let changed =
-            execute(&tx, "UPDATE sweeps SET cancel_requested = cancel_requested WHERE id = $1", &[&id.to_string()]).await?;
-        if changed == 0 {
-            return Ok(None);
-        }
-        // A finished sweep is left as it is (like a finished job).
-        let (before, _) = sweep_row(&tx, id).await?.ok_or_else(|| corrupt("sweep vanished"))?;
-        if before.done() == before.total() {
-            return Ok(Some(before));
-        }
-        execute(&tx, "UPDATE sweeps SET cancel_requested = TRUE WHERE id = $1", &[&id.to_string()]).await?;
-        let mut notices = vec![Notice::Sweep(id)];
-        let queued = query(
-            &tx,
-            "SELECT id FROM jobs WHERE sweep_id = $1 AND state = 'queued' ORDER BY seq FOR UPDATE",
-            &[&id.to_string()],
+    async fn sweep_page(&mut self, below: i64, limit: usize) -> StoreResult<Vec<(i64, Uuid)>> {
+        let rows = query(
+            self.c,
+            "SELECT seq, id FROM sweeps WHERE seq < $1 ORDER BY seq DESC LIMIT $2",
+            &[&below, &(limit.min(i64::MAX as usize) as i64)],
         )
         .await?;
-        for j in ids_of(&queued)? {
-            cancel_queued(&tx, j, ttl).await?;
-            notices.push(Notice::Job(j));
-        }
-        let running = query(
-            &tx,
-            "UPDATE jobs SET cancel_requested = TRUE WHERE sweep_id = $1 AND state = 'running' RETURNING id",
-            &[&id.to_string()],
-        )
-        .await?;
-        for j in ids_of(&running)? {
-            notices.push(Notice::Cancel(j));
-        }
-        let row = sweep_row(&tx, id).await?.ok_or_else(|| corrupt("sweep vanished"))?.0;
-        notify(&tx, &notices).await?;
-        tx.commit().await.map_err(map_err)?;
-        Ok(Some(row))
+        rows.iter().map(|r| Ok((col(r, 0)?, parse_uuid(&col::<String>(r, 1)?)?))).collect()
     }
 
-    async fn retention(&self, retention: Retention) -> StoreResult<u64> {
-        let mut client = self.client().await?;
-        let tx = client.transaction().await.map_err(map_err)?;
-        advisory_xact_lock(&tx, LOCK_RETENTION).await?;
-        let now = now_ns();
-        // Points of unfinished sweeps stay: the sweep's record needs them.
-        let keep_live_sweeps = "(sweep_id IS NULL OR sweep_id NOT IN
-             (SELECT DISTINCT sweep_id FROM jobs WHERE sweep_id IS NOT NULL AND state IN ('queued', 'running')))";
-        let sql = format!("SELECT id FROM jobs WHERE finished_at IS NOT NULL AND expires_at < $1 AND {keep_live_sweeps}");
-        let mut doomed: Vec<String> =
-            query(&tx, &sql, &[&now]).await?.iter().map(|r| col::<String>(r, 0)).collect::<StoreResult<_>>()?;
-        let row = query_one(&tx, "SELECT COUNT(*) FROM jobs WHERE finished_at IS NOT NULL", &[]).await?;
-        let finished: i64 = col(&row, 0)?;
-        let over = (finished.max(0) as u64).saturating_sub(doomed.len() as u64).saturating_sub(retention.max_jobs);
-        if over > 0 {
-            let sql = format!(
-                "SELECT id FROM jobs WHERE finished_at IS NOT NULL AND NOT (expires_at < $1) AND {keep_live_sweeps}
-                 ORDER BY finished_at ASC, seq ASC LIMIT $2"
-            );
-            let more = query(&tx, &sql, &[&now, &(over.min(i64::MAX as u64) as i64)]).await?;
-            for r in &more {
-                doomed.push(col(r, 0)?);
+    async fn doomed(&mut self, which: Doomed) -> StoreResult<Vec<Uuid>> {
+        match which {
+            Doomed::Expired => {
+                self.ids(
+                    &format!(
+                        "SELECT id FROM jobs WHERE finished_at IS NOT NULL AND expires_at < {NOW} AND {KEEP_LIVE_SWEEPS}"
+                    ),
+                    &[],
+                )
+                .await
+            }
+            Doomed::Oldest(n) => {
+                self.ids(
+                    &format!(
+                        "SELECT id FROM jobs WHERE finished_at IS NOT NULL AND NOT (expires_at < {NOW}) AND {KEEP_LIVE_SWEEPS}
+                         ORDER BY finished_at ASC, seq ASC LIMIT $1"
+                    ),
+                    &[&(n.min(i64::MAX as u64) as i64)],
+                )
+                .await
             }
         }
-        if !doomed.is_empty() {
-            execute(&tx, "DELETE FROM job_events WHERE job_id = ANY($1)", &[&doomed]).await?;
-            execute(&tx, "DELETE FROM job_results WHERE job_id = ANY($1)", &[&doomed]).await?;
-            execute(&tx, "DELETE FROM jobs WHERE id = ANY($1)", &[&doomed]).await?;
-        }
-        execute(
-            &tx,
-            "DELETE FROM sweeps WHERE id NOT IN (SELECT DISTINCT sweep_id FROM jobs WHERE sweep_id IS NOT NULL)",
-            &[],
-        )
-        .await?;
-        tx.commit().await.map_err(map_err)?;
-        Ok(doomed.len() as u64)
     }
 
-    async fn probe(&self) -> StoreResult<()> {
-        let client = self.client().await?;
-        execute(
-            &client,
-            "INSERT INTO probe (id, at) VALUES (1, $1) ON CONFLICT (id) DO UPDATE SET at = EXCLUDED.at",
-            &[&now_ns()],
-        )
-        .await
-        .map(|_| ())
+    async fn count_finished(&mut self) -> StoreResult<u64> {
+        self.count("SELECT COUNT(*) FROM jobs WHERE finished_at IS NOT NULL", &[]).await
     }
+}
 
-    fn notices(&self) -> broadcast::Receiver<Notice> {
-        self.notices.subscribe()
-    }
+fn sweep_base(r: &Row) -> StoreResult<SweepBase> {
+    Ok(SweepBase {
+        seq: col(r, 0)?,
+        request_json: col(r, 1)?,
+        parameter: col(r, 2)?,
+        created_at_ns: col(r, 3)?,
+        cancel_requested: col(r, 4)?,
+    })
 }

@@ -1,32 +1,37 @@
-//! The embedded backend: one SQLite file in `--data-dir` (rusqlite, bundled SQLite), owned by one
-//! process at a time.
+//! The embedded driver: one SQLite file in `--data-dir` (rusqlite, bundled SQLite), owned by one
+//! process at a time. It translates [`Tx`] into SQL; the rules are in [`super::lifecycle`].
 //!
 //! * WAL mode with `synchronous=FULL`: every commit fsyncs, so an acknowledged (committed) job
 //!   survives `kill -9` and power loss.
 //! * The data dir is locked (`isac-uav.lock`, an OS file lock that dies with the process): a
 //!   second process refuses to start and the error names the holder. Hence at start every
-//!   `running` row belongs to a dead process and [`Repository::reap`] with `all_running` may
-//!   requeue it at once.
+//!   `running` row belongs to a dead process ([`Driver::exclusive`]).
+//! * The database clock is one function, [`clock_ns`]: this process's wall clock, never going
+//!   back, read once per transaction.
 //! * Two connections: one writer, one reader (WAL readers never wait for the writer's fsync).
-//!   Calls run on tokio's blocking pool.
+//!   A transaction runs whole on tokio's blocking pool: its [`Tx`] calls never wait, so the
+//!   lifecycle's future completes in one poll there.
 //! * Results live in their own table, so listings never read them; memory is bounded by SQLite's
 //!   page cache (`cache_size`), not by how many results exist.
 
-use std::collections::BTreeMap;
 use std::fs::File;
+use std::future::Future;
 use std::io::{Read, Seek, Write};
 use std::path::{Path, PathBuf};
+use std::sync::atomic::{AtomicI64, Ordering};
 use std::sync::{Arc, Mutex};
+use std::task::{Context, Poll, Waker};
 use std::time::Duration;
 
 use async_trait::async_trait;
-use rusqlite::{params, Connection, ErrorCode, OptionalExtension, Row, Transaction, TransactionBehavior};
+use rusqlite::types::Value;
+use rusqlite::{params, params_from_iter, Connection, ErrorCode, OptionalExtension, Row, TransactionBehavior};
 use time::OffsetDateTime;
 use tokio::sync::broadcast;
 use uuid::Uuid;
 
+use super::driver::*;
 use super::*;
-use crate::service::jobs::{JobState, Progress};
 
 /// File name of the database inside `--data-dir`.
 pub const DB_FILE: &str = "isac-uav.sqlite3";
@@ -37,7 +42,8 @@ const STORE: &str = "sqlite";
 
 /// Versioned migrations, applied in order inside one transaction each; `schema_version` holds
 /// the last one applied.
-const MIGRATIONS: &[(i64, &str)] = &[(
+const MIGRATIONS: &[(i64, &str)] = &[
+    (
     1,
     "
 CREATE TABLE jobs (
@@ -93,8 +99,23 @@ CREATE TABLE sweeps (
 );
 CREATE TABLE probe (id INTEGER PRIMARY KEY, at INTEGER NOT NULL);
 ",
-)];
-
+),
+    // Claims fence every write of a run; admission places replace the counts under a lock;
+    // an event row may hold several consecutive events; idempotency keys carry their client.
+    (
+        2,
+        "
+ALTER TABLE jobs ADD COLUMN claim_id TEXT;
+ALTER TABLE jobs ADD COLUMN queue_slot INTEGER;
+ALTER TABLE jobs ADD COLUMN client_slot INTEGER;
+CREATE UNIQUE INDEX jobs_queue_slot ON jobs(queue_slot) WHERE queue_slot IS NOT NULL;
+CREATE UNIQUE INDEX jobs_client_slot ON jobs(client, client_slot) WHERE client_slot IS NOT NULL;
+ALTER TABLE job_events ADD COLUMN span INTEGER NOT NULL DEFAULT 1;
+ALTER TABLE job_events ADD COLUMN at INTEGER;
+UPDATE jobs SET idempotency_key = 'anon' || char(10) || idempotency_key WHERE idempotency_key IS NOT NULL;
+",
+    ),
+];
 fn map_err(e: rusqlite::Error) -> StoreError {
     use rusqlite::Error as E;
     match &e {
@@ -160,14 +181,6 @@ struct Conns {
     reader: Option<Mutex<Connection>>,
 }
 
-/// Jobs in an SQLite database (a file in `--data-dir`, or in memory for `:memory:`).
-pub struct SqliteRepo {
-    conns: Arc<Conns>,
-    notices: broadcast::Sender<Notice>,
-    path: Option<PathBuf>,
-    _lock: Option<DirLock>,
-}
-
 fn configure(conn: &Connection, file: bool) -> rusqlite::Result<()> {
     if file {
         // WAL: readers never block the writer. FULL: every commit (hence every 202) is fsynced.
@@ -216,7 +229,9 @@ fn migrate(conn: &mut Connection) -> rusqlite::Result<()> {
                  request_id, idempotency_key, fingerprint, scenario)
              SELECT id, CASE state WHEN 'running' THEN 'queued' ELSE state END, 1, created_at, started_at,
                  finished_at, expires_at, progress_iteration, progress_objective, progress_elapsed_ms,
-                 attempts, error, request_id, idempotency_key, fingerprint, scenario
+                 attempts, error, request_id,
+                 CASE WHEN idempotency_key IS NULL THEN NULL ELSE 'anon' || char(10) || idempotency_key END,
+                 fingerprint, scenario
              FROM legacy_jobs ORDER BY seq;
              INSERT INTO job_results (job_id, result) SELECT id, result FROM legacy_jobs WHERE result IS NOT NULL;
              DROP TABLE legacy_jobs;",
@@ -227,16 +242,34 @@ fn migrate(conn: &mut Connection) -> rusqlite::Result<()> {
     Ok(())
 }
 
-impl SqliteRepo {
+
+/// The database clock of SQLite: this process's wall clock in Unix ns, never earlier than a
+/// time it returned before (the wall clock may step back; the order of writes must not).
+pub fn clock_ns() -> i64 {
+    static LAST: AtomicI64 = AtomicI64::new(0);
+    let now = OffsetDateTime::now_utc().unix_timestamp_nanos().clamp(0, i64::MAX as i128) as i64;
+    let prev = LAST.fetch_max(now, Ordering::SeqCst);
+    prev.max(now)
+}
+
+/// Jobs in an SQLite database (a file in `--data-dir`, or in memory for `:memory:`).
+pub struct SqliteDriver {
+    conns: Arc<Conns>,
+    notices: broadcast::Sender<Notice>,
+    path: Option<PathBuf>,
+    _lock: Option<DirLock>,
+}
+
+impl SqliteDriver {
     /// Open (creating if missing) `data_dir/isac-uav.sqlite3` and lock the data dir;
     /// `":memory:"` for a private in-memory database.
-    pub fn open(data_dir: &str) -> StoreResult<Arc<SqliteRepo>> {
+    pub fn open(data_dir: &str) -> StoreResult<Arc<SqliteDriver>> {
         let (notices, _) = broadcast::channel(1024);
         if data_dir == ":memory:" {
             let mut conn = Connection::open_in_memory().map_err(map_err)?;
             configure(&conn, false).map_err(map_err)?;
             migrate(&mut conn).map_err(map_err)?;
-            return Ok(Arc::new(SqliteRepo {
+            return Ok(Arc::new(SqliteDriver {
                 conns: Arc::new(Conns { writer: Mutex::new(conn), reader: None }),
                 notices,
                 path: None,
@@ -261,7 +294,7 @@ impl SqliteRepo {
         let mut writer = open(&path)?;
         migrate(&mut writer).map_err(map_err)?;
         let reader = open(&path)?;
-        Ok(Arc::new(SqliteRepo {
+        Ok(Arc::new(SqliteDriver {
             conns: Arc::new(Conns { writer: Mutex::new(writer), reader: Some(Mutex::new(reader)) }),
             notices,
             path: Some(path),
@@ -269,50 +302,90 @@ impl SqliteRepo {
         }))
     }
 
+    /// The store over `data_dir` (see [`SqliteDriver::open`]).
+    pub fn store(data_dir: &str) -> StoreResult<Store> {
+        Ok(Store::new(SqliteDriver::open(data_dir)?))
+    }
+
     /// The database file (None in memory).
     pub fn path(&self) -> Option<&Path> {
         self.path.as_deref()
     }
+}
 
-    async fn write<T: Send + 'static>(
-        &self,
-        f: impl FnOnce(&Transaction<'_>) -> StoreResult<(T, Vec<Notice>)> + Send + 'static,
-    ) -> StoreResult<T> {
+/// Poll a future that never waits (SQLite's [`Tx`] calls are synchronous).
+fn complete<F: Future>(f: F) -> Option<F::Output> {
+    let mut f = std::pin::pin!(f);
+    match f.as_mut().poll(&mut Context::from_waker(Waker::noop())) {
+        Poll::Ready(v) => Some(v),
+        Poll::Pending => None,
+    }
+}
+
+fn lock<T>(m: &Mutex<T>) -> std::sync::MutexGuard<'_, T> {
+    m.lock().unwrap_or_else(|e| e.into_inner())
+}
+
+#[async_trait]
+impl Driver for SqliteDriver {
+    fn name(&self) -> &'static str {
+        STORE
+    }
+
+    async fn run(&self, mode: Mode, work: Work) -> StoreResult<()> {
         let conns = self.conns.clone();
-        let (value, notices) = tokio::task::spawn_blocking(move || {
-            let mut conn = conns.writer.lock().unwrap_or_else(|e| e.into_inner());
-            let tx = conn.transaction_with_behavior(TransactionBehavior::Immediate).map_err(map_err)?;
-            let out = f(&tx)?;
-            tx.commit().map_err(map_err)?;
-            Ok::<_, StoreError>(out)
+        let notices = tokio::task::spawn_blocking(move || -> StoreResult<Vec<Notice>> {
+            let awaited = || StoreError::Unavailable { store: STORE, detail: "an SQLite transaction waited (a bug)".into() };
+            if mode == Mode::Read {
+                let mut conn = lock(conns.reader.as_ref().unwrap_or(&conns.writer));
+                let mut tx = SqliteTx { conn: &mut conn, now: clock_ns(), notices: Vec::new() };
+                complete(work(&mut tx)).ok_or_else(awaited)??;
+                return Ok(Vec::new());
+            }
+            let mut conn = lock(&conns.writer);
+            conn.execute_batch("BEGIN IMMEDIATE").map_err(map_err)?;
+            let mut tx = SqliteTx { conn: &mut conn, now: clock_ns(), notices: Vec::new() };
+            let out = complete(work(&mut tx)).unwrap_or_else(|| Err(awaited()));
+            let notices = std::mem::take(&mut tx.notices);
+            match out.and_then(|()| conn.execute_batch("COMMIT").map_err(map_err)) {
+                Ok(()) => Ok(notices),
+                Err(e) => {
+                    if !conn.is_autocommit() {
+                        let _ = conn.execute_batch("ROLLBACK");
+                    }
+                    Err(e)
+                }
+            }
         })
         .await
         .map_err(|e| StoreError::Unavailable { store: STORE, detail: format!("store task failed: {e}") })??;
         for n in notices {
             let _ = self.notices.send(n);
         }
-        Ok(value)
+        Ok(())
     }
 
-    async fn read<T: Send + 'static>(&self, f: impl FnOnce(&Connection) -> StoreResult<T> + Send + 'static) -> StoreResult<T> {
-        let conns = self.conns.clone();
-        tokio::task::spawn_blocking(move || {
-            let lock = conns.reader.as_ref().unwrap_or(&conns.writer);
-            let conn = lock.lock().unwrap_or_else(|e| e.into_inner());
-            f(&conn)
-        })
-        .await
-        .map_err(|e| StoreError::Unavailable { store: STORE, detail: format!("store task failed: {e}") })?
+    fn notices(&self) -> broadcast::Receiver<Notice> {
+        self.notices.subscribe()
+    }
+
+    fn exclusive(&self) -> bool {
+        true
     }
 }
 
-fn now_ns() -> i64 {
-    ns(OffsetDateTime::now_utc())
+/// One transaction (or read) on a connection.
+struct SqliteTx<'c> {
+    conn: &'c mut Connection,
+    /// The database clock of this transaction.
+    now: i64,
+    /// Sent once the transaction committed.
+    notices: Vec<Notice>,
 }
 
 const META_COLUMNS: &str = "id, state, created_at, started_at, finished_at, expires_at, progress_iteration, \
     progress_objective, progress_elapsed_ms, attempts, error, cancel_requested, sweep_id, sweep_index, request_id, \
-    lease_owner, seq";
+    lease_owner, seq, claim_id, deadline";
 
 fn parse_uuid(s: &str) -> StoreResult<Uuid> {
     Uuid::parse_str(s).map_err(|_| corrupt(format!("bad job id `{s}`")))
@@ -322,32 +395,34 @@ fn parse_state(s: &str) -> StoreResult<JobState> {
     JobState::parse(s).ok_or_else(|| corrupt(format!("bad job state `{s}`")))
 }
 
-/// A [`JobMeta`] from the columns of [`META_COLUMNS`] (and its `seq`).
-fn meta_at(row: &Row<'_>) -> rusqlite::Result<StoreResult<(JobMeta, i64)>> {
+/// A [`JobRow`] from the columns of [`META_COLUMNS`].
+fn job_row(row: &Row<'_>, now: i64) -> rusqlite::Result<StoreResult<JobRow>> {
     let id: String = row.get(0)?;
     let state: String = row.get(1)?;
-    let it: Option<i64> = row.get(6)?;
-    let obj: Option<f64> = row.get(7)?;
-    let el: Option<f64> = row.get(8)?;
-    let sweep_id: Option<String> = row.get(12)?;
-    let sweep_index: Option<i64> = row.get(13)?;
     let created: i64 = row.get(2)?;
     let started: Option<i64> = row.get(3)?;
     let finished: Option<i64> = row.get(4)?;
     let expires: Option<i64> = row.get(5)?;
+    let it: Option<i64> = row.get(6)?;
+    let obj: Option<f64> = row.get(7)?;
+    let el: Option<f64> = row.get(8)?;
     let attempts: i64 = row.get(9)?;
     let error: Option<String> = row.get(10)?;
     let cancel: i64 = row.get(11)?;
+    let sweep_id: Option<String> = row.get(12)?;
+    let sweep_index: Option<i64> = row.get(13)?;
     let request_id: Option<String> = row.get(14)?;
     let lease_owner: Option<String> = row.get(15)?;
     let seq: i64 = row.get(16)?;
+    let claim: Option<String> = row.get(17)?;
+    let deadline: Option<i64> = row.get(18)?;
     Ok((|| {
         let sweep = match (sweep_id, sweep_index) {
-            (Some(s), Some(i)) => Some((parse_uuid(&s)?, i.max(0) as u32)),
+            (Some(s), Some(i)) => Some((parse_uuid(&s)?, i.clamp(0, u32::MAX as i64) as u32)),
             _ => None,
         };
-        Ok((
-            JobMeta {
+        Ok(JobRow {
+            meta: JobMeta {
                 id: parse_uuid(&id)?,
                 state: parse_state(&state)?,
                 created_at: from_ns(created),
@@ -368,723 +443,535 @@ fn meta_at(row: &Row<'_>) -> rusqlite::Result<StoreResult<(JobMeta, i64)>> {
                 lease_owner,
             },
             seq,
-        ))
+            claim: claim.as_deref().map(parse_uuid).transpose()?,
+            deadline_ns: deadline,
+            now_ns: now,
+        })
     })())
 }
 
-fn get_meta_tx(conn: &Connection, id: Uuid) -> StoreResult<Option<JobMeta>> {
-    let sql = format!("SELECT {META_COLUMNS} FROM jobs WHERE id = ?1");
-    let row = conn.query_row(&sql, params![id.to_string()], meta_at).optional().map_err(map_err)?;
-    match row {
-        None => Ok(None),
-        Some(r) => Ok(Some(r?.0)),
+impl SqliteTx<'_> {
+    fn c(&self) -> &Connection {
+        self.conn
     }
-}
 
-/// Append events to a job's log, numbering them from the row's counter, and trim old progress.
-fn append_events(tx: &Transaction<'_>, id: Uuid, events: &[(EventKind, String)]) -> StoreResult<()> {
-    if events.is_empty() {
-        return Ok(());
-    }
-    let key = id.to_string();
-    let next: i64 = tx
-        .query_row("SELECT next_event_id FROM jobs WHERE id = ?1", params![key], |r| r.get(0))
-        .map_err(map_err)?;
-    {
-        let mut stmt = tx
-            .prepare_cached("INSERT INTO job_events (job_id, event_id, kind, data) VALUES (?1, ?2, ?3, ?4)")
-            .map_err(map_err)?;
-        for (i, (kind, data)) in events.iter().enumerate() {
-            stmt.execute(params![key, next + i as i64, kind.as_str(), data]).map_err(map_err)?;
+    fn rows(&self, sql: &str, params: &[Value]) -> StoreResult<Vec<JobRow>> {
+        let mut stmt = self.c().prepare_cached(sql).map_err(map_err)?;
+        let now = self.now;
+        let rows = stmt.query_map(params_from_iter(params.iter()), |r| job_row(r, now)).map_err(map_err)?;
+        let mut out = Vec::new();
+        for r in rows {
+            out.push(r.map_err(map_err)??);
         }
+        Ok(out)
     }
-    let new_next = next + events.len() as i64;
-    tx.execute("UPDATE jobs SET next_event_id = ?2 WHERE id = ?1", params![key, new_next]).map_err(map_err)?;
-    if events.iter().any(|(k, _)| *k == EventKind::Progress) && new_next > EVENT_LOG_CAPACITY as i64 {
-        tx.execute(
-            "DELETE FROM job_events WHERE job_id = ?1 AND kind = 'progress' AND event_id < ?2",
-            params![key, new_next - EVENT_LOG_CAPACITY as i64],
-        )
-        .map_err(map_err)?;
+
+    fn row(&self, id: Uuid) -> StoreResult<Option<JobRow>> {
+        let sql = format!("SELECT {META_COLUMNS} FROM jobs WHERE id = ?1");
+        Ok(self.rows(&sql, &[Value::Text(id.to_string())])?.into_iter().next())
     }
-    Ok(())
-}
 
-fn state_events(state: JobState, at: OffsetDateTime) -> Vec<(EventKind, String)> {
-    let mut v = vec![(EventKind::State, state_event_data(state, at))];
-    if state.is_terminal() {
-        v.push((EventKind::Done, done_event_data(state)));
+    fn at(&self, ts: Ts) -> i64 {
+        self.now.saturating_add(ts.offset_ns())
     }
-    v
-}
 
-/// Does `owner` hold the running job's lease?
-fn owns(tx: &Transaction<'_>, id: Uuid, owner: &str) -> StoreResult<Option<bool>> {
-    let row: Option<(String, Option<String>, i64)> = tx
-        .query_row(
-            "SELECT state, lease_owner, cancel_requested FROM jobs WHERE id = ?1",
-            params![id.to_string()],
-            |r| Ok((r.get(0)?, r.get(1)?, r.get(2)?)),
-        )
-        .optional()
-        .map_err(map_err)?;
-    Ok(match row {
-        Some((state, Some(o), cancel)) if state == "running" && o == owner => Some(cancel != 0),
-        _ => None,
-    })
-}
+    /// Append events from `first`, and drop progress rows that fell out of the log.
+    fn append(&self, id: &str, first: i64, events: &[NewEvent]) -> StoreResult<()> {
+        let (offsets, total) = event_layout(events);
+        let mut stmt = self
+            .c()
+            .prepare_cached("INSERT INTO job_events (job_id, event_id, span, kind, at, data) VALUES (?1, ?2, ?3, ?4, ?5, ?6)")
+            .map_err(map_err)?;
+        for (e, off) in events.iter().zip(offsets) {
+            stmt.execute(params![id, first + off, e.span(), e.kind(), self.now, e.data()]).map_err(map_err)?;
+        }
+        let next = first + total;
+        if events.iter().any(|e| matches!(e, NewEvent::Progress(_))) && next > EVENT_LOG_CAPACITY as i64 {
+            self.c()
+                .prepare_cached("DELETE FROM job_events WHERE job_id = ?1 AND kind = 'progress' AND event_id < ?2")
+                .map_err(map_err)?
+                .execute(params![id, next - EVENT_LOG_CAPACITY as i64])
+                .map_err(map_err)?;
+        }
+        Ok(())
+    }
 
-fn set_progress(tx: &Transaction<'_>, id: Uuid, p: &Progress) -> StoreResult<()> {
-    tx.execute(
-        "UPDATE jobs SET progress_iteration = ?2, progress_objective = ?3, progress_elapsed_ms = ?4 WHERE id = ?1",
-        params![id.to_string(), p.iteration as i64, p.objective_bps_hz, p.elapsed_ms],
-    )
-    .map_err(map_err)?;
-    Ok(())
-}
-
-fn cancel_queued(tx: &Transaction<'_>, id: Uuid, ttl: Duration) -> StoreResult<()> {
-    let now = OffsetDateTime::now_utc();
-    tx.execute(
-        "UPDATE jobs SET state = 'cancelled', cancel_requested = 1, finished_at = ?2, expires_at = ?3 WHERE id = ?1",
-        params![id.to_string(), ns(now), ns(now).saturating_add(dur_ns(ttl.min(MAX_TTL)))],
-    )
-    .map_err(map_err)?;
-    append_events(tx, id, &state_events(JobState::Cancelled, now))
-}
-
-fn sweep_row(conn: &Connection, id: Uuid) -> StoreResult<Option<(SweepRow, i64)>> {
-    let row: Option<(i64, String, String, i64, i64)> = conn
-        .query_row(
-            "SELECT seq, request, parameter, created_at, cancel_requested FROM sweeps WHERE id = ?1",
-            params![id.to_string()],
-            |r| Ok((r.get(0)?, r.get(1)?, r.get(2)?, r.get(3)?, r.get(4)?)),
-        )
-        .optional()
-        .map_err(map_err)?;
-    let Some((seq, request_json, parameter, created, cancel)) = row else { return Ok(None) };
-    let mut counts: BTreeMap<JobState, u64> = JobState::ALL.iter().map(|&s| (s, 0)).collect();
-    let mut stmt = conn
-        .prepare_cached(
-            "SELECT state, COUNT(*), MAX(finished_at), MIN(expires_at) FROM jobs WHERE sweep_id = ?1 GROUP BY state",
-        )
-        .map_err(map_err)?;
-    let mut rows = stmt.query(params![id.to_string()]).map_err(map_err)?;
-    let mut finished_max: Option<i64> = None;
-    let mut expires_min: Option<i64> = None;
-    while let Some(r) = rows.next().map_err(map_err)? {
-        let s: String = r.get(0).map_err(map_err)?;
-        let n: i64 = r.get(1).map_err(map_err)?;
-        let f: Option<i64> = r.get(2).map_err(map_err)?;
-        let e: Option<i64> = r.get(3).map_err(map_err)?;
-        *counts.entry(parse_state(&s)?).or_default() += n.max(0) as u64;
-        finished_max = finished_max.max(f);
-        expires_min = match (expires_min, e) {
-            (Some(a), Some(b)) => Some(a.min(b)),
-            (a, b) => a.or(b),
+    fn insert_row(&self, job: &NewJob, queue_place: Option<i64>, client_place: Option<i64>, admission: Option<Admission>) -> StoreResult<bool> {
+        let (key, fingerprint) = match &job.idempotency {
+            Some(k) => (Some(k.stored()), Some(k.fingerprint.clone())),
+            None => (None, None),
         };
+        let changed = self
+            .c()
+            .prepare_cached(
+                "INSERT INTO jobs (id, state, priority, created_at, request_id, client, idempotency_key, fingerprint,
+                     sweep_id, sweep_index, deadline, scenario, queue_slot, client_slot, next_event_id)
+                 SELECT ?1, 'queued', ?2, ?3, ?4, ?5, ?6, ?7, ?8, ?9, ?10, ?11, ?12, ?13, 2
+                 WHERE (?14 IS NULL OR (SELECT COUNT(*) FROM jobs WHERE queue_slot IS NOT NULL) < ?14)
+                   AND (?15 IS NULL OR ?5 IS NULL
+                        OR (SELECT COUNT(*) FROM jobs WHERE client = ?5 AND client_slot IS NOT NULL) < ?15)
+                 ON CONFLICT DO NOTHING",
+            )
+            .map_err(map_err)?
+            .execute(params![
+                job.id.to_string(),
+                job.priority.as_i64(),
+                self.now,
+                job.request_id,
+                job.client,
+                key,
+                fingerprint,
+                job.sweep.map(|(s, _)| s.to_string()),
+                job.sweep.map(|(_, i)| i as i64),
+                job.deadline_in.map(|d| self.now.saturating_add(dur_ns(d))),
+                job.scenario_json,
+                queue_place,
+                client_place,
+                admission.map(|a| a.queue_capacity.min(i64::MAX as u64) as i64),
+                admission.map(|a| a.per_client.min(i64::MAX as u64) as i64),
+            ])
+            .map_err(map_err)?;
+        if changed == 0 {
+            return Ok(false);
+        }
+        self.append(&job.id.to_string(), 1, &[NewEvent::State(JobState::Queued)])?;
+        Ok(true)
     }
-    let mut sweep = SweepRow {
-        id,
-        request_json,
-        parameter,
-        created_at: from_ns(created),
-        cancel_requested: cancel != 0,
-        counts,
-        finished_at: None,
-        expires_at: None,
-    };
-    if sweep.done() == sweep.total() {
-        sweep.finished_at = finished_max.map(from_ns);
-        sweep.expires_at = expires_min.map(from_ns);
+
+    fn ids(&self, sql: &str, params: &[Value]) -> StoreResult<Vec<Uuid>> {
+        let mut stmt = self.c().prepare_cached(sql).map_err(map_err)?;
+        let rows = stmt.query_map(params_from_iter(params.iter()), |r| r.get::<_, String>(0)).map_err(map_err)?;
+        let mut out = Vec::new();
+        for r in rows {
+            out.push(parse_uuid(&r.map_err(map_err)?)?);
+        }
+        Ok(out)
     }
-    Ok(Some((sweep, seq)))
+
+    fn count(&self, sql: &str, params: &[Value]) -> StoreResult<u64> {
+        let n: i64 = self.c().query_row(sql, params_from_iter(params.iter()), |r| r.get(0)).map_err(map_err)?;
+        Ok(n.max(0) as u64)
+    }
+}
+
+/// Points of unfinished sweeps stay: the sweep's record needs them.
+const KEEP_LIVE_SWEEPS: &str = "(sweep_id IS NULL OR sweep_id NOT IN
+     (SELECT DISTINCT sweep_id FROM jobs WHERE sweep_id IS NOT NULL AND state IN ('queued', 'running')))";
+
+fn free_place_sql(per_client: bool) -> &'static str {
+    if per_client {
+        "WITH RECURSIVE s(n) AS (SELECT 0 UNION ALL SELECT n + 1 FROM s WHERE n + 1 < ?1)
+         SELECT n FROM s WHERE NOT EXISTS (SELECT 1 FROM jobs WHERE client = ?2 AND client_slot = s.n)
+         ORDER BY random() LIMIT 1"
+    } else {
+        "WITH RECURSIVE s(n) AS (SELECT 0 UNION ALL SELECT n + 1 FROM s WHERE n + 1 < ?1)
+         SELECT n FROM s WHERE NOT EXISTS (SELECT 1 FROM jobs WHERE queue_slot = s.n) ORDER BY random() LIMIT 1"
+    }
 }
 
 #[async_trait]
-impl Repository for SqliteRepo {
-    fn backend(&self) -> &'static str {
-        STORE
+impl Tx for SqliteTx<'_> {
+    async fn insert_job(&mut self, row: &NewRow<'_>, notices: &[Notice]) -> StoreResult<Option<JobRow>> {
+        if !self.insert_row(row.job, row.queue_place, row.client_place, row.admission)? {
+            return Ok(None);
+        }
+        self.notices.extend_from_slice(notices);
+        self.row(row.job.id)
     }
 
-    async fn insert(&self, job: NewJob, admission: Admission) -> StoreResult<Inserted> {
-        self.write(move |tx| {
-            if let Some((key, fingerprint)) = &job.idempotency {
-                let existing: Option<(String, Option<String>)> = tx
-                    .query_row("SELECT id, fingerprint FROM jobs WHERE idempotency_key = ?1", params![key], |r| {
-                        Ok((r.get(0)?, r.get(1)?))
-                    })
-                    .optional()
-                    .map_err(map_err)?;
-                if let Some((id, fp)) = existing {
-                    let meta = get_meta_tx(tx, parse_uuid(&id)?)?.ok_or_else(|| corrupt("idempotency row vanished"))?;
-                    return Ok((
-                        Inserted::Existing { job: meta, same_request: fp.as_deref() == Some(fingerprint.as_str()) },
-                        vec![],
-                    ));
-                }
-            }
-            if job.sweep.is_none() {
-                let queued: i64 = tx
-                    .query_row("SELECT COUNT(*) FROM jobs WHERE state = 'queued' AND sweep_id IS NULL", [], |r| r.get(0))
-                    .map_err(map_err)?;
-                if queued as u64 >= admission.queue_capacity {
-                    return Ok((Inserted::QueueFull, vec![]));
-                }
-                if let Some(client) = &job.client {
-                    let mine: i64 = tx
-                        .query_row(
-                            "SELECT COUNT(*) FROM jobs WHERE state = 'queued' AND sweep_id IS NULL AND client = ?1",
-                            params![client],
-                            |r| r.get(0),
-                        )
-                        .map_err(map_err)?;
-                    if mine as u64 >= admission.per_client {
-                        return Ok((Inserted::ClientShareFull { share: admission.per_client }, vec![]));
-                    }
-                }
-            }
-            insert_row(tx, &job)?;
-            let meta = get_meta_tx(tx, job.id)?.ok_or_else(|| corrupt("inserted row vanished"))?;
-            Ok((Inserted::New(meta), vec![Notice::Queued, Notice::Job(job.id)]))
-        })
-        .await
-    }
-
-    async fn claim(&self, owner: &str, lease: Duration) -> StoreResult<Option<Claimed>> {
-        let owner = owner.to_string();
-        self.write(move |tx| {
-            let row: Option<(String, String, i64, Option<String>, Option<i64>, i64)> = tx
-                .query_row(
-                    "SELECT id, scenario, attempts, request_id, deadline, cancel_requested FROM jobs
-                     WHERE state = 'queued' ORDER BY priority DESC, seq ASC LIMIT 1",
-                    [],
-                    |r| Ok((r.get(0)?, r.get(1)?, r.get(2)?, r.get(3)?, r.get(4)?, r.get(5)?)),
-                )
-                .optional()
-                .map_err(map_err)?;
-            let Some((id, scenario_json, attempts, request_id, deadline, cancel)) = row else { return Ok((None, vec![])) };
-            let uuid = parse_uuid(&id)?;
-            let now = OffsetDateTime::now_utc();
-            let attempt = attempts.max(0) + 1;
-            tx.execute(
-                "UPDATE jobs SET state = 'running', started_at = ?2, attempts = ?3, lease_owner = ?4,
-                     lease_expires_at = ?5 WHERE id = ?1",
-                params![id, ns(now), attempt, owner, ns(now).saturating_add(dur_ns(lease))],
-            )
-            .map_err(map_err)?;
-            append_events(tx, uuid, &state_events(JobState::Running, now))?;
-            let mut notices = vec![Notice::Job(uuid)];
-            if let Some(sweep) = sweep_of(tx, uuid)? {
-                notices.push(Notice::Sweep(sweep));
-            }
-            Ok((
-                Some(Claimed {
-                    id: uuid,
-                    scenario_json,
-                    attempt: attempt.clamp(0, u32::MAX as i64) as u32,
-                    request_id,
-                    deadline: deadline.map(from_ns),
-                    cancel_requested: cancel != 0,
-                }),
-                notices,
-            ))
-        })
-        .await
-    }
-
-    async fn heartbeat(&self, id: Uuid, owner: &str, lease: Duration) -> StoreResult<Owned> {
-        let owner = owner.to_string();
-        self.write(move |tx| {
-            let Some(cancel) = owns(tx, id, &owner)? else { return Ok((Owned::Lost, vec![])) };
-            tx.execute(
-                "UPDATE jobs SET lease_expires_at = ?2 WHERE id = ?1",
-                params![id.to_string(), now_ns().saturating_add(dur_ns(lease))],
-            )
-            .map_err(map_err)?;
-            Ok((Owned::Yes { cancel_requested: cancel }, vec![]))
-        })
-        .await
-    }
-
-    async fn progress(&self, id: Uuid, owner: &str, progress: &[Progress]) -> StoreResult<Owned> {
-        let owner = owner.to_string();
-        let progress = progress.to_vec();
-        self.write(move |tx| {
-            let Some(cancel) = owns(tx, id, &owner)? else { return Ok((Owned::Lost, vec![])) };
-            let Some(last) = progress.last() else { return Ok((Owned::Yes { cancel_requested: cancel }, vec![])) };
-            set_progress(tx, id, last)?;
-            let events: Vec<_> = progress.iter().map(|p| (EventKind::Progress, progress_event_data(p))).collect();
-            append_events(tx, id, &events)?;
-            Ok((Owned::Yes { cancel_requested: cancel }, vec![Notice::Job(id)]))
-        })
-        .await
-    }
-
-    async fn finish(&self, id: Uuid, owner: &str, finish: Finish) -> StoreResult<Owned> {
-        let owner = owner.to_string();
-        self.write(move |tx| {
-            if owns(tx, id, &owner)?.is_none() {
-                return Ok((Owned::Lost, vec![]));
-            }
-            let now = OffsetDateTime::now_utc();
-            if let Some(p) = &finish.progress {
-                set_progress(tx, id, p)?;
-            }
-            tx.execute(
-                "UPDATE jobs SET state = ?2, finished_at = ?3, expires_at = ?4, error = ?5, lease_owner = NULL,
-                     lease_expires_at = NULL WHERE id = ?1",
-                params![
-                    id.to_string(),
-                    finish.state.as_str(),
-                    ns(now),
-                    ns(now).saturating_add(dur_ns(finish.ttl.min(MAX_TTL))),
-                    finish.error
-                ],
-            )
-            .map_err(map_err)?;
-            if let Some(result) = &finish.result_json {
-                tx.execute(
-                    "INSERT OR REPLACE INTO job_results (job_id, result) VALUES (?1, ?2)",
-                    params![id.to_string(), result],
-                )
-                .map_err(map_err)?;
-            }
-            append_events(tx, id, &state_events(finish.state, now))?;
-            let mut notices = vec![Notice::Job(id)];
-            if let Some(sweep) = sweep_of(tx, id)? {
-                notices.push(Notice::Sweep(sweep));
-            }
-            Ok((Owned::Yes { cancel_requested: false }, notices))
-        })
-        .await
-    }
-
-    async fn release(&self, id: Uuid, owner: &str, progress: Option<Progress>) -> StoreResult<Owned> {
-        let owner = owner.to_string();
-        self.write(move |tx| {
-            let Some(cancel) = owns(tx, id, &owner)? else { return Ok((Owned::Lost, vec![])) };
-            if let Some(p) = &progress {
-                set_progress(tx, id, p)?;
-            }
-            tx.execute(
-                "UPDATE jobs SET state = 'queued', lease_owner = NULL, lease_expires_at = NULL WHERE id = ?1",
-                params![id.to_string()],
-            )
-            .map_err(map_err)?;
-            append_events(tx, id, &state_events(JobState::Queued, OffsetDateTime::now_utc()))?;
-            Ok((Owned::Yes { cancel_requested: cancel }, vec![Notice::Queued, Notice::Job(id)]))
-        })
-        .await
-    }
-
-    async fn request_cancel(&self, id: Uuid, ttl: Duration) -> StoreResult<Option<CancelOutcome>> {
-        self.write(move |tx| {
-            let Some(meta) = get_meta_tx(tx, id)? else { return Ok((None, vec![])) };
-            let mut notices = vec![];
-            if let Some((s, _)) = meta.sweep {
-                notices.push(Notice::Sweep(s));
-            }
-            let outcome = match meta.state {
-                JobState::Queued => {
-                    cancel_queued(tx, id, ttl)?;
-                    notices.push(Notice::Job(id));
-                    CancelOutcome::Cancelled(get_meta_tx(tx, id)?.ok_or_else(|| corrupt("row vanished"))?)
-                }
-                JobState::Running => {
-                    tx.execute("UPDATE jobs SET cancel_requested = 1 WHERE id = ?1", params![id.to_string()])
-                        .map_err(map_err)?;
-                    notices.push(Notice::Cancel(id));
-                    CancelOutcome::Requested(get_meta_tx(tx, id)?.ok_or_else(|| corrupt("row vanished"))?)
-                }
-                _ => CancelOutcome::Finished(meta),
-            };
-            Ok((Some(outcome), notices))
-        })
-        .await
-    }
-
-    async fn reap(&self, max_attempts: u32, ttl: Duration, all_running: bool) -> StoreResult<Reaped> {
-        self.write(move |tx| {
-            let now = OffsetDateTime::now_utc();
-            let ids: Vec<(String, i64)> = {
-                let mut stmt = tx
-                    .prepare_cached(
-                        "SELECT id, attempts FROM jobs WHERE state = 'running' AND (?1 OR lease_expires_at < ?2) ORDER BY seq",
-                    )
-                    .map_err(map_err)?;
-                let rows = stmt
-                    .query_map(params![all_running, ns(now)], |r| Ok((r.get(0)?, r.get(1)?)))
-                    .map_err(map_err)?;
-                rows.collect::<Result<_, _>>().map_err(map_err)?
-            };
-            let mut reaped = Reaped::default();
-            let mut notices = vec![];
-            for (id, attempts) in ids {
-                let uuid = parse_uuid(&id)?;
-                if attempts >= max_attempts as i64 {
-                    tx.execute(
-                        "UPDATE jobs SET state = 'failed', finished_at = ?2, expires_at = ?3, lease_owner = NULL,
-                             lease_expires_at = NULL, error = ?4 WHERE id = ?1",
-                        params![
-                            id,
-                            ns(now),
-                            ns(now).saturating_add(dur_ns(ttl.min(MAX_TTL))),
-                            format!(
-                                "abandoned after {attempts} starts: the replica running it stopped (crashed or lost the \
-                                 store) each time; --max-attempts is {max_attempts}"
-                            )
-                        ],
-                    )
-                    .map_err(map_err)?;
-                    append_events(tx, uuid, &state_events(JobState::Failed, now))?;
-                    reaped.failed.push(uuid);
-                } else {
-                    tx.execute(
-                        "UPDATE jobs SET state = 'queued', lease_owner = NULL, lease_expires_at = NULL WHERE id = ?1",
-                        params![id],
-                    )
-                    .map_err(map_err)?;
-                    append_events(tx, uuid, &state_events(JobState::Queued, now))?;
-                    reaped.requeued.push(uuid);
-                }
-                notices.push(Notice::Job(uuid));
-                if let Some(s) = sweep_of(tx, uuid)? {
-                    notices.push(Notice::Sweep(s));
-                }
-            }
-            if !reaped.requeued.is_empty() {
-                notices.push(Notice::Queued);
-            }
-            Ok((reaped, notices))
-        })
-        .await
-    }
-
-    async fn get(&self, id: Uuid) -> StoreResult<Option<JobFull>> {
-        self.read(move |conn| {
-            let Some(meta) = get_meta_tx(conn, id)? else { return Ok(None) };
-            let scenario_json: String = conn
-                .query_row("SELECT scenario FROM jobs WHERE id = ?1", params![id.to_string()], |r| r.get(0))
-                .map_err(map_err)?;
-            let result_json: Option<String> = conn
-                .query_row("SELECT result FROM job_results WHERE job_id = ?1", params![id.to_string()], |r| r.get(0))
-                .optional()
-                .map_err(map_err)?;
-            Ok(Some(JobFull { meta, scenario_json, result_json }))
-        })
-        .await
-    }
-
-    async fn get_meta(&self, id: Uuid) -> StoreResult<Option<JobMeta>> {
-        self.read(move |conn| get_meta_tx(conn, id)).await
-    }
-
-    async fn list(&self, filter: &JobFilter, limit: usize, cursor: Option<&str>) -> StoreResult<Page<JobMeta>> {
-        let below = parse_cursor(cursor)?.unwrap_or(i64::MAX);
-        let state = filter.state.map(|s| s.as_str().to_string());
-        let sweep = filter.sweep.map(|s| s.to_string());
-        let limit = limit.max(1);
-        self.read(move |conn| {
-            let sql = format!(
-                "SELECT {META_COLUMNS} FROM jobs WHERE seq < ?1 AND (?2 IS NULL OR state = ?2)
-                 AND (?3 IS NULL OR sweep_id = ?3) ORDER BY seq DESC LIMIT ?4"
-            );
-            let mut stmt = conn.prepare_cached(&sql).map_err(map_err)?;
-            let rows = stmt.query_map(params![below, state, sweep, limit as i64 + 1], meta_at).map_err(map_err)?;
-            let mut items = Vec::new();
-            let mut last_seq = None;
-            let mut more = false;
-            for r in rows {
-                let (meta, seq) = r.map_err(map_err)??;
-                if items.len() == limit {
-                    more = true;
-                    break;
-                }
-                items.push(meta);
-                last_seq = Some(seq);
-            }
-            Ok(Page { items, next_cursor: if more { last_seq.map(|s| s.to_string()) } else { None } })
-        })
-        .await
-    }
-
-    async fn events_after(&self, id: Uuid, after: u64, limit: usize) -> StoreResult<Vec<StoredEvent>> {
-        self.read(move |conn| {
-            let mut stmt = conn
-                .prepare_cached(
-                    "SELECT event_id, kind, data FROM job_events WHERE job_id = ?1 AND event_id > ?2
-                     ORDER BY event_id LIMIT ?3",
-                )
-                .map_err(map_err)?;
-            let rows = stmt
-                .query_map(params![id.to_string(), after.min(i64::MAX as u64) as i64, limit.max(1) as i64], |r| {
-                    Ok((r.get::<_, i64>(0)?, r.get::<_, String>(1)?, r.get::<_, String>(2)?))
-                })
-                .map_err(map_err)?;
-            let mut out = Vec::new();
-            for r in rows {
-                let (eid, kind, data) = r.map_err(map_err)?;
-                let kind = EventKind::parse(&kind).ok_or_else(|| corrupt(format!("bad event kind `{kind}`")))?;
-                out.push(StoredEvent { id: eid.max(0) as u64, kind, data });
-            }
-            Ok(out)
-        })
-        .await
-    }
-
-    async fn counts(&self) -> StoreResult<BTreeMap<JobState, u64>> {
-        self.read(|conn| {
-            let mut counts: BTreeMap<JobState, u64> = JobState::ALL.iter().map(|&s| (s, 0)).collect();
-            let mut stmt = conn.prepare_cached("SELECT state, COUNT(*) FROM jobs GROUP BY state").map_err(map_err)?;
-            let rows = stmt.query_map([], |r| Ok((r.get::<_, String>(0)?, r.get::<_, i64>(1)?))).map_err(map_err)?;
-            for r in rows {
-                let (s, n) = r.map_err(map_err)?;
-                *counts.entry(parse_state(&s)?).or_default() += n.max(0) as u64;
-            }
-            Ok(counts)
-        })
-        .await
-    }
-
-    async fn insert_sweep(&self, sweep: NewSweep, points: Vec<NewJob>, max_unfinished: u64) -> StoreResult<SweepInserted> {
-        self.write(move |tx| {
-            let unfinished: i64 = tx
-                .query_row(
-                    "SELECT COUNT(DISTINCT sweep_id) FROM jobs WHERE sweep_id IS NOT NULL AND state IN ('queued', 'running')",
-                    [],
-                    |r| r.get(0),
-                )
-                .map_err(map_err)?;
-            if unfinished as u64 >= max_unfinished {
-                return Ok((SweepInserted::TooMany, vec![]));
-            }
-            tx.execute(
+    async fn insert_sweep(&mut self, sweep: &NewSweep, points: &[NewJob]) -> StoreResult<()> {
+        self.c()
+            .execute(
                 "INSERT INTO sweeps (id, request, parameter, created_at, client) VALUES (?1, ?2, ?3, ?4, ?5)",
-                params![sweep.id.to_string(), sweep.request_json, sweep.parameter, ns(sweep.created_at), sweep.client],
+                params![sweep.id.to_string(), sweep.request_json, sweep.parameter, self.now, sweep.client],
             )
             .map_err(map_err)?;
-            for p in &points {
-                insert_row(tx, p)?;
+        for p in points {
+            if !self.insert_row(p, None, None, None)? {
+                return Err(corrupt(format!("sweep point {} collides with a stored job", p.id)));
             }
-            let row = sweep_row(tx, sweep.id)?.ok_or_else(|| corrupt("inserted sweep vanished"))?.0;
-            Ok((SweepInserted::New(row), vec![Notice::Queued, Notice::Sweep(sweep.id)]))
-        })
-        .await
+        }
+        Ok(())
     }
 
-    async fn get_sweep(&self, id: Uuid) -> StoreResult<Option<SweepRow>> {
-        self.read(move |conn| Ok(sweep_row(conn, id)?.map(|(s, _)| s))).await
+    async fn lock_job(&mut self, id: Uuid) -> StoreResult<Option<JobRow>> {
+        self.row(id)
     }
 
-    async fn sweep_points(&self, id: Uuid, with_results: bool) -> StoreResult<Vec<SweepPointRow>> {
-        self.read(move |conn| {
-            let sql = if with_results {
-                "SELECT j.sweep_index, j.id, j.state, j.error, r.result FROM jobs j
-                 LEFT JOIN job_results r ON r.job_id = j.id WHERE j.sweep_id = ?1 ORDER BY j.sweep_index"
-            } else {
-                "SELECT sweep_index, id, state, error, NULL FROM jobs WHERE sweep_id = ?1 ORDER BY sweep_index"
-            };
-            let mut stmt = conn.prepare_cached(sql).map_err(map_err)?;
-            let rows = stmt
-                .query_map(params![id.to_string()], |r| {
-                    Ok((
-                        r.get::<_, i64>(0)?,
-                        r.get::<_, String>(1)?,
-                        r.get::<_, String>(2)?,
-                        r.get::<_, Option<String>>(3)?,
-                        r.get::<_, Option<String>>(4)?,
-                    ))
-                })
+    async fn lock_next_queued(&mut self) -> StoreResult<Option<(JobRow, String)>> {
+        let Some(row) = self.rows(
+            &format!("SELECT {META_COLUMNS} FROM jobs WHERE state = 'queued' ORDER BY priority DESC, seq ASC LIMIT 1"),
+            &[],
+        )?
+        .into_iter()
+        .next() else {
+            return Ok(None);
+        };
+        let scenario: String = self
+            .c()
+            .query_row("SELECT scenario FROM jobs WHERE id = ?1", params![row.meta.id.to_string()], |r| r.get(0))
+            .map_err(map_err)?;
+        Ok(Some((row, scenario)))
+    }
+
+    async fn lock_expired(&mut self, all: bool) -> StoreResult<Vec<JobRow>> {
+        self.rows(
+            &format!("SELECT {META_COLUMNS} FROM jobs WHERE state = 'running' AND (?1 OR lease_expires_at < ?2) ORDER BY seq"),
+            &[Value::Integer(all as i64), Value::Integer(self.now)],
+        )
+    }
+
+    async fn lock_sweep_points(&mut self, sweep: Uuid, state: JobState) -> StoreResult<Vec<JobRow>> {
+        self.rows(
+            &format!("SELECT {META_COLUMNS} FROM jobs WHERE sweep_id = ?1 AND state = ?2 ORDER BY seq"),
+            &[Value::Text(sweep.to_string()), Value::Text(state.as_str().into())],
+        )
+    }
+
+    async fn patch_job(
+        &mut self,
+        id: Uuid,
+        guard: Guard,
+        patch: &Patch,
+        events: &[NewEvent],
+        notices: &[Notice],
+    ) -> StoreResult<Option<JobRow>> {
+        let (_, total) = event_layout(events);
+        let mut sets: Vec<String> = vec![format!("next_event_id = next_event_id + {total}")];
+        let mut vals: Vec<Value> = Vec::new();
+        let mut set = |col: &str, v: Value, sets: &mut Vec<String>| {
+            vals.push(v);
+            sets.push(format!("{col} = ?{}", vals.len()));
+        };
+        if let Some(s) = patch.state {
+            set("state", Value::Text(s.as_str().into()), &mut sets);
+        }
+        if let Some(t) = patch.started_at {
+            set("started_at", Value::Integer(self.at(t)), &mut sets);
+        }
+        if let Some(t) = patch.finished_at {
+            set("finished_at", Value::Integer(self.at(t)), &mut sets);
+        }
+        if let Some(t) = patch.expires_at {
+            set("expires_at", Value::Integer(self.at(t)), &mut sets);
+        }
+        if patch.attempts_delta != 0 {
+            sets.push(format!("attempts = MAX(0, attempts + ({}))", patch.attempts_delta));
+        }
+        if let Some(e) = &patch.error {
+            set("error", Value::Text(e.clone()), &mut sets);
+        }
+        if let Some(c) = patch.cancel_requested {
+            set("cancel_requested", Value::Integer(c as i64), &mut sets);
+        }
+        match &patch.lease {
+            None => {}
+            Some(Lease::Take { owner, claim, until }) => {
+                set("lease_owner", Value::Text(owner.clone()), &mut sets);
+                set("claim_id", Value::Text(claim.to_string()), &mut sets);
+                set("lease_expires_at", Value::Integer(self.at(*until)), &mut sets);
+            }
+            Some(Lease::Renew(until)) => set("lease_expires_at", Value::Integer(self.at(*until)), &mut sets),
+            Some(Lease::Clear) => sets.push("lease_owner = NULL, claim_id = NULL, lease_expires_at = NULL".into()),
+        }
+        if let Some(p) = &patch.progress {
+            set("progress_iteration", Value::Integer(p.iteration.min(i64::MAX as usize) as i64), &mut sets);
+            set("progress_objective", Value::Real(p.objective_bps_hz), &mut sets);
+            set("progress_elapsed_ms", Value::Real(p.elapsed_ms), &mut sets);
+        }
+        if patch.free_places {
+            sets.push("queue_slot = NULL, client_slot = NULL".into());
+        }
+        vals.push(Value::Text(id.to_string()));
+        let mut sql = format!("UPDATE jobs SET {} WHERE id = ?{}", sets.join(", "), vals.len());
+        if let Guard::Claim { claim, unless_cancel_requested } = guard {
+            vals.push(Value::Text(claim.to_string()));
+            sql.push_str(&format!(" AND state = 'running' AND claim_id = ?{}", vals.len()));
+            if unless_cancel_requested {
+                sql.push_str(" AND cancel_requested = 0");
+            }
+        }
+        sql.push_str(" RETURNING next_event_id");
+        let next: Option<i64> = self
+            .c()
+            .prepare_cached(&sql)
+            .map_err(map_err)?
+            .query_row(params_from_iter(vals.iter()), |r| r.get(0))
+            .optional()
+            .map_err(map_err)?;
+        let Some(next) = next else { return Ok(None) };
+        let key = id.to_string();
+        self.append(&key, next - total, events)?;
+        if let Some(result) = &patch.result {
+            self.c()
+                .prepare_cached("INSERT OR REPLACE INTO job_results (job_id, result) VALUES (?1, ?2)")
+                .map_err(map_err)?
+                .execute(params![key, result])
                 .map_err(map_err)?;
-            let mut out = Vec::new();
-            for r in rows {
-                let (index, job, state, error, result_json) = r.map_err(map_err)?;
-                out.push(SweepPointRow {
-                    index: index.max(0) as u32,
-                    job_id: parse_uuid(&job)?,
-                    state: parse_state(&state)?,
-                    error,
-                    result_json,
-                });
-            }
-            Ok(out)
-        })
-        .await
+        }
+        self.notices.extend_from_slice(notices);
+        self.row(id)
     }
 
-    async fn list_sweeps(&self, filter: &SweepFilter, limit: usize, cursor: Option<&str>) -> StoreResult<Page<SweepRow>> {
-        let below = parse_cursor(cursor)?.unwrap_or(i64::MAX);
-        let want = filter.state;
-        let limit = limit.max(1);
-        self.read(move |conn| {
-            // The state is derived from the points, so the filter applies after the counts; scan
-            // in pages of ids to keep each step bounded.
-            let mut items = Vec::new();
-            let mut cursor = below;
-            let mut next_cursor = None;
-            'outer: loop {
-                let ids: Vec<(i64, String)> = {
-                    let mut stmt =
-                        conn.prepare_cached("SELECT seq, id FROM sweeps WHERE seq < ?1 ORDER BY seq DESC LIMIT 256").map_err(map_err)?;
-                    let rows = stmt.query_map(params![cursor], |r| Ok((r.get(0)?, r.get(1)?))).map_err(map_err)?;
-                    rows.collect::<Result<_, _>>().map_err(map_err)?
-                };
-                if ids.is_empty() {
-                    break;
-                }
-                for (seq, id) in ids {
-                    cursor = seq;
-                    let Some((row, _)) = sweep_row(conn, parse_uuid(&id)?)? else { continue };
-                    if want.is_some_and(|w| row.state() != w) {
-                        continue;
-                    }
-                    if items.len() == limit {
-                        next_cursor = Some((seq + 1).to_string());
-                        break 'outer;
-                    }
-                    items.push(row);
-                }
-            }
-            Ok(Page { items, next_cursor })
-        })
-        .await
+    async fn notify(&mut self, notices: &[Notice]) -> StoreResult<()> {
+        self.notices.extend_from_slice(notices);
+        Ok(())
     }
 
-    async fn cancel_sweep(&self, id: Uuid, ttl: Duration) -> StoreResult<Option<SweepRow>> {
-        self.write(move |tx| {
-            // A finished sweep is left as it is (like a finished job): flagging it would turn
-            // its derived state from succeeded into cancelled after the fact.
-            let Some((row, _)) = sweep_row(tx, id)? else { return Ok((None, vec![])) };
-            if row.done() == row.total() {
-                return Ok((Some(row), vec![]));
-            }
-            tx.execute("UPDATE sweeps SET cancel_requested = 1 WHERE id = ?1", params![id.to_string()]).map_err(map_err)?;
-            let queued: Vec<String> = {
-                let mut stmt = tx
-                    .prepare_cached("SELECT id FROM jobs WHERE sweep_id = ?1 AND state = 'queued'")
-                    .map_err(map_err)?;
-                let rows = stmt.query_map(params![id.to_string()], |r| r.get(0)).map_err(map_err)?;
-                rows.collect::<Result<_, _>>().map_err(map_err)?
-            };
-            let mut notices = vec![Notice::Sweep(id)];
-            for j in queued {
-                let uuid = parse_uuid(&j)?;
-                cancel_queued(tx, uuid, ttl)?;
-                notices.push(Notice::Job(uuid));
-            }
-            let running: Vec<String> = {
-                let mut stmt = tx
-                    .prepare_cached("SELECT id FROM jobs WHERE sweep_id = ?1 AND state = 'running'")
-                    .map_err(map_err)?;
-                let rows = stmt.query_map(params![id.to_string()], |r| r.get(0)).map_err(map_err)?;
-                rows.collect::<Result<_, _>>().map_err(map_err)?
-            };
-            for j in running {
-                tx.execute("UPDATE jobs SET cancel_requested = 1 WHERE id = ?1", params![j]).map_err(map_err)?;
-                notices.push(Notice::Cancel(parse_uuid(&j)?));
-            }
-            let row = sweep_row(tx, id)?.ok_or_else(|| corrupt("sweep vanished"))?.0;
-            Ok((Some(row), notices))
-        })
-        .await
+    async fn serialize(&mut self, _what: Serial) -> StoreResult<()> {
+        // Every SQLite write already holds the one writer lock.
+        Ok(())
     }
 
-    async fn retention(&self, retention: Retention) -> StoreResult<u64> {
-        self.write(move |tx| {
-            let now = now_ns();
-            // Points of unfinished sweeps stay: the sweep's record needs them.
-            let keep_live_sweeps = "(sweep_id IS NULL OR sweep_id NOT IN
-                 (SELECT DISTINCT sweep_id FROM jobs WHERE sweep_id IS NOT NULL AND state IN ('queued', 'running')))";
-            let mut doomed: Vec<String> = {
-                let sql = format!(
-                    "SELECT id FROM jobs WHERE finished_at IS NOT NULL AND expires_at < ?1 AND {keep_live_sweeps}"
-                );
-                let mut stmt = tx.prepare(&sql).map_err(map_err)?;
-                let rows = stmt.query_map(params![now], |r| r.get(0)).map_err(map_err)?;
-                rows.collect::<Result<_, _>>().map_err(map_err)?
-            };
-            let finished: i64 = tx
-                .query_row("SELECT COUNT(*) FROM jobs WHERE finished_at IS NOT NULL", [], |r| r.get(0))
-                .map_err(map_err)?;
-            let over = (finished.max(0) as u64).saturating_sub(doomed.len() as u64).saturating_sub(retention.max_jobs);
-            if over > 0 {
-                let sql = format!(
-                    "SELECT id FROM jobs WHERE finished_at IS NOT NULL AND NOT (expires_at < ?1) AND {keep_live_sweeps}
+    async fn lock_sweep(&mut self, id: Uuid) -> StoreResult<Option<SweepBase>> {
+        self.sweep_base(id).await
+    }
+
+    async fn set_sweep_cancelled(&mut self, id: Uuid) -> StoreResult<()> {
+        self.c().execute("UPDATE sweeps SET cancel_requested = 1 WHERE id = ?1", params![id.to_string()]).map_err(map_err)?;
+        Ok(())
+    }
+
+    async fn delete_jobs(&mut self, ids: &[Uuid]) -> StoreResult<()> {
+        for id in ids {
+            let id = id.to_string();
+            for sql in [
+                "DELETE FROM job_events WHERE job_id = ?1",
+                "DELETE FROM job_results WHERE job_id = ?1",
+                "DELETE FROM jobs WHERE id = ?1",
+            ] {
+                self.c().prepare_cached(sql).map_err(map_err)?.execute(params![id]).map_err(map_err)?;
+            }
+        }
+        Ok(())
+    }
+
+    async fn delete_orphan_sweeps(&mut self) -> StoreResult<()> {
+        self.c()
+            .execute("DELETE FROM sweeps WHERE id NOT IN (SELECT DISTINCT sweep_id FROM jobs WHERE sweep_id IS NOT NULL)", [])
+            .map_err(map_err)?;
+        Ok(())
+    }
+
+    async fn probe(&mut self) -> StoreResult<()> {
+        self.c().execute("INSERT OR REPLACE INTO probe (id, at) VALUES (1, ?1)", params![self.now]).map_err(map_err)?;
+        Ok(())
+    }
+
+    async fn job_by_key(&mut self, stored_key: &str) -> StoreResult<Option<(JobMeta, Option<String>)>> {
+        let fp: Option<(String, Option<String>)> = self
+            .c()
+            .query_row("SELECT id, fingerprint FROM jobs WHERE idempotency_key = ?1", params![stored_key], |r| {
+                Ok((r.get(0)?, r.get(1)?))
+            })
+            .optional()
+            .map_err(map_err)?;
+        let Some((id, fp)) = fp else { return Ok(None) };
+        let row = self.row(parse_uuid(&id)?)?.ok_or_else(|| corrupt("idempotency row vanished"))?;
+        Ok(Some((row.meta, fp)))
+    }
+
+    async fn places_used(&mut self, client: Option<&str>) -> StoreResult<PlacesUsed> {
+        let queue = self.count("SELECT COUNT(*) FROM jobs WHERE queue_slot IS NOT NULL", &[])?;
+        let client = match client {
+            Some(c) => self.count(
+                "SELECT COUNT(*) FROM jobs WHERE client = ?1 AND client_slot IS NOT NULL",
+                &[Value::Text(c.to_string())],
+            )?,
+            None => 0,
+        };
+        Ok(PlacesUsed { queue, client })
+    }
+
+    async fn free_places(&mut self, admission: Admission, client: Option<&str>) -> StoreResult<(Option<i64>, Option<i64>)> {
+        let cap = admission.queue_capacity.min(i64::MAX as u64) as i64;
+        let queue: Option<i64> = if cap == 0 {
+            None
+        } else {
+            self.c().query_row(free_place_sql(false), params![cap], |r| r.get(0)).optional().map_err(map_err)?
+        };
+        let per = admission.per_client.min(i64::MAX as u64) as i64;
+        let client: Option<i64> = match client {
+            Some(c) if per > 0 => {
+                self.c().query_row(free_place_sql(true), params![per, c], |r| r.get(0)).optional().map_err(map_err)?
+            }
+            _ => None,
+        };
+        Ok((queue, client))
+    }
+
+    async fn get_job(&mut self, id: Uuid) -> StoreResult<Option<JobFull>> {
+        let Some(row) = self.row(id)? else { return Ok(None) };
+        let key = id.to_string();
+        let scenario_json: String =
+            self.c().query_row("SELECT scenario FROM jobs WHERE id = ?1", params![key], |r| r.get(0)).map_err(map_err)?;
+        let result_json: Option<String> = self
+            .c()
+            .query_row("SELECT result FROM job_results WHERE job_id = ?1", params![key], |r| r.get(0))
+            .optional()
+            .map_err(map_err)?;
+        Ok(Some(JobFull { meta: row.meta, scenario_json, result_json }))
+    }
+
+    async fn get_meta(&mut self, id: Uuid) -> StoreResult<Option<JobMeta>> {
+        Ok(self.row(id)?.map(|r| r.meta))
+    }
+
+    async fn list_jobs(&mut self, filter: &JobFilter, below: i64, limit: usize) -> StoreResult<Vec<(JobMeta, i64)>> {
+        let sql = format!(
+            "SELECT {META_COLUMNS} FROM jobs WHERE seq < ?1 AND (?2 IS NULL OR state = ?2)
+             AND (?3 IS NULL OR sweep_id = ?3) ORDER BY seq DESC LIMIT ?4"
+        );
+        let text = |v: Option<String>| v.map(Value::Text).unwrap_or(Value::Null);
+        let rows = self.rows(
+            &sql,
+            &[
+                Value::Integer(below),
+                text(filter.state.map(|s| s.as_str().to_string())),
+                text(filter.sweep.map(|s| s.to_string())),
+                Value::Integer(limit.min(i64::MAX as usize) as i64),
+            ],
+        )?;
+        Ok(rows.into_iter().map(|r| (r.meta, r.seq)).collect())
+    }
+
+    async fn event_rows(&mut self, id: Uuid, after: i64, limit: usize) -> StoreResult<Vec<EventRecord>> {
+        let mut stmt = self
+            .c()
+            .prepare_cached(
+                "SELECT event_id, span, kind, at, data FROM job_events WHERE job_id = ?1 AND event_id + span - 1 > ?2
+                 ORDER BY event_id LIMIT ?3",
+            )
+            .map_err(map_err)?;
+        let rows = stmt
+            .query_map(params![id.to_string(), after, limit.min(i64::MAX as usize) as i64], |r| {
+                Ok(EventRecord { first_id: r.get(0)?, span: r.get(1)?, kind: r.get(2)?, at_ns: r.get(3)?, data: r.get(4)? })
+            })
+            .map_err(map_err)?;
+        rows.collect::<Result<_, _>>().map_err(map_err)
+    }
+
+    async fn counts(&mut self) -> StoreResult<Vec<(JobState, u64)>> {
+        let mut stmt = self.c().prepare_cached("SELECT state, COUNT(*) FROM jobs GROUP BY state").map_err(map_err)?;
+        let rows = stmt.query_map([], |r| Ok((r.get::<_, String>(0)?, r.get::<_, i64>(1)?))).map_err(map_err)?;
+        let mut out = Vec::new();
+        for r in rows {
+            let (s, n) = r.map_err(map_err)?;
+            out.push((parse_state(&s)?, n.max(0) as u64));
+        }
+        Ok(out)
+    }
+
+    async fn unfinished_sweeps(&mut self) -> StoreResult<u64> {
+        self.count(
+            "SELECT COUNT(DISTINCT sweep_id) FROM jobs WHERE sweep_id IS NOT NULL AND state IN ('queued', 'running')",
+            &[],
+        )
+    }
+
+    async fn sweep_base(&mut self, id: Uuid) -> StoreResult<Option<SweepBase>> {
+        self.c()
+            .query_row(
+                "SELECT seq, request, parameter, created_at, cancel_requested FROM sweeps WHERE id = ?1",
+                params![id.to_string()],
+                |r| {
+                    Ok(SweepBase {
+                        seq: r.get(0)?,
+                        request_json: r.get(1)?,
+                        parameter: r.get(2)?,
+                        created_at_ns: r.get(3)?,
+                        cancel_requested: r.get::<_, i64>(4)? != 0,
+                    })
+                },
+            )
+            .optional()
+            .map_err(map_err)
+    }
+
+    async fn sweep_stats(&mut self, id: Uuid) -> StoreResult<Vec<StateStats>> {
+        let mut stmt = self
+            .c()
+            .prepare_cached(
+                "SELECT state, COUNT(*), MAX(finished_at), MIN(expires_at) FROM jobs WHERE sweep_id = ?1 GROUP BY state",
+            )
+            .map_err(map_err)?;
+        let rows = stmt
+            .query_map(params![id.to_string()], |r| {
+                Ok((r.get::<_, String>(0)?, r.get::<_, i64>(1)?, r.get::<_, Option<i64>>(2)?, r.get::<_, Option<i64>>(3)?))
+            })
+            .map_err(map_err)?;
+        let mut out = Vec::new();
+        for r in rows {
+            let (s, n, f, e) = r.map_err(map_err)?;
+            out.push(StateStats { state: parse_state(&s)?, count: n.max(0) as u64, max_finished_ns: f, min_expires_ns: e });
+        }
+        Ok(out)
+    }
+
+    async fn sweep_points(&mut self, id: Uuid, with_results: bool) -> StoreResult<Vec<SweepPointRow>> {
+        let sql = if with_results {
+            "SELECT j.sweep_index, j.id, j.state, j.error, r.result FROM jobs j
+             LEFT JOIN job_results r ON r.job_id = j.id WHERE j.sweep_id = ?1 ORDER BY j.sweep_index"
+        } else {
+            "SELECT sweep_index, id, state, error, NULL FROM jobs WHERE sweep_id = ?1 ORDER BY sweep_index"
+        };
+        let mut stmt = self.c().prepare_cached(sql).map_err(map_err)?;
+        let rows = stmt
+            .query_map(params![id.to_string()], |r| {
+                Ok((
+                    r.get::<_, i64>(0)?,
+                    r.get::<_, String>(1)?,
+                    r.get::<_, String>(2)?,
+                    r.get::<_, Option<String>>(3)?,
+                    r.get::<_, Option<String>>(4)?,
+                ))
+            })
+            .map_err(map_err)?;
+        let mut out = Vec::new();
+        for r in rows {
+            let (index, job, state, error, result_json) = r.map_err(map_err)?;
+            out.push(SweepPointRow {
+                index: index.clamp(0, u32::MAX as i64) as u32,
+                job_id: parse_uuid(&job)?,
+                state: parse_state(&state)?,
+                error,
+                result_json,
+            });
+        }
+        Ok(out)
+    }
+
+    async fn sweep_page(&mut self, below: i64, limit: usize) -> StoreResult<Vec<(i64, Uuid)>> {
+        let mut stmt =
+            self.c().prepare_cached("SELECT seq, id FROM sweeps WHERE seq < ?1 ORDER BY seq DESC LIMIT ?2").map_err(map_err)?;
+        let rows = stmt
+            .query_map(params![below, limit.min(i64::MAX as usize) as i64], |r| Ok((r.get::<_, i64>(0)?, r.get::<_, String>(1)?)))
+            .map_err(map_err)?;
+        let mut out = Vec::new();
+        for r in rows {
+            let (seq, id) = r.map_err(map_err)?;
+            out.push((seq, parse_uuid(&id)?));
+        }
+        Ok(out)
+    }
+
+    async fn doomed(&mut self, which: Doomed) -> StoreResult<Vec<Uuid>> {
+        match which {
+            Doomed::Expired => self.ids(
+                &format!("SELECT id FROM jobs WHERE finished_at IS NOT NULL AND expires_at < ?1 AND {KEEP_LIVE_SWEEPS}"),
+                &[Value::Integer(self.now)],
+            ),
+            Doomed::Oldest(n) => self.ids(
+                &format!(
+                    "SELECT id FROM jobs WHERE finished_at IS NOT NULL AND NOT (expires_at < ?1) AND {KEEP_LIVE_SWEEPS}
                      ORDER BY finished_at ASC, seq ASC LIMIT ?2"
-                );
-                let mut stmt = tx.prepare(&sql).map_err(map_err)?;
-                let rows = stmt.query_map(params![now, over as i64], |r| r.get(0)).map_err(map_err)?;
-                let more: Vec<String> = rows.collect::<Result<_, _>>().map_err(map_err)?;
-                doomed.extend(more);
-            }
-            for id in &doomed {
-                tx.execute("DELETE FROM job_events WHERE job_id = ?1", params![id]).map_err(map_err)?;
-                tx.execute("DELETE FROM job_results WHERE job_id = ?1", params![id]).map_err(map_err)?;
-                tx.execute("DELETE FROM jobs WHERE id = ?1", params![id]).map_err(map_err)?;
-            }
-            tx.execute("DELETE FROM sweeps WHERE id NOT IN (SELECT DISTINCT sweep_id FROM jobs WHERE sweep_id IS NOT NULL)", [])
-                .map_err(map_err)?;
-            Ok((doomed.len() as u64, vec![]))
-        })
-        .await
+                ),
+                &[Value::Integer(self.now), Value::Integer(n.min(i64::MAX as u64) as i64)],
+            ),
+        }
     }
 
-    async fn probe(&self) -> StoreResult<()> {
-        self.write(|tx| {
-            tx.execute("INSERT OR REPLACE INTO probe (id, at) VALUES (1, ?1)", params![now_ns()]).map_err(map_err)?;
-            Ok(((), vec![]))
-        })
-        .await
+    async fn count_finished(&mut self) -> StoreResult<u64> {
+        self.count("SELECT COUNT(*) FROM jobs WHERE finished_at IS NOT NULL", &[])
     }
-
-    fn notices(&self) -> broadcast::Receiver<Notice> {
-        self.notices.subscribe()
-    }
-}
-
-fn sweep_of(tx: &Connection, id: Uuid) -> StoreResult<Option<Uuid>> {
-    let s: Option<Option<String>> = tx
-        .query_row("SELECT sweep_id FROM jobs WHERE id = ?1", params![id.to_string()], |r| r.get(0))
-        .optional()
-        .map_err(map_err)?;
-    match s.flatten() {
-        Some(s) => Ok(Some(parse_uuid(&s)?)),
-        None => Ok(None),
-    }
-}
-
-fn insert_row(tx: &Transaction<'_>, job: &NewJob) -> StoreResult<()> {
-    // The commit's clock, not the caller's: the writer lock orders inserts, so `created_at`
-    // never decreases along `seq` and "newest first" means the same by either.
-    // The previous row's too: the wall clock may step back (NTP), and the order must not.
-    let last: Option<i64> = tx
-        .query_row("SELECT created_at FROM jobs ORDER BY seq DESC LIMIT 1", [], |r| r.get(0))
-        .optional()
-        .map_err(map_err)?;
-    let created_at = OffsetDateTime::now_utc().max(job.created_at).max(last.map(from_ns).unwrap_or(OffsetDateTime::UNIX_EPOCH));
-    let (key, fingerprint) = match &job.idempotency {
-        Some((k, f)) => (Some(k.as_str()), Some(f.as_str())),
-        None => (None, None),
-    };
-    tx.execute(
-        "INSERT INTO jobs (id, state, priority, created_at, request_id, client, idempotency_key, fingerprint,
-             sweep_id, sweep_index, deadline, scenario)
-         VALUES (?1, 'queued', ?2, ?3, ?4, ?5, ?6, ?7, ?8, ?9, ?10, ?11)",
-        params![
-            job.id.to_string(),
-            job.priority.as_i64(),
-            ns(created_at),
-            job.request_id,
-            job.client,
-            key,
-            fingerprint,
-            job.sweep.map(|(s, _)| s.to_string()),
-            job.sweep.map(|(_, i)| i as i64),
-            job.deadline.map(ns),
-            job.scenario_json,
-        ],
-    )
-    .map_err(map_err)?;
-    append_events(tx, job.id, &state_events(JobState::Queued, created_at))
 }

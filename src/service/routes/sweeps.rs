@@ -36,11 +36,13 @@ use crate::model::FieldError;
 use crate::solver::SolveResult;
 use crate::sweep::{self, PlannedPoint, SeedRun, SweepPoint, SweepRequest, SweepResult};
 
-use super::error::{AppError, Problem};
-use super::jobs::JobState;
-use super::repo::{NewJob, NewSweep, Notice, Priority, SweepFilter, SweepInserted, SweepRow};
-use super::routes::{is_json_content_type, next_notice, parse_limit, parse_state_filter, ClientId, MAX_WAIT_MS, RETRY_AFTER_S, WAIT_POLL};
-use super::{limits, AppState, Config};
+use super::super::config::Config;
+use super::super::error::{AppError, Problem};
+use super::super::jobs::JobState;
+use super::super::limits;
+use super::super::repo::{NewJob, NewSweep, Priority, SweepFilter, SweepInserted, SweepRow};
+use super::super::state::AppState;
+use super::{is_json_content_type, next_notice, parse_limit, parse_state_filter, ClientId, MAX_WAIT_MS, RETRY_AFTER_S, WAIT_POLL};
 
 /// `{done, total}` of a sweep.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, ToSchema)]
@@ -155,7 +157,7 @@ fn parse_sweep_id(id: &str) -> Result<Uuid, AppError> {
 
 async fn find_sweep(state: &AppState, id: &str) -> Result<SweepRow, AppError> {
     let uuid = parse_sweep_id(id)?;
-    let found = state.repo.get_sweep(uuid).await;
+    let found = state.store.get_sweep(uuid).await;
     state.health.record(&found);
     found?.ok_or_else(|| AppError::NotFound(format!("no sweep `{id}`")))
 }
@@ -166,7 +168,7 @@ fn json_response<T: Serialize>(status: StatusCode, body: &T) -> Response {
 
 /// The stored request's plan (deterministic, so it maps a point's index to its value).
 fn stored_plan(row: &SweepRow) -> Result<(SweepRequest, Vec<PlannedPoint>), AppError> {
-    let corrupt = |detail: String| AppError::from(super::repo::StoreError::Corrupt { store: "sweep", detail });
+    let corrupt = |detail: String| AppError::from(super::super::repo::StoreError::Corrupt { store: "sweep", detail });
     let request: SweepRequest = serde_json::from_str(&row.request_json)
         .map_err(|e| corrupt(format!("stored request of sweep {} does not decode: {e}", row.id)))?;
     let plan = sweep::plan(&request).map_err(|errors| {
@@ -183,10 +185,10 @@ fn stored_plan(row: &SweepRow) -> Result<(SweepRequest, Vec<PlannedPoint>), AppE
 /// failures named.
 async fn collect_points(state: &AppState, row: &SweepRow) -> Result<(SweepResult, Option<String>), AppError> {
     let (_, plan) = stored_plan(row)?;
-    let jobs = state.repo.sweep_points(row.id, true).await?;
-    let corrupt = |detail: String| AppError::from(super::repo::StoreError::Corrupt { store: "sweep", detail });
+    let jobs = state.store.sweep_points(row.id, true).await?;
+    let corrupt = |detail: String| AppError::from(super::super::repo::StoreError::Corrupt { store: "sweep", detail });
     // Job index = point × N + r.
-    let mut by_point: Vec<Vec<Option<&super::repo::SweepPointRow>>> =
+    let mut by_point: Vec<Vec<Option<&super::super::repo::SweepPointRow>>> =
         plan.iter().map(|p| vec![None; p.realizations.max(1)]).collect();
     let n = plan.first().map_or(1, |p| p.realizations.max(1));
     for j in &jobs {
@@ -293,7 +295,6 @@ pub async fn submit_sweep(State(state): State<AppState>, client: ClientId, body:
         }]));
     }
     let id = Uuid::new_v4();
-    let now = OffsetDateTime::now_utc();
     let mut points: Vec<NewJob> = Vec::with_capacity(solves);
     for (i, p) in plan.iter().enumerate() {
         let n = p.realizations.max(1);
@@ -302,13 +303,12 @@ pub async fn submit_sweep(State(state): State<AppState>, client: ClientId, body:
             points.push(NewJob {
                 id: Uuid::new_v4(),
                 scenario_json: serde_json::to_string(&p.scenario_for(r)).expect("scenario serialises"),
-                created_at: now,
                 priority: Priority::Background,
                 request_id: Some(format!("sweep:{id}#{index}")),
                 client: client.0.clone(),
                 idempotency: None,
                 sweep: Some((id, index as u32)),
-                deadline: None,
+                deadline_in: None,
             });
         }
     }
@@ -316,10 +316,9 @@ pub async fn submit_sweep(State(state): State<AppState>, client: ClientId, body:
         id,
         request_json: body.text.clone(),
         parameter: body.request.parameter.clone(),
-        created_at: now,
         client: client.0.clone(),
     };
-    let inserted = state.repo.insert_sweep(sweep, points, state.config.queue_capacity as u64).await;
+    let inserted = state.store.insert_sweep(sweep, points, state.config.queue_capacity as u64).await;
     state.health.record(&inserted);
     let row = match inserted? {
         SweepInserted::New(row) => row,
@@ -349,18 +348,18 @@ fn wants_csv(headers: &HeaderMap) -> bool {
 
 /// Wait until the sweep's progress or state changes, or `timeout` passes.
 async fn wait_sweep(state: &AppState, row: SweepRow, timeout: Duration) -> Result<SweepRow, AppError> {
-    let mut notices = state.repo.notices();
+    let mut notices = state.store.notices();
     let deadline = tokio::time::Instant::now() + timeout;
     let initial = (row.state(), row.done());
     let mut row = row;
     while !row.state().is_terminal() && (row.state(), row.done()) == initial && tokio::time::Instant::now() < deadline {
         let id = row.id;
         tokio::select! {
-            _ = next_notice(&mut notices, |n| *n == Notice::Sweep(id)) => {}
+            _ = next_notice(&mut notices, |n| n.wakes_sweep(id)) => {}
             _ = tokio::time::sleep_until(deadline.min(tokio::time::Instant::now() + WAIT_POLL)) => {}
             _ = state.shutdown.cancelled() => break,
         }
-        row = state.repo.get_sweep(row.id).await?.ok_or_else(|| AppError::NotFound(format!("no sweep `{}`", row.id)))?;
+        row = state.store.get_sweep(row.id).await?.ok_or_else(|| AppError::NotFound(format!("no sweep `{}`", row.id)))?;
     }
     Ok(row)
 }
@@ -417,11 +416,11 @@ pub async fn cancel_sweep(State(state): State<AppState>, Path(id): Path<String>)
         return Ok(json_response(StatusCode::OK, &record(&state, &row, true).await?));
     }
     let row = state
-        .repo
+        .store
         .cancel_sweep(row.id, state.config.result_ttl)
         .await?
         .ok_or_else(|| AppError::NotFound(format!("no sweep `{id}`")))?;
-    for p in state.repo.sweep_points(row.id, false).await? {
+    for p in state.store.sweep_points(row.id, false).await? {
         if p.state == JobState::Running {
             state.pool.registry().cancel(p.job_id);
         }
@@ -460,7 +459,7 @@ pub async fn list_sweeps(
     let Query(params) = query.map_err(|e| AppError::BadRequest(e.body_text()))?;
     let filter = SweepFilter { state: parse_state_filter(params.state.as_deref())? };
     let limit = parse_limit(params.limit)?;
-    let page = state.repo.list_sweeps(&filter, limit, params.cursor.as_deref().filter(|c| !c.is_empty())).await;
+    let page = state.store.list_sweeps(&filter, limit, params.cursor.as_deref().filter(|c| !c.is_empty())).await;
     state.health.record(&page);
     let page = page?;
     let mut sweeps = Vec::with_capacity(page.items.len());

@@ -1,182 +1,31 @@
-//! HTTP handlers. Every handler carries `#[utoipa::path]`; every rejection is problem+json.
+//! The job routes: submit, read, wait, stream, cancel, list and plot jobs; `/v1/solve`; scenario
+//! validation and the preset.
 
 use std::convert::Infallible;
-use std::net::SocketAddr;
 use std::time::Duration;
 
-use axum::body::Bytes;
-use axum::extract::rejection::{BytesRejection, FailedToBufferBody, QueryRejection};
-use axum::extract::{ConnectInfo, FromRequest, FromRequestParts, Path, Query, Request, State};
-use axum::http::request::Parts;
-use axum::http::{header, HeaderMap, HeaderValue, StatusCode};
+use axum::extract::rejection::QueryRejection;
+use axum::extract::{Path, Query, State};
+use axum::http::{header, HeaderMap, StatusCode};
 use axum::response::sse::{Event, KeepAlive, Sse};
 use axum::response::{IntoResponse, Response};
-use axum::Json;
 use serde::{Deserialize, Serialize};
 use tokio_stream::wrappers::ReceiverStream;
 use utoipa::{IntoParams, ToSchema};
 use uuid::Uuid;
 
-use time::OffsetDateTime;
-
 use crate::model::{self, Scenario};
 use crate::solver::SolveResult;
 
-use super::error::{AppError, Problem};
-use super::jobs::{JobRecord, JobState};
-use super::repo::{
-    CancelOutcome, EventKind, Inserted, JobFilter, JobFull, JobMeta, NewJob, Notice, Priority, StoredEvent,
+use super::super::error::{AppError, Problem};
+use super::super::jobs::{JobRecord, JobState};
+use super::super::repo::{
+    idempotency_scope, CancelOutcome, EventKind, IdempotencyKey, Inserted, JobFilter, JobFull, NewJob, Priority,
+    StoredEvent,
 };
-use super::{limits, AppState};
-
-/// Longest `wait_ms` honoured by the long-poll, ms.
-pub const MAX_WAIT_MS: u64 = 30_000;
-/// Default and largest page size of `GET /v1/jobs`.
-pub const DEFAULT_LIMIT: usize = 20;
-pub const MAX_LIMIT: usize = 100;
-/// `Retry-After` sent with a 503 when the queue is full, seconds.
-pub const RETRY_AFTER_S: u64 = 1;
-/// Waiters (long-poll, SSE, `/v1/solve`) look at the store at least this often, in case a notice
-/// was lost (e.g. while a PostgreSQL LISTEN connection reconnects).
-pub const WAIT_POLL: Duration = Duration::from_secs(1);
-
-/// A scenario body: content type checked, size limited, JSON parsed and validated.
-/// Every rejection is an [`AppError`], so it answers problem+json.
-pub struct ScenarioBody {
-    pub scenario: Scenario,
-}
-
-pub(crate) fn is_json_content_type(headers: &HeaderMap) -> Result<(), AppError> {
-    let Some(value) = headers.get(header::CONTENT_TYPE) else {
-        return Err(AppError::UnsupportedMediaType("expected `Content-Type: application/json`".into()));
-    };
-    let text = value.to_str().unwrap_or("");
-    let essence = text.split(';').next().unwrap_or("").trim().to_ascii_lowercase();
-    let ok = essence == "application/json" || (essence.starts_with("application/") && essence.ends_with("+json"));
-    if ok {
-        Ok(())
-    } else {
-        Err(AppError::UnsupportedMediaType(format!("expected `Content-Type: application/json`, got `{text}`")))
-    }
-}
-
-impl FromRequest<AppState> for ScenarioBody {
-    type Rejection = AppError;
-
-    async fn from_request(req: Request, state: &AppState) -> Result<Self, Self::Rejection> {
-        is_json_content_type(req.headers())?;
-        let bytes = Bytes::from_request(req, state).await.map_err(|e| match e {
-            BytesRejection::FailedToBufferBody(FailedToBufferBody::LengthLimitError(_)) => {
-                AppError::PayloadTooLarge(state.config.max_body_bytes)
-            }
-            other => AppError::BadRequest(format!("could not read the body: {other}")),
-        })?;
-        let value: serde_json::Value =
-            serde_json::from_slice(&bytes).map_err(|e| AppError::BadRequest(format!("malformed JSON: {e}")))?;
-        let scenario = model::parse_scenario_value(value)?;
-        Ok(ScenarioBody { scenario })
-    }
-}
-
-fn request_id(headers: &HeaderMap) -> Option<String> {
-    headers.get("x-request-id").and_then(|v| v.to_str().ok()).map(str::to_string)
-}
-
-fn parse_job_id(id: &str) -> Result<Uuid, AppError> {
-    Uuid::parse_str(id).map_err(|_| AppError::NotFound(format!("no job `{id}`")))
-}
-
-fn no_job(id: &str) -> AppError {
-    AppError::NotFound(format!("no job `{id}`"))
-}
-
-/// The full stored job, or 404.
-pub(crate) async fn find_job(state: &AppState, id: &str) -> Result<JobFull, AppError> {
-    let uuid = parse_job_id(id)?;
-    let found = state.repo.get(uuid).await;
-    state.health.record(&found);
-    found?.ok_or_else(|| no_job(id))
-}
-
-async fn find_meta(state: &AppState, id: &str) -> Result<JobMeta, AppError> {
-    let uuid = parse_job_id(id)?;
-    let found = state.repo.get_meta(uuid).await;
-    state.health.record(&found);
-    found?.ok_or_else(|| no_job(id))
-}
-
-fn json_response<T: Serialize>(status: StatusCode, body: &T) -> Response {
-    (status, Json(body)).into_response()
-}
-
-fn record_response(status: StatusCode, job: &JobFull) -> Result<Response, AppError> {
-    let mut resp = json_response(status, &JobRecord::from_full(job)?);
-    let loc = format!("/v1/jobs/{}", job.meta.id);
-    resp.headers_mut().insert(header::LOCATION, HeaderValue::from_str(&loc).expect("ascii location"));
-    Ok(resp)
-}
-
-/// Who is submitting, for the per-client share of the queue: the peer's IP address, or with
-/// `--trust-forwarded-for` the first address of `X-Forwarded-For` (behind a proxy every peer is
-/// the proxy).
-#[derive(Debug, Clone)]
-pub struct ClientId(pub Option<String>);
-
-impl<S: Send + Sync> FromRequestParts<S> for ClientId {
-    type Rejection = Infallible;
-
-    async fn from_request_parts(parts: &mut Parts, _state: &S) -> Result<Self, Self::Rejection> {
-        let trust = parts.extensions.get::<TrustForwardedFor>().is_some();
-        if trust {
-            if let Some(first) = parts
-                .headers
-                .get("x-forwarded-for")
-                .and_then(|v| v.to_str().ok())
-                .and_then(|v| v.split(',').next())
-                .map(str::trim)
-                .filter(|v| !v.is_empty())
-            {
-                return Ok(ClientId(Some(first.to_string())));
-            }
-        }
-        Ok(ClientId(parts.extensions.get::<ConnectInfo<SocketAddr>>().map(|c| c.0.ip().to_string())))
-    }
-}
-
-/// Marker extension: the server was told to trust `X-Forwarded-For`.
-#[derive(Debug, Clone, Copy)]
-pub struct TrustForwardedFor;
-
-fn idempotency_key(headers: &HeaderMap) -> Result<Option<String>, AppError> {
-    match headers.get("idempotency-key") {
-        None => Ok(None),
-        Some(v) => {
-            let k = v.to_str().map_err(|_| AppError::BadRequest("Idempotency-Key must be ASCII".into()))?.trim();
-            if k.is_empty() || k.len() > 255 {
-                return Err(AppError::BadRequest("Idempotency-Key must be 1..=255 characters".into()));
-            }
-            Ok(Some(k.to_string()))
-        }
-    }
-}
-
-/// Store a job: 503 when shutting down, the queue is full or the store cannot write; 429 when
-/// the client holds its share.
-async fn admit(state: &AppState, job: NewJob) -> Result<Inserted, AppError> {
-    if state.shutdown.is_cancelled() {
-        return Err(AppError::Unavailable("the service is shutting down".into()));
-    }
-    let inserted = state.repo.insert(job, state.admission()).await;
-    state.health.record(&inserted);
-    match inserted.map_err(|e| {
-        tracing::warn!(error = %e, "cannot store job");
-        AppError::from(e)
-    })? {
-        Inserted::QueueFull => Err(AppError::QueueFull { retry_after_s: RETRY_AFTER_S }),
-        Inserted::ClientShareFull { share } => Err(AppError::ClientShareFull { share, retry_after_s: RETRY_AFTER_S }),
-        other => Ok(other),
-    }
-}
+use super::super::state::AppState;
+use super::super::{auth, limits};
+use super::*;
 
 /// Submit a scenario as an asynchronous job.
 #[utoipa::path(
@@ -221,19 +70,26 @@ pub async fn submit_job(
     let fingerprint = serde_json::to_string(&body.scenario).expect("scenario serialises");
     let mut scenario = body.scenario;
     limits::apply(&state.config, &mut scenario)?;
+    // A key belongs to its client: the API key presented (or none), never to everyone.
+    let scope = idempotency_scope(auth::bearer_token(&headers));
+    let scenario_json = serde_json::to_string(&scenario).expect("scenario serialises");
     let job = NewJob {
         id: Uuid::new_v4(),
-        scenario_json: serde_json::to_string(&scenario).expect("scenario serialises"),
-        created_at: OffsetDateTime::now_utc(),
+        scenario_json: scenario_json.clone(),
         priority: Priority::Normal,
         request_id: request_id(&headers),
         client: client.0,
-        idempotency: key.clone().map(|k| (k, fingerprint)),
+        idempotency: key.clone().map(|key| IdempotencyKey { scope, key, fingerprint }),
         sweep: None,
-        deadline: None,
+        deadline_in: None,
     };
     let id = job.id;
     match admit(&state, job).await? {
+        Inserted::New(meta) => {
+            tracing::info!(job_id = %id, "job accepted");
+            // The insert returned the row: no second read.
+            record_response(StatusCode::ACCEPTED, &JobFull { meta, scenario_json, result_json: None })
+        }
         Inserted::Existing { job, same_request } => {
             if !same_request {
                 return Err(AppError::IdempotencyMismatch(format!(
@@ -245,10 +101,8 @@ pub async fn submit_job(
             let full = find_job(&state, &job.id.to_string()).await?;
             record_response(StatusCode::OK, &full)
         }
-        _ => {
-            tracing::info!(job_id = %id, "job accepted");
-            let full = find_job(&state, &id.to_string()).await?;
-            record_response(StatusCode::ACCEPTED, &full)
+        Inserted::QueueFull | Inserted::ClientShareFull { .. } => {
+            Err(AppError::Internal("admission refused after it was accepted (a bug)".into()))
         }
     }
 }
@@ -259,48 +113,6 @@ pub async fn submit_job(
 pub struct WaitParams {
     /// Long-poll: wait up to this many ms (capped at 30000) for the state to change.
     pub wait_ms: Option<u64>,
-}
-
-/// Resolves at the next notice that `hit` accepts, or when notices were dropped (the receiver
-/// lagged: the caller must look at the store again); never once the channel is closed.
-pub(crate) async fn next_notice(rx: &mut tokio::sync::broadcast::Receiver<Notice>, hit: impl Fn(&Notice) -> bool) {
-    use tokio::sync::broadcast::error::RecvError;
-    loop {
-        match rx.recv().await {
-            Ok(n) if hit(&n) => return,
-            Ok(_) => continue,
-            Err(RecvError::Lagged(_)) => return,
-            Err(RecvError::Closed) => std::future::pending::<()>().await,
-        }
-    }
-}
-
-/// Wait until `id`'s state satisfies `done` or `timeout` passes (or the server shuts down);
-/// returns the last row seen. Notices of every replica wake it; a slow poll covers lost ones.
-pub(crate) async fn wait_for(
-    state: &AppState,
-    id: Uuid,
-    timeout: Duration,
-    done: impl Fn(&JobMeta) -> bool,
-) -> Result<Option<JobMeta>, AppError> {
-    let mut notices = state.repo.notices();
-    let deadline = tokio::time::Instant::now() + timeout;
-    loop {
-        let meta = state.repo.get_meta(id).await?;
-        match &meta {
-            None => return Ok(None),
-            Some(m) if done(m) => return Ok(meta),
-            _ => {}
-        }
-        if tokio::time::Instant::now() >= deadline {
-            return Ok(meta);
-        }
-        tokio::select! {
-            _ = next_notice(&mut notices, |n| *n == Notice::Job(id)) => {}
-            _ = tokio::time::sleep_until(deadline.min(tokio::time::Instant::now() + WAIT_POLL)) => {}
-            _ = state.shutdown.cancelled() => return Ok(meta),
-        }
-    }
 }
 
 /// Get a job record; `?wait_ms=` long-polls for a state change.
@@ -410,7 +222,9 @@ fn last_event_id(headers: &HeaderMap) -> Result<u64, AppError> {
     responses(
         (status = 200, description = "`text/event-stream`. Events `progress` (data: {iteration, objective_bps_hz, elapsed_ms}), \
             `state` (data: {state, at}) and a final `done` (data: {state}); ids increase by one. The stream closes after `done`. \
-            Any replica serves the events of a job running on any other.",
+            Any replica serves the events of a job running on any other. If the job store cannot be read for a few seconds, \
+            an `error` event without an id (data: a problem document, type `store-unavailable`) ends the stream instead: \
+            reconnect with `Last-Event-ID`.",
             content_type = "text/event-stream", body = SseEvent),
         (status = 400, description = "`Last-Event-ID` is not an event id.", body = Problem, content_type = "application/problem+json"),
         (status = 404, description = "Unknown job.", body = Problem, content_type = "application/problem+json")
@@ -429,15 +243,52 @@ pub async fn job_events(
     let st = state.clone();
     state.tasks.spawn(tracing::Instrument::instrument(
         async move {
-            let mut notices = st.repo.notices();
+            let mut notices = st.store.notices();
+            let mut failing_since: Option<tokio::time::Instant> = None;
             loop {
-                let events = match st.repo.events_after(job_id, last, 256).await {
-                    Ok(e) => e,
+                let read = async {
+                    let events = st.store.events_after(job_id, last, 256).await?;
+                    // Resumed past the end of a finished job: answer its final event again.
+                    if events.is_empty() {
+                        if let Some(m) = st.store.get_meta(job_id).await? {
+                            if m.state.is_terminal() {
+                                let all = st.store.events_after(job_id, 0, usize::MAX >> 1).await?;
+                                return Ok((events, Some(all.into_iter().rev().find(|e| e.kind == EventKind::Done))));
+                            }
+                        }
+                    }
+                    Ok::<_, super::super::repo::StoreError>((events, None))
+                };
+                let (events, finished) = match read.await {
+                    Ok(r) => {
+                        failing_since = None;
+                        r
+                    }
                     Err(e) => {
+                        // A blip (a pooled connection that died with a restart) is retried; an
+                        // outage ends the stream with an `error` event, never silently.
+                        let since = *failing_since.get_or_insert_with(tokio::time::Instant::now);
+                        if since.elapsed() < SSE_STORE_PATIENCE && e.is_unavailable() {
+                            tracing::debug!(error = %e, "event stream: store error; retrying");
+                            tokio::select! {
+                                _ = tokio::time::sleep(Duration::from_millis(250)) => continue,
+                                _ = tx.closed() => return,
+                                _ = st.shutdown.cancelled() => return,
+                            }
+                        }
                         tracing::warn!(error = %e, "event stream stopped: store error");
+                        let problem = AppError::from(e).problem();
+                        let data = serde_json::to_string(&problem).unwrap_or_default();
+                        let _ = tx.send(Ok(Event::default().event("error").data(data))).await;
                         return;
                     }
                 };
+                if let Some(done) = finished {
+                    if let Some(done) = done {
+                        let _ = tx.send(Ok(sse_event(&done))).await;
+                    }
+                    return;
+                }
                 for e in &events {
                     last = e.id;
                     if tx.send(Ok(sse_event(e))).await.is_err() {
@@ -450,21 +301,8 @@ pub async fn job_events(
                 if events.len() == 256 {
                     continue;
                 }
-                if events.is_empty() {
-                    // Resumed past the end of a finished job: answer its final event again.
-                    if let Ok(Some(m)) = st.repo.get_meta(job_id).await {
-                        if m.state.is_terminal() {
-                            if let Ok(all) = st.repo.events_after(job_id, 0, usize::MAX >> 1).await {
-                                if let Some(done) = all.iter().rev().find(|e| e.kind == EventKind::Done) {
-                                    let _ = tx.send(Ok(sse_event(done))).await;
-                                }
-                            }
-                            return;
-                        }
-                    }
-                }
                 tokio::select! {
-                    _ = next_notice(&mut notices, |n| *n == Notice::Job(job_id)) => {}
+                    _ = next_notice(&mut notices, |n| n.wakes_job(job_id)) => {}
                     _ = tokio::time::sleep(WAIT_POLL) => {}
                     _ = tx.closed() => return,
                     _ = st.shutdown.cancelled() => return,
@@ -475,6 +313,10 @@ pub async fn job_events(
     ));
     Ok(Sse::new(ReceiverStream::new(rx)).keep_alive(KeepAlive::default()).into_response())
 }
+
+/// How long an event stream retries a store that cannot be read before it ends with an
+/// `error` event.
+const SSE_STORE_PATIENCE: Duration = Duration::from_secs(3);
 
 /// Cancel a queued or running job.
 #[utoipa::path(
@@ -491,7 +333,7 @@ pub async fn job_events(
 )]
 pub async fn cancel_job(State(state): State<AppState>, Path(id): Path<String>) -> Result<Response, AppError> {
     let uuid = parse_job_id(&id)?;
-    let outcome = state.repo.request_cancel(uuid, state.config.result_ttl).await;
+    let outcome = state.store.request_cancel(uuid, state.config.result_ttl).await;
     state.health.record(&outcome);
     let status = match outcome?.ok_or_else(|| no_job(&id))? {
         CancelOutcome::Cancelled(_) => {
@@ -533,29 +375,6 @@ pub struct JobList {
     pub next_cursor: Option<String>,
 }
 
-/// `?state=`: empty or absent is no filter; anything but a state name is a 400 (the same rule
-/// for jobs and sweeps).
-pub(crate) fn parse_state_filter(text: Option<&str>) -> Result<Option<JobState>, AppError> {
-    match text.map(str::trim).filter(|s| !s.is_empty()) {
-        None => Ok(None),
-        Some(s) => JobState::parse(s).map(Some).ok_or_else(|| {
-            AppError::BadRequest(format!(
-                "unknown state `{s}`; one of {}",
-                JobState::ALL.iter().map(|s| s.as_str()).collect::<Vec<_>>().join(", ")
-            ))
-        }),
-    }
-}
-
-/// `?limit=`: 1..=100, default 20.
-pub(crate) fn parse_limit(limit: Option<usize>) -> Result<usize, AppError> {
-    let limit = limit.unwrap_or(DEFAULT_LIMIT);
-    if !(1..=MAX_LIMIT).contains(&limit) {
-        return Err(AppError::BadRequest(format!("limit must be 1..={MAX_LIMIT}, got {limit}")));
-    }
-    Ok(limit)
-}
-
 /// List jobs, newest first, paginated.
 #[utoipa::path(
     get,
@@ -580,7 +399,7 @@ pub async fn list_jobs(
         },
     };
     let limit = parse_limit(params.limit)?;
-    let page = state.repo.list(&filter, limit, params.cursor.as_deref().filter(|c| !c.is_empty())).await;
+    let page = state.store.list(&filter, limit, params.cursor.as_deref().filter(|c| !c.is_empty())).await;
     state.health.record(&page);
     let page = page?;
     let body = JobList { jobs: page.items.iter().map(JobRecord::from_meta).collect(), next_cursor: page.next_cursor };
@@ -605,7 +424,7 @@ impl Drop for CancelOnDrop {
         tracing::info!(job_id = %id, "client of /v1/solve went away; cancelling its job");
         if let Ok(rt) = tokio::runtime::Handle::try_current() {
             rt.spawn(async move {
-                if let Ok(Some(CancelOutcome::Requested(_))) = state.repo.request_cancel(id, state.config.result_ttl).await {
+                if let Ok(Some(CancelOutcome::Requested(_))) = state.store.request_cancel(id, state.config.result_ttl).await {
                     state.pool.registry().cancel(id);
                 }
             });
@@ -648,20 +467,19 @@ pub async fn solve_sync(
     limits::apply(&state.config, &mut scenario)?;
     let timeout_s = state.config.sync_timeout_s;
     scenario.solver.time_limit_s = scenario.solver.time_limit_s.min(timeout_s);
-    let now = OffsetDateTime::now_utc();
-    // The caller waits: the job goes ahead of queued jobs, and its time limit counts from now,
-    // so time spent waiting for a worker is taken off the solve and the answer still comes
-    // within the sync timeout (best so far, `status: time_limit`).
+    // The caller waits: the job goes ahead of queued jobs, and its time limit counts from the
+    // insert (in the database's clock), so time spent waiting for a worker is taken off the
+    // solve and the answer still comes within the sync timeout (best so far, `status:
+    // time_limit`).
     let job = NewJob {
         id: Uuid::new_v4(),
         scenario_json: serde_json::to_string(&scenario).expect("scenario serialises"),
-        created_at: now,
         priority: Priority::Interactive,
         request_id: request_id(&headers),
         client: client.0,
         idempotency: None,
         sweep: None,
-        deadline: Some(now + Duration::from_secs_f64(timeout_s)),
+        deadline_in: Some(Duration::from_secs_f64(timeout_s)),
     };
     let id = job.id;
     admit(&state, job).await?;
@@ -670,19 +488,19 @@ pub async fn solve_sync(
     // bookkeeping.
     let mut meta = wait_for(&state, id, Duration::from_secs_f64(timeout_s + 5.0), |m| m.state.is_terminal()).await?;
     if !meta.as_ref().is_some_and(|m| m.state.is_terminal()) {
-        if let Some(CancelOutcome::Requested(_)) = state.repo.request_cancel(id, state.config.result_ttl).await? {
+        if let Some(CancelOutcome::Requested(_)) = state.store.request_cancel(id, state.config.result_ttl).await? {
             state.pool.registry().cancel(id);
         }
         meta = wait_for(&state, id, Duration::from_secs(10), |m| m.state.is_terminal()).await?;
     }
     guard.armed = false;
-    let full = state.repo.get(id).await?;
+    let full = state.store.get(id).await?;
     match (meta.map(|m| m.state), full.and_then(|f| f.result_json)) {
         (Some(s), Some(result)) if s.is_terminal() => {
             Ok(([(header::CONTENT_TYPE, "application/json")], result).into_response())
         }
         (Some(JobState::Failed), _) => {
-            let error = state.repo.get_meta(id).await?.and_then(|m| m.error);
+            let error = state.store.get_meta(id).await?.and_then(|m| m.error);
             Err(AppError::Internal(error.unwrap_or_else(|| "solver failed".into())))
         }
         _ => Err(AppError::Timeout(format!("no result within the sync timeout of {timeout_s} s; use POST /v1/jobs"))),
@@ -722,108 +540,10 @@ pub async fn preset() -> Response {
     json_response(StatusCode::OK, &model::paper_preset())
 }
 
-/// Health document of `/healthz` and `/readyz`.
-#[derive(Debug, Serialize, Deserialize, ToSchema)]
-pub struct Health {
-    /// `ok`, `ready` or `not_ready`.
-    pub status: String,
-    /// Why not ready (`not_ready` only).
-    #[serde(default, skip_serializing_if = "Option::is_none")]
-    pub reason: Option<String>,
-    /// `serve`, `api` (no workers) or `worker` (no API).
-    pub role: String,
-    /// This replica's lease-owner name.
-    pub replica: String,
-    /// `sqlite` or `postgres`.
-    pub store: String,
-    /// Whether the store accepted this replica's last write.
-    pub store_writable: bool,
-    /// Worker threads alive on this replica.
-    pub workers_alive: usize,
-    /// Worker threads configured on this replica.
-    pub workers: usize,
-    /// Jobs running on this replica.
-    pub workers_busy: usize,
-    /// Jobs waiting, across every replica (null when the store cannot be read).
-    pub queue_depth: Option<u64>,
-    /// Queue capacity (across every replica).
-    pub queue_capacity: usize,
-}
-
-async fn health(state: &AppState, status: &str, reason: Option<String>) -> Health {
-    let counts = state.repo.counts().await.ok();
-    Health {
-        status: status.to_string(),
-        reason,
-        role: state.config.role.as_str().to_string(),
-        replica: state.pool.owner().to_string(),
-        store: state.repo.backend().to_string(),
-        store_writable: state.health.ok(),
-        workers_alive: state.pool.alive(),
-        workers: state.pool.workers(),
-        workers_busy: state.pool.busy(),
-        queue_depth: counts.map(|c| c.get(&JobState::Queued).copied().unwrap_or(0)),
-        queue_capacity: state.config.queue_capacity,
-    }
-}
-
-/// Liveness.
-#[utoipa::path(get, path = "/healthz", tag = "ops", responses((status = 200, description = "Alive.", body = Health)))]
-pub async fn healthz(State(state): State<AppState>) -> Response {
-    json_response(StatusCode::OK, &health(&state, "ok", None).await)
-}
-
-/// Why this replica should not get traffic, if it should not.
-pub(crate) fn not_ready_reason(state: &AppState) -> Option<String> {
-    if state.shutdown.is_cancelled() {
-        Some("shutting down".into())
-    } else if let Some(e) = state.health.last_error() {
-        Some(format!("the job store cannot write: {e}"))
-    } else if state.pool.alive() < state.pool.workers() {
-        Some(format!("{} of {} workers alive", state.pool.alive(), state.pool.workers()))
-    } else {
-        None
-    }
-}
-
-/// Readiness: the store can write, every worker runs, not shutting down.
-#[utoipa::path(
-    get,
-    path = "/readyz",
-    tag = "ops",
-    responses(
-        (status = 200, description = "Ready.", body = Health),
-        (status = 503, description = "Not ready (the store cannot write, workers down, or shutting down); `reason` says why.",
-            body = Health)
-    )
-)]
-pub async fn readyz(State(state): State<AppState>) -> Response {
-    match not_ready_reason(&state) {
-        None => json_response(StatusCode::OK, &health(&state, "ready", None).await),
-        Some(why) => json_response(StatusCode::SERVICE_UNAVAILABLE, &health(&state, "not_ready", Some(why)).await),
-    }
-}
-
-/// Prometheus metrics.
-#[utoipa::path(
-    get,
-    path = "/metrics",
-    tag = "ops",
-    responses((status = 200, description = "Prometheus text exposition format 0.0.4.", content_type = "text/plain", body = String))
-)]
-pub async fn metrics(State(state): State<AppState>) -> Response {
-    let body = state.metrics.render(&state).await;
-    ([(header::CONTENT_TYPE, "text/plain; version=0.0.4; charset=utf-8")], body).into_response()
-}
-
-fn svg_response(svg: String) -> Response {
-    ([(header::CONTENT_TYPE, "image/svg+xml")], svg).into_response()
-}
-
 fn finished_result(job: &JobFull) -> Result<(Scenario, SolveResult), AppError> {
     let st = job.meta.state;
     let corrupt = |what: &str, e: serde_json::Error| {
-        AppError::from(super::repo::StoreError::Corrupt {
+        AppError::from(super::super::repo::StoreError::Corrupt {
             store: "job",
             detail: format!("stored {what} of job {} does not decode: {e}", job.meta.id),
         })
@@ -910,10 +630,3 @@ pub async fn job_schedule_plot(State(state): State<AppState>, Path(id): Path<Str
     Ok(svg_response(svg))
 }
 
-pub async fn not_found() -> AppError {
-    AppError::NotFound("no such route".into())
-}
-
-pub async fn method_not_allowed() -> AppError {
-    AppError::MethodNotAllowed
-}

@@ -1,0 +1,116 @@
+//! The operations routes: liveness, readiness and metrics.
+
+use axum::extract::State;
+use axum::http::{header, StatusCode};
+use axum::response::{IntoResponse, Response};
+use serde::{Deserialize, Serialize};
+use utoipa::ToSchema;
+
+use super::super::jobs::JobState;
+use super::super::state::AppState;
+use super::super::telemetry::Gauges;
+use super::json_response;
+
+/// Health document of `/healthz` and `/readyz`.
+#[derive(Debug, Serialize, Deserialize, ToSchema)]
+pub struct Health {
+    /// `ok`, `ready` or `not_ready`.
+    pub status: String,
+    /// Why not ready (`not_ready` only).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub reason: Option<String>,
+    /// `serve`, `api` (no workers) or `worker` (no API).
+    pub role: String,
+    /// This replica's lease-owner name.
+    pub replica: String,
+    /// `sqlite` or `postgres`.
+    pub store: String,
+    /// Whether the store accepted this replica's last write.
+    pub store_writable: bool,
+    /// Worker threads alive on this replica.
+    pub workers_alive: usize,
+    /// Worker threads configured on this replica.
+    pub workers: usize,
+    /// Jobs running on this replica.
+    pub workers_busy: usize,
+    /// Jobs waiting, across every replica (null when the store cannot be read).
+    pub queue_depth: Option<u64>,
+    /// Queue capacity (across every replica).
+    pub queue_capacity: usize,
+}
+
+async fn health(state: &AppState, status: &str, reason: Option<String>) -> Health {
+    let counts = state.store.counts().await.ok();
+    Health {
+        status: status.to_string(),
+        reason,
+        role: state.config.role.as_str().to_string(),
+        replica: state.pool.owner().to_string(),
+        store: state.store.backend().to_string(),
+        store_writable: state.health.ok(),
+        workers_alive: state.pool.alive(),
+        workers: state.pool.workers(),
+        workers_busy: state.pool.busy(),
+        queue_depth: counts.map(|c| c.get(&JobState::Queued).copied().unwrap_or(0)),
+        queue_capacity: state.config.queue_capacity,
+    }
+}
+
+/// Liveness.
+#[utoipa::path(get, path = "/healthz", tag = "ops", responses((status = 200, description = "Alive.", body = Health)))]
+pub async fn healthz(State(state): State<AppState>) -> Response {
+    json_response(StatusCode::OK, &health(&state, "ok", None).await)
+}
+
+/// Why this replica should not get traffic, if it should not.
+pub(crate) fn not_ready_reason(state: &AppState) -> Option<String> {
+    if state.shutdown.is_cancelled() {
+        Some("shutting down".into())
+    } else if let Some(e) = state.health.last_error() {
+        Some(format!("the job store cannot write: {e}"))
+    } else if state.pool.alive() < state.pool.workers() {
+        Some(format!("{} of {} workers alive", state.pool.alive(), state.pool.workers()))
+    } else {
+        None
+    }
+}
+
+/// Readiness: the store can write, every worker runs, not shutting down.
+#[utoipa::path(
+    get,
+    path = "/readyz",
+    tag = "ops",
+    responses(
+        (status = 200, description = "Ready.", body = Health),
+        (status = 503, description = "Not ready (the store cannot write, workers down, or shutting down); `reason` says why.",
+            body = Health)
+    )
+)]
+pub async fn readyz(State(state): State<AppState>) -> Response {
+    match not_ready_reason(&state) {
+        None => json_response(StatusCode::OK, &health(&state, "ready", None).await),
+        Some(why) => json_response(StatusCode::SERVICE_UNAVAILABLE, &health(&state, "not_ready", Some(why)).await),
+    }
+}
+
+/// Prometheus metrics.
+#[utoipa::path(
+    get,
+    path = "/metrics",
+    tag = "ops",
+    responses((status = 200, description = "Prometheus text exposition format 0.0.4.", content_type = "text/plain", body = String))
+)]
+pub async fn metrics(State(state): State<AppState>) -> Response {
+    let counts = state.store.counts().await;
+    state.health.record(&counts);
+    let gauges = Gauges {
+        counts: counts.ok(),
+        queue_capacity: state.config.queue_capacity,
+        store_writable: state.health.ok(),
+        workers: state.pool.workers(),
+        workers_busy: state.pool.busy(),
+    };
+    let body = state.metrics.render(&gauges);
+    ([(header::CONTENT_TYPE, "text/plain; version=0.0.4; charset=utf-8")], body).into_response()
+}
+
