@@ -1,26 +1,33 @@
-//! Bounded load test of the HTTP service (loopback only).
+//! Bounded load tests of the service and its store (loopback only).
 //!
 //! ```sh
-//! cargo run --release --example loadtest -- [--jobs 400] [--concurrency 16] [--duration-s 60] [--workers 2]
+//! # The store's cost: fill the queue, then time N replicas × W workers draining it.
+//! cargo run --release --example loadtest -- [--jobs 400] [--slots 20] [--replicas 1] [--workers 1]
+//!     [--postgres | --database-url URL | --data-dir DIR]
+//! # The HTTP load: clients submitting while a poller reads jobs.
+//! cargo run --release --example loadtest -- --http [--jobs 400] [--concurrency 16] [--workers 2]
 //!     [--get-rate 200] [--data-dir DIR] [--postgres | --database-url URL] [--replicas 1]
 //! ```
 //!
-//! `--postgres` starts a throwaway PostgreSQL cluster (the test harness, `tests/common/pg.rs`;
-//! needs Debian's `postgresql`), `--database-url` uses an existing one. `--replicas N` starts N
-//! servers on that database, each with `--workers` workers (separate pools, connections, leases
-//! and HTTP listeners; one OS process to keep the measurement simple). Clients submit to them
-//! round-robin, and the bare rate uses N × workers threads.
+//! **Drain** (the default). The scenario is LoS with `--slots` slots, no hover bound (S = 20:
+//! about 5 ms a solve). First the same scenario is solved `jobs` times directly on as many
+//! threads as the service will run solves, each with the cores a worker would give it: the
+//! bare rate, and the median `solve_ms`. Then `jobs` jobs are inserted straight into the store
+//! (a temp SQLite data dir by default; `--postgres` starts a throwaway cluster with the test
+//! harness, `tests/common/pg.rs`, with `pg_stat_statements`), and `--replicas` servers with
+//! `--workers` workers each (one process, separate pools, leases and connections) drain it.
+//! The rate is the jobs over the window from the first start to the last finish, both in the
+//! database's clock. Also printed: the CPU the replicas (this process) and PostgreSQL used in
+//! that window, the rate per CPU-second of the replicas, and for PostgreSQL where the store's
+//! work goes: statements by kind, commits, row inserts and updates, event rows, per job.
 //!
-//! 1. Bare solve rate: the same small scenario solved `jobs` times directly on `workers`
-//!    threads, no HTTP.
-//! 2. A real server on `127.0.0.1:0` with `workers` workers: `concurrency` clients submit
-//!    `jobs` jobs (`POST /v1/jobs`, retrying after `Retry-After` on 503) while a poller issues
-//!    `GET /v1/jobs/{id}` on submitted jobs at `get-rate` per second; the workers are saturated
-//!    throughout.
+//! **HTTP** (`--http`). A server on `127.0.0.1:0`: `concurrency` clients submit `jobs` jobs
+//! (`POST /v1/jobs`, retrying 50 ms after a 503) while a poller issues `GET /v1/jobs/{id}` at
+//! `get-rate` per second; latency percentiles, throughput and the overhead against the bare rate.
 //!
-//! Prints latency percentiles of both routes, throughput, and the service overhead against the
-//! bare rate. Stops after `jobs` jobs or `duration-s` seconds, whichever comes first.
+//! Both stop after `jobs` jobs or `--duration-s` seconds, whichever comes first.
 
+use std::collections::BTreeMap;
 use std::sync::atomic::{AtomicBool, AtomicUsize, Ordering};
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
@@ -30,10 +37,25 @@ use std::time::{Duration, Instant};
 mod pg;
 
 use isac_uav::model::parse_scenario;
+use isac_uav::service::repo::postgres::PgDriver;
+use isac_uav::service::repo::sqlite::SqliteDriver;
+use isac_uav::service::repo::{Admission, JobFilter, JobState, NewJob, Priority, Store};
 use isac_uav::service::{self, Config};
 use isac_uav::solver::{solve, Control, NoObserver, ReportOptions};
 
-const SCENARIO: &str = r#"{"channel":{"model":"los"},"time":{"slots":10},"solver":{"upper_bound":false}}"#;
+fn scenario_text(slots: usize) -> String {
+    format!(r#"{{"channel":{{"model":"los"}},"time":{{"slots":{slots}}},"solver":{{"upper_bound":false}}}}"#)
+}
+
+fn flag(name: &str) -> bool {
+    std::env::args().any(|a| a == name)
+}
+
+fn text_arg(name: &str) -> Option<String> {
+    let args: Vec<String> = std::env::args().collect();
+    args.iter().position(|a| a == name).and_then(|i| args.get(i + 1)).cloned()
+}
+
 
 fn arg(name: &str, default: f64) -> f64 {
     let args: Vec<String> = std::env::args().collect();
@@ -66,7 +88,7 @@ fn summary(name: &str, mut ms: Vec<f64>, window_s: f64) {
 }
 
 fn bare_rate(jobs: usize, workers: usize) -> f64 {
-    let sc = parse_scenario(SCENARIO).unwrap();
+    let sc = parse_scenario(&scenario_text(10)).unwrap();
     let next = AtomicUsize::new(0);
     let t = Instant::now();
     std::thread::scope(|scope| {
@@ -82,8 +104,308 @@ fn bare_rate(jobs: usize, workers: usize) -> f64 {
     jobs as f64 / t.elapsed().as_secs_f64()
 }
 
+
+fn cores() -> usize {
+    std::thread::available_parallelism().map(|n| n.get()).unwrap_or(1)
+}
+
+/// `jobs` solves on `threads` threads, each solve with `per_solve` threads (what a worker gives
+/// a solve): solves per second and the median solve time, ms.
+fn bare(sc: &str, jobs: usize, threads: usize, per_solve: usize) -> (f64, f64) {
+    let sc = parse_scenario(sc).unwrap();
+    let next = AtomicUsize::new(0);
+    let times = Mutex::new(Vec::with_capacity(jobs));
+    let t = Instant::now();
+    std::thread::scope(|scope| {
+        for _ in 0..threads {
+            scope.spawn(|| {
+                while next.fetch_add(1, Ordering::Relaxed) < jobs {
+                    let c = Control::new(60.0).with_threads(per_solve);
+                    let r = solve(&sc, &c, &mut NoObserver, ReportOptions::default());
+                    times.lock().unwrap().push(r.solve_ms);
+                }
+            });
+        }
+    });
+    let rate = jobs as f64 / t.elapsed().as_secs_f64();
+    let mut ms = times.into_inner().unwrap();
+    ms.sort_by(f64::total_cmp);
+    (rate, percentile(&ms, 0.5))
+}
+
+/// CPU seconds (user + system) of process `pid` so far.
+fn cpu_s(pid: &str) -> f64 {
+    let Ok(stat) = std::fs::read_to_string(format!("/proc/{pid}/stat")) else { return 0.0 };
+    // Fields after the `(comm)`, which may hold spaces: state is field 3, utime 14, stime 15.
+    let rest = stat.rsplit_once(')').map(|(_, r)| r).unwrap_or("");
+    let f: Vec<&str> = rest.split_whitespace().collect();
+    let ticks: f64 = f.get(11).and_then(|v| v.parse().ok()).unwrap_or(0.0) + f.get(12).and_then(|v| v.parse().ok()).unwrap_or(0.0);
+    ticks / clock_ticks()
+}
+
+fn clock_ticks() -> f64 {
+    std::process::Command::new("getconf")
+        .arg("CLK_TCK")
+        .output()
+        .ok()
+        .and_then(|o| String::from_utf8_lossy(&o.stdout).trim().parse().ok())
+        .unwrap_or(100.0)
+}
+
+/// CPU seconds of a PostgreSQL server: its main process and every backend it started.
+fn pg_cpu_s(postmaster: u32) -> f64 {
+    let mut total = cpu_s(&postmaster.to_string());
+    for e in std::fs::read_dir("/proc").into_iter().flatten().flatten() {
+        let name = e.file_name().to_string_lossy().to_string();
+        if !name.bytes().all(|b| b.is_ascii_digit()) {
+            continue;
+        }
+        let Ok(stat) = std::fs::read_to_string(format!("/proc/{name}/stat")) else { continue };
+        let rest = stat.rsplit_once(')').map(|(_, r)| r).unwrap_or("");
+        let ppid: Option<u32> = rest.split_whitespace().nth(1).and_then(|v| v.parse().ok());
+        if ppid == Some(postmaster) {
+            total += cpu_s(&name);
+        }
+    }
+    total
+}
+
+/// What PostgreSQL counted: statements by kind, commits, rows by table.
+#[derive(Debug, Default, Clone)]
+struct PgCounts {
+    statements: BTreeMap<&'static str, i64>,
+    commits: i64,
+    rows: BTreeMap<String, (i64, i64)>,
+}
+
+/// The kind of a statement of the store, by its text.
+fn kind_of(query: &str) -> &'static str {
+    let q = query.trim_start();
+    if q.starts_with("BEGIN") {
+        "BEGIN"
+    } else if q.starts_with("COMMIT") || q.starts_with("ROLLBACK") {
+        "COMMIT"
+    } else if q.contains("INSERT INTO jobs") {
+        "insert (job + event + notify)"
+    } else if q.contains("state = 'queued'") && q.contains("SKIP LOCKED") {
+        "lock next queued"
+    } else if q.contains("lease_expires_at <") {
+        "reaper: lock expired"
+    } else if q.contains("UPDATE jobs SET") {
+        "patch (row + events + result + notify)"
+    } else if q.contains("INSERT INTO probe") {
+        "readiness probe"
+    } else if q.contains("FROM jobs WHERE id = $1 FOR UPDATE") {
+        "lock job"
+    } else if q.contains("GROUP BY state") {
+        "counts (the load test's poll)"
+    } else if q.contains("pg_stat") || q.contains("pg_database") {
+        "measurement"
+    } else if q.starts_with("LISTEN") {
+        "LISTEN"
+    } else {
+        "other"
+    }
+}
+
+async fn pg_counts(client: &tokio_postgres::Client) -> PgCounts {
+    let mut c = PgCounts::default();
+    let rows = client
+        .query(
+            "SELECT query, calls FROM pg_stat_statements WHERE dbid = (SELECT oid FROM pg_database WHERE datname = current_database())",
+            &[],
+        )
+        .await
+        .expect("pg_stat_statements");
+    for r in rows {
+        let q: String = r.get(0);
+        let n: i64 = r.get(1);
+        *c.statements.entry(kind_of(&q)).or_default() += n;
+    }
+    let r = client.query_one("SELECT xact_commit FROM pg_stat_database WHERE datname = current_database()", &[]).await.unwrap();
+    c.commits = r.get(0);
+    for r in client.query("SELECT relname::text, n_tup_ins, n_tup_upd FROM pg_stat_user_tables", &[]).await.unwrap() {
+        c.rows.insert(r.get(0), (r.get(1), r.get(2)));
+    }
+    c
+}
+
+/// The jobs' first start and last finish (database clock).
+async fn window(store: &Store) -> (time::OffsetDateTime, time::OffsetDateTime, usize) {
+    let mut first = None;
+    let mut last = None;
+    let mut n = 0;
+    let mut cursor: Option<String> = None;
+    loop {
+        let page = store.list(&JobFilter::default(), 100, cursor.as_deref()).await.unwrap();
+        for m in &page.items {
+            if m.state == JobState::Succeeded {
+                n += 1;
+            }
+            first = first.min(m.started_at).or(m.started_at);
+            last = last.max(m.finished_at);
+        }
+        match page.next_cursor {
+            Some(c) => cursor = Some(c),
+            None => break,
+        }
+    }
+    (first.unwrap(), last.unwrap(), n)
+}
+
+async fn drain() {
+    let jobs = arg("--jobs", 400.0) as usize;
+    let slots = arg("--slots", 20.0) as usize;
+    let replicas = (arg("--replicas", 1.0) as usize).max(1);
+    let per_replica = (arg("--workers", 1.0) as usize).max(1);
+    let duration = Duration::from_secs_f64(arg("--duration-s", 120.0));
+    let sc = scenario_text(slots);
+    let threads = replicas * per_replica;
+    // A worker gives its solve the cores the replica's other workers leave idle.
+    let per_solve = cores().saturating_sub(per_replica - 1).max(1);
+    let sc2 = sc.clone();
+    let (bare_rate, median_ms) = tokio::task::spawn_blocking(move || bare(&sc2, jobs, threads, per_solve)).await.unwrap();
+
+    let mut cluster = None;
+    let database_url = if flag("--postgres") {
+        let c = pg::PgCluster::start_with("shared_preload_libraries = 'pg_stat_statements'");
+        let url = c.url();
+        cluster = Some(c);
+        Some(url)
+    } else {
+        text_arg("--database-url")
+    };
+    let tmp = std::env::temp_dir().join(format!("isac-loadtest-{}", std::process::id()));
+    let data_dir = text_arg("--data-dir").unwrap_or_else(|| tmp.display().to_string());
+    let admin = match &database_url {
+        Some(url) => {
+            let (client, conn) = tokio_postgres::connect(url, tokio_postgres::NoTls).await.expect("admin connection");
+            tokio::spawn(conn);
+            Some(client)
+        }
+        None => None,
+    };
+
+    // Fill the queue straight into the store.
+    let store = match &database_url {
+        Some(url) => PgDriver::store(url).await.expect("connect"),
+        None => SqliteDriver::store(&data_dir).expect("open the data dir"),
+    };
+    if let Some(a) = &admin {
+        a.batch_execute("CREATE EXTENSION IF NOT EXISTS pg_stat_statements; SELECT pg_stat_statements_reset();").await.unwrap();
+    }
+    let scenario = serde_json::to_string(&parse_scenario(&sc).unwrap()).unwrap();
+    let t_fill = Instant::now();
+    for _ in 0..jobs {
+        let job = NewJob {
+            id: uuid::Uuid::new_v4(),
+            scenario_json: scenario.clone(),
+            priority: Priority::Normal,
+            request_id: None,
+            client: Some("loadtest".into()),
+            idempotency: None,
+            sweep: None,
+            deadline_in: None,
+        };
+        store.insert(job, Admission { queue_capacity: 100_000, per_client: 100_000 }).await.expect("insert");
+    }
+    let fill_s = t_fill.elapsed().as_secs_f64();
+    drop(store);
+    tokio::time::sleep(Duration::from_millis(1500)).await; // the statistics settle
+    let before = match &admin {
+        Some(a) => Some(pg_counts(a).await),
+        None => None,
+    };
+    let pg_pid = cluster.as_ref().and_then(|c| c.postmaster_pid());
+    let cpu0 = cpu_s("self");
+    let pg0 = pg_pid.map(pg_cpu_s).unwrap_or(0.0);
+
+    let config = Config {
+        addr: "127.0.0.1:0".into(),
+        workers: per_replica,
+        queue_capacity: jobs.max(64),
+        client_queue_share: 1.0,
+        data_dir: data_dir.clone(),
+        database_url: database_url.clone(),
+        ..Config::default()
+    };
+    let mut servers = Vec::new();
+    for _ in 0..replicas {
+        servers.push(service::spawn(config.clone()).await.expect("server starts"));
+    }
+    let t = Instant::now();
+    loop {
+        let counts = servers[0].state.store.counts().await.unwrap();
+        let open = counts[&JobState::Queued] + counts[&JobState::Running];
+        if open == 0 || t.elapsed() > duration {
+            break;
+        }
+        tokio::time::sleep(Duration::from_millis(100)).await;
+    }
+    let cpu = cpu_s("self") - cpu0;
+    let pg_cpu = pg_pid.map(pg_cpu_s).unwrap_or(0.0) - pg0;
+    let (first, last, done) = window(&servers[0].state.store).await;
+    let window_s = (last - first).as_seconds_f64();
+    let rate = done as f64 / window_s;
+    for s in servers {
+        s.shutdown().await;
+    }
+    tokio::time::sleep(Duration::from_millis(1500)).await;
+
+    let store_name = match &database_url {
+        Some(_) => "PostgreSQL".to_string(),
+        None => format!("SQLite file `{data_dir}`"),
+    };
+    println!("store: {store_name}; {replicas} replica(s) × {per_replica} worker(s); {jobs} jobs, LoS S = {slots}");
+    println!("bare solver: {bare_rate:.1} solves/s on {threads} thread(s) ({per_solve} per solve), median solve_ms {median_ms:.2}");
+    println!("queue filled in {fill_s:.2} s ({:.0} inserts/s)", jobs as f64 / fill_s);
+    println!(
+        "drained: {done} jobs in {window_s:.2} s (first start to last finish): {rate:.1} jobs/s = {:.1}% of bare, {:.2} ms per job",
+        100.0 * rate / bare_rate,
+        1e3 / rate
+    );
+    println!(
+        "CPU in the drain: replicas {cpu:.2} s ({:.1} jobs per replica-CPU-second), PostgreSQL {pg_cpu:.2} s",
+        done as f64 / cpu.max(1e-9)
+    );
+    if let (Some(a), Some(before)) = (&admin, before) {
+        let after = pg_counts(a).await;
+        let n = jobs as f64;
+        println!("statements per job (insert included; measured from the fill through the drain):");
+        let mut lifecycle = 0i64;
+        for (kind, total) in &after.statements {
+            if *kind == "measurement" || *kind == "counts (the load test's poll)" {
+                continue;
+            }
+            lifecycle += total;
+            println!("  {kind:40} {:7.2}   ({total})", *total as f64 / n);
+        }
+        println!("  {:40} {:7.2}", "all", lifecycle as f64 / n);
+        println!("commits per job in the drain: {:.2}", (after.commits - before.commits) as f64 / n);
+        for (table, (ins, upd)) in &after.rows {
+            let (i0, u0) = before.rows.get(table).copied().unwrap_or((0, 0));
+            println!("  {table:12} rows per job: inserted {:.2} ({:.2} in the drain), updated {:.2}", *ins as f64 / n, (ins - i0) as f64 / n, (upd - u0) as f64 / n);
+        }
+        let ev = a.query_one("SELECT COUNT(*) FROM job_events", &[]).await.unwrap();
+        println!("event rows per job: {:.2}", ev.get::<_, i64>(0) as f64 / n);
+    }
+    drop(admin);
+    drop(cluster);
+    if text_arg("--data-dir").is_none() {
+        let _ = std::fs::remove_dir_all(&tmp);
+    }
+}
+
 #[tokio::main(flavor = "multi_thread", worker_threads = 2)]
 async fn main() {
+    if flag("--http") {
+        http_load().await
+    } else {
+        drain().await
+    }
+}
+
+async fn http_load() {
     let jobs = arg("--jobs", 400.0) as usize;
     let concurrency = arg("--concurrency", 16.0) as usize;
     let duration = Duration::from_secs_f64(arg("--duration-s", 60.0));
@@ -120,7 +442,7 @@ async fn main() {
     let bases: Vec<String> = servers.iter().map(|s| s.url()).collect();
     let base = bases[0].clone();
     let client = reqwest::Client::builder().timeout(Duration::from_secs(30)).build().unwrap();
-    let body: serde_json::Value = serde_json::from_str(SCENARIO).unwrap();
+    let body: serde_json::Value = serde_json::from_str(&scenario_text(10)).unwrap();
 
     let start = Instant::now();
     let deadline = start + duration;

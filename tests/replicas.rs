@@ -5,84 +5,13 @@
 
 mod common;
 
-use std::io::{BufRead, BufReader};
-use std::process::{Child, Command, Stdio};
 use std::time::{Duration, Instant};
 
 use common::jobs::{client, job, slow, small, submit_ok, wait_state};
 use common::pg::PgCluster;
+use common::replica::{gauge, Replica};
 use reqwest::StatusCode;
 use serde_json::Value;
-
-/// One `isac-uav serve` process.
-struct Replica {
-    child: Child,
-    base: String,
-}
-
-impl Replica {
-    fn start(url: &str, extra: &[&str]) -> Replica {
-        Replica::start_as(&["serve", "--addr", "127.0.0.1:0"], url, extra)
-    }
-
-    fn start_as(command: &[&str], url: &str, extra: &[&str]) -> Replica {
-        let mut child = Command::new(env!("CARGO_BIN_EXE_isac-uav"))
-            .args(command)
-            .args(["--database-url", url, "--lease-s", "2"])
-            .args(["--queue-capacity", "400", "--client-queue-share", "1", "--shutdown-grace-s", "0.5"])
-            .args(extra)
-            .env("RUST_LOG", "warn")
-            .stdin(Stdio::null())
-            .stdout(Stdio::piped())
-            .stderr(Stdio::null())
-            .spawn()
-            .expect("spawn isac-uav serve");
-        let stdout = child.stdout.take().unwrap();
-        let (tx, rx) = std::sync::mpsc::channel();
-        std::thread::spawn(move || {
-            for line in BufReader::new(stdout).lines().map_while(Result::ok) {
-                if let Some(addr) = line.strip_prefix("listening on ") {
-                    let _ = tx.send(addr.trim().to_string());
-                }
-            }
-        });
-        let addr = rx.recv_timeout(Duration::from_secs(60)).expect("replica prints its address");
-        Replica { child, base: format!("http://{addr}") }
-    }
-
-    fn kill9(&mut self) {
-        let _ = self.child.kill();
-        let _ = self.child.wait();
-    }
-
-    fn sigterm(&mut self) -> Duration {
-        let started = Instant::now();
-        let _ = Command::new("kill").args(["-TERM", &self.child.id().to_string()]).status();
-        let deadline = Instant::now() + Duration::from_secs(20);
-        loop {
-            if let Ok(Some(_)) = self.child.try_wait() {
-                return started.elapsed();
-            }
-            assert!(Instant::now() < deadline, "replica did not exit within 20 s of SIGTERM");
-            std::thread::sleep(Duration::from_millis(20));
-        }
-    }
-}
-
-impl Drop for Replica {
-    fn drop(&mut self) {
-        self.kill9();
-    }
-}
-
-fn gauge(metrics: &str, name: &str) -> u64 {
-    metrics
-        .lines()
-        .find_map(|l| l.strip_prefix(name).and_then(|v| v.strip_prefix(' ')))
-        .and_then(|v| v.trim().parse::<f64>().ok())
-        .map(|v| v as u64)
-        .unwrap_or(0)
-}
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn three_replicas_run_every_job_exactly_once() {
@@ -194,7 +123,9 @@ async fn sigterm_gives_running_jobs_back_to_another_replica() {
     assert!(took < Duration::from_secs(10), "SIGTERM took {took:?} with a 0.5 s grace");
     let b = Replica::start(&url, &["--workers", "1"]);
     let j = wait_state(&c, &b.base, &running, Duration::from_secs(40), &["succeeded"]).await;
-    assert_eq!(j["attempts"], 2, "started on A, finished on B: {j}");
+    // Started on A, given back at the shutdown, finished on B: a hand-back is not a crash, so
+    // it does not count as an attempt (issue 16).
+    assert_eq!(j["attempts"], 1, "started on A, finished on B: {j}");
     let q = wait_state(&c, &b.base, &queued, Duration::from_secs(40), &["succeeded"]).await;
     assert_eq!(q["attempts"], 1);
 }

@@ -398,9 +398,34 @@ async fn idempotency_key() {
     let fresh: Value = fresh.json().await.unwrap();
     assert_ne!(fresh["id"], first["id"]);
 
+    // Issue 16: keys belong to their client (its API key, or none), not to everyone: the same
+    // key from a client with an API key is its own job, replayed for that client only.
+    let as_other = |body: Value| {
+        let (client, base) = (client.clone(), base.clone());
+        async move {
+            client
+                .post(format!("{base}/v1/jobs"))
+                .header("Idempotency-Key", "key-1")
+                .bearer_auth("another-client")
+                .json(&body)
+                .send()
+                .await
+                .unwrap()
+        }
+    };
+    let theirs = as_other(medium()).await;
+    assert_eq!(theirs.status(), StatusCode::ACCEPTED, "another client's key-1 is not ours");
+    let theirs: Value = theirs.json().await.unwrap();
+    assert_ne!(theirs["id"], first["id"]);
+    let replay = as_other(medium()).await;
+    assert_eq!(replay.status(), StatusCode::OK);
+    assert_eq!(replay.json::<Value>().await.unwrap()["id"], theirs["id"]);
+    let ours = post(small(), "key-1").await;
+    assert_eq!(ours.json::<Value>().await.unwrap()["id"], first["id"], "ours is still ours");
+
     let list: Value = client.get(format!("{base}/v1/jobs")).send().await.unwrap().json().await.unwrap();
-    assert_eq!(list["jobs"].as_array().unwrap().len(), 2);
-    for id in [&first["id"], &fresh["id"]] {
+    assert_eq!(list["jobs"].as_array().unwrap().len(), 3, "key-1 (ours), key-2, key-1 (theirs)");
+    for id in [&first["id"], &fresh["id"], &theirs["id"]] {
         wait_done(&client, &base, id.as_str().unwrap(), Duration::from_secs(30)).await;
     }
 }

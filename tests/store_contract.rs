@@ -344,6 +344,18 @@ async fn idempotency(repo: Repo) {
         other => panic!("expected Existing, got {other:?}"),
     }
     assert!(repo.get_meta(again_id).await.unwrap().is_none(), "no second row");
+    // Keys belong to their client (issue 16: they were global): another API key's `key-1`, with
+    // another body, is another job.
+    let theirs = IdempotencyKey { scope: idempotency_scope(Some("their-api-key")), ..key("key-1", "fp-2") };
+    let theirs_id = insert_new(&repo, NewJob { idempotency: Some(theirs.clone()), ..new_job(Priority::Normal) }).await.id;
+    assert_ne!(theirs_id, first_id);
+    match repo.insert(NewJob { idempotency: Some(theirs), ..new_job(Priority::Normal) }, OPEN).await.unwrap() {
+        Inserted::Existing { job, same_request: true } => assert_eq!(job.id, theirs_id),
+        other => panic!("expected their job, got {other:?}"),
+    }
+    assert_ne!(idempotency_scope(Some("a")), idempotency_scope(Some("b")));
+    assert_ne!(idempotency_scope(Some("a")), idempotency_scope(None));
+    assert!(!idempotency_scope(Some("secret-key")).contains("secret"), "the scope does not hold the key");
     // An existing key wins even over a full queue.
     let full = Admission { queue_capacity: 0, per_client: 0 };
     let dup = NewJob { idempotency: Some(key("key-1", "fp-1")), ..new_job(Priority::Normal) };
@@ -373,7 +385,7 @@ async fn idempotency(repo: Repo) {
         }
     }
     assert_eq!((new, ids.len()), (1, 1), "one insert wins, the others see its job");
-    assert_eq!(repo.counts().await.unwrap()[&JobState::Queued], 2);
+    assert_eq!(repo.counts().await.unwrap()[&JobState::Queued], 3);
 }
 
 async fn claim_order(repo: Repo) {
@@ -440,6 +452,29 @@ async fn reap_and_attempts(repo: Repo) {
     assert_eq!(repo.reap(3, HOUR, false).await.unwrap(), Reaped::default());
     assert_eq!(repo.reap(3, HOUR, true).await.unwrap(), Reaped { requeued: vec![c.claim.job], failed: vec![] });
     assert_eq!(claim(&repo, "r2").await.attempt, 2);
+}
+
+/// Issue 16: a claim never checked `--max-attempts`. A job that already crashed as often as the
+/// claimant allows is failed, with the reason, and the claim takes the next job.
+async fn claim_refuses_past_max_attempts(repo: Repo) {
+    let id = queued(&repo, 1, Priority::Normal).await[0];
+    for crash in 1..=2u32 {
+        let c = repo.store.claim("r1", Duration::from_millis(1), 10, HOUR).await.unwrap().expect("claim");
+        assert_eq!((c.claim.job, c.attempt), (id, crash));
+        tokio::time::sleep(Duration::from_millis(20)).await;
+        assert_eq!(repo.reap(10, HOUR, false).await.unwrap().requeued, vec![id], "crash {crash}");
+    }
+    let next = queued(&repo, 1, Priority::Normal).await[0];
+    let c = repo.store.claim("r2", LEASE, 2, HOUR).await.unwrap().expect("the next job");
+    assert_eq!((c.claim.job, c.attempt), (next, 1), "the job past the limit is not started");
+    let m = meta(&repo, id).await;
+    assert_eq!((m.state, m.attempts), (JobState::Failed, 2));
+    let why = m.error.unwrap_or_default();
+    assert!(why.contains("2 starts") && why.contains("crash") && why.contains("--max-attempts is 2"), "{why}");
+    assert!(m.finished_at.is_some() && m.expires_at.is_some() && m.lease_owner.is_none());
+    let ev = all_events(&repo, id).await;
+    assert_eq!((ev.last().unwrap().kind, state_of(ev.last().unwrap()).as_str()), (EventKind::Done, "failed"));
+    assert!(repo.store.claim("r2", LEASE, 2, HOUR).await.unwrap().is_none());
 }
 
 async fn finish_writes_everything(repo: Repo) {
@@ -828,6 +863,7 @@ const CASES: &[(&str, Case)] = &[
     ("claim_order", |r| Box::pin(claim_order(r))),
     ("lease_ownership", |r| Box::pin(lease_ownership(r))),
     ("reap_and_attempts", |r| Box::pin(reap_and_attempts(r))),
+    ("claim_refuses_past_max_attempts", |r| Box::pin(claim_refuses_past_max_attempts(r))),
     ("finish_writes_everything", |r| Box::pin(finish_writes_everything(r))),
     ("release_requeues", |r| Box::pin(release_requeues(r))),
     ("cancels", |r| Box::pin(cancels(r))),
@@ -1004,6 +1040,28 @@ async fn postgres_migrations_race_and_rerun() {
     // One LISTEN connection per repo, gone (no leaked task) once the repo is dropped.
     let (admin, conn) = tokio_postgres::connect(&url, tokio_postgres::NoTls).await.expect("admin connection");
     tokio::spawn(conn);
+    // Inserts take no cluster-wide lock (issue 16: each took one advisory lock): under four
+    // concurrent submitters no advisory lock is ever held.
+    let inserters: Vec<_> = (0..4)
+        .map(|i| {
+            let r: Repo = repos[i].clone();
+            tokio::spawn(async move {
+                for _ in 0..50 {
+                    r.insert(client_job(&format!("c{i}")), Admission { queue_capacity: 1000, per_client: 100 }).await.unwrap();
+                }
+            })
+        })
+        .collect();
+    let mut samples = 0;
+    while !inserters.iter().all(|t| t.is_finished()) {
+        let row = admin.query_one("SELECT COUNT(*) FROM pg_locks WHERE locktype = 'advisory'", &[]).await.unwrap();
+        assert_eq!(row.get::<_, i64>(0), 0, "an insert holds an advisory lock");
+        samples += 1;
+    }
+    for t in inserters {
+        t.await.unwrap();
+    }
+    assert!(samples > 10, "the inserts were over before they could be watched ({samples} samples)");
     let listeners = || async {
         let row = admin
             .query_one(
@@ -1031,7 +1089,7 @@ async fn postgres_migrations_race_and_rerun() {
         other => panic!("expected Corrupt, got {other:?}"),
     }
     assert!(matches!(again.get(id).await, Err(StoreError::Corrupt { .. })));
-    assert!(matches!(again.list(&JobFilter::default(), 10, None).await, Err(StoreError::Corrupt { .. })));
+    assert!(matches!(again.list(&JobFilter::default(), 1000, None).await, Err(StoreError::Corrupt { .. })));
     admin.execute("UPDATE jobs SET state = 'running' WHERE id = $1", &[&id.to_string()]).await.unwrap();
     assert_eq!(again.get_meta(id).await.unwrap().unwrap().state, JobState::Running);
     // A bad URL and a closed port are errors, not hangs.

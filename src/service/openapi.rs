@@ -22,8 +22,9 @@ use super::routes::sweeps::{self, SweepList, SweepProgress, SweepRecord};
             **Durability.** Jobs are kept in an embedded SQLite database (`--data-dir`, default `./data`). \
             A 202 from `POST /v1/jobs` is sent only after the job is committed to disk, so it survives a crash; \
             after a restart queued jobs run again in creation order and jobs that were running re-run from \
-            scratch (`attempts` counts the starts). Idempotency keys are stored with the job, so a retry after \
-            a crash returns the original job.\n\n\
+            scratch (`attempts` counts the starts a crash cut off; a graceful shutdown gives its jobs back \
+            without counting). Idempotency keys are stored with the job, per client (its API key, or none), \
+            so a retry after a crash returns the original job.\n\n\
             **Retention.** A finished job (record, result, events, idempotency key) is deleted \
             `--result-ttl` after it finished (default 7 days; `expires_at` in the record) and, when more than \
             `--max-stored-jobs` finished jobs exist (default 10000), the oldest finished ones go first; a \

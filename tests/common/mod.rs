@@ -2,3 +2,5 @@
 
 pub mod jobs;
 pub mod pg;
+pub mod proxy;
+pub mod replica;

@@ -35,6 +35,8 @@ pub struct PgCluster {
     run_as: Option<String>,
     running: bool,
     databases: AtomicU32,
+    /// Lines appended to the configuration (e.g. `shared_preload_libraries`).
+    extra_conf: String,
 }
 
 fn find_bin_dir() -> Option<PathBuf> {
@@ -115,6 +117,11 @@ fn check(what: &str, out: std::io::Result<Output>) -> Output {
 impl PgCluster {
     /// initdb + start; panics (naming the `postgresql` package) if the binaries are missing.
     pub fn start() -> PgCluster {
+        PgCluster::start_with("")
+    }
+
+    /// [`PgCluster::start`] with `extra_conf` appended to its configuration.
+    pub fn start_with(extra_conf: &str) -> PgCluster {
         let bin = find_bin_dir().unwrap_or_else(|| {
             panic!(
                 "PostgreSQL server binaries (initdb, pg_ctl, postgres) not found on PATH, in $PG_BIN or in \
@@ -149,6 +156,7 @@ impl PgCluster {
             run_as,
             running: false,
             databases: AtomicU32::new(0),
+            extra_conf: extra_conf.to_string(),
         };
         check(
             "initdb",
@@ -197,9 +205,11 @@ impl PgCluster {
              fsync = off\n\
              synchronous_commit = off\n\
              full_page_writes = off\n\
-             log_min_messages = warning\n",
+             log_min_messages = warning\n\
+             {extra}\n",
             port = self.port,
-            sock = self.socket_dir.display()
+            sock = self.socket_dir.display(),
+            extra = self.extra_conf
         );
         // postgresql.auto.conf overrides postgresql.conf and is ours to rewrite.
         let path = self.data.join("postgresql.auto.conf");
@@ -311,6 +321,12 @@ impl PgCluster {
 
     pub fn is_running(&self) -> bool {
         self.running
+    }
+
+    /// The server's main process (from `postmaster.pid`), while it runs.
+    pub fn postmaster_pid(&self) -> Option<u32> {
+        let text = std::fs::read_to_string(self.data.join("postmaster.pid")).ok()?;
+        text.lines().next()?.trim().parse().ok()
     }
 }
 

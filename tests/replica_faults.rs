@@ -1,0 +1,343 @@
+//! Real faults against real `isac-uav` processes on a real (throwaway) PostgreSQL: a replica's
+//! clock skewed ±30 s (Debian's libfaketime), a replica cut off from the database by a TCP proxy
+//! the test controls while it keeps running, a replica paused with SIGSTOP past its lease,
+//! PostgreSQL restarted under 200 jobs, SIGTERM at several offsets around a job's end, DELETEs
+//! racing claims, and an event stream whose store goes away.
+//!
+//! In each, every acknowledged job runs to completion exactly once and no result or event is
+//! written by a stale run. Traffic is loopback only; every wait is bounded. The first five are
+//! the defects of issue 16 (`ISAC_UAV_TEST_BIN=<older build>` shows them failing there).
+
+mod common;
+
+use std::path::PathBuf;
+use std::time::{Duration, Instant};
+
+use common::jobs::{client, slow, small, submit_ok, wait_state};
+use common::pg::PgCluster;
+use common::proxy::Proxy;
+use common::replica::{gauge, Launch, Replica};
+use reqwest::{Client, StatusCode};
+use serde_json::{json, Value};
+use time::format_description::well_known::Rfc3339;
+use time::OffsetDateTime;
+
+/// libfaketime's multi-threaded preload library (Debian package `faketime`).
+fn faketime_lib() -> PathBuf {
+    let found = std::fs::read_dir("/usr/lib")
+        .into_iter()
+        .flatten()
+        .flatten()
+        .map(|e| e.path().join("faketime/libfaketimeMT.so.1"))
+        .chain([PathBuf::from("/usr/lib/faketime/libfaketimeMT.so.1")])
+        .find(|p| p.is_file());
+    found.unwrap_or_else(|| panic!("libfaketimeMT.so.1 not found: install the Debian package `faketime` (apt-get install -y faketime)"))
+}
+
+fn time_of(v: &Value) -> OffsetDateTime {
+    OffsetDateTime::parse(v.as_str().unwrap_or_else(|| panic!("not a time: {v}")), &Rfc3339).unwrap()
+}
+
+/// Every event of a finished job, through SSE: (event, data).
+async fn events(c: &Client, base: &str, id: &str) -> Vec<(String, Value)> {
+    let mut resp = c.get(format!("{base}/v1/jobs/{id}/events")).send().await.unwrap();
+    assert_eq!(resp.status(), StatusCode::OK);
+    let mut text = String::new();
+    let until = Instant::now() + Duration::from_secs(20);
+    while !text.contains("event: done") {
+        assert!(Instant::now() < until, "no done event: {text}");
+        match tokio::time::timeout(Duration::from_secs(10), resp.chunk()).await {
+            Ok(Ok(Some(chunk))) => text.push_str(&String::from_utf8_lossy(&chunk)),
+            Ok(Ok(None)) => break,
+            other => panic!("event stream failed: {other:?}"),
+        }
+    }
+    let mut out = Vec::new();
+    for block in text.split("\n\n") {
+        let mut event = String::new();
+        let mut data = String::new();
+        for line in block.lines() {
+            if let Some(v) = line.strip_prefix("event:") {
+                event = v.trim().to_string();
+            } else if let Some(v) = line.strip_prefix("data:") {
+                data.push_str(v.trim());
+            }
+        }
+        if !event.is_empty() {
+            out.push((event, serde_json::from_str(&data).unwrap_or(Value::Null)));
+        }
+    }
+    out
+}
+
+/// The job's events say one run wrote its end: one `done`, and after the last `running` only
+/// that run's progress, its iterations increasing.
+fn one_run_wrote_the_end(events: &[(String, Value)]) {
+    let dones = events.iter().filter(|(e, _)| e == "done").count();
+    assert_eq!(dones, 1, "one done: {events:?}");
+    let last_start = events.iter().rposition(|(e, d)| e == "state" && d["state"] == "running").expect("a start");
+    let its: Vec<u64> =
+        events[last_start..].iter().filter(|(e, _)| e == "progress").map(|(_, d)| d["iteration"].as_u64().unwrap()).collect();
+    assert!(its.windows(2).all(|w| w[1] > w[0]), "progress of two runs after the last start: {its:?}");
+}
+
+/// The result was computed by the run the record shows: its solve took no longer than that
+/// run's start to finish.
+fn result_is_of_the_last_run(j: &Value) {
+    let run_ms = (time_of(&j["finished_at"]) - time_of(&j["started_at"])).as_seconds_f64() * 1e3;
+    let solve_ms = j["result"]["solve_ms"].as_f64().expect("a result");
+    assert!(solve_ms <= run_ms + 500.0, "solve_ms {solve_ms} of a run longer than the record's {run_ms} ms: {j}");
+}
+
+/// Defect 1: leases were written with the owner's clock and checked with the reaper's. An
+/// API-only replica 30 s ahead reaped a healthy worker's job until it failed, a worker 30 s
+/// behind had its jobs reaped at once, and a +30 s insert pushed `created_at` ahead of
+/// `started_at`. Now every time is the database's.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_skewed_clock_on_a_replica_changes_nothing() {
+    let lib = faketime_lib();
+    let lib = lib.to_str().unwrap();
+    let pg = PgCluster::start();
+    let url = pg.url();
+    let skewed = |offset: &'static str| -> Vec<(&'static str, String)> {
+        vec![("LD_PRELOAD", lib.to_string()), ("FAKETIME", offset.to_string()), ("FAKETIME_DONT_FAKE_MONOTONIC", "1".into())]
+    };
+    let ahead = skewed("+30s");
+    let ahead_env: Vec<(&str, &str)> = ahead.iter().map(|(k, v)| (*k, v.as_str())).collect();
+    let api_ahead = Replica::launch(Launch {
+        command: &["serve", "--addr", "127.0.0.1:0"],
+        url: &url,
+        args: &["--api-only", "--lease-s", "3"],
+        env: &ahead_env,
+    });
+    let mut worker = Replica::start(&url, &["--workers", "1", "--lease-s", "3"]);
+    let c = client();
+
+    let t0 = OffsetDateTime::now_utc();
+    let id = submit_ok(&c, &api_ahead.base, &slow(6.0)).await;
+    let j = wait_state(&c, &api_ahead.base, &id, Duration::from_secs(40), &["succeeded", "failed"]).await;
+    assert_eq!(j["state"], "succeeded", "the +30 s replica's reaper took a healthy job: {j}");
+    assert_eq!(j["attempts"], 1, "reaped and run again: {j}");
+    let created = time_of(&j["created_at"]);
+    assert!((created - t0).whole_seconds().abs() <= 5, "created_at {created} is not the database's time ({t0})");
+    assert!(time_of(&j["started_at"]) >= created, "started before it was created: {j}");
+
+    // A worker 30 s behind, with the +30 s replica reaping.
+    worker.kill9();
+    let behind = skewed("-30s");
+    let behind_env: Vec<(&str, &str)> = behind.iter().map(|(k, v)| (*k, v.as_str())).collect();
+    let worker_behind = Replica::launch(Launch {
+        command: &["serve", "--addr", "127.0.0.1:0"],
+        url: &url,
+        args: &["--workers", "1", "--lease-s", "3"],
+        env: &behind_env,
+    });
+    let id = submit_ok(&c, &worker_behind.base, &slow(5.0)).await;
+    let j = wait_state(&c, &api_ahead.base, &id, Duration::from_secs(40), &["succeeded", "failed"]).await;
+    assert_eq!(j["state"], "succeeded", "{j}");
+    assert_eq!(j["attempts"], 1, "the -30 s worker's lease looked expired to the others: {j}");
+    let m = c.get(format!("{}/metrics", worker_behind.base)).send().await.unwrap().text().await.unwrap();
+    assert_eq!(gauge(&m, "isac_uav_jobs_started_total"), 1);
+}
+
+/// Defect 2: a replica with two workers, cut off from PostgreSQL while it ran a job, got the job
+/// back on its second worker after another replica requeued it, while the first run went on;
+/// both passed the owner check (the owner name is the process's) and the stale run wrote
+/// progress and the result. Now every write names its claim.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_replica_cut_off_from_postgres_never_runs_a_job_twice() {
+    let pg = PgCluster::start();
+    let url = pg.url();
+    let db = url.rsplit('/').next().unwrap().to_string();
+    let proxy = Proxy::start(format!("127.0.0.1:{}", pg.port()).parse().unwrap()).await;
+    let via_proxy = format!("postgres://postgres@{}/{db}", proxy.addr);
+    let cut_off = Replica::start(&via_proxy, &["--workers", "2", "--lease-s", "1.5"]);
+    let reaper = Replica::start(&url, &["--api-only", "--lease-s", "1"]);
+    let c = client();
+    let id = submit_ok(&c, &reaper.base, &slow(8.0)).await;
+    wait_state(&c, &reaper.base, &id, Duration::from_secs(30), &["running"]).await;
+    tokio::time::sleep(Duration::from_millis(500)).await;
+    proxy.cut();
+    // Past the lease: the other replica requeues the job.
+    let requeued = wait_state(&c, &reaper.base, &id, Duration::from_secs(20), &["queued"]).await;
+    assert_eq!(requeued["attempts"], 1);
+    tokio::time::sleep(Duration::from_millis(500)).await;
+    proxy.restore();
+    let j = wait_state(&c, &reaper.base, &id, Duration::from_secs(60), &["succeeded", "failed", "cancelled"]).await;
+    assert_eq!(j["state"], "succeeded", "{j}");
+    assert_eq!(j["attempts"], 2, "one crash-equivalent (the lost lease), one run to the end: {j}");
+    result_is_of_the_last_run(&j);
+    one_run_wrote_the_end(&events(&c, &reaper.base, &id).await);
+    let m = c.get(format!("{}/metrics", cut_off.base)).send().await.unwrap().text().await.unwrap();
+    assert_eq!(gauge(&m, "isac_uav_jobs_started_total"), 2, "the cut-off replica ran it again itself");
+}
+
+/// Defect 3: a SIGTERM that came just after the solver finished (or in the last round trip)
+/// ended the job `cancelled`, a final state, though no one sent a DELETE. Now a job whose solver
+/// finished is recorded `succeeded`; one stopped by the shutdown goes back to the queue.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn sigterm_around_a_jobs_end_never_cancels_it() {
+    let pg = PgCluster::start();
+    let url = pg.url();
+    let api = Replica::start(&url, &["--api-only"]);
+    let c = client();
+    let mut requeued = Vec::new();
+    for offset_ms in [650u64, 750, 800, 830, 860, 900, 1000] {
+        let mut worker = Replica::start(&url, &["--workers", "1", "--shutdown-grace-s", "0"]);
+        let id = submit_ok(&c, &api.base, &slow(0.8)).await;
+        wait_state(&c, &api.base, &id, Duration::from_secs(30), &["running"]).await;
+        tokio::time::sleep(Duration::from_millis(offset_ms)).await;
+        worker.sigterm();
+        let j = c.get(format!("{}/v1/jobs/{id}", api.base)).send().await.unwrap().json::<Value>().await.unwrap();
+        match j["state"].as_str().unwrap() {
+            "succeeded" => assert!(j["result"].is_object(), "{offset_ms} ms: {j}"),
+            "queued" => {
+                assert_eq!(j["attempts"], 0, "{offset_ms} ms: a hand-back is not an attempt: {j}");
+                assert!(j.get("result").is_none(), "{offset_ms} ms: {j}");
+                requeued.push(id);
+            }
+            other => panic!("{offset_ms} ms after the start, SIGTERM left the job {other}: {j}"),
+        }
+    }
+    // The jobs given back run again to the end.
+    let _worker = Replica::start(&url, &["--workers", "1"]);
+    for id in &requeued {
+        let j = wait_state(&c, &api.base, id, Duration::from_secs(30), &["succeeded"]).await;
+        assert_eq!(j["attempts"], 1, "{j}");
+    }
+}
+
+/// Defect 4: an SSE stream whose store went away just ended, like a finished job's. Now it
+/// ends with an `error` event carrying a `store-unavailable` problem.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn an_event_stream_ends_with_an_error_when_the_store_goes() {
+    let mut pg = PgCluster::start();
+    let url = pg.url();
+    let api = Replica::start(&url, &["--api-only"]);
+    let c = client();
+    let id = submit_ok(&c, &api.base, &small()).await;
+    let mut stream = c.get(format!("{}/v1/jobs/{id}/events", api.base)).send().await.unwrap();
+    assert_eq!(stream.status(), StatusCode::OK);
+    let mut text = String::new();
+    while !text.contains("event: state") {
+        match tokio::time::timeout(Duration::from_secs(10), stream.chunk()).await {
+            Ok(Ok(Some(chunk))) => text.push_str(&String::from_utf8_lossy(&chunk)),
+            other => panic!("no queued event: {other:?} {text}"),
+        }
+    }
+    tokio::task::block_in_place(|| pg.stop());
+    let until = Instant::now() + Duration::from_secs(30);
+    loop {
+        assert!(Instant::now() < until, "the stream neither failed visibly nor ended: {text}");
+        match tokio::time::timeout(Duration::from_secs(15), stream.chunk()).await {
+            Ok(Ok(Some(chunk))) => text.push_str(&String::from_utf8_lossy(&chunk)),
+            Ok(Ok(None)) | Ok(Err(_)) => break,
+            Err(_) => panic!("the stream hung after the store went: {text}"),
+        }
+    }
+    assert!(text.contains("event: error"), "the stream ended without saying why: {text}");
+    let data = text.split("event: error").nth(1).and_then(|t| t.lines().find_map(|l| l.strip_prefix("data:"))).unwrap();
+    let problem: Value = serde_json::from_str(data.trim()).unwrap();
+    assert!(problem["type"].as_str().unwrap().ends_with("store-unavailable"), "{problem}");
+    assert!(!text.contains("event: done"), "{text}");
+}
+
+/// Defect 5: `finish` ignored the cancel flag it read, so a DELETE answered 202 while a worker
+/// was finishing a fast job could still end `succeeded`. Now 202 always ends `cancelled` (with
+/// the result the run has); a 200 says what the job already was.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_delete_answered_202_always_ends_cancelled() {
+    let pg = PgCluster::start();
+    let url = pg.url();
+    let api = Replica::start(&url, &["--api-only"]);
+    let _worker = Replica::start(&url, &["--workers", "1"]);
+    let c = client();
+    let fast = json!({"channel": {"model": "los"}, "time": {"slots": 8}, "solver": {"upper_bound": false}});
+    let mut accepted = 0;
+    for i in 0..50u64 {
+        let id = submit_ok(&c, &api.base, &fast).await;
+        tokio::time::sleep(Duration::from_micros(200 * (i % 25))).await;
+        let resp = c.delete(format!("{}/v1/jobs/{id}", api.base)).send().await.unwrap();
+        let status = resp.status();
+        let answered: Value = resp.json().await.unwrap();
+        let j = wait_state(&c, &api.base, &id, Duration::from_secs(30), &["succeeded", "failed", "cancelled"]).await;
+        match status {
+            StatusCode::ACCEPTED => {
+                accepted += 1;
+                assert_eq!(j["state"], "cancelled", "DELETE answered 202, the job ended {}: {j}", j["state"]);
+                assert!(j["result"].is_object(), "a cancelled run keeps its result: {j}");
+            }
+            StatusCode::OK => assert_eq!(j["state"], answered["state"], "answered {answered}, ended {j}"),
+            other => panic!("DELETE answered {other}"),
+        }
+    }
+    eprintln!("{accepted} of 50 DELETEs reached a running job");
+}
+
+/// Held: a replica paused (SIGSTOP) past its lease loses the job to another; resumed, it writes
+/// nothing more: one run writes the end, `attempts` 2, one `done`.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_replica_paused_past_its_lease_writes_nothing_after_the_hand_over() {
+    let pg = PgCluster::start();
+    let url = pg.url();
+    let paused = Replica::start(&url, &["--workers", "1"]);
+    let c = client();
+    let id = submit_ok(&c, &paused.base, &slow(5.0)).await;
+    wait_state(&c, &paused.base, &id, Duration::from_secs(30), &["running"]).await;
+    tokio::time::sleep(Duration::from_millis(600)).await;
+    paused.signal("STOP");
+    let other = Replica::start(&url, &["--workers", "1"]);
+    // The lease (2 s) runs out; the other replica requeues the job and runs it.
+    let again = c.get(format!("{}/v1/jobs/{id}?wait_ms=100", other.base)).send().await.unwrap();
+    assert_eq!(again.status(), StatusCode::OK);
+    let until = Instant::now() + Duration::from_secs(30);
+    loop {
+        let m = c.get(format!("{}/metrics", other.base)).send().await.unwrap().text().await.unwrap();
+        if gauge(&m, "isac_uav_jobs_started_total") == 1 {
+            break;
+        }
+        assert!(Instant::now() < until, "the other replica never took the job over");
+        tokio::time::sleep(Duration::from_millis(100)).await;
+    }
+    paused.signal("CONT");
+    let j = wait_state(&c, &other.base, &id, Duration::from_secs(40), &["succeeded", "failed", "cancelled"]).await;
+    assert_eq!(j["state"], "succeeded", "{j}");
+    assert_eq!(j["attempts"], 2, "{j}");
+    result_is_of_the_last_run(&j);
+    one_run_wrote_the_end(&events(&c, &other.base, &id).await);
+}
+
+/// Held: PostgreSQL restarted under 200 jobs on two replicas: every job ends `succeeded`, with
+/// one `done`, and a start counts for each crash-equivalent only.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn postgres_restart_under_200_jobs_runs_each_once() {
+    let mut pg = PgCluster::start();
+    let url = pg.url();
+    let replicas = [Replica::start(&url, &["--workers", "1"]), Replica::start(&url, &["--workers", "1"])];
+    let c = client();
+    let mut ids = Vec::new();
+    for i in 0..200 {
+        ids.push(submit_ok(&c, &replicas[i % 2].base, &small()).await);
+    }
+    tokio::task::block_in_place(|| {
+        pg.stop();
+        std::thread::sleep(Duration::from_secs(2));
+        pg.start_again();
+    });
+    let mut extra_starts = 0;
+    for id in &ids {
+        let j = wait_state(&c, &replicas[0].base, id, Duration::from_secs(90), &["succeeded", "failed", "cancelled"]).await;
+        assert_eq!(j["state"], "succeeded", "{j}");
+        assert!(j["result"].is_object());
+        extra_starts += j["attempts"].as_u64().unwrap() - 1;
+    }
+    let mut starts = 0;
+    for r in &replicas {
+        let m = c.get(format!("{}/metrics", r.base)).send().await.unwrap().text().await.unwrap();
+        starts += gauge(&m, "isac_uav_jobs_started_total");
+    }
+    assert_eq!(starts, 200 + extra_starts, "a start beyond the first only for a run the restart cut off");
+    for id in ids.iter().step_by(20) {
+        one_run_wrote_the_end(&events(&c, &replicas[1].base, id).await);
+    }
+}
