@@ -151,7 +151,8 @@ async fn a_replica_cut_off_from_postgres_never_runs_a_job_twice() {
     let db = url.rsplit('/').next().unwrap().to_string();
     let proxy = Proxy::start(format!("127.0.0.1:{}", pg.port()).parse().unwrap()).await;
     let via_proxy = format!("postgres://postgres@{}/{db}", proxy.addr);
-    let cut_off = Replica::start(&via_proxy, &["--workers", "2", "--lease-s", "1.5"]);
+    // Heartbeats every second; the idle second worker looks at the queue more often than that.
+    let cut_off = Replica::start(&via_proxy, &["--workers", "2", "--lease-s", "3"]);
     let reaper = Replica::start(&url, &["--api-only", "--lease-s", "1"]);
     let c = client();
     let id = submit_ok(&c, &reaper.base, &slow(8.0)).await;
@@ -166,6 +167,7 @@ async fn a_replica_cut_off_from_postgres_never_runs_a_job_twice() {
     let j = wait_state(&c, &reaper.base, &id, Duration::from_secs(60), &["succeeded", "failed", "cancelled"]).await;
     assert_eq!(j["state"], "succeeded", "{j}");
     assert_eq!(j["attempts"], 2, "one crash-equivalent (the lost lease), one run to the end: {j}");
+    tokio::time::sleep(Duration::from_secs(1)).await; // a stale run would write now
     result_is_of_the_last_run(&j);
     one_run_wrote_the_end(&events(&c, &reaper.base, &id).await);
     let m = c.get(format!("{}/metrics", cut_off.base)).send().await.unwrap().text().await.unwrap();
@@ -181,7 +183,7 @@ async fn sigterm_around_a_jobs_end_never_cancels_it() {
     let url = pg.url();
     let api = Replica::start(&url, &["--api-only"]);
     let c = client();
-    let mut requeued = Vec::new();
+    let mut outcomes = Vec::new();
     for offset_ms in [650u64, 750, 800, 830, 860, 900, 1000] {
         let mut worker = Replica::start(&url, &["--workers", "1", "--shutdown-grace-s", "0"]);
         let id = submit_ok(&c, &api.base, &slow(0.8)).await;
@@ -189,6 +191,12 @@ async fn sigterm_around_a_jobs_end_never_cancels_it() {
         tokio::time::sleep(Duration::from_millis(offset_ms)).await;
         worker.sigterm();
         let j = c.get(format!("{}/v1/jobs/{id}", api.base)).send().await.unwrap().json::<Value>().await.unwrap();
+        outcomes.push((offset_ms, id, j));
+    }
+    let cancelled: Vec<u64> = outcomes.iter().filter(|(_, _, j)| j["state"] == "cancelled").map(|(o, _, _)| *o).collect();
+    assert!(cancelled.is_empty(), "no DELETE was sent, yet SIGTERM at {cancelled:?} ms after the start left the job cancelled");
+    let mut requeued = Vec::new();
+    for (offset_ms, id, j) in outcomes {
         match j["state"].as_str().unwrap() {
             "succeeded" => assert!(j["result"].is_object(), "{offset_ms} ms: {j}"),
             "queued" => {

@@ -110,7 +110,7 @@ impl Replica {
 impl Drop for Replica {
     fn drop(&mut self) {
         // A stopped process cannot die of SIGKILL until it is continued.
-        let _ = Command::new("kill").args(["-CONT", &self.child.id().to_string()]).status();
+        let _ = Command::new("kill").args(["-CONT", &self.child.id().to_string()]).stderr(Stdio::null()).status();
         self.kill9();
     }
 }
