@@ -174,6 +174,8 @@ fn pg_cpu_s(postmaster: u32) -> f64 {
 #[derive(Debug, Default, Clone)]
 struct PgCounts {
     statements: BTreeMap<&'static str, i64>,
+    /// Time PostgreSQL spent executing them, ms.
+    exec_ms: BTreeMap<&'static str, f64>,
     commits: i64,
     rows: BTreeMap<String, (i64, i64)>,
 }
@@ -187,12 +189,14 @@ fn kind_of(query: &str) -> &'static str {
         "COMMIT"
     } else if q.contains("INSERT INTO jobs") {
         "insert (job + event + notify)"
-    } else if q.contains("state = 'queued'") && q.contains("SKIP LOCKED") {
+    } else if q.contains("ORDER BY priority DESC") && q.contains("SKIP LOCKED") {
         "lock next queued"
     } else if q.contains("lease_expires_at <") {
         "reaper: lock expired"
+    } else if q.contains("UPDATE jobs SET") && q.contains("AND claim_id =") {
+        "fenced patch, autocommit (finish: row + events + result + notify)"
     } else if q.contains("UPDATE jobs SET") {
-        "patch (row + events + result + notify)"
+        "patch of a locked row (claim: row + event + notify)"
     } else if q.contains("INSERT INTO probe") {
         "readiness probe"
     } else if q.contains("FROM jobs WHERE id = $1 FOR UPDATE") {
@@ -212,7 +216,7 @@ async fn pg_counts(client: &tokio_postgres::Client) -> PgCounts {
     let mut c = PgCounts::default();
     let rows = client
         .query(
-            "SELECT query, calls FROM pg_stat_statements WHERE dbid = (SELECT oid FROM pg_database WHERE datname = current_database())",
+            "SELECT query, calls, total_exec_time FROM pg_stat_statements WHERE dbid = (SELECT oid FROM pg_database WHERE datname = current_database())",
             &[],
         )
         .await
@@ -220,7 +224,12 @@ async fn pg_counts(client: &tokio_postgres::Client) -> PgCounts {
     for r in rows {
         let q: String = r.get(0);
         let n: i64 = r.get(1);
+        let ms: f64 = r.get(2);
         *c.statements.entry(kind_of(&q)).or_default() += n;
+        *c.exec_ms.entry(kind_of(&q)).or_default() += ms;
+        if kind_of(&q) == "other" && std::env::var_os("LOADTEST_SHOW_OTHER").is_some() {
+            eprintln!("other ({n}): {q}");
+        }
     }
     let r = client.query_one("SELECT xact_commit FROM pg_stat_database WHERE datname = current_database()", &[]).await.unwrap();
     c.commits = r.get(0);
@@ -294,6 +303,10 @@ async fn drain() {
     if let Some(a) = &admin {
         a.batch_execute("CREATE EXTENSION IF NOT EXISTS pg_stat_statements; SELECT pg_stat_statements_reset();").await.unwrap();
     }
+    let before = match &admin {
+        Some(a) => Some(pg_counts(a).await),
+        None => None,
+    };
     let scenario = serde_json::to_string(&parse_scenario(&sc).unwrap()).unwrap();
     let t_fill = Instant::now();
     for _ in 0..jobs {
@@ -311,11 +324,6 @@ async fn drain() {
     }
     let fill_s = t_fill.elapsed().as_secs_f64();
     drop(store);
-    tokio::time::sleep(Duration::from_millis(1500)).await; // the statistics settle
-    let before = match &admin {
-        Some(a) => Some(pg_counts(a).await),
-        None => None,
-    };
     let pg_pid = cluster.as_ref().and_then(|c| c.postmaster_pid());
     let cpu0 = cpu_s("self");
     let pg0 = pg_pid.map(pg_cpu_s).unwrap_or(0.0);
@@ -350,7 +358,8 @@ async fn drain() {
     for s in servers {
         s.shutdown().await;
     }
-    tokio::time::sleep(Duration::from_millis(1500)).await;
+    // Backends report their statistics within a second or so of going idle.
+    tokio::time::sleep(Duration::from_millis(2500)).await;
 
     let store_name = match &database_url {
         Some(_) => "PostgreSQL".to_string(),
@@ -378,13 +387,28 @@ async fn drain() {
                 continue;
             }
             lifecycle += total;
-            println!("  {kind:40} {:7.2}   ({total})", *total as f64 / n);
+            let ms = after.exec_ms.get(kind).copied().unwrap_or(0.0);
+            println!("  {kind:40} {:7.2}   ({total}; {:.3} ms executing per job)", *total as f64 / n, ms / n);
         }
         println!("  {:40} {:7.2}", "all", lifecycle as f64 / n);
-        println!("commits per job in the drain: {:.2}", (after.commits - before.commits) as f64 / n);
+        // A transaction is a BEGIN … COMMIT block or a write statement run on its own.
+        let st = |k: &str| after.statements.get(k).copied().unwrap_or(0) as f64 / n;
+        println!(
+            "transactions per job: {:.2} (BEGIN…COMMIT blocks {:.2}, autocommit inserts {:.2}, autocommit fenced patches {:.2}, probes {:.2})",
+            st("COMMIT") + st("insert (job + event + notify)")
+                + st("fenced patch, autocommit (finish: row + events + result + notify)")
+                + st("readiness probe"),
+            st("COMMIT"),
+            st("insert (job + event + notify)"),
+            st("fenced patch, autocommit (finish: row + events + result + notify)"),
+            st("readiness probe")
+        );
+        println!("pg_stat_database.xact_commit grew by {:.2} per job", (after.commits - before.commits) as f64 / n);
         for (table, (ins, upd)) in &after.rows {
             let (i0, u0) = before.rows.get(table).copied().unwrap_or((0, 0));
-            println!("  {table:12} rows per job: inserted {:.2} ({:.2} in the drain), updated {:.2}", *ins as f64 / n, (ins - i0) as f64 / n, (upd - u0) as f64 / n);
+            if ins - i0 + upd - u0 > 0 {
+                println!("  {table:12} rows per job: inserted {:.2}, updated {:.2}", (ins - i0) as f64 / n, (upd - u0) as f64 / n);
+            }
         }
         let ev = a.query_one("SELECT COUNT(*) FROM job_events", &[]).await.unwrap();
         println!("event rows per job: {:.2}", ev.get::<_, i64>(0) as f64 / n);
