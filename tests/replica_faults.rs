@@ -187,8 +187,14 @@ async fn sigterm_around_a_jobs_end_never_cancels_it() {
     for offset_ms in [650u64, 750, 800, 830, 860, 900, 1000] {
         let mut worker = Replica::start(&url, &["--workers", "1", "--shutdown-grace-s", "0"]);
         let id = submit_ok(&c, &api.base, &slow(0.8)).await;
-        wait_state(&c, &api.base, &id, Duration::from_secs(30), &["running"]).await;
-        tokio::time::sleep(Duration::from_millis(offset_ms)).await;
+        // Timed from `started_at` (the database's clock, this machine's): a poll may see the job
+        // only after it started.
+        let seen = wait_state(&c, &api.base, &id, Duration::from_secs(30), &["running", "succeeded", "failed", "cancelled"]).await;
+        let at = time_of(&seen["started_at"]) + Duration::from_millis(offset_ms);
+        let wait = (at - OffsetDateTime::now_utc()).as_seconds_f64();
+        if wait > 0.0 {
+            tokio::time::sleep(Duration::from_secs_f64(wait)).await;
+        }
         worker.sigterm();
         let j = c.get(format!("{}/v1/jobs/{id}", api.base)).send().await.unwrap().json::<Value>().await.unwrap();
         outcomes.push((offset_ms, id, j));
