@@ -10,6 +10,7 @@ pub mod channel;
 pub mod cli;
 pub mod model;
 pub mod plot;
+pub mod progress;
 pub mod reproduce;
 pub mod service;
 pub mod solver;

@@ -14,6 +14,7 @@ use serde_json::Value;
 use utoipa::ToSchema;
 
 use crate::model::{parse_scenario_value, Algorithm, FieldError, Scenario, ScenarioError};
+use crate::progress::{NoProgress, Progress};
 use crate::solver::{solve, Control, NoObserver, ReportOptions, SolveResult, Status};
 
 /// Most points one sweep may have (values × algorithms).
@@ -88,6 +89,13 @@ impl PlannedPoint {
 pub struct SweepPlan {
     pub parameter: String,
     pub points: Vec<PlannedPoint>,
+}
+
+impl SweepPlan {
+    /// Solves the plan makes: every realization of every point.
+    pub fn solves(&self) -> usize {
+        self.points.iter().map(|p| p.realizations.max(1)).sum()
+    }
 }
 
 /// One point of a finished sweep.
@@ -477,13 +485,21 @@ pub fn run_point(point: &PlannedPoint, control: &Control) -> SweepPoint {
 /// time (independent solves parallelise better than the inside of one solve); results in plan
 /// order, each point aggregated from its seeds in seed order.
 pub fn run_offline(plan: &SweepPlan, threads: usize) -> SweepResult {
+    run_offline_with(plan, threads, &NoProgress)
+}
+
+/// [`run_offline`], telling `progress` as each solve starts and ends (the command line's bar).
+pub fn run_offline_with(plan: &SweepPlan, threads: usize, progress: &dyn Progress) -> SweepResult {
     let tasks: Vec<(usize, usize)> =
         plan.points.iter().enumerate().flat_map(|(i, p)| (0..p.realizations.max(1)).map(move |r| (i, r))).collect();
     let runs = crate::solver::parallel_map(tasks.len(), threads, |t| {
         let (i, r) = tasks[t];
         let p = &plan.points[i];
+        progress.solve_started(format_args!("{} = {} · {} · seed {}", plan.parameter, p.value, p.algorithm.as_str(), p.seed(r)));
         let control = Control::new(p.scenario.solver.time_limit_s);
-        run_seed(p, r, &control)
+        let run = run_seed(p, r, &control);
+        progress.solve_finished();
+        run
     });
     let mut runs = runs.into_iter();
     let points = plan
