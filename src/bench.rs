@@ -2,15 +2,21 @@
 //!
 //! Each case is solved `repeats` times after one warm-up; the median is reported together
 //! with the objective and iteration count, so a speed-up that changes the answer is visible.
-
+//! At a terminal a progress bar over every solve (warm-ups included) runs on stderr.
 
 /// `println!` for a benchmark that streams its table: when stdout is closed
-/// (`isac-uav bench | head`) the run ends quietly, as Unix tools do, instead of panicking.
+/// (`isac-uav bench | head`) the run ends quietly, as Unix tools do, instead of panicking. The
+/// progress bar is lifted while the line is written, so the two do not tear each other when
+/// stdout and stderr are the same terminal.
 macro_rules! out {
-    ($($arg:tt)*) => {{
+    ($bar:expr) => { out!($bar, "") };
+    ($bar:expr, $($arg:tt)*) => {{
         use std::io::Write as _;
-        let mut stdout = std::io::stdout().lock();
-        if writeln!(stdout, $($arg)*).and_then(|()| stdout.flush()).is_err() {
+        let written = $bar.suspend(|| {
+            let mut stdout = std::io::stdout().lock();
+            writeln!(stdout, $($arg)*).and_then(|()| stdout.flush())
+        });
+        if written.is_err() {
             std::process::exit(0);
         }
     }};
@@ -20,6 +26,7 @@ use std::process::ExitCode;
 use std::time::Instant;
 
 use crate::model::parse_scenario;
+use crate::progress::{Progress, SolvesBar};
 use crate::solver::{solve, Control, NoObserver, ReportOptions, SolveResult};
 
 #[derive(Debug, Clone, clap::Args)]
@@ -42,6 +49,8 @@ pub struct BenchArgs {
     /// Random multi-device layouts per row of the bound-gap table (0 skips it).
     #[arg(long, default_value_t = 30)]
     pub gap_layouts: usize,
+    #[command(flatten)]
+    pub quiet: crate::cli::QuietArg,
 }
 
 struct Timing {
@@ -50,23 +59,32 @@ struct Timing {
     result: SolveResult,
 }
 
-fn time_case(text: &str, repeats: usize, threads: usize) -> Timing {
+/// Solves one [`time_case`] makes: a warm-up and at least one timed run.
+fn solves_per_case(repeats: usize) -> usize {
+    1 + repeats.max(1)
+}
+
+fn time_case(bar: &SolvesBar, label: &str, text: &str, repeats: usize, threads: usize) -> Timing {
     let sc = parse_scenario(text).expect("benchmark scenarios are valid");
-    let run = || {
+    let run = |i: usize| {
+        bar.solve_started(format_args!("{label} · {}", if i == 0 { "warm-up".to_string() } else { format!("run {i}/{}", repeats.max(1)) }));
         let control = Control::new(sc.solver.time_limit_s).with_threads(threads);
         let t = Instant::now();
         let r = solve(&sc, &control, &mut NoObserver, ReportOptions::default());
-        (t.elapsed().as_secs_f64() * 1e3, r)
+        let ms = t.elapsed().as_secs_f64() * 1e3;
+        bar.solve_finished();
+        (ms, r)
     };
-    let (_, result) = run();
-    let mut ms: Vec<f64> = (0..repeats.max(1)).map(|_| run().0).collect();
+    let (_, result) = run(0);
+    let mut ms: Vec<f64> = (1..solves_per_case(repeats)).map(|i| run(i).0).collect();
     ms.sort_by(f64::total_cmp);
     Timing { median_ms: ms[ms.len() / 2], min_ms: ms[0], result }
 }
 
-fn row(name: &str, t: &Timing) {
+fn row(bar: &SolvesBar, name: &str, t: &Timing) {
     let r = &t.result;
     out!(
+        bar,
         "| {name} | {:.1} | {:.1} | {:?} | {} | {:.4} | {} |",
         t.median_ms,
         t.min_ms,
@@ -77,12 +95,9 @@ fn row(name: &str, t: &Timing) {
     );
 }
 
-pub fn run(args: BenchArgs) -> ExitCode {
-    let threads = args.threads.unwrap_or_else(Control::all_cores).max(1);
-    out!("Threads per solve: {threads}\n");
-    out!("| case | median ms | min ms | status | iterations | objective bps/Hz | bound bps/Hz |");
-    out!("|---|---|---|---|---|---|---|");
-    let cases = [
+/// The single-device cases: name, scenario, timed runs.
+fn cases(args: &BenchArgs) -> [(&'static str, &'static str, usize); 8] {
+    [
         ("Rician preset, joint, with bound (the main job)", r#"{}"#, args.repeats),
         ("Rician preset, joint, no bound", r#"{"solver":{"upper_bound":false}}"#, args.repeats),
         (
@@ -103,34 +118,76 @@ pub fn run(args: BenchArgs) -> ExitCode {
             r#"{"channel":{"model":"los"},"time":{"slots":1000},"uav":{"tx_antennas":64},"solver":{"upper_bound":false}}"#,
             3,
         ),
-    ];
-    for (name, text, repeats) in cases {
-        row(name, &time_case(text, repeats, threads));
+    ]
+}
+
+/// Rows and columns of the S × Nt scaling table.
+const SCALING_SLOTS: [usize; 3] = [50, 200, 1000];
+const SCALING_TX_ANTENNAS: [usize; 3] = [4, 16, 64];
+/// Rows and columns of the S × K table.
+const DEVICE_SLOTS: [usize; 2] = [50, 200];
+const DEVICE_COUNTS: [usize; 4] = [2, 4, 8, 16];
+/// The two multi-device rows of the main table: devices, slots, bound, timed runs.
+fn device_rows(args: &BenchArgs) -> [(&'static str, usize, usize, bool, usize); 2] {
+    [
+        ("LoS K=4 (ring) S=50 Nt=16, joint, with bound", 4, 50, true, args.repeats),
+        ("LoS K=16 (ring) S=200 Nt=16, joint, no bound", 16, 200, false, 3),
+    ]
+}
+/// Objectives and device counts of the bound-gap table.
+const GAP_OBJECTIVES: [&str; 2] = ["max_min", "weighted_sum"];
+const GAP_DEVICE_COUNTS: std::ops::RangeInclusive<usize> = 2..=4;
+
+/// Every solve [`run`] makes, from the same tables it loops over: the progress bar's total.
+fn planned_solves(args: &BenchArgs) -> usize {
+    let main: usize = cases(args).iter().map(|c| solves_per_case(c.2)).sum::<usize>()
+        + device_rows(args).iter().map(|r| solves_per_case(r.4)).sum::<usize>();
+    let tables = if args.no_table {
+        0
+    } else {
+        (SCALING_SLOTS.len() * SCALING_TX_ANTENNAS.len() + DEVICE_SLOTS.len() * DEVICE_COUNTS.len()) * solves_per_case(args.table_repeats)
+    };
+    let gaps = GAP_OBJECTIVES.len() * GAP_DEVICE_COUNTS.count() * args.gap_layouts;
+    let monte_carlo = if args.monte_carlo_solves > 0 { 2 * monte_carlo_realizations(args.monte_carlo_solves) } else { 0 };
+    main + tables + gaps + monte_carlo
+}
+
+pub fn run(args: BenchArgs) -> ExitCode {
+    let threads = args.threads.unwrap_or_else(Control::all_cores).max(1);
+    let bar = SolvesBar::new(planned_solves(&args), args.quiet.quiet);
+    out!(bar, "Threads per solve: {threads}\n");
+    out!(bar, "| case | median ms | min ms | status | iterations | objective bps/Hz | bound bps/Hz |");
+    out!(bar, "|---|---|---|---|---|---|---|");
+    bar.stage("cases");
+    for (name, text, repeats) in cases(&args) {
+        row(&bar, name, &time_case(&bar, name, text, repeats, threads));
     }
-    multi_device_cases(&args, threads);
+    multi_device_cases(&bar, &args, threads);
     if args.monte_carlo_solves > 0 {
-        monte_carlo_throughput(args.monte_carlo_solves);
+        monte_carlo_throughput(&bar, args.monte_carlo_solves);
     }
     if !args.no_table {
-        out!();
-        out!("Scaling, LoS preset geometry, `joint`, no bound: median ms (iterations)");
-        out!();
-        out!("| S \\ Nt | 4 | 16 | 64 |");
-        out!("|---|---|---|---|");
-        for slots in [50, 200, 1000] {
-            let cells: Vec<String> = [4, 16, 64]
+        bar.stage("S × Nt");
+        out!(bar);
+        out!(bar, "Scaling, LoS preset geometry, `joint`, no bound: median ms (iterations)");
+        out!(bar);
+        out!(bar, "| S \\ Nt | {} |", SCALING_TX_ANTENNAS.map(|nt| nt.to_string()).join(" | "));
+        out!(bar, "|---|{}", "---|".repeat(SCALING_TX_ANTENNAS.len()));
+        for slots in SCALING_SLOTS {
+            let cells: Vec<String> = SCALING_TX_ANTENNAS
                 .iter()
                 .map(|nt| {
                     let text = format!(
                         r#"{{"channel":{{"model":"los"}},"time":{{"slots":{slots}}},"uav":{{"tx_antennas":{nt}}},"solver":{{"upper_bound":false}}}}"#
                     );
-                    let t = time_case(&text, args.table_repeats, threads);
+                    let t = time_case(&bar, &format!("S = {slots}, Nt = {nt}"), &text, args.table_repeats, threads);
                     format!("{:.1} ({})", t.median_ms, t.result.iterations)
                 })
                 .collect();
-            out!("| {slots} | {} |", cells.join(" | "));
+            out!(bar, "| {slots} | {} |", cells.join(" | "));
         }
     }
+    bar.finish();
     ExitCode::SUCCESS
 }
 
@@ -159,38 +216,44 @@ fn random_layout(k_count: usize, seed: u64, objective: &str) -> String {
 
 /// Several devices: the two targets of issue 10, the K·S scaling, and the gap to the fact-8
 /// bound over seeded random layouts.
-fn multi_device_cases(args: &BenchArgs, threads: usize) {
-    row("LoS K=4 (ring) S=50 Nt=16, joint, with bound", &time_case(&ring_scenario(4, 50, true), args.repeats, threads));
-    row("LoS K=16 (ring) S=200 Nt=16, joint, no bound", &time_case(&ring_scenario(16, 200, false), 3, threads));
+fn multi_device_cases(bar: &SolvesBar, args: &BenchArgs, threads: usize) {
+    for (name, k_count, slots, bound, repeats) in device_rows(args) {
+        row(bar, name, &time_case(bar, name, &ring_scenario(k_count, slots, bound), repeats, threads));
+    }
     if !args.no_table {
-        out!();
-        out!("Scaling with devices, LoS, ring of 15 m, `joint` (`max_min`), no bound: median ms (iterations)");
-        out!();
-        out!("| S \\ K | 2 | 4 | 8 | 16 |");
-        out!("|---|---|---|---|---|");
-        for slots in [50, 200] {
-            let cells: Vec<String> = [2, 4, 8, 16]
+        bar.stage("S × K");
+        out!(bar);
+        out!(bar, "Scaling with devices, LoS, ring of 15 m, `joint` (`max_min`), no bound: median ms (iterations)");
+        out!(bar);
+        out!(bar, "| S \\ K | {} |", DEVICE_COUNTS.map(|k| k.to_string()).join(" | "));
+        out!(bar, "|---|{}", "---|".repeat(DEVICE_COUNTS.len()));
+        for slots in DEVICE_SLOTS {
+            let cells: Vec<String> = DEVICE_COUNTS
                 .iter()
                 .map(|&k| {
-                    let t = time_case(&ring_scenario(k, slots, false), args.table_repeats, threads);
+                    let t = time_case(bar, &format!("S = {slots}, K = {k}"), &ring_scenario(k, slots, false), args.table_repeats, threads);
                     format!("{:.1} ({})", t.median_ms, t.result.iterations)
                 })
                 .collect();
-            out!("| {slots} | {} |", cells.join(" | "));
+            out!(bar, "| {slots} | {} |", cells.join(" | "));
         }
     }
     if args.gap_layouts > 0 {
-        out!();
-        out!("Gap of `joint` to the fact-8 bound over {} seeded random layouts per row (LoS, weights in [0.5, 2]): relative gap (bound − objective)/bound", args.gap_layouts);
-        out!();
-        out!("| objective | K | min | median | 90th pct | max |");
-        out!("|---|---|---|---|---|---|");
-        for objective in ["max_min", "weighted_sum"] {
-            for k in 2..=4 {
+        bar.stage("bound gap");
+        out!(bar);
+        out!(bar, "Gap of `joint` to the fact-8 bound over {} seeded random layouts per row (LoS, weights in [0.5, 2]): relative gap (bound − objective)/bound", args.gap_layouts);
+        out!(bar);
+        out!(bar, "| objective | K | min | median | 90th pct | max |");
+        out!(bar, "|---|---|---|---|---|---|");
+        for objective in GAP_OBJECTIVES {
+            for k in GAP_DEVICE_COUNTS {
                 let mut gaps: Vec<f64> = (0..args.gap_layouts as u64)
                     .filter_map(|seed| {
-                        let sc = parse_scenario(&random_layout(k, 1000 * k as u64 + seed, objective)).expect("valid layout");
+                        let seed = 1000 * k as u64 + seed;
+                        bar.solve_started(format_args!("{objective}, K = {k}, layout seed {seed}"));
+                        let sc = parse_scenario(&random_layout(k, seed, objective)).expect("valid layout");
                         let r = solve(&sc, &Control::new(60.0).with_threads(threads), &mut NoObserver, ReportOptions::default());
+                        bar.solve_finished();
                         let ub = r.upper_bound_bps_hz?;
                         (ub > 0.0).then(|| (ub - r.metrics.objective_bps_hz) / ub)
                     })
@@ -200,7 +263,7 @@ fn multi_device_cases(args: &BenchArgs, threads: usize) {
                     continue;
                 }
                 let q = |p: f64| gaps[((gaps.len() - 1) as f64 * p).round() as usize] * 100.0;
-                out!("| {objective} | {k} | {:.2}% | {:.2}% | {:.2}% | {:.2}% |", q(0.0), q(0.5), q(0.9), q(1.0));
+                out!(bar, "| {objective} | {k} | {:.2}% | {:.2}% | {:.2}% | {:.2}% |", q(0.0), q(0.5), q(0.9), q(1.0));
             }
         }
     }
@@ -209,8 +272,14 @@ fn multi_device_cases(args: &BenchArgs, threads: usize) {
 /// A Monte Carlo sweep of `solves` Rician solves (`joint`, no bound; Γ = 5 and 10 bps/Hz,
 /// `solves/2` channel draws each) on all cores, one solve per thread at a time, as `sweep` runs
 /// it offline. Prints solves/s and the two means with their 95% intervals.
-fn monte_carlo_throughput(solves: usize) {
-    let realizations = (solves / 2).clamp(1, crate::sweep::MAX_REALIZATIONS);
+/// Channel draws per value of the Monte Carlo sweep of `solves` solves.
+fn monte_carlo_realizations(solves: usize) -> usize {
+    (solves / 2).clamp(1, crate::sweep::MAX_REALIZATIONS)
+}
+
+fn monte_carlo_throughput(bar: &SolvesBar, solves: usize) {
+    bar.stage("Monte Carlo");
+    let realizations = monte_carlo_realizations(solves);
     let request = crate::sweep::SweepRequest {
         base: serde_json::json!({"solver": {"upper_bound": false}}),
         parameter: "sensing.min_rate_bps_hz".into(),
@@ -221,16 +290,17 @@ fn monte_carlo_throughput(solves: usize) {
     let plan = crate::sweep::plan(&request).expect("the benchmark sweep is valid");
     let cores = Control::all_cores();
     let t = Instant::now();
-    let result = crate::sweep::run_offline(&plan, cores);
+    let result = crate::sweep::run_offline_with(&plan, cores, bar);
     let secs = t.elapsed().as_secs_f64();
     let n = 2 * realizations;
-    out!();
+    out!(bar);
     out!(
+        bar,
         "Monte Carlo sweep: {n} Rician solves (joint, no bound, Γ = 5 and 10, {realizations} draws each) on {cores} threads in {secs:.1} s: {:.1} solves/s",
         n as f64 / secs
     );
     for p in &result.points {
         let ci = p.statistics.as_ref().and_then(|s| s.avg_secrecy_rate_bps_hz.ci95).unwrap_or(0.0);
-        out!("  Γ = {}: {:.4} ± {:.4} bps/Hz (95% CI)", p.value, p.avg_secrecy_rate_bps_hz, ci);
+        out!(bar, "  Γ = {}: {:.4} ± {:.4} bps/Hz (95% CI)", p.value, p.avg_secrecy_rate_bps_hz, ci);
     }
 }

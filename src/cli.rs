@@ -1,4 +1,7 @@
 //! The `isac-uav` command line: `solve`, `preset`, `serve`, `openapi`, `bench`.
+//!
+//! `solve`, `sweep`, `reproduce` and `bench` show their progress on stderr when it is a
+//! terminal (src/progress.rs); `--quiet` turns that off.
 
 use std::io::Read;
 use std::process::ExitCode;
@@ -15,6 +18,43 @@ pub struct Cli {
     pub command: Command,
 }
 
+/// `-q, --quiet` of the long-running subcommands.
+#[derive(Debug, Clone, Copy, Default, clap::Args)]
+pub struct QuietArg {
+    /// No progress on stderr, even at a terminal (when stderr is not a terminal there is none).
+    #[arg(short, long)]
+    pub quiet: bool,
+}
+
+/// `isac-uav sweep`.
+#[derive(Debug, clap::Args)]
+pub struct SweepArgs {
+    /// Base scenario file (`-` for stdin); omitted: the paper preset.
+    #[arg(long)]
+    pub base: Option<String>,
+    /// Dotted parameter path, e.g. `sensing.min_rate_bps_hz`.
+    #[arg(long = "param")]
+    pub parameter: String,
+    /// Comma-separated values (each parsed as JSON, e.g. `5,10,15` or `"los","rician"`).
+    #[arg(long, value_delimiter = ',', required = true)]
+    pub values: Vec<String>,
+    /// Comma-separated algorithms; default all five.
+    #[arg(long, value_delimiter = ',')]
+    pub algorithms: Vec<String>,
+    /// Print CSV instead of JSON.
+    #[arg(long)]
+    pub csv: bool,
+    /// Worker threads; default: number of cores.
+    #[arg(long)]
+    pub threads: Option<usize>,
+    /// Channel draws per point (Monte Carlo, 1..=1000): seeds `channel.seed + 0..N`, reported
+    /// as mean, standard deviation and 95% confidence interval.
+    #[arg(long, default_value_t = 1)]
+    pub realizations: usize,
+    #[command(flatten)]
+    pub quiet: QuietArg,
+}
+
 #[derive(Debug, Subcommand)]
 pub enum Command {
     /// Solve a scenario and print the result JSON (MODEL.md §6) on stdout.
@@ -27,6 +67,8 @@ pub enum Command {
         /// Include per-slot channel vectors h_d, h_e, h_r.
         #[arg(long)]
         channels: bool,
+        #[command(flatten)]
+        quiet: QuietArg,
     },
     /// Print the fully expanded paper preset.
     Preset,
@@ -38,30 +80,7 @@ pub enum Command {
     /// Print the OpenAPI document.
     Openapi,
     /// Run a parameter sweep offline on all cores and print the sweep JSON (or CSV).
-    Sweep {
-        /// Base scenario file (`-` for stdin); omitted: the paper preset.
-        #[arg(long)]
-        base: Option<String>,
-        /// Dotted parameter path, e.g. `sensing.min_rate_bps_hz`.
-        #[arg(long = "param")]
-        parameter: String,
-        /// Comma-separated values (each parsed as JSON, e.g. `5,10,15` or `"los","rician"`).
-        #[arg(long, value_delimiter = ',', required = true)]
-        values: Vec<String>,
-        /// Comma-separated algorithms; default all five.
-        #[arg(long, value_delimiter = ',')]
-        algorithms: Vec<String>,
-        /// Print CSV instead of JSON.
-        #[arg(long)]
-        csv: bool,
-        /// Worker threads; default: number of cores.
-        #[arg(long)]
-        threads: Option<usize>,
-        /// Channel draws per point (Monte Carlo, 1..=1000): seeds `channel.seed + 0..N`, reported
-        /// as mean, standard deviation and 95% confidence interval.
-        #[arg(long, default_value_t = 1)]
-        realizations: usize,
-    },
+    Sweep(SweepArgs),
     /// Write SVG plots from a result (trajectory, convergence) or a sweep (metric vs parameter).
     Plot {
         /// A result JSON from `solve` (with `--scenario` for the trajectory plot).
@@ -85,6 +104,8 @@ pub enum Command {
         /// Output folder for reproduction.md and figures/.
         #[arg(long, default_value = "docs")]
         out: String,
+        #[command(flatten)]
+        quiet: QuietArg,
     },
     /// Time the solver on the benchmark scenarios and print a table.
     Bench(crate::bench::BenchArgs),
@@ -93,7 +114,7 @@ pub enum Command {
 pub fn main() -> ExitCode {
     let cli = Cli::parse();
     match cli.command {
-        Command::Solve { file, pretty, channels } => solve_command(file.as_deref(), pretty, channels),
+        Command::Solve { file, pretty, channels, quiet } => solve_command(file.as_deref(), pretty, channels, quiet.quiet),
         Command::Preset => print_json(&model::paper_preset(), true),
         Command::Serve(args) => crate::service::run_serve(args),
         Command::Worker(args) => crate::service::run_worker(args),
@@ -108,16 +129,21 @@ pub fn main() -> ExitCode {
                 }
             }
         }
-        Command::Reproduce { out } => match crate::reproduce::run(std::path::Path::new(&out)) {
-            Ok(()) => ExitCode::SUCCESS,
-            Err(e) => {
-                eprintln!("error: {e}");
-                ExitCode::from(1)
+        Command::Reproduce { out, quiet } => {
+            let bar = crate::progress::SolvesBar::new(crate::reproduce::planned_solves(), quiet.quiet);
+            match crate::reproduce::run(std::path::Path::new(&out), &bar) {
+                Ok(()) => {
+                    bar.finish();
+                    ExitCode::SUCCESS
+                }
+                Err(e) => {
+                    drop(bar);
+                    eprintln!("error: {e}");
+                    ExitCode::from(1)
+                }
             }
-        },
-        Command::Sweep { base, parameter, values, algorithms, csv, threads, realizations } => {
-            sweep_command(base.as_deref(), parameter, &values, &algorithms, csv, threads, realizations)
         }
+        Command::Sweep(args) => sweep_command(args),
     }
 }
 
@@ -169,20 +195,13 @@ fn plot_command(
     Ok(written)
 }
 
-fn sweep_command(
-    base: Option<&str>,
-    parameter: String,
-    values: &[String],
-    algorithms: &[String],
-    csv: bool,
-    threads: Option<usize>,
-    realizations: usize,
-) -> ExitCode {
+fn sweep_command(args: SweepArgs) -> ExitCode {
+    let SweepArgs { base, parameter, values, algorithms, csv, threads, realizations, quiet } = args;
     let fail = |msg: String| {
         eprintln!("error: {msg}");
         ExitCode::from(2)
     };
-    let base_text = match read_input(base) {
+    let base_text = match read_input(base.as_deref()) {
         Ok(t) => t,
         Err(e) => return fail(e),
     };
@@ -191,7 +210,7 @@ fn sweep_command(
         Err(e) => return fail(format!("malformed base JSON: {e}")),
     };
     let mut parsed = Vec::new();
-    for v in values {
+    for v in &values {
         // Bare words are strings (`--values los,rician`); everything else is JSON.
         parsed.push(serde_json::from_str(v).unwrap_or_else(|_| serde_json::Value::String(v.clone())));
     }
@@ -199,7 +218,7 @@ fn sweep_command(
         crate::sweep::all_algorithms()
     } else {
         let mut out = Vec::new();
-        for a in algorithms {
+        for a in &algorithms {
             match serde_json::from_value(serde_json::Value::String(a.clone())) {
                 Ok(alg) => out.push(alg),
                 Err(_) => return fail(format!("--algorithms: unknown algorithm `{a}` (joint, ao, straight, mrt, hover)")),
@@ -219,7 +238,9 @@ fn sweep_command(
         }
     };
     let threads = threads.unwrap_or_else(|| std::thread::available_parallelism().map(|n| n.get()).unwrap_or(1));
-    let result = crate::sweep::run_offline(&plan, threads);
+    let bar = crate::progress::SolvesBar::new(plan.solves(), quiet.quiet);
+    let result = crate::sweep::run_offline_with(&plan, threads, &bar);
+    bar.finish();
     if csv {
         emit(&crate::sweep::to_csv(&result))
     } else {
@@ -368,7 +389,7 @@ fn stdin_is_piped() -> bool {
     }
 }
 
-fn solve_command(file: Option<&str>, pretty: bool, channels: bool) -> ExitCode {
+fn solve_command(file: Option<&str>, pretty: bool, channels: bool, quiet: bool) -> ExitCode {
     // `echo '{...}' | isac-uav solve` reads the pipe, as if `-` had been given; an empty pipe or
     // a terminal means the preset.
     let (file, name) = match file {
@@ -404,6 +425,8 @@ fn solve_command(file: Option<&str>, pretty: bool, channels: bool) -> ExitCode {
     };
     // A command-line solve has the machine to itself: the bound and the starts use every core.
     let control = Control::new(scenario.solver.time_limit_s).with_threads(Control::all_cores());
-    let result = solver::solve(&scenario, &control, &mut solver::NoObserver, ReportOptions { include_channels: channels });
+    let mut status = crate::progress::SolveStatus::start(quiet);
+    let result = solver::solve(&scenario, &control, &mut status, ReportOptions { include_channels: channels });
+    status.finish(&result);
     print_json(&result, pretty)
 }

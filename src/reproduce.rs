@@ -9,6 +9,7 @@ use serde_json::{json, Value};
 
 use crate::model::{parse_scenario_value, Algorithm, Scenario};
 use crate::plot;
+use crate::progress::Progress;
 use crate::solver::{solve, Control, NoObserver, ReportOptions, SolveResult, Status};
 use crate::sweep::{self, SweepRequest, SweepResult};
 
@@ -19,25 +20,40 @@ fn scenario(v: Value) -> Result<Scenario, String> {
     parse_scenario_value(v).map_err(|e| e.to_string())
 }
 
-fn solve_one(v: Value) -> Result<(Scenario, SolveResult), String> {
+fn solve_one(progress: &dyn Progress, v: Value) -> Result<(Scenario, SolveResult), String> {
+    progress.solve_started(format_args!("{v}"));
     let sc = scenario(v)?;
     let control = Control::new(sc.solver.time_limit_s).with_threads(Control::all_cores());
     let r = solve(&sc, &control, &mut NoObserver, ReportOptions::default());
+    progress.solve_finished();
     Ok((sc, r))
 }
 
 /// Channel draws behind every Rician Monte Carlo average (seeds 1..=100).
 const REALIZATIONS: usize = 100;
 
-fn run_sweep(base: Value, parameter: &str, values: Vec<Value>) -> Result<SweepResult, String> {
-    run_sweep_mc(base, parameter, values, sweep::all_algorithms(), 1)
+/// Solves [`run`] makes (every seed of a sweep, every single solve, and each run of `joint`'s
+/// starts alone count one): the progress bar's total. Keep it in step with `run`; a miss only
+/// skews the ETA (the bar closes at the count reached).
+pub fn planned_solves() -> usize {
+    let algorithms = sweep::all_algorithms().len();
+    let fig2 = 4 * 2; // four powers, joint and ao + SCA
+    let fig6 = PAPER_FIG6.len() * (1 + REALIZATIONS + 1); // Rician, its Monte Carlo sweep, LoS
+    let fig7 = 5 * algorithms * (REALIZATIONS + 1); // five slot counts, Rician Monte Carlo and LoS
+    let fig8 = 12 * algorithms * (REALIZATIONS + 1); // twelve Γ, Rician Monte Carlo and LoS
+    let devices = 2 * 6 * 3 + 3 + 5; // objectives × K × algorithms, K = 3 again, starts alone for K ≥ 2
+    fig2 + fig6 + fig7 + fig8 + devices
 }
 
-fn run_sweep_mc(base: Value, parameter: &str, values: Vec<Value>, algorithms: Vec<Algorithm>, realizations: usize) -> Result<SweepResult, String> {
+fn run_sweep(progress: &dyn Progress, base: Value, parameter: &str, values: Vec<Value>) -> Result<SweepResult, String> {
+    run_sweep_mc(progress, base, parameter, values, sweep::all_algorithms(), 1)
+}
+
+fn run_sweep_mc(progress: &dyn Progress, base: Value, parameter: &str, values: Vec<Value>, algorithms: Vec<Algorithm>, realizations: usize) -> Result<SweepResult, String> {
     let req = SweepRequest { base, parameter: parameter.into(), values, algorithms, realizations };
     let plan = sweep::plan(&req).map_err(|e| format!("{e:?}"))?;
     let threads = std::thread::available_parallelism().map(|n| n.get()).unwrap_or(1);
-    Ok(sweep::run_offline(&plan, threads))
+    Ok(sweep::run_offline_with(&plan, threads, progress))
 }
 
 /// Column name of an algorithm in the tables (`ao` runs with its default `exact` beam step).
@@ -99,7 +115,8 @@ fn ring(k: usize, objective: &str, algorithm: &str) -> Value {
 
 /// MODEL.md §8: secrecy against the number of devices for both objectives, the K = 3
 /// trajectories and schedule, `joint`'s starts alone, and what the numbers show.
-fn devices_section(md: &mut String, write: &dyn Fn(&str, String) -> Result<(), String>) -> Result<(), String> {
+fn devices_section(progress: &dyn Progress, md: &mut String, write: &dyn Fn(&str, String) -> Result<(), String>) -> Result<(), String> {
+    progress.stage("Several devices");
     let algs = ["joint", "hover", "straight"];
     let ks: Vec<usize> = (1..=6).collect();
     let _ = write!(
@@ -112,7 +129,7 @@ fn devices_section(md: &mut String, write: &dyn Fn(&str, String) -> Result<(), S
     for objective in ["max_min", "weighted_sum"] {
         for &k in &ks {
             for alg in algs {
-                let (_, r) = solve_one(ring(k, objective, alg))?;
+                let (_, r) = solve_one(progress, ring(k, objective, alg))?;
                 results.push((objective.to_string(), k, alg.to_string(), r));
             }
         }
@@ -148,7 +165,7 @@ fn devices_section(md: &mut String, write: &dyn Fn(&str, String) -> Result<(), S
     // The K = 3 case: paths and the schedule.
     let k3: Vec<(String, Scenario, SolveResult)> = algs
         .iter()
-        .map(|a| solve_one(ring(3, "max_min", a)).map(|(sc, r)| (a.to_string(), sc, r)))
+        .map(|a| solve_one(progress, ring(3, "max_min", a)).map(|(sc, r)| (a.to_string(), sc, r)))
         .collect::<Result<_, _>>()?;
     let paths: Vec<(&str, &SolveResult)> = k3.iter().map(|(l, _, r)| (l.as_str(), r)).collect();
     write("devices_k3_trajectory.svg", plot::trajectory_svg(&k3[0].1, &paths, "K = 3, max–min: trajectories")?)?;
@@ -170,7 +187,9 @@ fn devices_section(md: &mut String, write: &dyn Fn(&str, String) -> Result<(), S
     let mut tour_wins = Vec::new();
     for &k in ks.iter().filter(|&&k| k >= 2) {
         let sc = scenario(ring(k, "max_min", "joint"))?;
+        progress.solve_started(format_args!("joint's starts alone, K = {k}"));
         let alone = crate::solver::joint_starts_alone(&sc, &Control::new(sc.solver.time_limit_s).with_threads(Control::all_cores())).unwrap_or_default();
+        progress.solve_finished();
         let find = |label: &str| alone.iter().find(|(l, _)| *l == label).map(|(_, v)| *v);
         let show = |v: Option<f64>| v.map_or("-".to_string(), |v| format!("{v:.4}"));
         let line = find("line");
@@ -221,7 +240,7 @@ fn devices_section(md: &mut String, write: &dyn Fn(&str, String) -> Result<(), S
 }
 
 /// Generate `out/reproduction.md` and `out/figures/*.svg`.
-pub fn run(out: &Path) -> Result<(), String> {
+pub fn run(out: &Path, progress: &dyn Progress) -> Result<(), String> {
     let started = std::time::Instant::now();
     let fig_dir = out.join("figures");
     std::fs::create_dir_all(&fig_dir).map_err(|e| format!("creating {}: {e}", fig_dir.display()))?;
@@ -231,12 +250,13 @@ pub fn run(out: &Path) -> Result<(), String> {
     md.push_str(&format!("Generated by `cargo run --release -- reproduce --out docs` (do not edit by hand). Scenario: the paper preset of MODEL.md §5 (`{{}}`; Rician, seed 1) unless a line says otherwise; the hover bound is off in the sweeps. Rician curves of Figs. 6–8 are Monte Carlo averages over {REALIZATIONS} channel draws (seeds 1–{REALIZATIONS}), given as mean ± the half-width of the 95% Student-t confidence interval of the mean, beside the LoS curves. `ao` runs with its default `exact` beam step in the sweeps and with the paper's `sca` step in Fig. 2. Wall time of this run: WALL_TIME.\n\n"));
 
     // Fig. 2: convergence at four transmit powers, joint and the paper's ao (SCA beams).
+    progress.stage("Fig. 2");
     md.push_str("## Fig. 2: convergence at 30–33 dBm\n\n![convergence](figures/fig2_convergence.svg)\n\n| P (dBm) | joint (bps/Hz) | joint iterations | ao + SCA (bps/Hz) | ao + SCA iterations |\n|---|---|---|---|---|\n");
     let mut histories = Vec::new();
     let mut fig2_rates = Vec::new();
     for p in [30.0, 31.0, 32.0, 33.0] {
-        let (_, j) = solve_one(json!({"uav": {"tx_power_dbm": p}, "solver": {"upper_bound": false}}))?;
-        let (_, a) = solve_one(json!({"uav": {"tx_power_dbm": p}, "solver": {"algorithm": "ao", "beamforming": "sca", "upper_bound": false}}))?;
+        let (_, j) = solve_one(progress, json!({"uav": {"tx_power_dbm": p}, "solver": {"upper_bound": false}}))?;
+        let (_, a) = solve_one(progress, json!({"uav": {"tx_power_dbm": p}, "solver": {"algorithm": "ao", "beamforming": "sca", "upper_bound": false}}))?;
         let _ = writeln!(md, "| {p} | {:.3} | {} | {:.3} | {} |", j.metrics.avg_secrecy_rate_bps_hz, j.iterations, a.metrics.avg_secrecy_rate_bps_hz, a.iterations);
         fig2_rates.push((p, j.metrics.avg_secrecy_rate_bps_hz));
         histories.push((format!("joint {p} dBm"), j.convergence));
@@ -246,10 +266,11 @@ pub fn run(out: &Path) -> Result<(), String> {
     write("fig2_convergence.svg", plot::convergence_svg(&series, "Objective vs outer iteration")?)?;
 
     // Fig. 6: trajectories at Γ = 5, 10, 15.
+    progress.stage("Fig. 6");
     md.push_str("\n## Fig. 6: trajectories at Γ = 5, 10, 15 bps/Hz\n\n![trajectories](figures/fig6_trajectories.svg)\n\n| Γ (bps/Hz) | joint (bps/Hz) | hover bound (bps/Hz) | paper (bps/Hz) |\n|---|---|---|---|\n");
     let mut fig6 = Vec::new();
     for (gamma, paper) in PAPER_FIG6 {
-        let (sc, r) = solve_one(json!({"sensing": {"min_rate_bps_hz": gamma}}))?;
+        let (sc, r) = solve_one(progress, json!({"sensing": {"min_rate_bps_hz": gamma}}))?;
         let _ = writeln!(
             md,
             "| {gamma} | {:.3} | {} | {paper} |",
@@ -259,6 +280,7 @@ pub fn run(out: &Path) -> Result<(), String> {
         fig6.push((format!("Γ = {gamma}"), sc, r));
     }
     let fig6_mc = run_sweep_mc(
+        progress,
         json!({"solver": {"upper_bound": false}}),
         "sensing.min_rate_bps_hz",
         PAPER_FIG6.iter().map(|(g, _)| json!(g)).collect(),
@@ -270,7 +292,7 @@ pub fn run(out: &Path) -> Result<(), String> {
     write("fig6_trajectories.svg", plot::trajectory_svg(&fig6[0].1, &paths, "joint trajectories")?)?;
     let los6: Vec<(String, Scenario, SolveResult)> = PAPER_FIG6
         .iter()
-        .map(|(g, _)| solve_one(json!({"channel": {"model": "los"}, "sensing": {"min_rate_bps_hz": g}})).map(|(sc, r)| (format!("Γ = {g}"), sc, r)))
+        .map(|(g, _)| solve_one(progress, json!({"channel": {"model": "los"}, "sensing": {"min_rate_bps_hz": g}})).map(|(sc, r)| (format!("Γ = {g}"), sc, r)))
         .collect::<Result<_, _>>()?;
     let paths: Vec<(&str, &SolveResult)> = los6.iter().map(|(l, _, r)| (l.as_str(), r)).collect();
     write("fig6_trajectories_los.svg", plot::trajectory_svg(&los6[0].1, &paths, "joint trajectories, LoS channel")?)?;
@@ -281,18 +303,20 @@ pub fn run(out: &Path) -> Result<(), String> {
     );
 
     // Fig. 7: secrecy rate against the number of slots.
+    progress.stage("Fig. 7");
     let slots: Vec<Value> = [30, 40, 50, 60, 70].iter().map(|v| json!(v)).collect();
-    let fig7 = run_sweep_mc(json!({"solver": {"upper_bound": false}}), "time.slots", slots.clone(), sweep::all_algorithms(), REALIZATIONS)?;
-    let fig7_los = run_sweep(json!({"channel": {"model": "los"}, "solver": {"upper_bound": false}}), "time.slots", slots)?;
+    let fig7 = run_sweep_mc(progress, json!({"solver": {"upper_bound": false}}), "time.slots", slots.clone(), sweep::all_algorithms(), REALIZATIONS)?;
+    let fig7_los = run_sweep(progress, json!({"channel": {"model": "los"}, "solver": {"upper_bound": false}}), "time.slots", slots)?;
     write("fig7_slots.svg", plot::sweep_svg(&fig7, "avg_secrecy_rate_bps_hz")?)?;
     write("fig7_slots_los.svg", plot::sweep_svg(&fig7_los, "avg_secrecy_rate_bps_hz")?)?;
     let _ = write!(md, "\n## Fig. 7: secrecy rate against the number of slots S (Δ = 0.6 s fixed)\n\nRician, mean over {REALIZATIONS} draws with 95% error bars:\n\n![slots](figures/fig7_slots.svg)\n\nLoS:\n\n![slots, LoS](figures/fig7_slots_los.svg)\n\n");
     md.push_str(&mc_table(&fig7, &fig7_los, "slots"));
 
     // Fig. 8: secrecy rate against the sensing requirement.
+    progress.stage("Fig. 8");
     let gammas: Vec<Value> = (0..=11).map(|i| json!(i as f64 * 2.5)).collect();
-    let fig8 = run_sweep_mc(json!({"solver": {"upper_bound": false}}), "sensing.min_rate_bps_hz", gammas.clone(), sweep::all_algorithms(), REALIZATIONS)?;
-    let fig8_los = run_sweep(json!({"channel": {"model": "los"}, "solver": {"upper_bound": false}}), "sensing.min_rate_bps_hz", gammas)?;
+    let fig8 = run_sweep_mc(progress, json!({"solver": {"upper_bound": false}}), "sensing.min_rate_bps_hz", gammas.clone(), sweep::all_algorithms(), REALIZATIONS)?;
+    let fig8_los = run_sweep(progress, json!({"channel": {"model": "los"}, "solver": {"upper_bound": false}}), "sensing.min_rate_bps_hz", gammas)?;
     write("fig8_sensing.svg", plot::sweep_svg(&fig8, "avg_secrecy_rate_bps_hz")?)?;
     write("fig8_sensing_los.svg", plot::sweep_svg(&fig8_los, "avg_secrecy_rate_bps_hz")?)?;
     let _ = write!(md, "\n## Fig. 8: secrecy rate against the sensing requirement Γ\n\nRician, mean over {REALIZATIONS} draws with 95% error bars:\n\n![sensing](figures/fig8_sensing.svg)\n\nLoS:\n\n![sensing, LoS](figures/fig8_sensing_los.svg)\n\nShaded: no algorithm can meet the requirement in some slot (status `infeasible`, every draw); a cell notes how many draws were infeasible when only some were (the mean is over the others).\n\n");
@@ -349,7 +373,7 @@ pub fn run(out: &Path) -> Result<(), String> {
             "no (see the tables)"
         }
     );
-    devices_section(&mut md, &write)?;
+    devices_section(progress, &mut md, &write)?;
     let wall = format!("{:.1} s on {} threads", started.elapsed().as_secs_f64(), crate::solver::Control::all_cores());
     let md = md.replace("WALL_TIME", &wall);
     std::fs::write(out.join("reproduction.md"), md).map_err(|e| format!("writing reproduction.md: {e}"))?;
