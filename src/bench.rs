@@ -168,11 +168,7 @@ pub fn run(args: BenchArgs) -> ExitCode {
     }
     if !args.no_table {
         bar.stage("S × Nt");
-        out!(bar);
-        out!(bar, "Scaling, LoS preset geometry, `joint`, no bound: median ms (iterations)");
-        out!(bar);
-        out!(bar, "| S \\ Nt | {} |", SCALING_TX_ANTENNAS.map(|nt| nt.to_string()).join(" | "));
-        out!(bar, "|---|{}", "---|".repeat(SCALING_TX_ANTENNAS.len()));
+        table_head(&bar, "Scaling, LoS preset geometry, `joint`, no bound: median ms (iterations)", "S \\ Nt", &SCALING_TX_ANTENNAS);
         for slots in SCALING_SLOTS {
             let cells: Vec<String> = SCALING_TX_ANTENNAS
                 .iter()
@@ -189,6 +185,15 @@ pub fn run(args: BenchArgs) -> ExitCode {
     }
     bar.finish();
     ExitCode::SUCCESS
+}
+
+/// The title and header of a scaling table whose columns are `columns`.
+fn table_head(bar: &SolvesBar, title: &str, corner: &str, columns: &[usize]) {
+    out!(bar);
+    out!(bar, "{title}");
+    out!(bar);
+    out!(bar, "| {corner} | {} |", columns.iter().map(|c| c.to_string()).collect::<Vec<_>>().join(" | "));
+    out!(bar, "|---|{}", "---|".repeat(columns.len()));
 }
 
 /// A multi-device scenario (MODEL.md §8): `k_count` devices on a 15 m ring around the preset
@@ -222,11 +227,7 @@ fn multi_device_cases(bar: &SolvesBar, args: &BenchArgs, threads: usize) {
     }
     if !args.no_table {
         bar.stage("S × K");
-        out!(bar);
-        out!(bar, "Scaling with devices, LoS, ring of 15 m, `joint` (`max_min`), no bound: median ms (iterations)");
-        out!(bar);
-        out!(bar, "| S \\ K | {} |", DEVICE_COUNTS.map(|k| k.to_string()).join(" | "));
-        out!(bar, "|---|{}", "---|".repeat(DEVICE_COUNTS.len()));
+        table_head(bar, "Scaling with devices, LoS, ring of 15 m, `joint` (`max_min`), no bound: median ms (iterations)", "S \\ K", &DEVICE_COUNTS);
         for slots in DEVICE_SLOTS {
             let cells: Vec<String> = DEVICE_COUNTS
                 .iter()
