@@ -27,6 +27,9 @@ pub struct Scatter {
     pub device: Vec<CVec>,
     pub target_tx: Vec<CVec>,
     pub target_rx: Vec<CVec>,
+    /// Passive eavesdroppers' transmit-side scatter (MODEL.md §9), `[j][slot]`, from their own
+    /// streams (`2 + K + j`); empty without eavesdroppers.
+    pub eavesdroppers: Vec<Vec<CVec>>,
 }
 
 impl Scatter {
@@ -55,6 +58,7 @@ impl Scatter {
             device: stream(sys.device_stream, sys.tx_antennas),
             target_tx: stream(1, sys.tx_antennas),
             target_rx: stream(2, sys.rx_antennas),
+            eavesdroppers: sys.listeners.iter().skip(1).map(|e| stream(e.stream, sys.tx_antennas)).collect(),
         })
     }
 }
@@ -266,6 +270,49 @@ impl<'a> ChannelField<'a> {
             beta2,
             c,
         }
+    }
+
+    /// MODEL.md §9: the channels of a listener (the UT is listener 0, passive eavesdropper `j` is
+    /// `j + 1`) toward any ground point `p`, with the UAV at `q`. §1's formula with the distance
+    /// and direction cosine of `p`; the slot's scatter belongs to the node and does not move.
+    /// Returns `(h, d)`: the transmit-side channel and the 3-D distance, m.
+    pub fn listener_channel(&self, e: usize, s: usize, q: Point2, p: Point2) -> (CVec, f64) {
+        let sys = self.sys;
+        let (d, c) = geometry(q, p, sys.altitude_m);
+        let h = self.mix(steering(sys.tx_antennas, sys.spacing_wavelengths, c), sys.listeners[e].rician_k, self.listener_scatter(e, s));
+        (h, d)
+    }
+
+    /// The UT's receive-side channel `h_r` toward ground point `p` (UAV at `q`).
+    pub fn echo_channel(&self, s: usize, q: Point2, p: Point2) -> CVec {
+        let sys = self.sys;
+        let (_, c) = geometry(q, p, sys.altitude_m);
+        self.mix(steering(sys.rx_antennas, sys.spacing_wavelengths, c), sys.listeners[0].rician_k, self.echo_scatter(s))
+    }
+
+    /// Listener `e`'s transmit-side scatter in slot `s`; `None` with the LoS model.
+    pub fn listener_scatter(&self, e: usize, s: usize) -> Option<&CVec> {
+        let sc = self.scatter.as_ref()?;
+        Some(if e == 0 { &sc.target_tx[s] } else { &sc.eavesdroppers[e - 1][s] })
+    }
+
+    /// The UT's receive-side scatter in slot `s`; `None` with the LoS model.
+    pub fn echo_scatter(&self, s: usize) -> Option<&CVec> {
+        self.scatter.as_ref().map(|sc| &sc.target_rx[s])
+    }
+
+    /// Eve SNR per unit `|hᴴw|²` of listener `e` at distance `d_m`: `ρ d^−κ / σ_e²` (1/W).
+    pub fn listener_snr_per_gain(&self, e: usize, d_m: f64) -> f64 {
+        let sys = self.sys;
+        sys.ref_gain * d_m.powf(-sys.kappa) / sys.listeners[e].noise_w
+    }
+
+    /// The sensing threshold on `|h_e(p)ᴴw|²` for an echo from distance `d_m` combined by MRC
+    /// (`||h_r(p)||² = hr2`): `c = γ_min σ_r² / (ς ρ² d^(−2α) ||h_r||²)` (W), as [`SlotChannel::c`].
+    pub fn sensing_threshold(&self, d_m: f64, hr2: f64) -> f64 {
+        let sys = self.sys;
+        let beta2 = sys.reflection_gain * sys.ref_gain * sys.ref_gain * d_m.powf(-2.0 * sys.alpha);
+        sys.min_echo_snr * sys.noise_echo_w / (beta2 * hr2)
     }
 
     /// Largest `||h||²` of a link over all UAV positions: `(√(K/(1+K))·√N + √(1/(1+K))·||g||)²`

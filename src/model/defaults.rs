@@ -19,7 +19,8 @@ pub fn paper_preset() -> Scenario {
         device: Some(Node { position_m: Some([10.0, 20.0]), track_m: None, noise_dbm: -80.0, rician_k_db: 15.0 }),
         devices: None,
         objective: Objective::MaxMin,
-        target: Node { position_m: Some([30.0, 30.0]), track_m: None, noise_dbm: -80.0, rician_k_db: 5.0 },
+        target: Target { position_m: Some([30.0, 30.0]), track_m: None, noise_dbm: -80.0, rician_k_db: 5.0, uncertainty_m: 0.0 },
+        eavesdroppers: Vec::new(),
         channel: Channel {
             model: ChannelModel::Rician,
             ref_path_loss_db: -30.0,

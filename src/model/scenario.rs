@@ -28,9 +28,13 @@ pub struct ScenarioInput {
     pub devices: Option<Vec<DeviceInput>>,
     /// What to maximise with several devices: `"max_min"` (default) or `"weighted_sum"`.
     pub objective: Option<Objective>,
-    /// The untrusted target: sensed, and a potential eavesdropper.
+    /// The untrusted target: sensed, and a potential eavesdropper. Its position may be known
+    /// only within `uncertainty_m` (MODEL.md §9).
     #[serde(default)]
-    pub target: NodeInput,
+    pub target: TargetInput,
+    /// Passive eavesdroppers (MODEL.md §9), 0..=16 entries: they listen to every message and are
+    /// not sensed. Each needs `position_m` or `track_m`.
+    pub eavesdroppers: Option<Vec<TargetInput>>,
     #[serde(default)]
     pub channel: ChannelInput,
     #[serde(default)]
@@ -97,6 +101,30 @@ pub struct NodeInput {
     /// Rician factor K of this node's link in dB, [-100, 100]. Preset 15 (device) / 5 (target).
     #[schema(example = 15.0)]
     pub rician_k_db: Option<f64>,
+}
+
+/// The untrusted target or a passive eavesdropper: a node whose position is known only within
+/// a ground disc of radius `uncertainty_m` around its estimate (MODEL.md §9).
+#[derive(Debug, Clone, Default, Deserialize, Serialize, ToSchema)]
+#[serde(deny_unknown_fields)]
+pub struct TargetInput {
+    /// Estimated static position `[x, y]` in m. At most one of `position_m` and `track_m`
+    /// (an eavesdropper needs exactly one); the target's preset is `[30, 30]`.
+    #[schema(value_type = Option<[f64; 2]>, example = json!([30.0, 30.0]))]
+    pub position_m: Option<Point2>,
+    /// Estimated position per slot, exactly `time.slots` points `[x, y]` in m.
+    #[schema(value_type = Option<Vec<[f64; 2]>>)]
+    pub track_m: Option<Vec<Point2>>,
+    /// Receiver noise power σ² in dBm, [-200, 50]. Preset −80.
+    #[schema(example = -80.0)]
+    pub noise_dbm: Option<f64>,
+    /// Rician factor K of this node's links in dB, [-100, 100]. Preset 5.
+    #[schema(example = 5.0)]
+    pub rician_k_db: Option<f64>,
+    /// Radius r in m of the ground disc around the estimate where the node may really be,
+    /// [0, 1000]. Designs hold for every point of it. Preset 0 (position known exactly).
+    #[schema(example = 0.0)]
+    pub uncertainty_m: Option<f64>,
 }
 
 /// One of several devices: the fields of a node plus its weight.
@@ -260,7 +288,10 @@ pub struct Scenario {
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub devices: Option<Vec<Device>>,
     pub objective: Objective,
-    pub target: Node,
+    pub target: Target,
+    /// Passive eavesdroppers (MODEL.md §9); empty for none.
+    #[serde(default)]
+    pub eavesdroppers: Vec<Target>,
     pub channel: Channel,
     pub sensing: Sensing,
     pub solver: SolverConfig,
@@ -318,6 +349,41 @@ impl Node {
     }
 }
 
+/// The target or an eavesdropper, expanded: a node and the radius of its uncertainty disc.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, ToSchema)]
+#[serde(deny_unknown_fields)]
+pub struct Target {
+    /// Present for a static node (the estimate).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    #[schema(value_type = Option<[f64; 2]>)]
+    pub position_m: Option<Point2>,
+    /// Present for a moving node: the estimate in every slot.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    #[schema(value_type = Option<Vec<[f64; 2]>>)]
+    pub track_m: Option<Vec<Point2>>,
+    pub noise_dbm: f64,
+    pub rician_k_db: f64,
+    /// Radius of the uncertainty disc, m (0: the position is known).
+    #[serde(default)]
+    pub uncertainty_m: f64,
+}
+
+impl Target {
+    /// Estimated position in slot `s` (0-based).
+    pub fn at(&self, s: usize) -> Point2 {
+        match (&self.track_m, self.position_m) {
+            (Some(track), _) => track[s],
+            (None, Some(p)) => p,
+            (None, None) => unreachable!("validated node has a position or a track"),
+        }
+    }
+
+    /// The node at its estimate (the radius aside).
+    pub fn node(&self) -> Node {
+        Node { position_m: self.position_m, track_m: self.track_m.clone(), noise_dbm: self.noise_dbm, rician_k_db: self.rician_k_db }
+    }
+}
+
 /// One of several devices, expanded.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize, ToSchema)]
 #[serde(deny_unknown_fields)]
@@ -348,6 +414,12 @@ impl Scenario {
             (None, Some(node)) => vec![(node.clone(), 1.0)],
             (None, None) => unreachable!("validated scenario has a device"),
         }
+    }
+
+    /// Whether the design must be robust (MODEL.md §9): the target's position is uncertain or
+    /// eavesdroppers listen. Otherwise §1–8 apply exactly.
+    pub fn is_robust(&self) -> bool {
+        self.target.uncertainty_m > 0.0 || !self.eavesdroppers.is_empty()
     }
 }
 

@@ -41,6 +41,11 @@ pub struct System {
     pub devices: Vec<DeviceLink>,
     /// The scenario used `devices` (the result then has the shape of MODEL.md §8).
     pub multi_device: bool,
+    /// Every listener of MODEL.md §9: index 0 is the UT (at `target_m`), index `j + 1` the
+    /// passive eavesdropper `j`.
+    pub listeners: Vec<ListenerLink>,
+    /// Some disc has a radius or an eavesdropper listens: the robust design of MODEL.md §9.
+    pub robust: bool,
     pub objective: Objective,
     /// ρ: power gain at 1 m (linear).
     pub ref_gain: f64,
@@ -75,6 +80,22 @@ pub struct DeviceLink {
     pub stream: u64,
 }
 
+/// A listener (the UT or a passive eavesdropper) in solver units (MODEL.md §9).
+#[derive(Debug, Clone)]
+pub struct ListenerLink {
+    /// Estimated position per slot, length `slots`.
+    pub position_m: Vec<Point2>,
+    pub is_static: bool,
+    /// Radius of the ground disc around the estimate where it may be, m.
+    pub radius_m: f64,
+    pub noise_w: f64,
+    /// Rician factor (linear).
+    pub rician_k: f64,
+    /// ChaCha20 stream of its transmit-side scatter: 1 for the UT (whose receive side is 2),
+    /// `2 + K + j` for eavesdropper `j` with `K` devices.
+    pub stream: u64,
+}
+
 /// The scatter stream of device `k` (0-based): streams 1 and 2 belong to the target.
 pub fn device_stream(k: usize) -> u64 {
     if k == 0 {
@@ -103,6 +124,14 @@ impl System {
         self.devices.len()
     }
 
+    /// The same system at the estimates alone: no discs, no eavesdroppers (MODEL.md §9's
+    /// `metrics.nominal` and the bound of fact 11).
+    pub fn nominal(&self) -> System {
+        let mut ut = self.listeners[0].clone();
+        ut.radius_m = 0.0;
+        System { listeners: vec![ut], robust: false, ..self.clone() }
+    }
+
     pub fn new(sc: &Scenario) -> Self {
         let slots = sc.time.slots;
         let devices: Vec<DeviceLink> = sc
@@ -119,6 +148,27 @@ impl System {
             })
             .collect();
         let first = devices[0].clone();
+        let device_count = devices.len() as u64;
+        let target = ListenerLink {
+            position_m: (0..slots).map(|s| sc.target.at(s)).collect(),
+            is_static: sc.target.track_m.is_none(),
+            radius_m: sc.target.uncertainty_m,
+            noise_w: dbm_to_w(sc.target.noise_dbm),
+            rician_k: db_to_lin(sc.target.rician_k_db),
+            stream: 1,
+        };
+        let listeners: Vec<ListenerLink> = std::iter::once(target)
+            .chain(sc.eavesdroppers.iter().enumerate().map(|(j, e)| {
+                ListenerLink {
+                    position_m: (0..slots).map(|s| e.at(s)).collect(),
+                    is_static: e.track_m.is_none(),
+                    radius_m: e.uncertainty_m,
+                    noise_w: dbm_to_w(e.noise_dbm),
+                    rician_k: db_to_lin(e.rician_k_db),
+                    stream: 2 + device_count + j as u64,
+                }
+            }))
+            .collect();
         System {
             slots,
             altitude_m: sc.uav.altitude_m,
@@ -130,9 +180,9 @@ impl System {
             spacing_wavelengths: sc.uav.antenna_spacing_wavelengths,
             power_w: dbm_to_w(sc.uav.tx_power_dbm),
             device_m: first.position_m.clone(),
-            target_m: (0..slots).map(|s| sc.target.at(s)).collect(),
-            static_nodes: first.is_static && sc.target.is_static(),
-            target_static: sc.target.is_static(),
+            target_m: listeners[0].position_m.clone(),
+            static_nodes: first.is_static && listeners[0].is_static,
+            target_static: listeners[0].is_static,
             noise_device_w: first.noise_w,
             noise_eve_w: dbm_to_w(sc.target.noise_dbm),
             noise_echo_w: dbm_to_w(sc.sensing.noise_dbm),
@@ -142,6 +192,8 @@ impl System {
             seed: sc.channel.seed,
             device_stream: first.stream,
             multi_device: sc.devices.is_some(),
+            robust: sc.is_robust(),
+            listeners,
             objective: sc.objective,
             devices,
             ref_gain: db_to_lin(sc.channel.ref_path_loss_db),

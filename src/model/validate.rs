@@ -77,8 +77,12 @@ pub fn parse_scenario_value(value: serde_json::Value) -> Result<Scenario, Scenar
     expand(&input).map_err(ScenarioError::Invalid)
 }
 
-/// Every place where an array stands for an object: the document itself and its sections.
+/// Every place where an array stands for an object: the document itself, its sections and the
+/// entries of its lists. Only known sections are checked here; an unknown field is left to serde,
+/// which names it and the fields it could have meant.
 fn arrays_in_place_of_objects(value: &serde_json::Value) -> Vec<FieldError> {
+    const SECTIONS: [&str; 7] = ["uav", "time", "device", "target", "channel", "sensing", "solver"];
+    const LISTS: [&str; 2] = ["devices", "eavesdroppers"];
     match value {
         serde_json::Value::Array(_) => {
             vec![FieldError { path: String::new(), message: "a scenario must be a JSON object, got an array".into() }]
@@ -86,14 +90,16 @@ fn arrays_in_place_of_objects(value: &serde_json::Value) -> Vec<FieldError> {
         serde_json::Value::Object(sections) => {
             let mut errors: Vec<FieldError> = sections
                 .iter()
-                .filter(|(k, v)| v.is_array() && k.as_str() != "devices")
+                .filter(|(k, v)| v.is_array() && SECTIONS.contains(&k.as_str()))
                 .map(|(k, _)| FieldError { path: k.clone(), message: "must be an object, got an array".into() })
                 .collect();
-            if let Some(serde_json::Value::Array(list)) = sections.get("devices") {
-                errors.extend(list.iter().enumerate().filter(|(_, v)| v.is_array()).map(|(i, _)| FieldError {
-                    path: format!("devices[{i}]"),
-                    message: "must be an object, got an array".into(),
-                }));
+            for list_name in LISTS {
+                if let Some(serde_json::Value::Array(list)) = sections.get(list_name) {
+                    errors.extend(list.iter().enumerate().filter(|(_, v)| v.is_array()).map(|(i, _)| FieldError {
+                        path: format!("{list_name}[{i}]"),
+                        message: "must be an object, got an array".into(),
+                    }));
+                }
             }
             errors
         }
@@ -218,6 +224,10 @@ pub const MAX_SLOTS: i64 = 5000;
 pub const MAX_DEVICES: usize = 64;
 /// Largest device weight: beyond it the weights' ratio, not the rates, decides everything.
 pub const MAX_WEIGHT: f64 = 1.0e6;
+/// Passive eavesdroppers of one scenario at most (MODEL.md §9).
+pub const MAX_EAVESDROPPERS: usize = 16;
+/// Largest uncertainty radius, m.
+pub const MAX_UNCERTAINTY_M: f64 = 1000.0;
 
 /// Fill in the preset and check every field. Returns all problems at once.
 pub fn expand(input: &ScenarioInput) -> Result<Scenario, Vec<FieldError>> {
@@ -309,7 +319,19 @@ pub fn expand(input: &ScenarioInput) -> Result<Scenario, Vec<FieldError>> {
         }
     };
     let objective = input.objective.unwrap_or(p.objective);
-    let target = node(&mut ck, "target", &input.target, &p.target, time.slots, slots_ok);
+    let target = listener(&mut ck, "target", &input.target, Some(&p.target), time.slots, slots_ok);
+    let eavesdroppers: Vec<Target> = match &input.eavesdroppers {
+        None => Vec::new(),
+        Some(list) => {
+            if list.len() > MAX_EAVESDROPPERS {
+                ck.push("eavesdroppers", format!("must have at most {MAX_EAVESDROPPERS} entries, got {}", list.len()));
+            }
+            list.iter()
+                .enumerate()
+                .map(|(i, e)| listener(&mut ck, &format!("eavesdroppers[{i}]"), e, None, time.slots, slots_ok))
+                .collect()
+        }
+    };
 
     let c = &input.channel;
     let channel = Channel {
@@ -392,7 +414,7 @@ pub fn expand(input: &ScenarioInput) -> Result<Scenario, Vec<FieldError>> {
     };
 
     if ck.errors.is_empty() {
-        Ok(Scenario { uav, time, device, devices, objective, target, channel, sensing, solver })
+        Ok(Scenario { uav, time, device, devices, objective, target, eavesdroppers, channel, sensing, solver })
     } else {
         Err(ck.errors)
     }
@@ -444,6 +466,32 @@ fn node(
             false,
         ),
     }
+}
+
+/// The target (`preset` given: an omitted position takes it) or an eavesdropper (no preset: it
+/// must give exactly one of `position_m` and `track_m`), with its uncertainty radius.
+fn listener(ck: &mut Checker, name: &str, input: &TargetInput, preset: Option<&Target>, slots: usize, slots_ok: bool) -> Target {
+    let defaults = Target { position_m: None, track_m: None, noise_dbm: -80.0, rician_k_db: 5.0, uncertainty_m: 0.0 };
+    let preset = preset.unwrap_or(&defaults);
+    if preset.position_m.is_none() && preset.track_m.is_none() && (input.position_m.is_some() == input.track_m.is_some()) {
+        ck.push(name, "give exactly one of position_m and track_m".to_string());
+    }
+    let as_node = NodeInput { position_m: input.position_m, track_m: input.track_m.clone(), noise_dbm: input.noise_dbm, rician_k_db: input.rician_k_db };
+    // The exactly-one error above already covers "both given".
+    let as_node = if preset.position_m.is_none() && as_node.position_m.is_some() && as_node.track_m.is_some() {
+        NodeInput { track_m: None, ..as_node }
+    } else {
+        as_node
+    };
+    let n = node(ck, name, &as_node, &preset.node(), slots, slots_ok);
+    let uncertainty_m = ck.real(
+        &format!("{name}.uncertainty_m"),
+        input.uncertainty_m.unwrap_or(preset.uncertainty_m),
+        0.0,
+        MAX_UNCERTAINTY_M,
+        false,
+    );
+    Target { position_m: n.position_m, track_m: n.track_m, noise_dbm: n.noise_dbm, rician_k_db: n.rician_k_db, uncertainty_m }
 }
 
 impl Scenario {

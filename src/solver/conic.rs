@@ -57,6 +57,20 @@ impl Affine {
         self.constant += c;
         self
     }
+    /// `f·e`.
+    pub fn scaled(mut self, f: f64) -> Self {
+        for t in &mut self.terms {
+            t.1 *= f;
+        }
+        self.constant *= f;
+        self
+    }
+    /// `e + other`.
+    pub fn add(mut self, other: &Affine) -> Self {
+        self.terms.extend_from_slice(&other.terms);
+        self.constant += other.constant;
+        self
+    }
 }
 
 /// How a conic solve ended.
@@ -82,6 +96,9 @@ pub struct ConicSolution {
     /// [`ConicProgram::rows_so_far`]); for an `e ≥ 0` row, the multiplier `≥ 0` of that row.
     pub z: Vec<f64>,
     pub objective: f64,
+    /// Clarabel's dual objective: a lower bound on the minimum (weak duality) once the dual
+    /// iterate is feasible to the tolerance, which `Solved` certifies.
+    pub dual_objective: f64,
     pub iterations: u32,
 }
 
@@ -96,6 +113,8 @@ enum Cone {
     Nonneg(usize),
     Soc(usize),
     Exp,
+    /// A `k×k` symmetric matrix, its upper triangle by columns with off-diagonals scaled by √2.
+    Psd(usize),
 }
 
 /// Builder for one conic program over `n` real variables.
@@ -173,6 +192,20 @@ impl ConicProgram {
         self.cones.push(Cone::Exp);
     }
 
+    /// `M ⪰ 0` for the symmetric matrix of affine entries `m` (Clarabel's PSD triangle cone).
+    pub fn psd(&mut self, m: SymBlock) {
+        let k = m.dim;
+        let mut rows = Vec::with_capacity(k * (k + 1) / 2);
+        for j in 0..k {
+            for i in 0..=j {
+                let e = m.entries[j * (j + 1) / 2 + i].clone();
+                rows.push(if i == j { e } else { e.scaled(std::f64::consts::SQRT_2) });
+            }
+        }
+        self.rows(&rows);
+        self.cones.push(Cone::Psd(k));
+    }
+
     /// Solve with Clarabel within `budget`.
     pub fn solve(&self, budget: &Budget) -> ConicSolution {
         self.solve_to(budget, None)
@@ -203,6 +236,7 @@ impl ConicProgram {
                 Cone::Nonneg(k) => SupportedConeT::NonnegativeConeT(k),
                 Cone::Soc(k) => SupportedConeT::SecondOrderConeT(k),
                 Cone::Exp => SupportedConeT::ExponentialConeT(),
+                Cone::Psd(k) => SupportedConeT::PSDTriangleConeT(k),
             })
             .collect();
         let mut settings = DefaultSettings::<f64> {
@@ -225,6 +259,7 @@ impl ConicProgram {
                     x: vec![f64::NAN; self.n],
                     z: vec![f64::NAN; m],
                     objective: f64::NAN,
+                    dual_objective: f64::NAN,
                     iterations: 0,
                 }
             }
@@ -250,7 +285,14 @@ impl ConicProgram {
             SolverStatus::CallbackTerminated => ConicStatus::Failed("cancelled"),
             SolverStatus::Unsolved => ConicStatus::Failed("not run"),
         };
-        ConicSolution { status, x: sol.x.clone(), z: sol.z.clone(), objective: sol.obj_val, iterations: sol.iterations }
+        ConicSolution {
+            status,
+            x: sol.x.clone(),
+            z: sol.z.clone(),
+            objective: sol.obj_val,
+            dual_objective: sol.obj_val_dual,
+            iterations: sol.iterations,
+        }
     }
 }
 
@@ -306,6 +348,166 @@ impl ComplexBlock {
     }
 }
 
+/// A symmetric `dim×dim` matrix of affine entries, its upper triangle by columns: entry `(i, j)`,
+/// `i ≤ j`, at `j(j+1)/2 + i` (unscaled; [`ConicProgram::psd`] applies Clarabel's √2).
+#[derive(Debug, Clone)]
+pub struct SymBlock {
+    pub dim: usize,
+    pub entries: Vec<Affine>,
+}
+
+fn tri(i: usize, j: usize) -> usize {
+    let (i, j) = if i <= j { (i, j) } else { (j, i) };
+    j * (j + 1) / 2 + i
+}
+
+/// A real symmetric `n×n` matrix variable `X`, its upper triangle by columns from `offset`.
+#[derive(Debug, Clone, Copy)]
+pub struct RealSymBlock {
+    pub offset: usize,
+    pub n: usize,
+}
+
+/// A complex Hermitian `n×n` matrix variable `X = A + jB` (`A` symmetric, `B` antisymmetric),
+/// stored from `offset` as the upper triangle of `A` by columns, then the strict upper triangle
+/// of `B` by columns: `n²` real variables. `X ⪰ 0` iff its real embedding
+/// `[[A, −B], [B, A]] ⪰ 0` (size `2n`), which is the cone [`HermitianBlock::sym`] states.
+#[derive(Debug, Clone, Copy)]
+pub struct HermitianBlock {
+    pub offset: usize,
+    pub n: usize,
+}
+
+impl HermitianBlock {
+    fn a(&self, i: usize, j: usize) -> usize {
+        self.offset + tri(i, j)
+    }
+    /// Index of `B_ij` for `i < j` (`B_ji = −B_ij`, `B_ii = 0`).
+    fn b(&self, i: usize, j: usize) -> usize {
+        debug_assert!(i < j);
+        self.offset + self.n * (self.n + 1) / 2 + j * (j - 1) / 2 + i
+    }
+    pub fn len(&self) -> usize {
+        self.n * self.n
+    }
+}
+
+/// The matrix variable of a semidefinite relaxation: real symmetric (when every datum is real)
+/// or complex Hermitian. Both give `cᴴXc`, weighted traces, the PSD cone and the read-back.
+#[derive(Debug, Clone, Copy)]
+pub enum PsdBlock {
+    Real(RealSymBlock),
+    Complex(HermitianBlock),
+}
+
+impl PsdBlock {
+    /// An `n×n` matrix variable from `offset`, real if `real`.
+    pub fn new(offset: usize, n: usize, real: bool) -> Self {
+        if real {
+            PsdBlock::Real(RealSymBlock { offset, n })
+        } else {
+            PsdBlock::Complex(HermitianBlock { offset, n })
+        }
+    }
+
+    /// Real variables the block takes.
+    pub fn len(&self) -> usize {
+        match self {
+            PsdBlock::Real(b) => b.n * (b.n + 1) / 2,
+            PsdBlock::Complex(b) => b.len(),
+        }
+    }
+
+    pub fn is_empty(&self) -> bool {
+        self.len() == 0
+    }
+
+    /// `cᴴXc` (real for Hermitian `X`) as an affine expression. For a real block only `Re c`
+    /// and `Im c` enter through `|c_i|²` and `Re(c̄_i c_j)`, which is `cᴴXc` for real `X`.
+    pub fn quadratic(&self, c: &crate::channel::CVec) -> Affine {
+        let mut e = Affine::default();
+        match self {
+            PsdBlock::Real(b) => {
+                for j in 0..b.n {
+                    e.terms.push((b.offset + tri(j, j), c[j].norm_sqr()));
+                    for i in 0..j {
+                        e.terms.push((b.offset + tri(i, j), 2.0 * (c[i].conj() * c[j]).re));
+                    }
+                }
+            }
+            PsdBlock::Complex(b) => {
+                // c̄_i X_ij c_j + c̄_j X_ji c_i = 2 Re(z X_ij), z = c̄_i c_j, X_ij = A_ij + jB_ij.
+                for j in 0..b.n {
+                    e.terms.push((b.a(j, j), c[j].norm_sqr()));
+                    for i in 0..j {
+                        let z = c[i].conj() * c[j];
+                        e.terms.push((b.a(i, j), 2.0 * z.re));
+                        e.terms.push((b.b(i, j), -2.0 * z.im));
+                    }
+                }
+            }
+        }
+        e
+    }
+
+    /// `Σ d_i X_ii`.
+    pub fn diagonal_trace(&self, d: &[f64]) -> Affine {
+        let (offset_of, n): (Box<dyn Fn(usize) -> usize>, usize) = match *self {
+            PsdBlock::Real(b) => (Box::new(move |i| b.offset + tri(i, i)), b.n),
+            PsdBlock::Complex(b) => (Box::new(move |i| b.a(i, i)), b.n),
+        };
+        Affine { terms: (0..n).map(|i| (offset_of(i), d[i])).collect(), constant: 0.0 }
+    }
+
+    /// The symmetric matrix that must be PSD: `X` itself, or the real embedding of a Hermitian `X`.
+    pub fn sym(&self) -> SymBlock {
+        match *self {
+            PsdBlock::Real(b) => SymBlock { dim: b.n, entries: (0..b.n * (b.n + 1) / 2).map(|k| Affine::var(b.offset + k)).collect() },
+            PsdBlock::Complex(b) => {
+                let n = b.n;
+                let k = 2 * n;
+                let mut entries = vec![Affine::default(); k * (k + 1) / 2];
+                let b_entry = |i: usize, j: usize| -> Affine {
+                    match i.cmp(&j) {
+                        std::cmp::Ordering::Less => Affine::var(b.b(i, j)),
+                        std::cmp::Ordering::Greater => Affine::var(b.b(j, i)).scaled(-1.0),
+                        std::cmp::Ordering::Equal => Affine::default(),
+                    }
+                };
+                for col in 0..k {
+                    for row in 0..=col {
+                        let (i, j) = (row % n, col % n);
+                        entries[tri(row, col)] = match (row < n, col < n) {
+                            (true, true) | (false, false) => Affine::var(b.a(i, j)),
+                            // Upper-right block: −B_ij.
+                            (true, false) => b_entry(i, j).scaled(-1.0),
+                            // Lower-left block (not in the upper triangle of a column < n).
+                            (false, true) => b_entry(i, j),
+                        };
+                    }
+                }
+                SymBlock { dim: k, entries }
+            }
+        }
+    }
+
+    /// `X` from a solution vector.
+    pub fn read(&self, x: &[f64]) -> nalgebra::DMatrix<crate::channel::C64> {
+        use crate::channel::C64;
+        match *self {
+            PsdBlock::Real(b) => nalgebra::DMatrix::from_fn(b.n, b.n, |i, j| C64::new(x[b.offset + tri(i, j)], 0.0)),
+            PsdBlock::Complex(b) => nalgebra::DMatrix::from_fn(b.n, b.n, |i, j| {
+                let im = match i.cmp(&j) {
+                    std::cmp::Ordering::Less => x[b.b(i, j)],
+                    std::cmp::Ordering::Greater => -x[b.b(j, i)],
+                    std::cmp::Ordering::Equal => 0.0,
+                };
+                C64::new(x[b.a(i, j)], im)
+            }),
+        }
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -329,5 +531,31 @@ mod tests {
         let sol = at_least_one().solve(&Budget { time_limit_s: 10.0, cancel: Some(flag) });
         assert_eq!(sol.status, ConicStatus::Solved { reduced_accuracy: false });
         assert!((sol.x[0] - 1.0).abs() < 1e-7, "x = {}", sol.x[0]);
+    }
+
+    /// `max cᴴXc  s.t.  tr X ≤ 1, X ⪰ 0` is `||c||²`, attained by `X = ccᴴ/||c||²`: the complex
+    /// embedding and the read-back must give exactly that rank-one matrix, and the dual bound too.
+    #[test]
+    fn the_psd_cone_finds_the_largest_eigenvalue_of_a_rank_one_form() {
+        use crate::channel::{C64, CVec};
+        let c = CVec::from_vec(vec![C64::new(1.0, 0.5), C64::new(-0.3, 2.0), C64::new(0.2, -0.7)]);
+        for real in [false, true] {
+            let c = if real { c.map(|z| C64::new(z.re, 0.0)) } else { c.clone() };
+            let x = PsdBlock::new(0, 3, real);
+            let mut prog = ConicProgram::new(x.len());
+            for &(i, v) in &x.quadratic(&c).terms {
+                prog.linear_cost(i, -v);
+            }
+            prog.nonneg(&[x.diagonal_trace(&[1.0; 3]).scaled(-1.0).plus(1.0)]);
+            prog.psd(x.sym());
+            let sol = prog.solve(&Budget::seconds(10.0));
+            assert!(sol.usable(), "{:?}", sol.status);
+            let norm2 = c.norm_squared();
+            assert!((-sol.objective - norm2).abs() < 1e-6 * norm2, "real {real}: {} vs {norm2}", -sol.objective);
+            assert!(-sol.dual_objective >= norm2 * (1.0 - 1e-7), "real {real}: the dual bound {} is below {norm2}", -sol.dual_objective);
+            let xm = x.read(&sol.x);
+            let want = &c * c.adjoint() / C64::from(norm2);
+            assert!((xm - want).norm() < 1e-5, "real {real}");
+        }
     }
 }

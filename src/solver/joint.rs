@@ -58,8 +58,13 @@ pub fn slot_arc(field: &ChannelField<'_>, s: usize, q: Point2) -> (ArcGeometry, 
     (geo, BeamCoefficients { a, b, c, power_w: sys.power_w })
 }
 
-/// `F_s(q)` without `[·]⁺`; `None` where sensing cannot be met at `q`.
+/// `F_s(q)` without `[·]⁺`; `None` where sensing cannot be met at `q`. With discs or
+/// eavesdroppers (MODEL.md §9) it is the robust value of the robust arc
+/// ([`super::robust::arc`]): the beam's secrecy against the worst point of every disc.
 pub fn slot_value(field: &ChannelField<'_>, rule: BeamRule, s: usize, q: Point2) -> Option<f64> {
+    if field.sys.robust {
+        return super::robust::arc::arc_beam(field, rule, s, q).map(|b| b.value_bps_hz);
+    }
     let (g, k) = slot_arc(field, s, q);
     match rule.optimum(&g, &k) {
         ArcOptimum::Feasible { value_bps_hz, .. } => Some(value_bps_hz),
@@ -67,8 +72,12 @@ pub fn slot_value(field: &ChannelField<'_>, rule: BeamRule, s: usize, q: Point2)
     }
 }
 
-/// Beams of `rule` along a trajectory; `None` if any slot is infeasible.
+/// Beams of `rule` along a trajectory; `None` if any slot is infeasible (robust arcs with discs
+/// or eavesdroppers).
 pub fn beams_for(field: &ChannelField<'_>, rule: BeamRule, traj: &[Point2]) -> Option<Vec<CVec>> {
+    if field.sys.robust {
+        return traj.iter().enumerate().map(|(s, &q)| super::robust::arc::arc_beam(field, rule, s, q).map(|b| b.w)).collect();
+    }
     traj.iter()
         .enumerate()
         .map(|(s, &q)| {

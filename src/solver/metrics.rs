@@ -29,6 +29,20 @@ pub struct PerSlot {
     /// `||w||²`, dBm.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub tx_power_dbm: Option<Vec<f64>>,
+    /// Robust designs (MODEL.md §9): per slot the listener and the point of its disc that set
+    /// `eve_rate_bps_hz`.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub worst_eve: Option<Vec<WorstEve>>,
+}
+
+/// Where the Eve rate of a robust slot is set (MODEL.md §9).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize, ToSchema)]
+pub struct WorstEve {
+    /// 0 is the untrusted target, `j + 1` is `eavesdroppers[j]`.
+    pub eve: usize,
+    /// The point of that listener's disc, `[x, y]` in m.
+    #[schema(value_type = [f64; 2])]
+    pub position_m: [f64; 2],
 }
 
 /// One device's metrics in a multi-device result.
@@ -57,6 +71,12 @@ pub struct Metrics {
     /// Several devices: one entry per device, in the order of `devices`.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub per_device: Option<Vec<DeviceMetrics>>,
+    /// Robust designs (MODEL.md §9): the same metrics at the estimates alone (no disc, no
+    /// eavesdroppers), so that a client sees what robustness costs. The metrics above are the
+    /// worst case.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    #[schema(no_recursion)]
+    pub nominal: Option<Box<Metrics>>,
 }
 
 /// The objective from per-slot values: `(1/S) Σ [v_s]⁺`, bps/Hz.
@@ -125,7 +145,9 @@ pub fn evaluate(sys: &System, channels: &[SlotChannel], transmit: &[CVec], recei
             tx_power_dbm: Some(col(&|m| w_to_dbm(m.power_w))),
             secrecy_rate_bps_hz: secrecy,
             sensing_rate_bps_hz: sensing,
+            worst_eve: None,
         },
         per_device: None,
+        nominal: None,
     }
 }

@@ -16,6 +16,7 @@ pub mod metrics;
 pub mod multi;
 pub mod receive;
 pub mod region;
+pub mod robust;
 pub mod sca;
 pub mod schedule;
 pub mod trajectory;
@@ -283,6 +284,28 @@ impl TransmitBeamformers {
     }
 }
 
+/// Per-slot SDR bounds of a robust result (MODEL.md §9): S numbers with one device, S arrays of
+/// K with several.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, ToSchema)]
+#[serde(untagged)]
+pub enum BeamBounds {
+    #[schema(value_type = Vec<Option<f64>>)]
+    PerSlot(Vec<Option<f64>>),
+    #[schema(value_type = Vec<Vec<Option<f64>>>)]
+    PerSubSlot(Vec<Vec<Option<f64>>>),
+}
+
+/// What a robust design holds against (MODEL.md §9).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, ToSchema)]
+pub struct RobustInfo {
+    /// Radius of the target's uncertainty disc, m.
+    pub target_uncertainty_m: f64,
+    /// Passive eavesdroppers.
+    pub eavesdroppers: usize,
+    /// Points the exchange method kept over all slots (and devices) at the reported design.
+    pub exchange_points: usize,
+}
+
 /// The result document of MODEL.md §6.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize, ToSchema)]
 pub struct SolveResult {
@@ -319,6 +342,14 @@ pub struct SolveResult {
     pub convergence: Vec<IterationRecord>,
     #[serde(skip_serializing_if = "Option::is_none")]
     pub infeasibility: Option<Infeasibility>,
+    /// Robust designs (MODEL.md §9): per slot the fact-9 bound (semidefinite relaxation) on
+    /// that slot's robust secrecy at the reported position, bps/Hz; with several devices S
+    /// arrays of K. `null` where the relaxation could not be certified.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub beam_bounds_bps_hz: Option<BeamBounds>,
+    /// Robust designs: what the design was made robust against.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub robust: Option<RobustInfo>,
     #[serde(skip_serializing_if = "Option::is_none")]
     pub channels: Option<Vec<SlotChannels>>,
     /// Outer iterations run.
@@ -443,6 +474,7 @@ fn as_devices(mut r: SolveResult, sys: &System) -> SolveResult {
         eve_rate_bps_hz: None,
         echo_snr_db: None,
         tx_power_dbm: None,
+        worst_eve: None,
     };
     m.min_device_secrecy_rate_bps_hz = Some(m.avg_secrecy_rate_bps_hz);
     m.objective_bps_hz = m.avg_secrecy_rate_bps_hz * scale;
@@ -465,6 +497,9 @@ fn as_devices(mut r: SolveResult, sys: &System) -> SolveResult {
 
 /// Rounds of disc tightening before the start is declared infeasible.
 const MAX_TIGHTENING_ROUNDS: usize = 8;
+/// A slot whose projected point misses robust sensing gets a disc of this fraction of that
+/// point's distance to the target.
+const ROBUST_SHRINK: f64 = 0.7;
 
 /// Why a solve has no start.
 enum NoStart {
@@ -498,6 +533,22 @@ fn feasible_start(field: &ChannelField<'_>, control: &Control) -> Result<(region
             }
         }
     }
+    if field.sys.robust {
+        // MODEL.md fact 10: robust sensing need not hold everywhere in the (convex) nominal
+        // discs; shrink the disc of every slot that misses it toward the target and project
+        // again (backtracking in the set, not in the objective).
+        for _ in 0..MAX_TIGHTENING_ROUNDS {
+            let Some(q) = line.clone() else { break };
+            let missing: Vec<usize> = (0..q.len()).filter(|&s| joint::slot_value(field, joint::BeamRule::Exact, s, q[s]).is_none()).collect();
+            if missing.is_empty() {
+                break;
+            }
+            for &s in &missing {
+                region.shrink_toward_target(s, q[s], ROBUST_SHRINK);
+            }
+            line = region.project(&region::straight_line(field.sys), control);
+        }
+    }
     if let Some(q) = line.filter(|q| joint::beams_for(field, joint::BeamRule::Exact, q).is_some()) {
         return Ok((region, q));
     }
@@ -506,7 +557,7 @@ fn feasible_start(field: &ChannelField<'_>, control: &Control) -> Result<(region
     if control.out_of_time() {
         return Err(NoStart::OutOfTime);
     }
-    let diagnosis = region.diagnose(field, control);
+    let diagnosis = if field.sys.robust { robust::diagnose(field, &region, control) } else { region.diagnose(field, control) };
     if control.out_of_time() {
         Err(NoStart::OutOfTime)
     } else {
@@ -523,13 +574,20 @@ pub fn solve_system(
 ) -> SolveResult {
     use crate::model::Algorithm;
     let sys = field.sys;
+    // MODEL.md §9: with discs or eavesdroppers the global searches (the hover point, the bound
+    // of fact 11) run on the nominal system, the ascent and every reported number on the robust.
+    let nominal_sys = sys.robust.then(|| sys.nominal());
+    let nominal_field = nominal_sys.as_ref().map(ChannelField::new);
+    let plain = nominal_field.as_ref().unwrap_or(field);
     let (region, line) = match feasible_start(field, control) {
         Ok(x) => x,
         Err(NoStart::Infeasible(inf)) => return unsolved_result(field, control, Status::Infeasible, Some(inf), options),
         Err(NoStart::OutOfTime) => return unsolved_result(field, control, Status::TimeLimit, None, options),
     };
     let needs_hover = matches!(sys.algorithm, Algorithm::Joint | Algorithm::Hover);
-    let hover = if needs_hover { baselines::hover_trajectory(field, &region, &line, control) } else { None };
+    let hover = if needs_hover { baselines::hover_trajectory(plain, &region, &line, control) } else { None };
+    // A nominal hover path can miss robust sensing in transit: then it is no start.
+    let hover = hover.filter(|h| !sys.robust || joint::beams_for(field, joint::BeamRule::Exact, h).is_some());
 
     let (status, history, solution) = match sys.algorithm {
         Algorithm::Joint => {
@@ -552,14 +610,17 @@ pub fn solve_system(
     };
     let bound = if sys.upper_bound && status != Status::Cancelled {
         let found = if status == Status::Infeasible { &[][..] } else { &solution.trajectory_m[..] };
-        bound::hover_bound_with_extra_seeds(field, &line, found, control)
+        bound::hover_bound_with_extra_seeds(plain, &line, found, control)
     } else {
         None
     };
+    if sys.robust {
+        return robust::finish(field, plain, control, status, history, solution, bound, options);
+    }
     finish(field, control, status, history, solution, bound, options)
 }
 
-fn finish(
+pub(crate) fn finish(
     field: &ChannelField<'_>,
     control: &Control,
     status: Status,
@@ -589,6 +650,8 @@ fn finish(
         iterations: history.len().saturating_sub(1),
         convergence: history,
         infeasibility: None,
+        beam_bounds_bps_hz: None,
+        robust: None,
         channels: options.include_channels.then(|| {
             channels
                 .iter()
@@ -727,8 +790,10 @@ fn finish_devices(
             eve_rate_bps_hz: None,
             echo_snr_db: None,
             tx_power_dbm: None,
+            worst_eve: None,
         },
         per_device: Some(per_device),
+        nominal: None,
     };
     let upper = bound.as_ref().map(|b| b.value_bps_hz);
     SolveResult {
@@ -754,6 +819,8 @@ fn finish_devices(
         iterations: history.len().saturating_sub(1),
         convergence: history,
         infeasibility: None,
+        beam_bounds_bps_hz: None,
+        robust: None,
         channels: options.include_channels.then(|| {
             (0..slots)
                 .map(|s| SlotChannels {

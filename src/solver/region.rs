@@ -359,6 +359,14 @@ impl FeasibleRegion {
         sol.usable().then(|| [sol.x[0], sol.x[1]])
     }
 
+    /// Shrink slot `s`'s disc to `factor` times `q`'s distance from the target (if smaller).
+    pub fn shrink_toward_target(&mut self, s: usize, q: Point2, factor: f64) {
+        let r = dist(q, self.sys.target_m[s]) * factor;
+        if r < self.sensing_radius_m[s] {
+            self.sensing_radius_m[s] = r;
+        }
+    }
+
     /// Tighten slot discs where the true channel at `q` misses sensing (Rician only); returns
     /// whether anything changed.
     pub fn tighten(&mut self, field: &ChannelField<'_>, q: &[Point2]) -> bool {

@@ -93,7 +93,7 @@ pub fn step(ch: &SlotChannel, w0: &CVec, power_w: f64, budget: &Budget) -> ScaSt
         basis.push(v / C64::from(nu));
     }
     let coords = |h: &CVec| CVec::from_iterator(basis.len(), basis.iter().map(|u| u.dotc(h)));
-    let reduced = Reduced { h_d: coords(&ch.h_d), h_e: coords(&ch.h_e), a: ch.a, b: ch.b, c: ch.c };
+    let reduced = Reduced::nominal(coords(&ch.h_d), coords(&ch.h_e), ch.a, ch.b, ch.c);
     let v0 = slot_value(ch, w0);
     let keep = |status| ScaStep { w: w0.clone(), value_bps_hz: v0, accepted: false, status };
     if !feasible(ch, w0, power_w, 1e-9) {
@@ -118,7 +118,7 @@ pub fn step_full_space(ch: &SlotChannel, w0: &CVec, power_w: f64, budget: &Budge
     if !feasible(ch, w0, power_w, 1e-9) {
         return keep(ConicStatus::Infeasible);
     }
-    let reduced = Reduced { h_d: ch.h_d.clone(), h_e: ch.h_e.clone(), a: ch.a, b: ch.b, c: ch.c };
+    let reduced = Reduced::nominal(ch.h_d.clone(), ch.h_e.clone(), ch.a, ch.b, ch.c);
     match solve_program(&reduced, w0, power_w, budget) {
         Ok((w, status)) => finish(ch, w0, v0, w, power_w, status),
         Err(st) => keep(st),
@@ -142,23 +142,44 @@ fn finish(ch: &SlotChannel, w0: &CVec, v0: f64, mut w: CVec, power_w: f64, statu
     }
 }
 
-/// Channel data of the program in some coordinates.
-struct Reduced {
-    h_d: CVec,
-    h_e: CVec,
-    a: f64,
-    b: f64,
-    c: f64,
+/// Channel data of the program in some coordinates: the device link, the Eve links
+/// `(g_m, b_m)` and the sensing links `(t_j, c_j)`. The nominal slot has one of each, both along
+/// `h_e`; the robust beam step of MODEL.md §9 has one per point of its finite set, and its Eve
+/// term is the largest of them: `e ≥ b_m P|g_mᴴv|²` for every `m`.
+pub struct Reduced {
+    pub h_d: CVec,
+    pub a: f64,
+    pub eves: Vec<(CVec, f64)>,
+    pub sensing: Vec<(CVec, f64)>,
+}
+
+impl Reduced {
+    fn nominal(h_d: CVec, h_e: CVec, a: f64, b: f64, c: f64) -> Self {
+        Reduced { h_d, a, eves: vec![(h_e.clone(), b)], sensing: vec![(h_e, c)] }
+    }
+}
+
+/// What the tangent program maximises.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum TangentGoal {
+    /// The secrecy surrogate of the module docs.
+    Secrecy,
+    /// The device gain alone (`mrt`): `g`.
+    DeviceGain,
 }
 
 /// Build and solve the program of the module docs in the coordinates of `k`; returns `w`
 /// (same coordinates, √W) or the conic status when there is no usable point.
-fn solve_program(k: &Reduced, w0: &CVec, power_w: f64, budget: &Budget) -> Result<(CVec, ConicStatus), ConicStatus> {
+pub fn solve_program(k: &Reduced, w0: &CVec, power_w: f64, budget: &Budget) -> Result<(CVec, ConicStatus), ConicStatus> {
+    solve_program_for(k, TangentGoal::Secrecy, w0, power_w, budget)
+}
+
+/// [`solve_program`] for either goal.
+pub fn solve_program_for(k: &Reduced, goal: TangentGoal, w0: &CVec, power_w: f64, budget: &Budget) -> Result<(CVec, ConicStatus), ConicStatus> {
     let n = w0.len();
     let z_d = k.h_d.dotc(w0);
-    let z_e = k.h_e.dotc(w0);
-    let ze2 = z_e.norm_sqr();
-    if ze2 <= 0.0 {
+    let z_sensing: Vec<C64> = k.sensing.iter().map(|(t, _)| t.dotc(w0)).collect();
+    if z_sensing.iter().any(|z| z.norm_sqr() <= 0.0) {
         return Err(ConicStatus::Infeasible);
     }
     let sp = power_w.sqrt();
@@ -166,9 +187,15 @@ fn solve_program(k: &Reduced, w0: &CVec, power_w: f64, budget: &Budget) -> Resul
     let blk = ComplexBlock { offset: 0, len: n };
     let (ig, ie, ir) = (2 * n, 2 * n + 1, 2 * n + 2);
     let mut prog = ConicProgram::new(2 * n + 3);
-    let e0 = k.b * ze2;
-    prog.linear_cost(ir, -1.0);
-    prog.linear_cost(ie, 1.0 / (1.0 + e0));
+    let e0 = k.eves.iter().map(|(g, b)| b * g.dotc(w0).norm_sqr()).fold(0.0, f64::max);
+    match goal {
+        TangentGoal::Secrecy => {
+            prog.linear_cost(ir, -1.0);
+            prog.linear_cost(ie, 1.0 / (1.0 + e0));
+        }
+        // The device gain in the program's units (a·|h_dᴴw|² is the SNR), scaled to order one.
+        TangentGoal::DeviceGain => prog.linear_cost(ig, -1.0 / (1.0 + k.a * z_d.norm_sqr())),
+    }
     let scale = |mut a: Affine, f: f64| {
         for t in a.terms.iter_mut() {
             t.1 *= f;
@@ -180,25 +207,34 @@ fn solve_program(k: &Reduced, w0: &CVec, power_w: f64, budget: &Budget) -> Resul
     prog.second_order(&blk.norm_rows(1.0 - MARGIN));
     // g ≤ a(2√P Re(z_d* h_dᴴv) − |z_d|²), with Re(z_d* h_dᴴv) = Re((z_d h_d)ᴴv).
     let dev = scale(blk.re_inner(&(&k.h_d * z_d)), 2.0 * sp * k.a).term(ig, -1.0).plus(-k.a * z_d.norm_sqr());
-    // Sensing, scaled by 1/|z_e|²: (2√P Re(z_e* h_eᴴv) − |z_e|²)/|z_e|² − c(1+margin)/|z_e|² ≥ 0.
-    let sen = scale(blk.re_inner(&(&k.h_e * z_e)), 2.0 * sp / ze2).plus(-1.0 - k.c * (1.0 + MARGIN) / ze2);
-    prog.nonneg(&[dev, sen]);
-    // e ≥ bP|h_eᴴv|²  ⇔  (e+1)/2 ≥ ||((e−1)/2, √(bP)Re(h_eᴴv), √(bP)Im(h_eᴴv))||.
-    let sb = (k.b * power_w).sqrt();
-    prog.second_order(&[
-        Affine { terms: vec![(ie, 0.5)], constant: 0.5 },
-        Affine { terms: vec![(ie, 0.5)], constant: -0.5 },
-        scale(blk.re_inner(&k.h_e), sb),
-        scale(blk.im_inner(&k.h_e), sb),
-    ]);
-    // r ≤ ln(1 + g).
-    prog.exponential(Affine::var(ir), Affine::constant(1.0), Affine::var(ig).plus(1.0));
+    let mut rows = vec![dev];
+    // Sensing, scaled by 1/|z_j|²: (2√P Re(z_j* t_jᴴv) − |z_j|²)/|z_j|² − c_j(1+margin)/|z_j|² ≥ 0.
+    for ((t, c), z) in k.sensing.iter().zip(&z_sensing) {
+        let z2 = z.norm_sqr();
+        rows.push(scale(blk.re_inner(&(t * *z)), 2.0 * sp / z2).plus(-1.0 - c * (1.0 + MARGIN) / z2));
+    }
+    prog.nonneg(&rows);
+    if goal == TangentGoal::Secrecy {
+        // e ≥ b_m P|g_mᴴv|²  ⇔  (e+1)/2 ≥ ||((e−1)/2, √(b_m P)Re(g_mᴴv), √(b_m P)Im(g_mᴴv))||.
+        for (g, b) in &k.eves {
+            let sb = (b * power_w).sqrt();
+            prog.second_order(&[
+                Affine { terms: vec![(ie, 0.5)], constant: 0.5 },
+                Affine { terms: vec![(ie, 0.5)], constant: -0.5 },
+                scale(blk.re_inner(g), sb),
+                scale(blk.im_inner(g), sb),
+            ]);
+        }
+        // r ≤ ln(1 + g).
+        prog.exponential(Affine::var(ir), Affine::constant(1.0), Affine::var(ig).plus(1.0));
+    }
 
     let sol = prog.solve(budget);
     match sol.status {
         ConicStatus::Solved { .. } => Ok((blk.read(&sol.x) * C64::from(sp), sol.status)),
         // Infeasible cannot happen in exact arithmetic (w₀ is feasible); unbounded cannot
-        // happen (r ≤ ln(1+g) with g bounded); a failed solve's iterate is not trusted.
+        // happen (r ≤ ln(1+g) with g bounded, and g ≤ the device tangent); a failed solve's
+        // iterate is not trusted.
         ConicStatus::Infeasible | ConicStatus::Unbounded | ConicStatus::Failed(_) => Err(sol.status),
     }
 }

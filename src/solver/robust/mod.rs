@@ -1,0 +1,251 @@
+//! Robust design (MODEL.md §9): the target's position known only within a disc, and passive
+//! eavesdroppers with discs of their own.
+//!
+//! * [`disc`]: the listeners of one slot seen from one UAV position; the worst point of every
+//!   disc for a beam, by a one-dimensional dense search (boundary and chord).
+//! * [`arc`]: the robust arc, a fast deterministic robust beam (O(search) per slot, no conic
+//!   program). It is the slot value every trajectory algorithm climbs.
+//! * [`sdr`] and [`beam`]: fact 9 proper. The exchange method on the finite problem, its
+//!   semidefinite relaxation (Clarabel's PSD cone), the beam taken from it and the SCA polish.
+//!   It runs once per slot at the final trajectory ([`finish`]): it reports the relaxation's
+//!   bound (`beam_bounds_bps_hz`) and replaces the arc's beam where it finds a better one.
+//!
+//! Every number reported is the reported beam's worst case over the dense search of every disc
+//! ([`worst_case`]); the nominal metrics are the same beams at the estimates alone.
+
+pub mod arc;
+pub mod beam;
+pub mod disc;
+pub mod sdr;
+
+use crate::channel::{CVec, ChannelField};
+use crate::model::units::{lin_to_db, w_to_dbm};
+use crate::model::Point2;
+
+use self::beam::{robust_beam, PointSet};
+use self::disc::{DiscPoint, SlotListeners};
+use self::sdr::Goal;
+use super::metrics::{Metrics, PerSlot, WorstEve};
+use super::{BeamBounds, BoundInfo, Control, Infeasibility, IterationRecord, ReportOptions, RobustInfo, Solution, SolveResult, Status};
+
+/// A beam's worst case in one slot at one position (the dense search of [`disc`]).
+#[derive(Debug, Clone, Copy)]
+pub struct WorstCase {
+    pub device_snr: f64,
+    /// The largest Eve SNR over every listener and disc, and where.
+    pub eve_snr: f64,
+    pub worst_eve: DiscPoint,
+    /// The smallest echo SNR over the UT's disc (MRC toward each point), and where.
+    pub echo_snr: f64,
+    pub worst_sensing: Point2,
+    pub power_w: f64,
+}
+
+impl WorstCase {
+    pub fn secrecy_bps_hz(&self) -> f64 {
+        ((self.device_snr.ln_1p() - self.eve_snr.ln_1p()) / std::f64::consts::LN_2).max(0.0)
+    }
+}
+
+/// The worst case of beam `w` in slot `s` with the UAV at `q`.
+pub fn worst_case(field: &ChannelField<'_>, s: usize, q: Point2, w: &CVec) -> WorstCase {
+    let view = SlotListeners::new(field, s, q);
+    let probe = view.probe(w);
+    let (worst_sensing, margin) = view.worst_sensing(&probe);
+    let (worst_eve, eve_snr) = view.worst_eve(&probe);
+    let ch = field.at(s, q);
+    WorstCase {
+        device_snr: ch.a * ch.h_d.dotc(w).norm_sqr(),
+        eve_snr,
+        worst_eve,
+        echo_snr: margin * field.sys.min_echo_snr,
+        worst_sensing,
+        power_w: w.norm_squared(),
+    }
+}
+
+/// The robust value of beam `w` (without `[·]⁺`), or `None` if it misses robust sensing (to
+/// 1e-9) somewhere on the UT's disc.
+pub fn beam_value(field: &ChannelField<'_>, s: usize, q: Point2, w: &CVec) -> Option<f64> {
+    let wc = worst_case(field, s, q, w);
+    (wc.echo_snr >= field.sys.min_echo_snr * (1.0 - beam::SENSING_SLACK)).then(|| (wc.device_snr.ln_1p() - wc.eve_snr.ln_1p()) / std::f64::consts::LN_2)
+}
+
+/// Exchange rounds of the final fact-9 stage per slot (its set starts dense: the arc's points).
+const FINAL_ROUNDS: usize = 6;
+/// Sensing seeds of the final stage per period of the pattern's fastest harmonic.
+const SEED_SENSING_PER_PERIOD: f64 = 4.0;
+
+/// The points of the robust arc at `q` and the worst points of `w`: the first finite set of the
+/// final stage, dense enough that one or two exchange rounds settle it.
+pub fn seed_points(field: &ChannelField<'_>, s: usize, q: Point2, wc: &WorstCase) -> PointSet {
+    let view = SlotListeners::new(field, s, q);
+    let mut eves: Vec<DiscPoint> = arc::disc_points(&view, 0).into_iter().map(|p| DiscPoint { listener: 0, p }).collect();
+    for e in 1..view.listener_count() {
+        eves.extend(arc::disc_points(&view, e).into_iter().map(|p| DiscPoint { listener: e, p }));
+    }
+    eves.push(wc.worst_eve);
+    // Sensing at four points per period of the pattern's fastest harmonic: a finite solution
+    // then dips little between them, and the exchange settles in a round or two.
+    let mut sensing: Vec<Point2> =
+        if view.radius(0) > 0.0 { arc::boundary_points(&view, view.estimate(0), view.radius(0), SEED_SENSING_PER_PERIOD) } else { vec![view.estimate(0)] };
+    sensing.push(wc.worst_sensing);
+    PointSet { eves, sensing }
+}
+
+/// What the final stage did for one slot.
+struct SlotOutcome {
+    w: CVec,
+    bound_bps_hz: Option<f64>,
+    points: usize,
+}
+
+/// Fact 9 at the final position of slot `s`: the exchange method on the relaxation from the
+/// arc's points, with `incumbent` (the algorithm's beam) in the span. Secrecy beams are replaced
+/// when the relaxation's beam is better; `mrt` keeps its own beam. The bound is the relaxation's.
+fn final_slot(field: &ChannelField<'_>, s: usize, q: Point2, incumbent: &CVec, keep_incumbent: bool, control: &Control) -> SlotOutcome {
+    let wc = worst_case(field, s, q, incumbent);
+    let seeds = seed_points(field, s, q, &wc);
+    let seeded = seeds.len();
+    if control.cancelled() || control.out_of_time() {
+        return SlotOutcome { w: incumbent.clone(), bound_bps_hz: None, points: seeded };
+    }
+    match robust_beam(field, Goal::Secrecy, s, q, Some(&seeds), std::slice::from_ref(incumbent), FINAL_ROUNDS, &control.budget()) {
+        Ok(rb) => {
+            let better = !keep_incumbent && beam_value(field, s, q, incumbent).is_none_or(|v| rb.value_bps_hz > v);
+            SlotOutcome { w: if better { rb.w } else { incumbent.clone() }, bound_bps_hz: Some(rb.bound_bps_hz), points: rb.points.len() }
+        }
+        Err(_) => SlotOutcome { w: incumbent.clone(), bound_bps_hz: None, points: seeded },
+    }
+}
+
+/// The robust result of MODEL.md §9 (one device): the fact-9 stage per slot, the worst-case
+/// metrics, the nominal ones at the estimates (`plain` is the nominal system's field), and the
+/// bound of fact 11.
+#[allow(clippy::too_many_arguments)]
+pub fn finish(
+    field: &ChannelField<'_>,
+    plain: &ChannelField<'_>,
+    control: &Control,
+    status: Status,
+    history: Vec<IterationRecord>,
+    solution: Solution,
+    bound: Option<BoundInfo>,
+    options: ReportOptions,
+) -> SolveResult {
+    let sys = field.sys;
+    let traj = solution.trajectory_m.clone();
+    let solved = status != Status::Infeasible;
+    let keep = sys.algorithm == crate::model::Algorithm::Mrt;
+    let outcomes: Vec<SlotOutcome> = if solved {
+        super::parallel_map(traj.len(), control.threads, |s| final_slot(field, s, traj[s], &solution.transmit[s], keep, control))
+    } else {
+        solution.transmit.iter().map(|w| SlotOutcome { w: w.clone(), bound_bps_hz: None, points: 0 }).collect()
+    };
+    let transmit: Vec<CVec> = outcomes.iter().map(|o| o.w.clone()).collect();
+    let worst: Vec<WorstCase> = traj.iter().enumerate().map(|(s, &q)| worst_case(field, s, q, &transmit[s])).collect();
+    let mut r = super::finish(plain, control, status, history, Solution { trajectory_m: traj, transmit }, bound, options);
+    let nominal = std::mem::replace(&mut r.metrics, robust_metrics(&worst));
+    r.metrics.nominal = Some(Box::new(nominal));
+    r.gap_bps_hz = r.upper_bound_bps_hz.map(|u| u - r.metrics.objective_bps_hz);
+    if solved {
+        r.beam_bounds_bps_hz = Some(BeamBounds::PerSlot(outcomes.iter().map(|o| o.bound_bps_hz).collect()));
+    }
+    r.robust = Some(RobustInfo {
+        target_uncertainty_m: sys.listeners[0].radius_m,
+        eavesdroppers: sys.listeners.len() - 1,
+        exchange_points: outcomes.iter().map(|o| o.points).sum(),
+    });
+    r
+}
+
+/// Worst-case metrics of MODEL.md §9 from each slot's worst case.
+pub fn robust_metrics(worst: &[WorstCase]) -> Metrics {
+    let col = |f: &dyn Fn(&WorstCase) -> f64| worst.iter().map(f).collect::<Vec<f64>>();
+    let secrecy = col(&|w| w.secrecy_bps_hz());
+    let sensing = col(&|w| w.echo_snr.ln_1p() / std::f64::consts::LN_2);
+    let avg = secrecy.iter().sum::<f64>() / secrecy.len().max(1) as f64;
+    Metrics {
+        objective_bps_hz: avg,
+        avg_secrecy_rate_bps_hz: avg,
+        min_sensing_rate_bps_hz: sensing.iter().copied().fold(f64::INFINITY, f64::min),
+        min_device_secrecy_rate_bps_hz: None,
+        per_slot: PerSlot {
+            device_rate_bps_hz: Some(col(&|w| w.device_snr.ln_1p() / std::f64::consts::LN_2)),
+            eve_rate_bps_hz: Some(col(&|w| w.eve_snr.ln_1p() / std::f64::consts::LN_2)),
+            echo_snr_db: Some(col(&|w| lin_to_db(w.echo_snr))),
+            tx_power_dbm: Some(col(&|w| w_to_dbm(w.power_w))),
+            worst_eve: Some(worst.iter().map(|w| WorstEve { eve: w.worst_eve.listener, position_m: w.worst_eve.p }).collect()),
+            secrecy_rate_bps_hz: secrecy,
+            sensing_rate_bps_hz: sensing,
+        },
+        per_device: None,
+        nominal: None,
+    }
+}
+
+/// Positions tried per slot by [`diagnose`]: rings around the target within the nominal disc.
+const DIAGNOSIS_RINGS: usize = 8;
+const DIAGNOSIS_ANGLES: usize = 24;
+
+/// Why no trajectory met robust sensing (fact 10): the slots where no position tried (rings
+/// around the target within the slot's reach and its nominal disc) meets it, with the best
+/// worst-case sensing rate found there.
+pub fn diagnose(field: &ChannelField<'_>, region: &super::region::FeasibleRegion, control: &Control) -> Infeasibility {
+    let sys = field.sys;
+    let nominal = region.diagnose(field, control);
+    if !nominal.slots.is_empty() || sys.slots == 0 {
+        return nominal; // sensing fails even at the estimates
+    }
+    let d = sys.max_step_m;
+    let reach = |s: usize, q: Point2| {
+        let from_start = (q[0] - sys.start_m[0]).hypot(q[1] - sys.start_m[1]);
+        let to_end = (q[0] - sys.end_m[0]).hypot(q[1] - sys.end_m[1]);
+        from_start <= s as f64 * d * (1.0 + 1e-12) + 1e-9 && to_end <= (sys.slots - s) as f64 * d * (1.0 + 1e-12) + 1e-9
+    };
+    let mut slots = Vec::new();
+    let mut rates = Vec::new();
+    for s in 0..sys.slots {
+        if control.out_of_time() {
+            break;
+        }
+        let target = sys.target_m[s];
+        let radius = region.sensing_radius_m[s].min(4.0 * sys.altitude_m + 4.0 * sys.listeners[0].radius_m);
+        let mut feasible = false;
+        let mut best: f64 = 0.0;
+        let mut tried = false;
+        for i in 0..=DIAGNOSIS_RINGS {
+            let rho = radius * i as f64 / DIAGNOSIS_RINGS as f64;
+            let angles = if i == 0 { 1 } else { DIAGNOSIS_ANGLES };
+            for k in 0..angles {
+                let t = 2.0 * std::f64::consts::PI * k as f64 / angles as f64;
+                let q = [target[0] + rho * t.cos(), target[1] + rho * t.sin()];
+                if !reach(s, q) {
+                    continue;
+                }
+                tried = true;
+                if arc::arc_beam(field, super::joint::BeamRule::Exact, s, q).is_some() {
+                    feasible = true;
+                    break;
+                }
+                best = best.max(arc::best_sensing_rate(field, s, q));
+            }
+            if feasible {
+                break;
+            }
+        }
+        if tried && !feasible {
+            slots.push(s + 1);
+            rates.push(best);
+        }
+    }
+    let reason = if slots.is_empty() {
+        "each slot alone can meet robust sensing somewhere it can reach, but no single trajectory found meets it in every slot".to_string()
+    } else {
+        format!(
+            "robust sensing (every point of the target's {} m disc) cannot be met in some slots from any position tried within reach",
+            sys.listeners[0].radius_m
+        )
+    };
+    Infeasibility { reason, slots, best_sensing_rate_bps_hz: rates, required_sensing_rate_bps_hz: super::region::required_rate(sys) }
+}
