@@ -96,7 +96,7 @@ fn row(bar: &SolvesBar, name: &str, t: &Timing) {
 }
 
 /// The single-device cases: name, scenario, timed runs.
-fn cases(args: &BenchArgs) -> [(&'static str, &'static str, usize); 8] {
+fn cases(args: &BenchArgs) -> [(&'static str, &'static str, usize); 10] {
     [
         ("Rician preset, joint, with bound (the main job)", r#"{}"#, args.repeats),
         ("Rician preset, joint, no bound", r#"{"solver":{"upper_bound":false}}"#, args.repeats),
@@ -118,6 +118,9 @@ fn cases(args: &BenchArgs) -> [(&'static str, &'static str, usize); 8] {
             r#"{"channel":{"model":"los"},"time":{"slots":1000},"uav":{"tx_antennas":64},"solver":{"upper_bound":false}}"#,
             3,
         ),
+        // MODEL.md §9: the targets of issue 15 are 2 s (LoS) and 10 s (Rician).
+        ("LoS preset, 1 m target disc, joint, with bound", r#"{"channel":{"model":"los"},"target":{"uncertainty_m":1}}"#, 3),
+        ("Rician preset, 1 m target disc, joint, with bound", r#"{"target":{"uncertainty_m":1}}"#, 3),
     ]
 }
 

@@ -297,6 +297,53 @@ pub fn convergence_svg(series: &[(&str, &[IterationRecord])], title: &str) -> Re
     Ok(svg)
 }
 
+/// Lines `y(x)` with markers, one per series (`x_desc`/`y_desc` carry the units).
+pub fn lines_svg(series: &[(&str, Vec<(f64, f64)>)], title: &str, x_desc: &str, y_desc: &str) -> Result<String, String> {
+    let pts: Vec<(f64, f64)> = series.iter().flat_map(|(_, p)| p.iter().copied()).filter(|p| p.0.is_finite() && p.1.is_finite()).collect();
+    if pts.is_empty() {
+        return Err(format!("{title}: nothing to plot"));
+    }
+    let (x0, x1) = padded(pts.iter().map(|p| p.0).fold(f64::INFINITY, f64::min), pts.iter().map(|p| p.0).fold(f64::NEG_INFINITY, f64::max));
+    let (y0, y1) = padded(pts.iter().map(|p| p.1).fold(f64::INFINITY, f64::min), pts.iter().map(|p| p.1).fold(f64::NEG_INFINITY, f64::max));
+    let mut svg = String::new();
+    {
+        let root = SVGBackend::with_string(&mut svg, SIZE).into_drawing_area();
+        root.fill(&WHITE).map_err(err)?;
+        let (xdec, _) = tick_format(x0, x1);
+        let (ydec, ywidth) = tick_format(y0, y1);
+        let mut chart = ChartBuilder::on(&root)
+            .caption(title, ("sans-serif", 20))
+            .margin(15)
+            .margin_right(LEGEND_W)
+            .x_label_area_size(44)
+            .y_label_area_size(ywidth)
+            .build_cartesian_2d(x0..x1, y0..y1)
+            .map_err(err)?;
+        chart
+            .configure_mesh()
+            .x_desc(x_desc)
+            .y_desc(y_desc)
+            .x_label_formatter(&|v| format!("{v:.xdec$}"))
+            .y_label_formatter(&|v| format!("{v:.ydec$}"))
+            .draw()
+            .map_err(err)?;
+        for (i, (label, line)) in series.iter().enumerate() {
+            let color = PALETTE[i % PALETTE.len()];
+            chart
+                .draw_series(LineSeries::new(line.clone(), color.stroke_width(2)))
+                .map_err(err)?
+                .label(label.to_string())
+                .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], color.stroke_width(2)));
+            chart.draw_series(line.iter().map(|&p| Circle::new(p, 3, color.filled()))).map_err(err)?;
+        }
+        let items: Vec<(String, RGBColor, Mark)> =
+            series.iter().enumerate().map(|(i, (l, _))| (l.to_string(), PALETTE[i % PALETTE.len()], Mark::Line)).collect();
+        draw_legend(&root, &items)?;
+        root.present().map_err(err)?;
+    }
+    Ok(svg)
+}
+
 /// A sweep metric against the (numeric) swept parameter, one line per algorithm. Values where
 /// every algorithm is infeasible are shaded; infeasible points are drawn as crosses on zero.
 /// Monte Carlo points (`realizations > 1`) carry error bars: the 95% confidence interval of the

@@ -42,7 +42,8 @@ pub fn planned_solves() -> usize {
     let fig7 = 5 * algorithms * (REALIZATIONS + 1); // five slot counts, Rician Monte Carlo and LoS
     let fig8 = 12 * algorithms * (REALIZATIONS + 1); // twelve Γ, Rician Monte Carlo and LoS
     let devices = 2 * 6 * 3 + 3 + 5; // objectives × K × algorithms, K = 3 again, starts alone for K ≥ 2
-    fig2 + fig6 + fig7 + fig8 + devices
+    let robust = 1 + ROBUST_RADII_M.len() + 1; // the nominal design, the robust ones, the eavesdropper case
+    fig2 + fig6 + fig7 + fig8 + devices + robust
 }
 
 fn run_sweep(progress: &dyn Progress, base: Value, parameter: &str, values: Vec<Value>) -> Result<SweepResult, String> {
@@ -239,6 +240,167 @@ fn devices_section(progress: &dyn Progress, md: &mut String, write: &dyn Fn(&str
     Ok(())
 }
 
+/// Target errors of the fragility table, m.
+const FRAGILITY_ERRORS_M: [f64; 8] = [0.0, 0.25, 0.5, 1.0, 2.0, 3.0, 4.0, 5.0];
+/// Disc radii of the robust designs, m.
+const ROBUST_RADII_M: [f64; 5] = [0.25, 0.5, 1.0, 2.0, 5.0];
+/// Random true positions per radius.
+const TRUE_POSITIONS: usize = 400;
+
+/// A design re-evaluated with the target (and eavesdroppers) at true positions `truth[e]`
+/// (listener `e` = 0 the target): the mean secrecy over slots and the fraction of slots whose
+/// echo from the true position misses Γ (MRC toward it).
+fn realized(sc: &Scenario, r: &SolveResult, truth: &[crate::model::Point2]) -> (f64, f64) {
+    use crate::channel::{ChannelField, CVec, C64};
+    let sys = crate::model::System::new(sc);
+    let field = ChannelField::new(&sys);
+    let beams: Vec<CVec> = match &r.transmit_beamformers {
+        crate::solver::TransmitBeamformers::PerSlot(b) => b.iter().map(|w| CVec::from_iterator(w.len(), w.iter().map(|p| C64::new(p[0], p[1])))).collect(),
+        crate::solver::TransmitBeamformers::PerSubSlot(_) => return (f64::NAN, f64::NAN),
+    };
+    let log2_1p = |x: f64| x.ln_1p() / std::f64::consts::LN_2;
+    let (mut secrecy, mut outages) = (0.0, 0usize);
+    for (s, (&q, w)) in r.trajectory_m.iter().zip(&beams).enumerate() {
+        let ch = field.at(s, q);
+        let mut eve: f64 = 0.0;
+        for (e, &p) in truth.iter().enumerate() {
+            let (h, d) = field.listener_channel(e, s, q, p);
+            eve = eve.max(log2_1p(field.listener_snr_per_gain(e, d) * h.dotc(w).norm_sqr()));
+            if e == 0 {
+                let hr = field.echo_channel(s, q, p);
+                if h.dotc(w).norm_sqr() < field.sensing_threshold(d, hr.norm_squared()) * (1.0 - 1e-9) {
+                    outages += 1;
+                }
+            }
+        }
+        secrecy += (log2_1p(ch.a * ch.h_d.dotc(w).norm_sqr()) - eve).max(0.0);
+    }
+    let n = r.trajectory_m.len().max(1) as f64;
+    (secrecy / n, outages as f64 / n)
+}
+
+/// The mean and the 5th percentile of `v`.
+fn mean_p5(v: &mut [f64]) -> (f64, f64) {
+    v.sort_by(f64::total_cmp);
+    (v.iter().sum::<f64>() / v.len().max(1) as f64, v[(v.len() as f64 * 0.05) as usize])
+}
+
+/// MODEL.md §9 (issue 15): the nominal design's fragility, robust designs, an eavesdropper.
+fn robust_section(progress: &dyn Progress, md: &mut String, write: &dyn Fn(&str, String) -> Result<(), String>) -> Result<(), String> {
+    use rand::{Rng, SeedableRng};
+    progress.stage("Robust design");
+    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(9);
+    let (nominal_sc, nominal) = solve_one(progress, json!({"channel": {"model": "los"}}))?;
+    let target = nominal_sc.target.position_m.unwrap_or([30.0, 30.0]);
+    let _ = write!(
+        md,
+        "
+## Robust design (MODEL.md §9)
+
+LoS preset (the target at [{}, {}], its estimate). **(a) The nominal design is fragile.** Its trajectory and beams ({:.3} bps/Hz) re-evaluated with the target moved by the error in {TRUE_POSITIONS} random directions (seeded):
+
+| target error (m) | realized secrecy, mean (bps/Hz) | 5th percentile | slots with sensing below Γ |
+|---|---|---|---|
+",
+        target[0], target[1], nominal.metrics.objective_bps_hz
+    );
+    let mut frag_mean = Vec::new();
+    let mut frag_p5 = Vec::new();
+    for err in FRAGILITY_ERRORS_M {
+        let mut values = Vec::with_capacity(TRUE_POSITIONS);
+        let mut outage = 0.0;
+        for _ in 0..TRUE_POSITIONS {
+            let t = rng.random::<f64>() * std::f64::consts::TAU;
+            let (v, o) = realized(&nominal_sc, &nominal, &[[target[0] + err * t.cos(), target[1] + err * t.sin()]]);
+            values.push(v);
+            outage += o;
+        }
+        let (mean, p5) = mean_p5(&mut values);
+        let _ = writeln!(md, "| {err} | {mean:.2} | {p5:.2} | {:.0}% |", 100.0 * outage / TRUE_POSITIONS as f64);
+        frag_mean.push((err, mean));
+        frag_p5.push((err, p5));
+    }
+    let _ = write!(md, "
+**(b) Robust designs** (`target.uncertainty_m` = r, `joint` with the bound). Guaranteed: the reported worst case over the disc; realized: the same design with the target at {TRUE_POSITIONS} random points of the disc (uniform in area); cost: the nominal design's objective minus the guaranteed one.
+
+| r (m) | guaranteed (bps/Hz) | realized mean | realized 5th percentile | sensing outage | cost of robustness (bps/Hz) | slot bound gap, mean | status | solve (s) |
+|---|---|---|---|---|---|---|---|---|
+");
+    let mut guaranteed = Vec::new();
+    let mut robust_p5 = Vec::new();
+    for r in ROBUST_RADII_M {
+        let (sc, res) = solve_one(progress, json!({"channel": {"model": "los"}, "target": {"uncertainty_m": r}}))?;
+        let mut values = Vec::with_capacity(TRUE_POSITIONS);
+        let mut outage = 0.0;
+        for _ in 0..TRUE_POSITIONS {
+            let (rho, t) = (r * rng.random::<f64>().sqrt(), rng.random::<f64>() * std::f64::consts::TAU);
+            let (v, o) = realized(&sc, &res, &[[target[0] + rho * t.cos(), target[1] + rho * t.sin()]]);
+            values.push(v);
+            outage += o;
+        }
+        let (mean, p5) = mean_p5(&mut values);
+        let gap = match &res.beam_bounds_bps_hz {
+            Some(crate::solver::BeamBounds::PerSlot(b)) => {
+                let g: Vec<f64> = b.iter().zip(&res.metrics.per_slot.secrecy_rate_bps_hz).filter_map(|(b, v)| b.map(|b| (b - v) / b.abs().max(1e-12))).collect();
+                format!("{:.2}%", 100.0 * g.iter().sum::<f64>() / g.len().max(1) as f64)
+            }
+            _ => "-".into(),
+        };
+        let _ = writeln!(
+            md,
+            "| {r} | {:.3} | {mean:.3} | {p5:.3} | {:.1}% | {:.3} | {gap} | {:?} | {:.1} |",
+            res.metrics.objective_bps_hz,
+            100.0 * outage / TRUE_POSITIONS as f64,
+            nominal.metrics.objective_bps_hz - res.metrics.objective_bps_hz,
+            res.status,
+            res.solve_ms / 1e3
+        );
+        guaranteed.push((r, res.metrics.objective_bps_hz));
+        robust_p5.push((r, p5));
+    }
+    write(
+        "robust_fragility.svg",
+        plot::lines_svg(
+            &[
+                ("nominal design, realized mean", frag_mean),
+                ("nominal design, realized 5th percentile", frag_p5),
+                ("robust design, guaranteed", guaranteed),
+                ("robust design, realized 5th percentile", robust_p5),
+            ],
+            "Secrecy against the target's position error (LoS preset)",
+            "target error / disc radius (m)",
+            "average secrecy rate (bps/Hz)",
+        )?,
+    )?;
+    md.push_str("
+![fragility](figures/robust_fragility.svg)
+");
+    let eve_case = json!({"channel": {"model": "los"}, "target": {"uncertainty_m": 1.0}, "eavesdroppers": [{"position_m": [45, 10], "uncertainty_m": 2.0}]});
+    let (sc, res) = solve_one(progress, eve_case.clone())?;
+    let by_eve = res.metrics.per_slot.worst_eve.as_ref().map_or(0, |w| w.iter().filter(|w| w.eve == 1).count());
+    let mut values = Vec::with_capacity(TRUE_POSITIONS);
+    for _ in 0..TRUE_POSITIONS {
+        let mut truth = Vec::new();
+        for (c, r) in [(target, 1.0), ([45.0, 10.0], 2.0)] {
+            let (rho, t) = (r * rng.random::<f64>().sqrt(), rng.random::<f64>() * std::f64::consts::TAU);
+            truth.push([c[0] + rho * t.cos(), c[1] + rho * t.sin()]);
+        }
+        values.push(realized(&sc, &res, &truth).0);
+    }
+    let (mean, p5) = mean_p5(&mut values);
+    let _ = writeln!(
+        md,
+        "
+**(c) A passive eavesdropper.** `{eve_case}`: guaranteed {:.3} bps/Hz (the same beams at the estimates: {:.3}); the eavesdropper, not the target, sets the worst Eve rate in {by_eve} of {} slots; with both at random points of their discs the realized secrecy averages {mean:.3} (5th percentile {p5:.3}). Status {:?}, {:.1} s.",
+        res.metrics.objective_bps_hz,
+        res.metrics.nominal.as_ref().map_or(f64::NAN, |m| m.objective_bps_hz),
+        res.trajectory_m.len(),
+        res.status,
+        res.solve_ms / 1e3
+    );
+    Ok(())
+}
+
 /// Generate `out/reproduction.md` and `out/figures/*.svg`.
 pub fn run(out: &Path, progress: &dyn Progress) -> Result<(), String> {
     let started = std::time::Instant::now();
@@ -374,6 +536,7 @@ pub fn run(out: &Path, progress: &dyn Progress) -> Result<(), String> {
         }
     );
     devices_section(progress, &mut md, &write)?;
+    robust_section(progress, &mut md, &write)?;
     let wall = format!("{:.1} s on {} threads", started.elapsed().as_secs_f64(), crate::solver::Control::all_cores());
     let md = md.replace("WALL_TIME", &wall);
     std::fs::write(out.join("reproduction.md"), md).map_err(|e| format!("writing reproduction.md: {e}"))?;

@@ -53,6 +53,10 @@ pub struct ServeArgs {
     /// (the bound may grid-search every slot of every device, O(Nt) per point).
     #[arg(long, env = "ISAC_UAV_MAX_BOUND_WORK", default_value_t = limits::DEFAULT_MAX_BOUND_WORK)]
     pub max_bound_work: usize,
+    /// Largest `time.slots × (1 + eavesdroppers) × uav.tx_antennas` accepted for a robust
+    /// scenario (MODEL.md §9: every disc is searched and exchanged in every slot).
+    #[arg(long, env = "ISAC_UAV_MAX_ROBUST_WORK", default_value_t = limits::DEFAULT_MAX_ROBUST_WORK)]
+    pub max_robust_work: usize,
     /// Largest `solver.time_limit_s`, s; larger values are clamped to it.
     #[arg(long, env = "ISAC_UAV_MAX_TIME_LIMIT_S", default_value_t = limits::DEFAULT_MAX_TIME_LIMIT_S)]
     pub max_time_limit_s: f64,
@@ -155,6 +159,7 @@ pub struct Config {
     pub sweep_interval: Duration,
     pub max_slot_antennas: usize,
     pub max_bound_work: usize,
+    pub max_robust_work: usize,
     pub max_time_limit_s: f64,
     pub api_key: Option<String>,
     pub metrics_require_key: bool,
@@ -190,6 +195,7 @@ impl Default for Config {
             sweep_interval: Duration::from_secs(60),
             max_slot_antennas: limits::DEFAULT_MAX_SLOT_ANTENNAS,
             max_bound_work: limits::DEFAULT_MAX_BOUND_WORK,
+            max_robust_work: limits::DEFAULT_MAX_ROBUST_WORK,
             max_time_limit_s: limits::DEFAULT_MAX_TIME_LIMIT_S,
             api_key: None,
             metrics_require_key: false,
@@ -222,6 +228,7 @@ impl From<&ServeArgs> for Config {
             sweep_interval: Duration::from_secs_f64(a.sweep_interval_s.clamp(0.05, 86_400.0)),
             max_slot_antennas: a.max_slot_antennas,
             max_bound_work: a.max_bound_work,
+            max_robust_work: a.max_robust_work,
             max_time_limit_s: if a.max_time_limit_s > 0.0 { a.max_time_limit_s } else { limits::DEFAULT_MAX_TIME_LIMIT_S },
             api_key: a.api_key.clone().filter(|k| !k.is_empty()),
             metrics_require_key: a.metrics_require_key,

@@ -9,6 +9,12 @@
 //!   (default 65 536: `S = 1000, Nt = 64` passes). The hover bound grid-searches every slot whose
 //!   channel differs (every slot for Rician or moving nodes) and each grid point costs `O(Nt)`,
 //!   so its work grows with `slots × Nt` on top of the optimisation itself.
+//! * A robust scenario (MODEL.md §9: `target.uncertainty_m > 0` or eavesdroppers):
+//!   `time.slots × (1 + eavesdroppers) × uav.tx_antennas ≤ --max-robust-work` (default 20 000).
+//!   Every iteration searches every disc of every slot, and the final stage solves a
+//!   semidefinite relaxation per slot whose size grows with the listeners and the antennas. The
+//!   preset with a target disc is 800 (about 2 s); with 16 eavesdroppers it is 13 600; 16
+//!   eavesdroppers at 5 000 slots (1.36 M) are refused up front instead of running for an hour.
 //! * `solver.time_limit_s` above `--max-time-limit-s` (default 300 s) is clamped to it; the
 //!   stored scenario (`scenario` in the job record) shows the clamped value.
 //!
@@ -21,6 +27,7 @@ use super::Config;
 
 pub const DEFAULT_MAX_SLOT_ANTENNAS: usize = 256_000;
 pub const DEFAULT_MAX_BOUND_WORK: usize = 65_536;
+pub const DEFAULT_MAX_ROBUST_WORK: usize = 20_000;
 pub const DEFAULT_MAX_TIME_LIMIT_S: f64 = 300.0;
 
 /// Check the cost limits and clamp the time limit. `Err` is a 422 listing every violation.
@@ -52,6 +59,21 @@ pub fn apply(config: &Config, scenario: &mut Scenario) -> Result<(), AppError> {
                      server limit max_bound_work = {} (--max-bound-work); set solver.upper_bound to false or use \
                      fewer slots, antennas or devices",
                     config.max_bound_work
+                ),
+            });
+        }
+    }
+    if scenario.is_robust() {
+        let listeners = 1 + scenario.eavesdroppers.len();
+        let work = s.saturating_mul(listeners).saturating_mul(nt);
+        if work > config.max_robust_work {
+            errors.push(FieldError {
+                path: if scenario.eavesdroppers.is_empty() { "target.uncertainty_m".into() } else { "eavesdroppers".into() },
+                message: format!(
+                    "a robust design's time.slots × (1 + eavesdroppers) × uav.tx_antennas = {s} × {listeners} × {nt} = {work} \
+                     exceeds the server limit max_robust_work = {} (--max-robust-work); use fewer slots, eavesdroppers or \
+                     antennas",
+                    config.max_robust_work
                 ),
             });
         }

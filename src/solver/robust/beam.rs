@@ -141,6 +141,7 @@ pub fn robust_beam(
     }
     let mut relaxations = 0;
     let mut bound = f64::INFINITY;
+    let mut reported_bound = f64::NEG_INFINITY;
     let mut best: Option<RobustBeam> = None;
     let mut failure = "no certified beam";
     let value_of = |w: &CVec, eve_snr: f64| ((a * h_d.dotc(w).norm_sqr()).ln_1p() - eve_snr.max(0.0).ln_1p()) / std::f64::consts::LN_2;
@@ -198,9 +199,14 @@ pub fn robust_beam(
                 break;
             }
         };
-        // Every round's relaxation bounds the semi-infinite optimum: keep the lowest.
-        if goal == Goal::Secrecy {
+        // Every round's relaxation bounds the semi-infinite optimum, but only up to the error of
+        // its span (links below RELAXATION_SPAN_TOLERANCE dropped), which differs from round to
+        // round: measured, a later round's bound was 5e-5 (relative) below an earlier one's with
+        // more points. The lowest decides when to stop; the highest is the bound reported, so no
+        // single round's truncation puts the bound below a beam.
+        if goal == Goal::Secrecy && !relaxation.reduced_accuracy {
             bound = bound.min(relaxation.upper.log2());
+            reported_bound = reported_bound.max(relaxation.upper.log2());
         }
         let seed = (s as u64) << 16 | round as u64;
         // The best certified beam so far starts the polish: it meets every point of the disc.
@@ -268,7 +274,7 @@ pub fn robust_beam(
     }
     match best {
         Some(mut b) => {
-            b.bound_bps_hz = if goal == Goal::Secrecy { bound } else { f64::NAN };
+            b.bound_bps_hz = if goal == Goal::Secrecy && reported_bound.is_finite() { reported_bound } else { f64::NAN };
             b.relaxations = relaxations;
             b.points = points;
             Ok(b)

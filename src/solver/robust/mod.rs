@@ -78,7 +78,7 @@ const SEED_SENSING_PER_PERIOD: f64 = 4.0;
 
 /// The points of the robust arc at `q` and the worst points of `w`: the first finite set of the
 /// final stage, dense enough that one or two exchange rounds settle it.
-pub fn seed_points(field: &ChannelField<'_>, s: usize, q: Point2, wc: &WorstCase) -> PointSet {
+pub(crate) fn seed_points(field: &ChannelField<'_>, s: usize, q: Point2, wc: &WorstCase) -> PointSet {
     let view = SlotListeners::new(field, s, q);
     let mut eves: Vec<DiscPoint> = arc::disc_points(&view, 0).into_iter().map(|p| DiscPoint { listener: 0, p }).collect();
     for e in 1..view.listener_count() {
@@ -113,7 +113,7 @@ fn final_slot(field: &ChannelField<'_>, s: usize, q: Point2, incumbent: &CVec, k
     match robust_beam(field, Goal::Secrecy, s, q, Some(&seeds), std::slice::from_ref(incumbent), FINAL_ROUNDS, &control.budget()) {
         Ok(rb) => {
             let better = !keep_incumbent && beam_value(field, s, q, incumbent).is_none_or(|v| rb.value_bps_hz > v);
-            SlotOutcome { w: if better { rb.w } else { incumbent.clone() }, bound_bps_hz: Some(rb.bound_bps_hz), points: rb.points.len() }
+            SlotOutcome { w: if better { rb.w } else { incumbent.clone() }, bound_bps_hz: rb.bound_bps_hz.is_finite().then_some(rb.bound_bps_hz), points: rb.points.len() }
         }
         Err(_) => SlotOutcome { w: incumbent.clone(), bound_bps_hz: None, points: seeded },
     }

@@ -45,6 +45,8 @@ use crate::solver::sca;
 /// function at the true thresholds exceeds the margined one by at most `m·Σ_j z_j·ζ ≤ m·Σ_j z_j`
 /// (weak duality, `ζ ≤ 1`), which is added to the bound.
 pub const SENSING_MARGIN: f64 = 1e-4;
+/// Gap and feasibility tolerance of the second try when a relaxation stalls at Clarabel's 1e-8.
+const RETRY_TOLERANCE: f64 = 1e-6;
 /// `λ₂/λ₁` below which the relaxation counts as rank one (its eigenvector is then the optimum
 /// to the solver's accuracy, and no randomization or polish is needed).
 const RANK_ONE: f64 = 1e-7;
@@ -115,6 +117,8 @@ pub struct Relaxation {
     zeta: f64,
     /// Interior-point iterations the relaxation took.
     pub iterations: u32,
+    /// Clarabel stopped at its reduced tolerances (`AlmostSolved`).
+    pub reduced_accuracy: bool,
 }
 
 /// How a relaxation ended without a usable answer.
@@ -392,14 +396,23 @@ impl FiniteProblem {
         if !secrecy {
             prog.equal_zero(&[Affine::var(zeta).plus(-1.0)]);
         }
-        let sol = prog.solve(budget);
-        match sol.status {
-            ConicStatus::Solved { .. } => {}
+        let mut sol = prog.solve(budget);
+        let mut retried = false;
+        if matches!(sol.status, ConicStatus::Failed("numerical error" | "insufficient progress")) {
+            // Measured with two antennas: a later exchange round's program stalls at Clarabel's
+            // default 1e-8 while 1e-6 solves it. Its beam is good (the beam is certified by the
+            // dense search anyway), but its bound is not reported (`reduced_accuracy`).
+            sol = prog.solve_precise(budget, RETRY_TOLERANCE);
+            retried = true;
+        }
+        let reduced_accuracy = match sol.status {
+            ConicStatus::Solved { reduced_accuracy } => reduced_accuracy,
             ConicStatus::Infeasible => return Err(RelaxationFailure::Infeasible),
             // The objective is bounded on a bounded set; unbounded means the data are broken.
             ConicStatus::Unbounded => return Err(RelaxationFailure::Failed("unbounded relaxation")),
             ConicStatus::Failed(why) => return Err(RelaxationFailure::Failed(why)),
-        }
+        };
+        let reduced_accuracy = reduced_accuracy || retried;
         let xs = x.read(&sol.x);
         let xm = DMatrix::from_fn(n, n, |i, j| xs[(i, j)] * (d[i] * d[j]));
         let zeta_v = if secrecy { sol.x[zeta].max(0.0) } else { 1.0 };
@@ -422,7 +435,7 @@ impl FiniteProblem {
             sensing: red.sensing.iter().enumerate().map(|(j, (_, norm))| sol.z[first_sensing_row + j] * unscale / (p * norm * norm) / sensing_c[j]).collect(),
             zeta: zeta_v,
         };
-        Ok(Relaxation { upper, rank_ratio, multipliers, x: xm, zeta: zeta_v, iterations: sol.iterations })
+        Ok(Relaxation { upper, rank_ratio, multipliers, x: xm, zeta: zeta_v, iterations: sol.iterations, reduced_accuracy })
     }
 
     /// The best beam from a relaxation: its principal eigenvector, or, when `X` is not rank one,

@@ -1,0 +1,406 @@
+//! Robust design (MODEL.md §9, issue 15): the target known only within a disc, and passive
+//! eavesdroppers. Every reported beam is checked here independently of the solver's own disc
+//! search: a dense polar grid of every disc (radial step r/12, angle 5°) evaluated with the
+//! channel model of §1 (`ChannelField::listener_channel`, pinned by the fixtures), seeded random
+//! true positions, a brute-force beam search with two antennas, and the relaxation's bound.
+
+use isac_uav::channel::{CVec, ChannelField, C64};
+use isac_uav::model::{parse_scenario, FieldError, Point2, ScenarioError, System};
+use isac_uav::solver::{self, BeamBounds, Control, NoObserver, ReportOptions, SolveResult, Status, TransmitBeamformers};
+use proptest::prelude::*;
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+use serde_json::{json, Value};
+
+fn solve_value(v: &Value) -> SolveResult {
+    let sc = parse_scenario(&v.to_string()).unwrap_or_else(|e| panic!("{v}: {e:?}"));
+    solver::solve(&sc, &Control::new(120.0).with_threads(2), &mut NoObserver, ReportOptions::default())
+}
+
+/// A short LoS case: 12 slots, the UAV passing the target's estimate.
+fn small(extra: Value) -> Value {
+    let mut base = json!({"channel": {"model": "los"}, "time": {"slots": 12, "slot_duration_s": 2.5}});
+    merge(&mut base, extra);
+    base
+}
+
+fn merge(base: &mut Value, extra: Value) {
+    match (base, extra) {
+        (Value::Object(b), Value::Object(e)) => {
+            for (k, v) in e {
+                match b.get_mut(&k) {
+                    Some(slot) if slot.is_object() && v.is_object() => merge(slot, v),
+                    _ => {
+                        b.insert(k, v);
+                    }
+                }
+            }
+        }
+        (b, e) => *b = e,
+    }
+}
+
+fn beams(r: &SolveResult) -> Vec<CVec> {
+    match &r.transmit_beamformers {
+        TransmitBeamformers::PerSlot(b) => b.iter().map(|w| CVec::from_iterator(w.len(), w.iter().map(|p| C64::new(p[0], p[1])))).collect(),
+        TransmitBeamformers::PerSubSlot(_) => panic!("one device: one beam per slot"),
+    }
+}
+
+fn slot_bounds(r: &SolveResult) -> Vec<Option<f64>> {
+    match r.beam_bounds_bps_hz.as_ref().expect("a robust result has beam bounds") {
+        BeamBounds::PerSlot(b) => b.clone(),
+        BeamBounds::PerSubSlot(_) => panic!("one device: one bound per slot"),
+    }
+}
+
+/// Points of the disc of radius `r` around `c`: radial step r/12 and 5° (72 angles).
+fn polar_grid(c: Point2, r: f64) -> Vec<Point2> {
+    polar_grid_of(c, r, 12, 72)
+}
+
+fn polar_grid_of(c: Point2, r: f64, rings: usize, angles: usize) -> Vec<Point2> {
+    let mut pts = vec![c];
+    if r > 0.0 {
+        for i in 1..=rings {
+            let rho = r * i as f64 / rings as f64;
+            for k in 0..angles {
+                let t = std::f64::consts::TAU * k as f64 / angles as f64;
+                pts.push([c[0] + rho * t.cos(), c[1] + rho * t.sin()]);
+            }
+        }
+    }
+    pts
+}
+
+/// `log2(1 + SNR)` of listener `e` at ground point `p`, and whether the UT's echo from `p`
+/// (MRC toward `p`) meets Γ there, for beam `w` with the UAV at `q` in slot `s`.
+struct Listen<'a> {
+    field: ChannelField<'a>,
+}
+
+impl Listen<'_> {
+    fn eve_rate(&self, e: usize, s: usize, q: Point2, p: Point2, w: &CVec) -> f64 {
+        let (h, d) = self.field.listener_channel(e, s, q, p);
+        (self.field.listener_snr_per_gain(e, d) * h.dotc(w).norm_sqr()).log2_1p()
+    }
+    /// `|h(p)ᴴw|² / c(p)`: at least 1 where sensing holds.
+    fn sensing_margin(&self, s: usize, q: Point2, p: Point2, w: &CVec) -> f64 {
+        let (h, d) = self.field.listener_channel(0, s, q, p);
+        let hr = self.field.echo_channel(s, q, p);
+        h.dotc(w).norm_sqr() / self.field.sensing_threshold(d, hr.norm_squared())
+    }
+    fn device_rate(&self, s: usize, q: Point2, w: &CVec) -> f64 {
+        let ch = self.field.at(s, q);
+        (ch.a * ch.h_d.dotc(w).norm_sqr()).log2_1p()
+    }
+}
+
+trait Log2OnePlus {
+    fn log2_1p(self) -> f64;
+}
+impl Log2OnePlus for f64 {
+    fn log2_1p(self) -> f64 {
+        self.ln_1p() / std::f64::consts::LN_2
+    }
+}
+
+/// Every slot on the dense grid: sensing holds to 1e-6, no Eve rate exceeds the reported worst
+/// case, the reported per-slot values are the beam's, and the bound is at least the secrecy.
+fn verify_on_grid(text: &Value, r: &SolveResult) {
+    let sc = parse_scenario(&text.to_string()).unwrap();
+    let sys = System::new(&sc);
+    let listen = Listen { field: ChannelField::new(&sys) };
+    let ws = beams(r);
+    let per = &r.metrics.per_slot;
+    let eve_reported = per.eve_rate_bps_hz.as_ref().expect("eve rates");
+    let bounds = slot_bounds(r);
+    for (s, (&q, w)) in r.trajectory_m.iter().zip(&ws).enumerate() {
+        let mut worst_eve: f64 = 0.0;
+        for (e, l) in sys.listeners.iter().enumerate() {
+            for p in polar_grid(l.position_m[s], l.radius_m) {
+                worst_eve = worst_eve.max(listen.eve_rate(e, s, q, p, w));
+                if e == 0 {
+                    let m = listen.sensing_margin(s, q, p, w);
+                    assert!(m >= 1.0 - 1e-6, "slot {s}: sensing margin {m} at {p:?} (estimate {:?}, r {})", l.position_m[s], l.radius_m);
+                }
+            }
+        }
+        assert!(worst_eve <= eve_reported[s] * (1.0 + 1e-9) + 1e-12, "slot {s}: grid Eve rate {worst_eve} above the reported {}", eve_reported[s]);
+        let secrecy = (listen.device_rate(s, q, w) - eve_reported[s]).max(0.0);
+        assert!((secrecy - per.secrecy_rate_bps_hz[s]).abs() < 1e-9, "slot {s}: {secrecy} vs {}", per.secrecy_rate_bps_hz[s]);
+        if let Some(b) = bounds[s] {
+            assert!(b >= per.secrecy_rate_bps_hz[s] - 1e-9, "slot {s}: bound {b} below the secrecy {}", per.secrecy_rate_bps_hz[s]);
+        }
+    }
+}
+
+/// With r = 0 and no eavesdroppers every algorithm, one device and several, is today's design:
+/// the explicit fields change nothing, and no robust field appears.
+#[test]
+fn zero_radius_and_no_eavesdroppers_are_the_nominal_design() {
+    let cases = ["joint", "ao", "straight", "mrt", "hover"].map(|a| small(json!({"solver": {"algorithm": a}})));
+    let devices = small(json!({"devices": [{"position_m": [10, 20]}, {"position_m": [40, 25], "weight": 2}]}));
+    for base in cases.iter().chain(std::iter::once(&devices)) {
+        let mut explicit = base.clone();
+        merge(&mut explicit, json!({"target": {"uncertainty_m": 0}, "eavesdroppers": []}));
+        let (a, b) = (solve_value(base), solve_value(&explicit));
+        assert_eq!(a.status, b.status, "{base}");
+        assert!((a.metrics.objective_bps_hz - b.metrics.objective_bps_hz).abs() <= 1e-9, "{base}");
+        for (p, q) in a.trajectory_m.iter().zip(&b.trajectory_m) {
+            assert!((p[0] - q[0]).abs() <= 1e-9 && (p[1] - q[1]).abs() <= 1e-9, "{base}");
+        }
+        assert!(b.robust.is_none() && b.metrics.nominal.is_none() && b.beam_bounds_bps_hz.is_none(), "{base}");
+        assert!(b.metrics.per_slot.worst_eve.is_none(), "{base}");
+    }
+}
+
+/// A 1 m target disc and a passive eavesdropper with its own disc, every single-device
+/// algorithm: each slot verified on the dense grid, and the robust objective not above the
+/// nominal design's.
+#[test]
+fn robust_designs_hold_on_a_dense_grid_for_every_algorithm() {
+    let nominal = solve_value(&small(json!({}))).metrics.objective_bps_hz;
+    for algorithm in ["joint", "ao", "straight", "mrt", "hover"] {
+        let text = small(json!({
+            "solver": {"algorithm": algorithm},
+            "target": {"uncertainty_m": 1.0},
+            "eavesdroppers": [{"position_m": [45, 10], "uncertainty_m": 2.0}]
+        }));
+        let r = solve_value(&text);
+        assert!(matches!(r.status, Status::Converged | Status::MaxIterations), "{algorithm}: {:?}", r.status);
+        let info = r.robust.as_ref().expect("robust info");
+        assert_eq!(info.eavesdroppers, 1);
+        assert_eq!(info.target_uncertainty_m, 1.0);
+        assert!(info.exchange_points > 0);
+        verify_on_grid(&text, &r);
+        let nominal_metrics = r.metrics.nominal.as_ref().expect("nominal metrics");
+        assert!(r.metrics.objective_bps_hz <= nominal_metrics.objective_bps_hz + 1e-12, "{algorithm}: worst case above the estimate's");
+        if algorithm == "joint" {
+            assert!(r.metrics.objective_bps_hz <= nominal + 1e-9, "robust {} above the nominal design {nominal}", r.metrics.objective_bps_hz);
+        }
+        let worst = r.metrics.per_slot.worst_eve.as_ref().expect("worst Eve points");
+        assert_eq!(worst.len(), r.trajectory_m.len());
+        assert!(worst.iter().all(|w| w.eve <= 1));
+    }
+}
+
+/// Random true positions inside every disc (seeded): the realized secrecy of every slot is never
+/// below the reported worst case, and sensing holds at every draw.
+#[test]
+fn realized_secrecy_is_never_below_the_reported_one() {
+    let text = small(json!({"channel": {"model": "rician"}, "target": {"uncertainty_m": 2.0}, "eavesdroppers": [{"position_m": [20, 35], "uncertainty_m": 1.0}]}));
+    let r = solve_value(&text);
+    assert_eq!(r.status, Status::Converged, "{:?}", r.status);
+    let sc = parse_scenario(&text.to_string()).unwrap();
+    let sys = System::new(&sc);
+    let listen = Listen { field: ChannelField::new(&sys) };
+    let ws = beams(&r);
+    let mut rng = ChaCha8Rng::seed_from_u64(15);
+    for (s, (&q, w)) in r.trajectory_m.iter().zip(&ws).enumerate() {
+        for _ in 0..200 {
+            let mut eve: f64 = 0.0;
+            for (e, l) in sys.listeners.iter().enumerate() {
+                let (rho, t) = (l.radius_m * rng.random::<f64>().sqrt(), rng.random::<f64>() * std::f64::consts::TAU);
+                let c = l.position_m[s];
+                let p = [c[0] + rho * t.cos(), c[1] + rho * t.sin()];
+                eve = eve.max(listen.eve_rate(e, s, q, p, w));
+                if e == 0 {
+                    assert!(listen.sensing_margin(s, q, p, w) >= 1.0 - 1e-6, "slot {s}: sensing fails at {p:?}");
+                }
+            }
+            let realized = (listen.device_rate(s, q, w) - eve).max(0.0);
+            assert!(realized >= r.metrics.per_slot.secrecy_rate_bps_hz[s] - 1e-9, "slot {s}: realized {realized} below {}", r.metrics.per_slot.secrecy_rate_bps_hz[s]);
+        }
+    }
+    verify_on_grid(&text, &r);
+}
+
+/// Two antennas: a brute-force search over the beam sphere (power, angle, phase), each beam
+/// judged by its worst case on the dense grid, finds nothing better than the reported beam by
+/// more than the grid's resolution, and the bound is above both.
+#[test]
+fn two_antennas_match_a_brute_force_search_over_the_beam_sphere() {
+    let text = json!({"channel": {"model": "los"}, "uav": {"tx_antennas": 2}, "time": {"slots": 6, "slot_duration_s": 5}, "target": {"uncertainty_m": 1.5}, "sensing": {"min_rate_bps_hz": 2}});
+    let r = solve_value(&text);
+    assert!(matches!(r.status, Status::Converged | Status::MaxIterations), "{:?}", r.status);
+    verify_on_grid(&text, &r);
+    let sc = parse_scenario(&text.to_string()).unwrap();
+    let sys = System::new(&sc);
+    let listen = Listen { field: ChannelField::new(&sys) };
+    let bounds = slot_bounds(&r);
+    for (s, &q) in r.trajectory_m.iter().enumerate() {
+        let l = &sys.listeners[0];
+        // Two antennas: the pattern is broad, so r/6 and 10° resolve the disc for the search (the
+        // reported beam itself is checked on the full grid above).
+        let grid = polar_grid_of(l.position_m[s], l.radius_m, 6, 36);
+        let mut best = f64::NEG_INFINITY;
+        for ip in 1..=10 {
+            let power = sys.power_w * ip as f64 / 10.0;
+            for it in 0..=30 {
+                let theta = std::f64::consts::FRAC_PI_2 * it as f64 / 30.0;
+                for iph in 0..72 {
+                    let phi = std::f64::consts::TAU * iph as f64 / 72.0;
+                    let w = CVec::from_vec(vec![C64::from(power.sqrt() * theta.cos()), C64::from_polar(power.sqrt() * theta.sin(), phi)]);
+                    let (mut eve, mut feasible) = (0.0f64, true);
+                    for &p in &grid {
+                        if listen.sensing_margin(s, q, p, &w) < 1.0 {
+                            feasible = false;
+                            break;
+                        }
+                        eve = eve.max(listen.eve_rate(0, s, q, p, &w));
+                    }
+                    if feasible {
+                        best = best.max(listen.device_rate(s, q, &w) - eve);
+                    }
+                }
+            }
+        }
+        let got = r.metrics.per_slot.secrecy_rate_bps_hz[s];
+        assert!(best.is_finite(), "slot {s}: the brute force found no beam that senses the disc");
+        assert!(got >= best.max(0.0) - 0.02 * best.abs().max(1.0), "slot {s}: reported {got}, brute force {best}");
+        if let Some(b) = bounds[s] {
+            assert!(b >= got - 1e-9, "slot {s}: bound {b} below {got}");
+        }
+    }
+}
+
+fn errors(text: &str) -> Vec<FieldError> {
+    match parse_scenario(text) {
+        Err(ScenarioError::Invalid(e)) => e,
+        other => panic!("expected validation errors for {text}, got {other:?}"),
+    }
+}
+
+#[test]
+fn bad_discs_and_eavesdroppers_name_their_paths() {
+    let errs = errors(r#"{"target":{"uncertainty_m":-1}}"#);
+    assert_eq!(errs[0].to_string(), "target.uncertainty_m: must be a finite number in [0, 1000], got -1");
+    let many: Vec<Value> = (0..17).map(|i| json!({"position_m": [i, 1]})).collect();
+    let errs = errors(&json!({"eavesdroppers": many}).to_string());
+    assert!(errs.iter().any(|e| e.to_string() == "eavesdroppers: must have at most 16 entries, got 17"), "{errs:?}");
+    let errs = errors(r#"{"eavesdroppers":[{"position_m":[1,2]},{"uncertainty_m":1}]}"#);
+    assert!(errs.iter().any(|e| e.to_string() == "eavesdroppers[1]: give exactly one of position_m and track_m"), "{errs:?}");
+    let errs = errors(r#"{"eavesdroppers":[{"track_m":[[0,0],[1,1],[2,2]]}]}"#);
+    assert!(errs.iter().any(|e| e.path == "eavesdroppers[0].track_m" && e.message.contains("exactly time.slots = 50 points, got 3")), "{errs:?}");
+    let errs = errors(r#"{"eavesdroppers":[{"position_m":[1,2],"uncertanty_m":1}]}"#);
+    assert!(errs.iter().any(|e| e.path.starts_with("eavesdroppers") && e.message.contains("unknown field")), "{errs:?}");
+    let errs = errors(r#"{"devices":[{"position_m":[1,2]}],"target":{"uncertainty_m":1}}"#);
+    assert!(errs.iter().any(|e| e.path == "devices" && e.message.contains("one device only")), "{errs:?}");
+    // Every problem at once.
+    let errs = errors(r#"{"target":{"uncertainty_m":1e9},"eavesdroppers":[{"position_m":[1,2],"uncertainty_m":-2,"noise_dbm":1e9}]}"#);
+    let paths: Vec<&str> = errs.iter().map(|e| e.path.as_str()).collect();
+    for want in ["target.uncertainty_m", "eavesdroppers[0].uncertainty_m", "eavesdroppers[0].noise_dbm"] {
+        assert!(paths.contains(&want), "missing {want} in {paths:?}");
+    }
+}
+
+/// The CLI: a robust scenario solves and prints the §9 fields; a bad disc exits 2 with its path.
+#[test]
+fn cli_solves_a_robust_scenario_and_rejects_a_bad_disc() {
+    use std::io::Write;
+    use std::process::{Command, Stdio};
+    let run = |text: &str| {
+        let mut child = Command::new(env!("CARGO_BIN_EXE_isac-uav"))
+            .arg("solve")
+            .stdin(Stdio::piped())
+            .stdout(Stdio::piped())
+            .stderr(Stdio::piped())
+            .spawn()
+            .unwrap();
+        child.stdin.take().unwrap().write_all(text.as_bytes()).unwrap();
+        child.wait_with_output().unwrap()
+    };
+    let out = run(&small(json!({"target": {"uncertainty_m": 0.5}})).to_string());
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let v: Value = serde_json::from_slice(&out.stdout).unwrap();
+    assert_eq!(v["robust"]["target_uncertainty_m"], 0.5);
+    assert!(v["metrics"]["nominal"]["objective_bps_hz"].as_f64().unwrap() >= v["metrics"]["objective_bps_hz"].as_f64().unwrap());
+    assert_eq!(v["beam_bounds_bps_hz"].as_array().unwrap().len(), 12);
+    let out = run(r#"{"target":{"uncertainty_m":-1}}"#);
+    assert_eq!(out.status.code(), Some(2));
+    assert!(String::from_utf8_lossy(&out.stderr).contains("target.uncertainty_m: must be a finite number in [0, 1000], got -1"));
+}
+
+proptest! {
+    #![proptest_config(ProptestConfig { cases: 6, failure_persistence: None, ..ProptestConfig::default() })]
+
+    /// Random target discs and up to two eavesdroppers: no panic; a solved design holds on the
+    /// dense grid and never reports more than at the estimates.
+    #[test]
+    fn random_discs_and_eavesdroppers_hold_every_check(
+        r in 0.0f64..3.0,
+        eves in proptest::collection::vec((0.0f64..60.0, 0.0f64..40.0, 0.0f64..3.0), 0..=2),
+        seed in 0u64..1000,
+    ) {
+        let list: Vec<Value> = eves.iter().map(|&(x, y, er)| json!({"position_m": [x, y], "uncertainty_m": er})).collect();
+        let text = small(json!({"channel": {"seed": seed}, "target": {"uncertainty_m": r}, "eavesdroppers": list}));
+        let res = solve_value(&text);
+        if res.status != Status::Infeasible && (r > 0.0 || !eves.is_empty()) {
+            verify_on_grid(&text, &res);
+            let nominal = res.metrics.nominal.as_ref().expect("nominal metrics");
+            prop_assert!(res.metrics.objective_bps_hz <= nominal.objective_bps_hz + 1e-12);
+        }
+    }
+}
+
+/// HTTP: a robust job end to end (the §9 fields in the stored result), and a sweep over
+/// `target.uncertainty_m` whose objective falls as the disc grows.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn http_runs_a_robust_job_and_a_sweep_over_the_disc() {
+    use isac_uav::service::{self, Config};
+    use std::time::{Duration, Instant};
+    let dir = std::env::temp_dir().join(format!("isac-uav-robust-{}-{}", std::process::id(), time::OffsetDateTime::now_utc().unix_timestamp_nanos()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let cfg = Config { addr: "127.0.0.1:0".into(), workers: 2, queue_capacity: 16, data_dir: dir.to_str().unwrap().to_string(), ..Config::default() };
+    let server = service::spawn(cfg).await.expect("server starts");
+    let base = server.url();
+    let client = reqwest::Client::builder().timeout(Duration::from_secs(60)).build().unwrap();
+
+    let body = small(json!({"target": {"uncertainty_m": 1.0}, "eavesdroppers": [{"position_m": [50, 5]}]}));
+    let resp = client.post(format!("{base}/v1/jobs")).json(&body).send().await.unwrap();
+    assert_eq!(resp.status(), reqwest::StatusCode::ACCEPTED);
+    let id = resp.json::<Value>().await.unwrap()["id"].as_str().unwrap().to_string();
+    let deadline = Instant::now() + Duration::from_secs(120);
+    let job = loop {
+        let job: Value = client.get(format!("{base}/v1/jobs/{id}?wait_ms=2000")).send().await.unwrap().json().await.unwrap();
+        if ["succeeded", "failed", "cancelled"].contains(&job["state"].as_str().unwrap_or("")) {
+            break job;
+        }
+        assert!(Instant::now() < deadline, "job not finished: {job}");
+    };
+    assert_eq!(job["state"], "succeeded", "{job}");
+    let result: Value = client.get(format!("{base}/v1/jobs/{id}/result")).send().await.unwrap().json().await.unwrap();
+    assert_eq!(result["robust"]["eavesdroppers"], 1);
+    assert!(result["metrics"]["per_slot"]["worst_eve"].as_array().unwrap().iter().all(|w| w["eve"].as_u64().unwrap() <= 1));
+    assert!(result["metrics"]["nominal"]["objective_bps_hz"].is_number());
+    assert_eq!(result["beam_bounds_bps_hz"].as_array().unwrap().len(), 12);
+
+    // 16 eavesdroppers over 5 000 slots: refused up front by the robust cost limit.
+    let many: Vec<Value> = (0..16).map(|i| json!({"position_m": [i * 3, 10], "uncertainty_m": 1})).collect();
+    let huge = json!({"time": {"slots": 5000, "slot_duration_s": 0.01}, "eavesdroppers": many});
+    let resp = client.post(format!("{base}/v1/jobs")).json(&huge).send().await.unwrap();
+    assert_eq!(resp.status(), reqwest::StatusCode::UNPROCESSABLE_ENTITY);
+    let problem: Value = resp.json().await.unwrap();
+    let err = problem["errors"].as_array().unwrap().iter().find(|e| e["path"] == "eavesdroppers").unwrap_or_else(|| panic!("{problem}"));
+    assert!(err["message"].as_str().unwrap().contains("5000 × 17 × 16 = 1360000 exceeds the server limit max_robust_work"), "{err}");
+
+    let sweep = json!({"base": small(json!({})), "parameter": "target.uncertainty_m", "values": [0, 0.5, 2], "algorithms": ["joint"]});
+    let resp = client.post(format!("{base}/v1/sweeps")).json(&sweep).send().await.unwrap();
+    assert_eq!(resp.status(), reqwest::StatusCode::ACCEPTED);
+    let sid = resp.json::<Value>().await.unwrap()["id"].as_str().unwrap().to_string();
+    let deadline = Instant::now() + Duration::from_secs(180);
+    let rec = loop {
+        let rec: Value = client.get(format!("{base}/v1/sweeps/{sid}?wait_ms=2000")).send().await.unwrap().json().await.unwrap();
+        if ["succeeded", "failed", "cancelled"].contains(&rec["state"].as_str().unwrap_or("")) {
+            break rec;
+        }
+        assert!(Instant::now() < deadline, "sweep not finished: {rec}");
+    };
+    assert_eq!(rec["state"], "succeeded", "{rec}");
+    let values: Vec<f64> = rec["points"].as_array().unwrap().iter().map(|p| p["avg_secrecy_rate_bps_hz"].as_f64().unwrap()).collect();
+    assert_eq!(values.len(), 3);
+    assert!(values[0] >= values[1] - 1e-9 && values[1] >= values[2] - 1e-9, "the objective should fall as the disc grows: {values:?}");
+    server.shutdown().await;
+    let _ = std::fs::remove_dir_all(&dir);
+}
