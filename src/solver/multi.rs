@@ -6,26 +6,22 @@
 //! value of device `k` (or the MRT value for `mrt`), and the objective is fact 7's optimum over
 //! schedules, `V(q)`.
 //!
-//! `joint` ([`MultiAscent`]) is a proximal-gradient ascent on the *fixed-schedule minorant*
+//! `joint` ([`MultiAscent`]) is a projected-gradient ascent on `V` itself. Its gradient is the
+//! LP's Lagrangian's (envelope theorem, where the LP's solution is unique):
 //!
 //! ```text
-//!   m_a(q) = min_j ℓ_j(q),   ℓ_j(q) = Σ_s Σ_{k ∈ j} c[k][s]·F_{k,s}(q_s)
+//!   ∇_{q_s} V = Σ_k λ_k c[k][s] ∇F_{k,s}(q_s),   c[k][s] = a[s][k]/(w_k S)  (max_min)
 //! ```
 //!
-//! with one component per device and `c[k][s] = a[s][k]/(w_k S)` for `max_min`, or a single
-//! component with `c[k][s] = w_k a[s][k]/S` for `weighted_sum`. `m_a ≤ V` everywhere and
-//! `m_a(q₀) = V(q₀)` at the schedule `a` optimal for `q₀`, so a step that does not lower `m_a`
-//! does not lower `V` (fact 7); climbing the dual surrogate `G_λ` alone could. One step:
+//! with `(a, λ)` the schedule and dual point of fact 7 (`weighted_sum`: `c = w_k a[s][k]/S`,
+//! `λ = 1`). A step is accepted only if it does not lower a true objective value: that of the best
+//! schedule that re-optimises the *contested* slots (those the LP shares between devices) and
+//! keeps the others, a small LP (`schedule::restricted_max_min`). So the schedule moves with the
+//! trajectory, as `V` does. The fixed-schedule minorant `min_k ℓ_k` of fact 7, which an earlier
+//! version climbed, has every device active at each LP optimum; where the UAV's speed limits
+//! bind its ascent vanished while `V`'s did not, and `joint` stopped short (issue 18).
 //!
-//! 1. the component gradients `G_js` (central differences of each `F_{k,s}`);
-//! 2. their combination `λ` = the dual of the prox-linear step
-//!    `max_d min_j (ℓ_j + G_jᵀd) − ½ Σ_s L_s||d_s||²` ([`schedule::combine`], a K-variable QP);
-//! 3. the candidate `Proj_C(q₀ + Σ_j λ_j G_j / L)` (the same projection as one device);
-//! 4. backtracking on the per-slot `L_s` until the λ-combined per-slot sufficient-ascent tests
-//!    hold and `m_a(candidate) ≥ m_a(q₀)`; then the schedule is re-optimised at the candidate
-//!    (the LP's answer is kept only if it is at least `m_a(candidate)`).
-//!
-//! Starts: the projected line, tours through the devices' best points ([`tour`]) and the best
+//! Starts: the projected line, tours through the devices' best points ([`tours`]) and the best
 //! hover point for the objective; they ascend in lockstep and the best is kept, as with one device.
 
 use crate::channel::{CVec, ChannelField};
@@ -134,6 +130,9 @@ struct Start {
     schedule: Schedule,
     /// `V` of this iterate: the schedule's value.
     objective: f64,
+    /// The slots whose fractions move with the trajectory between schedule LPs (see
+    /// [`contested_slots`]).
+    free: Vec<usize>,
     lipschitz: Vec<f64>,
     done: bool,
     small_steps: usize,
@@ -144,12 +143,58 @@ struct Start {
 const MAX_BACKTRACKS: usize = 40;
 const STRICT_ATTEMPTS: usize = 3;
 const SMALL_STEPS_TO_STOP: usize = 2;
-/// Accepted steps between re-optimisations of the schedule (see `step_start`).
+/// Accepted steps between re-optimisations of the whole schedule (see `step_start`).
 const SCHEDULE_EVERY: usize = 4;
+/// A fraction above this (rows sum to 1) counts as a share of the slot.
+const SHARED_FRACTION: f64 = 1e-6;
+/// A backtracking trial whose model gain is below this fraction of `tolerance·|V|` cannot
+/// show an ascent the stopping rule would count: the start is stationary at that resolution.
+const NEGLIGIBLE_MODEL_GAIN: f64 = 1e-3;
+/// The smallest `L_s` relative to the median slot's.
+const MIN_RELATIVE_LIPSCHITZ: f64 = 1e-3;
 
-/// `joint` for several devices: proximal-gradient ascent on the fixed-schedule minorant from
-/// several starts in lockstep. Unlike one device, no trailing start is dropped: a start far
-/// behind after a few iterations (the line, typically) was seen to end ahead of the tours.
+/// The slots whose schedule moves with the trajectory in `max_min`: those the optimal schedule
+/// shares between devices. A basic optimal schedule shares at most `K − 1` slots (the LP has
+/// `K + S` rows), and for a small move of the trajectory the optimal basis keeps every other
+/// slot whole, so re-optimising these rows alone follows `V` to first order. Empty for
+/// `weighted_sum`, whose schedule is an argmax per slot.
+fn contested_slots(objective: Objective, fractions: &[Vec<f64>]) -> Vec<usize> {
+    match objective {
+        Objective::WeightedSum => Vec::new(),
+        Objective::MaxMin => (0..fractions.len()).filter(|&s| fractions[s].iter().filter(|&&a| a > SHARED_FRACTION).count() > 1).collect(),
+    }
+}
+
+/// `joint` for several devices: projected-gradient ascent on `V` from several starts in
+/// lockstep. Unlike one device, no trailing start is dropped: a start far behind after a few
+/// iterations (the line, typically) was seen to end ahead of the tours.
+///
+/// A step climbs the *restricted value* `V_R(q)`: the best schedule that agrees with the
+/// current one `a` outside the contested slots `R` ([`contested_slots`], chosen at the last
+/// schedule LP). `m_a(q) ≤ V_R(q) ≤ V(q)`, with `V_R = V` where the LP was solved, and its
+/// gradient there is `V`'s own (envelope theorem on the LP, where its solution is unique):
+///
+/// ```text
+///   ∇_{q_s} V = Σ_k λ_k · a[s][k]/(w_k S) · ∇F_{k,s}(q_s)        (λ: the LP's dual point)
+/// ```
+///
+/// for `max_min`, and `Σ_k w_k a[s][k]/S · ∇F_{k,s}` for `weighted_sum` (`R = ∅`). The fixed-
+/// schedule minorant `m_a = min_k ℓ_k` of fact 7, which this used to climb, has all `K`
+/// components active at every LP optimum. Where `joint` stopped on four far-apart devices with a
+/// slow UAV (issue 18), the minorant's best feasible prox-linear gain was 1.1–38× below `V`'s
+/// and the minorant fell along `∇V` while `V` rose. The direction the old step took was also
+/// chosen without the speed limits, so after the projection it lowered even the minorant.
+/// One step:
+///
+/// 1. the direction `g` above, with `(a, λ)` of the last restricted or full LP;
+/// 2. the candidate `Proj_C(q₀ + g/L)` with per-slot `L_s`;
+/// 3. backtracking on `L_s` until the Lagrangian `Σ_s Σ_k λ_k c[k][s] F_{k,s}` passes its
+///    sufficient-ascent test (slots that fail their own raise their `L_s`) and
+///    `V_R(candidate) ≥ V(q₀)`, `V_R` from the small LP of [`schedule::restricted_max_min`]
+///    (`K·|R| + 1` variables): a step never lowers a true objective value;
+/// 4. every [`SCHEDULE_EVERY`] steps, and before a start may stop, the whole schedule is
+///    re-optimised (fact 7) and `R` re-chosen. A start stops only where a step from a freshly
+///    optimised schedule, that is a step on `V` itself, gains less than the tolerance.
 pub struct MultiAscent<'d, 'f, 'a> {
     devices: &'d Devices<'f, 'a>,
     region: &'d FeasibleRegion,
@@ -181,7 +226,8 @@ impl<'d, 'f, 'a> MultiAscent<'d, 'f, 'a> {
                     }
                 }
                 let lipschitz = vec![if gmax > 0.0 { 4.0 * gmax / d } else { 1.0 }; traj.len()];
-                Some(Start { traj, values, schedule, objective, lipschitz, done: false, small_steps: 0, steps_since_schedule: 0 })
+                let free = contested_slots(devices.objective, &schedule.fractions);
+                Some(Start { traj, values, schedule, objective, free, lipschitz, done: false, small_steps: 0, steps_since_schedule: 0 })
             })
             .collect();
         MultiAscent { devices, region, starts, tolerance }
@@ -201,79 +247,84 @@ impl<'d, 'f, 'a> MultiAscent<'d, 'f, 'a> {
         (b.traj.clone(), b.schedule.clone())
     }
 
+    /// The schedule of `values` restricted to the start's contested slots, or the fixed
+    /// fractions' value where there are none (or the LP gives nothing better).
+    fn restricted(dev: &Devices<'_, '_>, st: &Start, values: &[Vec<f64>], control: &Control) -> Schedule {
+        let fixed = Schedule { value: dev.fixed_value(values, &st.schedule.fractions), ..st.schedule.clone() };
+        if st.free.is_empty() {
+            return fixed;
+        }
+        match schedule::restricted_max_min(&dev.weights, values, &st.schedule.fractions, &st.free, &control.budget()) {
+            Some(r) if r.value >= fixed.value => r,
+            _ => fixed,
+        }
+    }
+
     fn step_start(dev: &Devices<'_, '_>, region: &FeasibleRegion, st: &mut Start, tol: f64, control: &Control) {
         let n = st.traj.len();
         let k_count = dev.count();
-        let (groups, coef) = dev.components(&st.schedule.fractions);
-        // Gradients of the scheduled (k, s) only: the minorant reads nothing else.
-        let mut comp_grad: Vec<Vec<Point2>> = vec![vec![[0.0; 2]; n]; groups.len()];
-        let mut comp_value: Vec<f64> = vec![0.0; groups.len()];
-        for (j, group) in groups.iter().enumerate() {
-            for &k in group {
-                for s in 0..n {
-                    let c = coef[k][s];
-                    if c > 0.0 {
-                        comp_value[j] += c * st.values[k][s];
-                        let g = dev.gradient(k, s, st.traj[s], st.values[k][s]);
-                        comp_grad[j][s][0] += c * g[0];
-                        comp_grad[j][s][1] += c * g[1];
-                    }
+        let (_, coef) = dev.components(&st.schedule.fractions);
+        // The multipliers of the Lagrangian whose gradient is V_R's: the LP's dual point for
+        // `max_min`; `weighted_sum` is already the single sum.
+        let multiplier: Vec<f64> = match dev.objective {
+            Objective::MaxMin => st.schedule.lambda.clone(),
+            Objective::WeightedSum => vec![1.0; k_count],
+        };
+        let mut is_free = vec![false; n];
+        st.free.iter().for_each(|&s| is_free[s] = true);
+        // Which values a trial needs: the scheduled (k, s), and every device in a free slot.
+        let needed = |k: usize, s: usize| coef[k][s] > 0.0 || is_free[s];
+        let mut dir: Vec<Point2> = vec![[0.0; 2]; n];
+        let mut phi_old = vec![0.0; n];
+        for k in 0..k_count {
+            for s in 0..n {
+                let c = multiplier[k] * coef[k][s];
+                if c > 0.0 {
+                    phi_old[s] += c * st.values[k][s];
+                    let g = dev.gradient(k, s, st.traj[s], st.values[k][s]);
+                    dir[s][0] += c * g[0];
+                    dir[s][1] += c * g[1];
                 }
             }
         }
-        let group_of: Vec<usize> = {
-            let mut v = vec![0; k_count];
-            for (j, g) in groups.iter().enumerate() {
-                for &k in g {
-                    v[k] = j;
-                }
-            }
-            v
-        };
         let mut lipschitz: Vec<f64> = st.lipschitz.iter().map(|l| l * 0.5).collect();
-        // Cache of the last trial: per slot the point and the scheduled devices' values there.
+        // A slot without gradient (the fixed first one, a clipped value) never fails its test,
+        // so its L_s would halve without end and its slot would become free to absorb every
+        // speed limit in the projection: keep it within a factor of the others.
+        let floor = {
+            let mut sorted = lipschitz.clone();
+            sorted.sort_by(f64::total_cmp);
+            MIN_RELATIVE_LIPSCHITZ * sorted[n / 2]
+        };
+        lipschitz.iter_mut().for_each(|l| *l = l.max(floor));
+        // Cache of the last trial: per slot the point and the needed devices' values there.
         let mut tried: Vec<Option<(Point2, Vec<Option<f64>>)>> = vec![None; n];
         for attempt in 0..MAX_BACKTRACKS {
             if control.cancelled() || control.out_of_time() {
                 return;
             }
-            let gram: Vec<Vec<f64>> = (0..groups.len())
-                .map(|j| {
-                    (0..groups.len())
-                        .map(|i| (0..n).map(|s| (comp_grad[j][s][0] * comp_grad[i][s][0] + comp_grad[j][s][1] * comp_grad[i][s][1]) / lipschitz[s]).sum())
-                        .collect()
-                })
-                .collect();
-            let lambda = schedule::combine(&comp_value, &gram, &control.budget()).unwrap_or_else(|| {
-                // No usable QP answer: steepest ascent of the currently smallest component.
-                let lo = (0..groups.len()).min_by(|&a, &b| comp_value[a].total_cmp(&comp_value[b])).unwrap_or(0);
-                (0..groups.len()).map(|j| if j == lo { 1.0 } else { 0.0 }).collect()
-            });
-            let dir: Vec<Point2> = (0..n)
-                .map(|s| {
-                    let mut d = [0.0; 2];
-                    for (j, l) in lambda.iter().enumerate() {
-                        d[0] += l * comp_grad[j][s][0];
-                        d[1] += l * comp_grad[j][s][1];
-                    }
-                    d
-                })
-                .collect();
             let z: Vec<Point2> = (0..n).map(|s| [st.traj[s][0] + dir[s][0] / lipschitz[s], st.traj[s][1] + dir[s][1] / lipschitz[s]]).collect();
             let metrics: Vec<[f64; 3]> = lipschitz.iter().map(|&l| [l, 0.0, l]).collect();
             let Some(cand) = region.project_metric(&z, &metrics, control) else {
                 lipschitz.iter_mut().for_each(|l| *l *= 2.0);
                 continue;
             };
-            let moved: f64 = cand.iter().zip(&st.traj).map(|(c, q)| (c[0] - q[0]).hypot(c[1] - q[1])).sum();
-            if moved == 0.0 {
+            let model: Vec<f64> = (0..n)
+                .map(|s| {
+                    let dx = [cand[s][0] - st.traj[s][0], cand[s][1] - st.traj[s][1]];
+                    dir[s][0] * dx[0] + dir[s][1] * dx[1] - 0.5 * lipschitz[s] * (dx[0] * dx[0] + dx[1] * dx[1])
+                })
+                .collect();
+            // The projection's model gain is ≥ 0 (q₀ ∈ C); once it is negligible no shorter
+            // step can pass the stopping rule's threshold either.
+            if model.iter().sum::<f64>() <= NEGLIGIBLE_MODEL_GAIN * tol * st.objective.abs().max(1e-12) {
                 Self::finish_start(dev, st, control);
                 return;
             }
-            // Scheduled values at the candidate (the others are not needed for the test).
             let mut cand_values: Vec<Vec<f64>> = vec![vec![0.0; n]; k_count];
             let mut feasible = true;
             let mut failed = vec![false; n];
+            let mut gain_over_model = 0.0;
             for s in 0..n {
                 let q = cand[s];
                 let vals: Vec<Option<f64>> = if q == st.traj[s] {
@@ -281,75 +332,77 @@ impl<'d, 'f, 'a> MultiAscent<'d, 'f, 'a> {
                 } else if let Some((_, v)) = tried[s].as_ref().filter(|(p, _)| *p == q) {
                     v.clone()
                 } else {
-                    (0..k_count).map(|k| if coef[k][s] > 0.0 { dev.value(k, s, q) } else { Some(0.0) }).collect()
+                    (0..k_count).map(|k| if needed(k, s) { dev.value(k, s, q) } else { Some(0.0) }).collect()
                 };
                 tried[s] = Some((q, vals.clone()));
-                let dx = [q[0] - st.traj[s][0], q[1] - st.traj[s][1]];
-                let model = dir[s][0] * dx[0] + dir[s][1] * dx[1] - 0.5 * lipschitz[s] * (dx[0] * dx[0] + dx[1] * dx[1]);
-                let (mut phi_new, mut phi_old) = (0.0, 0.0);
+                let mut phi_new = 0.0;
                 for k in 0..k_count {
-                    let c = coef[k][s];
-                    if c <= 0.0 {
+                    if !needed(k, s) {
                         continue;
                     }
                     match vals[k] {
                         Some(v) => {
                             cand_values[k][s] = v;
-                            phi_new += lambda[group_of[k]] * c * v;
-                            phi_old += lambda[group_of[k]] * c * st.values[k][s];
+                            phi_new += multiplier[k] * coef[k][s] * v;
                         }
                         None => feasible = false,
                     }
                 }
-                failed[s] = !feasible || phi_new < phi_old + model;
+                failed[s] = !feasible || phi_new < phi_old[s] + model[s];
+                gain_over_model += phi_new - phi_old[s] - model[s];
             }
-            if feasible {
-                let minorant = dev.fixed_value(&cand_values, &st.schedule.fractions);
-                let strict = attempt < STRICT_ATTEMPTS;
-                if (!strict || !failed.iter().any(|&f| f)) && minorant >= st.objective {
-                    // Accepted: complete the values and re-optimise the schedule there.
-                    let mut full = cand_values;
-                    for k in 0..k_count {
-                        for s in 0..n {
-                            if coef[k][s] <= 0.0 {
-                                match dev.value(k, s, cand[s]) {
-                                    Some(v) => full[k][s] = v,
-                                    None => {
-                                        // Sensing is device-independent, so this cannot differ
-                                        // from the scheduled devices; treat it as a failed trial.
-                                        st.done = true;
-                                        return;
-                                    }
+            // The sufficient-ascent test is on the Lagrangian's sum: a slot held at its own
+            // optimum (a dwell) fails its test whenever the speed limits drag it along with its
+            // neighbours, which no L_s of its own can prevent. Its failures still raise its L_s.
+            let strict = attempt < STRICT_ATTEMPTS;
+            let trial = (feasible && (!strict || gain_over_model >= 0.0)).then(|| Self::restricted(dev, st, &cand_values, control));
+            if let Some(trial) = trial.filter(|t| t.value >= st.objective) {
+                // Accepted: complete the values (the LP below reads every device).
+                let mut full = cand_values;
+                for k in 0..k_count {
+                    for s in 0..n {
+                        if !needed(k, s) {
+                            match dev.value(k, s, cand[s]) {
+                                Some(v) => full[k][s] = v,
+                                None => {
+                                    // Sensing is device-independent, so this cannot differ
+                                    // from the needed devices; treat it as a failed trial.
+                                    st.done = true;
+                                    return;
                                 }
                             }
                         }
                     }
-                    let change_fixed = (minorant - st.objective).abs() / st.objective.abs().max(1e-12);
-                    // The schedule LP is most of the cost of a step: re-solve it every few steps,
-                    // and when the start would stop, so that it never stops on a stale schedule. In between the fixed schedule's value is the objective
-                    // (a feasible schedule, so still a true value, and never lower than before).
-                    let would_stop = change_fixed <= tol && st.small_steps + 1 >= SMALL_STEPS_TO_STOP;
-                    let refresh = st.steps_since_schedule + 1 >= SCHEDULE_EVERY || would_stop;
-                    let schedule = match refresh.then(|| dev.schedule(&full, control)) {
-                        Some(fresh) if fresh.value >= minorant => fresh,
-                        _ => Schedule { value: minorant, ..st.schedule.clone() },
-                    };
-                    st.steps_since_schedule = if refresh { 0 } else { st.steps_since_schedule + 1 };
-                    let change = (schedule.value - st.objective).abs() / st.objective.abs().max(1e-12);
-                    for (l, f) in lipschitz.iter_mut().zip(&failed) {
-                        if *f {
-                            *l *= 2.0;
-                        }
-                    }
-                    st.traj = cand;
-                    st.values = full;
-                    st.objective = schedule.value;
-                    st.schedule = schedule;
-                    st.lipschitz = lipschitz;
-                    st.small_steps = if change <= tol { st.small_steps + 1 } else { 0 };
-                    st.done = st.small_steps >= SMALL_STEPS_TO_STOP;
-                    return;
                 }
+                let change_restricted = (trial.value - st.objective).abs() / st.objective.abs().max(1e-12);
+                // The whole schedule LP is most of the cost of a step: re-solve it every few
+                // steps, and when the start would stop, so that it never stops on a stale
+                // schedule. In between the restricted schedule is the iterate's: a feasible
+                // schedule, so its value is a true value, never lower than before.
+                let would_stop = change_restricted <= tol && st.small_steps + 1 >= SMALL_STEPS_TO_STOP;
+                let refresh = st.steps_since_schedule + 1 >= SCHEDULE_EVERY || would_stop;
+                let schedule = match refresh.then(|| dev.schedule(&full, control)) {
+                    Some(fresh) if fresh.value >= trial.value => fresh,
+                    _ => trial,
+                };
+                if refresh {
+                    st.free = contested_slots(dev.objective, &schedule.fractions);
+                }
+                st.steps_since_schedule = if refresh { 0 } else { st.steps_since_schedule + 1 };
+                let change = (schedule.value - st.objective).abs() / st.objective.abs().max(1e-12);
+                for (l, f) in lipschitz.iter_mut().zip(&failed) {
+                    if *f {
+                        *l *= 2.0;
+                    }
+                }
+                st.traj = cand;
+                st.values = full;
+                st.objective = schedule.value;
+                st.schedule = schedule;
+                st.lipschitz = lipschitz;
+                st.small_steps = if change <= tol { st.small_steps + 1 } else { 0 };
+                st.done = st.small_steps >= SMALL_STEPS_TO_STOP;
+                return;
             }
             if failed.iter().any(|&f| f) {
                 for (l, f) in lipschitz.iter_mut().zip(&failed) {
@@ -358,28 +411,30 @@ impl<'d, 'f, 'a> MultiAscent<'d, 'f, 'a> {
                     }
                 }
             } else {
-                // Every slot passed its own test but the minimum fell: shorten every step.
+                // Every slot passed its own test but the objective fell: the coupling through
+                // the schedule needs a shorter step everywhere.
                 lipschitz.iter_mut().for_each(|l| *l *= 2.0);
             }
         }
         Self::finish_start(dev, st, control);
     }
 
-    /// A start that can no longer step: re-optimise its schedule once more (it may be stale);
-    /// if that gains more than the tolerance the start goes on from the new schedule.
+    /// A start that found no ascent step. On a freshly optimised schedule that is a
+    /// stationary point of `V` (to the tolerance): the start stops. On a stale one the schedule
+    /// is re-optimised (fact 7, `R` re-chosen) and the start tries again from there.
     fn finish_start(dev: &Devices<'_, '_>, st: &mut Start, control: &Control) {
-        st.done = true;
         if st.steps_since_schedule == 0 {
+            st.done = true;
             return;
         }
         let fresh = dev.schedule(&st.values, control);
         st.steps_since_schedule = 0;
+        st.done = false;
         if fresh.value >= st.objective {
-            let gain = (fresh.value - st.objective) / st.objective.abs().max(1e-12);
             st.objective = fresh.value;
             st.schedule = fresh;
-            st.done = gain <= 1e-9;
         }
+        st.free = contested_slots(dev.objective, &st.schedule.fractions);
     }
 }
 
@@ -723,3 +778,4 @@ pub fn infeasible_solution(dev: &Devices<'_, '_>, traj: Vec<Point2>) -> MultiSol
     sol.transmit = target_beams(dev, &sol.trajectory_m);
     sol
 }
+

@@ -1,5 +1,5 @@
-//! The TDMA schedule of MODEL.md §8 for a fixed trajectory (fact 7), and the small simplex QP
-//! that combines several devices' gradients into one ascent direction.
+//! The TDMA schedule of MODEL.md §8 for a fixed trajectory (fact 7), and the same LP with
+//! most rows of the schedule held fixed (what `joint`'s trial steps evaluate).
 //!
 //! Input: per-device, per-slot values `F[k][s] ≥ 0` (bps/Hz, already clipped at zero) and
 //! weights `w_k > 0`. Output: fractions `a[s][k] ≥ 0` with `Σ_k a[s][k] = 1` and the objective
@@ -105,6 +105,70 @@ pub fn proportional(weights: &[f64], slots: usize) -> Vec<Vec<f64>> {
     vec![weights.iter().map(|w| w / total).collect(); slots]
 }
 
+/// The max–min LP with only the rows `free` of the schedule as variables, every other row
+/// fixed at `base` (`free` = every slot: the LP of fact 7). Returns the fractions (the free rows
+/// normalised onto the simplex, the others copied) and the dual point `λ`; `None` when Clarabel
+/// gives no usable answer.
+///
+/// Variables: `a[i][k]` of the `i`-th free slot at `i·K + k`, then `t`; rate row `k` reads
+/// `(1/w_k)·(1/S)·(Σ_{s∉free} base[s][k] F[k][s] + Σ_i a[i][k] F[k][free_i]) − t ≥ 0`.
+fn max_min_lp(weights: &[f64], values: &[Vec<f64>], base: &[Vec<f64>], free: &[usize], budget: &Budget) -> Option<(Vec<Vec<f64>>, Vec<f64>)> {
+    let k_count = values.len();
+    let slots = values.first().map_or(0, Vec::len);
+    let t = free.len() * k_count;
+    let mut lp = ConicProgram::new(t + 1);
+    lp.linear_cost(t, -1.0);
+    let inv_s = 1.0 / slots.max(1) as f64;
+    let mut is_free = vec![false; slots];
+    free.iter().for_each(|&s| is_free[s] = true);
+    // Scale each rate row by 1/w_k: the rows then read R̄_k/w_k − t ≥ 0, all of one magnitude
+    // whatever the weights (1 and 1e-6 in one scenario are allowed).
+    let rate_rows: Vec<Affine> = (0..k_count)
+        .map(|k| {
+            let fixed: f64 = (0..slots).filter(|&s| !is_free[s]).map(|s| base[s][k] * values[k][s]).sum();
+            let mut e = Affine { terms: vec![(t, -1.0)], constant: fixed * inv_s / weights[k] };
+            for (i, &s) in free.iter().enumerate() {
+                let f = values[k][s] * inv_s / weights[k];
+                if f != 0.0 {
+                    e.terms.push((i * k_count + k, f));
+                }
+            }
+            e
+        })
+        .collect();
+    let first_rate_row = lp.rows_so_far();
+    lp.nonneg(&rate_rows);
+    let simplex: Vec<Affine> = (0..free.len())
+        .map(|i| Affine { terms: (0..k_count).map(|k| (i * k_count + k, 1.0)).collect(), constant: -1.0 })
+        .collect();
+    lp.equal_zero(&simplex);
+    let positive: Vec<Affine> = (0..t).map(Affine::var).collect();
+    lp.nonneg(&positive);
+    let sol = lp.solve(budget);
+    match sol.status {
+        ConicStatus::Solved { .. } => {
+            let mut fractions = base.to_vec();
+            for (i, &s) in free.iter().enumerate() {
+                fractions[s] = (0..k_count).map(|k| sol.x[i * k_count + k]).collect();
+            }
+            normalise_rows(&mut fractions, 0);
+            // Row k reads R̄_k/w_k − t ≥ 0; its multiplier ν_k satisfies Σ ν_k = 1 (stationarity
+            // in t), and ν_k is fact 7's λ_k.
+            let mut lambda: Vec<f64> = (0..k_count).map(|k| sol.z[first_rate_row + k].max(0.0)).collect();
+            let sum: f64 = lambda.iter().sum();
+            if sum > 0.0 && sum.is_finite() {
+                lambda.iter_mut().for_each(|l| *l /= sum);
+            } else {
+                lambda = vec![1.0 / k_count as f64; k_count];
+            }
+            Some((fractions, lambda))
+        }
+        // The LP is feasible (`base`, or the proportional split) and bounded (t ≤ max F / w),
+        // so these mean numerical trouble; the callers fall back to a feasible schedule.
+        ConicStatus::Infeasible | ConicStatus::Unbounded | ConicStatus::Failed(_) => None,
+    }
+}
+
 fn max_min(weights: &[f64], values: &[Vec<f64>], budget: &Budget) -> Schedule {
     let k_count = values.len();
     let slots = values.first().map_or(0, Vec::len);
@@ -116,47 +180,10 @@ fn max_min(weights: &[f64], values: &[Vec<f64>], budget: &Budget) -> Schedule {
     if k_count == 1 {
         return finish(vec![vec![1.0]; slots], vec![1.0]);
     }
-    // Variables: a[s][k] at s·K + k, then t.
-    let t = slots * k_count;
-    let mut lp = ConicProgram::new(t + 1);
-    lp.linear_cost(t, -1.0);
-    let inv_s = 1.0 / slots.max(1) as f64;
-    // Scale each rate row by 1/w_k: the rows then read R̄_k/w_k − t ≥ 0, all of one magnitude
-    // whatever the weights (1 and 1e-6 in one scenario are allowed).
-    let rate_rows: Vec<Affine> = (0..k_count)
-        .map(|k| {
-            let mut e = Affine { terms: vec![(t, -1.0)], constant: 0.0 };
-            for s in 0..slots {
-                let f = values[k][s] * inv_s / weights[k];
-                if f != 0.0 {
-                    e.terms.push((s * k_count + k, f));
-                }
-            }
-            e
-        })
-        .collect();
-    let first_rate_row = lp.rows_so_far();
-    lp.nonneg(&rate_rows);
-    let simplex: Vec<Affine> = (0..slots)
-        .map(|s| Affine { terms: (0..k_count).map(|k| (s * k_count + k, 1.0)).collect(), constant: -1.0 })
-        .collect();
-    lp.equal_zero(&simplex);
-    let positive: Vec<Affine> = (0..t).map(Affine::var).collect();
-    lp.nonneg(&positive);
-    let sol = lp.solve(budget);
-    match sol.status {
-        ConicStatus::Solved { .. } => {
-            let fractions: Vec<Vec<f64>> =
-                (0..slots).map(|s| (0..k_count).map(|k| sol.x[s * k_count + k]).collect()).collect();
-            // Row k reads R̄_k/w_k − t ≥ 0; its multiplier ν_k satisfies Σ ν_k = 1 (stationarity
-            // in t), and ν_k is fact 7's λ_k.
-            let mut lambda: Vec<f64> = (0..k_count).map(|k| sol.z[first_rate_row + k].max(0.0)).collect();
-            let sum: f64 = lambda.iter().sum();
-            if sum > 0.0 && sum.is_finite() {
-                lambda.iter_mut().for_each(|l| *l /= sum);
-            } else {
-                lambda = vec![1.0 / k_count as f64; k_count];
-            }
+    let base = proportional(weights, slots);
+    let all: Vec<usize> = (0..slots).collect();
+    match max_min_lp(weights, values, &base, &all, budget) {
+        Some((fractions, lambda)) => {
             let lp_schedule = finish(fractions, lambda.clone());
             // The interior-point answer is the centre of the optimal face: where slots tie (a
             // hover, or a symmetric layout) every device gets a share of every slot. A schedule
@@ -166,19 +193,28 @@ fn max_min(weights: &[f64], values: &[Vec<f64>], budget: &Budget) -> Schedule {
             let purified = finish(purified, lambda.clone());
             let lp_schedule = if purified.value >= lp_schedule.value { purified } else { lp_schedule };
             // A reduced-accuracy answer must still beat the always-feasible proportional split.
-            let fallback = finish(proportional(weights, slots), lambda);
+            let fallback = finish(base, lambda);
             if lp_schedule.value >= fallback.value {
                 lp_schedule
             } else {
                 fallback
             }
         }
-        // The LP is feasible (the proportional split) and bounded (t ≤ max F / w), so these
-        // mean numerical trouble: fall back to the proportional split, which is feasible.
-        ConicStatus::Infeasible | ConicStatus::Unbounded | ConicStatus::Failed(_) => {
-            finish(proportional(weights, slots), vec![1.0 / k_count as f64; k_count])
-        }
+        None => finish(base, vec![1.0 / k_count as f64; k_count]),
     }
+}
+
+/// The best `max_min` schedule that agrees with `base` outside the slots `free`, with its dual
+/// point: the restricted LP of [`max_min_lp`]. Its value `V_R(q)` lies between the fixed-schedule
+/// value of `base` and fact 7's optimum `V(q)`, so it is a true objective value. If `base` is
+/// optimal for other values `F⁰` and `free` holds the slots `base` shares between devices,
+/// then near `F⁰` the optimal basis keeps the other slots whole and `V_R = V`. `None` when
+/// Clarabel gives no usable answer or its schedule is worth less than `base` itself.
+pub fn restricted_max_min(weights: &[f64], values: &[Vec<f64>], base: &[Vec<f64>], free: &[usize], budget: &Budget) -> Option<Schedule> {
+    let (fractions, lambda) = max_min_lp(weights, values, base, free, budget)?;
+    let value = objective_value(Objective::MaxMin, weights, &device_rates(values, &fractions));
+    let at_base = objective_value(Objective::MaxMin, weights, &device_rates(values, base));
+    (value >= at_base).then_some(Schedule { fractions, value, lambda })
 }
 
 /// An optimal schedule with as few shared slots as possible, from any optimal `fractions`:
@@ -220,50 +256,6 @@ fn purify(values: &[Vec<f64>], fractions: &[Vec<f64>]) -> Vec<Vec<f64>> {
     out
 }
 
-/// The weights `λ ∈ simplex` that combine component gradients into one prox-gradient step for
-/// `max min_j ℓ_j`: the dual of `max_d min_j (ℓ_j + G_jᵀd) − ½ Σ_s L_s ||d_s||²` is
-///
-/// ```text
-///   min_{λ ∈ simplex}  Σ_j λ_j ℓ_j + ½ Σ_s ||Σ_j λ_j G_js||² / L_s
-/// ```
-///
-/// and the step is `d_s = Σ_j λ_j G_js / L_s`. `values[j] = ℓ_j`, `gram[j][i] = Σ_s G_jsᵀG_is / L_s`.
-/// One component needs no solve. `None` when Clarabel gives no usable answer.
-pub fn combine(values: &[f64], gram: &[Vec<f64>], budget: &Budget) -> Option<Vec<f64>> {
-    let j_count = values.len();
-    if j_count == 1 {
-        return Some(vec![1.0]);
-    }
-    // Shift ℓ so the smallest is 0: the same minimiser, better scaled linear term.
-    let lo = values.iter().copied().fold(f64::INFINITY, f64::min);
-    let scale = gram.iter().flatten().map(|v| v.abs()).fold(0.0, f64::max).max(values.iter().map(|v| (v - lo).abs()).fold(0.0, f64::max)).max(1e-300);
-    let mut qp = ConicProgram::new(j_count);
-    for j in 0..j_count {
-        qp.linear_cost(j, (values[j] - lo) / scale);
-        for i in j..j_count {
-            let v = gram[j][i] / scale;
-            if v != 0.0 {
-                qp.quadratic_cost(j, i, v);
-            }
-        }
-    }
-    qp.equal_zero(&[Affine { terms: (0..j_count).map(|j| (j, 1.0)).collect(), constant: -1.0 }]);
-    qp.nonneg(&(0..j_count).map(Affine::var).collect::<Vec<_>>());
-    let sol = qp.solve(budget);
-    match sol.status {
-        ConicStatus::Solved { .. } => {
-            let mut lambda: Vec<f64> = sol.x.iter().map(|v| if v.is_finite() { v.max(0.0) } else { 0.0 }).collect();
-            let sum: f64 = lambda.iter().sum();
-            if sum <= 0.0 {
-                return None;
-            }
-            lambda.iter_mut().for_each(|l| *l /= sum);
-            Some(lambda)
-        }
-        ConicStatus::Infeasible | ConicStatus::Unbounded | ConicStatus::Failed(_) => None,
-    }
-}
-
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -285,12 +277,5 @@ mod tests {
         let s = optimal(Objective::WeightedSum, &[1.0, 2.0], &values, &Budget::seconds(10.0));
         assert_eq!(s.fractions, vec![vec![1.0, 0.0], vec![0.0, 1.0], vec![1.0, 0.0]]);
         assert!((s.value - (2.0 + 4.0 + 3.0) / 3.0).abs() < 1e-12);
-    }
-
-    #[test]
-    fn combine_balances_two_opposed_gradients() {
-        // Equal values, gradients ±1 with unit metric: λ = (½, ½) (the min-norm combination).
-        let lambda = combine(&[1.0, 1.0], &[vec![1.0, -1.0], vec![-1.0, 1.0]], &Budget::seconds(10.0)).unwrap();
-        assert!((lambda[0] - 0.5).abs() < 1e-6, "{lambda:?}");
     }
 }
