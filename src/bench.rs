@@ -42,6 +42,16 @@ pub struct BenchArgs {
     /// Random multi-device layouts per row of the bound-gap table (0 skips it).
     #[arg(long, default_value_t = 30)]
     pub gap_layouts: usize,
+    /// Far-apart layouts per K in the gap table (issue 18's class; 0 skips them).
+    #[arg(long, default_value_t = 10)]
+    pub far_layouts: usize,
+    /// Layouts per `max_min` row of the gap table that are also compared with the longer run
+    /// (`solver::multi::longer_run`, seconds each).
+    #[arg(long, default_value_t = 10)]
+    pub reference_layouts: usize,
+    /// Only the multi-device cases and tables.
+    #[arg(long)]
+    pub devices_only: bool,
 }
 
 struct Timing {
@@ -104,6 +114,10 @@ pub fn run(args: BenchArgs) -> ExitCode {
             3,
         ),
     ];
+    if args.devices_only {
+        multi_device_cases(&args, threads);
+        return ExitCode::SUCCESS;
+    }
     for (name, text, repeats) in cases {
         row(name, &time_case(text, repeats, threads));
     }
@@ -179,31 +193,91 @@ fn multi_device_cases(args: &BenchArgs, threads: usize) {
             out!("| {slots} | {} |", cells.join(" | "));
         }
     }
-    if args.gap_layouts > 0 {
+    if args.gap_layouts > 0 || args.far_layouts > 0 {
         out!();
-        out!("Gap of `joint` to the fact-8 bound over {} seeded random layouts per row (LoS, weights in [0.5, 2]): relative gap (bound − objective)/bound", args.gap_layouts);
+        out!(
+            "Gap of `joint` to the fact-8 bound and to the longer run (`multi::longer_run`: more starts, tolerance 1e-9), relative: (bound − objective)/bound, (longer − objective)/longer; random layouts: {} per row, the first {} of each `max_min` row with the longer run; far apart: {} per K, all with it",
+            args.gap_layouts, args.reference_layouts, args.far_layouts
+        );
         out!();
-        out!("| objective | K | min | median | 90th pct | max |");
-        out!("|---|---|---|---|---|---|");
+        out!("| layouts | objective | K | n | to bound: median | 90th pct | max | n | to longer run: median | max |");
+        out!("|---|---|---|---|---|---|---|---|---|---|");
         for objective in ["max_min", "weighted_sum"] {
             for k in 2..=4 {
-                let mut gaps: Vec<f64> = (0..args.gap_layouts as u64)
-                    .filter_map(|seed| {
-                        let sc = parse_scenario(&random_layout(k, 1000 * k as u64 + seed, objective)).expect("valid layout");
-                        let r = solve(&sc, &Control::new(60.0).with_threads(threads), &mut NoObserver, ReportOptions::default());
-                        let ub = r.upper_bound_bps_hz?;
-                        (ub > 0.0).then(|| (ub - r.metrics.objective_bps_hz) / ub)
-                    })
-                    .collect();
-                gaps.sort_by(f64::total_cmp);
-                if gaps.is_empty() {
-                    continue;
+                let references = if objective == "max_min" { args.reference_layouts } else { 0 };
+                let texts: Vec<String> = (0..args.gap_layouts as u64).map(|seed| random_layout(k, 1000 * k as u64 + seed, objective)).collect();
+                gap_row("random", objective, k, &texts, references, threads);
+            }
+        }
+        for k in 2..=4 {
+            let texts: Vec<String> = (0..args.far_layouts as u64).map(|seed| far_apart_layout(k, 1000 * k as u64 + seed)).collect();
+            gap_row("far apart", "max_min", k, &texts, texts.len(), threads);
+        }
+    }
+}
+
+/// Issue 18's class: `k_count` devices at least 70 m apart in [−30, 130] × [−70, 70] m around a
+/// 100 m route, weights in [0.5, 2], a slow UAV (20 m/s, 30 slots of 0.5 s: 10 m per slot),
+/// LoS, Γ = 4 bps/Hz, `max_min`. Travel dominates, so many optima have every device active.
+pub fn far_apart_layout(k_count: usize, seed: u64) -> String {
+    use rand::{Rng, SeedableRng};
+    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(seed);
+    let mut points: Vec<[f64; 2]> = Vec::new();
+    while points.len() < k_count {
+        let p = [rng.random_range(-30.0..130.0), rng.random_range(-70.0..70.0)];
+        if points.iter().all(|q| (p[0] - q[0]).hypot(p[1] - q[1]) >= 70.0) {
+            points.push(p);
+        }
+    }
+    let devices: Vec<serde_json::Value> = points.iter().map(|p| serde_json::json!({"position_m": p, "weight": rng.random_range(0.5..2.0)})).collect();
+    serde_json::json!({
+        "channel": {"model": "los"}, "objective": "max_min", "devices": devices,
+        "uav": {"start_m": [0, 0], "end_m": [100, 0], "max_speed_mps": 20},
+        "time": {"slots": 30, "slot_duration_s": 0.5},
+        "sensing": {"min_rate_bps_hz": 4}
+    })
+    .to_string()
+}
+
+/// One row of the gap table: `joint` with bound on every layout, the longer run on the first
+/// `references`.
+fn gap_row(class: &str, objective: &str, k: usize, texts: &[String], references: usize, threads: usize) {
+    let mut to_bound = Vec::new();
+    let mut to_longer = Vec::new();
+    for (i, text) in texts.iter().enumerate() {
+        let sc = parse_scenario(text).expect("valid layout");
+        let control = || Control::new(600.0).with_threads(threads);
+        let r = solve(&sc, &control(), &mut NoObserver, ReportOptions::default());
+        let value = r.metrics.objective_bps_hz;
+        if let Some(ub) = r.upper_bound_bps_hz.filter(|&ub| ub > 0.0) {
+            to_bound.push((ub - value) / ub);
+        }
+        if i < references {
+            if let Some((_, longer)) = crate::solver::multi::longer_run(&sc, &control()) {
+                let best = longer.max(value);
+                if best > 0.0 {
+                    to_longer.push((best - value) / best);
                 }
-                let q = |p: f64| gaps[((gaps.len() - 1) as f64 * p).round() as usize] * 100.0;
-                out!("| {objective} | {k} | {:.2}% | {:.2}% | {:.2}% | {:.2}% |", q(0.0), q(0.5), q(0.9), q(1.0));
             }
         }
     }
+    let pct = |v: &mut Vec<f64>, p: f64| -> String {
+        v.sort_by(f64::total_cmp);
+        if v.is_empty() {
+            return "-".into();
+        }
+        format!("{:.2}%", v[((v.len() - 1) as f64 * p).round() as usize] * 100.0)
+    };
+    out!(
+        "| {class} | {objective} | {k} | {} | {} | {} | {} | {} | {} | {} |",
+        to_bound.len(),
+        pct(&mut to_bound, 0.5),
+        pct(&mut to_bound, 0.9),
+        pct(&mut to_bound, 1.0),
+        to_longer.len(),
+        pct(&mut to_longer, 0.5),
+        pct(&mut to_longer, 1.0)
+    );
 }
 
 /// A Monte Carlo sweep of `solves` Rician solves (`joint`, no bound; Γ = 5 and 10 bps/Hz,

@@ -327,6 +327,95 @@ fn joint_beats_its_starts_alone() {
     }
 }
 
+/// Issue 18's class, drawn more widely than the survey's: K = 2..4 devices at least 60 m apart
+/// in [−30, 130] × [−70, 70] m around a 100 m route, weights in [0.3, 3], a slow UAV (12–25 m/s,
+/// 0.5 s slots, S = 16..30), LoS or Rician, Γ in [2, 6], `max_min`.
+fn far_apart_scenario(seed: u64) -> String {
+    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(seed);
+    let k_count = rng.random_range(2..5);
+    let mut points: Vec<[f64; 2]> = Vec::new();
+    while points.len() < k_count {
+        let p = [rng.random_range(-30.0..130.0), rng.random_range(-70.0..70.0)];
+        if points.iter().all(|q| (p[0] - q[0]).hypot(p[1] - q[1]) >= 60.0) {
+            points.push(p);
+        }
+    }
+    let devices: Vec<Value> = points.iter().map(|p| json!({"position_m": p, "weight": rng.random_range(0.3..3.0)})).collect();
+    let model = if rng.random_bool(0.7) { "los" } else { "rician" };
+    json!({
+        "devices": devices, "objective": "max_min",
+        "channel": {"model": model, "seed": rng.random_range(0..1000)},
+        "uav": {"start_m": [0, 0], "end_m": [100, 0], "max_speed_mps": rng.random_range(12.0..25.0)},
+        "time": {"slots": rng.random_range(16..31), "slot_duration_s": 0.5},
+        "sensing": {"min_rate_bps_hz": rng.random_range(2.0..6.0)}
+    })
+    .to_string()
+}
+
+/// Far-apart devices, unequal weights and slow UAVs (issue 18): every check of
+/// [`check_result`]; `joint` at least as high as `straight`, `hover` and each of its starts run
+/// alone. The class does what it is for: in at least a third of the layouts `joint` ends with
+/// every device's weighted rate equal (to 1e-6), the point where the old step stalled.
+#[test]
+fn far_apart_devices_with_slow_uavs_hold_every_check() {
+    let layouts = 8;
+    let mut pinned = 0;
+    for seed in 0..layouts {
+        let base = far_apart_scenario(0x18_0000 + seed);
+        let run = |alg: &str| {
+            let mut v: Value = serde_json::from_str(&base).unwrap();
+            v["solver"] = json!({"algorithm": alg});
+            let text = v.to_string();
+            let r = solve_value(&v);
+            check_result(&text, &r);
+            r
+        };
+        let joint = run("joint");
+        if joint.status == Status::Infeasible {
+            continue;
+        }
+        let value = joint.metrics.objective_bps_hz;
+        for alg in ["straight", "hover"] {
+            let other = run(alg);
+            assert!(value >= other.metrics.objective_bps_hz * (1.0 - 1e-9), "{base}: joint {value} < {alg} {}", other.metrics.objective_bps_hz);
+        }
+        let sc = parse_scenario(&base).unwrap();
+        for (label, alone) in solver::joint_starts_alone(&sc, &Control::new(120.0)).expect("several devices") {
+            assert!(value >= alone * (1.0 - 1e-12), "{base}: joint {value} < start {label} alone {alone}");
+        }
+        let weighted: Vec<f64> = joint.metrics.per_device.as_ref().unwrap().iter().zip(sc.devices.as_ref().unwrap()).map(|(d, dev)| d.avg_secrecy_rate_bps_hz / dev.weight).collect();
+        let (lo, hi) = weighted.iter().fold((f64::INFINITY, 0.0_f64), |(lo, hi), &w| (lo.min(w), hi.max(w)));
+        if hi - lo <= 1e-6 * hi {
+            pinned += 1;
+        }
+    }
+    assert!(3 * pinned >= layouts, "only {pinned} of {layouts} far-apart layouts end with every device active");
+}
+
+/// `joint` ends within 0.5% of the longer run (`multi::longer_run`: its starts, every device's
+/// hover point and tours in every order, each ascended alone to tolerance 1e-9) on issue 18's
+/// scenario and on seeded layouts of the survey's far-apart class. Before the schedule moved
+/// with the trajectory, issue 18's scenario ended 5.8% below.
+#[test]
+fn joint_ends_within_half_a_percent_of_the_longer_run() {
+    let issue = json!({"channel": {"model": "los"}, "objective": "max_min",
+        "uav": {"start_m": [0, 0], "end_m": [100, 0], "max_speed_mps": 20},
+        "time": {"slots": 30, "slot_duration_s": 0.5}, "sensing": {"min_rate_bps_hz": 4},
+        "devices": [{"position_m": [0, 50], "weight": 1}, {"position_m": [100, 50], "weight": 1},
+                    {"position_m": [100, -50], "weight": 2}, {"position_m": [0, -50], "weight": 0.5}]})
+    .to_string();
+    let mut texts = vec![issue];
+    texts.extend([(3, 3000), (3, 3001), (4, 4000), (4, 4001)].map(|(k, seed)| isac_uav::bench::far_apart_layout(k, seed)));
+    for text in &texts {
+        let sc = parse_scenario(text).unwrap();
+        let r = solver::solve(&sc, &Control::new(120.0), &mut NoObserver, ReportOptions::default());
+        assert_ne!(r.status, Status::Infeasible, "{text}");
+        let (label, longer) = solver::multi::longer_run(&sc, &Control::new(600.0)).expect("feasible");
+        let value = r.metrics.objective_bps_hz;
+        assert!(value >= longer * (1.0 - 5e-3), "{text}: joint {value} is {:.2}% below the longer run's {longer} (from {label})", 100.0 * (longer - value) / longer);
+    }
+}
+
 fn errors(text: &str) -> Vec<FieldError> {
     match parse_scenario(text) {
         Err(ScenarioError::Invalid(e)) => e,

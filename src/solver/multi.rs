@@ -21,8 +21,10 @@
 //! version climbed, has every device active at each LP optimum; where the UAV's speed limits
 //! bind its ascent vanished while `V`'s did not, and `joint` stopped short (issue 18).
 //!
-//! Starts: the projected line, tours through the devices' best points ([`tours`]) and the best
-//! hover point for the objective; they ascend in lockstep and the best is kept, as with one device.
+//! Starts: the projected line, tours through the devices' best points ([`tours`]; fitted to the
+//! mission and screened over every visiting order where it is too short to fly them) and the
+//! best hover point for the objective; they ascend in lockstep and the best is kept, as with one
+//! device.
 
 use crate::channel::{CVec, ChannelField};
 use crate::model::{Objective, Point2, System};
@@ -150,6 +152,8 @@ const SHARED_FRACTION: f64 = 1e-6;
 /// A backtracking trial whose model gain is below this fraction of `tolerance·|V|` cannot
 /// show an ascent the stopping rule would count: the start is stationary at that resolution.
 const NEGLIGIBLE_MODEL_GAIN: f64 = 1e-3;
+/// Contested slots kept per device (see [`contested_slots`]).
+const MAX_CONTESTED_PER_DEVICE: usize = 2;
 /// The smallest `L_s` relative to the median slot's.
 const MIN_RELATIVE_LIPSCHITZ: f64 = 1e-3;
 
@@ -158,11 +162,23 @@ const MIN_RELATIVE_LIPSCHITZ: f64 = 1e-3;
 /// `K + S` rows), and for a small move of the trajectory the optimal basis keeps every other
 /// slot whole, so re-optimising these rows alone follows `V` to first order. Empty for
 /// `weighted_sum`, whose schedule is an argmax per slot.
+///
+/// An interior-point answer on a degenerate LP (ties: a hover, devices close together) shares
+/// far more slots; then the `2K` most evenly shared are kept, so that a trial's LP stays small.
 fn contested_slots(objective: Objective, fractions: &[Vec<f64>]) -> Vec<usize> {
-    match objective {
-        Objective::WeightedSum => Vec::new(),
-        Objective::MaxMin => (0..fractions.len()).filter(|&s| fractions[s].iter().filter(|&&a| a > SHARED_FRACTION).count() > 1).collect(),
+    if objective == Objective::WeightedSum {
+        return Vec::new();
     }
+    let k_count = fractions.first().map_or(0, Vec::len);
+    let share = |s: usize| 1.0 - fractions[s].iter().copied().fold(0.0, f64::max);
+    let mut shared: Vec<usize> = (0..fractions.len()).filter(|&s| fractions[s].iter().filter(|&&a| a > SHARED_FRACTION).count() > 1).collect();
+    let cap = MAX_CONTESTED_PER_DEVICE * k_count;
+    if shared.len() > cap {
+        shared.sort_by(|&a, &b| share(b).total_cmp(&share(a)).then(a.cmp(&b)));
+        shared.truncate(cap);
+        shared.sort_unstable();
+    }
+    shared
 }
 
 /// `joint` for several devices: projected-gradient ascent on `V` from several starts in
@@ -247,11 +263,20 @@ impl<'d, 'f, 'a> MultiAscent<'d, 'f, 'a> {
         (b.traj.clone(), b.schedule.clone())
     }
 
-    /// The schedule of `values` restricted to the start's contested slots, or the fixed
-    /// fractions' value where there are none (or the LP gives nothing better).
+    /// The schedule a trial is judged by: the fixed fractions where their value alone does not
+    /// fall below the start's, else the best schedule of `values` restricted to the contested
+    /// slots (or the fixed fractions where there are none, where the restricted LP's dual bound
+    /// shows it cannot reach the start's value, or where the LP gives nothing better).
     fn restricted(dev: &Devices<'_, '_>, st: &Start, values: &[Vec<f64>], control: &Control) -> Schedule {
         let fixed = Schedule { value: dev.fixed_value(values, &st.schedule.fractions), ..st.schedule.clone() };
-        if st.free.is_empty() {
+        // The fixed schedule's value is a true value too; its dual point goes stale until the
+        // next schedule LP, which every few steps refreshes it.
+        if st.free.is_empty() || fixed.value >= st.objective {
+            return fixed;
+        }
+        // The LP costs milliseconds at K = 16; most backtracking trials fail, and the dual bound
+        // at the last LP's λ (tight to first order) rejects them first.
+        if schedule::restricted_dual_bound(&dev.weights, values, &st.schedule.fractions, &st.free, &st.schedule.lambda) < st.objective {
             return fixed;
         }
         match schedule::restricted_max_min(&dev.weights, values, &st.schedule.fractions, &st.free, &control.budget()) {
@@ -661,8 +686,56 @@ fn tour_path(sys: &System, points: &[(Point2, f64)], order: &[usize], weights: &
     Some(traj)
 }
 
+/// The point of the route's segment `start → end` nearest to `p`.
+fn on_route(sys: &System, p: Point2) -> Point2 {
+    let (a, b) = (sys.start_m, sys.end_m);
+    let ab = [b[0] - a[0], b[1] - a[1]];
+    let len2 = ab[0] * ab[0] + ab[1] * ab[1];
+    let t = if len2 > 0.0 { (((p[0] - a[0]) * ab[0] + (p[1] - a[1]) * ab[1]) / len2).clamp(0.0, 1.0) } else { 0.0 };
+    [a[0] + t * ab[0], a[1] + t * ab[1]]
+}
+
+/// [`tour_path`], or where the mission is too short to fly it, the tour through the waypoints
+/// pulled toward the route (`p → r + α(p − r)`, `r` the nearest route point) by the largest
+/// `α ∈ [0, 1)` that fits, to 1% (bisection): a slow UAV still leans toward each device in turn.
+fn fitted_tour(sys: &System, points: &[(Point2, f64)], order: &[usize], weights: &[f64]) -> Option<Vec<Point2>> {
+    if let Some(path) = tour_path(sys, points, order, weights) {
+        return Some(path);
+    }
+    let pulled = |alpha: f64| -> Vec<(Point2, f64)> {
+        points
+            .iter()
+            .map(|&(p, v)| {
+                let r = on_route(sys, p);
+                ([r[0] + alpha * (p[0] - r[0]), r[1] + alpha * (p[1] - r[1])], v)
+            })
+            .collect()
+    };
+    let (mut lo, mut hi) = (0.0, 1.0);
+    tour_path(sys, &pulled(lo), order, weights)?;
+    while hi - lo > 0.01 {
+        let mid = 0.5 * (lo + hi);
+        if tour_path(sys, &pulled(mid), order, weights).is_some() {
+            lo = mid;
+        } else {
+            hi = mid;
+        }
+    }
+    tour_path(sys, &pulled(lo), order, weights)
+}
+
+/// Devices up to which [`tours`] screens every visiting order (4! = 24 candidates).
+const SCREEN_ORDERS_MAX_K: usize = 4;
+/// Screened tours kept as starts.
+const SCREENED_TOURS: usize = 2;
+
 /// Tours through every device's best point: in nearest-neighbour order from the start, and in
-/// the order of the points along the start→end direction. Projected onto the feasible set.
+/// the order of the points along the start→end direction, projected onto the feasible set.
+/// Where the mission is too short to fly them in full (a slow UAV, devices far apart), they are
+/// fitted ([`fitted_tour`]); travel then dominates, so the order matters more than any
+/// heuristic sees: with at most [`SCREEN_ORDERS_MAX_K`] devices every order is fitted and the
+/// [`SCREENED_TOURS`] with the highest objective join the starts (measured on the far-apart
+/// class of issue 18: the best starting tour ended best among 16–19 starts run to 1e-9).
 pub fn tours(dev: &Devices<'_, '_>, region: &FeasibleRegion, control: &Control) -> Vec<(&'static str, Vec<Point2>)> {
     let sys = dev.sys();
     let points = device_points(dev, control.threads);
@@ -694,11 +767,22 @@ pub fn tours(dev: &Devices<'_, '_>, region: &FeasibleRegion, control: &Control) 
     if along != orders[0].1 {
         orders.push(("tour (along start→end)", along));
     }
-    orders
-        .iter()
-        .filter_map(|(label, order)| tour_path(sys, &points, order, &dev.weights).map(|p| (*label, p)))
-        .filter_map(|(label, path)| region.project(&path, control).map(|q| (label, q)))
-        .collect()
+    let flown_in_full = orders.iter().all(|(_, order)| tour_path(sys, &points, order, &dev.weights).is_some());
+    let fitted = |order: &[usize]| fitted_tour(sys, &points, order, &dev.weights).and_then(|path| region.project(&path, control));
+    let mut tours: Vec<(&'static str, Vec<Point2>)> = orders.iter().filter_map(|(label, order)| fitted(order).map(|q| (*label, q))).collect();
+    if !flown_in_full && k_count <= SCREEN_ORDERS_MAX_K && !control.out_of_time() && !control.cancelled() {
+        let mut every = Vec::new();
+        permutations(&mut (0..k_count).collect(), 0, &mut every);
+        let mut scored: Vec<(f64, Vec<Point2>)> = every
+            .iter()
+            .filter(|order| !orders.iter().any(|(_, o)| o == *order))
+            .filter_map(|order| fitted(order))
+            .filter_map(|q| dev.values(&q).map(|v| (dev.schedule(&v, control).value, q)))
+            .collect();
+        scored.sort_by(|a, b| b.0.total_cmp(&a.0));
+        tours.extend(scored.into_iter().take(SCREENED_TOURS).map(|(_, q)| ("tour (screened order)", q)));
+    }
+    tours
 }
 
 /// The starts of multi-device `joint` (MODEL.md §8): the projected line, the tours and the
@@ -714,6 +798,83 @@ pub fn joint_starts(dev: &Devices<'_, '_>, region: &FeasibleRegion, line: &[Poin
         starts.extend(hover_trajectory(dev, region, line, control).map(|h| ("hover", h)));
     }
     starts
+}
+
+/// Starts for a longer reference run than `joint`'s own (tests and the gap survey): `joint`'s
+/// starts, every device's best point hovered at, and fitted tours in every order of the
+/// devices (K ≤ 5; both of `joint`'s orders and their reverses above).
+pub fn reference_starts(dev: &Devices<'_, '_>, region: &FeasibleRegion, line: &[Point2], control: &Control) -> Vec<(String, Vec<Point2>)> {
+    let sys = dev.sys();
+    let mut starts: Vec<(String, Vec<Point2>)> = joint_starts(dev, region, line, control).into_iter().map(|(l, q)| (l.to_string(), q)).collect();
+    let points = device_points(dev, control.threads);
+    for (k, &(p, _)) in points.iter().enumerate() {
+        if let Some(q) = region.project(&hover_path(sys, p), control) {
+            starts.push((format!("hover at device {k}"), q));
+        }
+    }
+    if points.len() != dev.count() {
+        return starts;
+    }
+    let k_count = points.len();
+    let mut orders: Vec<Vec<usize>> = Vec::new();
+    if k_count <= 5 {
+        let mut order: Vec<usize> = (0..k_count).collect();
+        permutations(&mut order, 0, &mut orders);
+    } else {
+        let forward: Vec<usize> = (0..k_count).collect();
+        orders.push(forward.iter().rev().copied().collect());
+        orders.push(forward);
+    }
+    for order in orders {
+        if let Some(q) = fitted_tour(sys, &points, &order, &dev.weights).and_then(|path| region.project(&path, control)) {
+            starts.push((format!("tour {order:?}"), q));
+        }
+    }
+    starts
+}
+
+/// Tolerance of [`longer_run`]: far below `joint`'s default, so that its starts end where the
+/// ascent step itself stops rather than where the stopping rule does.
+pub const LONGER_RUN_TOLERANCE: f64 = 1e-9;
+/// Iterations of each start of [`longer_run`].
+pub const LONGER_RUN_ITERATIONS: usize = 1000;
+
+/// The longer, independent run that `joint` is checked against (issue 18; tests and `bench`):
+/// every start of [`reference_starts`] ascended alone with [`LONGER_RUN_TOLERANCE`] and
+/// [`LONGER_RUN_ITERATIONS`], exact beams. Returns the best start's label and `V`. `None` with
+/// one device, or where no start is feasible.
+pub fn longer_run(scenario: &crate::model::Scenario, control: &Control) -> Option<(String, f64)> {
+    let mut sc = scenario.clone();
+    sc.solver.tolerance = LONGER_RUN_TOLERANCE;
+    sc.solver.max_iterations = LONGER_RUN_ITERATIONS;
+    let sys = System::new(&sc);
+    if sys.device_count() < 2 {
+        return None;
+    }
+    let systems: Vec<System> = (0..sys.device_count()).map(|k| sys.for_device(k)).collect();
+    let fields: Vec<ChannelField<'_>> = systems.iter().map(ChannelField::new).collect();
+    let dev = Devices::new(&fields, BeamRule::Exact);
+    let region = FeasibleRegion::new(&fields[0]).ok()?;
+    let line = region.project(&super::region::straight_line(&sys), control)?;
+    reference_starts(&dev, &region, &line, control)
+        .into_iter()
+        .filter_map(|(label, q)| {
+            let (status, _, solution) = run_ascent(&dev, &region, vec![q], control, &mut super::NoObserver);
+            (status != Status::Infeasible).then_some((label, solution.schedule.value))
+        })
+        .max_by(|a, b| a.1.total_cmp(&b.1))
+}
+
+fn permutations(v: &mut Vec<usize>, i: usize, out: &mut Vec<Vec<usize>>) {
+    if i == v.len() {
+        out.push(v.clone());
+        return;
+    }
+    for j in i..v.len() {
+        v.swap(i, j);
+        permutations(v, i + 1, out);
+        v.swap(i, j);
+    }
 }
 
 /// The hover trajectory for the objective, projected onto the feasible set.

@@ -217,6 +217,32 @@ pub fn restricted_max_min(weights: &[f64], values: &[Vec<f64>], base: &[Vec<f64>
     (value >= at_base).then_some(Schedule { fractions, value, lambda })
 }
 
+/// The weak-duality bound on [`restricted_max_min`]'s value for a dual point `λ` (simplex):
+///
+/// ```text
+///   V_R ≤ (1/S) [ Σ_k (λ_k/w_k) Σ_{s∉free} base[s][k] F[k][s]  +  Σ_{s∈free} max_k (λ_k/w_k) F[k][s] ]
+/// ```
+///
+/// (the LP's Lagrangian maximised over the free rows; every `λ` gives a bound). With the
+/// previous LP's `λ` it is tight to first order, so a trial whose bound is already below the
+/// value to beat is rejected without solving the LP. `O(KS)`.
+pub fn restricted_dual_bound(weights: &[f64], values: &[Vec<f64>], base: &[Vec<f64>], free: &[usize], lambda: &[f64]) -> f64 {
+    let k_count = values.len();
+    let slots = values.first().map_or(0, Vec::len);
+    let mut is_free = vec![false; slots];
+    free.iter().for_each(|&s| is_free[s] = true);
+    let scale: Vec<f64> = (0..k_count).map(|k| lambda[k] / weights[k]).collect();
+    let mut total = 0.0;
+    for s in 0..slots {
+        if is_free[s] {
+            total += (0..k_count).map(|k| scale[k] * values[k][s]).fold(0.0, f64::max);
+        } else {
+            total += (0..k_count).map(|k| scale[k] * base[s][k] * values[k][s]).sum::<f64>();
+        }
+    }
+    total / slots.max(1) as f64
+}
+
 /// An optimal schedule with as few shared slots as possible, from any optimal `fractions`:
 /// each device is owed what it gets there, `need_k = Σ_s a[s][k] F[k][s]`; slots are dealt out
 /// in order, each to the device of its support (the devices with `a[s][k] > 0`, so that no
@@ -269,6 +295,30 @@ mod tests {
         assert!((s.value - 2.0).abs() < 1e-7, "{s:?}");
         assert!((s.fractions[0][0] - 1.0).abs() < 1e-6 && (s.fractions[1][1] - 1.0).abs() < 1e-6, "{s:?}");
         assert!((s.lambda[0] - 0.5).abs() < 1e-6, "{s:?}");
+    }
+
+    /// The dual bound is above the restricted LP's value for every `λ` tried, and meets it at
+    /// the LP's own `λ` (to the LP's accuracy): three devices, four slots, two of them free.
+    #[test]
+    fn restricted_dual_bound_is_above_the_restricted_value_and_tight_at_its_lambda() {
+        let values = vec![vec![4.0, 1.0, 2.0, 3.0], vec![1.0, 4.0, 2.5, 0.5], vec![2.0, 2.0, 3.0, 1.0]];
+        let weights = [1.0, 2.0, 0.5];
+        let base = proportional(&weights, 4);
+        let free = [1, 2];
+        let r = restricted_max_min(&weights, &values, &base, &free, &Budget::seconds(10.0)).expect("the LP solves");
+        let at_own = restricted_dual_bound(&weights, &values, &base, &free, &r.lambda);
+        assert!(at_own >= r.value - 1e-7 && at_own <= r.value + 1e-6, "{at_own} vs {}", r.value);
+        for lambda in [[1.0, 0.0, 0.0], [0.2, 0.5, 0.3], [0.0, 0.0, 1.0], [1.0 / 3.0; 3]] {
+            let b = restricted_dual_bound(&weights, &values, &base, &free, &lambda);
+            assert!(b >= r.value - 1e-7, "λ = {lambda:?}: {b} < {}", r.value);
+        }
+        // Every slot fixed: the bound at the rates' own minimiser is the fixed value.
+        let fixed = objective_value(Objective::MaxMin, &weights, &device_rates(&values, &base));
+        let rates = device_rates(&values, &base);
+        let worst = (0..3).min_by(|&a, &b| (rates[a] / weights[a]).total_cmp(&(rates[b] / weights[b]))).unwrap();
+        let mut point = [0.0; 3];
+        point[worst] = 1.0;
+        assert!((restricted_dual_bound(&weights, &values, &base, &[], &point) - fixed).abs() < 1e-12);
     }
 
     #[test]
