@@ -724,8 +724,16 @@ fn fitted_tour(sys: &System, points: &[(Point2, f64)], order: &[usize], weights:
     tour_path(sys, &pulled(lo), order, weights)
 }
 
-/// Devices up to which [`tours`] screens every visiting order (4! = 24 candidates).
+/// Devices up to which [`tours`] screens every visiting order where the tours cannot be flown
+/// in full (4! = 24 candidates).
 const SCREEN_ORDERS_MAX_K: usize = 4;
+/// Devices up to which [`tours`] screens every visiting order even where they can (3! = 6): on
+/// the random layouts of the gap survey two K = 3 layouts of ten ended 0.49% and 0.55% below
+/// the longer run from the two heuristic orders, and at it (0.11% and 0%) with the screened
+/// ones (a lockstep run from every order reached the longer run on both). At K = 4 the survey's
+/// layouts were within 0.3% of it already, and 24 more LPs and two more starts on the ring
+/// of the K = 4 bench target were not worth the risk to that target.
+const SCREEN_ALWAYS_MAX_K: usize = 3;
 /// Screened tours kept as starts.
 const SCREENED_TOURS: usize = 2;
 
@@ -735,7 +743,9 @@ const SCREENED_TOURS: usize = 2;
 /// fitted ([`fitted_tour`]); travel then dominates, so the order matters more than any
 /// heuristic sees: with at most [`SCREEN_ORDERS_MAX_K`] devices every order is fitted and the
 /// [`SCREENED_TOURS`] with the highest objective join the starts (measured on the far-apart
-/// class of issue 18: the best starting tour ended best among 16–19 starts run to 1e-9).
+/// class of issue 18: the best starting tour ended best among 16–19 starts run to 1e-9). With
+/// at most [`SCREEN_ALWAYS_MAX_K`] devices the orders are screened also where the tours fly in
+/// full.
 pub fn tours(dev: &Devices<'_, '_>, region: &FeasibleRegion, control: &Control) -> Vec<(&'static str, Vec<Point2>)> {
     let sys = dev.sys();
     let points = device_points(dev, control.threads);
@@ -770,7 +780,8 @@ pub fn tours(dev: &Devices<'_, '_>, region: &FeasibleRegion, control: &Control) 
     let flown_in_full = orders.iter().all(|(_, order)| tour_path(sys, &points, order, &dev.weights).is_some());
     let fitted = |order: &[usize]| fitted_tour(sys, &points, order, &dev.weights).and_then(|path| region.project(&path, control));
     let mut tours: Vec<(&'static str, Vec<Point2>)> = orders.iter().filter_map(|(label, order)| fitted(order).map(|q| (*label, q))).collect();
-    if !flown_in_full && k_count <= SCREEN_ORDERS_MAX_K && !control.out_of_time() && !control.cancelled() {
+    let screen = if flown_in_full { k_count <= SCREEN_ALWAYS_MAX_K } else { k_count <= SCREEN_ORDERS_MAX_K };
+    if screen && !control.out_of_time() && !control.cancelled() {
         let mut every = Vec::new();
         permutations(&mut (0..k_count).collect(), 0, &mut every);
         let mut scored: Vec<(f64, Vec<Point2>)> = every
