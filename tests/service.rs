@@ -670,11 +670,19 @@ async fn openapi_document_and_docs() {
     }
     let preset = serde_json::to_value(isac_uav::model::paper_preset()).unwrap();
     assert_eq!(doc["paths"]["/v1/jobs"]["post"]["requestBody"]["content"]["application/json"]["example"], preset);
-    // SSE events are described as the objects clients parse them into.
+    // SSE events are described as the objects clients parse them into, one schema per event name.
     let sse = &doc["paths"]["/v1/jobs/{id}/events"]["get"]["responses"]["200"]["content"]["text/event-stream"]["schema"];
-    assert_eq!(sse["$ref"], "#/components/schemas/SseEvent");
-    for field in ["id", "event", "data", "retry"] {
-        assert!(doc["components"]["schemas"]["SseEvent"]["properties"][field].is_object(), "SseEvent.{field}");
+    assert_eq!(sse["$ref"], "#/components/schemas/JobEvent");
+    let schemas = &doc["components"]["schemas"];
+    for (event, schema, data) in [
+        ("progress", "ProgressEvent", "Progress"),
+        ("state", "StateEvent", "StateEventData"),
+        ("done", "DoneEvent", "DoneEventData"),
+        ("error", "ErrorEvent", "Problem"),
+    ] {
+        assert_eq!(schemas["JobEvent"]["discriminator"]["mapping"][event], format!("#/components/schemas/{schema}"));
+        assert_eq!(schemas[schema]["properties"]["event"]["enum"], json!([event]));
+        assert_eq!(schemas[schema]["properties"]["data"]["$ref"], format!("#/components/schemas/{data}"));
     }
     let record = &doc["components"]["schemas"]["JobRecord"]["properties"];
     assert!(record["created_at"]["description"].is_string());

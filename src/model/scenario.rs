@@ -44,10 +44,10 @@ pub struct ScenarioInput {
 #[serde(deny_unknown_fields)]
 pub struct UavInput {
     /// Horizontal start position `[x, y]` in m (slot 1 is here). Preset `[0, 0]`.
-    #[schema(value_type = Option<[f64; 2]>, example = json!([0.0, 0.0]))]
+    #[schema(value_type = Option<crate::model::units::schema::XyM>, example = json!([0.0, 0.0]))]
     pub start_m: Option<Point2>,
     /// Horizontal final position `[x, y]` in m (reached within one step after slot S). Preset `[60, 30]`.
-    #[schema(value_type = Option<[f64; 2]>, example = json!([60.0, 30.0]))]
+    #[schema(value_type = Option<crate::model::units::schema::XyM>, example = json!([60.0, 30.0]))]
     pub end_m: Option<Point2>,
     /// Flight altitude H in m, (0, 10000]. Preset 15.
     #[schema(example = 15.0)]
@@ -86,10 +86,10 @@ pub struct TimeInput {
 #[serde(deny_unknown_fields)]
 pub struct NodeInput {
     /// Static horizontal position `[x, y]` in m. At most one of `position_m` and `track_m`.
-    #[schema(value_type = Option<[f64; 2]>, example = json!([10.0, 20.0]))]
+    #[schema(value_type = Option<crate::model::units::schema::XyM>, example = json!([10.0, 20.0]))]
     pub position_m: Option<Point2>,
     /// Horizontal position per slot, exactly `time.slots` points `[x, y]` in m.
-    #[schema(value_type = Option<Vec<[f64; 2]>>)]
+    #[schema(value_type = Option<Vec<crate::model::units::schema::XyM>>)]
     pub track_m: Option<Vec<Point2>>,
     /// Receiver noise power σ² in dBm, [-200, 50]. Preset −80.
     #[schema(example = -80.0)]
@@ -105,10 +105,10 @@ pub struct NodeInput {
 pub struct DeviceInput {
     /// Static horizontal position `[x, y]` in m. At most one of `position_m` and `track_m`;
     /// neither: the preset device position.
-    #[schema(value_type = Option<[f64; 2]>, example = json!([10.0, 20.0]))]
+    #[schema(value_type = Option<crate::model::units::schema::XyM>, example = json!([10.0, 20.0]))]
     pub position_m: Option<Point2>,
     /// Horizontal position per slot, exactly `time.slots` points `[x, y]` in m.
-    #[schema(value_type = Option<Vec<[f64; 2]>>)]
+    #[schema(value_type = Option<Vec<crate::model::units::schema::XyM>>)]
     pub track_m: Option<Vec<Point2>>,
     /// Receiver noise power σ² in dBm, [-200, 50]. Preset −80.
     #[schema(example = -80.0)]
@@ -269,9 +269,9 @@ pub struct Scenario {
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize, ToSchema)]
 #[serde(deny_unknown_fields)]
 pub struct Uav {
-    #[schema(value_type = [f64; 2])]
+    #[schema(value_type = crate::model::units::schema::XyM)]
     pub start_m: Point2,
-    #[schema(value_type = [f64; 2])]
+    #[schema(value_type = crate::model::units::schema::XyM)]
     pub end_m: Point2,
     pub altitude_m: f64,
     pub max_speed_mps: f64,
@@ -293,11 +293,11 @@ pub struct Time {
 pub struct Node {
     /// Present for a static node.
     #[serde(skip_serializing_if = "Option::is_none")]
-    #[schema(value_type = Option<[f64; 2]>)]
+    #[schema(value_type = Option<crate::model::units::schema::XyM>)]
     pub position_m: Option<Point2>,
     /// Present for a moving node: one point per slot.
     #[serde(skip_serializing_if = "Option::is_none")]
-    #[schema(value_type = Option<Vec<[f64; 2]>>)]
+    #[schema(value_type = Option<Vec<crate::model::units::schema::XyM>>)]
     pub track_m: Option<Vec<Point2>>,
     pub noise_dbm: f64,
     pub rician_k_db: f64,
@@ -323,10 +323,10 @@ impl Node {
 #[serde(deny_unknown_fields)]
 pub struct Device {
     #[serde(skip_serializing_if = "Option::is_none")]
-    #[schema(value_type = Option<[f64; 2]>)]
+    #[schema(value_type = Option<crate::model::units::schema::XyM>)]
     pub position_m: Option<Point2>,
     #[serde(skip_serializing_if = "Option::is_none")]
-    #[schema(value_type = Option<Vec<[f64; 2]>>)]
+    #[schema(value_type = Option<Vec<crate::model::units::schema::XyM>>)]
     pub track_m: Option<Vec<Point2>>,
     pub noise_dbm: f64,
     pub rician_k_db: f64,

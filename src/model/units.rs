@@ -19,3 +19,55 @@ pub fn db_to_lin(db: f64) -> f64 {
 pub fn lin_to_db(x: f64) -> f64 {
     10.0 * x.log10()
 }
+
+/// OpenAPI shapes of the JSON pairs, for `#[schema(value_type = ...)]`: a `[f64; 2]` alone is
+/// documented as an array of any length, so generated clients cannot type it as a pair.
+/// `prefixItems` gives TypeScript generators a tuple, `minItems`/`maxItems` = 2 every
+/// validator the length, and `items` generators that read no `prefixItems` a number array.
+pub mod schema {
+    use std::borrow::Cow;
+
+    use utoipa::openapi::schema::{ArrayBuilder, ObjectBuilder, Schema, SchemaType, Type};
+    use utoipa::openapi::RefOr;
+
+    fn pair(first: &str, second: &str, description: &str) -> RefOr<Schema> {
+        let number = |d: &str| ObjectBuilder::new().schema_type(SchemaType::Type(Type::Number)).description(Some(d)).build();
+        ArrayBuilder::new()
+            .items(ObjectBuilder::new().schema_type(SchemaType::Type(Type::Number)))
+            .prefix_items([number(first), number(second)])
+            .min_items(Some(2))
+            .max_items(Some(2))
+            .description(Some(description))
+            .into()
+    }
+
+    /// A horizontal position `[x, y]`, m.
+    pub struct XyM;
+
+    impl utoipa::PartialSchema for XyM {
+        fn schema() -> RefOr<Schema> {
+            pair("x, m", "y, m", "A horizontal position `[x, y]` in metres.")
+        }
+    }
+
+    impl utoipa::ToSchema for XyM {
+        fn name() -> Cow<'static, str> {
+            Cow::Borrowed("XyM")
+        }
+    }
+
+    /// A complex number `[re, im]`.
+    pub struct Complex;
+
+    impl utoipa::PartialSchema for Complex {
+        fn schema() -> RefOr<Schema> {
+            pair("real part", "imaginary part", "A complex number `[re, im]`.")
+        }
+    }
+
+    impl utoipa::ToSchema for Complex {
+        fn name() -> Cow<'static, str> {
+            Cow::Borrowed("Complex")
+        }
+    }
+}

@@ -95,8 +95,9 @@ pub struct ServeArgs {
     pub max_connections: usize,
 }
 
-/// What a process does.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+/// What a process does (`role` in `/healthz`).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize, serde::Deserialize, utoipa::ToSchema)]
+#[serde(rename_all = "snake_case")]
 pub enum Role {
     /// HTTP API and workers (`isac-uav serve`).
     Serve,

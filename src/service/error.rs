@@ -32,8 +32,9 @@ pub struct Problem {
     /// Every invalid field with its JSON path (422 only).
     #[serde(skip_serializing_if = "Option::is_none")]
     pub errors: Option<Vec<FieldError>>,
-    /// Current state of the job (409 on a result that does not exist yet).
+    /// Current state of the job or sweep (409 on a result or plot that does not exist yet).
     #[serde(skip_serializing_if = "Option::is_none")]
+    #[schema(value_type = Option<super::jobs::JobState>)]
     pub state: Option<String>,
 }
 

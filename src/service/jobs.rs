@@ -83,7 +83,7 @@ pub struct JobRecord {
     /// running it died (or froze, or lost the store) and it ran again from scratch. A graceful
     /// hand-back at shutdown does not count. After `--max-attempts` such starts it fails.
     #[serde(default)]
-    #[schema(example = 1)]
+    #[schema(example = 1, required = true)]
     pub attempts: u32,
     /// When a finished job is deleted by retention (`finished_at` + `--result-ttl`, default
     /// 7 days; the oldest finished jobs may go earlier when more than `--max-stored-jobs`
@@ -93,6 +93,7 @@ pub struct JobRecord {
     pub expires_at: Option<OffsetDateTime>,
     /// A cancel was requested (`DELETE`) and the job has not stopped yet.
     #[serde(default)]
+    #[schema(required = true)]
     pub cancel_requested: bool,
     /// The sweep this job is a point of.
     #[serde(default, skip_serializing_if = "Option::is_none")]

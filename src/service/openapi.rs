@@ -3,11 +3,12 @@
 use utoipa::openapi::schema::{ArrayItems, ObjectBuilder, Schema, SchemaType};
 use utoipa::openapi::OpenApi as OpenApiDoc;
 use utoipa::openapi::RefOr;
+use serde_json::{json, Value};
 use utoipa::{Modify, OpenApi};
 
 use super::error::Problem;
 use super::jobs::{JobRecord, JobState, Progress};
-use super::routes::jobs::{self as routes, JobList, SseEvent};
+use super::routes::jobs::{self as routes, JobList};
 use super::routes::ops::{self, Health};
 use super::routes::sweeps::{self, SweepList, SweepProgress, SweepRecord};
 
@@ -17,35 +18,45 @@ use super::routes::sweeps::{self, SweepList, SweepProgress, SweepRecord};
     info(
         title = "isac-uav",
         description = "Optimization service for secure ISAC-UAV systems: trajectory, transmit and receive \
-            beamforming under a sensing constraint. Scenario JSON: MODEL.md §5; result JSON: MODEL.md §6. \
-            Errors are RFC 9457 `application/problem+json`.\n\n\
-            **Durability.** Jobs are kept in an embedded SQLite database (`--data-dir`, default `./data`). \
-            A 202 from `POST /v1/jobs` is sent only after the job is committed to disk, so it survives a crash; \
+            beamforming that maximise the secrecy rate under a sensing constraint. Scenario JSON: MODEL.md §5 \
+            (several devices: §8); result JSON: MODEL.md §6, one of two shapes told apart by `kind` (`single`, \
+            `devices`). Errors are RFC 9457 `application/problem+json`. Every response carries `x-request-id` \
+            (the request's own, or a new UUID).\n\n\
+            **Durability.** Jobs are kept in an embedded SQLite database (`--data-dir`, default `./data`) or a shared \
+            PostgreSQL database (`--database-url`). \
+            A 202 from `POST /v1/jobs` is sent only after the job is committed to the store, so it survives a crash; \
             after a restart queued jobs run again in creation order and jobs that were running re-run from \
             scratch (`attempts` counts the starts a crash cut off; a graceful shutdown gives its jobs back \
             without counting). Idempotency keys are stored with the job, per client (its API key, or none), \
-            so a retry after a crash returns the original job.\n\n\
+            so a retry after a crash returns the original job. Any operation that reads or writes the store can \
+            answer 503 (the store cannot be reached; `Retry-After`) or 500 (its data is damaged).\n\n\
             **Retention.** A finished job (record, result, events, idempotency key) is deleted \
             `--result-ttl` after it finished (default 7 days; `expires_at` in the record) and, when more than \
             `--max-stored-jobs` finished jobs exist (default 10000), the oldest finished ones go first; a \
             background sweep applies both every minute. A deleted job answers 404.\n\n\
-            **Limits** (422 problem naming the limit and its configured value): \
-            `time.slots × (uav.tx_antennas + uav.rx_antennas) ≤ --max-slot-antennas` (default 256000); with \
-            `solver.upper_bound = true`, `time.slots × uav.tx_antennas ≤ --max-bound-work` (default 65536). \
+            **Limits** (422 problem naming the limit and its configured value), with K the number of devices \
+            (1 without `devices`): \
+            `time.slots × (K × uav.tx_antennas + uav.rx_antennas) ≤ --max-slot-antennas` (default 256000); with \
+            `solver.upper_bound = true`, `K × time.slots × uav.tx_antennas ≤ --max-bound-work` (default 65536). \
             `solver.time_limit_s` above `--max-time-limit-s` (default 300) is clamped, visible in the job's \
             `scenario`.\n\n\
             **Sweeps.** `POST /v1/sweeps` runs every (value, algorithm) point of a parameter sweep as a job on the \
-            same worker pool and queue: accepted when the queue is not full (else 503 + Retry-After), then fed in \
-            as slots free up (at most 2 × workers of its points queued or running at once), so a sweep of up to \
-            1000 points is never refused for its size. `GET /v1/sweeps/{id}` lists the finished points in plan \
-            order (`Accept: text/csv` for CSV); `DELETE` cancels the rest. Sweeps are stored in the same database \
-            and resume after a restart (points already finished are kept). Point jobs do not appear in \
-            `GET /v1/jobs`.\n\n\
+            same worker pool and queue, at background priority (after any waiting submitted job); at most \
+            `--queue-capacity` sweeps may be unfinished at once (else 503 + Retry-After). `GET /v1/sweeps/{id}` \
+            lists the finished points in plan order (`Accept: text/csv` for CSV); `DELETE` cancels the rest. \
+            Sweeps are stored in the same database and resume after a restart (points already finished are kept). \
+            Point jobs are ordinary jobs: they appear in `GET /v1/jobs` with `sweep_id` and `sweep_index` \
+            (`?sweep_id=` lists one sweep's).\n\n\
+            **Event stream.** `GET /v1/jobs/{id}/events` is `text/event-stream`: parse it with an SSE parser, not \
+            as JSON (with openapi-fetch pass `parseAs: \"stream\"`); each event's `data` is JSON whose schema \
+            depends on the event name (`JobEvent`).\n\n\
             **Authentication.** With `--api-key`, every `/v1/*` request needs `Authorization: Bearer <key>` \
-            (401 with `WWW-Authenticate: Bearer` otherwise); `/healthz`, `/readyz`, `/openapi.json` and `/docs` \
-            stay open, `/metrics` too unless `--metrics-require-key`.",
+            (401 with `WWW-Authenticate: Bearer` otherwise); `/healthz`, `/readyz`, `/openapi.json`, `/docs` and \
+            the dashboard (`/`, `/ui/…`, `/favicon.ico`) stay open, `/metrics` too unless `--metrics-require-key`.",
         license(name = "MIT OR Apache-2.0")
     ),
+    servers((url = "/", description = "The server that serves this document (`isac-uav serve`, default \
+        `http://127.0.0.1:8080`)")),
     paths(
         routes::submit_job,
         routes::list_jobs,
@@ -69,7 +80,7 @@ use super::routes::sweeps::{self, SweepList, SweepProgress, SweepRecord};
         ops::metrics,
     ),
     components(schemas(
-        JobRecord, JobState, Progress, JobList, Problem, Health, SseEvent,
+        JobRecord, JobState, Progress, JobList, Problem, Health,
         SweepRecord, SweepProgress, SweepList, crate::sweep::SweepRequest, crate::sweep::SweepPoint,
         crate::model::ScenarioInput, crate::model::Scenario, crate::model::FieldError,
         crate::solver::SolveResult, crate::solver::Status, crate::solver::IterationRecord
@@ -79,11 +90,26 @@ use super::routes::sweeps::{self, SweepList, SweepProgress, SweepRecord};
         (name = "sweeps", description = "Parameter sweeps: one job per (value, algorithm) on the worker pool"),
         (name = "solve", description = "Synchronous solve"),
         (name = "scenarios", description = "Scenario validation and the paper preset"),
-        (name = "ops", description = "Health, readiness and metrics")
+        (name = "ops", description = "Health, readiness and metrics"),
+        (name = "dashboard", description = "The web dashboard (not under `/v1`, not guarded by `--api-key`)"),
+        (name = "docs", description = "This document and its interactive page")
     ),
     // `AnyJsonValues` must stay last: its typeless schemas do not survive the JSON round trip
-    // the others make.
-    modifiers(&PresetExample, &ExpandedDescriptions, &BearerAuth, &ReadableParameters, &AnyJsonValues)
+    // the others make. `ServedRoutes`, `StoreErrors` and `BearerAuth` add responses that
+    // `RequestIdHeader` then gives its header.
+    modifiers(
+        &PresetExample,
+        &ExpandedDescriptions,
+        &ResultKinds,
+        &EventStream,
+        &Identifiers,
+        &ServedRoutes,
+        &StoreErrors,
+        &BearerAuth,
+        &ReadableParameters,
+        &RequestIdHeader,
+        &AnyJsonValues
+    )
 )]
 pub struct ApiDoc;
 
@@ -349,12 +375,596 @@ impl Modify for BearerAuth {
     }
 }
 
-/// The document as a value.
-pub fn document() -> OpenApiDoc {
-    ApiDoc::openapi()
+/// Runs `edit` on the document as JSON (the modifiers below are easier to read that way).
+fn edit_json(openapi: &mut OpenApiDoc, edit: impl FnOnce(&mut Value)) {
+    let mut doc = serde_json::to_value(&*openapi).expect(ROUND_TRIP);
+    edit(&mut doc);
+    *openapi = serde_json::from_value(doc).expect(ROUND_TRIP);
+}
+
+fn schemas_of(doc: &mut Value) -> &mut serde_json::Map<String, Value> {
+    doc.pointer_mut("/components/schemas").and_then(Value::as_object_mut).expect("the document has schemas")
+}
+
+fn schema_ref(name: &str) -> Value {
+    json!({ "$ref": format!("#/components/schemas/{name}") })
+}
+
+/// Every operation of the document: (path, method, operation).
+fn operations(doc: &mut Value) -> impl Iterator<Item = (String, String, &mut serde_json::Map<String, Value>)> {
+    doc.get_mut("paths").and_then(Value::as_object_mut).into_iter().flat_map(|paths| {
+        paths.iter_mut().flat_map(|(path, item)| {
+            item.as_object_mut().into_iter().flat_map(move |ops| {
+                let path = path.clone();
+                ops.iter_mut().filter_map(move |(method, op)| {
+                    let method = method.clone();
+                    ["get", "post", "put", "delete", "patch"]
+                        .contains(&method.as_str())
+                        .then_some(())
+                        .and_then(|()| op.as_object_mut())
+                        .map(|op| (path.clone(), method, op))
+                })
+            })
+        })
+    })
+}
+
+/// The schema of an `Option` field without its `null`: `{"type": [T, "null"]}` → `{"type": T}`,
+/// `{"oneOf": [{"type": "null"}, S]}` → `S` (with the description kept).
+fn non_null(schema: Value) -> Value {
+    let mut schema = schema;
+    if let Some(types) = schema.get("type").and_then(Value::as_array).cloned() {
+        let concrete: Vec<Value> = types.into_iter().filter(|t| t != "null").collect();
+        schema["type"] = if concrete.len() == 1 { concrete[0].clone() } else { Value::Array(concrete) };
+        return schema;
+    }
+    if let Some(variants) = schema.get("oneOf").and_then(Value::as_array).cloned() {
+        let mut rest: Vec<Value> = variants.into_iter().filter(|v| v.get("type") != Some(&json!("null"))).collect();
+        if rest.len() == 1 {
+            let mut only = rest.remove(0);
+            if let (Some(d), Some(obj)) = (schema.get("description").cloned(), only.as_object_mut()) {
+                obj.entry("description").or_insert(d);
+            }
+            return only;
+        }
+    }
+    schema
+}
+
+/// `SolveResult` as the union of its two shapes, told apart by `kind` (a discriminator), so
+/// that a typed client narrows one to its beams, schedule and per-device metrics
+/// ([`crate::solver::kind`]). The derived schema holds the fields the shapes share (every
+/// field the struct gains lands in both); `kind` and `transmit_beamformers` are added per
+/// shape, and with `devices` `schedule`, `objective` and the per-device metrics are required.
+pub struct ResultKinds;
+
+impl Modify for ResultKinds {
+    fn modify(&self, openapi: &mut OpenApiDoc) {
+        edit_json(openapi, |doc| {
+            let schemas = schemas_of(doc);
+            let base = schemas.remove("SolveResult").expect("SolveResult is derived");
+            let pair = schema_ref("Complex");
+            let shape = |kind: &str, description: &str, beams: Value, beams_description: &str, extra: &[(&str, Value)]| {
+                let mut v = base.clone();
+                v["description"] = json!(description);
+                let props = v["properties"].as_object_mut().expect("SolveResult has properties");
+                let shared: Vec<(String, Value)> = props.iter().map(|(k, p)| (k.clone(), p.clone())).collect();
+                props.remove("schedule");
+                props.remove("objective");
+                props.insert(
+                    "kind".into(),
+                    json!({"type": "string", "enum": [kind], "description": "Which shape this result has: `single` (one device) or `devices` (MODEL.md §8)."}),
+                );
+                props.insert("transmit_beamformers".into(), json!({"type": "array", "items": beams, "description": beams_description}));
+                let mut required = vec![json!("kind"), json!("transmit_beamformers")];
+                for (name, schema) in extra {
+                    let mut schema = schema.clone();
+                    if let Some(d) = shared.iter().find(|(k, _)| k == name).and_then(|(_, p)| p.get("description").cloned()) {
+                        schema.as_object_mut().expect("an object schema").entry("description").or_insert(d);
+                    }
+                    props.insert(name.to_string(), schema);
+                    required.push(json!(name));
+                }
+                let all = v["required"].as_array_mut().expect("SolveResult has required fields");
+                for name in required {
+                    if !all.contains(&name) {
+                        all.push(name);
+                    }
+                }
+                v
+            };
+            let single = shape(
+                "single",
+                "A one-device result (MODEL.md §6), `kind: \"single\"`.",
+                json!({"type": "array", "items": pair}),
+                "S arrays of Nt complex weights `[re, im]` (√W): one beam per slot.",
+                &[],
+            );
+            let devices = shape(
+                "devices",
+                "A result of a scenario written with `devices` (MODEL.md §8, even with one entry), `kind: \"devices\"`.",
+                json!({"type": "array", "items": {"type": "array", "items": pair}}),
+                "S arrays of K arrays of Nt complex weights `[re, im]` (√W): the beam of each device's sub-slot.",
+                &[
+                    ("schedule", json!({"type": "array", "items": {"type": "array", "items": {"type": "number", "format": "double"}}})),
+                    ("objective", schema_ref("Objective")),
+                    ("metrics", schema_ref("MultiDeviceMetrics")),
+                ],
+            );
+            // `Metrics` with what several devices always have made required (a copy rather than
+            // an `allOf`, which generators cannot merge with the optional originals).
+            let mut metrics = schemas.get("Metrics").cloned().expect("Metrics is derived");
+            metrics["description"] = json!("Metrics of a multi-device result: `per_device` and `min_device_secrecy_rate_bps_hz` are present.");
+            for name in ["per_device", "min_device_secrecy_rate_bps_hz"] {
+                let prop = &mut metrics["properties"][name];
+                *prop = non_null(prop.take());
+                metrics["required"].as_array_mut().expect("Metrics has required fields").push(json!(name));
+            }
+            schemas.insert("MultiDeviceMetrics".into(), metrics);
+            schemas.insert("SingleDeviceResult".into(), single);
+            schemas.insert("MultiDeviceResult".into(), devices);
+            schemas.insert(
+                "SolveResult".into(),
+                json!({
+                    "description": format!("{} One of two shapes, told apart by `kind`.", base["description"].as_str().unwrap_or_default()),
+                    "oneOf": [schema_ref("SingleDeviceResult"), schema_ref("MultiDeviceResult")],
+                    "discriminator": {"propertyName": "kind", "mapping": {
+                        "single": "#/components/schemas/SingleDeviceResult",
+                        "devices": "#/components/schemas/MultiDeviceResult"
+                    }}
+                }),
+            );
+        });
+    }
+}
+
+/// The event stream's events, one schema per event name, with `data` as the JSON it holds:
+/// what a client has after an SSE parser and `JSON.parse(data)`. (OpenAPI 3.1 has no way to
+/// say "a stream of these"; the 200's schema is one event, and its description says so.)
+pub struct EventStream;
+
+impl Modify for EventStream {
+    fn modify(&self, openapi: &mut OpenApiDoc) {
+        edit_json(openapi, |doc| {
+            let id = json!({"type": "string", "pattern": "^[1-9][0-9]*$",
+                "description": "Event id: 1, 2, ... per job (send the last one seen as `Last-Event-ID` to resume)."});
+            let event = |name: &str, description: &str, data: Value, with_id: bool| {
+                let mut props = serde_json::Map::new();
+                let mut required = vec![json!("event"), json!("data")];
+                if with_id {
+                    props.insert("id".into(), id.clone());
+                    required.insert(0, json!("id"));
+                }
+                props.insert("event".into(), json!({"type": "string", "enum": [name]}));
+                props.insert("data".into(), data);
+                json!({"type": "object", "description": description, "required": required, "properties": props})
+            };
+            let schemas = schemas_of(doc);
+            schemas.insert(
+                "StateEventData".into(),
+                json!({"type": "object", "required": ["state", "at"], "properties": {
+                    "state": schema_ref("JobState"),
+                    "at": {"type": "string", "format": "date-time", "description": "When the job entered the state (RFC 3339)."}
+                }}),
+            );
+            schemas.insert(
+                "DoneEventData".into(),
+                json!({"type": "object", "required": ["state"], "properties": {
+                    "state": {"allOf": [schema_ref("JobState")], "description": "The terminal state: `succeeded`, `failed` or `cancelled`."}
+                }}),
+            );
+            schemas.insert("ProgressEvent".into(), event("progress", "One per solver iteration.", schema_ref("Progress"), true));
+            schemas.insert("StateEvent".into(), event("state", "One per state change.", schema_ref("StateEventData"), true));
+            schemas.insert(
+                "DoneEvent".into(),
+                event("done", "The last event of a job; the stream closes after it.", schema_ref("DoneEventData"), true),
+            );
+            schemas.insert(
+                "ErrorEvent".into(),
+                event(
+                    "error",
+                    "The job store could not be read for a few seconds: the stream ends (no id; reconnect with `Last-Event-ID`).",
+                    schema_ref("Problem"),
+                    false,
+                ),
+            );
+            let variants: Vec<Value> = ["ProgressEvent", "StateEvent", "DoneEvent", "ErrorEvent"].map(schema_ref).into();
+            schemas.insert(
+                "JobEvent".into(),
+                json!({
+                    "description": "One event of `GET /v1/jobs/{id}/events` after SSE parsing, `data` decoded from its JSON text.",
+                    "oneOf": variants,
+                    "discriminator": {"propertyName": "event", "mapping": {
+                        "progress": "#/components/schemas/ProgressEvent",
+                        "state": "#/components/schemas/StateEvent",
+                        "done": "#/components/schemas/DoneEvent",
+                        "error": "#/components/schemas/ErrorEvent"
+                    }}
+                }),
+            );
+            let stream = doc
+                .pointer_mut("/paths/~1v1~1jobs~1{id}~1events/get/responses/200/content/text~1event-stream")
+                .expect("the event stream is documented");
+            stream["schema"] = schema_ref("JobEvent");
+        });
+    }
+}
+
+/// The "at most one of" rules of the input (both given is a 422) and the "exactly one of" of
+/// the expanded forms, as JSON Schema rather than prose. utoipa's typed model has no `not`
+/// nor a `oneOf` beside `properties`, so this edits the final JSON ([`document`]).
+pub struct ExclusiveFields;
+
+const EXCLUSIVE: [(&str, &str, &str); 4] = [
+    ("ScenarioInput", "device", "devices"),
+    ("NodeInput", "position_m", "track_m"),
+    ("DeviceInput", "position_m", "track_m"),
+    ("SensingInput", "min_rate_bps_hz", "min_snr_db"),
+];
+
+const EXACTLY_ONE: [(&str, &str, &str); 4] = [
+    ("Scenario", "device", "devices"),
+    ("Node", "position_m", "track_m"),
+    ("Device", "position_m", "track_m"),
+    ("Sensing", "min_rate_bps_hz", "min_snr_db"),
+];
+
+impl ExclusiveFields {
+    fn apply(doc: &mut Value) {
+        let schemas = schemas_of(doc);
+        for (name, a, b) in EXCLUSIVE {
+            let schema = schemas.get_mut(name).unwrap_or_else(|| panic!("schema {name}"));
+            schema["not"] = json!({"required": [a, b]});
+        }
+        for (name, a, b) in EXACTLY_ONE {
+            let schema = schemas.get_mut(name).unwrap_or_else(|| panic!("schema {name}"));
+            schema["oneOf"] = json!([{"required": [a]}, {"required": [b]}]);
+        }
+    }
+}
+
+/// Ids are UUIDs, and a sweep plot's metric is one of [`crate::plot::SWEEP_METRICS`] (a
+/// `SweepMetric` schema, so a typed client rejects a misspelt one).
+pub struct Identifiers;
+
+impl Modify for Identifiers {
+    fn modify(&self, openapi: &mut OpenApiDoc) {
+        edit_json(openapi, |doc| {
+            schemas_of(doc).insert(
+                "SweepMetric".into(),
+                json!({"type": "string", "enum": crate::plot::SWEEP_METRICS,
+                    "description": "A metric of a sweep's points that `GET /v1/sweeps/{id}/plots/{metric}.svg` plots."}),
+            );
+            for (_, _, op) in operations(doc) {
+                let Some(params) = op.get_mut("parameters").and_then(Value::as_array_mut) else { continue };
+                for param in params {
+                    match (param["name"].as_str(), param["in"].as_str()) {
+                        (Some("id"), Some("path")) => param["schema"]["format"] = json!("uuid"),
+                        (Some("metric"), Some("path")) => param["schema"] = schema_ref("SweepMetric"),
+                        _ => {}
+                    }
+                }
+            }
+        });
+    }
+}
+
+/// The routes outside `/v1` that utoipa's handlers do not describe: the dashboard
+/// ([`super::ui`]), this document and its interactive page.
+pub struct ServedRoutes;
+
+impl Modify for ServedRoutes {
+    fn modify(&self, openapi: &mut OpenApiDoc) {
+        edit_json(openapi, |doc| {
+            let page = |id: &str, summary: &str| {
+                json!({"get": {"tags": ["dashboard"], "operationId": id, "summary": summary,
+                    "description": "The web dashboard (README: Dashboard), with a strict Content-Security-Policy. Not guarded by `--api-key`.",
+                    "responses": {"200": {"description": "The page.", "content": {"text/html": {"schema": {"type": "string"}}}}}}})
+            };
+            let problem = json!({"application/problem+json": {"schema": schema_ref("Problem")}});
+            let files = super::ui::asset_names();
+            let asset_types = super::ui::asset_content_types();
+            let asset_content: serde_json::Map<String, Value> =
+                asset_types.iter().map(|t| (media_type(t), json!({"schema": {"type": "string"}}))).collect();
+            let paths = doc.get_mut("paths").and_then(Value::as_object_mut).expect("the document has paths");
+            paths.insert("/".into(), page("dashboard", "The dashboard"));
+            paths.insert("/ui/".into(), page("dashboard_ui", "The dashboard (same page as `/`)"));
+            paths.insert(
+                "/ui".into(),
+                json!({"get": {"tags": ["dashboard"], "operationId": "dashboard_redirect", "summary": "Redirect to `/ui/`",
+                    "responses": {"308": {"description": "To `/ui/`.", "headers": {"Location": {"schema": {"type": "string"}, "description": "`/ui/`"}}}}}}),
+            );
+            paths.insert(
+                "/ui/{file}".into(),
+                json!({"get": {"tags": ["dashboard"], "operationId": "dashboard_asset", "summary": "A file of the dashboard",
+                    "parameters": [{"name": "file", "in": "path", "required": true, "schema": {"type": "string", "enum": files}}],
+                    "responses": {
+                        "200": {"description": "The file.", "content": asset_content},
+                        "404": {"description": "No such file.", "content": problem}
+                    }}}),
+            );
+            paths.insert(
+                "/favicon.ico".into(),
+                json!({"get": {"tags": ["dashboard"], "operationId": "favicon", "summary": "The icon (SVG)",
+                    "responses": {"200": {"description": "The icon.", "content": {"image/svg+xml": {"schema": {"type": "string"}}}}}}}),
+            );
+            paths.insert(
+                "/openapi.json".into(),
+                json!({"get": {"tags": ["docs"], "operationId": "openapi", "summary": "This document (`isac-uav openapi` prints the same)",
+                    "responses": {"200": {"description": "OpenAPI 3.1.", "content": {"application/json": {"schema": {"type": "object"}}}}}}}),
+            );
+            paths.insert(
+                "/docs".into(),
+                json!({"get": {"tags": ["docs"], "operationId": "docs_redirect", "summary": "Redirect to `/docs/`",
+                    "responses": {"303": {"description": "To `/docs/`.", "headers": {"Location": {"schema": {"type": "string"}, "description": "`/docs/`"}}}}}}),
+            );
+            paths.insert(
+                "/docs/".into(),
+                json!({"get": {"tags": ["docs"], "operationId": "docs", "summary": "Interactive documentation (Swagger UI, served offline)",
+                    "responses": {"200": {"description": "The page.", "content": {"text/html": {"schema": {"type": "string"}}}}}}}),
+            );
+        });
+    }
+}
+
+/// `text/css; charset=utf-8` → `text/css`.
+fn media_type(content_type: &str) -> String {
+    content_type.split(';').next().unwrap_or(content_type).trim().to_string()
+}
+
+/// Operations under `/v1` that never touch the job store.
+const STORELESS: [&str; 2] = ["validate_scenario", "preset"];
+
+/// Every operation that reads or writes the store can answer 500 (its data is damaged) and 503
+/// (it cannot be reached or written; `Retry-After`), whether or not its handler lists them.
+pub struct StoreErrors;
+
+impl Modify for StoreErrors {
+    fn modify(&self, openapi: &mut OpenApiDoc) {
+        edit_json(openapi, |doc| {
+            let problem = json!({"application/problem+json": {"schema": schema_ref("Problem")}});
+            for (path, _, op) in operations(doc) {
+                if !path.starts_with("/v1/") || STORELESS.contains(&op["operationId"].as_str().unwrap_or_default()) {
+                    continue;
+                }
+                let responses = op.get_mut("responses").and_then(Value::as_object_mut).expect("every operation has responses");
+                responses.entry("500").or_insert_with(|| {
+                    json!({"description": "The job store's data is damaged (the detail names the store).", "content": problem})
+                });
+                responses.entry("503").or_insert_with(|| {
+                    json!({"description": "The job store cannot be reached or written; retry after `Retry-After`.",
+                        "headers": {"Retry-After": {"schema": {"type": "integer", "format": "int64", "minimum": 0}, "description": "Seconds"}},
+                        "content": problem})
+                });
+            }
+        });
+    }
+}
+
+/// Every response carries `x-request-id`: the request's own, or a new UUID (also in the logs).
+pub struct RequestIdHeader;
+
+impl Modify for RequestIdHeader {
+    fn modify(&self, openapi: &mut OpenApiDoc) {
+        edit_json(openapi, |doc| {
+            let header = json!({"schema": {"type": "string"},
+                "description": "The request's `x-request-id`, or a new UUID when it had none; the server's log lines of the request carry it."});
+            for (_, _, op) in operations(doc) {
+                let Some(responses) = op.get_mut("responses").and_then(Value::as_object_mut) else { continue };
+                for response in responses.values_mut() {
+                    let headers = response.as_object_mut().expect("a response object").entry("headers").or_insert_with(|| json!({}));
+                    headers["x-request-id"] = header.clone();
+                }
+            }
+        });
+    }
+}
+
+/// The document as JSON: utoipa's, then the rules its typed model cannot hold.
+pub fn document() -> Value {
+    let mut doc = serde_json::to_value(ApiDoc::openapi()).expect("OpenAPI document serialises");
+    ExclusiveFields::apply(&mut doc);
+    doc
 }
 
 /// The document as pretty JSON (what `isac-uav openapi` prints and `/openapi.json` serves).
 pub fn to_pretty_json() -> String {
-    document().to_pretty_json().expect("OpenAPI document serialises")
+    serde_json::to_string_pretty(&document()).expect("OpenAPI document serialises")
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn doc() -> Value {
+        document()
+    }
+
+    /// Every schema reachable under `value`, with the property name it sits under.
+    fn walk<'a>(value: &'a Value, name: &str, out: &mut Vec<(String, &'a Value)>) {
+        match value {
+            Value::Object(obj) => {
+                out.push((name.to_string(), value));
+                if let Some(props) = obj.get("properties").and_then(Value::as_object) {
+                    for (k, v) in props {
+                        walk(v, k, out);
+                    }
+                }
+                for key in ["items", "oneOf", "allOf", "anyOf"] {
+                    if let Some(v) = obj.get(key) {
+                        walk(v, name, out);
+                    }
+                }
+            }
+            Value::Array(a) => a.iter().for_each(|v| walk(v, name, out)),
+            _ => {}
+        }
+    }
+
+    #[test]
+    fn a_result_is_one_of_two_shapes_told_apart_by_kind() {
+        let d = doc();
+        let s = &d["components"]["schemas"];
+        assert_eq!(s["SolveResult"]["discriminator"]["propertyName"], "kind");
+        for (kind, name, depth) in [("single", "SingleDeviceResult", 2), ("devices", "MultiDeviceResult", 3)] {
+            assert_eq!(s["SolveResult"]["discriminator"]["mapping"][kind], format!("#/components/schemas/{name}"));
+            let v = &s[name];
+            assert_eq!(v["properties"]["kind"]["enum"], json!([kind]));
+            let required: Vec<&str> = v["required"].as_array().unwrap().iter().map(|r| r.as_str().unwrap()).collect();
+            assert!(required.contains(&"kind") && required.contains(&"transmit_beamformers"), "{name}: {required:?}");
+            // Arrays of arrays down to the `[re, im]` pair.
+            let mut beams = &v["properties"]["transmit_beamformers"];
+            for _ in 0..depth {
+                assert_eq!(beams["type"], "array", "{name}");
+                beams = &beams["items"];
+            }
+            assert_eq!(beams["$ref"], "#/components/schemas/Complex", "{name}");
+            // Every field the struct has is in both shapes.
+            for shared in ["status", "trajectory_m", "metrics", "convergence", "solve_ms"] {
+                assert!(v["properties"][shared].is_object(), "{name}.{shared}");
+            }
+        }
+        let multi = &s["MultiDeviceResult"];
+        for name in ["schedule", "objective"] {
+            assert!(multi["required"].as_array().unwrap().contains(&json!(name)));
+            assert!(s["SingleDeviceResult"]["properties"].get(name).is_none(), "single has no {name}");
+        }
+        assert_eq!(multi["properties"]["metrics"]["$ref"], "#/components/schemas/MultiDeviceMetrics");
+        assert_eq!(s["MultiDeviceMetrics"]["properties"]["per_device"]["type"], "array");
+    }
+
+    #[test]
+    fn every_pair_is_a_two_element_tuple() {
+        let d = doc();
+        let s = &d["components"]["schemas"];
+        for pair in ["XyM", "Complex"] {
+            assert_eq!(s[pair]["minItems"], 2);
+            assert_eq!(s[pair]["maxItems"], 2);
+            assert_eq!(s[pair]["prefixItems"].as_array().map(Vec::len), Some(2));
+        }
+        // Every position and every beam or channel weight, however it is nested or optional.
+        let mut all = Vec::new();
+        for (name, schema) in s.as_object().unwrap() {
+            walk(schema, name, &mut all);
+        }
+        let positions = ["position_m", "start_m", "end_m", "trajectory_m", "track_m"];
+        let weights = ["h_d", "h_e", "h_r", "h_d_devices", "transmit_beamformers", "receive_beamformers"];
+        let mut seen = 0;
+        for (name, schema) in all {
+            let want = if positions.contains(&name.as_str()) {
+                "#/components/schemas/XyM"
+            } else if weights.contains(&name.as_str()) {
+                "#/components/schemas/Complex"
+            } else {
+                continue;
+            };
+            if schema.get("$ref").is_some() {
+                assert_eq!(schema["$ref"], want, "{name}");
+                seen += 1;
+            } else if schema.get("type") == Some(&json!("array")) || schema.get("type") == Some(&json!(["array", "null"])) {
+                // An array whose innermost items are the pair.
+                let mut inner = &schema["items"];
+                while inner.get("items").is_some() {
+                    inner = &inner["items"];
+                }
+                assert_eq!(inner["$ref"], want, "{name}: {schema}");
+            }
+        }
+        assert!(seen >= 10, "positions found: {seen}");
+    }
+
+    #[test]
+    fn state_filters_limits_and_ids_are_precise() {
+        let d = doc();
+        for path in ["/v1/jobs", "/v1/sweeps"] {
+            let params = d["paths"][path]["get"]["parameters"].as_array().unwrap();
+            let by = |n: &str| params.iter().find(|p| p["name"] == n).unwrap_or_else(|| panic!("{path} {n}"));
+            assert_eq!(by("state")["schema"]["$ref"], "#/components/schemas/JobState", "{path}");
+            assert_eq!(by("limit")["schema"]["minimum"], 1);
+            assert_eq!(by("limit")["schema"]["maximum"], super::super::routes::MAX_LIMIT);
+        }
+        let mut d = d;
+        let mut ids = 0;
+        for (path, method, op) in operations(&mut d) {
+            for p in op.get("parameters").and_then(Value::as_array).into_iter().flatten() {
+                if p["name"] == "id" && p["in"] == "path" {
+                    assert_eq!(p["schema"]["format"], "uuid", "{method} {path}");
+                    ids += 1;
+                }
+                if p["name"] == "metric" {
+                    assert_eq!(p["schema"]["$ref"], "#/components/schemas/SweepMetric");
+                }
+            }
+        }
+        assert!(ids >= 10, "{ids} id parameters");
+        assert_eq!(d["components"]["schemas"]["SweepMetric"]["enum"], json!(crate::plot::SWEEP_METRICS));
+        let problem = &d["components"]["schemas"]["Problem"]["properties"]["state"]["oneOf"][1]["$ref"];
+        assert_eq!(*problem, "#/components/schemas/JobState");
+        let record = &d["components"]["schemas"]["JobRecord"]["required"];
+        assert!(record.as_array().unwrap().contains(&json!("attempts")) && record.as_array().unwrap().contains(&json!("cancel_requested")));
+        assert_eq!(d["servers"][0]["url"], "/");
+    }
+
+    #[test]
+    fn health_fields_are_enums_that_match_what_the_server_sends() {
+        use super::super::config::Role;
+        use super::super::routes::ops::{HealthStatus, StoreBackend};
+        let d = doc();
+        let s = &d["components"]["schemas"];
+        let health = &s["Health"]["properties"];
+        assert_eq!(health["status"]["$ref"], "#/components/schemas/HealthStatus");
+        assert_eq!(health["role"]["$ref"], "#/components/schemas/Role");
+        assert_eq!(health["store"]["$ref"], "#/components/schemas/StoreBackend");
+        for role in [Role::Serve, Role::Api, Role::Worker] {
+            assert_eq!(serde_json::to_value(role).unwrap(), json!(role.as_str()));
+            assert!(s["Role"]["enum"].as_array().unwrap().contains(&json!(role.as_str())));
+        }
+        let statuses: Vec<Value> =
+            [HealthStatus::Ok, HealthStatus::Ready, HealthStatus::NotReady].iter().map(|h| serde_json::to_value(h).unwrap()).collect();
+        assert_eq!(s["HealthStatus"]["enum"], json!(statuses));
+        let stores: Vec<Value> = [StoreBackend::Sqlite, StoreBackend::Postgres].iter().map(|b| serde_json::to_value(b).unwrap()).collect();
+        assert_eq!(s["StoreBackend"]["enum"], json!(stores));
+    }
+
+    #[test]
+    fn store_errors_request_ids_and_served_routes() {
+        let mut d = doc();
+        let mut checked = 0;
+        for (path, method, op) in operations(&mut d) {
+            let id = op["operationId"].as_str().unwrap_or_default().to_string();
+            let responses = op["responses"].as_object().unwrap();
+            if path.starts_with("/v1/") && !STORELESS.contains(&id.as_str()) {
+                assert!(responses.contains_key("500") && responses.contains_key("503"), "{method} {path}");
+                checked += 1;
+            }
+            for (status, r) in responses {
+                assert!(r["headers"]["x-request-id"].is_object(), "{method} {path} {status}");
+            }
+        }
+        assert!(checked >= 14, "{checked}");
+        for path in ["/", "/ui/", "/ui", "/ui/{file}", "/favicon.ico", "/openapi.json", "/docs", "/docs/"] {
+            assert!(d["paths"][path]["get"].is_object(), "{path}");
+        }
+        assert_eq!(d["paths"]["/ui/{file}"]["get"]["parameters"][0]["schema"]["enum"], json!(super::super::ui::asset_names()));
+    }
+
+    #[test]
+    fn exclusive_fields_are_schema_rules() {
+        let d = doc();
+        let s = &d["components"]["schemas"];
+        for (name, a, b) in EXCLUSIVE {
+            assert_eq!(s[name]["not"], json!({"required": [a, b]}), "{name}");
+        }
+        for (name, a, b) in EXACTLY_ONE {
+            assert_eq!(s[name]["oneOf"], json!([{"required": [a]}, {"required": [b]}]), "{name}");
+        }
+    }
+
+    #[test]
+    fn the_description_is_current() {
+        let d = doc();
+        let text = d["info"]["description"].as_str().unwrap();
+        assert!(!text.contains("do not appear in"), "point jobs are listed");
+        assert!(text.contains("K × uav.tx_antennas") && text.contains("K × time.slots"), "limits with K");
+    }
 }

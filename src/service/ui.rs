@@ -36,6 +36,19 @@ const ASSETS: &[Asset] = &[
     Asset { name: "favicon.svg", content_type: "image/svg+xml", body: include_bytes!("../../ui/favicon.svg") },
 ];
 
+/// The names `/ui/{file}` serves.
+pub fn asset_names() -> Vec<&'static str> {
+    ASSETS.iter().map(|a| a.name).collect()
+}
+
+/// The content types of the embedded files, each once.
+pub fn asset_content_types() -> Vec<&'static str> {
+    let mut types: Vec<&'static str> = ASSETS.iter().map(|a| a.content_type).collect();
+    types.sort_unstable();
+    types.dedup();
+    types
+}
+
 /// Total bytes of the embedded dashboard (the issue caps the page at 300 KB).
 pub fn total_bytes() -> usize {
     ASSETS.iter().map(|a| a.body.len()).sum()

@@ -12,6 +12,7 @@ pub mod beam;
 pub mod bound;
 pub mod conic;
 pub mod joint;
+pub mod kind;
 pub mod metrics;
 pub mod multi;
 pub mod receive;
@@ -206,6 +207,7 @@ pub struct Solution {
 /// Why a scenario is infeasible.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize, ToSchema)]
 pub struct Infeasibility {
+    /// Why, in words (for people; `slots` and the rates are the data).
     pub reason: String,
     /// 1-based slots where the sensing requirement cannot be met anywhere the UAV can be.
     pub slots: Vec<usize>,
@@ -235,26 +237,24 @@ pub struct BoundInfo {
 /// Per-slot channel vectors, for re-checking every number (`--channels`).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize, ToSchema)]
 pub struct SlotChannels {
-    #[schema(value_type = Vec<[f64; 2]>)]
+    #[schema(value_type = Vec<crate::model::units::schema::Complex>)]
     pub h_d: Vec<[f64; 2]>,
-    #[schema(value_type = Vec<[f64; 2]>)]
+    #[schema(value_type = Vec<crate::model::units::schema::Complex>)]
     pub h_e: Vec<[f64; 2]>,
-    #[schema(value_type = Vec<[f64; 2]>)]
+    #[schema(value_type = Vec<crate::model::units::schema::Complex>)]
     pub h_r: Vec<[f64; 2]>,
     /// Several devices: each device's `h_d` (K arrays of Nt); `h_d` is device 0's.
     #[serde(default, skip_serializing_if = "Option::is_none")]
-    #[schema(value_type = Option<Vec<Vec<[f64; 2]>>>)]
+    #[schema(value_type = Option<Vec<Vec<crate::model::units::schema::Complex>>>)]
     pub h_d_devices: Option<Vec<Vec<[f64; 2]>>>,
 }
 
 /// Transmit beams: S arrays of Nt `[re, im]` with one device; with several (MODEL.md §8) S
-/// arrays of K arrays of Nt `[re, im]`, the beam of each sub-slot.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, ToSchema)]
-#[serde(untagged)]
+/// arrays of K arrays of Nt `[re, im]`, the beam of each sub-slot. Their shape is the result's
+/// `kind` on the wire ([`kind`]): `"single"` or `"devices"`.
+#[derive(Debug, Clone, PartialEq)]
 pub enum TransmitBeamformers {
-    #[schema(value_type = Vec<Vec<[f64; 2]>>)]
     PerSlot(Vec<Vec<[f64; 2]>>),
-    #[schema(value_type = Vec<Vec<Vec<[f64; 2]>>>)]
     PerSubSlot(Vec<Vec<Vec<[f64; 2]>>>),
 }
 
@@ -292,7 +292,7 @@ pub struct SolveResult {
     /// Transmit beam step (`ao` only uses `sca`).
     pub beamforming: crate::model::Beamforming,
     /// S horizontal positions `[x, y]`, m.
-    #[schema(value_type = Vec<[f64; 2]>)]
+    #[schema(value_type = Vec<crate::model::units::schema::XyM>)]
     pub trajectory_m: Vec<Point2>,
     pub altitude_m: f64,
     /// Several devices: the objective the schedule maximises.
@@ -302,9 +302,13 @@ pub struct SolveResult {
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub schedule: Option<Vec<Vec<f64>>>,
     /// Complex weights `[re, im]` (√W): S arrays of Nt, or with `devices` S arrays of K arrays of Nt.
+    /// Serialised as two fields, `kind` and `transmit_beamformers` ([`kind`]); documented per
+    /// kind by `service::openapi::ResultKinds`.
+    #[serde(flatten)]
+    #[schema(ignore)]
     pub transmit_beamformers: TransmitBeamformers,
     /// S arrays of Nr complex weights `[re, im]`, unit norm (MRC).
-    #[schema(value_type = Vec<Vec<[f64; 2]>>)]
+    #[schema(value_type = Vec<Vec<crate::model::units::schema::Complex>>)]
     pub receive_beamformers: Vec<Vec<[f64; 2]>>,
     pub metrics: Metrics,
     /// Upper bound on the objective (MODEL.md facts 6 and 8), bps/Hz.

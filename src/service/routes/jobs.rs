@@ -176,19 +176,6 @@ pub async fn get_result(State(state): State<AppState>, Path(id): Path<String>) -
     }
 }
 
-/// One server-sent event as a client parses it (every field is a string on the wire).
-#[derive(Debug, Serialize, Deserialize, ToSchema)]
-pub struct SseEvent {
-    /// Event id: 1, 2, ... (send as `Last-Event-ID` to resume).
-    pub id: Option<String>,
-    /// `progress`, `state` or `done`.
-    pub event: Option<String>,
-    /// JSON text: a `Progress` for `progress`, `{state, at}` for `state`, `{state}` for `done`.
-    pub data: Option<String>,
-    /// Reconnection delay, ms (not sent by this server).
-    pub retry: Option<String>,
-}
-
 fn sse_event(e: &StoredEvent) -> Event {
     Event::default().id(e.id.to_string()).event(e.kind.as_str()).data(e.data.clone())
 }
@@ -224,8 +211,9 @@ fn last_event_id(headers: &HeaderMap) -> Result<u64, AppError> {
             `state` (data: {state, at}) and a final `done` (data: {state}); ids increase by one. The stream closes after `done`. \
             Any replica serves the events of a job running on any other. If the job store cannot be read for a few seconds, \
             an `error` event without an id (data: a problem document, type `store-unavailable`) ends the stream instead: \
-            reconnect with `Last-Event-ID`.",
-            content_type = "text/event-stream", body = SseEvent),
+            reconnect with `Last-Event-ID`. The schema is one event after SSE parsing, its `data` decoded from JSON \
+            (`JobEvent`: one schema per event name); openapi-fetch must be told `parseAs: \"stream\"`.",
+            content_type = "text/event-stream", body = String),
         (status = 400, description = "`Last-Event-ID` is not an event id.", body = Problem, content_type = "application/problem+json"),
         (status = 404, description = "Unknown job.", body = Problem, content_type = "application/problem+json")
     )
@@ -357,10 +345,13 @@ pub async fn cancel_job(State(state): State<AppState>, Path(id): Path<String>) -
 #[into_params(parameter_in = Query)]
 pub struct ListParams {
     /// Only jobs in this state (`queued`, `running`, `succeeded`, `failed`, `cancelled`).
+    #[param(value_type = Option<JobState>)]
     pub state: Option<String>,
-    /// Only the points of this sweep.
+    /// Only the points of this sweep (its id).
+    #[param(format = "uuid")]
     pub sweep_id: Option<String>,
     /// Page size, 1..=100 (default 20).
+    #[param(minimum = 1, maximum = 100)]
     pub limit: Option<usize>,
     /// `next_cursor` of the previous page.
     pub cursor: Option<String>,

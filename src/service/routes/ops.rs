@@ -6,24 +6,48 @@ use axum::response::{IntoResponse, Response};
 use serde::{Deserialize, Serialize};
 use utoipa::ToSchema;
 
+use super::super::config::Role;
 use super::super::jobs::JobState;
 use super::super::state::AppState;
 use super::super::telemetry::Gauges;
 use super::json_response;
 
+/// `status` of the health document.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, ToSchema)]
+#[serde(rename_all = "snake_case")]
+pub enum HealthStatus {
+    /// `/healthz`: the process answers.
+    Ok,
+    /// `/readyz` 200.
+    Ready,
+    /// `/readyz` 503; `reason` says why.
+    NotReady,
+}
+
+/// The job store a replica uses (`store` of the health document): the driver's name.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, ToSchema)]
+#[serde(rename_all = "snake_case")]
+pub enum StoreBackend {
+    /// The embedded SQLite database of `--data-dir`.
+    Sqlite,
+    /// A shared PostgreSQL database (`--database-url`).
+    Postgres,
+}
+
 /// Health document of `/healthz` and `/readyz`.
 #[derive(Debug, Serialize, Deserialize, ToSchema)]
 pub struct Health {
-    /// `ok`, `ready` or `not_ready`.
-    pub status: String,
+    /// `ok` (`/healthz`), `ready` or `not_ready` (`/readyz`).
+    pub status: HealthStatus,
     /// Why not ready (`not_ready` only).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub reason: Option<String>,
     /// `serve`, `api` (no workers) or `worker` (no API).
-    pub role: String,
+    pub role: Role,
     /// This replica's lease-owner name.
     pub replica: String,
-    /// `sqlite` or `postgres`.
+    /// `sqlite` or `postgres` (the driver's own name).
+    #[schema(value_type = StoreBackend)]
     pub store: String,
     /// Whether the store accepted this replica's last write.
     pub store_writable: bool,
@@ -39,12 +63,12 @@ pub struct Health {
     pub queue_capacity: usize,
 }
 
-async fn health(state: &AppState, status: &str, reason: Option<String>) -> Health {
+async fn health(state: &AppState, status: HealthStatus, reason: Option<String>) -> Health {
     let counts = state.store.counts().await.ok();
     Health {
-        status: status.to_string(),
+        status,
         reason,
-        role: state.config.role.as_str().to_string(),
+        role: state.config.role,
         replica: state.pool.owner().to_string(),
         store: state.store.backend().to_string(),
         store_writable: state.health.ok(),
@@ -59,7 +83,7 @@ async fn health(state: &AppState, status: &str, reason: Option<String>) -> Healt
 /// Liveness.
 #[utoipa::path(get, path = "/healthz", tag = "ops", responses((status = 200, description = "Alive.", body = Health)))]
 pub async fn healthz(State(state): State<AppState>) -> Response {
-    json_response(StatusCode::OK, &health(&state, "ok", None).await)
+    json_response(StatusCode::OK, &health(&state, HealthStatus::Ok, None).await)
 }
 
 /// Why this replica should not get traffic, if it should not.
@@ -88,8 +112,8 @@ pub(crate) fn not_ready_reason(state: &AppState) -> Option<String> {
 )]
 pub async fn readyz(State(state): State<AppState>) -> Response {
     match not_ready_reason(&state) {
-        None => json_response(StatusCode::OK, &health(&state, "ready", None).await),
-        Some(why) => json_response(StatusCode::SERVICE_UNAVAILABLE, &health(&state, "not_ready", Some(why)).await),
+        None => json_response(StatusCode::OK, &health(&state, HealthStatus::Ready, None).await),
+        Some(why) => json_response(StatusCode::SERVICE_UNAVAILABLE, &health(&state, HealthStatus::NotReady, Some(why)).await),
     }
 }
 

@@ -434,8 +434,10 @@ pub async fn cancel_sweep(State(state): State<AppState>, Path(id): Path<String>)
 #[into_params(parameter_in = Query)]
 pub struct SweepListParams {
     /// Only sweeps in this state (`queued`, `running`, `succeeded`, `failed`, `cancelled`).
+    #[param(value_type = Option<JobState>)]
     pub state: Option<String>,
     /// Page size, 1..=100 (default 20).
+    #[param(minimum = 1, maximum = 100)]
     pub limit: Option<usize>,
     /// `next_cursor` of the previous page.
     pub cursor: Option<String>,
