@@ -112,6 +112,13 @@ async fn dashboard_end_to_end() {
     b.wait_for("document.querySelector('#validate-status').textContent.startsWith('valid:')", 20 * SEC, "the preset to load and validate")
         .await;
     assert_eq!(b.js("return document.querySelector('#f-nt').value", json!([])).await, json!("16"));
+    // A newcomer reads what the tool does, and where the model is written down.
+    let about = b.text("#about").await;
+    assert!(
+        about.contains("trajectory and beamforming") && about.contains("secrecy rate") && about.contains("sensing constraint")
+            && about.contains("README.md, section “Model”"),
+        "{about}"
+    );
     shot(&b, "scenario").await;
     assert_clean(&b, "loading the page", &[]).await;
 
@@ -145,6 +152,14 @@ async fn dashboard_end_to_end() {
     assert!(live.windows(2).all(|w| w[1] == w[0] + 1), "progress iterations not consecutive: {live:?}");
     let prog = b.js("const p = document.querySelector('#job-progress'); return [p.value, p.max]", json!([])).await;
     assert_eq!(prog[0], prog[1], "progress bar full at the end");
+    // The finished job's line says how it ended, not "iteration 33 / 100".
+    let line = b.text("#job-progress-text").await;
+    let how = match result["status"].as_str().unwrap() {
+        "converged" => format!("converged after {iterations} iterations"),
+        "max_iterations" => format!("stopped at the iteration limit after {iterations} iterations"),
+        other => panic!("the preset ended {other}"),
+    };
+    assert!(line.starts_with(&format!("complete · {how} · ")), "progress line at the end: {line}");
     // The chart ends with one point per convergence entry.
     let d = b.js("return document.querySelector('#chart-convergence path.series').getAttribute('d')", json!([])).await;
     let n_points = d.as_str().unwrap().matches(['M', 'L']).count();
@@ -320,6 +335,42 @@ async fn dashboard_multi_device() {
     let labels = b.js("return Array.from(document.querySelectorAll('#map-svg text')).map(t => t.textContent)", json!([])).await;
     for k in 1..=3 {
         assert!(labels.as_array().unwrap().iter().any(|l| l == &json!(format!("device {k}"))), "device {k} on the map: {labels}");
+    }
+    // The beam pattern of every slot: one curve per device its sub-slot serves, in the device's
+    // colour, and labels (devices, Eve) that never overlap.
+    let schedule = result["schedule"].as_array().unwrap();
+    for s in 0..schedule.len() {
+        b.js(
+            "const el = document.querySelector('#slot-slider'); el.value = String(arguments[0]); \
+             el.dispatchEvent(new Event('input'))",
+            json!([s + 1]),
+        )
+        .await;
+        b.wait_for(&format!("document.querySelector('#chart-beam').dataset.slot === '{}'", s + 1), 5 * SEC, "the slot's beams").await;
+        let served = schedule[s].as_array().unwrap().iter().filter(|a| a.as_f64().unwrap() > 1e-3).count();
+        let drawn = b
+            .js(
+                "const box = document.querySelector('#chart-beam'); \
+                 const labels = Array.from(box.querySelectorAll('.vline-label')).map(t => { const r = t.getBBox(); \
+                   return {text: t.textContent, x0: r.x, x1: r.x + r.width, y0: r.y, y1: r.y + r.height}; }); \
+                 return {beams: box.querySelectorAll('path.series').length, data: Number(box.dataset.beams), \
+                   colours: Array.from(box.querySelectorAll('path.series')).map(p => p.getAttribute('stroke')), labels}",
+                json!([]),
+            )
+            .await;
+        assert_eq!(drawn["beams"], json!(served), "slot {}: {drawn}", s + 1);
+        assert_eq!(drawn["data"], json!(served), "slot {}: {drawn}", s + 1);
+        let colours = drawn["colours"].as_array().unwrap();
+        assert!(colours.iter().enumerate().all(|(i, c)| colours[..i].iter().all(|d| d != c)), "slot {}: one colour per device: {drawn}", s + 1);
+        let labels = drawn["labels"].as_array().unwrap();
+        assert_eq!(labels.len(), 4, "three devices and Eve: {drawn}");
+        for (i, a) in labels.iter().enumerate() {
+            for b2 in &labels[..i] {
+                let f = |v: &Value, k: &str| v[k].as_f64().unwrap();
+                let apart = f(a, "x1") <= f(b2, "x0") || f(b2, "x1") <= f(a, "x0") || f(a, "y1") <= f(b2, "y0") || f(b2, "y1") <= f(a, "y0");
+                assert!(apart, "slot {}: labels {} and {} overlap: {drawn}", s + 1, a["text"], b2["text"]);
+            }
+        }
     }
     let objective = b.text("#result-summary [data-key='objective (max_min)']").await;
     let want = format!("{:.4}", result["metrics"]["objective_bps_hz"].as_f64().unwrap());

@@ -44,6 +44,7 @@ fn solve_prints_the_result_document() {
     let v: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
     assert_eq!(v["status"], "converged");
     assert_eq!(v["algorithm"], "joint");
+    assert_eq!(v["kind"], "single", "a one-device result says so");
     assert_eq!(v["trajectory_m"].as_array().unwrap().len(), 8);
     assert_eq!(v["transmit_beamformers"][0].as_array().unwrap().len(), 16);
     assert_eq!(v["receive_beamformers"][0].as_array().unwrap().len(), 8);

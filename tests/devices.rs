@@ -50,6 +50,12 @@ fn one_device_array_equals_device_for_every_algorithm_and_model() {
                 assert!(close(p[0], q[0], 1e-9) && close(p[1], q[1], 1e-9), "{what}: {p:?} vs {q:?}");
             }
             let TransmitBeamformers::PerSubSlot(sub) = &b.transmit_beamformers else { panic!("{what}: multi shape expected") };
+            // The wire form names the shape, and reads back to the same result.
+            for (r, kind) in [(&a, "single"), (&b, "devices")] {
+                let wire = serde_json::to_value(r).unwrap();
+                assert_eq!(wire["kind"], kind, "{what}");
+                assert_eq!(&serde_json::from_value::<SolveResult>(wire).unwrap(), r, "{what}: {kind} round trip");
+            }
             for (s, slot) in sub.iter().enumerate() {
                 assert_eq!(slot.len(), 1);
                 for (x, y) in a.transmit_beamformers.beam(s, 0).iter().zip(&slot[0]) {
@@ -392,6 +398,7 @@ fn cli_solves_devices_and_rejects_bad_lists_with_exit_2() {
     assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
     let v: Value = serde_json::from_slice(&out.stdout).unwrap();
     assert_eq!(v["schedule"].as_array().unwrap().len(), 12);
+    assert_eq!(v["kind"], "devices", "a multi-device result says so");
     assert_eq!(v["transmit_beamformers"][0].as_array().unwrap().len(), 2);
     assert_eq!(v["transmit_beamformers"][0][1].as_array().unwrap().len(), 16);
     assert_eq!(v["metrics"]["per_device"].as_array().unwrap().len(), 2);

@@ -348,12 +348,27 @@ async function openJob(id) {
     prog.value = Math.min(p.iteration, maxIter);
     $('#job-progress-text').textContent = `iteration ${p.iteration} / ${maxIter} · ${fmtMs(p.elapsed_ms)} · ${fmt(p.objective_bps_hz, 4)} bps/Hz`;
   };
+  // A finished job's line says how it ended, not how far a budget it never needed was used.
+  const showOutcome = (rec) => {
+    const r = rec.result;
+    if (rec.state !== 'succeeded' || !r) return;
+    const n = r.iterations, its = `${n} iteration${n === 1 ? '' : 's'}`;
+    const how = {
+      converged: `converged after ${its}`,
+      max_iterations: `stopped at the iteration limit after ${its}`,
+      time_limit: `stopped at the time limit after ${its}`,
+      cancelled: `cancelled after ${its}`,
+      infeasible: 'infeasible: no trajectory meets the sensing requirement',
+    }[r.status] || `${r.status} after ${its}`;
+    $('#job-progress-text').textContent = `complete · ${how} · ${fmtMs(r.solve_ms)} · ${fmt(r.metrics.objective_bps_hz, 4)} bps/Hz`;
+  };
   const update = (rec) => {
     setState($('#job-state'), rec.state);
     $('#btn-cancel').hidden = TERMINAL.has(rec.state);
     showProgress(rec.progress, rec.state);
     if (TERMINAL.has(rec.state) && rec.state !== 'succeeded') prog.value = prog.value || 0;
     if (rec.state === 'succeeded') prog.value = maxIter;
+    showOutcome(rec);
     if (rec.error) $('#job-error').textContent = `failed: ${rec.error}`;
   };
   update(record);
@@ -589,8 +604,8 @@ function renderMap() {
   mark(sc.uav.start_m, 'ring', '#1b2430', 'start');
   mark(sc.uav.end_m, 'square', '#1b2430', 'end');
   devs.forEach((d, i) => {
-    if (d.track_m) g.append(el('polyline', { points: d.track_m.map((p) => `${sx(p[0])},${sy(p[1])}`).join(' '), fill: 'none', stroke: PALETTE[2], 'stroke-dasharray': '2 3' }));
-    mark(nodeAt(d, 0), 'triangle', PALETTE[2], devs.length > 1 ? `device ${i + 1}` : 'device');
+    if (d.track_m) g.append(el('polyline', { points: d.track_m.map((p) => `${sx(p[0])},${sy(p[1])}`).join(' '), fill: 'none', stroke: devs.length > 1 ? deviceColor(i) : PALETTE[2], 'stroke-dasharray': '2 3' }));
+    mark(nodeAt(d, 0), 'triangle', devs.length > 1 ? deviceColor(i) : PALETTE[2], devs.length > 1 ? `device ${i + 1}` : 'device');
   });
   if (sc.target.track_m) g.append(el('polyline', { points: sc.target.track_m.map((p) => `${sx(p[0])},${sy(p[1])}`).join(' '), fill: 'none', stroke: '#D55E00', 'stroke-dasharray': '2 3' }));
   mark(tgt, 'diamond', '#D55E00', 'target/Eve');
@@ -637,21 +652,26 @@ function renderSchedule() {
   box.hidden = false;
   const K = r.schedule[0]?.length || 0;
   const series = Array.from({ length: K }, (_, k) => ({
-    name: `device ${k + 1}`, color: PALETTE[(k + 2) % PALETTE.length], markers: true,
+    name: `device ${k + 1}`, color: deviceColor(k), markers: true,
     points: r.schedule.map((row, s) => [s + 1, row[k]]),
   }));
   lineChart(box, { series, xLabel: 'slot (index)', yLabel: 'time fraction a[k,s] (–)', integerX: true, yDomain: [0, 1.05], height: 200, title: 'schedule per slot' });
 }
 
-/** The transmit beam of slot s (with several devices: the beam of the device with the largest share). */
-function beamOf(r, s) {
-  const w = r.transmit_beamformers[s];
-  if (Array.isArray(w[0]) && Array.isArray(w[0][0])) {
-    const row = r.schedule ? r.schedule[s] : [1];
-    const k = row.indexOf(Math.max(...row));
-    return { w: w[k], k };
+/** The colour of device k, the same on the map, in the schedule and in the beam pattern (never Eve's). */
+function deviceColor(k) {
+  return PALETTE[2 + (k % (PALETTE.length - 2))];
+}
+
+/**
+ * The transmit beams of slot s: one, or with several devices (`kind: "devices"`) one per
+ * device's sub-slot with its share a[k,s]; a device with no share in the slot has no beam.
+ */
+function beamsOf(r, s) {
+  if (r.kind === 'devices' || (r.kind === undefined && Array.isArray(r.transmit_beamformers[s][0]?.[0]))) {
+    return r.transmit_beamformers[s].map((w, k) => ({ w, k, share: r.schedule[s][k] })).filter((b) => b.share > 1e-3);
   }
-  return { w, k: 0 };
+  return [{ w: r.transmit_beamformers[s], k: 0, share: 1 }];
 }
 
 function selectSlot(s) {
@@ -667,39 +687,51 @@ function selectSlot(s) {
   lineChart($('#chart-rates'), { ...current.ratesOpts, vlines: [{ x: s + 1, label: `slot ${s + 1}`, color: '#CC0000' }] });
   // Beam pattern |a(θ)^H w|², θ from the array (x) axis, c = cos θ.
   if (!r.transmit_beamformers?.[s]?.length) { $('#chart-beam').replaceChildren(); $('#beam-caption').textContent = 'no beam in this slot'; return; }
-  const { w, k } = beamOf(r, s);
+  const beams = beamsOf(r, s);
   const delta = sc.uav.antenna_spacing_wavelengths;
   const H = r.altitude_m;
-  const pts = [];
-  let peak = -Infinity;
-  for (let i = 0; i <= 360; i++) {
-    const th = i / 2, c = Math.cos((th * Math.PI) / 180);
-    let re = 0, im = 0;
-    for (let n = 0; n < w.length; n++) { // a^H w = Σ e^{-j2πδnc} w_n
-      const ph = -2 * Math.PI * delta * n * c, cr = Math.cos(ph), ci = Math.sin(ph);
-      re += cr * w[n][0] - ci * w[n][1];
-      im += cr * w[n][1] + ci * w[n][0];
+  const pattern = (w) => { // |a^H w|² in dB over θ = 0..180°, a^H w = Σ e^{-j2πδnc} w_n
+    const pts = [];
+    for (let i = 0; i <= 360; i++) {
+      const th = i / 2, c = Math.cos((th * Math.PI) / 180);
+      let re = 0, im = 0;
+      for (let n = 0; n < w.length; n++) {
+        const ph = -2 * Math.PI * delta * n * c, cr = Math.cos(ph), ci = Math.sin(ph);
+        re += cr * w[n][0] - ci * w[n][1];
+        im += cr * w[n][1] + ci * w[n][0];
+      }
+      pts.push([th, 10 * Math.log10(re * re + im * im + 1e-30)]);
     }
-    const db = 10 * Math.log10(re * re + im * im + 1e-30);
-    peak = Math.max(peak, db);
-    pts.push([th, db]);
-  }
+    return pts;
+  };
+  const curves = beams.map((b) => ({ ...b, pts: pattern(b.w) }));
+  const peak = Math.max(...curves.flatMap((c) => c.pts.map((p) => p[1])));
   const floor = peak - 40;
   const angle = (p) => {
     const d = Math.hypot(p[0] - q[0], p[1] - q[1], H);
     return (Math.acos((p[0] - q[0]) / d) * 180) / Math.PI;
   };
   const devs = devicesOf(sc);
-  const vlines = devs.map((d, i) => ({ x: angle(nodeAt(d, s)), color: PALETTE[2], label: devs.length > 1 ? `device ${i + 1}` : 'device', dash: i === k ? '6 3' : '2 3' }));
+  const several = devs.length > 1 || r.kind === 'devices';
+  const color = (k) => (several ? deviceColor(k) : PALETTE[0]);
+  const vlines = devs.map((d, i) => ({ x: angle(nodeAt(d, s)), color: several ? deviceColor(i) : PALETTE[2], label: several ? `device ${i + 1}` : 'device' }));
   const tgt = nodeAt(sc.target, s);
   vlines.push({ x: angle(tgt), color: PALETTE[1], label: 'Eve' });
   lineChart($('#chart-beam'), {
-    series: [{ name: `slot ${s + 1} beam`, color: PALETTE[0], points: pts.map(([x, y]) => [x, Math.max(y, floor)]) }],
+    series: curves.map((c) => ({
+      name: several ? `device ${c.k + 1} sub-slot (a = ${fmt(c.share, 2)})` : `slot ${s + 1} beam`,
+      color: color(c.k),
+      points: c.pts.map(([x, y]) => [x, Math.max(y, floor)]),
+    })),
     xLabel: 'angle θ from the array axis (°)', yLabel: '|a(θ)ᴴw|² (dBW)', xDomain: [0, 180], yDomain: [floor, peak + 3], height: 270, vlines,
-    title: 'transmit beam pattern',
+    title: several ? 'transmit beam pattern of each sub-slot' : 'transmit beam pattern',
   });
   $('#chart-beam').dataset.slot = String(s + 1);
-  $('#beam-caption').textContent = `slot ${s + 1}: device at ${fmt(vlines[0]?.x, 1)}°, Eve at ${fmt(angle(tgt), 1)}°, Nt = ${w.length}`;
+  $('#chart-beam').dataset.beams = String(curves.length);
+  const where = vlines.slice(0, -1).map((v) => `${v.label} at ${fmt(v.x, 1)}°`).join(', ');
+  const idle = several ? devs.map((_, k) => k).filter((k) => !beams.some((b) => b.k === k)).map((k) => `device ${k + 1}`) : [];
+  $('#beam-caption').textContent = `slot ${s + 1}: ${where}, Eve at ${fmt(angle(tgt), 1)}°, Nt = ${curves[0].w.length}`
+    + (idle.length ? ` · not served in this slot: ${idle.join(', ')}` : '');
 }
 
 $('#slot-slider').addEventListener('input', (e) => { if (current) selectSlot(Number(e.target.value) - 1); });

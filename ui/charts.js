@@ -44,6 +44,25 @@ export function extent(values, { pad = 0.05, include = [] } = {}) {
 }
 
 /**
+ * Labels of vertical lines that never overlap: left to right, each goes on the first row where
+ * it clears the previous label of that row (text width estimated at 11 px per 1.7 characters),
+ * right of its line, or left of it at the plot's right edge.
+ */
+function placeLabels(vlines, sx, right) {
+  const charW = 6.4, gap = 6;
+  const rowsEnd = [];
+  return [...vlines].sort((a, b) => a.x - b.x).map((v) => {
+    const w = v.label.length * charW;
+    const x = sx(v.x);
+    const anchor = x + 4 + w > right ? 'end' : 'start';
+    const [from, to] = anchor === 'start' ? [x + 4, x + 4 + w] : [x - 4 - w, x - 4];
+    let row = rowsEnd.findIndex((end) => from >= end + gap);
+    if (row < 0) { row = rowsEnd.length; rowsEnd.push(to); } else rowsEnd[row] = to;
+    return { ...v, x: anchor === 'start' ? x + 4 : x - 4, anchor, row };
+  });
+}
+
+/**
  * Line chart.
  * opts: {series: [{name, color, points: [[x, y]], dash, markers}], xLabel, yLabel, xDomain, yDomain,
  *        hlines: [{y, label, color}], vlines: [{x, label, color}], width, height, integerX, title,
@@ -103,7 +122,9 @@ export function lineChart(box, opts) {
   }
   for (const v of opts.vlines || []) {
     plot.append(el('line', { x1: sx(v.x), x2: sx(v.x), y1: m.t, y2: m.t + ph, stroke: v.color || '#444', 'stroke-dasharray': v.dash || '4 3', 'stroke-width': 1.5 }));
-    if (v.label) plot.append(el('text', { x: sx(v.x) + 4, y: m.t + 14, 'font-size': 11, fill: v.color || '#444' }, v.label));
+  }
+  for (const l of placeLabels((opts.vlines || []).filter((v) => v.label), sx, m.l + pw)) {
+    plot.append(el('text', { class: 'vline-label', x: l.x, y: m.t + 14 + l.row * 14, 'text-anchor': l.anchor, 'font-size': 11, fill: l.color || '#444' }, l.label));
   }
   series.forEach((s) => {
     const d = s.points.map((p, i) => `${i ? 'L' : 'M'}${sx(p[0]).toFixed(1)},${sy(p[1]).toFixed(1)}`).join('');
