@@ -682,7 +682,8 @@ async fn openapi_document_and_docs() {
     ] {
         assert_eq!(schemas["JobEvent"]["discriminator"]["mapping"][event], format!("#/components/schemas/{schema}"));
         assert_eq!(schemas[schema]["properties"]["event"]["enum"], json!([event]));
-        assert_eq!(schemas[schema]["properties"]["data"]["$ref"], format!("#/components/schemas/{data}"));
+        assert_eq!(schemas[schema]["properties"]["data"]["type"], "string", "on the wire `data` is text");
+        assert_eq!(schemas[schema]["properties"]["data"]["contentSchema"]["$ref"], format!("#/components/schemas/{data}"));
     }
     let record = &doc["components"]["schemas"]["JobRecord"]["properties"];
     assert!(record["created_at"]["description"].is_string());

@@ -18,7 +18,17 @@ import type { components, paths } from "./generated/api.js";
 
 type Schemas = components["schemas"];
 type SolveResult = Schemas["SolveResult"];
-type JobEvent = Schemas["JobEvent"];
+/** An event as the document declares it: `data` is JSON text. */
+type WireEvent = Schemas["JobEvent"];
+/** The schema of each event's `data` (the `contentSchema` of its JSON text), by event name. */
+type Payloads = {
+  progress: Schemas["Progress"];
+  state: Schemas["StateEventData"];
+  done: Schemas["DoneEventData"];
+  error: Schemas["Problem"];
+};
+/** An event with `data` decoded; `Payloads` must name every event the document has. */
+type JobEvent = { [E in WireEvent["event"]]: { id?: string; event: E; data: Payloads[E] } }[WireEvent["event"]];
 type JobState = Schemas["JobState"];
 type Complex = Schemas["Complex"];
 
@@ -103,7 +113,7 @@ function isProblem(v: unknown): v is Schemas["Problem"] {
   return isObject(v) && typeof v.type === "string" && typeof v.title === "string" && typeof v.status === "number" && typeof v.detail === "string";
 }
 
-/** One parsed SSE event as the document's `JobEvent`: the event name picks `data`'s schema. */
+/** One parsed SSE event, its `data` decoded by the schema its event name picks. */
 function toJobEvent(id: string | undefined, event: string, text: string): JobEvent {
   const data: unknown = JSON.parse(text);
   switch (event) {

@@ -101,7 +101,6 @@ use super::routes::sweeps::{self, SweepList, SweepProgress, SweepRecord};
         &PresetExample,
         &ExpandedDescriptions,
         &ResultKinds,
-        &EventStream,
         &Identifiers,
         &ServedRoutes,
         &StoreErrors,
@@ -518,14 +517,16 @@ impl Modify for ResultKinds {
     }
 }
 
-/// The event stream's events, one schema per event name, with `data` as the JSON it holds:
-/// what a client has after an SSE parser and `JSON.parse(data)`. (OpenAPI 3.1 has no way to
-/// say "a stream of these"; the 200's schema is one event, and its description says so.)
+/// The event stream's events, one schema per event name, as an SSE parser yields them: `data`
+/// is a string of JSON, and `contentSchema` names the schema of that JSON per event name (the
+/// form OpenAPI 3.2 uses for `text/event-stream`, and what schemathesis checks events
+/// against). utoipa's typed model has no `contentSchema`, so this edits the final JSON
+/// ([`document`]).
 pub struct EventStream;
 
-impl Modify for EventStream {
-    fn modify(&self, openapi: &mut OpenApiDoc) {
-        edit_json(openapi, |doc| {
+impl EventStream {
+    fn apply(doc: &mut Value) {
+        {
             let id = json!({"type": "string", "pattern": "^[1-9][0-9]*$",
                 "description": "Event id: 1, 2, ... per job (send the last one seen as `Last-Event-ID` to resume)."});
             let event = |name: &str, description: &str, data: Value, with_id: bool| {
@@ -536,7 +537,11 @@ impl Modify for EventStream {
                     required.insert(0, json!("id"));
                 }
                 props.insert("event".into(), json!({"type": "string", "enum": [name]}));
-                props.insert("data".into(), data);
+                props.insert(
+                    "data".into(),
+                    json!({"type": "string", "contentMediaType": "application/json", "contentSchema": data,
+                        "description": "JSON text; `contentSchema` is its schema."}),
+                );
                 json!({"type": "object", "description": description, "required": required, "properties": props})
             };
             let schemas = schemas_of(doc);
@@ -572,7 +577,7 @@ impl Modify for EventStream {
             schemas.insert(
                 "JobEvent".into(),
                 json!({
-                    "description": "One event of `GET /v1/jobs/{id}/events` after SSE parsing, `data` decoded from its JSON text.",
+                    "description": "One event of `GET /v1/jobs/{id}/events` after SSE parsing; `data` is JSON text whose schema the event name picks (`contentSchema`).",
                     "oneOf": variants,
                     "discriminator": {"propertyName": "event", "mapping": {
                         "progress": "#/components/schemas/ProgressEvent",
@@ -586,7 +591,7 @@ impl Modify for EventStream {
                 .pointer_mut("/paths/~1v1~1jobs~1{id}~1events/get/responses/200/content/text~1event-stream")
                 .expect("the event stream is documented");
             stream["schema"] = schema_ref("JobEvent");
-        });
+        }
     }
 }
 
@@ -764,6 +769,7 @@ impl Modify for RequestIdHeader {
 pub fn document() -> Value {
     let mut doc = serde_json::to_value(ApiDoc::openapi()).expect("OpenAPI document serialises");
     ExclusiveFields::apply(&mut doc);
+    EventStream::apply(&mut doc);
     doc
 }
 

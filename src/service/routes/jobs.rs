@@ -211,8 +211,8 @@ fn last_event_id(headers: &HeaderMap) -> Result<u64, AppError> {
             `state` (data: {state, at}) and a final `done` (data: {state}); ids increase by one. The stream closes after `done`. \
             Any replica serves the events of a job running on any other. If the job store cannot be read for a few seconds, \
             an `error` event without an id (data: a problem document, type `store-unavailable`) ends the stream instead: \
-            reconnect with `Last-Event-ID`. The schema is one event after SSE parsing, its `data` decoded from JSON \
-            (`JobEvent`: one schema per event name); openapi-fetch must be told `parseAs: \"stream\"`.",
+            reconnect with `Last-Event-ID`. The schema is one event after SSE parsing (`JobEvent`: one schema per event \
+            name, `data` JSON text whose `contentSchema` is its schema); openapi-fetch must be told `parseAs: \"stream\"`.",
             content_type = "text/event-stream", body = String),
         (status = 400, description = "`Last-Event-ID` is not an event id.", body = Problem, content_type = "application/problem+json"),
         (status = 404, description = "Unknown job.", body = Problem, content_type = "application/problem+json")
