@@ -41,7 +41,7 @@ pub struct WorstEve {
     /// 0 is the untrusted target, `j + 1` is `eavesdroppers[j]`.
     pub eve: usize,
     /// The point of that listener's disc, `[x, y]` in m.
-    #[schema(value_type = [f64; 2])]
+    #[schema(value_type = crate::model::units::schema::XyM)]
     pub position_m: [f64; 2],
 }
 
