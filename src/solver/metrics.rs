@@ -130,23 +130,28 @@ pub fn evaluate(sys: &System, channels: &[SlotChannel], transmit: &[CVec], recei
     let per: Vec<SlotMetrics> =
         channels.iter().zip(transmit).zip(receive).map(|((ch, w), u)| slot(sys, ch, w, u)).collect();
     let col = |f: &dyn Fn(&SlotMetrics) -> f64| per.iter().map(f).collect::<Vec<f64>>();
-    let secrecy = col(&|m| m.secrecy_rate());
-    let sensing = col(&|m| m.sensing_rate());
+    from_per_slot(PerSlot {
+        device_rate_bps_hz: Some(col(&|m| m.device_rate())),
+        eve_rate_bps_hz: Some(col(&|m| m.eve_rate())),
+        echo_snr_db: Some(col(&|m| lin_to_db(m.echo_snr))),
+        tx_power_dbm: Some(col(&|m| w_to_dbm(m.power_w))),
+        secrecy_rate_bps_hz: col(&|m| m.secrecy_rate()),
+        sensing_rate_bps_hz: col(&|m| m.sensing_rate()),
+        worst_eve: None,
+    })
+}
+
+/// One device's metrics from its per-slot values: the objective is the mean secrecy rate, the
+/// sensing figure the smallest slot's (nominal and robust results alike).
+pub(crate) fn from_per_slot(per_slot: PerSlot) -> Metrics {
+    let secrecy = &per_slot.secrecy_rate_bps_hz;
     let avg = secrecy.iter().sum::<f64>() / secrecy.len().max(1) as f64;
     Metrics {
         objective_bps_hz: avg,
         avg_secrecy_rate_bps_hz: avg,
-        min_sensing_rate_bps_hz: sensing.iter().copied().fold(f64::INFINITY, f64::min),
+        min_sensing_rate_bps_hz: per_slot.sensing_rate_bps_hz.iter().copied().fold(f64::INFINITY, f64::min),
         min_device_secrecy_rate_bps_hz: None,
-        per_slot: PerSlot {
-            device_rate_bps_hz: Some(col(&|m| m.device_rate())),
-            eve_rate_bps_hz: Some(col(&|m| m.eve_rate())),
-            echo_snr_db: Some(col(&|m| lin_to_db(m.echo_snr))),
-            tx_power_dbm: Some(col(&|m| w_to_dbm(m.power_w))),
-            secrecy_rate_bps_hz: secrecy,
-            sensing_rate_bps_hz: sensing,
-            worst_eve: None,
-        },
+        per_slot,
         per_device: None,
         nominal: None,
     }

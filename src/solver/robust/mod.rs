@@ -162,26 +162,15 @@ pub fn finish(
 /// Worst-case metrics of MODEL.md §9 from each slot's worst case.
 pub fn robust_metrics(worst: &[WorstCase]) -> Metrics {
     let col = |f: &dyn Fn(&WorstCase) -> f64| worst.iter().map(f).collect::<Vec<f64>>();
-    let secrecy = col(&|w| w.secrecy_bps_hz());
-    let sensing = col(&|w| w.echo_snr.ln_1p() / std::f64::consts::LN_2);
-    let avg = secrecy.iter().sum::<f64>() / secrecy.len().max(1) as f64;
-    Metrics {
-        objective_bps_hz: avg,
-        avg_secrecy_rate_bps_hz: avg,
-        min_sensing_rate_bps_hz: sensing.iter().copied().fold(f64::INFINITY, f64::min),
-        min_device_secrecy_rate_bps_hz: None,
-        per_slot: PerSlot {
-            device_rate_bps_hz: Some(col(&|w| w.device_snr.ln_1p() / std::f64::consts::LN_2)),
-            eve_rate_bps_hz: Some(col(&|w| w.eve_snr.ln_1p() / std::f64::consts::LN_2)),
-            echo_snr_db: Some(col(&|w| lin_to_db(w.echo_snr))),
-            tx_power_dbm: Some(col(&|w| w_to_dbm(w.power_w))),
-            worst_eve: Some(worst.iter().map(|w| WorstEve { eve: w.worst_eve.listener, position_m: w.worst_eve.p }).collect()),
-            secrecy_rate_bps_hz: secrecy,
-            sensing_rate_bps_hz: sensing,
-        },
-        per_device: None,
-        nominal: None,
-    }
+    super::metrics::from_per_slot(PerSlot {
+        device_rate_bps_hz: Some(col(&|w| w.device_snr.ln_1p() / std::f64::consts::LN_2)),
+        eve_rate_bps_hz: Some(col(&|w| w.eve_snr.ln_1p() / std::f64::consts::LN_2)),
+        echo_snr_db: Some(col(&|w| lin_to_db(w.echo_snr))),
+        tx_power_dbm: Some(col(&|w| w_to_dbm(w.power_w))),
+        worst_eve: Some(worst.iter().map(|w| WorstEve { eve: w.worst_eve.listener, position_m: w.worst_eve.p }).collect()),
+        secrecy_rate_bps_hz: col(&|w| w.secrecy_bps_hz()),
+        sensing_rate_bps_hz: col(&|w| w.echo_snr.ln_1p() / std::f64::consts::LN_2),
+    })
 }
 
 /// Positions tried per slot by [`diagnose`]: rings around the target within the nominal disc.
