@@ -4,6 +4,8 @@
 //! channel model of §1 (`ChannelField::listener_channel`, pinned by the fixtures), seeded random
 //! true positions, a brute-force beam search with two antennas, and the relaxation's bound.
 
+mod seeded;
+
 use isac_uav::channel::{CVec, ChannelField, C64};
 use isac_uav::model::{parse_scenario, FieldError, Point2, ScenarioError, System};
 use isac_uav::solver::{self, BeamBounds, Control, NoObserver, ReportOptions, SolveResult, Status, TransmitBeamformers};
@@ -322,8 +324,21 @@ fn cli_solves_a_robust_scenario_and_rejects_a_bad_disc() {
     assert!(String::from_utf8_lossy(&out.stderr).contains("target.uncertainty_m: must be a finite number in [0, 1000], got -1"));
 }
 
+/// Found by the property test below (CI, unseeded at the time): an eavesdropper close to the
+/// route makes slots where no beam keeps a secret. The relaxation's log-ratio bound is negative
+/// there; the slot's secrecy is 0 and its bound must not be below it.
+#[test]
+fn a_slot_no_beam_keeps_secret_has_a_bound_of_zero() {
+    let text = small(json!({"channel": {"seed": 0}, "eavesdroppers": [{"position_m": [7.906672413934421, 0.0], "uncertainty_m": 1.6762808210500233}]}));
+    let res = solve_value(&text);
+    assert_ne!(res.status, Status::Infeasible);
+    let bounds = slot_bounds(&res);
+    assert!(res.metrics.per_slot.secrecy_rate_bps_hz.iter().zip(&bounds).any(|(&x, b)| x == 0.0 && *b == Some(0.0)), "no slot pinned at zero secrecy: {:?}", bounds);
+    verify_on_grid(&text, &res);
+}
+
 proptest! {
-    #![proptest_config(ProptestConfig { cases: 6, failure_persistence: None, ..ProptestConfig::default() })]
+    #![proptest_config(seeded::proptest_config(6))]
 
     /// Random target discs and up to two eavesdroppers: no panic; a solved design holds on the
     /// dense grid and never reports more than at the estimates.

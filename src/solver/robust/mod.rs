@@ -113,7 +113,10 @@ fn final_slot(field: &ChannelField<'_>, s: usize, q: Point2, incumbent: &CVec, k
     match robust_beam(field, Goal::Secrecy, s, q, Some(&seeds), std::slice::from_ref(incumbent), FINAL_ROUNDS, &control.budget()) {
         Ok(rb) => {
             let better = !keep_incumbent && beam_value(field, s, q, incumbent).is_none_or(|v| rb.value_bps_hz > v);
-            SlotOutcome { w: if better { rb.w } else { incumbent.clone() }, bound_bps_hz: rb.bound_bps_hz.is_finite().then_some(rb.bound_bps_hz), points: rb.points.len() }
+            // The slot's secrecy is `[·]⁺` of the value the relaxation bounds, so its bound is too:
+            // a slot no beam can keep secret has bound 0, not the relaxation's negative log.
+            let bound_bps_hz = rb.bound_bps_hz.is_finite().then_some(rb.bound_bps_hz.max(0.0));
+            SlotOutcome { w: if better { rb.w } else { incumbent.clone() }, bound_bps_hz, points: rb.points.len() }
         }
         Err(_) => SlotOutcome { w: incumbent.clone(), bound_bps_hz: None, points: seeded },
     }
