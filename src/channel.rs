@@ -70,6 +70,26 @@ pub struct ChannelField<'a> {
     scatter: Option<Scatter>,
     /// Per slot `(||g_d||², ||g_e||², ||g_r||², g_eᴴg_d)`, for [`ChannelField::gains`].
     scatter_products: Vec<(f64, f64, f64, C64)>,
+    /// Beams derived from this field at a slot and a cell of UAV positions (the robust
+    /// feasibility beams of `solver::robust::arc`), shared by the solve's threads.
+    pub cell_beams: CellBeams,
+}
+
+/// A memo from `(slot, cell x, cell y)` to a beam computed at the cell's centre (or `None`).
+/// Each entry is a function of its key alone, so the memo never changes a result, whichever
+/// thread fills it first.
+#[derive(Debug, Clone, Default)]
+pub struct CellBeams(std::sync::Arc<std::sync::Mutex<std::collections::HashMap<(usize, i64, i64), Option<CVec>>>>);
+
+impl CellBeams {
+    /// The entry of `key`, computed by `compute` (outside the lock) if absent.
+    pub fn get_or_compute(&self, key: (usize, i64, i64), compute: impl FnOnce() -> Option<CVec>) -> Option<CVec> {
+        if let Some(v) = self.0.lock().unwrap_or_else(|e| e.into_inner()).get(&key) {
+            return v.clone();
+        }
+        let v = compute();
+        self.0.lock().unwrap_or_else(|e| e.into_inner()).entry(key).or_insert(v).clone()
+    }
 }
 
 /// The inner products of one slot's channels at one position, without forming the vectors.
@@ -191,7 +211,7 @@ impl<'a> ChannelField<'a> {
                 })
                 .collect(),
         };
-        ChannelField { sys, scatter, scatter_products }
+        ChannelField { sys, scatter, scatter_products, cell_beams: CellBeams::default() }
     }
 
     /// `||h_d||², ||h_e||², ||h_r||², h_eᴴh_d` of slot `s` at `q` in O(N) without allocating:

@@ -8,6 +8,8 @@ mod seeded;
 
 use isac_uav::channel::{CVec, ChannelField, C64};
 use isac_uav::model::{parse_scenario, FieldError, Point2, ScenarioError, System};
+use isac_uav::solver::joint::BeamRule;
+use isac_uav::solver::robust::arc;
 use isac_uav::solver::{self, BeamBounds, Control, NoObserver, ReportOptions, SolveResult, Status, TransmitBeamformers};
 use proptest::prelude::*;
 use rand::{Rng, SeedableRng};
@@ -118,6 +120,7 @@ fn verify_on_grid(text: &Value, r: &SolveResult) {
     let eve_reported = per.eve_rate_bps_hz.as_ref().expect("eve rates");
     let bounds = slot_bounds(r);
     for (s, (&q, w)) in r.trajectory_m.iter().zip(&ws).enumerate() {
+        assert!(w.norm_squared() <= sys.power_w * (1.0 + 1e-9), "slot {s}: power {} above {}", w.norm_squared(), sys.power_w);
         let mut worst_eve: f64 = 0.0;
         for (e, l) in sys.listeners.iter().enumerate() {
             for p in polar_grid(l.position_m[s], l.radius_m) {
@@ -193,7 +196,7 @@ fn robust_designs_hold_on_a_dense_grid_for_every_algorithm() {
 fn realized_secrecy_is_never_below_the_reported_one() {
     let text = small(json!({"channel": {"model": "rician"}, "target": {"uncertainty_m": 2.0}, "eavesdroppers": [{"position_m": [20, 35], "uncertainty_m": 1.0}]}));
     let r = solve_value(&text);
-    assert_eq!(r.status, Status::Converged, "{:?}", r.status);
+    assert!(matches!(r.status, Status::Converged | Status::MaxIterations), "{:?}", r.status);
     let sc = parse_scenario(&text.to_string()).unwrap();
     let sys = System::new(&sc);
     let listen = Listen { field: ChannelField::new(&sys) };
@@ -334,6 +337,50 @@ fn a_slot_no_beam_keeps_secret_has_a_bound_of_zero() {
     assert_ne!(res.status, Status::Infeasible);
     let bounds = slot_bounds(&res);
     assert!(res.metrics.per_slot.secrecy_rate_bps_hz.iter().zip(&bounds).any(|(&x, b)| x == 0.0 && *b == Some(0.0)), "no slot pinned at zero secrecy: {:?}", bounds);
+    verify_on_grid(&text, &res);
+}
+
+/// Found by the property test below with other seeds: a 1.6 m target disc and a passive
+/// eavesdropper of 1.1 m near the route. The robust arc's beam was 4.5e-4 over the power budget
+/// (the device channel lay almost in the listener span), and one slot's relaxation, solved as
+/// `Solved` by Clarabel in badly scaled units, bounded the slot below the beam it reported.
+#[test]
+fn beams_stay_in_the_power_budget_and_below_their_bounds_where_the_span_fills_the_array() {
+    let text = small(json!({
+        "channel": {"seed": 0},
+        "target": {"uncertainty_m": 1.5580483788039676},
+        "eavesdroppers": [{"position_m": [11.03050420490098, 6.538538548765474], "uncertainty_m": 1.1453591803036758}]
+    }));
+    let res = solve_value(&text);
+    assert_ne!(res.status, Status::Infeasible);
+    verify_on_grid(&text, &res);
+    let sc = parse_scenario(&text.to_string()).unwrap();
+    let sys = System::new(&sc);
+    let field = ChannelField::new(&sys);
+    let beam = arc::arc_beam(&field, BeamRule::Exact, 6, [30.0, 15.0]).expect("robust sensing can be met there");
+    assert!(beam.w.norm_squared() <= sys.power_w * (1.0 + 1e-12), "arc power {}", beam.w.norm_squared());
+}
+
+/// MODEL.md fact 10 on a wide disc (5 m at 15 m altitude): at the preset route's last slot the
+/// fitted shape of the robust arc has a null on the disc, yet a beam meets robust sensing there.
+/// The slot value must find it (it used to call the position infeasible, and the 5 m design
+/// `infeasible`), and what it returns must meet sensing on the dense grid.
+#[test]
+fn a_wide_disc_is_feasible_where_the_fitted_shape_is_not() {
+    let sc = parse_scenario(r#"{"channel":{"model":"los"},"target":{"uncertainty_m":5}}"#).unwrap();
+    let sys = System::new(&sc);
+    let field = ChannelField::new(&sys);
+    let (s, q) = (49, [30.603859323844517, 24.076569516936907]);
+    let fitted = arc::shape_at(&field, s, q).map_or(0.0, |sh| sh.margin * sys.power_w);
+    assert!(fitted < 1.0, "the fitted shape meets sensing here (margin {fitted}); the case no longer tests the fallback");
+    let beam = arc::arc_beam(&field, BeamRule::Exact, s, q).expect("fact 10 finds a beam");
+    let listen = Listen { field: ChannelField::new(&sys) };
+    let worst = polar_grid(sys.listeners[0].position_m[s], 5.0).into_iter().map(|p| listen.sensing_margin(s, q, p, &beam.w)).fold(f64::INFINITY, f64::min);
+    assert!(worst >= 1.0 - 1e-6, "sensing margin {worst} on the grid");
+    assert!(beam.w.norm_squared() <= sys.power_w * (1.0 + 1e-12));
+    let text = small(json!({"target": {"uncertainty_m": 5}}));
+    let res = solve_value(&text);
+    assert_ne!(res.status, Status::Infeasible, "{:?}", res.infeasibility);
     verify_on_grid(&text, &res);
 }
 

@@ -26,6 +26,13 @@
 //! Gerchberg–Saxton passes (`θ ← arg` of the fitted gain). Everything is a function of the
 //! position alone, so finite differences of the value are meaningful.
 //!
+//! Where the fit cannot meet robust sensing at full power (a wide disc seen from afar: at r = 5 m
+//! on the LoS preset the fitted pattern had a null on the disc at the route's last slot while a
+//! beam with margin 1.4 exists), the shape is the part in `S` of the beam that fact 10's test
+//! finds: the exchange method on the relaxation that maximises the device gain under robust
+//! sensing ([`super::beam::robust_beam`] with [`Goal::DeviceGain`]). Its relaxation being
+//! infeasible proves the position infeasible; a certified beam proves it feasible.
+//!
 //! Every value returned is the beam's value against the worst point found by the dense search
 //! of [`super::disc`], never against the samples. The optimum of the semi-infinite problem can be
 //! higher; [`super::beam`] (exchange, relaxation, polish) looks for it at the final trajectory.
@@ -36,7 +43,16 @@ use crate::solver::beam::{ArcGeometry, ArcOptimum, BeamCoefficients};
 use crate::solver::joint::BeamRule;
 
 use super::disc::{DiscPoint, SlotListeners};
+use super::sdr::Goal;
+use crate::solver::conic::Budget;
 use nalgebra::DMatrix;
+
+/// Exchange rounds of fact 10's test where the fit falls short, and the seconds each
+/// relaxation may take (the slot value has no deadline of its own; this bounds it).
+const FEASIBILITY_ROUNDS: usize = 12;
+const FEASIBILITY_SECONDS: f64 = 1.0;
+/// Side of the cells of UAV positions that share one beam of fact 10's test, m.
+const FEASIBILITY_CELL_M: f64 = 0.5;
 
 /// Gerchberg–Saxton passes of the shape fit.
 const PHASE_PASSES: usize = 3;
@@ -95,6 +111,10 @@ struct FitPoint {
     magnitude: f64,
     weight: f64,
 }
+
+/// The device channel's residual outside the listener span below this fraction of its norm is
+/// rounding, not a direction.
+const RESIDUAL_TOLERANCE: f64 = 1e-12;
 
 /// Points on the boundary of a disc for the fit, spaced like the search's samples but coarser.
 pub fn boundary_points(view: &SlotListeners<'_, '_>, centre: Point2, r: f64, per_period: f64) -> Vec<Point2> {
@@ -244,6 +264,77 @@ pub fn shape_at(field: &ChannelField<'_>, s: usize, q: Point2) -> Option<Shape> 
     (margin > 0.0).then_some(Shape { shape, span, margin, worst_sensing, eve_per_tau, worst_eve, ut_points, eve_points })
 }
 
+/// The fitted shape, or where it cannot meet robust sensing at full power, the shape of fact
+/// 10's beam (module docs); `None` if neither meets it.
+pub fn sensing_shape(field: &ChannelField<'_>, s: usize, q: Point2) -> Option<(Shape, ShapeSource)> {
+    let fitted = shape_at(field, s, q);
+    if fitted.as_ref().is_some_and(|sh| sh.margin * field.sys.power_w >= 1.0) {
+        return fitted.map(|sh| (sh, ShapeSource::Fit));
+    }
+    let sh = fitted?;
+    // The beam of fact 10 at the centre of q's cell, carried to q (its part in q's span); only
+    // where that misses sensing, the test at q itself. Finite differences and nearby iterates
+    // share a cell, so a slot's relaxations are a few per cell, not one per evaluation.
+    let cell = |x: f64| (x / FEASIBILITY_CELL_M).floor();
+    let (cx, cy) = (cell(q[0]), cell(q[1]));
+    let centre = [(cx + 0.5) * FEASIBILITY_CELL_M, (cy + 0.5) * FEASIBILITY_CELL_M];
+    let feasibility_beam = |at: Point2| {
+        let budget = Budget::seconds(FEASIBILITY_SECONDS);
+        super::beam::robust_beam(field, Goal::DeviceGain, s, at, None, &[], FEASIBILITY_ROUNDS, &budget).ok().map(|b| b.w)
+    };
+    let carried = field.cell_beams.get_or_compute((s, cx as i64, cy as i64), || feasibility_beam(centre));
+    if let Some(shape) = carried.as_ref().and_then(|w| shape_in_span(field, s, q, &sh.span, w)) {
+        return Some((shape.into_shape(sh), ShapeSource::Feasibility));
+    }
+    let w = feasibility_beam(q)?;
+    Some((shape_in_span(field, s, q, &sh.span, &w)?.into_shape(sh), ShapeSource::Feasibility))
+}
+
+/// Where a shape came from, and so how far the span argument of the module docs holds for it.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum ShapeSource {
+    /// The fit: its disc's links are sampled densely enough that `v̂` leaks nothing.
+    Fit,
+    /// Fact 10's beam on a disc too wide for the fit: the sampled span misses directions of
+    /// unsampled points, so `v̂`'s leak is measured by the dense search of the whole beam.
+    Feasibility,
+}
+
+/// A shape from a beam that meets robust sensing: its part in the listener span, and what the
+/// dense search finds for it; `None` if it misses sensing at full power.
+struct SpanShape {
+    shape: CVec,
+    margin: f64,
+    worst_sensing: Point2,
+    eve_per_tau: f64,
+    worst_eve: DiscPoint,
+}
+
+impl SpanShape {
+    fn into_shape(self, mut sh: Shape) -> Shape {
+        sh.shape = self.shape;
+        sh.margin = self.margin;
+        sh.worst_sensing = self.worst_sensing;
+        sh.eve_per_tau = self.eve_per_tau;
+        sh.worst_eve = self.worst_eve;
+        sh
+    }
+}
+
+fn shape_in_span(field: &ChannelField<'_>, s: usize, q: Point2, span: &ListenerSpan, w: &CVec) -> Option<SpanShape> {
+    let inside = span.project(w);
+    let norm = inside.norm();
+    if norm <= 0.0 || !norm.is_finite() {
+        return None;
+    }
+    let shape = inside / C64::from(norm);
+    let view = SlotListeners::new(field, s, q);
+    let probe = view.probe(&shape);
+    let (worst_sensing, margin) = view.worst_sensing(&probe);
+    let (worst_eve, eve_per_tau) = view.worst_eve(&probe);
+    (margin * field.sys.power_w >= 1.0).then_some(SpanShape { shape, margin, worst_sensing, eve_per_tau, worst_eve })
+}
+
 /// The best worst-case sensing rate the fitted shape reaches at full power, bps/Hz (the
 /// diagnosis of an infeasible slot).
 pub fn best_sensing_rate(field: &ChannelField<'_>, s: usize, q: Point2) -> f64 {
@@ -252,15 +343,33 @@ pub fn best_sensing_rate(field: &ChannelField<'_>, s: usize, q: Point2) -> f64 {
 }
 
 /// The robust arc of slot `s` at `q` for `rule`; `None` where robust sensing cannot be met with
-/// the fitted shape at full power.
+/// the fitted shape at full power, nor with fact 10's beam.
 pub fn arc_beam(field: &ChannelField<'_>, rule: BeamRule, s: usize, q: Point2) -> Option<ArcBeam> {
+    let (shape, source) = sensing_shape(field, s, q)?;
+    arc_beam_from(field, rule, s, q, shape, source)
+}
+
+/// [`arc_beam`] with the fitted shape only (no relaxation: the diagnosis's scan of many
+/// positions).
+pub fn fitted_arc_beam(field: &ChannelField<'_>, rule: BeamRule, s: usize, q: Point2) -> Option<ArcBeam> {
+    arc_beam_from(field, rule, s, q, shape_at(field, s, q)?, ShapeSource::Fit)
+}
+
+fn arc_beam_from(field: &ChannelField<'_>, rule: BeamRule, s: usize, q: Point2, shape: Shape, source: ShapeSource) -> Option<ArcBeam> {
     let sys = field.sys;
     let view = SlotListeners::new(field, s, q);
     let ch = field.at(s, q);
-    let Shape { shape, span, margin, worst_sensing, eve_per_tau, worst_eve, .. } = shape_at(field, s, q)?;
+    let Shape { shape, span, margin, worst_sensing, eve_per_tau, worst_eve, .. } = shape;
     let tau_min = 1.0 / margin;
     let rho = shape.dotc(&ch.h_d);
-    let v = &ch.h_d - span.project(&ch.h_d);
+    // Twice: where h_d lies almost in the span, one pass leaves a residual whose rounding error
+    // is a sizeable part of it, and v̂ then overlaps the shape (measured: 1.25%, the beam 4.5e-4
+    // over the power budget). A residual at rounding level is no direction at all.
+    let once = &ch.h_d - span.project(&ch.h_d);
+    let mut v = &once - span.project(&once);
+    if v.norm() <= RESIDUAL_TOLERANCE * ch.h_d.norm() {
+        v.fill(C64::from(0.0));
+    }
     let nu = v.norm();
     let geo = ArcGeometry { eve_gain_max: 1.0, rho_abs: rho.norm(), nu };
     let coef = BeamCoefficients { a: ch.a, b: eve_per_tau, c: tau_min, power_w: sys.power_w };
@@ -278,10 +387,12 @@ pub fn arc_beam(field: &ChannelField<'_>, rule: BeamRule, s: usize, q: Point2) -
     };
     // What v̂ leaks through the span's dropped directions (below 1e-10 in amplitude) can still
     // shave a few ulps off the margin at the worst point: top τ up by exactly that.
+    let dense = source == ShapeSource::Feasibility;
+    let worst_of = |probe: &super::disc::Probe<'_>| if dense { view.worst_sensing(probe) } else { (worst_sensing, view.sensing_margin(probe, worst_sensing)) };
     let mut tau = tau;
     let mut w = build(tau);
     let mut probe = view.probe(&w);
-    let mut sensing = view.sensing_margin(&probe, worst_sensing);
+    let (mut worst_sensing, mut sensing) = worst_of(&probe);
     for _ in 0..3 {
         if sensing >= 1.0 {
             break;
@@ -289,12 +400,16 @@ pub fn arc_beam(field: &ChannelField<'_>, rule: BeamRule, s: usize, q: Point2) -
         tau = (tau / sensing * (1.0 + 1e-12)).min(sys.power_w);
         w = build(tau);
         probe = view.probe(&w);
-        sensing = view.sensing_margin(&probe, worst_sensing);
+        (worst_sensing, sensing) = worst_of(&probe);
     }
     if sensing < 1.0 - 1e-12 {
         return None;
     }
-    let eve = view.eve_snr(&probe, worst_eve.listener, worst_eve.p).max(eve_per_tau * tau);
+    let (worst_eve, eve) = if dense {
+        view.worst_eve(&probe)
+    } else {
+        (worst_eve, view.eve_snr(&probe, worst_eve.listener, worst_eve.p).max(eve_per_tau * tau))
+    };
     let device = ch.a * ch.h_d.dotc(&w).norm_sqr();
     let value = (device.ln_1p() - eve.ln_1p()) / std::f64::consts::LN_2;
     Some(ArcBeam { w, value_bps_hz: value, shape, tau_w: tau, worst_sensing, worst_eve })

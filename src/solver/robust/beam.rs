@@ -18,8 +18,8 @@ use super::disc::{DiscPoint, SlotListeners};
 use super::sdr::{FiniteProblem, Goal, Multipliers, RelaxationFailure};
 
 /// A beam whose worst sensing margin is below `1 − SENSING_SLACK` adds the worst point; a beam
-/// returned meets sensing to this (MODEL.md asks 1e-6). The relaxation is exact to about 1e-8.
-pub const SENSING_SLACK: f64 = 1e-7;
+/// returned meets sensing to this, and the relaxation's bound covers it.
+pub const SENSING_SLACK: f64 = super::sdr::CERTIFIED_SENSING_SLACK;
 /// A worst Eve SNR above the finite set's by more than this (relative) adds the worst point.
 /// It bounds only how far the exchange may stop from the semi-infinite optimum (about 1e-5 of
 /// the Eve rate); the value returned is always against the worst point itself.
@@ -191,7 +191,9 @@ pub fn robust_beam(
             steering_links: field.sys.model == crate::model::ChannelModel::Los,
         };
         relaxations += 1;
-        let relaxation = match problem.relax(goal, budget) {
+        // Witnesses of the relaxation's optimum: the incumbents and the best certified beam.
+        let witnesses: Vec<CVec> = incumbents.iter().cloned().chain(best.iter().map(|b| b.w.clone())).collect();
+        let mut relaxation = match problem.relax(goal, &witnesses, budget) {
             Ok(r) => r,
             Err(RelaxationFailure::Infeasible) => return Err(NoBeam::Infeasible),
             Err(RelaxationFailure::Failed(why)) => {
@@ -199,15 +201,6 @@ pub fn robust_beam(
                 break;
             }
         };
-        // Every round's relaxation bounds the semi-infinite optimum, but only up to the error of
-        // its span (links below RELAXATION_SPAN_TOLERANCE dropped), which differs from round to
-        // round: measured, a later round's bound was 5e-5 (relative) below an earlier one's with
-        // more points. The lowest decides when to stop; the highest is the bound reported, so no
-        // single round's truncation puts the bound below a beam.
-        if goal == Goal::Secrecy && !relaxation.reduced_accuracy {
-            bound = bound.min(relaxation.upper.log2());
-            reported_bound = reported_bound.max(relaxation.upper.log2());
-        }
         let seed = (s as u64) << 16 | round as u64;
         // The best certified beam so far starts the polish: it meets every point of the disc.
         let starts: Vec<CVec> = best.iter().map(|b| b.w.clone()).chain(incumbents.iter().cloned()).collect();
@@ -222,6 +215,22 @@ pub fn robust_beam(
         let (worst_eve, eve_snr) = peaks.iter().copied().max_by(|a, b| a.1.total_cmp(&b.1)).expect("never empty");
         let finite_eve = points.eves.iter().map(|d| view.eve_snr(&probe, d.listener, d.p)).fold(0.0, f64::max);
         let value = value_of(&w, eve_snr);
+        if margin >= 1.0 - SENSING_SLACK && goal == Goal::Secrecy && problem.beats(goal, &relaxation, &w) {
+            // The relaxation's own beam beats its bound: the solve was inexact (sdr.rs).
+            match problem.relax_again(goal, &w, budget) {
+                Ok(again) => relaxation = again,
+                Err(_) => relaxation.reduced_accuracy = true,
+            }
+        }
+        // Every round's relaxation bounds the semi-infinite optimum, but only up to the error of
+        // its span (links below RELAXATION_SPAN_TOLERANCE dropped), which differs from round to
+        // round: measured, a later round's bound was 5e-5 (relative) below an earlier one's with
+        // more points. The lowest decides when to stop; the highest is the bound reported, so no
+        // single round's truncation puts the bound below a beam.
+        if goal == Goal::Secrecy && !relaxation.reduced_accuracy {
+            bound = bound.min(relaxation.upper.log2());
+            reported_bound = reported_bound.max(relaxation.upper.log2());
+        }
         if margin >= 1.0 - SENSING_SLACK {
             if best.as_ref().is_none_or(|b| value > b.value_bps_hz) {
                 best = Some(RobustBeam {

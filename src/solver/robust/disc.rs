@@ -60,6 +60,11 @@ const MAX_SAMPLES: usize = 8192;
 const REFINE_RATIO: f64 = 0.8;
 /// Golden-section steps per refinement (the bracket shrinks by 0.618 each: 1e-13 of a sample gap).
 const GOLDEN_STEPS: usize = 64;
+/// Sub-samples of the gap either side of a sampled local minimum that the ratio test would skip.
+/// Bernstein bounds a peak's height from its samples, not a null's depth: a null between two
+/// samples can be arbitrarily deep. Measured on a 5 m disc: a sampled dip of margin > 2.2 hid a
+/// null of 0.0056 (the sampled best was 1.75).
+const NULL_SCREEN: usize = 8;
 
 /// `Σₙ e^{−jψn}·w_n = a(ψ)ᴴw` by a phasor recurrence, re-anchored every 32 terms.
 fn steer_dot(psi: f64, w: &[C64]) -> C64 {
@@ -302,7 +307,7 @@ fn extrema(f: impl Fn(f64) -> f64, lo: f64, hi: f64, n: usize, periodic: bool, s
         };
         let v = vs[i];
         let local = !better(vs[prev], v) && !better(vs[next], v);
-        if !local || !worth(v) {
+        if !local {
             continue;
         }
         let (a, b) = if periodic || (i > 0 && i + 1 < n) {
@@ -312,6 +317,12 @@ fn extrema(f: impl Fn(f64) -> f64, lo: f64, hi: f64, n: usize, periodic: bool, s
         } else {
             (ts[n - 1] - step, ts[n - 1])
         };
+        if !worth(v) {
+            let screened = sense == Sense::Min && (1..NULL_SCREEN * 2).any(|k| worth(f(a + (b - a) * k as f64 / (NULL_SCREEN * 2) as f64)));
+            if !screened {
+                continue;
+            }
+        }
         let (t, fv) = golden(&f, a, b, sense);
         // A refinement never reports worse than the sample it started from.
         out.push(if better(v, fv) { (ts[i], v) } else { (t, fv) });

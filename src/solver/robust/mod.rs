@@ -205,6 +205,7 @@ pub fn diagnose(field: &ChannelField<'_>, region: &super::region::FeasibleRegion
         let radius = region.sensing_radius_m[s].min(4.0 * sys.altitude_m + 4.0 * sys.listeners[0].radius_m);
         let mut feasible = false;
         let mut best: f64 = 0.0;
+        let mut best_q: Option<Point2> = None;
         let mut tried = false;
         for i in 0..=DIAGNOSIS_RINGS {
             let rho = radius * i as f64 / DIAGNOSIS_RINGS as f64;
@@ -216,15 +217,24 @@ pub fn diagnose(field: &ChannelField<'_>, region: &super::region::FeasibleRegion
                     continue;
                 }
                 tried = true;
-                if arc::arc_beam(field, super::joint::BeamRule::Exact, s, q).is_some() {
+                if arc::fitted_arc_beam(field, super::joint::BeamRule::Exact, s, q).is_some() {
                     feasible = true;
                     break;
                 }
-                best = best.max(arc::best_sensing_rate(field, s, q));
+                let rate = arc::best_sensing_rate(field, s, q);
+                if best_q.is_none() || rate > best {
+                    best = rate;
+                    best_q = Some(q);
+                }
             }
             if feasible {
                 break;
             }
+        }
+        // The scan uses the fitted shape alone (a relaxation per position would take minutes);
+        // fact 10's test decides at the scan's best position.
+        if !feasible && !control.out_of_time() {
+            feasible = best_q.is_some_and(|q| arc::arc_beam(field, super::joint::BeamRule::Exact, s, q).is_some());
         }
         if tried && !feasible {
             slots.push(s + 1);

@@ -45,6 +45,21 @@ use crate::solver::sca;
 /// function at the true thresholds exceeds the margined one by at most `m·Σ_j z_j·ζ ≤ m·Σ_j z_j`
 /// (weak duality, `ζ ≤ 1`), which is added to the bound.
 pub const SENSING_MARGIN: f64 = 1e-4;
+/// A certified beam meets every sensing link to `1 − CERTIFIED_SENSING_SLACK` (MODEL.md asks
+/// 1e-6; the relaxation is exact to about 1e-8). The bound covers every such beam.
+pub const CERTIFIED_SENSING_SLACK: f64 = 1e-7;
+/// A relaxation whose bound is below a witness's value by more than this (relative, on `2^R`
+/// or the device gain) was not solved to its optimum.
+const WITNESS_TOLERANCE: f64 = 1e-6;
+
+/// How the relaxation's matrix variable is scaled for the interior-point method.
+#[derive(Debug, Clone, Copy, PartialEq)]
+enum Scaling {
+    /// The listener directions by the power of the tightest sensing link ([`FiniteProblem::relax_with`]).
+    Listeners,
+    None,
+}
+
 /// Gap and feasibility tolerance of the second try when a relaxation stalls at Clarabel's 1e-8.
 const RETRY_TOLERANCE: f64 = 1e-6;
 /// `λ₂/λ₁` below which the relaxation counts as rank one (its eigenvector is then the optimum
@@ -333,21 +348,68 @@ impl FiniteProblem {
         }
     }
 
-    /// Solve the relaxation of the module docs.
-    pub fn relax(&self, goal: Goal, budget: &Budget) -> Result<Relaxation, RelaxationFailure> {
+    /// Solve the relaxation of the module docs. `witnesses` are beams known to meet the finite
+    /// set's sensing links (to [`CERTIFIED_SENSING_SLACK`]); a relaxation whose bound falls below
+    /// one of their values was not solved to its optimum, whatever Clarabel's status says.
+    pub fn relax(&self, goal: Goal, witnesses: &[CVec], budget: &Budget) -> Result<Relaxation, RelaxationFailure> {
         let red = self.reduce();
-        let n = red.basis.len();
-        if n == 0 {
+        if red.basis.is_empty() {
             return Err(RelaxationFailure::Failed("empty span"));
         }
+        let witness = witnesses
+            .iter()
+            .filter(|w| self.feasible(w, CERTIFIED_SENSING_SLACK))
+            .map(|w| self.value(goal, w))
+            .fold(f64::NEG_INFINITY, f64::max);
+        let scaled = self.relax_with(&red, goal, Scaling::Listeners, budget)?;
+        if scaled.upper >= witness * (1.0 - WITNESS_TOLERANCE) {
+            return Ok(scaled);
+        }
+        self.relax_unscaled_checked(&red, goal, witness, budget)
+    }
+
+    /// The relaxation solved again without scaling, for when a beam found from `relaxation`
+    /// beats its bound (the same inexact solve as in [`FiniteProblem::relax`], found after the
+    /// fact): its bound, checked against `witness` in turn.
+    pub fn relax_again(&self, goal: Goal, witness: &CVec, budget: &Budget) -> Result<Relaxation, RelaxationFailure> {
+        let value = if self.feasible(witness, CERTIFIED_SENSING_SLACK) { self.value(goal, witness) } else { f64::NEG_INFINITY };
+        self.relax_unscaled_checked(&self.reduce(), goal, value, budget)
+    }
+
+    /// `true` if `w`'s value on the finite set exceeds the relaxation's bound (beyond the
+    /// solver's accuracy).
+    pub fn beats(&self, goal: Goal, relaxation: &Relaxation, w: &CVec) -> bool {
+        self.feasible(w, CERTIFIED_SENSING_SLACK) && self.value(goal, w) > relaxation.upper * (1.0 + WITNESS_TOLERANCE)
+    }
+
+    fn relax_unscaled_checked(&self, red: &Reduced, goal: Goal, witness: f64, budget: &Budget) -> Result<Relaxation, RelaxationFailure> {
+        // Measured (LoS, a 1.6 m target disc and a passive eavesdropper of 1.1 m near the route):
+        // the listener span filled 13 of 14 dimensions and held nearly all of a certified beam's
+        // power, so X̃ = X/σ² reached 5e4; Clarabel reported `Solved` at 2^5.71 beside a feasible
+        // beam of 2^5.85. Unscaled it solved in 21 iterations instead of 54, above the beam.
+        let plain = self.relax_with(red, goal, Scaling::None, budget)?;
+        if plain.upper >= witness * (1.0 - WITNESS_TOLERANCE) {
+            Ok(plain)
+        } else {
+            Ok(Relaxation { reduced_accuracy: true, ..plain })
+        }
+    }
+
+    fn relax_with(&self, red: &Reduced, goal: Goal, scaling: Scaling, budget: &Budget) -> Result<Relaxation, RelaxationFailure> {
+        let n = red.basis.len();
         let p = self.power_w;
-        // X = D X̃ D with D = diag(σ on the listener directions, 1 elsewhere), σ² the power the
-        // tightest sensing link needs: at the optimum the listener part of X is of that order
-        // (~1e-5 of tr X on the preset), far below what an interior-point method resolves next to
-        // the device part. In X̃ every entry is of order one; the constraints are the same, so
-        // the multipliers are too.
+        // Scaling::Listeners: X = D X̃ D with D = diag(σ on the listener directions, 1
+        // elsewhere), σ² the power the tightest sensing link needs: at the optimum the listener
+        // part of X is usually of that order (~1e-5 of tr X on the preset), far below what an
+        // interior-point method resolves next to the device part. In X̃ every entry is then of
+        // order one; the constraints are the same, so the multipliers are too. Where the optimum
+        // puts its power in the listener span instead, X̃ is huge and the solve inexact
+        // ([`FiniteProblem::relax`] detects it and retries unscaled).
         let sigma = red.sensing.iter().enumerate().map(|(j, (_, norm))| self.sensing[j].1 / (p * norm * norm)).fold(f64::INFINITY, f64::min);
-        let sigma = if sigma.is_finite() && sigma > 0.0 { sigma.min(1.0).sqrt() } else { 1.0 };
+        let sigma = match scaling {
+            Scaling::Listeners if sigma.is_finite() && sigma > 0.0 => sigma.min(1.0).sqrt(),
+            _ => 1.0,
+        };
         let d: Vec<f64> = (0..n).map(|i| if i < red.listeners { sigma } else { 1.0 }).collect();
         let scaled = |c: &CVec| CVec::from_iterator(n, c.iter().zip(&d).map(|(z, di)| *z * *di));
         let x = PsdBlock::new(0, n, red.real);
@@ -420,7 +482,11 @@ impl FiniteProblem {
         // the maximum from above; the primal value is a feasible point's, the smaller of the two.
         let primal = -sol.objective;
         let dual = -sol.dual_objective;
-        let margin_slack: f64 = (0..red.sensing.len()).map(|j| sol.z[first_sensing_row + j].max(0.0)).sum::<f64>() * SENSING_MARGIN;
+        // The sensing rows ask `1 + SENSING_MARGIN`; the bound is for beams that meet sensing to
+        // `1 − CERTIFIED_SENSING_SLACK` (every certified beam). Raising an Eve multiplier by the
+        // difference keeps the dual point feasible for that looser problem and raises its value
+        // by exactly Σ z_j·(SENSING_MARGIN + CERTIFIED_SENSING_SLACK).
+        let margin_slack: f64 = (0..red.sensing.len()).map(|j| sol.z[first_sensing_row + j].max(0.0)).sum::<f64>() * (SENSING_MARGIN + CERTIFIED_SENSING_SLACK);
         let scaled_upper = (if dual.is_finite() { dual.max(primal) } else { primal }) + margin_slack;
         let upper = if secrecy { scaled_upper / objective_scale } else { scaled_upper * self.a * p * red.device.1 * red.device.1 };
         let eig = SymmetricEigen::new(xm.clone());
@@ -636,7 +702,7 @@ mod tests {
         let (a, b, c, p) = (80.0, 30.0, 0.05, 1.0);
         let fp = FiniteProblem { h_d: h_d.clone(), a, eves: vec![(h_e.clone(), b)], sensing: vec![(h_e.clone(), c)], power_w: p, span_tolerance: 1e-12, extra_directions: Vec::new(), steering_links: false };
         let budget = Budget::seconds(10.0);
-        let r = fp.relax(Goal::Secrecy, &budget).expect("solves");
+        let r = fp.relax(Goal::Secrecy, &[], &budget).expect("solves");
         let w = fp.beam_from(Goal::Secrecy, &r, &[], 1, &budget).expect("feasible");
         let (_, exact) = crate::solver::beam::exact_beam(&h_d, &h_e, &crate::solver::beam::BeamCoefficients { a, b, c, power_w: p }).unwrap();
         let got = fp.value(Goal::Secrecy, &w).log2();
