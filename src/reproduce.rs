@@ -244,6 +244,10 @@ fn devices_section(progress: &dyn Progress, md: &mut String, write: &dyn Fn(&str
 const FRAGILITY_ERRORS_M: [f64; 8] = [0.0, 0.25, 0.5, 1.0, 2.0, 3.0, 4.0, 5.0];
 /// Disc radii of the robust designs, m.
 const ROBUST_RADII_M: [f64; 5] = [0.25, 0.5, 1.0, 2.0, 5.0];
+/// The robust designs' deadline, s: far above their solve times (r = 5 m converged in 21 s on an
+/// idle 2-core machine, and ran into the default 60 s under the load of two builds), so the
+/// document does not depend on the machine's load.
+const ROBUST_TIME_LIMIT_S: f64 = 600.0;
 /// Random true positions per radius.
 const TRUE_POSITIONS: usize = 400;
 
@@ -329,7 +333,7 @@ LoS preset (the target at [{}, {}], its estimate). **(a) The nominal design is f
     let mut guaranteed = Vec::new();
     let mut robust_p5 = Vec::new();
     for r in ROBUST_RADII_M {
-        let (sc, res) = solve_one(progress, json!({"channel": {"model": "los"}, "target": {"uncertainty_m": r}}))?;
+        let (sc, res) = solve_one(progress, json!({"channel": {"model": "los"}, "target": {"uncertainty_m": r}, "solver": {"time_limit_s": ROBUST_TIME_LIMIT_S}}))?;
         let mut values = Vec::with_capacity(TRUE_POSITIONS);
         let mut outage = 0.0;
         for _ in 0..TRUE_POSITIONS {
@@ -375,7 +379,7 @@ LoS preset (the target at [{}, {}], its estimate). **(a) The nominal design is f
     md.push_str("
 ![fragility](figures/robust_fragility.svg)
 ");
-    let eve_case = json!({"channel": {"model": "los"}, "target": {"uncertainty_m": 1.0}, "eavesdroppers": [{"position_m": [45, 10], "uncertainty_m": 2.0}]});
+    let eve_case = json!({"channel": {"model": "los"}, "target": {"uncertainty_m": 1.0}, "eavesdroppers": [{"position_m": [45, 10], "uncertainty_m": 2.0}], "solver": {"time_limit_s": ROBUST_TIME_LIMIT_S}});
     let (sc, res) = solve_one(progress, eve_case.clone())?;
     let by_eve = res.metrics.per_slot.worst_eve.as_ref().map_or(0, |w| w.iter().filter(|w| w.eve == 1).count());
     let mut values = Vec::with_capacity(TRUE_POSITIONS);
