@@ -381,6 +381,203 @@ async fn dashboard_multi_device() {
     b.quit().await;
 }
 
+/// Set the slot slider to slot `s` (0-based) and wait for the map to show it.
+async fn select_slot(b: &Browser, s: usize) {
+    b.js(
+        "const el = document.querySelector('#slot-slider'); el.value = String(arguments[0]); el.dispatchEvent(new Event('input'))",
+        json!([s + 1]),
+    )
+    .await;
+    b.wait_for(&format!("document.querySelector('#slot-value').textContent === '{}'", s + 1), 5 * SEC, "the slot").await;
+}
+
+/// Robust design (MODEL.md §9, issue 15): the map draws the target's and the eavesdropper's
+/// uncertainty discs and the worst point of the slot under the slider, the summary shows the
+/// robust objective beside the nominal one; a non-robust result afterwards shows none of it.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn dashboard_robust() {
+    let server = start_server(config()).await;
+    let base = server.url();
+    let b = Browser::launch(1400, 900).await;
+    b.goto(&format!("{base}/")).await;
+    b.wait_for("document.querySelector('#validate-status').textContent.startsWith('valid:')", 20 * SEC, "the preset to load").await;
+    let scenario = json!({"channel": {"model": "los"}, "time": {"slots": 12, "slot_duration_s": 2.5},
+                          "target": {"uncertainty_m": 1.0},
+                          "eavesdroppers": [{"position_m": [45, 10], "uncertainty_m": 2.0}]});
+    set_scenario(&b, &scenario).await;
+    b.click("#btn-submit").await;
+    let id = job_id(&b).await;
+    b.wait_for(
+        "document.querySelector('#job-state').dataset.state === 'succeeded' && !document.querySelector('#job-result').hidden",
+        90 * SEC,
+        "the robust result",
+    )
+    .await;
+    let rec: Value = reqwest::get(format!("{base}/v1/jobs/{id}")).await.unwrap().json().await.unwrap();
+    let result = &rec["result"];
+    let f = |v: &Value| v.as_f64().unwrap_or_else(|| panic!("not a number: {v}"));
+    let sc = &rec["scenario"];
+    // Disc centres (m) and radii (m) by Eve index: 0 the target, 1 the eavesdropper.
+    let centres = [&sc["target"]["position_m"], &sc["eavesdroppers"][0]["position_m"]].map(|p| [f(&p[0]), f(&p[1])]);
+    assert_eq!(centres[1], [45.0, 10.0]);
+    let radii_m = [1.0, 2.0];
+
+    // One disc per listener with a radius, each around its estimate, to the map's scale.
+    let discs = b
+        .js(
+            "return Array.from(document.querySelectorAll('#map-svg .uncertainty-disc')).map(c => ({eve: Number(c.dataset.eve), \
+             cx: Number(c.getAttribute('cx')), cy: Number(c.getAttribute('cy')), r: Number(c.getAttribute('r'))}))",
+            json!([]),
+        )
+        .await;
+    let discs = discs.as_array().unwrap();
+    assert_eq!(discs.len(), 2, "the target's disc and the eavesdropper's: {discs:?}");
+    assert_eq!(discs.iter().map(|d| d["eve"].clone()).collect::<Vec<_>>(), vec![json!(0), json!(1)]);
+    let px_per_m = f(&discs[0]["r"]) / radii_m[0];
+    assert!(px_per_m > 1.0, "{discs:?}");
+    assert!((f(&discs[1]["r"]) / radii_m[1] - px_per_m).abs() < 1e-9 * px_per_m, "both discs to one scale: {discs:?}");
+    // The map is to scale with equal aspect: the centres' offset in px is their offset in m.
+    let (dx_px, dy_px) = (f(&discs[1]["cx"]) - f(&discs[0]["cx"]), f(&discs[1]["cy"]) - f(&discs[0]["cy"]));
+    assert!((dx_px / px_per_m - (centres[1][0] - centres[0][0])).abs() < 1e-6, "{discs:?}");
+    assert!((-dy_px / px_per_m - (centres[1][1] - centres[0][1])).abs() < 1e-6, "{discs:?}");
+    assert_eq!(b.js("return document.querySelectorAll('#map-svg path.eavesdropper').length", json!([])).await, json!(1));
+    let labels = b.js("return Array.from(document.querySelectorAll('#map-svg text')).map(t => t.textContent)", json!([])).await;
+    assert!(labels.as_array().unwrap().contains(&json!("eavesdropper 1")), "{labels}");
+
+    // The worst point follows the slider: two slots whose worst Eve differs (the listener if
+    // possible, else the point).
+    let worst = result["metrics"]["per_slot"]["worst_eve"].as_array().unwrap().clone();
+    assert_eq!(worst.len(), 12);
+    let pos = |s: usize| [f(&worst[s]["position_m"][0]), f(&worst[s]["position_m"][1])];
+    let differ_eve = (1..worst.len()).find(|&s| worst[s]["eve"] != worst[0]["eve"]);
+    let differ_pos = (1..worst.len()).find(|&s| (pos(s)[0] - pos(0)[0]).hypot(pos(s)[1] - pos(0)[1]) > 0.1);
+    let other = differ_eve.or(differ_pos).expect("no two slots with different worst points");
+    let mut seen = Vec::new();
+    for s in [0, other] {
+        select_slot(&b, s).await;
+        let m = b
+            .js(
+                "const g = document.querySelector('#worst-eve'); if (!g) return null; \
+                 const p = g.querySelector('.worst-point'), ray = g.querySelector('.worst-ray'), q = document.querySelector('#slot-marker'); \
+                 return {eve: g.dataset.eve, slot: g.dataset.slot, hidden: g.getAttribute('visibility'), \
+                   cx: Number(p.getAttribute('cx')), cy: Number(p.getAttribute('cy')), \
+                   ray: [ray.getAttribute('x1'), ray.getAttribute('y1'), ray.getAttribute('x2'), ray.getAttribute('y2')].map(Number), \
+                   uav: [q.getAttribute('cx'), q.getAttribute('cy')].map(Number), text: document.querySelector('#slot-robust').textContent}",
+                json!([]),
+            )
+            .await;
+        assert!(m.is_object(), "no worst-point marker in slot {}", s + 1);
+        assert_eq!(m["slot"], json!((s + 1).to_string()));
+        assert_eq!(m["hidden"], Value::Null, "slot {}: {m}", s + 1);
+        let eve = worst[s]["eve"].as_u64().unwrap() as usize;
+        assert_eq!(m["eve"], json!(eve.to_string()), "slot {}: {m}", s + 1);
+        // The marker sits at worst_eve.position_m, read off its listener's disc.
+        let d = &discs[eve];
+        let at = [(f(&m["cx"]) - f(&d["cx"])) / px_per_m + centres[eve][0], -(f(&m["cy"]) - f(&d["cy"])) / px_per_m + centres[eve][1]];
+        let want = pos(s);
+        assert!((at[0] - want[0]).abs() < 1e-6 && (at[1] - want[1]).abs() < 1e-6, "slot {}: marker at {at:?}, worst point {want:?}", s + 1);
+        // Its ray starts at the UAV of the slot and ends at the marker.
+        let ray: Vec<f64> = m["ray"].as_array().unwrap().iter().map(f).collect();
+        assert_eq!(&ray[..2], &[f(&m["uav"][0]), f(&m["uav"][1])], "slot {}: {m}", s + 1);
+        assert_eq!(&ray[2..], &[f(&m["cx"]), f(&m["cy"])], "slot {}: {m}", s + 1);
+        // The slot line: who, where, the nominal secrecy and the SDR bound of the slot.
+        let text = m["text"].as_str().unwrap();
+        let who = if eve == 0 { "target/Eve".to_string() } else { format!("eavesdropper {eve}") };
+        assert!(text.contains(&format!("worst Eve: {who} at ({:.2}, {:.2}) m", want[0], want[1])), "slot {}: {text}", s + 1);
+        let nominal = f(&result["metrics"]["nominal"]["per_slot"]["secrecy_rate_bps_hz"][s]);
+        assert!(text.contains(&format!("nominal secrecy {nominal:.3} bps/Hz")), "slot {}: {text}", s + 1);
+        let bound = match &result["beam_bounds_bps_hz"][s] {
+            Value::Null => "slot bound (SDR) not certified".to_string(),
+            v => format!("slot bound (SDR) {:.3} bps/Hz", f(v)),
+        };
+        assert!(text.contains(&bound), "slot {}: {text} lacks {bound}", s + 1);
+        seen.push((m["eve"].clone(), f(&m["cx"]), f(&m["cy"])));
+    }
+    assert_ne!(seen[0], seen[1], "the worst-point marker follows the slider");
+
+    // Robust beside nominal: the summary shows both objectives as the result has them.
+    let robust_obj = f(&result["metrics"]["objective_bps_hz"]);
+    let nominal_obj = f(&result["metrics"]["nominal"]["objective_bps_hz"]);
+    let shown_robust = b.text("#result-summary [data-key='robust objective (worst case)']").await;
+    let shown_nominal = b.text("#result-summary [data-key='nominal objective (at the estimates)']").await;
+    assert_eq!(shown_robust, format!("{robust_obj:.4} bps/Hz"));
+    assert_eq!(shown_nominal, format!("{nominal_obj:.4} bps/Hz"));
+    assert_ne!(shown_robust, shown_nominal, "robustness costs something on this scenario");
+    assert_eq!(
+        b.text("#result-summary [data-key='cost of robustness']").await,
+        format!("{:.4} bps/Hz", nominal_obj - robust_obj)
+    );
+    assert_eq!(
+        b.text("#result-summary [data-key='exchange points']").await,
+        result["robust"]["exchange_points"].as_u64().unwrap().to_string()
+    );
+    assert_eq!(b.text("#result-summary [data-key='target uncertainty']").await, "1.00 m");
+    assert_eq!(b.text("#result-summary [data-key='eavesdroppers']").await, "1");
+    // Each worst-case figure is followed by the same figure at the estimates.
+    let keys = b.js("return Array.from(document.querySelectorAll('#result-summary .v')).map(v => v.dataset.key)", json!([])).await;
+    assert_eq!(
+        keys,
+        json!(["status", "algorithm", "robust objective (worst case)", "nominal objective (at the estimates)", "cost of robustness",
+               "avg secrecy rate (worst case)", "avg secrecy rate (nominal)", "min sensing rate (worst case)", "min sensing rate (nominal)",
+               "hover upper bound", "gap to bound", "iterations", "solve time", "target uncertainty", "eavesdroppers", "exchange points"])
+    );
+    for (key, value, digits) in [
+        ("avg secrecy rate (worst case)", &result["metrics"]["avg_secrecy_rate_bps_hz"], 4),
+        ("avg secrecy rate (nominal)", &result["metrics"]["nominal"]["avg_secrecy_rate_bps_hz"], 4),
+        ("min sensing rate (worst case)", &result["metrics"]["min_sensing_rate_bps_hz"], 3),
+        ("min sensing rate (nominal)", &result["metrics"]["nominal"]["min_sensing_rate_bps_hz"], 3),
+    ] {
+        assert_eq!(b.text(&format!("#result-summary [data-key='{key}']")).await, format!("{:.digits$} bps/Hz", f(value)), "{key}");
+    }
+    // The per-slot chart carries the nominal secrecy beside the worst case, one point per slot.
+    let nominal_path = b
+        .js("const p = document.querySelector(\"#chart-rates path.series[data-series='secrecy rate (nominal)']\"); return p && p.getAttribute('d')", json!([]))
+        .await;
+    assert_eq!(nominal_path.as_str().expect("a nominal secrecy series").matches(['M', 'L']).count(), 12);
+    let worst_path = b
+        .js("const p = document.querySelector(\"#chart-rates path.series[data-series='secrecy rate (worst)']\"); return p && p.getAttribute('d')", json!([]))
+        .await;
+    assert_ne!(worst_path, nominal_path);
+    assert!(b.text("#beam-caption").await.contains("eavesdropper 1 at "));
+    b.js("document.querySelector('#job-result').scrollIntoView()", json!([])).await;
+    shot(&b, "robust").await;
+    assert_clean(&b, "the robust result", &[]).await;
+
+    // A non-robust result in the same page: no disc, no worst point, no robust numbers.
+    set_scenario(&b, &json!({"channel": {"model": "los"}, "time": {"slots": 10}, "solver": {"upper_bound": false}})).await;
+    b.click("#btn-submit").await;
+    let plain = job_id(&b).await;
+    assert_ne!(plain, id);
+    b.wait_for(
+        "document.querySelector('#job-state').dataset.state === 'succeeded' && !document.querySelector('#job-result').hidden",
+        60 * SEC,
+        "the non-robust result",
+    )
+    .await;
+    let left = b
+        .js(
+            "return {discs: document.querySelectorAll('#map-svg .uncertainty-disc').length, worst: !!document.querySelector('#worst-eve'), \
+             crosses: document.querySelectorAll('#map-svg path.eavesdropper').length, slotRobust: document.querySelector('#slot-robust').hidden, \
+             keys: Array.from(document.querySelectorAll('#result-summary .v')).map(v => v.dataset.key), \
+             series: Array.from(document.querySelectorAll('#chart-rates path.series')).map(p => p.dataset.series), \
+             points: document.querySelectorAll('#map-svg .traj-points circle').length}",
+            json!([]),
+        )
+        .await;
+    assert_eq!(left["points"], json!(10), "the new result is drawn: {left}");
+    assert_eq!(left["discs"], json!(0), "{left}");
+    assert_eq!(left["worst"], json!(false), "{left}");
+    assert_eq!(left["crosses"], json!(0), "{left}");
+    assert_eq!(left["slotRobust"], json!(true), "{left}");
+    assert_eq!(
+        left["keys"],
+        json!(["status", "algorithm", "avg secrecy rate", "min sensing rate", "hover upper bound", "gap to bound", "iterations", "solve time"]),
+    );
+    assert_eq!(left["series"], json!(["secrecy rate", "device rate", "Eve rate", "sensing rate"]));
+    assert_clean(&b, "the non-robust result", &[]).await;
+    b.quit().await;
+}
+
 /// 6. With `--api-key`: the page asks for the key once, a wrong key shows the 401 detail, the
 /// right one is kept for the tab's session and sent as a bearer token.
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]

@@ -485,6 +485,18 @@ function devicesOf(sc) {
   return sc.device ? [sc.device] : [];
 }
 
+const EAVESDROPPER_COLOR = '#882255'; // in no palette slot: never a device's or the target's colour
+
+/**
+ * The listeners a robust result holds against (MODEL.md §9), by Eve index: 0 is the target,
+ * j + 1 is eavesdroppers[j]; `radius_m` is its uncertainty disc (0: a point).
+ */
+function evesOf(sc) {
+  const eves = [{ eve: 0, node: sc.target, radius_m: sc.target.uncertainty_m || 0, color: '#D55E00', label: 'target/Eve' }];
+  (sc.eavesdroppers || []).forEach((n, j) => eves.push({ eve: j + 1, node: n, radius_m: n.uncertainty_m || 0, color: EAVESDROPPER_COLOR, label: `eavesdropper ${j + 1}` }));
+  return eves;
+}
+
 let current = null; // {record, slot}
 
 function renderResult(rec) {
@@ -494,16 +506,18 @@ function renderResult(rec) {
   $('#job-result').hidden = false;
   const S = r.trajectory_m.length;
   const gamma = sc.sensing.min_rate_bps_hz;
+  const worst = r.robust ? ' (worst case)' : '';
   const items = [
     ['status', r.status], ['algorithm', `${r.algorithm}${r.algorithm === 'ao' ? ` (${r.beamforming})` : ''}`],
-    [Array.isArray(r.schedule) ? 'sum of device rates' : 'avg secrecy rate', `${fmt(r.metrics.avg_secrecy_rate_bps_hz, 4)} bps/Hz`],
-    ['min sensing rate', `${fmt(r.metrics.min_sensing_rate_bps_hz, 3)} bps/Hz`],
+    [`${Array.isArray(r.schedule) ? 'sum of device rates' : 'avg secrecy rate'}${worst}`, `${fmt(r.metrics.avg_secrecy_rate_bps_hz, 4)} bps/Hz`],
+    [`min sensing rate${worst}`, `${fmt(r.metrics.min_sensing_rate_bps_hz, 3)} bps/Hz`],
     [Array.isArray(r.schedule) ? 'upper bound (fact 8)' : 'hover upper bound', r.upper_bound_bps_hz !== undefined ? `${fmt(r.upper_bound_bps_hz, 4)} bps/Hz` : 'not computed'],
     ['gap to bound', r.gap_bps_hz !== undefined ? `${fmt(r.gap_bps_hz, 4)} bps/Hz` : '–'],
     ['iterations', String(r.iterations)], ['solve time', fmtMs(r.solve_ms)],
   ];
   // Several devices: the objective (max–min or weighted sum) differs from the summed rate.
   if (Array.isArray(r.schedule)) items.splice(2, 0, [`objective (${r.objective || 'max_min'})`, `${fmt(r.metrics.objective_bps_hz, 4)} bps/Hz`]);
+  if (r.robust) robustItems(r, items);
   const sum = $('#result-summary');
   sum.replaceChildren(...items.map(([k, v]) => {
     const d = document.createElement('div');
@@ -529,6 +543,30 @@ function renderResult(rec) {
   $('#dl-traj-svg').hidden = Boolean(getKey()); // a plain link cannot send the bearer key
 }
 
+/**
+ * Adds a robust result's entries to the summary (MODEL.md §9): its metrics are the worst case
+ * over every disc and eavesdropper; `metrics.nominal` is the same design judged at the
+ * estimates alone, shown after each worst-case entry.
+ */
+function robustItems(r, items) {
+  const rob = r.metrics, nom = r.metrics.nominal || {};
+  const cost = nom.objective_bps_hz - rob.objective_bps_hz;
+  items.splice(2, 0,
+    ['robust objective (worst case)', `${fmt(rob.objective_bps_hz, 4)} bps/Hz`],
+    ['nominal objective (at the estimates)', `${fmt(nom.objective_bps_hz, 4)} bps/Hz`],
+    ['cost of robustness', Number.isFinite(cost) ? `${fmt(cost, 4)} bps/Hz` : '–']);
+  const avg = `${fmt(nom.avg_secrecy_rate_bps_hz, 4)} bps/Hz`;
+  const nominalOf = { 'avg secrecy rate (worst case)': avg, 'sum of device rates (worst case)': avg, 'min sensing rate (worst case)': `${fmt(nom.min_sensing_rate_bps_hz, 3)} bps/Hz` };
+  for (const [key, value] of Object.entries(nominalOf)) {
+    const i = items.findIndex(([k]) => k === key);
+    if (i >= 0) items.splice(i + 1, 0, [key.replace('(worst case)', '(nominal)'), value]);
+  }
+  items.push(
+    ['target uncertainty', `${fmt(r.robust.target_uncertainty_m, 2)} m`],
+    ['eavesdroppers', String(r.robust.eavesdroppers)],
+    ['exchange points', String(r.robust.exchange_points)]);
+}
+
 function renderMap() {
   const { rec } = current;
   const r = rec.result, sc = rec.scenario;
@@ -539,6 +577,11 @@ function renderMap() {
   const pts = [...r.trajectory_m, sc.uav.start_m, sc.uav.end_m];
   devs.forEach((d) => { for (let s = 0; s < S; s++) { const p = nodeAt(d, s); if (p) pts.push(p); if (!d.track_m) break; } });
   if (sc.target.track_m) pts.push(...sc.target.track_m); else if (tgt) pts.push(tgt);
+  const eves = r.robust ? evesOf(sc) : [];
+  for (const e of eves) { // every disc whole: its centre's every slot, widened by the radius
+    const centres = e.node.track_m || [e.node.position_m];
+    for (const c of centres) for (const [dx, dy] of [[-1, -1], [1, 1]]) pts.push([c[0] + dx * e.radius_m, c[1] + dy * e.radius_m]);
+  }
   let [x0, x1] = extent(pts.map((p) => p[0]), { pad: 0.08 });
   let [y0, y1] = extent(pts.map((p) => p[1]), { pad: 0.08 });
   const span = Math.max(x1 - x0, y1 - y0);
@@ -549,7 +592,7 @@ function renderMap() {
   const box = $('#chart-map');
   box._redraw = () => { renderMap(); if (current) selectSlot(current.slot); };
   const W = Math.max(300, Math.round(box.clientWidth || 560)), H = Math.round(Math.min(W * 0.95, 560));
-  const m = { l: 56, r: 16, t: 50, b: 48 };
+  const m = { l: 56, r: 16, t: r.robust ? 88 : 50, b: 48 }; // robust: two more legend lines
   const pw = W - m.l - m.r, ph = H - m.t - m.b;
   const k = Math.min(pw / (x1 - x0), ph / (y1 - y0)); // equal aspect
   const cx = (x0 + x1) / 2, cy = (y0 + y1) / 2;
@@ -597,6 +640,7 @@ function renderMap() {
     if (shape === 'square') g.append(el('rect', { x: x - 6, y: y - 6, width: 12, height: 12, fill: color }));
     else if (shape === 'diamond') g.append(el('path', { d: `M${x},${y - 8}L${x + 8},${y}L${x},${y + 8}L${x - 8},${y}Z`, fill: color }));
     else if (shape === 'triangle') g.append(el('path', { d: `M${x},${y - 8}L${x + 7},${y + 6}L${x - 7},${y + 6}Z`, fill: color }));
+    else if (shape === 'cross') g.append(el('path', { d: `M${x - 6},${y - 6}L${x + 6},${y + 6}M${x - 6},${y + 6}L${x + 6},${y - 6}`, stroke: color, 'stroke-width': 3, class: 'eavesdropper' }));
     else g.append(el('circle', { cx: x, cy: y, r: 6, fill: 'none', stroke: color, 'stroke-width': 3 }));
     const right = x > m.l + pw - 80;
     g.append(el('text', { x: right ? x - 9 : x + 9, y: y - 9, 'font-size': 12, fill: color, 'font-weight': 600, 'text-anchor': right ? 'end' : 'start' }, label));
@@ -609,8 +653,31 @@ function renderMap() {
   });
   if (sc.target.track_m) g.append(el('polyline', { points: sc.target.track_m.map((p) => `${sx(p[0])},${sy(p[1])}`).join(' '), fill: 'none', stroke: '#D55E00', 'stroke-dasharray': '2 3' }));
   mark(tgt, 'diamond', '#D55E00', 'target/Eve');
+  // Robust: each listener's uncertainty disc (moved by selectSlot where the node has a track),
+  // the eavesdroppers as crosses, and the worst point of the slot under the slider.
+  const discs = [];
+  for (const e of eves) {
+    if (e.eve > 0) {
+      if (e.node.track_m) g.append(el('polyline', { points: e.node.track_m.map((p) => `${sx(p[0])},${sy(p[1])}`).join(' '), fill: 'none', stroke: e.color, 'stroke-dasharray': '2 3' }));
+      mark(nodeAt(e.node, 0), 'cross', e.color, e.label);
+    }
+    if (e.radius_m > 0) {
+      const c = nodeAt(e.node, 0);
+      const disc = el('circle', { cx: sx(c[0]), cy: sy(c[1]), r: e.radius_m * k, fill: e.color, 'fill-opacity': 0.16, stroke: e.color, 'stroke-width': 1.5, class: 'uncertainty-disc', 'data-eve': e.eve });
+      disc.append(el('title', {}, `${e.label}: uncertainty disc, r = ${fmt(e.radius_m, 2)} m`));
+      g.append(disc);
+      discs.push({ disc, node: e.node });
+    }
+  }
   const marker = el('circle', { id: 'slot-marker', r: 9, fill: 'none', stroke: '#CC0000', 'stroke-width': 2.5 });
   g.append(marker);
+  if (r.robust) {
+    const worst = el('g', { id: 'worst-eve' });
+    worst.append(el('line', { class: 'worst-ray', stroke: '#CC0000', 'stroke-width': 1.2, 'stroke-dasharray': '4 3' }));
+    worst.append(el('circle', { class: 'worst-point', r: 4.5, fill: '#CC0000', stroke: '#fff', 'stroke-width': 1.2 }));
+    worst.append(el('title'));
+    g.append(worst);
+  }
   svg.append(g);
   // Legend + colour bar above the plot.
   const lg = el('g', { 'font-size': 12 });
@@ -626,18 +693,37 @@ function renderMap() {
   lg.append(el('text', { x: m.l + 354, y: 16 }, fmt(s1, 2)));
   lg.append(el('circle', { cx: m.l + 6, cy: 32, r: 6, fill: '#D55E00', 'fill-opacity': 0.15, stroke: '#D55E00', 'stroke-dasharray': '3 2' }));
   lg.append(el('text', { x: m.l + 16, y: 36 }, Number.isFinite(radius) ? `sensing-reachable disc around the target (full power), r = ${fmt(radius, 0)} m` : 'no sensing demand'));
+  if (r.robust) {
+    const n = eves.length - 1;
+    lg.append(el('circle', { cx: m.l + 6, cy: 52, r: 6, fill: '#D55E00', 'fill-opacity': 0.16, stroke: '#D55E00', 'stroke-width': 1.5 }));
+    lg.append(el('text', { x: m.l + 16, y: 56 }, `uncertainty disc of the target (r = ${fmt(eves[0].radius_m, 2)} m)${n ? ` and of each eavesdropper (✕, ${n})` : ''}`));
+    lg.append(el('circle', { cx: m.l + 6, cy: 72, r: 4.5, fill: '#CC0000', stroke: '#fff', 'stroke-width': 1.2 }));
+    lg.append(el('text', { x: m.l + 16, y: 76 }, 'worst point of the slot: where the highest Eve rate is heard'));
+  }
   svg.append(lg);
-  current.map = { sx, sy };
+  current.map = { sx, sy, discs };
   $('#chart-map').replaceChildren(svg);
 }
 
 function renderRates(gamma) {
   const r = current.rec.result;
   const ps = r.metrics.per_slot;
+  const worst = r.robust ? ' (worst)' : ''; // short: the legend's columns are 175 px
   const series = [
     ['secrecy', ps.secrecy_rate_bps_hz, PALETTE[0]], ['device', ps.device_rate_bps_hz, PALETTE[2]],
     ['Eve', ps.eve_rate_bps_hz, PALETTE[1]], ['sensing', ps.sensing_rate_bps_hz, PALETTE[3]],
-  ].filter(([, v]) => Array.isArray(v)).map(([name, v, color]) => ({ name: `${name} rate`, color, points: v.map((y, i) => [i + 1, y]) }));
+  ].filter(([, v]) => Array.isArray(v)).map(([name, v, color]) => ({ name: `${name} rate${name === 'device' ? '' : worst}`, color, points: v.map((y, i) => [i + 1, y]) }));
+  // A robust design judged at the estimates alone (dashed), and the slots' SDR bounds (dotted).
+  const nps = r.robust ? r.metrics.nominal?.per_slot : null;
+  if (nps) {
+    for (const [name, v, color] of [['secrecy', nps.secrecy_rate_bps_hz, PALETTE[0]], ['Eve', nps.eve_rate_bps_hz, PALETTE[1]]]) {
+      if (Array.isArray(v)) series.push({ name: `${name} rate (nominal)`, color, dash: '6 3', points: v.map((y, i) => [i + 1, y]) });
+    }
+  }
+  if (r.robust && Array.isArray(r.beam_bounds_bps_hz) && r.beam_bounds_bps_hz.every((b) => b === null || typeof b === 'number')) {
+    const pts = r.beam_bounds_bps_hz.map((y, i) => [i + 1, y]).filter(([, y]) => Number.isFinite(y));
+    if (pts.length) series.push({ name: 'slot bound (SDR)', color: '#444', dash: '2 3', width: 1.5, points: pts });
+  }
   current.ratesOpts = {
     series, xLabel: `slot (index; ${current.rec.scenario.time.slot_duration_s} s each)`, yLabel: 'rate (bps/Hz)', integerX: true, height: 300,
     xDomain: [1, Math.max(2, ps.secrecy_rate_bps_hz.length)],
@@ -684,6 +770,7 @@ function selectSlot(s) {
   if (mk) { mk.setAttribute('cx', current.map.sx(q[0])); mk.setAttribute('cy', current.map.sy(q[1])); }
   const ps = r.metrics.per_slot;
   $('#slot-info').textContent = `slot ${s + 1}: q = (${fmt(q[0], 2)}, ${fmt(q[1], 2)}) m · secrecy ${fmt(ps.secrecy_rate_bps_hz[s], 3)} · sensing ${fmt(ps.sensing_rate_bps_hz[s], 3)} bps/Hz${ps.tx_power_dbm ? ` · ${fmt(ps.tx_power_dbm[s], 2)} dBm` : ''}`;
+  selectRobustSlot(s, q);
   lineChart($('#chart-rates'), { ...current.ratesOpts, vlines: [{ x: s + 1, label: `slot ${s + 1}`, color: '#CC0000' }] });
   // Beam pattern |a(θ)^H w|², θ from the array (x) axis, c = cos θ.
   if (!r.transmit_beamformers?.[s]?.length) { $('#chart-beam').replaceChildren(); $('#beam-caption').textContent = 'no beam in this slot'; return; }
@@ -717,21 +804,69 @@ function selectSlot(s) {
   const vlines = devs.map((d, i) => ({ x: angle(nodeAt(d, s)), color: several ? deviceColor(i) : PALETTE[2], label: several ? `device ${i + 1}` : 'device' }));
   const tgt = nodeAt(sc.target, s);
   vlines.push({ x: angle(tgt), color: PALETTE[1], label: 'Eve' });
+  // Robust: where the eavesdroppers' estimates and the slot's worst point lie in the pattern.
+  const listeners = r.robust ? evesOf(sc).slice(1).map((e) => ({ x: angle(nodeAt(e.node, s)), color: e.color, label: e.label })) : [];
+  const wp = r.robust ? r.metrics.per_slot.worst_eve?.[s] : null;
+  if (wp && Array.isArray(wp.position_m)) listeners.push({ x: angle(wp.position_m), color: '#CC0000', label: 'worst point', dash: '1 2' });
   lineChart($('#chart-beam'), {
     series: curves.map((c) => ({
       name: several ? `device ${c.k + 1} sub-slot (a = ${fmt(c.share, 2)})` : `slot ${s + 1} beam`,
       color: color(c.k),
       points: c.pts.map(([x, y]) => [x, Math.max(y, floor)]),
     })),
-    xLabel: 'angle θ from the array axis (°)', yLabel: '|a(θ)ᴴw|² (dBW)', xDomain: [0, 180], yDomain: [floor, peak + 3], height: 270, vlines,
+    xLabel: 'angle θ from the array axis (°)', yLabel: '|a(θ)ᴴw|² (dBW)', xDomain: [0, 180], yDomain: [floor, peak + 3], height: 270, vlines: vlines.concat(listeners),
     title: several ? 'transmit beam pattern of each sub-slot' : 'transmit beam pattern',
   });
   $('#chart-beam').dataset.slot = String(s + 1);
   $('#chart-beam').dataset.beams = String(curves.length);
   const where = vlines.slice(0, -1).map((v) => `${v.label} at ${fmt(v.x, 1)}°`).join(', ');
   const idle = several ? devs.map((_, k) => k).filter((k) => !beams.some((b) => b.k === k)).map((k) => `device ${k + 1}`) : [];
-  $('#beam-caption').textContent = `slot ${s + 1}: ${where}, Eve at ${fmt(angle(tgt), 1)}°, Nt = ${curves[0].w.length}`
+  const heard = listeners.map((v) => `, ${v.label} at ${fmt(v.x, 1)}°`).join('');
+  $('#beam-caption').textContent = `slot ${s + 1}: ${where}, Eve at ${fmt(angle(tgt), 1)}°${heard}, Nt = ${curves[0].w.length}`
     + (idle.length ? ` · not served in this slot: ${idle.join(', ')}` : '');
+}
+
+/** A robust result's slot: the discs of moving listeners, the worst point, the slot's numbers. */
+function selectRobustSlot(s, q) {
+  const r = current.rec.result;
+  const box = $('#slot-robust');
+  box.hidden = !r.robust;
+  if (!r.robust) { box.textContent = ''; return; }
+  const { sx, sy, discs } = current.map;
+  for (const { disc, node } of discs) {
+    const c = nodeAt(node, s);
+    disc.setAttribute('cx', sx(c[0])); disc.setAttribute('cy', sy(c[1]));
+  }
+  const eves = evesOf(current.rec.scenario);
+  const wp = r.metrics.per_slot.worst_eve?.[s];
+  const worst = $('#worst-eve');
+  const parts = [];
+  if (wp && Array.isArray(wp.position_m)) {
+    const [x, y] = wp.position_m;
+    const who = eves[wp.eve]?.label || `Eve ${wp.eve}`;
+    worst.removeAttribute('visibility');
+    worst.dataset.eve = String(wp.eve);
+    worst.dataset.slot = String(s + 1);
+    const ray = worst.querySelector('.worst-ray');
+    ray.setAttribute('x1', sx(q[0])); ray.setAttribute('y1', sy(q[1])); ray.setAttribute('x2', sx(x)); ray.setAttribute('y2', sy(y));
+    const pt = worst.querySelector('.worst-point');
+    pt.setAttribute('cx', sx(x)); pt.setAttribute('cy', sy(y));
+    worst.querySelector('title').textContent = `slot ${s + 1}: worst point (${fmt(x, 2)}, ${fmt(y, 2)}) m, ${who}`;
+    parts.push(`worst Eve: ${who} at (${fmt(x, 2)}, ${fmt(y, 2)}) m, ${fmt(r.metrics.per_slot.eve_rate_bps_hz?.[s], 3)} bps/Hz`);
+  } else {
+    worst.setAttribute('visibility', 'hidden');
+    delete worst.dataset.eve;
+  }
+  const nps = r.metrics.nominal?.per_slot;
+  if (nps) parts.push(`nominal secrecy ${fmt(nps.secrecy_rate_bps_hz?.[s], 3)} bps/Hz`);
+  const bound = r.beam_bounds_bps_hz?.[s];
+  if (bound !== undefined) {
+    const one = (b) => (Number.isFinite(b) ? `${fmt(b, 3)} bps/Hz` : 'not certified');
+    parts.push(Array.isArray(bound)
+      ? `slot bounds (SDR): ${bound.map((b, k) => `device ${k + 1} ${one(b)}`).join(', ')}`
+      : `slot bound (SDR) ${one(bound)}`);
+  }
+  box.textContent = `slot ${s + 1}: ${parts.join(' · ')}`;
 }
 
 $('#slot-slider').addEventListener('input', (e) => { if (current) selectSlot(Number(e.target.value) - 1); });
