@@ -45,7 +45,20 @@ pub struct ScenarioBody {
     pub scenario: Scenario,
 }
 
-pub(crate) fn is_json_content_type(headers: &HeaderMap) -> Result<(), AppError> {
+/// The JSON value of a request body (scenarios and sweeps): content type checked, size limited
+/// (413), parsed (400); not yet validated.
+pub(crate) async fn json_body(req: Request, state: &AppState) -> Result<serde_json::Value, AppError> {
+    is_json_content_type(req.headers())?;
+    let bytes = Bytes::from_request(req, state).await.map_err(|e| match e {
+        BytesRejection::FailedToBufferBody(FailedToBufferBody::LengthLimitError(_)) => {
+            AppError::PayloadTooLarge(state.config.max_body_bytes)
+        }
+        other => AppError::BadRequest(format!("could not read the body: {other}")),
+    })?;
+    serde_json::from_slice(&bytes).map_err(|e| AppError::BadRequest(format!("malformed JSON: {e}")))
+}
+
+fn is_json_content_type(headers: &HeaderMap) -> Result<(), AppError> {
     let Some(value) = headers.get(header::CONTENT_TYPE) else {
         return Err(AppError::UnsupportedMediaType("expected `Content-Type: application/json`".into()));
     };
@@ -63,15 +76,7 @@ impl FromRequest<AppState> for ScenarioBody {
     type Rejection = AppError;
 
     async fn from_request(req: Request, state: &AppState) -> Result<Self, Self::Rejection> {
-        is_json_content_type(req.headers())?;
-        let bytes = Bytes::from_request(req, state).await.map_err(|e| match e {
-            BytesRejection::FailedToBufferBody(FailedToBufferBody::LengthLimitError(_)) => {
-                AppError::PayloadTooLarge(state.config.max_body_bytes)
-            }
-            other => AppError::BadRequest(format!("could not read the body: {other}")),
-        })?;
-        let value: serde_json::Value =
-            serde_json::from_slice(&bytes).map_err(|e| AppError::BadRequest(format!("malformed JSON: {e}")))?;
+        let value = json_body(req, state).await?;
         let scenario = model::parse_scenario_value(value)?;
         Ok(ScenarioBody { scenario })
     }

@@ -21,8 +21,7 @@
 
 use std::time::Duration;
 
-use axum::body::Bytes;
-use axum::extract::rejection::{BytesRejection, FailedToBufferBody, QueryRejection};
+use axum::extract::rejection::QueryRejection;
 use axum::extract::{FromRequest, Path, Query, Request, State};
 use axum::http::{header, HeaderMap, HeaderValue, StatusCode};
 use axum::response::{IntoResponse, Response};
@@ -42,7 +41,7 @@ use super::super::jobs::JobState;
 use super::super::limits;
 use super::super::repo::{NewJob, NewSweep, Priority, SweepFilter, SweepInserted, SweepRow};
 use super::super::state::AppState;
-use super::{is_json_content_type, next_notice, parse_limit, parse_state_filter, ClientId, MAX_WAIT_MS, RETRY_AFTER_S, WAIT_POLL};
+use super::{json_body, next_notice, parse_limit, parse_state_filter, ClientId, MAX_WAIT_MS, RETRY_AFTER_S, WAIT_POLL};
 
 /// `{done, total}` of a sweep.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, ToSchema)]
@@ -128,15 +127,7 @@ impl FromRequest<AppState> for SweepBody {
     type Rejection = AppError;
 
     async fn from_request(req: Request, state: &AppState) -> Result<Self, Self::Rejection> {
-        is_json_content_type(req.headers())?;
-        let bytes = Bytes::from_request(req, state).await.map_err(|e| match e {
-            BytesRejection::FailedToBufferBody(FailedToBufferBody::LengthLimitError(_)) => {
-                AppError::PayloadTooLarge(state.config.max_body_bytes)
-            }
-            other => AppError::BadRequest(format!("could not read the body: {other}")),
-        })?;
-        let value: serde_json::Value =
-            serde_json::from_slice(&bytes).map_err(|e| AppError::BadRequest(format!("malformed JSON: {e}")))?;
+        let value = json_body(req, state).await?;
         let request: SweepRequest = serde_path_to_error::deserialize(value).map_err(|e| {
             let path = e.path().to_string();
             let path = if path == "." { "body".to_string() } else { path };
