@@ -212,3 +212,31 @@ async fn server_answers_hostile_bodies_without_5xx() {
     }
     server.shutdown().await;
 }
+
+/// A body over the limit gets its 413 before the server reads the rest, so the server closes the
+/// connection after the response. The 413 must say so (`connection: close`), and the close must
+/// not reset the connection under the response: a pooled client that was told nothing sent its
+/// next request on the closing connection and got hyper's `IncompleteMessage` in about 1 of 6
+/// such pairs. Thirty pairs on one pooled client: every 413 arrives, says `close`, and every
+/// request after it is answered.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_body_over_the_limit_closes_its_connection_cleanly() {
+    use isac_uav::service::{self, Config};
+    let server = service::spawn(Config { addr: "127.0.0.1:0".into(), workers: 1, max_body_bytes: 64 * 1024, ..Config::default() })
+        .await
+        .expect("server starts");
+    let url = format!("{}/v1/scenarios/validate", server.url());
+    let client = reqwest::Client::builder().timeout(Duration::from_secs(20)).build().unwrap();
+    let oversized = format!("{{\"pad\":\"{}\"}}", "x".repeat(200_000));
+    for pair in 0..30 {
+        let resp = client.post(&url).header("content-type", "application/json").body(oversized.clone()).send().await;
+        let resp = resp.unwrap_or_else(|e| panic!("pair {pair}: the oversized request got no response: {e:?}"));
+        assert_eq!(resp.status().as_u16(), 413, "pair {pair}");
+        assert_eq!(resp.headers().get("connection").and_then(|v| v.to_str().ok()), Some("close"), "pair {pair}");
+        let next = client.post(&url).header("content-type", "application/json").body("{}").send().await;
+        let next = next.unwrap_or_else(|e| panic!("pair {pair}: the request after the 413 got no response: {e:?}"));
+        assert_eq!(next.status().as_u16(), 200, "pair {pair}");
+        assert!(next.headers().get("connection").is_none_or(|v| v != "close"), "a body read to its end keeps the connection");
+    }
+    server.shutdown().await;
+}

@@ -30,6 +30,11 @@
 //!   response, then close), for at most `grace`. Whatever is left then is aborted, and [`serve`]
 //!   returns only after every connection task has ended: none outlives it.
 //!
+//! * **Unread request bodies**: a response sent before its request body was read to the end
+//!   (a 413 over the body limit) carries `Connection: close`, and the socket is closed lingering
+//!   (FIN, then the rest of the body read and discarded, bounded in time and bytes), so the
+//!   client neither reuses the closing connection nor loses the response to a TCP reset.
+//!
 //! Handlers keep working as under `axum::serve`: streaming bodies (SSE) are passed through
 //! frame by frame, and [`axum::extract::ConnectInfo<SocketAddr>`] carries the peer address.
 //! Only HTTP/1.1 (and 1.0) is spoken, as with axum's default features; HTTP upgrades
@@ -40,6 +45,7 @@ use std::future::Future;
 use std::io;
 use std::net::SocketAddr;
 use std::pin::Pin;
+use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::{Arc, Mutex};
 use std::task::{Context, Poll};
 use std::time::Duration;
@@ -320,6 +326,36 @@ impl hyper::body::Body for TrackedBody {
     }
 }
 
+/// A request body that records whether it was read to its end. A response sent before that
+/// (a 413 for a body over the limit, an error the handler found before it needed the body)
+/// makes hyper close the connection afterwards, and the response must say so: a client told
+/// nothing would send its next request on the closing connection (hyper's `IncompleteMessage`).
+struct WatchedBody {
+    inner: Incoming,
+    read_to_end: Arc<AtomicBool>,
+}
+
+impl hyper::body::Body for WatchedBody {
+    type Data = Bytes;
+    type Error = hyper::Error;
+
+    fn poll_frame(mut self: Pin<&mut Self>, cx: &mut Context<'_>) -> Poll<Option<Result<Frame<Bytes>, hyper::Error>>> {
+        let frame = Pin::new(&mut self.inner).poll_frame(cx);
+        if matches!(frame, Poll::Ready(None)) || self.inner.is_end_stream() {
+            self.read_to_end.store(true, Ordering::Release);
+        }
+        frame
+    }
+
+    fn is_end_stream(&self) -> bool {
+        self.inner.is_end_stream()
+    }
+
+    fn size_hint(&self) -> SizeHint {
+        self.inner.size_hint()
+    }
+}
+
 /// The per-connection hyper service: counts the request in flight, adds
 /// [`ConnectInfo<SocketAddr>`] and calls the router.
 struct ConnectionService {
@@ -336,12 +372,18 @@ impl hyper::service::Service<hyper::Request<Incoming>> for ConnectionService {
     type Future = ResponseFuture;
 
     fn call(&self, request: hyper::Request<Incoming>) -> ResponseFuture {
+        use hyper::body::Body as _;
         let in_flight = self.activity.begin();
-        let mut request = request.map(Body::new);
+        let read_to_end = Arc::new(AtomicBool::new(request.body().is_end_stream()));
+        let watched = read_to_end.clone();
+        let mut request = request.map(|inner| Body::new(WatchedBody { inner, read_to_end: watched }));
         request.extensions_mut().insert(ConnectInfo(self.remote));
         let response = self.router.clone().oneshot(request);
         Box::pin(async move {
-            let response = response.await.unwrap_or_else(|never| match never {});
+            let mut response = response.await.unwrap_or_else(|never| match never {});
+            if !read_to_end.load(Ordering::Acquire) {
+                response.headers_mut().insert(hyper::header::CONNECTION, hyper::header::HeaderValue::from_static("close"));
+            }
             Ok(response.map(|body| TrackedBody { body, _in_flight: in_flight }))
         })
     }
@@ -365,19 +407,22 @@ impl Connection {
 
     /// Drive the connection until it closes, its idle timeout passes, or shutdown closes it.
     async fn run(self, mut stopping: watch::Receiver<bool>) {
-        let Connection { conn, activity, idle_timeout, remote } = self;
-        let mut conn = std::pin::pin!(conn);
+        let Connection { mut conn, activity, idle_timeout, remote } = self;
         let mut draining = false;
         loop {
             let idle_deadline = activity.idle_deadline(idle_timeout);
             // Far enough never to fire; the branch is disabled anyway while a request is in flight.
             let wake_at = idle_deadline.unwrap_or_else(|| Instant::now() + Duration::from_secs(86_400));
             tokio::select! {
-                result = conn.as_mut() => {
-                    if let Err(e) = result {
-                        tracing::debug!(%remote, error = %e, "connection ended with an error");
+                result = std::future::poll_fn(|cx| conn.poll_without_shutdown(cx)) => {
+                    match result {
+                        Ok(()) => break,
+                        // A broken or timed-out request (a slow header): nothing to deliver.
+                        Err(e) => {
+                            tracing::debug!(%remote, error = %e, "connection ended with an error");
+                            return;
+                        }
                     }
-                    return;
                 }
                 _ = stopping.wait_for(|stop| *stop), if !draining => {
                     if activity.is_idle() {
@@ -385,7 +430,7 @@ impl Connection {
                         return;
                     }
                     // Finish the response in flight, then close (keep-alive off).
-                    conn.as_mut().graceful_shutdown();
+                    Pin::new(&mut conn).graceful_shutdown();
                     draining = true;
                 }
                 () = tokio::time::sleep_until(wake_at), if idle_deadline.is_some() => {
@@ -398,5 +443,42 @@ impl Connection {
                 () = activity.became_idle.notified(), if idle_deadline.is_none() => {}
             }
         }
+        // hyper has written its last response but not closed the socket: close it lingering
+        // (not while shutting down, whose grace is for responses in flight).
+        if !*stopping.borrow() {
+            lingering_close(conn.into_parts().io.into_inner()).await;
+        }
     }
+}
+
+/// How long, and for how many bytes, [`lingering_close`] reads what a client still sends.
+const LINGER: Duration = Duration::from_secs(2);
+const LINGER_MAX_BYTES: usize = 4 << 20;
+
+/// Close a socket whose request body may not have been read, without losing the response.
+///
+/// A response sent before the request body was read (a 413 for a body over the limit, a 4xx
+/// for a body the handler did not need) leaves the rest of the body in flight. Closing the
+/// socket with unread data makes the kernel answer with a TCP reset, and a reset that reaches
+/// the client before it has read the response discards the response from its receive buffer:
+/// the client sees a connection error instead of the 413 (seen as hyper's `IncompleteMessage`
+/// in about 1 of 6 runs of `tests/hostile.rs`). So, as web servers do ("lingering close"),
+/// send FIN first (the response is complete), then read and discard what the client still
+/// sends until it closes its side, for at most [`LINGER`] and [`LINGER_MAX_BYTES`].
+async fn lingering_close(mut stream: TcpStream) {
+    use tokio::io::{AsyncReadExt as _, AsyncWriteExt as _};
+    if stream.shutdown().await.is_err() {
+        return;
+    }
+    let drain = async {
+        let mut buf = [0u8; 16 * 1024];
+        let mut drained = 0usize;
+        while drained < LINGER_MAX_BYTES {
+            match stream.read(&mut buf).await {
+                Ok(0) | Err(_) => return,
+                Ok(n) => drained += n,
+            }
+        }
+    };
+    let _ = tokio::time::timeout(LINGER, drain).await;
 }
