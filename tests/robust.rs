@@ -140,6 +140,99 @@ fn verify_on_grid(text: &Value, r: &SolveResult) {
     }
 }
 
+/// Several devices: every sub-slot's beam on the dense grid, as one device's slot in
+/// [`verify_on_grid`] (sensing, power, Eve rates, the device's values, its bound), plus the
+/// schedule's bookkeeping: a device's per-slot secrecy is its fraction times its sub-slot's
+/// robust rate, and a slot's is their sum. At `draws` seeded random true positions per
+/// (slot, device) the realized secrecy is never below the reported one.
+fn verify_devices_on_grid(text: &Value, r: &SolveResult, draws: usize) {
+    let sc = parse_scenario(&text.to_string()).unwrap();
+    let sys = System::new(&sc);
+    let TransmitBeamformers::PerSubSlot(ws) = &r.transmit_beamformers else { panic!("several devices: a beam per sub-slot") };
+    let Some(BeamBounds::PerSubSlot(bounds)) = &r.beam_bounds_bps_hz else { panic!("several devices: a bound per sub-slot") };
+    let fractions = r.schedule.as_ref().expect("a schedule");
+    let per_device = r.metrics.per_device.as_ref().expect("per-device metrics");
+    let mut rng = ChaCha8Rng::seed_from_u64(8);
+    let mut slot_sum = vec![0.0; r.trajectory_m.len()];
+    for (k, dm) in per_device.iter().enumerate() {
+        let sys_k = sys.for_device(k);
+        let listen = Listen { field: ChannelField::new(&sys_k) };
+        let per = &dm.per_slot;
+        let eve_reported = per.eve_rate_bps_hz.as_ref().expect("eve rates per device");
+        let device_reported = per.device_rate_bps_hz.as_ref().expect("device rates per device");
+        for (s, &q) in r.trajectory_m.iter().enumerate() {
+            let w = CVec::from_iterator(ws[s][k].len(), ws[s][k].iter().map(|p| C64::new(p[0], p[1])));
+            assert!(w.norm_squared() <= sys.power_w * (1.0 + 1e-9), "slot {s} device {k}: power {} above {}", w.norm_squared(), sys.power_w);
+            let mut worst_eve: f64 = 0.0;
+            for (e, l) in sys.listeners.iter().enumerate() {
+                for p in polar_grid(l.position_m[s], l.radius_m) {
+                    worst_eve = worst_eve.max(listen.eve_rate(e, s, q, p, &w));
+                    if e == 0 {
+                        let m = listen.sensing_margin(s, q, p, &w);
+                        assert!(m >= 1.0 - 1e-6, "slot {s} device {k}: sensing margin {m} at {p:?}");
+                    }
+                }
+            }
+            assert!(worst_eve <= eve_reported[s] * (1.0 + 1e-9) + 1e-12, "slot {s} device {k}: grid Eve rate {worst_eve} above {}", eve_reported[s]);
+            let device_rate = listen.device_rate(s, q, &w);
+            assert!((device_rate - device_reported[s]).abs() < 1e-9, "slot {s} device {k}: device rate {device_rate} vs {}", device_reported[s]);
+            let rate = (device_rate - eve_reported[s]).max(0.0);
+            let a = fractions[s][k];
+            assert!((a * rate - per.secrecy_rate_bps_hz[s]).abs() < 1e-9, "slot {s} device {k}: {a} × {rate} vs {}", per.secrecy_rate_bps_hz[s]);
+            slot_sum[s] += per.secrecy_rate_bps_hz[s];
+            if let Some(b) = bounds[s][k] {
+                assert!(b >= rate - 1e-9, "slot {s} device {k}: bound {b} below the robust rate {rate}");
+            }
+            for _ in 0..draws {
+                let mut eve: f64 = 0.0;
+                for (e, l) in sys.listeners.iter().enumerate() {
+                    let (rho, t) = (l.radius_m * rng.random::<f64>().sqrt(), rng.random::<f64>() * std::f64::consts::TAU);
+                    let c = l.position_m[s];
+                    eve = eve.max(listen.eve_rate(e, s, q, [c[0] + rho * t.cos(), c[1] + rho * t.sin()], &w));
+                }
+                let realized = (device_rate - eve).max(0.0);
+                assert!(realized >= rate - 1e-9, "slot {s} device {k}: realized {realized} below the reported {rate}");
+            }
+        }
+    }
+    for (s, sum) in slot_sum.iter().enumerate() {
+        assert!((sum - r.metrics.per_slot.secrecy_rate_bps_hz[s]).abs() < 1e-9, "slot {s}: the devices' sum {sum} vs {}", r.metrics.per_slot.secrecy_rate_bps_hz[s]);
+        assert!((fractions[s].iter().sum::<f64>() - 1.0).abs() < 1e-9, "slot {s}: fractions {:?}", fractions[s]);
+    }
+}
+
+/// Several devices with a target disc and an eavesdropper, every algorithm and both objectives:
+/// each sub-slot verified on the dense grid and at random true positions, the robust objective
+/// not above the nominal design's, and each slot's worst point one of its sub-slots'.
+#[test]
+fn several_devices_robust_designs_hold_on_a_dense_grid_for_every_algorithm() {
+    let devices = json!([{"position_m": [12, 22]}, {"position_m": [45, 10], "weight": 2}]);
+    for (algorithm, objective) in [("joint", "max_min"), ("joint", "weighted_sum"), ("ao", "max_min"), ("straight", "max_min"), ("mrt", "max_min"), ("hover", "weighted_sum")] {
+        let nominal_text = small(json!({"solver": {"algorithm": algorithm}, "devices": devices, "objective": objective}));
+        let mut text = nominal_text.clone();
+        merge(&mut text, json!({"target": {"uncertainty_m": 1.0}, "eavesdroppers": [{"position_m": [30, 35], "uncertainty_m": 1.5}]}));
+        let r = solve_value(&text);
+        assert!(matches!(r.status, Status::Converged | Status::MaxIterations), "{algorithm}: {:?}", r.status);
+        let info = r.robust.as_ref().expect("robust info");
+        assert_eq!((info.eavesdroppers, info.target_uncertainty_m), (1, 1.0));
+        assert!(info.exchange_points > 0);
+        verify_devices_on_grid(&text, &r, 40);
+        let nominal_metrics = r.metrics.nominal.as_ref().expect("nominal metrics");
+        assert!(r.metrics.objective_bps_hz <= nominal_metrics.objective_bps_hz + 1e-12, "{algorithm}: worst case above the estimates'");
+        if algorithm == "joint" {
+            let nominal = solve_value(&nominal_text).metrics.objective_bps_hz;
+            assert!(r.metrics.objective_bps_hz <= nominal + 1e-9, "{algorithm} {objective}: robust {} above the nominal design {nominal}", r.metrics.objective_bps_hz);
+        }
+        let worst = r.metrics.per_slot.worst_eve.as_ref().expect("worst points per slot");
+        let per_device = r.metrics.per_device.as_ref().unwrap();
+        for (s, w) in worst.iter().enumerate() {
+            let of_some_sub_slot = per_device.iter().any(|d| d.per_slot.worst_eve.as_ref().unwrap()[s] == *w);
+            assert!(of_some_sub_slot && w.eve <= 1, "slot {s}: {w:?}");
+        }
+        assert!(r.upper_bound_bps_hz.is_some_and(|u| u >= r.metrics.objective_bps_hz - 1e-9), "{algorithm}: bound {:?}", r.upper_bound_bps_hz);
+    }
+}
+
 /// With r = 0 and no eavesdroppers every algorithm, one device and several, is today's design:
 /// the explicit fields change nothing, and no robust field appears.
 #[test]
@@ -290,8 +383,12 @@ fn bad_discs_and_eavesdroppers_name_their_paths() {
     assert!(errs.iter().any(|e| e.path == "eavesdroppers[0].track_m" && e.message.contains("exactly time.slots = 50 points, got 3")), "{errs:?}");
     let errs = errors(r#"{"eavesdroppers":[{"position_m":[1,2],"uncertanty_m":1}]}"#);
     assert!(errs.iter().any(|e| e.path.starts_with("eavesdroppers") && e.message.contains("unknown field")), "{errs:?}");
-    let errs = errors(r#"{"devices":[{"position_m":[1,2]}],"target":{"uncertainty_m":1}}"#);
-    assert!(errs.iter().any(|e| e.path == "devices" && e.message.contains("one device only")), "{errs:?}");
+    // Several devices take discs and eavesdroppers, with the same paths.
+    let errs = errors(r#"{"devices":[{"position_m":[1,2]},{"position_m":[5,9]}],"target":{"uncertainty_m":-1},"eavesdroppers":[{"position_m":[1,2],"track_m":[[0,0]]}]}"#);
+    assert!(errs.iter().any(|e| e.path == "target.uncertainty_m"), "{errs:?}");
+    assert!(errs.iter().any(|e| e.path == "eavesdroppers[0]" && e.message.contains("exactly one of position_m and track_m")), "{errs:?}");
+    assert!(!errs.iter().any(|e| e.path.starts_with("devices")), "{errs:?}");
+    assert!(parse_scenario(r#"{"devices":[{"position_m":[1,2]},{"position_m":[5,9]}],"target":{"uncertainty_m":1},"eavesdroppers":[{"position_m":[20,5]}]}"#).is_ok());
     // Every problem at once.
     let errs = errors(r#"{"target":{"uncertainty_m":1e9},"eavesdroppers":[{"position_m":[1,2],"uncertainty_m":-2,"noise_dbm":1e9}]}"#);
     let paths: Vec<&str> = errs.iter().map(|e| e.path.as_str()).collect();
@@ -446,6 +543,14 @@ async fn http_runs_a_robust_job_and_a_sweep_over_the_disc() {
     let problem: Value = resp.json().await.unwrap();
     let err = problem["errors"].as_array().unwrap().iter().find(|e| e["path"] == "eavesdroppers").unwrap_or_else(|| panic!("{problem}"));
     assert!(err["message"].as_str().unwrap().contains("5000 × 17 × 16 = 1360000 exceeds the server limit max_robust_work"), "{err}");
+    // Several devices: a robust beam per sub-slot, so the devices count too.
+    let sub_slots = json!({"time": {"slots": 400, "slot_duration_s": 0.125}, "target": {"uncertainty_m": 1},
+                           "eavesdroppers": [{"position_m": [5, 5]}], "devices": [{"position_m": [10, 20]}, {"position_m": [40, 25]}, {"position_m": [20, 5]}]});
+    let resp = client.post(format!("{base}/v1/jobs")).json(&sub_slots).send().await.unwrap();
+    assert_eq!(resp.status(), reqwest::StatusCode::UNPROCESSABLE_ENTITY);
+    let problem: Value = resp.json().await.unwrap();
+    let err = problem["errors"].as_array().unwrap().iter().find(|e| e["path"] == "eavesdroppers").unwrap_or_else(|| panic!("{problem}"));
+    assert!(err["message"].as_str().unwrap().contains("devices × time.slots × (1 + eavesdroppers) × uav.tx_antennas = 3 × 400 × 2 × 16 = 38400"), "{err}");
 
     let sweep = json!({"base": small(json!({})), "parameter": "target.uncertainty_m", "values": [0, 0.5, 2], "algorithms": ["joint"]});
     let resp = client.post(format!("{base}/v1/sweeps")).json(&sweep).send().await.unwrap();

@@ -852,7 +852,10 @@ function selectRobustSlot(s, q) {
     const pt = worst.querySelector('.worst-point');
     pt.setAttribute('cx', sx(x)); pt.setAttribute('cy', sy(y));
     worst.querySelector('title').textContent = `slot ${s + 1}: worst point (${fmt(x, 2)}, ${fmt(y, 2)}) m, ${who}`;
-    parts.push(`worst Eve: ${who} at (${fmt(x, 2)}, ${fmt(y, 2)}) m, ${fmt(r.metrics.per_slot.eve_rate_bps_hz?.[s], 3)} bps/Hz`);
+    // Several devices: the slot's worst point is its largest sub-slot's; its rate is that device's.
+    const owner = r.metrics.per_device?.find((d) => d.per_slot.worst_eve?.[s]?.position_m?.every((v, i) => v === wp.position_m[i]));
+    const rate = r.metrics.per_slot.eve_rate_bps_hz?.[s] ?? owner?.per_slot.eve_rate_bps_hz?.[s];
+    parts.push(`worst Eve: ${who} at (${fmt(x, 2)}, ${fmt(y, 2)}) m, ${fmt(rate, 3)} bps/Hz`);
   } else {
     worst.setAttribute('visibility', 'hidden');
     delete worst.dataset.eve;

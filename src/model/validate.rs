@@ -333,15 +333,6 @@ pub fn expand(input: &ScenarioInput) -> Result<Scenario, Vec<FieldError>> {
         }
     };
 
-    // The robust design of several devices (a robust beam per sub-slot) is not built yet: refused
-    // up front rather than left to run into the time limit.
-    if devices.is_some() && (target.uncertainty_m > 0.0 || !eavesdroppers.is_empty()) {
-        ck.push(
-            "devices",
-            "the robust design (target.uncertainty_m > 0 or eavesdroppers) is supported with one device only; use device".to_string(),
-        );
-    }
-
     let c = &input.channel;
     let channel = Channel {
         model: c.model.unwrap_or(p.channel.model),

@@ -10,8 +10,8 @@
 //!   channel differs (every slot for Rician or moving nodes) and each grid point costs `O(Nt)`,
 //!   so its work grows with `slots × Nt` on top of the optimisation itself.
 //! * A robust scenario (MODEL.md §9: `target.uncertainty_m > 0` or eavesdroppers):
-//!   `time.slots × (1 + eavesdroppers) × uav.tx_antennas ≤ --max-robust-work` (default 20 000).
-//!   Every iteration searches every disc of every slot, and the final stage solves a
+//!   `K × time.slots × (1 + eavesdroppers) × uav.tx_antennas ≤ --max-robust-work` (default
+//!   20 000). Every iteration searches every disc of every slot (and sub-slot), and the final stage solves a
 //!   semidefinite relaxation per slot whose size grows with the listeners and the antennas. The
 //!   preset with a target disc is 800 (about 2 s); with 16 eavesdroppers it is 13 600; 16
 //!   eavesdroppers at 5 000 slots (1.36 M) are refused up front instead of running for an hour.
@@ -65,14 +65,15 @@ pub fn apply(config: &Config, scenario: &mut Scenario) -> Result<(), AppError> {
     }
     if scenario.is_robust() {
         let listeners = 1 + scenario.eavesdroppers.len();
-        let work = s.saturating_mul(listeners).saturating_mul(nt);
+        // One robust beam per (slot, device): every sub-slot searches every disc.
+        let work = s.saturating_mul(k).saturating_mul(listeners).saturating_mul(nt);
         if work > config.max_robust_work {
             errors.push(FieldError {
                 path: if scenario.eavesdroppers.is_empty() { "target.uncertainty_m".into() } else { "eavesdroppers".into() },
                 message: format!(
-                    "a robust design's time.slots × (1 + eavesdroppers) × uav.tx_antennas = {s} × {listeners} × {nt} = {work} \
-                     exceeds the server limit max_robust_work = {} (--max-robust-work); use fewer slots, eavesdroppers or \
-                     antennas",
+                    "a robust design's {k_text}time.slots × (1 + eavesdroppers) × uav.tx_antennas = {k_factor}{s} × {listeners} × {nt} = \
+                     {work} exceeds the server limit max_robust_work = {} (--max-robust-work); use fewer slots, eavesdroppers, \
+                     antennas or devices",
                     config.max_robust_work
                 ),
             });

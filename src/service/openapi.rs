@@ -37,7 +37,9 @@ use super::routes::sweeps::{self, SweepList, SweepProgress, SweepRecord};
             **Limits** (422 problem naming the limit and its configured value), with K the number of devices \
             (1 without `devices`): \
             `time.slots × (K × uav.tx_antennas + uav.rx_antennas) ≤ --max-slot-antennas` (default 256000); with \
-            `solver.upper_bound = true`, `K × time.slots × uav.tx_antennas ≤ --max-bound-work` (default 65536). \
+            `solver.upper_bound = true`, `K × time.slots × uav.tx_antennas ≤ --max-bound-work` (default 65536); \
+            with a robust scenario (`target.uncertainty_m > 0` or `eavesdroppers`), \
+            `K × time.slots × (1 + eavesdroppers) × uav.tx_antennas ≤ --max-robust-work` (default 20000). \
             `solver.time_limit_s` above `--max-time-limit-s` (default 300) is clamped, visible in the job's \
             `scenario`.\n\n\
             **Sweeps.** `POST /v1/sweeps` runs every (value, algorithm) point of a parameter sweep as a job on the \

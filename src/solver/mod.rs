@@ -676,6 +676,15 @@ fn solve_devices(sys: &System, control: &Control, observer: &mut dyn Observer, o
     let rule = if sys.algorithm == Algorithm::Mrt { joint::BeamRule::MaxRatio } else { joint::BeamRule::Exact };
     let dev = multi::Devices::new(&fields, rule);
     let exact = multi::Devices::new(&fields, joint::BeamRule::Exact);
+    // MODEL.md §9, as with one device: the global searches (starts, the hover point, the bound
+    // of fact 11) run on the nominal systems, the ascent and every reported number on the robust.
+    let nominal_systems: Option<Vec<System>> = sys.robust.then(|| systems.iter().map(System::nominal).collect());
+    let nominal_fields: Option<Vec<ChannelField<'_>>> = nominal_systems.as_ref().map(|v| v.iter().map(ChannelField::new).collect());
+    let plain_fields: &[ChannelField<'_>] = nominal_fields.as_deref().unwrap_or(&fields);
+    let plain = multi::Devices::new(plain_fields, rule);
+    let plain_exact = multi::Devices::new(plain_fields, joint::BeamRule::Exact);
+    // A start found on the nominal systems can miss robust sensing: then it is no start.
+    let robust_ok = |q: &Vec<Point2>| !sys.robust || dev.beams(q).is_some();
     let unsolved = |status: Status, inf: Option<Infeasibility>, traj: Vec<Point2>| {
         let mut r = finish_devices(&exact, control, status, Vec::new(), multi::infeasible_solution(&exact, traj), None, options);
         r.infeasibility = inf;
@@ -688,7 +697,7 @@ fn solve_devices(sys: &System, control: &Control, observer: &mut dyn Observer, o
     };
     let (status, history, solution) = match sys.algorithm {
         Algorithm::Joint => {
-            let starts = multi::joint_starts(&dev, &region, &line, control).into_iter().map(|(_, q)| q).collect();
+            let starts = multi::joint_starts(&plain, &region, &line, control).into_iter().map(|(_, q)| q).filter(robust_ok).collect();
             multi::run_ascent(&dev, &region, starts, control, observer)
         }
         Algorithm::Mrt => multi::run_ascent(&dev, &region, vec![line.clone()], control, observer),
@@ -701,16 +710,19 @@ fn solve_devices(sys: &System, control: &Control, observer: &mut dyn Observer, o
             multi::fixed(&dev, straight, control, observer)
         }
         Algorithm::Hover => {
-            let hover = multi::hover_trajectory(&dev, &region, &line, control).unwrap_or_else(|| line.clone());
+            let hover = multi::hover_trajectory(&plain, &region, &line, control).filter(robust_ok).unwrap_or_else(|| line.clone());
             multi::fixed(&dev, hover, control, observer)
         }
     };
     let bound = if sys.upper_bound && status != Status::Cancelled {
         let found = if status == Status::Infeasible { &[][..] } else { &solution.trajectory_m[..] };
-        multi::bound(&exact, &line, found, control)
+        multi::bound(&plain_exact, &line, found, control)
     } else {
         None
     };
+    if sys.robust {
+        return robust::finish_devices(&dev, &plain, control, status, history, solution, bound, options);
+    }
     finish_devices(&dev, control, status, history, solution, bound, options)
 }
 
@@ -742,7 +754,7 @@ pub fn joint_starts_alone(scenario: &Scenario, control: &Control) -> Option<Vec<
 
 /// The multi-device result of MODEL.md §8, every metric computed from the trajectory, the
 /// schedule and the beams.
-fn finish_devices(
+pub(crate) fn finish_devices(
     dev: &multi::Devices<'_, '_>,
     control: &Control,
     status: Status,
@@ -766,39 +778,8 @@ fn finish_devices(
         })
         .collect();
     let slots = traj.len();
-    let per_device: Vec<metrics::DeviceMetrics> = per_device_metrics
-        .iter()
-        .enumerate()
-        .map(|(k, m)| {
-            let secrecy: Vec<f64> = (0..slots).map(|s| fractions[s][k] * m.per_slot.secrecy_rate_bps_hz[s]).collect();
-            metrics::DeviceMetrics {
-                avg_secrecy_rate_bps_hz: secrecy.iter().sum::<f64>() / slots.max(1) as f64,
-                per_slot: metrics::PerSlot { secrecy_rate_bps_hz: secrecy, ..m.per_slot.clone() },
-            }
-        })
-        .collect();
-    let rates: Vec<f64> = per_device.iter().map(|d| d.avg_secrecy_rate_bps_hz).collect();
-    let objective = schedule::objective_value(sys.objective, &dev.weights, &rates);
-    let slot_secrecy: Vec<f64> = (0..slots).map(|s| per_device.iter().map(|d| d.per_slot.secrecy_rate_bps_hz[s]).sum()).collect();
-    let slot_sensing: Vec<f64> =
-        (0..slots).map(|s| per_device_metrics.iter().map(|m| m.per_slot.sensing_rate_bps_hz[s]).fold(f64::INFINITY, f64::min)).collect();
-    let metrics = metrics::Metrics {
-        objective_bps_hz: objective,
-        avg_secrecy_rate_bps_hz: rates.iter().sum(),
-        min_sensing_rate_bps_hz: slot_sensing.iter().copied().fold(f64::INFINITY, f64::min),
-        min_device_secrecy_rate_bps_hz: Some(rates.iter().copied().fold(f64::INFINITY, f64::min)),
-        per_slot: metrics::PerSlot {
-            secrecy_rate_bps_hz: slot_secrecy,
-            sensing_rate_bps_hz: slot_sensing,
-            device_rate_bps_hz: None,
-            eve_rate_bps_hz: None,
-            echo_snr_db: None,
-            tx_power_dbm: None,
-            worst_eve: None,
-        },
-        per_device: Some(per_device),
-        nominal: None,
-    };
+    let metrics = device_metrics(sys.objective, &dev.weights, &per_device_metrics, fractions);
+    let objective = metrics.objective_bps_hz;
     let upper = bound.as_ref().map(|b| b.value_bps_hz);
     SolveResult {
         status,
@@ -838,6 +819,46 @@ fn finish_devices(
         trajectory_m: solution.trajectory_m,
         metrics,
         solve_ms: control.elapsed_ms(),
+    }
+}
+
+/// The metrics of several devices (MODEL.md §8) from each device's per-slot metrics
+/// (`per_device[k]`: device `k`'s sub-slot beams as if each had the whole slot) and the
+/// schedule: a device's secrecy in slot `s` is `a[k,s]` times its rate, and a slot's sensing is
+/// the worst of its sub-slots' (every sub-slot's beam must sense, even an empty one's).
+pub(crate) fn device_metrics(objective: Objective, weights: &[f64], per_device: &[metrics::Metrics], fractions: &[Vec<f64>]) -> metrics::Metrics {
+    let slots = fractions.len();
+    let devices: Vec<metrics::DeviceMetrics> = per_device
+        .iter()
+        .enumerate()
+        .map(|(k, m)| {
+            let secrecy: Vec<f64> = (0..slots).map(|s| fractions[s][k] * m.per_slot.secrecy_rate_bps_hz[s]).collect();
+            metrics::DeviceMetrics {
+                avg_secrecy_rate_bps_hz: secrecy.iter().sum::<f64>() / slots.max(1) as f64,
+                per_slot: metrics::PerSlot { secrecy_rate_bps_hz: secrecy, ..m.per_slot.clone() },
+            }
+        })
+        .collect();
+    let rates: Vec<f64> = devices.iter().map(|d| d.avg_secrecy_rate_bps_hz).collect();
+    let slot_secrecy: Vec<f64> = (0..slots).map(|s| devices.iter().map(|d| d.per_slot.secrecy_rate_bps_hz[s]).sum()).collect();
+    let slot_sensing: Vec<f64> =
+        (0..slots).map(|s| per_device.iter().map(|m| m.per_slot.sensing_rate_bps_hz[s]).fold(f64::INFINITY, f64::min)).collect();
+    metrics::Metrics {
+        objective_bps_hz: schedule::objective_value(objective, weights, &rates),
+        avg_secrecy_rate_bps_hz: rates.iter().sum(),
+        min_sensing_rate_bps_hz: slot_sensing.iter().copied().fold(f64::INFINITY, f64::min),
+        min_device_secrecy_rate_bps_hz: Some(rates.iter().copied().fold(f64::INFINITY, f64::min)),
+        per_slot: metrics::PerSlot {
+            secrecy_rate_bps_hz: slot_secrecy,
+            sensing_rate_bps_hz: slot_sensing,
+            device_rate_bps_hz: None,
+            eve_rate_bps_hz: None,
+            echo_snr_db: None,
+            tx_power_dbm: None,
+            worst_eve: None,
+        },
+        per_device: Some(devices),
+        nominal: None,
     }
 }
 

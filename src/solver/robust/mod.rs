@@ -111,7 +111,14 @@ fn final_slot(field: &ChannelField<'_>, s: usize, q: Point2, incumbent: &CVec, k
         return SlotOutcome { w: incumbent.clone(), bound_bps_hz: None, points: seeded };
     }
     match robust_beam(field, Goal::Secrecy, s, q, Some(&seeds), std::slice::from_ref(incumbent), FINAL_ROUNDS, &control.budget()) {
-        Ok(rb) => {
+        Ok(mut rb) => {
+            // From the estimates, then from the seeds again with the best beam so far in the span.
+            for warm in [None, Some(&seeds)] {
+                if keep_incumbent || !far_from_bound(&rb) || control.cancelled() || control.out_of_time() {
+                    break;
+                }
+                exchange_again(field, s, q, warm, incumbent, &mut rb, control);
+            }
             let better = !keep_incumbent && beam_value(field, s, q, incumbent).is_none_or(|v| rb.value_bps_hz > v);
             // The slot's secrecy is `[·]⁺` of the value the relaxation bounds, so its bound is too:
             // a slot no beam can keep secret has bound 0, not the relaxation's negative log.
@@ -120,6 +127,36 @@ fn final_slot(field: &ChannelField<'_>, s: usize, q: Point2, incumbent: &CVec, k
         }
         Err(_) => SlotOutcome { w: incumbent.clone(), bound_bps_hz: None, points: seeded },
     }
+}
+
+/// A final beam further than this fraction below its slot's bound gets a second exchange.
+const RETRY_GAP: f64 = 0.01;
+
+fn far_from_bound(rb: &beam::RobustBeam) -> bool {
+    rb.bound_bps_hz.is_finite() && rb.bound_bps_hz > 0.0 && rb.bound_bps_hz - rb.value_bps_hz.max(0.0) > RETRY_GAP * rb.bound_bps_hz
+}
+
+/// The exchange from the arc's dense seeds can settle on a set whose relaxation's beam misses
+/// the disc between its points, and then keeps the incumbent: seen with several devices, a
+/// sub-slot 7.9% below its bound whose exchange from the estimates alone (a sparser set, other
+/// relaxation beams) reached 0.1% of that bound in 5 relaxations, and another 1.6% below whose
+/// seeded exchange with the better beam in its span reached 0.2%. So a slot that ends further
+/// than [`RETRY_GAP`] from its bound runs the exchange again from `warm` (`None`: the
+/// estimates) with the incumbent and the best beam so far in its span; the better certified
+/// beam is kept and the lower consistent bound reported (each relaxes the same slot problem).
+fn exchange_again(field: &ChannelField<'_>, s: usize, q: Point2, warm: Option<&PointSet>, incumbent: &CVec, rb: &mut beam::RobustBeam, control: &Control) {
+    let candidates = [incumbent.clone(), rb.w.clone()];
+    let Ok(again) = robust_beam(field, Goal::Secrecy, s, q, warm, &candidates, FINAL_ROUNDS, &control.budget()) else { return };
+    let best_value = rb.value_bps_hz.max(again.value_bps_hz);
+    // A bound below a certified beam of the other exchange was not solved to its optimum.
+    let bound_bps_hz = [rb.bound_bps_hz, again.bound_bps_hz]
+        .into_iter()
+        .filter(|b| b.is_finite() && *b >= best_value)
+        .fold(f64::INFINITY, f64::min);
+    if again.value_bps_hz > rb.value_bps_hz {
+        *rb = again;
+    }
+    rb.bound_bps_hz = if bound_bps_hz.is_finite() { bound_bps_hz } else { f64::NAN };
 }
 
 /// The robust result of MODEL.md §9 (one device): the fact-9 stage per slot, the worst-case
@@ -153,6 +190,77 @@ pub fn finish(
     r.gap_bps_hz = r.upper_bound_bps_hz.map(|u| u - r.metrics.objective_bps_hz);
     if solved {
         r.beam_bounds_bps_hz = Some(BeamBounds::PerSlot(outcomes.iter().map(|o| o.bound_bps_hz).collect()));
+    }
+    r.robust = Some(RobustInfo {
+        target_uncertainty_m: sys.listeners[0].radius_m,
+        eavesdroppers: sys.listeners.len() - 1,
+        exchange_points: outcomes.iter().map(|o| o.points).sum(),
+    });
+    r
+}
+
+/// The robust result of several devices (MODEL.md §8 with §9): the fact-9 stage per (slot,
+/// device), each sub-slot's beam against every disc exactly as one device's slot; then the
+/// schedule again on the final robust values (the LP's optimum is at least the ascent's
+/// schedule on them, which stays feasible), the worst-case metrics per device, and the nominal
+/// ones (`plain`: the nominal systems' fields) of the same design.
+#[allow(clippy::too_many_arguments)]
+pub fn finish_devices(
+    dev: &super::multi::Devices<'_, '_>,
+    plain: &super::multi::Devices<'_, '_>,
+    control: &Control,
+    status: Status,
+    history: Vec<IterationRecord>,
+    solution: super::multi::MultiSolution,
+    bound: Option<super::multi::MultiBound>,
+    options: ReportOptions,
+) -> SolveResult {
+    let sys = dev.sys();
+    let k_count = dev.count();
+    let traj = solution.trajectory_m.clone();
+    let slots = traj.len();
+    let solved = status != Status::Infeasible;
+    let keep = sys.algorithm == crate::model::Algorithm::Mrt;
+    let outcomes: Vec<SlotOutcome> = if solved {
+        super::parallel_map(slots * k_count, control.threads, |i| {
+            let (s, k) = (i / k_count, i % k_count);
+            final_slot(&dev.fields[k], s, traj[s], &solution.transmit[s][k], keep, control)
+        })
+    } else {
+        solution.transmit.iter().flatten().map(|w| SlotOutcome { w: w.clone(), bound_bps_hz: None, points: 0 }).collect()
+    };
+    let transmit: Vec<Vec<CVec>> = (0..slots).map(|s| (0..k_count).map(|k| outcomes[s * k_count + k].w.clone()).collect()).collect();
+    let worst: Vec<Vec<WorstCase>> =
+        (0..k_count).map(|k| traj.iter().enumerate().map(|(s, &q)| worst_case(&dev.fields[k], s, q, &transmit[s][k])).collect()).collect();
+    let mut schedule = solution.schedule;
+    if solved {
+        let values: Vec<Vec<f64>> = worst.iter().map(|wk| wk.iter().map(WorstCase::secrecy_bps_hz).collect()).collect();
+        let again = dev.schedule(&values, control);
+        let kept = super::schedule::objective_value(sys.objective, &dev.weights, &super::schedule::device_rates(&values, &schedule.fractions));
+        if again.value >= kept {
+            schedule = again;
+        }
+    }
+    let fractions = schedule.fractions.clone();
+    let design = super::multi::MultiSolution { trajectory_m: traj, schedule, transmit };
+    let mut r = super::finish_devices(plain, control, status, history, design, bound, options);
+    let per_device: Vec<Metrics> = worst.iter().map(|wk| robust_metrics(wk)).collect();
+    let mut metrics = super::device_metrics(sys.objective, &dev.weights, &per_device, &fractions);
+    // A slot's worst point is its largest sub-slot's (each device's is in `per_device`).
+    metrics.per_slot.worst_eve = Some(
+        (0..slots)
+            .map(|s| {
+                let k = (0..k_count).max_by(|&a, &b| fractions[s][a].total_cmp(&fractions[s][b])).unwrap_or(0);
+                WorstEve { eve: worst[k][s].worst_eve.listener, position_m: worst[k][s].worst_eve.p }
+            })
+            .collect(),
+    );
+    let nominal = std::mem::replace(&mut r.metrics, metrics);
+    r.metrics.nominal = Some(Box::new(nominal));
+    r.gap_bps_hz = r.upper_bound_bps_hz.map(|u| u - r.metrics.objective_bps_hz);
+    if solved {
+        r.beam_bounds_bps_hz =
+            Some(BeamBounds::PerSubSlot((0..slots).map(|s| (0..k_count).map(|k| outcomes[s * k_count + k].bound_bps_hz).collect()).collect()));
     }
     r.robust = Some(RobustInfo {
         target_uncertainty_m: sys.listeners[0].radius_m,
