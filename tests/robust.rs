@@ -233,6 +233,22 @@ fn several_devices_robust_designs_hold_on_a_dense_grid_for_every_algorithm() {
     }
 }
 
+/// A deadline inside the robust solve (0.6 s of the ~1.2 s the LoS 1 m disc takes idle) cuts
+/// the ascent or the final fact-9 stage: either way the result is `time_limit`, not
+/// `converged` with slots missing their final beam and bound (what a 0.9 s deadline gave under
+/// load before: 11 iterations, 44 of 50 bounds missing), and every beam it reports is still
+/// robust on the dense grid.
+#[test]
+fn a_deadline_inside_the_robust_solve_is_a_time_limit() {
+    let text = json!({"channel": {"model": "los"}, "target": {"uncertainty_m": 1.0}});
+    let sc = parse_scenario(&text.to_string()).unwrap();
+    let r = solver::solve(&sc, &Control::new(0.6).with_threads(2), &mut NoObserver, ReportOptions::default());
+    assert_eq!(r.status, Status::TimeLimit, "bounds {:?}", r.beam_bounds_bps_hz);
+    if r.robust.is_some() {
+        verify_on_grid(&text, &r);
+    }
+}
+
 /// With r = 0 and no eavesdroppers every algorithm, one device and several, is today's design:
 /// the explicit fields change nothing, and no robust field appears.
 #[test]

@@ -129,6 +129,17 @@ fn final_slot(field: &ChannelField<'_>, s: usize, q: Point2, incumbent: &CVec, k
     }
 }
 
+/// The status of a result whose final stage the deadline cut: slots without their fact-9 beam
+/// and bound are not the algorithm's converged answer, so it is `time_limit`, as a cut ascent's.
+fn after_final_stage(status: Status, outcomes: &[SlotOutcome], control: &Control) -> Status {
+    let cut = control.out_of_time() && outcomes.iter().any(|o| o.bound_bps_hz.is_none());
+    if cut && matches!(status, Status::Converged | Status::MaxIterations) {
+        Status::TimeLimit
+    } else {
+        status
+    }
+}
+
 /// A final beam further than this fraction below its slot's bound gets a second exchange.
 const RETRY_GAP: f64 = 0.01;
 
@@ -182,6 +193,7 @@ pub fn finish(
     } else {
         solution.transmit.iter().map(|w| SlotOutcome { w: w.clone(), bound_bps_hz: None, points: 0 }).collect()
     };
+    let status = after_final_stage(status, &outcomes, control);
     let transmit: Vec<CVec> = outcomes.iter().map(|o| o.w.clone()).collect();
     let worst: Vec<WorstCase> = traj.iter().enumerate().map(|(s, &q)| worst_case(field, s, q, &transmit[s])).collect();
     let mut r = super::finish(plain, control, status, history, Solution { trajectory_m: traj, transmit }, bound, options);
@@ -229,6 +241,7 @@ pub fn finish_devices(
     } else {
         solution.transmit.iter().flatten().map(|w| SlotOutcome { w: w.clone(), bound_bps_hz: None, points: 0 }).collect()
     };
+    let status = after_final_stage(status, &outcomes, control);
     let transmit: Vec<Vec<CVec>> = (0..slots).map(|s| (0..k_count).map(|k| outcomes[s * k_count + k].w.clone()).collect()).collect();
     let worst: Vec<Vec<WorstCase>> =
         (0..k_count).map(|k| traj.iter().enumerate().map(|(s, &q)| worst_case(&dev.fields[k], s, q, &transmit[s][k])).collect()).collect();
