@@ -11,7 +11,6 @@
 
 use serde::{Deserialize, Serialize};
 use serde_json::Value;
-use utoipa::ToSchema;
 
 use crate::model::{parse_scenario_value, Algorithm, FieldError, Scenario, ScenarioError};
 use crate::progress::{NoProgress, Progress};
@@ -21,18 +20,19 @@ use crate::solver::{solve, Control, NoObserver, ReportOptions, SolveResult, Stat
 pub const MAX_POINTS: usize = 1000;
 
 /// A sweep request (`POST /v1/sweeps`, `isac-uav sweep`).
-#[derive(Debug, Clone, Deserialize, Serialize, ToSchema)]
+#[derive(Debug, Clone, Deserialize, Serialize)]
+#[cfg_attr(feature = "service", derive(utoipa::ToSchema))]
 #[serde(deny_unknown_fields)]
-#[schema(example = json!({"base": {"channel": {"model": "los"}}, "parameter": "sensing.min_rate_bps_hz", "values": [5, 10, 15], "algorithms": ["joint", "straight"]}))]
+#[cfg_attr(feature = "service", schema(example = json!({"base": {"channel": {"model": "los"}}, "parameter": "sensing.min_rate_bps_hz", "values": [5, 10, 15], "algorithms": ["joint", "straight"]})))]
 pub struct SweepRequest {
     /// Base scenario (MODEL.md §5); `{}` is the paper preset.
     #[serde(default = "empty_object")]
-    #[schema(value_type = crate::model::ScenarioInput)]
+    #[cfg_attr(feature = "service", schema(value_type = crate::model::ScenarioInput))]
     pub base: Value,
     /// Dotted path of the swept field, e.g. `sensing.min_rate_bps_hz` or `uav.tx_power_dbm`.
     pub parameter: String,
     /// Values the parameter takes, in order (any JSON the field accepts).
-    #[schema(value_type = Vec<Object>)]
+    #[cfg_attr(feature = "service", schema(value_type = Vec<Object>))]
     pub values: Vec<Value>,
     /// Algorithms run at every value. Default: all five.
     #[serde(default = "all_algorithms")]
@@ -40,7 +40,7 @@ pub struct SweepRequest {
     /// Channel draws per point, 1..=1000: point runs seeds `channel.seed + 0..N` and reports
     /// their mean, standard deviation and 95% confidence interval. Default 1 (one solve).
     #[serde(default = "one_realization")]
-    #[schema(minimum = 1, maximum = 1000, example = 100)]
+    #[cfg_attr(feature = "service", schema(minimum = 1, maximum = 1000, example = 100))]
     pub realizations: usize,
 }
 
@@ -99,9 +99,10 @@ impl SweepPlan {
 }
 
 /// One point of a finished sweep.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, ToSchema)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[cfg_attr(feature = "service", derive(utoipa::ToSchema))]
 pub struct SweepPoint {
-    #[schema(value_type = Object)]
+    #[cfg_attr(feature = "service", schema(value_type = Object))]
     pub value: Value,
     pub algorithm: Algorithm,
     pub status: Status,
@@ -134,7 +135,8 @@ impl SweepPoint {
 }
 
 /// What one realization (one seed) of a point produced: the per-seed input of [`aggregate`].
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, ToSchema)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[cfg_attr(feature = "service", derive(utoipa::ToSchema))]
 pub struct SeedRun {
     pub seed: u64,
     pub status: Status,
@@ -177,7 +179,8 @@ impl SeedRun {
 }
 
 /// Statistics of one metric over a point's realizations.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, ToSchema)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[cfg_attr(feature = "service", derive(utoipa::ToSchema))]
 pub struct MetricStats {
     /// Mean over the counted seeds (see [`PointStatistics::counted`]).
     pub mean: f64,
@@ -191,7 +194,8 @@ pub struct MetricStats {
 }
 
 /// A Monte Carlo point's statistics (present when `realizations > 1`).
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, ToSchema)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[cfg_attr(feature = "service", derive(utoipa::ToSchema))]
 pub struct PointStatistics {
     pub realizations: usize,
     /// Channel seeds, `channel.seed + 0..N`.
@@ -341,7 +345,8 @@ pub fn aggregate(value: Value, algorithm: Algorithm, runs: &[SeedRun]) -> SweepP
 }
 
 /// A finished sweep (`GET /v1/sweeps/{id}` body, `isac-uav sweep` output).
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, ToSchema)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[cfg_attr(feature = "service", derive(utoipa::ToSchema))]
 pub struct SweepResult {
     pub parameter: String,
     /// One per value and algorithm, values outer, algorithms inner, in request order.

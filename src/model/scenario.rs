@@ -6,16 +6,16 @@
 //! input and round-trips unchanged.
 
 use serde::{Deserialize, Serialize};
-use utoipa::ToSchema;
 
 /// A horizontal position `[x, y]` in metres.
 pub type Point2 = [f64; 2];
 
 /// Scenario as sent by a client. `{}` is the paper preset; every omitted field takes its
 /// preset value. Unknown fields are errors.
-#[derive(Debug, Clone, Default, Deserialize, Serialize, ToSchema)]
+#[derive(Debug, Clone, Default, Deserialize, Serialize)]
+#[cfg_attr(feature = "service", derive(utoipa::ToSchema))]
 #[serde(deny_unknown_fields)]
-#[schema(example = json!({"uav": {"tx_antennas": 16}, "channel": {"model": "los"}, "solver": {"algorithm": "joint"}}))]
+#[cfg_attr(feature = "service", schema(example = json!({"uav": {"tx_antennas": 16}, "channel": {"model": "los"}, "solver": {"algorithm": "joint"}})))]
 pub struct ScenarioInput {
     #[serde(default)]
     pub uav: UavInput,
@@ -44,114 +44,120 @@ pub struct ScenarioInput {
 }
 
 /// UAV platform and arrays.
-#[derive(Debug, Clone, Default, Deserialize, Serialize, ToSchema)]
+#[derive(Debug, Clone, Default, Deserialize, Serialize)]
+#[cfg_attr(feature = "service", derive(utoipa::ToSchema))]
 #[serde(deny_unknown_fields)]
 pub struct UavInput {
     /// Horizontal start position `[x, y]` in m (slot 1 is here). Preset `[0, 0]`.
-    #[schema(value_type = Option<crate::model::units::schema::XyM>, example = json!([0.0, 0.0]))]
+    #[cfg_attr(feature = "service", schema(value_type = Option<crate::model::units::schema::XyM>, example = json!([0.0, 0.0])))]
     pub start_m: Option<Point2>,
     /// Horizontal final position `[x, y]` in m (reached within one step after slot S). Preset `[60, 30]`.
-    #[schema(value_type = Option<crate::model::units::schema::XyM>, example = json!([60.0, 30.0]))]
+    #[cfg_attr(feature = "service", schema(value_type = Option<crate::model::units::schema::XyM>, example = json!([60.0, 30.0])))]
     pub end_m: Option<Point2>,
     /// Flight altitude H in m, (0, 10000]. Preset 15.
-    #[schema(example = 15.0)]
+    #[cfg_attr(feature = "service", schema(example = 15.0))]
     pub altitude_m: Option<f64>,
     /// Maximum horizontal speed in m/s, (0, 1000]. Preset 50.
-    #[schema(example = 50.0)]
+    #[cfg_attr(feature = "service", schema(example = 50.0))]
     pub max_speed_mps: Option<f64>,
     /// Transmit ULA elements Nt, 1..=256. Preset 16.
-    #[schema(example = 16)]
+    #[cfg_attr(feature = "service", schema(example = 16))]
     pub tx_antennas: Option<i64>,
     /// Receive ULA elements Nr, 1..=256. Preset 8.
-    #[schema(example = 8)]
+    #[cfg_attr(feature = "service", schema(example = 8))]
     pub rx_antennas: Option<i64>,
     /// Element spacing δ in wavelengths, (0, 10]. Preset 0.5.
-    #[schema(example = 0.5)]
+    #[cfg_attr(feature = "service", schema(example = 0.5))]
     pub antenna_spacing_wavelengths: Option<f64>,
     /// Maximum transmit power P in dBm, [-100, 100]. Preset 30.
-    #[schema(example = 30.0)]
+    #[cfg_attr(feature = "service", schema(example = 30.0))]
     pub tx_power_dbm: Option<f64>,
 }
 
 /// Time discretisation.
-#[derive(Debug, Clone, Default, Deserialize, Serialize, ToSchema)]
+#[derive(Debug, Clone, Default, Deserialize, Serialize)]
+#[cfg_attr(feature = "service", derive(utoipa::ToSchema))]
 #[serde(deny_unknown_fields)]
 pub struct TimeInput {
     /// Number of slots S, 1..=5000. Preset 50.
-    #[schema(example = 50)]
+    #[cfg_attr(feature = "service", schema(example = 50))]
     pub slots: Option<i64>,
     /// Slot length Δ in s, (0, 3600]. Preset 0.6.
-    #[schema(example = 0.6)]
+    #[cfg_attr(feature = "service", schema(example = 0.6))]
     pub slot_duration_s: Option<f64>,
 }
 
 /// A ground node: static (`position_m`) or moving (`track_m`, one point per slot).
-#[derive(Debug, Clone, Default, Deserialize, Serialize, ToSchema)]
+#[derive(Debug, Clone, Default, Deserialize, Serialize)]
+#[cfg_attr(feature = "service", derive(utoipa::ToSchema))]
 #[serde(deny_unknown_fields)]
 pub struct NodeInput {
     /// Static horizontal position `[x, y]` in m. At most one of `position_m` and `track_m`.
-    #[schema(value_type = Option<crate::model::units::schema::XyM>, example = json!([10.0, 20.0]))]
+    #[cfg_attr(feature = "service", schema(value_type = Option<crate::model::units::schema::XyM>, example = json!([10.0, 20.0])))]
     pub position_m: Option<Point2>,
     /// Horizontal position per slot, exactly `time.slots` points `[x, y]` in m.
-    #[schema(value_type = Option<Vec<crate::model::units::schema::XyM>>)]
+    #[cfg_attr(feature = "service", schema(value_type = Option<Vec<crate::model::units::schema::XyM>>))]
     pub track_m: Option<Vec<Point2>>,
     /// Receiver noise power σ² in dBm, [-200, 50]. Preset −80.
-    #[schema(example = -80.0)]
+    #[cfg_attr(feature = "service", schema(example = -80.0))]
     pub noise_dbm: Option<f64>,
     /// Rician factor K of this node's link in dB, [-100, 100]. Preset 15 (device) / 5 (target).
-    #[schema(example = 15.0)]
+    #[cfg_attr(feature = "service", schema(example = 15.0))]
     pub rician_k_db: Option<f64>,
 }
 
 /// The untrusted target or a passive eavesdropper: a node whose position is known only within
 /// a ground disc of radius `uncertainty_m` around its estimate (MODEL.md §9).
-#[derive(Debug, Clone, Default, Deserialize, Serialize, ToSchema)]
+#[derive(Debug, Clone, Default, Deserialize, Serialize)]
+#[cfg_attr(feature = "service", derive(utoipa::ToSchema))]
 #[serde(deny_unknown_fields)]
 pub struct TargetInput {
     /// Estimated static position `[x, y]` in m. At most one of `position_m` and `track_m`
     /// (an eavesdropper needs exactly one); the target's preset is `[30, 30]`.
-    #[schema(value_type = Option<crate::model::units::schema::XyM>, example = json!([30.0, 30.0]))]
+    #[cfg_attr(feature = "service", schema(value_type = Option<crate::model::units::schema::XyM>, example = json!([30.0, 30.0])))]
     pub position_m: Option<Point2>,
     /// Estimated position per slot, exactly `time.slots` points `[x, y]` in m.
-    #[schema(value_type = Option<Vec<crate::model::units::schema::XyM>>)]
+    #[cfg_attr(feature = "service", schema(value_type = Option<Vec<crate::model::units::schema::XyM>>))]
     pub track_m: Option<Vec<Point2>>,
     /// Receiver noise power σ² in dBm, [-200, 50]. Preset −80.
-    #[schema(example = -80.0)]
+    #[cfg_attr(feature = "service", schema(example = -80.0))]
     pub noise_dbm: Option<f64>,
     /// Rician factor K of this node's links in dB, [-100, 100]. Preset 5.
-    #[schema(example = 5.0)]
+    #[cfg_attr(feature = "service", schema(example = 5.0))]
     pub rician_k_db: Option<f64>,
     /// Radius r in m of the ground disc around the estimate where the node may really be,
     /// [0, 1000]. Designs hold for every point of it. Preset 0 (position known exactly).
-    #[schema(example = 0.0)]
+    #[cfg_attr(feature = "service", schema(example = 0.0))]
     pub uncertainty_m: Option<f64>,
 }
 
 /// One of several devices: the fields of a node plus its weight.
-#[derive(Debug, Clone, Default, Deserialize, Serialize, ToSchema)]
+#[derive(Debug, Clone, Default, Deserialize, Serialize)]
+#[cfg_attr(feature = "service", derive(utoipa::ToSchema))]
 #[serde(deny_unknown_fields)]
 pub struct DeviceInput {
     /// Static horizontal position `[x, y]` in m. At most one of `position_m` and `track_m`;
     /// neither: the preset device position.
-    #[schema(value_type = Option<crate::model::units::schema::XyM>, example = json!([10.0, 20.0]))]
+    #[cfg_attr(feature = "service", schema(value_type = Option<crate::model::units::schema::XyM>, example = json!([10.0, 20.0])))]
     pub position_m: Option<Point2>,
     /// Horizontal position per slot, exactly `time.slots` points `[x, y]` in m.
-    #[schema(value_type = Option<Vec<crate::model::units::schema::XyM>>)]
+    #[cfg_attr(feature = "service", schema(value_type = Option<Vec<crate::model::units::schema::XyM>>))]
     pub track_m: Option<Vec<Point2>>,
     /// Receiver noise power σ² in dBm, [-200, 50]. Preset −80.
-    #[schema(example = -80.0)]
+    #[cfg_attr(feature = "service", schema(example = -80.0))]
     pub noise_dbm: Option<f64>,
     /// Rician factor K of this device's link in dB, [-100, 100]. Preset 15.
-    #[schema(example = 15.0)]
+    #[cfg_attr(feature = "service", schema(example = 15.0))]
     pub rician_k_db: Option<f64>,
     /// Weight `w_k > 0`, finite, at most 1e6. `max_min` maximises `min_k R̄_k / w_k`,
     /// `weighted_sum` maximises `Σ_k w_k R̄_k`. Preset 1.
-    #[schema(example = 1.0)]
+    #[cfg_attr(feature = "service", schema(example = 1.0))]
     pub weight: Option<f64>,
 }
 
 /// The objective with several devices (MODEL.md §8).
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Deserialize, Serialize, ToSchema)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Deserialize, Serialize)]
+#[cfg_attr(feature = "service", derive(utoipa::ToSchema))]
 #[serde(rename_all = "snake_case")]
 pub enum Objective {
     /// Weighted fairness: maximise `min_k R̄_k / w_k`.
@@ -170,7 +176,8 @@ impl Objective {
 }
 
 /// Small-scale channel model.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Deserialize, Serialize, ToSchema)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Deserialize, Serialize)]
+#[cfg_attr(feature = "service", derive(utoipa::ToSchema))]
 #[serde(rename_all = "lowercase")]
 pub enum ChannelModel {
     /// `h = sqrt(K/(1+K))·a(c) + sqrt(1/(1+K))·g`, `g ~ CN(0, I)` drawn per slot and link from `seed`.
@@ -180,44 +187,47 @@ pub enum ChannelModel {
 }
 
 /// Large- and small-scale channel.
-#[derive(Debug, Clone, Default, Deserialize, Serialize, ToSchema)]
+#[derive(Debug, Clone, Default, Deserialize, Serialize)]
+#[cfg_attr(feature = "service", derive(utoipa::ToSchema))]
 #[serde(deny_unknown_fields)]
 pub struct ChannelInput {
     /// `"rician"` or `"los"`. Preset `"rician"`.
     pub model: Option<ChannelModel>,
     /// Channel power gain ρ at 1 m in dB, [-200, 0]. Preset −30.
-    #[schema(example = -30.0)]
+    #[cfg_attr(feature = "service", schema(example = -30.0))]
     pub ref_path_loss_db: Option<f64>,
     /// Communication path-loss exponent κ, [1, 10]. Preset 3.1.
-    #[schema(example = 3.1)]
+    #[cfg_attr(feature = "service", schema(example = 3.1))]
     pub path_loss_exponent: Option<f64>,
     /// Seed of the Rician draws (ChaCha20, see README). Preset 1.
-    #[schema(example = 1)]
+    #[cfg_attr(feature = "service", schema(example = 1))]
     pub seed: Option<u64>,
 }
 
 /// Sensing requirement and echo model.
-#[derive(Debug, Clone, Default, Deserialize, Serialize, ToSchema)]
+#[derive(Debug, Clone, Default, Deserialize, Serialize)]
+#[cfg_attr(feature = "service", derive(utoipa::ToSchema))]
 #[serde(deny_unknown_fields)]
 pub struct SensingInput {
     /// Minimum sensing rate Γ in bps/Hz per slot, [0, 100]. At most one of this and `min_snr_db`; neither: 5.
-    #[schema(example = 5.0)]
+    #[cfg_attr(feature = "service", schema(example = 5.0))]
     pub min_rate_bps_hz: Option<f64>,
     /// Minimum echo SNR in dB per slot, [-100, 300]. Alternative to `min_rate_bps_hz`.
     pub min_snr_db: Option<f64>,
     /// Sensing path-loss exponent α (round trip gain ∝ d^(−2α)), [0.5, 10]. Preset 1.5.
-    #[schema(example = 1.5)]
+    #[cfg_attr(feature = "service", schema(example = 1.5))]
     pub path_loss_exponent: Option<f64>,
     /// Reflection gain ς of the target in dB, [-100, 100]. Preset 0.
-    #[schema(example = 0.0)]
+    #[cfg_attr(feature = "service", schema(example = 0.0))]
     pub reflection_gain_db: Option<f64>,
     /// Echo receiver noise σ_r² in dBm, [-250, 50]. Preset −110.
-    #[schema(example = -110.0)]
+    #[cfg_attr(feature = "service", schema(example = -110.0))]
     pub noise_dbm: Option<f64>,
 }
 
 /// Which optimiser produces the trajectory and beams.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Deserialize, Serialize, ToSchema)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Deserialize, Serialize)]
+#[cfg_attr(feature = "service", derive(utoipa::ToSchema))]
 #[serde(rename_all = "lowercase")]
 pub enum Algorithm {
     /// Proximal-gradient ascent on the reduced problem (MODEL.md fact 5), multi-start. Default.
@@ -245,7 +255,8 @@ impl Algorithm {
 }
 
 /// Transmit beam step used by `ao`.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Deserialize, Serialize, ToSchema)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Deserialize, Serialize)]
+#[cfg_attr(feature = "service", derive(utoipa::ToSchema))]
 #[serde(rename_all = "lowercase")]
 pub enum Beamforming {
     /// Globally optimal per-slot beam (MODEL.md fact 3).
@@ -255,7 +266,8 @@ pub enum Beamforming {
 }
 
 /// Solver selection and stopping rules.
-#[derive(Debug, Clone, Default, Deserialize, Serialize, ToSchema)]
+#[derive(Debug, Clone, Default, Deserialize, Serialize)]
+#[cfg_attr(feature = "service", derive(utoipa::ToSchema))]
 #[serde(deny_unknown_fields)]
 pub struct SolverInput {
     /// Preset `"joint"`.
@@ -263,20 +275,21 @@ pub struct SolverInput {
     /// Preset `"exact"`.
     pub beamforming: Option<Beamforming>,
     /// Outer iterations, 1..=100000. Preset 100.
-    #[schema(example = 100)]
+    #[cfg_attr(feature = "service", schema(example = 100))]
     pub max_iterations: Option<i64>,
     /// Relative objective change that stops the outer loop, (0, 1]. Preset 1e-6.
-    #[schema(example = 1e-6)]
+    #[cfg_attr(feature = "service", schema(example = 1e-6))]
     pub tolerance: Option<f64>,
     /// Wall-clock limit in s, (0, 86400]. Preset 60.
-    #[schema(example = 60.0)]
+    #[cfg_attr(feature = "service", schema(example = 60.0))]
     pub time_limit_s: Option<f64>,
     /// Compute the hover upper bound and the gap (MODEL.md fact 6). Preset true.
     pub upper_bound: Option<bool>,
 }
 
 /// Fully expanded scenario: every field present. Same JSON names as [`ScenarioInput`].
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, ToSchema)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[cfg_attr(feature = "service", derive(utoipa::ToSchema))]
 #[serde(deny_unknown_fields)]
 pub struct Scenario {
     pub uav: Uav,
@@ -297,12 +310,13 @@ pub struct Scenario {
     pub solver: SolverConfig,
 }
 
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, ToSchema)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[cfg_attr(feature = "service", derive(utoipa::ToSchema))]
 #[serde(deny_unknown_fields)]
 pub struct Uav {
-    #[schema(value_type = crate::model::units::schema::XyM)]
+    #[cfg_attr(feature = "service", schema(value_type = crate::model::units::schema::XyM))]
     pub start_m: Point2,
-    #[schema(value_type = crate::model::units::schema::XyM)]
+    #[cfg_attr(feature = "service", schema(value_type = crate::model::units::schema::XyM))]
     pub end_m: Point2,
     pub altitude_m: f64,
     pub max_speed_mps: f64,
@@ -312,23 +326,25 @@ pub struct Uav {
     pub tx_power_dbm: f64,
 }
 
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, ToSchema)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[cfg_attr(feature = "service", derive(utoipa::ToSchema))]
 #[serde(deny_unknown_fields)]
 pub struct Time {
     pub slots: usize,
     pub slot_duration_s: f64,
 }
 
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, ToSchema)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[cfg_attr(feature = "service", derive(utoipa::ToSchema))]
 #[serde(deny_unknown_fields)]
 pub struct Node {
     /// Present for a static node.
     #[serde(skip_serializing_if = "Option::is_none")]
-    #[schema(value_type = Option<crate::model::units::schema::XyM>)]
+    #[cfg_attr(feature = "service", schema(value_type = Option<crate::model::units::schema::XyM>))]
     pub position_m: Option<Point2>,
     /// Present for a moving node: one point per slot.
     #[serde(skip_serializing_if = "Option::is_none")]
-    #[schema(value_type = Option<Vec<crate::model::units::schema::XyM>>)]
+    #[cfg_attr(feature = "service", schema(value_type = Option<Vec<crate::model::units::schema::XyM>>))]
     pub track_m: Option<Vec<Point2>>,
     pub noise_dbm: f64,
     pub rician_k_db: f64,
@@ -350,16 +366,17 @@ impl Node {
 }
 
 /// The target or an eavesdropper, expanded: a node and the radius of its uncertainty disc.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, ToSchema)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[cfg_attr(feature = "service", derive(utoipa::ToSchema))]
 #[serde(deny_unknown_fields)]
 pub struct Target {
     /// Present for a static node (the estimate).
     #[serde(skip_serializing_if = "Option::is_none")]
-    #[schema(value_type = Option<crate::model::units::schema::XyM>)]
+    #[cfg_attr(feature = "service", schema(value_type = Option<crate::model::units::schema::XyM>))]
     pub position_m: Option<Point2>,
     /// Present for a moving node: the estimate in every slot.
     #[serde(skip_serializing_if = "Option::is_none")]
-    #[schema(value_type = Option<Vec<crate::model::units::schema::XyM>>)]
+    #[cfg_attr(feature = "service", schema(value_type = Option<Vec<crate::model::units::schema::XyM>>))]
     pub track_m: Option<Vec<Point2>>,
     pub noise_dbm: f64,
     pub rician_k_db: f64,
@@ -385,14 +402,15 @@ impl Target {
 }
 
 /// One of several devices, expanded.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, ToSchema)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[cfg_attr(feature = "service", derive(utoipa::ToSchema))]
 #[serde(deny_unknown_fields)]
 pub struct Device {
     #[serde(skip_serializing_if = "Option::is_none")]
-    #[schema(value_type = Option<crate::model::units::schema::XyM>)]
+    #[cfg_attr(feature = "service", schema(value_type = Option<crate::model::units::schema::XyM>))]
     pub position_m: Option<Point2>,
     #[serde(skip_serializing_if = "Option::is_none")]
-    #[schema(value_type = Option<Vec<crate::model::units::schema::XyM>>)]
+    #[cfg_attr(feature = "service", schema(value_type = Option<Vec<crate::model::units::schema::XyM>>))]
     pub track_m: Option<Vec<Point2>>,
     pub noise_dbm: f64,
     pub rician_k_db: f64,
@@ -423,7 +441,8 @@ impl Scenario {
     }
 }
 
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, ToSchema)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[cfg_attr(feature = "service", derive(utoipa::ToSchema))]
 #[serde(deny_unknown_fields)]
 pub struct Channel {
     pub model: ChannelModel,
@@ -432,7 +451,8 @@ pub struct Channel {
     pub seed: u64,
 }
 
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, ToSchema)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[cfg_attr(feature = "service", derive(utoipa::ToSchema))]
 #[serde(deny_unknown_fields)]
 pub struct Sensing {
     /// Exactly one of `min_rate_bps_hz` / `min_snr_db` is present.
@@ -456,7 +476,8 @@ impl Sensing {
     }
 }
 
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, ToSchema)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[cfg_attr(feature = "service", derive(utoipa::ToSchema))]
 #[serde(deny_unknown_fields)]
 pub struct SolverConfig {
     pub algorithm: Algorithm,

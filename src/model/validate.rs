@@ -2,19 +2,19 @@
 //! JSON path. After this the solver trusts its input.
 
 use serde::Serialize;
-use utoipa::ToSchema;
 
 use super::defaults;
 use super::scenario::*;
 
 /// One problem with a scenario, located by its JSON path (`uav.tx_antennas`, `device.track_m[3]`).
-#[derive(Debug, Clone, PartialEq, Serialize, ToSchema)]
+#[derive(Debug, Clone, PartialEq, Serialize)]
+#[cfg_attr(feature = "service", derive(utoipa::ToSchema))]
 pub struct FieldError {
     /// Dotted JSON path of the offending field; empty for the document itself.
-    #[schema(example = "uav.tx_antennas")]
+    #[cfg_attr(feature = "service", schema(example = "uav.tx_antennas"))]
     pub path: String,
     /// What is wrong, with the allowed range.
-    #[schema(example = "must be 1..=256, got 0")]
+    #[cfg_attr(feature = "service", schema(example = "must be 1..=256, got 0"))]
     pub message: String,
 }
 

@@ -1,7 +1,6 @@
 //! Per-slot performance metrics of MODEL.md §2, computed from positions and beams only.
 
 use serde::{Deserialize, Serialize};
-use utoipa::ToSchema;
 
 use crate::channel::{CVec, SlotChannel};
 use crate::model::units::{lin_to_db, w_to_dbm};
@@ -11,7 +10,8 @@ use crate::model::System;
 /// `metrics.per_slot` has only `secrecy_rate_bps_hz` (`Σ_k a[k,s]·R[k,s]`) and
 /// `sensing_rate_bps_hz` (the smallest over the slot's beams); each `metrics.per_device[k]`
 /// has all six, for device `k`'s sub-slot.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, ToSchema)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[cfg_attr(feature = "service", derive(utoipa::ToSchema))]
 pub struct PerSlot {
     /// `[log2(1+γ_d) − log2(1+γ_e)]⁺`, bps/Hz (per device: times its fraction `a[k,s]`).
     pub secrecy_rate_bps_hz: Vec<f64>,
@@ -36,17 +36,19 @@ pub struct PerSlot {
 }
 
 /// Where the Eve rate of a robust slot is set (MODEL.md §9).
-#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize, ToSchema)]
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[cfg_attr(feature = "service", derive(utoipa::ToSchema))]
 pub struct WorstEve {
     /// 0 is the untrusted target, `j + 1` is `eavesdroppers[j]`.
     pub eve: usize,
     /// The point of that listener's disc, `[x, y]` in m.
-    #[schema(value_type = crate::model::units::schema::XyM)]
+    #[cfg_attr(feature = "service", schema(value_type = crate::model::units::schema::XyM))]
     pub position_m: [f64; 2],
 }
 
 /// One device's metrics in a multi-device result.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, ToSchema)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[cfg_attr(feature = "service", derive(utoipa::ToSchema))]
 pub struct DeviceMetrics {
     /// `R̄_k = (1/S) Σ_s a[k,s]·R[k,s]`, bps/Hz.
     pub avg_secrecy_rate_bps_hz: f64,
@@ -55,7 +57,8 @@ pub struct DeviceMetrics {
 }
 
 /// Metrics of a trajectory with its beams.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, ToSchema)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[cfg_attr(feature = "service", derive(utoipa::ToSchema))]
 pub struct Metrics {
     /// The objective's value, bps/Hz: the average secrecy rate with one device; with several
     /// `min_k R̄_k / w_k` (`max_min`) or `Σ_k w_k R̄_k` (`weighted_sum`).
@@ -75,7 +78,7 @@ pub struct Metrics {
     /// eavesdroppers), so that a client sees what robustness costs. The metrics above are the
     /// worst case.
     #[serde(default, skip_serializing_if = "Option::is_none")]
-    #[schema(no_recursion)]
+    #[cfg_attr(feature = "service", schema(no_recursion))]
     pub nominal: Option<Box<Metrics>>,
 }
 

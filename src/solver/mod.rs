@@ -27,14 +27,14 @@ use std::sync::Arc;
 use std::time::Instant;
 
 use serde::{Deserialize, Serialize};
-use utoipa::ToSchema;
 
 use crate::channel::{CVec, ChannelField};
 use crate::model::{Objective, Point2, Scenario, System};
 pub use metrics::Metrics;
 
 /// How a solve ended (MODEL.md §6). Not converging is a status, not an error.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, ToSchema)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[cfg_attr(feature = "service", derive(utoipa::ToSchema))]
 #[serde(rename_all = "snake_case")]
 pub enum Status {
     /// Relative objective change fell below `solver.tolerance`.
@@ -50,7 +50,8 @@ pub enum Status {
 }
 
 /// One outer iteration as reported to observers and in `convergence`.
-#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize, ToSchema)]
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[cfg_attr(feature = "service", derive(utoipa::ToSchema))]
 pub struct IterationRecord {
     /// 0 is the initial point.
     pub iteration: usize,
@@ -206,7 +207,8 @@ pub struct Solution {
 }
 
 /// Why a scenario is infeasible.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, ToSchema)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[cfg_attr(feature = "service", derive(utoipa::ToSchema))]
 pub struct Infeasibility {
     /// Why, in words (for people; `slots` and the rates are the data).
     pub reason: String,
@@ -219,7 +221,8 @@ pub struct Infeasibility {
 }
 
 /// How the hover upper bound was computed (MODEL.md fact 6).
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, ToSchema)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[cfg_attr(feature = "service", derive(utoipa::ToSchema))]
 pub struct BoundInfo {
     /// Grid spacing of the global search, m (the coarsest used over all slots).
     pub grid_spacing_m: f64,
@@ -236,17 +239,18 @@ pub struct BoundInfo {
 }
 
 /// Per-slot channel vectors, for re-checking every number (`--channels`).
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, ToSchema)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[cfg_attr(feature = "service", derive(utoipa::ToSchema))]
 pub struct SlotChannels {
-    #[schema(value_type = Vec<crate::model::units::schema::Complex>)]
+    #[cfg_attr(feature = "service", schema(value_type = Vec<crate::model::units::schema::Complex>))]
     pub h_d: Vec<[f64; 2]>,
-    #[schema(value_type = Vec<crate::model::units::schema::Complex>)]
+    #[cfg_attr(feature = "service", schema(value_type = Vec<crate::model::units::schema::Complex>))]
     pub h_e: Vec<[f64; 2]>,
-    #[schema(value_type = Vec<crate::model::units::schema::Complex>)]
+    #[cfg_attr(feature = "service", schema(value_type = Vec<crate::model::units::schema::Complex>))]
     pub h_r: Vec<[f64; 2]>,
     /// Several devices: each device's `h_d` (K arrays of Nt); `h_d` is device 0's.
     #[serde(default, skip_serializing_if = "Option::is_none")]
-    #[schema(value_type = Option<Vec<Vec<crate::model::units::schema::Complex>>>)]
+    #[cfg_attr(feature = "service", schema(value_type = Option<Vec<Vec<crate::model::units::schema::Complex>>>))]
     pub h_d_devices: Option<Vec<Vec<[f64; 2]>>>,
 }
 
@@ -286,17 +290,19 @@ impl TransmitBeamformers {
 
 /// Per-slot SDR bounds of a robust result (MODEL.md §9): S numbers with one device, S arrays of
 /// K with several.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, ToSchema)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[cfg_attr(feature = "service", derive(utoipa::ToSchema))]
 #[serde(untagged)]
 pub enum BeamBounds {
-    #[schema(value_type = Vec<Option<f64>>)]
+    #[cfg_attr(feature = "service", schema(value_type = Vec<Option<f64>>))]
     PerSlot(Vec<Option<f64>>),
-    #[schema(value_type = Vec<Vec<Option<f64>>>)]
+    #[cfg_attr(feature = "service", schema(value_type = Vec<Vec<Option<f64>>>))]
     PerSubSlot(Vec<Vec<Option<f64>>>),
 }
 
 /// What a robust design holds against (MODEL.md §9).
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, ToSchema)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[cfg_attr(feature = "service", derive(utoipa::ToSchema))]
 pub struct RobustInfo {
     /// Radius of the target's uncertainty disc, m.
     pub target_uncertainty_m: f64,
@@ -307,7 +313,8 @@ pub struct RobustInfo {
 }
 
 /// The result document of MODEL.md §6.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, ToSchema)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[cfg_attr(feature = "service", derive(utoipa::ToSchema))]
 pub struct SolveResult {
     pub status: Status,
     /// Algorithm that produced this result.
@@ -315,7 +322,7 @@ pub struct SolveResult {
     /// Transmit beam step (`ao` only uses `sca`).
     pub beamforming: crate::model::Beamforming,
     /// S horizontal positions `[x, y]`, m.
-    #[schema(value_type = Vec<crate::model::units::schema::XyM>)]
+    #[cfg_attr(feature = "service", schema(value_type = Vec<crate::model::units::schema::XyM>))]
     pub trajectory_m: Vec<Point2>,
     pub altitude_m: f64,
     /// Several devices: the objective the schedule maximises.
@@ -328,10 +335,10 @@ pub struct SolveResult {
     /// Serialised as two fields, `kind` and `transmit_beamformers` ([`kind`]); documented per
     /// kind by `service::openapi::ResultKinds`.
     #[serde(flatten)]
-    #[schema(ignore)]
+    #[cfg_attr(feature = "service", schema(ignore))]
     pub transmit_beamformers: TransmitBeamformers,
     /// S arrays of Nr complex weights `[re, im]`, unit norm (MRC).
-    #[schema(value_type = Vec<Vec<crate::model::units::schema::Complex>>)]
+    #[cfg_attr(feature = "service", schema(value_type = Vec<Vec<crate::model::units::schema::Complex>>))]
     pub receive_beamformers: Vec<Vec<[f64; 2]>>,
     pub metrics: Metrics,
     /// Upper bound on the objective (MODEL.md facts 6 and 8), bps/Hz.
