@@ -10,19 +10,27 @@
 //! second, and labels are formatted at most once a frame: never once per iteration.
 
 use std::fmt;
+#[cfg(feature = "service")]
 use std::sync::{mpsc, Arc, Mutex};
+#[cfg(feature = "service")]
 use std::thread::JoinHandle;
+#[cfg(feature = "service")]
 use std::time::{Duration, Instant};
 
+#[cfg(feature = "service")]
 use indicatif::{ProgressBar, ProgressDrawTarget, ProgressStyle};
 
+#[cfg(feature = "service")]
 use crate::solver::{IterationRecord, Observer, SolveResult};
 
 /// Frames a second at most (the issue asks for about 10).
+#[cfg(feature = "service")]
 pub const FRAMES_PER_S: u8 = 10;
 /// One frame: the steady tick, and the least time between two label updates.
+#[cfg(feature = "service")]
 const FRAME: Duration = Duration::from_millis(1000 / FRAMES_PER_S as u64);
 /// A `solve` that ends sooner shows nothing at all.
+#[cfg(feature = "service")]
 pub const SOLVE_STATUS_DELAY: Duration = Duration::from_millis(500);
 
 /// Hears about the solves of a long offline run (a sweep, the reproduction, the benchmark) as
@@ -43,6 +51,7 @@ pub struct NoProgress;
 impl Progress for NoProgress {}
 
 /// The stderr draw target if progress may be drawn there, else `None`.
+#[cfg(feature = "service")]
 fn stderr_target(quiet: bool) -> Option<ProgressDrawTarget> {
     // indicatif hides a target that is not a terminal, or whose TERM is unset or `dumb`.
     let target = ProgressDrawTarget::stderr_with_hz(FRAMES_PER_S);
@@ -51,12 +60,14 @@ fn stderr_target(quiet: bool) -> Option<ProgressDrawTarget> {
 
 /// A bar over a known number of solves: done/total, elapsed, ETA and the solve that started
 /// last (with several worker threads, several run at once).
+#[cfg(feature = "service")]
 pub struct SolvesBar {
     bar: Option<ProgressBar>,
     /// When the label last changed: at most once a frame.
     labelled: Mutex<Option<Instant>>,
 }
 
+#[cfg(feature = "service")]
 impl SolvesBar {
     /// A bar over `total` solves, drawn on stderr unless `quiet` or stderr is no terminal.
     pub fn new(total: usize, quiet: bool) -> Self {
@@ -104,6 +115,7 @@ impl SolvesBar {
     }
 }
 
+#[cfg(feature = "service")]
 impl Drop for SolvesBar {
     /// A run that ends early (an error) leaves the bar where it stopped, on a line of its own, so
     /// the error printed next starts on a fresh line.
@@ -116,6 +128,7 @@ impl Drop for SolvesBar {
     }
 }
 
+#[cfg(feature = "service")]
 impl Progress for SolvesBar {
     fn stage(&self, name: &str) {
         if let Some(bar) = &self.bar {
@@ -146,10 +159,12 @@ impl Progress for SolvesBar {
 ///
 /// As the solver's [`Observer`] it only stores the newest record (a lock and a copy per outer
 /// iteration); a display thread formats it once a frame.
+#[cfg(feature = "service")]
 pub struct SolveStatus {
     live: Option<Live>,
 }
 
+#[cfg(feature = "service")]
 struct Live {
     bar: ProgressBar,
     latest: Arc<Mutex<Option<IterationRecord>>>,
@@ -158,6 +173,7 @@ struct Live {
     display: JoinHandle<bool>,
 }
 
+#[cfg(feature = "service")]
 impl SolveStatus {
     /// Start the clock; nothing is drawn if `quiet` or stderr is no terminal.
     pub fn start(quiet: bool) -> Self {
@@ -214,6 +230,7 @@ impl SolveStatus {
 }
 
 /// `converged after 12 iterations · objective 16.1234 bps/Hz · gap 0.0123 bps/Hz to the bound`.
+#[cfg(feature = "service")]
 fn summary(r: &SolveResult) -> String {
     let status = serde_json::to_value(r.status).ok().and_then(|v| v.as_str().map(String::from)).unwrap_or_default();
     let mut s = format!("{status} after {} iterations · objective {:.4} bps/Hz", r.iterations, r.metrics.objective_bps_hz);
@@ -223,6 +240,7 @@ fn summary(r: &SolveResult) -> String {
     s
 }
 
+#[cfg(feature = "service")]
 impl Observer for SolveStatus {
     fn on_iteration(&mut self, record: &IterationRecord) {
         if let Some(live) = &self.live {

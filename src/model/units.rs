@@ -24,6 +24,7 @@ pub fn lin_to_db(x: f64) -> f64 {
 /// documented as an array of any length, so generated clients cannot type it as a pair.
 /// `prefixItems` gives TypeScript generators a tuple, `minItems`/`maxItems` = 2 every
 /// validator the length, and `items` generators that read no `prefixItems` a number array.
+#[cfg(feature = "service")]
 pub mod schema {
     use std::borrow::Cow;
 
