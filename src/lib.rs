@@ -25,3 +25,8 @@ pub mod service;
 pub mod solver;
 pub mod sweep;
 
+/// The README's Rust example ("Embedding the solver"), compiled and run as a doctest, with the
+/// `service` feature and (in `.ci/run`) without it.
+#[cfg(doctest)]
+#[doc = include_str!("../README.md")]
+pub struct ReadmeDoctests;
