@@ -76,6 +76,28 @@ pub struct Ao<'f, 'a> {
 
 use super::metrics::average_secrecy as average;
 
+/// Per-slot values of beams `w` along `q` (bps/Hz, without `[·]⁺`): the secrecy at the
+/// estimates, or with discs or eavesdroppers (MODEL.md §9) the beam's worst case over every disc,
+/// `−∞` for a beam that misses robust sensing somewhere (so no step takes it). The ascent then
+/// climbs, and its progress reports, the objective the result reports.
+pub(crate) fn slot_values(field: &ChannelField<'_>, q: &[Point2], w: &[CVec]) -> Vec<f64> {
+    if field.sys.robust {
+        return q.iter().zip(w).enumerate().map(|(s, (&p, ws))| super::robust::beam_value(field, s, p, ws).unwrap_or(f64::NEG_INFINITY)).collect();
+    }
+    q.iter().zip(w).enumerate().map(|(s, (&p, ws))| sca::slot_value(&field.at(s, p), ws)).collect()
+}
+
+/// The beam step `ao` runs: with discs or eavesdroppers always the robust arc (the `exact` path),
+/// since the SCA program of §4 constrains sensing at the estimate alone; the final fact-9 stage
+/// then replaces each slot's beam by the exchange method's where that is better.
+pub(crate) fn effective_mode(field: &ChannelField<'_>, mode: Beamforming) -> Beamforming {
+    if field.sys.robust {
+        Beamforming::Exact
+    } else {
+        mode
+    }
+}
+
 fn coefficients(ch: &SlotChannel, power_w: f64) -> BeamCoefficients {
     BeamCoefficients { a: ch.a, b: ch.b, c: ch.c, power_w }
 }
@@ -165,12 +187,15 @@ impl<'f, 'a> Ao<'f, 'a> {
     /// Initial state on the (feasible) trajectory `q`; `None` if some slot cannot meet sensing.
     pub fn new(field: &'f ChannelField<'a>, region: &'f FeasibleRegion, mode: Beamforming, q: Vec<Point2>) -> Option<Self> {
         let sys = field.sys;
+        let mode = effective_mode(field, mode);
         let w = match mode {
             Beamforming::Exact => beams_for(field, BeamRule::Exact, &q)?,
             Beamforming::Sca => beams_for(field, BeamRule::MaxRatio, &q)?,
         };
-        let values: Vec<f64> =
-            q.iter().zip(&w).enumerate().map(|(s, (&p, ws))| sca::slot_value(&field.at(s, p), ws)).collect();
+        let values = slot_values(field, &q, &w);
+        if values.iter().any(|v| *v == f64::NEG_INFINITY) {
+            return None;
+        }
         let objective = average(&values);
         Some(Ao {
             field,
@@ -204,13 +229,7 @@ impl<'f, 'a> Ao<'f, 'a> {
         match self.mode {
             Beamforming::Exact => {
                 let Some(w) = beams_for(self.field, BeamRule::Exact, &self.q) else { return false };
-                let values: Vec<f64> = self
-                    .q
-                    .iter()
-                    .zip(&w)
-                    .enumerate()
-                    .map(|(s, (&p, ws))| sca::slot_value(&self.field.at(s, p), ws))
-                    .collect();
+                let values = slot_values(self.field, &self.q, &w);
                 // Fact 3 is globally optimal per slot; keep the old beam wherever rounding says
                 // otherwise, so the objective cannot decrease.
                 let mut changed = false;
@@ -257,8 +276,9 @@ impl<'f, 'a> Ao<'f, 'a> {
         match self.mode {
             Beamforming::Exact => {
                 let w = beams_for(self.field, BeamRule::Exact, q1)?;
-                let v = q1.iter().zip(&w).enumerate().map(|(s, (&p, ws))| sca::slot_value(&self.field.at(s, p), ws)).collect();
-                Some((w, v))
+                let v = slot_values(self.field, q1, &w);
+                // `average` clips at 0: a slot that misses robust sensing must not count as 0.
+                v.iter().all(|x| *x > f64::NEG_INFINITY).then_some((w, v))
             }
             Beamforming::Sca => {
                 let mut ws = Vec::with_capacity(q1.len());

@@ -39,24 +39,27 @@ struct AoDevices<'d, 'f, 'a> {
     tolerance: f64,
 }
 
-fn slot_values(field: &ChannelField<'_>, q: &[Point2], w: &[CVec]) -> Vec<f64> {
-    q.iter().zip(w).enumerate().map(|(s, (&p, ws))| sca::slot_value(&field.at(s, p), ws).max(0.0)).collect()
+/// `[F_{k,s}]⁺` of beams `w` along `q` (robust: the worst case, see [`super::ao::slot_values`]);
+/// `None` if a beam misses robust sensing somewhere.
+fn slot_values(field: &ChannelField<'_>, q: &[Point2], w: &[CVec]) -> Option<Vec<f64>> {
+    super::ao::slot_values(field, q, w).into_iter().map(|v| (v > f64::NEG_INFINITY).then_some(v.max(0.0))).collect()
 }
 
 impl<'d, 'f, 'a> AoDevices<'d, 'f, 'a> {
     fn new(dev: &'d Devices<'f, 'a>, region: &'d FeasibleRegion, q: Vec<Point2>, control: &Control) -> Option<Self> {
         let sys = dev.sys();
-        let rule = match sys.beamforming {
+        let mode = super::ao::effective_mode(&dev.fields[0], sys.beamforming);
+        let rule = match mode {
             Beamforming::Exact => BeamRule::Exact,
             Beamforming::Sca => BeamRule::MaxRatio,
         };
         let w: Vec<Vec<CVec>> = dev.fields.iter().map(|f| beams_for(f, rule, &q)).collect::<Option<_>>()?;
-        let values: Vec<Vec<f64>> = dev.fields.iter().zip(&w).map(|(f, wk)| slot_values(f, &q, wk)).collect();
+        let values: Vec<Vec<f64>> = dev.fields.iter().zip(&w).map(|(f, wk)| slot_values(f, &q, wk)).collect::<Option<_>>()?;
         let schedule = dev.schedule(&values, control);
         Some(AoDevices {
             dev,
             step: TrajectoryStep { field: &dev.fields[0], region },
-            mode: sys.beamforming,
+            mode,
             q,
             w,
             values,
@@ -90,7 +93,7 @@ impl<'d, 'f, 'a> AoDevices<'d, 'f, 'a> {
                 for k in 0..k_count {
                     let field = &self.dev.fields[k];
                     let Some(w) = beams_for(field, BeamRule::Exact, &self.q) else { return };
-                    let v = slot_values(field, &self.q, &w);
+                    let Some(v) = slot_values(field, &self.q, &w) else { continue };
                     for (s, (ws, vs)) in w.into_iter().zip(v).enumerate() {
                         if vs > self.values[k][s] {
                             self.w[k][s] = ws;
@@ -178,7 +181,7 @@ impl<'d, 'f, 'a> AoDevices<'d, 'f, 'a> {
                     .map(|s| sub_slot_candidate(field, s, self.q[s], q1[s], &self.w[k][s]))
                     .collect::<Option<Vec<CVec>>>()?,
             };
-            vs.push(slot_values(field, q1, &w));
+            vs.push(slot_values(field, q1, &w)?);
             ws.push(w);
         }
         Some((ws, vs))
