@@ -277,7 +277,11 @@ async fn drain() {
 
     let mut cluster = None;
     let database_url = if flag("--postgres") {
-        let c = pg::PgCluster::start_with("shared_preload_libraries = 'pg_stat_statements'");
+        // Durable, as in production: the test harness turns fsync off, which would hide the
+        // commit's flush, a part of what a job costs.
+        let c = pg::PgCluster::start_with(
+            "shared_preload_libraries = 'pg_stat_statements'\nfsync = on\nsynchronous_commit = on\nfull_page_writes = on",
+        );
         let url = c.url();
         cluster = Some(c);
         Some(url)
@@ -358,6 +362,11 @@ async fn drain() {
     for s in servers {
         s.shutdown().await;
     }
+    // The bare rate again: on a shared machine the load changes within seconds, and the drain
+    // is compared with the mean of the rates before and after it.
+    let sc2 = sc.clone();
+    let (bare_after, median_after_ms) = tokio::task::spawn_blocking(move || bare(&sc2, jobs, threads, per_solve)).await.unwrap();
+    let bare_mean = (bare_rate + bare_after) / 2.0;
     // Backends report their statistics within a second or so of going idle.
     tokio::time::sleep(Duration::from_millis(2500)).await;
 
@@ -366,11 +375,14 @@ async fn drain() {
         None => format!("SQLite file `{data_dir}`"),
     };
     println!("store: {store_name}; {replicas} replica(s) × {per_replica} worker(s); {jobs} jobs, LoS S = {slots}");
-    println!("bare solver: {bare_rate:.1} solves/s on {threads} thread(s) ({per_solve} per solve), median solve_ms {median_ms:.2}");
+    println!(
+        "bare solver on {threads} thread(s) ({per_solve} per solve): {bare_rate:.1} solves/s before the drain, {bare_after:.1} after \
+         (mean {bare_mean:.1}), median solve_ms {median_ms:.2} / {median_after_ms:.2}"
+    );
     println!("queue filled in {fill_s:.2} s ({:.0} inserts/s)", jobs as f64 / fill_s);
     println!(
-        "drained: {done} jobs in {window_s:.2} s (first start to last finish): {rate:.1} jobs/s = {:.1}% of bare, {:.2} ms per job",
-        100.0 * rate / bare_rate,
+        "drained: {done} jobs in {window_s:.2} s (first start to last finish): {rate:.1} jobs/s = {:.1}% of the mean bare rate, {:.2} ms per job",
+        100.0 * rate / bare_mean,
         1e3 / rate
     );
     println!(
