@@ -2,7 +2,7 @@
 //!
 //! ```sh
 //! # The store's cost: fill the queue, then time N replicas × W workers draining it.
-//! cargo run --release --example loadtest -- [--jobs 400] [--slots 20] [--replicas 1] [--workers 1]
+//! cargo run --release --example loadtest -- [--jobs 400] [--slots 20] [--rounds 5] [--replicas 1] [--workers 1]
 //!     [--postgres | --database-url URL | --data-dir DIR]
 //! # The HTTP load: clients submitting while a poller reads jobs.
 //! cargo run --release --example loadtest -- --http [--jobs 400] [--concurrency 16] [--workers 2]
@@ -10,16 +10,18 @@
 //! ```
 //!
 //! **Drain** (the default). The scenario is LoS with `--slots` slots, no hover bound (S = 20:
-//! about 5 ms a solve). First the same scenario is solved `jobs` times directly on as many
-//! threads as the service will run solves, each with the cores a worker would give it: the
-//! bare rate, and the median `solve_ms`. Then `jobs` jobs are inserted straight into the store
-//! (a temp SQLite data dir by default; `--postgres` starts a throwaway cluster with the test
-//! harness, `tests/common/pg.rs`, with `pg_stat_statements`), and `--replicas` servers with
-//! `--workers` workers each (one process, separate pools, leases and connections) drain it.
-//! The rate is the jobs over the window from the first start to the last finish, both in the
-//! database's clock. Also printed: the CPU the replicas (this process) and PostgreSQL used in
-//! that window, the rate per CPU-second of the replicas, and for PostgreSQL where the store's
-//! work goes: statements by kind, commits, row inserts and updates, event rows, per job.
+//! about 5 ms a solve). In each of `--rounds` rounds (default 5) a share of the `jobs` is first
+//! solved directly on as many threads as the service will run solves, each with the cores a
+//! worker would give it (the bare rate, and the median `solve_ms`); then as many jobs are
+//! inserted straight into the store (a temp SQLite data dir by default; `--postgres` starts a
+//! throwaway cluster with the test harness, `tests/common/pg.rs`, with `pg_stat_statements` and
+//! durability on as in production), and `--replicas` servers with `--workers` workers each (one
+//! process, separate pools, leases and connections) drain it. Alternating rounds spreads the
+//! load changes of a shared machine over both sides. The rate is the jobs over the windows from
+//! the first start to the last finish, both in the database's clock. Also printed: the CPU the
+//! replicas (this process) and PostgreSQL used in the drains, the rate per CPU-second of the
+//! replicas, and for PostgreSQL where the store's work goes: statements by kind, commits, row
+//! inserts and updates, event rows, per job.
 //!
 //! **HTTP** (`--http`). A server on `127.0.0.1:0`: `concurrency` clients submit `jobs` jobs
 //! (`POST /v1/jobs`, retrying 50 ms after a 503) while a poller issues `GET /v1/jobs/{id}` at
@@ -239,15 +241,16 @@ async fn pg_counts(client: &tokio_postgres::Client) -> PgCounts {
     c
 }
 
-/// The jobs' first start and last finish (database clock).
-async fn window(store: &Store) -> (time::OffsetDateTime, time::OffsetDateTime, usize) {
+/// The first start and last finish (database clock) of the jobs in `ids`, and how many of them
+/// succeeded.
+async fn window(store: &Store, ids: &std::collections::HashSet<uuid::Uuid>) -> (time::OffsetDateTime, time::OffsetDateTime, usize) {
     let mut first = None;
     let mut last = None;
     let mut n = 0;
     let mut cursor: Option<String> = None;
     loop {
         let page = store.list(&JobFilter::default(), 100, cursor.as_deref()).await.unwrap();
-        for m in &page.items {
+        for m in page.items.iter().filter(|m| ids.contains(&m.id)) {
             if m.state == JobState::Succeeded {
                 n += 1;
             }
@@ -267,13 +270,12 @@ async fn drain() {
     let slots = arg("--slots", 20.0) as usize;
     let replicas = (arg("--replicas", 1.0) as usize).max(1);
     let per_replica = (arg("--workers", 1.0) as usize).max(1);
+    let rounds = (arg("--rounds", 5.0) as usize).clamp(1, jobs.max(1));
     let duration = Duration::from_secs_f64(arg("--duration-s", 120.0));
     let sc = scenario_text(slots);
     let threads = replicas * per_replica;
     // A worker gives its solve the cores the replica's other workers leave idle.
     let per_solve = cores().saturating_sub(per_replica - 1).max(1);
-    let sc2 = sc.clone();
-    let (bare_rate, median_ms) = tokio::task::spawn_blocking(move || bare(&sc2, jobs, threads, per_solve)).await.unwrap();
 
     let mut cluster = None;
     let database_url = if flag("--postgres") {
@@ -298,13 +300,15 @@ async fn drain() {
         }
         None => None,
     };
-
-    // Fill the queue straight into the store.
-    let store = match &database_url {
-        Some(url) => PgDriver::store(url).await.expect("connect"),
-        None => SqliteDriver::store(&data_dir).expect("open the data dir"),
+    let open_store = || async {
+        match &database_url {
+            Some(url) => PgDriver::store(url).await.expect("connect"),
+            None => SqliteDriver::store(&data_dir).expect("open the data dir"),
+        }
     };
     if let Some(a) = &admin {
+        // The schema exists once a store has opened.
+        drop(open_store().await);
         a.batch_execute("CREATE EXTENSION IF NOT EXISTS pg_stat_statements; SELECT pg_stat_statements_reset();").await.unwrap();
     }
     let before = match &admin {
@@ -312,26 +316,6 @@ async fn drain() {
         None => None,
     };
     let scenario = serde_json::to_string(&parse_scenario(&sc).unwrap()).unwrap();
-    let t_fill = Instant::now();
-    for _ in 0..jobs {
-        let job = NewJob {
-            id: uuid::Uuid::new_v4(),
-            scenario_json: scenario.clone(),
-            priority: Priority::Normal,
-            request_id: None,
-            client: Some("loadtest".into()),
-            idempotency: None,
-            sweep: None,
-            deadline_in: None,
-        };
-        store.insert(job, Admission { queue_capacity: 100_000, per_client: 100_000 }).await.expect("insert");
-    }
-    let fill_s = t_fill.elapsed().as_secs_f64();
-    drop(store);
-    let pg_pid = cluster.as_ref().and_then(|c| c.postmaster_pid());
-    let cpu0 = cpu_s("self");
-    let pg0 = pg_pid.map(pg_cpu_s).unwrap_or(0.0);
-
     let config = Config {
         addr: "127.0.0.1:0".into(),
         workers: per_replica,
@@ -341,34 +325,76 @@ async fn drain() {
         database_url: database_url.clone(),
         ..Config::default()
     };
-    let mut servers = Vec::new();
-    for _ in 0..replicas {
-        servers.push(service::spawn(config.clone()).await.expect("server starts"));
-    }
-    let t = Instant::now();
-    loop {
-        let counts = servers[0].state.store.counts().await.unwrap();
-        let open = counts[&JobState::Queued] + counts[&JobState::Running];
-        if open == 0 || t.elapsed() > duration {
-            break;
+    let pg_pid = cluster.as_ref().and_then(|c| c.postmaster_pid());
+
+    // Rounds of (bare solves, fill, drain): the machine's speed changes within seconds when it
+    // is shared, and alternating spreads those changes over both sides alike.
+    let (mut bare_s, mut drain_s, mut fill_s, mut cpu, mut pg_cpu, mut done) = (0.0, 0.0, 0.0, 0.0, 0.0, 0);
+    let mut medians = Vec::new();
+    let mut ratios = Vec::new();
+    for round in 0..rounds {
+        let n = jobs / rounds + usize::from(round < jobs % rounds);
+        let sc2 = sc.clone();
+        let (rate, median_ms) = tokio::task::spawn_blocking(move || bare(&sc2, n, threads, per_solve)).await.unwrap();
+        bare_s += n as f64 / rate;
+        medians.push(median_ms);
+
+        // Fill the queue straight into the store.
+        let store = open_store().await;
+        let mut ids = std::collections::HashSet::new();
+        let t_fill = Instant::now();
+        for _ in 0..n {
+            let job = NewJob {
+                id: uuid::Uuid::new_v4(),
+                scenario_json: scenario.clone(),
+                priority: Priority::Normal,
+                request_id: None,
+                client: Some("loadtest".into()),
+                idempotency: None,
+                sweep: None,
+                deadline_in: None,
+            };
+            ids.insert(job.id);
+            store.insert(job, Admission { queue_capacity: 100_000, per_client: 100_000 }).await.expect("insert");
         }
-        tokio::time::sleep(Duration::from_millis(100)).await;
+        fill_s += t_fill.elapsed().as_secs_f64();
+        drop(store);
+
+        let cpu0 = cpu_s("self");
+        let pg0 = pg_pid.map(pg_cpu_s).unwrap_or(0.0);
+        let mut servers = Vec::new();
+        for _ in 0..replicas {
+            servers.push(service::spawn(config.clone()).await.expect("server starts"));
+        }
+        let t = Instant::now();
+        loop {
+            let counts = servers[0].state.store.counts().await.unwrap();
+            let open = counts[&JobState::Queued] + counts[&JobState::Running];
+            if open == 0 || t.elapsed() > duration {
+                break;
+            }
+            tokio::time::sleep(Duration::from_millis(20)).await;
+        }
+        cpu += cpu_s("self") - cpu0;
+        pg_cpu += pg_pid.map(pg_cpu_s).unwrap_or(0.0) - pg0;
+        let (first, last, ok) = window(&servers[0].state.store, &ids).await;
+        let w = (last - first).as_seconds_f64();
+        drain_s += w;
+        done += ok;
+        ratios.push((n as f64 / w) / rate);
+        for s in servers {
+            s.shutdown().await;
+        }
     }
-    let cpu = cpu_s("self") - cpu0;
-    let pg_cpu = pg_pid.map(pg_cpu_s).unwrap_or(0.0) - pg0;
-    let (first, last, done) = window(&servers[0].state.store).await;
-    let window_s = (last - first).as_seconds_f64();
-    let rate = done as f64 / window_s;
-    for s in servers {
-        s.shutdown().await;
-    }
-    // The bare rate again: on a shared machine the load changes within seconds, and the drain
-    // is compared with the mean of the rates before and after it.
-    let sc2 = sc.clone();
-    let (bare_after, median_after_ms) = tokio::task::spawn_blocking(move || bare(&sc2, jobs, threads, per_solve)).await.unwrap();
-    let bare_mean = (bare_rate + bare_after) / 2.0;
     // Backends report their statistics within a second or so of going idle.
-    tokio::time::sleep(Duration::from_millis(2500)).await;
+    if admin.is_some() {
+        tokio::time::sleep(Duration::from_millis(2500)).await;
+    }
+    let bare_rate = jobs as f64 / bare_s;
+    let rate = done as f64 / drain_s;
+    medians.sort_by(f64::total_cmp);
+    ratios.sort_by(f64::total_cmp);
+    let median_ms = percentile(&medians, 0.5);
 
     let store_name = match &database_url {
         Some(_) => "PostgreSQL".to_string(),
@@ -376,13 +402,16 @@ async fn drain() {
     };
     println!("store: {store_name}; {replicas} replica(s) × {per_replica} worker(s); {jobs} jobs, LoS S = {slots}");
     println!(
-        "bare solver on {threads} thread(s) ({per_solve} per solve): {bare_rate:.1} solves/s before the drain, {bare_after:.1} after \
-         (mean {bare_mean:.1}), median solve_ms {median_ms:.2} / {median_after_ms:.2}"
+        "{rounds} rounds of (bare solves, fill, drain); bare solver on {threads} thread(s) ({per_solve} per solve): \
+         {bare_rate:.1} solves/s, median solve_ms {median_ms:.2}"
     );
     println!("queue filled in {fill_s:.2} s ({:.0} inserts/s)", jobs as f64 / fill_s);
     println!(
-        "drained: {done} jobs in {window_s:.2} s (first start to last finish): {rate:.1} jobs/s = {:.1}% of the mean bare rate, {:.2} ms per job",
-        100.0 * rate / bare_mean,
+        "drained: {done} jobs in {drain_s:.2} s (first start to last finish, summed over rounds): {rate:.1} jobs/s = {:.1}% of bare \
+         (rounds: {:.0}%–{:.0}%), {:.2} ms per job",
+        100.0 * rate / bare_rate,
+        100.0 * ratios[0],
+        100.0 * ratios[ratios.len() - 1],
         1e3 / rate
     );
     println!(
