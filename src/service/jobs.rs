@@ -15,12 +15,6 @@
 //! Per running job a companion task on the runtime renews the lease every `lease / 3` and writes
 //! the buffered progress every [`PROGRESS_FLUSH_INTERVAL`] (all iterations since the last flush
 //! in one event row); progress still pending at the end goes with the outcome.
-//!
-//! The store's latency overlaps the solves (README, "Store cost"): a worker whose solves are
-//! short claims its next job on the runtime while the current one solves ([`Prefetch`]), and the
-//! outcome of a run is written on the runtime while the next one solves (one write in flight per
-//! worker). A job claimed ahead is an ordinary claim: fenced, leased and renewed, cancellable,
-//! and given back uncounted at shutdown or when it waited [`PREFETCH_HOLD`].
 
 use std::collections::HashMap;
 use std::panic::AssertUnwindSafe;
@@ -35,12 +29,11 @@ use time::OffsetDateTime;
 use tokio::runtime::Handle;
 use tokio::sync::Notify;
 use tokio_util::sync::CancellationToken;
-use tracing::Instrument;
 use utoipa::ToSchema;
 use uuid::Uuid;
 
 use crate::model::Scenario;
-use crate::solver::{self, Control, IterationRecord, ReportOptions, SolveResult, Status};
+use crate::solver::{self, Control, IterationRecord, ReportOptions, SolveResult};
 
 pub use super::repo::{JobState, Progress, StopReason};
 use super::repo::{ClaimRef, Claimed, Ended, JobFull, JobMeta, Notice, Owned, RunEnd, Store, StoreError};
@@ -54,17 +47,6 @@ pub const PROGRESS_FLUSH_INTERVAL: Duration = Duration::from_millis(200);
 /// anyway (a missed notice costs at most this much latency; a LISTEN reconnect sends
 /// [`Notice::Resync`], which wakes it at once).
 const IDLE_POLL: Duration = Duration::from_secs(1);
-
-/// A worker whose last solve took at most this long claims its next job while the current one
-/// solves, so the store's round trips (the claim, and the outcome's write, which goes on while
-/// the next job solves) overlap the solve instead of adding to it. Longer solves gain little
-/// (a few ms of store work per job) and would hold a claimed job idle for longer.
-const PREFETCH_WORTH: Duration = Duration::from_millis(100);
-
-/// Longest time a job claimed ahead waits for its worker: past it, the worker's current job is
-/// a long one, and the job goes back to the queue (its start not counted) for another worker or
-/// replica to take. Bounds how long a job shows `running` before it runs.
-const PREFETCH_HOLD: Duration = Duration::from_millis(500);
 
 /// How long past a job's deadline its solver may run before the run is stopped (the solver
 /// stops itself at the deadline; this catches an iteration that overran it).
@@ -182,8 +164,6 @@ pub struct RunningJob {
     stop: AtomicU8,
     /// Iterations not yet written.
     pending: Mutex<Vec<Progress>>,
-    /// Signalled by [`RunningJob::stop`] (a job claimed ahead ends at once on a stop).
-    woken: Notify,
 }
 
 impl RunningJob {
@@ -193,7 +173,6 @@ impl RunningJob {
             flag: Arc::new(AtomicBool::new(false)),
             stop: AtomicU8::new(0),
             pending: Mutex::new(Vec::new()),
-            woken: Notify::new(),
         })
     }
 
@@ -208,7 +187,6 @@ impl RunningJob {
             }
         }
         self.flag.store(true, Ordering::SeqCst);
-        self.woken.notify_one();
     }
 
     /// Why the run was asked to stop, if it was.
@@ -347,10 +325,6 @@ pub struct WorkerPool {
     /// the meantime but has not registered yet, goes back to the queue.
     preempting: AtomicBool,
     alive: Arc<AtomicUsize>,
-    /// Workers without a job (claiming, or waiting for one).
-    idle: AtomicUsize,
-    /// Workers solving right now.
-    solving: AtomicUsize,
     handles: Mutex<Vec<JoinHandle<()>>>,
 }
 
@@ -381,8 +355,6 @@ impl WorkerPool {
             stop_claiming: CancellationToken::new(),
             preempting: AtomicBool::new(false),
             alive: Arc::new(AtomicUsize::new(0)),
-            idle: AtomicUsize::new(0),
-            solving: AtomicUsize::new(0),
             handles: Mutex::new(Vec::new()),
         });
         let handle = Handle::current();
@@ -422,9 +394,8 @@ impl WorkerPool {
         self.alive.load(Ordering::SeqCst)
     }
 
-    /// Workers solving a job.
     pub fn busy(&self) -> usize {
-        self.solving.load(Ordering::SeqCst)
+        self.registry.len()
     }
 
     pub fn registry(&self) -> &Arc<Registry> {
@@ -452,81 +423,49 @@ impl WorkerPool {
 
     fn worker_loop(self: &Arc<Self>, rt: &Handle) {
         let mut backoff = Duration::from_millis(50);
-        // The next job, claimed while the current one solved.
-        let mut next: Option<Prefetch> = None;
-        // The previous run's outcome, still being written while this run solves.
-        let mut writing: Option<tokio::task::JoinHandle<Ended>> = None;
-        let mut last_solve: Option<Duration> = None;
         while !self.stop_claiming.is_cancelled() {
-            let job = match next.take().and_then(|p| p.take(rt)) {
-                Some(job) => job,
-                None => {
-                    self.idle.fetch_add(1, Ordering::SeqCst);
-                    let job = self.claim_or_wait(rt, &mut backoff);
-                    self.idle.fetch_sub(1, Ordering::SeqCst);
-                    match job {
-                        Some(job) => job,
-                        None => continue,
-                    }
+            let claimed =
+                rt.block_on(self.store.claim(&self.owner, self.config.lease, self.config.max_attempts, self.config.ttl));
+            self.health.record(&claimed);
+            match claimed {
+                Ok(Some(job)) => {
+                    backoff = Duration::from_millis(50);
+                    self.run(rt, job);
                 }
-            };
-            // Claim the next job while this one solves, when that saves time: the solves here
-            // are short (the store's round trips are a share of them), and no worker of this
-            // replica is idle (it would take the next job at once).
-            if last_solve.is_some_and(|d| d <= PREFETCH_WORTH) && self.idle.load(Ordering::SeqCst) == 0 {
-                next = Some(self.prefetch(rt));
+                Ok(None) => {
+                    let wake = self.wake.clone();
+                    let stop = self.stop_claiming.clone();
+                    rt.block_on(async move {
+                        tokio::select! {
+                            _ = wake.notified() => {}
+                            _ = tokio::time::sleep(IDLE_POLL) => {}
+                            _ = stop.cancelled() => {}
+                        }
+                    });
+                }
+                Err(e) => {
+                    tracing::warn!(error = %e, "cannot claim a job; retrying");
+                    let stop = self.stop_claiming.clone();
+                    rt.block_on(async move {
+                        tokio::select! {
+                            _ = tokio::time::sleep(backoff) => {}
+                            _ = stop.cancelled() => {}
+                        }
+                    });
+                    backoff = (backoff * 2).min(Duration::from_secs(2));
+                }
             }
-            let solved = self.solve(rt, job);
-            last_solve = Some(solved.elapsed);
-            // At most one outcome in flight per worker: a store slower than the solves slows
-            // the worker down instead of queueing writes.
-            if let Some(w) = writing.take() {
-                let _ = rt.block_on(w);
-            }
-            writing = Some(rt.spawn(self.clone().end_run(solved)));
-        }
-        // A job claimed ahead goes back to the queue, its start not counted; the last outcome
-        // is written before the thread ends (shutdown waits for the threads).
-        if let Some(p) = next.take() {
-            p.give_back(rt);
-        }
-        if let Some(w) = writing.take() {
-            let _ = rt.block_on(w);
         }
     }
 
-    /// One claim; when there is nothing to run, wait for a notice (or the idle poll, or the
-    /// backoff after a store error) and return None.
-    fn claim_or_wait(self: &Arc<Self>, rt: &Handle, backoff: &mut Duration) -> Option<Ready> {
-        let claimed = rt.block_on(self.store.claim(&self.owner, self.config.lease, self.config.max_attempts, self.config.ttl));
-        self.health.record(&claimed);
-        let wait = match claimed {
-            Ok(Some(job)) => {
-                *backoff = Duration::from_millis(50);
-                return Some(self.adopt(job));
-            }
-            Ok(None) => IDLE_POLL,
-            Err(e) => {
-                tracing::warn!(error = %e, "cannot claim a job; retrying");
-                let b = *backoff;
-                *backoff = (b * 2).min(Duration::from_secs(2));
-                b
-            }
-        };
-        let wake = self.wake.clone();
-        let stop = self.stop_claiming.clone();
-        rt.block_on(async move {
-            tokio::select! {
-                _ = wake.notified(), if wait == IDLE_POLL => {}
-                _ = tokio::time::sleep(wait) => {}
-                _ = stop.cancelled() => {}
-            }
-        });
-        None
-    }
-
-    /// Register a claimed job here, so cancels and the shutdown reach it.
-    fn adopt(&self, claimed: Claimed) -> Ready {
+    /// Solve one claimed job on this thread and end its run; what was written.
+    fn run(self: &Arc<Self>, rt: &Handle, claimed: Claimed) -> Ended {
+        let span = tracing::info_span!(
+            "job",
+            job_id = %claimed.claim.job,
+            request_id = claimed.request_id.as_deref().unwrap_or("-")
+        );
+        let _enter = span.enter();
         let running = RunningJob::new(claimed.claim);
         if claimed.cancel_requested {
             running.stop(StopReason::UserCancel);
@@ -538,114 +477,26 @@ impl WorkerPool {
         if self.preempting.load(Ordering::SeqCst) {
             running.stop(StopReason::Shutdown);
         }
-        Ready { claimed, running, claimed_at: Instant::now() }
-    }
-
-    /// Claim the next job on the runtime and hold it for this worker (see [`Prefetch`]).
-    fn prefetch(self: &Arc<Self>, rt: &Handle) -> Prefetch {
-        let slot = Arc::new(Mutex::new(Slot::Claiming));
-        let done = CancellationToken::new();
-        let (settled_tx, settled) = tokio::sync::oneshot::channel();
-        let pool = self.clone();
-        let (s, d) = (slot.clone(), done.clone());
-        let task = rt.spawn(async move {
-            let claimed = pool.store.claim(&pool.owner, pool.config.lease, pool.config.max_attempts, pool.config.ttl).await;
-            pool.health.record(&claimed);
-            let Ok(Some(claimed)) = claimed else {
-                *lock(&s) = Slot::Gone;
-                let _ = settled_tx.send(());
-                return;
-            };
-            let ready = pool.adopt(claimed);
-            let running = ready.running.clone();
-            let span = tracing::info_span!("job", job_id = %running.claim.job);
-            *lock(&s) = Slot::Held(ready);
-            let _ = settled_tx.send(());
-            pool.hold(s, running, d).instrument(span).await;
-        });
-        Prefetch { slot, settled, done, task }
-    }
-
-    /// Keep a job claimed ahead: renew its lease until the worker takes it; give it back to the
-    /// queue when the worker has not taken it within [`PREFETCH_HOLD`] (its current job is a
-    /// long one) or the replica stops; end it `cancelled` at once on a user's cancel.
-    async fn hold(self: Arc<Self>, slot: Arc<Mutex<Slot>>, running: Arc<RunningJob>, done: CancellationToken) {
-        let beat = (self.config.lease / 3).max(Duration::from_millis(50));
-        let give_up = tokio::time::Instant::now() + PREFETCH_HOLD;
-        loop {
-            tokio::select! {
-                _ = done.cancelled() => break,
-                _ = running.woken.notified() => break,
-                _ = tokio::time::sleep_until(give_up) => break,
-                _ = self.stop_claiming.cancelled() => break,
-                _ = tokio::time::sleep(beat) => {
-                    let r = self.store.heartbeat(running.claim, self.config.lease).await;
-                    self.health.record(&r);
-                    match r {
-                        Ok(owned) => apply(&running, owned),
-                        Err(e) => tracing::warn!(error = %e, "lease of a job claimed ahead not renewed"),
-                    }
-                }
-            }
-        }
-        // The worker took it, or it is ours to end.
-        if !matches!(std::mem::replace(&mut *lock(&slot), Slot::Gone), Slot::Held(_)) {
-            return;
-        }
-        running.stop(StopReason::Shutdown);
-        let end = RunEnd { outcome: Ok((Status::Cancelled, None)), stop: running.stop_reason(), progress: Vec::new(), ttl: self.config.ttl };
-        let ended = self.record_outcome(&running, end).await;
-        self.registry.remove(running.claim.claim);
-        match ended {
-            Ended::Final(state) => tracing::info!(state = state.as_str(), "job claimed ahead ended before it started"),
-            Ended::Released => tracing::debug!("job claimed ahead given back to the queue"),
-            Ended::Lost => tracing::warn!("job claimed ahead lost its claim; nothing written"),
-        }
-    }
-
-    /// Solve one claimed job on this thread and end its run; what was written.
-    #[cfg(test)]
-    fn run(self: &Arc<Self>, rt: &Handle, claimed: Claimed) -> Ended {
-        let job = self.adopt(claimed);
-        let solved = self.solve(rt, job);
-        rt.block_on(self.clone().end_run(solved))
-    }
-
-    /// Solve a registered job on this thread; how it ended (not written yet).
-    fn solve(self: &Arc<Self>, rt: &Handle, job: Ready) -> Solved {
-        let Ready { claimed, running, claimed_at } = job;
-        let span = tracing::info_span!(
-            "job",
-            job_id = %claimed.claim.job,
-            request_id = claimed.request_id.as_deref().unwrap_or("-")
-        );
-        let enter = span.enter();
         self.metrics.job_started();
         let started = Instant::now();
-        // The deadline counts from the claim (a job claimed ahead waited a little).
-        let deadline = claimed.deadline_left.map(|d| claimed_at + d);
-        let others_solving = self.solving.fetch_add(1, Ordering::SeqCst);
 
         // Renew the lease, flush progress and watch the deadline while the solve runs.
         let companion_stop = CancellationToken::new();
-        let companion = rt.spawn(
-            companion(
-                self.store.clone(),
-                running.clone(),
-                self.config.lease,
-                deadline.map(|d| d + DEADLINE_SLACK),
-                self.health.clone(),
-                companion_stop.clone(),
-            )
-            .instrument(span.clone()),
-        );
+        let companion = rt.spawn(companion(
+            self.store.clone(),
+            running.clone(),
+            self.config.lease,
+            claimed.deadline_left.map(|d| started + d + DEADLINE_SLACK),
+            self.health.clone(),
+            companion_stop.clone(),
+        ));
 
         let outcome: Result<SolveResult, String> = match serde_json::from_str::<Scenario>(&claimed.scenario_json) {
             Err(e) => Err(format!("the stored scenario does not decode: {e}")),
             Ok(scenario) => {
                 let mut limit_s = scenario.solver.time_limit_s.min(self.config.max_time_limit_s);
-                if let Some(d) = deadline {
-                    limit_s = limit_s.min(d.saturating_duration_since(Instant::now()).as_secs_f64());
+                if let Some(left) = claimed.deadline_left {
+                    limit_s = limit_s.min(left.as_secs_f64());
                 }
                 tracing::info!(
                     algorithm = scenario.solver.algorithm.as_str(),
@@ -653,10 +504,10 @@ impl WorkerPool {
                     attempt = claimed.attempt,
                     "job started"
                 );
-                // A solve uses the cores that this replica's other solves leave idle (the bound's
+                // A solve uses the cores that this replica's other workers leave idle (the bound's
                 // searches and the starts run in parallel); with every worker busy it stays on
                 // its own thread, so the pool never oversubscribes the machine for long.
-                let threads = self.config.cores.saturating_sub(others_solving).max(1);
+                let threads = self.config.cores.saturating_sub(self.registry.len().saturating_sub(1)).max(1);
                 let control = Control::with_cancel(limit_s, running.flag.clone()).with_threads(threads);
                 std::panic::catch_unwind(AssertUnwindSafe(|| {
                     let mut observer = |r: &IterationRecord| running.push(Progress::from(r));
@@ -672,9 +523,8 @@ impl WorkerPool {
                 })
             }
         };
-        self.solving.fetch_sub(1, Ordering::SeqCst);
-        let elapsed = started.elapsed();
-        self.metrics.observe_solve(elapsed.as_secs_f64());
+        let elapsed_s = started.elapsed().as_secs_f64();
+        self.metrics.observe_solve(elapsed_s);
         companion_stop.cancel();
         let _ = rt.block_on(companion);
 
@@ -688,33 +538,21 @@ impl WorkerPool {
             progress: Vec::new(),
             ttl: self.config.ttl,
         };
-        drop(enter);
-        Solved { running, end, status, elapsed, span }
-    }
-
-    /// Write how a run ended and let it go.
-    async fn end_run(self: Arc<Self>, solved: Solved) -> Ended {
-        let Solved { running, end, status, elapsed, span } = solved;
-        let elapsed_s = elapsed.as_secs_f64();
-        async move {
-            let ended = self.record_outcome(&running, end).await;
-            self.registry.remove(running.claim.claim);
-            match ended {
-                Ended::Final(state) => tracing::info!(state = state.as_str(), status = %status, elapsed_s, "job finished"),
-                Ended::Released => tracing::info!(status = %status, elapsed_s, "job given back to the queue"),
-                Ended::Lost => {
-                    tracing::warn!(status = %status, elapsed_s, "run abandoned: its claim is gone (another run owns the job); nothing written")
-                }
+        let ended = self.record_outcome(rt, &running, end);
+        self.registry.remove(running.claim.claim);
+        match ended {
+            Ended::Final(state) => tracing::info!(state = state.as_str(), status = %status, elapsed_s, "job finished"),
+            Ended::Released => tracing::info!(status = %status, elapsed_s, "job given back to the queue"),
+            Ended::Lost => {
+                tracing::warn!(status = %status, elapsed_s, "run abandoned: its claim is gone (another run owns the job); nothing written")
             }
-            ended
         }
-        .instrument(span)
-        .await
+        ended
     }
 
     /// End the run; retry while the store cannot write (the row keeps its last visible state
     /// meanwhile), until the claim is lost or the store answers.
-    async fn record_outcome(&self, running: &Arc<RunningJob>, mut end: RunEnd) -> Ended {
+    fn record_outcome(&self, rt: &Handle, running: &Arc<RunningJob>, mut end: RunEnd) -> Ended {
         let mut backoff = Duration::from_millis(50);
         // At shutdown keep trying only briefly: an outcome that cannot be written is not lost,
         // the lease expires and the job runs again.
@@ -725,7 +563,7 @@ impl WorkerPool {
             let mut progress = std::mem::take(&mut end.progress);
             progress.append(&mut pending);
             end.progress = progress;
-            let r = self.store.finish(running.claim, end.clone()).await;
+            let r = rt.block_on(self.store.finish(running.claim, end.clone()));
             self.health.record(&r);
             match r {
                 Ok(ended) => return ended,
@@ -737,7 +575,7 @@ impl WorkerPool {
                         return Ended::Lost;
                     }
                     tracing::warn!(error = %e, "cannot write the job's outcome; retrying");
-                    tokio::time::sleep(backoff).await;
+                    std::thread::sleep(backoff);
                     backoff = (backoff * 2).min(Duration::from_secs(2));
                 }
             }
@@ -780,69 +618,6 @@ impl WorkerPool {
         for run in still {
             run.stop(StopReason::Shutdown);
         }
-    }
-}
-
-/// A claimed job registered here, ready to solve.
-struct Ready {
-    claimed: Claimed,
-    running: Arc<RunningJob>,
-    /// When the claim was made (the job's deadline counts from it).
-    claimed_at: Instant,
-}
-
-/// A run whose solve ended, its outcome not written yet.
-struct Solved {
-    running: Arc<RunningJob>,
-    end: RunEnd,
-    status: String,
-    elapsed: Duration,
-    span: tracing::Span,
-}
-
-/// Where a job claimed ahead is.
-enum Slot {
-    /// The claim is in flight.
-    Claiming,
-    /// Claimed, registered, its lease renewed by [`WorkerPool::hold`].
-    Held(Ready),
-    /// Nothing to take: the queue was empty, the claim failed, the worker took the job, or it
-    /// was given back or cancelled.
-    Gone,
-}
-
-/// The next job of a worker, claimed on the runtime while the worker solves the current one
-/// (River and Oban fetch ahead the same way). The job is claimed like any other (fenced by its
-/// claim, leased in the database's clock, its lease renewed while it waits), registered here
-/// (a `DELETE` ends it `cancelled` at once), and given back to the queue uncounted at shutdown
-/// or when it waited [`PREFETCH_HOLD`].
-struct Prefetch {
-    slot: Arc<Mutex<Slot>>,
-    /// Fires once the claim has settled (the slot left [`Slot::Claiming`]).
-    settled: tokio::sync::oneshot::Receiver<()>,
-    /// The worker is done with it: taken, or to be given back.
-    done: CancellationToken,
-    task: tokio::task::JoinHandle<()>,
-}
-
-impl Prefetch {
-    /// The job, if it is still held for this worker (waits for a claim in flight).
-    fn take(self, rt: &Handle) -> Option<Ready> {
-        let Prefetch { slot, settled, done, task } = self;
-        let _ = rt.block_on(settled);
-        let job = match std::mem::replace(&mut *lock(&slot), Slot::Gone) {
-            Slot::Held(job) => Some(job),
-            _ => None,
-        };
-        done.cancel();
-        drop(task);
-        job
-    }
-
-    /// Give the job back to the queue (or end it as its stop reason says) and wait for that.
-    fn give_back(self, rt: &Handle) {
-        self.done.cancel();
-        let _ = rt.block_on(self.task);
     }
 }
 
@@ -919,15 +694,11 @@ fn apply(run: &RunningJob, owned: Owned) {
 mod tests {
     use super::*;
     use crate::service::repo::sqlite::SqliteDriver;
-    use crate::service::repo::{Admission, CancelOutcome, NewJob, Priority};
+    use crate::service::repo::{Admission, NewJob, Priority};
 
     fn pool(rt: &tokio::runtime::Runtime, store: &Store, lease: Duration) -> Arc<WorkerPool> {
-        pool_of(rt, store, lease, 0)
-    }
-
-    fn pool_of(rt: &tokio::runtime::Runtime, store: &Store, lease: Duration, workers: usize) -> Arc<WorkerPool> {
         let config = PoolConfig {
-            workers,
+            workers: 0,
             lease,
             ttl: Duration::from_secs(3600),
             max_attempts: 3,
@@ -956,99 +727,6 @@ mod tests {
     const LONG: &str = r#"{"time": {"slots": 200}, "uav": {"tx_antennas": 32}, "channel": {"model": "rician"},
         "solver": {"algorithm": "ao", "max_iterations": 100000, "tolerance": 1e-12,
                    "upper_bound": false, "time_limit_s": 3}}"#;
-
-    /// A few ms.
-    const FAST: &str = r#"{"channel": {"model": "los"}, "time": {"slots": 10}, "solver": {"upper_bound": false}}"#;
-
-    /// The state of job `id` once `pred` holds for it, within `within`.
-    fn wait_for(rt: &tokio::runtime::Runtime, store: &Store, id: Uuid, within: Duration, pred: impl Fn(&JobMeta) -> bool) -> JobMeta {
-        let t = Instant::now();
-        loop {
-            let m = rt.block_on(store.get_meta(id)).unwrap().unwrap();
-            if pred(&m) || t.elapsed() > within {
-                return m;
-            }
-            std::thread::sleep(Duration::from_millis(10));
-        }
-    }
-
-    /// A worker that ran a short job, then a long one, with a short job queued behind it: it
-    /// claims that one ahead while the long one solves. Returns (long, ahead).
-    fn worker_holding_a_job_ahead(rt: &tokio::runtime::Runtime, store: &Store, pool_lease: Duration) -> (Arc<WorkerPool>, Uuid, Uuid) {
-        let admission = Admission { queue_capacity: 8, per_client: 8 };
-        let ids: Vec<Uuid> = [FAST, LONG, FAST]
-            .iter()
-            .map(|sc| {
-                let j = job(sc);
-                let id = j.id;
-                rt.block_on(store.insert(j, admission)).unwrap();
-                id
-            })
-            .collect();
-        let pool = pool_of(rt, store, pool_lease, 1);
-        let (long, ahead) = (ids[1], ids[2]);
-        let m = wait_for(rt, store, ahead, Duration::from_secs(5), |m| m.state == JobState::Running);
-        assert_eq!(m.state, JobState::Running, "the job behind the long one is claimed ahead");
-        assert_eq!(rt.block_on(store.get_meta(ids[0])).unwrap().unwrap().state, JobState::Succeeded);
-        assert_eq!(rt.block_on(store.get_meta(long)).unwrap().unwrap().state, JobState::Running);
-        assert_eq!(pool.busy(), 1, "only the long job solves");
-        (pool, long, ahead)
-    }
-
-    /// A job claimed ahead keeps its lease while it waits (a reaper finds nothing to take), and
-    /// goes back to the queue, uncounted, once it waited `PREFETCH_HOLD` behind a long job.
-    #[test]
-    fn a_job_claimed_ahead_keeps_its_lease_and_is_given_back_behind_a_long_job() {
-        let rt = tokio::runtime::Builder::new_multi_thread().worker_threads(1).enable_all().build().unwrap();
-        let store = SqliteDriver::store(":memory:").unwrap();
-        // A lease far shorter than the hold: only renewals keep it.
-        let lease = Duration::from_millis(150);
-        let (pool, long, ahead) = worker_holding_a_job_ahead(&rt, &store, lease);
-        std::thread::sleep(PREFETCH_HOLD / 2 + lease);
-        let reaped = rt.block_on(store.reap(3, Duration::from_secs(60), false)).unwrap();
-        assert_eq!(reaped, Default::default(), "no lease expired");
-        let m = wait_for(&rt, &store, ahead, PREFETCH_HOLD * 2, |m| m.state == JobState::Queued);
-        assert_eq!(m.state, JobState::Queued, "given back behind the long job");
-        assert_eq!(m.attempts, 0, "a hand-back is not a start that counts");
-        assert_eq!(rt.block_on(store.get_meta(long)).unwrap().unwrap().state, JobState::Running, "still solving");
-        let states: Vec<String> = rt.block_on(store.events_after(ahead, 0, 100)).unwrap().into_iter().map(|e| e.data).collect();
-        assert!(states.iter().any(|d| d.contains("running")) && states.last().unwrap().contains("queued"), "{states:?}");
-        pool.shutdown(Duration::ZERO);
-    }
-
-    /// A `DELETE` of a job claimed ahead ends it `cancelled` at once, not after the long job
-    /// in front of it.
-    #[test]
-    fn a_job_claimed_ahead_is_cancelled_at_once() {
-        let rt = tokio::runtime::Builder::new_multi_thread().worker_threads(1).enable_all().build().unwrap();
-        let store = SqliteDriver::store(":memory:").unwrap();
-        let (pool, long, ahead) = worker_holding_a_job_ahead(&rt, &store, Duration::from_secs(30));
-        let out = rt.block_on(store.request_cancel(ahead, Duration::from_secs(60))).unwrap().unwrap();
-        assert!(matches!(out, CancelOutcome::Requested(_)), "{out:?}");
-        assert!(pool.registry().cancel(ahead), "the job claimed ahead is registered here");
-        let m = wait_for(&rt, &store, ahead, Duration::from_millis(300), |m| m.state.is_terminal());
-        assert_eq!(m.state, JobState::Cancelled);
-        assert!(rt.block_on(store.get(ahead)).unwrap().unwrap().result_json.is_none(), "it never ran");
-        assert_eq!(rt.block_on(store.get_meta(long)).unwrap().unwrap().state, JobState::Running, "still solving");
-        pool.shutdown(Duration::ZERO);
-    }
-
-    /// A graceful shutdown gives a job claimed ahead back to the queue, uncounted, with the run
-    /// in front of it.
-    #[test]
-    fn a_shutdown_gives_a_job_claimed_ahead_back_uncounted() {
-        let rt = tokio::runtime::Builder::new_multi_thread().worker_threads(1).enable_all().build().unwrap();
-        let store = SqliteDriver::store(":memory:").unwrap();
-        let (pool, long, ahead) = worker_holding_a_job_ahead(&rt, &store, Duration::from_secs(30));
-        let t = Instant::now();
-        pool.shutdown(Duration::ZERO);
-        assert!(t.elapsed() < Duration::from_secs(2), "the long job was preempted: {:?}", t.elapsed());
-        for id in [long, ahead] {
-            let m = rt.block_on(store.get_meta(id)).unwrap().unwrap();
-            assert_eq!((m.state, m.attempts), (JobState::Queued, 0), "{id}");
-        }
-        assert!(pool.registry().is_empty());
-    }
 
     /// Regression (CI, stop 13): a worker that claimed a job just before the grace ran out but
     /// registered it just after was not preempted, and shutdown waited for the whole solve.
