@@ -91,6 +91,21 @@ async fn job_id(b: &Browser) -> String {
     h.as_str().unwrap().trim_start_matches("#/job/").to_string()
 }
 
+/// Submit `scenario` from the new-job page and wait (at most `timeout`) until its job page shows
+/// a succeeded result; the job's id.
+async fn submit_and_wait(b: &Browser, scenario: &Value, timeout: Duration, what: &str) -> String {
+    set_scenario(b, scenario).await;
+    b.click("#btn-submit").await;
+    let id = job_id(b).await;
+    b.wait_for(
+        "document.querySelector('#job-state').dataset.state === 'succeeded' && !document.querySelector('#job-result').hidden",
+        timeout,
+        what,
+    )
+    .await;
+    id
+}
+
 async fn start_server(cfg: Config) -> Server {
     service::spawn(cfg).await.expect("server starts")
 }
@@ -319,15 +334,7 @@ async fn dashboard_multi_device() {
     b.wait_for("document.querySelector('#validate-status').textContent.startsWith('valid:')", 20 * SEC, "the preset to load").await;
     let scenario = json!({"channel": {"model": "los"}, "time": {"slots": 30}, "objective": "max_min",
                           "devices": [{"position_m": [10, 20]}, {"position_m": [45, 8], "weight": 2}, {"position_m": [30, 45]}]});
-    set_scenario(&b, &scenario).await;
-    b.click("#btn-submit").await;
-    let id = job_id(&b).await;
-    b.wait_for(
-        "document.querySelector('#job-state').dataset.state === 'succeeded' && !document.querySelector('#job-result').hidden",
-        60 * SEC,
-        "the multi-device result",
-    )
-    .await;
+    let id = submit_and_wait(&b, &scenario, 60 * SEC, "the multi-device result").await;
     let result: Value = reqwest::get(format!("{base}/v1/jobs/{id}/result")).await.unwrap().json().await.unwrap();
     assert_eq!(result["schedule"].as_array().unwrap().len(), 30);
     b.wait_for("!document.querySelector('#schedule').hidden", 10 * SEC, "the schedule chart").await;
@@ -404,15 +411,7 @@ async fn dashboard_robust() {
     let scenario = json!({"channel": {"model": "los"}, "time": {"slots": 12, "slot_duration_s": 2.5},
                           "target": {"uncertainty_m": 1.0},
                           "eavesdroppers": [{"position_m": [45, 10], "uncertainty_m": 2.0}]});
-    set_scenario(&b, &scenario).await;
-    b.click("#btn-submit").await;
-    let id = job_id(&b).await;
-    b.wait_for(
-        "document.querySelector('#job-state').dataset.state === 'succeeded' && !document.querySelector('#job-result').hidden",
-        90 * SEC,
-        "the robust result",
-    )
-    .await;
+    let id = submit_and_wait(&b, &scenario, 90 * SEC, "the robust result").await;
     let rec: Value = reqwest::get(format!("{base}/v1/jobs/{id}")).await.unwrap().json().await.unwrap();
     let result = &rec["result"];
     let f = |v: &Value| v.as_f64().unwrap_or_else(|| panic!("not a number: {v}"));
@@ -544,16 +543,9 @@ async fn dashboard_robust() {
     assert_clean(&b, "the robust result", &[]).await;
 
     // A non-robust result in the same page: no disc, no worst point, no robust numbers.
-    set_scenario(&b, &json!({"channel": {"model": "los"}, "time": {"slots": 10}, "solver": {"upper_bound": false}})).await;
-    b.click("#btn-submit").await;
-    let plain = job_id(&b).await;
+    let plain_scenario = json!({"channel": {"model": "los"}, "time": {"slots": 10}, "solver": {"upper_bound": false}});
+    let plain = submit_and_wait(&b, &plain_scenario, 60 * SEC, "the non-robust result").await;
     assert_ne!(plain, id);
-    b.wait_for(
-        "document.querySelector('#job-state').dataset.state === 'succeeded' && !document.querySelector('#job-result').hidden",
-        60 * SEC,
-        "the non-robust result",
-    )
-    .await;
     let left = b
         .js(
             "return {discs: document.querySelectorAll('#map-svg .uncertainty-disc').length, worst: !!document.querySelector('#worst-eve'), \
@@ -601,10 +593,8 @@ async fn dashboard_api_key() {
         .await;
     assert_eq!(b.js("return sessionStorage.getItem('isac-uav.api-key')", json!([])).await, json!("s3cret-key"));
     // A job runs with the key, including its event stream.
-    set_scenario(&b, &json!({"channel": {"model": "los"}, "time": {"slots": 10}, "solver": {"upper_bound": false}})).await;
-    b.click("#btn-submit").await;
-    job_id(&b).await;
-    b.wait_for("document.querySelector('#job-state').dataset.state === 'succeeded' && !document.querySelector('#job-result').hidden", 30 * SEC, "the job with the key").await;
+    let keyed = json!({"channel": {"model": "los"}, "time": {"slots": 10}, "solver": {"upper_bound": false}});
+    submit_and_wait(&b, &keyed, 30 * SEC, "the job with the key").await;
     // Reloading the tab keeps the key (session storage): no second prompt.
     b.goto(&format!("{base}/#/jobs")).await;
     b.wait_for("document.querySelectorAll('#jobs-table tbody tr[data-id]').length === 1", 10 * SEC, "jobs after reload").await;

@@ -197,18 +197,24 @@ pub fn finish(
     let transmit: Vec<CVec> = outcomes.iter().map(|o| o.w.clone()).collect();
     let worst: Vec<WorstCase> = traj.iter().enumerate().map(|(s, &q)| worst_case(field, s, q, &transmit[s])).collect();
     let mut r = super::finish(plain, control, status, history, Solution { trajectory_m: traj, transmit }, bound, options);
-    let nominal = std::mem::replace(&mut r.metrics, robust_metrics(&worst));
+    let bounds = solved.then(|| BeamBounds::PerSlot(outcomes.iter().map(|o| o.bound_bps_hz).collect()));
+    make_robust(&mut r, sys, robust_metrics(&worst), bounds, &outcomes);
+    r
+}
+
+/// Turn the nominal result `r` (metrics at the estimates) into the robust one: `metrics` (the
+/// worst case) in front with the nominal ones under `metrics.nominal`, the gap to the bound
+/// recomputed, the slots' bounds and what the design holds against.
+fn make_robust(r: &mut SolveResult, sys: &crate::model::System, metrics: Metrics, bounds: Option<BeamBounds>, outcomes: &[SlotOutcome]) {
+    let nominal = std::mem::replace(&mut r.metrics, metrics);
     r.metrics.nominal = Some(Box::new(nominal));
     r.gap_bps_hz = r.upper_bound_bps_hz.map(|u| u - r.metrics.objective_bps_hz);
-    if solved {
-        r.beam_bounds_bps_hz = Some(BeamBounds::PerSlot(outcomes.iter().map(|o| o.bound_bps_hz).collect()));
-    }
+    r.beam_bounds_bps_hz = bounds;
     r.robust = Some(RobustInfo {
         target_uncertainty_m: sys.listeners[0].radius_m,
         eavesdroppers: sys.listeners.len() - 1,
         exchange_points: outcomes.iter().map(|o| o.points).sum(),
     });
-    r
 }
 
 /// The robust result of several devices (MODEL.md §8 with §9): the fact-9 stage per (slot,
@@ -268,18 +274,9 @@ pub fn finish_devices(
             })
             .collect(),
     );
-    let nominal = std::mem::replace(&mut r.metrics, metrics);
-    r.metrics.nominal = Some(Box::new(nominal));
-    r.gap_bps_hz = r.upper_bound_bps_hz.map(|u| u - r.metrics.objective_bps_hz);
-    if solved {
-        r.beam_bounds_bps_hz =
-            Some(BeamBounds::PerSubSlot((0..slots).map(|s| (0..k_count).map(|k| outcomes[s * k_count + k].bound_bps_hz).collect()).collect()));
-    }
-    r.robust = Some(RobustInfo {
-        target_uncertainty_m: sys.listeners[0].radius_m,
-        eavesdroppers: sys.listeners.len() - 1,
-        exchange_points: outcomes.iter().map(|o| o.points).sum(),
-    });
+    let bounds = solved
+        .then(|| BeamBounds::PerSubSlot((0..slots).map(|s| (0..k_count).map(|k| outcomes[s * k_count + k].bound_bps_hz).collect()).collect()));
+    make_robust(&mut r, sys, metrics, bounds, &outcomes);
     r
 }
 
