@@ -2,15 +2,16 @@
 //!
 //! ```sh
 //! # The store's cost: fill the queue, then time N replicas × W workers draining it.
-//! cargo run --release --example loadtest -- [--jobs 400] [--slots 20] [--rounds 5] [--replicas 1] [--workers 1]
-//!     [--postgres | --database-url URL | --data-dir DIR]
+//! cargo run --release --example loadtest -- [--jobs 400] [--slots 20] [--upper-bound] [--rounds 5] [--replicas 1]
+//!     [--workers 1] [--postgres | --database-url URL | --data-dir DIR]
 //! # The HTTP load: clients submitting while a poller reads jobs.
 //! cargo run --release --example loadtest -- --http [--jobs 400] [--concurrency 16] [--workers 2]
 //!     [--get-rate 200] [--data-dir DIR] [--postgres | --database-url URL] [--replicas 1]
 //! ```
 //!
-//! **Drain** (the default). The scenario is LoS with `--slots` slots, no hover bound (S = 20:
-//! about 5 ms a solve). In each of `--rounds` rounds (default 5) a share of the `jobs` is first
+//! **Drain** (the default). The scenario is LoS with `--slots` slots, no hover bound unless
+//! `--upper-bound` (S = 20: 1.8–3 ms a solve on an idle 2-core machine, about 5 ms with the
+//! bound; the result is about 24 KB either way). In each of `--rounds` rounds (default 5) a share of the `jobs` is first
 //! solved directly on as many threads as the service will run solves, each with the cores a
 //! worker would give it (the bare rate, and the median `solve_ms`); then as many jobs are
 //! inserted straight into the store (a temp SQLite data dir by default; `--postgres` starts a
@@ -45,8 +46,11 @@ use isac_uav::service::repo::{Admission, JobFilter, JobState, NewJob, Priority, 
 use isac_uav::service::{self, Config};
 use isac_uav::solver::{solve, Control, NoObserver, ReportOptions};
 
+/// The LoS scenario with `slots` slots; without the hover bound unless `--upper-bound` is given
+/// (the preset's default, which about triples a solve's time and adds little to its result).
 fn scenario_text(slots: usize) -> String {
-    format!(r#"{{"channel":{{"model":"los"}},"time":{{"slots":{slots}}},"solver":{{"upper_bound":false}}}}"#)
+    let bound = flag("--upper-bound");
+    format!(r#"{{"channel":{{"model":"los"}},"time":{{"slots":{slots}}},"solver":{{"upper_bound":{bound}}}}}"#)
 }
 
 fn flag(name: &str) -> bool {
@@ -196,7 +200,7 @@ fn kind_of(query: &str) -> &'static str {
     } else if q.contains("lease_expires_at <") {
         "reaper: lock expired"
     } else if q.contains("UPDATE jobs SET") && q.contains("AND claim_id =") {
-        "fenced patch, autocommit (finish: row + events + result + notify)"
+        "fenced patch (finish: row + events + result + notify)"
     } else if q.contains("UPDATE jobs SET") {
         "patch of a locked row (claim: row + event + notify)"
     } else if q.contains("INSERT INTO probe") {
@@ -400,7 +404,7 @@ async fn drain() {
         Some(_) => "PostgreSQL".to_string(),
         None => format!("SQLite file `{data_dir}`"),
     };
-    println!("store: {store_name}; {replicas} replica(s) × {per_replica} worker(s); {jobs} jobs, LoS S = {slots}");
+    println!("store: {store_name}; {replicas} replica(s) × {per_replica} worker(s); {jobs} jobs, LoS S = {slots}{}", if flag("--upper-bound") { ", hover bound on" } else { "" });
     println!(
         "{rounds} rounds of (bare solves, fill, drain); bare solver on {threads} thread(s) ({per_solve} per solve): \
          {bare_rate:.1} solves/s, median solve_ms {median_ms:.2}"
@@ -434,14 +438,19 @@ async fn drain() {
         println!("  {:40} {:7.2}", "all", lifecycle as f64 / n);
         // A transaction is a BEGIN … COMMIT block or a write statement run on its own.
         let st = |k: &str| after.statements.get(k).copied().unwrap_or(0) as f64 / n;
+        // A worker going from job to job ends a run and claims the next in one BEGIN…COMMIT
+        // block, so a fenced patch runs on its own only where no claim follows it (the last job
+        // a worker drains, a hand-back): the blocks beyond the fenced patches are the claims made
+        // alone (about one per drain), which this leaves out.
+        let fenced = st("fenced patch (finish: row + events + result + notify)");
+        let fenced_alone = (fenced - st("COMMIT")).max(0.0);
         println!(
-            "transactions per job: {:.2} (BEGIN…COMMIT blocks {:.2}, autocommit inserts {:.2}, autocommit fenced patches {:.2}, probes {:.2})",
-            st("COMMIT") + st("insert (job + event + notify)")
-                + st("fenced patch, autocommit (finish: row + events + result + notify)")
-                + st("readiness probe"),
+            "transactions per job: {:.2} (BEGIN…COMMIT blocks {:.2}, autocommit inserts {:.2}, fenced patches on their own ≈ {:.2} of {:.2}, probes {:.2})",
+            st("COMMIT") + st("insert (job + event + notify)") + fenced_alone + st("readiness probe"),
             st("COMMIT"),
             st("insert (job + event + notify)"),
-            st("fenced patch, autocommit (finish: row + events + result + notify)"),
+            fenced_alone,
+            fenced,
             st("readiness probe")
         );
         println!("pg_stat_database.xact_commit grew by {:.2} per job", (after.commits - before.commits) as f64 / n);

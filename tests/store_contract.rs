@@ -96,15 +96,28 @@ impl Runs {
 
     /// End a run the way a worker whose solver ended like `f.state` says would.
     async fn finish(&self, id: Uuid, owner: &str, f: Finish) -> StoreResult<Ended> {
-        let outcome = match f.state {
-            JobState::Failed => Err(f.error.clone().unwrap_or_else(|| "boom".into())),
-            JobState::Cancelled => Ok((Status::Cancelled, f.result_json.clone())),
-            _ => Ok((Status::Converged, f.result_json.clone())),
-        };
-        let stop = (f.state == JobState::Cancelled).then_some(StopReason::UserCancel);
-        let end = RunEnd { outcome, stop, progress: f.progress.into_iter().collect(), ttl: f.ttl };
-        self.store.finish(self.run_of(id, owner), end).await
+        self.store.finish(self.run_of(id, owner), run_end(f)).await
     }
+
+    /// [`Runs::finish`], and claim the next job for `owner` in the same transaction.
+    async fn finish_and_claim(&self, id: Uuid, owner: &str, f: Finish) -> StoreResult<(Ended, Option<Claimed>)> {
+        let next = NextClaim { owner: owner.to_string(), lease: LEASE, max_attempts: NO_LIMIT, ttl: HOUR };
+        let (ended, claimed) = self.store.finish_and_claim(self.run_of(id, owner), run_end(f), next).await?;
+        if let Some(c) = &claimed {
+            self.claims.lock().unwrap().insert((c.claim.job, owner.to_string()), c.claim);
+        }
+        Ok((ended, claimed))
+    }
+}
+
+fn run_end(f: Finish) -> RunEnd {
+    let outcome = match f.state {
+        JobState::Failed => Err(f.error.clone().unwrap_or_else(|| "boom".into())),
+        JobState::Cancelled => Ok((Status::Cancelled, f.result_json.clone())),
+        _ => Ok((Status::Converged, f.result_json.clone())),
+    };
+    let stop = (f.state == JobState::Cancelled).then_some(StopReason::UserCancel);
+    RunEnd { outcome, stop, progress: f.progress.into_iter().collect(), ttl: f.ttl }
 }
 type CaseFuture = Pin<Box<dyn Future<Output = ()> + Send>>;
 type Case = fn(Repo) -> CaseFuture;
@@ -518,6 +531,55 @@ async fn finish_writes_everything(repo: Repo) {
     assert_eq!((full.meta.state, full.meta.error.as_deref(), full.result_json), (JobState::Failed, Some("boom"), None));
 }
 
+/// A finish with the next claim in one transaction does what the two would do one after the
+/// other: the outcome written whole, the next job (priority first) claimed and counted; a run
+/// whose claim is gone writes nothing and still claims; a cancel requested meanwhile ends the
+/// run `cancelled`; with the queue empty, nothing is claimed.
+async fn finish_then_claim(repo: Repo) {
+    let first = queued(&repo, 1, Priority::Normal).await[0];
+    let low = queued(&repo, 1, Priority::Background).await[0];
+    let high = queued(&repo, 1, Priority::Interactive).await[0];
+    claim_exact(&repo, "r1", high).await;
+    let (ended, next) = repo.finish_and_claim(high, "r1", finish(JobState::Succeeded, HOUR)).await.unwrap();
+    assert_eq!(ended, Ended::Final(JobState::Succeeded));
+    let next = next.expect("the next job claimed with the outcome");
+    assert_eq!((next.claim.job, next.attempt), (first, 1), "normal before background, the start counted");
+    let done = repo.get(high).await.unwrap().unwrap();
+    assert_eq!(done.result_json.as_deref(), Some("{\"state\":\"succeeded\"}"));
+    assert_eq!((done.meta.progress, done.meta.lease_owner.clone()), (Some(progress(7)), None));
+    let ev = all_events(&repo, high).await;
+    assert_eq!((ev.last().unwrap().kind, state_of(ev.last().unwrap()).as_str()), (EventKind::Done, "succeeded"));
+    let m = meta(&repo, first).await;
+    assert_eq!((m.state, m.attempts, m.lease_owner.as_deref()), (JobState::Running, 1, Some("r1")));
+    assert_eq!(state_of(all_events(&repo, first).await.last().unwrap()), "running");
+    assert_eq!(repo.heartbeat(first, "r1", LEASE).await.unwrap(), Owned::Yes { cancel_requested: false });
+
+    // A cancel requested during the run: the run ends cancelled (its result kept), and the next
+    // job is still claimed.
+    assert!(matches!(repo.request_cancel(first, HOUR).await.unwrap(), Some(CancelOutcome::Requested(_))));
+    let (ended, next) = repo.finish_and_claim(first, "r1", finish(JobState::Succeeded, HOUR)).await.unwrap();
+    assert_eq!(ended, Ended::Final(JobState::Cancelled), "a DELETE answered 202 never ends succeeded");
+    assert_eq!(repo.get(first).await.unwrap().unwrap().result_json.as_deref(), Some("{\"state\":\"succeeded\"}"));
+    assert_eq!(next.expect("the background job").claim.job, low);
+
+    // The run's claim is gone (reaped and taken by r2): it writes nothing, and claims on.
+    let (stale, other) = (low, queued(&repo, 1, Priority::Background).await[0]);
+    assert_eq!(repo.reap(NO_LIMIT, HOUR, true).await.unwrap().requeued, vec![stale]);
+    claim_exact(&repo, "r2", stale).await;
+    let (ended, next) = repo.finish_and_claim(stale, "r1", finish(JobState::Succeeded, HOUR)).await.unwrap();
+    assert_eq!(ended, Ended::Lost);
+    assert_eq!(next.expect("the other job").claim.job, other);
+    let m = meta(&repo, stale).await;
+    assert_eq!((m.state, m.lease_owner.as_deref(), m.attempts), (JobState::Running, Some("r2"), 2));
+    assert!(repo.get(stale).await.unwrap().unwrap().result_json.is_none(), "no result from the stale run");
+
+    // The queue is empty: the outcome is written and nothing claimed.
+    let (ended, next) = repo.finish_and_claim(other, "r1", finish(JobState::Failed, HOUR)).await.unwrap();
+    assert_eq!(ended, Ended::Final(JobState::Failed));
+    assert!(next.is_none());
+    assert_eq!(meta(&repo, other).await.error.as_deref(), Some("boom"));
+}
+
 async fn release_requeues(repo: Repo) {
     let id = queued(&repo, 1, Priority::Normal).await[0];
     claim_exact(&repo, "r1", id).await;
@@ -865,6 +927,7 @@ const CASES: &[(&str, Case)] = &[
     ("reap_and_attempts", |r| Box::pin(reap_and_attempts(r))),
     ("claim_refuses_past_max_attempts", |r| Box::pin(claim_refuses_past_max_attempts(r))),
     ("finish_writes_everything", |r| Box::pin(finish_writes_everything(r))),
+    ("finish_then_claim", |r| Box::pin(finish_then_claim(r))),
     ("release_requeues", |r| Box::pin(release_requeues(r))),
     ("cancels", |r| Box::pin(cancels(r))),
     ("events_paging_and_trim", |r| Box::pin(events_paging_and_trim(r))),
@@ -961,6 +1024,38 @@ async fn contract_postgres() {
         async move { Runs::new(PgDriver::store(&url).await.expect("connect")) }
     })
     .await;
+}
+
+/// Results are TOASTed with lz4 (pglz made a finish with a 127 KB result cost 10.8 ms against
+/// 3.5 ms; README, "Store cost"), and what is read back is what was written.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn postgres_results_are_compressed_with_lz4() {
+    let cluster = PgCluster::start();
+    let url = cluster.url();
+    let repo = Runs::new(PgDriver::store(&url).await.expect("connect"));
+    let (client, conn) = tokio_postgres::connect(&url, tokio_postgres::NoTls).await.unwrap();
+    tokio::spawn(conn);
+    let method: Option<String> = client
+        .query_one(
+            "SELECT attcompression::text FROM pg_attribute WHERE attrelid = 'job_results'::regclass AND attname = 'result'",
+            &[],
+        )
+        .await
+        .unwrap()
+        .get(0);
+    assert_eq!(method.as_deref(), Some("l"), "lz4 on job_results.result");
+    let id = queued(&repo, 1, Priority::Normal).await[0];
+    claim_exact(&repo, "r1", id).await;
+    let big = format!("[{}]", (0..20_000).map(|i| format!("{:.15}", (i as f64 * 0.7).sin())).collect::<Vec<_>>().join(","));
+    let f = Finish { result_json: Some(big.clone()), ..finish(JobState::Succeeded, HOUR) };
+    assert_eq!(repo.finish(id, "r1", f).await.unwrap(), Ended::Final(JobState::Succeeded));
+    assert_eq!(repo.get(id).await.unwrap().unwrap().result_json.as_deref(), Some(big.as_str()));
+    let stored: String = client
+        .query_one("SELECT pg_column_compression(result) FROM job_results WHERE job_id = $1", &[&id.to_string()])
+        .await
+        .unwrap()
+        .get(0);
+    assert_eq!(stored, "lz4");
 }
 
 #[test]

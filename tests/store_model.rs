@@ -64,7 +64,9 @@ enum Step {
     Claim { owner: usize, short: bool, max_attempts: u32 },
     Heartbeat { run: usize },
     Progress { run: usize, n: usize },
-    Finish { run: usize, how: How },
+    /// The run ends; with `next` (short lease, max attempts) its owner claims the next job in
+    /// the same transaction, as a worker going from job to job does.
+    Finish { run: usize, how: How, next: Option<(bool, u32)> },
     Cancel { job: usize },
     /// Short leases run out, then a reaper with this `max_attempts` runs.
     Reap { max_attempts: u32 },
@@ -94,6 +96,22 @@ struct Model {
 }
 
 impl Model {
+    /// Oldest queued first; one already started `max_attempts` times fails instead.
+    fn claim(&mut self, owner: usize, short: bool, max_attempts: u32) {
+        while let Some(j) = self.jobs.iter().position(|j| j.state == JobState::Queued) {
+            if self.jobs[j].attempts >= max_attempts {
+                self.finish(j, JobState::Failed, false);
+                continue;
+            }
+            self.runs.push(MRun { job: j, owner, short, live: true });
+            let job = &mut self.jobs[j];
+            job.attempts += 1;
+            job.state = JobState::Running;
+            job.run = Some(self.runs.len() - 1);
+            break;
+        }
+    }
+
     fn end_run(&mut self, run: usize) {
         self.runs[run].live = false;
         let j = self.runs[run].job;
@@ -137,7 +155,8 @@ impl ReferenceStateMachine for Lifecycle {
             ];
             options.push((1, (0..runs).prop_map(|run| Step::Heartbeat { run }).boxed()));
             options.push((1, (0..runs, 1usize..4).prop_map(|(run, n)| Step::Progress { run, n }).boxed()));
-            options.push((3, (0..runs, how).prop_map(|(run, how)| Step::Finish { run, how }).boxed()));
+            let next = proptest::option::of((any::<bool>(), 1u32..=3));
+            options.push((4, (0..runs, how, next).prop_map(|(run, how, next)| Step::Finish { run, how, next }).boxed()));
         }
         if !state.jobs.is_empty() {
             options.push((1, (0..state.jobs.len()).prop_map(|job| Step::Cancel { job }).boxed()));
@@ -156,23 +175,10 @@ impl ReferenceStateMachine for Lifecycle {
     fn apply(mut m: Model, step: &Step) -> Model {
         match *step {
             Step::Submit => m.jobs.push(MJob { state: JobState::Queued, attempts: 0, cancel: false, result: false, run: None }),
-            Step::Claim { owner, short, max_attempts } => {
-                // Oldest queued first; one already started `max_attempts` times fails instead.
-                while let Some(j) = m.jobs.iter().position(|j| j.state == JobState::Queued) {
-                    if m.jobs[j].attempts >= max_attempts {
-                        m.finish(j, JobState::Failed, false);
-                        continue;
-                    }
-                    m.runs.push(MRun { job: j, owner, short, live: true });
-                    let job = &mut m.jobs[j];
-                    job.attempts += 1;
-                    job.state = JobState::Running;
-                    job.run = Some(m.runs.len() - 1);
-                    break;
-                }
-            }
+            Step::Claim { owner, short, max_attempts } => m.claim(owner, short, max_attempts),
             Step::Heartbeat { .. } | Step::Progress { .. } => {}
-            Step::Finish { run, how } => {
+            Step::Finish { run, how, next } => {
+                let mut released = false;
                 if m.runs[run].live {
                     let j = m.runs[run].job;
                     let cancelled = m.jobs[j].cancel;
@@ -183,9 +189,15 @@ impl ReferenceStateMachine for Lifecycle {
                         How::Shutdown => {
                             m.jobs[j].state = JobState::Queued;
                             m.jobs[j].attempts -= 1;
+                            released = true;
                         }
                         _ => m.finish(j, JobState::Succeeded, true),
                     }
+                }
+                // A run given back is its replica's shutdown: it takes nothing more.
+                if let (Some((short, max_attempts)), false) = (next, released) {
+                    let owner = m.runs[run].owner;
+                    m.claim(owner, short, max_attempts);
                 }
             }
             Step::Cancel { job } => match m.jobs[job].state {
@@ -335,7 +347,7 @@ impl Sut {
         }
     }
 
-    fn end(&self, run: usize, how: How) -> Ended {
+    fn end(&self, run: usize, how: How, next: Option<(bool, u32)>, owner: usize) -> (Ended, Option<Claimed>) {
         let json = Some(format!("{{\"run\":{run}}}"));
         let (outcome, stop) = match how {
             How::Solved => (Ok((Status::Converged, json)), None),
@@ -345,7 +357,29 @@ impl Sut {
             How::LateShutdown => (Ok((Status::TimeLimit, json)), Some(StopReason::Shutdown)),
         };
         let end = RunEnd { outcome, stop, progress: vec![progress(99)], ttl: HOUR };
-        self.rt.block_on(self.store().finish(self.claims[run], end)).unwrap()
+        match next {
+            None => (self.rt.block_on(self.store().finish(self.claims[run], end)).unwrap(), None),
+            Some((short, max_attempts)) => {
+                let lease = if short { SHORT_LEASE } else { HOUR };
+                let next = NextClaim { owner: owner_name(owner), lease, max_attempts, ttl: HOUR };
+                self.rt.block_on(self.store().finish_and_claim(self.claims[run], end, next)).unwrap()
+            }
+        }
+    }
+
+    /// A claim the model made (a new run in `after`) or did not.
+    fn check_claim(&mut self, before: &Model, after: &Model, got: Option<Claimed>) {
+        if after.runs.len() > before.runs.len() {
+            let run = after.runs.last().unwrap();
+            let c = got.expect("the model claimed a job");
+            assert_eq!(c.claim.job, self.ids[run.job], "claim order");
+            assert_eq!(c.attempt, after.jobs[run.job].attempts);
+            assert_eq!(c.cancel_requested, after.jobs[run.job].cancel);
+            assert!(!self.claims.iter().any(|k| k.claim == c.claim.claim), "a claim id is never reused");
+            self.claims.push(c.claim);
+        } else {
+            assert!(got.is_none(), "nothing to claim, got {:?}", got.map(|c| c.claim));
+        }
     }
 }
 
@@ -394,17 +428,7 @@ impl<B: Backend> StateMachineTest for Machine<B> {
             Step::Claim { owner, short, max_attempts } => {
                 let lease = if short { SHORT_LEASE } else { HOUR };
                 let got = sut.rt.block_on(sut.store().claim(&owner_name(owner), lease, max_attempts, HOUR)).unwrap();
-                if after.runs.len() > before.runs.len() {
-                    let run = after.runs.last().unwrap();
-                    let c = got.expect("the model claimed a job");
-                    assert_eq!(c.claim.job, sut.ids[run.job], "claim order");
-                    assert_eq!(c.attempt, after.jobs[run.job].attempts);
-                    assert_eq!(c.cancel_requested, after.jobs[run.job].cancel);
-                    assert!(!sut.claims.iter().any(|k| k.claim == c.claim.claim), "a claim id is never reused");
-                    sut.claims.push(c.claim);
-                } else {
-                    assert!(got.is_none(), "nothing to claim, got {:?}", got.map(|c| c.claim));
-                }
+                sut.check_claim(&before, after, got);
             }
             Step::Heartbeat { run } | Step::Progress { run, .. } | Step::Finish { run, .. } if !before.runs[run].live => {
                 // A dead claim: refused, and nothing changes.
@@ -419,7 +443,17 @@ impl<B: Backend> StateMachineTest for Machine<B> {
                         let p = (0..n).map(progress).collect();
                         assert_eq!(sut.rt.block_on(sut.store().progress(claim, p)).unwrap(), Owned::Lost)
                     }
-                    Step::Finish { how, .. } => assert_eq!(sut.end(run, how), Ended::Lost),
+                    Step::Finish { how, next, .. } => {
+                        let (ended, got) = sut.end(run, how, next, before.runs[run].owner);
+                        assert_eq!(ended, Ended::Lost);
+                        // The claim that comes with it may take this very job (requeued by a
+                        // reap), or fail it for its crashed starts: the model says which.
+                        sut.check_claim(&before, after, got);
+                        if before.jobs[job] != after.jobs[job] {
+                            sut.check(after);
+                            return sut;
+                        }
+                    }
                     _ => unreachable!(),
                 }
                 assert_eq!(sut.snapshot(job), was, "a dead claim wrote to job {job}");
@@ -440,14 +474,17 @@ impl<B: Backend> StateMachineTest for Machine<B> {
                 assert_eq!(events.len(), before_events + n, "one event per iteration");
                 assert_eq!(full.meta.progress, Some(progress(n - 1)), "the latest on the row");
             }
-            Step::Finish { run, how } => {
+            Step::Finish { run, how, next } => {
                 let job = before.runs[run].job;
-                let ended = sut.end(run, how);
-                let want = match after.jobs[job].state {
-                    JobState::Queued => Ended::Released,
-                    s => Ended::Final(s),
+                let (ended, got) = sut.end(run, how, next, before.runs[run].owner);
+                // Released: the job went back to the queue (it may have been claimed again at once
+                // only by a claim that came with another run's end, never with its own).
+                let want = match (how, before.jobs[job].cancel) {
+                    (How::Shutdown, false) => Ended::Released,
+                    _ => Ended::Final(after.jobs[job].state),
                 };
                 assert_eq!(ended, want, "{how:?} of job {job}");
+                sut.check_claim(&before, after, got);
             }
             Step::Cancel { job } => {
                 let out = sut.rt.block_on(sut.store().request_cancel(sut.ids[job], HOUR)).unwrap().expect("the job exists");
@@ -487,13 +524,13 @@ impl<B: Backend> StateMachineTest for Machine<B> {
         // Every acknowledged job runs to its end: the live runs finish, the queue drains.
         for (run, r) in model.runs.iter().enumerate() {
             if r.live {
-                assert!(matches!(sut.end(run, How::Solved), Ended::Final(_)));
+                assert!(matches!(sut.end(run, How::Solved, None, r.owner).0, Ended::Final(_)));
             }
         }
         while let Some(c) = sut.rt.block_on(sut.store().claim("drain", HOUR, 100, HOUR)).unwrap() {
             sut.claims.push(c.claim);
             let run = sut.claims.len() - 1;
-            assert!(matches!(sut.end(run, How::Solved), Ended::Final(_)));
+            assert!(matches!(sut.end(run, How::Solved, None, 0).0, Ended::Final(_)));
         }
         for j in 0..sut.ids.len() {
             let (full, events) = sut.snapshot(j);

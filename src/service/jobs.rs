@@ -2,7 +2,8 @@
 //!
 //! The database is the queue ([`super::repo`]). A replica runs `workers` dedicated OS threads
 //! (the async runtime never runs a solve); each one claims a job, solves it, and ends the run
-//! with [`Store::finish`]. Every write of a run names its claim, so a run whose claim went to
+//! with [`Store::finish_and_claim`], which claims its next job in the same transaction (one
+//! commit per job while the queue is not empty). Every write of a run names its claim, so a run whose claim went to
 //! another run (on any replica, this one included) writes nothing. What this replica runs right
 //! now is in its [`Registry`], keyed by claim.
 //!
@@ -36,7 +37,7 @@ use crate::model::Scenario;
 use crate::solver::{self, Control, IterationRecord, ReportOptions, SolveResult};
 
 pub use super::repo::{JobState, Progress, StopReason};
-use super::repo::{ClaimRef, Claimed, Ended, JobFull, JobMeta, Notice, Owned, RunEnd, Store, StoreError};
+use super::repo::{ClaimRef, Claimed, Ended, JobFull, JobMeta, NextClaim, Notice, Owned, RunEnd, Store, StoreError};
 use super::telemetry::Metrics;
 
 /// Progress of a running job is written to the store at most this often (and always with its
@@ -423,14 +424,24 @@ impl WorkerPool {
 
     fn worker_loop(self: &Arc<Self>, rt: &Handle) {
         let mut backoff = Duration::from_millis(50);
-        while !self.stop_claiming.is_cancelled() {
-            let claimed =
-                rt.block_on(self.store.claim(&self.owner, self.config.lease, self.config.max_attempts, self.config.ttl));
-            self.health.record(&claimed);
+        // The job claimed together with the last run's outcome. A claim that arrives after
+        // shutdown began is run (and given back if the grace is over), never dropped: dropped,
+        // it would wait for its lease to expire and count a crash.
+        let mut next: Option<Claimed> = None;
+        loop {
+            let claimed = match next.take() {
+                Some(job) => Ok(Some(job)),
+                None if self.stop_claiming.is_cancelled() => break,
+                None => {
+                    let c = rt.block_on(self.store.claim(&self.owner, self.config.lease, self.config.max_attempts, self.config.ttl));
+                    self.health.record(&c);
+                    c
+                }
+            };
             match claimed {
                 Ok(Some(job)) => {
                     backoff = Duration::from_millis(50);
-                    self.run(rt, job);
+                    next = self.run(rt, job).1;
                 }
                 Ok(None) => {
                     let wake = self.wake.clone();
@@ -458,8 +469,9 @@ impl WorkerPool {
         }
     }
 
-    /// Solve one claimed job on this thread and end its run; what was written.
-    fn run(self: &Arc<Self>, rt: &Handle, claimed: Claimed) -> Ended {
+    /// Solve one claimed job on this thread and end its run: what was written, and the next
+    /// job, claimed in the same transaction unless this replica stops claiming.
+    fn run(self: &Arc<Self>, rt: &Handle, claimed: Claimed) -> (Ended, Option<Claimed>) {
         let span = tracing::info_span!(
             "job",
             job_id = %claimed.claim.job,
@@ -538,7 +550,7 @@ impl WorkerPool {
             progress: Vec::new(),
             ttl: self.config.ttl,
         };
-        let ended = self.record_outcome(rt, &running, end);
+        let (ended, next) = self.record_outcome(rt, &running, end);
         self.registry.remove(running.claim.claim);
         match ended {
             Ended::Final(state) => tracing::info!(state = state.as_str(), status = %status, elapsed_s, "job finished"),
@@ -547,12 +559,13 @@ impl WorkerPool {
                 tracing::warn!(status = %status, elapsed_s, "run abandoned: its claim is gone (another run owns the job); nothing written")
             }
         }
-        ended
+        (ended, next)
     }
 
-    /// End the run; retry while the store cannot write (the row keeps its last visible state
+    /// End the run, claiming the next job in the same transaction while this replica still
+    /// claims; retry while the store cannot write (the row keeps its last visible state
     /// meanwhile), until the claim is lost or the store answers.
-    fn record_outcome(&self, rt: &Handle, running: &Arc<RunningJob>, mut end: RunEnd) -> Ended {
+    fn record_outcome(&self, rt: &Handle, running: &Arc<RunningJob>, mut end: RunEnd) -> (Ended, Option<Claimed>) {
         let mut backoff = Duration::from_millis(50);
         // At shutdown keep trying only briefly: an outcome that cannot be written is not lost,
         // the lease expires and the job runs again.
@@ -563,16 +576,26 @@ impl WorkerPool {
             let mut progress = std::mem::take(&mut end.progress);
             progress.append(&mut pending);
             end.progress = progress;
-            let r = rt.block_on(self.store.finish(running.claim, end.clone()));
+            let r = if self.stop_claiming.is_cancelled() {
+                rt.block_on(self.store.finish(running.claim, end.clone())).map(|ended| (ended, None))
+            } else {
+                let next = NextClaim {
+                    owner: self.owner.clone(),
+                    lease: self.config.lease,
+                    max_attempts: self.config.max_attempts,
+                    ttl: self.config.ttl,
+                };
+                rt.block_on(self.store.finish_and_claim(running.claim, end.clone(), next))
+            };
             self.health.record(&r);
             match r {
-                Ok(ended) => return ended,
+                Ok(done) => return done,
                 Err(e) => {
                     if self.stop_claiming.is_cancelled()
                         && stopping_since.get_or_insert_with(Instant::now).elapsed() > Duration::from_secs(2)
                     {
                         tracing::error!(error = %e, "giving up writing the outcome at shutdown; the lease will expire and the job run again");
-                        return Ended::Lost;
+                        return (Ended::Lost, None);
                     }
                     tracing::warn!(error = %e, "cannot write the job's outcome; retrying");
                     std::thread::sleep(backoff);
@@ -728,6 +751,44 @@ mod tests {
         "solver": {"algorithm": "ao", "max_iterations": 100000, "tolerance": 1e-12,
                    "upper_bound": false, "time_limit_s": 3}}"#;
 
+    const SHORT: &str = r#"{"channel": {"model": "los"}, "time": {"slots": 10}, "solver": {"upper_bound": false}}"#;
+
+    /// A worker going from job to job claims the next one in the transaction that writes the
+    /// outcome (one commit per job); once its replica stops claiming, it writes the outcome
+    /// alone and the queue keeps the rest.
+    #[test]
+    fn a_run_claims_the_next_job_with_its_outcome_until_the_replica_stops_claiming() {
+        let rt = tokio::runtime::Builder::new_multi_thread().worker_threads(1).enable_all().build().unwrap();
+        let store = SqliteDriver::store(":memory:").unwrap();
+        let pool = pool(&rt, &store, Duration::from_secs(30));
+        let ids: Vec<Uuid> = (0..3)
+            .map(|_| {
+                let j = job(SHORT);
+                let id = j.id;
+                rt.block_on(store.insert(j, Admission { queue_capacity: 8, per_client: 8 })).unwrap();
+                id
+            })
+            .collect();
+        let first = rt.block_on(store.claim("replica-a", Duration::from_secs(30), 3, Duration::from_secs(60))).unwrap().unwrap();
+        assert_eq!(first.claim.job, ids[0]);
+
+        let (ended, next) = pool.run(rt.handle(), first);
+        assert_eq!(ended, Ended::Final(JobState::Succeeded));
+        let next = next.expect("the second job, claimed with the first's outcome");
+        assert_eq!((next.claim.job, next.attempt), (ids[1], 1));
+        let second = rt.block_on(store.get(ids[1])).unwrap().unwrap().meta;
+        assert_eq!((second.state, second.lease_owner.as_deref()), (JobState::Running, Some("replica-a")));
+        assert!(rt.block_on(store.get(ids[0])).unwrap().unwrap().result_json.is_some());
+
+        pool.stop_claiming.cancel();
+        let (ended, after) = pool.run(rt.handle(), next);
+        assert_eq!(ended, Ended::Final(JobState::Succeeded), "a claim taken before the stop still runs to its end");
+        assert!(after.is_none(), "nothing claimed once the replica stops claiming");
+        let third = rt.block_on(store.get(ids[2])).unwrap().unwrap().meta;
+        assert_eq!((third.state, third.attempts), (JobState::Queued, 0));
+        assert!(pool.registry().is_empty());
+    }
+
     /// Regression (CI, stop 13): a worker that claimed a job just before the grace ran out but
     /// registered it just after was not preempted, and shutdown waited for the whole solve.
     /// Here the claim lands after the preemption: the job must not run, and goes back to the
@@ -744,7 +805,9 @@ mod tests {
 
         pool.preempt_all();
         let t = Instant::now();
-        assert_eq!(pool.run(rt.handle(), claimed), Ended::Released);
+        let (ended, next) = pool.run(rt.handle(), claimed);
+        assert_eq!(ended, Ended::Released);
+        assert!(next.is_none(), "nothing claimed after a hand-back");
         assert!(t.elapsed() < Duration::from_secs(2), "it ran: {:?}", t.elapsed());
 
         let job = rt.block_on(store.get(id)).unwrap().unwrap();
@@ -779,8 +842,9 @@ mod tests {
             s.claim("replica-a", Duration::from_secs(60), 3, Duration::from_secs(60)).await.unwrap().unwrap()
         });
         let t = Instant::now();
-        let ended = pool.run(rt.handle(), claimed);
+        let (ended, next) = pool.run(rt.handle(), claimed);
         assert_eq!(ended, Ended::Lost, "the stale run wrote nothing");
+        assert!(next.is_none(), "the only job is the second run's");
         assert!(t.elapsed() < Duration::from_secs(2), "it stopped once it saw its claim gone: {:?}", t.elapsed());
         let second = rt.block_on(thief).unwrap();
         let full = rt.block_on(store.get(id)).unwrap().unwrap();
@@ -794,3 +858,4 @@ mod tests {
         assert_eq!(rt.block_on(store.heartbeat(second.claim, lease)).unwrap(), Owned::Yes { cancel_requested: false });
     }
 }
+

@@ -245,43 +245,8 @@ impl Store {
     /// of `lease` owned by `owner`, counting the start in `attempts`. A queued job already
     /// started `max_attempts` times (each ending in a crash) is failed instead, with the reason.
     pub async fn claim(&self, owner: &str, lease: Duration, max_attempts: u32, ttl: Duration) -> StoreResult<Option<Claimed>> {
-        let owner = owner.to_string();
-        self.run(Mode::Tx, move |tx| {
-            Box::pin(async move {
-                loop {
-                    let Some((row, scenario_json)) = tx.lock_next_queued().await? else { return Ok(None) };
-                    let id = row.meta.id;
-                    let notices: Vec<Notice> = [Some(Notice::Job(id)), sweep_notice(&row.meta)].into_iter().flatten().collect();
-                    if row.meta.attempts >= max_attempts {
-                        let patch = terminal(JobState::Failed, ttl, Some(abandoned(row.meta.attempts, max_attempts)), None, None);
-                        let patch = Patch { free_places: true, ..patch };
-                        tx.patch_job(id, Guard::Locked, &patch, &[NewEvent::Done(JobState::Failed)], &notices).await?;
-                        continue;
-                    }
-                    let claim = Uuid::new_v4();
-                    let patch = Patch {
-                        state: Some(JobState::Running),
-                        started_at: Some(Ts::Now),
-                        attempts_delta: 1,
-                        lease: Some(Lease::Take { owner: owner.clone(), claim, until: Ts::After(lease) }),
-                        free_places: true,
-                        ..Patch::default()
-                    };
-                    tx.patch_job(id, Guard::Locked, &patch, &[NewEvent::State(JobState::Running)], &notices).await?;
-                    let deadline_left =
-                        row.deadline_ns.map(|d| Duration::from_nanos(d.saturating_sub(row.now_ns).max(0) as u64));
-                    return Ok(Some(Claimed {
-                        claim: ClaimRef { job: id, claim, sweep: row.meta.sweep.map(|(s, _)| s) },
-                        scenario_json,
-                        attempt: row.meta.attempts + 1,
-                        request_id: row.meta.request_id,
-                        deadline_left,
-                        cancel_requested: row.meta.cancel_requested,
-                    }));
-                }
-            })
-        })
-        .await
+        let next = NextClaim { owner: owner.to_string(), lease, max_attempts, ttl };
+        self.run(Mode::Tx, move |tx| Box::pin(async move { claim_locked(tx, &next).await })).await
     }
 
     /// Extend the lease of our run.
@@ -343,20 +308,32 @@ impl Store {
         if plain == cancelled {
             return Ok(Ended::Lost);
         }
-        // The claim is gone, or a cancel was requested: read the row to know which.
+        self.run(Mode::Tx, move |tx| Box::pin(async move { settle_locked(tx, claim, solver, &end).await })).await
+    }
+
+    /// [`Store::finish`] our run, then [`Store::claim`] the next job for `next`, in one
+    /// transaction: a worker that goes from one job to the next pays one commit (one flush of
+    /// the log, one round of the driver) instead of two. The claim is made whatever became of
+    /// the run (even one whose claim was lost), as a separate claim would be, except after a
+    /// hand-back (a shutdown's).
+    pub async fn finish_and_claim(&self, claim: ClaimRef, end: RunEnd, next: NextClaim) -> StoreResult<(Ended, Option<Claimed>)> {
+        let solver = end.outcome.as_ref().map(|(s, _)| *s).map_err(|_| ());
+        let plain = final_state(solver, end.stop);
+        let cancelled = final_state(solver, StopReason::combine(end.stop, Some(StopReason::UserCancel)));
         self.run(Mode::Tx, move |tx| {
             Box::pin(async move {
-                let Some(row) = tx.lock_job(claim.job).await? else { return Ok(Ended::Lost) };
-                if row.meta.state != JobState::Running || row.claim != Some(claim.claim) {
-                    return Ok(Ended::Lost);
-                }
-                let stop = if row.meta.cancel_requested {
-                    StopReason::combine(end.stop, Some(StopReason::UserCancel))
+                let ended = if plain == Ending::Abandon {
+                    Ended::Lost
                 } else {
-                    end.stop
+                    match apply_ending(tx, claim, fenced(claim, plain != cancelled), plain, &end).await? {
+                        Some(ended) => ended,
+                        None if plain == cancelled => Ended::Lost,
+                        None => settle_locked(tx, claim, solver, &end).await?,
+                    }
                 };
-                let ending = final_state(solver, stop);
-                Ok(apply_ending(tx, claim, Guard::Locked, ending, &end).await?.unwrap_or(Ended::Lost))
+                // A run given back was stopped by its replica's shutdown: take nothing more.
+                let next = if ended == Ended::Released { None } else { claim_locked(tx, &next).await? };
+                Ok((ended, next))
             })
         })
         .await
@@ -614,6 +591,61 @@ fn terminal(state: JobState, ttl: Duration, error: Option<String>, progress: Opt
 }
 
 /// Write `ending` for the run `claim`; None if `guard` failed (nothing written).
+/// Who claims, for how long, and the rules a claim applies ([`Store::claim`]).
+#[derive(Debug, Clone)]
+pub struct NextClaim {
+    pub owner: String,
+    pub lease: Duration,
+    pub max_attempts: u32,
+    /// Retention of a job the claim fails for having crashed `max_attempts` times.
+    pub ttl: Duration,
+}
+
+/// Take the next queued job in `tx` ([`Store::claim`]).
+async fn claim_locked(tx: &mut dyn Tx, next: &NextClaim) -> StoreResult<Option<Claimed>> {
+    loop {
+        let Some((row, scenario_json)) = tx.lock_next_queued().await? else { return Ok(None) };
+        let id = row.meta.id;
+        let notices: Vec<Notice> = [Some(Notice::Job(id)), sweep_notice(&row.meta)].into_iter().flatten().collect();
+        if row.meta.attempts >= next.max_attempts {
+            let patch = terminal(JobState::Failed, next.ttl, Some(abandoned(row.meta.attempts, next.max_attempts)), None, None);
+            let patch = Patch { free_places: true, ..patch };
+            tx.patch_job(id, Guard::Locked, &patch, &[NewEvent::Done(JobState::Failed)], &notices).await?;
+            continue;
+        }
+        let claim = Uuid::new_v4();
+        let patch = Patch {
+            state: Some(JobState::Running),
+            started_at: Some(Ts::Now),
+            attempts_delta: 1,
+            lease: Some(Lease::Take { owner: next.owner.clone(), claim, until: Ts::After(next.lease) }),
+            free_places: true,
+            ..Patch::default()
+        };
+        tx.patch_job(id, Guard::Locked, &patch, &[NewEvent::State(JobState::Running)], &notices).await?;
+        let deadline_left = row.deadline_ns.map(|d| Duration::from_nanos(d.saturating_sub(row.now_ns).max(0) as u64));
+        return Ok(Some(Claimed {
+            claim: ClaimRef { job: id, claim, sweep: row.meta.sweep.map(|(s, _)| s) },
+            scenario_json,
+            attempt: row.meta.attempts + 1,
+            request_id: row.meta.request_id,
+            deadline_left,
+            cancel_requested: row.meta.cancel_requested,
+        }));
+    }
+}
+
+/// End a run whose fenced write did not apply: its claim is gone, or a cancel was requested;
+/// the locked row tells which.
+async fn settle_locked(tx: &mut dyn Tx, claim: ClaimRef, solver: Result<Status, ()>, end: &RunEnd) -> StoreResult<Ended> {
+    let Some(row) = tx.lock_job(claim.job).await? else { return Ok(Ended::Lost) };
+    if row.meta.state != JobState::Running || row.claim != Some(claim.claim) {
+        return Ok(Ended::Lost);
+    }
+    let stop = if row.meta.cancel_requested { StopReason::combine(end.stop, Some(StopReason::UserCancel)) } else { end.stop };
+    Ok(apply_ending(tx, claim, Guard::Locked, final_state(solver, stop), end).await?.unwrap_or(Ended::Lost))
+}
+
 async fn apply_ending(tx: &mut dyn Tx, claim: ClaimRef, guard: Guard, ending: Ending, end: &RunEnd) -> StoreResult<Option<Ended>> {
     let latest = end.progress.last().copied();
     let mut events = Vec::new();

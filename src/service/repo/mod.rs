@@ -60,7 +60,7 @@ use time::OffsetDateTime;
 use utoipa::ToSchema;
 use uuid::Uuid;
 
-pub use lifecycle::{final_state, Ending, Store, StopReason};
+pub use lifecycle::{final_state, Ending, NextClaim, Store, StopReason};
 
 /// Most events kept per job; older progress events are deleted as new ones arrive (state events
 /// are few and always kept), so a 100 000-iteration job keeps bounded storage.

@@ -155,6 +155,19 @@ ALTER TABLE job_events ADD COLUMN at BIGINT;
 UPDATE jobs SET idempotency_key = 'anon' || chr(10) || idempotency_key WHERE idempotency_key IS NOT NULL;
 ",
     ),
+    // Results are TOASTed with lz4 instead of pglz: measured (the store alone, durable, 400
+    // jobs) a finish and the next claim took 3.8 ms with a 22 KB result and 10.8 ms with 127 KB
+    // under pglz, 1.8 and 3.5 ms under lz4. A server built without lz4 keeps pglz.
+    (
+        3,
+        "
+DO $$ BEGIN
+    ALTER TABLE job_results ALTER COLUMN result SET COMPRESSION lz4;
+EXCEPTION WHEN feature_not_supported THEN
+    RAISE NOTICE 'this server has no lz4; results stay compressed with pglz';
+END $$;
+",
+    ),
 ];
 
 fn unavailable(detail: impl Into<String>) -> StoreError {

@@ -11,6 +11,10 @@
 //! * Two connections: one writer, one reader (WAL readers never wait for the writer's fsync).
 //!   A transaction runs whole on tokio's blocking pool: its [`Tx`] calls never wait, so the
 //!   lifecycle's future completes in one poll there.
+//! * Checkpoints (copying the WAL back into the database file, and its fsync) run on a thread of
+//!   their own ([`Checkpointer`]) shortly after writes, not inside the commit that crosses
+//!   SQLite's threshold: that commit is usually a worker's finish, and the worker would wait
+//!   for a copy of a thousand pages.
 //! * Results live in their own table, so listings never read them; memory is bounded by SQLite's
 //!   page cache (`cache_size`), not by how many results exist.
 
@@ -115,6 +119,10 @@ ALTER TABLE job_events ADD COLUMN at INTEGER;
 UPDATE jobs SET idempotency_key = 'anon' || char(10) || idempotency_key WHERE idempotency_key IS NOT NULL;
 ",
     ),
+    // The claim's order is priority descending, then oldest: an index with `seq` ascending
+    // within a descending priority, so a claim reads one entry instead of sorting every queued
+    // job of the top priority.
+    (3, "DROP INDEX jobs_claim; CREATE INDEX jobs_claim ON jobs(state, priority DESC, seq);"),
 ];
 fn map_err(e: rusqlite::Error) -> StoreError {
     use rusqlite::Error as E;
@@ -175,6 +183,44 @@ fn lock_data_dir(dir: &Path) -> StoreResult<DirLock> {
     Ok(DirLock { _file: file })
 }
 
+/// How long the checkpointer lets writes gather after the first one before it copies them: one
+/// checkpoint (and its fsync of the database file) per burst, not per commit.
+const CHECKPOINT_DELAY: Duration = Duration::from_millis(200);
+
+/// Runs `PRAGMA wal_checkpoint(PASSIVE)` on its own connection a moment after writes; it never
+/// waits for the writer or a reader, so at worst the WAL stays longer until the next one.
+/// The thread ends when the driver (the sender) is dropped.
+struct Checkpointer {
+    wrote: std::sync::mpsc::SyncSender<()>,
+}
+
+impl Checkpointer {
+    fn start(path: &Path) -> StoreResult<Checkpointer> {
+        let conn = Connection::open(path).map_err(map_err)?;
+        conn.busy_timeout(Duration::from_secs(5)).map_err(map_err)?;
+        let (wrote, written) = std::sync::mpsc::sync_channel::<()>(1);
+        std::thread::Builder::new()
+            .name("isac-sqlite-checkpoint".into())
+            .spawn(move || {
+                while written.recv().is_ok() {
+                    std::thread::sleep(CHECKPOINT_DELAY);
+                    // Writes during the delay are in this checkpoint; their signals are not needed.
+                    while written.try_recv().is_ok() {}
+                    if let Err(e) = conn.query_row("PRAGMA wal_checkpoint(PASSIVE)", [], |_| Ok(())) {
+                        tracing::warn!(error = %e, "SQLite checkpoint failed; the next write retries it");
+                    }
+                }
+            })
+            .map_err(|e| StoreError::Unavailable { store: STORE, detail: format!("cannot start the checkpointer: {e}") })?;
+        Ok(Checkpointer { wrote })
+    }
+
+    /// A write was committed (never blocks: one pending signal is enough).
+    fn wrote(&self) {
+        let _ = self.wrote.try_send(());
+    }
+}
+
 struct Conns {
     writer: Mutex<Connection>,
     /// None for `:memory:` (an in-memory database is private to its connection).
@@ -189,8 +235,11 @@ fn configure(conn: &Connection, file: bool) -> rusqlite::Result<()> {
             tracing::warn!(mode = %mode, "SQLite did not switch to WAL");
         }
     }
-    // 16 MiB page cache per connection bounds the memory results can take.
-    conn.execute_batch("PRAGMA synchronous = FULL; PRAGMA foreign_keys = ON; PRAGMA cache_size = -16384;")?;
+    // 16 MiB page cache per connection bounds the memory results can take. No automatic
+    // checkpoints: the checkpointer makes them.
+    conn.execute_batch(
+        "PRAGMA synchronous = FULL; PRAGMA foreign_keys = ON; PRAGMA cache_size = -16384; PRAGMA wal_autocheckpoint = 0;",
+    )?;
     conn.busy_timeout(Duration::from_secs(5))?;
     Ok(())
 }
@@ -256,6 +305,8 @@ pub fn clock_ns() -> i64 {
 pub struct SqliteDriver {
     conns: Arc<Conns>,
     notices: broadcast::Sender<Notice>,
+    /// None in memory (no WAL).
+    checkpointer: Option<Arc<Checkpointer>>,
     path: Option<PathBuf>,
     _lock: Option<DirLock>,
 }
@@ -272,6 +323,7 @@ impl SqliteDriver {
             return Ok(Arc::new(SqliteDriver {
                 conns: Arc::new(Conns { writer: Mutex::new(conn), reader: None }),
                 notices,
+                checkpointer: None,
                 path: None,
                 _lock: None,
             }));
@@ -294,9 +346,11 @@ impl SqliteDriver {
         let mut writer = open(&path)?;
         migrate(&mut writer).map_err(map_err)?;
         let reader = open(&path)?;
+        let checkpointer = Checkpointer::start(&path)?;
         Ok(Arc::new(SqliteDriver {
             conns: Arc::new(Conns { writer: Mutex::new(writer), reader: Some(Mutex::new(reader)) }),
             notices,
+            checkpointer: Some(Arc::new(checkpointer)),
             path: Some(path),
             _lock: Some(lock),
         }))
@@ -334,6 +388,7 @@ impl Driver for SqliteDriver {
 
     async fn run(&self, mode: Mode, work: Work) -> StoreResult<()> {
         let conns = self.conns.clone();
+        let checkpointer = self.checkpointer.clone();
         let notices = tokio::task::spawn_blocking(move || -> StoreResult<Vec<Notice>> {
             let awaited = || StoreError::Unavailable { store: STORE, detail: "an SQLite transaction waited (a bug)".into() };
             if mode == Mode::Read {
@@ -348,7 +403,12 @@ impl Driver for SqliteDriver {
             let out = complete(work(&mut tx)).unwrap_or_else(|| Err(awaited()));
             let notices = std::mem::take(&mut tx.notices);
             match out.and_then(|()| conn.execute_batch("COMMIT").map_err(map_err)) {
-                Ok(()) => Ok(notices),
+                Ok(()) => {
+                    if let Some(c) = &checkpointer {
+                        c.wrote();
+                    }
+                    Ok(notices)
+                }
                 Err(e) => {
                     if !conn.is_autocommit() {
                         let _ = conn.execute_batch("ROLLBACK");
@@ -558,6 +618,9 @@ impl SqliteTx<'_> {
 const KEEP_LIVE_SWEEPS: &str = "(sweep_id IS NULL OR sweep_id NOT IN
      (SELECT DISTINCT sweep_id FROM jobs WHERE sweep_id IS NOT NULL AND state IN ('queued', 'running')))";
 
+/// The claim's choice: the highest priority, then the oldest (`jobs_claim` serves it in order).
+const NEXT_QUEUED: &str = "WHERE state = 'queued' ORDER BY priority DESC, seq ASC LIMIT 1";
+
 fn free_place_sql(per_client: bool) -> &'static str {
     if per_client {
         "WITH RECURSIVE s(n) AS (SELECT 0 UNION ALL SELECT n + 1 FROM s WHERE n + 1 < ?1)
@@ -599,10 +662,7 @@ impl Tx for SqliteTx<'_> {
     }
 
     async fn lock_next_queued(&mut self) -> StoreResult<Option<(JobRow, String)>> {
-        let Some(row) = self.rows(
-            &format!("SELECT {META_COLUMNS} FROM jobs WHERE state = 'queued' ORDER BY priority DESC, seq ASC LIMIT 1"),
-            &[],
-        )?
+        let Some(row) = self.rows(&format!("SELECT {META_COLUMNS} FROM jobs {NEXT_QUEUED}"), &[])?
         .into_iter()
         .next() else {
             return Ok(None);
@@ -973,5 +1033,72 @@ impl Tx for SqliteTx<'_> {
 
     async fn count_finished(&mut self) -> StoreResult<u64> {
         self.count("SELECT COUNT(*) FROM jobs WHERE finished_at IS NOT NULL", &[])
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn temp_dir(tag: &str) -> PathBuf {
+        let dir = std::env::temp_dir().join(format!("isac-sqlite-{tag}-{}-{}", std::process::id(), clock_ns()));
+        std::fs::create_dir_all(&dir).unwrap();
+        dir
+    }
+
+    /// A claim reads the first entry of an index: no sort of the queued jobs, however many.
+    #[test]
+    fn the_claim_reads_its_job_off_the_index() {
+        let dir = temp_dir("plan");
+        let driver = SqliteDriver::open(dir.to_str().unwrap()).unwrap();
+        let conn = lock(&driver.conns.writer);
+        let plan: Vec<String> = conn
+            .prepare(&format!("EXPLAIN QUERY PLAN SELECT {META_COLUMNS} FROM jobs {NEXT_QUEUED}"))
+            .unwrap()
+            .query_map([], |r| r.get::<_, String>(3))
+            .unwrap()
+            .map(Result::unwrap)
+            .collect();
+        assert_eq!(plan, vec!["SEARCH jobs USING INDEX jobs_claim (state=?)".to_string()], "{plan:?}");
+        drop(conn);
+        drop(driver);
+        let _ = std::fs::remove_dir_all(&dir);
+    }
+
+    /// Writes reach the database file without a commit crossing SQLite's automatic threshold
+    /// (which the store turns off): the checkpointer copies them a moment later.
+    #[test]
+    fn the_checkpointer_copies_commits_into_the_database_file() {
+        let dir = temp_dir("checkpoint");
+        let rt = tokio::runtime::Builder::new_multi_thread().worker_threads(1).enable_all().build().unwrap();
+        let store = SqliteDriver::store(dir.to_str().unwrap()).unwrap();
+        let file = dir.join(DB_FILE);
+        let size = || std::fs::metadata(&file).unwrap().len();
+        // Let the checkpoint of the migrations pass.
+        std::thread::sleep(CHECKPOINT_DELAY * 3);
+        let before = size();
+        let scenario = "x".repeat(64 * 1024);
+        for _ in 0..4 {
+            let job = NewJob {
+                id: Uuid::new_v4(),
+                scenario_json: scenario.clone(),
+                priority: Priority::Normal,
+                request_id: None,
+                client: None,
+                idempotency: None,
+                sweep: None,
+                deadline_in: None,
+            };
+            rt.block_on(store.insert(job, Admission { queue_capacity: 64, per_client: 64 })).unwrap();
+        }
+        // 256 KiB in 4 commits, far below the 1000 pages at which SQLite would checkpoint.
+        let t = std::time::Instant::now();
+        while size() < before + 4 * 64 * 1024 && t.elapsed() < Duration::from_secs(10) {
+            std::thread::sleep(Duration::from_millis(20));
+        }
+        assert!(size() >= before + 4 * 64 * 1024, "database file {} bytes, {before} before the writes", size());
+        assert!(t.elapsed() >= CHECKPOINT_DELAY / 2, "copied after the delay, not by the commits: {:?}", t.elapsed());
+        drop(store);
+        let _ = std::fs::remove_dir_all(&dir);
     }
 }
