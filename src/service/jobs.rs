@@ -13,6 +13,14 @@
 //! a user's cancel makes `cancelled`, a solver that finished is recorded as finished, and a run
 //! stopped by a shutdown goes back to the queue without counting a start.
 //!
+//! **Short jobs are pipelined.** When a worker's last solve took at most [`AHEAD_MAX_SOLVE`]
+//! and no worker of its replica is idle, the store's work runs beside the solves instead of
+//! between them: while job N solves, the outcome of N − 1 is written in the transaction that
+//! claims N + 1 (a job claimed ahead). So a commit per job is still made, but the worker does
+//! not wait for it. A job claimed ahead is an ordinary claim (fenced, leased, counted); it is
+//! held at most [`AHEAD_MAX_HOLD`] (or a third of the lease), then given back to the queue
+//! uncounted, so a job behind a long one is not kept from other workers.
+//!
 //! Per running job a companion task on the runtime renews the lease every `lease / 3` and writes
 //! the buffered progress every [`PROGRESS_FLUSH_INTERVAL`] (all iterations since the last flush
 //! in one event row); progress still pending at the end goes with the outcome.
@@ -30,6 +38,7 @@ use time::OffsetDateTime;
 use tokio::runtime::Handle;
 use tokio::sync::Notify;
 use tokio_util::sync::CancellationToken;
+use tracing::Instrument;
 use utoipa::ToSchema;
 use uuid::Uuid;
 
@@ -52,6 +61,14 @@ const IDLE_POLL: Duration = Duration::from_secs(1);
 /// How long past a job's deadline its solver may run before the run is stopped (the solver
 /// stops itself at the deadline; this catches an iteration that overran it).
 const DEADLINE_SLACK: Duration = Duration::from_secs(1);
+
+/// A worker claims ahead only while its solves take at most this long: longer, and the commit
+/// it would hide is a small part of a job.
+pub const AHEAD_MAX_SOLVE: Duration = Duration::from_millis(100);
+
+/// How long a job claimed ahead may wait behind the current solve before it goes back to the
+/// queue (at most a third of the lease, which is not renewed while it waits).
+pub const AHEAD_MAX_HOLD: Duration = Duration::from_millis(500);
 
 impl From<&IterationRecord> for Progress {
     fn from(r: &IterationRecord) -> Self {
@@ -326,6 +343,10 @@ pub struct WorkerPool {
     /// the meantime but has not registered yet, goes back to the queue.
     preempting: AtomicBool,
     alive: Arc<AtomicUsize>,
+    /// Workers waiting for a job: while one waits, the others do not claim ahead.
+    idle: AtomicUsize,
+    /// Solves running now (a run whose outcome is being written no longer takes a core).
+    solving: AtomicUsize,
     handles: Mutex<Vec<JoinHandle<()>>>,
 }
 
@@ -356,6 +377,8 @@ impl WorkerPool {
             stop_claiming: CancellationToken::new(),
             preempting: AtomicBool::new(false),
             alive: Arc::new(AtomicUsize::new(0)),
+            idle: AtomicUsize::new(0),
+            solving: AtomicUsize::new(0),
             handles: Mutex::new(Vec::new()),
         });
         let handle = Handle::current();
@@ -424,11 +447,17 @@ impl WorkerPool {
 
     fn worker_loop(self: &Arc<Self>, rt: &Handle) {
         let mut backoff = Duration::from_millis(50);
-        // The job claimed together with the last run's outcome. A claim that arrives after
-        // shutdown began is run (and given back if the grace is over), never dropped: dropped,
-        // it would wait for its lease to expire and count a crash.
+        // The next job, claimed with the last run's outcome or ahead of it. A claim that
+        // arrives after shutdown began is run (and given back if the grace is over), never
+        // dropped: dropped, it would wait for its lease to expire and count a crash.
         let mut next: Option<Claimed> = None;
+        // The write in flight (the last outcome, or a claim alone), which brings the next job.
+        let mut ahead: Option<Ahead> = None;
+        let mut last_solve: Option<Duration> = None;
         loop {
+            if next.is_none() {
+                next = ahead.take().and_then(|a| a.take(rt));
+            }
             let claimed = match next.take() {
                 Some(job) => Ok(Some(job)),
                 None if self.stop_claiming.is_cancelled() => break,
@@ -441,11 +470,25 @@ impl WorkerPool {
             match claimed {
                 Ok(Some(job)) => {
                     backoff = Duration::from_millis(50);
-                    next = self.run(rt, job).1;
+                    let short = last_solve.is_some_and(|d| d <= AHEAD_MAX_SOLVE);
+                    if ahead.is_none() && short && self.may_claim_ahead() {
+                        ahead = Some(Ahead::start(self, rt, None));
+                    }
+                    let solved = self.solve(rt, job);
+                    last_solve = Some(solved.elapsed);
+                    // One write in flight per worker: the previous one first; it brings the next job.
+                    next = ahead.take().and_then(|a| a.take(rt));
+                    if next.is_some() {
+                        let claim_more = solved.elapsed <= AHEAD_MAX_SOLVE && self.may_claim_ahead();
+                        ahead = Some(Ahead::start(self, rt, Some((solved, claim_more))));
+                    } else {
+                        next = rt.block_on(self.clone().conclude(solved, !self.stop_claiming.is_cancelled())).1;
+                    }
                 }
                 Ok(None) => {
                     let wake = self.wake.clone();
                     let stop = self.stop_claiming.clone();
+                    self.idle.fetch_add(1, Ordering::SeqCst);
                     rt.block_on(async move {
                         tokio::select! {
                             _ = wake.notified() => {}
@@ -453,6 +496,7 @@ impl WorkerPool {
                             _ = stop.cancelled() => {}
                         }
                     });
+                    self.idle.fetch_sub(1, Ordering::SeqCst);
                 }
                 Err(e) => {
                     tracing::warn!(error = %e, "cannot claim a job; retrying");
@@ -469,9 +513,47 @@ impl WorkerPool {
         }
     }
 
+    /// A worker claims ahead only while the replica claims and none of its workers waits for a
+    /// job (that one would take it).
+    fn may_claim_ahead(&self) -> bool {
+        !self.stop_claiming.is_cancelled() && self.idle.load(Ordering::SeqCst) == 0
+    }
+
+    /// Hold `job`, claimed ahead, until the worker wants it ([`Ahead::take`]) or it has waited
+    /// its longest: then give it back to the queue, uncounted, and answer None.
+    async fn hold(self: Arc<Self>, job: Option<Claimed>, want: CancellationToken, until: tokio::time::Instant) -> Option<Claimed> {
+        let mut job = job?;
+        let held = tokio::time::Instant::now();
+        tokio::select! {
+            biased;
+            _ = want.cancelled() => {
+                // The time it waited comes off its deadline.
+                job.deadline_left = job.deadline_left.map(|d| d.saturating_sub(held.elapsed()));
+                Some(job)
+            }
+            _ = tokio::time::sleep_until(until) => {
+                let r = self.store.release(job.claim, Vec::new(), self.config.ttl).await;
+                self.health.record(&r);
+                match r {
+                    Ok(ended) => tracing::info!(job_id = %job.claim.job, ended = ?ended, "a job claimed ahead waited behind a long one; given back"),
+                    Err(e) => tracing::warn!(job_id = %job.claim.job, error = %e, "a job claimed ahead could not be given back; its lease will expire"),
+                }
+                None
+            }
+        }
+    }
+
     /// Solve one claimed job on this thread and end its run: what was written, and the next
     /// job, claimed in the same transaction unless this replica stops claiming.
+    #[cfg(test)]
     fn run(self: &Arc<Self>, rt: &Handle, claimed: Claimed) -> (Ended, Option<Claimed>) {
+        let solved = self.solve(rt, claimed);
+        let claim_next = !self.stop_claiming.is_cancelled();
+        rt.block_on(self.clone().conclude(solved, claim_next))
+    }
+
+    /// Solve one claimed job on this thread: how its run ends, not written yet.
+    fn solve(self: &Arc<Self>, rt: &Handle, claimed: Claimed) -> Solved {
         let span = tracing::info_span!(
             "job",
             job_id = %claimed.claim.job,
@@ -519,13 +601,15 @@ impl WorkerPool {
                 // A solve uses the cores that this replica's other workers leave idle (the bound's
                 // searches and the starts run in parallel); with every worker busy it stays on
                 // its own thread, so the pool never oversubscribes the machine for long.
-                let threads = self.config.cores.saturating_sub(self.registry.len().saturating_sub(1)).max(1);
+                let solving = self.solving.fetch_add(1, Ordering::SeqCst) + 1;
+                let threads = self.config.cores.saturating_sub(solving - 1).max(1);
                 let control = Control::with_cancel(limit_s, running.flag.clone()).with_threads(threads);
-                std::panic::catch_unwind(AssertUnwindSafe(|| {
+                let solved = std::panic::catch_unwind(AssertUnwindSafe(|| {
                     let mut observer = |r: &IterationRecord| running.push(Progress::from(r));
                     solver::solve(&scenario, &control, &mut observer, ReportOptions::default())
-                }))
-                .map_err(|panic| {
+                }));
+                self.solving.fetch_sub(1, Ordering::SeqCst);
+                solved.map_err(|panic| {
                     let msg = panic
                         .downcast_ref::<&str>()
                         .map(|s| s.to_string())
@@ -540,6 +624,14 @@ impl WorkerPool {
         companion_stop.cancel();
         let _ = rt.block_on(companion);
 
+        Solved { running, outcome, elapsed: started.elapsed(), span: span.clone() }
+    }
+
+    /// Write how a run ended (claiming the next job in the same transaction if `claim_next`),
+    /// retrying while the store cannot write; then the run is over on this replica.
+    async fn conclude(self: Arc<Self>, solved: Solved, claim_next: bool) -> (Ended, Option<Claimed>) {
+        let Solved { running, outcome, elapsed, span } = solved;
+        // Serialized here, so a pipelined worker does it beside the next solve.
         let status = outcome.as_ref().map(|r| format!("{:?}", r.status)).unwrap_or_else(|_| "error".into());
         let end = RunEnd {
             outcome: outcome.map(|r| {
@@ -550,22 +642,23 @@ impl WorkerPool {
             progress: Vec::new(),
             ttl: self.config.ttl,
         };
-        let (ended, next) = self.record_outcome(rt, &running, end);
+        let (ended, next) = self.record_outcome(&running, end, claim_next).instrument(span.clone()).await;
         self.registry.remove(running.claim.claim);
-        match ended {
+        let elapsed_s = elapsed.as_secs_f64();
+        span.in_scope(|| match ended {
             Ended::Final(state) => tracing::info!(state = state.as_str(), status = %status, elapsed_s, "job finished"),
             Ended::Released => tracing::info!(status = %status, elapsed_s, "job given back to the queue"),
             Ended::Lost => {
                 tracing::warn!(status = %status, elapsed_s, "run abandoned: its claim is gone (another run owns the job); nothing written")
             }
-        }
+        });
         (ended, next)
     }
 
-    /// End the run, claiming the next job in the same transaction while this replica still
-    /// claims; retry while the store cannot write (the row keeps its last visible state
-    /// meanwhile), until the claim is lost or the store answers.
-    fn record_outcome(&self, rt: &Handle, running: &Arc<RunningJob>, mut end: RunEnd) -> (Ended, Option<Claimed>) {
+    /// End the run, claiming the next job in the same transaction if `claim_next` and this
+    /// replica still claims; retry while the store cannot write (the row keeps its last visible
+    /// state meanwhile), until the claim is lost or the store answers.
+    async fn record_outcome(&self, running: &Arc<RunningJob>, mut end: RunEnd, claim_next: bool) -> (Ended, Option<Claimed>) {
         let mut backoff = Duration::from_millis(50);
         // At shutdown keep trying only briefly: an outcome that cannot be written is not lost,
         // the lease expires and the job runs again.
@@ -576,8 +669,8 @@ impl WorkerPool {
             let mut progress = std::mem::take(&mut end.progress);
             progress.append(&mut pending);
             end.progress = progress;
-            let r = if self.stop_claiming.is_cancelled() {
-                rt.block_on(self.store.finish(running.claim, end.clone())).map(|ended| (ended, None))
+            let r = if !claim_next || self.stop_claiming.is_cancelled() {
+                self.store.finish(running.claim, end.clone()).await.map(|ended| (ended, None))
             } else {
                 let next = NextClaim {
                     owner: self.owner.clone(),
@@ -585,7 +678,7 @@ impl WorkerPool {
                     max_attempts: self.config.max_attempts,
                     ttl: self.config.ttl,
                 };
-                rt.block_on(self.store.finish_and_claim(running.claim, end.clone(), next))
+                self.store.finish_and_claim(running.claim, end.clone(), next).await
             };
             self.health.record(&r);
             match r {
@@ -598,7 +691,7 @@ impl WorkerPool {
                         return (Ended::Lost, None);
                     }
                     tracing::warn!(error = %e, "cannot write the job's outcome; retrying");
-                    std::thread::sleep(backoff);
+                    tokio::time::sleep(backoff).await;
                     backoff = (backoff * 2).min(Duration::from_secs(2));
                 }
             }
@@ -641,6 +734,49 @@ impl WorkerPool {
         for run in still {
             run.stop(StopReason::Shutdown);
         }
+    }
+}
+
+/// A run whose solve is over, its outcome not written yet.
+struct Solved {
+    running: Arc<RunningJob>,
+    /// What the solver returned, or why it crashed.
+    outcome: Result<SolveResult, String>,
+    elapsed: Duration,
+    span: tracing::Span,
+}
+
+/// A worker's write in flight: the last run's outcome (with the claim of the job after the
+/// next, or alone) or a claim alone, and the job it claimed, held until the worker takes it.
+struct Ahead {
+    task: tokio::task::JoinHandle<Option<Claimed>>,
+    want: CancellationToken,
+}
+
+impl Ahead {
+    /// `ending`: the run to conclude and whether to claim with it; None: claim only.
+    fn start(pool: &Arc<WorkerPool>, rt: &Handle, ending: Option<(Solved, bool)>) -> Ahead {
+        let want = CancellationToken::new();
+        let until = tokio::time::Instant::now() + AHEAD_MAX_HOLD.min(pool.config.lease / 3);
+        let (p, w) = (pool.clone(), want.clone());
+        let task = rt.spawn(async move {
+            let job = match ending {
+                Some((solved, claim_more)) => p.clone().conclude(solved, claim_more).await.1,
+                None => {
+                    let c = p.store.claim(&p.owner, p.config.lease, p.config.max_attempts, p.config.ttl).await;
+                    p.health.record(&c);
+                    c.ok().flatten()
+                }
+            };
+            p.hold(job, w, until).await
+        });
+        Ahead { task, want }
+    }
+
+    /// Wait for the write; the job it claimed, unless it was given back.
+    fn take(self, rt: &Handle) -> Option<Claimed> {
+        self.want.cancel();
+        rt.block_on(self.task).ok().flatten()
     }
 }
 
@@ -786,6 +922,131 @@ mod tests {
         assert!(after.is_none(), "nothing claimed once the replica stops claiming");
         let third = rt.block_on(store.get(ids[2])).unwrap().unwrap().meta;
         assert_eq!((third.state, third.attempts), (JobState::Queued, 0));
+        assert!(pool.registry().is_empty());
+    }
+
+    fn pool_of(rt: &tokio::runtime::Runtime, store: &Store, lease: Duration, workers: usize) -> Arc<WorkerPool> {
+        let config = PoolConfig {
+            workers,
+            lease,
+            ttl: Duration::from_secs(3600),
+            max_attempts: 3,
+            max_time_limit_s: 600.0,
+            cores: 1,
+        };
+        let health = Arc::new(StoreHealth::default());
+        rt.block_on(async { WorkerPool::start(store.clone(), "replica-a".into(), config, health, Arc::new(Metrics::default())) })
+    }
+
+    /// Insert jobs in this order (the claim order).
+    fn queue(rt: &tokio::runtime::Runtime, store: &Store, scenarios: &[&str]) -> Vec<Uuid> {
+        scenarios
+            .iter()
+            .map(|sc| {
+                let j = job(sc);
+                let id = j.id;
+                rt.block_on(store.insert(j, Admission { queue_capacity: 64, per_client: 64 })).unwrap();
+                id
+            })
+            .collect()
+    }
+
+    fn wait_for(rt: &tokio::runtime::Runtime, store: &Store, id: Uuid, within: Duration, what: &str, pred: impl Fn(&JobMeta) -> bool) -> JobMeta {
+        let t = Instant::now();
+        loop {
+            let m = rt.block_on(store.get_meta(id)).unwrap().unwrap();
+            if pred(&m) {
+                return m;
+            }
+            assert!(t.elapsed() < within, "{what}: not within {within:?}; job is {m:?}");
+            std::thread::sleep(Duration::from_millis(5));
+        }
+    }
+
+    fn states(rt: &tokio::runtime::Runtime, store: &Store, id: Uuid) -> Vec<String> {
+        rt.block_on(store.events_after(id, 0, 1000))
+            .unwrap()
+            .iter()
+            .filter(|e| e.kind == crate::service::repo::EventKind::State)
+            .map(|e| serde_json::from_str::<serde_json::Value>(&e.data).unwrap()["state"].as_str().unwrap().to_string())
+            .collect()
+    }
+
+    /// About 1.5 s on one core, its time limit.
+    const MEDIUM: &str = r#"{"time": {"slots": 200}, "uav": {"tx_antennas": 32}, "channel": {"model": "rician"},
+        "solver": {"algorithm": "ao", "max_iterations": 100000, "tolerance": 1e-12,
+                   "upper_bound": false, "time_limit_s": 1.5}}"#;
+
+    /// A worker whose solves are short claims its next job while the current one solves: job
+    /// k + 1 is claimed (its `started_at`, the claim's database time) before job k is written
+    /// (`finished_at`), which a claim made in the transaction of k's outcome never is. Every
+    /// job still runs once, its events in order.
+    #[test]
+    fn short_jobs_are_claimed_ahead_while_the_one_before_solves() {
+        let rt = tokio::runtime::Builder::new_multi_thread().worker_threads(2).enable_all().build().unwrap();
+        let store = SqliteDriver::store(":memory:").unwrap();
+        let ids = queue(&rt, &store, &[SHORT; 16]);
+        let pool = pool_of(&rt, &store, Duration::from_secs(30), 1);
+        let last = *ids.last().unwrap();
+        wait_for(&rt, &store, last, Duration::from_secs(60), "the queue drains", |m| m.state.is_terminal());
+        let metas: Vec<JobMeta> = ids.iter().map(|&id| rt.block_on(store.get_meta(id)).unwrap().unwrap()).collect();
+        for (m, &id) in metas.iter().zip(&ids) {
+            assert_eq!((m.state, m.attempts), (JobState::Succeeded, 1), "{m:?}");
+            assert_eq!(states(&rt, &store, id), ["queued", "running", "succeeded"], "one run, in order");
+        }
+        let ahead = metas.windows(2).filter(|w| w[1].started_at.unwrap() < w[0].finished_at.unwrap()).count();
+        assert!(ahead >= metas.len() / 2, "claimed before the one before was written: {ahead} of {}", metas.len() - 1);
+        pool.shutdown(Duration::from_secs(5));
+    }
+
+    /// A job claimed ahead of a long one is given back to the queue once it has waited its
+    /// longest, uncounted, and runs after the long one.
+    #[test]
+    fn a_job_claimed_ahead_is_given_back_uncounted_behind_a_long_one() {
+        let rt = tokio::runtime::Builder::new_multi_thread().worker_threads(2).enable_all().build().unwrap();
+        let store = SqliteDriver::store(":memory:").unwrap();
+        let ids = queue(&rt, &store, &[SHORT, MEDIUM, SHORT]);
+        let pool = pool_of(&rt, &store, Duration::from_secs(30), 1);
+        wait_for(&rt, &store, ids[2], Duration::from_secs(10), "claimed ahead", |m| m.state == JobState::Running);
+        let back = wait_for(&rt, &store, ids[2], AHEAD_MAX_HOLD * 3, "given back", |m| m.state == JobState::Queued);
+        assert_eq!(back.attempts, 0, "a hand-back does not count");
+        assert_eq!(rt.block_on(store.get_meta(ids[1])).unwrap().unwrap().state, JobState::Running, "the long one still runs");
+        let done = wait_for(&rt, &store, ids[2], Duration::from_secs(30), "run after the long one", |m| m.state.is_terminal());
+        assert_eq!((done.state, done.attempts), (JobState::Succeeded, 1));
+        assert_eq!(states(&rt, &store, ids[2]), ["queued", "running", "queued", "running", "succeeded"]);
+        pool.shutdown(Duration::from_secs(5));
+    }
+
+    /// A `DELETE` of a job claimed ahead ends it `cancelled` when it is given back, without a run.
+    #[test]
+    fn a_job_claimed_ahead_and_cancelled_ends_cancelled_without_running() {
+        let rt = tokio::runtime::Builder::new_multi_thread().worker_threads(2).enable_all().build().unwrap();
+        let store = SqliteDriver::store(":memory:").unwrap();
+        let ids = queue(&rt, &store, &[SHORT, MEDIUM, SHORT]);
+        let pool = pool_of(&rt, &store, Duration::from_secs(30), 1);
+        wait_for(&rt, &store, ids[2], Duration::from_secs(10), "claimed ahead", |m| m.state == JobState::Running);
+        let asked = rt.block_on(store.request_cancel(ids[2], Duration::from_secs(60))).unwrap().unwrap();
+        assert!(matches!(asked, crate::service::repo::CancelOutcome::Requested(_)), "{asked:?}");
+        let done = wait_for(&rt, &store, ids[2], AHEAD_MAX_HOLD * 3, "cancelled", |m| m.state.is_terminal());
+        assert_eq!(done.state, JobState::Cancelled);
+        assert!(rt.block_on(store.get(ids[2])).unwrap().unwrap().result_json.is_none(), "it never ran");
+        pool.shutdown(Duration::from_secs(5));
+    }
+
+    /// At shutdown, a job claimed ahead goes back to the queue uncounted, as the run it waited
+    /// behind does.
+    #[test]
+    fn a_shutdown_gives_a_job_claimed_ahead_back_uncounted() {
+        let rt = tokio::runtime::Builder::new_multi_thread().worker_threads(2).enable_all().build().unwrap();
+        let store = SqliteDriver::store(":memory:").unwrap();
+        let ids = queue(&rt, &store, &[SHORT, LONG, SHORT]);
+        let pool = pool_of(&rt, &store, Duration::from_secs(30), 1);
+        wait_for(&rt, &store, ids[2], Duration::from_secs(10), "claimed ahead", |m| m.state == JobState::Running);
+        pool.shutdown(Duration::ZERO);
+        for &id in &ids[1..] {
+            let m = rt.block_on(store.get_meta(id)).unwrap().unwrap();
+            assert_eq!((m.state, m.attempts, m.lease_owner.as_deref()), (JobState::Queued, 0, None), "{m:?}");
+        }
         assert!(pool.registry().is_empty());
     }
 
