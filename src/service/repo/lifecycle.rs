@@ -590,7 +590,6 @@ fn terminal(state: JobState, ttl: Duration, error: Option<String>, progress: Opt
     }
 }
 
-/// Write `ending` for the run `claim`; None if `guard` failed (nothing written).
 /// Who claims, for how long, and the rules a claim applies ([`Store::claim`]).
 #[derive(Debug, Clone)]
 pub struct NextClaim {
@@ -646,6 +645,7 @@ async fn settle_locked(tx: &mut dyn Tx, claim: ClaimRef, solver: Result<Status, 
     Ok(apply_ending(tx, claim, Guard::Locked, final_state(solver, stop), end).await?.unwrap_or(Ended::Lost))
 }
 
+/// Write `ending` for the run `claim`; None if `guard` failed (nothing written).
 async fn apply_ending(tx: &mut dyn Tx, claim: ClaimRef, guard: Guard, ending: Ending, end: &RunEnd) -> StoreResult<Option<Ended>> {
     let latest = end.progress.last().copied();
     let mut events = Vec::new();

@@ -1077,6 +1077,7 @@ mod tests {
         // Let the checkpoint of the migrations pass.
         std::thread::sleep(CHECKPOINT_DELAY * 3);
         let before = size();
+        let t = std::time::Instant::now();
         let scenario = "x".repeat(64 * 1024);
         for _ in 0..4 {
             let job = NewJob {
@@ -1092,12 +1093,11 @@ mod tests {
             rt.block_on(store.insert(job, Admission { queue_capacity: 64, per_client: 64 })).unwrap();
         }
         // 256 KiB in 4 commits, far below the 1000 pages at which SQLite would checkpoint.
-        let t = std::time::Instant::now();
         while size() < before + 4 * 64 * 1024 && t.elapsed() < Duration::from_secs(10) {
             std::thread::sleep(Duration::from_millis(20));
         }
         assert!(size() >= before + 4 * 64 * 1024, "database file {} bytes, {before} before the writes", size());
-        assert!(t.elapsed() >= CHECKPOINT_DELAY / 2, "copied after the delay, not by the commits: {:?}", t.elapsed());
+        assert!(t.elapsed() >= CHECKPOINT_DELAY, "copied after the delay, not by the commits: {:?}", t.elapsed());
         drop(store);
         let _ = std::fs::remove_dir_all(&dir);
     }
