@@ -855,17 +855,9 @@ mod tests {
     use crate::service::repo::sqlite::SqliteDriver;
     use crate::service::repo::{Admission, NewJob, Priority};
 
+    /// A pool without worker threads: the tests drive its runs.
     fn pool(rt: &tokio::runtime::Runtime, store: &Store, lease: Duration) -> Arc<WorkerPool> {
-        let config = PoolConfig {
-            workers: 0,
-            lease,
-            ttl: Duration::from_secs(3600),
-            max_attempts: 3,
-            max_time_limit_s: 600.0,
-            cores: 1,
-        };
-        let health = Arc::new(StoreHealth::default());
-        rt.block_on(async { WorkerPool::start(store.clone(), "replica-a".into(), config, health, Arc::new(Metrics::default())) })
+        pool_of(rt, store, lease, 0)
     }
 
     fn job(scenario: &str) -> NewJob {
@@ -999,15 +991,22 @@ mod tests {
         pool.shutdown(Duration::from_secs(5));
     }
 
+    /// One worker draining (short, `middle`, short), once the third is claimed ahead while
+    /// `middle` solves.
+    fn holding_one_ahead(middle: &str) -> (tokio::runtime::Runtime, Store, Vec<Uuid>, Arc<WorkerPool>) {
+        let rt = tokio::runtime::Builder::new_multi_thread().worker_threads(2).enable_all().build().unwrap();
+        let store = SqliteDriver::store(":memory:").unwrap();
+        let ids = queue(&rt, &store, &[SHORT, middle, SHORT]);
+        let pool = pool_of(&rt, &store, Duration::from_secs(30), 1);
+        wait_for(&rt, &store, ids[2], Duration::from_secs(10), "claimed ahead", |m| m.state == JobState::Running);
+        (rt, store, ids, pool)
+    }
+
     /// A job claimed ahead of a long one is given back to the queue once it has waited its
     /// longest, uncounted, and runs after the long one.
     #[test]
     fn a_job_claimed_ahead_is_given_back_uncounted_behind_a_long_one() {
-        let rt = tokio::runtime::Builder::new_multi_thread().worker_threads(2).enable_all().build().unwrap();
-        let store = SqliteDriver::store(":memory:").unwrap();
-        let ids = queue(&rt, &store, &[SHORT, MEDIUM, SHORT]);
-        let pool = pool_of(&rt, &store, Duration::from_secs(30), 1);
-        wait_for(&rt, &store, ids[2], Duration::from_secs(10), "claimed ahead", |m| m.state == JobState::Running);
+        let (rt, store, ids, pool) = holding_one_ahead(MEDIUM);
         let back = wait_for(&rt, &store, ids[2], AHEAD_MAX_HOLD * 3, "given back", |m| m.state == JobState::Queued);
         assert_eq!(back.attempts, 0, "a hand-back does not count");
         assert_eq!(rt.block_on(store.get_meta(ids[1])).unwrap().unwrap().state, JobState::Running, "the long one still runs");
@@ -1020,11 +1019,7 @@ mod tests {
     /// A `DELETE` of a job claimed ahead ends it `cancelled` when it is given back, without a run.
     #[test]
     fn a_job_claimed_ahead_and_cancelled_ends_cancelled_without_running() {
-        let rt = tokio::runtime::Builder::new_multi_thread().worker_threads(2).enable_all().build().unwrap();
-        let store = SqliteDriver::store(":memory:").unwrap();
-        let ids = queue(&rt, &store, &[SHORT, MEDIUM, SHORT]);
-        let pool = pool_of(&rt, &store, Duration::from_secs(30), 1);
-        wait_for(&rt, &store, ids[2], Duration::from_secs(10), "claimed ahead", |m| m.state == JobState::Running);
+        let (rt, store, ids, pool) = holding_one_ahead(MEDIUM);
         let asked = rt.block_on(store.request_cancel(ids[2], Duration::from_secs(60))).unwrap().unwrap();
         assert!(matches!(asked, crate::service::repo::CancelOutcome::Requested(_)), "{asked:?}");
         let done = wait_for(&rt, &store, ids[2], AHEAD_MAX_HOLD * 3, "cancelled", |m| m.state.is_terminal());
@@ -1037,11 +1032,7 @@ mod tests {
     /// behind does.
     #[test]
     fn a_shutdown_gives_a_job_claimed_ahead_back_uncounted() {
-        let rt = tokio::runtime::Builder::new_multi_thread().worker_threads(2).enable_all().build().unwrap();
-        let store = SqliteDriver::store(":memory:").unwrap();
-        let ids = queue(&rt, &store, &[SHORT, LONG, SHORT]);
-        let pool = pool_of(&rt, &store, Duration::from_secs(30), 1);
-        wait_for(&rt, &store, ids[2], Duration::from_secs(10), "claimed ahead", |m| m.state == JobState::Running);
+        let (rt, store, ids, pool) = holding_one_ahead(LONG);
         pool.shutdown(Duration::ZERO);
         for &id in &ids[1..] {
             let m = rt.block_on(store.get_meta(id)).unwrap().unwrap();
