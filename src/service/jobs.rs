@@ -461,11 +461,7 @@ impl WorkerPool {
             let claimed = match next.take() {
                 Some(job) => Ok(Some(job)),
                 None if self.stop_claiming.is_cancelled() => break,
-                None => {
-                    let c = rt.block_on(self.store.claim(&self.owner, self.config.lease, self.config.max_attempts, self.config.ttl));
-                    self.health.record(&c);
-                    c
-                }
+                None => rt.block_on(self.claim()),
             };
             match claimed {
                 Ok(Some(job)) => {
@@ -511,6 +507,24 @@ impl WorkerPool {
                 }
             }
         }
+    }
+
+    /// How this replica's workers claim.
+    fn next_claim(&self) -> NextClaim {
+        NextClaim {
+            owner: self.owner.clone(),
+            lease: self.config.lease,
+            max_attempts: self.config.max_attempts,
+            ttl: self.config.ttl,
+        }
+    }
+
+    /// Claim the next queued job for this replica, noting whether the store answered.
+    async fn claim(&self) -> Result<Option<Claimed>, StoreError> {
+        let next = self.next_claim();
+        let c = self.store.claim(&next.owner, next.lease, next.max_attempts, next.ttl).await;
+        self.health.record(&c);
+        c
     }
 
     /// A worker claims ahead only while the replica claims and none of its workers waits for a
@@ -672,13 +686,7 @@ impl WorkerPool {
             let r = if !claim_next || self.stop_claiming.is_cancelled() {
                 self.store.finish(running.claim, end.clone()).await.map(|ended| (ended, None))
             } else {
-                let next = NextClaim {
-                    owner: self.owner.clone(),
-                    lease: self.config.lease,
-                    max_attempts: self.config.max_attempts,
-                    ttl: self.config.ttl,
-                };
-                self.store.finish_and_claim(running.claim, end.clone(), next).await
+                self.store.finish_and_claim(running.claim, end.clone(), self.next_claim()).await
             };
             self.health.record(&r);
             match r {
@@ -762,11 +770,7 @@ impl Ahead {
         let task = rt.spawn(async move {
             let job = match ending {
                 Some((solved, claim_more)) => p.clone().conclude(solved, claim_more).await.1,
-                None => {
-                    let c = p.store.claim(&p.owner, p.config.lease, p.config.max_attempts, p.config.ttl).await;
-                    p.health.record(&c);
-                    c.ok().flatten()
-                }
+                None => p.claim().await.ok().flatten(),
             };
             p.hold(job, w, until).await
         });
@@ -853,7 +857,7 @@ fn apply(run: &RunningJob, owned: Owned) {
 mod tests {
     use super::*;
     use crate::service::repo::sqlite::SqliteDriver;
-    use crate::service::repo::{Admission, NewJob, Priority};
+    use crate::service::repo::{Admission, NewJob};
 
     /// A pool without worker threads: the tests drive its runs.
     fn pool(rt: &tokio::runtime::Runtime, store: &Store, lease: Duration) -> Arc<WorkerPool> {
@@ -862,16 +866,7 @@ mod tests {
 
     fn job(scenario: &str) -> NewJob {
         let scenario = crate::model::parse_scenario(scenario).unwrap();
-        NewJob {
-            id: Uuid::new_v4(),
-            scenario_json: serde_json::to_string(&scenario).unwrap(),
-            priority: Priority::Normal,
-            request_id: None,
-            client: None,
-            idempotency: None,
-            sweep: None,
-            deadline_in: None,
-        }
+        NewJob::for_test(serde_json::to_string(&scenario).unwrap())
     }
 
     /// Long enough that running it instead of stopping it would take seconds.

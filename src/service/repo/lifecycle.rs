@@ -284,12 +284,10 @@ impl Store {
     /// progress and the terminal events in one statement when the row's cancel flag cannot
     /// change the outcome (or is not set), else in a transaction that reads it.
     pub async fn finish(&self, claim: ClaimRef, end: RunEnd) -> StoreResult<Ended> {
-        let solver = end.outcome.as_ref().map(|(s, _)| *s).map_err(|_| ());
-        let plain = final_state(solver, end.stop);
+        let (solver, plain, cancelled) = fates(&end);
         if plain == Ending::Abandon {
             return Ok(Ended::Lost);
         }
-        let cancelled = final_state(solver, StopReason::combine(end.stop, Some(StopReason::UserCancel)));
         let end = Arc::new(end);
         // The common path: fenced by the claim (and by "no cancel requested" when a cancel
         // would change the fate).
@@ -317,9 +315,7 @@ impl Store {
     /// the run (even one whose claim was lost), as a separate claim would be, except after a
     /// hand-back (a shutdown's).
     pub async fn finish_and_claim(&self, claim: ClaimRef, end: RunEnd, next: NextClaim) -> StoreResult<(Ended, Option<Claimed>)> {
-        let solver = end.outcome.as_ref().map(|(s, _)| *s).map_err(|_| ());
-        let plain = final_state(solver, end.stop);
-        let cancelled = final_state(solver, StopReason::combine(end.stop, Some(StopReason::UserCancel)));
+        let (solver, plain, cancelled) = fates(&end);
         self.run(Mode::Tx, move |tx| {
             Box::pin(async move {
                 let ended = if plain == Ending::Abandon {
@@ -588,6 +584,15 @@ fn terminal(state: JobState, ttl: Duration, error: Option<String>, progress: Opt
         result,
         ..Patch::default()
     }
+}
+
+/// How the solver ended (`Err` = it crashed), the run's fate as it stands, and its fate should a
+/// cancel have been requested: when the two differ, the write is fenced by the cancel flag too.
+fn fates(end: &RunEnd) -> (Result<Status, ()>, Ending, Ending) {
+    let solver = end.outcome.as_ref().map(|(s, _)| *s).map_err(|_| ());
+    let plain = final_state(solver, end.stop);
+    let cancelled = final_state(solver, StopReason::combine(end.stop, Some(StopReason::UserCancel)));
+    (solver, plain, cancelled)
 }
 
 /// Who claims, for how long, and the rules a claim applies ([`Store::claim`]).

@@ -234,6 +234,23 @@ pub struct NewJob {
     pub deadline_in: Option<Duration>,
 }
 
+#[cfg(test)]
+impl NewJob {
+    /// A normal-priority job of no client, key, sweep or deadline.
+    pub(crate) fn for_test(scenario_json: String) -> NewJob {
+        NewJob {
+            id: Uuid::new_v4(),
+            scenario_json,
+            priority: Priority::Normal,
+            request_id: None,
+            client: None,
+            idempotency: None,
+            sweep: None,
+            deadline_in: None,
+        }
+    }
+}
+
 /// Queue bounds checked by the insert itself.
 #[derive(Debug, Clone, Copy)]
 pub struct Admission {

@@ -1080,17 +1080,7 @@ mod tests {
         let t = std::time::Instant::now();
         let scenario = "x".repeat(64 * 1024);
         for _ in 0..4 {
-            let job = NewJob {
-                id: Uuid::new_v4(),
-                scenario_json: scenario.clone(),
-                priority: Priority::Normal,
-                request_id: None,
-                client: None,
-                idempotency: None,
-                sweep: None,
-                deadline_in: None,
-            };
-            rt.block_on(store.insert(job, Admission { queue_capacity: 64, per_client: 64 })).unwrap();
+            rt.block_on(store.insert(NewJob::for_test(scenario.clone()), Admission { queue_capacity: 64, per_client: 64 })).unwrap();
         }
         // 256 KiB in 4 commits, far below the 1000 pages at which SQLite would checkpoint.
         while size() < before + 4 * 64 * 1024 && t.elapsed() < Duration::from_secs(10) {
