@@ -20,9 +20,10 @@
 //! process, separate pools, leases and connections) drain it. Alternating rounds spreads the
 //! load changes of a shared machine over both sides. The rate is the jobs over the windows from
 //! the first start to the last finish, both in the database's clock. Also printed: the CPU the
-//! replicas (this process) and PostgreSQL used in the drains, the rate per CPU-second of the
-//! replicas, and for PostgreSQL where the store's work goes: statements by kind, commits, row
-//! inserts and updates, event rows, per job.
+//! replicas (this process, also by thread: workers, runtime, the SQLite checkpointer) and
+//! PostgreSQL used in the drains against the bare solves' CPU, the rate per CPU-second of the
+//! replicas, the workers' time in solves against the bare solve's, and for PostgreSQL where the
+//! store's work goes: statements by kind, commits, row inserts and updates, event rows, per job.
 //!
 //! **HTTP** (`--http`). A server on `127.0.0.1:0`: `concurrency` clients submit `jobs` jobs
 //! (`POST /v1/jobs`, retrying 50 ms after a 503) while a poller issues `GET /v1/jobs/{id}` at
@@ -147,6 +148,18 @@ fn cpu_s(pid: &str) -> f64 {
     let f: Vec<&str> = rest.split_whitespace().collect();
     let ticks: f64 = f.get(11).and_then(|v| v.parse().ok()).unwrap_or(0.0) + f.get(12).and_then(|v| v.parse().ok()).unwrap_or(0.0);
     ticks / clock_ticks()
+}
+
+/// CPU seconds so far of this process's live threads, by thread name.
+fn thread_cpu_s() -> BTreeMap<String, f64> {
+    let mut by_name = BTreeMap::new();
+    let Ok(tasks) = std::fs::read_dir("/proc/self/task") else { return by_name };
+    for t in tasks.flatten() {
+        let tid = t.file_name().to_string_lossy().to_string();
+        let name = std::fs::read_to_string(t.path().join("comm")).unwrap_or_default().trim().to_string();
+        *by_name.entry(name).or_insert(0.0) += cpu_s(&format!("self/task/{tid}"));
+    }
+    by_name
 }
 
 fn clock_ticks() -> f64 {
@@ -334,12 +347,17 @@ async fn drain() {
     // Rounds of (bare solves, fill, drain): the machine's speed changes within seconds when it
     // is shared, and alternating spreads those changes over both sides alike.
     let (mut bare_s, mut drain_s, mut fill_s, mut cpu, mut pg_cpu, mut done) = (0.0, 0.0, 0.0, 0.0, 0.0, 0);
+    // The bare solves' CPU, the workers' time in solves, the drains' CPU by thread name.
+    let (mut bare_cpu, mut solving_s) = (0.0, 0.0);
+    let mut by_thread: BTreeMap<String, f64> = BTreeMap::new();
     let mut medians = Vec::new();
     let mut ratios = Vec::new();
     for round in 0..rounds {
         let n = jobs / rounds + usize::from(round < jobs % rounds);
         let sc2 = sc.clone();
+        let bare_cpu0 = cpu_s("self");
         let (rate, median_ms) = tokio::task::spawn_blocking(move || bare(&sc2, n, threads, per_solve)).await.unwrap();
+        bare_cpu += cpu_s("self") - bare_cpu0;
         bare_s += n as f64 / rate;
         medians.push(median_ms);
 
@@ -359,12 +377,15 @@ async fn drain() {
                 deadline_in: None,
             };
             ids.insert(job.id);
-            store.insert(job, Admission { queue_capacity: 100_000, per_client: 100_000 }).await.expect("insert");
+            // Room for the round's jobs: an insert looks for a free place among the capacity's.
+            let room = (2 * n + 64) as u64;
+            store.insert(job, Admission { queue_capacity: room, per_client: room }).await.expect("insert");
         }
         fill_s += t_fill.elapsed().as_secs_f64();
         drop(store);
 
         let cpu0 = cpu_s("self");
+        let threads0 = thread_cpu_s();
         let pg0 = pg_pid.map(pg_cpu_s).unwrap_or(0.0);
         let mut servers = Vec::new();
         for _ in 0..replicas {
@@ -379,6 +400,9 @@ async fn drain() {
             }
             tokio::time::sleep(Duration::from_millis(20)).await;
         }
+        for (name, t) in thread_cpu_s() {
+            *by_thread.entry(name.clone()).or_insert(0.0) += t - threads0.get(&name).copied().unwrap_or(0.0);
+        }
         cpu += cpu_s("self") - cpu0;
         pg_cpu += pg_pid.map(pg_cpu_s).unwrap_or(0.0) - pg0;
         let (first, last, ok) = window(&servers[0].state.store, &ids).await;
@@ -386,6 +410,7 @@ async fn drain() {
         drain_s += w;
         done += ok;
         ratios.push((n as f64 / w) / rate);
+        solving_s += servers.iter().map(|s| s.state.metrics.solves().1).sum::<f64>();
         for s in servers {
             s.shutdown().await;
         }
@@ -418,10 +443,27 @@ async fn drain() {
         100.0 * ratios[ratios.len() - 1],
         1e3 / rate
     );
+    let per_job = |s: f64| 1e3 * s / done.max(1) as f64;
     println!(
-        "CPU in the drain: replicas {cpu:.2} s ({:.1} jobs per replica-CPU-second), PostgreSQL {pg_cpu:.2} s",
-        done as f64 / cpu.max(1e-9)
+        "the workers' solves: {:.2} ms per job, {:.0}% of the drains' windows (the bare solves: {:.2} ms)",
+        per_job(solving_s),
+        100.0 * solving_s / (drain_s * threads as f64),
+        1e3 * bare_s / jobs as f64 * threads as f64
     );
+    println!(
+        "CPU in the drain: replicas {cpu:.2} s ({:.1} jobs per replica-CPU-second; {:.2} ms per job against {:.2} ms per bare solve), \
+         PostgreSQL {pg_cpu:.2} s ({:.2} ms per job)",
+        done as f64 / cpu.max(1e-9),
+        per_job(cpu),
+        1e3 * bare_cpu / jobs as f64,
+        per_job(pg_cpu)
+    );
+    // Threads that ended in the drain (scoped threads of a solve's parallel steps) are in the
+    // process's CPU but no longer in its thread list.
+    let named: f64 = by_thread.values().sum();
+    let shares: Vec<String> =
+        by_thread.iter().filter(|(_, t)| **t > 0.005).map(|(n, t)| format!("{n} {:.2}", per_job(*t))).collect();
+    println!("  CPU ms per job by thread: {}, threads that ended {:.2}", shares.join(", "), per_job((cpu - named).max(0.0)));
     if let (Some(a), Some(before)) = (&admin, before) {
         let after = pg_counts(a).await;
         let n = jobs as f64;

@@ -78,6 +78,11 @@ impl Metrics {
         self.solve_sum_us.fetch_add((seconds * 1e6) as u64, Ordering::Relaxed);
     }
 
+    /// The solves observed so far and their summed duration, seconds.
+    pub fn solves(&self) -> (u64, f64) {
+        (self.solve_count.load(Ordering::Relaxed), self.solve_sum_us.load(Ordering::Relaxed) as f64 / 1e6)
+    }
+
     pub fn observe_http(&self, method: &str, route: &str, status: u16) {
         let mut http = self.http.lock().unwrap_or_else(|e| e.into_inner());
         *http.entry((method.to_string(), route.to_string(), status)).or_default() += 1;

@@ -177,6 +177,8 @@ pub struct JointAscent<'f, 'a> {
     tolerance: f64,
     /// Outer iterations run so far.
     iterations: usize,
+    /// The starts' step, split over threads while it is long.
+    stepping: super::RepeatedStep,
 }
 
 /// Iterations before a trailing start may be dropped (see [`JointAscent::drop_trailing_starts`]).
@@ -210,7 +212,7 @@ impl<'f, 'a> JointAscent<'f, 'a> {
                 Some(Start { traj, values, objective, lipschitz, done: false, small_steps: 0 })
             })
             .collect();
-        JointAscent { reduced, region, starts, tolerance, iterations: 0 }
+        JointAscent { reduced, region, starts, tolerance, iterations: 0, stepping: super::RepeatedStep::default() }
     }
 
     /// Stop stepping starts that trail the best one by a clear margin: after
@@ -349,8 +351,8 @@ impl Ascent for JointAscent<'_, '_> {
         let tol = self.tolerance;
         let (reduced, region) = (&self.reduced, self.region);
         let mut active: Vec<&mut Start> = self.starts.iter_mut().filter(|s| !s.done).collect();
-        // Starts are independent: step them side by side.
-        super::for_each_parallel(&mut active, control.threads, |st| Self::step_start(reduced, region, st, tol, control));
+        // Starts are independent: step them side by side when that pays.
+        self.stepping.for_each(&mut active, control.threads, |st| Self::step_start(reduced, region, st, tol, control));
         self.iterations += 1;
         self.drop_trailing_starts();
         if self.starts.iter().all(|s| s.done) {

@@ -216,6 +216,8 @@ pub struct MultiAscent<'d, 'f, 'a> {
     region: &'d FeasibleRegion,
     starts: Vec<Start>,
     tolerance: f64,
+    /// The starts' step, split over threads while it is long.
+    stepping: super::RepeatedStep,
 }
 
 impl<'d, 'f, 'a> MultiAscent<'d, 'f, 'a> {
@@ -246,7 +248,7 @@ impl<'d, 'f, 'a> MultiAscent<'d, 'f, 'a> {
                 Some(Start { traj, values, schedule, objective, free, lipschitz, done: false, small_steps: 0, steps_since_schedule: 0 })
             })
             .collect();
-        MultiAscent { devices, region, starts, tolerance }
+        MultiAscent { devices, region, starts, tolerance, stepping: super::RepeatedStep::default() }
     }
 
     pub fn has_start(&self) -> bool {
@@ -472,7 +474,7 @@ impl Ascent for MultiAscent<'_, '_, '_> {
         let tol = self.tolerance;
         let (dev, region) = (self.devices, self.region);
         let mut active: Vec<&mut Start> = self.starts.iter_mut().filter(|s| !s.done).collect();
-        super::for_each_parallel(&mut active, control.threads, |st| Self::step_start(dev, region, st, tol, control));
+        self.stepping.for_each(&mut active, control.threads, |st| Self::step_start(dev, region, st, tol, control));
         if self.starts.iter().all(|s| s.done) {
             StepOutcome::Stalled
         } else {
