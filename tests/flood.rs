@@ -9,7 +9,7 @@ use std::time::{Duration, Instant};
 const SUBMISSIONS: usize = 10_000;
 const MAX_STORED: usize = 50;
 /// Growth allowed after warm-up. Far below what 10,000 stored results would take (each result
-/// of the 10-slot scenario is several kB of JSON, plus its job record and event log).
+/// of the Rician preset is about 60 kB of JSON, plus its job record and event log).
 const RSS_GROWTH_LIMIT_KB: u64 = 48 * 1024;
 
 fn rss_kb(pid: u32) -> u64 {
@@ -50,7 +50,11 @@ async fn ten_thousand_submissions_keep_memory_bounded() {
     let addr = rx.recv_timeout(Duration::from_secs(30)).expect("server prints its address");
     let base = format!("http://{addr}");
     let client = reqwest::Client::builder().timeout(Duration::from_secs(10)).build().unwrap();
-    let body = serde_json::json!({"channel": {"model": "los"}, "time": {"slots": 10}, "solver": {"upper_bound": false}});
+    // The Rician preset without the bound: 25–40 ms a solve, far slower than one client's
+    // submissions (1–3 ms each), so the queue fills and back-pressure is tested. (A 10-slot LoS
+    // job, about 1 ms since the starts step serially while short, was drained as fast as it was
+    // submitted, and the queue never filled.)
+    let body = serde_json::json!({"solver": {"upper_bound": false}});
 
     let deadline = Instant::now() + Duration::from_secs(240);
     let (mut accepted, mut rejected) = (0usize, 0usize);
