@@ -162,13 +162,18 @@ fn thread_cpu_s() -> BTreeMap<String, f64> {
     by_name
 }
 
+/// Ticks per second of `/proc`'s CPU times, asked of `getconf` once (the per-thread table reads
+/// every thread's times, and each read used to start a process).
 fn clock_ticks() -> f64 {
-    std::process::Command::new("getconf")
-        .arg("CLK_TCK")
-        .output()
-        .ok()
-        .and_then(|o| String::from_utf8_lossy(&o.stdout).trim().parse().ok())
-        .unwrap_or(100.0)
+    static TICKS: std::sync::OnceLock<f64> = std::sync::OnceLock::new();
+    *TICKS.get_or_init(|| {
+        std::process::Command::new("getconf")
+            .arg("CLK_TCK")
+            .output()
+            .ok()
+            .and_then(|o| String::from_utf8_lossy(&o.stdout).trim().parse().ok())
+            .unwrap_or(100.0)
+    })
 }
 
 /// CPU seconds of a PostgreSQL server: its main process and every backend it started.
