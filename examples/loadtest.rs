@@ -125,13 +125,17 @@ fn bare(sc: &str, jobs: usize, threads: usize, per_solve: usize) -> (f64, f64) {
     let t = Instant::now();
     std::thread::scope(|scope| {
         for _ in 0..threads {
-            scope.spawn(|| {
+            // Named, so that a profile (and the per-thread table) tells the bare solves apart
+            // from the runtime's threads.
+            let runner = std::thread::Builder::new().name("loadtest-bare".into());
+            runner.spawn_scoped(scope, || {
                 while next.fetch_add(1, Ordering::Relaxed) < jobs {
                     let c = Control::new(60.0).with_threads(per_solve);
                     let r = solve(&sc, &c, &mut NoObserver, ReportOptions::default());
                     times.lock().unwrap().push(r.solve_ms);
                 }
-            });
+            })
+            .expect("spawn a bare solver thread");
         }
     });
     let rate = jobs as f64 / t.elapsed().as_secs_f64();

@@ -22,7 +22,7 @@ use std::fs::File;
 use std::future::Future;
 use std::io::{Read, Seek, Write};
 use std::path::{Path, PathBuf};
-use std::sync::atomic::{AtomicI64, Ordering};
+use std::sync::atomic::{AtomicBool, AtomicI64, Ordering};
 use std::sync::{Arc, Mutex};
 use std::task::{Context, Poll, Waker};
 use std::time::Duration;
@@ -187,18 +187,25 @@ fn lock_data_dir(dir: &Path) -> StoreResult<DirLock> {
 /// checkpoint (and its fsync of the database file) per burst, not per commit.
 const CHECKPOINT_DELAY: Duration = Duration::from_millis(200);
 
-/// Runs `PRAGMA wal_checkpoint(PASSIVE)` on its own connection a moment after writes; it never
-/// waits for the writer or a reader, so at worst the WAL stays longer until the next one.
-/// The thread ends when the driver (the sender) is dropped.
+/// Runs `PRAGMA wal_checkpoint(PASSIVE)` on the writer's connection a moment after writes,
+/// with the writer's lock held: no commit can land while it copies, so every frame is copied
+/// and the next write starts the WAL over from its beginning. (On a connection of its own,
+/// under a steady stream of commits, a checkpoint never caught up and the WAL never started
+/// over: it grew by every job's result until the load paused, to 74 MB after 1,500 short jobs.)
+/// The thread checkpoints when the lock is free; when a write holds it, that write checkpoints
+/// after its commit, so back-to-back writes cannot starve it. The thread ends when the driver
+/// (the sender) is dropped.
 struct Checkpointer {
     wrote: std::sync::mpsc::SyncSender<()>,
+    /// A checkpoint is due and the thread found the writer busy.
+    due: Arc<AtomicBool>,
 }
 
 impl Checkpointer {
-    fn start(path: &Path) -> StoreResult<Checkpointer> {
-        let conn = Connection::open(path).map_err(map_err)?;
-        conn.busy_timeout(Duration::from_secs(5)).map_err(map_err)?;
+    fn start(conns: std::sync::Weak<Conns>) -> StoreResult<Checkpointer> {
         let (wrote, written) = std::sync::mpsc::sync_channel::<()>(1);
+        let due = Arc::new(AtomicBool::new(false));
+        let flag = due.clone();
         std::thread::Builder::new()
             .name("isac-sqlite-checkpoint".into())
             .spawn(move || {
@@ -206,18 +213,31 @@ impl Checkpointer {
                     std::thread::sleep(CHECKPOINT_DELAY);
                     // Writes during the delay are in this checkpoint; their signals are not needed.
                     while written.try_recv().is_ok() {}
-                    if let Err(e) = conn.query_row("PRAGMA wal_checkpoint(PASSIVE)", [], |_| Ok(())) {
-                        tracing::warn!(error = %e, "SQLite checkpoint failed; the next write retries it");
-                    }
+                    let Some(live) = conns.upgrade() else { break };
+                    match live.writer.try_lock() {
+                        Ok(writer) => checkpoint(&writer),
+                        Err(std::sync::TryLockError::Poisoned(p)) => checkpoint(&p.into_inner()),
+                        Err(std::sync::TryLockError::WouldBlock) => flag.store(true, Ordering::SeqCst),
+                    };
                 }
             })
             .map_err(|e| StoreError::Unavailable { store: STORE, detail: format!("cannot start the checkpointer: {e}") })?;
-        Ok(Checkpointer { wrote })
+        Ok(Checkpointer { wrote, due })
     }
 
-    /// A write was committed (never blocks: one pending signal is enough).
-    fn wrote(&self) {
+    /// A write was committed on `writer` (its lock held): checkpoint now if one is due, and
+    /// signal the thread (never blocks: one pending signal is enough).
+    fn wrote(&self, writer: &Connection) {
+        if self.due.swap(false, Ordering::SeqCst) {
+            checkpoint(writer);
+        }
         let _ = self.wrote.try_send(());
+    }
+}
+
+fn checkpoint(writer: &Connection) {
+    if let Err(e) = writer.query_row("PRAGMA wal_checkpoint(PASSIVE)", [], |_| Ok(())) {
+        tracing::warn!(error = %e, "SQLite checkpoint failed; the next write retries it");
     }
 }
 
@@ -346,9 +366,10 @@ impl SqliteDriver {
         let mut writer = open(&path)?;
         migrate(&mut writer).map_err(map_err)?;
         let reader = open(&path)?;
-        let checkpointer = Checkpointer::start(&path)?;
+        let conns = Arc::new(Conns { writer: Mutex::new(writer), reader: Some(Mutex::new(reader)) });
+        let checkpointer = Checkpointer::start(Arc::downgrade(&conns))?;
         Ok(Arc::new(SqliteDriver {
-            conns: Arc::new(Conns { writer: Mutex::new(writer), reader: Some(Mutex::new(reader)) }),
+            conns,
             notices,
             checkpointer: Some(Arc::new(checkpointer)),
             path: Some(path),
@@ -405,7 +426,7 @@ impl Driver for SqliteDriver {
             match out.and_then(|()| conn.execute_batch("COMMIT").map_err(map_err)) {
                 Ok(()) => {
                     if let Some(c) = &checkpointer {
-                        c.wrote();
+                        c.wrote(&conn);
                     }
                     Ok(notices)
                 }
@@ -1088,6 +1109,35 @@ mod tests {
         }
         assert!(size() >= before + 4 * 64 * 1024, "database file {} bytes, {before} before the writes", size());
         assert!(t.elapsed() >= CHECKPOINT_DELAY, "copied after the delay, not by the commits: {:?}", t.elapsed());
+        drop(store);
+        let _ = std::fs::remove_dir_all(&dir);
+    }
+
+    /// Under commits that never pause, checkpoints still catch up and the WAL starts over: its
+    /// file stops growing at what a checkpoint's interval writes. (Before the checkpointer took
+    /// the writer's lock it grew with every commit until the writes paused.)
+    #[test]
+    fn the_wal_starts_over_under_a_steady_stream_of_commits() {
+        let dir = temp_dir("wal-bounded");
+        let rt = tokio::runtime::Builder::new_multi_thread().worker_threads(1).enable_all().build().unwrap();
+        let store = SqliteDriver::store(dir.to_str().unwrap()).unwrap();
+        let wal_bytes = || std::fs::metadata(dir.join(format!("{DB_FILE}-wal"))).map(|m| m.len()).unwrap_or(0);
+        let scenario = "x".repeat(16 * 1024);
+        let t = std::time::Instant::now();
+        let (mut early, mut commits) = (None, 0);
+        // Ten checkpoint delays of commits (bounded in count too); the WAL's size is read after
+        // two, then at the end: growing with the commits it would be about five times larger.
+        while t.elapsed() < CHECKPOINT_DELAY * 10 && commits < 20_000 {
+            let room = Admission { queue_capacity: 32_768, per_client: 32_768 };
+            rt.block_on(store.insert(NewJob::for_test(scenario.clone()), room)).unwrap();
+            commits += 1;
+            if early.is_none() && t.elapsed() >= CHECKPOINT_DELAY * 2 {
+                early = Some(wal_bytes());
+            }
+        }
+        let (early, late) = (early.expect("two delays passed"), wal_bytes());
+        assert!(early > 0 && commits >= 100, "{commits} commits, WAL {early} bytes after two delays: too few to judge");
+        assert!(late < early * 5 / 2, "WAL {early} bytes after two checkpoint delays, {late} after ten ({commits} commits)");
         drop(store);
         let _ = std::fs::remove_dir_all(&dir);
     }
