@@ -361,6 +361,9 @@ async fn drain() {
     let mut by_thread: BTreeMap<String, f64> = BTreeMap::new();
     let mut medians = Vec::new();
     let mut ratios = Vec::new();
+    // The solver's default (`Control::new`: one thread per solve), beside the worker's share of
+    // the cores: the second core a short solve gains little from is where the store works.
+    let mut serial_bare_s = 0.0;
     for round in 0..rounds {
         let n = jobs / rounds + usize::from(round < jobs % rounds);
         let sc2 = sc.clone();
@@ -369,6 +372,11 @@ async fn drain() {
         bare_cpu += cpu_s("self") - bare_cpu0;
         bare_s += n as f64 / rate;
         medians.push(median_ms);
+        if per_solve > 1 {
+            let sc2 = sc.clone();
+            let (serial_rate, _) = tokio::task::spawn_blocking(move || bare(&sc2, n, threads, 1)).await.unwrap();
+            serial_bare_s += n as f64 / serial_rate;
+        }
 
         // Fill the queue straight into the store.
         let store = open_store().await;
@@ -452,6 +460,13 @@ async fn drain() {
         100.0 * ratios[ratios.len() - 1],
         1e3 / rate
     );
+    if serial_bare_s > 0.0 {
+        let serial_rate = jobs as f64 / serial_bare_s;
+        println!(
+            "the bare solver with its default of 1 thread per solve: {serial_rate:.1} solves/s; drained = {:.1}% of it",
+            100.0 * rate / serial_rate
+        );
+    }
     let per_job = |s: f64| 1e3 * s / done.max(1) as f64;
     println!(
         "the workers' solves: {:.2} ms per job, {:.0}% of the drains' windows (the bare solves: {:.2} ms)",

@@ -336,6 +336,35 @@ async fn capacity(repo: Repo) {
     assert_eq!(new, 4, "one client's share holds under a race");
 }
 
+/// Inserts one after another fill a queue, and a client's share of it, to the last place:
+/// once places are taken, an insert whose random place is taken looks for the first free one
+/// from a random start and wraps round, so every free place is found, whichever is left.
+async fn fills_to_the_last_place(repo: Repo) {
+    let adm = Admission { queue_capacity: 48, per_client: 100 };
+    for i in 0..48 {
+        let r = repo.insert(new_job(Priority::Normal), adm).await.unwrap();
+        assert!(matches!(r, Inserted::New(_)), "insert {i} of 48: {r:?}");
+    }
+    assert!(matches!(repo.insert(new_job(Priority::Normal), adm).await.unwrap(), Inserted::QueueFull));
+    // Places freed anywhere (claimed jobs no longer hold one) are found again.
+    for _ in 0..7 {
+        claim(&repo, "r1").await;
+    }
+    for i in 0..7 {
+        let r = repo.insert(new_job(Priority::Normal), adm).await.unwrap();
+        assert!(matches!(r, Inserted::New(_)), "refill {i} of 7: {r:?}");
+    }
+    assert!(matches!(repo.insert(new_job(Priority::Normal), adm).await.unwrap(), Inserted::QueueFull));
+    // A client's share, in a queue with room.
+    let adm = Admission { queue_capacity: 1000, per_client: 24 };
+    for i in 0..24 {
+        let r = repo.insert(client_job("filler"), adm).await.unwrap();
+        assert!(matches!(r, Inserted::New(_)), "client insert {i} of 24: {r:?}");
+    }
+    assert!(matches!(repo.insert(client_job("filler"), adm).await.unwrap(), Inserted::ClientShareFull { share: 24 }));
+    assert_eq!(repo.counts().await.unwrap()[&JobState::Queued], 48 + 24);
+}
+
 async fn idempotency(repo: Repo) {
     let first = NewJob { idempotency: Some(key("key-1", "fp-1")), ..new_job(Priority::Normal) };
     let first_id = insert_new(&repo, first).await.id;
@@ -921,6 +950,7 @@ async fn concurrent_claims(repo: Repo) {
 const CASES: &[(&str, Case)] = &[
     ("round_trip", |r| Box::pin(round_trip(r))),
     ("capacity", |r| Box::pin(capacity(r))),
+    ("fills_to_the_last_place", |r| Box::pin(fills_to_the_last_place(r))),
     ("idempotency", |r| Box::pin(idempotency(r))),
     ("claim_order", |r| Box::pin(claim_order(r))),
     ("lease_ownership", |r| Box::pin(lease_ownership(r))),

@@ -259,8 +259,16 @@ pub trait Tx: Send {
     /// The job of a stored idempotency key, with the fingerprint it was stored with.
     async fn job_by_key(&mut self, stored_key: &str) -> StoreResult<Option<(JobMeta, Option<String>)>>;
     async fn places_used(&mut self, client: Option<&str>) -> StoreResult<PlacesUsed>;
-    /// A random free place below `queue_capacity` (and of the client below `per_client`).
-    async fn free_places(&mut self, admission: Admission, client: Option<&str>) -> StoreResult<(Option<i64>, Option<i64>)>;
+    /// A free place below `queue_capacity` (and of the client below `per_client`): the first
+    /// free one from `from` (a random start the lifecycle picks, per capacity), wrapping round
+    /// to 0. Found by walking the places index from the start to the first gap, so its cost is
+    /// the run of taken places there, not the capacity.
+    async fn free_places(
+        &mut self,
+        admission: Admission,
+        client: Option<&str>,
+        from: (i64, i64),
+    ) -> StoreResult<(Option<i64>, Option<i64>)>;
     async fn get_job(&mut self, id: Uuid) -> StoreResult<Option<JobFull>>;
     async fn get_meta(&mut self, id: Uuid) -> StoreResult<Option<JobMeta>>;
     /// Jobs with `seq` below `below`, newest first, with their `seq`.

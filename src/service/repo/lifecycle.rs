@@ -226,7 +226,11 @@ impl Store {
                         if j.client.is_some() && used.client >= admission.per_client {
                             return Ok(Err(Inserted::ClientShareFull { share: admission.per_client }));
                         }
-                        Ok(Ok(tx.free_places(admission, j.client.as_deref()).await?))
+                        let from = (
+                            random_place(admission.queue_capacity).unwrap_or(0),
+                            random_place(admission.per_client).unwrap_or(0),
+                        );
+                        Ok(Ok(tx.free_places(admission, j.client.as_deref(), from).await?))
                     })
                 })
                 .await?;

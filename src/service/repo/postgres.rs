@@ -835,18 +835,48 @@ impl Tx for PgTx<'_> {
         Ok(PlacesUsed { queue: col::<i64>(&row, 0)?.max(0) as u64, client: col::<i64>(&row, 1)?.max(0) as u64 })
     }
 
-    async fn free_places(&mut self, admission: Admission, client: Option<&str>) -> StoreResult<(Option<i64>, Option<i64>)> {
+    async fn free_places(
+        &mut self,
+        admission: Admission,
+        client: Option<&str>,
+        from: (i64, i64),
+    ) -> StoreResult<(Option<i64>, Option<i64>)> {
         let cap = admission.queue_capacity.min(i64::MAX as u64) as i64;
         let per = admission.per_client.min(i64::MAX as u64) as i64;
+        // The first free place from the start, else from 0: a taken place's successor is a
+        // candidate, and each branch walks its index in order from where it starts.
         let row = query_one(
             self.c,
-            "SELECT (SELECT s FROM generate_series(0, $1::bigint - 1) AS s
-                     WHERE NOT EXISTS (SELECT 1 FROM jobs WHERE queue_slot = s) ORDER BY random() LIMIT 1),
-                    (SELECT s FROM generate_series(0, $2::bigint - 1) AS s
-                     WHERE $3::text IS NOT NULL
-                       AND NOT EXISTS (SELECT 1 FROM jobs WHERE client = $3::text AND client_slot = s)
-                     ORDER BY random() LIMIT 1)",
-            &[&cap, &per, &client],
+            "SELECT (SELECT c.n FROM (
+                         SELECT $2::bigint AS n, 0 AS k
+                         UNION ALL (SELECT j.queue_slot + 1, 1 FROM jobs j
+                                    WHERE j.queue_slot >= $2::bigint AND j.queue_slot + 1 < $1::bigint
+                                      AND NOT EXISTS (SELECT 1 FROM jobs x WHERE x.queue_slot = j.queue_slot + 1)
+                                    ORDER BY j.queue_slot LIMIT 1)
+                         UNION ALL SELECT 0, 2
+                         UNION ALL (SELECT j.queue_slot + 1, 3 FROM jobs j
+                                    WHERE j.queue_slot >= 0 AND j.queue_slot + 1 < $2::bigint
+                                      AND NOT EXISTS (SELECT 1 FROM jobs x WHERE x.queue_slot = j.queue_slot + 1)
+                                    ORDER BY j.queue_slot LIMIT 1)
+                     ) AS c
+                     WHERE c.n < $1::bigint AND NOT EXISTS (SELECT 1 FROM jobs WHERE queue_slot = c.n)
+                     ORDER BY c.k LIMIT 1),
+                    (SELECT c.n FROM (
+                         SELECT $4::bigint AS n, 0 AS k
+                         UNION ALL (SELECT j.client_slot + 1, 1 FROM jobs j
+                                    WHERE j.client = $5::text AND j.client_slot >= $4::bigint AND j.client_slot + 1 < $3::bigint
+                                      AND NOT EXISTS (SELECT 1 FROM jobs x WHERE x.client = $5::text AND x.client_slot = j.client_slot + 1)
+                                    ORDER BY j.client_slot LIMIT 1)
+                         UNION ALL SELECT 0, 2
+                         UNION ALL (SELECT j.client_slot + 1, 3 FROM jobs j
+                                    WHERE j.client = $5::text AND j.client_slot >= 0 AND j.client_slot + 1 < $4::bigint
+                                      AND NOT EXISTS (SELECT 1 FROM jobs x WHERE x.client = $5::text AND x.client_slot = j.client_slot + 1)
+                                    ORDER BY j.client_slot LIMIT 1)
+                     ) AS c
+                     WHERE $5::text IS NOT NULL AND c.n < $3::bigint
+                       AND NOT EXISTS (SELECT 1 FROM jobs WHERE client = $5::text AND client_slot = c.n)
+                     ORDER BY c.k LIMIT 1)",
+            &[&cap, &from.0, &per, &from.1, &client],
         )
         .await?;
         Ok((col(&row, 0)?, col(&row, 1)?))

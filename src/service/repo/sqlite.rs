@@ -642,14 +642,40 @@ const KEEP_LIVE_SWEEPS: &str = "(sweep_id IS NULL OR sweep_id NOT IN
 /// The claim's choice: the highest priority, then the oldest (`jobs_claim` serves it in order).
 const NEXT_QUEUED: &str = "WHERE state = 'queued' ORDER BY priority DESC, seq ASC LIMIT 1";
 
+/// The first free place from `?2` below `?1`, else from 0 (the queue's, or with `?3` the
+/// client's): a taken place's successor is a candidate, and the index is walked in order from
+/// the start, so the query reads the run of taken places there rather than the capacity.
 fn free_place_sql(per_client: bool) -> &'static str {
     if per_client {
-        "WITH RECURSIVE s(n) AS (SELECT 0 UNION ALL SELECT n + 1 FROM s WHERE n + 1 < ?1)
-         SELECT n FROM s WHERE NOT EXISTS (SELECT 1 FROM jobs WHERE client = ?2 AND client_slot = s.n)
-         ORDER BY random() LIMIT 1"
+        "SELECT n FROM (
+             SELECT ?2 AS n, 0 AS k
+             UNION ALL SELECT * FROM (
+                 SELECT client_slot + 1, 1 FROM jobs j WHERE client = ?3 AND client_slot >= ?2 AND client_slot + 1 < ?1
+                   AND NOT EXISTS (SELECT 1 FROM jobs x WHERE x.client = ?3 AND x.client_slot = j.client_slot + 1)
+                 ORDER BY client_slot LIMIT 1)
+             UNION ALL SELECT 0, 2
+             UNION ALL SELECT * FROM (
+                 SELECT client_slot + 1, 3 FROM jobs j WHERE client = ?3 AND client_slot >= 0 AND client_slot + 1 < ?2
+                   AND NOT EXISTS (SELECT 1 FROM jobs x WHERE x.client = ?3 AND x.client_slot = j.client_slot + 1)
+                 ORDER BY client_slot LIMIT 1)
+         ) AS c
+         WHERE c.n < ?1 AND NOT EXISTS (SELECT 1 FROM jobs WHERE client = ?3 AND client_slot = c.n)
+         ORDER BY k LIMIT 1"
     } else {
-        "WITH RECURSIVE s(n) AS (SELECT 0 UNION ALL SELECT n + 1 FROM s WHERE n + 1 < ?1)
-         SELECT n FROM s WHERE NOT EXISTS (SELECT 1 FROM jobs WHERE queue_slot = s.n) ORDER BY random() LIMIT 1"
+        "SELECT n FROM (
+             SELECT ?2 AS n, 0 AS k
+             UNION ALL SELECT * FROM (
+                 SELECT queue_slot + 1, 1 FROM jobs j WHERE queue_slot >= ?2 AND queue_slot + 1 < ?1
+                   AND NOT EXISTS (SELECT 1 FROM jobs x WHERE x.queue_slot = j.queue_slot + 1)
+                 ORDER BY queue_slot LIMIT 1)
+             UNION ALL SELECT 0, 2
+             UNION ALL SELECT * FROM (
+                 SELECT queue_slot + 1, 3 FROM jobs j WHERE queue_slot >= 0 AND queue_slot + 1 < ?2
+                   AND NOT EXISTS (SELECT 1 FROM jobs x WHERE x.queue_slot = j.queue_slot + 1)
+                 ORDER BY queue_slot LIMIT 1)
+         ) AS c
+         WHERE c.n < ?1 AND NOT EXISTS (SELECT 1 FROM jobs WHERE queue_slot = c.n)
+         ORDER BY k LIMIT 1"
     }
 }
 
@@ -864,17 +890,24 @@ impl Tx for SqliteTx<'_> {
         Ok(PlacesUsed { queue, client })
     }
 
-    async fn free_places(&mut self, admission: Admission, client: Option<&str>) -> StoreResult<(Option<i64>, Option<i64>)> {
+    async fn free_places(
+        &mut self,
+        admission: Admission,
+        client: Option<&str>,
+        from: (i64, i64),
+    ) -> StoreResult<(Option<i64>, Option<i64>)> {
         let cap = admission.queue_capacity.min(i64::MAX as u64) as i64;
         let queue: Option<i64> = if cap == 0 {
             None
         } else {
-            self.c().query_row(free_place_sql(false), params![cap], |r| r.get(0)).optional().map_err(map_err)?
+            let mut stmt = self.c().prepare_cached(free_place_sql(false)).map_err(map_err)?;
+            stmt.query_row(params![cap, from.0], |r| r.get(0)).optional().map_err(map_err)?
         };
         let per = admission.per_client.min(i64::MAX as u64) as i64;
         let client: Option<i64> = match client {
             Some(c) if per > 0 => {
-                self.c().query_row(free_place_sql(true), params![per, c], |r| r.get(0)).optional().map_err(map_err)?
+                let mut stmt = self.c().prepare_cached(free_place_sql(true)).map_err(map_err)?;
+                stmt.query_row(params![per, from.1, c], |r| r.get(0)).optional().map_err(map_err)?
             }
             _ => None,
         };
