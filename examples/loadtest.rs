@@ -13,14 +13,16 @@
 //! `--upper-bound` (S = 20: 1.8–3 ms a solve on an idle 2-core machine, about 5 ms with the
 //! bound; the result is about 24 KB either way). In each of `--rounds` rounds (default 5) a share of the `jobs` is first
 //! solved directly on as many threads as the service will run solves, each with the cores a
-//! worker would give it (the bare rate, and the median `solve_ms`); then as many jobs are
+//! worker would give it (the bare rate, and the median `solve_ms`), and again with the solver's
+//! default of one thread per solve when a worker gives more; then as many jobs are
 //! inserted straight into the store (a temp SQLite data dir by default; `--postgres` starts a
 //! throwaway cluster with the test harness, `tests/common/pg.rs`, with `pg_stat_statements` and
 //! durability on as in production), and `--replicas` servers with `--workers` workers each (one
 //! process, separate pools, leases and connections) drain it. Alternating rounds spreads the
 //! load changes of a shared machine over both sides. The rate is the jobs over the windows from
 //! the first start to the last finish, both in the database's clock. Also printed: the CPU the
-//! replicas (this process, also by thread: workers, runtime, the SQLite checkpointer) and
+//! replicas (this process, also by thread: workers, runtime, the SQLite checkpointer; the
+//! servers' starts left out) and
 //! PostgreSQL used in the drains against the bare solves' CPU, the rate per CPU-second of the
 //! replicas, the workers' time in solves against the bare solve's, and for PostgreSQL where the
 //! store's work goes: statements by kind, commits, row inserts and updates, event rows, per job.
@@ -364,6 +366,7 @@ async fn drain() {
     // The solver's default (`Control::new`: one thread per solve), beside the worker's share of
     // the cores: the second core a short solve gains little from is where the store works.
     let mut serial_bare_s = 0.0;
+    let mut starting_s = 0.0;
     for round in 0..rounds {
         let n = jobs / rounds + usize::from(round < jobs % rounds);
         let sc2 = sc.clone();
@@ -405,9 +408,14 @@ async fn drain() {
         let threads0 = thread_cpu_s();
         let pg0 = pg_pid.map(pg_cpu_s).unwrap_or(0.0);
         let mut servers = Vec::new();
+        // A server's start (its routes, the OpenAPI document, the store's checks) costs 30–40 ms
+        // of CPU on this thread, whatever the jobs: left out, or it would be charged to the
+        // drain's jobs, three times over with three replicas.
+        let starting0 = cpu_s("thread-self");
         for _ in 0..replicas {
             servers.push(service::spawn(config.clone()).await.expect("server starts"));
         }
+        let starting = cpu_s("thread-self") - starting0;
         let t = Instant::now();
         loop {
             let counts = servers[0].state.store.counts().await.unwrap();
@@ -420,7 +428,12 @@ async fn drain() {
         for (name, t) in thread_cpu_s() {
             *by_thread.entry(name.clone()).or_insert(0.0) += t - threads0.get(&name).copied().unwrap_or(0.0);
         }
-        cpu += cpu_s("self") - cpu0;
+        let this_thread = std::fs::read_to_string("/proc/thread-self/comm").unwrap_or_default();
+        if let Some(main) = by_thread.get_mut(this_thread.trim()) {
+            *main -= starting;
+        }
+        cpu += cpu_s("self") - cpu0 - starting;
+        starting_s += starting;
         pg_cpu += pg_pid.map(pg_cpu_s).unwrap_or(0.0) - pg0;
         let (first, last, ok) = window(&servers[0].state.store, &ids).await;
         let w = (last - first).as_seconds_f64();
@@ -482,6 +495,7 @@ async fn drain() {
         1e3 * bare_cpu / jobs as f64,
         per_job(pg_cpu)
     );
+    println!("  (left out: the servers' starts, {:.0} ms of CPU per round)", 1e3 * starting_s / rounds as f64);
     // Threads that ended in the drain (scoped threads of a solve's parallel steps) are in the
     // process's CPU but no longer in its thread list.
     let named: f64 = by_thread.values().sum();
