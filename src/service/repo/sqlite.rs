@@ -1119,6 +1119,32 @@ mod tests {
         let _ = std::fs::remove_dir_all(&dir);
     }
 
+    /// A free place is found by index searches alone: no scan of the jobs, no list of the
+    /// capacity's places, no sort but of the four candidates.
+    #[test]
+    fn the_free_place_is_found_off_the_places_index() {
+        let dir = temp_dir("plan-places");
+        let driver = SqliteDriver::open(dir.to_str().unwrap()).unwrap();
+        let conn = lock(&driver.conns.writer);
+        for (per_client, index) in [(false, "jobs_queue_slot"), (true, "jobs_client_slot")] {
+            let mut stmt = conn.prepare(&format!("EXPLAIN QUERY PLAN {}", free_place_sql(per_client))).unwrap();
+            let detail = |r: &rusqlite::Row<'_>| r.get::<_, String>(3);
+            let rows = if per_client {
+                stmt.query_map(params![64, 7, "a client"], detail)
+            } else {
+                stmt.query_map(params![64, 7], detail)
+            };
+            let plan: Vec<String> = rows.unwrap().map(Result::unwrap).collect();
+            let reads: Vec<&String> = plan.iter().filter(|d| d.contains(" jobs") || d.contains(" j ") || d.contains(" x ")).collect();
+            assert_eq!(reads.len(), 5, "{plan:?}");
+            assert!(reads.iter().all(|d| d.starts_with("SEARCH") && d.contains(index)), "{plan:?}");
+            assert_eq!(plan.iter().filter(|d| d.contains("TEMP B-TREE")).count(), 1, "{plan:?}");
+        }
+        drop(conn);
+        drop(driver);
+        let _ = std::fs::remove_dir_all(&dir);
+    }
+
     /// Writes reach the database file without a commit crossing SQLite's automatic threshold
     /// (which the store turns off): the checkpointer copies them a moment later.
     #[test]
