@@ -144,6 +144,52 @@ fn corrupt(detail: impl Into<String>) -> StoreError {
     StoreError::Corrupt { store: STORE, detail: detail.into() }
 }
 
+/// A result is stored as a BLOB: a tag byte ([`RESULT_LZ4`]), the JSON's length in bytes (u32,
+/// little-endian), then the JSON as one LZ4 block. Results are most of what a job writes, and
+/// they repeat themselves (a hovering UAV's slots share their beams): the ~5 ms LoS job's 24 KB
+/// become 3.7 KB, the 300-slot one's 350 KB become 5 KB, so a finish writes a few WAL pages
+/// instead of dozens. A TEXT value is a result stored before, as plain JSON, and reads as is.
+const RESULT_LZ4: u8 = 1;
+
+/// The most a stored result may claim to expand to: a guard against a corrupt length.
+const MAX_RESULT_BYTES: usize = 1 << 30;
+
+fn encode_result(json: &str) -> Value {
+    let Ok(len) = u32::try_from(json.len()) else { return Value::Text(json.to_string()) };
+    let block = lz4_flex::block::compress(json.as_bytes());
+    let mut out = Vec::with_capacity(5 + block.len());
+    out.push(RESULT_LZ4);
+    out.extend_from_slice(&len.to_le_bytes());
+    out.extend_from_slice(&block);
+    Value::Blob(out)
+}
+
+fn decode_result(stored: Value) -> StoreResult<Option<String>> {
+    match stored {
+        Value::Null => Ok(None),
+        Value::Text(json) => Ok(Some(json)),
+        Value::Blob(bytes) => {
+            let (tag, len, block) = match bytes.as_slice() {
+                [tag, a, b, c, d, block @ ..] => (*tag, u32::from_le_bytes([*a, *b, *c, *d]) as usize, block),
+                _ => return Err(corrupt(format!("a stored result of {} bytes is too short", bytes.len()))),
+            };
+            if tag != RESULT_LZ4 {
+                return Err(corrupt(format!("a stored result has unknown encoding {tag}")));
+            }
+            if len > MAX_RESULT_BYTES {
+                return Err(corrupt(format!("a stored result claims {len} bytes")));
+            }
+            let json = lz4_flex::block::decompress(block, len)
+                .map_err(|e| corrupt(format!("a stored result does not decompress: {e}")))?;
+            if json.len() != len {
+                return Err(corrupt(format!("a stored result expands to {} bytes, not {len}", json.len())));
+            }
+            String::from_utf8(json).map(Some).map_err(|_| corrupt("a stored result is not UTF-8"))
+        }
+        other => Err(corrupt(format!("a stored result of type {}", other.data_type()))),
+    }
+}
+
 /// The data-dir lock, held for the life of the repository.
 struct DirLock {
     _file: File,
@@ -813,7 +859,7 @@ impl Tx for SqliteTx<'_> {
             self.c()
                 .prepare_cached("INSERT OR REPLACE INTO job_results (job_id, result) VALUES (?1, ?2)")
                 .map_err(map_err)?
-                .execute(params![key, result])
+                .execute(params![key, encode_result(result)])
                 .map_err(map_err)?;
         }
         self.notices.extend_from_slice(notices);
@@ -919,11 +965,12 @@ impl Tx for SqliteTx<'_> {
         let key = id.to_string();
         let scenario_json: String =
             self.c().query_row("SELECT scenario FROM jobs WHERE id = ?1", params![key], |r| r.get(0)).map_err(map_err)?;
-        let result_json: Option<String> = self
+        let stored: Option<Value> = self
             .c()
             .query_row("SELECT result FROM job_results WHERE job_id = ?1", params![key], |r| r.get(0))
             .optional()
             .map_err(map_err)?;
+        let result_json = decode_result(stored.unwrap_or(Value::Null))?;
         Ok(Some(JobFull { meta: row.meta, scenario_json, result_json }))
     }
 
@@ -1037,13 +1084,14 @@ impl Tx for SqliteTx<'_> {
                     r.get::<_, String>(1)?,
                     r.get::<_, String>(2)?,
                     r.get::<_, Option<String>>(3)?,
-                    r.get::<_, Option<String>>(4)?,
+                    r.get::<_, Value>(4)?,
                 ))
             })
             .map_err(map_err)?;
         let mut out = Vec::new();
         for r in rows {
-            let (index, job, state, error, result_json) = r.map_err(map_err)?;
+            let (index, job, state, error, stored) = r.map_err(map_err)?;
+            let result_json = decode_result(stored)?;
             out.push(SweepPointRow {
                 index: index.clamp(0, u32::MAX as i64) as u32,
                 job_id: parse_uuid(&job)?,
@@ -1117,6 +1165,86 @@ mod tests {
         drop(conn);
         drop(driver);
         let _ = std::fs::remove_dir_all(&dir);
+    }
+
+    /// A result is written as an LZ4 BLOB, reads back byte for byte through the store, and
+    /// takes a fraction of the JSON's bytes; a result stored as TEXT (before) still reads.
+    #[test]
+    fn results_are_stored_compressed_and_read_back() {
+        let dir = temp_dir("results");
+        let rt = tokio::runtime::Builder::new_multi_thread().worker_threads(1).enable_all().build().unwrap();
+        let driver = SqliteDriver::open(dir.to_str().unwrap()).unwrap();
+        let store = Store::new(driver.clone());
+        let room = Admission { queue_capacity: 64, per_client: 64 };
+        // A result as repetitive as a hovering UAV's, with text that is not ASCII.
+        let slot = r#"{"beam":[0.123456789012345,-0.98765432109876],"label":"Übertragung α"}"#;
+        let json = format!("[{}]", vec![slot; 400].join(","));
+        let (claim, key) = rt.block_on(async {
+            store.insert(NewJob::for_test("{}".into()), room).await.unwrap();
+            let c = store.claim("r1", Duration::from_secs(30), 3, Duration::from_secs(3600)).await.unwrap().unwrap();
+            (c.claim, c.claim.job)
+        });
+        let end = RunEnd {
+            outcome: Ok((crate::solver::Status::Converged, Some(json.clone()))),
+            stop: None,
+            progress: Vec::new(),
+            ttl: Duration::from_secs(3600),
+        };
+        rt.block_on(store.finish(claim, end)).unwrap();
+        let full = rt.block_on(store.get(key)).unwrap().unwrap();
+        assert_eq!(full.result_json.as_deref(), Some(json.as_str()));
+        let (kind, bytes): (String, i64) = lock(&driver.conns.writer)
+            .query_row(
+                "SELECT typeof(result), length(CAST(result AS BLOB)) FROM job_results WHERE job_id = ?1",
+                params![key.to_string()],
+                |r| Ok((r.get(0)?, r.get(1)?)),
+            )
+            .unwrap();
+        assert_eq!(kind, "blob");
+        assert!((bytes as usize) * 10 < json.len(), "{bytes} bytes stored for {} of JSON", json.len());
+        // A row written as plain JSON by an earlier version.
+        lock(&driver.conns.writer)
+            .execute("UPDATE job_results SET result = ?2 WHERE job_id = ?1", params![key.to_string(), r#"{"old":true}"#])
+            .unwrap();
+        let full = rt.block_on(store.get(key)).unwrap().unwrap();
+        assert_eq!(full.result_json.as_deref(), Some(r#"{"old":true}"#));
+        drop(store);
+        drop(driver);
+        let _ = std::fs::remove_dir_all(&dir);
+    }
+
+    /// A stored result that does not decode is an error naming what is wrong, never a panic
+    /// or a huge allocation.
+    #[test]
+    fn a_corrupt_stored_result_is_reported() {
+        let good = match encode_result(r#"{"ok":[1,2,3,1,2,3,1,2,3]}"#) {
+            Value::Blob(b) => b,
+            other => panic!("encoded as {other:?}"),
+        };
+        assert_eq!(decode_result(Value::Blob(good.clone())).unwrap().as_deref(), Some(r#"{"ok":[1,2,3,1,2,3,1,2,3]}"#));
+        assert_eq!(decode_result(Value::Null).unwrap(), None);
+        let mut wrong_tag = good.clone();
+        wrong_tag[0] = 9;
+        let mut huge = good.clone();
+        huge[1..5].copy_from_slice(&u32::MAX.to_le_bytes());
+        let mut longer = good.clone();
+        longer[1..5].copy_from_slice(&((good.len() as u32) * 4).to_le_bytes());
+        let mut garbled = good.clone();
+        garbled.truncate(8);
+        let cases = [
+            ("too short", vec![RESULT_LZ4, 1, 0]),
+            ("unknown encoding", wrong_tag),
+            ("claims", huge),
+            ("", longer),
+            ("", garbled),
+        ];
+        for (what, bytes) in cases {
+            match decode_result(Value::Blob(bytes.clone())) {
+                Err(StoreError::Corrupt { detail, .. }) => assert!(detail.contains(what), "{detail} (for {bytes:?})"),
+                other => panic!("{bytes:?} decoded as {other:?}"),
+            }
+        }
+        assert!(matches!(decode_result(Value::Integer(7)), Err(StoreError::Corrupt { .. })));
     }
 
     /// A free place is found by index searches alone: no scan of the jobs, no list of the
