@@ -1056,10 +1056,11 @@ async fn contract_postgres() {
     .await;
 }
 
-/// Results are TOASTed with lz4 (pglz made a finish with a 127 KB result cost 10.8 ms against
-/// 3.5 ms; README, "Store cost"), and what is read back is what was written.
+/// Results are compressed by the replica and stored in `result_lz4`, not compressed again by
+/// the server, and what is read back is what was written; a result stored as text before (in
+/// `result`, TOASTed with lz4 since migration 3) still reads.
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
-async fn postgres_results_are_compressed_with_lz4() {
+async fn postgres_results_are_stored_compressed() {
     let cluster = PgCluster::start();
     let url = cluster.url();
     let repo = Runs::new(PgDriver::store(&url).await.expect("connect"));
@@ -1074,18 +1075,35 @@ async fn postgres_results_are_compressed_with_lz4() {
         .unwrap()
         .get(0);
     assert_eq!(method.as_deref(), Some("l"), "lz4 on job_results.result");
-    let id = queued(&repo, 1, Priority::Normal).await[0];
-    claim_exact(&repo, "r1", id).await;
-    let big = format!("[{}]", (0..20_000).map(|i| format!("{:.15}", (i as f64 * 0.7).sin())).collect::<Vec<_>>().join(","));
-    let f = Finish { result_json: Some(big.clone()), ..finish(JobState::Succeeded, HOUR) };
-    assert_eq!(repo.finish(id, "r1", f).await.unwrap(), Ended::Final(JobState::Succeeded));
-    assert_eq!(repo.get(id).await.unwrap().unwrap().result_json.as_deref(), Some(big.as_str()));
-    let stored: String = client
-        .query_one("SELECT pg_column_compression(result) FROM job_results WHERE job_id = $1", &[&id.to_string()])
+    let ids = queued(&repo, 2, Priority::Normal).await;
+    // As repetitive as a hovering UAV's beams: 20,000 numbers, 40 distinct.
+    let big = format!("[{}]", (0..20_000).map(|i| format!("{:.15}", ((i % 40) as f64 * 0.7).sin())).collect::<Vec<_>>().join(","));
+    for &id in &ids {
+        claim_exact(&repo, "r1", id).await;
+        let f = Finish { result_json: Some(big.clone()), ..finish(JobState::Succeeded, HOUR) };
+        assert_eq!(repo.finish(id, "r1", f).await.unwrap(), Ended::Final(JobState::Succeeded));
+        assert_eq!(repo.get(id).await.unwrap().unwrap().result_json.as_deref(), Some(big.as_str()));
+    }
+    let row = client
+        .query_one(
+            "SELECT result IS NULL, octet_length(result_lz4), pg_column_compression(result_lz4) FROM job_results WHERE job_id = $1",
+            &[&ids[0].to_string()],
+        )
         .await
-        .unwrap()
-        .get(0);
-    assert_eq!(stored, "lz4");
+        .unwrap();
+    let (no_text, stored_bytes, server_compression): (bool, i32, Option<String>) = (row.get(0), row.get(1), row.get(2));
+    assert!(no_text, "the JSON is not stored as text too");
+    assert!((stored_bytes as usize) * 10 < big.len(), "{stored_bytes} bytes stored for {} of JSON", big.len());
+    assert_eq!(server_compression, None, "not compressed again by the server");
+    // A row as an earlier version wrote it.
+    client
+        .execute(
+            "UPDATE job_results SET result = '{\"old\":true}', result_lz4 = NULL WHERE job_id = $1",
+            &[&ids[1].to_string()],
+        )
+        .await
+        .unwrap();
+    assert_eq!(repo.get(ids[1]).await.unwrap().unwrap().result_json.as_deref(), Some(r#"{"old":true}"#));
 }
 
 #[test]

@@ -46,6 +46,7 @@
 //! * **A sweep is a parent row**; its points are ordinary jobs with `sweep_id` and an index. The
 //!   sweep's state is a query over its children ([`SweepRow::state`]).
 
+pub mod codec;
 pub mod driver;
 pub mod lifecycle;
 pub mod postgres;

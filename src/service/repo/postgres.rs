@@ -168,6 +168,17 @@ EXCEPTION WHEN feature_not_supported THEN
 END $$;
 ",
     ),
+    // Results are compressed by the replica (`codec`), so a finish sends and stores a few KB
+    // instead of the JSON (350 KB at S = 300); already compressed, they are not compressed
+    // again. Results stored before stay in `result` and read as they are.
+    (
+        4,
+        "
+ALTER TABLE job_results ADD COLUMN result_lz4 BYTEA;
+ALTER TABLE job_results ALTER COLUMN result DROP NOT NULL;
+ALTER TABLE job_results ALTER COLUMN result_lz4 SET STORAGE EXTERNAL;
+",
+    ),
 ];
 
 fn unavailable(detail: impl Into<String>) -> StoreError {
@@ -176,6 +187,14 @@ fn unavailable(detail: impl Into<String>) -> StoreError {
 
 fn corrupt(detail: impl Into<String>) -> StoreError {
     StoreError::Corrupt { store: STORE, detail: detail.into() }
+}
+
+/// A stored result: compressed (`result_lz4`, [`codec`]), or plain JSON stored before.
+fn stored_result(text: Option<String>, encoded: Option<Vec<u8>>) -> StoreResult<Option<String>> {
+    match encoded {
+        Some(bytes) => codec::decode_result(STORE, &bytes).map(Some),
+        None => Ok(text),
+    }
 }
 
 /// A driver error as a [`StoreError`]: damaged data is `Corrupt`; everything else (connection
@@ -742,10 +761,15 @@ impl Tx for PgTx<'_> {
             }
         }
         if let Some(result) = &patch.result {
+            let (text, encoded) = match codec::encode_result(result) {
+                Some(bytes) => (None, Some(bytes)),
+                None => (Some(result.clone()), None),
+            };
             ctes.push(format!(
-                "r AS (INSERT INTO job_results (job_id, result) SELECT u.id, {} FROM u
-                       ON CONFLICT (job_id) DO UPDATE SET result = EXCLUDED.result)",
-                p.add(result.clone())
+                "r AS (INSERT INTO job_results (job_id, result, result_lz4) SELECT u.id, {}::text, {}::bytea FROM u
+                       ON CONFLICT (job_id) DO UPDATE SET result = EXCLUDED.result, result_lz4 = EXCLUDED.result_lz4)",
+                p.add(text),
+                p.add(encoded)
             ));
         }
         let mut tail = String::new();
@@ -884,11 +908,12 @@ impl Tx for PgTx<'_> {
 
     async fn get_job(&mut self, id: Uuid) -> StoreResult<Option<JobFull>> {
         let sql = format!(
-            "SELECT {META_COLUMNS}, {NOW}, scenario, (SELECT result FROM job_results r WHERE r.job_id = jobs.id)
-             FROM jobs WHERE id = $1"
+            "SELECT {META_COLUMNS}, {NOW}, scenario, r.result, r.result_lz4
+             FROM jobs LEFT JOIN job_results r ON r.job_id = jobs.id WHERE jobs.id = $1"
         );
         let Some(row) = query_opt(self.c, &sql, &[&id.to_string()]).await? else { return Ok(None) };
-        Ok(Some(JobFull { meta: job_row(&row)?.meta, scenario_json: col(&row, 20)?, result_json: col(&row, 21)? }))
+        let result_json = stored_result(col(&row, 21)?, col(&row, 22)?)?;
+        Ok(Some(JobFull { meta: job_row(&row)?.meta, scenario_json: col(&row, 20)?, result_json }))
     }
 
     async fn get_meta(&mut self, id: Uuid) -> StoreResult<Option<JobMeta>> {
@@ -964,10 +989,10 @@ impl Tx for PgTx<'_> {
 
     async fn sweep_points(&mut self, id: Uuid, with_results: bool) -> StoreResult<Vec<SweepPointRow>> {
         let sql = if with_results {
-            "SELECT j.sweep_index, j.id, j.state, j.error, r.result FROM jobs j
+            "SELECT j.sweep_index, j.id, j.state, j.error, r.result, r.result_lz4 FROM jobs j
              LEFT JOIN job_results r ON r.job_id = j.id WHERE j.sweep_id = $1 ORDER BY j.sweep_index"
         } else {
-            "SELECT sweep_index, id, state, error, NULL::text FROM jobs WHERE sweep_id = $1 ORDER BY sweep_index"
+            "SELECT sweep_index, id, state, error, NULL::text, NULL::bytea FROM jobs WHERE sweep_id = $1 ORDER BY sweep_index"
         };
         let rows = query(self.c, sql, &[&id.to_string()]).await?;
         rows.iter()
@@ -978,7 +1003,7 @@ impl Tx for PgTx<'_> {
                     job_id: parse_uuid(&col::<String>(r, 1)?)?,
                     state: parse_state(&col::<String>(r, 2)?)?,
                     error: col(r, 3)?,
-                    result_json: col(r, 4)?,
+                    result_json: stored_result(col(r, 4)?, col(r, 5)?)?,
                 })
             })
             .collect()

@@ -144,48 +144,16 @@ fn corrupt(detail: impl Into<String>) -> StoreError {
     StoreError::Corrupt { store: STORE, detail: detail.into() }
 }
 
-/// A result is stored as a BLOB: a tag byte ([`RESULT_LZ4`]), the JSON's length in bytes (u32,
-/// little-endian), then the JSON as one LZ4 block. Results are most of what a job writes, and
-/// they repeat themselves (a hovering UAV's slots share their beams): the ~5 ms LoS job's 24 KB
-/// become 3.7 KB, the 300-slot one's 350 KB become 5 KB, so a finish writes a few WAL pages
-/// instead of dozens. A TEXT value is a result stored before, as plain JSON, and reads as is.
-const RESULT_LZ4: u8 = 1;
-
-/// The most a stored result may claim to expand to: a guard against a corrupt length.
-const MAX_RESULT_BYTES: usize = 1 << 30;
-
+/// A result is stored as a BLOB ([`codec`]); a TEXT value is one stored before, as plain JSON.
 fn encode_result(json: &str) -> Value {
-    let Ok(len) = u32::try_from(json.len()) else { return Value::Text(json.to_string()) };
-    let block = lz4_flex::block::compress(json.as_bytes());
-    let mut out = Vec::with_capacity(5 + block.len());
-    out.push(RESULT_LZ4);
-    out.extend_from_slice(&len.to_le_bytes());
-    out.extend_from_slice(&block);
-    Value::Blob(out)
+    codec::encode_result(json).map(Value::Blob).unwrap_or_else(|| Value::Text(json.to_string()))
 }
 
 fn decode_result(stored: Value) -> StoreResult<Option<String>> {
     match stored {
         Value::Null => Ok(None),
         Value::Text(json) => Ok(Some(json)),
-        Value::Blob(bytes) => {
-            let (tag, len, block) = match bytes.as_slice() {
-                [tag, a, b, c, d, block @ ..] => (*tag, u32::from_le_bytes([*a, *b, *c, *d]) as usize, block),
-                _ => return Err(corrupt(format!("a stored result of {} bytes is too short", bytes.len()))),
-            };
-            if tag != RESULT_LZ4 {
-                return Err(corrupt(format!("a stored result has unknown encoding {tag}")));
-            }
-            if len > MAX_RESULT_BYTES {
-                return Err(corrupt(format!("a stored result claims {len} bytes")));
-            }
-            let json = lz4_flex::block::decompress(block, len)
-                .map_err(|e| corrupt(format!("a stored result does not decompress: {e}")))?;
-            if json.len() != len {
-                return Err(corrupt(format!("a stored result expands to {} bytes, not {len}", json.len())));
-            }
-            String::from_utf8(json).map(Some).map_err(|_| corrupt("a stored result is not UTF-8"))
-        }
+        Value::Blob(bytes) => codec::decode_result(STORE, &bytes).map(Some),
         other => Err(corrupt(format!("a stored result of type {}", other.data_type()))),
     }
 }
@@ -1211,40 +1179,6 @@ mod tests {
         drop(store);
         drop(driver);
         let _ = std::fs::remove_dir_all(&dir);
-    }
-
-    /// A stored result that does not decode is an error naming what is wrong, never a panic
-    /// or a huge allocation.
-    #[test]
-    fn a_corrupt_stored_result_is_reported() {
-        let good = match encode_result(r#"{"ok":[1,2,3,1,2,3,1,2,3]}"#) {
-            Value::Blob(b) => b,
-            other => panic!("encoded as {other:?}"),
-        };
-        assert_eq!(decode_result(Value::Blob(good.clone())).unwrap().as_deref(), Some(r#"{"ok":[1,2,3,1,2,3,1,2,3]}"#));
-        assert_eq!(decode_result(Value::Null).unwrap(), None);
-        let mut wrong_tag = good.clone();
-        wrong_tag[0] = 9;
-        let mut huge = good.clone();
-        huge[1..5].copy_from_slice(&u32::MAX.to_le_bytes());
-        let mut longer = good.clone();
-        longer[1..5].copy_from_slice(&((good.len() as u32) * 4).to_le_bytes());
-        let mut garbled = good.clone();
-        garbled.truncate(8);
-        let cases = [
-            ("too short", vec![RESULT_LZ4, 1, 0]),
-            ("unknown encoding", wrong_tag),
-            ("claims", huge),
-            ("", longer),
-            ("", garbled),
-        ];
-        for (what, bytes) in cases {
-            match decode_result(Value::Blob(bytes.clone())) {
-                Err(StoreError::Corrupt { detail, .. }) => assert!(detail.contains(what), "{detail} (for {bytes:?})"),
-                other => panic!("{bytes:?} decoded as {other:?}"),
-            }
-        }
-        assert!(matches!(decode_result(Value::Integer(7)), Err(StoreError::Corrupt { .. })));
     }
 
     /// A free place is found by index searches alone: no scan of the jobs, no list of the
