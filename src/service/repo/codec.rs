@@ -15,8 +15,11 @@ pub const RESULT_LZ4: u8 = 1;
 /// The most a stored result may claim to expand to: a guard against a corrupt length.
 const MAX_RESULT_BYTES: usize = 1 << 30;
 
-/// The encoded result, or None for one too long for its length field (stored as text).
+/// The encoded result, or None for one longer than [`decode_result`] accepts (stored as text).
 pub fn encode_result(json: &str) -> Option<Vec<u8>> {
+    if json.len() > MAX_RESULT_BYTES {
+        return None;
+    }
     let len = u32::try_from(json.len()).ok()?;
     let block = lz4_flex::block::compress(json.as_bytes());
     let mut out = Vec::with_capacity(5 + block.len());
