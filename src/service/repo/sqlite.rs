@@ -1110,6 +1110,12 @@ impl Tx for SqliteTx<'_> {
 mod tests {
     use super::*;
 
+    /// The steps SQLite plans for `sql` (the detail column of `EXPLAIN QUERY PLAN`).
+    fn query_plan(conn: &Connection, sql: &str, params: impl rusqlite::Params) -> Vec<String> {
+        let mut stmt = conn.prepare(&format!("EXPLAIN QUERY PLAN {sql}")).unwrap();
+        stmt.query_map(params, |r| r.get::<_, String>(3)).unwrap().map(Result::unwrap).collect()
+    }
+
     fn temp_dir(tag: &str) -> PathBuf {
         let dir = std::env::temp_dir().join(format!("isac-sqlite-{tag}-{}-{}", std::process::id(), clock_ns()));
         std::fs::create_dir_all(&dir).unwrap();
@@ -1122,13 +1128,7 @@ mod tests {
         let dir = temp_dir("plan");
         let driver = SqliteDriver::open(dir.to_str().unwrap()).unwrap();
         let conn = lock(&driver.conns.writer);
-        let plan: Vec<String> = conn
-            .prepare(&format!("EXPLAIN QUERY PLAN SELECT {META_COLUMNS} FROM jobs {NEXT_QUEUED}"))
-            .unwrap()
-            .query_map([], |r| r.get::<_, String>(3))
-            .unwrap()
-            .map(Result::unwrap)
-            .collect();
+        let plan = query_plan(&conn, &format!("SELECT {META_COLUMNS} FROM jobs {NEXT_QUEUED}"), []);
         assert_eq!(plan, vec!["SEARCH jobs USING INDEX jobs_claim (state=?)".to_string()], "{plan:?}");
         drop(conn);
         drop(driver);
@@ -1189,14 +1189,11 @@ mod tests {
         let driver = SqliteDriver::open(dir.to_str().unwrap()).unwrap();
         let conn = lock(&driver.conns.writer);
         for (per_client, index) in [(false, "jobs_queue_slot"), (true, "jobs_client_slot")] {
-            let mut stmt = conn.prepare(&format!("EXPLAIN QUERY PLAN {}", free_place_sql(per_client))).unwrap();
-            let detail = |r: &rusqlite::Row<'_>| r.get::<_, String>(3);
-            let rows = if per_client {
-                stmt.query_map(params![64, 7, "a client"], detail)
+            let plan = if per_client {
+                query_plan(&conn, free_place_sql(true), params![64, 7, "a client"])
             } else {
-                stmt.query_map(params![64, 7], detail)
+                query_plan(&conn, free_place_sql(false), params![64, 7])
             };
-            let plan: Vec<String> = rows.unwrap().map(Result::unwrap).collect();
             let reads: Vec<&String> = plan.iter().filter(|d| d.contains(" jobs") || d.contains(" j ") || d.contains(" x ")).collect();
             assert_eq!(reads.len(), 5, "{plan:?}");
             assert!(reads.iter().all(|d| d.starts_with("SEARCH") && d.contains(index)), "{plan:?}");
