@@ -196,7 +196,8 @@ fn ao_stats(json: &str) -> (isac_uav::solver::ao::AoStats, f64, usize, f64) {
     let region = FeasibleRegion::new(&field).expect("feasible");
     let line = region.project(&straight_line(&sys), &control).expect("projection");
     let t = Instant::now();
-    let mut ao = isac_uav::solver::ao::Ao::new(&field, &region, sys.beamforming, line).expect("start");
+    let problem = isac_uav::solver::slot::Nominal::new(&field, isac_uav::solver::slot::BeamRule::Exact);
+    let mut ao = isac_uav::solver::ao::Ao::new(&problem, &region, sys.beamforming, line).expect("start");
     let (_, history) = drive(&mut ao, sys.max_iterations, sys.tolerance, &control, &mut NoObserver);
     let secs = t.elapsed().as_secs_f64();
     (ao.stats, ao.objective(), history.len() - 1, secs)

@@ -3,6 +3,7 @@
 use isac_uav::channel::{CVec, ChannelField, C64};
 use isac_uav::model::{parse_scenario_value, System};
 use isac_uav::solver::beam::{arc_optimum, exact_beam, ArcGeometry, ArcOptimum, BeamCoefficients};
+use isac_uav::solver::slot::Transmission;
 use isac_uav::solver::{metrics, receive};
 use serde_json::Value;
 
@@ -52,7 +53,8 @@ fn metrics_los_fixture_matches_to_1e9() {
         }
     }
     let receive: Vec<CVec> = channels.iter().map(|ch| receive::mrc(&ch.h_r)).collect();
-    let m = metrics::evaluate(&sys, &channels, &beams, &receive);
+    let transmit: Vec<Transmission> = beams.iter().cloned().map(Transmission::beam).collect();
+    let m = metrics::evaluate(&sys, &channels, &transmit, &receive);
     assert_rel(m.avg_secrecy_rate_bps_hz, exp["avg_secrecy_rate_bps_hz"].as_f64().unwrap(), 1e-9, "avg");
     let p = &m.per_slot;
     let present = |v: &Option<Vec<f64>>| v.clone().expect("one-device metrics carry every per-slot array");

@@ -8,7 +8,7 @@ mod seeded;
 
 use isac_uav::channel::{CVec, ChannelField, C64};
 use isac_uav::model::{parse_scenario, FieldError, Point2, ScenarioError, System};
-use isac_uav::solver::joint::BeamRule;
+use isac_uav::solver::slot::BeamRule;
 use isac_uav::solver::robust::arc;
 use isac_uav::solver::{self, BeamBounds, Control, NoObserver, ReportOptions, SolveResult, Status, TransmitBeamformers};
 use proptest::prelude::*;

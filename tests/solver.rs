@@ -6,7 +6,7 @@ mod seeded;
 use isac_uav::channel::{CVec, ChannelField, C64};
 use isac_uav::model::{parse_scenario, Scenario, System};
 use isac_uav::solver::beam::{exact_beam, BeamCoefficients};
-use isac_uav::solver::joint::{slot_value, BeamRule};
+use isac_uav::solver::slot::{BeamRule, Nominal, SlotProblem};
 use isac_uav::solver::{solve, Control, NoObserver, ReportOptions, SolveResult, Status};
 use nalgebra::DMatrix;
 use proptest::prelude::*;
@@ -156,7 +156,7 @@ fn hover_bound_is_not_beaten_by_a_much_finer_search() {
     for i in 0..=n {
         for j in 0..=n {
             let q = [sys.device_m[0][0] - 25.0 + i as f64 * h, sys.device_m[0][1] - 25.0 + j as f64 * h];
-            if let Some(v) = slot_value(&field, BeamRule::Exact, mid, q) {
+            if let Some(v) = Nominal::new(&field, BeamRule::Exact).value(mid, q) {
                 best = best.max(v);
             }
         }
@@ -629,7 +629,7 @@ fn hover_bound_is_not_beaten_by_a_10x_finer_grid_on_random_scenarios() {
                 for j in 0..ny {
                     let q = [lo[0] + i as f64 * h, lo[1] + j as f64 * h];
                     if cut.contains(q) {
-                        if let Some(v) = slot_value(&field, BeamRule::Exact, s, q) {
+                        if let Some(v) = Nominal::new(&field, BeamRule::Exact).value(s, q) {
                             best = best.max(v);
                         }
                     }

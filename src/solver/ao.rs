@@ -36,8 +36,8 @@ use crate::channel::{CVec, ChannelField, SlotChannel, C64};
 use crate::model::{Beamforming, Point2};
 
 use super::beam::{arc_beam, mrt_optimum, ArcGeometry, ArcOptimum, BeamCoefficients};
-use super::joint::{beams_for, BeamRule};
 use super::region::FeasibleRegion;
+use super::slot::{BeamRule, Nominal, SlotProblem, Transmission};
 use super::trajectory::TrajectoryStep;
 use super::{drive, sca, Ascent, Control, IterationRecord, Observer, Solution, Status, StepOutcome};
 
@@ -59,12 +59,12 @@ pub struct AoStats {
 }
 
 /// Algorithm 1's state.
-pub struct Ao<'f, 'a> {
-    field: &'f ChannelField<'a>,
-    step: TrajectoryStep<'f, 'a>,
+pub struct Ao<'p> {
+    problem: &'p dyn SlotProblem,
+    step: TrajectoryStep<'p>,
     mode: Beamforming,
     q: Vec<Point2>,
-    w: Vec<CVec>,
+    w: Vec<Transmission>,
     /// Per-slot secrecy values without `[·]⁺`, bps/Hz.
     values: Vec<f64>,
     objective: f64,
@@ -76,25 +76,23 @@ pub struct Ao<'f, 'a> {
 
 use super::metrics::average_secrecy as average;
 
-/// Per-slot values of beams `w` along `q` (bps/Hz, without `[·]⁺`): the secrecy at the
-/// estimates, or with discs or eavesdroppers (MODEL.md §9) the beam's worst case over every disc,
-/// `−∞` for a beam that misses robust sensing somewhere (so no step takes it). The ascent then
-/// climbs, and its progress reports, the objective the result reports.
-pub(crate) fn slot_values(field: &ChannelField<'_>, q: &[Point2], w: &[CVec]) -> Vec<f64> {
-    if field.sys.robust {
-        return q.iter().zip(w).enumerate().map(|(s, (&p, ws))| super::robust::beam_value(field, s, p, ws).unwrap_or(f64::NEG_INFINITY)).collect();
-    }
-    q.iter().zip(w).enumerate().map(|(s, (&p, ws))| sca::slot_value(&field.at(s, p), ws)).collect()
+/// Per-slot values of transmissions `w` along `q` (bps/Hz, without `[·]⁺`): the problem's
+/// [`SlotProblem::evaluate`] (the worst case over every disc where there are discs, `−∞` for a
+/// transmission that misses robust sensing, so no step takes it). The ascent then climbs, and
+/// its progress reports, the objective the result reports.
+pub(crate) fn slot_values(problem: &dyn SlotProblem, q: &[Point2], w: &[Transmission]) -> Vec<f64> {
+    q.iter().zip(w).enumerate().map(|(s, (&p, ws))| problem.evaluate(s, p, ws)).collect()
 }
 
-/// The beam step `ao` runs: with discs or eavesdroppers always the robust arc (the `exact` path),
-/// since the SCA program of §4 constrains sensing at the estimate alone; the final fact-9 stage
-/// then replaces each slot's beam by the exchange method's where that is better.
-pub(crate) fn effective_mode(field: &ChannelField<'_>, mode: Beamforming) -> Beamforming {
-    if field.sys.robust {
-        Beamforming::Exact
-    } else {
+/// The beam step `ao` runs: the paper's SCA program of §4 constrains sensing at the estimate
+/// with one stream, so any other problem runs its own exact step (the `exact` path); a robust
+/// problem's final stage then replaces each slot's beam by the exchange method's where that is
+/// better.
+pub(crate) fn effective_mode(problem: &dyn SlotProblem, mode: Beamforming) -> Beamforming {
+    if problem.sca_applies() {
         mode
+    } else {
+        Beamforming::Exact
     }
 }
 
@@ -183,22 +181,23 @@ pub fn sub_slot_candidate(field: &ChannelField<'_>, s: usize, from: Point2, to: 
     best.map(|(w, _)| w)
 }
 
-impl<'f, 'a> Ao<'f, 'a> {
+impl<'p> Ao<'p> {
     /// Initial state on the (feasible) trajectory `q`; `None` if some slot cannot meet sensing.
-    pub fn new(field: &'f ChannelField<'a>, region: &'f FeasibleRegion, mode: Beamforming, q: Vec<Point2>) -> Option<Self> {
+    pub fn new(problem: &'p dyn SlotProblem, region: &'p FeasibleRegion, mode: Beamforming, q: Vec<Point2>) -> Option<Self> {
+        let field = problem.field();
         let sys = field.sys;
-        let mode = effective_mode(field, mode);
+        let mode = effective_mode(problem, mode);
         let w = match mode {
-            Beamforming::Exact => beams_for(field, BeamRule::Exact, &q)?,
-            Beamforming::Sca => beams_for(field, BeamRule::MaxRatio, &q)?,
+            Beamforming::Exact => problem.transmissions(&q)?,
+            Beamforming::Sca => Nominal::new(field, BeamRule::MaxRatio).transmissions(&q)?,
         };
-        let values = slot_values(field, &q, &w);
+        let values = slot_values(problem, &q, &w);
         if values.iter().any(|v| *v == f64::NEG_INFINITY) {
             return None;
         }
         let objective = average(&values);
         Some(Ao {
-            field,
+            problem,
             step: TrajectoryStep { field, region },
             mode,
             q,
@@ -219,17 +218,17 @@ impl<'f, 'a> Ao<'f, 'a> {
         &self.q
     }
 
-    pub fn beams(&self) -> &[CVec] {
+    pub fn beams(&self) -> &[Transmission] {
         &self.w
     }
 
     /// Beam step for fixed `q`. Returns whether any beam changed.
     fn beam_step(&mut self, control: &Control) -> bool {
-        let sys = self.field.sys;
+        let sys = self.problem.field().sys;
         match self.mode {
             Beamforming::Exact => {
-                let Some(w) = beams_for(self.field, BeamRule::Exact, &self.q) else { return false };
-                let values = slot_values(self.field, &self.q, &w);
+                let Some(w) = self.problem.transmissions(&self.q) else { return false };
+                let values = slot_values(self.problem, &self.q, &w);
                 // Fact 3 is globally optimal per slot; keep the old beam wherever rounding says
                 // otherwise, so the objective cannot decrease.
                 let mut changed = false;
@@ -246,12 +245,12 @@ impl<'f, 'a> Ao<'f, 'a> {
             Beamforming::Sca => {
                 // The S programs are independent (slots decouple for fixed q, fact 2): solve them
                 // on `control.threads` threads; results are applied in slot order.
-                let (field, q, w) = (self.field, &self.q, &self.w);
+                let (field, q, w) = (self.problem.field(), &self.q, &self.w);
                 let steps = super::parallel_map(q.len(), control.threads, |s| {
                     if control.cancelled() || control.out_of_time() {
                         return None;
                     }
-                    Some(sca::step(&field.at(s, q[s]), &w[s], sys.power_w, &control.budget()))
+                    Some(sca::step(&field.at(s, q[s]), &w[s].beam, sys.power_w, &control.budget()))
                 });
                 let mut changed = false;
                 for (s, r) in steps.into_iter().enumerate() {
@@ -260,7 +259,7 @@ impl<'f, 'a> Ao<'f, 'a> {
                     if r.accepted && r.value_bps_hz >= self.values[s] {
                         self.stats.sca_accepted += 1;
                         changed |= r.value_bps_hz > self.values[s];
-                        self.w[s] = r.w;
+                        self.w[s] = Transmission::beam(r.w);
                         self.values[s] = r.value_bps_hz;
                     }
                 }
@@ -272,21 +271,22 @@ impl<'f, 'a> Ao<'f, 'a> {
 
     /// Beams at the candidate trajectory `q1` and their per-slot values; `None` if some slot has
     /// no feasible beam.
-    fn candidate_beams(&self, q1: &[Point2]) -> Option<(Vec<CVec>, Vec<f64>)> {
+    fn candidate_beams(&self, q1: &[Point2]) -> Option<(Vec<Transmission>, Vec<f64>)> {
         match self.mode {
             Beamforming::Exact => {
-                let w = beams_for(self.field, BeamRule::Exact, q1)?;
-                let v = slot_values(self.field, q1, &w);
+                let w = self.problem.transmissions(q1)?;
+                let v = slot_values(self.problem, q1, &w);
                 // `average` clips at 0: a slot that misses robust sensing must not count as 0.
                 v.iter().all(|x| *x > f64::NEG_INFINITY).then_some((w, v))
             }
             Beamforming::Sca => {
                 let mut ws = Vec::with_capacity(q1.len());
                 let mut vs = Vec::with_capacity(q1.len());
+                let field = self.problem.field();
                 for (s, &p) in q1.iter().enumerate() {
-                    let w = sub_slot_candidate(self.field, s, self.q[s], p, &self.w[s])?;
-                    vs.push(sca::slot_value(&self.field.at(s, p), &w));
-                    ws.push(w);
+                    let w = sub_slot_candidate(field, s, self.q[s], p, &self.w[s].beam)?;
+                    vs.push(sca::slot_value(&field.at(s, p), &w));
+                    ws.push(Transmission::beam(w));
                 }
                 Some((ws, vs))
             }
@@ -295,7 +295,7 @@ impl<'f, 'a> Ao<'f, 'a> {
 
     /// Trajectory step with trust-region acceptance. Returns whether a step was accepted.
     fn trajectory_step(&mut self, control: &Control) -> bool {
-        let d = self.field.sys.max_step_m;
+        let d = self.problem.field().sys.max_step_m;
         let mut delta = self.delta_m;
         for _ in 0..=MAX_HALVINGS {
             if control.cancelled() || control.out_of_time() {
@@ -325,7 +325,7 @@ impl<'f, 'a> Ao<'f, 'a> {
     }
 }
 
-impl Ascent for Ao<'_, '_> {
+impl Ascent for Ao<'_> {
     fn objective(&self) -> f64 {
         self.objective
     }
@@ -346,20 +346,20 @@ impl Ascent for Ao<'_, '_> {
 
 /// Run `ao` from the projected straight line `line` (feasible for the region).
 pub fn run(
-    field: &ChannelField<'_>,
+    problem: &dyn SlotProblem,
     region: &FeasibleRegion,
     line: Vec<Point2>,
     control: &Control,
     observer: &mut dyn Observer,
 ) -> (Status, Vec<IterationRecord>, Solution) {
-    let sys = field.sys;
-    match Ao::new(field, region, sys.beamforming, line.clone()) {
+    let sys = problem.field().sys;
+    match Ao::new(problem, region, sys.beamforming, line.clone()) {
         Some(mut ao) => {
             let (status, history) = drive(&mut ao, sys.max_iterations, sys.tolerance, control, observer);
             (status, history, ao.solution())
         }
         None => {
-            let transmit = line.iter().map(|_| CVec::zeros(sys.tx_antennas)).collect();
+            let transmit = super::zero_transmissions(sys, line.len());
             (Status::Infeasible, Vec::new(), Solution { trajectory_m: line, transmit })
         }
     }

@@ -14,24 +14,23 @@
 //!
 //! Every block is monotone by its acceptance test, so the objective never decreases.
 
-use crate::channel::{CVec, ChannelField};
 use crate::model::{Beamforming, Objective, Point2};
 
 use super::ao::{sub_slot_candidate, MAX_HALVINGS};
-use super::joint::{beams_for, BeamRule};
 use super::multi::{Devices, MultiSolution};
+use super::slot::{BeamRule, Nominal, SlotProblem, Transmission};
 use super::region::FeasibleRegion;
 use super::schedule::{self, Schedule};
 use super::trajectory::{Term, TrajectoryStep};
 use super::{drive, sca, Ascent, Control, IterationRecord, Observer, Status, StepOutcome};
 
-struct AoDevices<'d, 'f, 'a> {
-    dev: &'d Devices<'f, 'a>,
-    step: TrajectoryStep<'d, 'a>,
+struct AoDevices<'d, 'p> {
+    dev: &'d Devices<'p>,
+    step: TrajectoryStep<'d>,
     mode: Beamforming,
     q: Vec<Point2>,
     /// `w[k][s]`.
-    w: Vec<Vec<CVec>>,
+    w: Vec<Vec<Transmission>>,
     /// Sub-slot secrecy values `[R_{k,s}]⁺`.
     values: Vec<Vec<f64>>,
     schedule: Schedule,
@@ -41,24 +40,25 @@ struct AoDevices<'d, 'f, 'a> {
 
 /// `[F_{k,s}]⁺` of beams `w` along `q` (robust: the worst case, see [`super::ao::slot_values`]);
 /// `None` if a beam misses robust sensing somewhere.
-fn slot_values(field: &ChannelField<'_>, q: &[Point2], w: &[CVec]) -> Option<Vec<f64>> {
-    super::ao::slot_values(field, q, w).into_iter().map(|v| (v > f64::NEG_INFINITY).then_some(v.max(0.0))).collect()
+fn slot_values(problem: &dyn SlotProblem, q: &[Point2], w: &[Transmission]) -> Option<Vec<f64>> {
+    super::ao::slot_values(problem, q, w).into_iter().map(|v| (v > f64::NEG_INFINITY).then_some(v.max(0.0))).collect()
 }
 
-impl<'d, 'f, 'a> AoDevices<'d, 'f, 'a> {
-    fn new(dev: &'d Devices<'f, 'a>, region: &'d FeasibleRegion, q: Vec<Point2>, control: &Control) -> Option<Self> {
+impl<'d, 'p> AoDevices<'d, 'p> {
+    fn new(dev: &'d Devices<'p>, region: &'d FeasibleRegion, q: Vec<Point2>, control: &Control) -> Option<Self> {
         let sys = dev.sys();
-        let mode = super::ao::effective_mode(&dev.fields[0], sys.beamforming);
-        let rule = match mode {
-            Beamforming::Exact => BeamRule::Exact,
-            Beamforming::Sca => BeamRule::MaxRatio,
-        };
-        let w: Vec<Vec<CVec>> = dev.fields.iter().map(|f| beams_for(f, rule, &q)).collect::<Option<_>>()?;
-        let values: Vec<Vec<f64>> = dev.fields.iter().zip(&w).map(|(f, wk)| slot_values(f, &q, wk)).collect::<Option<_>>()?;
+        let mode = super::ao::effective_mode(dev.problems[0], sys.beamforming);
+        let w: Vec<Vec<Transmission>> = (0..dev.count())
+            .map(|k| match mode {
+                Beamforming::Exact => dev.problems[k].transmissions(&q),
+                Beamforming::Sca => Nominal::new(dev.field(k), BeamRule::MaxRatio).transmissions(&q),
+            })
+            .collect::<Option<_>>()?;
+        let values: Vec<Vec<f64>> = dev.problems.iter().zip(&w).map(|(p, wk)| slot_values(*p, &q, wk)).collect::<Option<_>>()?;
         let schedule = dev.schedule(&values, control);
         Some(AoDevices {
             dev,
-            step: TrajectoryStep { field: &dev.fields[0], region },
+            step: TrajectoryStep { field: dev.field(0), region },
             mode,
             q,
             w,
@@ -91,9 +91,9 @@ impl<'d, 'f, 'a> AoDevices<'d, 'f, 'a> {
         match self.mode {
             Beamforming::Exact => {
                 for k in 0..k_count {
-                    let field = &self.dev.fields[k];
-                    let Some(w) = beams_for(field, BeamRule::Exact, &self.q) else { return };
-                    let Some(v) = slot_values(field, &self.q, &w) else { continue };
+                    let problem = self.dev.problems[k];
+                    let Some(w) = problem.transmissions(&self.q) else { return };
+                    let Some(v) = slot_values(problem, &self.q, &w) else { continue };
                     for (s, (ws, vs)) in w.into_iter().zip(v).enumerate() {
                         if vs > self.values[k][s] {
                             self.w[k][s] = ws;
@@ -109,14 +109,14 @@ impl<'d, 'f, 'a> AoDevices<'d, 'f, 'a> {
                     if control.cancelled() || control.out_of_time() {
                         return None;
                     }
-                    Some(sca::step(&dev.fields[k].at(s, q[s]), &w[k][s], sys.power_w, &control.budget()))
+                    Some(sca::step(&dev.field(k).at(s, q[s]), &w[k][s].beam, sys.power_w, &control.budget()))
                 });
                 for (i, r) in steps.into_iter().enumerate() {
                     let (k, s) = (i / n, i % n);
                     let Some(r) = r else { continue };
                     let v = r.value_bps_hz.max(0.0);
                     if r.accepted && v >= self.values[k][s] {
-                        self.w[k][s] = r.w;
+                        self.w[k][s] = Transmission::beam(r.w);
                         self.values[k][s] = v;
                     }
                 }
@@ -140,11 +140,11 @@ impl<'d, 'f, 'a> AoDevices<'d, 'f, 'a> {
         let n = self.q.len();
         let mut delta = self.delta_m;
         // The surrogate's terms do not depend on the trust radius: built once for all halvings.
-        let terms: Vec<Vec<Term<'_, '_>>> = (0..n)
+        let terms: Vec<Vec<Term<'_>>> = (0..n)
             .map(|s| {
                 (0..k_count)
                     .filter(|&k| self.schedule.fractions[s][k] > 0.0)
-                    .map(|k| Term { field: &self.dev.fields[k], w: &self.w[k][s], weight: self.term_weight(k, s) })
+                    .map(|k| Term { field: self.dev.field(k), tx: &self.w[k][s], weight: self.term_weight(k, s) })
                     .collect()
             })
             .collect();
@@ -171,24 +171,24 @@ impl<'d, 'f, 'a> AoDevices<'d, 'f, 'a> {
     }
 
     /// Beams and values of every (device, slot) at a candidate trajectory.
-    fn candidate(&self, q1: &[Point2]) -> Option<(Vec<Vec<CVec>>, Vec<Vec<f64>>)> {
+    fn candidate(&self, q1: &[Point2]) -> Option<(Vec<Vec<Transmission>>, Vec<Vec<f64>>)> {
         let mut ws = Vec::with_capacity(self.dev.count());
         let mut vs = Vec::with_capacity(self.dev.count());
-        for (k, field) in self.dev.fields.iter().enumerate() {
+        for (k, &problem) in self.dev.problems.iter().enumerate() {
             let w = match self.mode {
-                Beamforming::Exact => beams_for(field, BeamRule::Exact, q1)?,
+                Beamforming::Exact => problem.transmissions(q1)?,
                 Beamforming::Sca => (0..q1.len())
-                    .map(|s| sub_slot_candidate(field, s, self.q[s], q1[s], &self.w[k][s]))
-                    .collect::<Option<Vec<CVec>>>()?,
+                    .map(|s| sub_slot_candidate(problem.field(), s, self.q[s], q1[s], &self.w[k][s].beam).map(Transmission::beam))
+                    .collect::<Option<Vec<Transmission>>>()?,
             };
-            vs.push(slot_values(field, q1, &w)?);
+            vs.push(slot_values(problem, q1, &w)?);
             ws.push(w);
         }
         Some((ws, vs))
     }
 }
 
-impl Ascent for AoDevices<'_, '_, '_> {
+impl Ascent for AoDevices<'_, '_> {
     fn objective(&self) -> f64 {
         self.schedule.value
     }
@@ -209,7 +209,7 @@ impl Ascent for AoDevices<'_, '_, '_> {
 
 /// Run multi-device `ao` from the projected straight line.
 pub fn run(
-    dev: &Devices<'_, '_>,
+    dev: &Devices<'_>,
     region: &FeasibleRegion,
     line: Vec<Point2>,
     control: &Control,

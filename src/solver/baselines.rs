@@ -1,28 +1,29 @@
-//! Baselines of MODEL.md §4: `straight` (no trajectory design, exact beams), `mrt`
-//! (sensing-constrained maximum-ratio beams, trajectory optimised), `hover` (fly at full speed
-//! to the best hover point, hover, fly to the end).
+//! Baselines of MODEL.md §4: `straight` (no trajectory design, exact beams) and `hover` (fly at
+//! full speed to the best hover point, hover, fly to the end). `mrt` (sensing-constrained
+//! maximum-ratio beams, trajectory optimised) is `joint`'s ascent on the problem with the
+//! maximum-ratio rule.
 
-use crate::channel::{CVec, ChannelField};
 use crate::model::Point2;
 
-use super::bound::{default_spacing, envelope_radius, global_max_threads, mission_set};
-use super::joint::{beams_for, run_with_rule, slot_value, BeamRule, Reduced};
+use super::bound::{default_spacing, global_max_threads, mission_set};
+use super::joint::Reduced;
 use super::region::FeasibleRegion;
+use super::slot::SlotProblem;
 use super::{Control, IterationRecord, Observer, Solution, Status};
 
-/// Exact beams on a given trajectory; one "iteration" (the evaluation itself).
+/// The problem's transmissions on a given trajectory; one "iteration" (the evaluation itself).
 pub fn fixed(
-    field: &ChannelField<'_>,
+    problem: &dyn SlotProblem,
     traj: Vec<Point2>,
     control: &Control,
     observer: &mut dyn Observer,
 ) -> (Status, Vec<IterationRecord>, Solution) {
-    let sys = field.sys;
-    let reduced = Reduced { field, rule: BeamRule::Exact };
+    let sys = problem.field().sys;
+    let reduced = Reduced { problem };
     let objective = reduced.objective(&traj);
-    let (status, transmit) = match beams_for(field, BeamRule::Exact, &traj) {
+    let (status, transmit) = match problem.transmissions(&traj) {
         Some(w) => (Status::Converged, w),
-        None => (Status::Infeasible, traj.iter().map(|_| CVec::zeros(sys.tx_antennas)).collect()),
+        None => (Status::Infeasible, super::zero_transmissions(sys, traj.len())),
     };
     let record = IterationRecord {
         iteration: 0,
@@ -33,29 +34,19 @@ pub fn fixed(
     (status, vec![record], Solution { trajectory_m: traj, transmit })
 }
 
-/// `mrt`: the reduced-problem ascent of `joint` with maximum-ratio beams.
-pub fn mrt(
-    field: &ChannelField<'_>,
-    region: &FeasibleRegion,
-    line: Vec<Point2>,
-    control: &Control,
-    observer: &mut dyn Observer,
-) -> (Status, Vec<IterationRecord>, Solution) {
-    run_with_rule(field, region, BeamRule::MaxRatio, vec![line], control, observer)
-}
-
 /// Slots used to score a hover point when the nodes move (their average is maximised).
 const HOVER_SCORE_SLOTS: usize = 16;
 
 /// The best hover point: the maximiser of the slot value (static LoS: one function; otherwise
 /// the average over a few evenly spaced slots, since Rician draws differ per slot) within reach
 /// of both ends.
-pub fn best_hover_point(field: &ChannelField<'_>, seeds: &[Point2]) -> Option<Point2> {
-    best_hover_point_threads(field, seeds, 1)
+pub fn best_hover_point(problem: &dyn SlotProblem, seeds: &[Point2]) -> Option<Point2> {
+    best_hover_point_threads(problem, seeds, 1)
 }
 
 /// [`best_hover_point`] with its grid on `threads` threads (same result for any count).
-pub fn best_hover_point_threads(field: &ChannelField<'_>, seeds: &[Point2], threads: usize) -> Option<Point2> {
+pub fn best_hover_point_threads(problem: &dyn SlotProblem, seeds: &[Point2], threads: usize) -> Option<Point2> {
+    let field = problem.field();
     let sys = field.sys;
     let n = sys.slots;
     let one_function = sys.static_nodes && sys.model == crate::model::ChannelModel::Los;
@@ -71,12 +62,12 @@ pub fn best_hover_point_threads(field: &ChannelField<'_>, seeds: &[Point2], thre
     let f = |q: Point2| -> Option<f64> {
         let mut sum = 0.0;
         for &s in &score_slots {
-            sum += slot_value(field, BeamRule::Exact, s, q)?;
+            sum += problem.value(s, q)?;
         }
         Some(sum / score_slots.len() as f64)
     };
     // The envelope only bounds a single slot; for an average of moving slots it is not valid.
-    let radius = |lb: f64| if score_slots.len() == 1 || sys.static_nodes { envelope_radius(field, mid, lb) } else { f64::INFINITY };
+    let radius = |lb: f64| if score_slots.len() == 1 || sys.static_nodes { problem.envelope_radius(mid, lb) } else { f64::INFINITY };
     let mut seed_pts: Vec<Point2> = seeds.to_vec();
     seed_pts.push(sys.device_m[mid]);
     let budget = 200_000 / score_slots.len().max(1);
@@ -110,12 +101,12 @@ pub fn hover_path(sys: &crate::model::System, p: Point2) -> Vec<Point2> {
 /// The `hover` trajectory, projected onto the feasible set so that sensing holds in transit.
 /// `line` is the projected straight line (feasible; seeds the hover-point search).
 pub fn hover_trajectory(
-    field: &ChannelField<'_>,
+    problem: &dyn SlotProblem,
     region: &FeasibleRegion,
     line: &[Point2],
     control: &Control,
 ) -> Option<Vec<Point2>> {
-    let sys = field.sys;
-    let p = best_hover_point_threads(field, line, control.threads)?;
+    let sys = problem.field().sys;
+    let p = best_hover_point_threads(problem, line, control.threads)?;
     region.project(&hover_path(sys, p), control)
 }

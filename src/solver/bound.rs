@@ -12,7 +12,7 @@
 use crate::channel::{ChannelField, Link};
 use crate::model::{ChannelModel, Point2};
 
-use super::joint::{slot_value, BeamRule};
+use super::slot::SlotProblem;
 use super::{BoundInfo, Control};
 
 /// Samples per beam lobe width along each axis.
@@ -326,12 +326,14 @@ pub fn envelope_radius(field: &ChannelField<'_>, s: usize, lb: f64) -> f64 {
 /// `extra_seeds` (e.g. the solution found) seed each slot's search too. A seed is a feasible
 /// point of its slot, so every per-slot maximum is at least the solution's value there and the
 /// bound is never below that solution; a better first lower bound also shrinks the envelope cut.
-pub fn hover_bound_with_seeds(field: &ChannelField<'_>, seeds: &[Point2], control: &Control) -> Option<BoundInfo> {
-    hover_bound_with_extra_seeds(field, seeds, &[], control)
+pub fn hover_bound_with_seeds(problem: &dyn SlotProblem, seeds: &[Point2], control: &Control) -> Option<BoundInfo> {
+    hover_bound_with_extra_seeds(problem, seeds, &[], control)
 }
 
-/// [`hover_bound_with_seeds`] with a second trajectory of seeds.
-pub fn hover_bound_with_extra_seeds(field: &ChannelField<'_>, seeds: &[Point2], extra_seeds: &[Point2], control: &Control) -> Option<BoundInfo> {
+/// [`hover_bound_with_seeds`] with a second trajectory of seeds. The searches maximise the
+/// problem's [`SlotProblem::value_bound`] (the value itself where that is a global optimum).
+pub fn hover_bound_with_extra_seeds(problem: &dyn SlotProblem, seeds: &[Point2], extra_seeds: &[Point2], control: &Control) -> Option<BoundInfo> {
+    let field = problem.field();
     let sys = field.sys;
     let s_count = sys.slots;
     let spacing = default_spacing(field);
@@ -343,8 +345,8 @@ pub fn hover_bound_with_extra_seeds(field: &ChannelField<'_>, seeds: &[Point2], 
     let one_function = sys.model == ChannelModel::Los && sys.static_nodes;
 
     let search_slot = |s: usize, set: &DiscSet, seed_pts: &[Point2], budget: usize| {
-        let f = |q: Point2| slot_value(field, BeamRule::Exact, s, q);
-        let radius = |lb: f64| envelope_radius(field, s, lb);
+        let f = |q: Point2| problem.value_bound(s, q);
+        let radius = |lb: f64| problem.envelope_radius(s, lb);
         global_max(&f, set, seed_pts, sys.device_m[s], &radius, spacing, budget)
     };
 
@@ -385,7 +387,7 @@ pub fn hover_bound_with_extra_seeds(field: &ChannelField<'_>, seeds: &[Point2], 
             }
         }
         if s == 0 {
-            return Slot::Start(slot_value(field, BeamRule::Exact, 0, sys.start_m).unwrap_or(f64::NEG_INFINITY));
+            return Slot::Start(problem.value_bound(0, sys.start_m).unwrap_or(f64::NEG_INFINITY));
         }
         let mut seed_pts = vec![sys.device_m[s]];
         if let Some(&p) = seeds.get(s) {

@@ -17,91 +17,22 @@
 //! magnitude smaller than slots near it. `F_s` is multimodal in position
 //! (narrow beams have nulls), so several starts are stepped in lockstep and the best is kept.
 
-use crate::channel::{CVec, ChannelField};
 use crate::model::Point2;
 
-use super::beam::{arc_beam, arc_optimum, mrt_optimum, ArcGeometry, ArcOptimum, BeamCoefficients};
 use super::metrics::average_secrecy;
 use super::region::FeasibleRegion;
+use super::slot::SlotProblem;
 use super::{drive, Ascent, Control, IterationRecord, Observer, Solution, Status, StepOutcome};
 
-/// Which per-slot beam rule defines `F_s`.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-pub enum BeamRule {
-    /// Fact 3: the secrecy-optimal beam.
-    Exact,
-    /// Sensing-constrained maximum ratio (the `mrt` baseline).
-    MaxRatio,
-}
-
-impl BeamRule {
-    /// This rule's optimum on the arc.
-    pub fn optimum(self, g: &ArcGeometry, k: &BeamCoefficients) -> ArcOptimum {
-        match self {
-            BeamRule::Exact => arc_optimum(g, k),
-            BeamRule::MaxRatio => mrt_optimum(g, k),
-        }
-    }
-}
-
-/// The arc invariants and coefficients of slot `s` at `q`, from [`ChannelField::gains`]:
-/// O(1) per point for LoS (a Dirichlet kernel), O(N) without allocation for Rician.
-pub fn slot_arc(field: &ChannelField<'_>, s: usize, q: Point2) -> (ArcGeometry, BeamCoefficients) {
-    let sys = field.sys;
-    let g = field.gains(s, q);
-    let rho2 = if g.he2 > 0.0 { g.cross.norm_sqr() / g.he2 } else { 0.0 };
-    let geo = ArcGeometry { eve_gain_max: g.he2, rho_abs: rho2.sqrt(), nu: (g.hd2 - rho2).max(0.0).sqrt() };
-    let a = sys.ref_gain * g.dist_device_m.powf(-sys.kappa) / sys.noise_device_w;
-    let b = sys.ref_gain * g.dist_target_m.powf(-sys.kappa) / sys.noise_eve_w;
-    let beta2 = sys.reflection_gain * sys.ref_gain * sys.ref_gain * g.dist_target_m.powf(-2.0 * sys.alpha);
-    let c = sys.min_echo_snr * sys.noise_echo_w / (beta2 * g.hr2);
-    (geo, BeamCoefficients { a, b, c, power_w: sys.power_w })
-}
-
-/// `F_s(q)` without `[·]⁺`; `None` where sensing cannot be met at `q`. With discs or
-/// eavesdroppers (MODEL.md §9) it is the robust value of the robust arc
-/// ([`super::robust::arc`]): the beam's secrecy against the worst point of every disc.
-pub fn slot_value(field: &ChannelField<'_>, rule: BeamRule, s: usize, q: Point2) -> Option<f64> {
-    if field.sys.robust {
-        return super::robust::arc::arc_beam(field, rule, s, q).map(|b| b.value_bps_hz);
-    }
-    let (g, k) = slot_arc(field, s, q);
-    match rule.optimum(&g, &k) {
-        ArcOptimum::Feasible { value_bps_hz, .. } => Some(value_bps_hz),
-        ArcOptimum::Infeasible { .. } => None,
-    }
-}
-
-/// Beams of `rule` along a trajectory; `None` if any slot is infeasible (robust arcs with discs
-/// or eavesdroppers).
-pub fn beams_for(field: &ChannelField<'_>, rule: BeamRule, traj: &[Point2]) -> Option<Vec<CVec>> {
-    if field.sys.robust {
-        return traj.iter().enumerate().map(|(s, &q)| super::robust::arc::arc_beam(field, rule, s, q).map(|b| b.w)).collect();
-    }
-    traj.iter()
-        .enumerate()
-        .map(|(s, &q)| {
-            let ch = field.at(s, q);
-            let g = ArcGeometry::new(&ch.h_d, &ch.h_e);
-            let k = BeamCoefficients { a: ch.a, b: ch.b, c: ch.c, power_w: field.sys.power_w };
-            match rule.optimum(&g, &k) {
-                ArcOptimum::Feasible { tau, .. } => Some(arc_beam(&ch.h_d, &ch.h_e, tau, k.power_w)),
-                ArcOptimum::Infeasible { .. } => None,
-            }
-        })
-        .collect()
-}
-
 /// The reduced objective and its gradient.
-pub struct Reduced<'f, 'a> {
-    pub field: &'f ChannelField<'a>,
-    pub rule: BeamRule,
+pub struct Reduced<'p> {
+    pub problem: &'p dyn SlotProblem,
 }
 
-impl Reduced<'_, '_> {
+impl Reduced<'_> {
     /// Per-slot `F_s`, `None` if some slot is infeasible.
     pub fn values(&self, traj: &[Point2]) -> Option<Vec<f64>> {
-        traj.iter().enumerate().map(|(s, &q)| slot_value(self.field, self.rule, s, q)).collect()
+        self.problem.values(traj)
     }
 
     /// `J = (1/S) Σ [F_s]⁺`, `−∞` if infeasible.
@@ -116,14 +47,14 @@ impl Reduced<'_, '_> {
     /// zero where `F_s ≤ 0`).
     pub fn gradient(&self, traj: &[Point2], values: &[f64]) -> Vec<Point2> {
         let n = traj.len() as f64;
-        let h = difference_step_m(self.field.sys);
+        let h = difference_step_m(self.problem.field().sys);
         traj.iter()
             .enumerate()
             .map(|(s, &q)| {
                 if s == 0 || values[s] <= 0.0 {
                     return [0.0, 0.0]; // q₁ is fixed; [·]⁺ is flat below zero
                 }
-                let g = central_difference(|p| slot_value(self.field, self.rule, s, p), q, values[s], h);
+                let g = central_difference(|p| self.problem.value(s, p), q, values[s], h);
                 [g[0] / n, g[1] / n]
             })
             .collect()
@@ -170,9 +101,9 @@ struct Start {
 const SMALL_STEPS_TO_STOP: usize = 2;
 
 /// Proximal-gradient ascent from several starts in lockstep.
-pub struct JointAscent<'f, 'a> {
-    reduced: Reduced<'f, 'a>,
-    region: &'f FeasibleRegion,
+pub struct JointAscent<'p> {
+    reduced: Reduced<'p>,
+    region: &'p FeasibleRegion,
     starts: Vec<Start>,
     tolerance: f64,
     /// Outer iterations run so far.
@@ -190,16 +121,10 @@ const MAX_BACKTRACKS: usize = 40;
 /// Backtracking trials that require every slot's own sufficient-ascent test.
 const STRICT_ATTEMPTS: usize = 3;
 
-impl<'f, 'a> JointAscent<'f, 'a> {
-    pub fn new(
-        field: &'f ChannelField<'a>,
-        region: &'f FeasibleRegion,
-        rule: BeamRule,
-        starts: Vec<Vec<Point2>>,
-        tolerance: f64,
-    ) -> Self {
-        let reduced = Reduced { field, rule };
-        let d = field.sys.max_step_m;
+impl<'p> JointAscent<'p> {
+    pub fn new(problem: &'p dyn SlotProblem, region: &'p FeasibleRegion, starts: Vec<Vec<Point2>>, tolerance: f64) -> Self {
+        let reduced = Reduced { problem };
+        let d = problem.field().sys.max_step_m;
         let starts = starts
             .into_iter()
             .filter_map(|traj| {
@@ -248,7 +173,7 @@ impl<'f, 'a> JointAscent<'f, 'a> {
         self.best().traj.clone()
     }
 
-    fn step_start(reduced: &Reduced<'_, '_>, region: &FeasibleRegion, st: &mut Start, tol: f64, control: &Control) {
+    fn step_start(reduced: &Reduced<'_>, region: &FeasibleRegion, st: &mut Start, tol: f64, control: &Control) {
         let n = st.traj.len() as f64;
         let g = reduced.gradient(&st.traj, &st.values);
         let mut lipschitz: Vec<f64> = st.lipschitz.iter().map(|l| l * 0.5).collect();
@@ -286,7 +211,7 @@ impl<'f, 'a> JointAscent<'f, 'a> {
                     } else if tried.get(s).is_some_and(|&(p, _)| p == q) {
                         tried[s].1
                     } else {
-                        slot_value(reduced.field, reduced.rule, s, q)
+                        reduced.problem.value(s, q)
                     }
                 })
                 .collect();
@@ -342,7 +267,7 @@ impl<'f, 'a> JointAscent<'f, 'a> {
     }
 }
 
-impl Ascent for JointAscent<'_, '_> {
+impl Ascent for JointAscent<'_> {
     fn objective(&self) -> f64 {
         self.best().objective
     }
@@ -367,36 +292,24 @@ impl Ascent for JointAscent<'_, '_> {
     }
 }
 
-/// Run `joint` (or `mrt` with [`BeamRule::MaxRatio`]) from the given feasible starts.
-pub fn run_with_rule(
-    field: &ChannelField<'_>,
+/// Run `joint` (or `mrt`, whose problem has the maximum-ratio rule) from the given feasible
+/// starts.
+pub fn run(
+    problem: &dyn SlotProblem,
     region: &FeasibleRegion,
-    rule: BeamRule,
     starts: Vec<Vec<Point2>>,
     control: &Control,
     observer: &mut dyn Observer,
 ) -> (Status, Vec<IterationRecord>, Solution) {
-    let sys = field.sys;
+    let sys = problem.field().sys;
     let fallback = starts.first().cloned().unwrap_or_else(|| super::region::straight_line(sys));
-    let mut method = JointAscent::new(field, region, rule, starts, sys.tolerance);
+    let mut method = JointAscent::new(problem, region, starts, sys.tolerance);
     let (status, history, traj) = if method.has_start() {
         let (status, history) = drive(&mut method, sys.max_iterations, sys.tolerance, control, observer);
         (status, history, method.best_trajectory())
     } else {
         (Status::Infeasible, Vec::new(), fallback)
     };
-    let transmit = beams_for(field, rule, &traj)
-        .unwrap_or_else(|| traj.iter().map(|_| CVec::zeros(sys.tx_antennas)).collect());
+    let transmit = problem.transmissions(&traj).unwrap_or_else(|| super::zero_transmissions(sys, traj.len()));
     (status, history, Solution { trajectory_m: traj, transmit })
-}
-
-/// `joint` with exact beams.
-pub fn run(
-    field: &ChannelField<'_>,
-    region: &FeasibleRegion,
-    starts: Vec<Vec<Point2>>,
-    control: &Control,
-    observer: &mut dyn Observer,
-) -> (Status, Vec<IterationRecord>, Solution) {
-    run_with_rule(field, region, BeamRule::Exact, starts, control, observer)
 }

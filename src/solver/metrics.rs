@@ -5,6 +5,7 @@ use serde::{Deserialize, Serialize};
 use crate::channel::{CVec, SlotChannel};
 use crate::model::units::{lin_to_db, w_to_dbm};
 use crate::model::System;
+use crate::solver::slot::Transmission;
 
 /// Arrays of S numbers, one per slot. With several devices (MODEL.md §8) the result's
 /// `metrics.per_slot` has only `secrecy_rate_bps_hz` (`Σ_k a[k,s]·R[k,s]`) and
@@ -129,9 +130,9 @@ pub fn slot(sys: &System, ch: &SlotChannel, w: &CVec, u: &CVec) -> SlotMetrics {
 }
 
 /// Metrics over all slots.
-pub fn evaluate(sys: &System, channels: &[SlotChannel], transmit: &[CVec], receive: &[CVec]) -> Metrics {
+pub fn evaluate(sys: &System, channels: &[SlotChannel], transmit: &[Transmission], receive: &[CVec]) -> Metrics {
     let per: Vec<SlotMetrics> =
-        channels.iter().zip(transmit).zip(receive).map(|((ch, w), u)| slot(sys, ch, w, u)).collect();
+        channels.iter().zip(transmit).zip(receive).map(|((ch, tx), u)| slot(sys, ch, &tx.beam, u)).collect();
     let col = |f: &dyn Fn(&SlotMetrics) -> f64| per.iter().map(f).collect::<Vec<f64>>();
     from_per_slot(PerSlot {
         device_rate_bps_hz: Some(col(&|m| m.device_rate())),

@@ -26,22 +26,22 @@
 //! best hover point for the objective; they ascend in lockstep and the best is kept, as with one
 //! device.
 
-use crate::channel::{CVec, ChannelField};
+use crate::channel::ChannelField;
 use crate::model::{Objective, Point2, System};
 
 use super::baselines::hover_path;
 use super::bound::{default_spacing, global_max_threads, hover_bound_with_extra_seeds, mission_set, DiscSet};
-use super::joint::{beams_for, central_difference, difference_step_m, slot_value, BeamRule};
+use super::joint::{central_difference, difference_step_m};
+use super::slot::{SlotProblem, Transmission};
 use super::region::FeasibleRegion;
 use super::schedule::{self, Schedule};
 use super::{drive, Ascent, Control, IterationRecord, Observer, Status, StepOutcome};
 
-/// The devices of one scenario, each with its own channel field.
-pub struct Devices<'f, 'a> {
-    pub fields: &'f [ChannelField<'a>],
+/// The devices of one scenario, each with the per-slot problem of its own channels.
+pub struct Devices<'p> {
+    pub problems: Vec<&'p dyn SlotProblem>,
     pub weights: Vec<f64>,
     pub objective: Objective,
-    pub rule: BeamRule,
 }
 
 /// A multi-device solution: trajectory, schedule and one beam per (slot, device).
@@ -49,27 +49,44 @@ pub struct Devices<'f, 'a> {
 pub struct MultiSolution {
     pub trajectory_m: Vec<Point2>,
     pub schedule: Schedule,
-    /// `transmit[s][k]`, √W.
-    pub transmit: Vec<Vec<CVec>>,
+    /// `transmit[s][k]`.
+    pub transmit: Vec<Vec<Transmission>>,
 }
 
-impl<'f, 'a> Devices<'f, 'a> {
-    pub fn new(fields: &'f [ChannelField<'a>], rule: BeamRule) -> Self {
-        let sys = fields[0].sys;
-        Devices { fields, weights: sys.devices.iter().map(|d| d.weight).collect(), objective: sys.objective, rule }
+impl<'p> Devices<'p> {
+    pub fn new(problems: Vec<&'p dyn SlotProblem>) -> Self {
+        let sys = problems[0].field().sys;
+        let (weights, objective) = (sys.devices.iter().map(|d| d.weight).collect(), sys.objective);
+        Devices { problems, weights, objective }
+    }
+
+    /// The devices of owned problems, in their order.
+    pub fn of(problems: &'p [Box<dyn SlotProblem + 'p>]) -> Self {
+        Devices::new(problems.iter().map(|b| b.as_ref()).collect())
+    }
+
+    /// The same devices at the estimates alone (each problem's [`SlotProblem::nominal`]).
+    pub fn nominal(&self) -> Devices<'p> {
+        Devices { problems: self.problems.iter().map(|p| p.nominal()).collect(), weights: self.weights.clone(), objective: self.objective }
     }
 
     pub fn count(&self) -> usize {
-        self.fields.len()
+        self.problems.len()
+    }
+
+    /// Device `k`'s channels.
+    pub fn field(&self, k: usize) -> &'p ChannelField<'p> {
+        let problem: &'p dyn SlotProblem = self.problems[k];
+        problem.field()
     }
 
     pub fn sys(&self) -> &System {
-        self.fields[0].sys
+        self.field(0).sys
     }
 
     /// `[F_{k,s}(q)]⁺`, `None` where sensing cannot be met at `q` (the same for every device).
     pub fn value(&self, k: usize, s: usize, q: Point2) -> Option<f64> {
-        slot_value(&self.fields[k], self.rule, s, q).map(|v| v.max(0.0))
+        self.problems[k].value(s, q).map(|v| v.max(0.0))
     }
 
     /// `F[k][s]` along a trajectory, `None` if some slot is infeasible.
@@ -86,10 +103,9 @@ impl<'f, 'a> Devices<'f, 'a> {
         schedule::objective_value(self.objective, &self.weights, &schedule::device_rates(values, fractions))
     }
 
-    /// Beams of every (slot, device) along a trajectory.
-    pub fn beams(&self, traj: &[Point2]) -> Option<Vec<Vec<CVec>>> {
-        let per_device: Vec<Vec<CVec>> =
-            self.fields.iter().map(|f| beams_for(f, self.rule, traj)).collect::<Option<_>>()?;
+    /// Transmissions of every (slot, device) along a trajectory.
+    pub fn beams(&self, traj: &[Point2]) -> Option<Vec<Vec<Transmission>>> {
+        let per_device: Vec<Vec<Transmission>> = self.problems.iter().map(|p| p.transmissions(traj)).collect::<Option<_>>()?;
         Some((0..traj.len()).map(|s| per_device.iter().map(|w| w[s].clone()).collect()).collect())
     }
 
@@ -211,8 +227,8 @@ fn contested_slots(objective: Objective, fractions: &[Vec<f64>]) -> Vec<usize> {
 /// 4. every [`SCHEDULE_EVERY`] steps, and before a start may stop, the whole schedule is
 ///    re-optimised (fact 7) and `R` re-chosen. A start stops only where a step from a freshly
 ///    optimised schedule, that is a step on `V` itself, gains less than the tolerance.
-pub struct MultiAscent<'d, 'f, 'a> {
-    devices: &'d Devices<'f, 'a>,
+pub struct MultiAscent<'d, 'p> {
+    devices: &'d Devices<'p>,
     region: &'d FeasibleRegion,
     starts: Vec<Start>,
     tolerance: f64,
@@ -220,8 +236,8 @@ pub struct MultiAscent<'d, 'f, 'a> {
     stepping: super::RepeatedStep,
 }
 
-impl<'d, 'f, 'a> MultiAscent<'d, 'f, 'a> {
-    pub fn new(devices: &'d Devices<'f, 'a>, region: &'d FeasibleRegion, starts: Vec<Vec<Point2>>, tolerance: f64, control: &Control) -> Self {
+impl<'d, 'p> MultiAscent<'d, 'p> {
+    pub fn new(devices: &'d Devices<'p>, region: &'d FeasibleRegion, starts: Vec<Vec<Point2>>, tolerance: f64, control: &Control) -> Self {
         let d = devices.sys().max_step_m;
         let starts: Vec<Start> = starts
             .into_iter()
@@ -269,7 +285,7 @@ impl<'d, 'f, 'a> MultiAscent<'d, 'f, 'a> {
     /// fall below the start's, else the best schedule of `values` restricted to the contested
     /// slots (or the fixed fractions where there are none, where the restricted LP's dual bound
     /// shows it cannot reach the start's value, or where the LP gives nothing better).
-    fn restricted(dev: &Devices<'_, '_>, st: &Start, values: &[Vec<f64>], control: &Control) -> Schedule {
+    fn restricted(dev: &Devices<'_>, st: &Start, values: &[Vec<f64>], control: &Control) -> Schedule {
         let fixed = Schedule { value: dev.fixed_value(values, &st.schedule.fractions), ..st.schedule.clone() };
         // The fixed schedule's value is a true value too; its dual point goes stale until the
         // next schedule LP, which every few steps refreshes it.
@@ -287,7 +303,7 @@ impl<'d, 'f, 'a> MultiAscent<'d, 'f, 'a> {
         }
     }
 
-    fn step_start(dev: &Devices<'_, '_>, region: &FeasibleRegion, st: &mut Start, tol: f64, control: &Control) {
+    fn step_start(dev: &Devices<'_>, region: &FeasibleRegion, st: &mut Start, tol: f64, control: &Control) {
         let n = st.traj.len();
         let k_count = dev.count();
         let (_, coef) = dev.components(&st.schedule.fractions);
@@ -449,7 +465,7 @@ impl<'d, 'f, 'a> MultiAscent<'d, 'f, 'a> {
     /// A start that found no ascent step. On a freshly optimised schedule that is a
     /// stationary point of `V` (to the tolerance): the start stops. On a stale one the schedule
     /// is re-optimised (fact 7, `R` re-chosen) and the start tries again from there.
-    fn finish_start(dev: &Devices<'_, '_>, st: &mut Start, control: &Control) {
+    fn finish_start(dev: &Devices<'_>, st: &mut Start, control: &Control) {
         if st.steps_since_schedule == 0 {
             st.done = true;
             return;
@@ -465,7 +481,7 @@ impl<'d, 'f, 'a> MultiAscent<'d, 'f, 'a> {
     }
 }
 
-impl Ascent for MultiAscent<'_, '_, '_> {
+impl Ascent for MultiAscent<'_, '_> {
     fn objective(&self) -> f64 {
         self.best().objective
     }
@@ -489,7 +505,7 @@ impl Ascent for MultiAscent<'_, '_, '_> {
 
 /// Run the multi-device ascent from the given starts (infeasible starts are dropped).
 pub fn run_ascent(
-    dev: &Devices<'_, '_>,
+    dev: &Devices<'_>,
     region: &FeasibleRegion,
     starts: Vec<Vec<Point2>>,
     control: &Control,
@@ -507,12 +523,12 @@ pub fn run_ascent(
     (status, history, MultiSolution { trajectory_m: traj, schedule, transmit })
 }
 
-fn zero_beams(sys: &System, slots: usize, k_count: usize) -> Vec<Vec<CVec>> {
-    vec![vec![CVec::zeros(sys.tx_antennas); k_count]; slots]
+fn zero_beams(sys: &System, slots: usize, k_count: usize) -> Vec<Vec<Transmission>> {
+    vec![super::zero_transmissions(sys, k_count); slots]
 }
 
 /// A trajectory with the proportional schedule and zero beams, for results without a solution.
-fn placeholder(dev: &Devices<'_, '_>, traj: Vec<Point2>) -> MultiSolution {
+fn placeholder(dev: &Devices<'_>, traj: Vec<Point2>) -> MultiSolution {
     let fractions = schedule::proportional(&dev.weights, traj.len());
     let k_count = dev.count();
     MultiSolution {
@@ -523,7 +539,7 @@ fn placeholder(dev: &Devices<'_, '_>, traj: Vec<Point2>) -> MultiSolution {
 }
 
 /// A fixed trajectory with its optimal schedule and beams; one "iteration".
-pub fn fixed(dev: &Devices<'_, '_>, traj: Vec<Point2>, control: &Control, observer: &mut dyn Observer) -> (Status, Vec<IterationRecord>, MultiSolution) {
+pub fn fixed(dev: &Devices<'_>, traj: Vec<Point2>, control: &Control, observer: &mut dyn Observer) -> (Status, Vec<IterationRecord>, MultiSolution) {
     let (status, solution) = match (dev.values(&traj), dev.beams(&traj)) {
         (Some(values), Some(transmit)) => {
             let schedule = dev.schedule(&values, control);
@@ -552,15 +568,15 @@ fn score_slots(sys: &System) -> Vec<usize> {
 }
 
 /// The set a hover point must lie in (the mid slot's [`mission_set`]) and that slot.
-fn hover_set(dev: &Devices<'_, '_>) -> (DiscSet, usize) {
+fn hover_set(dev: &Devices<'_>) -> (DiscSet, usize) {
     let mid = dev.sys().slots / 2;
-    (mission_set(&dev.fields[0], mid), mid)
+    (mission_set(dev.field(0), mid), mid)
 }
 
 /// The objective of hovering at `q` in every slot with `F_k` the average over the score
 /// slots: `max_min` has the closed form `1 / Σ_k (w_k / F_k)` (device `k` gets the share
 /// `∝ w_k/F_k` of each slot), `weighted_sum` is `max_k w_k F_k`.
-fn hover_value(dev: &Devices<'_, '_>, slots: &[usize], q: Point2) -> Option<f64> {
+fn hover_value(dev: &Devices<'_>, slots: &[usize], q: Point2) -> Option<f64> {
     let mut inv_sum = 0.0;
     let mut best: f64 = 0.0;
     for k in 0..dev.count() {
@@ -589,7 +605,7 @@ fn hover_value(dev: &Devices<'_, '_>, slots: &[usize], q: Point2) -> Option<f64>
 const SEARCH_BUDGET: usize = 200_000;
 
 /// The best single hover point for the objective (the `hover` baseline of §8).
-pub fn best_hover_point(dev: &Devices<'_, '_>, seeds: &[Point2], threads: usize) -> Option<Point2> {
+pub fn best_hover_point(dev: &Devices<'_>, seeds: &[Point2], threads: usize) -> Option<Point2> {
     let sys = dev.sys();
     let slots = score_slots(sys);
     let (set, mid) = hover_set(dev);
@@ -597,12 +613,12 @@ pub fn best_hover_point(dev: &Devices<'_, '_>, seeds: &[Point2], threads: usize)
     seed_pts.extend(sys.devices.iter().map(|d| d.position_m[mid]));
     let f = |q: Point2| hover_value(dev, &slots, q);
     let budget = SEARCH_BUDGET / (dev.count() * slots.len()).max(1);
-    global_max_threads(&f, &set, &seed_pts, sys.devices[0].position_m[mid], &|_| f64::INFINITY, default_spacing(&dev.fields[0]), budget, threads)
+    global_max_threads(&f, &set, &seed_pts, sys.devices[0].position_m[mid], &|_| f64::INFINITY, default_spacing(dev.field(0)), budget, threads)
         .map(|r| r.point)
 }
 
 /// Each device's best point within the hover set (its value averaged over the score slots).
-fn device_points(dev: &Devices<'_, '_>, threads: usize) -> Vec<(Point2, f64)> {
+fn device_points(dev: &Devices<'_>, threads: usize) -> Vec<(Point2, f64)> {
     let sys = dev.sys();
     let slots = score_slots(sys);
     let (set, mid) = hover_set(dev);
@@ -617,7 +633,7 @@ fn device_points(dev: &Devices<'_, '_>, threads: usize) -> Vec<(Point2, f64)> {
                 Some(sum / slots.len() as f64)
             };
             let centre = sys.devices[k].position_m[mid];
-            global_max_threads(&f, &set, &[centre], centre, &|_| f64::INFINITY, default_spacing(&dev.fields[k]), budget, threads)
+            global_max_threads(&f, &set, &[centre], centre, &|_| f64::INFINITY, default_spacing(dev.field(k)), budget, threads)
                 .map(|r| (r.point, r.value))
         })
         .collect()
@@ -748,7 +764,7 @@ const SCREENED_TOURS: usize = 2;
 /// class of issue 18: the best starting tour ended best among 16–19 starts run to 1e-9). With
 /// at most [`SCREEN_ALWAYS_MAX_K`] devices the orders are screened also where the tours fly in
 /// full.
-pub fn tours(dev: &Devices<'_, '_>, region: &FeasibleRegion, control: &Control) -> Vec<(&'static str, Vec<Point2>)> {
+pub fn tours(dev: &Devices<'_>, region: &FeasibleRegion, control: &Control) -> Vec<(&'static str, Vec<Point2>)> {
     let sys = dev.sys();
     let points = device_points(dev, control.threads);
     if points.len() != dev.count() {
@@ -800,7 +816,7 @@ pub fn tours(dev: &Devices<'_, '_>, region: &FeasibleRegion, control: &Control) 
 
 /// The starts of multi-device `joint` (MODEL.md §8): the projected line, the tours and the
 /// hover trajectory for the objective, labelled.
-pub fn joint_starts(dev: &Devices<'_, '_>, region: &FeasibleRegion, line: &[Point2], control: &Control) -> Vec<(&'static str, Vec<Point2>)> {
+pub fn joint_starts(dev: &Devices<'_>, region: &FeasibleRegion, line: &[Point2], control: &Control) -> Vec<(&'static str, Vec<Point2>)> {
     // Each further start costs a grid search per device: none once the deadline has passed
     // (the line alone still gives a result).
     let mut starts = vec![("line", line.to_vec())];
@@ -816,7 +832,7 @@ pub fn joint_starts(dev: &Devices<'_, '_>, region: &FeasibleRegion, line: &[Poin
 /// Starts for a longer reference run than `joint`'s own (tests and the gap survey): `joint`'s
 /// starts, every device's best point hovered at, and fitted tours in every order of the
 /// devices (K ≤ 5; both of `joint`'s orders and their reverses above).
-pub fn reference_starts(dev: &Devices<'_, '_>, region: &FeasibleRegion, line: &[Point2], control: &Control) -> Vec<(String, Vec<Point2>)> {
+pub fn reference_starts(dev: &Devices<'_>, region: &FeasibleRegion, line: &[Point2], control: &Control) -> Vec<(String, Vec<Point2>)> {
     let sys = dev.sys();
     let mut starts: Vec<(String, Vec<Point2>)> = joint_starts(dev, region, line, control).into_iter().map(|(l, q)| (l.to_string(), q)).collect();
     let points = device_points(dev, control.threads);
@@ -865,8 +881,11 @@ pub fn longer_run(scenario: &crate::model::Scenario, control: &Control) -> Optio
         return None;
     }
     let systems: Vec<System> = (0..sys.device_count()).map(|k| sys.for_device(k)).collect();
+    let nominal_systems: Vec<System> = systems.iter().map(System::nominal).collect();
     let fields: Vec<ChannelField<'_>> = systems.iter().map(ChannelField::new).collect();
-    let dev = Devices::new(&fields, BeamRule::Exact);
+    let plain: Vec<ChannelField<'_>> = nominal_systems.iter().map(ChannelField::new).collect();
+    let problems: Vec<Box<dyn SlotProblem>> = fields.iter().zip(&plain).map(|(f, p)| super::slot::choose(f, p, super::slot::BeamRule::Exact)).collect();
+    let dev = Devices::of(&problems);
     let region = FeasibleRegion::new(&fields[0]).ok()?;
     let line = region.project(&super::region::straight_line(&sys), control)?;
     reference_starts(&dev, &region, &line, control)
@@ -891,7 +910,7 @@ fn permutations(v: &mut Vec<usize>, i: usize, out: &mut Vec<Vec<usize>>) {
 }
 
 /// The hover trajectory for the objective, projected onto the feasible set.
-pub fn hover_trajectory(dev: &Devices<'_, '_>, region: &FeasibleRegion, line: &[Point2], control: &Control) -> Option<Vec<Point2>> {
+pub fn hover_trajectory(dev: &Devices<'_>, region: &FeasibleRegion, line: &[Point2], control: &Control) -> Option<Vec<Point2>> {
     let p = best_hover_point(dev, line, control.threads)?;
     region.project(&hover_path(dev.sys(), p), control)
 }
@@ -912,11 +931,11 @@ pub struct MultiBound {
     pub searches: usize,
 }
 
-pub fn bound(dev: &Devices<'_, '_>, line: &[Point2], found: &[Point2], control: &Control) -> Option<MultiBound> {
+pub fn bound(dev: &Devices<'_>, line: &[Point2], found: &[Point2], control: &Control) -> Option<MultiBound> {
     let mut maxima = Vec::with_capacity(dev.count());
     let (mut spacing, mut points, mut searches): (f64, usize, usize) = (0.0, 0, 0);
-    for field in dev.fields {
-        let info = hover_bound_with_extra_seeds(field, line, found, control)?;
+    for &problem in &dev.problems {
+        let info = hover_bound_with_extra_seeds(problem, line, found, control)?;
         spacing = spacing.max(info.grid_spacing_m);
         points += info.grid_points;
         searches += info.searches;
@@ -941,13 +960,13 @@ pub fn bound(dev: &Devices<'_, '_>, line: &[Point2], found: &[Point2], control: 
 }
 
 /// Beams for a trajectory where sensing fails: full power toward the target for every device.
-pub fn target_beams(dev: &Devices<'_, '_>, traj: &[Point2]) -> Vec<Vec<CVec>> {
-    traj.iter().enumerate().map(|(s, &q)| vec![super::target_beam(&dev.fields[0], s, q); dev.count()]).collect()
+pub fn target_beams(dev: &Devices<'_>, traj: &[Point2]) -> Vec<Vec<Transmission>> {
+    traj.iter().enumerate().map(|(s, &q)| vec![Transmission::beam(super::target_beam(dev.field(0), s, q)); dev.count()]).collect()
 }
 
 /// A placeholder solution on a trajectory (infeasible scenarios): proportional schedule,
 /// beams toward the target.
-pub fn infeasible_solution(dev: &Devices<'_, '_>, traj: Vec<Point2>) -> MultiSolution {
+pub fn infeasible_solution(dev: &Devices<'_>, traj: Vec<Point2>) -> MultiSolution {
     let mut sol = placeholder(dev, traj);
     sol.transmit = target_beams(dev, &sol.trajectory_m);
     sol

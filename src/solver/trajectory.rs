@@ -33,36 +33,37 @@
 //! program is built from sparse rows only (O(S) nonzeros). The steering vectors move with `q`
 //! though, so the caller must accept the step only if the *true* objective does not decrease.
 
-use crate::channel::{CVec, ChannelField};
+use crate::channel::ChannelField;
 use crate::model::Point2;
 
 use super::conic::{Affine, Budget, ConicProgram, ConicStatus};
 use super::region::FeasibleRegion;
+use super::slot::Transmission;
 
 /// Relative tightening of the mobility constraints inside the program, so that the
 /// interior-point solution meets `||q_{s+1} − q_s|| ≤ D` after rounding.
 const MARGIN: f64 = 1e-7;
 
 /// The trajectory surrogate of fact 4 for one scenario.
-pub struct TrajectoryStep<'f, 'a> {
-    pub field: &'f ChannelField<'a>,
-    pub region: &'f FeasibleRegion,
+pub struct TrajectoryStep<'p> {
+    pub field: &'p ChannelField<'p>,
+    pub region: &'p FeasibleRegion,
 }
 
 /// One objective term of a slot in [`TrajectoryStep::solve_terms`]: the secrecy surrogate of
-/// the device that `field` serves, with beam `w`, times `weight ≥ 0`.
-pub struct Term<'t, 'a> {
-    pub field: &'t ChannelField<'a>,
-    pub w: &'t CVec,
+/// the device that `field` serves, with transmission `tx`, times `weight ≥ 0`.
+pub struct Term<'t> {
+    pub field: &'t ChannelField<'t>,
+    pub tx: &'t Transmission,
     pub weight: f64,
 }
 
-impl TrajectoryStep<'_, '_> {
+impl TrajectoryStep<'_> {
     /// Solve the surrogate around `q0` with beams `w` and trust radius `delta_m`. Returns the new
     /// trajectory (mobility constraints verified to 1e-9 relative, `q₁ = start` exactly), or the
     /// conic status when the program gives no usable point.
-    pub fn solve(&self, q0: &[Point2], w: &[CVec], delta_m: f64, budget: &Budget) -> Result<Vec<Point2>, ConicStatus> {
-        let terms: Vec<Vec<Term<'_, '_>>> = w.iter().map(|ws| vec![Term { field: self.field, w: ws, weight: 1.0 }]).collect();
+    pub fn solve(&self, q0: &[Point2], w: &[Transmission], delta_m: f64, budget: &Budget) -> Result<Vec<Point2>, ConicStatus> {
+        let terms: Vec<Vec<Term<'_>>> = w.iter().map(|ws| vec![Term { field: self.field, tx: ws, weight: 1.0 }]).collect();
         self.solve_terms(q0, &terms, delta_m, budget)
     }
 
@@ -72,7 +73,7 @@ impl TrajectoryStep<'_, '_> {
     /// per slot (the target is shared) and one `(r, z1, z2)` per term. The sensing disc is the
     /// tightest over the slot's terms. With one term of weight 1 per slot this is exactly the
     /// program of [`TrajectoryStep::solve`].
-    pub fn solve_terms(&self, q0: &[Point2], terms: &[Vec<Term<'_, '_>>], delta_m: f64, budget: &Budget) -> Result<Vec<Point2>, ConicStatus> {
+    pub fn solve_terms(&self, q0: &[Point2], terms: &[Vec<Term<'_>>], delta_m: f64, budget: &Budget) -> Result<Vec<Point2>, ConicStatus> {
         let sys = self.field.sys;
         let n = q0.len();
         let h2 = sys.altitude_m * sys.altitude_m;
@@ -99,8 +100,8 @@ impl TrajectoryStep<'_, '_> {
             let mut hr2 = None;
             for term in &terms[s] {
                 let ch = term.field.at(s, q);
-                let gain_d = ch.h_d.dotc(term.w).norm_sqr();
-                let gain_e = ch.h_e.dotc(term.w).norm_sqr();
+                let gain_d = ch.h_d.dotc(&term.tx.beam).norm_sqr();
+                let gain_e = ch.h_e.dotc(&term.tx.beam).norm_sqr();
                 let tsys = term.field.sys;
                 let pd = tsys.device_m[s];
 

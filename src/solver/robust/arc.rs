@@ -40,7 +40,7 @@
 use crate::channel::{CVec, ChannelField, C64};
 use crate::model::Point2;
 use crate::solver::beam::{ArcGeometry, ArcOptimum, BeamCoefficients};
-use crate::solver::joint::BeamRule;
+use crate::solver::slot::BeamRule;
 
 use super::disc::{DiscPoint, SlotListeners};
 use super::sdr::Goal;

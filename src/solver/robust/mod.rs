@@ -7,8 +7,9 @@
 //!   program). It is the slot value every trajectory algorithm climbs.
 //! * [`sdr`] and [`beam`]: fact 9 proper. The exchange method on the finite problem, its
 //!   semidefinite relaxation (Clarabel's PSD cone), the beam taken from it and the SCA polish.
-//!   It runs once per slot at the final trajectory ([`finish`]): it reports the relaxation's
-//!   bound (`beam_bounds_bps_hz`) and replaces the arc's beam where it finds a better one.
+//!   It runs once per slot at the final trajectory ([`final_slot`], the final stage of
+//!   [`super::slot::Robust`]): it reports the relaxation's bound (`beam_bounds_bps_hz`) and
+//!   replaces the arc's beam where it finds a better one.
 //!
 //! Every number reported is the reported beam's worst case over the dense search of every disc
 //! ([`worst_case`]); the nominal metrics are the same beams at the estimates alone.
@@ -26,7 +27,8 @@ use self::beam::{robust_beam, PointSet};
 use self::disc::{DiscPoint, SlotListeners};
 use self::sdr::Goal;
 use super::metrics::{Metrics, PerSlot, WorstEve};
-use super::{BeamBounds, BoundInfo, Control, Infeasibility, IterationRecord, ReportOptions, RobustInfo, Solution, SolveResult, Status};
+use super::slot::{SlotOutcome, Transmission};
+use super::{Control, Infeasibility};
 
 /// A beam's worst case in one slot at one position (the dense search of [`disc`]).
 #[derive(Debug, Clone, Copy)]
@@ -93,22 +95,17 @@ pub(crate) fn seed_points(field: &ChannelField<'_>, s: usize, q: Point2, wc: &Wo
     PointSet { eves, sensing }
 }
 
-/// What the final stage did for one slot.
-struct SlotOutcome {
-    w: CVec,
-    bound_bps_hz: Option<f64>,
-    points: usize,
-}
-
 /// Fact 9 at the final position of slot `s`: the exchange method on the relaxation from the
 /// arc's points, with `incumbent` (the algorithm's beam) in the span. Secrecy beams are replaced
 /// when the relaxation's beam is better; `mrt` keeps its own beam. The bound is the relaxation's.
-fn final_slot(field: &ChannelField<'_>, s: usize, q: Point2, incumbent: &CVec, keep_incumbent: bool, control: &Control) -> SlotOutcome {
+pub(crate) fn final_slot(field: &ChannelField<'_>, s: usize, q: Point2, incumbent: &Transmission, keep_incumbent: bool, control: &Control) -> SlotOutcome {
+    let unchanged = |bound_bps_hz: Option<f64>, points: usize| SlotOutcome { tx: incumbent.clone(), finished: bound_bps_hz.is_some(), bound_bps_hz, points };
+    let incumbent = &incumbent.beam;
     let wc = worst_case(field, s, q, incumbent);
     let seeds = seed_points(field, s, q, &wc);
     let seeded = seeds.len();
     if control.cancelled() || control.out_of_time() {
-        return SlotOutcome { w: incumbent.clone(), bound_bps_hz: None, points: seeded };
+        return unchanged(None, seeded);
     }
     match robust_beam(field, Goal::Secrecy, s, q, Some(&seeds), std::slice::from_ref(incumbent), FINAL_ROUNDS, &control.budget()) {
         Ok(mut rb) => {
@@ -123,20 +120,13 @@ fn final_slot(field: &ChannelField<'_>, s: usize, q: Point2, incumbent: &CVec, k
             // The slot's secrecy is `[·]⁺` of the value the relaxation bounds, so its bound is too:
             // a slot no beam can keep secret has bound 0, not the relaxation's negative log.
             let bound_bps_hz = rb.bound_bps_hz.is_finite().then_some(rb.bound_bps_hz.max(0.0));
-            SlotOutcome { w: if better { rb.w } else { incumbent.clone() }, bound_bps_hz, points: rb.points.len() }
+            if better {
+                SlotOutcome { tx: Transmission::beam(rb.w), finished: bound_bps_hz.is_some(), bound_bps_hz, points: rb.points.len() }
+            } else {
+                unchanged(bound_bps_hz, rb.points.len())
+            }
         }
-        Err(_) => SlotOutcome { w: incumbent.clone(), bound_bps_hz: None, points: seeded },
-    }
-}
-
-/// The status of a result whose final stage the deadline cut: slots without their fact-9 beam
-/// and bound are not the algorithm's converged answer, so it is `time_limit`, as a cut ascent's.
-fn after_final_stage(status: Status, outcomes: &[SlotOutcome], control: &Control) -> Status {
-    let cut = control.out_of_time() && outcomes.iter().any(|o| o.bound_bps_hz.is_none());
-    if cut && matches!(status, Status::Converged | Status::MaxIterations) {
-        Status::TimeLimit
-    } else {
-        status
+        Err(_) => unchanged(None, seeded),
     }
 }
 
@@ -168,116 +158,6 @@ fn exchange_again(field: &ChannelField<'_>, s: usize, q: Point2, warm: Option<&P
         *rb = again;
     }
     rb.bound_bps_hz = if bound_bps_hz.is_finite() { bound_bps_hz } else { f64::NAN };
-}
-
-/// The robust result of MODEL.md §9 (one device): the fact-9 stage per slot, the worst-case
-/// metrics, the nominal ones at the estimates (`plain` is the nominal system's field), and the
-/// bound of fact 11.
-#[allow(clippy::too_many_arguments)]
-pub fn finish(
-    field: &ChannelField<'_>,
-    plain: &ChannelField<'_>,
-    control: &Control,
-    status: Status,
-    history: Vec<IterationRecord>,
-    solution: Solution,
-    bound: Option<BoundInfo>,
-    options: ReportOptions,
-) -> SolveResult {
-    let sys = field.sys;
-    let traj = solution.trajectory_m.clone();
-    let solved = status != Status::Infeasible;
-    let keep = sys.algorithm == crate::model::Algorithm::Mrt;
-    let outcomes: Vec<SlotOutcome> = if solved {
-        super::parallel_map(traj.len(), control.threads, |s| final_slot(field, s, traj[s], &solution.transmit[s], keep, control))
-    } else {
-        solution.transmit.iter().map(|w| SlotOutcome { w: w.clone(), bound_bps_hz: None, points: 0 }).collect()
-    };
-    let status = after_final_stage(status, &outcomes, control);
-    let transmit: Vec<CVec> = outcomes.iter().map(|o| o.w.clone()).collect();
-    let worst: Vec<WorstCase> = traj.iter().enumerate().map(|(s, &q)| worst_case(field, s, q, &transmit[s])).collect();
-    let mut r = super::finish(plain, control, status, history, Solution { trajectory_m: traj, transmit }, bound, options);
-    let bounds = solved.then(|| BeamBounds::PerSlot(outcomes.iter().map(|o| o.bound_bps_hz).collect()));
-    make_robust(&mut r, sys, robust_metrics(&worst), bounds, &outcomes);
-    r
-}
-
-/// Turn the nominal result `r` (metrics at the estimates) into the robust one: `metrics` (the
-/// worst case) in front with the nominal ones under `metrics.nominal`, the gap to the bound
-/// recomputed, the slots' bounds and what the design holds against.
-fn make_robust(r: &mut SolveResult, sys: &crate::model::System, metrics: Metrics, bounds: Option<BeamBounds>, outcomes: &[SlotOutcome]) {
-    let nominal = std::mem::replace(&mut r.metrics, metrics);
-    r.metrics.nominal = Some(Box::new(nominal));
-    r.gap_bps_hz = r.upper_bound_bps_hz.map(|u| u - r.metrics.objective_bps_hz);
-    r.beam_bounds_bps_hz = bounds;
-    r.robust = Some(RobustInfo {
-        target_uncertainty_m: sys.listeners[0].radius_m,
-        eavesdroppers: sys.listeners.len() - 1,
-        exchange_points: outcomes.iter().map(|o| o.points).sum(),
-    });
-}
-
-/// The robust result of several devices (MODEL.md §8 with §9): the fact-9 stage per (slot,
-/// device), each sub-slot's beam against every disc exactly as one device's slot; then the
-/// schedule again on the final robust values (the LP's optimum is at least the ascent's
-/// schedule on them, which stays feasible), the worst-case metrics per device, and the nominal
-/// ones (`plain`: the nominal systems' fields) of the same design.
-#[allow(clippy::too_many_arguments)]
-pub fn finish_devices(
-    dev: &super::multi::Devices<'_, '_>,
-    plain: &super::multi::Devices<'_, '_>,
-    control: &Control,
-    status: Status,
-    history: Vec<IterationRecord>,
-    solution: super::multi::MultiSolution,
-    bound: Option<super::multi::MultiBound>,
-    options: ReportOptions,
-) -> SolveResult {
-    let sys = dev.sys();
-    let k_count = dev.count();
-    let traj = solution.trajectory_m.clone();
-    let slots = traj.len();
-    let solved = status != Status::Infeasible;
-    let keep = sys.algorithm == crate::model::Algorithm::Mrt;
-    let outcomes: Vec<SlotOutcome> = if solved {
-        super::parallel_map(slots * k_count, control.threads, |i| {
-            let (s, k) = (i / k_count, i % k_count);
-            final_slot(&dev.fields[k], s, traj[s], &solution.transmit[s][k], keep, control)
-        })
-    } else {
-        solution.transmit.iter().flatten().map(|w| SlotOutcome { w: w.clone(), bound_bps_hz: None, points: 0 }).collect()
-    };
-    let status = after_final_stage(status, &outcomes, control);
-    let transmit: Vec<Vec<CVec>> = (0..slots).map(|s| (0..k_count).map(|k| outcomes[s * k_count + k].w.clone()).collect()).collect();
-    let worst: Vec<Vec<WorstCase>> =
-        (0..k_count).map(|k| traj.iter().enumerate().map(|(s, &q)| worst_case(&dev.fields[k], s, q, &transmit[s][k])).collect()).collect();
-    let mut schedule = solution.schedule;
-    if solved {
-        let values: Vec<Vec<f64>> = worst.iter().map(|wk| wk.iter().map(WorstCase::secrecy_bps_hz).collect()).collect();
-        let again = dev.schedule(&values, control);
-        let kept = super::schedule::objective_value(sys.objective, &dev.weights, &super::schedule::device_rates(&values, &schedule.fractions));
-        if again.value >= kept {
-            schedule = again;
-        }
-    }
-    let fractions = schedule.fractions.clone();
-    let design = super::multi::MultiSolution { trajectory_m: traj, schedule, transmit };
-    let mut r = super::finish_devices(plain, control, status, history, design, bound, options);
-    let per_device: Vec<Metrics> = worst.iter().map(|wk| robust_metrics(wk)).collect();
-    let mut metrics = super::device_metrics(sys.objective, &dev.weights, &per_device, &fractions);
-    // A slot's worst point is its largest sub-slot's (each device's is in `per_device`).
-    metrics.per_slot.worst_eve = Some(
-        (0..slots)
-            .map(|s| {
-                let k = (0..k_count).max_by(|&a, &b| fractions[s][a].total_cmp(&fractions[s][b])).unwrap_or(0);
-                WorstEve { eve: worst[k][s].worst_eve.listener, position_m: worst[k][s].worst_eve.p }
-            })
-            .collect(),
-    );
-    let bounds = solved
-        .then(|| BeamBounds::PerSubSlot((0..slots).map(|s| (0..k_count).map(|k| outcomes[s * k_count + k].bound_bps_hz).collect()).collect()));
-    make_robust(&mut r, sys, metrics, bounds, &outcomes);
-    r
 }
 
 /// Worst-case metrics of MODEL.md §9 from each slot's worst case.
@@ -335,7 +215,7 @@ pub fn diagnose(field: &ChannelField<'_>, region: &super::region::FeasibleRegion
                     continue;
                 }
                 tried = true;
-                if arc::fitted_arc_beam(field, super::joint::BeamRule::Exact, s, q).is_some() {
+                if arc::fitted_arc_beam(field, super::slot::BeamRule::Exact, s, q).is_some() {
                     feasible = true;
                     break;
                 }
@@ -352,7 +232,7 @@ pub fn diagnose(field: &ChannelField<'_>, region: &super::region::FeasibleRegion
         // The scan uses the fitted shape alone (a relaxation per position would take minutes);
         // fact 10's test decides at the scan's best position.
         if !feasible && !control.out_of_time() {
-            feasible = best_q.is_some_and(|q| arc::arc_beam(field, super::joint::BeamRule::Exact, s, q).is_some());
+            feasible = best_q.is_some_and(|q| arc::arc_beam(field, super::slot::BeamRule::Exact, s, q).is_some());
         }
         if tried && !feasible {
             slots.push(s + 1);
