@@ -14,6 +14,7 @@ pub fn paper_preset() -> Scenario {
             rx_antennas: 8,
             antenna_spacing_wavelengths: 0.5,
             tx_power_dbm: 30.0,
+            sensing_stream: false,
         },
         time: Time { slots: 50, slot_duration_s: 0.6 },
         device: Some(Node { position_m: Some([10.0, 20.0]), track_m: None, noise_dbm: -80.0, rician_k_db: 15.0 }),

@@ -69,9 +69,16 @@ pub struct UavInput {
     /// Element spacing δ in wavelengths, (0, 10]. Preset 0.5.
     #[cfg_attr(feature = "service", schema(example = 0.5))]
     pub antenna_spacing_wavelengths: Option<f64>,
-    /// Maximum transmit power P in dBm, [-100, 100]. Preset 30.
+    /// Maximum transmit power P in dBm, [-100, 100]. Preset 30. With the sensing stream it is
+    /// the total, `||w||² + tr R ≤ P`.
     #[cfg_attr(feature = "service", schema(example = 30.0))]
     pub tx_power_dbm: Option<f64>,
+    /// Send a second, pseudo-random stream `z ~ CN(0, R)` for sensing (MODEL.md §10): known to
+    /// the UAV alone, it gives the echo without carrying information and jams every
+    /// eavesdropper. Preset `false` (one stream, MODEL.md §1–9). Not with `solver.algorithm:
+    /// "mrt"` or `solver.beamforming: "sca"`, the single-stream baselines.
+    #[cfg_attr(feature = "service", schema(example = false))]
+    pub sensing_stream: Option<bool>,
 }
 
 /// Time discretisation.
@@ -324,6 +331,10 @@ pub struct Uav {
     pub rx_antennas: usize,
     pub antenna_spacing_wavelengths: f64,
     pub tx_power_dbm: f64,
+    /// MODEL.md §10's dedicated sensing stream. Results stored before the field existed
+    /// read as `false`.
+    #[serde(default)]
+    pub sensing_stream: bool,
 }
 
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]

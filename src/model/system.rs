@@ -46,6 +46,8 @@ pub struct System {
     pub listeners: Vec<ListenerLink>,
     /// Some disc has a radius or an eavesdropper listens: the robust design of MODEL.md §9.
     pub robust: bool,
+    /// MODEL.md §10: a dedicated sensing stream beside the information beam.
+    pub sensing_stream: bool,
     pub objective: Objective,
     /// ρ: power gain at 1 m (linear).
     pub ref_gain: f64,
@@ -193,6 +195,7 @@ impl System {
             device_stream: first.stream,
             multi_device: sc.devices.is_some(),
             robust: sc.is_robust(),
+            sensing_stream: sc.uav.sensing_stream,
             listeners,
             objective: sc.objective,
             devices,

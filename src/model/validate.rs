@@ -272,6 +272,7 @@ pub fn expand(input: &ScenarioInput) -> Result<Scenario, Vec<FieldError>> {
             100.0,
             false,
         ),
+        sensing_stream: u.sensing_stream.unwrap_or(p.uav.sensing_stream),
     };
 
     let t = &input.time;
@@ -412,6 +413,22 @@ pub fn expand(input: &ScenarioInput) -> Result<Scenario, Vec<FieldError>> {
         ),
         upper_bound: v.upper_bound.unwrap_or(p.solver.upper_bound),
     };
+    // MODEL.md §10: `mrt` and the SCA beam step are the paper's single-stream baselines; the
+    // comparison a client wants is the same scenario without the stream.
+    if uav.sensing_stream {
+        if solver.algorithm == Algorithm::Mrt {
+            ck.push(
+                "solver.algorithm",
+                "must not be \"mrt\" with uav.sensing_stream true: it is a single-stream baseline (compare with the same scenario and sensing_stream false)".to_string(),
+            );
+        }
+        if solver.beamforming == Beamforming::Sca {
+            ck.push(
+                "solver.beamforming",
+                "must not be \"sca\" with uav.sensing_stream true: the paper's SCA step has one stream (use \"exact\")".to_string(),
+            );
+        }
+    }
 
     if ck.errors.is_empty() {
         Ok(Scenario { uav, time, device, devices, objective, target, eavesdroppers, channel, sensing, solver })

@@ -5,7 +5,7 @@
 
 use crate::model::Point2;
 
-use super::bound::{default_spacing, global_max_threads, mission_set};
+use super::bound::{bounded_global_max, default_spacing, global_max_threads, mission_set};
 use super::joint::Reduced;
 use super::region::FeasibleRegion;
 use super::slot::SlotProblem;
@@ -59,20 +59,26 @@ pub fn best_hover_point_threads(problem: &dyn SlotProblem, seeds: &[Point2], thr
     };
     let mid = score_slots[score_slots.len() / 2];
     let set = mission_set(field, mid);
-    let f = |q: Point2| -> Option<f64> {
+    let average = |value: &dyn Fn(usize, Point2) -> Option<f64>, q: Point2| -> Option<f64> {
         let mut sum = 0.0;
         for &s in &score_slots {
-            sum += problem.value(s, q)?;
+            sum += value(s, q)?;
         }
         Some(sum / score_slots.len() as f64)
     };
+    let f = |q: Point2| average(&|s, q| problem.value(s, q), q);
     // The envelope only bounds a single slot; for an average of moving slots it is not valid.
     let radius = |lb: f64| if score_slots.len() == 1 || sys.static_nodes { problem.envelope_radius(mid, lb) } else { f64::INFINITY };
     let mut seed_pts: Vec<Point2> = seeds.to_vec();
     seed_pts.push(sys.device_m[mid]);
     let budget = 200_000 / score_slots.len().max(1);
-    global_max_threads(&f, &set, &seed_pts, sys.device_m[mid], &radius, default_spacing(field), budget, threads)
-        .map(|r| r.point)
+    let found = if problem.cheap_bound() {
+        let upper = |q: Point2| average(&|s, q| problem.value_bound(s, q), q);
+        bounded_global_max(&f, &upper, &set, &seed_pts, sys.device_m[mid], &radius, default_spacing(field), budget, threads)
+    } else {
+        global_max_threads(&f, &set, &seed_pts, sys.device_m[mid], &radius, default_spacing(field), budget, threads)
+    };
+    found.map(|r| r.point)
 }
 
 /// Fly at full speed from the start toward `p`, stay, and leave just in time to reach the end.

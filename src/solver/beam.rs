@@ -109,9 +109,30 @@ fn unconstrained_tau(g: &ArcGeometry, k: &BeamCoefficients) -> f64 {
 
 /// Solve the per-slot problem on the arc.
 pub fn arc_optimum(g: &ArcGeometry, k: &BeamCoefficients) -> ArcOptimum {
+    match arc_point(g, k) {
+        Some(pt) => ArcOptimum::Feasible { tau: pt.tau, value_bps_hz: secrecy_value(k.a, k.b, pt.device_gain, pt.eve_gain) },
+        None => ArcOptimum::Infeasible { max_eve_gain: k.power_w * g.eve_gain_max },
+    }
+}
+
+/// The optimal point of the arc and its gains, without the logarithms of its value (callers
+/// that compare many arcs compare `(1 + a·A)/(1 + b·B)` instead).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct ArcPoint {
+    pub tau: f64,
+    /// `|h_dᴴw|²`, `|h_eᴴw|²` at `τ`.
+    pub device_gain: f64,
+    pub eve_gain: f64,
+    /// `1 + a·A` and `1 + b·B`: the value is `log2(numerator/denominator)`.
+    pub numerator: f64,
+    pub denominator: f64,
+}
+
+/// [`arc_optimum`]'s point; `None` where sensing cannot be met.
+pub fn arc_point(g: &ArcGeometry, k: &BeamCoefficients) -> Option<ArcPoint> {
     let p = k.power_w;
     if g.eve_gain_max <= 0.0 || k.c > p * g.eve_gain_max {
-        return ArcOptimum::Infeasible { max_eve_gain: p * g.eve_gain_max };
+        return None;
     }
     let tau_lo = (k.c / g.eve_gain_max).min(p);
     // Candidates are compared by `(1 + a·A)/(1 + b·B)` (log2 of it is the value) as a cross
@@ -132,8 +153,8 @@ pub fn arc_optimum(g: &ArcGeometry, k: &BeamCoefficients) -> ArcOptimum {
     if tau_star >= tau_lo && tau_star <= p {
         consider(tau_star);
     }
-    let (_, _, dg, eg) = best.1;
-    ArcOptimum::Feasible { tau: best.0, value_bps_hz: secrecy_value(k.a, k.b, dg, eg) }
+    let (numerator, denominator, device_gain, eve_gain) = best.1;
+    Some(ArcPoint { tau: best.0, device_gain, eve_gain, numerator, denominator })
 }
 
 /// Sensing-constrained maximum-ratio point (the `mrt` baseline): maximise `|h_dᴴw|²` alone.

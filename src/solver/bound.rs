@@ -110,41 +110,16 @@ pub fn global_max_threads(
     max_points: usize,
     threads: usize,
 ) -> Option<SearchResult> {
-    let mut best: Option<(Point2, f64)> = None;
-    // Seeds are pulled into `set` first: a trajectory point that rounding put a hair outside a
-    // disc still counts, and a hint such as the device position becomes its nearest set point.
-    for p in seeds.iter().filter_map(|&p| set.pull_in(p)) {
-        if let Some(v) = f(p) {
-            if best.is_none_or(|(_, b)| v > b) {
-                best = Some((p, v));
-            }
-        }
-    }
-    let mut cut = set.clone();
-    if let Some((_, lb)) = best {
-        let r = radius_for(lb);
-        if r.is_finite() {
-            cut.discs.push((centre, r));
-        }
-    }
-    let (lo, hi) = match cut.bounding_box() {
-        Some(b) => b,
-        None => return best.map(|(point, value)| SearchResult { point, value, spacing_m, grid_points: 0 }),
+    let best = seeded_best(f, set, seeds);
+    let Some((grid, hi)) = grid_for(set, best, centre, radius_for, spacing_m, max_points) else {
+        return best.map(|(point, value)| SearchResult { point, value, spacing_m, grid_points: 0 });
     };
-    let area = ((hi[0] - lo[0]) * (hi[1] - lo[1])).max(0.0);
-    let mut h = spacing_m;
-    if area / (h * h) > max_points as f64 {
-        h = (area / max_points as f64).sqrt();
-    }
-    let nx = ((hi[0] - lo[0]) / h).ceil() as usize + 1;
-    let ny = ((hi[1] - lo[1]) / h).ceil() as usize + 1;
-    let rows = super::parallel_map(nx, threads, |i| {
-        let x = (lo[0] + i as f64 * h).min(hi[0]);
+    let rows = super::parallel_map(grid.nx, threads, |i| {
         let mut cells = Vec::new();
         let mut count = 0usize;
-        for j in 0..ny {
-            let q = [x, (lo[1] + j as f64 * h).min(hi[1])];
-            if !cut.contains(q) {
+        for j in 0..grid.ny {
+            let q = grid.point(i, j, hi);
+            if !grid.cut.contains(q) {
                 continue;
             }
             count += 1;
@@ -155,7 +130,132 @@ pub fn global_max_threads(
         (count, cells)
     });
     let count: usize = rows.iter().map(|r| r.0).sum();
-    let mut cells: Vec<(f64, Point2)> = rows.into_iter().flat_map(|r| r.1).collect();
+    let cells: Vec<(f64, Point2)> = rows.into_iter().flat_map(|r| r.1).collect();
+    refine(f, set, cells, best, grid.h, count, threads)
+}
+
+/// The grid of [`global_max_threads`] (its cut set, spacing and size) from the seeds' best
+/// point: `None` when the cut set is empty.
+struct Grid {
+    cut: DiscSet,
+    lo: [f64; 2],
+    h: f64,
+    nx: usize,
+    ny: usize,
+}
+
+impl Grid {
+    fn point(&self, i: usize, j: usize, hi: [f64; 2]) -> Point2 {
+        [(self.lo[0] + i as f64 * self.h).min(hi[0]), (self.lo[1] + j as f64 * self.h).min(hi[1])]
+    }
+}
+
+/// [`global_max_threads`] for an `f` that is costly beside a cheap upper bound `upper ≥ f`
+/// (where `f` is defined): the grid evaluates `upper` at every cell and `f` only at the cells,
+/// best `upper` first, whose `upper` is above the best `f` found so far (no other cell can hold
+/// a better grid value); the local refinements climb `f`. The cells are taken in chunks, each
+/// on `threads` threads, so the result does not depend on the thread count.
+#[allow(clippy::too_many_arguments)]
+pub fn bounded_global_max(
+    f: &(dyn Fn(Point2) -> Option<f64> + Sync),
+    upper: &(dyn Fn(Point2) -> Option<f64> + Sync),
+    set: &DiscSet,
+    seeds: &[Point2],
+    centre: Point2,
+    radius_for: &dyn Fn(f64) -> f64,
+    spacing_m: f64,
+    max_points: usize,
+    threads: usize,
+) -> Option<SearchResult> {
+    let best = seeded_best(f, set, seeds);
+    let Some((grid, hi)) = grid_for(set, best, centre, radius_for, spacing_m, max_points) else {
+        return best.map(|(point, value)| SearchResult { point, value, spacing_m, grid_points: 0 });
+    };
+    let rows = super::parallel_map(grid.nx, threads, |i| {
+        let mut out = Vec::new();
+        let mut count = 0usize;
+        for j in 0..grid.ny {
+            let q = grid.point(i, j, hi);
+            if !grid.cut.contains(q) {
+                continue;
+            }
+            count += 1;
+            if let Some(u) = upper(q) {
+                out.push((u, q));
+            }
+        }
+        (count, out)
+    });
+    let count: usize = rows.iter().map(|r| r.0).sum();
+    let mut bounded: Vec<(f64, Point2)> = rows.into_iter().flat_map(|r| r.1).collect();
+    bounded.sort_by(|a, b| b.0.total_cmp(&a.0).then(a.1[0].total_cmp(&b.1[0])).then(a.1[1].total_cmp(&b.1[1])));
+    let mut cells: Vec<(f64, Point2)> = Vec::new();
+    let mut lb = best.map_or(f64::NEG_INFINITY, |b| b.1);
+    let chunk = 64 * threads.max(1);
+    for part in bounded.chunks(chunk) {
+        // Every cell left has `upper` at most this one's: none of them can beat `lb`, nor be
+        // among the best cells the refinements start from once enough of those are found.
+        if part[0].0 <= lb && cells.len() >= REFINE_STARTS {
+            break;
+        }
+        let values = super::parallel_map(part.len(), threads, |i| f(part[i].1));
+        for (v, &(_, q)) in values.into_iter().zip(part) {
+            if let Some(v) = v {
+                lb = lb.max(v);
+                cells.push((v, q));
+            }
+        }
+    }
+    refine(f, set, cells, best, grid.h, count, threads)
+}
+
+/// The best of the seeds. They are pulled into `set` first: a trajectory point that rounding put
+/// a hair outside a disc still counts, and a hint such as the device position becomes its
+/// nearest set point.
+fn seeded_best(f: &(dyn Fn(Point2) -> Option<f64> + Sync), set: &DiscSet, seeds: &[Point2]) -> Option<(Point2, f64)> {
+    let mut best: Option<(Point2, f64)> = None;
+    for p in seeds.iter().filter_map(|&p| set.pull_in(p)) {
+        if let Some(v) = f(p) {
+            if best.is_none_or(|(_, b)| v > b) {
+                best = Some((p, v));
+            }
+        }
+    }
+    best
+}
+
+/// The grid over `set` cut by the envelope of the seeds' best value (see
+/// [`global_max_threads`]), and its upper corner.
+fn grid_for(set: &DiscSet, best: Option<(Point2, f64)>, centre: Point2, radius_for: &dyn Fn(f64) -> f64, spacing_m: f64, max_points: usize) -> Option<(Grid, [f64; 2])> {
+    let mut cut = set.clone();
+    if let Some((_, lb)) = best {
+        let r = radius_for(lb);
+        if r.is_finite() {
+            cut.discs.push((centre, r));
+        }
+    }
+    let (lo, hi) = cut.bounding_box()?;
+    let area = ((hi[0] - lo[0]) * (hi[1] - lo[1])).max(0.0);
+    let mut h = spacing_m;
+    if area / (h * h) > max_points as f64 {
+        h = (area / max_points as f64).sqrt();
+    }
+    let nx = ((hi[0] - lo[0]) / h).ceil() as usize + 1;
+    let ny = ((hi[1] - lo[1]) / h).ceil() as usize + 1;
+    Some((Grid { cut, lo, h, nx, ny }, hi))
+}
+
+/// The refinement of a grid search: compass searches from the best distinct cells (and the
+/// seeds' best point), in two phases (see below).
+fn refine(
+    f: &(dyn Fn(Point2) -> Option<f64> + Sync),
+    set: &DiscSet,
+    mut cells: Vec<(f64, Point2)>,
+    mut best: Option<(Point2, f64)>,
+    h: f64,
+    count: usize,
+    threads: usize,
+) -> Option<SearchResult> {
     // Only the best few distinct cells are refined: order a prefix, not the whole grid (a
     // stable sort of that prefix keeps grid order among equal values, as a full sort would).
     let by_value = |a: &(f64, Point2), b: &(f64, Point2)| b.0.total_cmp(&a.0);
@@ -305,6 +405,15 @@ pub fn envelope_radius(field: &ChannelField<'_>, s: usize, lb: f64) -> f64 {
     } else {
         (k * sys.altitude_m.powf(expo)).ln_1p() / std::f64::consts::LN_2
     };
+    envelope_radius_above(field, s, lb, eve_floor)
+}
+
+/// Beyond this horizontal distance from the device no transmission keeps more than `lb`
+/// secret when the Eve's rate is at least `eve_floor`: the device's rate at full power and
+/// its largest gain, `log2(1 + ρ d^−κ P G_d/σ_d²)`, falls below `lb + eve_floor`. With
+/// `eve_floor = 0` it bounds the secrecy capacity (fact 12), so every design.
+pub fn envelope_radius_above(field: &ChannelField<'_>, s: usize, lb: f64, eve_floor: f64) -> f64 {
+    let sys = field.sys;
     let need = lb + eve_floor;
     if need <= 0.0 {
         return f64::INFINITY;

@@ -27,9 +27,19 @@ pub struct PerSlot {
     /// Echo SNR `γ_s`, dB.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub echo_snr_db: Option<Vec<f64>>,
-    /// `||w||²`, dBm.
+    /// The transmit power `||w||² + tr R`, dBm (`tr R = 0` without the sensing stream).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub tx_power_dbm: Option<Vec<f64>>,
+    /// With the sensing stream (MODEL.md §10): its power `tr R`, dBm; `null` where it is 0.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub sensing_stream_power_dbm: Option<Vec<Option<f64>>>,
+    /// MODEL.md fact 12: the secrecy capacity `[log2 λ_max(I + aP h_dh_dᴴ, I + bP h_eh_eᴴ)]⁺` at the
+    /// reported position, bps/Hz: no transmission (one stream or two, any beams) keeps more
+    /// secret. With eavesdroppers the smallest over the Eves at their estimates (it bounds the
+    /// robust value too). Every one-device result has it; with several devices it is in
+    /// `per_device[k].per_slot`, for device `k`.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub secrecy_capacity_bps_hz: Option<Vec<f64>>,
     /// Robust designs (MODEL.md §9): per slot the listener and the point of its disc that set
     /// `eve_rate_bps_hz`.
     #[serde(default, skip_serializing_if = "Option::is_none")]
@@ -112,6 +122,23 @@ impl SlotMetrics {
     }
 }
 
+/// `γ_d = a|h_dᴴw|²/(1 + a·h_dᴴRh_d)`, `γ_e = b|h_eᴴw|²/(1 + b·h_eᴴRh_e)`,
+/// `γ_s = |β|²|uᴴh_r|²·h_eᴴ(wwᴴ + R)h_e/(σ_r²||u||²)` (MODEL.md §2, §10; `R = 0` with one stream).
+pub fn slot_with_stream(sys: &System, ch: &SlotChannel, tx: &Transmission, u: &CVec) -> SlotMetrics {
+    if tx.stream.is_empty() {
+        return slot(sys, ch, &tx.beam, u);
+    }
+    let (eve_gain, eve_jam) = (ch.h_e.dotc(&tx.beam).norm_sqr(), tx.stream_gain(&ch.h_e));
+    let u2 = u.norm_squared();
+    let echo = if u2 > 0.0 { ch.beta2 * u.dotc(&ch.h_r).norm_sqr() * (eve_gain + eve_jam) / (sys.noise_echo_w * u2) } else { 0.0 };
+    SlotMetrics {
+        device_snr: ch.a * ch.h_d.dotc(&tx.beam).norm_sqr() / (1.0 + ch.a * tx.stream_gain(&ch.h_d)),
+        eve_snr: ch.b * eve_gain / (1.0 + ch.b * eve_jam),
+        echo_snr: echo,
+        power_w: tx.power_w(),
+    }
+}
+
 /// `γ_d = a|h_dᴴw|²`, `γ_e = b|h_eᴴw|²`, `γ_s = |β|²|uᴴh_r|²|h_eᴴw|²/(σ_r²||u||²)`.
 pub fn slot(sys: &System, ch: &SlotChannel, w: &CVec, u: &CVec) -> SlotMetrics {
     let eve_gain = ch.h_e.dotc(w).norm_sqr();
@@ -132,13 +159,15 @@ pub fn slot(sys: &System, ch: &SlotChannel, w: &CVec, u: &CVec) -> SlotMetrics {
 /// Metrics over all slots.
 pub fn evaluate(sys: &System, channels: &[SlotChannel], transmit: &[Transmission], receive: &[CVec]) -> Metrics {
     let per: Vec<SlotMetrics> =
-        channels.iter().zip(transmit).zip(receive).map(|((ch, tx), u)| slot(sys, ch, &tx.beam, u)).collect();
+        channels.iter().zip(transmit).zip(receive).map(|((ch, tx), u)| slot_with_stream(sys, ch, tx, u)).collect();
     let col = |f: &dyn Fn(&SlotMetrics) -> f64| per.iter().map(f).collect::<Vec<f64>>();
     from_per_slot(PerSlot {
         device_rate_bps_hz: Some(col(&|m| m.device_rate())),
         eve_rate_bps_hz: Some(col(&|m| m.eve_rate())),
         echo_snr_db: Some(col(&|m| lin_to_db(m.echo_snr))),
         tx_power_dbm: Some(col(&|m| w_to_dbm(m.power_w))),
+        sensing_stream_power_dbm: None,
+        secrecy_capacity_bps_hz: None,
         secrecy_rate_bps_hz: col(&|m| m.secrecy_rate()),
         sensing_rate_bps_hz: col(&|m| m.sensing_rate()),
         worst_eve: None,

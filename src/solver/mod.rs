@@ -25,6 +25,7 @@ pub mod region;
 pub mod robust;
 pub mod sca;
 pub mod slot;
+pub mod stream;
 pub mod schedule;
 pub mod trajectory;
 pub mod iterate;

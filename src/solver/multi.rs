@@ -30,7 +30,7 @@ use crate::channel::ChannelField;
 use crate::model::{Objective, Point2, System};
 
 use super::baselines::hover_path;
-use super::bound::{default_spacing, global_max_threads, hover_bound_with_extra_seeds, mission_set, DiscSet};
+use super::bound::{bounded_global_max, default_spacing, global_max_threads, hover_bound_with_extra_seeds, mission_set, DiscSet};
 use super::joint::{central_difference, difference_step_m};
 use super::slot::{SlotProblem, Transmission};
 use super::region::FeasibleRegion;
@@ -577,12 +577,18 @@ fn hover_set(dev: &Devices<'_>) -> (DiscSet, usize) {
 /// slots: `max_min` has the closed form `1 / Σ_k (w_k / F_k)` (device `k` gets the share
 /// `∝ w_k/F_k` of each slot), `weighted_sum` is `max_k w_k F_k`.
 fn hover_value(dev: &Devices<'_>, slots: &[usize], q: Point2) -> Option<f64> {
+    hover_value_of(dev, &|k, s, q| dev.value(k, s, q), slots, q)
+}
+
+/// [`hover_value`] with the devices' values given by `value(k, s, q)`: it rises with each, so
+/// upper bounds of the values give an upper bound of it.
+fn hover_value_of(dev: &Devices<'_>, value: &dyn Fn(usize, usize, Point2) -> Option<f64>, slots: &[usize], q: Point2) -> Option<f64> {
     let mut inv_sum = 0.0;
     let mut best: f64 = 0.0;
     for k in 0..dev.count() {
         let mut f = 0.0;
         for &s in slots {
-            f += dev.value(k, s, q)?;
+            f += value(k, s, q)?;
         }
         f /= slots.len() as f64;
         match dev.objective {
@@ -613,8 +619,14 @@ pub fn best_hover_point(dev: &Devices<'_>, seeds: &[Point2], threads: usize) -> 
     seed_pts.extend(sys.devices.iter().map(|d| d.position_m[mid]));
     let f = |q: Point2| hover_value(dev, &slots, q);
     let budget = SEARCH_BUDGET / (dev.count() * slots.len()).max(1);
-    global_max_threads(&f, &set, &seed_pts, sys.devices[0].position_m[mid], &|_| f64::INFINITY, default_spacing(dev.field(0)), budget, threads)
-        .map(|r| r.point)
+    let centre = sys.devices[0].position_m[mid];
+    let found = if dev.problems[0].cheap_bound() {
+        let upper = |q: Point2| hover_value_of(dev, &|k, s, q| dev.problems[k].value_bound(s, q).map(|v| v.max(0.0)), &slots, q);
+        bounded_global_max(&f, &upper, &set, &seed_pts, centre, &|_| f64::INFINITY, default_spacing(dev.field(0)), budget, threads)
+    } else {
+        global_max_threads(&f, &set, &seed_pts, centre, &|_| f64::INFINITY, default_spacing(dev.field(0)), budget, threads)
+    };
+    found.map(|r| r.point)
 }
 
 /// Each device's best point within the hover set (its value averaged over the score slots).
@@ -625,16 +637,22 @@ fn device_points(dev: &Devices<'_>, threads: usize) -> Vec<(Point2, f64)> {
     let budget = (SEARCH_BUDGET / (dev.count() * slots.len()).max(1)).max(2_000);
     (0..dev.count())
         .filter_map(|k| {
-            let f = |q: Point2| -> Option<f64> {
+            let average = |value: &dyn Fn(usize, Point2) -> Option<f64>, q: Point2| -> Option<f64> {
                 let mut sum = 0.0;
                 for &s in &slots {
-                    sum += dev.value(k, s, q)?;
+                    sum += value(s, q)?;
                 }
                 Some(sum / slots.len() as f64)
             };
+            let f = |q: Point2| average(&|s, q| dev.value(k, s, q), q);
             let centre = sys.devices[k].position_m[mid];
-            global_max_threads(&f, &set, &[centre], centre, &|_| f64::INFINITY, default_spacing(dev.field(k)), budget, threads)
-                .map(|r| (r.point, r.value))
+            let found = if dev.problems[k].cheap_bound() {
+                let upper = |q: Point2| average(&|s, q| dev.problems[k].value_bound(s, q).map(|v| v.max(0.0)), q);
+                bounded_global_max(&f, &upper, &set, &[centre], centre, &|_| f64::INFINITY, default_spacing(dev.field(k)), budget, threads)
+            } else {
+                global_max_threads(&f, &set, &[centre], centre, &|_| f64::INFINITY, default_spacing(dev.field(k)), budget, threads)
+            };
+            found.map(|r| (r.point, r.value))
         })
         .collect()
 }

@@ -9,7 +9,9 @@ use super::metrics::{self, Metrics};
 use super::robust::{self, WorstCase};
 use super::slot::{SlotOutcome, SlotProblem, Transmission};
 use super::{multi, receive, schedule};
-use super::{BeamBounds, BoundInfo, Control, IterationRecord, ReportOptions, RobustInfo, SlotChannels, Solution, SolveResult, Status, TransmitBeamformers};
+use super::{BeamBounds, BoundInfo, Control, IterationRecord, ReportOptions, RobustInfo, SensingStreams, SlotChannels, Solution, SolveResult, Status, TransmitBeamformers};
+use crate::model::units::w_to_dbm;
+use crate::model::Point2;
 use super::result::to_pairs;
 
 /// The result of a solution on one device's per-slot `problem`: its final stage per slot (a
@@ -42,7 +44,9 @@ pub(crate) fn finish(
         r.beam_bounds_bps_hz = Some(BeamBounds::PerSlot(outcomes.iter().map(|o| o.bound_bps_hz).collect()));
     }
     if let Some(worst) = worst {
-        make_robust(&mut r, sys, robust::robust_metrics(&worst), &outcomes);
+        let mut metrics = robust::robust_metrics(&worst);
+        annotate(&mut metrics.per_slot, problem.field(), &r.trajectory_m, &outcomes.iter().map(|o| o.tx.clone()).collect::<Vec<_>>());
+        make_robust(&mut r, sys, metrics, &outcomes);
     }
     r
 }
@@ -100,7 +104,16 @@ pub(crate) fn finish_devices(
             Some(BeamBounds::PerSubSlot((0..slots).map(|s| (0..k_count).map(|k| outcomes[s * k_count + k].bound_bps_hz).collect()).collect()));
     }
     if let Some(worst) = worst {
-        let per_device: Vec<Metrics> = worst.iter().map(|wk| robust::robust_metrics(wk)).collect();
+        let per_device: Vec<Metrics> = worst
+            .iter()
+            .enumerate()
+            .map(|(k, wk)| {
+                let mut m = robust::robust_metrics(wk);
+                let txs: Vec<Transmission> = (0..slots).map(|s| outcomes[s * k_count + k].tx.clone()).collect();
+                annotate(&mut m.per_slot, dev.field(k), &r.trajectory_m, &txs);
+                m
+            })
+            .collect();
         let mut metrics = device_metrics(sys.objective, &dev.weights, &per_device, &fractions);
         // A slot's worst point is its largest sub-slot's (each device's is in `per_device`).
         metrics.per_slot.worst_eve = Some(
@@ -114,6 +127,21 @@ pub(crate) fn finish_devices(
         make_robust(&mut r, sys, metrics, &outcomes);
     }
     r
+}
+
+/// The columns every result adds to its per-slot metrics: the secrecy capacity at each
+/// position (fact 12, the smallest over `field`'s Eves) and, with the stream, its power.
+fn annotate(per_slot: &mut metrics::PerSlot, field: &ChannelField<'_>, traj: &[Point2], transmit: &[Transmission]) {
+    per_slot.secrecy_capacity_bps_hz = Some(traj.iter().enumerate().map(|(s, &q)| super::slot::stream_capacity_at(field, s, q)).collect());
+    if field.sys.sensing_stream {
+        per_slot.sensing_stream_power_dbm =
+            Some(transmit.iter().map(|t| t.stream_power_w()).map(|p| (p > 0.0).then(|| w_to_dbm(p))).collect());
+    }
+}
+
+/// Stream vectors as `[re, im]` lists.
+fn stream_pairs(tx: &Transmission) -> Vec<Vec<[f64; 2]>> {
+    tx.stream.iter().map(to_pairs).collect()
 }
 
 /// A slot the final stage leaves as it is.
@@ -161,7 +189,8 @@ pub(crate) fn nominal_result(
     let channels: Vec<_> =
         solution.trajectory_m.iter().enumerate().map(|(s, &q)| field.at(s, q)).collect();
     let receive: Vec<CVec> = channels.iter().map(|ch| receive::mrc(&ch.h_r)).collect();
-    let metrics = metrics::evaluate(sys, &channels, &solution.transmit, &receive);
+    let mut metrics = metrics::evaluate(sys, &channels, &solution.transmit, &receive);
+    annotate(&mut metrics.per_slot, field, &solution.trajectory_m, &solution.transmit);
     let upper = bound.as_ref().map(|b| metrics::average_secrecy(&b.per_slot_bps_hz));
     SolveResult {
         status,
@@ -171,6 +200,7 @@ pub(crate) fn nominal_result(
         objective: None,
         schedule: None,
         transmit_beamformers: TransmitBeamformers::PerSlot(solution.transmit.iter().map(|t| to_pairs(&t.beam)).collect()),
+        sensing_streams: sys.sensing_stream.then(|| SensingStreams::PerSlot(solution.transmit.iter().map(stream_pairs).collect())),
         receive_beamformers: receive.iter().map(to_pairs).collect(),
         gap_bps_hz: upper.map(|u| u - metrics.avg_secrecy_rate_bps_hz),
         upper_bound_bps_hz: upper,
@@ -214,7 +244,9 @@ pub(crate) fn nominal_devices_result(
     let per_device_metrics: Vec<metrics::Metrics> = (0..k_count)
         .map(|k| {
             let beams: Vec<Transmission> = solution.transmit.iter().map(|w| w[k].clone()).collect();
-            metrics::evaluate(dev.field(k).sys, &channels[k], &beams, &receive)
+            let mut m = metrics::evaluate(dev.field(k).sys, &channels[k], &beams, &receive);
+            annotate(&mut m.per_slot, dev.field(k), traj, &beams);
+            m
         })
         .collect();
     let slots = traj.len();
@@ -231,6 +263,7 @@ pub(crate) fn nominal_devices_result(
         transmit_beamformers: TransmitBeamformers::PerSubSlot(
             solution.transmit.iter().map(|ws| ws.iter().map(|t| to_pairs(&t.beam)).collect()).collect(),
         ),
+        sensing_streams: sys.sensing_stream.then(|| SensingStreams::PerSubSlot(solution.transmit.iter().map(|ws| ws.iter().map(stream_pairs).collect()).collect())),
         receive_beamformers: receive.iter().map(to_pairs).collect(),
         gap_bps_hz: upper.map(|u| u - objective),
         upper_bound_bps_hz: upper,
@@ -295,6 +328,8 @@ pub(crate) fn device_metrics(objective: Objective, weights: &[f64], per_device: 
             eve_rate_bps_hz: None,
             echo_snr_db: None,
             tx_power_dbm: None,
+            sensing_stream_power_dbm: None,
+            secrecy_capacity_bps_hz: None,
             worst_eve: None,
         },
         per_device: Some(devices),

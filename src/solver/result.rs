@@ -126,6 +126,19 @@ pub enum BeamBounds {
     PerSubSlot(Vec<Vec<Option<f64>>>),
 }
 
+/// The sensing streams of a result (MODEL.md §10): per slot a list of `Nt`-vectors `[re, im]`
+/// (√W) whose outer products sum to `R` (`[]` for `R = 0`); with several devices S arrays of K
+/// such lists.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[cfg_attr(feature = "service", derive(utoipa::ToSchema))]
+#[serde(untagged)]
+pub enum SensingStreams {
+    #[cfg_attr(feature = "service", schema(value_type = Vec<Vec<Vec<crate::model::units::schema::Complex>>>))]
+    PerSlot(Vec<Vec<Vec<[f64; 2]>>>),
+    #[cfg_attr(feature = "service", schema(value_type = Vec<Vec<Vec<Vec<crate::model::units::schema::Complex>>>>))]
+    PerSubSlot(Vec<Vec<Vec<Vec<[f64; 2]>>>>),
+}
+
 /// What a robust design holds against (MODEL.md §9).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[cfg_attr(feature = "service", derive(utoipa::ToSchema))]
@@ -163,6 +176,11 @@ pub struct SolveResult {
     #[serde(flatten)]
     #[cfg_attr(feature = "service", schema(ignore))]
     pub transmit_beamformers: TransmitBeamformers,
+    /// With the sensing stream (MODEL.md §10): each slot's stream, a list of `Nt`-vectors
+    /// `[re, im]` (√W) whose outer products sum to its covariance `R` (`[]` where `R = 0`;
+    /// usually one vector); with several devices S arrays of K such lists, one per sub-slot.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub sensing_streams: Option<SensingStreams>,
     /// S arrays of Nr complex weights `[re, im]`, unit norm (MRC).
     #[cfg_attr(feature = "service", schema(value_type = Vec<Vec<crate::model::units::schema::Complex>>))]
     pub receive_beamformers: Vec<Vec<[f64; 2]>>,
@@ -179,9 +197,11 @@ pub struct SolveResult {
     pub convergence: Vec<IterationRecord>,
     #[serde(skip_serializing_if = "Option::is_none")]
     pub infeasibility: Option<Infeasibility>,
-    /// Robust designs (MODEL.md §9): per slot the fact-9 bound (semidefinite relaxation) on
-    /// that slot's robust secrecy at the reported position, bps/Hz; with several devices S
-    /// arrays of K. `null` where the relaxation could not be certified.
+    /// Per slot an upper bound on that slot's secrecy at the reported position, bps/Hz; with
+    /// several devices S arrays of K. Robust designs (MODEL.md §9): fact 9's semidefinite
+    /// relaxation. With the sensing stream (§10): the smallest of the secrecy capacity (fact 12),
+    /// fact 13's relaxation and, where they leave a gap, fact 14's grid bound (and under §9 its
+    /// exchange). `null` where it could not be certified.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub beam_bounds_bps_hz: Option<BeamBounds>,
     /// Robust designs: what the design was made robust against.

@@ -60,6 +60,8 @@ fn as_devices(mut r: SolveResult, sys: &System) -> SolveResult {
         eve_rate_bps_hz: None,
         echo_snr_db: None,
         tx_power_dbm: None,
+        sensing_stream_power_dbm: None,
+        secrecy_capacity_bps_hz: None,
         worst_eve: None,
     };
     m.min_device_secrecy_rate_bps_hz = Some(m.avg_secrecy_rate_bps_hz);
@@ -182,7 +184,7 @@ pub fn solve_system(
     let exact = slot::choose(field, plain, BeamRule::Exact);
     let own = (rule_of(sys.algorithm) != BeamRule::Exact).then(|| slot::choose(field, plain, rule_of(sys.algorithm)));
     let problem: &dyn SlotProblem = own.as_deref().unwrap_or(exact.as_ref());
-    let single = slot::choose(field, plain, BeamRule::Exact);
+    let single = slot::single_stream(field, plain, BeamRule::Exact);
     let (region, line) = match feasible_start(single.as_ref(), control) {
         Ok(x) => x,
         Err(NoStart::Infeasible(inf)) => return unsolved_result(field, control, Status::Infeasible, Some(inf), options),
@@ -242,7 +244,8 @@ fn solve_devices(sys: &System, control: &Control, observer: &mut dyn Observer, o
         r.infeasibility = inf;
         r
     };
-    let (region, line) = match feasible_start(exact[0].as_ref(), control) {
+    let single = slot::single_stream(&fields[0], &plain_fields[0], BeamRule::Exact);
+    let (region, line) = match feasible_start(single.as_ref(), control) {
         Ok(x) => x,
         Err(NoStart::Infeasible(inf)) => return unsolved(Status::Infeasible, Some(inf), region::straight_line(sys)),
         Err(NoStart::OutOfTime) => return unsolved(Status::TimeLimit, None, region::straight_line(sys)),
@@ -256,7 +259,7 @@ fn solve_devices(sys: &System, control: &Control, observer: &mut dyn Observer, o
         Algorithm::Ao => ao_multi::run(&dev, &region, line.clone(), control, observer),
         Algorithm::Straight => {
             let straight = region::straight_line(sys);
-            if exact[0].transmissions(&straight).is_none() {
+            if single.transmissions(&straight).is_none() {
                 return unsolved(Status::Infeasible, Some(region.diagnose_fixed(&fields[0], &straight)), straight);
             }
             multi::fixed(&dev, straight, control, observer)

@@ -43,6 +43,9 @@ use super::slot::Transmission;
 /// Relative tightening of the mobility constraints inside the program, so that the
 /// interior-point solution meets `||q_{s+1} − q_s|| ≤ D` after rounding.
 const MARGIN: f64 = 1e-7;
+/// Stream interference at the device below this fraction of its total gain is rounding (fact
+/// 13's stream is orthogonal to `h_d`): no interference block for it.
+const INTERFERENCE_FLOOR: f64 = 1e-12;
 
 /// The trajectory surrogate of fact 4 for one scenario.
 pub struct TrajectoryStep<'p> {
@@ -79,8 +82,27 @@ impl TrajectoryStep<'_> {
         let h2 = sys.altitude_m * sys.altitude_m;
         let k = 0.5 * sys.kappa;
         let d_max = sys.max_step_m * (1.0 - MARGIN);
-        // Per slot: q_x, q_y, v, then (r, z1, z2) per term (at least one, pinned if unused).
-        let width = |s: usize| 3 + 3 * terms[s].len().max(1);
+        // The stream's interference at each term's device (MODEL.md §10), frozen: a term with
+        // some gets the interference block below.
+        let interference: Vec<Vec<f64>> = (0..n)
+            .map(|s| {
+                terms[s]
+                    .iter()
+                    .map(|t| {
+                        if t.tx.stream.is_empty() {
+                            return 0.0;
+                        }
+                        let ch = t.field.at(s, q0[s]);
+                        let (own, stream) = (ch.h_d.dotc(&t.tx.beam).norm_sqr(), t.tx.stream_gain(&ch.h_d));
+                        if stream > INTERFERENCE_FLOOR * (own + stream) { stream } else { 0.0 }
+                    })
+                    .collect()
+            })
+            .collect();
+        let interfered = |s: usize| interference[s].iter().filter(|&&i| i > 0.0).count();
+        // Per slot: q_x, q_y, v, then (r, z1, z2) per term (at least one, pinned if unused),
+        // then (v_x, r_x, z1_x, z2_x) per interfered term.
+        let width = |s: usize| 3 + 3 * terms[s].len().max(1) + 4 * interfered(s);
         let offsets: Vec<usize> = (0..n).scan(0, |acc, s| {
             let o = *acc;
             *acc += width(s);
@@ -98,10 +120,16 @@ impl TrajectoryStep<'_> {
             let mut radius = self.region.sensing_radius_m[s];
             let mut leak = Vec::new();
             let mut hr2 = None;
-            for term in &terms[s] {
+            let mut block = offsets[s] + 3 + 3 * terms[s].len().max(1);
+            for (t_index, term) in terms[s].iter().enumerate() {
                 let ch = term.field.at(s, q);
-                let gain_d = ch.h_d.dotc(&term.tx.beam).norm_sqr();
-                let gain_e = ch.h_e.dotc(&term.tx.beam).norm_sqr();
+                // With a stream the device's term is ln(1 + a(A + I)) − ln(1 + aI) and the Eve's
+                // −ln(1 + b(B + J)) + ln(1 + bJ): the first of each pair is the single-stream term
+                // with the total gain; the second pair is added below where I, J > 0.
+                let jam = term.tx.stream_gain(&ch.h_e);
+                let interference_d = interference[s][t_index];
+                let gain_d = ch.h_d.dotc(&term.tx.beam).norm_sqr() + interference_d;
+                let gain_e = ch.h_e.dotc(&term.tx.beam).norm_sqr() + jam;
                 let tsys = term.field.sys;
                 let pd = tsys.device_m[s];
 
@@ -117,6 +145,40 @@ impl TrajectoryStep<'_> {
                     }
                 }
                 leak.push((tsys.ref_gain * gain_e / tsys.noise_eve_w, term.weight));
+                if jam > 0.0 && term.weight > 0.0 {
+                    // +ln(1 + b_J y^−k) is convex and decreasing in y: its tangent at y₀ is a lower
+                    // bound, concave in q; up to a constant the cost |f'(y₀)|·||q − p_e||².
+                    let b_j = tsys.ref_gain * jam / tsys.noise_eve_w;
+                    let y0 = (q[0] - pe[0]).powi(2) + (q[1] - pe[1]).powi(2) + h2;
+                    let snr = b_j * y0.powf(-k);
+                    let slope = term.weight * (k * snr / (y0 * (1.0 + snr)));
+                    if slope > 0.0 && slope.is_finite() {
+                        for (j, idx) in [qx(s), qy(s)].into_iter().enumerate() {
+                            prog.quadratic_cost(idx, idx, 2.0 * slope);
+                            prog.linear_cost(idx, -2.0 * slope * pe[j]);
+                        }
+                    }
+                }
+                if interference_d > 0.0 {
+                    // −ln(1 + a_I x^−k) is increasing in x: with x̄(q) = x₀ + 2(q₀ − p_d)ᵀ(q − q₀) ≤ x
+                    // it is a lower bound, kept exactly as the Eve's term is (v_x ≤ ln x̄, a
+                    // two-cone log-sum-exp).
+                    let a_i = tsys.ref_gain * interference_d / tsys.noise_device_w;
+                    let (iv_x, ir_x, iz1_x, iz2_x) = (block, block + 1, block + 2, block + 3);
+                    block += 4;
+                    let x0 = (q[0] - pd[0]).powi(2) + (q[1] - pd[1]).powi(2) + h2;
+                    let (gx, gy) = (2.0 * (q[0] - pd[0]), 2.0 * (q[1] - pd[1]));
+                    let xbar = Affine { terms: vec![(qx(s), gx), (qy(s), gy)], constant: x0 - gx * q[0] - gy * q[1] };
+                    prog.exponential(Affine::var(iv_x), Affine::constant(1.0), xbar);
+                    prog.exponential(Affine { terms: vec![(ir_x, -1.0)], constant: 0.0 }, Affine::constant(1.0), Affine::var(iz1_x));
+                    prog.exponential(
+                        Affine { terms: vec![(iv_x, -k), (ir_x, -1.0)], constant: a_i.ln() },
+                        Affine::constant(1.0),
+                        Affine::var(iz2_x),
+                    );
+                    prog.nonneg(&[Affine { terms: vec![(iz1_x, -1.0), (iz2_x, -1.0)], constant: 1.0 }]);
+                    prog.linear_cost(ir_x, term.weight);
+                }
                 if term.weight > 0.0 {
                     let hr = *hr2.get_or_insert(ch.h_r.norm_squared());
                     // Sensing disc with frozen B, intersected with the region's disc.

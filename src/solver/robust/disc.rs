@@ -87,6 +87,12 @@ fn samples_for(psi_span: f64, antennas: usize, floor: usize) -> usize {
     ((psi_span / spacing).ceil() as usize + 1).clamp(floor, MAX_SAMPLES)
 }
 
+/// A transmission's beam and stream vectors, each prepared as a [`Probe`].
+pub struct TxProbe<'w> {
+    beam: Probe<'w>,
+    stream: Vec<Probe<'w>>,
+}
+
 /// A beam prepared for fast evaluation toward many points.
 pub struct Probe<'w> {
     w: &'w [C64],
@@ -161,17 +167,56 @@ impl<'f, 'a> SlotListeners<'f, 'a> {
     /// Sensing margin `|h_e(p)ᴴw|² / c(p)` at `p` (≥ 1: the echo from `p` meets Γ).
     pub fn sensing_margin(&self, probe: &Probe<'_>, p: Point2) -> f64 {
         let (g, d, c) = self.gain(probe, 0, p);
+        g / self.field.sensing_threshold(d, self.echo_gain(c))
+    }
+
+    /// A transmission with a sensing stream prepared for fast evaluation (MODEL.md §10).
+    pub fn tx_probe<'w>(&self, tx: &'w crate::solver::slot::Transmission) -> TxProbe<'w> {
+        TxProbe { beam: self.probe(&tx.beam), stream: tx.stream.iter().map(|r| self.probe(r)).collect() }
+    }
+
+    /// `(|h(p)ᴴw|², h(p)ᴴRh(p), d(p), c(p))` of listener `e` at `p`.
+    fn tx_gain(&self, probe: &TxProbe<'_>, e: usize, p: Point2) -> (f64, f64, f64, f64) {
+        let (gw, d, c) = self.gain(&probe.beam, e, p);
+        let gr = probe.stream.iter().map(|r| self.gain(r, e, p).0).sum();
+        (gw, gr, d, c)
+    }
+
+    /// Eve SINR `b(p)|h(p)ᴴw|² / (1 + b(p)·h(p)ᴴRh(p))` of listener `e` at `p`.
+    pub fn eve_sinr(&self, probe: &TxProbe<'_>, e: usize, p: Point2) -> f64 {
+        let (gw, gr, d, _) = self.tx_gain(probe, e, p);
+        let b = self.field.listener_snr_per_gain(e, d);
+        b * gw / (1.0 + b * gr)
+    }
+
+    /// Sensing margin `h(p)ᴴ(wwᴴ + R)h(p) / c(p)` at `p` (the receiver knows both streams).
+    pub fn tx_sensing_margin(&self, probe: &TxProbe<'_>, p: Point2) -> f64 {
+        let (gw, gr, d, c) = self.tx_gain(probe, 0, p);
+        (gw + gr) / self.field.sensing_threshold(d, self.echo_gain(c))
+    }
+
+    /// `||h_r||²` of the echo from direction cosine `c` (MRC toward it).
+    fn echo_gain(&self, c: f64) -> f64 {
         let sys = self.field.sys;
         let (alpha, beta) = self.mix_weights(0);
-        let hr2 = match self.field.echo_scatter(self.s) {
+        match self.field.echo_scatter(self.s) {
             None => sys.rx_antennas as f64,
             Some(gr) => {
                 let n = sys.rx_antennas as f64;
                 let ar_gr = steer_dot(self.two_pi_delta() * c, gr.as_slice());
                 alpha * alpha * n + beta * beta * gr.norm_squared() + 2.0 * alpha * beta * ar_gr.re
             }
-        };
-        g / self.field.sensing_threshold(d, hr2)
+        }
+    }
+
+    /// The worst Eve point of a transmission with a stream, and its SINR.
+    pub fn tx_worst_eve(&self, probe: &TxProbe<'_>) -> (DiscPoint, f64) {
+        self.eve_peaks_by(|e, p| self.eve_sinr(probe, e, p)).into_iter().max_by(|a, b| a.1.total_cmp(&b.1)).expect("every listener has a point")
+    }
+
+    /// The worst sensing point of a transmission with a stream, and its margin.
+    pub fn tx_worst_sensing(&self, probe: &TxProbe<'_>) -> (Point2, f64) {
+        self.sensing_dips_by(|p| self.tx_sensing_margin(probe, p)).into_iter().min_by(|a, b| a.1.total_cmp(&b.1)).expect("the UT has a point")
     }
 
     /// The largest change of `ψ` along the boundary of a disc of radius `r` around `centre`:
@@ -200,12 +245,19 @@ impl<'f, 'a> SlotListeners<'f, 'a> {
     /// The refined local maxima of the Eve SNR over every listener's disc (boundary and chord;
     /// the estimate for a point), each with its SNR; the worst Eve point is the largest.
     pub fn eve_peaks(&self, probe: &Probe<'_>) -> Vec<(DiscPoint, f64)> {
+        self.eve_peaks_by(|e, p| self.eve_snr(probe, e, p))
+    }
+
+    /// The refined local maxima of any Eve figure `snr(e, p)` that, for a fixed direction
+    /// cosine, grows as the distance shrinks (an SNR, or an SINR against a stream): on each
+    /// disc's boundary and chord (module docs).
+    pub fn eve_peaks_by(&self, snr: impl Fn(usize, Point2) -> f64) -> Vec<(DiscPoint, f64)> {
         let nt = self.field.sys.tx_antennas;
         let mut out = Vec::new();
         for e in 0..self.listener_count() {
             let centre = self.estimate(e);
             let r = self.radius(e);
-            let f = |p: Point2| self.eve_snr(probe, e, p);
+            let f = |p: Point2| snr(e, p);
             if r <= 0.0 {
                 out.push((DiscPoint { listener: e, p: centre }, f(centre)));
                 continue;
@@ -235,14 +287,20 @@ impl<'f, 'a> SlotListeners<'f, 'a> {
     /// The refined local minima of the sensing margin on the UT disc's boundary (the estimate
     /// for a point target), each with its margin; the worst sensing point is the smallest.
     pub fn sensing_dips(&self, probe: &Probe<'_>) -> Vec<(Point2, f64)> {
+        self.sensing_dips_by(|p| self.sensing_margin(probe, p))
+    }
+
+    /// The refined local minima of any sensing margin `margin(p)` that, for a fixed direction
+    /// cosine, falls with the distance (every echo does): on the UT disc's boundary.
+    pub fn sensing_dips_by(&self, margin: impl Fn(Point2) -> f64) -> Vec<(Point2, f64)> {
         let centre = self.estimate(0);
         let r = self.radius(0);
         if r <= 0.0 {
-            return vec![(centre, self.sensing_margin(probe, centre))];
+            return vec![(centre, margin(centre))];
         }
         let circle = |t: f64| [centre[0] + r * t.cos(), centre[1] + r * t.sin()];
         let n = samples_for(self.circle_psi_span(r), self.field.sys.tx_antennas, MIN_CIRCLE_SAMPLES);
-        extrema(|t| self.sensing_margin(probe, circle(t)), 0.0, 2.0 * std::f64::consts::PI, n, true, Sense::Min)
+        extrema(|t| margin(circle(t)), 0.0, 2.0 * std::f64::consts::PI, n, true, Sense::Min)
             .into_iter()
             .map(|(t, v)| (circle(t), v))
             .collect()

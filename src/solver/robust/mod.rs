@@ -40,7 +40,10 @@ pub struct WorstCase {
     /// The smallest echo SNR over the UT's disc (MRC toward each point), and where.
     pub echo_snr: f64,
     pub worst_sensing: Point2,
+    /// `||w||² + tr R`, W.
     pub power_w: f64,
+    /// `tr R`, W (0 with one stream).
+    pub stream_power_w: f64,
 }
 
 impl WorstCase {
@@ -63,6 +66,7 @@ pub fn worst_case(field: &ChannelField<'_>, s: usize, q: Point2, w: &CVec) -> Wo
         echo_snr: margin * field.sys.min_echo_snr,
         worst_sensing,
         power_w: w.norm_squared(),
+        stream_power_w: 0.0,
     }
 }
 
@@ -169,6 +173,8 @@ pub fn robust_metrics(worst: &[WorstCase]) -> Metrics {
         echo_snr_db: Some(col(&|w| lin_to_db(w.echo_snr))),
         tx_power_dbm: Some(col(&|w| w_to_dbm(w.power_w))),
         worst_eve: Some(worst.iter().map(|w| WorstEve { eve: w.worst_eve.listener, position_m: w.worst_eve.p }).collect()),
+        sensing_stream_power_dbm: None,
+        secrecy_capacity_bps_hz: None,
         secrecy_rate_bps_hz: col(&|w| w.secrecy_bps_hz()),
         sensing_rate_bps_hz: col(&|w| w.echo_snr.ln_1p() / std::f64::consts::LN_2),
     })

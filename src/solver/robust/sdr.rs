@@ -146,17 +146,17 @@ pub enum RelaxationFailure {
 }
 
 /// An orthonormal basis of the span of the problem's channels, and the data in its coordinates.
-struct Reduced {
+pub(crate) struct Reduced {
     /// Antenna-space basis vectors (orthonormal).
-    basis: Vec<CVec>,
+    pub basis: Vec<CVec>,
     /// The coordinates below are real (the steering-link case).
-    real: bool,
+    pub real: bool,
     /// The first `listeners` basis vectors span the listener links; the rest add the device.
-    listeners: usize,
+    pub listeners: usize,
     /// `(unit coordinates, norm)` of `h_d`, the Eve links, the sensing links.
-    device: (CVec, f64),
-    eves: Vec<(CVec, f64)>,
-    sensing: Vec<(CVec, f64)>,
+    pub device: (CVec, f64),
+    pub eves: Vec<(CVec, f64)>,
+    pub sensing: Vec<(CVec, f64)>,
 }
 
 fn orthonormal_basis<'v>(vectors: impl Iterator<Item = &'v CVec>) -> Vec<CVec> {
@@ -259,7 +259,8 @@ fn listener_basis(h_d: &CVec, extra: &[CVec], links: &[&CVec], tolerance: f64) -
 }
 
 impl FiniteProblem {
-    fn reduce(&self) -> Reduced {
+    /// The problem in an orthonormal basis of its span (real for steering links).
+    pub(crate) fn reduce(&self) -> Reduced {
         if self.steering_links {
             return self.reduce_real();
         }

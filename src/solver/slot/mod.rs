@@ -9,16 +9,19 @@
 //! * [`Nominal`]: one stream, every position known (fact 3, exact and O(Nt); or the `mrt`
 //!   rule);
 //! * [`Robust`]: one stream, discs and eavesdroppers (§9): the robust arc as `F_s`, fact 9's
-//!   exchange-SDR at the final trajectory.
+//!   exchange-SDR at the final trajectory;
+//! * [`Stream`]: the dedicated sensing stream (§10): facts 13 and 14, nominal or robust.
 //!
 //! A transmission is an information beam `w` and, with §10's sensing stream, the stream's
 //! covariance `R = Σ_i r_i r_iᴴ` ([`Transmission`]; `R = 0` without it).
 
 mod nominal;
 mod robust;
+mod stream;
 
 pub use nominal::Nominal;
 pub use robust::Robust;
+pub use stream::{stream_capacity_at, Stream};
 
 use crate::channel::{CVec, ChannelField};
 use crate::model::Point2;
@@ -115,6 +118,13 @@ pub trait SlotProblem: Sync {
         self.value(s, q)
     }
 
+    /// [`SlotProblem::value_bound`] is far cheaper than the value itself, so a global search
+    /// grids the bound and evaluates the value only where the bound could still win
+    /// ([`super::bound::bounded_global_max`]).
+    fn cheap_bound(&self) -> bool {
+        false
+    }
+
     /// Beyond this horizontal distance from the device no position of slot `s` has a value
     /// above `lb` (the envelope of [`super::bound`]).
     fn envelope_radius(&self, s: usize, lb: f64) -> f64 {
@@ -168,9 +178,21 @@ pub fn zero_transmissions(sys: &crate::model::System, n: usize) -> Vec<Transmiss
     vec![Transmission::beam(CVec::zeros(sys.tx_antennas)); n]
 }
 
-/// The per-slot problem of one device's system: [`Robust`] with discs or eavesdroppers (its
-/// global searches on `plain`, the system at the estimates), else [`Nominal`].
+/// The per-slot problem of one device's system: [`Stream`] with the sensing stream, else the
+/// single stream's ([`single_stream`]). `plain` is the system at the estimates (the global
+/// searches of a robust problem run there). With the stream the rule is always `Exact` (the
+/// validation refuses `mrt`).
 pub fn choose<'f, 'a>(field: &'f ChannelField<'a>, plain: &'f ChannelField<'a>, rule: BeamRule) -> Box<dyn SlotProblem + 'f> {
+    if field.sys.sensing_stream {
+        Box::new(Stream::new(field, plain))
+    } else {
+        single_stream(field, plain, rule)
+    }
+}
+
+/// The one-stream problem: [`Robust`] with discs or eavesdroppers, else [`Nominal`]. It also
+/// decides, whatever the variant, where sensing can be met (fact 15).
+pub fn single_stream<'f, 'a>(field: &'f ChannelField<'a>, plain: &'f ChannelField<'a>, rule: BeamRule) -> Box<dyn SlotProblem + 'f> {
     if field.sys.robust {
         Box::new(Robust::new(field, plain, rule))
     } else {

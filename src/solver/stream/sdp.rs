@@ -1,0 +1,408 @@
+//! Fact 14: the general slot with the sensing stream as one semidefinite program per cap on
+//! the Eves' SINR.
+//!
+//! Over a finite set of Eve links `(g_m, b_m)` and sensing links `(t_j, c_j)`, for a cap `t` on
+//! every Eve's SINR, the best device SINR is the QCQP
+//!
+//! ```text
+//!   S(t) = max  a|h_dᴴw|² / (1 + a·h_dᴴRh_d)
+//!          s.t. b_m|g_mᴴw|² ≤ t·(1 + b_m·g_mᴴRg_m),   t_jᴴ(wwᴴ + R)t_j ≥ c_j,   ||w||² + tr R ≤ P.
+//! ```
+//!
+//! With `X = ζ·wwᴴ/P`, `Y = ζ·R/P`, `ζ = 1/(1 + a·h_dᴴRh_d)` (Charnes–Cooper), unit-norm
+//! coordinates `ĥ` in an orthonormal basis of the links' span ([`FiniteProblem::reduce`]: the
+//! optimum lies there) and `A = aP||h_d||²`, `B_m = b_m P||g_m||²`, `C_j = c_j/(P||t_j||²)`, and
+//! with the rank of `X` dropped, it relaxes to
+//!
+//! ```text
+//!   S*(t) = A · max  ĥ_dᴴXĥ_d
+//!           s.t.  ζ + A·ĥ_dᴴYĥ_d = 1
+//!                 ĝ_mᴴXĝ_m ≤ (t/B_m)·ζ + t·ĝ_mᴴYĝ_m          (Eve points)
+//!                 t̂_jᴴ(X + Y)t̂_j ≥ C_j·ζ                      (sensing points)
+//!                 tr(X + Y) ≤ ζ,   X, Y ⪰ 0.
+//! ```
+//!
+//! `S*` is nondecreasing in `t`, so on any grid `0 = t_0 < … < t_n` with `t_n` the largest Eve
+//! SNR at full power, the slot's value is at most `max_i log2(1 + S*(t_{i+1})) − log2(1 + t_i)`
+//! (an optimum with Eve SINR in `[t_i, t_{i+1}]` has device SINR at most `S*(t_{i+1})`): a bound
+//! on every grid, refined where it is highest ([`Certificate`]).
+//!
+//! Scaling. `A` is about 2·10⁵ on the preset and the stream's power `tr Y` about 1e-5 of `ζ`;
+//! in these raw units an interior-point method does not resolve `Y` beside `X`. So `Y = σ²Ỹ`
+//! and the listener directions of `X` are scaled by `σ` (`σ²` the power the tightest sensing
+//! link needs, as fact 9's relaxation does), and every row is divided by its natural size.
+//! Each solve is checked against a feasible witness (the incumbent): a bound below it was not
+//! solved to its optimum, and then no bound is reported from it.
+//!
+//! The design comes from the best grid point: `w` from `X` (principal eigenvector, or for a real
+//! `X` of rank two the exact complex beam, and Gaussian draws when it is not rank one), `R` from
+//! `Y` (every eigenvector, any rank), repaired onto power and sensing and the beam polished by
+//! fact 9's SCA with `R` fixed (the stream then only rescales the coefficients).
+
+use nalgebra::{DMatrix, SymmetricEigen};
+use rand::SeedableRng;
+use rand_chacha::ChaCha20Rng;
+use rand_distr::{Distribution, StandardNormal};
+
+use crate::channel::{CVec, ChannelField, C64};
+use crate::model::Point2;
+use crate::solver::conic::{Affine, Budget, ConicProgram, ConicStatus, PsdBlock};
+use crate::solver::robust::sdr::{FiniteProblem, Goal, Reduced};
+use crate::solver::slot::Transmission;
+
+/// A feasible design of the finite problem and a certified bound on its optimum.
+#[derive(Debug, Clone)]
+pub struct Certificate {
+    /// Upper bound on the finite problem's secrecy value (every design, any rank of `R`), bps/Hz
+    /// without `[·]⁺`.
+    pub bound_bps_hz: f64,
+    /// The best design taken from the relaxations and its value on the finite set, if one met
+    /// power and sensing.
+    pub design: Option<(Transmission, f64)>,
+    /// Semidefinite programs solved.
+    pub programs: usize,
+}
+
+/// One solved relaxation at cap `t`.
+struct CapSolution {
+    /// `S*(t)` bound (dual), device SINR.
+    upper: f64,
+    x: DMatrix<C64>,
+    y: DMatrix<C64>,
+    zeta: f64,
+}
+
+/// Programs one certificate may solve at most (the grid's initial points and its refinements).
+const MAX_PROGRAMS: usize = 12;
+/// The bound is refined until it is within this (relative, on `2^R`) of the best design.
+const TOLERANCE: f64 = 1e-3;
+/// Sensing rows ask `1 − SLACK`: the bound covers every design that meets sensing to it.
+const SLACK: f64 = 1e-7;
+/// A relaxation whose bound falls below a witness's device SINR by more than this was not
+/// solved to its optimum.
+const WITNESS_TOLERANCE: f64 = 1e-6;
+/// Gaussian draws from an `X` that is not rank one.
+const DRAWS: usize = 24;
+/// `λ₂/λ₁` below which `X` counts as rank one.
+const RANK_ONE: f64 = 1e-7;
+
+/// The finite problem of fact 14 (physical units: √W, 1/W, W).
+pub struct StreamProblem<'p> {
+    pub finite: &'p FiniteProblem,
+}
+
+impl StreamProblem<'_> {
+    /// `(device SINR, largest Eve SINR)` of `tx` on the finite set, and whether it meets power
+    /// and every sensing link to `1 − SLACK`.
+    pub fn evaluate(&self, tx: &Transmission) -> (f64, f64, bool) {
+        let f = self.finite;
+        let device = f.a * f.h_d.dotc(&tx.beam).norm_sqr() / (1.0 + f.a * tx.stream_gain(&f.h_d));
+        let eve = f.eves.iter().map(|(g, b)| b * g.dotc(&tx.beam).norm_sqr() / (1.0 + b * tx.stream_gain(g))).fold(0.0, f64::max);
+        let power_ok = tx.power_w() <= f.power_w * (1.0 + 1e-12);
+        let sensing_ok = f.sensing.iter().all(|(t, c)| t.dotc(&tx.beam).norm_sqr() + tx.stream_gain(t) >= c * (1.0 - SLACK));
+        (device, eve, power_ok && sensing_ok)
+    }
+
+    /// `log2((1 + γ_d)/(1 + γ_e))` of `tx` on the finite set, `None` if it misses power or sensing.
+    pub fn value(&self, tx: &Transmission) -> Option<f64> {
+        let (d, e, ok) = self.evaluate(tx);
+        ok.then(|| (d.ln_1p() - e.ln_1p()) / std::f64::consts::LN_2)
+    }
+
+    /// The relaxation at cap `t` in the reduced coordinates `red`; `None` if Clarabel certifies
+    /// nothing.
+    fn solve_cap(&self, red: &Reduced, t: f64, scaled: bool, budget: &Budget) -> Option<CapSolution> {
+        let f = self.finite;
+        let p = f.power_w;
+        let n = red.basis.len();
+        let big_a = f.a * p * red.device.1 * red.device.1;
+        let tightest = red.sensing.iter().enumerate().map(|(j, (_, norm))| f.sensing[j].1 / (p * norm * norm)).fold(f64::INFINITY, f64::min);
+        let sigma2 = if scaled && tightest.is_finite() && tightest > 0.0 { tightest.min(1.0) } else { 1.0 };
+        let sigma = sigma2.sqrt();
+        let d: Vec<f64> = (0..n).map(|i| if i < red.listeners { sigma } else { 1.0 }).collect();
+        let dx = |c: &CVec| CVec::from_iterator(n, c.iter().zip(&d).map(|(z, di)| *z * *di));
+        let x = PsdBlock::new(0, n, red.real);
+        let y = PsdBlock::new(x.len(), n, red.real);
+        let zeta = x.len() + y.len();
+        let mut prog = ConicProgram::new(zeta + 1);
+        // max ĥᴴXĥ.
+        for &(i, c) in &x.quadratic(&dx(&red.device.0)).terms {
+            prog.linear_cost(i, -c);
+        }
+        // ζ + Aσ²·ĥᴴỸĥ = 1.
+        prog.equal_zero(&[y.quadratic(&red.device.0).scaled(big_a * sigma2).add(&Affine::var(zeta)).plus(-1.0)]);
+        let mut rows = Vec::new();
+        for (m, (g, norm)) in red.eves.iter().enumerate() {
+            // (t·ζ + tB σ²·ĝᴴỸĝ − B·ĝᴴXĝ)/(1 + t) ≥ 0.
+            let b = f.eves[m].1 * p * norm * norm;
+            let s = 1.0 / (1.0 + t);
+            rows.push(
+                x.quadratic(&dx(g)).scaled(-b * s).add(&y.quadratic(g).scaled(t * b * sigma2 * s)).add(&Affine::var(zeta).scaled(t * s)),
+            );
+        }
+        for (j, (tj, norm)) in red.sensing.iter().enumerate() {
+            // (t̂ᴴXt̂ + σ²t̂ᴴỸt̂)/C_j − (1 − SLACK)ζ ≥ 0.
+            let c = f.sensing[j].1 / (p * norm * norm);
+            rows.push(x.quadratic(&dx(tj)).scaled(1.0 / c).add(&y.quadratic(tj).scaled(sigma2 / c)).add(&Affine::var(zeta).scaled(-(1.0 - SLACK))));
+        }
+        // ζ − tr(D²X̃) − σ² tr Ỹ ≥ 0.
+        let d2: Vec<f64> = d.iter().map(|v| v * v).collect();
+        rows.push(x.diagonal_trace(&d2).scaled(-1.0).add(&y.diagonal_trace(&vec![sigma2; n]).scaled(-1.0)).add(&Affine::var(zeta)));
+        prog.nonneg(&rows);
+        prog.psd(x.sym());
+        prog.psd(y.sym());
+        let sol = prog.solve(budget);
+        match sol.status {
+            ConicStatus::Solved { reduced_accuracy: false } => {}
+            // A reduced-accuracy answer gives a design but no bound one could rely on.
+            ConicStatus::Solved { reduced_accuracy: true } | ConicStatus::Infeasible | ConicStatus::Unbounded | ConicStatus::Failed(_) => {
+                return None;
+            }
+        }
+        let upper = big_a * if sol.dual_objective.is_finite() { (-sol.dual_objective).max(-sol.objective) } else { -sol.objective };
+        let xs = x.read(&sol.x);
+        let xm = DMatrix::from_fn(n, n, |i, j| xs[(i, j)] * (d[i] * d[j]));
+        let ym = y.read(&sol.x).map(|z| z * sigma2);
+        Some(CapSolution { upper, x: xm, y: ym, zeta: sol.x[zeta].max(1e-300) })
+    }
+
+    /// The relaxation at cap `t`, checked against `witness` (a device SINR some design reaches
+    /// with Eve SINR ≤ t): scaled first, unscaled where the scaled solve falls below it.
+    fn cap(&self, red: &Reduced, t: f64, witness: f64, budget: &Budget) -> (Option<CapSolution>, usize) {
+        let first = self.solve_cap(red, t, true, budget);
+        if first.as_ref().is_some_and(|c| c.upper >= witness * (1.0 - WITNESS_TOLERANCE)) {
+            return (first, 1);
+        }
+        let second = self.solve_cap(red, t, false, budget);
+        (second.filter(|c| c.upper >= witness * (1.0 - WITNESS_TOLERANCE)), 2)
+    }
+
+    /// Designs from one relaxation, each repaired onto power and sensing: candidates for the
+    /// slot (module docs).
+    fn designs(&self, red: &Reduced, sol: &CapSolution, seed: u64) -> Vec<Transmission> {
+        let n = red.basis.len();
+        let p = self.finite.power_w;
+        let scale = (p / sol.zeta).sqrt();
+        let to_antennas = |v: &CVec| -> CVec {
+            let mut out = CVec::zeros(self.finite.h_d.len());
+            for (u, c) in red.basis.iter().zip(v.iter()) {
+                out += u * *c;
+            }
+            out * C64::from(scale)
+        };
+        let stream: Vec<CVec> = {
+            let eig = SymmetricEigen::new(sol.y.clone());
+            let top = eig.eigenvalues.iter().copied().fold(0.0, f64::max);
+            (0..n)
+                .filter(|&k| eig.eigenvalues[k] > 1e-12 * top.max(1e-300))
+                .map(|k| to_antennas(&CVec::from_iterator(n, eig.eigenvectors.column(k).iter().map(|z| *z * eig.eigenvalues[k].sqrt()))))
+                .collect()
+        };
+        let mut beams = Vec::new();
+        let eig = SymmetricEigen::new(sol.x.clone());
+        let mut order: Vec<usize> = (0..n).collect();
+        order.sort_by(|&a, &b| eig.eigenvalues[b].total_cmp(&eig.eigenvalues[a]));
+        let l1 = eig.eigenvalues[order[0]].max(0.0);
+        beams.push(to_antennas(&CVec::from_iterator(n, eig.eigenvectors.column(order[0]).iter().map(|z| *z * l1.sqrt()))));
+        if red.real && n > 1 {
+            // A real X of rank two is the complex rank-one yyᴴ's real part, y = √λ₁e₁ + j√λ₂e₂.
+            let real = SymmetricEigen::new(sol.x.map(|z| z.re));
+            let mut idx: Vec<usize> = (0..n).collect();
+            idx.sort_by(|&a, &b| real.eigenvalues[b].total_cmp(&real.eigenvalues[a]));
+            let (k1, k2) = (idx[0], idx[1]);
+            let (a1, a2) = (real.eigenvalues[k1].max(0.0).sqrt(), real.eigenvalues[k2].max(0.0).sqrt());
+            let v = CVec::from_iterator(n, real.eigenvectors.column(k1).iter().zip(real.eigenvectors.column(k2).iter()).map(|(x1, x2)| C64::new(x1 * a1, x2 * a2)));
+            beams.push(to_antennas(&v));
+        }
+        let second = if n > 1 { eig.eigenvalues[order[1]].max(0.0) } else { 0.0 };
+        if l1 > 0.0 && second / l1 > RANK_ONE {
+            let mut rng = ChaCha20Rng::seed_from_u64(seed);
+            let roots: Vec<f64> = (0..n).map(|k| eig.eigenvalues[k].max(0.0).sqrt()).collect();
+            for _ in 0..DRAWS {
+                let mut v = CVec::zeros(n);
+                for k in 0..n {
+                    let eta = C64::new(StandardNormal.sample(&mut rng), StandardNormal.sample(&mut rng)) * (roots[k] * std::f64::consts::FRAC_1_SQRT_2);
+                    for (i, e) in eig.eigenvectors.column(k).iter().enumerate() {
+                        v[i] += e * eta;
+                    }
+                }
+                beams.push(to_antennas(&v));
+            }
+        }
+        beams.into_iter().filter_map(|w| self.repair(Transmission { beam: w, stream: stream.clone() })).collect()
+    }
+
+    /// `tx` put onto power and the finite set's sensing links: scaled to the power budget, then
+    /// the stream raised (and the beam lowered to make room) until every link is met; `None` if
+    /// no such scaling exists.
+    pub fn repair(&self, tx: Transmission) -> Option<Transmission> {
+        let f = self.finite;
+        let total = tx.power_w();
+        if !(total > 0.0) || !total.is_finite() {
+            return None;
+        }
+        let s = (f.power_w / total).sqrt();
+        let mut tx = Transmission { beam: &tx.beam * C64::from(s), stream: tx.stream.iter().map(|r| r * C64::from(s)).collect() };
+        // The stream's share needed at each link, with the beam scaled by √β and the stream by √ρ:
+        // β·G_w + ρ·G_R ≥ c with β·||w||² + ρ·tr R = P. Take ρ just large enough at the worst link.
+        let (pw, pr) = (tx.beam.norm_squared(), tx.stream_power_w());
+        let mut rho: f64 = 1.0;
+        for (t, c) in &f.sensing {
+            let (gw, gr) = (t.dotc(&tx.beam).norm_sqr(), tx.stream_gain(t));
+            if gw + gr >= *c {
+                continue;
+            }
+            if pr <= 0.0 || gr <= 0.0 {
+                return None;
+            }
+            // With β = (P − ρ·pr)/pw: (P − ρ pr)/pw · gw + ρ gr ≥ c.
+            let slope = gr - pr * gw / pw.max(1e-300);
+            if slope <= 0.0 {
+                return None;
+            }
+            rho = rho.max((c - f.power_w * gw / pw.max(1e-300)) / slope);
+        }
+        if rho > 1.0 {
+            if rho * pr > f.power_w {
+                return None;
+            }
+            let beta = ((f.power_w - rho * pr) / pw.max(1e-300)).max(0.0);
+            tx = Transmission { beam: &tx.beam * C64::from(beta.sqrt()), stream: tx.stream.iter().map(|r| r * C64::from(rho.sqrt())).collect() };
+        }
+        self.evaluate(&tx).2.then_some(tx)
+    }
+
+    /// Fact 9's SCA on the beam with the stream fixed: with `R` given, the device's and every
+    /// Eve's coefficient shrink by their stream interference, each sensing link needs only what
+    /// the stream leaves, and the beam has the power the stream leaves.
+    pub fn polish(&self, tx: &Transmission, budget: &Budget) -> Transmission {
+        let f = self.finite;
+        let fixed = FiniteProblem {
+            h_d: f.h_d.clone(),
+            a: f.a / (1.0 + f.a * tx.stream_gain(&f.h_d)),
+            eves: f.eves.iter().map(|(g, b)| (g.clone(), b / (1.0 + b * tx.stream_gain(g)))).collect(),
+            sensing: f.sensing.iter().map(|(t, c)| (t.clone(), (c - tx.stream_gain(t)).max(0.0))).collect(),
+            power_w: (f.power_w - tx.stream_power_w()).max(0.0),
+            span_tolerance: f.span_tolerance,
+            extra_directions: std::iter::once(tx.beam.clone()).chain(f.extra_directions.iter().cloned()).collect(),
+            steering_links: f.steering_links,
+        };
+        let w = fixed.polish(Goal::Secrecy, tx.beam.clone(), budget);
+        let candidate = Transmission { beam: w, stream: tx.stream.clone() };
+        match (self.value(&candidate), self.value(tx)) {
+            (Some(a), Some(b)) if a > b => candidate,
+            _ => tx.clone(),
+        }
+    }
+
+    /// The grid bound of the module docs and the best design met on the way, from the witness
+    /// `incumbent` (its Eve SINR places the first grid points). `None` if a relaxation the grid
+    /// needs could not be certified.
+    pub fn certify(&self, incumbent: &Transmission, seed: u64, budget: &Budget) -> Option<Certificate> {
+        let red = self.finite.reduce();
+        if red.basis.is_empty() {
+            return None;
+        }
+        let f = self.finite;
+        let p = f.power_w;
+        let (d0, e0, ok0) = self.evaluate(incumbent);
+        let t_max = f.eves.iter().map(|(g, b)| b * p * g.norm_squared()).fold(0.0, f64::max);
+        let mut best: Option<(Transmission, f64)> = ok0.then(|| (incumbent.clone(), (d0.ln_1p() - e0.ln_1p()) / std::f64::consts::LN_2));
+        if !(t_max > 0.0) {
+            return None;
+        }
+        // Caps: 0, geometric steps around the incumbent's Eve SINR, and t_max.
+        let t0 = if ok0 && e0 > 0.0 { e0.min(t_max) } else { t_max * 1e-6 };
+        let mut caps: Vec<f64> = vec![0.0, t_max];
+        for f in [1e-3, 0.1, 0.5, 1.0, 2.0, 10.0] {
+            let t = t0 * f;
+            if t > 0.0 && t < t_max {
+                caps.push(t);
+            }
+        }
+        caps.sort_by(f64::total_cmp);
+        caps.dedup();
+        let witness_at = |t: f64| if ok0 && e0 <= t * (1.0 + 1e-12) { d0 } else { 0.0 };
+        let mut programs = 0;
+        let mut solved: Vec<(f64, f64)> = Vec::new(); // (t, S*(t))
+        let mut best_sol: Option<(f64, CapSolution)> = None;
+        let solve = |t: f64, programs: &mut usize, best_sol: &mut Option<(f64, CapSolution)>| -> Option<f64> {
+            let (sol, used) = self.cap(&red, t, witness_at(t), budget);
+            *programs += used;
+            let sol = sol?;
+            let value = sol.upper.ln_1p() - t.ln_1p();
+            let upper = sol.upper;
+            if best_sol.as_ref().is_none_or(|(v, _)| value > *v) {
+                *best_sol = Some((value, sol));
+            }
+            Some(upper)
+        };
+        for &t in &caps {
+            // The interval bound reads S* at right ends only, so the cap t = 0 (every Eve
+            // nulled: a degenerate program) is never solved.
+            let s = if t == 0.0 { 0.0 } else { solve(t, &mut programs, &mut best_sol)? };
+            solved.push((t, s));
+        }
+        let interval_bound = |solved: &[(f64, f64)]| -> (usize, f64) {
+            (0..solved.len() - 1)
+                .map(|i| (i, (solved[i + 1].1.ln_1p() - solved[i].0.ln_1p()) / std::f64::consts::LN_2))
+                .max_by(|a, b| a.1.total_cmp(&b.1))
+                .expect("at least two caps")
+        };
+        loop {
+            let (i, bound) = interval_bound(&solved);
+            let achieved = best.as_ref().map_or(f64::NEG_INFINITY, |b| b.1);
+            if (bound - achieved).exp2() - 1.0 <= TOLERANCE || programs >= MAX_PROGRAMS {
+                break;
+            }
+            let (lo, hi) = (solved[i].0, solved[i + 1].0);
+            let mid = if lo > 0.0 { (lo * hi).sqrt() } else { hi * 1e-3 };
+            let s = solve(mid, &mut programs, &mut best_sol)?;
+            solved.insert(i + 1, (mid, s));
+            // Monotone in t: a later solve below an earlier one at a smaller cap is inaccuracy.
+            for k in 1..solved.len() {
+                if solved[k].1 < solved[k - 1].1 {
+                    solved[k].1 = solved[k - 1].1;
+                }
+            }
+            if let Some((_, sol)) = best_sol.as_ref() {
+                for tx in self.designs(&red, sol, seed) {
+                    if let Some(v) = self.value(&tx) {
+                        if best.as_ref().is_none_or(|b| v > b.1) {
+                            best = Some((tx, v));
+                        }
+                    }
+                }
+            }
+        }
+        if let Some((_, sol)) = best_sol.as_ref() {
+            for tx in self.designs(&red, sol, seed) {
+                let tx = self.polish(&tx, budget);
+                if let Some(v) = self.value(&tx) {
+                    if best.as_ref().is_none_or(|b| v > b.1) {
+                        best = Some((tx, v));
+                    }
+                }
+            }
+        }
+        let (_, bound) = interval_bound(&solved);
+        Some(Certificate { bound_bps_hz: bound, design: best, programs })
+    }
+}
+
+/// Fact 14 at one nominal slot (the UT at its estimate, no other Eve): the grid bound and the
+/// best design, from the incumbent of value `value`.
+pub fn certify_nominal(field: &ChannelField<'_>, s: usize, q: Point2, incumbent: &Transmission, _value: f64, budget: &Budget) -> Option<Certificate> {
+    let ch = field.at(s, q);
+    let finite = FiniteProblem {
+        h_d: ch.h_d.clone(),
+        a: ch.a,
+        eves: vec![(ch.h_e.clone(), ch.b)],
+        sensing: vec![(ch.h_e.clone(), ch.c)],
+        power_w: field.sys.power_w,
+        span_tolerance: 1e-12,
+        extra_directions: std::iter::once(incumbent.beam.clone()).chain(incumbent.stream.iter().cloned()).collect(),
+        steering_links: field.sys.model == crate::model::ChannelModel::Los,
+    };
+    StreamProblem { finite: &finite }.certify(incumbent, s as u64, budget)
+}
