@@ -198,7 +198,8 @@ pub struct MetricStats {
 #[cfg_attr(feature = "service", derive(utoipa::ToSchema))]
 pub struct PointStatistics {
     pub realizations: usize,
-    /// Channel seeds, `channel.seed + 0..N`.
+    /// Channel seeds, `channel.seed + 0..N` (u64, wrapping; JavaScript's `JSON.parse` rounds
+    /// those above 2^53 − 1).
     pub seeds: Vec<u64>,
     /// Status of every seed, in seed order.
     pub statuses: Vec<Status>,

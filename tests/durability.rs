@@ -398,7 +398,9 @@ async fn api_key_protects_v1_and_optionally_metrics() {
     assert_eq!(doc["components"]["securitySchemes"]["bearerAuth"]["scheme"], "bearer");
     assert_eq!(doc["paths"]["/v1/jobs"]["post"]["security"][0]["bearerAuth"], json!([]));
     assert!(doc["paths"]["/v1/jobs"]["post"]["responses"]["401"].is_object());
-    assert!(doc["paths"]["/healthz"]["get"]["security"].is_null());
+    // the open routes say so: `security: []`, no 401
+    assert_eq!(doc["paths"]["/healthz"]["get"]["security"], json!([]));
+    assert!(doc["paths"]["/healthz"]["get"]["responses"]["401"].is_null());
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]

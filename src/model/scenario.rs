@@ -199,7 +199,8 @@ pub struct ChannelInput {
     /// Communication path-loss exponent κ, [1, 10]. Preset 3.1.
     #[cfg_attr(feature = "service", schema(example = 3.1))]
     pub path_loss_exponent: Option<f64>,
-    /// Seed of the Rician draws (ChaCha20, see README). Preset 1.
+    /// Seed of the Rician draws (ChaCha20, docs/algorithms.md), any u64: 0..=18446744073709551615.
+    /// JavaScript's `JSON.parse` rounds integers above 2^53 − 1 (9007199254740991). Preset 1.
     #[cfg_attr(feature = "service", schema(example = 1))]
     pub seed: Option<u64>,
 }

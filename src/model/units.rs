@@ -22,19 +22,22 @@ pub fn lin_to_db(x: f64) -> f64 {
 
 /// OpenAPI shapes of the JSON pairs, for `#[schema(value_type = ...)]`: a `[f64; 2]` alone is
 /// documented as an array of any length, so generated clients cannot type it as a pair.
-/// `prefixItems` gives TypeScript generators a tuple, `minItems`/`maxItems` = 2 every
-/// validator the length, and `items` generators that read no `prefixItems` a number array.
+/// `prefixItems` gives TypeScript generators a tuple and `minItems`/`maxItems` = 2 every
+/// validator the length. With `items: {type: number}` beside the two `prefixItems` one generator
+/// read a third element, so the pair is closed: `items: false` here (JSON Schema 2020-12), which
+/// `service::openapi::document` then leaves out of the document, because openapi-python-client
+/// refuses a boolean schema; `maxItems: 2` closes the tuple there.
 #[cfg(feature = "service")]
 pub mod schema {
     use std::borrow::Cow;
 
-    use utoipa::openapi::schema::{ArrayBuilder, ObjectBuilder, Schema, SchemaType, Type};
+    use utoipa::openapi::schema::{ArrayBuilder, ArrayItems, ObjectBuilder, Schema, SchemaType, Type};
     use utoipa::openapi::RefOr;
 
     fn pair(first: &str, second: &str, description: &str) -> RefOr<Schema> {
         let number = |d: &str| ObjectBuilder::new().schema_type(SchemaType::Type(Type::Number)).description(Some(d)).build();
         ArrayBuilder::new()
-            .items(ObjectBuilder::new().schema_type(SchemaType::Type(Type::Number)))
+            .items(ArrayItems::False)
             .prefix_items([number(first), number(second)])
             .min_items(Some(2))
             .max_items(Some(2))

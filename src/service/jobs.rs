@@ -89,13 +89,14 @@ pub struct JobRecord {
     pub created_at: OffsetDateTime,
     /// When a worker last started it (RFC 3339); null while never started.
     #[serde(with = "time::serde::rfc3339::option")]
-    #[schema(value_type = Option<String>, format = DateTime)]
+    #[schema(value_type = Option<String>, format = DateTime, required = true)]
     pub started_at: Option<OffsetDateTime>,
     /// When it reached a terminal state (RFC 3339); null before.
     #[serde(with = "time::serde::rfc3339::option")]
-    #[schema(value_type = Option<String>, format = DateTime)]
+    #[schema(value_type = Option<String>, format = DateTime, required = true)]
     pub finished_at: Option<OffsetDateTime>,
     /// Latest solver iteration; null before the first one.
+    #[schema(required = true)]
     pub progress: Option<Progress>,
     /// Starts of this job that count: 1 once it has started; one more each time the replica
     /// running it died (or froze, or lost the store) and it ran again from scratch. A graceful
@@ -107,7 +108,7 @@ pub struct JobRecord {
     /// 7 days; the oldest finished jobs may go earlier when more than `--max-stored-jobs`
     /// exist). Null while unfinished.
     #[serde(default, with = "time::serde::rfc3339::option")]
-    #[schema(value_type = Option<String>, format = DateTime)]
+    #[schema(value_type = Option<String>, format = DateTime, required = true)]
     pub expires_at: Option<OffsetDateTime>,
     /// A cancel was requested (`DELETE`) and the job has not stopped yet.
     #[serde(default)]
@@ -125,7 +126,7 @@ pub struct JobRecord {
     #[serde(default, skip_serializing_if = "Option::is_none")]
     #[schema(value_type = Option<Scenario>)]
     pub scenario: Option<Box<RawValue>>,
-    /// Why the job failed (state `failed` only).
+    /// Why the job failed: present in state `failed` only, omitted otherwise.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub error: Option<String>,
     /// The solver's result once it exists (omitted in list items). A cancelled job keeps its

@@ -51,11 +51,14 @@ use super::routes::sweeps::{self, SweepList, SweepProgress, SweepRecord};
             (`?sweep_id=` lists one sweep's).\n\n\
             **Event stream.** `GET /v1/jobs/{id}/events` is `text/event-stream`: parse it with an SSE parser, not \
             as JSON (with openapi-fetch pass `parseAs: \"stream\"`); each event's `data` is JSON whose schema \
-            depends on the event name (`JobEvent`).\n\n\
+            depends on the event name. The response schema `JobEvent` describes each event as an SSE parser yields \
+            it (`data` as JSON text, its schema in `contentSchema`: OpenAPI 3.2's convention); a client whose SSE \
+            helper yields the parsed `data` (e.g. @hey-api/openapi-ts) types it as `JobEventData`, and \
+            `x-event-data` maps each event name to its data schema.\n\n\
             **Authentication.** With `--api-key`, every `/v1/*` request needs `Authorization: Bearer <key>` \
             (401 with `WWW-Authenticate: Bearer` otherwise); `/healthz`, `/readyz`, `/openapi.json`, `/docs` and \
             the dashboard (`/`, `/ui/…`, `/favicon.ico`) stay open, `/metrics` too unless `--metrics-require-key`.",
-        license(name = "MIT OR Apache-2.0")
+        license(name = "MIT OR Apache-2.0", identifier = "MIT OR Apache-2.0")
     ),
     servers((url = "/", description = "The server that serves this document (`isac-uav serve`, default \
         `http://127.0.0.1:8080`)")),
@@ -328,6 +331,8 @@ impl Modify for ReadableParameters {
 
 /// The optional bearer key: a `bearerAuth` security scheme, required by every `/v1/*`
 /// operation (when the server has `--api-key`) and optional on `/metrics`, and the 401 answer.
+/// Every other route (`/healthz`, `/readyz`, `/openapi.json`, `/docs`, the dashboard) is open
+/// and says so with `security: []`, so a linter need not guess.
 pub struct BearerAuth;
 
 impl Modify for BearerAuth {
@@ -357,8 +362,9 @@ impl Modify for BearerAuth {
                 } else if path == "/metrics" {
                     serde_json::json!([{}, {"bearerAuth": []}])
                 } else {
-                    continue;
+                    serde_json::json!([])
                 };
+                let open = security.as_array().is_some_and(Vec::is_empty);
                 let Some(ops) = item.as_object_mut() else { continue };
                 for (method, op) in ops.iter_mut() {
                     if !["get", "post", "put", "delete", "patch"].contains(&method.as_str()) {
@@ -366,6 +372,9 @@ impl Modify for BearerAuth {
                     }
                     let Some(op) = op.as_object_mut() else { continue };
                     op.insert("security".into(), security.clone());
+                    if open {
+                        continue;
+                    }
                     if let Some(responses) = op.get_mut("responses").and_then(|r| r.as_object_mut()) {
                         responses.insert("401".into(), unauthorized.clone());
                     }
@@ -524,7 +533,27 @@ impl Modify for ResultKinds {
 /// form OpenAPI 3.2 uses for `text/event-stream`, and what schemathesis checks events
 /// against). utoipa's typed model has no `contentSchema`, so this edits the final JSON
 /// ([`document`]).
+///
+/// Generators that type a stream's items as its schema while their SSE helper yields the
+/// parsed `data` (`@hey-api/openapi-ts`) get the wrong type from that alone, so the parsed
+/// data has names of its own too: `JobEventData` is the `oneOf` of the four data schemas
+/// (exactly one matches any event's data), and `x-event-data` (on the media type and on
+/// `JobEventData`) maps each event name to its data schema.
 pub struct EventStream;
+
+/// Event name → the schema of its parsed `data`.
+pub const EVENT_DATA: [(&str, &str, &str); 4] = [
+    ("progress", "ProgressEvent", "Progress"),
+    ("state", "StateEvent", "StateEventData"),
+    ("done", "DoneEvent", "DoneEventData"),
+    ("error", "ErrorEvent", "Problem"),
+];
+
+/// How `JobEvent` is meant, for the schemas' and the operation's descriptions.
+const EVENT_CONVENTION: &str = "Convention: the schema describes one event as an SSE parser yields it (`id`, `event`, and `data` \
+    as JSON text whose schema is `contentSchema`, OpenAPI 3.2's form for `text/event-stream`), not the parsed `data`. A client \
+    whose SSE helper yields the parsed `data` types it as `JobEventData`, the schema the event name picks: `progress` → \
+    `Progress`, `state` → `StateEventData`, `done` → `DoneEventData`, `error` → `Problem` (also in `x-event-data`).";
 
 impl EventStream {
     fn apply(doc: &mut Value) {
@@ -549,14 +578,16 @@ impl EventStream {
             let schemas = schemas_of(doc);
             schemas.insert(
                 "StateEventData".into(),
-                json!({"type": "object", "required": ["state", "at"], "properties": {
+                json!({"type": "object", "description": "The parsed `data` of a `state` event.", "required": ["state", "at"],
+                    "additionalProperties": false, "properties": {
                     "state": schema_ref("JobState"),
                     "at": {"type": "string", "format": "date-time", "description": "When the job entered the state (RFC 3339)."}
                 }}),
             );
             schemas.insert(
                 "DoneEventData".into(),
-                json!({"type": "object", "required": ["state"], "properties": {
+                json!({"type": "object", "description": "The parsed `data` of a `done` event.", "required": ["state"],
+                    "additionalProperties": false, "properties": {
                     "state": {"allOf": [schema_ref("JobState")], "description": "The terminal state: `succeeded`, `failed` or `cancelled`."}
                 }}),
             );
@@ -575,24 +606,35 @@ impl EventStream {
                     false,
                 ),
             );
-            let variants: Vec<Value> = ["ProgressEvent", "StateEvent", "DoneEvent", "ErrorEvent"].map(schema_ref).into();
+            let variants: Vec<Value> = EVENT_DATA.iter().map(|(_, event, _)| schema_ref(event)).collect();
+            let mapping: serde_json::Map<String, Value> =
+                EVENT_DATA.iter().map(|(name, event, _)| (name.to_string(), json!(format!("#/components/schemas/{event}")))).collect();
             schemas.insert(
                 "JobEvent".into(),
                 json!({
-                    "description": "One event of `GET /v1/jobs/{id}/events` after SSE parsing; `data` is JSON text whose schema the event name picks (`contentSchema`).",
+                    "description": format!("One event of `GET /v1/jobs/{{id}}/events` after SSE parsing, told apart by `event`. {EVENT_CONVENTION}"),
                     "oneOf": variants,
-                    "discriminator": {"propertyName": "event", "mapping": {
-                        "progress": "#/components/schemas/ProgressEvent",
-                        "state": "#/components/schemas/StateEvent",
-                        "done": "#/components/schemas/DoneEvent",
-                        "error": "#/components/schemas/ErrorEvent"
-                    }}
+                    "discriminator": {"propertyName": "event", "mapping": mapping}
+                }),
+            );
+            let data: Vec<Value> = EVENT_DATA.iter().map(|(_, _, data)| schema_ref(data)).collect();
+            let data_map: serde_json::Map<String, Value> =
+                EVENT_DATA.iter().map(|(name, _, data)| (name.to_string(), schema_ref(data))).collect();
+            schemas.insert(
+                "JobEventData".into(),
+                json!({
+                    "description": "The parsed `data` of one event of `GET /v1/jobs/{id}/events`: the event name picks the schema \
+                        (`progress` → `Progress`, `state` → `StateEventData`, `done` → `DoneEventData`, `error` → `Problem`); \
+                        exactly one of them matches any event's data.",
+                    "oneOf": data,
+                    "x-event-data": data_map
                 }),
             );
             let stream = doc
                 .pointer_mut("/paths/~1v1~1jobs~1{id}~1events/get/responses/200/content/text~1event-stream")
                 .expect("the event stream is documented");
             stream["schema"] = schema_ref("JobEvent");
+            stream["x-event-data"] = Value::Object(data_map);
         }
     }
 }
@@ -602,16 +644,18 @@ impl EventStream {
 /// nor a `oneOf` beside `properties`, so this edits the final JSON ([`document`]).
 pub struct ExclusiveFields;
 
-const EXCLUSIVE: [(&str, &str, &str); 4] = [
+const EXCLUSIVE: [(&str, &str, &str); 5] = [
     ("ScenarioInput", "device", "devices"),
     ("NodeInput", "position_m", "track_m"),
+    ("TargetInput", "position_m", "track_m"),
     ("DeviceInput", "position_m", "track_m"),
     ("SensingInput", "min_rate_bps_hz", "min_snr_db"),
 ];
 
-const EXACTLY_ONE: [(&str, &str, &str); 4] = [
+const EXACTLY_ONE: [(&str, &str, &str); 5] = [
     ("Scenario", "device", "devices"),
     ("Node", "position_m", "track_m"),
+    ("Target", "position_m", "track_m"),
     ("Device", "position_m", "track_m"),
     ("Sensing", "min_rate_bps_hz", "min_snr_db"),
 ];
@@ -665,7 +709,7 @@ impl Modify for ServedRoutes {
         edit_json(openapi, |doc| {
             let page = |id: &str, summary: &str| {
                 json!({"get": {"tags": ["dashboard"], "operationId": id, "summary": summary,
-                    "description": "The web dashboard (README: Dashboard), with a strict Content-Security-Policy. Not guarded by `--api-key`.",
+                    "description": "The web dashboard (docs/dashboard.md), with a strict Content-Security-Policy. Not guarded by `--api-key`.",
                     "responses": {"200": {"description": "The page.", "content": {"text/html": {"schema": {"type": "string"}}}}}}})
             };
             let problem = json!({"application/problem+json": {"schema": schema_ref("Problem")}});
@@ -771,8 +815,126 @@ impl Modify for RequestIdHeader {
 pub fn document() -> Value {
     let mut doc = serde_json::to_value(ApiDoc::openapi()).expect("OpenAPI document serialises");
     ExclusiveFields::apply(&mut doc);
+    ExpandedRequired::apply(&mut doc);
+    ResultDescriptions::apply(&mut doc);
     EventStream::apply(&mut doc);
+    UnsignedIntegers::apply(&mut doc);
+    ClosedPairs::apply(&mut doc);
     doc
+}
+
+/// The `[x, y]` and `[re, im]` pairs (`XyM`, `Complex`) are closed tuples: two `prefixItems`,
+/// `minItems` = `maxItems` = 2, and no `items`. utoipa always writes `items` (here `false`, the
+/// JSON Schema 2020-12 way to close a tuple), but openapi-python-client (0.29.1, issue #1229)
+/// fails to parse a document with a boolean schema, so it is left out: `maxItems: 2` already
+/// forbids a third element, and openapi-typescript and @hey-api/openapi-ts type a `prefixItems`
+/// array without `items` as `[number, number]`. (`items: {type: number}` beside the
+/// `prefixItems`, as before, made @hey-api/openapi-ts type it as a three-element tuple.)
+pub struct ClosedPairs;
+
+impl ClosedPairs {
+    fn apply(doc: &mut Value) {
+        let schemas = schemas_of(doc);
+        for pair in ["XyM", "Complex"] {
+            let schema = schemas.get_mut(pair).and_then(Value::as_object_mut).unwrap_or_else(|| panic!("schema {pair}"));
+            assert_eq!(schema.remove("items"), Some(json!(false)), "{pair} is closed by `items: false` in the typed model");
+        }
+    }
+}
+
+/// The expanded scenario's schemas (what `GET /v1/scenarios/preset` and a job record's
+/// `scenario` send): every field is present, so every property is `required`, except the two
+/// of an "exactly one of" pair ([`EXACTLY_ONE`]), which are omitted when absent. (Fields such
+/// as `eavesdroppers` and `uncertainty_m` carry `#[serde(default)]` for reading, which utoipa
+/// takes for "optional"; they are always written.) The test
+/// `expanded_schemas_require_what_is_always_sent` checks this against serialized scenarios.
+pub struct ExpandedRequired;
+
+/// The expanded scenario's object schemas.
+pub const EXPANDED: [&str; 9] = ["Scenario", "Uav", "Time", "Node", "Target", "Device", "Channel", "Sensing", "SolverConfig"];
+
+impl ExpandedRequired {
+    fn apply(doc: &mut Value) {
+        let schemas = schemas_of(doc);
+        for name in EXPANDED {
+            let schema = schemas.get_mut(name).unwrap_or_else(|| panic!("schema {name}"));
+            let pair: Vec<&str> =
+                EXACTLY_ONE.iter().filter(|(n, _, _)| *n == name).flat_map(|(_, a, b)| [*a, *b]).collect();
+            let mut required: Vec<Value> = schema["required"].as_array().cloned().unwrap_or_default();
+            for key in schema["properties"].as_object().unwrap_or_else(|| panic!("{name} has properties")).keys() {
+                if !pair.contains(&key.as_str()) && !required.contains(&json!(key)) {
+                    required.push(json!(key));
+                }
+            }
+            schema["required"] = Value::Array(required);
+        }
+    }
+}
+
+/// Result fields whose solver types carry no doc comment, described here (a description the
+/// type gains later takes precedence), so that every field of the reference
+/// (`docs/reference.md`) says what it is.
+pub struct ResultDescriptions;
+
+const RESULT_DESCRIPTIONS: [(&str, &str, &str); 5] = [
+    ("SolveResult", "altitude_m", "Flight altitude H of every slot, m (the scenario's `uav.altitude_m`)."),
+    (
+        "SolveResult",
+        "channels",
+        "Per-slot channel vectors (MODEL.md §1), present only when asked for (`isac-uav solve --channels`), so \
+         that every number can be re-checked.",
+    ),
+    ("SlotChannels", "h_d", "The device's channel `h_d`: Nt complex numbers `[re, im]` (transmit side)."),
+    ("SlotChannels", "h_e", "The target's (Eve's) channel `h_e` on the transmit side: Nt complex numbers `[re, im]`."),
+    ("SlotChannels", "h_r", "The target's channel `h_r` on the receive side (the echo): Nr complex numbers `[re, im]`."),
+];
+
+impl ResultDescriptions {
+    fn apply(doc: &mut Value) {
+        let schemas = schemas_of(doc);
+        for (schema, field, text) in RESULT_DESCRIPTIONS {
+            let names: Vec<&str> =
+                if schema == "SolveResult" { vec!["SingleDeviceResult", "MultiDeviceResult"] } else { vec![schema] };
+            for name in names {
+                let prop = schemas
+                    .get_mut(name)
+                    .and_then(|s| s.pointer_mut(&format!("/properties/{field}")))
+                    .and_then(Value::as_object_mut)
+                    .unwrap_or_else(|| panic!("{name}.{field}"));
+                prop.entry("description").or_insert_with(|| json!(text));
+            }
+        }
+    }
+}
+
+/// utoipa writes a `u64` as `format: int64, minimum: 0`, a range the server does not have: it
+/// takes any u64 (`channel.seed` = 18446744073709551615 is accepted). State the real range:
+/// `format: uint64` (OpenAPI's format registry) with `maximum` 2^64 − 1. JSON numbers above
+/// 2^53 − 1 lose precision in JavaScript; the seeds' descriptions say so.
+pub struct UnsignedIntegers;
+
+impl UnsignedIntegers {
+    fn apply(doc: &mut Value) {
+        fn walk(v: &mut Value) {
+            match v {
+                Value::Object(obj) => {
+                    let integer = match obj.get("type") {
+                        Some(Value::String(t)) => t == "integer",
+                        Some(Value::Array(ts)) => ts.iter().any(|t| t == "integer"),
+                        _ => false,
+                    };
+                    if integer && obj.get("format") == Some(&json!("int64")) && obj.get("minimum") == Some(&json!(0)) {
+                        obj.insert("format".into(), json!("uint64"));
+                        obj.insert("maximum".into(), json!(u64::MAX));
+                    }
+                    obj.values_mut().for_each(walk);
+                }
+                Value::Array(a) => a.iter_mut().for_each(walk),
+                _ => {}
+            }
+        }
+        walk(doc);
+    }
 }
 
 /// The document as pretty JSON (what `isac-uav openapi` prints and `/openapi.json` serves).
@@ -849,6 +1011,9 @@ mod tests {
             assert_eq!(s[pair]["minItems"], 2);
             assert_eq!(s[pair]["maxItems"], 2);
             assert_eq!(s[pair]["prefixItems"].as_array().map(Vec::len), Some(2));
+            // Closed by `maxItems`, with no `items` beside the prefix (`items: {type: number}`
+            // was read as a third element by a generator, `items: false` is refused by another).
+            assert!(s[pair].get("items").is_none(), "{pair}");
         }
         // Every position and every beam or channel weight, however it is nested or optional.
         let mut all = Vec::new();
@@ -966,6 +1131,143 @@ mod tests {
         for (name, a, b) in EXACTLY_ONE {
             assert_eq!(s[name]["oneOf"], json!([{"required": [a]}, {"required": [b]}]), "{name}");
         }
+    }
+
+    /// The schema names a value's properties point to: `$ref`, a nullable `oneOf`'s `$ref`,
+    /// or an array's items' `$ref`.
+    fn referenced(schema: &Value) -> Option<String> {
+        let name = |v: &Value| v["$ref"].as_str().map(|r| r.trim_start_matches("#/components/schemas/").to_string());
+        name(schema)
+            .or_else(|| schema["oneOf"].as_array().and_then(|vs| vs.iter().find_map(name)))
+            .or_else(|| name(&schema["items"]))
+    }
+
+    /// Every object in `value` with the component schema it is an instance of.
+    fn instances<'a>(schemas: &Value, name: &str, value: &'a Value, out: &mut Vec<(String, &'a Value)>) {
+        match value {
+            Value::Array(items) => items.iter().for_each(|v| instances(schemas, name, v, out)),
+            Value::Object(obj) => {
+                out.push((name.to_string(), value));
+                for (key, v) in obj {
+                    if let Some(inner) = referenced(&schemas[name]["properties"][key]) {
+                        instances(schemas, &inner, v, out);
+                    }
+                }
+            }
+            _ => {}
+        }
+    }
+
+    #[test]
+    fn expanded_schemas_require_what_is_always_sent() {
+        let d = doc();
+        let schemas = &d["components"]["schemas"];
+        let samples = [
+            "{}",
+            r#"{"sensing": {"min_snr_db": 10}, "target": {"uncertainty_m": 1},
+                "eavesdroppers": [{"position_m": [45, 10]}, {"track_m": [[1, 2], [3, 4]], "uncertainty_m": 2}],
+                "time": {"slots": 2}, "device": {"track_m": [[0, 1], [2, 3]]}}"#,
+            r#"{"devices": [{"position_m": [10, 20]}, {"track_m": [[5, 5], [6, 6]], "weight": 2}], "time": {"slots": 2},
+                "objective": "weighted_sum", "channel": {"model": "los", "seed": 18446744073709551615}}"#,
+        ];
+        let values: Vec<Value> = samples
+            .iter()
+            .map(|text| serde_json::to_value(crate::model::parse_scenario(text).expect("a valid scenario")).unwrap())
+            .collect();
+        let mut found = Vec::new();
+        for v in &values {
+            instances(schemas, "Scenario", v, &mut found);
+        }
+        for name in EXPANDED {
+            let of: Vec<&Value> = found.iter().filter(|(n, _)| n == name).map(|(_, v)| *v).collect();
+            assert!(!of.is_empty(), "no sample has a {name}");
+            let required: Vec<&str> = schemas[name]["required"].as_array().unwrap().iter().map(|r| r.as_str().unwrap()).collect();
+            let keys = schemas[name]["properties"].as_object().unwrap().keys();
+            for key in keys {
+                let always = of.iter().all(|v| v.get(key).is_some());
+                assert_eq!(required.contains(&key.as_str()), always, "{name}.{key}: required must say whether it is always sent");
+            }
+        }
+    }
+
+    #[test]
+    fn a_job_record_requires_what_it_always_sends() {
+        use super::super::jobs::JobRecord;
+        let record = JobRecord {
+            id: uuid::Uuid::nil(),
+            state: JobState::Queued,
+            created_at: time::OffsetDateTime::UNIX_EPOCH,
+            started_at: None,
+            finished_at: None,
+            progress: None,
+            attempts: 0,
+            expires_at: None,
+            cancel_requested: false,
+            sweep_id: None,
+            sweep_index: None,
+            scenario: None,
+            error: None,
+            result: None,
+        };
+        let sent = serde_json::to_value(&record).unwrap();
+        let d = doc();
+        let schema = &d["components"]["schemas"]["JobRecord"];
+        let mut required: Vec<&str> = schema["required"].as_array().unwrap().iter().map(|r| r.as_str().unwrap()).collect();
+        let mut keys: Vec<&str> = sent.as_object().unwrap().keys().map(String::as_str).collect();
+        required.sort_unstable();
+        keys.sort_unstable();
+        assert_eq!(required, keys, "the fields a bare record sends are exactly the required ones");
+        for nullable in ["started_at", "finished_at", "expires_at"] {
+            assert_eq!(schema["properties"][nullable]["type"], json!(["string", "null"]), "{nullable}");
+        }
+        assert_eq!(schema["properties"]["progress"]["oneOf"][0], json!({"type": "null"}));
+    }
+
+    #[test]
+    fn unsigned_integers_state_their_range() {
+        let d = doc();
+        let s = &d["components"]["schemas"];
+        for seed in [&s["Channel"]["properties"]["seed"], &s["ChannelInput"]["properties"]["seed"], &s["PointStatistics"]["properties"]["seeds"]["items"]] {
+            assert_eq!(seed["format"], "uint64", "{seed}");
+            assert_eq!(seed["minimum"], 0);
+            assert_eq!(seed["maximum"].as_u64(), Some(u64::MAX));
+        }
+        assert!(!d.to_string().contains(r#""format":"int64","minimum":0"#));
+        assert!(s["Channel"]["properties"]["seed"]["description"].as_str().unwrap().contains("2^53"));
+    }
+
+    #[test]
+    fn the_event_stream_names_its_data_schemas() {
+        let d = doc();
+        let s = &d["components"]["schemas"];
+        let media = &d["paths"]["/v1/jobs/{id}/events"]["get"]["responses"]["200"]["content"]["text/event-stream"];
+        for (name, event, data) in EVENT_DATA {
+            let data_ref = json!({"$ref": format!("#/components/schemas/{data}")});
+            assert_eq!(media["x-event-data"][name], data_ref);
+            assert_eq!(s["JobEventData"]["x-event-data"][name], data_ref);
+            assert!(s["JobEventData"]["oneOf"].as_array().unwrap().contains(&data_ref));
+            assert_eq!(s[event]["properties"]["data"]["contentSchema"], data_ref);
+        }
+        assert!(s["JobEvent"]["description"].as_str().unwrap().contains("JobEventData"));
+    }
+
+    #[test]
+    fn open_routes_say_so_and_the_license_is_spdx() {
+        let mut d = doc();
+        assert_eq!(d["info"]["license"]["identifier"], "MIT OR Apache-2.0");
+        assert_eq!(d["info"]["license"]["identifier"], env!("CARGO_PKG_LICENSE"));
+        let mut open = 0;
+        for (path, method, op) in operations(&mut d) {
+            let security = op.get("security").unwrap_or_else(|| panic!("{method} {path} has no security"));
+            if path.starts_with("/v1/") {
+                assert_eq!(*security, json!([{"bearerAuth": []}]), "{method} {path}");
+            } else if path != "/metrics" {
+                assert_eq!(*security, json!([]), "{method} {path}");
+                assert!(op["responses"].get("401").is_none(), "{method} {path}");
+                open += 1;
+            }
+        }
+        assert_eq!(open, 10);
     }
 
     #[test]

@@ -212,7 +212,9 @@ fn last_event_id(headers: &HeaderMap) -> Result<u64, AppError> {
             Any replica serves the events of a job running on any other. If the job store cannot be read for a few seconds, \
             an `error` event without an id (data: a problem document, type `store-unavailable`) ends the stream instead: \
             reconnect with `Last-Event-ID`. The schema is one event after SSE parsing (`JobEvent`: one schema per event \
-            name, `data` JSON text whose `contentSchema` is its schema); openapi-fetch must be told `parseAs: \"stream\"`.",
+            name, `data` JSON text whose `contentSchema` is its schema: OpenAPI 3.2's convention); openapi-fetch must be told \
+            `parseAs: \"stream\"`. A client whose SSE helper yields the parsed `data` instead (e.g. @hey-api/openapi-ts) \
+            types it as `JobEventData`; `x-event-data` maps each event name to its data schema.",
             content_type = "text/event-stream", body = String),
         (status = 400, description = "`Last-Event-ID` is not an event id.", body = Problem, content_type = "application/problem+json"),
         (status = 404, description = "Unknown job.", body = Problem, content_type = "application/problem+json")
