@@ -1,4 +1,4 @@
-//! The `isac-uav` command line: `solve`, `preset`, `serve`, `openapi`, `bench`.
+//! The `isac-uav` command line: `solve`, `preset`, `serve`, `openapi`, `reference`, `bench`.
 //!
 //! `solve`, `sweep`, `reproduce` and `bench` show their progress on stderr when it is a
 //! terminal (src/progress.rs); `--quiet` turns that off.
@@ -79,6 +79,9 @@ pub enum Command {
     Worker(crate::service::WorkerArgs),
     /// Print the OpenAPI document.
     Openapi,
+    /// Print the scenario and result reference as Markdown (docs/reference.md), rendered from
+    /// the OpenAPI document's schemas.
+    Reference,
     /// Run a parameter sweep offline on all cores and print the sweep JSON (or CSV).
     Sweep(SweepArgs),
     /// Write SVG plots from a result (trajectory, convergence) or a sweep (metric vs parameter).
@@ -119,6 +122,7 @@ pub fn main() -> ExitCode {
         Command::Serve(args) => crate::service::run_serve(args),
         Command::Worker(args) => crate::service::run_worker(args),
         Command::Openapi => emit(&format!("{}\n", crate::service::openapi_json())),
+        Command::Reference => emit(&crate::service::reference_markdown()),
         Command::Bench(args) => crate::bench::run(args),
         Command::Plot { result, scenario, sweep, metric, out } => {
             match plot_command(result.as_deref(), scenario.as_deref(), sweep.as_deref(), &metric, &out) {

@@ -700,6 +700,21 @@ async fn openapi_document_and_docs() {
     assert!(docs.text().await.unwrap().contains("swagger"));
 }
 
+/// docs/reference.md is rendered from the OpenAPI document's schemas; the committed copy must be
+/// the current rendering.
+#[test]
+fn reference_document_is_current() {
+    let generated = service::reference_markdown();
+    let committed = std::fs::read_to_string(concat!(env!("CARGO_MANIFEST_DIR"), "/docs/reference.md")).unwrap_or_default();
+    assert!(
+        committed == generated,
+        "docs/reference.md is out of date; regenerate it with `cargo run -q -- reference > docs/reference.md`"
+    );
+    for field in ["uav.tx_antennas", "channel.seed", "eavesdroppers[].uncertainty_m", "metrics.objective_bps_hz", "schedule"] {
+        assert!(generated.contains(&format!("| `{field}` |")), "{field} missing from the reference");
+    }
+}
+
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn sync_solve_jumps_the_queue() {
     let (_server, client, base) = start(Config { workers: 1, ..config() }).await;

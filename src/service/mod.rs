@@ -25,6 +25,7 @@ pub mod http;
 pub mod jobs;
 pub mod limits;
 pub mod openapi;
+pub mod reference;
 pub mod repo;
 pub mod routes;
 pub mod startup;
@@ -44,4 +45,9 @@ pub use telemetry::{LogFormat, Metrics};
 /// The OpenAPI document as pretty JSON.
 pub fn openapi_json() -> String {
     openapi::to_pretty_json()
+}
+
+/// The scenario and result reference (`docs/reference.md`), rendered from the OpenAPI document.
+pub fn reference_markdown() -> String {
+    reference::markdown()
 }
