@@ -5,7 +5,7 @@
 //! packages (`chromium`, `chromium-driver`). Every wait is bounded.
 //!
 //! `ISAC_UAV_SCREENSHOTS=docs/screenshots cargo test --release --test browser` also saves the
-//! screenshots shown in README.md.
+//! screenshots shown in README.md and docs/dashboard.md.
 
 #[path = "browser/webdriver.rs"]
 mod webdriver;

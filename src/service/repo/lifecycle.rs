@@ -3,8 +3,8 @@
 //!
 //! Each public method of [`Store`] is one transition in one transaction ([`Mode`]); the common
 //! path of every transition a job takes (insert, claim, heartbeat, progress, finish) is a single
-//! transaction of at most two statements, so a short job costs a handful of statements (README,
-//! "Store cost").
+//! transaction of at most two statements, so a short job costs a handful of statements
+//! (docs/performance.md, "Store cost").
 
 use std::sync::{Arc, Mutex};
 use std::time::Duration;
