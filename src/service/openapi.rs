@@ -843,11 +843,12 @@ impl ClosedPairs {
 }
 
 /// The expanded scenario's schemas (what `GET /v1/scenarios/preset` and a job record's
-/// `scenario` send): every field is present, so every property is `required`, except the two
-/// of an "exactly one of" pair ([`EXACTLY_ONE`]), which are omitted when absent. (Fields such
-/// as `eavesdroppers` and `uncertainty_m` carry `#[serde(default)]` for reading, which utoipa
-/// takes for "optional"; they are always written.) The test
-/// `expanded_schemas_require_what_is_always_sent` checks this against serialized scenarios.
+/// `scenario` send): every field that is not an `Option` is always written, so every property
+/// whose schema is not nullable is `required`. (Fields such as `eavesdroppers` and
+/// `uncertainty_m` carry `#[serde(default)]` for reading, which utoipa takes for "optional".)
+/// The `Option` fields are the two of each "exactly one of" pair ([`EXACTLY_ONE`]), omitted when
+/// absent. The test `expanded_schemas_require_what_is_always_sent` checks `required` against
+/// serialized scenarios, so a field that breaks this rule is caught.
 pub struct ExpandedRequired;
 
 /// The expanded scenario's object schemas.
@@ -858,11 +859,13 @@ impl ExpandedRequired {
         let schemas = schemas_of(doc);
         for name in EXPANDED {
             let schema = schemas.get_mut(name).unwrap_or_else(|| panic!("schema {name}"));
-            let pair: Vec<&str> =
-                EXACTLY_ONE.iter().filter(|(n, _, _)| *n == name).flat_map(|(_, a, b)| [*a, *b]).collect();
+            let nullable = |p: &Value| {
+                p["type"].as_array().is_some_and(|ts| ts.contains(&json!("null")))
+                    || p["oneOf"].as_array().is_some_and(|vs| vs.contains(&json!({"type": "null"})))
+            };
             let mut required: Vec<Value> = schema["required"].as_array().cloned().unwrap_or_default();
-            for key in schema["properties"].as_object().unwrap_or_else(|| panic!("{name} has properties")).keys() {
-                if !pair.contains(&key.as_str()) && !required.contains(&json!(key)) {
+            for (key, prop) in schema["properties"].as_object().unwrap_or_else(|| panic!("{name} has properties")) {
+                if !nullable(prop) && !required.contains(&json!(key)) {
                     required.push(json!(key));
                 }
             }
