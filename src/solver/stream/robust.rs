@@ -77,6 +77,9 @@ fn orthogonal_unit(v: &CVec, h: &CVec) -> Option<CVec> {
     (n > 1e-9 * v.norm().max(1e-300)).then(|| part / C64::from(n))
 }
 
+/// The beam's part outside the shape below this fraction of the beam is rounding.
+const V_HAT_FLOOR: f64 = 1e-6;
+
 /// The slot value of the module docs: the best honest worst case among the robust arc and its
 /// stream variants; `None` where robust sensing cannot be met (the same positions as with one
 /// stream, fact 15).
@@ -90,8 +93,9 @@ pub fn design(field: &ChannelField<'_>, s: usize, q: Point2) -> Option<RobustDes
     // The beam's frame: u·√τ = ŝᴴw and the part outside the span, √(P − τ)·v̂.
     let along = shape.dotc(&single.w);
     let rest = &single.w - shape * along;
-    let nu_part = rest.norm();
-    let v_hat = (nu_part > 0.0).then(|| &rest / C64::from(nu_part));
+    // Where the arc put (nearly) all its power on ŝ the rest is rounding, no direction: without
+    // v̂ then. Otherwise v̂ is taken orthogonal to ŝ once more, so the budget holds exactly.
+    let v_hat = (rest.norm() > V_HAT_FLOOR * single.w.norm()).then(|| orthogonal_unit(&rest, shape)).flatten();
     let unit = if along.norm() > 0.0 { along / C64::from(along.norm()) } else { C64::from(1.0) };
     let view = SlotListeners::new(field, s, q);
     let perp_probe = view.probe(&perp);
