@@ -61,6 +61,9 @@ pub struct BenchArgs {
     /// Only the multi-device cases and tables.
     #[arg(long)]
     pub devices_only: bool,
+    /// Only the sensing-stream pairs (each case with and without the stream, in turn).
+    #[arg(long)]
+    pub stream_only: bool,
 }
 
 struct Timing {
@@ -134,6 +137,76 @@ fn cases(args: &BenchArgs) -> [(&'static str, &'static str, usize); 10] {
     ]
 }
 
+/// The sensing stream's speed targets of issue 27: each case with one stream and with the
+/// stream (MODEL.md §10), solved in turn in the same run. Name, scenario without the stream,
+/// timed runs of each.
+fn stream_pairs(args: &BenchArgs) -> [(&'static str, &'static str, usize); 5] {
+    [
+        ("Rician preset, joint, with bound (the main job)", r#"{}"#, args.repeats),
+        ("LoS preset, joint, with bound", r#"{"channel":{"model":"los"}}"#, args.repeats),
+        ("LoS preset, Γ = 15, joint, with bound", r#"{"channel":{"model":"los"},"sensing":{"min_rate_bps_hz":15}}"#, args.repeats),
+        ("LoS preset, ao (exact beams)", r#"{"channel":{"model":"los"},"solver":{"algorithm":"ao","upper_bound":false}}"#, args.repeats.min(5)),
+        ("LoS preset, 1 m target disc, joint, with bound", r#"{"channel":{"model":"los"},"target":{"uncertainty_m":1}}"#, 3),
+    ]
+}
+
+/// `text` with `uav.sensing_stream` set.
+fn with_stream(text: &str) -> String {
+    let mut v: serde_json::Value = serde_json::from_str(text).expect("benchmark scenarios are JSON");
+    v.as_object_mut().expect("an object").entry("uav").or_insert_with(|| serde_json::json!({}))["sensing_stream"] = serde_json::Value::Bool(true);
+    v.to_string()
+}
+
+/// The stream pairs: one stream and the stream solved alternately (after a warm-up of each),
+/// so that the machine's drift falls on both; the medians, their ratio and both objectives.
+fn stream_cases(bar: &SolvesBar, args: &BenchArgs, threads: usize) {
+    out!(bar);
+    out!(bar, "Sensing stream (MODEL.md §10) against one stream, solved in turn:");
+    out!(bar);
+    out!(bar, "| case | one stream ms | with the stream ms | ratio | one stream bps/Hz | with the stream bps/Hz | stream's bound bps/Hz |");
+    out!(bar, "|---|---|---|---|---|---|---|");
+    for (name, text, repeats) in stream_pairs(args) {
+        let stream = with_stream(text);
+        let (one, two) = time_pair(bar, name, text, &stream, repeats, threads);
+        out!(
+            bar,
+            "| {name} | {:.1} | {:.1} | {:.2} | {:.4} | {:.4} | {} |",
+            one.median_ms,
+            two.median_ms,
+            two.median_ms / one.median_ms,
+            one.result.metrics.objective_bps_hz,
+            two.result.metrics.objective_bps_hz,
+            two.result.upper_bound_bps_hz.map_or("-".to_string(), |u| format!("{u:.4}")),
+        );
+    }
+}
+
+/// Two scenarios timed alternately: a warm-up of each, then `repeats` runs of each in turn.
+fn time_pair(bar: &SolvesBar, label: &str, a: &str, b: &str, repeats: usize, threads: usize) -> (Timing, Timing) {
+    let (sa, sb) = (parse_scenario(a).expect("valid"), parse_scenario(b).expect("valid"));
+    let run = |sc: &crate::model::Scenario, what: &str| {
+        bar.solve_started(format_args!("{label} · {what}"));
+        let control = Control::new(sc.solver.time_limit_s).with_threads(threads);
+        let t = Instant::now();
+        let r = solve(sc, &control, &mut NoObserver, ReportOptions::default());
+        let ms = t.elapsed().as_secs_f64() * 1e3;
+        bar.solve_finished();
+        (ms, r)
+    };
+    let (_, ra) = run(&sa, "one stream, warm-up");
+    let (_, rb) = run(&sb, "with the stream, warm-up");
+    let (mut ta, mut tb) = (Vec::new(), Vec::new());
+    for _ in 0..repeats.max(1) {
+        ta.push(run(&sa, "one stream").0);
+        tb.push(run(&sb, "with the stream").0);
+    }
+    let timing = |mut ms: Vec<f64>, result: SolveResult| {
+        ms.sort_by(f64::total_cmp);
+        Timing { median_ms: ms[ms.len() / 2], min_ms: ms[0], result }
+    };
+    (timing(ta, ra), timing(tb, rb))
+}
+
 /// Rows and columns of the S × Nt scaling table.
 const SCALING_SLOTS: [usize; 3] = [50, 200, 1000];
 const SCALING_TX_ANTENNAS: [usize; 3] = [4, 16, 64];
@@ -163,13 +236,22 @@ fn planned_solves(args: &BenchArgs) -> usize {
     // The longer runs of the gap table are not counted: they only lengthen the ETA's steps.
     let gaps = GAP_OBJECTIVES.len() * GAP_DEVICE_COUNTS.count() * args.gap_layouts + GAP_DEVICE_COUNTS.count() * args.far_layouts;
     let monte_carlo = if args.monte_carlo_solves > 0 { 2 * monte_carlo_realizations(args.monte_carlo_solves) } else { 0 };
-    main + tables + gaps + monte_carlo
+    let stream: usize = stream_pairs(args).iter().map(|c| 2 * solves_per_case(c.2)).sum();
+    if args.stream_only {
+        return stream;
+    }
+    main + tables + gaps + monte_carlo + stream
 }
 
 pub fn run(args: BenchArgs) -> ExitCode {
     let threads = args.threads.unwrap_or_else(Control::all_cores).max(1);
     let bar = SolvesBar::new(planned_solves(&args), args.quiet.quiet);
     out!(bar, "Threads per solve: {threads}\n");
+    if args.stream_only {
+        stream_cases(&bar, &args, threads);
+        bar.finish();
+        return ExitCode::SUCCESS;
+    }
     out!(bar, "| case | median ms | min ms | status | iterations | objective bps/Hz | bound bps/Hz |");
     out!(bar, "|---|---|---|---|---|---|---|");
     if args.devices_only {
@@ -182,6 +264,7 @@ pub fn run(args: BenchArgs) -> ExitCode {
         row(&bar, name, &time_case(&bar, name, text, repeats, threads));
     }
     multi_device_cases(&bar, &args, threads);
+    stream_cases(&bar, &args, threads);
     if args.monte_carlo_solves > 0 {
         monte_carlo_throughput(&bar, args.monte_carlo_solves);
     }

@@ -13,7 +13,7 @@ use std::time::Instant;
 ///
 /// Spawning scoped threads for every iteration's step cost about what it saved where the
 /// starts' steps are short: measured on a 2-core machine, solves interleaved, two threads each
-/// (README "Performance"), LoS S = 20 with the hover bound 5.29 → 4.92 ms median, S = 100 9.27 →
+/// (docs/performance.md), LoS S = 20 with the hover bound 5.29 → 4.92 ms median, S = 100 9.27 →
 /// 8.99 ms, the Rician preset 124.7 → 113.9 ms (its parallel time is in the bound's searches,
 /// which stay split); long steps (Rician S = 1000) are split from their second iteration, as
 /// before. Results do not depend on it: each item is stepped by one thread, as in the serial
@@ -68,7 +68,7 @@ pub fn for_each_parallel<T: Send, F: Fn(&mut T) + Sync>(items: &mut [&mut T], th
 /// is stored at its own index, so the output (and anything reduced from it in order) does not
 /// depend on the thread count. The caller works too rather than wait: one thread fewer to start
 /// per step, and the caller's caches stay in use (measured interleaved, two threads: the ~5 ms
-/// LoS job 6.80 → 5.86 ms median, the Rician preset 106.1 → 99.4 ms; README "Performance").
+/// LoS job 6.80 → 5.86 ms median, the Rician preset 106.1 → 99.4 ms; docs/performance.md).
 pub fn parallel_map<T: Send, F: Fn(usize) -> T + Sync>(n: usize, threads: usize, f: F) -> Vec<T> {
     let threads = threads.max(1).min(n);
     if threads <= 1 {
