@@ -64,7 +64,7 @@ function placeLabels(vlines, sx, right) {
 
 /**
  * Line chart.
- * opts: {series: [{name, color, points: [[x, y]], dash, markers}], xLabel, yLabel, xDomain, yDomain,
+ * opts: {series: [{name, color, points: [[x, y]] (y null: a gap), dash, width, markers, cls}], xLabel, yLabel, xDomain, yDomain,
  *        hlines: [{y, label, color}], vlines: [{x, label, color}], width, height, integerX, title,
  *        xCategories: [labels] (x values are indices)}
  */
@@ -73,15 +73,19 @@ export function lineChart(box, opts) {
   const W = opts.width || Math.max(300, Math.round(box.clientWidth || 760));
   const H = opts.height || 300;
   const narrow = W < 520;
-  const series = opts.series.filter((s) => s.points.length);
+  // A point whose y is not a number (null) is a gap: its series' line breaks there.
+  const series = opts.series.filter((s) => s.points.some((p) => Number.isFinite(p[1])));
   const legendItems = opts.series.concat(opts.hlines || []).filter((s) => s.name || s.label);
-  const colW = narrow ? 150 : 175;
+  // Columns as wide as the longest label (about 6.6 px a character at 12 px), never narrower
+  // than 150 / 175 px: a long label never runs into the next one.
+  const longest = Math.max(0, ...legendItems.map((s) => (s.name || s.label).length));
+  const colW = Math.min(Math.max(narrow ? 150 : 175, Math.ceil(longest * 6.6 + 36)), Math.max(150, W - 80));
   const perRow = Math.max(1, Math.floor((W - 80) / colW));
   const legendRows = legendItems.length ? Math.ceil(legendItems.length / perRow) : 0;
   const m = { l: 66, r: 18, t: 14 + legendRows * 18, b: 50 };
   const svg = el('svg', { viewBox: `0 0 ${W} ${H}`, role: 'img', 'aria-label': opts.title || `${opts.yLabel} against ${opts.xLabel}` });
   const pw = W - m.l - m.r, ph = H - m.t - m.b;
-  const xs = series.flatMap((s) => s.points.map((p) => p[0]));
+  const xs = series.flatMap((s) => s.points.filter((p) => Number.isFinite(p[1])).map((p) => p[0]));
   const ys = series.flatMap((s) => s.points.map((p) => p[1]));
   const [x0, x1] = opts.xDomain || extent(xs, { pad: 0 });
   const [y0, y1] = opts.yDomain || extent(ys, { include: (opts.hlines || []).map((h) => h.y) });
@@ -127,10 +131,19 @@ export function lineChart(box, opts) {
     plot.append(el('text', { class: 'vline-label', x: l.x, y: m.t + 14 + l.row * 14, 'text-anchor': l.anchor, 'font-size': 11, fill: l.color || '#444' }, l.label));
   }
   series.forEach((s) => {
-    const d = s.points.map((p, i) => `${i ? 'L' : 'M'}${sx(p[0]).toFixed(1)},${sy(p[1]).toFixed(1)}`).join('');
-    plot.append(el('path', { d, fill: 'none', stroke: s.color, 'stroke-width': s.width || 2, 'stroke-dasharray': s.dash, class: 'series', 'data-series': s.name }));
-    if (s.markers || s.points.length === 1) {
-      for (const p of s.points) plot.append(el('circle', { cx: sx(p[0]), cy: sy(p[1]), r: 3.2, fill: s.color, class: 'pt' }));
+    // One subpath per run of numbers; a run of one point gets a marker, or it would not show.
+    let d = '';
+    const runs = [];
+    for (const p of s.points) {
+      if (!Number.isFinite(p[1])) { if (runs.length && runs[runs.length - 1].length) runs.push([]); continue; }
+      if (!runs.length) runs.push([]);
+      runs[runs.length - 1].push(p);
+    }
+    for (const run of runs) d += run.map((p, i) => `${i ? 'L' : 'M'}${sx(p[0]).toFixed(1)},${sy(p[1]).toFixed(1)}`).join('');
+    plot.append(el('path', { d, fill: 'none', stroke: s.color, 'stroke-width': s.width || 2, 'stroke-dasharray': s.dash, class: s.cls ? `series ${s.cls}` : 'series', 'data-series': s.name }));
+    for (const run of runs) {
+      if (!(s.markers || run.length === 1)) continue;
+      for (const p of run) plot.append(el('circle', { cx: sx(p[0]), cy: sy(p[1]), r: 3.2, fill: s.color, class: s.cls ? `pt ${s.cls}` : 'pt' }));
     }
   });
   svg.append(plot);
