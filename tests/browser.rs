@@ -95,6 +95,11 @@ async fn job_id(b: &Browser) -> String {
 /// a succeeded result; the job's id.
 async fn submit_and_wait(b: &Browser, scenario: &Value, timeout: Duration, what: &str) -> String {
     set_scenario(b, scenario).await;
+    submit_current(b, timeout, what).await
+}
+
+/// Submit the scenario the editor holds now (as the form left it) and wait as `submit_and_wait`.
+async fn submit_current(b: &Browser, timeout: Duration, what: &str) -> String {
     b.click("#btn-submit").await;
     let id = job_id(b).await;
     b.wait_for(
@@ -382,10 +387,70 @@ async fn dashboard_multi_device() {
     let objective = b.text("#result-summary [data-key='objective (max_min)']").await;
     let want = format!("{:.4}", result["metrics"]["objective_bps_hz"].as_f64().unwrap());
     assert!(objective.starts_with(&want), "summary objective {objective} vs {want}");
+    // Each device's secrecy capacity (MODEL.md fact 12, `per_device[k].per_slot`) and the slot's
+    // capacity at the schedule, `Σ_k a[k,s]·C_k[s]`, which bounds the slot's secrecy.
+    let caps = b
+        .js("return Array.from(document.querySelectorAll('#chart-rates path.capacity')).map(p => [p.dataset.series, p.getAttribute('d')])", json!([]))
+        .await;
+    let caps = caps.as_array().unwrap();
+    let names: Vec<&str> = caps.iter().map(|c| c[0].as_str().unwrap()).collect();
+    assert_eq!(names, ["scheduled capacity", "device 1 capacity", "device 2 capacity", "device 3 capacity"]);
+    for c in caps {
+        assert_eq!(path_points(c[1].as_str().unwrap()).len(), 30, "{}: one point per slot", c[0]);
+    }
+    let per_device = result["metrics"]["per_device"].as_array().unwrap();
+    let scheduled: Vec<f64> = (0..30)
+        .map(|s| (0..3).map(|k| num(&schedule[s][k]) * num(&per_device[k]["per_slot"]["secrecy_capacity_bps_hz"][s])).sum())
+        .collect();
+    let secrecy = &result["metrics"]["per_slot"]["secrecy_rate_bps_hz"];
+    let gap = (0..30).map(|s| scheduled[s] - num(&secrecy[s])).sum::<f64>() / 30.0;
+    assert_eq!(b.text("#result-summary [data-key='gap to capacity']").await, format!("{gap:.4} bps/Hz"));
+    assert!(b.js("return document.querySelector('#power-card').hidden", json!([])).await.as_bool().unwrap(), "no stream, no power chart");
     b.js("document.querySelector('#job-result').scrollIntoView()", json!([])).await;
     shot(&b, "multi-device").await;
     assert_clean(&b, "the multi-device result", &[]).await;
     b.quit().await;
+}
+
+fn num(v: &Value) -> f64 {
+    v.as_f64().unwrap_or_else(|| panic!("not a number: {v}"))
+}
+
+/// The points of an SVG path `d` of `M`/`L` commands (as `lineChart` draws it), in px; a new
+/// `M` starts a new run, so `runs` counts them.
+fn path_runs(d: &str) -> Vec<Vec<(f64, f64)>> {
+    let mut runs: Vec<Vec<(f64, f64)>> = Vec::new();
+    let mut rest = d;
+    while let Some(cmd) = rest.chars().next() {
+        let body_end = rest[1..].find(['M', 'L']).map_or(rest.len(), |i| i + 1);
+        let (x, y) = rest[1..body_end].split_once(',').unwrap_or_else(|| panic!("bad path {d}"));
+        if cmd == 'M' || runs.is_empty() {
+            runs.push(Vec::new());
+        }
+        runs.last_mut().unwrap().push((x.parse().unwrap(), y.parse().unwrap()));
+        rest = &rest[body_end..];
+    }
+    runs
+}
+
+fn path_points(d: &str) -> Vec<(f64, f64)> {
+    path_runs(d).concat()
+}
+
+/// `Σ_i |a(c)ᴴ v_i|²` (W) with `a_N(c)_n = exp(j·2π·δ·n·c)` (MODEL.md §1), from `[re, im]` pairs.
+fn pattern_gain(vs: &[Value], delta: f64, c: f64) -> f64 {
+    vs.iter()
+        .map(|v| {
+            let (mut re, mut im) = (0.0, 0.0);
+            for (n, z) in v.as_array().unwrap().iter().enumerate() {
+                let ph = -2.0 * std::f64::consts::PI * delta * n as f64 * c;
+                let (zr, zi) = (num(&z[0]), num(&z[1]));
+                re += ph.cos() * zr - ph.sin() * zi;
+                im += ph.cos() * zi + ph.sin() * zr;
+            }
+            re * re + im * im
+        })
+        .sum()
 }
 
 /// Set the slot slider to slot `s` (0-based) and wait for the map to show it.
@@ -518,7 +583,7 @@ async fn dashboard_robust() {
         keys,
         json!(["status", "algorithm", "robust objective (worst case)", "nominal objective (at the estimates)", "cost of robustness",
                "avg secrecy rate (worst case)", "avg secrecy rate (nominal)", "min sensing rate (worst case)", "min sensing rate (nominal)",
-               "hover upper bound", "gap to bound", "iterations", "solve time", "target uncertainty", "eavesdroppers", "exchange points"])
+               "hover upper bound", "gap to bound", "gap to capacity", "iterations", "solve time", "target uncertainty", "eavesdroppers", "exchange points"])
     );
     for (key, value, digits) in [
         ("avg secrecy rate (worst case)", &result["metrics"]["avg_secrecy_rate_bps_hz"], 4),
@@ -563,10 +628,197 @@ async fn dashboard_robust() {
     assert_eq!(left["slotRobust"], json!(true), "{left}");
     assert_eq!(
         left["keys"],
-        json!(["status", "algorithm", "avg secrecy rate", "min sensing rate", "hover upper bound", "gap to bound", "iterations", "solve time"]),
+        json!(["status", "algorithm", "avg secrecy rate", "min sensing rate", "hover upper bound", "gap to bound", "gap to capacity", "iterations", "solve time"]),
     );
-    assert_eq!(left["series"], json!(["secrecy rate", "device rate", "Eve rate", "sensing rate"]));
+    // Every result has its secrecy capacity (MODEL.md fact 12) beside the secrecy rate.
+    assert_eq!(left["series"], json!(["secrecy rate", "device rate", "Eve rate", "sensing rate", "secrecy capacity"]));
     assert_clean(&b, "the non-robust result", &[]).await;
+    b.quit().await;
+}
+
+/// The dedicated sensing stream (MODEL.md §10): the form's switch and the single-stream choices
+/// it rules out (mrt, sca: disabled, and the server's path-named 422 at the fields when the JSON
+/// asks for them anyway); the result's capacity line, the stream's power per slot and its beam
+/// pattern, each checked against the numbers of the result.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn dashboard_sensing_stream() {
+    let server = start_server(config()).await;
+    let base = server.url();
+    let b = Browser::launch(1400, 900).await;
+    b.goto(&format!("{base}/")).await;
+    b.wait_for("document.querySelector('#validate-status').textContent.startsWith('valid:')", 20 * SEC, "the preset to load").await;
+    let single_only = "return ['#f-alg option[value=mrt]', '#f-beam option[value=sca]', '#f-alg option[value=joint]']\
+                       .map(s => document.querySelector(s).disabled)";
+    assert_eq!(b.js(single_only, json!([])).await, json!([false, false, false]), "the preset has no stream");
+    assert_eq!(b.js("return document.querySelector('#f-stream').checked", json!([])).await, json!(false));
+    let hint = b.js("const i = document.querySelector('#f-stream'); return [i.getAttribute('role'), i.getAttribute('aria-describedby'), \
+                     document.querySelector('label[for=f-stream]').textContent]", json!([])).await;
+    assert_eq!(hint, json!(["switch", "f-stream-hint", "Dedicated sensing stream"]));
+    assert!(b.text("#f-stream-hint").await.contains("MODEL.md §10"));
+
+    // A scenario that asks for mrt and sca with the stream: each error shows at its field.
+    let asked = json!({"channel": {"model": "los"}, "time": {"slots": 12}, "sensing": {"min_rate_bps_hz": 10},
+                       "uav": {"sensing_stream": true}, "solver": {"algorithm": "mrt", "beamforming": "sca"}});
+    b.goto_hash("#/new").await;
+    b.js(
+        "const t = document.querySelector('#raw-json'); t.value = arguments[0]; t.dispatchEvent(new Event('input'));",
+        json!([asked.to_string()]),
+    )
+    .await;
+    for (field, path, value) in [("#f-alg", "solver.algorithm", "mrt"), ("#f-beam", "solver.beamforming", "sca")] {
+        let msg = b
+            .wait_for(
+                &format!("(document.querySelector('{field}').closest('.field').querySelector('.field-error') || {{}}).textContent"),
+                10 * SEC,
+                &format!("the inline error at {path}"),
+            )
+            .await;
+        assert!(msg.as_str().unwrap().starts_with(&format!("{path}: must not be \"{value}\" with uav.sensing_stream true")), "{msg}");
+        let state = b
+            .js(
+                "const f = document.querySelector(arguments[0]); return [f.value, f.getAttribute('aria-invalid'), f.getAttribute('aria-describedby'), \
+                 f.selectedOptions[0].disabled, f.selectedOptions[0].textContent]",
+                json!([field]),
+            )
+            .await;
+        let id = field.trim_start_matches('#');
+        assert_eq!(state, json!([value, "true", format!("{id}-error"), true, format!("{value} (single stream only)")]), "{field}");
+    }
+    assert!(b.js("return document.querySelector('#f-stream').checked", json!([])).await.as_bool().unwrap());
+    // The form picks the stream's algorithm and beam step; the errors clear.
+    for (field, value) in [("#f-alg", "joint"), ("#f-beam", "exact")] {
+        b.js(
+            "const f = document.querySelector(arguments[0]); f.value = arguments[1]; f.dispatchEvent(new Event('change'));",
+            json!([field, value]),
+        )
+        .await;
+    }
+    b.wait_for("document.querySelector('#validate-status').textContent.startsWith('valid:')", 10 * SEC, "a valid scenario").await;
+    assert_eq!(b.js("return document.querySelectorAll('#scenario-form .field-error').length", json!([])).await, json!(0));
+    assert_eq!(b.js("return document.querySelector('#f-alg').getAttribute('aria-describedby')", json!([])).await, Value::Null);
+    // The switch, off and on again from the form: the JSON follows, and so do the choices.
+    let stream_in_json = "return JSON.parse(document.querySelector('#raw-json').value).uav.sensing_stream";
+    b.click("#f-stream").await;
+    assert_eq!(b.js(stream_in_json, json!([])).await, json!(false));
+    assert_eq!(b.js(single_only, json!([])).await, json!([false, false, false]));
+    b.click("#f-stream").await;
+    assert_eq!(b.js(stream_in_json, json!([])).await, json!(true));
+    assert_eq!(b.js(single_only, json!([])).await, json!([true, true, false]), "mrt and sca cannot be picked with the stream");
+    let status = b
+        .wait_for("document.querySelector('#validate-status').textContent.endsWith('with sensing stream') && document.querySelector('#validate-status').textContent", 10 * SEC, "the stream in the verdict")
+        .await;
+    assert_eq!(status, json!("valid: 12 slots, Nt = 16, joint, los, with sensing stream"));
+    assert_clean(&b, "the stream in the form", &[422]).await;
+
+    let id = submit_current(&b, 90 * SEC, "the stream result").await;
+    let rec: Value = reqwest::get(format!("{base}/v1/jobs/{id}")).await.unwrap().json().await.unwrap();
+    let (sc, result) = (&rec["scenario"], &rec["result"]);
+    assert_eq!(sc["uav"]["sensing_stream"], json!(true), "the form's switch reached the job");
+    let ps = &result["metrics"]["per_slot"];
+    let slots = result["trajectory_m"].as_array().unwrap().len();
+    assert_eq!(slots, 12);
+    let series = |key: &str| ps[key].as_array().unwrap_or_else(|| panic!("no {key}")).clone();
+    let (secrecy, capacity, stream_dbm) = (series("secrecy_rate_bps_hz"), series("secrecy_capacity_bps_hz"), series("sensing_stream_power_dbm"));
+    let streams = result["sensing_streams"].as_array().expect("sensing_streams").clone();
+    assert_eq!((capacity.len(), stream_dbm.len(), streams.len()), (slots, slots, slots));
+
+    // The summary: the stream, the mean gap to capacity, the slots the stream is on in.
+    assert_eq!(b.text("#result-summary [data-key=algorithm]").await, "joint · with sensing stream");
+    let gap = (0..slots).map(|s| num(&capacity[s]) - num(&secrecy[s])).sum::<f64>() / slots as f64;
+    assert_eq!(b.text("#result-summary [data-key='gap to capacity']").await, format!("{gap:.4} bps/Hz"));
+    let on = stream_dbm.iter().filter(|v| v.is_number()).count();
+    let power = b.text("#result-summary [data-key='sensing stream power']").await;
+    assert!(power.starts_with(&format!("{on} of {slots} slots · mean ")), "{power}");
+
+    // The capacity line beside the secrecy rate: one point per slot, never below it.
+    let d = |sel: &str| format!("const p = document.querySelector(\"{sel}\"); return p && p.getAttribute('d')");
+    let cap_d = b.js(&d("#chart-rates path.capacity[data-series='secrecy capacity']"), json!([])).await;
+    let sec_d = b.js(&d("#chart-rates path.series[data-series='secrecy rate']"), json!([])).await;
+    let (cap_pts, sec_pts) = (path_points(cap_d.as_str().expect("a capacity line")), path_points(sec_d.as_str().unwrap()));
+    assert_eq!((cap_pts.len(), sec_pts.len()), (slots, slots));
+    for s in 0..slots {
+        assert_eq!(cap_pts[s].0, sec_pts[s].0, "slot {}: the same x", s + 1);
+        assert!(cap_pts[s].1 <= sec_pts[s].1 + 0.11, "slot {}: capacity drawn below the secrecy rate ({:?} vs {:?})", s + 1, cap_pts[s], sec_pts[s]);
+    }
+    assert!(b.text("#rates-caption").await.contains(&format!("mean gap to it {gap:.4} bps/Hz")));
+    // The stream's power per slot, broken where R = 0, under the total.
+    assert!(!b.js("return document.querySelector('#power-card').hidden", json!([])).await.as_bool().unwrap());
+    let stream_d = b.js(&d("#chart-power path.stream-power"), json!([])).await;
+    let total_d = b.js(&d("#chart-power path.total-power"), json!([])).await;
+    let stream_runs = path_runs(stream_d.as_str().expect("a stream-power series"));
+    let want_runs = stream_dbm.split(|v| v.is_null()).filter(|r| !r.is_empty()).count();
+    assert_eq!(stream_runs.len(), want_runs, "one run per stretch of slots with the stream on");
+    let stream_pts = stream_runs.concat();
+    assert_eq!(stream_pts.len(), on, "one point per slot with the stream on");
+    let total_pts = path_points(total_d.as_str().expect("a total-power series"));
+    assert_eq!(total_pts.len(), slots);
+    let xs_on: Vec<f64> = (0..slots).filter(|&s| stream_dbm[s].is_number()).map(|s| total_pts[s].0).collect();
+    assert_eq!(stream_pts.iter().map(|p| p.0).collect::<Vec<_>>(), xs_on, "the stream's points sit at its slots");
+    for (k, s) in (0..slots).filter(|&s| stream_dbm[s].is_number()).enumerate() {
+        let below = num(&ps["tx_power_dbm"][s]) > num(&stream_dbm[s]);
+        assert_eq!(stream_pts[k].1 > total_pts[s].1, below, "slot {}", s + 1);
+    }
+
+    // The stream's beam pattern beside the beam's, for two slots (the last by keyboard).
+    let delta = num(&sc["uav"]["antenna_spacing_wavelengths"]);
+    let (h, tgt) = (num(&result["altitude_m"]), &sc["target"]["position_m"]);
+    for s in [0, slots - 1] {
+        if s == 0 {
+            select_slot(&b, 0).await;
+        } else {
+            b.type_text("#slot-slider", KEY_END).await;
+            b.wait_for(&format!("document.querySelector('#chart-beam').dataset.slot === '{slots}'"), 5 * SEC, "the last slot").await;
+        }
+        let drawn = b
+            .js(
+                "const box = document.querySelector('#chart-beam'); const p = box.querySelector('path.stream-pattern'); \
+                 return {slot: box.dataset.slot, beams: box.querySelectorAll('path.beam-pattern').length, \
+                   streams: box.querySelectorAll('path.stream-pattern').length, d: p && p.getAttribute('d'), \
+                   peak: Number(box.dataset.streamPeakDbw), deg: Number(box.dataset.streamPeakDeg), eve: Number(box.dataset.streamEveDbw), \
+                   legend: Array.from(box.querySelectorAll('.legend text')).map(t => t.textContent), caption: document.querySelector('#beam-caption').textContent}",
+                json!([]),
+            )
+            .await;
+        let vs = streams[s].as_array().unwrap();
+        assert_eq!(drawn["slot"], json!((s + 1).to_string()));
+        assert_eq!(drawn["beams"], json!(1), "slot {}: {drawn}", s + 1);
+        if vs.is_empty() {
+            assert_eq!(drawn["streams"], json!(0), "slot {}: R = 0, no stream curve: {drawn}", s + 1);
+            assert!(drawn["caption"].as_str().unwrap().contains("no sensing stream in this slot"), "{drawn}");
+            continue;
+        }
+        assert_eq!(drawn["streams"], json!(1), "slot {}: {drawn}", s + 1);
+        assert_eq!(path_points(drawn["d"].as_str().unwrap()).len(), 361, "θ = 0..180° in steps of 0.5°");
+        assert_eq!(drawn["legend"][1], json!("sensing stream Σᵢ|aᴴrᵢ|²"), "{drawn}");
+        // Σ_i |a(θ)ᴴ r_i|² from the result's vectors: its peak over the page's grid, and toward Eve.
+        let (peak_deg, peak) = (0..=360)
+            .map(|i| {
+                let th = i as f64 / 2.0;
+                (th, 10.0 * (pattern_gain(vs, delta, (th * std::f64::consts::PI / 180.0).cos()) + 1e-30).log10())
+            })
+            .fold((0.0, f64::NEG_INFINITY), |best, p| if p.1 > best.1 { p } else { best });
+        assert!((num(&drawn["peak"]) - peak).abs() < 1e-6, "slot {}: stream peak {} dBW drawn, {peak} computed", s + 1, drawn["peak"]);
+        assert_eq!(num(&drawn["deg"]), peak_deg, "slot {}: the stream's peak direction", s + 1);
+        let q = &result["trajectory_m"][s];
+        let (dx, dy) = (num(&tgt[0]) - num(&q[0]), num(&tgt[1]) - num(&q[1]));
+        let eve = 10.0 * (pattern_gain(vs, delta, dx / (dx * dx + dy * dy + h * h).sqrt()) + 1e-30).log10();
+        assert!((num(&drawn["eve"]) - eve).abs() < 1e-6, "slot {}: stream toward Eve {} dBW drawn, {eve} computed", s + 1, drawn["eve"]);
+        assert!(drawn["caption"].as_str().unwrap().contains(&format!("{eve:.1} dBW toward Eve")), "{drawn}");
+        // The stream's power is its pattern's mean over the array's directions: tr R, as reported.
+        let tr: f64 = vs.iter().flat_map(|v| v.as_array().unwrap().iter().map(|z| num(&z[0]).powi(2) + num(&z[1]).powi(2))).sum();
+        assert!((10.0 * tr.log10() + 30.0 - num(&stream_dbm[s])).abs() < 1e-9, "slot {}: tr R", s + 1);
+    }
+    let info = b.text("#slot-info").await;
+    assert!(info.contains(&format!("(capacity {:.3})", num(&capacity[slots - 1]))), "{info}");
+    // The screenshot: a middle slot, tall enough for the beam pattern, the rates and the power.
+    select_slot(&b, 5).await;
+    if shots().is_some() {
+        b.set_window(1400, 1500).await;
+        b.js("document.querySelector('#job-result').scrollIntoView()", json!([])).await;
+        shot(&b, "stream").await;
+        b.set_window(1400, 900).await;
+    }
+    assert_clean(&b, "the stream result", &[]).await;
     b.quit().await;
 }
 

@@ -184,7 +184,24 @@ function formToJson(input) {
     setPath(doc, path, v);
   }
   raw.value = prettyJson(doc);
+  syncStreamChoices(doc);
   scheduleValidate();
+}
+
+const SINGLE_STREAM_ONLY = [['#f-alg', 'mrt', 'solver.algorithm'], ['#f-beam', 'sca', 'solver.beamforming']];
+
+/**
+ * MODEL.md §10: with the dedicated sensing stream on, the single-stream baselines (the mrt
+ * algorithm, the sca beam step) cannot be picked. A scenario that already holds one keeps it,
+ * and the server's path-named 422 shows at the field.
+ */
+function syncStreamChoices(doc) {
+  const on = getPath(doc, 'uav.sensing_stream') === true;
+  for (const [sel, value] of SINGLE_STREAM_ONLY) {
+    const opt = $(`${sel} option[value="${value}"]`);
+    opt.disabled = on;
+    opt.textContent = on ? `${value} (single stream only)` : value;
+  }
 }
 
 function jsonToForm() {
@@ -196,15 +213,24 @@ function jsonToForm() {
     if (v === undefined && path === 'sensing.min_rate_bps_hz' && getPath(doc, 'sensing.min_snr_db') !== undefined) v = '';
     if (v === undefined && preset) v = getPath(preset, path);
     if (input.dataset.index !== undefined) v = Array.isArray(v) ? v[Number(input.dataset.index)] : '';
-    if (input.type === 'checkbox') input.checked = v === undefined ? true : Boolean(v);
+    if (input.type === 'checkbox') input.checked = v === undefined ? input.dataset.default !== 'false' : Boolean(v);
     else input.value = v === undefined || v === null ? '' : String(v);
   }
   const multi = Array.isArray(doc.devices);
   for (const id of ['#f-dev-x', '#f-dev-y']) $(id).disabled = multi;
+  syncStreamChoices(doc);
+}
+
+/** Add or remove one id of an input's aria-describedby, keeping the others (e.g. a hint's). */
+function describedBy(input, id, add) {
+  const ids = (input.getAttribute('aria-describedby') || '').split(/\s+/).filter((t) => t && t !== id);
+  if (add) ids.push(id);
+  if (ids.length) input.setAttribute('aria-describedby', ids.join(' ')); else input.removeAttribute('aria-describedby');
 }
 
 function clearFieldErrors() {
   for (const e of $$('#scenario-form .field-error')) e.remove();
+  for (const f of formFields) describedBy(f, `${f.id}-error`, false);
   for (const i of $$('#scenario-form [aria-invalid]')) i.removeAttribute('aria-invalid');
   $('#other-errors').replaceChildren();
 }
@@ -223,7 +249,7 @@ function showFieldErrors(errors) {
     msg.id = `${first.id}-error`;
     msg.dataset.errorPath = e.path;
     msg.textContent = `${e.path}: ${e.message}`;
-    first.setAttribute('aria-describedby', msg.id);
+    describedBy(first, msg.id, true);
     (first.closest('.field') || first.parentElement).append(msg);
   }
   if (other.length) {
@@ -254,7 +280,7 @@ async function validateNow() {
     const s = await api('/v1/scenarios/validate', { method: 'POST', body: raw.value });
     if (seq !== validateSeq) return false;
     clearFieldErrors();
-    $('#validate-status').textContent = `valid: ${s.time.slots} slots, Nt = ${s.uav.tx_antennas}, ${s.solver.algorithm}, ${s.channel.model}`;
+    $('#validate-status').textContent = `valid: ${s.time.slots} slots, Nt = ${s.uav.tx_antennas}, ${s.solver.algorithm}, ${s.channel.model}${s.uav.sensing_stream ? ', with sensing stream' : ''}`;
     return true;
   } catch (err) {
     if (seq !== validateSeq) return false;
@@ -508,19 +534,28 @@ function renderResult(rec) {
   const gamma = sc.sensing.min_rate_bps_hz;
   const worst = r.robust ? ' (worst case)' : '';
   const items = [
-    ['status', r.status], ['algorithm', `${r.algorithm}${r.algorithm === 'ao' ? ` (${r.beamforming})` : ''}`],
+    ['status', r.status], ['algorithm', `${r.algorithm}${r.algorithm === 'ao' ? ` (${r.beamforming})` : ''}${hasStream(r) ? ' · with sensing stream' : ''}`],
     [`${Array.isArray(r.schedule) ? 'sum of device rates' : 'avg secrecy rate'}${worst}`, `${fmt(r.metrics.avg_secrecy_rate_bps_hz, 4)} bps/Hz`],
     [`min sensing rate${worst}`, `${fmt(r.metrics.min_sensing_rate_bps_hz, 3)} bps/Hz`],
     [Array.isArray(r.schedule) ? 'upper bound (fact 8)' : 'hover upper bound', r.upper_bound_bps_hz !== undefined ? `${fmt(r.upper_bound_bps_hz, 4)} bps/Hz` : 'not computed'],
     ['gap to bound', r.gap_bps_hz !== undefined ? `${fmt(r.gap_bps_hz, 4)} bps/Hz` : '–'],
     ['iterations', String(r.iterations)], ['solve time', fmtMs(r.solve_ms)],
   ];
+  // MODEL.md fact 12: how far the slots are from the physical limit, on average.
+  const capacity = capacityOf(r);
+  if (capacity) {
+    const sec = r.metrics.per_slot.secrecy_rate_bps_hz;
+    const gap = capacity.reduce((sum, c, s) => sum + (c - sec[s]), 0) / capacity.length;
+    items.splice(items.findIndex(([k]) => k === 'gap to bound') + 1, 0, ['gap to capacity', `${fmt(gap, 4)} bps/Hz`]);
+  }
+  if (hasStream(r)) items.splice(items.findIndex(([k]) => k === 'gap to capacity') + 1 || items.length, 0, ['sensing stream power', streamSummary(r)]);
   // Several devices: the objective (max–min or weighted sum) differs from the summed rate.
   if (Array.isArray(r.schedule)) items.splice(2, 0, [`objective (${r.objective || 'max_min'})`, `${fmt(r.metrics.objective_bps_hz, 4)} bps/Hz`]);
   if (r.robust) robustItems(r, items);
   const sum = $('#result-summary');
   sum.replaceChildren(...items.map(([k, v]) => {
     const d = document.createElement('div');
+    if (SUMMARY_HINTS[k]) d.title = SUMMARY_HINTS[k];
     const a = document.createElement('span'); a.className = 'k'; a.textContent = k;
     const b = document.createElement('span'); b.className = 'v'; b.textContent = v; b.dataset.key = k;
     d.append(a, b);
@@ -537,10 +572,57 @@ function renderResult(rec) {
   slider.value = '1';
   renderMap();
   renderRates(gamma);
+  renderPower();
   renderSchedule();
   selectSlot(0);
   $('#dl-traj-svg').href = `/v1/jobs/${rec.id}/plots/trajectory.svg`;
   $('#dl-traj-svg').hidden = Boolean(getKey()); // a plain link cannot send the bearer key
+}
+
+const SUMMARY_HINTS = {
+  'gap to capacity': 'mean over the slots of the secrecy capacity (MODEL.md fact 12) minus the secrecy rate: 0 means every slot is at the physical limit',
+  'sensing stream power': 'tr R of the dedicated sensing stream (MODEL.md §10): in how many slots it is on, and its mean power there',
+};
+const STREAM_COLOR = PALETTE[6];
+const CAPACITY_DASH = '7 3 2 3';
+/** Per-device series are drawn up to this many devices; beyond, the slot-level ones only. */
+const DEVICE_SERIES_MAX = 4;
+
+/** MODEL.md §10: the result carries a dedicated sensing stream (`sensing_streams`). */
+function hasStream(r) {
+  return Array.isArray(r.sensing_streams);
+}
+
+/**
+ * Per slot, the secrecy capacity (MODEL.md fact 12) that bounds the slot's reported secrecy:
+ * `metrics.per_slot.secrecy_capacity_bps_hz` with one device; with several, the capacity at the
+ * schedule, `Σ_k a[k,s]·C_k[s]` (each device's from `per_device[k].per_slot`), which bounds
+ * `Σ_k a[k,s]·R[k,s]`. `null` for a result stored before capacities were reported.
+ */
+function capacityOf(r) {
+  const c = r.metrics.per_slot.secrecy_capacity_bps_hz;
+  if (Array.isArray(c)) return c;
+  const per = r.metrics.per_device;
+  if (!Array.isArray(r.schedule) || !Array.isArray(per) || !per.every((d) => Array.isArray(d.per_slot.secrecy_capacity_bps_hz))) return null;
+  return r.schedule.map((row, s) => row.reduce((sum, a, k) => sum + a * per[k].per_slot.secrecy_capacity_bps_hz[s], 0));
+}
+
+/** The stream's power, dBm, per slot (one device) or per device and slot (several); null: off. */
+function streamPowers(r) {
+  const per = r.metrics.per_device;
+  if (Array.isArray(r.schedule) && Array.isArray(per)) return per.map((d) => d.per_slot.sensing_stream_power_dbm || []);
+  return [r.metrics.per_slot.sensing_stream_power_dbm || []];
+}
+
+const dbmOfW = (w) => 10 * Math.log10(w) + 30;
+
+function streamSummary(r) {
+  const all = streamPowers(r).flat();
+  const on = all.filter((v) => Number.isFinite(v));
+  const where = Array.isArray(r.schedule) ? 'sub-slots' : 'slots';
+  if (!on.length) return `off in every ${where.slice(0, -1)} (R = 0)`;
+  const meanW = on.reduce((sum, v) => sum + dbmToW(v), 0) / on.length;
+  return `${on.length} of ${all.length} ${where} · mean ${fmt(dbmOfW(meanW), 2)} dBm`;
 }
 
 /**
@@ -720,15 +802,85 @@ function renderRates(gamma) {
       if (Array.isArray(v)) series.push({ name: `${name} rate (nominal)`, color, dash: '6 3', points: v.map((y, i) => [i + 1, y]) });
     }
   }
-  if (r.robust && Array.isArray(r.beam_bounds_bps_hz) && r.beam_bounds_bps_hz.every((b) => b === null || typeof b === 'number')) {
+  if ((r.robust || hasStream(r)) && Array.isArray(r.beam_bounds_bps_hz) && r.beam_bounds_bps_hz.every((b) => b === null || typeof b === 'number')) {
     const pts = r.beam_bounds_bps_hz.map((y, i) => [i + 1, y]).filter(([, y]) => Number.isFinite(y));
-    if (pts.length) series.push({ name: 'slot bound (SDR)', color: '#444', dash: '2 3', width: 1.5, points: pts });
+    if (pts.length) series.push({ name: r.robust ? 'slot bound (SDR)' : 'slot bound (fact 13/14)', color: '#444', dash: '2 3', width: 1.5, points: pts, cls: 'slot-bound' });
   }
+  // MODEL.md fact 12: the secrecy capacity of each slot, the most any transmission keeps secret.
+  const capacity = capacityOf(r);
+  const several = Array.isArray(r.schedule);
+  const caption = [];
+  if (capacity) {
+    series.push({ name: several ? 'scheduled capacity' : 'secrecy capacity', color: '#000000', dash: CAPACITY_DASH, width: 1.6, points: capacity.map((y, i) => [i + 1, y]), cls: 'capacity' });
+    const gap = capacity.reduce((sum, c, s) => sum + (c - ps.secrecy_rate_bps_hz[s]), 0) / capacity.length;
+    caption.push(`Dash-dot: the secrecy capacity of each slot (MODEL.md fact 12), the most any transmission keeps secret there; mean gap to it ${fmt(gap, 4)} bps/Hz.`);
+  }
+  const per = r.metrics.per_device;
+  if (several && Array.isArray(per) && capacity) {
+    if (per.length <= DEVICE_SERIES_MAX) {
+      per.forEach((d, k) => {
+        const dps = d.per_slot;
+        // R[k,s] during device k's sub-slot (per_slot.secrecy_rate_bps_hz is a[k,s]·R[k,s]).
+        // Drawn where the device is served (a[k,s] > 1e-3), as in the beam pattern.
+        const during = dps.device_rate_bps_hz.map((v, s) => (r.schedule[s][k] > 1e-3 ? Math.max(0, v - dps.eve_rate_bps_hz[s]) : null));
+        series.push({ name: `device ${k + 1} secrecy`, color: deviceColor(k), width: 1.3, points: during.map((y, i) => [i + 1, y]), cls: 'device-secrecy' });
+        series.push({ name: `device ${k + 1} capacity`, color: deviceColor(k), dash: CAPACITY_DASH, width: 1.3, points: dps.secrecy_capacity_bps_hz.map((y, i) => [i + 1, y]), cls: 'capacity device-capacity' });
+      });
+      caption.push('Device k: its secrecy during its sub-slot where it is served, beside its capacity; the scheduled capacity Σₖ a[k,s]·Cₖ[s] bounds the slot\'s secrecy rate.');
+    } else {
+      caption.push(`The scheduled capacity Σₖ a[k,s]·Cₖ[s] bounds the slot's secrecy rate (per-device curves for up to ${DEVICE_SERIES_MAX} devices).`);
+    }
+  }
+  $('#rates-caption').textContent = caption.join(' ');
   current.ratesOpts = {
     series, xLabel: `slot (index; ${current.rec.scenario.time.slot_duration_s} s each)`, yLabel: 'rate (bps/Hz)', integerX: true, height: 300,
     xDomain: [1, Math.max(2, ps.secrecy_rate_bps_hz.length)],
     hlines: Number.isFinite(gamma) ? [{ y: gamma, label: `Γ = ${gamma} bps/Hz`, color: '#444' }] : [],
+    title: 'per-slot rates and secrecy capacity',
   };
+}
+
+/**
+ * MODEL.md §10: the sensing stream's power tr R per slot (gaps where R = 0) beside the total
+ * ‖w‖² + tr R; with several devices each sub-slot's (per device, up to DEVICE_SERIES_MAX).
+ */
+function renderPower() {
+  const r = current.rec.result;
+  const card = $('#power-card');
+  current.powerOpts = null;
+  card.hidden = !hasStream(r);
+  if (card.hidden) return;
+  const sc = current.rec.scenario;
+  const pts = (v) => (v || []).map((y, i) => [i + 1, Number.isFinite(y) ? y : null]);
+  const series = [];
+  const per = r.metrics.per_device;
+  const S = r.trajectory_m.length;
+  if (Array.isArray(r.schedule) && Array.isArray(per)) {
+    if (per.length <= DEVICE_SERIES_MAX) {
+      per.forEach((d, k) => {
+        series.push({ name: `device ${k + 1} stream`, color: deviceColor(k), markers: S <= 60, points: pts(d.per_slot.sensing_stream_power_dbm), cls: 'stream-power' });
+        series.push({ name: `device ${k + 1} total`, color: deviceColor(k), dash: '6 3', width: 1.3, points: pts(d.per_slot.tx_power_dbm), cls: 'total-power' });
+      });
+    } else { // each slot's largest sub-slot
+      const big = r.schedule.map((row) => row.indexOf(Math.max(...row)));
+      series.push({ name: 'stream (largest sub-slot)', color: STREAM_COLOR, markers: S <= 60, points: pts(big.map((k, s) => per[k].per_slot.sensing_stream_power_dbm?.[s])), cls: 'stream-power' });
+      series.push({ name: 'total (largest sub-slot)', color: PALETTE[0], points: pts(big.map((k, s) => per[k].per_slot.tx_power_dbm?.[s])), cls: 'total-power' });
+    }
+  } else {
+    const ps = r.metrics.per_slot;
+    series.push({ name: 'total ‖w‖² + tr R', color: PALETTE[0], points: pts(ps.tx_power_dbm), cls: 'total-power' });
+    series.push({ name: 'sensing stream tr R', color: STREAM_COLOR, markers: S <= 60, points: pts(ps.sensing_stream_power_dbm), cls: 'stream-power' });
+  }
+  const budget = sc.uav.tx_power_dbm;
+  current.powerOpts = {
+    series, xLabel: `slot (index; ${sc.time.slot_duration_s} s each)`, yLabel: 'power (dBm)', integerX: true, height: 240,
+    xDomain: [1, Math.max(2, S)],
+    hlines: Number.isFinite(budget) ? [{ y: budget, label: `budget P = ${budget} dBm`, color: '#444' }] : [],
+    title: 'per-slot transmit power: total and sensing stream', noData: 'no power reported',
+  };
+  const gaps = streamPowers(r).flat().some((v) => !Number.isFinite(v));
+  $('#power-caption').textContent = `Sensing stream: ${streamSummary(r)}${gaps ? '; a gap is a slot where R = 0 (the information beam alone senses)' : ''}. `
+    + 'The stream carries no data; the total stays within the budget P.';
 }
 
 function renderSchedule() {
@@ -769,35 +921,52 @@ function selectSlot(s) {
   const mk = $('#slot-marker');
   if (mk) { mk.setAttribute('cx', current.map.sx(q[0])); mk.setAttribute('cy', current.map.sy(q[1])); }
   const ps = r.metrics.per_slot;
-  $('#slot-info').textContent = `slot ${s + 1}: q = (${fmt(q[0], 2)}, ${fmt(q[1], 2)}) m · secrecy ${fmt(ps.secrecy_rate_bps_hz[s], 3)} · sensing ${fmt(ps.sensing_rate_bps_hz[s], 3)} bps/Hz${ps.tx_power_dbm ? ` · ${fmt(ps.tx_power_dbm[s], 2)} dBm` : ''}`;
+  const capacity = capacityOf(r);
+  const stream = hasStream(r) && !Array.isArray(r.schedule) ? ps.sensing_stream_power_dbm?.[s] : undefined;
+  $('#slot-info').textContent = `slot ${s + 1}: q = (${fmt(q[0], 2)}, ${fmt(q[1], 2)}) m · secrecy ${fmt(ps.secrecy_rate_bps_hz[s], 3)}`
+    + (capacity ? ` (capacity ${fmt(capacity[s], 3)})` : '')
+    + ` · sensing ${fmt(ps.sensing_rate_bps_hz[s], 3)} bps/Hz${ps.tx_power_dbm ? ` · ${fmt(ps.tx_power_dbm[s], 2)} dBm` : ''}`
+    + (stream !== undefined ? ` · stream ${Number.isFinite(stream) ? `${fmt(stream, 2)} dBm` : 'off (R = 0)'}` : '');
   selectRobustSlot(s, q);
-  lineChart($('#chart-rates'), { ...current.ratesOpts, vlines: [{ x: s + 1, label: `slot ${s + 1}`, color: '#CC0000' }] });
-  // Beam pattern |a(θ)^H w|², θ from the array (x) axis, c = cos θ.
-  if (!r.transmit_beamformers?.[s]?.length) { $('#chart-beam').replaceChildren(); $('#beam-caption').textContent = 'no beam in this slot'; return; }
+  const here = [{ x: s + 1, label: `slot ${s + 1}`, color: '#CC0000' }];
+  lineChart($('#chart-rates'), { ...current.ratesOpts, vlines: here });
+  if (current.powerOpts) lineChart($('#chart-power'), { ...current.powerOpts, vlines: here });
+  // Beam pattern |a(θ)^H w|², θ from the array (x) axis, c = cos θ; with the sensing stream
+  // (MODEL.md §10) also the stream's Σ_i |a(θ)^H r_i|² (its covariance R = Σ_i r_i r_iᴴ).
+  const box = $('#chart-beam');
+  if (!r.transmit_beamformers?.[s]?.length) { box.replaceChildren(); $('#beam-caption').textContent = 'no beam in this slot'; return; }
   const beams = beamsOf(r, s);
   const delta = sc.uav.antenna_spacing_wavelengths;
   const H = r.altitude_m;
-  const pattern = (w) => { // |a^H w|² in dB over θ = 0..180°, a^H w = Σ e^{-j2πδnc} w_n
-    const pts = [];
-    for (let i = 0; i <= 360; i++) {
-      const th = i / 2, c = Math.cos((th * Math.PI) / 180);
+  const gain = (vs, c) => { // Σ_i |a^H v_i|² (W), a^H v = Σ_n e^{-j2πδnc} v_n
+    let g = 0;
+    for (const v of vs) {
       let re = 0, im = 0;
-      for (let n = 0; n < w.length; n++) {
+      for (let n = 0; n < v.length; n++) {
         const ph = -2 * Math.PI * delta * n * c, cr = Math.cos(ph), ci = Math.sin(ph);
-        re += cr * w[n][0] - ci * w[n][1];
-        im += cr * w[n][1] + ci * w[n][0];
+        re += cr * v[n][0] - ci * v[n][1];
+        im += cr * v[n][1] + ci * v[n][0];
       }
-      pts.push([th, 10 * Math.log10(re * re + im * im + 1e-30)]);
+      g += re * re + im * im;
     }
+    return g;
+  };
+  const dbw = (g) => 10 * Math.log10(g + 1e-30);
+  const pattern = (vs) => { // in dBW over θ = 0..180° in steps of 0.5°
+    const pts = [];
+    for (let i = 0; i <= 360; i++) pts.push([i / 2, dbw(gain(vs, Math.cos((i / 2 * Math.PI) / 180)))]);
     return pts;
   };
-  const curves = beams.map((b) => ({ ...b, pts: pattern(b.w) }));
-  const peak = Math.max(...curves.flatMap((c) => c.pts.map((p) => p[1])));
-  const floor = peak - 40;
-  const angle = (p) => {
-    const d = Math.hypot(p[0] - q[0], p[1] - q[1], H);
-    return (Math.acos((p[0] - q[0]) / d) * 180) / Math.PI;
-  };
+  const curves = beams.map((b) => ({ ...b, pts: pattern([b.w]) }));
+  const streams = hasStream(r) ? beams.map((b) => ({ ...b, vs: streamOf(r, s, b.k) })).filter((t) => t.vs.length).map((t) => ({ ...t, pts: pattern(t.vs) })) : [];
+  const top = (cs) => Math.max(...cs.flatMap((c) => c.pts.map((p) => p[1])));
+  const beamPeak = top(curves);
+  const streamPeak = streams.length ? top(streams) : -Infinity;
+  // 40 dB below the beam's peak, or deeper so that a weak stream shows (down to 100 dB).
+  const floor = Math.min(beamPeak - 40, Math.max(streamPeak - 20, beamPeak - 100));
+  const peak = Math.max(beamPeak, streamPeak);
+  const cosine = (p) => (p[0] - q[0]) / Math.hypot(p[0] - q[0], p[1] - q[1], H);
+  const angle = (p) => (Math.acos(cosine(p)) * 180) / Math.PI;
   const devs = devicesOf(sc);
   const several = devs.length > 1 || r.kind === 'devices';
   const color = (k) => (several ? deviceColor(k) : PALETTE[0]);
@@ -808,22 +977,53 @@ function selectSlot(s) {
   const listeners = r.robust ? evesOf(sc).slice(1).map((e) => ({ x: angle(nodeAt(e.node, s)), color: e.color, label: e.label })) : [];
   const wp = r.robust ? r.metrics.per_slot.worst_eve?.[s] : null;
   if (wp && Array.isArray(wp.position_m)) listeners.push({ x: angle(wp.position_m), color: '#CC0000', label: 'worst point', dash: '1 2' });
-  lineChart($('#chart-beam'), {
+  const clip = (pts) => pts.map(([x, y]) => [x, Math.max(y, floor)]);
+  lineChart(box, {
     series: curves.map((c) => ({
-      name: several ? `device ${c.k + 1} sub-slot (a = ${fmt(c.share, 2)})` : `slot ${s + 1} beam`,
+      name: several ? `device ${c.k + 1} sub-slot (a = ${fmt(c.share, 2)})` : `slot ${s + 1} beam${hasStream(r) ? ' |aᴴw|²' : ''}`,
       color: color(c.k),
-      points: c.pts.map(([x, y]) => [x, Math.max(y, floor)]),
-    })),
-    xLabel: 'angle θ from the array axis (°)', yLabel: '|a(θ)ᴴw|² (dBW)', xDomain: [0, 180], yDomain: [floor, peak + 3], height: 270, vlines: vlines.concat(listeners),
-    title: several ? 'transmit beam pattern of each sub-slot' : 'transmit beam pattern',
+      points: clip(c.pts),
+      cls: 'beam-pattern',
+    })).concat(streams.map((t) => ({
+      name: several ? `device ${t.k + 1} stream` : 'sensing stream Σᵢ|aᴴrᵢ|²',
+      color: several ? deviceColor(t.k) : STREAM_COLOR,
+      dash: '6 3',
+      width: 1.8,
+      points: clip(t.pts),
+      cls: 'stream-pattern',
+    }))),
+    xLabel: 'angle θ from the array axis (°)', yLabel: hasStream(r) ? 'gain toward θ (dBW)' : '|a(θ)ᴴw|² (dBW)',
+    xDomain: [0, 180], yDomain: [floor, peak + 3], height: 270, vlines: vlines.concat(listeners),
+    title: (several ? 'transmit beam pattern of each sub-slot' : 'transmit beam pattern') + (hasStream(r) ? ' and of the sensing stream' : ''),
   });
-  $('#chart-beam').dataset.slot = String(s + 1);
-  $('#chart-beam').dataset.beams = String(curves.length);
+  box.dataset.slot = String(s + 1);
+  box.dataset.beams = String(curves.length);
+  box.dataset.streams = String(streams.length);
+  if (streams.length) {
+    const at = streams[0].pts.reduce((best, p) => (p[1] > best[1] ? p : best));
+    box.dataset.streamPeakDbw = String(at[1]);
+    box.dataset.streamPeakDeg = String(at[0]);
+    box.dataset.streamEveDbw = String(dbw(gain(streams[0].vs, cosine(tgt))));
+  } else {
+    for (const k of ['streamPeakDbw', 'streamPeakDeg', 'streamEveDbw']) delete box.dataset[k];
+  }
   const where = vlines.slice(0, -1).map((v) => `${v.label} at ${fmt(v.x, 1)}°`).join(', ');
   const idle = several ? devs.map((_, k) => k).filter((k) => !beams.some((b) => b.k === k)).map((k) => `device ${k + 1}`) : [];
   const heard = listeners.map((v) => `, ${v.label} at ${fmt(v.x, 1)}°`).join('');
+  // The stream's gain toward the Eve (what jams her) and toward the device (what it costs).
+  const level = (g) => (dbw(g) < beamPeak - 150 ? 'a null' : `${fmt(dbw(g), 1)} dBW`);
+  const streamText = !hasStream(r) ? ''
+    : streams.length ? ' · dashed: the sensing stream' + streams.map((t) => `${several ? ` of device ${t.k + 1}` : ''}, ${level(gain(t.vs, cosine(tgt)))} toward Eve, ${level(gain(t.vs, cosine(nodeAt(devs[t.k], s))))} toward ${several ? 'its device' : 'the device'}`).join(';')
+      : ' · no sensing stream in this slot (R = 0)';
   $('#beam-caption').textContent = `slot ${s + 1}: ${where}, Eve at ${fmt(angle(tgt), 1)}°${heard}, Nt = ${curves[0].w.length}`
-    + (idle.length ? ` · not served in this slot: ${idle.join(', ')}` : '');
+    + (idle.length ? ` · not served in this slot: ${idle.join(', ')}` : '') + streamText;
+}
+
+/** The sensing-stream vectors of slot s (device k's sub-slot with several devices); [] for R = 0. */
+function streamOf(r, s, k) {
+  const slot = r.sensing_streams?.[s];
+  if (!Array.isArray(slot)) return [];
+  return (Array.isArray(r.schedule) ? slot[k] : slot) || [];
 }
 
 /** A robust result's slot: the discs of moving listeners, the worst point, the slot's numbers. */
@@ -880,9 +1080,10 @@ $('#dl-json').addEventListener('click', () => {
 $('#dl-csv').addEventListener('click', () => {
   if (!current) return;
   const r = current.rec.result, ps = r.metrics.per_slot;
-  const cols = Object.keys(ps).filter((k) => Array.isArray(ps[k]) && typeof ps[k][0] === 'number');
+  // Numeric columns; a null (the sensing stream off in that slot) is an empty cell.
+  const cols = Object.keys(ps).filter((k) => Array.isArray(ps[k]) && ps[k].some((v) => typeof v === 'number'));
   const lines = [['slot', 'x_m', 'y_m', ...cols].join(',')];
-  r.trajectory_m.forEach((p, i) => lines.push([i + 1, p[0], p[1], ...cols.map((c) => ps[c][i])].join(',')));
+  r.trajectory_m.forEach((p, i) => lines.push([i + 1, p[0], p[1], ...cols.map((c) => ps[c][i] ?? '')].join(',')));
   download(`result-${shortId(current.rec.id)}.csv`, `${lines.join('\n')}\n`, 'text/csv');
 });
 
@@ -976,6 +1177,17 @@ $('#sweep-form').addEventListener('submit', async (e) => {
   }
 });
 
+/** The sweep's base is the editor's scenario: with its sensing stream on, mrt is no choice (MODEL.md §10). */
+function syncSweepChoices() {
+  let doc = null;
+  try { doc = JSON.parse(raw.value || '{}'); } catch (_) { /* the editor shows it */ }
+  const on = getPath(doc, 'uav.sensing_stream') === true;
+  const box = $('#sweep-form input[name=alg][value=mrt]');
+  box.disabled = on;
+  if (on) box.checked = false;
+  box.nextElementSibling.textContent = on ? 'mrt (single stream only)' : 'mrt';
+}
+
 async function openSweep(id) {
   if (sweepCtl) sweepCtl.abort();
   const ctl = new AbortController();
@@ -1066,7 +1278,7 @@ function show() {
   if (section === 'new' && !preset) loadPreset().catch((e) => { if (!(e instanceof ApiError && e.status === 401)) reportError(e); });
   if (view === 'job' && id) openJob(id);
   if (section === 'jobs') loadJobs();
-  if (section === 'sweeps') loadSweeps();
+  if (section === 'sweeps') { syncSweepChoices(); loadSweeps(); }
   if (view === 'sweep' && id) openSweep(id);
 }
 window.addEventListener('hashchange', show);
