@@ -6,8 +6,9 @@
 //   node dist/client.js http://127.0.0.1:PORT
 //
 // It drives a job (its event stream parsed by event name, the long-poll, the result, an
-// idempotent replay), a 3 × 2 sweep (JSON, CSV and a plot), a multi-device solve and problem
-// documents. Any failed check throws, so the process exits non-zero.
+// idempotent replay), a job with the dedicated sensing stream (MODEL.md §10), a 3 × 2 sweep
+// (JSON, CSV and a plot), a multi-device solve and problem documents. Any failed check throws,
+// so the process exits non-zero.
 //
 // openapi-fetch is pinned at 0.16: 0.17's `Readable<T>` turns tuples (`[x, y]`, `[re, im]`)
 // back into plain arrays, so its response data no longer matches the generated schemas
@@ -70,6 +71,40 @@ export function meanShares(r: SolveResult): number[] {
   }
   const k = r.metrics.per_device.length; // required once narrowed, no `?.`
   return Array.from({ length: k }, (_, i) => r.schedule.reduce((sum, row) => sum + row[i], 0) / r.schedule.length);
+}
+
+// ---- The sensing stream (MODEL.md §10) ----------------------------------------------------
+
+/** One slot's stream: vectors `r_i` with `R = Σ_i r_i r_iᴴ` (`[]` for `R = 0`). */
+type SlotStream = Complex[][];
+
+function isComplex(v: unknown): v is Complex {
+  return Array.isArray(v) && v.length === 2 && typeof v[0] === "number" && typeof v[1] === "number";
+}
+
+/**
+ * `SensingStreams` is one of two nestings (per slot; per slot and device), and the document does
+ * not tie them to `kind`: tell the one-device shape by its leaves.
+ */
+function isOneDeviceStreams(v: unknown): v is SlotStream[] {
+  return Array.isArray(v) && v.every((slot) => Array.isArray(slot) && slot.every((r) => Array.isArray(r) && r.every(isComplex)));
+}
+
+/** `tr R = Σ_i ||r_i||²`, W. */
+export function streamPower(stream: SlotStream): number {
+  return stream.reduce((sum, r) => sum + r.reduce((s, [re, im]) => s + re * re + im * im, 0), 0);
+}
+
+/** Never called: the stream's power is `null` where `R = 0`, so it is not a plain number. */
+export function streamMistakes(ps: Schemas["PerSlot"]): void {
+  const powers = ps.sensing_stream_power_dbm;
+  if (!powers) return;
+  // @ts-expect-error an entry is null in a slot without the stream
+  const first: number = powers[0];
+  // @ts-expect-error `sensing_stream` is a boolean switch
+  const on: Schemas["UavInput"] = { sensing_stream: "yes" };
+  void first;
+  void on;
 }
 
 // ---- What must not compile ----------------------------------------------------------------
@@ -243,6 +278,44 @@ async function main(): Promise<void> {
   const invalid = await client.POST("/v1/scenarios/validate", { body: { uav: { tx_antennas: 0 } } });
   check(invalid.response.status === 422 && invalid.error?.errors?.[0]?.path === "uav.tx_antennas", "422 names the field");
 
+  // The dedicated sensing stream: its vectors, its power and fact 12's capacity, typed.
+  const withStream: Schemas["ScenarioInput"] = { channel: { model: "los" }, time: { slots: 10 }, uav: { sensing_stream: true } };
+  const refused = await client.POST("/v1/scenarios/validate", { body: { ...withStream, solver: { algorithm: "mrt", beamforming: "sca" } } });
+  const paths = refused.error?.errors?.map((e) => e.path) ?? [];
+  check(refused.response.status === 422 && paths.join() === "solver.algorithm,solver.beamforming", `mrt and sca are refused by path: ${paths.join()}`);
+  const streamJob = await client.POST("/v1/jobs", { body: withStream });
+  check(streamJob.response.status === 202 && streamJob.data !== undefined, `stream submit: HTTP ${streamJob.response.status}`);
+  const streamDone = await waitJob(streamJob.data.id);
+  check(streamDone.state === "succeeded" && streamDone.scenario?.uav.sensing_stream === true, `stream job ${streamDone.state}, the switch kept`);
+  const streamGot = await client.GET("/v1/jobs/{id}/result", { params: { path: { id: streamDone.id } } });
+  check(streamGot.data !== undefined, `stream result: HTTP ${streamGot.response.status}`);
+  const streamed = streamGot.data;
+  if (streamed.kind !== "single") throw new Error(`one device gives kind single, got ${streamed.kind}`);
+  const slots = streamed.trajectory_m.length;
+  check(slots === 10, "10 slots with the stream");
+  const streams = streamed.sensing_streams;
+  if (!isOneDeviceStreams(streams)) throw new Error("sensing_streams: per slot a list of Nt-vectors");
+  check(streams.length === slots, `sensing_streams has ${streams.length} slots`);
+  check(streams.every((slot) => slot.every((r) => r.length === 16)), "each stream vector has Nt = 16 weights");
+  const ps = streamed.metrics.per_slot;
+  const capacity = ps.secrecy_capacity_bps_hz;
+  const power = ps.sensing_stream_power_dbm;
+  const total = ps.tx_power_dbm;
+  if (!capacity || !power || !total) throw new Error("secrecy_capacity_bps_hz, sensing_stream_power_dbm and tx_power_dbm are reported");
+  check(capacity.length === slots && power.length === slots && total.length === slots, "one capacity, stream power and total per slot");
+  ps.secrecy_rate_bps_hz.forEach((rate, s) => {
+    check(rate <= capacity[s] + 1e-9 * Math.abs(capacity[s]), `slot ${s + 1}: secrecy ${rate} within its capacity ${capacity[s]}`);
+    const p = power[s];
+    if (p === null) {
+      check(streams[s].length === 0, `slot ${s + 1}: no power, no stream vectors`);
+    } else {
+      const dbm = 10 * Math.log10(streamPower(streams[s])) + 30;
+      check(Math.abs(dbm - p) < 1e-9 * Math.max(1, Math.abs(p)), `slot ${s + 1}: tr R ${dbm} dBm vs ${p} dBm`);
+      check(p < total[s] && total[s] <= 30 + 1e-6, `slot ${s + 1}: the stream within the total ${total[s]} dBm`);
+    }
+  });
+  const on = power.filter((p) => p !== null).length;
+
   // A 3 × 2 sweep: JSON, CSV, a plot.
   const sweep = await client.POST("/v1/sweeps", {
     body: { parameter: "sensing.min_rate_bps_hz", values: [5, 10, 15], algorithms: ["joint", "straight"], base: small },
@@ -288,7 +361,7 @@ async function main(): Promise<void> {
   check(Math.abs(shares[0] + shares[1] - 1) < 1e-6, "the devices share the slots");
 
   console.log(
-    `typescript client: job ${job.id} (${events.length} events), sweep ${sweepId} (6 points), ` +
+    `typescript client: job ${job.id} (${events.length} events), stream job ${streamDone.id} (stream on in ${on} of ${slots} slots), sweep ${sweepId} (6 points), ` +
       `multi-device solve (objective ${multi.metrics.objective_bps_hz.toFixed(3)} bps/Hz) ok`,
   );
 }
