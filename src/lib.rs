@@ -14,6 +14,8 @@
 #[cfg(feature = "service")]
 pub mod bench;
 pub mod channel;
+#[cfg(not(feature = "system-lapack"))]
+mod linalg;
 #[cfg(feature = "service")]
 pub mod cli;
 pub mod model;
