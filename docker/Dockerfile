@@ -15,15 +15,8 @@ WORKDIR /src
 COPY . .
 # The cache mounts keep compiled dependencies and downloaded crates between builds, so a rebuild
 # after a source change recompiles only this crate. A cache mount is not part of the layer, hence
-# the copy of the binary out of target/.
-# LAPACK and BLAS for Clarabel's semidefinite cone (the robust beam step); the install is skipped
-# when the base image has them (the offline stand-in of scripts/container-test).
-RUN set -eu; \
-    if ! ls /usr/lib/*/liblapack.so >/dev/null 2>&1 || ! ls /usr/lib/*/libblas.so >/dev/null 2>&1; then \
-        apt-get update; \
-        apt-get install -y --no-install-recommends liblapack-dev libblas-dev; \
-        rm -rf /var/lib/apt/lists/*; \
-    fi
+# the copy of the binary out of target/. No system LAPACK or BLAS is needed: the routines of
+# Clarabel's semidefinite cone are built in (src/linalg).
 RUN --mount=type=cache,id=isac-uav-target,target=/src/target \
     --mount=type=cache,id=isac-uav-cargo-registry,target=/usr/local/cargo/registry \
     cargo build --release --locked --bin isac-uav \
@@ -31,14 +24,12 @@ RUN --mount=type=cache,id=isac-uav-target,target=/src/target \
 
 # ---- runtime stage -----------------------------------------------------------
 FROM ${RUNTIME_IMAGE} AS runtime
-# curl is for the HEALTHCHECK; liblapack3 and libblas3 are the binary's LAPACK and BLAS. The
-# install is skipped when the base image already has them and the CA bundle (the offline stand-in
-# of scripts/container-test); debian:bookworm-slim has none of them.
+# curl is for the HEALTHCHECK. The install is skipped when the base image already has it and the
+# CA bundle (the offline stand-in of scripts/container-test); debian:bookworm-slim has neither.
 RUN set -eu; \
-    if ! command -v curl >/dev/null 2>&1 || [ ! -s /etc/ssl/certs/ca-certificates.crt ] \
-        || ! ls /usr/lib/*/liblapack.so.3 >/dev/null 2>&1 || ! ls /usr/lib/*/libblas.so.3 >/dev/null 2>&1; then \
+    if ! command -v curl >/dev/null 2>&1 || [ ! -s /etc/ssl/certs/ca-certificates.crt ]; then \
         apt-get update; \
-        apt-get install -y --no-install-recommends ca-certificates curl liblapack3 libblas3; \
+        apt-get install -y --no-install-recommends ca-certificates curl; \
         rm -rf /var/lib/apt/lists/*; \
     fi; \
     groupadd --system --gid 10001 isac; \
