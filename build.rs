@@ -1,8 +1,10 @@
 //! Clarabel's semidefinite cone (the robust beam step) calls LAPACK and BLAS routines that its
 //! `sdp` feature only declares. By default src/linalg defines them in Rust and nothing is linked
 //! here, so the build needs only the Rust toolchain. With the `system-lapack` feature the system
-//! LAPACK and BLAS are linked instead; a missing library stops the build here, within seconds,
-//! rather than as a link error after minutes of compiling.
+//! LAPACK and BLAS are linked instead, and a missing library stops the build here with the
+//! command that installs it, rather than as a link error after this crate's minutes of compiling.
+//! (Cargo runs this script once the dependencies are built: seconds into a build whose
+//! dependencies are, minutes into a cold one.)
 
 fn main() {
     println!("cargo:rerun-if-changed=build.rs");
@@ -15,10 +17,11 @@ fn main() {
         if !missing.is_empty() {
             let libs: Vec<String> = missing.iter().map(|l| format!("lib{l}")).collect();
             panic!(
-                "the `system-lapack` feature links the system LAPACK and BLAS, and {} was not found; \
+                "the `system-lapack` feature links the system LAPACK and BLAS, and {} {} not found; \
                  on Debian/Ubuntu run `apt-get install -y liblapack-dev libblas-dev`, or build without \
                  `--features system-lapack` (the Rust routines of src/linalg need nothing installed)",
-                libs.join(" and ")
+                libs.join(" and "),
+                if libs.len() > 1 { "were" } else { "was" }
             );
         }
     }
