@@ -11,6 +11,7 @@ use super::{ch, export, mat, mat_mut, upper, Real};
 /// written to the upper triangle) or `A = LLᵀ` (`'L'`, lower triangle). The other triangle is
 /// neither read nor written. `info = k > 0`: the leading minor of order `k` is not positive
 /// definite (or is NaN); the factorization stopped there, as LAPACK's does.
+#[allow(clippy::neg_cmp_op_on_partial_ord)]
 unsafe fn potrf<T: Real>(uplo: *const c_char, n: *const i32, a: *mut T, lda: *const i32, info: *mut i32) {
     let up = upper(ch(uplo));
     let (n, lda) = (*n, *lda);
