@@ -293,10 +293,11 @@ pub fn aggregate(value: Value, algorithm: Algorithm, runs: &[SeedRun]) -> SweepP
     let counted: Vec<bool> = runs.iter().map(|r| all_infeasible || r.status != Status::Infeasible).collect();
     let severity = |s: Status| match s {
         Status::Converged => 0,
-        Status::MaxIterations => 1,
-        Status::TimeLimit => 2,
-        Status::Cancelled => 3,
-        Status::Infeasible => 4,
+        Status::Uncertified => 1,
+        Status::MaxIterations => 2,
+        Status::TimeLimit => 3,
+        Status::Cancelled => 4,
+        Status::Infeasible => 5,
     };
     let status = if runs.is_empty() {
         Status::Cancelled

@@ -18,7 +18,9 @@ use serde_json::{json, Value};
 
 fn solve_value(v: &Value) -> SolveResult {
     let sc = parse_scenario(&v.to_string()).unwrap_or_else(|e| panic!("{v}: {e:?}"));
-    solver::solve(&sc, &Control::new(120.0).with_threads(2), &mut NoObserver, ReportOptions::default())
+    // A generous deadline: these cases test what a design guarantees, not how fast it comes
+    // (the timings are `bench`'s), and the suite shares two cores.
+    solver::solve(&sc, &Control::new(900.0).with_threads(2), &mut NoObserver, ReportOptions::default())
 }
 
 /// A short LoS case: 12 slots, the UAV passing the target's estimate.
@@ -586,4 +588,104 @@ async fn http_runs_a_robust_job_and_a_sweep_over_the_disc() {
     assert!(values[0] >= values[1] - 1e-9 && values[1] >= values[2] - 1e-9, "the objective should fall as the disc grows: {values:?}");
     server.shutdown().await;
     let _ = std::fs::remove_dir_all(&dir);
+}
+
+/// One seeded random robust LoS scenario of issue 29's survey: Nt ∈ {4, 8, 16}, a disc of
+/// 0.5–3 m on a static or moving target, 0–3 eavesdroppers, Γ from 3 to 12; `devices` adds two
+/// devices.
+fn survey_scenario(rng: &mut ChaCha8Rng, devices: bool) -> Value {
+    let nt = [4, 8, 16][rng.random_range(0..3)];
+    let slots = 8;
+    let r = rng.random_range(0.5..3.0);
+    let gamma = rng.random_range(3.0..12.0);
+    let (tx, ty) = (rng.random_range(20.0..40.0), rng.random_range(20.0..35.0));
+    let target = if rng.random_bool(0.5) {
+        let (dx, dy) = (rng.random_range(-1.0..1.0), rng.random_range(-1.0..1.0));
+        json!({"track_m": (0..slots).map(|k| [tx + dx * k as f64, ty + dy * k as f64]).collect::<Vec<_>>(), "uncertainty_m": r})
+    } else {
+        json!({"position_m": [tx, ty], "uncertainty_m": r})
+    };
+    let eves: Vec<Value> = (0..rng.random_range(0..=3))
+        .map(|_| json!({"position_m": [rng.random_range(0.0..60.0), rng.random_range(0.0..40.0)], "uncertainty_m": rng.random_range(0.0..2.0)}))
+        .collect();
+    let mut v = json!({"channel": {"model": "los"}, "uav": {"tx_antennas": nt}, "time": {"slots": slots, "slot_duration_s": 1.0},
+        "sensing": {"min_rate_bps_hz": gamma}, "target": target, "eavesdroppers": eves, "solver": {"upper_bound": false}});
+    if devices {
+        v["devices"] = json!([{"position_m": [rng.random_range(0.0..30.0), rng.random_range(10.0..30.0)]}, {"position_m": [rng.random_range(30.0..60.0), rng.random_range(0.0..30.0)]}]);
+    }
+    v
+}
+
+/// Issue 29's survey: over seeded random robust scenarios, how close every used slot (and used
+/// sub-slot) ends to its own bound; every shortfall beyond 1% is named in the result and makes
+/// a converged result `uncertified`. Measured on 36 one-device scenarios of 8–12 slots
+/// (the closing note of issue 29 has the distribution): 98.1% within 1%, 39% within 0.1%,
+/// none below 94%. The slots that stay short sit where the relaxation itself is not rank one
+/// (λ₂/λ₁ from 5e-3 to 0.1): 120 polished starts there, from the relaxation and uniform at
+/// random, all end at the reported value, so the gap is the relaxation's, not the beam's.
+#[test]
+fn survey_of_robust_slots_against_their_bounds() {
+    let mut rng = ChaCha8Rng::seed_from_u64(29);
+    let (mut used, mut within, mut tight, mut lowest) = (0usize, 0usize, 0usize, f64::INFINITY);
+    for case in 0..14 {
+        let devices = case >= 10;
+        let text = survey_scenario(&mut rng, devices);
+        let r = solve_value(&text);
+        if r.status == Status::Infeasible {
+            continue;
+        }
+        let mut shorts = Vec::new();
+        let mut slot = |s: usize, value: f64, bound: Option<f64>, share: f64| {
+            let Some(b) = bound.filter(|&b| b > 1e-9 && share > 1e-6) else { return };
+            used += 1;
+            let ratio = value / b;
+            lowest = lowest.min(ratio);
+            if ratio >= 0.99 - 1e-12 {
+                within += 1;
+            } else {
+                shorts.push(s + 1);
+            }
+            if ratio >= 0.999 {
+                tight += 1;
+            }
+        };
+        match (&r.beam_bounds_bps_hz, &r.metrics.per_device) {
+            (Some(BeamBounds::PerSlot(b)), None) => {
+                for (s, v) in r.metrics.per_slot.secrecy_rate_bps_hz.iter().enumerate() {
+                    slot(s, *v, b[s], 1.0);
+                }
+                let gaps = r.metrics.per_slot.bound_gap_bps_hz.as_ref().expect("gaps");
+                for (s, g) in gaps.iter().enumerate() {
+                    if let (Some(g), Some(b)) = (g, b[s]) {
+                        assert!((g - (b - r.metrics.per_slot.secrecy_rate_bps_hz[s])).abs() < 1e-12, "case {case}, slot {s}: gap");
+                    }
+                }
+            }
+            (Some(BeamBounds::PerSubSlot(b)), Some(per_device)) => {
+                let schedule = r.schedule.as_ref().unwrap();
+                for (k, d) in per_device.iter().enumerate() {
+                    let gaps = d.per_slot.bound_gap_bps_hz.as_ref().expect("per-device gaps");
+                    for s in 0..schedule.len() {
+                        // The device's own rate during its sub-slot: its bound minus its gap.
+                        if let (Some(bk), Some(gk)) = (b[s][k], gaps[s]) {
+                            slot(s, bk - gk, Some(bk), schedule[s][k]);
+                        }
+                    }
+                }
+            }
+            other => panic!("case {case}: a robust result bounds its slots: {other:?}"),
+        }
+        shorts.sort();
+        shorts.dedup();
+        let named = r.uncertified_slots.clone().unwrap_or_default();
+        assert_eq!(named, shorts, "case {case}: the result names exactly its slots more than 1% short");
+        if !shorts.is_empty() && r.iterations < text["solver"]["max_iterations"].as_u64().unwrap_or(100) as usize {
+            assert_eq!(r.status, Status::Uncertified, "case {case}: a converged result with short slots is uncertified");
+        }
+    }
+    let share = within as f64 / used as f64;
+    eprintln!("survey: {used} used slots, {:.1}% within 1% of their bound, {:.1}% within 0.1%, the lowest at {:.1}%", 100.0 * share, 100.0 * tight as f64 / used as f64, 100.0 * lowest);
+    assert!(used >= 80, "the survey saw {used} used slots");
+    assert!(share >= 0.99, "{:.1}% of used slots within 1% of their bound", 100.0 * share);
+    assert!(lowest >= 0.90, "a used slot at {:.1}% of its bound", 100.0 * lowest);
 }

@@ -11,7 +11,7 @@ use crate::solver::slot::Transmission;
 /// `metrics.per_slot` has only `secrecy_rate_bps_hz` (`Σ_k a[k,s]·R[k,s]`) and
 /// `sensing_rate_bps_hz` (the smallest over the slot's beams); each `metrics.per_device[k]`
 /// has all six, for device `k`'s sub-slot.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
 #[cfg_attr(feature = "service", derive(utoipa::ToSchema))]
 pub struct PerSlot {
     /// `[log2(1+γ_d) − log2(1+γ_e)]⁺`, bps/Hz (per device: times its fraction `a[k,s]`).
@@ -40,6 +40,12 @@ pub struct PerSlot {
     /// `per_device[k].per_slot`, for device `k`.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub secrecy_capacity_bps_hz: Option<Vec<f64>>,
+    /// Results that bound their slots (robust designs, the sensing stream): per slot
+    /// `beam_bounds_bps_hz − secrecy`, bps/Hz, where the bound was certified (`null` where not);
+    /// per device with several devices, for the sub-slot's own rate (empty sub-slots included:
+    /// they may stay short, and only used ones can make a result `uncertified`).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub bound_gap_bps_hz: Option<Vec<Option<f64>>>,
     /// Robust designs (MODEL.md §9): per slot the listener and the point of its disc that set
     /// `eve_rate_bps_hz`.
     #[serde(default, skip_serializing_if = "Option::is_none")]
@@ -166,11 +172,9 @@ pub fn evaluate(sys: &System, channels: &[SlotChannel], transmit: &[Transmission
         eve_rate_bps_hz: Some(col(&|m| m.eve_rate())),
         echo_snr_db: Some(col(&|m| lin_to_db(m.echo_snr))),
         tx_power_dbm: Some(col(&|m| w_to_dbm(m.power_w))),
-        sensing_stream_power_dbm: None,
-        secrecy_capacity_bps_hz: None,
         secrecy_rate_bps_hz: col(&|m| m.secrecy_rate()),
         sensing_rate_bps_hz: col(&|m| m.sensing_rate()),
-        worst_eve: None,
+        ..PerSlot::default()
     })
 }
 

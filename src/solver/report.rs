@@ -32,7 +32,10 @@ pub(crate) fn finish(
     let solved = status != Status::Infeasible;
     let keep = sys.algorithm == crate::model::Algorithm::Mrt;
     let outcomes: Vec<SlotOutcome> = if solved && problem.certifies() {
-        super::parallel_map(traj.len(), control.threads, |s| problem.finish_slot(s, traj[s], &solution.transmit[s], keep, control))
+        super::parallel_map(traj.len(), control.threads, |s| {
+            let neighbours = neighbours(&solution.transmit, s, |t| t);
+            problem.finish_slot(s, traj[s], &solution.transmit[s], &neighbours, keep, control)
+        })
     } else {
         solution.transmit.iter().map(|tx| unchanged(tx)).collect()
     };
@@ -48,7 +51,37 @@ pub(crate) fn finish(
         annotate(&mut metrics.per_slot, problem.field(), &r.trajectory_m, &outcomes.iter().map(|o| o.tx.clone()).collect::<Vec<_>>());
         make_robust(&mut r, sys, metrics, &outcomes);
     }
+    if solved && problem.certifies() {
+        let secrecy = r.metrics.per_slot.secrecy_rate_bps_hz.clone();
+        r.metrics.per_slot.bound_gap_bps_hz = Some(outcomes.iter().zip(&secrecy).map(|(o, v)| o.bound_bps_hz.map(|b| b - v)).collect());
+        let short = (0..secrecy.len()).filter(|&s| outcomes[s].bound_bps_hz.is_some_and(|b| short_of(b, secrecy[s]))).collect();
+        if !keep {
+            certify(&mut r, short);
+        }
+    }
     r
+}
+
+/// A slot's share of its bound that the final stage must reach to count as certified.
+pub const CERTIFIED_SHARE: f64 = 0.99;
+
+/// A design of value `v` (bps/Hz, `[·]⁺`) more than 1% below its bound `b` (and not by
+/// rounding alone).
+fn short_of(b: f64, v: f64) -> bool {
+    v < CERTIFIED_SHARE * b - 1e-9
+}
+
+/// Name the 0-based `short` slots in `r` (1-based, as `infeasibility` does); a converged result
+/// with any is `uncertified`. Not for `mrt`, whose beams maximise the device gain alone and so
+/// stay below a secrecy bound by design (its gaps are still reported).
+fn certify(r: &mut SolveResult, short: Vec<usize>) {
+    if short.is_empty() {
+        return;
+    }
+    if r.status == Status::Converged {
+        r.status = Status::Uncertified;
+    }
+    r.uncertified_slots = Some(short.into_iter().map(|s| s + 1).collect());
 }
 
 /// The multi-device result (MODEL.md §8): each sub-slot's final stage exactly as one device's
@@ -74,7 +107,8 @@ pub(crate) fn finish_devices(
     let outcomes: Vec<SlotOutcome> = if staged {
         super::parallel_map(slots * k_count, control.threads, |i| {
             let (s, k) = (i / k_count, i % k_count);
-            dev.problems[k].finish_slot(s, traj[s], &solution.transmit[s][k], keep, control)
+            let neighbours = neighbours(&solution.transmit, s, |t| &t[k]);
+            dev.problems[k].finish_slot(s, traj[s], &solution.transmit[s][k], &neighbours, keep, control)
         })
     } else {
         solution.transmit.iter().flatten().map(unchanged).collect()
@@ -85,11 +119,16 @@ pub(crate) fn finish_devices(
         .map(|k| traj.iter().enumerate().map(|(s, &q)| dev.problems[k].worst_case(s, q, &transmit[s][k])).collect::<Option<Vec<WorstCase>>>())
         .collect();
     let mut schedule = solution.schedule;
-    if staged {
-        let values: Vec<Vec<f64>> = match &worst {
+    // The sub-slots' final values (each device's rate as if it had the whole slot).
+    let values: Vec<Vec<f64>> = if staged {
+        match &worst {
             Some(worst) => worst.iter().map(|wk| wk.iter().map(WorstCase::secrecy_bps_hz).collect()).collect(),
             None => (0..k_count).map(|k| traj.iter().enumerate().map(|(s, &q)| dev.problems[k].evaluate(s, q, &transmit[s][k]).max(0.0)).collect()).collect(),
-        };
+        }
+    } else {
+        Vec::new()
+    };
+    if staged {
         let again = dev.schedule(&values, control);
         let kept = schedule::objective_value(sys.objective, &dev.weights, &schedule::device_rates(&values, &schedule.fractions));
         if again.value >= kept {
@@ -126,8 +165,27 @@ pub(crate) fn finish_devices(
         );
         make_robust(&mut r, sys, metrics, &outcomes);
     }
+    if staged {
+        // Per device, its sub-slot's own rate against the sub-slot's bound; a slot is short where
+        // a sub-slot with a share of it is (an empty sub-slot's beam only has to sense).
+        let bound = |s: usize, k: usize| outcomes[s * k_count + k].bound_bps_hz;
+        if let Some(per_device) = r.metrics.per_device.as_mut() {
+            for (k, d) in per_device.iter_mut().enumerate() {
+                d.per_slot.bound_gap_bps_hz = Some((0..slots).map(|s| bound(s, k).map(|b| b - values[k][s])).collect());
+            }
+        }
+        let short = (0..slots)
+            .filter(|&s| (0..k_count).any(|k| fractions[s][k] > USED_SHARE && bound(s, k).is_some_and(|b| short_of(b, values[k][s]))))
+            .collect();
+        if !keep {
+            certify(&mut r, short);
+        }
+    }
     r
 }
+
+/// A sub-slot with more than this share of its slot is used.
+const USED_SHARE: f64 = 1e-6;
 
 /// The columns every result adds to its per-slot metrics: the secrecy capacity at each
 /// position (fact 12, the smallest over `field`'s Eves) and, with the stream, its power.
@@ -142,6 +200,11 @@ fn annotate(per_slot: &mut metrics::PerSlot, field: &ChannelField<'_>, traj: &[P
 /// Stream vectors as `[re, im]` lists.
 fn stream_pairs(tx: &Transmission) -> Vec<Vec<[f64; 2]>> {
     tx.stream.iter().map(to_pairs).collect()
+}
+
+/// The transmissions of the slots beside slot `s` (`pick` takes one from a slot's entry).
+fn neighbours<'t, T>(all: &'t [T], s: usize, pick: impl Fn(&'t T) -> &'t Transmission) -> Vec<&'t Transmission> {
+    [s.checked_sub(1), Some(s + 1)].into_iter().flatten().filter_map(|i| all.get(i)).map(pick).collect()
 }
 
 /// A slot the final stage leaves as it is.
@@ -209,6 +272,7 @@ pub(crate) fn nominal_result(
         convergence: history,
         infeasibility: None,
         beam_bounds_bps_hz: None,
+        uncertified_slots: None,
         robust: None,
         channels: options.include_channels.then(|| {
             channels
@@ -278,6 +342,7 @@ pub(crate) fn nominal_devices_result(
         convergence: history,
         infeasibility: None,
         beam_bounds_bps_hz: None,
+        uncertified_slots: None,
         robust: None,
         channels: options.include_channels.then(|| {
             (0..slots)
@@ -324,13 +389,7 @@ pub(crate) fn device_metrics(objective: Objective, weights: &[f64], per_device: 
         per_slot: metrics::PerSlot {
             secrecy_rate_bps_hz: slot_secrecy,
             sensing_rate_bps_hz: slot_sensing,
-            device_rate_bps_hz: None,
-            eve_rate_bps_hz: None,
-            echo_snr_db: None,
-            tx_power_dbm: None,
-            sensing_stream_power_dbm: None,
-            secrecy_capacity_bps_hz: None,
-            worst_eve: None,
+            ..metrics::PerSlot::default()
         },
         per_device: Some(devices),
         nominal: None,

@@ -15,6 +15,12 @@ use super::iterate::IterationRecord;
 pub enum Status {
     /// Relative objective change fell below `solver.tolerance`.
     Converged,
+    /// The algorithm converged, but the final stage left some used slot (or sub-slot) more
+    /// than 1% below its own bound (`beam_bounds_bps_hz`): those slots are named in
+    /// `uncertified_slots`, each one's shortfall is `metrics.per_slot.bound_gap_bps_hz`. Only
+    /// results that bound their slots (robust designs, the sensing stream) can end so, and not
+    /// `mrt`'s (a baseline that does not maximise secrecy).
+    Uncertified,
     /// `solver.max_iterations` outer iterations ran.
     MaxIterations,
     /// `solver.time_limit_s` elapsed; the best solution so far is returned.
@@ -204,6 +210,11 @@ pub struct SolveResult {
     /// exchange). `null` where it could not be certified.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub beam_bounds_bps_hz: Option<BeamBounds>,
+    /// 1-based slots where a used slot (with devices: some sub-slot with a share of the slot)
+    /// ends more than 1% below its bound after the final stage; present only when some do,
+    /// and then `status` is `uncertified` (if the algorithm converged).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub uncertified_slots: Option<Vec<usize>>,
     /// Robust designs: what the design was made robust against.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub robust: Option<RobustInfo>,

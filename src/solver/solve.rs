@@ -56,13 +56,7 @@ fn as_devices(mut r: SolveResult, sys: &System) -> SolveResult {
     m.per_slot = metrics::PerSlot {
         secrecy_rate_bps_hz: m.per_slot.secrecy_rate_bps_hz.clone(),
         sensing_rate_bps_hz: m.per_slot.sensing_rate_bps_hz.clone(),
-        device_rate_bps_hz: None,
-        eve_rate_bps_hz: None,
-        echo_snr_db: None,
-        tx_power_dbm: None,
-        sensing_stream_power_dbm: None,
-        secrecy_capacity_bps_hz: None,
-        worst_eve: None,
+        ..metrics::PerSlot::default()
     };
     m.min_device_secrecy_rate_bps_hz = Some(m.avg_secrecy_rate_bps_hz);
     m.objective_bps_hz = m.avg_secrecy_rate_bps_hz * scale;

@@ -99,7 +99,7 @@ pub fn final_state(solver: Result<Status, ()>, stop: Option<StopReason>) -> Endi
         // reason; should it happen anyway, what it returned is recorded.
         (Ok(Status::Cancelled), None) => Ending::Final(JobState::Succeeded),
         (
-            Ok(Status::Converged | Status::MaxIterations | Status::TimeLimit | Status::Infeasible),
+            Ok(Status::Converged | Status::Uncertified | Status::MaxIterations | Status::TimeLimit | Status::Infeasible),
             None | Some(StopReason::Shutdown) | Some(StopReason::Deadline),
         ) => Ending::Final(JobState::Succeeded),
     }
@@ -787,7 +787,7 @@ mod tests {
     /// Every (solver outcome, stop reason) pair, against the rules of `final_state`'s docs.
     #[test]
     fn final_state_is_total_and_only_a_user_cancel_cancels() {
-        let statuses = [Status::Converged, Status::MaxIterations, Status::TimeLimit, Status::Cancelled, Status::Infeasible];
+        let statuses = [Status::Converged, Status::Uncertified, Status::MaxIterations, Status::TimeLimit, Status::Cancelled, Status::Infeasible];
         let mut outcomes: Vec<Result<Status, ()>> = statuses.iter().map(|&s| Ok(s)).collect();
         outcomes.push(Err(()));
         let reasons = [None, Some(StopReason::LeaseLost), Some(StopReason::UserCancel), Some(StopReason::Deadline), Some(StopReason::Shutdown)];

@@ -32,7 +32,7 @@ const CLOSE_ENOUGH: f64 = 5e-3;
 /// the finite set's links: singular values below this fraction of the largest are dropped (they
 /// carry under 1e-10 of any link's gain; the cost of the PSD cone grows with the sixth power of
 /// the span's dimension).
-const RELAXATION_SPAN_TOLERANCE: f64 = 1e-5;
+pub(crate) const RELAXATION_SPAN_TOLERANCE: f64 = 1e-5;
 /// Weights of the best certified beam in the blends tried when the relaxation's beam misses
 /// sensing somewhere on the disc.
 const BLENDS: [f64; 3] = [0.1, 0.3, 0.6];
@@ -64,11 +64,11 @@ impl PointSet {
         self.len() == 0
     }
 
-    fn has_eve(&self, d: &DiscPoint) -> bool {
+    pub(crate) fn has_eve(&self, d: &DiscPoint) -> bool {
         self.eves.iter().any(|e| e.listener == d.listener && dist(e.p, d.p) < SAME_POINT_M)
     }
 
-    fn has_sensing(&self, p: Point2) -> bool {
+    pub(crate) fn has_sensing(&self, p: Point2) -> bool {
         self.sensing.iter().any(|s| dist(*s, p) < SAME_POINT_M)
     }
 }

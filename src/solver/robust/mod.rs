@@ -70,6 +70,129 @@ pub fn worst_case(field: &ChannelField<'_>, s: usize, q: Point2, w: &CVec) -> Wo
     }
 }
 
+/// The exchange reports the highest of its rounds' bounds: each relaxation drops the link
+/// directions below the span tolerance, and a later round's could sit a hair below a beam. But
+/// the early rounds have few points, and their bounds are loose: measured on a survey of random
+/// robust scenarios, a slot at 3.4083 reported 3.5234 (3.4%) while the relaxation on its final
+/// set was 3.4097 (rank ratio 3e-4), another 10.4570 against 10.5451 and 10.4580. So the bound
+/// is solved once more on the exchange's final set with the whole span of its links (no
+/// truncation: a valid bound on the robust optimum, since the set is a subset of the discs), and
+/// kept where it is lower and consistent with the certified beams.
+fn tighten_bound(field: &ChannelField<'_>, s: usize, q: Point2, rb: &mut beam::RobustBeam, incumbent: &CVec, control: &Control) {
+    let view = SlotListeners::new(field, s, q);
+    let (h_d, a) = beam::device_link(field, s, q);
+    let problem = sdr::FiniteProblem {
+        h_d,
+        a,
+        eves: rb.points.eves.iter().map(|d| view.eve_link(d.listener, d.p)).map(|l| (l.h, l.coefficient)).collect(),
+        sensing: rb.points.sensing.iter().map(|&p| view.sensing_link(p)).map(|l| (l.h, l.coefficient)).collect(),
+        power_w: field.sys.power_w,
+        span_tolerance: FULL_SPAN,
+        extra_directions: vec![rb.w.clone(), incumbent.clone()],
+        steering_links: field.sys.model == crate::model::ChannelModel::Los,
+    };
+    let Ok(relaxation) = problem.relax(Goal::Secrecy, &[rb.w.clone(), incumbent.clone()], &control.budget()) else { return };
+    let tight = relaxation.upper.log2();
+    if !relaxation.reduced_accuracy && tight.is_finite() && tight >= rb.value_bps_hz && (rb.bound_bps_hz.is_nan() || tight < rb.bound_bps_hz) {
+        rb.bound_bps_hz = tight;
+    }
+}
+
+/// The span tolerance of [`tighten_bound`]'s relaxation: every direction of the links.
+const FULL_SPAN: f64 = 1e-12;
+
+/// Rounds of [`recover`]'s exchange at most.
+const RECOVERY_ROUNDS: usize = 2;
+/// Gaussian draws from each relaxation in [`recover`].
+const RECOVERY_DRAWS: usize = 64;
+/// The best candidates [`recover`] polishes in each round (besides every start).
+const RECOVERY_POLISHED: usize = 4;
+/// Seconds one slot's recovery may take (past them it keeps what it has): the slots it serves
+/// are few, and §9's timing targets hold with it.
+const RECOVERY_SECONDS: f64 = 0.5;
+
+/// The recovery of a slot whose exchange ended more than [`RETRY_GAP`] below its bound (issue
+/// 29; measured: six slots of twenty 3–6% short with Nt = 8, a 2 m disc on a moving target,
+/// and one at 0 against a bound of 9.25): on the exchange's final set, the relaxation again and
+/// many candidates from it (its principal eigenvector, the exact rank-two beam, 96 Gaussian
+/// draws `X^{1/2}η` each scaled onto the sensing points, the slot's best beam and its
+/// neighbouring slots' beams), the best few and every start polished by the tangent-bound SCA,
+/// each certified by the dense search; where a polished beam dips between the set's points,
+/// its violating points join the set for the next round. `rb` keeps the best certified beam;
+/// its bound is the exchange's.
+fn recover(field: &ChannelField<'_>, s: usize, q: Point2, rb: &mut beam::RobustBeam, neighbours: &[CVec], control: &Control) {
+    let started = std::time::Instant::now();
+    let out_of_budget = || control.cancelled() || control.out_of_time() || started.elapsed().as_secs_f64() > RECOVERY_SECONDS;
+    let view = SlotListeners::new(field, s, q);
+    let (h_d, a) = beam::device_link(field, s, q);
+    let mut points = rb.points.clone();
+    for round in 0..RECOVERY_ROUNDS {
+        if !far_from_bound(rb) || out_of_budget() {
+            break;
+        }
+        let budget = control.budget();
+        let starts: Vec<CVec> = std::iter::once(rb.w.clone()).chain(neighbours.iter().cloned()).collect();
+        let problem = sdr::FiniteProblem {
+            h_d: h_d.clone(),
+            a,
+            eves: points.eves.iter().map(|d| view.eve_link(d.listener, d.p)).map(|l| (l.h, l.coefficient)).collect(),
+            sensing: points.sensing.iter().map(|&p| view.sensing_link(p)).map(|l| (l.h, l.coefficient)).collect(),
+            power_w: field.sys.power_w,
+            span_tolerance: beam::RELAXATION_SPAN_TOLERANCE,
+            extra_directions: starts.clone(),
+            steering_links: field.sys.model == crate::model::ChannelModel::Los,
+        };
+        let Ok(relaxation) = problem.relax(Goal::Secrecy, std::slice::from_ref(&rb.w), &budget) else { break };
+        let seed = (s as u64) << 20 | 0xC0DE << 4 | round as u64;
+        let candidates = problem.candidates(Goal::Secrecy, &relaxation, &starts, seed, RECOVERY_DRAWS);
+        let mut tried: Vec<CVec> = candidates.iter().take(RECOVERY_POLISHED).map(|c| c.0.clone()).collect();
+        tried.extend(starts.iter().filter_map(|w| problem.best_on_ray(Goal::Secrecy, w)));
+        let mut added = false;
+        for w in tried {
+            if out_of_budget() {
+                break;
+            }
+            let w = problem.polish(Goal::Secrecy, w, &budget);
+            let probe = view.probe(&w);
+            let dips = view.sensing_dips(&probe);
+            let peaks = view.eve_peaks(&probe);
+            let (worst_sensing, margin) = dips.iter().copied().min_by(|x, y| x.1.total_cmp(&y.1)).expect("never empty");
+            let (worst_eve, eve_snr) = peaks.iter().copied().max_by(|x, y| x.1.total_cmp(&y.1)).expect("never empty");
+            if margin >= 1.0 - beam::SENSING_SLACK {
+                let value = ((a * h_d.dotc(&w).norm_sqr()).ln_1p() - eve_snr.ln_1p()) / std::f64::consts::LN_2;
+                if value > rb.value_bps_hz {
+                    rb.w = w;
+                    rb.value_bps_hz = value;
+                    rb.worst_eve = worst_eve;
+                    rb.worst_eve_snr = eve_snr;
+                    rb.worst_sensing = worst_sensing;
+                    rb.min_sensing_margin = margin;
+                }
+                continue;
+            }
+            // It dips between the set's points: its dips join the set.
+            for &(p, m) in &dips {
+                if m < 1.0 - beam::SENSING_SLACK && !points.has_sensing(p) {
+                    points.sensing.push(p);
+                    added = true;
+                }
+            }
+            let finite_eve = points.eves.iter().map(|d| view.eve_snr(&probe, d.listener, d.p)).fold(0.0, f64::max);
+            for &(d, v) in &peaks {
+                if v > finite_eve * (1.0 + beam::EVE_SLACK) && !points.has_eve(&d) {
+                    points.eves.push(d);
+                    added = true;
+                }
+            }
+        }
+        if !added {
+            break;
+        }
+        rb.points = points.clone();
+    }
+    tighten_bound(field, s, q, rb, &rb.w.clone(), control);
+}
+
 /// The robust value of beam `w` (without `[·]⁺`), or `None` if it misses robust sensing (to
 /// 1e-9) somewhere on the UT's disc.
 pub fn beam_value(field: &ChannelField<'_>, s: usize, q: Point2, w: &CVec) -> Option<f64> {
@@ -102,7 +225,15 @@ pub(crate) fn seed_points(field: &ChannelField<'_>, s: usize, q: Point2, wc: &Wo
 /// Fact 9 at the final position of slot `s`: the exchange method on the relaxation from the
 /// arc's points, with `incumbent` (the algorithm's beam) in the span. Secrecy beams are replaced
 /// when the relaxation's beam is better; `mrt` keeps its own beam. The bound is the relaxation's.
-pub(crate) fn final_slot(field: &ChannelField<'_>, s: usize, q: Point2, incumbent: &Transmission, keep_incumbent: bool, control: &Control) -> SlotOutcome {
+pub(crate) fn final_slot(
+    field: &ChannelField<'_>,
+    s: usize,
+    q: Point2,
+    incumbent: &Transmission,
+    neighbours: &[&Transmission],
+    keep_incumbent: bool,
+    control: &Control,
+) -> SlotOutcome {
     let unchanged = |bound_bps_hz: Option<f64>, points: usize| SlotOutcome { tx: incumbent.clone(), finished: bound_bps_hz.is_some(), bound_bps_hz, points };
     let incumbent = &incumbent.beam;
     let wc = worst_case(field, s, q, incumbent);
@@ -113,12 +244,21 @@ pub(crate) fn final_slot(field: &ChannelField<'_>, s: usize, q: Point2, incumben
     }
     match robust_beam(field, Goal::Secrecy, s, q, Some(&seeds), std::slice::from_ref(incumbent), FINAL_ROUNDS, &control.budget()) {
         Ok(mut rb) => {
+            let running = || !(control.cancelled() || control.out_of_time());
+            if !keep_incumbent && running() {
+                tighten_bound(field, s, q, &mut rb, incumbent, control);
+            }
             // From the estimates, then from the seeds again with the best beam so far in the span.
             for warm in [None, Some(&seeds)] {
-                if keep_incumbent || !far_from_bound(&rb) || control.cancelled() || control.out_of_time() {
+                if keep_incumbent || !far_from_bound(&rb) || !running() {
                     break;
                 }
                 exchange_again(field, s, q, warm, incumbent, &mut rb, control);
+                tighten_bound(field, s, q, &mut rb, incumbent, control);
+            }
+            if !keep_incumbent && far_from_bound(&rb) && running() {
+                let others: Vec<CVec> = neighbours.iter().map(|t| t.beam.clone()).collect();
+                recover(field, s, q, &mut rb, &others, control);
             }
             let better = !keep_incumbent && beam_value(field, s, q, incumbent).is_none_or(|v| rb.value_bps_hz > v);
             // The slot's secrecy is `[·]⁺` of the value the relaxation bounds, so its bound is too:
@@ -173,10 +313,9 @@ pub fn robust_metrics(worst: &[WorstCase]) -> Metrics {
         echo_snr_db: Some(col(&|w| lin_to_db(w.echo_snr))),
         tx_power_dbm: Some(col(&|w| w_to_dbm(w.power_w))),
         worst_eve: Some(worst.iter().map(|w| WorstEve { eve: w.worst_eve.listener, position_m: w.worst_eve.p }).collect()),
-        sensing_stream_power_dbm: None,
-        secrecy_capacity_bps_hz: None,
         secrecy_rate_bps_hz: col(&|w| w.secrecy_bps_hz()),
         sensing_rate_bps_hz: col(&|w| w.echo_snr.ln_1p() / std::f64::consts::LN_2),
+        ..PerSlot::default()
     })
 }
 

@@ -510,6 +510,18 @@ impl FiniteProblem {
     /// `starts` (beams known to meet every sensing link, such as an incumbent) are candidates too.
     /// `None` if no candidate meets the finite set's sensing links.
     pub fn beam_from(&self, goal: Goal, relaxation: &Relaxation, starts: &[CVec], seed: u64, budget: &Budget) -> Option<CVec> {
+        let draws = if relaxation.rank_ratio > RANK_ONE { RANDOMIZATION_DRAWS } else { 0 };
+        let (w, value) = self.candidates(goal, relaxation, starts, seed, draws).into_iter().next()?;
+        let exact_enough = value >= relaxation.upper * (1.0 - CLOSE_TO_BOUND);
+        Some(if exact_enough { w } else { self.polish(goal, w, budget) })
+    }
+
+    /// Every candidate beam of a relaxation, each scaled to its best feasible power on its ray
+    /// ([`FiniteProblem::best_on_ray`]) with its value on the finite set, best first (the first
+    /// considered first among equals): the principal eigenvector, the `starts`, for a real `X`
+    /// the exact rank-two beam, and `draws` Gaussian draws `v = X^{1/2}η` (`E[vvᴴ] = X`).
+    /// Candidates that meet no sensing link at any power are left out.
+    pub fn candidates(&self, goal: Goal, relaxation: &Relaxation, starts: &[CVec], seed: u64, draws: usize) -> Vec<(CVec, f64)> {
         let red = self.reduce();
         let n = red.basis.len();
         let to_physical = |v: &CVec| -> CVec {
@@ -531,13 +543,11 @@ impl FiniteProblem {
             let l = eig.eigenvalues[k].max(0.0);
             CVec::from_iterator(n, eig.eigenvectors.column(k).iter().map(|z| *z * (l / zeta).sqrt()))
         };
-        let mut best: Option<(CVec, f64)> = None;
+        let mut out: Vec<(CVec, f64)> = Vec::new();
         let mut consider = |w: CVec| {
             if let Some(w) = self.best_on_ray(goal, &w) {
                 let v = self.value(goal, &w);
-                if best.as_ref().is_none_or(|b| v > b.1) {
-                    best = Some((w, v));
-                }
+                out.push((w, v));
             }
         };
         consider(to_physical(&principal));
@@ -559,11 +569,10 @@ impl FiniteProblem {
             let yw = to_physical(&y);
             consider(yw);
         }
-        if relaxation.rank_ratio > RANK_ONE {
-            // v = X^{1/2}η with η ~ CN(0, I): E[vvᴴ] = X.
+        if draws > 0 {
             let mut rng = ChaCha20Rng::seed_from_u64(seed);
             let roots: Vec<f64> = (0..n).map(|k| eig.eigenvalues[k].max(0.0).sqrt()).collect();
-            for _ in 0..RANDOMIZATION_DRAWS {
+            for _ in 0..draws {
                 let mut v = CVec::zeros(n);
                 for k in 0..n {
                     let re: f64 = StandardNormal.sample(&mut rng);
@@ -576,9 +585,9 @@ impl FiniteProblem {
                 consider(to_physical(&v));
             }
         }
-        let (w, value) = best?;
-        let exact_enough = value >= relaxation.upper * (1.0 - CLOSE_TO_BOUND);
-        Some(if exact_enough { w } else { self.polish(goal, w, budget) })
+        // A stable sort keeps the order of consideration among equal values.
+        out.sort_by(|a, b| b.1.total_cmp(&a.1));
+        out
     }
 
     /// `w` scaled along its ray to the feasible power that maximises the goal (the ratio

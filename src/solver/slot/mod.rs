@@ -144,8 +144,8 @@ pub trait SlotProblem: Sync {
 
     /// The final stage at the final position of slot `s`: a better transmission than
     /// `incumbent` where one is found (never when `keep`, the `mrt` baseline), and the slot's
-    /// bound.
-    fn finish_slot(&self, s: usize, q: Point2, incumbent: &Transmission, keep: bool, control: &Control) -> SlotOutcome;
+    /// bound. `neighbours` are the adjacent slots' transmissions (starts worth trying).
+    fn finish_slot(&self, s: usize, q: Point2, incumbent: &Transmission, neighbours: &[&Transmission], keep: bool, control: &Control) -> SlotOutcome;
 
     /// The worst case of `tx` over every disc (MODEL.md §9); `None` when every position is
     /// known, where the metrics are those at the estimates.

@@ -69,7 +69,7 @@ impl SlotProblem for Nominal<'_, '_> {
         true
     }
 
-    fn finish_slot(&self, _s: usize, _q: Point2, incumbent: &Transmission, _keep: bool, _control: &Control) -> SlotOutcome {
+    fn finish_slot(&self, _s: usize, _q: Point2, incumbent: &Transmission, _neighbours: &[&Transmission], _keep: bool, _control: &Control) -> SlotOutcome {
         SlotOutcome { tx: incumbent.clone(), finished: true, bound_bps_hz: None, points: 0 }
     }
 

@@ -56,8 +56,8 @@ impl SlotProblem for Robust<'_, '_> {
         robust::diagnose(self.field, region, control)
     }
 
-    fn finish_slot(&self, s: usize, q: Point2, incumbent: &Transmission, keep: bool, control: &Control) -> SlotOutcome {
-        robust::final_slot(self.field, s, q, incumbent, keep, control)
+    fn finish_slot(&self, s: usize, q: Point2, incumbent: &Transmission, neighbours: &[&Transmission], keep: bool, control: &Control) -> SlotOutcome {
+        robust::final_slot(self.field, s, q, incumbent, neighbours, keep, control)
     }
 
     fn worst_case(&self, s: usize, q: Point2, tx: &Transmission) -> Option<WorstCase> {

@@ -231,7 +231,7 @@ impl SlotProblem for Stream<'_, '_> {
         }
     }
 
-    fn finish_slot(&self, s: usize, q: Point2, incumbent: &Transmission, _keep: bool, control: &Control) -> SlotOutcome {
+    fn finish_slot(&self, s: usize, q: Point2, incumbent: &Transmission, _neighbours: &[&Transmission], _keep: bool, control: &Control) -> SlotOutcome {
         if self.robust() {
             // The seed of the stage's random draws is the class's, so equal keys give equal
             // outcomes; an outcome cut short by the deadline is not kept.
