@@ -37,7 +37,7 @@ pub(crate) fn finish(
             problem.finish_slot(s, traj[s], &solution.transmit[s], &neighbours, keep, control)
         })
     } else {
-        solution.transmit.iter().map(|tx| unchanged(tx)).collect()
+        solution.transmit.iter().map(unchanged).collect()
     };
     let status = after_final_stage(status, &outcomes, control);
     let transmit: Vec<Transmission> = outcomes.iter().map(|o| o.tx.clone()).collect();

@@ -182,6 +182,60 @@ fn orthonormal_basis<'v>(vectors: impl Iterator<Item = &'v CVec>) -> Vec<CVec> {
     basis
 }
 
+/// The beams a relaxed matrix `X = ζ·vvᴴ` (in reduced coordinates, `tr X ≤ ζ`) offers, as
+/// `v`: its principal eigenvector; for a real `X` the exact beam of its two leading
+/// eigenvectors (a real `X` of rank two is the real part of the complex rank-one `yyᴴ`,
+/// `y = √λ₁e₁ + j√λ₂e₂`, see [`forward_backward`]; the eigenvectors of the real matrix, since a
+/// complex solver may rotate each one's phase); and `draws` Gaussian draws `X^{1/2}η`,
+/// `η ~ CN(0, I)` (so `E[vvᴴ] = X/ζ`), seeded.
+pub(crate) struct MatrixBeams {
+    pub principal: CVec,
+    pub rank_two: Option<CVec>,
+    pub draws: Vec<CVec>,
+}
+
+pub(crate) fn matrix_beams(x: &DMatrix<C64>, real: bool, zeta: f64, draws: usize, seed: u64) -> MatrixBeams {
+    let n = x.nrows();
+    let zeta = zeta.max(1e-300);
+    let eig = SymmetricEigen::new(x.clone());
+    let mut order: Vec<usize> = (0..n).collect();
+    order.sort_by(|&a, &b| eig.eigenvalues[b].total_cmp(&eig.eigenvalues[a]));
+    let principal = {
+        let k = order[0];
+        let l = eig.eigenvalues[k].max(0.0);
+        CVec::from_iterator(n, eig.eigenvectors.column(k).iter().map(|z| *z * (l / zeta).sqrt()))
+    };
+    let rank_two = (real && n > 1).then(|| {
+        let real = SymmetricEigen::new(x.map(|z| z.re));
+        let mut idx: Vec<usize> = (0..n).collect();
+        idx.sort_by(|&a, &b| real.eigenvalues[b].total_cmp(&real.eigenvalues[a]));
+        let (k1, k2) = (idx[0], idx[1]);
+        let (l1, l2) = (real.eigenvalues[k1].max(0.0), real.eigenvalues[k2].max(0.0));
+        CVec::from_iterator(
+            n,
+            real.eigenvectors.column(k1).iter().zip(real.eigenvectors.column(k2).iter()).map(|(a, b)| C64::new(a * l1.sqrt(), b * l2.sqrt()) / C64::from(zeta.sqrt())),
+        )
+    });
+    let mut out = Vec::with_capacity(draws);
+    if draws > 0 {
+        let mut rng = ChaCha20Rng::seed_from_u64(seed);
+        let roots: Vec<f64> = (0..n).map(|k| (eig.eigenvalues[k].max(0.0) / zeta).sqrt()).collect();
+        for _ in 0..draws {
+            let mut v = CVec::zeros(n);
+            for (k, root) in roots.iter().enumerate() {
+                let re: f64 = StandardNormal.sample(&mut rng);
+                let im: f64 = StandardNormal.sample(&mut rng);
+                let eta = C64::new(re, im) * (root * std::f64::consts::FRAC_1_SQRT_2);
+                for (i, e) in eig.eigenvectors.column(k).iter().enumerate() {
+                    v[i] += e * eta;
+                }
+            }
+            out.push(v);
+        }
+    }
+    MatrixBeams { principal, rank_two, draws: out }
+}
+
 /// The forward–backward map `y = Qᴴw`: for `N = 2K`, `y_k = (w_k + w_{N−1−k})/√2` and
 /// `y_{K+k} = j(w_{N−1−k} − w_k)/√2` (`k < K`), plus `y_{2K} = w_K` for odd `N`. It is unitary,
 /// and it takes a conjugate-centrosymmetric vector (`u_{N−1−n} = ū_n`) to a real one. A ULA
@@ -523,7 +577,6 @@ impl FiniteProblem {
     /// Candidates that meet no sensing link at any power are left out.
     pub fn candidates(&self, goal: Goal, relaxation: &Relaxation, starts: &[CVec], seed: u64, draws: usize) -> Vec<(CVec, f64)> {
         let red = self.reduce();
-        let n = red.basis.len();
         let to_physical = |v: &CVec| -> CVec {
             let mut w = CVec::zeros(self.h_d.len());
             for (u, c) in red.basis.iter().zip(v.iter()) {
@@ -531,18 +584,7 @@ impl FiniteProblem {
             }
             w * C64::from(self.power_w.sqrt())
         };
-        let eig = SymmetricEigen::new(relaxation.x.clone());
-        let order = {
-            let mut idx: Vec<usize> = (0..n).collect();
-            idx.sort_by(|&a, &b| eig.eigenvalues[b].total_cmp(&eig.eigenvalues[a]));
-            idx
-        };
-        let zeta = relaxation.zeta.max(1e-300);
-        let principal = {
-            let k = order[0];
-            let l = eig.eigenvalues[k].max(0.0);
-            CVec::from_iterator(n, eig.eigenvectors.column(k).iter().map(|z| *z * (l / zeta).sqrt()))
-        };
+        let beams = matrix_beams(&relaxation.x, red.real, relaxation.zeta, draws, seed);
         let mut out: Vec<(CVec, f64)> = Vec::new();
         let mut consider = |w: CVec| {
             if let Some(w) = self.best_on_ray(goal, &w) {
@@ -550,40 +592,15 @@ impl FiniteProblem {
                 out.push((w, v));
             }
         };
-        consider(to_physical(&principal));
+        consider(to_physical(&beams.principal));
         for w in starts {
             consider(w.clone());
         }
-        if red.real && n > 1 {
-            // A real X of rank two is exact: y = √λ₁e₁ + j√λ₂e₂ (see [`forward_backward`]), with
-            // the eigenvectors of the real matrix (a complex solver may rotate each one's phase).
-            let real = SymmetricEigen::new(relaxation.x.map(|z| z.re));
-            let mut idx: Vec<usize> = (0..n).collect();
-            idx.sort_by(|&a, &b| real.eigenvalues[b].total_cmp(&real.eigenvalues[a]));
-            let (k1, k2) = (idx[0], idx[1]);
-            let (l1, l2) = (real.eigenvalues[k1].max(0.0), real.eigenvalues[k2].max(0.0));
-            let y = CVec::from_iterator(
-                n,
-                real.eigenvectors.column(k1).iter().zip(real.eigenvectors.column(k2).iter()).map(|(a, b)| C64::new(a * l1.sqrt(), b * l2.sqrt()) / C64::from(zeta.sqrt())),
-            );
-            let yw = to_physical(&y);
-            consider(yw);
+        if let Some(y) = &beams.rank_two {
+            consider(to_physical(y));
         }
-        if draws > 0 {
-            let mut rng = ChaCha20Rng::seed_from_u64(seed);
-            let roots: Vec<f64> = (0..n).map(|k| eig.eigenvalues[k].max(0.0).sqrt()).collect();
-            for _ in 0..draws {
-                let mut v = CVec::zeros(n);
-                for k in 0..n {
-                    let re: f64 = StandardNormal.sample(&mut rng);
-                    let im: f64 = StandardNormal.sample(&mut rng);
-                    let eta = C64::new(re, im) * (roots[k] * std::f64::consts::FRAC_1_SQRT_2);
-                    for (i, e) in eig.eigenvectors.column(k).iter().enumerate() {
-                        v[i] += e * eta;
-                    }
-                }
-                consider(to_physical(&v));
-            }
+        for v in &beams.draws {
+            consider(to_physical(v));
         }
         // A stable sort keeps the order of consideration among equal values.
         out.sort_by(|a, b| b.1.total_cmp(&a.1));

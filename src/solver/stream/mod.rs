@@ -47,7 +47,7 @@ pub fn capacity_bps_hz(g: &ArcGeometry, k: &BeamCoefficients) -> f64 {
     // computed without cancellation, and log2 λ = ln_1p(λ − 1)/ln 2 keeps its digits near 1.
     let half_plus_root = if half >= 0.0 { half + root } else { n12 * n12 / (root - half) };
     let lambda_minus_one = ad * g.nu * g.nu + half_plus_root;
-    if !(lambda_minus_one > 0.0) {
+    if lambda_minus_one.is_nan() || lambda_minus_one <= 0.0 {
         return 0.0;
     }
     lambda_minus_one.ln_1p() / std::f64::consts::LN_2
@@ -113,7 +113,7 @@ pub fn structured_optimum(geo: &ArcGeometry, k: &BeamCoefficients, stream_gain: 
         let kk = with_stream(k, c.p, stream_gain);
         StreamOptimum { value_bps_hz: secrecy_value(kk.a, kk.b, c.point.device_gain, c.point.eve_gain), stream_power_w: c.p, tau: c.point.tau }
     };
-    if !(stream_gain > 0.0) || !(p_max > 0.0) {
+    if stream_gain.is_nan() || stream_gain <= 0.0 || p_max.is_nan() || p_max <= 0.0 {
         return best.map(finish);
     }
     let n = GRID_PER_DECADE * GRID_DECADES + 1;
@@ -185,7 +185,7 @@ pub fn relaxed_bound(geo: &ArcGeometry, k: &BeamCoefficients) -> Option<f64> {
     let e = geo.eve_gain_max;
     let p_max = k.power_w;
     arc_value(geo, k)?;
-    if !(p_max > 0.0) || !(e > 0.0) {
+    if p_max.is_nan() || p_max <= 0.0 || e.is_nan() || e <= 0.0 {
         return arc_value(geo, k).map(|(_, v)| v);
     }
     // Φ over an interval [lo, hi] of stream power: the most power, the weakest Eve and the

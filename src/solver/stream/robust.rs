@@ -100,7 +100,7 @@ pub fn design(field: &ChannelField<'_>, s: usize, q: Point2) -> Option<RobustDes
     let view = SlotListeners::new(field, s, q);
     let perp_probe = view.probe(&perp);
     let (_, m_perp) = view.worst_sensing(&perp_probe);
-    if !(m_perp > 0.0) {
+    if m_perp.is_nan() || m_perp <= 0.0 {
         return Some(best);
     }
     let p_all = 1.0 / m_perp * (1.0 + 1e-9);

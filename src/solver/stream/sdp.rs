@@ -40,14 +40,11 @@
 //! fact 9's SCA with `R` fixed (the stream then only rescales the coefficients).
 
 use nalgebra::{DMatrix, SymmetricEigen};
-use rand::SeedableRng;
-use rand_chacha::ChaCha20Rng;
-use rand_distr::{Distribution, StandardNormal};
 
 use crate::channel::{CVec, ChannelField, C64};
 use crate::model::Point2;
 use crate::solver::conic::{Affine, Budget, ConicProgram, ConicStatus, PsdBlock};
-use crate::solver::robust::sdr::{FiniteProblem, Goal, Reduced};
+use crate::solver::robust::sdr::{matrix_beams, FiniteProblem, Goal, Reduced};
 use crate::solver::slot::Transmission;
 
 /// A feasible design of the finite problem and a certified bound on its optimum.
@@ -198,37 +195,15 @@ impl StreamProblem<'_> {
                 .map(|k| to_antennas(&CVec::from_iterator(n, eig.eigenvectors.column(k).iter().map(|z| *z * eig.eigenvalues[k].sqrt()))))
                 .collect()
         };
-        let mut beams = Vec::new();
-        let eig = SymmetricEigen::new(sol.x.clone());
-        let mut order: Vec<usize> = (0..n).collect();
-        order.sort_by(|&a, &b| eig.eigenvalues[b].total_cmp(&eig.eigenvalues[a]));
-        let l1 = eig.eigenvalues[order[0]].max(0.0);
-        beams.push(to_antennas(&CVec::from_iterator(n, eig.eigenvectors.column(order[0]).iter().map(|z| *z * l1.sqrt()))));
-        if red.real && n > 1 {
-            // A real X of rank two is the complex rank-one yyᴴ's real part, y = √λ₁e₁ + j√λ₂e₂.
-            let real = SymmetricEigen::new(sol.x.map(|z| z.re));
-            let mut idx: Vec<usize> = (0..n).collect();
-            idx.sort_by(|&a, &b| real.eigenvalues[b].total_cmp(&real.eigenvalues[a]));
-            let (k1, k2) = (idx[0], idx[1]);
-            let (a1, a2) = (real.eigenvalues[k1].max(0.0).sqrt(), real.eigenvalues[k2].max(0.0).sqrt());
-            let v = CVec::from_iterator(n, real.eigenvectors.column(k1).iter().zip(real.eigenvectors.column(k2).iter()).map(|(x1, x2)| C64::new(x1 * a1, x2 * a2)));
-            beams.push(to_antennas(&v));
-        }
-        let second = if n > 1 { eig.eigenvalues[order[1]].max(0.0) } else { 0.0 };
-        if l1 > 0.0 && second / l1 > RANK_ONE {
-            let mut rng = ChaCha20Rng::seed_from_u64(seed);
-            let roots: Vec<f64> = (0..n).map(|k| eig.eigenvalues[k].max(0.0).sqrt()).collect();
-            for _ in 0..DRAWS {
-                let mut v = CVec::zeros(n);
-                for k in 0..n {
-                    let eta = C64::new(StandardNormal.sample(&mut rng), StandardNormal.sample(&mut rng)) * (roots[k] * std::f64::consts::FRAC_1_SQRT_2);
-                    for (i, e) in eig.eigenvectors.column(k).iter().enumerate() {
-                        v[i] += e * eta;
-                    }
-                }
-                beams.push(to_antennas(&v));
-            }
-        }
+        // `X` here is in units of P with ζ inside (scale above): the beams of `X/ζ`.
+        let rank_one = {
+            let eig = SymmetricEigen::new(sol.x.clone());
+            let mut ev: Vec<f64> = eig.eigenvalues.iter().copied().collect();
+            ev.sort_by(|a, b| b.total_cmp(a));
+            ev.len() < 2 || ev[0] <= 0.0 || ev[1].max(0.0) / ev[0] <= RANK_ONE
+        };
+        let found = matrix_beams(&sol.x, red.real, 1.0, if rank_one { 0 } else { DRAWS }, seed);
+        let beams: Vec<CVec> = std::iter::once(&found.principal).chain(found.rank_two.iter()).chain(found.draws.iter()).map(|v| to_antennas(v)).collect();
         beams.into_iter().filter_map(|w| self.repair(Transmission { beam: w, stream: stream.clone() })).collect()
     }
 
@@ -238,7 +213,7 @@ impl StreamProblem<'_> {
     pub fn repair(&self, tx: Transmission) -> Option<Transmission> {
         let f = self.finite;
         let total = tx.power_w();
-        if !(total > 0.0) || !total.is_finite() {
+        if !total.is_finite() || total <= 0.0 {
             return None;
         }
         let s = (f.power_w / total).sqrt();
@@ -308,7 +283,7 @@ impl StreamProblem<'_> {
         let (d0, e0, ok0) = self.evaluate(incumbent);
         let t_max = f.eves.iter().map(|(g, b)| b * p * g.norm_squared()).fold(0.0, f64::max);
         let mut best: Option<(Transmission, f64)> = ok0.then(|| (incumbent.clone(), (d0.ln_1p() - e0.ln_1p()) / std::f64::consts::LN_2));
-        if !(t_max > 0.0) {
+        if t_max.is_nan() || t_max <= 0.0 {
             return None;
         }
         // Caps: 0, geometric steps around the incumbent's Eve SINR, and t_max.
