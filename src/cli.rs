@@ -241,6 +241,9 @@ fn sweep_command(args: SweepArgs) -> ExitCode {
             return ExitCode::from(2);
         }
     };
+    for (i, algorithm, why) in &plan.skipped {
+        eprintln!("note: {} = {}: {} left out ({why})", plan.parameter, request.values[*i], algorithm.as_str());
+    }
     let threads = threads.unwrap_or_else(|| std::thread::available_parallelism().map(|n| n.get()).unwrap_or(1));
     let bar = crate::progress::SolvesBar::new(plan.solves(), quiet.quiet);
     let result = crate::sweep::run_offline_with(&plan, threads, &bar);

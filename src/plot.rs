@@ -91,9 +91,10 @@ fn tick_format(lo: f64, hi: f64) -> (usize, u32) {
 }
 
 /// Metrics a sweep plot can show.
-pub const SWEEP_METRICS: [&str; 7] = [
+pub const SWEEP_METRICS: [&str; 8] = [
     "objective_bps_hz",
     "avg_secrecy_rate_bps_hz",
+    "avg_secrecy_capacity_bps_hz",
     "min_device_secrecy_rate_bps_hz",
     "min_sensing_rate_bps_hz",
     "upper_bound_bps_hz",
@@ -344,7 +345,17 @@ pub fn lines_svg(series: &[(&str, Vec<(f64, f64)>)], title: &str, x_desc: &str, 
     Ok(svg)
 }
 
-/// A sweep metric against the (numeric) swept parameter, one line per algorithm. Values where
+/// The x coordinate of a swept value: a number, or 0/1 for `false`/`true`.
+fn x_of(v: &serde_json::Value) -> Option<f64> {
+    v.as_f64().or_else(|| v.as_bool().map(|b| if b { 1.0 } else { 0.0 }))
+}
+
+/// Whether a sweep's values give an x axis: all numbers, or all booleans.
+pub fn plottable_values(result: &SweepResult) -> bool {
+    result.points.iter().all(|p| p.value.is_number()) || result.points.iter().all(|p| p.value.is_boolean())
+}
+
+/// A sweep metric against the (numeric or boolean) swept parameter, one line per algorithm. Values where
 /// every algorithm is infeasible are shaded; infeasible points are drawn as crosses on zero.
 /// Monte Carlo points (`realizations > 1`) carry error bars: the 95% confidence interval of the
 /// mean over the channel draws.
@@ -357,6 +368,7 @@ pub fn sweep_svg(result: &SweepResult, metric: &str) -> Result<String, String> {
             "objective_bps_hz" => Some(p.objective_bps_hz),
             "min_device_secrecy_rate_bps_hz" => p.min_device_secrecy_rate_bps_hz,
             "avg_secrecy_rate_bps_hz" => Some(p.avg_secrecy_rate_bps_hz),
+            "avg_secrecy_capacity_bps_hz" => p.avg_secrecy_capacity_bps_hz,
             "min_sensing_rate_bps_hz" => Some(p.min_sensing_rate_bps_hz),
             "upper_bound_bps_hz" => p.upper_bound_bps_hz,
             "iterations" => Some(p.iterations as f64),
@@ -370,6 +382,7 @@ pub fn sweep_svg(result: &SweepResult, metric: &str) -> Result<String, String> {
             "objective_bps_hz" => &st.objective_bps_hz,
             "min_device_secrecy_rate_bps_hz" => st.min_device_secrecy_rate_bps_hz.as_ref()?,
             "avg_secrecy_rate_bps_hz" => &st.avg_secrecy_rate_bps_hz,
+            "avg_secrecy_capacity_bps_hz" => st.avg_secrecy_capacity_bps_hz.as_ref()?,
             "min_sensing_rate_bps_hz" => &st.min_sensing_rate_bps_hz,
             "upper_bound_bps_hz" => st.upper_bound_bps_hz.as_ref()?,
             "iterations" => &st.iterations,
@@ -377,11 +390,17 @@ pub fn sweep_svg(result: &SweepResult, metric: &str) -> Result<String, String> {
         };
         m.ci95.filter(|c| c.is_finite())
     };
-    let xs: Vec<f64> = result.points.iter().filter_map(|p| p.value.as_f64()).collect();
-    if xs.len() != result.points.len() || xs.is_empty() {
-        return Err(format!("parameter `{}` has non-numeric values; only numeric sweeps can be plotted", result.parameter));
+    let xs: Vec<f64> = result.points.iter().filter_map(|p| x_of(&p.value)).collect();
+    if !plottable_values(result) || xs.is_empty() {
+        return Err(format!("parameter `{}` has non-numeric values; only numeric and boolean sweeps can be plotted", result.parameter));
     }
-    let (x0, x1) = padded(xs.iter().copied().fold(f64::INFINITY, f64::min), xs.iter().copied().fold(f64::NEG_INFINITY, f64::max));
+    // A boolean parameter (`uav.sensing_stream`) sits at 0 and 1, labelled false and true.
+    let boolean_x = result.points.iter().all(|p| p.value.is_boolean());
+    let (x0, x1) = if boolean_x {
+        (-0.5, 1.5)
+    } else {
+        padded(xs.iter().copied().fold(f64::INFINITY, f64::min), xs.iter().copied().fold(f64::NEG_INFINITY, f64::max))
+    };
     let ys: Vec<f64> = result
         .points
         .iter()
@@ -412,14 +431,22 @@ pub fn sweep_svg(result: &SweepResult, metric: &str) -> Result<String, String> {
             .map_err(err)?;
         // Integer parameters (slots, antennas, devices) get integer ticks only.
         let integer_x = xs.iter().all(|x| x.fract() == 0.0);
-        let x_ticks = if integer_x { ((x1 - x0).floor() as usize + 1).clamp(2, 11) } else { 10 };
+        let x_ticks = if boolean_x { 5 } else if integer_x { ((x1 - x0).floor() as usize + 1).clamp(2, 11) } else { 10 };
         chart
             .configure_mesh()
             .x_desc(axis_title(&result.parameter))
             .y_desc(axis_title(metric))
             .x_labels(x_ticks)
             .x_label_formatter(&|v| {
-                if !integer_x {
+                if boolean_x {
+                    if v.abs() < 1e-9 {
+                        "false".into()
+                    } else if (v - 1.0).abs() < 1e-9 {
+                        "true".into()
+                    } else {
+                        String::new()
+                    }
+                } else if !integer_x {
                     format!("{v:.xdec$}")
                 } else if (v - v.round()).abs() < 1e-9 {
                     format!("{v:.0}")
@@ -444,7 +471,7 @@ pub fn sweep_svg(result: &SweepResult, metric: &str) -> Result<String, String> {
         let infeasible: Vec<f64> = distinct
             .iter()
             .copied()
-            .filter(|&x| result.points.iter().filter(|p| p.value.as_f64() == Some(x)).all(|p| p.status == Status::Infeasible))
+            .filter(|&x| result.points.iter().filter(|p| x_of(&p.value) == Some(x)).all(|p| p.status == Status::Infeasible))
             .collect();
         if !infeasible.is_empty() {
             let shade = RGBColor(220, 220, 220);
@@ -460,7 +487,7 @@ pub fn sweep_svg(result: &SweepResult, metric: &str) -> Result<String, String> {
                 .points
                 .iter()
                 .filter(|p| p.algorithm == *alg)
-                .filter_map(|p| Some((p.value.as_f64()?, value_of(p)?, p.status == Status::Infeasible)))
+                .filter_map(|p| Some((x_of(&p.value)?, value_of(p)?, p.status == Status::Infeasible)))
                 .collect();
             pts.sort_by(|a, b| a.0.total_cmp(&b.0));
             let feasible: Vec<(f64, f64)> = pts.iter().filter(|p| !p.2).map(|p| (p.0, p.1)).collect();
@@ -474,7 +501,7 @@ pub fn sweep_svg(result: &SweepResult, metric: &str) -> Result<String, String> {
                 .points
                 .iter()
                 .filter(|p| p.algorithm == *alg && p.status != Status::Infeasible)
-                .filter_map(|p| Some((p.value.as_f64()?, value_of(p)?, interval_of(p)?)))
+                .filter_map(|p| Some((x_of(&p.value)?, value_of(p)?, interval_of(p)?)))
                 .collect();
             // Bar with caps a fiftieth of the x range wide (plotters' ErrorBar needs a feature).
             let cap = 0.01 * (x1 - x0);

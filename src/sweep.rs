@@ -34,7 +34,8 @@ pub struct SweepRequest {
     /// Values the parameter takes, in order (any JSON the field accepts).
     #[cfg_attr(feature = "service", schema(value_type = Vec<Object>))]
     pub values: Vec<Value>,
-    /// Algorithms run at every value. Default: all five.
+    /// Algorithms run at every value. Default: all five. At a value with `uav.sensing_stream`
+    /// true, `mrt` (a single-stream baseline, MODEL.md §10) is left out while another runs.
     #[serde(default = "all_algorithms")]
     pub algorithms: Vec<Algorithm>,
     /// Channel draws per point, 1..=1000: point runs seeds `channel.seed + 0..N` and reports
@@ -63,6 +64,8 @@ pub fn all_algorithms() -> Vec<Algorithm> {
 #[derive(Debug, Clone)]
 pub struct PlannedPoint {
     pub value: Value,
+    /// Index of `value` in the request's `values`.
+    pub value_index: usize,
     pub algorithm: Algorithm,
     /// The scenario of realization 0 (the base seed).
     pub scenario: Scenario,
@@ -89,6 +92,10 @@ impl PlannedPoint {
 pub struct SweepPlan {
     pub parameter: String,
     pub points: Vec<PlannedPoint>,
+    /// Pairs left out: a single-stream baseline (`mrt`) at a value with `uav.sensing_stream`
+    /// true, which the scenario refuses (MODEL.md §10), while another algorithm runs there.
+    /// `(value index, algorithm, why)`.
+    pub skipped: Vec<(usize, Algorithm, String)>,
 }
 
 impl SweepPlan {
@@ -119,6 +126,11 @@ pub struct SweepPoint {
     /// Bound on the objective, bps/Hz; absent when not computed.
     #[serde(skip_serializing_if = "Option::is_none")]
     pub upper_bound_bps_hz: Option<f64>,
+    /// One device: the mean over slots of the secrecy capacity at the reported positions
+    /// (MODEL.md fact 12, `metrics.per_slot.secrecy_capacity_bps_hz`), bps/Hz: the limit no
+    /// transmission from that path beats. Absent with several devices and when infeasible.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub avg_secrecy_capacity_bps_hz: Option<f64>,
     pub iterations: usize,
     pub solve_ms: f64,
     /// Monte Carlo statistics over the channel draws; absent with one realization.
@@ -153,6 +165,10 @@ pub struct SeedRun {
     /// bps/Hz; absent when not computed.
     #[serde(skip_serializing_if = "Option::is_none")]
     pub upper_bound_bps_hz: Option<f64>,
+    /// One device: the mean of `metrics.per_slot.secrecy_capacity_bps_hz`, bps/Hz (absent in
+    /// runs stored before it existed, with several devices, and when infeasible).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub avg_secrecy_capacity_bps_hz: Option<f64>,
     pub iterations: usize,
     pub solve_ms: f64,
 }
@@ -172,6 +188,13 @@ impl SeedRun {
             avg_secrecy_rate_bps_hz: r.metrics.avg_secrecy_rate_bps_hz,
             min_sensing_rate_bps_hz: r.metrics.min_sensing_rate_bps_hz,
             upper_bound_bps_hz: r.upper_bound_bps_hz,
+            avg_secrecy_capacity_bps_hz: r
+                .metrics
+                .per_slot
+                .secrecy_capacity_bps_hz
+                .as_ref()
+                .filter(|c| !c.is_empty())
+                .map(|c| c.iter().sum::<f64>() / c.len() as f64),
             iterations: r.iterations,
             solve_ms: r.solve_ms,
         }
@@ -215,6 +238,9 @@ pub struct PointStatistics {
     /// Present when every counted seed computed the bound.
     #[serde(skip_serializing_if = "Option::is_none")]
     pub upper_bound_bps_hz: Option<MetricStats>,
+    /// Present when every counted seed reports the secrecy capacity (one device).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub avg_secrecy_capacity_bps_hz: Option<MetricStats>,
     pub iterations: MetricStats,
     pub solve_ms: MetricStats,
 }
@@ -284,6 +310,7 @@ pub fn aggregate(value: Value, algorithm: Algorithm, runs: &[SeedRun]) -> SweepP
             avg_secrecy_rate_bps_hz: r.avg_secrecy_rate_bps_hz,
             min_sensing_rate_bps_hz: r.min_sensing_rate_bps_hz,
             upper_bound_bps_hz: r.upper_bound_bps_hz,
+            avg_secrecy_capacity_bps_hz: r.avg_secrecy_capacity_bps_hz,
             iterations: r.iterations,
             solve_ms: r.solve_ms,
             statistics: None,
@@ -316,6 +343,9 @@ pub fn aggregate(value: Value, algorithm: Algorithm, runs: &[SeedRun]) -> SweepP
     let sensing = col(&|r| r.min_sensing_rate_bps_hz);
     let bound_everywhere = runs.iter().zip(&counted).all(|(r, &c)| !c || r.upper_bound_bps_hz.is_some());
     let bound = (bound_everywhere && !runs.is_empty()).then(|| col(&|r| r.upper_bound_bps_hz.unwrap_or(f64::NAN)));
+    let capacity_everywhere = runs.iter().zip(&counted).all(|(r, &c)| !c || r.avg_secrecy_capacity_bps_hz.is_some());
+    let capacity =
+        (capacity_everywhere && !runs.is_empty()).then(|| col(&|r| r.avg_secrecy_capacity_bps_hz.unwrap_or(f64::NAN)));
     let iterations = col(&|r| r.iterations as f64);
     let solve_ms = col(&|r| r.solve_ms);
     SweepPoint {
@@ -327,6 +357,7 @@ pub fn aggregate(value: Value, algorithm: Algorithm, runs: &[SeedRun]) -> SweepP
         avg_secrecy_rate_bps_hz: secrecy.mean,
         min_sensing_rate_bps_hz: sensing.mean,
         upper_bound_bps_hz: bound.as_ref().map(|b| b.mean),
+        avg_secrecy_capacity_bps_hz: capacity.as_ref().map(|c| c.mean),
         iterations: if iterations.mean.is_finite() { iterations.mean.round() as usize } else { 0 },
         solve_ms: solve_ms.mean,
         statistics: Some(PointStatistics {
@@ -339,6 +370,7 @@ pub fn aggregate(value: Value, algorithm: Algorithm, runs: &[SeedRun]) -> SweepP
             min_device_secrecy_rate_bps_hz: min_device,
             min_sensing_rate_bps_hz: sensing,
             upper_bound_bps_hz: bound,
+            avg_secrecy_capacity_bps_hz: capacity,
             iterations,
             solve_ms,
         }),
@@ -350,7 +382,8 @@ pub fn aggregate(value: Value, algorithm: Algorithm, runs: &[SeedRun]) -> SweepP
 #[cfg_attr(feature = "service", derive(utoipa::ToSchema))]
 pub struct SweepResult {
     pub parameter: String,
-    /// One per value and algorithm, values outer, algorithms inner, in request order.
+    /// One per value and algorithm, values outer, algorithms inner, in request order; a
+    /// single-stream baseline (`mrt`) is left out at values with `uav.sensing_stream` true.
     pub points: Vec<SweepPoint>,
 }
 
@@ -435,18 +468,28 @@ pub fn plan(req: &SweepRequest) -> Result<SweepPlan, Vec<FieldError>> {
         return Err(errors);
     }
     let mut points = Vec::with_capacity(total);
+    let mut skipped = Vec::new();
     for (i, value) in req.values.iter().enumerate() {
         let mut doc = req.base.clone();
         if let Err(m) = set_path(&mut doc, &segments, value.clone()) {
             errors.push(err("parameter", m));
             break;
         }
+        let before = points.len();
+        let mut refused: Vec<(Algorithm, String)> = Vec::new();
         for &algorithm in &req.algorithms {
             let mut d = doc.clone();
             set_path(&mut d, &["solver", "algorithm"], serde_json::to_value(algorithm).expect("enum serialises"))
                 .expect("solver is an object in a valid scenario");
             match parse_scenario_value(d) {
-                Ok(scenario) => points.push(PlannedPoint { value: value.clone(), algorithm, scenario, realizations: req.realizations }),
+                Ok(scenario) => {
+                    points.push(PlannedPoint { value: value.clone(), value_index: i, algorithm, scenario, realizations: req.realizations })
+                }
+                // Only the algorithm is refused (MODEL.md §10: `mrt` with the sensing stream):
+                // the value is fine for the others, so this pair is left out.
+                Err(ScenarioError::Invalid(es)) if es.iter().all(|e| e.path == "solver.algorithm") => {
+                    refused.push((algorithm, es.iter().map(|e| format!("{}: {}", e.path, e.message)).collect::<Vec<_>>().join("; ")));
+                }
                 Err(ScenarioError::Invalid(es)) => {
                     for e in es {
                         // An unknown field at the parameter path means the path is wrong.
@@ -458,10 +501,16 @@ pub fn plan(req: &SweepRequest) -> Result<SweepPlan, Vec<FieldError>> {
                 Err(ScenarioError::Malformed(m)) => errors.push(err(&format!("values[{i}]"), m)),
             }
         }
+        if points.len() > before {
+            skipped.extend(refused.into_iter().map(|(a, why)| (i, a, why)));
+        } else {
+            // No algorithm runs at this value: that is an error, not a gap.
+            errors.extend(refused.into_iter().map(|(_, why)| err(&format!("values[{i}]"), why)));
+        }
     }
     errors.dedup();
     if errors.is_empty() {
-        Ok(SweepPlan { parameter: req.parameter.clone(), points })
+        Ok(SweepPlan { parameter: req.parameter.clone(), points, skipped })
     } else {
         Err(errors)
     }
@@ -521,10 +570,11 @@ pub fn run_offline_with(plan: &SweepPlan, threads: usize, progress: &dyn Progres
 
 /// CSV with a header line; the value column is the JSON text of the value. Then the
 /// realizations and, for Monte Carlo points, the secrecy rate's standard deviation and 95%
-/// half-width (empty otherwise); last the objective and, with several devices, `min_k R̄_k`.
+/// half-width (empty otherwise); then the objective and, with several devices, `min_k R̄_k`; last
+/// the mean secrecy capacity (one device; empty otherwise).
 pub fn to_csv(result: &SweepResult) -> String {
     let mut out = String::from(
-        "parameter,value,algorithm,status,avg_secrecy_rate_bps_hz,min_sensing_rate_bps_hz,upper_bound_bps_hz,iterations,solve_ms,realizations,avg_secrecy_rate_std_bps_hz,avg_secrecy_rate_ci95_bps_hz,objective_bps_hz,min_device_secrecy_rate_bps_hz\n",
+        "parameter,value,algorithm,status,avg_secrecy_rate_bps_hz,min_sensing_rate_bps_hz,upper_bound_bps_hz,iterations,solve_ms,realizations,avg_secrecy_rate_std_bps_hz,avg_secrecy_rate_ci95_bps_hz,objective_bps_hz,min_device_secrecy_rate_bps_hz,avg_secrecy_capacity_bps_hz\n",
     );
     let opt = |v: Option<f64>| v.map(|v| v.to_string()).unwrap_or_default();
     for p in &result.points {
@@ -532,7 +582,7 @@ pub fn to_csv(result: &SweepResult) -> String {
         let value = if value.contains(',') || value.contains('"') { format!("\"{}\"", value.replace('"', "\"\"")) } else { value };
         let stats = p.statistics.as_ref();
         out.push_str(&format!(
-            "{},{},{},{},{},{},{},{},{:.3},{},{},{},{},{}\n",
+            "{},{},{},{},{},{},{},{},{:.3},{},{},{},{},{},{}\n",
             result.parameter,
             value,
             p.algorithm.as_str(),
@@ -547,6 +597,7 @@ pub fn to_csv(result: &SweepResult) -> String {
             opt(stats.and_then(|s| s.avg_secrecy_rate_bps_hz.ci95)),
             p.objective_bps_hz,
             opt(p.min_device_secrecy_rate_bps_hz),
+            opt(p.avg_secrecy_capacity_bps_hz),
         ));
     }
     out

@@ -93,6 +93,7 @@ fn sweep_axes_have_units_and_missing_metrics_say_so() {
         min_device_secrecy_rate_bps_hz: None,
         min_sensing_rate_bps_hz: v,
         upper_bound_bps_hz: None,
+        avg_secrecy_capacity_bps_hz: None,
         iterations: 5,
         solve_ms: 3.0,
     };

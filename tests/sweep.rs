@@ -154,7 +154,7 @@ fn plots_are_valid_svg_with_their_series() {
 use isac_uav::sweep::{aggregate, student_t_975, SeedRun};
 
 fn seed_run(seed: u64, status: Status, secrecy: f64, bound: Option<f64>) -> SeedRun {
-    SeedRun { seed, status, objective_bps_hz: Some(secrecy), min_device_secrecy_rate_bps_hz: None, avg_secrecy_rate_bps_hz: secrecy, min_sensing_rate_bps_hz: 5.0 + secrecy, upper_bound_bps_hz: bound, iterations: seed as usize, solve_ms: 10.0 * seed as f64 }
+    SeedRun { seed, status, objective_bps_hz: Some(secrecy), min_device_secrecy_rate_bps_hz: None, avg_secrecy_rate_bps_hz: secrecy, min_sensing_rate_bps_hz: 5.0 + secrecy, upper_bound_bps_hz: bound, avg_secrecy_capacity_bps_hz: None, iterations: seed as usize, solve_ms: 10.0 * seed as f64 }
 }
 
 /// The aggregation against a hand computation: seeds 1..=5 with secrecy 1, 2, 3, 4 and one
@@ -254,4 +254,115 @@ fn monte_carlo_plot_has_error_bars() {
     };
     let paths = |s: &str| s.matches("<polyline").count() + s.matches("<path").count() + s.matches("<line").count();
     assert!(paths(&svg) >= paths(&single) + 6, "{} vs {}", paths(&svg), paths(&single));
+}
+
+// ---- The sensing stream through a sweep (MODEL.md §10) ------------------------------------
+
+#[test]
+fn boolean_stream_sweep_leaves_mrt_out_where_it_is_refused() {
+    // All five algorithms (the default): mrt runs without the stream and is left out with it.
+    let req = request("uav.sensing_stream", vec![json!(false), json!(true)], isac_uav::sweep::all_algorithms());
+    let plan = plan(&req).expect("valid sweep");
+    assert_eq!(plan.points.len(), 5 + 4);
+    assert_eq!(plan.skipped.len(), 1, "{:?}", plan.skipped);
+    assert_eq!((plan.skipped[0].0, plan.skipped[0].1), (1, Algorithm::Mrt));
+    assert!(plan.skipped[0].2.contains("sensing_stream"), "{:?}", plan.skipped);
+    assert!(plan.points.iter().all(|p| p.value_index == usize::from(p.value == json!(true))));
+    assert!(plan.points.iter().all(|p| p.scenario.uav.sensing_stream == (p.value == json!(true))));
+    // A sweep where nothing runs at a value is an error with the value's path.
+    let errs = plan_err(request("uav.sensing_stream", vec![json!(false), json!(true)], vec![Algorithm::Mrt]));
+    assert_eq!(errs[0].path, "values[1]", "{errs:?}");
+    assert!(errs[0].message.contains("solver.algorithm") && errs[0].message.contains("mrt"), "{errs:?}");
+    // A string is not a boolean.
+    let errs = plan_err(request("uav.sensing_stream", vec![json!("true")], vec![Algorithm::Joint]));
+    assert_eq!(errs[0].path, "values[0]");
+    assert!(errs[0].message.contains("expected a boolean"), "{errs:?}");
+}
+
+fn plan_err(req: SweepRequest) -> Vec<isac_uav::model::FieldError> {
+    plan(&req).unwrap_err()
+}
+
+#[test]
+fn stream_sweep_reports_the_capacity_in_json_and_csv() {
+    let result = run("uav.sensing_stream", vec![json!(false), json!(true)], vec![Algorithm::Joint, Algorithm::Hover]);
+    assert_eq!(result.points.len(), 4);
+    for p in &result.points {
+        assert_ne!(p.status, Status::Infeasible);
+        let c = p.avg_secrecy_capacity_bps_hz.expect("one device: the capacity");
+        assert!(p.avg_secrecy_rate_bps_hz <= c + 1e-9, "{p:?}");
+        // The point is the single solve's.
+        let sc = parse_scenario(
+            &json!({"channel": {"model": "los"}, "time": {"slots": 20}, "uav": {"sensing_stream": p.value},
+                    "solver": {"upper_bound": false, "algorithm": p.algorithm}})
+            .to_string(),
+        )
+        .unwrap();
+        let r = solve(&sc, &Control::new(60.0), &mut NoObserver, ReportOptions::default());
+        assert_eq!(r.metrics.avg_secrecy_rate_bps_hz, p.avg_secrecy_rate_bps_hz);
+        let caps = r.metrics.per_slot.secrecy_capacity_bps_hz.unwrap();
+        assert!((caps.iter().sum::<f64>() / caps.len() as f64 - c).abs() < 1e-12);
+    }
+    // With the stream never below without it (R = 0 is a choice).
+    for a in [Algorithm::Joint, Algorithm::Hover] {
+        let v = |on: bool| result.points.iter().find(|p| p.algorithm == a && p.value == json!(on)).unwrap().avg_secrecy_rate_bps_hz;
+        assert!(v(true) >= v(false) - 1e-9, "{a:?}: {} < {}", v(true), v(false));
+    }
+    let csv = to_csv(&result);
+    let lines: Vec<&str> = csv.lines().collect();
+    let header: Vec<&str> = lines[0].split(',').collect();
+    assert_eq!(header.last(), Some(&"avg_secrecy_capacity_bps_hz"));
+    let col = |name: &str| header.iter().position(|h| *h == name).unwrap();
+    assert_eq!(lines.len(), 5);
+    for (line, p) in lines[1..].iter().zip(&result.points) {
+        let cells: Vec<&str> = line.split(',').collect();
+        assert_eq!(cells.len(), header.len(), "{line}");
+        assert_eq!(cells[col("value")], p.value.to_string());
+        assert_eq!(cells[col("avg_secrecy_capacity_bps_hz")].parse::<f64>().unwrap(), p.avg_secrecy_capacity_bps_hz.unwrap());
+    }
+    assert!(lines[3].starts_with("uav.sensing_stream,true,joint,converged,"), "{csv}");
+    // JSON round trip, and a plot over the boolean axis.
+    let back: SweepResult = serde_json::from_str(&serde_json::to_string(&result).unwrap()).unwrap();
+    assert_eq!(back, result);
+    let svg = isac_uav::plot::sweep_svg(&result, "avg_secrecy_rate_bps_hz").unwrap();
+    assert_valid_svg(&svg, &["joint", "hover", "false", "true", "uav.sensing_stream"]);
+    let svg = isac_uav::plot::sweep_svg(&result, "avg_secrecy_capacity_bps_hz").unwrap();
+    assert_valid_svg(&svg, &["avg_secrecy_capacity_bps_hz (bps/Hz)"]);
+}
+
+#[test]
+fn monte_carlo_stream_sweep_over_gamma_aggregates_the_capacity() {
+    let mut req = request("sensing.min_rate_bps_hz", vec![json!(5), json!(15)], vec![Algorithm::Joint]);
+    req.base = json!({"time": {"slots": 6}, "uav": {"sensing_stream": true}, "solver": {"upper_bound": false}});
+    req.realizations = 3;
+    let result = run_offline(&plan(&req).unwrap(), 2);
+    for p in &result.points {
+        let st = p.statistics.as_ref().unwrap();
+        let caps = st.avg_secrecy_capacity_bps_hz.as_ref().expect("every seed has the capacity");
+        assert_eq!(caps.values.len(), 3);
+        assert!((caps.mean - p.avg_secrecy_capacity_bps_hz.unwrap()).abs() < 1e-12);
+        for (c, r) in caps.values.iter().zip(&st.avg_secrecy_rate_bps_hz.values) {
+            assert!(r <= &(c + 1e-9), "{r} > {c}");
+        }
+    }
+}
+
+#[test]
+fn cli_sweeps_the_stream_with_every_algorithm() {
+    let dir = std::env::temp_dir().join(format!("isac-sweep-stream-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let base = dir.join("base.json");
+    std::fs::write(&base, r#"{"channel":{"model":"los"},"time":{"slots":8},"solver":{"upper_bound":false}}"#).unwrap();
+    let out = Command::new(env!("CARGO_BIN_EXE_isac-uav"))
+        .args(["sweep", "--base", base.to_str().unwrap(), "--param", "uav.sensing_stream", "--values", "false,true", "--csv"])
+        .output()
+        .unwrap();
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(out.status.success(), "{err}");
+    assert!(err.contains("note: uav.sensing_stream = true: mrt left out"), "{err}");
+    let csv = String::from_utf8(out.stdout).unwrap();
+    assert_eq!(csv.lines().count(), 1 + 5 + 4, "{csv}");
+    assert!(csv.lines().any(|l| l.starts_with("uav.sensing_stream,false,mrt,")), "{csv}");
+    assert!(!csv.lines().any(|l| l.starts_with("uav.sensing_stream,true,mrt,")), "{csv}");
+    std::fs::remove_dir_all(&dir).ok();
 }

@@ -380,3 +380,34 @@ async fn monte_carlo_sweep_runs_one_job_per_seed_and_matches_offline() {
     let p: Value = resp.json().await.unwrap();
     assert_eq!(p["errors"][0]["path"], "realizations", "{p}");
 }
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn stream_sweep_with_every_algorithm_leaves_mrt_out_where_refused() {
+    // The server's cost limit bites at value 1 only; the pair left out at value 0 (mrt with the
+    // stream) must not shift the index the error names.
+    let (server, client, base) = start(Config { max_slot_antennas: 500, ..config() }).await;
+    let mut stream_base = small();
+    stream_base["uav"] = json!({"sensing_stream": true});
+    let resp = post_sweep(&client, &base, &json!({"base": stream_base, "parameter": "uav.tx_antennas", "values": [16, 64]})).await;
+    assert_eq!(resp.status(), StatusCode::UNPROCESSABLE_ENTITY);
+    let p: Value = resp.json().await.unwrap();
+    let paths: Vec<&str> = p["errors"].as_array().unwrap().iter().map(|e| e["path"].as_str().unwrap()).collect();
+    assert_eq!(paths, vec!["values[1]"], "{p}");
+
+    // Default algorithms over the boolean: mrt runs without the stream only.
+    let id = post_sweep_ok(&client, &base, &json!({"base": small(), "parameter": "uav.sensing_stream", "values": [false, true]})).await;
+    let rec = wait_sweep(&client, &base, &id, Duration::from_secs(120), is_terminal).await;
+    assert_eq!(rec["state"], "succeeded", "{rec}");
+    assert_eq!(rec["progress"]["total"], 9, "{rec}");
+    let points = rec["points"].as_array().unwrap();
+    assert_eq!(points.len(), 9);
+    assert!(!points.iter().any(|p| p["value"] == json!(true) && p["algorithm"] == "mrt"), "{rec}");
+    for p in points {
+        let c = p["avg_secrecy_capacity_bps_hz"].as_f64().expect("the capacity");
+        assert!(p["avg_secrecy_rate_bps_hz"].as_f64().unwrap() <= c + 1e-9, "{p}");
+    }
+    // A boolean sweep plots (false and true on the x axis).
+    let texts = svg_texts(&get_svg(&client, &format!("{base}/v1/sweeps/{id}/plots/avg_secrecy_capacity_bps_hz.svg")).await);
+    assert!(texts.iter().any(|t| t == "false") && texts.iter().any(|t| t == "true"), "{texts:?}");
+    server.shutdown().await;
+}

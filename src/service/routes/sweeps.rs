@@ -95,12 +95,11 @@ fn plan_with_limits(config: &Config, req: &SweepRequest) -> Result<Vec<PlannedPo
     let mut plan = sweep::plan(req)?;
     let value_dependent = ["time.slots", "time", "uav.tx_antennas", "uav.rx_antennas", "uav", "solver.upper_bound", "solver"];
     let mut errors: Vec<FieldError> = Vec::new();
-    let n_alg = req.algorithms.len().max(1);
-    for (k, point) in plan.points.iter_mut().enumerate() {
+    for point in plan.points.iter_mut() {
         if let Err(AppError::InvalidScenario(es)) = limits::apply(config, &mut point.scenario) {
             for e in es {
                 let fe = if value_dependent.contains(&plan.parameter.as_str()) {
-                    FieldError { path: format!("values[{}]", k / n_alg), message: format!("{}: {}", e.path, e.message) }
+                    FieldError { path: format!("values[{}]", point.value_index), message: format!("{}: {}", e.path, e.message) }
                 } else {
                     FieldError { path: format!("base.{}", e.path), message: e.message }
                 };
@@ -474,13 +473,13 @@ fn svg_response(svg: String) -> Response {
     params(
         ("id" = String, Path, description = "Sweep id (UUID)"),
         ("metric" = String, Path, description = "One of `objective_bps_hz`, `avg_secrecy_rate_bps_hz`, \
-            `min_device_secrecy_rate_bps_hz`, `min_sensing_rate_bps_hz`, `upper_bound_bps_hz`, `iterations`, `solve_ms`.")
+            `avg_secrecy_capacity_bps_hz`, `min_device_secrecy_rate_bps_hz`, `min_sensing_rate_bps_hz`, `upper_bound_bps_hz`, `iterations`, `solve_ms`.")
     ),
     responses(
         (status = 200, description = "The plot of the finished points.", content_type = "image/svg+xml", body = String),
         (status = 404, description = "Unknown sweep or metric.", body = Problem, content_type = "application/problem+json"),
         (status = 409, description = "No point has finished yet.", body = Problem, content_type = "application/problem+json"),
-        (status = 422, description = "The swept values are not numbers, so there is no x axis.", body = Problem,
+        (status = 422, description = "The swept values are neither all numbers nor all booleans, so there is no x axis.", body = Problem,
             content_type = "application/problem+json")
     )
 )]
@@ -502,9 +501,9 @@ pub async fn sweep_plot(State(state): State<AppState>, Path((id, file)): Path<(S
             state: Some(row.state().as_str().to_string()),
         });
     }
-    if result.points.iter().any(|p| p.value.as_f64().is_none()) {
+    if !crate::plot::plottable_values(&result) {
         return Err(AppError::NotPlottable(format!(
-            "parameter `{}` has non-numeric values; only numeric sweeps can be plotted",
+            "parameter `{}` has non-numeric values; only numeric and boolean sweeps can be plotted",
             result.parameter
         )));
     }
