@@ -84,7 +84,9 @@ pub enum Command {
     Reference,
     /// Run a parameter sweep offline on all cores and print the sweep JSON (or CSV).
     Sweep(SweepArgs),
-    /// Write SVG plots from a result (trajectory, convergence) or a sweep (metric vs parameter).
+    /// Write SVG plots from a result (convergence, per-slot secrecy against the secrecy capacity,
+    /// the sensing stream's power, and with `--scenario` the trajectory and a slot's beam
+    /// pattern) or from a sweep (metric vs parameter).
     Plot {
         /// A result JSON from `solve` (with `--scenario` for the trajectory plot).
         #[arg(long, conflicts_with = "sweep")]
@@ -98,6 +100,9 @@ pub enum Command {
         /// Sweep metric(s) to plot; default `avg_secrecy_rate_bps_hz`.
         #[arg(long, value_delimiter = ',')]
         metric: Vec<String>,
+        /// Slot of the beam pattern (1-based, needs `--scenario`); default the middle slot, (S + 1) / 2.
+        #[arg(long)]
+        slot: Option<usize>,
         /// Output folder (created if missing).
         #[arg(long, default_value = ".")]
         out: String,
@@ -124,8 +129,8 @@ pub fn main() -> ExitCode {
         Command::Openapi => emit(&format!("{}\n", crate::service::openapi_json())),
         Command::Reference => emit(&crate::service::reference_markdown()),
         Command::Bench(args) => crate::bench::run(args),
-        Command::Plot { result, scenario, sweep, metric, out } => {
-            match plot_command(result.as_deref(), scenario.as_deref(), sweep.as_deref(), &metric, &out) {
+        Command::Plot { result, scenario, sweep, metric, slot, out } => {
+            match plot_command(result.as_deref(), scenario.as_deref(), sweep.as_deref(), &metric, slot, &out) {
                 Ok(written) => emit(&written.iter().map(|w| format!("{w}\n")).collect::<String>()),
                 Err(e) => {
                     eprintln!("error: {e}");
@@ -161,8 +166,12 @@ fn plot_command(
     scenario: Option<&str>,
     sweep: Option<&str>,
     metrics: &[String],
+    slot: Option<usize>,
     out: &str,
 ) -> Result<Vec<String>, String> {
+    if slot.is_some() && (result.is_none() || scenario.is_none()) {
+        return Err("--slot picks the beam pattern's slot: it needs --result and --scenario".into());
+    }
     let dir = std::path::Path::new(out);
     std::fs::create_dir_all(dir).map_err(|e| format!("creating {out}: {e}"))?;
     let write = |name: &str, svg: String| -> Result<String, String> {
@@ -179,12 +188,27 @@ fn plot_command(
             if r.schedule.is_some() {
                 written.push(write("schedule.svg", crate::plot::schedule_svg(&r, "TDMA schedule")?)?);
             }
+            let slots = r.trajectory_m.len();
+            let has_slots = slots > 0 && !r.metrics.per_slot.secrecy_rate_bps_hz.is_empty();
+            if has_slots {
+                written.push(write("per_slot_secrecy.svg", crate::plot::per_slot_secrecy_svg(&r, "Secrecy per slot against the secrecy capacity")?)?);
+            } else {
+                eprintln!("note: the result has no slots (status {:?}), so no per-slot plots", r.status);
+            }
+            if has_slots && crate::plot::has_sensing_stream(&r) {
+                written.push(write("stream_power.svg", crate::plot::stream_power_svg(&r, "Sensing stream power and total transmit power")?)?);
+            }
             if let Some(sc) = scenario {
                 let text = read_input(Some(sc))?;
                 let sc = model::parse_scenario(&text).map_err(|e| format!("{sc}: {e}"))?;
                 written.push(write("trajectory.svg", crate::plot::trajectory_svg(&sc, &[(label, &r)], "UAV trajectory")?)?);
+                if has_slots {
+                    let slot = slot.unwrap_or(slots.div_ceil(2));
+                    let svg = crate::plot::beam_pattern_svg(&sc, &r, slot, "Beam pattern")?;
+                    written.push(write(&format!("beam_pattern_slot{slot}.svg"), svg)?);
+                }
             } else {
-                eprintln!("note: no --scenario given, so no trajectory.svg (it needs the node positions)");
+                eprintln!("note: no --scenario given, so no trajectory.svg and no beam pattern (they need the node positions)");
             }
         }
         (None, Some(w)) => {

@@ -1,5 +1,6 @@
 //! SVG plots rendered with plotters' SVG backend (no system fonts, no network): the UAV
-//! trajectory, the convergence history, and a sweep metric against the swept parameter.
+//! trajectory, the convergence history, the per-slot secrecy against the secrecy capacity, the
+//! sensing stream's power, a slot's beam pattern, and a sweep metric against the swept parameter.
 
 use plotters::prelude::*;
 
@@ -56,6 +57,8 @@ enum Mark {
     Triangle,
     Cross,
     Block,
+    /// Text only (a note).
+    Blank,
 }
 
 /// The legend in the column right of the plot (plotters' own series labels are clamped to the
@@ -74,6 +77,7 @@ fn draw_legend(root: &DrawingArea<SVGBackend<'_>, plotters::coord::Shift>, items
             Mark::Triangle => root.draw(&TriangleMarker::new((sx + 11, y), 6, color.filled())),
             Mark::Cross => root.draw(&Cross::new((sx + 11, y), 6, color.stroke_width(2))),
             Mark::Block => root.draw(&Rectangle::new([(sx, y - 5), (sx + 22, y + 5)], color.filled())),
+            Mark::Blank => Ok(()),
         }
         .map_err(err)?;
         root.draw(&Text::new(label.clone(), (sx + 30, y - 7), ("sans-serif", 14))).map_err(err)?;
@@ -527,4 +531,319 @@ pub fn sweep_svg(result: &SweepResult, metric: &str) -> Result<String, String> {
         root.present().map_err(err)?;
     }
     Ok(svg)
+}
+
+/// One line of [`series_svg`]: `None` entries are gaps (the line breaks there).
+struct Line {
+    label: String,
+    color: RGBColor,
+    points: Vec<Option<(f64, f64)>>,
+    /// Circles on the points (off for dense curves such as a beam pattern).
+    markers: bool,
+    /// Stroke width: reference lines are wider, so that a series on top of them still shows them.
+    width: u32,
+}
+
+/// A vertical marker line of [`series_svg`] (a direction in the beam pattern).
+struct Marker {
+    label: String,
+    color: RGBColor,
+    x: f64,
+}
+
+/// The runs of consecutive `Some` points.
+fn runs(points: &[Option<(f64, f64)>]) -> Vec<Vec<(f64, f64)>> {
+    let mut out: Vec<Vec<(f64, f64)>> = Vec::new();
+    let mut cur = Vec::new();
+    for p in points {
+        match p {
+            Some(p) if p.0.is_finite() && p.1.is_finite() => cur.push(*p),
+            _ => {
+                if !cur.is_empty() {
+                    out.push(std::mem::take(&mut cur));
+                }
+            }
+        }
+    }
+    if !cur.is_empty() {
+        out.push(cur);
+    }
+    out
+}
+
+/// Lines with gaps, vertical markers and crosses on the bottom edge (`crosses`: x positions and
+/// their legend label), the legend right of the plot. `x_range` fixes the x axis; `whole_x`
+/// labels only integer ticks (slot indices).
+#[allow(clippy::too_many_arguments)]
+fn series_svg(
+    title: &str,
+    x_desc: &str,
+    y_desc: &str,
+    x_range: Option<(f64, f64)>,
+    whole_x: bool,
+    lines: &[Line],
+    markers: &[Marker],
+    crosses: Option<(&str, RGBColor, &[f64])>,
+    notes: &[String],
+) -> Result<String, String> {
+    let pts: Vec<(f64, f64)> = lines.iter().flat_map(|l| runs(&l.points)).flatten().collect();
+    if pts.is_empty() {
+        return Err(format!("{title}: nothing to plot"));
+    }
+    let (x0, x1) = x_range.unwrap_or_else(|| {
+        padded(pts.iter().map(|p| p.0).fold(f64::INFINITY, f64::min), pts.iter().map(|p| p.0).fold(f64::NEG_INFINITY, f64::max))
+    });
+    let (y0, y1) = padded(pts.iter().map(|p| p.1).fold(f64::INFINITY, f64::min), pts.iter().map(|p| p.1).fold(f64::NEG_INFINITY, f64::max));
+    let mut svg = String::new();
+    {
+        let root = SVGBackend::with_string(&mut svg, SIZE).into_drawing_area();
+        root.fill(&WHITE).map_err(err)?;
+        let (xdec, _) = tick_format(x0, x1);
+        let (ydec, ywidth) = tick_format(y0, y1);
+        let mut chart = ChartBuilder::on(&root)
+            .caption(title, ("sans-serif", 20))
+            .margin(15)
+            .margin_right(LEGEND_W)
+            .x_label_area_size(44)
+            .y_label_area_size(ywidth)
+            .build_cartesian_2d(x0..x1, y0..y1)
+            .map_err(err)?;
+        let x_ticks = if whole_x { ((x1 - x0).floor() as usize + 1).clamp(2, 11) } else { 10 };
+        chart
+            .configure_mesh()
+            .x_desc(x_desc)
+            .y_desc(y_desc)
+            .x_labels(x_ticks)
+            .x_label_formatter(&|v| {
+                if !whole_x {
+                    format!("{v:.xdec$}")
+                } else if (v - v.round()).abs() < 1e-9 {
+                    format!("{v:.0}")
+                } else {
+                    String::new()
+                }
+            })
+            .y_label_formatter(&|v| format!("{v:.ydec$}"))
+            .draw()
+            .map_err(err)?;
+        for m in markers {
+            let color = m.color;
+            chart.draw_series([PathElement::new(vec![(m.x, y0), (m.x, y1)], color.stroke_width(2))]).map_err(err)?;
+        }
+        // The first-listed series on top.
+        for l in lines.iter().rev() {
+            let color = l.color;
+            for run in runs(&l.points) {
+                chart.draw_series(LineSeries::new(run.clone(), color.stroke_width(l.width))).map_err(err)?;
+                if l.markers {
+                    chart.draw_series(run.iter().map(|&p| Circle::new(p, 3, color.filled()))).map_err(err)?;
+                }
+            }
+        }
+        if let Some((_, color, xs)) = crosses {
+            chart.draw_series(xs.iter().map(|&x| Cross::new((x, y0), 5, color.stroke_width(2)))).map_err(err)?;
+        }
+        let mut items: Vec<(String, RGBColor, Mark)> = lines.iter().map(|l| (l.label.clone(), l.color, Mark::Line)).collect();
+        items.extend(markers.iter().map(|m| (m.label.clone(), m.color, Mark::Line)));
+        if let Some((label, color, xs)) = crosses {
+            if !xs.is_empty() {
+                items.push((label.to_string(), color, Mark::Cross));
+            }
+        }
+        items.extend(notes.iter().map(|n| (n.clone(), BLACK, Mark::Blank)));
+        draw_legend(&root, &items)?;
+        root.present().map_err(err)?;
+    }
+    Ok(svg)
+}
+
+/// Slot indices 1..=S as x coordinates.
+fn slot_points(values: &[f64]) -> Vec<Option<(f64, f64)>> {
+    values.iter().enumerate().map(|(s, &v)| Some((s as f64 + 1.0, v))).collect()
+}
+
+fn slot_range(slots: usize) -> (f64, f64) {
+    (0.5, slots.max(1) as f64 + 0.5)
+}
+
+/// A device's secrecy rate during its own sub-slot, `[log2(1+γ_d) − log2(1+γ_e)]⁺` (the
+/// result's per-device `secrecy_rate_bps_hz` is that times the slot fraction).
+fn sub_slot_secrecy(per_slot: &crate::solver::metrics::PerSlot) -> Vec<f64> {
+    match (&per_slot.device_rate_bps_hz, &per_slot.eve_rate_bps_hz) {
+        (Some(d), Some(e)) => d.iter().zip(e).map(|(d, e)| (d - e).max(0.0)).collect(),
+        _ => per_slot.secrecy_rate_bps_hz.clone(),
+    }
+}
+
+/// Per slot, the secrecy rate against the secrecy capacity at the same position (MODEL.md fact
+/// 12: no transmission from there keeps more secret). With several devices one pair of lines
+/// per device, each over its own sub-slot (the rate while that device is served, and its
+/// capacity). A result without `secrecy_capacity_bps_hz` (from before it existed) shows the
+/// rates alone.
+pub fn per_slot_secrecy_svg(r: &SolveResult, title: &str) -> Result<String, String> {
+    let slots = r.trajectory_m.len();
+    let mut lines = Vec::new();
+    let mut notes = Vec::new();
+    match &r.metrics.per_device {
+        None => {
+            let ps = &r.metrics.per_slot;
+            lines.push(Line { label: "secrecy rate".into(), color: PALETTE[0], points: slot_points(&ps.secrecy_rate_bps_hz), markers: true, width: 2 });
+            match &ps.secrecy_capacity_bps_hz {
+                Some(c) => lines.push(Line { label: "secrecy capacity".into(), color: PALETTE[1], points: slot_points(c), markers: false, width: 5 }),
+                None => notes.push("(no capacity in result)".into()),
+            }
+        }
+        Some(devices) => {
+            for (k, d) in devices.iter().enumerate() {
+                let (rate, cap) = (PALETTE[(2 * k) % PALETTE.len()], PALETTE[(2 * k + 1) % PALETTE.len()]);
+                lines.push(Line { label: format!("d{} rate", k + 1), color: rate, points: slot_points(&sub_slot_secrecy(&d.per_slot)), markers: true, width: 2 });
+                if let Some(c) = &d.per_slot.secrecy_capacity_bps_hz {
+                    lines.push(Line { label: format!("d{} capacity", k + 1), color: cap, points: slot_points(c), markers: false, width: 5 });
+                }
+            }
+            notes.push("rates: own sub-slot".into());
+        }
+    }
+    series_svg(title, "slot (index)", "secrecy (bps/Hz)", Some(slot_range(slots)), true, &lines, &[], None, &notes)
+}
+
+/// Whether the result carries the sensing stream's per-slot power (MODEL.md §10).
+pub fn has_sensing_stream(r: &SolveResult) -> bool {
+    r.metrics.per_slot.sensing_stream_power_dbm.is_some()
+        || r.metrics.per_device.as_ref().is_some_and(|d| d.iter().any(|d| d.per_slot.sensing_stream_power_dbm.is_some()))
+}
+
+/// Per slot, the sensing stream's power `tr R` beside the total transmit power `||w||² + tr R`
+/// (MODEL.md §10); slots where `R = 0` are crosses on the bottom edge. With several devices
+/// one pair per device (its sub-slot's transmission).
+pub fn stream_power_svg(r: &SolveResult, title: &str) -> Result<String, String> {
+    if !has_sensing_stream(r) {
+        return Err("the result has no sensing stream (uav.sensing_stream was false)".into());
+    }
+    let slots = r.trajectory_m.len();
+    let pairs: Vec<(String, &crate::solver::metrics::PerSlot)> = match &r.metrics.per_device {
+        None => vec![(String::new(), &r.metrics.per_slot)],
+        Some(devices) => devices.iter().enumerate().map(|(k, d)| (format!("d{} ", k + 1), &d.per_slot)).collect(),
+    };
+    let mut lines = Vec::new();
+    let mut zero = Vec::new();
+    for (k, (prefix, ps)) in pairs.iter().enumerate() {
+        let (total_c, stream_c) = (PALETTE[(2 * k) % PALETTE.len()], PALETTE[(2 * k + 1) % PALETTE.len()]);
+        if let Some(total) = &ps.tx_power_dbm {
+            lines.push(Line { label: format!("{prefix}total tx power"), color: total_c, points: slot_points(total), markers: true, width: 2 });
+        }
+        let stream = ps.sensing_stream_power_dbm.clone().unwrap_or_default();
+        zero.extend(stream.iter().enumerate().filter(|(_, p)| p.is_none()).map(|(s, _)| s as f64 + 1.0));
+        let points = stream.iter().enumerate().map(|(s, p)| p.map(|p| (s as f64 + 1.0, p))).collect();
+        lines.push(Line { label: format!("{prefix}stream power"), color: stream_c, points, markers: true, width: 2 });
+    }
+    zero.sort_by(f64::total_cmp);
+    zero.dedup();
+    series_svg(title, "slot (index)", "power (dBm)", Some(slot_range(slots)), true, &lines, &[], Some(("no stream (R = 0)", RGBColor(120, 120, 120), &zero)), &[])
+}
+
+/// Angles of the beam pattern: 0..180° in 0.25° steps (721), finer for large arrays.
+pub fn pattern_angles(tx_antennas: usize) -> usize {
+    721.max(32 * tx_antennas + 1)
+}
+
+/// `|a(c)ᴴv|²` for `a_N(c)_n = exp(j·2π·δ·n·c)` (MODEL.md §1) and `v` as `[re, im]` pairs.
+fn array_gain(v: &[[f64; 2]], spacing: f64, c: f64) -> f64 {
+    let (mut re, mut im) = (0.0, 0.0);
+    for (n, z) in v.iter().enumerate() {
+        // conj(a_n)·v_n with a_n = e^{jφn}: (cos φn − j sin φn)(x + jy).
+        let (sin, cos) = (2.0 * std::f64::consts::PI * spacing * n as f64 * c).sin_cos();
+        re += cos * z[0] + sin * z[1];
+        im += cos * z[1] - sin * z[0];
+    }
+    re * re + im * im
+}
+
+/// The direction of `node` seen from the UAV at `q`: θ in degrees, `cos θ` the direction cosine
+/// w.r.t. the array (x) axis of MODEL.md §1.
+fn direction_deg(q: Point2, node: Point2, altitude_m: f64) -> f64 {
+    let (_, c) = crate::channel::geometry(q, node, altitude_m);
+    c.clamp(-1.0, 1.0).acos().to_degrees()
+}
+
+/// The beam pattern of slot `slot` (1-based): the information beam's `|a(θ)ᴴw|²` and, with the
+/// sensing stream, `Σ_i |a(θ)ᴴr_i|² = a(θ)ᴴRa(θ)`, over θ = 0..180° (`c = cos θ`, the array
+/// along x), in dBm (power × array gain, floored 60 dB under the peak), with the directions of
+/// the device(s), the target and any eavesdroppers from the UAV's position in that slot. With
+/// several devices each sub-slot's beam and stream.
+pub fn beam_pattern_svg(scenario: &Scenario, r: &SolveResult, slot: usize, title: &str) -> Result<String, String> {
+    let slots = r.trajectory_m.len();
+    if r.transmit_beamformers.len() != slots || slots == 0 {
+        return Err("the result has no beams (infeasible?)".into());
+    }
+    if !(1..=slots).contains(&slot) {
+        return Err(format!("slot {slot} does not exist: the result has slots 1..={slots}"));
+    }
+    let s = slot - 1;
+    let q = r.trajectory_m[s];
+    let (n_tx, spacing, h) = (scenario.uav.tx_antennas, scenario.uav.antenna_spacing_wavelengths, r.altitude_m);
+    let k_count = match &r.transmit_beamformers {
+        crate::solver::TransmitBeamformers::PerSlot(_) => 1,
+        crate::solver::TransmitBeamformers::PerSubSlot(b) => b[s].len(),
+    };
+    if r.transmit_beamformers.beam(s, 0).len() != n_tx {
+        return Err(format!("the beams have {} antennas, the scenario {n_tx}: not the scenario of this result", r.transmit_beamformers.beam(s, 0).len()));
+    }
+    let streams = |k: usize| -> Option<&Vec<Vec<[f64; 2]>>> {
+        match r.sensing_streams.as_ref()? {
+            crate::solver::SensingStreams::PerSlot(v) => v.get(s),
+            crate::solver::SensingStreams::PerSubSlot(v) => v.get(s)?.get(k),
+        }
+    };
+    let n = pattern_angles(n_tx);
+    let angles: Vec<f64> = (0..n).map(|i| 180.0 * i as f64 / (n - 1) as f64).collect();
+    let dbm = |p: f64| 10.0 * (p * 1e3).max(1e-300).log10();
+    let mut curves: Vec<(String, Vec<f64>)> = Vec::new();
+    let mut notes = Vec::new();
+    for k in 0..k_count {
+        let (w_label, r_label) = if k_count == 1 {
+            ("info beam w".to_string(), "stream R".to_string())
+        } else {
+            let a = r.schedule.as_ref().and_then(|sch| sch.get(s)).and_then(|row| row.get(k)).copied().unwrap_or(f64::NAN);
+            (format!("d{} w (a={a:.2})", k + 1), format!("d{} R", k + 1))
+        };
+        let w = r.transmit_beamformers.beam(s, k);
+        curves.push((w_label, angles.iter().map(|t| array_gain(w, spacing, t.to_radians().cos())).collect()));
+        if let Some(list) = streams(k) {
+            if list.is_empty() {
+                notes.push(if k_count == 1 { "stream: R = 0".to_string() } else { format!("d{}: R = 0", k + 1) });
+            } else {
+                let g = angles.iter().map(|t| list.iter().map(|v| array_gain(v, spacing, t.to_radians().cos())).sum()).collect();
+                curves.push((r_label, g));
+            }
+        }
+    }
+    let peak = curves.iter().flat_map(|(_, g)| g.iter().copied()).fold(0.0, f64::max);
+    let floor = dbm(peak) - 60.0;
+    let lines: Vec<Line> = curves
+        .into_iter()
+        .enumerate()
+        .map(|(i, (label, g))| Line {
+            label,
+            color: PALETTE[i % PALETTE.len()],
+            points: angles.iter().zip(&g).map(|(&t, &p)| Some((t, dbm(p).max(floor)))).collect(),
+            markers: false,
+            width: 2,
+        })
+        .collect();
+    let mut markers = Vec::new();
+    let device_nodes = scenario.device_nodes();
+    for (k, (node, _)) in device_nodes.iter().enumerate() {
+        let name = if device_nodes.len() > 1 { format!("d{}", k + 1) } else { "device".into() };
+        // Greens, one per device.
+        const GREENS: [RGBColor; 4] = [RGBColor(0, 128, 0), RGBColor(90, 190, 60), RGBColor(0, 80, 40), RGBColor(150, 200, 0)];
+        let x = direction_deg(q, node.at(s), h);
+        markers.push(Marker { label: format!("{name} {x:.1}°"), color: GREENS[k % GREENS.len()], x });
+    }
+    markers.push(Marker { label: format!("target {:.1}°", direction_deg(q, scenario.target.at(s), h)), color: RGBColor(200, 0, 0), x: direction_deg(q, scenario.target.at(s), h) });
+    for (j, e) in scenario.eavesdroppers.iter().enumerate() {
+        markers.push(Marker { label: format!("eve {} {:.1}°", j + 1, direction_deg(q, e.at(s), h)), color: RGBColor(122, 81, 149), x: direction_deg(q, e.at(s), h) });
+    }
+    let title = format!("{title}, slot {slot} of {slots} (UAV at [{:.1}, {:.1}] m)", q[0], q[1]);
+    series_svg(&title, "angle θ from the array (x) axis, cos θ = direction cosine (deg)", "|a(θ)ᴴw|², a(θ)ᴴRa(θ) (dBm)", Some((0.0, 180.0)), false, &lines, &markers, None, &notes)
 }

@@ -105,3 +105,41 @@ fn pretty_output_is_compact_and_round_trips() {
         assert!(t.split('.').nth(1).map_or(0, str::len) <= 6, "elapsed_ms printed as {t}");
     }
 }
+
+#[test]
+fn plot_writes_the_stream_charts_and_takes_a_slot() {
+    let dir = std::env::temp_dir().join(format!("isac-plot-stream-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let scenario = dir.join("scenario.json");
+    std::fs::write(&scenario, r#"{"channel":{"model":"los"},"time":{"slots":9},"uav":{"sensing_stream":true},"solver":{"upper_bound":false}}"#).unwrap();
+    let solved = bin().args(["solve", scenario.to_str().unwrap()]).stdin(Stdio::null()).output().unwrap();
+    assert!(solved.status.success(), "{}", String::from_utf8_lossy(&solved.stderr));
+    let result = dir.join("result.json");
+    std::fs::write(&result, &solved.stdout).unwrap();
+    let plot = |extra: &[&str]| {
+        let mut args = vec!["plot", "--result", result.to_str().unwrap(), "--out", dir.to_str().unwrap()];
+        args.extend_from_slice(extra);
+        bin().args(&args).stdin(Stdio::null()).output().unwrap()
+    };
+    let out = plot(&["--scenario", scenario.to_str().unwrap()]);
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let listed: Vec<String> = String::from_utf8(out.stdout).unwrap().lines().map(str::to_string).collect();
+    for name in ["convergence.svg", "per_slot_secrecy.svg", "stream_power.svg", "trajectory.svg", "beam_pattern_slot5.svg"] {
+        let path = dir.join(name).display().to_string();
+        assert!(listed.contains(&path), "{name} not listed: {listed:?}");
+        roxmltree::Document::parse(&std::fs::read_to_string(&path).unwrap()).expect("well-formed SVG");
+    }
+    let out = plot(&["--scenario", scenario.to_str().unwrap(), "--slot", "2"]);
+    assert!(String::from_utf8(out.stdout).unwrap().lines().any(|l| l.ends_with("beam_pattern_slot2.svg")));
+    let out = plot(&["--scenario", scenario.to_str().unwrap(), "--slot", "10"]);
+    assert_eq!(out.status.code(), Some(2));
+    assert!(String::from_utf8_lossy(&out.stderr).contains("slot 10 does not exist"), "{}", String::from_utf8_lossy(&out.stderr));
+    let out = plot(&["--slot", "2"]);
+    assert_eq!(out.status.code(), Some(2));
+    assert!(String::from_utf8_lossy(&out.stderr).contains("--scenario"));
+    // Without --scenario: the result's own charts, and a note for the rest.
+    let out = plot(&[]);
+    assert!(out.status.success());
+    assert!(String::from_utf8_lossy(&out.stderr).contains("no beam pattern"));
+    let _ = std::fs::remove_dir_all(&dir);
+}
