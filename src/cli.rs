@@ -107,7 +107,8 @@ pub enum Command {
         #[arg(long, default_value = ".")]
         out: String,
     },
-    /// Regenerate docs/reproduction.md and its figures (the paper's Figs. 2, 6, 7, 8).
+    /// Regenerate docs/reproduction.md and its figures (the paper's Figs. 2, 6, 7, 8; Fig. 6 with the
+    /// sensing stream; several devices; robust design).
     Reproduce {
         /// Output folder for reproduction.md and figures/.
         #[arg(long, default_value = "docs")]

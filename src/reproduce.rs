@@ -1,5 +1,6 @@
 //! `isac-uav reproduce`: the paper's numerical section (Figs. 2, 6, 7, 8) on the preset of
-//! MODEL.md §5, written as `reproduction.md` with SVG figures. Every number in the document is
+//! MODEL.md §5, Fig. 6 with the sensing stream (§10), several devices (§8) and robust designs
+//! (§9), written as `reproduction.md` with SVG figures. Every number in the document is
 //! computed by this run; the discussion text only interprets them.
 
 use std::fmt::Write as _;
@@ -43,7 +44,11 @@ pub fn planned_solves() -> usize {
     let fig8 = 12 * algorithms * (REALIZATIONS + 1); // twelve Γ, Rician Monte Carlo and LoS
     let devices = 2 * 6 * 3 + 3 + 5; // objectives × K × algorithms, K = 3 again, starts alone for K ≥ 2
     let robust = 1 + ROBUST_RADII_M.len() + 1; // the nominal design, the robust ones, the eavesdropper case
-    fig2 + fig6 + fig7 + fig8 + devices + robust
+    // Fig. 8's Γ with the stream: three designs, Rician Monte Carlo and LoS, the two Γ = 15 LoS
+    // solves behind the per-slot and beam pattern figures, and Fig. 6's three LoS trajectories
+    // with the stream (the single-stream designs are Fig. 8's and Fig. 6's own runs).
+    let stream = fig8_gammas().len() * STREAM_DESIGNS.len() * (REALIZATIONS + 1) + 2 + PAPER_FIG6.len();
+    fig2 + fig6 + fig7 + fig8 + devices + robust + stream
 }
 
 fn run_sweep(progress: &dyn Progress, base: Value, parameter: &str, values: Vec<Value>) -> Result<SweepResult, String> {
@@ -103,6 +108,286 @@ fn mc_table(rician: &SweepResult, los: &SweepResult, unit: &str) -> String {
         let _ = writeln!(s, "| {v} | {} |", cells.join(" | "));
     }
     s
+}
+
+/// Fig. 8's sensing requirements Γ = 0, 2.5, ..., 27.5 bps/Hz.
+fn fig8_gammas() -> Vec<Value> {
+    (0..=11).map(|i| json!(i as f64 * 2.5)).collect()
+}
+
+/// The designs run with the sensing stream (MODEL.md §10); `mrt` is refused with it.
+const STREAM_DESIGNS: [Algorithm; 3] = [Algorithm::Joint, Algorithm::Hover, Algorithm::Straight];
+
+/// MODEL.md §10's independent reference on the LoS preset, hover over the device, at Γ = 5, 10,
+/// 15 bps/Hz: (Γ, with the stream, single stream). Quoted, not computed here.
+const MODEL_STREAM_REFERENCE: [(f64, f64, f64); 3] = [(5.0, 18.34, 16.42), (10.0, 18.34, 11.80), (15.0, 18.26, 6.74)];
+
+/// A point of a sweep over Γ.
+fn at<'a>(r: &'a SweepResult, gamma: f64, a: Algorithm) -> Option<&'a sweep::SweepPoint> {
+    r.points.iter().find(|p| p.value.as_f64() == Some(gamma) && p.algorithm == a)
+}
+
+/// The gap of a point to the secrecy capacity on its own path: the mean over slots of
+/// `C − R` (bps/Hz) and that over the mean `C`; Monte Carlo points: the means over the counted
+/// draws.
+fn capacity_gap(p: &sweep::SweepPoint) -> Option<(f64, f64)> {
+    if p.status == Status::Infeasible {
+        return None;
+    }
+    let c = p.avg_secrecy_capacity_bps_hz?;
+    let gap = c - p.avg_secrecy_rate_bps_hz;
+    Some((gap, gap / c.abs().max(1e-12)))
+}
+
+/// Three decimals, or two significant digits below 0.01 (a gap of `3.2e-5` is not `0.000`).
+fn small(x: f64) -> String {
+    if x.abs() >= 0.01 || x == 0.0 {
+        format!("{x:.3}")
+    } else {
+        format!("{x:.1e}")
+    }
+}
+
+/// MODEL.md §10: Fig. 6's Γ with a second, pseudo-random sensing stream beside the single-stream
+/// designs of Fig. 8, their gaps to the secrecy capacity (fact 12), and a beam pattern.
+fn stream_section(
+    progress: &dyn Progress,
+    md: &mut String,
+    write: &dyn Fn(&str, String) -> Result<(), String>,
+    fig8: &SweepResult,
+    fig8_los: &SweepResult,
+    los6: &[(String, Scenario, SolveResult)],
+) -> Result<(), String> {
+    progress.stage("Fig. 6 with the sensing stream");
+    let gammas = fig8_gammas();
+    let stream = run_sweep_mc(
+        progress,
+        json!({"uav": {"sensing_stream": true}, "solver": {"upper_bound": false}}),
+        "sensing.min_rate_bps_hz",
+        gammas.clone(),
+        STREAM_DESIGNS.to_vec(),
+        REALIZATIONS,
+    )?;
+    let stream_los = run_sweep_mc(
+        progress,
+        json!({"channel": {"model": "los"}, "uav": {"sensing_stream": true}, "solver": {"upper_bound": false}}),
+        "sensing.min_rate_bps_hz",
+        gammas.clone(),
+        STREAM_DESIGNS.to_vec(),
+        1,
+    )?;
+    // The designs side by side: (label, its sweep for Rician, for LoS, algorithm).
+    let designs: Vec<(String, &SweepResult, &SweepResult, Algorithm)> = STREAM_DESIGNS
+        .iter()
+        .map(|&a| (a.as_str().to_string(), fig8, fig8_los, a))
+        .chain(STREAM_DESIGNS.iter().map(|&a| (format!("{} + stream", a.as_str()), &stream, &stream_los, a)))
+        .collect();
+    let xs: Vec<f64> = gammas.iter().filter_map(Value::as_f64).collect();
+    let figure = |rician: bool, title: &str| -> Result<String, String> {
+        let mut series: Vec<(&str, Vec<(f64, f64)>)> = designs
+            .iter()
+            .map(|d| {
+                let pts = xs
+                    .iter()
+                    .filter_map(|&g| at(if rician { d.1 } else { d.2 }, g, d.3).filter(|p| p.status != Status::Infeasible).map(|p| (g, p.avg_secrecy_rate_bps_hz)))
+                    .collect();
+                (d.0.as_str(), pts)
+            })
+            .collect();
+        let joint_stream = &designs[STREAM_DESIGNS.len()];
+        let reference: Vec<(f64, f64)> = xs
+            .iter()
+            .filter_map(|&g| at(if rician { joint_stream.1 } else { joint_stream.2 }, g, Algorithm::Joint).filter(|p| p.status != Status::Infeasible))
+            .filter_map(|p| Some((p.value.as_f64()?, p.avg_secrecy_capacity_bps_hz?)))
+            .collect();
+        series.push(("secrecy capacity", reference));
+        plot::lines_svg(&series, title, "sensing requirement Γ (bps/Hz)", "average secrecy rate (bps/Hz)")
+    };
+    write("fig6_stream_los.svg", figure(false, "Secrecy vs Γ, one stream and with the sensing stream (LoS)")?)?;
+    write("fig6_stream.svg", figure(true, "Secrecy vs Γ, one stream and with the sensing stream (Rician)")?)?;
+    // How far `hover` is from `joint` at any feasible Γ (LoS): equal lines hide each other.
+    let hover_off = |r: &SweepResult| {
+        xs.iter()
+            .filter_map(|&g| match (at(r, g, Algorithm::Joint), at(r, g, Algorithm::Hover)) {
+                (Some(j), Some(h)) if j.status != Status::Infeasible && h.status != Status::Infeasible => {
+                    Some((j.avg_secrecy_rate_bps_hz - h.avg_secrecy_rate_bps_hz).abs())
+                }
+                _ => None,
+            })
+            .fold(0.0, f64::max)
+    };
+    let first_infeasible = |r: &SweepResult| {
+        r.points
+            .iter()
+            .filter(|p| p.algorithm == Algorithm::Joint && p.status == Status::Infeasible)
+            .filter_map(|p| p.value.as_f64())
+            .fold(f64::INFINITY, f64::min)
+    };
+    let _ = write!(
+        md,
+        "
+## Fig. 6 with the sensing stream (MODEL.md §10)
+
+The UAV sends a second, pseudo-random stream `z ~ CN(0, R)` beside the information beam (`uav.sensing_stream: true`): the echo comes from both, the stream carries no information, and it jams the target while the information beam steers clear of it. `mrt` and the SCA beam step are single-stream baselines and refuse the stream; `ao` (exact beams) takes it but is not run here; `joint`, `hover` and `straight` run with it on Fig. 8's Γ grid, beside their own single-stream points of Fig. 8 (the same runs). The line `secrecy capacity` is the mean over slots of MODEL.md fact 12's secrecy capacity `C` (`metrics.per_slot.secrecy_capacity_bps_hz`) along `joint + stream`'s path: no transmission from those positions, with any beams and any noise, keeps more secret. Missing points are infeasible (in every draw: no position can sense there; the stream does not change where sensing is reachable, fact 15); a Rician point where only some draws are feasible is the mean over those.
+
+LoS (`hover` is within {} bps/Hz of `joint` at every feasible Γ with one stream and within {} with the stream, so their lines hide each other):
+
+![secrecy vs Γ with the stream, LoS](figures/fig6_stream_los.svg)
+
+Rician, mean over {REALIZATIONS} draws:
+
+![secrecy vs Γ with the stream, Rician](figures/fig6_stream.svg)
+
+Objective (the average secrecy rate) and gap to the secrecy capacity on the design's own path: the mean over slots of `C − R` (bps/Hz) and, in brackets, that over the mean `C`. Rician: means over the {REALIZATIONS} draws (± the 95% half-width of the objective's mean).
+
+",
+        small(hover_off(fig8_los)),
+        small(hover_off(&stream_los)),
+    );
+    let table_gammas: Vec<f64> = PAPER_FIG6.iter().map(|(g, _)| *g).collect();
+    for (rician, name) in [(false, "LoS"), (true, "Rician")] {
+        let header: Vec<String> = table_gammas.iter().flat_map(|g| [format!("Γ = {g}: objective"), format!("Γ = {g}: gap to C")]).collect();
+        let _ = write!(md, "**{name}**
+
+| design | {} |
+|---|{}
+", header.join(" | "), "---|".repeat(header.len()));
+        for d in &designs {
+            let sweep = if rician { d.1 } else { d.2 };
+            let cells: Vec<String> = table_gammas
+                .iter()
+                .flat_map(|&g| match at(sweep, g, d.3) {
+                    None => ["-".to_string(), "-".to_string()],
+                    Some(p) => [cell(p), capacity_gap(p).map_or("-".into(), |(gap, rel)| format!("{} ({}%)", small(gap), small(100.0 * rel)))],
+                })
+                .collect();
+            let _ = writeln!(md, "| {} | {} |", d.0, cells.join(" | "));
+        }
+        md.push('\n');
+    }
+
+    // Fig. 6 itself with the stream: joint's LoS trajectories at Γ = 5, 10, 15.
+    let traj: Vec<(String, Scenario, SolveResult)> = PAPER_FIG6
+        .iter()
+        .map(|(g, _)| {
+            solve_one(progress, json!({"channel": {"model": "los"}, "uav": {"sensing_stream": true}, "sensing": {"min_rate_bps_hz": g}}))
+                .map(|(sc, r)| (format!("Γ = {g} + stream"), sc, r))
+        })
+        .collect::<Result<_, _>>()?;
+    let paths: Vec<(&str, &SolveResult)> = traj.iter().map(|(l, _, r)| (l.as_str(), r)).collect();
+    write("fig6_trajectories_stream_los.svg", plot::trajectory_svg(&traj[0].1, &paths, "joint + stream trajectories, LoS channel")?)?;
+    // The mean distance of the path to the device, m.
+    let to_device = |sc: &Scenario, r: &SolveResult| {
+        let node = &sc.device_nodes()[0].0;
+        let n = r.trajectory_m.len().max(1) as f64;
+        r.trajectory_m.iter().enumerate().map(|(s, q)| ((q[0] - node.at(s)[0]).powi(2) + (q[1] - node.at(s)[1]).powi(2)).sqrt()).sum::<f64>() / n
+    };
+    let list = |v: Vec<f64>, decimals: usize| v.iter().map(|x| format!("{x:.decimals$}")).collect::<Vec<_>>().join(" / ");
+    let _ = write!(
+        md,
+        "Fig. 6 itself with the stream: `joint + stream`'s trajectories on the LoS preset at Γ = 5, 10, 15 (bound on, as in Fig. 6), beside the single-stream ones of Fig. 6 (LoS) above. Objective {} bps/Hz (hover bound {}) against {} with one stream; the path's mean distance to the device {} m against {} m.\n\n![trajectories with the stream, LoS](figures/fig6_trajectories_stream_los.svg)\n\n",
+        list(traj.iter().map(|(_, _, r)| r.metrics.avg_secrecy_rate_bps_hz).collect(), 3),
+        traj.iter().map(|(_, _, r)| r.upper_bound_bps_hz.map_or("-".into(), |u| format!("{u:.3}"))).collect::<Vec<_>>().join(" / "),
+        list(los6.iter().map(|(_, _, r)| r.metrics.avg_secrecy_rate_bps_hz).collect(), 3),
+        list(traj.iter().map(|(_, sc, r)| to_device(sc, r)).collect(), 1),
+        list(los6.iter().map(|(_, sc, r)| to_device(sc, r)).collect(), 1),
+    );
+
+    // Γ = 15 on the LoS preset: per-slot secrecy against C, and the middle slot's beams.
+    let (sc1, one) = solve_one(progress, json!({"channel": {"model": "los"}, "sensing": {"min_rate_bps_hz": 15}, "solver": {"upper_bound": false}}))?;
+    let (sc2, two) = solve_one(
+        progress,
+        json!({"channel": {"model": "los"}, "uav": {"sensing_stream": true}, "sensing": {"min_rate_bps_hz": 15}, "solver": {"upper_bound": false}}),
+    )?;
+    let slot = two.trajectory_m.len().div_ceil(2);
+    write("fig6_stream_per_slot_los.svg", plot::per_slot_secrecy_svg(&two, "joint + stream, Γ = 15, LoS: secrecy per slot")?)?;
+    write("fig6_stream_power_los.svg", plot::stream_power_svg(&two, "joint + stream, Γ = 15, LoS: stream and total power")?)?;
+    write("fig6_beam_one_stream_los.svg", plot::beam_pattern_svg(&sc1, &one, slot, "joint, one stream, Γ = 15, LoS")?)?;
+    write("fig6_beam_stream_los.svg", plot::beam_pattern_svg(&sc2, &two, slot, "joint + stream, Γ = 15, LoS")?)?;
+    let gain = |r: &SolveResult, node: crate::model::Point2| -> f64 {
+        let q = r.trajectory_m[slot - 1];
+        let (_, c) = crate::channel::geometry(q, node, r.altitude_m);
+        let a = crate::channel::steering(sc1.uav.tx_antennas, sc1.uav.antenna_spacing_wavelengths, c);
+        let w = r.transmit_beamformers.beam(slot - 1, 0);
+        let w = crate::channel::CVec::from_iterator(w.len(), w.iter().map(|p| crate::channel::C64::new(p[0], p[1])));
+        a.dotc(&w).norm_sqr()
+    };
+    let device = sc1.device_nodes()[0].0.at(slot - 1);
+    let target = sc1.target.at(slot - 1);
+    let db = |x: f64| 10.0 * x.max(1e-300).log10();
+    let stream_power = two.metrics.per_slot.sensing_stream_power_dbm.as_ref().and_then(|v| v[slot - 1]);
+    let _ = write!(
+        md,
+        "Γ = 15 on the LoS preset, `joint + stream`: per slot, the secrecy rate against `C` at the same position, and the stream's power beside the total:
+
+![per-slot secrecy with the stream](figures/fig6_stream_per_slot_los.svg)
+
+![stream power](figures/fig6_stream_power_los.svg)
+
+Beam patterns of slot {slot} (`isac-uav plot --slot {slot}`): `|a(θ)ᴴw|²` and the stream's `a(θ)ᴴRa(θ)` over the angle θ to the array axis, with the device's and the target's directions. With one stream the beam must put the echo's power on the target; with the stream the information beam's gain toward the target is {:.1} dB under its gain toward the device ({:.1} dB with one stream), and the stream ({}) sends its power toward the target.
+
+![beam, one stream](figures/fig6_beam_one_stream_los.svg)
+
+![beam with the stream](figures/fig6_beam_stream_los.svg)
+
+",
+        db(gain(&two, device)) - db(gain(&two, target)),
+        db(gain(&one, device)) - db(gain(&one, target)),
+        stream_power.map_or("R = 0 in this slot".to_string(), |p| format!("{p:.1} dBm"))
+    );
+
+    // What the numbers show.
+    let los = |d: usize, g: f64| at(designs[d].2, g, designs[d].3);
+    let value = |p: Option<&sweep::SweepPoint>| p.filter(|p| p.status != Status::Infeasible).map(|p| p.avg_secrecy_rate_bps_hz);
+    let show = |v: Option<f64>| v.map_or("infeasible".to_string(), |v| format!("{v:.2}"));
+    let series = |d: usize| table_gammas.iter().map(|&g| show(value(los(d, g)))).collect::<Vec<_>>().join(" / ");
+    let (joint, hover, joint_s, hover_s) = (0, 1, STREAM_DESIGNS.len(), STREAM_DESIGNS.len() + 1);
+    let never_below = designs.iter().take(STREAM_DESIGNS.len()).enumerate().all(|(i, single)| {
+        let with = &designs[i + STREAM_DESIGNS.len()];
+        [false, true].iter().all(|&rician| {
+            let (a, b) = if rician { (single.1, with.1) } else { (single.2, with.2) };
+            xs.iter().all(|&g| match (at(a, g, single.3), at(b, g, with.3)) {
+                (Some(p), Some(q)) if p.status != Status::Infeasible && q.status != Status::Infeasible => {
+                    q.avg_secrecy_rate_bps_hz >= p.avg_secrecy_rate_bps_hz - 1e-6 * p.avg_secrecy_rate_bps_hz.abs().max(1.0)
+                }
+                _ => true,
+            })
+        })
+    });
+    let gap_at = |d: usize, g: f64| los(d, g).and_then(capacity_gap).map_or("-".to_string(), |(_, r)| format!("{}%", small(100.0 * r)));
+    let largest_rel_gap = |d: usize, upto: f64| {
+        xs.iter().filter(|&&g| g <= upto).filter_map(|&g| los(d, g).and_then(capacity_gap)).map(|(_, r)| r).fold(f64::NEG_INFINITY, f64::max)
+    };
+    let _ = write!(
+        md,
+        "### What the numbers show
+
+- **Sensing no longer leaks.** On the LoS preset at Γ = 5 / 10 / 15, `joint` goes from {} bps/Hz with one stream to {} with the stream, and `hover` from {} to {}. MODEL.md §10 quotes an independent reference on a hover trajectory over the device: {} with the stream against {} with one stream (quoted, not computed here).
+- **At the limit.** With the stream, `joint`'s largest gap to the secrecy capacity on its path over Γ ≤ 10 is {}% (LoS), and {} at Γ = 15; with one stream it is {} at Γ = 5 and {} at Γ = 15.
+- **The stream is a choice.** `R = 0` is allowed, so with the stream no design may be worse than without: at every feasible Γ, LoS and Rician, {}.
+- **Feasibility is unchanged.** The first Γ where `joint` is infeasible is {} with one stream and {} with the stream (LoS): sensing is reachable iff `c ≤ P·||h_e||²` either way (fact 15).
+",
+        series(joint),
+        series(joint_s),
+        series(hover),
+        series(hover_s),
+        MODEL_STREAM_REFERENCE.iter().map(|r| format!("{:.2}", r.1)).collect::<Vec<_>>().join(" / "),
+        MODEL_STREAM_REFERENCE.iter().map(|r| format!("{:.2}", r.2)).collect::<Vec<_>>().join(" / "),
+        small(100.0 * largest_rel_gap(joint_s, 10.0)),
+        gap_at(joint_s, 15.0),
+        gap_at(joint, 5.0),
+        gap_at(joint, 15.0),
+        if never_below { "each design with the stream is at least its single-stream self (to 1e-6 relative)" } else { "some design with the stream is below its single-stream self (see the tables): a solver issue" },
+        {
+            let f = first_infeasible(fig8_los);
+            if f.is_finite() { format!("{f}") } else { "beyond the grid".into() }
+        },
+        {
+            let f = first_infeasible(&stream_los);
+            if f.is_finite() { format!("{f}") } else { "beyond the grid".into() }
+        },
+    );
+    Ok(())
 }
 
 /// Radius of the ring of devices around the preset device position, m.
@@ -405,15 +690,36 @@ LoS preset (the target at [{}, {}], its estimate). **(a) The nominal design is f
     Ok(())
 }
 
+/// Counts the solves it passes on, to check [`planned_solves`] against the run.
+struct Counted<'a> {
+    inner: &'a dyn Progress,
+    solves: std::sync::atomic::AtomicUsize,
+}
+
+impl Progress for Counted<'_> {
+    fn stage(&self, name: &str) {
+        self.inner.stage(name);
+    }
+    fn solve_started(&self, label: std::fmt::Arguments<'_>) {
+        self.solves.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
+        self.inner.solve_started(label);
+    }
+    fn solve_finished(&self) {
+        self.inner.solve_finished();
+    }
+}
+
 /// Generate `out/reproduction.md` and `out/figures/*.svg`.
 pub fn run(out: &Path, progress: &dyn Progress) -> Result<(), String> {
+    let counted = Counted { inner: progress, solves: Default::default() };
+    let progress: &dyn Progress = &counted;
     let started = std::time::Instant::now();
     let fig_dir = out.join("figures");
     std::fs::create_dir_all(&fig_dir).map_err(|e| format!("creating {}: {e}", fig_dir.display()))?;
     let write = |name: &str, svg: String| std::fs::write(fig_dir.join(name), svg).map_err(|e| format!("writing {name}: {e}"));
     let mut md = String::new();
     md.push_str("# Reproduction of the paper's numerical results\n\n");
-    md.push_str(&format!("Generated by `cargo run --release -- reproduce --out docs` (do not edit by hand). Scenario: the paper preset of MODEL.md §5 (`{{}}`; Rician, seed 1) unless a line says otherwise; the hover bound is off in the sweeps. Rician curves of Figs. 6–8 are Monte Carlo averages over {REALIZATIONS} channel draws (seeds 1–{REALIZATIONS}), given as mean ± the half-width of the 95% Student-t confidence interval of the mean, beside the LoS curves. `ao` runs with its default `exact` beam step in the sweeps and with the paper's `sca` step in Fig. 2. Wall time of this run: WALL_TIME.\n\n"));
+    md.push_str(&format!("Generated by `cargo run --release -- reproduce --out docs` (that is `isac-uav reproduce`; do not edit by hand). Scenario: the paper preset of MODEL.md §5 (`{{}}`; Rician, seed 1) unless a line says otherwise; the hover bound is off in the sweeps. Rician curves of Figs. 6–8 are Monte Carlo averages over {REALIZATIONS} channel draws (seeds 1–{REALIZATIONS}), given as mean ± the half-width of the 95% Student-t confidence interval of the mean, beside the LoS curves. `ao` runs with its default `exact` beam step in the sweeps and with the paper's `sca` step in Fig. 2. Wall time of this run: WALL_TIME.\n\n"));
 
     // Fig. 2: convergence at four transmit powers, joint and the paper's ao (SCA beams).
     progress.stage("Fig. 2");
@@ -480,7 +786,7 @@ pub fn run(out: &Path, progress: &dyn Progress) -> Result<(), String> {
 
     // Fig. 8: secrecy rate against the sensing requirement.
     progress.stage("Fig. 8");
-    let gammas: Vec<Value> = (0..=11).map(|i| json!(i as f64 * 2.5)).collect();
+    let gammas = fig8_gammas();
     let fig8 = run_sweep_mc(progress, json!({"solver": {"upper_bound": false}}), "sensing.min_rate_bps_hz", gammas.clone(), sweep::all_algorithms(), REALIZATIONS)?;
     let fig8_los = run_sweep(progress, json!({"channel": {"model": "los"}, "solver": {"upper_bound": false}}), "sensing.min_rate_bps_hz", gammas)?;
     write("fig8_sensing.svg", plot::sweep_svg(&fig8, "avg_secrecy_rate_bps_hz")?)?;
@@ -539,9 +845,14 @@ pub fn run(out: &Path, progress: &dyn Progress) -> Result<(), String> {
             "no (see the tables)"
         }
     );
+    stream_section(progress, &mut md, &write, &fig8, &fig8_los, &los6)?;
     devices_section(progress, &mut md, &write)?;
     robust_section(progress, &mut md, &write)?;
-    let wall = format!("{:.1} s on {} threads", started.elapsed().as_secs_f64(), crate::solver::Control::all_cores());
+    let solves = counted.solves.load(std::sync::atomic::Ordering::Relaxed);
+    if solves != planned_solves() {
+        eprintln!("note: the run made {solves} solves, planned_solves() says {}: keep it in step with run()", planned_solves());
+    }
+    let wall = format!("{:.1} s on {} threads, {solves} solves", started.elapsed().as_secs_f64(), crate::solver::Control::all_cores());
     let md = md.replace("WALL_TIME", &wall);
     std::fs::write(out.join("reproduction.md"), md).map_err(|e| format!("writing reproduction.md: {e}"))?;
     Ok(())
