@@ -123,7 +123,7 @@ const STREAM_DESIGNS: [Algorithm; 3] = [Algorithm::Joint, Algorithm::Hover, Algo
 const MODEL_STREAM_REFERENCE: [(f64, f64, f64); 3] = [(5.0, 18.34, 16.42), (10.0, 18.34, 11.80), (15.0, 18.26, 6.74)];
 
 /// A point of a sweep over Γ.
-fn at<'a>(r: &'a SweepResult, gamma: f64, a: Algorithm) -> Option<&'a sweep::SweepPoint> {
+fn at(r: &SweepResult, gamma: f64, a: Algorithm) -> Option<&sweep::SweepPoint> {
     r.points.iter().find(|p| p.value.as_f64() == Some(gamma) && p.algorithm == a)
 }
 
