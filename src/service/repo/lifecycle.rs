@@ -788,6 +788,12 @@ mod tests {
     #[test]
     fn final_state_is_total_and_only_a_user_cancel_cancels() {
         let statuses = [Status::Converged, Status::Uncertified, Status::MaxIterations, Status::TimeLimit, Status::Cancelled, Status::Infeasible];
+        // A status added to the enum must be added above: this match stops compiling until it is.
+        for s in statuses {
+            match s {
+                Status::Converged | Status::Uncertified | Status::MaxIterations | Status::TimeLimit | Status::Cancelled | Status::Infeasible => {}
+            }
+        }
         let mut outcomes: Vec<Result<Status, ()>> = statuses.iter().map(|&s| Ok(s)).collect();
         outcomes.push(Err(()));
         let reasons = [None, Some(StopReason::LeaseLost), Some(StopReason::UserCancel), Some(StopReason::Deadline), Some(StopReason::Shutdown)];
@@ -812,7 +818,7 @@ mod tests {
                 }
             }
         }
-        assert_eq!(seen, 30);
+        assert_eq!(seen, 35, "7 outcomes (6 statuses and an error) by 5 stop reasons");
     }
 
     #[test]
