@@ -356,7 +356,19 @@ fn robust_stream_designs_hold_on_a_dense_grid() {
     ];
     for text in cases {
         let r = solve_value(&text, false);
-        assert!(matches!(r.status, Status::Converged | Status::MaxIterations), "{text}: {:?}", r.status);
+        // The Rician 2 m disc is uncertified (some relaxations of its complex programs reach only
+        // Clarabel's reduced accuracy, so their grid stays coarse): then the slots it names must
+        // be exactly those more than 1% below their bound.
+        assert!(matches!(r.status, Status::Converged | Status::MaxIterations | Status::Uncertified), "{text}: {:?}", r.status);
+        let short: Vec<usize> = slot_bounds(&r)
+            .iter()
+            .zip(&r.metrics.per_slot.secrecy_rate_bps_hz)
+            .enumerate()
+            .filter(|(_, (b, v))| b.is_some_and(|b| **v < 0.99 * b - 1e-12))
+            .map(|(s, _)| s + 1)
+            .collect();
+        assert_eq!(r.uncertified_slots.clone().unwrap_or_default(), short, "{text}: the slots named uncertified");
+        assert_eq!(r.status == Status::Uncertified, !short.is_empty(), "{text}: {:?} with short slots {short:?}", r.status);
         let sc = parse_scenario(&text.to_string()).unwrap();
         let sys = System::new(&sc);
         let field = ChannelField::new(&sys);

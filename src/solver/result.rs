@@ -120,8 +120,10 @@ impl TransmitBeamformers {
     }
 }
 
-/// Per-slot SDR bounds of a robust result (MODEL.md §9): S numbers with one device, S arrays of
-/// K with several.
+/// Per-slot upper bounds on the secrecy a slot's beams can reach, bps/Hz: a robust result's
+/// semidefinite relaxation (MODEL.md §9, fact 9) or the sensing stream's bound (§10: the
+/// capacity, fact 13's relaxation, fact 14's grid bound). S numbers with one device, S arrays
+/// of K with several; `null` where a slot could not be bounded.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[cfg_attr(feature = "service", derive(utoipa::ToSchema))]
 #[serde(untagged)]

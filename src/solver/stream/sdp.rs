@@ -271,8 +271,8 @@ impl StreamProblem<'_> {
     }
 
     /// The grid bound of the module docs and the best design met on the way, from the witness
-    /// `incumbent` (its Eve SINR places the first grid points). `None` if a relaxation the grid
-    /// needs could not be certified.
+    /// `incumbent` (its Eve SINR places the first grid points). `None` if the relaxation at the
+    /// largest cap could not be certified; a smaller cap that cannot be is left out of the grid.
     pub fn certify(&self, incumbent: &Transmission, seed: u64, budget: &Budget) -> Option<Certificate> {
         let red = self.finite.reduce();
         if red.basis.is_empty() {
@@ -315,8 +315,18 @@ impl StreamProblem<'_> {
         for &t in &caps {
             // The interval bound reads S* at right ends only, so the cap t = 0 (every Eve
             // nulled: a degenerate program) is never solved.
-            let s = if t == 0.0 { 0.0 } else { solve(t, &mut programs, &mut best_sol)? };
-            solved.push((t, s));
+            if t == 0.0 {
+                solved.push((0.0, 0.0));
+                continue;
+            }
+            match solve(t, &mut programs, &mut best_sol) {
+                Some(s) => solved.push((t, s)),
+                // A cap far below the Eve's SINR makes a badly scaled program that Clarabel may
+                // not certify. Leaving it out keeps the bound valid: the interval across it is
+                // bounded by its right end's S*, only less tightly. Without t_max nothing is.
+                None if t < t_max => {}
+                None => return None,
+            }
         }
         let interval_bound = |solved: &[(f64, f64)]| -> (usize, f64) {
             (0..solved.len() - 1)
@@ -332,7 +342,8 @@ impl StreamProblem<'_> {
             }
             let (lo, hi) = (solved[i].0, solved[i + 1].0);
             let mid = if lo > 0.0 { (lo * hi).sqrt() } else { hi * 1e-3 };
-            let s = solve(mid, &mut programs, &mut best_sol)?;
+            // A refinement the solver cannot certify leaves the grid as it is: still a bound.
+            let Some(s) = solve(mid, &mut programs, &mut best_sol) else { break };
             solved.insert(i + 1, (mid, s));
             // Monotone in t: a later solve below an earlier one at a smaller cap is inaccuracy.
             for k in 1..solved.len() {
