@@ -395,6 +395,7 @@ async fn drain() {
                 idempotency: None,
                 sweep: None,
                 deadline_in: None,
+                tenant: isac_uav::service::repo::DEFAULT_TENANT.to_string(),
             };
             ids.insert(job.id);
             // Room for the round's jobs: an insert looks for a free place among the capacity's.

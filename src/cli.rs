@@ -77,6 +77,16 @@ pub enum Command {
     /// Run solver workers only (no job API): they claim jobs from the shared store
     /// (`--database-url`), with health endpoints on `--health-addr`.
     Worker(crate::service::WorkerArgs),
+    /// Hash an API key into a line of the keys file (`--api-keys-file`): reads the key from
+    /// stdin (never from the command line, which `ps` and shell histories show) and prints
+    /// `NAME: $argon2id$...` on stdout.
+    HashKey {
+        /// The tenant the key belongs to (1 to 64 of A-Z, a-z, 0-9, `_`, `.`, `-`).
+        name: String,
+        /// An operator's key: every tenant's jobs and sweeps, and `/metrics`.
+        #[arg(long)]
+        admin: bool,
+    },
     /// Print the OpenAPI document.
     Openapi,
     /// Print the scenario and result reference as Markdown (docs/reference.md), rendered from
@@ -114,6 +124,24 @@ pub enum Command {
     Bench(crate::bench::BenchArgs),
 }
 
+/// `isac-uav hash-key NAME [--admin]`: the key from stdin's first line, the keys-file line on
+/// stdout.
+fn hash_key_command(name: &str, admin: bool) -> ExitCode {
+    let mut key = String::new();
+    if let Err(e) = std::io::stdin().read_line(&mut key) {
+        eprintln!("error: cannot read the key from stdin: {e}");
+        return ExitCode::from(2);
+    }
+    let key = key.trim_end_matches(['\r', '\n']);
+    match crate::service::auth::hash_key_line(name, key, admin) {
+        Ok(line) => emit(&format!("{line}\n")),
+        Err(e) => {
+            eprintln!("error: {e}");
+            ExitCode::from(2)
+        }
+    }
+}
+
 pub fn main() -> ExitCode {
     let cli = Cli::parse();
     match cli.command {
@@ -121,6 +149,7 @@ pub fn main() -> ExitCode {
         Command::Preset => print_json(&model::paper_preset(), true),
         Command::Serve(args) => crate::service::run_serve(args),
         Command::Worker(args) => crate::service::run_worker(args),
+        Command::HashKey { name, admin } => hash_key_command(&name, admin),
         Command::Openapi => emit(&format!("{}\n", crate::service::openapi_json())),
         Command::Reference => emit(&crate::service::reference_markdown()),
         Command::Bench(args) => crate::bench::run(args),

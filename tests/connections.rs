@@ -129,7 +129,14 @@ impl TestServer {
 }
 
 fn limits(header_ms: u64, idle_ms: u64, max_connections: usize) -> ConnectionLimits {
-    ConnectionLimits { header_read_timeout: ms(header_ms), idle_timeout: ms(idle_ms), max_connections }
+    // One client (loopback) opens every connection here: its own cap must not be the one tested.
+    ConnectionLimits {
+        header_read_timeout: ms(header_ms),
+        idle_timeout: ms(idle_ms),
+        max_connections,
+        max_client_connections: usize::MAX,
+        ..ConnectionLimits::default()
+    }
 }
 
 /// Read one response (headers + `Content-Length` body); `None` if the connection closed first.

@@ -101,7 +101,7 @@ impl Runs {
 
     /// [`Runs::finish`], and claim the next job for `owner` in the same transaction.
     async fn finish_and_claim(&self, id: Uuid, owner: &str, f: Finish) -> StoreResult<(Ended, Option<Claimed>)> {
-        let next = NextClaim { owner: owner.to_string(), lease: LEASE, max_attempts: NO_LIMIT, ttl: HOUR };
+        let next = NextClaim::new(owner, LEASE, NO_LIMIT, HOUR);
         let (ended, claimed) = self.store.finish_and_claim(self.run_of(id, owner), run_end(f), next).await?;
         if let Some(c) = &claimed {
             self.claims.lock().unwrap().insert((c.claim.job, owner.to_string()), c.claim);
@@ -136,6 +136,7 @@ fn new_job(priority: Priority) -> NewJob {
         idempotency: None,
         sweep: None,
         deadline_in: None,
+        tenant: isac_uav::service::repo::DEFAULT_TENANT.to_string(),
     }
 }
 
@@ -218,6 +219,7 @@ async fn sweep(repo: &Repo, points: u32, max_unfinished: u64) -> StoreResult<(Sw
         request_json: format!("{{\"sweep\":\"{id}\"}}"),
         parameter: "power".into(),
         client: Some("c".into()),
+        tenant: isac_uav::service::repo::DEFAULT_TENANT.to_string(),
     };
     Ok((repo.insert_sweep(s, jobs, max_unfinished).await?, ids))
 }
@@ -724,18 +726,18 @@ async fn listing(repo: Repo) {
     for &id in &ids[..2] {
         repo.request_cancel(id, HOUR).await.unwrap();
     }
-    let f = JobFilter { state: Some(JobState::Cancelled), sweep: None };
+    let f = JobFilter { state: Some(JobState::Cancelled), sweep: None, tenant: None };
     let p = repo.list(&f, 1, None).await.unwrap();
     assert_eq!(p.items.iter().map(|m| m.id).collect::<Vec<_>>(), vec![ids[1]]);
     let p = repo.list(&f, 1, p.next_cursor.as_deref()).await.unwrap();
     assert_eq!(p.items.iter().map(|m| m.id).collect::<Vec<_>>(), vec![ids[0]]);
     assert!(p.next_cursor.is_none());
     let (s, points) = new_sweep(&repo, 3).await;
-    let f = JobFilter { state: None, sweep: Some(s.id) };
+    let f = JobFilter { state: None, sweep: Some(s.id), tenant: None };
     let p = repo.list(&f, 10, None).await.unwrap();
     assert_eq!(p.items.iter().map(|m| m.id).collect::<Vec<_>>(), points.iter().rev().copied().collect::<Vec<_>>());
     assert!(p.items.iter().all(|m| m.sweep.map(|(sid, _)| sid) == Some(s.id)));
-    let f = JobFilter { state: Some(JobState::Running), sweep: None };
+    let f = JobFilter { state: Some(JobState::Running), sweep: None, tenant: None };
     assert!(repo.list(&f, 10, None).await.unwrap().items.is_empty());
     let p = repo.list(&JobFilter::default(), 100, None).await.unwrap();
     assert_eq!(p.items.len(), 10);
@@ -845,11 +847,11 @@ async fn sweeps(repo: Repo) {
         (JobState::Cancelled, vec![cs.id]),
         (JobState::Queued, vec![]),
     ] {
-        let p = repo.list_sweeps(&SweepFilter { state: Some(state) }, 10, None).await.unwrap();
+        let p = repo.list_sweeps(&SweepFilter { state: Some(state), tenant: None }, 10, None).await.unwrap();
         assert_eq!(p.items.iter().map(|s| s.id).collect::<Vec<_>>(), want, "{state:?}");
     }
     let (q, _) = new_sweep(&repo, 1).await;
-    let p = repo.list_sweeps(&SweepFilter { state: Some(JobState::Queued) }, 1, None).await.unwrap();
+    let p = repo.list_sweeps(&SweepFilter { state: Some(JobState::Queued), tenant: None }, 1, None).await.unwrap();
     assert_eq!((p.items.iter().map(|s| s.id).collect::<Vec<_>>(), p.next_cursor), (vec![q.id], None));
 }
 

@@ -361,7 +361,7 @@ impl Sut {
             None => (self.rt.block_on(self.store().finish(self.claims[run], end)).unwrap(), None),
             Some((short, max_attempts)) => {
                 let lease = if short { SHORT_LEASE } else { HOUR };
-                let next = NextClaim { owner: owner_name(owner), lease, max_attempts, ttl: HOUR };
+                let next = NextClaim::new(&owner_name(owner), lease, max_attempts, HOUR);
                 self.rt.block_on(self.store().finish_and_claim(self.claims[run], end, next)).unwrap()
             }
         }
@@ -417,6 +417,7 @@ impl<B: Backend> StateMachineTest for Machine<B> {
                     idempotency: None,
                     sweep: None,
                     deadline_in: None,
+                    tenant: isac_uav::service::repo::DEFAULT_TENANT.to_string(),
                 };
                 match sut.rt.block_on(sut.store().insert(job, OPEN)).unwrap() {
                     Inserted::New(m) => assert_eq!(m.id, id),

@@ -60,9 +60,14 @@ pub struct ServeArgs {
     /// Largest `solver.time_limit_s`, s; larger values are clamped to it.
     #[arg(long, env = "ISAC_UAV_MAX_TIME_LIMIT_S", default_value_t = limits::DEFAULT_MAX_TIME_LIMIT_S)]
     pub max_time_limit_s: f64,
-    /// Require `Authorization: Bearer <key>` on `/v1/*` (health, docs and OpenAPI stay open).
+    /// Require `Authorization: Bearer <key>` on `/v1/*` (health, docs and OpenAPI stay open);
+    /// this key is the tenant `default`.
     #[arg(long, env = "ISAC_UAV_API_KEY", hide_env_values = true)]
     pub api_key: Option<String>,
+    /// Tenants: a file of `name: hash` lines (`name: hash admin` for an operator), one API key
+    /// each, hashed by `isac-uav hash-key`; read again on SIGHUP.
+    #[arg(long, env = "ISAC_UAV_API_KEYS_FILE")]
+    pub api_keys_file: Option<std::path::PathBuf>,
     /// With `--api-key`, also require the key on `/metrics`.
     #[arg(long, env = "ISAC_UAV_METRICS_REQUIRE_KEY")]
     pub metrics_require_key: bool,
@@ -97,6 +102,21 @@ pub struct ServeArgs {
     /// Most open HTTP connections; further clients wait to be accepted.
     #[arg(long, env = "ISAC_UAV_MAX_CONNECTIONS", default_value_t = 4096)]
     pub max_connections: usize,
+    /// Most connections of one client (peer address; with `--trust-forwarded-for`, requests in
+    /// flight per `X-Forwarded-For` address); beyond it a 429 and the connection is closed.
+    #[arg(long, env = "ISAC_UAV_MAX_CLIENT_CONNECTIONS", default_value_t = 256)]
+    pub max_client_connections: usize,
+    /// Longest time a client may take to send a request's body, s; then 408 and the
+    /// connection is closed.
+    #[arg(long, env = "ISAC_UAV_BODY_TIMEOUT_S", default_value_t = 30.0)]
+    pub body_timeout_s: f64,
+    /// Slowest accepted request body, bytes/s, after a 2 s grace (0: none); then 408.
+    #[arg(long, env = "ISAC_UAV_MIN_BODY_RATE", default_value_t = 4096)]
+    pub min_body_rate: u64,
+    /// Deadline of every call to PostgreSQL, s: taking a connection, the statements, the
+    /// COMMIT (and the TCP user timeout); a database that drops packets fails the call then.
+    #[arg(long, env = "ISAC_UAV_STORE_TIMEOUT_S", default_value_t = 5.0)]
+    pub store_timeout_s: f64,
 }
 
 /// What a process does (`role` in `/healthz`).
@@ -163,6 +183,7 @@ pub struct Config {
     pub max_robust_work: usize,
     pub max_time_limit_s: f64,
     pub api_key: Option<String>,
+    pub api_keys_file: Option<std::path::PathBuf>,
     pub metrics_require_key: bool,
     /// PostgreSQL URL; None for the SQLite store of `data_dir`.
     pub database_url: Option<String>,
@@ -174,6 +195,10 @@ pub struct Config {
     pub header_timeout: Duration,
     pub idle_timeout: Duration,
     pub max_connections: usize,
+    pub max_client_connections: usize,
+    pub body_timeout: Duration,
+    pub min_body_rate: u64,
+    pub store_timeout: Duration,
 }
 
 fn default_workers() -> usize {
@@ -199,6 +224,7 @@ impl Default for Config {
             max_robust_work: limits::DEFAULT_MAX_ROBUST_WORK,
             max_time_limit_s: limits::DEFAULT_MAX_TIME_LIMIT_S,
             api_key: None,
+            api_keys_file: None,
             metrics_require_key: false,
             database_url: None,
             role: Role::Serve,
@@ -209,6 +235,10 @@ impl Default for Config {
             header_timeout: Duration::from_secs(10),
             idle_timeout: Duration::from_secs(60),
             max_connections: 4096,
+            max_client_connections: 256,
+            body_timeout: Duration::from_secs(30),
+            min_body_rate: 4096,
+            store_timeout: Duration::from_secs(5),
         }
     }
 }
@@ -232,6 +262,7 @@ impl From<&ServeArgs> for Config {
             max_robust_work: a.max_robust_work,
             max_time_limit_s: if a.max_time_limit_s > 0.0 { a.max_time_limit_s } else { limits::DEFAULT_MAX_TIME_LIMIT_S },
             api_key: a.api_key.clone().filter(|k| !k.is_empty()),
+            api_keys_file: a.api_keys_file.clone().filter(|p| !p.as_os_str().is_empty()),
             metrics_require_key: a.metrics_require_key,
             database_url: a.database_url.clone().filter(|u| !u.is_empty()),
             role: if a.api_only { Role::Api } else { Role::Serve },
@@ -242,6 +273,10 @@ impl From<&ServeArgs> for Config {
             header_timeout: Duration::from_secs_f64(a.header_timeout_s.clamp(0.05, 3600.0)),
             idle_timeout: Duration::from_secs_f64(a.idle_timeout_s.clamp(0.05, 86_400.0)),
             max_connections: a.max_connections.max(1),
+            max_client_connections: a.max_client_connections.max(1),
+            body_timeout: Duration::from_secs_f64(a.body_timeout_s.clamp(0.05, 86_400.0)),
+            min_body_rate: a.min_body_rate,
+            store_timeout: Duration::from_secs_f64(a.store_timeout_s.clamp(0.1, 3600.0)),
         }
     }
 }

@@ -45,8 +45,11 @@ pub enum AppError {
     BadRequest(String),
     /// 401: `--api-key` is set and the request has no or a wrong bearer key.
     Unauthorized(String),
-    /// 404: unknown job or route.
+    /// 404: unknown job or route (or another tenant's job or sweep).
     NotFound(String),
+    /// 408: the request body came too slowly (`--body-timeout-s`, `--min-body-rate`); the
+    /// connection is closed.
+    RequestTimeout(String),
     /// 405.
     MethodNotAllowed,
     /// 409: the job exists but is not in a state that allows the request.
@@ -94,6 +97,7 @@ impl AppError {
             AppError::BadRequest(_) => StatusCode::BAD_REQUEST,
             AppError::Unauthorized(_) => StatusCode::UNAUTHORIZED,
             AppError::NotFound(_) => StatusCode::NOT_FOUND,
+            AppError::RequestTimeout(_) => StatusCode::REQUEST_TIMEOUT,
             AppError::MethodNotAllowed => StatusCode::METHOD_NOT_ALLOWED,
             AppError::Conflict { .. } => StatusCode::CONFLICT,
             AppError::PayloadTooLarge(_) => StatusCode::PAYLOAD_TOO_LARGE,
@@ -117,6 +121,7 @@ impl AppError {
             AppError::BadRequest(d) => ("bad-request", "Bad request", d.clone(), None, None),
             AppError::Unauthorized(d) => ("unauthorized", "Unauthorized", d.clone(), None, None),
             AppError::NotFound(d) => ("not-found", "Not found", d.clone(), None, None),
+            AppError::RequestTimeout(d) => ("request-timeout", "Request body too slow", d.clone(), None, None),
             AppError::MethodNotAllowed => {
                 ("method-not-allowed", "Method not allowed", "method not allowed on this route".into(), None, None)
             }
@@ -219,6 +224,9 @@ impl IntoResponse for AppError {
                 headers.insert(header::RETRY_AFTER, HeaderValue::from(1u64));
             }
             _ => {}
+        }
+        if let AppError::RequestTimeout(_) = self {
+            headers.insert(header::CONNECTION, HeaderValue::from_static("close"));
         }
         if let AppError::Unauthorized(_) = self {
             headers.insert(header::WWW_AUTHENTICATE, HeaderValue::from_static("Bearer realm=\"isac-uav\""));

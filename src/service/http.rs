@@ -30,6 +30,19 @@
 //!   response, then close), for at most `grace`. Whatever is left then is aborted, and [`serve`]
 //!   returns only after every connection task has ended: none outlives it.
 //!
+//! * **Slow request bodies** ([`ConnectionLimits::body_timeout`],
+//!   [`ConnectionLimits::min_body_rate`]): hyper times out headers only, so a client could send a
+//!   complete header with `Content-Length: 4000000` and then one byte a second, and hold its
+//!   connection (and, with enough of them, every connection) for as long as it liked. Every
+//!   request body is read against a whole-body deadline and a minimum rate (after a short
+//!   grace); a body that falls behind fails with [`BodyTooSlow`], which the handlers answer
+//!   with a 408 and `Connection: close`.
+//! * **Per-client connection cap** ([`ConnectionLimits::max_client_connections`]): one peer
+//!   address holds at most this many connections; a connection beyond it is answered with a
+//!   429 problem and closed at once, so one client (slow or not) cannot take every place of the
+//!   global cap. Behind a proxy (`--trust-forwarded-for`) every peer is the proxy, so the cap
+//!   counts the requests in flight of each `X-Forwarded-For` client instead (429 beyond it).
+//!
 //! * **Unread request bodies**: a response sent before its request body was read to the end
 //!   (a 413 over the body limit) carries `Connection: close`, and the socket is closed lingering
 //!   (FIN, then the rest of the body read and discarded, bounded in time and bytes), so the
@@ -40,10 +53,11 @@
 //! Only HTTP/1.1 (and 1.0) is spoken, as with axum's default features; HTTP upgrades
 //! (WebSocket) are not enabled.
 
+use std::collections::HashMap;
 use std::convert::Infallible;
 use std::future::Future;
 use std::io;
-use std::net::SocketAddr;
+use std::net::{IpAddr, SocketAddr};
 use std::pin::Pin;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::{Arc, Mutex};
@@ -90,6 +104,16 @@ pub struct ConnectionLimits {
     /// common 1024 soft limit use a lower cap (e.g. 768). [`serve`] warns at start when the cap
     /// does not fit the limit.
     pub max_connections: usize,
+    /// Longest time to receive a request's whole body, from the end of its header.
+    pub body_timeout: Duration,
+    /// Slowest accepted request body, bytes per second, averaged from the end of the header
+    /// (after [`BODY_RATE_GRACE`]); 0 for no minimum.
+    pub min_body_rate: u64,
+    /// Most connections of one peer address (with `trust_forwarded_for`: most requests in
+    /// flight of one `X-Forwarded-For` client).
+    pub max_client_connections: usize,
+    /// The client of a request is the first `X-Forwarded-For` address (behind a proxy).
+    pub trust_forwarded_for: bool,
 }
 
 impl Default for ConnectionLimits {
@@ -98,7 +122,102 @@ impl Default for ConnectionLimits {
             header_read_timeout: Duration::from_secs(10),
             idle_timeout: Duration::from_secs(60),
             max_connections: 4096,
+            body_timeout: Duration::from_secs(30),
+            min_body_rate: 4096,
+            max_client_connections: 256,
+            trust_forwarded_for: false,
         }
+    }
+}
+
+/// How long a request body may lag behind [`ConnectionLimits::min_body_rate`] at its start (a
+/// client's first segments, a slow start of TCP).
+pub const BODY_RATE_GRACE: Duration = Duration::from_secs(2);
+
+/// The error of a request body that came too slowly: past the whole-body deadline, or below
+/// the minimum rate. Handlers answer it with 408 ([`is_body_too_slow`]).
+#[derive(Debug, Clone)]
+pub struct BodyTooSlow(pub String);
+
+impl std::fmt::Display for BodyTooSlow {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        write!(f, "request body too slow: {}", self.0)
+    }
+}
+
+impl std::error::Error for BodyTooSlow {}
+
+/// Whether `e` (or an error it wraps) is a [`BodyTooSlow`]: the detail, if so.
+pub fn is_body_too_slow(e: &(dyn std::error::Error + 'static)) -> Option<String> {
+    let mut cur: Option<&(dyn std::error::Error + 'static)> = Some(e);
+    while let Some(err) = cur {
+        if let Some(slow) = err.downcast_ref::<BodyTooSlow>() {
+            return Some(slow.to_string());
+        }
+        cur = err.source();
+    }
+    None
+}
+
+/// Connections (or requests in flight) per client, for the per-client cap.
+#[derive(Default)]
+struct ClientCounts {
+    counts: Mutex<HashMap<IpAddr, usize>>,
+}
+
+impl ClientCounts {
+    /// A place for `ip`, unless it holds `cap` already.
+    fn enter(self: &Arc<Self>, ip: IpAddr, cap: usize) -> Option<ClientPlace> {
+        let mut counts = self.counts.lock().unwrap_or_else(|e| e.into_inner());
+        let n = counts.entry(ip).or_insert(0);
+        if *n >= cap {
+            return None;
+        }
+        *n += 1;
+        Some(ClientPlace { counts: self.clone(), ip })
+    }
+}
+
+/// One client's place: given back when dropped.
+struct ClientPlace {
+    counts: Arc<ClientCounts>,
+    ip: IpAddr,
+}
+
+impl Drop for ClientPlace {
+    fn drop(&mut self) {
+        let mut counts = self.counts.counts.lock().unwrap_or_else(|e| e.into_inner());
+        if let Some(n) = counts.get_mut(&self.ip) {
+            *n -= 1;
+            if *n == 0 {
+                counts.remove(&self.ip);
+            }
+        }
+    }
+}
+
+/// The answer to a connection over its client's cap: a 429 problem, then the socket closes.
+fn over_cap_response(cap: usize) -> Vec<u8> {
+    let body = serde_json::json!({
+        "type": format!("{}too-many-connections", super::error::PROBLEM_BASE),
+        "title": "Too many connections from this client",
+        "status": 429,
+        "detail": format!("this client already holds {cap} connections (--max-client-connections); close one or retry later"),
+    })
+    .to_string();
+    format!(
+        "HTTP/1.1 429 Too Many Requests\r\ncontent-type: application/problem+json\r\nretry-after: 1\r\nconnection: close\r\ncontent-length: {}\r\n\r\n{body}",
+        body.len()
+    )
+    .into_bytes()
+}
+
+/// Answer a connection over its client's cap and close it, bounded in time.
+async fn refuse(mut stream: TcpStream, cap: usize) {
+    use tokio::io::AsyncWriteExt as _;
+    let answer = over_cap_response(cap);
+    if tokio::time::timeout(LINGER, stream.write_all(&answer)).await.is_ok() {
+        lingering_close(stream).await;
     }
 }
 
@@ -127,6 +246,8 @@ pub async fn serve(
     let max_connections = limits.max_connections.max(1);
     warn_if_over_fd_limit(max_connections);
     let permits = Arc::new(Semaphore::new(max_connections));
+    let clients = Arc::new(ClientCounts::default());
+    let client_cap = limits.max_client_connections.max(1);
     let mut http = http1::Builder::new();
     http.timer(TokioTimer::new()).header_read_timeout(limits.header_read_timeout).keep_alive(true);
     // `true` once shutdown has begun; every connection task watches it.
@@ -163,10 +284,30 @@ pub async fn serve(
         };
         // Small writes (SSE events) go out at once rather than after Nagle's delay.
         let _ = stream.set_nodelay(true);
-        let connection = Connection::new(stream, remote, &http, router.clone(), limits.idle_timeout);
+        // One peer holds at most its share of the connections (behind a trusted proxy every
+        // peer is the proxy: its clients are counted per request instead).
+        let place = if limits.trust_forwarded_for {
+            None
+        } else {
+            match clients.enter(remote.ip(), client_cap) {
+                Some(place) => Some(place),
+                None => {
+                    tracing::debug!(%remote, cap = client_cap, "connection over its client's cap; refused");
+                    connections.spawn(async move {
+                        refuse(stream, client_cap).await;
+                        drop(permit);
+                    });
+                    continue;
+                }
+            }
+        };
+        let pace = Pace::limits(&limits);
+        let forwarded = limits.trust_forwarded_for.then(|| (clients.clone(), client_cap));
+        let connection = Connection::new(stream, remote, &http, router.clone(), limits.idle_timeout, pace, forwarded);
         let stopping = stopping_rx.clone();
         connections.spawn(async move {
             connection.run(stopping).await;
+            drop(place);
             drop(permit);
         });
     }
@@ -307,6 +448,19 @@ impl Drop for InFlight {
 struct TrackedBody {
     body: Body,
     _in_flight: InFlight,
+    /// The forwarded client's place, held as long as the request is in flight.
+    _place: Option<ClientPlace>,
+}
+
+/// The problem document of a request over its forwarded client's cap.
+fn over_cap_body(cap: usize) -> String {
+    serde_json::json!({
+        "type": format!("{}too-many-connections", super::error::PROBLEM_BASE),
+        "title": "Too many requests in flight from this client",
+        "status": 429,
+        "detail": format!("this client already has {cap} requests in flight (--max-client-connections); retry later"),
+    })
+    .to_string()
 }
 
 impl hyper::body::Body for TrackedBody {
@@ -333,18 +487,103 @@ impl hyper::body::Body for TrackedBody {
 struct WatchedBody {
     inner: Incoming,
     read_to_end: Arc<AtomicBool>,
+    /// The deadline and minimum rate of the body (None once it has ended).
+    pace: Option<BodyPace>,
 }
+
+/// The whole-body deadline and the minimum rate of a request body.
+#[derive(Debug, Clone, Copy)]
+struct Pace {
+    body_timeout: Duration,
+    min_rate: u64,
+}
+
+impl Pace {
+    fn limits(limits: &ConnectionLimits) -> Pace {
+        Pace { body_timeout: limits.body_timeout, min_rate: limits.min_body_rate }
+    }
+}
+
+/// A body's progress against its [`Pace`], with the timer that wakes its reader when it falls
+/// behind (a client that sends nothing more never wakes it otherwise).
+struct BodyPace {
+    pace: Pace,
+    started: Instant,
+    received: u64,
+    timer: Pin<Box<tokio::time::Sleep>>,
+}
+
+impl BodyPace {
+    fn new(pace: Pace) -> BodyPace {
+        let started = Instant::now();
+        BodyPace { pace, started, received: 0, timer: Box::pin(tokio::time::sleep_until(started + pace.body_timeout)) }
+    }
+
+    /// When the body is late: at the whole-body deadline, or when what has arrived falls
+    /// below the minimum rate (counted after the grace).
+    fn deadline(&self) -> Instant {
+        let whole = self.started + self.pace.body_timeout;
+        if self.pace.min_rate == 0 {
+            return whole;
+        }
+        let by_rate = Duration::from_secs_f64(self.received as f64 / self.pace.min_rate as f64);
+        whole.min(self.started + BODY_RATE_GRACE + by_rate)
+    }
+
+    fn too_slow(&self) -> BodyTooSlow {
+        let elapsed = self.started.elapsed();
+        if elapsed >= self.pace.body_timeout {
+            BodyTooSlow(format!("not complete within {} s (--body-timeout-s)", self.pace.body_timeout.as_secs_f64()))
+        } else {
+            BodyTooSlow(format!(
+                "{} bytes in {:.1} s, below {} bytes/s (--min-body-rate)",
+                self.received,
+                elapsed.as_secs_f64(),
+                self.pace.min_rate
+            ))
+        }
+    }
+
+    /// `Err` once the body is late; else arms the timer for when it would be.
+    fn check(&mut self, cx: &mut Context<'_>) -> Result<(), BodyTooSlow> {
+        let deadline = self.deadline();
+        if Instant::now() >= deadline {
+            return Err(self.too_slow());
+        }
+        if self.timer.deadline() != deadline {
+            self.timer.as_mut().reset(deadline);
+        }
+        match self.timer.as_mut().poll(cx) {
+            Poll::Ready(()) => Err(self.too_slow()),
+            Poll::Pending => Ok(()),
+        }
+    }
+}
+
+type BoxError = Box<dyn std::error::Error + Send + Sync>;
 
 impl hyper::body::Body for WatchedBody {
     type Data = Bytes;
-    type Error = hyper::Error;
+    type Error = BoxError;
 
-    fn poll_frame(mut self: Pin<&mut Self>, cx: &mut Context<'_>) -> Poll<Option<Result<Frame<Bytes>, hyper::Error>>> {
-        let frame = Pin::new(&mut self.inner).poll_frame(cx);
-        if matches!(frame, Poll::Ready(None)) || self.inner.is_end_stream() {
-            self.read_to_end.store(true, Ordering::Release);
+    fn poll_frame(mut self: Pin<&mut Self>, cx: &mut Context<'_>) -> Poll<Option<Result<Frame<Bytes>, BoxError>>> {
+        let this = &mut *self;
+        let frame = Pin::new(&mut this.inner).poll_frame(cx);
+        if matches!(frame, Poll::Ready(None)) || this.inner.is_end_stream() {
+            this.read_to_end.store(true, Ordering::Release);
+            this.pace = None;
         }
-        frame
+        if let (Poll::Ready(Some(Ok(f))), Some(pace)) = (&frame, this.pace.as_mut()) {
+            pace.received += f.data_ref().map_or(0, |d| d.len() as u64);
+        }
+        if let Some(pace) = this.pace.as_mut() {
+            // Checked on every poll, so a body that trickles in steadily but too slowly fails too.
+            if let Err(slow) = pace.check(cx) {
+                this.pace = None;
+                return Poll::Ready(Some(Err(Box::new(slow))));
+            }
+        }
+        frame.map(|f| f.map(|r| r.map_err(BoxError::from)))
     }
 
     fn is_end_stream(&self) -> bool {
@@ -362,6 +601,14 @@ struct ConnectionService {
     router: Router,
     activity: Arc<Activity>,
     remote: SocketAddr,
+    pace: Pace,
+    /// Behind a trusted proxy: the requests in flight per `X-Forwarded-For` client, and its cap.
+    forwarded: Option<(Arc<ClientCounts>, usize)>,
+}
+
+/// The first `X-Forwarded-For` address of a request, if it is one.
+fn forwarded_client(headers: &hyper::HeaderMap) -> Option<IpAddr> {
+    headers.get("x-forwarded-for")?.to_str().ok()?.split(',').next()?.trim().parse().ok()
 }
 
 type ResponseFuture = Pin<Box<dyn Future<Output = Result<hyper::Response<TrackedBody>, Infallible>> + Send>>;
@@ -374,9 +621,28 @@ impl hyper::service::Service<hyper::Request<Incoming>> for ConnectionService {
     fn call(&self, request: hyper::Request<Incoming>) -> ResponseFuture {
         use hyper::body::Body as _;
         let in_flight = self.activity.begin();
-        let read_to_end = Arc::new(AtomicBool::new(request.body().is_end_stream()));
+        let ended = request.body().is_end_stream();
+        let read_to_end = Arc::new(AtomicBool::new(ended));
         let watched = read_to_end.clone();
-        let mut request = request.map(|inner| Body::new(WatchedBody { inner, read_to_end: watched }));
+        let place = match &self.forwarded {
+            Some((counts, cap)) => match forwarded_client(request.headers()).map(|ip| (ip, counts.enter(ip, *cap))) {
+                Some((ip, None)) => {
+                    tracing::debug!(client = %ip, cap, "request over its forwarded client's cap; refused");
+                    let response = hyper::Response::builder()
+                        .status(429)
+                        .header(hyper::header::CONTENT_TYPE, "application/problem+json")
+                        .header(hyper::header::RETRY_AFTER, "1")
+                        .body(Body::from(over_cap_body(*cap)))
+                        .expect("a valid response");
+                    return Box::pin(async move { Ok(response.map(|body| TrackedBody { body, _in_flight: in_flight, _place: None })) });
+                }
+                Some((_, place)) => place,
+                None => None,
+            },
+            None => None,
+        };
+        let pace = (!ended).then(|| BodyPace::new(self.pace));
+        let mut request = request.map(|inner| Body::new(WatchedBody { inner, read_to_end: watched, pace }));
         request.extensions_mut().insert(ConnectInfo(self.remote));
         let response = self.router.clone().oneshot(request);
         Box::pin(async move {
@@ -384,7 +650,7 @@ impl hyper::service::Service<hyper::Request<Incoming>> for ConnectionService {
             if !read_to_end.load(Ordering::Acquire) {
                 response.headers_mut().insert(hyper::header::CONNECTION, hyper::header::HeaderValue::from_static("close"));
             }
-            Ok(response.map(|body| TrackedBody { body, _in_flight: in_flight }))
+            Ok(response.map(|body| TrackedBody { body, _in_flight: in_flight, _place: place }))
         })
     }
 }
@@ -398,9 +664,17 @@ struct Connection {
 }
 
 impl Connection {
-    fn new(stream: TcpStream, remote: SocketAddr, http: &http1::Builder, router: Router, idle_timeout: Duration) -> Self {
+    fn new(
+        stream: TcpStream,
+        remote: SocketAddr,
+        http: &http1::Builder,
+        router: Router,
+        idle_timeout: Duration,
+        pace: Pace,
+        forwarded: Option<(Arc<ClientCounts>, usize)>,
+    ) -> Self {
         let activity = Activity::new();
-        let service = ConnectionService { router, activity: activity.clone(), remote };
+        let service = ConnectionService { router, activity: activity.clone(), remote, pace, forwarded };
         let conn = http.serve_connection(TokioIo::new(stream), service);
         Connection { conn, activity, idle_timeout, remote }
     }

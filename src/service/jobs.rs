@@ -510,22 +510,55 @@ impl WorkerPool {
         }
     }
 
-    /// How this replica's workers claim.
+    /// How this replica's workers claim, under a fresh claim id.
     fn next_claim(&self) -> NextClaim {
-        NextClaim {
-            owner: self.owner.clone(),
-            lease: self.config.lease,
-            max_attempts: self.config.max_attempts,
-            ttl: self.config.ttl,
-        }
+        NextClaim::new(&self.owner, self.config.lease, self.config.max_attempts, self.config.ttl)
     }
 
     /// Claim the next queued job for this replica, noting whether the store answered.
     async fn claim(&self) -> Result<Option<Claimed>, StoreError> {
         let next = self.next_claim();
-        let c = self.store.claim(&next.owner, next.lease, next.max_attempts, next.ttl).await;
+        let claim = next.claim;
+        let c = self.store.claim_next(next).await;
         self.health.record(&c);
+        if c.is_err() {
+            self.give_back(claim);
+        }
         c
+    }
+
+    /// A transaction that may have claimed a job under `claim` failed, and its COMMIT may have
+    /// happened all the same (the answer lost with the connection): give back whatever runs
+    /// under that claim, uncounted, as soon as the store answers, rather than leave it to its
+    /// lease's expiry and count a crash. Retried until the store answers or the lease is over
+    /// (then the reaper takes the job); a claim that never committed gives back nothing.
+    fn give_back(&self, claim: Uuid) {
+        let store = self.store.clone();
+        let ttl = self.config.ttl;
+        let lease = self.config.lease;
+        let Ok(rt) = Handle::try_current() else { return };
+        rt.spawn(async move {
+            let until = tokio::time::Instant::now() + lease;
+            let mut backoff = Duration::from_millis(100);
+            loop {
+                match store.release_claim(claim, ttl).await {
+                    Ok(Ended::Lost) => return,
+                    Ok(ended) => {
+                        tracing::info!(claim = %claim, ended = ?ended, "a claim whose commit's answer was lost was given back uncounted");
+                        return;
+                    }
+                    Err(e) if tokio::time::Instant::now() + backoff < until => {
+                        tracing::debug!(claim = %claim, error = %e, "cannot give back an uncertain claim yet; retrying");
+                    }
+                    Err(e) => {
+                        tracing::warn!(claim = %claim, error = %e, "an uncertain claim could not be given back; its lease will expire");
+                        return;
+                    }
+                }
+                tokio::time::sleep(backoff).await;
+                backoff = (backoff * 2).min(Duration::from_secs(2));
+            }
+        });
     }
 
     /// A worker claims ahead only while the replica claims and none of its workers waits for a
@@ -551,7 +584,11 @@ impl WorkerPool {
                 self.health.record(&r);
                 match r {
                     Ok(ended) => tracing::info!(job_id = %job.claim.job, ended = ?ended, "a job claimed ahead waited behind a long one; given back"),
-                    Err(e) => tracing::warn!(job_id = %job.claim.job, error = %e, "a job claimed ahead could not be given back; its lease will expire"),
+                    Err(e) => {
+                        // Not run, so not counted: keep trying to give it back.
+                        tracing::warn!(job_id = %job.claim.job, error = %e, "a job claimed ahead could not be given back yet; retrying");
+                        self.give_back(job.claim.claim);
+                    }
                 }
                 None
             }
@@ -687,7 +724,14 @@ impl WorkerPool {
             let r = if !claim_next || self.stop_claiming.is_cancelled() {
                 self.store.finish(running.claim, end.clone()).await.map(|ended| (ended, None))
             } else {
-                self.store.finish_and_claim(running.claim, end.clone(), self.next_claim()).await
+                let next = self.next_claim();
+                let claim = next.claim;
+                let r = self.store.finish_and_claim(running.claim, end.clone(), next).await;
+                if r.is_err() {
+                    // The outcome is retried below; the claim it may have made is given back.
+                    self.give_back(claim);
+                }
+                r
             };
             self.health.record(&r);
             match r {

@@ -209,6 +209,10 @@ pub async fn spawn(config: Config) -> std::io::Result<Server> {
             header_read_timeout: st.config.header_timeout,
             idle_timeout: st.config.idle_timeout,
             max_connections: st.config.max_connections,
+            body_timeout: st.config.body_timeout,
+            min_body_rate: st.config.min_body_rate,
+            max_client_connections: st.config.max_client_connections,
+            trust_forwarded_for: st.config.trust_forwarded_for,
         };
         let shutdown = async move {
             stop.cancelled().await;
@@ -272,6 +276,19 @@ fn run(config: Config, log_format: LogFormat) -> ExitCode {
         if HeaderValue::from_str(o).is_err() {
             eprintln!("error: invalid --cors-origin `{o}`");
             return ExitCode::from(2);
+        }
+    }
+    if let Some(path) = &config.api_keys_file {
+        match auth::load_keys_file(path) {
+            Ok(0) => {
+                eprintln!("error: keys file `{}` holds no key (lines `name: hash`; see `isac-uav hash-key`)", path.display());
+                return ExitCode::from(2);
+            }
+            Ok(n) => tracing::info!(keys = n, "keys file read"),
+            Err(e) => {
+                eprintln!("error: {e}");
+                return ExitCode::from(2);
+            }
         }
     }
     let runtime = match tokio::runtime::Builder::new_multi_thread().enable_all().thread_name("isac-io").build() {

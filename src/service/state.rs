@@ -8,6 +8,7 @@ use tokio_util::sync::CancellationToken;
 use tokio_util::task::TaskTracker;
 use uuid::Uuid;
 
+use super::auth::Auth;
 use super::config::Config;
 use super::jobs::{self, WorkerPool};
 use super::repo::{self, Store, StoreError};
@@ -22,11 +23,17 @@ pub struct AppState {
     pub pool: Arc<WorkerPool>,
     pub metrics: Arc<Metrics>,
     pub health: Arc<jobs::StoreHealth>,
+    /// The API keys and tenants (`--api-key`, `--api-keys-file`).
+    pub auth: Arc<Auth>,
     /// Background tasks of this process (event streams, notices, reaper, retention, probe).
     pub tasks: TaskTracker,
     /// Cancelled when the process begins to shut down.
     pub shutdown: CancellationToken,
 }
+
+/// How often the readiness probe writes, and how long it may take.
+pub const PROBE_INTERVAL: Duration = Duration::from_secs(1);
+pub const PROBE_DEADLINE: Duration = Duration::from_millis(800);
 
 /// This replica's name as a lease owner: host, pid and a random suffix (a restarted process
 /// never inherits the leases of its predecessor).
@@ -43,7 +50,7 @@ fn replica_name() -> String {
 /// Open the store `config` names: PostgreSQL for `database_url`, else SQLite in `data_dir`.
 pub async fn open_store(config: &Config) -> Result<Store, StoreError> {
     match &config.database_url {
-        Some(url) => repo::postgres::PgDriver::store(url).await,
+        Some(url) => repo::postgres::PgDriver::store_with(url, config.store_timeout).await,
         None => {
             let dir = config.data_dir.clone();
             tokio::task::spawn_blocking(move || repo::sqlite::SqliteDriver::store(&dir))
@@ -62,6 +69,7 @@ impl AppState {
     }
 
     pub async fn with_store(config: Config, store: Store) -> Result<Self, StoreError> {
+        let auth = Arc::new(Auth::new(config.api_key.clone(), config.api_keys_file.clone()).map_err(StoreError::Locked)?);
         // When this process alone runs the store's jobs (SQLite's data-dir lock proves it),
         // whatever is `running` was cut off by a crash and runs again now. PostgreSQL waits
         // for the leases instead.
@@ -93,6 +101,7 @@ impl AppState {
             pool,
             metrics,
             health,
+            auth,
             tasks: TaskTracker::new(),
             shutdown: CancellationToken::new(),
         };
@@ -166,19 +175,50 @@ impl AppState {
                 }
             }
         });
-        // Readiness probe: a tiny write, so `/readyz` follows the store's health even when no
-        // request writes, and turns ready again by itself once space (or the database) returns.
+        // Readiness probe: a tiny write every second, so `/readyz` follows the store's health
+        // even when no request writes, and turns ready again by itself once space (or the
+        // database) returns. A probe that takes longer than PROBE_DEADLINE fails: a database
+        // that drops packets turns `/readyz` 503 within two seconds.
         let st = self.clone();
         self.tasks.spawn(async move {
+            let mut every = tokio::time::interval(PROBE_INTERVAL);
+            every.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Delay);
             loop {
-                let r = st.store.probe().await;
-                st.health.record(&r);
                 tokio::select! {
                     _ = st.shutdown.cancelled() => return,
-                    _ = tokio::time::sleep(Duration::from_secs(1)) => {}
+                    _ = every.tick() => {}
                 }
+                let r = match tokio::time::timeout(PROBE_DEADLINE, st.store.probe()).await {
+                    Ok(r) => r,
+                    Err(_) => Err(StoreError::Unavailable {
+                        store: st.store.backend(),
+                        detail: format!("the readiness probe got no answer within {} ms", PROBE_DEADLINE.as_millis()),
+                    }),
+                };
+                st.health.record(&r);
             }
         });
+        // SIGHUP: read the keys file again (a file that does not parse keeps the keys in force).
+        #[cfg(unix)]
+        if self.config.api_keys_file.is_some() {
+            let st = self.clone();
+            self.tasks.spawn(async move {
+                let Ok(mut hup) = tokio::signal::unix::signal(tokio::signal::unix::SignalKind::hangup()) else {
+                    tracing::warn!("cannot listen for SIGHUP; the keys file is read at start only");
+                    return;
+                };
+                loop {
+                    tokio::select! {
+                        _ = st.shutdown.cancelled() => return,
+                        got = hup.recv() => if got.is_none() { return },
+                    }
+                    match st.auth.reload() {
+                        Ok(n) => tracing::info!(keys = n, tenants = st.auth.tenants().len(), "keys file read again (SIGHUP)"),
+                        Err(e) => tracing::error!(error = %e, "keys file not reloaded; the keys in force stay"),
+                    }
+                }
+            });
+        }
     }
 }
 

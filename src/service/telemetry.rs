@@ -48,7 +48,13 @@ pub struct Metrics {
     solve_sum_us: AtomicU64,
     /// (method, route template, status) → count.
     http: Mutex<BTreeMap<(String, String, u16), u64>>,
+    /// Authenticated requests per tenant of the keys file (a bounded label: the file's names,
+    /// at most [`MAX_TENANT_LABELS`]).
+    tenants: Mutex<BTreeMap<String, u64>>,
 }
+
+/// Most tenant label values on `/metrics`; further tenants are counted as `other`.
+pub const MAX_TENANT_LABELS: usize = 256;
 
 impl Default for Metrics {
     fn default() -> Self {
@@ -59,6 +65,7 @@ impl Default for Metrics {
             solve_count: AtomicU64::new(0),
             solve_sum_us: AtomicU64::new(0),
             http: Mutex::new(BTreeMap::new()),
+            tenants: Mutex::new(BTreeMap::new()),
         }
     }
 }
@@ -81,6 +88,13 @@ impl Metrics {
     /// The solves observed so far and their summed duration, seconds.
     pub fn solves(&self) -> (u64, f64) {
         (self.solve_count.load(Ordering::Relaxed), self.solve_sum_us.load(Ordering::Relaxed) as f64 / 1e6)
+    }
+
+    /// One authenticated request of tenant `name` (a name of the keys file).
+    pub fn tenant_request(&self, name: &str) {
+        let mut tenants = self.tenants.lock().unwrap_or_else(|e| e.into_inner());
+        let key = if tenants.contains_key(name) || tenants.len() < MAX_TENANT_LABELS { name } else { "other" };
+        *tenants.entry(key.to_string()).or_default() += 1;
     }
 
     pub fn observe_http(&self, method: &str, route: &str, status: u16) {
@@ -140,6 +154,16 @@ impl Metrics {
                 "isac_uav_http_requests_total{{method=\"{method}\",route=\"{}\",status=\"{status}\"}} {n}",
                 escape_label(&route)
             );
+        }
+        let tenants = self.tenants.lock().unwrap_or_else(|e| e.into_inner()).clone();
+        if !tenants.is_empty() {
+            let _ = writeln!(
+                out,
+                "# HELP isac_uav_tenant_requests_total Authenticated API requests by tenant (the names of the keys file).\n# TYPE isac_uav_tenant_requests_total counter"
+            );
+            for (tenant, n) in tenants {
+                let _ = writeln!(out, "isac_uav_tenant_requests_total{{tenant=\"{}\"}} {n}", escape_label(&tenant));
+            }
         }
         let _ = writeln!(out, "# HELP isac_uav_uptime_seconds Seconds since the service started.\n# TYPE isac_uav_uptime_seconds gauge");
         let _ = writeln!(out, "isac_uav_uptime_seconds {}", self.started.elapsed().as_secs_f64());

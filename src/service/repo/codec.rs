@@ -5,7 +5,12 @@
 //! little-endian), then the JSON as one LZ4 block. Results are most of what a job writes, and
 //! they repeat themselves (a hovering UAV's slots share their beams): the ~5 ms LoS job's 24 KB
 //! become 3.7 KB, the 300-slot one's 350 KB become 5 KB. Results stored before as plain JSON
-//! text are read as they are.
+//! text are still read.
+//!
+//! Every stored form is checked when it is read ([`read_result`]): a block must decode, and
+//! what it or a text value holds must be what the store wrote, a JSON document whose top level
+//! is an object (a result). Anything else (a bare text value, a number, an array, truncated
+//! JSON) is [`StoreError::Corrupt`] (a 500 `store-integrity`), never served as a result.
 
 use super::StoreError;
 
@@ -27,6 +32,26 @@ pub fn encode_result(json: &str) -> Option<Vec<u8>> {
     out.extend_from_slice(&len.to_le_bytes());
     out.extend_from_slice(&block);
     Some(out)
+}
+
+/// The JSON of a stored result, checked: `text` (a result stored before as plain JSON) or
+/// `encoded` (an LZ4 block); None when there is neither.
+pub fn read_result(store: &'static str, text: Option<String>, encoded: Option<Vec<u8>>) -> Result<Option<String>, StoreError> {
+    let json = match (text, encoded) {
+        (_, Some(bytes)) => decode_result(store, &bytes)?,
+        (Some(text), None) => text,
+        (None, None) => return Ok(None),
+    };
+    check_result(store, &json)?;
+    Ok(Some(json))
+}
+
+/// Whether `json` is what the store writes for a result: one well-formed JSON object (serde
+/// reads the whole document; its members are skipped, not built).
+pub fn check_result(store: &'static str, json: &str) -> Result<(), StoreError> {
+    serde_json::from_str::<std::collections::BTreeMap<String, serde::de::IgnoredAny>>(json)
+        .map(|_| ())
+        .map_err(|e| StoreError::Corrupt { store, detail: format!("a stored result is not a result (a JSON object): {e}") })
 }
 
 /// The JSON of an encoded result; what is wrong with it, as [`StoreError::Corrupt`], otherwise.
@@ -80,6 +105,24 @@ mod tests {
             match decode_result("test", &bytes) {
                 Err(StoreError::Corrupt { detail, .. }) => assert!(detail.contains(what), "{detail} (for {bytes:?})"),
                 other => panic!("{bytes:?} decoded as {other:?}"),
+            }
+        }
+    }
+
+    /// A text value or a block that is not a result (issue 30: a text value was served as the
+    /// result) is an integrity error; a result, stored either way, reads.
+    #[test]
+    fn every_stored_form_is_checked() {
+        let result = r#"{"algorithm":"joint","status":"converged","objective_bps_hz":1.0}"#;
+        assert_eq!(read_result("test", Some(result.into()), None).unwrap().as_deref(), Some(result));
+        assert_eq!(read_result("test", None, encode_result(result)).unwrap().as_deref(), Some(result));
+        assert_eq!(read_result("test", None, None).unwrap(), None);
+        for bad in ["not a result", "", "null", "42", r#""text""#, "[1,2]", r#"{"status":"x","algorithm":"y""#, r#"{"a":1} trailing"#] {
+            for stored in [(Some(bad.to_string()), None), (None, encode_result(bad))] {
+                match read_result("test", stored.0.clone(), stored.1.clone()) {
+                    Err(StoreError::Corrupt { detail, .. }) => assert!(detail.contains("not a result"), "{detail}"),
+                    other => panic!("{bad:?} read as {other:?}"),
+                }
             }
         }
     }

@@ -188,6 +188,7 @@ pub struct SweepBase {
     pub parameter: String,
     pub created_at_ns: i64,
     pub cancel_requested: bool,
+    pub tenant: String,
 }
 
 /// Points of a sweep in one state: how many, latest finish, earliest expiry (ns).
@@ -228,6 +229,8 @@ pub trait Tx: Send {
     /// Lock the next queued job (highest priority, then oldest) that no other transaction has
     /// locked; with its scenario.
     async fn lock_next_queued(&mut self) -> StoreResult<Option<(JobRow, String)>>;
+    /// Lock the running job of this claim, if there is one.
+    async fn lock_claim(&mut self, claim: Uuid) -> StoreResult<Option<JobRow>>;
     /// Lock running jobs whose lease ended before now (every running job with `all`), skipping
     /// rows other transactions hold.
     async fn lock_expired(&mut self, all: bool) -> StoreResult<Vec<JobRow>>;
@@ -281,8 +284,8 @@ pub trait Tx: Send {
     async fn sweep_base(&mut self, id: Uuid) -> StoreResult<Option<SweepBase>>;
     async fn sweep_stats(&mut self, id: Uuid) -> StoreResult<Vec<StateStats>>;
     async fn sweep_points(&mut self, id: Uuid, with_results: bool) -> StoreResult<Vec<SweepPointRow>>;
-    /// Sweeps with `seq` below `below`, newest first.
-    async fn sweep_page(&mut self, below: i64, limit: usize) -> StoreResult<Vec<(i64, Uuid)>>;
+    /// Sweeps with `seq` below `below`, newest first (of `tenant` only, when given).
+    async fn sweep_page(&mut self, below: i64, limit: usize, tenant: Option<&str>) -> StoreResult<Vec<(i64, Uuid)>>;
     /// Finished jobs retention may delete (never points of an unfinished sweep).
     async fn doomed(&mut self, which: Doomed) -> StoreResult<Vec<Uuid>>;
     async fn count_finished(&mut self) -> StoreResult<u64>;

@@ -249,8 +249,37 @@ impl Store {
     /// of `lease` owned by `owner`, counting the start in `attempts`. A queued job already
     /// started `max_attempts` times (each ending in a crash) is failed instead, with the reason.
     pub async fn claim(&self, owner: &str, lease: Duration, max_attempts: u32, ttl: Duration) -> StoreResult<Option<Claimed>> {
-        let next = NextClaim { owner: owner.to_string(), lease, max_attempts, ttl };
+        self.claim_next(NextClaim::new(owner, lease, max_attempts, ttl)).await
+    }
+
+    /// [`Store::claim`] under the claim id `next.claim`, chosen by the caller: should the
+    /// commit's answer be lost (a connection cut after COMMIT was sent), the caller still knows
+    /// which claim it may hold and gives it back with [`Store::release_claim`], so a start that
+    /// never ran is never counted as a crash.
+    pub async fn claim_next(&self, next: NextClaim) -> StoreResult<Option<Claimed>> {
         self.run(Mode::Tx, move |tx| Box::pin(async move { claim_locked(tx, &next).await })).await
+    }
+
+    /// Give back the run of `claim`, if a job is running under it: queued again, its start not
+    /// counted (a cancel requested meanwhile makes it `cancelled`). For a claim whose
+    /// transaction's outcome its owner never learned, or a job held ahead that its owner will
+    /// not run: nothing was solved, so nothing counts. `Lost` if no job runs under the claim
+    /// (the transaction did not commit, or the run already ended).
+    pub async fn release_claim(&self, claim: Uuid, ttl: Duration) -> StoreResult<Ended> {
+        self.run(Mode::Tx, move |tx| {
+            Box::pin(async move {
+                let Some(row) = tx.lock_claim(claim).await? else { return Ok(Ended::Lost) };
+                if row.meta.state != JobState::Running || row.claim != Some(claim) {
+                    return Ok(Ended::Lost);
+                }
+                let claim_ref = ClaimRef { job: row.meta.id, claim, sweep: row.meta.sweep.map(|(s, _)| s) };
+                let stop = if row.meta.cancel_requested { Some(StopReason::UserCancel) } else { Some(StopReason::Shutdown) };
+                let end = RunEnd { outcome: Ok((Status::Cancelled, None)), stop, progress: Vec::new(), ttl };
+                let ending = final_state(Ok(Status::Cancelled), stop);
+                Ok(apply_ending(tx, claim_ref, Guard::Locked, ending, &end).await?.unwrap_or(Ended::Lost))
+            })
+        })
+        .await
     }
 
     /// Extend the lease of our run.
@@ -481,13 +510,14 @@ impl Store {
     pub async fn list_sweeps(&self, filter: &SweepFilter, limit: usize, cursor: Option<&str>) -> StoreResult<Page<SweepRow>> {
         let below = parse_cursor(cursor)?.unwrap_or(i64::MAX);
         let want = filter.state;
+        let tenant = filter.tenant.clone();
         let limit = limit.max(1);
         self.run(Mode::Read, move |tx| {
             Box::pin(async move {
                 let mut items = Vec::new();
                 let mut cursor = below;
                 loop {
-                    let ids = tx.sweep_page(cursor, 256).await?;
+                    let ids = tx.sweep_page(cursor, 256, tenant.as_deref()).await?;
                     if ids.is_empty() {
                         return Ok(Page { items, next_cursor: None });
                     }
@@ -607,6 +637,15 @@ pub struct NextClaim {
     pub max_attempts: u32,
     /// Retention of a job the claim fails for having crashed `max_attempts` times.
     pub ttl: Duration,
+    /// The id the claim takes (fresh and random for each claim: [`NextClaim::new`]).
+    pub claim: Uuid,
+}
+
+impl NextClaim {
+    /// A claim under a fresh random claim id.
+    pub fn new(owner: &str, lease: Duration, max_attempts: u32, ttl: Duration) -> NextClaim {
+        NextClaim { owner: owner.to_string(), lease, max_attempts, ttl, claim: Uuid::new_v4() }
+    }
 }
 
 /// Take the next queued job in `tx` ([`Store::claim`]).
@@ -621,7 +660,7 @@ async fn claim_locked(tx: &mut dyn Tx, next: &NextClaim) -> StoreResult<Option<C
             tx.patch_job(id, Guard::Locked, &patch, &[NewEvent::Done(JobState::Failed)], &notices).await?;
             continue;
         }
-        let claim = Uuid::new_v4();
+        let claim = next.claim;
         let patch = Patch {
             state: Some(JobState::Running),
             started_at: Some(Ts::Now),
@@ -719,6 +758,7 @@ async fn sweep_row(tx: &mut dyn Tx, id: Uuid) -> StoreResult<Option<(SweepRow, i
         parameter: base.parameter,
         created_at: from_ns(base.created_at_ns),
         cancel_requested: base.cancel_requested,
+        tenant: base.tenant,
         counts: JobState::ALL.iter().map(|&s| (s, 0)).collect(),
         finished_at: None,
         expires_at: None,
@@ -753,14 +793,21 @@ fn expand(store: &'static str, r: &EventRecord, out: &mut Vec<StoredEvent>) -> S
     let state_of = || -> StoreResult<String> {
         let v: serde_json::Value =
             serde_json::from_str(&r.data).map_err(|e| bad(format!("event {} does not decode: {e}", r.first_id)))?;
-        Ok(v["state"].as_str().unwrap_or_default().to_string())
+        match v["state"].as_str() {
+            Some(s) if JobState::parse(s).is_some() => Ok(s.to_string()),
+            _ => Err(bad(format!("event {} names no job state", r.first_id))),
+        }
     };
     match (r.kind.as_str(), r.at_ns) {
         ("state", Some(at)) => {
             out.push(StoredEvent { id: id(0), kind: EventKind::State, data: state_event_data(&state_of()?, from_ns(at)) })
         }
-        // Rows of schema version 1 hold their event's data as it is sent.
-        ("state", None) => out.push(StoredEvent { id: id(0), kind: EventKind::State, data: r.data.clone() }),
+        // Rows of schema version 1 hold their event's data as it is sent: checked, never
+        // passed on as they are if they are not what was written.
+        ("state", None) => {
+            state_of()?;
+            out.push(StoredEvent { id: id(0), kind: EventKind::State, data: r.data.clone() })
+        }
         ("progress", _) if r.data.trim_start().starts_with('[') => {
             let list: Vec<Progress> =
                 serde_json::from_str(&r.data).map_err(|e| bad(format!("progress event {} does not decode: {e}", r.first_id)))?;
@@ -768,13 +815,20 @@ fn expand(store: &'static str, r: &EventRecord, out: &mut Vec<StoredEvent>) -> S
                 out.push(StoredEvent { id: id(k as i64), kind: EventKind::Progress, data: serde_json::to_string(p).unwrap_or_default() });
             }
         }
-        ("progress", _) => out.push(StoredEvent { id: id(0), kind: EventKind::Progress, data: r.data.clone() }),
+        ("progress", _) => {
+            serde_json::from_str::<Progress>(&r.data)
+                .map_err(|e| bad(format!("progress event {} does not decode: {e}", r.first_id)))?;
+            out.push(StoredEvent { id: id(0), kind: EventKind::Progress, data: r.data.clone() })
+        }
         ("done", Some(at)) if r.span == 2 => {
             let state = state_of()?;
             out.push(StoredEvent { id: id(0), kind: EventKind::State, data: state_event_data(&state, from_ns(at)) });
             out.push(StoredEvent { id: id(1), kind: EventKind::Done, data: serde_json::json!({ "state": state }).to_string() });
         }
-        ("done", _) => out.push(StoredEvent { id: id(0), kind: EventKind::Done, data: r.data.clone() }),
+        ("done", _) => {
+            state_of()?;
+            out.push(StoredEvent { id: id(0), kind: EventKind::Done, data: r.data.clone() })
+        }
         (other, _) => return Err(bad(format!("bad event kind `{other}`"))),
     }
     Ok(())

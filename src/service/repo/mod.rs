@@ -67,6 +67,10 @@ pub use lifecycle::{final_state, Ending, NextClaim, Store, StopReason};
 /// are few and always kept), so a 100 000-iteration job keeps bounded storage.
 pub const EVENT_LOG_CAPACITY: u64 = 2048;
 
+/// The tenant of every job and sweep stored before tenants existed, and of every request
+/// without a keys file (no auth, or the one `--api-key`).
+pub const DEFAULT_TENANT: &str = "default";
+
 /// Longest retention honoured (100 years): expiry times stay well inside `i64` nanoseconds.
 pub const MAX_TTL: Duration = Duration::from_secs(100 * 365 * 86_400);
 
@@ -233,6 +237,8 @@ pub struct NewJob {
     /// A deadline, counted from the insert in the database's clock (synchronous solves): the
     /// worker cuts the time limit to what is left of it.
     pub deadline_in: Option<Duration>,
+    /// The tenant it belongs to (the API key's name, [`DEFAULT_TENANT`] without a keys file).
+    pub tenant: String,
 }
 
 #[cfg(test)]
@@ -248,6 +254,7 @@ impl NewJob {
             idempotency: None,
             sweep: None,
             deadline_in: None,
+            tenant: DEFAULT_TENANT.to_string(),
         }
     }
 }
@@ -292,6 +299,8 @@ pub struct JobMeta {
     pub request_id: Option<String>,
     /// The replica holding the lease (running jobs only).
     pub lease_owner: Option<String>,
+    /// The tenant it belongs to.
+    pub tenant: String,
 }
 
 /// A job with its scenario and, once it exists, its result (both JSON text, as stored).
@@ -470,6 +479,8 @@ impl Notice {
 pub struct JobFilter {
     pub state: Option<JobState>,
     pub sweep: Option<Uuid>,
+    /// Only this tenant's jobs (None: every tenant's, for an admin).
+    pub tenant: Option<String>,
 }
 
 /// One page of a listing, newest first.
@@ -488,6 +499,8 @@ pub struct NewSweep {
     pub request_json: String,
     pub parameter: String,
     pub client: Option<String>,
+    /// The tenant it (and every point) belongs to.
+    pub tenant: String,
 }
 
 /// What [`Store::insert_sweep`] did.
@@ -506,6 +519,8 @@ pub struct SweepRow {
     pub parameter: String,
     pub created_at: OffsetDateTime,
     pub cancel_requested: bool,
+    /// The tenant it belongs to.
+    pub tenant: String,
     /// Points (jobs) in each state.
     pub counts: BTreeMap<JobState, u64>,
     /// Latest `finished_at` of its points, once every point is finished.
@@ -569,6 +584,8 @@ pub struct SweepPointRow {
 #[derive(Debug, Clone, Default)]
 pub struct SweepFilter {
     pub state: Option<JobState>,
+    /// Only this tenant's sweeps (None: every tenant's, for an admin).
+    pub tenant: Option<String>,
 }
 
 /// What [`Store::reap`] did.

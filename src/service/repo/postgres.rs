@@ -71,6 +71,17 @@ const LOCK_SWEEPS: i64 = 0x6973_6163_0000_0003;
 
 /// How long a call waits for a pooled connection, or for a new one to be made.
 const POOL_TIMEOUT: Duration = Duration::from_secs(5);
+/// The default deadline of one store call (`--store-timeout-s`): a transaction, from taking a
+/// connection to its COMMIT, that has not ended by then fails `Unavailable` and its connection
+/// is closed. A database that drops packets (a partition, not a refusal) is noticed in this
+/// long instead of when TCP gives up.
+pub const DEFAULT_DEADLINE: Duration = Duration::from_secs(5);
+/// TCP keepalive of every connection: idle time, interval and probes. With TCP_USER_TIMEOUT (the
+/// longest that sent data may stay unacknowledged, the deadline), a silent peer is dropped in
+/// seconds, the idle LISTEN connection included.
+const KEEPALIVE_IDLE: Duration = Duration::from_secs(5);
+const KEEPALIVE_INTERVAL: Duration = Duration::from_secs(2);
+const KEEPALIVE_RETRIES: u32 = 3;
 /// Connections in the pool of one replica.
 const POOL_SIZE: usize = 16;
 /// Backoff of the LISTEN connection's reconnects.
@@ -179,6 +190,16 @@ ALTER TABLE job_results ALTER COLUMN result DROP NOT NULL;
 ALTER TABLE job_results ALTER COLUMN result_lz4 SET STORAGE EXTERNAL;
 ",
     ),
+    // Tenants (one per API key of `--api-keys-file`): every job and sweep belongs to one. Rows
+    // from before belong to the default tenant (no auth, or the one `--api-key`), so they stay
+    // readable; a constant default adds the column without rewriting the table.
+    (
+        5,
+        "
+ALTER TABLE jobs ADD COLUMN tenant TEXT NOT NULL DEFAULT 'default';
+ALTER TABLE sweeps ADD COLUMN tenant TEXT NOT NULL DEFAULT 'default';
+",
+    ),
 ];
 
 fn unavailable(detail: impl Into<String>) -> StoreError {
@@ -191,10 +212,7 @@ fn corrupt(detail: impl Into<String>) -> StoreError {
 
 /// A stored result: compressed (`result_lz4`, [`codec`]), or plain JSON stored before.
 fn stored_result(text: Option<String>, encoded: Option<Vec<u8>>) -> StoreResult<Option<String>> {
-    match encoded {
-        Some(bytes) => codec::decode_result(STORE, &bytes).map(Some),
-        None => Ok(text),
-    }
+    codec::read_result(STORE, text, encoded)
 }
 
 /// A driver error as a [`StoreError`]: damaged data is `Corrupt`; everything else (connection
@@ -246,26 +264,35 @@ async fn execute<C: GenericClient>(c: &C, sql: &str, params: Args<'_>) -> StoreR
     c.execute(&st, params).await.map_err(map_err)
 }
 
-fn pg_config(url: &str) -> StoreResult<tokio_postgres::Config> {
+fn pg_config(url: &str, deadline: Duration) -> StoreResult<tokio_postgres::Config> {
     let mut config: tokio_postgres::Config =
         url.parse().map_err(|e| unavailable(format!("bad PostgreSQL URL: {e}")))?;
     if config.get_connect_timeout().is_none() {
-        config.connect_timeout(POOL_TIMEOUT);
+        config.connect_timeout(deadline.min(POOL_TIMEOUT));
     }
     if config.get_application_name().is_none() {
         config.application_name("isac-uav");
     }
-    // A peer that vanished without closing (a dead host, a dropped NAT entry) is noticed in
-    // about a minute rather than the OS default of hours; matters most for the idle LISTEN
-    // connection, which otherwise never writes.
+    // A peer that vanished without closing (a partition, a dead host, a dropped NAT entry) is
+    // noticed in seconds rather than the OS default of hours: keepalives for the idle LISTEN
+    // connection, which otherwise never writes, and TCP_USER_TIMEOUT for data sent into the
+    // void. (A URL's own settings win.)
     if config.get_keepalives_idle() >= Duration::from_secs(3600) {
-        config.keepalives_idle(Duration::from_secs(30));
+        config.keepalives_idle(KEEPALIVE_IDLE);
     }
     if config.get_keepalives_interval().is_none() {
-        config.keepalives_interval(Duration::from_secs(10));
+        config.keepalives_interval(KEEPALIVE_INTERVAL);
     }
     if config.get_keepalives_retries().is_none() {
-        config.keepalives_retries(3);
+        config.keepalives_retries(KEEPALIVE_RETRIES);
+    }
+    if config.get_tcp_user_timeout().is_none() {
+        config.tcp_user_timeout(deadline);
+    }
+    // The server gives up a statement at the deadline too (a lock wait, a slow plan), so it
+    // never works on for a replica that has stopped waiting.
+    if config.get_options().is_none() {
+        config.options(format!("-c statement_timeout={}", deadline.as_millis().max(1)));
     }
     Ok(config)
 }
@@ -379,6 +406,8 @@ async fn listen_loop(
 /// Jobs in a PostgreSQL database shared by any number of replicas.
 pub struct PgDriver {
     pool: Pool,
+    /// The deadline of one call ([`DEFAULT_DEADLINE`]).
+    deadline: Duration,
     notices: broadcast::Sender<Notice>,
     listener: tokio::task::AbortHandle,
 }
@@ -393,15 +422,22 @@ impl PgDriver {
     /// Connect (`postgres://user@host:port/db` or `host=/run/postgresql user=… dbname=…`), run
     /// the migrations and start the LISTEN task. Must be called inside a tokio runtime.
     pub async fn connect(url: &str) -> StoreResult<Arc<PgDriver>> {
-        let config = pg_config(url)?;
+        PgDriver::connect_with(url, DEFAULT_DEADLINE).await
+    }
+
+    /// [`PgDriver::connect`] with `deadline` for every call: connect, statement, TCP.
+    pub async fn connect_with(url: &str, deadline: Duration) -> StoreResult<Arc<PgDriver>> {
+        let deadline = deadline.max(Duration::from_millis(100));
+        let config = pg_config(url, deadline)?;
         migrate(&config).await?;
         let manager =
             Manager::from_config(config.clone(), NoTls, ManagerConfig { recycling_method: RecyclingMethod::Fast });
+        let pool_timeout = deadline.min(POOL_TIMEOUT);
         let pool = Pool::builder(manager)
             .max_size(POOL_SIZE)
-            .wait_timeout(Some(POOL_TIMEOUT))
-            .create_timeout(Some(POOL_TIMEOUT))
-            .recycle_timeout(Some(POOL_TIMEOUT))
+            .wait_timeout(Some(pool_timeout))
+            .create_timeout(Some(pool_timeout))
+            .recycle_timeout(Some(pool_timeout))
             .runtime(Runtime::Tokio1)
             .build()
             .map_err(|e| unavailable(format!("cannot build the connection pool: {e}")))?;
@@ -410,7 +446,7 @@ impl PgDriver {
         let task = tokio::spawn(listen_loop(config, notices.clone(), ready_tx));
         let listener = task.abort_handle();
         // From here on the driver owns the task: an early return drops it and aborts the task.
-        let driver = Arc::new(PgDriver { pool, notices, listener });
+        let driver = Arc::new(PgDriver { pool, deadline, notices, listener });
         match tokio::time::timeout(POOL_TIMEOUT * 2, ready_rx).await {
             Ok(Ok(Ok(()))) => Ok(driver),
             Ok(Ok(Err(e))) => Err(e),
@@ -423,6 +459,11 @@ impl PgDriver {
     pub async fn store(url: &str) -> StoreResult<Store> {
         Ok(Store::new(PgDriver::connect(url).await?))
     }
+
+    /// The store on `url` with `deadline` for every call (`--store-timeout-s`).
+    pub async fn store_with(url: &str, deadline: Duration) -> StoreResult<Store> {
+        Ok(Store::new(PgDriver::connect_with(url, deadline).await?))
+    }
 }
 
 #[async_trait]
@@ -433,24 +474,44 @@ impl Driver for PgDriver {
 
     async fn run(&self, mode: Mode, work: Work) -> StoreResult<()> {
         let pool = self.pool.clone();
+        let deadline = self.deadline;
         // On a task of its own: a caller dropped mid-way cannot leave the connection inside
         // an open transaction.
         let task = tokio::spawn(async move {
-            let client = pool.get().await.map_err(map_pool)?;
-            if mode == Mode::Tx {
-                client.batch_execute("BEGIN").await.map_err(map_err)?;
-            }
-            let mut tx = PgTx { c: &client };
-            let out = work(&mut tx).await;
-            if mode == Mode::Tx {
-                let end = if out.is_ok() { "COMMIT" } else { "ROLLBACK" };
-                if let Err(e) = client.batch_execute(end).await {
-                    // A connection whose transaction did not end cleanly is not reused.
+            let until = tokio::time::Instant::now() + deadline;
+            let late = || unavailable(format!("no answer from PostgreSQL within {} ms", deadline.as_millis()));
+            let client = tokio::time::timeout_at(until, pool.get()).await.map_err(|_| late())?.map_err(map_pool)?;
+            let done = tokio::time::timeout_at(until, async {
+                if mode == Mode::Tx {
+                    client.batch_execute("BEGIN").await.map_err(|e| (map_err(e), false))?;
+                }
+                let mut tx = PgTx { c: &client };
+                let out = work(&mut tx).await;
+                if mode == Mode::Tx {
+                    let end = if out.is_ok() { "COMMIT" } else { "ROLLBACK" };
+                    if let Err(e) = client.batch_execute(end).await {
+                        return Err((out.err().unwrap_or_else(|| map_err(e)), true));
+                    }
+                }
+                out.map_err(|e| (e, false))
+            })
+            .await;
+            match done {
+                Ok(Ok(())) => Ok(()),
+                Ok(Err((e, unclean))) => {
+                    if unclean {
+                        // A connection whose transaction did not end cleanly is not reused.
+                        let _ = Object::take(client);
+                    }
+                    Err(e)
+                }
+                Err(_) => {
+                    // Past the deadline: the connection is mid-statement (or its peer is gone);
+                    // it is closed, never handed to the next caller.
                     let _ = Object::take(client);
-                    return Err(out.err().unwrap_or_else(|| map_err(e)));
+                    Err(late())
                 }
             }
-            out
         });
         task.await.map_err(|e| unavailable(format!("store task failed: {e}")))?
     }
@@ -470,7 +531,7 @@ struct PgTx<'a> {
 
 const META_COLUMNS: &str = "id, state, created_at, started_at, finished_at, expires_at, progress_iteration, \
     progress_objective, progress_elapsed_ms, attempts, error, cancel_requested, sweep_id, sweep_index, request_id, \
-    lease_owner, seq, claim_id, deadline";
+    lease_owner, seq, claim_id, deadline, tenant";
 
 fn parse_uuid(s: &str) -> StoreResult<Uuid> {
     Uuid::parse_str(s).map_err(|_| corrupt(format!("bad job id `{s}`")))
@@ -513,11 +574,12 @@ fn job_row(row: &Row) -> StoreResult<JobRow> {
             sweep,
             request_id: col(row, 14)?,
             lease_owner: col(row, 15)?,
+            tenant: col(row, 19)?,
         },
         seq: col(row, 16)?,
         claim: claim.as_deref().map(parse_uuid).transpose()?,
         deadline_ns: col(row, 18)?,
-        now_ns: col(row, 19)?,
+        now_ns: col(row, 20)?,
     })
 }
 
@@ -575,9 +637,9 @@ impl Tx for PgTx<'_> {
         let sql = format!(
             "WITH j AS (
                  INSERT INTO jobs (id, state, priority, created_at, request_id, client, idempotency_key, fingerprint,
-                     sweep_id, sweep_index, deadline, scenario, queue_slot, client_slot, next_event_id)
+                     sweep_id, sweep_index, deadline, scenario, queue_slot, client_slot, next_event_id, tenant)
                  SELECT $1::text, 'queued', $2::bigint, {NOW}, $3::text, $4::text, $5::text, $6::text, $7::text, $8::bigint,
-                     {NOW} + $9::bigint, $10::text, $11::bigint, $12::bigint, 2
+                     {NOW} + $9::bigint, $10::text, $11::bigint, $12::bigint, 2, $18::text
                  WHERE ($13::bigint IS NULL OR (SELECT COUNT(*) FROM jobs WHERE queue_slot IS NOT NULL) < $13::bigint)
                    AND ($14::bigint IS NULL OR $4::text IS NULL
                         OR (SELECT COUNT(*) FROM jobs WHERE client = $4::text AND client_slot IS NOT NULL) < $14::bigint)
@@ -609,6 +671,7 @@ impl Tx for PgTx<'_> {
                 &NewEvent::State(JobState::Queued).data(),
                 &CHANNEL,
                 &notice_payloads(notices),
+                &job.tenant,
             ],
         )
         .await?;
@@ -618,8 +681,8 @@ impl Tx for PgTx<'_> {
     async fn insert_sweep(&mut self, sweep: &NewSweep, points: &[NewJob]) -> StoreResult<()> {
         execute(
             self.c,
-            &format!("INSERT INTO sweeps (id, request, parameter, created_at, client) VALUES ($1, $2, $3, {NOW}, $4)"),
-            &[&sweep.id.to_string(), &sweep.request_json, &sweep.parameter, &sweep.client],
+            &format!("INSERT INTO sweeps (id, request, parameter, created_at, client, tenant) VALUES ($1, $2, $3, {NOW}, $4, $5)"),
+            &[&sweep.id.to_string(), &sweep.request_json, &sweep.parameter, &sweep.client, &sweep.tenant],
         )
         .await?;
         let ids: Vec<String> = points.iter().map(|p| p.id.to_string()).collect();
@@ -632,8 +695,8 @@ impl Tx for PgTx<'_> {
         let sql = format!(
             "WITH j AS (
                  INSERT INTO jobs (id, state, priority, created_at, request_id, client, sweep_id, sweep_index, scenario,
-                     next_event_id)
-                 SELECT t.id, 'queued', t.pr, {NOW}, t.rq, t.cl, t.sw, t.ix, t.sc, 2
+                     next_event_id, tenant)
+                 SELECT t.id, 'queued', t.pr, {NOW}, t.rq, t.cl, t.sw, t.ix, t.sc, 2, $9::text
                  FROM unnest($1::text[], $2::bigint[], $3::text[], $4::text[], $5::text[], $6::bigint[], $7::text[])
                      AS t(id, pr, rq, cl, sw, ix, sc)
                  RETURNING id, created_at)
@@ -643,7 +706,7 @@ impl Tx for PgTx<'_> {
         execute(
             self.c,
             &sql,
-            &[&ids, &priorities, &requests, &clients, &sweeps, &indexes, &scenarios, &NewEvent::State(JobState::Queued).data()],
+            &[&ids, &priorities, &requests, &clients, &sweeps, &indexes, &scenarios, &NewEvent::State(JobState::Queued).data(), &sweep.tenant],
         )
         .await?;
         Ok(())
@@ -661,8 +724,14 @@ impl Tx for PgTx<'_> {
         );
         match query_opt(self.c, &sql, &[]).await? {
             None => Ok(None),
-            Some(r) => Ok(Some((job_row(&r)?, col(&r, 20)?))),
+            Some(r) => Ok(Some((job_row(&r)?, col(&r, 21)?))),
         }
+    }
+
+    async fn lock_claim(&mut self, claim: Uuid) -> StoreResult<Option<JobRow>> {
+        // Running jobs are few (`jobs_state`); only a replica that lost a commit's answer asks.
+        let sql = format!("SELECT {META_COLUMNS}, {NOW} FROM jobs WHERE state = 'running' AND claim_id = $1 FOR UPDATE");
+        Ok(self.rows(&sql, &[&claim.to_string()]).await?.into_iter().next())
     }
 
     async fn lock_expired(&mut self, all: bool) -> StoreResult<Vec<JobRow>> {
@@ -805,7 +874,7 @@ impl Tx for PgTx<'_> {
     async fn lock_sweep(&mut self, id: Uuid) -> StoreResult<Option<SweepBase>> {
         let row = query_opt(
             self.c,
-            "SELECT seq, request, parameter, created_at, cancel_requested FROM sweeps WHERE id = $1 FOR UPDATE",
+            "SELECT seq, request, parameter, created_at, cancel_requested, tenant FROM sweeps WHERE id = $1 FOR UPDATE",
             &[&id.to_string()],
         )
         .await?;
@@ -844,7 +913,7 @@ impl Tx for PgTx<'_> {
         let sql = format!("SELECT {META_COLUMNS}, {NOW}, fingerprint FROM jobs WHERE idempotency_key = $1");
         match query_opt(self.c, &sql, &[&stored_key]).await? {
             None => Ok(None),
-            Some(r) => Ok(Some((job_row(&r)?.meta, col(&r, 20)?))),
+            Some(r) => Ok(Some((job_row(&r)?.meta, col(&r, 21)?))),
         }
     }
 
@@ -912,8 +981,8 @@ impl Tx for PgTx<'_> {
              FROM jobs LEFT JOIN job_results r ON r.job_id = jobs.id WHERE jobs.id = $1"
         );
         let Some(row) = query_opt(self.c, &sql, &[&id.to_string()]).await? else { return Ok(None) };
-        let result_json = stored_result(col(&row, 21)?, col(&row, 22)?)?;
-        Ok(Some(JobFull { meta: job_row(&row)?.meta, scenario_json: col(&row, 20)?, result_json }))
+        let result_json = stored_result(col(&row, 22)?, col(&row, 23)?)?;
+        Ok(Some(JobFull { meta: job_row(&row)?.meta, scenario_json: col(&row, 21)?, result_json }))
     }
 
     async fn get_meta(&mut self, id: Uuid) -> StoreResult<Option<JobMeta>> {
@@ -924,11 +993,13 @@ impl Tx for PgTx<'_> {
     async fn list_jobs(&mut self, filter: &JobFilter, below: i64, limit: usize) -> StoreResult<Vec<(JobMeta, i64)>> {
         let sql = format!(
             "SELECT {META_COLUMNS}, {NOW} FROM jobs WHERE seq < $1 AND ($2::text IS NULL OR state = $2::text)
-             AND ($3::text IS NULL OR sweep_id = $3::text) ORDER BY seq DESC LIMIT $4"
+             AND ($3::text IS NULL OR sweep_id = $3::text) AND ($5::text IS NULL OR tenant = $5::text)
+             ORDER BY seq DESC LIMIT $4"
         );
         let state = filter.state.map(|s| s.as_str().to_string());
         let sweep = filter.sweep.map(|s| s.to_string());
-        let rows = self.rows(&sql, &[&below, &state, &sweep, &(limit.min(i64::MAX as usize) as i64)]).await?;
+        let rows =
+            self.rows(&sql, &[&below, &state, &sweep, &(limit.min(i64::MAX as usize) as i64), &filter.tenant]).await?;
         Ok(rows.into_iter().map(|r| (r.meta, r.seq)).collect())
     }
 
@@ -961,7 +1032,7 @@ impl Tx for PgTx<'_> {
     async fn sweep_base(&mut self, id: Uuid) -> StoreResult<Option<SweepBase>> {
         let row = query_opt(
             self.c,
-            "SELECT seq, request, parameter, created_at, cancel_requested FROM sweeps WHERE id = $1",
+            "SELECT seq, request, parameter, created_at, cancel_requested, tenant FROM sweeps WHERE id = $1",
             &[&id.to_string()],
         )
         .await?;
@@ -1009,11 +1080,11 @@ impl Tx for PgTx<'_> {
             .collect()
     }
 
-    async fn sweep_page(&mut self, below: i64, limit: usize) -> StoreResult<Vec<(i64, Uuid)>> {
+    async fn sweep_page(&mut self, below: i64, limit: usize, tenant: Option<&str>) -> StoreResult<Vec<(i64, Uuid)>> {
         let rows = query(
             self.c,
-            "SELECT seq, id FROM sweeps WHERE seq < $1 ORDER BY seq DESC LIMIT $2",
-            &[&below, &(limit.min(i64::MAX as usize) as i64)],
+            "SELECT seq, id FROM sweeps WHERE seq < $1 AND ($3::text IS NULL OR tenant = $3::text) ORDER BY seq DESC LIMIT $2",
+            &[&below, &(limit.min(i64::MAX as usize) as i64), &tenant],
         )
         .await?;
         rows.iter().map(|r| Ok((col(r, 0)?, parse_uuid(&col::<String>(r, 1)?)?))).collect()
@@ -1055,5 +1126,6 @@ fn sweep_base(r: &Row) -> StoreResult<SweepBase> {
         parameter: col(r, 2)?,
         created_at_ns: col(r, 3)?,
         cancel_requested: col(r, 4)?,
+        tenant: col(r, 5)?,
     })
 }

@@ -123,6 +123,13 @@ UPDATE jobs SET idempotency_key = 'anon' || char(10) || idempotency_key WHERE id
     // within a descending priority, so a claim reads one entry instead of sorting every queued
     // job of the top priority.
     (3, "DROP INDEX jobs_claim; CREATE INDEX jobs_claim ON jobs(state, priority DESC, seq);"),
+    // Tenants (one per API key of `--api-keys-file`): every job and sweep belongs to one. Rows
+    // from before belong to the default tenant (no auth, or the one `--api-key`).
+    (
+        4,
+        "ALTER TABLE jobs ADD COLUMN tenant TEXT NOT NULL DEFAULT 'default';
+         ALTER TABLE sweeps ADD COLUMN tenant TEXT NOT NULL DEFAULT 'default';",
+    ),
 ];
 fn map_err(e: rusqlite::Error) -> StoreError {
     use rusqlite::Error as E;
@@ -152,8 +159,8 @@ fn encode_result(json: &str) -> Value {
 fn decode_result(stored: Value) -> StoreResult<Option<String>> {
     match stored {
         Value::Null => Ok(None),
-        Value::Text(json) => Ok(Some(json)),
-        Value::Blob(bytes) => codec::decode_result(STORE, &bytes).map(Some),
+        Value::Text(json) => codec::read_result(STORE, Some(json), None),
+        Value::Blob(bytes) => codec::read_result(STORE, None, Some(bytes)),
         other => Err(corrupt(format!("a stored result of type {}", other.data_type()))),
     }
 }
@@ -480,7 +487,7 @@ struct SqliteTx<'c> {
 
 const META_COLUMNS: &str = "id, state, created_at, started_at, finished_at, expires_at, progress_iteration, \
     progress_objective, progress_elapsed_ms, attempts, error, cancel_requested, sweep_id, sweep_index, request_id, \
-    lease_owner, seq, claim_id, deadline";
+    lease_owner, seq, claim_id, deadline, tenant";
 
 fn parse_uuid(s: &str) -> StoreResult<Uuid> {
     Uuid::parse_str(s).map_err(|_| corrupt(format!("bad job id `{s}`")))
@@ -511,6 +518,7 @@ fn job_row(row: &Row<'_>, now: i64) -> rusqlite::Result<StoreResult<JobRow>> {
     let seq: i64 = row.get(16)?;
     let claim: Option<String> = row.get(17)?;
     let deadline: Option<i64> = row.get(18)?;
+    let tenant: String = row.get(19)?;
     Ok((|| {
         let sweep = match (sweep_id, sweep_index) {
             (Some(s), Some(i)) => Some((parse_uuid(&s)?, i.clamp(0, u32::MAX as i64) as u32)),
@@ -536,6 +544,7 @@ fn job_row(row: &Row<'_>, now: i64) -> rusqlite::Result<StoreResult<JobRow>> {
                 sweep,
                 request_id,
                 lease_owner,
+                tenant,
             },
             seq,
             claim: claim.as_deref().map(parse_uuid).transpose()?,
@@ -600,8 +609,8 @@ impl SqliteTx<'_> {
             .c()
             .prepare_cached(
                 "INSERT INTO jobs (id, state, priority, created_at, request_id, client, idempotency_key, fingerprint,
-                     sweep_id, sweep_index, deadline, scenario, queue_slot, client_slot, next_event_id)
-                 SELECT ?1, 'queued', ?2, ?3, ?4, ?5, ?6, ?7, ?8, ?9, ?10, ?11, ?12, ?13, 2
+                     sweep_id, sweep_index, deadline, scenario, queue_slot, client_slot, next_event_id, tenant)
+                 SELECT ?1, 'queued', ?2, ?3, ?4, ?5, ?6, ?7, ?8, ?9, ?10, ?11, ?12, ?13, 2, ?16
                  WHERE (?14 IS NULL OR (SELECT COUNT(*) FROM jobs WHERE queue_slot IS NOT NULL) < ?14)
                    AND (?15 IS NULL OR ?5 IS NULL
                         OR (SELECT COUNT(*) FROM jobs WHERE client = ?5 AND client_slot IS NOT NULL) < ?15)
@@ -624,6 +633,7 @@ impl SqliteTx<'_> {
                 client_place,
                 admission.map(|a| a.queue_capacity.min(i64::MAX as u64) as i64),
                 admission.map(|a| a.per_client.min(i64::MAX as u64) as i64),
+                job.tenant,
             ])
             .map_err(map_err)?;
         if changed == 0 {
@@ -706,8 +716,8 @@ impl Tx for SqliteTx<'_> {
     async fn insert_sweep(&mut self, sweep: &NewSweep, points: &[NewJob]) -> StoreResult<()> {
         self.c()
             .execute(
-                "INSERT INTO sweeps (id, request, parameter, created_at, client) VALUES (?1, ?2, ?3, ?4, ?5)",
-                params![sweep.id.to_string(), sweep.request_json, sweep.parameter, self.now, sweep.client],
+                "INSERT INTO sweeps (id, request, parameter, created_at, client, tenant) VALUES (?1, ?2, ?3, ?4, ?5, ?6)",
+                params![sweep.id.to_string(), sweep.request_json, sweep.parameter, self.now, sweep.client, sweep.tenant],
             )
             .map_err(map_err)?;
         for p in points {
@@ -733,6 +743,11 @@ impl Tx for SqliteTx<'_> {
             .query_row("SELECT scenario FROM jobs WHERE id = ?1", params![row.meta.id.to_string()], |r| r.get(0))
             .map_err(map_err)?;
         Ok(Some((row, scenario)))
+    }
+
+    async fn lock_claim(&mut self, claim: Uuid) -> StoreResult<Option<JobRow>> {
+        let sql = format!("SELECT {META_COLUMNS} FROM jobs WHERE state = 'running' AND claim_id = ?1");
+        Ok(self.rows(&sql, &[Value::Text(claim.to_string())])?.into_iter().next())
     }
 
     async fn lock_expired(&mut self, all: bool) -> StoreResult<Vec<JobRow>> {
@@ -949,7 +964,7 @@ impl Tx for SqliteTx<'_> {
     async fn list_jobs(&mut self, filter: &JobFilter, below: i64, limit: usize) -> StoreResult<Vec<(JobMeta, i64)>> {
         let sql = format!(
             "SELECT {META_COLUMNS} FROM jobs WHERE seq < ?1 AND (?2 IS NULL OR state = ?2)
-             AND (?3 IS NULL OR sweep_id = ?3) ORDER BY seq DESC LIMIT ?4"
+             AND (?3 IS NULL OR sweep_id = ?3) AND (?5 IS NULL OR tenant = ?5) ORDER BY seq DESC LIMIT ?4"
         );
         let text = |v: Option<String>| v.map(Value::Text).unwrap_or(Value::Null);
         let rows = self.rows(
@@ -959,6 +974,7 @@ impl Tx for SqliteTx<'_> {
                 text(filter.state.map(|s| s.as_str().to_string())),
                 text(filter.sweep.map(|s| s.to_string())),
                 Value::Integer(limit.min(i64::MAX as usize) as i64),
+                text(filter.tenant.clone()),
             ],
         )?;
         Ok(rows.into_iter().map(|r| (r.meta, r.seq)).collect())
@@ -1001,7 +1017,7 @@ impl Tx for SqliteTx<'_> {
     async fn sweep_base(&mut self, id: Uuid) -> StoreResult<Option<SweepBase>> {
         self.c()
             .query_row(
-                "SELECT seq, request, parameter, created_at, cancel_requested FROM sweeps WHERE id = ?1",
+                "SELECT seq, request, parameter, created_at, cancel_requested, tenant FROM sweeps WHERE id = ?1",
                 params![id.to_string()],
                 |r| {
                     Ok(SweepBase {
@@ -1010,6 +1026,7 @@ impl Tx for SqliteTx<'_> {
                         parameter: r.get(2)?,
                         created_at_ns: r.get(3)?,
                         cancel_requested: r.get::<_, i64>(4)? != 0,
+                        tenant: r.get(5)?,
                     })
                 },
             )
@@ -1071,11 +1088,15 @@ impl Tx for SqliteTx<'_> {
         Ok(out)
     }
 
-    async fn sweep_page(&mut self, below: i64, limit: usize) -> StoreResult<Vec<(i64, Uuid)>> {
-        let mut stmt =
-            self.c().prepare_cached("SELECT seq, id FROM sweeps WHERE seq < ?1 ORDER BY seq DESC LIMIT ?2").map_err(map_err)?;
+    async fn sweep_page(&mut self, below: i64, limit: usize, tenant: Option<&str>) -> StoreResult<Vec<(i64, Uuid)>> {
+        let mut stmt = self
+            .c()
+            .prepare_cached("SELECT seq, id FROM sweeps WHERE seq < ?1 AND (?3 IS NULL OR tenant = ?3) ORDER BY seq DESC LIMIT ?2")
+            .map_err(map_err)?;
         let rows = stmt
-            .query_map(params![below, limit.min(i64::MAX as usize) as i64], |r| Ok((r.get::<_, i64>(0)?, r.get::<_, String>(1)?)))
+            .query_map(params![below, limit.min(i64::MAX as usize) as i64, tenant], |r| {
+                Ok((r.get::<_, i64>(0)?, r.get::<_, String>(1)?))
+            })
             .map_err(map_err)?;
         let mut out = Vec::new();
         for r in rows {

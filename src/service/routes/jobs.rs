@@ -20,11 +20,12 @@ use crate::solver::SolveResult;
 use super::super::error::{AppError, Problem};
 use super::super::jobs::{JobRecord, JobState};
 use super::super::repo::{
-    idempotency_scope, CancelOutcome, EventKind, IdempotencyKey, Inserted, JobFilter, JobFull, NewJob, Priority,
+    CancelOutcome, EventKind, IdempotencyKey, Inserted, JobFilter, JobFull, NewJob, Priority,
     StoredEvent,
 };
+use super::super::auth::Caller;
 use super::super::state::AppState;
-use super::super::{auth, limits};
+use super::super::limits;
 use super::*;
 
 /// Submit a scenario as an asynchronous job.
@@ -62,6 +63,7 @@ use super::*;
 pub async fn submit_job(
     State(state): State<AppState>,
     client: ClientId,
+    caller: Caller,
     headers: HeaderMap,
     body: ScenarioBody,
 ) -> Result<Response, AppError> {
@@ -70,8 +72,9 @@ pub async fn submit_job(
     let fingerprint = serde_json::to_string(&body.scenario).expect("scenario serialises");
     let mut scenario = body.scenario;
     limits::apply(&state.config, &mut scenario)?;
-    // A key belongs to its client: the API key presented (or none), never to everyone.
-    let scope = idempotency_scope(auth::bearer_token(&headers));
+    // A key belongs to its tenant (the one `--api-key`: that key; no auth: everyone's), never to
+    // another tenant.
+    let scope = caller.scope.clone();
     let scenario_json = serde_json::to_string(&scenario).expect("scenario serialises");
     let job = NewJob {
         id: Uuid::new_v4(),
@@ -82,6 +85,7 @@ pub async fn submit_job(
         idempotency: key.clone().map(|key| IdempotencyKey { scope, key, fingerprint }),
         sweep: None,
         deadline_in: None,
+        tenant: caller.tenant.clone(),
     };
     let id = job.id;
     match admit(&state, job).await? {
@@ -98,7 +102,7 @@ pub async fn submit_job(
                     job.id
                 )));
             }
-            let full = find_job(&state, &job.id.to_string()).await?;
+            let full = find_job(&state, &caller, &job.id.to_string()).await?;
             record_response(StatusCode::OK, &full)
         }
         Inserted::QueueFull | Inserted::ClientShareFull { .. } => {
@@ -131,18 +135,19 @@ pub struct WaitParams {
 )]
 pub async fn get_job(
     State(state): State<AppState>,
+    caller: Caller,
     Path(id): Path<String>,
     query: Result<Query<WaitParams>, QueryRejection>,
 ) -> Result<Response, AppError> {
     let Query(params) = query.map_err(|e| AppError::BadRequest(e.body_text()))?;
-    let meta = find_meta(&state, &id).await?;
+    let meta = find_meta(&state, &caller, &id).await?;
     if let Some(ms) = params.wait_ms.filter(|&ms| ms > 0) {
         if !meta.state.is_terminal() {
             let initial = meta.state;
             wait_for(&state, meta.id, Duration::from_millis(ms.min(MAX_WAIT_MS)), |m| m.state != initial).await?;
         }
     }
-    let full = find_job(&state, &id).await?;
+    let full = find_job(&state, &caller, &id).await?;
     Ok(json_response(StatusCode::OK, &JobRecord::from_full(&full)?))
 }
 
@@ -160,8 +165,8 @@ pub async fn get_job(
             content_type = "application/problem+json")
     )
 )]
-pub async fn get_result(State(state): State<AppState>, Path(id): Path<String>) -> Result<Response, AppError> {
-    let job = find_job(&state, &id).await?;
+pub async fn get_result(State(state): State<AppState>, caller: Caller, Path(id): Path<String>) -> Result<Response, AppError> {
+    let job = find_job(&state, &caller, &id).await?;
     let st = job.meta.state;
     match job.result_json {
         Some(result) if st.is_terminal() => Ok(([(header::CONTENT_TYPE, "application/json")], result).into_response()),
@@ -222,11 +227,12 @@ fn last_event_id(headers: &HeaderMap) -> Result<u64, AppError> {
 )]
 pub async fn job_events(
     State(state): State<AppState>,
+    caller: Caller,
     Path(id): Path<String>,
     headers: HeaderMap,
 ) -> Result<Response, AppError> {
     let mut last = last_event_id(&headers)?;
-    let meta = find_meta(&state, &id).await?;
+    let meta = find_meta(&state, &caller, &id).await?;
     let job_id = meta.id;
     let (tx, rx) = tokio::sync::mpsc::channel::<Result<Event, Infallible>>(64);
     let span = tracing::info_span!("sse", job_id = %job_id);
@@ -234,8 +240,17 @@ pub async fn job_events(
     state.tasks.spawn(tracing::Instrument::instrument(
         async move {
             let mut notices = st.store.notices();
-            let mut failing_since: Option<tokio::time::Instant> = None;
+            // When the store last answered, and once reads fail, the time the outage is
+            // counted from: the `error` event goes at most SSE_STORE_PATIENCE after it,
+            // whether the store refuses (reads fail at once) or drops packets (reads hang).
+            let mut last_ok = tokio::time::Instant::now();
+            let mut outage_from: Option<tokio::time::Instant> = None;
             loop {
+                let started = tokio::time::Instant::now();
+                // A stream that waited on a slow client reads again with its full patience;
+                // one that polls reads at least every WAIT_POLL.
+                let base = outage_from.unwrap_or_else(|| last_ok.max(started.checked_sub(WAIT_POLL).unwrap_or(started)));
+                let give_up = base + SSE_STORE_PATIENCE;
                 let read = async {
                     let events = st.store.events_after(job_id, last, 256).await?;
                     // Resumed past the end of a finished job: answer its final event again.
@@ -249,19 +264,28 @@ pub async fn job_events(
                     }
                     Ok::<_, super::super::repo::StoreError>((events, None))
                 };
-                let (events, finished) = match read.await {
+                let read = match tokio::time::timeout_at(give_up, read).await {
+                    Ok(r) => r,
+                    Err(_) => Err(super::super::repo::StoreError::Unavailable {
+                        store: st.store.backend(),
+                        detail: format!("no answer for {} s", SSE_STORE_PATIENCE.as_secs_f64()),
+                    }),
+                };
+                let (events, finished) = match read {
                     Ok(r) => {
-                        failing_since = None;
+                        last_ok = tokio::time::Instant::now();
+                        outage_from = None;
                         r
                     }
                     Err(e) => {
                         // A blip (a pooled connection that died with a restart) is retried; an
                         // outage ends the stream with an `error` event, never silently.
-                        let since = *failing_since.get_or_insert_with(tokio::time::Instant::now);
-                        if since.elapsed() < SSE_STORE_PATIENCE && e.is_unavailable() {
+                        outage_from = Some(base);
+                        let now = tokio::time::Instant::now();
+                        if now < give_up && e.is_unavailable() {
                             tracing::debug!(error = %e, "event stream: store error; retrying");
                             tokio::select! {
-                                _ = tokio::time::sleep(Duration::from_millis(250)) => continue,
+                                _ = tokio::time::sleep_until((now + Duration::from_millis(250)).min(give_up)) => continue,
                                 _ = tx.closed() => return,
                                 _ = st.shutdown.cancelled() => return,
                             }
@@ -304,9 +328,9 @@ pub async fn job_events(
     Ok(Sse::new(ReceiverStream::new(rx)).keep_alive(KeepAlive::default()).into_response())
 }
 
-/// How long an event stream retries a store that cannot be read before it ends with an
-/// `error` event.
-const SSE_STORE_PATIENCE: Duration = Duration::from_secs(3);
+/// An event stream whose store has not answered for this long (refusing, or dropping packets)
+/// ends with an `error` event: at most this long after the store became unreachable.
+pub const SSE_STORE_PATIENCE: Duration = Duration::from_secs(3);
 
 /// Cancel a queued or running job.
 #[utoipa::path(
@@ -321,8 +345,9 @@ const SSE_STORE_PATIENCE: Duration = Duration::from_secs(3);
         (status = 404, description = "Unknown job.", body = Problem, content_type = "application/problem+json")
     )
 )]
-pub async fn cancel_job(State(state): State<AppState>, Path(id): Path<String>) -> Result<Response, AppError> {
-    let uuid = parse_job_id(&id)?;
+pub async fn cancel_job(State(state): State<AppState>, caller: Caller, Path(id): Path<String>) -> Result<Response, AppError> {
+    // Another tenant's job is unknown here (a job never changes tenant: the check holds).
+    let uuid = find_meta(&state, &caller, &id).await?.id;
     let outcome = state.store.request_cancel(uuid, state.config.result_ttl).await;
     state.health.record(&outcome);
     let status = match outcome?.ok_or_else(|| no_job(&id))? {
@@ -338,7 +363,7 @@ pub async fn cancel_job(State(state): State<AppState>, Path(id): Path<String>) -
         }
         CancelOutcome::Finished(_) => StatusCode::OK,
     };
-    let full = find_job(&state, &id).await?;
+    let full = find_job(&state, &caller, &id).await?;
     Ok(json_response(status, &JobRecord::from_full(&full)?))
 }
 
@@ -381,6 +406,7 @@ pub struct JobList {
 )]
 pub async fn list_jobs(
     State(state): State<AppState>,
+    caller: Caller,
     query: Result<Query<ListParams>, QueryRejection>,
 ) -> Result<Response, AppError> {
     let Query(params) = query.map_err(|e| AppError::BadRequest(e.body_text()))?;
@@ -390,6 +416,7 @@ pub async fn list_jobs(
             None => None,
             Some(s) => Some(Uuid::parse_str(s).map_err(|_| AppError::BadRequest(format!("invalid sweep_id `{s}`")))?),
         },
+        tenant: caller.filter(),
     };
     let limit = parse_limit(params.limit)?;
     let page = state.store.list(&filter, limit, params.cursor.as_deref().filter(|c| !c.is_empty())).await;
@@ -453,6 +480,7 @@ impl Drop for CancelOnDrop {
 pub async fn solve_sync(
     State(state): State<AppState>,
     client: ClientId,
+    caller: Caller,
     headers: HeaderMap,
     body: ScenarioBody,
 ) -> Result<Response, AppError> {
@@ -473,6 +501,7 @@ pub async fn solve_sync(
         idempotency: None,
         sweep: None,
         deadline_in: Some(Duration::from_secs_f64(timeout_s)),
+        tenant: caller.tenant.clone(),
     };
     let id = job.id;
     admit(&state, job).await?;
@@ -566,8 +595,8 @@ fn finished_result(job: &JobFull) -> Result<(Scenario, SolveResult), AppError> {
             content_type = "application/problem+json")
     )
 )]
-pub async fn job_trajectory_plot(State(state): State<AppState>, Path(id): Path<String>) -> Result<Response, AppError> {
-    let job = find_job(&state, &id).await?;
+pub async fn job_trajectory_plot(State(state): State<AppState>, caller: Caller, Path(id): Path<String>) -> Result<Response, AppError> {
+    let job = find_job(&state, &caller, &id).await?;
     let (scenario, result) = finished_result(&job)?;
     let label = result.algorithm.as_str();
     let title = format!("UAV trajectory ({label}, {:?})", result.status);
@@ -588,8 +617,8 @@ pub async fn job_trajectory_plot(State(state): State<AppState>, Path(id): Path<S
             content_type = "application/problem+json")
     )
 )]
-pub async fn job_convergence_plot(State(state): State<AppState>, Path(id): Path<String>) -> Result<Response, AppError> {
-    let job = find_job(&state, &id).await?;
+pub async fn job_convergence_plot(State(state): State<AppState>, caller: Caller, Path(id): Path<String>) -> Result<Response, AppError> {
+    let job = find_job(&state, &caller, &id).await?;
     let (_, result) = finished_result(&job)?;
     let label = result.algorithm.as_str();
     let svg = crate::plot::convergence_svg(&[(label, &result.convergence)], &format!("Convergence ({label})"))
@@ -612,8 +641,8 @@ pub async fn job_convergence_plot(State(state): State<AppState>, Path(id): Path<
             content_type = "application/problem+json")
     )
 )]
-pub async fn job_schedule_plot(State(state): State<AppState>, Path(id): Path<String>) -> Result<Response, AppError> {
-    let job = find_job(&state, &id).await?;
+pub async fn job_schedule_plot(State(state): State<AppState>, caller: Caller, Path(id): Path<String>) -> Result<Response, AppError> {
+    let job = find_job(&state, &caller, &id).await?;
     let (_, result) = finished_result(&job)?;
     if result.schedule.is_none() {
         return Err(AppError::NotFound(format!("job {} has one device and so no schedule", job.meta.id)));

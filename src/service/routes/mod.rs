@@ -22,6 +22,7 @@ use uuid::Uuid;
 
 use crate::model::{self, Scenario};
 
+use super::auth::Caller;
 use super::error::AppError;
 use super::jobs::{JobRecord, JobState};
 use super::repo::{Inserted, JobFull, JobMeta, NewJob, Notice};
@@ -53,7 +54,11 @@ pub(crate) async fn json_body(req: Request, state: &AppState) -> Result<serde_js
         BytesRejection::FailedToBufferBody(FailedToBufferBody::LengthLimitError(_)) => {
             AppError::PayloadTooLarge(state.config.max_body_bytes)
         }
-        other => AppError::BadRequest(format!("could not read the body: {other}")),
+        other => match super::http::is_body_too_slow(&other) {
+            // The connection layer's deadline or minimum rate: 408, and the connection closes.
+            Some(detail) => AppError::RequestTimeout(detail),
+            None => AppError::BadRequest(format!("could not read the body: {other}")),
+        },
     })?;
     serde_json::from_slice(&bytes).map_err(|e| AppError::BadRequest(format!("malformed JSON: {e}")))
 }
@@ -94,19 +99,20 @@ fn no_job(id: &str) -> AppError {
     AppError::NotFound(format!("no job `{id}`"))
 }
 
-/// The full stored job, or 404.
-pub(crate) async fn find_job(state: &AppState, id: &str) -> Result<JobFull, AppError> {
+/// The full stored job, or 404 (also for another tenant's job: ids leak nothing).
+pub(crate) async fn find_job(state: &AppState, caller: &Caller, id: &str) -> Result<JobFull, AppError> {
     let uuid = parse_job_id(id)?;
     let found = state.store.get(uuid).await;
     state.health.record(&found);
-    found?.ok_or_else(|| no_job(id))
+    found?.filter(|j| caller.sees(&j.meta.tenant)).ok_or_else(|| no_job(id))
 }
 
-async fn find_meta(state: &AppState, id: &str) -> Result<JobMeta, AppError> {
+/// The stored job without scenario and result, or 404 (also for another tenant's job).
+async fn find_meta(state: &AppState, caller: &Caller, id: &str) -> Result<JobMeta, AppError> {
     let uuid = parse_job_id(id)?;
     let found = state.store.get_meta(uuid).await;
     state.health.record(&found);
-    found?.ok_or_else(|| no_job(id))
+    found?.filter(|m| caller.sees(&m.tenant)).ok_or_else(|| no_job(id))
 }
 
 fn json_response<T: Serialize>(status: StatusCode, body: &T) -> Response {

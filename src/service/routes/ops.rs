@@ -57,14 +57,24 @@ pub struct Health {
     pub workers: usize,
     /// Jobs running on this replica.
     pub workers_busy: usize,
-    /// Jobs waiting, across every replica (null when the store cannot be read).
+    /// Jobs waiting, across every replica: on `/readyz` only (null on `/healthz`, which never
+    /// reads the store, and when the store does not answer within 500 ms).
     pub queue_depth: Option<u64>,
     /// Queue capacity (across every replica).
     pub queue_capacity: usize,
 }
 
-async fn health(state: &AppState, status: HealthStatus, reason: Option<String>) -> Health {
-    let counts = state.store.counts().await.ok();
+/// How long `/readyz` waits for the queue depth before it answers without it.
+const DEPTH_DEADLINE: std::time::Duration = std::time::Duration::from_millis(500);
+
+/// The health document; with `read_depth`, the queue depth read from the store (for at most
+/// [`DEPTH_DEADLINE`]).
+async fn health(state: &AppState, status: HealthStatus, reason: Option<String>, read_depth: bool) -> Health {
+    let counts = if read_depth {
+        tokio::time::timeout(DEPTH_DEADLINE, state.store.counts()).await.ok().and_then(Result::ok)
+    } else {
+        None
+    };
     Health {
         status,
         reason,
@@ -80,10 +90,16 @@ async fn health(state: &AppState, status: HealthStatus, reason: Option<String>) 
     }
 }
 
-/// Liveness.
-#[utoipa::path(get, path = "/healthz", tag = "ops", responses((status = 200, description = "Alive.", body = Health)))]
+/// Liveness: answered from the process alone, never waiting on the store (a database that
+/// drops packets must not make an orchestrator restart a healthy replica).
+#[utoipa::path(
+    get,
+    path = "/healthz",
+    tag = "ops",
+    responses((status = 200, description = "Alive. Answered from the process alone (`queue_depth` is null here).", body = Health))
+)]
 pub async fn healthz(State(state): State<AppState>) -> Response {
-    json_response(StatusCode::OK, &health(&state, HealthStatus::Ok, None).await)
+    json_response(StatusCode::OK, &health(&state, HealthStatus::Ok, None, false).await)
 }
 
 /// Why this replica should not get traffic, if it should not.
@@ -112,8 +128,8 @@ pub(crate) fn not_ready_reason(state: &AppState) -> Option<String> {
 )]
 pub async fn readyz(State(state): State<AppState>) -> Response {
     match not_ready_reason(&state) {
-        None => json_response(StatusCode::OK, &health(&state, HealthStatus::Ready, None).await),
-        Some(why) => json_response(StatusCode::SERVICE_UNAVAILABLE, &health(&state, HealthStatus::NotReady, Some(why)).await),
+        None => json_response(StatusCode::OK, &health(&state, HealthStatus::Ready, None, true).await),
+        Some(why) => json_response(StatusCode::SERVICE_UNAVAILABLE, &health(&state, HealthStatus::NotReady, Some(why), true).await),
     }
 }
 

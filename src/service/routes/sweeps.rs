@@ -39,6 +39,7 @@ use super::super::config::Config;
 use super::super::error::{AppError, Problem};
 use super::super::jobs::JobState;
 use super::super::limits;
+use super::super::auth::Caller;
 use super::super::repo::{NewJob, NewSweep, Priority, SweepFilter, SweepInserted, SweepRow};
 use super::super::state::AppState;
 use super::{json_body, next_notice, parse_limit, parse_state_filter, ClientId, MAX_WAIT_MS, RETRY_AFTER_S, WAIT_POLL};
@@ -146,11 +147,12 @@ fn parse_sweep_id(id: &str) -> Result<Uuid, AppError> {
     Uuid::parse_str(id).map_err(|_| AppError::NotFound(format!("no sweep `{id}`")))
 }
 
-async fn find_sweep(state: &AppState, id: &str) -> Result<SweepRow, AppError> {
+/// The sweep, or 404 (also for another tenant's sweep).
+async fn find_sweep(state: &AppState, caller: &Caller, id: &str) -> Result<SweepRow, AppError> {
     let uuid = parse_sweep_id(id)?;
     let found = state.store.get_sweep(uuid).await;
     state.health.record(&found);
-    found?.ok_or_else(|| AppError::NotFound(format!("no sweep `{id}`")))
+    found?.filter(|s| caller.sees(&s.tenant)).ok_or_else(|| AppError::NotFound(format!("no sweep `{id}`")))
 }
 
 fn json_response<T: Serialize>(status: StatusCode, body: &T) -> Response {
@@ -270,7 +272,12 @@ async fn record(state: &AppState, row: &SweepRow, with_points: bool) -> Result<S
             headers(("Retry-After" = u64, description = "Seconds")))
     )
 )]
-pub async fn submit_sweep(State(state): State<AppState>, client: ClientId, body: SweepBody) -> Result<Response, AppError> {
+pub async fn submit_sweep(
+    State(state): State<AppState>,
+    client: ClientId,
+    caller: Caller,
+    body: SweepBody,
+) -> Result<Response, AppError> {
     let plan = plan_with_limits(&state.config, &body.request).map_err(AppError::InvalidSweep)?;
     if state.shutdown.is_cancelled() {
         return Err(AppError::Unavailable("the service is shutting down".into()));
@@ -300,6 +307,7 @@ pub async fn submit_sweep(State(state): State<AppState>, client: ClientId, body:
                 idempotency: None,
                 sweep: Some((id, index as u32)),
                 deadline_in: None,
+                tenant: caller.tenant.clone(),
             });
         }
     }
@@ -308,6 +316,7 @@ pub async fn submit_sweep(State(state): State<AppState>, client: ClientId, body:
         request_json: body.text.clone(),
         parameter: body.request.parameter.clone(),
         client: client.0.clone(),
+        tenant: caller.tenant.clone(),
     };
     let inserted = state.store.insert_sweep(sweep, points, state.config.queue_capacity as u64).await;
     state.health.record(&inserted);
@@ -371,12 +380,13 @@ async fn wait_sweep(state: &AppState, row: SweepRow, timeout: Duration) -> Resul
 )]
 pub async fn get_sweep(
     State(state): State<AppState>,
+    caller: Caller,
     Path(id): Path<String>,
     headers: HeaderMap,
     query: Result<Query<SweepWaitParams>, QueryRejection>,
 ) -> Result<Response, AppError> {
     let Query(params) = query.map_err(|e| AppError::BadRequest(e.body_text()))?;
-    let mut row = find_sweep(&state, &id).await?;
+    let mut row = find_sweep(&state, &caller, &id).await?;
     if let Some(ms) = params.wait_ms.filter(|&ms| ms > 0) {
         row = wait_sweep(&state, row, Duration::from_millis(ms.min(MAX_WAIT_MS))).await?;
     }
@@ -401,8 +411,8 @@ pub async fn get_sweep(
         (status = 404, description = "Unknown sweep.", body = Problem, content_type = "application/problem+json")
     )
 )]
-pub async fn cancel_sweep(State(state): State<AppState>, Path(id): Path<String>) -> Result<Response, AppError> {
-    let row = find_sweep(&state, &id).await?;
+pub async fn cancel_sweep(State(state): State<AppState>, caller: Caller, Path(id): Path<String>) -> Result<Response, AppError> {
+    let row = find_sweep(&state, &caller, &id).await?;
     if row.state().is_terminal() {
         return Ok(json_response(StatusCode::OK, &record(&state, &row, true).await?));
     }
@@ -447,10 +457,11 @@ pub struct SweepListParams {
 )]
 pub async fn list_sweeps(
     State(state): State<AppState>,
+    caller: Caller,
     query: Result<Query<SweepListParams>, QueryRejection>,
 ) -> Result<Response, AppError> {
     let Query(params) = query.map_err(|e| AppError::BadRequest(e.body_text()))?;
-    let filter = SweepFilter { state: parse_state_filter(params.state.as_deref())? };
+    let filter = SweepFilter { state: parse_state_filter(params.state.as_deref())?, tenant: caller.filter() };
     let limit = parse_limit(params.limit)?;
     let page = state.store.list_sweeps(&filter, limit, params.cursor.as_deref().filter(|c| !c.is_empty())).await;
     state.health.record(&page);
@@ -484,11 +495,15 @@ fn svg_response(svg: String) -> Response {
             content_type = "application/problem+json")
     )
 )]
-pub async fn sweep_plot(State(state): State<AppState>, Path((id, file)): Path<(String, String)>) -> Result<Response, AppError> {
+pub async fn sweep_plot(
+    State(state): State<AppState>,
+    caller: Caller,
+    Path((id, file)): Path<(String, String)>,
+) -> Result<Response, AppError> {
     let Some(metric) = file.strip_suffix(".svg") else {
         return Err(AppError::NotFound("no such route".into()));
     };
-    let row = find_sweep(&state, &id).await?;
+    let row = find_sweep(&state, &caller, &id).await?;
     if !crate::plot::SWEEP_METRICS.contains(&metric) {
         return Err(AppError::NotFound(format!(
             "unknown metric `{metric}`; one of {}",
