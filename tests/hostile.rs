@@ -240,3 +240,165 @@ async fn a_body_over_the_limit_closes_its_connection_cleanly() {
     }
     server.shutdown().await;
 }
+
+/// A connection from `ip` (any 127.x.y.z is loopback on Linux: each address is another client).
+async fn connect_from(ip: &str, server: std::net::SocketAddr) -> tokio::net::TcpStream {
+    let socket = tokio::net::TcpSocket::new_v4().unwrap();
+    socket.bind(format!("{ip}:0").parse().unwrap()).unwrap();
+    socket.connect(server).await.unwrap()
+}
+
+/// What a connection answers first (its status line), within `limit`; None if it answered
+/// nothing in time.
+async fn first_answer(stream: &mut tokio::net::TcpStream, limit: Duration) -> Option<String> {
+    use tokio::io::AsyncReadExt;
+    let mut buf = vec![0u8; 4096];
+    match tokio::time::timeout(limit, stream.read(&mut buf)).await {
+        Ok(Ok(n)) if n > 0 => Some(String::from_utf8_lossy(&buf[..n]).to_string()),
+        _ => None,
+    }
+}
+
+/// Issue 30, finding 1: a complete header with `Content-Length: 4000000`, then one byte a
+/// second, held its connection for good; with `--max-connections 16`, 16 such clients blocked
+/// every other client. Now one client (one address) holds at most `--max-client-connections`
+/// connections (the next get a 429 and are closed at once), and a body below `--min-body-rate`
+/// (after its grace) or past `--body-timeout-s` gets a 408 and its connection is closed. While
+/// the attacker holds its whole share of slow connections, another client's p99 on `/healthz`
+/// and `GET /v1/jobs/{id}` stays under 100 ms.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn slow_bodies_get_408_and_one_client_cannot_take_every_connection() {
+    use isac_uav::service::{self, Config};
+    use tokio::io::AsyncWriteExt;
+    const SHARE: usize = 4;
+    let server = service::spawn(Config {
+        addr: "127.0.0.1:0".into(),
+        workers: 1,
+        max_connections: 16,
+        max_client_connections: SHARE,
+        body_timeout: Duration::from_secs(4),
+        ..Config::default()
+    })
+    .await
+    .expect("server starts");
+    let base = server.url();
+    let addr = server.addr;
+    let client = reqwest::Client::builder().timeout(Duration::from_secs(5)).build().unwrap();
+    let job: Value = client
+        .post(format!("{base}/v1/jobs"))
+        .json(&json!({"channel": {"model": "los"}, "time": {"slots": 10}, "solver": {"upper_bound": false}}))
+        .send()
+        .await
+        .unwrap()
+        .json()
+        .await
+        .unwrap();
+    let id = job["id"].as_str().unwrap().to_string();
+
+    // The attacker, 127.0.0.2: 20 connections, each a complete header announcing 4 MB.
+    let head = format!(
+        "POST /v1/jobs HTTP/1.1\r\nhost: {addr}\r\ncontent-type: application/json\r\ncontent-length: 4000000\r\n\r\n{{"
+    );
+    let mut held = Vec::new();
+    let mut refused = 0;
+    for _ in 0..20 {
+        let mut s = connect_from("127.0.0.2", addr).await;
+        // Over its share, the server answers at once (a 429) and closes.
+        match first_answer(&mut s, Duration::from_millis(300)).await {
+            Some(answer) => {
+                assert!(answer.starts_with("HTTP/1.1 429"), "{answer}");
+                assert!(answer.contains("too-many-connections"), "{answer}");
+                refused += 1;
+            }
+            None => {
+                s.write_all(head.as_bytes()).await.unwrap();
+                held.push(s);
+            }
+        }
+    }
+    assert_eq!((held.len(), refused), (SHARE, 20 - SHARE), "one client holds its share, no more");
+    let started = std::time::Instant::now();
+    // One byte a second on every held connection, while another client measures.
+    let trickle = tokio::spawn(async move {
+        for _ in 0..3 {
+            for s in held.iter_mut() {
+                let _ = s.write_all(b" ").await;
+            }
+            tokio::time::sleep(Duration::from_secs(1)).await;
+        }
+        held
+    });
+    let mut latencies = Vec::new();
+    for i in 0..200 {
+        let url = if i % 2 == 0 { format!("{base}/healthz") } else { format!("{base}/v1/jobs/{id}") };
+        let t = std::time::Instant::now();
+        let resp = client.get(url).send().await.unwrap();
+        assert_eq!(resp.status().as_u16(), 200);
+        let _ = resp.bytes().await.unwrap();
+        latencies.push(t.elapsed());
+    }
+    latencies.sort();
+    let p99 = latencies[latencies.len() * 99 / 100];
+    println!("p99 of /healthz and GET /v1/jobs/{{id}} beside {SHARE} slow bodies: {p99:?}");
+    assert!(p99 < Duration::from_millis(100), "p99 {p99:?} (max {:?})", latencies.last());
+
+    // Each slow body: a 408 problem once it falls below the minimum rate (2 s grace), and the
+    // connection closes.
+    let mut held = trickle.await.unwrap();
+    for s in held.iter_mut() {
+        let answer = first_answer(s, Duration::from_secs(6)).await.expect("a 408 for the slow body");
+        assert!(answer.starts_with("HTTP/1.1 408"), "{answer}");
+        assert!(answer.to_ascii_lowercase().contains("connection: close"), "{answer}");
+        assert!(answer.contains("--min-body-rate"), "{answer}");
+    }
+    assert!(started.elapsed() < Duration::from_secs(8), "cut in {:?}", started.elapsed());
+    drop(held);
+
+    // A body fast enough for the rate but never complete: a 408 at the whole-body deadline.
+    let mut s = connect_from("127.0.0.3", addr).await;
+    s.write_all(head.as_bytes()).await.unwrap();
+    let t = std::time::Instant::now();
+    let answer = loop {
+        let _ = s.write_all(&[b' '; 8192]).await;
+        if let Some(a) = first_answer(&mut s, Duration::from_millis(500)).await {
+            break a;
+        }
+        assert!(t.elapsed() < Duration::from_secs(10), "no answer at the body deadline");
+    };
+    assert!(answer.starts_with("HTTP/1.1 408") && answer.contains("--body-timeout-s"), "{answer}");
+    assert!(t.elapsed() >= Duration::from_secs(3), "cut at {:?}, before the deadline", t.elapsed());
+
+    // The attacker's places are free again: a fresh connection from it is served.
+    let mut s = connect_from("127.0.0.2", addr).await;
+    s.write_all(format!("GET /healthz HTTP/1.1\r\nhost: {addr}\r\n\r\n").as_bytes()).await.unwrap();
+    let answer = first_answer(&mut s, Duration::from_secs(5)).await.unwrap();
+    assert!(answer.starts_with("HTTP/1.1 200"), "{answer}");
+    server.shutdown().await;
+}
+
+/// Issue 30, finding 6: with two `Authorization` headers the first one counted. Now the request
+/// is a 400, whichever header holds the right key.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn two_authorization_headers_are_a_400() {
+    use isac_uav::service::{self, Config};
+    let key = "0123456789abcdef0123456789abcdef";
+    let server = service::spawn(Config { addr: "127.0.0.1:0".into(), workers: 1, api_key: Some(key.into()), ..Config::default() })
+        .await
+        .expect("server starts");
+    let client = reqwest::Client::new();
+    let url = format!("{}/v1/jobs", server.url());
+    for (first, second) in [(key, "wrong"), ("wrong", key), (key, key)] {
+        let resp = client
+            .get(&url)
+            .header("authorization", format!("Bearer {first}"))
+            .header("authorization", format!("Bearer {second}"))
+            .send()
+            .await
+            .unwrap();
+        assert_eq!(resp.status().as_u16(), 400);
+        assert!(resp.headers()["content-type"].to_str().unwrap().starts_with("application/problem+json"));
+    }
+    let one = client.get(&url).header("authorization", format!("Bearer {key}")).send().await.unwrap();
+    assert_eq!(one.status().as_u16(), 200);
+    server.shutdown().await;
+}

@@ -7,6 +7,12 @@
 //! In each, every acknowledged job runs to completion exactly once and no result or event is
 //! written by a stale run. Traffic is loopback only; every wait is bounded. The first five are
 //! the defects of issue 16 (`ISAC_UAV_TEST_BIN=<older build>` shows them failing there).
+//!
+//! Issue 30's, at the end: a database behind a proxy that refuses or drops packets (liveness
+//! answers at once, readiness turns 503 within 2 s, event streams of queued and running jobs on
+//! API-only and worker replicas end with `error` within 3 s), five restarts in a row under load
+//! with `--max-attempts 1` (no job fails: a claim whose commit's answer was lost is given back
+//! uncounted), and a result replaced by a text value (500 `store-integrity` everywhere).
 
 mod common;
 
@@ -354,4 +360,234 @@ async fn postgres_restart_under_200_jobs_runs_each_once() {
     for id in ids.iter().step_by(20) {
         one_run_wrote_the_end(&events(&c, &replicas[1].base, id).await);
     }
+}
+
+/// How the database goes away in the partition tests.
+#[derive(Debug, Clone, Copy, PartialEq)]
+enum Outage {
+    /// The proxy drops every connection and refuses new ones.
+    Refuse,
+    /// The proxy stops forwarding and closes nothing (a real partition).
+    Drop,
+}
+
+/// An event stream read in the background: its text so far, and when it ended.
+struct Stream {
+    text: std::sync::Arc<std::sync::Mutex<String>>,
+    ended: tokio::sync::watch::Receiver<Option<Instant>>,
+}
+
+async fn open_stream(c: &Client, base: &str, id: &str) -> Stream {
+    let mut resp = c.get(format!("{base}/v1/jobs/{id}/events")).send().await.unwrap();
+    assert_eq!(resp.status(), StatusCode::OK);
+    let text = std::sync::Arc::new(std::sync::Mutex::new(String::new()));
+    let (tx, ended) = tokio::sync::watch::channel(None);
+    let t = text.clone();
+    tokio::spawn(async move {
+        loop {
+            match tokio::time::timeout(Duration::from_secs(120), resp.chunk()).await {
+                Ok(Ok(Some(chunk))) => t.lock().unwrap().push_str(&String::from_utf8_lossy(&chunk)),
+                _ => break,
+            }
+        }
+        let _ = tx.send(Some(Instant::now()));
+    });
+    Stream { text, ended }
+}
+
+impl Stream {
+    async fn wait_for(&self, what: &str, limit: Duration) {
+        let until = Instant::now() + limit;
+        while !self.text.lock().unwrap().contains(what) {
+            assert!(Instant::now() < until, "no `{what}` in {}", self.text.lock().unwrap());
+            tokio::time::sleep(Duration::from_millis(20)).await;
+        }
+    }
+
+    /// When the stream ended (bounded by `limit`), and its text.
+    async fn end(&mut self, limit: Duration) -> (Instant, String) {
+        let at = tokio::time::timeout(limit, self.ended.wait_for(|e| e.is_some())).await;
+        let text = self.text.lock().unwrap().clone();
+        let at = at.unwrap_or_else(|_| panic!("the stream did not end within {limit:?}: {text}")).unwrap().unwrap();
+        (at, text)
+    }
+}
+
+/// The `error` event ends the stream, with a `store-unavailable` problem.
+fn ends_with_store_error(text: &str) {
+    assert!(text.contains("event: error"), "the stream ended without saying why: {text}");
+    let data = text.split("event: error").nth(1).and_then(|t| t.lines().find_map(|l| l.strip_prefix("data:"))).unwrap();
+    let problem: Value = serde_json::from_str(data.trim()).unwrap();
+    assert!(problem["type"].as_str().unwrap().ends_with("store-unavailable"), "{problem}");
+}
+
+/// Issue 30, findings 2 and 3. With the database behind a proxy that refuses or drops packets:
+/// `/healthz` answers from the process alone (under 50 ms) on an API-only and a worker
+/// replica; `/readyz` says 503 within 2 s; the event streams of a queued job (read through the
+/// API-only replica) and of a running one (through the worker replica) end with an `error`
+/// event within 3 s (`SSE_STORE_PATIENCE`, docs/api.md). Before, with packets dropped, the
+/// first `/healthz` hung for over 80 s and the streams carried keep-alives for 90 s. Once the
+/// proxy forwards again, both jobs end.
+async fn partition(outage: Outage) {
+    let pg = PgCluster::start();
+    let url = pg.url();
+    let db = url.rsplit('/').next().unwrap().to_string();
+    let proxy = Proxy::start(format!("127.0.0.1:{}", pg.port()).parse().unwrap()).await;
+    let via_proxy = format!("postgres://postgres@{}/{db}", proxy.addr);
+    let worker = Replica::start(&via_proxy, &["--workers", "1", "--lease-s", "30"]);
+    let api = Replica::start(&via_proxy, &["--api-only", "--lease-s", "30"]);
+    let c = client();
+    let running = submit_ok(&c, &api.base, &slow(6.0)).await;
+    wait_state(&c, &api.base, &running, Duration::from_secs(30), &["running"]).await;
+    let queued = submit_ok(&c, &api.base, &small()).await;
+    let mut streams = [open_stream(&c, &api.base, &queued).await, open_stream(&c, &worker.base, &running).await];
+    streams[0].wait_for("event: state", Duration::from_secs(10)).await;
+    streams[1].wait_for("event: progress", Duration::from_secs(10)).await;
+    let quick = Client::builder().timeout(Duration::from_secs(10)).build().unwrap();
+    for r in [&api, &worker] {
+        let ready = quick.get(format!("{}/readyz", r.base)).send().await.unwrap();
+        assert_eq!(ready.status(), StatusCode::OK);
+    }
+
+    let cut_at = Instant::now();
+    match outage {
+        Outage::Refuse => proxy.cut(),
+        Outage::Drop => proxy.blackhole(),
+    }
+    // Readiness: 503 within 2 s on both.
+    let mut not_ready = [None, None];
+    while not_ready.iter().any(Option::is_none) {
+        assert!(cut_at.elapsed() < Duration::from_secs(10), "readiness never turned 503: {not_ready:?}");
+        for (k, r) in [&api, &worker].into_iter().enumerate() {
+            if not_ready[k].is_none() {
+                let resp = quick.get(format!("{}/readyz", r.base)).send().await.unwrap();
+                if resp.status() == StatusCode::SERVICE_UNAVAILABLE {
+                    not_ready[k] = Some(cut_at.elapsed());
+                }
+            }
+        }
+        tokio::time::sleep(Duration::from_millis(50)).await;
+    }
+    // Liveness: from the process alone, whatever the store does.
+    let mut slowest = Duration::ZERO;
+    for _ in 0..10 {
+        for r in [&api, &worker] {
+            let t = Instant::now();
+            let resp = quick.get(format!("{}/healthz", r.base)).send().await.unwrap();
+            assert_eq!(resp.status(), StatusCode::OK);
+            let h: Value = resp.json().await.unwrap();
+            assert_eq!(h["status"], "ok");
+            slowest = slowest.max(t.elapsed());
+        }
+    }
+    // The streams: an `error` within 3 s (and a little for the test's own scheduling).
+    let mut ended = Vec::new();
+    for s in streams.iter_mut() {
+        let (at, text) = s.end(Duration::from_secs(30)).await;
+        ends_with_store_error(&text);
+        ended.push(at.duration_since(cut_at));
+    }
+    println!("{outage:?}: /readyz 503 after {not_ready:?}; slowest /healthz {slowest:?}; streams ended after {ended:?}");
+    for t in &not_ready {
+        assert!(t.unwrap() <= Duration::from_millis(2200), "{outage:?}: /readyz 503 only after {t:?}");
+    }
+    assert!(slowest < Duration::from_millis(50), "{outage:?}: /healthz took {slowest:?}");
+    for t in &ended {
+        assert!(*t <= Duration::from_millis(3500), "{outage:?}: the stream's error came {t:?} after the outage");
+    }
+
+    proxy.restore();
+    for id in [&queued, &running] {
+        let j = wait_state(&c, &api.base, id, Duration::from_secs(90), &["succeeded", "failed", "cancelled"]).await;
+        assert_eq!(j["state"], "succeeded", "{j}");
+    }
+    let ready = quick.get(format!("{}/readyz", api.base)).send().await.unwrap();
+    assert_eq!(ready.status(), StatusCode::OK);
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_database_that_drops_packets_leaves_liveness_alone_and_ends_streams_loudly() {
+    partition(Outage::Drop).await;
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_database_that_refuses_ends_streams_within_3_s() {
+    partition(Outage::Refuse).await;
+}
+
+/// Issue 30, finding 4: after `pg_ctl restart -m fast` under load, 3 of 360 jobs ended with
+/// `attempts: 2` though no replica died: a claim committed in the transaction whose answer the
+/// restart cut off was left to its lease's expiry and counted as a crash. Now the worker chose
+/// the claim's id, gives back whatever runs under it once the database answers, uncounted.
+/// With `--max-attempts 1`, five fast restarts in a row under 300 jobs on three replicas fail
+/// no job, and every job ends with one counted start.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn five_postgres_restarts_in_a_row_fail_no_job() {
+    let mut pg = PgCluster::start();
+    let url = pg.url();
+    let args = ["--workers", "1", "--max-attempts", "1", "--lease-s", "10"];
+    let replicas = [Replica::start(&url, &args), Replica::start(&url, &args), Replica::start(&url, &args)];
+    let c = client();
+    let mut ids = Vec::new();
+    for i in 0..300 {
+        ids.push(submit_ok(&c, &replicas[i % 3].base, &small()).await);
+    }
+    tokio::task::block_in_place(|| {
+        for _ in 0..5 {
+            pg.stop();
+            pg.start_again();
+            std::thread::sleep(Duration::from_millis(300));
+        }
+    });
+    let mut attempts = std::collections::BTreeMap::new();
+    for id in &ids {
+        let j = wait_state(&c, &replicas[0].base, id, Duration::from_secs(120), &["succeeded", "failed", "cancelled"]).await;
+        assert_eq!(j["state"], "succeeded", "no restart may fail a job: {j}");
+        *attempts.entry(j["attempts"].as_u64().unwrap()).or_insert(0) += 1;
+    }
+    assert_eq!(attempts.keys().copied().collect::<Vec<_>>(), vec![1], "attempts count starts, not restarts: {attempts:?}");
+}
+
+/// Issue 30, finding 5: with one result replaced by a text value, `/result` answered 200 with
+/// the raw text. Now every stored form is checked: the text value is a 500 `store-integrity` on
+/// `/result`, on the job record and in the sweep that holds it; a JSON result stored as text
+/// before (the form rows had before results were compressed) still reads.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_text_value_in_the_result_column_is_an_integrity_error() {
+    let pg = PgCluster::start();
+    let url = pg.url();
+    let server = Replica::start(&url, &["--workers", "1"]);
+    let c = client();
+    let sweep: Value = c
+        .post(format!("{}/v1/sweeps", server.base))
+        .json(&json!({"base": small(), "parameter": "sensing.min_rate_bps_hz", "values": [5, 10], "algorithms": ["straight"]}))
+        .send()
+        .await
+        .unwrap()
+        .json()
+        .await
+        .unwrap();
+    let sid = sweep["id"].as_str().unwrap().to_string();
+    let list: Value = c.get(format!("{}/v1/jobs?sweep_id={sid}", server.base)).send().await.unwrap().json().await.unwrap();
+    let points: Vec<String> = list["jobs"].as_array().unwrap().iter().map(|j| j["id"].as_str().unwrap().to_string()).collect();
+    for id in &points {
+        wait_state(&c, &server.base, id, Duration::from_secs(60), &["succeeded"]).await;
+    }
+    let (db, conn) = tokio_postgres::connect(&url, tokio_postgres::NoTls).await.unwrap();
+    tokio::spawn(conn);
+    let legacy = c.get(format!("{}/v1/jobs/{}/result", server.base, points[1])).send().await.unwrap().text().await.unwrap();
+    db.execute("UPDATE job_results SET result = $2, result_lz4 = NULL WHERE job_id = $1", &[&points[0], &"not a result"])
+        .await
+        .unwrap();
+    db.execute("UPDATE job_results SET result = $2, result_lz4 = NULL WHERE job_id = $1", &[&points[1], &legacy]).await.unwrap();
+    for path in [format!("/v1/jobs/{}/result", points[0]), format!("/v1/jobs/{}", points[0]), format!("/v1/sweeps/{sid}")] {
+        let resp = c.get(format!("{}{path}", server.base)).send().await.unwrap();
+        assert_eq!(resp.status(), StatusCode::INTERNAL_SERVER_ERROR, "{path}");
+        let p: Value = resp.json().await.unwrap();
+        assert!(p["type"].as_str().unwrap().ends_with("store-integrity"), "{path}: {p}");
+        assert!(p["detail"].as_str().unwrap().contains("postgres"), "{path}: {p}");
+    }
+    let resp = c.get(format!("{}/v1/jobs/{}/result", server.base, points[1])).send().await.unwrap();
+    assert_eq!(resp.status(), StatusCode::OK, "a JSON result stored as text still reads");
+    assert_eq!(resp.text().await.unwrap(), legacy);
 }

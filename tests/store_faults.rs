@@ -124,6 +124,53 @@ async fn damaged_row_is_a_500_naming_the_store() {
     problem(resp, StatusCode::INTERNAL_SERVER_ERROR).await;
 }
 
+/// Issue 30, finding 5, on SQLite: a result replaced by a text value (or a blob that is not
+/// the codec's) is a 500 `store-integrity` on `/result`, the job record and the sweep; an event
+/// row that does not decode ends the job's event stream with an `error` event of the same
+/// problem, never served as it is.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn every_stored_form_is_checked() {
+    let dir = TempDir::new("forms");
+    let (_server, client, base) = start(config(&dir.path())).await;
+    let sweep: Value = client
+        .post(format!("{base}/v1/sweeps"))
+        .json(&json!({"base": small(), "parameter": "sensing.min_rate_bps_hz", "values": [5, 10, 15], "algorithms": ["straight"]}))
+        .send()
+        .await
+        .unwrap()
+        .json()
+        .await
+        .unwrap();
+    let sid = sweep["id"].as_str().unwrap().to_string();
+    let list: Value = client.get(format!("{base}/v1/jobs?sweep_id={sid}")).send().await.unwrap().json().await.unwrap();
+    let points: Vec<String> = list["jobs"].as_array().unwrap().iter().map(|j| j["id"].as_str().unwrap().to_string()).collect();
+    for id in &points {
+        wait_state(&client, &base, id, Duration::from_secs(30), &["succeeded"]).await;
+    }
+    let db = rusqlite::Connection::open(dir.0.join("isac-uav.sqlite3")).unwrap();
+    db.busy_timeout(Duration::from_secs(5)).unwrap();
+    db.execute("UPDATE job_results SET result = 'not a result' WHERE job_id = ?1", [&points[0]]).unwrap();
+    db.execute("UPDATE job_results SET result = X'0105000000616263' WHERE job_id = ?1", [&points[1]]).unwrap();
+    db.execute("UPDATE job_events SET data = 'garbage' WHERE job_id = ?1 AND kind = 'done'", [&points[2]]).unwrap();
+    for id in &points[..2] {
+        for path in [format!("/v1/jobs/{id}/result"), format!("/v1/jobs/{id}")] {
+            let p = problem(client.get(format!("{base}{path}")).send().await.unwrap(), StatusCode::INTERNAL_SERVER_ERROR).await;
+            assert!(p["type"].as_str().unwrap().ends_with("store-integrity"), "{path}: {p}");
+            assert!(p["detail"].as_str().unwrap().contains("sqlite"), "{path}: {p}");
+        }
+    }
+    let p = problem(client.get(format!("{base}/v1/sweeps/{sid}")).send().await.unwrap(), StatusCode::INTERNAL_SERVER_ERROR).await;
+    assert!(p["type"].as_str().unwrap().ends_with("store-integrity"), "{p}");
+    let mut resp = client.get(format!("{base}/v1/jobs/{}/events", points[2])).send().await.unwrap();
+    assert_eq!(resp.status(), StatusCode::OK);
+    let mut text = String::new();
+    while let Ok(Ok(Some(chunk))) = tokio::time::timeout(Duration::from_secs(10), resp.chunk()).await {
+        text.push_str(&String::from_utf8_lossy(&chunk));
+    }
+    assert!(text.contains("event: error") && text.contains("store-integrity"), "{text}");
+    assert!(!text.contains("event: done"), "{text}");
+}
+
 /// Defect 7: the same filter rules for jobs and sweeps; a bad `Last-Event-ID` is a 400; arrays
 /// are not scenarios; the sweep that used to panic the server is a 422.
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]

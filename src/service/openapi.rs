@@ -55,9 +55,16 @@ use super::routes::sweeps::{self, SweepList, SweepProgress, SweepRecord};
             it (`data` as JSON text, its schema in `contentSchema`: OpenAPI 3.2's convention); a client whose SSE \
             helper yields the parsed `data` (e.g. @hey-api/openapi-ts) types it as `JobEventData`, and \
             `x-event-data` maps each event name to its data schema.\n\n\
-            **Authentication.** With `--api-key`, every `/v1/*` request needs `Authorization: Bearer <key>` \
-            (401 with `WWW-Authenticate: Bearer` otherwise); `/healthz`, `/readyz`, `/openapi.json`, `/docs` and \
-            the dashboard (`/`, `/ui/…`, `/favicon.ico`) stay open, `/metrics` too unless `--metrics-require-key`.",
+            **Authentication and tenants.** With `--api-key` or `--api-keys-file`, every `/v1/*` request needs \
+            `Authorization: Bearer <key>` (401 with `WWW-Authenticate: Bearer` otherwise; two `Authorization` \
+            headers are a 400). Each key of the keys file is a tenant (`--api-key` is the tenant `default`): jobs, \
+            sweeps, listings, events and idempotency keys belong to the tenant that made them, and another \
+            tenant's job or sweep is a 404. An `admin` key sees every tenant's. `/healthz`, `/readyz`, \
+            `/openapi.json`, `/docs` and the dashboard (`/`, `/ui/…`, `/favicon.ico`) stay open, `/metrics` too \
+            unless `--metrics-require-key` (then an admin key or `--api-key`).\n\n\
+            **Slow clients.** A request body slower than `--min-body-rate` (4096 bytes/s after 2 s) or not \
+            complete within `--body-timeout-s` (30 s) is a 408 and its connection is closed; a client holding \
+            `--max-client-connections` (256) connections gets a 429 problem for the next one, which is closed.",
         license(name = "MIT OR Apache-2.0", identifier = "MIT OR Apache-2.0")
     ),
     servers((url = "/", description = "The server that serves this document (`isac-uav serve`, default \
@@ -341,8 +348,9 @@ impl Modify for BearerAuth {
         let scheme = serde_json::json!({
             "type": "http",
             "scheme": "bearer",
-            "description": "The server's `--api-key` (env ISAC_UAV_API_KEY). Only enforced when the server has one; \
-                then `/v1/*` needs it, and `/metrics` with `--metrics-require-key`."
+            "description": "The server's `--api-key` (env ISAC_UAV_API_KEY), or a key of its `--api-keys-file` (a \
+                tenant). Only enforced when the server has keys; then `/v1/*` needs one, and `/metrics` with \
+                `--metrics-require-key` (an admin key, or `--api-key`)."
         });
         if let Some(components) = doc.get_mut("components").and_then(|c| c.as_object_mut()) {
             let schemes = components.entry("securitySchemes").or_insert_with(|| serde_json::json!({}));
@@ -351,8 +359,16 @@ impl Modify for BearerAuth {
             }
         }
         let unauthorized = serde_json::json!({
-            "description": "Missing or wrong `Authorization: Bearer <key>` (only when the server has `--api-key`).",
+            "description": "Missing or wrong `Authorization: Bearer <key>` (only when the server has keys).",
             "headers": {"WWW-Authenticate": {"schema": {"type": "string"}, "description": "`Bearer realm=\"isac-uav\"`"}},
+            "content": {"application/problem+json": {"schema": {"$ref": "#/components/schemas/Problem"}}}
+        });
+        let bad_request = serde_json::json!({
+            "description": "More than one `Authorization` header.",
+            "content": {"application/problem+json": {"schema": {"$ref": "#/components/schemas/Problem"}}}
+        });
+        let too_slow = serde_json::json!({
+            "description": "The body came too slowly (`--min-body-rate`, `--body-timeout-s`); the connection is closed.",
             "content": {"application/problem+json": {"schema": {"$ref": "#/components/schemas/Problem"}}}
         });
         if let Some(paths) = doc.get_mut("paths").and_then(|p| p.as_object_mut()) {
@@ -375,8 +391,13 @@ impl Modify for BearerAuth {
                     if open {
                         continue;
                     }
+                    let has_body = op.contains_key("requestBody");
                     if let Some(responses) = op.get_mut("responses").and_then(|r| r.as_object_mut()) {
                         responses.insert("401".into(), unauthorized.clone());
+                        responses.entry("400").or_insert_with(|| bad_request.clone());
+                        if has_body {
+                            responses.insert("408".into(), too_slow.clone());
+                        }
                     }
                 }
             }

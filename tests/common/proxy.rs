@@ -1,6 +1,8 @@
 //! A TCP proxy the test controls, between replicas and PostgreSQL: `cut` drops every open
 //! connection and refuses new ones (the process on the other side keeps running, its store is
-//! just gone), `restore` lets connections through again. Loopback only.
+//! just gone), `blackhole` stops forwarding without closing anything (a partition: open
+//! connections and new ones get no answer), `restore` lets connections through again (a
+//! black-holed connection then resumes with every byte, in order). Loopback only.
 
 #![allow(dead_code)]
 
@@ -8,12 +10,16 @@ use std::net::SocketAddr;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::{Arc, Mutex};
 
+use tokio::io::{AsyncReadExt, AsyncWriteExt};
 use tokio::net::{TcpListener, TcpStream};
+use tokio::sync::watch;
 use tokio::task::AbortHandle;
 
 pub struct Proxy {
     pub addr: SocketAddr,
     cut: Arc<AtomicBool>,
+    /// `true` while black-holed.
+    hole: watch::Sender<bool>,
     links: Arc<Mutex<Vec<AbortHandle>>>,
     accept: AbortHandle,
 }
@@ -24,6 +30,7 @@ impl Proxy {
         let listener = TcpListener::bind("127.0.0.1:0").await.expect("bind the proxy");
         let addr = listener.local_addr().unwrap();
         let cut = Arc::new(AtomicBool::new(false));
+        let (hole, hole_rx) = watch::channel(false);
         let links: Arc<Mutex<Vec<AbortHandle>>> = Arc::default();
         let (c, l) = (cut.clone(), links.clone());
         let accept = tokio::spawn(async move {
@@ -33,9 +40,16 @@ impl Proxy {
                     drop(inbound); // refused: closed at once
                     continue;
                 }
+                let mut hole = hole_rx.clone();
                 let link = tokio::spawn(async move {
-                    if let Ok(mut outbound) = TcpStream::connect(target).await {
-                        let _ = tokio::io::copy_bidirectional(&mut inbound, &mut outbound).await;
+                    // A connection made into the black hole waits, unanswered, until it lifts.
+                    if hole.wait_for(|h| !*h).await.is_err() {
+                        return;
+                    }
+                    if let Ok(outbound) = TcpStream::connect(target).await {
+                        let (ri, wi) = inbound.into_split();
+                        let (ro, wo) = outbound.into_split();
+                        tokio::join!(pump(ri, wo, hole.clone()), pump(ro, wi, hole));
                     }
                 });
                 let mut links = l.lock().unwrap();
@@ -44,7 +58,7 @@ impl Proxy {
             }
         })
         .abort_handle();
-        Proxy { addr, cut, links, accept }
+        Proxy { addr, cut, hole, links, accept }
     }
 
     /// Drop every connection and refuse new ones.
@@ -55,8 +69,14 @@ impl Proxy {
         }
     }
 
+    /// Stop forwarding, closing nothing: every byte either way waits in the proxy.
+    pub fn blackhole(&self) {
+        self.hole.send_replace(true);
+    }
+
     pub fn restore(&self) {
         self.cut.store(false, Ordering::SeqCst);
+        self.hole.send_replace(false);
     }
 }
 
@@ -65,6 +85,29 @@ impl Drop for Proxy {
         self.accept.abort();
         for link in self.links.lock().unwrap().drain(..) {
             link.abort();
+        }
+    }
+}
+
+/// Copy `from` to `to`, holding every byte while the hole is open (and reading nothing more).
+async fn pump(mut from: tokio::net::tcp::OwnedReadHalf, mut to: tokio::net::tcp::OwnedWriteHalf, mut hole: watch::Receiver<bool>) {
+    let mut buf = vec![0u8; 64 * 1024];
+    loop {
+        if hole.wait_for(|h| !*h).await.is_err() {
+            return;
+        }
+        let n = tokio::select! {
+            r = from.read(&mut buf) => match r {
+                Ok(0) | Err(_) => {
+                    let _ = to.shutdown().await;
+                    return;
+                }
+                Ok(n) => n,
+            },
+            _ = hole.wait_for(|h| *h) => continue,
+        };
+        if hole.wait_for(|h| !*h).await.is_err() || to.write_all(&buf[..n]).await.is_err() {
+            return;
         }
     }
 }
