@@ -454,19 +454,22 @@ async fn partition(outage: Outage) {
         Outage::Refuse => proxy.cut(),
         Outage::Drop => proxy.blackhole(),
     }
-    // Readiness: 503 within 2 s on both.
-    let mut not_ready = [None, None];
-    while not_ready.iter().any(Option::is_none) {
-        assert!(cut_at.elapsed() < Duration::from_secs(10), "readiness never turned 503: {not_ready:?}");
-        for (k, r) in [&api, &worker].into_iter().enumerate() {
-            if not_ready[k].is_none() {
-                let resp = quick.get(format!("{}/readyz", r.base)).send().await.unwrap();
-                if resp.status() == StatusCode::SERVICE_UNAVAILABLE {
-                    not_ready[k] = Some(cut_at.elapsed());
+    // Readiness: 503 within 2 s on both (each polled on its own every 50 ms).
+    let polls = [&api, &worker].map(|r| {
+        let (q, url) = (quick.clone(), format!("{}/readyz", r.base));
+        tokio::spawn(async move {
+            loop {
+                assert!(cut_at.elapsed() < Duration::from_secs(10), "readiness never turned 503");
+                if q.get(&url).send().await.unwrap().status() == StatusCode::SERVICE_UNAVAILABLE {
+                    return cut_at.elapsed();
                 }
+                tokio::time::sleep(Duration::from_millis(50)).await;
             }
-        }
-        tokio::time::sleep(Duration::from_millis(50)).await;
+        })
+    });
+    let mut not_ready = Vec::new();
+    for p in polls {
+        not_ready.push(Some(p.await.unwrap()));
     }
     // Liveness: from the process alone, whatever the store does.
     let mut slowest = Duration::ZERO;
@@ -519,24 +522,30 @@ async fn a_database_that_refuses_ends_streams_within_3_s() {
 /// `attempts: 2` though no replica died: a claim committed in the transaction whose answer the
 /// restart cut off was left to its lease's expiry and counted as a crash. Now the worker chose
 /// the claim's id, gives back whatever runs under it once the database answers, uncounted.
-/// With `--max-attempts 1`, five fast restarts in a row under 300 jobs on three replicas fail
+/// With `--max-attempts 1`, five fast restarts in a row under 480 jobs on three replicas fail
 /// no job, and every job ends with one counted start.
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn five_postgres_restarts_in_a_row_fail_no_job() {
+    const JOBS: usize = 480;
     let mut pg = PgCluster::start();
     let url = pg.url();
-    let args = ["--workers", "1", "--max-attempts", "1", "--lease-s", "10"];
+    let args = ["--workers", "1", "--max-attempts", "1", "--lease-s", "10", "--queue-capacity", "1000"];
     let replicas = [Replica::start(&url, &args), Replica::start(&url, &args), Replica::start(&url, &args)];
     let c = client();
+    // The Rician preset without the bound: 25–40 ms a solve, short enough for the workers to
+    // claim ahead (a claim in flight beside every solve), long enough that the queue outlasts
+    // the restarts. Submitted by eight clients at once.
+    let body = json!({"solver": {"upper_bound": false}});
     let mut ids = Vec::new();
-    for i in 0..300 {
-        ids.push(submit_ok(&c, &replicas[i % 3].base, &small()).await);
+    for round in 0..JOBS / 8 {
+        let sends = (0..8).map(|k| submit_ok(&c, &replicas[(round * 8 + k) % 3].base, &body));
+        ids.extend(futures_util::future::join_all(sends).await);
     }
     tokio::task::block_in_place(|| {
         for _ in 0..5 {
             pg.stop();
             pg.start_again();
-            std::thread::sleep(Duration::from_millis(300));
+            std::thread::sleep(Duration::from_millis(400));
         }
     });
     let mut attempts = std::collections::BTreeMap::new();

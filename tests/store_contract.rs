@@ -949,7 +949,106 @@ async fn concurrent_claims(repo: Repo) {
     assert_eq!(repo.counts().await.unwrap()[&JobState::Running], 200);
 }
 
+/// Every job and sweep belongs to a tenant; the listings of one tenant hold only its own, an
+/// unfiltered listing (an operator's) holds every tenant's; the tenant is read back on every
+/// row; idempotency keys live in their scope, so two tenants' equal keys are two jobs.
+async fn tenants(repo: Repo) {
+    let of = |tenant: &str, priority| NewJob { tenant: tenant.into(), ..new_job(priority) };
+    let a = insert_new(&repo, of("lab-a", Priority::Normal)).await;
+    let b = insert_new(&repo, of("lab-b", Priority::Normal)).await;
+    let d = insert_new(&repo, new_job(Priority::Normal)).await;
+    assert_eq!((a.tenant.as_str(), b.tenant.as_str(), d.tenant.as_str()), ("lab-a", "lab-b", DEFAULT_TENANT));
+    assert_eq!(meta(&repo, a.id).await.tenant, "lab-a");
+    assert_eq!(repo.get(b.id).await.unwrap().unwrap().meta.tenant, "lab-b");
+    let list = |tenant: Option<&str>| {
+        let f = JobFilter { tenant: tenant.map(str::to_string), ..JobFilter::default() };
+        let repo = repo.clone();
+        async move { repo.list(&f, 100, None).await.unwrap().items.iter().map(|m| m.id).collect::<Vec<_>>() }
+    };
+    assert_eq!(list(Some("lab-a")).await, vec![a.id]);
+    assert_eq!(list(Some("lab-b")).await, vec![b.id]);
+    assert_eq!(list(Some(DEFAULT_TENANT)).await, vec![d.id]);
+    assert_eq!(list(Some("lab-c")).await, Vec::<Uuid>::new());
+    assert_eq!(list(None).await, vec![d.id, b.id, a.id]);
+    // Paging within a tenant skips the others' rows.
+    let more: Vec<Uuid> = {
+        let mut v = Vec::new();
+        for _ in 0..3 {
+            v.push(insert_new(&repo, of("lab-a", Priority::Normal)).await.id);
+            insert_new(&repo, of("lab-b", Priority::Normal)).await;
+        }
+        v
+    };
+    let f = JobFilter { tenant: Some("lab-a".into()), ..JobFilter::default() };
+    let p1 = repo.list(&f, 2, None).await.unwrap();
+    let p2 = repo.list(&f, 2, p1.next_cursor.as_deref()).await.unwrap();
+    let paged: Vec<Uuid> = p1.items.iter().chain(&p2.items).map(|m| m.id).collect();
+    assert_eq!(paged, vec![more[2], more[1], more[0], a.id]);
+    assert!(p2.next_cursor.is_none());
+    // Idempotency keys per scope: the same key of two tenants is two jobs.
+    let keyed = |tenant: &str| NewJob {
+        idempotency: Some(IdempotencyKey { scope: format!("tenant:{tenant}"), key: "k".into(), fingerprint: "f".into() }),
+        ..of(tenant, Priority::Normal)
+    };
+    let ka = insert_new(&repo, keyed("lab-a")).await;
+    let kb = insert_new(&repo, keyed("lab-b")).await;
+    assert_ne!(ka.id, kb.id);
+    match repo.insert(keyed("lab-a"), OPEN).await.unwrap() {
+        Inserted::Existing { job, same_request: true } => assert_eq!(job.id, ka.id),
+        other => panic!("{other:?}"),
+    }
+    // Sweeps: their row and their points carry the tenant; listings filter on it.
+    let sid = Uuid::new_v4();
+    let points: Vec<NewJob> = (0..2).map(|i| NewJob { sweep: Some((sid, i)), ..of("lab-b", Priority::Background) }).collect();
+    let s = NewSweep { id: sid, request_json: "{}".into(), parameter: "p".into(), client: None, tenant: "lab-b".into() };
+    assert!(matches!(repo.insert_sweep(s, points, 100).await.unwrap(), SweepInserted::New(ref r) if r.tenant == "lab-b"));
+    let (other, _) = new_sweep(&repo, 1).await;
+    assert_eq!(repo.get_sweep(sid).await.unwrap().unwrap().tenant, "lab-b");
+    let sweeps = |tenant: Option<&str>| {
+        let f = SweepFilter { tenant: tenant.map(str::to_string), ..SweepFilter::default() };
+        let repo = repo.clone();
+        async move { repo.list_sweeps(&f, 10, None).await.unwrap().items.iter().map(|s| s.id).collect::<Vec<_>>() }
+    };
+    assert_eq!(sweeps(Some("lab-b")).await, vec![sid]);
+    assert_eq!(sweeps(Some("lab-a")).await, Vec::<Uuid>::new());
+    assert_eq!(sweeps(Some(DEFAULT_TENANT)).await, vec![other.id]);
+    assert_eq!(sweeps(None).await, vec![other.id, sid]);
+    let f = JobFilter { tenant: Some("lab-a".into()), sweep: Some(sid), ..JobFilter::default() };
+    assert!(repo.list(&f, 10, None).await.unwrap().items.is_empty(), "another tenant's sweep points are not listed");
+}
+
+/// A claim made under an id the caller chose can be given back by that id alone, uncounted
+/// (its transaction's answer was lost: the caller does not know whether it holds the job); a
+/// claim that never committed, or whose run already ended, gives back nothing; a cancel
+/// requested meanwhile makes the given-back job `cancelled`.
+async fn uncertain_claims(repo: Repo) {
+    let ids = queued(&repo, 3, Priority::Normal).await;
+    let next = NextClaim::new("w", LEASE, 1, HOUR);
+    let claim = next.claim;
+    let c = repo.claim_next(next).await.unwrap().unwrap();
+    assert_eq!((c.claim.job, c.claim.claim, c.attempt), (ids[0], claim, 1));
+    assert_eq!(repo.release_claim(claim, HOUR).await.unwrap(), Ended::Released);
+    let m = meta(&repo, ids[0]).await;
+    assert_eq!((m.state, m.attempts, m.lease_owner.as_deref()), (JobState::Queued, 0, None));
+    assert_eq!(repo.release_claim(claim, HOUR).await.unwrap(), Ended::Lost, "given back once");
+    assert_eq!(repo.release_claim(Uuid::new_v4(), HOUR).await.unwrap(), Ended::Lost, "a claim that never committed");
+    // With max_attempts 1 the job given back is claimed again: its start was not counted.
+    let again = repo.claim_next(NextClaim::new("w", LEASE, 1, HOUR)).await.unwrap().unwrap();
+    assert_eq!((again.claim.job, again.attempt), (ids[0], 1));
+    // A cancel requested while the claim was uncertain: given back, it ends cancelled.
+    let next = NextClaim::new("w", LEASE, 1, HOUR);
+    let claim = next.claim;
+    let c = repo.claim_next(next).await.unwrap().unwrap();
+    assert!(matches!(repo.request_cancel(c.claim.job, HOUR).await.unwrap(), Some(CancelOutcome::Requested(_))));
+    assert_eq!(repo.release_claim(claim, HOUR).await.unwrap(), Ended::Final(JobState::Cancelled));
+    assert_eq!(meta(&repo, c.claim.job).await.state, JobState::Cancelled);
+    let evs: Vec<EventKind> = all_events(&repo, ids[0]).await.iter().map(|e| e.kind).collect();
+    assert_eq!(evs, vec![EventKind::State, EventKind::State, EventKind::State, EventKind::State], "queued, running, queued, running");
+}
+
 const CASES: &[(&str, Case)] = &[
+    ("tenants", |r| Box::pin(tenants(r))),
+    ("uncertain_claims", |r| Box::pin(uncertain_claims(r))),
     ("round_trip", |r| Box::pin(round_trip(r))),
     ("capacity", |r| Box::pin(capacity(r))),
     ("fills_to_the_last_place", |r| Box::pin(fills_to_the_last_place(r))),
@@ -1079,7 +1178,7 @@ async fn postgres_results_are_stored_compressed() {
     assert_eq!(method.as_deref(), Some("l"), "lz4 on job_results.result");
     let ids = queued(&repo, 2, Priority::Normal).await;
     // As repetitive as a hovering UAV's beams: 20,000 numbers, 40 distinct.
-    let big = format!("[{}]", (0..20_000).map(|i| format!("{:.15}", ((i % 40) as f64 * 0.7).sin())).collect::<Vec<_>>().join(","));
+    let big = format!("{{\"beams\":[{}]}}", (0..20_000).map(|i| format!("{:.15}", ((i % 40) as f64 * 0.7).sin())).collect::<Vec<_>>().join(","));
     for &id in &ids {
         claim_exact(&repo, "r1", id).await;
         let f = Finish { result_json: Some(big.clone()), ..finish(JobState::Succeeded, HOUR) };

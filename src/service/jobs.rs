@@ -957,6 +957,64 @@ mod tests {
         assert!(pool.registry().is_empty());
     }
 
+    /// A driver whose every third transaction commits and then reports an error, as when a
+    /// restart cuts the connection after COMMIT was sent: the caller never learns that it did.
+    struct LosesAnswers {
+        inner: Arc<SqliteDriver>,
+        txs: AtomicUsize,
+    }
+
+    #[async_trait::async_trait]
+    impl crate::service::repo::driver::Driver for LosesAnswers {
+        fn name(&self) -> &'static str {
+            "sqlite"
+        }
+
+        async fn run(&self, mode: crate::service::repo::driver::Mode, work: crate::service::repo::driver::Work) -> Result<(), StoreError> {
+            self.inner.run(mode, work).await?;
+            if mode == crate::service::repo::driver::Mode::Tx && self.txs.fetch_add(1, Ordering::SeqCst) % 3 == 1 {
+                return Err(StoreError::Unavailable { store: "sqlite", detail: "the COMMIT's answer was lost".into() });
+            }
+            Ok(())
+        }
+
+        fn notices(&self) -> tokio::sync::broadcast::Receiver<Notice> {
+            self.inner.notices()
+        }
+
+        fn exclusive(&self) -> bool {
+            false
+        }
+    }
+
+    /// Issue 30, finding 4: a claim whose commit's answer was lost was left to its lease and
+    /// counted as a crash. With every third transaction's answer lost (claims, and outcomes with
+    /// the next claim), a worker with `max_attempts` 1 still runs every job to `succeeded`, each
+    /// with one counted start, long before any lease (30 s) could expire: the claims it could
+    /// not be sure of are given back uncounted.
+    #[test]
+    fn a_claim_whose_commit_answer_was_lost_is_given_back_uncounted() {
+        let rt = tokio::runtime::Builder::new_multi_thread().worker_threads(2).enable_all().build().unwrap();
+        let inner = SqliteDriver::open(":memory:").unwrap();
+        let store = Store::new(Arc::new(LosesAnswers { inner, txs: AtomicUsize::new(0) }));
+        let ids = queue(&rt, &store, &[SHORT; 24]);
+        let config = PoolConfig {
+            workers: 1,
+            lease: Duration::from_secs(30),
+            ttl: Duration::from_secs(3600),
+            max_attempts: 1,
+            max_time_limit_s: 600.0,
+            cores: 1,
+        };
+        let health = Arc::new(StoreHealth::default());
+        let pool = rt.block_on(async { WorkerPool::start(store.clone(), "replica-a".into(), config, health, Arc::new(Metrics::default())) });
+        for id in &ids {
+            let m = wait_for(&rt, &store, *id, Duration::from_secs(20), "finished", |m| m.state.is_terminal());
+            assert_eq!((m.state, m.attempts), (JobState::Succeeded, 1), "{m:?}");
+        }
+        pool.abort();
+    }
+
     fn pool_of(rt: &tokio::runtime::Runtime, store: &Store, lease: Duration, workers: usize) -> Arc<WorkerPool> {
         let config = PoolConfig {
             workers,

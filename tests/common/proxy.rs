@@ -96,15 +96,17 @@ async fn pump(mut from: tokio::net::tcp::OwnedReadHalf, mut to: tokio::net::tcp:
         if hole.wait_for(|h| !*h).await.is_err() {
             return;
         }
-        let n = tokio::select! {
-            r = from.read(&mut buf) => match r {
-                Ok(0) | Err(_) => {
-                    let _ = to.shutdown().await;
-                    return;
-                }
-                Ok(n) => n,
-            },
-            _ = hole.wait_for(|h| *h) => continue,
+        let read = tokio::select! {
+            r = from.read(&mut buf) => Some(r),
+            _ = hole.wait_for(|h| *h) => None,
+        };
+        let n = match read {
+            None => continue,
+            Some(Ok(0)) | Some(Err(_)) => {
+                let _ = to.shutdown().await;
+                return;
+            }
+            Some(Ok(n)) => n,
         };
         if hole.wait_for(|h| !*h).await.is_err() || to.write_all(&buf[..n]).await.is_err() {
             return;

@@ -57,15 +57,15 @@ pub struct Health {
     pub workers: usize,
     /// Jobs running on this replica.
     pub workers_busy: usize,
-    /// Jobs waiting, across every replica: on `/readyz` only (null on `/healthz`, which never
-    /// reads the store, and when the store does not answer within 500 ms).
+    /// Jobs waiting, across every replica: on a ready `/readyz` only (null on `/healthz`, which
+    /// never reads the store, on a 503, and when the store does not answer within 250 ms).
     pub queue_depth: Option<u64>,
     /// Queue capacity (across every replica).
     pub queue_capacity: usize,
 }
 
 /// How long `/readyz` waits for the queue depth before it answers without it.
-const DEPTH_DEADLINE: std::time::Duration = std::time::Duration::from_millis(500);
+const DEPTH_DEADLINE: std::time::Duration = std::time::Duration::from_millis(250);
 
 /// The health document; with `read_depth`, the queue depth read from the store (for at most
 /// [`DEPTH_DEADLINE`]).
@@ -129,7 +129,8 @@ pub(crate) fn not_ready_reason(state: &AppState) -> Option<String> {
 pub async fn readyz(State(state): State<AppState>) -> Response {
     match not_ready_reason(&state) {
         None => json_response(StatusCode::OK, &health(&state, HealthStatus::Ready, None, true).await),
-        Some(why) => json_response(StatusCode::SERVICE_UNAVAILABLE, &health(&state, HealthStatus::NotReady, Some(why), true).await),
+        // Not ready: answered at once, the depth not read (the store may be why).
+        Some(why) => json_response(StatusCode::SERVICE_UNAVAILABLE, &health(&state, HealthStatus::NotReady, Some(why), false).await),
     }
 }
 
