@@ -323,7 +323,10 @@ pub async fn require_key(State(state): State<AppState>, mut req: Request, next: 
     }
     let auth = &state.auth;
     if !auth.enabled() || !protected {
-        req.extensions_mut().insert(Caller::anonymous());
+        // No keys: one tenant for everyone, but a client's idempotency keys stay its own when
+        // it presents a bearer token anyway (issue 16), as before tenants.
+        let scope = idempotency_scope(bearer_token(req.headers()));
+        req.extensions_mut().insert(Caller { scope, ..Caller::anonymous() });
         return next.run(req).await;
     }
     let is_metrics = path == "/metrics";

@@ -1167,7 +1167,7 @@ mod tests {
         let room = Admission { queue_capacity: 64, per_client: 64 };
         // A result as repetitive as a hovering UAV's, with text that is not ASCII.
         let slot = r#"{"beam":[0.123456789012345,-0.98765432109876],"label":"Übertragung α"}"#;
-        let json = format!("[{}]", vec![slot; 400].join(","));
+        let json = format!("{{\"slots\":[{}]}}", vec![slot; 400].join(","));
         let (claim, key) = rt.block_on(async {
             store.insert(NewJob::for_test("{}".into()), room).await.unwrap();
             let c = store.claim("r1", Duration::from_secs(30), 3, Duration::from_secs(3600)).await.unwrap().unwrap();
