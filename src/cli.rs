@@ -94,7 +94,9 @@ pub enum Command {
     Reference,
     /// Run a parameter sweep offline on all cores and print the sweep JSON (or CSV).
     Sweep(SweepArgs),
-    /// Write SVG plots from a result (trajectory, convergence) or a sweep (metric vs parameter).
+    /// Write SVG plots from a result (convergence, per-slot secrecy against the secrecy capacity,
+    /// the sensing stream's power, and with `--scenario` the trajectory and a slot's beam
+    /// pattern) or from a sweep (metric vs parameter).
     Plot {
         /// A result JSON from `solve` (with `--scenario` for the trajectory plot).
         #[arg(long, conflicts_with = "sweep")]
@@ -108,11 +110,15 @@ pub enum Command {
         /// Sweep metric(s) to plot; default `avg_secrecy_rate_bps_hz`.
         #[arg(long, value_delimiter = ',')]
         metric: Vec<String>,
+        /// Slot of the beam pattern (1-based, needs `--scenario`); default the middle slot, (S + 1) / 2.
+        #[arg(long)]
+        slot: Option<usize>,
         /// Output folder (created if missing).
         #[arg(long, default_value = ".")]
         out: String,
     },
-    /// Regenerate docs/reproduction.md and its figures (the paper's Figs. 2, 6, 7, 8).
+    /// Regenerate docs/reproduction.md and its figures (the paper's Figs. 2, 6, 7, 8; Fig. 6 with the
+    /// sensing stream; several devices; robust design).
     Reproduce {
         /// Output folder for reproduction.md and figures/.
         #[arg(long, default_value = "docs")]
@@ -153,8 +159,8 @@ pub fn main() -> ExitCode {
         Command::Openapi => emit(&format!("{}\n", crate::service::openapi_json())),
         Command::Reference => emit(&crate::service::reference_markdown()),
         Command::Bench(args) => crate::bench::run(args),
-        Command::Plot { result, scenario, sweep, metric, out } => {
-            match plot_command(result.as_deref(), scenario.as_deref(), sweep.as_deref(), &metric, &out) {
+        Command::Plot { result, scenario, sweep, metric, slot, out } => {
+            match plot_command(result.as_deref(), scenario.as_deref(), sweep.as_deref(), &metric, slot, &out) {
                 Ok(written) => emit(&written.iter().map(|w| format!("{w}\n")).collect::<String>()),
                 Err(e) => {
                     eprintln!("error: {e}");
@@ -190,8 +196,12 @@ fn plot_command(
     scenario: Option<&str>,
     sweep: Option<&str>,
     metrics: &[String],
+    slot: Option<usize>,
     out: &str,
 ) -> Result<Vec<String>, String> {
+    if slot.is_some() && (result.is_none() || scenario.is_none()) {
+        return Err("--slot picks the beam pattern's slot: it needs --result and --scenario".into());
+    }
     let dir = std::path::Path::new(out);
     std::fs::create_dir_all(dir).map_err(|e| format!("creating {out}: {e}"))?;
     let write = |name: &str, svg: String| -> Result<String, String> {
@@ -208,12 +218,27 @@ fn plot_command(
             if r.schedule.is_some() {
                 written.push(write("schedule.svg", crate::plot::schedule_svg(&r, "TDMA schedule")?)?);
             }
+            let slots = r.trajectory_m.len();
+            let has_slots = slots > 0 && !r.metrics.per_slot.secrecy_rate_bps_hz.is_empty();
+            if has_slots {
+                written.push(write("per_slot_secrecy.svg", crate::plot::per_slot_secrecy_svg(&r, "Secrecy per slot against the secrecy capacity")?)?);
+            } else {
+                eprintln!("note: the result has no slots (status {:?}), so no per-slot plots", r.status);
+            }
+            if has_slots && crate::plot::has_sensing_stream(&r) {
+                written.push(write("stream_power.svg", crate::plot::stream_power_svg(&r, "Sensing stream power and total transmit power")?)?);
+            }
             if let Some(sc) = scenario {
                 let text = read_input(Some(sc))?;
                 let sc = model::parse_scenario(&text).map_err(|e| format!("{sc}: {e}"))?;
                 written.push(write("trajectory.svg", crate::plot::trajectory_svg(&sc, &[(label, &r)], "UAV trajectory")?)?);
+                if has_slots {
+                    let slot = slot.unwrap_or(slots.div_ceil(2));
+                    let svg = crate::plot::beam_pattern_svg(&sc, &r, slot, "Beam pattern")?;
+                    written.push(write(&format!("beam_pattern_slot{slot}.svg"), svg)?);
+                }
             } else {
-                eprintln!("note: no --scenario given, so no trajectory.svg (it needs the node positions)");
+                eprintln!("note: no --scenario given, so no trajectory.svg and no beam pattern (they need the node positions)");
             }
         }
         (None, Some(w)) => {
@@ -270,6 +295,9 @@ fn sweep_command(args: SweepArgs) -> ExitCode {
             return ExitCode::from(2);
         }
     };
+    for (i, algorithm, why) in &plan.skipped {
+        eprintln!("note: {} = {}: {} left out ({why})", plan.parameter, request.values[*i], algorithm.as_str());
+    }
     let threads = threads.unwrap_or_else(|| std::thread::available_parallelism().map(|n| n.get()).unwrap_or(1));
     let bar = crate::progress::SolvesBar::new(plan.solves(), quiet.quiet);
     let result = crate::sweep::run_offline_with(&plan, threads, &bar);
