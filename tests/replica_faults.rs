@@ -246,16 +246,29 @@ async fn an_event_stream_ends_with_an_error_when_the_store_goes() {
         }
     }
     tokio::task::block_in_place(|| pg.stop());
-    let until = Instant::now() + Duration::from_secs(30);
+    // The database is gone once `pg_ctl stop` has returned (it went during the stop).
+    let stopped = Instant::now();
+    let until = stopped + Duration::from_secs(30);
+    let mut error_after = None;
     loop {
         assert!(Instant::now() < until, "the stream neither failed visibly nor ended: {text}");
         match tokio::time::timeout(Duration::from_secs(15), stream.chunk()).await {
-            Ok(Ok(Some(chunk))) => text.push_str(&String::from_utf8_lossy(&chunk)),
+            Ok(Ok(Some(chunk))) => {
+                text.push_str(&String::from_utf8_lossy(&chunk));
+                if error_after.is_none() && text.contains("event: error") {
+                    error_after = Some(stopped.elapsed());
+                }
+            }
             Ok(Ok(None)) | Ok(Err(_)) => break,
             Err(_) => panic!("the stream hung after the store went: {text}"),
         }
     }
     assert!(text.contains("event: error"), "the stream ended without saying why: {text}");
+    // Issue 30, finding 3: the error came 11–14 s after PostgreSQL stopped; the bound is 3 s
+    // (docs/api.md), with a little for the test's own scheduling.
+    let error_after = error_after.unwrap();
+    println!("PostgreSQL stopped: the stream's error came {error_after:?} after the stop returned");
+    assert!(error_after <= Duration::from_millis(3500), "the error came {error_after:?} after the store stopped");
     let data = text.split("event: error").nth(1).and_then(|t| t.lines().find_map(|l| l.strip_prefix("data:"))).unwrap();
     let problem: Value = serde_json::from_str(data.trim()).unwrap();
     assert!(problem["type"].as_str().unwrap().ends_with("store-unavailable"), "{problem}");
@@ -384,11 +397,8 @@ async fn open_stream(c: &Client, base: &str, id: &str) -> Stream {
     let (tx, ended) = tokio::sync::watch::channel(None);
     let t = text.clone();
     tokio::spawn(async move {
-        loop {
-            match tokio::time::timeout(Duration::from_secs(120), resp.chunk()).await {
-                Ok(Ok(Some(chunk))) => t.lock().unwrap().push_str(&String::from_utf8_lossy(&chunk)),
-                _ => break,
-            }
+        while let Ok(Ok(Some(chunk))) = tokio::time::timeout(Duration::from_secs(120), resp.chunk()).await {
+            t.lock().unwrap().push_str(&String::from_utf8_lossy(&chunk));
         }
         let _ = tx.send(Some(Instant::now()));
     });
@@ -454,6 +464,29 @@ async fn partition(outage: Outage) {
         Outage::Refuse => proxy.cut(),
         Outage::Drop => proxy.blackhole(),
     }
+    // Liveness from the first instant of the outage until the streams have ended: every
+    // `/healthz` on both replicas, one after the other (bounded in count and time).
+    let stop_liveness = std::sync::Arc::new(std::sync::atomic::AtomicBool::new(false));
+    let liveness = {
+        let (q, stop) = (quick.clone(), stop_liveness.clone());
+        let urls = [&api, &worker].map(|r| format!("{}/healthz", r.base));
+        tokio::spawn(async move {
+            let (mut slowest, mut n) = (Duration::ZERO, 0usize);
+            while !stop.load(std::sync::atomic::Ordering::SeqCst) && n < 4000 && cut_at.elapsed() < Duration::from_secs(40) {
+                for url in &urls {
+                    let t = Instant::now();
+                    let resp = q.get(url).send().await.unwrap();
+                    assert_eq!(resp.status(), StatusCode::OK);
+                    let h: Value = resp.json().await.unwrap();
+                    assert_eq!(h["status"], "ok");
+                    slowest = slowest.max(t.elapsed());
+                    n += 1;
+                }
+                tokio::time::sleep(Duration::from_millis(20)).await;
+            }
+            (slowest, n)
+        })
+    };
     // Readiness: 503 within 2 s on both (each polled on its own every 50 ms).
     let polls = [&api, &worker].map(|r| {
         let (q, url) = (quick.clone(), format!("{}/readyz", r.base));
@@ -471,18 +504,6 @@ async fn partition(outage: Outage) {
     for p in polls {
         not_ready.push(Some(p.await.unwrap()));
     }
-    // Liveness: from the process alone, whatever the store does.
-    let mut slowest = Duration::ZERO;
-    for _ in 0..10 {
-        for r in [&api, &worker] {
-            let t = Instant::now();
-            let resp = quick.get(format!("{}/healthz", r.base)).send().await.unwrap();
-            assert_eq!(resp.status(), StatusCode::OK);
-            let h: Value = resp.json().await.unwrap();
-            assert_eq!(h["status"], "ok");
-            slowest = slowest.max(t.elapsed());
-        }
-    }
     // The streams: an `error` within 3 s (and a little for the test's own scheduling).
     let mut ended = Vec::new();
     for s in streams.iter_mut() {
@@ -490,7 +511,13 @@ async fn partition(outage: Outage) {
         ends_with_store_error(&text);
         ended.push(at.duration_since(cut_at));
     }
-    println!("{outage:?}: /readyz 503 after {not_ready:?}; slowest /healthz {slowest:?}; streams ended after {ended:?}");
+    // Liveness: from the process alone, whatever the store does.
+    stop_liveness.store(true, std::sync::atomic::Ordering::SeqCst);
+    let (slowest, probes) = liveness.await.unwrap();
+    assert!(probes >= 20, "{outage:?}: only {probes} liveness probes during the outage");
+    println!(
+        "{outage:?}: /readyz 503 after {not_ready:?}; slowest of {probes} /healthz during the outage {slowest:?}; streams ended after {ended:?}"
+    );
     for t in &not_ready {
         assert!(t.unwrap() <= Duration::from_millis(2200), "{outage:?}: /readyz 503 only after {t:?}");
     }
@@ -541,19 +568,38 @@ async fn five_postgres_restarts_in_a_row_fail_no_job() {
         let sends = (0..8).map(|k| submit_ok(&c, &replicas[(round * 8 + k) % 3].base, &body));
         ids.extend(futures_util::future::join_all(sends).await);
     }
-    tokio::task::block_in_place(|| {
-        for _ in 0..5 {
+    // Each restart must meet work in flight: the jobs not finished yet when it begins, read
+    // from the database itself (it is up then).
+    let unfinished = || async {
+        let (db, conn) = tokio_postgres::connect(&url, tokio_postgres::NoTls).await.unwrap();
+        let conn = tokio::spawn(conn);
+        let n: i64 = db
+            .query_one("SELECT count(*) FROM jobs WHERE state IN ('queued', 'running')", &[])
+            .await
+            .unwrap()
+            .get(0);
+        drop(db);
+        let _ = conn.await;
+        n
+    };
+    let mut in_flight = Vec::new();
+    for _ in 0..5 {
+        in_flight.push(unfinished().await);
+        tokio::task::block_in_place(|| {
             pg.stop();
             pg.start_again();
-            std::thread::sleep(Duration::from_millis(400));
-        }
-    });
+        });
+        tokio::time::sleep(Duration::from_millis(400)).await;
+    }
+    println!("five restarts: jobs unfinished as each began: {in_flight:?}");
+    assert!(in_flight.iter().all(|&n| n > 0), "a restart met an empty queue (not under load): {in_flight:?}");
     let mut attempts = std::collections::BTreeMap::new();
     for id in &ids {
         let j = wait_state(&c, &replicas[0].base, id, Duration::from_secs(120), &["succeeded", "failed", "cancelled"]).await;
         assert_eq!(j["state"], "succeeded", "no restart may fail a job: {j}");
         *attempts.entry(j["attempts"].as_u64().unwrap()).or_insert(0) += 1;
     }
+    println!("five restarts: {} jobs, attempts {attempts:?}", ids.len());
     assert_eq!(attempts.keys().copied().collect::<Vec<_>>(), vec![1], "attempts count starts, not restarts: {attempts:?}");
 }
 

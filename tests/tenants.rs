@@ -100,15 +100,15 @@ fn arb_op() -> impl Strategy<Value = Op> {
     let pick = any::<usize>();
     prop_oneof![
         3 => (who.clone(), prop::option::of(0..3u8)).prop_map(|(who, idem)| Op::Submit { who, idem }),
-        3 => (who.clone(), pick.clone()).prop_map(|(who, pick)| Op::Get { who, pick }),
-        1 => (who.clone(), pick.clone()).prop_map(|(who, pick)| Op::Result { who, pick }),
-        1 => (who.clone(), pick.clone()).prop_map(|(who, pick)| Op::Events { who, pick }),
-        2 => (who.clone(), pick.clone()).prop_map(|(who, pick)| Op::Cancel { who, pick }),
+        3 => (who.clone(), pick).prop_map(|(who, pick)| Op::Get { who, pick }),
+        1 => (who.clone(), pick).prop_map(|(who, pick)| Op::Result { who, pick }),
+        1 => (who.clone(), pick).prop_map(|(who, pick)| Op::Events { who, pick }),
+        2 => (who.clone(), pick).prop_map(|(who, pick)| Op::Cancel { who, pick }),
         2 => who.clone().prop_map(|who| Op::List { who }),
-        1 => (who.clone(), pick.clone()).prop_map(|(who, pick)| Op::ListSweepPoints { who, pick }),
+        1 => (who.clone(), pick).prop_map(|(who, pick)| Op::ListSweepPoints { who, pick }),
         1 => who.clone().prop_map(|who| Op::SubmitSweep { who }),
-        1 => (who.clone(), pick.clone()).prop_map(|(who, pick)| Op::GetSweep { who, pick }),
-        1 => (who.clone(), pick.clone()).prop_map(|(who, pick)| Op::CancelSweep { who, pick }),
+        1 => (who.clone(), pick).prop_map(|(who, pick)| Op::GetSweep { who, pick }),
+        1 => (who.clone(), pick).prop_map(|(who, pick)| Op::CancelSweep { who, pick }),
         1 => who.prop_map(|who| Op::ListSweeps { who }),
     ]
 }
@@ -120,6 +120,17 @@ struct Model {
     sweeps: Vec<(String, usize)>,
     /// (tenant, idempotency key) → the job it made.
     idem: HashMap<(usize, u8), String>,
+    /// Jobs and sweeps their owner asked to cancel: no other may end up cancelled.
+    cancelled: HashSet<String>,
+}
+
+impl Model {
+    /// A record its owner read: cancelled (or asked to be) only if the owner cancelled it.
+    fn check_not_cancelled_by_another(&self, id: &str, record: &Value) -> Result<(), TestCaseError> {
+        let cancelled = record["state"] == "cancelled" || record["cancel_requested"] == true;
+        prop_assert!(!cancelled || self.cancelled.contains(id), "{} was cancelled, not by its owner: {}", id, record);
+        Ok(())
+    }
 }
 
 const KEYS: [&str; 2] = [KEY_A, KEY_B];
@@ -180,6 +191,7 @@ async fn apply(api: &Api, model: &mut Model, op: &Op) -> Result<(), TestCaseErro
                     let body = expect(api.req(M::GET, &format!("/v1/jobs/{id}"), KEYS[who]).send().await.unwrap(), own, &[200], "get").await?;
                     if own {
                         prop_assert_eq!(body["id"].as_str(), Some(id.as_str()));
+                        model.check_not_cancelled_by_another(&id, &body)?;
                     }
                 }
                 Op::Result { .. } => {
@@ -196,6 +208,9 @@ async fn apply(api: &Api, model: &mut Model, op: &Op) -> Result<(), TestCaseErro
                 }
                 _ => {
                     expect(api.req(M::DELETE, &format!("/v1/jobs/{id}"), KEYS[who]).send().await.unwrap(), own, &[200, 202], "cancel").await?;
+                    if own {
+                        model.cancelled.insert(id);
+                    }
                 }
             }
         }
@@ -230,8 +245,14 @@ async fn apply(api: &Api, model: &mut Model, op: &Op) -> Result<(), TestCaseErro
         }
         Op::GetSweep { who, pick } | Op::CancelSweep { who, pick } if !model.sweeps.is_empty() => {
             let (sid, owner) = model.sweeps[pick % model.sweeps.len()].clone();
-            let method = if matches!(op, Op::GetSweep { .. }) { M::GET } else { M::DELETE };
-            expect(api.req(method, &format!("/v1/sweeps/{sid}"), KEYS[who]).send().await.unwrap(), owner == who, &[200, 202], "sweep").await?;
+            let get = matches!(op, Op::GetSweep { .. });
+            let method = if get { M::GET } else { M::DELETE };
+            let body = expect(api.req(method, &format!("/v1/sweeps/{sid}"), KEYS[who]).send().await.unwrap(), owner == who, &[200, 202], "sweep").await?;
+            if owner == who && get {
+                model.check_not_cancelled_by_another(&sid, &body)?;
+            } else if owner == who {
+                model.cancelled.insert(sid.clone());
+            }
             let plot = api.req(M::GET, &format!("/v1/sweeps/{sid}/plots/iterations.svg"), KEYS[who]).send().await.unwrap();
             if owner != who {
                 prop_assert_eq!(plot.status().as_u16(), 404);
@@ -286,8 +307,16 @@ async fn no_sequence_of_requests_crosses_tenants() {
     if let Err(e) = result {
         panic!("{e}");
     }
+    // Every job, read by its owner at the end: none was cancelled by the other tenant.
+    let model = model.into_inner().unwrap();
+    for (id, owner) in &model.jobs {
+        let rec: Value = api.req(reqwest::Method::GET, &format!("/v1/jobs/{id}"), KEYS[*owner]).send().await.unwrap().json().await.unwrap();
+        if let Err(e) = model.check_not_cancelled_by_another(id, &rec) {
+            panic!("{e}");
+        }
+    }
     // The operator lists every tenant's jobs.
-    let jobs = model.into_inner().unwrap().jobs;
+    let jobs = model.jobs;
     let newest: HashSet<String> = jobs.iter().rev().take(20).map(|(j, _)| j.clone()).collect();
     let seen: HashSet<String> = ids_of(api.req(reqwest::Method::GET, "/v1/jobs?limit=100", KEY_OPS).send().await.unwrap(), "jobs")
         .await

@@ -35,7 +35,7 @@ impl Proxy {
         let (c, l) = (cut.clone(), links.clone());
         let accept = tokio::spawn(async move {
             loop {
-                let Ok((mut inbound, _)) = listener.accept().await else { continue };
+                let Ok((inbound, _)) = listener.accept().await else { continue };
                 if c.load(Ordering::SeqCst) {
                     drop(inbound); // refused: closed at once
                     continue;
