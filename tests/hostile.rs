@@ -402,3 +402,62 @@ async fn two_authorization_headers_are_a_400() {
     assert_eq!(one.status().as_u16(), 200);
     server.shutdown().await;
 }
+
+/// Behind a trusted proxy every connection comes from the proxy, so the per-client cap counts
+/// the requests in flight of each `X-Forwarded-For` address: one forwarded client holding its
+/// share of slow bodies gets a 429 `too-many-connections` for the next request (its connection
+/// stays open: it is the proxy's), another forwarded client is served, and the places come
+/// free when the slow requests end.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn behind_a_trusted_proxy_the_cap_counts_each_forwarded_client() {
+    use isac_uav::service::{self, Config};
+    use tokio::io::AsyncWriteExt;
+    const SHARE: usize = 2;
+    let server = service::spawn(Config {
+        addr: "127.0.0.1:0".into(),
+        workers: 1,
+        trust_forwarded_for: true,
+        max_client_connections: SHARE,
+        // The held bodies stay in flight until the test drops them.
+        min_body_rate: 0,
+        body_timeout: Duration::from_secs(20),
+        ..Config::default()
+    })
+    .await
+    .expect("server starts");
+    let addr = server.addr;
+    let base = server.url();
+    let client = reqwest::Client::builder().timeout(Duration::from_secs(5)).build().unwrap();
+    let head = format!(
+        "POST /v1/jobs HTTP/1.1\r\nhost: {addr}\r\nx-forwarded-for: 203.0.113.7, 10.0.0.1\r\ncontent-type: application/json\r\ncontent-length: 4000000\r\n\r\n{{"
+    );
+    let mut held = Vec::new();
+    for _ in 0..SHARE {
+        let mut s = tokio::net::TcpStream::connect(addr).await.unwrap();
+        s.write_all(head.as_bytes()).await.unwrap();
+        held.push(s);
+    }
+    let get = |xff: &'static str| client.get(format!("{base}/healthz")).header("x-forwarded-for", xff).send();
+    // Bounded: the held requests reach the router within a few polls.
+    let t = std::time::Instant::now();
+    let refused = loop {
+        let resp = get("203.0.113.7").await.unwrap();
+        if resp.status().as_u16() == 429 {
+            break resp;
+        }
+        assert!(t.elapsed() < Duration::from_secs(5), "the forwarded client's share was never full");
+        tokio::time::sleep(Duration::from_millis(20)).await;
+    };
+    assert_eq!(refused.headers()["content-type"], "application/problem+json");
+    assert!(refused.headers().contains_key("retry-after"));
+    let p: Value = refused.json().await.unwrap();
+    assert!(p["type"].as_str().unwrap().ends_with("too-many-connections"), "{p}");
+    assert_eq!(get("203.0.113.8").await.unwrap().status().as_u16(), 200, "another forwarded client is served");
+    drop(held);
+    let t = std::time::Instant::now();
+    while get("203.0.113.7").await.unwrap().status().as_u16() != 200 {
+        assert!(t.elapsed() < Duration::from_secs(5), "the forwarded client's places never came free");
+        tokio::time::sleep(Duration::from_millis(20)).await;
+    }
+    server.shutdown().await;
+}
