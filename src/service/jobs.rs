@@ -510,22 +510,55 @@ impl WorkerPool {
         }
     }
 
-    /// How this replica's workers claim.
+    /// How this replica's workers claim, under a fresh claim id.
     fn next_claim(&self) -> NextClaim {
-        NextClaim {
-            owner: self.owner.clone(),
-            lease: self.config.lease,
-            max_attempts: self.config.max_attempts,
-            ttl: self.config.ttl,
-        }
+        NextClaim::new(&self.owner, self.config.lease, self.config.max_attempts, self.config.ttl)
     }
 
     /// Claim the next queued job for this replica, noting whether the store answered.
     async fn claim(&self) -> Result<Option<Claimed>, StoreError> {
         let next = self.next_claim();
-        let c = self.store.claim(&next.owner, next.lease, next.max_attempts, next.ttl).await;
+        let claim = next.claim;
+        let c = self.store.claim_next(next).await;
         self.health.record(&c);
+        if c.is_err() {
+            self.give_back(claim);
+        }
         c
+    }
+
+    /// A transaction that may have claimed a job under `claim` failed, and its COMMIT may have
+    /// happened all the same (the answer lost with the connection): give back whatever runs
+    /// under that claim, uncounted, as soon as the store answers, rather than leave it to its
+    /// lease's expiry and count a crash. Retried until the store answers or the lease is over
+    /// (then the reaper takes the job); a claim that never committed gives back nothing.
+    fn give_back(&self, claim: Uuid) {
+        let store = self.store.clone();
+        let ttl = self.config.ttl;
+        let lease = self.config.lease;
+        let Ok(rt) = Handle::try_current() else { return };
+        rt.spawn(async move {
+            let until = tokio::time::Instant::now() + lease;
+            let mut backoff = Duration::from_millis(100);
+            loop {
+                match store.release_claim(claim, ttl).await {
+                    Ok(Ended::Lost) => return,
+                    Ok(ended) => {
+                        tracing::info!(claim = %claim, ended = ?ended, "a claim whose commit's answer was lost was given back uncounted");
+                        return;
+                    }
+                    Err(e) if tokio::time::Instant::now() + backoff < until => {
+                        tracing::debug!(claim = %claim, error = %e, "cannot give back an uncertain claim yet; retrying");
+                    }
+                    Err(e) => {
+                        tracing::warn!(claim = %claim, error = %e, "an uncertain claim could not be given back; its lease will expire");
+                        return;
+                    }
+                }
+                tokio::time::sleep(backoff).await;
+                backoff = (backoff * 2).min(Duration::from_secs(2));
+            }
+        });
     }
 
     /// A worker claims ahead only while the replica claims and none of its workers waits for a
@@ -551,7 +584,11 @@ impl WorkerPool {
                 self.health.record(&r);
                 match r {
                     Ok(ended) => tracing::info!(job_id = %job.claim.job, ended = ?ended, "a job claimed ahead waited behind a long one; given back"),
-                    Err(e) => tracing::warn!(job_id = %job.claim.job, error = %e, "a job claimed ahead could not be given back; its lease will expire"),
+                    Err(e) => {
+                        // Not run, so not counted: keep trying to give it back.
+                        tracing::warn!(job_id = %job.claim.job, error = %e, "a job claimed ahead could not be given back yet; retrying");
+                        self.give_back(job.claim.claim);
+                    }
                 }
                 None
             }
@@ -687,7 +724,14 @@ impl WorkerPool {
             let r = if !claim_next || self.stop_claiming.is_cancelled() {
                 self.store.finish(running.claim, end.clone()).await.map(|ended| (ended, None))
             } else {
-                self.store.finish_and_claim(running.claim, end.clone(), self.next_claim()).await
+                let next = self.next_claim();
+                let claim = next.claim;
+                let r = self.store.finish_and_claim(running.claim, end.clone(), next).await;
+                if r.is_err() {
+                    // The outcome is retried below; the claim it may have made is given back.
+                    self.give_back(claim);
+                }
+                r
             };
             self.health.record(&r);
             match r {
@@ -911,6 +955,64 @@ mod tests {
         let third = rt.block_on(store.get(ids[2])).unwrap().unwrap().meta;
         assert_eq!((third.state, third.attempts), (JobState::Queued, 0));
         assert!(pool.registry().is_empty());
+    }
+
+    /// A driver whose every third transaction commits and then reports an error, as when a
+    /// restart cuts the connection after COMMIT was sent: the caller never learns that it did.
+    struct LosesAnswers {
+        inner: Arc<SqliteDriver>,
+        txs: AtomicUsize,
+    }
+
+    #[async_trait::async_trait]
+    impl crate::service::repo::driver::Driver for LosesAnswers {
+        fn name(&self) -> &'static str {
+            "sqlite"
+        }
+
+        async fn run(&self, mode: crate::service::repo::driver::Mode, work: crate::service::repo::driver::Work) -> Result<(), StoreError> {
+            self.inner.run(mode, work).await?;
+            if mode == crate::service::repo::driver::Mode::Tx && self.txs.fetch_add(1, Ordering::SeqCst) % 3 == 1 {
+                return Err(StoreError::Unavailable { store: "sqlite", detail: "the COMMIT's answer was lost".into() });
+            }
+            Ok(())
+        }
+
+        fn notices(&self) -> tokio::sync::broadcast::Receiver<Notice> {
+            self.inner.notices()
+        }
+
+        fn exclusive(&self) -> bool {
+            false
+        }
+    }
+
+    /// Issue 30, finding 4: a claim whose commit's answer was lost was left to its lease and
+    /// counted as a crash. With every third transaction's answer lost (claims, and outcomes with
+    /// the next claim), a worker with `max_attempts` 1 still runs every job to `succeeded`, each
+    /// with one counted start, long before any lease (30 s) could expire: the claims it could
+    /// not be sure of are given back uncounted.
+    #[test]
+    fn a_claim_whose_commit_answer_was_lost_is_given_back_uncounted() {
+        let rt = tokio::runtime::Builder::new_multi_thread().worker_threads(2).enable_all().build().unwrap();
+        let inner = SqliteDriver::open(":memory:").unwrap();
+        let store = Store::new(Arc::new(LosesAnswers { inner, txs: AtomicUsize::new(0) }));
+        let ids = queue(&rt, &store, &[SHORT; 24]);
+        let config = PoolConfig {
+            workers: 1,
+            lease: Duration::from_secs(30),
+            ttl: Duration::from_secs(3600),
+            max_attempts: 1,
+            max_time_limit_s: 600.0,
+            cores: 1,
+        };
+        let health = Arc::new(StoreHealth::default());
+        let pool = rt.block_on(async { WorkerPool::start(store.clone(), "replica-a".into(), config, health, Arc::new(Metrics::default())) });
+        for id in &ids {
+            let m = wait_for(&rt, &store, *id, Duration::from_secs(20), "finished", |m| m.state.is_terminal());
+            assert_eq!((m.state, m.attempts), (JobState::Succeeded, 1), "{m:?}");
+        }
+        pool.abort();
     }
 
     fn pool_of(rt: &tokio::runtime::Runtime, store: &Store, lease: Duration, workers: usize) -> Arc<WorkerPool> {
