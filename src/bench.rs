@@ -140,10 +140,11 @@ fn cases(args: &BenchArgs) -> [(&'static str, &'static str, usize); 10] {
 /// The sensing stream's speed targets of issue 27: each case with one stream and with the
 /// stream (MODEL.md §10), solved in turn in the same run. Name, scenario without the stream,
 /// timed runs of each.
-fn stream_pairs(args: &BenchArgs) -> [(&'static str, &'static str, usize); 5] {
+fn stream_pairs(args: &BenchArgs) -> [(&'static str, &'static str, usize); 6] {
     [
         ("Rician preset, joint, with bound (the main job)", r#"{}"#, args.repeats),
-        ("LoS preset, joint, with bound", r#"{"channel":{"model":"los"}}"#, args.repeats),
+        ("LoS preset (Γ = 5), joint, with bound", r#"{"channel":{"model":"los"}}"#, args.repeats),
+        ("LoS preset, Γ = 10, joint, with bound", r#"{"channel":{"model":"los"},"sensing":{"min_rate_bps_hz":10}}"#, args.repeats),
         ("LoS preset, Γ = 15, joint, with bound", r#"{"channel":{"model":"los"},"sensing":{"min_rate_bps_hz":15}}"#, args.repeats),
         ("LoS preset, ao (exact beams)", r#"{"channel":{"model":"los"},"solver":{"algorithm":"ao","upper_bound":false}}"#, args.repeats.min(5)),
         ("LoS preset, 1 m target disc, joint, with bound", r#"{"channel":{"model":"los"},"target":{"uncertainty_m":1}}"#, 3),

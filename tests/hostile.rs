@@ -445,7 +445,20 @@ async fn behind_a_trusted_proxy_the_cap_counts_each_forwarded_client() {
         if resp.status().as_u16() == 429 {
             break resp;
         }
-        assert!(t.elapsed() < Duration::from_secs(5), "the forwarded client's share was never full");
+        if t.elapsed() >= Duration::from_secs(5) {
+            // What the held requests were answered, if anything: the reason their places went.
+            let mut answers = Vec::new();
+            for s in &mut held {
+                let mut buf = vec![0u8; 512];
+                let n = tokio::time::timeout(Duration::from_millis(200), tokio::io::AsyncReadExt::read(s, &mut buf)).await;
+                answers.push(match n {
+                    Ok(Ok(n)) => String::from_utf8_lossy(&buf[..n]).into_owned(),
+                    Ok(Err(e)) => format!("read error {e}"),
+                    Err(_) => "nothing (still in flight)".into(),
+                });
+            }
+            panic!("the forwarded client's share was never full; the held requests got: {answers:?}");
+        }
         tokio::time::sleep(Duration::from_millis(20)).await;
     };
     assert_eq!(refused.headers()["content-type"], "application/problem+json");

@@ -476,6 +476,28 @@ fn beams_stay_in_the_power_budget_and_below_their_bounds_where_the_span_fills_th
     assert!(beam.w.norm_squared() <= sys.power_w * (1.0 + 1e-12), "arc power {}", beam.w.norm_squared());
 }
 
+/// Found by the property test below: two eavesdroppers off the route. At the last slot every
+/// round of the exchange bounded the slot (on a truncated span) below the exchange's own
+/// certified beam, 2.3019 against 2.3665 bps/Hz; the whole span's relaxation on the same set is
+/// 2.3669, and that is the bound reported.
+#[test]
+fn a_truncated_span_never_bounds_a_slot_below_its_beam() {
+    let text = small(json!({
+        "channel": {"seed": 13},
+        "target": {"uncertainty_m": 1.2898157196365796},
+        "eavesdroppers": [
+            {"position_m": [13.19784544710252, 37.138980143809675], "uncertainty_m": 1.3658120088881867},
+            {"position_m": [30.984120424938123, 31.049566976104728], "uncertainty_m": 2.6178379384517476}
+        ]
+    }));
+    let res = solve_value(&text);
+    assert_ne!(res.status, Status::Infeasible);
+    let bounds = slot_bounds(&res);
+    let last = res.metrics.per_slot.secrecy_rate_bps_hz.len() - 1;
+    assert!(bounds[last].is_some(), "the last slot keeps a bound");
+    verify_on_grid(&text, &res);
+}
+
 /// MODEL.md fact 10 on a wide disc (5 m at 15 m altitude): at the preset route's last slot the
 /// fitted shape of the robust arc has a null on the disc, yet a beam meets robust sensing there.
 /// The slot value must find it (it used to call the position infeasible, and the 5 m design

@@ -76,8 +76,11 @@ pub fn worst_case(field: &ChannelField<'_>, s: usize, q: Point2, w: &CVec) -> Wo
 /// robust scenarios, a slot at 3.4083 reported 3.5234 (3.4%) while the relaxation on its final
 /// set was 3.4097 (rank ratio 3e-4), another 10.4570 against 10.5451 and 10.4580. So the bound
 /// is solved once more on the exchange's final set with the whole span of its links (no
-/// truncation: a valid bound on the robust optimum, since the set is a subset of the discs), and
-/// kept where it is lower and consistent with the certified beams.
+/// truncation: a valid bound on the robust optimum, since the set is a subset of the discs).
+/// That bound replaces the exchange's: a truncated span can also put every round's bound below
+/// the exchange's own certified beam (measured: a last slot at 2.3665 bps/Hz with the exchange's
+/// bound at 2.3019 and the whole span's at 2.3669), so the lower of the two is not a bound.
+/// Where the whole span cannot be solved, a bound below the certified beam is dropped.
 fn tighten_bound(field: &ChannelField<'_>, s: usize, q: Point2, rb: &mut beam::RobustBeam, incumbent: &CVec, control: &Control) {
     let view = SlotListeners::new(field, s, q);
     let (h_d, a) = beam::device_link(field, s, q);
@@ -91,12 +94,22 @@ fn tighten_bound(field: &ChannelField<'_>, s: usize, q: Point2, rb: &mut beam::R
         extra_directions: vec![rb.w.clone(), incumbent.clone()],
         steering_links: field.sys.model == crate::model::ChannelModel::Los,
     };
-    let Ok(relaxation) = problem.relax(Goal::Secrecy, &[rb.w.clone(), incumbent.clone()], &control.budget()) else { return };
-    let tight = relaxation.upper.log2();
-    if !relaxation.reduced_accuracy && tight.is_finite() && tight >= rb.value_bps_hz && (rb.bound_bps_hz.is_nan() || tight < rb.bound_bps_hz) {
-        rb.bound_bps_hz = tight;
+    let tight = problem
+        .relax(Goal::Secrecy, &[rb.w.clone(), incumbent.clone()], &control.budget())
+        .ok()
+        .filter(|relaxation| !relaxation.reduced_accuracy)
+        .map(|relaxation| relaxation.upper.log2())
+        .filter(|tight| tight.is_finite() && *tight >= rb.value_bps_hz - BOUND_ROUNDING * rb.value_bps_hz.abs().max(1.0));
+    match tight {
+        Some(tight) => rb.bound_bps_hz = tight.max(rb.value_bps_hz),
+        None if rb.bound_bps_hz < rb.value_bps_hz - BOUND_ROUNDING * rb.value_bps_hz.abs().max(1.0) => rb.bound_bps_hz = f64::NAN,
+        None => {}
     }
 }
+
+/// Relative rounding within which a relaxation's bound may sit below the beam it covers (the
+/// interior-point solution's accuracy): such a bound is the beam's value.
+const BOUND_ROUNDING: f64 = 1e-9;
 
 /// The span tolerance of [`tighten_bound`]'s relaxation: every direction of the links.
 const FULL_SPAN: f64 = 1e-12;
@@ -260,10 +273,15 @@ pub(crate) fn final_slot(
                 let others: Vec<CVec> = neighbours.iter().map(|t| t.beam.clone()).collect();
                 recover(field, s, q, &mut rb, &others, control);
             }
-            let better = !keep_incumbent && beam_value(field, s, q, incumbent).is_none_or(|v| rb.value_bps_hz > v);
+            let incumbent_value = beam_value(field, s, q, incumbent);
+            let better = !keep_incumbent && incumbent_value.is_none_or(|v| rb.value_bps_hz > v);
             // The slot's secrecy is `[·]⁺` of the value the relaxation bounds, so its bound is too:
             // a slot no beam can keep secret has bound 0, not the relaxation's negative log.
-            let bound_bps_hz = rb.bound_bps_hz.is_finite().then_some(rb.bound_bps_hz.max(0.0));
+            // A bound below the beam reported for the slot is no bound (it was not solved where
+            // that beam lives): the slot is then reported without one.
+            let reported = if better { rb.value_bps_hz } else { incumbent_value.unwrap_or(rb.value_bps_hz) };
+            let covers = rb.bound_bps_hz >= reported - BOUND_ROUNDING * reported.abs().max(1.0);
+            let bound_bps_hz = (rb.bound_bps_hz.is_finite() && covers).then_some(rb.bound_bps_hz.max(0.0));
             if better {
                 SlotOutcome { tx: Transmission::beam(rb.w), finished: bound_bps_hz.is_some(), bound_bps_hz, points: rb.points.len() }
             } else {
