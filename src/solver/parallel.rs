@@ -43,9 +43,14 @@ impl RepeatedStep {
     }
 }
 
-/// Apply `f` to every item on up to `threads` threads, in contiguous chunks: the first chunk on
-/// the caller's thread, the others on scoped threads. Each item is touched by one thread only,
-/// so the outcome is that of the serial loop (the starts of `joint` step side by side this way).
+/// Apply `f` to every item on up to `threads` scoped threads, in contiguous chunks, while the
+/// caller waits. Each item is touched by one thread only, so the outcome is that of the serial
+/// loop (the starts of `joint` step side by side this way).
+///
+/// The caller does not take a chunk itself: a thread it has just woken tends to start on the
+/// caller's own core and share it until the scheduler moves it, so on an idle 2-core machine a
+/// working caller made the main job's solve spread from 75 to 111 ms (median 92) where a waiting
+/// one keeps it at 73 ms (median of 21 alternated runs; docs/performance.md).
 pub fn for_each_parallel<T: Send, F: Fn(&mut T) + Sync>(items: &mut [&mut T], threads: usize, f: F) {
     let threads = threads.min(items.len());
     if threads <= 1 {
@@ -54,21 +59,17 @@ pub fn for_each_parallel<T: Send, F: Fn(&mut T) + Sync>(items: &mut [&mut T], th
     }
     let per_thread = items.len().div_ceil(threads);
     let f = &f;
-    let (mine, others) = items.split_at_mut(per_thread);
     std::thread::scope(|scope| {
-        for chunk in others.chunks_mut(per_thread) {
+        for chunk in items.chunks_mut(per_thread) {
             scope.spawn(move || chunk.iter_mut().for_each(|it| f(it)));
         }
-        mine.iter_mut().for_each(|it| f(it));
     });
 }
 
-/// Run `f(i)` for `i in 0..n` on up to `threads` threads (the caller's and scoped ones) and
-/// return the results in index order. Work is handed out by an atomic counter, but every result
-/// is stored at its own index, so the output (and anything reduced from it in order) does not
-/// depend on the thread count. The caller works too rather than wait: one thread fewer to start
-/// per step, and the caller's caches stay in use (measured interleaved, two threads: the ~5 ms
-/// LoS job 6.80 → 5.86 ms median, the Rician preset 106.1 → 99.4 ms; docs/performance.md).
+/// Run `f(i)` for `i in 0..n` on up to `threads` scoped threads and return the results in index
+/// order. Work is handed out by an atomic counter, but every result is stored at its own index,
+/// so the output (and anything reduced from it in order) does not depend on the thread count.
+/// The caller waits rather than work, as in [`for_each_parallel`] (and for the same reason).
 pub fn parallel_map<T: Send, F: Fn(usize) -> T + Sync>(n: usize, threads: usize, f: F) -> Vec<T> {
     let threads = threads.max(1).min(n);
     if threads <= 1 {
@@ -87,13 +88,9 @@ pub fn parallel_map<T: Send, F: Fn(usize) -> T + Sync>(n: usize, threads: usize,
         out
     };
     let mut parts: Vec<Vec<(usize, T)>> = std::thread::scope(|scope| {
-        let handles: Vec<_> = (0..threads - 1).map(|_| scope.spawn(take)).collect();
-        let mine = take();
+        let handles: Vec<_> = (0..threads).map(|_| scope.spawn(take)).collect();
         // A panic in `f` is a bug; re-raise it on the caller's thread.
-        let mut parts: Vec<Vec<(usize, T)>> =
-            handles.into_iter().map(|h| h.join().unwrap_or_else(|e| std::panic::resume_unwind(e))).collect();
-        parts.push(mine);
-        parts
+        handles.into_iter().map(|h| h.join().unwrap_or_else(|e| std::panic::resume_unwind(e))).collect()
     });
     let mut slots: Vec<Option<T>> = (0..n).map(|_| None).collect();
     for part in parts.iter_mut() {
@@ -140,6 +137,6 @@ mod tests {
         assert_eq!(threads_used(&mut step, Duration::from_millis(1)), vec![me], "the first run is serial and timed");
         let split = threads_used(&mut step, Duration::from_millis(1));
         assert_eq!(split.len(), 2, "the second run is split over two threads: {split:?}");
-        assert_eq!(split[0], me, "the caller steps the first chunk itself");
+        assert!(!split.contains(&me), "the caller waits while scoped threads step the chunks: {split:?}");
     }
 }
