@@ -258,7 +258,12 @@ pub(crate) fn final_slot(
     match robust_beam(field, Goal::Secrecy, s, q, Some(&seeds), std::slice::from_ref(incumbent), FINAL_ROUNDS, &control.budget()) {
         Ok(mut rb) => {
             let running = || !(control.cancelled() || control.out_of_time());
-            if !keep_incumbent && running() {
+            // The whole span's relaxation is solved where the exchange's bound does not settle
+            // the slot: more than 1% above its beam (then it decides the recovery and the
+            // status), or below it (then it is no bound). Elsewhere it costs most of a Rician
+            // slot's final stage (complex programs on the whole span) for a bound within 1%.
+            let unsettled = far_from_bound(&rb) || rb.bound_bps_hz.is_nan() || rb.bound_bps_hz < rb.value_bps_hz;
+            if !keep_incumbent && running() && unsettled {
                 tighten_bound(field, s, q, &mut rb, incumbent, control);
             }
             // From the estimates, then from the seeds again with the best beam so far in the span.
