@@ -27,7 +27,7 @@ use self::beam::{robust_beam, PointSet};
 use self::disc::{DiscPoint, SlotListeners};
 use self::sdr::Goal;
 use super::metrics::{Metrics, PerSlot, WorstEve};
-use super::slot::{SlotOutcome, Transmission};
+use super::slot::{bound_covers, SlotOutcome, Transmission};
 use super::{Control, Infeasibility};
 
 /// A beam's worst case in one slot at one position (the dense search of [`disc`]).
@@ -99,17 +99,13 @@ fn tighten_bound(field: &ChannelField<'_>, s: usize, q: Point2, rb: &mut beam::R
         .ok()
         .filter(|relaxation| !relaxation.reduced_accuracy)
         .map(|relaxation| relaxation.upper.log2())
-        .filter(|tight| tight.is_finite() && *tight >= rb.value_bps_hz - BOUND_ROUNDING * rb.value_bps_hz.abs().max(1.0));
+        .filter(|tight| tight.is_finite() && bound_covers(*tight, rb.value_bps_hz));
     match tight {
         Some(tight) => rb.bound_bps_hz = tight.max(rb.value_bps_hz),
-        None if rb.bound_bps_hz < rb.value_bps_hz - BOUND_ROUNDING * rb.value_bps_hz.abs().max(1.0) => rb.bound_bps_hz = f64::NAN,
+        None if !bound_covers(rb.bound_bps_hz, rb.value_bps_hz) => rb.bound_bps_hz = f64::NAN,
         None => {}
     }
 }
-
-/// Relative rounding within which a relaxation's bound may sit below the beam it covers (the
-/// interior-point solution's accuracy): such a bound is the beam's value.
-const BOUND_ROUNDING: f64 = 1e-9;
 
 /// The span tolerance of [`tighten_bound`]'s relaxation: every direction of the links.
 const FULL_SPAN: f64 = 1e-12;
@@ -285,8 +281,7 @@ pub(crate) fn final_slot(
             // A bound below the beam reported for the slot is no bound (it was not solved where
             // that beam lives): the slot is then reported without one.
             let reported = if better { rb.value_bps_hz } else { incumbent_value.unwrap_or(rb.value_bps_hz) };
-            let covers = rb.bound_bps_hz >= reported - BOUND_ROUNDING * reported.abs().max(1.0);
-            let bound_bps_hz = (rb.bound_bps_hz.is_finite() && covers).then_some(rb.bound_bps_hz.max(0.0));
+            let bound_bps_hz = (rb.bound_bps_hz.is_finite() && bound_covers(rb.bound_bps_hz, reported)).then_some(rb.bound_bps_hz.max(0.0));
             if better {
                 SlotOutcome { tx: Transmission::beam(rb.w), finished: bound_bps_hz.is_some(), bound_bps_hz, points: rb.points.len() }
             } else {

@@ -80,6 +80,15 @@ impl BeamRule {
     }
 }
 
+/// Relative rounding within which a relaxation's bound may sit below the value it covers (the
+/// interior-point solution's accuracy): such a bound is that value.
+pub(crate) const BOUND_ROUNDING: f64 = 1e-9;
+
+/// Whether `bound` covers `value` up to [`BOUND_ROUNDING`] (false for a NaN bound).
+pub(crate) fn bound_covers(bound: f64, value: f64) -> bool {
+    bound >= value - BOUND_ROUNDING * value.abs().max(1.0)
+}
+
 /// What the final stage did for one slot at the final position.
 #[derive(Debug, Clone)]
 pub struct SlotOutcome {

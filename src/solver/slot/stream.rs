@@ -266,7 +266,7 @@ impl SlotProblem for Stream<'_, '_> {
         }
         let achieved = nominal_value(self.field, s, q, &tx);
         // A bound a rounding error below the value it covers is the value.
-        if bound < achieved && achieved - bound <= 1e-9 * achieved.abs().max(1.0) {
+        if bound < achieved && super::bound_covers(bound, achieved) {
             bound = achieved;
         }
         SlotOutcome { tx, finished, bound_bps_hz: Some(bound.max(0.0)), points: 0 }

@@ -34,7 +34,7 @@ use crate::solver::robust::beam::SENSING_SLACK;
 use crate::solver::robust::disc::{DiscPoint, SlotListeners};
 use crate::solver::robust::sdr::FiniteProblem;
 use crate::solver::robust::WorstCase;
-use crate::solver::slot::{BeamRule, SlotOutcome, Transmission};
+use crate::solver::slot::{bound_covers, BeamRule, SlotOutcome, Transmission};
 
 /// A robust design of one slot at one position and its honest worst-case value.
 #[derive(Debug, Clone)]
@@ -241,9 +241,9 @@ pub fn final_slot(field: &ChannelField<'_>, s: usize, q: Point2, incumbent: &Tra
         }
     }
     // A bound a rounding error below the value it covers is the value.
-    if bound < best_value && best_value - bound <= 1e-9 * best_value.abs().max(1.0) {
+    if bound < best_value && bound_covers(bound, best_value) {
         bound = best_value;
     }
-    let certified = bound.is_finite() && bound >= best_value - 1e-9 * best_value.abs().max(1.0);
+    let certified = bound.is_finite() && bound_covers(bound, best_value);
     SlotOutcome { tx: best, finished, bound_bps_hz: certified.then_some(bound.max(0.0)), points: eves.len() + sensing.len() }
 }
