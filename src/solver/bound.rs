@@ -287,7 +287,16 @@ fn refine(
     let coarse = super::parallel_map(starts.len(), threads, |i| compass(f, set, starts[i], h, h / 256.0));
     let best_coarse = coarse.iter().map(|c| c.1).fold(f64::NEG_INFINITY, f64::max);
     let cut_value = best_coarse - COARSE_MARGIN * best_coarse.abs() - 1e-12;
-    let go_on: Vec<usize> = (0..coarse.len()).filter(|&i| coarse[i].1 >= cut_value).collect();
+    // Starts on one plateau often climb to the very same coarse point: its fine search, a
+    // function of that point and step alone, runs once (the result is the same as running it
+    // for each; on the Rician preset's stream hover point four of the five were one point).
+    let mut go_on: Vec<usize> = Vec::new();
+    for i in (0..coarse.len()).filter(|&i| coarse[i].1 >= cut_value) {
+        let same = |j: &usize| coarse[*j].0[0].to_bits() == coarse[i].0[0].to_bits() && coarse[*j].0[1].to_bits() == coarse[i].0[1].to_bits() && coarse[*j].2.to_bits() == coarse[i].2.to_bits();
+        if !go_on.iter().any(same) {
+            go_on.push(i);
+        }
+    }
     let fine = super::parallel_map(go_on.len(), threads, |j| {
         let (p, _, step) = coarse[go_on[j]];
         compass(f, set, p, step, fine_floor(h, p))
