@@ -745,7 +745,7 @@ async fn cancel_locked(tx: &mut dyn Tx, row: JobRow, ttl: Duration) -> StoreResu
             let after = tx.patch_job(id, Guard::Locked, &patch, &[], &notices).await?;
             CancelOutcome::Requested(after.map(|r| r.meta).ok_or_else(|| corrupt(tx, "cancelled row vanished"))?)
         }
-        _ => CancelOutcome::Finished(row.meta),
+        JobState::Succeeded | JobState::Failed | JobState::Cancelled => CancelOutcome::Finished(row.meta),
     })
 }
 

@@ -50,6 +50,7 @@ pub mod codec;
 pub mod driver;
 pub mod lifecycle;
 pub mod postgres;
+pub mod sql;
 pub mod sqlite;
 
 use std::collections::BTreeMap;

@@ -58,6 +58,7 @@ use tokio_postgres::{AsyncMessage, NoTls, Row};
 use uuid::Uuid;
 
 use super::driver::*;
+use super::sql::{self, Arg, Dialect, RawJob, Sql, PG_NOW};
 use super::*;
 
 const STORE: &str = "postgres";
@@ -87,9 +88,6 @@ const POOL_SIZE: usize = 16;
 /// Backoff of the LISTEN connection's reconnects.
 const LISTEN_BACKOFF_MIN: Duration = Duration::from_millis(100);
 const LISTEN_BACKOFF_MAX: Duration = Duration::from_secs(5);
-
-/// The database clock, Unix ns: the transaction's start.
-const NOW: &str = "(EXTRACT(EPOCH FROM now()) * 1000000000)::bigint";
 
 /// Versioned migrations, applied in order inside one transaction each.
 const MIGRATIONS: &[(i64, &str)] = &[
@@ -247,16 +245,6 @@ type Args<'a> = &'a [&'a (dyn ToSql + Sync)];
 async fn query<C: GenericClient>(c: &C, sql: &str, params: Args<'_>) -> StoreResult<Vec<Row>> {
     let st = c.prepare_cached(sql).await.map_err(map_err)?;
     c.query(&st, params).await.map_err(map_err)
-}
-
-async fn query_opt<C: GenericClient>(c: &C, sql: &str, params: Args<'_>) -> StoreResult<Option<Row>> {
-    let st = c.prepare_cached(sql).await.map_err(map_err)?;
-    c.query_opt(&st, params).await.map_err(map_err)
-}
-
-async fn query_one<C: GenericClient>(c: &C, sql: &str, params: Args<'_>) -> StoreResult<Row> {
-    let st = c.prepare_cached(sql).await.map_err(map_err)?;
-    c.query_one(&st, params).await.map_err(map_err)
 }
 
 async fn execute<C: GenericClient>(c: &C, sql: &str, params: Args<'_>) -> StoreResult<u64> {
@@ -529,159 +517,125 @@ struct PgTx<'a> {
     c: &'a Object,
 }
 
-const META_COLUMNS: &str = "id, state, created_at, started_at, finished_at, expires_at, progress_iteration, \
-    progress_objective, progress_elapsed_ms, attempts, error, cancel_requested, sweep_id, sweep_index, request_id, \
-    lease_owner, seq, claim_id, deadline, tenant";
-
 fn parse_uuid(s: &str) -> StoreResult<Uuid> {
-    Uuid::parse_str(s).map_err(|_| corrupt(format!("bad job id `{s}`")))
+    sql::parse_uuid(STORE, s)
 }
 
 fn parse_state(s: &str) -> StoreResult<JobState> {
-    JobState::parse(s).ok_or_else(|| corrupt(format!("bad job state `{s}`")))
+    sql::parse_state(STORE, s)
 }
 
-/// A [`JobRow`] from the columns of [`META_COLUMNS`] followed by [`NOW`].
+/// A [`JobRow`] from the columns of [`Sql::job_columns`].
 fn job_row(row: &Row) -> StoreResult<JobRow> {
-    let id: String = col(row, 0)?;
-    let state: String = col(row, 1)?;
-    let it: Option<i64> = col(row, 6)?;
-    let obj: Option<f64> = col(row, 7)?;
-    let el: Option<f64> = col(row, 8)?;
-    let sweep_id: Option<String> = col(row, 12)?;
-    let sweep_index: Option<i64> = col(row, 13)?;
-    let sweep = match (sweep_id, sweep_index) {
-        (Some(s), Some(i)) => Some((parse_uuid(&s)?, i.clamp(0, u32::MAX as i64) as u32)),
-        _ => None,
-    };
-    let attempts: i64 = col(row, 9)?;
-    let claim: Option<String> = col(row, 17)?;
-    Ok(JobRow {
-        meta: JobMeta {
-            id: parse_uuid(&id)?,
-            state: parse_state(&state)?,
-            created_at: from_ns(col(row, 2)?),
-            started_at: col::<Option<i64>>(row, 3)?.map(from_ns),
-            finished_at: col::<Option<i64>>(row, 4)?.map(from_ns),
-            expires_at: col::<Option<i64>>(row, 5)?.map(from_ns),
-            progress: match (it, obj, el) {
-                (Some(i), Some(o), Some(e)) => Some(Progress { iteration: i.max(0) as usize, objective_bps_hz: o, elapsed_ms: e }),
-                _ => None,
-            },
-            attempts: attempts.clamp(0, u32::MAX as i64) as u32,
-            error: col(row, 10)?,
-            cancel_requested: col(row, 11)?,
-            sweep,
-            request_id: col(row, 14)?,
-            lease_owner: col(row, 15)?,
-            tenant: col(row, 19)?,
-        },
+    let raw = RawJob {
+        id: col(row, 0)?,
+        state: col(row, 1)?,
+        created_at: col(row, 2)?,
+        started_at: col(row, 3)?,
+        finished_at: col(row, 4)?,
+        expires_at: col(row, 5)?,
+        progress_iteration: col(row, 6)?,
+        progress_objective: col(row, 7)?,
+        progress_elapsed_ms: col(row, 8)?,
+        attempts: col(row, 9)?,
+        error: col(row, 10)?,
+        cancel_requested: col(row, 11)?,
+        sweep_id: col(row, 12)?,
+        sweep_index: col(row, 13)?,
+        request_id: col(row, 14)?,
+        lease_owner: col(row, 15)?,
         seq: col(row, 16)?,
-        claim: claim.as_deref().map(parse_uuid).transpose()?,
-        deadline_ns: col(row, 18)?,
-        now_ns: col(row, 20)?,
-    })
+        claim_id: col(row, 17)?,
+        deadline: col(row, 18)?,
+        tenant: col(row, 19)?,
+    };
+    raw.into_row(STORE, col(row, sql::META_LEN)?)
 }
 
-/// Points of unfinished sweeps stay: the sweep's record needs them.
-const KEEP_LIVE_SWEEPS: &str = "(sweep_id IS NULL OR sweep_id NOT IN
-     (SELECT DISTINCT sweep_id FROM jobs WHERE sweep_id IS NOT NULL AND state IN ('queued', 'running')))";
-
-type Param = Box<dyn ToSql + Sync + Send>;
-
-/// Numbered parameters of a statement built piece by piece.
-#[derive(Default)]
-struct Params {
-    values: Vec<Param>,
-}
-
-impl Params {
-    /// Add a value; its placeholder (`$n`).
-    fn add(&mut self, v: impl ToSql + Sync + Send + 'static) -> String {
-        self.values.push(Box::new(v));
-        format!("${}", self.values.len())
-    }
-
-    fn refs(&self) -> Vec<&(dyn ToSql + Sync)> {
-        self.values.iter().map(|b| b.as_ref() as &(dyn ToSql + Sync)).collect()
-    }
+/// The arguments of a statement as PostgreSQL parameters.
+fn params(s: &Sql) -> Vec<Box<dyn ToSql + Sync + Send>> {
+    s.args
+        .iter()
+        .map(|a| -> Box<dyn ToSql + Sync + Send> {
+            match a.clone() {
+                Arg::Int(v) => Box::new(v),
+                Arg::Real(v) => Box::new(v),
+                Arg::Text(v) => Box::new(v),
+                Arg::Bool(v) => Box::new(v),
+                Arg::Ints(v) => Box::new(v),
+                Arg::Texts(v) => Box::new(v),
+                Arg::Bytes(v) => Box::new(v),
+            }
+        })
+        .collect()
 }
 
 fn notice_payloads(notices: &[Notice]) -> Vec<String> {
     notices.iter().map(Notice::encode).collect()
 }
 
+const D: Dialect = Dialect::Postgres;
+
 impl PgTx<'_> {
-    async fn rows(&self, sql: &str, params: &[&(dyn ToSql + Sync)]) -> StoreResult<Vec<JobRow>> {
-        query(self.c, sql, params).await?.iter().map(job_row).collect()
+    async fn all(&self, s: &Sql) -> StoreResult<Vec<Row>> {
+        let p = params(s);
+        let refs: Vec<&(dyn ToSql + Sync)> = p.iter().map(|b| b.as_ref() as &(dyn ToSql + Sync)).collect();
+        query(self.c, &s.text, &refs).await
     }
 
-    async fn ids(&self, sql: &str, params: &[&(dyn ToSql + Sync)]) -> StoreResult<Vec<Uuid>> {
-        query(self.c, sql, params).await?.iter().map(|r| parse_uuid(&col::<String>(r, 0)?)).collect()
+    async fn one(&self, s: &Sql) -> StoreResult<Option<Row>> {
+        Ok(self.all(s).await?.into_iter().next())
     }
 
-    async fn count(&self, sql: &str, params: &[&(dyn ToSql + Sync)]) -> StoreResult<u64> {
-        let row = query_one(self.c, sql, params).await?;
+    async fn exec(&self, s: &Sql) -> StoreResult<()> {
+        let p = params(s);
+        let refs: Vec<&(dyn ToSql + Sync)> = p.iter().map(|b| b.as_ref() as &(dyn ToSql + Sync)).collect();
+        execute(self.c, &s.text, &refs).await.map(|_| ())
+    }
+
+    async fn rows(&self, s: &Sql) -> StoreResult<Vec<JobRow>> {
+        self.all(s).await?.iter().map(job_row).collect()
+    }
+
+    async fn ids(&self, s: &Sql) -> StoreResult<Vec<Uuid>> {
+        self.all(s).await?.iter().map(|r| parse_uuid(&col::<String>(r, 0)?)).collect()
+    }
+
+    async fn count(&self, s: &Sql) -> StoreResult<u64> {
+        let row = self.one(s).await?.ok_or_else(|| corrupt("a count returned no row"))?;
         Ok(col::<i64>(&row, 0)?.max(0) as u64)
+    }
+
+    /// The NOTIFYs of `notices` as a CTE named `n` over the rows of CTE `over`.
+    fn notify_cte(s: &mut Sql, over: &str, notices: &[Notice]) -> String {
+        let (channel, payloads) = (s.arg(CHANNEL), s.arg(Arg::Texts(notice_payloads(notices))));
+        format!("n AS (SELECT pg_notify({channel}, x) FROM {over}, unnest({payloads}) AS x)")
     }
 }
 
 #[async_trait]
 impl Tx for PgTx<'_> {
     async fn insert_job(&mut self, row: &NewRow<'_>, notices: &[Notice]) -> StoreResult<Option<JobRow>> {
-        let job = row.job;
-        let (key, fingerprint) = match &job.idempotency {
-            Some(k) => (Some(k.stored()), Some(k.fingerprint.clone())),
-            None => (None, None),
-        };
-        let sql = format!(
-            "WITH j AS (
-                 INSERT INTO jobs (id, state, priority, created_at, request_id, client, idempotency_key, fingerprint,
-                     sweep_id, sweep_index, deadline, scenario, queue_slot, client_slot, next_event_id, tenant)
-                 SELECT $1::text, 'queued', $2::bigint, {NOW}, $3::text, $4::text, $5::text, $6::text, $7::text, $8::bigint,
-                     {NOW} + $9::bigint, $10::text, $11::bigint, $12::bigint, 2, $18::text
-                 WHERE ($13::bigint IS NULL OR (SELECT COUNT(*) FROM jobs WHERE queue_slot IS NOT NULL) < $13::bigint)
-                   AND ($14::bigint IS NULL OR $4::text IS NULL
-                        OR (SELECT COUNT(*) FROM jobs WHERE client = $4::text AND client_slot IS NOT NULL) < $14::bigint)
-                 ON CONFLICT DO NOTHING
-                 RETURNING *),
+        let mut s = Sql::new(D);
+        let insert = sql::insert_job(&mut s, row.job, row.queue_place, row.client_place, row.admission);
+        let first = sql::FIRST_EVENT;
+        let (span, kind, data) = (s.arg(first.span()), s.arg(first.kind()), s.arg(first.data()));
+        let notify = PgTx::notify_cte(&mut s, "j", notices);
+        let cols = s.job_columns();
+        s.text = format!(
+            "WITH j AS ({insert} RETURNING *),
              e AS (INSERT INTO job_events (job_id, event_id, span, kind, at, data)
-                   SELECT id, 1, 1, 'state', created_at, $15::text FROM j),
-             n AS (SELECT pg_notify($16::text, p) FROM j, unnest($17::text[]) AS p)
-             SELECT {META_COLUMNS}, {NOW}, (SELECT COUNT(*) FROM n) FROM j"
+                   SELECT id, 1, {span}, {kind}, created_at, {data} FROM j),
+             {notify}
+             SELECT {cols}, (SELECT COUNT(*) FROM n) FROM j"
         );
-        let rows = query(
-            self.c,
-            &sql,
-            &[
-                &job.id.to_string(),
-                &job.priority.as_i64(),
-                &job.request_id,
-                &job.client,
-                &key,
-                &fingerprint,
-                &job.sweep.map(|(s, _)| s.to_string()),
-                &job.sweep.map(|(_, i)| i as i64),
-                &job.deadline_in.map(dur_ns),
-                &job.scenario_json,
-                &row.queue_place,
-                &row.client_place,
-                &row.admission.map(|a| a.queue_capacity.min(i64::MAX as u64) as i64),
-                &row.admission.map(|a| a.per_client.min(i64::MAX as u64) as i64),
-                &NewEvent::State(JobState::Queued).data(),
-                &CHANNEL,
-                &notice_payloads(notices),
-                &job.tenant,
-            ],
-        )
-        .await?;
-        rows.first().map(job_row).transpose()
+        self.one(&s).await?.as_ref().map(job_row).transpose()
     }
 
     async fn insert_sweep(&mut self, sweep: &NewSweep, points: &[NewJob]) -> StoreResult<()> {
         execute(
             self.c,
-            &format!("INSERT INTO sweeps (id, request, parameter, created_at, client, tenant) VALUES ($1, $2, $3, {NOW}, $4, $5)"),
+            &format!("INSERT INTO sweeps (id, request, parameter, created_at, client, tenant) VALUES ($1, $2, $3, {PG_NOW}, $4, $5)"),
             &[&sweep.id.to_string(), &sweep.request_json, &sweep.parameter, &sweep.client, &sweep.tenant],
         )
         .await?;
@@ -692,60 +646,63 @@ impl Tx for PgTx<'_> {
         let sweeps: Vec<Option<String>> = points.iter().map(|p| p.sweep.map(|(s, _)| s.to_string())).collect();
         let indexes: Vec<Option<i64>> = points.iter().map(|p| p.sweep.map(|(_, i)| i as i64)).collect();
         let scenarios: Vec<&str> = points.iter().map(|p| p.scenario_json.as_str()).collect();
+        // Every point in one statement: a sweep may hold 20 000.
+        let first = sql::FIRST_EVENT;
         let sql = format!(
             "WITH j AS (
                  INSERT INTO jobs (id, state, priority, created_at, request_id, client, sweep_id, sweep_index, scenario,
                      next_event_id, tenant)
-                 SELECT t.id, 'queued', t.pr, {NOW}, t.rq, t.cl, t.sw, t.ix, t.sc, 2, $9::text
+                 SELECT t.id, $11::text, t.pr, {PG_NOW}, t.rq, t.cl, t.sw, t.ix, t.sc, $12::bigint, $9::text
                  FROM unnest($1::text[], $2::bigint[], $3::text[], $4::text[], $5::text[], $6::bigint[], $7::text[])
                      AS t(id, pr, rq, cl, sw, ix, sc)
                  RETURNING id, created_at)
              INSERT INTO job_events (job_id, event_id, span, kind, at, data)
-             SELECT id, 1, 1, 'state', created_at, $8::text FROM j"
+             SELECT id, 1, $13::bigint, $10::text, created_at, $8::text FROM j"
         );
         execute(
             self.c,
             &sql,
-            &[&ids, &priorities, &requests, &clients, &sweeps, &indexes, &scenarios, &NewEvent::State(JobState::Queued).data(), &sweep.tenant],
+            &[
+                &ids,
+                &priorities,
+                &requests,
+                &clients,
+                &sweeps,
+                &indexes,
+                &scenarios,
+                &first.data(),
+                &sweep.tenant,
+                &first.kind(),
+                &JobState::Queued.as_str(),
+                &sql::first_event_next_id(),
+                &first.span(),
+            ],
         )
         .await?;
         Ok(())
     }
 
     async fn lock_job(&mut self, id: Uuid) -> StoreResult<Option<JobRow>> {
-        let sql = format!("SELECT {META_COLUMNS}, {NOW} FROM jobs WHERE id = $1 FOR UPDATE");
-        Ok(self.rows(&sql, &[&id.to_string()]).await?.into_iter().next())
+        Ok(self.rows(&sql::job(D, id, true)).await?.into_iter().next())
     }
 
     async fn lock_next_queued(&mut self) -> StoreResult<Option<(JobRow, String)>> {
-        let sql = format!(
-            "SELECT {META_COLUMNS}, {NOW}, scenario FROM jobs WHERE state = 'queued'
-             ORDER BY priority DESC, seq ASC LIMIT 1 FOR UPDATE SKIP LOCKED"
-        );
-        match query_opt(self.c, &sql, &[]).await? {
+        match self.one(&sql::lock_next_queued(D)).await? {
             None => Ok(None),
-            Some(r) => Ok(Some((job_row(&r)?, col(&r, 21)?))),
+            Some(r) => Ok(Some((job_row(&r)?, col(&r, sql::META_LEN + 1)?))),
         }
     }
 
     async fn lock_claim(&mut self, claim: Uuid) -> StoreResult<Option<JobRow>> {
-        // Running jobs are few (`jobs_state`); only a replica that lost a commit's answer asks.
-        let sql = format!("SELECT {META_COLUMNS}, {NOW} FROM jobs WHERE state = 'running' AND claim_id = $1 FOR UPDATE");
-        Ok(self.rows(&sql, &[&claim.to_string()]).await?.into_iter().next())
+        Ok(self.rows(&sql::lock_claim(D, claim)).await?.into_iter().next())
     }
 
     async fn lock_expired(&mut self, all: bool) -> StoreResult<Vec<JobRow>> {
-        // SKIP LOCKED: a run being finished (or reaped by another replica) is left alone.
-        let sql = format!(
-            "SELECT {META_COLUMNS}, {NOW} FROM jobs WHERE state = 'running' AND ($1 OR lease_expires_at < {NOW})
-             ORDER BY seq FOR UPDATE SKIP LOCKED"
-        );
-        self.rows(&sql, &[&all]).await
+        self.rows(&sql::lock_expired(D, all)).await
     }
 
     async fn lock_sweep_points(&mut self, sweep: Uuid, state: JobState) -> StoreResult<Vec<JobRow>> {
-        let sql = format!("SELECT {META_COLUMNS}, {NOW} FROM jobs WHERE sweep_id = $1 AND state = $2 ORDER BY seq FOR UPDATE");
-        self.rows(&sql, &[&sweep.to_string(), &state.as_str()]).await
+        self.rows(&sql::lock_sweep_points(D, sweep, state)).await
     }
 
     async fn patch_job(
@@ -757,76 +714,24 @@ impl Tx for PgTx<'_> {
         notices: &[Notice],
     ) -> StoreResult<Option<JobRow>> {
         let (offsets, total) = event_layout(events);
-        let mut p = Params::default();
-        let mut sets = vec![format!("next_event_id = next_event_id + {}", p.add(total))];
-        let at = |p: &mut Params, t: Ts| format!("{NOW} + {}", p.add(t.offset_ns()));
-        if let Some(s) = patch.state {
-            sets.push(format!("state = {}", p.add(s.as_str())));
-        }
-        if let Some(t) = patch.started_at {
-            sets.push(format!("started_at = {}", at(&mut p, t)));
-        }
-        if let Some(t) = patch.finished_at {
-            sets.push(format!("finished_at = {}", at(&mut p, t)));
-        }
-        if let Some(t) = patch.expires_at {
-            sets.push(format!("expires_at = {}", at(&mut p, t)));
-        }
-        if patch.attempts_delta != 0 {
-            sets.push(format!("attempts = GREATEST(0, attempts + {})", p.add(patch.attempts_delta)));
-        }
-        if let Some(e) = &patch.error {
-            sets.push(format!("error = {}", p.add(e.clone())));
-        }
-        if let Some(c) = patch.cancel_requested {
-            sets.push(format!("cancel_requested = {}", p.add(c)));
-        }
-        match &patch.lease {
-            None => {}
-            Some(Lease::Take { owner, claim, until }) => {
-                sets.push(format!("lease_owner = {}", p.add(owner.clone())));
-                sets.push(format!("claim_id = {}", p.add(claim.to_string())));
-                sets.push(format!("lease_expires_at = {}", at(&mut p, *until)));
-            }
-            Some(Lease::Renew(until)) => sets.push(format!("lease_expires_at = {}", at(&mut p, *until))),
-            Some(Lease::Clear) => sets.push("lease_owner = NULL, claim_id = NULL, lease_expires_at = NULL".into()),
-        }
-        if let Some(pr) = &patch.progress {
-            sets.push(format!("progress_iteration = {}", p.add(pr.iteration.min(i64::MAX as usize) as i64)));
-            sets.push(format!("progress_objective = {}", p.add(pr.objective_bps_hz)));
-            sets.push(format!("progress_elapsed_ms = {}", p.add(pr.elapsed_ms)));
-        }
-        if patch.free_places {
-            sets.push("queue_slot = NULL, client_slot = NULL".into());
-        }
-        let mut filter = format!("id = {}", p.add(id.to_string()));
-        if let Guard::Claim { claim, unless_cancel_requested } = guard {
-            filter.push_str(&format!(" AND state = 'running' AND claim_id = {}", p.add(claim.to_string())));
-            if unless_cancel_requested {
-                filter.push_str(" AND NOT cancel_requested");
-            }
-        }
-        let mut ctes = vec![format!("u AS (UPDATE jobs SET {} WHERE {filter} RETURNING *)", sets.join(", "))];
+        let mut s = Sql::new(D);
+        // One statement: the row, its events, its result and its NOTIFYs.
+        let mut ctes = vec![format!("u AS ({} RETURNING *)", sql::patch_job(&mut s, id, guard, patch, total))];
         if !events.is_empty() {
             let spans: Vec<i64> = events.iter().map(NewEvent::span).collect();
-            let kinds: Vec<&'static str> = events.iter().map(NewEvent::kind).collect();
+            let kinds: Vec<String> = events.iter().map(|e| e.kind().to_string()).collect();
             let datas: Vec<String> = events.iter().map(NewEvent::data).collect();
-            let first = format!("u.next_event_id - {}", p.add(total));
+            let first = format!("u.next_event_id - {}", s.arg(total));
+            let (offsets, spans, kinds, datas) =
+                (s.arg(Arg::Ints(offsets)), s.arg(Arg::Ints(spans)), s.arg(Arg::Texts(kinds)), s.arg(Arg::Texts(datas)));
             ctes.push(format!(
                 "e AS (INSERT INTO job_events (job_id, event_id, span, kind, at, data)
-                       SELECT u.id, {first} + t.off, t.span, t.kind, {NOW}, t.data
-                       FROM u, unnest({}::bigint[], {}::bigint[], {}::text[], {}::text[]) AS t(off, span, kind, data))",
-                p.add(offsets),
-                p.add(spans),
-                p.add(kinds),
-                p.add(datas)
+                       SELECT u.id, {first} + t.off, t.span, t.kind, {PG_NOW}, t.data
+                       FROM u, unnest({offsets}, {spans}, {kinds}, {datas}) AS t(off, span, kind, data))"
             ));
-            if events.iter().any(|e| matches!(e, NewEvent::Progress(_))) {
-                ctes.push(format!(
-                    "d AS (DELETE FROM job_events WHERE job_id = (SELECT id FROM u) AND kind = 'progress'
-                           AND event_id < (SELECT next_event_id FROM u) - {})",
-                    p.add(EVENT_LOG_CAPACITY as i64)
-                ));
+            if sql::trims(events) {
+                let trim = sql::trim_progress(&mut s, "(SELECT id FROM u)", "(SELECT next_event_id FROM u)");
+                ctes.push(format!("d AS ({trim})"));
             }
         }
         if let Some(result) = &patch.result {
@@ -834,25 +739,20 @@ impl Tx for PgTx<'_> {
                 Some(bytes) => (None, Some(bytes)),
                 None => (Some(result.clone()), None),
             };
+            let (text, encoded) = (s.arg(Arg::Text(text)), s.arg(Arg::Bytes(encoded)));
             ctes.push(format!(
-                "r AS (INSERT INTO job_results (job_id, result, result_lz4) SELECT u.id, {}::text, {}::bytea FROM u
-                       ON CONFLICT (job_id) DO UPDATE SET result = EXCLUDED.result, result_lz4 = EXCLUDED.result_lz4)",
-                p.add(text),
-                p.add(encoded)
+                "r AS (INSERT INTO job_results (job_id, result, result_lz4) SELECT u.id, {text}, {encoded} FROM u
+                       ON CONFLICT (job_id) DO UPDATE SET result = EXCLUDED.result, result_lz4 = EXCLUDED.result_lz4)"
             ));
         }
         let mut tail = String::new();
         if !notices.is_empty() {
-            ctes.push(format!(
-                "n AS (SELECT pg_notify({}, x) FROM u, unnest({}::text[]) AS x)",
-                p.add(CHANNEL),
-                p.add(notice_payloads(notices))
-            ));
+            ctes.push(PgTx::notify_cte(&mut s, "u", notices));
             tail.push_str(", (SELECT COUNT(*) FROM n)");
         }
-        let sql = format!("WITH {} SELECT {META_COLUMNS}, {NOW}{tail} FROM u", ctes.join(",\n"));
-        let rows = query(self.c, &sql, &p.refs()).await?;
-        rows.first().map(job_row).transpose()
+        let cols = s.job_columns();
+        s.text = format!("WITH {} SELECT {cols}{tail} FROM u", ctes.join(",\n"));
+        self.one(&s).await?.as_ref().map(job_row).transpose()
     }
 
     async fn notify(&mut self, notices: &[Notice]) -> StoreResult<()> {
@@ -872,17 +772,11 @@ impl Tx for PgTx<'_> {
     }
 
     async fn lock_sweep(&mut self, id: Uuid) -> StoreResult<Option<SweepBase>> {
-        let row = query_opt(
-            self.c,
-            "SELECT seq, request, parameter, created_at, cancel_requested, tenant FROM sweeps WHERE id = $1 FOR UPDATE",
-            &[&id.to_string()],
-        )
-        .await?;
-        row.map(|r| sweep_base(&r)).transpose()
+        self.one(&sql::sweep_base(D, id, true)).await?.map(|r| sweep_base(&r)).transpose()
     }
 
     async fn set_sweep_cancelled(&mut self, id: Uuid) -> StoreResult<()> {
-        execute(self.c, "UPDATE sweeps SET cancel_requested = TRUE WHERE id = $1", &[&id.to_string()]).await.map(|_| ())
+        self.exec(&sql::set_sweep_cancelled(D, id)).await
     }
 
     async fn delete_jobs(&mut self, ids: &[Uuid]) -> StoreResult<()> {
@@ -894,37 +788,22 @@ impl Tx for PgTx<'_> {
     }
 
     async fn delete_orphan_sweeps(&mut self) -> StoreResult<()> {
-        execute(self.c, "DELETE FROM sweeps WHERE id NOT IN (SELECT DISTINCT sweep_id FROM jobs WHERE sweep_id IS NOT NULL)", &[])
-            .await
-            .map(|_| ())
+        self.exec(&sql::delete_orphan_sweeps(D)).await
     }
 
     async fn probe(&mut self) -> StoreResult<()> {
-        execute(
-            self.c,
-            &format!("INSERT INTO probe (id, at) VALUES (1, {NOW}) ON CONFLICT (id) DO UPDATE SET at = EXCLUDED.at"),
-            &[],
-        )
-        .await
-        .map(|_| ())
+        self.exec(&sql::probe(D)).await
     }
 
     async fn job_by_key(&mut self, stored_key: &str) -> StoreResult<Option<(JobMeta, Option<String>)>> {
-        let sql = format!("SELECT {META_COLUMNS}, {NOW}, fingerprint FROM jobs WHERE idempotency_key = $1");
-        match query_opt(self.c, &sql, &[&stored_key]).await? {
+        match self.one(&sql::job_by_key(D, stored_key)).await? {
             None => Ok(None),
-            Some(r) => Ok(Some((job_row(&r)?.meta, col(&r, 21)?))),
+            Some(r) => Ok(Some((job_row(&r)?.meta, col(&r, sql::META_LEN + 1)?))),
         }
     }
 
     async fn places_used(&mut self, client: Option<&str>) -> StoreResult<PlacesUsed> {
-        let row = query_one(
-            self.c,
-            "SELECT (SELECT COUNT(*) FROM jobs WHERE queue_slot IS NOT NULL),
-                    (SELECT COUNT(*) FROM jobs WHERE client = $1::text AND client_slot IS NOT NULL)",
-            &[&client],
-        )
-        .await?;
+        let row = self.one(&sql::places_used(D, client)).await?.ok_or_else(|| corrupt("a count returned no row"))?;
         Ok(PlacesUsed { queue: col::<i64>(&row, 0)?.max(0) as u64, client: col::<i64>(&row, 1)?.max(0) as u64 })
     }
 
@@ -934,118 +813,57 @@ impl Tx for PgTx<'_> {
         client: Option<&str>,
         from: (i64, i64),
     ) -> StoreResult<(Option<i64>, Option<i64>)> {
-        let cap = admission.queue_capacity.min(i64::MAX as u64) as i64;
-        let per = admission.per_client.min(i64::MAX as u64) as i64;
-        // The first free place from the start, else from 0: a taken place's successor is a
-        // candidate, and each branch walks its index in order from where it starts.
-        let row = query_one(
-            self.c,
-            "SELECT (SELECT c.n FROM (
-                         SELECT $2::bigint AS n, 0 AS k
-                         UNION ALL (SELECT j.queue_slot + 1, 1 FROM jobs j
-                                    WHERE j.queue_slot >= $2::bigint AND j.queue_slot + 1 < $1::bigint
-                                      AND NOT EXISTS (SELECT 1 FROM jobs x WHERE x.queue_slot = j.queue_slot + 1)
-                                    ORDER BY j.queue_slot LIMIT 1)
-                         UNION ALL SELECT 0, 2
-                         UNION ALL (SELECT j.queue_slot + 1, 3 FROM jobs j
-                                    WHERE j.queue_slot >= 0 AND j.queue_slot + 1 < $2::bigint
-                                      AND NOT EXISTS (SELECT 1 FROM jobs x WHERE x.queue_slot = j.queue_slot + 1)
-                                    ORDER BY j.queue_slot LIMIT 1)
-                     ) AS c
-                     WHERE c.n < $1::bigint AND NOT EXISTS (SELECT 1 FROM jobs WHERE queue_slot = c.n)
-                     ORDER BY c.k LIMIT 1),
-                    (SELECT c.n FROM (
-                         SELECT $4::bigint AS n, 0 AS k
-                         UNION ALL (SELECT j.client_slot + 1, 1 FROM jobs j
-                                    WHERE j.client = $5::text AND j.client_slot >= $4::bigint AND j.client_slot + 1 < $3::bigint
-                                      AND NOT EXISTS (SELECT 1 FROM jobs x WHERE x.client = $5::text AND x.client_slot = j.client_slot + 1)
-                                    ORDER BY j.client_slot LIMIT 1)
-                         UNION ALL SELECT 0, 2
-                         UNION ALL (SELECT j.client_slot + 1, 3 FROM jobs j
-                                    WHERE j.client = $5::text AND j.client_slot >= 0 AND j.client_slot + 1 < $4::bigint
-                                      AND NOT EXISTS (SELECT 1 FROM jobs x WHERE x.client = $5::text AND x.client_slot = j.client_slot + 1)
-                                    ORDER BY j.client_slot LIMIT 1)
-                     ) AS c
-                     WHERE $5::text IS NOT NULL AND c.n < $3::bigint
-                       AND NOT EXISTS (SELECT 1 FROM jobs WHERE client = $5::text AND client_slot = c.n)
-                     ORDER BY c.k LIMIT 1)",
-            &[&cap, &from.0, &per, &from.1, &client],
-        )
-        .await?;
+        // Both places in one round trip.
+        let mut s = Sql::new(D);
+        let queue = sql::free_place(&mut s, sql::int(admission.queue_capacity), from.0, None);
+        let client = match client {
+            Some(c) => format!("({})", sql::free_place(&mut s, sql::int(admission.per_client), from.1, Some(c))),
+            None => "NULL::bigint".to_string(),
+        };
+        s.text = format!("SELECT ({queue}), {client}");
+        let row = self.one(&s).await?.ok_or_else(|| corrupt("a place query returned no row"))?;
         Ok((col(&row, 0)?, col(&row, 1)?))
     }
 
     async fn get_job(&mut self, id: Uuid) -> StoreResult<Option<JobFull>> {
-        let sql = format!(
-            "SELECT {META_COLUMNS}, {NOW}, scenario, r.result, r.result_lz4
-             FROM jobs LEFT JOIN job_results r ON r.job_id = jobs.id WHERE jobs.id = $1"
-        );
-        let Some(row) = query_opt(self.c, &sql, &[&id.to_string()]).await? else { return Ok(None) };
-        let result_json = stored_result(col(&row, 22)?, col(&row, 23)?)?;
-        Ok(Some(JobFull { meta: job_row(&row)?.meta, scenario_json: col(&row, 21)?, result_json }))
+        let Some(row) = self.one(&sql::job_full(D, id)).await? else { return Ok(None) };
+        let at = sql::META_LEN + 1;
+        let result_json = stored_result(col(&row, at + 1)?, col(&row, at + 2)?)?;
+        Ok(Some(JobFull { meta: job_row(&row)?.meta, scenario_json: col(&row, at)?, result_json }))
     }
 
     async fn get_meta(&mut self, id: Uuid) -> StoreResult<Option<JobMeta>> {
-        let sql = format!("SELECT {META_COLUMNS}, {NOW} FROM jobs WHERE id = $1");
-        Ok(self.rows(&sql, &[&id.to_string()]).await?.into_iter().next().map(|r| r.meta))
+        Ok(self.rows(&sql::job(D, id, false)).await?.into_iter().next().map(|r| r.meta))
     }
 
     async fn list_jobs(&mut self, filter: &JobFilter, below: i64, limit: usize) -> StoreResult<Vec<(JobMeta, i64)>> {
-        let sql = format!(
-            "SELECT {META_COLUMNS}, {NOW} FROM jobs WHERE seq < $1 AND ($2::text IS NULL OR state = $2::text)
-             AND ($3::text IS NULL OR sweep_id = $3::text) AND ($5::text IS NULL OR tenant = $5::text)
-             ORDER BY seq DESC LIMIT $4"
-        );
-        let state = filter.state.map(|s| s.as_str().to_string());
-        let sweep = filter.sweep.map(|s| s.to_string());
-        let rows =
-            self.rows(&sql, &[&below, &state, &sweep, &(limit.min(i64::MAX as usize) as i64), &filter.tenant]).await?;
+        let rows = self.rows(&sql::list_jobs(D, filter, below, limit)).await?;
         Ok(rows.into_iter().map(|r| (r.meta, r.seq)).collect())
     }
 
     async fn event_rows(&mut self, id: Uuid, after: i64, limit: usize) -> StoreResult<Vec<EventRecord>> {
-        let rows = query(
-            self.c,
-            "SELECT event_id, span, kind, at, data FROM job_events WHERE job_id = $1 AND event_id + span - 1 > $2
-             ORDER BY event_id LIMIT $3",
-            &[&id.to_string(), &after, &(limit.min(i64::MAX as usize) as i64)],
-        )
-        .await?;
-        rows.iter()
+        self.all(&sql::event_rows(D, id, after, limit))
+            .await?
+            .iter()
             .map(|r| Ok(EventRecord { first_id: col(r, 0)?, span: col(r, 1)?, kind: col(r, 2)?, at_ns: col(r, 3)?, data: col(r, 4)? }))
             .collect()
     }
 
     async fn counts(&mut self) -> StoreResult<Vec<(JobState, u64)>> {
-        let rows = query(self.c, "SELECT state, COUNT(*) FROM jobs GROUP BY state", &[]).await?;
+        let rows = self.all(&sql::counts(D)).await?;
         rows.iter().map(|r| Ok((parse_state(&col::<String>(r, 0)?)?, col::<i64>(r, 1)?.max(0) as u64))).collect()
     }
 
     async fn unfinished_sweeps(&mut self) -> StoreResult<u64> {
-        self.count(
-            "SELECT COUNT(DISTINCT sweep_id) FROM jobs WHERE sweep_id IS NOT NULL AND state IN ('queued', 'running')",
-            &[],
-        )
-        .await
+        self.count(&sql::unfinished_sweeps(D)).await
     }
 
     async fn sweep_base(&mut self, id: Uuid) -> StoreResult<Option<SweepBase>> {
-        let row = query_opt(
-            self.c,
-            "SELECT seq, request, parameter, created_at, cancel_requested, tenant FROM sweeps WHERE id = $1",
-            &[&id.to_string()],
-        )
-        .await?;
-        row.map(|r| sweep_base(&r)).transpose()
+        self.one(&sql::sweep_base(D, id, false)).await?.map(|r| sweep_base(&r)).transpose()
     }
 
     async fn sweep_stats(&mut self, id: Uuid) -> StoreResult<Vec<StateStats>> {
-        let rows = query(
-            self.c,
-            "SELECT state, COUNT(*), MAX(finished_at), MIN(expires_at) FROM jobs WHERE sweep_id = $1 GROUP BY state",
-            &[&id.to_string()],
-        )
-        .await?;
+        let rows = self.all(&sql::sweep_stats(D, id)).await?;
         rows.iter()
             .map(|r| {
                 Ok(StateStats {
@@ -1059,13 +877,7 @@ impl Tx for PgTx<'_> {
     }
 
     async fn sweep_points(&mut self, id: Uuid, with_results: bool) -> StoreResult<Vec<SweepPointRow>> {
-        let sql = if with_results {
-            "SELECT j.sweep_index, j.id, j.state, j.error, r.result, r.result_lz4 FROM jobs j
-             LEFT JOIN job_results r ON r.job_id = j.id WHERE j.sweep_id = $1 ORDER BY j.sweep_index"
-        } else {
-            "SELECT sweep_index, id, state, error, NULL::text, NULL::bytea FROM jobs WHERE sweep_id = $1 ORDER BY sweep_index"
-        };
-        let rows = query(self.c, sql, &[&id.to_string()]).await?;
+        let rows = self.all(&sql::sweep_points(D, id, with_results)).await?;
         rows.iter()
             .map(|r| {
                 let index: Option<i64> = col(r, 0)?;
@@ -1081,41 +893,16 @@ impl Tx for PgTx<'_> {
     }
 
     async fn sweep_page(&mut self, below: i64, limit: usize, tenant: Option<&str>) -> StoreResult<Vec<(i64, Uuid)>> {
-        let rows = query(
-            self.c,
-            "SELECT seq, id FROM sweeps WHERE seq < $1 AND ($3::text IS NULL OR tenant = $3::text) ORDER BY seq DESC LIMIT $2",
-            &[&below, &(limit.min(i64::MAX as usize) as i64), &tenant],
-        )
-        .await?;
+        let rows = self.all(&sql::sweep_page(D, below, limit, tenant)).await?;
         rows.iter().map(|r| Ok((col(r, 0)?, parse_uuid(&col::<String>(r, 1)?)?))).collect()
     }
 
     async fn doomed(&mut self, which: Doomed) -> StoreResult<Vec<Uuid>> {
-        match which {
-            Doomed::Expired => {
-                self.ids(
-                    &format!(
-                        "SELECT id FROM jobs WHERE finished_at IS NOT NULL AND expires_at < {NOW} AND {KEEP_LIVE_SWEEPS}"
-                    ),
-                    &[],
-                )
-                .await
-            }
-            Doomed::Oldest(n) => {
-                self.ids(
-                    &format!(
-                        "SELECT id FROM jobs WHERE finished_at IS NOT NULL AND NOT (expires_at < {NOW}) AND {KEEP_LIVE_SWEEPS}
-                         ORDER BY finished_at ASC, seq ASC LIMIT $1"
-                    ),
-                    &[&(n.min(i64::MAX as u64) as i64)],
-                )
-                .await
-            }
-        }
+        self.ids(&sql::doomed(D, which)).await
     }
 
     async fn count_finished(&mut self) -> StoreResult<u64> {
-        self.count("SELECT COUNT(*) FROM jobs WHERE finished_at IS NOT NULL", &[]).await
+        self.count(&sql::count_finished(D)).await
     }
 }
 

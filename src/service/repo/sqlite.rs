@@ -35,6 +35,7 @@ use tokio::sync::broadcast;
 use uuid::Uuid;
 
 use super::driver::*;
+use super::sql::{self, Arg, Dialect, RawJob, Sql};
 use super::*;
 
 /// File name of the database inside `--data-dir`.
@@ -485,73 +486,55 @@ struct SqliteTx<'c> {
     notices: Vec<Notice>,
 }
 
-const META_COLUMNS: &str = "id, state, created_at, started_at, finished_at, expires_at, progress_iteration, \
-    progress_objective, progress_elapsed_ms, attempts, error, cancel_requested, sweep_id, sweep_index, request_id, \
-    lease_owner, seq, claim_id, deadline, tenant";
-
 fn parse_uuid(s: &str) -> StoreResult<Uuid> {
-    Uuid::parse_str(s).map_err(|_| corrupt(format!("bad job id `{s}`")))
+    sql::parse_uuid(STORE, s)
 }
 
 fn parse_state(s: &str) -> StoreResult<JobState> {
-    JobState::parse(s).ok_or_else(|| corrupt(format!("bad job state `{s}`")))
+    sql::parse_state(STORE, s)
 }
 
-/// A [`JobRow`] from the columns of [`META_COLUMNS`].
-fn job_row(row: &Row<'_>, now: i64) -> rusqlite::Result<StoreResult<JobRow>> {
-    let id: String = row.get(0)?;
-    let state: String = row.get(1)?;
-    let created: i64 = row.get(2)?;
-    let started: Option<i64> = row.get(3)?;
-    let finished: Option<i64> = row.get(4)?;
-    let expires: Option<i64> = row.get(5)?;
-    let it: Option<i64> = row.get(6)?;
-    let obj: Option<f64> = row.get(7)?;
-    let el: Option<f64> = row.get(8)?;
-    let attempts: i64 = row.get(9)?;
-    let error: Option<String> = row.get(10)?;
-    let cancel: i64 = row.get(11)?;
-    let sweep_id: Option<String> = row.get(12)?;
-    let sweep_index: Option<i64> = row.get(13)?;
-    let request_id: Option<String> = row.get(14)?;
-    let lease_owner: Option<String> = row.get(15)?;
-    let seq: i64 = row.get(16)?;
-    let claim: Option<String> = row.get(17)?;
-    let deadline: Option<i64> = row.get(18)?;
-    let tenant: String = row.get(19)?;
-    Ok((|| {
-        let sweep = match (sweep_id, sweep_index) {
-            (Some(s), Some(i)) => Some((parse_uuid(&s)?, i.clamp(0, u32::MAX as i64) as u32)),
-            _ => None,
-        };
-        Ok(JobRow {
-            meta: JobMeta {
-                id: parse_uuid(&id)?,
-                state: parse_state(&state)?,
-                created_at: from_ns(created),
-                started_at: started.map(from_ns),
-                finished_at: finished.map(from_ns),
-                expires_at: expires.map(from_ns),
-                progress: match (it, obj, el) {
-                    (Some(i), Some(o), Some(e)) => {
-                        Some(Progress { iteration: i.max(0) as usize, objective_bps_hz: o, elapsed_ms: e })
-                    }
-                    _ => None,
-                },
-                attempts: attempts.clamp(0, u32::MAX as i64) as u32,
-                error,
-                cancel_requested: cancel != 0,
-                sweep,
-                request_id,
-                lease_owner,
-                tenant,
-            },
-            seq,
-            claim: claim.as_deref().map(parse_uuid).transpose()?,
-            deadline_ns: deadline,
-            now_ns: now,
+/// The arguments of a statement as SQLite values.
+fn values(s: &Sql) -> Vec<Value> {
+    s.args
+        .iter()
+        .map(|a| match a {
+            Arg::Int(v) => v.map(Value::Integer).unwrap_or(Value::Null),
+            Arg::Real(v) => Value::Real(*v),
+            Arg::Text(v) => v.clone().map(Value::Text).unwrap_or(Value::Null),
+            Arg::Bool(v) => Value::Integer(*v as i64),
+            Arg::Bytes(v) => v.clone().map(Value::Blob).unwrap_or(Value::Null),
+            // Lists are PostgreSQL's (`unnest`); no SQLite statement takes one.
+            Arg::Ints(_) | Arg::Texts(_) => Value::Null,
         })
-    })())
+        .collect()
+}
+
+/// A [`JobRow`] from the columns of [`sql::META_COLUMNS`].
+fn job_row(row: &Row<'_>, now: i64) -> rusqlite::Result<StoreResult<JobRow>> {
+    let raw = RawJob {
+        id: row.get(0)?,
+        state: row.get(1)?,
+        created_at: row.get(2)?,
+        started_at: row.get(3)?,
+        finished_at: row.get(4)?,
+        expires_at: row.get(5)?,
+        progress_iteration: row.get(6)?,
+        progress_objective: row.get(7)?,
+        progress_elapsed_ms: row.get(8)?,
+        attempts: row.get(9)?,
+        error: row.get(10)?,
+        cancel_requested: row.get::<_, i64>(11)? != 0,
+        sweep_id: row.get(12)?,
+        sweep_index: row.get(13)?,
+        request_id: row.get(14)?,
+        lease_owner: row.get(15)?,
+        seq: row.get(16)?,
+        claim_id: row.get(17)?,
+        deadline: row.get(18)?,
+        tenant: row.get(19)?,
+    };
+    Ok(raw.into_row(STORE, now))
 }
 
 impl SqliteTx<'_> {
@@ -559,10 +542,14 @@ impl SqliteTx<'_> {
         self.conn
     }
 
-    fn rows(&self, sql: &str, params: &[Value]) -> StoreResult<Vec<JobRow>> {
-        let mut stmt = self.c().prepare_cached(sql).map_err(map_err)?;
-        let now = self.now;
-        let rows = stmt.query_map(params_from_iter(params.iter()), |r| job_row(r, now)).map_err(map_err)?;
+    fn d(&self) -> Dialect {
+        Dialect::Sqlite { now_ns: self.now }
+    }
+
+    /// Rows of `s`, each read by `f`.
+    fn query<T>(&self, s: &Sql, mut f: impl FnMut(&Row<'_>) -> rusqlite::Result<StoreResult<T>>) -> StoreResult<Vec<T>> {
+        let mut stmt = self.c().prepare_cached(&s.text).map_err(map_err)?;
+        let rows = stmt.query_map(params_from_iter(values(s)), |r| f(r)).map_err(map_err)?;
         let mut out = Vec::new();
         for r in rows {
             out.push(r.map_err(map_err)??);
@@ -570,13 +557,17 @@ impl SqliteTx<'_> {
         Ok(out)
     }
 
-    fn row(&self, id: Uuid) -> StoreResult<Option<JobRow>> {
-        let sql = format!("SELECT {META_COLUMNS} FROM jobs WHERE id = ?1");
-        Ok(self.rows(&sql, &[Value::Text(id.to_string())])?.into_iter().next())
+    fn execute(&self, s: &Sql) -> StoreResult<usize> {
+        self.c().prepare_cached(&s.text).map_err(map_err)?.execute(params_from_iter(values(s))).map_err(map_err)
     }
 
-    fn at(&self, ts: Ts) -> i64 {
-        self.now.saturating_add(ts.offset_ns())
+    fn rows(&self, s: &Sql) -> StoreResult<Vec<JobRow>> {
+        let now = self.now;
+        self.query(s, |r| job_row(r, now))
+    }
+
+    fn row(&self, id: Uuid) -> StoreResult<Option<JobRow>> {
+        Ok(self.rows(&sql::job(self.d(), id, false))?.into_iter().next())
     }
 
     /// Append events from `first`, and drop progress rows that fell out of the log.
@@ -590,117 +581,56 @@ impl SqliteTx<'_> {
             stmt.execute(params![id, first + off, e.span(), e.kind(), self.now, e.data()]).map_err(map_err)?;
         }
         let next = first + total;
-        if events.iter().any(|e| matches!(e, NewEvent::Progress(_))) && next > EVENT_LOG_CAPACITY as i64 {
-            self.c()
-                .prepare_cached("DELETE FROM job_events WHERE job_id = ?1 AND kind = 'progress' AND event_id < ?2")
-                .map_err(map_err)?
-                .execute(params![id, next - EVENT_LOG_CAPACITY as i64])
-                .map_err(map_err)?;
+        // Nothing can have fallen out before the log is full: the statement is skipped.
+        if sql::trims(events) && next > EVENT_LOG_CAPACITY as i64 {
+            let mut s = Sql::new(self.d());
+            let (job, next) = (s.arg(id), s.arg(next));
+            s.text = sql::trim_progress(&mut s, &job, &next);
+            self.execute(&s)?;
         }
         Ok(())
     }
 
     fn insert_row(&self, job: &NewJob, queue_place: Option<i64>, client_place: Option<i64>, admission: Option<Admission>) -> StoreResult<bool> {
-        let (key, fingerprint) = match &job.idempotency {
-            Some(k) => (Some(k.stored()), Some(k.fingerprint.clone())),
-            None => (None, None),
-        };
-        let changed = self
-            .c()
-            .prepare_cached(
-                "INSERT INTO jobs (id, state, priority, created_at, request_id, client, idempotency_key, fingerprint,
-                     sweep_id, sweep_index, deadline, scenario, queue_slot, client_slot, next_event_id, tenant)
-                 SELECT ?1, 'queued', ?2, ?3, ?4, ?5, ?6, ?7, ?8, ?9, ?10, ?11, ?12, ?13, 2, ?16
-                 WHERE (?14 IS NULL OR (SELECT COUNT(*) FROM jobs WHERE queue_slot IS NOT NULL) < ?14)
-                   AND (?15 IS NULL OR ?5 IS NULL
-                        OR (SELECT COUNT(*) FROM jobs WHERE client = ?5 AND client_slot IS NOT NULL) < ?15)
-                 ON CONFLICT DO NOTHING",
-            )
-            .map_err(map_err)?
-            .execute(params![
-                job.id.to_string(),
-                job.priority.as_i64(),
-                self.now,
-                job.request_id,
-                job.client,
-                key,
-                fingerprint,
-                job.sweep.map(|(s, _)| s.to_string()),
-                job.sweep.map(|(_, i)| i as i64),
-                job.deadline_in.map(|d| self.now.saturating_add(dur_ns(d))),
-                job.scenario_json,
-                queue_place,
-                client_place,
-                admission.map(|a| a.queue_capacity.min(i64::MAX as u64) as i64),
-                admission.map(|a| a.per_client.min(i64::MAX as u64) as i64),
-                job.tenant,
-            ])
-            .map_err(map_err)?;
-        if changed == 0 {
+        let mut s = Sql::new(self.d());
+        s.text = sql::insert_job(&mut s, job, queue_place, client_place, admission);
+        if self.execute(&s)? == 0 {
             return Ok(false);
         }
-        self.append(&job.id.to_string(), 1, &[NewEvent::State(JobState::Queued)])?;
+        self.append(&job.id.to_string(), 1, &[sql::FIRST_EVENT])?;
         Ok(true)
     }
 
-    fn ids(&self, sql: &str, params: &[Value]) -> StoreResult<Vec<Uuid>> {
-        let mut stmt = self.c().prepare_cached(sql).map_err(map_err)?;
-        let rows = stmt.query_map(params_from_iter(params.iter()), |r| r.get::<_, String>(0)).map_err(map_err)?;
-        let mut out = Vec::new();
-        for r in rows {
-            out.push(parse_uuid(&r.map_err(map_err)?)?);
-        }
-        Ok(out)
+    fn ids(&self, s: &Sql) -> StoreResult<Vec<Uuid>> {
+        self.query(s, |r| Ok(parse_uuid(&r.get::<_, String>(0)?)))
     }
 
-    fn count(&self, sql: &str, params: &[Value]) -> StoreResult<u64> {
-        let n: i64 = self.c().query_row(sql, params_from_iter(params.iter()), |r| r.get(0)).map_err(map_err)?;
+    fn count(&self, s: &Sql) -> StoreResult<u64> {
+        let n: i64 = self.c().query_row(&s.text, params_from_iter(values(s)), |r| r.get(0)).map_err(map_err)?;
         Ok(n.max(0) as u64)
+    }
+
+    fn sweep_base_row(&self, id: Uuid) -> StoreResult<Option<SweepBase>> {
+        let rows = self.query(&sql::sweep_base(self.d(), id, false), |r| {
+            Ok(Ok(SweepBase {
+                seq: r.get(0)?,
+                request_json: r.get(1)?,
+                parameter: r.get(2)?,
+                created_at_ns: r.get(3)?,
+                cancel_requested: r.get::<_, i64>(4)? != 0,
+                tenant: r.get(5)?,
+            }))
+        })?;
+        Ok(rows.into_iter().next())
     }
 }
 
-/// Points of unfinished sweeps stay: the sweep's record needs them.
-const KEEP_LIVE_SWEEPS: &str = "(sweep_id IS NULL OR sweep_id NOT IN
-     (SELECT DISTINCT sweep_id FROM jobs WHERE sweep_id IS NOT NULL AND state IN ('queued', 'running')))";
-
-/// The claim's choice: the highest priority, then the oldest (`jobs_claim` serves it in order).
-const NEXT_QUEUED: &str = "WHERE state = 'queued' ORDER BY priority DESC, seq ASC LIMIT 1";
-
-/// The first free place from `?2` below `?1`, else from 0 (the queue's, or with `?3` the
-/// client's): a taken place's successor is a candidate, and the index is walked in order from
-/// the start, so the query reads the run of taken places there rather than the capacity.
-fn free_place_sql(per_client: bool) -> &'static str {
-    if per_client {
-        "SELECT n FROM (
-             SELECT ?2 AS n, 0 AS k
-             UNION ALL SELECT * FROM (
-                 SELECT client_slot + 1, 1 FROM jobs j WHERE client = ?3 AND client_slot >= ?2 AND client_slot + 1 < ?1
-                   AND NOT EXISTS (SELECT 1 FROM jobs x WHERE x.client = ?3 AND x.client_slot = j.client_slot + 1)
-                 ORDER BY client_slot LIMIT 1)
-             UNION ALL SELECT 0, 2
-             UNION ALL SELECT * FROM (
-                 SELECT client_slot + 1, 3 FROM jobs j WHERE client = ?3 AND client_slot >= 0 AND client_slot + 1 < ?2
-                   AND NOT EXISTS (SELECT 1 FROM jobs x WHERE x.client = ?3 AND x.client_slot = j.client_slot + 1)
-                 ORDER BY client_slot LIMIT 1)
-         ) AS c
-         WHERE c.n < ?1 AND NOT EXISTS (SELECT 1 FROM jobs WHERE client = ?3 AND client_slot = c.n)
-         ORDER BY k LIMIT 1"
-    } else {
-        "SELECT n FROM (
-             SELECT ?2 AS n, 0 AS k
-             UNION ALL SELECT * FROM (
-                 SELECT queue_slot + 1, 1 FROM jobs j WHERE queue_slot >= ?2 AND queue_slot + 1 < ?1
-                   AND NOT EXISTS (SELECT 1 FROM jobs x WHERE x.queue_slot = j.queue_slot + 1)
-                 ORDER BY queue_slot LIMIT 1)
-             UNION ALL SELECT 0, 2
-             UNION ALL SELECT * FROM (
-                 SELECT queue_slot + 1, 3 FROM jobs j WHERE queue_slot >= 0 AND queue_slot + 1 < ?2
-                   AND NOT EXISTS (SELECT 1 FROM jobs x WHERE x.queue_slot = j.queue_slot + 1)
-                 ORDER BY queue_slot LIMIT 1)
-         ) AS c
-         WHERE c.n < ?1 AND NOT EXISTS (SELECT 1 FROM jobs WHERE queue_slot = c.n)
-         ORDER BY k LIMIT 1"
-    }
+/// The free place query of the queue (or with a client, of the client's share), for the
+/// query-plan test.
+#[cfg(test)]
+fn free_place_sql(per_client: bool) -> String {
+    let mut s = Sql::new(Dialect::Sqlite { now_ns: 0 });
+    sql::free_place(&mut s, 64, 7, per_client.then_some("a client"))
 }
 
 #[async_trait]
@@ -733,35 +663,24 @@ impl Tx for SqliteTx<'_> {
     }
 
     async fn lock_next_queued(&mut self) -> StoreResult<Option<(JobRow, String)>> {
-        let Some(row) = self.rows(&format!("SELECT {META_COLUMNS} FROM jobs {NEXT_QUEUED}"), &[])?
-        .into_iter()
-        .next() else {
-            return Ok(None);
-        };
-        let scenario: String = self
-            .c()
-            .query_row("SELECT scenario FROM jobs WHERE id = ?1", params![row.meta.id.to_string()], |r| r.get(0))
-            .map_err(map_err)?;
-        Ok(Some((row, scenario)))
+        let now = self.now;
+        let rows = self.query(&sql::lock_next_queued(self.d()), |r| {
+            let scenario: String = r.get(sql::META_LEN)?;
+            Ok(job_row(r, now)?.map(|row| (row, scenario)))
+        })?;
+        Ok(rows.into_iter().next())
     }
 
     async fn lock_claim(&mut self, claim: Uuid) -> StoreResult<Option<JobRow>> {
-        let sql = format!("SELECT {META_COLUMNS} FROM jobs WHERE state = 'running' AND claim_id = ?1");
-        Ok(self.rows(&sql, &[Value::Text(claim.to_string())])?.into_iter().next())
+        Ok(self.rows(&sql::lock_claim(self.d(), claim))?.into_iter().next())
     }
 
     async fn lock_expired(&mut self, all: bool) -> StoreResult<Vec<JobRow>> {
-        self.rows(
-            &format!("SELECT {META_COLUMNS} FROM jobs WHERE state = 'running' AND (?1 OR lease_expires_at < ?2) ORDER BY seq"),
-            &[Value::Integer(all as i64), Value::Integer(self.now)],
-        )
+        self.rows(&sql::lock_expired(self.d(), all))
     }
 
     async fn lock_sweep_points(&mut self, sweep: Uuid, state: JobState) -> StoreResult<Vec<JobRow>> {
-        self.rows(
-            &format!("SELECT {META_COLUMNS} FROM jobs WHERE sweep_id = ?1 AND state = ?2 ORDER BY seq"),
-            &[Value::Text(sweep.to_string()), Value::Text(state.as_str().into())],
-        )
+        self.rows(&sql::lock_sweep_points(self.d(), sweep, state))
     }
 
     async fn patch_job(
@@ -773,66 +692,13 @@ impl Tx for SqliteTx<'_> {
         notices: &[Notice],
     ) -> StoreResult<Option<JobRow>> {
         let (_, total) = event_layout(events);
-        let mut sets: Vec<String> = vec![format!("next_event_id = next_event_id + {total}")];
-        let mut vals: Vec<Value> = Vec::new();
-        let mut set = |col: &str, v: Value, sets: &mut Vec<String>| {
-            vals.push(v);
-            sets.push(format!("{col} = ?{}", vals.len()));
-        };
-        if let Some(s) = patch.state {
-            set("state", Value::Text(s.as_str().into()), &mut sets);
-        }
-        if let Some(t) = patch.started_at {
-            set("started_at", Value::Integer(self.at(t)), &mut sets);
-        }
-        if let Some(t) = patch.finished_at {
-            set("finished_at", Value::Integer(self.at(t)), &mut sets);
-        }
-        if let Some(t) = patch.expires_at {
-            set("expires_at", Value::Integer(self.at(t)), &mut sets);
-        }
-        if patch.attempts_delta != 0 {
-            sets.push(format!("attempts = MAX(0, attempts + ({}))", patch.attempts_delta));
-        }
-        if let Some(e) = &patch.error {
-            set("error", Value::Text(e.clone()), &mut sets);
-        }
-        if let Some(c) = patch.cancel_requested {
-            set("cancel_requested", Value::Integer(c as i64), &mut sets);
-        }
-        match &patch.lease {
-            None => {}
-            Some(Lease::Take { owner, claim, until }) => {
-                set("lease_owner", Value::Text(owner.clone()), &mut sets);
-                set("claim_id", Value::Text(claim.to_string()), &mut sets);
-                set("lease_expires_at", Value::Integer(self.at(*until)), &mut sets);
-            }
-            Some(Lease::Renew(until)) => set("lease_expires_at", Value::Integer(self.at(*until)), &mut sets),
-            Some(Lease::Clear) => sets.push("lease_owner = NULL, claim_id = NULL, lease_expires_at = NULL".into()),
-        }
-        if let Some(p) = &patch.progress {
-            set("progress_iteration", Value::Integer(p.iteration.min(i64::MAX as usize) as i64), &mut sets);
-            set("progress_objective", Value::Real(p.objective_bps_hz), &mut sets);
-            set("progress_elapsed_ms", Value::Real(p.elapsed_ms), &mut sets);
-        }
-        if patch.free_places {
-            sets.push("queue_slot = NULL, client_slot = NULL".into());
-        }
-        vals.push(Value::Text(id.to_string()));
-        let mut sql = format!("UPDATE jobs SET {} WHERE id = ?{}", sets.join(", "), vals.len());
-        if let Guard::Claim { claim, unless_cancel_requested } = guard {
-            vals.push(Value::Text(claim.to_string()));
-            sql.push_str(&format!(" AND state = 'running' AND claim_id = ?{}", vals.len()));
-            if unless_cancel_requested {
-                sql.push_str(" AND cancel_requested = 0");
-            }
-        }
-        sql.push_str(" RETURNING next_event_id");
+        let mut s = Sql::new(self.d());
+        s.text = format!("{} RETURNING next_event_id", sql::patch_job(&mut s, id, guard, patch, total));
         let next: Option<i64> = self
             .c()
-            .prepare_cached(&sql)
+            .prepare_cached(&s.text)
             .map_err(map_err)?
-            .query_row(params_from_iter(vals.iter()), |r| r.get(0))
+            .query_row(params_from_iter(values(&s)), |r| r.get(0))
             .optional()
             .map_err(map_err)?;
         let Some(next) = next else { return Ok(None) };
@@ -854,18 +720,19 @@ impl Tx for SqliteTx<'_> {
         Ok(())
     }
 
-    async fn serialize(&mut self, _what: Serial) -> StoreResult<()> {
-        // Every SQLite write already holds the one writer lock.
-        Ok(())
+    async fn serialize(&mut self, what: Serial) -> StoreResult<()> {
+        match what {
+            // Every SQLite write already holds the one writer lock.
+            Serial::SweepAdmission => Ok(()),
+        }
     }
 
     async fn lock_sweep(&mut self, id: Uuid) -> StoreResult<Option<SweepBase>> {
-        self.sweep_base(id).await
+        self.sweep_base_row(id)
     }
 
     async fn set_sweep_cancelled(&mut self, id: Uuid) -> StoreResult<()> {
-        self.c().execute("UPDATE sweeps SET cancel_requested = 1 WHERE id = ?1", params![id.to_string()]).map_err(map_err)?;
-        Ok(())
+        self.execute(&sql::set_sweep_cancelled(self.d(), id)).map(|_| ())
     }
 
     async fn delete_jobs(&mut self, ids: &[Uuid]) -> StoreResult<()> {
@@ -883,40 +750,27 @@ impl Tx for SqliteTx<'_> {
     }
 
     async fn delete_orphan_sweeps(&mut self) -> StoreResult<()> {
-        self.c()
-            .execute("DELETE FROM sweeps WHERE id NOT IN (SELECT DISTINCT sweep_id FROM jobs WHERE sweep_id IS NOT NULL)", [])
-            .map_err(map_err)?;
-        Ok(())
+        self.execute(&sql::delete_orphan_sweeps(self.d())).map(|_| ())
     }
 
     async fn probe(&mut self) -> StoreResult<()> {
-        self.c().execute("INSERT OR REPLACE INTO probe (id, at) VALUES (1, ?1)", params![self.now]).map_err(map_err)?;
-        Ok(())
+        self.execute(&sql::probe(self.d())).map(|_| ())
     }
 
     async fn job_by_key(&mut self, stored_key: &str) -> StoreResult<Option<(JobMeta, Option<String>)>> {
-        let fp: Option<(String, Option<String>)> = self
-            .c()
-            .query_row("SELECT id, fingerprint FROM jobs WHERE idempotency_key = ?1", params![stored_key], |r| {
-                Ok((r.get(0)?, r.get(1)?))
-            })
-            .optional()
-            .map_err(map_err)?;
-        let Some((id, fp)) = fp else { return Ok(None) };
-        let row = self.row(parse_uuid(&id)?)?.ok_or_else(|| corrupt("idempotency row vanished"))?;
-        Ok(Some((row.meta, fp)))
+        let now = self.now;
+        let rows = self.query(&sql::job_by_key(self.d(), stored_key), |r| {
+            let fingerprint: Option<String> = r.get(sql::META_LEN)?;
+            Ok(job_row(r, now)?.map(|row| (row.meta, fingerprint)))
+        })?;
+        Ok(rows.into_iter().next())
     }
 
     async fn places_used(&mut self, client: Option<&str>) -> StoreResult<PlacesUsed> {
-        let queue = self.count("SELECT COUNT(*) FROM jobs WHERE queue_slot IS NOT NULL", &[])?;
-        let client = match client {
-            Some(c) => self.count(
-                "SELECT COUNT(*) FROM jobs WHERE client = ?1 AND client_slot IS NOT NULL",
-                &[Value::Text(c.to_string())],
-            )?,
-            None => 0,
-        };
-        Ok(PlacesUsed { queue, client })
+        let s = sql::places_used(self.d(), client);
+        let (queue, client): (i64, i64) =
+            self.c().query_row(&s.text, params_from_iter(values(&s)), |r| Ok((r.get(0)?, r.get(1)?))).map_err(map_err)?;
+        Ok(PlacesUsed { queue: queue.max(0) as u64, client: client.max(0) as u64 })
     }
 
     async fn free_places(
@@ -925,36 +779,32 @@ impl Tx for SqliteTx<'_> {
         client: Option<&str>,
         from: (i64, i64),
     ) -> StoreResult<(Option<i64>, Option<i64>)> {
-        let cap = admission.queue_capacity.min(i64::MAX as u64) as i64;
-        let queue: Option<i64> = if cap == 0 {
-            None
-        } else {
-            let mut stmt = self.c().prepare_cached(free_place_sql(false)).map_err(map_err)?;
-            stmt.query_row(params![cap, from.0], |r| r.get(0)).optional().map_err(map_err)?
+        // Each query only when it can find a place: SQLite answers locally, one at a time.
+        let place = |capacity: i64, from: i64, client: Option<&str>| -> StoreResult<Option<i64>> {
+            let mut s = Sql::new(self.d());
+            s.text = sql::free_place(&mut s, capacity, from, client);
+            let mut stmt = self.c().prepare_cached(&s.text).map_err(map_err)?;
+            stmt.query_row(params_from_iter(values(&s)), |r| r.get(0)).optional().map_err(map_err)
         };
-        let per = admission.per_client.min(i64::MAX as u64) as i64;
-        let client: Option<i64> = match client {
-            Some(c) if per > 0 => {
-                let mut stmt = self.c().prepare_cached(free_place_sql(true)).map_err(map_err)?;
-                stmt.query_row(params![per, from.1, c], |r| r.get(0)).optional().map_err(map_err)?
-            }
+        let cap = sql::int(admission.queue_capacity);
+        let queue = if cap == 0 { None } else { place(cap, from.0, None)? };
+        let per = sql::int(admission.per_client);
+        let client = match client {
+            Some(c) if per > 0 => place(per, from.1, Some(c))?,
             _ => None,
         };
         Ok((queue, client))
     }
 
     async fn get_job(&mut self, id: Uuid) -> StoreResult<Option<JobFull>> {
-        let Some(row) = self.row(id)? else { return Ok(None) };
-        let key = id.to_string();
-        let scenario_json: String =
-            self.c().query_row("SELECT scenario FROM jobs WHERE id = ?1", params![key], |r| r.get(0)).map_err(map_err)?;
-        let stored: Option<Value> = self
-            .c()
-            .query_row("SELECT result FROM job_results WHERE job_id = ?1", params![key], |r| r.get(0))
-            .optional()
-            .map_err(map_err)?;
-        let result_json = decode_result(stored.unwrap_or(Value::Null))?;
-        Ok(Some(JobFull { meta: row.meta, scenario_json, result_json }))
+        let now = self.now;
+        let rows = self.query(&sql::job_full(self.d(), id), |r| {
+            let scenario_json: String = r.get(sql::META_LEN)?;
+            let stored: Value = r.get(sql::META_LEN + 1)?;
+            Ok(job_row(r, now)?.map(|row| (row.meta, scenario_json, stored)))
+        })?;
+        let Some((meta, scenario_json, stored)) = rows.into_iter().next() else { return Ok(None) };
+        Ok(Some(JobFull { meta, scenario_json, result_json: decode_result(stored)? }))
     }
 
     async fn get_meta(&mut self, id: Uuid) -> StoreResult<Option<JobMeta>> {
@@ -962,168 +812,73 @@ impl Tx for SqliteTx<'_> {
     }
 
     async fn list_jobs(&mut self, filter: &JobFilter, below: i64, limit: usize) -> StoreResult<Vec<(JobMeta, i64)>> {
-        let sql = format!(
-            "SELECT {META_COLUMNS} FROM jobs WHERE seq < ?1 AND (?2 IS NULL OR state = ?2)
-             AND (?3 IS NULL OR sweep_id = ?3) AND (?5 IS NULL OR tenant = ?5) ORDER BY seq DESC LIMIT ?4"
-        );
-        let text = |v: Option<String>| v.map(Value::Text).unwrap_or(Value::Null);
-        let rows = self.rows(
-            &sql,
-            &[
-                Value::Integer(below),
-                text(filter.state.map(|s| s.as_str().to_string())),
-                text(filter.sweep.map(|s| s.to_string())),
-                Value::Integer(limit.min(i64::MAX as usize) as i64),
-                text(filter.tenant.clone()),
-            ],
-        )?;
+        let rows = self.rows(&sql::list_jobs(self.d(), filter, below, limit))?;
         Ok(rows.into_iter().map(|r| (r.meta, r.seq)).collect())
     }
 
     async fn event_rows(&mut self, id: Uuid, after: i64, limit: usize) -> StoreResult<Vec<EventRecord>> {
-        let mut stmt = self
-            .c()
-            .prepare_cached(
-                "SELECT event_id, span, kind, at, data FROM job_events WHERE job_id = ?1 AND event_id + span - 1 > ?2
-                 ORDER BY event_id LIMIT ?3",
-            )
-            .map_err(map_err)?;
-        let rows = stmt
-            .query_map(params![id.to_string(), after, limit.min(i64::MAX as usize) as i64], |r| {
-                Ok(EventRecord { first_id: r.get(0)?, span: r.get(1)?, kind: r.get(2)?, at_ns: r.get(3)?, data: r.get(4)? })
-            })
-            .map_err(map_err)?;
-        rows.collect::<Result<_, _>>().map_err(map_err)
+        self.query(&sql::event_rows(self.d(), id, after, limit), |r| {
+            Ok(Ok(EventRecord { first_id: r.get(0)?, span: r.get(1)?, kind: r.get(2)?, at_ns: r.get(3)?, data: r.get(4)? }))
+        })
     }
 
     async fn counts(&mut self) -> StoreResult<Vec<(JobState, u64)>> {
-        let mut stmt = self.c().prepare_cached("SELECT state, COUNT(*) FROM jobs GROUP BY state").map_err(map_err)?;
-        let rows = stmt.query_map([], |r| Ok((r.get::<_, String>(0)?, r.get::<_, i64>(1)?))).map_err(map_err)?;
-        let mut out = Vec::new();
-        for r in rows {
-            let (s, n) = r.map_err(map_err)?;
-            out.push((parse_state(&s)?, n.max(0) as u64));
-        }
-        Ok(out)
+        self.query(&sql::counts(self.d()), |r| {
+            let (s, n) = (r.get::<_, String>(0)?, r.get::<_, i64>(1)?);
+            Ok(parse_state(&s).map(|s| (s, n.max(0) as u64)))
+        })
     }
 
     async fn unfinished_sweeps(&mut self) -> StoreResult<u64> {
-        self.count(
-            "SELECT COUNT(DISTINCT sweep_id) FROM jobs WHERE sweep_id IS NOT NULL AND state IN ('queued', 'running')",
-            &[],
-        )
+        self.count(&sql::unfinished_sweeps(self.d()))
     }
 
     async fn sweep_base(&mut self, id: Uuid) -> StoreResult<Option<SweepBase>> {
-        self.c()
-            .query_row(
-                "SELECT seq, request, parameter, created_at, cancel_requested, tenant FROM sweeps WHERE id = ?1",
-                params![id.to_string()],
-                |r| {
-                    Ok(SweepBase {
-                        seq: r.get(0)?,
-                        request_json: r.get(1)?,
-                        parameter: r.get(2)?,
-                        created_at_ns: r.get(3)?,
-                        cancel_requested: r.get::<_, i64>(4)? != 0,
-                        tenant: r.get(5)?,
-                    })
-                },
-            )
-            .optional()
-            .map_err(map_err)
+        self.sweep_base_row(id)
     }
 
     async fn sweep_stats(&mut self, id: Uuid) -> StoreResult<Vec<StateStats>> {
-        let mut stmt = self
-            .c()
-            .prepare_cached(
-                "SELECT state, COUNT(*), MAX(finished_at), MIN(expires_at) FROM jobs WHERE sweep_id = ?1 GROUP BY state",
-            )
-            .map_err(map_err)?;
-        let rows = stmt
-            .query_map(params![id.to_string()], |r| {
-                Ok((r.get::<_, String>(0)?, r.get::<_, i64>(1)?, r.get::<_, Option<i64>>(2)?, r.get::<_, Option<i64>>(3)?))
-            })
-            .map_err(map_err)?;
-        let mut out = Vec::new();
-        for r in rows {
-            let (s, n, f, e) = r.map_err(map_err)?;
-            out.push(StateStats { state: parse_state(&s)?, count: n.max(0) as u64, max_finished_ns: f, min_expires_ns: e });
-        }
-        Ok(out)
+        self.query(&sql::sweep_stats(self.d(), id), |r| {
+            let (s, n) = (r.get::<_, String>(0)?, r.get::<_, i64>(1)?);
+            let (max_finished_ns, min_expires_ns) = (r.get(2)?, r.get(3)?);
+            Ok(parse_state(&s).map(|state| StateStats { state, count: n.max(0) as u64, max_finished_ns, min_expires_ns }))
+        })
     }
 
     async fn sweep_points(&mut self, id: Uuid, with_results: bool) -> StoreResult<Vec<SweepPointRow>> {
-        let sql = if with_results {
-            "SELECT j.sweep_index, j.id, j.state, j.error, r.result FROM jobs j
-             LEFT JOIN job_results r ON r.job_id = j.id WHERE j.sweep_id = ?1 ORDER BY j.sweep_index"
-        } else {
-            "SELECT sweep_index, id, state, error, NULL FROM jobs WHERE sweep_id = ?1 ORDER BY sweep_index"
-        };
-        let mut stmt = self.c().prepare_cached(sql).map_err(map_err)?;
-        let rows = stmt
-            .query_map(params![id.to_string()], |r| {
-                Ok((
-                    r.get::<_, i64>(0)?,
-                    r.get::<_, String>(1)?,
-                    r.get::<_, String>(2)?,
-                    r.get::<_, Option<String>>(3)?,
-                    r.get::<_, Value>(4)?,
-                ))
-            })
-            .map_err(map_err)?;
-        let mut out = Vec::new();
-        for r in rows {
-            let (index, job, state, error, stored) = r.map_err(map_err)?;
-            let result_json = decode_result(stored)?;
-            out.push(SweepPointRow {
-                index: index.clamp(0, u32::MAX as i64) as u32,
-                job_id: parse_uuid(&job)?,
-                state: parse_state(&state)?,
-                error,
-                result_json,
-            });
-        }
-        Ok(out)
+        self.query(&sql::sweep_points(self.d(), id, with_results), |r| {
+            let (index, job, state, error, stored) = (
+                r.get::<_, i64>(0)?,
+                r.get::<_, String>(1)?,
+                r.get::<_, String>(2)?,
+                r.get::<_, Option<String>>(3)?,
+                r.get::<_, Value>(4)?,
+            );
+            Ok((|| {
+                Ok(SweepPointRow {
+                    index: index.clamp(0, u32::MAX as i64) as u32,
+                    job_id: parse_uuid(&job)?,
+                    state: parse_state(&state)?,
+                    error,
+                    result_json: decode_result(stored)?,
+                })
+            })())
+        })
     }
 
     async fn sweep_page(&mut self, below: i64, limit: usize, tenant: Option<&str>) -> StoreResult<Vec<(i64, Uuid)>> {
-        let mut stmt = self
-            .c()
-            .prepare_cached("SELECT seq, id FROM sweeps WHERE seq < ?1 AND (?3 IS NULL OR tenant = ?3) ORDER BY seq DESC LIMIT ?2")
-            .map_err(map_err)?;
-        let rows = stmt
-            .query_map(params![below, limit.min(i64::MAX as usize) as i64, tenant], |r| {
-                Ok((r.get::<_, i64>(0)?, r.get::<_, String>(1)?))
-            })
-            .map_err(map_err)?;
-        let mut out = Vec::new();
-        for r in rows {
-            let (seq, id) = r.map_err(map_err)?;
-            out.push((seq, parse_uuid(&id)?));
-        }
-        Ok(out)
+        self.query(&sql::sweep_page(self.d(), below, limit, tenant), |r| {
+            let (seq, id) = (r.get::<_, i64>(0)?, r.get::<_, String>(1)?);
+            Ok(parse_uuid(&id).map(|id| (seq, id)))
+        })
     }
 
     async fn doomed(&mut self, which: Doomed) -> StoreResult<Vec<Uuid>> {
-        match which {
-            Doomed::Expired => self.ids(
-                &format!("SELECT id FROM jobs WHERE finished_at IS NOT NULL AND expires_at < ?1 AND {KEEP_LIVE_SWEEPS}"),
-                &[Value::Integer(self.now)],
-            ),
-            Doomed::Oldest(n) => self.ids(
-                &format!(
-                    "SELECT id FROM jobs WHERE finished_at IS NOT NULL AND NOT (expires_at < ?1) AND {KEEP_LIVE_SWEEPS}
-                     ORDER BY finished_at ASC, seq ASC LIMIT ?2"
-                ),
-                &[Value::Integer(self.now), Value::Integer(n.min(i64::MAX as u64) as i64)],
-            ),
-        }
+        self.ids(&sql::doomed(self.d(), which))
     }
 
     async fn count_finished(&mut self) -> StoreResult<u64> {
-        self.count("SELECT COUNT(*) FROM jobs WHERE finished_at IS NOT NULL", &[])
+        self.count(&sql::count_finished(self.d()))
     }
 }
 
@@ -1149,7 +904,7 @@ mod tests {
         let dir = temp_dir("plan");
         let driver = SqliteDriver::open(dir.to_str().unwrap()).unwrap();
         let conn = lock(&driver.conns.writer);
-        let plan = query_plan(&conn, &format!("SELECT {META_COLUMNS} FROM jobs {NEXT_QUEUED}"), []);
+        let plan = query_plan(&conn, &sql::lock_next_queued(Dialect::Sqlite { now_ns: 0 }).text, []);
         assert_eq!(plan, vec!["SEARCH jobs USING INDEX jobs_claim (state=?)".to_string()], "{plan:?}");
         drop(conn);
         drop(driver);
@@ -1211,9 +966,9 @@ mod tests {
         let conn = lock(&driver.conns.writer);
         for (per_client, index) in [(false, "jobs_queue_slot"), (true, "jobs_client_slot")] {
             let plan = if per_client {
-                query_plan(&conn, free_place_sql(true), params![64, 7, "a client"])
+                query_plan(&conn, &free_place_sql(true), params![64, 7, "a client"])
             } else {
-                query_plan(&conn, free_place_sql(false), params![64, 7])
+                query_plan(&conn, &free_place_sql(false), params![64, 7])
             };
             let reads: Vec<&String> = plan.iter().filter(|d| d.contains(" jobs") || d.contains(" j ") || d.contains(" x ")).collect();
             assert_eq!(reads.len(), 5, "{plan:?}");

@@ -174,7 +174,7 @@ pub async fn get_result(State(state): State<AppState>, caller: Caller, Path(id):
             detail: match st {
                 JobState::Failed => format!("job {} failed and has no result", job.meta.id),
                 JobState::Cancelled => format!("job {} was cancelled before it started and has no result", job.meta.id),
-                _ => format!("job {} is {}; its result does not exist yet", job.meta.id, st.as_str()),
+                JobState::Queued | JobState::Running | JobState::Succeeded => format!("job {} is {}; its result does not exist yet", job.meta.id, st.as_str()),
             },
             state: Some(st.as_str().to_string()),
         }),
