@@ -856,13 +856,16 @@ async fn sweeps(repo: Repo) {
 }
 
 async fn retention_rules(repo: Repo) {
+    // Expiry is judged by the store's clock, stepped past a zero TTL rather than slept past
+    // (a step far below the hour-long TTLs, which must not expire).
+    const STEP: Duration = Duration::from_secs(1);
     // TTL: an expired finished job goes, with its events and result.
     let gone = queued(&repo, 1, Priority::Normal).await[0];
     claim_exact(&repo, "r1", gone).await;
     repo.finish(gone, "r1", finish(JobState::Succeeded, Duration::ZERO)).await.unwrap();
     let unfinished = queued(&repo, 2, Priority::Normal).await;
     claim_exact(&repo, "r1", unfinished[0]).await;
-    tokio::time::sleep(Duration::from_millis(5)).await;
+    repo.advance_retention_clock(STEP);
     assert_eq!(repo.retention(Retention { ttl: HOUR, max_jobs: 1000 }).await.unwrap(), 1);
     assert!(repo.get(gone).await.unwrap().is_none());
     assert!(all_events(&repo, gone).await.is_empty());
@@ -873,7 +876,6 @@ async fn retention_rules(repo: Repo) {
         claim_exact(&repo, "r1", id).await;
         repo.finish(id, "r1", finish(JobState::Succeeded, HOUR)).await.unwrap();
         done.push(id);
-        tokio::time::sleep(Duration::from_millis(2)).await;
     }
     assert_eq!(repo.retention(Retention { ttl: HOUR, max_jobs: 1 }).await.unwrap(), 2);
     assert!(repo.get_meta(done[0]).await.unwrap().is_none());
@@ -890,7 +892,7 @@ async fn retention_rules(repo: Repo) {
     repo.finish(unfinished[0], "r1", finish(JobState::Succeeded, HOUR)).await.unwrap();
     claim_exact(&repo, "r1", points[0]).await;
     repo.finish(points[0], "r1", finish(JobState::Succeeded, Duration::ZERO)).await.unwrap();
-    tokio::time::sleep(Duration::from_millis(5)).await;
+    repo.advance_retention_clock(STEP);
     assert_eq!(repo.retention(Retention { ttl: HOUR, max_jobs: 1000 }).await.unwrap(), 0);
     assert!(repo.get_meta(points[0]).await.unwrap().is_some(), "point of an unfinished sweep kept");
     assert_eq!(repo.retention(Retention { ttl: HOUR, max_jobs: 0 }).await.unwrap(), 2, "only the two plain jobs");
@@ -898,7 +900,7 @@ async fn retention_rules(repo: Repo) {
     assert!(repo.get_sweep(s.id).await.unwrap().is_some());
     claim_exact(&repo, "r1", points[1]).await;
     repo.finish(points[1], "r1", finish(JobState::Succeeded, Duration::ZERO)).await.unwrap();
-    tokio::time::sleep(Duration::from_millis(5)).await;
+    repo.advance_retention_clock(STEP);
     assert_eq!(repo.retention(Retention { ttl: HOUR, max_jobs: 1000 }).await.unwrap(), 2);
     assert!(repo.get_sweep(s.id).await.unwrap().is_none(), "the sweep went with its last point");
     assert!(repo.list_sweeps(&SweepFilter::default(), 10, None).await.unwrap().items.is_empty());

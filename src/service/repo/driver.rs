@@ -203,7 +203,7 @@ pub struct StateStats {
 /// Which finished jobs retention looks at.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum Doomed {
-    /// Expired (`expires_at` before now).
+    /// Expired (`expires_at` before the time given).
     Expired,
     /// The oldest unexpired ones, at most this many.
     Oldest(u64),
@@ -286,8 +286,8 @@ pub trait Tx: Send {
     async fn sweep_points(&mut self, id: Uuid, with_results: bool) -> StoreResult<Vec<SweepPointRow>>;
     /// Sweeps with `seq` below `below`, newest first (of `tenant` only, when given).
     async fn sweep_page(&mut self, below: i64, limit: usize, tenant: Option<&str>) -> StoreResult<Vec<(i64, Uuid)>>;
-    /// Finished jobs retention may delete (never points of an unfinished sweep).
-    async fn doomed(&mut self, which: Doomed) -> StoreResult<Vec<Uuid>>;
+    /// Finished jobs retention may delete at `now` (never points of an unfinished sweep).
+    async fn doomed(&mut self, which: Doomed, now: Ts) -> StoreResult<Vec<Uuid>>;
     async fn count_finished(&mut self) -> StoreResult<u64>;
 }
 

@@ -6,6 +6,7 @@
 //! transaction of at most two statements, so a short job costs a handful of statements
 //! (docs/performance.md, "Store cost").
 
+use std::sync::atomic::{AtomicU64, Ordering};
 use std::sync::{Arc, Mutex};
 use std::time::Duration;
 
@@ -130,6 +131,9 @@ fn sweep_notice(meta: &JobMeta) -> Option<Notice> {
 #[derive(Clone)]
 pub struct Store {
     driver: Arc<dyn Driver>,
+    /// How far ahead of the database's clock retention judges expiry, ns: 0 but in tests, which
+    /// step it instead of sleeping past an expiry.
+    retention_ahead_ns: Arc<AtomicU64>,
 }
 
 impl std::fmt::Debug for Store {
@@ -140,7 +144,14 @@ impl std::fmt::Debug for Store {
 
 impl Store {
     pub fn new(driver: Arc<dyn Driver>) -> Store {
-        Store { driver }
+        Store { driver, retention_ahead_ns: Arc::new(AtomicU64::new(0)) }
+    }
+
+    /// Move the clock retention judges expiry by `by` ahead (of every clone of this store), so a
+    /// test reaches an expiry without waiting for it.
+    pub fn advance_retention_clock(&self, by: Duration) {
+        let by = dur_ns(by).max(0) as u64;
+        let _ = self.retention_ahead_ns.fetch_update(Ordering::SeqCst, Ordering::SeqCst, |ns| Some(ns.saturating_add(by)));
     }
 
     /// Backend name used in errors and metrics (`sqlite`, `postgres`).
@@ -567,13 +578,15 @@ impl Store {
 
     /// Apply the retention; returns how many jobs were deleted.
     pub async fn retention(&self, retention: Retention) -> StoreResult<u64> {
+        let ahead_ns = self.retention_ahead_ns.load(Ordering::SeqCst).min(i64::MAX as u64);
+        let now = if ahead_ns == 0 { Ts::Now } else { Ts::After(Duration::from_nanos(ahead_ns)) };
         self.run(Mode::Tx, move |tx| {
             Box::pin(async move {
-                let mut doomed = tx.doomed(Doomed::Expired).await?;
+                let mut doomed = tx.doomed(Doomed::Expired, now).await?;
                 let finished = tx.count_finished().await?;
                 let over = finished.saturating_sub(doomed.len() as u64).saturating_sub(retention.max_jobs);
                 if over > 0 {
-                    doomed.extend(tx.doomed(Doomed::Oldest(over)).await?);
+                    doomed.extend(tx.doomed(Doomed::Oldest(over), now).await?);
                 }
                 if !doomed.is_empty() {
                     tx.delete_jobs(&doomed).await?;
@@ -838,41 +851,48 @@ fn expand(store: &'static str, r: &EventRecord, out: &mut Vec<StoredEvent>) -> S
 mod tests {
     use super::*;
 
-    /// Every (solver outcome, stop reason) pair, against the rules of `final_state`'s docs.
+    /// Every (solver outcome, stop reason) pair against a table written from the rules (the
+    /// module docs and `final_state`'s): a lost claim writes nothing; a crash fails; a user's
+    /// cancel is the only way to `cancelled`; a solver that finished is recorded, whatever
+    /// stopped it in the last round trip; a shutdown hands a stopped run back to the queue; the
+    /// deadline records the best so far.
     #[test]
-    fn final_state_is_total_and_only_a_user_cancel_cancels() {
-        let statuses = [Status::Converged, Status::Uncertified, Status::MaxIterations, Status::TimeLimit, Status::Cancelled, Status::Infeasible];
-        // A status added to the enum must be added above: this match stops compiling until it is.
-        for s in statuses {
-            match s {
-                Status::Converged | Status::Uncertified | Status::MaxIterations | Status::TimeLimit | Status::Cancelled | Status::Infeasible => {}
+    fn final_state_follows_the_table_of_outcomes() {
+        use Ending::{Abandon as A, Release as R};
+        const S: Ending = Ending::Final(JobState::Succeeded);
+        const F: Ending = Ending::Final(JobState::Failed);
+        const C: Ending = Ending::Final(JobState::Cancelled);
+        let outcomes = [
+            Ok(Status::Converged),
+            Ok(Status::Uncertified),
+            Ok(Status::MaxIterations),
+            Ok(Status::TimeLimit),
+            Ok(Status::Cancelled),
+            Ok(Status::Infeasible),
+            Err(()),
+        ];
+        // A status added to the enum must be given its column: this match stops compiling until it is.
+        match Status::Converged {
+            Status::Converged | Status::Uncertified | Status::MaxIterations | Status::TimeLimit | Status::Cancelled | Status::Infeasible => {}
+        }
+        // Columns: the outcomes above, in order (the solver's status, then a crash).
+        let table: [(Option<StopReason>, [Ending; 7]); 5] = [
+            (None, [S, S, S, S, S, S, F]),
+            (Some(StopReason::LeaseLost), [A, A, A, A, A, A, A]),
+            (Some(StopReason::UserCancel), [C, C, C, C, C, C, F]),
+            (Some(StopReason::Deadline), [S, S, S, S, S, S, F]),
+            (Some(StopReason::Shutdown), [S, S, S, S, R, S, F]),
+        ];
+        let mut reasons: Vec<Option<StopReason>> = table.iter().map(|(r, _)| *r).collect();
+        reasons.sort_by_key(|r| StopReason::to_u8(*r));
+        let mut every: Vec<Option<StopReason>> = std::iter::once(None).chain(StopReason::ALL.into_iter().map(Some)).collect();
+        every.sort_by_key(|r| StopReason::to_u8(*r));
+        assert_eq!(reasons, every, "the table has a row for every stop reason");
+        for (reason, row) in table {
+            for (&outcome, want) in outcomes.iter().zip(row) {
+                assert_eq!(final_state(outcome, reason), want, "{outcome:?} with {reason:?}");
             }
         }
-        let mut outcomes: Vec<Result<Status, ()>> = statuses.iter().map(|&s| Ok(s)).collect();
-        outcomes.push(Err(()));
-        let reasons = [None, Some(StopReason::LeaseLost), Some(StopReason::UserCancel), Some(StopReason::Deadline), Some(StopReason::Shutdown)];
-        let mut seen = 0;
-        for &o in &outcomes {
-            for &r in &reasons {
-                let e = final_state(o, r);
-                seen += 1;
-                let want = match (o, r) {
-                    (_, Some(StopReason::LeaseLost)) => Ending::Abandon,
-                    (Err(()), _) => Ending::Final(JobState::Failed),
-                    (_, Some(StopReason::UserCancel)) => Ending::Final(JobState::Cancelled),
-                    (Ok(Status::Cancelled), Some(StopReason::Shutdown)) => Ending::Release,
-                    _ => Ending::Final(JobState::Succeeded),
-                };
-                assert_eq!(e, want, "{o:?} with {r:?}");
-                if e == Ending::Final(JobState::Cancelled) {
-                    assert_eq!(r, Some(StopReason::UserCancel), "only a user's cancel cancels: {o:?} {r:?}");
-                }
-                if matches!(o, Ok(s) if s != Status::Cancelled) && r != Some(StopReason::LeaseLost) && r != Some(StopReason::UserCancel) {
-                    assert_eq!(e, Ending::Final(JobState::Succeeded), "a finished solver is recorded: {o:?} {r:?}");
-                }
-            }
-        }
-        assert_eq!(seen, 35, "7 outcomes (6 statuses and an error) by 5 stop reasons");
     }
 
     #[test]

@@ -3,8 +3,9 @@
 //! The database is the queue. Every replica talks to it through one [`Store`], whose lifecycle
 //! ([`lifecycle`]: transitions, events, notices, reaping, attempt accounting, retention, sweep
 //! aggregation) is written once over a narrow per-transaction interface ([`driver::Tx`]: lock a
-//! job, patch it, append events, take the next queued one, find expired leases). Two drivers only
-//! translate that interface into SQL, each with its one schema: embedded SQLite
+//! job, patch it, append events, take the next queued one, find expired leases). Its statements,
+//! and the rules in them, are written once ([`sql`], with a small dialect); two drivers run them,
+//! each with its connection, its schema and its type mapping: embedded SQLite
 //! ([`sqlite::SqliteDriver`], the default, one process per data dir) and PostgreSQL
 //! ([`postgres::PgDriver`], any number of replicas). One contract suite
 //! (`tests/store_contract.rs`) and one model-based test (`tests/store_model.rs`) run on both.

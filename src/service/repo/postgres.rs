@@ -1,5 +1,5 @@
-//! The shared driver: PostgreSQL, for any number of replicas (`--database-url`). It translates
-//! [`Tx`] into SQL; the rules are in [`super::lifecycle`].
+//! The shared driver: PostgreSQL, for any number of replicas (`--database-url`). It runs
+//! [`Tx`] as the statements of [`super::sql`]; the rules are in [`super::lifecycle`] and there.
 //!
 //! **Why `tokio-postgres` + `deadpool-postgres`.** `tokio-postgres` is the async driver much
 //! of the Rust PostgreSQL ecosystem builds on; it exposes exactly what this store is made of
@@ -58,7 +58,7 @@ use tokio_postgres::{AsyncMessage, NoTls, Row};
 use uuid::Uuid;
 
 use super::driver::*;
-use super::sql::{self, Arg, Dialect, RawJob, Sql, PG_NOW};
+use super::sql::{self, Arg, Dialect, Sql, PG_NOW};
 use super::*;
 
 const STORE: &str = "postgres";
@@ -525,31 +525,24 @@ fn parse_state(s: &str) -> StoreResult<JobState> {
     sql::parse_state(STORE, s)
 }
 
+impl sql::Columns for Row {
+    fn text(&self, i: usize) -> StoreResult<Option<String>> {
+        col(self, i)
+    }
+    fn int(&self, i: usize) -> StoreResult<Option<i64>> {
+        col(self, i)
+    }
+    fn real(&self, i: usize) -> StoreResult<Option<f64>> {
+        col(self, i)
+    }
+    fn flag(&self, i: usize) -> StoreResult<bool> {
+        col(self, i)
+    }
+}
+
 /// A [`JobRow`] from the columns of [`Sql::job_columns`].
 fn job_row(row: &Row) -> StoreResult<JobRow> {
-    let raw = RawJob {
-        id: col(row, 0)?,
-        state: col(row, 1)?,
-        created_at: col(row, 2)?,
-        started_at: col(row, 3)?,
-        finished_at: col(row, 4)?,
-        expires_at: col(row, 5)?,
-        progress_iteration: col(row, 6)?,
-        progress_objective: col(row, 7)?,
-        progress_elapsed_ms: col(row, 8)?,
-        attempts: col(row, 9)?,
-        error: col(row, 10)?,
-        cancel_requested: col(row, 11)?,
-        sweep_id: col(row, 12)?,
-        sweep_index: col(row, 13)?,
-        request_id: col(row, 14)?,
-        lease_owner: col(row, 15)?,
-        seq: col(row, 16)?,
-        claim_id: col(row, 17)?,
-        deadline: col(row, 18)?,
-        tenant: col(row, 19)?,
-    };
-    raw.into_row(STORE, col(row, sql::META_LEN)?)
+    sql::job_row(STORE, row, col(row, sql::META_LEN)?)
 }
 
 /// The arguments of a statement as PostgreSQL parameters.
@@ -897,8 +890,8 @@ impl Tx for PgTx<'_> {
         rows.iter().map(|r| Ok((col(r, 0)?, parse_uuid(&col::<String>(r, 1)?)?))).collect()
     }
 
-    async fn doomed(&mut self, which: Doomed) -> StoreResult<Vec<Uuid>> {
-        self.ids(&sql::doomed(D, which)).await
+    async fn doomed(&mut self, which: Doomed, now: Ts) -> StoreResult<Vec<Uuid>> {
+        self.ids(&sql::doomed(D, which, now)).await
     }
 
     async fn count_finished(&mut self) -> StoreResult<u64> {

@@ -18,7 +18,7 @@ use super::*;
 /// The database clock of PostgreSQL, Unix ns: the transaction's start.
 pub const PG_NOW: &str = "(EXTRACT(EPOCH FROM now()) * 1000000000)::bigint";
 
-/// The columns a [`JobRow`] is read from, in this order ([`RawJob`]).
+/// The columns a [`JobRow`] is read from, in this order ([`job_row`]).
 pub const META_COLUMNS: &str = "id, state, created_at, started_at, finished_at, expires_at, progress_iteration, \
     progress_objective, progress_elapsed_ms, attempts, error, cancel_requested, sweep_id, sweep_index, request_id, \
     lease_owner, seq, claim_id, deadline, tenant";
@@ -241,14 +241,18 @@ pub fn lock_next_queued(d: Dialect) -> Sql {
     s.with(text)
 }
 
-/// One job, locked (`lock`) or not.
-pub fn job(d: Dialect, id: Uuid, lock: bool) -> Sql {
+/// `select` of the row with this `id`, locked (`lock`) or not.
+fn by_id(d: Dialect, select: &str, id: Uuid, lock: bool) -> Sql {
     let mut s = Sql::new(d);
-    let cols = s.job_columns();
     let id = s.arg(id);
     let lock = if lock { s.for_update() } else { "" };
-    let text = format!("SELECT {cols} FROM jobs WHERE id = {id}{lock}");
+    let text = format!("{select} WHERE id = {id}{lock}");
     s.with(text)
+}
+
+/// One job, locked (`lock`) or not.
+pub fn job(d: Dialect, id: Uuid, lock: bool) -> Sql {
+    by_id(d, &format!("SELECT {} FROM jobs", Sql::new(d).job_columns()), id, lock)
 }
 
 /// One job with its scenario, its result as text and (PostgreSQL) compressed: the columns after
@@ -355,11 +359,7 @@ pub fn count_finished(d: Dialect) -> Sql {
 
 /// A sweep's row (`lock`ed or not): `seq, request, parameter, created_at, cancel_requested, tenant`.
 pub fn sweep_base(d: Dialect, id: Uuid, lock: bool) -> Sql {
-    let mut s = Sql::new(d);
-    let id = s.arg(id);
-    let lock = if lock { s.for_update() } else { "" };
-    let text = format!("SELECT seq, request, parameter, created_at, cancel_requested, tenant FROM sweeps WHERE id = {id}{lock}");
-    s.with(text)
+    by_id(d, "SELECT seq, request, parameter, created_at, cancel_requested, tenant FROM sweeps", id, lock)
 }
 
 /// A sweep's points per state: `state, count, max(finished_at), min(expires_at)`.
@@ -398,10 +398,10 @@ pub fn sweep_page(d: Dialect, below: i64, limit: usize, tenant: Option<&str>) ->
     s.with(text)
 }
 
-/// Finished jobs retention may delete, never points of an unfinished sweep: `id`.
-pub fn doomed(d: Dialect, which: Doomed) -> Sql {
+/// Finished jobs retention may delete at `now`, never points of an unfinished sweep: `id`.
+pub fn doomed(d: Dialect, which: Doomed, now: Ts) -> Sql {
     let mut s = Sql::new(d);
-    let now = s.now();
+    let now = s.at(Some(now));
     let keep = keep_live_sweeps();
     let text = match which {
         Doomed::Expired => format!("SELECT id FROM jobs WHERE finished_at IS NOT NULL AND expires_at < {now} AND {keep}"),
@@ -608,63 +608,48 @@ pub fn parse_state(store: &'static str, s: &str) -> StoreResult<JobState> {
     JobState::parse(s).ok_or_else(|| StoreError::Corrupt { store, detail: format!("bad job state `{s}`") })
 }
 
-/// The columns of [`META_COLUMNS`] as a driver decodes them.
-#[derive(Debug, Clone)]
-pub struct RawJob {
-    pub id: String,
-    pub state: String,
-    pub created_at: i64,
-    pub started_at: Option<i64>,
-    pub finished_at: Option<i64>,
-    pub expires_at: Option<i64>,
-    pub progress_iteration: Option<i64>,
-    pub progress_objective: Option<f64>,
-    pub progress_elapsed_ms: Option<f64>,
-    pub attempts: i64,
-    pub error: Option<String>,
-    pub cancel_requested: bool,
-    pub sweep_id: Option<String>,
-    pub sweep_index: Option<i64>,
-    pub request_id: Option<String>,
-    pub lease_owner: Option<String>,
-    pub seq: i64,
-    pub claim_id: Option<String>,
-    pub deadline: Option<i64>,
-    pub tenant: String,
+/// A row's columns as a driver reads them (its type mapping); a column that does not decode is
+/// [`StoreError::Corrupt`].
+pub trait Columns {
+    fn text(&self, i: usize) -> StoreResult<Option<String>>;
+    fn int(&self, i: usize) -> StoreResult<Option<i64>>;
+    fn real(&self, i: usize) -> StoreResult<Option<f64>>;
+    fn flag(&self, i: usize) -> StoreResult<bool>;
 }
 
-impl RawJob {
-    /// The row, read at `now_ns` in the database's clock.
-    pub fn into_row(self, store: &'static str, now_ns: i64) -> StoreResult<JobRow> {
-        let sweep = match (self.sweep_id, self.sweep_index) {
-            (Some(s), Some(i)) => Some((parse_uuid(store, &s)?, i.clamp(0, u32::MAX as i64) as u32)),
-            _ => None,
-        };
-        let progress = match (self.progress_iteration, self.progress_objective, self.progress_elapsed_ms) {
-            (Some(i), Some(o), Some(e)) => Some(Progress { iteration: i.max(0) as usize, objective_bps_hz: o, elapsed_ms: e }),
-            _ => None,
-        };
-        Ok(JobRow {
-            meta: JobMeta {
-                id: parse_uuid(store, &self.id)?,
-                state: parse_state(store, &self.state)?,
-                created_at: from_ns(self.created_at),
-                started_at: self.started_at.map(from_ns),
-                finished_at: self.finished_at.map(from_ns),
-                expires_at: self.expires_at.map(from_ns),
-                progress,
-                attempts: self.attempts.clamp(0, u32::MAX as i64) as u32,
-                error: self.error,
-                cancel_requested: self.cancel_requested,
-                sweep,
-                request_id: self.request_id,
-                lease_owner: self.lease_owner,
-                tenant: self.tenant,
-            },
-            seq: self.seq,
-            claim: self.claim_id.as_deref().map(|c| parse_uuid(store, c)).transpose()?,
-            deadline_ns: self.deadline,
-            now_ns,
-        })
-    }
+/// A [`JobRow`] from the columns of [`META_COLUMNS`], read at `now_ns` in the database's clock.
+pub fn job_row(store: &'static str, r: &impl Columns, now_ns: i64) -> StoreResult<JobRow> {
+    let null = |i: usize| StoreError::Corrupt { store, detail: format!("column {i} of a job is NULL") };
+    let text = |i: usize| r.text(i)?.ok_or_else(|| null(i));
+    let int = |i: usize| r.int(i)?.ok_or_else(|| null(i));
+    let sweep = match (r.text(12)?, r.int(13)?) {
+        (Some(s), Some(i)) => Some((parse_uuid(store, &s)?, i.clamp(0, u32::MAX as i64) as u32)),
+        _ => None,
+    };
+    let progress = match (r.int(6)?, r.real(7)?, r.real(8)?) {
+        (Some(i), Some(o), Some(e)) => Some(Progress { iteration: i.max(0) as usize, objective_bps_hz: o, elapsed_ms: e }),
+        _ => None,
+    };
+    Ok(JobRow {
+        meta: JobMeta {
+            id: parse_uuid(store, &text(0)?)?,
+            state: parse_state(store, &text(1)?)?,
+            created_at: from_ns(int(2)?),
+            started_at: r.int(3)?.map(from_ns),
+            finished_at: r.int(4)?.map(from_ns),
+            expires_at: r.int(5)?.map(from_ns),
+            progress,
+            attempts: int(9)?.clamp(0, u32::MAX as i64) as u32,
+            error: r.text(10)?,
+            cancel_requested: r.flag(11)?,
+            sweep,
+            request_id: r.text(14)?,
+            lease_owner: r.text(15)?,
+            tenant: text(19)?,
+        },
+        seq: int(16)?,
+        claim: r.text(17)?.as_deref().map(|c| parse_uuid(store, c)).transpose()?,
+        deadline_ns: r.int(18)?,
+        now_ns,
+    })
 }

@@ -1,5 +1,6 @@
 //! The embedded driver: one SQLite file in `--data-dir` (rusqlite, bundled SQLite), owned by one
-//! process at a time. It translates [`Tx`] into SQL; the rules are in [`super::lifecycle`].
+//! process at a time. It runs [`Tx`] as the statements of [`super::sql`]; the rules are in
+//! [`super::lifecycle`] and there.
 //!
 //! * WAL mode with `synchronous=FULL`: every commit fsyncs, so an acknowledged (committed) job
 //!   survives `kill -9` and power loss.
@@ -35,7 +36,7 @@ use tokio::sync::broadcast;
 use uuid::Uuid;
 
 use super::driver::*;
-use super::sql::{self, Arg, Dialect, RawJob, Sql};
+use super::sql::{self, Arg, Dialect, Sql};
 use super::*;
 
 /// File name of the database inside `--data-dir`.
@@ -510,31 +511,24 @@ fn values(s: &Sql) -> Vec<Value> {
         .collect()
 }
 
+impl sql::Columns for Row<'_> {
+    fn text(&self, i: usize) -> StoreResult<Option<String>> {
+        self.get(i).map_err(map_err)
+    }
+    fn int(&self, i: usize) -> StoreResult<Option<i64>> {
+        self.get(i).map_err(map_err)
+    }
+    fn real(&self, i: usize) -> StoreResult<Option<f64>> {
+        self.get(i).map_err(map_err)
+    }
+    fn flag(&self, i: usize) -> StoreResult<bool> {
+        self.get::<_, i64>(i).map(|v| v != 0).map_err(map_err)
+    }
+}
+
 /// A [`JobRow`] from the columns of [`sql::META_COLUMNS`].
 fn job_row(row: &Row<'_>, now: i64) -> rusqlite::Result<StoreResult<JobRow>> {
-    let raw = RawJob {
-        id: row.get(0)?,
-        state: row.get(1)?,
-        created_at: row.get(2)?,
-        started_at: row.get(3)?,
-        finished_at: row.get(4)?,
-        expires_at: row.get(5)?,
-        progress_iteration: row.get(6)?,
-        progress_objective: row.get(7)?,
-        progress_elapsed_ms: row.get(8)?,
-        attempts: row.get(9)?,
-        error: row.get(10)?,
-        cancel_requested: row.get::<_, i64>(11)? != 0,
-        sweep_id: row.get(12)?,
-        sweep_index: row.get(13)?,
-        request_id: row.get(14)?,
-        lease_owner: row.get(15)?,
-        seq: row.get(16)?,
-        claim_id: row.get(17)?,
-        deadline: row.get(18)?,
-        tenant: row.get(19)?,
-    };
-    Ok(raw.into_row(STORE, now))
+    Ok(sql::job_row(STORE, row, now))
 }
 
 impl SqliteTx<'_> {
@@ -873,8 +867,8 @@ impl Tx for SqliteTx<'_> {
         })
     }
 
-    async fn doomed(&mut self, which: Doomed) -> StoreResult<Vec<Uuid>> {
-        self.ids(&sql::doomed(self.d(), which))
+    async fn doomed(&mut self, which: Doomed, now: Ts) -> StoreResult<Vec<Uuid>> {
+        self.ids(&sql::doomed(self.d(), which, now))
     }
 
     async fn count_finished(&mut self) -> StoreResult<u64> {
