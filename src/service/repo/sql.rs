@@ -201,7 +201,8 @@ impl Sql {
     }
 }
 
-/// A state as an SQL literal.
+/// A state as an SQL literal, not an argument: a plan made for an argument could not use
+/// PostgreSQL's partial index `jobs_claim` (`WHERE state = 'queued'`).
 fn lit(state: JobState) -> String {
     format!("'{}'", state.as_str())
 }
