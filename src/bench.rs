@@ -50,7 +50,7 @@ pub struct BenchArgs {
     #[arg(long, default_value_t = 30)]
     pub gap_layouts: usize,
     #[command(flatten)]
-    pub quiet: crate::cli::QuietArg,
+    pub quiet: crate::progress::QuietArg,
     /// Far-apart layouts per K in the gap table (issue 18's class; 0 skips them).
     #[arg(long, default_value_t = 10)]
     pub far_layouts: usize,

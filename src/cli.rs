@@ -18,13 +18,8 @@ pub struct Cli {
     pub command: Command,
 }
 
-/// `-q, --quiet` of the long-running subcommands.
-#[derive(Debug, Clone, Copy, Default, clap::Args)]
-pub struct QuietArg {
-    /// No progress on stderr, even at a terminal (when stderr is not a terminal there is none).
-    #[arg(short, long)]
-    pub quiet: bool,
-}
+// Defined beside the displays it turns off, so `bench` takes it from there and not from here.
+pub use crate::progress::QuietArg;
 
 /// `isac-uav sweep`.
 #[derive(Debug, clap::Args)]

@@ -33,6 +33,15 @@ const FRAME: Duration = Duration::from_millis(1000 / FRAMES_PER_S as u64);
 #[cfg(feature = "service")]
 pub const SOLVE_STATUS_DELAY: Duration = Duration::from_millis(500);
 
+/// `-q, --quiet` of the long-running subcommands.
+#[cfg(feature = "service")]
+#[derive(Debug, Clone, Copy, Default, clap::Args)]
+pub struct QuietArg {
+    /// No progress on stderr, even at a terminal (when stderr is not a terminal there is none).
+    #[arg(short, long)]
+    pub quiet: bool,
+}
+
 /// Hears about the solves of a long offline run (a sweep, the reproduction, the benchmark) as
 /// they start and end. Called from worker threads, once per solve, never per iteration; every
 /// method does nothing by default.

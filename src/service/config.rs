@@ -2,8 +2,13 @@
 
 use std::time::Duration;
 
-use super::limits;
 use super::telemetry::LogFormat;
+
+/// Defaults of the per-job cost limits (the rules they bound are in `limits.rs`).
+pub const DEFAULT_MAX_SLOT_ANTENNAS: usize = 256_000;
+pub const DEFAULT_MAX_BOUND_WORK: usize = 65_536;
+pub const DEFAULT_MAX_ROBUST_WORK: usize = 20_000;
+pub const DEFAULT_MAX_TIME_LIMIT_S: f64 = 300.0;
 
 /// Arguments of `isac-uav serve`. Every flag also reads an `ISAC_UAV_*` environment variable.
 #[derive(Debug, Clone, clap::Args)]
@@ -47,18 +52,18 @@ pub struct ServeArgs {
     #[arg(long, env = "ISAC_UAV_SWEEP_INTERVAL_S", default_value_t = 60.0, hide = true)]
     pub sweep_interval_s: f64,
     /// Largest `time.slots × (K·uav.tx_antennas + uav.rx_antennas)` accepted (K devices).
-    #[arg(long, env = "ISAC_UAV_MAX_SLOT_ANTENNAS", default_value_t = limits::DEFAULT_MAX_SLOT_ANTENNAS)]
+    #[arg(long, env = "ISAC_UAV_MAX_SLOT_ANTENNAS", default_value_t = DEFAULT_MAX_SLOT_ANTENNAS)]
     pub max_slot_antennas: usize,
     /// Largest `K × time.slots × uav.tx_antennas` accepted when `solver.upper_bound` is true
     /// (the bound may grid-search every slot of every device, O(Nt) per point).
-    #[arg(long, env = "ISAC_UAV_MAX_BOUND_WORK", default_value_t = limits::DEFAULT_MAX_BOUND_WORK)]
+    #[arg(long, env = "ISAC_UAV_MAX_BOUND_WORK", default_value_t = DEFAULT_MAX_BOUND_WORK)]
     pub max_bound_work: usize,
     /// Largest `time.slots × (1 + eavesdroppers) × uav.tx_antennas` accepted for a robust
     /// scenario (MODEL.md §9: every disc is searched and exchanged in every slot).
-    #[arg(long, env = "ISAC_UAV_MAX_ROBUST_WORK", default_value_t = limits::DEFAULT_MAX_ROBUST_WORK)]
+    #[arg(long, env = "ISAC_UAV_MAX_ROBUST_WORK", default_value_t = DEFAULT_MAX_ROBUST_WORK)]
     pub max_robust_work: usize,
     /// Largest `solver.time_limit_s`, s; larger values are clamped to it.
-    #[arg(long, env = "ISAC_UAV_MAX_TIME_LIMIT_S", default_value_t = limits::DEFAULT_MAX_TIME_LIMIT_S)]
+    #[arg(long, env = "ISAC_UAV_MAX_TIME_LIMIT_S", default_value_t = DEFAULT_MAX_TIME_LIMIT_S)]
     pub max_time_limit_s: f64,
     /// Require `Authorization: Bearer <key>` on `/v1/*` (health, docs and OpenAPI stay open);
     /// this key is the tenant `default`.
@@ -219,10 +224,10 @@ impl Default for Config {
             result_ttl: Duration::from_secs(7 * 86_400),
             max_stored_jobs: 10_000,
             sweep_interval: Duration::from_secs(60),
-            max_slot_antennas: limits::DEFAULT_MAX_SLOT_ANTENNAS,
-            max_bound_work: limits::DEFAULT_MAX_BOUND_WORK,
-            max_robust_work: limits::DEFAULT_MAX_ROBUST_WORK,
-            max_time_limit_s: limits::DEFAULT_MAX_TIME_LIMIT_S,
+            max_slot_antennas: DEFAULT_MAX_SLOT_ANTENNAS,
+            max_bound_work: DEFAULT_MAX_BOUND_WORK,
+            max_robust_work: DEFAULT_MAX_ROBUST_WORK,
+            max_time_limit_s: DEFAULT_MAX_TIME_LIMIT_S,
             api_key: None,
             api_keys_file: None,
             metrics_require_key: false,
@@ -260,7 +265,7 @@ impl From<&ServeArgs> for Config {
             max_slot_antennas: a.max_slot_antennas,
             max_bound_work: a.max_bound_work,
             max_robust_work: a.max_robust_work,
-            max_time_limit_s: if a.max_time_limit_s > 0.0 { a.max_time_limit_s } else { limits::DEFAULT_MAX_TIME_LIMIT_S },
+            max_time_limit_s: if a.max_time_limit_s > 0.0 { a.max_time_limit_s } else { DEFAULT_MAX_TIME_LIMIT_S },
             api_key: a.api_key.clone().filter(|k| !k.is_empty()),
             api_keys_file: a.api_keys_file.clone().filter(|p| !p.as_os_str().is_empty()),
             metrics_require_key: a.metrics_require_key,

@@ -25,10 +25,9 @@ use crate::model::{FieldError, Scenario};
 use super::error::AppError;
 use super::Config;
 
-pub const DEFAULT_MAX_SLOT_ANTENNAS: usize = 256_000;
-pub const DEFAULT_MAX_BOUND_WORK: usize = 65_536;
-pub const DEFAULT_MAX_ROBUST_WORK: usize = 20_000;
-pub const DEFAULT_MAX_TIME_LIMIT_S: f64 = 300.0;
+// The defaults stay reachable here, where the rules they bound are written; they are defined in
+// `config` with every other flag's default, so `config` does not import this module.
+pub use super::config::{DEFAULT_MAX_BOUND_WORK, DEFAULT_MAX_ROBUST_WORK, DEFAULT_MAX_SLOT_ANTENNAS, DEFAULT_MAX_TIME_LIMIT_S};
 
 /// Check the cost limits and clamp the time limit. `Err` is a 422 listing every violation.
 pub fn apply(config: &Config, scenario: &mut Scenario) -> Result<(), AppError> {
