@@ -10,6 +10,78 @@ use serde::{Deserialize, Serialize};
 /// A horizontal position `[x, y]` in metres.
 pub type Point2 = [f64; 2];
 
+/// Declares a ground node type with the fields every node has (`position_m`, `track_m`,
+/// `noise_dbm`, `rician_k_db`, in this order) and their schema attributes, once for the three
+/// inputs (`input`: every field optional) and once for the three expanded types (`expanded`).
+/// A call gives what differs: the docs, the examples, and the type's own fields after the
+/// node's. A macro and not one struct the others embed: serde's `flatten` would let unknown
+/// fields through `deny_unknown_fields`, and the schemas would change shape. Attributes are
+/// taken as token trees so that serde and utoipa see them as if written in place.
+macro_rules! node_struct {
+    (
+        input
+        $(#[$($attr:tt)*])*
+        pub struct $name:ident {
+            $(#[$($position_doc:tt)*])*
+            position_m (example = $position_example:tt),
+            $(#[$($track_doc:tt)*])*
+            track_m,
+            $(#[$($rician_doc:tt)*])*
+            rician_k_db (example = $rician_example:tt),
+            $($own:tt)*
+        }
+    ) => {
+        $(#[$($attr)*])*
+        #[derive(Debug, Clone, Default, Deserialize, Serialize)]
+        #[cfg_attr(feature = "service", derive(utoipa::ToSchema))]
+        #[serde(deny_unknown_fields)]
+        pub struct $name {
+            $(#[$($position_doc)*])*
+            #[cfg_attr(feature = "service", schema(value_type = Option<crate::model::units::schema::XyM>, example = json!($position_example)))]
+            pub position_m: Option<Point2>,
+            $(#[$($track_doc)*])*
+            #[cfg_attr(feature = "service", schema(value_type = Option<Vec<crate::model::units::schema::XyM>>))]
+            pub track_m: Option<Vec<Point2>>,
+            /// Receiver noise power σ² in dBm, [-200, 50]. Preset −80.
+            #[cfg_attr(feature = "service", schema(example = -80.0))]
+            pub noise_dbm: Option<f64>,
+            $(#[$($rician_doc)*])*
+            #[cfg_attr(feature = "service", schema(example = $rician_example))]
+            pub rician_k_db: Option<f64>,
+            $($own)*
+        }
+    };
+    (
+        expanded
+        $(#[$($attr:tt)*])*
+        pub struct $name:ident {
+            $(#[$($position_doc:tt)*])*
+            position_m,
+            $(#[$($track_doc:tt)*])*
+            track_m,
+            $($own:tt)*
+        }
+    ) => {
+        $(#[$($attr)*])*
+        #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+        #[cfg_attr(feature = "service", derive(utoipa::ToSchema))]
+        #[serde(deny_unknown_fields)]
+        pub struct $name {
+            $(#[$($position_doc)*])*
+            #[serde(skip_serializing_if = "Option::is_none")]
+            #[cfg_attr(feature = "service", schema(value_type = Option<crate::model::units::schema::XyM>))]
+            pub position_m: Option<Point2>,
+            $(#[$($track_doc)*])*
+            #[serde(skip_serializing_if = "Option::is_none")]
+            #[cfg_attr(feature = "service", schema(value_type = Option<Vec<crate::model::units::schema::XyM>>))]
+            pub track_m: Option<Vec<Point2>>,
+            pub noise_dbm: f64,
+            pub rician_k_db: f64,
+            $($own)*
+        }
+    };
+}
+
 /// Scenario as sent by a client. `{}` is the paper preset; every omitted field takes its
 /// preset value. Unknown fields are errors.
 #[derive(Debug, Clone, Default, Deserialize, Serialize)]
@@ -94,72 +166,54 @@ pub struct TimeInput {
     pub slot_duration_s: Option<f64>,
 }
 
-/// A ground node: static (`position_m`) or moving (`track_m`, one point per slot).
-#[derive(Debug, Clone, Default, Deserialize, Serialize)]
-#[cfg_attr(feature = "service", derive(utoipa::ToSchema))]
-#[serde(deny_unknown_fields)]
-pub struct NodeInput {
-    /// Static horizontal position `[x, y]` in m. At most one of `position_m` and `track_m`.
-    #[cfg_attr(feature = "service", schema(value_type = Option<crate::model::units::schema::XyM>, example = json!([10.0, 20.0])))]
-    pub position_m: Option<Point2>,
-    /// Horizontal position per slot, exactly `time.slots` points `[x, y]` in m.
-    #[cfg_attr(feature = "service", schema(value_type = Option<Vec<crate::model::units::schema::XyM>>))]
-    pub track_m: Option<Vec<Point2>>,
-    /// Receiver noise power σ² in dBm, [-200, 50]. Preset −80.
-    #[cfg_attr(feature = "service", schema(example = -80.0))]
-    pub noise_dbm: Option<f64>,
-    /// Rician factor K of this node's link in dB, [-100, 100]. Preset 15 (device) / 5 (target).
-    #[cfg_attr(feature = "service", schema(example = 15.0))]
-    pub rician_k_db: Option<f64>,
+node_struct! {
+    input
+    /// A ground node: static (`position_m`) or moving (`track_m`, one point per slot).
+    pub struct NodeInput {
+        /// Static horizontal position `[x, y]` in m. At most one of `position_m` and `track_m`.
+        position_m (example = [10.0, 20.0]),
+        /// Horizontal position per slot, exactly `time.slots` points `[x, y]` in m.
+        track_m,
+        /// Rician factor K of this node's link in dB, [-100, 100]. Preset 15 (device) / 5 (target).
+        rician_k_db (example = 15.0),
+    }
 }
 
-/// The untrusted target or a passive eavesdropper: a node whose position is known only within
-/// a ground disc of radius `uncertainty_m` around its estimate (MODEL.md §9).
-#[derive(Debug, Clone, Default, Deserialize, Serialize)]
-#[cfg_attr(feature = "service", derive(utoipa::ToSchema))]
-#[serde(deny_unknown_fields)]
-pub struct TargetInput {
-    /// Estimated static position `[x, y]` in m. At most one of `position_m` and `track_m`
-    /// (an eavesdropper needs exactly one); the target's preset is `[30, 30]`.
-    #[cfg_attr(feature = "service", schema(value_type = Option<crate::model::units::schema::XyM>, example = json!([30.0, 30.0])))]
-    pub position_m: Option<Point2>,
-    /// Estimated position per slot, exactly `time.slots` points `[x, y]` in m.
-    #[cfg_attr(feature = "service", schema(value_type = Option<Vec<crate::model::units::schema::XyM>>))]
-    pub track_m: Option<Vec<Point2>>,
-    /// Receiver noise power σ² in dBm, [-200, 50]. Preset −80.
-    #[cfg_attr(feature = "service", schema(example = -80.0))]
-    pub noise_dbm: Option<f64>,
-    /// Rician factor K of this node's links in dB, [-100, 100]. Preset 5.
-    #[cfg_attr(feature = "service", schema(example = 5.0))]
-    pub rician_k_db: Option<f64>,
-    /// Radius r in m of the ground disc around the estimate where the node may really be,
-    /// [0, 1000]. Designs hold for every point of it. Preset 0 (position known exactly).
-    #[cfg_attr(feature = "service", schema(example = 0.0))]
-    pub uncertainty_m: Option<f64>,
+node_struct! {
+    input
+    /// The untrusted target or a passive eavesdropper: a node whose position is known only within
+    /// a ground disc of radius `uncertainty_m` around its estimate (MODEL.md §9).
+    pub struct TargetInput {
+        /// Estimated static position `[x, y]` in m. At most one of `position_m` and `track_m`
+        /// (an eavesdropper needs exactly one); the target's preset is `[30, 30]`.
+        position_m (example = [30.0, 30.0]),
+        /// Estimated position per slot, exactly `time.slots` points `[x, y]` in m.
+        track_m,
+        /// Rician factor K of this node's links in dB, [-100, 100]. Preset 5.
+        rician_k_db (example = 5.0),
+        /// Radius r in m of the ground disc around the estimate where the node may really be,
+        /// [0, 1000]. Designs hold for every point of it. Preset 0 (position known exactly).
+        #[cfg_attr(feature = "service", schema(example = 0.0))]
+        pub uncertainty_m: Option<f64>,
+    }
 }
 
-/// One of several devices: the fields of a node plus its weight.
-#[derive(Debug, Clone, Default, Deserialize, Serialize)]
-#[cfg_attr(feature = "service", derive(utoipa::ToSchema))]
-#[serde(deny_unknown_fields)]
-pub struct DeviceInput {
-    /// Static horizontal position `[x, y]` in m. At most one of `position_m` and `track_m`;
-    /// neither: the preset device position.
-    #[cfg_attr(feature = "service", schema(value_type = Option<crate::model::units::schema::XyM>, example = json!([10.0, 20.0])))]
-    pub position_m: Option<Point2>,
-    /// Horizontal position per slot, exactly `time.slots` points `[x, y]` in m.
-    #[cfg_attr(feature = "service", schema(value_type = Option<Vec<crate::model::units::schema::XyM>>))]
-    pub track_m: Option<Vec<Point2>>,
-    /// Receiver noise power σ² in dBm, [-200, 50]. Preset −80.
-    #[cfg_attr(feature = "service", schema(example = -80.0))]
-    pub noise_dbm: Option<f64>,
-    /// Rician factor K of this device's link in dB, [-100, 100]. Preset 15.
-    #[cfg_attr(feature = "service", schema(example = 15.0))]
-    pub rician_k_db: Option<f64>,
-    /// Weight `w_k > 0`, finite, at most 1e6. `max_min` maximises `min_k R̄_k / w_k`,
-    /// `weighted_sum` maximises `Σ_k w_k R̄_k`. Preset 1.
-    #[cfg_attr(feature = "service", schema(example = 1.0))]
-    pub weight: Option<f64>,
+node_struct! {
+    input
+    /// One of several devices: the fields of a node plus its weight.
+    pub struct DeviceInput {
+        /// Static horizontal position `[x, y]` in m. At most one of `position_m` and `track_m`;
+        /// neither: the preset device position.
+        position_m (example = [10.0, 20.0]),
+        /// Horizontal position per slot, exactly `time.slots` points `[x, y]` in m.
+        track_m,
+        /// Rician factor K of this device's link in dB, [-100, 100]. Preset 15.
+        rician_k_db (example = 15.0),
+        /// Weight `w_k > 0`, finite, at most 1e6. `max_min` maximises `min_k R̄_k / w_k`,
+        /// `weighted_sum` maximises `Σ_k w_k R̄_k`. Preset 1.
+        #[cfg_attr(feature = "service", schema(example = 1.0))]
+        pub weight: Option<f64>,
+    }
 }
 
 /// The objective with several devices (MODEL.md §8).
@@ -346,30 +400,29 @@ pub struct Time {
     pub slot_duration_s: f64,
 }
 
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-#[cfg_attr(feature = "service", derive(utoipa::ToSchema))]
-#[serde(deny_unknown_fields)]
-pub struct Node {
-    /// Present for a static node.
-    #[serde(skip_serializing_if = "Option::is_none")]
-    #[cfg_attr(feature = "service", schema(value_type = Option<crate::model::units::schema::XyM>))]
-    pub position_m: Option<Point2>,
-    /// Present for a moving node: one point per slot.
-    #[serde(skip_serializing_if = "Option::is_none")]
-    #[cfg_attr(feature = "service", schema(value_type = Option<Vec<crate::model::units::schema::XyM>>))]
-    pub track_m: Option<Vec<Point2>>,
-    pub noise_dbm: f64,
-    pub rician_k_db: f64,
+node_struct! {
+    expanded
+    pub struct Node {
+        /// Present for a static node.
+        position_m,
+        /// Present for a moving node: one point per slot.
+        track_m,
+    }
+}
+
+/// Where a node with this position or track is in slot `s` (0-based).
+fn position_at(position_m: Option<Point2>, track_m: Option<&[Point2]>, s: usize) -> Point2 {
+    match (track_m, position_m) {
+        (Some(track), _) => track[s],
+        (None, Some(p)) => p,
+        (None, None) => unreachable!("validated node has a position or a track"),
+    }
 }
 
 impl Node {
     /// Position in slot `s` (0-based). Validation guarantees exactly one of the two forms.
     pub fn at(&self, s: usize) -> Point2 {
-        match (&self.track_m, self.position_m) {
-            (Some(track), _) => track[s],
-            (None, Some(p)) => p,
-            (None, None) => unreachable!("validated node has a position or a track"),
-        }
+        position_at(self.position_m, self.track_m.as_deref(), s)
     }
 
     pub fn is_static(&self) -> bool {
@@ -377,34 +430,24 @@ impl Node {
     }
 }
 
-/// The target or an eavesdropper, expanded: a node and the radius of its uncertainty disc.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-#[cfg_attr(feature = "service", derive(utoipa::ToSchema))]
-#[serde(deny_unknown_fields)]
-pub struct Target {
-    /// Present for a static node (the estimate).
-    #[serde(skip_serializing_if = "Option::is_none")]
-    #[cfg_attr(feature = "service", schema(value_type = Option<crate::model::units::schema::XyM>))]
-    pub position_m: Option<Point2>,
-    /// Present for a moving node: the estimate in every slot.
-    #[serde(skip_serializing_if = "Option::is_none")]
-    #[cfg_attr(feature = "service", schema(value_type = Option<Vec<crate::model::units::schema::XyM>>))]
-    pub track_m: Option<Vec<Point2>>,
-    pub noise_dbm: f64,
-    pub rician_k_db: f64,
-    /// Radius of the uncertainty disc, m (0: the position is known).
-    #[serde(default)]
-    pub uncertainty_m: f64,
+node_struct! {
+    expanded
+    /// The target or an eavesdropper, expanded: a node and the radius of its uncertainty disc.
+    pub struct Target {
+        /// Present for a static node (the estimate).
+        position_m,
+        /// Present for a moving node: the estimate in every slot.
+        track_m,
+        /// Radius of the uncertainty disc, m (0: the position is known).
+        #[serde(default)]
+        pub uncertainty_m: f64,
+    }
 }
 
 impl Target {
     /// Estimated position in slot `s` (0-based).
     pub fn at(&self, s: usize) -> Point2 {
-        match (&self.track_m, self.position_m) {
-            (Some(track), _) => track[s],
-            (None, Some(p)) => p,
-            (None, None) => unreachable!("validated node has a position or a track"),
-        }
+        position_at(self.position_m, self.track_m.as_deref(), s)
     }
 
     /// The node at its estimate (the radius aside).
@@ -413,20 +456,14 @@ impl Target {
     }
 }
 
-/// One of several devices, expanded.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-#[cfg_attr(feature = "service", derive(utoipa::ToSchema))]
-#[serde(deny_unknown_fields)]
-pub struct Device {
-    #[serde(skip_serializing_if = "Option::is_none")]
-    #[cfg_attr(feature = "service", schema(value_type = Option<crate::model::units::schema::XyM>))]
-    pub position_m: Option<Point2>,
-    #[serde(skip_serializing_if = "Option::is_none")]
-    #[cfg_attr(feature = "service", schema(value_type = Option<Vec<crate::model::units::schema::XyM>>))]
-    pub track_m: Option<Vec<Point2>>,
-    pub noise_dbm: f64,
-    pub rician_k_db: f64,
-    pub weight: f64,
+node_struct! {
+    expanded
+    /// One of several devices, expanded.
+    pub struct Device {
+        position_m,
+        track_m,
+        pub weight: f64,
+    }
 }
 
 impl Device {
