@@ -16,7 +16,7 @@
 //! worker would give it (the bare rate, and the median `solve_ms`), and again with the solver's
 //! default of one thread per solve when a worker gives more; then as many jobs are
 //! inserted straight into the store (a temp SQLite data dir by default; `--postgres` starts a
-//! throwaway cluster with the test harness, `tests/common/pg.rs`, with `pg_stat_statements` and
+//! throwaway cluster with the test harness, `tests/it/helpers/pg.rs`, with `pg_stat_statements` and
 //! durability on as in production), and `--replicas` servers with `--workers` workers each (one
 //! process, separate pools, leases and connections) drain it. Alternating rounds spreads the
 //! load changes of a shared machine over both sides. The rate is the jobs over the windows from
@@ -38,7 +38,7 @@ use std::sync::atomic::{AtomicBool, AtomicUsize, Ordering};
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 
-#[path = "../tests/common/pg.rs"]
+#[path = "../tests/it/helpers/pg.rs"]
 #[allow(dead_code)]
 mod pg;
 

@@ -14,6 +14,31 @@ pub fn binary() -> String {
     std::env::var("ISAC_UAV_TEST_BIN").unwrap_or_else(|_| env!("CARGO_BIN_EXE_isac-uav").to_string())
 }
 
+/// Spawn `command` (an `isac-uav serve` or `worker`: stdin closed, stdout read, stderr dropped)
+/// and wait up to `limit` for the address it prints; the child and its base URL. A child that
+/// prints none is killed.
+pub fn spawn_listening(mut command: Command, limit: Duration) -> (Child, String) {
+    let mut child = command.stdin(Stdio::null()).stdout(Stdio::piped()).stderr(Stdio::null()).spawn().expect("spawn isac-uav");
+    let stdout = child.stdout.take().unwrap();
+    let (tx, rx) = std::sync::mpsc::channel();
+    std::thread::spawn(move || {
+        // Only the first lines matter; keep draining so the child never blocks on stdout.
+        for line in BufReader::new(stdout).lines().map_while(Result::ok) {
+            if let Some(addr) = line.strip_prefix("listening on ") {
+                let _ = tx.send(addr.trim().to_string());
+            }
+        }
+    });
+    match rx.recv_timeout(limit) {
+        Ok(addr) => (child, format!("http://{addr}")),
+        Err(_) => {
+            let _ = child.kill();
+            let _ = child.wait();
+            panic!("isac-uav did not print its address within {limit:?}");
+        }
+    }
+}
+
 /// One `isac-uav serve` (or `worker`) process.
 pub struct Replica {
     pub child: Child,
@@ -49,28 +74,10 @@ impl Replica {
                 args.extend([flag, value]);
             }
         }
-        let mut child = Command::new(binary())
-            .args(l.command)
-            .args(&args)
-            .args(l.args)
-            .env("RUST_LOG", "warn")
-            .envs(l.env.iter().copied())
-            .stdin(Stdio::null())
-            .stdout(Stdio::piped())
-            .stderr(Stdio::null())
-            .spawn()
-            .expect("spawn isac-uav");
-        let stdout = child.stdout.take().unwrap();
-        let (tx, rx) = std::sync::mpsc::channel();
-        std::thread::spawn(move || {
-            for line in BufReader::new(stdout).lines().map_while(Result::ok) {
-                if let Some(addr) = line.strip_prefix("listening on ") {
-                    let _ = tx.send(addr.trim().to_string());
-                }
-            }
-        });
-        let addr = rx.recv_timeout(Duration::from_secs(60)).expect("replica prints its address");
-        Replica { child, base: format!("http://{addr}") }
+        let mut command = Command::new(binary());
+        command.args(l.command).args(&args).args(l.args).env("RUST_LOG", "warn").envs(l.env.iter().copied());
+        let (child, base) = spawn_listening(command, Duration::from_secs(60));
+        Replica { child, base }
     }
 
     pub fn pid(&self) -> String {

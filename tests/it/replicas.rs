@@ -3,15 +3,14 @@
 //! others, events and cancels cross replicas, SIGTERM gives jobs back, and a database outage is
 //! a state the service recovers from. Traffic is loopback only; every wait is bounded.
 
-mod common;
-
 use std::time::{Duration, Instant};
 
-use common::jobs::{client, job, slow, small, submit_ok, wait_state};
-use common::pg::PgCluster;
-use common::replica::{gauge, Replica};
 use reqwest::StatusCode;
 use serde_json::Value;
+
+use crate::helpers::jobs::{client, job, slow, small, submit_ok, wait_state};
+use crate::helpers::pg::PgCluster;
+use crate::helpers::replica::{gauge, Replica};
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn three_replicas_run_every_job_exactly_once() {

@@ -38,6 +38,45 @@ pub async fn submit_ok(c: &Client, base: &str, body: &Value) -> String {
     job["id"].as_str().unwrap().to_string()
 }
 
+/// A `status` answer with a problem document (`application/problem+json`, the same `status`).
+pub async fn assert_problem(resp: reqwest::Response, status: StatusCode) -> Value {
+    assert_eq!(resp.status(), status);
+    let ct = resp.headers().get(reqwest::header::CONTENT_TYPE).unwrap().to_str().unwrap().to_string();
+    assert_eq!(ct, "application/problem+json");
+    let body: Value = resp.json().await.unwrap();
+    assert_eq!(body["status"], json!(status.as_u16()));
+    body
+}
+
+/// Submit with an `Idempotency-Key` when `key` is given.
+pub async fn submit_keyed(c: &Client, base: &str, body: &Value, key: Option<&str>) -> reqwest::Response {
+    let mut req = c.post(format!("{base}/v1/jobs")).json(body);
+    if let Some(k) = key {
+        req = req.header("Idempotency-Key", k);
+    }
+    req.send().await.unwrap()
+}
+
+/// Submit (with an `Idempotency-Key` when `key` is given) and expect a 202; the job record.
+pub async fn submit_keyed_ok(c: &Client, base: &str, body: &Value, key: Option<&str>) -> Value {
+    let resp = submit_keyed(c, base, body, key).await;
+    assert_eq!(resp.status(), StatusCode::ACCEPTED, "{}", resp.text().await.unwrap_or_default());
+    resp.json().await.unwrap()
+}
+
+/// Submit a sweep of `straight` over `sensing.min_rate_bps_hz` at `values` on [`small`]; its
+/// id and its points' job ids.
+pub async fn sweep_points(c: &Client, base: &str, values: &[u32]) -> (String, Vec<String>) {
+    let body = json!({"base": small(), "parameter": "sensing.min_rate_bps_hz", "values": values, "algorithms": ["straight"]});
+    let resp = c.post(format!("{base}/v1/sweeps")).json(&body).send().await.unwrap();
+    assert_eq!(resp.status(), StatusCode::ACCEPTED, "{}", resp.text().await.unwrap_or_default());
+    let sweep: Value = resp.json().await.unwrap();
+    let sid = sweep["id"].as_str().unwrap().to_string();
+    let list: Value = c.get(format!("{base}/v1/jobs?sweep_id={sid}")).send().await.unwrap().json().await.unwrap();
+    let points = list["jobs"].as_array().unwrap().iter().map(|j| j["id"].as_str().unwrap().to_string()).collect();
+    (sid, points)
+}
+
 /// The job record, long-polling up to 1 s for a state change.
 pub async fn job(c: &Client, base: &str, id: &str) -> Value {
     let resp = c.get(format!("{base}/v1/jobs/{id}?wait_ms=1000")).send().await.unwrap();

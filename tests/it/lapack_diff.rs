@@ -204,7 +204,7 @@ fn pair<T: Flt>() -> Option<(Lib<T>, Lib<T>)> {
             static SAID: std::sync::Once = std::sync::Once::new();
             SAID.call_once(|| {
                 use std::io::Write;
-                let _ = writeln!(std::io::stderr(), "tests/lapack_diff.rs {msg}");
+                let _ = writeln!(std::io::stderr(), "tests/it/lapack_diff.rs {msg}");
             });
             None
         }

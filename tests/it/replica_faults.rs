@@ -14,19 +14,18 @@
 //! with `--max-attempts 1` (no job fails: a claim whose commit's answer was lost is given back
 //! uncounted), and a result replaced by a text value (500 `store-integrity` everywhere).
 
-mod common;
-
 use std::path::PathBuf;
 use std::time::{Duration, Instant};
 
-use common::jobs::{client, slow, small, submit_ok, wait_state};
-use common::pg::PgCluster;
-use common::proxy::Proxy;
-use common::replica::{gauge, Launch, Replica};
 use reqwest::{Client, StatusCode};
 use serde_json::{json, Value};
 use time::format_description::well_known::Rfc3339;
 use time::OffsetDateTime;
+
+use crate::helpers::jobs::{client, slow, small, submit_ok, sweep_points, wait_state};
+use crate::helpers::pg::PgCluster;
+use crate::helpers::proxy::Proxy;
+use crate::helpers::replica::{gauge, Launch, Replica};
 
 /// libfaketime's multi-threaded preload library (Debian package `faketime`).
 fn faketime_lib() -> PathBuf {
@@ -613,18 +612,7 @@ async fn a_text_value_in_the_result_column_is_an_integrity_error() {
     let url = pg.url();
     let server = Replica::start(&url, &["--workers", "1"]);
     let c = client();
-    let sweep: Value = c
-        .post(format!("{}/v1/sweeps", server.base))
-        .json(&json!({"base": small(), "parameter": "sensing.min_rate_bps_hz", "values": [5, 10], "algorithms": ["straight"]}))
-        .send()
-        .await
-        .unwrap()
-        .json()
-        .await
-        .unwrap();
-    let sid = sweep["id"].as_str().unwrap().to_string();
-    let list: Value = c.get(format!("{}/v1/jobs?sweep_id={sid}", server.base)).send().await.unwrap().json().await.unwrap();
-    let points: Vec<String> = list["jobs"].as_array().unwrap().iter().map(|j| j["id"].as_str().unwrap().to_string()).collect();
+    let (sid, points) = sweep_points(&c, &server.base, &[5, 10]).await;
     for id in &points {
         wait_state(&c, &server.base, id, Duration::from_secs(60), &["succeeded"]).await;
     }

@@ -2,8 +2,6 @@
 //! re-derived metrics and constraints on random multi-device scenarios, the weighted-sum limit,
 //! validation paths, sweeps over array elements, and the CLI and HTTP surfaces.
 
-mod seeded;
-
 use std::time::Duration;
 
 use isac_uav::channel::{CVec, ChannelField, C64};
@@ -253,7 +251,7 @@ fn random_scenario(seed: u64, algorithm: &str) -> String {
 }
 
 proptest! {
-    #![proptest_config(seeded::proptest_config(12))]
+    #![proptest_config(crate::helpers::seeded::proptest_config(12))]
 
     /// Random multi-device scenarios: no panic; every constraint holds for every sub-slot beam;
     /// schedule rows sum to 1; every metric re-derives; the bound is above the objective; the

@@ -1,20 +1,16 @@
 //! Sweeps and plots over HTTP (issue 5): a real server on 127.0.0.1:0, reqwest over loopback,
 //! and the real binary for the CLI comparison. Every loop is bounded in count and time.
 
-use std::path::PathBuf;
 use std::process::Command;
-use std::sync::atomic::{AtomicUsize, Ordering};
 use std::time::{Duration, Instant};
 
-use isac_uav::service::{self, Config, Server};
+use isac_uav::service::Config;
 use reqwest::header::{ACCEPT, CONTENT_TYPE, LOCATION};
 use reqwest::{Client, StatusCode};
 use serde_json::{json, Value};
 
-/// ~10 outer iterations, tens of ms.
-fn small() -> Value {
-    json!({"channel": {"model": "los"}, "time": {"slots": 10}, "solver": {"upper_bound": false}})
-}
+use crate::helpers::jobs::small;
+use crate::helpers::{config, spawn_app, TempDir};
 
 /// Runs until cancelled or its time limit (the time limit is what the sweep varies).
 fn slow_base() -> Value {
@@ -22,39 +18,6 @@ fn slow_base() -> Value {
         "channel": {"model": "rician"}, "time": {"slots": 400}, "uav": {"tx_antennas": 64},
         "solver": {"algorithm": "ao", "max_iterations": 100000, "tolerance": 1e-12, "upper_bound": false, "time_limit_s": 20}
     })
-}
-
-struct TempDir(PathBuf);
-
-impl TempDir {
-    fn new(tag: &str) -> TempDir {
-        static N: AtomicUsize = AtomicUsize::new(0);
-        let n = N.fetch_add(1, Ordering::SeqCst);
-        let nanos = time::OffsetDateTime::now_utc().unix_timestamp_nanos();
-        let dir = std::env::temp_dir().join(format!("isac-uav-sweeps-{tag}-{}-{n}-{nanos}", std::process::id()));
-        std::fs::create_dir_all(&dir).unwrap();
-        TempDir(dir)
-    }
-    fn path(&self) -> String {
-        self.0.to_str().unwrap().to_string()
-    }
-}
-
-impl Drop for TempDir {
-    fn drop(&mut self) {
-        let _ = std::fs::remove_dir_all(&self.0);
-    }
-}
-
-fn config() -> Config {
-    Config { addr: "127.0.0.1:0".into(), workers: 2, queue_capacity: 64, ..Config::default() }
-}
-
-async fn start(cfg: Config) -> (Server, Client, String) {
-    let server = service::spawn(cfg).await.expect("server starts");
-    let base = server.url();
-    let client = Client::builder().timeout(Duration::from_secs(40)).build().unwrap();
-    (server, client, base)
 }
 
 async fn post_sweep(client: &Client, base: &str, body: &Value) -> reqwest::Response {
@@ -123,7 +86,7 @@ async fn get_svg(client: &Client, url: &str) -> String {
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn sweep_matches_cli_and_serves_csv_and_plots() {
     // Queue capacity 2 < 6 points: the points are fed in as slots free up.
-    let (server, client, base) = start(Config { queue_capacity: 2, ..config() }).await;
+    let (server, client, base) = spawn_app(Config { queue_capacity: 2, ..config() }).await;
     let request = json!({
         "base": small(), "parameter": "sensing.min_rate_bps_hz", "values": [1, 2, 3], "algorithms": ["joint", "straight"]
     });
@@ -137,7 +100,7 @@ async fn sweep_matches_cli_and_serves_csv_and_plots() {
 
     // The CLI on the same request prints the same points.
     let dir = TempDir::new("cli");
-    let base_file = dir.0.join("base.json");
+    let base_file = dir.join("base.json");
     std::fs::write(&base_file, small().to_string()).unwrap();
     let out = Command::new(env!("CARGO_BIN_EXE_isac-uav"))
         .args(["sweep", "--base", base_file.to_str().unwrap(), "--param", "sensing.min_rate_bps_hz"])
@@ -186,7 +149,7 @@ async fn sweep_matches_cli_and_serves_csv_and_plots() {
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn invalid_sweeps_name_every_path() {
-    let (_server, client, base) = start(Config { max_slot_antennas: 1000, ..config() }).await;
+    let (_server, client, base) = spawn_app(Config { max_slot_antennas: 1000, ..config() }).await;
     let problems = |body: Value| {
         let client = client.clone();
         let base = base.clone();
@@ -236,7 +199,7 @@ async fn invalid_sweeps_name_every_path() {
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn cancelled_sweep_keeps_the_points_done() {
-    let (server, client, base) = start(config()).await;
+    let (server, client, base) = spawn_app(config()).await;
     // The first point stops at its 0.3 s time limit; the others would run 20 s each.
     let request = json!({
         "base": slow_base(), "parameter": "solver.time_limit_s", "values": [0.3, 20, 20, 20, 20], "algorithms": ["ao"]
@@ -272,7 +235,7 @@ async fn cancelled_sweep_keeps_the_points_done() {
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn job_plots_are_svg_with_their_series() {
-    let (server, client, base) = start(config()).await;
+    let (server, client, base) = spawn_app(config()).await;
     let resp = client.post(format!("{base}/v1/jobs")).json(&small()).send().await.unwrap();
     assert_eq!(resp.status(), StatusCode::ACCEPTED);
     let job: Value = resp.json().await.unwrap();
@@ -315,8 +278,8 @@ async fn job_plots_are_svg_with_their_series() {
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn unfinished_sweep_resumes_after_restart() {
     let dir = TempDir::new("restart");
-    let cfg = Config { workers: 1, data_dir: dir.path(), shutdown_grace_s: 0.0, ..config() };
-    let (server, client, base) = start(cfg.clone()).await;
+    let cfg = Config { workers: 1, data_dir: dir.path().into(), shutdown_grace_s: 0.0, ..config() };
+    let (server, client, base) = spawn_app(cfg.clone()).await;
     // Four points of ~0.5 s each (time-limited), on one worker.
     let request = json!({
         "base": slow_base(), "parameter": "solver.time_limit_s", "values": [0.5, 0.51, 0.52, 0.53], "algorithms": ["joint"]
@@ -326,7 +289,7 @@ async fn unfinished_sweep_resumes_after_restart() {
     server.shutdown().await;
     assert!(before["progress"]["done"].as_u64().unwrap() < 4, "finished before the restart: {before}");
 
-    let (server, client, base) = start(cfg).await;
+    let (server, client, base) = spawn_app(cfg).await;
     let rec = wait_sweep(&client, &base, &id, Duration::from_secs(120), is_terminal).await;
     assert_eq!(rec["state"], "succeeded", "before restart {before}, after {rec}");
     assert_eq!(rec["progress"], json!({"done": 4, "total": 4}));
@@ -342,7 +305,7 @@ async fn unfinished_sweep_resumes_after_restart() {
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn monte_carlo_sweep_runs_one_job_per_seed_and_matches_offline() {
-    let (_server, client, base) = start(config()).await;
+    let (_server, client, base) = spawn_app(config()).await;
     let rician = json!({"channel": {"model": "rician", "seed": 7}, "time": {"slots": 10}, "solver": {"upper_bound": false}});
     let request = json!({
         "base": rician, "parameter": "uav.tx_power_dbm", "values": [27, 30], "algorithms": ["joint"], "realizations": 3
@@ -385,7 +348,7 @@ async fn monte_carlo_sweep_runs_one_job_per_seed_and_matches_offline() {
 async fn stream_sweep_with_every_algorithm_leaves_mrt_out_where_refused() {
     // The server's cost limit bites at value 1 only; the pair left out at value 0 (mrt with the
     // stream) must not shift the index the error names.
-    let (server, client, base) = start(Config { max_slot_antennas: 500, ..config() }).await;
+    let (server, client, base) = spawn_app(Config { max_slot_antennas: 500, ..config() }).await;
     let mut stream_base = small();
     stream_base["uav"] = json!({"sensing_stream": true});
     let resp = post_sweep(&client, &base, &json!({"base": stream_base, "parameter": "uav.tx_antennas", "values": [16, 64]})).await;

@@ -1,8 +1,6 @@
 //! Solver checks of MODEL.md §7: analytic cases, constraints re-checked on results,
 //! monotone convergence, the hover bound against a finer search, and property tests.
 
-mod seeded;
-
 use isac_uav::channel::{CVec, ChannelField, C64};
 use isac_uav::model::{parse_scenario, Scenario, System};
 use isac_uav::solver::beam::{exact_beam, BeamCoefficients};
@@ -298,7 +296,7 @@ fn no_sensing_demand_gives_the_generalised_eigenvalue_rate() {
 }
 
 proptest! {
-    #![proptest_config(seeded::proptest_config(40))]
+    #![proptest_config(crate::helpers::seeded::proptest_config(40))]
 
     /// The separable shortcut of the projection agrees with the SOCP wherever it applies, and
     /// the SOCP's answer lies in the set.
@@ -332,7 +330,7 @@ fn arc_value(h_d: &CVec, h_e: &CVec, k: &BeamCoefficients, w: &CVec) -> f64 {
 }
 
 proptest! {
-    #![proptest_config(seeded::proptest_config(200))]
+    #![proptest_config(crate::helpers::seeded::proptest_config(200))]
 
     /// The exact beam matches a dense search over the arc and beats random feasible beams.
     #[test]
@@ -437,7 +435,7 @@ fn arb_scenario() -> impl Strategy<Value = String> {
 }
 
 proptest! {
-    #![proptest_config(seeded::proptest_config(40))]
+    #![proptest_config(crate::helpers::seeded::proptest_config(40))]
 
     /// Random valid scenarios: no panic; a feasible result meets every constraint, its metrics
     /// are consistent, its objective never falls, and it stays below its hover bound.

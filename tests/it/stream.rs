@@ -5,8 +5,6 @@
 //! program against fact 13; single-stream results against the figures the solver gave before
 //! the stream existed.
 
-mod seeded;
-
 use isac_uav::channel::{CVec, ChannelField, C64};
 use isac_uav::model::{parse_scenario, FieldError, Point2, ScenarioError, System};
 use isac_uav::solver::beam::{arc_optimum, ArcGeometry, ArcOptimum, BeamCoefficients};
@@ -296,7 +294,7 @@ fn geometry_case(seed: u64, nt: usize, k_db: f64, gamma: f64, q: Point2) -> (f64
 }
 
 proptest! {
-    #![proptest_config(seeded::proptest_config(48))]
+    #![proptest_config(crate::helpers::seeded::proptest_config(48))]
     /// Random Rician geometries: wherever sensing can be met the stream's value is at least one
     /// stream's (fact 3) and at most fact 13's relaxation and the capacity.
     #[test]

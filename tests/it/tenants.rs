@@ -5,8 +5,6 @@
 //! tenant, and that an operator's key (`admin`) sees both. Also: `--api-key` as the default
 //! tenant, rows from before tenants, SIGHUP reloading the file, and malformed files.
 
-mod seeded;
-
 use std::collections::{HashMap, HashSet};
 use std::io::Write as _;
 use std::time::Duration;
@@ -285,7 +283,7 @@ async fn no_sequence_of_requests_crosses_tenants() {
     .expect("server starts");
     let api = Api { c: Client::builder().timeout(Duration::from_secs(20)).build().unwrap(), base: server.url() };
     let handle = tokio::runtime::Handle::current();
-    let mut runner = TestRunner::new(seeded::proptest_config(12));
+    let mut runner = TestRunner::new(crate::helpers::seeded::proptest_config(12));
     // One model for every case: the server keeps what earlier cases made.
     let model = std::sync::Mutex::new(Model::default());
     let result = runner.run(&prop::collection::vec(arb_op(), 5..30), |ops| {

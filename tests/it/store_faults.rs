@@ -1,27 +1,16 @@
 //! Regression tests of issue 8's defects on the embedded store: a real server on 127.0.0.1:0,
 //! real SQLite files, a real full disk (a 1 MiB tmpfs). Every loop is bounded in count and time.
 
-mod common;
-
 use std::process::Command;
 use std::time::{Duration, Instant};
 
-use common::jobs::{job, slow, small, submit, submit_ok, wait_state};
-use isac_uav::service::{self, Config, Server};
+use isac_uav::service::{self, Config};
 use reqwest::header::{CONTENT_TYPE, RETRY_AFTER};
 use reqwest::{Client, StatusCode};
 use serde_json::{json, Value};
 
-fn config(data_dir: &str) -> Config {
-    Config { addr: "127.0.0.1:0".into(), workers: 1, queue_capacity: 16, data_dir: data_dir.into(), ..Config::default() }
-}
-
-async fn start(cfg: Config) -> (Server, Client, String) {
-    let server = service::spawn(cfg).await.expect("server starts");
-    let base = server.url();
-    let client = Client::builder().timeout(Duration::from_secs(40)).build().unwrap();
-    (server, client, base)
-}
+use crate::helpers::jobs::{job, slow, small, submit, submit_ok, sweep_points, wait_state};
+use crate::helpers::{config_in, spawn_app, TempDir};
 
 async fn problem(resp: reqwest::Response, status: StatusCode) -> Value {
     assert_eq!(resp.status(), status);
@@ -29,38 +18,13 @@ async fn problem(resp: reqwest::Response, status: StatusCode) -> Value {
     resp.json().await.unwrap()
 }
 
-struct TempDir(std::path::PathBuf);
-
-impl TempDir {
-    fn new(tag: &str) -> TempDir {
-        let p = std::env::temp_dir().join(format!("isac-uav-faults-{tag}-{}-{}", std::process::id(), rand_suffix()));
-        std::fs::create_dir_all(&p).unwrap();
-        TempDir(p)
-    }
-
-    fn path(&self) -> String {
-        self.0.display().to_string()
-    }
-}
-
-impl Drop for TempDir {
-    fn drop(&mut self) {
-        let _ = Command::new("umount").arg(&self.0).output();
-        let _ = std::fs::remove_dir_all(&self.0);
-    }
-}
-
-fn rand_suffix() -> String {
-    uuid::Uuid::new_v4().simple().to_string()[..8].to_string()
-}
-
 /// Defect 2: a second process on the same data dir refused to start; it is named.
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn second_server_on_one_data_dir_refuses_and_names_the_holder() {
     let dir = TempDir::new("lock");
-    let (first, client, base) = start(config(&dir.path())).await;
+    let (first, client, base) = spawn_app(config_in(&dir.path())).await;
     let id = submit_ok(&client, &base, &small()).await;
-    let second = service::spawn(config(&dir.path())).await;
+    let second = service::spawn(config_in(&dir.path())).await;
     let err = second.err().expect("a second server on the same data dir must not start").to_string();
     assert!(err.contains("in use by another isac-uav process"), "{err}");
     assert!(err.contains(&format!("pid {}", std::process::id())), "names the holder: {err}");
@@ -68,14 +32,14 @@ async fn second_server_on_one_data_dir_refuses_and_names_the_holder() {
     wait_state(&client, &base, &id, Duration::from_secs(30), &["succeeded"]).await;
     first.shutdown().await;
     // Once the holder is gone the data dir opens again, with the job in it.
-    let (_again, client, base) = start(config(&dir.path())).await;
+    let (_again, client, base) = spawn_app(config_in(&dir.path())).await;
     assert_eq!(job(&client, &base, &id).await["state"], "succeeded");
 }
 
 /// Defect 5: an abandoned `/v1/solve` is cancelled, and a job behind it does not wait for it.
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn abandoned_sync_solve_is_cancelled() {
-    let (_server, client, base) = start(Config { sync_timeout_s: 60.0, ..config(":memory:") }).await;
+    let (_server, client, base) = spawn_app(Config { sync_timeout_s: 60.0, ..config_in(":memory:") }).await;
     let impatient = Client::builder().timeout(Duration::from_millis(300)).build().unwrap();
     for _ in 0..3 {
         let r = impatient.post(format!("{base}/v1/solve")).json(&slow(60.0)).send().await;
@@ -93,7 +57,7 @@ async fn abandoned_sync_solve_is_cancelled() {
 /// Fairness: one client may hold only its share of the queue (429 + Retry-After beyond it).
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn one_client_gets_only_its_share_of_the_queue() {
-    let (_server, client, base) = start(Config { queue_capacity: 4, client_queue_share: 0.5, ..config(":memory:") }).await;
+    let (_server, client, base) = spawn_app(Config { queue_capacity: 4, client_queue_share: 0.5, ..config_in(":memory:") }).await;
     let busy = submit_ok(&client, &base, &slow(30.0)).await;
     wait_state(&client, &base, &busy, Duration::from_secs(20), &["running"]).await;
     submit_ok(&client, &base, &small()).await;
@@ -110,10 +74,10 @@ async fn one_client_gets_only_its_share_of_the_queue() {
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn damaged_row_is_a_500_naming_the_store() {
     let dir = TempDir::new("corrupt");
-    let (_server, client, base) = start(config(&dir.path())).await;
+    let (_server, client, base) = spawn_app(config_in(&dir.path())).await;
     let id = submit_ok(&client, &base, &small()).await;
     wait_state(&client, &base, &id, Duration::from_secs(30), &["succeeded"]).await;
-    let db = rusqlite::Connection::open(dir.0.join("isac-uav.sqlite3")).unwrap();
+    let db = rusqlite::Connection::open(dir.join("isac-uav.sqlite3")).unwrap();
     db.busy_timeout(Duration::from_secs(5)).unwrap();
     db.execute("UPDATE jobs SET state = 'exploded' WHERE id = ?1", [&id]).unwrap();
     let resp = client.get(format!("{base}/v1/jobs/{id}")).send().await.unwrap();
@@ -131,23 +95,12 @@ async fn damaged_row_is_a_500_naming_the_store() {
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn every_stored_form_is_checked() {
     let dir = TempDir::new("forms");
-    let (_server, client, base) = start(config(&dir.path())).await;
-    let sweep: Value = client
-        .post(format!("{base}/v1/sweeps"))
-        .json(&json!({"base": small(), "parameter": "sensing.min_rate_bps_hz", "values": [5, 10, 15], "algorithms": ["straight"]}))
-        .send()
-        .await
-        .unwrap()
-        .json()
-        .await
-        .unwrap();
-    let sid = sweep["id"].as_str().unwrap().to_string();
-    let list: Value = client.get(format!("{base}/v1/jobs?sweep_id={sid}")).send().await.unwrap().json().await.unwrap();
-    let points: Vec<String> = list["jobs"].as_array().unwrap().iter().map(|j| j["id"].as_str().unwrap().to_string()).collect();
+    let (_server, client, base) = spawn_app(config_in(&dir.path())).await;
+    let (sid, points) = sweep_points(&client, &base, &[5, 10, 15]).await;
     for id in &points {
         wait_state(&client, &base, id, Duration::from_secs(30), &["succeeded"]).await;
     }
-    let db = rusqlite::Connection::open(dir.0.join("isac-uav.sqlite3")).unwrap();
+    let db = rusqlite::Connection::open(dir.join("isac-uav.sqlite3")).unwrap();
     db.busy_timeout(Duration::from_secs(5)).unwrap();
     db.execute("UPDATE job_results SET result = 'not a result' WHERE job_id = ?1", [&points[0]]).unwrap();
     db.execute("UPDATE job_results SET result = X'0105000000616263' WHERE job_id = ?1", [&points[1]]).unwrap();
@@ -175,7 +128,7 @@ async fn every_stored_form_is_checked() {
 /// are not scenarios; the sweep that used to panic the server is a 422.
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn input_polish() {
-    let (_server, client, base) = start(config(":memory:")).await;
+    let (_server, client, base) = spawn_app(config_in(":memory:")).await;
     for url in ["/v1/jobs?state=bogus", "/v1/sweeps?state=bogus"] {
         let p = problem(client.get(format!("{base}{url}")).send().await.unwrap(), StatusCode::BAD_REQUEST).await;
         assert!(p["detail"].as_str().unwrap().contains("unknown state `bogus`"), "{url}: {p}");
@@ -199,14 +152,23 @@ async fn input_polish() {
     assert_eq!(p["errors"][0]["path"], "base.solver", "{p}");
 }
 
-fn mount_tmpfs(dir: &std::path::Path, size: &str) -> Result<(), String> {
+/// A tmpfs mounted on a directory, unmounted on drop (before the directory is removed).
+struct Tmpfs(std::path::PathBuf);
+
+impl Drop for Tmpfs {
+    fn drop(&mut self) {
+        let _ = Command::new("umount").arg(&self.0).output();
+    }
+}
+
+fn mount_tmpfs(dir: &std::path::Path, size: &str) -> Result<Tmpfs, String> {
     let out = Command::new("mount")
         .args(["-t", "tmpfs", "-o", &format!("size={size}"), "tmpfs"])
         .arg(dir)
         .output()
         .map_err(|e| format!("cannot run mount: {e}"))?;
     if out.status.success() {
-        Ok(())
+        Ok(Tmpfs(dir.to_path_buf()))
     } else {
         Err(String::from_utf8_lossy(&out.stderr).into_owned())
     }
@@ -217,11 +179,10 @@ fn mount_tmpfs(dir: &std::path::Path, size: &str) -> Result<(), String> {
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn full_disk_is_a_state_not_a_lie() {
     let dir = TempDir::new("full");
-    if let Err(e) = mount_tmpfs(&dir.0, "1m") {
-        panic!("this test mounts a 1 MiB tmpfs and needs root (CI runs as root): {e}");
-    }
-    let cfg = Config { workers: 1, queue_capacity: 64, client_queue_share: 1.0, ..config(&dir.path()) };
-    let (_server, client, base) = start(cfg).await;
+    let _tmpfs = mount_tmpfs(dir.dir(), "1m")
+        .unwrap_or_else(|e| panic!("this test mounts a 1 MiB tmpfs and needs root (CI runs as root): {e}"));
+    let cfg = Config { workers: 1, queue_capacity: 64, client_queue_share: 1.0, ..config_in(&dir.path()) };
+    let (_server, client, base) = spawn_app(cfg).await;
     // Results of ~100 kB each: the disk fills within a few dozen jobs.
     let big = json!({"channel": {"model": "los"}, "time": {"slots": 300}, "uav": {"tx_antennas": 32},
                      "solver": {"upper_bound": false, "max_iterations": 3}});
@@ -258,7 +219,7 @@ async fn full_disk_is_a_state_not_a_lie() {
         }
     }
     // Space returns: the service recovers by itself and every acknowledged job finishes once.
-    let out = Command::new("mount").args(["-o", "remount,size=256m"]).arg(&dir.0).output().unwrap();
+    let out = Command::new("mount").args(["-o", "remount,size=256m"]).arg(dir.dir()).output().unwrap();
     assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
     let until = Instant::now() + Duration::from_secs(30);
     loop {

@@ -4,24 +4,19 @@
 //! Chromium and chromedriver are required: without them these tests fail and name the Debian
 //! packages (`chromium`, `chromium-driver`). Every wait is bounded.
 //!
-//! `ISAC_UAV_SCREENSHOTS=docs/screenshots cargo test --release --test browser` also saves the
+//! `ISAC_UAV_SCREENSHOTS=docs/screenshots cargo test --release --test it browser::` also saves the
 //! screenshots shown in README.md and docs/dashboard.md.
-
-#[path = "browser/webdriver.rs"]
-mod webdriver;
 
 use std::path::PathBuf;
 use std::time::{Duration, Instant};
 
 use isac_uav::service::{self, Config, Server};
 use serde_json::{json, Value};
-use webdriver::{Browser, KEY_END};
+
+use crate::helpers::config;
+use crate::helpers::webdriver::{Browser, KEY_END};
 
 const SEC: Duration = Duration::from_secs(1);
-
-fn config() -> Config {
-    Config { addr: "127.0.0.1:0".into(), workers: 2, queue_capacity: 64, ..Config::default() }
-}
 
 fn shots() -> Option<PathBuf> {
     std::env::var_os("ISAC_UAV_SCREENSHOTS").map(PathBuf::from)

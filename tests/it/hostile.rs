@@ -2,8 +2,6 @@
 //! refusal naming the field — at the JSON layer (`parse_scenario`) and over HTTP (400/413/422,
 //! never 5xx). Every loop is bounded in count; the server is on loopback only.
 
-mod seeded;
-
 use std::time::Duration;
 
 use isac_uav::model::{paper_preset, parse_scenario, ScenarioError};
@@ -86,7 +84,7 @@ fn assert_refusal_names_field(text: &str, mutated: &[String]) {
 }
 
 proptest! {
-    #![proptest_config(seeded::proptest_config(400))]
+    #![proptest_config(crate::helpers::seeded::proptest_config(400))]
 
     /// One leaf of the preset replaced by a hostile value.
     #[test]
@@ -284,16 +282,7 @@ async fn slow_bodies_get_408_and_one_client_cannot_take_every_connection() {
     let base = server.url();
     let addr = server.addr;
     let client = reqwest::Client::builder().timeout(Duration::from_secs(5)).build().unwrap();
-    let job: Value = client
-        .post(format!("{base}/v1/jobs"))
-        .json(&json!({"channel": {"model": "los"}, "time": {"slots": 10}, "solver": {"upper_bound": false}}))
-        .send()
-        .await
-        .unwrap()
-        .json()
-        .await
-        .unwrap();
-    let id = job["id"].as_str().unwrap().to_string();
+    let id = crate::helpers::jobs::submit_ok(&client, &base, &crate::helpers::jobs::small()).await;
 
     // The attacker, 127.0.0.2: 20 connections, each a complete header announcing 4 MB.
     let head = format!(

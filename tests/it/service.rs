@@ -4,51 +4,17 @@
 use std::collections::HashSet;
 use std::time::{Duration, Instant};
 
-use isac_uav::service::{self, Config, JobState, Server};
+use isac_uav::service::{self, Config, JobState};
 use reqwest::header::CONTENT_TYPE;
 use reqwest::{Client, StatusCode};
 use serde_json::{json, Value};
 
-/// Small scenario: ~10 outer iterations, tens of ms.
-fn small() -> Value {
-    json!({"channel": {"model": "los"}, "time": {"slots": 10}, "solver": {"upper_bound": false}})
-}
+use crate::helpers::jobs::{self, slow, small, submit, submit_ok};
+use crate::helpers::{config, spawn_app};
 
 /// Medium scenario: ~90 iterations, well under a second.
 fn medium() -> Value {
     json!({"solver": {"upper_bound": false}})
-}
-
-/// Slow scenario: runs until cancelled or its time limit (`ao` with exact beams takes ~85 ms per
-/// iteration here and never meets a 1e-12 tolerance; `joint` became too fast to stay running).
-fn slow(time_limit_s: f64) -> Value {
-    json!({
-        "channel": {"model": "rician"}, "time": {"slots": 400}, "uav": {"tx_antennas": 64},
-        "solver": {"algorithm": "ao", "max_iterations": 100000, "tolerance": 1e-12,
-                   "upper_bound": false, "time_limit_s": time_limit_s}
-    })
-}
-
-fn config() -> Config {
-    Config { addr: "127.0.0.1:0".into(), workers: 2, queue_capacity: 64, ..Config::default() }
-}
-
-async fn start(cfg: Config) -> (Server, Client, String) {
-    let server = service::spawn(cfg).await.expect("server starts");
-    let base = server.url();
-    let client = Client::builder().timeout(Duration::from_secs(40)).build().unwrap();
-    (server, client, base)
-}
-
-async fn submit(client: &Client, base: &str, body: &Value) -> reqwest::Response {
-    client.post(format!("{base}/v1/jobs")).json(body).send().await.unwrap()
-}
-
-async fn submit_ok(client: &Client, base: &str, body: &Value) -> String {
-    let resp = submit(client, base, body).await;
-    assert_eq!(resp.status(), StatusCode::ACCEPTED);
-    let job: Value = resp.json().await.unwrap();
-    job["id"].as_str().unwrap().to_string()
 }
 
 async fn get_job(client: &Client, base: &str, id: &str, wait_ms: u64) -> Value {
@@ -88,12 +54,9 @@ async fn wait_until(client: &Client, base: &str, id: &str, limit: Duration, pred
     panic!("condition not reached");
 }
 
+/// A problem document of `status` that carries its type, title and detail.
 async fn assert_problem(resp: reqwest::Response, status: StatusCode) -> Value {
-    assert_eq!(resp.status(), status);
-    let ct = resp.headers().get(CONTENT_TYPE).unwrap().to_str().unwrap().to_string();
-    assert_eq!(ct, "application/problem+json");
-    let body: Value = resp.json().await.unwrap();
-    assert_eq!(body["status"], json!(status.as_u16()));
+    let body = jobs::assert_problem(resp, status).await;
     assert!(body["type"].is_string() && body["title"].is_string() && body["detail"].is_string(), "{body}");
     body
 }
@@ -143,7 +106,7 @@ async fn read_events(client: &Client, base: &str, id: &str, last_event_id: Optio
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn submit_poll_long_poll_result() {
-    let (_server, client, base) = start(config()).await;
+    let (_server, client, base) = spawn_app(config()).await;
     let resp = submit(&client, &base, &small()).await;
     assert_eq!(resp.status(), StatusCode::ACCEPTED);
     assert!(resp.headers().contains_key("x-request-id"));
@@ -181,7 +144,7 @@ async fn submit_poll_long_poll_result() {
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn sse_stream_in_order_and_resume() {
-    let (_server, client, base) = start(config()).await;
+    let (_server, client, base) = spawn_app(config()).await;
     let id = submit_ok(&client, &base, &medium()).await;
     let events = read_events(&client, &base, &id, None).await;
     assert!(events.len() >= 5, "{events:?}");
@@ -220,7 +183,7 @@ async fn sse_stream_in_order_and_resume() {
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn cancel_running_job_keeps_best_so_far() {
-    let (_server, client, base) = start(config()).await;
+    let (_server, client, base) = spawn_app(config()).await;
     let id = submit_ok(&client, &base, &slow(60.0)).await;
     let running = wait_until(&client, &base, &id, Duration::from_secs(30), |j| {
         j["state"] == "running" && j["progress"]["iteration"].as_u64().unwrap_or(0) >= 1
@@ -251,7 +214,7 @@ async fn cancel_running_job_keeps_best_so_far() {
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn queue_full_answers_503_and_does_not_store() {
     let cfg = Config { workers: 1, queue_capacity: 1, ..config() };
-    let (_server, client, base) = start(cfg).await;
+    let (_server, client, base) = spawn_app(cfg).await;
     let first = submit_ok(&client, &base, &slow(20.0)).await;
     wait_until(&client, &base, &first, Duration::from_secs(20), |j| j["state"] == "running").await;
 
@@ -308,7 +271,7 @@ async fn queue_full_answers_503_and_does_not_store() {
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn bad_input_is_problem_json() {
     let cfg = Config { max_body_bytes: 64 * 1024, ..config() };
-    let (_server, client, base) = start(cfg).await;
+    let (_server, client, base) = spawn_app(cfg).await;
     for path in ["/v1/jobs", "/v1/solve", "/v1/scenarios/validate"] {
         let url = format!("{base}{path}");
         // 422 with the field path
@@ -372,7 +335,7 @@ async fn bad_input_is_problem_json() {
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn idempotency_key() {
-    let (_server, client, base) = start(config()).await;
+    let (_server, client, base) = spawn_app(config()).await;
     let post = |body: Value, key: &'static str| {
         let (client, base) = (client.clone(), base.clone());
         async move {
@@ -434,7 +397,7 @@ async fn idempotency_key() {
 async fn two_hundred_concurrent_submissions() {
     // One client may fill the whole queue here: this test is about none lost, none duplicated.
     let cfg = Config { queue_capacity: 256, client_queue_share: 1.0, ..config() };
-    let (_server, client, base) = start(cfg).await;
+    let (_server, client, base) = spawn_app(cfg).await;
     let handles: Vec<_> = (0..200)
         .map(|_| {
             let (client, base) = (client.clone(), base.clone());
@@ -491,7 +454,7 @@ async fn two_hundred_concurrent_submissions() {
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn graceful_shutdown_finishes_running_job() {
     let cfg = Config { workers: 1, shutdown_grace_s: 30.0, ..config() };
-    let (server, client, base) = start(cfg).await;
+    let (server, client, base) = spawn_app(cfg).await;
     let running = submit_ok(&client, &base, &slow(2.0)).await;
     wait_until(&client, &base, &running, Duration::from_secs(20), |j| j["state"] == "running").await;
     let queued = submit_ok(&client, &base, &small()).await;
@@ -514,7 +477,7 @@ async fn graceful_shutdown_finishes_running_job() {
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn graceful_shutdown_requeues_after_grace() {
     let cfg = Config { workers: 1, shutdown_grace_s: 0.5, ..config() };
-    let (server, client, base) = start(cfg).await;
+    let (server, client, base) = spawn_app(cfg).await;
     let id = submit_ok(&client, &base, &slow(60.0)).await;
     wait_until(&client, &base, &id, Duration::from_secs(20), |j| j["state"] == "running").await;
     let state = server.state.clone();
@@ -536,7 +499,7 @@ async fn graceful_shutdown_requeues_after_grace() {
 async fn shutdown_racing_a_claim_still_preempts() {
     for delay_ms in [0u64, 2, 5, 10, 20, 40] {
         let cfg = Config { workers: 1, shutdown_grace_s: 0.2, ..config() };
-        let (server, client, base) = start(cfg).await;
+        let (server, client, base) = spawn_app(cfg).await;
         let id = submit_ok(&client, &base, &slow(60.0)).await;
         tokio::time::sleep(Duration::from_millis(delay_ms)).await;
         let state = server.state.clone();
@@ -552,7 +515,7 @@ async fn shutdown_racing_a_claim_still_preempts() {
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn metrics_health_and_sync_endpoints() {
-    let (_server, client, base) = start(config()).await;
+    let (_server, client, base) = spawn_app(config()).await;
     let health = client.get(format!("{base}/healthz")).send().await.unwrap();
     assert_eq!(health.status(), StatusCode::OK);
     let ready = client.get(format!("{base}/readyz")).send().await.unwrap();
@@ -602,7 +565,7 @@ async fn metrics_health_and_sync_endpoints() {
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn request_ids_and_cors() {
     let cfg = Config { cors_origins: vec!["https://ui.example".into()], ..config() };
-    let (_server, client, base) = start(cfg).await;
+    let (_server, client, base) = spawn_app(cfg).await;
     let resp = client.get(format!("{base}/healthz")).send().await.unwrap();
     let rid = resp.headers()["x-request-id"].to_str().unwrap();
     assert!(uuid::Uuid::parse_str(rid).is_ok(), "generated request id: {rid}");
@@ -692,7 +655,7 @@ async fn openapi_document_and_docs() {
         .unwrap()
         .contains("bps/Hz"));
 
-    let (_server, client, base) = start(config()).await;
+    let (_server, client, base) = spawn_app(config()).await;
     let served: Value = client.get(format!("{base}/openapi.json")).send().await.unwrap().json().await.unwrap();
     assert_eq!(served, doc);
     let docs = client.get(format!("{base}/docs/")).send().await.unwrap();
@@ -717,7 +680,7 @@ fn reference_document_is_current() {
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn sync_solve_jumps_the_queue() {
-    let (_server, client, base) = start(Config { workers: 1, ..config() }).await;
+    let (_server, client, base) = spawn_app(Config { workers: 1, ..config() }).await;
     // One running and three queued jobs of ~2 s each: behind them the solve would wait ~8 s.
     let mut ids = Vec::new();
     for _ in 0..4 {
@@ -738,7 +701,7 @@ async fn sync_solve_jumps_the_queue() {
 async fn sync_solve_that_waited_answers_best_so_far() {
     // The only worker is busy for ~1.5 s, longer than the 1 s sync timeout: the solve still
     // answers 200 with what it reached, `status: time_limit`.
-    let (_server, client, base) = start(Config { workers: 1, sync_timeout_s: 1.0, ..config() }).await;
+    let (_server, client, base) = spawn_app(Config { workers: 1, sync_timeout_s: 1.0, ..config() }).await;
     let busy = submit_ok(&client, &base, &slow(1.5)).await;
     wait_until(&client, &base, &busy, Duration::from_secs(20), |j| j["state"] == "running").await;
     let started = Instant::now();

@@ -13,9 +13,6 @@
 //! * an attempt is counted only for a crash: a claim counts a start, a hand-back takes it back,
 //!   a reaped run keeps it, and a job past the claimant's `max_attempts` fails.
 
-mod common;
-mod seeded;
-
 use std::sync::{Arc, Mutex};
 use std::time::Duration;
 
@@ -30,7 +27,8 @@ use proptest_state_machine::{ReferenceStateMachine, StateMachineTest};
 use tokio::runtime::Runtime;
 use uuid::Uuid;
 
-use common::pg::PgCluster;
+use crate::helpers::TempDir;
+use crate::helpers::pg::PgCluster;
 
 const HOUR: Duration = Duration::from_secs(3600);
 /// A short lease is over by the next reap (which first waits [`EXPIRY_WAIT`]).
@@ -245,7 +243,7 @@ impl Backend for Memory {
 impl Backend for File {
     const NAME: &'static str = "sqlite-file";
     fn open(_: &Runtime) -> (Store, Option<TempDir>) {
-        let dir = TempDir::new();
+        let dir = TempDir::new("model");
         (SqliteDriver::store(dir.path()).expect("open a data dir"), Some(dir))
     }
 }
@@ -258,26 +256,6 @@ impl Backend for Postgres {
     fn open(rt: &Runtime) -> (Store, Option<TempDir>) {
         let url = CLUSTER.lock().unwrap().as_ref().expect("the cluster is up").url();
         (rt.block_on(PgDriver::store(&url)).expect("connect"), None)
-    }
-}
-
-struct TempDir(std::path::PathBuf);
-
-impl TempDir {
-    fn new() -> TempDir {
-        let dir = std::env::temp_dir().join(format!("isac-model-{}-{}", std::process::id(), Uuid::new_v4().simple()));
-        std::fs::create_dir_all(&dir).unwrap();
-        TempDir(dir)
-    }
-
-    fn path(&self) -> &str {
-        self.0.to_str().unwrap()
-    }
-}
-
-impl Drop for TempDir {
-    fn drop(&mut self) {
-        let _ = std::fs::remove_dir_all(&self.0);
     }
 }
 
@@ -544,7 +522,7 @@ impl<B: Backend> StateMachineTest for Machine<B> {
 
 /// Run `cases` random sequences of up to 30 steps on backend `B`.
 fn run<B: Backend>(cases: u32) {
-    let config = seeded::proptest_config(cases);
+    let config = crate::helpers::seeded::proptest_config(cases);
     let mut runner = TestRunner::new(config.clone());
     let t = std::time::Instant::now();
     let result = runner.run(&Lifecycle::sequential_strategy(1..30), |(initial, steps, seen)| {

@@ -2,9 +2,11 @@
 //! memory bounded: the overflow gets 503s, the store never holds more than `--max-stored-jobs`
 //! finished jobs, nothing else comes back. Real binary, loopback only, bounded in count and time.
 
-use std::io::{BufRead, BufReader};
-use std::process::{Command, Stdio};
+use std::process::Command;
 use std::time::{Duration, Instant};
+
+use crate::helpers::replica::spawn_listening;
+use crate::helpers::TempDir;
 
 const SUBMISSIONS: usize = 10_000;
 const MAX_STORED: usize = 50;
@@ -24,31 +26,15 @@ fn rss_kb(pid: u32) -> u64 {
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn ten_thousand_submissions_keep_memory_bounded() {
-    let data_dir = std::env::temp_dir().join(format!("isac-flood-{}", std::process::id()));
-    std::fs::create_dir_all(&data_dir).unwrap();
-    let mut child = Command::new(env!("CARGO_BIN_EXE_isac-uav"))
+    let data_dir = TempDir::new("flood");
+    let mut command = Command::new(env!("CARGO_BIN_EXE_isac-uav"));
+    command
         .args(["serve", "--addr", "127.0.0.1:0", "--workers", "1", "--queue-capacity", "64"])
         .args(["--max-stored-jobs", &MAX_STORED.to_string(), "--sweep-interval-s", "1"])
-        .arg("--data-dir")
-        .arg(&data_dir)
-        .env("RUST_LOG", "warn")
-        .stdin(Stdio::null())
-        .stdout(Stdio::piped())
-        .stderr(Stdio::null())
-        .spawn()
-        .expect("spawn isac-uav serve");
+        .args(["--data-dir", data_dir.path()])
+        .env("RUST_LOG", "warn");
+    let (mut child, base) = spawn_listening(command, Duration::from_secs(30));
     let pid = child.id();
-    let stdout = child.stdout.take().unwrap();
-    let (tx, rx) = std::sync::mpsc::channel();
-    std::thread::spawn(move || {
-        for line in BufReader::new(stdout).lines().map_while(Result::ok) {
-            if let Some(addr) = line.strip_prefix("listening on ") {
-                let _ = tx.send(addr.trim().to_string());
-            }
-        }
-    });
-    let addr = rx.recv_timeout(Duration::from_secs(30)).expect("server prints its address");
-    let base = format!("http://{addr}");
     let client = reqwest::Client::builder().timeout(Duration::from_secs(10)).build().unwrap();
     // The Rician preset without the bound: 25–40 ms a solve, far slower than one client's
     // submissions (1–3 ms each), so the queue fills and back-pressure is tested. (A 10-slot LoS
@@ -106,7 +92,6 @@ async fn ten_thousand_submissions_keep_memory_bounded() {
     peak_kb = peak_kb.max(final_kb);
     let _ = child.kill();
     let _ = child.wait();
-    let _ = std::fs::remove_dir_all(&data_dir);
     println!("flood: {accepted} accepted, {rejected} rejected; RSS after 500: {baseline_kb} kB, peak {peak_kb} kB, final {final_kb} kB");
     assert!(
         peak_kb.saturating_sub(baseline_kb) < RSS_GROWTH_LIMIT_KB,

@@ -4,8 +4,6 @@
 //! channel model of §1 (`ChannelField::listener_channel`, pinned by the fixtures), seeded random
 //! true positions, a brute-force beam search with two antennas, and the relaxation's bound.
 
-mod seeded;
-
 use isac_uav::channel::{CVec, ChannelField, C64};
 use isac_uav::model::{parse_scenario, FieldError, Point2, ScenarioError, System};
 use isac_uav::solver::slot::BeamRule;
@@ -522,7 +520,7 @@ fn a_wide_disc_is_feasible_where_the_fitted_shape_is_not() {
 }
 
 proptest! {
-    #![proptest_config(seeded::proptest_config(6))]
+    #![proptest_config(crate::helpers::seeded::proptest_config(6))]
 
     /// Random target discs and up to two eavesdroppers: no panic; a solved design holds on the
     /// dense grid and never reports more than at the estimates.

@@ -2,23 +2,19 @@
 //! Real servers on 127.0.0.1:0 (in process, or the real binary for the crash test), reqwest over
 //! loopback. Every loop is bounded in count and time.
 
-use std::io::{BufRead, BufReader};
-use std::path::PathBuf;
-use std::process::{Child, Command, Stdio};
-use std::sync::atomic::{AtomicUsize, Ordering};
+use std::process::{Child, Command};
 use std::time::{Duration, Instant};
 
-use isac_uav::service::{self, Config, Server};
-use reqwest::header::{AUTHORIZATION, CONTENT_TYPE, WWW_AUTHENTICATE};
+use isac_uav::service::{self, Config};
+use reqwest::header::{AUTHORIZATION, WWW_AUTHENTICATE};
 use reqwest::{Client, StatusCode};
 use serde_json::{json, Value};
 use time::format_description::well_known::Rfc3339;
 use time::OffsetDateTime;
 
-/// ~10 outer iterations, tens of ms.
-fn small() -> Value {
-    json!({"channel": {"model": "los"}, "time": {"slots": 10}, "solver": {"upper_bound": false}})
-}
+use crate::helpers::jobs::{assert_problem, client, small, submit_keyed, submit_keyed_ok};
+use crate::helpers::replica::spawn_listening;
+use crate::helpers::{config_in, spawn_app, TempDir};
 
 /// Runs until its time limit.
 fn slow(time_limit_s: f64) -> Value {
@@ -26,57 +22,6 @@ fn slow(time_limit_s: f64) -> Value {
         "channel": {"model": "los"}, "time": {"slots": 300}, "uav": {"tx_antennas": 32},
         "solver": {"algorithm": "ao", "max_iterations": 100000, "tolerance": 1e-12, "upper_bound": false, "time_limit_s": time_limit_s}
     })
-}
-
-/// A fresh directory under the system temp dir, removed on drop.
-struct TempDir(PathBuf);
-
-impl TempDir {
-    fn new(tag: &str) -> TempDir {
-        static N: AtomicUsize = AtomicUsize::new(0);
-        let n = N.fetch_add(1, Ordering::SeqCst);
-        let nanos = OffsetDateTime::now_utc().unix_timestamp_nanos();
-        let dir = std::env::temp_dir().join(format!("isac-uav-{tag}-{}-{n}-{nanos}", std::process::id()));
-        std::fs::create_dir_all(&dir).unwrap();
-        TempDir(dir)
-    }
-    fn path(&self) -> String {
-        self.0.to_str().unwrap().to_string()
-    }
-}
-
-impl Drop for TempDir {
-    fn drop(&mut self) {
-        let _ = std::fs::remove_dir_all(&self.0);
-    }
-}
-
-fn client() -> Client {
-    Client::builder().timeout(Duration::from_secs(40)).build().unwrap()
-}
-
-fn config(data_dir: &str) -> Config {
-    Config { addr: "127.0.0.1:0".into(), workers: 1, queue_capacity: 16, data_dir: data_dir.into(), ..Config::default() }
-}
-
-async fn start(cfg: Config) -> (Server, String) {
-    let server = service::spawn(cfg).await.expect("server starts");
-    let base = server.url();
-    (server, base)
-}
-
-async fn submit(client: &Client, base: &str, body: &Value, key: Option<&str>) -> reqwest::Response {
-    let mut req = client.post(format!("{base}/v1/jobs")).json(body);
-    if let Some(k) = key {
-        req = req.header("Idempotency-Key", k);
-    }
-    req.send().await.unwrap()
-}
-
-async fn submit_ok(client: &Client, base: &str, body: &Value, key: Option<&str>) -> Value {
-    let resp = submit(client, base, body, key).await;
-    assert_eq!(resp.status(), StatusCode::ACCEPTED);
-    resp.json().await.unwrap()
 }
 
 async fn get_job(client: &Client, base: &str, id: &str, wait_ms: u64) -> (StatusCode, Value) {
@@ -102,15 +47,6 @@ async fn wait_done(client: &Client, base: &str, id: &str, limit: Duration) -> Va
     panic!("job {id} did not finish");
 }
 
-async fn assert_problem(resp: reqwest::Response, status: StatusCode) -> Value {
-    assert_eq!(resp.status(), status);
-    let ct = resp.headers().get(CONTENT_TYPE).unwrap().to_str().unwrap().to_string();
-    assert_eq!(ct, "application/problem+json");
-    let body: Value = resp.json().await.unwrap();
-    assert_eq!(body["status"], json!(status.as_u16()));
-    body
-}
-
 fn ts(v: &Value) -> OffsetDateTime {
     OffsetDateTime::parse(v.as_str().unwrap_or_else(|| panic!("not a time: {v}")), &Rfc3339).unwrap()
 }
@@ -123,34 +59,10 @@ struct Proc {
 
 impl Proc {
     fn start(data_dir: &str, extra: &[&str]) -> Proc {
-        let mut child = Command::new(env!("CARGO_BIN_EXE_isac-uav"))
-            .args(["serve", "--addr", "127.0.0.1:0", "--workers", "1", "--data-dir", data_dir])
-            .args(extra)
-            .env("RUST_LOG", "warn")
-            .stdin(Stdio::null())
-            .stdout(Stdio::piped())
-            .stderr(Stdio::null())
-            .spawn()
-            .expect("spawn isac-uav serve");
-        let stdout = child.stdout.take().unwrap();
-        let (tx, rx) = std::sync::mpsc::channel();
-        std::thread::spawn(move || {
-            let mut lines = BufReader::new(stdout).lines();
-            // Only the first lines matter; keep draining so the child never blocks on stdout.
-            while let Some(Ok(line)) = lines.next() {
-                if let Some(addr) = line.strip_prefix("listening on ") {
-                    let _ = tx.send(addr.trim().to_string());
-                }
-            }
-        });
-        let addr = match rx.recv_timeout(Duration::from_secs(30)) {
-            Ok(a) => a,
-            Err(_) => {
-                let _ = child.kill();
-                panic!("the server did not print its address within 30 s");
-            }
-        };
-        Proc { child, base: format!("http://{addr}") }
+        let mut command = Command::new(env!("CARGO_BIN_EXE_isac-uav"));
+        command.args(["serve", "--addr", "127.0.0.1:0", "--workers", "1", "--data-dir", data_dir]).args(extra).env("RUST_LOG", "warn");
+        let (child, base) = spawn_listening(command, Duration::from_secs(30));
+        Proc { child, base }
     }
 
     /// SIGKILL: no graceful shutdown, nothing flushed beyond what was committed.
@@ -174,11 +86,11 @@ async fn kill9_then_restart_recovers_every_acknowledged_job() {
     let first = Proc::start(&dir.path(), &["--queue-capacity", "8"]);
     let base = first.base.clone();
 
-    let slow_job = submit_ok(&client, &base, &slow(3.0), Some("crash-key")).await;
+    let slow_job = submit_keyed_ok(&client, &base, &slow(3.0), Some("crash-key")).await;
     let slow_id = slow_job["id"].as_str().unwrap().to_string();
     let mut small_ids = Vec::new();
     for _ in 0..3 {
-        let job = submit_ok(&client, &base, &small(), None).await;
+        let job = submit_keyed_ok(&client, &base, &small(), None).await;
         small_ids.push(job["id"].as_str().unwrap().to_string());
     }
     // Wait until the slow one is running (one worker: the small ones stay queued behind it).
@@ -193,7 +105,7 @@ async fn kill9_then_restart_recovers_every_acknowledged_job() {
         tokio::time::sleep(Duration::from_millis(20)).await;
     }
     // Acknowledged immediately before the kill: the 202 means it is on disk.
-    let last = submit_ok(&client, &base, &small(), None).await;
+    let last = submit_keyed_ok(&client, &base, &small(), None).await;
     small_ids.push(last["id"].as_str().unwrap().to_string());
     first.kill9();
 
@@ -202,7 +114,7 @@ async fn kill9_then_restart_recovers_every_acknowledged_job() {
     let base = second.base.clone();
 
     // The retried POST with the same key returns the original job.
-    let retry = submit(&client, &base, &slow(3.0), Some("crash-key")).await;
+    let retry = submit_keyed(&client, &base, &slow(3.0), Some("crash-key")).await;
     assert_eq!(retry.status(), StatusCode::OK);
     let retry: Value = retry.json().await.unwrap();
     assert_eq!(retry["id"], slow_job["id"]);
@@ -251,11 +163,11 @@ async fn finished_jobs_expire_after_the_ttl() {
     let cfg = Config {
         result_ttl: Duration::from_secs(1),
         sweep_interval: Duration::from_millis(200),
-        ..config(&dir.path())
+        ..config_in(&dir.path())
     };
-    let (_server, base) = start(cfg).await;
+    let (_server, _, base) = spawn_app(cfg).await;
     let client = client();
-    let job = submit_ok(&client, &base, &small(), Some("ttl-key")).await;
+    let job = submit_keyed_ok(&client, &base, &small(), Some("ttl-key")).await;
     assert!(job["expires_at"].is_null(), "unfinished: no expiry: {job}");
     let id = job["id"].as_str().unwrap().to_string();
     let done = wait_done(&client, &base, &id, Duration::from_secs(30)).await;
@@ -276,19 +188,19 @@ async fn finished_jobs_expire_after_the_ttl() {
     let list: Value = client.get(format!("{base}/v1/jobs")).send().await.unwrap().json().await.unwrap();
     assert!(list["jobs"].as_array().unwrap().is_empty());
     // Its idempotency key went with it: the same key now makes a new job.
-    let again = submit_ok(&client, &base, &small(), Some("ttl-key")).await;
+    let again = submit_keyed_ok(&client, &base, &small(), Some("ttl-key")).await;
     assert_ne!(again["id"], job["id"]);
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn oldest_finished_jobs_beyond_max_stored_jobs_are_deleted() {
     let dir = TempDir::new("maxjobs");
-    let cfg = Config { max_stored_jobs: 2, sweep_interval: Duration::from_millis(200), ..config(&dir.path()) };
-    let (server, base) = start(cfg).await;
+    let cfg = Config { max_stored_jobs: 2, sweep_interval: Duration::from_millis(200), ..config_in(&dir.path()) };
+    let (server, _, base) = spawn_app(cfg).await;
     let client = client();
     let mut ids = Vec::new();
     for _ in 0..4 {
-        let job = submit_ok(&client, &base, &small(), None).await;
+        let job = submit_keyed_ok(&client, &base, &small(), None).await;
         let id = job["id"].as_str().unwrap().to_string();
         wait_done(&client, &base, &id, Duration::from_secs(30)).await;
         ids.push(id);
@@ -322,14 +234,14 @@ async fn oldest_finished_jobs_beyond_max_stored_jobs_are_deleted() {
 async fn idempotency_keys_survive_a_restart() {
     let dir = TempDir::new("idem");
     let client = client();
-    let (server, base) = start(config(&dir.path())).await;
-    let first = submit_ok(&client, &base, &small(), Some("restart-key")).await;
+    let (server, _, base) = spawn_app(config_in(&dir.path())).await;
+    let first = submit_keyed_ok(&client, &base, &small(), Some("restart-key")).await;
     let id = first["id"].as_str().unwrap().to_string();
     let done = wait_done(&client, &base, &id, Duration::from_secs(30)).await;
     tokio::time::timeout(Duration::from_secs(20), server.shutdown()).await.expect("shutdown");
 
-    let (_server, base) = start(config(&dir.path())).await;
-    let again = submit(&client, &base, &small(), Some("restart-key")).await;
+    let (_server, _, base) = spawn_app(config_in(&dir.path())).await;
+    let again = submit_keyed(&client, &base, &small(), Some("restart-key")).await;
     assert_eq!(again.status(), StatusCode::OK);
     assert_eq!(again.headers()["location"].to_str().unwrap(), format!("/v1/jobs/{id}"));
     let again: Value = again.json().await.unwrap();
@@ -337,7 +249,7 @@ async fn idempotency_keys_survive_a_restart() {
     assert_eq!(again["created_at"], first["created_at"]);
     assert_eq!(again["state"], "succeeded");
     assert_eq!(again["result"], done["result"]);
-    let other = submit(&client, &base, &slow(1.0), Some("restart-key")).await;
+    let other = submit_keyed(&client, &base, &slow(1.0), Some("restart-key")).await;
     let p = assert_problem(other, StatusCode::UNPROCESSABLE_ENTITY).await;
     assert!(p["type"].as_str().unwrap().ends_with("idempotency-key-reused"));
     let list: Value = client.get(format!("{base}/v1/jobs")).send().await.unwrap().json().await.unwrap();
@@ -352,9 +264,9 @@ async fn api_key_protects_v1_and_optionally_metrics() {
         let cfg = Config {
             api_key: Some(key.into()),
             metrics_require_key,
-            ..config(":memory:")
+            ..config_in(":memory:")
         };
-        let (_server, base) = start(cfg).await;
+        let (_server, _, base) = spawn_app(cfg).await;
         // missing, wrong (same length, other length, other scheme): 401 problem + WWW-Authenticate
         for auth in [None, Some("Bearer s3cret-key-0123456788".to_string()), Some("Bearer s3cret".into()),
             Some(format!("Basic {key}")), Some(format!("Bearer {key}x"))]
@@ -390,7 +302,7 @@ async fn api_key_protects_v1_and_optionally_metrics() {
         }
     }
     // without a key configured nothing is required
-    let (_server, base) = start(config(":memory:")).await;
+    let (_server, _, base) = spawn_app(config_in(":memory:")).await;
     let resp = client.get(format!("{base}/v1/jobs")).send().await.unwrap();
     assert_eq!(resp.status(), StatusCode::OK);
     // the OpenAPI document declares the scheme
@@ -406,7 +318,7 @@ async fn api_key_protects_v1_and_optionally_metrics() {
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn cost_limits_are_422_and_time_limit_is_clamped() {
     let client = client();
-    let (_server, base) = start(config(":memory:")).await;
+    let (_server, _, base) = spawn_app(config_in(":memory:")).await;
     // slots × (Nt + Nr) over the default 256000
     let big = json!({"time": {"slots": 5000}, "uav": {"tx_antennas": 64, "rx_antennas": 64},
                      "solver": {"upper_bound": false}});
@@ -444,7 +356,7 @@ async fn cost_limits_are_422_and_time_limit_is_clamped() {
     // time limit clamped to the default 300 s, visible in the stored scenario
     let mut long = small();
     long["solver"]["time_limit_s"] = json!(3600.0);
-    let job = submit_ok(&client, &base, &long, None).await;
+    let job = submit_keyed_ok(&client, &base, &long, None).await;
     assert_eq!(job["scenario"]["solver"]["time_limit_s"], json!(300.0));
     let id = job["id"].as_str().unwrap();
     let (_, rec) = get_job(&client, &base, id, 0).await;
@@ -452,8 +364,8 @@ async fn cost_limits_are_422_and_time_limit_is_clamped() {
     wait_done(&client, &base, id, Duration::from_secs(30)).await;
 
     // configured limits are the ones named
-    let cfg = Config { max_slot_antennas: 1000, max_time_limit_s: 5.0, ..config(":memory:") };
-    let (_server, base) = start(cfg).await;
+    let cfg = Config { max_slot_antennas: 1000, max_time_limit_s: 5.0, ..config_in(":memory:") };
+    let (_server, _, base) = spawn_app(cfg).await;
     let resp = client.post(format!("{base}/v1/jobs")).json(&json!({})).send().await.unwrap();
     let p = assert_problem(resp, StatusCode::UNPROCESSABLE_ENTITY).await;
     assert!(p["errors"][0]["message"].as_str().unwrap().contains("max_slot_antennas = 1000"), "{p}");

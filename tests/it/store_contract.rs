@@ -6,11 +6,8 @@
 //! it; [`Runs`] keeps the claim each owner got, so a non-owner's write carries a claim the store
 //! never handed out.
 
-mod common;
-
 use std::collections::{BTreeMap, HashSet};
 use std::future::Future;
-use std::path::PathBuf;
 use std::pin::Pin;
 use std::sync::Arc;
 use std::time::{Duration, Instant};
@@ -24,7 +21,8 @@ use time::OffsetDateTime;
 use tokio::sync::broadcast;
 use uuid::Uuid;
 
-use common::pg::PgCluster;
+use crate::helpers::TempDir;
+use crate::helpers::pg::PgCluster;
 
 const CASE_TIMEOUT: Duration = Duration::from_secs(60);
 const NOTICE_WAIT: Duration = Duration::from_secs(5);
@@ -1099,34 +1097,6 @@ where
     assert!(failed.is_empty(), "{backend}: failed cases: {failed:?}");
 }
 
-/// A temp dir removed on drop.
-struct TempDir(PathBuf);
-
-impl TempDir {
-    fn new(tag: &str) -> TempDir {
-        use std::sync::atomic::{AtomicU32, Ordering};
-        static N: AtomicU32 = AtomicU32::new(0);
-        let nanos = std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).unwrap().subsec_nanos();
-        let dir = std::env::temp_dir().join(format!(
-            "isac-contract-{tag}-{}-{}-{nanos}",
-            std::process::id(),
-            N.fetch_add(1, Ordering::Relaxed)
-        ));
-        std::fs::create_dir_all(&dir).unwrap();
-        TempDir(dir)
-    }
-
-    fn path(&self) -> &str {
-        self.0.to_str().unwrap()
-    }
-}
-
-impl Drop for TempDir {
-    fn drop(&mut self) {
-        let _ = std::fs::remove_dir_all(&self.0);
-    }
-}
-
 // ---------------------------------------------------------------------------------------------
 // Backends
 
@@ -1138,7 +1108,7 @@ async fn contract_sqlite_memory() {
 #[tokio::test(flavor = "multi_thread", worker_threads = 4)]
 async fn contract_sqlite_file() {
     let root = TempDir::new("sqlite");
-    let root_path = root.0.clone();
+    let root_path = root.dir().to_path_buf();
     contract("sqlite-file", move |name| {
         let dir = root_path.join(name);
         async move { Runs::new(SqliteDriver::store(dir.to_str().unwrap()).expect("open data dir")) }
