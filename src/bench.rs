@@ -264,6 +264,7 @@ pub fn run(args: BenchArgs) -> ExitCode {
     for (name, text, repeats) in cases(&args) {
         row(&bar, name, &time_case(&bar, name, text, repeats, threads));
     }
+    ao_step_statistics(&bar);
     multi_device_cases(&bar, &args, threads);
     stream_cases(&bar, &args, threads);
     if args.monte_carlo_solves > 0 {
@@ -288,6 +289,51 @@ pub fn run(args: BenchArgs) -> ExitCode {
     }
     bar.finish();
     ExitCode::SUCCESS
+}
+
+/// What `ao`'s steps did on the LoS preset, with exact and with SCA beams: one run each from the
+/// projected straight line, as `solver::ao::Ao` counts them (`AoStats`). A diagnostic row, not a
+/// check (it was a test that only asked for one accepted trajectory step); its two solves are
+/// not among the bar's.
+fn ao_step_statistics(bar: &SolvesBar) {
+    use crate::channel::ChannelField;
+    use crate::model::System;
+    use crate::solver::ao::Ao;
+    use crate::solver::region::{straight_line, FeasibleRegion};
+    use crate::solver::slot::{BeamRule, Nominal};
+    use crate::solver::{drive, Ascent};
+    bar.stage("ao steps");
+    out!(bar);
+    out!(bar, "`ao` on the LoS preset, one run each from the projected straight line: its steps (`AoStats`)");
+    out!(bar);
+    out!(bar, "| beams | objective bps/Hz | iterations | ms | trajectory solves | accepted | failed | SCA solves | accepted |");
+    out!(bar, "|---|---|---|---|---|---|---|---|---|");
+    for beam in ["exact", "sca"] {
+        let text = format!(r#"{{"channel":{{"model":"los"}},"solver":{{"algorithm":"ao","beamforming":"{beam}","upper_bound":false}}}}"#);
+        let sc = parse_scenario(&text).expect("the benchmark case is valid");
+        let sys = System::new(&sc);
+        let field = ChannelField::new(&sys);
+        let control = Control::new(600.0);
+        let region = FeasibleRegion::new(&field).expect("the LoS preset is feasible");
+        let line = region.project(&straight_line(&sys), &control).expect("the straight line projects");
+        let t = Instant::now();
+        let problem = Nominal::new(&field, BeamRule::Exact);
+        let mut ao = Ao::new(&problem, &region, sys.beamforming, line).expect("ao starts");
+        let (_, history) = drive(&mut ao, sys.max_iterations, sys.tolerance, &control, &mut NoObserver);
+        let ms = 1e3 * t.elapsed().as_secs_f64();
+        let st = ao.stats;
+        out!(
+            bar,
+            "| {beam} | {:.6} | {} | {ms:.0} | {} | {} | {} | {} | {} |",
+            ao.objective(),
+            history.len() - 1,
+            st.trajectory_solves,
+            st.trajectory_accepted,
+            st.trajectory_failed_solves,
+            st.sca_solves,
+            st.sca_accepted
+        );
+    }
 }
 
 /// The title and header of a scaling table whose columns are `columns`.

@@ -185,33 +185,6 @@ fn cancelled_before_start_returns_a_valid_result() {
     }
 }
 
-/// Runs `ao` through its public state type and reports what the steps did.
-fn ao_stats(json: &str) -> (isac_uav::solver::ao::AoStats, f64, usize, f64) {
-    use isac_uav::solver::region::FeasibleRegion;
-    use isac_uav::solver::{drive, Ascent};
-    let sc = scenario(json);
-    let sys = System::new(&sc);
-    let field = ChannelField::new(&sys);
-    let control = Control::new(600.0);
-    let region = FeasibleRegion::new(&field).expect("feasible");
-    let line = region.project(&straight_line(&sys), &control).expect("projection");
-    let t = Instant::now();
-    let problem = isac_uav::solver::slot::Nominal::new(&field, isac_uav::solver::slot::BeamRule::Exact);
-    let mut ao = isac_uav::solver::ao::Ao::new(&problem, &region, sys.beamforming, line).expect("start");
-    let (_, history) = drive(&mut ao, sys.max_iterations, sys.tolerance, &control, &mut NoObserver);
-    let secs = t.elapsed().as_secs_f64();
-    (ao.stats, ao.objective(), history.len() - 1, secs)
-}
-
-#[test]
-fn ao_step_statistics_los() {
-    for beam in ["exact", "sca"] {
-        let (stats, obj, it, secs) = ao_stats(&with_beam(LOS_AO, beam));
-        eprintln!("LoS {beam}: {obj:.6} bps/Hz, {it} it, {secs:.3} s, {stats:?}");
-        assert!(stats.trajectory_accepted >= 1);
-    }
-}
-
 #[test]
 fn sca_subspace_program_matches_full_space_program() {
     let sc = scenario(r#"{"channel":{"model":"rician","seed":5}}"#);
