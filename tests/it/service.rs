@@ -8,6 +8,8 @@ use isac_uav::service::{self, Config, JobState};
 use reqwest::header::CONTENT_TYPE;
 use reqwest::{Client, StatusCode};
 use serde_json::{json, Value};
+use time::format_description::well_known::Rfc3339;
+use time::OffsetDateTime;
 
 use crate::helpers::jobs::{self, slow, small, submit, submit_ok};
 use crate::helpers::{config, spawn_app};
@@ -678,20 +680,45 @@ fn reference_document_is_current() {
     }
 }
 
+fn ts(v: &Value) -> OffsetDateTime {
+    OffsetDateTime::parse(v.as_str().unwrap_or_else(|| panic!("not a time: {v}")), &Rfc3339).unwrap()
+}
+
+/// `started_at` of a job record; `None` while it never started.
+fn started_at(job: &Value) -> Option<OffsetDateTime> {
+    job["started_at"].as_str().map(|_| ts(&job["started_at"]))
+}
+
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn sync_solve_jumps_the_queue() {
+    // One worker, and four jobs of ~2 s each submitted before the solve: it is judged by the
+    // order the worker took them in (`started_at`), not by how long it took, so a loaded machine
+    // cannot make it pass or fail. Every job still waiting when the solve came must start after it.
     let (_server, client, base) = spawn_app(Config { workers: 1, ..config() }).await;
-    // One running and three queued jobs of ~2 s each: behind them the solve would wait ~8 s.
     let mut ids = Vec::new();
     for _ in 0..4 {
         ids.push(submit_ok(&client, &base, &slow(2.0)).await);
     }
-    let started = Instant::now();
     let resp = client.post(format!("{base}/v1/solve")).json(&small()).send().await.unwrap();
     assert_eq!(resp.status(), StatusCode::OK);
     let result: Value = resp.json().await.unwrap();
     assert_eq!(result["status"], "converged");
-    assert!(started.elapsed() < Duration::from_secs(6), "sync solve took {:?}", started.elapsed());
+    let list: Value = client.get(format!("{base}/v1/jobs?limit=100")).send().await.unwrap().json().await.unwrap();
+    let jobs = list["jobs"].as_array().unwrap();
+    assert_eq!(jobs.len(), 5, "the four jobs and the solve's: {list}");
+    let solve: Vec<&Value> = jobs.iter().filter(|j| !ids.iter().any(|id| j["id"] == id.as_str())).collect();
+    let [solve] = solve[..] else { panic!("one job is the solve's: {list}") };
+    let (solve_created, solve_started) = (ts(&solve["created_at"]), started_at(solve).expect("the solve ran"));
+    // Waiting when the solve came: not started before it was accepted.
+    let waiting: Vec<&Value> = jobs
+        .iter()
+        .filter(|j| ids.iter().any(|id| j["id"] == id.as_str()))
+        .filter(|j| started_at(j).is_none_or(|at| at > solve_created))
+        .collect();
+    assert!(waiting.len() >= 3, "one worker: at most one of the four had started when the solve came: {list}");
+    for j in waiting {
+        assert!(started_at(j).is_none_or(|at| at > solve_started), "job {} started before the solve: {list}", j["id"]);
+    }
     for id in &ids {
         let _ = client.delete(format!("{base}/v1/jobs/{id}")).send().await.unwrap();
     }
