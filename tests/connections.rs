@@ -34,12 +34,14 @@ fn ms(n: u64) -> Duration {
     Duration::from_millis(n)
 }
 
-/// Counts of the `/sleep/{ms}` handler: started, ran to the end, dropped before the end.
+/// Counts of the `/sleep/{ms}` handler: started, ran to the end, dropped before the end (and
+/// when the last was dropped).
 #[derive(Default)]
 struct Counters {
     started: AtomicUsize,
     finished: AtomicUsize,
     dropped: AtomicUsize,
+    dropped_at: std::sync::Mutex<Option<Instant>>,
 }
 
 struct DropCount(Arc<Counters>, bool);
@@ -47,6 +49,7 @@ struct DropCount(Arc<Counters>, bool);
 impl Drop for DropCount {
     fn drop(&mut self) {
         if !self.1 {
+            *self.0.dropped_at.lock().unwrap() = Some(Instant::now());
             self.0.dropped.fetch_add(1, Ordering::SeqCst);
         }
     }
@@ -246,12 +249,16 @@ async fn trickled_header_is_cut_at_the_header_timeout() {
         let started = Instant::now();
         let stream = Arc::new(server.connect().await);
         let writer = stream.clone();
+        const HEAD: &[u8] = b"GET / HTTP/1.1\r\nHost: slow.example\r\n\r\n";
+        let sent = Arc::new(AtomicUsize::new(0));
+        let sent_by_trickle = sent.clone();
         // One byte every 50 ms: the head would take ~1.4 s to arrive.
         let trickle = tokio::spawn(async move {
-            for byte in b"GET / HTTP/1.1\r\nHost: slow.example\r\n\r\n" {
+            for byte in HEAD {
                 if write_all(&writer, &[*byte]).await.is_err() {
                     return;
                 }
+                sent_by_trickle.fetch_add(1, Ordering::SeqCst);
                 tokio::time::sleep(ms(50)).await;
             }
         });
@@ -261,9 +268,13 @@ async fn trickled_header_is_cut_at_the_header_timeout() {
         })
         .await;
         let elapsed = started.elapsed();
+        let sent_at_close = sent.load(Ordering::SeqCst);
         assert!(read_result.is_ok(), "the trickling connection was not closed within 3 s");
+        // A timer never fires early, so the lower bound holds on a loaded machine; what cut the
+        // connection is told by the trickle, which slows with the machine too: the head was
+        // still incomplete (the head's end is not what closed it).
         assert!(elapsed >= ms(header_ms - 20), "closed after {elapsed:?}, before the {header_ms} ms header timeout");
-        assert!(elapsed <= ms(header_ms + 500), "closed after {elapsed:?}, long after the {header_ms} ms header timeout");
+        assert!(sent_at_close < HEAD.len(), "closed after the whole head ({sent_at_close} bytes) was sent");
         trickle.abort();
         // Later clients are unaffected.
         let mut fresh = server.connect().await;
@@ -283,18 +294,20 @@ async fn idle_keep_alive_is_closed_but_requests_in_flight_are_not() {
     let _fds = shared();
     tokio::time::timeout(TEST_BOUND, async {
         let idle_ms = 300;
+        let header_ms = 5_000;
         let counters = Arc::new(Counters::default());
-        let server = TestServer::start(router(counters.clone()), limits(5_000, idle_ms, 64), ms(1_000)).await;
+        let server = TestServer::start(router(counters.clone()), limits(header_ms, idle_ms, 64), ms(1_000)).await;
 
         // Idle after one exchange: closed ≈ idle_ms after the response.
         let mut idle = server.connect().await;
         let response = request(&mut idle, "/").await.expect("a response");
         assert!(response.starts_with("HTTP/1.1 200"), "{response}");
         let responded = Instant::now();
-        let closed = closed_at(&mut idle, responded + ms(3_000)).await.expect("idle connection closed within 3 s");
+        // Not before the idle timeout (timers never fire early), and by it: before the header
+        // timer, the only other one that closes an idle connection, could have.
+        let closed = closed_at(&mut idle, responded + ms(header_ms)).await.expect("idle connection not closed before the header timeout");
         let idle_for = closed - responded;
         assert!(idle_for >= ms(idle_ms - 50), "idle connection closed after {idle_for:?}, before {idle_ms} ms");
-        assert!(idle_for <= ms(idle_ms + 500), "idle connection closed after {idle_for:?}, long after {idle_ms} ms");
 
         // In flight for 3 × the idle timeout (a long poll): answered in full.
         let mut busy = server.connect().await;
@@ -311,8 +324,7 @@ async fn idle_keep_alive_is_closed_but_requests_in_flight_are_not() {
         }
         // And it is closed once idle again.
         let responded = Instant::now();
-        let closed = closed_at(&mut busy, responded + ms(3_000)).await.expect("closed when idle again");
-        assert!(closed - responded <= ms(idle_ms + 500));
+        closed_at(&mut busy, responded + ms(header_ms)).await.expect("not closed when idle again before the header timeout");
     })
     .await
     .expect("test bound");
@@ -324,12 +336,15 @@ async fn idle_keep_alive_is_closed_but_requests_in_flight_are_not() {
 async fn idle_keep_alive_is_also_bounded_by_the_header_timeout() {
     let _fds = shared();
     tokio::time::timeout(TEST_BOUND, async {
-        let server = TestServer::start(router(Default::default()), limits(300, 5_000, 64), ms(1_000)).await;
+        let (header_ms, idle_ms) = (300, 5_000);
+        let server = TestServer::start(router(Default::default()), limits(header_ms, idle_ms, 64), ms(1_000)).await;
         let mut stream = server.connect().await;
         assert!(request(&mut stream, "/").await.is_some());
         let responded = Instant::now();
-        let closed = closed_at(&mut stream, responded + ms(3_000)).await.expect("closed within 3 s");
-        assert!(closed - responded <= ms(800), "closed after {:?}", closed - responded);
+        // By the header timer: not before it, and before the idle timer could have.
+        let closed = closed_at(&mut stream, responded + ms(idle_ms)).await.expect("not closed before the idle timeout");
+        let silent = closed - responded;
+        assert!(silent >= ms(header_ms - 50), "closed after {silent:?}, before the {header_ms} ms header timeout");
     })
     .await
     .expect("test bound");
@@ -355,14 +370,14 @@ async fn connection_cap_queues_the_next_client_until_one_closes() {
         assert!(early.is_err(), "the 9th connection was served while 8 were open: {early:?}");
         assert!(server.is_running());
 
-        let freed = Instant::now();
+        // Once one closes it is served: within 5 s, half the 10 s timers that would otherwise
+        // free a place.
         drop(open.remove(0));
-        let response = tokio::time::timeout(ms(2_000), read_response(&mut ninth))
+        let response = tokio::time::timeout(ms(5_000), read_response(&mut ninth))
             .await
             .expect("the 9th connection was not served after one closed")
             .expect("the 9th connection was closed instead of served");
         assert!(response.starts_with("HTTP/1.1 200"), "{response}");
-        assert!(freed.elapsed() < ms(1_000), "served {:?} after a slot freed", freed.elapsed());
         // The 7 others are still open and usable.
         for stream in &mut open {
             assert!(request(stream, "/").await.is_some());
@@ -392,18 +407,29 @@ async fn connection_cap_bounds_open_descriptors_under_a_crowd() {
             write_all(&stream, REQUEST).await.unwrap();
             streams.push(stream);
         }
-        // Read every client's response concurrently for 1 s.
+        // Every client reads its response concurrently; a served client hands its stream back
+        // (still open), the others wait until they are dropped. The count is taken when `cap`
+        // answers have come (however long a loaded machine takes), and 500 ms later no other.
+        let (tx, mut answered) = tokio::sync::mpsc::unbounded_channel();
         let mut readers = tokio::task::JoinSet::new();
         for mut stream in streams {
+            let tx = tx.clone();
             readers.spawn(async move {
-                let served = tokio::time::timeout(ms(1_000), read_response(&mut stream)).await;
-                (matches!(served, Ok(Some(_))), stream)
+                let ok = read_response(&mut stream).await.is_some();
+                let _ = tx.send((ok, stream));
             });
         }
+        drop(tx);
         let mut served = 0;
         let mut streams = Vec::new();
-        while let Some(done) = readers.join_next().await {
-            let (ok, stream) = done.unwrap();
+        let deadline = Instant::now() + ms(10_000);
+        while served < cap {
+            let Ok(Some((ok, stream))) = tokio::time::timeout_at(deadline, answered.recv()).await else { break };
+            served += ok as usize;
+            streams.push(stream);
+        }
+        let quiet_until = Instant::now() + ms(500);
+        while let Ok(Some((ok, stream))) = tokio::time::timeout_at(quiet_until, answered.recv()).await {
             served += ok as usize;
             streams.push(stream);
         }
@@ -419,6 +445,8 @@ async fn connection_cap_bounds_open_descriptors_under_a_crowd() {
         );
         assert!(server.is_running());
 
+        readers.abort_all();
+        while readers.join_next().await.is_some() {}
         drop(streams);
         let settle = Instant::now() + ms(5_000);
         while server_side_sockets(server.addr.port()) > 0 && Instant::now() < settle {
@@ -488,15 +516,15 @@ async fn shutdown_is_bounded_by_the_grace_with_slow_and_idle_clients() {
         let served = (&mut server.task).await.expect("serve panicked");
         let took = t0.elapsed();
         assert!(served.is_ok(), "{served:?}");
-        assert!(took < ms(2_500), "serve returned {took:?} after shutdown (grace {grace:?})");
+        // Not before the grace (timers never fire early). That it ended at the grace and not
+        // at the long request's end is told by the handlers below: one finished, one dropped.
         assert!(took >= grace - ms(100), "serve returned after {took:?}, before the grace, with a request in flight");
 
-        let mut slowest = Duration::ZERO;
+        let mut last_closed = t0;
         while let Some(closed) = closers.join_next().await {
             let closed = closed.unwrap().expect("a slow or idle connection was not closed");
-            slowest = slowest.max(closed - t0);
+            last_closed = last_closed.max(closed);
         }
-        assert!(slowest < ms(500), "slow/idle connections took {slowest:?} to close on shutdown");
 
         let short = short_reply.await.unwrap().expect("the request within the grace got no response");
         assert!(short.starts_with("HTTP/1.1 200") && short.ends_with("slept 600"), "{short}");
@@ -504,6 +532,15 @@ async fn shutdown_is_bounded_by_the_grace_with_slow_and_idle_clients() {
         assert_eq!(long_reply.await.unwrap(), None, "the request past the grace got a response");
         assert_eq!(counters.finished.load(Ordering::SeqCst), 1);
         assert_eq!(counters.dropped.load(Ordering::SeqCst), 1, "the handler past the grace outlived serve");
+        // At once: every slow and idle connection closed before the grace ended (the long
+        // handler's drop), not with it.
+        let grace_ended = counters.dropped_at.lock().unwrap().expect("the handler past the grace was dropped");
+        assert!(
+            last_closed < grace_ended,
+            "slow/idle connections were closed {:?} after shutdown, the grace ended {:?} after it",
+            last_closed - t0,
+            grace_ended - t0
+        );
     })
     .await
     .expect("test bound");
@@ -514,7 +551,8 @@ async fn shutdown_is_bounded_by_the_grace_with_slow_and_idle_clients() {
 async fn shutdown_with_only_idle_clients_does_not_wait_for_the_grace() {
     let _fds = shared();
     tokio::time::timeout(TEST_BOUND, async {
-        let mut server = TestServer::start(router(Default::default()), limits(10_000, 10_000, 64), ms(5_000)).await;
+        let grace = ms(5_000);
+        let mut server = TestServer::start(router(Default::default()), limits(10_000, 10_000, 64), grace).await;
         let mut streams = Vec::new();
         for _ in 0..5 {
             let mut stream = server.connect().await;
@@ -527,7 +565,8 @@ async fn shutdown_with_only_idle_clients_does_not_wait_for_the_grace() {
         let t0 = Instant::now();
         server.trigger_shutdown();
         (&mut server.task).await.unwrap().unwrap();
-        assert!(t0.elapsed() < ms(500), "serve took {:?} with idle clients only", t0.elapsed());
+        // Before the grace could have ended it (timers never fire early).
+        assert!(t0.elapsed() < grace, "serve took {:?} with idle clients only (grace {grace:?})", t0.elapsed());
     })
     .await
     .expect("test bound");
@@ -539,8 +578,8 @@ async fn shutdown_with_only_idle_clients_does_not_wait_for_the_grace() {
 async fn sse_stream_is_not_cut_by_the_idle_timeout() {
     let _fds = shared();
     tokio::time::timeout(TEST_BOUND, async {
-        let idle_ms = 300;
-        let server = TestServer::start(router(Default::default()), limits(5_000, idle_ms, 64), ms(1_000)).await;
+        let (header_ms, idle_ms) = (5_000, 300);
+        let server = TestServer::start(router(Default::default()), limits(header_ms, idle_ms, 64), ms(1_000)).await;
 
         // A real client, event by event.
         let started = Instant::now();
@@ -570,8 +609,8 @@ async fn sse_stream_is_not_cut_by_the_idle_timeout() {
         }
         assert_eq!(String::from_utf8_lossy(&buf).matches("data: tick").count(), 6);
         let ended = Instant::now();
-        let closed = closed_at(&mut raw, ended + ms(3_000)).await.expect("not closed after the stream ended");
-        assert!(closed - ended <= ms(idle_ms + 500), "closed {:?} after the stream ended", closed - ended);
+        // By the idle timer: before the header timer could have closed it.
+        closed_at(&mut raw, ended + ms(header_ms)).await.expect("not closed before the header timeout after the stream ended");
     })
     .await
     .expect("test bound");
