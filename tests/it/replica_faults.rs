@@ -22,7 +22,7 @@ use serde_json::{json, Value};
 use time::format_description::well_known::Rfc3339;
 use time::OffsetDateTime;
 
-use crate::helpers::jobs::{client, slow, small, submit_ok, sweep_points, wait_state};
+use crate::helpers::jobs::{client, job, slow, small, submit_ok, sweep_points, wait_state};
 use crate::helpers::pg::PgCluster;
 use crate::helpers::proxy::Proxy;
 use crate::helpers::replica::{gauge, Launch, Replica};
@@ -73,6 +73,15 @@ async fn events(c: &Client, base: &str, id: &str) -> Vec<(String, Value)> {
         }
     }
     out
+}
+
+/// Wait (bounded by `limit`) until the job's record carries progress.
+async fn wait_for_progress(c: &Client, base: &str, id: &str, limit: Duration) {
+    let until = Instant::now() + limit;
+    while job(c, base, id).await["progress"].is_null() {
+        assert!(Instant::now() < until, "job {id} reported no progress within {limit:?}");
+        tokio::time::sleep(Duration::from_millis(20)).await;
+    }
 }
 
 /// The job's events say one run wrote its end: one `done`, and after the last `running` only
@@ -162,17 +171,37 @@ async fn a_replica_cut_off_from_postgres_never_runs_a_job_twice() {
     let c = client();
     let id = submit_ok(&c, &reaper.base, &slow(8.0)).await;
     wait_state(&c, &reaper.base, &id, Duration::from_secs(30), &["running"]).await;
-    tokio::time::sleep(Duration::from_millis(500)).await;
+    // The steps are ordered by what the store and the proxy saw, not by sleeps: the cut comes
+    // once the run has written progress (so it has something to write again), and the proxy
+    // lets the store back once the cut-off replica has tried it after the requeue.
+    wait_for_progress(&c, &reaper.base, &id, Duration::from_secs(30)).await;
     proxy.cut();
     // Past the lease: the other replica requeues the job.
     let requeued = wait_state(&c, &reaper.base, &id, Duration::from_secs(20), &["queued"]).await;
     assert_eq!(requeued["attempts"], 1);
-    tokio::time::sleep(Duration::from_millis(500)).await;
+    let refused_at_requeue = proxy.refused();
+    let until = Instant::now() + Duration::from_secs(20);
+    while proxy.refused() == refused_at_requeue {
+        assert!(Instant::now() < until, "the cut-off replica did not try the store within 20 s of the requeue");
+        tokio::time::sleep(Duration::from_millis(20)).await;
+    }
     proxy.restore();
     let j = wait_state(&c, &reaper.base, &id, Duration::from_secs(60), &["succeeded", "failed", "cancelled"]).await;
     assert_eq!(j["state"], "succeeded", "{j}");
     assert_eq!(j["attempts"], 2, "one crash-equivalent (the lost lease), one run to the end: {j}");
-    tokio::time::sleep(Duration::from_secs(1)).await; // a stale run would write now
+    // Both runs over on the cut-off replica (its registry empty): a stale run has made every
+    // write it was going to.
+    let until = Instant::now() + Duration::from_secs(30);
+    loop {
+        let m = c.get(format!("{}/metrics", cut_off.base)).send().await.unwrap().text().await.unwrap();
+        assert!(m.lines().any(|l| l.starts_with("isac_uav_workers_busy ")), "no busy gauge: {m}");
+        if gauge(&m, "isac_uav_workers_busy") == 0 {
+            break;
+        }
+        assert!(Instant::now() < until, "a run still going on the cut-off replica 30 s after the job ended");
+        tokio::time::sleep(Duration::from_millis(50)).await;
+    }
+    let j = job(&c, &reaper.base, &id).await;
     result_is_of_the_last_run(&j);
     one_run_wrote_the_end(&events(&c, &reaper.base, &id).await);
     let m = c.get(format!("{}/metrics", cut_off.base)).send().await.unwrap().text().await.unwrap();

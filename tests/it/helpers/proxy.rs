@@ -2,12 +2,14 @@
 //! connection and refuses new ones (the process on the other side keeps running, its store is
 //! just gone), `blackhole` stops forwarding without closing anything (a partition: open
 //! connections and new ones get no answer), `restore` lets connections through again (a
-//! black-holed connection then resumes with every byte, in order). Loopback only.
+//! black-holed connection then resumes with every byte, in order). Loopback only. `refused`
+//! counts the connections refused while cut: a test orders its steps by them (the process on
+//! the other side has tried the store since) rather than by sleeping.
 
 #![allow(dead_code)]
 
 use std::net::SocketAddr;
-use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::atomic::{AtomicBool, AtomicUsize, Ordering};
 use std::sync::{Arc, Mutex};
 
 use tokio::io::{AsyncReadExt, AsyncWriteExt};
@@ -18,6 +20,7 @@ use tokio::task::AbortHandle;
 pub struct Proxy {
     pub addr: SocketAddr,
     cut: Arc<AtomicBool>,
+    refused: Arc<AtomicUsize>,
     /// `true` while black-holed.
     hole: watch::Sender<bool>,
     links: Arc<Mutex<Vec<AbortHandle>>>,
@@ -30,14 +33,16 @@ impl Proxy {
         let listener = TcpListener::bind("127.0.0.1:0").await.expect("bind the proxy");
         let addr = listener.local_addr().unwrap();
         let cut = Arc::new(AtomicBool::new(false));
+        let refused = Arc::new(AtomicUsize::new(0));
         let (hole, hole_rx) = watch::channel(false);
         let links: Arc<Mutex<Vec<AbortHandle>>> = Arc::default();
-        let (c, l) = (cut.clone(), links.clone());
+        let (c, r, l) = (cut.clone(), refused.clone(), links.clone());
         let accept = tokio::spawn(async move {
             loop {
                 let Ok((inbound, _)) = listener.accept().await else { continue };
                 if c.load(Ordering::SeqCst) {
                     drop(inbound); // refused: closed at once
+                    r.fetch_add(1, Ordering::SeqCst);
                     continue;
                 }
                 let mut hole = hole_rx.clone();
@@ -58,7 +63,7 @@ impl Proxy {
             }
         })
         .abort_handle();
-        Proxy { addr, cut, hole, links, accept }
+        Proxy { addr, cut, refused, hole, links, accept }
     }
 
     /// Drop every connection and refuse new ones.
@@ -67,6 +72,11 @@ impl Proxy {
         for link in self.links.lock().unwrap().drain(..) {
             link.abort();
         }
+    }
+
+    /// Connections refused while cut, since the start.
+    pub fn refused(&self) -> usize {
+        self.refused.load(Ordering::SeqCst)
     }
 
     /// Stop forwarding, closing nothing: every byte either way waits in the proxy.
