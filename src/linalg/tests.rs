@@ -1,7 +1,7 @@
 //! Each routine against the identity it must satisfy, checked with nalgebra (reconstructions,
 //! orthogonality, solves, products), on seeded random matrices whose leading dimension exceeds
 //! their row count. The padding rows and the unreferenced triangles hold NaN: reading them would
-//! poison the result, and they must come back unchanged. tests/lapack_diff.rs compares the same
+//! poison the result, and they must come back unchanged. tests/it/lapack_diff.rs compares the same
 //! routines with the system LAPACK.
 
 use std::ffi::c_char;

@@ -736,7 +736,7 @@ const LINGER_MAX_BYTES: usize = 4 << 20;
 /// socket with unread data makes the kernel answer with a TCP reset, and a reset that reaches
 /// the client before it has read the response discards the response from its receive buffer:
 /// the client sees a connection error instead of the 413 (seen as hyper's `IncompleteMessage`
-/// in about 1 of 6 runs of `tests/hostile.rs`). So, as web servers do ("lingering close"),
+/// in about 1 of 6 runs of `tests/it/hostile.rs`). So, as web servers do ("lingering close"),
 /// send FIN first (the response is complete), then read and discard what the client still
 /// sends until it closes its side, for at most [`LINGER`] and [`LINGER_MAX_BYTES`].
 async fn lingering_close(mut stream: TcpStream) {

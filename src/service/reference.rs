@@ -1,6 +1,6 @@
 //! `docs/reference.md`, the scenario and result reference, rendered from the OpenAPI document
 //! ([`super::openapi::document`]): the same schemas, descriptions and preset, so the reference
-//! cannot drift from the API. `isac-uav reference` prints it; a test in `tests/service.rs`
+//! cannot drift from the API. `isac-uav reference` prints it; a test in `tests/it/service.rs`
 //! fails when the committed file differs.
 //!
 //! Columns: the field's path (`[]` marks an array's entries), its JSON type, its unit (from the
@@ -39,7 +39,7 @@ pub fn render(doc: &Value) -> String {
     let mut out = String::new();
     out.push_str(
         "<!-- Generated from the OpenAPI document by `cargo run --release -- reference > docs/reference.md`\n     \
-         (src/service/reference.rs); do not edit by hand. tests/service.rs checks it is current. -->\n\n",
+         (src/service/reference.rs); do not edit by hand. tests/it/service.rs checks it is current. -->\n\n",
     );
     out.push_str("# Scenario and result reference\n\n");
     out.push_str(

@@ -8,7 +8,7 @@
 //! each with its connection, its schema and its type mapping: embedded SQLite
 //! ([`sqlite::SqliteDriver`], the default, one process per data dir) and PostgreSQL
 //! ([`postgres::PgDriver`], any number of replicas). One contract suite
-//! (`tests/store_contract.rs`) and one model-based test (`tests/store_model.rs`) run on both.
+//! (`tests/it/store_contract.rs`) and one model-based test (`tests/it/store_model.rs`) run on both.
 //!
 //! The life of a job, as rows:
 //!
