@@ -6,11 +6,8 @@
 //! it; [`Runs`] keeps the claim each owner got, so a non-owner's write carries a claim the store
 //! never handed out.
 
-mod common;
-
 use std::collections::{BTreeMap, HashSet};
 use std::future::Future;
-use std::path::PathBuf;
 use std::pin::Pin;
 use std::sync::Arc;
 use std::time::{Duration, Instant};
@@ -24,7 +21,8 @@ use time::OffsetDateTime;
 use tokio::sync::broadcast;
 use uuid::Uuid;
 
-use common::pg::PgCluster;
+use crate::helpers::TempDir;
+use crate::helpers::pg::PgCluster;
 
 const CASE_TIMEOUT: Duration = Duration::from_secs(60);
 const NOTICE_WAIT: Duration = Duration::from_secs(5);
@@ -856,13 +854,16 @@ async fn sweeps(repo: Repo) {
 }
 
 async fn retention_rules(repo: Repo) {
+    // Expiry is judged by the store's clock, stepped past a zero TTL rather than slept past
+    // (a step far below the hour-long TTLs, which must not expire).
+    const STEP: Duration = Duration::from_secs(1);
     // TTL: an expired finished job goes, with its events and result.
     let gone = queued(&repo, 1, Priority::Normal).await[0];
     claim_exact(&repo, "r1", gone).await;
     repo.finish(gone, "r1", finish(JobState::Succeeded, Duration::ZERO)).await.unwrap();
     let unfinished = queued(&repo, 2, Priority::Normal).await;
     claim_exact(&repo, "r1", unfinished[0]).await;
-    tokio::time::sleep(Duration::from_millis(5)).await;
+    repo.advance_retention_clock(STEP);
     assert_eq!(repo.retention(Retention { ttl: HOUR, max_jobs: 1000 }).await.unwrap(), 1);
     assert!(repo.get(gone).await.unwrap().is_none());
     assert!(all_events(&repo, gone).await.is_empty());
@@ -873,7 +874,6 @@ async fn retention_rules(repo: Repo) {
         claim_exact(&repo, "r1", id).await;
         repo.finish(id, "r1", finish(JobState::Succeeded, HOUR)).await.unwrap();
         done.push(id);
-        tokio::time::sleep(Duration::from_millis(2)).await;
     }
     assert_eq!(repo.retention(Retention { ttl: HOUR, max_jobs: 1 }).await.unwrap(), 2);
     assert!(repo.get_meta(done[0]).await.unwrap().is_none());
@@ -890,7 +890,7 @@ async fn retention_rules(repo: Repo) {
     repo.finish(unfinished[0], "r1", finish(JobState::Succeeded, HOUR)).await.unwrap();
     claim_exact(&repo, "r1", points[0]).await;
     repo.finish(points[0], "r1", finish(JobState::Succeeded, Duration::ZERO)).await.unwrap();
-    tokio::time::sleep(Duration::from_millis(5)).await;
+    repo.advance_retention_clock(STEP);
     assert_eq!(repo.retention(Retention { ttl: HOUR, max_jobs: 1000 }).await.unwrap(), 0);
     assert!(repo.get_meta(points[0]).await.unwrap().is_some(), "point of an unfinished sweep kept");
     assert_eq!(repo.retention(Retention { ttl: HOUR, max_jobs: 0 }).await.unwrap(), 2, "only the two plain jobs");
@@ -898,7 +898,7 @@ async fn retention_rules(repo: Repo) {
     assert!(repo.get_sweep(s.id).await.unwrap().is_some());
     claim_exact(&repo, "r1", points[1]).await;
     repo.finish(points[1], "r1", finish(JobState::Succeeded, Duration::ZERO)).await.unwrap();
-    tokio::time::sleep(Duration::from_millis(5)).await;
+    repo.advance_retention_clock(STEP);
     assert_eq!(repo.retention(Retention { ttl: HOUR, max_jobs: 1000 }).await.unwrap(), 2);
     assert!(repo.get_sweep(s.id).await.unwrap().is_none(), "the sweep went with its last point");
     assert!(repo.list_sweeps(&SweepFilter::default(), 10, None).await.unwrap().items.is_empty());
@@ -1099,34 +1099,6 @@ where
     assert!(failed.is_empty(), "{backend}: failed cases: {failed:?}");
 }
 
-/// A temp dir removed on drop.
-struct TempDir(PathBuf);
-
-impl TempDir {
-    fn new(tag: &str) -> TempDir {
-        use std::sync::atomic::{AtomicU32, Ordering};
-        static N: AtomicU32 = AtomicU32::new(0);
-        let nanos = std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).unwrap().subsec_nanos();
-        let dir = std::env::temp_dir().join(format!(
-            "isac-contract-{tag}-{}-{}-{nanos}",
-            std::process::id(),
-            N.fetch_add(1, Ordering::Relaxed)
-        ));
-        std::fs::create_dir_all(&dir).unwrap();
-        TempDir(dir)
-    }
-
-    fn path(&self) -> &str {
-        self.0.to_str().unwrap()
-    }
-}
-
-impl Drop for TempDir {
-    fn drop(&mut self) {
-        let _ = std::fs::remove_dir_all(&self.0);
-    }
-}
-
 // ---------------------------------------------------------------------------------------------
 // Backends
 
@@ -1138,7 +1110,7 @@ async fn contract_sqlite_memory() {
 #[tokio::test(flavor = "multi_thread", worker_threads = 4)]
 async fn contract_sqlite_file() {
     let root = TempDir::new("sqlite");
-    let root_path = root.0.clone();
+    let root_path = root.dir().to_path_buf();
     contract("sqlite-file", move |name| {
         let dir = root_path.join(name);
         async move { Runs::new(SqliteDriver::store(dir.to_str().unwrap()).expect("open data dir")) }
