@@ -1003,7 +1003,10 @@ mod tests {
 
     /// Under commits that never pause, checkpoints still catch up and the WAL starts over: its
     /// file stops growing at what a checkpoint's interval writes. (Before the checkpointer took
-    /// the writer's lock it grew with every commit until the writes paused.)
+    /// the writer's lock it grew with every commit until the writes paused.) Judged against the
+    /// bytes the commits wrote, not against its own size after two delays: on a loaded machine
+    /// one late checkpoint makes an interval, and the file's high-water mark, a few times larger
+    /// than the first two, which is not growth with the commits.
     #[test]
     fn the_wal_starts_over_under_a_steady_stream_of_commits() {
         let dir = temp_dir("wal-bounded");
@@ -1012,20 +1015,19 @@ mod tests {
         let wal_bytes = || std::fs::metadata(dir.join(format!("{DB_FILE}-wal"))).map(|m| m.len()).unwrap_or(0);
         let scenario = "x".repeat(16 * 1024);
         let t = std::time::Instant::now();
-        let (mut early, mut commits) = (None, 0);
-        // Ten checkpoint delays of commits (bounded in count too); the WAL's size is read after
-        // two, then at the end: growing with the commits it would be about five times larger.
+        let mut commits: u64 = 0;
+        // Ten checkpoint delays of commits (bounded in count too).
         while t.elapsed() < CHECKPOINT_DELAY * 10 && commits < 20_000 {
             let room = Admission { queue_capacity: 32_768, per_client: 32_768 };
             rt.block_on(store.insert(NewJob::for_test(scenario.clone()), room)).unwrap();
             commits += 1;
-            if early.is_none() && t.elapsed() >= CHECKPOINT_DELAY * 2 {
-                early = Some(wal_bytes());
-            }
         }
-        let (early, late) = (early.expect("two delays passed"), wal_bytes());
-        assert!(early > 0 && commits >= 100, "{commits} commits, WAL {early} bytes after two delays: too few to judge");
-        assert!(late < early * 5 / 2, "WAL {early} bytes after two checkpoint delays, {late} after ten ({commits} commits)");
+        let late = wal_bytes();
+        // Each commit writes at least its scenario's bytes to the WAL; a WAL that grew with the
+        // commits would hold all of them. Starting over, it holds about one interval's, a tenth.
+        let written_at_least = commits * scenario.len() as u64;
+        assert!(commits >= 100 && late > 0, "{commits} commits, WAL {late} bytes: too few to judge");
+        assert!(late < written_at_least / 3, "WAL {late} bytes after {commits} commits of at least {} bytes each: it grew with the commits", scenario.len());
         drop(store);
         let _ = std::fs::remove_dir_all(&dir);
     }
