@@ -1023,11 +1023,13 @@ mod tests {
             commits += 1;
         }
         let late = wal_bytes();
-        // Each commit writes at least its scenario's bytes to the WAL; a WAL that grew with the
-        // commits would hold all of them. Starting over, it holds about one interval's, a tenth.
+        // Each commit writes at least its scenario's bytes to the WAL: a WAL that grew with the
+        // commits would hold at least all of them. Starting over, it holds about one interval's
+        // (a tenth); a loaded machine's late checkpoints made that about half of the lower
+        // bound once (27 MB after 3,480 commits): three quarters separates the two.
         let written_at_least = commits * scenario.len() as u64;
         assert!(commits >= 100 && late > 0, "{commits} commits, WAL {late} bytes: too few to judge");
-        assert!(late < written_at_least / 3, "WAL {late} bytes after {commits} commits of at least {} bytes each: it grew with the commits", scenario.len());
+        assert!(late < written_at_least * 3 / 4, "WAL {late} bytes after {commits} commits of at least {} bytes each: it grew with the commits", scenario.len());
         drop(store);
         let _ = std::fs::remove_dir_all(&dir);
     }

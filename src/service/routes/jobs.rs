@@ -517,15 +517,17 @@ pub async fn solve_sync(
     }
     guard.armed = false;
     let full = state.store.get(id).await?;
+    let timed_out = || AppError::Timeout(format!("no result within the sync timeout of {timeout_s} s; use POST /v1/jobs"));
+    // Every state named: a new one must say here what a synchronous caller gets.
     match (meta.map(|m| m.state), full.and_then(|f| f.result_json)) {
-        (Some(s), Some(result)) if s.is_terminal() => {
+        (Some(JobState::Succeeded | JobState::Failed | JobState::Cancelled), Some(result)) => {
             Ok(([(header::CONTENT_TYPE, "application/json")], result).into_response())
         }
-        (Some(JobState::Failed), _) => {
+        (Some(JobState::Failed), None) => {
             let error = state.store.get_meta(id).await?.and_then(|m| m.error);
             Err(AppError::Internal(error.unwrap_or_else(|| "solver failed".into())))
         }
-        _ => Err(AppError::Timeout(format!("no result within the sync timeout of {timeout_s} s; use POST /v1/jobs"))),
+        (Some(JobState::Succeeded | JobState::Cancelled), None) | (Some(JobState::Queued | JobState::Running) | None, _) => Err(timed_out()),
     }
 }
 

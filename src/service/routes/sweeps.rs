@@ -211,7 +211,8 @@ async fn collect_points(state: &AppState, row: &SweepRow) -> Result<(SweepResult
                     ));
                     complete = false;
                 }
-                _ => complete = false,
+                // Every state named: a new one must say here whether a point is done.
+                Some((JobState::Succeeded, None, _) | (JobState::Queued | JobState::Running | JobState::Cancelled, _, _)) | None => complete = false,
             }
         }
         if complete {
