@@ -242,10 +242,11 @@ fn quiet_at_a_terminal_draws_nothing() {
 fn a_long_solve_at_a_terminal_shows_a_status_line_and_a_short_one_nothing() {
     let dir = temp_dir("solve");
     let stdout_file = dir.join("result.json");
-    // Rician, 400 slots, with the bound: about 1 s on an idle machine here (200 slots took
-    // 0.48 s, too close to the half-second delay), well past it.
+    // Rician, 1,000 slots, with the bound: about 1.05 s on an idle machine here, twice the
+    // half-second delay (400 slots took 0.47 s once the grid search's refinement shared its
+    // fine searches, too close to it).
     let long = dir.join("long.json");
-    std::fs::write(&long, json!({"time": {"slots": 400}}).to_string()).unwrap();
+    std::fs::write(&long, json!({"time": {"slots": 1000}}).to_string()).unwrap();
     let screen = at_a_terminal(&["solve".into(), long.to_str().unwrap().into()], &stdout_file);
     let result: Value = serde_json::from_slice(&std::fs::read(&stdout_file).unwrap()).unwrap();
     assert!(result["solve_ms"].as_f64().unwrap() > 500.0, "the test scenario no longer runs long: {}", result["solve_ms"]);
