@@ -16,39 +16,30 @@ use proptest::test_runner::TestRunner;
 use reqwest::{Client, StatusCode};
 use serde_json::{json, Value};
 
+use crate::helpers::TempDir;
+
 const KEY_A: &str = "tenant-a-0123456789abcdef0123456789";
 const KEY_B: &str = "tenant-b-0123456789abcdef0123456789";
 const KEY_OPS: &str = "operator-0123456789abcdef0123456789";
 const KEY_LEGACY: &str = "legacy-key-0123456789abcdef012345678";
 
-fn keys_file(lines: &[String]) -> tempfile_path::TempFile {
-    let f = tempfile_path::TempFile::new("keys");
-    let mut file = std::fs::File::create(&f.path).unwrap();
+/// A keys file in a temp dir of its own (removed with it).
+struct KeysFile {
+    path: std::path::PathBuf,
+    _dir: TempDir,
+}
+
+fn keys_file(lines: &[String]) -> KeysFile {
+    let dir = TempDir::new("tenants-keys");
+    let path = dir.join("keys");
+    let mut file = std::fs::File::create(&path).unwrap();
     for l in lines {
         writeln!(file, "{l}").unwrap();
     }
-    f
+    KeysFile { path, _dir: dir }
 }
 
-/// A file in the temp dir, removed when dropped.
-mod tempfile_path {
-    pub struct TempFile {
-        pub path: std::path::PathBuf,
-    }
-    impl TempFile {
-        pub fn new(what: &str) -> TempFile {
-            let path = std::env::temp_dir().join(format!("isac-tenants-{what}-{}-{}", std::process::id(), uuid::Uuid::new_v4()));
-            TempFile { path }
-        }
-    }
-    impl Drop for TempFile {
-        fn drop(&mut self) {
-            let _ = std::fs::remove_file(&self.path);
-        }
-    }
-}
-
-fn standard_keys() -> tempfile_path::TempFile {
+fn standard_keys() -> KeysFile {
     keys_file(&[
         "# two tenants and an operator".to_string(),
         hash_key_line("lab-a", KEY_A, false).unwrap(),
