@@ -17,6 +17,14 @@ pub fn steering(n: usize, spacing_wavelengths: f64, cosine: f64) -> CVec {
     CVec::from_iterator(n, (0..n).map(|k| C64::from_polar(1.0, phase * k as f64)))
 }
 
+/// `Q = ||ḃ||² − |bᴴḃ|²/N` of the `N`-element steering vector `b = a_N(u)` and its derivative
+/// `ḃ_n = j2πδn·b_n` (MODEL.md fact 16): how sharply the array resolves the direction cosine.
+/// With `Σn = N(N−1)/2` and `Σn² = N(N−1)(2N−1)/6` it is `(2πδ)²·N(N²−1)/12`; 0 for `N = 1`.
+pub fn angle_curvature(n: usize, spacing_wavelengths: f64) -> f64 {
+    let n = n as f64;
+    (2.0 * std::f64::consts::PI * spacing_wavelengths).powi(2) * n * (n * n - 1.0) / 12.0
+}
+
 /// The Rician scatter components `g ~ CN(0, I)` of every slot and link, drawn once from the
 /// seed. Each link has its own ChaCha20 stream (device 0, target-tx 1, target-rx 2; device
 /// `k ≥ 1` of several uses `2 + k`, [`System::device_stream`]) read slot by slot, each entry
@@ -102,6 +110,8 @@ pub struct SlotGains {
     pub cross: C64,
     pub dist_device_m: f64,
     pub dist_target_m: f64,
+    /// The target's direction cosine `c_e`.
+    pub cos_target: f64,
 }
 
 /// Phasor recurrences are re-anchored every this many antennas against drift.
@@ -226,7 +236,7 @@ impl<'a> ChannelField<'a> {
         let nt = sys.tx_antennas as f64;
         let nr = sys.rx_antennas as f64;
         let Some(sc) = &self.scatter else {
-            return SlotGains { hd2: nt, he2: nt, hr2: nr, cross: steer_steer(sys.tx_antennas, te, td), dist_device_m: dd, dist_target_m: de };
+            return SlotGains { hd2: nt, he2: nt, hr2: nr, cross: steer_steer(sys.tx_antennas, te, td), dist_device_m: dd, dist_target_m: de, cos_target: ce };
         };
         let (gd2, ge2, gr2, ge_gd) = self.scatter_products[s];
         let (kd, ke) = (sys.rician_k_device, sys.rician_k_target);
@@ -238,7 +248,7 @@ impl<'a> ChannelField<'a> {
         let hr2 = ae * ae * nr + be * be * gr2 + 2.0 * ae * be * ar_gr.re;
         // h_eᴴh_d = αeαd a_eᴴa_d + αeβd a_eᴴg_d + βeαd g_eᴴa_d + βeβd g_eᴴg_d
         let cross = steer_steer(sys.tx_antennas, te, td) * (ae * ad) + ae_gd * (ae * bd) + ad_ge.conj() * (be * ad) + ge_gd * (be * bd);
-        SlotGains { hd2, he2, hr2, cross, dist_device_m: dd, dist_target_m: de }
+        SlotGains { hd2, he2, hr2, cross, dist_device_m: dd, dist_target_m: de, cos_target: ce }
     }
 
     fn mix(&self, los: CVec, k: f64, g: Option<&CVec>) -> CVec {
@@ -269,16 +279,16 @@ impl<'a> ChannelField<'a> {
             sys.rician_k_target,
             sc.map(|x| &x.target_rx[s]),
         );
-        let scalars = self.scalars(dd, de, h_r.norm_squared());
+        let scalars = self.scalars(dd, de, ce, h_r.norm_squared());
         SlotChannel { h_d, h_e, h_r, dist_device_m: dd, dist_target_m: de, ..scalars }
     }
 
-    fn scalars(&self, dd: f64, de: f64, hr2: f64) -> SlotChannel {
+    fn scalars(&self, dd: f64, de: f64, ce: f64, hr2: f64) -> SlotChannel {
         let sys = self.sys;
         let a = sys.ref_gain * dd.powf(-sys.kappa) / sys.noise_device_w;
         let b = sys.ref_gain * de.powf(-sys.kappa) / sys.noise_eve_w;
         let beta2 = sys.reflection_gain * sys.ref_gain * sys.ref_gain * de.powf(-2.0 * sys.alpha);
-        let c = sys.min_echo_snr * sys.noise_echo_w / (beta2 * hr2);
+        let c = self.sensing_threshold(de, ce, hr2);
         SlotChannel {
             h_d: CVec::zeros(0),
             h_e: CVec::zeros(0),
@@ -327,12 +337,14 @@ impl<'a> ChannelField<'a> {
         sys.ref_gain * d_m.powf(-sys.kappa) / sys.listeners[e].noise_w
     }
 
-    /// The sensing threshold on `|h_e(p)ᴴw|²` for an echo from distance `d_m` combined by MRC
-    /// (`||h_r(p)||² = hr2`): `c = γ_min σ_r² / (ς ρ² d^(−2α) ||h_r||²)` (W), as [`SlotChannel::c`].
-    pub fn sensing_threshold(&self, d_m: f64, hr2: f64) -> f64 {
+    /// The sensing threshold on `|h_e(p)ᴴw|²` for an echo from distance `d_m` and direction
+    /// cosine `cos` combined by MRC (`||h_r(p)||² = hr2`): `c = γ σ_r² / (ς ρ² d^(−2α) ||h_r||²)`
+    /// (W), as [`SlotChannel::c`], with `γ` [`System::required_echo_snr`] (fact 16's threshold
+    /// `κ/(Q sin²θ)` under a CRB requirement, where the channel is LoS and `||h_r||² = Nr`).
+    pub fn sensing_threshold(&self, d_m: f64, cos: f64, hr2: f64) -> f64 {
         let sys = self.sys;
         let beta2 = sys.reflection_gain * sys.ref_gain * sys.ref_gain * d_m.powf(-2.0 * sys.alpha);
-        sys.min_echo_snr * sys.noise_echo_w / (beta2 * hr2)
+        sys.required_echo_snr(cos) * sys.noise_echo_w / (beta2 * hr2)
     }
 
     /// Largest `||h||²` of a link over all UAV positions: `(√(K/(1+K))·√N + √(1/(1+K))·||g||)²`

@@ -557,7 +557,8 @@ fn realized(sc: &Scenario, r: &SolveResult, truth: &[crate::model::Point2]) -> (
             eve = eve.max(log2_1p(field.listener_snr_per_gain(e, d) * h.dotc(w).norm_sqr()));
             if e == 0 {
                 let hr = field.echo_channel(s, q, p);
-                if h.dotc(w).norm_sqr() < field.sensing_threshold(d, hr.norm_squared()) * (1.0 - 1e-9) {
+                let cos = crate::channel::geometry(q, p, sys.altitude_m).1;
+                if h.dotc(w).norm_sqr() < field.sensing_threshold(d, cos, hr.norm_squared()) * (1.0 - 1e-9) {
                     outages += 1;
                 }
             }

@@ -31,6 +31,8 @@ pub fn paper_preset() -> Scenario {
         sensing: Sensing {
             min_rate_bps_hz: Some(5.0),
             min_snr_db: None,
+            max_angle_crb_deg: None,
+            snapshots: super::scenario::DEFAULT_SNAPSHOTS,
             path_loss_exponent: 1.5,
             reflection_gain_db: 0.0,
             noise_dbm: -110.0,

@@ -271,11 +271,21 @@ pub struct ChannelInput {
 #[cfg_attr(feature = "service", derive(utoipa::ToSchema))]
 #[serde(deny_unknown_fields)]
 pub struct SensingInput {
-    /// Minimum sensing rate Γ in bps/Hz per slot, [0, 100]. At most one of this and `min_snr_db`; neither: 5.
+    /// Minimum sensing rate Γ in bps/Hz per slot, [0, 100]. At most one of this, `min_snr_db` and
+    /// `max_angle_crb_deg`; none: 5.
     #[cfg_attr(feature = "service", schema(example = 5.0))]
     pub min_rate_bps_hz: Option<f64>,
     /// Minimum echo SNR in dB per slot, [-100, 300]. Alternative to `min_rate_bps_hz`.
     pub min_snr_db: Option<f64>,
+    /// Largest root Cramér–Rao bound of the target's angle θ from the array axis, in degrees,
+    /// per slot (under uncertainty: at every point of the target's disc), (0, 90] (MODEL.md §11).
+    /// Alternative to `min_rate_bps_hz`. Needs `uav.rx_antennas` ≥ 2.
+    #[cfg_attr(feature = "service", schema(example = 0.1))]
+    pub max_angle_crb_deg: Option<f64>,
+    /// `L`, the samples per slot the angle estimate uses, 1..=1000000. Default 256. It scales the
+    /// CRB (`metrics.per_slot.angle_crb_deg`) whatever the requirement.
+    #[cfg_attr(feature = "service", schema(example = 256))]
+    pub snapshots: Option<u32>,
     /// Sensing path-loss exponent α (round trip gain ∝ d^(−2α)), [0.5, 10]. Preset 1.5.
     #[cfg_attr(feature = "service", schema(example = 1.5))]
     pub path_loss_exponent: Option<f64>,
@@ -504,19 +514,38 @@ pub struct Channel {
 #[cfg_attr(feature = "service", derive(utoipa::ToSchema))]
 #[serde(deny_unknown_fields)]
 pub struct Sensing {
-    /// Exactly one of `min_rate_bps_hz` / `min_snr_db` is present.
+    /// Exactly one of `min_rate_bps_hz` / `min_snr_db` / `max_angle_crb_deg` is present.
     #[serde(skip_serializing_if = "Option::is_none")]
     pub min_rate_bps_hz: Option<f64>,
     #[serde(skip_serializing_if = "Option::is_none")]
     pub min_snr_db: Option<f64>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub max_angle_crb_deg: Option<f64>,
+    /// Records stored before MODEL.md §11 have no `snapshots`: theirs is the default.
+    #[serde(default = "default_snapshots")]
+    pub snapshots: u32,
     pub path_loss_exponent: f64,
     pub reflection_gain_db: f64,
     pub noise_dbm: f64,
 }
 
+/// MODEL.md §11: `L` when a scenario does not give it.
+pub const DEFAULT_SNAPSHOTS: u32 = 256;
+
+fn default_snapshots() -> u32 {
+    DEFAULT_SNAPSHOTS
+}
+
 impl Sensing {
-    /// Required echo SNR (linear): `2^Γ − 1`, or `10^(snr_db/10)`.
-    pub fn min_snr_linear(&self) -> f64 {
+    /// Required echo SNR (linear): `2^Γ − 1`, or `10^(snr_db/10)`; with a CRB requirement, the
+    /// SNR it asks for with the target broadside (`sin²θ = 1`, MODEL.md fact 16):
+    /// `Nr / (2Lε·Q)`, `Q = ||ḃ||² − |bᴴḃ|²/Nr` ([`crate::channel::angle_curvature`]).
+    pub fn min_snr_linear(&self, rx_antennas: usize, spacing_wavelengths: f64) -> f64 {
+        if let Some(deg) = self.max_angle_crb_deg {
+            let eps_rad2 = deg.to_radians().powi(2);
+            let q = crate::channel::angle_curvature(rx_antennas, spacing_wavelengths);
+            return rx_antennas as f64 / (2.0 * f64::from(self.snapshots) * eps_rad2 * q);
+        }
         match (self.min_rate_bps_hz, self.min_snr_db) {
             (_, Some(db)) => 10f64.powf(db / 10.0),
             (Some(rate), None) => rate.exp2() - 1.0,

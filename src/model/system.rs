@@ -57,8 +57,14 @@ pub struct System {
     pub alpha: f64,
     /// ς: reflection gain (linear).
     pub reflection_gain: f64,
-    /// Required echo SNR (linear), `2^Γ − 1` or from dB.
+    /// Required echo SNR (linear), `2^Γ − 1` or from dB; with a CRB requirement the SNR it asks
+    /// for broadside, the smallest over angles ([`System::required_echo_snr`]).
     pub min_echo_snr: f64,
+    /// MODEL.md §11: the largest allowed CRB of the target's angle, rad²; `None` with a rate or
+    /// SNR requirement.
+    pub max_angle_crb_rad2: Option<f64>,
+    /// `L`, samples per slot of the angle estimate.
+    pub snapshots: f64,
     pub algorithm: Algorithm,
     pub beamforming: Beamforming,
     pub max_iterations: usize,
@@ -119,6 +125,16 @@ impl System {
             rician_k_device: d.rician_k,
             device_stream: d.stream,
             ..self.clone()
+        }
+    }
+
+    /// The echo SNR sensing needs from a target at direction cosine `cos_target` (MODEL.md §2 and
+    /// fact 16): `γ_min` for a rate or SNR requirement; for a CRB, `γ_min / sin²θ`, since the
+    /// angle's CRB is `Nr / (2L·Q·γ_s·sin²θ)` with LoS channels. Infinite on the array's axis.
+    pub fn required_echo_snr(&self, cos_target: f64) -> f64 {
+        match self.max_angle_crb_rad2 {
+            None => self.min_echo_snr,
+            Some(_) => self.min_echo_snr / (1.0 - cos_target * cos_target).max(0.0),
         }
     }
 
@@ -203,7 +219,9 @@ impl System {
             kappa: sc.channel.path_loss_exponent,
             alpha: sc.sensing.path_loss_exponent,
             reflection_gain: db_to_lin(sc.sensing.reflection_gain_db),
-            min_echo_snr: sc.sensing.min_snr_linear(),
+            min_echo_snr: sc.sensing.min_snr_linear(sc.uav.rx_antennas, sc.uav.antenna_spacing_wavelengths),
+            max_angle_crb_rad2: sc.sensing.max_angle_crb_deg.map(|deg| deg.to_radians().powi(2)),
+            snapshots: f64::from(sc.sensing.snapshots),
             algorithm: sc.solver.algorithm,
             beamforming: sc.solver.beamforming,
             max_iterations: sc.solver.max_iterations,

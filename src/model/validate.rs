@@ -355,21 +355,25 @@ pub fn expand(input: &ScenarioInput) -> Result<Scenario, Vec<FieldError>> {
     };
 
     let s = &input.sensing;
-    let (min_rate_bps_hz, min_snr_db) = match (s.min_rate_bps_hz, s.min_snr_db) {
-        (Some(_), Some(_)) => {
-            ck.push(
-                "sensing",
-                "give at most one of `min_rate_bps_hz` and `min_snr_db`".to_string(),
-            );
-            (s.min_rate_bps_hz, None)
-        }
-        (Some(r), None) => (Some(ck.real("sensing.min_rate_bps_hz", r, 0.0, 100.0, false)), None),
-        (None, Some(db)) => (None, Some(ck.real("sensing.min_snr_db", db, -100.0, 300.0, false))),
-        (None, None) => (p.sensing.min_rate_bps_hz, p.sensing.min_snr_db),
+    let given = [("min_rate_bps_hz", s.min_rate_bps_hz.is_some()), ("min_snr_db", s.min_snr_db.is_some()), ("max_angle_crb_deg", s.max_angle_crb_deg.is_some())];
+    let named: Vec<String> = given.iter().filter(|g| g.1).map(|g| format!("`{}`", g.0)).collect();
+    if named.len() > 1 {
+        ck.push("sensing", format!("give at most one of `min_rate_bps_hz`, `min_snr_db` and `max_angle_crb_deg`, got {}", named.join(" and ")));
+    }
+    let (min_rate_bps_hz, min_snr_db, max_angle_crb_deg) = match (s.min_rate_bps_hz, s.min_snr_db, s.max_angle_crb_deg) {
+        (None, None, None) => (p.sensing.min_rate_bps_hz, p.sensing.min_snr_db, p.sensing.max_angle_crb_deg),
+        (rate, snr, crb) => (
+            rate.map(|r| ck.real("sensing.min_rate_bps_hz", r, 0.0, 100.0, false)),
+            snr.filter(|_| rate.is_none()).map(|db| ck.real("sensing.min_snr_db", db, -100.0, 300.0, false)),
+            crb.filter(|_| rate.is_none() && snr.is_none()).map(|deg| ck.real("sensing.max_angle_crb_deg", deg, 0.0, 90.0, true)),
+        ),
     };
+    let snapshots = ck.int("sensing.snapshots", s.snapshots.map_or(i64::from(p.sensing.snapshots), i64::from), 1, 1_000_000) as u32;
     let sensing = Sensing {
         min_rate_bps_hz,
         min_snr_db,
+        max_angle_crb_deg,
+        snapshots,
         path_loss_exponent: ck.real(
             "sensing.path_loss_exponent",
             s.path_loss_exponent.unwrap_or(p.sensing.path_loss_exponent),
@@ -427,6 +431,21 @@ pub fn expand(input: &ScenarioInput) -> Result<Scenario, Vec<FieldError>> {
                 "solver.beamforming",
                 "must not be \"sca\" with uav.sensing_stream true: the paper's SCA step has one stream (use \"exact\")".to_string(),
             );
+        }
+    }
+    // MODEL.md §11. With one receive antenna the echo carries no angle (Q = 0). Fact 16 makes the
+    // CRB a sensing threshold on the LoS beam gain, which is the echo's own gain only when the
+    // channel is LoS: the Rician beam step with a third vector, and fact 17's LMI in the
+    // stream's SDP, are not built yet, so those scenarios are refused rather than misdesigned.
+    if sensing.max_angle_crb_deg.is_some() {
+        if uav.rx_antennas < 2 {
+            ck.push("sensing.max_angle_crb_deg", format!("needs uav.rx_antennas >= 2 (one antenna cannot estimate an angle), got {}", uav.rx_antennas));
+        }
+        if channel.model != ChannelModel::Los {
+            ck.push("sensing.max_angle_crb_deg", "needs channel.model \"los\": the CRB beam step for Rician channels is not built yet (use min_rate_bps_hz, or LoS)".to_string());
+        }
+        if uav.sensing_stream {
+            ck.push("sensing.max_angle_crb_deg", "must not be given with uav.sensing_stream true: the stream's CRB constraint (MODEL.md fact 17) is not built yet".to_string());
         }
     }
 

@@ -40,6 +40,14 @@ pub struct PerSlot {
     /// `per_device[k].per_slot`, for device `k`.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub secrecy_capacity_bps_hz: Option<Vec<f64>>,
+    /// MODEL.md §11: the root Cramér–Rao bound of the target's angle θ (from the array axis),
+    /// degrees, for the reported beams (and stream), the UAV's position and `sensing.snapshots`;
+    /// with an uncertainty disc the largest over it. `null` where the echo carries no angle
+    /// information (no power toward the target, one receive antenna). Every one-device result
+    /// has it, whatever the sensing requirement; with several devices it is in
+    /// `per_device[k].per_slot`, for device `k`'s sub-slot.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub angle_crb_deg: Option<Vec<Option<f64>>>,
     /// Results that bound their slots (robust designs, the sensing stream): per slot
     /// `beam_bounds_bps_hz − secrecy`, bps/Hz, where the bound was certified (`null` where not);
     /// per device with several devices, for the sub-slot's own rate (empty sub-slots included:

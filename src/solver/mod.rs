@@ -16,6 +16,7 @@ pub mod baselines;
 pub mod beam;
 pub mod bound;
 pub mod conic;
+pub mod crb;
 pub mod joint;
 pub mod kind;
 pub mod metrics;

@@ -188,9 +188,11 @@ pub(crate) fn finish_devices(
 const USED_SHARE: f64 = 1e-6;
 
 /// The columns every result adds to its per-slot metrics: the secrecy capacity at each
-/// position (fact 12, the smallest over `field`'s Eves) and, with the stream, its power.
+/// position (fact 12, the smallest over `field`'s Eves), the angle's root CRB (§11) and, with
+/// the stream, its power.
 fn annotate(per_slot: &mut metrics::PerSlot, field: &ChannelField<'_>, traj: &[Point2], transmit: &[Transmission]) {
     per_slot.secrecy_capacity_bps_hz = Some(traj.iter().enumerate().map(|(s, &q)| super::slot::stream_capacity_at(field, s, q)).collect());
+    per_slot.angle_crb_deg = Some(traj.iter().zip(transmit).enumerate().map(|(s, (&q, tx))| super::crb::worst_angle_crb_deg(field, s, q, tx)).collect());
     if field.sys.sensing_stream {
         per_slot.sensing_stream_power_dbm =
             Some(transmit.iter().map(|t| t.stream_power_w()).map(|p| (p > 0.0).then(|| w_to_dbm(p))).collect());

@@ -139,8 +139,9 @@ impl<'f, 'a> SlotListeners<'f, 'a> {
     /// Sensing link toward a point `p` of the UT's disc: `h_e(p)` and `c(p)` (MRC toward `p`).
     pub fn sensing_link(&self, p: Point2) -> PointLink {
         let (h, d) = self.field.listener_channel(0, self.s, self.q, p);
+        let cos = geometry(self.q, p, self.field.sys.altitude_m).1;
         let hr2 = self.field.echo_channel(self.s, self.q, p).norm_squared();
-        PointLink { point: DiscPoint { listener: 0, p }, coefficient: self.field.sensing_threshold(d, hr2), h }
+        PointLink { point: DiscPoint { listener: 0, p }, coefficient: self.field.sensing_threshold(d, cos, hr2), h }
     }
 
     pub fn probe<'w>(&self, w: &'w CVec) -> Probe<'w> {
@@ -167,7 +168,7 @@ impl<'f, 'a> SlotListeners<'f, 'a> {
     /// Sensing margin `|h_e(p)ᴴw|² / c(p)` at `p` (≥ 1: the echo from `p` meets Γ).
     pub fn sensing_margin(&self, probe: &Probe<'_>, p: Point2) -> f64 {
         let (g, d, c) = self.gain(probe, 0, p);
-        g / self.field.sensing_threshold(d, self.echo_gain(c))
+        g / self.field.sensing_threshold(d, c, self.echo_gain(c))
     }
 
     /// A transmission with a sensing stream prepared for fast evaluation (MODEL.md §10).
@@ -192,7 +193,7 @@ impl<'f, 'a> SlotListeners<'f, 'a> {
     /// Sensing margin `h(p)ᴴ(wwᴴ + R)h(p) / c(p)` at `p` (the receiver knows both streams).
     pub fn tx_sensing_margin(&self, probe: &TxProbe<'_>, p: Point2) -> f64 {
         let (gw, gr, d, c) = self.tx_gain(probe, 0, p);
-        (gw + gr) / self.field.sensing_threshold(d, self.echo_gain(c))
+        (gw + gr) / self.field.sensing_threshold(d, c, self.echo_gain(c))
     }
 
     /// `||h_r||²` of the echo from direction cosine `c` (MRC toward it).

@@ -19,7 +19,7 @@ pub mod beam;
 pub mod disc;
 pub mod sdr;
 
-use crate::channel::{CVec, ChannelField};
+use crate::channel::{geometry, CVec, ChannelField};
 use crate::model::units::{lin_to_db, w_to_dbm};
 use crate::model::Point2;
 
@@ -37,9 +37,12 @@ pub struct WorstCase {
     /// The largest Eve SNR over every listener and disc, and where.
     pub eve_snr: f64,
     pub worst_eve: DiscPoint,
-    /// The smallest echo SNR over the UT's disc (MRC toward each point), and where.
+    /// The echo SNR (MRC) from the point of the UT's disc with the smallest sensing margin, and
+    /// that point: the smallest echo SNR over the disc when the requirement is a rate or an SNR.
     pub echo_snr: f64,
     pub worst_sensing: Point2,
+    /// The smallest `|h_e(p)ᴴw|²/c(p)` over the disc (≥ 1: sensing holds at every point).
+    pub sensing_margin: f64,
     /// `||w||² + tr R`, W.
     pub power_w: f64,
     /// `tr R`, W (0 with one stream).
@@ -63,8 +66,9 @@ pub fn worst_case(field: &ChannelField<'_>, s: usize, q: Point2, w: &CVec) -> Wo
         device_snr: ch.a * ch.h_d.dotc(w).norm_sqr(),
         eve_snr,
         worst_eve,
-        echo_snr: margin * field.sys.min_echo_snr,
+        echo_snr: margin * field.sys.required_echo_snr(geometry(q, worst_sensing, field.sys.altitude_m).1),
         worst_sensing,
+        sensing_margin: margin,
         power_w: w.norm_squared(),
         stream_power_w: 0.0,
     }
@@ -206,7 +210,7 @@ fn recover(field: &ChannelField<'_>, s: usize, q: Point2, rb: &mut beam::RobustB
 /// 1e-9) somewhere on the UT's disc.
 pub fn beam_value(field: &ChannelField<'_>, s: usize, q: Point2, w: &CVec) -> Option<f64> {
     let wc = worst_case(field, s, q, w);
-    (wc.echo_snr >= field.sys.min_echo_snr * (1.0 - beam::SENSING_SLACK)).then(|| (wc.device_snr.ln_1p() - wc.eve_snr.ln_1p()) / std::f64::consts::LN_2)
+    (wc.sensing_margin >= 1.0 - beam::SENSING_SLACK).then(|| (wc.device_snr.ln_1p() - wc.eve_snr.ln_1p()) / std::f64::consts::LN_2)
 }
 
 /// Exchange rounds of the final fact-9 stage per slot (its set starts dense: the arc's points).

@@ -29,8 +29,7 @@ pub fn slot_arc(field: &ChannelField<'_>, s: usize, q: Point2) -> (ArcGeometry, 
     let geo = ArcGeometry { eve_gain_max: g.he2, rho_abs: rho2.sqrt(), nu: (g.hd2 - rho2).max(0.0).sqrt() };
     let a = sys.ref_gain * g.dist_device_m.powf(-sys.kappa) / sys.noise_device_w;
     let b = sys.ref_gain * g.dist_target_m.powf(-sys.kappa) / sys.noise_eve_w;
-    let beta2 = sys.reflection_gain * sys.ref_gain * sys.ref_gain * g.dist_target_m.powf(-2.0 * sys.alpha);
-    let c = sys.min_echo_snr * sys.noise_echo_w / (beta2 * g.hr2);
+    let c = field.sensing_threshold(g.dist_target_m, g.cos_target, g.hr2);
     (geo, BeamCoefficients { a, b, c, power_w: sys.power_w })
 }
 
@@ -67,6 +66,12 @@ impl SlotProblem for Nominal<'_, '_> {
 
     fn sca_applies(&self) -> bool {
         true
+    }
+
+    /// Fact 16: a CRB threshold grows as `1/sin²θ`, which moves with the UAV, so where it can
+    /// be met is no longer fact 5's disc (the region's disc, at `sin²θ = 1`, contains it).
+    fn convex_feasibility(&self) -> bool {
+        self.field.sys.max_angle_crb_rad2.is_none()
     }
 
     fn finish_slot(&self, _s: usize, _q: Point2, incumbent: &Transmission, _neighbours: &[&Transmission], _keep: bool, _control: &Control) -> SlotOutcome {

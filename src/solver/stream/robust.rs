@@ -55,8 +55,9 @@ pub fn worst_case(field: &ChannelField<'_>, s: usize, q: Point2, tx: &Transmissi
         device_snr: ch.a * ch.h_d.dotc(&tx.beam).norm_sqr() / (1.0 + ch.a * tx.stream_gain(&ch.h_d)),
         eve_snr,
         worst_eve,
-        echo_snr: margin * field.sys.min_echo_snr,
+        echo_snr: margin * field.sys.required_echo_snr(crate::channel::geometry(q, worst_sensing, field.sys.altitude_m).1),
         worst_sensing,
+        sensing_margin: margin,
         power_w: tx.power_w(),
         stream_power_w: tx.stream_power_w(),
     }
@@ -66,7 +67,7 @@ pub fn worst_case(field: &ChannelField<'_>, s: usize, q: Point2, tx: &Transmissi
 /// on the UT's disc (to [`SENSING_SLACK`]).
 pub fn value_of(field: &ChannelField<'_>, s: usize, q: Point2, tx: &Transmission) -> Option<f64> {
     let wc = worst_case(field, s, q, tx);
-    (wc.echo_snr >= field.sys.min_echo_snr * (1.0 - SENSING_SLACK)).then(|| (wc.device_snr.ln_1p() - wc.eve_snr.ln_1p()) / std::f64::consts::LN_2)
+    (wc.sensing_margin >= 1.0 - SENSING_SLACK).then(|| (wc.device_snr.ln_1p() - wc.eve_snr.ln_1p()) / std::f64::consts::LN_2)
 }
 
 /// `v` with its part along `h` removed, normalised; `None` if nothing is left.
@@ -218,7 +219,7 @@ pub fn final_slot(field: &ChannelField<'_>, s: usize, q: Point2, incumbent: &Tra
         bound = bound.min(cert.bound_bps_hz);
         let Some((tx, _)) = cert.design else { break };
         let wc = worst_case(field, s, q, &tx);
-        let honest = (wc.echo_snr >= field.sys.min_echo_snr * (1.0 - SENSING_SLACK)).then(|| (wc.device_snr.ln_1p() - wc.eve_snr.ln_1p()) / std::f64::consts::LN_2);
+        let honest = (wc.sensing_margin >= 1.0 - SENSING_SLACK).then(|| (wc.device_snr.ln_1p() - wc.eve_snr.ln_1p()) / std::f64::consts::LN_2);
         if let Some(v) = honest {
             if v > best_value {
                 best_value = v;
@@ -228,7 +229,7 @@ pub fn final_slot(field: &ChannelField<'_>, s: usize, q: Point2, incumbent: &Tra
         // The design's worst points where they are worse than the finite set says.
         let (_, finite_eve, _) = problem.evaluate(&tx);
         let mut added = false;
-        if wc.echo_snr < field.sys.min_echo_snr * (1.0 - SENSING_SLACK) {
+        if wc.sensing_margin < 1.0 - SENSING_SLACK {
             sensing.push(wc.worst_sensing);
             added = true;
         }
