@@ -284,7 +284,7 @@ pub struct SensingInput {
     pub max_angle_crb_deg: Option<f64>,
     /// `L`, the samples per slot the angle estimate uses, 1..=1000000. Default 256. It scales the
     /// CRB (`metrics.per_slot.angle_crb_deg`) whatever the requirement.
-    #[cfg_attr(feature = "service", schema(example = 256))]
+    #[cfg_attr(feature = "service", schema(example = 256, minimum = 1, maximum = 1000000))]
     pub snapshots: Option<u32>,
     /// Sensing path-loss exponent α (round trip gain ∝ d^(−2α)), [0.5, 10]. Preset 1.5.
     #[cfg_attr(feature = "service", schema(example = 1.5))]

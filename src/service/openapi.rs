@@ -665,32 +665,37 @@ impl EventStream {
 /// nor a `oneOf` beside `properties`, so this edits the final JSON ([`document`]).
 pub struct ExclusiveFields;
 
-const EXCLUSIVE: [(&str, &str, &str); 5] = [
-    ("ScenarioInput", "device", "devices"),
-    ("NodeInput", "position_m", "track_m"),
-    ("TargetInput", "position_m", "track_m"),
-    ("DeviceInput", "position_m", "track_m"),
-    ("SensingInput", "min_rate_bps_hz", "min_snr_db"),
+const EXCLUSIVE: [(&str, &[&str]); 5] = [
+    ("ScenarioInput", &["device", "devices"]),
+    ("NodeInput", &["position_m", "track_m"]),
+    ("TargetInput", &["position_m", "track_m"]),
+    ("DeviceInput", &["position_m", "track_m"]),
+    ("SensingInput", &["min_rate_bps_hz", "min_snr_db", "max_angle_crb_deg"]),
 ];
 
-const EXACTLY_ONE: [(&str, &str, &str); 5] = [
-    ("Scenario", "device", "devices"),
-    ("Node", "position_m", "track_m"),
-    ("Target", "position_m", "track_m"),
-    ("Device", "position_m", "track_m"),
-    ("Sensing", "min_rate_bps_hz", "min_snr_db"),
+const EXACTLY_ONE: [(&str, &[&str]); 5] = [
+    ("Scenario", &["device", "devices"]),
+    ("Node", &["position_m", "track_m"]),
+    ("Target", &["position_m", "track_m"]),
+    ("Device", &["position_m", "track_m"]),
+    ("Sensing", &["min_rate_bps_hz", "min_snr_db", "max_angle_crb_deg"]),
 ];
 
 impl ExclusiveFields {
     fn apply(doc: &mut Value) {
         let schemas = schemas_of(doc);
-        for (name, a, b) in EXCLUSIVE {
+        for (name, fields) in EXCLUSIVE {
             let schema = schemas.get_mut(name).unwrap_or_else(|| panic!("schema {name}"));
-            schema["not"] = json!({"required": [a, b]});
+            let pairs: Vec<Value> =
+                fields.iter().enumerate().flat_map(|(i, a)| fields[i + 1..].iter().map(move |b| json!({"required": [a, b]}))).collect();
+            schema["not"] = match <[Value; 1]>::try_from(pairs) {
+                Ok([pair]) => pair,
+                Err(pairs) => json!({"anyOf": pairs}),
+            };
         }
-        for (name, a, b) in EXACTLY_ONE {
+        for (name, fields) in EXACTLY_ONE {
             let schema = schemas.get_mut(name).unwrap_or_else(|| panic!("schema {name}"));
-            schema["oneOf"] = json!([{"required": [a]}, {"required": [b]}]);
+            schema["oneOf"] = Value::Array(fields.iter().map(|f| json!({"required": [f]})).collect());
         }
     }
 }
@@ -867,7 +872,7 @@ impl ClosedPairs {
 /// `scenario` send): every field that is not an `Option` is always written, so every property
 /// whose schema is not nullable is `required`. (Fields such as `eavesdroppers` and
 /// `uncertainty_m` carry `#[serde(default)]` for reading, which utoipa takes for "optional".)
-/// The `Option` fields are the two of each "exactly one of" pair ([`EXACTLY_ONE`]), omitted when
+/// The `Option` fields are those of each "exactly one of" rule ([`EXACTLY_ONE`]), omitted when
 /// absent. The test `expanded_schemas_require_what_is_always_sent` checks `required` against
 /// serialized scenarios, so a field that breaks this rule is caught.
 pub struct ExpandedRequired;
@@ -1149,12 +1154,16 @@ mod tests {
     fn exclusive_fields_are_schema_rules() {
         let d = doc();
         let s = &d["components"]["schemas"];
-        for (name, a, b) in EXCLUSIVE {
+        for name in ["ScenarioInput", "NodeInput", "TargetInput", "DeviceInput"] {
+            let (a, b) = if name == "ScenarioInput" { ("device", "devices") } else { ("position_m", "track_m") };
             assert_eq!(s[name]["not"], json!({"required": [a, b]}), "{name}");
+            let expanded = name.trim_end_matches("Input");
+            assert_eq!(s[expanded]["oneOf"], json!([{"required": [a]}, {"required": [b]}]), "{expanded}");
         }
-        for (name, a, b) in EXACTLY_ONE {
-            assert_eq!(s[name]["oneOf"], json!([{"required": [a]}, {"required": [b]}]), "{name}");
-        }
+        // MODEL.md §11: one sensing requirement of three.
+        let (r, n, c) = ("min_rate_bps_hz", "min_snr_db", "max_angle_crb_deg");
+        assert_eq!(s["SensingInput"]["not"], json!({"anyOf": [{"required": [r, n]}, {"required": [r, c]}, {"required": [n, c]}]}));
+        assert_eq!(s["Sensing"]["oneOf"], json!([{"required": [r]}, {"required": [n]}, {"required": [c]}]));
     }
 
     /// The schema names a value's properties point to: `$ref`, a nullable `oneOf`'s `$ref`,

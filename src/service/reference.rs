@@ -47,7 +47,7 @@ pub fn render(doc: &Value) -> String {
          `GET /openapi.json`), which the server and the command line share: the same types, descriptions and \
          preset. The model behind the fields is MODEL.md; the HTTP API is [api.md](api.md).\n\n\
          Columns: *unit* follows from the field name's suffix (`_m` m, `_mps` m/s, `_s` s, `_ms` ms, `_dbm` dBm, \
-         `_db` dB, `_bps_hz` bps/Hz, `_wavelengths` wavelengths); *range* is the schema's, or the interval its \
+         `_db` dB, `_bps_hz` bps/Hz, `_deg` degrees, `_wavelengths` wavelengths); *range* is the schema's, or the interval its \
          description states; *preset* is the value in the expanded paper preset (`isac-uav preset`, \
          `GET /v1/scenarios/preset`). `[]` in a path marks the entries of an array.\n\n",
     );
@@ -397,8 +397,9 @@ fn enum_values(s: &Value) -> String {
 
 /// The unit a field name's suffix stands for.
 fn unit(name: &str) -> String {
-    const SUFFIXES: [(&str, &str); 8] = [
+    const SUFFIXES: [(&str, &str); 9] = [
         ("_bps_hz", "bps/Hz"),
+        ("_deg", "deg"),
         ("_wavelengths", "wavelengths"),
         ("_dbm", "dBm"),
         ("_db", "dB"),

@@ -7,6 +7,7 @@ mod helpers;
 
 mod ao;
 mod browser;
+mod crb;
 mod cli;
 mod cli_output;
 mod devices;

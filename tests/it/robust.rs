@@ -92,7 +92,8 @@ impl Listen<'_> {
     fn sensing_margin(&self, s: usize, q: Point2, p: Point2, w: &CVec) -> f64 {
         let (h, d) = self.field.listener_channel(0, s, q, p);
         let hr = self.field.echo_channel(s, q, p);
-        h.dotc(w).norm_sqr() / self.field.sensing_threshold(d, hr.norm_squared())
+        let cos = isac_uav::channel::geometry(q, p, self.field.sys.altitude_m).1;
+        h.dotc(w).norm_sqr() / self.field.sensing_threshold(d, cos, hr.norm_squared())
     }
     fn device_rate(&self, s: usize, q: Point2, w: &CVec) -> f64 {
         let ch = self.field.at(s, q);

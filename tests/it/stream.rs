@@ -321,7 +321,8 @@ fn sensing_margin(field: &ChannelField<'_>, s: usize, q: Point2, p: Point2, tx: 
     let (h, d) = field.listener_channel(0, s, q, p);
     let hr = field.echo_channel(s, q, p);
     let gain = h.dotc(&tx.beam).norm_sqr() + tx.stream.iter().map(|r| h.dotc(r).norm_sqr()).sum::<f64>();
-    gain / field.sensing_threshold(d, hr.norm_squared())
+    let cos = isac_uav::channel::geometry(q, p, field.sys.altitude_m).1;
+    gain / field.sensing_threshold(d, cos, hr.norm_squared())
 }
 
 /// A dense polar grid of a disc: radial step r/12, angle 5° (MODEL.md §9's checks).

@@ -1,0 +1,282 @@
+//! The angle's Cramér–Rao bound (MODEL.md §11, issue 32), checked independently of the solver's
+//! bookkeeping: the CRB rebuilt from the reported beams with explicit steering vectors and their
+//! derivatives, and against a numerical Fisher information of the echo model (the echo's mean
+//! differentiated in `u` by central differences, the complex reflection a nuisance); the CRB
+//! requirement checked in every slot (on a dense grid of the disc under §9); and fact 16: with
+//! one stream and LoS channels the CRB design is the rate design with a per-slot threshold.
+
+use isac_uav::channel::{CVec, C64};
+use isac_uav::model::{parse_scenario, Scenario, ScenarioError};
+use isac_uav::solver::beam::{arc_optimum, ArcGeometry, ArcOptimum, BeamCoefficients};
+use isac_uav::solver::{self, Control, NoObserver, ReportOptions, SensingStreams, SolveResult, Status};
+use proptest::prelude::*;
+use serde_json::{json, Value};
+
+fn solve(v: &Value) -> (Scenario, SolveResult) {
+    let sc = parse_scenario(&v.to_string()).unwrap_or_else(|e| panic!("{v}: {e}"));
+    let r = solver::solve(&sc, &Control::new(300.0).with_threads(2), &mut NoObserver, ReportOptions { include_channels: false });
+    (sc, r)
+}
+
+fn db(x: f64) -> f64 {
+    10f64.powf(x / 10.0)
+}
+
+fn cv(pairs: &[[f64; 2]]) -> CVec {
+    CVec::from_iterator(pairs.len(), pairs.iter().map(|p| C64::new(p[0], p[1])))
+}
+
+/// `a_N(u)` and `ȧ_N(u) = ∂a/∂u`, element by element.
+fn steer_and_derivative(n: usize, delta: f64, u: f64) -> (CVec, CVec) {
+    let k = 2.0 * std::f64::consts::PI * delta;
+    let a = CVec::from_iterator(n, (0..n).map(|i| C64::from_polar(1.0, k * i as f64 * u)));
+    let d = CVec::from_iterator(n, (0..n).map(|i| C64::new(0.0, k * i as f64) * C64::from_polar(1.0, k * i as f64 * u)));
+    (a, d)
+}
+
+/// The echo's geometry toward ground point `p` with the UAV at `q`: `(d, u)`.
+fn toward(sc: &Scenario, q: [f64; 2], p: [f64; 2]) -> (f64, f64) {
+    let (dx, dy) = (p[0] - q[0], p[1] - q[1]);
+    let d = (dx * dx + dy * dy + sc.uav.altitude_m.powi(2)).sqrt();
+    (d, dx / d)
+}
+
+/// `(|α|², σ_r², L)` of the echo from distance `d`, in W and linear units.
+fn echo_scalars(sc: &Scenario, d: f64) -> (f64, f64, f64) {
+    let rho = db(sc.channel.ref_path_loss_db);
+    let alpha2 = db(sc.sensing.reflection_gain_db) * rho * rho * d.powf(-2.0 * sc.sensing.path_loss_exponent);
+    (alpha2, db(sc.sensing.noise_dbm) / 1000.0, f64::from(sc.sensing.snapshots))
+}
+
+/// §11's closed form, `CRB(θ)` in rad², from `R_x = Σ_v vvᴴ` with explicit vectors.
+fn closed_form_crb(sc: &Scenario, q: [f64; 2], p: [f64; 2], vectors: &[CVec]) -> f64 {
+    let (d, u) = toward(sc, q, p);
+    let delta = sc.uav.antenna_spacing_wavelengths;
+    let (a, a_dot) = steer_and_derivative(sc.uav.tx_antennas, delta, u);
+    let (b, b_dot) = steer_and_derivative(sc.uav.rx_antennas, delta, u);
+    let quad = |x: &CVec, y: &CVec| vectors.iter().map(|v| x.dotc(v) * v.dotc(y)).sum::<C64>();
+    let nr = sc.uav.rx_antennas as f64;
+    let (ara, adra, adrad) = (quad(&a, &a).re, quad(&a_dot, &a), quad(&a_dot, &a_dot).re);
+    let e = nr * ara;
+    let g = b.dotc(&b_dot) * ara + adra * nr;
+    let f = b_dot.norm_squared() * ara + 2.0 * (b_dot.dotc(&b) * adra).re + nr * adrad;
+    let (alpha2, noise, l) = echo_scalars(sc, d);
+    noise / (2.0 * alpha2 * l * (f - g.norm_sqr() / e)) / (1.0 - u * u)
+}
+
+/// The CRB of `θ` from the Fisher information of the echo `Y = α·b(u)a(u)ᴴX + N` with `L`
+/// snapshots whose sample covariance is `R_x = Σ_v vvᴴ`: the mean's derivatives in
+/// `η = (u, Re α, Im α)` (in `u` by central differences), `J = (2L/σ²)·Re Σ_v ∂m_vᴴ∂m_v`,
+/// `CRB(u) = [J⁻¹]₁₁`, `CRB(θ) = CRB(u)/sin²θ`.
+fn fisher_crb(sc: &Scenario, q: [f64; 2], p: [f64; 2], vectors: &[CVec]) -> f64 {
+    let (d, u) = toward(sc, q, p);
+    let delta = sc.uav.antenna_spacing_wavelengths;
+    let (alpha2, noise, l) = echo_scalars(sc, d);
+    let alpha = C64::new(alpha2.sqrt() * 0.6, alpha2.sqrt() * 0.8); // any phase: |α|² is what counts
+    let mean = |u: f64, v: &CVec| {
+        let (a, _) = steer_and_derivative(sc.uav.tx_antennas, delta, u);
+        let (b, _) = steer_and_derivative(sc.uav.rx_antennas, delta, u);
+        b * (alpha * a.dotc(v))
+    };
+    let h = 1e-6;
+    let mut j = [[0.0; 3]; 3];
+    for v in vectors {
+        let du = (mean(u + h, v) - mean(u - h, v)) / C64::from(2.0 * h);
+        let m0 = mean(u, v) / alpha; // ∂m/∂Re α; ∂m/∂Im α = j·m0
+        let parts = [du, m0.clone(), m0 * C64::new(0.0, 1.0)];
+        for x in 0..3 {
+            for y in 0..3 {
+                j[x][y] += 2.0 * l / noise * parts[x].dotc(&parts[y]).re;
+            }
+        }
+    }
+    let m = nalgebra::Matrix3::from_fn(|x, y| j[x][y]);
+    let inv = m.try_inverse().expect("the Fisher information is invertible");
+    inv[(0, 0)] / (1.0 - u * u)
+}
+
+/// The transmit vectors of slot `s` of a one-device result: the beam, then the stream's.
+fn vectors(r: &SolveResult, s: usize) -> Vec<CVec> {
+    let mut v = vec![cv(r.transmit_beamformers.beam(s, 0))];
+    if let Some(SensingStreams::PerSlot(st)) = &r.sensing_streams {
+        v.extend(st[s].iter().map(|x| cv(x)));
+    }
+    v
+}
+
+fn reported_crb(r: &SolveResult) -> Vec<Option<f64>> {
+    r.metrics.per_slot.angle_crb_deg.clone().expect("every one-device result reports the angle's CRB")
+}
+
+fn close(x: f64, y: f64, rel: f64) -> bool {
+    (x - y).abs() <= rel * x.abs().max(y.abs())
+}
+
+/// The CRB every result reports re-derives from its beams (1e-9) and matches the Fisher
+/// information of the echo (1e-6): rate and CRB designs, LoS and Rician, with the sensing
+/// stream (where `R ≠ 0` and the `ȧ` terms count).
+#[test]
+fn the_reported_crb_re_derives_from_the_beams_and_matches_a_numerical_fisher_information() {
+    let cases = [
+        json!({"channel": {"model": "los"}}),
+        json!({"channel": {"model": "los"}, "sensing": {"max_angle_crb_deg": 0.05, "snapshots": 64}}),
+        json!({"time": {"slots": 12}}),
+        json!({"channel": {"model": "los"}, "uav": {"sensing_stream": true}, "time": {"slots": 10}, "solver": {"algorithm": "straight"}}),
+    ];
+    for case in &cases {
+        let (sc, r) = solve(case);
+        assert!(matches!(r.status, Status::Converged | Status::MaxIterations), "{case}: {:?}", r.status);
+        let crb = reported_crb(&r);
+        assert_eq!(crb.len(), sc.time.slots, "{case}");
+        let mut with_stream = 0;
+        for (s, reported) in crb.iter().enumerate() {
+            let q = r.trajectory_m[s];
+            let v = vectors(&r, s);
+            with_stream += usize::from(v.len() > 1);
+            let exact = closed_form_crb(&sc, q, sc.target.at(s), &v);
+            let fisher = fisher_crb(&sc, q, sc.target.at(s), &v);
+            let reported = reported.unwrap_or_else(|| panic!("{case}: slot {s} has no CRB"));
+            let reported_rad2 = reported.to_radians().powi(2);
+            assert!(close(reported_rad2, exact, 1e-9), "{case}: slot {s}: reported {reported_rad2}, closed form {exact}");
+            assert!(close(fisher, exact, 1e-6), "{case}: slot {s}: Fisher {fisher}, closed form {exact}");
+        }
+        if sc.uav.sensing_stream {
+            assert!(with_stream > 0, "{case}: no slot sends the stream, so R = 0 was never checked");
+        }
+    }
+}
+
+/// Under a CRB requirement the bound holds in every slot to 1e-6, for every algorithm, with
+/// several devices (every sub-slot's beam senses), and over every point of an uncertainty disc.
+#[test]
+fn a_crb_requirement_holds_in_every_slot_for_every_design() {
+    let limit_deg: f64 = 0.04;
+    let base = |extra: Value| {
+        let mut v = json!({"channel": {"model": "los"}, "time": {"slots": 16}, "sensing": {"max_angle_crb_deg": limit_deg}});
+        for (k, x) in extra.as_object().expect("an object").iter() {
+            v[k] = x.clone();
+        }
+        v
+    };
+    let limit_rad2 = limit_deg.to_radians().powi(2) * (1.0 + 1e-6);
+    for algorithm in ["joint", "ao", "straight", "hover", "mrt"] {
+        let (sc, r) = solve(&base(json!({"solver": {"algorithm": algorithm}})));
+        assert_eq!(r.status, Status::Converged, "{algorithm}");
+        for s in 0..sc.time.slots {
+            let crb = closed_form_crb(&sc, r.trajectory_m[s], sc.target.at(s), &vectors(&r, s));
+            assert!(crb <= limit_rad2, "{algorithm}: slot {s}: CRB {} deg > {limit_deg}", crb.sqrt().to_degrees());
+        }
+    }
+    // Several devices: each sub-slot's beam.
+    let (sc, r) = solve(&base(json!({"devices": [{"position_m": [40.0, 0.0]}, {"position_m": [60.0, 20.0]}]})));
+    assert_eq!(r.status, Status::Converged);
+    for s in 0..sc.time.slots {
+        for k in 0..2 {
+            let crb = closed_form_crb(&sc, r.trajectory_m[s], sc.target.at(s), &[cv(r.transmit_beamformers.beam(s, k))]);
+            assert!(crb <= limit_rad2, "devices: slot {s} beam {k}: CRB {} deg", crb.sqrt().to_degrees());
+        }
+    }
+    // A 1 m disc: every point of a polar grid twice as fine as the reported worst case's.
+    let radius_m = 1.0;
+    let (sc, r) = solve(&base(json!({"target": {"uncertainty_m": radius_m}, "solver": {"algorithm": "straight"}})));
+    assert_eq!(r.status, Status::Converged);
+    let reported = reported_crb(&r);
+    for s in 0..sc.time.slots {
+        let (q, e) = (r.trajectory_m[s], sc.target.at(s));
+        let v = vectors(&r, s);
+        let mut worst: f64 = 0.0;
+        for ring in 0..=24 {
+            for step in 0..144 {
+                let (rho, t) = (radius_m * ring as f64 / 24.0, (step as f64 * 2.5).to_radians());
+                let crb = closed_form_crb(&sc, q, [e[0] + rho * t.cos(), e[1] + rho * t.sin()], &v);
+                assert!(crb <= limit_rad2, "disc: slot {s}, point ({rho}, {t}): CRB {} deg", crb.sqrt().to_degrees());
+                worst = worst.max(crb);
+            }
+        }
+        let reported_rad2 = reported[s].expect("a CRB").to_radians().powi(2);
+        assert!(reported_rad2 <= worst * (1.0 + 1e-9), "slot {s}: reported worst {reported_rad2} above the dense grid's {worst}");
+        assert!(reported_rad2 >= closed_form_crb(&sc, q, e, &v) * (1.0 - 1e-9), "slot {s}: the worst case is below the estimate's");
+    }
+}
+
+/// Fact 16's threshold on `|aᴴw|²`, computed from explicit vectors: `κ/((||ḃ||² − |bᴴḃ|²/Nr)
+/// sin²θ)` with `κ = σ_r²/(2|α|²Lε)`.
+fn fact_16_threshold(sc: &Scenario, q: [f64; 2], p: [f64; 2], limit_rad2: f64) -> f64 {
+    let (d, u) = toward(sc, q, p);
+    let (b, b_dot) = steer_and_derivative(sc.uav.rx_antennas, sc.uav.antenna_spacing_wavelengths, u);
+    let curvature = b_dot.norm_squared() - b.dotc(&b_dot).norm_sqr() / sc.uav.rx_antennas as f64;
+    let (alpha2, noise, l) = echo_scalars(sc, d);
+    noise / (2.0 * alpha2 * l * limit_rad2) / (curvature * (1.0 - u * u))
+}
+
+proptest! {
+    #![proptest_config(ProptestConfig { cases: 24, ..ProptestConfig::default() })]
+
+    /// Fact 16 on random LoS geometries: along a fixed trajectory (`straight`), each slot of the
+    /// CRB design has fact 3's value with `c` = fact 16's threshold (1e-9), and the design is
+    /// infeasible exactly where that threshold exceeds `P·Nt` in some slot.
+    #[test]
+    fn one_stream_crb_design_is_the_rate_design_with_fact_16s_threshold(
+        nt in 2usize..12, nr in 2usize..12, limit_deg in 0.005f64..0.5,
+        tx in (0.0f64..100.0, -40.0f64..40.0), ty in (0.0f64..100.0, -40.0f64..40.0), snapshots in 1u32..1000,
+    ) {
+        let v = json!({
+            "channel": {"model": "los"}, "time": {"slots": 8},
+            "uav": {"tx_antennas": nt, "rx_antennas": nr},
+            "device": {"position_m": [tx.0, tx.1]}, "target": {"position_m": [ty.0, ty.1]},
+            "sensing": {"max_angle_crb_deg": limit_deg, "snapshots": snapshots},
+            "solver": {"algorithm": "straight", "upper_bound": false},
+        });
+        let (sc, r) = solve(&v);
+        let limit_rad2 = limit_deg.to_radians().powi(2);
+        let power_w = db(sc.uav.tx_power_dbm) / 1000.0;
+        let rho = db(sc.channel.ref_path_loss_db);
+        let mut infeasible_slots = 0;
+        for s in 0..sc.time.slots {
+            let q = r.trajectory_m[s];
+            let (dd, ud) = toward(&sc, q, sc.device_nodes()[0].0.at(s));
+            let (de, ue) = toward(&sc, q, sc.target.at(s));
+            let delta = sc.uav.antenna_spacing_wavelengths;
+            let (h_d, h_e) = (steer_and_derivative(nt, delta, ud).0, steer_and_derivative(nt, delta, ue).0);
+            let k = BeamCoefficients {
+                a: rho * dd.powf(-sc.channel.path_loss_exponent) / (db(sc.device_nodes()[0].0.noise_dbm) / 1000.0),
+                b: rho * de.powf(-sc.channel.path_loss_exponent) / (db(sc.target.noise_dbm) / 1000.0),
+                c: fact_16_threshold(&sc, q, sc.target.at(s), limit_rad2),
+                power_w,
+            };
+            match arc_optimum(&ArcGeometry::new(&h_d, &h_e), &k) {
+                ArcOptimum::Feasible { value_bps_hz, .. } if r.status == Status::Converged => {
+                    let reported = r.metrics.per_slot.secrecy_rate_bps_hz[s];
+                    prop_assert!(close(reported, value_bps_hz.max(0.0), 1e-9) || (reported - value_bps_hz.max(0.0)).abs() < 1e-12,
+                        "slot {s}: CRB design {reported}, fact 3 with fact 16's threshold {value_bps_hz}");
+                }
+                ArcOptimum::Feasible { .. } => {}
+                ArcOptimum::Infeasible { .. } => infeasible_slots += 1,
+            }
+        }
+        prop_assert_eq!(r.status == Status::Infeasible, infeasible_slots > 0, "status {:?}, {} slots past P·Nt", r.status, infeasible_slots);
+    }
+}
+
+/// The CRB's refusals name their paths, every one at once, and one requirement at a time.
+#[test]
+fn crb_scenarios_that_cannot_be_designed_are_refused_with_their_paths() {
+    let errors = |v: Value| match parse_scenario(&v.to_string()) {
+        Err(ScenarioError::Invalid(e)) => e.into_iter().map(|e| format!("{}: {}", e.path, e.message)).collect::<Vec<_>>(),
+        other => panic!("{v}: expected a validation error, got {other:?}"),
+    };
+    let two = errors(json!({"sensing": {"min_rate_bps_hz": 5, "max_angle_crb_deg": 0.1}}));
+    assert_eq!(two, ["sensing: give at most one of `min_rate_bps_hz`, `min_snr_db` and `max_angle_crb_deg`, got `min_rate_bps_hz` and `max_angle_crb_deg`"]);
+    let all = errors(json!({"uav": {"rx_antennas": 1, "sensing_stream": true}, "sensing": {"max_angle_crb_deg": 90.5, "snapshots": 0}}));
+    let expected = [
+        "sensing.max_angle_crb_deg: must be a finite number in (0, 90], got 90.5",
+        "sensing.snapshots: must be 1..=1000000, got 0",
+        "sensing.max_angle_crb_deg: needs uav.rx_antennas >= 2 (one antenna cannot estimate an angle), got 1",
+        "sensing.max_angle_crb_deg: needs channel.model \"los\": the CRB beam step for Rician channels is not built yet (use min_rate_bps_hz, or LoS)",
+        "sensing.max_angle_crb_deg: must not be given with uav.sensing_stream true: the stream's CRB constraint (MODEL.md fact 17) is not built yet",
+    ];
+    assert_eq!(all, expected);
+    // The default L and a valid CRB scenario.
+    let sc = parse_scenario(&json!({"channel": {"model": "los"}, "sensing": {"max_angle_crb_deg": 0.1}}).to_string()).expect("valid");
+    assert_eq!((sc.sensing.snapshots, sc.sensing.max_angle_crb_deg, sc.sensing.min_rate_bps_hz), (256, Some(0.1), None));
+}
