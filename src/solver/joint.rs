@@ -54,7 +54,7 @@ impl Reduced<'_> {
                 if s == 0 || values[s] <= 0.0 {
                     return [0.0, 0.0]; // q₁ is fixed; [·]⁺ is flat below zero
                 }
-                let g = central_difference(|p| self.problem.value(s, p), q, values[s], h);
+                let g = self.problem.value_gradient(s, q, values[s], h);
                 [g[0] / n, g[1] / n]
             })
             .collect()

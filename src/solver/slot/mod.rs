@@ -110,6 +110,14 @@ pub trait SlotProblem: Sync {
     /// `F_s(q)` without `[·]⁺`, bps/Hz; `None` where sensing cannot be met at `q`.
     fn value(&self, s: usize, q: Point2) -> Option<f64>;
 
+    /// The gradient of [`SlotProblem::value`] in the UAV's position at `q` (where the value is
+    /// `value`), by central differences with step `h_m` (one-sided next to an infeasible point).
+    /// A value that is a maximum over an inner variable may differentiate at that variable's
+    /// optimum instead (the envelope theorem): the same gradient without a search per neighbour.
+    fn value_gradient(&self, s: usize, q: Point2, value: f64, h_m: f64) -> Point2 {
+        super::joint::central_difference(|p| self.value(s, p), q, value, h_m)
+    }
+
     /// The transmission that reaches [`SlotProblem::value`].
     fn transmission(&self, s: usize, q: Point2) -> Option<Transmission>;
 

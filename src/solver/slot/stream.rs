@@ -177,6 +177,28 @@ impl SlotProblem for Stream<'_, '_> {
         stream::structured_optimum(&geo, &k, g).map(|o| o.value_bps_hz)
     }
 
+    /// Fact 13's value is a maximum over the stream power `p`, so its gradient is that of the
+    /// design at the optimal `p*` held fixed (the envelope theorem), or, where `p*` is the kink
+    /// `c/g` where all sensing moves onto the stream, held at the kink as it moves. Each
+    /// neighbour then costs one arc instead of a search.
+    fn value_gradient(&self, s: usize, q: Point2, value: f64, h_m: f64) -> Point2 {
+        let searched = |p: Point2| self.value(s, p);
+        if self.robust() {
+            return crate::solver::joint::central_difference(searched, q, value, h_m);
+        }
+        let (geo, k, g) = stream_geometry(self.field, s, q);
+        let Some(best) = stream::structured_optimum(&geo, &k, g) else {
+            return crate::solver::joint::central_difference(searched, q, value, h_m);
+        };
+        let p_star = best.stream_power_w;
+        let on_kink = p_star > 0.0 && g > 0.0 && p_star == k.c / g;
+        let held = |p: Point2| {
+            let (geo, k, g) = stream_geometry(self.field, s, p);
+            stream::value_at_power(&geo, &k, g, if on_kink { k.c / g } else { p_star })
+        };
+        crate::solver::joint::central_difference(held, q, value, h_m)
+    }
+
     fn transmission(&self, s: usize, q: Point2) -> Option<Transmission> {
         if self.robust() {
             return self.robust_design(s, q).map(|d| d.tx);

@@ -132,6 +132,16 @@ pub fn structured_optimum(geo: &ArcGeometry, k: &BeamCoefficients, stream_gain: 
     Some(StreamOptimum { value_bps_hz: secrecy_value(kk.a, kk.b, best.point.device_gain, best.point.eve_gain), stream_power_w: best.p, tau: best.point.tau })
 }
 
+/// Fact 13's design at a given stream power `p` (no search): fact 3 with `P − p`, the Eve
+/// jammed and the sensing the stream leaves. `None` where sensing cannot be met at `p`.
+pub fn value_at_power(geo: &ArcGeometry, k: &BeamCoefficients, stream_gain: f64, p: f64) -> Option<f64> {
+    if p > k.power_w {
+        return None;
+    }
+    let kk = with_stream(k, p, stream_gain);
+    arc_point(geo, &kk).map(|pt| secrecy_value(kk.a, kk.b, pt.device_gain, pt.eve_gain))
+}
+
 /// Fact 13's search over the stream power `p ∈ [0, P]`, `at(p)` the arc's optimum at `p`.
 fn power_search(k: &BeamCoefficients, stream_gain: f64, at: &dyn Fn(f64) -> Option<Candidate>) -> Option<Candidate> {
     let mut best = Some(at(0.0)?);
