@@ -183,10 +183,88 @@ function formToJson(input) {
   } else {
     setPath(doc, path, v);
   }
+  // A scenario gives at most one sensing requirement (MODEL.md §11): the form's value is the
+  // one, so the others go, whatever the raw JSON held.
+  if (input === sensingValue) for (const k of REQUIREMENTS) if (`sensing.${k}` !== path) setPath(doc, `sensing.${k}`, undefined);
   raw.value = prettyJson(doc);
   syncStreamChoices(doc);
   scheduleValidate();
 }
+
+// ---- the sensing requirement: a rate, an SNR or an angle CRB, exactly one in the JSON
+
+/** The scenario's requirement keys under `sensing`, in the order the server takes them. */
+const REQUIREMENTS = ['min_rate_bps_hz', 'min_snr_db', 'max_angle_crb_deg'];
+const REQUIREMENT_LABEL = { min_rate_bps_hz: 'Sensing Γ (bps/Hz)', min_snr_db: 'Min echo SNR (dB)', max_angle_crb_deg: 'Max root CRB of θ (°)' };
+/** Where a value cannot be converted (e.g. a CRB with one receive antenna): a plain start. */
+const REQUIREMENT_DEFAULT = { min_rate_bps_hz: 5, min_snr_db: 15, max_angle_crb_deg: 0.05 };
+const sensingKind = $('#f-sensing-kind');
+const sensingValue = $('#f-sensing-value');
+
+/** The requirement a scenario states (the first the server would take), or null: the default. */
+function requirementOf(sensing) {
+  return REQUIREMENTS.find((k) => sensing && sensing[k] !== undefined && sensing[k] !== null) || null;
+}
+
+/** The value input names the chosen key, so that edits and the server's errors land there. */
+function setRequirementKind(kind) {
+  sensingKind.value = kind;
+  sensingValue.dataset.path = `sensing.${kind}`;
+  $('#f-sensing-label').textContent = REQUIREMENT_LABEL[kind];
+}
+
+/**
+ * MODEL.md §11: `Q = ||ḃ||² − |bᴴḃ|²/Nr` of the receive array, `(2πδ)²·Nr(Nr²−1)/12`
+ * (src/channel.rs `angle_curvature`).
+ */
+function angleCurvature(nr, delta) {
+  return (2 * Math.PI * delta) ** 2 * nr * (nr * nr - 1) / 12;
+}
+
+/**
+ * The echo SNR (linear) a requirement asks for, as the server's `Sensing::min_snr_linear`: `2^Γ − 1`,
+ * `10^(dB/10)`, or for a CRB the SNR that meets it with the target broadside (`sin²θ = 1`, MODEL.md
+ * fact 16): `Nr / (2Lε·Q)`, ε in rad². `sensing`, `uav`: the scenario's (validated) sections.
+ */
+function requiredSnr(kind, value, sensing, uav) {
+  if (kind === 'min_snr_db') return dbToLin(value);
+  if (kind === 'max_angle_crb_deg') {
+    const eps = ((value * Math.PI) / 180) ** 2;
+    return uav.rx_antennas / (2 * sensing.snapshots * eps * angleCurvature(uav.rx_antennas, uav.antenna_spacing_wavelengths));
+  }
+  return 2 ** value - 1;
+}
+
+/** The inverse of requiredSnr: the value of `kind` that asks for the echo SNR `snr` (linear). */
+function requirementForSnr(kind, snr, sensing, uav) {
+  if (kind === 'min_snr_db') return 10 * Math.log10(snr);
+  if (kind === 'max_angle_crb_deg') {
+    const eps = uav.rx_antennas / (2 * sensing.snapshots * snr * angleCurvature(uav.rx_antennas, uav.antenna_spacing_wavelengths));
+    return (Math.sqrt(eps) * 180) / Math.PI;
+  }
+  return Math.log2(1 + snr);
+}
+
+/**
+ * Another kind of requirement picked: the JSON gets that key alone, its value the one asking the
+ * same echo SNR with the target broadside (what fact 16 equates), rounded to 4 digits.
+ */
+sensingKind.addEventListener('change', () => {
+  const doc = parseRaw();
+  if (!doc) { setRequirementKind(sensingValue.dataset.path.split('.')[1]); return; } // the raw JSON's error shows
+  const from = requirementOf(doc.sensing) || 'min_rate_bps_hz';
+  const to = sensingKind.value;
+  const pick = (path) => { const v = getPath(doc, path); return v === undefined ? getPath(preset, path) : v; };
+  const sensing = { snapshots: Number(pick('sensing.snapshots')) };
+  const uav = { rx_antennas: Number(pick('uav.rx_antennas')), antenna_spacing_wavelengths: Number(pick('uav.antenna_spacing_wavelengths')) };
+  const was = Number(getPath(doc, `sensing.${from}`) ?? getPath(preset, `sensing.${from}`));
+  let value = from === to ? was : requirementForSnr(to, requiredSnr(from, was, sensing, uav), sensing, uav);
+  if (to === 'max_angle_crb_deg' && !(value > 0 && value <= 90)) value = NaN; // outside (0, 90]: no angle to keep
+  value = Number.isFinite(value) ? Number(value.toPrecision(4)) : REQUIREMENT_DEFAULT[to];
+  setRequirementKind(to);
+  sensingValue.value = String(value);
+  formToJson(sensingValue);
+});
 
 const SINGLE_STREAM_ONLY = [['#f-alg', 'mrt', 'solver.algorithm'], ['#f-beam', 'sca', 'solver.beamforming']];
 
@@ -207,10 +285,11 @@ function syncStreamChoices(doc) {
 function jsonToForm() {
   const doc = parseRaw();
   if (!doc) return;
+  // The value field shows the requirement the JSON states; with none, the preset's (the server's default).
+  setRequirementKind(requirementOf(doc.sensing) || requirementOf(preset?.sensing) || 'min_rate_bps_hz');
   for (const input of formFields) {
     const path = input.dataset.path;
     let v = getPath(doc, path);
-    if (v === undefined && path === 'sensing.min_rate_bps_hz' && getPath(doc, 'sensing.min_snr_db') !== undefined) v = '';
     if (v === undefined && preset) v = getPath(preset, path);
     if (input.dataset.index !== undefined) v = Array.isArray(v) ? v[Number(input.dataset.index)] : '';
     if (input.type === 'checkbox') input.checked = v === undefined ? input.dataset.default !== 'false' : Boolean(v);
@@ -488,13 +567,19 @@ function viridis(t) {
 const dbToLin = (db) => 10 ** (db / 10);
 const dbmToW = (dbm) => 10 ** ((dbm - 30) / 10);
 
-/** Horizontal radius of MODEL.md fact 5's sensing disc at full power with mean channel gains (||h||² = N). */
+/**
+ * Horizontal radius of MODEL.md fact 5's sensing disc at full power with mean channel gains
+ * (||h||² = N). Under a CRB requirement the SNR it asks for grows as 1/sin²θ (fact 16), so the
+ * region where it is reachable is no disc: this is the disc of its smallest SNR (the target
+ * broadside), which holds that region.
+ */
 function sensingRadius(sc) {
   const ref = dbToLin(sc.channel.ref_path_loss_db);
   const refl = dbToLin(sc.sensing.reflection_gain_db);
-  const need = sc.sensing.min_snr_db !== undefined && sc.sensing.min_snr_db !== null
-    ? dbToLin(sc.sensing.min_snr_db) : 2 ** sc.sensing.min_rate_bps_hz - 1;
-  if (!(need > 0)) return Infinity;
+  const kind = requirementOf(sc.sensing);
+  if (!kind) return Infinity; // a validated scenario always states one; a stored oddity draws no disc
+  const need = requiredSnr(kind, sc.sensing[kind], sc.sensing, sc.uav);
+  if (!(need > 0) || !Number.isFinite(need)) return Infinity;
   const Y = ((refl * ref * ref * sc.uav.rx_antennas * sc.uav.tx_antennas * dbmToW(sc.uav.tx_power_dbm)) / (dbmToW(sc.sensing.noise_dbm) * need)) ** (1 / sc.sensing.path_loss_exponent);
   const h2 = sc.uav.altitude_m ** 2;
   return Y > h2 ? Math.sqrt(Y - h2) : 0;
@@ -531,7 +616,11 @@ function renderResult(rec) {
   current = { rec, slot: 0 };
   $('#job-result').hidden = false;
   const S = r.trajectory_m.length;
-  const gamma = sc.sensing.min_rate_bps_hz;
+  // The sensing rate's floor on the rate chart: Γ, or the rate an SNR requirement amounts to
+  // (log2(1 + SNR)); a CRB's floor moves with sin²θ (MODEL.md fact 16): no line, its own view.
+  const snr = sc.sensing.min_snr_db;
+  const gamma = Number.isFinite(sc.sensing.min_rate_bps_hz) ? { y: sc.sensing.min_rate_bps_hz, label: `Γ = ${sc.sensing.min_rate_bps_hz} bps/Hz` }
+    : Number.isFinite(snr) ? { y: Math.log2(1 + dbToLin(snr)), label: `Γ = log2(1 + SNR) = ${fmt(Math.log2(1 + dbToLin(snr)), 3)} bps/Hz (SNR ${snr} dB)` } : null;
   const worst = r.robust ? ' (worst case)' : '';
   const items = [
     ['status', r.status], ['algorithm', `${r.algorithm}${r.algorithm === 'ao' ? ` (${r.beamforming})` : ''}${hasStream(r) ? ' · with sensing stream' : ''}`],
@@ -552,6 +641,12 @@ function renderResult(rec) {
   // Several devices: the objective (max–min or weighted sum) differs from the summed rate.
   if (Array.isArray(r.schedule)) items.splice(2, 0, [`objective (${r.objective || 'max_min'})`, `${fmt(r.metrics.objective_bps_hz, 4)} bps/Hz`]);
   if (r.robust) robustItems(r, items);
+  // MODEL.md §11: under a CRB requirement, the largest root CRB over the slots beside its limit.
+  const limit = sc.sensing.max_angle_crb_deg;
+  if (limit !== undefined) {
+    const worstCrb = Math.max(...crbSeries(r).flatMap((c) => c.values).filter(Number.isFinite));
+    items.splice(items.findLastIndex(([k]) => k.startsWith('min sensing rate')) + 1, 0, [`max root CRB of θ${worst}`, `${fmt(worstCrb, 4)}° (limit ${limit}°)`]);
+  }
   const sum = $('#result-summary');
   sum.replaceChildren(...items.map(([k, v]) => {
     const d = document.createElement('div');
@@ -572,6 +667,7 @@ function renderResult(rec) {
   slider.value = '1';
   renderMap();
   renderRates(gamma);
+  renderCrb();
   renderPower();
   renderSchedule();
   selectSlot(0);
@@ -580,6 +676,7 @@ function renderResult(rec) {
 }
 
 const SUMMARY_HINTS = {
+  'max root CRB of θ': 'the largest over the slots of the root Cramér–Rao bound of the target\'s angle (metrics.per_slot.angle_crb_deg, MODEL.md §11), beside sensing.max_angle_crb_deg',
   'gap to capacity': 'mean over the slots of the secrecy capacity (MODEL.md fact 12) minus the secrecy rate: 0 means every slot is at the physical limit',
   'sensing stream power': 'tr R of the dedicated sensing stream (MODEL.md §10): in how many slots it is on, and its mean power there',
 };
@@ -774,7 +871,10 @@ function renderMap() {
   lg.append(el('rect', { x: m.l + 240, y: 6, width: 110, height: 12, fill: `url(#${gradId})` }));
   lg.append(el('text', { x: m.l + 354, y: 16 }, fmt(s1, 2)));
   lg.append(el('circle', { cx: m.l + 6, cy: 32, r: 6, fill: '#D55E00', 'fill-opacity': 0.15, stroke: '#D55E00', 'stroke-dasharray': '3 2' }));
-  lg.append(el('text', { x: m.l + 16, y: 36 }, Number.isFinite(radius) ? `sensing-reachable disc around the target (full power), r = ${fmt(radius, 0)} m` : 'no sensing demand'));
+  const crbDisc = sc.sensing.max_angle_crb_deg !== undefined;
+  lg.append(el('text', { x: m.l + 16, y: 36 }, !Number.isFinite(radius) ? 'no sensing demand'
+    : crbDisc ? `the angle CRB is reachable only inside (target broadside, full power), r = ${fmt(radius, 0)} m`
+      : `sensing-reachable disc around the target (full power), r = ${fmt(radius, 0)} m`));
   if (r.robust) {
     const n = eves.length - 1;
     lg.append(el('circle', { cx: m.l + 6, cy: 52, r: 6, fill: '#D55E00', 'fill-opacity': 0.16, stroke: '#D55E00', 'stroke-width': 1.5 }));
@@ -831,14 +931,83 @@ function renderRates(gamma) {
       caption.push(`The scheduled capacity Σₖ a[k,s]·Cₖ[s] bounds the slot's secrecy rate (per-device curves for up to ${DEVICE_SERIES_MAX} devices).`);
     }
   }
-  $('#rates-caption').textContent = caption.join(' ');
+  current.ratesCaption = caption.join(' ');
   current.ratesOpts = {
     series, xLabel: `slot (index; ${current.rec.scenario.time.slot_duration_s} s each)`, yLabel: 'rate (bps/Hz)', integerX: true, height: 300,
     xDomain: [1, Math.max(2, ps.secrecy_rate_bps_hz.length)],
-    hlines: Number.isFinite(gamma) ? [{ y: gamma, label: `Γ = ${gamma} bps/Hz`, color: '#444' }] : [],
+    hlines: gamma ? [{ ...gamma, color: '#444', cls: 'gamma' }] : [],
     title: 'per-slot rates and secrecy capacity',
   };
 }
+
+/**
+ * MODEL.md §11: the root CRB of the target's angle θ per slot (degrees; null where the echo
+ * carries no angle information): `metrics.per_slot.angle_crb_deg` with one device; with several,
+ * each device's sub-slot's (`per_device[k].per_slot`) where it is served (a[k,s] > 1e-3, as in
+ * the rate chart), or for more than DEVICE_SERIES_MAX devices the slot's largest sub-slot's.
+ * `[]` for a result stored before §11 (no angle_crb_deg).
+ */
+function crbSeries(r) {
+  const per = r.metrics.per_device;
+  const clean = (v) => (Number.isFinite(v) ? v : null);
+  if (Array.isArray(r.schedule) && Array.isArray(per)) {
+    if (!per.every((d) => Array.isArray(d.per_slot.angle_crb_deg))) return [];
+    if (per.length <= DEVICE_SERIES_MAX) {
+      return per.map((d, k) => ({ name: `device ${k + 1} sub-slot`, color: deviceColor(k), values: d.per_slot.angle_crb_deg.map((v, s) => (r.schedule[s][k] > 1e-3 ? clean(v) : null)) }));
+    }
+    const big = r.schedule.map((row) => row.indexOf(Math.max(...row)));
+    return [{ name: 'root CRB (largest sub-slot)', color: PALETTE[3], values: big.map((k, s) => clean(per[k].per_slot.angle_crb_deg[s])) }];
+  }
+  const v = r.metrics.per_slot.angle_crb_deg;
+  return Array.isArray(v) ? [{ name: `root CRB of θ${r.robust ? ' (worst over the disc)' : ''}`, color: PALETTE[3], values: v.map(clean) }] : [];
+}
+
+/**
+ * The per-slot chart's CRB view (#rates-view "crb"): the root CRB per slot on its own axis in
+ * degrees, gaps at nulls, and the limit `sensing.max_angle_crb_deg` as a dashed line when the
+ * scenario sets one.
+ */
+function renderCrb() {
+  const { rec } = current;
+  const r = rec.result, sc = rec.scenario;
+  const S = r.trajectory_m.length;
+  const curves = crbSeries(r);
+  const limit = sc.sensing.max_angle_crb_deg;
+  const series = curves.map((c) => ({ name: c.name, color: c.color, markers: S <= 60, width: 1.8, points: c.values.map((y, i) => [i + 1, y]), cls: 'angle-crb' }));
+  // From 0°: a design held at its limit has a flat CRB, which an axis fitted to the data would
+  // blow up to its rounding; from 0 the chart reads how far below the limit each slot is.
+  const top = Math.max(...curves.flatMap((c) => c.values).filter(Number.isFinite), Number.isFinite(limit) ? limit : -Infinity);
+  current.crbOpts = {
+    series, xLabel: `slot (index; ${sc.time.slot_duration_s} s each)`, yLabel: 'root CRB of θ (°)', integerX: true, height: 300,
+    xDomain: [1, Math.max(2, S)], yDomain: top > 0 && Number.isFinite(top) ? [0, top * 1.1] : undefined,
+    hlines: Number.isFinite(limit) ? [{ y: limit, label: `limit ${limit}° (max_angle_crb_deg)`, color: '#444', cls: 'crb-limit' }] : [],
+    title: 'per-slot root CRB of the target angle θ',
+    noData: curves.length ? 'no slot carries angle information' : 'this result has no angle_crb_deg (stored before MODEL.md §11)',
+  };
+  const all = curves.flatMap((c) => c.values);
+  const parts = [`Root Cramér–Rao bound of the target's angle θ from the array axis (MODEL.md §11), L = ${sc.sensing.snapshots ?? 256} snapshots per slot${r.robust ? ', the worst over the target\'s disc' : ''}.`];
+  if (Array.isArray(r.schedule)) parts.push('Device k: the CRB of its sub-slot\'s beam, where it is served.');
+  if (all.some((v) => v === null)) parts.push('A gap is a slot whose echo carries no angle information.');
+  if (Number.isFinite(limit)) {
+    // The server holds the limit to 1e-6 (MODEL.md §11's check); beyond that a slot misses it.
+    const over = all.filter((v) => v !== null && v > limit * (1 + 1e-6)).length;
+    parts.push(`Dashed: the limit ${limit}°; ${over ? `${over} slot${over > 1 ? 's' : ''} above it` : 'every slot within it'}.`);
+  } else {
+    parts.push('The scenario sets no CRB limit (its sensing requirement is a rate or an SNR).');
+  }
+  current.crbCaption = parts.join(' ');
+}
+
+/** The per-slot chart in the view the select names: rates (the default) or the angle CRB. */
+function drawSlotChart(vlines) {
+  const crb = $('#rates-view').value === 'crb';
+  const box = $('#chart-rates');
+  lineChart(box, { ...(crb ? current.crbOpts : current.ratesOpts), vlines });
+  box.dataset.view = crb ? 'crb' : 'rates';
+  $('#rates-title').textContent = crb ? 'Per-slot angle CRB' : 'Per-slot rates';
+  $('#rates-caption').textContent = crb ? current.crbCaption : current.ratesCaption;
+}
+$('#rates-view').addEventListener('change', () => { if (current) drawSlotChart([{ x: current.slot + 1, label: `slot ${current.slot + 1}`, color: '#CC0000' }]); });
 
 /**
  * MODEL.md §10: the sensing stream's power tr R per slot (gaps where R = 0) beside the total
@@ -926,10 +1095,11 @@ function selectSlot(s) {
   $('#slot-info').textContent = `slot ${s + 1}: q = (${fmt(q[0], 2)}, ${fmt(q[1], 2)}) m · secrecy ${fmt(ps.secrecy_rate_bps_hz[s], 3)}`
     + (capacity ? ` (capacity ${fmt(capacity[s], 3)})` : '')
     + ` · sensing ${fmt(ps.sensing_rate_bps_hz[s], 3)} bps/Hz${ps.tx_power_dbm ? ` · ${fmt(ps.tx_power_dbm[s], 2)} dBm` : ''}`
-    + (stream !== undefined ? ` · stream ${Number.isFinite(stream) ? `${fmt(stream, 2)} dBm` : 'off (R = 0)'}` : '');
+    + (stream !== undefined ? ` · stream ${Number.isFinite(stream) ? `${fmt(stream, 2)} dBm` : 'off (R = 0)'}` : '')
+    + (Array.isArray(ps.angle_crb_deg) ? ` · root CRB ${Number.isFinite(ps.angle_crb_deg[s]) ? `${fmt(ps.angle_crb_deg[s], 4)}°` : '– (no angle information)'}` : '');
   selectRobustSlot(s, q);
   const here = [{ x: s + 1, label: `slot ${s + 1}`, color: '#CC0000' }];
-  lineChart($('#chart-rates'), { ...current.ratesOpts, vlines: here });
+  drawSlotChart(here);
   if (current.powerOpts) lineChart($('#chart-power'), { ...current.powerOpts, vlines: here });
   // Beam pattern |a(θ)^H w|², θ from the array (x) axis, c = cos θ; with the sensing stream
   // (MODEL.md §10) also the stream's Σ_i |a(θ)^H r_i|² (its covariance R = Σ_i r_i r_iᴴ).
