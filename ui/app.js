@@ -247,7 +247,8 @@ function requirementForSnr(kind, snr, sensing, uav) {
 
 /**
  * Another kind of requirement picked: the JSON gets that key alone, its value the one asking the
- * same echo SNR with the target broadside (what fact 16 equates), rounded to 4 digits.
+ * same echo SNR with the target broadside (what fact 16 equates), to 6 digits: switching back and
+ * forth moves it by a few units of the last digit at most.
  */
 sensingKind.addEventListener('change', () => {
   const doc = parseRaw();
@@ -260,7 +261,7 @@ sensingKind.addEventListener('change', () => {
   const was = Number(getPath(doc, `sensing.${from}`) ?? getPath(preset, `sensing.${from}`));
   let value = from === to ? was : requirementForSnr(to, requiredSnr(from, was, sensing, uav), sensing, uav);
   if (to === 'max_angle_crb_deg' && !(value > 0 && value <= 90)) value = NaN; // outside (0, 90]: no angle to keep
-  value = Number.isFinite(value) ? Number(value.toPrecision(4)) : REQUIREMENT_DEFAULT[to];
+  value = Number.isFinite(value) ? Number(value.toPrecision(6)) : REQUIREMENT_DEFAULT[to];
   setRequirementKind(to);
   sensingValue.value = String(value);
   formToJson(sensingValue);
@@ -980,7 +981,7 @@ function renderCrb() {
   current.crbOpts = {
     series, xLabel: `slot (index; ${sc.time.slot_duration_s} s each)`, yLabel: 'root CRB of θ (°)', integerX: true, height: 300,
     xDomain: [1, Math.max(2, S)], yDomain: top > 0 && Number.isFinite(top) ? [0, top * 1.1] : undefined,
-    hlines: Number.isFinite(limit) ? [{ y: limit, label: `limit ${limit}° (max_angle_crb_deg)`, color: '#444', cls: 'crb-limit' }] : [],
+    hlines: Number.isFinite(limit) ? [{ y: limit, label: `limit ${limit}° (max_angle_crb_deg)`, color: '#1b2430', cls: 'crb-limit', top: true }] : [],
     title: 'per-slot root CRB of the target angle θ',
     noData: curves.length ? 'no slot carries angle information' : 'this result has no angle_crb_deg (stored before MODEL.md §11)',
   };

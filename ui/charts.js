@@ -65,7 +65,7 @@ function placeLabels(vlines, sx, right) {
 /**
  * Line chart.
  * opts: {series: [{name, color, points: [[x, y]] (y null: a gap), dash, width, markers, cls}], xLabel, yLabel, xDomain, yDomain,
- *        hlines: [{y, label, color, cls}], vlines: [{x, label, color}], width, height, integerX, title,
+ *        hlines: [{y, label, color, cls, top (drawn over the series)}], vlines: [{x, label, color}], width, height, integerX, title,
  *        xCategories: [labels] (x values are indices)}
  */
 export function lineChart(box, opts) {
@@ -121,10 +121,9 @@ export function lineChart(box, opts) {
   clip.append(el('rect', { x: m.l, y: m.t, width: pw, height: ph }));
   svg.append(clip);
   const plot = el('g', { 'clip-path': `url(#${clipId})` });
-  for (const h of opts.hlines || []) {
-    // class and data-y name the line and its value (a limit's), which its pixels alone do not.
-    plot.append(el('line', { x1: m.l, x2: m.l + pw, y1: sy(h.y), y2: sy(h.y), stroke: h.color || '#444', 'stroke-dasharray': '6 4', 'stroke-width': 1.5, class: h.cls ? `hline ${h.cls}` : 'hline', 'data-y': h.y }));
-  }
+  // class and data-y name the line and its value (a limit's), which its pixels alone do not.
+  const hline = (h) => el('line', { x1: m.l, x2: m.l + pw, y1: sy(h.y), y2: sy(h.y), stroke: h.color || '#444', 'stroke-dasharray': '6 4', 'stroke-width': 1.5, class: h.cls ? `hline ${h.cls}` : 'hline', 'data-y': h.y });
+  for (const h of (opts.hlines || []).filter((l) => !l.top)) plot.append(hline(h));
   for (const v of opts.vlines || []) {
     plot.append(el('line', { x1: sx(v.x), x2: sx(v.x), y1: m.t, y2: m.t + ph, stroke: v.color || '#444', 'stroke-dasharray': v.dash || '4 3', 'stroke-width': 1.5 }));
   }
@@ -147,6 +146,8 @@ export function lineChart(box, opts) {
       for (const p of run) plot.append(el('circle', { cx: sx(p[0]), cy: sy(p[1]), r: 3.2, fill: s.color, class: s.cls ? `pt ${s.cls}` : 'pt' }));
     }
   });
+  // A limit the data sits on (a design held at it) stays visible drawn over the series.
+  for (const h of (opts.hlines || []).filter((l) => l.top)) plot.append(hline(h));
   svg.append(plot);
   // Legend above the plot area, never over the data.
   if (legendItems.length) {
