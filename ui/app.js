@@ -946,7 +946,8 @@ function renderRates(gamma) {
  * carries no angle information): `metrics.per_slot.angle_crb_deg` with one device; with several,
  * each device's sub-slot's (`per_device[k].per_slot`) where it is served (a[k,s] > 1e-3, as in
  * the rate chart), or for more than DEVICE_SERIES_MAX devices the slot's largest sub-slot's.
- * `[]` for a result stored before §11 (no angle_crb_deg).
+ * `blind`: how many slots are gaps for lack of angle information (an idle sub-slot's gap is not
+ * counted). `[]` for a result stored before §11 (no angle_crb_deg).
  */
 function crbSeries(r) {
   const per = r.metrics.per_device;
@@ -954,13 +955,20 @@ function crbSeries(r) {
   if (Array.isArray(r.schedule) && Array.isArray(per)) {
     if (!per.every((d) => Array.isArray(d.per_slot.angle_crb_deg))) return [];
     if (per.length <= DEVICE_SERIES_MAX) {
-      return per.map((d, k) => ({ name: `device ${k + 1} sub-slot`, color: deviceColor(k), values: d.per_slot.angle_crb_deg.map((v, s) => (r.schedule[s][k] > 1e-3 ? clean(v) : null)) }));
+      return per.map((d, k) => {
+        const served = (s) => r.schedule[s][k] > 1e-3;
+        const v = d.per_slot.angle_crb_deg;
+        return { name: `device ${k + 1} sub-slot`, color: deviceColor(k), values: v.map((c, s) => (served(s) ? clean(c) : null)), blind: v.filter((c, s) => served(s) && !Number.isFinite(c)).length };
+      });
     }
     const big = r.schedule.map((row) => row.indexOf(Math.max(...row)));
-    return [{ name: 'root CRB (largest sub-slot)', color: PALETTE[3], values: big.map((k, s) => clean(per[k].per_slot.angle_crb_deg[s])) }];
+    const values = big.map((k, s) => clean(per[k].per_slot.angle_crb_deg[s]));
+    return [{ name: 'root CRB (largest sub-slot)', color: PALETTE[3], values, blind: values.filter((c) => c === null).length }];
   }
   const v = r.metrics.per_slot.angle_crb_deg;
-  return Array.isArray(v) ? [{ name: `root CRB of θ${r.robust ? ' (worst over the disc)' : ''}`, color: PALETTE[3], values: v.map(clean) }] : [];
+  if (!Array.isArray(v)) return [];
+  const values = v.map(clean);
+  return [{ name: `root CRB of θ${r.robust ? ' (worst over the disc)' : ''}`, color: PALETTE[3], values, blind: values.filter((c) => c === null).length }];
 }
 
 /**
@@ -988,7 +996,7 @@ function renderCrb() {
   const all = curves.flatMap((c) => c.values);
   const parts = [`Root Cramér–Rao bound of the target's angle θ from the array axis (MODEL.md §11), L = ${sc.sensing.snapshots ?? 256} snapshots per slot${r.robust ? ', the worst over the target\'s disc' : ''}.`];
   if (Array.isArray(r.schedule)) parts.push('Device k: the CRB of its sub-slot\'s beam, where it is served.');
-  if (all.some((v) => v === null)) parts.push('A gap is a slot whose echo carries no angle information.');
+  if (curves.some((c) => c.blind)) parts.push('A gap is a slot whose echo carries no angle information.');
   if (Number.isFinite(limit)) {
     // The server holds the limit to 1e-6 (MODEL.md §11's check); beyond that a slot misses it.
     const over = all.filter((v) => v !== null && v > limit * (1 + 1e-6)).length;
