@@ -849,3 +849,201 @@ async fn dashboard_api_key() {
     assert_clean(&b, "api key", &[401]).await;
     b.quit().await;
 }
+
+/// What the per-slot chart draws in its CRB view: its view and title, each `path.angle-crb`
+/// series (name, `d`), each limit line (its `data-y` value and pixel row), axis titles, legend
+/// and caption.
+async fn crb_drawn(b: &Browser) -> Value {
+    b.js(
+        "const box = document.querySelector('#chart-rates'); \
+         return {view: box.dataset.view, title: document.querySelector('#rates-title').textContent, \
+           paths: Array.from(box.querySelectorAll('path.angle-crb')).map(p => ({name: p.dataset.series, d: p.getAttribute('d')})), \
+           limits: Array.from(box.querySelectorAll('line.crb-limit')).map(l => ({y: Number(l.dataset.y), px: Number(l.getAttribute('y1'))})), \
+           axes: Array.from(box.querySelectorAll('.axis-title')).map(t => t.textContent), \
+           legend: Array.from(box.querySelectorAll('.legend text')).map(t => t.textContent), \
+           caption: document.querySelector('#rates-caption').textContent}",
+        json!([]),
+    )
+    .await
+}
+
+/// Switch the per-slot chart to `view` ("rates" or "crb") as its select does.
+async fn slot_chart_view(b: &Browser, view: &str) {
+    b.js(
+        "const s = document.querySelector('#rates-view'); s.value = arguments[0]; s.dispatchEvent(new Event('change'));",
+        json!([view]),
+    )
+    .await;
+    b.wait_for(&format!("document.querySelector('#chart-rates').dataset.view === '{view}'"), 5 * SEC, "the per-slot chart's view").await;
+}
+
+/// The CRB requirement (MODEL.md §11, issue 32): the form states the sensing requirement as a
+/// rate, an SNR or a max angle CRB (one key in the JSON, whatever the raw JSON held), with the
+/// snapshots L; a CRB scenario round-trips through the form; the per-slot chart's CRB view draws
+/// the root CRB per slot under the limit line at `sensing.max_angle_crb_deg`, per device with
+/// several devices.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn dashboard_angle_crb() {
+    let server = start_server(config()).await;
+    let base = server.url();
+    let b = Browser::launch(1400, 900).await;
+    b.goto(&format!("{base}/")).await;
+    b.wait_for("document.querySelector('#validate-status').textContent.startsWith('valid:')", 20 * SEC, "the preset to load").await;
+    let preset: Value = reqwest::get(format!("{base}/v1/scenarios/preset")).await.unwrap().json().await.unwrap();
+    let form = "return {kind: document.querySelector('#f-sensing-kind').value, path: document.querySelector('#f-sensing-value').dataset.path, \
+                value: document.querySelector('#f-sensing-value').value, label: document.querySelector('#f-sensing-label').textContent, \
+                snapshots: document.querySelector('#f-snapshots').value}";
+    let sensing_json = "return JSON.parse(document.querySelector('#raw-json').value).sensing";
+    let gamma = num(&preset["sensing"]["min_rate_bps_hz"]);
+    assert_eq!(
+        b.js(form, json!([])).await,
+        json!({"kind": "min_rate_bps_hz", "path": "sensing.min_rate_bps_hz", "value": gamma.to_string(), "label": "Sensing Γ (bps/Hz)",
+               "snapshots": preset["sensing"]["snapshots"].to_string()})
+    );
+
+    // Load a rate scenario, then pick the CRB in the form: the JSON holds the CRB alone, the one
+    // asking the same echo SNR with the target broadside (MODEL.md fact 16), to 4 digits.
+    let rate = json!({"channel": {"model": "los"}, "time": {"slots": 12}, "solver": {"upper_bound": false},
+                      "sensing": {"min_rate_bps_hz": 5}});
+    set_scenario(&b, &rate).await;
+    b.js("const s = document.querySelector('#f-sensing-kind'); s.value = 'max_angle_crb_deg'; s.dispatchEvent(new Event('change'));", json!([]))
+        .await;
+    let sensing = b.js(sensing_json, json!([])).await;
+    assert!(sensing.get("min_rate_bps_hz").is_none() && sensing.get("min_snr_db").is_none(), "one requirement: {sensing}");
+    let (nr, delta, l) = (num(&preset["uav"]["rx_antennas"]), num(&preset["uav"]["antenna_spacing_wavelengths"]), num(&preset["sensing"]["snapshots"]));
+    let q = (2.0 * std::f64::consts::PI * delta).powi(2) * nr * (nr * nr - 1.0) / 12.0;
+    let broadside_deg = (nr / (2.0 * l * (2f64.powf(5.0) - 1.0) * q)).sqrt().to_degrees();
+    let converted = num(&sensing["max_angle_crb_deg"]);
+    assert!((converted / broadside_deg - 1.0).abs() < 1e-3, "converted {converted}°, broadside {broadside_deg}°");
+    assert_eq!(b.js(form, json!([])).await["label"], json!("Max root CRB of θ (°)"));
+
+    // Edit: the limit and L typed into the form.
+    b.clear("#f-sensing-value").await;
+    b.type_text("#f-sensing-value", "0.05").await;
+    b.clear("#f-snapshots").await;
+    b.type_text("#f-snapshots", "128").await;
+    b.wait_for("document.querySelector('#validate-status').textContent.startsWith('valid:')", 10 * SEC, "the CRB scenario valid").await;
+    let sensing = b.js(sensing_json, json!([])).await;
+    assert_eq!((&sensing["max_angle_crb_deg"], &sensing["snapshots"]), (&json!(0.05), &json!(128)), "{sensing}");
+    assert!(sensing.get("min_rate_bps_hz").is_none() && sensing.get("min_snr_db").is_none(), "{sensing}");
+    // The raw JSON read back into the form (as after loading the file) shows the same.
+    b.js("document.querySelector('#raw-json').dispatchEvent(new Event('input'))", json!([])).await;
+    assert_eq!(
+        b.js(form, json!([])).await,
+        json!({"kind": "max_angle_crb_deg", "path": "sensing.max_angle_crb_deg", "value": "0.05", "label": "Max root CRB of θ (°)", "snapshots": "128"})
+    );
+    // A raw JSON with two requirements: the server names `sensing`; the form's value keeps one.
+    let two = json!({"channel": {"model": "los"}, "time": {"slots": 12}, "solver": {"upper_bound": false},
+                     "sensing": {"min_rate_bps_hz": 5, "max_angle_crb_deg": 0.05, "snapshots": 128}});
+    b.js("const t = document.querySelector('#raw-json'); t.value = arguments[0]; t.dispatchEvent(new Event('input'));", json!([two.to_string()])).await;
+    let other = b
+        .wait_for("(document.querySelector('#other-errors [data-error-path=sensing]') || {}).textContent", 10 * SEC, "the two requirements refused")
+        .await;
+    assert!(other.as_str().unwrap().contains("give at most one of"), "{other}");
+    b.js("const s = document.querySelector('#f-sensing-kind'); s.value = 'max_angle_crb_deg'; s.dispatchEvent(new Event('change'));", json!([]))
+        .await;
+    b.clear("#f-sensing-value").await;
+    b.type_text("#f-sensing-value", "0.05").await;
+    b.wait_for("document.querySelector('#validate-status').textContent.startsWith('valid:')", 10 * SEC, "one requirement again").await;
+    assert!(b.js(sensing_json, json!([])).await.get("min_rate_bps_hz").is_none());
+    // The CRB under Rician: the server's path-named 422 shows at the value field.
+    b.js("const s = document.querySelector('#f-channel'); s.value = 'rician'; s.dispatchEvent(new Event('change'));", json!([])).await;
+    let msg = b
+        .wait_for(
+            "(document.querySelector('#f-sensing-value').closest('.field').querySelector('.field-error') || {}).textContent",
+            10 * SEC,
+            "the inline error at sensing.max_angle_crb_deg",
+        )
+        .await;
+    assert!(msg.as_str().unwrap().starts_with("sensing.max_angle_crb_deg: needs channel.model \"los\""), "{msg}");
+    assert_eq!(b.js("return document.querySelector('#f-sensing-value').getAttribute('aria-invalid')", json!([])).await, json!("true"));
+    b.js("const s = document.querySelector('#f-channel'); s.value = 'los'; s.dispatchEvent(new Event('change'));", json!([])).await;
+    b.wait_for("document.querySelector('#validate-status').textContent.startsWith('valid:')", 10 * SEC, "LoS again").await;
+
+    // Submit: the job holds the form's CRB scenario.
+    let id = submit_current(&b, 90 * SEC, "the CRB result").await;
+    let rec: Value = reqwest::get(format!("{base}/v1/jobs/{id}")).await.unwrap().json().await.unwrap();
+    let (sc, result) = (&rec["scenario"], &rec["result"]);
+    assert_eq!((&sc["sensing"]["max_angle_crb_deg"], &sc["sensing"]["snapshots"]), (&json!(0.05), &json!(128)));
+    assert!(sc["sensing"].get("min_rate_bps_hz").is_none(), "{}", sc["sensing"]);
+    let crb = result["metrics"]["per_slot"]["angle_crb_deg"].as_array().expect("angle_crb_deg").clone();
+    assert_eq!(crb.len(), 12);
+    let finite: Vec<f64> = crb.iter().filter_map(Value::as_f64).collect();
+    assert!(!finite.is_empty() && finite.iter().all(|&v| v <= 0.05 * (1.0 + 1e-6)), "the limit holds: {crb:?}");
+    let worst = finite.iter().cloned().fold(f64::NEG_INFINITY, f64::max);
+    assert_eq!(b.text("#result-summary [data-key='max root CRB of θ']").await, format!("{worst:.4}° (limit 0.05°)"));
+    // No NaN anywhere: the map's disc and legend, the summary, the slot line.
+    let texts = b.js("return document.querySelector('#job-result').textContent", json!([])).await;
+    assert!(!texts.as_str().unwrap().contains("NaN"), "NaN on the page: {texts}");
+    let legend = b.js("return Array.from(document.querySelectorAll('#map-svg text')).map(t => t.textContent).join(' | ')", json!([])).await;
+    assert!(legend.as_str().unwrap().contains("the angle CRB is reachable only inside (target broadside, full power), r = "), "{legend}");
+    assert!(b.text("#slot-info").await.contains(&format!("root CRB {:.4}°", finite[0])) || crb[0].is_null());
+
+    // The CRB view: one line, a point per slot with a CRB (a run per stretch between nulls), on
+    // or under the limit line, which is at 0.05 on the same axis.
+    slot_chart_view(&b, "crb").await;
+    let drawn = crb_drawn(&b).await;
+    assert_eq!(drawn["title"], json!("Per-slot angle CRB"), "{drawn}");
+    assert_eq!(drawn["axes"][1], json!("root CRB of θ (°)"), "{drawn}");
+    let paths = drawn["paths"].as_array().unwrap();
+    assert_eq!(paths.len(), 1, "{drawn}");
+    assert_eq!(paths[0]["name"], json!("root CRB of θ"));
+    let runs = path_runs(paths[0]["d"].as_str().unwrap());
+    assert_eq!(runs.len(), crb.split(|v| v.is_null()).filter(|r| !r.is_empty()).count(), "{drawn}");
+    let pts = runs.concat();
+    assert_eq!(pts.len(), finite.len(), "{drawn}");
+    let limits = drawn["limits"].as_array().unwrap();
+    assert_eq!(limits.len(), 1, "one limit line: {drawn}");
+    assert_eq!(limits[0]["y"], json!(0.05), "the limit is the scenario's: {drawn}");
+    assert!(drawn["legend"].as_array().unwrap().contains(&json!("limit 0.05° (max_angle_crb_deg)")), "{drawn}");
+    let limit_px = num(&limits[0]["px"]);
+    for (k, p) in pts.iter().enumerate() {
+        assert!(p.1 >= limit_px - 0.06, "point {k} drawn above the limit: {p:?} vs {limit_px}");
+    }
+    // The limit's pixel row read off the y axis's tick labels (drawn 4 px under their value's
+    // row): 0.05° is where the line is.
+    let ticks = b
+        .js(
+            "return Array.from(document.querySelectorAll('#chart-rates svg > g > text[text-anchor=end]:not(.vline-label)')) \
+             .map(t => [Number(t.textContent), Number(t.getAttribute('y')) - 4])",
+            json!([]),
+        )
+        .await;
+    let ticks: Vec<(f64, f64)> = ticks.as_array().unwrap().iter().map(|t| (num(&t[0]), num(&t[1]))).collect();
+    assert!(ticks.len() >= 2 && ticks[0].0 == 0.0, "the CRB's axis starts at 0°: {ticks:?}");
+    let (first, last) = (ticks[0], ticks[ticks.len() - 1]);
+    let want = first.1 + (0.05 - first.0) * (last.1 - first.1) / (last.0 - first.0);
+    assert!((limit_px - want).abs() < 0.01, "limit line at {limit_px} px, 0.05° is at {want} px ({ticks:?})");
+    assert!(drawn["caption"].as_str().unwrap().contains("L = 128 snapshots") && drawn["caption"].as_str().unwrap().contains("every slot within it"), "{drawn}");
+    // The slider moves the slot line in this view too; back to the rates, as before.
+    select_slot(&b, 3).await;
+    assert_eq!(b.js("return document.querySelector('#chart-rates').dataset.view", json!([])).await, json!("crb"));
+    assert!(b.js("return Array.from(document.querySelectorAll('#chart-rates .vline-label')).map(t => t.textContent)", json!([])).await
+        .as_array().unwrap().contains(&json!("slot 4")));
+    slot_chart_view(&b, "rates").await;
+    let series = b.js("return Array.from(document.querySelectorAll('#chart-rates path.series')).map(p => p.dataset.series)", json!([])).await;
+    assert_eq!(series, json!(["secrecy rate", "device rate", "Eve rate", "sensing rate", "secrecy capacity"]));
+    assert_eq!(b.js("return document.querySelectorAll('#chart-rates line.crb-limit, #chart-rates line.gamma').length", json!([])).await, json!(0));
+    assert_clean(&b, "the CRB result", &[422]).await;
+
+    // Several devices: one CRB line per device (its sub-slots), the same limit line.
+    let several = json!({"channel": {"model": "los"}, "time": {"slots": 10}, "solver": {"upper_bound": false},
+                         "sensing": {"max_angle_crb_deg": 0.08},
+                         "devices": [{"position_m": [10, 20]}, {"position_m": [45, 8]}]});
+    let id = submit_and_wait(&b, &several, 90 * SEC, "the multi-device CRB result").await;
+    let result: Value = reqwest::get(format!("{base}/v1/jobs/{id}/result")).await.unwrap().json().await.unwrap();
+    slot_chart_view(&b, "crb").await;
+    let drawn = crb_drawn(&b).await;
+    let names: Vec<&str> = drawn["paths"].as_array().unwrap().iter().map(|p| p["name"].as_str().unwrap()).collect();
+    assert_eq!(names, ["device 1 sub-slot", "device 2 sub-slot"], "{drawn}");
+    for (k, p) in drawn["paths"].as_array().unwrap().iter().enumerate() {
+        let dev = result["metrics"]["per_device"][k]["per_slot"]["angle_crb_deg"].as_array().expect("per-device angle_crb_deg");
+        let served = (0..10).filter(|&s| num(&result["schedule"][s][k]) > 1e-3 && dev[s].is_number()).count();
+        assert_eq!(path_points(p["d"].as_str().unwrap()).len(), served, "device {}: a point per served sub-slot: {drawn}", k + 1);
+    }
+    let limits = drawn["limits"].as_array().unwrap();
+    assert_eq!((limits.len(), &limits[0]["y"]), (1, &json!(0.08)), "{drawn}");
+    assert_clean(&b, "the multi-device CRB result", &[422]).await;
+    slot_chart_view(&b, "rates").await;
+    b.quit().await;
+}
