@@ -665,20 +665,14 @@ impl EventStream {
 /// nor a `oneOf` beside `properties`, so this edits the final JSON ([`document`]).
 pub struct ExclusiveFields;
 
+/// Each input schema's fields of which at most one may be given; its expanded schema (the
+/// name without `Input`) always has exactly one of them.
 const EXCLUSIVE: [(&str, &[&str]); 5] = [
     ("ScenarioInput", &["device", "devices"]),
     ("NodeInput", &["position_m", "track_m"]),
     ("TargetInput", &["position_m", "track_m"]),
     ("DeviceInput", &["position_m", "track_m"]),
     ("SensingInput", &["min_rate_bps_hz", "min_snr_db", "max_angle_crb_deg"]),
-];
-
-const EXACTLY_ONE: [(&str, &[&str]); 5] = [
-    ("Scenario", &["device", "devices"]),
-    ("Node", &["position_m", "track_m"]),
-    ("Target", &["position_m", "track_m"]),
-    ("Device", &["position_m", "track_m"]),
-    ("Sensing", &["min_rate_bps_hz", "min_snr_db", "max_angle_crb_deg"]),
 ];
 
 impl ExclusiveFields {
@@ -693,7 +687,8 @@ impl ExclusiveFields {
                 Err(pairs) => json!({"anyOf": pairs}),
             };
         }
-        for (name, fields) in EXACTLY_ONE {
+        for (input, fields) in EXCLUSIVE {
+            let name = input.trim_end_matches("Input");
             let schema = schemas.get_mut(name).unwrap_or_else(|| panic!("schema {name}"));
             schema["oneOf"] = Value::Array(fields.iter().map(|f| json!({"required": [f]})).collect());
         }
@@ -872,7 +867,7 @@ impl ClosedPairs {
 /// `scenario` send): every field that is not an `Option` is always written, so every property
 /// whose schema is not nullable is `required`. (Fields such as `eavesdroppers` and
 /// `uncertainty_m` carry `#[serde(default)]` for reading, which utoipa takes for "optional".)
-/// The `Option` fields are those of each "exactly one of" rule ([`EXACTLY_ONE`]), omitted when
+/// The `Option` fields are those of each "exactly one of" rule ([`EXCLUSIVE`]), omitted when
 /// absent. The test `expanded_schemas_require_what_is_always_sent` checks `required` against
 /// serialized scenarios, so a field that breaks this rule is caught.
 pub struct ExpandedRequired;
