@@ -5,12 +5,14 @@
 use std::time::Duration;
 
 use isac_uav::channel::{CVec, ChannelField, C64};
-use isac_uav::model::{parse_scenario, FieldError, Objective, ScenarioError, System};
+use isac_uav::model::{parse_scenario, FieldError, Objective, System};
 use isac_uav::solver::conic::Budget;
 use isac_uav::solver::{self, schedule, Control, NoObserver, ReportOptions, SolveResult, Status, TransmitBeamformers};
 use proptest::prelude::*;
 use rand::{Rng, SeedableRng};
 use serde_json::{json, Value};
+
+use crate::helpers::scenario_errors as errors;
 
 fn solve_value(v: &Value) -> SolveResult {
     let sc = parse_scenario(&v.to_string()).unwrap_or_else(|e| panic!("{v}: {e:?}"));
@@ -417,13 +419,6 @@ fn joint_ends_within_half_a_percent_of_the_longer_run() {
         let (label, longer) = solver::multi::longer_run(&sc, &Control::new(600.0)).expect("feasible");
         let value = r.metrics.objective_bps_hz;
         assert!(value >= longer * (1.0 - 5e-3), "{text}: joint {value} is {:.2}% below the longer run's {longer} (from {label})", 100.0 * (longer - value) / longer);
-    }
-}
-
-fn errors(text: &str) -> Vec<FieldError> {
-    match parse_scenario(text) {
-        Err(ScenarioError::Invalid(e)) => e,
-        other => panic!("expected validation errors for {text}, got {other:?}"),
     }
 }
 

@@ -5,7 +5,7 @@
 //! true positions, a brute-force beam search with two antennas, and the relaxation's bound.
 
 use isac_uav::channel::{CVec, ChannelField, C64};
-use isac_uav::model::{parse_scenario, FieldError, Point2, ScenarioError, System};
+use isac_uav::model::{parse_scenario, Point2, System};
 use isac_uav::solver::slot::BeamRule;
 use isac_uav::solver::robust::arc;
 use isac_uav::solver::{self, BeamBounds, Control, NoObserver, ReportOptions, SolveResult, Status, TransmitBeamformers};
@@ -13,6 +13,8 @@ use proptest::prelude::*;
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use serde_json::{json, Value};
+
+use crate::helpers::scenario_errors as errors;
 
 fn solve_value(v: &Value) -> SolveResult {
     let sc = parse_scenario(&v.to_string()).unwrap_or_else(|e| panic!("{v}: {e:?}"));
@@ -376,13 +378,6 @@ fn two_antennas_match_a_brute_force_search_over_the_beam_sphere() {
         if let Some(b) = bounds[s] {
             assert!(b >= got - 1e-9, "slot {s}: bound {b} below {got}");
         }
-    }
-}
-
-fn errors(text: &str) -> Vec<FieldError> {
-    match parse_scenario(text) {
-        Err(ScenarioError::Invalid(e)) => e,
-        other => panic!("expected validation errors for {text}, got {other:?}"),
     }
 }
 

@@ -6,7 +6,7 @@
 //! the stream existed.
 
 use isac_uav::channel::{CVec, ChannelField, C64};
-use isac_uav::model::{parse_scenario, FieldError, Point2, ScenarioError, System};
+use isac_uav::model::{parse_scenario, Point2, System};
 use isac_uav::solver::beam::{arc_optimum, ArcGeometry, ArcOptimum, BeamCoefficients};
 use isac_uav::solver::conic::Budget;
 use isac_uav::solver::slot::{stream_capacity_at, SlotProblem, Stream, Transmission};
@@ -14,6 +14,8 @@ use isac_uav::solver::stream::{capacity_bps_hz, relaxed_bound, sdp, structured_o
 use isac_uav::solver::{self, BeamBounds, Control, NoObserver, ReportOptions, SensingStreams, SolveResult, Status, TransmitBeamformers};
 use proptest::prelude::*;
 use serde_json::{json, Value};
+
+use crate::helpers::scenario_errors as errors;
 
 fn solve_value(v: &Value, channels: bool) -> SolveResult {
     let sc = parse_scenario(&v.to_string()).unwrap_or_else(|e| panic!("{v}: {e:?}"));
@@ -471,13 +473,6 @@ fn single_stream_results_are_those_from_before_the_stream() {
             }
             assert!(r.sensing_streams.is_none() && r.metrics.per_slot.sensing_stream_power_dbm.is_none(), "{name}: no stream fields without the stream");
         }
-    }
-}
-
-fn errors(text: &str) -> Vec<FieldError> {
-    match parse_scenario(text) {
-        Err(ScenarioError::Invalid(e)) => e,
-        other => panic!("expected validation errors, got {other:?}"),
     }
 }
 

@@ -1,13 +1,8 @@
 //! Scenario parsing and validation: defaults, every error listed with its JSON path.
 
-use isac_uav::model::{paper_preset, parse_scenario, FieldError, ScenarioError};
+use isac_uav::model::{paper_preset, parse_scenario, ScenarioError};
 
-fn errors(text: &str) -> Vec<FieldError> {
-    match parse_scenario(text) {
-        Err(ScenarioError::Invalid(e)) => e,
-        other => panic!("expected validation errors for {text}, got {other:?}"),
-    }
-}
+use crate::helpers::scenario_errors as errors;
 
 #[test]
 fn empty_object_is_the_paper_preset() {

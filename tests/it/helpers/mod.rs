@@ -68,3 +68,11 @@ pub async fn spawn_app(cfg: Config) -> (Server, Client, String) {
     let base = server.url();
     (server, jobs::client(), base)
 }
+
+/// The validation errors of `text`, which must be a scenario that parses but does not validate.
+pub fn scenario_errors(text: &str) -> Vec<isac_uav::model::FieldError> {
+    match isac_uav::model::parse_scenario(text) {
+        Err(isac_uav::model::ScenarioError::Invalid(e)) => e,
+        other => panic!("expected validation errors for {text}, got {other:?}"),
+    }
+}
