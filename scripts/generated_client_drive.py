@@ -19,6 +19,19 @@ TERMINAL = {JobState.SUCCEEDED, JobState.FAILED, JobState.CANCELLED}
 client = Client(base_url=base_url, timeout=httpx.Timeout(60.0), raise_on_unexpected_status=True)
 scenario = ScenarioInput.from_dict({"channel": {"model": "los"}, "time": {"slots": 10}, "solver": {"upper_bound": False}})
 
+
+def finished(record, get, what, seconds):
+    """Long-polls `record` (a job or a sweep) through `get` until it is terminal, within `seconds`.
+    Every answer must be of the first one's model: a Problem in its place fails here, by name."""
+    kind = type(record)
+    deadline = time.monotonic() + seconds
+    while record.state not in TERMINAL:
+        assert time.monotonic() < deadline, f"{what} did not finish in {seconds} s"
+        record = get.sync(client=client, id=str(record.id), wait_ms=10000)
+        assert isinstance(record, kind), type(record)
+    return record
+
+
 # Validation: 200 with the expanded scenario; 422 with paths.
 ok = validate_scenario.sync_detailed(client=client, body=scenario)
 assert ok.status_code == 200, ok
@@ -28,11 +41,7 @@ assert bad.status_code == 422 and bad.parsed.errors[0].path == "uav.tx_antennas"
 # A job: submit, long-poll, read the result.
 resp = submit_job.sync_detailed(client=client, body=scenario, idempotency_key="generated-client-1")
 assert resp.status_code == 202, resp
-job = resp.parsed
-deadline = time.monotonic() + 60
-while job.state not in TERMINAL:
-    assert time.monotonic() < deadline, "job did not finish in 60 s"
-    job = get_job.sync(client=client, id=str(job.id), wait_ms=10000)
+job = finished(resp.parsed, get_job, "job", 60)
 assert job.state == JobState.SUCCEEDED, job.state
 result = get_result.sync(client=client, id=str(job.id))
 assert len(result.trajectory_m) == 10, result.trajectory_m
@@ -48,11 +57,7 @@ refused = validate_scenario.sync_detailed(
 assert refused.status_code == 422 and [e.path for e in refused.parsed.errors] == ["solver.algorithm"], refused
 resp = submit_job.sync_detailed(client=client, body=stream_scenario, idempotency_key="generated-client-stream")
 assert resp.status_code == 202, resp
-stream_job = resp.parsed
-deadline = time.monotonic() + 60
-while stream_job.state not in TERMINAL:
-    assert time.monotonic() < deadline, "stream job did not finish in 60 s"
-    stream_job = get_job.sync(client=client, id=str(stream_job.id), wait_ms=10000)
+stream_job = finished(resp.parsed, get_job, "stream job", 60)
 assert stream_job.state == JobState.SUCCEEDED, stream_job.state
 # `scenario` (oneOf null or Scenario) comes out of this generator as Any: a plain dict.
 assert stream_job.scenario["uav"]["sensing_stream"] is True, stream_job.scenario["uav"]
@@ -83,13 +88,8 @@ on = sum(p is not None for p in power)
 req = SweepRequest(parameter="sensing.min_rate_bps_hz", values=[5, 10], algorithms=[Algorithm.JOINT, Algorithm.STRAIGHT], base=scenario)
 resp = submit_sweep.sync_detailed(client=client, body=req)
 assert resp.status_code == 202, resp
-sweep = resp.parsed
-assert isinstance(sweep, SweepRecord), type(sweep)
-deadline = time.monotonic() + 120
-while sweep.state not in TERMINAL:
-    assert time.monotonic() < deadline, "sweep did not finish in 120 s"
-    sweep = get_sweep.sync(client=client, id=str(sweep.id), wait_ms=10000)
-    assert isinstance(sweep, SweepRecord), type(sweep)
+assert isinstance(resp.parsed, SweepRecord), type(resp.parsed)
+sweep = finished(resp.parsed, get_sweep, "sweep", 120)
 assert sweep.state == JobState.SUCCEEDED, sweep.state
 points = sweep.points
 assert len(points) == 4 and all(isinstance(p, SweepPoint) for p in points), points
