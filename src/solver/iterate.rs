@@ -11,6 +11,7 @@ use std::time::Instant;
 use serde::{Deserialize, Serialize};
 
 use super::conic;
+use super::parallel::RepeatedStep;
 use super::result::Status;
 
 /// One outer iteration as reported to observers and in `convergence`.
@@ -116,6 +117,31 @@ pub trait Ascent {
     /// Stopping rule after a step; by default the relative objective change.
     fn converged(&self, previous: f64, current: f64, tolerance: f64) -> bool {
         (current - previous).abs() / previous.abs().max(1e-12) <= tolerance
+    }
+}
+
+/// A start of a several-start ascent (`joint`, the several-device ascent): stepped until done.
+pub(crate) trait Start: Send {
+    fn done(&self) -> bool;
+}
+
+/// One iteration of a several-start ascent: every start not yet done takes a `step`, side by
+/// side when that pays (see [`RepeatedStep`]); then `after` sees them all, to stop some (`joint`
+/// drops the trailing ones). `Stalled` once every start is done.
+pub(crate) fn step_starts<S: Start>(
+    starts: &mut [S],
+    stepping: &mut RepeatedStep,
+    threads: usize,
+    step: impl Fn(&mut S) + Sync,
+    after: impl FnOnce(&mut [S]),
+) -> StepOutcome {
+    let mut active: Vec<&mut S> = starts.iter_mut().filter(|s| !s.done()).collect();
+    stepping.for_each(&mut active, threads, step);
+    after(starts);
+    if starts.iter().all(|s| s.done()) {
+        StepOutcome::Stalled
+    } else {
+        StepOutcome::Moved
     }
 }
 

@@ -22,6 +22,7 @@ use crate::model::Point2;
 use super::metrics::average_secrecy;
 use super::region::FeasibleRegion;
 use super::slot::SlotProblem;
+use super::iterate::step_starts;
 use super::{drive, Ascent, Control, IterationRecord, Observer, Solution, Status, StepOutcome};
 
 /// The reduced objective and its gradient.
@@ -97,6 +98,12 @@ struct Start {
     small_steps: usize,
 }
 
+impl super::iterate::Start for Start {
+    fn done(&self) -> bool {
+        self.done
+    }
+}
+
 /// Consecutive small steps that end a start.
 const SMALL_STEPS_TO_STOP: usize = 2;
 
@@ -145,13 +152,13 @@ impl<'p> JointAscent<'p> {
     /// `(1 − DROP_MARGIN)·best` is marked done. Each start ascends monotonically, but a start that
     /// far behind has, in every case measured (LoS and Rician presets, S up to 1000, Nt up to
     /// 64), ended below the leader; stepping it to the end doubled the cost of `joint`.
-    fn drop_trailing_starts(&mut self) {
-        if self.iterations < DROP_AFTER_ITERATIONS || self.starts.len() < 2 {
+    fn drop_trailing_starts(starts: &mut [Start], iterations: usize) {
+        if iterations < DROP_AFTER_ITERATIONS || starts.len() < 2 {
             return;
         }
-        let best = self.best().objective;
+        let best = starts.iter().map(|s| s.objective).max_by(f64::total_cmp).expect("at least two starts");
         let cut = best - DROP_MARGIN * best.abs();
-        for st in self.starts.iter_mut() {
+        for st in starts.iter_mut() {
             if st.objective < cut {
                 st.done = true;
             }
@@ -275,16 +282,11 @@ impl Ascent for JointAscent<'_> {
     fn step(&mut self, control: &Control) -> StepOutcome {
         let tol = self.tolerance;
         let (reduced, region) = (&self.reduced, self.region);
-        let mut active: Vec<&mut Start> = self.starts.iter_mut().filter(|s| !s.done).collect();
-        // Starts are independent: step them side by side when that pays.
-        self.stepping.for_each(&mut active, control.threads, |st| Self::step_start(reduced, region, st, tol, control));
         self.iterations += 1;
-        self.drop_trailing_starts();
-        if self.starts.iter().all(|s| s.done) {
-            StepOutcome::Stalled
-        } else {
-            StepOutcome::Moved
-        }
+        let iterations = self.iterations;
+        // Starts are independent: step them side by side when that pays.
+        let step = |st: &mut Start| Self::step_start(reduced, region, st, tol, control);
+        step_starts(&mut self.starts, &mut self.stepping, control.threads, step, |starts| Self::drop_trailing_starts(starts, iterations))
     }
 
     fn converged(&self, _previous: f64, _current: f64, _tolerance: f64) -> bool {

@@ -35,6 +35,7 @@ use super::joint::{central_difference, difference_step_m};
 use super::slot::{SlotProblem, Transmission};
 use super::region::FeasibleRegion;
 use super::schedule::{self, Schedule};
+use super::iterate::step_starts;
 use super::{drive, Ascent, Control, IterationRecord, Observer, Status, StepOutcome};
 
 /// The devices of one scenario, each with the per-slot problem of its own channels.
@@ -481,6 +482,12 @@ impl<'d, 'p> MultiAscent<'d, 'p> {
     }
 }
 
+impl super::iterate::Start for Start {
+    fn done(&self) -> bool {
+        self.done
+    }
+}
+
 impl Ascent for MultiAscent<'_, '_> {
     fn objective(&self) -> f64 {
         self.best().objective
@@ -489,13 +496,7 @@ impl Ascent for MultiAscent<'_, '_> {
     fn step(&mut self, control: &Control) -> StepOutcome {
         let tol = self.tolerance;
         let (dev, region) = (self.devices, self.region);
-        let mut active: Vec<&mut Start> = self.starts.iter_mut().filter(|s| !s.done).collect();
-        self.stepping.for_each(&mut active, control.threads, |st| Self::step_start(dev, region, st, tol, control));
-        if self.starts.iter().all(|s| s.done) {
-            StepOutcome::Stalled
-        } else {
-            StepOutcome::Moved
-        }
+        step_starts(&mut self.starts, &mut self.stepping, control.threads, |st| Self::step_start(dev, region, st, tol, control), |_| ())
     }
 
     fn converged(&self, _previous: f64, _current: f64, _tolerance: f64) -> bool {
