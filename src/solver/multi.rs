@@ -899,21 +899,29 @@ pub fn longer_run(scenario: &crate::model::Scenario, control: &Control) -> Optio
     if sys.device_count() < 2 {
         return None;
     }
+    with_exact_devices(&sys, |dev| {
+        let region = FeasibleRegion::new(dev.problems[0].field()).ok()?;
+        let line = region.project(&super::region::straight_line(&sys), control)?;
+        reference_starts(dev, &region, &line, control)
+            .into_iter()
+            .filter_map(|(label, q)| {
+                let (status, _, solution) = run_ascent(dev, &region, vec![q], control, &mut super::NoObserver);
+                (status != Status::Infeasible).then_some((label, solution.schedule.value))
+            })
+            .max_by(|a, b| a.1.total_cmp(&b.1))
+    })
+}
+
+/// `f` of the devices of `sys` with exact beams, each on its own system and that system's
+/// nominal twin: the runs outside `solve` (the longer run, each start alone). A closure rather
+/// than a return value, since the problems borrow the systems and fields built here.
+pub(crate) fn with_exact_devices<T>(sys: &System, f: impl FnOnce(&Devices<'_>) -> T) -> T {
     let systems: Vec<System> = (0..sys.device_count()).map(|k| sys.for_device(k)).collect();
     let nominal_systems: Vec<System> = systems.iter().map(System::nominal).collect();
     let fields: Vec<ChannelField<'_>> = systems.iter().map(ChannelField::new).collect();
     let plain: Vec<ChannelField<'_>> = nominal_systems.iter().map(ChannelField::new).collect();
     let problems: Vec<Box<dyn SlotProblem>> = fields.iter().zip(&plain).map(|(f, p)| super::slot::choose(f, p, super::slot::BeamRule::Exact)).collect();
-    let dev = Devices::of(&problems);
-    let region = FeasibleRegion::new(&fields[0]).ok()?;
-    let line = region.project(&super::region::straight_line(&sys), control)?;
-    reference_starts(&dev, &region, &line, control)
-        .into_iter()
-        .filter_map(|(label, q)| {
-            let (status, _, solution) = run_ascent(&dev, &region, vec![q], control, &mut super::NoObserver);
-            (status != Status::Infeasible).then_some((label, solution.schedule.value))
-        })
-        .max_by(|a, b| a.1.total_cmp(&b.1))
+    f(&Devices::of(&problems))
 }
 
 fn permutations(v: &mut Vec<usize>, i: usize, out: &mut Vec<Vec<usize>>) {

@@ -282,23 +282,19 @@ pub fn joint_starts_alone(scenario: &Scenario, control: &Control) -> Option<Vec<
     if sys.device_count() < 2 {
         return None;
     }
-    let systems: Vec<System> = (0..sys.device_count()).map(|k| sys.for_device(k)).collect();
-    let nominal_systems: Vec<System> = systems.iter().map(System::nominal).collect();
-    let fields: Vec<ChannelField<'_>> = systems.iter().map(ChannelField::new).collect();
-    let plain: Vec<ChannelField<'_>> = nominal_systems.iter().map(ChannelField::new).collect();
-    let problems: Vec<Box<dyn SlotProblem + '_>> = fields.iter().zip(&plain).map(|(f, p)| slot::choose(f, p, BeamRule::Exact)).collect();
-    let dev = multi::Devices::of(&problems);
-    let (region, line) = feasible_start(problems[0].as_ref(), control).ok()?;
-    let starts = multi::joint_starts(&dev, &region, &line, control);
-    Some(
-        starts
-            .into_iter()
-            .map(|(label, q)| {
-                let (_, _, solution) = multi::run_ascent(&dev, &region, vec![q], control, &mut NoObserver);
-                (label, solution.schedule.value)
-            })
-            .collect(),
-    )
+    multi::with_exact_devices(&sys, |dev| {
+        let (region, line) = feasible_start(dev.problems[0], control).ok()?;
+        let starts = multi::joint_starts(dev, &region, &line, control);
+        Some(
+            starts
+                .into_iter()
+                .map(|(label, q)| {
+                    let (_, _, solution) = multi::run_ascent(dev, &region, vec![q], control, &mut NoObserver);
+                    (label, solution.schedule.value)
+                })
+                .collect(),
+        )
+    })
 }
 
 /// Full power toward the target in slot `s` at `q` (`√P·h_e/||h_e||`): the beam an infeasible
