@@ -540,27 +540,15 @@ proptest! {
 /// `target.uncertainty_m` whose objective falls as the disc grows.
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn http_runs_a_robust_job_and_a_sweep_over_the_disc() {
-    use isac_uav::service::{self, Config};
-    use std::time::{Duration, Instant};
-    let dir = std::env::temp_dir().join(format!("isac-uav-robust-{}-{}", std::process::id(), time::OffsetDateTime::now_utc().unix_timestamp_nanos()));
-    std::fs::create_dir_all(&dir).unwrap();
-    let cfg = Config { addr: "127.0.0.1:0".into(), workers: 2, queue_capacity: 16, data_dir: dir.to_str().unwrap().to_string(), ..Config::default() };
-    let server = service::spawn(cfg).await.expect("server starts");
-    let base = server.url();
-    let client = reqwest::Client::builder().timeout(Duration::from_secs(60)).build().unwrap();
+    use crate::helpers::jobs::{finished, submit_ok, submit_sweep_ok};
+    use crate::helpers::{config_in, spawn_app, TempDir};
+    use std::time::Duration;
+    let dir = TempDir::new("robust");
+    let (server, client, base) = spawn_app(isac_uav::service::Config { workers: 2, ..config_in(dir.path()) }).await;
 
     let body = small(json!({"target": {"uncertainty_m": 1.0}, "eavesdroppers": [{"position_m": [50, 5]}]}));
-    let resp = client.post(format!("{base}/v1/jobs")).json(&body).send().await.unwrap();
-    assert_eq!(resp.status(), reqwest::StatusCode::ACCEPTED);
-    let id = resp.json::<Value>().await.unwrap()["id"].as_str().unwrap().to_string();
-    let deadline = Instant::now() + Duration::from_secs(120);
-    let job = loop {
-        let job: Value = client.get(format!("{base}/v1/jobs/{id}?wait_ms=2000")).send().await.unwrap().json().await.unwrap();
-        if ["succeeded", "failed", "cancelled"].contains(&job["state"].as_str().unwrap_or("")) {
-            break job;
-        }
-        assert!(Instant::now() < deadline, "job not finished: {job}");
-    };
+    let id = submit_ok(&client, &base, &body).await;
+    let job = finished(&client, &format!("{base}/v1/jobs/{id}"), Duration::from_secs(120)).await;
     assert_eq!(job["state"], "succeeded", "{job}");
     let result: Value = client.get(format!("{base}/v1/jobs/{id}/result")).send().await.unwrap().json().await.unwrap();
     assert_eq!(result["robust"]["eavesdroppers"], 1);
@@ -586,23 +574,13 @@ async fn http_runs_a_robust_job_and_a_sweep_over_the_disc() {
     assert!(err["message"].as_str().unwrap().contains("devices × time.slots × (1 + eavesdroppers) × uav.tx_antennas = 3 × 400 × 2 × 16 = 38400"), "{err}");
 
     let sweep = json!({"base": small(json!({})), "parameter": "target.uncertainty_m", "values": [0, 0.5, 2], "algorithms": ["joint"]});
-    let resp = client.post(format!("{base}/v1/sweeps")).json(&sweep).send().await.unwrap();
-    assert_eq!(resp.status(), reqwest::StatusCode::ACCEPTED);
-    let sid = resp.json::<Value>().await.unwrap()["id"].as_str().unwrap().to_string();
-    let deadline = Instant::now() + Duration::from_secs(180);
-    let rec = loop {
-        let rec: Value = client.get(format!("{base}/v1/sweeps/{sid}?wait_ms=2000")).send().await.unwrap().json().await.unwrap();
-        if ["succeeded", "failed", "cancelled"].contains(&rec["state"].as_str().unwrap_or("")) {
-            break rec;
-        }
-        assert!(Instant::now() < deadline, "sweep not finished: {rec}");
-    };
+    let sid = submit_sweep_ok(&client, &base, &sweep).await;
+    let rec = finished(&client, &format!("{base}/v1/sweeps/{sid}"), Duration::from_secs(180)).await;
     assert_eq!(rec["state"], "succeeded", "{rec}");
     let values: Vec<f64> = rec["points"].as_array().unwrap().iter().map(|p| p["avg_secrecy_rate_bps_hz"].as_f64().unwrap()).collect();
     assert_eq!(values.len(), 3);
     assert!(values[0] >= values[1] - 1e-9 && values[1] >= values[2] - 1e-9, "the objective should fall as the disc grows: {values:?}");
     server.shutdown().await;
-    let _ = std::fs::remove_dir_all(&dir);
 }
 
 /// One seeded random robust LoS scenario of issue 29's survey: Nt ∈ {4, 8, 16}, a disc of

@@ -495,34 +495,16 @@ fn mrt_and_sca_are_refused_with_the_stream_by_path() {
 /// refusals are 422 with paths, and nothing is queued for them.
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn http_runs_a_stream_job_and_a_sweep_over_the_switch() {
-    use isac_uav::service::{self, Config};
-    use std::time::{Duration, Instant};
-    let dir = std::env::temp_dir().join(format!("isac-uav-stream-{}-{}", std::process::id(), time::OffsetDateTime::now_utc().unix_timestamp_nanos()));
-    std::fs::create_dir_all(&dir).unwrap();
-    let cfg = Config { addr: "127.0.0.1:0".into(), workers: 2, queue_capacity: 16, data_dir: dir.to_str().unwrap().to_string(), ..Config::default() };
-    let server = service::spawn(cfg).await.expect("server starts");
-    let base = server.url();
-    let client = reqwest::Client::builder().timeout(Duration::from_secs(60)).build().unwrap();
+    use crate::helpers::jobs::{finished, submit_ok, submit_sweep_ok};
+    use crate::helpers::{config_in, spawn_app, TempDir};
+    use std::time::Duration;
+    let dir = TempDir::new("stream");
+    let (server, client, base) = spawn_app(isac_uav::service::Config { workers: 2, ..config_in(dir.path()) }).await;
     let small = json!({"channel": {"model": "los"}, "time": {"slots": 12}, "sensing": {"min_rate_bps_hz": 12}});
-    let wait = |path: String| {
-        let client = client.clone();
-        async move {
-            let deadline = Instant::now() + Duration::from_secs(180);
-            loop {
-                let rec: Value = client.get(format!("{path}?wait_ms=2000")).send().await.unwrap().json().await.unwrap();
-                if ["succeeded", "failed", "cancelled"].contains(&rec["state"].as_str().unwrap_or("")) {
-                    return rec;
-                }
-                assert!(Instant::now() < deadline, "not finished: {rec}");
-            }
-        }
-    };
 
     let body = with(&small, json!({"uav": {"sensing_stream": true}}));
-    let resp = client.post(format!("{base}/v1/jobs")).json(&body).send().await.unwrap();
-    assert_eq!(resp.status(), reqwest::StatusCode::ACCEPTED);
-    let id = resp.json::<Value>().await.unwrap()["id"].as_str().unwrap().to_string();
-    let job = wait(format!("{base}/v1/jobs/{id}")).await;
+    let id = submit_ok(&client, &base, &body).await;
+    let job = finished(&client, &format!("{base}/v1/jobs/{id}"), Duration::from_secs(180)).await;
     assert_eq!(job["state"], "succeeded", "{job}");
     assert_eq!(job["scenario"]["uav"]["sensing_stream"], true, "the expanded scenario keeps the switch: {job}");
     let result: Value = client.get(format!("{base}/v1/jobs/{id}/result")).send().await.unwrap().json().await.unwrap();
@@ -546,14 +528,11 @@ async fn http_runs_a_stream_job_and_a_sweep_over_the_switch() {
     assert_eq!(before["jobs"].as_array().map(Vec::len), after["jobs"].as_array().map(Vec::len), "a refused job is not queued");
 
     let sweep = json!({"base": small, "parameter": "uav.sensing_stream", "values": [false, true], "algorithms": ["joint"]});
-    let resp = client.post(format!("{base}/v1/sweeps")).json(&sweep).send().await.unwrap();
-    assert_eq!(resp.status(), reqwest::StatusCode::ACCEPTED);
-    let sid = resp.json::<Value>().await.unwrap()["id"].as_str().unwrap().to_string();
-    let rec = wait(format!("{base}/v1/sweeps/{sid}")).await;
+    let sid = submit_sweep_ok(&client, &base, &sweep).await;
+    let rec = finished(&client, &format!("{base}/v1/sweeps/{sid}"), Duration::from_secs(180)).await;
     assert_eq!(rec["state"], "succeeded", "{rec}");
     let values: Vec<f64> = rec["points"].as_array().unwrap().iter().map(|p| p["avg_secrecy_rate_bps_hz"].as_f64().unwrap()).collect();
     assert_eq!(values.len(), 2);
     assert!(values[1] > 1.3 * values[0], "at Γ = 12 the stream should keep far more secret: {values:?}");
     server.shutdown().await;
-    let _ = std::fs::remove_dir_all(&dir);
 }

@@ -95,3 +95,23 @@ pub async fn wait_state(c: &Client, base: &str, id: &str, limit: Duration, want:
         assert!(Instant::now() < deadline, "job {id} not in {want:?} within {limit:?}: state {}", j["state"]);
     }
 }
+
+/// The record at `url` (a job's or a sweep's), long-polled until it is terminal, within `limit`.
+pub async fn finished(c: &Client, url: &str, limit: Duration) -> Value {
+    let deadline = Instant::now() + limit;
+    loop {
+        let rec: Value = c.get(format!("{url}?wait_ms=2000")).send().await.unwrap().json().await.unwrap();
+        if ["succeeded", "failed", "cancelled"].contains(&rec["state"].as_str().unwrap_or("")) {
+            return rec;
+        }
+        assert!(Instant::now() < deadline, "{url} not finished within {limit:?}: {rec}");
+    }
+}
+
+/// Submit a sweep and expect a 202; its id.
+pub async fn submit_sweep_ok(c: &Client, base: &str, body: &Value) -> String {
+    let resp = c.post(format!("{base}/v1/sweeps")).json(body).send().await.unwrap();
+    assert_eq!(resp.status(), StatusCode::ACCEPTED, "{}", resp.text().await.unwrap_or_default());
+    let sweep: Value = resp.json().await.unwrap();
+    sweep["id"].as_str().unwrap().to_string()
+}
