@@ -3,8 +3,8 @@
 use std::process::Command;
 
 use isac_uav::model::{parse_scenario, Algorithm};
-use isac_uav::solver::{solve, Control, NoObserver, ReportOptions, Status};
-use isac_uav::sweep::{plan, run_offline, to_csv, SweepRequest, SweepResult};
+use isac_uav::solver::{solve, Control, NoObserver, ReportOptions, SolveResult, Status};
+use isac_uav::sweep::{plan, run_offline, to_csv, SweepPoint, SweepRequest, SweepResult};
 use serde_json::json;
 
 fn request(parameter: &str, values: Vec<serde_json::Value>, algorithms: Vec<Algorithm>) -> SweepRequest {
@@ -15,6 +15,18 @@ fn request(parameter: &str, values: Vec<serde_json::Value>, algorithms: Vec<Algo
         algorithms,
         realizations: 1,
     }
+}
+
+/// The single solve that `p`, a point of a sweep over `uav.<uav_key>` on [`request`]'s base,
+/// stands for.
+fn single_solve(uav_key: &str, p: &SweepPoint) -> SolveResult {
+    let sc = parse_scenario(
+        &json!({"channel": {"model": "los"}, "time": {"slots": 20}, "uav": {uav_key: p.value},
+                "solver": {"upper_bound": false, "algorithm": p.algorithm}})
+        .to_string(),
+    )
+    .unwrap();
+    solve(&sc, &Control::new(60.0), &mut NoObserver, ReportOptions::default())
 }
 
 fn run(parameter: &str, values: Vec<serde_json::Value>, algorithms: Vec<Algorithm>) -> SweepResult {
@@ -64,13 +76,7 @@ fn secrecy_falls_as_sensing_demand_rises_and_rises_with_power() {
 fn sweep_points_equal_single_solves_and_csv_lists_them() {
     let result = run("uav.tx_power_dbm", vec![json!(28), json!(32)], vec![Algorithm::Joint, Algorithm::Hover]);
     for p in &result.points {
-        let sc = parse_scenario(
-            &json!({"channel": {"model": "los"}, "time": {"slots": 20}, "uav": {"tx_power_dbm": p.value},
-                    "solver": {"upper_bound": false, "algorithm": p.algorithm}})
-            .to_string(),
-        )
-        .unwrap();
-        let r = solve(&sc, &Control::new(60.0), &mut NoObserver, ReportOptions::default());
+        let r = single_solve("tx_power_dbm", p);
         assert_eq!(r.metrics.avg_secrecy_rate_bps_hz, p.avg_secrecy_rate_bps_hz);
         assert_eq!(r.iterations, p.iterations);
     }
@@ -292,13 +298,7 @@ fn stream_sweep_reports_the_capacity_in_json_and_csv() {
         let c = p.avg_secrecy_capacity_bps_hz.expect("one device: the capacity");
         assert!(p.avg_secrecy_rate_bps_hz <= c + 1e-9, "{p:?}");
         // The point is the single solve's.
-        let sc = parse_scenario(
-            &json!({"channel": {"model": "los"}, "time": {"slots": 20}, "uav": {"sensing_stream": p.value},
-                    "solver": {"upper_bound": false, "algorithm": p.algorithm}})
-            .to_string(),
-        )
-        .unwrap();
-        let r = solve(&sc, &Control::new(60.0), &mut NoObserver, ReportOptions::default());
+        let r = single_solve("sensing_stream", p);
         assert_eq!(r.metrics.avg_secrecy_rate_bps_hz, p.avg_secrecy_rate_bps_hz);
         let caps = r.metrics.per_slot.secrecy_capacity_bps_hz.unwrap();
         assert!((caps.iter().sum::<f64>() / caps.len() as f64 - c).abs() < 1e-12);
