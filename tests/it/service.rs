@@ -486,10 +486,16 @@ async fn graceful_shutdown_requeues_after_grace() {
     tokio::time::timeout(Duration::from_secs(20), server.shutdown()).await.expect("shutdown");
     // Regression (issue 8, defect 1): past the grace the running job goes back to the queue, not
     // `cancelled`; a graceful hand-back is not a crash, so its start does not count (issue 16).
+    assert_handed_back(&state, &id, "after the grace").await;
+}
+
+/// The stored job `id` as a shutdown leaves it: in the queue, no start counted, and no result,
+/// so that it runs again from scratch.
+async fn assert_handed_back(state: &service::AppState, id: &str, when: &str) {
     let job = state.store.get(id.parse().unwrap()).await.unwrap().unwrap();
-    assert_eq!(job.meta.state, JobState::Queued, "back in the queue");
-    assert_eq!(job.meta.attempts, 0, "a hand-back does not count as an attempt");
-    assert!(job.result_json.is_none(), "no result: it runs again from scratch");
+    assert_eq!(job.meta.state, JobState::Queued, "{when}: back in (or still in) the queue");
+    assert_eq!(job.meta.attempts, 0, "{when}: a hand-back does not count as an attempt");
+    assert!(job.result_json.is_none(), "{when}: no result");
 }
 
 /// Regression (CI, stop 13): a shutdown that came between a worker's claim and its registering
@@ -508,10 +514,7 @@ async fn shutdown_racing_a_claim_still_preempts() {
         tokio::time::timeout(Duration::from_secs(20), server.shutdown())
             .await
             .unwrap_or_else(|_| panic!("shutdown {delay_ms} ms after the submit hung"));
-        let job = state.store.get(id.parse().unwrap()).await.unwrap().unwrap();
-        assert_eq!(job.meta.state, JobState::Queued, "{delay_ms} ms: back in (or still in) the queue");
-        assert_eq!(job.meta.attempts, 0, "{delay_ms} ms: a hand-back does not count");
-        assert!(job.result_json.is_none(), "{delay_ms} ms: no result");
+        assert_handed_back(&state, &id, &format!("{delay_ms} ms after the submit")).await;
     }
 }
 
