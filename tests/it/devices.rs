@@ -13,6 +13,7 @@ use rand::{Rng, SeedableRng};
 use serde_json::{json, Value};
 
 use crate::helpers::scenario_errors as errors;
+use crate::helpers::snrs;
 
 fn solve_value(v: &Value) -> SolveResult {
     let sc = parse_scenario(&v.to_string()).unwrap_or_else(|e| panic!("{v}: {e:?}"));
@@ -180,12 +181,7 @@ fn check_result(text: &str, r: &SolveResult) {
             let w = cv(r.transmit_beamformers.beam(s, k));
             let u = cv(&r.receive_beamformers[s]);
             assert!(w.norm_squared() <= sys.power_w * (1.0 + tol), "{text}: power of ({k}, {s})");
-            let dd = ((q[s][0] - d.position_m[s][0]).powi(2) + (q[s][1] - d.position_m[s][1]).powi(2) + sys.altitude_m.powi(2)).sqrt();
-            let de = ((q[s][0] - sys.target_m[s][0]).powi(2) + (q[s][1] - sys.target_m[s][1]).powi(2) + sys.altitude_m.powi(2)).sqrt();
-            let gd = sys.ref_gain * dd.powf(-sys.kappa) * ch.h_d.dotc(&w).norm_sqr() / d.noise_w;
-            let ge = sys.ref_gain * de.powf(-sys.kappa) * ch.h_e.dotc(&w).norm_sqr() / sys.noise_eve_w;
-            let beta2 = sys.reflection_gain * sys.ref_gain.powi(2) * de.powf(-2.0 * sys.alpha);
-            let gs = beta2 * u.dotc(&ch.h_r).norm_sqr() * ch.h_e.dotc(&w).norm_sqr() / (sys.noise_echo_w * u.norm_squared());
+            let (gd, ge, gs) = snrs(&sys, s, q[s], d.position_m[s], d.noise_w, &ch, &w, &u);
             // Sensing holds for every sub-slot beam, scheduled or not.
             assert!(gs >= sys.min_echo_snr * (1.0 - tol), "{text}: echo SNR of ({k}, {s}) {gs} < {}", sys.min_echo_snr);
             let sec = ((1.0 + gd).log2() - (1.0 + ge).log2()).max(0.0);

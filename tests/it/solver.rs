@@ -9,6 +9,8 @@ use isac_uav::solver::{solve, Control, NoObserver, ReportOptions, SolveResult, S
 use nalgebra::DMatrix;
 use proptest::prelude::*;
 
+use crate::helpers::snrs;
+
 fn run(text: &str) -> (Scenario, SolveResult) {
     let sc = parse_scenario(text).unwrap_or_else(|e| panic!("{text}: {e}"));
     let r = solve(&sc, &Control::new(sc.solver.time_limit_s), &mut NoObserver, ReportOptions::default());
@@ -48,12 +50,7 @@ fn check_result(sc: &Scenario, r: &SolveResult) {
         let power = w.norm_squared();
         assert!(power <= sys.power_w * (1.0 + tol), "slot {s}: power {power}");
         assert!((u.norm() - 1.0).abs() <= tol, "slot {s}: ||u|| = {}", u.norm());
-        let dd = ((q[s][0] - sys.device_m[s][0]).powi(2) + (q[s][1] - sys.device_m[s][1]).powi(2) + sys.altitude_m.powi(2)).sqrt();
-        let de = ((q[s][0] - sys.target_m[s][0]).powi(2) + (q[s][1] - sys.target_m[s][1]).powi(2) + sys.altitude_m.powi(2)).sqrt();
-        let gd = sys.ref_gain * dd.powf(-sys.kappa) * ch.h_d.dotc(&w).norm_sqr() / sys.noise_device_w;
-        let ge = sys.ref_gain * de.powf(-sys.kappa) * ch.h_e.dotc(&w).norm_sqr() / sys.noise_eve_w;
-        let beta2 = sys.reflection_gain * sys.ref_gain.powi(2) * de.powf(-2.0 * sys.alpha);
-        let gs = beta2 * u.dotc(&ch.h_r).norm_sqr() * ch.h_e.dotc(&w).norm_sqr() / (sys.noise_echo_w * u.norm_squared());
+        let (gd, ge, gs) = snrs(&sys, s, q[s], sys.device_m[s], sys.noise_device_w, &ch, &w, &u);
         let rd = (1.0 + gd).log2();
         let re = (1.0 + ge).log2();
         let rs = (1.0 + gs).log2();

@@ -76,3 +76,26 @@ pub fn scenario_errors(text: &str) -> Vec<isac_uav::model::FieldError> {
         other => panic!("expected validation errors for {text}, got {other:?}"),
     }
 }
+
+/// The SNRs of MODEL.md §1–2 in slot `s` at `q`, re-derived from the channel `ch`, the transmit
+/// beam `w` and the receive beam `u`, for a device at `device` with noise `device_noise_w`:
+/// `(device, eavesdropper, echo)`. The tests check the solver's reported rates against them.
+#[allow(clippy::too_many_arguments)]
+pub fn snrs(
+    sys: &isac_uav::model::System,
+    s: usize,
+    q: isac_uav::model::Point2,
+    device: isac_uav::model::Point2,
+    device_noise_w: f64,
+    ch: &isac_uav::channel::SlotChannel,
+    w: &isac_uav::channel::CVec,
+    u: &isac_uav::channel::CVec,
+) -> (f64, f64, f64) {
+    let dd = ((q[0] - device[0]).powi(2) + (q[1] - device[1]).powi(2) + sys.altitude_m.powi(2)).sqrt();
+    let de = ((q[0] - sys.target_m[s][0]).powi(2) + (q[1] - sys.target_m[s][1]).powi(2) + sys.altitude_m.powi(2)).sqrt();
+    let gd = sys.ref_gain * dd.powf(-sys.kappa) * ch.h_d.dotc(w).norm_sqr() / device_noise_w;
+    let ge = sys.ref_gain * de.powf(-sys.kappa) * ch.h_e.dotc(w).norm_sqr() / sys.noise_eve_w;
+    let beta2 = sys.reflection_gain * sys.ref_gain.powi(2) * de.powf(-2.0 * sys.alpha);
+    let gs = beta2 * u.dotc(&ch.h_r).norm_sqr() * ch.h_e.dotc(w).norm_sqr() / (sys.noise_echo_w * u.norm_squared());
+    (gd, ge, gs)
+}
