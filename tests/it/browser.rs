@@ -81,6 +81,12 @@ impl Hash for Browser {
     }
 }
 
+/// The inline error a form field shows (its `.field-error`), once there is one.
+async fn field_error(b: &Browser, field: &str, what: &str) -> String {
+    let js = format!("(document.querySelector('{field}').closest('.field').querySelector('.field-error') || {{}}).textContent");
+    b.wait_for(&js, 10 * SEC, what).await.as_str().unwrap_or_default().to_string()
+}
+
 async fn job_id(b: &Browser) -> String {
     let h = b.wait_for("location.hash.startsWith('#/job/') && location.hash", 20 * SEC, "the job page").await;
     h.as_str().unwrap().trim_start_matches("#/job/").to_string()
@@ -108,6 +114,17 @@ async fn submit_current(b: &Browser, timeout: Duration, what: &str) -> String {
 
 async fn start_server(cfg: Config) -> Server {
     service::spawn(cfg).await.expect("server starts")
+}
+
+/// A server with the default configuration and a browser on its dashboard, the preset loaded:
+/// `(server, its base URL, browser)`.
+async fn open_dashboard() -> (Server, String, Browser) {
+    let server = start_server(config()).await;
+    let base = server.url();
+    let b = Browser::launch(1400, 900).await;
+    b.goto(&format!("{base}/")).await;
+    b.wait_for("document.querySelector('#validate-status').textContent.startsWith('valid:')", 20 * SEC, "the preset to load").await;
+    (server, base, b)
 }
 
 /// Tests 1–5 and 7 of the issue on one server and one browser (one Chromium keeps the suite
@@ -211,14 +228,8 @@ async fn dashboard_end_to_end() {
     b.goto_hash("#/new").await;
     b.clear("#f-nt").await;
     b.type_text("#f-nt", "0").await;
-    let msg = b
-        .wait_for(
-            "(document.querySelector('#f-nt').closest('.field').querySelector('.field-error') || {}).textContent",
-            10 * SEC,
-            "the inline error at uav.tx_antennas",
-        )
-        .await;
-    assert!(msg.as_str().unwrap().starts_with("uav.tx_antennas: must be 1..=256"), "{msg}");
+    let msg = field_error(&b, "#f-nt", "the inline error at uav.tx_antennas").await;
+    assert!(msg.starts_with("uav.tx_antennas: must be 1..=256"), "{msg}");
     assert_eq!(b.js("return document.querySelector('#f-nt').getAttribute('aria-invalid')", json!([])).await, json!("true"));
     shot(&b, "validation").await;
     b.clear("#f-nt").await;
@@ -327,11 +338,7 @@ async fn dashboard_end_to_end() {
 /// chart with one series per device, and the objective; no console errors.
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn dashboard_multi_device() {
-    let server = start_server(config()).await;
-    let base = server.url();
-    let b = Browser::launch(1400, 900).await;
-    b.goto(&format!("{base}/")).await;
-    b.wait_for("document.querySelector('#validate-status').textContent.startsWith('valid:')", 20 * SEC, "the preset to load").await;
+    let (_server, base, b) = open_dashboard().await;
     let scenario = json!({"channel": {"model": "los"}, "time": {"slots": 30}, "objective": "max_min",
                           "devices": [{"position_m": [10, 20]}, {"position_m": [45, 8], "weight": 2}, {"position_m": [30, 45]}]});
     let id = submit_and_wait(&b, &scenario, 60 * SEC, "the multi-device result").await;
@@ -463,11 +470,7 @@ async fn select_slot(b: &Browser, s: usize) {
 /// robust objective beside the nominal one; a non-robust result afterwards shows none of it.
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn dashboard_robust() {
-    let server = start_server(config()).await;
-    let base = server.url();
-    let b = Browser::launch(1400, 900).await;
-    b.goto(&format!("{base}/")).await;
-    b.wait_for("document.querySelector('#validate-status').textContent.startsWith('valid:')", 20 * SEC, "the preset to load").await;
+    let (_server, base, b) = open_dashboard().await;
     let scenario = json!({"channel": {"model": "los"}, "time": {"slots": 12, "slot_duration_s": 2.5},
                           "target": {"uncertainty_m": 1.0},
                           "eavesdroppers": [{"position_m": [45, 10], "uncertainty_m": 2.0}]});
@@ -637,11 +640,7 @@ async fn dashboard_robust() {
 /// pattern, each checked against the numbers of the result.
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn dashboard_sensing_stream() {
-    let server = start_server(config()).await;
-    let base = server.url();
-    let b = Browser::launch(1400, 900).await;
-    b.goto(&format!("{base}/")).await;
-    b.wait_for("document.querySelector('#validate-status').textContent.startsWith('valid:')", 20 * SEC, "the preset to load").await;
+    let (_server, base, b) = open_dashboard().await;
     let single_only = "return ['#f-alg option[value=mrt]', '#f-beam option[value=sca]', '#f-alg option[value=joint]']\
                        .map(s => document.querySelector(s).disabled)";
     assert_eq!(b.js(single_only, json!([])).await, json!([false, false, false]), "the preset has no stream");
@@ -661,14 +660,8 @@ async fn dashboard_sensing_stream() {
     )
     .await;
     for (field, path, value) in [("#f-alg", "solver.algorithm", "mrt"), ("#f-beam", "solver.beamforming", "sca")] {
-        let msg = b
-            .wait_for(
-                &format!("(document.querySelector('{field}').closest('.field').querySelector('.field-error') || {{}}).textContent"),
-                10 * SEC,
-                &format!("the inline error at {path}"),
-            )
-            .await;
-        assert!(msg.as_str().unwrap().starts_with(&format!("{path}: must not be \"{value}\" with uav.sensing_stream true")), "{msg}");
+        let msg = field_error(&b, field, &format!("the inline error at {path}")).await;
+        assert!(msg.starts_with(&format!("{path}: must not be \"{value}\" with uav.sensing_stream true")), "{msg}");
         let state = b
             .js(
                 "const f = document.querySelector(arguments[0]); return [f.value, f.getAttribute('aria-invalid'), f.getAttribute('aria-describedby'), \
@@ -884,11 +877,7 @@ async fn slot_chart_view(b: &Browser, view: &str) {
 /// several devices.
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn dashboard_angle_crb() {
-    let server = start_server(config()).await;
-    let base = server.url();
-    let b = Browser::launch(1400, 900).await;
-    b.goto(&format!("{base}/")).await;
-    b.wait_for("document.querySelector('#validate-status').textContent.startsWith('valid:')", 20 * SEC, "the preset to load").await;
+    let (_server, base, b) = open_dashboard().await;
     let preset: Value = reqwest::get(format!("{base}/v1/scenarios/preset")).await.unwrap().json().await.unwrap();
     let form = "return {kind: document.querySelector('#f-sensing-kind').value, path: document.querySelector('#f-sensing-value').dataset.path, \
                 value: document.querySelector('#f-sensing-value').value, label: document.querySelector('#f-sensing-label').textContent, \
@@ -948,14 +937,8 @@ async fn dashboard_angle_crb() {
     assert!(b.js(sensing_json, json!([])).await.get("min_rate_bps_hz").is_none());
     // The CRB under Rician: the server's path-named 422 shows at the value field.
     b.js("const s = document.querySelector('#f-channel'); s.value = 'rician'; s.dispatchEvent(new Event('change'));", json!([])).await;
-    let msg = b
-        .wait_for(
-            "(document.querySelector('#f-sensing-value').closest('.field').querySelector('.field-error') || {}).textContent",
-            10 * SEC,
-            "the inline error at sensing.max_angle_crb_deg",
-        )
-        .await;
-    assert!(msg.as_str().unwrap().starts_with("sensing.max_angle_crb_deg: needs channel.model \"los\""), "{msg}");
+    let msg = field_error(&b, "#f-sensing-value", "the inline error at sensing.max_angle_crb_deg").await;
+    assert!(msg.starts_with("sensing.max_angle_crb_deg: needs channel.model \"los\""), "{msg}");
     assert_eq!(b.js("return document.querySelector('#f-sensing-value').getAttribute('aria-invalid')", json!([])).await, json!("true"));
     b.js("const s = document.querySelector('#f-channel'); s.value = 'los'; s.dispatchEvent(new Event('change'));", json!([])).await;
     b.wait_for("document.querySelector('#validate-status').textContent.startsWith('valid:')", 10 * SEC, "LoS again").await;
