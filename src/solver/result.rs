@@ -48,7 +48,9 @@ pub struct Infeasibility {
     pub slots: Vec<usize>,
     /// Best sensing rate reachable in each of those slots (full power toward the target), bps/Hz.
     pub best_sensing_rate_bps_hz: Vec<f64>,
-    /// The requirement, bps/Hz (`log2(1 + γ_min)`).
+    /// The requirement, bps/Hz (`log2(1 + γ_min)`). With `sensing.max_angle_crb_deg` the rate
+    /// that CRB asks with the target broadside, the least it asks anywhere (MODEL.md fact 16: it
+    /// grows as `1/sin²θ`), so a listed slot's best rate can exceed it.
     pub required_sensing_rate_bps_hz: f64,
 }
 
