@@ -64,6 +64,10 @@ pub struct BenchArgs {
     /// Only the sensing-stream pairs (each case with and without the stream, in turn).
     #[arg(long)]
     pub stream_only: bool,
+    /// Only the CRB pairs (MODEL.md §11: each Γ's rate solve and the CRB solve at the matching
+    /// limit ε(Γ), in turn).
+    #[arg(long)]
+    pub crb_only: bool,
 }
 
 struct Timing {
@@ -182,8 +186,71 @@ fn stream_cases(bar: &SolvesBar, args: &BenchArgs, threads: usize) {
     }
 }
 
+/// Γ (bps/Hz) of the CRB pairs: Fig. 6's three.
+const CRB_GAMMAS_BPS_HZ: [f64; 3] = [5.0, 10.0, 15.0];
+
+/// The LoS preset with a sensing requirement and the bound on or off.
+fn los_with(sensing: serde_json::Value, bound: bool) -> String {
+    serde_json::json!({"channel": {"model": "los"}, "sensing": sensing, "solver": {"upper_bound": bound}}).to_string()
+}
+
+/// The CRB issue's speed target: a single-stream CRB solve (MODEL.md §11) costs no more than
+/// the rate solve of the same scenario. At each Γ the LoS preset's rate solve against the CRB
+/// solve at `ε(Γ)`, the limit a beam meeting Γ exactly at the hover point has
+/// ([`crate::reproduce::matched_crb`], one `hover` solve, not timed), alternated; with the bound
+/// (what `solve` runs by default) and without it (the design alone).
+fn crb_cases(bar: &SolvesBar, args: &BenchArgs, threads: usize) {
+    bar.stage("CRB");
+    out!(bar);
+    out!(bar, "CRB limit (MODEL.md §11) against the sensing rate, LoS preset, solved in turn:");
+    out!(bar);
+    out!(bar, "| case | ε(Γ) ° | rate ms | CRB ms | ratio | rate bps/Hz | CRB bps/Hz | CRB design's min sensing rate bps/Hz | rate iterations | CRB iterations |");
+    out!(bar, "|---|---|---|---|---|---|---|---|---|---|");
+    for gamma in CRB_GAMMAS_BPS_HZ {
+        let eps_deg = match crate::reproduce::matched_crb(bar, gamma) {
+            Ok(Some(m)) => m.crb_deg,
+            Ok(None) => {
+                out!(bar, "| Γ = {gamma}: hover infeasible, no ε | | | | | | | | | |");
+                continue;
+            }
+            Err(e) => {
+                out!(bar, "| Γ = {gamma}: {e} | | | | | | | | | |");
+                continue;
+            }
+        };
+        for bound in [true, false] {
+            let rate = los_with(serde_json::json!({"min_rate_bps_hz": gamma}), bound);
+            let crb = los_with(serde_json::json!({"max_angle_crb_deg": eps_deg}), bound);
+            let name = format!("Γ = {gamma}, joint, {}", if bound { "with bound" } else { "no bound" });
+            let (r, c) = time_pair_labelled(bar, &name, (&rate, "rate"), (&crb, "CRB"), args.repeats, threads);
+            out!(
+                bar,
+                "| {name} | {eps_deg:.5} | {:.1} | {:.1} | {:.2} | {:.4} | {:.4} | {:.3} | {} | {} |",
+                r.median_ms,
+                c.median_ms,
+                c.median_ms / r.median_ms,
+                r.result.metrics.objective_bps_hz,
+                c.result.metrics.objective_bps_hz,
+                c.result.metrics.min_sensing_rate_bps_hz,
+                r.result.iterations,
+                c.result.iterations,
+            );
+        }
+    }
+}
+
+/// Solves [`crb_cases`] makes: a `hover` solve per Γ, then two pairs.
+fn crb_solves(args: &BenchArgs) -> usize {
+    CRB_GAMMAS_BPS_HZ.len() * (1 + 2 * 2 * solves_per_case(args.repeats))
+}
+
 /// Two scenarios timed alternately: a warm-up of each, then `repeats` runs of each in turn.
 fn time_pair(bar: &SolvesBar, label: &str, a: &str, b: &str, repeats: usize, threads: usize) -> (Timing, Timing) {
+    time_pair_labelled(bar, label, (a, "one stream"), (b, "with the stream"), repeats, threads)
+}
+
+/// [`time_pair`] with the progress bar's names of the two sides.
+fn time_pair_labelled(bar: &SolvesBar, label: &str, (a, a_name): (&str, &str), (b, b_name): (&str, &str), repeats: usize, threads: usize) -> (Timing, Timing) {
     let (sa, sb) = (parse_scenario(a).expect("valid"), parse_scenario(b).expect("valid"));
     let run = |sc: &crate::model::Scenario, what: &str| {
         bar.solve_started(format_args!("{label} · {what}"));
@@ -194,12 +261,12 @@ fn time_pair(bar: &SolvesBar, label: &str, a: &str, b: &str, repeats: usize, thr
         bar.solve_finished();
         (ms, r)
     };
-    let (_, ra) = run(&sa, "one stream, warm-up");
-    let (_, rb) = run(&sb, "with the stream, warm-up");
+    let (_, ra) = run(&sa, &format!("{a_name}, warm-up"));
+    let (_, rb) = run(&sb, &format!("{b_name}, warm-up"));
     let (mut ta, mut tb) = (Vec::new(), Vec::new());
     for _ in 0..repeats.max(1) {
-        ta.push(run(&sa, "one stream").0);
-        tb.push(run(&sb, "with the stream").0);
+        ta.push(run(&sa, a_name).0);
+        tb.push(run(&sb, b_name).0);
     }
     let timing = |mut ms: Vec<f64>, result: SolveResult| {
         ms.sort_by(f64::total_cmp);
@@ -241,7 +308,11 @@ fn planned_solves(args: &BenchArgs) -> usize {
     if args.stream_only {
         return stream;
     }
-    main + tables + gaps + monte_carlo + stream
+    let crb = crb_solves(args);
+    if args.crb_only {
+        return crb;
+    }
+    main + tables + gaps + monte_carlo + stream + crb
 }
 
 pub fn run(args: BenchArgs) -> ExitCode {
@@ -250,6 +321,11 @@ pub fn run(args: BenchArgs) -> ExitCode {
     out!(bar, "Threads per solve: {threads}\n");
     if args.stream_only {
         stream_cases(&bar, &args, threads);
+        bar.finish();
+        return ExitCode::SUCCESS;
+    }
+    if args.crb_only {
+        crb_cases(&bar, &args, threads);
         bar.finish();
         return ExitCode::SUCCESS;
     }
@@ -267,6 +343,7 @@ pub fn run(args: BenchArgs) -> ExitCode {
     ao_step_statistics(&bar);
     multi_device_cases(&bar, &args, threads);
     stream_cases(&bar, &args, threads);
+    crb_cases(&bar, &args, threads);
     if args.monte_carlo_solves > 0 {
         monte_carlo_throughput(&bar, args.monte_carlo_solves);
     }

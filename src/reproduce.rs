@@ -1,6 +1,6 @@
 //! `isac-uav reproduce`: the paper's numerical section (Figs. 2, 6, 7, 8) on the preset of
-//! MODEL.md §5, Fig. 6 with the sensing stream (§10), several devices (§8) and robust designs
-//! (§9), written as `reproduction.md` with SVG figures. Every number in the document is
+//! MODEL.md §5, Fig. 7's CRB schemes (§11), Fig. 6 with the sensing stream (§10), several
+//! devices (§8) and robust designs (§9), written as `reproduction.md` with SVG figures. Every number in the document is
 //! computed by this run; the discussion text only interprets them.
 
 use std::fmt::Write as _;
@@ -48,7 +48,10 @@ pub fn planned_solves() -> usize {
     // solves behind the per-slot and beam pattern figures, and Fig. 6's three LoS trajectories
     // with the stream (the single-stream designs are Fig. 8's and Fig. 6's own runs).
     let stream = fig8_gammas().len() * STREAM_DESIGNS.len() * (REALIZATIONS + 1) + 2 + PAPER_FIG6.len();
-    fig2 + fig6 + fig7 + fig8 + devices + robust + stream
+    // MODEL.md §11: `hover` and the CRB design at each Γ where the rate design is feasible (the
+    // rate design is Fig. 8's own run).
+    let crb = 2 * crb_gammas().into_iter().filter(|&g| los_rate_feasible(g)).count();
+    fig2 + fig6 + fig7 + fig8 + devices + robust + stream + crb
 }
 
 fn run_sweep(progress: &dyn Progress, base: Value, parameter: &str, values: Vec<Value>) -> Result<SweepResult, String> {
@@ -145,6 +148,196 @@ fn small(x: f64) -> String {
         format!("{x:.3}")
     } else {
         format!("{x:.1e}")
+    }
+}
+
+/// MODEL.md §11's Fig. 7 comparison: the Γ of Fig. 8's grid with a sensing requirement (at
+/// Γ = 0 there is none, so `ε = ∞` and both designs are one problem).
+fn crb_gammas() -> Vec<f64> {
+    fig8_gammas().iter().filter_map(Value::as_f64).filter(|&g| g > 0.0).collect()
+}
+
+/// The LoS preset: the CRB requirement is refused under Rician channels for now (the CRB beam
+/// step for them is not built), so the comparison runs where it is accepted.
+fn los_preset(sensing: Value, solver: Value) -> Value {
+    json!({"channel": {"model": "los"}, "sensing": sensing, "solver": solver})
+}
+
+/// Whether the LoS preset at Γ has a feasible trajectory (fact 5: one projection), so that
+/// [`planned_solves`] knows, before the run, at which Γ the CRB design is solved.
+fn los_rate_feasible(gamma_bps_hz: f64) -> bool {
+    use crate::solver::region::{straight_line, FeasibleRegion};
+    let Ok(sc) = scenario(los_preset(json!({"min_rate_bps_hz": gamma_bps_hz}), json!({}))) else { return false };
+    let sys = crate::model::System::new(&sc);
+    let field = crate::channel::ChannelField::new(&sys);
+    let control = Control::new(sc.solver.time_limit_s);
+    FeasibleRegion::new(&field).ok().and_then(|region| region.project(&straight_line(&sys), &control)).is_some()
+}
+
+/// `ε(Γ)` of MODEL.md §11's Fig. 7 comparison: the root CRB of the target's angle that a
+/// single-stream beam meeting Γ with equality has at the LoS preset's hover point.
+pub struct MatchedCrb {
+    /// The `hover` design at Γ, which places the hover point.
+    pub hover: SolveResult,
+    /// A slot (0-based) the `hover` path spends at its hover point.
+    pub slot: usize,
+    /// `sin²θ` of the target seen from the hover point.
+    pub sin2_theta: f64,
+    /// `ε(Γ)` by fact 16's closed form `√(Nr / (2·L·Q·γ_s·sin²θ))`, degrees.
+    pub crb_deg: f64,
+    /// The root CRB of a beam meeting Γ with equality there by `solver::crb::angle_crb_rad2`
+    /// (the general Fisher-information formula, not fact 16's shortcut), degrees.
+    pub crb_check_deg: f64,
+}
+
+/// Solves `hover` on the LoS preset at Γ and derives [`MatchedCrb`]; `None` where `hover` is
+/// infeasible (no hover point meets Γ).
+pub fn matched_crb(progress: &dyn Progress, gamma_bps_hz: f64) -> Result<Option<MatchedCrb>, String> {
+    use crate::channel::{angle_curvature, geometry, steering, C64};
+    let (sc, hover) = solve_one(progress, los_preset(json!({"min_rate_bps_hz": gamma_bps_hz}), json!({"algorithm": "hover", "upper_bound": false})))?;
+    if hover.status == Status::Infeasible {
+        return Ok(None);
+    }
+    // The hover point is where the path stands still: the first slot that its successor repeats.
+    let path = &hover.trajectory_m;
+    let step_m = |s: usize| (path[s + 1][0] - path[s][0]).hypot(path[s + 1][1] - path[s][1]);
+    let slot = (0..path.len().saturating_sub(1))
+        .find(|&s| step_m(s) < 1e-9)
+        .ok_or_else(|| format!("the hover path at Γ = {gamma_bps_hz} never stands still"))?;
+    let q = path[slot];
+    let target = sc.target.at(slot);
+    let (_, cos_target) = geometry(q, target, sc.uav.altitude_m);
+    let sin2_theta = 1.0 - cos_target * cos_target;
+    let (nt, nr, spacing) = (sc.uav.tx_antennas, sc.uav.rx_antennas, sc.uav.antenna_spacing_wavelengths);
+    let echo_snr = gamma_bps_hz.exp2() - 1.0;
+    let q_curvature = angle_curvature(nr, spacing);
+    let snapshots = f64::from(sc.sensing.snapshots);
+    let crb_deg = (nr as f64 / (2.0 * snapshots * q_curvature * echo_snr * sin2_theta)).sqrt().to_degrees();
+    // A beam along the target's steering vector scaled to meet the rate threshold exactly: with
+    // one stream the CRB depends on the beam only through |aᴴw|² (fact 16), so any such beam
+    // has the CRB of every beam meeting Γ with equality.
+    let sys = crate::model::System::new(&sc);
+    let field = crate::channel::ChannelField::new(&sys);
+    let threshold_w = field.at(slot, q).c;
+    let a = steering(nt, spacing, cos_target);
+    let beam = a.map(|x| x * C64::from(threshold_w.sqrt() / nt as f64));
+    let tx = crate::solver::slot::Transmission::beam(beam);
+    let crb_check_deg = crate::solver::crb::angle_crb_rad2(&field, q, target, &tx).sqrt().to_degrees();
+    Ok(Some(MatchedCrb { hover, slot, sin2_theta, crb_deg, crb_check_deg }))
+}
+
+/// MODEL.md §11: the paper's Fig. 7 schemes that bound the angle's CRB instead of the sensing
+/// rate, against the rate design of Fig. 8 (LoS), with `ε(Γ)` from [`matched_crb`].
+fn crb_section(progress: &dyn Progress, md: &mut String, write: &dyn Fn(&str, String) -> Result<(), String>, fig8_los: &SweepResult) -> Result<(), String> {
+    progress.stage("Fig. 7: CRB schemes");
+    let _ = write!(
+        md,
+        "
+## Fig. 7's CRB schemes: a CRB limit in place of the sensing rate (MODEL.md §11)
+
+The paper's Fig. 7 compares its design with schemes from the literature that bound the Cramér–Rao bound of the target's angle θ instead of a sensing rate. For each Γ of Fig. 8's grid, `ε(Γ)` is the root CRB of θ that a single-stream beam meeting Γ with equality has at the hover point of the `hover` design at Γ: by MODEL.md fact 16, `ε(Γ) = √(Nr / (2·L·Q·γ_s·sin²θ))` with `γ_s = 2^Γ − 1`, `Q = (2πδ)²·Nr(Nr² − 1)/12`, `L = 256` snapshots and `sin²θ` of the target seen from that point. The column `check` is the same CRB from the general Fisher-information formula (`solver::crb::angle_crb_rad2`) on a beam along the target that meets Γ exactly there, and `hover's beam` is the CRB the `hover` design's own beam has in that slot (equal to `ε` where its sensing constraint is active, below it where the beam senses more than it must). The CRB design is `joint` under `sensing.max_angle_crb_deg = ε(Γ)` on the whole trajectory; the rate design is Fig. 8's `joint` at Γ (LoS, bound off, the same run). Both run on the LoS preset `{{\"channel\":{{\"model\":\"los\"}}}}`: the CRB requirement is refused under Rician channels for now (its beam step there is not built), so the Rician comparison is missing. Γ = 0 has no sensing requirement (`ε = ∞`): both designs are one problem, and the row is left out.
+
+| Γ (bps/Hz) | sin²θ at the hover point | ε(Γ) (°) | check: relative difference | hover's beam (°) | rate design (bps/Hz) | CRB design (bps/Hz) | gap, CRB − rate (bps/Hz) | CRB design: min sensing rate (bps/Hz) | CRB design: max sensing rate (bps/Hz) | CRB design: slots sensing below Γ | CRB design: sin²θ along the path |
+|---|---|---|---|---|---|---|---|---|---|---|---|
+"
+    );
+    let (mut rate_line, mut crb_line, mut gap_line) = (Vec::new(), Vec::new(), Vec::new());
+    let mut worst_check = 0.0_f64;
+    // Γ where the CRB design beats the rate design and senses below Γ in some slot.
+    let mut above_by_sensing_less = 0;
+    let mut largest_gap: Option<(f64, f64)> = None;
+    for gamma in crb_gammas() {
+        let rate = at(fig8_los, gamma, Algorithm::Joint).filter(|p| p.status != Status::Infeasible);
+        // The CRB design is solved exactly where planned_solves expects it.
+        let matched = if los_rate_feasible(gamma) { matched_crb(progress, gamma)? } else { None };
+        let (Some(rate), Some(m)) = (rate, matched) else {
+            let _ = writeln!(md, "| {gamma} | - | - | - | - | infeasible | - | - | - | - | - | - |");
+            continue;
+        };
+        let (_, crb) = solve_one(progress, los_preset(json!({"max_angle_crb_deg": m.crb_deg}), json!({"upper_bound": false})))?;
+        let check = (m.crb_check_deg - m.crb_deg).abs() / m.crb_deg;
+        worst_check = worst_check.max(check);
+        let hover_beam = m.hover.metrics.per_slot.angle_crb_deg.as_ref().and_then(|v| v.get(m.slot).copied().flatten());
+        if crb.status == Status::Infeasible {
+            let _ = writeln!(md, "| {gamma} | {:.4} | {:.5} | {} | {} | {:.3} | infeasible | - | - | - | - | - |", m.sin2_theta, m.crb_deg, small(check), hover_beam.map_or("-".into(), |d| format!("{d:.5}")), rate.avg_secrecy_rate_bps_hz);
+            continue;
+        }
+        let sc = scenario(los_preset(json!({"max_angle_crb_deg": m.crb_deg}), json!({})))?;
+        let sin2_along: Vec<f64> = crb
+            .trajectory_m
+            .iter()
+            .enumerate()
+            .map(|(s, &q)| 1.0 - crate::channel::geometry(q, sc.target.at(s), sc.uav.altitude_m).1.powi(2))
+            .collect();
+        let (sin2_min, sin2_max) = sin2_along.iter().fold((f64::INFINITY, f64::NEG_INFINITY), |(lo, hi), &x| (lo.min(x), hi.max(x)));
+        let sensing = &crb.metrics.per_slot.sensing_rate_bps_hz;
+        let max_sensing = sensing.iter().copied().fold(f64::NEG_INFINITY, f64::max);
+        // Below Γ by more than the solver's tolerance, so slots held at Γ exactly do not count.
+        let below = sensing.iter().filter(|&&r| r < gamma - 1e-6).count();
+        let gap = crb.metrics.avg_secrecy_rate_bps_hz - rate.avg_secrecy_rate_bps_hz;
+        let _ = writeln!(
+            md,
+            "| {gamma} | {:.4} | {:.5} | {} | {} | {:.4} | {:.4} | {} | {:.3} | {:.3} | {below} of {} | {sin2_min:.4} – {sin2_max:.4} |",
+            m.sin2_theta,
+            m.crb_deg,
+            small(check),
+            hover_beam.map_or("-".into(), |d| format!("{d:.5}")),
+            rate.avg_secrecy_rate_bps_hz,
+            crb.metrics.avg_secrecy_rate_bps_hz,
+            signed(gap),
+            crb.metrics.min_sensing_rate_bps_hz,
+            max_sensing,
+            sensing.len(),
+        );
+        rate_line.push((gamma, rate.avg_secrecy_rate_bps_hz));
+        crb_line.push((gamma, crb.metrics.avg_secrecy_rate_bps_hz));
+        gap_line.push((gamma, gap));
+        if gap > 0.0 && below > 0 {
+            above_by_sensing_less += 1;
+        }
+        if largest_gap.is_none_or(|(_, g)| gap.abs() > g.abs()) {
+            largest_gap = Some((gamma, gap));
+        }
+    }
+    write(
+        "fig7_crb_los.svg",
+        plot::lines_svg(
+            &[("rate design (joint, Γ)", rate_line), ("CRB design (joint, ε(Γ))", crb_line)],
+            "Secrecy of the rate and the CRB designs (LoS)",
+            "sensing requirement Γ (bps/Hz)",
+            "average secrecy rate (bps/Hz)",
+        )?,
+    )?;
+    write(
+        "fig7_crb_gap_los.svg",
+        plot::lines_svg(&[("CRB design − rate design", gap_line.clone())], "Secrecy gap of the CRB design to the rate design (LoS)", "sensing requirement Γ (bps/Hz)", "gap (bps/Hz)")?,
+    )?;
+    let _ = write!(
+        md,
+        "
+![rate and CRB designs, LoS](figures/fig7_crb_los.svg)
+
+![gap of the CRB design, LoS](figures/fig7_crb_gap_los.svg)
+
+Fact 16 and the closed form agree with the general formula to {} relative at every Γ. With one stream and LoS, a CRB limit is a sensing threshold on `|aᴴw|²` that scales with `1/sin²θ`, so the CRB design is the rate design with a per-slot threshold `γ_s(ε)·sin²θ_hover/sin²θ_s`: exactly Γ in the slots where the target is seen at the hover point's angle, above Γ where `sin²θ` is smaller, below it where it is larger. The two designs differ only where `sin²θ` moves along the path, so the gap measures what the geometry of θ does to the secrecy, not a different kind of scheme. Its largest magnitude over the grid is {} bps/Hz, at Γ = {}; the CRB design is above the rate design at {} of the {} solved Γ and below it at {}. The paper says that directly applying CRB schemes in sensing-rate scenarios gives a worse secrecy rate. Measured by the secrecy rate alone, as the paper does, a positive gap contradicts that and a negative one agrees. A CRB design above the rate design can only buy its secrecy where its threshold falls below Γ (slots where the target is seen nearer broadside than from the hover point, larger `sin²θ`), and there it senses less than Γ; at {} of the Γ where it is above, its minimum sensing rate is below Γ, so it is not a feasible design of the sensing-rate problem and its extra secrecy is not one the rate design leaves unused. The CRB design meets its own CRB limit in every slot, not Γ.
+",
+        small(worst_check),
+        largest_gap.map_or("-".into(), |(_, g)| signed(g)),
+        largest_gap.map_or("-".into(), |(g, _)| format!("{g}")),
+        gap_line.iter().filter(|(_, g)| *g > 0.0).count(),
+        gap_line.len(),
+        gap_line.iter().filter(|(_, g)| *g < 0.0).count(),
+        if above_by_sensing_less == gap_line.iter().filter(|(_, g)| *g > 0.0).count() { "each".to_string() } else { format!("{above_by_sensing_less}") },
+    );
+    Ok(())
+}
+
+/// [`small`] with an explicit sign: a gap's direction is the point.
+fn signed(x: f64) -> String {
+    if x > 0.0 {
+        format!("+{}", small(x))
+    } else {
+        small(x)
     }
 }
 
@@ -846,6 +1039,7 @@ pub fn run(out: &Path, progress: &dyn Progress) -> Result<(), String> {
             "no (see the tables)"
         }
     );
+    crb_section(progress, &mut md, &write, &fig8_los)?;
     stream_section(progress, &mut md, &write, &fig8, &fig8_los, &los6)?;
     devices_section(progress, &mut md, &write)?;
     robust_section(progress, &mut md, &write)?;
@@ -857,4 +1051,24 @@ pub fn run(out: &Path, progress: &dyn Progress) -> Result<(), String> {
     let md = md.replace("WALL_TIME", &wall);
     std::fs::write(out.join("reproduction.md"), md).map_err(|e| format!("writing reproduction.md: {e}"))?;
     Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// The CRB section alone on a scratch folder, to iterate on it without the whole run:
+    /// `cargo test --release --lib crb_section_alone -- --ignored --nocapture`.
+    #[test]
+    #[ignore = "solves Fig. 8's LoS sweep; a tool for working on the section, not a check"]
+    fn crb_section_alone() {
+        let progress = crate::progress::NoProgress;
+        let fig8_los = run_sweep(&progress, json!({"channel": {"model": "los"}, "solver": {"upper_bound": false}}), "sensing.min_rate_bps_hz", fig8_gammas()).unwrap();
+        let dir = std::env::temp_dir().join("isac-uav-crb-section");
+        std::fs::create_dir_all(&dir).unwrap();
+        let write = |name: &str, svg: String| std::fs::write(dir.join(name), svg).map_err(|e| e.to_string());
+        let mut md = String::new();
+        crb_section(&progress, &mut md, &write, &fig8_los).unwrap();
+        println!("{md}\n(figures in {})", dir.display());
+    }
 }
