@@ -165,24 +165,17 @@ fn with_stream(text: &str) -> String {
 /// The stream pairs: one stream and the stream solved alternately (after a warm-up of each),
 /// so that the machine's drift falls on both; the medians, their ratio and both objectives.
 fn stream_cases(bar: &SolvesBar, args: &BenchArgs, threads: usize) {
-    out!(bar);
-    out!(bar, "Sensing stream (MODEL.md §10) against one stream, solved in turn:");
-    out!(bar);
-    out!(bar, "| case | one stream ms | with the stream ms | ratio | one stream bps/Hz | with the stream bps/Hz | stream's bound bps/Hz |");
-    out!(bar, "|---|---|---|---|---|---|---|");
+    titled_table(
+        bar,
+        "Sensing stream (MODEL.md §10) against one stream, solved in turn:",
+        &["case", "one stream ms", "with the stream ms", "ratio", "one stream bps/Hz", "with the stream bps/Hz", "stream's bound bps/Hz"],
+    );
     for (name, text, repeats) in stream_pairs(args) {
         let stream = with_stream(text);
         let (one, two) = time_pair(bar, name, text, &stream, repeats, threads);
-        out!(
-            bar,
-            "| {name} | {:.1} | {:.1} | {:.2} | {:.4} | {:.4} | {} |",
-            one.median_ms,
-            two.median_ms,
-            two.median_ms / one.median_ms,
-            one.result.metrics.objective_bps_hz,
-            two.result.metrics.objective_bps_hz,
-            two.result.upper_bound_bps_hz.map_or("-".to_string(), |u| format!("{u:.4}")),
-        );
+        let bound = two.result.upper_bound_bps_hz.map_or("-".to_string(), |u| format!("{u:.4}"));
+        let after = [format!("{:.4}", one.result.metrics.objective_bps_hz), format!("{:.4}", two.result.metrics.objective_bps_hz), bound];
+        out!(bar, "{}", pair_row(name, &[], &one, &two, &after));
     }
 }
 
@@ -201,11 +194,11 @@ fn los_with(sensing: serde_json::Value, bound: bool) -> String {
 /// (what `solve` runs by default) and without it (the design alone).
 fn crb_cases(bar: &SolvesBar, args: &BenchArgs, threads: usize) {
     bar.stage("CRB");
-    out!(bar);
-    out!(bar, "CRB limit (MODEL.md §11) against the sensing rate, LoS preset, solved in turn:");
-    out!(bar);
-    out!(bar, "| case | ε(Γ) ° | rate ms | CRB ms | ratio | rate bps/Hz | CRB bps/Hz | CRB design's min sensing rate bps/Hz | rate iterations | CRB iterations |");
-    out!(bar, "|---|---|---|---|---|---|---|---|---|---|");
+    titled_table(
+        bar,
+        "CRB limit (MODEL.md §11) against the sensing rate, LoS preset, solved in turn:",
+        &["case", "ε(Γ) °", "rate ms", "CRB ms", "ratio", "rate bps/Hz", "CRB bps/Hz", "CRB design's min sensing rate bps/Hz", "rate iterations", "CRB iterations"],
+    );
     for gamma in CRB_GAMMAS_BPS_HZ {
         let eps_deg = match crate::reproduce::matched_crb(bar, gamma) {
             Ok(Some(m)) => m.crb_deg,
@@ -223,18 +216,14 @@ fn crb_cases(bar: &SolvesBar, args: &BenchArgs, threads: usize) {
             let crb = los_with(serde_json::json!({"max_angle_crb_deg": eps_deg}), bound);
             let name = format!("Γ = {gamma}, joint, {}", if bound { "with bound" } else { "no bound" });
             let (r, c) = time_pair_labelled(bar, &name, (&rate, "rate"), (&crb, "CRB"), args.repeats, threads);
-            out!(
-                bar,
-                "| {name} | {eps_deg:.5} | {:.1} | {:.1} | {:.2} | {:.4} | {:.4} | {:.3} | {} | {} |",
-                r.median_ms,
-                c.median_ms,
-                c.median_ms / r.median_ms,
-                r.result.metrics.objective_bps_hz,
-                c.result.metrics.objective_bps_hz,
-                c.result.metrics.min_sensing_rate_bps_hz,
-                r.result.iterations,
-                c.result.iterations,
-            );
+            let after = [
+                format!("{:.4}", r.result.metrics.objective_bps_hz),
+                format!("{:.4}", c.result.metrics.objective_bps_hz),
+                format!("{:.3}", c.result.metrics.min_sensing_rate_bps_hz),
+                r.result.iterations.to_string(),
+                c.result.iterations.to_string(),
+            ];
+            out!(bar, "{}", pair_row(&name, &[format!("{eps_deg:.5}")], &r, &c, &after));
         }
     }
 }
@@ -242,6 +231,14 @@ fn crb_cases(bar: &SolvesBar, args: &BenchArgs, threads: usize) {
 /// Solves [`crb_cases`] makes: a `hover` solve per Γ, then two pairs.
 fn crb_solves(args: &BenchArgs) -> usize {
     CRB_GAMMAS_BPS_HZ.len() * (1 + 2 * 2 * solves_per_case(args.repeats))
+}
+
+/// A table row of a timed pair: its name, the `before` cells, both medians (ms) and their
+/// ratio, then the `after` cells.
+fn pair_row(name: &str, before: &[String], one: &Timing, two: &Timing, after: &[String]) -> String {
+    let timings = [format!("{:.1}", one.median_ms), format!("{:.1}", two.median_ms), format!("{:.2}", two.median_ms / one.median_ms)];
+    let cells: Vec<&str> = std::iter::once(name).chain(before.iter().chain(&timings).chain(after).map(String::as_str)).collect();
+    format!("| {} |", cells.join(" | "))
 }
 
 /// Two scenarios timed alternately: a warm-up of each, then `repeats` runs of each in turn.
@@ -380,11 +377,11 @@ fn ao_step_statistics(bar: &SolvesBar) {
     use crate::solver::slot::{BeamRule, Nominal};
     use crate::solver::{drive, Ascent};
     bar.stage("ao steps");
-    out!(bar);
-    out!(bar, "`ao` on the LoS preset, one run each from the projected straight line: its steps (`AoStats`)");
-    out!(bar);
-    out!(bar, "| beams | objective bps/Hz | iterations | ms | trajectory solves | accepted | failed | SCA solves | accepted |");
-    out!(bar, "|---|---|---|---|---|---|---|---|---|");
+    titled_table(
+        bar,
+        "`ao` on the LoS preset, one run each from the projected straight line: its steps (`AoStats`)",
+        &["beams", "objective bps/Hz", "iterations", "ms", "trajectory solves", "accepted", "failed", "SCA solves", "accepted"],
+    );
     for beam in ["exact", "sca"] {
         let text = format!(r#"{{"channel":{{"model":"los"}},"solver":{{"algorithm":"ao","beamforming":"{beam}","upper_bound":false}}}}"#);
         let sc = parse_scenario(&text).expect("the benchmark case is valid");
@@ -415,11 +412,17 @@ fn ao_step_statistics(bar: &SolvesBar) {
 
 /// The title and header of a scaling table whose columns are `columns`.
 fn table_head(bar: &SolvesBar, title: &str, corner: &str, columns: &[usize]) {
+    let names: Vec<String> = std::iter::once(corner.to_string()).chain(columns.iter().map(|c| c.to_string())).collect();
+    titled_table(bar, title, &names.iter().map(String::as_str).collect::<Vec<_>>());
+}
+
+/// A blank line, `title`, a blank line, then a Markdown table's header of `columns`.
+fn titled_table(bar: &SolvesBar, title: &str, columns: &[&str]) {
     out!(bar);
     out!(bar, "{title}");
     out!(bar);
-    out!(bar, "| {corner} | {} |", columns.iter().map(|c| c.to_string()).collect::<Vec<_>>().join(" | "));
-    out!(bar, "|---|{}", "---|".repeat(columns.len()));
+    out!(bar, "| {} |", columns.join(" | "));
+    out!(bar, "|{}", "---|".repeat(columns.len()));
 }
 
 /// A multi-device scenario (MODEL.md §8): `k_count` devices on a 15 m ring around the preset
