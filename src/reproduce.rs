@@ -1052,23 +1052,3 @@ pub fn run(out: &Path, progress: &dyn Progress) -> Result<(), String> {
     std::fs::write(out.join("reproduction.md"), md).map_err(|e| format!("writing reproduction.md: {e}"))?;
     Ok(())
 }
-
-#[cfg(test)]
-mod tests {
-    use super::*;
-
-    /// The CRB section alone on a scratch folder, to iterate on it without the whole run:
-    /// `cargo test --release --lib crb_section_alone -- --ignored --nocapture`.
-    #[test]
-    #[ignore = "solves Fig. 8's LoS sweep; a tool for working on the section, not a check"]
-    fn crb_section_alone() {
-        let progress = crate::progress::NoProgress;
-        let fig8_los = run_sweep(&progress, json!({"channel": {"model": "los"}, "solver": {"upper_bound": false}}), "sensing.min_rate_bps_hz", fig8_gammas()).unwrap();
-        let dir = std::env::temp_dir().join("isac-uav-crb-section");
-        std::fs::create_dir_all(&dir).unwrap();
-        let write = |name: &str, svg: String| std::fs::write(dir.join(name), svg).map_err(|e| e.to_string());
-        let mut md = String::new();
-        crb_section(&progress, &mut md, &write, &fig8_los).unwrap();
-        println!("{md}\n(figures in {})", dir.display());
-    }
-}
