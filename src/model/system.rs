@@ -60,9 +60,9 @@ pub struct System {
     /// Required echo SNR (linear), `2^Γ − 1` or from dB; with a CRB requirement the SNR it asks
     /// for broadside, the smallest over angles ([`System::required_echo_snr`]).
     pub min_echo_snr: f64,
-    /// MODEL.md §11: the largest allowed CRB of the target's angle, rad²; `None` with a rate or
-    /// SNR requirement.
-    pub max_angle_crb_rad2: Option<f64>,
+    /// MODEL.md §11: the requirement is a limit on the angle's CRB (`min_echo_snr` then holds
+    /// it as its broadside SNR, fact 16).
+    pub angle_crb_limited: bool,
     /// `L`, samples per slot of the angle estimate.
     pub snapshots: f64,
     pub algorithm: Algorithm,
@@ -132,9 +132,10 @@ impl System {
     /// fact 16): `γ_min` for a rate or SNR requirement; for a CRB, `γ_min / sin²θ`, since the
     /// angle's CRB is `Nr / (2L·Q·γ_s·sin²θ)` with LoS channels. Infinite on the array's axis.
     pub fn required_echo_snr(&self, cos_target: f64) -> f64 {
-        match self.max_angle_crb_rad2 {
-            None => self.min_echo_snr,
-            Some(_) => self.min_echo_snr / (1.0 - cos_target * cos_target).max(0.0),
+        if self.angle_crb_limited {
+            self.min_echo_snr / (1.0 - cos_target * cos_target).max(0.0)
+        } else {
+            self.min_echo_snr
         }
     }
 
@@ -220,7 +221,7 @@ impl System {
             alpha: sc.sensing.path_loss_exponent,
             reflection_gain: db_to_lin(sc.sensing.reflection_gain_db),
             min_echo_snr: sc.sensing.min_snr_linear(sc.uav.rx_antennas, sc.uav.antenna_spacing_wavelengths),
-            max_angle_crb_rad2: sc.sensing.max_angle_crb_deg.map(|deg| deg.to_radians().powi(2)),
+            angle_crb_limited: sc.sensing.max_angle_crb_deg.is_some(),
             snapshots: f64::from(sc.sensing.snapshots),
             algorithm: sc.solver.algorithm,
             beamforming: sc.solver.beamforming,

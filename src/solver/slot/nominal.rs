@@ -71,7 +71,7 @@ impl SlotProblem for Nominal<'_, '_> {
     /// Fact 16: a CRB threshold grows as `1/sin²θ`, which moves with the UAV, so where it can
     /// be met is no longer fact 5's disc (the region's disc, at `sin²θ = 1`, contains it).
     fn convex_feasibility(&self) -> bool {
-        self.field.sys.max_angle_crb_rad2.is_none()
+        !self.field.sys.angle_crb_limited
     }
 
     fn finish_slot(&self, _s: usize, _q: Point2, incumbent: &Transmission, _neighbours: &[&Transmission], _keep: bool, _control: &Control) -> SlotOutcome {
