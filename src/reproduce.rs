@@ -49,8 +49,8 @@ pub fn planned_solves() -> usize {
     // with the stream (the single-stream designs are Fig. 8's and Fig. 6's own runs).
     let stream = fig8_gammas().len() * STREAM_DESIGNS.len() * (REALIZATIONS + 1) + 2 + PAPER_FIG6.len();
     // MODEL.md §11: `hover` and the CRB design at each Γ where the rate design is feasible (the
-    // rate design is Fig. 8's own run).
-    let crb = 2 * crb_gammas().into_iter().filter(|&g| los_rate_feasible(g)).count();
+    // rate design is Fig. 8's own run), and both designs again with the sensing stream.
+    let crb = 4 * crb_gammas().into_iter().filter(|&g| los_rate_feasible(g)).count();
     fig2 + fig6 + fig7 + fig8 + devices + robust + stream + crb
 }
 
@@ -243,6 +243,8 @@ The paper's Fig. 7 compares its design with schemes from the literature that bou
     );
     let (mut rate_line, mut crb_line, mut gap_line) = (Vec::new(), Vec::new(), Vec::new());
     let mut worst_check = 0.0_f64;
+    // Fact 17: the same two requirements with the sensing stream, a table of its own.
+    let mut stream_rows = String::new();
     // Γ where the CRB design beats the rate design and senses below Γ in some slot.
     let mut above_by_sensing_less = 0;
     let mut largest_gap: Option<(f64, f64)> = None;
@@ -255,6 +257,28 @@ The paper's Fig. 7 compares its design with schemes from the literature that bou
             continue;
         };
         let (_, crb) = solve_one(progress, los_preset(json!({"max_angle_crb_deg": m.crb_deg}), json!({"upper_bound": false})))?;
+        let stream_on = json!({"upper_bound": false});
+        let (_, rate_stream) = solve_one(progress, los_stream_preset(json!({"min_rate_bps_hz": gamma}), stream_on.clone()))?;
+        let (_, crb_stream) = solve_one(progress, los_stream_preset(json!({"max_angle_crb_deg": m.crb_deg}), stream_on))?;
+        let sensing_range = |r: &SolveResult| {
+            let v = &r.metrics.per_slot.sensing_rate_bps_hz;
+            (v.iter().copied().fold(f64::INFINITY, f64::min), v.iter().copied().fold(f64::NEG_INFINITY, f64::max))
+        };
+        let capacity_avg = |r: &SolveResult| r.metrics.per_slot.secrecy_capacity_bps_hz.as_ref().map(|c| c.iter().sum::<f64>() / c.len().max(1) as f64);
+        let (lo, hi) = sensing_range(&crb_stream);
+        let worst_crb = crb_stream.metrics.per_slot.angle_crb_deg.as_ref().and_then(|v| v.iter().flatten().copied().reduce(f64::max));
+        let secrecy = |r: &SolveResult| (r.status != Status::Infeasible).then_some(r.metrics.avg_secrecy_rate_bps_hz);
+        let shown = |x: Option<f64>| x.map_or("infeasible".to_string(), |v| format!("{v:.4}"));
+        let _ = writeln!(
+            stream_rows,
+            "| {gamma} | {:.5} | {} | {} | {} | {} | {lo:.4} – {hi:.4} | {} |",
+            m.crb_deg,
+            shown(secrecy(&rate_stream)),
+            shown(secrecy(&crb_stream)),
+            secrecy(&crb_stream).zip(secrecy(&rate_stream)).map_or("-".into(), |(c, r)| signed(c - r)),
+            capacity_avg(&crb_stream).map_or("-".into(), |c| format!("{c:.4}")),
+            worst_crb.map_or("-".into(), |d| format!("{d:.5}")),
+        );
         let check = (m.crb_check_deg - m.crb_deg).abs() / m.crb_deg;
         worst_check = worst_check.max(check);
         let hover_beam = m.hover.metrics.per_slot.angle_crb_deg.as_ref().and_then(|v| v.get(m.slot).copied().flatten());
@@ -329,7 +353,25 @@ Fact 16 and the closed form agree with the general formula to {} relative at eve
         gap_line.iter().filter(|(_, g)| *g < 0.0).count(),
         if above_by_sensing_less == gap_line.iter().filter(|(_, g)| *g > 0.0).count() { "each".to_string() } else { format!("{above_by_sensing_less}") },
     );
+    let _ = write!(
+        md,
+        "
+### With the sensing stream (MODEL.md fact 17)
+
+The same two requirements with `uav.sensing_stream` on (LoS, `joint`, bound off): the rate design at Γ, and the CRB design at the same `ε(Γ)`, whose slots end in fact 14's program with the CRB limit as its LMI. With the stream the angle's Fisher information has a second term, and a beam that nulls the target with a stream of 1e-9·P along the target (which only makes the reflection identifiable) meets the limit through the beam's own energy along `ȧ`: the echo's sensing rate then falls to almost nothing, and the secrecy to the capacity. The columns give the CRB design's average secrecy capacity (fact 12) and its sensing rates along the path.
+
+| Γ (bps/Hz) | ε(Γ) (°) | rate design with the stream (bps/Hz) | CRB design with the stream (bps/Hz) | gap, CRB − rate (bps/Hz) | CRB design: average capacity (bps/Hz) | CRB design: sensing rate along the path (bps/Hz) | CRB design: worst root CRB (°) |
+|---|---|---|---|---|---|---|---|
+{stream_rows}"
+    );
     Ok(())
+}
+
+/// The LoS preset with the sensing stream, `sensing` and `solver` merged in.
+fn los_stream_preset(sensing: Value, solver: Value) -> Value {
+    let mut v = los_preset(sensing, solver);
+    v["uav"] = json!({"sensing_stream": true});
+    v
 }
 
 /// [`small`] with an explicit sign: a gap's direction is the point.

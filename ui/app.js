@@ -581,7 +581,13 @@ function sensingRadius(sc) {
   if (!kind) return Infinity; // a validated scenario always states one; a stored oddity draws no disc
   const need = requiredSnr(kind, sc.sensing[kind], sc.sensing, sc.uav);
   if (!(need > 0) || !Number.isFinite(need)) return Infinity;
-  const Y = ((refl * ref * ref * sc.uav.rx_antennas * sc.uav.tx_antennas * dbmToW(sc.uav.tx_power_dbm)) / (dbmToW(sc.sensing.noise_dbm) * need)) ** (1 / sc.sensing.path_loss_exponent);
+  // With the sensing stream a CRB limit reaches farther: the most angle information per watt is
+  // max(Q_r·Nt, Nr·Q_t) instead of Q_r·Nt (MODEL.md fact 17, src/model/system.rs `sensing_reach_factor`).
+  const delta = sc.uav.antenna_spacing_wavelengths;
+  const reach = kind === 'max_angle_crb_deg' && sc.uav.sensing_stream
+    ? Math.max(1, (sc.uav.rx_antennas * angleCurvature(sc.uav.tx_antennas, delta)) / (sc.uav.tx_antennas * angleCurvature(sc.uav.rx_antennas, delta)))
+    : 1;
+  const Y = ((refl * ref * ref * sc.uav.rx_antennas * sc.uav.tx_antennas * reach * dbmToW(sc.uav.tx_power_dbm)) / (dbmToW(sc.sensing.noise_dbm) * need)) ** (1 / sc.sensing.path_loss_exponent);
   const h2 = sc.uav.altitude_m ** 2;
   return Y > h2 ? Math.sqrt(Y - h2) : 0;
 }
@@ -874,7 +880,7 @@ function renderMap() {
   lg.append(el('circle', { cx: m.l + 6, cy: 32, r: 6, fill: '#D55E00', 'fill-opacity': 0.15, stroke: '#D55E00', 'stroke-dasharray': '3 2' }));
   const crbDisc = sc.sensing.max_angle_crb_deg !== undefined;
   lg.append(el('text', { x: m.l + 16, y: 36 }, !Number.isFinite(radius) ? 'no sensing demand'
-    : crbDisc ? `the angle CRB is reachable only inside (target broadside, full power), r = ${fmt(radius, 0)} m`
+    : crbDisc ? `the angle CRB is reachable only inside (target broadside, full power${sc.uav.sensing_stream ? ', with the stream' : ''}), r = ${fmt(radius, 0)} m`
       : `sensing-reachable disc around the target (full power), r = ${fmt(radius, 0)} m`));
   if (r.robust) {
     const n = eves.length - 1;

@@ -279,7 +279,9 @@ pub struct SensingInput {
     pub min_snr_db: Option<f64>,
     /// Largest root Cramér–Rao bound of the target's angle θ from the array axis, in degrees,
     /// per slot (under uncertainty: at every point of the target's disc), (0, 90] (MODEL.md §11).
-    /// Alternative to `min_rate_bps_hz`. Needs `uav.rx_antennas` ≥ 2.
+    /// Alternative to `min_rate_bps_hz`. Needs `uav.rx_antennas` ≥ 2 and `channel.model` `los`;
+    /// with `uav.sensing_stream`, no target uncertainty and no eavesdroppers (the stream meets
+    /// it with the beam's energy along the steering vector's derivative, MODEL.md fact 17).
     #[cfg_attr(feature = "service", schema(example = 0.1))]
     pub max_angle_crb_deg: Option<f64>,
     /// `L`, the samples per slot the angle estimate uses, 1..=1000000. Default 256. It scales the

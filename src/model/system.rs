@@ -139,6 +139,22 @@ impl System {
         }
     }
 
+    /// How much farther sensing reaches than one stream's beam does, as a factor on the gain
+    /// product `||h_r||²·||h_e||²` of fact 5's disc. 1 but under a CRB limit with the sensing
+    /// stream (fact 17), where the angle information per watt can be `Nr·Q_t` instead of
+    /// `Q_r·Nt` (`Q_N` = [`crate::channel::angle_curvature`]): the most `F − |G|²/E` any
+    /// `R_x` of power `P` reaches is `P·max(Q_r·Nt, Nr·Q_t)` (a minimax over the nuisance, see
+    /// [`crate::solver::stream::nulling`]), so the limit can be met iff fact 16's threshold is
+    /// at most `P·Nt` times this factor.
+    pub fn sensing_reach_factor(&self) -> f64 {
+        if !(self.angle_crb_limited && self.sensing_stream) {
+            return 1.0;
+        }
+        let curvature = |n: usize| crate::channel::angle_curvature(n, self.spacing_wavelengths);
+        let (nt, nr) = (self.tx_antennas as f64, self.rx_antennas as f64);
+        (nr * curvature(self.tx_antennas) / (nt * curvature(self.rx_antennas))).max(1.0)
+    }
+
     pub fn device_count(&self) -> usize {
         self.devices.len()
     }

@@ -435,8 +435,8 @@ pub fn expand(input: &ScenarioInput) -> Result<Scenario, Vec<FieldError>> {
     }
     // MODEL.md §11. With one receive antenna the echo carries no angle (Q = 0). Fact 16 makes the
     // CRB a sensing threshold on the LoS beam gain, which is the echo's own gain only when the
-    // channel is LoS: the Rician beam step with a third vector, and fact 17's LMI in the
-    // stream's SDP, are not built yet, so those scenarios are refused rather than misdesigned.
+    // channel is LoS: the Rician beam step with a third vector, and fact 17's LMI over §9's
+    // discs, are not built yet, so those scenarios are refused rather than misdesigned.
     if sensing.max_angle_crb_deg.is_some() {
         if uav.rx_antennas < 2 {
             ck.push("sensing.max_angle_crb_deg", format!("needs uav.rx_antennas >= 2 (one antenna cannot estimate an angle), got {}", uav.rx_antennas));
@@ -444,8 +444,12 @@ pub fn expand(input: &ScenarioInput) -> Result<Scenario, Vec<FieldError>> {
         if channel.model != ChannelModel::Los {
             ck.push("sensing.max_angle_crb_deg", "needs channel.model \"los\": the CRB beam step for Rician channels is not built yet (use min_rate_bps_hz, or LoS)".to_string());
         }
-        if uav.sensing_stream {
-            ck.push("sensing.max_angle_crb_deg", "must not be given with uav.sensing_stream true: the stream's CRB constraint (MODEL.md fact 17) is not built yet".to_string());
+        let robust = target.uncertainty_m > 0.0 || !eavesdroppers.is_empty();
+        if uav.sensing_stream && robust {
+            ck.push(
+                "sensing.max_angle_crb_deg",
+                "must not be given with uav.sensing_stream true and a target uncertainty or eavesdroppers: the stream's CRB constraint over a disc (MODEL.md fact 17 under §9) is not built yet".to_string(),
+            );
         }
     }
 

@@ -73,6 +73,20 @@ impl Affine {
     }
 }
 
+impl std::ops::Add for Affine {
+    type Output = Affine;
+    fn add(self, other: Affine) -> Affine {
+        Affine::add(self, &other)
+    }
+}
+
+impl std::ops::Mul<f64> for Affine {
+    type Output = Affine;
+    fn mul(self, f: f64) -> Affine {
+        self.scaled(f)
+    }
+}
+
 /// How a conic solve ended.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum ConicStatus {
@@ -450,6 +464,37 @@ impl PsdBlock {
         e
     }
 
+    /// `uᴴXv` as `(Re, Im)` affine expressions (`quadratic` is its real part at `u = v`).
+    pub fn bilinear(&self, u: &crate::channel::CVec, v: &crate::channel::CVec) -> (Affine, Affine) {
+        let (mut re, mut im) = (Affine::default(), Affine::default());
+        let n = match self {
+            PsdBlock::Real(b) => b.n,
+            PsdBlock::Complex(b) => b.n,
+        };
+        for i in 0..n {
+            for j in 0..n {
+                let z = u[i].conj() * v[j];
+                match self {
+                    PsdBlock::Real(b) => {
+                        re.terms.push((b.offset + tri(i, j), z.re));
+                        im.terms.push((b.offset + tri(i, j), z.im));
+                    }
+                    // z·X_ij with X_ij = A_ij + jB_ij (B_ji = −B_ij, B_ii = 0).
+                    PsdBlock::Complex(b) => {
+                        re.terms.push((b.a(i, j), z.re));
+                        im.terms.push((b.a(i, j), z.im));
+                        if i != j {
+                            let (k, sign) = if i < j { (b.b(i, j), 1.0) } else { (b.b(j, i), -1.0) };
+                            re.terms.push((k, -sign * z.im));
+                            im.terms.push((k, sign * z.re));
+                        }
+                    }
+                }
+            }
+        }
+        (re, im)
+    }
+
     /// `Σ d_i X_ii`.
     pub fn diagonal_trace(&self, d: &[f64]) -> Affine {
         let (offset_of, n): (Box<dyn Fn(usize) -> usize>, usize) = match *self {
@@ -531,6 +576,26 @@ mod tests {
         let sol = at_least_one().solve(&Budget { time_limit_s: 10.0, cancel: Some(flag) });
         assert_eq!(sol.status, ConicStatus::Solved { reduced_accuracy: false });
         assert!((sol.x[0] - 1.0).abs() < 1e-7, "x = {}", sol.x[0]);
+    }
+
+    /// `uᴴXv` read off a solution vector equals the matrix product with the read-back `X`, for a
+    /// real and a complex block, and at `u = v` its real part is `quadratic`.
+    #[test]
+    fn the_bilinear_form_is_the_matrix_product_of_the_read_back() {
+        use crate::channel::{C64, CVec};
+        let u = CVec::from_vec(vec![C64::new(0.3, -1.2), C64::new(2.0, 0.4), C64::new(-0.7, 0.9)]);
+        let v = CVec::from_vec(vec![C64::new(-1.1, 0.2), C64::new(0.5, 0.5), C64::new(1.3, -0.6)]);
+        for real in [false, true] {
+            let x = PsdBlock::new(2, 3, real);
+            let values: Vec<f64> = (0..x.len() + 2).map(|k| ((k * 7 + 3) % 11) as f64 / 5.0 - 1.0).collect();
+            let m = x.read(&values);
+            let want = u.dotc(&(&m * &v));
+            let eval = |e: &Affine| e.terms.iter().map(|&(i, c)| c * values[i]).sum::<f64>() + e.constant;
+            let (re, im) = x.bilinear(&u, &v);
+            assert!((eval(&re) - want.re).abs() < 1e-12 && (eval(&im) - want.im).abs() < 1e-12, "real {real}: {} + {}j, want {want}", eval(&re), eval(&im));
+            let (re_uu, _) = x.bilinear(&u, &u);
+            assert!((eval(&re_uu) - eval(&x.quadratic(&u))).abs() < 1e-12, "real {real}");
+        }
     }
 
     /// `max cᴴXc  s.t.  tr X ≤ 1, X ⪰ 0` is `||c||²`, attained by `X = ccᴴ/||c||²`: the complex

@@ -23,42 +23,108 @@ use crate::model::Point2;
 
 use super::slot::Transmission;
 
+/// The Fisher information of the target's direction cosine at one point, as linear maps of
+/// the transmit covariance `R_x` (the module's `E`, `G`, `F`), with what a CRB limit asks of it.
+#[derive(Debug, Clone)]
+pub struct AngleLink {
+    /// `a = a_Nt(u)` and `ȧ`, the transmit steering vector and its derivative in `u`.
+    pub a: CVec,
+    pub a_dot: CVec,
+    /// `bᴴḃ` and `||ḃ||²` of the receive steering vector (closed forms in `Nr`).
+    b_bdot: C64,
+    bdot2: f64,
+    nr: f64,
+    /// `2|α|²L·sin²θ/σ_r²` (1/W): `CRB(θ) = 1/(gain · (F − |G|²/E))`, rad².
+    crb_gain_per_w: f64,
+    /// `κ` of fact 17 in W: the limit holds iff `F − |G|²/E ≥ κ`. It is `Q·c`, `c` the
+    /// single-stream threshold on `|aᴴw|²` ([`ChannelField::sensing_threshold`], fact 16: one
+    /// stream meets the limit exactly when `Q|aᴴw|² = κ`), so the limit is stated in one place.
+    pub required_information_w: f64,
+}
+
+impl AngleLink {
+    /// The target at ground point `p` seen from the UAV at `q`.
+    pub fn at(field: &ChannelField<'_>, q: Point2, p: Point2) -> Self {
+        let sys = field.sys;
+        let (d, u) = geometry(q, p, sys.altitude_m);
+        let (nt, nr) = (sys.tx_antennas, sys.rx_antennas);
+        let two_pi_delta = 2.0 * std::f64::consts::PI * sys.spacing_wavelengths;
+        let a = steering(nt, sys.spacing_wavelengths, u);
+        let a_dot = CVec::from_iterator(nt, a.iter().enumerate().map(|(n, x)| x * C64::new(0.0, two_pi_delta * n as f64)));
+        // bᴴḃ = j2πδ·Σn and ||ḃ||² = (2πδ)²·Σn², n = 0..Nr−1.
+        let nr_f = nr as f64;
+        let sum_n = nr_f * (nr_f - 1.0) / 2.0;
+        let sum_n2 = nr_f * (nr_f - 1.0) * (2.0 * nr_f - 1.0) / 6.0;
+        let alpha2 = sys.reflection_gain * sys.ref_gain * sys.ref_gain * d.powf(-2.0 * sys.alpha);
+        let required_information_w = crate::channel::angle_curvature(nr, sys.spacing_wavelengths) * field.sensing_threshold(d, u, nr_f);
+        AngleLink {
+            a,
+            a_dot,
+            b_bdot: C64::new(0.0, two_pi_delta * sum_n),
+            bdot2: two_pi_delta * two_pi_delta * sum_n2,
+            nr: nr_f,
+            crb_gain_per_w: 2.0 * alpha2 * sys.snapshots * (1.0 - u * u) / sys.noise_echo_w,
+            required_information_w,
+        }
+    }
+
+    /// `(E, G, F)` from `(aᴴR_x a, ȧᴴR_x a, ȧᴴR_x ȧ)`: the maps are linear, so this serves a
+    /// covariance and a relaxation's matrix variable alike.
+    pub fn fisher<T>(&self, aa: T, da: (T, T), dd: T) -> (T, (T, T), T)
+    where
+        T: Clone + std::ops::Add<Output = T> + std::ops::Mul<f64, Output = T>,
+    {
+        let (bi, nr) = (self.b_bdot.im, self.nr);
+        // bᴴḃ = j·bi: G = j·bi·aa + Nr·da, and 2Re((ḃᴴb)·da) = 2·bi·Im(da).
+        let e = aa.clone() * nr;
+        let g = (da.0.clone() * nr, aa.clone() * bi + da.1.clone() * nr);
+        let f = aa * self.bdot2 + da.1 * (2.0 * bi) + dd * nr;
+        (e, g, f)
+    }
+
+    /// `Q = ||ḃ||² − |bᴴḃ|²/Nr` ([`crate::channel::angle_curvature`]).
+    pub fn curvature(&self) -> f64 {
+        self.bdot2 - self.b_bdot.norm_sqr() / self.nr
+    }
+
+    /// `Nr`, the receive antennas.
+    pub fn nr(&self) -> f64 {
+        self.nr
+    }
+
+    /// `F − |G|²/E` of what the UAV sends (W; 0 without power toward the target).
+    pub fn information(&self, tx: &Transmission) -> f64 {
+        let (mut aa, mut da, mut dd) = (0.0, C64::new(0.0, 0.0), 0.0);
+        for v in std::iter::once(&tx.beam).chain(&tx.stream) {
+            let (x, y) = (self.a.dotc(v), self.a_dot.dotc(v));
+            aa += x.norm_sqr();
+            da += y * x.conj();
+            dd += y.norm_sqr();
+        }
+        let (e, (g_re, g_im), f) = self.fisher(aa, (da.re, da.im), dd);
+        if e > 0.0 {
+            f - (g_re * g_re + g_im * g_im) / e
+        } else {
+            0.0
+        }
+    }
+
+    /// `CRB(θ)` in rad²; `+∞` where the echo carries no angle information.
+    pub fn crb_rad2(&self, tx: &Transmission) -> f64 {
+        let denominator = self.crb_gain_per_w * self.information(tx);
+        if denominator > 0.0 {
+            1.0 / denominator
+        } else {
+            f64::INFINITY
+        }
+    }
+}
+
 /// `CRB(θ)` in rad² of the target at ground point `p` with the UAV at `q`, for what the UAV
 /// sends; `+∞` where the echo carries no angle information (no power toward the target, one
 /// receive antenna, or the target on the array's axis).
 pub fn angle_crb_rad2(field: &ChannelField<'_>, q: Point2, p: Point2, tx: &Transmission) -> f64 {
-    let sys = field.sys;
-    let (d, u) = geometry(q, p, sys.altitude_m);
-    let (nt, nr) = (sys.tx_antennas, sys.rx_antennas);
-    let two_pi_delta = 2.0 * std::f64::consts::PI * sys.spacing_wavelengths;
-    let a = steering(nt, sys.spacing_wavelengths, u);
-    let a_dot = CVec::from_iterator(nt, a.iter().enumerate().map(|(n, x)| x * C64::new(0.0, two_pi_delta * n as f64)));
-    // bᴴḃ = j2πδ·Σn and ||ḃ||² = (2πδ)²·Σn², n = 0..Nr−1.
-    let nr_f = nr as f64;
-    let sum_n = nr_f * (nr_f - 1.0) / 2.0;
-    let sum_n2 = nr_f * (nr_f - 1.0) * (2.0 * nr_f - 1.0) / 6.0;
-    let b_bdot = C64::new(0.0, two_pi_delta * sum_n);
-    let bdot2 = two_pi_delta * two_pi_delta * sum_n2;
-    // aᴴR_x a, ȧᴴR_x a, ȧᴴR_x ȧ over R_x = Σ_v vvᴴ (the beam and the stream's vectors).
-    let (mut aa, mut da, mut dd) = (0.0, C64::new(0.0, 0.0), 0.0);
-    for v in std::iter::once(&tx.beam).chain(&tx.stream) {
-        let (x, y) = (a.dotc(v), a_dot.dotc(v));
-        aa += x.norm_sqr();
-        da += y * x.conj();
-        dd += y.norm_sqr();
-    }
-    let e = nr_f * aa;
-    let g = b_bdot * aa + da * nr_f;
-    let f = bdot2 * aa + 2.0 * (b_bdot.conj() * da).re + nr_f * dd;
-    let info = if e > 0.0 { f - g.norm_sqr() / e } else { 0.0 };
-    let sin2 = 1.0 - u * u;
-    let alpha2 = sys.reflection_gain * sys.ref_gain * sys.ref_gain * d.powf(-2.0 * sys.alpha);
-    let denominator = 2.0 * alpha2 * sys.snapshots * info * sin2;
-    if denominator > 0.0 {
-        sys.noise_echo_w / denominator
-    } else {
-        f64::INFINITY
-    }
+    AngleLink::at(field, q, p).crb_rad2(tx)
 }
 
 /// Radial and angular steps of the disc scan of [`worst_angle_crb_deg`] (MODEL.md §9's check

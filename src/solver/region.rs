@@ -46,10 +46,10 @@ pub struct FeasibleRegion {
 }
 
 impl FeasibleRegion {
-    /// Horizontal sensing radius for gains `||h_r||²·||h_e||² = gain_product`; `None` if sensing
-    /// fails even directly above the target.
+    /// Horizontal sensing radius for gains `||h_r||²·||h_e||² = gain_product` (widened by
+    /// [`System::sensing_reach_factor`]); `None` if sensing fails even directly above the target.
     pub fn sensing_radius(sys: &System, gain_product: f64) -> Option<f64> {
-        let y_max = (sys.reflection_gain * sys.ref_gain * sys.ref_gain * gain_product * sys.power_w
+        let y_max = (sys.reflection_gain * sys.ref_gain * sys.ref_gain * gain_product * sys.sensing_reach_factor() * sys.power_w
             / (sys.noise_echo_w * sys.min_echo_snr))
             .powf(1.0 / sys.alpha);
         let h2 = sys.altitude_m * sys.altitude_m;
@@ -324,7 +324,7 @@ impl FeasibleRegion {
         let mut rates = Vec::new();
         for (s, &q) in traj.iter().enumerate() {
             let ch = field.at(s, q);
-            if ch.c > sys.power_w * ch.h_e.norm_squared() {
+            if ch.c > sys.power_w * ch.h_e.norm_squared() * sys.sensing_reach_factor() {
                 slots.push(s + 1);
                 rates.push(self.best_sensing_rate(field, s, q));
             }
@@ -373,7 +373,7 @@ impl FeasibleRegion {
         let mut changed = false;
         for (s, &p) in q.iter().enumerate() {
             let ch = field.at(s, p);
-            if ch.c > self.sys.power_w * ch.h_e.norm_squared() {
+            if ch.c > self.sys.power_w * ch.h_e.norm_squared() * self.sys.sensing_reach_factor() {
                 let r = Self::sensing_radius(&self.sys, ch.h_r.norm_squared() * ch.h_e.norm_squared()).unwrap_or(0.0);
                 let new_r = r.min(dist(p, self.sys.target_m[s]) * (1.0 - 1e-6));
                 if new_r < self.sensing_radius_m[s] {

@@ -91,8 +91,7 @@ enum NoStart {
 }
 
 /// The feasible set and the projected straight line (the first start of every algorithm), or
-/// why there is none. `single` is the one-stream exact problem: where sensing can be met does not
-/// depend on the variant (a sensing stream reaches the target as the beam does, fact 15).
+/// why there is none. `single` decides where sensing can be met ([`slot::reach_problem`]).
 fn feasible_start(single: &dyn SlotProblem, control: &Control) -> Result<(region::FeasibleRegion, Vec<Point2>), NoStart> {
     let field = single.field();
     // The start is a projection (closed form and small chains, one SOCP at worst), and it makes
@@ -178,7 +177,7 @@ pub fn solve_system(
     let exact = slot::choose(field, plain, BeamRule::Exact);
     let own = (rule_of(sys.algorithm) != BeamRule::Exact).then(|| slot::choose(field, plain, rule_of(sys.algorithm)));
     let problem: &dyn SlotProblem = own.as_deref().unwrap_or(exact.as_ref());
-    let single = slot::single_stream(field, plain, BeamRule::Exact);
+    let single = slot::reach_problem(field, plain);
     let (region, line) = match feasible_start(single.as_ref(), control) {
         Ok(x) => x,
         Err(NoStart::Infeasible(inf)) => return unsolved_result(field, control, Status::Infeasible, Some(inf), options),
@@ -238,7 +237,7 @@ fn solve_devices(sys: &System, control: &Control, observer: &mut dyn Observer, o
         r.infeasibility = inf;
         r
     };
-    let single = slot::single_stream(&fields[0], &plain_fields[0], BeamRule::Exact);
+    let single = slot::reach_problem(&fields[0], &plain_fields[0]);
     let (region, line) = match feasible_start(single.as_ref(), control) {
         Ok(x) => x,
         Err(NoStart::Infeasible(inf)) => return unsolved(Status::Infeasible, Some(inf), region::straight_line(sys)),

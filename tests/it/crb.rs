@@ -122,6 +122,9 @@ fn the_reported_crb_re_derives_from_the_beams_and_matches_a_numerical_fisher_inf
         json!({"channel": {"model": "los"}, "sensing": {"max_angle_crb_deg": 0.05, "snapshots": 64}}),
         json!({"time": {"slots": 12}}),
         json!({"channel": {"model": "los"}, "uav": {"sensing_stream": true}, "time": {"slots": 10}, "solver": {"algorithm": "straight"}}),
+        // Fact 17's designs: the beam nulls the target and a stream of 1e-9·P makes the
+        // reflection identifiable, so `E` is tiny and the Fisher matrix far from diagonal.
+        json!({"channel": {"model": "los"}, "uav": {"sensing_stream": true}, "time": {"slots": 10}, "sensing": {"max_angle_crb_deg": 0.003}}),
     ];
     for case in &cases {
         let (sc, r) = solve(case);
@@ -167,13 +170,28 @@ fn a_crb_requirement_holds_in_every_slot_for_every_design() {
             assert!(crb <= limit_rad2, "{algorithm}: slot {s}: CRB {} deg > {limit_deg}", crb.sqrt().to_degrees());
         }
     }
-    // Several devices: each sub-slot's beam.
-    let (sc, r) = solve(&base(json!({"devices": [{"position_m": [40.0, 0.0]}, {"position_m": [60.0, 20.0]}]})));
-    assert_eq!(r.status, Status::Converged);
-    for s in 0..sc.time.slots {
-        for k in 0..2 {
-            let crb = closed_form_crb(&sc, r.trajectory_m[s], sc.target.at(s), &[cv(r.transmit_beamformers.beam(s, k))]);
-            assert!(crb <= limit_rad2, "devices: slot {s} beam {k}: CRB {} deg", crb.sqrt().to_degrees());
+    // With the sensing stream (fact 17: the stream's `ȧ` terms count), every algorithm that takes it.
+    for algorithm in ["joint", "ao", "straight", "hover"] {
+        let (sc, r) = solve(&base(json!({"uav": {"sensing_stream": true}, "solver": {"algorithm": algorithm}})));
+        assert_eq!(r.status, Status::Converged, "stream, {algorithm}");
+        for s in 0..sc.time.slots {
+            let crb = closed_form_crb(&sc, r.trajectory_m[s], sc.target.at(s), &vectors(&r, s));
+            assert!(crb <= limit_rad2, "stream, {algorithm}: slot {s}: CRB {} deg > {limit_deg}", crb.sqrt().to_degrees());
+        }
+    }
+    // Several devices: each sub-slot's beam, with one stream and with the sensing stream.
+    for stream in [false, true] {
+        let (sc, r) = solve(&base(json!({"devices": [{"position_m": [40.0, 0.0]}, {"position_m": [60.0, 20.0]}], "uav": {"sensing_stream": stream}})));
+        assert_eq!(r.status, Status::Converged, "stream {stream}");
+        for s in 0..sc.time.slots {
+            for k in 0..2 {
+                let mut v = vec![cv(r.transmit_beamformers.beam(s, k))];
+                if let Some(SensingStreams::PerSubSlot(st)) = &r.sensing_streams {
+                    v.extend(st[s][k].iter().map(|x| cv(x)));
+                }
+                let crb = closed_form_crb(&sc, r.trajectory_m[s], sc.target.at(s), &v);
+                assert!(crb <= limit_rad2, "devices, stream {stream}: slot {s} beam {k}: CRB {} deg", crb.sqrt().to_degrees());
+            }
         }
     }
     // A 1 m disc: every point of a polar grid twice as fine as the reported worst case's.
@@ -258,6 +276,100 @@ proptest! {
     }
 }
 
+/// The best Eve-nulling design (fact 17's class: `aᴴw = 0`, the angle carried by the beam's
+/// energy along `ȧ`, a vanishing stream along `a`) by a dense scan of the beam's angle between
+/// the device's and `ȧ`'s parts orthogonal to `a`: its secrecy value, or `None` if no beam of
+/// the class meets `Nr·|ȧᴴw|² ≥ κ`, `κ = σ_r²/(2|α|²Lε sin²θ)`.
+fn nulling_scan(sc: &Scenario, q: [f64; 2], s: usize, limit_rad2: f64) -> Option<f64> {
+    let delta = sc.uav.antenna_spacing_wavelengths;
+    let nt = sc.uav.tx_antennas;
+    let (dd, ud) = toward(sc, q, sc.device_nodes()[0].0.at(s));
+    let (de, ue) = toward(sc, q, sc.target.at(s));
+    let h_d = steer_and_derivative(nt, delta, ud).0;
+    let (a, a_dot) = steer_and_derivative(nt, delta, ue);
+    let off_a = |v: &CVec| v - &a * (a.dotc(v) / C64::from(a.norm_squared()));
+    let (h, g) = (off_a(&h_d), off_a(&a_dot));
+    let h_hat = &h / C64::from(h.norm());
+    let g_perp = &g - &h_hat * h_hat.dotc(&g);
+    let g_hat = &g_perp / C64::from(g_perp.norm());
+    let (alpha2, noise, l) = echo_scalars(sc, de);
+    let kappa = noise / (2.0 * alpha2 * l * limit_rad2 * (1.0 - ue * ue));
+    let power_w = db(sc.uav.tx_power_dbm) / 1000.0;
+    let a_coef = db(sc.channel.ref_path_loss_db) * dd.powf(-sc.channel.path_loss_exponent) / (db(sc.device_nodes()[0].0.noise_dbm) / 1000.0);
+    let nr = sc.uav.rx_antennas as f64;
+    let mut best: Option<f64> = None;
+    for i in 0..=20_000 {
+        let phi = std::f64::consts::FRAC_PI_2 * i as f64 / 20_000.0;
+        for phase in 0..16 {
+            let psi = C64::from_polar(1.0, std::f64::consts::PI * phase as f64 / 8.0);
+            let w = (&h_hat * C64::from(phi.cos()) + &g_hat * (psi * phi.sin())) * C64::from(power_w.sqrt());
+            if nr * a_dot.dotc(&w).norm_sqr() >= kappa {
+                let v = (a_coef * h_d.dotc(&w).norm_sqr()).ln_1p() / std::f64::consts::LN_2;
+                best = Some(best.map_or(v, |b: f64| b.max(v)));
+            }
+        }
+    }
+    best
+}
+
+/// Fact 17 on the LoS preset: with the stream the CRB design is never below the same scenario
+/// with one stream (`R = 0` is a choice), every slot is at most its secrecy capacity and its
+/// beam bound and at least the best Eve-nulling design found by a dense scan, and where that
+/// design wins the limit holds with an echo far weaker than fact 16's threshold asks of one
+/// stream: the beam's energy along `ȧ` carries the angle.
+#[test]
+fn with_the_stream_a_crb_limit_is_met_without_the_echo_a_single_stream_needs() {
+    let limit_deg: f64 = 0.003;
+    let limit_rad2 = limit_deg.to_radians().powi(2);
+    let scenario = |stream: bool| json!({"channel": {"model": "los"}, "time": {"slots": 16}, "uav": {"sensing_stream": stream}, "sensing": {"max_angle_crb_deg": limit_deg}});
+    let (_, single) = solve(&scenario(false));
+    let (sc, r) = solve(&scenario(true));
+    assert_eq!((single.status, r.status), (Status::Converged, Status::Converged));
+    let objective = |r: &SolveResult| r.metrics.objective_bps_hz;
+    assert!(objective(&r) >= objective(&single) - 1e-9, "stream {} < one stream {}", objective(&r), objective(&single));
+    let per = &r.metrics.per_slot;
+    let capacity = per.secrecy_capacity_bps_hz.as_ref().expect("every result has the capacity");
+    let Some(solver::BeamBounds::PerSlot(bounds)) = &r.beam_bounds_bps_hz else { panic!("the stream reports its beam bounds") };
+    let mut weak_echo = 0;
+    for s in 0..sc.time.slots {
+        let (q, value) = (r.trajectory_m[s], per.secrecy_rate_bps_hz[s]);
+        assert!(value <= capacity[s] * (1.0 + 1e-9), "slot {s}: {value} above the capacity {}", capacity[s]);
+        let bound = bounds[s].unwrap_or_else(|| panic!("slot {s} has no beam bound"));
+        assert!(value <= bound * (1.0 + 1e-9), "slot {s}: {value} above its bound {bound}");
+        if let Some(nulled) = nulling_scan(&sc, q, s, limit_rad2) {
+            assert!(value >= nulled - 1e-6 * nulled.abs(), "slot {s}: {value} below the nulling design's {nulled}");
+        }
+        let v = vectors(&r, s);
+        assert!(closed_form_crb(&sc, q, sc.target.at(s), &v) <= limit_rad2 * (1.0 + 1e-6), "slot {s}: the limit fails");
+        // The echo's gain against the one-stream threshold of fact 16.
+        let (_, ue) = toward(&sc, q, sc.target.at(s));
+        let a = steer_and_derivative(sc.uav.tx_antennas, sc.uav.antenna_spacing_wavelengths, ue).0;
+        let echo_gain: f64 = v.iter().map(|x| a.dotc(x).norm_sqr()).sum();
+        weak_echo += usize::from(echo_gain < 1e-3 * fact_16_threshold(&sc, q, sc.target.at(s), limit_rad2));
+    }
+    assert!(weak_echo > 0, "no slot meets the limit with a weak echo: fact 17's designs were never chosen");
+}
+
+/// Fact 17's reach: with the stream the most angle information per watt is `max(Q_r·Nt, Nr·Q_t)`
+/// instead of `Q_r·Nt`, about 4× on the preset's 16 × 8 arrays. A limit from a start next to the
+/// target that one stream cannot meet even directly above it is met with the stream, in every slot.
+#[test]
+fn with_the_stream_a_crb_limit_beyond_one_streams_reach_is_met() {
+    let limit_deg: f64 = 0.0001;
+    let scenario = |stream: bool| {
+        json!({"channel": {"model": "los"}, "time": {"slots": 8}, "uav": {"sensing_stream": stream, "start_m": [28.0, 28.0], "end_m": [32.0, 32.0]}, "sensing": {"max_angle_crb_deg": limit_deg}})
+    };
+    let (_, single) = solve(&scenario(false));
+    assert_eq!(single.status, Status::Infeasible, "one stream should not reach {limit_deg}°");
+    let (sc, r) = solve(&scenario(true));
+    assert!(matches!(r.status, Status::Converged | Status::Uncertified), "{:?}: {:?}", r.status, r.infeasibility);
+    let limit_rad2 = limit_deg.to_radians().powi(2) * (1.0 + 1e-6);
+    for s in 0..sc.time.slots {
+        let crb = closed_form_crb(&sc, r.trajectory_m[s], sc.target.at(s), &vectors(&r, s));
+        assert!(crb <= limit_rad2, "slot {s}: CRB {} deg > {limit_deg}", crb.sqrt().to_degrees());
+    }
+}
+
 /// The CRB's refusals name their paths, every one at once, and one requirement at a time.
 #[test]
 fn crb_scenarios_that_cannot_be_designed_are_refused_with_their_paths() {
@@ -267,16 +379,19 @@ fn crb_scenarios_that_cannot_be_designed_are_refused_with_their_paths() {
     };
     let two = errors(json!({"sensing": {"min_rate_bps_hz": 5, "max_angle_crb_deg": 0.1}}));
     assert_eq!(two, ["sensing: give at most one of `min_rate_bps_hz`, `min_snr_db` and `max_angle_crb_deg`, got `min_rate_bps_hz` and `max_angle_crb_deg`"]);
-    let all = errors(json!({"uav": {"rx_antennas": 1, "sensing_stream": true}, "sensing": {"max_angle_crb_deg": 90.5, "snapshots": 0}}));
+    let all = errors(json!({"uav": {"rx_antennas": 1, "sensing_stream": true}, "target": {"uncertainty_m": 1.0}, "sensing": {"max_angle_crb_deg": 90.5, "snapshots": 0}}));
     let expected = [
         "sensing.max_angle_crb_deg: must be a finite number in (0, 90], got 90.5",
         "sensing.snapshots: must be 1..=1000000, got 0",
         "sensing.max_angle_crb_deg: needs uav.rx_antennas >= 2 (one antenna cannot estimate an angle), got 1",
         "sensing.max_angle_crb_deg: needs channel.model \"los\": the CRB beam step for Rician channels is not built yet (use min_rate_bps_hz, or LoS)",
-        "sensing.max_angle_crb_deg: must not be given with uav.sensing_stream true: the stream's CRB constraint (MODEL.md fact 17) is not built yet",
+        "sensing.max_angle_crb_deg: must not be given with uav.sensing_stream true and a target uncertainty or eavesdroppers: the stream's CRB constraint over a disc (MODEL.md fact 17 under §9) is not built yet",
     ];
     assert_eq!(all, expected);
-    // The default L and a valid CRB scenario.
+    let eves = errors(json!({"channel": {"model": "los"}, "uav": {"sensing_stream": true}, "eavesdroppers": [{"position_m": [30.0, 30.0]}], "sensing": {"max_angle_crb_deg": 0.1}}));
+    assert_eq!(eves, [expected[4]]);
+    // The default L and valid CRB scenarios, with the stream too.
     let sc = parse_scenario(&json!({"channel": {"model": "los"}, "sensing": {"max_angle_crb_deg": 0.1}}).to_string()).expect("valid");
     assert_eq!((sc.sensing.snapshots, sc.sensing.max_angle_crb_deg, sc.sensing.min_rate_bps_hz), (256, Some(0.1), None));
+    parse_scenario(&json!({"channel": {"model": "los"}, "uav": {"sensing_stream": true}, "sensing": {"max_angle_crb_deg": 0.1}}).to_string()).expect("the stream takes a CRB");
 }

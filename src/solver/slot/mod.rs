@@ -207,12 +207,23 @@ pub fn choose<'f, 'a>(field: &'f ChannelField<'a>, plain: &'f ChannelField<'a>, 
     }
 }
 
-/// The one-stream problem: [`Robust`] with discs or eavesdroppers, else [`Nominal`]. It also
-/// decides, whatever the variant, where sensing can be met (fact 15).
+/// The one-stream problem: [`Robust`] with discs or eavesdroppers, else [`Nominal`].
 pub fn single_stream<'f, 'a>(field: &'f ChannelField<'a>, plain: &'f ChannelField<'a>, rule: BeamRule) -> Box<dyn SlotProblem + 'f> {
     if field.sys.robust {
         Box::new(Robust::new(field, plain, rule))
     } else {
         Box::new(Nominal::new(field, rule))
+    }
+}
+
+/// The problem that decides where sensing can be met: the one-stream problem, whatever the
+/// variant (a sensing stream reaches the target as the beam does, fact 15), but under an
+/// angle-CRB limit with the stream, which reaches farther (fact 17,
+/// [`crate::model::System::sensing_reach_factor`]), the stream's own.
+pub fn reach_problem<'f, 'a>(field: &'f ChannelField<'a>, plain: &'f ChannelField<'a>) -> Box<dyn SlotProblem + 'f> {
+    if field.sys.sensing_stream && field.sys.angle_crb_limited {
+        choose(field, plain, BeamRule::Exact)
+    } else {
+        single_stream(field, plain, BeamRule::Exact)
     }
 }

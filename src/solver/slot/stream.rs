@@ -13,6 +13,18 @@
 //! Where sensing can be met is the single stream's set (fact 15: all power on the stream
 //! reaches the target as all power on the beam does), so the feasible region and fact 10's
 //! test are unchanged.
+//!
+//! Under an angle-CRB limit (MODEL.md §11, nominal slots) the ascent climbs fact 13's design
+//! with fact 16's threshold on `h_eᴴR_x h_e`. That design meets the limit: the Fisher
+//! information `F − |G|²/E` is at least `Q·aᴴR_x a` for every `R_x` (write `ḃ = βb + ḃ⊥`;
+//! the `ḃ⊥` part of the echo's derivative is orthogonal to the rest and to the nuisance's
+//! direction, and carries `||ḃ⊥||² = Q` per unit of `aᴴR_x a`), with equality for one stream.
+//! It is not the slot's optimum, since `R` can send energy along `ȧ` that sharpens the angle
+//! without reaching anyone (fact 17), so every slot's final stage is fact 14's program with the
+//! limit as its LMI, and only bounds that ignore sensing (the secrecy capacity, fact 13's
+//! relaxation without a sensing demand) hold. Where the limit can be met is wider than with one
+//! stream ([`crate::model::System::sensing_reach_factor`]), and the better of the two designs
+//! meets it wherever any transmission does.
 
 use crate::channel::{CVec, ChannelField, C64};
 use crate::model::Point2;
@@ -90,6 +102,18 @@ impl<'f, 'a> Stream<'f, 'a> {
     fn robust_design(&self, s: usize, q: Point2) -> Option<srobust::RobustDesign> {
         self.designs.get_or(self.key(s, q), || srobust::design(self.field, s, q))
     }
+
+    /// Under an angle-CRB limit, the Eve-nulling design of slot `s` at `q` and its value
+    /// ([`stream::nulling`]); `None` without a limit or where it cannot meet it.
+    fn nulling(&self, s: usize, q: Point2) -> Option<(Transmission, f64)> {
+        let sys = self.field.sys;
+        if !sys.angle_crb_limited || self.robust() {
+            return None;
+        }
+        let ch = self.field.at(s, q);
+        let link = crate::solver::crb::AngleLink::at(self.field, q, sys.listeners[0].position_m[s]);
+        stream::nulling::nulling_design(&ch.h_d, ch.a, &link, sys.power_w)
+    }
 }
 
 /// The arc invariants, the coefficients and the stream's gain `g = |ẽᴴh_e|² = E − |h_eᴴh_d|²/||h_d||²`
@@ -132,13 +156,20 @@ pub fn structured_transmission(field: &ChannelField<'_>, s: usize, q: Point2) ->
 }
 
 /// The value of `tx` at the estimates (one Eve, the UT), bps/Hz without `[·]⁺`; `−∞` where it
-/// misses sensing (to 1e-9).
+/// misses sensing (to 1e-9): the echo's SNR, or under a CRB limit the angle's Fisher
+/// information (fact 17), which the stream can raise without raising the echo.
 pub fn nominal_value(field: &ChannelField<'_>, s: usize, q: Point2, tx: &Transmission) -> f64 {
     let ch = field.at(s, q);
     let gd = ch.h_d.dotc(&tx.beam).norm_sqr();
     let ge = ch.h_e.dotc(&tx.beam).norm_sqr();
     let (id, je) = (tx.stream_gain(&ch.h_d), tx.stream_gain(&ch.h_e));
-    if ge + je < ch.c * (1.0 - 1e-9) {
+    let sensed = if field.sys.angle_crb_limited {
+        let link = crate::solver::crb::AngleLink::at(field, q, field.sys.listeners[0].position_m[s]);
+        link.information(tx) >= link.required_information_w * (1.0 - 1e-9)
+    } else {
+        ge + je >= ch.c * (1.0 - 1e-9)
+    };
+    if !sensed {
         return f64::NEG_INFINITY;
     }
     let device = ch.a * gd / (1.0 + ch.a * id);
@@ -174,7 +205,11 @@ impl SlotProblem for Stream<'_, '_> {
             return self.robust_design(s, q).map(|d| d.value_bps_hz);
         }
         let (geo, k, g) = stream_geometry(self.field, s, q);
-        stream::structured_optimum(&geo, &k, g).map(|o| o.value_bps_hz)
+        let structured = stream::structured_optimum(&geo, &k, g).map(|o| o.value_bps_hz);
+        match (structured, self.nulling(s, q)) {
+            (Some(v), Some((_, n))) => Some(v.max(n)),
+            (v, n) => v.or(n.map(|d| d.1)),
+        }
     }
 
     /// Fact 13's value is a maximum over the stream power `p`, so its gradient is that of the
@@ -187,7 +222,13 @@ impl SlotProblem for Stream<'_, '_> {
             return crate::solver::joint::central_difference(searched, q, value, h_m);
         }
         let (geo, k, g) = stream_geometry(self.field, s, q);
-        let Some(best) = stream::structured_optimum(&geo, &k, g) else {
+        let best = stream::structured_optimum(&geo, &k, g);
+        if let Some((_, nulled)) = self.nulling(s, q) {
+            if best.is_none_or(|b| nulled >= b.value_bps_hz) {
+                return crate::solver::joint::central_difference(|p: Point2| self.nulling(s, p).map(|d| d.1), q, value, h_m);
+            }
+        }
+        let Some(best) = best else {
             return crate::solver::joint::central_difference(searched, q, value, h_m);
         };
         let p_star = best.stream_power_w;
@@ -203,7 +244,10 @@ impl SlotProblem for Stream<'_, '_> {
         if self.robust() {
             return self.robust_design(s, q).map(|d| d.tx);
         }
-        structured_transmission(self.field, s, q).map(|(tx, _)| tx)
+        match (structured_transmission(self.field, s, q), self.nulling(s, q)) {
+            (Some((tx, v)), Some((nulled, n))) => Some(if n > v { nulled } else { tx }),
+            (tx, nulled) => tx.or(nulled).map(|d| d.0),
+        }
     }
 
     fn evaluate(&self, s: usize, q: Point2, tx: &Transmission) -> f64 {
@@ -222,9 +266,11 @@ impl SlotProblem for Stream<'_, '_> {
 
     /// Fact 15: the grid of the hover bound climbs the secrecy capacity, which bounds every
     /// design and costs O(1) per point (fact 13's relaxation costs a search per point).
+    /// Under a CRB limit the stream may meet it where fact 16's threshold cannot be met, so the
+    /// capacity bounds every position.
     fn value_bound(&self, s: usize, q: Point2) -> Option<f64> {
         let (geo, k, _) = stream_geometry(self.field, s, q);
-        (k.c <= k.power_w * geo.eve_gain_max).then(|| stream::capacity_bps_hz(&geo, &k))
+        (self.field.sys.angle_crb_limited || k.c <= k.power_w * geo.eve_gain_max).then(|| stream::capacity_bps_hz(&geo, &k))
     }
 
     fn cheap_bound(&self) -> bool {
@@ -241,8 +287,9 @@ impl SlotProblem for Stream<'_, '_> {
         true
     }
 
+    /// Fact 16's threshold moves with `sin²θ` under a CRB limit, as with one stream.
     fn convex_feasibility(&self) -> bool {
-        !self.robust()
+        !self.robust() && !self.field.sys.angle_crb_limited
     }
 
     fn diagnose(&self, region: &crate::solver::region::FeasibleRegion, control: &Control) -> crate::solver::Infeasibility {
@@ -268,7 +315,10 @@ impl SlotProblem for Stream<'_, '_> {
         let value = nominal_value(self.field, s, q, incumbent);
         let ch = self.field.at(s, q);
         let geo = ArcGeometry::new(&ch.h_d, &ch.h_e);
-        let k = BeamCoefficients { a: ch.a, b: ch.b, c: ch.c, power_w: self.field.sys.power_w };
+        // Under a CRB limit `ch.c` is fact 16's sufficient threshold, not a requirement: the
+        // relaxation may then assume no sensing demand at all.
+        let c = if self.field.sys.angle_crb_limited { 0.0 } else { ch.c };
+        let k = BeamCoefficients { a: ch.a, b: ch.b, c, power_w: self.field.sys.power_w };
         let capacity = stream::capacity_bps_hz(&geo, &k);
         let relaxed = stream::relaxed_bound(&geo, &k).unwrap_or(f64::INFINITY);
         let mut bound = capacity.min(relaxed);

@@ -28,6 +28,7 @@
 //! Fact 14's semidefinite program (discs, eavesdroppers, strongly correlated channels) is in
 //! [`sdp`]; the per-slot problem that uses all of them is [`super::slot::Stream`].
 
+pub mod nulling;
 pub mod robust;
 pub mod sdp;
 

@@ -214,7 +214,7 @@ pub fn final_slot(field: &ChannelField<'_>, s: usize, q: Point2, incumbent: &Tra
         }
         let extra: Vec<CVec> = std::iter::once(best.beam.clone()).chain(best.stream.iter().cloned()).collect();
         let finite = finite_problem(field, s, q, &eves, &sensing, extra);
-        let problem = StreamProblem { finite: &finite };
+        let problem = StreamProblem { finite: &finite, angles: &[] };
         let Some(cert) = problem.certify(&best, seed << 8 | round as u64, &control.budget()) else { break };
         bound = bound.min(cert.bound_bps_hz);
         let Some((tx, _)) = cert.design else { break };

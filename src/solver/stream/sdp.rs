@@ -22,6 +22,21 @@
 //!                 tr(X + Y) ≤ ζ,   X, Y ⪰ 0.
 //! ```
 //!
+//! An angle-CRB limit (MODEL.md §11, fact 17) takes the place of a sensing point: its Fisher
+//! information `F − |G|²/E` ([`AngleLink`]) is the Schur complement of `[[F, G], [G*, E]]`,
+//! whose entries are linear in `R_x = (P/ζ)·U(X + Y)Uᴴ`, so `F − |G|²/E ≥ κ` is the LMI
+//! `[[F(X + Y) − (κ/P)ζ, G(X + Y)], [G*, E(X + Y)]] ⪰ 0`, after a congruence
+//! `diag(1/√κ', √(Q/(Nr κ')))` that brings both diagonal entries to 1 at fact 16's single
+//! stream on the limit (`κ' = κ/P`). It enters as the 4×4 real embedding of the 2×2
+//! Hermitian block in Clarabel's PSD cone. The relaxation drops only the rank of `X`, so its
+//! bound covers every `(w, R)` that meets the limit, the energy `R` sends along `ȧ` included.
+//! Its optimum nulls the target (`E = 0`: the reflection is not identifiable), so each design is
+//! also tried with fact 17's identifying stream ([`super::nulling`]) added. There the program
+//! is degenerate and Clarabel often stops at reduced accuracy (measured on the LoS preset at a
+//! 0.0015° limit: 29 of 182 programs solved to full accuracy); a cap it cannot certify is
+//! solved again with the limit's linear relaxation ([`AngleForm::Linear`]), whose bound is
+//! looser but valid, and a cap neither certifies gives designs but no bound.
+//!
 //! `S*` is nondecreasing in `t`, so on any grid `0 = t_0 < … < t_n` with `t_n` the largest Eve
 //! SNR at full power, the slot's value is at most `max_i log2(1 + S*(t_{i+1})) − log2(1 + t_i)`
 //! (an optimum with Eve SINR in `[t_i, t_{i+1}]` has device SINR at most `S*(t_{i+1})`): a bound
@@ -43,9 +58,35 @@ use nalgebra::{DMatrix, SymmetricEigen};
 
 use crate::channel::{CVec, ChannelField, C64};
 use crate::model::Point2;
-use crate::solver::conic::{Affine, Budget, ConicProgram, ConicStatus, PsdBlock};
+use crate::solver::conic::{Affine, Budget, ConicProgram, ConicStatus, PsdBlock, SymBlock};
+use crate::solver::crb::AngleLink;
 use crate::solver::robust::sdr::{matrix_beams, FiniteProblem, Goal, Reduced};
 use crate::solver::slot::Transmission;
+
+/// How a relaxation states the angle points' CRB limits.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum AngleForm {
+    /// Fact 17's LMI (module docs): exact for the relaxed `X + Y`.
+    Lmi,
+    /// Its linear relaxation `Q·aᴴZa + Nr·ȧ⊥ᴴZȧ⊥ ≥ κ'ζ`: the information is
+    /// `min_z tr(Z·(Q·aaᴴ + Nr·(v − za)(v − za)ᴴ))` ([`super::nulling`]), at most its value at
+    /// the `z` that makes `v − za = ȧ⊥`. Looser, but a row Clarabel solves where the LMI stalls.
+    Linear,
+}
+
+/// The Hermitian `[[p, g], [ḡ, e]]` as the real symmetric `[[A, −B], [B, A]]` (`A` its real
+/// part, `B` its imaginary part) that is PSD exactly when it is.
+fn hermitian_2x2(p: Affine, (g_re, g_im): (Affine, Affine), e: Affine) -> SymBlock {
+    let zero = Affine::default();
+    let m = [
+        [p.clone(), g_re.clone(), zero.clone(), g_im.clone() * -1.0],
+        [g_re.clone(), e.clone(), g_im.clone(), zero.clone()],
+        [zero.clone(), g_im.clone(), p, g_re.clone()],
+        [g_im * -1.0, zero, g_re, e],
+    ];
+    // Clarabel's triangle: the upper triangle by columns.
+    SymBlock { dim: 4, entries: (0..4).flat_map(|j| (0..=j).map(move |i| (i, j))).map(|(i, j)| m[i][j].clone()).collect() }
+}
 
 /// A feasible design of the finite problem and a certified bound on its optimum.
 #[derive(Debug, Clone)]
@@ -62,8 +103,12 @@ pub struct Certificate {
 
 /// One solved relaxation at cap `t`.
 struct CapSolution {
-    /// `S*(t)` bound (dual), device SINR.
+    /// `S*(t)`, device SINR: the dual bound, or the primal value where the solve did not
+    /// reach full accuracy.
     upper: f64,
+    /// Solved to full accuracy: `upper` bounds `S*(t)`. Otherwise the solution still gives
+    /// designs (each is checked on the finite set), but no bound.
+    certified: bool,
     x: DMatrix<C64>,
     y: DMatrix<C64>,
     zeta: f64,
@@ -83,9 +128,14 @@ const DRAWS: usize = 24;
 /// `λ₂/λ₁` below which `X` counts as rank one.
 const RANK_ONE: f64 = 1e-7;
 
-/// The finite problem of fact 14 (physical units: √W, 1/W, W).
+/// The finite problem of fact 14 (physical units: √W, 1/W, W), with the angle-CRB points of
+/// fact 17 beside its sensing links.
 pub struct StreamProblem<'p> {
     pub finite: &'p FiniteProblem,
+    /// Points where the angle's CRB must hold (their `a` and `ȧ` must lie in the span the
+    /// finite problem reduces to: give them as its `extra_directions`, with `steering_links`
+    /// off, since `ȧ` is not a steering vector).
+    pub angles: &'p [AngleLink],
 }
 
 impl StreamProblem<'_> {
@@ -97,7 +147,13 @@ impl StreamProblem<'_> {
         let eve = f.eves.iter().map(|(g, b)| b * g.dotc(&tx.beam).norm_sqr() / (1.0 + b * tx.stream_gain(g))).fold(0.0, f64::max);
         let power_ok = tx.power_w() <= f.power_w * (1.0 + 1e-12);
         let sensing_ok = f.sensing.iter().all(|(t, c)| t.dotc(&tx.beam).norm_sqr() + tx.stream_gain(t) >= c * (1.0 - SLACK));
-        (device, eve, power_ok && sensing_ok)
+        (device, eve, power_ok && sensing_ok && self.angle_margin(tx) >= 1.0 - SLACK)
+    }
+
+    /// The smallest `(F − |G|²/E)/κ` over the angle points (`+∞` without any): the CRB limit
+    /// holds at every point iff it is at least 1.
+    fn angle_margin(&self, tx: &Transmission) -> f64 {
+        self.angles.iter().map(|l| l.information(tx) / l.required_information_w).fold(f64::INFINITY, f64::min)
     }
 
     /// `log2((1 + γ_d)/(1 + γ_e))` of `tx` on the finite set, `None` if it misses power or sensing.
@@ -108,12 +164,14 @@ impl StreamProblem<'_> {
 
     /// The relaxation at cap `t` in the reduced coordinates `red`; `None` if Clarabel certifies
     /// nothing.
-    fn solve_cap(&self, red: &Reduced, t: f64, scaled: bool, budget: &Budget) -> Option<CapSolution> {
+    fn solve_cap(&self, red: &Reduced, t: f64, scaled: bool, angle_form: AngleForm, budget: &Budget) -> Option<CapSolution> {
         let f = self.finite;
         let p = f.power_w;
         let n = red.basis.len();
         let big_a = f.a * p * red.device.1 * red.device.1;
-        let tightest = red.sensing.iter().enumerate().map(|(j, (_, norm))| f.sensing[j].1 / (p * norm * norm)).fold(f64::INFINITY, f64::min);
+        // An angle point's share is the power fact 16's single stream needs along `a`.
+        let angle_shares = self.angles.iter().map(|l| l.required_information_w / (l.curvature() * p * l.a.norm_squared()));
+        let tightest = red.sensing.iter().enumerate().map(|(j, (_, norm))| f.sensing[j].1 / (p * norm * norm)).chain(angle_shares).fold(f64::INFINITY, f64::min);
         let sigma2 = if scaled && tightest.is_finite() && tightest > 0.0 { tightest.min(1.0) } else { 1.0 };
         let sigma = sigma2.sqrt();
         let d: Vec<f64> = (0..n).map(|i| if i < red.listeners { sigma } else { 1.0 }).collect();
@@ -142,36 +200,80 @@ impl StreamProblem<'_> {
             let c = f.sensing[j].1 / (p * norm * norm);
             rows.push(x.quadratic(&dx(tj)).scaled(1.0 / c).add(&y.quadratic(tj).scaled(sigma2 / c)).add(&Affine::var(zeta).scaled(-(1.0 - SLACK))));
         }
+        // Fact 17: one PSD block per angle point (module docs), in the basis coordinates of `a`, `ȧ`.
+        let coords = |v: &CVec| CVec::from_iterator(n, red.basis.iter().map(|u| u.dotc(v)));
+        let z_form = |u: &CVec, v: &CVec| {
+            let (xr, xi) = x.bilinear(&dx(u), &dx(v));
+            let (yr, yi) = y.bilinear(u, v);
+            (xr + yr * sigma2, xi + yi * sigma2)
+        };
+        let mut angle_blocks = Vec::new();
+        for link in self.angles {
+            debug_assert!(!red.real, "ȧ has no real form: the angle points need the complex relaxation");
+            let (a, a_dot) = (coords(&link.a), coords(&link.a_dot));
+            let (e, (g_re, g_im), f_info) = link.fisher(z_form(&a, &a).0, z_form(&a_dot, &a), z_form(&a_dot, &a_dot).0);
+            let kappa = link.required_information_w / p;
+            if angle_form == AngleForm::Linear {
+                // (Q·aᴴZa + Nr·ȧ⊥ᴴZȧ⊥)/κ' − (1 − SLACK)ζ ≥ 0, ȧ⊥ the part of ȧ orthogonal to a.
+                let a_hat = &link.a / C64::from(link.a.norm());
+                let a_dot_perp = coords(&(&link.a_dot - &a_hat * a_hat.dotc(&link.a_dot)));
+                let info = z_form(&a, &a).0 * link.curvature() + z_form(&a_dot_perp, &a_dot_perp).0 * link.nr();
+                rows.push(info * (1.0 / kappa) + Affine::var(zeta) * -(1.0 - SLACK));
+                continue;
+            }
+            let (s1, s2) = ((1.0 / kappa).sqrt(), (link.curvature() / (link.nr() * kappa)).sqrt());
+            let top = (f_info + Affine::var(zeta) * (-kappa * (1.0 - SLACK))) * (s1 * s1);
+            let bottom = e * (s2 * s2);
+            angle_blocks.push(hermitian_2x2(top, (g_re * (s1 * s2), g_im * (s1 * s2)), bottom));
+        }
         // ζ − tr(D²X̃) − σ² tr Ỹ ≥ 0.
         let d2: Vec<f64> = d.iter().map(|v| v * v).collect();
         rows.push(x.diagonal_trace(&d2).scaled(-1.0).add(&y.diagonal_trace(&vec![sigma2; n]).scaled(-1.0)).add(&Affine::var(zeta)));
         prog.nonneg(&rows);
+        for block in angle_blocks {
+            prog.psd(block);
+        }
         prog.psd(x.sym());
         prog.psd(y.sym());
         let sol = prog.solve(budget);
-        match sol.status {
-            ConicStatus::Solved { reduced_accuracy: false } => {}
+        let certified = match sol.status {
+            ConicStatus::Solved { reduced_accuracy } => !reduced_accuracy,
             // A reduced-accuracy answer gives a design but no bound one could rely on.
-            ConicStatus::Solved { reduced_accuracy: true } | ConicStatus::Infeasible | ConicStatus::Unbounded | ConicStatus::Failed(_) => {
-                return None;
-            }
-        }
-        let upper = big_a * if sol.dual_objective.is_finite() { (-sol.dual_objective).max(-sol.objective) } else { -sol.objective };
+            ConicStatus::Infeasible | ConicStatus::Unbounded | ConicStatus::Failed(_) => return None,
+        };
+        let upper = big_a
+            * if certified && sol.dual_objective.is_finite() {
+                (-sol.dual_objective).max(-sol.objective)
+            } else {
+                -sol.objective
+            };
         let xs = x.read(&sol.x);
         let xm = DMatrix::from_fn(n, n, |i, j| xs[(i, j)] * (d[i] * d[j]));
         let ym = y.read(&sol.x).map(|z| z * sigma2);
-        Some(CapSolution { upper, x: xm, y: ym, zeta: sol.x[zeta].max(1e-300) })
+        Some(CapSolution { upper, certified, x: xm, y: ym, zeta: sol.x[zeta].max(1e-300) })
     }
 
     /// The relaxation at cap `t`, checked against `witness` (a device SINR some design reaches
-    /// with Eve SINR ≤ t): scaled first, unscaled where the scaled solve falls below it.
+    /// with Eve SINR ≤ t): scaled first, unscaled where the scaled solve falls below it; with
+    /// angle points, their linear relaxation where neither is certified.
     fn cap(&self, red: &Reduced, t: f64, witness: f64, budget: &Budget) -> (Option<CapSolution>, usize) {
-        let first = self.solve_cap(red, t, true, budget);
-        if first.as_ref().is_some_and(|c| c.upper >= witness * (1.0 - WITNESS_TOLERANCE)) {
+        let reaches = |c: &CapSolution| c.upper >= witness * (1.0 - WITNESS_TOLERANCE);
+        let first = self.solve_cap(red, t, true, AngleForm::Lmi, budget);
+        if first.as_ref().is_some_and(|c| c.certified && reaches(c)) {
             return (first, 1);
         }
-        let second = self.solve_cap(red, t, false, budget);
-        (second.filter(|c| c.upper >= witness * (1.0 - WITNESS_TOLERANCE)), 2)
+        let second = self.solve_cap(red, t, false, AngleForm::Lmi, budget);
+        let lmi = second.filter(reaches).or(first.filter(reaches));
+        if self.angles.is_empty() || lmi.as_ref().is_some_and(|c| c.certified) {
+            return (lmi, 2);
+        }
+        // The linear form's bound covers the LMI's set; its designs are kept only where they
+        // meet the LMI itself (each is checked on the finite set).
+        let linear = self.solve_cap(red, t, true, AngleForm::Linear, budget).filter(|c| c.certified && reaches(c));
+        match (lmi, linear) {
+            (Some(l), Some(b)) => (Some(CapSolution { upper: b.upper, certified: true, ..l }), 3),
+            (l, b) => (b.or(l), 3),
+        }
     }
 
     /// Designs from one relaxation, each repaired onto power and sensing: candidates for the
@@ -204,7 +306,20 @@ impl StreamProblem<'_> {
         };
         let found = matrix_beams(&sol.x, red.real, 1.0, if rank_one { 0 } else { DRAWS }, seed);
         let beams: Vec<CVec> = std::iter::once(&found.principal).chain(found.rank_two.iter()).chain(found.draws.iter()).map(|v| to_antennas(v)).collect();
-        beams.into_iter().filter_map(|w| self.repair(Transmission { beam: w, stream: stream.clone() })).collect()
+        let mut candidates: Vec<Transmission> = Vec::with_capacity(beams.len());
+        for w in beams {
+            // Fact 17: the relaxation's beam may all but null the target; the identifying stream
+            // makes its reflection identifiable, and the exact null is tried too.
+            for link in self.angles {
+                let Some(extra) = super::nulling::identifying_stream(&self.finite.h_d, &link.a, p) else { continue };
+                let with = |beam: CVec| Transmission { beam, stream: stream.iter().cloned().chain(std::iter::once(extra.clone())).collect() };
+                let a_hat = &link.a / C64::from(link.a.norm());
+                candidates.push(with(&w - &a_hat * a_hat.dotc(&w)));
+                candidates.push(with(w.clone()));
+            }
+            candidates.push(Transmission { beam: w, stream: stream.clone() });
+        }
+        candidates.into_iter().filter_map(|tx| self.repair(tx)).collect()
     }
 
     /// `tx` put onto power and the finite set's sensing links: scaled to the power budget, then
@@ -244,13 +359,64 @@ impl StreamProblem<'_> {
             let beta = ((f.power_w - rho * pr) / pw.max(1e-300)).max(0.0);
             tx = Transmission { beam: &tx.beam * C64::from(beta.sqrt()), stream: tx.stream.iter().map(|r| r * C64::from(rho.sqrt())).collect() };
         }
+        if self.angle_margin(&tx) < 1.0 {
+            tx = self.shift_to_stream(&tx)?;
+        }
         self.evaluate(&tx).2.then_some(tx)
+    }
+
+    /// `tx` (at full power) with power moved between the beam and the stream, `β·wwᴴ + ρ·R`
+    /// with `β||w||² + ρ tr R = P`, until every angle point meets its limit; `None` if no such
+    /// split does. The margin is concave in `ρ` (a Schur complement is concave in `R_x`, and
+    /// `R_x` is affine in `ρ`), so a golden-section search finds its peak and a bisection the
+    /// split closest to `tx` that meets it.
+    fn shift_to_stream(&self, tx: &Transmission) -> Option<Transmission> {
+        const STEPS: usize = 60;
+        let p = self.finite.power_w;
+        let (pw, pr) = (tx.beam.norm_squared(), tx.stream_power_w());
+        if pr <= 0.0 || pw <= 0.0 {
+            return None;
+        }
+        let split = |rho: f64| {
+            let beta = ((p - rho * pr) / pw).max(0.0);
+            Transmission { beam: &tx.beam * C64::from(beta.sqrt()), stream: tx.stream.iter().map(|r| r * C64::from(rho.sqrt())).collect() }
+        };
+        let margin = |rho: f64| self.angle_margin(&split(rho));
+        let golden = (5f64.sqrt() - 1.0) / 2.0;
+        let (mut lo, mut hi) = (0.0, p / pr);
+        for _ in 0..STEPS {
+            let (m1, m2) = (hi - golden * (hi - lo), lo + golden * (hi - lo));
+            if margin(m1) < margin(m2) {
+                lo = m1;
+            } else {
+                hi = m2;
+            }
+        }
+        let peak = 0.5 * (lo + hi);
+        if margin(peak) < 1.0 {
+            return None;
+        }
+        // ρ = 1 is `tx` itself, below the limit: the crossing lies between it and the peak.
+        let (mut fail, mut pass) = (1.0, peak);
+        for _ in 0..STEPS {
+            let mid = 0.5 * (fail + pass);
+            if margin(mid) >= 1.0 {
+                pass = mid;
+            } else {
+                fail = mid;
+            }
+        }
+        Some(split(pass))
     }
 
     /// Fact 9's SCA on the beam with the stream fixed: with `R` given, the device's and every
     /// Eve's coefficient shrink by their stream interference, each sensing link needs only what
     /// the stream leaves, and the beam has the power the stream leaves.
+    /// The angle points' limit is not of that form, so with them the design is kept as it is.
     pub fn polish(&self, tx: &Transmission, budget: &Budget) -> Transmission {
+        if !self.angles.is_empty() {
+            return tx.clone();
+        }
         let f = self.finite;
         let fixed = FiniteProblem {
             h_d: f.h_d.clone(),
@@ -271,8 +437,9 @@ impl StreamProblem<'_> {
     }
 
     /// The grid bound of the module docs and the best design met on the way, from the witness
-    /// `incumbent` (its Eve SINR places the first grid points). `None` if the relaxation at the
-    /// largest cap could not be certified; a smaller cap that cannot be is left out of the grid.
+    /// `incumbent` (its Eve SINR places the first grid points). A cap whose relaxation cannot
+    /// be certified is left out of the grid (its designs still count); at the largest cap the
+    /// device's SINR with no Eve, `a·P·||h_d||²`, then stands for `S*`.
     pub fn certify(&self, incumbent: &Transmission, seed: u64, budget: &Budget) -> Option<Certificate> {
         let red = self.finite.reduce();
         if red.basis.is_empty() {
@@ -287,7 +454,8 @@ impl StreamProblem<'_> {
             return None;
         }
         // Caps: 0, geometric steps around the incumbent's Eve SINR, and t_max.
-        let t0 = if ok0 && e0 > 0.0 { e0.min(t_max) } else { t_max * 1e-6 };
+        // An incumbent that all but nulls the Eves (fact 17's nulling design) places no caps.
+        let t0 = if ok0 && e0 > t_max * 1e-9 { e0.min(t_max) } else { t_max * 1e-6 };
         let mut caps: Vec<f64> = vec![0.0, t_max];
         for f in [1e-3, 0.1, 0.5, 1.0, 2.0, 10.0] {
             let t = t0 * f;
@@ -306,11 +474,11 @@ impl StreamProblem<'_> {
             *programs += used;
             let sol = sol?;
             let value = sol.upper.ln_1p() - t.ln_1p();
-            let upper = sol.upper;
+            let upper = sol.certified.then_some(sol.upper);
             if best_sol.as_ref().is_none_or(|(v, _)| value > *v) {
                 *best_sol = Some((value, sol));
             }
-            Some(upper)
+            upper
         };
         for &t in &caps {
             // The interval bound reads S* at right ends only, so the cap t = 0 (every Eve
@@ -323,9 +491,10 @@ impl StreamProblem<'_> {
                 Some(s) => solved.push((t, s)),
                 // A cap far below the Eve's SINR makes a badly scaled program that Clarabel may
                 // not certify. Leaving it out keeps the bound valid: the interval across it is
-                // bounded by its right end's S*, only less tightly. Without t_max nothing is.
+                // bounded by its right end's S*, only less tightly. At t_max the device's SINR
+                // with every Eve ignored, `a·P·||h_d||²`, bounds S* instead.
                 None if t < t_max => {}
-                None => return None,
+                None => solved.push((t, f.a * p * f.h_d.norm_squared())),
             }
         }
         let interval_bound = |solved: &[(f64, f64)]| -> (usize, f64) {
@@ -377,18 +546,24 @@ impl StreamProblem<'_> {
 }
 
 /// Fact 14 at one nominal slot (the UT at its estimate, no other Eve): the grid bound and the
-/// best design, from the incumbent of value `value`.
+/// best design, from the incumbent of value `value`. Under an angle-CRB limit the target is an
+/// angle point (fact 17) instead of a sensing link.
 pub fn certify_nominal(field: &ChannelField<'_>, s: usize, q: Point2, incumbent: &Transmission, _value: f64, budget: &Budget) -> Option<Certificate> {
     let ch = field.at(s, q);
+    let crb = field.sys.angle_crb_limited;
+    let angles: Vec<AngleLink> = if crb { vec![AngleLink::at(field, q, field.sys.listeners[0].position_m[s])] } else { Vec::new() };
     let finite = FiniteProblem {
         h_d: ch.h_d.clone(),
         a: ch.a,
         eves: vec![(ch.h_e.clone(), ch.b)],
-        sensing: vec![(ch.h_e.clone(), ch.c)],
+        sensing: if crb { Vec::new() } else { vec![(ch.h_e.clone(), ch.c)] },
         power_w: field.sys.power_w,
         span_tolerance: 1e-12,
-        extra_directions: std::iter::once(incumbent.beam.clone()).chain(incumbent.stream.iter().cloned()).collect(),
-        steering_links: field.sys.model == crate::model::ChannelModel::Los,
+        extra_directions: std::iter::once(incumbent.beam.clone())
+            .chain(incumbent.stream.iter().cloned())
+            .chain(angles.iter().flat_map(|l| [l.a.clone(), l.a_dot.clone()]))
+            .collect(),
+        steering_links: field.sys.model == crate::model::ChannelModel::Los && !crb,
     };
-    StreamProblem { finite: &finite }.certify(incumbent, s as u64, budget)
+    StreamProblem { finite: &finite, angles: &angles }.certify(incumbent, s as u64, budget)
 }
