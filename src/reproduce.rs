@@ -358,7 +358,7 @@ Fact 16 and the closed form agree with the general formula to {} relative at eve
         "
 ### With the sensing stream (MODEL.md fact 17)
 
-The same two requirements with `uav.sensing_stream` on (LoS, `joint`, bound off): the rate design at Γ, and the CRB design at the same `ε(Γ)`, whose slots end in fact 14's program with the CRB limit as its LMI. With the stream the angle's Fisher information has a second term, and a beam that nulls the target with a stream of 1e-9·P along the target (which only makes the reflection identifiable) meets the limit through the beam's own energy along `ȧ`: the echo's sensing rate then falls to almost nothing, and the secrecy to the capacity. The columns give the CRB design's average secrecy capacity (fact 12) and its sensing rates along the path.
+The same two requirements with `uav.sensing_stream` on (LoS, `joint`, bound off): the rate design at Γ, and the CRB design at the same `ε(Γ)`, whose slots end in fact 14's program with the CRB limit as its LMI. With the stream the angle's Fisher information has a second term, and a beam that nulls the target with a stream of 1e-9·P along the target (which only makes the reflection identifiable) meets the limit through the beam's own energy along `ȧ`, with an echo that need not carry the energy a single stream's does. The columns give the CRB design's average secrecy capacity (fact 12), to compare its secrecy with, and its echo's sensing rates along the path.
 
 | Γ (bps/Hz) | ε(Γ) (°) | rate design with the stream (bps/Hz) | CRB design with the stream (bps/Hz) | gap, CRB − rate (bps/Hz) | CRB design: average capacity (bps/Hz) | CRB design: sensing rate along the path (bps/Hz) | CRB design: worst root CRB (°) |
 |---|---|---|---|---|---|---|---|
