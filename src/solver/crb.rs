@@ -68,6 +68,11 @@ impl AngleLink {
         }
     }
 
+    /// The target at its estimate of slot `s`, the UAV at `q`.
+    pub fn of_target(field: &ChannelField<'_>, s: usize, q: Point2) -> Self {
+        Self::at(field, q, field.sys.listeners[0].position_m[s])
+    }
+
     /// `(E, G, F)` from `(aᴴR_x a, ȧᴴR_x a, ȧᴴR_x ȧ)`: the maps are linear, so this serves a
     /// covariance and a relaxation's matrix variable alike.
     pub fn fisher<T>(&self, aa: T, da: (T, T), dd: T) -> (T, (T, T), T)
@@ -85,6 +90,11 @@ impl AngleLink {
     /// `Q = ||ḃ||² − |bᴴḃ|²/Nr` ([`crate::channel::angle_curvature`]).
     pub fn curvature(&self) -> f64 {
         self.bdot2 - self.b_bdot.norm_sqr() / self.nr
+    }
+
+    /// `v`'s part orthogonal to the target's `a` (what the target-Eve does not see of a beam).
+    pub fn off_target(&self, v: &CVec) -> CVec {
+        v - &self.a * (self.a.dotc(v) / C64::from(self.a.norm_squared()))
     }
 
     /// `Nr`, the receive antennas.

@@ -33,6 +33,12 @@ pub fn straight_line(sys: &System) -> Vec<Point2> {
         .collect()
 }
 
+/// No transmission meets sensing on `ch`, not even at full power toward the target (fact 15;
+/// farther under a CRB limit with the stream, [`System::sensing_reach_factor`]).
+fn out_of_reach(sys: &System, ch: &crate::channel::SlotChannel) -> bool {
+    ch.c > sys.power_w * ch.h_e.norm_squared() * sys.sensing_reach_factor()
+}
+
 fn dist(a: Point2, b: Point2) -> f64 {
     ((a[0] - b[0]).powi(2) + (a[1] - b[1]).powi(2)).sqrt()
 }
@@ -324,7 +330,7 @@ impl FeasibleRegion {
         let mut rates = Vec::new();
         for (s, &q) in traj.iter().enumerate() {
             let ch = field.at(s, q);
-            if ch.c > sys.power_w * ch.h_e.norm_squared() * sys.sensing_reach_factor() {
+            if out_of_reach(sys, &ch) {
                 slots.push(s + 1);
                 rates.push(self.best_sensing_rate(field, s, q));
             }
@@ -373,7 +379,7 @@ impl FeasibleRegion {
         let mut changed = false;
         for (s, &p) in q.iter().enumerate() {
             let ch = field.at(s, p);
-            if ch.c > self.sys.power_w * ch.h_e.norm_squared() * self.sys.sensing_reach_factor() {
+            if out_of_reach(&self.sys, &ch) {
                 let r = Self::sensing_radius(&self.sys, ch.h_r.norm_squared() * ch.h_e.norm_squared()).unwrap_or(0.0);
                 let new_r = r.min(dist(p, self.sys.target_m[s]) * (1.0 - 1e-6));
                 if new_r < self.sensing_radius_m[s] {

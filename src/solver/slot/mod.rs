@@ -21,7 +21,7 @@ mod stream;
 
 pub use nominal::Nominal;
 pub use robust::Robust;
-pub use stream::{stream_capacity_at, Stream};
+pub use stream::{stream_capacity_at, stream_direction, Stream};
 
 use crate::channel::{CVec, ChannelField};
 use crate::model::Point2;

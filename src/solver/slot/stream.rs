@@ -111,7 +111,7 @@ impl<'f, 'a> Stream<'f, 'a> {
             return None;
         }
         let ch = self.field.at(s, q);
-        let link = crate::solver::crb::AngleLink::at(self.field, q, sys.listeners[0].position_m[s]);
+        let link = crate::solver::crb::AngleLink::of_target(self.field, s, q);
         stream::nulling::nulling_design(&ch.h_d, ch.a, &link, sys.power_w)
     }
 }
@@ -164,7 +164,7 @@ pub fn nominal_value(field: &ChannelField<'_>, s: usize, q: Point2, tx: &Transmi
     let ge = ch.h_e.dotc(&tx.beam).norm_sqr();
     let (id, je) = (tx.stream_gain(&ch.h_d), tx.stream_gain(&ch.h_e));
     let sensed = if field.sys.angle_crb_limited {
-        let link = crate::solver::crb::AngleLink::at(field, q, field.sys.listeners[0].position_m[s]);
+        let link = crate::solver::crb::AngleLink::of_target(field, s, q);
         link.information(tx) >= link.required_information_w * (1.0 - 1e-9)
     } else {
         ge + je >= ch.c * (1.0 - 1e-9)

@@ -55,11 +55,9 @@ pub fn nulling_design(h_d: &CVec, a: f64, link: &AngleLink, power_w: f64) -> Opt
         let n = v.norm();
         (n > 1e-12 * v.len() as f64).then(|| v / C64::from(n))
     };
-    let a_hat = unit(&link.a)?;
-    let off_a = |v: &CVec| v - &a_hat * a_hat.dotc(v);
-    let h = off_a(h_d);
+    let h = link.off_target(h_d);
     let h_hat = unit(&h)?;
-    let g = off_a(&link.a_dot);
+    let g = link.off_target(&link.a_dot);
     let gamma1 = h_hat.dotc(&g);
     let g_perp = &g - &h_hat * gamma1;
     let gamma2 = g_perp.norm();
@@ -91,8 +89,6 @@ pub fn nulling_design(h_d: &CVec, a: f64, link: &AngleLink, power_w: f64) -> Opt
 /// The identifying stream of the module docs: `√ε·u`, `u` the unit part of the target's `a`
 /// orthogonal to `h_d`, `ε = 1e-9·P`; `None` where `a` is along `h_d`.
 pub fn identifying_stream(h_d: &CVec, a: &CVec, power_w: f64) -> Option<CVec> {
-    let d2 = h_d.norm_squared();
-    let part = if d2 > 0.0 { a - h_d * (h_d.dotc(a) / C64::from(d2)) } else { a.clone() };
-    let n = part.norm();
-    (n > 1e-12 * a.norm()).then(|| part * C64::from((IDENTIFYING_POWER * power_w).sqrt() / n))
+    // The direction fact 13's stream takes toward its Eve, here toward the target.
+    crate::solver::slot::stream_direction(h_d, a).map(|(u, _)| u * C64::from((IDENTIFYING_POWER * power_w).sqrt()))
 }

@@ -215,8 +215,7 @@ impl StreamProblem<'_> {
             let kappa = link.required_information_w / p;
             if angle_form == AngleForm::Linear {
                 // (Q·aᴴZa + Nr·ȧ⊥ᴴZȧ⊥)/κ' − (1 − SLACK)ζ ≥ 0, ȧ⊥ the part of ȧ orthogonal to a.
-                let a_hat = &link.a / C64::from(link.a.norm());
-                let a_dot_perp = coords(&(&link.a_dot - &a_hat * a_hat.dotc(&link.a_dot)));
+                let a_dot_perp = coords(&link.off_target(&link.a_dot));
                 let info = z_form(&a, &a).0 * link.curvature() + z_form(&a_dot_perp, &a_dot_perp).0 * link.nr();
                 rows.push(info * (1.0 / kappa) + Affine::var(zeta) * -(1.0 - SLACK));
                 continue;
@@ -313,8 +312,7 @@ impl StreamProblem<'_> {
             for link in self.angles {
                 let Some(extra) = super::nulling::identifying_stream(&self.finite.h_d, &link.a, p) else { continue };
                 let with = |beam: CVec| Transmission { beam, stream: stream.iter().cloned().chain(std::iter::once(extra.clone())).collect() };
-                let a_hat = &link.a / C64::from(link.a.norm());
-                candidates.push(with(&w - &a_hat * a_hat.dotc(&w)));
+                candidates.push(with(link.off_target(&w)));
                 candidates.push(with(w.clone()));
             }
             candidates.push(Transmission { beam: w, stream: stream.clone() });
@@ -551,7 +549,7 @@ impl StreamProblem<'_> {
 pub fn certify_nominal(field: &ChannelField<'_>, s: usize, q: Point2, incumbent: &Transmission, _value: f64, budget: &Budget) -> Option<Certificate> {
     let ch = field.at(s, q);
     let crb = field.sys.angle_crb_limited;
-    let angles: Vec<AngleLink> = if crb { vec![AngleLink::at(field, q, field.sys.listeners[0].position_m[s])] } else { Vec::new() };
+    let angles: Vec<AngleLink> = if crb { vec![AngleLink::of_target(field, s, q)] } else { Vec::new() };
     let finite = FiniteProblem {
         h_d: ch.h_d.clone(),
         a: ch.a,
