@@ -182,24 +182,27 @@ fn stream_cases(bar: &SolvesBar, args: &BenchArgs, threads: usize) {
 /// Γ (bps/Hz) of the CRB pairs: Fig. 6's three.
 const CRB_GAMMAS_BPS_HZ: [f64; 3] = [5.0, 10.0, 15.0];
 
-/// The LoS preset with a sensing requirement and the bound on or off.
-fn los_with(sensing: serde_json::Value, bound: bool) -> String {
-    serde_json::json!({"channel": {"model": "los"}, "sensing": sensing, "solver": {"upper_bound": bound}}).to_string()
+/// The preset with channel model `model`, a sensing requirement and the bound on or off.
+fn channel_with(model: &str, sensing: serde_json::Value, bound: bool) -> String {
+    serde_json::json!({"channel": {"model": model}, "sensing": sensing, "solver": {"upper_bound": bound}}).to_string()
 }
 
 /// The CRB issue's speed target: a single-stream CRB solve (MODEL.md §11) costs no more than
 /// the rate solve of the same scenario. At each Γ the LoS preset's rate solve against the CRB
 /// solve at `ε(Γ)`, the limit a beam meeting Γ exactly at the hover point has
 /// ([`crate::reproduce::matched_crb`], one `hover` solve, not timed), alternated; with the bound
-/// (what `solve` runs by default) and without it (the design alone).
+/// (what `solve` runs by default) and without it (the design alone). Then the same at the first
+/// and the last Γ on the Rician preset (the main job), where the CRB's beam step has three
+/// vectors ([`crate::solver::split_beam`]), with the LoS preset's `ε(Γ)`.
 fn crb_cases(bar: &SolvesBar, args: &BenchArgs, threads: usize) {
     bar.stage("CRB");
     titled_table(
         bar,
-        "CRB limit (MODEL.md §11) against the sensing rate, LoS preset, solved in turn:",
+        "CRB limit (MODEL.md §11) against the sensing rate, LoS preset (then the Rician preset), solved in turn:",
         &["case", "ε(Γ) °", "rate ms", "CRB ms", "ratio", "rate bps/Hz", "CRB bps/Hz", "CRB design's min sensing rate bps/Hz", "rate iterations", "CRB iterations"],
     );
-    for gamma in CRB_GAMMAS_BPS_HZ {
+    let rician = [CRB_GAMMAS_BPS_HZ[0], CRB_GAMMAS_BPS_HZ[CRB_GAMMAS_BPS_HZ.len() - 1]].map(|g| ("rician", g));
+    for (model, gamma) in CRB_GAMMAS_BPS_HZ.iter().map(|&g| ("los", g)).chain(rician) {
         let eps_deg = match crate::reproduce::matched_crb(bar, gamma) {
             Ok(Some(m)) => m.crb_deg,
             Ok(None) => {
@@ -212,9 +215,9 @@ fn crb_cases(bar: &SolvesBar, args: &BenchArgs, threads: usize) {
             }
         };
         for bound in [true, false] {
-            let rate = los_with(serde_json::json!({"min_rate_bps_hz": gamma}), bound);
-            let crb = los_with(serde_json::json!({"max_angle_crb_deg": eps_deg}), bound);
-            let name = format!("Γ = {gamma}, joint, {}", if bound { "with bound" } else { "no bound" });
+            let rate = channel_with(model, serde_json::json!({"min_rate_bps_hz": gamma}), bound);
+            let crb = channel_with(model, serde_json::json!({"max_angle_crb_deg": eps_deg}), bound);
+            let name = format!("{}Γ = {gamma}, joint, {}", if model == "rician" { "Rician, " } else { "" }, if bound { "with bound" } else { "no bound" });
             let (r, c) = time_pair_labelled(bar, &name, (&rate, "rate"), (&crb, "CRB"), args.repeats, threads);
             let after = [
                 format!("{:.4}", r.result.metrics.objective_bps_hz),
@@ -228,9 +231,9 @@ fn crb_cases(bar: &SolvesBar, args: &BenchArgs, threads: usize) {
     }
 }
 
-/// Solves [`crb_cases`] makes: a `hover` solve per Γ, then two pairs.
+/// Solves [`crb_cases`] makes: a `hover` solve per case (LoS at every Γ, Rician at two), then two pairs.
 fn crb_solves(args: &BenchArgs) -> usize {
-    CRB_GAMMAS_BPS_HZ.len() * (1 + 2 * 2 * solves_per_case(args.repeats))
+    (CRB_GAMMAS_BPS_HZ.len() + 2) * (1 + 2 * 2 * solves_per_case(args.repeats))
 }
 
 /// A table row of a timed pair: its name, the `before` cells, both medians (ms) and their

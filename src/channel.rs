@@ -112,6 +112,23 @@ pub struct SlotGains {
     pub dist_target_m: f64,
     /// The target's direction cosine `c_e`.
     pub cos_target: f64,
+    /// The sensing vector's products when it is not `h_e` ([`ChannelField::sensing_apart`]);
+    /// `None` where sensing bounds `|h_eᴴw|²` itself.
+    pub sensing: Option<SensingGains>,
+}
+
+/// The products of the sensing vector `h_s = a_Nt(c_e)` (the target's LoS steering vector, which
+/// an angle-CRB limit bounds under Rician channels, MODEL.md §11) with the slot's channels.
+#[derive(Debug, Clone, Copy)]
+pub struct SensingGains {
+    /// `||h_s||² = Nt`.
+    pub hs2: f64,
+    /// `h_sᴴh_e`.
+    pub hs_he: C64,
+    /// `h_sᴴh_d`.
+    pub hs_hd: C64,
+    /// The `||h_r||²` of the threshold: `Nr`, the LoS part's (fact 16).
+    pub echo_gain: f64,
 }
 
 /// Phasor recurrences are re-anchored every this many antennas against drift.
@@ -184,6 +201,12 @@ pub struct SlotChannel {
     pub h_d: CVec,
     pub h_e: CVec,
     pub h_r: CVec,
+    /// The sensing vector, whose beam gain sensing bounds (`|h_sᴴw|² ≥ c`): `h_e`, but under an
+    /// angle-CRB limit with Rician channels the target's LoS steering vector `a_Nt(c_e)`
+    /// ([`ChannelField::sensing_apart`]).
+    pub h_s: CVec,
+    /// The `||h_r||²` the threshold `c` uses: `||h_r||²`, or `Nr` where sensing is apart.
+    pub echo_gain: f64,
     /// 3-D distances in m.
     pub dist_device_m: f64,
     pub dist_target_m: f64,
@@ -193,8 +216,15 @@ pub struct SlotChannel {
     pub b: f64,
     /// `|β|² = ς ρ² d_e^(−2α)`.
     pub beta2: f64,
-    /// Sensing threshold on `|h_eᴴw|²` with MRC: `c = γ_min σ_r² / (|β|² ||h_r||²)` (W).
+    /// Sensing threshold on `|h_sᴴw|²` with MRC: `c = γ_min σ_r² / (|β|² ||h_r||²)` (W).
     pub c: f64,
+}
+
+impl SlotChannel {
+    /// `||h_r||²·||h_s||²`: the gain product of fact 5's sensing disc.
+    pub fn sensing_gain_product(&self) -> f64 {
+        self.echo_gain * self.h_s.norm_squared()
+    }
 }
 
 /// Distance and direction cosine (w.r.t. the x axis) from the UAV at `q` to a ground node.
@@ -236,7 +266,7 @@ impl<'a> ChannelField<'a> {
         let nt = sys.tx_antennas as f64;
         let nr = sys.rx_antennas as f64;
         let Some(sc) = &self.scatter else {
-            return SlotGains { hd2: nt, he2: nt, hr2: nr, cross: steer_steer(sys.tx_antennas, te, td), dist_device_m: dd, dist_target_m: de, cos_target: ce };
+            return SlotGains { hd2: nt, he2: nt, hr2: nr, cross: steer_steer(sys.tx_antennas, te, td), dist_device_m: dd, dist_target_m: de, cos_target: ce, sensing: None };
         };
         let (gd2, ge2, gr2, ge_gd) = self.scatter_products[s];
         let (kd, ke) = (sys.rician_k_device, sys.rician_k_target);
@@ -248,7 +278,14 @@ impl<'a> ChannelField<'a> {
         let hr2 = ae * ae * nr + be * be * gr2 + 2.0 * ae * be * ar_gr.re;
         // h_eᴴh_d = αeαd a_eᴴa_d + αeβd a_eᴴg_d + βeαd g_eᴴa_d + βeβd g_eᴴg_d
         let cross = steer_steer(sys.tx_antennas, te, td) * (ae * ad) + ae_gd * (ae * bd) + ad_ge.conj() * (be * ad) + ge_gd * (be * bd);
-        SlotGains { hd2, he2, hr2, cross, dist_device_m: dd, dist_target_m: de, cos_target: ce }
+        // h_s = a_e: a_eᴴh_e = αe·Nt + βe·a_eᴴg_e, a_eᴴh_d = αd·a_eᴴa_d + βd·a_eᴴg_d.
+        let sensing = self.sensing_apart().then(|| SensingGains {
+            hs2: nt,
+            hs_he: C64::from(ae * nt) + ae_ge * be,
+            hs_hd: steer_steer(sys.tx_antennas, te, td) * ad + ae_gd * bd,
+            echo_gain: nr,
+        });
+        SlotGains { hd2, he2, hr2, cross, dist_device_m: dd, dist_target_m: de, cos_target: ce, sensing }
     }
 
     fn mix(&self, los: CVec, k: f64, g: Option<&CVec>) -> CVec {
@@ -279,8 +316,20 @@ impl<'a> ChannelField<'a> {
             sys.rician_k_target,
             sc.map(|x| &x.target_rx[s]),
         );
-        let scalars = self.scalars(dd, de, ce, h_r.norm_squared());
-        SlotChannel { h_d, h_e, h_r, dist_device_m: dd, dist_target_m: de, ..scalars }
+        let (h_s, echo_gain) = if self.sensing_apart() {
+            (steering(sys.tx_antennas, sys.spacing_wavelengths, ce), sys.rx_antennas as f64)
+        } else {
+            (h_e.clone(), h_r.norm_squared())
+        };
+        let scalars = self.scalars(dd, de, ce, echo_gain);
+        SlotChannel { h_d, h_e, h_r, h_s, echo_gain, dist_device_m: dd, dist_target_m: de, ..scalars }
+    }
+
+    /// Sensing bounds another vector than the leak's: an angle-CRB limit with Rician channels,
+    /// where the CRB uses the LoS parts (MODEL.md §11) while the echo and the leak use `h_e`,
+    /// so the beam step has three vectors ([`crate::solver::split_beam`]).
+    pub fn sensing_apart(&self) -> bool {
+        self.sys.angle_crb_limited && self.scatter.is_some()
     }
 
     fn scalars(&self, dd: f64, de: f64, ce: f64, hr2: f64) -> SlotChannel {
@@ -293,6 +342,8 @@ impl<'a> ChannelField<'a> {
             h_d: CVec::zeros(0),
             h_e: CVec::zeros(0),
             h_r: CVec::zeros(0),
+            h_s: CVec::zeros(0),
+            echo_gain: hr2,
             dist_device_m: dd,
             dist_target_m: de,
             a,
@@ -345,6 +396,16 @@ impl<'a> ChannelField<'a> {
         let sys = self.sys;
         let beta2 = sys.reflection_gain * sys.ref_gain * sys.ref_gain * d_m.powf(-2.0 * sys.alpha);
         sys.required_echo_snr(cos) * sys.noise_echo_w / (beta2 * hr2)
+    }
+
+    /// Largest `||h_r||²·||h_s||²` of slot `s` over all UAV positions (fact 5's sensing gains):
+    /// the [`ChannelField::max_gain`] product, or `Nr·Nt` where sensing uses the LoS parts.
+    pub fn max_sensing_gain_product(&self, s: usize) -> f64 {
+        if self.sensing_apart() {
+            (self.sys.rx_antennas * self.sys.tx_antennas) as f64
+        } else {
+            self.max_gain(s, Link::TargetRx) * self.max_gain(s, Link::TargetTx)
+        }
     }
 
     /// Largest `||h||²` of a link over all UAV positions: `(√(K/(1+K))·√N + √(1/(1+K))·||g||)²`

@@ -49,8 +49,9 @@ pub fn planned_solves() -> usize {
     // with the stream (the single-stream designs are Fig. 8's and Fig. 6's own runs).
     let stream = fig8_gammas().len() * STREAM_DESIGNS.len() * (REALIZATIONS + 1) + 2 + PAPER_FIG6.len();
     // MODEL.md §11: `hover` and the CRB design at each Γ where the rate design is feasible (the
-    // rate design is Fig. 8's own run), and both designs again with the sensing stream.
-    let crb = 4 * crb_gammas().into_iter().filter(|&g| los_rate_feasible(g)).count();
+    // rate design is Fig. 8's own run), both designs again with the sensing stream, and both on
+    // the Rician preset.
+    let crb = 6 * crb_gammas().into_iter().filter(|&g| los_rate_feasible(g)).count();
     fig2 + fig6 + fig7 + fig8 + devices + robust + stream + crb
 }
 
@@ -157,8 +158,7 @@ fn crb_gammas() -> Vec<f64> {
     fig8_gammas().iter().filter_map(Value::as_f64).filter(|&g| g > 0.0).collect()
 }
 
-/// The LoS preset: the CRB requirement is refused under Rician channels for now (the CRB beam
-/// step for them is not built), so the comparison runs where it is accepted.
+/// The LoS preset, where fact 16's threshold is the CRB exactly (the comparison's main table).
 fn los_preset(sensing: Value, solver: Value) -> Value {
     json!({"channel": {"model": "los"}, "sensing": sensing, "solver": solver})
 }
@@ -235,7 +235,7 @@ fn crb_section(progress: &dyn Progress, md: &mut String, write: &dyn Fn(&str, St
         "
 ## Fig. 7's CRB schemes: a CRB limit in place of the sensing rate (MODEL.md §11)
 
-The paper's Fig. 7 compares its design with schemes from the literature that bound the Cramér–Rao bound of the target's angle θ instead of a sensing rate. For each Γ of Fig. 8's grid, `ε(Γ)` is the root CRB of θ that a single-stream beam meeting Γ with equality has at the hover point of the `hover` design at Γ: by MODEL.md fact 16, `ε(Γ) = √(Nr / (2·L·Q·γ_s·sin²θ))` with `γ_s = 2^Γ − 1`, `Q = (2πδ)²·Nr(Nr² − 1)/12`, `L = 256` snapshots and `sin²θ` of the target seen from that point. The column `check` is the same CRB from the general Fisher-information formula (`solver::crb::angle_crb_rad2`) on a beam along the target that meets Γ exactly there, and `hover's beam` is the CRB the `hover` design's own beam has in that slot (equal to `ε` where its sensing constraint is active, below it where the beam senses more than it must). The CRB design is `joint` under `sensing.max_angle_crb_deg = ε(Γ)` on the whole trajectory; the rate design is Fig. 8's `joint` at Γ (LoS, bound off, the same run). Both run on the LoS preset `{{\"channel\":{{\"model\":\"los\"}}}}`: the CRB requirement is refused under Rician channels for now (its beam step there is not built), so the Rician comparison is missing. Γ = 0 has no sensing requirement (`ε = ∞`): both designs are one problem, and the row is left out.
+The paper's Fig. 7 compares its design with schemes from the literature that bound the Cramér–Rao bound of the target's angle θ instead of a sensing rate. For each Γ of Fig. 8's grid, `ε(Γ)` is the root CRB of θ that a single-stream beam meeting Γ with equality has at the hover point of the `hover` design at Γ: by MODEL.md fact 16, `ε(Γ) = √(Nr / (2·L·Q·γ_s·sin²θ))` with `γ_s = 2^Γ − 1`, `Q = (2πδ)²·Nr(Nr² − 1)/12`, `L = 256` snapshots and `sin²θ` of the target seen from that point. The column `check` is the same CRB from the general Fisher-information formula (`solver::crb::angle_crb_rad2`) on a beam along the target that meets Γ exactly there, and `hover's beam` is the CRB the `hover` design's own beam has in that slot (equal to `ε` where its sensing constraint is active, below it where the beam senses more than it must). The CRB design is `joint` under `sensing.max_angle_crb_deg = ε(Γ)` on the whole trajectory; the rate design is Fig. 8's `joint` at Γ (LoS, bound off, the same run). Both run on the LoS preset `{{\"channel\":{{\"model\":\"los\"}}}}`, where fact 16's closed form is the CRB exactly; the Rician preset's comparison, at the same `ε(Γ)`, is the last table of this section. Γ = 0 has no sensing requirement (`ε = ∞`): both designs are one problem, and the row is left out.
 
 | Γ (bps/Hz) | sin²θ at the hover point | ε(Γ) (°) | check: relative difference | hover's beam (°) | rate design (bps/Hz) | CRB design (bps/Hz) | gap, CRB − rate (bps/Hz) | CRB design: min sensing rate (bps/Hz) | CRB design: max sensing rate (bps/Hz) | CRB design: slots sensing below Γ | CRB design: sin²θ along the path |
 |---|---|---|---|---|---|---|---|---|---|---|---|
@@ -245,6 +245,11 @@ The paper's Fig. 7 compares its design with schemes from the literature that bou
     let mut worst_check = 0.0_f64;
     // Fact 17: the same two requirements with the sensing stream, a table of its own.
     let mut stream_rows = String::new();
+    // Fact 16 under Rician channels (the LoS steering vector bounded, the Rician `h_e` leaking):
+    // the preset's draw, rate and CRB designs, a table of its own.
+    let mut rician_rows = String::new();
+    let (mut rician_echo_max, mut rician_eve_max_all) = (f64::NEG_INFINITY, f64::NEG_INFINITY);
+    let mut rician_secrecy_range = (f64::INFINITY, f64::NEG_INFINITY);
     // Γ where the CRB design beats the rate design and senses below Γ in some slot.
     let mut above_by_sensing_less = 0;
     let mut largest_gap: Option<(f64, f64)> = None;
@@ -278,6 +283,33 @@ The paper's Fig. 7 compares its design with schemes from the literature that bou
             secrecy(&crb_stream).zip(secrecy(&rate_stream)).map_or("-".into(), |(c, r)| signed(c - r)),
             capacity_avg(&crb_stream).map_or("-".into(), |c| format!("{c:.4}")),
             worst_crb.map_or("-".into(), |d| format!("{d:.5}")),
+        );
+        let rician_on = json!({"upper_bound": false});
+        let (_, rate_rician) = solve_one(progress, json!({"sensing": {"min_rate_bps_hz": gamma}, "solver": rician_on.clone()}))?;
+        let (_, crb_rician) = solve_one(progress, json!({"sensing": {"max_angle_crb_deg": m.crb_deg}, "solver": rician_on}))?;
+        let worst_rician_crb = crb_rician.metrics.per_slot.angle_crb_deg.as_ref().and_then(|v| v.iter().flatten().copied().reduce(f64::max));
+        let below_rician = crb_rician.metrics.per_slot.sensing_rate_bps_hz.iter().filter(|&&r| r < gamma - 1e-6).count();
+        let largest = |v: &[f64]| v.iter().copied().fold(f64::NEG_INFINITY, f64::max);
+        let rician_sensing_max = largest(&crb_rician.metrics.per_slot.sensing_rate_bps_hz);
+        let rician_eve_max = crb_rician.metrics.per_slot.eve_rate_bps_hz.as_deref().map_or(f64::NAN, largest);
+        if crb_rician.status != Status::Infeasible {
+            rician_echo_max = rician_echo_max.max(rician_sensing_max);
+            rician_eve_max_all = rician_eve_max_all.max(rician_eve_max);
+            let v = crb_rician.metrics.avg_secrecy_rate_bps_hz;
+            rician_secrecy_range = (rician_secrecy_range.0.min(v), rician_secrecy_range.1.max(v));
+        }
+        let _ = writeln!(
+            rician_rows,
+            "| {gamma} | {:.5} | {} | {} | {} | {} | {} of {} | {} | {} |",
+            m.crb_deg,
+            shown(secrecy(&rate_rician)),
+            shown(secrecy(&crb_rician)),
+            secrecy(&crb_rician).zip(secrecy(&rate_rician)).map_or("-".into(), |(c, r)| signed(c - r)),
+            secrecy(&crb_rician).map_or("-".into(), |_| format!("{} – {}", small(crb_rician.metrics.min_sensing_rate_bps_hz), small(rician_sensing_max))),
+            below_rician,
+            crb_rician.metrics.per_slot.sensing_rate_bps_hz.len(),
+            secrecy(&crb_rician).map_or("-".into(), |_| small(rician_eve_max)),
+            worst_rician_crb.map_or("-".into(), |d| format!("{d:.5}")),
         );
         let check = (m.crb_check_deg - m.crb_deg).abs() / m.crb_deg;
         worst_check = worst_check.max(check);
@@ -362,7 +394,20 @@ The same two requirements with `uav.sensing_stream` on (LoS, `joint`, bound off)
 
 | Γ (bps/Hz) | ε(Γ) (°) | rate design with the stream (bps/Hz) | CRB design with the stream (bps/Hz) | gap, CRB − rate (bps/Hz) | CRB design: average capacity (bps/Hz) | CRB design: sensing rate along the path (bps/Hz) | CRB design: worst root CRB (°) |
 |---|---|---|---|---|---|---|---|
-{stream_rows}"
+{stream_rows}
+### Rician channels (MODEL.md fact 16 with three vectors)
+
+The paper preset itself (Rician, seed 1; `joint`, bound off, one stream): the rate design at Γ, and the CRB design at the same `ε(Γ)`. The CRB uses the LoS parts of the channels, so the limit bounds the beam's gain along the target's LoS steering vector while the target-Eve listens through its Rician channel: the beam step has three vectors (`solver::split_beam`, exact by its dual). The sensing rates are the Rician echo's.
+
+| Γ (bps/Hz) | ε(Γ) (°) | rate design (bps/Hz) | CRB design (bps/Hz) | gap, CRB − rate (bps/Hz) | CRB design: sensing rate along the path (bps/Hz) | CRB design: slots sensing below Γ | CRB design: largest Eve rate (bps/Hz) | CRB design: worst root CRB (°) |
+|---|---|---|---|---|---|---|---|---|
+{rician_rows}
+The CRB of the literature's model sees only the LoS path, and the design takes that at its word: at every Γ its beam meets the limit along the target's LoS steering vector while it keeps the target's Rician channel, through which the echo and the leak travel, nearly dark. The echo carries at most {} bps/Hz and the target-Eve hears at most {} bps/Hz in any slot, so the CRB design's secrecy stays between {:.4} and {:.4} bps/Hz over the whole grid while the rate design's falls with Γ. Under Rician channels a CRB limit computed from the LoS parts is no sensing guarantee for the echo the model receives. The comparison that means something is the LoS one above.
+",
+        small(rician_echo_max),
+        small(rician_eve_max_all),
+        rician_secrecy_range.0,
+        rician_secrecy_range.1,
     );
     Ok(())
 }

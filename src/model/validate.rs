@@ -434,17 +434,22 @@ pub fn expand(input: &ScenarioInput) -> Result<Scenario, Vec<FieldError>> {
         }
     }
     // MODEL.md §11. With one receive antenna the echo carries no angle (Q = 0). Fact 16 makes the
-    // CRB a sensing threshold on the LoS beam gain, which is the echo's own gain only when the
-    // channel is LoS: the Rician beam step with a third vector, and fact 17's LMI over §9's
-    // discs, are not built yet, so those scenarios are refused rather than misdesigned.
+    // CRB a sensing threshold on the LoS beam gain. Under Rician channels that is not the leak's
+    // gain, and the three-vector beam step exists for one stream with every position known
+    // (solver::split_beam); under §9's discs, and with the stream, it is not built yet, and
+    // neither is fact 17's LMI over the discs: those scenarios are refused rather than
+    // misdesigned.
     if sensing.max_angle_crb_deg.is_some() {
         if uav.rx_antennas < 2 {
             ck.push("sensing.max_angle_crb_deg", format!("needs uav.rx_antennas >= 2 (one antenna cannot estimate an angle), got {}", uav.rx_antennas));
         }
-        if channel.model != ChannelModel::Los {
-            ck.push("sensing.max_angle_crb_deg", "needs channel.model \"los\": the CRB beam step for Rician channels is not built yet (use min_rate_bps_hz, or LoS)".to_string());
-        }
         let robust = target.uncertainty_m > 0.0 || !eavesdroppers.is_empty();
+        if channel.model != ChannelModel::Los && (robust || uav.sensing_stream) {
+            ck.push(
+                "sensing.max_angle_crb_deg",
+                "with channel.model \"rician\" needs one stream (uav.sensing_stream false), target.uncertainty_m 0 and no eavesdroppers: the CRB's LoS beam step with a disc or the stream is not built yet (use min_rate_bps_hz, or LoS)".to_string(),
+            );
+        }
         if uav.sensing_stream && robust {
             ck.push(
                 "sensing.max_angle_crb_deg",

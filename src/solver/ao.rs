@@ -100,22 +100,25 @@ fn coefficients(ch: &SlotChannel, power_w: f64) -> BeamCoefficients {
     BeamCoefficients { a: ch.a, b: ch.b, c: ch.c, power_w }
 }
 
-/// The sensing-constrained MRT beam at this slot channel, if sensing can be met.
+/// The sensing-constrained MRT beam at this slot channel, if sensing can be met: the arc
+/// between `h_d` and the sensing vector `h_s` (`h_e`, or apart from it under a CRB limit with
+/// Rician channels), since it maximises `|h_dᴴw|²` alone.
 fn mrt_beam(ch: &SlotChannel, power_w: f64) -> Option<CVec> {
-    match mrt_optimum(&ArcGeometry::new(&ch.h_d, &ch.h_e), &coefficients(ch, power_w)) {
-        ArcOptimum::Feasible { tau, .. } => Some(arc_beam(&ch.h_d, &ch.h_e, tau, power_w)),
+    match mrt_optimum(&ArcGeometry::new(&ch.h_d, &ch.h_s), &coefficients(ch, power_w)) {
+        ArcOptimum::Feasible { tau, .. } => Some(arc_beam(&ch.h_d, &ch.h_s, tau, power_w)),
         ArcOptimum::Infeasible { .. } => None,
     }
 }
 
-/// The frame `(ê, v̂, e^{jφ})` of fact 3's arc: `ê = h_e/||h_e||`, `v̂` the normalised part of
-/// `h_d` orthogonal to `ê` (zero if none), `φ = arg(êᴴh_d)`.
+/// The frame `(ŝ, v̂, e^{jφ})` of fact 3's arc about the sensing vector: `ŝ = h_s/||h_s||`
+/// (`h_s = h_e` but where sensing is apart), `v̂` the normalised part of `h_d` orthogonal to
+/// `ŝ` (zero if none), `φ = arg(ŝᴴh_d)`.
 fn frame(ch: &SlotChannel) -> Option<(CVec, CVec, C64)> {
-    let e = ch.h_e.norm();
+    let e = ch.h_s.norm();
     if e <= 0.0 {
         return None;
     }
-    let e_hat = &ch.h_e / C64::from(e);
+    let e_hat = &ch.h_s / C64::from(e);
     let rho = e_hat.dotc(&ch.h_d);
     let phase = if rho.norm() > 0.0 { rho / C64::from(rho.norm()) } else { C64::from(1.0) };
     let v = &ch.h_d - &e_hat * rho;
@@ -125,15 +128,15 @@ fn frame(ch: &SlotChannel) -> Option<(CVec, CVec, C64)> {
 }
 
 /// Carry `w` from channel `from` to channel `to`, keeping its coordinates in the arc frame
-/// (the part outside span{h_d, h_e} only wastes power and is dropped). If the sensing bound of
-/// `to` is missed, power moves from `v̂` to `ê` just enough to meet it (continuous in the
-/// position, so small moves cost little); `None` if even all power toward `ê` misses it.
+/// (the part outside span{h_d, h_s} only wastes power and is dropped). If the sensing bound of
+/// `to` is missed, power moves from `v̂` to `ŝ` just enough to meet it (continuous in the
+/// position, so small moves cost little); `None` if even all power toward `ŝ` misses it.
 fn transport(w: &CVec, from: &SlotChannel, to: &SlotChannel, power_w: f64) -> Option<CVec> {
     let (e0, v0, p0) = frame(from)?;
     let (e1, v1, p1) = frame(to)?;
     let mut alpha = e0.dotc(w) * p0.conj();
     let mut beta = v0.dotc(w);
-    let gain = to.h_e.norm_squared();
+    let gain = to.h_s.norm_squared();
     let need = to.c / gain * (1.0 + 1e-10);
     if alpha.norm_sqr() * gain < to.c {
         if need > power_w {

@@ -374,8 +374,7 @@ pub fn slot_set(field: &ChannelField<'_>, s: usize) -> DiscSet {
     let sys = field.sys;
     let d = sys.max_step_m;
     let mut discs = vec![(sys.start_m, s as f64 * d), (sys.end_m, (sys.slots - s) as f64 * d)];
-    let gains = field.max_gain(s, Link::TargetRx) * field.max_gain(s, Link::TargetTx);
-    if let Some(r) = super::region::FeasibleRegion::sensing_radius(sys, gains) {
+    if let Some(r) = super::region::FeasibleRegion::sensing_radius(sys, field.max_sensing_gain_product(s)) {
         // Exactly the full-power sensing disc (LoS) or a superset of it (Rician, maximal gains):
         // no inflation, so that points pulled onto its boundary stay feasible for `F_s`.
         discs.push((sys.target_m[s], r));
@@ -405,11 +404,12 @@ pub fn default_spacing(field: &ChannelField<'_>) -> f64 {
 /// Envelope radius: beyond this horizontal distance from the device, `F_s < lb`.
 pub fn envelope_radius(field: &ChannelField<'_>, s: usize, lb: f64) -> f64 {
     let sys = field.sys;
-    // Eve's rate is at least log2(1 + b·c): with |h_eᴴw|² ≥ c, b·c = K·d_e^{2α−κ}.
+    // Eve's rate is at least log2(1 + b·c): with |h_eᴴw|² ≥ c, b·c = K·d_e^{2α−κ}. Where sensing
+    // bounds another vector than the leak, a beam can meet it and leak nothing: no floor.
     let k = sys.ref_gain / sys.noise_eve_w * sys.min_echo_snr * sys.noise_echo_w
         / (sys.reflection_gain * sys.ref_gain * sys.ref_gain * field.max_gain(s, Link::TargetRx));
     let expo = 2.0 * sys.alpha - sys.kappa;
-    let eve_floor = if expo <= 0.0 {
+    let eve_floor = if expo <= 0.0 || field.sensing_apart() {
         0.0 // b·c grows without bound only as d_e → 0; at large d_e it vanishes, so no floor
     } else {
         (k * sys.altitude_m.powf(expo)).ln_1p() / std::f64::consts::LN_2

@@ -26,6 +26,7 @@ pub mod region;
 pub mod robust;
 pub mod sca;
 pub mod slot;
+pub mod split_beam;
 pub mod stream;
 pub mod schedule;
 pub mod trajectory;

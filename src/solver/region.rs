@@ -9,7 +9,9 @@
 //! The last family is "sensing reachable at full power toward the target". With LoS the gains
 //! `||h_r||² = Nr`, `||h_e||² = Nt` are constant and `C` is exact. With Rician fading they vary
 //! with position; the region freezes them at a reference trajectory and tightens a slot's disc
-//! whenever a projected point turns out infeasible under the true channel.
+//! whenever a projected point turns out infeasible under the true channel. Under an angle-CRB
+//! limit the gains are those of the LoS parts (`||h_s||² = Nt`, `Nr`, MODEL.md §11), whatever the
+//! channel model, and the disc is fact 16's at broadside, a superset of where the limit holds.
 //! Every constraint couples at most two consecutive slots, so the SOCP is banded and Clarabel's
 //! sparse factorisation costs O(S).
 
@@ -36,7 +38,7 @@ pub fn straight_line(sys: &System) -> Vec<Point2> {
 /// No transmission meets sensing on `ch`, not even at full power toward the target (fact 15;
 /// farther under a CRB limit with the stream, [`System::sensing_reach_factor`]).
 fn out_of_reach(sys: &System, ch: &crate::channel::SlotChannel) -> bool {
-    ch.c > sys.power_w * ch.h_e.norm_squared() * sys.sensing_reach_factor()
+    ch.c > sys.power_w * ch.h_s.norm_squared() * sys.sensing_reach_factor()
 }
 
 fn dist(a: Point2, b: Point2) -> f64 {
@@ -52,7 +54,7 @@ pub struct FeasibleRegion {
 }
 
 impl FeasibleRegion {
-    /// Horizontal sensing radius for gains `||h_r||²·||h_e||² = gain_product` (widened by
+    /// Horizontal sensing radius for gains `||h_r||²·||h_s||² = gain_product` (widened by
     /// [`System::sensing_reach_factor`]); `None` if sensing fails even directly above the target.
     pub fn sensing_radius(sys: &System, gain_product: f64) -> Option<f64> {
         let y_max = (sys.reflection_gain * sys.ref_gain * sys.ref_gain * gain_product * sys.sensing_reach_factor() * sys.power_w
@@ -74,7 +76,7 @@ impl FeasibleRegion {
         let mut bad = Vec::new();
         for (s, &q) in line.iter().enumerate() {
             let ch = field.at(s, q);
-            match Self::sensing_radius(sys, ch.h_r.norm_squared() * ch.h_e.norm_squared()) {
+            match Self::sensing_radius(sys, ch.sensing_gain_product()) {
                 Some(r) => radii.push(r),
                 None => {
                     bad.push(s);
@@ -99,7 +101,7 @@ impl FeasibleRegion {
     /// `log2(1 + γ_s)` with all power toward the target, the UAV at `q` in slot `s`.
     pub fn best_sensing_rate(&self, field: &ChannelField<'_>, s: usize, q: Point2) -> f64 {
         let ch = field.at(s, q);
-        let snr = ch.beta2 * ch.h_r.norm_squared() * ch.h_e.norm_squared() * self.sys.power_w / self.sys.noise_echo_w;
+        let snr = ch.beta2 * ch.sensing_gain_product() * self.sys.power_w / self.sys.noise_echo_w;
         snr.ln_1p() / std::f64::consts::LN_2
     }
 
@@ -380,7 +382,7 @@ impl FeasibleRegion {
         for (s, &p) in q.iter().enumerate() {
             let ch = field.at(s, p);
             if out_of_reach(&self.sys, &ch) {
-                let r = Self::sensing_radius(&self.sys, ch.h_r.norm_squared() * ch.h_e.norm_squared()).unwrap_or(0.0);
+                let r = Self::sensing_radius(&self.sys, ch.sensing_gain_product()).unwrap_or(0.0);
                 let new_r = r.min(dist(p, self.sys.target_m[s]) * (1.0 - 1e-6));
                 if new_r < self.sensing_radius_m[s] {
                     self.sensing_radius_m[s] = new_r;

@@ -8,6 +8,8 @@
 //!   subject to ||w||² ≤ P,   |h_eᴴw|² ≥ c
 //! ```
 //!
+//! (sensing bounds `|h_sᴴw|²` where an angle-CRB limit meets Rician channels, MODEL.md §11:
+//! [`crate::channel::SlotChannel::h_s`]; the program takes it as it is, `h_s = h_e` elsewhere)
 //! with `w ∈ C^Nt` (√W), `a = ρ d_d^−κ/σ_d²`, `b = ρ d_e^−κ/σ_e²` (1/W) and the MRC sensing
 //! threshold `c` (W). Around the current feasible beam `w₀` (with `z_d = h_dᴴw₀`,
 //! `z_e = h_eᴴw₀`) one SCA step solves the convex program
@@ -17,12 +19,12 @@
 //!   over        v ∈ C^Nt (w = √P·v; solved in span{h_d, h_e}, see [`step`]),  g, e, r ∈ R
 //!   subject to  ||v|| ≤ 1                                              (power, SOC)
 //!               g ≤ a·(2√P·Re(z_d* h_dᴴv) − |z_d|²)                    (pro2_1, affine)
-//!               2√P·Re(z_e* h_eᴴv) − |z_e|² ≥ c                        (pro2_2, affine)
+//!               2√P·Re(z_s* h_sᴴv) − |z_s|² ≥ c                        (pro2_2, affine)
 //!               e ≥ b·P·|h_eᴴv|²                                       (rotated SOC)
 //!               (r, 1, 1 + g) ∈ K_exp   ⇔   r ≤ ln(1 + g)              (exponential cone)
 //! ```
 //!
-//! where `e₀ = b|z_e|²`. Why this is a minorise–maximise step:
+//! where `e₀ = b|z_e|²` and `z_s = h_sᴴw₀`. Why this is a minorise–maximise step:
 //! * `|hᴴw|²` is convex in `w`, so its tangent `2Re(z*·hᴴw) − |z|²` is a global *lower* bound
 //!   (tight at `w₀`): the device SNR `g` and the sensing constraint are restricted, never relaxed,
 //!   so every feasible point of the program is feasible for the true problem.
@@ -63,9 +65,9 @@ pub fn slot_value(ch: &SlotChannel, w: &CVec) -> f64 {
     secrecy_value(ch.a, ch.b, ch.h_d.dotc(w).norm_sqr(), ch.h_e.dotc(w).norm_sqr())
 }
 
-/// Does `w` meet `||w||² ≤ P` and `|h_eᴴw|² ≥ c` (relative slack `tol`)?
+/// Does `w` meet `||w||² ≤ P` and `|h_sᴴw|² ≥ c` (relative slack `tol`)?
 pub fn feasible(ch: &SlotChannel, w: &CVec, power_w: f64, tol: f64) -> bool {
-    w.norm_squared() <= power_w * (1.0 + tol) && ch.h_e.dotc(w).norm_sqr() >= ch.c * (1.0 - tol)
+    w.norm_squared() <= power_w * (1.0 + tol) && ch.h_s.dotc(w).norm_sqr() >= ch.c * (1.0 - tol)
 }
 
 /// One SCA step from the feasible beam `w0` (see the module docs). Never returns a beam worse
@@ -73,27 +75,31 @@ pub fn feasible(ch: &SlotChannel, w: &CVec, power_w: f64, tol: f64) -> bool {
 ///
 /// The program is solved in the coordinates of an orthonormal basis `U = [ê, v̂]` of
 /// span{h_e, h_d} (`ê = h_e/||h_e||`, `v̂` the normalised part of `h_d` orthogonal to `ê`;
-/// one column when `h_d ∥ h_e`): with `w = U·c`, `hᴴw = (Uᴴh)ᴴc` and `||w|| = ||c||`. This is
-/// exact, not an approximation: the program depends on `w` only through `h_dᴴw`, `h_eᴴw` and
-/// `||w||`, and the orthogonal projection of any feasible `w` onto the span keeps the first two and
-/// does not increase the third, so an optimum lies in the span (MODEL.md fact 3 makes the same
-/// argument). It shrinks the program from `2Nt + 3` to at most 7 variables;
+/// one column when `h_d ∥ h_e`; the part of `h_s` outside it a third column where sensing is
+/// apart): with `w = U·c`, `hᴴw = (Uᴴh)ᴴc` and `||w|| = ||c||`. This is
+/// exact, not an approximation: the program depends on `w` only through `h_dᴴw`, `h_eᴴw`,
+/// `h_sᴴw` and `||w||`, and the orthogonal projection of any feasible `w` onto the span keeps the
+/// first three and does not increase the last, so an optimum lies in the span (MODEL.md fact 3
+/// makes the same argument). It shrinks the program from `2Nt + 3` to at most 9 variables;
 /// [`step_full_space`] solves the same program over all of `C^Nt`.
 pub fn step(ch: &SlotChannel, w0: &CVec, power_w: f64, budget: &Budget) -> ScaStep {
     let e = ch.h_e.norm();
     if e <= 0.0 {
         return step_full_space(ch, w0, power_w, budget);
     }
-    let e_hat = &ch.h_e / C64::from(e);
-    let rho = e_hat.dotc(&ch.h_d);
-    let v = &ch.h_d - &e_hat * rho;
-    let nu = v.norm();
-    let mut basis = vec![e_hat];
-    if nu > 1e-9 * ch.h_d.norm() {
-        basis.push(v / C64::from(nu));
+    let mut basis: Vec<CVec> = Vec::with_capacity(3);
+    for h in [&ch.h_e, &ch.h_d, &ch.h_s] {
+        let mut v = h.clone();
+        for u in &basis {
+            v -= u * u.dotc(&v);
+        }
+        let nu = v.norm();
+        if nu > 1e-9 * h.norm() {
+            basis.push(v / C64::from(nu));
+        }
     }
     let coords = |h: &CVec| CVec::from_iterator(basis.len(), basis.iter().map(|u| u.dotc(h)));
-    let reduced = Reduced::nominal(coords(&ch.h_d), coords(&ch.h_e), ch.a, ch.b, ch.c);
+    let reduced = Reduced::nominal(coords(&ch.h_d), coords(&ch.h_e), coords(&ch.h_s), ch.a, ch.b, ch.c);
     let v0 = slot_value(ch, w0);
     let keep = |status| ScaStep { w: w0.clone(), value_bps_hz: v0, accepted: false, status };
     if !feasible(ch, w0, power_w, 1e-9) {
@@ -118,7 +124,7 @@ pub fn step_full_space(ch: &SlotChannel, w0: &CVec, power_w: f64, budget: &Budge
     if !feasible(ch, w0, power_w, 1e-9) {
         return keep(ConicStatus::Infeasible);
     }
-    let reduced = Reduced::nominal(ch.h_d.clone(), ch.h_e.clone(), ch.a, ch.b, ch.c);
+    let reduced = Reduced::nominal(ch.h_d.clone(), ch.h_e.clone(), ch.h_s.clone(), ch.a, ch.b, ch.c);
     match solve_program(&reduced, w0, power_w, budget) {
         Ok((w, status)) => finish(ch, w0, v0, w, power_w, status),
         Err(st) => keep(st),
@@ -143,8 +149,8 @@ fn finish(ch: &SlotChannel, w0: &CVec, v0: f64, mut w: CVec, power_w: f64, statu
 }
 
 /// Channel data of the program in some coordinates: the device link, the Eve links
-/// `(g_m, b_m)` and the sensing links `(t_j, c_j)`. The nominal slot has one of each, both along
-/// `h_e`; the robust beam step of MODEL.md §9 has one per point of its finite set, and its Eve
+/// `(g_m, b_m)` and the sensing links `(t_j, c_j)`. The nominal slot has one of each, `h_e` and
+/// `h_s`; the robust beam step of MODEL.md §9 has one per point of its finite set, and its Eve
 /// term is the largest of them: `e ≥ b_m P|g_mᴴv|²` for every `m`.
 pub struct Reduced {
     pub h_d: CVec,
@@ -154,8 +160,8 @@ pub struct Reduced {
 }
 
 impl Reduced {
-    fn nominal(h_d: CVec, h_e: CVec, a: f64, b: f64, c: f64) -> Self {
-        Reduced { h_d, a, eves: vec![(h_e.clone(), b)], sensing: vec![(h_e, c)] }
+    fn nominal(h_d: CVec, h_e: CVec, h_s: CVec, a: f64, b: f64, c: f64) -> Self {
+        Reduced { h_d, a, eves: vec![(h_e, b)], sensing: vec![(h_s, c)] }
     }
 }
 

@@ -296,15 +296,16 @@ pub fn joint_starts_alone(scenario: &Scenario, control: &Control) -> Option<Vec<
     })
 }
 
-/// Full power toward the target in slot `s` at `q` (`√P·h_e/||h_e||`): the beam an infeasible
-/// result reports, the one that comes closest to sensing.
+/// Full power along the sensing vector in slot `s` at `q` (`√P·h_s/||h_s||`, `h_s = h_e` but
+/// under a CRB limit with Rician channels): the beam an infeasible result reports, the one that
+/// comes closest to sensing.
 pub(crate) fn target_beam(field: &ChannelField<'_>, s: usize, q: Point2) -> CVec {
-    let h_e = field.at(s, q).h_e;
-    let n = h_e.norm();
+    let h_s = field.at(s, q).h_s;
+    let n = h_s.norm();
     if n > 0.0 {
-        h_e * crate::channel::C64::from(field.sys.power_w.sqrt() / n)
+        h_s * crate::channel::C64::from(field.sys.power_w.sqrt() / n)
     } else {
-        h_e
+        h_s
     }
 }
 

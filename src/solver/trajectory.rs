@@ -26,7 +26,9 @@
 //!   `−ln(1 + b' ȳ^−k)` is increasing in `ȳ`, so using `ȳ` is a lower bound, and it is kept
 //!   exactly through `v = ln ȳ` and the two-cone log-sum-exp `ln(e⁰ + e^{ln b' − k v}) ≤ r`.
 //! * Sensing with frozen `B_s` (and MRC, `||h_r||²` at `q₀`): `y ≤ Y_s =
-//!   (ς ρ² ||h_r||² B_s/(σ_r² γ_min))^{1/α}`; `R_s` is the region's full-power disc.
+//!   (ς ρ² ||h_r||² B_s/(σ_r² γ_min))^{1/α}`; `R_s` is the region's full-power disc. Where
+//!   sensing bounds another vector than the leak (an angle CRB under Rician channels) `B_s` is
+//!   the sensing vector's gain `|h_sᴴw_s|²` and `||h_r||²` is `Nr` (MODEL.md §11).
 //!
 //! The program is a global lower bound of the frozen-gain objective, tight at `q₀`, and `q₀` is
 //! feasible. Every constraint couples at most two consecutive slots, so `A` is banded and the
@@ -180,9 +182,11 @@ impl TrajectoryStep<'_> {
                     prog.linear_cost(ir_x, term.weight);
                 }
                 if term.weight > 0.0 {
-                    let hr = *hr2.get_or_insert(ch.h_r.norm_squared());
-                    // Sensing disc with frozen B, intersected with the region's disc.
-                    let y_max = (sys.reflection_gain * sys.ref_gain * sys.ref_gain * hr * gain_e
+                    let hr = *hr2.get_or_insert(ch.echo_gain);
+                    // Sensing disc with frozen B (the sensing vector's gain: `h_e`'s but where
+                    // sensing is apart), intersected with the region's disc.
+                    let gain_s = ch.h_s.dotc(&term.tx.beam).norm_sqr() + term.tx.stream_gain(&ch.h_s);
+                    let y_max = (sys.reflection_gain * sys.ref_gain * sys.ref_gain * hr * gain_s
                         / (sys.noise_echo_w * sys.min_echo_snr))
                         .powf(1.0 / sys.alpha);
                     radius = radius.min((y_max - h2).max(0.0).sqrt());

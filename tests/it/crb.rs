@@ -125,6 +125,8 @@ fn the_reported_crb_re_derives_from_the_beams_and_matches_a_numerical_fisher_inf
         // Fact 17's designs: the beam nulls the target and a stream of 1e-9·P makes the
         // reflection identifiable, so `E` is tiny and the Fisher matrix far from diagonal.
         json!({"channel": {"model": "los"}, "uav": {"sensing_stream": true}, "time": {"slots": 10}, "sensing": {"max_angle_crb_deg": 0.003}}),
+        // Rician under a CRB limit: the limit bounds the LoS gain, the echo is Rician.
+        json!({"time": {"slots": 12}, "sensing": {"max_angle_crb_deg": 0.01}}),
     ];
     for case in &cases {
         let (sc, r) = solve(case);
@@ -370,6 +372,101 @@ fn with_the_stream_a_crb_limit_beyond_one_streams_reach_is_met() {
     }
 }
 
+/// `log2 min_μ λ_max(B^{−1/2}(A + μC)B^{−1/2})` over all of `C^Nt`, with `A = I/P + a·h_dh_dᴴ`,
+/// `B = I/P + b·h_eh_eᴴ`, `C = ssᴴ − (c/P)·I`: the Lagrangian dual of the one-stream slot
+/// problem `max (1 + a|h_dᴴw|²)/(1 + b|h_eᴴw|²)` s.t. `|sᴴw|² ≥ c`, `||w||² ≤ P` (every `μ ≥ 0`
+/// bounds it; `g` is convex, so a golden-section search finds its minimum).
+fn dual_bound(h_d: &CVec, h_e: &CVec, s: &CVec, a: f64, b: f64, c: f64, p: f64) -> f64 {
+    use nalgebra::DMatrix;
+    let n = h_d.len();
+    let e_hat = h_e / C64::from(h_e.norm());
+    let shrink = 1.0 / (1.0 + b * p * h_e.norm_squared()).sqrt() - 1.0;
+    let b_inv_sqrt = (DMatrix::<C64>::identity(n, n) + &e_hat * e_hat.adjoint() * C64::from(shrink)) * C64::from(p.sqrt());
+    let g = |mu: f64| {
+        let m = DMatrix::<C64>::identity(n, n) * C64::from((1.0 - mu * c) / p) + h_d * h_d.adjoint() * C64::from(a) + s * s.adjoint() * C64::from(mu);
+        let w = &b_inv_sqrt * m * &b_inv_sqrt;
+        w.symmetric_eigenvalues().iter().copied().fold(f64::NEG_INFINITY, f64::max)
+    };
+    let mut hi = 1e-6;
+    while g(2.0 * hi) < g(hi) && hi < 1e30 {
+        hi *= 2.0;
+    }
+    let (mut lo, mut hi) = (0.0, 2.0 * hi);
+    let r = 0.5 * (5f64.sqrt() - 1.0);
+    for _ in 0..200 {
+        let (x1, x2) = (hi - r * (hi - lo), lo + r * (hi - lo));
+        if g(x1) <= g(x2) {
+            hi = x2;
+        } else {
+            lo = x1;
+        }
+    }
+    g(0.5 * (lo + hi)).log2()
+}
+
+/// Fact 16 under Rician channels: the CRB bounds the beam's gain along the LoS part
+/// `a = a_Nt(u)` while the target-Eve listens through the Rician `h_e`, so the slot problem has
+/// three vectors. Along a fixed line (`straight`) each slot's reported secrecy is the global
+/// optimum: it meets the Lagrangian dual bound computed here over all of `C^Nt` to 1e-7 (and
+/// never exceeds it), and its beam holds the limit. The limit holds in every slot for every
+/// algorithm (`ao` with exact and with `sca` beams) and for two devices.
+#[test]
+fn under_rician_channels_each_slot_of_the_crb_design_is_the_global_optimum_and_holds_the_limit() {
+    let limit_deg: f64 = 0.01;
+    let limit_rad2 = limit_deg.to_radians().powi(2);
+    let v = json!({"time": {"slots": 12}, "sensing": {"max_angle_crb_deg": limit_deg}, "solver": {"algorithm": "straight", "upper_bound": false}});
+    let sc = parse_scenario(&v.to_string()).expect("valid");
+    assert_eq!(sc.channel.model, isac_uav::model::ChannelModel::Rician, "the preset's channel");
+    let r = solver::solve(&sc, &Control::new(300.0).with_threads(2), &mut NoObserver, ReportOptions { include_channels: true });
+    assert_eq!(r.status, Status::Converged);
+    let channels = r.channels.as_ref().expect("channels were asked for");
+    let power_w = db(sc.uav.tx_power_dbm) / 1000.0;
+    let rho = db(sc.channel.ref_path_loss_db);
+    let mut active = 0;
+    for s in 0..sc.time.slots {
+        let q = r.trajectory_m[s];
+        let (h_d, h_e) = (cv(&channels[s].h_d), cv(&channels[s].h_e));
+        let (dd, _) = toward(&sc, q, sc.device_nodes()[0].0.at(s));
+        let (de, ue) = toward(&sc, q, sc.target.at(s));
+        let los = steer_and_derivative(sc.uav.tx_antennas, sc.uav.antenna_spacing_wavelengths, ue).0;
+        assert!((los.dotc(&h_e).norm() / (los.norm() * h_e.norm())) < 1.0 - 1e-6, "slot {s}: h_e is the LoS vector, nothing is tested");
+        let a = rho * dd.powf(-sc.channel.path_loss_exponent) / (db(sc.device_nodes()[0].0.noise_dbm) / 1000.0);
+        let b = rho * de.powf(-sc.channel.path_loss_exponent) / (db(sc.target.noise_dbm) / 1000.0);
+        let c = fact_16_threshold(&sc, q, sc.target.at(s), limit_rad2);
+        let w = cv(r.transmit_beamformers.beam(s, 0));
+        assert!(los.dotc(&w).norm_sqr() >= c * (1.0 - 1e-9), "slot {s}: |aᴴw|² {} below fact 16's {c}", los.dotc(&w).norm_sqr());
+        active += usize::from(los.dotc(&w).norm_sqr() <= c * (1.0 + 1e-6));
+        let bound = dual_bound(&h_d, &h_e, &los, a, b, c, power_w);
+        let reported = r.metrics.per_slot.secrecy_rate_bps_hz[s];
+        assert!(reported >= bound.max(0.0) - 1e-7, "slot {s}: {reported} below the dual bound {bound}");
+        assert!(reported <= bound.max(0.0) + 1e-7, "slot {s}: {reported} above the dual bound {bound}");
+    }
+    assert!(active > 0, "the limit is active in no slot: the three-vector step was not exercised");
+    let base = |extra: Value| {
+        let mut v = json!({"time": {"slots": 12}, "sensing": {"max_angle_crb_deg": limit_deg}});
+        for (k, x) in extra.as_object().expect("an object").iter() {
+            v[k] = x.clone();
+        }
+        v
+    };
+    let held = |sc: &Scenario, r: &SolveResult, k: usize, what: &str| {
+        for s in 0..sc.time.slots {
+            let crb = closed_form_crb(sc, r.trajectory_m[s], sc.target.at(s), &[cv(r.transmit_beamformers.beam(s, k))]);
+            assert!(crb <= limit_rad2 * (1.0 + 1e-6), "{what}: slot {s} beam {k}: CRB {} deg > {limit_deg}", crb.sqrt().to_degrees());
+        }
+    };
+    for solver in [json!({"algorithm": "joint"}), json!({"algorithm": "ao"}), json!({"algorithm": "ao", "beamforming": "sca"}), json!({"algorithm": "hover"}), json!({"algorithm": "mrt"})] {
+        let (sc, r) = solve(&base(json!({"solver": solver})));
+        assert!(matches!(r.status, Status::Converged | Status::MaxIterations), "{solver}: {:?}", r.status);
+        held(&sc, &r, 0, &solver.to_string());
+    }
+    let (sc, r) = solve(&base(json!({"devices": [{"position_m": [40.0, 0.0]}, {"position_m": [60.0, 20.0]}]})));
+    assert_eq!(r.status, Status::Converged);
+    for k in 0..2 {
+        held(&sc, &r, k, "two devices");
+    }
+}
+
 /// The CRB's refusals name their paths, every one at once, and one requirement at a time.
 #[test]
 fn crb_scenarios_that_cannot_be_designed_are_refused_with_their_paths() {
@@ -384,12 +481,24 @@ fn crb_scenarios_that_cannot_be_designed_are_refused_with_their_paths() {
         "sensing.max_angle_crb_deg: must be a finite number in (0, 90], got 90.5",
         "sensing.snapshots: must be 1..=1000000, got 0",
         "sensing.max_angle_crb_deg: needs uav.rx_antennas >= 2 (one antenna cannot estimate an angle), got 1",
-        "sensing.max_angle_crb_deg: needs channel.model \"los\": the CRB beam step for Rician channels is not built yet (use min_rate_bps_hz, or LoS)",
+        "sensing.max_angle_crb_deg: with channel.model \"rician\" needs one stream (uav.sensing_stream false), target.uncertainty_m 0 and no eavesdroppers: the CRB's LoS beam step with a disc or the stream is not built yet (use min_rate_bps_hz, or LoS)",
         "sensing.max_angle_crb_deg: must not be given with uav.sensing_stream true and a target uncertainty or eavesdroppers: the stream's CRB constraint over a disc (MODEL.md fact 17 under §9) is not built yet",
     ];
     assert_eq!(all, expected);
     let eves = errors(json!({"channel": {"model": "los"}, "uav": {"sensing_stream": true}, "eavesdroppers": [{"position_m": [30.0, 30.0]}], "sensing": {"max_angle_crb_deg": 0.1}}));
     assert_eq!(eves, [expected[4]]);
+    // Rician: one stream with every position known is designed; a disc, an eavesdropper or the
+    // stream each is refused.
+    for extra in [json!({"target": {"uncertainty_m": 1.0}}), json!({"eavesdroppers": [{"position_m": [30.0, 30.0]}]}), json!({"uav": {"sensing_stream": true}})] {
+        let mut v = json!({"sensing": {"max_angle_crb_deg": 0.1}});
+        for (k, x) in extra.as_object().expect("an object").iter() {
+            v[k] = x.clone();
+        }
+        let got = errors(v.clone());
+        assert_eq!(got.len(), 1, "{v}: {got:?}");
+        assert!(got[0].starts_with("sensing.max_angle_crb_deg: with channel.model \"rician\" needs one stream"), "{v}: {got:?}");
+    }
+    parse_scenario(&json!({"sensing": {"max_angle_crb_deg": 0.1}}).to_string()).expect("Rician with one stream takes a CRB");
     // The default L and valid CRB scenarios, with the stream too.
     let sc = parse_scenario(&json!({"channel": {"model": "los"}, "sensing": {"max_angle_crb_deg": 0.1}}).to_string()).expect("valid");
     assert_eq!((sc.sensing.snapshots, sc.sensing.max_angle_crb_deg, sc.sensing.min_rate_bps_hz), (256, Some(0.1), None));

@@ -28,6 +28,7 @@ use crate::model::Point2;
 
 use super::beam::{arc_optimum, mrt_optimum, ArcGeometry, ArcOptimum, BeamCoefficients};
 use super::iterate::Control;
+use super::split_beam::{split_max_ratio, split_optimum, SplitGeometry, SplitPoint};
 
 /// What the UAV sends in one slot (or sub-slot): `x = w·s + z`, `z ~ CN(0, R)`.
 #[derive(Debug, Clone, PartialEq)]
@@ -76,6 +77,15 @@ impl BeamRule {
         match self {
             BeamRule::Exact => arc_optimum(g, k),
             BeamRule::MaxRatio => mrt_optimum(g, k),
+        }
+    }
+
+    /// This rule's optimum where sensing bounds another vector than the leak
+    /// ([`crate::channel::ChannelField::sensing_apart`]); `None` where sensing cannot be met.
+    pub fn split_optimum(self, g: &SplitGeometry, k: &BeamCoefficients) -> Option<SplitPoint> {
+        match self {
+            BeamRule::Exact => split_optimum(g, k),
+            BeamRule::MaxRatio => split_max_ratio(g, k),
         }
     }
 }

@@ -1,12 +1,15 @@
-//! One stream, every position known: fact 3's exact beam (or the `mrt` rule) per slot.
+//! One stream, every position known: fact 3's exact beam (or the `mrt` rule) per slot; where
+//! sensing bounds another vector than the leak (an angle-CRB limit under Rician channels) the
+//! same rules on three vectors ([`crate::solver::split_beam`]).
 
-use crate::channel::ChannelField;
+use crate::channel::{ChannelField, SensingGains, SlotGains};
 use crate::model::Point2;
 
 use super::{BeamRule, SlotOutcome, SlotProblem, Transmission};
 use crate::solver::beam::{arc_beam, ArcGeometry, ArcOptimum, BeamCoefficients};
 use crate::solver::iterate::Control;
 use crate::solver::sca;
+use crate::solver::split_beam::SplitGeometry;
 
 /// Fact 3 (or the `mrt` rule) on one device's channels.
 pub struct Nominal<'f, 'a> {
@@ -23,14 +26,27 @@ impl<'f, 'a> Nominal<'f, 'a> {
 /// The arc invariants and coefficients of slot `s` at `q`, from [`ChannelField::gains`]:
 /// O(1) per point for LoS (a Dirichlet kernel), O(N) without allocation for Rician.
 pub fn slot_arc(field: &ChannelField<'_>, s: usize, q: Point2) -> (ArcGeometry, BeamCoefficients) {
-    let sys = field.sys;
-    let g = field.gains(s, q);
+    arc_of(field, &field.gains(s, q))
+}
+
+fn arc_of(field: &ChannelField<'_>, g: &SlotGains) -> (ArcGeometry, BeamCoefficients) {
     let rho2 = if g.he2 > 0.0 { g.cross.norm_sqr() / g.he2 } else { 0.0 };
     let geo = ArcGeometry { eve_gain_max: g.he2, rho_abs: rho2.sqrt(), nu: (g.hd2 - rho2).max(0.0).sqrt() };
+    (geo, coefficients_of(field, g, g.hr2))
+}
+
+/// `a`, `b`, and `c` for an echo gain `echo_gain` (`||h_r||²`, or `Nr` where sensing is apart).
+fn coefficients_of(field: &ChannelField<'_>, g: &SlotGains, echo_gain: f64) -> BeamCoefficients {
+    let sys = field.sys;
     let a = sys.ref_gain * g.dist_device_m.powf(-sys.kappa) / sys.noise_device_w;
     let b = sys.ref_gain * g.dist_target_m.powf(-sys.kappa) / sys.noise_eve_w;
-    let c = field.sensing_threshold(g.dist_target_m, g.cos_target, g.hr2);
-    (geo, BeamCoefficients { a, b, c, power_w: sys.power_w })
+    let c = field.sensing_threshold(g.dist_target_m, g.cos_target, echo_gain);
+    BeamCoefficients { a, b, c, power_w: sys.power_w }
+}
+
+/// The three-vector geometry and coefficients where sensing is apart.
+fn split_of(field: &ChannelField<'_>, g: &SlotGains, sg: &SensingGains) -> (SplitGeometry, BeamCoefficients) {
+    (SplitGeometry::from_gains(g, sg), coefficients_of(field, g, sg.echo_gain))
 }
 
 impl SlotProblem for Nominal<'_, '_> {
@@ -39,8 +55,13 @@ impl SlotProblem for Nominal<'_, '_> {
     }
 
     fn value(&self, s: usize, q: Point2) -> Option<f64> {
-        let (g, k) = slot_arc(self.field, s, q);
-        match self.rule.optimum(&g, &k) {
+        let g = self.field.gains(s, q);
+        if let Some(sg) = &g.sensing {
+            let (geo, k) = split_of(self.field, &g, sg);
+            return self.rule.split_optimum(&geo, &k).map(|pt| pt.value_bps_hz);
+        }
+        let (geo, k) = arc_of(self.field, &g);
+        match self.rule.optimum(&geo, &k) {
             ArcOptimum::Feasible { value_bps_hz, .. } => Some(value_bps_hz),
             ArcOptimum::Infeasible { .. } => None,
         }
@@ -48,8 +69,12 @@ impl SlotProblem for Nominal<'_, '_> {
 
     fn transmission(&self, s: usize, q: Point2) -> Option<Transmission> {
         let ch = self.field.at(s, q);
-        let g = ArcGeometry::new(&ch.h_d, &ch.h_e);
         let k = BeamCoefficients { a: ch.a, b: ch.b, c: ch.c, power_w: self.field.sys.power_w };
+        if self.field.sensing_apart() {
+            let (geo, basis) = SplitGeometry::from_vectors(&ch.h_d, &ch.h_e, &ch.h_s);
+            return self.rule.split_optimum(&geo, &k).map(|pt| Transmission::beam(basis.beam(&pt.x)));
+        }
+        let g = ArcGeometry::new(&ch.h_d, &ch.h_e);
         match self.rule.optimum(&g, &k) {
             ArcOptimum::Feasible { tau, .. } => Some(Transmission::beam(arc_beam(&ch.h_d, &ch.h_e, tau, k.power_w))),
             ArcOptimum::Infeasible { .. } => None,

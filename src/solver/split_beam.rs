@@ -1,0 +1,597 @@
+//! Exact per-slot beam when sensing bounds another vector than the leak (MODEL.md fact 16 under
+//! Rician channels: the angle's CRB uses the LoS steering vector `h_s = a_Nt(c_e)`, while the
+//! target-Eve listens through `h_e`).
+//!
+//! ```text
+//!   maximize   log2(1 + a|h_dᴴw|²) − log2(1 + b|h_eᴴw|²)
+//!   subject to ||w||² ≤ P,   |h_sᴴw|² ≥ c
+//! ```
+//!
+//! **Reduction.** The program sees `w` only through `h_dᴴw`, `h_eᴴw`, `h_sᴴw` and `||w||`, so an
+//! optimum lies in `span{h_e, h_s, h_d}`. In the orthonormal basis `(e₁, e₂, e₃)` that
+//! Gram–Schmidt builds in that order, `h_e = (r, 0, 0)`, `h_s = (σ₁, σ₂, 0)`,
+//! `h_d = (δ₁, δ₂, δ₃)`: the problem is one of `C³` and depends on the Gram matrix alone
+//! ([`SplitGeometry::from_gram`], O(1) from [`crate::channel::ChannelField::gains`]). Power left
+//! unspent is a fourth coordinate `x₄` that no channel sees, so `||x||² + |x₄|² = P` exactly.
+//!
+//! **Homogeneous form.** With that, the ratio `(1 + a|δᴴx|²)/(1 + b r²|x₁|²)` is
+//! `xᴴAx / xᴴBx` with `A = I/P + a·δδᴴ ⊕ 1/P`, `B = D ⊕ 1/P`,
+//! `D = diag(1/P + b r², 1/P, 1/P)`, and sensing is `xᴴCx ≥ 0` with
+//! `C = σσᴴ − (c/P)·I ⊕ −c/P`.
+//!
+//! **Dual.** Two Hermitian forms over `C⁴` have a convex joint numerical range, so the
+//! Lagrangian dual is exact:
+//! `t* = min_{μ ≥ 0} g(μ)`, `g(μ) = λ_max(B^{−1/2}(A + μC)B^{−1/2})
+//!      = max(λ_max(N(μ)), 1 − μc)`, `N(μ) = D^{−1/2}((1 − μc)/P·I + a·δδᴴ + μ·σσᴴ)D^{−1/2}`
+//! (the second term is the unspent coordinate's eigenvalue). `g` is convex, every `g(μ)` is an
+//! upper bound on the ratio, and its right derivative is `xᴴCx` at the top eigenvector
+//! `x = D^{−1/2}z` (Hellmann–Feynman), so `μ*` is where that sign changes: found by a bracketed
+//! Newton iteration with perturbation theory's second derivative ([`Dual::solve`]).
+//!
+//! **Primal.** At `μ*` the optimum is the top eigenvector if it meets sensing; otherwise (a kink
+//! of `g`, or the last bisection step) two `B`-orthonormal eigenvectors `x_i`, `x_j` with
+//! `x_iᴴCx_i < 0 < x_jᴴCx_j` combine as `x_i + t·e^{jψ}x_j` with `xᴴCx = 0`: the ratio is then
+//! the weighted mean of their eigenvalues. The search stops when that primal point's ratio is
+//! within [`GAP`] of `g(μ)`, which certifies it. Cost: about ten 3×3 Hermitian eigenproblems,
+//! independent of `Nt`.
+//!
+//! When `h_s ∥ h_e` (LoS, or `σ₂ = 0`) sensing bounds `|h_eᴴw|²` itself and the problem is
+//! fact 3's arc ([`crate::solver::beam::arc_optimum`]), which this module calls.
+
+use nalgebra::{Matrix3, Vector3};
+
+use crate::channel::{CVec, SensingGains, SlotGains, C64};
+
+use super::beam::{arc_optimum, mrt_optimum, secrecy_value, ArcGeometry, ArcOptimum, BeamCoefficients};
+
+/// Relative duality gap at which the primal point is taken as optimal.
+const GAP: f64 = 1e-12;
+
+/// `σ₂²` (or `δ₃²`) below this fraction of its vector's squared norm is rounding noise of the
+/// difference that computes it (a squared residual carries the Gram entries' rounding, ~1e-16
+/// of them): the vectors are taken as dependent. `r` and `ν` are direct norms and use its root.
+const DEPENDENT: f64 = 1e-12;
+
+/// The three vectors in the basis `(e₁, e₂, e₃)` of the module docs.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct SplitGeometry {
+    /// `r = ||h_e||`.
+    pub eve_norm: f64,
+    /// `h_s = (σ₁, σ₂, 0)`, `σ₂ ≥ 0` real.
+    pub sensing: [C64; 3],
+    /// `h_d = (δ₁, δ₂, δ₃)`, `δ₃ ≥ 0` real.
+    pub device: [C64; 3],
+}
+
+impl SplitGeometry {
+    /// From the Gram matrix: `||h_e||², ||h_s||², ||h_d||²`, `h_sᴴh_e`, `h_eᴴh_d`, `h_sᴴh_d`.
+    pub fn from_gram(he2: f64, hs2: f64, hd2: f64, hs_he: C64, he_hd: C64, hs_hd: C64) -> Self {
+        let zero = C64::from(0.0);
+        let r = he2.max(0.0).sqrt();
+        if r <= DEPENDENT.sqrt() * hs2.max(hd2).sqrt() {
+            // No leak: e₁ = ĥ_s, and the problem is the sensing-constrained maximum ratio.
+            let s = hs2.max(0.0).sqrt();
+            let d1 = if s > 0.0 { hs_hd / s } else { zero };
+            let d2 = (hd2 - d1.norm_sqr()).max(0.0).sqrt();
+            return SplitGeometry { eve_norm: 0.0, sensing: [C64::from(s), zero, zero], device: [d1, C64::from(d2), zero] };
+        }
+        // e₁ = h_e/r: σ₁ = e₁ᴴh_s = (h_sᴴh_e)*/r, δ₁ = e₁ᴴh_d.
+        let s1 = hs_he.conj() / r;
+        let s2_sq = hs2 - s1.norm_sqr();
+        let s2 = if s2_sq > DEPENDENT * hs2 { s2_sq.sqrt() } else { 0.0 };
+        let d1 = he_hd / r;
+        // e₂ = (h_s − σ₁e₁)/σ₂: δ₂ = (h_sᴴh_d − σ₁*·δ₁)/σ₂.
+        let d2 = if s2 > 0.0 { (hs_hd - s1.conj() * d1) / s2 } else { zero };
+        let d3_sq = hd2 - d1.norm_sqr() - d2.norm_sqr();
+        let d3 = if d3_sq > DEPENDENT * hd2 { d3_sq.sqrt() } else { 0.0 };
+        SplitGeometry { eve_norm: r, sensing: [s1, C64::from(s2), zero], device: [d1, d2, C64::from(d3)] }
+    }
+
+    /// From [`ChannelField::gains`](crate::channel::ChannelField::gains) and its sensing products.
+    pub fn from_gains(g: &SlotGains, sg: &SensingGains) -> Self {
+        Self::from_gram(g.he2, sg.hs2, g.hd2, sg.hs_he, g.cross, sg.hs_hd)
+    }
+
+    /// From the vectors themselves, with the basis that maps coordinates back to `C^Nt`.
+    pub fn from_vectors(h_d: &CVec, h_e: &CVec, h_s: &CVec) -> (Self, Basis) {
+        let geo = Self::from_gram(h_e.norm_squared(), h_s.norm_squared(), h_d.norm_squared(), h_s.dotc(h_e), h_e.dotc(h_d), h_s.dotc(h_d));
+        let n = h_d.len();
+        let zero = CVec::zeros(n);
+        let unit = |v: CVec, norm: f64| if norm > 0.0 { v / C64::from(norm) } else { CVec::zeros(n) };
+        let [s1, s2, _] = geo.sensing;
+        let [d1, d2, d3] = geo.device;
+        let basis = if geo.eve_norm > 0.0 {
+            let e1 = unit(h_e.clone(), geo.eve_norm);
+            let e2 = unit(h_s - &e1 * s1, s2.re);
+            let e3 = unit(h_d - &e1 * d1 - &e2 * d2, d3.re);
+            [e1, e2, e3]
+        } else {
+            let e1 = unit(h_s.clone(), s1.re);
+            let e2 = unit(h_d - &e1 * d1, d2.re);
+            [e1, e2, zero]
+        };
+        (geo, Basis(basis))
+    }
+
+    /// `h_s ∥ h_e`: sensing bounds the leak's own gain, `|h_sᴴw|² = (|σ₁|/r)²·|h_eᴴw|²`.
+    fn parallel(&self) -> bool {
+        self.eve_norm > 0.0 && self.sensing[1].re == 0.0
+    }
+
+    fn sensing_vector(&self) -> Vector3<C64> {
+        Vector3::from(self.sensing)
+    }
+
+    fn device_vector(&self) -> Vector3<C64> {
+        Vector3::from(self.device)
+    }
+
+    /// `(|h_dᴴx|², |h_eᴴx|², |h_sᴴx|²)` of coordinates `x`.
+    pub fn gains(&self, x: &Vector3<C64>) -> (f64, f64, f64) {
+        let dot = |h: &Vector3<C64>| h.dotc(x).norm_sqr();
+        (dot(&self.device_vector()), (x[0] * self.eve_norm).norm_sqr(), dot(&self.sensing_vector()))
+    }
+
+    /// The arc problem `h_s ∥ h_e` reduces to: `(E, |ρ|, ν)` of `(h_d, h_e)` and the threshold
+    /// on `|h_eᴴw|²`.
+    fn as_arc(&self, k: &BeamCoefficients) -> (ArcGeometry, BeamCoefficients) {
+        let [d1, d2, d3] = self.device;
+        let geo = ArcGeometry { eve_gain_max: self.eve_norm * self.eve_norm, rho_abs: d1.norm(), nu: (d2.norm_sqr() + d3.norm_sqr()).sqrt() };
+        let scale = self.sensing[0].norm_sqr() / (self.eve_norm * self.eve_norm);
+        let c = if scale > 0.0 { k.c / scale } else if k.c > 0.0 { f64::INFINITY } else { 0.0 };
+        (geo, BeamCoefficients { c, ..*k })
+    }
+}
+
+/// The orthonormal vectors `(e₁, e₂, e₃)` of [`SplitGeometry::from_vectors`] (zero where a
+/// vector depends on the earlier ones).
+#[derive(Debug, Clone)]
+pub struct Basis([CVec; 3]);
+
+impl Basis {
+    /// `w = x₁e₁ + x₂e₂ + x₃e₃`.
+    pub fn beam(&self, x: &Vector3<C64>) -> CVec {
+        let mut w = &self.0[0] * x[0];
+        w += &self.0[1] * x[1];
+        w += &self.0[2] * x[2];
+        w
+    }
+}
+
+/// The optimal beam's coordinates, its value and gains.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct SplitPoint {
+    /// `x` with `||x||² ≤ P`; [`Basis::beam`] maps it to `w`.
+    pub x: Vector3<C64>,
+    pub value_bps_hz: f64,
+    pub device_gain: f64,
+    pub eve_gain: f64,
+    pub sensing_gain: f64,
+    /// An upper bound on the optimum (the dual `log2 g(μ)`; the value itself on the arc; `∞`
+    /// from the `mrt` rule, which does not maximise the secrecy).
+    pub bound_bps_hz: f64,
+}
+
+/// The exact optimum of the module's problem; `None` where `c > P·||h_s||²`.
+pub fn split_optimum(g: &SplitGeometry, k: &BeamCoefficients) -> Option<SplitPoint> {
+    let p = k.power_w;
+    let hs2 = g.sensing_vector().norm_squared();
+    if k.c > p * hs2 || hs2 <= 0.0 && k.c > 0.0 {
+        return None;
+    }
+    if g.parallel() {
+        return arc_split_point(g, k);
+    }
+    if g.eve_norm <= 0.0 {
+        return split_max_ratio(g, k);
+    }
+    Some(Dual::new(g, k).solve())
+}
+
+/// The sensing-constrained maximum ratio (the `mrt` rule): `max |h_dᴴw|²` under sensing, which is
+/// fact 3's arc of `(h_d, h_s)`; its value uses `h_e`. `None` where `c > P·||h_s||²`.
+pub fn split_max_ratio(g: &SplitGeometry, k: &BeamCoefficients) -> Option<SplitPoint> {
+    let p = k.power_w;
+    let sigma = g.sensing_vector();
+    let hs2 = sigma.norm_squared();
+    if hs2 <= 0.0 || k.c > p * hs2 {
+        return None;
+    }
+    let s_hat = sigma / C64::from(hs2.sqrt());
+    let delta = g.device_vector();
+    let rho = s_hat.dotc(&delta);
+    let v = delta - s_hat * rho;
+    let nu = v.norm();
+    let nu = if nu > DEPENDENT.sqrt() * delta.norm() { nu } else { 0.0 };
+    let geo = ArcGeometry { eve_gain_max: hs2, rho_abs: rho.norm(), nu };
+    let tau = match mrt_optimum(&geo, k) {
+        ArcOptimum::Feasible { tau, .. } => tau,
+        ArcOptimum::Infeasible { .. } => return None,
+    };
+    let phase = if rho.norm() > 0.0 { rho / C64::from(rho.norm()) } else { C64::from(1.0) };
+    let mut x = s_hat * (phase * tau.max(0.0).sqrt());
+    if nu > 0.0 {
+        x += v * C64::from((p - tau).max(0.0).sqrt() / nu);
+    }
+    let point = point_of(g, k, x);
+    Some(SplitPoint { bound_bps_hz: f64::INFINITY, ..point })
+}
+
+fn point_of(g: &SplitGeometry, k: &BeamCoefficients, x: Vector3<C64>) -> SplitPoint {
+    let (device_gain, eve_gain, sensing_gain) = g.gains(&x);
+    let value_bps_hz = secrecy_value(k.a, k.b, device_gain, eve_gain);
+    SplitPoint { x, value_bps_hz, device_gain, eve_gain, sensing_gain, bound_bps_hz: value_bps_hz }
+}
+
+/// `h_s ∥ h_e`: fact 3's arc, its beam written in the split coordinates.
+fn arc_split_point(g: &SplitGeometry, k: &BeamCoefficients) -> Option<SplitPoint> {
+    let (geo, kk) = g.as_arc(k);
+    let ArcOptimum::Feasible { tau, .. } = arc_optimum(&geo, &kk) else {
+        return None;
+    };
+    // w(τ) = √τ·e^{jφ}·ê + √(P−τ)·v̂, ê = e₁, φ = arg δ₁, v̂ ∝ (0, δ₂, δ₃).
+    let [d1, d2, d3] = g.device;
+    let phase = if d1.norm() > 0.0 { d1 / C64::from(d1.norm()) } else { C64::from(1.0) };
+    let mut x = Vector3::new(phase * tau.max(0.0).sqrt(), C64::from(0.0), C64::from(0.0));
+    if geo.nu > 0.0 {
+        let scale = (k.power_w - tau).max(0.0).sqrt() / geo.nu;
+        x[1] = d2 * scale;
+        x[2] = d3 * scale;
+    }
+    Some(point_of(g, k, x))
+}
+
+/// An eigenvector of the pencil `(A + μC, B)`, `B`-normalised: coordinates `x` and the unspent
+/// power `|x₄|²` (exactly one of the two is nonzero), its eigenvalue and `xᴴCx`.
+#[derive(Debug, Clone, Copy)]
+struct Eigen {
+    x: Vector3<C64>,
+    unspent_w: f64,
+    lambda: f64,
+    sensing_margin: f64,
+}
+
+/// The dual of the module docs for one slot.
+struct Dual<'g> {
+    g: &'g SplitGeometry,
+    k: BeamCoefficients,
+    /// `D^{−1/2}` diagonal.
+    d_inv_sqrt: Vector3<f64>,
+    /// `N(μ) = N₀ + μ·N₁`: `N₀ = D^{−1/2}(I/P + a·δδᴴ)D^{−1/2}`, `N₁ = D^{−1/2}(σσᴴ − (c/P)·I)D^{−1/2}`.
+    n0: Matrix3<C64>,
+    n1: Matrix3<C64>,
+}
+
+impl<'g> Dual<'g> {
+    fn new(g: &'g SplitGeometry, k: &BeamCoefficients) -> Self {
+        let p = k.power_w;
+        let d1 = 1.0 / p + k.b * g.eve_norm * g.eve_norm;
+        let (delta, sigma) = (g.device_vector(), g.sensing_vector());
+        let d_inv_sqrt = Vector3::new(1.0 / d1.sqrt(), p.sqrt(), p.sqrt());
+        let whiten = |m: Matrix3<C64>| Matrix3::from_fn(|i, j| m[(i, j)] * (d_inv_sqrt[i] * d_inv_sqrt[j]));
+        let identity = Matrix3::<C64>::identity();
+        Dual {
+            g,
+            k: *k,
+            d_inv_sqrt,
+            n0: whiten(identity * C64::from(1.0 / p) + delta * delta.adjoint() * C64::from(k.a)),
+            n1: whiten(sigma * sigma.adjoint() - identity * C64::from(k.c / p)),
+        }
+    }
+
+    /// `xᴴCx` of coordinates `x` and unspent power `u`.
+    fn margin(&self, x: &Vector3<C64>, unspent_w: f64) -> f64 {
+        let p = self.k.power_w;
+        self.g.sensing_vector().dotc(x).norm_sqr() - self.k.c / p * (x.norm_squared() + unspent_w)
+    }
+
+    /// The four eigenpairs of the pencil at `μ`, the largest first.
+    fn eigen(&self, mu: f64) -> [Eigen; 4] {
+        let (p, c) = (self.k.power_w, self.k.c);
+        let eig = (self.n0 + self.n1 * C64::from(mu)).symmetric_eigen();
+        let mut out = [Eigen { x: Vector3::zeros(), unspent_w: p, lambda: 1.0 - mu * c, sensing_margin: -c }; 4];
+        for (i, slot) in out.iter_mut().take(3).enumerate() {
+            let z = eig.eigenvectors.column(i);
+            let x = Vector3::from_fn(|r, _| z[r] * self.d_inv_sqrt[r]);
+            *slot = Eigen { x, unspent_w: 0.0, lambda: eig.eigenvalues[i], sensing_margin: self.margin(&x, 0.0) };
+        }
+        out.sort_by(|l, r| r.lambda.total_cmp(&l.lambda));
+        out
+    }
+
+    /// The physical ratio `(1 + a|h_dᴴw|²)/(1 + b|h_eᴴw|²)` of `(x, u)` scaled to power `P`,
+    /// with its beam coordinates; `None` where it misses sensing by more than rounding.
+    fn physical(&self, x: &Vector3<C64>, unspent_w: f64) -> Option<(f64, Vector3<C64>)> {
+        let total = x.norm_squared() + unspent_w;
+        if !(total > 0.0) || !total.is_finite() {
+            return None;
+        }
+        let w = x * C64::from((self.k.power_w / total).sqrt());
+        let (dg, eg, sg) = self.g.gains(&w);
+        (sg >= self.k.c * (1.0 - 1e-12)).then(|| ((1.0 + self.k.a * dg) / (1.0 + self.k.b * eg), w))
+    }
+
+    /// The best feasible primal point from the eigenpairs at one `μ`: the top eigenvector, or its
+    /// combinations with the others that meet sensing with equality.
+    fn primal(&self, eig: &[Eigen; 4]) -> Option<(f64, Vector3<C64>)> {
+        let top = &eig[0];
+        let mut best = self.physical(&top.x, top.unspent_w).filter(|_| top.sensing_margin >= 0.0);
+        for other in &eig[1..] {
+            if top.sensing_margin * other.sensing_margin >= 0.0 {
+                continue;
+            }
+            let Some(candidate) = self.tight(top, other) else { continue };
+            if best.as_ref().is_none_or(|b| candidate.0 > b.0) {
+                best = Some(candidate);
+            }
+        }
+        best
+    }
+
+    /// `x_i + t·e^{jψ}·x_j` with `xᴴCx = 0` and the smallest `|t|` (the least weight on the
+    /// lower eigenvalue): `c_i + 2t·|c_ij| + t²·c_j = 0` with `ψ` aligning `c_ij = x_iᴴCx_j`.
+    fn tight(&self, i: &Eigen, j: &Eigen) -> Option<(f64, Vector3<C64>)> {
+        let (ci, cj) = (i.sensing_margin, j.sensing_margin);
+        // The unspent coordinate is C-orthogonal to the others: c_ij = 0 when either is it.
+        let cij = if i.unspent_w > 0.0 || j.unspent_w > 0.0 { C64::from(0.0) } else { self.cross_margin(&i.x, &j.x) };
+        let r = cij.norm();
+        let disc = r * r - ci * cj;
+        if !(disc >= 0.0) {
+            return None;
+        }
+        // Roots of cj·t² + 2r·t + ci: their product ci/cj < 0, so one of each sign.
+        let roots = [(-r + disc.sqrt()) / cj, (-r - disc.sqrt()) / cj];
+        let t = roots.into_iter().min_by(|a, b| a.abs().total_cmp(&b.abs()))?;
+        let align = if r > 0.0 { cij.conj() / C64::from(r) } else { C64::from(1.0) };
+        let coefficient = align * t;
+        let x = i.x + j.x * coefficient;
+        let unspent = i.unspent_w + j.unspent_w * t * t;
+        self.physical(&x, unspent)
+    }
+
+    /// `x_iᴴCx_j` of two coordinate vectors.
+    fn cross_margin(&self, xi: &Vector3<C64>, xj: &Vector3<C64>) -> C64 {
+        let sigma = self.g.sensing_vector();
+        sigma.dotc(xi).conj() * sigma.dotc(xj) - xi.dotc(xj) * C64::from(self.k.c / self.k.power_w)
+    }
+
+    /// `h(μ) = λ_max(N(μ))` (the unspent coordinate left out), `h'(μ)` and `h''(μ)` by
+    /// perturbation theory: `h' = x₁ᴴCx₁`, `h'' = 2·Σ_{j>1} |x_jᴴCx₁|²/(λ₁ − λ_j)`. Generic
+    /// Hermitian families do not cross (a crossing has codimension 3), so `h` is smooth; only the
+    /// unspent coordinate's `1 − μc` crosses it.
+    fn top(&self, eig: &[Eigen; 4]) -> (f64, f64, f64) {
+        let mut spent = eig.iter().filter(|e| e.unspent_w == 0.0);
+        let Some(first) = spent.next() else { return (f64::NAN, f64::NAN, f64::NAN) };
+        let curvature: f64 = spent
+            .map(|e| {
+                let gap = first.lambda - e.lambda;
+                if gap > 0.0 { 2.0 * self.cross_margin(&e.x, &first.x).norm_sqr() / gap } else { f64::INFINITY }
+            })
+            .sum();
+        (first.lambda, first.sensing_margin, curvature)
+    }
+
+    /// `t* = min_μ max(h(μ), 1 − μc)` by a safeguarded Newton iteration on `h'` from `μ = 0`
+    /// (bracketed; a step leaving the bracket bisects it, or doubles while it is open), then,
+    /// where the unspent coordinate's line lies above `h` there, Newton on the crossing
+    /// `h(μ) = 1 − μc` to its right. Every `μ` visited gives an upper bound; primal candidates
+    /// come from the last points on either side of the root once the steps are small, and the
+    /// search ends at a relative gap of [`GAP`].
+    fn solve(&self) -> SplitPoint {
+        let c = self.k.c;
+        let mut search = Search { dual: self, best: None, bound: f64::INFINITY };
+        let eig0 = self.eigen(0.0);
+        search.bound = eig0[0].lambda;
+        let (h0, slope0, curvature0) = self.top(&eig0);
+        if !(slope0 < 0.0) {
+            search.take(&eig0);
+            return search.finish();
+        }
+        let p = self.k.power_w;
+        let slack = self.g.sensing_vector().norm_squared() - c / p;
+        let first_guess = (self.k.a * self.g.device_vector().norm_squared() + self.k.b * self.g.eve_norm.powi(2) + 1.0 / p) / slack.max(1e-300);
+        // h's minimum: the root of h' (increasing).
+        let root = search.newton(0.0, eig0, (h0, slope0, curvature0), first_guess, |_, (_, slope, curvature)| (slope, curvature));
+        // The crossing with 1 − μc to the right, where the line is above h's minimum.
+        if !search.done() {
+            if let Some((mu, eig)) = root {
+                let top = self.top(&eig);
+                if 1.0 - mu * c > top.0 {
+                    search.newton(mu, eig, top, 2.0 * mu.max(1e-300), |mu, (h, slope, _)| (h - (1.0 - mu * c), slope + c));
+                }
+            }
+        }
+        search.finish()
+    }
+}
+
+/// The state of [`Dual::solve`]: the best primal point and the least upper bound so far.
+struct Search<'d, 'g> {
+    dual: &'d Dual<'g>,
+    best: Option<(f64, Vector3<C64>)>,
+    bound: f64,
+}
+
+impl Search<'_, '_> {
+    fn done(&self) -> bool {
+        self.best.as_ref().is_some_and(|b| self.bound - b.0 <= GAP * self.bound)
+    }
+
+    fn take(&mut self, eig: &[Eigen; 4]) {
+        if let Some(cand) = self.dual.primal(eig) {
+            if self.best.as_ref().is_none_or(|b| cand.0 > b.0) {
+                self.best = Some(cand);
+            }
+        }
+    }
+
+    /// Newton on an increasing `f(μ)` (with `f'`, from `(h, h', h'')`) from `mu` where `f < 0`,
+    /// bracketed; `guess` is the first point tried where the step is not usable. Returns the last
+    /// point with `f ≥ 0` (its top eigenvector meets sensing where `f = h'`).
+    fn newton(
+        &mut self,
+        mut mu: f64,
+        eig: [Eigen; 4],
+        top: (f64, f64, f64),
+        guess: f64,
+        f: impl Fn(f64, (f64, f64, f64)) -> (f64, f64),
+    ) -> Option<(f64, [Eigen; 4])> {
+        let (mut lo, mut hi) = (mu, f64::INFINITY);
+        let (mut value, mut slope) = f(mu, top);
+        let mut at_lo = eig;
+        let mut at_hi: Option<(f64, [Eigen; 4])> = None;
+        let mut open = guess.max(mu);
+        // Set when the steps are small but every point so far lies left of the root: the next
+        // point steps just past it, where the top eigenvector is feasible.
+        let mut overshoot: Option<f64> = None;
+        for _ in 0..200 {
+            let newton = mu - value / slope;
+            let next = if let Some(step) = overshoot.take() {
+                (mu + step).min(if hi.is_finite() { hi } else { f64::INFINITY })
+            } else if newton > lo && newton < hi && newton.is_finite() {
+                newton
+            } else if hi.is_finite() {
+                0.5 * (lo + hi)
+            } else {
+                let next = open.max(2.0 * lo);
+                open = 2.0 * next;
+                next
+            };
+            let step = next - mu;
+            mu = next;
+            let eig = self.dual.eigen(mu);
+            self.bound = self.bound.min(eig[0].lambda);
+            (value, slope) = f(mu, self.dual.top(&eig));
+            if value >= 0.0 {
+                hi = mu;
+                at_hi = Some((mu, eig));
+            } else {
+                lo = mu;
+                at_lo = eig;
+            }
+            let collapsed = hi.is_finite() && hi - lo <= 1e-15 * hi;
+            if step.abs() <= 1e-5 * mu.abs() || collapsed {
+                if let Some((_, e)) = &at_hi {
+                    self.take(e);
+                }
+                self.take(&at_lo);
+                if self.done() || collapsed {
+                    break;
+                }
+                if at_hi.is_none() {
+                    overshoot = Some((4.0 * step.abs()).max(1e-12 * mu.abs()).max(f64::MIN_POSITIVE));
+                }
+            }
+            if !mu.is_finite() {
+                break;
+            }
+        }
+        at_hi
+    }
+
+    fn finish(self) -> SplitPoint {
+        self.dual.finish(self.best, self.bound)
+    }
+}
+
+impl Dual<'_> {
+    fn finish(&self, best: Option<(f64, Vector3<C64>)>, bound: f64) -> SplitPoint {
+        // Full power along ĥ_s meets sensing whenever any beam does: the fallback if rounding
+        // left no candidate.
+        let x = best.map(|b| b.1).unwrap_or_else(|| {
+            let sigma = self.g.sensing_vector();
+            sigma * C64::from((self.k.power_w / sigma.norm_squared()).sqrt())
+        });
+        let point = point_of(self.g, &self.k, x);
+        SplitPoint { bound_bps_hz: bound.log2().max(point.value_bps_hz), ..point }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::solver::conic::Budget;
+    use crate::solver::robust::sdr::{FiniteProblem, Goal};
+    use rand::{Rng, SeedableRng};
+
+    fn random_vector(rng: &mut rand_chacha::ChaCha20Rng, n: usize) -> CVec {
+        CVec::from_iterator(n, (0..n).map(|_| C64::new(rng.random_range(-1.0..1.0), rng.random_range(-1.0..1.0))))
+    }
+
+    /// Fact 3's problem, when `h_s = h_e`: the split solver's value is the arc's.
+    #[test]
+    fn sensing_along_the_leak_is_fact_3() {
+        let mut rng = rand_chacha::ChaCha20Rng::seed_from_u64(7);
+        for _ in 0..50 {
+            let (h_d, h_e) = (random_vector(&mut rng, 6), random_vector(&mut rng, 6));
+            let k = BeamCoefficients { a: 50.0, b: 20.0, c: rng.random_range(0.0..2.0), power_w: 1.0 };
+            let (geo, _) = SplitGeometry::from_vectors(&h_d, &h_e, &(&h_e * C64::new(0.0, 2.0)));
+            let kk = BeamCoefficients { c: 4.0 * k.c, ..k };
+            let arc = arc_optimum(&ArcGeometry::new(&h_d, &h_e), &k);
+            match (split_optimum(&geo, &kk), arc) {
+                (Some(pt), ArcOptimum::Feasible { value_bps_hz, .. }) => assert!((pt.value_bps_hz - value_bps_hz).abs() < 1e-12, "{} vs {value_bps_hz}", pt.value_bps_hz),
+                (None, ArcOptimum::Infeasible { .. }) => {}
+                (got, want) => panic!("{got:?} vs {want:?}"),
+            }
+        }
+    }
+
+    /// Three independent vectors: the beam meets power and sensing, its value sits within 1e-9
+    /// of its own dual bound, no better than the exact relaxation's bound of
+    /// [`FiniteProblem`] (an independent conic solve) and no worse than that relaxation's beam.
+    #[test]
+    fn three_vectors_match_the_semidefinite_relaxation() {
+        let mut rng = rand_chacha::ChaCha20Rng::seed_from_u64(11);
+        let budget = Budget::seconds(30.0);
+        let mut active = 0;
+        for case in 0..24 {
+            let n = 3 + case % 4;
+            let (h_d, h_e, h_s) = (random_vector(&mut rng, n), random_vector(&mut rng, n), random_vector(&mut rng, n));
+            let p = 1.0;
+            let c = rng.random_range(0.05..0.95) * p * h_s.norm_squared();
+            let k = BeamCoefficients { a: rng.random_range(5.0..100.0), b: rng.random_range(5.0..100.0), c, power_w: p };
+            let (geo, basis) = SplitGeometry::from_vectors(&h_d, &h_e, &h_s);
+            let pt = split_optimum(&geo, &k).expect("c < P·||h_s||² is feasible");
+            let w = basis.beam(&pt.x);
+            assert!(w.norm_squared() <= p * (1.0 + 1e-12), "power {}", w.norm_squared());
+            assert!(h_s.dotc(&w).norm_sqr() >= c * (1.0 - 1e-10), "sensing {} < {c}", h_s.dotc(&w).norm_sqr());
+            let direct = secrecy_value(k.a, k.b, h_d.dotc(&w).norm_sqr(), h_e.dotc(&w).norm_sqr());
+            assert!((direct - pt.value_bps_hz).abs() < 1e-9, "{direct} vs {}", pt.value_bps_hz);
+            assert!(pt.bound_bps_hz - pt.value_bps_hz <= 1e-9, "gap {} − {}", pt.bound_bps_hz, pt.value_bps_hz);
+            if (h_s.dotc(&w).norm_sqr() - c).abs() < 1e-6 * c {
+                active += 1;
+            }
+            let fp = FiniteProblem { h_d: h_d.clone(), a: k.a, eves: vec![(h_e.clone(), k.b)], sensing: vec![(h_s.clone(), c)], power_w: p, span_tolerance: 1e-12, extra_directions: Vec::new(), steering_links: false };
+            let r = fp.relax(Goal::Secrecy, &[], &budget).expect("solves");
+            assert!(pt.value_bps_hz <= r.upper.log2() + 1e-6, "case {case}: {} above the relaxation's bound {}", pt.value_bps_hz, r.upper.log2());
+            if let Some(wr) = fp.beam_from(Goal::Secrecy, &r, &[], 1, &budget) {
+                assert!(pt.value_bps_hz >= fp.value(Goal::Secrecy, &wr).log2() - 1e-9, "case {case}: the relaxation's beam is better");
+            }
+        }
+        assert!(active >= 6, "only {active} cases had sensing active: the test does not exercise the dual");
+    }
+
+    /// The `mrt` rule maximises the device's gain alone: no beam under sensing and power gives
+    /// more, which a dense scan of the sphere in span{h_s, h_d} checks.
+    #[test]
+    fn max_ratio_maximises_the_device_gain() {
+        let mut rng = rand_chacha::ChaCha20Rng::seed_from_u64(3);
+        let (h_d, h_e, h_s) = (random_vector(&mut rng, 5), random_vector(&mut rng, 5), random_vector(&mut rng, 5));
+        let k = BeamCoefficients { a: 10.0, b: 10.0, c: 0.5 * h_s.norm_squared(), power_w: 1.0 };
+        let (geo, basis) = SplitGeometry::from_vectors(&h_d, &h_e, &h_s);
+        let pt = split_max_ratio(&geo, &k).unwrap();
+        let w = basis.beam(&pt.x);
+        assert!((h_d.dotc(&w).norm_sqr() - pt.device_gain).abs() < 1e-12 * pt.device_gain);
+        let (s_hat, d_hat) = (&h_s / C64::from(h_s.norm()), &h_d / C64::from(h_d.norm()));
+        for i in 0..=400 {
+            for j in 0..64 {
+                let th = std::f64::consts::FRAC_PI_2 * i as f64 / 400.0;
+                let v = &s_hat * C64::from(th.cos()) + &d_hat * C64::from_polar(th.sin(), std::f64::consts::TAU * j as f64 / 64.0);
+                let v = &v / C64::from(v.norm());
+                if h_s.dotc(&v).norm_sqr() >= k.c {
+                    assert!(h_d.dotc(&v).norm_sqr() <= pt.device_gain * (1.0 + 1e-9));
+                }
+            }
+        }
+    }
+}
