@@ -14,16 +14,17 @@
 //!    into the sensing threshold `c_s` and the reported metrics; it needs no state.
 //!
 //! "Beams re-optimised at the new positions" means: `exact` — fact 3 at `q'`; `sca` — the current
-//! beams *transported* to `q'` (same power split and phase relative to `ê = h_e/||h_e||` and the
+//! beams *transported* to `q'` (same power split and phase relative to the sensing direction
+//! `ŝ = h_s/||h_s||`, which is `h_e/||h_e||` but under a CRB limit with Rician channels, and the
 //! device direction `v̂` orthogonal to it, i.e. the same point of the arc of fact 3, with just
-//! enough power moved onto `ê` to keep sensing), or the untouched beam, or the
+//! enough power moved onto `ŝ` to keep sensing), or the untouched beam, or the
 //! sensing-constrained MRT beam at `q'`, whichever is best and feasible per slot; the next SCA
 //! beam step refines them (no conic solve inside the trust-region loop). Transport is continuous
 //! in `q'`, so a small enough trust region is not penalised by a jump in the beams. Both steps
 //! are monotone by acceptance test, so `J` never decreases from one outer iteration to the next.
 //!
 //! Cost per outer iteration: one trajectory program (6S variables, banded) per trust-region
-//! trial, plus for `sca` S programs of at most 7 variables (see [`super::sca::step`]).
+//! trial, plus for `sca` S programs of at most 9 variables (see [`super::sca::step`]).
 //!
 //! Starting beams: `exact` — fact 3 on the line; `sca` — the sensing-constrained MRT beam
 //! (`beam::mrt_optimum`), which is feasible and leaves SCA something to do (starting SCA from the

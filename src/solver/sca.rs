@@ -16,7 +16,7 @@
 //!
 //! ```text
 //!   maximize    r − (e − e₀)/(1 + e₀)                                  [nats]
-//!   over        v ∈ C^Nt (w = √P·v; solved in span{h_d, h_e}, see [`step`]),  g, e, r ∈ R
+//!   over        v ∈ C^Nt (w = √P·v; solved in span{h_d, h_e, h_s}, see [`step`]),  g, e, r ∈ R
 //!   subject to  ||v|| ≤ 1                                              (power, SOC)
 //!               g ≤ a·(2√P·Re(z_d* h_dᴴv) − |z_d|²)                    (pro2_1, affine)
 //!               2√P·Re(z_s* h_sᴴv) − |z_s|² ≥ c                        (pro2_2, affine)
