@@ -201,10 +201,9 @@ pub struct SlotChannel {
     pub h_d: CVec,
     pub h_e: CVec,
     pub h_r: CVec,
-    /// The sensing vector, whose beam gain sensing bounds (`|h_sᴴw|² ≥ c`): `h_e`, but under an
-    /// angle-CRB limit with Rician channels the target's LoS steering vector `a_Nt(c_e)`
-    /// ([`ChannelField::sensing_apart`]).
-    pub h_s: CVec,
+    /// The target's LoS steering vector `a_Nt(c_e)` where sensing bounds it rather than `h_e`
+    /// ([`ChannelField::sensing_apart`]); `None` elsewhere. Read through [`SlotChannel::h_s`].
+    sensing_los: Option<CVec>,
     /// The `||h_r||²` the threshold `c` uses: `||h_r||²`, or `Nr` where sensing is apart.
     pub echo_gain: f64,
     /// 3-D distances in m.
@@ -221,9 +220,15 @@ pub struct SlotChannel {
 }
 
 impl SlotChannel {
+    /// The sensing vector, whose beam gain sensing bounds (`|h_sᴴw|² ≥ c`): `h_e`, but under an
+    /// angle-CRB limit with Rician channels the target's LoS steering vector `a_Nt(c_e)`.
+    pub fn h_s(&self) -> &CVec {
+        self.sensing_los.as_ref().unwrap_or(&self.h_e)
+    }
+
     /// `||h_r||²·||h_s||²`: the gain product of fact 5's sensing disc.
     pub fn sensing_gain_product(&self) -> f64 {
-        self.echo_gain * self.h_s.norm_squared()
+        self.echo_gain * self.h_s().norm_squared()
     }
 }
 
@@ -316,13 +321,13 @@ impl<'a> ChannelField<'a> {
             sys.rician_k_target,
             sc.map(|x| &x.target_rx[s]),
         );
-        let (h_s, echo_gain) = if self.sensing_apart() {
-            (steering(sys.tx_antennas, sys.spacing_wavelengths, ce), sys.rx_antennas as f64)
+        let (sensing_los, echo_gain) = if self.sensing_apart() {
+            (Some(steering(sys.tx_antennas, sys.spacing_wavelengths, ce)), sys.rx_antennas as f64)
         } else {
-            (h_e.clone(), h_r.norm_squared())
+            (None, h_r.norm_squared())
         };
         let scalars = self.scalars(dd, de, ce, echo_gain);
-        SlotChannel { h_d, h_e, h_r, h_s, echo_gain, dist_device_m: dd, dist_target_m: de, ..scalars }
+        SlotChannel { h_d, h_e, h_r, sensing_los, echo_gain, dist_device_m: dd, dist_target_m: de, ..scalars }
     }
 
     /// Sensing bounds another vector than the leak's: an angle-CRB limit with Rician channels,
@@ -342,7 +347,7 @@ impl<'a> ChannelField<'a> {
             h_d: CVec::zeros(0),
             h_e: CVec::zeros(0),
             h_r: CVec::zeros(0),
-            h_s: CVec::zeros(0),
+            sensing_los: None,
             echo_gain: hr2,
             dist_device_m: dd,
             dist_target_m: de,

@@ -271,27 +271,27 @@ The paper's Fig. 7 compares its design with schemes from the literature that bou
         };
         let capacity_avg = |r: &SolveResult| r.metrics.per_slot.secrecy_capacity_bps_hz.as_ref().map(|c| c.iter().sum::<f64>() / c.len().max(1) as f64);
         let (lo, hi) = sensing_range(&crb_stream);
-        let worst_crb = crb_stream.metrics.per_slot.angle_crb_deg.as_ref().and_then(|v| v.iter().flatten().copied().reduce(f64::max));
+        let worst_crb = |r: &SolveResult| r.metrics.per_slot.angle_crb_deg.as_ref().and_then(|v| v.iter().flatten().copied().reduce(f64::max));
         let secrecy = |r: &SolveResult| (r.status != Status::Infeasible).then_some(r.metrics.avg_secrecy_rate_bps_hz);
         let shown = |x: Option<f64>| x.map_or("infeasible".to_string(), |v| format!("{v:.4}"));
+        let gap_of = |crb: &SolveResult, rate: &SolveResult| secrecy(crb).zip(secrecy(rate)).map_or("-".into(), |(c, r)| signed(c - r));
+        let root_crb = |r: &SolveResult| worst_crb(r).map_or("-".into(), |d| format!("{d:.5}"));
         let _ = writeln!(
             stream_rows,
             "| {gamma} | {:.5} | {} | {} | {} | {} | {lo:.4} – {hi:.4} | {} |",
             m.crb_deg,
             shown(secrecy(&rate_stream)),
             shown(secrecy(&crb_stream)),
-            secrecy(&crb_stream).zip(secrecy(&rate_stream)).map_or("-".into(), |(c, r)| signed(c - r)),
+            gap_of(&crb_stream, &rate_stream),
             capacity_avg(&crb_stream).map_or("-".into(), |c| format!("{c:.4}")),
-            worst_crb.map_or("-".into(), |d| format!("{d:.5}")),
+            root_crb(&crb_stream),
         );
         let rician_on = json!({"upper_bound": false});
         let (_, rate_rician) = solve_one(progress, json!({"sensing": {"min_rate_bps_hz": gamma}, "solver": rician_on.clone()}))?;
         let (_, crb_rician) = solve_one(progress, json!({"sensing": {"max_angle_crb_deg": m.crb_deg}, "solver": rician_on}))?;
-        let worst_rician_crb = crb_rician.metrics.per_slot.angle_crb_deg.as_ref().and_then(|v| v.iter().flatten().copied().reduce(f64::max));
         let below_rician = crb_rician.metrics.per_slot.sensing_rate_bps_hz.iter().filter(|&&r| r < gamma - 1e-6).count();
-        let largest = |v: &[f64]| v.iter().copied().fold(f64::NEG_INFINITY, f64::max);
-        let rician_sensing_max = largest(&crb_rician.metrics.per_slot.sensing_rate_bps_hz);
-        let rician_eve_max = crb_rician.metrics.per_slot.eve_rate_bps_hz.as_deref().map_or(f64::NAN, largest);
+        let (rician_sensing_min, rician_sensing_max) = sensing_range(&crb_rician);
+        let rician_eve_max = crb_rician.metrics.per_slot.eve_rate_bps_hz.as_deref().map_or(f64::NAN, |v| v.iter().copied().fold(f64::NEG_INFINITY, f64::max));
         if crb_rician.status != Status::Infeasible {
             rician_echo_max = rician_echo_max.max(rician_sensing_max);
             rician_eve_max_all = rician_eve_max_all.max(rician_eve_max);
@@ -304,12 +304,12 @@ The paper's Fig. 7 compares its design with schemes from the literature that bou
             m.crb_deg,
             shown(secrecy(&rate_rician)),
             shown(secrecy(&crb_rician)),
-            secrecy(&crb_rician).zip(secrecy(&rate_rician)).map_or("-".into(), |(c, r)| signed(c - r)),
-            secrecy(&crb_rician).map_or("-".into(), |_| format!("{} – {}", small(crb_rician.metrics.min_sensing_rate_bps_hz), small(rician_sensing_max))),
+            gap_of(&crb_rician, &rate_rician),
+            secrecy(&crb_rician).map_or("-".into(), |_| format!("{} – {}", small(rician_sensing_min), small(rician_sensing_max))),
             below_rician,
             crb_rician.metrics.per_slot.sensing_rate_bps_hz.len(),
             secrecy(&crb_rician).map_or("-".into(), |_| small(rician_eve_max)),
-            worst_rician_crb.map_or("-".into(), |d| format!("{d:.5}")),
+            root_crb(&crb_rician),
         );
         let check = (m.crb_check_deg - m.crb_deg).abs() / m.crb_deg;
         worst_check = worst_check.max(check);

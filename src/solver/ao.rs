@@ -105,8 +105,8 @@ fn coefficients(ch: &SlotChannel, power_w: f64) -> BeamCoefficients {
 /// between `h_d` and the sensing vector `h_s` (`h_e`, or apart from it under a CRB limit with
 /// Rician channels), since it maximises `|h_dᴴw|²` alone.
 fn mrt_beam(ch: &SlotChannel, power_w: f64) -> Option<CVec> {
-    match mrt_optimum(&ArcGeometry::new(&ch.h_d, &ch.h_s), &coefficients(ch, power_w)) {
-        ArcOptimum::Feasible { tau, .. } => Some(arc_beam(&ch.h_d, &ch.h_s, tau, power_w)),
+    match mrt_optimum(&ArcGeometry::new(&ch.h_d, ch.h_s()), &coefficients(ch, power_w)) {
+        ArcOptimum::Feasible { tau, .. } => Some(arc_beam(&ch.h_d, ch.h_s(), tau, power_w)),
         ArcOptimum::Infeasible { .. } => None,
     }
 }
@@ -115,11 +115,11 @@ fn mrt_beam(ch: &SlotChannel, power_w: f64) -> Option<CVec> {
 /// (`h_s = h_e` but where sensing is apart), `v̂` the normalised part of `h_d` orthogonal to
 /// `ŝ` (zero if none), `φ = arg(ŝᴴh_d)`.
 fn frame(ch: &SlotChannel) -> Option<(CVec, CVec, C64)> {
-    let e = ch.h_s.norm();
+    let e = ch.h_s().norm();
     if e <= 0.0 {
         return None;
     }
-    let e_hat = &ch.h_s / C64::from(e);
+    let e_hat = ch.h_s() / C64::from(e);
     let rho = e_hat.dotc(&ch.h_d);
     let phase = if rho.norm() > 0.0 { rho / C64::from(rho.norm()) } else { C64::from(1.0) };
     let v = &ch.h_d - &e_hat * rho;
@@ -137,7 +137,7 @@ fn transport(w: &CVec, from: &SlotChannel, to: &SlotChannel, power_w: f64) -> Op
     let (e1, v1, p1) = frame(to)?;
     let mut alpha = e0.dotc(w) * p0.conj();
     let mut beta = v0.dotc(w);
-    let gain = to.h_s.norm_squared();
+    let gain = to.h_s().norm_squared();
     let need = to.c / gain * (1.0 + 1e-10);
     if alpha.norm_sqr() * gain < to.c {
         if need > power_w {

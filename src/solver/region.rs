@@ -38,7 +38,7 @@ pub fn straight_line(sys: &System) -> Vec<Point2> {
 /// No transmission meets sensing on `ch`, not even at full power toward the target (fact 15;
 /// farther under a CRB limit with the stream, [`System::sensing_reach_factor`]).
 fn out_of_reach(sys: &System, ch: &crate::channel::SlotChannel) -> bool {
-    ch.c > sys.power_w * ch.h_s.norm_squared() * sys.sensing_reach_factor()
+    ch.c > sys.power_w * ch.h_s().norm_squared() * sys.sensing_reach_factor()
 }
 
 fn dist(a: Point2, b: Point2) -> f64 {

@@ -67,7 +67,7 @@ pub fn slot_value(ch: &SlotChannel, w: &CVec) -> f64 {
 
 /// Does `w` meet `||w||² ≤ P` and `|h_sᴴw|² ≥ c` (relative slack `tol`)?
 pub fn feasible(ch: &SlotChannel, w: &CVec, power_w: f64, tol: f64) -> bool {
-    w.norm_squared() <= power_w * (1.0 + tol) && ch.h_s.dotc(w).norm_sqr() >= ch.c * (1.0 - tol)
+    w.norm_squared() <= power_w * (1.0 + tol) && ch.h_s().dotc(w).norm_sqr() >= ch.c * (1.0 - tol)
 }
 
 /// One SCA step from the feasible beam `w0` (see the module docs). Never returns a beam worse
@@ -88,7 +88,7 @@ pub fn step(ch: &SlotChannel, w0: &CVec, power_w: f64, budget: &Budget) -> ScaSt
         return step_full_space(ch, w0, power_w, budget);
     }
     let mut basis: Vec<CVec> = Vec::with_capacity(3);
-    for h in [&ch.h_e, &ch.h_d, &ch.h_s] {
+    for h in [&ch.h_e, &ch.h_d, ch.h_s()] {
         let mut v = h.clone();
         for u in &basis {
             v -= u * u.dotc(&v);
@@ -99,7 +99,7 @@ pub fn step(ch: &SlotChannel, w0: &CVec, power_w: f64, budget: &Budget) -> ScaSt
         }
     }
     let coords = |h: &CVec| CVec::from_iterator(basis.len(), basis.iter().map(|u| u.dotc(h)));
-    let reduced = Reduced::nominal(coords(&ch.h_d), coords(&ch.h_e), coords(&ch.h_s), ch.a, ch.b, ch.c);
+    let reduced = Reduced::nominal(coords(&ch.h_d), coords(&ch.h_e), coords(ch.h_s()), ch.a, ch.b, ch.c);
     let v0 = slot_value(ch, w0);
     let keep = |status| ScaStep { w: w0.clone(), value_bps_hz: v0, accepted: false, status };
     if !feasible(ch, w0, power_w, 1e-9) {
@@ -124,7 +124,7 @@ pub fn step_full_space(ch: &SlotChannel, w0: &CVec, power_w: f64, budget: &Budge
     if !feasible(ch, w0, power_w, 1e-9) {
         return keep(ConicStatus::Infeasible);
     }
-    let reduced = Reduced::nominal(ch.h_d.clone(), ch.h_e.clone(), ch.h_s.clone(), ch.a, ch.b, ch.c);
+    let reduced = Reduced::nominal(ch.h_d.clone(), ch.h_e.clone(), ch.h_s().clone(), ch.a, ch.b, ch.c);
     match solve_program(&reduced, w0, power_w, budget) {
         Ok((w, status)) => finish(ch, w0, v0, w, power_w, status),
         Err(st) => keep(st),

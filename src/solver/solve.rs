@@ -300,12 +300,13 @@ pub fn joint_starts_alone(scenario: &Scenario, control: &Control) -> Option<Vec<
 /// under a CRB limit with Rician channels): the beam an infeasible result reports, the one that
 /// comes closest to sensing.
 pub(crate) fn target_beam(field: &ChannelField<'_>, s: usize, q: Point2) -> CVec {
-    let h_s = field.at(s, q).h_s;
+    let ch = field.at(s, q);
+    let h_s = ch.h_s();
     let n = h_s.norm();
     if n > 0.0 {
         h_s * crate::channel::C64::from(field.sys.power_w.sqrt() / n)
     } else {
-        h_s
+        h_s.clone()
     }
 }
 

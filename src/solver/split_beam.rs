@@ -279,10 +279,9 @@ impl<'g> Dual<'g> {
         }
     }
 
-    /// `xᴴCx` of coordinates `x` and unspent power `u`.
-    fn margin(&self, x: &Vector3<C64>, unspent_w: f64) -> f64 {
-        let p = self.k.power_w;
-        self.g.sensing_vector().dotc(x).norm_sqr() - self.k.c / p * (x.norm_squared() + unspent_w)
+    /// `xᴴCx` of coordinates `x` (no unspent power).
+    fn margin(&self, x: &Vector3<C64>) -> f64 {
+        self.g.sensing_vector().dotc(x).norm_sqr() - self.k.c / self.k.power_w * x.norm_squared()
     }
 
     /// The four eigenpairs of the pencil at `μ`, the largest first.
@@ -293,7 +292,7 @@ impl<'g> Dual<'g> {
         for (i, slot) in out.iter_mut().take(3).enumerate() {
             let z = eig.eigenvectors.column(i);
             let x = Vector3::from_fn(|r, _| z[r] * self.d_inv_sqrt[r]);
-            *slot = Eigen { x, unspent_w: 0.0, lambda: eig.eigenvalues[i], sensing_margin: self.margin(&x, 0.0) };
+            *slot = Eigen { x, unspent_w: 0.0, lambda: eig.eigenvalues[i], sensing_margin: self.margin(&x) };
         }
         out.sort_by(|l, r| r.lambda.total_cmp(&l.lambda));
         out

@@ -185,7 +185,7 @@ impl TrajectoryStep<'_> {
                     let hr = *hr2.get_or_insert(ch.echo_gain);
                     // Sensing disc with frozen B (the sensing vector's gain: `h_e`'s but where
                     // sensing is apart), intersected with the region's disc.
-                    let gain_s = ch.h_s.dotc(&term.tx.beam).norm_sqr() + term.tx.stream_gain(&ch.h_s);
+                    let gain_s = ch.h_s().dotc(&term.tx.beam).norm_sqr() + term.tx.stream_gain(ch.h_s());
                     let y_max = (sys.reflection_gain * sys.ref_gain * sys.ref_gain * hr * gain_s
                         / (sys.noise_echo_w * sys.min_echo_snr))
                         .powf(1.0 / sys.alpha);

@@ -71,7 +71,7 @@ impl SlotProblem for Nominal<'_, '_> {
         let ch = self.field.at(s, q);
         let k = BeamCoefficients { a: ch.a, b: ch.b, c: ch.c, power_w: self.field.sys.power_w };
         if self.field.sensing_apart() {
-            let (geo, basis) = SplitGeometry::from_vectors(&ch.h_d, &ch.h_e, &ch.h_s);
+            let (geo, basis) = SplitGeometry::from_vectors(&ch.h_d, &ch.h_e, ch.h_s());
             return self.rule.split_optimum(&geo, &k).map(|pt| Transmission::beam(basis.beam(&pt.x)));
         }
         let g = ArcGeometry::new(&ch.h_d, &ch.h_e);
