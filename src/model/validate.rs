@@ -436,9 +436,8 @@ pub fn expand(input: &ScenarioInput) -> Result<Scenario, Vec<FieldError>> {
     // MODEL.md §11. With one receive antenna the echo carries no angle (Q = 0). Fact 16 makes the
     // CRB a sensing threshold on the LoS beam gain. Under Rician channels that is not the leak's
     // gain, and the three-vector beam step exists for one stream with every position known
-    // (solver::split_beam); under §9's discs, and with the stream, it is not built yet, and
-    // neither is fact 17's LMI over the discs: those scenarios are refused rather than
-    // misdesigned.
+    // (solver::split_beam); under §9's discs, and with the stream, it is not built yet: those
+    // scenarios are refused rather than misdesigned.
     if sensing.max_angle_crb_deg.is_some() {
         if uav.rx_antennas < 2 {
             ck.push("sensing.max_angle_crb_deg", format!("needs uav.rx_antennas >= 2 (one antenna cannot estimate an angle), got {}", uav.rx_antennas));
@@ -448,12 +447,6 @@ pub fn expand(input: &ScenarioInput) -> Result<Scenario, Vec<FieldError>> {
             ck.push(
                 "sensing.max_angle_crb_deg",
                 "with channel.model \"rician\" needs one stream (uav.sensing_stream false), target.uncertainty_m 0 and no eavesdroppers: the CRB's LoS beam step with a disc or the stream is not built yet (use min_rate_bps_hz, or LoS)".to_string(),
-            );
-        }
-        if uav.sensing_stream && robust {
-            ck.push(
-                "sensing.max_angle_crb_deg",
-                "must not be given with uav.sensing_stream true and a target uncertainty or eavesdroppers: the stream's CRB constraint over a disc (MODEL.md fact 17 under §9) is not built yet".to_string(),
             );
         }
     }

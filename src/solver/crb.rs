@@ -87,6 +87,16 @@ impl AngleLink {
         (e, g, f)
     }
 
+    /// `ȧ` with the array's phase reference at its centre, `ȧ − j2πδ·(Nt − 1)/2·a`:
+    /// conjugate-symmetric up to a phase, as `a` is, so both have real forms (the LoS
+    /// relaxations' real reduction). The information `F − |G|²/E` does not change when `ȧ`
+    /// moves along `a` (the nuisance absorbs it), so `a` and this span what the CRB reads.
+    pub fn a_dot_centred(&self) -> CVec {
+        let half = self.a_dot.len().saturating_sub(1) as f64 / 2.0;
+        let step = if self.a_dot.len() > 1 { self.a_dot[1] / self.a[1] } else { C64::new(0.0, 0.0) };
+        &self.a_dot - &self.a * (step * half)
+    }
+
     /// `Q = ||ḃ||² − |bᴴḃ|²/Nr` ([`crate::channel::angle_curvature`]).
     pub fn curvature(&self) -> f64 {
         self.bdot2 - self.b_bdot.norm_sqr() / self.nr

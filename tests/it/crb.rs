@@ -352,6 +352,73 @@ fn with_the_stream_a_crb_limit_is_met_without_the_echo_a_single_stream_needs() {
     assert!(weak_echo > 0, "no slot meets the limit with a weak echo: fact 17's designs were never chosen");
 }
 
+/// Fact 17 under §9: with the stream, a disc around the target and an eavesdropper with its own
+/// disc. The limit holds at every point of a polar grid of the target's disc (finer than the
+/// solver's search), the reported worst CRB lies between the estimate's and that grid's worst, and the stream's `ȧ` terms
+/// count (along the straight line some slot meets the limit with less echo at its worst point
+/// than one stream needs there). The objective is never below one stream's on the same path (`R = 0` is a choice),
+/// and every slot is at most its secrecy capacity and its beam bound.
+#[test]
+fn with_the_stream_a_crb_limit_holds_over_every_disc() {
+    let (limit_deg, radius_m): (f64, f64) = (0.01, 2.0);
+    let limit_rad2 = limit_deg.to_radians().powi(2);
+    let scenario = |stream: bool, algorithm: &str| {
+        json!({"channel": {"model": "los"}, "time": {"slots": 12}, "uav": {"sensing_stream": stream},
+               "target": {"uncertainty_m": radius_m}, "eavesdroppers": [{"position_m": [60.0, 20.0], "uncertainty_m": 2.0}],
+               "sensing": {"max_angle_crb_deg": limit_deg}, "solver": {"algorithm": algorithm}})
+    };
+    let (_, single) = solve(&scenario(false, "straight"));
+    for algorithm in ["straight", "joint"] {
+        let (sc, r) = solve(&scenario(true, algorithm));
+        assert_eq!(r.status, Status::Converged, "{algorithm}");
+        if algorithm == "straight" {
+            // One stream's robust final stage may leave a slot more than 1% below its bound.
+            assert!(matches!(single.status, Status::Converged | Status::Uncertified), "one stream: {:?}", single.status);
+            let objective = |r: &SolveResult| r.metrics.objective_bps_hz;
+            assert!(objective(&r) >= objective(&single) - 1e-9, "stream {} < one stream {}", objective(&r), objective(&single));
+        }
+        let per = &r.metrics.per_slot;
+        let capacity = per.secrecy_capacity_bps_hz.as_ref().expect("every result has the capacity");
+        let Some(solver::BeamBounds::PerSlot(bounds)) = &r.beam_bounds_bps_hz else { panic!("the stream reports its beam bounds") };
+        let reported = reported_crb(&r);
+        let mut weak_echo = 0;
+        for s in 0..sc.time.slots {
+            let value = per.secrecy_rate_bps_hz[s];
+            assert!(value <= capacity[s] * (1.0 + 1e-9), "{algorithm}: slot {s}: {value} above the capacity {}", capacity[s]);
+            if let Some(bound) = bounds[s] {
+                assert!(value <= bound * (1.0 + 1e-9), "{algorithm}: slot {s}: {value} above its bound {bound}");
+            }
+            let (q, e) = (r.trajectory_m[s], sc.target.at(s));
+            let v = vectors(&r, s);
+            let (mut worst, mut worst_point) = (0.0_f64, e);
+            for ring in 0..=24 {
+                for step in 0..144 {
+                    let (rho, t) = (radius_m * ring as f64 / 24.0, (step as f64 * 2.5).to_radians());
+                    let p = [e[0] + rho * t.cos(), e[1] + rho * t.sin()];
+                    let crb = closed_form_crb(&sc, q, p, &v);
+                    assert!(crb <= limit_rad2 * (1.0 + 1e-6), "{algorithm}: slot {s}, point ({rho}, {t}): CRB {} deg", crb.sqrt().to_degrees());
+                    if crb > worst {
+                        (worst, worst_point) = (crb, p);
+                    }
+                }
+            }
+            let reported_rad2 = reported[s].expect("a CRB").to_radians().powi(2);
+            // The reported grid is every other point of this one.
+            assert!(reported_rad2 <= worst * (1.0 + 1e-9), "{algorithm}: slot {s}: reported worst {reported_rad2} above the dense grid's {worst}");
+            assert!(reported_rad2 >= closed_form_crb(&sc, q, e, &v) * (1.0 - 1e-9), "{algorithm}: slot {s}: the worst case is below the estimate's");
+            let (_, u) = toward(&sc, q, worst_point);
+            let a = steer_and_derivative(sc.uav.tx_antennas, sc.uav.antenna_spacing_wavelengths, u).0;
+            let echo_gain: f64 = v.iter().map(|x| a.dotc(x).norm_sqr()).sum();
+            weak_echo += usize::from(echo_gain < 0.5 * fact_16_threshold(&sc, q, worst_point, limit_rad2));
+        }
+        // Along the straight line some slots meet the limit by fact 17's terms; `joint` flies
+        // where the echo's own gain may serve, so it is not asked there.
+        if algorithm == "straight" {
+            assert!(weak_echo > 0, "{algorithm}: every slot senses as one stream must: fact 17's designs were never chosen");
+        }
+    }
+}
+
 /// Fact 17's reach: with the stream the most angle information per watt is `max(Q_r·Nt, Nr·Q_t)`
 /// instead of `Q_r·Nt`, about 4× on the preset's 16 × 8 arrays. A limit from a start next to the
 /// target that one stream cannot meet even directly above it is met with the stream, in every slot.
@@ -482,11 +549,11 @@ fn crb_scenarios_that_cannot_be_designed_are_refused_with_their_paths() {
         "sensing.snapshots: must be 1..=1000000, got 0",
         "sensing.max_angle_crb_deg: needs uav.rx_antennas >= 2 (one antenna cannot estimate an angle), got 1",
         "sensing.max_angle_crb_deg: with channel.model \"rician\" needs one stream (uav.sensing_stream false), target.uncertainty_m 0 and no eavesdroppers: the CRB's LoS beam step with a disc or the stream is not built yet (use min_rate_bps_hz, or LoS)",
-        "sensing.max_angle_crb_deg: must not be given with uav.sensing_stream true and a target uncertainty or eavesdroppers: the stream's CRB constraint over a disc (MODEL.md fact 17 under §9) is not built yet",
     ];
     assert_eq!(all, expected);
-    let eves = errors(json!({"channel": {"model": "los"}, "uav": {"sensing_stream": true}, "eavesdroppers": [{"position_m": [30.0, 30.0]}], "sensing": {"max_angle_crb_deg": 0.1}}));
-    assert_eq!(eves, [expected[4]]);
+    // LoS: the stream takes a CRB under discs and eavesdroppers.
+    parse_scenario(&json!({"channel": {"model": "los"}, "uav": {"sensing_stream": true}, "target": {"uncertainty_m": 1.0}, "eavesdroppers": [{"position_m": [30.0, 30.0]}], "sensing": {"max_angle_crb_deg": 0.1}}).to_string())
+        .expect("the stream takes a CRB under discs and eavesdroppers");
     // Rician: one stream with every position known is designed; a disc, an eavesdropper or the
     // stream each is refused.
     for extra in [json!({"target": {"uncertainty_m": 1.0}}), json!({"eavesdroppers": [{"position_m": [30.0, 30.0]}]}), json!({"uav": {"sensing_stream": true}})] {

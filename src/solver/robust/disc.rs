@@ -220,6 +220,21 @@ impl<'f, 'a> SlotListeners<'f, 'a> {
         self.sensing_dips_by(|p| self.tx_sensing_margin(probe, p)).into_iter().min_by(|a, b| a.1.total_cmp(&b.1)).expect("the UT has a point")
     }
 
+    /// The worst point of the UT's disc for the angle's CRB limit (MODEL.md §11), and its margin
+    /// `(F − |G|²/E)/κ` there (≥ 1: the limit holds). `F − |G|²/E` depends on `p` only through
+    /// the direction cosine and `κ` grows with the distance at a fixed one, so the worst point is
+    /// on the boundary, as for the echo. With one stream the margin is the echo margin of
+    /// [`SlotListeners::tx_sensing_margin`] (fact 16); a stream can raise it alone (fact 17).
+    pub fn tx_worst_angle(&self, tx: &crate::solver::slot::Transmission) -> (Point2, f64) {
+        self.sensing_dips_by(|p| {
+            let link = crate::solver::crb::AngleLink::at(self.field, self.q, p);
+            link.information(tx) / link.required_information_w
+        })
+        .into_iter()
+        .min_by(|a, b| a.1.total_cmp(&b.1))
+        .expect("the UT has a point")
+    }
+
     /// The largest change of `ψ` along the boundary of a disc of radius `r` around `centre`:
     /// `|∇c| ≤ 1/d ≤ 1/H`, so at most `2πδ·2πr/H`, and never more than `2·2πδ·2` (`c` sweeps
     /// `[−1, 1]` twice around any closed curve).

@@ -315,8 +315,16 @@ fn listener_basis(h_d: &CVec, extra: &[CVec], links: &[&CVec], tolerance: f64) -
 impl FiniteProblem {
     /// The problem in an orthonormal basis of its span (real for steering links).
     pub(crate) fn reduce(&self) -> Reduced {
+        self.reduce_with(&[])
+    }
+
+    /// [`FiniteProblem::reduce`] whose span also holds `symmetric`: vectors that, like a steering
+    /// vector, are conjugate-symmetric up to a phase (`J·v̄ = e^{jθ}v`, `J` the reversal), such
+    /// as fact 17's `a` and centred `ȧ`. They enter the real reduction by their real forms; a
+    /// complex reduction takes its extra vectors from `extra_directions` instead.
+    pub(crate) fn reduce_with(&self, symmetric: &[CVec]) -> Reduced {
         if self.steering_links {
-            return self.reduce_real();
+            return self.reduce_real(symmetric);
         }
         let links: Vec<&CVec> = self.eves.iter().map(|e| &e.0).chain(self.sensing.iter().map(|s| &s.0)).collect();
         let (basis, listeners) = listener_basis(&self.h_d, &self.extra_directions, &links, self.span_tolerance);
@@ -342,8 +350,9 @@ impl FiniteProblem {
     /// [`FiniteProblem::reduce`] for steering links: a real basis of the real forms (the
     /// incumbents lie in the complex span of the links, whose real forms span their real and
     /// imaginary parts, so they need no direction of their own).
-    fn reduce_real(&self) -> Reduced {
-        let links: Vec<nalgebra::DVector<f64>> = self.eves.iter().map(|e| real_form(&e.0)).chain(self.sensing.iter().map(|s| real_form(&s.0))).collect();
+    fn reduce_real(&self, symmetric: &[CVec]) -> Reduced {
+        let links: Vec<nalgebra::DVector<f64>> =
+            self.eves.iter().map(|e| real_form(&e.0)).chain(self.sensing.iter().map(|s| real_form(&s.0))).chain(symmetric.iter().map(real_form)).collect();
         let nt = self.h_d.len();
         let mut dirs: Vec<nalgebra::DVector<f64>> = Vec::new();
         if !links.is_empty() {
@@ -379,7 +388,7 @@ impl FiniteProblem {
         Reduced {
             device: coords(&device),
             eves: links[..self.eves.len()].iter().map(&coords).collect(),
-            sensing: links[self.eves.len()..].iter().map(&coords).collect(),
+            sensing: links[self.eves.len()..self.eves.len() + self.sensing.len()].iter().map(&coords).collect(),
             basis: basis_r.iter().map(|u| backward_forward(&CVec::from_iterator(nt, u.iter().map(|x| C64::from(*x))))).collect(),
             real: true,
             listeners,

@@ -24,7 +24,8 @@
 //! limit as its LMI, and only bounds that ignore sensing (the secrecy capacity, fact 13's
 //! relaxation without a sensing demand) hold. Where the limit can be met is wider than with one
 //! stream ([`crate::model::System::sensing_reach_factor`]), and the better of the two designs
-//! meets it wherever any transmission does.
+//! meets it wherever any transmission does. Under §9 the robust designs of
+//! [`crate::solver::stream::robust`] take the limit over the target's disc.
 
 use crate::channel::{CVec, ChannelField, C64};
 use crate::model::Point2;

@@ -139,6 +139,22 @@ pub struct StreamProblem<'p> {
 }
 
 impl StreamProblem<'_> {
+    /// The finite problem in the basis of its span, the angle points' `a` and `ȧ` in it. With
+    /// steering links (LoS) the reduction is real: the relaxation's optimum can be taken real
+    /// there, because every constraint, the CRB's included (its information depends on `ȧᴴZa`
+    /// only through `|ȧᴴZa|` once `ȧ` is centred, [`AngleLink::a_dot_centred`]), is unchanged
+    /// when `Z` is conjugated, so the mean of an optimum and its conjugate is one. That halves
+    /// the matrix variables' dimension.
+    fn reduce(&self) -> Reduced {
+        let symmetric: Vec<CVec> = self.angles.iter().flat_map(|l| [l.a.clone(), l.a_dot_centred()]).collect();
+        let red = self.finite.reduce_with(&symmetric);
+        debug_assert!(self.angles.iter().all(|l| {
+            let back = red.basis.iter().fold(CVec::zeros(l.a.len()), |acc, u| acc + u * u.dotc(&l.a_dot));
+            (back - &l.a_dot).norm() <= 1e-6 * l.a_dot.norm()
+        }), "the reduction's span misses an angle point's ȧ");
+        red
+    }
+
     /// `(device SINR, largest Eve SINR)` of `tx` on the finite set, and whether it meets power
     /// and every sensing link to `1 − SLACK`.
     pub fn evaluate(&self, tx: &Transmission) -> (f64, f64, bool) {
@@ -179,7 +195,13 @@ impl StreamProblem<'_> {
         let x = PsdBlock::new(0, n, red.real);
         let y = PsdBlock::new(x.len(), n, red.real);
         let zeta = x.len() + y.len();
-        let mut prog = ConicProgram::new(zeta + 1);
+        // Fact 17's blocks read `Z = X + σ²Ỹ` through four real numbers per point (`aᴴZa`,
+        // `ȧᴴZa`, `ȧᴴZȧ`), each a dense row over `X` and `Y`. Naming them as variables keeps
+        // those dense rows to four per point instead of the block's ten entries, and the KKT
+        // system's factorisation cost with them (measured below in docs/performance.md).
+        let lmi_points = if angle_form == AngleForm::Lmi { self.angles.len() } else { 0 };
+        let fisher_var = |k: usize, i: usize| Affine::var(zeta + 1 + 4 * k + i);
+        let mut prog = ConicProgram::new(zeta + 1 + 4 * lmi_points);
         // max ĥᴴXĥ.
         for &(i, c) in &x.quadratic(&dx(&red.device.0)).terms {
             prog.linear_cost(i, -c);
@@ -208,10 +230,9 @@ impl StreamProblem<'_> {
             (xr + yr * sigma2, xi + yi * sigma2)
         };
         let mut angle_blocks = Vec::new();
-        for link in self.angles {
-            debug_assert!(!red.real, "ȧ has no real form: the angle points need the complex relaxation");
+        let mut fisher_rows = Vec::new();
+        for (k, link) in self.angles.iter().enumerate() {
             let (a, a_dot) = (coords(&link.a), coords(&link.a_dot));
-            let (e, (g_re, g_im), f_info) = link.fisher(z_form(&a, &a).0, z_form(&a_dot, &a), z_form(&a_dot, &a_dot).0);
             let kappa = link.required_information_w / p;
             if angle_form == AngleForm::Linear {
                 // (Q·aᴴZa + Nr·ȧ⊥ᴴZȧ⊥)/κ' − (1 − SLACK)ζ ≥ 0, ȧ⊥ the part of ȧ orthogonal to a.
@@ -220,6 +241,11 @@ impl StreamProblem<'_> {
                 rows.push(info * (1.0 / kappa) + Affine::var(zeta) * -(1.0 - SLACK));
                 continue;
             }
+            let ((aa, _), (da_re, da_im), (dd, _)) = (z_form(&a, &a), z_form(&a_dot, &a), z_form(&a_dot, &a_dot));
+            for (i, form) in [aa, da_re, da_im, dd].into_iter().enumerate() {
+                fisher_rows.push(fisher_var(k, i) + form * -1.0);
+            }
+            let (e, (g_re, g_im), f_info) = link.fisher(fisher_var(k, 0), (fisher_var(k, 1), fisher_var(k, 2)), fisher_var(k, 3));
             let (s1, s2) = ((1.0 / kappa).sqrt(), (link.curvature() / (link.nr() * kappa)).sqrt());
             let top = (f_info + Affine::var(zeta) * (-kappa * (1.0 - SLACK))) * (s1 * s1);
             let bottom = e * (s2 * s2);
@@ -228,6 +254,9 @@ impl StreamProblem<'_> {
         // ζ − tr(D²X̃) − σ² tr Ỹ ≥ 0.
         let d2: Vec<f64> = d.iter().map(|v| v * v).collect();
         rows.push(x.diagonal_trace(&d2).scaled(-1.0).add(&y.diagonal_trace(&vec![sigma2; n]).scaled(-1.0)).add(&Affine::var(zeta)));
+        if !fisher_rows.is_empty() {
+            prog.equal_zero(&fisher_rows);
+        }
         prog.nonneg(&rows);
         for block in angle_blocks {
             prog.psd(block);
@@ -308,8 +337,10 @@ impl StreamProblem<'_> {
         let mut candidates: Vec<Transmission> = Vec::with_capacity(beams.len());
         for w in beams {
             // Fact 17: the relaxation's beam may all but null the target; the identifying stream
-            // makes its reflection identifiable, and the exact null is tried too.
-            for link in self.angles {
+            // makes its reflection identifiable, and the exact null is tried too. The first angle
+            // point is the target's estimate or a point of its disc: the others' streams would be
+            // near copies (and each multiplies the candidates).
+            for link in self.angles.iter().take(1) {
                 let Some(extra) = super::nulling::identifying_stream(&self.finite.h_d, &link.a, p) else { continue };
                 let with = |beam: CVec| Transmission { beam, stream: stream.iter().cloned().chain(std::iter::once(extra.clone())).collect() };
                 candidates.push(with(link.off_target(&w)));
@@ -358,53 +389,9 @@ impl StreamProblem<'_> {
             tx = Transmission { beam: &tx.beam * C64::from(beta.sqrt()), stream: tx.stream.iter().map(|r| r * C64::from(rho.sqrt())).collect() };
         }
         if self.angle_margin(&tx) < 1.0 {
-            tx = self.shift_to_stream(&tx)?;
+            tx = shift_to_stream(&tx, f.power_w, |t| self.angle_margin(t))?;
         }
         self.evaluate(&tx).2.then_some(tx)
-    }
-
-    /// `tx` (at full power) with power moved between the beam and the stream, `β·wwᴴ + ρ·R`
-    /// with `β||w||² + ρ tr R = P`, until every angle point meets its limit; `None` if no such
-    /// split does. The margin is concave in `ρ` (a Schur complement is concave in `R_x`, and
-    /// `R_x` is affine in `ρ`), so a golden-section search finds its peak and a bisection the
-    /// split closest to `tx` that meets it.
-    fn shift_to_stream(&self, tx: &Transmission) -> Option<Transmission> {
-        const STEPS: usize = 60;
-        let p = self.finite.power_w;
-        let (pw, pr) = (tx.beam.norm_squared(), tx.stream_power_w());
-        if pr <= 0.0 || pw <= 0.0 {
-            return None;
-        }
-        let split = |rho: f64| {
-            let beta = ((p - rho * pr) / pw).max(0.0);
-            Transmission { beam: &tx.beam * C64::from(beta.sqrt()), stream: tx.stream.iter().map(|r| r * C64::from(rho.sqrt())).collect() }
-        };
-        let margin = |rho: f64| self.angle_margin(&split(rho));
-        let golden = (5f64.sqrt() - 1.0) / 2.0;
-        let (mut lo, mut hi) = (0.0, p / pr);
-        for _ in 0..STEPS {
-            let (m1, m2) = (hi - golden * (hi - lo), lo + golden * (hi - lo));
-            if margin(m1) < margin(m2) {
-                lo = m1;
-            } else {
-                hi = m2;
-            }
-        }
-        let peak = 0.5 * (lo + hi);
-        if margin(peak) < 1.0 {
-            return None;
-        }
-        // ρ = 1 is `tx` itself, below the limit: the crossing lies between it and the peak.
-        let (mut fail, mut pass) = (1.0, peak);
-        for _ in 0..STEPS {
-            let mid = 0.5 * (fail + pass);
-            if margin(mid) >= 1.0 {
-                pass = mid;
-            } else {
-                fail = mid;
-            }
-        }
-        Some(split(pass))
     }
 
     /// Fact 9's SCA on the beam with the stream fixed: with `R` given, the device's and every
@@ -439,7 +426,7 @@ impl StreamProblem<'_> {
     /// be certified is left out of the grid (its designs still count); at the largest cap the
     /// device's SINR with no Eve, `a·P·||h_d||²`, then stands for `S*`.
     pub fn certify(&self, incumbent: &Transmission, seed: u64, budget: &Budget) -> Option<Certificate> {
-        let red = self.finite.reduce();
+        let red = self.reduce();
         if red.basis.is_empty() {
             return None;
         }
@@ -541,6 +528,51 @@ impl StreamProblem<'_> {
         let (_, bound) = interval_bound(&solved);
         Some(Certificate { bound_bps_hz: bound, design: best, programs })
     }
+}
+
+/// `tx` (at full power `power_w`) with power moved between the beam and the stream,
+/// `β·wwᴴ + ρ·R` with `β||w||² + ρ tr R = P`, until `margin` (a CRB margin: the smallest
+/// `(F − |G|²/E)/κ` over some angle points) is at least 1; `None` if no such split is. Over a
+/// finite set of points the margin is concave in `ρ` (a Schur complement is concave in `R_x`,
+/// and `R_x` is affine in `ρ`; a minimum of concave functions is concave), so a golden-section
+/// search finds its peak and a bisection the split closest to `tx` that meets it.
+pub fn shift_to_stream(tx: &Transmission, power_w: f64, margin: impl Fn(&Transmission) -> f64) -> Option<Transmission> {
+    const STEPS: usize = 60;
+    let p = power_w;
+    let (pw, pr) = (tx.beam.norm_squared(), tx.stream_power_w());
+    if pr <= 0.0 || pw <= 0.0 {
+        return None;
+    }
+    let split = |rho: f64| {
+        let beta = ((p - rho * pr) / pw).max(0.0);
+        Transmission { beam: &tx.beam * C64::from(beta.sqrt()), stream: tx.stream.iter().map(|r| r * C64::from(rho.sqrt())).collect() }
+    };
+    let margin_at = |rho: f64| margin(&split(rho));
+    let golden = (5f64.sqrt() - 1.0) / 2.0;
+    let (mut lo, mut hi) = (0.0, p / pr);
+    for _ in 0..STEPS {
+        let (m1, m2) = (hi - golden * (hi - lo), lo + golden * (hi - lo));
+        if margin_at(m1) < margin_at(m2) {
+            lo = m1;
+        } else {
+            hi = m2;
+        }
+    }
+    let peak = 0.5 * (lo + hi);
+    if margin_at(peak) < 1.0 {
+        return None;
+    }
+    // ρ = 1 is `tx` itself, below the limit: the crossing lies between it and the peak.
+    let (mut fail, mut pass) = (1.0, peak);
+    for _ in 0..STEPS {
+        let mid = 0.5 * (fail + pass);
+        if margin_at(mid) >= 1.0 {
+            pass = mid;
+        } else {
+            fail = mid;
+        }
+    }
+    Some(split(pass))
 }
 
 /// Fact 14 at one nominal slot (the UT at its estimate, no other Eve): the grid bound and the
