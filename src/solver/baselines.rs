@@ -72,8 +72,8 @@ pub fn best_hover_point_threads(problem: &dyn SlotProblem, seeds: &[Point2], thr
     let mut seed_pts: Vec<Point2> = seeds.to_vec();
     seed_pts.push(sys.device_m[mid]);
     let budget = 200_000 / score_slots.len().max(1);
-    let found = if problem.cheap_bound() {
-        let upper = |q: Point2| average(&|s, q| problem.value_bound(s, q), q);
+    let found = if problem.cheap_bound() || problem.prunes() {
+        let upper = |q: Point2| average(&|s, q| problem.pruning_bound(s, q), q);
         bounded_global_max(&f, &upper, &set, &seed_pts, sys.device_m[mid], &radius, default_spacing(field), budget, threads)
     } else {
         global_max_threads(&f, &set, &seed_pts, sys.device_m[mid], &radius, default_spacing(field), budget, threads)

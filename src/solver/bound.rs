@@ -465,6 +465,11 @@ pub fn hover_bound_with_extra_seeds(problem: &dyn SlotProblem, seeds: &[Point2],
     let search_slot = |s: usize, set: &DiscSet, seed_pts: &[Point2], budget: usize| {
         let f = |q: Point2| problem.value_bound(s, q);
         let radius = |lb: f64| problem.envelope_radius(s, lb);
+        if problem.prunes() {
+            // The slots' searches already run on the threads.
+            let upper = |q: Point2| problem.pruning_bound(s, q);
+            return bounded_global_max(&f, &upper, set, seed_pts, sys.device_m[s], &radius, spacing, budget, 1);
+        }
         global_max(&f, set, seed_pts, sys.device_m[s], &radius, spacing, budget)
     };
 

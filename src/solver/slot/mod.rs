@@ -152,6 +152,19 @@ pub trait SlotProblem: Sync {
         false
     }
 
+    /// A global search over [`SlotProblem::value_bound`] (and over the value, where
+    /// [`SlotProblem::cheap_bound`]) may skip the cells whose [`SlotProblem::pruning_bound`]
+    /// cannot win ([`super::bound::bounded_global_max`]).
+    fn prunes(&self) -> bool {
+        false
+    }
+
+    /// An upper bound on [`SlotProblem::value_bound`] at `q` where that is defined, cheaper than
+    /// it where [`SlotProblem::prunes`]; `value_bound` itself by default.
+    fn pruning_bound(&self, s: usize, q: Point2) -> Option<f64> {
+        self.value_bound(s, q)
+    }
+
     /// Beyond this horizontal distance from the device no position of slot `s` has a value
     /// above `lb` (the envelope of [`super::bound`]).
     fn envelope_radius(&self, s: usize, lb: f64) -> f64 {

@@ -93,6 +93,25 @@ impl SlotProblem for Nominal<'_, '_> {
         true
     }
 
+    /// Where sensing is apart the value is a dual search over three vectors (about 3 µs), and
+    /// dropping the sensing constraint leaves fact 3's arc with `c = 0` (a closed form from the
+    /// same gains): the secrecy no beam of power `P` exceeds, so an upper bound for either rule.
+    fn prunes(&self) -> bool {
+        self.field.sensing_apart()
+    }
+
+    fn pruning_bound(&self, s: usize, q: Point2) -> Option<f64> {
+        let g = self.field.gains(s, q);
+        if g.sensing.is_none() {
+            return self.value_bound(s, q);
+        }
+        let (geo, k) = arc_of(self.field, &g);
+        match BeamRule::Exact.optimum(&geo, &BeamCoefficients { c: 0.0, ..k }) {
+            ArcOptimum::Feasible { value_bps_hz, .. } => Some(value_bps_hz),
+            ArcOptimum::Infeasible { .. } => None,
+        }
+    }
+
     /// Fact 16: a CRB threshold grows as `1/sin²θ`, which moves with the UAV, so where it can
     /// be met is no longer fact 5's disc (the region's disc, at `sin²θ = 1`, contains it).
     fn convex_feasibility(&self) -> bool {
