@@ -96,7 +96,7 @@ const V_HAT_FLOOR: f64 = 1e-6;
 
 /// The slot value of the module docs: the best honest worst case among the robust arc and its
 /// stream variants; `None` where robust sensing cannot be met (the same positions as with one
-/// stream, fact 15).
+/// stream, fact 15; under a CRB limit, where none of the designs below meets it).
 ///
 /// Under an angle-CRB limit (MODEL.md §11) the arc's designs meet fact 16's threshold on the echo,
 /// which is sufficient (the information is at least `Q` times the echo's gain), and
@@ -120,7 +120,7 @@ const NULLING_STREAM_SHARES: [f64; 8] = [1e-9, 1e-7, 1e-5, 1e-4, 1e-3, 1e-2, 0.1
 fn nulling_designs(field: &ChannelField<'_>, s: usize, q: Point2) -> Option<RobustDesign> {
     let ch = field.at(s, q);
     let p = field.sys.power_w;
-    let link = crate::solver::crb::AngleLink::of_target(field, s, q);
+    let link = AngleLink::of_target(field, s, q);
     let (nulled, _) = super::nulling::nulling_design(&ch.h_d, ch.a, &link, p)?;
     let unit_stream = nulled.stream.first().map(|r| r / C64::from(r.norm()))?;
     let unit_beam = &nulled.beam / C64::from(nulled.beam.norm());

@@ -198,7 +198,8 @@ impl StreamProblem<'_> {
         // Fact 17's blocks read `Z = X + σ²Ỹ` through four real numbers per point (`aᴴZa`,
         // `ȧᴴZa`, `ȧᴴZȧ`), each a dense row over `X` and `Y`. Naming them as variables keeps
         // those dense rows to four per point instead of the block's ten entries, and the KKT
-        // system's factorisation cost with them (measured below in docs/performance.md).
+        // system's factorisation cost with them: on a 12-slot `straight` design with 2 m discs
+        // on the target and an eavesdropper (LoS, 0.01°), 20–21 s without them, 15–16 s with.
         let lmi_points = if angle_form == AngleForm::Lmi { self.angles.len() } else { 0 };
         let fisher_var = |k: usize, i: usize| Affine::var(zeta + 1 + 4 * k + i);
         let mut prog = ConicProgram::new(zeta + 1 + 4 * lmi_points);
