@@ -129,6 +129,11 @@ impl AngleLink {
         }
     }
 
+    /// `(F − |G|²/E)/κ` of what the UAV sends: the limit holds at this point iff it is ≥ 1.
+    pub fn margin(&self, tx: &Transmission) -> f64 {
+        self.information(tx) / self.required_information_w
+    }
+
     /// `CRB(θ)` in rad²; `+∞` where the echo carries no angle information.
     pub fn crb_rad2(&self, tx: &Transmission) -> f64 {
         let denominator = self.crb_gain_per_w * self.information(tx);

@@ -226,10 +226,7 @@ impl<'f, 'a> SlotListeners<'f, 'a> {
     /// on the boundary, as for the echo. With one stream the margin is the echo margin of
     /// [`SlotListeners::tx_sensing_margin`] (fact 16); a stream can raise it alone (fact 17).
     pub fn tx_worst_angle(&self, tx: &crate::solver::slot::Transmission) -> (Point2, f64) {
-        self.sensing_dips_by(|p| {
-            let link = crate::solver::crb::AngleLink::at(self.field, self.q, p);
-            link.information(tx) / link.required_information_w
-        })
+        self.sensing_dips_by(|p| crate::solver::crb::AngleLink::at(self.field, self.q, p).margin(tx))
         .into_iter()
         .min_by(|a, b| a.1.total_cmp(&b.1))
         .expect("the UT has a point")

@@ -169,7 +169,7 @@ impl StreamProblem<'_> {
     /// The smallest `(F − |G|²/E)/κ` over the angle points (`+∞` without any): the CRB limit
     /// holds at every point iff it is at least 1.
     fn angle_margin(&self, tx: &Transmission) -> f64 {
-        self.angles.iter().map(|l| l.information(tx) / l.required_information_w).fold(f64::INFINITY, f64::min)
+        self.angles.iter().map(|l| l.margin(tx)).fold(f64::INFINITY, f64::min)
     }
 
     /// `log2((1 + γ_d)/(1 + γ_e))` of `tx` on the finite set, `None` if it misses power or sensing.
