@@ -32,8 +32,15 @@
 //! of `g`, or the last bisection step) two `B`-orthonormal eigenvectors `x_i`, `x_j` with
 //! `x_iᴴCx_i < 0 < x_jᴴCx_j` combine as `x_i + t·e^{jψ}x_j` with `xᴴCx = 0`: the ratio is then
 //! the weighted mean of their eigenvalues. The search stops when that primal point's ratio is
-//! within [`GAP`] of `g(μ)`, which certifies it. Cost: about ten 3×3 Hermitian eigenproblems,
-//! independent of `Nt`.
+//! within [`GAP`] of `g(μ)`, which certifies it.
+//!
+//! **Cost**, independent of `Nt`. The beam that ignores sensing (fact 3's arc with `c = 0`,
+//! closed form) is tried first: where it meets sensing it is the optimum, with no eigenproblem.
+//! Elsewhere it is `N(0)`'s top eigenvector, and the iteration's first point is the minimum of
+//! a two-dimensional Rayleigh–Ritz model built on it ([`Dual::model_minimum`]). On the Rician
+//! preset's CRB solve at 0.00296° that point is within about 1e-6 of `μ*`: a solve there takes
+//! 2.1 3×3 Hermitian eigenproblems on average (92% of them exactly two), where Newton from
+//! `μ = 0` took 7.7, and at 0.09437° all but 74 of its 53 k solves take the first beam.
 //!
 //! When `h_s ∥ h_e` (LoS, or `σ₂ = 0`) sensing bounds `|h_eᴴw|²` itself and the problem is
 //! fact 3's arc ([`crate::solver::beam::arc_optimum`]), which this module calls.
@@ -185,7 +192,15 @@ pub fn split_optimum(g: &SplitGeometry, k: &BeamCoefficients) -> Option<SplitPoi
     if g.eve_norm <= 0.0 {
         return split_max_ratio(g, k);
     }
-    Some(Dual::new(g, k).solve())
+    // The beam that ignores sensing is fact 3's arc with `c = 0` (closed form). Where it meets
+    // sensing it is the optimum, and the dual search would stop at `μ = 0` on that very beam (its
+    // top eigenvector) after a 3×3 eigenproblem: on the Rician preset's CRB solve at 0.09437°
+    // that is 99.8% of the solves.
+    let free = arc_split_point(g, &BeamCoefficients { c: 0.0, ..*k });
+    if let Some(free) = free.filter(|f| f.sensing_gain >= k.c) {
+        return Some(free);
+    }
+    Some(Dual::new(g, k).solve(free.as_ref()))
 }
 
 /// The sensing-constrained maximum ratio (the `mrt` rule): `max |h_dᴴw|²` under sensing, which is
@@ -223,7 +238,8 @@ fn point_of(g: &SplitGeometry, k: &BeamCoefficients, x: Vector3<C64>) -> SplitPo
     SplitPoint { x, value_bps_hz, device_gain, eve_gain, sensing_gain, bound_bps_hz: value_bps_hz }
 }
 
-/// `h_s ∥ h_e`: fact 3's arc, its beam written in the split coordinates.
+/// `h_s ∥ h_e`: fact 3's arc, its beam written in the split coordinates. With `c = 0` it is the
+/// optimum without sensing, whatever `h_s`.
 fn arc_split_point(g: &SplitGeometry, k: &BeamCoefficients) -> Option<SplitPoint> {
     let (geo, kk) = g.as_arc(k);
     let ArcOptimum::Feasible { tau, .. } = arc_optimum(&geo, &kk) else {
@@ -422,6 +438,56 @@ impl<'g> Dual<'g> {
         sigma.dotc(xi).conj() * sigma.dotc(xj) - xi.dotc(xj) * C64::from(self.k.c / self.k.power_w)
     }
 
+    /// Where `h` has its minimum on the Rayleigh–Ritz model of `N(μ)` on `span{z₀, N₁z₀}`, `z₀`
+    /// the top eigenvector of `N(0)` (unit, whitened) and `λ₀` its eigenvalue: the first point
+    /// of [`Dual::solve`]'s Newton iteration. From `μ = 0` the Newton step itself is poor: the
+    /// other eigenvalues lie far below
+    /// the top one there, so `h''(0)` is tiny and the step lands far past the root, and the
+    /// bracket's bisections then walk back (on the Rician preset's CRB solve at 0.00296° the
+    /// search took 7.7 eigenproblems a solve).
+    ///
+    /// On that plane `N₀` is `diag(λ₀, ν)` (`z₀` is its eigenvector) and `N₁` is
+    /// `[[s₁₁, β], [β, s₂₂]]` with `β = ||N₁z₀ − s₁₁z₀||`, so the model's top eigenvalue is
+    /// `m(μ) + √(e(μ)² + β²μ²)`, `m` and `e` linear in `μ`. Its stationary points are the roots
+    /// of a quadratic; `None` where the model has no minimum at `μ > 0`.
+    fn model_minimum(&self, z: &Vector3<C64>, lambda0: f64) -> Option<f64> {
+        let y = self.n1 * z;
+        let s11 = z.dotc(&y).re;
+        let perp = y - z * z.dotc(&y);
+        let beta = perp.norm();
+        if !(beta > 1e-12 * y.norm()) {
+            return None;
+        }
+        let u = perp / C64::from(beta);
+        let s22 = u.dotc(&(self.n1 * u)).re;
+        let nu = u.dotc(&(self.n0 * u)).re;
+        let (a, e0, e1) = (0.5 * (s11 + s22), 0.5 * (lambda0 - nu), 0.5 * (s11 - s22));
+        // h'(μ) = a + (e·e₁ + β²μ)/√(e² + β²μ²) = 0, e = e₀ + e₁μ: squared, a quadratic in μ.
+        let b2 = beta * beta;
+        let q2 = (e1 * e1 + b2).powi(2) - a * a * (e1 * e1 + b2);
+        let q1 = 2.0 * (e0 * e1) * (e1 * e1 + b2) - 2.0 * a * a * e0 * e1;
+        let q0 = (e0 * e1).powi(2) - a * a * e0 * e0;
+        let slope = |mu: f64| {
+            let e = e0 + e1 * mu;
+            a + (e * e1 + b2 * mu) / (e * e + b2 * mu * mu).sqrt()
+        };
+        let roots: [f64; 2] = if q2.abs() > 1e-300 {
+            let disc = q1 * q1 - 4.0 * q2 * q0;
+            if !(disc >= 0.0) {
+                return None;
+            }
+            let r = disc.sqrt();
+            // The stable pair: one root from the sum, the other from Vieta's product.
+            let big = -0.5 * (q1 + q1.signum() * r);
+            [big / q2, if big != 0.0 { q0 / big } else { f64::NAN }]
+        } else {
+            [-q0 / q1, f64::NAN]
+        };
+        // Squaring admits the roots of `a − (...)/√(...)` too: keep those where `h'` vanishes.
+        let scale = a.abs() + (e1 * e1 + b2).sqrt();
+        roots.into_iter().filter(|m| *m > 0.0 && m.is_finite() && slope(*m).abs() <= 1e-6 * scale).min_by(f64::total_cmp)
+    }
+
     /// `h(μ) = λ_max(N(μ))` (the unspent coordinate left out), `h'(μ)` and `h''(μ)` by
     /// perturbation theory: `h' = x₁ᴴCx₁`, `h'' = 2·Σ_{j>1} |x_jᴴCx₁|²/(λ₁ − λ_j)`. Generic
     /// Hermitian families do not cross (a crossing has codimension 3), so `h` is smooth; only the
@@ -444,27 +510,46 @@ impl<'g> Dual<'g> {
     /// `h(μ) = 1 − μc` to its right. Every `μ` visited gives an upper bound; primal candidates
     /// come from the last points on either side of the root once the steps are small, and the
     /// search ends at a relative gap of [`GAP`].
-    fn solve(&self) -> SplitPoint {
+    fn solve(&self, free: Option<&SplitPoint>) -> SplitPoint {
         let c = self.k.c;
         let mut search = Search { dual: self, best: None, bound: f64::INFINITY };
-        let eig0 = self.eigen(0.0);
-        search.bound = eig0[0].lambda;
-        let (h0, slope0, curvature0) = self.top(&eig0);
-        if !(slope0 < 0.0) {
-            search.take(&eig0);
-            return search.finish();
-        }
         let p = self.k.power_w;
         let slack = self.g.sensing_vector().norm_squared() - c / p;
         let first_guess = (self.k.a * self.g.device_vector().norm_squared() + self.k.b * self.g.eve_norm.powi(2) + 1.0 / p) / slack.max(1e-300);
-        // h's minimum: the root of h' (increasing).
-        let root = search.newton(0.0, eig0, (h0, slope0, curvature0), first_guess, |_, (_, slope, curvature)| (slope, curvature));
+        let h_slope = |_: f64, (_, slope, curvature): (f64, f64, f64)| (slope, curvature);
+        // With the beam that ignores sensing (the caller's, missing it), `N(0)`'s top pair is
+        // that beam whitened and its Rayleigh quotient: the model's first point needs no
+        // eigenproblem at `μ = 0` (one of about three a solve). `h''(0)` is left unknown (0):
+        // the first point is the model's, and no Newton step is taken from `μ = 0`.
+        let from_free = free.and_then(|f| {
+            let z = Vector3::from_fn(|r, _| f.x[r] / self.d_inv_sqrt[r]);
+            let z = z / C64::from(z.norm());
+            let lambda0 = z.dotc(&(self.n0 * z)).re;
+            let slope0 = z.dotc(&(self.n1 * z)).re;
+            (slope0 < 0.0 && lambda0.is_finite()).then_some((z, lambda0, slope0))
+        });
+        let first = from_free.and_then(|(z, lambda0, slope0)| Some((self.model_minimum(&z, lambda0)?, lambda0, slope0)));
+        let root = if let Some((mu1, lambda0, slope0)) = first {
+            search.bound = lambda0.max(1.0);
+            search.newton(0.0, None, (lambda0, slope0, 0.0), first_guess, Some(mu1), h_slope)
+        } else {
+            // No free beam, or no minimum on the model: Newton from `μ = 0` and its eigenpairs.
+            let eig0 = self.eigen(0.0);
+            search.bound = eig0[0].lambda;
+            let (h0, slope0, curvature0) = self.top(&eig0);
+            if !(slope0 < 0.0) {
+                search.take(&eig0);
+                return search.finish();
+            }
+            // h's minimum: the root of h' (increasing).
+            search.newton(0.0, Some(eig0), (h0, slope0, curvature0), first_guess, None, h_slope)
+        };
         // The crossing with 1 − μc to the right, where the line is above h's minimum.
         if !search.done() {
             if let Some((mu, eig)) = root {
                 let top = self.top(&eig);
                 if 1.0 - mu * c > top.0 {
-                    search.newton(mu, eig, top, 2.0 * mu.max(1e-300), |mu, (h, slope, _)| (h - (1.0 - mu * c), slope + c));
+                    search.newton(mu, Some(eig), top, 2.0 * mu.max(1e-300), None, |mu, (h, slope, _)| (h - (1.0 - mu * c), slope + c));
                 }
             }
         }
@@ -493,14 +578,17 @@ impl Search<'_, '_> {
     }
 
     /// Newton on an increasing `f(μ)` (with `f'`, from `(h, h', h'')`) from `mu` where `f < 0`,
-    /// bracketed; `guess` is the first point tried where the step is not usable. Returns the last
+    /// bracketed; `eig` are the eigenpairs at `mu` where computed, `first`, where given, is the
+    /// first point tried, and `guess` the first point tried where a step is not usable while
+    /// the bracket is open. Returns the last
     /// point with `f ≥ 0` (its top eigenvector meets sensing where `f = h'`).
     fn newton(
         &mut self,
         mut mu: f64,
-        eig: [Eigen; 4],
+        eig: Option<[Eigen; 4]>,
         top: (f64, f64, f64),
         guess: f64,
+        first: Option<f64>,
         f: impl Fn(f64, (f64, f64, f64)) -> (f64, f64),
     ) -> Option<(f64, [Eigen; 4])> {
         let (mut lo, mut hi) = (mu, f64::INFINITY);
@@ -511,9 +599,12 @@ impl Search<'_, '_> {
         // Set when the steps are small but every point so far lies left of the root: the next
         // point steps just past it, where the top eigenvector is feasible.
         let mut overshoot: Option<f64> = None;
+        let mut first = first.filter(|m| *m > mu && m.is_finite());
         for _ in 0..200 {
             let newton = mu - value / slope;
-            let next = if let Some(step) = overshoot.take() {
+            let next = if let Some(m) = first.take() {
+                m
+            } else if let Some(step) = overshoot.take() {
                 (mu + step).min(if hi.is_finite() { hi } else { f64::INFINITY })
             } else if newton > lo && newton < hi && newton.is_finite() {
                 newton
@@ -534,14 +625,16 @@ impl Search<'_, '_> {
                 at_hi = Some((mu, eig));
             } else {
                 lo = mu;
-                at_lo = eig;
+                at_lo = Some(eig);
             }
             let collapsed = hi.is_finite() && hi - lo <= 1e-15 * hi;
             if step.abs() <= 1e-5 * mu.abs() || collapsed {
                 if let Some((_, e)) = &at_hi {
                     self.take(e);
                 }
-                self.take(&at_lo);
+                if let Some(e) = &at_lo {
+                    self.take(e);
+                }
                 if self.done() || collapsed {
                     break;
                 }
@@ -673,6 +766,38 @@ mod tests {
             }
         }
         assert!(active >= 6, "only {active} cases had sensing active: the test does not exercise the dual");
+    }
+
+    /// The two shortcuts of [`split_optimum`] against the dual search without them
+    /// (`Dual::solve(None)`: the eigenproblem at `μ = 0`, plain Newton from there): where the beam
+    /// that ignores sensing meets it, that beam is the answer; elsewhere the search that starts
+    /// from it (no eigenproblem at `μ = 0`, the model's first point) ends at the same value and
+    /// certifies it. Thresholds from 0.01 to 0.95 of `P·||h_s||²`, so that both occur.
+    #[test]
+    fn the_shortcuts_end_where_the_full_dual_search_does() {
+        let mut rng = rand_chacha::ChaCha20Rng::seed_from_u64(23);
+        let (mut free_taken, mut from_free) = (0, 0);
+        for case in 0..200 {
+            let n = 3 + case % 6;
+            let (h_d, h_e, h_s) = (random_vector(&mut rng, n), random_vector(&mut rng, n), random_vector(&mut rng, n));
+            let c = rng.random_range(0.01..0.95) * h_s.norm_squared();
+            let k = BeamCoefficients { a: rng.random_range(5.0..1e4), b: rng.random_range(5.0..1e4), c, power_w: 1.0 };
+            let (geo, _) = SplitGeometry::from_vectors(&h_d, &h_e, &h_s);
+            let fast = split_optimum(&geo, &k).expect("c < P·||h_s||² is feasible");
+            let full = Dual::new(&geo, &k).solve(None);
+            let free = arc_split_point(&geo, &BeamCoefficients { c: 0.0, ..k }).expect("no sensing is always feasible");
+            if free.sensing_gain >= c {
+                free_taken += 1;
+                assert_eq!(fast, free, "case {case}");
+            } else {
+                from_free += 1;
+                assert!(fast.sensing_gain >= c * (1.0 - 1e-10), "case {case}: sensing {} < {c}", fast.sensing_gain);
+                assert!(fast.bound_bps_hz - fast.value_bps_hz <= 1e-9, "case {case}: gap {} − {}", fast.bound_bps_hz, fast.value_bps_hz);
+            }
+            assert!((fast.value_bps_hz - full.value_bps_hz).abs() <= 1e-9 * full.value_bps_hz.abs().max(1.0), "case {case}: {} vs the full search's {}", fast.value_bps_hz, full.value_bps_hz);
+            assert!(fast.value_bps_hz <= full.bound_bps_hz + 1e-9 && full.value_bps_hz <= fast.bound_bps_hz + 1e-9, "case {case}: a value above the other's bound");
+        }
+        assert!(free_taken >= 20 && from_free >= 20, "{free_taken} free beams taken, {from_free} searches from one: the test does not exercise both");
     }
 
     /// The `mrt` rule maximises the device's gain alone: no beam under sensing and power gives

@@ -93,8 +93,8 @@ impl SlotProblem for Nominal<'_, '_> {
         true
     }
 
-    /// Where sensing is apart the value is a dual search over three vectors (a few 3×3
-    /// eigenproblems at each of its steps), and
+    /// Where sensing is apart the value is a dual search over three vectors (about two 3×3
+    /// eigenproblems where sensing binds), and
     /// dropping the sensing constraint leaves fact 3's arc with `c = 0` (a closed form from the
     /// same gains): the secrecy no beam of power `P` exceeds, so an upper bound for either rule.
     fn prunes(&self) -> bool {
