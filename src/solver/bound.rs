@@ -9,6 +9,8 @@
 //! The grid spacing is a fraction of the beam's spatial period `H/(Nt·δ)` (a move of `dq`
 //! changes a direction cosine by at most `|dq|/H`).
 
+use std::collections::HashMap;
+
 use crate::channel::{ChannelField, Link};
 use crate::model::{ChannelModel, Point2};
 
@@ -339,9 +341,18 @@ fn fine_floor(step0: f64, p: Point2) -> f64 {
 /// Derivative-free local ascent inside `set` from `start` with first step `step0`: try ±step
 /// along x, y and the diagonals, halve on failure, stop once the step is below `floor`.
 /// Returns the point, its value and the step reached.
+///
+/// A move's way back, and corners that two steps share, land on points evaluated before, bit
+/// for bit: 19% of the evaluations of the Rician preset's CRB hover point (`joint`, 0.00296°)
+/// and 16% of its rate hover point. Their values are remembered for the run, not recomputed, so
+/// the ascent is the one without the memory.
 fn compass(f: &(dyn Fn(Point2) -> Option<f64> + Sync), set: &DiscSet, start: Point2, step0: f64, floor: f64) -> (Point2, f64, f64) {
+    let bits = |q: Point2| [q[0].to_bits(), q[1].to_bits()];
+    let mut known: HashMap<[u64; 2], Option<f64>> = HashMap::new();
     let mut p = start;
-    let mut v = f(p).unwrap_or(f64::NEG_INFINITY);
+    let first = f(p);
+    known.insert(bits(p), first);
+    let mut v = first.unwrap_or(f64::NEG_INFINITY);
     let mut step = step0;
     let r = std::f64::consts::FRAC_1_SQRT_2;
     let dirs = [[1.0, 0.0], [-1.0, 0.0], [0.0, 1.0], [0.0, -1.0], [r, r], [-r, r], [r, -r], [-r, -r]];
@@ -353,7 +364,7 @@ fn compass(f: &(dyn Fn(Point2) -> Option<f64> + Sync), set: &DiscSet, start: Poi
             let Some(q) = set.pull_in([p[0] + step * d[0], p[1] + step * d[1]]) else {
                 continue;
             };
-            if let Some(w) = f(q) {
+            if let Some(w) = *known.entry(bits(q)).or_insert_with(|| f(q)) {
                 if w > v {
                     p = q;
                     v = w;
