@@ -449,11 +449,16 @@ impl<'g> Dual<'g> {
     /// On that plane `N₀` is `diag(λ₀, ν)` (`z₀` is its eigenvector) and `N₁` is
     /// `[[s₁₁, β], [β, s₂₂]]` with `β = ||N₁z₀ − s₁₁z₀||`, so the model's top eigenvalue is
     /// `m(μ) + √(e(μ)² + β²μ²)`, `m` and `e` linear in `μ`. Its stationary points are the roots
-    /// of a quadratic; `None` where the model has no minimum at `μ > 0`.
-    fn model_minimum(&self, z: &Vector3<C64>, lambda0: f64) -> Option<f64> {
+    /// of a quadratic. Returns that point and `h'(0) = s₁₁`; `None` where `h'(0) ≥ 0` or the
+    /// model has no minimum at `μ > 0`.
+    fn model_minimum(&self, z: &Vector3<C64>, lambda0: f64) -> Option<(f64, f64)> {
         let y = self.n1 * z;
-        let s11 = z.dotc(&y).re;
-        let perp = y - z * z.dotc(&y);
+        let zy = z.dotc(&y);
+        let s11 = zy.re;
+        if !(s11 < 0.0) {
+            return None;
+        }
+        let perp = y - z * zy;
         let beta = perp.norm();
         if !(beta > 1e-12 * y.norm()) {
             return None;
@@ -485,7 +490,8 @@ impl<'g> Dual<'g> {
         };
         // Squaring admits the roots of `a − (...)/√(...)` too: keep those where `h'` vanishes.
         let scale = a.abs() + (e1 * e1 + b2).sqrt();
-        roots.into_iter().filter(|m| *m > 0.0 && m.is_finite() && slope(*m).abs() <= 1e-6 * scale).min_by(f64::total_cmp)
+        let mu = roots.into_iter().filter(|m| *m > 0.0 && m.is_finite() && slope(*m).abs() <= 1e-6 * scale).min_by(f64::total_cmp)?;
+        Some((mu, s11))
     }
 
     /// `h(μ) = λ_max(N(μ))` (the unspent coordinate left out), `h'(μ)` and `h''(μ)` by
@@ -521,14 +527,13 @@ impl<'g> Dual<'g> {
         // that beam whitened and its Rayleigh quotient: the model's first point needs no
         // eigenproblem at `μ = 0` (one of about three a solve). `h''(0)` is left unknown (0):
         // the first point is the model's, and no Newton step is taken from `μ = 0`.
-        let from_free = free.and_then(|f| {
+        let first = free.and_then(|f| {
             let z = Vector3::from_fn(|r, _| f.x[r] / self.d_inv_sqrt[r]);
             let z = z / C64::from(z.norm());
             let lambda0 = z.dotc(&(self.n0 * z)).re;
-            let slope0 = z.dotc(&(self.n1 * z)).re;
-            (slope0 < 0.0 && lambda0.is_finite()).then_some((z, lambda0, slope0))
+            let (mu1, slope0) = self.model_minimum(&z, lambda0).filter(|_| lambda0.is_finite())?;
+            Some((mu1, lambda0, slope0))
         });
-        let first = from_free.and_then(|(z, lambda0, slope0)| Some((self.model_minimum(&z, lambda0)?, lambda0, slope0)));
         let root = if let Some((mu1, lambda0, slope0)) = first {
             search.bound = lambda0.max(1.0);
             search.newton(0.0, None, (lambda0, slope0, 0.0), first_guess, Some(mu1), h_slope)
