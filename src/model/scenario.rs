@@ -282,9 +282,8 @@ pub struct SensingInput {
     /// Alternative to `min_rate_bps_hz`. Needs `uav.rx_antennas` ≥ 2. The CRB uses the LoS
     /// parts of the channels (under `rician` it bounds the beam's gain along the LoS steering
     /// vector, not along the Rician `h_e` the target-Eve hears). `uav.sensing_stream` meets it
-    /// with the beam's energy along the steering vector's derivative (MODEL.md fact 17), under
-    /// `los` with uncertainty discs and eavesdroppers too. Under `rician` it needs one stream,
-    /// no target uncertainty and no eavesdroppers.
+    /// with the beam's energy along the steering vector's derivative (MODEL.md fact 17). Both
+    /// channel models take it with uncertainty discs and eavesdroppers, with one stream or two.
     #[cfg_attr(feature = "service", schema(example = 0.1))]
     pub max_angle_crb_deg: Option<f64>,
     /// `L`, the samples per slot the angle estimate uses, 1..=1000000. Default 256. It scales the

@@ -435,20 +435,11 @@ pub fn expand(input: &ScenarioInput) -> Result<Scenario, Vec<FieldError>> {
     }
     // MODEL.md §11. With one receive antenna the echo carries no angle (Q = 0). Fact 16 makes the
     // CRB a sensing threshold on the LoS beam gain. Under Rician channels that is not the leak's
-    // gain, and the three-vector beam step exists for one stream with every position known
-    // (solver::split_beam); under §9's discs, and with the stream, it is not built yet: those
-    // scenarios are refused rather than misdesigned.
-    if sensing.max_angle_crb_deg.is_some() {
-        if uav.rx_antennas < 2 {
-            ck.push("sensing.max_angle_crb_deg", format!("needs uav.rx_antennas >= 2 (one antenna cannot estimate an angle), got {}", uav.rx_antennas));
-        }
-        let robust = target.uncertainty_m > 0.0 || !eavesdroppers.is_empty();
-        if channel.model != ChannelModel::Los && (robust || uav.sensing_stream) {
-            ck.push(
-                "sensing.max_angle_crb_deg",
-                "with channel.model \"rician\" needs one stream (uav.sensing_stream false), target.uncertainty_m 0 and no eavesdroppers: the CRB's LoS beam step with a disc or the stream is not built yet (use min_rate_bps_hz, or LoS)".to_string(),
-            );
-        }
+    // gain: the nominal beam step has three vectors (solver::split_beam), §9's exchange takes
+    // the LoS links as its sensing points (solver::robust), and with the stream fact 14's
+    // program takes the LMI beside the Rician leak.
+    if sensing.max_angle_crb_deg.is_some() && uav.rx_antennas < 2 {
+        ck.push("sensing.max_angle_crb_deg", format!("needs uav.rx_antennas >= 2 (one antenna cannot estimate an angle), got {}", uav.rx_antennas));
     }
 
     if ck.errors.is_empty() {

@@ -6,10 +6,13 @@
 //! one stream and LoS channels the CRB design is the rate design with a per-slot threshold.
 
 use isac_uav::channel::{CVec, C64};
-use isac_uav::model::{parse_scenario, Scenario, ScenarioError};
+use isac_uav::channel::ChannelField;
+use isac_uav::model::{parse_scenario, Scenario, ScenarioError, System};
 use isac_uav::solver::beam::{arc_optimum, ArcGeometry, ArcOptimum, BeamCoefficients};
 use isac_uav::solver::{self, Control, NoObserver, ReportOptions, SensingStreams, SolveResult, Status};
 use proptest::prelude::*;
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
 use serde_json::{json, Value};
 
 fn solve(v: &Value) -> (Scenario, SolveResult) {
@@ -127,6 +130,7 @@ fn the_reported_crb_re_derives_from_the_beams_and_matches_a_numerical_fisher_inf
         json!({"channel": {"model": "los"}, "uav": {"sensing_stream": true}, "time": {"slots": 10}, "sensing": {"max_angle_crb_deg": 0.003}}),
         // Rician under a CRB limit: the limit bounds the LoS gain, the echo is Rician.
         json!({"time": {"slots": 12}, "sensing": {"max_angle_crb_deg": 0.01}}),
+        json!({"time": {"slots": 12}, "uav": {"sensing_stream": true}, "sensing": {"max_angle_crb_deg": 0.01}}),
     ];
     for case in &cases {
         let (sc, r) = solve(case);
@@ -534,6 +538,126 @@ fn under_rician_channels_each_slot_of_the_crb_design_is_the_global_optimum_and_h
     }
 }
 
+/// `log2(1 + SNR)` of listener `e` toward ground point `p` for beam `w` (the UAV at `q`, slot
+/// `s`), through the channel model of §1 (`ChannelField::listener_channel`, which the fixtures
+/// pin): the Rician scatter of an eavesdropper is not in the result.
+fn eve_rate(field: &ChannelField<'_>, e: usize, s: usize, q: [f64; 2], p: [f64; 2], w: &CVec) -> f64 {
+    let (h, d) = field.listener_channel(e, s, q, p);
+    (field.listener_snr_per_gain(e, d) * h.dotc(w).norm_sqr()).ln_1p() / std::f64::consts::LN_2
+}
+
+/// MODEL.md §9's checks under a CRB limit with Rician channels, where the limit bounds the LoS
+/// part of the target's channel and the target hears through its Rician one (fact 16): a 1 m
+/// disc around the target and an eavesdropper with a 2 m disc. On a polar grid of every disc
+/// finer than the solver's search the limit holds (1e-6) and no Eve rate exceeds the reported
+/// worst case; the reported worst CRB lies between the estimate's and the grid's worst; at
+/// seeded random true positions the realized secrecy is never below the reported one; each
+/// slot is at most its bound and the robust objective at most the nominal one.
+#[test]
+fn under_rician_channels_a_crb_limit_holds_over_every_disc() {
+    let (limit_deg, radius_m, eve_radius_m): (f64, f64, f64) = (0.01, 1.0, 2.0);
+    let limit_rad2 = limit_deg.to_radians().powi(2);
+    let (sc, r) = solve(&json!({"time": {"slots": 12}, "target": {"uncertainty_m": radius_m},
+        "eavesdroppers": [{"position_m": [60.0, 20.0], "uncertainty_m": eve_radius_m}],
+        "sensing": {"max_angle_crb_deg": limit_deg}, "solver": {"algorithm": "straight"}}));
+    assert_eq!(sc.channel.model, isac_uav::model::ChannelModel::Rician, "the preset's channel");
+    assert!(matches!(r.status, Status::Converged | Status::Uncertified), "{:?}", r.status);
+    let sys = System::new(&sc);
+    let field = ChannelField::new(&sys);
+    let per = &r.metrics.per_slot;
+    let eve_reported = per.eve_rate_bps_hz.as_ref().expect("a robust result has Eve rates");
+    let Some(solver::BeamBounds::PerSlot(bounds)) = &r.beam_bounds_bps_hz else { panic!("a robust result has beam bounds") };
+    let nominal = r.metrics.nominal.as_ref().expect("a robust result has nominal metrics");
+    assert!(r.metrics.objective_bps_hz <= nominal.objective_bps_hz + 1e-9, "robust {} above nominal {}", r.metrics.objective_bps_hz, nominal.objective_bps_hz);
+    let reported = reported_crb(&r);
+    let mut rng = ChaCha8Rng::seed_from_u64(32);
+    let mut active = 0;
+    for s in 0..sc.time.slots {
+        let (q, e) = (r.trajectory_m[s], sc.target.at(s));
+        let w = cv(r.transmit_beamformers.beam(s, 0));
+        let disc = |c: [f64; 2], r: f64, rho: f64, t: f64| [c[0] + r * rho * t.cos(), c[1] + r * rho * t.sin()];
+        let mut worst: f64 = 0.0;
+        let mut worst_eve: f64 = 0.0;
+        for ring in 0..=24 {
+            for step in 0..144 {
+                let (rho, t) = (ring as f64 / 24.0, (step as f64 * 2.5).to_radians());
+                let p = disc(e, radius_m, rho, t);
+                let crb = closed_form_crb(&sc, q, p, &[w.clone()]);
+                assert!(crb <= limit_rad2 * (1.0 + 1e-6), "slot {s}, point ({rho}, {t}): CRB {} deg > {limit_deg}", crb.sqrt().to_degrees());
+                worst = worst.max(crb);
+                worst_eve = worst_eve.max(eve_rate(&field, 0, s, q, p, &w));
+                worst_eve = worst_eve.max(eve_rate(&field, 1, s, q, disc(sys.listeners[1].position_m[s], eve_radius_m, rho, t), &w));
+            }
+        }
+        active += usize::from(worst >= limit_rad2 * (1.0 - 1e-3));
+        let reported_rad2 = reported[s].expect("a CRB").to_radians().powi(2);
+        assert!(reported_rad2 <= worst * (1.0 + 1e-9), "slot {s}: reported worst {reported_rad2} above the dense grid's {worst}");
+        assert!(reported_rad2 >= closed_form_crb(&sc, q, e, &[w.clone()]) * (1.0 - 1e-9), "slot {s}: the worst case is below the estimate's");
+        assert!(worst_eve <= eve_reported[s] * (1.0 + 1e-9) + 1e-12, "slot {s}: grid Eve rate {worst_eve} above the reported {}", eve_reported[s]);
+        let ch = field.at(s, q);
+        let device_rate = (ch.a * ch.h_d.dotc(&w).norm_sqr()).ln_1p() / std::f64::consts::LN_2;
+        let secrecy = per.secrecy_rate_bps_hz[s];
+        assert!(((device_rate - eve_reported[s]).max(0.0) - secrecy).abs() < 1e-9, "slot {s}: {device_rate} − {} is not {secrecy}", eve_reported[s]);
+        if let Some(bound) = bounds[s] {
+            assert!(secrecy <= bound * (1.0 + 1e-9), "slot {s}: {secrecy} above its bound {bound}");
+        }
+        for _ in 0..100 {
+            let (rho, t) = (rng.random::<f64>().sqrt(), rng.random::<f64>() * std::f64::consts::TAU);
+            let (rho2, t2) = (rng.random::<f64>().sqrt(), rng.random::<f64>() * std::f64::consts::TAU);
+            let eve = eve_rate(&field, 0, s, q, disc(e, radius_m, rho, t), &w).max(eve_rate(&field, 1, s, q, disc(sys.listeners[1].position_m[s], eve_radius_m, rho2, t2), &w));
+            assert!((device_rate - eve).max(0.0) >= secrecy - 1e-9, "slot {s}: realized {} below the reported {secrecy}", device_rate - eve);
+        }
+    }
+    assert!(active > 0, "the limit binds in no slot: the robust step's sensing points were not exercised");
+}
+
+/// Fact 17 under Rician channels: the limit bounds the LoS `a` and `ȧ` while the target hears
+/// the beam and the stream through its Rician `h_e`. The stream's design is never below one
+/// stream's (`R = 0` is a choice); every slot meets the limit, is at most its secrecy capacity
+/// and its bound, and its reported secrecy is its transmission's through the reported Rician
+/// channels (a design valued as if nulling `a` nulled the leak would show here).
+#[test]
+fn under_rician_channels_the_stream_meets_a_crb_limit() {
+    let limit_deg: f64 = 0.01;
+    let limit_rad2 = limit_deg.to_radians().powi(2);
+    let scenario = |stream: bool| json!({"time": {"slots": 12}, "uav": {"sensing_stream": stream}, "sensing": {"max_angle_crb_deg": limit_deg}});
+    let (_, single) = solve(&scenario(false));
+    let v = scenario(true);
+    let sc = parse_scenario(&v.to_string()).expect("valid");
+    let r = solver::solve(&sc, &Control::new(300.0).with_threads(2), &mut NoObserver, ReportOptions { include_channels: true });
+    assert_eq!((single.status, r.status), (Status::Converged, Status::Converged));
+    assert!(r.metrics.objective_bps_hz >= single.metrics.objective_bps_hz - 1e-9, "stream {} < one stream {}", r.metrics.objective_bps_hz, single.metrics.objective_bps_hz);
+    let channels = r.channels.as_ref().expect("channels were asked for");
+    let per = &r.metrics.per_slot;
+    let capacity = per.secrecy_capacity_bps_hz.as_ref().expect("every result has the capacity");
+    let Some(solver::BeamBounds::PerSlot(bounds)) = &r.beam_bounds_bps_hz else { panic!("the stream reports its beam bounds") };
+    let rho = db(sc.channel.ref_path_loss_db);
+    let mut streams = 0;
+    for s in 0..sc.time.slots {
+        let q = r.trajectory_m[s];
+        let vs = vectors(&r, s);
+        streams += usize::from(vs.len() > 1);
+        let crb = closed_form_crb(&sc, q, sc.target.at(s), &vs);
+        assert!(crb <= limit_rad2 * (1.0 + 1e-6), "slot {s}: CRB {} deg > {limit_deg}", crb.sqrt().to_degrees());
+        let (h_d, h_e) = (cv(&channels[s].h_d), cv(&channels[s].h_e));
+        let (dd, _) = toward(&sc, q, sc.device_nodes()[0].0.at(s));
+        let (de, _) = toward(&sc, q, sc.target.at(s));
+        let a = rho * dd.powf(-sc.channel.path_loss_exponent) / (db(sc.device_nodes()[0].0.noise_dbm) / 1000.0);
+        let b = rho * de.powf(-sc.channel.path_loss_exponent) / (db(sc.target.noise_dbm) / 1000.0);
+        let gain = |h: &CVec, v: &CVec| h.dotc(v).norm_sqr();
+        let jam = |h: &CVec| vs[1..].iter().map(|v| gain(h, v)).sum::<f64>();
+        let device = a * gain(&h_d, &vs[0]) / (1.0 + a * jam(&h_d));
+        let eve = b * gain(&h_e, &vs[0]) / (1.0 + b * jam(&h_e));
+        let secrecy = ((device.ln_1p() - eve.ln_1p()) / std::f64::consts::LN_2).max(0.0);
+        let value = per.secrecy_rate_bps_hz[s];
+        assert!((secrecy - value).abs() <= 1e-9 * value.max(1.0), "slot {s}: the transmission's secrecy {secrecy}, reported {value}");
+        assert!(value <= capacity[s] * (1.0 + 1e-9), "slot {s}: {value} above the capacity {}", capacity[s]);
+        let bound = bounds[s].unwrap_or_else(|| panic!("slot {s} has no beam bound"));
+        assert!(value <= bound * (1.0 + 1e-9), "slot {s}: {value} above its bound {bound}");
+    }
+    assert!(streams > 0, "no slot sends the stream: the stream's designs were never chosen");
+}
+
 /// The CRB's refusals name their paths, every one at once, and one requirement at a time.
 #[test]
 fn crb_scenarios_that_cannot_be_designed_are_refused_with_their_paths() {
@@ -548,22 +672,18 @@ fn crb_scenarios_that_cannot_be_designed_are_refused_with_their_paths() {
         "sensing.max_angle_crb_deg: must be a finite number in (0, 90], got 90.5",
         "sensing.snapshots: must be 1..=1000000, got 0",
         "sensing.max_angle_crb_deg: needs uav.rx_antennas >= 2 (one antenna cannot estimate an angle), got 1",
-        "sensing.max_angle_crb_deg: with channel.model \"rician\" needs one stream (uav.sensing_stream false), target.uncertainty_m 0 and no eavesdroppers: the CRB's LoS beam step with a disc or the stream is not built yet (use min_rate_bps_hz, or LoS)",
     ];
     assert_eq!(all, expected);
     // LoS: the stream takes a CRB under discs and eavesdroppers.
     parse_scenario(&json!({"channel": {"model": "los"}, "uav": {"sensing_stream": true}, "target": {"uncertainty_m": 1.0}, "eavesdroppers": [{"position_m": [30.0, 30.0]}], "sensing": {"max_angle_crb_deg": 0.1}}).to_string())
         .expect("the stream takes a CRB under discs and eavesdroppers");
-    // Rician: one stream with every position known is designed; a disc, an eavesdropper or the
-    // stream each is refused.
+    // Rician: a disc, an eavesdropper and the stream each take a CRB.
     for extra in [json!({"target": {"uncertainty_m": 1.0}}), json!({"eavesdroppers": [{"position_m": [30.0, 30.0]}]}), json!({"uav": {"sensing_stream": true}})] {
         let mut v = json!({"sensing": {"max_angle_crb_deg": 0.1}});
         for (k, x) in extra.as_object().expect("an object").iter() {
             v[k] = x.clone();
         }
-        let got = errors(v.clone());
-        assert_eq!(got.len(), 1, "{v}: {got:?}");
-        assert!(got[0].starts_with("sensing.max_angle_crb_deg: with channel.model \"rician\" needs one stream"), "{v}: {got:?}");
+        parse_scenario(&v.to_string()).unwrap_or_else(|e| panic!("{v}: {e}"));
     }
     parse_scenario(&json!({"sensing": {"max_angle_crb_deg": 0.1}}).to_string()).expect("Rician with one stream takes a CRB");
     // The default L and valid CRB scenarios, with the stream too.

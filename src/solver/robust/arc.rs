@@ -14,7 +14,9 @@
 //! and with `τ_min = 1/min_p margin(ŝ)` and `K = max_{e,p} b(p)|g(p)ᴴŝ|²` the slot's problem is
 //! fact 3's arc in `τ ∈ [τ_min, P]` with Eve gain `K·τ`: the same closed form
 //! ([`crate::solver::beam::arc_optimum`]). For a point target and no eavesdroppers `S` is the
-//! line of `h_e` and this *is* fact 3.
+//! line of `h_e` and this *is* fact 3. Under an angle-CRB limit with Rician channels sensing
+//! bounds the LoS part `a(p)` while the UT leaks through `h_e(p)` (MODEL.md fact 16): `S` then
+//! spans both, and the margin above is `|a(p)ᴴw|²/c(p)`.
 //!
 //! The shape. On the UT's disc every beam has `max_p b(p)G(p) ≥ max_p b(p)c(p) · min_p G(p)/c(p)`
 //! (`G = |h_eᴴŝ|²`), with equality for a pattern proportional to the sensing threshold,
@@ -228,8 +230,8 @@ pub fn shape_at(field: &ChannelField<'_>, s: usize, q: Point2) -> Option<Shape> 
     let view = SlotListeners::new(field, s, q);
     // Fit points: the UT's disc with targets √c(p), then every other eavesdropper's with 0.
     let centre = view.estimate(0);
-    let (h_centre, d_centre) = field.listener_channel(0, s, q, centre);
-    let b_centre = field.listener_snr_per_gain(0, d_centre);
+    let h_centre = view.sensing_link(centre).h;
+    let b_centre = field.listener_snr_per_gain(0, field.listener_channel(0, s, q, centre).1);
     let mut fit = Vec::new();
     let mut phase = Vec::new();
     let mut links = Vec::new();
@@ -242,6 +244,12 @@ pub fn shape_at(field: &ChannelField<'_>, s: usize, q: Point2) -> Option<Shape> 
         links.push(&link.h / C64::from(link.h.norm().max(1e-300)));
         // Relative error of the gain: residual / √c(p).
         fit.push(FitPoint { magnitude: c.sqrt(), weight: 1.0 / c.sqrt(), h: link.h });
+        // Where sensing bounds the LoS part alone (a CRB limit under Rician channels) the UT
+        // still hears through its own channel: `v̂` must miss that too.
+        if field.sensing_apart() {
+            let leak = view.eve_link(0, p).h;
+            links.push(&leak / C64::from(leak.norm().max(1e-300)));
+        }
     }
     let c_centre = view.sensing_link(centre).coefficient;
     let mut eve_points = Vec::new();

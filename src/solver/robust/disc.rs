@@ -136,11 +136,17 @@ impl<'f, 'a> SlotListeners<'f, 'a> {
         PointLink { point: DiscPoint { listener: e, p }, coefficient: self.field.listener_snr_per_gain(e, d), h }
     }
 
-    /// Sensing link toward a point `p` of the UT's disc: `h_e(p)` and `c(p)` (MRC toward `p`).
+    /// Sensing link toward a point `p` of the UT's disc: the vector sensing bounds and `c(p)`.
+    /// That is `h_e(p)` with MRC toward `p`, or where sensing is apart from the leak (an
+    /// angle-CRB limit under Rician channels, MODEL.md fact 16) the LoS `a(p)` with `||b||² = Nr`.
     pub fn sensing_link(&self, p: Point2) -> PointLink {
-        let (h, d) = self.field.listener_channel(0, self.s, self.q, p);
-        let cos = geometry(self.q, p, self.field.sys.altitude_m).1;
-        let hr2 = self.field.echo_channel(self.s, self.q, p).norm_squared();
+        let sys = self.field.sys;
+        let (d, cos) = geometry(self.q, p, sys.altitude_m);
+        let (h, hr2) = if self.field.sensing_apart() {
+            (crate::channel::steering(sys.tx_antennas, sys.spacing_wavelengths, cos), sys.rx_antennas as f64)
+        } else {
+            (self.field.listener_channel(0, self.s, self.q, p).0, self.field.echo_channel(self.s, self.q, p).norm_squared())
+        };
         PointLink { point: DiscPoint { listener: 0, p }, coefficient: self.field.sensing_threshold(d, cos, hr2), h }
     }
 
@@ -165,10 +171,43 @@ impl<'f, 'a> SlotListeners<'f, 'a> {
         g * self.field.listener_snr_per_gain(e, d)
     }
 
-    /// Sensing margin `|h_e(p)ᴴw|² / c(p)` at `p` (≥ 1: the echo from `p` meets Γ).
+    /// Sensing margin `|h_s(p)ᴴw|² / c(p)` at `p` (≥ 1: sensing holds at `p`), `h_s` the vector
+    /// of [`SlotListeners::sensing_link`].
     pub fn sensing_margin(&self, probe: &Probe<'_>, p: Point2) -> f64 {
-        let (g, d, c) = self.gain(probe, 0, p);
-        g / self.field.sensing_threshold(d, c, self.echo_gain(c))
+        let (g, d, c) = self.sensing_gain(probe, p);
+        g / self.sensing_threshold(d, c)
+    }
+
+    /// `(|h_s(p)ᴴw|², d(p), c(p))` for the probed beam: the UT's gain, or the LoS gain where
+    /// sensing is apart from the leak.
+    fn sensing_gain(&self, probe: &Probe<'_>, p: Point2) -> (f64, f64, f64) {
+        if self.field.sensing_apart() {
+            let (d, c) = geometry(self.q, p, self.field.sys.altitude_m);
+            (steer_dot(self.two_pi_delta() * c, probe.w).norm_sqr(), d, c)
+        } else {
+            self.gain(probe, 0, p)
+        }
+    }
+
+    /// The threshold `c(p)` on the sensing gain at distance `d` and direction cosine `c`.
+    fn sensing_threshold(&self, d: f64, c: f64) -> f64 {
+        let hr2 = if self.field.sensing_apart() { self.field.sys.rx_antennas as f64 } else { self.echo_gain(c) };
+        self.field.sensing_threshold(d, c, hr2)
+    }
+
+    /// The echo SNR from `p` (MRC toward it) of a transmission: `|β(p)|²·||h_r(p)||²·h_e(p)ᴴR_x h_e(p)/σ_r²`,
+    /// through the UT's own channels whatever sensing bounds.
+    pub fn echo_snr(&self, probe: &TxProbe<'_>, p: Point2) -> f64 {
+        self.echo_snr_of(&probe.beam, &probe.stream, p)
+    }
+
+    /// [`SlotListeners::echo_snr`] of a beam and its stream's vectors, each probed.
+    pub fn echo_snr_of(&self, beam: &Probe<'_>, stream: &[Probe<'_>], p: Point2) -> f64 {
+        let sys = self.field.sys;
+        let (gw, d, c) = self.gain(beam, 0, p);
+        let gr: f64 = stream.iter().map(|r| self.gain(r, 0, p).0).sum();
+        let beta2 = sys.reflection_gain * sys.ref_gain * sys.ref_gain * d.powf(-2.0 * sys.alpha);
+        beta2 * self.echo_gain(c) * (gw + gr) / sys.noise_echo_w
     }
 
     /// A transmission with a sensing stream prepared for fast evaluation (MODEL.md §10).
@@ -190,10 +229,11 @@ impl<'f, 'a> SlotListeners<'f, 'a> {
         b * gw / (1.0 + b * gr)
     }
 
-    /// Sensing margin `h(p)ᴴ(wwᴴ + R)h(p) / c(p)` at `p` (the receiver knows both streams).
+    /// Sensing margin `h_s(p)ᴴ(wwᴴ + R)h_s(p) / c(p)` at `p` (the receiver knows both streams).
     pub fn tx_sensing_margin(&self, probe: &TxProbe<'_>, p: Point2) -> f64 {
-        let (gw, gr, d, c) = self.tx_gain(probe, 0, p);
-        (gw + gr) / self.field.sensing_threshold(d, c, self.echo_gain(c))
+        let (gw, d, c) = self.sensing_gain(&probe.beam, p);
+        let gr: f64 = probe.stream.iter().map(|r| self.sensing_gain(r, p).0).sum();
+        (gw + gr) / self.sensing_threshold(d, c)
     }
 
     /// `||h_r||²` of the echo from direction cosine `c` (MRC toward it).

@@ -19,7 +19,7 @@ pub mod beam;
 pub mod disc;
 pub mod sdr;
 
-use crate::channel::{geometry, CVec, ChannelField};
+use crate::channel::{CVec, ChannelField};
 use crate::model::units::{lin_to_db, w_to_dbm};
 use crate::model::Point2;
 
@@ -66,7 +66,7 @@ pub fn worst_case(field: &ChannelField<'_>, s: usize, q: Point2, w: &CVec) -> Wo
         device_snr: ch.a * ch.h_d.dotc(w).norm_sqr(),
         eve_snr,
         worst_eve,
-        echo_snr: margin * field.sys.required_echo_snr(geometry(q, worst_sensing, field.sys.altitude_m).1),
+        echo_snr: view.echo_snr_of(&probe, &[], worst_sensing),
         worst_sensing,
         sensing_margin: margin,
         power_w: w.norm_squared(),

@@ -25,7 +25,9 @@
 //! relaxation without a sensing demand) hold. Where the limit can be met is wider than with one
 //! stream ([`crate::model::System::sensing_reach_factor`]), and the better of the two designs
 //! meets it wherever any transmission does. Under §9 the robust designs of
-//! [`crate::solver::stream::robust`] take the limit over the target's disc.
+//! [`crate::solver::stream::robust`] take the limit over the target's disc. Under Rician
+//! channels the limit bounds the LoS `a` while the UT hears through `h_e`, and each candidate
+//! is valued honestly instead (`Stream::apart_design`).
 
 use crate::channel::{CVec, ChannelField, C64};
 use crate::model::Point2;
@@ -102,6 +104,28 @@ impl<'f, 'a> Stream<'f, 'a> {
 
     fn robust_design(&self, s: usize, q: Point2) -> Option<srobust::RobustDesign> {
         self.designs.get_or(self.key(s, q), || srobust::design(self.field, s, q))
+    }
+
+    /// Under an angle-CRB limit with Rician channels sensing bounds the LoS `a` while the UT
+    /// leaks through `h_e` (MODEL.md fact 16), so neither fact 13's design (its threshold bounds
+    /// `h_e`) nor the nulling design (it nulls `a`) is what it is in LoS. Each candidate is
+    /// valued by [`nominal_value`] instead, which checks the limit by the Fisher information
+    /// and the leak through `h_e`: those two and the one-stream optimum of the three-vector step
+    /// (`R = 0`, meeting the limit exactly as fact 16 says), the best kept. `None` where none
+    /// meets the limit.
+    fn apart_design(&self, s: usize, q: Point2) -> Option<(Transmission, f64)> {
+        let one_stream = super::Nominal::new(self.field, super::BeamRule::Exact).transmission(s, q);
+        let structured = structured_transmission(self.field, s, q).map(|d| d.0);
+        let nulled = self.nulling(s, q).map(|d| d.0);
+        [one_stream, structured, nulled]
+            .into_iter()
+            .flatten()
+            .map(|tx| {
+                let value = nominal_value(self.field, s, q, &tx);
+                (tx, value)
+            })
+            .filter(|d| d.1.is_finite())
+            .max_by(|x, y| x.1.total_cmp(&y.1))
     }
 
     /// Under an angle-CRB limit, the Eve-nulling design of slot `s` at `q` and its value
@@ -205,6 +229,9 @@ impl SlotProblem for Stream<'_, '_> {
         if self.robust() {
             return self.robust_design(s, q).map(|d| d.value_bps_hz);
         }
+        if self.field.sensing_apart() {
+            return self.apart_design(s, q).map(|d| d.1);
+        }
         let (geo, k, g) = stream_geometry(self.field, s, q);
         let structured = stream::structured_optimum(&geo, &k, g).map(|o| o.value_bps_hz);
         match (structured, self.nulling(s, q)) {
@@ -219,7 +246,7 @@ impl SlotProblem for Stream<'_, '_> {
     /// neighbour then costs one arc instead of a search.
     fn value_gradient(&self, s: usize, q: Point2, value: f64, h_m: f64) -> Point2 {
         let searched = |p: Point2| self.value(s, p);
-        if self.robust() {
+        if self.robust() || self.field.sensing_apart() {
             return crate::solver::joint::central_difference(searched, q, value, h_m);
         }
         let (geo, k, g) = stream_geometry(self.field, s, q);
@@ -244,6 +271,9 @@ impl SlotProblem for Stream<'_, '_> {
     fn transmission(&self, s: usize, q: Point2) -> Option<Transmission> {
         if self.robust() {
             return self.robust_design(s, q).map(|d| d.tx);
+        }
+        if self.field.sensing_apart() {
+            return self.apart_design(s, q).map(|d| d.0);
         }
         match (structured_transmission(self.field, s, q), self.nulling(s, q)) {
             (Some((tx, v)), Some((nulled, n))) => Some(if n > v { nulled } else { tx }),

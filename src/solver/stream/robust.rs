@@ -61,14 +61,13 @@ pub fn worst_case(field: &ChannelField<'_>, s: usize, q: Point2, tx: &Transmissi
     let view = SlotListeners::new(field, s, q);
     let probe = view.tx_probe(tx);
     let (worst_sensing, margin) = if field.sys.angle_crb_limited { view.tx_worst_angle(tx) } else { view.tx_worst_sensing(&probe) };
-    let echo_margin = if field.sys.angle_crb_limited { view.tx_sensing_margin(&probe, worst_sensing) } else { margin };
     let (worst_eve, eve_snr) = view.tx_worst_eve(&probe);
     let ch = field.at(s, q);
     WorstCase {
         device_snr: ch.a * ch.h_d.dotc(&tx.beam).norm_sqr() / (1.0 + ch.a * tx.stream_gain(&ch.h_d)),
         eve_snr,
         worst_eve,
-        echo_snr: echo_margin * field.sys.required_echo_snr(crate::channel::geometry(q, worst_sensing, field.sys.altitude_m).1),
+        echo_snr: view.echo_snr(&probe, worst_sensing),
         worst_sensing,
         sensing_margin: margin,
         power_w: tx.power_w(),
