@@ -25,6 +25,8 @@ const MAX_POINTS_PER_SEARCH: usize = 250_000;
 const MAX_POINTS_TOTAL: usize = 4_000_000;
 /// Best cells refined locally.
 const REFINE_STARTS: usize = 8;
+/// Chunks of cells [`bounded_global_max`] orders at a time.
+const SORTED_CHUNKS: usize = 16;
 
 /// An intersection of discs `||q − centre|| ≤ radius`.
 #[derive(Debug, Clone)]
@@ -190,23 +192,37 @@ pub fn bounded_global_max(
     });
     let count: usize = rows.iter().map(|r| r.0).sum();
     let mut bounded: Vec<(f64, Point2)> = rows.into_iter().flat_map(|r| r.1).collect();
-    bounded.sort_by(|a, b| b.0.total_cmp(&a.0).then(a.1[0].total_cmp(&b.1[0])).then(a.1[1].total_cmp(&b.1[1])));
+    // Best `upper` first, ties by position: a total order on the distinct cells. The loop
+    // below usually stops after a few chunks, so the cells are ordered a batch at a time
+    // (select, then sort the batch), which gives the full sort's sequence: sorting all of them
+    // was 14% of a LoS CRB solve.
+    let order = |a: &(f64, Point2), b: &(f64, Point2)| b.0.total_cmp(&a.0).then(a.1[0].total_cmp(&b.1[0])).then(a.1[1].total_cmp(&b.1[1]));
     let mut cells: Vec<(f64, Point2)> = Vec::new();
     let mut lb = best.map_or(f64::NEG_INFINITY, |b| b.1);
     let chunk = 64 * threads.max(1);
-    for part in bounded.chunks(chunk) {
-        // Every cell left has `upper` at most this one's: none of them can beat `lb`, nor be
-        // among the best cells the refinements start from once enough of those are found.
-        if part[0].0 <= lb && cells.len() >= REFINE_STARTS {
-            break;
+    let mut rest: &mut [(f64, Point2)] = &mut bounded;
+    'batches: while !rest.is_empty() {
+        let batch_len = (SORTED_CHUNKS * chunk).min(rest.len());
+        if batch_len < rest.len() {
+            rest.select_nth_unstable_by(batch_len, order);
         }
-        let values = super::parallel_map(part.len(), threads, |i| f(part[i].1));
-        for (v, &(_, q)) in values.into_iter().zip(part) {
-            if let Some(v) = v {
-                lb = lb.max(v);
-                cells.push((v, q));
+        let (batch, tail) = std::mem::take(&mut rest).split_at_mut(batch_len);
+        batch.sort_by(order);
+        for part in batch.chunks(chunk) {
+            // Every cell left has `upper` at most this one's: none of them can beat `lb`, nor
+            // be among the best cells the refinements start from once enough of those are found.
+            if part[0].0 <= lb && cells.len() >= REFINE_STARTS {
+                break 'batches;
+            }
+            let values = super::parallel_map(part.len(), threads, |i| f(part[i].1));
+            for (v, &(_, q)) in values.into_iter().zip(part.iter()) {
+                if let Some(v) = v {
+                    lb = lb.max(v);
+                    cells.push((v, q));
+                }
             }
         }
+        rest = tail;
     }
     refine(f, set, cells, best, grid.h, count, threads)
 }

@@ -44,6 +44,24 @@ fn coefficients_of(field: &ChannelField<'_>, g: &SlotGains, echo_gain: f64) -> B
     BeamCoefficients { a, b, c, power_w: sys.power_w }
 }
 
+/// Fact 3's value at `q` is at most `log2(1 + a·P·||h_d||²) − log2(1 + b·c)` (the device's gain
+/// at full power, and the leak that sensing forces where `h_s = h_e`), and `None` where
+/// `c > P·||h_e||²`: from the distances alone, without the beams' cross gain. LoS only, where
+/// `||h_d||² = ||h_e||² = Nt`.
+pub fn envelope_at(field: &ChannelField<'_>, s: usize, q: Point2) -> Option<f64> {
+    let sys = field.sys;
+    let (dd, _) = crate::channel::geometry(q, sys.device_m[s], sys.altitude_m);
+    let (de, ce) = crate::channel::geometry(q, sys.target_m[s], sys.altitude_m);
+    let nt = sys.tx_antennas as f64;
+    let c = field.sensing_threshold(de, ce, sys.rx_antennas as f64);
+    if !(c <= sys.power_w * nt) {
+        return None;
+    }
+    let a = sys.ref_gain * dd.powf(-sys.kappa) / sys.noise_device_w;
+    let b = sys.ref_gain * de.powf(-sys.kappa) / sys.noise_eve_w;
+    Some(((a * sys.power_w * nt).ln_1p() - (b * c).ln_1p()) / std::f64::consts::LN_2)
+}
+
 /// The three-vector geometry and coefficients where sensing is apart.
 fn split_of(field: &ChannelField<'_>, g: &SlotGains, sg: &SensingGains) -> (SplitGeometry, BeamCoefficients) {
     (SplitGeometry::from_gains(g, sg), coefficients_of(field, g, sg.echo_gain))
@@ -97,15 +115,21 @@ impl SlotProblem for Nominal<'_, '_> {
     /// eigenproblems where sensing binds), and
     /// dropping the sensing constraint leaves fact 3's arc with `c = 0` (a closed form from the
     /// same gains): the secrecy no beam of power `P` exceeds, so an upper bound for either rule.
+    ///
+    /// Under a CRB limit with LoS channels the threshold `c(q)` grows as `1/sin²θ`, so the
+    /// searches' disc (at `sin²θ = 1`) and their envelope (its leak floor at the broadside
+    /// threshold) hold many cells that cannot win or cannot sense: on the LoS preset at
+    /// 0.00296° the hover point's grid had 73.5 k cells against the rate's 41.1 k. The envelope
+    /// at the cell itself prunes them ([`envelope_at`]).
     fn prunes(&self) -> bool {
-        self.field.sensing_apart()
+        self.field.sensing_apart() || self.field.sys.angle_crb_limited
     }
 
     fn pruning_bound(&self, s: usize, q: Point2) -> Option<f64> {
-        let g = self.field.gains(s, q);
-        if g.sensing.is_none() {
-            return self.value_bound(s, q);
+        if !self.field.sensing_apart() {
+            return envelope_at(self.field, s, q);
         }
+        let g = self.field.gains(s, q);
         let (geo, k) = arc_of(self.field, &g);
         match BeamRule::Exact.optimum(&geo, &BeamCoefficients { c: 0.0, ..k }) {
             ArcOptimum::Feasible { value_bps_hz, .. } => Some(value_bps_hz),
