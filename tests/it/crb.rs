@@ -234,7 +234,7 @@ fn fact_16_threshold(sc: &Scenario, q: [f64; 2], p: [f64; 2], limit_rad2: f64) -
 }
 
 proptest! {
-    #![proptest_config(ProptestConfig { cases: 24, ..ProptestConfig::default() })]
+    #![proptest_config(crate::helpers::seeded::proptest_config(24))]
 
     /// Fact 16 on random LoS geometries: along a fixed trajectory (`straight`), each slot of the
     /// CRB design has fact 3's value with `c` = fact 16's threshold (1e-9), and the design is
@@ -546,53 +546,47 @@ fn eve_rate(field: &ChannelField<'_>, e: usize, s: usize, q: [f64; 2], p: [f64; 
     (field.listener_snr_per_gain(e, d) * h.dotc(w).norm_sqr()).ln_1p() / std::f64::consts::LN_2
 }
 
-/// MODEL.md §9's checks under a CRB limit with Rician channels, where the limit bounds the LoS
-/// part of the target's channel and the target hears through its Rician one (fact 16): a 1 m
-/// disc around the target and an eavesdropper with a 2 m disc. On a polar grid of every disc
-/// finer than the solver's search the limit holds (1e-6) and no Eve rate exceeds the reported
-/// worst case; the reported worst CRB lies between the estimate's and the grid's worst; at
-/// seeded random true positions the realized secrecy is never below the reported one; each
-/// slot is at most its bound and the robust objective at most the nominal one.
-#[test]
-fn under_rician_channels_a_crb_limit_holds_over_every_disc() {
-    let (limit_deg, radius_m, eve_radius_m): (f64, f64, f64) = (0.01, 1.0, 2.0);
-    let limit_rad2 = limit_deg.to_radians().powi(2);
-    let (sc, r) = solve(&json!({"time": {"slots": 12}, "target": {"uncertainty_m": radius_m},
-        "eavesdroppers": [{"position_m": [60.0, 20.0], "uncertainty_m": eve_radius_m}],
-        "sensing": {"max_angle_crb_deg": limit_deg}, "solver": {"algorithm": "straight"}}));
-    assert_eq!(sc.channel.model, isac_uav::model::ChannelModel::Rician, "the preset's channel");
-    assert!(matches!(r.status, Status::Converged | Status::Uncertified), "{:?}", r.status);
-    let sys = System::new(&sc);
+/// MODEL.md §9's checks of a one-stream CRB design, each slot on a polar grid of every disc
+/// (`rings` radii, `angles` directions) through the channel model: the limit holds (1e-6), no
+/// Eve rate exceeds the reported worst case, the reported worst CRB lies between the estimate's
+/// and the grid's worst, each slot's secrecy is its beam's against the reported Eve rate and at
+/// most its bound, and the robust objective is at most the nominal one. At `draws` seeded random
+/// true positions per slot the realized secrecy is never below the reported one. Returns the
+/// slots where the limit binds somewhere on the grid (to 1e-3).
+fn check_crb_over_discs(sc: &Scenario, r: &SolveResult, rings: usize, angles: usize, draws: usize) -> usize {
+    let limit_rad2 = sc.sensing.max_angle_crb_deg.expect("a CRB limit").to_radians().powi(2);
+    let sys = System::new(sc);
     let field = ChannelField::new(&sys);
     let per = &r.metrics.per_slot;
     let eve_reported = per.eve_rate_bps_hz.as_ref().expect("a robust result has Eve rates");
     let Some(solver::BeamBounds::PerSlot(bounds)) = &r.beam_bounds_bps_hz else { panic!("a robust result has beam bounds") };
     let nominal = r.metrics.nominal.as_ref().expect("a robust result has nominal metrics");
     assert!(r.metrics.objective_bps_hz <= nominal.objective_bps_hz + 1e-9, "robust {} above nominal {}", r.metrics.objective_bps_hz, nominal.objective_bps_hz);
-    let reported = reported_crb(&r);
+    let reported = reported_crb(r);
     let mut rng = ChaCha8Rng::seed_from_u64(32);
     let mut active = 0;
+    let at = |c: [f64; 2], radius: f64, rho: f64, t: f64| [c[0] + radius * rho * t.cos(), c[1] + radius * rho * t.sin()];
     for s in 0..sc.time.slots {
         let (q, e) = (r.trajectory_m[s], sc.target.at(s));
         let w = cv(r.transmit_beamformers.beam(s, 0));
-        let disc = |c: [f64; 2], r: f64, rho: f64, t: f64| [c[0] + r * rho * t.cos(), c[1] + r * rho * t.sin()];
         let mut worst: f64 = 0.0;
         let mut worst_eve: f64 = 0.0;
-        for ring in 0..=24 {
-            for step in 0..144 {
-                let (rho, t) = (ring as f64 / 24.0, (step as f64 * 2.5).to_radians());
-                let p = disc(e, radius_m, rho, t);
-                let crb = closed_form_crb(&sc, q, p, &[w.clone()]);
-                assert!(crb <= limit_rad2 * (1.0 + 1e-6), "slot {s}, point ({rho}, {t}): CRB {} deg > {limit_deg}", crb.sqrt().to_degrees());
+        for ring in 0..=rings {
+            for step in 0..angles {
+                let (rho, t) = (ring as f64 / rings as f64, std::f64::consts::TAU * step as f64 / angles as f64);
+                let p = at(e, sys.listeners[0].radius_m, rho, t);
+                let crb = closed_form_crb(sc, q, p, &[w.clone()]);
+                assert!(crb <= limit_rad2 * (1.0 + 1e-6), "slot {s}, point ({rho}, {t}): CRB {} deg > the limit", crb.sqrt().to_degrees());
                 worst = worst.max(crb);
-                worst_eve = worst_eve.max(eve_rate(&field, 0, s, q, p, &w));
-                worst_eve = worst_eve.max(eve_rate(&field, 1, s, q, disc(sys.listeners[1].position_m[s], eve_radius_m, rho, t), &w));
+                for (l, listener) in sys.listeners.iter().enumerate() {
+                    worst_eve = worst_eve.max(eve_rate(&field, l, s, q, at(listener.position_m[s], listener.radius_m, rho, t), &w));
+                }
             }
         }
         active += usize::from(worst >= limit_rad2 * (1.0 - 1e-3));
         let reported_rad2 = reported[s].expect("a CRB").to_radians().powi(2);
         assert!(reported_rad2 <= worst * (1.0 + 1e-9), "slot {s}: reported worst {reported_rad2} above the dense grid's {worst}");
-        assert!(reported_rad2 >= closed_form_crb(&sc, q, e, &[w.clone()]) * (1.0 - 1e-9), "slot {s}: the worst case is below the estimate's");
+        assert!(reported_rad2 >= closed_form_crb(sc, q, e, &[w.clone()]) * (1.0 - 1e-9), "slot {s}: the worst case is below the estimate's");
         assert!(worst_eve <= eve_reported[s] * (1.0 + 1e-9) + 1e-12, "slot {s}: grid Eve rate {worst_eve} above the reported {}", eve_reported[s]);
         let ch = field.at(s, q);
         let device_rate = (ch.a * ch.h_d.dotc(&w).norm_sqr()).ln_1p() / std::f64::consts::LN_2;
@@ -601,14 +595,56 @@ fn under_rician_channels_a_crb_limit_holds_over_every_disc() {
         if let Some(bound) = bounds[s] {
             assert!(secrecy <= bound * (1.0 + 1e-9), "slot {s}: {secrecy} above its bound {bound}");
         }
-        for _ in 0..100 {
-            let (rho, t) = (rng.random::<f64>().sqrt(), rng.random::<f64>() * std::f64::consts::TAU);
-            let (rho2, t2) = (rng.random::<f64>().sqrt(), rng.random::<f64>() * std::f64::consts::TAU);
-            let eve = eve_rate(&field, 0, s, q, disc(e, radius_m, rho, t), &w).max(eve_rate(&field, 1, s, q, disc(sys.listeners[1].position_m[s], eve_radius_m, rho2, t2), &w));
+        for _ in 0..draws {
+            let mut eve: f64 = 0.0;
+            for (l, listener) in sys.listeners.iter().enumerate() {
+                let (rho, t) = (rng.random::<f64>().sqrt(), rng.random::<f64>() * std::f64::consts::TAU);
+                eve = eve.max(eve_rate(&field, l, s, q, at(listener.position_m[s], listener.radius_m, rho, t), &w));
+            }
             assert!((device_rate - eve).max(0.0) >= secrecy - 1e-9, "slot {s}: realized {} below the reported {secrecy}", device_rate - eve);
         }
     }
+    active
+}
+
+/// MODEL.md §9's checks under a CRB limit with Rician channels, where the limit bounds the LoS
+/// part of the target's channel and the target hears through its Rician one (fact 16): a 1 m
+/// disc around the target and an eavesdropper with a 2 m disc, on a polar grid finer than the
+/// solver's search ([`check_crb_over_discs`]), with 100 random true positions per slot.
+#[test]
+fn under_rician_channels_a_crb_limit_holds_over_every_disc() {
+    let (sc, r) = solve(&json!({"time": {"slots": 12}, "target": {"uncertainty_m": 1.0},
+        "eavesdroppers": [{"position_m": [60.0, 20.0], "uncertainty_m": 2.0}],
+        "sensing": {"max_angle_crb_deg": 0.01}, "solver": {"algorithm": "straight"}}));
+    assert_eq!(sc.channel.model, isac_uav::model::ChannelModel::Rician, "the preset's channel");
+    assert!(matches!(r.status, Status::Converged | Status::Uncertified), "{:?}", r.status);
+    let active = check_crb_over_discs(&sc, &r, 24, 144, 100);
     assert!(active > 0, "the limit binds in no slot: the robust step's sensing points were not exercised");
+}
+
+proptest! {
+    #![proptest_config(crate::helpers::seeded::proptest_config(6))]
+
+    /// Random Rician CRB scenarios under §9 (a target disc up to 2 m, up to one eavesdropper
+    /// with a disc, random limits, antennas and draws): no panic, and a designed result holds
+    /// every check of [`check_crb_over_discs`] on MODEL.md §9's grid (r/12, 5°).
+    #[test]
+    fn random_rician_crb_discs_hold_every_check(
+        radius_m in 0.0f64..2.0, eve in proptest::option::of((0.0f64..60.0, 0.0f64..40.0, 0.0f64..2.0)),
+        limit_deg in 0.003f64..0.1, nt in 3usize..12, seed in 0u64..1000,
+    ) {
+        let mut v = json!({"time": {"slots": 6}, "uav": {"tx_antennas": nt}, "channel": {"seed": seed},
+            "target": {"uncertainty_m": radius_m}, "sensing": {"max_angle_crb_deg": limit_deg}, "solver": {"algorithm": "straight"}});
+        if let Some((x, y, r)) = eve {
+            v["eavesdroppers"] = json!([{"position_m": [x, y], "uncertainty_m": r}]);
+        }
+        let (sc, r) = solve(&v);
+        let robust = radius_m > 0.0 || eve.is_some();
+        if robust && r.status != Status::Infeasible {
+            prop_assert!(matches!(r.status, Status::Converged | Status::Uncertified), "{v}: {:?}", r.status);
+            check_crb_over_discs(&sc, &r, 12, 72, 20);
+        }
+    }
 }
 
 /// Fact 17 under Rician channels: the limit bounds the LoS `a` and `ȧ` while the target hears
