@@ -935,15 +935,21 @@ async fn dashboard_angle_crb() {
     b.type_text("#f-sensing-value", "0.05").await;
     b.wait_for("document.querySelector('#validate-status').textContent.startsWith('valid:')", 10 * SEC, "one requirement again").await;
     assert!(b.js(sensing_json, json!([])).await.get("min_rate_bps_hz").is_none());
-    // The CRB under Rician is designed with one stream; with the sensing stream it is refused,
-    // and the server's path-named 422 shows at the value field.
+    // The CRB under Rician is designed with one stream and with the sensing stream. One receive
+    // antenna cannot estimate an angle: the server's path-named 422 shows at the value field.
     b.js("const s = document.querySelector('#f-channel'); s.value = 'rician'; s.dispatchEvent(new Event('change'));", json!([])).await;
     b.wait_for("document.querySelector('#validate-status').textContent.startsWith('valid:')", 10 * SEC, "Rician with one stream").await;
     b.click("#f-stream").await;
-    let msg = field_error(&b, "#f-sensing-value", "the inline error at sensing.max_angle_crb_deg").await;
-    assert!(msg.starts_with("sensing.max_angle_crb_deg: with channel.model \"rician\" needs one stream"), "{msg}");
-    assert_eq!(b.js("return document.querySelector('#f-sensing-value').getAttribute('aria-invalid')", json!([])).await, json!("true"));
+    b.wait_for("document.querySelector('#validate-status').textContent.startsWith('valid:')", 10 * SEC, "Rician with the stream").await;
     b.click("#f-stream").await;
+    let nr = b.js("return document.querySelector('#f-nr').value", json!([])).await;
+    b.clear("#f-nr").await;
+    b.type_text("#f-nr", "1").await;
+    let msg = field_error(&b, "#f-sensing-value", "the inline error at sensing.max_angle_crb_deg").await;
+    assert!(msg.starts_with("sensing.max_angle_crb_deg: needs uav.rx_antennas >= 2"), "{msg}");
+    assert_eq!(b.js("return document.querySelector('#f-sensing-value').getAttribute('aria-invalid')", json!([])).await, json!("true"));
+    b.clear("#f-nr").await;
+    b.type_text("#f-nr", nr.as_str().expect("the field's value")).await;
     b.js("const s = document.querySelector('#f-channel'); s.value = 'los'; s.dispatchEvent(new Event('change'));", json!([])).await;
     b.wait_for("document.querySelector('#validate-status').textContent.startsWith('valid:')", 10 * SEC, "LoS again").await;
 
