@@ -341,7 +341,7 @@ impl<'a> ChannelField<'a> {
         let sys = self.sys;
         let a = sys.ref_gain * dd.powf(-sys.kappa) / sys.noise_device_w;
         let b = sys.ref_gain * de.powf(-sys.kappa) / sys.noise_eve_w;
-        let beta2 = sys.reflection_gain * sys.ref_gain * sys.ref_gain * de.powf(-2.0 * sys.alpha);
+        let beta2 = sys.echo_path_gain(de);
         let c = self.sensing_threshold(de, ce, hr2);
         SlotChannel {
             h_d: CVec::zeros(0),
@@ -399,7 +399,7 @@ impl<'a> ChannelField<'a> {
     /// `κ/(Q sin²θ)` under a CRB requirement, where the channel is LoS and `||h_r||² = Nr`).
     pub fn sensing_threshold(&self, d_m: f64, cos: f64, hr2: f64) -> f64 {
         let sys = self.sys;
-        let beta2 = sys.reflection_gain * sys.ref_gain * sys.ref_gain * d_m.powf(-2.0 * sys.alpha);
+        let beta2 = sys.echo_path_gain(d_m);
         sys.required_echo_snr(cos) * sys.noise_echo_w / (beta2 * hr2)
     }
 

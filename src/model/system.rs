@@ -128,6 +128,11 @@ impl System {
         }
     }
 
+    /// `|β|² = ς ρ² d^(−2α)`, the echo's round-trip power gain from a target at distance `d_m`.
+    pub fn echo_path_gain(&self, d_m: f64) -> f64 {
+        self.reflection_gain * self.ref_gain * self.ref_gain * d_m.powf(-2.0 * self.alpha)
+    }
+
     /// The echo SNR sensing needs from a target at direction cosine `cos_target` (MODEL.md §2 and
     /// fact 16): `γ_min` for a rate or SNR requirement; for a CRB, `γ_min / sin²θ`, since the
     /// angle's CRB is `Nr / (2L·Q·γ_s·sin²θ)` with LoS channels. Infinite on the array's axis.

@@ -55,7 +55,7 @@ impl AngleLink {
         let nr_f = nr as f64;
         let sum_n = nr_f * (nr_f - 1.0) / 2.0;
         let sum_n2 = nr_f * (nr_f - 1.0) * (2.0 * nr_f - 1.0) / 6.0;
-        let alpha2 = sys.reflection_gain * sys.ref_gain * sys.ref_gain * d.powf(-2.0 * sys.alpha);
+        let alpha2 = sys.echo_path_gain(d);
         let required_information_w = crate::channel::angle_curvature(nr, sys.spacing_wavelengths) * field.sensing_threshold(d, u, nr_f);
         AngleLink {
             a,

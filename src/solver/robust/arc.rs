@@ -231,7 +231,7 @@ pub fn shape_at(field: &ChannelField<'_>, s: usize, q: Point2) -> Option<Shape> 
     // Fit points: the UT's disc with targets √c(p), then every other eavesdropper's with 0.
     let centre = view.estimate(0);
     let h_centre = view.sensing_link(centre).h;
-    let b_centre = field.listener_snr_per_gain(0, field.listener_channel(0, s, q, centre).1);
+    let b_centre = field.listener_snr_per_gain(0, crate::channel::geometry(q, centre, sys.altitude_m).0);
     let mut fit = Vec::new();
     let mut phase = Vec::new();
     let mut links = Vec::new();

@@ -206,8 +206,7 @@ impl<'f, 'a> SlotListeners<'f, 'a> {
         let sys = self.field.sys;
         let (gw, d, c) = self.gain(beam, 0, p);
         let gr: f64 = stream.iter().map(|r| self.gain(r, 0, p).0).sum();
-        let beta2 = sys.reflection_gain * sys.ref_gain * sys.ref_gain * d.powf(-2.0 * sys.alpha);
-        beta2 * self.echo_gain(c) * (gw + gr) / sys.noise_echo_w
+        sys.echo_path_gain(d) * self.echo_gain(c) * (gw + gr) / sys.noise_echo_w
     }
 
     /// A transmission with a sensing stream prepared for fast evaluation (MODEL.md §10).

@@ -37,10 +37,15 @@ fn arc_of(field: &ChannelField<'_>, g: &SlotGains) -> (ArcGeometry, BeamCoeffici
 
 /// `a`, `b`, and `c` for an echo gain `echo_gain` (`||h_r||²`, or `Nr` where sensing is apart).
 fn coefficients_of(field: &ChannelField<'_>, g: &SlotGains, echo_gain: f64) -> BeamCoefficients {
+    coefficients_at(field, g.dist_device_m, g.dist_target_m, g.cos_target, echo_gain)
+}
+
+/// `a`, `b`, and `c` from the distances (m), the target's direction cosine and the echo gain.
+fn coefficients_at(field: &ChannelField<'_>, dist_device_m: f64, dist_target_m: f64, cos_target: f64, echo_gain: f64) -> BeamCoefficients {
     let sys = field.sys;
-    let a = sys.ref_gain * g.dist_device_m.powf(-sys.kappa) / sys.noise_device_w;
-    let b = sys.ref_gain * g.dist_target_m.powf(-sys.kappa) / sys.noise_eve_w;
-    let c = field.sensing_threshold(g.dist_target_m, g.cos_target, echo_gain);
+    let a = sys.ref_gain * dist_device_m.powf(-sys.kappa) / sys.noise_device_w;
+    let b = sys.ref_gain * dist_target_m.powf(-sys.kappa) / sys.noise_eve_w;
+    let c = field.sensing_threshold(dist_target_m, cos_target, echo_gain);
     BeamCoefficients { a, b, c, power_w: sys.power_w }
 }
 
@@ -53,13 +58,8 @@ pub fn envelope_at(field: &ChannelField<'_>, s: usize, q: Point2) -> Option<f64>
     let (dd, _) = crate::channel::geometry(q, sys.device_m[s], sys.altitude_m);
     let (de, ce) = crate::channel::geometry(q, sys.target_m[s], sys.altitude_m);
     let nt = sys.tx_antennas as f64;
-    let c = field.sensing_threshold(de, ce, sys.rx_antennas as f64);
-    if !(c <= sys.power_w * nt) {
-        return None;
-    }
-    let a = sys.ref_gain * dd.powf(-sys.kappa) / sys.noise_device_w;
-    let b = sys.ref_gain * de.powf(-sys.kappa) / sys.noise_eve_w;
-    Some(((a * sys.power_w * nt).ln_1p() - (b * c).ln_1p()) / std::f64::consts::LN_2)
+    let k = coefficients_at(field, dd, de, ce, sys.rx_antennas as f64);
+    (k.c <= k.power_w * nt).then(|| ((k.a * k.power_w * nt).ln_1p() - (k.b * k.c).ln_1p()) / std::f64::consts::LN_2)
 }
 
 /// The three-vector geometry and coefficients where sensing is apart.
