@@ -575,7 +575,7 @@ fn check_crb_over_discs(sc: &Scenario, r: &SolveResult, rings: usize, angles: us
             for step in 0..angles {
                 let (rho, t) = (ring as f64 / rings as f64, std::f64::consts::TAU * step as f64 / angles as f64);
                 let p = at(e, sys.listeners[0].radius_m, rho, t);
-                let crb = closed_form_crb(sc, q, p, &[w.clone()]);
+                let crb = closed_form_crb(sc, q, p, std::slice::from_ref(&w));
                 assert!(crb <= limit_rad2 * (1.0 + 1e-6), "slot {s}, point ({rho}, {t}): CRB {} deg > the limit", crb.sqrt().to_degrees());
                 worst = worst.max(crb);
                 for (l, listener) in sys.listeners.iter().enumerate() {
@@ -586,7 +586,7 @@ fn check_crb_over_discs(sc: &Scenario, r: &SolveResult, rings: usize, angles: us
         active += usize::from(worst >= limit_rad2 * (1.0 - 1e-3));
         let reported_rad2 = reported[s].expect("a CRB").to_radians().powi(2);
         assert!(reported_rad2 <= worst * (1.0 + 1e-9), "slot {s}: reported worst {reported_rad2} above the dense grid's {worst}");
-        assert!(reported_rad2 >= closed_form_crb(sc, q, e, &[w.clone()]) * (1.0 - 1e-9), "slot {s}: the worst case is below the estimate's");
+        assert!(reported_rad2 >= closed_form_crb(sc, q, e, std::slice::from_ref(&w)) * (1.0 - 1e-9), "slot {s}: the worst case is below the estimate's");
         assert!(worst_eve <= eve_reported[s] * (1.0 + 1e-9) + 1e-12, "slot {s}: grid Eve rate {worst_eve} above the reported {}", eve_reported[s]);
         let ch = field.at(s, q);
         let device_rate = (ch.a * ch.h_d.dotc(&w).norm_sqr()).ln_1p() / std::f64::consts::LN_2;
