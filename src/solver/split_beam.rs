@@ -37,10 +37,14 @@
 //! **Cost**, independent of `Nt`. The beam that ignores sensing (fact 3's arc with `c = 0`,
 //! closed form) is tried first: where it meets sensing it is the optimum, with no eigenproblem.
 //! Elsewhere it is `N(0)`'s top eigenvector, and the iteration's first point is the minimum of
-//! a two-dimensional Rayleigh–Ritz model built on it ([`Dual::model_minimum`]). On the Rician
-//! preset's CRB solve at 0.00296° that point is within about 1e-6 of `μ*`: a solve there takes
-//! 2.1 3×3 Hermitian eigenproblems on average (92% of them exactly two), where Newton from
-//! `μ = 0` took 7.7, and at 0.09437° all but 74 of its 53 k solves take the first beam.
+//! a two-dimensional Rayleigh–Ritz model built on it ([`Dual::model_minimum`]), within about
+//! 1e-6 of `μ*` on the Rician preset's CRB solve at 0.00296°. From there Newton runs on the
+//! characteristic polynomial of `N(μ)` ([`Characteristic`], [`Dual::smooth_minimum`]): each step
+//! is the largest root of a cubic, with `h'` and `h''` by implicit differentiation, and the top
+//! eigenvector is formed once, at the end. That solve of 30 117 took two Newton steps on
+//! average, and 68 of them fell back to the eigenproblem search above (a kink of `g`, or a check
+//! that failed), which took 2.1 3×3 eigenproblems a solve where it was the only path. At
+//! 0.09437° all but 74 of the solve's 53 k points take the first beam.
 //!
 //! When `h_s ∥ h_e` (LoS, or `σ₂ = 0`) sensing bounds `|h_eᴴw|²` itself and the problem is
 //! fact 3's arc ([`crate::solver::beam::arc_optimum`]), which this module calls.
@@ -49,7 +53,7 @@ use nalgebra::{Matrix3, Vector3};
 
 use crate::channel::{CVec, SensingGains, SlotGains, C64};
 
-use super::beam::{arc_optimum, mrt_optimum, secrecy_value, ArcGeometry, ArcOptimum, BeamCoefficients};
+use super::beam::{arc_point, mrt_optimum, secrecy_value, ArcGeometry, ArcOptimum, BeamCoefficients};
 
 /// Relative duality gap at which the primal point is taken as optimal.
 const GAP: f64 = 1e-12;
@@ -133,6 +137,11 @@ impl SplitGeometry {
         Vector3::from(self.device)
     }
 
+    /// `|h_sᴴx|²` of coordinates `x`.
+    fn sensing_gain(&self, x: &Vector3<C64>) -> f64 {
+        self.sensing_vector().dotc(x).norm_sqr()
+    }
+
     /// `(|h_dᴴx|², |h_eᴴx|², |h_sᴴx|²)` of coordinates `x`.
     pub fn gains(&self, x: &Vector3<C64>) -> (f64, f64, f64) {
         let dot = |h: &Vector3<C64>| h.dotc(x).norm_sqr();
@@ -196,9 +205,10 @@ pub fn split_optimum(g: &SplitGeometry, k: &BeamCoefficients) -> Option<SplitPoi
     // sensing it is the optimum, and the dual search would stop at `μ = 0` on that very beam (its
     // top eigenvector) after a 3×3 eigenproblem: on the Rician preset's CRB solve at 0.09437°
     // that is 99.8% of the solves.
-    let free = arc_split_point(g, &BeamCoefficients { c: 0.0, ..*k });
-    if let Some(free) = free.filter(|f| f.sensing_gain >= k.c) {
-        return Some(free);
+    // Its value (two logarithms) is formed only where it is the answer.
+    let free = arc_split_x(g, &BeamCoefficients { c: 0.0, ..*k });
+    if let Some(x) = free.filter(|x| g.sensing_gain(x) >= k.c) {
+        return Some(point_of(g, k, x));
     }
     Some(Dual::new(g, k).solve(free.as_ref()))
 }
@@ -241,10 +251,13 @@ fn point_of(g: &SplitGeometry, k: &BeamCoefficients, x: Vector3<C64>) -> SplitPo
 /// `h_s ∥ h_e`: fact 3's arc, its beam written in the split coordinates. With `c = 0` it is the
 /// optimum without sensing, whatever `h_s`.
 fn arc_split_point(g: &SplitGeometry, k: &BeamCoefficients) -> Option<SplitPoint> {
+    arc_split_x(g, k).map(|x| point_of(g, k, x))
+}
+
+/// [`arc_split_point`]'s coordinates alone.
+fn arc_split_x(g: &SplitGeometry, k: &BeamCoefficients) -> Option<Vector3<C64>> {
     let (geo, kk) = g.as_arc(k);
-    let ArcOptimum::Feasible { tau, .. } = arc_optimum(&geo, &kk) else {
-        return None;
-    };
+    let tau = arc_point(&geo, &kk)?.tau;
     // w(τ) = √τ·e^{jφ}·ê + √(P−τ)·v̂, ê = e₁, φ = arg δ₁, v̂ ∝ (0, δ₂, δ₃).
     let [d1, d2, d3] = g.device;
     let phase = if d1.norm() > 0.0 { d1 / C64::from(d1.norm()) } else { C64::from(1.0) };
@@ -254,7 +267,7 @@ fn arc_split_point(g: &SplitGeometry, k: &BeamCoefficients) -> Option<SplitPoint
         x[1] = d2 * scale;
         x[2] = d3 * scale;
     }
-    Some(point_of(g, k, x))
+    Some(x)
 }
 
 /// An eigenvector of the pencil `(A + μC, B)`, `B`-normalised: coordinates `x` and the unspent
@@ -301,24 +314,8 @@ fn hermitian_eigen3(a: &Matrix3<C64>) -> (Vector3<f64>, Matrix3<C64>) {
     let top = m + 2.0 * p * phi.cos();
     let bottom = m + 2.0 * p * (phi + third).cos();
     let middle = 3.0 * m - top - bottom;
-    let null_vector = |lambda: f64, against: Option<&Vector3<C64>>| -> Option<Vector3<C64>> {
-        let shifted = a - Matrix3::<C64>::identity() * C64::from(lambda);
-        let rows: [Vector3<C64>; 3] = [0, 1, 2].map(|i| Vector3::from_fn(|j, _| shifted[(i, j)]));
-        let mut best = Vector3::zeros();
-        for (i, j) in [(0, 1), (0, 2), (1, 2)] {
-            let v = rows[i].cross(&rows[j]);
-            if v.norm_squared() > best.norm_squared() {
-                best = v;
-            }
-        }
-        if let Some(u) = against {
-            best -= u * u.dotc(&best);
-        }
-        let n = best.norm();
-        (n > 0.0 && n.is_finite()).then(|| best / C64::from(n))
-    };
-    let Some(v0) = null_vector(top, None) else { return fallback() };
-    let Some(v1) = null_vector(middle, Some(&v0)) else { return fallback() };
+    let Some(v0) = null_vector(a, top, None) else { return fallback() };
+    let Some(v1) = null_vector(a, middle, Some(&v0)) else { return fallback() };
     let v2 = v0.cross(&v1).map(|z| z.conj());
     let vectors = Matrix3::from_columns(&[v0, v1, v2]);
     // The cubic's roots carry an absolute error of about `ε·||A||`, large beside a small
@@ -333,6 +330,26 @@ fn hermitian_eigen3(a: &Matrix3<C64>) -> (Vector3<f64>, Matrix3<C64>) {
         }
     }
     (values, vectors)
+}
+
+/// A unit null vector of `A − λI` (`λ` an eigenvalue of the Hermitian `A`), made orthogonal to
+/// the unit `against` where given: the cross product of the two most independent rows (each
+/// row's bilinear product with it vanishes). `None` where every product vanishes.
+fn null_vector(a: &Matrix3<C64>, lambda: f64, against: Option<&Vector3<C64>>) -> Option<Vector3<C64>> {
+    let shifted = a - Matrix3::<C64>::identity() * C64::from(lambda);
+    let rows: [Vector3<C64>; 3] = [0, 1, 2].map(|i| Vector3::from_fn(|j, _| shifted[(i, j)]));
+    let mut best = Vector3::zeros();
+    for (i, j) in [(0, 1), (0, 2), (1, 2)] {
+        let v = rows[i].cross(&rows[j]);
+        if v.norm_squared() > best.norm_squared() {
+            best = v;
+        }
+    }
+    if let Some(u) = against {
+        best -= u * u.dotc(&best);
+    }
+    let n = best.norm();
+    (n > 0.0 && n.is_finite()).then(|| best / C64::from(n))
 }
 
 /// The dual of the module docs for one slot.
@@ -516,7 +533,7 @@ impl<'g> Dual<'g> {
     /// `h(μ) = 1 − μc` to its right. Every `μ` visited gives an upper bound; primal candidates
     /// come from the last points on either side of the root once the steps are small, and the
     /// search ends at a relative gap of [`GAP`].
-    fn solve(&self, free: Option<&SplitPoint>) -> SplitPoint {
+    fn solve(&self, free: Option<&Vector3<C64>>) -> SplitPoint {
         let c = self.k.c;
         let mut search = Search { dual: self, best: None, bound: f64::INFINITY };
         let p = self.k.power_w;
@@ -527,13 +544,16 @@ impl<'g> Dual<'g> {
         // that beam whitened and its Rayleigh quotient: the model's first point needs no
         // eigenproblem at `μ = 0` (one of about three a solve). `h''(0)` is left unknown (0):
         // the first point is the model's, and no Newton step is taken from `μ = 0`.
-        let first = free.and_then(|f| {
-            let z = Vector3::from_fn(|r, _| f.x[r] / self.d_inv_sqrt[r]);
+        let first = free.and_then(|x| {
+            let z = Vector3::from_fn(|r, _| x[r] / self.d_inv_sqrt[r]);
             let z = z / C64::from(z.norm());
             let lambda0 = z.dotc(&(self.n0 * z)).re;
             let (mu1, slope0) = self.model_minimum(&z, lambda0).filter(|_| lambda0.is_finite())?;
             Some((mu1, lambda0, slope0))
         });
+        if let Some(point) = first.and_then(|(mu1, _, _)| self.smooth_minimum(mu1)) {
+            return point;
+        }
         let root = if let Some((mu1, lambda0, slope0)) = first {
             search.bound = lambda0.max(1.0);
             search.newton(0.0, None, (lambda0, slope0, 0.0), first_guess, Some(mu1), h_slope)
@@ -559,6 +579,204 @@ impl<'g> Dual<'g> {
             }
         }
         search.finish()
+    }
+}
+
+/// The characteristic polynomial of the pencil's `N(μ) = N₀ + μN₁` in both variables,
+///
+/// ```text
+///   χ(λ, μ) = det(λI − N(μ)) = λ³ − t(μ)·λ² + s(μ)·λ − d(μ),
+///   t(μ) = tr N₀ + μ·tr N₁,
+///   s(μ) = c₂(N₀) + μ·(tr N₀·tr N₁ − tr N₀N₁) + μ²·c₂(N₁),
+///   d(μ) = det N₀ + μ·tr(adj(N₀)N₁) + μ²·tr(N₀ adj(N₁)) + μ³·det N₁,
+/// ```
+///
+/// with `c₂` the sum of the principal 2×2 minors (the 3×3 expansions of `c₂` and `det` of a
+/// sum). Its nine real coefficients are formed once a solve; then `h(μ) = λ_max(N(μ))` is its
+/// largest root in `λ`, and `h'`, `h''` follow by implicit differentiation, with no
+/// eigenvector: `h' = −χ_μ/χ_λ`, `h'' = −(χ_λλ·h'² + 2χ_λμ·h' + χ_μμ)/χ_λ`.
+#[derive(Debug, Clone, Copy)]
+struct Characteristic {
+    t: [f64; 2],
+    s: [f64; 3],
+    d: [f64; 4],
+}
+
+/// `c₂` of a Hermitian 3×3 matrix: the sum of its principal 2×2 minors.
+fn principal_minors(m: &Matrix3<C64>) -> f64 {
+    let minor = |i: usize, j: usize| m[(i, i)].re * m[(j, j)].re - m[(i, j)].norm_sqr();
+    minor(0, 1) + minor(0, 2) + minor(1, 2)
+}
+
+/// The adjugate (transposed cofactors) of a 3×3 matrix.
+fn adjugate(m: &Matrix3<C64>) -> Matrix3<C64> {
+    let cofactor = |r: usize, c: usize| {
+        let (r0, r1) = ((r + 1) % 3, (r + 2) % 3);
+        let (c0, c1) = ((c + 1) % 3, (c + 2) % 3);
+        m[(r0, c0)] * m[(r1, c1)] - m[(r0, c1)] * m[(r1, c0)]
+    };
+    Matrix3::from_fn(|i, j| cofactor(j, i))
+}
+
+/// `tr(AB)` of two Hermitian matrices (real).
+fn trace_of_product(a: &Matrix3<C64>, b: &Matrix3<C64>) -> f64 {
+    let mut sum = 0.0;
+    for i in 0..3 {
+        for j in 0..3 {
+            sum += (a[(i, j)] * b[(j, i)]).re;
+        }
+    }
+    sum
+}
+
+impl Characteristic {
+    fn new(n0: &Matrix3<C64>, n1: &Matrix3<C64>) -> Self {
+        let trace = |m: &Matrix3<C64>| m[(0, 0)].re + m[(1, 1)].re + m[(2, 2)].re;
+        let (t0, t1) = (trace(n0), trace(n1));
+        let (adj0, adj1) = (adjugate(n0), adjugate(n1));
+        // det M = Σ_j M_0j·adj(M)_j0 (Laplace along the first row).
+        let det_of = |m: &Matrix3<C64>, adj: &Matrix3<C64>| (m[(0, 0)] * adj[(0, 0)] + m[(0, 1)] * adj[(1, 0)] + m[(0, 2)] * adj[(2, 0)]).re;
+        Characteristic {
+            t: [t0, t1],
+            s: [principal_minors(n0), t0 * t1 - trace_of_product(n0, n1), principal_minors(n1)],
+            d: [det_of(n0, &adj0), trace_of_product(&adj0, n1), trace_of_product(n0, &adj1), det_of(n1, &adj1)],
+        }
+    }
+
+    /// `(t, s, d)` at `μ`.
+    fn at(&self, mu: f64) -> (f64, f64, f64) {
+        let [t0, t1] = self.t;
+        let [s0, s1, s2] = self.s;
+        let [d0, d1, d2, d3] = self.d;
+        (t0 + t1 * mu, s0 + mu * (s1 + mu * s2), d0 + mu * (d1 + mu * (d2 + mu * d3)))
+    }
+
+    /// The largest root of `χ(·, μ)`, by Newton on `χ` from `guess` (a point near it, such as
+    /// the tangent prediction from a nearby `μ`) or else from the cubic's trigonometric root,
+    /// until the step is at rounding. `None` where the root found is not the largest: `χ_λ > 0`
+    /// and `χ_λλ > 0` hold at the largest root of a cubic with real roots, and at no other.
+    fn top_root(&self, mu: f64, guess: Option<f64>) -> Option<f64> {
+        let (t, s, d) = self.at(mu);
+        let m = t / 3.0;
+        let mut lambda = guess.unwrap_or_else(|| {
+            let p = s - t * m;
+            let q = -d + m * s - 2.0 * m * m * m;
+            if p < 0.0 {
+                let r = (-p / 3.0).sqrt();
+                let cos3 = (-q / (2.0 * r * r * r)).clamp(-1.0, 1.0);
+                m + 2.0 * r * (cos3.acos() / 3.0).cos()
+            } else {
+                m + (-q).cbrt()
+            }
+        });
+        for _ in 0..8 {
+            let chi = ((lambda - t) * lambda + s) * lambda - d;
+            let slope = (3.0 * lambda - 2.0 * t) * lambda + s;
+            if !(slope > 0.0) {
+                return None;
+            }
+            let step = chi / slope;
+            lambda -= step;
+            if step.abs() <= 4.0 * f64::EPSILON * lambda.abs().max(m.abs()) {
+                break;
+            }
+        }
+        let slope = (3.0 * lambda - 2.0 * t) * lambda + s;
+        (slope > 0.0 && 6.0 * lambda - 2.0 * t > 0.0 && lambda.is_finite()).then_some(lambda)
+    }
+
+    /// `(h', h'')` at `μ` where `h(μ) = λ`.
+    fn slopes(&self, lambda: f64, mu: f64) -> (f64, f64) {
+        let (t, s, _) = self.at(mu);
+        let [_, t1] = self.t;
+        let [_, s1, s2] = self.s;
+        let [_, d1, d2, d3] = self.d;
+        let ds = s1 + 2.0 * s2 * mu;
+        let dd = d1 + mu * (2.0 * d2 + 3.0 * d3 * mu);
+        let chi_l = (3.0 * lambda - 2.0 * t) * lambda + s;
+        let chi_ll = 6.0 * lambda - 2.0 * t;
+        let chi_m = (-t1 * lambda + ds) * lambda - dd;
+        let chi_lm = -2.0 * t1 * lambda + ds;
+        let chi_mm = 2.0 * s2 * lambda - (2.0 * d2 + 6.0 * d3 * mu);
+        let h1 = -chi_m / chi_l;
+        (h1, -(chi_ll * h1 * h1 + 2.0 * chi_lm * h1 + chi_mm) / chi_l)
+    }
+}
+
+impl Dual<'_> {
+    /// [`Dual::solve`] where `h` has a smooth minimum at `μ* > 0` with `h(μ*) ≥ 1 − μ*c` (the
+    /// unspent coordinate's line below it), the common case: Newton on `h'` from the model's
+    /// point `mu1`, each step one largest root of [`Characteristic`] (a cubic, no eigenvectors),
+    /// bracketed from `μ = 0` where `h'(0) < 0`. The top eigenvector is formed once, a hair to
+    /// the right of `μ*`, where it meets sensing: its ratio lies below the bound `g` there by
+    /// about `μ·h''·δ`, and `δ` is chosen to spend a quarter of [`GAP`] on it. Certified as
+    /// [`Dual::solve`] certifies (the primal ratio within [`GAP`] of `g`); `None` where any
+    /// step leaves this case (the caller then runs [`Dual::solve`]).
+    fn smooth_minimum(&self, mu1: f64) -> Option<SplitPoint> {
+        let chi = Characteristic::new(&self.n0, &self.n1);
+        let c = self.k.c;
+        let (mut lo, mut hi) = (0.0, f64::INFINITY);
+        let mut mu = mu1;
+        let mut converged = None;
+        let mut guess = None;
+        for _ in 0..40 {
+            let lambda = chi.top_root(mu, guess)?;
+            let (h1, h2) = chi.slopes(lambda, mu);
+            if !(h2 > 0.0) || !h1.is_finite() {
+                return None;
+            }
+            if h1 < 0.0 {
+                lo = mu;
+            } else {
+                hi = mu;
+            }
+            let newton = mu - h1 / h2;
+            let next = if newton > lo && newton < hi {
+                newton
+            } else if hi.is_finite() {
+                0.5 * (lo + hi)
+            } else {
+                2.0 * mu
+            };
+            // Newton's error squares each step: after a step of 1e-8 the next point is at
+            // rounding (about 1e-16 of μ, far inside the shift below).
+            if (next - mu).abs() <= 1e-8 * mu {
+                converged = Some((next, lambda + h1 * (next - mu), h2));
+                break;
+            }
+            guess = Some(lambda + (next - mu) * (h1 + 0.5 * h2 * (next - mu)));
+            mu = next;
+        }
+        let (mu_star, lambda, curvature) = converged?;
+        let mu = mu_star + 0.25 * GAP * lambda / (curvature * mu_star);
+        let lambda = chi.top_root(mu, Some(lambda))?;
+        let n = self.n0 + self.n1 * C64::from(mu);
+        let z = null_vector(&n, lambda, None)?;
+        let nz = n * z;
+        let rayleigh = z.dotc(&nz).re;
+        let residual = (nz - z * C64::from(rayleigh)).norm();
+        if residual > 1e-13 * n.norm() {
+            return None;
+        }
+        // The other two eigenvalues from the trace and `c₂` of `N(μ)` itself: the pair found is
+        // the top one only if it lies above both.
+        let (t, s, _) = chi.at(mu);
+        let rest = t - rayleigh;
+        let others_top = 0.5 * (rest + (rest * rest - 4.0 * (s - rayleigh * rest)).max(0.0).sqrt());
+        let bound = (rayleigh + residual).max(1.0 - mu * c);
+        if !(rayleigh > others_top) || 1.0 - mu * c > rayleigh {
+            return None;
+        }
+        let x = Vector3::from_fn(|r, _| z[r] * self.d_inv_sqrt[r]);
+        // `physical` and `finish` in one: the gains once, the logarithms only when certified.
+        let w = x * C64::from((self.k.power_w / x.norm_squared()).sqrt());
+        let (device_gain, eve_gain, sensing_gain) = self.g.gains(&w);
+        let ratio = (1.0 + self.k.a * device_gain) / (1.0 + self.k.b * eve_gain);
+        if !(sensing_gain >= c * (1.0 - 1e-12)) || !(bound - ratio <= GAP * bound) {
+            return None;
+        }
+        let value_bps_hz = secrecy_value(self.k.a, self.k.b, device_gain, eve_gain);
+        Some(SplitPoint { x: w, value_bps_hz, device_gain, eve_gain, sensing_gain, bound_bps_hz: bound.log2().max(value_bps_hz) })
     }
 }
 
@@ -675,6 +893,7 @@ impl Dual<'_> {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::solver::beam::arc_optimum;
     use crate::solver::conic::Budget;
     use crate::solver::robust::sdr::{FiniteProblem, Goal};
     use rand::{Rng, SeedableRng};
@@ -803,6 +1022,55 @@ mod tests {
             assert!(fast.value_bps_hz <= full.bound_bps_hz + 1e-9 && full.value_bps_hz <= fast.bound_bps_hz + 1e-9, "case {case}: a value above the other's bound");
         }
         assert!(free_taken >= 20 && from_free >= 20, "{free_taken} free beams taken, {from_free} searches from one: the test does not exercise both");
+    }
+
+    /// [`Characteristic`] against the eigenproblem at the same `μ`: the largest root is the
+    /// top eigenvalue, `h'` the top eigenvector's sensing margin (Hellmann–Feynman) and `h''`
+    /// perturbation theory's sum; the Newton search on it ([`Dual::smooth_minimum`]) certifies
+    /// most of these cases by itself, at the value of the eigenproblem search.
+    #[test]
+    fn the_characteristic_polynomial_gives_the_top_eigenvalue_and_its_slopes() {
+        let mut rng = rand_chacha::ChaCha20Rng::seed_from_u64(31);
+        let (mut certified, mut searched) = (0, 0);
+        for case in 0..300 {
+            let n = 3 + case % 6;
+            let (h_d, h_e, h_s) = (random_vector(&mut rng, n), random_vector(&mut rng, n), random_vector(&mut rng, n));
+            let c = rng.random_range(0.3..0.95) * h_s.norm_squared();
+            let k = BeamCoefficients { a: rng.random_range(5.0..1e4), b: rng.random_range(5.0..1e4), c, power_w: 1.0 };
+            let (geo, _) = SplitGeometry::from_vectors(&h_d, &h_e, &h_s);
+            let dual = Dual::new(&geo, &k);
+            let chi = Characteristic::new(&dual.n0, &dual.n1);
+            let full = dual.solve(None);
+            let mu_scale = 1.0 / k.c;
+            for mu in [0.0, 0.01, 0.1, 0.5, 1.0].map(|f| f * mu_scale) {
+                let eig = dual.eigen(mu);
+                let (h, slope, curvature) = dual.top(&eig);
+                let lambda = chi.top_root(mu, None).unwrap_or_else(|| panic!("case {case}: no top root at μ = {mu}"));
+                assert!((lambda - h).abs() <= 1e-10 * h.abs().max(1.0), "case {case}, μ = {mu}: root {lambda} vs {h}");
+                let (h1, h2) = chi.slopes(lambda, mu);
+                let scale = dual.n1.norm();
+                assert!((h1 - slope).abs() <= 1e-8 * scale, "case {case}, μ = {mu}: h' {h1} vs {slope}");
+                assert!((h2 - curvature).abs() <= 1e-6 * curvature.abs().max(scale * scale / h.abs().max(1.0)), "case {case}, μ = {mu}: h'' {h2} vs {curvature}");
+            }
+            let free = arc_split_x(&geo, &BeamCoefficients { c: 0.0, ..k }).expect("no sensing is always feasible");
+            if geo.sensing_gain(&free) >= k.c {
+                continue;
+            }
+            let z = Vector3::from_fn(|r, _| free[r] / dual.d_inv_sqrt[r]);
+            let z = z / C64::from(z.norm());
+            let lambda0 = z.dotc(&(dual.n0 * z)).re;
+            // Without a model minimum `Dual::solve` takes its eigenproblem path from `μ = 0`.
+            let Some((mu1, _)) = dual.model_minimum(&z, lambda0) else { continue };
+            searched += 1;
+            if let Some(point) = dual.smooth_minimum(mu1) {
+                certified += 1;
+                assert!(point.sensing_gain >= c * (1.0 - 1e-10), "case {case}: sensing {} < {c}", point.sensing_gain);
+                assert!(point.bound_bps_hz - point.value_bps_hz <= 1e-11 * point.bound_bps_hz.abs().max(1.0), "case {case}: gap");
+                assert!((point.value_bps_hz - full.value_bps_hz).abs() <= 1e-9 * full.value_bps_hz.abs().max(1.0), "case {case}: {} vs {}", point.value_bps_hz, full.value_bps_hz);
+                assert!(point.value_bps_hz <= full.bound_bps_hz + 1e-9 && full.value_bps_hz <= point.bound_bps_hz + 1e-9, "case {case}: a value above the other's bound");
+            }
+        }
+        assert!(searched >= 100 && certified * 100 >= searched * 95, "{certified} of {searched} searches from the model certified by the polynomial's Newton");
     }
 
     /// The `mrt` rule maximises the device's gain alone: no beam under sensing and power gives
