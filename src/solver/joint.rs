@@ -96,6 +96,8 @@ struct Start {
     done: bool,
     /// Consecutive accepted steps with a relative change below the tolerance.
     small_steps: usize,
+    /// The objective's gain at each accepted step, bps/Hz.
+    gains_bps_hz: Vec<f64>,
 }
 
 impl super::iterate::Start for Start {
@@ -113,8 +115,9 @@ pub struct JointAscent<'p> {
     region: &'p FeasibleRegion,
     starts: Vec<Start>,
     tolerance: f64,
-    /// Outer iterations run so far.
+    /// Outer iterations run so far, and the budget of them (`solver.max_iterations`).
     iterations: usize,
+    max_iterations: usize,
     /// The starts' step, split over threads while it is long.
     stepping: super::RepeatedStep,
 }
@@ -141,10 +144,11 @@ impl<'p> JointAscent<'p> {
                 let g = reduced.gradient(&traj, &values);
                 let gmax = g.iter().map(|p| p[0].hypot(p[1])).fold(0.0, f64::max);
                 let lipschitz = vec![if gmax > 0.0 { 4.0 * gmax / d } else { 1.0 }; traj.len()];
-                Some(Start { traj, values, objective, lipschitz, done: false, small_steps: 0 })
+                Some(Start { traj, values, objective, lipschitz, done: false, small_steps: 0, gains_bps_hz: Vec::new() })
             })
             .collect();
-        JointAscent { reduced, region, starts, tolerance, iterations: 0, stepping: super::RepeatedStep::default() }
+        let max_iterations = problem.field().sys.max_iterations;
+        JointAscent { reduced, region, starts, tolerance, iterations: 0, max_iterations, stepping: super::RepeatedStep::default() }
     }
 
     /// Stop stepping starts that trail the best one by a clear margin: after
@@ -152,14 +156,28 @@ impl<'p> JointAscent<'p> {
     /// `(1 − DROP_MARGIN)·best` is marked done. Each start ascends monotonically, but a start that
     /// far behind has, in every case measured (LoS and Rician presets, S up to 1000, Nt up to
     /// 64), ended below the leader; stepping it to the end doubled the cost of `joint`.
-    fn drop_trailing_starts(starts: &mut [Start], iterations: usize) {
+    ///
+    /// Once the leader has converged, a start behind it also stops when the iterations left
+    /// (`iterations_left`), each gaining at most the largest gain of its last
+    /// [`DROP_AFTER_ITERATIONS`] steps, cannot take it to the leader's objective: an ascent whose
+    /// steps do not grow cannot pass the leader within the budget, so the result is the one
+    /// stepping it to the end would give. On the Rician preset under a CRB limit of 0.09437° the
+    /// straight line's start trailed by 0.5% and crept for 37 iterations after the hover start
+    /// had converged at iteration 17.
+    fn drop_trailing_starts(starts: &mut [Start], iterations: usize, iterations_left: usize) {
         if iterations < DROP_AFTER_ITERATIONS || starts.len() < 2 {
             return;
         }
-        let best = starts.iter().map(|s| s.objective).max_by(f64::total_cmp).expect("at least two starts");
+        let leader = starts.iter().max_by(|a, b| a.objective.total_cmp(&b.objective)).expect("at least two starts");
+        let (best, leader_done) = (leader.objective, leader.done);
         let cut = best - DROP_MARGIN * best.abs();
         for st in starts.iter_mut() {
             if st.objective < cut {
+                st.done = true;
+            }
+            let recent = &st.gains_bps_hz[st.gains_bps_hz.len().saturating_sub(DROP_AFTER_ITERATIONS)..];
+            let pace = recent.iter().copied().fold(0.0, f64::max);
+            if leader_done && st.objective < best && pace * (iterations_left as f64) < best - st.objective {
                 st.done = true;
             }
         }
@@ -253,6 +271,7 @@ impl<'p> JointAscent<'p> {
                             *l *= 2.0;
                         }
                     }
+                    st.gains_bps_hz.push(obj - st.objective);
                     st.traj = cand;
                     st.values = values;
                     st.objective = obj;
@@ -286,7 +305,8 @@ impl Ascent for JointAscent<'_> {
         let iterations = self.iterations;
         // Starts are independent: step them side by side when that pays.
         let step = |st: &mut Start| Self::step_start(reduced, region, st, tol, control);
-        step_starts(&mut self.starts, &mut self.stepping, control.threads, step, |starts| Self::drop_trailing_starts(starts, iterations))
+        let iterations_left = self.max_iterations.saturating_sub(iterations);
+        step_starts(&mut self.starts, &mut self.stepping, control.threads, step, |starts| Self::drop_trailing_starts(starts, iterations, iterations_left))
     }
 
     fn converged(&self, _previous: f64, _current: f64, _tolerance: f64) -> bool {
@@ -314,4 +334,43 @@ pub fn run(
     };
     let transmit = problem.transmissions(&traj).unwrap_or_else(|| super::zero_transmissions(sys, traj.len()));
     (status, history, Solution { trajectory_m: traj, transmit })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn start(objective: f64, gains_bps_hz: Vec<f64>, done: bool) -> Start {
+        Start { traj: Vec::new(), values: Vec::new(), objective, lipschitz: Vec::new(), done, small_steps: 0, gains_bps_hz }
+    }
+
+    /// A start behind a converged leader stops once its recent pace cannot close the gap in the
+    /// iterations left, and only then: not while the leader still moves, not when the pace could
+    /// close it, and a start ahead of the leader's objective is never the one stopped.
+    #[test]
+    fn a_trailing_start_stops_when_its_pace_cannot_reach_the_converged_leader() {
+        let crawl = vec![0.5, 0.1, 1e-3, 1e-3, 1e-3, 1e-3, 1e-3];
+        // Gap 0.1 bps/Hz, 50 iterations left at 1e-3: 0.05 < 0.1.
+        let mut starts = [start(18.3, crawl.clone(), false), start(18.4, vec![0.1], true)];
+        JointAscent::drop_trailing_starts(&mut starts, 20, 50);
+        assert!(starts[0].done, "the crawling start should stop");
+        // 200 iterations left at 1e-3 could close 0.1: it goes on.
+        let mut starts = [start(18.3, crawl.clone(), false), start(18.4, vec![0.1], true)];
+        JointAscent::drop_trailing_starts(&mut starts, 20, 200);
+        assert!(!starts[0].done, "a pace that can close the gap must not stop it");
+        // A gain of 0.1 among the last five steps: 50 of them could close it.
+        let mut recent = crawl.clone();
+        recent[4] = 0.1;
+        let mut starts = [start(18.3, recent, false), start(18.4, vec![0.1], true)];
+        JointAscent::drop_trailing_starts(&mut starts, 20, 50);
+        assert!(!starts[0].done, "the largest recent gain sets the pace");
+        // The leader still moving: the trailing start goes on.
+        let mut starts = [start(18.3, crawl.clone(), false), start(18.4, vec![0.1], false)];
+        JointAscent::drop_trailing_starts(&mut starts, 20, 50);
+        assert!(!starts[0].done && !starts[1].done, "no start stops while the leader moves");
+        // Before DROP_AFTER_ITERATIONS nothing stops.
+        let mut starts = [start(18.3, crawl, false), start(18.4, vec![0.1], true)];
+        JointAscent::drop_trailing_starts(&mut starts, DROP_AFTER_ITERATIONS - 1, 50);
+        assert!(!starts[0].done);
+    }
 }
