@@ -402,13 +402,18 @@ impl<'g> Dual<'g> {
     /// The physical ratio `(1 + a|h_dᴴw|²)/(1 + b|h_eᴴw|²)` of `(x, u)` scaled to power `P`,
     /// with its beam coordinates; `None` where it misses sensing by more than rounding.
     fn physical(&self, x: &Vector3<C64>, unspent_w: f64) -> Option<(f64, Vector3<C64>)> {
+        self.physical_gains(x, unspent_w).map(|(ratio, w, _)| (ratio, w))
+    }
+
+    /// [`Dual::physical`] with the beam's gains `(|h_dᴴw|², |h_eᴴw|², |h_sᴴw|²)`.
+    fn physical_gains(&self, x: &Vector3<C64>, unspent_w: f64) -> Option<(f64, Vector3<C64>, (f64, f64, f64))> {
         let total = x.norm_squared() + unspent_w;
         if !(total > 0.0) || !total.is_finite() {
             return None;
         }
         let w = x * C64::from((self.k.power_w / total).sqrt());
         let (dg, eg, sg) = self.g.gains(&w);
-        (sg >= self.k.c * (1.0 - 1e-12)).then(|| ((1.0 + self.k.a * dg) / (1.0 + self.k.b * eg), w))
+        (sg >= self.k.c * (1.0 - 1e-12)).then(|| ((1.0 + self.k.a * dg) / (1.0 + self.k.b * eg), w, (dg, eg, sg)))
     }
 
     /// The best feasible primal point from the eigenpairs at one `μ`: the top eigenvector, or its
@@ -768,11 +773,9 @@ impl Dual<'_> {
             return None;
         }
         let x = Vector3::from_fn(|r, _| z[r] * self.d_inv_sqrt[r]);
-        // `physical` and `finish` in one: the gains once, the logarithms only when certified.
-        let w = x * C64::from((self.k.power_w / x.norm_squared()).sqrt());
-        let (device_gain, eve_gain, sensing_gain) = self.g.gains(&w);
-        let ratio = (1.0 + self.k.a * device_gain) / (1.0 + self.k.b * eve_gain);
-        if !(sensing_gain >= c * (1.0 - 1e-12)) || !(bound - ratio <= GAP * bound) {
+        // The gains once (`finish` would form them again), the logarithms only when certified.
+        let (ratio, w, (device_gain, eve_gain, sensing_gain)) = self.physical_gains(&x, 0.0)?;
+        if !(bound - ratio <= GAP * bound) {
             return None;
         }
         let value_bps_hz = secrecy_value(self.k.a, self.k.b, device_gain, eve_gain);
@@ -902,6 +905,16 @@ mod tests {
         CVec::from_iterator(n, (0..n).map(|_| C64::new(rng.random_range(-1.0..1.0), rng.random_range(-1.0..1.0))))
     }
 
+    /// A random three-vector problem of `3 + case % 6` antennas, its threshold the fraction
+    /// `threshold` of `P·||h_s||²` (`P = 1`), `a` and `b` from 5 to 1e4.
+    fn random_problem(rng: &mut rand_chacha::ChaCha20Rng, case: usize, threshold: std::ops::Range<f64>) -> (SplitGeometry, BeamCoefficients) {
+        let n = 3 + case % 6;
+        let (h_d, h_e, h_s) = (random_vector(rng, n), random_vector(rng, n), random_vector(rng, n));
+        let c = rng.random_range(threshold) * h_s.norm_squared();
+        let k = BeamCoefficients { a: rng.random_range(5.0..1e4), b: rng.random_range(5.0..1e4), c, power_w: 1.0 };
+        (SplitGeometry::from_vectors(&h_d, &h_e, &h_s).0, k)
+    }
+
     /// The closed-form eigenproblem against nalgebra's on random Hermitian matrices, well
     /// separated, with a cluster, with a dominant eigenvalue (the pencil's shape) and with a
     /// double one: the same eigenvalues to 1e-12 of the norm, residuals within the check's.
@@ -1002,11 +1015,8 @@ mod tests {
         let mut rng = rand_chacha::ChaCha20Rng::seed_from_u64(23);
         let (mut free_taken, mut from_free) = (0, 0);
         for case in 0..200 {
-            let n = 3 + case % 6;
-            let (h_d, h_e, h_s) = (random_vector(&mut rng, n), random_vector(&mut rng, n), random_vector(&mut rng, n));
-            let c = rng.random_range(0.01..0.95) * h_s.norm_squared();
-            let k = BeamCoefficients { a: rng.random_range(5.0..1e4), b: rng.random_range(5.0..1e4), c, power_w: 1.0 };
-            let (geo, _) = SplitGeometry::from_vectors(&h_d, &h_e, &h_s);
+            let (geo, k) = random_problem(&mut rng, case, 0.01..0.95);
+            let c = k.c;
             let fast = split_optimum(&geo, &k).expect("c < P·||h_s||² is feasible");
             let full = Dual::new(&geo, &k).solve(None);
             let free = arc_split_point(&geo, &BeamCoefficients { c: 0.0, ..k }).expect("no sensing is always feasible");
@@ -1033,11 +1043,8 @@ mod tests {
         let mut rng = rand_chacha::ChaCha20Rng::seed_from_u64(31);
         let (mut certified, mut searched) = (0, 0);
         for case in 0..300 {
-            let n = 3 + case % 6;
-            let (h_d, h_e, h_s) = (random_vector(&mut rng, n), random_vector(&mut rng, n), random_vector(&mut rng, n));
-            let c = rng.random_range(0.3..0.95) * h_s.norm_squared();
-            let k = BeamCoefficients { a: rng.random_range(5.0..1e4), b: rng.random_range(5.0..1e4), c, power_w: 1.0 };
-            let (geo, _) = SplitGeometry::from_vectors(&h_d, &h_e, &h_s);
+            let (geo, k) = random_problem(&mut rng, case, 0.3..0.95);
+            let c = k.c;
             let dual = Dual::new(&geo, &k);
             let chi = Characteristic::new(&dual.n0, &dual.n1);
             let full = dual.solve(None);
