@@ -131,6 +131,18 @@ pub struct SensingGains {
     pub echo_gain: f64,
 }
 
+/// How one slot's channels move with the UAV's horizontal position ([`ChannelField::slopes`]).
+#[derive(Debug, Clone, Copy)]
+pub struct ChannelSlopes {
+    /// `products[k][X][Y] = (∂h_X/∂q_k)ᴴh_Y`, `k` over `(x, y)`, `X` and `Y` over
+    /// `(h_d, h_e, h_s)`: the moving channel on the left, the held one on the right (1/m).
+    pub products: [[[C64; 3]; 3]; 2],
+    /// `∂ ln a/∂q`, `∂ ln b/∂q`, `∂ ln c/∂q` (1/m).
+    pub log_a: [f64; 2],
+    pub log_b: [f64; 2],
+    pub log_c: [f64; 2],
+}
+
 /// Phasor recurrences are re-anchored every this many antennas against drift.
 const REANCHOR: usize = 32;
 
@@ -282,15 +294,92 @@ impl<'a> ChannelField<'a> {
         let he2 = ae * ae * nt + be * be * ge2 + 2.0 * ae * be * ae_ge.re;
         let hr2 = ae * ae * nr + be * be * gr2 + 2.0 * ae * be * ar_gr.re;
         // h_eᴴh_d = αeαd a_eᴴa_d + αeβd a_eᴴg_d + βeαd g_eᴴa_d + βeβd g_eᴴg_d
-        let cross = steer_steer(sys.tx_antennas, te, td) * (ae * ad) + ae_gd * (ae * bd) + ad_ge.conj() * (be * ad) + ge_gd * (be * bd);
+        let ae_ad = steer_steer(sys.tx_antennas, te, td);
+        let cross = ae_ad * (ae * ad) + ae_gd * (ae * bd) + ad_ge.conj() * (be * ad) + ge_gd * (be * bd);
         // h_s = a_e: a_eᴴh_e = αe·Nt + βe·a_eᴴg_e, a_eᴴh_d = αd·a_eᴴa_d + βd·a_eᴴg_d.
         let sensing = self.sensing_apart().then(|| SensingGains {
             hs2: nt,
             hs_he: C64::from(ae * nt) + ae_ge * be,
-            hs_hd: steer_steer(sys.tx_antennas, te, td) * ad + ae_gd * bd,
+            hs_hd: ae_ad * ad + ae_gd * bd,
             echo_gain: nr,
         });
         SlotGains { hd2, he2, hr2, cross, dist_device_m: dd, dist_target_m: de, cos_target: ce, sensing }
+    }
+
+    /// How slot `s`'s channels at `q` move with the UAV, for gradients by the envelope theorem
+    /// (a beam held fixed while the channels move): with `h_X(q) = α_X·a(θ_X(q)) + β_X·g_X`,
+    /// `θ_X = 2πδ·c_X(q)` and `∂a(θ)/∂θ = j·n·a(θ)`,
+    ///
+    /// ```text
+    ///   (∂h_X/∂q_k)ᴴh_Y = −j·α_X·(∂θ_X/∂q_k)·Σₙ n·e^{−jθ_X n}·h_{Y,n},
+    ///   ∂c_X/∂q_x = −(1 − c_X²)/d_X,   ∂c_X/∂q_y = c_X·(p_y − q_y)/d_X²,
+    /// ```
+    ///
+    /// over `X, Y ∈ (h_d, h_e, h_s)` (`h_s = a_Nt(c_e)` where sensing is apart, else `h_e`), and
+    /// the logarithmic slopes of the per-gain SNRs `a ∝ d_d^−κ`, `b ∝ d_e^−κ` and of the sensing
+    /// threshold `c ∝ d_e^{2α}` (times `1/(1 − c_e²)` under a CRB limit). The sums come from one
+    /// pass over the antennas, as in [`ChannelField::gains`]. `None` where the threshold's echo
+    /// gain moves with the UAV (Rician channels with sensing through `h_e`), which this leaves out.
+    pub fn slopes(&self, s: usize, q: Point2) -> Option<ChannelSlopes> {
+        if self.scatter.is_some() && !self.sensing_apart() {
+            return None;
+        }
+        let sys = self.sys;
+        let (pd, pe) = (sys.device_m[s], sys.target_m[s]);
+        let (dd, cd) = geometry(q, pd, sys.altitude_m);
+        let (de, ce) = geometry(q, pe, sys.altitude_m);
+        let two_pi_delta = 2.0 * std::f64::consts::PI * sys.spacing_wavelengths;
+        let (td, te) = (two_pi_delta * cd, two_pi_delta * ce);
+        let cosine_slope = |d: f64, c: f64, p: Point2| [-(1.0 - c * c) / d, c * (p[1] - q[1]) / (d * d)];
+        let (dtd, dte) = (cosine_slope(dd, cd, pd).map(|v| two_pi_delta * v), cosine_slope(de, ce, pe).map(|v| two_pi_delta * v));
+        let n = sys.tx_antennas;
+        // Σₙ n = N(N−1)/2 (θ_X = θ_Y), and W = Σₙ n·e^{j(θ_e − θ_d)n}.
+        let w0 = C64::from((n * n.saturating_sub(1)) as f64 / 2.0);
+        let zero = C64::from(0.0);
+        let (step_d, step_e) = (C64::from_polar(1.0, -td), C64::from_polar(1.0, -te));
+        let (mut ph_d, mut ph_e) = (C64::from(1.0), C64::from(1.0));
+        // [Σ n·ph_d·g_d, Σ n·ph_d·g_e, Σ n·ph_e·g_d, Σ n·ph_e·g_e], ph_X = e^{−jθ_X n}.
+        let mut weighted = [zero; 4];
+        let mut w = zero;
+        let scatter = self.scatter.as_ref().map(|sc| (sc.device[s].as_slice(), sc.target_tx[s].as_slice()));
+        for k in 0..n {
+            if k % REANCHOR == 0 && k > 0 {
+                ph_d = C64::from_polar(1.0, -td * k as f64);
+                ph_e = C64::from_polar(1.0, -te * k as f64);
+            }
+            let kf = k as f64;
+            w += ph_d * ph_e.conj() * kf;
+            if let Some((gd, ge)) = scatter {
+                weighted[0] += ph_d * gd[k] * kf;
+                weighted[1] += ph_d * ge[k] * kf;
+                weighted[2] += ph_e * gd[k] * kf;
+                weighted[3] += ph_e * ge[k] * kf;
+            }
+            ph_d *= step_d;
+            ph_e *= step_e;
+        }
+        let mix = |k: f64| if self.scatter.is_some() { ((k / (1.0 + k)).sqrt(), (1.0 / (1.0 + k)).sqrt()) } else { (1.0, 0.0) };
+        let ((ad, bd), (ae, be)) = (mix(sys.rician_k_device), mix(sys.rician_k_target));
+        // T_X(h_Y) = Σₙ n·e^{−jθ_X n}·h_{Y,n}, rows X ∈ (d, e), columns Y ∈ (d, e, s).
+        let sensing = |t_x_ae: C64, t_x_ge: C64| if self.sensing_apart() { t_x_ae } else { t_x_ae * ae + t_x_ge * be };
+        let t_d = [w0 * ad + weighted[0] * bd, w * ae + weighted[1] * be, sensing(w, weighted[1])];
+        let t_e = [w.conj() * ad + weighted[2] * bd, w0 * ae + weighted[3] * be, sensing(w0, weighted[3])];
+        let (alpha_s, t_s) = if self.sensing_apart() { (1.0, t_e) } else { (ae, t_e) };
+        let j = C64::new(0.0, 1.0);
+        let products = [0, 1].map(|k| {
+            let row = |alpha: f64, slope: f64, t: &[C64; 3]| t.map(|v| -j * v * (alpha * slope));
+            [row(ad, dtd[k], &t_d), row(ae, dte[k], &t_e), row(alpha_s, dte[k], &t_s)]
+        });
+        let distance_log_slope = |d: f64, p: Point2| [(q[0] - p[0]) / (d * d), (q[1] - p[1]) / (d * d)];
+        let (ld, le) = (distance_log_slope(dd, pd), distance_log_slope(de, pe));
+        let cosine_e = cosine_slope(de, ce, pe);
+        let crb = if sys.angle_crb_limited { 2.0 * ce / (1.0 - ce * ce) } else { 0.0 };
+        Some(ChannelSlopes {
+            products,
+            log_a: ld.map(|v| -sys.kappa * v),
+            log_b: le.map(|v| -sys.kappa * v),
+            log_c: [0, 1].map(|k| 2.0 * sys.alpha * le[k] + crb * cosine_e[k]),
+        })
     }
 
     fn mix(&self, los: CVec, k: f64, g: Option<&CVec>) -> CVec {
@@ -462,5 +551,61 @@ mod tests {
             let separate = [steer_dot(td, &gd), steer_dot(td, &ge), steer_dot(te, &gd), steer_dot(te, &ge), steer_dot(te, &gr)];
             assert_eq!(fused, separate, "Nt = {nt}, Nr = {nr}");
         }
+    }
+}
+
+#[cfg(test)]
+mod slope_tests {
+    use super::*;
+    use rand::{Rng, SeedableRng};
+
+    /// `ChannelField::slopes` against central differences of the channel vectors and scalars
+    /// that `ChannelField::at` forms (step 1e-4 m, 1e-6 relative to the largest product): the
+    /// products `(∂h_X/∂q_k)ᴴh_Y` over `(h_d, h_e, h_s)` and the logarithmic slopes of `a`, `b`
+    /// and `c`, with LoS channels under a rate and under a CRB limit and with Rician channels
+    /// under a CRB limit (sensing apart). Rician channels with sensing through `h_e` have none.
+    #[test]
+    fn channel_slopes_match_differences_of_the_channels() {
+        let cases = [
+            r#"{"channel": {"model": "los"}, "sensing": {"min_rate_bps_hz": 5}}"#,
+            r#"{"channel": {"model": "los"}, "sensing": {"max_angle_crb_deg": 0.01}}"#,
+            r#"{"sensing": {"max_angle_crb_deg": 0.01}}"#,
+        ];
+        let mut rng = ChaCha20Rng::seed_from_u64(32);
+        for case in cases {
+            let sc = crate::model::parse_scenario(case).expect("valid");
+            let sys = System::new(&sc);
+            let field = ChannelField::new(&sys);
+            for _ in 0..40 {
+                let s = rng.random_range(0..sys.slots);
+                let q = [rng.random_range(-50.0..150.0), rng.random_range(-50.0..50.0)];
+                let slopes = field.slopes(s, q).expect("slopes exist here");
+                let vectors = |ch: &SlotChannel| [ch.h_d.clone(), ch.h_e.clone(), ch.h_s().clone()];
+                let held = vectors(&field.at(s, q));
+                let h = 1e-4;
+                for k in 0..2 {
+                    let mut step = [0.0; 2];
+                    step[k] = h;
+                    let (plus, minus) = (field.at(s, [q[0] + step[0], q[1] + step[1]]), field.at(s, [q[0] - step[0], q[1] - step[1]]));
+                    let (vp, vm) = (vectors(&plus), vectors(&minus));
+                    let size = held.iter().map(|v| v.norm_squared()).fold(0.0, f64::max);
+                    for x in 0..3 {
+                        let moving = (&vp[x] - &vm[x]) / C64::from(2.0 * h);
+                        for (y, held_y) in held.iter().enumerate() {
+                            let expected = moving.dotc(held_y);
+                            let error = (slopes.products[k][x][y] - expected).norm();
+                            assert!(error <= 1e-6 * size, "{case}: slot {s} at {q:?}, axis {k}, ({x}, {y}): {} against {expected}", slopes.products[k][x][y]);
+                        }
+                    }
+                    let log_slope = |f: fn(&SlotChannel) -> f64| (f(&plus).ln() - f(&minus).ln()) / (2.0 * h);
+                    for (name, got, expected) in [("a", slopes.log_a[k], log_slope(|c| c.a)), ("b", slopes.log_b[k], log_slope(|c| c.b)), ("c", slopes.log_c[k], log_slope(|c| c.c))] {
+                        assert!((got - expected).abs() <= 1e-6 * expected.abs().max(1e-3), "{case}: slot {s} at {q:?}, axis {k}: ∂ln {name} {got} against {expected}");
+                    }
+                }
+            }
+        }
+        let sc = crate::model::parse_scenario(r#"{"sensing": {"min_rate_bps_hz": 5}}"#).expect("valid");
+        let sys = System::new(&sc);
+        assert!(ChannelField::new(&sys).slopes(1, [0.0, 0.0]).is_none(), "Rician channels with sensing through h_e have no slopes here");
     }
 }

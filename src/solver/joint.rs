@@ -8,7 +8,9 @@
 //!   q⁺ = argmax_{q ∈ C}  gᵀ(q − q₀) − (L/2)||q − q₀||²  =  Proj_C(q₀ + g/L)
 //! ```
 //!
-//! (one SOCP), with `g` the central-difference gradient. `J` is a sum of per-slot terms, so `L`
+//! (one SOCP), with `g` the slots' [`SlotProblem::value_gradient`] (central differences, or the
+//! envelope theorem's where a value is a maximum over an inner variable: the stream's power,
+//! the three-vector beam). `J` is a sum of per-slot terms, so `L`
 //! is per slot (a diagonal metric, `Σ_s (L_s/2)||q_s − q₀_s||²`): each slot backtracks on its
 //! own `L_s` until its sufficient-ascent test
 //! `φ_s(q⁺_s) ≥ φ_s(q₀_s) + g_sᵀ(q⁺_s−q₀_s) − (L_s/2)||q⁺_s−q₀_s||²` holds. Summed, these give

@@ -46,12 +46,17 @@
 //! that failed), which took 2.1 3×3 eigenproblems a solve where it was the only path. At
 //! 0.09437° all but 74 of the solve's 53 k points take the first beam.
 //!
+//! **Gradient in the UAV's position** ([`value_gradient`]). The value is a maximum over the
+//! beam, so by the envelope theorem its gradient is the Lagrangian's partial derivative at the
+//! optimal beam and multiplier: the channels move, the beam stays. The ascents take it instead
+//! of four searches at the neighbours of central differences.
+//!
 //! When `h_s ∥ h_e` (LoS, or `σ₂ = 0`) sensing bounds `|h_eᴴw|²` itself and the problem is
 //! fact 3's arc ([`crate::solver::beam::arc_optimum`]), which this module calls.
 
 use nalgebra::{Matrix3, Vector3};
 
-use crate::channel::{CVec, SensingGains, SlotGains, C64};
+use crate::channel::{CVec, ChannelSlopes, SensingGains, SlotGains, C64};
 
 use super::beam::{arc_point, mrt_optimum, secrecy_value, ArcGeometry, ArcOptimum, BeamCoefficients};
 
@@ -213,6 +218,97 @@ pub fn split_optimum(g: &SplitGeometry, k: &BeamCoefficients) -> Option<SplitPoi
     Some(Dual::new(g, k).solve(free.as_ref()))
 }
 
+/// Relative stationarity residual of the optimum below which [`value_gradient`] trusts its
+/// multiplier: the dual search leaves the beam about `√GAP` from the exact optimum.
+const STATIONARITY: f64 = 1e-5;
+
+/// The gradient of [`split_optimum`]'s value in the UAV's position `q` (bps/Hz per m), by the
+/// envelope theorem: with the optimal beam `w*` held and `μ*` sensing's multiplier in the
+/// pencil of the module docs,
+///
+/// ```text
+///   ∇F = [ ∇(a|h_dᴴw*|²)/(1 + a|h_dᴴw*|²) − ∇(b|h_eᴴw*|²)/(1 + b|h_eᴴw*|²)
+///          + μ*·∇(|h_sᴴw*|² − c)/(1 + a|h_dᴴw*|²) ] / ln 2,
+/// ```
+///
+/// each `∇` with `w*` fixed in `C^Nt` while the channels and `a`, `b`, `c` move
+/// ([`ChannelSlopes`]). `w*` is written over the channels themselves, `w* = Σ_Y y_Y·h_Y`
+/// (inverting the Gram–Schmidt triangle), so `(∇h_X)ᴴw* = Σ_Y y_Y·(∇h_X)ᴴh_Y` needs no vector.
+/// `μ*` is the least-squares solution of the stationarity `(A − tB + μC)x = 0` at the optimum
+/// (`t` its ratio), 0 where sensing is slack.
+///
+/// `None` (the caller then differences the value) where the problem has no leak (`r = 0`),
+/// where writing `w*` over the channels loses accuracy (the channels nearly dependent), or where
+/// `point` is not stationary to [`STATIONARITY`] (no multiplier explains it, a kink). Central
+/// differences of the value cost four searches; this costs one pass over the antennas.
+pub fn value_gradient(g: &SplitGeometry, k: &BeamCoefficients, point: &SplitPoint, gains: &SlotGains, sensing: &SensingGains, slopes: &ChannelSlopes) -> Option<[f64; 2]> {
+    let r = g.eve_norm;
+    if !(r > 0.0) {
+        return None;
+    }
+    let x = point.x;
+    let [s1, s2, _] = g.sensing;
+    let [d1, d2, d3] = g.device;
+    let zero = C64::from(0.0);
+    // w = x₁e₁ + x₂e₂ + x₃e₃ over (h_d, h_e, h_s); a basis vector of zero norm is the zero vector.
+    let y_d = if d3.re > 0.0 { x[2] / d3.re } else { zero };
+    let y_s = if s2.re > 0.0 { (x[1] - d2 * y_d) / s2.re } else { zero };
+    let y_e = (x[0] - s1 * y_s - d1 * y_d) / r;
+    let y = [y_d, y_e, y_s];
+    // `h_Xᴴw` from the coordinates (exact) and from the Gram matrix and `y` (the check on `y`).
+    let z = [g.device_vector().dotc(&x), x[0] * r, g.sensing_vector().dotc(&x)];
+    let gram = [
+        [C64::from(gains.hd2), gains.cross.conj(), sensing.hs_hd.conj()],
+        [gains.cross, C64::from(gains.he2), sensing.hs_he.conj()],
+        [sensing.hs_hd, sensing.hs_he, C64::from(sensing.hs2)],
+    ];
+    let over = |m: &[[C64; 3]; 3], row: usize| (0..3).map(|col| m[row][col] * y[col]).sum::<C64>();
+    let scale = x.norm() * gains.hd2.max(gains.he2).max(sensing.hs2).sqrt();
+    if (0..3).any(|row| (over(&gram, row) - z[row]).norm() > 1e-9 * scale) {
+        return None;
+    }
+    let mu = sensing_multiplier(g, k, &x, point)?;
+    let (gd, ge) = (point.device_gain, point.eve_gain);
+    let (device, eve) = (1.0 + k.a * gd, 1.0 + k.b * ge);
+    let gradient = [0, 1].map(|axis| {
+        let slope = |row: usize| 2.0 * (z[row].conj() * over(&slopes.products[axis], row)).re;
+        let device_slope = k.a * (gd * slopes.log_a[axis] + slope(0));
+        let eve_slope = k.b * (ge * slopes.log_b[axis] + slope(1));
+        let sensing_slope = slope(2) - k.c * slopes.log_c[axis];
+        (device_slope / device - eve_slope / eve + mu * sensing_slope / device) / std::f64::consts::LN_2
+    });
+    gradient.iter().all(|v| v.is_finite()).then_some(gradient)
+}
+
+/// Sensing's multiplier `μ ≥ 0` at the optimum `x` (power `P`, the rest unspent) in the pencil
+/// `(A + μC, B)` of the module docs: the least-squares root of `(A − tB)X + μ·CX = 0` over
+/// `X = (x, √unspent) ∈ C⁴`, and 0 where sensing is slack. `None` where the residual exceeds
+/// [`STATIONARITY`] of `||AX|| + t·||BX||`.
+fn sensing_multiplier(g: &SplitGeometry, k: &BeamCoefficients, x: &Vector3<C64>, point: &SplitPoint) -> Option<f64> {
+    let p = k.power_w;
+    let unspent = (p - x.norm_squared()).max(0.0).sqrt();
+    let (delta, sigma) = (g.device_vector(), g.sensing_vector());
+    let t = (1.0 + k.a * point.device_gain) / (1.0 + k.b * point.eve_gain);
+    let ax = x / C64::from(p) + delta * (delta.dotc(x) * k.a);
+    let bx = Vector3::new(x[0] * (1.0 / p + k.b * g.eve_norm * g.eve_norm), x[1] / p, x[2] / p);
+    let cx = sigma * sigma.dotc(x) - x * C64::from(k.c / p);
+    // The unspent coordinate: A and B are 1/P there, C is −c/P.
+    let (ax4, bx4, cx4) = (unspent / p, unspent / p, -k.c / p * unspent);
+    let rest = ax - bx * C64::from(t);
+    let rest4 = ax4 - t * bx4;
+    let active = point.sensing_gain <= k.c * (1.0 + 1e-9);
+    let mu = if active {
+        let along = cx.dotc(&rest).re + cx4 * rest4;
+        let norm = cx.norm_squared() + cx4 * cx4;
+        if norm > 0.0 { (-along / norm).max(0.0) } else { 0.0 }
+    } else {
+        0.0
+    };
+    let residual = ((rest + cx * C64::from(mu)).norm_squared() + (rest4 + mu * cx4).powi(2)).sqrt();
+    let size = (ax.norm_squared() + ax4 * ax4).sqrt() + t * (bx.norm_squared() + bx4 * bx4).sqrt();
+    (residual <= STATIONARITY * size).then_some(mu)
+}
+
 /// The sensing-constrained maximum ratio (the `mrt` rule): `max |h_dᴴw|²` under sensing, which is
 /// fact 3's arc of `(h_d, h_s)`; its value uses `h_e`. `None` where `c > P·||h_s||²`.
 pub fn split_max_ratio(g: &SplitGeometry, k: &BeamCoefficients) -> Option<SplitPoint> {
@@ -352,6 +448,19 @@ fn null_vector(a: &Matrix3<C64>, lambda: f64, against: Option<&Vector3<C64>>) ->
     (n > 0.0 && n.is_finite()).then(|| best / C64::from(n))
 }
 
+/// `M·v` of a 3×3 matrix, written out: nalgebra's generic product is not inlined into the dual
+/// search, where it was 5.8% of the Rician preset's CRB solve. The same sum in the same order.
+#[inline]
+fn times(m: &Matrix3<C64>, v: &Vector3<C64>) -> Vector3<C64> {
+    Vector3::from_fn(|i, _| m[(i, 0)] * v[0] + m[(i, 1)] * v[1] + m[(i, 2)] * v[2])
+}
+
+/// `v·vᴴ`, written out as [`times`] is.
+#[inline]
+fn outer(v: &Vector3<C64>) -> Matrix3<C64> {
+    Matrix3::from_fn(|i, j| v[i] * v[j].conj())
+}
+
 /// The dual of the module docs for one slot.
 struct Dual<'g> {
     g: &'g SplitGeometry,
@@ -375,8 +484,8 @@ impl<'g> Dual<'g> {
             g,
             k: *k,
             d_inv_sqrt,
-            n0: whiten(identity * C64::from(1.0 / p) + delta * delta.adjoint() * C64::from(k.a)),
-            n1: whiten(sigma * sigma.adjoint() - identity * C64::from(k.c / p)),
+            n0: whiten(identity * C64::from(1.0 / p) + outer(&delta) * C64::from(k.a)),
+            n1: whiten(outer(&sigma) - identity * C64::from(k.c / p)),
         }
     }
 
@@ -471,10 +580,11 @@ impl<'g> Dual<'g> {
     /// On that plane `N₀` is `diag(λ₀, ν)` (`z₀` is its eigenvector) and `N₁` is
     /// `[[s₁₁, β], [β, s₂₂]]` with `β = ||N₁z₀ − s₁₁z₀||`, so the model's top eigenvalue is
     /// `m(μ) + √(e(μ)² + β²μ²)`, `m` and `e` linear in `μ`. Its stationary points are the roots
-    /// of a quadratic. Returns that point and `h'(0) = s₁₁`; `None` where `h'(0) ≥ 0` or the
-    /// model has no minimum at `μ > 0`.
-    fn model_minimum(&self, z: &Vector3<C64>, lambda0: f64) -> Option<(f64, f64)> {
-        let y = self.n1 * z;
+    /// of a quadratic. Returns that point, `h'(0) = s₁₁` and the model's top eigenvalue there (a
+    /// lower bound on `h` there, near it); `None` where `h'(0) ≥ 0` or the model has no minimum
+    /// at `μ > 0`.
+    fn model_minimum(&self, z: &Vector3<C64>, lambda0: f64) -> Option<(f64, f64, f64)> {
+        let y = times(&self.n1, z);
         let zy = z.dotc(&y);
         let s11 = zy.re;
         if !(s11 < 0.0) {
@@ -486,8 +596,8 @@ impl<'g> Dual<'g> {
             return None;
         }
         let u = perp / C64::from(beta);
-        let s22 = u.dotc(&(self.n1 * u)).re;
-        let nu = u.dotc(&(self.n0 * u)).re;
+        let s22 = u.dotc(&times(&self.n1, &u)).re;
+        let nu = u.dotc(&times(&self.n0, &u)).re;
         let (a, e0, e1) = (0.5 * (s11 + s22), 0.5 * (lambda0 - nu), 0.5 * (s11 - s22));
         // h'(μ) = a + (e·e₁ + β²μ)/√(e² + β²μ²) = 0, e = e₀ + e₁μ: squared, a quadratic in μ.
         let b2 = beta * beta;
@@ -513,7 +623,8 @@ impl<'g> Dual<'g> {
         // Squaring admits the roots of `a − (...)/√(...)` too: keep those where `h'` vanishes.
         let scale = a.abs() + (e1 * e1 + b2).sqrt();
         let mu = roots.into_iter().filter(|m| *m > 0.0 && m.is_finite() && slope(*m).abs() <= 1e-6 * scale).min_by(f64::total_cmp)?;
-        Some((mu, s11))
+        let e = e0 + e1 * mu;
+        Some((mu, s11, 0.5 * (lambda0 + nu) + a * mu + (e * e + b2 * mu * mu).sqrt()))
     }
 
     /// `h(μ) = λ_max(N(μ))` (the unspent coordinate left out), `h'(μ)` and `h''(μ)` by
@@ -552,14 +663,14 @@ impl<'g> Dual<'g> {
         let first = free.and_then(|x| {
             let z = Vector3::from_fn(|r, _| x[r] / self.d_inv_sqrt[r]);
             let z = z / C64::from(z.norm());
-            let lambda0 = z.dotc(&(self.n0 * z)).re;
-            let (mu1, slope0) = self.model_minimum(&z, lambda0).filter(|_| lambda0.is_finite())?;
-            Some((mu1, lambda0, slope0))
+            let lambda0 = z.dotc(&times(&self.n0, &z)).re;
+            let (mu1, slope0, model) = self.model_minimum(&z, lambda0).filter(|_| lambda0.is_finite())?;
+            Some((mu1, lambda0, slope0, model))
         });
-        if let Some(point) = first.and_then(|(mu1, _, _)| self.smooth_minimum(mu1)) {
+        if let Some(point) = first.and_then(|(mu1, _, _, model)| self.smooth_minimum(mu1, model)) {
             return point;
         }
-        let root = if let Some((mu1, lambda0, slope0)) = first {
+        let root = if let Some((mu1, lambda0, slope0, _)) = first {
             search.bound = lambda0.max(1.0);
             search.newton(0.0, None, (lambda0, slope0, 0.0), first_guess, Some(mu1), h_slope)
         } else {
@@ -711,21 +822,25 @@ impl Characteristic {
 impl Dual<'_> {
     /// [`Dual::solve`] where `h` has a smooth minimum at `μ* > 0` with `h(μ*) ≥ 1 − μ*c` (the
     /// unspent coordinate's line below it), the common case: Newton on `h'` from the model's
-    /// point `mu1`, each step one largest root of [`Characteristic`] (a cubic, no eigenvectors),
+    /// point `mu1` (its first root from the model's eigenvalue `model` there), each step one largest
+    /// root of [`Characteristic`] (a cubic, no eigenvectors),
     /// bracketed from `μ = 0` where `h'(0) < 0`. The top eigenvector is formed once, a hair to
     /// the right of `μ*`, where it meets sensing: its ratio lies below the bound `g` there by
     /// about `μ·h''·δ`, and `δ` is chosen to spend a quarter of [`GAP`] on it. Certified as
     /// [`Dual::solve`] certifies (the primal ratio within [`GAP`] of `g`); `None` where any
     /// step leaves this case (the caller then runs [`Dual::solve`]).
-    fn smooth_minimum(&self, mu1: f64) -> Option<SplitPoint> {
+    fn smooth_minimum(&self, mu1: f64, model: f64) -> Option<SplitPoint> {
         let chi = Characteristic::new(&self.n0, &self.n1);
         let c = self.k.c;
         let (mut lo, mut hi) = (0.0, f64::INFINITY);
         let mut mu = mu1;
         let mut converged = None;
-        let mut guess = None;
+        // The first root starts from the model's eigenvalue, the others from the tangent's
+        // prediction; where Newton from there does not end at the largest root, the cubic's
+        // trigonometric root is the start.
+        let mut guess = Some(model);
         for _ in 0..40 {
-            let lambda = chi.top_root(mu, guess)?;
+            let lambda = chi.top_root(mu, guess).or_else(|| chi.top_root(mu, None))?;
             let (h1, h2) = chi.slopes(lambda, mu);
             if !(h2 > 0.0) || !h1.is_finite() {
                 return None;
@@ -757,7 +872,7 @@ impl Dual<'_> {
         let lambda = chi.top_root(mu, Some(lambda))?;
         let n = self.n0 + self.n1 * C64::from(mu);
         let z = null_vector(&n, lambda, None)?;
-        let nz = n * z;
+        let nz = times(&n, &z);
         let rayleigh = z.dotc(&nz).re;
         let residual = (nz - z * C64::from(rayleigh)).norm();
         if residual > 1e-13 * n.norm() {
@@ -1067,9 +1182,9 @@ mod tests {
             let z = z / C64::from(z.norm());
             let lambda0 = z.dotc(&(dual.n0 * z)).re;
             // Without a model minimum `Dual::solve` takes its eigenproblem path from `μ = 0`.
-            let Some((mu1, _)) = dual.model_minimum(&z, lambda0) else { continue };
+            let Some((mu1, _, model)) = dual.model_minimum(&z, lambda0) else { continue };
             searched += 1;
-            if let Some(point) = dual.smooth_minimum(mu1) {
+            if let Some(point) = dual.smooth_minimum(mu1, model) {
                 certified += 1;
                 assert!(point.sensing_gain >= c * (1.0 - 1e-10), "case {case}: sensing {} < {c}", point.sensing_gain);
                 assert!(point.bound_bps_hz - point.value_bps_hz <= 1e-11 * point.bound_bps_hz.abs().max(1.0), "case {case}: gap");

@@ -727,3 +727,62 @@ fn crb_scenarios_that_cannot_be_designed_are_refused_with_their_paths() {
     assert_eq!((sc.sensing.snapshots, sc.sensing.max_angle_crb_deg, sc.sensing.min_rate_bps_hz), (256, Some(0.1), None));
     parse_scenario(&json!({"channel": {"model": "los"}, "uav": {"sensing_stream": true}, "sensing": {"max_angle_crb_deg": 0.1}}).to_string()).expect("the stream takes a CRB");
 }
+
+/// Under Rician channels with a CRB limit `joint` climbs the three-vector slot value by the
+/// envelope theorem's gradient (the optimal beam and sensing's multiplier held). At seeded
+/// random positions of the preset around each slot's device and target, it matches central
+/// differences of the value itself (Richardson's extrapolation from steps of 1e-3 and 5e-4 m,
+/// to 1e-6 relative), where sensing binds (the multiplier's term) and where it is slack alike.
+/// It is taken, not the differences it falls back on, at nearly every point. The optimum that
+/// the value's search leaves behind for the gradient changes nothing.
+#[test]
+fn under_rician_channels_the_crb_values_gradient_is_the_envelope_theorems() {
+    use isac_uav::solver::joint::central_difference;
+    use isac_uav::solver::slot::{BeamRule, Nominal, SlotProblem};
+    let (mut all_binding, mut all_slack) = (0, 0);
+    for limit_deg in [0.00296, 0.01, 0.09437] {
+        let sc = parse_scenario(&json!({"sensing": {"max_angle_crb_deg": limit_deg}}).to_string()).expect("valid");
+        let sys = System::new(&sc);
+        let field = ChannelField::new(&sys);
+        assert!(field.sensing_apart(), "the preset is Rician: sensing is apart");
+        let problem = Nominal::new(&field, BeamRule::Exact);
+        let mut rng = ChaCha8Rng::seed_from_u64(32);
+        let h = 1e-3;
+        let (mut points, mut binding, mut fell_back) = (0, 0, 0);
+        for _ in 0..400 {
+            let s = rng.random_range(1..sc.time.slots);
+            let (pd, pe) = (sys.device_m[s], sys.target_m[s]);
+            let t: f64 = rng.random_range(-0.2..1.2);
+            let q = [pd[0] + t * (pe[0] - pd[0]) + rng.random_range(-30.0..30.0), pd[1] + t * (pe[1] - pd[1]) + rng.random_range(-30.0..30.0)];
+            let Some(value) = problem.value(s, q) else { continue };
+            // A neighbour where sensing cannot be met makes the differences one-sided.
+            let axes = [[h, 0.0], [0.0, h]];
+            if axes.iter().any(|d| problem.value(s, [q[0] + d[0], q[1] + d[1]]).is_none() || problem.value(s, [q[0] - d[0], q[1] - d[1]]).is_none()) {
+                continue;
+            }
+            let envelope = problem.value_gradient(s, q, value, h);
+            // The problem remembers the optimum its value found at `q`; one that never saw `q`
+            // searches again, and must give the same gradient bit for bit.
+            assert_eq!(Nominal::new(&field, BeamRule::Exact).value_gradient(s, q, value, h), envelope, "the memo changed the gradient");
+            let difference = |step: f64| central_difference(|p| problem.value(s, p), q, value, step);
+            // Richardson's extrapolation cancels the differences' O(h²) error, about 1e-6 of
+            // the gradient at this step.
+            let (coarse, fine) = (difference(h), difference(0.5 * h));
+            let differences = [0, 1].map(|k| (4.0 * fine[k] - coarse[k]) / 3.0);
+            points += 1;
+            if envelope == coarse {
+                fell_back += 1;
+                continue;
+            }
+            let free = problem.pruning_bound(s, q).expect("the bound without sensing exists");
+            binding += usize::from(value < free - 1e-9 * free.abs().max(1.0));
+            let size = differences[0].hypot(differences[1]).max(1e-6);
+            let error = (envelope[0] - differences[0]).hypot(envelope[1] - differences[1]);
+            assert!(error <= 1e-6 * size, "{limit_deg}°, slot {s} at {q:?}: envelope {envelope:?}, differences {differences:?}");
+        }
+        assert!(points >= 200, "{limit_deg}°: only {points} points with both neighbours feasible");
+        assert!(fell_back * 50 <= points, "{limit_deg}°: {fell_back} of {points} points fell back to differences");
+        (all_binding, all_slack) = (all_binding + binding, all_slack + points - fell_back - binding);
+    }
+    assert!(all_binding >= 100 && all_slack >= 100, "sensing binds at {all_binding} points and is slack at {all_slack}: one case is barely tested");
+}

@@ -9,17 +9,52 @@ use super::{BeamRule, SlotOutcome, SlotProblem, Transmission};
 use crate::solver::beam::{arc_beam, ArcGeometry, ArcOptimum, BeamCoefficients};
 use crate::solver::iterate::Control;
 use crate::solver::sca;
-use crate::solver::split_beam::SplitGeometry;
+use crate::solver::split_beam::{split_optimum, value_gradient as split_value_gradient, SplitGeometry, SplitPoint};
 
 /// Fact 3 (or the `mrt` rule) on one device's channels.
 pub struct Nominal<'f, 'a> {
     field: &'f ChannelField<'a>,
     rule: BeamRule,
+    /// The last three-vector optima of each slot, where sensing is apart.
+    recent: RecentPoints,
 }
 
 impl<'f, 'a> Nominal<'f, 'a> {
     pub fn new(field: &'f ChannelField<'a>, rule: BeamRule) -> Self {
-        Nominal { field, rule }
+        Nominal { field, rule, recent: RecentPoints::default() }
+    }
+}
+
+/// Optima remembered per slot ([`RecentPoints`]).
+const RECENT_POINTS: usize = 8;
+
+/// The last [`RECENT_POINTS`] three-vector optima `(q, point)` of each slot, so that the gradient
+/// at an ascent's iterate, whose value came from evaluating it as a candidate, needs no second
+/// search there. Each entry is a function of its slot and position alone, so the memo never
+/// changes a result, whichever thread wrote it; a writer that finds the slot locked skips it
+/// (the hover search's threads evaluate the same slots side by side).
+#[derive(Default)]
+struct RecentPoints(std::sync::OnceLock<Vec<std::sync::Mutex<Ring>>>);
+
+/// One slot's memo: the next entry to overwrite and the entries.
+type Ring = (usize, [Option<(Point2, SplitPoint)>; RECENT_POINTS]);
+
+impl RecentPoints {
+    fn slots(&self, slots: usize) -> &[std::sync::Mutex<Ring>] {
+        self.0.get_or_init(|| (0..slots).map(|_| std::sync::Mutex::new((0, [None; RECENT_POINTS]))).collect())
+    }
+
+    fn remember(&self, slots: usize, s: usize, q: Point2, point: SplitPoint) {
+        if let Ok(mut ring) = self.slots(slots)[s].try_lock() {
+            let next = ring.0;
+            ring.1[next] = Some((q, point));
+            ring.0 = (next + 1) % RECENT_POINTS;
+        }
+    }
+
+    fn recall(&self, slots: usize, s: usize, q: Point2) -> Option<SplitPoint> {
+        let ring = self.slots(slots)[s].lock().unwrap_or_else(|e| e.into_inner());
+        ring.1.iter().flatten().find(|(p, _)| p[0].to_bits() == q[0].to_bits() && p[1].to_bits() == q[1].to_bits()).map(|(_, point)| *point)
     }
 }
 
@@ -76,13 +111,41 @@ impl SlotProblem for Nominal<'_, '_> {
         let g = self.field.gains(s, q);
         if let Some(sg) = &g.sensing {
             let (geo, k) = split_of(self.field, &g, sg);
-            return self.rule.split_optimum(&geo, &k).map(|pt| pt.value_bps_hz);
+            let point = self.rule.split_optimum(&geo, &k)?;
+            if self.rule == BeamRule::Exact {
+                self.recent.remember(self.field.sys.slots, s, q, point);
+            }
+            return Some(point.value_bps_hz);
         }
         let (geo, k) = arc_of(self.field, &g);
         match self.rule.optimum(&geo, &k) {
             ArcOptimum::Feasible { value_bps_hz, .. } => Some(value_bps_hz),
             ArcOptimum::Infeasible { .. } => None,
         }
+    }
+
+    /// Where sensing is apart the value is a dual search over three vectors, and the exact rule's
+    /// value is a maximum over the beam: its gradient is the envelope theorem's at the optimal
+    /// beam and multiplier ([`crate::solver::split_beam::value_gradient`]), one search and one
+    /// pass over the antennas instead of the four searches of central differences, which stay
+    /// where that gradient is not trusted (and for the `mrt` rule, whose value is no maximum).
+    fn value_gradient(&self, s: usize, q: Point2, value: f64, h_m: f64) -> Point2 {
+        let envelope = || {
+            let g = self.field.gains(s, q);
+            let sg = g.sensing.as_ref()?;
+            let (geo, k) = split_of(self.field, &g, sg);
+            let point = match self.recent.recall(self.field.sys.slots, s, q) {
+                Some(point) => point,
+                None => split_optimum(&geo, &k)?,
+            };
+            split_value_gradient(&geo, &k, &point, &g, sg, &self.field.slopes(s, q)?)
+        };
+        if self.rule == BeamRule::Exact && self.field.sensing_apart() {
+            if let Some(gradient) = envelope() {
+                return gradient;
+            }
+        }
+        crate::solver::joint::central_difference(|p| self.value(s, p), q, value, h_m)
     }
 
     fn transmission(&self, s: usize, q: Point2) -> Option<Transmission> {
