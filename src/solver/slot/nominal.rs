@@ -126,9 +126,10 @@ impl SlotProblem for Nominal<'_, '_> {
 
     /// Where sensing is apart the value is a dual search over three vectors, and the exact rule's
     /// value is a maximum over the beam: its gradient is the envelope theorem's at the optimal
-    /// beam and multiplier ([`crate::solver::split_beam::value_gradient`]), one search and one
-    /// pass over the antennas instead of the four searches of central differences, which stay
-    /// where that gradient is not trusted (and for the `mrt` rule, whose value is no maximum).
+    /// beam and multiplier ([`crate::solver::split_beam::value_gradient`]): one pass over the
+    /// antennas, and a search only where the value's own search at `q` is no longer remembered,
+    /// instead of the four searches of central differences. Those stay where that gradient is
+    /// not trusted, and for the `mrt` rule, whose value is no maximum.
     fn value_gradient(&self, s: usize, q: Point2, value: f64, h_m: f64) -> Point2 {
         let envelope = || {
             let g = self.field.gains(s, q);
