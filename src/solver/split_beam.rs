@@ -822,9 +822,9 @@ impl Characteristic {
 impl Dual<'_> {
     /// [`Dual::solve`] where `h` has a smooth minimum at `μ* > 0` with `h(μ*) ≥ 1 − μ*c` (the
     /// unspent coordinate's line below it), the common case: Newton on `h'` from the model's
-    /// point `mu1` (its first root from the model's eigenvalue `model` there), each step one largest
-    /// root of [`Characteristic`] (a cubic, no eigenvectors),
-    /// bracketed from `μ = 0` where `h'(0) < 0`. The top eigenvector is formed once, a hair to
+    /// point `mu1` (its first root from the model's eigenvalue `model` there), each step one
+    /// largest root of [`Characteristic`] (a cubic, no eigenvectors), bracketed from `μ = 0`
+    /// where `h'(0) < 0`. The top eigenvector is formed once, a hair to
     /// the right of `μ*`, where it meets sensing: its ratio lies below the bound `g` there by
     /// about `μ·h''·δ`, and `δ` is chosen to spend a quarter of [`GAP`] on it. Certified as
     /// [`Dual::solve`] certifies (the primal ratio within [`GAP`] of `g`); `None` where any
